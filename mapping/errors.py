@@ -1,0 +1,7 @@
+"""Errors of the mapping core."""
+
+from protocol.errors import MrmapError
+
+
+class MappingError(MrmapError):
+    """Bad input to a mapping-core function (wrong shapes, non-finite poses, bad config)."""

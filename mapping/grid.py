@@ -1,0 +1,249 @@
+"""TileStore: the sparse, tiled, multi-resolution log-odds occupancy grid.
+
+Every level is a pool of tile_size x tile_size tiles plus a small 2D index over the tile
+bounding box (index[ty - ty0, tx - tx0] = slot in the pool, or -1 if the tile does not exist).
+That keeps storage proportional to explored area while a numba kernel still reaches any cell
+in O(1) (see `cell_logodds` / `cell_prob`). Geometry and axes: protocol.geometry.TileGeometry.
+
+Two pools per level: `logodds` (what RegisterScan writes, what travels as a Tile) and
+`prob` (occupancy probability, what the matchers read; refreshed for touched tiles only).
+Unknown cells are log-odds 0, probability 0.5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from protocol.geometry import TileGeometry
+
+from .errors import MappingError
+
+_INDEX_MARGIN = 4  # tiles of slack added around the index bbox when it grows
+
+
+class LevelGrid:
+    """The tiles of one level. Arrays are public so kernels can take them directly."""
+
+    def __init__(self, tile_size: int, cell_size: float, capacity: int = 64):
+        self.tile_size = tile_size
+        self.cell_size = cell_size
+        self.tx0 = 0
+        self.ty0 = 0
+        self.index = np.full((0, 0), -1, dtype=np.int32)
+        self.logodds = np.zeros((capacity, tile_size, tile_size), dtype=np.float32)
+        self.prob = np.full((capacity, tile_size, tile_size), 0.5, dtype=np.float32)
+        self.versions = np.zeros(capacity, dtype=np.int64)
+        self.coords = np.zeros((capacity, 2), dtype=np.int64)  # (tx, ty) of each slot
+        self.n = 0
+
+    # -- lookup ---------------------------------------------------------------------------
+    def slot(self, tx: int, ty: int) -> int:
+        """Slot of tile (tx, ty), or -1."""
+        r, c = ty - self.ty0, tx - self.tx0
+        if 0 <= r < self.index.shape[0] and 0 <= c < self.index.shape[1]:
+            return int(self.index[r, c])
+        return -1
+
+    def tiles(self):
+        """(tx, ty, slot) of every existing tile."""
+        for s in range(self.n):
+            yield int(self.coords[s, 0]), int(self.coords[s, 1]), s
+
+    # -- growth ---------------------------------------------------------------------------
+    def ensure(self, txs, tys) -> np.ndarray:
+        """Create the tiles (txs[k], tys[k]) that do not exist yet; return their slots."""
+        txs = np.asarray(txs, dtype=np.int64).ravel()
+        tys = np.asarray(tys, dtype=np.int64).ravel()
+        if txs.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        self._grow_index(int(txs.min()), int(tys.min()), int(txs.max()), int(tys.max()))
+        slots = self.index[tys - self.ty0, txs - self.tx0].astype(np.int64)
+        missing = np.flatnonzero(slots < 0)
+        if missing.size:
+            # unique missing tiles, in first-seen order
+            keys = np.stack([txs[missing], tys[missing]], axis=1)
+            _, first = np.unique(keys, axis=0, return_index=True)
+            for k in np.sort(first):
+                tx, ty = int(keys[k, 0]), int(keys[k, 1])
+                s = self._new_slot(tx, ty)
+                self.index[ty - self.ty0, tx - self.tx0] = s
+            slots = self.index[tys - self.ty0, txs - self.tx0].astype(np.int64)
+        return slots
+
+    def _grow_index(self, x0: int, y0: int, x1: int, y1: int) -> None:
+        h, w = self.index.shape
+        if h and w and x0 >= self.tx0 and y0 >= self.ty0 and \
+                x1 < self.tx0 + w and y1 < self.ty0 + h:
+            return
+        if h and w:
+            x0, y0 = min(x0, self.tx0), min(y0, self.ty0)
+            x1, y1 = max(x1, self.tx0 + w - 1), max(y1, self.ty0 + h - 1)
+        m = _INDEX_MARGIN
+        nx0, ny0 = x0 - m, y0 - m
+        new = np.full((y1 - y0 + 1 + 2 * m, x1 - x0 + 1 + 2 * m), -1, dtype=np.int32)
+        if h and w:
+            new[self.ty0 - ny0:self.ty0 - ny0 + h, self.tx0 - nx0:self.tx0 - nx0 + w] = self.index
+        self.index, self.tx0, self.ty0 = new, nx0, ny0
+
+    def _new_slot(self, tx: int, ty: int) -> int:
+        if self.n == self.logodds.shape[0]:
+            cap = max(64, 2 * self.n)
+            self.logodds = _grow(self.logodds, cap, 0.0)
+            self.prob = _grow(self.prob, cap, 0.5)
+            self.versions = _grow(self.versions, cap, 0)
+            self.coords = _grow(self.coords, cap, 0)
+        s = self.n
+        self.coords[s] = (tx, ty)
+        self.n += 1
+        return s
+
+    def refresh_prob(self, slots) -> None:
+        """Recompute the probability pool of the given slots from their log-odds."""
+        slots = np.asarray(slots, dtype=np.int64)
+        if slots.size:
+            self.prob[slots] = logodds_to_prob(self.logodds[slots])
+
+
+def _grow(a: np.ndarray, cap: int, fill) -> np.ndarray:
+    new = np.full((cap,) + a.shape[1:], fill, dtype=a.dtype)
+    new[: a.shape[0]] = a
+    return new
+
+
+class TileStore:
+    """All levels of the map, their tile versions and the set of tiles changed since the
+    last `pop_dirty`."""
+
+    def __init__(self, geometry: TileGeometry | None = None):
+        self.geometry = geometry or TileGeometry()
+        g = self.geometry
+        self.levels = [LevelGrid(g.tile_size, g.cell_size(lv)) for lv in range(g.levels)]
+        self._dirty: set[tuple[int, int, int]] = set()
+        self.map_version = 0
+
+    def level(self, lv: int) -> LevelGrid:
+        return self.levels[lv]
+
+    def mark_touched(self, lv: int, slots) -> None:
+        """After a kernel wrote these slots of a level: bump versions, refresh probability,
+        remember them as dirty."""
+        grid = self.levels[lv]
+        slots = np.unique(np.asarray(slots, dtype=np.int64))
+        if slots.size == 0:
+            return
+        grid.versions[slots] += 1
+        grid.refresh_prob(slots)
+        for s in slots:
+            self._dirty.add((lv, int(grid.coords[s, 0]), int(grid.coords[s, 1])))
+        self.map_version += 1
+
+    def pop_dirty(self) -> list[tuple[int, int, int]]:
+        """Tiles (level, tx, ty) changed since the last call, sorted; clears the set."""
+        d = sorted(self._dirty)
+        self._dirty.clear()
+        return d
+
+    def tile(self, lv: int, tx: int, ty: int) -> tuple[np.ndarray, int] | None:
+        """(log-odds copy, version) of a tile, or None if it does not exist."""
+        grid = self.levels[lv]
+        s = grid.slot(tx, ty)
+        if s < 0:
+            return None
+        return grid.logodds[s].copy(), int(grid.versions[s])
+
+    def put_tile(self, lv: int, tx: int, ty: int, data: np.ndarray, version: int) -> bool:
+        """Install a received tile if it is newer than ours; True if it was applied."""
+        grid = self.levels[lv]
+        t = grid.tile_size
+        if data.shape != (t, t):
+            raise MappingError(f"tile ({lv},{tx},{ty}): shape {data.shape} != ({t},{t})")
+        s = grid.slot(tx, ty)
+        if s >= 0 and grid.versions[s] >= version:
+            return False
+        s = int(grid.ensure([tx], [ty])[0])
+        grid.logodds[s] = data
+        grid.versions[s] = version
+        grid.refresh_prob([s])
+        self.map_version += 1
+        return True
+
+    def all_tiles(self):
+        """(level, tx, ty) of every existing tile, sorted."""
+        return sorted((lv, tx, ty) for lv, g in enumerate(self.levels) for tx, ty, _ in g.tiles())
+
+    def bounds(self, lv: int = 0) -> tuple[float, float, float, float] | None:
+        """World bounding box (x0, y0, x1, y1) [m] of the existing tiles of a level."""
+        grid = self.levels[lv]
+        if grid.n == 0:
+            return None
+        c = grid.coords[: grid.n]
+        e = self.geometry.tile_extent(lv)
+        return (float(c[:, 0].min() * e), float(c[:, 1].min() * e),
+                float((c[:, 0].max() + 1) * e), float((c[:, 1].max() + 1) * e))
+
+    def dense(self, lv: int = 0, bounds=None) -> tuple[np.ndarray, tuple[float, float]]:
+        """A dense log-odds window of a level: (array[rows=y, cols=x], (x0, y0) of its
+        lower-left corner [m]). Row 0 is the lowest y. `bounds` (x0, y0, x1, y1) [m] is
+        snapped outward to cells; default: all existing tiles."""
+        g = self.geometry
+        grid = self.levels[lv]
+        bounds = bounds if bounds is not None else self.bounds(lv)
+        if bounds is None:
+            return np.zeros((0, 0), dtype=np.float32), (0.0, 0.0)
+        i0, j0 = (int(v) for v in g.world_to_cell(lv, bounds[0] + 1e-9, bounds[1] + 1e-9))
+        i1, j1 = (int(v) for v in g.world_to_cell(lv, bounds[2] - 1e-9, bounds[3] - 1e-9))
+        out = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=np.float32)
+        _fill_dense(grid.index, grid.tx0, grid.ty0, grid.logodds, grid.tile_size, i0, j0, out)
+        c = grid.cell_size
+        return out, (i0 * c, j0 * c)
+
+
+def logodds_to_prob(logodds: np.ndarray) -> np.ndarray:
+    """Log-odds -> occupancy probability in [0, 1] (float32)."""
+    return (1.0 / (1.0 + np.exp(-np.asarray(logodds, dtype=np.float32)))).astype(np.float32)
+
+
+def to_occupancy_int8(logodds: np.ndarray, known_eps: float = 1e-6) -> np.ndarray:
+    """nav_msgs/OccupancyGrid convention: -1 unknown, else round(100 * p) in 0..100."""
+    lo = np.asarray(logodds, dtype=np.float32)
+    out = np.rint(100.0 * logodds_to_prob(lo)).astype(np.int8)
+    out[np.abs(lo) <= known_eps] = -1
+    return out
+
+
+@njit(cache=True, inline="always")
+def cell_logodds(index, tx0, ty0, pool, tile_size, i, j):
+    """Log-odds of global cell (i, j) of a level; 0.0 (unknown) where no tile exists."""
+    tx = i // tile_size
+    ty = j // tile_size
+    r = ty - ty0
+    c = tx - tx0
+    if r < 0 or c < 0 or r >= index.shape[0] or c >= index.shape[1]:
+        return 0.0
+    s = index[r, c]
+    if s < 0:
+        return 0.0
+    return pool[s, j - ty * tile_size, i - tx * tile_size]
+
+
+@njit(cache=True, inline="always")
+def cell_prob(index, tx0, ty0, prob, tile_size, i, j):
+    """Occupancy probability of global cell (i, j) of a level; 0.5 where no tile exists."""
+    tx = i // tile_size
+    ty = j // tile_size
+    r = ty - ty0
+    c = tx - tx0
+    if r < 0 or c < 0 or r >= index.shape[0] or c >= index.shape[1]:
+        return 0.5
+    s = index[r, c]
+    if s < 0:
+        return 0.5
+    return prob[s, j - ty * tile_size, i - tx * tile_size]
+
+
+@njit(cache=True)
+def _fill_dense(index, tx0, ty0, pool, tile_size, i0, j0, out):
+    for r in range(out.shape[0]):
+        for c in range(out.shape[1]):
+            out[r, c] = cell_logodds(index, tx0, ty0, pool, tile_size, i0 + c, j0 + r)

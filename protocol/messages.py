@@ -1,0 +1,112 @@
+"""Typed messages of the key table in DESIGN.md.
+
+These are the domain-side plain structs; `protocol.codec` turns them into msgpack bytes and
+back, validating on decode. Poses are (x [m], y [m], theta [rad]) tuples in the map frame
+(x right, y up, theta counter-clockwise from +x). Stamps are seconds (float).
+
+Schema evolution: a new field must get a default so older senders still decode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+Pose2 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One planar laser scan. Beam k is at angle angle_min + k*angle_increment [rad] in the
+    sensor frame (which is the robot frame: no mounting offset). ranges [m], float32; a range
+    >= range_max is a no-hit beam."""
+
+    stamp: float
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    ranges: np.ndarray
+
+    @property
+    def angles(self) -> np.ndarray:
+        return self.angle_min + self.angle_increment * np.arange(len(self.ranges))
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """Odometry pose (integrated wheel odometry in the odometry frame) at a stamp."""
+
+    robot_id: str
+    stamp: float
+    pose: Pose2
+
+
+@dataclass(frozen=True)
+class PoseStamped:
+    """A robot's pose at a stamp: optimized pose on robot/<id>/pose, truth on robot/<id>/truth."""
+
+    robot_id: str
+    stamp: float
+    pose: Pose2
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A scan to be written into the shared map at an optimized pose (agent -> center)."""
+
+    robot_id: str
+    boot_id: str
+    seq: int
+    stamp: float
+    pose: Pose2
+    odom: Pose2
+    scan: Scan
+    sent_at: float = 0.0  # sender's wall clock when captured, for latency figures [s]
+
+
+@dataclass(frozen=True)
+class Ack:
+    """Highest contiguous seq durably registered for (robot, boot) (center -> agent)."""
+
+    robot_id: str
+    boot_id: str
+    seq: int
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One map tile: tile_size x tile_size float32 log-odds, row index = cell y, column = x."""
+
+    level: int
+    tx: int
+    ty: int
+    version: int
+    data: np.ndarray
+
+
+@dataclass(frozen=True)
+class MapMeta:
+    """The map's geometry and version (center -> all)."""
+
+    resolution: float
+    levels: int
+    tile_size: int
+    map_version: int
+    logodds_min: float = -10.0
+    logodds_max: float = 10.0
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Center statistics (center -> all)."""
+
+    stamp: float
+    queue_depth: int
+    registered: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+    latency_p50_ms: float = 0.0
+    latency_p99_ms: float = 0.0
