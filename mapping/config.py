@@ -38,31 +38,71 @@ class HectorConfig:
     """Gauss-Newton scan matcher (Eq. 8-10), coarse to fine."""
 
     use_odometry: bool = True  # x_hat = x_{t-1} (+) u (the paper's improvement) vs x_{t-1}
-    iterations_coarse: int = 3
-    iterations_fine: int = 5
+    # Gauss-Newton steps per level (hector: 1 + 3 on coarse levels, 1 + 5 on the finest);
+    # a level stops early once a step is below the convergence thresholds
+    iterations_coarse: int = 4
+    iterations_fine: int = 6
     max_angle_step: float = 0.2  # [rad] per iteration
     max_translation_step: float = 0.3  # [m] per iteration
+    convergence_translation: float = 1e-3  # [m] a step below this and ...
+    convergence_angle: float = 1e-3  # [rad] ... below this ends the level
+    decimate_coarse: bool = True  # coarse level l uses every 2**l-th endpoint
+    min_points: int = 10  # fewer hit endpoints: no match, the guess is returned
+    usable_range: float = 30.0  # [m] ranges beyond this are not matched
 
 
 @dataclass(frozen=True)
 class GMappingConfig:
     """Single-particle gMapping hill climbing (gmapping's ScanMatcher defaults)."""
 
-    sigma: float = 0.05
-    kernel_size: int = 1
-    lstep: float = 0.05
-    astep: float = 0.05
-    iterations: int = 5
-    lsigma: float = 0.075
+    sigma: float = 0.05  # score kernel exp(-d^2 / sigma), d [m] (gmapping's sigma, not squared)
+    kernel_size: int = 1  # search +-kernel_size cells around the endpoint for an occupied cell
+    lstep: float = 0.05  # [m] initial linear move
+    astep: float = 0.05  # [rad] initial angular move
+    iterations: int = 5  # step halvings before giving up on improvement
+    lsigma: float = 0.075  # likelihood sigma (for the covariance of the probed moves)
+    # a cell counts as occupied when its probability is above this; 0.5 (strict) is the
+    # analogue of gmapping's fullnessThreshold 0.1 on hit frequency under hector's log-odds
+    # factors (a hit outweighs ~5 free passes either way); unknown cells (0.5) are not occupied
+    occupied_threshold: float = 0.5
+    free_cell_ratio: float = math.sqrt(2.0)  # free check this many cells before the endpoint
+    max_evaluations: int = 400  # hard cap on score evaluations per scan
+    min_points: int = 10
+    usable_range: float = 30.0  # [m]
     use_plicp: bool = False  # scan-to-scan PLICP as fake odometry (paper 4.2)
+    plicp_max_iterations: int = 30
+    plicp_max_correspondence_dist: float = 0.3  # [m]
+    plicp_min_inliers: int = 40
+    # with wheel odometry and use_plicp: take PLICP's increment only when it differs from the
+    # wheel increment by more than this (translation [m] / rotation [rad]), i.e. a wheel slip
+    plicp_disagree_distance: float = 0.02
+    plicp_disagree_angle: float = 0.02
 
 
 @dataclass(frozen=True)
 class GatingConfig:
-    """A scan is registered only after the robot moved past one of these since the last."""
+    """A scan is registered only after the robot moved past one of these since the last.
 
-    min_distance: float = 0.1  # [m]
-    min_angle: float = 0.05  # [rad]
+    Per matcher (see mapping.gating for the measurements behind the defaults); min_distance /
+    min_angle, when set, override both.
+    """
+
+    hector_min_distance: float = 0.1  # [m]
+    hector_min_angle: float = 0.05  # [rad]
+    gmapping_min_distance: float = 0.1  # [m]
+    gmapping_min_angle: float = 0.05  # [rad]
+    min_distance: float | None = None
+    min_angle: float | None = None
+
+    def thresholds(self, matcher) -> tuple[float, float]:
+        """(min_distance [m], min_angle [rad]) for a MatcherKind (or its value string)."""
+        name = getattr(matcher, "value", matcher)
+        if name == "gmapping":
+            d, a = self.gmapping_min_distance, self.gmapping_min_angle
+        else:
+            d, a = self.hector_min_distance, self.hector_min_angle
+        return (d if self.min_distance is None else self.min_distance,
+                a if self.min_angle is None else self.min_angle)
 
 
 @dataclass(frozen=True)

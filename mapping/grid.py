@@ -35,7 +35,11 @@ class LevelGrid:
         self.prob = np.full((capacity, tile_size, tile_size), 0.5, dtype=np.float32)
         self.versions = np.zeros(capacity, dtype=np.int64)
         self.coords = np.zeros((capacity, 2), dtype=np.int64)  # (tx, ty) of each slot
+        self.dirty = np.zeros(capacity, dtype=np.uint8)  # 1: changed since the last pop_dirty
         self.n = 0
+        # bumped whenever an array above is replaced (growth) or tx0/ty0 move, so callers
+        # may cache the arrays between calls
+        self.layout = 0
 
     # -- lookup ---------------------------------------------------------------------------
     def slot(self, tx: int, ty: int) -> int:
@@ -85,6 +89,7 @@ class LevelGrid:
         if h and w:
             new[self.ty0 - ny0:self.ty0 - ny0 + h, self.tx0 - nx0:self.tx0 - nx0 + w] = self.index
         self.index, self.tx0, self.ty0 = new, nx0, ny0
+        self.layout += 1
 
     def _new_slot(self, tx: int, ty: int) -> int:
         if self.n == self.logodds.shape[0]:
@@ -93,6 +98,8 @@ class LevelGrid:
             self.prob = _grow(self.prob, cap, 0.5)
             self.versions = _grow(self.versions, cap, 0)
             self.coords = _grow(self.coords, cap, 0)
+            self.dirty = _grow(self.dirty, cap, 0)
+            self.layout += 1
         s = self.n
         self.coords[s] = (tx, ty)
         self.n += 1
@@ -100,9 +107,9 @@ class LevelGrid:
 
     def refresh_prob(self, slots) -> None:
         """Recompute the probability pool of the given slots from their log-odds."""
-        slots = np.asarray(slots, dtype=np.int64)
+        slots = np.asarray(slots, dtype=np.int64).ravel()
         if slots.size:
-            self.prob[slots] = logodds_to_prob(self.logodds[slots])
+            _refresh_prob(self.logodds, self.prob, slots)
 
 
 def _grow(a: np.ndarray, cap: int, fill) -> np.ndarray:
@@ -119,30 +126,41 @@ class TileStore:
         self.geometry = geometry or TileGeometry()
         g = self.geometry
         self.levels = [LevelGrid(g.tile_size, g.cell_size(lv)) for lv in range(g.levels)]
-        self._dirty: set[tuple[int, int, int]] = set()
         self.map_version = 0
+        # reusable buffers of kernels that write this store (e.g. RegisterScan's ScanRaster),
+        # keyed by their owner module, so hot paths do not allocate per call
+        self.scratch: dict = {}
 
     def level(self, lv: int) -> LevelGrid:
         return self.levels[lv]
 
-    def mark_touched(self, lv: int, slots) -> None:
-        """After a kernel wrote these slots of a level: bump versions, refresh probability,
+    def mark_touched(self, lv: int, slots, refresh_prob: bool = True) -> None:
+        """After a kernel wrote these slots of a level: bump their versions once, refresh
+        their probability (skip with refresh_prob=False if the kernel kept `prob` current),
         remember them as dirty."""
         grid = self.levels[lv]
         slots = np.unique(np.asarray(slots, dtype=np.int64))
         if slots.size == 0:
             return
+        if slots[0] < 0 or slots[-1] >= grid.n:
+            raise MappingError(f"mark_touched: level {lv} slots outside [0, {grid.n})")
         grid.versions[slots] += 1
-        grid.refresh_prob(slots)
-        for s in slots:
-            self._dirty.add((lv, int(grid.coords[s, 0]), int(grid.coords[s, 1])))
+        grid.dirty[slots] = 1
+        if refresh_prob:
+            grid.refresh_prob(slots)
         self.map_version += 1
 
     def pop_dirty(self) -> list[tuple[int, int, int]]:
-        """Tiles (level, tx, ty) changed since the last call, sorted; clears the set."""
-        d = sorted(self._dirty)
-        self._dirty.clear()
-        return d
+        """Tiles (level, tx, ty) changed since the last call, sorted; clears the set.
+        Not safe against a concurrent writer: call it from the thread that writes the map."""
+        out = []
+        for lv, grid in enumerate(self.levels):
+            slots = np.flatnonzero(grid.dirty[: grid.n])
+            if slots.size:
+                grid.dirty[slots] = 0
+                out.extend((lv, int(grid.coords[s, 0]), int(grid.coords[s, 1])) for s in slots)
+        out.sort()
+        return out
 
     def tile(self, lv: int, tx: int, ty: int) -> tuple[np.ndarray, int] | None:
         """(log-odds copy, version) of a tile, or None if it does not exist."""
@@ -193,7 +211,7 @@ class TileStore:
             return np.zeros((0, 0), dtype=np.float32), (0.0, 0.0)
         i0, j0 = (int(v) for v in g.world_to_cell(lv, bounds[0] + 1e-9, bounds[1] + 1e-9))
         i1, j1 = (int(v) for v in g.world_to_cell(lv, bounds[2] - 1e-9, bounds[3] - 1e-9))
-        out = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=np.float32)
+        out = np.zeros((max(j1 - j0 + 1, 0), max(i1 - i0 + 1, 0)), dtype=np.float32)
         _fill_dense(grid.index, grid.tx0, grid.ty0, grid.logodds, grid.tile_size, i0, j0, out)
         c = grid.cell_size
         return out, (i0 * c, j0 * c)
@@ -244,6 +262,63 @@ def cell_prob(index, tx0, ty0, prob, tile_size, i, j):
 
 @njit(cache=True)
 def _fill_dense(index, tx0, ty0, pool, tile_size, i0, j0, out):
-    for r in range(out.shape[0]):
-        for c in range(out.shape[1]):
-            out[r, c] = cell_logodds(index, tx0, ty0, pool, tile_size, i0 + c, j0 + r)
+    # tile by tile: one index lookup per tile, then row copies (out is zero-filled already)
+    h, w = out.shape
+    if h == 0 or w == 0:
+        return
+    t = tile_size
+    for ty in range(j0 // t, (j0 + h - 1) // t + 1):
+        r = ty - ty0
+        if r < 0 or r >= index.shape[0]:
+            continue
+        ra = max(j0, ty * t)
+        rb = min(j0 + h, (ty + 1) * t)
+        for tx in range(i0 // t, (i0 + w - 1) // t + 1):
+            c = tx - tx0
+            if c < 0 or c >= index.shape[1]:
+                continue
+            s = index[r, c]
+            if s < 0:
+                continue
+            ca = max(i0, tx * t)
+            cb = min(i0 + w, (tx + 1) * t)
+            for j in range(ra, rb):
+                src = pool[s, j - ty * t]
+                dst = out[j - j0]
+                for i in range(ca, cb):
+                    dst[i - i0] = src[i - tx * t]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def sigmoid32(x):
+    """Log-odds -> probability (float32), in plain arithmetic so that loops over it vectorize
+    (numba's exp does not). exp(-x) = exp(-x/16)**16 with a degree-9 Taylor polynomial; x is
+    clamped to [-17, 17], beyond which float32 p is 0/1 to 4e-8. |error| < 5e-7 vs exact."""
+    u = np.float32(-0.0625) * min(max(np.float32(x), np.float32(-17.0)), np.float32(17.0))
+    e = np.float32(1.0 / 362880.0)
+    e = np.float32(1.0 / 40320.0) + u * e
+    e = np.float32(1.0 / 5040.0) + u * e
+    e = np.float32(1.0 / 720.0) + u * e
+    e = np.float32(1.0 / 120.0) + u * e
+    e = np.float32(1.0 / 24.0) + u * e
+    e = np.float32(1.0 / 6.0) + u * e
+    e = np.float32(0.5) + u * e
+    e = np.float32(1.0) + u * e
+    e = np.float32(1.0) + u * e
+    e = e * e
+    e = e * e
+    e = e * e
+    e = e * e
+    return np.float32(1.0) / (np.float32(1.0) + e)
+
+
+@njit(cache=True, error_model="numpy")
+def _refresh_prob(logodds, prob, slots):
+    t0, t1 = logodds.shape[1], logodds.shape[2]
+    for k in range(slots.shape[0]):
+        s = slots[k]
+        for r in range(t0):
+            lo = logodds[s, r]
+            pr = prob[s, r]
+            for c in range(t1):
+                pr[c] = sigmoid32(lo[c])

@@ -17,9 +17,20 @@ class DecodeError(ProtocolError):
     """
 
 
-class KeyError_(ProtocolError):
+class KeyExprError(ProtocolError):
     """A key expression or id that would be unsafe or is not part of mrmap's key space."""
+
+
+KeyError_ = KeyExprError  # the earlier name, kept for code written against it
 
 
 class FormatError(ProtocolError):
     """A file (map_server YAML/PGM, TUM, CARMEN log) is malformed; names the file and line."""
+
+
+class EndpointConfigError(ProtocolError):
+    """Bad Zenoh endpoint arguments or config file (protocol.endpoints)."""
+
+
+class EncodeError(ProtocolError):
+    """A message could not be encoded (not a protocol message, or a field of the wrong type)."""

@@ -1,0 +1,193 @@
+"""`run_center`: the map server process body (one Zenoh session, callbacks that only decode
+and enqueue, one writer thread owning the map, one responder thread answering map queries)."""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from mapping.grid import TileStore
+from mapping.register import register_scan
+from protocol import keys
+from protocol.errors import KeyExprError
+from protocol.geometry import TileGeometry
+from protocol.messages import Scan
+
+from .config import CenterConfig
+from .intake import RegistrationIntake
+from .ledger import RegistrationLedger
+from .stats import CenterCounters
+from .writer import MapWriter, TileCache
+
+log = logging.getLogger("mrmap.center")
+
+
+@dataclass(frozen=True)
+class CenterResult:
+    registered: dict[str, int]
+    rejected: dict[str, int]
+    latency_p50_ms: float
+    latency_p99_ms: float
+    tiles: int
+
+
+class _ZenohLink:
+    """The writer's outputs over one session. Tiles may be dropped under congestion (a newer
+    version follows whenever the tile changes again, and queries answer the latest); acks and
+    stats are reliable and block."""
+
+    def __init__(self, session: zenoh.Session, fleet: str):
+        self._session = session
+        self._fleet = fleet
+        self._acks: dict[str, zenoh.Publisher] = {}
+        self._stats = session.declare_publisher(keys.center_stats_key(fleet))
+        self._meta = session.declare_publisher(keys.map_meta_key(fleet))
+
+    def publish_tile(self, tile, payload: bytes) -> None:
+        self._session.put(keys.tile_key(self._fleet, *tile), payload,
+                          congestion_control=zenoh.CongestionControl.DROP)
+
+    def publish_ack(self, robot_id: str, payload: bytes) -> None:
+        pub = self._acks.get(robot_id)
+        if pub is None:
+            pub = self._session.declare_publisher(
+                keys.ack_key(self._fleet, robot_id), reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.BLOCK)
+            self._acks[robot_id] = pub
+        pub.put(payload)
+
+    def publish_stats(self, payload: bytes) -> None:
+        self._stats.put(payload)
+
+    def publish_meta(self, payload: bytes) -> None:
+        self._meta.put(payload)
+
+
+class _Roster:
+    """Robots present, from their liveliness tokens (logged as they come and go)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+
+    def on_token(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = keys.parse_key(str(sample.key_expr))
+        except KeyExprError:
+            return
+        robot_id = parsed.fields.get("robot_id")
+        if robot_id is None:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(robot_id)
+            else:
+                self._alive.discard(robot_id)
+        log.info("robot %s %s", robot_id,
+                 "joined" if sample.kind == zenoh.SampleKind.PUT else "left")
+
+    def alive(self) -> list[str]:
+        with self._lock:
+            return sorted(self._alive)
+
+
+def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
+    """Answer each queued map query with the meta and every current tile it asks for."""
+    while True:
+        query = requests.get()
+        if query is None:
+            return
+        try:
+            asked = query.key_expr
+            for (lv, tx, ty), payload in cache.items():
+                key = zenoh.KeyExpr(keys.tile_key(fleet, lv, tx, ty))
+                if asked.intersects(key):
+                    query.reply(key, payload)
+            meta_key = zenoh.KeyExpr(keys.map_meta_key(fleet))
+            if cache.meta and asked.intersects(meta_key):
+                query.reply(meta_key, cache.meta)
+        except Exception as e:  # noqa: BLE001 - one bad query must not stop answering
+            log.warning("map query %s: %s", query.key_expr, e)
+        finally:
+            query.drop()  # finalizes the query: the querier's get() completes
+
+
+def warm_up(config: CenterConfig) -> None:
+    """Compile (or load from cache) RegisterScan's kernels on a scratch map, so the first
+    registrations are not delayed by numba."""
+    g = config.grid
+    scratch = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
+    beams = 541
+    angles = np.linspace(-2.356, 2.356, beams)
+    scan = Scan(0.0, float(angles[0]), float(angles[1] - angles[0]), 0.1, 30.0,
+                np.full(beams, 2.0, dtype=np.float32))
+    register_scan(scratch, (0.0, 0.0, 0.0), scan, config.register)
+
+
+def run_center(conf_json5: str, config: CenterConfig,
+               stop: threading.Event | None = None) -> CenterResult:
+    """Serve the map until `stop` is set; then drain the queue, save the map, close."""
+    stop = stop or threading.Event()
+    warm_up(config)
+    geometry = TileGeometry(config.grid.resolution, config.grid.levels, config.grid.tile_size)
+    store = TileStore(geometry)
+    inbox: queue.Queue = queue.Queue()
+    ledger = RegistrationLedger()
+    counters = CenterCounters()
+    cache = TileCache()
+    intake = RegistrationIntake(config.robot_ids, ledger, inbox, counters,
+                                config.queue_capacity)
+    fleet = config.fleet
+    roster = _Roster()
+
+    def on_register(sample: zenoh.Sample) -> None:
+        try:
+            parsed = keys.parse_key(str(sample.key_expr))
+            robot_id = parsed.fields.get("robot_id")
+        except KeyExprError:
+            robot_id = None
+        intake.on_register(robot_id, sample.payload.to_bytes())
+
+    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+        link = _ZenohLink(session, fleet)
+        writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
+                           config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
+                           config.save_period_s)
+        writer_stop = threading.Event()
+        writer_thread = threading.Thread(target=writer.run, args=(writer_stop,),
+                                         name="center-writer", daemon=True)
+        requests: queue.Queue = queue.Queue()
+        responder = threading.Thread(target=_responder, args=(requests, cache, fleet),
+                                     name="center-queries", daemon=True)
+        writer_thread.start()
+        responder.start()
+        subscriber = session.declare_subscriber(
+            keys.robots_wildcard_key(fleet, keys.KeyKind.REGISTER), on_register)
+        queryable = session.declare_queryable(keys.map_query_key(fleet), requests.put)
+        roster_sub = session.liveliness().declare_subscriber(
+            keys.alive_robots_wildcard_key(fleet), roster.on_token, history=True)
+        token = session.liveliness().declare_token(keys.alive_center_key(fleet))
+        log.info("center up: fleet %s, roster %s, out %s", fleet, sorted(config.robot_ids),
+                 config.out_dir)
+        try:
+            while not stop.wait(0.2):
+                if not writer_thread.is_alive():
+                    log.error("the writer thread died; shutting down")
+                    break
+        finally:
+            subscriber.undeclare()  # no new registrations; the writer drains what is queued
+            writer_stop.set()
+            writer_thread.join()
+            token.undeclare()
+            roster_sub.undeclare()
+            queryable.undeclare()
+            requests.put(None)
+            responder.join(timeout=5)
+    registered, rejected, p50, p99 = counters.snapshot()
+    log.info("center down: registered %s, rejected %s", registered, rejected)
+    return CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))

@@ -1,0 +1,167 @@
+"""The one writer thread: it owns the TileStore. It pops registrations (FIFO, with a timeout),
+applies RegisterScan, marks them applied in the ledger, publishes the changed tiles
+(coalesced), then the acks, then the stats; saves the map periodically; on shutdown it
+drains the queue and saves the final map."""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Protocol
+
+from mapping.config import RegisterConfig
+from mapping.grid import TileStore
+from mapping.register import register_scan
+from protocol.codec import encode
+from protocol.errors import MrmapError
+from protocol.messages import Ack, MapMeta, Stats, Tile
+
+from .coalesce import TileCoalescer, TileId
+from .intake import QueuedRegistration
+from .ledger import RegistrationLedger
+from .mapfiles import SNAPSHOT_NAME, save_map_files, save_snapshot
+from .stats import CenterCounters
+
+log = logging.getLogger("mrmap.center")
+
+_MAX_BATCH = 64  # registrations applied before tiles and acks go out, when backlogged
+
+
+class CenterLink(Protocol):
+    """Where the writer's output goes (Zenoh in the server; a recorder in tests)."""
+
+    def publish_tile(self, tile: TileId, payload: bytes) -> None: ...
+    def publish_ack(self, robot_id: str, payload: bytes) -> None: ...
+    def publish_stats(self, payload: bytes) -> None: ...
+    def publish_meta(self, payload: bytes) -> None: ...
+
+
+class TileCache:
+    """The encoded bytes of every tile as last published (what map queries are answered
+    with); written by the writer, read by the query responder."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._tiles: dict[TileId, bytes] = {}
+        self.meta: bytes = b""
+
+    def put(self, tile: TileId, payload: bytes) -> None:
+        with self._lock:
+            self._tiles[tile] = payload
+
+    def items(self) -> list[tuple[TileId, bytes]]:
+        with self._lock:
+            return sorted(self._tiles.items())
+
+
+class MapWriter:
+    def __init__(self, store: TileStore, register_params: RegisterConfig, inbox: queue.Queue,
+                 ledger: RegistrationLedger, counters: CenterCounters, link: CenterLink,
+                 cache: TileCache, tile_max_rate_hz: float, stats_period_s: float,
+                 out_dir: Path | None, save_period_s: float):
+        self.store = store
+        self._params = register_params
+        self._inbox = inbox
+        self._ledger = ledger
+        self._counters = counters
+        self._link = link
+        self._cache = cache
+        self._coalescer = TileCoalescer(1.0 / tile_max_rate_hz if tile_max_rate_hz > 0 else 0)
+        self._stats_period_s = stats_period_s
+        self._out_dir = out_dir
+        self._save_period_s = save_period_s
+        self.applied = 0
+
+    # -- the thread -----------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        now = time.monotonic()
+        next_stats = now
+        next_save = now + self._save_period_s if self._save_period_s > 0 else float("inf")
+        self._publish_meta()
+        while True:
+            wait = self._coalescer.next_due_in(now)
+            wait = 0.05 if wait is None else min(0.05, wait)
+            try:
+                item = self._inbox.get(timeout=wait) if wait > 0 else self._inbox.get_nowait()
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self._apply(item)
+                for _ in range(_MAX_BATCH - 1):
+                    try:
+                        self._apply(self._inbox.get_nowait())
+                    except queue.Empty:
+                        break
+            now = time.monotonic()
+            self._publish_tiles(self._coalescer.take_due(now))
+            self._publish_acks()
+            if now >= next_stats:
+                self._publish_stats()
+                self._publish_meta()
+                next_stats = now + self._stats_period_s
+            if now >= next_save:
+                self.save()
+                next_save = now + self._save_period_s
+            if stop.is_set() and self._inbox.empty():
+                break
+        self._publish_tiles(self._coalescer.take_due(float("inf")))
+        self._publish_acks()
+        self._publish_stats()
+        self.save()
+
+    # -- steps ----------------------------------------------------------------------------
+    def _apply(self, item: QueuedRegistration) -> None:
+        reg = item.registration
+        try:
+            register_scan(self.store, reg.pose, reg.scan, self._params)
+        except MrmapError as e:
+            # validated input RegisterScan still refuses: count it, skip it, keep the stream
+            # moving (the seq is consumed so later ones are not blocked behind it)
+            log.error("robot %s seq %d: RegisterScan refused it: %s", reg.robot_id, reg.seq, e)
+            self._counters.count_rejected("register_error")
+            self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
+            return
+        self._coalescer.mark(self.store.pop_dirty())
+        self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
+        latency = time.time() - reg.sent_at if reg.sent_at > 0 else None
+        self._counters.count_registered(reg.robot_id, latency)
+        self.applied += 1
+
+    def _publish_tiles(self, tiles: list[TileId]) -> None:
+        for lv, tx, ty in tiles:
+            found = self.store.tile(lv, tx, ty)
+            if found is None:
+                continue
+            data, version = found
+            payload = encode(Tile(lv, tx, ty, version, data))
+            self._cache.put((lv, tx, ty), payload)
+            self._link.publish_tile((lv, tx, ty), payload)
+
+    def _publish_acks(self) -> None:
+        for robot_id, boot_id, seq in self._ledger.pop_acks():
+            self._link.publish_ack(robot_id, encode(Ack(robot_id, boot_id, seq)))
+
+    def _publish_stats(self) -> None:
+        registered, rejected, p50, p99 = self._counters.snapshot()
+        self._link.publish_stats(encode(Stats(time.time(), self._inbox.qsize(), registered,
+                                              rejected, p50, p99)))
+
+    def _publish_meta(self) -> None:
+        g, p = self.store.geometry, self._params
+        payload = encode(MapMeta(g.resolution, g.levels, g.tile_size, self.store.map_version,
+                                 p.logodds_min, p.logodds_max))
+        self._cache.meta = payload
+        self._link.publish_meta(payload)
+
+    def save(self) -> None:
+        """Map files + tile snapshot into out_dir (if any); a failure is logged, not fatal."""
+        if self._out_dir is None:
+            return
+        try:
+            save_map_files(self.store, self._out_dir)
+            save_snapshot(self.store, self._out_dir / SNAPSHOT_NAME)
+        except Exception as e:  # noqa: BLE001 - a full disk must not stop the map server
+            log.error("saving the map into %s failed: %s", self._out_dir, e)

@@ -1,0 +1,78 @@
+"""`mrmap agent --robot r0`: one robot's agent (thin shell over robot_agent.agent.run_agent)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, th = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"pose {text!r} is not 'x,y,theta'") from None
+    return x, y, th
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from protocol.endpoints import Role, add_endpoint_arguments
+
+    parser.add_argument("--robot", required=True, help="robot id, e.g. r0")
+    parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
+    parser.add_argument("--source", choices=("sim", "zenoh"), default="sim",
+                        help="sim: in-process sim2d body (default); zenoh: raw scan/odom "
+                             "topics from a driver (mrmap sim-robot or a real robot)")
+    parser.add_argument("--world", default="office_maze", help="sim2d world (sim source)")
+    parser.add_argument("--fleet-size", type=int, default=3,
+                        help="robots in the world's default fleet (the spec of robot k)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--duration", type=float, default=120.0,
+                        help="simulated seconds (sim source; 0 = until stopped)")
+    parser.add_argument("--fast", action="store_true",
+                        help="sim source as fast as possible (the agent then waits for acks)")
+    parser.add_argument("--initial-pose", type=_pose, default=None, metavar="X,Y,THETA",
+                        help="known initial pose (default: the sim spec's start pose)")
+    parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
+    parser.add_argument("--no-odom", dest="use_odometry", action="store_false")
+    parser.add_argument("--max-unacked", type=int, default=4,
+                        help="fast mode: registrations in flight before waiting for acks")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="write robot_<id>.tum (+ .truth.tum) and agent_<id>.json here")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    add_endpoint_arguments(parser, Role.MEMBER)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from mapping.config import MappingConfig
+    from mapping.matching import MatcherKind
+    from protocol.endpoints import config_from_args
+    from protocol.errors import MrmapError
+    from robot_agent.agent import run_agent
+    from robot_agent.config import AgentConfig, SourceKind
+
+    from ._process import setup_logging, stop_on_signals
+
+    setup_logging(args.verbose)
+    base = MappingConfig()
+    config = AgentConfig(
+        robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),
+        world=args.world, fleet_size=args.fleet_size, seed=args.seed,
+        duration_s=args.duration, fast=args.fast, initial_pose=args.initial_pose,
+        matcher=MatcherKind(args.matcher), use_odometry=args.use_odometry,
+        mapping=replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
+        out_dir=args.out, max_unacked=args.max_unacked)
+    try:
+        conf = config_from_args(args)
+        stop = stop_on_signals()
+        result = run_agent(conf, config, stop)
+    except MrmapError as e:
+        print(f"mrmap agent: {e}", file=sys.stderr)
+        return 2
+    s = result.summary()
+    print(f"robot {result.robot_id}: {result.scans} scans, {result.registrations} registered, "
+          f"{result.acked} acked, latency p50 {s['latency_ms']['p50']:.1f} ms "
+          f"p99 {s['latency_ms']['p99']:.1f} ms", file=sys.stderr)
+    return 0 if result.acked == result.registrations else 1

@@ -1,0 +1,59 @@
+"""`mrmap center`: the central map server (thin shell over center.server.run_center)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from protocol.endpoints import Role, add_endpoint_arguments
+
+    parser.add_argument("--config", type=Path, default=None,
+                        help="center TOML (roster of robots with initial poses, output, timing)")
+    parser.add_argument("--robots", default=None,
+                        help="comma-separated robot ids to accept when there is no --config "
+                             "(initial poses then 0,0,0); default r0,r1,r2")
+    parser.add_argument("--fleet", default=None, help="fleet id (key prefix mrmap/<fleet>/)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="directory for map.pgm/yaml/png and tiles.msgpack")
+    parser.add_argument("--save-period", type=float, default=None, metavar="S",
+                        help="save the map every S seconds (0: only at shutdown)")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    add_endpoint_arguments(parser, Role.CENTER)
+
+
+def run(args: argparse.Namespace) -> int:
+    from center.config import CenterConfig, RobotEntry, load_center_config
+    from center.server import run_center
+    from protocol.endpoints import config_from_args
+    from protocol.errors import MrmapError
+
+    from ._process import setup_logging, stop_on_signals
+
+    setup_logging(args.verbose)
+    try:
+        if args.config is not None:
+            config = load_center_config(args.config)
+        else:
+            ids = (args.robots or "r0,r1,r2").split(",")
+            config = CenterConfig(robots=tuple(RobotEntry(r.strip(), (0.0, 0.0, 0.0))
+                                               for r in ids if r.strip()))
+        if args.fleet:
+            config = replace(config, fleet=args.fleet)
+        if args.out:
+            config = replace(config, out_dir=args.out)
+        if args.save_period is not None:
+            config = replace(config, save_period_s=args.save_period)
+        conf = config_from_args(args)
+        stop = stop_on_signals()
+        result = run_center(conf, config, stop)
+    except MrmapError as e:
+        print(f"mrmap center: {e}", file=sys.stderr)
+        return 2
+    print(f"registered {sum(result.registered.values())} scans "
+          f"({result.registered}), rejected {result.rejected}, {result.tiles} tiles",
+          file=sys.stderr)
+    return 0

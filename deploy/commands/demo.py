@@ -1,0 +1,57 @@
+"""`mrmap demo`: the center and the agents as separate processes (or `--serial` in one),
+then the map, trajectories and report.json in --out."""
+
+from __future__ import annotations
+
+import math
+
+from deploy.demo_options import add_demo_arguments, options_from_args
+
+
+def add_arguments(parser) -> None:
+    add_demo_arguments(parser)
+
+
+def _fmt(value, unit="", scale=1.0, digits=4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "n/a"
+    return f"{value * scale:.{digits}f}{unit}"
+
+
+def summary_lines(report: dict, out) -> list[str]:
+    """A short human summary of a demo report."""
+    lines = [
+        f"avg grid distance  {_fmt(report.get('avg_grid_distance_m'), ' m')}"
+        f"  ({_fmt(report.get('avg_grid_distance_cells'), ' cells', digits=3)});"
+        f"  map->truth {_fmt(report.get('avg_grid_distance_map_to_truth_m'), ' m')}",
+        f"ATE RMSE           {_fmt(report.get('ate_rmse_m'), ' m')}"
+        f"   coverage {_fmt(report.get('coverage'), ' %', 100.0, 1)}",
+    ]
+    base = report.get("odometry_only")
+    if base:
+        lines.append(f"odometry alone     {_fmt(base.get('avg_grid_distance_m'), ' m')}"
+                     f"   ATE {_fmt(base.get('ate_rmse_m'), ' m')}")
+    for rid, r in sorted(report.get("robots", {}).items()):
+        lines.append(f"  {rid}: captured {r.get('captured', 0)} optimized "
+                     f"{r.get('optimized', 0)} registered {r.get('registered', 0)}"
+                     f"  ATE {_fmt(r.get('ate_rmse_m'), ' m')}")
+    if "latency_ms" in report:
+        lat = report["latency_ms"]
+        lines.append(f"latency p50 {_fmt(lat.get('p50'), ' ms', digits=1)} "
+                     f"p99 {_fmt(lat.get('p99'), ' ms', digits=1)}")
+    lines.append(f"outputs: {out}/map.yaml map.pgm map.png robot_*.tum report.json")
+    return lines
+
+
+def run(args) -> int:
+    opts = options_from_args(args)
+    if opts.serial:
+        from deploy.serial import run_serial
+
+        report = run_serial(opts)
+    else:
+        from deploy.distributed import run_distributed_demo
+
+        report = run_distributed_demo(opts)
+    print("\n".join(summary_lines(report, opts.out)))
+    return 0

@@ -1,0 +1,72 @@
+"""`mrmap sim-robot --robot r0`: a sim2d body publishing raw scan/odom (and its ground truth)
+over Zenoh like a hardware driver, for an agent started with `--source zenoh`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from protocol.endpoints import Role, add_endpoint_arguments
+
+    parser.add_argument("--robot", required=True, help="robot id, e.g. r0")
+    parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
+    parser.add_argument("--world", default="office_maze")
+    parser.add_argument("--fleet-size", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--duration", type=float, default=120.0,
+                        help="simulated seconds (0 = until stopped)")
+    parser.add_argument("--fast", action="store_true", help="not paced to real time")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    add_endpoint_arguments(parser, Role.MEMBER)
+
+
+def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_size: int,
+                  seed: int, duration_s: float, fast: bool, stop) -> int:
+    """Drive the body and publish odometry, then the scan, then the truth of every frame;
+    returns the number of scans published."""
+    import zenoh
+
+    from protocol import keys
+    from protocol.codec import encode
+    from protocol.messages import Odometry, PoseStamped
+    from robot_agent.sources import SimSource
+
+    source = SimSource(world, robot_id, fleet_size, seed, duration_s, fast)
+    published = 0
+    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+        reliable = {"reliability": zenoh.Reliability.RELIABLE,
+                    "congestion_control": zenoh.CongestionControl.BLOCK}
+        odom_pub = session.declare_publisher(keys.raw_odom_key(fleet, robot_id), **reliable)
+        scan_pub = session.declare_publisher(keys.raw_scan_key(fleet, robot_id), **reliable)
+        truth_pub = session.declare_publisher(keys.truth_key(fleet, robot_id))
+        while not stop.is_set():
+            frame = source.next_frame()
+            if frame is None:
+                if source.finished:
+                    break
+                continue
+            odom_pub.put(encode(Odometry(robot_id, frame.stamp, frame.odom_pose)))
+            scan_pub.put(encode(frame.scan))
+            truth_pub.put(encode(PoseStamped(robot_id, frame.stamp, frame.true_pose)))
+            published += 1
+    return published
+
+
+def run(args: argparse.Namespace) -> int:
+    from protocol.endpoints import config_from_args
+    from protocol.errors import MrmapError
+
+    from ._process import setup_logging, stop_on_signals
+
+    setup_logging(args.verbose)
+    try:
+        n = run_sim_robot(config_from_args(args), args.robot, args.fleet, args.world,
+                          args.fleet_size, args.seed, args.duration, args.fast,
+                          stop_on_signals())
+    except MrmapError as e:
+        print(f"mrmap sim-robot: {e}", file=sys.stderr)
+        return 2
+    print(f"sim-robot {args.robot}: published {n} scans", file=sys.stderr)
+    return 0

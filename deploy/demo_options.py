@@ -1,0 +1,69 @@
+"""Options shared by `mrmap demo` (distributed) and `mrmap demo --serial`."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+MATCHERS = ("hector", "gmapping")
+
+
+@dataclass
+class DemoOptions:
+    world: str = "office_maze"
+    robots: int = 3
+    duration: float = 120.0  # simulated seconds
+    seed: int = 0
+    matcher: str = "hector"  # "hector" | "gmapping"
+    use_odometry: bool = True
+    fast: bool = False  # as fast as it can instead of paced to real time
+    out: Path = field(default_factory=lambda: Path("out/demo"))
+    serial: bool = False
+    odometry_baseline: bool = True  # serial: also build the odometry-only map for comparison
+    progress: bool = True  # progress lines on stderr
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        return d
+
+
+def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--world", default=DemoOptions.world,
+                        help="sim2d world name or file (default %(default)s)")
+    parser.add_argument("--robots", type=int, default=DemoOptions.robots,
+                        help="number of robots (default %(default)s)")
+    parser.add_argument("--duration", type=float, default=DemoOptions.duration,
+                        help="simulated seconds (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=DemoOptions.seed,
+                        help="random seed of the simulation noise (default %(default)s)")
+    parser.add_argument("--matcher", choices=MATCHERS, default=DemoOptions.matcher,
+                        help="scan matcher (default %(default)s)")
+    parser.add_argument("--no-odom", dest="use_odometry", action="store_false",
+                        help="ignore wheel odometry in PositionUpdate (original Hector)")
+    parser.add_argument("--fast", action="store_true",
+                        help="run as fast as possible instead of in real time")
+    parser.add_argument("--serial", action="store_true",
+                        help="all robots in one process on one map (the serial baseline)")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"),
+                        help="output folder (default %(default)s)")
+    parser.add_argument("--no-baseline", dest="odometry_baseline", action="store_false",
+                        help="serial: skip the odometry-only comparison map")
+    parser.add_argument("--quiet", dest="progress", action="store_false",
+                        help="no progress lines on stderr")
+
+
+def options_from_args(args: argparse.Namespace) -> DemoOptions:
+    """DemoOptions from parsed arguments; fields a parser lacks keep their defaults."""
+    base = DemoOptions()
+    values = {k: getattr(args, k) for k in base.as_dict() if hasattr(args, k)}
+    opts = DemoOptions(**values)
+    if opts.robots < 1:
+        raise SystemExit(f"--robots must be >= 1, got {opts.robots}")
+    if not opts.duration > 0:
+        raise SystemExit(f"--duration must be > 0, got {opts.duration}")
+    if opts.matcher not in MATCHERS:
+        raise SystemExit(f"--matcher must be one of {MATCHERS}, got {opts.matcher!r}")
+    opts.out = Path(opts.out)
+    return opts

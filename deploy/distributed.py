@@ -1,0 +1,348 @@
+"""`mrmap demo` (distributed): the center and one agent per robot as separate OS processes.
+
+The demo writes the center's TOML (roster with the known initial poses) into the output
+folder, starts `mrmap center` and waits for its liveliness token, starts N `mrmap agent`s
+(each its own sim2d body), shows progress (robots alive, scans registered, queue depth from
+center/stats) on stderr, and when every agent is done stops the center (SIGTERM: it drains
+its queue and saves the final map and tile snapshot). Then it writes the serial demo's files
+(map.pgm/yaml/png, robot_<id>.tum/.truth.tum, report.json) plus `latency_ms` p50/p99:
+capture of a scan -> registered by the center -> its tiles and ack back at the agent.
+
+Children run in their own process groups with a parent-death signal; they are stopped (by
+pid, TERM then KILL) on exit, on an error in any of them, and on Ctrl-C / SIGTERM.
+Logs of every child: <out>/logs/<name>.log.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .demo_options import DemoOptions
+
+PROGRESS_PERIOD_S = 1.0
+CENTER_START_TIMEOUT_S = 60.0
+CENTER_STOP_TIMEOUT_S = 60.0
+FAST_TILE_RATE_HZ = 200.0  # in fast mode sim time runs ~10x: keep ~20 tile updates per sim s
+
+
+class DemoError(RuntimeError):
+    """A child process failed or did not come up in time; the text names it and its log."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _die_with_parent() -> None:  # runs in the child before exec
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+class ChildProcesses:
+    """The processes this run started: each in its own process group, its output to a log.
+    Only these pids are ever signalled, and only while unreaped."""
+
+    def __init__(self, log_dir: Path):
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the proc
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=_die_with_parent, env={**os.environ, **(env or {})},
+                                cwd=str(Path(__file__).resolve().parents[1]))
+        log.close()
+        self.procs[name] = proc
+        return proc
+
+    def log_tail(self, name: str, lines: int = 15) -> str:
+        try:
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+    def signal(self, name: str, signum: int) -> None:
+        proc = self.procs[name]
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signum)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, name: str, timeout_s: float) -> int | None:
+        """TERM, wait up to timeout_s, then KILL; returns the exit code."""
+        proc = self.procs[name]
+        self.signal(name, signal.SIGTERM)
+        try:
+            return proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.signal(name, signal.SIGKILL)
+            return proc.wait(10)
+
+    def stop_all(self, timeout_s: float = 10.0) -> None:
+        for name in list(self.procs):
+            self.signal(name, signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for name, proc in self.procs.items():
+            try:
+                proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.signal(name, signal.SIGKILL)
+                proc.wait(10)
+
+
+def cli_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "deploy.cli", *args]
+
+
+def center_argv(config_path: Path, port: int) -> list[str]:
+    return cli_argv("center", "--config", str(config_path), "--listen",
+                    f"tcp/127.0.0.1:{port}")
+
+
+def agent_argv(opts: DemoOptions, robot_id: str, port: int, out_dir: Path,
+               duration: float | None = None, extra: tuple[str, ...] = ()) -> list[str]:
+    argv = cli_argv("agent", "--robot", robot_id, "--world", opts.world,
+                    "--fleet-size", str(opts.robots), "--seed", str(opts.seed),
+                    "--duration", str(opts.duration if duration is None else duration),
+                    "--matcher", opts.matcher, "--out", str(out_dir),
+                    "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0", *extra)
+    if not opts.use_odometry:
+        argv.append("--no-odom")
+    if opts.fast:
+        argv.append("--fast")
+    return argv
+
+
+def member_conf(port: int) -> str:
+    from protocol.endpoints import zenoh_config_json
+
+    return zenoh_config_json("peer", connect=[f"tcp/127.0.0.1:{port}"],
+                             listen=["tcp/127.0.0.1:0"])
+
+
+def write_center_config(opts: DemoOptions, out: Path, robots, mapping_config) -> Path:
+    """The center TOML of a demo run (roster = the world's default robots, known poses)."""
+    from center.config import CenterConfig, RobotEntry
+
+    config = CenterConfig(
+        robots=tuple(RobotEntry(r.robot_id, tuple(float(v) for v in r.start_pose))
+                     for r in robots),
+        out_dir=out / "center", save_period_s=10.0,
+        tile_max_rate_hz=FAST_TILE_RATE_HZ if opts.fast else 20.0,
+        grid=mapping_config.grid, register=mapping_config.register)
+    path = out / "center.toml"
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(config.to_toml())
+    return path
+
+
+class FleetWatch:
+    """The demo's own view over Zenoh: robots alive (liveliness) and the latest center/stats.
+    Callbacks only decode and store."""
+
+    def __init__(self, session, fleet: str = "default"):
+        import zenoh
+
+        from protocol import keys
+        from protocol.codec import decode
+        from protocol.errors import DecodeError
+        from protocol.messages import Stats
+
+        self._lock = threading.Lock()
+        self.alive: set[str] = set()
+        self.center_alive = False
+        self.stats: Stats | None = None
+
+        def on_token(sample):
+            try:
+                parsed = keys.parse_key(str(sample.key_expr))
+            except Exception:  # noqa: BLE001 - foreign keys are ignored
+                return
+            up = sample.kind == zenoh.SampleKind.PUT
+            with self._lock:
+                if parsed.kind is keys.KeyKind.ALIVE_CENTER:
+                    self.center_alive = up
+                elif "robot_id" in parsed.fields:
+                    (self.alive.add if up else self.alive.discard)(parsed.fields["robot_id"])
+
+        def on_stats(sample):
+            try:
+                stats = decode(sample.payload.to_bytes(), expected_type=Stats)
+            except DecodeError:
+                return
+            with self._lock:
+                self.stats = stats
+
+        self._subs = [
+            session.liveliness().declare_subscriber(keys.alive_wildcard_key(fleet), on_token,
+                                                    history=True),
+            session.declare_subscriber(keys.center_stats_key(fleet), on_stats)]
+
+    def line(self, n_robots: int, elapsed: float) -> str:
+        with self._lock:
+            s = self.stats
+            alive = len(self.alive)
+        if s is None:
+            return f"[demo] {elapsed:5.0f} s  robots alive {alive}/{n_robots}  (no stats yet)"
+        regs = " ".join(f"{r}:{n}" for r, n in sorted(s.registered.items()))
+        rej = sum(s.rejected.values())
+        return (f"[demo] {elapsed:5.0f} s  robots alive {alive}/{n_robots}  registered "
+                f"{sum(s.registered.values())} ({regs})  queue {s.queue_depth}  "
+                f"rejected {rej}  center latency p99 {s.latency_p99_ms:.1f} ms")
+
+
+def wait_for(predicate, timeout_s: float, what: str, children: ChildProcesses | None = None,
+             period_s: float = 0.05) -> None:
+    """Poll predicate until true; DemoError after timeout_s or when a child died."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if children is not None:
+            check_children(children, allow_exit=())
+        if time.monotonic() > deadline:
+            raise DemoError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(period_s)
+
+
+def check_children(children: ChildProcesses, allow_exit) -> None:
+    """DemoError if a child exited with an error, or exited at all unless in allow_exit."""
+    for name, proc in children.procs.items():
+        code = proc.poll()
+        if code is None or (code == 0 and name in allow_exit):
+            continue
+        raise DemoError(f"{name} exited with code {code}; its log "
+                        f"({children.log_dir / (name + '.log')}) ends:\n"
+                        f"{children.log_tail(name)}")
+
+
+def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:
+    out = {}
+    for rid in robot_ids:
+        path = agents_dir / f"agent_{rid}.json"
+        if not path.exists():
+            raise DemoError(f"agent {rid} wrote no summary ({path})")
+        out[rid] = json.loads(path.read_text())
+    return out
+
+
+def run_distributed_demo(opts: DemoOptions) -> dict:
+    """Run the center and opts.robots agents as processes; write the demo's files into
+    opts.out; return the report (as written to report.json)."""
+    import zenoh
+
+    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
+    from sim2d.world import load_world
+
+    from . import outputs
+    from .serial import mapping_config, truth_on_lattice
+
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config = mapping_config(opts)
+    world = load_world(opts.world)
+    robots = world.default_robots(opts.robots, seed=opts.seed)
+    robot_ids = [r.robot_id for r in robots]
+    center_toml = write_center_config(opts, out, robots, config)
+    agents_dir = out / "agents"
+    port = free_port()
+    children = ChildProcesses(out / "logs")
+    previous_term = signal.getsignal(signal.SIGTERM)
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+    wall0 = time.monotonic()
+    try:
+        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+            watch = FleetWatch(session)
+            children.start("center", center_argv(center_toml, port))
+            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
+                     children)
+            for rid in robot_ids:
+                children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir))
+            agent_names = {f"agent_{rid}" for rid in robot_ids}
+            budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
+            deadline = time.monotonic() + budget
+            next_line = time.monotonic()
+            while any(children.procs[n].poll() is None for n in agent_names):
+                check_children(children, allow_exit=agent_names)
+                if time.monotonic() > deadline:
+                    raise DemoError(f"agents still running after {budget:.0f} s")
+                if opts.progress and time.monotonic() >= next_line:
+                    print(watch.line(len(robot_ids), time.monotonic() - wall0),
+                          file=sys.stderr, flush=True)
+                    next_line = time.monotonic() + PROGRESS_PERIOD_S
+                time.sleep(0.1)
+            check_children(children, allow_exit=agent_names)
+            final_stats = watch.stats
+            code = children.stop("center", CENTER_STOP_TIMEOUT_S)
+            if code != 0:
+                raise DemoError(f"center exited with code {code}:\n{children.log_tail('center')}")
+    finally:
+        children.stop_all()
+        if in_main:
+            signal.signal(signal.SIGTERM, previous_term)
+    wall_s = time.monotonic() - wall0
+
+    store = load_snapshot(out / "center" / SNAPSHOT_NAME)
+    summaries = load_agent_summaries(agents_dir, robot_ids)
+    trajectories, truths, counters, latencies = {}, {}, {}, []
+    for rid, s in summaries.items():
+        stamps = np.asarray(s["stamps"], dtype=np.float64)
+        trajectories[rid] = (stamps, np.asarray(s["poses"], dtype=np.float64).reshape(-1, 3))
+        if s["truth"]:
+            truths[rid] = (stamps, np.asarray(s["truth"], dtype=np.float64).reshape(-1, 3))
+        counters[rid] = {"captured": s["scans"], "optimized": s["optimized"],
+                         "registered": s["acked"], "registrations_sent": s["registrations"],
+                         "resent": s["resent"]}
+        latencies += s["latency_samples_ms"]
+    outputs.write_map(out, store, trajectories, truths)
+    for rid, (stamps, poses) in trajectories.items():
+        ts, tp = truths.get(rid, (None, None))
+        outputs.write_trajectories(out, rid, stamps, poses, tp, ts)
+    truth_grid, truth_origin = truth_on_lattice(world, store.geometry.resolution)
+    report = outputs.evaluate_run(store, truth_grid, truth_origin, trajectories, truths,
+                                  counters, config)
+    lat = np.asarray(latencies, dtype=np.float64)
+    report.update({
+        "mode": "distributed",
+        "options": opts.as_dict(),
+        "sim_time_s": max((float(t[0][-1]) for t in trajectories.values() if len(t[0])),
+                          default=0.0),
+        "wall_time_s": wall_s,
+        "latency_ms": {"p50": float(np.percentile(lat, 50)) if lat.size else None,
+                       "p99": float(np.percentile(lat, 99)) if lat.size else None,
+                       "samples": int(lat.size),
+                       "what": "scan captured -> registered by the center -> tiles and ack "
+                               "back at its agent"},
+        "center": {} if final_stats is None else {
+            "registered": final_stats.registered, "rejected": final_stats.rejected,
+            "latency_p50_ms": final_stats.latency_p50_ms,
+            "latency_p99_ms": final_stats.latency_p99_ms},
+    })
+    outputs.write_report(out, report)
+    return report
+
+
+def _raise_interrupt(signum, _frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+

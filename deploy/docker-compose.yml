@@ -1,0 +1,125 @@
+# mrmap as deployed on real robots: one Zenoh router per host.
+#
+#   docker compose -f deploy/docker-compose.yml up --build
+#
+# Hosts: the fleet host (fleet router + center) and three robot hosts (robot router + sim-robot
+# driver + agent). A "host" is a group of containers sharing one network namespace: the
+# driver and agent use `network_mode: service:robotN-router`, so they reach their router on
+# 127.0.0.1 and a cut of the `wireless` network separates a robot from the fleet but never
+# from its own sensors. The robot routers connect to the fleet router by name. Each driver
+# runs its own copy of the world with only its own body in it: robots do not see each
+# other's bodies in this mode. The map (map.pgm/.yaml/.png, tiles) lands in the `map` volume.
+# deploy/netns/ runs the same topology without Docker (`mrmap faults`), one network
+# namespace per host. This file is written in the YAML subset tests/test_compose.py reads
+# (no anchors, no flow mappings, no mappings inside sequences), so it repeats itself.
+name: mrmap
+
+services:
+  fleet-router:
+    build:
+      context: ..
+      dockerfile: deploy/Dockerfile
+    image: mrmap:latest
+    networks: ["wireless"]
+    command: ["mrmap", "router", "--listen", "tcp/0.0.0.0:7447"]
+
+  center:
+    image: mrmap:latest
+    network_mode: "service:fleet-router"
+    depends_on: ["fleet-router"]
+    volumes: ["map:/data"]
+    configs: ["center_toml"]
+    stop_signal: SIGTERM
+    stop_grace_period: 30s
+    # a client of its host's router; --listen on a spare port keeps off the router's 7447
+    command: ["mrmap", "center", "--config", "/center_toml", "--out", "/data",
+              "--mode", "client", "--connect", "tcp/127.0.0.1:7447",
+              "--listen", "tcp/127.0.0.1:7448"]
+
+  robot0-router:
+    image: mrmap:latest
+    depends_on: ["fleet-router"]
+    networks: ["wireless"]
+    command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
+              "--connect", "tcp/fleet-router:7447"]
+
+  robot0-driver:
+    image: mrmap:latest
+    network_mode: "service:robot0-router"
+    depends_on: ["robot0-router"]
+    command: ["mrmap", "sim-robot", "--robot", "r0", "--world", "office_maze",
+              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+
+  robot0-agent:
+    image: mrmap:latest
+    network_mode: "service:robot0-router"
+    depends_on: ["robot0-router", "robot0-driver"]
+    command: ["mrmap", "agent", "--robot", "r0", "--source", "zenoh",
+              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+
+  robot1-router:
+    image: mrmap:latest
+    depends_on: ["fleet-router"]
+    networks: ["wireless"]
+    command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
+              "--connect", "tcp/fleet-router:7447"]
+
+  robot1-driver:
+    image: mrmap:latest
+    network_mode: "service:robot1-router"
+    depends_on: ["robot1-router"]
+    command: ["mrmap", "sim-robot", "--robot", "r1", "--world", "office_maze",
+              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+
+  robot1-agent:
+    image: mrmap:latest
+    network_mode: "service:robot1-router"
+    depends_on: ["robot1-router", "robot1-driver"]
+    command: ["mrmap", "agent", "--robot", "r1", "--source", "zenoh",
+              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+
+  robot2-router:
+    image: mrmap:latest
+    depends_on: ["fleet-router"]
+    networks: ["wireless"]
+    command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
+              "--connect", "tcp/fleet-router:7447"]
+
+  robot2-driver:
+    image: mrmap:latest
+    network_mode: "service:robot2-router"
+    depends_on: ["robot2-router"]
+    command: ["mrmap", "sim-robot", "--robot", "r2", "--world", "office_maze",
+              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+
+  robot2-agent:
+    image: mrmap:latest
+    network_mode: "service:robot2-router"
+    depends_on: ["robot2-router", "robot2-driver"]
+    command: ["mrmap", "agent", "--robot", "r2", "--source", "zenoh",
+              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+
+networks:
+  wireless:
+    driver: bridge
+
+volumes:
+  map:
+
+configs:
+  center_toml:
+    content: |
+      fleet = "default"
+      save_period_s = 10.0
+
+      [[robots]]
+      id = "r0"
+      initial_pose = [0.0, 0.0, 0.0]
+
+      [[robots]]
+      id = "r1"
+      initial_pose = [0.0, 0.0, 0.0]
+
+      [[robots]]
+      id = "r2"
+      initial_pose = [0.0, 0.0, 0.0]

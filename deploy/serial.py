@@ -1,0 +1,147 @@
+"""`mrmap demo --serial`: the paper's serial baseline end to end.
+
+One sim2d Simulation drives all robots; every scan goes, in arrival order, through the one
+SerialMapper (PositionUpdate -> Optimization -> RegisterScan on one shared map). Paced to
+real time (sim2d's clock against the wall clock) unless --fast. Beside it, by default, the
+odometry-only map of the same run, so the report says how much the matcher helps.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from mapping.config import GridConfig, MappingConfig
+from mapping.grid import TileStore
+from mapping.matching import MatcherKind
+from mapping.pipeline import DeadReckoningMapper, SerialMapper
+from protocol.geometry import TileGeometry
+
+from . import outputs
+from .demo_options import DemoOptions
+
+PROGRESS_PERIOD_S = 1.0  # wall seconds between progress lines
+
+
+def mapping_config(opts: DemoOptions) -> MappingConfig:
+    """The resolved mapping configuration of a demo run (defaults + the options)."""
+    from dataclasses import replace
+
+    base = MappingConfig()
+    return replace(base, hector=replace(base.hector, use_odometry=opts.use_odometry))
+
+
+def store_for(grid: GridConfig) -> TileStore:
+    return TileStore(TileGeometry(resolution=grid.resolution, levels=grid.levels,
+                                  tile_size=grid.tile_size))
+
+
+def truth_on_lattice(world, resolution: float):
+    """The world's ground-truth trinary with its origin snapped down onto the map lattice
+    (anchored at world 0), so map and truth cells coincide exactly."""
+    xmin, ymin = world.bounds[0], world.bounds[1]
+    origin = (math.floor(xmin / resolution + 1e-9) * resolution,
+              math.floor(ymin / resolution + 1e-9) * resolution)
+    return world.truth_trinary(resolution, origin=origin)
+
+
+class _Progress:
+    """One line on stderr at most every PROGRESS_PERIOD_S wall seconds."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self._next = time.monotonic()
+
+    def maybe(self, text_fn) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + PROGRESS_PERIOD_S
+            print(text_fn(), file=sys.stderr, flush=True)
+
+
+def run_serial(opts: DemoOptions) -> dict:
+    """Simulate, map serially, write every output file into opts.out; returns the report."""
+    from sim2d.simulation import Simulation
+
+    from sim2d.world import load_world
+
+    config = mapping_config(opts)
+    world = load_world(opts.world)
+    robots = world.default_robots(opts.robots, seed=opts.seed)
+    initial = {r.robot_id: tuple(r.start_pose) for r in robots}
+    sim = Simulation(world, robots, seed=opts.seed)
+
+    store = store_for(config.grid)
+    mapper = SerialMapper(store, initial, MatcherKind(opts.matcher), opts.use_odometry, config)
+    baseline = (DeadReckoningMapper(store_for(config.grid), initial, config)
+                if opts.odometry_baseline else None)
+    truth_stamps: dict[str, list[float]] = {rid: [] for rid in initial}
+    truth_poses: dict[str, list[tuple]] = {rid: [] for rid in initial}
+
+    progress = _Progress(opts.progress)
+    wall0 = time.monotonic()
+    sim0 = sim.time
+    mapping_s = 0.0
+    while sim.time - sim0 < opts.duration:
+        frames = sim.step()
+        t0 = time.perf_counter()
+        for f in frames:
+            mapper.process(f.robot_id, f.scan, f.odom_pose)
+            if baseline is not None:
+                baseline.process(f.robot_id, f.scan, f.odom_pose)
+            truth_stamps[f.robot_id].append(float(f.stamp))
+            truth_poses[f.robot_id].append(tuple(float(v) for v in f.true_pose))
+        mapping_s += time.perf_counter() - t0
+        if not opts.fast:
+            ahead = (sim.time - sim0) - (time.monotonic() - wall0)
+            if ahead > 0:
+                time.sleep(ahead)
+        progress.maybe(lambda: _progress_line(sim.time - sim0, opts.duration, mapper))
+    wall_s = time.monotonic() - wall0
+
+    truths = {rid: (truth_stamps[rid], truth_poses[rid]) for rid in initial}
+    trajectories = mapper.trajectories()
+    report = write_outputs(opts.out, store, trajectories, truths, mapper.counters, config,
+                           world, baseline)
+    captured = sum(c.captured for c in mapper.counters.values())
+    report.update({
+        "mode": "serial",
+        "options": opts.as_dict(),
+        "sim_time_s": sim.time - sim0,
+        "wall_time_s": wall_s,
+        "mapping_time_s": mapping_s,
+        "scans_per_s": captured / mapping_s if mapping_s > 0 else float("nan"),
+    })
+    outputs.write_report(opts.out, report)
+    return report
+
+
+def write_outputs(out: Path, store, trajectories, truths, counters, config, world,
+                  baseline: DeadReckoningMapper | None = None) -> dict:
+    """Map files, TUM files and the evaluated report (not yet written) of a finished run."""
+    outputs.write_map(out, store, trajectories, truths)
+    for rid, (stamps, poses) in trajectories.items():
+        ts, tp = truths.get(rid, (None, None))
+        outputs.write_trajectories(out, rid, stamps, poses, tp, ts)
+    truth_grid, truth_origin = truth_on_lattice(world, store.geometry.resolution)
+    report = outputs.evaluate_run(store, truth_grid, truth_origin, trajectories, truths,
+                                  counters, config)
+    if baseline is not None:
+        b = outputs.evaluate_run(baseline.store, truth_grid, truth_origin,
+                                 baseline.trajectories(), truths, baseline.counters)
+        report["odometry_only"] = {k: b.get(k) for k in (
+            "avg_grid_distance_m", "avg_grid_distance_cells", "avg_grid_distance_map_to_truth_m",
+            "avg_grid_distance_all_truth_m", "coverage", "ate_rmse_m", "ate_rmse_m_per_robot")}
+        outputs.write_map(out, baseline.store, baseline.trajectories(), truths,
+                          name="map_odometry_only")
+    return report
+
+
+def _progress_line(t: float, duration: float, mapper: SerialMapper) -> str:
+    regs = " ".join(f"{rid}:{c.registered}" for rid, c in mapper.counters.items())
+    total = sum(c.registered for c in mapper.counters.values())
+    return f"[serial] sim {t:6.1f}/{duration:.0f} s  registered {total} ({regs})"

@@ -1,0 +1,330 @@
+"""Hector's scan matcher: Gauss-Newton on the interpolated occupancy map (Eq. 8-10).
+
+For a pose x the endpoints S_i(x) of the scan should fall on occupied cells, M(S_i(x)) = 1
+(Eq. 8). Each Gauss-Newton step solves H dx = sum_i A_i^T [1 - M(S_i(x))] with
+A_i = grad M(S_i(x)) dS_i/dx and H = sum_i A_i^T A_i (Eq. 9, 10). It runs coarse to fine over
+the store's levels (coarsest first), each level starting from the previous level's result.
+
+Conventions follow hector_slam: the map read is the probability pool (0.5 unknown); a cell's
+value sits at its centre, so in level-map units u = x / cell - 0.5 the value of cell i is at
+u = i and M is the bilinear interpolation between the four surrounding centres. The whole
+coarse-to-fine loop is one numba call; coarse level l uses every 2**l-th endpoint (it only
+needs to land the estimate within a cell of the next level).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from numba import njit
+
+from protocol.messages import Scan
+
+from .config import HectorConfig
+from .grid import TileStore
+from .matching import MatchResult
+from .scan_points import endpoints_kernel, hit_limit
+
+_DEFAULTS = HectorConfig()
+
+
+def match_hector(store: TileStore, scan: Scan, guess,
+                 params: HectorConfig = _DEFAULTS) -> MatchResult:
+    """Match a scan against the store's map from an initial guess (x [m], y [m], theta [rad]).
+
+    Returns the optimized pose, the covariance (sigma^2 H^-1 in world units [m, rad] at the
+    finest level, sigma^2 the mean squared residual), the score (mean interpolated occupancy
+    of the endpoints at the finest level, 0..1), whether the finest level converged, and the
+    number of Gauss-Newton steps taken over all levels.
+    """
+    levels = store.levels
+    ranges = scan.ranges
+    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous:
+        ranges = np.ascontiguousarray(ranges, dtype=np.float32)
+    x, y, t, score, converged, iterations, cov = _match_levels(
+        ranges, _scan_numbers(scan, params.usable_range), _numbers(params),
+        tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
+        tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size, levels[0].cell_size,
+        float(guess[0]), float(guess[1]), float(guess[2]))
+    return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
+                       iterations=iterations)
+
+
+def _scan_numbers(scan: Scan, usable_range: float):
+    return (float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
+            hit_limit(scan, usable_range))
+
+
+@functools.lru_cache(maxsize=16)
+def _numbers(params: HectorConfig):
+    """The config as the plain numbers the kernel takes (resolved once per config)."""
+    return (params.iterations_coarse, params.iterations_fine, float(params.max_angle_step),
+            float(params.max_translation_step), float(params.convergence_translation),
+            float(params.convergence_angle), bool(params.decimate_coarse), params.min_points)
+
+
+@njit(cache=True)
+def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_size, resolution,
+                  gx, gy, gt):
+    angle_min, angle_increment, range_min, range_limit = scan_numbers
+    (iterations_coarse, iterations_fine, max_angle_step, max_translation_step,
+     conv_translation, conv_angle, decimate_coarse, min_points) = numbers
+    points = np.empty((ranges.shape[0], 2), dtype=np.float64)
+    n = endpoints_kernel(ranges, angle_min, angle_increment, range_min, range_limit, points)
+    cov = np.full((3, 3), np.inf)
+    if n < min_points:
+        return gx, gy, gt, 0.0, False, 0, cov
+    shift = _log2_or_minus1(tile_size)
+    work = _work_arrays(n)
+    hess = np.zeros(6)  # H00 H01 H02 H11 H12 H22 of the last evaluation, level-map units
+    grad = np.zeros(3)
+    x, y, t = gx, gy, gt
+    score = rss = 0.0
+    used = total_steps = 0
+    converged = False
+    for lv in range(len(indices) - 1, -1, -1):
+        cell = resolution * (1 << lv)
+        m = _level_points(points, n, (1 << lv) if decimate_coarse else 1, 1.0 / cell, work)
+        max_iter = iterations_fine if lv == 0 else iterations_coarse
+        tx0, ty0 = origins[lv]
+        u = x / cell - 0.5  # pose in level-map units (cell centres at integers)
+        v = y / cell - 0.5
+        level_converged = False
+        pu = pv = pt = 0.0  # previous step
+        for _ in range(max_iter):
+            _transform(work, m, u, v, t)
+            _gather_corners(work, m, indices[lv], tx0, ty0, pools[lv], tile_size, shift)
+            m_sum, rss = _accumulate(work, m, t, hess, grad)  # Eq. 9, 10
+            used = m
+            score = m_sum / m
+            du, dv, dt, ok = _solve_step(hess, grad)  # Eq. 9
+            if not ok:
+                break
+            dt = min(max(dt, -max_angle_step), max_angle_step)
+            if du * pu + dv * pv + dt * pt * cell < 0.0:
+                # reversing: the optimum sits on a kink of the bilinear map (endpoints on
+                # cell centres); halve instead of bouncing across it
+                du *= 0.5
+                dv *= 0.5
+                dt *= 0.5
+            pu, pv, pt = du, dv, dt
+            step = math.hypot(du, dv) * cell
+            if step > max_translation_step:
+                du *= max_translation_step / step
+                dv *= max_translation_step / step
+                step = max_translation_step
+            u += du
+            v += dv
+            t += dt
+            total_steps += 1
+            # coarse levels only need a fraction of their (larger) cell
+            if step < conv_translation * (1 << lv) and abs(dt) < conv_angle * (1 << lv):
+                level_converged = True
+                break
+        x = (u + 0.5) * cell
+        y = (v + 0.5) * cell
+        if lv == 0:
+            converged = level_converged
+            _covariance(hess, rss, used, cell, cov)
+    t = (t + math.pi) % (2.0 * math.pi) - math.pi
+    return x, y, t, score, converged, total_steps, cov
+
+
+@njit(cache=True)
+def _log2_or_minus1(value):
+    """log2 of a power of two, else -1 (tile lookups then divide instead of shifting)."""
+    if value <= 0 or value & (value - 1) != 0:
+        return -1
+    shift = 0
+    while (1 << shift) < value:
+        shift += 1
+    return shift
+
+
+@njit(cache=True)
+def _work_arrays(n):
+    """Per-call scratch, structure of arrays: the three passes below each run a simple loop
+    over it (the transform and accumulate loops vectorize; one loop doing everything does
+    not, and runs ~2x slower)."""
+    # px, py: level-map endpoint coords (robot frame); a, b: bilinear fractions;
+    # i, j: lower-left cell; corners: v00, v10, v01, v11
+    return (np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+            np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty((4, n)))
+
+
+@njit(cache=True)
+def _level_points(points, n, stride, inv_cell, work):
+    px, py = work[0], work[1]
+    m = 0
+    for k in range(0, n, stride):
+        px[m] = points[k, 0] * inv_cell
+        py[m] = points[k, 1] * inv_cell
+        m += 1
+    return m
+
+
+@njit(cache=True, fastmath=True)
+def _transform(work, m, u, v, t):
+    """S_i(x) in level-map units, split into lower-left cell and bilinear fractions."""
+    px, py, fa, fb, ci, cj = work[0], work[1], work[2], work[3], work[4], work[5]
+    ct = math.cos(t)
+    st = math.sin(t)
+    for k in range(m):
+        mu = u + ct * px[k] - st * py[k]
+        mv = v + st * px[k] + ct * py[k]
+        fu = np.floor(mu)
+        fv = np.floor(mv)
+        fa[k] = mu - fu
+        fb[k] = mv - fv
+        ci[k] = np.int64(fu)
+        cj[k] = np.int64(fv)
+
+
+@njit(cache=True)
+def _gather_corners(work, m, index, tx0, ty0, pool, tile_size, shift):
+    """The four cell probabilities around each point (0.5 where no tile exists). Written out
+    without helper calls: passing arrays to a helper per point costs refcount traffic."""
+    ci, cj, corners = work[4], work[5], work[6]
+    nr = index.shape[0]
+    nc = index.shape[1]
+    last = tile_size - 1
+    for k in range(m):
+        i0 = ci[k]
+        j0 = cj[k]
+        if shift >= 0:
+            txi = i0 >> shift
+            tyi = j0 >> shift
+        else:
+            txi = i0 // tile_size
+            tyi = j0 // tile_size
+        li = i0 - txi * tile_size
+        lj = j0 - tyi * tile_size
+        r = tyi - ty0
+        c = txi - tx0
+        if li < last and lj < last:  # common case: all four cells in one tile
+            s = -1
+            if r >= 0 and c >= 0 and r < nr and c < nc:
+                s = index[r, c]
+            if s >= 0:
+                corners[0, k] = pool[s, lj, li]
+                corners[1, k] = pool[s, lj, li + 1]
+                corners[2, k] = pool[s, lj + 1, li]
+                corners[3, k] = pool[s, lj + 1, li + 1]
+            else:
+                corners[0, k] = corners[1, k] = corners[2, k] = corners[3, k] = 0.5
+            continue
+        for q in range(4):  # on a tile border: each corner on its own
+            i = i0 + (q & 1)
+            j = j0 + (q >> 1)
+            if shift >= 0:
+                txi = i >> shift
+                tyi = j >> shift
+            else:
+                txi = i // tile_size
+                tyi = j // tile_size
+            r = tyi - ty0
+            c = txi - tx0
+            val = 0.5
+            if r >= 0 and c >= 0 and r < nr and c < nc:
+                s = index[r, c]
+                if s >= 0:
+                    val = pool[s, j - tyi * tile_size, i - txi * tile_size]
+            corners[q, k] = val
+
+
+@njit(cache=True, fastmath=True)
+def _accumulate(work, m, t, hess, grad):
+    """H = sum A^T A and g = sum A^T (1 - M) with A = grad M dS/dx (Eq. 9, 10), bilinear M
+    between cell centres; return (sum of M, sum of (1 - M)^2). Points in missing tiles have
+    M = 0.5 and no gradient, so they add nothing to H or g."""
+    px, py, fa, fb, corners = work[0], work[1], work[2], work[3], work[6]
+    ct = math.cos(t)
+    st = math.sin(t)
+    h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+    g0 = g1 = g2 = 0.0
+    m_sum = 0.0
+    rss = 0.0
+    for k in range(m):
+        a = fa[k]
+        b = fb[k]
+        v00 = corners[0, k]
+        v10 = corners[1, k]
+        v01 = corners[2, k]
+        v11 = corners[3, k]
+        val = (v00 * (1.0 - a) + v10 * a) * (1.0 - b) + (v01 * (1.0 - a) + v11 * a) * b
+        dmu = (v10 - v00) * (1.0 - b) + (v11 - v01) * b
+        dmv = (v01 - v00) * (1.0 - a) + (v11 - v10) * a
+        drot = (-st * px[k] - ct * py[k]) * dmu + (ct * px[k] - st * py[k]) * dmv
+        r = 1.0 - val
+        m_sum += val
+        rss += r * r
+        g0 += dmu * r
+        g1 += dmv * r
+        g2 += drot * r
+        h00 += dmu * dmu
+        h01 += dmu * dmv
+        h02 += dmu * drot
+        h11 += dmv * dmv
+        h12 += dmv * drot
+        h22 += drot * drot
+    hess[0] = h00
+    hess[1] = h01
+    hess[2] = h02
+    hess[3] = h11
+    hess[4] = h12
+    hess[5] = h22
+    grad[0] = g0
+    grad[1] = g1
+    grad[2] = g2
+    return m_sum, rss
+
+
+@njit(cache=True, inline="always")
+def _inverse_sym3(h, out):
+    """Inverse of the symmetric 3x3 given by its 6 unique entries; False if singular."""
+    a, b, c, d, e, f = h[0], h[1], h[2], h[3], h[4], h[5]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    if not (abs(det) > 1e-12 * max(a * d * f, 1e-300)):
+        return False
+    inv = 1.0 / det
+    out[0, 0] = c00 * inv
+    out[0, 1] = out[1, 0] = c01 * inv
+    out[0, 2] = out[2, 0] = c02 * inv
+    out[1, 1] = (a * f - c * c) * inv
+    out[1, 2] = out[2, 1] = (b * c - a * e) * inv
+    out[2, 2] = (a * d - b * b) * inv
+    return True
+
+
+@njit(cache=True)
+def _solve_step(hess, grad):
+    """dx = H^-1 g (Eq. 9); ok=False when H is degenerate (as hector: H00 or H11 zero)."""
+    if hess[0] == 0.0 or hess[3] == 0.0:
+        return 0.0, 0.0, 0.0, False
+    inv = np.empty((3, 3))
+    if not _inverse_sym3(hess, inv):
+        return 0.0, 0.0, 0.0, False
+    du = inv[0, 0] * grad[0] + inv[0, 1] * grad[1] + inv[0, 2] * grad[2]
+    dv = inv[1, 0] * grad[0] + inv[1, 1] * grad[1] + inv[1, 2] * grad[2]
+    dt = inv[2, 0] * grad[0] + inv[2, 1] * grad[1] + inv[2, 2] * grad[2]
+    return du, dv, dt, True
+
+
+@njit(cache=True)
+def _covariance(hess, rss, used, cell, cov):
+    """cov = sigma^2 H^-1 in world units, sigma^2 = rss / (used - 3); H and rss are those of
+    the last evaluation (the final step is below the convergence threshold, so close enough)."""
+    inv = np.empty((3, 3))
+    if used < 4 or not _inverse_sym3(hess, inv):
+        return
+    sigma2 = rss / (used - 3)
+    # level-map units -> world: the translation derivatives scale by 1/cell
+    scale = np.array([cell, cell, 1.0])
+    for i in range(3):
+        for j in range(3):
+            cov[i, j] = sigma2 * inv[i, j] * scale[i] * scale[j]

@@ -1,0 +1,144 @@
+"""The paper's serial baseline: one process runs N robots' scan streams in turn through
+PositionUpdate -> Optimization -> RegisterScan on ONE shared TileStore.
+
+Each robot has its own RobotTracker (PositionUpdate from its odometry, Optimization against
+the shared map, the registration gate); a scan the gate passes is written into the shared
+map at once, so the next robot's scan is matched against it. This is also the reference the
+distributed system is compared with.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from protocol.messages import Scan
+
+from . import se2
+from .config import MappingConfig
+from .errors import MappingError
+from .grid import TileStore
+from .matching import MatcherKind
+from .register import register_scan
+from .tracking import RobotTracker, TrackStep
+
+
+class PipelineError(MappingError):
+    """A scan for a robot the pipeline does not know, or a bad initial pose."""
+
+
+@dataclass
+class RobotCounters:
+    """Scans per robot: captured (handed in), optimized (matched), registered (in the map)."""
+
+    captured: int = 0
+    optimized: int = 0
+    registered: int = 0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class SerialMapper:
+    """N robots, one map, one thread.
+
+    initial_poses: robot_id -> known initial pose (x [m], y [m], theta [rad]) in the map
+    frame, as in the paper. Every scan is optimized; it is registered when the robot's gate
+    says so. The estimated pose of every scan is kept (``trajectory``)."""
+
+    def __init__(self, store: TileStore, initial_poses: dict, matcher: MatcherKind,
+                 use_odometry: bool = True, config: MappingConfig | None = None):
+        self.store = store
+        self.config = config or MappingConfig()
+        self.matcher = MatcherKind(matcher)
+        c = self.config
+        self._trackers: dict[str, RobotTracker] = {}
+        self.counters: dict[str, RobotCounters] = {}
+        self._stamps: dict[str, list[float]] = {}
+        self._poses: dict[str, list[tuple[float, float, float]]] = {}
+        for rid, pose in initial_poses.items():
+            pose = tuple(float(v) for v in pose)
+            if len(pose) != 3 or not np.all(np.isfinite(pose)):
+                raise PipelineError(f"initial pose of robot {rid!r} must be 3 finite numbers, "
+                                    f"got {pose!r}")
+            self._trackers[rid] = RobotTracker(pose, self.matcher, use_odometry, c.hector,
+                                               c.gmapping, c.gating)
+            self.counters[rid] = RobotCounters()
+            self._stamps[rid] = []
+            self._poses[rid] = []
+
+    @property
+    def robot_ids(self) -> list[str]:
+        return list(self._trackers)
+
+    def process(self, robot_id: str, scan: Scan, odom_pose) -> TrackStep:
+        """PositionUpdate -> Optimization -> (gated) RegisterScan for one scan of a robot."""
+        tracker = self._trackers.get(robot_id)
+        if tracker is None:
+            raise PipelineError(f"scan for unknown robot {robot_id!r} "
+                                f"(known: {', '.join(self._trackers)})")
+        counters = self.counters[robot_id]
+        counters.captured += 1
+        step = tracker.step(self.store, scan, odom_pose)
+        if step.match is not None:
+            counters.optimized += 1
+        if step.register:
+            register_scan(self.store, step.pose, scan, self.config.register)
+            counters.registered += 1
+        self._stamps[robot_id].append(float(scan.stamp))
+        self._poses[robot_id].append(tuple(float(v) for v in step.pose))
+        return step
+
+    def trajectory(self, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps [n] [s], poses [n, 3]) of every scan of a robot, as estimated."""
+        return (np.asarray(self._stamps[robot_id], dtype=np.float64),
+                np.asarray(self._poses[robot_id], dtype=np.float64).reshape(-1, 3))
+
+    def trajectories(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return {rid: self.trajectory(rid) for rid in self._trackers}
+
+
+class DeadReckoningMapper:
+    """The odometry-only map (the paper's Figure 1), built beside a run for comparison: each
+    robot's pose is its known initial pose composed with its odometry increments since the
+    first scan, registered with the same distance/angle gate."""
+
+    def __init__(self, store: TileStore, initial_poses: dict, config: MappingConfig | None = None):
+        self.store = store
+        self.config = config or MappingConfig()
+        self._initial = {rid: tuple(float(v) for v in p) for rid, p in initial_poses.items()}
+        self._odom0: dict[str, tuple] = {}
+        self._last_registered: dict[str, tuple] = {}
+        self.counters = {rid: RobotCounters() for rid in initial_poses}
+        self._stamps: dict[str, list[float]] = {rid: [] for rid in initial_poses}
+        self._poses: dict[str, list[tuple]] = {rid: [] for rid in initial_poses}
+
+    def process(self, robot_id: str, scan: Scan, odom_pose) -> tuple[float, float, float]:
+        if robot_id not in self._initial:
+            raise PipelineError(f"scan for unknown robot {robot_id!r}")
+        odom = tuple(float(v) for v in odom_pose)
+        odom0 = self._odom0.setdefault(robot_id, odom)
+        pose = se2.compose(self._initial[robot_id], se2.between(odom0, odom))
+        counters = self.counters[robot_id]
+        counters.captured += 1
+        last = self._last_registered.get(robot_id)
+        gate = self.config.gating
+        if last is None or _moved(last, pose, gate.min_distance, gate.min_angle):
+            register_scan(self.store, pose, scan, self.config.register)
+            self._last_registered[robot_id] = pose
+            counters.registered += 1
+        self._stamps[robot_id].append(float(scan.stamp))
+        self._poses[robot_id].append(pose)
+        return pose
+
+    def trajectories(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return {rid: (np.asarray(self._stamps[rid], dtype=np.float64),
+                      np.asarray(self._poses[rid], dtype=np.float64).reshape(-1, 3))
+                for rid in self._initial}
+
+
+def _moved(a, b, min_distance: float, min_angle: float) -> bool:
+    d = se2.between(a, b)
+    return math.hypot(d[0], d[1]) >= min_distance or abs(d[2]) >= min_angle

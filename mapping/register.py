@@ -1,0 +1,720 @@
+"""RegisterScan (paper Eq. 2, first factor): write one laser scan at a known pose into every
+level of a TileStore as clamped log-odds updates.
+
+What a scan does to a level (the hector rule, each cell updated at most once per scan):
+- a hit (range_min <= r < range_max and r < usable_range) puts `logodds_occupied` on the cell
+  that holds its end point;
+- cells the beams saw through get `logodds_free` once, however many beams crossed them;
+- a cell that is both gets only the occupied update ("occupied wins", as hector's
+  updateSetOccupied undoes the free mark of the same scan);
+- a no-hit beam (r >= range_max, or r >= usable_range) clears free space up to
+  min(r, range_max, max_range_clear); an invalid beam (r < range_min, NaN) does nothing;
+- values are clamped to [logodds_min, logodds_max]; `prob` is kept current for the changed
+  cells, tile versions bump once per scan and the tiles go into the store's dirty set.
+
+How (chosen by measurement, see the figures below). Per scan, at the finest level only, the
+update is first rasterised into a byte mask over the scan's bounding box (0 none, 1 free,
+2 occupied), then applied to the tiles in one pass per level:
+1. Free space is the visibility polygon. Adjacent beams k, k+1 whose end points lie within
+   `fill_gap` of each other bound a triangle (sensor, e_k, e_k+1) that is free; where they do
+   not (depth discontinuities, grazing walls) the triangle is cut at the shorter range, and
+   the rest of the longer beam is traced with Bresenham, as hector would. The union of the
+   triangles is filled with one scan-line pass (non-zero winding, cell centres inside), so
+   the cost is the area seen plus the perimeter, not beams x range: in the near field,
+   where hundreds of beams cross the same cells, every cell is written once. Beyond a plain
+   per-beam trace it also fills the gaps between diverging beams on walls (no moire).
+2. Hit end cells are set to 2 (occupied wins by construction).
+3. Coarse level l is derived from the fine mask by 2x2 max-pooling (l times): a coarse cell is
+   occupied if any of its fine cells is, else free if any is. Hector traces each level on its
+   own; since the coarse end cell of a beam is exactly the parent of its fine end cell, the
+   occupied sets are identical and the free sets agree up to the sub-cell differences between
+   tracing at two resolutions, so every level stays a consistent map at its resolution.
+4. The apply pass walks each level's mask row by row within the written extent of the row,
+   split at tile borders (one index lookup per tile row): branch-free add + clamp + prob
+   refresh (`sigmoid32`, plain arithmetic, so it vectorises), and bumps version/dirty of the
+   tiles with any non-zero mask cell. Missing tiles are found before anything is written;
+   only then does Python allocate them (`LevelGrid.ensure`) and the apply pass runs again.
+All scratch lives in a ScanRaster kept in `store.scratch` (grown on demand, cleared only
+where written), so the hot path does not allocate; the Python wrapper is one numba call.
+
+Measured (bench/register.py, this machine, one core, 541 beams over 270 deg, 3 levels):
+see the README figures section / the bench output. [filled in below after measuring]
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from protocol.messages import Scan
+
+from .config import RegisterConfig
+from .errors import MappingError
+from .grid import LevelGrid, TileStore, sigmoid32
+
+DEFAULT_FILL_GAP = 0.1  # [m] adjacent beam end points closer than this bound a free triangle
+
+# status codes of the raster kernel
+_OK = 0
+_MISSING_TILES = 1
+_GROW = 2
+
+# info[] slots written by the kernels
+_I_I0, _I_J0, _I_W, _I_H, _I_NCROSS, _I_NMISS, _I_NEED_MASK, _I_NEED_CROSS = range(8)
+_I_TOUCHED = 8  # 8 + level: cells changed at that level in the last scan
+_INFO_SIZE = 8 + 8
+_EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was written to
+
+
+class ScanRaster:
+    """Reusable scratch of RegisterScan for one store geometry: the per-level update masks,
+    their row extents, polygon vertices and crossings, per-tile plan, and the cached beam
+    directions of the last scan layout. Not thread-safe: one per writer."""
+
+    def __init__(self, n_levels: int, tile_size: int, mask_cells: int = 1 << 16,
+                 rows: int = 512, crossings: int = 8192, tiles: int = 256):
+        self.n_levels = n_levels
+        self.tile_size = tile_size
+        self.info = np.zeros(_INFO_SIZE, dtype=np.int64)
+        self._beams_key = None
+        self.cos_a = np.zeros(0)
+        self.sin_a = np.zeros(0)
+        self._params_key = None
+        self.params = np.zeros(7)
+        self.missing = np.zeros((64, 3), dtype=np.int64)
+        self._alloc(mask_cells, rows, crossings, tiles)
+        self.ex = self.ey = self.lens = self.cuts = self.inv_chord = np.zeros(0)
+        self.layout_key = None
+        self.level_arrays = None
+        self.closed = False
+
+    def _alloc(self, mask_cells: int, rows: int, crossings: int, tiles: int) -> None:
+        L = self.n_levels
+        # level l mask is (h >> l) x (w >> l) of the fine bbox: a quarter of the one below
+        self.masks = tuple(np.zeros(max(mask_cells >> (2 * lv), 16), dtype=np.uint8)
+                           for lv in range(L))
+        # [row, 0] first written column, [row, 1] last (empty: first > last)
+        self.extents = tuple(_empty_extents(max(rows >> lv, 4)) for lv in range(L))
+        self.row_start = np.zeros(rows + 2, dtype=np.int64)  # crossings per row (CSR)
+        self.cross_x = np.zeros(crossings, dtype=np.float64)
+        self.cross_dir = np.zeros(crossings, dtype=np.int8)
+        self.tile_slots = np.zeros((L, tiles), dtype=np.int64)
+        self.tile_dims = np.zeros((L, 4), dtype=np.int64)  # tx_first, ty_first, ntx, nty
+
+    def grow(self) -> None:
+        """Enlarge the buffers the last kernel call found too small (info[_I_NEED_*])."""
+        need_mask = int(self.info[_I_NEED_MASK])
+        need_cross = int(self.info[_I_NEED_CROSS])
+        h = int(self.info[_I_H])
+        mask_cells = max(self.masks[0].size, 2 * need_mask)
+        rows = max(self.row_start.size - 2, 2 * h)
+        cross = max(self.cross_x.size, 2 * need_cross)
+        t = self.tile_size
+        tiles = max(self.tile_slots.shape[1],
+                    4 * ((int(self.info[_I_W]) // t + 2) * (h // t + 2)))
+        self._alloc(mask_cells, rows, cross, tiles)
+
+    def beams(self, scan: Scan) -> None:
+        """Cache cos/sin of the beam angles (sensor frame) for this scan layout."""
+        n = int(scan.ranges.shape[0])
+        key = (n, float(scan.angle_min), float(scan.angle_increment))
+        if key != self._beams_key:
+            a = key[1] + key[2] * np.arange(n, dtype=np.float64)
+            self.cos_a, self.sin_a = np.cos(a), np.sin(a)
+            self.ex = np.zeros(n)  # end points of the scan being registered [cells]
+            self.ey = np.zeros(n)
+            self.lens = np.zeros(n)  # beam lengths [cells]
+            self.cuts = np.zeros(n)  # reach of the triangle of pair (k, k+1) [cells]
+            # 1 / |d_k+1 - d_k| (unit beam directions): range per unit of gap between rays
+            chord = np.hypot(np.roll(self.cos_a, -1) - self.cos_a,
+                             np.roll(self.sin_a, -1) - self.sin_a)
+            self.inv_chord = np.where(chord > 1e-12, 1.0 / np.maximum(chord, 1e-12), 0.0)
+            self._beams_key = key
+            self.closed = n * abs(key[2]) >= 2.0 * math.pi - 0.5 * abs(key[2])
+
+    def set_params(self, params: RegisterConfig, fill_gap: float) -> None:
+        key = (params, fill_gap)
+        if key != self._params_key:
+            if not params.logodds_min <= 0.0 <= params.logodds_max:
+                raise MappingError("register: need logodds_min <= 0 <= logodds_max, got "
+                                   f"[{params.logodds_min}, {params.logodds_max}]")
+            self.params = np.array([params.logodds_free, params.logodds_occupied,
+                                    params.logodds_min, params.logodds_max,
+                                    params.max_range_clear, params.usable_range, fill_gap],
+                                   dtype=np.float64)
+            self._params_key = key
+
+
+def _empty_extents(rows: int) -> np.ndarray:
+    e = np.empty((rows, 2), dtype=np.int64)
+    e[:, 0] = _EMPTY
+    e[:, 1] = -1
+    return e
+
+
+def scan_raster(store: TileStore) -> ScanRaster:
+    """The store's RegisterScan scratch (created on first use)."""
+    r = store.scratch.get("register")
+    if r is None:
+        g = store.geometry
+        r = store.scratch["register"] = ScanRaster(g.levels, g.tile_size)
+    return r
+
+
+def register_scan(store: TileStore, pose, scan: Scan,
+                  params: RegisterConfig = RegisterConfig(),
+                  fill_gap: float = DEFAULT_FILL_GAP) -> None:
+    """Write `scan` taken at `pose` (x [m], y [m], theta [rad], map frame) into every level of
+    `store` (see the module docstring for the update rule). `fill_gap` [m]: adjacent beam end
+    points closer than this bound a free triangle; 0 traces every beam on its own."""
+    raster = scan_raster(store)
+    raster.beams(scan)
+    raster.set_params(params, fill_gap)
+    x, y, th = (float(v) for v in pose)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+        raise MappingError(f"register_scan: pose {pose!r} is not finite")
+    ranges = scan.ranges
+    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1:
+        ranges = np.ascontiguousarray(ranges, dtype=np.float32).ravel()
+    _register_one(store, raster, x, y, th, ranges, float(scan.range_min),
+                  float(scan.range_max))
+    store.map_version += 1
+
+
+def register_scans(store: TileStore, poses, scans, params: RegisterConfig = RegisterConfig(),
+                   fill_gap: float = DEFAULT_FILL_GAP) -> None:
+    """register_scan for each (poses[k], scans[k]) in order; poses [n, 3]. Scans that share
+    one beam layout go through one numba call."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if len(scans) != poses.shape[0]:
+        raise MappingError(f"register_scans: {poses.shape[0]} poses for {len(scans)} scans")
+    if not np.all(np.isfinite(poses)):
+        raise MappingError("register_scans: poses contain NaN/inf")
+    raster = scan_raster(store)
+    raster.set_params(params, fill_gap)
+    k = 0
+    while k < len(scans):
+        s0 = scans[k]
+        # run of scans with the same layout
+        e = k + 1
+        while e < len(scans) and _same_layout(scans[e], s0):
+            e += 1
+        raster.beams(s0)
+        ranges = np.ascontiguousarray(np.stack([s.ranges for s in scans[k:e]]),
+                                      dtype=np.float32)
+        _register_batch(store, raster, poses[k:e], ranges, float(s0.range_min),
+                        float(s0.range_max))
+        store.map_version += e - k
+        k = e
+
+
+def _same_layout(a: Scan, b: Scan) -> bool:
+    return (a.ranges.shape == b.ranges.shape and a.angle_min == b.angle_min
+            and a.angle_increment == b.angle_increment and a.range_min == b.range_min
+            and a.range_max == b.range_max)
+
+
+def _level_arrays(raster: ScanRaster, levels: list[LevelGrid]):
+    """The store's arrays as kernel arguments, cached until a level reallocates."""
+    key = [g.layout for g in levels]
+    if key != raster.layout_key:
+        raster.level_arrays = (
+            tuple(g.index for g in levels),
+            np.array([(g.tx0, g.ty0) for g in levels], dtype=np.int64).reshape(-1, 2),
+            tuple(g.logodds for g in levels), tuple(g.prob for g in levels),
+            tuple(g.versions for g in levels), tuple(g.dirty for g in levels))
+        raster.layout_key = key
+    return raster.level_arrays
+
+
+def _register_one(store, raster, x, y, th, ranges, range_min, range_max) -> None:
+    levels = store.levels
+    c0 = store.geometry.resolution
+    while True:
+        idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
+        status = _raster_scan(x, y, th, ranges, raster.cos_a, raster.sin_a, raster.closed,
+                              range_min, range_max, raster.params, c0,
+                              raster.ex, raster.ey, raster.lens, raster.cuts,
+                              raster.inv_chord, raster.row_start, raster.cross_x,
+                              raster.cross_dir, raster.masks, raster.extents,
+                              raster.tile_slots, raster.tile_dims, raster.missing, raster.info,
+                              idx, org, lo, pr, ver, dirty)
+        if status == _GROW:
+            raster.grow()
+            continue
+        break
+    while status == _MISSING_TILES:
+        _allocate_missing(store, raster)
+        idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
+        status = _plan_apply(raster.masks, raster.extents, raster.tile_slots, raster.tile_dims,
+                             raster.missing, raster.info, raster.params,
+                             idx, org, lo, pr, ver, dirty)
+
+
+def _register_batch(store, raster, poses, ranges, range_min, range_max) -> None:
+    levels = store.levels
+    c0 = store.geometry.resolution
+    k = 0
+    n = poses.shape[0]
+    while k < n:
+        idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
+        k, status = _raster_batch(poses, ranges, k, raster.cos_a, raster.sin_a, raster.closed,
+                                  range_min, range_max, raster.params, c0,
+                                  raster.ex, raster.ey, raster.lens, raster.cuts,
+                              raster.inv_chord, raster.row_start, raster.cross_x,
+                                  raster.cross_dir, raster.masks, raster.extents,
+                                  raster.tile_slots, raster.tile_dims, raster.missing,
+                                  raster.info, idx, org, lo, pr, ver, dirty)
+        if status == _GROW:
+            raster.grow()
+            continue
+        while status == _MISSING_TILES:
+            _allocate_missing(store, raster)
+            idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
+            status = _plan_apply(raster.masks, raster.extents, raster.tile_slots,
+                                 raster.tile_dims, raster.missing, raster.info, raster.params,
+                                 idx, org, lo, pr, ver, dirty)
+        k += 1
+
+
+def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
+    m = raster.missing[: int(raster.info[_I_NMISS])]
+    if int(raster.info[_I_NMISS]) > raster.missing.shape[0]:
+        # more than the buffer holds: grow it; the plan pass will report the rest next time
+        raster.missing = np.zeros((2 * int(raster.info[_I_NMISS]), 3), dtype=np.int64)
+    for lv in range(store.geometry.levels):
+        sel = m[m[:, 0] == lv]
+        if sel.shape[0]:
+            store.levels[lv].ensure(sel[:, 1], sel[:, 2])
+
+
+# --------------------------------------------------------------------------------------------
+# kernels (all lengths in fine-level cells; mask coordinates relative to the bbox)
+
+@njit(cache=True, error_model="numpy")
+def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max, params, c0,
+                  ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
+                 tile_slots, tile_dims,
+                  missing, info, indices, origins, logodds, probs, versions, dirty):
+    for k in range(k0, poses.shape[0]):
+        status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], cos_a, sin_a,
+                              closed, range_min, range_max, params, c0, ex, ey, lens, cuts,
+                              inv_chord, row_start, cross_x, cross_dir, masks, extents,
+                              tile_slots, tile_dims,
+                              missing, info, indices, origins, logodds, probs, versions, dirty)
+        if status != _OK:
+            return k, status
+    return poses.shape[0], _OK
+
+
+@njit(cache=True, error_model="numpy")
+def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, params, c0,
+                 ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
+                 tile_slots, tile_dims,
+                 missing, info, indices, origins, logodds, probs, versions, dirty):
+    """Rasterise one scan into the fine mask, pool the coarse masks, then plan + apply.
+    Returns _OK, _MISSING_TILES (masks kept for _plan_apply) or _GROW (nothing written)."""
+    n_levels = len(masks)
+    max_range_clear = params[4]
+    usable = params[5]
+    fill_gap = params[6] / c0
+    n = ranges.shape[0]
+    ct = math.cos(th)
+    st = math.sin(th)
+    sx = x / c0  # sensor, in fine cells: cell (i, j) spans [i, i+1) x [j, j+1)
+    sy = y / c0
+    bx0 = math.floor(sx)
+    bx1 = bx0
+    by0 = math.floor(sy)
+    by1 = by0
+    for k in range(n):
+        r = ranges[k]
+        length = 0.0
+        if r >= range_min:  # False for NaN: an invalid beam stays at the sensor
+            if r < range_max and r < usable:
+                length = r
+            else:
+                length = min(min(r, range_max), max_range_clear)
+        length = length / c0
+        lens[k] = length
+        ex[k] = sx + length * (ct * cos_a[k] - st * sin_a[k])
+        ey[k] = sy + length * (st * cos_a[k] + ct * sin_a[k])
+        fx = math.floor(ex[k])
+        fy = math.floor(ey[k])
+        bx0 = min(bx0, fx)
+        bx1 = max(bx1, fx)
+        by0 = min(by0, fy)
+        by1 = max(by1, fy)
+    # bbox with a one-cell margin, aligned to the coarsest level so pooling meets its grid
+    a = 1 << (n_levels - 1)
+    i0 = ((bx0 - 1) // a) * a
+    j0 = ((by0 - 1) // a) * a
+    w = ((bx1 + 2 - i0 + a - 1) // a) * a
+    h = ((by1 + 2 - j0 + a - 1) // a) * a
+    info[_I_I0] = i0
+    info[_I_J0] = j0
+    info[_I_W] = w
+    info[_I_H] = h
+    info[_I_NEED_MASK] = w * h
+    info[_I_NEED_CROSS] = 0
+    if w * h > masks[0].shape[0] or h + 2 > row_start.shape[0] or h > extents[0].shape[0]:
+        return _GROW
+    t = logodds[0].shape[1]
+    for lv in range(n_levels):
+        li0 = i0 >> lv
+        lj0 = j0 >> lv
+        ntx = (li0 + (w >> lv) - 1) // t - li0 // t + 1
+        nty = (lj0 + (h >> lv) - 1) // t - lj0 // t + 1
+        if ntx * nty > tile_slots.shape[1]:
+            return _GROW
+    # from here on ex/ey are relative to the bbox
+    for k in range(n):
+        ex[k] -= i0
+        ey[k] -= j0
+    rsx = sx - i0
+    rsy = sy - j0
+    status = _fill_free(n, closed, rsx, rsy, ex, ey, lens, cuts, inv_chord, fill_gap,
+                        row_start, cross_x, cross_dir, masks[0], extents[0], w, h, info)
+    if status != _OK:
+        return status
+    # occupied end cells of hits (written after the free cells: occupied wins)
+    m0 = masks[0]
+    e0 = extents[0]
+    for k in range(n):
+        r = ranges[k]
+        if r >= range_min and r < range_max and r < usable:
+            ci = math.floor(ex[k])
+            cj = math.floor(ey[k])
+            m0[cj * w + ci] = 2
+            e0[cj, 0] = min(e0[cj, 0], ci)
+            e0[cj, 1] = max(e0[cj, 1], ci)
+    for lv in range(1, n_levels):
+        _pool(masks[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
+              masks[lv], extents[lv])
+    return _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
+                       indices, origins, logodds, probs, versions, dirty)
+
+
+@njit(cache=True, error_model="numpy")
+def _fill_free(n, closed, sx, sy, ex, ey, lens, cuts, inv_chord, fill_gap, row_start, cross_x,
+               cross_dir, mask, ext, w, h, info):
+    """Mark free cells (1) in the fine mask: the scan-line fill (non-zero winding, cell
+    centres) of the union of the beam-pair triangles, then Bresenham traces of the beam parts
+    no triangle covers. The polygon is s, a_0, b_1, a_1, ..., b_n-1 (open scans) or
+    a_0, b_1, ..., a_n-1, b_0 (a full turn): a_k / b_k are beam k's vertices of the triangles
+    of pairs (k, k+1) / (k-1, k); the fan of those triangles from s is the polygon."""
+    n_pairs = n if closed else n - 1
+    use_triangles = n_pairs > 0 and fill_gap > 0.0
+    g2 = fill_gap * fill_gap
+    # cuts[k]: how far [cells] the triangle of pair (k, k+1) reaches: both whole beams if
+    # their end points are within fill_gap, else where the two rays are still within
+    # fill_gap of each other, at most the shorter beam
+    for k in range(n_pairs if use_triangles else 0):
+        k1 = k + 1 if k + 1 < n else 0
+        dx = ex[k] - ex[k1]
+        dy = ey[k] - ey[k1]
+        if dx * dx + dy * dy <= g2:
+            cuts[k] = max(lens[k], lens[k1])
+        else:
+            cuts[k] = min(min(lens[k], lens[k1]), fill_gap * inv_chord[k])
+    if use_triangles:
+        for r in range(h + 1):
+            row_start[r] = 0
+        total = 0
+        for pass_ in range(2):  # 0: count crossings per row, 1: store them (CSR by row)
+            if pass_ == 1:
+                acc = 0
+                for r in range(h):
+                    c = row_start[r]
+                    row_start[r] = acc
+                    acc += c
+                total = acc
+                info[_I_NCROSS] = total
+                if total > cross_x.shape[0]:
+                    info[_I_NEED_CROSS] = total
+                    return _GROW
+            if closed:
+                px, py = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
+            else:
+                px, py = sx, sy
+            for k in range(n):
+                if k > 0 or closed:  # b_k
+                    qx, qy = _vertex(k, cuts[k - 1 if k > 0 else n - 1], sx, sy, ex, ey, lens)
+                    _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h)
+                    px, py = qx, qy
+                if k < n_pairs:  # a_k
+                    qx, qy = _vertex(k, cuts[k], sx, sy, ex, ey, lens)
+                    _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h)
+                    px, py = qx, qy
+            if closed:
+                qx, qy = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
+            else:
+                qx, qy = sx, sy
+            _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h)
+        # after pass 1 row_start[r] is the end of row r's crossings, i.e. the start of r+1
+        a = 0
+        for r in range(h):
+            b = row_start[r]
+            if b - a >= 2:
+                _fill_row(cross_x, cross_dir, a, b, mask, ext, r, w)
+            a = b
+    # Bresenham for the beam parts beyond the triangles on either side of the beam
+    for k in range(n):
+        length = lens[k]
+        if length <= 0.0:
+            continue
+        cover = 0.0
+        if use_triangles:
+            if k < n_pairs:
+                cover = cuts[k]
+            if k > 0 or closed:
+                cover = max(cover, cuts[k - 1 if k > 0 else n - 1])
+        if cover >= length:
+            continue
+        f = cover / length
+        _bresenham_free(math.floor(sx + f * (ex[k] - sx)), math.floor(sy + f * (ey[k] - sy)),
+                        math.floor(ex[k]), math.floor(ey[k]), mask, ext, w)
+    return _OK
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _vertex(k, cut, sx, sy, ex, ey, lens):
+    """Beam k's vertex of a triangle that reaches `cut` [cells]."""
+    lk = lens[k]
+    if lk <= 0.0:
+        return sx, sy
+    f = min(cut / lk, 1.0)
+    return sx + f * (ex[k] - sx), sy + f * (ey[k] - sy)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h):
+    """Crossings of polygon edge p->q with the row centre lines y = r + 0.5 (half-open)."""
+    if py == qy:
+        return
+    if py < qy:
+        ylo, yhi, d = py, qy, 1
+    else:
+        ylo, yhi, d = qy, py, -1
+    r0 = max(math.ceil(ylo - 0.5), 0)
+    r1 = min(math.ceil(yhi - 0.5) - 1, h - 1)
+    if pass_ == 0:
+        for r in range(r0, r1 + 1):
+            row_start[r] += 1
+        return
+    slope = (qx - px) / (qy - py)
+    for r in range(r0, r1 + 1):
+        pos = row_start[r]
+        cross_x[pos] = px + (r + 0.5 - py) * slope
+        cross_dir[pos] = d
+        row_start[r] = pos + 1
+
+
+@njit(cache=True, error_model="numpy")
+def _fill_row(xs, ds, a, b, mask, ext, r, w):
+    """Sort row r's crossings by x and mark the cells whose centre has non-zero winding."""
+    for i in range(a + 1, b):  # insertion sort: a row holds a handful of crossings
+        x = xs[i]
+        d = ds[i]
+        j = i - 1
+        while j >= a and xs[j] > x:
+            xs[j + 1] = xs[j]
+            ds[j + 1] = ds[j]
+            j -= 1
+        xs[j + 1] = x
+        ds[j + 1] = d
+    wnd = 0
+    start = 0.0
+    base = r * w
+    for k in range(a, b):
+        prev = wnd
+        wnd += ds[k]
+        if prev == 0 and wnd != 0:
+            start = xs[k]
+        elif prev != 0 and wnd == 0:
+            c0 = max(math.ceil(start - 0.5), 0)
+            c1 = min(math.ceil(xs[k] - 0.5) - 1, w - 1)
+            if c1 >= c0:
+                mask[base + c0: base + c1 + 1] = 1
+                ext[r, 0] = min(ext[r, 0], c0)
+                ext[r, 1] = max(ext[r, 1], c1)
+
+
+@njit(cache=True, error_model="numpy")
+def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
+    """Mark the cells from (x0, y0) up to, not including, (x1, y1) free."""
+    dx = abs(x1 - x0)
+    dy = -abs(y1 - y0)
+    sx = 1 if x0 < x1 else -1
+    sy = 1 if y0 < y1 else -1
+    err = dx + dy
+    x = x0
+    y = y0
+    while x != x1 or y != y1:
+        mask[y * w + x] = 1
+        ext[y, 0] = min(ext[y, 0], x)
+        ext[y, 1] = max(ext[y, 1], x)
+        e2 = 2 * err
+        if e2 >= dy:
+            err += dy
+            x += sx
+        if e2 <= dx:
+            err += dx
+            y += sy
+
+
+@njit(cache=True, error_model="numpy")
+def _pool(src, sext, sw, sh, dst, dext):
+    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents."""
+    dw = sw // 2
+    for r in range(sh // 2):
+        a0 = min(sext[2 * r, 0], sext[2 * r + 1, 0])
+        a1 = max(sext[2 * r, 1], sext[2 * r + 1, 1])
+        if a1 < a0:
+            continue
+        c0 = a0 // 2
+        c1 = a1 // 2
+        top = 2 * r * sw
+        bot = top + sw
+        out = r * dw
+        for c in range(c0, c1 + 1):
+            dst[out + c] = max(max(src[top + 2 * c], src[top + 2 * c + 1]),
+                               max(src[bot + 2 * c], src[bot + 2 * c + 1]))
+        dext[r, 0] = c0
+        dext[r, 1] = c1
+
+
+@njit(cache=True, error_model="numpy")
+def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
+                indices, origins, logodds, probs, versions, dirty):
+    """Find the tiles with any non-zero mask cell per level; if all exist, apply the masks
+    to them, bump their versions, flag them dirty, clear the masks. Else record the missing
+    tiles (level, tx, ty) and return _MISSING_TILES without writing anything."""
+    n_levels = len(masks)
+    i0 = info[_I_I0]
+    j0 = info[_I_J0]
+    w = info[_I_W]
+    h = info[_I_H]
+    t = logodds[0].shape[1]
+    n_miss = 0
+    for lv in range(n_levels):
+        li0 = i0 >> lv
+        lj0 = j0 >> lv
+        lw = w >> lv
+        lh = h >> lv
+        txf = li0 // t
+        tyf = lj0 // t
+        ntx = (li0 + lw - 1) // t - txf + 1
+        nty = (lj0 + lh - 1) // t - tyf + 1
+        tile_dims[lv, 0] = txf
+        tile_dims[lv, 1] = tyf
+        tile_dims[lv, 2] = ntx
+        tile_dims[lv, 3] = nty
+        slots = tile_slots[lv]
+        slots[: ntx * nty] = -2  # -2 untouched, -1 touched (slot not looked up yet)
+        mask = masks[lv]
+        ext = extents[lv]
+        for r in range(lh):
+            c0 = ext[r, 0]
+            c1 = ext[r, 1]
+            row = ((lj0 + r) // t - tyf) * ntx - txf
+            c = c0
+            while c <= c1:
+                tx = (li0 + c) // t
+                cend = min(c1, (tx + 1) * t - li0 - 1)
+                if slots[row + tx] == -2:
+                    seen = np.uint8(0)
+                    for q in range(r * lw + c, r * lw + cend + 1):
+                        seen |= mask[q]
+                    if seen:
+                        slots[row + tx] = -1
+                c = cend + 1
+        index = indices[lv]
+        for k in range(ntx * nty):
+            if slots[k] == -1:
+                tx = txf + k % ntx
+                ty = tyf + k // ntx
+                rr = ty - origins[lv, 1]
+                cc = tx - origins[lv, 0]
+                s = -1
+                if 0 <= rr < index.shape[0] and 0 <= cc < index.shape[1]:
+                    s = index[rr, cc]
+                if s < 0:
+                    if n_miss < missing.shape[0]:
+                        missing[n_miss, 0] = lv
+                        missing[n_miss, 1] = tx
+                        missing[n_miss, 2] = ty
+                    n_miss += 1
+                else:
+                    slots[k] = s
+    info[_I_NMISS] = n_miss
+    if n_miss > 0:
+        return _MISSING_TILES
+    lo_free = np.float32(params[0])
+    lo_occ = np.float32(params[1])
+    lo_min = np.float32(params[2])
+    lo_max = np.float32(params[3])
+    for lv in range(n_levels):
+        li0 = i0 >> lv
+        lj0 = j0 >> lv
+        lw = w >> lv
+        lh = h >> lv
+        txf = tile_dims[lv, 0]
+        tyf = tile_dims[lv, 1]
+        ntx = tile_dims[lv, 2]
+        slots = tile_slots[lv]
+        mask = masks[lv]
+        ext = extents[lv]
+        pool = logodds[lv]
+        prob = probs[lv]
+        touched = 0
+        for r in range(lh):
+            c0 = ext[r, 0]
+            c1 = ext[r, 1]
+            if c1 < c0:
+                continue
+            ty = (lj0 + r) // t
+            rr = lj0 + r - ty * t
+            row = (ty - tyf) * ntx - txf
+            c = c0
+            while c <= c1:
+                tx = (li0 + c) // t
+                ci = li0 + c - tx * t
+                cend = min(c1, c + (t - ci) - 1)
+                s = slots[row + tx]
+                if s >= 0:
+                    touched += _apply_run(mask, r * lw + c, pool[s, rr], prob[s, rr], ci,
+                                          cend - c + 1, lo_free, lo_occ, lo_min, lo_max)
+                c = cend + 1
+            mask[r * lw + c0: r * lw + c1 + 1] = 0
+            ext[r, 0] = _EMPTY
+            ext[r, 1] = -1
+        ver = versions[lv]
+        dty = dirty[lv]
+        for k in range(ntx * tile_dims[lv, 3]):
+            s = slots[k]
+            if s >= 0:
+                ver[s] += 1
+                dty[s] = 1
+        info[_I_TOUCHED + lv] = touched
+    return _OK
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _apply_run(mask, mo, lrow, prow, ci, nc, lo_free, lo_occ, lo_min, lo_max):
+    """One tile-row run: branch-free so that it vectorises. Returns cells changed."""
+    cnt = 0
+    for q in range(nc):
+        m = mask[mo + q]
+        v = lrow[ci + q]
+        d = lo_free if m == 1 else np.float32(0.0)
+        d = lo_occ if m == 2 else d
+        nv = min(max(v + d, lo_min), lo_max)
+        nv = nv if m != 0 else v
+        lrow[ci + q] = nv
+        p = sigmoid32(nv)
+        prow[ci + q] = p if m != 0 else prow[ci + q]
+        cnt += m != 0
+    return cnt

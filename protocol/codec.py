@@ -1,0 +1,406 @@
+"""msgpack codec of the protocol messages, validating everything on decode.
+
+Wire form: a msgpack map ``{"v": SCHEMA_VERSION, "t": <type name>, <field>: <value>...}``.
+Poses are ``[x, y, theta]``; a Registration's scan is a nested map of the Scan fields (no
+"v"/"t"); numpy arrays are maps ``{"dtype": "<f4", "shape": [...], "data": <raw
+little-endian bytes>}``. Unknown extra fields are ignored (a newer sender may add fields with
+defaults, see protocol.messages); missing fields that have a default take it.
+
+`decode` raises only `DecodeError` (whatever the input: truncated, garbage, wrong types...),
+with a message naming the field and the problem. The rules:
+
+* ``v`` must be SCHEMA_VERSION and ``t`` a known type (and the expected one, if given);
+* numbers must be int/float (not bool) and finite; ints must be ints;
+* poses: three finite numbers; stamps: finite; seq and versions: ``0 <= n < 2**53``;
+* robot ids and fleet-like ids ``[A-Za-z0-9_-]{1,32}``; boot ids ``[A-Za-z0-9_-]{1,64}``;
+* Scan: ``1 <= beams <= MAX_BEAMS``; ``angle_increment > 0``; field of view
+  ``(beams - 1) * angle_increment <= 2*pi``; ``0 <= range_min < range_max``, both finite;
+  ranges float32, 1-D, finite and ``>= 0``. Ranges above range_max are allowed: any
+  ``r >= range_max`` is a no-hit beam, and ``r < range_min`` an invalid reading, both for the
+  consumer to skip (drivers commonly report no-return as max range or beyond);
+* Tile: data float32, square ``(T, T)`` with ``1 <= T <= MAX_TILE_SIZE`` (and ``T ==
+  tile_size`` when `decode` is given one), finite; level ``0..63``; ``|tx|, |ty| < 2**31``;
+* MapMeta: geometry limits of protocol.geometry.TileGeometry; ``logodds_min < logodds_max``;
+* Stats: dicts of at most MAX_STATS_ENTRIES ``str -> int >= 0``.
+
+Decoded arrays are read-only views of the received bytes: copy before writing into them.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import msgpack
+import numpy as np
+
+from .errors import DecodeError, EncodeError, KeyExprError
+from .keys import KeyKind, ParsedKey, parse_key
+from .messages import (
+    SCHEMA_VERSION,
+    Ack,
+    MapMeta,
+    Odometry,
+    PoseStamped,
+    Registration,
+    Scan,
+    Stats,
+    Tile,
+)
+
+MAX_BEAMS = 16384
+MAX_TILE_SIZE = 1024
+MAX_STATS_ENTRIES = 4096
+MAX_SEQ = 2**53 - 1
+MAX_TILE_INDEX = 2**31 - 1
+TWO_PI = 2.0 * math.pi
+_FOV_SLACK = 1e-6  # rad, float rounding of n * (2 pi / n)
+
+# the payload type carried on each key kind (liveliness keys carry none)
+KIND_TYPES = {KeyKind.REGISTER: Registration, KeyKind.POSE: PoseStamped, KeyKind.ACK: Ack,
+              KeyKind.TRUTH: PoseStamped, KeyKind.RAW_SCAN: Scan, KeyKind.RAW_ODOM: Odometry,
+              KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.CENTER_STATS: Stats}
+
+MESSAGE_TYPES = {cls.__name__: cls for cls in (Scan, Odometry, PoseStamped, Registration, Ack,
+                                               Tile, MapMeta, Stats)}
+
+_ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
+_BOOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_F32 = np.dtype("<f4")
+_MISSING = object()
+
+
+# ---------------------------------------------------------------------------------------
+# encode
+
+
+def _pose_out(pose) -> list[float]:
+    x, y, theta = pose
+    return [float(x), float(y), float(theta)]
+
+
+def _array_out(arr: np.ndarray, dtype: np.dtype) -> dict:
+    a = np.ascontiguousarray(arr, dtype=dtype)
+    return {"dtype": dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def _scan_fields(s: Scan) -> dict:
+    return {"stamp": float(s.stamp), "angle_min": float(s.angle_min),
+            "angle_increment": float(s.angle_increment), "range_min": float(s.range_min),
+            "range_max": float(s.range_max), "ranges": _array_out(s.ranges, _F32)}
+
+
+def _fields_out(msg) -> dict:
+    if isinstance(msg, Scan):
+        return _scan_fields(msg)
+    if isinstance(msg, Odometry | PoseStamped):
+        return {"robot_id": msg.robot_id, "stamp": float(msg.stamp), "pose": _pose_out(msg.pose)}
+    if isinstance(msg, Registration):
+        return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
+                "stamp": float(msg.stamp), "pose": _pose_out(msg.pose),
+                "odom": _pose_out(msg.odom), "scan": _scan_fields(msg.scan),
+                "sent_at": float(msg.sent_at)}
+    if isinstance(msg, Ack):
+        return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq)}
+    if isinstance(msg, Tile):
+        return {"level": int(msg.level), "tx": int(msg.tx), "ty": int(msg.ty),
+                "version": int(msg.version), "data": _array_out(msg.data, _F32)}
+    if isinstance(msg, MapMeta):
+        return {"resolution": float(msg.resolution), "levels": int(msg.levels),
+                "tile_size": int(msg.tile_size), "map_version": int(msg.map_version),
+                "logodds_min": float(msg.logodds_min), "logodds_max": float(msg.logodds_max)}
+    if isinstance(msg, Stats):
+        return {"stamp": float(msg.stamp), "queue_depth": int(msg.queue_depth),
+                "registered": {str(k): int(v) for k, v in msg.registered.items()},
+                "rejected": {str(k): int(v) for k, v in msg.rejected.items()},
+                "latency_p50_ms": float(msg.latency_p50_ms),
+                "latency_p99_ms": float(msg.latency_p99_ms)}
+    raise EncodeError(f"encode: {type(msg).__name__} is not a protocol message")
+
+
+def encode(msg) -> bytes:
+    """Message -> msgpack bytes. Encoding does not validate values (decode does)."""
+    try:
+        fields = _fields_out(msg)
+    except EncodeError:
+        raise
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise EncodeError(f"encode {type(msg).__name__}: {exc}") from None
+    body = {"v": SCHEMA_VERSION, "t": type(msg).__name__}
+    body.update(fields)
+    try:
+        return msgpack.packb(body, use_bin_type=True)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise EncodeError(f"encode {type(msg).__name__}: {exc}") from None
+
+
+# ---------------------------------------------------------------------------------------
+# decode: field readers, each naming the field on failure
+
+
+def _get(d: dict, name: str, path: str, default=_MISSING):
+    value = d.get(name, _MISSING)
+    if value is _MISSING:
+        if default is _MISSING:
+            raise DecodeError(f"{path}.{name}: missing")
+        return default
+    return value
+
+
+def _float(d: dict, name: str, path: str, default=_MISSING) -> float:
+    v = _get(d, name, path, default)
+    t = type(v)
+    if t is float:
+        if v - v != 0.0:  # NaN or inf, without a function call
+            raise DecodeError(f"{path}.{name}: not finite ({v!r})")
+        return v
+    if t is int:
+        return float(v)
+    raise DecodeError(f"{path}.{name}: expected a number, got {t.__name__}")
+
+
+def _int(d: dict, name: str, path: str, lo: int, hi: int, default=_MISSING) -> int:
+    v = _get(d, name, path, default)
+    if type(v) is not int:
+        raise DecodeError(f"{path}.{name}: expected an integer, got {type(v).__name__}")
+    if not lo <= v <= hi:
+        raise DecodeError(f"{path}.{name}: {v} not in [{lo}, {hi}]")
+    return v
+
+
+def _id(d: dict, name: str, path: str, pattern=_ROBOT_ID) -> str:
+    v = _get(d, name, path)
+    if type(v) is not str:
+        raise DecodeError(f"{path}.{name}: expected a string, got {type(v).__name__}")
+    if not pattern.fullmatch(v):
+        raise DecodeError(f"{path}.{name}: {v[:40]!r} does not match {pattern.pattern}")
+    return v
+
+
+def _pose(d: dict, name: str, path: str) -> tuple[float, float, float]:
+    v = _get(d, name, path)
+    if type(v) is not list or len(v) != 3:
+        raise DecodeError(f"{path}.{name}: expected [x, y, theta]")
+    out = []
+    for k, c in enumerate(v):
+        t = type(c)
+        if t is int:
+            c = float(c)
+        elif t is not float:
+            raise DecodeError(f"{path}.{name}[{k}]: expected a number, got {t.__name__}")
+        if c - c != 0.0:
+            raise DecodeError(f"{path}.{name}[{k}]: not finite ({c!r})")
+        out.append(c)
+    return out[0], out[1], out[2]
+
+
+def _array(d: dict, name: str, path: str, dtype: np.dtype, ndim: int, max_len: int
+           ) -> np.ndarray:
+    v = _get(d, name, path)
+    where = f"{path}.{name}"
+    if type(v) is not dict:
+        raise DecodeError(f"{where}: expected an array map, got {type(v).__name__}")
+    if v.get("dtype") != dtype.str:
+        raise DecodeError(f"{where}: dtype {v.get('dtype')!r}, expected {dtype.str!r}")
+    shape = v.get("shape")
+    if type(shape) is not list or len(shape) != ndim:
+        raise DecodeError(f"{where}: shape {shape!r} is not {ndim}-dimensional")
+    for s in shape:
+        if type(s) is not int or not 0 <= s <= max_len:
+            raise DecodeError(f"{where}: shape {shape!r} has a size outside [0, {max_len}]")
+    raw = v.get("data")
+    if type(raw) is not bytes:
+        raise DecodeError(f"{where}: data must be bytes, got {type(raw).__name__}")
+    count = math.prod(shape)
+    if len(raw) != count * dtype.itemsize:
+        raise DecodeError(f"{where}: {len(raw)} data bytes do not match shape {shape} "
+                          f"of {dtype.str}")
+    return np.frombuffer(raw, dtype=dtype).reshape(shape)
+
+
+# ---------------------------------------------------------------------------------------
+# decode: per message type
+
+
+def _scan(d, path: str) -> Scan:
+    if type(d) is not dict:
+        raise DecodeError(f"{path}: expected a map, got {type(d).__name__}")
+    stamp = _float(d, "stamp", path)
+    angle_min = _float(d, "angle_min", path)
+    inc = _float(d, "angle_increment", path)
+    range_min = _float(d, "range_min", path)
+    range_max = _float(d, "range_max", path)
+    ranges = _array(d, "ranges", path, _F32, 1, MAX_BEAMS)
+    n = ranges.shape[0]
+    if n == 0:
+        raise DecodeError(f"{path}.ranges: empty scan")
+    if not inc > 0.0:
+        raise DecodeError(f"{path}.angle_increment: {inc} must be > 0")
+    if (n - 1) * inc > TWO_PI + _FOV_SLACK:
+        raise DecodeError(f"{path}.ranges: {n} beams x angle_increment {inc} span more than "
+                          "2*pi")
+    if abs(angle_min) > 4.0 * math.pi:
+        raise DecodeError(f"{path}.angle_min: {angle_min} outside [-4 pi, 4 pi]")
+    if not range_min >= 0.0:
+        raise DecodeError(f"{path}.range_min: {range_min} must be >= 0")
+    if not range_max > range_min:
+        raise DecodeError(f"{path}.range_max: {range_max} must be > range_min {range_min}")
+    lo = ranges.min()
+    hi = ranges.max()
+    if not (lo >= 0.0 and hi < np.inf):  # NaN fails both comparisons
+        raise DecodeError(f"{path}.ranges: values must be finite and >= 0 "
+                          f"(min {lo}, max {hi})")
+    return Scan(stamp, angle_min, inc, range_min, range_max, ranges)
+
+
+def _odometry(d, path: str, cls):
+    return cls(_id(d, "robot_id", path), _float(d, "stamp", path), _pose(d, "pose", path))
+
+
+def _registration(d, path: str) -> Registration:
+    return Registration(
+        robot_id=_id(d, "robot_id", path), boot_id=_id(d, "boot_id", path, _BOOT_ID),
+        seq=_int(d, "seq", path, 0, MAX_SEQ), stamp=_float(d, "stamp", path),
+        pose=_pose(d, "pose", path), odom=_pose(d, "odom", path),
+        scan=_scan(_get(d, "scan", path), path + ".scan"),
+        sent_at=_float(d, "sent_at", path, 0.0))
+
+
+def _ack(d, path: str) -> Ack:
+    return Ack(_id(d, "robot_id", path), _id(d, "boot_id", path, _BOOT_ID),
+               _int(d, "seq", path, 0, MAX_SEQ))
+
+
+def _tile(d, path: str, tile_size: int | None) -> Tile:
+    level = _int(d, "level", path, 0, 63)
+    tx = _int(d, "tx", path, -MAX_TILE_INDEX, MAX_TILE_INDEX)
+    ty = _int(d, "ty", path, -MAX_TILE_INDEX, MAX_TILE_INDEX)
+    version = _int(d, "version", path, 0, MAX_SEQ)
+    data = _array(d, "data", path, _F32, 2, MAX_TILE_SIZE)
+    rows, cols = data.shape
+    if rows != cols or rows == 0:
+        raise DecodeError(f"{path}.data: shape {data.shape} is not a non-empty square")
+    if tile_size is not None and rows != tile_size:
+        raise DecodeError(f"{path}.data: shape {data.shape} does not match tile_size "
+                          f"{tile_size}")
+    if not np.isfinite(data).all():
+        raise DecodeError(f"{path}.data: contains NaN or inf")
+    return Tile(level, tx, ty, version, data)
+
+
+def _map_meta(d, path: str) -> MapMeta:
+    resolution = _float(d, "resolution", path)
+    if not 1e-4 <= resolution <= 10.0:
+        raise DecodeError(f"{path}.resolution: {resolution} not in [1e-4, 10] m")
+    lo = _float(d, "logodds_min", path, -10.0)
+    hi = _float(d, "logodds_max", path, 10.0)
+    if not lo < hi:
+        raise DecodeError(f"{path}.logodds_max: {hi} must be > logodds_min {lo}")
+    return MapMeta(resolution=resolution, levels=_int(d, "levels", path, 1, 8),
+                   tile_size=_int(d, "tile_size", path, 8, MAX_TILE_SIZE),
+                   map_version=_int(d, "map_version", path, 0, MAX_SEQ),
+                   logodds_min=lo, logodds_max=hi)
+
+
+def _counts(d, name: str, path: str) -> dict[str, int]:
+    v = _get(d, name, path, {})
+    if type(v) is not dict:
+        raise DecodeError(f"{path}.{name}: expected a map, got {type(v).__name__}")
+    if len(v) > MAX_STATS_ENTRIES:
+        raise DecodeError(f"{path}.{name}: {len(v)} entries > {MAX_STATS_ENTRIES}")
+    for k, c in v.items():
+        if type(k) is not str or not 0 < len(k) <= 64:
+            raise DecodeError(f"{path}.{name}: key {k!r} is not a string of 1..64 chars")
+        if type(c) is not int or not 0 <= c <= MAX_SEQ:
+            raise DecodeError(f"{path}.{name}[{k!r}]: {c!r} is not an integer in "
+                              f"[0, {MAX_SEQ}]")
+    return dict(v)
+
+
+def _stats(d, path: str) -> Stats:
+    p50 = _float(d, "latency_p50_ms", path, 0.0)
+    p99 = _float(d, "latency_p99_ms", path, 0.0)
+    if p50 < 0 or p99 < 0:
+        raise DecodeError(f"{path}.latency: negative latency ({p50}, {p99})")
+    return Stats(stamp=_float(d, "stamp", path),
+                 queue_depth=_int(d, "queue_depth", path, 0, MAX_SEQ),
+                 registered=_counts(d, "registered", path),
+                 rejected=_counts(d, "rejected", path),
+                 latency_p50_ms=p50, latency_p99_ms=p99)
+
+
+def _decode_body(body, expected_type, tile_size):
+    if type(body) is not dict:
+        raise DecodeError(f"message: expected a msgpack map, got {type(body).__name__}")
+    version = body.get("v", _MISSING)
+    if version is _MISSING:
+        raise DecodeError("message.v: missing schema version")
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise DecodeError(f"message.v: schema version {version!r} not supported "
+                          f"(this is {SCHEMA_VERSION})")
+    name = body.get("t")
+    cls = MESSAGE_TYPES.get(name) if type(name) is str else None
+    if cls is None:
+        raise DecodeError(f"message.t: unknown message type {name!r}")
+    if expected_type is not None and cls is not expected_type:
+        raise DecodeError(f"message.t: got {name}, expected {expected_type.__name__}")
+    if cls is Registration:
+        return _registration(body, name)
+    if cls is Scan:
+        return _scan(body, name)
+    if cls is Odometry or cls is PoseStamped:
+        return _odometry(body, name, cls)
+    if cls is Ack:
+        return _ack(body, name)
+    if cls is Tile:
+        return _tile(body, name, tile_size)
+    if cls is MapMeta:
+        return _map_meta(body, name)
+    return _stats(body, name)
+
+
+def decode(data, expected_type: type | None = None, *, tile_size: int | None = None):
+    """msgpack bytes -> validated message; raises only DecodeError.
+
+    expected_type: a message class the payload must be (e.g. Registration on a register key).
+    tile_size: if given, a Tile's data must be exactly (tile_size, tile_size).
+    ``data`` may be bytes, bytearray or memoryview (e.g. ``sample.payload.to_bytes()``).
+    """
+    if type(data) is not bytes:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise DecodeError(f"message: expected bytes, got {type(data).__name__}")
+        data = bytes(data)
+    try:
+        body = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises many types (ExtraData, FormatError, ValueError...)
+        raise DecodeError(f"message: not valid msgpack ({type(exc).__name__}: {exc})") from None
+    try:
+        return _decode_body(body, expected_type, tile_size)
+    except DecodeError:
+        raise
+    except Exception as exc:  # the boundary: nothing but DecodeError may escape
+        raise DecodeError(f"message: invalid ({type(exc).__name__}: {exc})") from None
+
+
+def decode_for_key(key: str, data, *, tile_size: int | None = None) -> tuple[ParsedKey, object]:
+    """Decode a payload received on ``key``: the key must be an mrmap key, the payload the type
+    that key carries, its robot_id the key's robot (and a Tile's level/tx/ty the key's).
+    Returns (parsed key, message); raises only DecodeError."""
+    try:
+        parsed = parse_key(str(key))
+    except KeyExprError as exc:
+        raise DecodeError(f"key: {exc}") from None
+    expected = KIND_TYPES.get(parsed.kind)
+    if expected is None:
+        raise DecodeError(f"key {key!r}: {parsed.kind.name} keys carry no message")
+    msg = decode(data, expected, tile_size=tile_size)
+    fields = parsed.fields
+    robot_id = fields.get("robot_id")
+    if robot_id is not None and hasattr(msg, "robot_id") and msg.robot_id != robot_id:
+        raise DecodeError(f"{expected.__name__}.robot_id: {msg.robot_id!r} does not match key "
+                          f"{key!r}")
+    if expected is Tile and (msg.level, msg.tx, msg.ty) != (fields["level"], fields["tx"],
+                                                             fields["ty"]):
+        raise DecodeError(f"Tile: level/tx/ty ({msg.level}, {msg.tx}, {msg.ty}) do not match "
+                          f"key {key!r}")
+    return parsed, msg

@@ -1,0 +1,299 @@
+"""`run_agent`: one robot's process body.
+
+Order of events: open the session; subscribe to tiles and acks (callbacks only decode and
+enqueue); declare publishers and the liveliness token; wait for the center; query the whole
+map into the replica; then per frame: install queued tiles, PositionUpdate + Optimization,
+publish the pose (and truth in simulation), and when the gate says so a registration, kept
+until acknowledged (resent on ack timeout). In fast mode the agent stays within
+`max_unacked` registrations of the center, so it never outruns the shared map.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from mapping.grid import TileStore
+from mapping.tracking import RobotTracker
+from protocol import keys
+from protocol.codec import decode, encode
+from protocol.errors import DecodeError
+from protocol.geometry import TileGeometry
+from protocol.messages import Ack, MapMeta, PoseStamped, Registration
+from protocol.tum import write_tum
+
+from .config import AgentConfig, SourceKind
+from .errors import AgentError
+from .outbox import Outbox
+from .replica import MapReplica
+from .sources import Frame, SimSource, ZenohRawSource
+
+
+log = logging.getLogger("mrmap.agent")
+
+
+@dataclass
+class AgentResult:
+    robot_id: str
+    boot_id: str
+    scans: int = 0  # frames handled
+    optimized: int = 0  # scans matched against the map
+    registrations: int = 0  # registrations created
+    acked: int = 0  # registrations acknowledged by the center
+    resent: int = 0
+    latency_ms: list[float] = field(default_factory=list)  # capture -> ack (tiles back) [ms]
+    replica_at_first_match: dict = field(default_factory=dict)
+    center_tiles_at_start: int = 0  # tiles answered by the initial query
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    stamps: list[float] = field(default_factory=list)
+    poses: list[tuple[float, float, float]] = field(default_factory=list)
+    truth: list[tuple[float, float, float]] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        lat = np.asarray(self.latency_ms, dtype=np.float64)
+        p50, p99 = (np.percentile(lat, [50, 99]).tolist() if lat.size else (0.0, 0.0))
+        return {"robot_id": self.robot_id, "boot_id": self.boot_id, "scans": self.scans,
+                "optimized": self.optimized, "registrations": self.registrations,
+                "acked": self.acked, "resent": self.resent,
+                "latency_ms": {"p50": p50, "p99": p99, "n": int(lat.size)},
+                "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
+                "replica_at_first_match": self.replica_at_first_match,
+                "center_tiles_at_start": self.center_tiles_at_start,
+                "wall_s": self.wall_s, "sim_s": self.sim_s,
+                "stamps": self.stamps, "poses": [list(p) for p in self.poses],
+                "truth": [list(p) for p in self.truth]}
+
+
+class _AckInbox:
+    """Ack callback: decode + enqueue; the matching thread drains it (or waits on it)."""
+
+    def __init__(self, robot_id: str):
+        self._robot_id = robot_id
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            ack = decode(sample.payload.to_bytes(), expected_type=Ack)
+        except DecodeError as e:
+            log.warning("refused ack: %s", e)
+            return
+        if ack.robot_id == self._robot_id:
+            self.queue.put((ack, time.time()))
+
+
+def _center_alive(session: zenoh.Session, fleet: str) -> bool:
+    replies = session.liveliness().get(keys.alive_center_key(fleet), timeout=1.0)
+    return any(r.ok is not None for r in replies)
+
+
+def _query_map(session: zenoh.Session, fleet: str, replica_inbox, timeout_s: float):
+    """Every current tile (queued into the replica) and the meta (returned, or None)."""
+    meta, tiles = None, 0
+    replies = session.get(keys.map_query_key(fleet), consolidation=zenoh.ConsolidationMode.NONE,
+                          timeout=timeout_s)
+    for reply in replies:
+        sample = reply.ok
+        if sample is None:
+            continue
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        if key == keys.map_meta_key(fleet):
+            try:
+                meta = decode(payload, expected_type=MapMeta)
+            except DecodeError as e:
+                log.warning("refused map meta: %s", e)
+        else:
+            replica_inbox(key, payload)
+            tiles += 1
+    return meta, tiles
+
+
+def run_agent(conf_json5: str, config: AgentConfig,
+              stop: threading.Event | None = None) -> AgentResult:
+    """Run one robot until its source is finished or `stop` is set; returns its figures and
+    writes them (plus TUM trajectories) into config.out_dir if given."""
+    stop = stop or threading.Event()
+    rid, fleet = config.robot_id, config.fleet
+    keys.check_id(rid)
+    boot_id = uuid.uuid4().hex
+    result = AgentResult(rid, boot_id)
+    source = _make_source(config)
+    initial_pose = config.initial_pose
+    if initial_pose is None:
+        if not isinstance(source, SimSource):
+            raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
+        initial_pose = source.start_pose
+    g = config.mapping.grid
+    t_start = time.monotonic()
+    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+        acks = _AckInbox(rid)
+        replica_box: list[MapReplica] = []
+        early: queue.SimpleQueue = queue.SimpleQueue()
+
+        def on_tile(sample: zenoh.Sample) -> None:
+            key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            if replica_box:
+                replica_box[0].on_tile_sample(key, payload)
+            else:
+                early.put((key, payload))  # before the meta fixed the geometry
+
+        subs = [session.declare_subscriber(keys.tile_wildcard_key(fleet), on_tile),
+                session.declare_subscriber(keys.ack_key(fleet, rid), acks.on_sample)]
+        if isinstance(source, ZenohRawSource):
+            subs += [
+                session.declare_subscriber(keys.raw_scan_key(fleet, rid),
+                                           lambda s: source.on_scan(s.payload.to_bytes())),
+                session.declare_subscriber(keys.raw_odom_key(fleet, rid),
+                                           lambda s: source.on_odom(s.payload.to_bytes())),
+                session.declare_subscriber(keys.truth_key(fleet, rid),
+                                           lambda s: source.on_truth(s.payload.to_bytes()))]
+        pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
+        truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
+            if isinstance(source, SimSource) else None
+        reg_pub = session.declare_publisher(keys.register_key(fleet, rid),
+                                            reliability=zenoh.Reliability.RELIABLE,
+                                            congestion_control=zenoh.CongestionControl.BLOCK)
+        token = session.liveliness().declare_token(keys.alive_robot_key(fleet, rid))
+        try:
+            deadline = time.monotonic() + config.center_wait_s
+            while not stop.is_set() and not _center_alive(session, fleet):
+                if time.monotonic() > deadline:
+                    log.warning("robot %s: no center after %.0f s; starting anyway", rid,
+                                config.center_wait_s)
+                    break
+                stop.wait(0.2)
+            pending_query: list = []
+            meta, result.center_tiles_at_start = _query_map(
+                session, fleet, lambda k, p: pending_query.append((k, p)),
+                config.query_timeout_s)
+            geometry = TileGeometry(meta.resolution, meta.levels, meta.tile_size) if meta \
+                else TileGeometry(g.resolution, g.levels, g.tile_size)
+            if (geometry.resolution, geometry.levels, geometry.tile_size) != \
+                    (g.resolution, g.levels, g.tile_size):
+                log.warning("robot %s: the center's map geometry %s differs from ours; "
+                            "using the center's", rid, geometry)
+            replica = MapReplica(TileStore(geometry))
+            for key, payload in pending_query:
+                replica.on_tile_sample(key, payload)
+            replica_box.append(replica)
+            while True:
+                try:
+                    replica.on_tile_sample(*early.get_nowait())
+                except queue.Empty:
+                    break
+            replica.apply_pending()
+            log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
+                     boot_id, len(replica.store.all_tiles()))
+            _track(config, source, initial_pose, replica, acks, pose_pub, truth_pub, reg_pub,
+                   result, stop)
+        finally:
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+            source.close()
+    result.wall_s = time.monotonic() - t_start
+    if config.out_dir is not None:
+        _write_outputs(config.out_dir, result)
+    return result
+
+
+def _make_source(config: AgentConfig):
+    if config.source is SourceKind.SIM:
+        return SimSource(config.world, config.robot_id, config.fleet_size, config.seed,
+                         config.duration_s, config.fast)
+    return ZenohRawSource(config.robot_id)
+
+
+def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks: _AckInbox,
+           pose_pub, truth_pub, reg_pub, result: AgentResult, stop: threading.Event) -> None:
+    """The matching loop (this thread is the only reader and writer of the replica)."""
+    c = config.mapping
+    tracker = RobotTracker(initial_pose, config.matcher, config.use_odometry, c.hector,
+                           c.gmapping, c.gating)
+    outbox = Outbox(result.boot_id)
+    sent_at: dict[int, float] = {}  # seq -> capture wall time, for the latency figure
+    rid = config.robot_id
+
+    def handle_acks(block_s: float = 0.0) -> None:
+        try:
+            ack, at = acks.queue.get(timeout=block_s) if block_s > 0 else \
+                acks.queue.get_nowait()
+        except queue.Empty:
+            return
+        while True:
+            for reg in outbox.on_ack(ack.boot_id, ack.seq):
+                result.acked += 1
+                t = sent_at.pop(reg.seq, None)
+                if t is not None:
+                    result.latency_ms.append((at - t) * 1e3)
+            try:
+                ack, at = acks.queue.get_nowait()
+            except queue.Empty:
+                return
+
+    def resend_due() -> None:
+        for reg in outbox.due_for_resend(time.monotonic(), config.ack_timeout_s):
+            sent_at.pop(reg.seq, None)  # a resent one's latency would measure the timeout
+            reg_pub.put(encode(reg))
+
+    while not stop.is_set():
+        frame: Frame | None = source.next_frame(0.1)
+        handle_acks()
+        resend_due()
+        if frame is None:
+            if source.finished:
+                break
+            continue
+        replica.apply_pending()
+        if result.scans == 0:
+            result.replica_at_first_match = replica.summary()
+        step = tracker.step(replica.store, frame.scan, frame.odom_pose)
+        pose = tuple(float(v) for v in step.pose)
+        result.scans += 1
+        result.optimized += step.match is not None
+        result.stamps.append(frame.stamp)
+        result.poses.append(pose)
+        result.sim_s = frame.stamp
+        pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
+        if frame.true_pose is not None:
+            result.truth.append(frame.true_pose)
+            if truth_pub is not None:
+                truth_pub.put(encode(PoseStamped(rid, frame.stamp, frame.true_pose)))
+        if step.register:
+            reg = Registration(rid, result.boot_id, outbox.next_seq, frame.stamp, pose,
+                               frame.odom_pose, frame.scan, sent_at=frame.captured_at)
+            outbox.add(reg, time.monotonic())
+            sent_at[reg.seq] = frame.captured_at
+            result.registrations += 1
+            reg_pub.put(encode(reg))
+        if config.waits_for_acks:
+            while len(outbox) >= config.max_unacked and not stop.is_set():
+                handle_acks(0.05)
+                resend_due()
+    deadline = time.monotonic() + config.drain_timeout_s
+    while len(outbox) and time.monotonic() < deadline and not stop.is_set():
+        handle_acks(0.05)
+        resend_due()
+    if len(outbox):
+        log.warning("robot %s: %d registrations still unacknowledged at exit", rid, len(outbox))
+    result.resent = outbox.resent
+
+
+def _write_outputs(out_dir: Path, result: AgentResult) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rid = result.robot_id
+    stamps = np.asarray(result.stamps, dtype=np.float64)
+    write_tum(out_dir / f"robot_{rid}.tum", stamps, np.asarray(result.poses).reshape(-1, 3))
+    if result.truth:
+        write_tum(out_dir / f"robot_{rid}.truth.tum", stamps,
+                  np.asarray(result.truth).reshape(-1, 3))
+    (out_dir / f"agent_{rid}.json").write_text(json.dumps(result.summary()))

@@ -1,0 +1,45 @@
+"""AgentConfig: one robot's agent, resolved once at the edge."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+from mapping.config import MappingConfig
+from mapping.matching import MatcherKind
+from protocol.messages import Pose2
+
+
+class SourceKind(Enum):
+    SIM = "sim"  # an in-process sim2d body (its own Simulation with only this robot)
+    ZENOH = "zenoh"  # raw scan/odom topics from a driver (`mrmap sim-robot` or hardware)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    robot_id: str
+    fleet: str = "default"
+    source: SourceKind = SourceKind.SIM
+    world: str = "office_maze"
+    fleet_size: int = 3  # robots of the world's default fleet (the spec of robot k needs n > k)
+    seed: int = 0
+    duration_s: float = 120.0  # sim time to run (sim source); 0 = until stopped
+    fast: bool = False  # sim source: as fast as possible instead of paced to real time
+    initial_pose: Pose2 | None = None  # None: the sim spec's start pose (known, as in the paper)
+    matcher: MatcherKind = MatcherKind.HECTOR
+    use_odometry: bool = True
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    out_dir: Path | None = None  # TUM trajectories + agent_<id>.json summary
+    # Flow control: at most this many registrations unacknowledged. In fast mode the agent
+    # waits for acks beyond it, so it never runs ahead of the shared map by more than this.
+    max_unacked: int = 4
+    wait_for_acks: bool | None = None  # None: wait in fast mode only (a paced robot can't)
+    ack_timeout_s: float = 2.0  # resend the unacknowledged after this long without an ack
+    center_wait_s: float = 30.0  # wait this long for the center before the first query
+    drain_timeout_s: float = 10.0  # at the end, wait this long for the last acks
+    query_timeout_s: float = 10.0
+
+    @property
+    def waits_for_acks(self) -> bool:
+        return self.fast if self.wait_for_acks is None else self.wait_for_acks

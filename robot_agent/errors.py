@@ -1,0 +1,7 @@
+"""Errors of the robot agent."""
+
+from protocol.errors import MrmapError
+
+
+class AgentError(MrmapError):
+    """Bad agent configuration or a sensor source that cannot start."""

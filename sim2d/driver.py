@@ -1,0 +1,139 @@
+"""Drivers: what (v, w) a robot is commanded at each scan.
+
+``VelocityCommand`` holds an externally set command. ``RouteFollower`` drives to the route's
+waypoints in turn with a reactive layer on the latest scan: it slows down and stops before
+obstacles in front, turns towards the more open side when blocked, keeps off side walls,
+and backs off when it has made no progress for a while (robots never stay stuck on a wall).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from protocol.messages import Scan
+
+from .config import FollowerConfig, RouteEnd
+
+
+class VelocityCommand:
+    """A constant command until changed: v [m/s], w [rad/s]."""
+
+    def __init__(self, v: float = 0.0, w: float = 0.0):
+        self.v, self.w = float(v), float(w)
+
+    def command(self, time: float, pose, scan: Scan | None) -> tuple[float, float]:
+        return self.v, self.w
+
+
+class RouteFollower:
+    def __init__(self, route: np.ndarray, config: FollowerConfig, v_max: float, w_max: float,
+                 half_length: float, half_width: float, beam_angles: np.ndarray):
+        self._route = np.asarray(route, dtype=np.float64).reshape(-1, 2)
+        self._c = config
+        self._v_max = min(config.cruise_speed, v_max)
+        self._w_max = w_max
+        self._hl, self._hw = half_length, half_width
+        self._cos = np.cos(beam_angles)
+        self._sin = np.sin(beam_angles)
+        self._idx = 0
+        self._done = len(self._route) == 0
+        self._best = math.inf
+        self._best_time = 0.0
+        self._backoff_until = -1.0
+        self._backoff_turn = 1.0
+        self._failures = 0
+
+    @property
+    def waypoint_index(self) -> int:
+        return self._idx
+
+    @property
+    def finished(self) -> bool:
+        return self._done
+
+    def command(self, time: float, pose, scan: Scan | None) -> tuple[float, float]:
+        c = self._c
+        if self._done:
+            return 0.0, 0.0
+        x, y, th = pose
+        target = self._advance(x, y)
+        if target is None:
+            return 0.0, 0.0
+        if time < self._backoff_until:
+            return -0.15, self._backoff_turn
+        dist = math.hypot(target[0] - x, target[1] - y)
+        self._watch_progress(time, dist)
+        err = _wrap(math.atan2(target[1] - y, target[0] - x) - th)
+        w = c.heading_gain * err
+        v = 0.0 if abs(err) > c.turn_in_place_angle else self._v_max * math.cos(err)
+        v = min(v, max(0.15, 1.2 * dist))  # ease into the waypoint
+        if scan is not None:
+            v, w = self._react(scan, v, w, err)
+        return v, min(max(w, -self._w_max), self._w_max)
+
+    # ---- helpers ---------------------------------------------------------------------
+    def _advance(self, x, y):
+        while True:
+            wp = self._route[self._idx]
+            if math.hypot(wp[0] - x, wp[1] - y) > self._c.waypoint_tolerance:
+                return wp
+            self._next_waypoint()
+            if self._done:
+                return None
+
+    def _next_waypoint(self):
+        self._idx += 1
+        self._best = math.inf
+        self._failures = 0
+        if self._idx >= len(self._route):
+            if self._c.route_end is RouteEnd.REVERSE and len(self._route) > 1:
+                self._route = self._route[::-1].copy()
+                self._idx = 1
+            else:
+                self._done = True
+
+    def _watch_progress(self, time, dist):
+        if dist < self._best - 0.1:
+            self._best = dist
+            self._best_time = time
+        elif time - self._best_time > self._c.stuck_time:
+            # stuck: back off turning, alternately left and right; skip after three tries
+            self._failures += 1
+            self._backoff_turn = 0.8 if self._failures % 2 else -0.8
+            self._backoff_until = time + 1.0
+            self._best = math.inf
+            self._best_time = time + 1.0
+            if self._failures >= 3:
+                self._next_waypoint()
+
+    def _react(self, scan: Scan, v, w, err):
+        c = self._c
+        r = np.asarray(scan.ranges, dtype=np.float64)
+        valid = r < scan.range_max
+        px = r * self._cos
+        py = r * self._sin
+        margin = 0.08
+        front = valid & (px > 0.0) & (np.abs(py) < self._hw + margin)
+        gap = (px[front].min() - self._hl) if front.any() else math.inf
+        if gap < c.slow_clearance:
+            scale = (gap - c.stop_clearance) / (c.slow_clearance - c.stop_clearance)
+            v = min(v, max(0.0, self._v_max * scale))
+        if gap < c.stop_clearance and abs(err) < math.radians(60.0):
+            # blocked ahead: turn towards the freer side (right on a tie: robots pass)
+            left = np.where(valid & (py > 0) & (px > -self._hl), r, scan.range_max)
+            right = np.where(valid & (py < 0) & (px > -self._hl), r, scan.range_max)
+            turn = 1.0 if left.mean() > right.mean() + 0.2 else -1.0
+            w = turn * 0.8 * self._w_max
+        beside = valid & (np.abs(px) < self._hl + 0.1)
+        side_gap = np.abs(py) - self._hw
+        near = beside & (side_gap < c.side_clearance)
+        if near.any():
+            push = np.sum(-np.sign(py[near]) * (c.side_clearance - side_gap[near]))
+            w += 3.0 * push / max(1, near.sum()) * (1.0 if v >= 0 else -1.0)
+        return v, w
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi

@@ -1,0 +1,152 @@
+"""Regenerates office_maze.world (run: python3 -m sim2d.worlds.make_office_maze).
+
+A 40 x 30 m office like the RoboCup Rescue Virtual Robot preliminary maps: a 4 m wide E-W
+main corridor and a 3 m N-S corridor crossing it; offices with doors off a second corridor
+(north-west); an open hall with pillars and desks (north-east); rooms off an inner corridor
+(south-east); and a 9 x 6 maze of 2 m cells with loops (south-west). The three default
+routes are hand-picked waypoints joined by A* on the inflated grid and then frozen.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def _walls():
+    w = []  # (x0, y0, x1, y1) at 0.1 m
+    # main corridor y 12..16, N-S corridor x 18..21
+    w += [(0, 16, 2.3, 16), (3.7, 16, 8.3, 16), (9.7, 16, 14.3, 16), (15.7, 16, 18, 16)]
+    w += [(0, 22, 2.3, 22), (3.7, 22, 8.3, 22), (9.7, 22, 14.3, 22), (15.7, 22, 18, 22)]
+    w += [(0, 24, 2.3, 24), (3.7, 24, 8.3, 24), (9.7, 24, 14.3, 24), (15.7, 24, 18, 24)]
+    w += [(6, 16, 6, 22), (12, 16, 12, 22), (6, 24, 6, 30), (12, 24, 12, 30)]
+    w += [(18, 16, 18, 22), (18, 24, 18, 30)]
+    # hall (north-east)
+    w += [(21, 16, 21, 19), (21, 23, 21, 30)]
+    w += [(21, 16, 26, 16), (28, 16, 34, 16), (36, 16, 40, 16)]
+    w += [(34, 25, 40, 25), (34, 25, 34, 26.4), (34, 27.8, 34, 30)]
+    # south-east: inner corridor y 5..7, rooms above and below
+    w += [(21, 0, 21, 5), (21, 7, 21, 12)]
+    w += [(21, 12, 30, 12), (31.4, 12, 40, 12)]
+    w += [(21, 7, 23.5, 7), (24.9, 7, 30, 7), (31.4, 7, 36.5, 7), (37.9, 7, 40, 7)]
+    w += [(21, 5, 23.5, 5), (24.9, 5, 30, 5), (31.4, 5, 36.5, 5), (37.9, 5, 40, 5)]
+    w += [(27.5, 7, 27.5, 12), (34, 7, 34, 12), (27.5, 0, 27.5, 5), (34, 0, 34, 5)]
+    # maze boundary: top y=12 with gaps at x 2..4 and 12..14, east x=18 with a gap y 2..4
+    w += [(0, 12, 2, 12), (4, 12, 12, 12), (14, 12, 18, 12)]
+    w += [(18, 0, 18, 2), (18, 4, 18, 12)]
+    w += _maze(9, 6, 2.0, seed=3, extra_openings=10)
+    return w
+
+
+def _maze(cols, rows, cell, seed, extra_openings):
+    rng = random.Random(seed)
+    # walls between cells: ('v', i, j) is the wall at x = i*cell between columns i-1 and i
+    # on row j; ('h', i, j) the wall at y = j*cell between rows j-1 and j on column i
+    walls = {("v", i, j) for i in range(1, cols) for j in range(rows)}
+    walls |= {("h", i, j) for i in range(cols) for j in range(1, rows)}
+    seen = {(0, rows - 1)}
+    stack = [(0, rows - 1)]
+    while stack:
+        i, j = stack[-1]
+        nbrs = [(i + di, j + dj) for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+                if 0 <= i + di < cols and 0 <= j + dj < rows and (i + di, j + dj) not in seen]
+        if not nbrs:
+            stack.pop()
+            continue
+        a, b = rng.choice(nbrs)
+        walls.discard(("v", max(i, a), j) if a != i else ("h", i, max(j, b)))
+        seen.add((a, b))
+        stack.append((a, b))
+    for wall in rng.sample(sorted(walls), extra_openings):
+        walls.discard(wall)
+    out = []
+    for kind, i, j in sorted(walls):
+        if kind == "v":
+            out.append((i * cell, j * cell, i * cell, (j + 1) * cell))
+        else:
+            out.append((i * cell, j * cell, (i + 1) * cell, j * cell))
+    return _merge_collinear(out)
+
+
+def _merge_collinear(segs):
+    segs = sorted(segs)
+    merged = []
+    for s in segs:
+        if merged:
+            p = merged[-1]
+            if p[0] == p[2] == s[0] == s[2] and p[3] == s[1]:
+                merged[-1] = (p[0], p[1], p[2], s[3])
+                continue
+            if p[1] == p[3] == s[1] == s[3] and p[2] == s[0]:
+                merged[-1] = (p[0], p[1], s[2], p[3])
+                continue
+        merged.append(s)
+    return merged
+
+
+BOXES = [
+    (25.0, 20.0, 25.6, 20.6), (30.0, 20.0, 30.6, 20.6), (25.0, 26.0, 25.6, 26.6),
+    (30.0, 26.0, 30.6, 26.6), (27.0, 23.0, 29.0, 23.8), (32.0, 22.5, 33.6, 23.3),
+    (37.5, 18.0, 39.5, 19.0), (1.0, 28.5, 3.0, 29.5), (13.0, 17.0, 14.0, 18.5),
+    (38.5, 1.0, 39.5, 3.0), (22.0, 10.5, 24.0, 11.5),
+]
+
+# hand-picked waypoints per robot (joined by A* below)
+KEYPOINTS = {
+    "r0": [(1.0, 14.0, 0.0), (3.0, 13.5), (3.0, 11.0), (1.0, 1.0), (7.0, 1.0), (7.0, 7.0),
+           (11.0, 7.0), (9.0, 1.0), (15.0, 9.0), (17.0, 3.0), (19.5, 3.0)],
+    "r1": [(19.5, 14.5, 90.0), (19.5, 23.0), (15.0, 23.0), (15.0, 25.3), (15.0, 20.7),
+           (15.0, 23.0), (9.0, 23.0), (9.0, 25.3), (9.0, 20.7), (9.0, 23.0), (3.0, 23.0),
+           (3.0, 25.3), (3.0, 19.0), (3.0, 14.0), (13.0, 14.0)],
+    "r2": [(37.0, 14.0, 180.0), (35.0, 14.0), (35.0, 18.0), (33.0, 22.0), (33.0, 27.1),
+           (35.8, 27.1), (33.0, 27.1), (27.0, 25.0), (27.0, 17.5), (27.0, 14.0), (30.7, 14.0),
+           (30.7, 6.0), (30.7, 3.5), (30.7, 6.0), (37.2, 6.0), (37.2, 8.5), (37.2, 3.5),
+           (37.2, 6.0), (24.2, 6.0), (24.2, 8.5), (24.2, 3.5)],
+}
+
+
+def _text(walls, routes=None):
+    lines = ["# office_maze: generated by make_office_maze.py (RoboCup-Rescue-like office).",
+             "name office_maze", "bounds -0.5 -0.5 40.5 30.5",
+             "thickness 0.2", "wall 0 0 40 0 40 30 0 30 0 0", "thickness 0.1"]
+    lines += [f"wall {x0:g} {y0:g} {x1:g} {y1:g}" for x0, y0, x1, y1 in walls]
+    lines += [f"box {a:g} {b:g} {c:g} {d:g}" for a, b, c, d in BOXES]
+    for rid, pts in (routes or {}).items():
+        x, y, th = KEYPOINTS[rid][0]
+        lines.append(f"start {rid} {x:g} {y:g} {th:g}")
+        for k in range(0, len(pts), 6):
+            xy = " ".join(f"{px:.2f} {py:.2f}" for px, py in pts[k:k + 6])
+            lines.append(f"route {rid} {xy}")
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    from sim2d.gridtools import astar, simplify_path
+    from sim2d.routes import plan_grid
+    from sim2d.world import parse_world
+
+    walls = _walls()
+    world = parse_world(_text(walls), "office_maze.world")
+    grid = plan_grid(world)
+    routes = {}
+    for rid, pts in KEYPOINTS.items():
+        out = []
+        here = grid.to_cell(pts[0][:2])
+        for p in pts[1:]:
+            goal = grid.to_cell(p)
+            path = astar(grid.cost, here, goal)
+            if len(path) < 2:
+                raise SystemExit(f"{rid}: no path to {p}")
+            path = simplify_path(grid.ok, path)
+            out += [tuple(v) for v in grid.to_xy(path[1:])]
+            here = goal
+        routes[rid] = np.round(out, 2).tolist()
+    (HERE / "office_maze.world").write_text(_text(walls, routes))
+
+
+if __name__ == "__main__":
+    main()
