@@ -6,7 +6,7 @@ TOML layout::
     fleet = "default"            # key prefix mrmap/<fleet>/
     out_dir = "center_out"       # map.pgm / map.yaml / map.png and tiles.msgpack go here
     save_period_s = 10.0         # periodic map save; 0 disables (the final save always happens)
-    tile_max_rate_hz = 20.0      # a tile is published at most this often
+    tile_max_rate_hz = 20.0      # a tile is published at most this often (0: no limit)
     stats_period_s = 0.5
 
     [grid]                       # optional: mapping.config.GridConfig fields

@@ -14,6 +14,7 @@ import zenoh
 from mapping.grid import TileStore
 from mapping.register import register_scan
 from protocol import keys
+from protocol.codec import decode, encode
 from protocol.errors import KeyExprError
 from protocol.geometry import TileGeometry
 from protocol.messages import Scan
@@ -126,6 +127,8 @@ def warm_up(config: CenterConfig) -> None:
     angles = np.linspace(-2.356, 2.356, beams)
     scan = Scan(0.0, float(angles[0]), float(angles[1] - angles[0]), 0.1, 30.0,
                 np.full(beams, 2.0, dtype=np.float32))
+    # through the codec: decoded ranges are read-only views, a type numba compiles apart
+    scan = decode(encode(scan), expected_type=Scan)
     register_scan(scratch, (0.0, 0.0, 0.0), scan, config.register)
 
 

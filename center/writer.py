@@ -14,7 +14,7 @@ from typing import Protocol
 
 from mapping.config import RegisterConfig
 from mapping.grid import TileStore
-from mapping.register import register_scan
+from mapping.register import register_scan, register_scans
 from protocol.codec import encode
 from protocol.errors import MrmapError
 from protocol.messages import Ack, MapMeta, Stats, Tile
@@ -89,12 +89,13 @@ class MapWriter:
             except queue.Empty:
                 item = None
             if item is not None:
-                self._apply(item)
-                for _ in range(_MAX_BATCH - 1):
+                batch = [item]
+                while len(batch) < _MAX_BATCH:
                     try:
-                        self._apply(self._inbox.get_nowait())
+                        batch.append(self._inbox.get_nowait())
                     except queue.Empty:
                         break
+                self._apply(batch)
             now = time.monotonic()
             self._publish_tiles(self._coalescer.take_due(now))
             self._publish_acks()
@@ -113,8 +114,21 @@ class MapWriter:
         self.save()
 
     # -- steps ----------------------------------------------------------------------------
-    def _apply(self, item: QueuedRegistration) -> None:
-        reg = item.registration
+    def _apply(self, batch: list[QueuedRegistration]) -> None:
+        """RegisterScan for a batch in FIFO order (one numba call for scans of one layout)."""
+        regs = [item.registration for item in batch]
+        try:
+            register_scans(self.store, [r.pose for r in regs], [r.scan for r in regs],
+                           self._params)
+        except MrmapError:
+            for reg in regs:  # find the one RegisterScan refuses; apply the others
+                self._apply_one(reg)
+        else:
+            for reg in regs:
+                self._applied(reg)
+        self._coalescer.mark(self.store.pop_dirty())
+
+    def _apply_one(self, reg) -> None:
         try:
             register_scan(self.store, reg.pose, reg.scan, self._params)
         except MrmapError as e:
@@ -124,7 +138,9 @@ class MapWriter:
             self._counters.count_rejected("register_error")
             self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
             return
-        self._coalescer.mark(self.store.pop_dirty())
+        self._applied(reg)
+
+    def _applied(self, reg) -> None:
         self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
         latency = time.time() - reg.sent_at if reg.sent_at > 0 else None
         self._counters.count_registered(reg.robot_id, latency)

@@ -20,7 +20,7 @@ class DemoOptions:
     fast: bool = False  # as fast as it can instead of paced to real time
     out: Path = field(default_factory=lambda: Path("out/demo"))
     serial: bool = False
-    odometry_baseline: bool = True  # serial: also build the odometry-only map for comparison
+    odometry_baseline: bool = True  # serial: also build the odometry-only and true-pose maps
     progress: bool = True  # progress lines on stderr
 
     def as_dict(self) -> dict:
@@ -49,7 +49,7 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"),
                         help="output folder (default %(default)s)")
     parser.add_argument("--no-baseline", dest="odometry_baseline", action="store_false",
-                        help="serial: skip the odometry-only comparison map")
+                        help="serial: skip the reference maps (odometry alone, true poses)")
     parser.add_argument("--quiet", dest="progress", action="store_false",
                         help="no progress lines on stderr")
 

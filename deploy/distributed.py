@@ -32,7 +32,7 @@ from .demo_options import DemoOptions
 PROGRESS_PERIOD_S = 1.0
 CENTER_START_TIMEOUT_S = 60.0
 CENTER_STOP_TIMEOUT_S = 60.0
-FAST_TILE_RATE_HZ = 200.0  # in fast mode sim time runs ~10x: keep ~20 tile updates per sim s
+FAST_TILE_RATE_HZ = 0.0  # fast mode: no rate limit, so every tile of a registration precedes its ack
 
 
 class DemoError(RuntimeError):
@@ -245,9 +245,10 @@ def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:
     return out
 
 
-def run_distributed_demo(opts: DemoOptions) -> dict:
+def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
-    opts.out; return the report (as written to report.json)."""
+    opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
+    arguments (benchmarks: e.g. --drop-late)."""
     import zenoh
 
     from center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -278,7 +279,8 @@ def run_distributed_demo(opts: DemoOptions) -> dict:
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
             for rid in robot_ids:
-                children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir))
+                children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir,
+                                                          extra=agent_extra))
             agent_names = {f"agent_{rid}" for rid in robot_ids}
             budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
             deadline = time.monotonic() + budget
@@ -313,7 +315,7 @@ def run_distributed_demo(opts: DemoOptions) -> dict:
             truths[rid] = (stamps, np.asarray(s["truth"], dtype=np.float64).reshape(-1, 3))
         counters[rid] = {"captured": s["scans"], "optimized": s["optimized"],
                          "registered": s["acked"], "registrations_sent": s["registrations"],
-                         "resent": s["resent"]}
+                         "resent": s["resent"], "dropped": s.get("dropped", 0)}
         latencies += s["latency_samples_ms"]
     outputs.write_map(out, store, trajectories, truths)
     for rid, (stamps, poses) in trajectories.items():

@@ -8,7 +8,8 @@
 # 127.0.0.1 and a cut of the `wireless` network separates a robot from the fleet but never
 # from its own sensors. The robot routers connect to the fleet router by name. Each driver
 # runs its own copy of the world with only its own body in it: robots do not see each
-# other's bodies in this mode. The map (map.pgm/.yaml/.png, tiles) lands in the `map` volume.
+# other's bodies in this mode. The map (map.pgm/.yaml/.png, tiles) lands in the `map` volume,
+# each agent's outputs in its robot's own volume.
 # deploy/netns/ runs the same topology without Docker (`mrmap faults`), one network
 # namespace per host. This file is written in the YAML subset tests/test_compose.py reads
 # (no anchors, no flow mappings, no mappings inside sequences), so it repeats itself.
@@ -48,13 +49,17 @@ services:
     network_mode: "service:robot0-router"
     depends_on: ["robot0-router"]
     command: ["mrmap", "sim-robot", "--robot", "r0", "--world", "office_maze",
+              "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
 
   robot0-agent:
     image: mrmap:latest
     network_mode: "service:robot0-router"
     depends_on: ["robot0-router", "robot0-driver"]
+    volumes: ["robot0-data:/var/lib/mrmap"]
+    # the zenoh source needs the known initial pose (office_maze's given robot r0)
     command: ["mrmap", "agent", "--robot", "r0", "--source", "zenoh",
+              "--initial-pose", "1.0,14.0,0.0", "--out", "/var/lib/mrmap",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
 
   robot1-router:
@@ -69,13 +74,17 @@ services:
     network_mode: "service:robot1-router"
     depends_on: ["robot1-router"]
     command: ["mrmap", "sim-robot", "--robot", "r1", "--world", "office_maze",
+              "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
 
   robot1-agent:
     image: mrmap:latest
     network_mode: "service:robot1-router"
     depends_on: ["robot1-router", "robot1-driver"]
+    volumes: ["robot1-data:/var/lib/mrmap"]
+    # the zenoh source needs the known initial pose (office_maze's given robot r1)
     command: ["mrmap", "agent", "--robot", "r1", "--source", "zenoh",
+              "--initial-pose", "19.5,14.5,1.5707963267948966", "--out", "/var/lib/mrmap",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
 
   robot2-router:
@@ -90,13 +99,17 @@ services:
     network_mode: "service:robot2-router"
     depends_on: ["robot2-router"]
     command: ["mrmap", "sim-robot", "--robot", "r2", "--world", "office_maze",
+              "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
 
   robot2-agent:
     image: mrmap:latest
     network_mode: "service:robot2-router"
     depends_on: ["robot2-router", "robot2-driver"]
+    volumes: ["robot2-data:/var/lib/mrmap"]
+    # the zenoh source needs the known initial pose (office_maze's given robot r2)
     command: ["mrmap", "agent", "--robot", "r2", "--source", "zenoh",
+              "--initial-pose", "37.0,14.0,3.141592653589793", "--out", "/var/lib/mrmap",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
 
 networks:
@@ -105,6 +118,9 @@ networks:
 
 volumes:
   map:
+  robot0-data:
+  robot1-data:
+  robot2-data:
 
 configs:
   center_toml:
@@ -114,12 +130,12 @@ configs:
 
       [[robots]]
       id = "r0"
-      initial_pose = [0.0, 0.0, 0.0]
+      initial_pose = [1.0, 14.0, 0.0]
 
       [[robots]]
       id = "r1"
-      initial_pose = [0.0, 0.0, 0.0]
+      initial_pose = [19.5, 14.5, 1.5707963267948966]
 
       [[robots]]
       id = "r2"
-      initial_pose = [0.0, 0.0, 0.0]
+      initial_pose = [37.0, 14.0, 3.141592653589793]

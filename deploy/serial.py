@@ -2,8 +2,9 @@
 
 One sim2d Simulation drives all robots; every scan goes, in arrival order, through the one
 SerialMapper (PositionUpdate -> Optimization -> RegisterScan on one shared map). Paced to
-real time (sim2d's clock against the wall clock) unless --fast. Beside it, by default, the
-odometry-only map of the same run, so the report says how much the matcher helps.
+real time (sim2d's clock against the wall clock) unless --fast. Beside it, by default, two
+reference maps of the same run with the same gate: from odometry alone (how much the
+matcher helps) and from the true poses (the best this map and metric can give).
 """
 
 from __future__ import annotations
@@ -16,13 +17,17 @@ from pathlib import Path
 from mapping.config import GridConfig, MappingConfig
 from mapping.grid import TileStore
 from mapping.matching import MatcherKind
-from mapping.pipeline import DeadReckoningMapper, SerialMapper
+from mapping.pipeline import DeadReckoningMapper, GatedPoseMapper, SerialMapper
 from protocol.geometry import TileGeometry
 
 from . import outputs
 from .demo_options import DemoOptions
 
 PROGRESS_PERIOD_S = 1.0  # wall seconds between progress lines
+REFERENCE_KEYS = ("avg_grid_distance_m", "avg_grid_distance_cells",
+                  "avg_grid_distance_map_to_truth_m", "avg_grid_distance_map_to_truth_cells",
+                  "avg_grid_distance_all_truth_m", "coverage", "ate_rmse_m",
+                  "ate_rmse_m_per_robot")
 
 
 def mapping_config(opts: DemoOptions) -> MappingConfig:
@@ -65,8 +70,8 @@ class _Progress:
 
 def run_serial(opts: DemoOptions) -> dict:
     """Simulate, map serially, write every output file into opts.out; returns the report."""
+    from sim2d.clock import Pacing, SimClock
     from sim2d.simulation import Simulation
-
     from sim2d.world import load_world
 
     config = mapping_config(opts)
@@ -77,12 +82,16 @@ def run_serial(opts: DemoOptions) -> dict:
 
     store = store_for(config.grid)
     mapper = SerialMapper(store, initial, MatcherKind(opts.matcher), opts.use_odometry, config)
-    baseline = (DeadReckoningMapper(store_for(config.grid), initial, config)
-                if opts.odometry_baseline else None)
+    references = {}
+    if opts.odometry_baseline:
+        references = {"odometry_only": DeadReckoningMapper(store_for(config.grid), initial,
+                                                           config),
+                      "true_poses": GatedPoseMapper(store_for(config.grid), initial, config)}
     truth_stamps: dict[str, list[float]] = {rid: [] for rid in initial}
     truth_poses: dict[str, list[tuple]] = {rid: [] for rid in initial}
 
     progress = _Progress(opts.progress)
+    clock = SimClock(Pacing.FAST if opts.fast else Pacing.REALTIME)
     wall0 = time.monotonic()
     sim0 = sim.time
     mapping_s = 0.0
@@ -91,22 +100,21 @@ def run_serial(opts: DemoOptions) -> dict:
         t0 = time.perf_counter()
         for f in frames:
             mapper.process(f.robot_id, f.scan, f.odom_pose)
-            if baseline is not None:
-                baseline.process(f.robot_id, f.scan, f.odom_pose)
+            if references:
+                references["odometry_only"].process(f.robot_id, f.scan, f.odom_pose)
+                references["true_poses"].process(f.robot_id, f.scan, f.true_pose)
             truth_stamps[f.robot_id].append(float(f.stamp))
             truth_poses[f.robot_id].append(tuple(float(v) for v in f.true_pose))
         mapping_s += time.perf_counter() - t0
-        if not opts.fast:
-            ahead = (sim.time - sim0) - (time.monotonic() - wall0)
-            if ahead > 0:
-                time.sleep(ahead)
+        if frames:
+            clock.wait(sim.time - sim0)
         progress.maybe(lambda: _progress_line(sim.time - sim0, opts.duration, mapper))
     wall_s = time.monotonic() - wall0
 
     truths = {rid: (truth_stamps[rid], truth_poses[rid]) for rid in initial}
     trajectories = mapper.trajectories()
     report = write_outputs(opts.out, store, trajectories, truths, mapper.counters, config,
-                           world, baseline)
+                           world, references)
     captured = sum(c.captured for c in mapper.counters.values())
     report.update({
         "mode": "serial",
@@ -121,8 +129,11 @@ def run_serial(opts: DemoOptions) -> dict:
 
 
 def write_outputs(out: Path, store, trajectories, truths, counters, config, world,
-                  baseline: DeadReckoningMapper | None = None) -> dict:
-    """Map files, TUM files and the evaluated report (not yet written) of a finished run."""
+                  references: dict | None = None) -> dict:
+    """Map files, TUM files and the evaluated report (not yet written) of a finished run.
+
+    references: name -> GatedPoseMapper built beside the run (the odometry-only map, the
+    map from the true poses); each is scored into report[name] and saved as map_<name>.*."""
     outputs.write_map(out, store, trajectories, truths)
     for rid, (stamps, poses) in trajectories.items():
         ts, tp = truths.get(rid, (None, None))
@@ -130,14 +141,11 @@ def write_outputs(out: Path, store, trajectories, truths, counters, config, worl
     truth_grid, truth_origin = truth_on_lattice(world, store.geometry.resolution)
     report = outputs.evaluate_run(store, truth_grid, truth_origin, trajectories, truths,
                                   counters, config)
-    if baseline is not None:
-        b = outputs.evaluate_run(baseline.store, truth_grid, truth_origin,
-                                 baseline.trajectories(), truths, baseline.counters)
-        report["odometry_only"] = {k: b.get(k) for k in (
-            "avg_grid_distance_m", "avg_grid_distance_cells", "avg_grid_distance_map_to_truth_m",
-            "avg_grid_distance_all_truth_m", "coverage", "ate_rmse_m", "ate_rmse_m_per_robot")}
-        outputs.write_map(out, baseline.store, baseline.trajectories(), truths,
-                          name="map_odometry_only")
+    for name, ref in (references or {}).items():
+        b = outputs.evaluate_run(ref.store, truth_grid, truth_origin, ref.trajectories(),
+                                 truths, ref.counters)
+        report[name] = {k: b.get(k) for k in REFERENCE_KEYS}
+        outputs.write_map(out, ref.store, ref.trajectories(), truths, name=f"map_{name}")
     return report
 
 

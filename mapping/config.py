@@ -83,26 +83,24 @@ class GMappingConfig:
 class GatingConfig:
     """A scan is registered only after the robot moved past one of these since the last.
 
-    Per matcher (see mapping.gating for the measurements behind the defaults); min_distance /
-    min_angle, when set, override both.
+    min_distance / min_angle: the thresholds of mappers given their poses (reference maps)
+    and of a matcher whose own fields below are None; thresholds(matcher) resolves them.
+    The per-matcher values are measured (see mapping.gating).
     """
 
-    hector_min_distance: float = 0.1  # [m]
-    hector_min_angle: float = 0.05  # [rad]
-    gmapping_min_distance: float = 0.1  # [m]
-    gmapping_min_angle: float = 0.05  # [rad]
-    min_distance: float | None = None
-    min_angle: float | None = None
+    min_distance: float = 0.1  # [m]
+    min_angle: float = 0.05  # [rad]
+    hector_min_distance: float | None = None  # [m]
+    hector_min_angle: float | None = None  # [rad]
+    gmapping_min_distance: float | None = None  # [m]
+    gmapping_min_angle: float | None = None  # [rad]
 
     def thresholds(self, matcher) -> tuple[float, float]:
         """(min_distance [m], min_angle [rad]) for a MatcherKind (or its value string)."""
         name = getattr(matcher, "value", matcher)
-        if name == "gmapping":
-            d, a = self.gmapping_min_distance, self.gmapping_min_angle
-        else:
-            d, a = self.hector_min_distance, self.hector_min_angle
-        return (d if self.min_distance is None else self.min_distance,
-                a if self.min_angle is None else self.min_angle)
+        d, a = ((self.gmapping_min_distance, self.gmapping_min_angle) if name == "gmapping"
+                else (self.hector_min_distance, self.hector_min_angle))
+        return (self.min_distance if d is None else d, self.min_angle if a is None else a)
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,8 @@ from .matching import MatchResult
 from .scan_points import endpoints_kernel, hit_limit
 
 _DEFAULTS = HectorConfig()
+_SETTLED_CELLS = 0.1  # a finest-level last step below this many cells ...
+_SETTLED_ANGLE = 0.005  # [rad] ... and this angle counts as converged
 
 
 def match_hector(store: TileStore, scan: Scan, guess,
@@ -92,6 +94,8 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
         u = x / cell - 0.5  # pose in level-map units (cell centres at integers)
         v = y / cell - 0.5
         level_converged = False
+        step = math.inf
+        dt = math.inf
         pu = pv = pt = 0.0  # previous step
         for _ in range(max_iter):
             _transform(work, m, u, v, t)
@@ -101,6 +105,7 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
             score = m_sum / m
             du, dv, dt, ok = _solve_step(hess, grad)  # Eq. 9
             if not ok:
+                step = dt = math.inf
                 break
             dt = min(max(dt, -max_angle_step), max_angle_step)
             if du * pu + dv * pv + dt * pt * cell < 0.0:
@@ -126,7 +131,10 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
         x = (u + 0.5) * cell
         y = (v + 0.5) * cell
         if lv == 0:
-            converged = level_converged
+            # settled: stopped on the thresholds, or the last step is small against the cell
+            # (on a kink of the bilinear map the steps keep bouncing by ~1/50 of a cell)
+            converged = level_converged or (step < _SETTLED_CELLS * cell
+                                            and abs(dt) < _SETTLED_ANGLE)
             _covariance(hess, rss, used, cell, cov)
     t = (t + math.pi) % (2.0 * math.pi) - math.pi
     return x, y, t, score, converged, total_steps, cov

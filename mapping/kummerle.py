@@ -17,8 +17,6 @@ is skipped and counted.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .errors import MappingError
@@ -116,23 +114,3 @@ def kummerle_metric(stamps, poses, relations, *, exact_dt: float = 1e-6,
             "rot_sq_mean_deg2": r2_mean, "rot_sq_std_deg2": r2_std,
             "n": int(ok.sum()), "skipped": int((~ok).sum())}
 
-
-def load_relations(path) -> np.ndarray:
-    """A relations file (``t_i t_j dx dy dz droll dpitch dyaw`` per line) -> [k, 5]
-    (t_i, t_j, dx, dy, dyaw). Blank lines and '#' comments are skipped."""
-    rows = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            text = line.split("#", 1)[0].strip()
-            if not text:
-                continue
-            parts = text.split()
-            try:
-                values = [float(v) for v in parts]
-            except ValueError:
-                raise KummerleError(f"{path}:{lineno}: non-numeric field in {line!r}") from None
-            if len(values) != 8 or not all(math.isfinite(v) for v in values):
-                raise KummerleError(f"{path}:{lineno}: expected 8 finite numbers, "
-                                    f"got {len(values)} in {line!r}")
-            rows.append(values)
-    return _relations_array(np.array(rows).reshape(-1, 8))

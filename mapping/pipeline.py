@@ -100,27 +100,23 @@ class SerialMapper:
         return {rid: self.trajectory(rid) for rid in self._trackers}
 
 
-class DeadReckoningMapper:
-    """The odometry-only map (the paper's Figure 1), built beside a run for comparison: each
-    robot's pose is its known initial pose composed with its odometry increments since the
-    first scan, registered with the same distance/angle gate."""
+class GatedPoseMapper:
+    """Registers scans at poses given from outside (no matching), behind the same distance /
+    angle gate as the trackers: the reference maps of a run -- from odometry alone (the
+    paper's Figure 1) or from the true poses (the best the map can be)."""
 
-    def __init__(self, store: TileStore, initial_poses: dict, config: MappingConfig | None = None):
+    def __init__(self, store: TileStore, robot_ids, config: MappingConfig | None = None):
         self.store = store
         self.config = config or MappingConfig()
-        self._initial = {rid: tuple(float(v) for v in p) for rid, p in initial_poses.items()}
-        self._odom0: dict[str, tuple] = {}
         self._last_registered: dict[str, tuple] = {}
-        self.counters = {rid: RobotCounters() for rid in initial_poses}
-        self._stamps: dict[str, list[float]] = {rid: [] for rid in initial_poses}
-        self._poses: dict[str, list[tuple]] = {rid: [] for rid in initial_poses}
+        self.counters = {rid: RobotCounters() for rid in robot_ids}
+        self._stamps: dict[str, list[float]] = {rid: [] for rid in robot_ids}
+        self._poses: dict[str, list[tuple]] = {rid: [] for rid in robot_ids}
 
-    def process(self, robot_id: str, scan: Scan, odom_pose) -> tuple[float, float, float]:
-        if robot_id not in self._initial:
+    def process(self, robot_id: str, scan: Scan, pose) -> tuple[float, float, float]:
+        if robot_id not in self.counters:
             raise PipelineError(f"scan for unknown robot {robot_id!r}")
-        odom = tuple(float(v) for v in odom_pose)
-        odom0 = self._odom0.setdefault(robot_id, odom)
-        pose = se2.compose(self._initial[robot_id], se2.between(odom0, odom))
+        pose = tuple(float(v) for v in pose)
         counters = self.counters[robot_id]
         counters.captured += 1
         last = self._last_registered.get(robot_id)
@@ -136,7 +132,25 @@ class DeadReckoningMapper:
     def trajectories(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         return {rid: (np.asarray(self._stamps[rid], dtype=np.float64),
                       np.asarray(self._poses[rid], dtype=np.float64).reshape(-1, 3))
-                for rid in self._initial}
+                for rid in self.counters}
+
+
+class DeadReckoningMapper(GatedPoseMapper):
+    """The odometry-only map: each robot's pose is its known initial pose composed with its
+    odometry increments since its first scan."""
+
+    def __init__(self, store: TileStore, initial_poses: dict, config: MappingConfig | None = None):
+        super().__init__(store, list(initial_poses), config)
+        self._initial = {rid: tuple(float(v) for v in p) for rid, p in initial_poses.items()}
+        self._odom0: dict[str, tuple] = {}
+
+    def process(self, robot_id: str, scan: Scan, odom_pose) -> tuple[float, float, float]:
+        if robot_id not in self._initial:
+            raise PipelineError(f"scan for unknown robot {robot_id!r}")
+        odom = tuple(float(v) for v in odom_pose)
+        odom0 = self._odom0.setdefault(robot_id, odom)
+        pose = se2.compose(self._initial[robot_id], se2.between(odom0, odom))
+        return super().process(robot_id, scan, pose)
 
 
 def _moved(a, b, min_distance: float, min_angle: float) -> bool:

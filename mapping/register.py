@@ -65,6 +65,10 @@ _GROW = 2
 _I_I0, _I_J0, _I_W, _I_H, _I_NCROSS, _I_NMISS, _I_NEED_MASK, _I_NEED_CROSS = range(8)
 _I_TOUCHED = 8  # 8 + level: cells changed at that level in the last scan
 _INFO_SIZE = 8 + 8
+# numba options of every kernel here: no ZeroDivisionError checks (they block vectorising),
+# and no reference counting (nothing here allocates; NRT's atomic incref/decref of every array
+# passed to an inlined helper cost ~10x the work of the scan-line loop)
+_KERNEL = dict(cache=True, error_model="numpy", _nrt=False)
 _EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was written to
 
 
@@ -293,7 +297,7 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
 # --------------------------------------------------------------------------------------------
 # kernels (all lengths in fine-level cells; mask coordinates relative to the bbox)
 
-@njit(cache=True, error_model="numpy")
+@njit(**_KERNEL)
 def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max, params, c0,
                   ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
                  tile_slots, tile_dims,
@@ -309,7 +313,7 @@ def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max,
     return poses.shape[0], _OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_KERNEL)
 def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, params, c0,
                  ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
                  tile_slots, tile_dims,
@@ -397,7 +401,7 @@ def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, p
                        indices, origins, logodds, probs, versions, dirty)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_KERNEL)
 def _fill_free(n, closed, sx, sy, ex, ey, lens, cuts, inv_chord, fill_gap, row_start, cross_x,
                cross_dir, mask, ext, w, h, info):
     """Mark free cells (1) in the fine mask: the scan-line fill (non-zero winding, cell
@@ -479,7 +483,7 @@ def _fill_free(n, closed, sx, sy, ex, ey, lens, cuts, inv_chord, fill_gap, row_s
     return _OK
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(inline="always", **_KERNEL)
 def _vertex(k, cut, sx, sy, ex, ey, lens):
     """Beam k's vertex of a triangle that reaches `cut` [cells]."""
     lk = lens[k]
@@ -489,7 +493,7 @@ def _vertex(k, cut, sx, sy, ex, ey, lens):
     return sx + f * (ex[k] - sx), sy + f * (ey[k] - sy)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(inline="always", **_KERNEL)
 def _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h):
     """Crossings of polygon edge p->q with the row centre lines y = r + 0.5 (half-open)."""
     if py == qy:
@@ -512,7 +516,7 @@ def _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h):
         row_start[r] = pos + 1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_KERNEL)
 def _fill_row(xs, ds, a, b, mask, ext, r, w):
     """Sort row r's crossings by x and mark the cells whose centre has non-zero winding."""
     for i in range(a + 1, b):  # insertion sort: a row holds a handful of crossings
@@ -542,7 +546,7 @@ def _fill_row(xs, ds, a, b, mask, ext, r, w):
                 ext[r, 1] = max(ext[r, 1], c1)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_KERNEL)
 def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
     """Mark the cells from (x0, y0) up to, not including, (x1, y1) free."""
     dx = abs(x1 - x0)
@@ -565,7 +569,7 @@ def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
             y += sy
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_KERNEL)
 def _pool(src, sext, sw, sh, dst, dext):
     """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents."""
     dw = sw // 2
@@ -586,7 +590,7 @@ def _pool(src, sext, sw, sh, dst, dext):
         dext[r, 1] = c1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_KERNEL)
 def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
                 indices, origins, logodds, probs, versions, dirty):
     """Find the tiles with any non-zero mask cell per level; if all exist, apply the masks
@@ -702,7 +706,7 @@ def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
     return _OK
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(inline="always", **_KERNEL)
 def _apply_run(mask, mo, lrow, prow, ci, nc, lo_free, lo_occ, lo_min, lo_max):
     """One tile-row run: branch-free so that it vectorises. Returns cells changed."""
     cnt = 0

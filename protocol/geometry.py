@@ -51,7 +51,9 @@ class TileGeometry:
     def cell_center(self, level: int, i, j):
         """Cell index -> world coordinates of its centre [m]."""
         c = self.cell_size(level)
-        return (np.asarray(i, dtype=np.float64) + 0.5) * c, (np.asarray(j, dtype=np.float64) + 0.5) * c
+        ci = (np.asarray(i, dtype=np.float64) + 0.5) * c
+        cj = (np.asarray(j, dtype=np.float64) + 0.5) * c
+        return ci, cj
 
     def cell_to_tile(self, i, j):
         """Cell index -> (tx, ty, ci, cj): the tile and the column/row inside it."""

@@ -16,7 +16,7 @@ import queue
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +37,6 @@ from .outbox import Outbox
 from .replica import MapReplica
 from .sources import Frame, SimSource, ZenohRawSource
 
-
 log = logging.getLogger("mrmap.agent")
 
 
@@ -50,6 +49,7 @@ class AgentResult:
     registrations: int = 0  # registrations created
     acked: int = 0  # registrations acknowledged by the center
     resent: int = 0
+    dropped: int = 0  # scans the paced source dropped because the agent was late
     latency_ms: list[float] = field(default_factory=list)  # capture -> ack (tiles back) [ms]
     replica_at_first_match: dict = field(default_factory=dict)
     center_tiles_at_start: int = 0  # tiles answered by the initial query
@@ -64,7 +64,7 @@ class AgentResult:
         p50, p99 = (np.percentile(lat, [50, 99]).tolist() if lat.size else (0.0, 0.0))
         return {"robot_id": self.robot_id, "boot_id": self.boot_id, "scans": self.scans,
                 "optimized": self.optimized, "registrations": self.registrations,
-                "acked": self.acked, "resent": self.resent,
+                "acked": self.acked, "resent": self.resent, "dropped": self.dropped,
                 "latency_ms": {"p50": p50, "p99": p99, "n": int(lat.size)},
                 "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
                 "replica_at_first_match": self.replica_at_first_match,
@@ -129,9 +129,11 @@ def run_agent(conf_json5: str, config: AgentConfig,
     source = _make_source(config)
     initial_pose = config.initial_pose
     if initial_pose is None:
-        if not isinstance(source, SimSource):
+        if not hasattr(source, "start_pose"):
             raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
         initial_pose = source.start_pose
+    if isinstance(source, SimSource):
+        warm_up(config, source.peek_scan())
     g = config.mapping.grid
     t_start = time.monotonic()
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
@@ -200,16 +202,41 @@ def run_agent(conf_json5: str, config: AgentConfig,
             for s in subs:
                 s.undeclare()
             source.close()
+    result.dropped = getattr(source, "dropped", 0)
     result.wall_s = time.monotonic() - t_start
     if config.out_dir is not None:
         _write_outputs(config.out_dir, result)
     return result
 
 
+def warm_up(config: AgentConfig, scan) -> None:
+    """Compile (or load from numba's cache) the matcher's kernels on a scratch map with a
+    real scan, so the first scans of the run are not delayed by it."""
+    from mapping.register import register_scan
+
+    g = config.mapping.grid
+    c = config.mapping
+    store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
+    scan = decode(encode(scan))  # read-only decoded arrays are a type of their own to numba
+    tracker = RobotTracker((0.0, 0.0, 0.0), config.matcher, config.use_odometry, c.hector,
+                           c.gmapping, c.gating)
+    register_scan(store, (0.0, 0.0, 0.0), scan, c.register)
+    for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
+        tracker.step(store, scan, odom)
+
+
 def _make_source(config: AgentConfig):
     if config.source is SourceKind.SIM:
         return SimSource(config.world, config.robot_id, config.fleet_size, config.seed,
-                         config.duration_s, config.fast)
+                         config.duration_s, config.fast, drop_late_s=config.drop_late_s)
+    if config.source is SourceKind.LOG:
+        from .log_source import LogSource
+
+        if config.log_path is None:
+            raise AgentError(f"robot {config.robot_id}: the log source needs a log path")
+        return LogSource(config.log_path, config.log_first, config.log_stop,
+                         usable_range=config.mapping.register.usable_range,
+                         pace=0.0 if config.fast else 1.0)
     return ZenohRawSource(config.robot_id)
 
 
@@ -253,6 +280,9 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
             if source.finished:
                 break
             continue
+        if result.scans == 0 and not isinstance(source, SimSource):
+            warm_up(config, frame.scan)
+            frame = replace(frame, captured_at=time.time())  # warm-up is not latency
         replica.apply_pending()
         if result.scans == 0:
             result.replica_at_first_match = replica.summary()

@@ -14,6 +14,7 @@ from protocol.messages import Pose2
 class SourceKind(Enum):
     SIM = "sim"  # an in-process sim2d body (its own Simulation with only this robot)
     ZENOH = "zenoh"  # raw scan/odom topics from a driver (`mrmap sim-robot` or hardware)
+    LOG = "log"  # a recorded CARMEN log (robot_agent.log_source.LogSource)
 
 
 @dataclass(frozen=True)
@@ -33,12 +34,20 @@ class AgentConfig:
     out_dir: Path | None = None  # TUM trajectories + agent_<id>.json summary
     # Flow control: at most this many registrations unacknowledged. In fast mode the agent
     # waits for acks beyond it, so it never runs ahead of the shared map by more than this.
-    max_unacked: int = 4
+    max_unacked: int = 1
     wait_for_acks: bool | None = None  # None: wait in fast mode only (a paced robot can't)
     ack_timeout_s: float = 2.0  # resend the unacknowledged after this long without an ack
     center_wait_s: float = 30.0  # wait this long for the center before the first query
     drain_timeout_s: float = 10.0  # at the end, wait this long for the last acks
     query_timeout_s: float = 10.0
+    # log source: scans [log_first, log_stop) of log_path; the usable-range cutoff is
+    # mapping.register.usable_range; fast replays as fast as acks allow, else real time
+    log_path: Path | None = None
+    log_first: int = 0
+    log_stop: int | None = None
+    # paced sim source: drop a scan the agent is later than this for (a real driver's scans
+    # do not wait); 0 = never drop, fall behind instead
+    drop_late_s: float = 0.0
 
     @property
     def waits_for_acks(self) -> bool:

@@ -38,7 +38,7 @@ class SimSource:
     """This robot's sim2d body; `duration_s` of sim time (0: unbounded)."""
 
     def __init__(self, world_name: str, robot_id: str, fleet_size: int, seed: int,
-                 duration_s: float, fast: bool, sim_config=None):
+                 duration_s: float, fast: bool, sim_config=None, drop_late_s: float = 0.0):
         from sim2d.simulation import Simulation
         from sim2d.world import load_world
 
@@ -54,25 +54,42 @@ class SimSource:
         self._fast = fast
         self._t0_wall: float | None = None
         self._pending: list = []
+        self._drop_late_s = drop_late_s
+        self.dropped = 0
         self.finished = False
 
     @property
     def start_pose(self) -> Pose2:
         return tuple(float(v) for v in self.spec.start_pose)
 
-    def next_frame(self, timeout_s: float = 0.1) -> Frame | None:
+    def peek_scan(self) -> Scan:
+        """The first scan, without consuming it (for warming up the matcher)."""
         while not self._pending:
-            if self._duration_s > 0 and self._sim.time >= self._duration_s:
-                self.finished = True
-                return None
             self._pending = list(self._sim.step())
-        f = self._pending.pop(0)
-        if not self._fast:
+        return self._pending[0].scan
+
+    def next_frame(self, timeout_s: float = 0.1) -> Frame | None:
+        f = None
+        while f is None:
+            while not self._pending:
+                if self._duration_s > 0 and self._sim.time >= self._duration_s:
+                    self.finished = True
+                    return None
+                self._pending = list(self._sim.step())
+            f = self._pending.pop(0)
+            if self._fast:
+                break
             if self._t0_wall is None:
                 self._t0_wall = time.monotonic() - float(f.stamp)
             delay = self._t0_wall + float(f.stamp) - time.monotonic()
             if delay > 0:
                 time.sleep(delay)  # pacing the sensor to real time: the body's clock
+            elif self._drop_late_s > 0 and -delay > self._drop_late_s:
+                # like a real driver: a scan the agent is too late for is gone
+                self.dropped += 1
+                f = None
+                continue
+            break
         return Frame(float(f.stamp), f.scan, tuple(float(v) for v in f.odom_pose),
                      tuple(float(v) for v in f.true_pose), time.time())
 

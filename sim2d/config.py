@@ -97,7 +97,7 @@ class FollowerConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    physics_rate_hz: float = 200.0  # pymunk ticks per second; a multiple of the sensor rates
+    physics_rate_hz: float = 120.0  # pymunk ticks per second; a multiple of the sensor rates
     odometry_rate_hz: float = 40.0  # odometry samples (noise increments) per second
     lidar: LidarConfig = field(default_factory=LidarConfig)
     odometry: OdometryNoiseConfig = field(default_factory=OdometryNoiseConfig)

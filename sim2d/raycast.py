@@ -167,19 +167,60 @@ def _cast_static(ox, oy, dx, dy, max_range, segs, gx0, gy0, cell, ncols, nrows, 
 
 
 @njit(cache=True)
+def _dynamic_groups(dyn, dyn_owner, exclude_owner, ox, oy, max_range):
+    # runs of consecutive segments with the same owner -> bounding circles (cx, cy, r),
+    # dropping the excluded owner and anything beyond max_range
+    m = dyn.shape[0]
+    bounds = np.empty((m, 5))  # start, end, cx, cy, r
+    n = 0
+    i = 0
+    while i < m:
+        j = i
+        while j < m and dyn_owner[j] == dyn_owner[i]:
+            j += 1
+        if dyn_owner[i] != exclude_owner:
+            cx = 0.0
+            cy = 0.0
+            for k in range(i, j):
+                cx += dyn[k, 0] + dyn[k, 2]
+                cy += dyn[k, 1] + dyn[k, 3]
+            cx /= 2 * (j - i)
+            cy /= 2 * (j - i)
+            r = 0.0
+            for k in range(i, j):
+                r = max(r, math.hypot(dyn[k, 0] - cx, dyn[k, 1] - cy),
+                        math.hypot(dyn[k, 2] - cx, dyn[k, 3] - cy))
+            if math.hypot(cx - ox, cy - oy) - r <= max_range:
+                bounds[n, 0] = i
+                bounds[n, 1] = j
+                bounds[n, 2] = cx
+                bounds[n, 3] = cy
+                bounds[n, 4] = r
+                n += 1
+        i = j
+    return bounds[:n]
+
+
+@njit(cache=True)
 def _cast_rays(ox, oy, angles, max_range, segs, gx0, gy0, cell, ncols, nrows, start, index,
                dyn, dyn_owner, exclude_owner, out):
+    groups = _dynamic_groups(dyn, dyn_owner, exclude_owner, ox, oy, max_range)
     for i in range(angles.shape[0]):
         dx = math.cos(angles[i])
         dy = math.sin(angles[i])
         best = _cast_static(ox, oy, dx, dy, max_range, segs, gx0, gy0, cell, ncols, nrows,
                             start, index)
-        for k in range(dyn.shape[0]):
-            if dyn_owner[k] == exclude_owner:
-                continue
-            t = _hit(ox, oy, dx, dy, dyn[k, 0], dyn[k, 1], dyn[k, 2], dyn[k, 3])
-            if t < best:
-                best = t
+        for g in range(groups.shape[0]):
+            wx = groups[g, 2] - ox
+            wy = groups[g, 3] - oy
+            r = groups[g, 4]
+            along = wx * dx + wy * dy
+            if along < -r or along - r > best or abs(wx * dy - wy * dx) > r:
+                continue  # the ray misses this robot's bounding circle (or hits nearer)
+            for k in range(int(groups[g, 0]), int(groups[g, 1])):
+                t = _hit(ox, oy, dx, dy, dyn[k, 0], dyn[k, 1], dyn[k, 2], dyn[k, 3])
+                if t < best:
+                    best = t
         out[i] = best if best <= max_range else np.inf
 
 

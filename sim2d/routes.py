@@ -104,15 +104,19 @@ def _sample_start(grid, rng, earlier):
 
 
 def _explore(grid, rng, start_rc, covered):
+    # covered: what earlier robots cover (updated with this robot's route for later robots);
+    # own: what this robot covers. Once the others' leftovers are done, cover the rest again.
     here = start_rc
     cells = [np.array([start_rc])]
+    own = np.zeros(covered.shape, dtype=bool)
     length = 0.0
     target = ROUTE_LENGTH / grid.res
     for _ in range(200):
         if length >= target:
             break
-        todo = grid.component & ~covered
-        rows, cols = np.nonzero(todo)
+        rows, cols = np.nonzero(grid.component & ~covered & ~own)
+        if len(rows) == 0:
+            rows, cols = np.nonzero(grid.component & ~own)
         if len(rows) == 0:
             break
         pick = rng.choice(len(rows), size=min(GOAL_CANDIDATES, len(rows)), replace=False)
@@ -120,13 +124,14 @@ def _explore(grid, rng, start_rc, covered):
         goal = (int(rows[pick[np.argmin(d)]]), int(cols[pick[np.argmin(d)]]))
         path = astar(grid.cost, here, goal)
         if len(path) < 2:
-            covered[goal] = True  # unreachable at this resolution: never pick it again
+            own[goal] = True  # unreachable at this resolution: never pick it again
             continue
         path = simplify_path(grid.ok, path)
-        _cover(grid, covered, grid.to_xy(path), dense=True)
+        _cover(grid, own, grid.to_xy(path), dense=True)
         cells.append(path[1:])
         length += float(np.hypot(*np.diff(path, axis=0).T).sum())
         here = goal
+    covered |= own
     return grid.to_xy(np.concatenate(cells, axis=0))
 
 

@@ -8,7 +8,6 @@ other robots are simulated; given the seed, everything is deterministic.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,7 +59,7 @@ def build_space(world: World, friction: float = 0.5) -> pymunk.Space:
 
 class Simulation:
     def __init__(self, world: World, robots: list[RobotSpec], seed: int,
-                 config: SimConfig = SimConfig()):
+                 config: SimConfig = SimConfig()):  # noqa: B008 (frozen, immutable)
         c = config
         self.world = world
         self.config = c

@@ -193,7 +193,7 @@ def _rasterize(solids, thin, res, origin, shape):
         if not _axis_aligned(edges):
             gx, gy = np.meshgrid(xs + 0.5 * res, ys + 0.5 * res)
             half = 0.5 * res - eps
-            for e, p in zip(edges, poly, strict=True):
+            for e in edges:
                 nrm = np.array([e[1], -e[0]])  # outward for counter-clockwise polygons
                 nrm /= np.hypot(*nrm)
                 proj = poly @ nrm

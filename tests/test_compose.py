@@ -244,3 +244,19 @@ def test_dockerfile_builds_the_package_and_provides_mrmap(compose):
     assert (COMPOSE.parent / build["context"] / build["dockerfile"]).resolve() == DOCKERFILE
     images = {s.get("image") for s in compose["services"].values()}
     assert images == {"mrmap:latest"}
+
+
+def test_initial_poses_agree_between_center_roster_agents_and_world(compose):
+    import tomllib
+
+    from sim2d.world import load_world
+
+    roster = tomllib.loads(compose["configs"]["center_toml"]["content"])["robots"]
+    poses = {r["id"]: r["initial_pose"] for r in roster}
+    specs = load_world("office_maze").default_robots(3, 0)
+    assert poses == {s.robot_id: list(s.start_pose) for s in specs}
+    for k, spec in enumerate(specs):
+        command = compose["services"][f"robot{k}-agent"]["command"]
+        assert command[command.index("--robot") + 1] == spec.robot_id
+        given = [float(v) for v in command[command.index("--initial-pose") + 1].split(",")]
+        assert given == pytest.approx(list(spec.start_pose))

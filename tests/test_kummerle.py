@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import DATASETS
 
-from mapping.kummerle import kummerle_metric, load_relations, poses_at
+from mapping.kummerle import kummerle_metric, poses_at
 
 
 def _between(a, b):
@@ -76,11 +76,13 @@ def test_interpolation_takes_the_short_arc():
     assert ok[0] and abs(abs(at[0, 2]) - math.pi) < 1e-9
 
 
-def test_eight_column_relations_file(tmp_path):
-    f = tmp_path / "x.relations"
-    f.write_text("0 1 1.0 0.5 0 0 0 0.25\n\n2 3 0 0 0 0 0 -0.1\n")
-    rel = load_relations(f)
-    assert rel.tolist() == [[0, 1, 1.0, 0.5, 0.25], [2, 3, 0, 0, -0.1]]
+def test_eight_column_relations_are_accepted():
+    t, poses = _trajectory()
+    rel5 = _relations(t, poses, [(0, 7), (9, 3)])
+    rel5[:, 2] += 0.1
+    rel8 = np.column_stack([rel5[:, :4], np.zeros((2, 3)), rel5[:, 4]])
+    assert kummerle_metric(t, poses, rel8) == kummerle_metric(t, poses, rel5)
+    assert kummerle_metric(t, poses, rel8)["trans_mean_m"] == pytest.approx(0.1)
 
 
 ACES = DATASETS / "aces"

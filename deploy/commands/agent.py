@@ -15,14 +15,30 @@ def _pose(text: str) -> tuple[float, float, float]:
     return x, y, th
 
 
+def _scan_range(text: str) -> tuple[int, int | None]:
+    try:
+        a, b = text.split(":")
+        return int(a or 0), (int(b) if b else None)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"scan range {text!r} is not 'A:B'") from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--robot", required=True, help="robot id, e.g. r0")
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
-    parser.add_argument("--source", choices=("sim", "zenoh"), default="sim",
+    parser.add_argument("--source", choices=("sim", "zenoh", "log"), default="sim",
                         help="sim: in-process sim2d body (default); zenoh: raw scan/odom "
-                             "topics from a driver (mrmap sim-robot or a real robot)")
+                             "topics from a driver (mrmap sim-robot or a real robot); log: a "
+                             "CARMEN log (--log, --log-scans)")
+    parser.add_argument("--log", type=Path, default=None, metavar="FILE",
+                        help="log source: the CARMEN log (plain or .gz)")
+    parser.add_argument("--log-scans", type=_scan_range, default=(0, None), metavar="A:B",
+                        help="log source: replay scans A..B-1 only (default: all)")
+    parser.add_argument("--usable-range", type=float, default=None, metavar="M",
+                        help="ranges beyond this are no-hit beams [m] (default: the mapping "
+                             "config's)")
     parser.add_argument("--world", default="office_maze", help="sim2d world (sim source)")
     parser.add_argument("--fleet-size", type=int, default=3,
                         help="robots in the world's default fleet (the spec of robot k)")
@@ -35,12 +51,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="known initial pose (default: the sim spec's start pose)")
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false")
-    parser.add_argument("--max-unacked", type=int, default=4,
+    parser.add_argument("--max-unacked", type=int, default=1,
                         help="fast mode: registrations in flight before waiting for acks")
+    parser.add_argument("--drop-late", type=float, default=0.0, metavar="S",
+                        help="paced sim source: drop scans the agent is more than S late for "
+                             "(like a real driver); default 0 = never drop")
     parser.add_argument("--out", type=Path, default=None,
                         help="write robot_<id>.tum (+ .truth.tum) and agent_<id>.json here")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
+
+
+def _with_usable_range(mapping, usable_range: float | None):
+    """The mapping config with one usable-range cutoff for matching and registering."""
+    from dataclasses import replace
+
+    if usable_range is None:
+        return mapping
+    return replace(mapping, hector=replace(mapping.hector, usable_range=usable_range),
+                   gmapping=replace(mapping.gmapping, usable_range=usable_range),
+                   register=replace(mapping.register, usable_range=usable_range))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,8 +92,11 @@ def run(args: argparse.Namespace) -> int:
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
         duration_s=args.duration, fast=args.fast, initial_pose=args.initial_pose,
         matcher=MatcherKind(args.matcher), use_odometry=args.use_odometry,
-        mapping=replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
-        out_dir=args.out, max_unacked=args.max_unacked)
+        mapping=_with_usable_range(
+            replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
+            args.usable_range),
+        log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],
+        out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late)
     try:
         conf = config_from_args(args)
         stop = stop_on_signals()

@@ -27,10 +27,12 @@ def summary_lines(report: dict, out) -> list[str]:
         f"ATE RMSE           {_fmt(report.get('ate_rmse_m'), ' m')}"
         f"   coverage {_fmt(report.get('coverage'), ' %', 100.0, 1)}",
     ]
-    base = report.get("odometry_only")
-    if base:
-        lines.append(f"odometry alone     {_fmt(base.get('avg_grid_distance_m'), ' m')}"
-                     f"   ATE {_fmt(base.get('ate_rmse_m'), ' m')}")
+    for key, label in (("odometry_only", "odometry alone"), ("true_poses", "true poses")):
+        ref = report.get(key)
+        if ref:
+            lines.append(f"{label:<18} {_fmt(ref.get('avg_grid_distance_m'), ' m')}"
+                         f"  map->truth {_fmt(ref.get('avg_grid_distance_map_to_truth_m'), ' m')}"
+                         f"  ATE {_fmt(ref.get('ate_rmse_m'), ' m')}")
     for rid, r in sorted(report.get("robots", {}).items()):
         lines.append(f"  {rid}: captured {r.get('captured', 0)} optimized "
                      f"{r.get('optimized', 0)} registered {r.get('registered', 0)}"

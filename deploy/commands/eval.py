@@ -76,10 +76,8 @@ def _read_tum(path: Path):
 
 
 def _read_relations(path: Path):
-    try:
-        from protocol.carmen import read_relations
-    except ImportError:
-        from mapping.kummerle import load_relations as read_relations
+    from protocol.carmen import read_relations
+
     return read_relations(path)
 
 

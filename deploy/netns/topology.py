@@ -245,7 +245,10 @@ def stop_processes(procs: Sequence[ManagedProcess], timeout: float) -> None:
         try:
             p.wait(max(0.0, deadline - time.monotonic()))
         except NetnsError:
-            p.kill9()
+            try:
+                p.kill9()
+            except NetnsError:
+                pass  # unkillable for now (D state): deleting its namespace still goes on
 
 
 def list_namespaces() -> list[str]:

@@ -1,0 +1,212 @@
+"""Center capacity: how many registrations per second ONE center process applies.
+
+    python3 -m bench.capacity [--trial 4] [--max-robots 200]
+
+A load-generator process (this module with --generate) publishes recorded registrations
+(bench/record.py: simulated scans of 541 beams at their true poses; robot k replays recorded
+robot k mod 3) over Zenoh on loopback to a real `mrmap center` process:
+1. flood: as fast as the generator can (reliable, congestion control BLOCK) ->
+   `registrations_per_s`, the center's applied rate in steady state;
+2. N robots at 40 Hz each (every scan registered, the worst case), N stepped up until the
+   center no longer keeps up (applied < 97 % of offered, or the queue still holds more than a
+   quarter second of load at the end) -> `max_robots_40hz`, the largest N sustained.
+Prints one JSON line last. Measures only; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+RATE_HZ = 40.0
+LADDER = (5, 10, 15, 20, 30, 40, 60, 80, 100, 125, 150, 200)
+
+
+def _registrations(rec: dict, k: int, boot: str):
+    """Endless registrations of robot r<k> replaying recorded robot k mod n."""
+    import numpy as np
+
+    from protocol.messages import Registration, Scan
+
+    ids = [str(r) for r in rec["robot_ids"]]
+    src = ids[k % len(ids)]
+    ranges, truth, odom = rec[f"{src}/ranges"], rec[f"{src}/truth"], rec[f"{src}/odom"]
+    a0, da = float(rec["angle_min"]), float(rec["angle_increment"])
+    r0, r1 = float(rec["range_min"]), float(rec["range_max"])
+    seq = 0
+    while True:
+        i = seq % len(ranges)
+        scan = Scan(float(seq) / RATE_HZ, a0, da, r0, r1, np.ascontiguousarray(ranges[i]))
+        yield Registration(f"r{k}", boot, seq, scan.stamp, tuple(truth[i].tolist()),
+                           tuple(odom[i].tolist()), scan, sent_at=time.time())
+        seq += 1
+
+
+def generate(port: int, robots: int, seconds: float, rate_hz: float | None) -> dict:
+    """Publish `robots` robots' registrations for `seconds` (each at rate_hz, or flat out)."""
+    import zenoh
+
+    from bench.record import load_or_record
+    from deploy.distributed import member_conf
+    from protocol import keys
+    from protocol.codec import encode
+
+    rec = load_or_record("office_maze", 3, 120.0, 0)
+    boot = uuid.uuid4().hex[:16]
+    gens = [_registrations(rec, k, boot) for k in range(robots)]
+    published = 0
+    with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+        pubs = [session.declare_publisher(keys.register_key("default", f"r{k}"),
+                                          reliability=zenoh.Reliability.RELIABLE,
+                                          congestion_control=zenoh.CongestionControl.BLOCK)
+                for k in range(robots)]
+        time.sleep(1.0)  # let the publishers' routes to the center settle
+        t0 = time.monotonic()
+        tick = 0
+        while time.monotonic() - t0 < seconds:
+            for pub, gen in zip(pubs, gens, strict=True):
+                pub.put(encode(next(gen)))
+                published += 1
+            tick += 1
+            if rate_hz:
+                delay = t0 + tick / rate_hz - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+        wall = time.monotonic() - t0
+    return {"published": published, "seconds": wall, "offered_per_s": published / wall}
+
+
+class _StatsWatch:
+    def __init__(self, session):
+        from protocol import keys
+        from protocol.codec import decode
+        from protocol.messages import Stats
+
+        self.lock = threading.Lock()
+        self.registered = 0
+        self.queue = 0
+        self.samples: list[tuple[float, int, int]] = []
+
+        def on_stats(sample):
+            s = decode(sample.payload.to_bytes(), expected_type=Stats)
+            with self.lock:
+                self.registered = sum(s.registered.values())
+                self.queue = s.queue_depth
+                self.samples.append((time.monotonic(), self.registered, self.queue))
+
+        self.sub = session.declare_subscriber(keys.center_stats_key("default"), on_stats)
+
+    def now(self) -> tuple[int, int]:
+        with self.lock:
+            return self.registered, self.queue
+
+
+def _run_generator(children, name, port, robots, seconds, rate_hz) -> dict:
+    argv = [sys.executable, "-m", "bench.capacity", "--generate", "--port", str(port),
+            "--robots", str(robots), "--seconds", str(seconds)]
+    if rate_hz:
+        argv += ["--rate", str(rate_hz)]
+    proc = children.start(name, argv)
+    proc.wait(seconds + 60)
+    lines = children.log_tail(name, 1).strip().splitlines()
+    return json.loads(lines[-1]) if lines else {}
+
+
+def measure(trial_s: float, max_robots: int) -> dict:
+    import zenoh
+
+    from center.config import CenterConfig, RobotEntry
+    from deploy.distributed import ChildProcesses, center_argv, free_port, member_conf, wait_for
+    from protocol import keys
+
+    tmp = Path(tempfile.mkdtemp(prefix="mrmap_capacity_"))
+    port = free_port()
+    cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0))
+                                    for k in range(max_robots)),
+                       out_dir=None, save_period_s=0.0, stats_period_s=0.1)
+    (tmp / "center.toml").write_text(cfg.to_toml())
+    children = ChildProcesses(tmp / "logs")
+    result: dict = {"trials": []}
+    try:
+        children.start("center", center_argv(tmp / "center.toml", port))
+        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+            watch = _StatsWatch(session)
+
+            def center_up():
+                return any(r.ok is not None for r in session.liveliness().get(
+                    keys.alive_center_key("default"), timeout=1.0))
+            wait_for(center_up, 60, "the center", children)
+            # 1. flood
+            before, _ = watch.now()
+            t0 = time.monotonic()
+            gen = _run_generator(children, "flood", port, 10, trial_s, None)
+            wait_for(lambda: watch.now()[0] - before >= gen.get("published", 0), 120,
+                     "the flood to drain")
+            applied = watch.now()[0] - before
+            # steady-state rate from the stats samples while the queue was non-empty
+            with watch.lock:
+                busy = [(t, n) for t, n, q in watch.samples if t >= t0 and q > 0]
+            if len(busy) >= 2 and busy[-1][0] > busy[0][0]:
+                rate = (busy[-1][1] - busy[0][1]) / (busy[-1][0] - busy[0][0])
+            else:
+                rate = applied / max(1e-9, time.monotonic() - t0)
+            result["registrations_per_s"] = rate
+            result["flood"] = {**gen, "applied": applied}
+            # 2. N robots at 40 Hz
+            best = 0
+            for n in [n for n in LADDER if n <= max_robots]:
+                before, _ = watch.now()
+                gen = _run_generator(children, f"rate_{n}", port, n, trial_s, RATE_HZ)
+                end_queue = watch.now()[1]
+                time.sleep(0.3)
+                applied_in_time = watch.now()[0] - before
+                offered = gen.get("published", 0)
+                ok = offered > 0 and applied_in_time >= 0.97 * offered and \
+                    end_queue <= 0.25 * n * RATE_HZ and \
+                    gen.get("offered_per_s", 0) >= 0.95 * n * RATE_HZ
+                result["trials"].append({"robots": n, "offered": offered,
+                                         "offered_per_s": gen.get("offered_per_s"),
+                                         "applied_by_end": applied_in_time,
+                                         "queue_at_end": end_queue, "sustained": ok})
+                wait_for(lambda: watch.now()[1] == 0, 300, "the backlog to drain")
+                if not ok:
+                    break
+                best = n
+            result["max_robots_40hz"] = best
+    finally:
+        children.stop_all()
+    return result
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--trial", type=float, default=4.0, help="seconds per load trial")
+    p.add_argument("--max-robots", type=int, default=200)
+    p.add_argument("--generate", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--robots", type=int, default=1, help=argparse.SUPPRESS)
+    p.add_argument("--seconds", type=float, default=4.0, help=argparse.SUPPRESS)
+    p.add_argument("--rate", type=float, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.generate:
+        print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate)))
+        return 0
+    r = measure(args.trial, args.max_robots)
+    for t in r["trials"]:
+        print(f"{t['robots']:4d} robots @40 Hz: offered {t['offered_per_s']:.0f}/s, "
+              f"applied {t['applied_by_end']}/{t['offered']}, queue {t['queue_at_end']}"
+              f" -> {'ok' if t['sustained'] else 'BACKLOG'}", file=sys.stderr)
+    print(json.dumps({"registrations_per_s": round(r["registrations_per_s"], 1),
+                      "max_robots_40hz": r["max_robots_40hz"],
+                      "target_registrations_per_s": 4000, "trials": r["trials"]}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

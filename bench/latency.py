@@ -1,0 +1,52 @@
+"""End-to-end latency of the distributed system: a scan captured by an agent -> registered
+by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms].
+
+    python3 -m bench.latency [--duration 30] [--robots 3] [--fast]
+
+Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
+office_maze, scans at 40 Hz paced to real time). The center publishes a registration's tiles
+before its ack on the same session, so the ack's arrival at the agent is when the tiles are
+there too (a tile published < 1/20 s before is held back by the center's rate limit and
+arrives later; that extra delay is not in this figure). Also reports the center-side figure
+(capture -> applied). Prints one JSON line last. Measures only; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=30.0, help="simulated (= wall) seconds")
+    p.add_argument("--robots", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fast", action="store_true", help="not paced (agents wait for acks)")
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+
+    from deploy.demo_options import DemoOptions
+    from deploy.distributed import run_distributed_demo
+
+    out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
+    opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
+                       fast=args.fast, out=out, progress=False)
+    report = run_distributed_demo(opts)
+    lat = report["latency_ms"]
+    center = report.get("center", {})
+    print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
+                      "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
+                      "center_p50_ms": center.get("latency_p50_ms"),
+                      "center_p99_ms": center.get("latency_p99_ms"),
+                      "registered_total": report.get("registered_total"),
+                      "avg_grid_distance_m": report.get("avg_grid_distance_m"),
+                      "out": str(out)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

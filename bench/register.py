@@ -1,0 +1,220 @@
+"""RegisterScan throughput on recorded office_maze scans (all levels, at the true poses).
+
+    python3 -m bench.register [--scans 3000] [--repeats 3] [--synthetic]
+
+Registers scans of all robots in time order into one TileStore, on one core:
+- `cold`: into a fresh store (includes allocating the tiles the scans reach),
+- `warm`: the same scans again into the now-allocated store (the steady state of a map
+  server whose map already covers the area), one `register_scan` call per scan,
+- `batch`: the same through `register_scans` (one numba call for all),
+- `naive`: the baseline, a plain numba Bresenham per beam and per level straight into the
+  tiles, no once-per-scan rule and no prob refresh (so it does less than RegisterScan).
+Prints scans/s, us/scan and cells changed per scan; the last line is one JSON object.
+`--synthetic` ray-casts a simple office of segments instead of the recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+from numba import njit
+
+from mapping.config import RegisterConfig
+from mapping.grid import TileStore
+from mapping.register import register_scan, register_scans, scan_raster
+from protocol.messages import Scan
+
+
+def recorded_scans(n_scans: int) -> tuple[list[Scan], np.ndarray, str]:
+    from bench.record import load_or_record
+
+    rec = load_or_record("office_maze", 3, 120.0, 0,
+                         progress=lambda m: print(m, file=sys.stderr))
+    rows = []
+    for rid in (str(r) for r in rec["robot_ids"]):
+        for stamp, ranges, truth in zip(rec[f"{rid}/stamps"], rec[f"{rid}/ranges"],
+                                        rec[f"{rid}/truth"], strict=True):
+            rows.append((float(stamp), ranges, truth))
+    rows.sort(key=lambda r: r[0])
+    step = max(1, len(rows) // n_scans)  # spread over the whole run
+    rows = rows[::step][:n_scans]
+    a0, da = float(rec["angle_min"]), float(rec["angle_increment"])
+    r0, r1 = float(rec["range_min"]), float(rec["range_max"])
+    scans = [Scan(s, a0, da, r0, r1, np.ascontiguousarray(r, np.float32)) for s, r, _ in rows]
+    return scans, np.array([t for _, _, t in rows], dtype=np.float64), "office_maze"
+
+
+def synthetic_scans(n_scans: int, seed: int = 0) -> tuple[list[Scan], np.ndarray, str]:
+    """A 12 m x 8 m office with walls between rooms, ray-cast in numpy (541 beams / 270 deg)."""
+    segs = np.array([[0, 0, 12, 0], [12, 0, 12, 8], [12, 8, 0, 8], [0, 8, 0, 0],
+                     [4, 0, 4, 3], [4, 5, 4, 8], [8, 0, 8, 3.5], [8, 5, 8, 8],
+                     [0, 4, 2.5, 4], [9.5, 4, 12, 4], [5.5, 6, 6.5, 6]], dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    n_beams, fov, rmax = 541, math.radians(270.0), 30.0
+    a_rel = -fov / 2 + fov / (n_beams - 1) * np.arange(n_beams)
+    scans, poses = [], []
+    t = np.linspace(0, 1, n_scans)
+    path = np.column_stack([1 + 10 * t, 4.5 + 1.5 * np.sin(12 * t), 0.3 * np.cos(9 * t)])
+    for k, (x, y, th) in enumerate(path):
+        a = th + a_rel
+        dx, dy = np.cos(a)[:, None], np.sin(a)[:, None]
+        ex, ey = segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1]
+        qx, qy = segs[:, 0] - x, segs[:, 1] - y
+        den = dx * ey - dy * ex
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tr = (qx * ey - qy * ex) / den
+            us = (qx * dy - qy * dx) / den
+        tr = np.where((np.abs(den) > 1e-12) & (tr > 0) & (us >= 0) & (us <= 1), tr, np.inf)
+        r = np.minimum(tr.min(axis=1), rmax) + rng.normal(0, 0.005, n_beams)
+        scans.append(Scan(float(k) / 40, -fov / 2, fov / (n_beams - 1), 0.1, rmax,
+                          r.astype(np.float32)))
+        poses.append((x, y, th))
+    return scans, np.array(poses), "synthetic_office"
+
+
+@njit(cache=True, error_model="numpy")
+def _naive_register(poses, ranges, angle_min, angle_inc, range_min, range_max, lo_free,
+                    lo_occ, lo_min, lo_max, max_clear, res, tile_size, indices, origins, pools):
+    """The baseline: every beam traced with Bresenham at every level on its own; each cell
+    on the way gets a free update per beam, the end cell of a hit an occupied one."""
+    for k in range(poses.shape[0]):
+        x, y, th = poses[k, 0], poses[k, 1], poses[k, 2]
+        for lv in range(len(pools)):
+            c = res * (1 << lv)
+            index = indices[lv]
+            pool = pools[lv]
+            tx0 = origins[lv, 0]
+            ty0 = origins[lv, 1]
+            i0 = math.floor(x / c)
+            j0 = math.floor(y / c)
+            for b in range(ranges.shape[1]):
+                r = ranges[k, b]
+                if not r >= range_min:
+                    continue
+                hit = r < range_max
+                length = r if hit else min(range_max, max_clear)
+                a = th + angle_min + angle_inc * b
+                i1 = math.floor((x + length * math.cos(a)) / c)
+                j1 = math.floor((y + length * math.sin(a)) / c)
+                dx = abs(i1 - i0)
+                dy = -abs(j1 - j0)
+                sx = 1 if i0 < i1 else -1
+                sy = 1 if j0 < j1 else -1
+                err = dx + dy
+                i = i0
+                j = j0
+                while True:
+                    last = i == i1 and j == j1
+                    d = (lo_occ if hit else lo_free) if last else lo_free
+                    if not last or hit:
+                        tx = i // tile_size
+                        ty = j // tile_size
+                        s = index[ty - ty0, tx - tx0]
+                        ci = i - tx * tile_size
+                        cj = j - ty * tile_size
+                        pool[s, cj, ci] = min(max(pool[s, cj, ci] + d, lo_min), lo_max)
+                    if last:
+                        break
+                    e2 = 2 * err
+                    if e2 >= dy:
+                        err += dy
+                        i += sx
+                    if e2 <= dx:
+                        err += dx
+                        j += sy
+
+
+def time_naive(store: TileStore, scans, poses, params: RegisterConfig) -> float:
+    """Seconds for the baseline over all scans (on copies of the pools of an allocated
+    store: the baseline assumes every tile exists)."""
+    g = store.geometry
+    ranges = np.stack([s.ranges for s in scans]).astype(np.float32)
+    indices = tuple(lv.index for lv in store.levels)
+    origins = np.array([(lv.tx0, lv.ty0) for lv in store.levels], dtype=np.int64)
+    pools = tuple(lv.logodds[: max(lv.n, 1)].copy() for lv in store.levels)
+    s0 = scans[0]
+    args = (s0.angle_min, s0.angle_increment, s0.range_min, s0.range_max,
+            np.float32(params.logodds_free), np.float32(params.logodds_occupied),
+            np.float32(params.logodds_min), np.float32(params.logodds_max),
+            params.max_range_clear, g.resolution, g.tile_size, indices, origins, pools)
+    _naive_register(poses[:1], ranges[:1], *args)  # compile
+    t0 = time.perf_counter()
+    _naive_register(poses, ranges, *args)
+    return time.perf_counter() - t0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scans", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--synthetic", action="store_true")
+    args = ap.parse_args(argv)
+    scans, poses, source = (synthetic_scans(args.scans) if args.synthetic
+                            else recorded_scans(args.scans))
+    n = len(scans)
+    params = RegisterConfig()
+    # compile / load the kernels' cache outside the timings
+    warm_up = TileStore()
+    register_scan(warm_up, tuple(poses[0]), scans[0], params)
+    register_scans(warm_up, poses[:2], scans[:2], params)
+
+    store = TileStore()
+    t0 = time.perf_counter()
+    for s, p in zip(scans, poses, strict=True):
+        register_scan(store, (p[0], p[1], p[2]), s, params)
+    cold = time.perf_counter() - t0
+    raster = scan_raster(store)
+
+    warm = math.inf
+    touched = np.zeros(store.geometry.levels)
+    for _ in range(args.repeats):
+        touched[:] = 0
+        t0 = time.perf_counter()
+        for s, p in zip(scans, poses, strict=True):
+            register_scan(store, (p[0], p[1], p[2]), s, params)
+        warm = min(warm, time.perf_counter() - t0)
+    for s, p in zip(scans[:200], poses[:200], strict=True):  # cells changed per scan
+        register_scan(store, (p[0], p[1], p[2]), s, params)
+        touched += raster.info[8:8 + store.geometry.levels]
+    touched /= min(200, n)
+    batch = math.inf
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        register_scans(store, poses, scans, params)
+        batch = min(batch, time.perf_counter() - t0)
+    naive = min(time_naive(store, scans, poses, params) for _ in range(args.repeats))
+
+    beams = int(scans[0].ranges.shape[0])
+    fig = {
+        "source": source, "scans": n, "beams": beams, "levels": store.geometry.levels,
+        "median_range_m": round(float(np.median(np.stack([s.ranges for s in scans]))), 3),
+        "scans_per_s": round(n / warm, 1),
+        "us_per_scan": round(warm / n * 1e6, 2),
+        "batch_scans_per_s": round(n / batch, 1),
+        "batch_us_per_scan": round(batch / n * 1e6, 2),
+        "cold_scans_per_s": round(n / cold, 1),
+        "naive_scans_per_s": round(n / naive, 1),
+        "speedup_vs_naive": round(naive / warm, 2),
+        "cells_changed_per_scan": [round(float(v), 1) for v in touched],
+        "tiles": [lv.n for lv in store.levels],
+    }
+    print(f"{source}: {n} scans x {beams} beams, {fig['levels']} levels, median range "
+          f"{fig['median_range_m']} m")
+    print(f"  register_scan   {fig['scans_per_s']:10.0f} scans/s  {fig['us_per_scan']:8.2f} us/scan")
+    print(f"  register_scans  {fig['batch_scans_per_s']:10.0f} scans/s  "
+          f"{fig['batch_us_per_scan']:8.2f} us/scan")
+    print(f"  cold store      {fig['cold_scans_per_s']:10.0f} scans/s")
+    print(f"  naive baseline  {fig['naive_scans_per_s']:10.0f} scans/s  "
+          f"(x{fig['speedup_vs_naive']} slower than register_scan)")
+    print(f"  cells changed per scan by level: {fig['cells_changed_per_scan']}")
+    print(json.dumps(fig))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""`mrmap faults`: run network fault scenarios in network namespaces and report exactly-once
+registration, recovery time and map accuracy per scenario (thin shell over
+deploy.netns.scenarios.run_scenarios)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenarios", nargs="*", metavar="SCENARIO",
+                        help="scenarios to run (default: all; see --list)")
+    parser.add_argument("--out", type=Path, default=Path("out/faults"),
+                        help="output folder: <scenario>/ per run and faults.json "
+                             "(default %(default)s)")
+    parser.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    parser.add_argument("--short", action="store_true",
+                        help="only the short set run by the default test suite")
+    parser.add_argument("--no-baseline", dest="baseline", action="store_false",
+                        help="skip the fault-free reference run (no map comparison then)")
+    parser.add_argument("--robots", type=int, default=3, help="robot hosts (default 3)")
+    parser.add_argument("--world", default="office_maze")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.netns import NetnsError, missing_tools
+    from deploy.netns.demo import MultihostOptions
+    from deploy.netns.scenarios import BASELINE, SCENARIOS, SHORT_SET, format_table, run_scenarios
+
+    if args.list:
+        for s in SCENARIOS.values():
+            print(f"{s.name:22s} {s.duration_s:5.0f} s  {s.description}")
+        return 0
+    names = list(SHORT_SET) if args.short else (
+        args.scenarios or [n for n in SCENARIOS if n != BASELINE])
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        print(f"mrmap faults: unknown scenarios {unknown}; known: {', '.join(SCENARIOS)}",
+              file=sys.stderr)
+        return 2
+    missing = missing_tools()
+    if missing:
+        print(f"mrmap faults: needs {', '.join(missing)}", file=sys.stderr)
+        return 2
+    opts = MultihostOptions(robots=args.robots, world=args.world, seed=args.seed,
+                            matcher=args.matcher)
+    try:
+        rows = run_scenarios(names, args.out, opts, baseline=args.baseline,
+                             progress=lambda text: print(text, file=sys.stderr, flush=True))
+    except NetnsError as exc:
+        print(f"mrmap faults: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(rows))
+    print(f"written: {args.out / 'faults.json'}")
+    errors = sorted({r["error"] for r in rows if r.get("error")})
+    for e in errors:
+        print(f"mrmap faults: {e}", file=sys.stderr)
+    failed = [r["scenario"] for r in rows
+              if r.get("exactly_once") is False or r.get("map_within_10pct") is False]
+    if failed:
+        print(f"mrmap faults: checks failed in {', '.join(failed)}", file=sys.stderr)
+    return 2 if errors else (1 if failed else 0)

@@ -1,0 +1,531 @@
+"""`mrmap replay LOG`: a real CARMEN laser log through the same pipeline as the simulation.
+
+Two ways to run it, both as fast as they can:
+
+* ``serial``: one process; every scan through SerialMapper (PositionUpdate -> Optimization ->
+  gated RegisterScan) on one TileStore;
+* distributed (default): `mrmap center` and one `mrmap agent --source log` per robot as
+  separate OS processes over Zenoh on loopback (the demo's process orchestration, reused
+  from deploy.distributed); each agent stays within a few unacknowledged registrations of
+  the center, so it never runs ahead of the shared map.
+
+The scans keep the sensor's real geometry (beam count and angles from the log, range_max =
+min(no-return value, usable range)); the odometry of a scan is the pose the log stores with
+it. The map frame is the log's odometry frame: robot r0 starts at the odometry pose of the
+first replayed scan.
+
+``split K``: the replayed scans are cut into K contiguous, time-disjoint segments of equal
+length, replayed at the same time as robots r0..r(K-1) on one shared map. Robot k starts
+at the pose at which its segment begins in the single-robot run (known initial poses, as in
+the paper): that run is the serial single-robot replay of the same scans with the same
+options, run first (its outputs go to ``<out>/single``), or read from a TUM file given
+as ``initial_poses_from`` (e.g. the robot_r0.tum of an earlier single-robot replay). In
+the serial mode the K streams are interleaved by time since their segment's start.
+
+Outputs in ``out``: map.pgm + map.yaml + map.png (with the trajectories), robot_<id>.tum
+per robot and trajectory.tum (all robots, one pose per replayed scan, in stamp order), and
+report.json: ``scans_per_s`` and, with a relations file, the Kümmerle et al. 2009 metric of
+the relations whose two stamps lie in the replayed span under ``kummerle``; the log's
+odometry alone on the same relations under ``kummerle_odometry``; with --split also
+``kummerle_intra`` (both stamps in one segment) and ``kummerle_inter`` (in two segments:
+the consistency of the shared map across robots).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from mapping.config import GridConfig, MappingConfig
+from mapping.grid import TileStore
+from mapping.kummerle import kummerle_metric
+from mapping.matching import MatcherKind
+from mapping.pipeline import SerialMapper
+from protocol.carmen import CarmenLog, read_carmen, read_relations
+from protocol.errors import MrmapError
+from protocol.geometry import TileGeometry
+
+from . import outputs
+
+DEFAULT_USABLE_RANGE = 30.0  # [m] intel's largest real reading is 26.4 m; see the datasets README
+PROGRESS_PERIOD_S = 0.25  # wall seconds between progress bar refreshes
+
+
+class ReplayError(MrmapError):
+    """Bad replay options (empty span, split larger than the span, bad initial poses file)."""
+
+
+@dataclass
+class ReplayOptions:
+    log: Path
+    relations: Path | None = None
+    matcher: str = "hector"  # "hector" | "gmapping"
+    use_odometry: bool = True
+    split: int = 1  # robots the log is cut into
+    serial: bool = False
+    first_scan: int = 0  # replay scans first_scan .. first_scan + max_scans - 1
+    max_scans: int | None = None
+    out: Path = Path("out/replay")
+    usable_range: float = DEFAULT_USABLE_RANGE  # [m] readings beyond it are no-hit beams
+    resolution: float = 0.05  # [m] finest map cell
+    levels: int = 3
+    initial_poses_from: Path | None = None  # TUM of a single-robot run (--split)
+    progress: bool = True
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, Path):
+                d[k] = str(v)
+        return d
+
+
+@dataclass(frozen=True)
+class ReplaySpan:
+    """The replayed scans of a log, with their odometry and the robots' segments."""
+
+    log: CarmenLog
+    first: int  # index in the log of the first replayed scan
+    stop: int  # one past the last
+    segments: tuple[tuple[int, int], ...]  # per robot: [a, b) in log scan indices
+
+    @property
+    def stamps(self) -> np.ndarray:
+        return self.log.scan_stamps[self.first:self.stop]
+
+    @property
+    def robot_ids(self) -> list[str]:
+        return [f"r{k}" for k in range(len(self.segments))]
+
+
+def replay_config(opts: ReplayOptions) -> MappingConfig:
+    """The resolved mapping config of a replay: grid from the options, one usable-range
+    cutoff for matching and registering, odometry in the prediction or not."""
+    base = MappingConfig()
+    r = float(opts.usable_range)
+    return replace(
+        base,
+        grid=GridConfig(resolution=opts.resolution, levels=opts.levels,
+                        tile_size=base.grid.tile_size),
+        hector=replace(base.hector, usable_range=r, use_odometry=opts.use_odometry),
+        gmapping=replace(base.gmapping, usable_range=r),
+        register=replace(base.register, usable_range=r))
+
+
+def split_segments(first: int, stop: int, k: int) -> tuple[tuple[int, int], ...]:
+    """[first, stop) cut into k contiguous [a, b) segments whose lengths differ by <= 1."""
+    n = stop - first
+    if k < 1 or n < 2 * k:
+        raise ReplayError(f"cannot split {n} scans into {k} robots (need >= 2 scans each)")
+    edges = [first + (n * i) // k for i in range(k + 1)]
+    return tuple((edges[i], edges[i + 1]) for i in range(k))
+
+
+def load_span(opts: ReplayOptions) -> ReplaySpan:
+    log = read_carmen(opts.log, max_range=opts.usable_range)
+    n = len(log.scans)
+    if n == 0:
+        raise ReplayError(f"{opts.log}: no laser scans (FLASER / ROBOTLASER1 lines)")
+    first = int(opts.first_scan)
+    if not 0 <= first < n:
+        raise ReplayError(f"--first-scan {first} outside the log's {n} scans")
+    stop = n if opts.max_scans is None else min(n, first + int(opts.max_scans))
+    if stop - first < 1:
+        raise ReplayError(f"--max-scans {opts.max_scans}: nothing to replay")
+    return ReplaySpan(log, first, stop, split_segments(first, stop, opts.split)
+                      if opts.split > 1 else ((first, stop),))
+
+
+def store_for(grid: GridConfig) -> TileStore:
+    return TileStore(TileGeometry(resolution=grid.resolution, levels=grid.levels,
+                                  tile_size=grid.tile_size))
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr (redrawn in place on a terminal, one line per
+    refresh otherwise)."""
+
+    def __init__(self, total: int, label: str, enabled: bool = True, width: int = 30):
+        self.total = max(1, int(total))
+        self.label = label
+        self.enabled = enabled
+        self.width = width
+        self._tty = sys.stderr.isatty()
+        self._t0 = time.monotonic()
+        self._next = 0.0
+        self._last_line = ""
+
+    def update(self, done: int, extra: str = "", force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and now < self._next:
+            return
+        self._next = now + (PROGRESS_PERIOD_S if self._tty else 2.0)
+        frac = min(1.0, done / self.total)
+        filled = int(round(frac * self.width))
+        rate = done / max(now - self._t0, 1e-9)
+        line = (f"[{self.label}] |{'#' * filled}{'.' * (self.width - filled)}| "
+                f"{done}/{self.total} scans {100 * frac:5.1f}%  {rate:7.0f} scans/s {extra}")
+        self._last_line = line
+        if self._tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self, done: int, extra: str = "") -> None:
+        if not self.enabled:
+            return
+        self.update(done, extra, force=True)
+        if self._tty:
+            print(file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------- serial
+
+
+def interleaved_order(span: ReplaySpan) -> list[tuple[str, int]]:
+    """(robot id, log scan index) in the order the serial replay hands them in: the robots'
+    streams merged by time since their own segment's first scan (they start together)."""
+    stamps = span.log.scan_stamps
+    keys, items = [], []
+    for rid, (a, b) in zip(span.robot_ids, span.segments, strict=True):
+        rel = stamps[a:b] - stamps[a]
+        keys.append(rel)
+        items.extend((rid, k) for k in range(a, b))
+    order = np.argsort(np.concatenate(keys), kind="stable")
+    return [items[i] for i in order]
+
+
+def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingConfig,
+                       matcher: str, use_odometry: bool, progress: bool = True,
+                       label: str = "replay") -> tuple[SerialMapper, float]:
+    """Every replayed scan through one SerialMapper; returns it and the mapping time [s]
+    (time spent in the pipeline, reading the log excluded)."""
+    store = store_for(config.grid)
+    mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
+    scans, odom = span.log.scans, span.log.scan_odom
+    order = interleaved_order(span)
+    bar = ProgressBar(len(order), label, progress)
+    mapping_s = 0.0
+    process = mapper.process
+    chunk = 256  # timed in chunks: perf_counter per scan would be a visible share
+    for c0 in range(0, len(order), chunk):
+        t0 = time.perf_counter()
+        for rid, k in order[c0:c0 + chunk]:
+            process(rid, scans[k], odom[k])
+        mapping_s += time.perf_counter() - t0
+        bar.update(min(c0 + chunk, len(order)))
+    bar.close(len(order))
+    return mapper, mapping_s
+
+
+def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConfig
+                      ) -> tuple[dict, dict]:
+    """Known initial poses of the robots and where they came from (for the report)."""
+    start = tuple(float(v) for v in span.log.scan_odom[span.first])
+    if len(span.segments) == 1:
+        return {"r0": start}, {"source": "odometry pose of the first replayed scan"}
+    if opts.initial_poses_from is not None:
+        from protocol.tum import read_tum
+
+        ref_stamps, ref_poses = read_tum(opts.initial_poses_from)
+        source = {"source": "single-robot trajectory", "file": str(opts.initial_poses_from)}
+    else:
+        single = replace(opts, split=1, out=Path(opts.out) / "single",
+                         initial_poses_from=None)
+        single_span = replace(span, segments=((span.first, span.stop),))
+        report = _serial_replay(single, single_span, config)
+        ref_stamps, ref_poses = _read_back(Path(single.out) / "robot_r0.tum")
+        source = {"source": "single-robot serial replay run first", "dir": str(single.out),
+                  "single_robot_kummerle": report.get("kummerle")}
+    stamps = span.log.scan_stamps
+    poses = {}
+    for rid, (a, _b) in zip(span.robot_ids, span.segments, strict=True):
+        i = int(np.argmin(np.abs(ref_stamps - stamps[a])))
+        if abs(ref_stamps[i] - stamps[a]) > 1e-6:
+            raise ReplayError(f"initial poses: the single-robot trajectory has no pose at "
+                              f"stamp {stamps[a]!r} (segment {rid} starts there; nearest "
+                              f"{ref_stamps[i]!r})")
+        poses[rid] = tuple(float(v) for v in ref_poses[i])
+    return poses, source
+
+
+def _read_back(path: Path):
+    from protocol.tum import read_tum
+
+    return read_tum(path)
+
+
+def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
+                   initial: dict | None = None, initial_source: dict | None = None) -> dict:
+    if initial is None:
+        initial, initial_source = initial_poses_for(span, opts, config)
+    label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(initial)}"
+    mapper, mapping_s = run_serial_mapping(span, initial, config, opts.matcher,
+                                           opts.use_odometry, opts.progress, label)
+    trajectories = mapper.trajectories()
+    report = finish(opts, span, mapper.store, trajectories, mapper.counters, config)
+    n = span.stop - span.first
+    report.update({
+        "mode": "serial",
+        "mapping_time_s": mapping_s,
+        "scans_per_s": n / mapping_s if mapping_s > 0 else float("nan"),
+        "initial_poses": {rid: list(p) for rid, p in initial.items()},
+        "initial_poses_source": initial_source,
+    })
+    outputs.write_report(opts.out, report)
+    return report
+
+
+# ---------------------------------------------------------------- evaluation + files
+
+
+def span_relations(relations: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+    """The relations whose two stamps lie within the replayed stamps' range."""
+    lo, hi = float(stamps.min()), float(stamps.max())
+    inside = ((relations[:, 0] >= lo) & (relations[:, 0] <= hi)
+              & (relations[:, 1] >= lo) & (relations[:, 1] <= hi))
+    return relations[inside]
+
+
+def segment_of(stamps, segment_starts: np.ndarray) -> np.ndarray:
+    """Index of the segment each stamp falls in, given the segments' first stamps."""
+    return np.searchsorted(segment_starts, np.asarray(stamps), side="right") - 1
+
+
+def evaluate_relations(span: ReplaySpan, trajectories: dict, relations: np.ndarray) -> dict:
+    """kummerle (all relations in the span), kummerle_odometry (the log's odometry on the
+    same ones) and, for a split log, kummerle_intra / kummerle_inter."""
+    stamps = np.concatenate([t[0] for t in trajectories.values()])
+    poses = np.concatenate([t[1] for t in trajectories.values()])
+    rel = span_relations(relations, span.stamps)
+    out = {"relations_in_span": int(len(rel)), "relations_total": int(len(relations))}
+    out["kummerle"] = kummerle_metric(stamps, poses, rel)
+    out["kummerle_odometry"] = kummerle_metric(
+        span.stamps, span.log.scan_odom[span.first:span.stop], rel)
+    if len(span.segments) > 1:
+        starts = span.log.scan_stamps[[a for a, _ in span.segments]]
+        same = segment_of(rel[:, 0], starts) == segment_of(rel[:, 1], starts)
+        out["kummerle_intra"] = kummerle_metric(stamps, poses, rel[same])
+        out["kummerle_inter"] = kummerle_metric(stamps, poses, rel[~same])
+    return out
+
+
+def finish(opts: ReplayOptions, span: ReplaySpan, store: TileStore, trajectories: dict,
+           counters: dict, config: MappingConfig) -> dict:
+    """Map, TUM files and the report of a finished replay (the report is not yet written)."""
+    out = Path(opts.out)
+    outputs.write_map(out, store, trajectories)
+    for rid, (stamps, poses) in trajectories.items():
+        outputs.write_trajectories(out, rid, stamps, poses)
+    all_stamps = np.concatenate([t[0] for t in trajectories.values()])
+    all_poses = np.concatenate([t[1] for t in trajectories.values()])
+    order = np.argsort(all_stamps, kind="stable")
+    from protocol.tum import write_tum
+
+    write_tum(out / "trajectory.tum", all_stamps[order], all_poses[order],
+              header=f"mrmap replay of {opts.log}: every replayed scan, all robots")
+    report = outputs.evaluate_run(store, None, None, trajectories, None, counters, config)
+    log = span.log
+    report.update({
+        "log": str(opts.log), "options": opts.as_dict(),
+        "scans_in_log": len(log.scans), "scans_replayed": span.stop - span.first,
+        "span": [span.first, span.stop],
+        "segments": {rid: list(seg) for rid, seg in zip(span.robot_ids, span.segments,
+                                                        strict=True)},
+        "sensor": _sensor_summary(log, span),
+        "log_seconds": float(span.stamps[-1] - span.stamps[0]),
+    })
+    if opts.relations is not None:
+        report.update(evaluate_relations(span, trajectories, read_relations(opts.relations)))
+    return report
+
+
+def _sensor_summary(log: CarmenLog, span: ReplaySpan) -> dict:
+    s = log.scans[span.first]
+    return {"beams": int(len(s.ranges)), "angle_min_rad": float(s.angle_min),
+            "angle_increment_rad": float(s.angle_increment), "range_min_m": float(s.range_min),
+            "range_max_m": float(s.range_max)}
+
+
+# ---------------------------------------------------------------- distributed
+
+AGENT_BUDGET_S = 3600.0  # the longest a replay may take before it is called stuck
+
+
+def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
+                       agents_dir: Path) -> list[str]:
+    from .distributed import cli_argv
+
+    x, y, th = pose
+    argv = cli_argv("agent", "--robot", rid, "--source", "log", "--log", str(opts.log),
+                    "--log-scans", f"{seg[0]}:{seg[1]}", "--initial-pose", f"{x!r},{y!r},{th!r}",
+                    "--usable-range", repr(float(opts.usable_range)), "--matcher", opts.matcher,
+                    "--fast", "--out", str(agents_dir),
+                    "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
+    if not opts.use_odometry:
+        argv.append("--no-odom")
+    return argv
+
+
+def _write_center_toml(out: Path, initial: dict, config: MappingConfig) -> Path:
+    from center.config import CenterConfig, RobotEntry
+
+    from .distributed import FAST_TILE_RATE_HZ
+
+    center = CenterConfig(
+        robots=tuple(RobotEntry(rid, tuple(p)) for rid, p in initial.items()),
+        out_dir=out / "center", save_period_s=30.0, tile_max_rate_hz=FAST_TILE_RATE_HZ,
+        grid=config.grid, register=config.register)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "center.toml"
+    path.write_text(center.to_toml())
+    return path
+
+
+class _PoseCounter:
+    """Counts robot/<id>/pose samples (one per optimized scan): the distributed progress."""
+
+    def __init__(self, session, fleet: str = "default"):
+        import threading
+
+        from protocol import keys
+
+        self._lock = threading.Lock()
+        self.count = 0
+
+        def on_pose(_sample):
+            with self._lock:
+                self.count += 1
+
+        self._sub = session.declare_subscriber(
+            keys.robots_wildcard_key(fleet, keys.KeyKind.POSE), on_pose)
+
+
+def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig) -> dict:
+    import signal
+    import threading
+
+    import zenoh
+
+    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
+
+    from .distributed import (
+        CENTER_START_TIMEOUT_S,
+        CENTER_STOP_TIMEOUT_S,
+        ChildProcesses,
+        DemoError,
+        FleetWatch,
+        _raise_interrupt,
+        check_children,
+        free_port,
+        load_agent_summaries,
+        member_conf,
+        wait_for,
+    )
+
+    out = Path(opts.out)
+    initial, initial_source = initial_poses_for(span, opts, config)
+    center_toml = _write_center_toml(out, initial, config)
+    agents_dir = out / "agents"
+    port = free_port()
+    children = ChildProcesses(out / "logs")
+    in_main = threading.current_thread() is threading.main_thread()
+    previous_term = signal.getsignal(signal.SIGTERM)
+    if in_main:
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+    n = span.stop - span.first
+    bar = ProgressBar(n, f"replay x{len(initial)}", opts.progress)
+    try:
+        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+            watch = FleetWatch(session)
+            poses = _PoseCounter(session)
+            children.start("center", _center_argv(center_toml, port))
+            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
+                     children)
+            agent_names = set()
+            for rid, seg in zip(span.robot_ids, span.segments, strict=True):
+                name = f"agent_{rid}"
+                children.start(name, _replay_agent_argv(opts, rid, seg, initial[rid], port,
+                                                        agents_dir))
+                agent_names.add(name)
+            t_agents = time.monotonic()
+            deadline = t_agents + AGENT_BUDGET_S
+            while any(children.procs[a].poll() is None for a in agent_names):
+                check_children(children, allow_exit=agent_names)
+                if time.monotonic() > deadline:
+                    raise DemoError(f"replay agents still running after {AGENT_BUDGET_S:.0f} s")
+                s = watch.stats
+                extra = "" if s is None else \
+                    f" registered {sum(s.registered.values())} queue {s.queue_depth}"
+                bar.update(poses.count, extra)
+                time.sleep(0.1)
+            agents_s = time.monotonic() - t_agents
+            check_children(children, allow_exit=agent_names)
+            bar.close(poses.count)
+            final_stats = watch.stats
+            code = children.stop("center", CENTER_STOP_TIMEOUT_S)
+            if code != 0:
+                raise DemoError(f"center exited with code {code}:\n{children.log_tail('center')}")
+    finally:
+        children.stop_all()
+        if in_main:
+            signal.signal(signal.SIGTERM, previous_term)
+
+    store = load_snapshot(out / "center" / SNAPSHOT_NAME)
+    summaries = load_agent_summaries(agents_dir, span.robot_ids)
+    trajectories, counters = {}, {}
+    for rid, s in summaries.items():
+        trajectories[rid] = (np.asarray(s["stamps"], dtype=np.float64),
+                             np.asarray(s["poses"], dtype=np.float64).reshape(-1, 3))
+        counters[rid] = {"captured": s["scans"], "optimized": s["optimized"],
+                         "registered": s["acked"], "registrations_sent": s["registrations"],
+                         "resent": s["resent"], "wall_s": s["wall_s"],
+                         "scans_per_s": s["scans"] / s["wall_s"] if s["wall_s"] else None}
+    report = finish(opts, span, store, trajectories, counters, config)
+    scans = sum(c["captured"] for c in counters.values())
+    report.update({
+        "mode": "distributed",
+        "wall_time_s": agents_s,
+        "scans_per_s": scans / agents_s if agents_s > 0 else float("nan"),
+        "scans_per_s_what": "all robots' scans / wall time from the agents' start to the "
+                            "last agent's exit (agent start-up included)",
+        "initial_poses": {rid: list(p) for rid, p in initial.items()},
+        "initial_poses_source": initial_source,
+        "center": {} if final_stats is None else {
+            "registered": final_stats.registered, "rejected": final_stats.rejected,
+            "latency_p50_ms": final_stats.latency_p50_ms,
+            "latency_p99_ms": final_stats.latency_p99_ms},
+    })
+    outputs.write_report(out, report)
+    return report
+
+
+def _center_argv(config_path: Path, port: int) -> list[str]:
+    from .distributed import center_argv
+
+    return center_argv(config_path, port)
+
+
+# ---------------------------------------------------------------- entry
+
+
+def run_replay(opts: ReplayOptions) -> dict:
+    """Replay opts.log (serially or as processes); write the files into opts.out; return
+    the report as written to report.json."""
+    if opts.matcher not in ("hector", "gmapping"):
+        raise ReplayError(f"matcher must be hector or gmapping, got {opts.matcher!r}")
+    if not (math.isfinite(opts.usable_range) and opts.usable_range > 0):
+        raise ReplayError(f"usable range must be a positive number, got {opts.usable_range}")
+    config = replay_config(opts)
+    span = load_span(opts)
+    Path(opts.out).mkdir(parents=True, exist_ok=True)
+    if opts.serial:
+        return _serial_replay(opts, span, config)
+    return _distributed_replay(opts, span, config)

@@ -1,0 +1,131 @@
+"""The center's pieces without Zenoh: ledger (exactly-once, in order), tile coalescing,
+intake refusals, the TOML roster, map files and the tile snapshot."""
+
+import math
+import queue
+
+import numpy as np
+import pytest
+
+from center.coalesce import TileCoalescer
+from center.config import CenterConfig, RobotEntry, center_config_from_dict, load_center_config
+from center.errors import CenterError
+from center.intake import RegistrationIntake
+from center.ledger import RegistrationLedger, Verdict
+from center.mapfiles import load_snapshot, save_map_files, save_snapshot
+from center.stats import CenterCounters
+from mapping.grid import TileStore
+from protocol.codec import encode
+from protocol.mapserver import load_map
+from protocol.messages import Registration, Scan
+
+
+def _scan(n=31, r=2.0):
+    return Scan(0.0, -1.0, 2.0 / (n - 1), 0.1, 30.0, np.full(n, r, dtype=np.float32))
+
+
+def _reg(robot="r0", boot="b1", seq=0, pose=(0.0, 0.0, 0.0)):
+    return Registration(robot, boot, seq, float(seq), pose, (0.0, 0.0, 0.0), _scan())
+
+
+def test_ledger_accepts_in_order_once_and_acks_contiguous():
+    led = RegistrationLedger()
+    assert led.admit("r0", "b1", 0) is Verdict.ACCEPT
+    assert led.admit("r0", "b1", 0) is Verdict.DUPLICATE
+    assert led.admit("r0", "b1", 2) is Verdict.GAP
+    assert led.admit("r0", "b1", 1) is Verdict.ACCEPT
+    assert led.admit("r0", "b2", 0) is Verdict.ACCEPT  # a new boot starts at 0
+    assert led.pop_acks() == []  # nothing applied yet: nothing to acknowledge
+    led.applied("r0", "b1", 0)
+    led.applied("r0", "b1", 1)
+    assert led.pop_acks() == [("r0", "b1", 1)]
+    assert led.pop_acks() == []
+    assert led.admit("r0", "b1", 1) is Verdict.DUPLICATE  # a replay is re-acked
+    assert led.pop_acks() == [("r0", "b1", 1)]
+
+
+def test_coalescer_rate_limits_each_tile_and_keeps_the_latest():
+    c = TileCoalescer(0.05)
+    c.mark([(0, 1, 1), (0, 2, 2)])
+    assert c.take_due(10.0) == [(0, 1, 1), (0, 2, 2)]
+    c.mark([(0, 1, 1)])
+    assert c.take_due(10.01) == []  # sent 10 ms ago
+    assert math.isclose(c.next_due_in(10.01), 0.04)
+    assert c.take_due(10.05) == [(0, 1, 1)]
+    assert c.next_due_in(10.05) is None
+
+
+def _intake(known=("r0",)):
+    counters = CenterCounters()
+    inbox = queue.Queue()
+    return RegistrationIntake(frozenset(known), RegistrationLedger(), inbox, counters, 10), \
+        inbox, counters
+
+
+@pytest.mark.parametrize("key_robot,payload,reason", [
+    ("r0", b"\x00garbage", "decode"),
+    ("r0", b"", "decode"),
+    ("r0", encode(_reg(robot="r1")), "robot_mismatch"),
+    ("r9", encode(_reg(robot="r9")), "unknown_robot"),
+    ("r0", encode(_reg(seq=5)), "seq_gap"),
+    (None, encode(_reg()), "bad_key"),
+])
+def test_intake_refuses_and_counts(key_robot, payload, reason):
+    intake, inbox, counters = _intake()
+    intake.on_register(key_robot, payload)
+    assert inbox.empty()
+    assert counters.snapshot()[1] == {reason: 1}
+
+
+def test_intake_queues_valid_in_order_and_caps_the_queue():
+    intake, inbox, counters = _intake()
+    for seq in range(12):
+        intake.on_register("r0", encode(_reg(seq=seq)))
+    assert inbox.qsize() == 10
+    assert counters.snapshot()[1] == {"queue_full": 2}
+    assert [inbox.get().registration.seq for _ in range(10)] == list(range(10))
+
+
+def test_center_config_round_trips_through_toml(tmp_path):
+    cfg = CenterConfig(robots=(RobotEntry("r0", (1.0, 2.0, 0.5)), RobotEntry("r1", (0, 0, 0))),
+                       fleet="f1", out_dir=tmp_path / "o", tile_max_rate_hz=50.0)
+    path = tmp_path / "c.toml"
+    path.write_text(cfg.to_toml())
+    assert load_center_config(path) == cfg
+
+
+@pytest.mark.parametrize("raw,field", [
+    ({"robots": [{"id": "r0", "initial_pose": [0, 0]}]}, r"robots\[0\]"),
+    ({"robots": [{"id": "r0"}, {"id": "r0"}]}, "duplicate"),
+    ({"bogus": 1}, "unknown keys"),
+    ({"grid": {"resolution": 0.05, "nope": 1}}, "nope"),
+])
+def test_center_config_errors_name_the_field(raw, field):
+    with pytest.raises(CenterError, match=field):
+        center_config_from_dict(raw, "x.toml")
+
+
+def test_snapshot_and_map_files_round_trip(tmp_path):
+    from mapping.register import register_scan
+
+    store = TileStore()
+    for k in range(8):  # enough observations for free cells to pass map_saver's threshold
+        register_scan(store, (0.01 * k, 0.0, 0.0), _scan(r=2.5))
+    save_snapshot(store, tmp_path / "tiles.msgpack")
+    back = load_snapshot(tmp_path / "tiles.msgpack")
+    assert back.all_tiles() == store.all_tiles()
+    for t in store.all_tiles():
+        a, va = store.tile(*t)
+        b, vb = back.tile(*t)
+        assert va == vb and np.array_equal(a, b)
+    paths = save_map_files(store, tmp_path)
+    assert sorted(p.name for p in paths) == ["map.pgm", "map.png", "map.yaml"]
+    m = load_map(tmp_path / "map.yaml")
+    assert (m.trinary == 100).any() and (m.trinary == 0).any()
+
+
+def test_snapshot_unreadable_names_the_file(tmp_path):
+    bad = tmp_path / "tiles.msgpack"
+    bad.write_bytes(b"\x01\x02")
+    with pytest.raises(CenterError, match="tiles.msgpack"):
+        load_snapshot(bad)

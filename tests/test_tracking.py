@@ -1,0 +1,94 @@
+import math
+
+import numpy as np
+import pytest
+from synthetic_world import paint_store, raycast
+
+from mapping import se2
+from mapping.config import GatingConfig, GMappingConfig
+from mapping.errors import MappingError
+from mapping.gating import RegistrationGate
+from mapping.grid import TileStore
+from mapping.matching import MatcherKind
+from mapping.tracking import RobotTracker
+
+
+def test_gate_first_then_distance_or_angle():
+    gate = RegistrationGate(0.1, 0.05)
+    assert gate.should_register((0.0, 0.0, 0.0))
+    assert not gate.should_register((0.05, 0.0, 0.0))
+    assert not gate.should_register((0.09, 0.0, 0.04))
+    assert gate.should_register((0.1, 0.0, 0.0))  # distance since the last registered
+    assert not gate.should_register((0.15, 0.0, 0.0))
+    assert gate.should_register((0.15, 0.0, 0.06))  # angle
+    assert not gate.should_register((0.15, 0.0, 0.06 + 2 * math.pi))  # wrapped
+    assert gate.should_register((0.15, 0.0, 0.06 - 0.051))
+    with pytest.raises(MappingError):
+        RegistrationGate(-1.0, 0.1)
+
+
+def test_gating_config_per_matcher():
+    g = GatingConfig(min_distance=0.2, min_angle=0.1, gmapping_min_distance=0.3)
+    assert g.thresholds(MatcherKind.HECTOR) == (0.2, 0.1)
+    assert g.thresholds(MatcherKind.GMAPPING) == (0.3, 0.1)
+    assert g.thresholds("gmapping") == (0.3, 0.1)
+
+
+def trajectory(n=30):
+    # a gentle arc through the synthetic room
+    return [(0.3 + 0.03 * k, 0.2 + 0.01 * k, 0.4 + 0.01 * k) for k in range(n)]
+
+
+def noisy_odometry(truth, rng):
+    odom = [(5.0, -3.0, 1.0)]  # arbitrary odometry frame
+    for a, b in zip(truth, truth[1:], strict=False):
+        d = se2.between(a, b)
+        d = (d[0] + rng.normal(0, 0.004), d[1] + rng.normal(0, 0.004), d[2] + rng.normal(0, 0.004))
+        odom.append(se2.compose(odom[-1], d))
+    return odom
+
+
+def test_first_scan_is_registered_at_the_initial_pose_without_matching():
+    tracker = RobotTracker((1.0, 2.0, 0.5), MatcherKind.HECTOR, True)
+    step = tracker.step(TileStore(), raycast((1.0, 2.0, 0.5)), (0.0, 0.0, 0.0))
+    assert step.pose == (1.0, 2.0, 0.5)
+    assert step.register
+    assert step.match is None
+
+
+@pytest.mark.parametrize("matcher, use_odometry, gmapping", [
+    (MatcherKind.HECTOR, True, GMappingConfig()),
+    (MatcherKind.HECTOR, False, GMappingConfig()),
+    (MatcherKind.GMAPPING, True, GMappingConfig()),
+    (MatcherKind.GMAPPING, False, GMappingConfig(use_plicp=True)),
+])
+def test_tracks_a_trajectory_and_gates(matcher, use_odometry, gmapping):
+    store = paint_store()
+    truth = trajectory()
+    odom = noisy_odometry(truth, np.random.default_rng(7))
+    tracker = RobotTracker(truth[0], matcher, use_odometry, gmapping=gmapping,
+                           gating=GatingConfig(min_distance=0.1, min_angle=0.05))
+    registered = []
+    for k, (t, o) in enumerate(zip(truth, odom, strict=True)):
+        step = tracker.step(store, raycast(t, stamp=0.025 * k), o)
+        err = math.hypot(step.pose[0] - t[0], step.pose[1] - t[1])
+        assert err < 0.04, (k, step.pose, t)
+        if step.register:
+            registered.append(step.pose)
+    assert registered[0] == truth[0]
+    # registered poses are >= one threshold apart, and no stretch of >= 0.1 m goes without
+    for a, b in zip(registered, registered[1:], strict=False):
+        d = se2.between(a, b)
+        assert math.hypot(d[0], d[1]) >= 0.1 or abs(d[2]) >= 0.05
+    assert 5 <= len(registered) <= 12  # ~0.95 m and 0.29 rad travelled
+    if gmapping.use_plicp:
+        assert tracker.plicp_used > 0
+
+
+def test_without_odometry_the_guess_is_the_last_pose():
+    store = paint_store()
+    truth = trajectory(3)
+    tracker = RobotTracker(truth[0], MatcherKind.HECTOR, use_odometry=False)
+    tracker.step(store, raycast(truth[0]), None)
+    step = tracker.step(store, raycast(truth[1]), None)
+    assert math.hypot(step.pose[0] - truth[1][0], step.pose[1] - truth[1][1]) < 0.01
