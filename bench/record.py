@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -21,7 +22,7 @@ import numpy as np
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 # bump when the simulator's output for the same arguments changes: stale caches re-record
-RECORDING_VERSION = 1
+RECORDING_VERSION = 2
 
 
 def recording_path(world: str, n_robots: int, duration: float, seed: int) -> Path:
@@ -74,7 +75,7 @@ def record_scans(world: str = "office_maze", n_robots: int = 3, duration: float 
 def save_recording(path: Path, rec: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")  # unique per writer
     np.savez_compressed(tmp, **rec)
     tmp.replace(path)  # atomic: concurrent readers never see half a file
     return path

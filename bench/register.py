@@ -178,9 +178,11 @@ def main(argv=None) -> int:
         for s, p in zip(scans, poses, strict=True):
             register_scan(store, (p[0], p[1], p[2]), s, params)
         warm = min(warm, time.perf_counter() - t0)
+    raster.count_cells(True)
     for s, p in zip(scans[:200], poses[:200], strict=True):  # cells changed per scan
         register_scan(store, (p[0], p[1], p[2]), s, params)
-        touched += raster.info[8:8 + store.geometry.levels]
+        touched += raster.cells_changed()
+    raster.count_cells(False)
     touched /= min(200, n)
     batch = math.inf
     for _ in range(args.repeats):

@@ -1,11 +1,12 @@
 """`mrmap demo` (distributed): the center and one agent per robot as separate OS processes.
 
 The demo writes the center's TOML (roster with the known initial poses) into the output
-folder, starts `mrmap center` and waits for its liveliness token, starts N `mrmap agent`s
-(each its own sim2d body), shows progress (robots alive, scans registered, queue depth from
-center/stats) on stderr, and when every agent is done stops the center (SIGTERM: it drains
-its queue and saves the final map and tile snapshot). Then it writes the serial demo's files
-(map.pgm/yaml/png, robot_<id>.tum/.truth.tum, report.json) plus `latency_ms` p50/p99:
+folder, starts `mrmap center` and N `mrmap agent`s (each its own sim2d body; each waits for
+the center's liveliness token before its first map query), shows progress (robots alive,
+scans registered, queue depth from center/stats) on stderr, and when every agent is done
+stops the center (SIGTERM: it drains its queue and saves the final map and tile snapshot).
+Then it writes the serial demo's files (map.pgm/yaml/png, robot_<id>.tum/.truth.tum,
+report.json) plus `latency_ms` p50/p99:
 capture of a scan -> registered by the center -> its tiles and ack back at the agent.
 
 Children run in their own process groups with a parent-death signal; they are stopped (by
@@ -32,7 +33,9 @@ from .demo_options import DemoOptions
 PROGRESS_PERIOD_S = 1.0
 CENTER_START_TIMEOUT_S = 60.0
 CENTER_STOP_TIMEOUT_S = 60.0
-FAST_TILE_RATE_HZ = 0.0  # fast mode: no rate limit, so every tile of a registration precedes its ack
+# fast mode: no tile rate limit, so every tile of a registration precedes its ack and the
+# agent (which then waits for each ack) matches against a map as current as the serial one
+FAST_TILE_RATE_HZ = 0.0
 
 
 class DemoError(RuntimeError):
@@ -44,6 +47,16 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def wait_for_port(port: int, timeout_s: float, children: ChildProcesses | None = None) -> None:
+    """Until something accepts TCP connections on 127.0.0.1:port (e.g. a router is up:
+    Zenoh clients give up at once when their router is not there yet)."""
+    def accepting() -> bool:
+        with socket.socket() as s:
+            s.settimeout(0.5)
+            return s.connect_ex(("127.0.0.1", port)) == 0
+    wait_for(accepting, timeout_s, f"a listener on port {port}", children, period_s=0.1)
 
 
 def _die_with_parent() -> None:  # runs in the child before exec
@@ -214,11 +227,12 @@ class FleetWatch:
 
 def wait_for(predicate, timeout_s: float, what: str, children: ChildProcesses | None = None,
              period_s: float = 0.05) -> None:
-    """Poll predicate until true; DemoError after timeout_s or when a child died."""
+    """Poll predicate until true; DemoError after timeout_s, when a child failed, or when
+    the center exited."""
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if children is not None:
-            check_children(children, allow_exit=())
+            check_children(children, allow_exit=set(children.procs) - {"center"})
         if time.monotonic() > deadline:
             raise DemoError(f"timed out after {timeout_s:.0f} s waiting for {what}")
         time.sleep(period_s)
@@ -276,11 +290,13 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             watch = FleetWatch(session)
             children.start("center", center_argv(center_toml, port))
-            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
-                     children)
+            # agents start beside the center (they wait for its liveliness token before
+            # their first map query), so the processes' start-up times overlap
             for rid in robot_ids:
                 children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir,
                                                           extra=agent_extra))
+            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
+                     children)
             agent_names = {f"agent_{rid}" for rid in robot_ids}
             budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
             deadline = time.monotonic() + budget

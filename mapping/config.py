@@ -44,8 +44,8 @@ class HectorConfig:
     iterations_fine: int = 6
     max_angle_step: float = 0.2  # [rad] per iteration
     max_translation_step: float = 0.3  # [m] per iteration
-    convergence_translation: float = 1e-3  # [m] a step below this and ...
-    convergence_angle: float = 1e-3  # [rad] ... below this ends the level
+    convergence_translation: float = 2e-3  # [m] a step below this and ...
+    convergence_angle: float = 2e-3  # [rad] ... below this ends the level
     decimate_coarse: bool = True  # coarse level l uses every 2**l-th endpoint
     min_points: int = 10  # fewer hit endpoints: no match, the guess is returned
     usable_range: float = 30.0  # [m] ranges beyond this are not matched
@@ -88,7 +88,7 @@ class GatingConfig:
     The per-matcher values are measured (see mapping.gating).
     """
 
-    min_distance: float = 0.1  # [m]
+    min_distance: float = 0.1  # [m] measured best for Hector (mapping.gating)
     min_angle: float = 0.05  # [rad]
     hector_min_distance: float | None = None  # [m]
     hector_min_angle: float | None = None  # [rad]

@@ -1,5 +1,23 @@
 """Registration gating: every scan is optimized, but a scan is registered into the map only
-once the robot has moved past a distance or an angle since its last registered scan."""
+once the robot has moved past a distance or an angle since its last registered scan.
+
+Defaults (GatingConfig): 0.1 m / 0.05 rad for both matchers. Measured on the recorded
+office_maze run (3 robots, 120 s, 40 Hz lidar, the paper's odometry noise; serial pipeline,
+Hector with odometry; avg grid distance truth -> map, ATE RMSE, coverage, registrations of
+14,400 scans):
+
+    gate (m / rad)   avg grid dist   ATE      coverage   registered
+    0.4  / 0.9       0.0225 m        0.0355   0.916        579   (hector_mapping's defaults)
+    0.2  / 0.1       0.0243 m        0.0353   0.928      1,613
+    0.1  / 0.05      0.0218 m        0.0352   0.931      3,028   <- chosen
+    0.05 / 0.025     0.0244 m        0.0353   0.932      5,798
+    0.02 / 0.01      0.0247 m        0.0354   0.933      8,478
+
+The trajectory error does not depend on the gate; the map does: hector's 0.4 m / 0.9 rad
+leaves corners seen only at a slant (coverage 0.916), while registering many more scans
+adds no accuracy (every registration also costs the single map writer and the network).
+0.1 m / 0.05 rad is the best map here at a fifth of the scans.
+"""
 
 from __future__ import annotations
 

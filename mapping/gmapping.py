@@ -25,6 +25,7 @@ from numba import njit
 from protocol.messages import Scan
 
 from .config import GMappingConfig
+from .errors import MappingError
 from .grid import TileStore
 from .matching import MatchResult
 from .scan_points import endpoints_kernel, hit_limit
@@ -44,6 +45,9 @@ def match_gmapping(store: TileStore, scan: Scan, guess,
     evaluations.
     """
     grid = store.levels[0]
+    gx, gy, gt = (float(v) for v in guess)
+    if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
+        raise MappingError(f"match_gmapping: guess must be finite, got {guess!r}")
     ranges = scan.ranges
     if ranges.dtype != np.float32 or not ranges.flags.c_contiguous:
         ranges = np.ascontiguousarray(ranges, dtype=np.float32)
@@ -51,7 +55,7 @@ def match_gmapping(store: TileStore, scan: Scan, guess,
         ranges, (float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
                  hit_limit(scan, params.usable_range)),
         _numbers(params), grid.index, grid.tx0, grid.ty0, grid.prob, grid.tile_size,
-        grid.cell_size, float(guess[0]), float(guess[1]), float(guess[2]))
+        grid.cell_size, gx, gy, gt)
     return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
                        iterations=evaluations)
 
@@ -74,22 +78,22 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
     cov = np.full((3, 3), np.inf)
     if n < min_points:
         return gx, gy, gt, 0.0, False, 0, cov
-    # free point: free_ratio cells back from the endpoint along the beam (robot frame)
-    free = np.empty((n, 2))
-    back = free_ratio * cell
+    # beam directions (robot frame), scaled by -free_ratio: rounding their rotation gives
+    # the cell step from an endpoint's cell back towards the sensor
+    back = np.empty((n, 2))
     for k in range(n):
         r = math.hypot(points[k, 0], points[k, 1])
-        f = max(r - back, 0.0) / r
-        free[k, 0] = points[k, 0] * f
-        free[k, 1] = points[k, 1] * f
-    occ, wi0, wj0 = _occupancy_window(points, n, gx, gy, gt, index, tx0, ty0, pool, tile_size,
-                                      cell, threshold, _WINDOW_MARGIN + kernel * cell)
+        back[k, 0] = -free_ratio * points[k, 0] / r
+        back[k, 1] = -free_ratio * points[k, 1] / r
+    occ, wi0, wj0 = _occupancy_bits(points, n, gx, gy, gt, index, tx0, ty0, pool, tile_size,
+                                    cell, threshold, _WINDOW_MARGIN + kernel * cell)
+    valid = _valid_planes(occ)
     inv_sigma = 1.0 / sigma
     inv_lsigma = 1.0 / lsigma
     # every probed move and its likelihood, for the covariance (as gmapping's optimize(cov))
     moves = np.empty((max_evals + 7, 4))
     cur_x, cur_y, cur_t = gx, gy, gt
-    cur, cur_l, matched = _score(points, free, n, cur_x, cur_y, cur_t, occ, wi0, wj0, cell,
+    cur, cur_l, matched = _score(points, back, n, cur_x, cur_y, cur_t, valid, wi0, wj0, cell,
                                  kernel, inv_sigma, inv_lsigma)
     moves[0, 0], moves[0, 1], moves[0, 2], moves[0, 3] = cur_x, cur_y, cur_t, cur_l
     evals = 1
@@ -118,7 +122,7 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
                 lt += adelta
             else:
                 lt -= adelta
-            s, lk, c = _score(points, free, n, lx, ly, lt, occ, wi0, wj0, cell, kernel,
+            s, lk, c = _score(points, back, n, lx, ly, lt, valid, wi0, wj0, cell, kernel,
                               inv_sigma, inv_lsigma)
             moves[evals, 0], moves[evals, 1], moves[evals, 2], moves[evals, 3] = lx, ly, lt, lk
             evals += 1
@@ -139,10 +143,12 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
 
 
 @njit(cache=True)
-def _occupancy_window(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, threshold,
-                      margin):
-    """uint8 grid (1 = occupied) of the cells the endpoints can reach, rows = y, and the cell
-    index (i0, j0) of its lower-left corner."""
+def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, threshold,
+                    margin):
+    """Occupancy (p > threshold) of the window the endpoints can reach, bit-packed by rows:
+    word w of a row holds columns [32 w, 32 w + 64) (overlapping, so any run of up to 31
+    bits starting at offset 1..32 is in one word). Returns (bits [rows, words] uint64, i0,
+    j0) with (i0, j0) the cell index of the window's lower-left corner."""
     c, s = math.cos(t), math.sin(t)
     xmin = ymin = math.inf
     xmax = ymax = -math.inf
@@ -155,8 +161,9 @@ def _occupancy_window(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell
     j0 = int(math.floor((ymin - margin) / cell))
     i1 = int(math.floor((xmax + margin) / cell))
     j1 = int(math.floor((ymax + margin) / cell))
-    occ = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=np.uint8)
-    # copy tile by tile: one index lookup per tile, contiguous rows inside it
+    bits = np.zeros((j1 - j0 + 1, (i1 - i0 + 1) // 32 + 2), dtype=np.uint64)
+    one = np.uint64(1)
+    # tile by tile: one index lookup per tile, contiguous rows inside it
     for ty in range(j0 // tile_size, j1 // tile_size + 1):
         r = ty - ty0
         if r < 0 or r >= index.shape[0]:
@@ -176,24 +183,55 @@ def _occupancy_window(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell
                 lj = j - ty * tile_size
                 for i in range(ia, ib + 1):
                     if pool[slot, lj, i - tx * tile_size] > threshold:
-                        occ[j - j0, i - i0] = 1
-    return occ, i0, j0
+                        ci = i - i0
+                        w = ci >> 5
+                        bits[j - j0, w] |= one << np.uint64(ci - (w << 5))
+                        if w > 0:
+                            bits[j - j0, w - 1] |= one << np.uint64(ci - (w << 5) + 32)
+    return bits, i0, j0
 
 
 @njit(cache=True)
-def _score(points, free, n, x, y, t, occ, wi0, wj0, cell, kernel, inv_sigma, inv_lsigma):
+def _valid_planes(occ):
+    """valid[d] = occupied cells whose neighbour in direction d = (oj + 1) * 3 + (oi + 1) is
+    not occupied (the free-cell test for beams whose back step is (oi, oj)), same packing.
+    Word-wide shifts: the bit lost at a word's edge lies outside the extracted runs."""
+    rows, words = occ.shape
+    valid = np.zeros((9, rows, words), dtype=np.uint64)
+    one = np.uint64(1)
+    for oj in range(-1, 2):
+        for oi in range(-1, 2):
+            d = (oj + 1) * 3 + (oi + 1)
+            if d == 4:
+                continue  # the "free" cell would be the cell itself: nothing passes
+            for j in range(rows):
+                jn = j + oj
+                for w in range(words):
+                    nb = np.uint64(0)
+                    if 0 <= jn < rows:
+                        nb = occ[jn, w]
+                        if oi == 1:
+                            nb = nb >> one
+                        elif oi == -1:
+                            nb = nb << one
+                    valid[d, j, w] = occ[j, w] & ~nb
+    return valid
+
+
+@njit(cache=True)
+def _score(points, back, n, x, y, t, valid, wi0, wj0, cell, kernel, inv_sigma, inv_lsigma):
     """gmapping's likelihoodAndScore at pose (x, y, t): (score, likelihood, matched beams).
-    Endpoints closer than kernel + 3 cells to the window's edge count as unmatched, which lets
-    the kernel loop read the flattened window with unchecked unsigned indices (~40% faster
-    than 2-D indexing, which checks for negative indices on every read)."""
+    Per beam: the (2k+1)^2 candidates around the endpoint's cell come as 2k+1 bit runs of the
+    valid plane of the beam's back step; only set bits cost a distance. Endpoints closer than
+    kernel + 3 cells to the window's edge count as unmatched (the window has a 1 m margin)."""
     c, s = math.cos(t), math.sin(t)
     inv_cell = 1.0 / cell
     no_hit = _NULL_LIKELIHOOD * inv_lsigma
     pad = kernel + 3
-    width = occ.shape[1]
-    rows = occ.shape[0] - pad
-    cols = width - pad
-    flat = occ.ravel()
+    rows = valid.shape[1] - pad
+    cols = (valid.shape[2] - 2) * 32 - pad
+    span = 2 * kernel + 1
+    run_mask = np.uint64((1 << span) - 1)
     unmatched = 1e30
     score = 0.0
     likelihood = 0.0
@@ -201,34 +239,33 @@ def _score(points, free, n, x, y, t, occ, wi0, wj0, cell, kernel, inv_sigma, inv
     for k in range(n):
         hx = x + c * points[k, 0] - s * points[k, 1]
         hy = y + s * points[k, 0] + c * points[k, 1]
-        fx = x + c * free[k, 0] - s * free[k, 1]
-        fy = y + s * free[k, 0] + c * free[k, 1]
-        # window-relative cells of the endpoint and of the free point's offset from it
         ux = hx * inv_cell
         uy = hy * inv_cell
         fux = math.floor(ux)
         fuy = math.floor(uy)
         hi = int(fux) - wi0
         hj = int(fuy) - wj0
-        oi = int(math.floor(fx * inv_cell)) - wi0 - hi
-        oj = int(math.floor(fy * inv_cell)) - wj0 - hj
-        if not (hi >= pad and hj >= pad and hi < cols and hj < rows
-                and abs(oi) < 3 and abs(oj) < 3):
+        if hi < pad or hj < pad or hi >= cols or hj >= rows:
             likelihood += no_hit
             continue
+        # the back step, one cell towards the sensor along the beam (8-neighbourhood)
+        oi = int(round(c * back[k, 0] - s * back[k, 1]))
+        oj = int(round(s * back[k, 0] + c * back[k, 1]))
+        plane = (oj + 1) * 3 + (oi + 1)
         ox = (ux - fux - 0.5) * cell  # endpoint relative to its cell's centre
         oy = (uy - fuy - 0.5) * cell
-        centre = hj * width + hi
-        free_offset = oj * width + oi
+        c0 = hi - kernel
+        w = (c0 - 1) >> 5
+        off = np.uint64(c0 - (w << 5))
         best = unmatched
-        for dj in range(-kernel, kernel + 1):
-            my = oy - dj * cell
-            row = centre + dj * width
-            for di in range(-kernel, kernel + 1):
-                q = row + di
-                # occupied, and its free cell is not (seen from the right side)
-                if flat[np.uint64(q)] > flat[np.uint64(q + free_offset)]:
-                    mx = ox - di * cell
+        for r in range(span):
+            run = (valid[plane, hj - kernel + r, w] >> off) & run_mask
+            if run == 0:
+                continue
+            my = oy - (r - kernel) * cell
+            for q in range(span):
+                if (run >> np.uint64(q)) & np.uint64(1):
+                    mx = ox - (q - kernel) * cell
                     best = min(best, mx * mx + my * my)
         if best < unmatched:
             score += math.exp(-best * inv_sigma)

@@ -23,6 +23,7 @@ from numba import njit
 from protocol.messages import Scan
 
 from .config import HectorConfig
+from .errors import MappingError
 from .grid import TileStore
 from .matching import MatchResult
 from .scan_points import endpoints_kernel, hit_limit
@@ -42,6 +43,9 @@ def match_hector(store: TileStore, scan: Scan, guess,
     number of Gauss-Newton steps taken over all levels.
     """
     levels = store.levels
+    gx, gy, gt = (float(v) for v in guess)
+    if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
+        raise MappingError(f"match_hector: guess must be finite, got {guess!r}")
     ranges = scan.ranges
     if ranges.dtype != np.float32 or not ranges.flags.c_contiguous:
         ranges = np.ascontiguousarray(ranges, dtype=np.float32)
@@ -49,7 +53,7 @@ def match_hector(store: TileStore, scan: Scan, guess,
         ranges, _scan_numbers(scan, params.usable_range), _numbers(params),
         tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
         tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size, levels[0].cell_size,
-        float(guess[0]), float(guess[1]), float(guess[2]))
+        gx, gy, gt)
     return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
                        iterations=iterations)
 

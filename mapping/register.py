@@ -62,9 +62,11 @@ _MISSING_TILES = 1
 _GROW = 2
 
 # info[] slots written by the kernels
-_I_I0, _I_J0, _I_W, _I_H, _I_NCROSS, _I_NMISS, _I_NEED_MASK, _I_NEED_CROSS = range(8)
-_I_TOUCHED = 8  # 8 + level: cells changed at that level in the last scan
-_INFO_SIZE = 8 + 8
+_I_I0, _I_J0, _I_W, _I_H, _I_NCROSS, _I_NMISS, _I_NEED_MASK = range(7)
+_I_NEED_CROSS = 16
+_I_COUNT = 7  # set to 1 to have the kernels count the cells changed (statistics)
+_I_TOUCHED = 8  # 8 + level: cells changed at that level in the last scan (if counted)
+_INFO_SIZE = 24
 # numba options of every kernel here: no ZeroDivisionError checks (they block vectorising),
 # and no reference counting (nothing here allocates; NRT's atomic incref/decref of every array
 # passed to an inlined helper cost ~10x the work of the scan-line loop)
@@ -105,6 +107,7 @@ class ScanRaster:
         self.cross_x = np.zeros(crossings, dtype=np.float64)
         self.cross_dir = np.zeros(crossings, dtype=np.int8)
         self.tile_slots = np.zeros((L, tiles), dtype=np.int64)
+        self.tile_changed = np.zeros((L, tiles), dtype=np.uint8)
         self.tile_dims = np.zeros((L, 4), dtype=np.int64)  # tx_first, ty_first, ntx, nty
 
     def grow(self) -> None:
@@ -119,6 +122,14 @@ class ScanRaster:
         tiles = max(self.tile_slots.shape[1],
                     4 * ((int(self.info[_I_W]) // t + 2) * (h // t + 2)))
         self._alloc(mask_cells, rows, cross, tiles)
+
+    def count_cells(self, on: bool = True) -> None:
+        """Have the kernels count the cells each scan changes (statistics; costs a little)."""
+        self.info[_I_COUNT] = int(on)
+
+    def cells_changed(self) -> np.ndarray:
+        """Cells changed by the last scan, per level (only while count_cells is on)."""
+        return self.info[_I_TOUCHED:_I_TOUCHED + self.n_levels].copy()
 
     def beams(self, scan: Scan) -> None:
         """Cache cos/sin of the beam angles (sensor frame) for this scan layout."""
@@ -243,7 +254,7 @@ def _register_one(store, raster, x, y, th, ranges, range_min, range_max) -> None
                               raster.ex, raster.ey, raster.lens, raster.cuts,
                               raster.inv_chord, raster.row_start, raster.cross_x,
                               raster.cross_dir, raster.masks, raster.extents,
-                              raster.tile_slots, raster.tile_dims, raster.missing, raster.info,
+                              raster.tile_slots, raster.tile_changed, raster.tile_dims, raster.missing, raster.info,
                               idx, org, lo, pr, ver, dirty)
         if status == _GROW:
             raster.grow()
@@ -252,7 +263,7 @@ def _register_one(store, raster, x, y, th, ranges, range_min, range_max) -> None
     while status == _MISSING_TILES:
         _allocate_missing(store, raster)
         idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
-        status = _plan_apply(raster.masks, raster.extents, raster.tile_slots, raster.tile_dims,
+        status = _plan_apply(raster.masks, raster.extents, raster.tile_slots, raster.tile_changed, raster.tile_dims,
                              raster.missing, raster.info, raster.params,
                              idx, org, lo, pr, ver, dirty)
 
@@ -269,7 +280,7 @@ def _register_batch(store, raster, poses, ranges, range_min, range_max) -> None:
                                   raster.ex, raster.ey, raster.lens, raster.cuts,
                               raster.inv_chord, raster.row_start, raster.cross_x,
                                   raster.cross_dir, raster.masks, raster.extents,
-                                  raster.tile_slots, raster.tile_dims, raster.missing,
+                                  raster.tile_slots, raster.tile_changed, raster.tile_dims, raster.missing,
                                   raster.info, idx, org, lo, pr, ver, dirty)
         if status == _GROW:
             raster.grow()
@@ -278,7 +289,7 @@ def _register_batch(store, raster, poses, ranges, range_min, range_max) -> None:
             _allocate_missing(store, raster)
             idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
             status = _plan_apply(raster.masks, raster.extents, raster.tile_slots,
-                                 raster.tile_dims, raster.missing, raster.info, raster.params,
+                                 raster.tile_changed, raster.tile_dims, raster.missing, raster.info, raster.params,
                                  idx, org, lo, pr, ver, dirty)
         k += 1
 
@@ -300,13 +311,13 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
 @njit(**_KERNEL)
 def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max, params, c0,
                   ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
-                 tile_slots, tile_dims,
+                 tile_slots, tile_changed, tile_dims,
                   missing, info, indices, origins, logodds, probs, versions, dirty):
     for k in range(k0, poses.shape[0]):
         status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], cos_a, sin_a,
                               closed, range_min, range_max, params, c0, ex, ey, lens, cuts,
                               inv_chord, row_start, cross_x, cross_dir, masks, extents,
-                              tile_slots, tile_dims,
+                              tile_slots, tile_changed, tile_dims,
                               missing, info, indices, origins, logodds, probs, versions, dirty)
         if status != _OK:
             return k, status
@@ -316,7 +327,7 @@ def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max,
 @njit(**_KERNEL)
 def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, params, c0,
                  ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
-                 tile_slots, tile_dims,
+                 tile_slots, tile_changed, tile_dims,
                  missing, info, indices, origins, logodds, probs, versions, dirty):
     """Rasterise one scan into the fine mask, pool the coarse masks, then plan + apply.
     Returns _OK, _MISSING_TILES (masks kept for _plan_apply) or _GROW (nothing written)."""
@@ -397,7 +408,7 @@ def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, p
     for lv in range(1, n_levels):
         _pool(masks[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
               masks[lv], extents[lv])
-    return _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
+    return _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info, params,
                        indices, origins, logodds, probs, versions, dirty)
 
 
@@ -571,7 +582,8 @@ def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
 
 @njit(**_KERNEL)
 def _pool(src, sext, sw, sh, dst, dext):
-    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents."""
+    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents; chunks
+    of 8 coarse cells whose 32 fine cells are all 0 are skipped (dst is 0 there already)."""
     dw = sw // 2
     for r in range(sh // 2):
         a0 = min(sext[2 * r, 0], sext[2 * r + 1, 0])
@@ -583,19 +595,28 @@ def _pool(src, sext, sw, sh, dst, dext):
         top = 2 * r * sw
         bot = top + sw
         out = r * dw
-        for c in range(c0, c1 + 1):
-            dst[out + c] = max(max(src[top + 2 * c], src[top + 2 * c + 1]),
-                               max(src[bot + 2 * c], src[bot + 2 * c + 1]))
+        k0 = c0
+        while k0 <= c1:
+            k1 = min(k0 + 8, c1 + 1)
+            seen = np.uint8(0)
+            for q in range(2 * k0, 2 * k1):
+                seen |= src[top + q] | src[bot + q]
+            if seen:
+                for c in range(k0, k1):
+                    dst[out + c] = max(max(src[top + 2 * c], src[top + 2 * c + 1]),
+                                       max(src[bot + 2 * c], src[bot + 2 * c + 1]))
+            k0 = k1
         dext[r, 0] = c0
         dext[r, 1] = c1
 
 
 @njit(**_KERNEL)
-def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
+def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info, params,
                 indices, origins, logodds, probs, versions, dirty):
     """Find the tiles with any non-zero mask cell per level; if all exist, apply the masks
-    to them, bump their versions, flag them dirty, clear the masks. Else record the missing
-    tiles (level, tx, ty) and return _MISSING_TILES without writing anything."""
+    to them, bump the versions of the tiles whose values changed, flag those dirty, clear the
+    masks. Else record the missing tiles (level, tx, ty) and return _MISSING_TILES without
+    writing anything."""
     n_levels = len(masks)
     i0 = info[_I_I0]
     j0 = info[_I_J0]
@@ -603,6 +624,7 @@ def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
     h = info[_I_H]
     t = logodds[0].shape[1]
     n_miss = 0
+    count_cells = info[_I_COUNT] != 0
     for lv in range(n_levels):
         li0 = i0 >> lv
         lj0 = j0 >> lv
@@ -620,6 +642,12 @@ def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
         slots[: ntx * nty] = -2  # -2 untouched, -1 touched (slot not looked up yet)
         mask = masks[lv]
         ext = extents[lv]
+        if count_cells:
+            touched = 0
+            for r in range(lh):
+                for q in range(r * lw + ext[r, 0], r * lw + ext[r, 1] + 1):
+                    touched += mask[q] != 0
+            info[_I_TOUCHED + lv] = touched
         for r in range(lh):
             c0 = ext[r, 0]
             c1 = ext[r, 1]
@@ -669,11 +697,12 @@ def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
         tyf = tile_dims[lv, 1]
         ntx = tile_dims[lv, 2]
         slots = tile_slots[lv]
+        changed = tile_changed[lv]
+        changed[: ntx * tile_dims[lv, 3]] = 0
         mask = masks[lv]
         ext = extents[lv]
         pool = logodds[lv]
         prob = probs[lv]
-        touched = 0
         for r in range(lh):
             c0 = ext[r, 0]
             c1 = ext[r, 1]
@@ -689,8 +718,9 @@ def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
                 cend = min(c1, c + (t - ci) - 1)
                 s = slots[row + tx]
                 if s >= 0:
-                    touched += _apply_run(mask, r * lw + c, pool[s, rr], prob[s, rr], ci,
-                                          cend - c + 1, lo_free, lo_occ, lo_min, lo_max)
+                    if _apply_run(mask, r * lw + c, pool[s, rr], prob[s, rr], ci,
+                                  cend - c + 1, lo_free, lo_occ, lo_min, lo_max):
+                        changed[row + tx] = 1
                 c = cend + 1
             mask[r * lw + c0: r * lw + c1 + 1] = 0
             ext[r, 0] = _EMPTY
@@ -699,26 +729,45 @@ def _plan_apply(masks, extents, tile_slots, tile_dims, missing, info, params,
         dty = dirty[lv]
         for k in range(ntx * tile_dims[lv, 3]):
             s = slots[k]
-            if s >= 0:
+            if s >= 0 and changed[k]:
                 ver[s] += 1
                 dty[s] = 1
-        info[_I_TOUCHED + lv] = touched
     return _OK
 
 
 @njit(inline="always", **_KERNEL)
 def _apply_run(mask, mo, lrow, prow, ci, nc, lo_free, lo_occ, lo_min, lo_max):
-    """One tile-row run: branch-free so that it vectorises. Returns cells changed."""
-    cnt = 0
-    for q in range(nc):
-        m = mask[mo + q]
-        v = lrow[ci + q]
-        d = lo_free if m == 1 else np.float32(0.0)
-        d = lo_occ if m == 2 else d
-        nv = min(max(v + d, lo_min), lo_max)
-        nv = nv if m != 0 else v
-        lrow[ci + q] = nv
-        p = sigmoid32(nv)
-        prow[ci + q] = p if m != 0 else prow[ci + q]
-        cnt += m != 0
-    return cnt
+    """One tile-row run, in chunks of 16 cells. A chunk is skipped when its mask is all 0
+    (row extents of a non-convex view hold long gaps) or when no value would change (cells
+    already at the clamp: most of a well-observed map); else it is written branch-free, so
+    that it vectorises, and `prob` is refreshed. Returns whether anything changed."""
+    changed = False
+    q0 = 0
+    while q0 < nc:
+        q1 = min(q0 + 16, nc)
+        seen = np.uint8(0)
+        for q in range(q0, q1):
+            seen |= mask[mo + q]
+        if seen:
+            differs = False
+            for q in range(q0, q1):
+                m = mask[mo + q]
+                v = lrow[ci + q]
+                d = lo_free if m == 1 else np.float32(0.0)
+                d = lo_occ if m == 2 else d
+                nv = min(max(v + d, lo_min), lo_max)
+                differs |= (nv != v) & (m != 0)
+            if differs:
+                changed = True
+                for q in range(q0, q1):
+                    m = mask[mo + q]
+                    v = lrow[ci + q]
+                    d = lo_free if m == 1 else np.float32(0.0)
+                    d = lo_occ if m == 2 else d
+                    nv = min(max(v + d, lo_min), lo_max)
+                    nv = nv if m != 0 else v
+                    lrow[ci + q] = nv
+                    p = sigmoid32(nv)
+                    prow[ci + q] = p if m != 0 else prow[ci + q]
+        q0 = q1
+    return changed

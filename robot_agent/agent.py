@@ -237,7 +237,7 @@ def _make_source(config: AgentConfig):
         return LogSource(config.log_path, config.log_first, config.log_stop,
                          usable_range=config.mapping.register.usable_range,
                          pace=0.0 if config.fast else 1.0)
-    return ZenohRawSource(config.robot_id)
+    return ZenohRawSource(config.robot_id, idle_timeout_s=config.idle_exit_s)
 
 
 def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks: _AckInbox,

@@ -107,7 +107,7 @@ class ZenohRawSource:
         self._odom: Pose2 | None = None
         self._truth: Pose2 | None = None
         self._idle_timeout_s = idle_timeout_s
-        self._last_frame = time.monotonic()
+        self._last_frame: float | None = None  # monotonic time of the last frame
         self.refused = 0
         self.finished = False
 
@@ -141,7 +141,7 @@ class ZenohRawSource:
             try:
                 what, msg, at = self._inbox.get(timeout=max(0.0, deadline - time.monotonic()))
             except queue.Empty:
-                if self._idle_timeout_s and \
+                if self._idle_timeout_s and self._last_frame is not None and \
                         time.monotonic() - self._last_frame > self._idle_timeout_s:
                     self.finished = True
                 return None

@@ -68,7 +68,7 @@ class RobotConfig:
     alpha_max: float = 4.0  # commanded angular acceleration limit [rad/s^2]
     motor_tau: float = 0.05  # wheel speed tracking time constant [s]
     traction_accel: float = 2.5  # max forward accel the wheels can transmit [m/s^2]
-    lateral_accel: float = 1.5  # max lateral (sideways) friction accel before skidding
+    lateral_accel: float = 1.5  # lateral grip [m/s^2]: sideslip grows beyond it (skids)
     wall_friction: float = 0.3  # Coulomb friction of the body against walls / robots
 
 

@@ -95,8 +95,8 @@ def _astar(cost, start_r, start_c, goal_r, goal_c):
     g = np.full(n, np.inf)
     parent = np.full(n, -1, dtype=np.int64)
     closed = np.zeros(n, dtype=np.bool_)
-    heap_f = np.empty(8 * n + 8)
-    heap_i = np.empty(8 * n + 8, dtype=np.int64)
+    heap_f = np.empty(n // 8 + 64)  # lazy-deletion heap, grown on demand
+    heap_i = np.empty(n // 8 + 64, dtype=np.int64)
     size = 0
     s = start_r * cols + start_c
     goal = goal_r * cols + goal_c
@@ -150,6 +150,12 @@ def _astar(cost, start_r, start_c, goal_r, goal_c):
                     parent[nb] = cur
                     h = math.hypot(rr - goal_r, cc - goal_c)
                     # push
+                    if size == heap_f.shape[0]:
+                        grown_f = np.empty(2 * size)
+                        grown_i = np.empty(2 * size, dtype=np.int64)
+                        grown_f[:size] = heap_f[:size]
+                        grown_i[:size] = heap_i[:size]
+                        heap_f, heap_i = grown_f, grown_i
                     k = size
                     size += 1
                     f = ng + h

@@ -26,10 +26,15 @@ from protocol.messages import Stats, Tile
 FLEET = "default"
 
 
-@pytest.fixture
-def fleet(tmp_path):
+FLEET_SIZE = 3  # the world's default fleet (its routes are precomputed: fast to start)
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("fleet")
     port = free_port()
-    cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0)) for k in range(3)),
+    cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0))
+                                    for k in range(FLEET_SIZE)),
                        out_dir=tmp_path / "center", save_period_s=0.0, stats_period_s=0.1,
                        tile_max_rate_hz=0.0)
     (tmp_path / "center.toml").write_text(cfg.to_toml())
@@ -71,13 +76,13 @@ def _summary(out, rid) -> dict:
 
 def test_late_joiner_has_the_whole_map_before_its_first_match(fleet):
     port, session, children, latest, tmp_path = fleet
-    opts = DemoOptions(robots=3, fast=True)
+    opts = DemoOptions(robots=FLEET_SIZE, fast=True)
     out = tmp_path / "agents"
-    first = children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=6.0))
+    first = children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=4.0))
     assert first.wait(120) == 0
     before = _map_summary(session)
     assert before["tiles"] > 10
-    late = children.start("agent_r1", agent_argv(opts, "r1", port, out, duration=2.0))
+    late = children.start("agent_r1", agent_argv(opts, "r1", port, out, duration=1.0))
     assert late.wait(120) == 0
     s = _summary(out, "r1")
     assert s["replica_at_first_match"] == before
@@ -87,11 +92,13 @@ def test_late_joiner_has_the_whole_map_before_its_first_match(fleet):
 
 def test_killing_an_agent_disturbs_neither_the_others_nor_the_center(fleet):
     port, session, children, latest, tmp_path = fleet
-    opts = DemoOptions(robots=3, fast=True)
+    opts = DemoOptions(robots=FLEET_SIZE, fast=True)
     out = tmp_path / "agents"
+    before = latest()  # one center serves both tests: compare its counts with these
     for rid in ("r0", "r1", "r2"):
-        children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=10.0))
-    wait_for(lambda: latest().registered.get("r1", 0) >= 5, 120, "r1 registering", children)
+        children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=8.0))
+    wait_for(lambda: latest().registered.get("r1", 0) >= before.registered.get("r1", 0) + 5,
+             120, "r1 registering", children)
     children.signal("agent_r1", signal.SIGKILL)
     assert children.procs["agent_r1"].wait(10) == -signal.SIGKILL
     for rid in ("r0", "r2"):
@@ -100,7 +107,8 @@ def test_killing_an_agent_disturbs_neither_the_others_nor_the_center(fleet):
     for rid in ("r0", "r2"):
         s = _summary(out, rid)
         assert s["acked"] == s["registrations"] > 0
-        wait_for(lambda rid=rid, n=s["registrations"]: latest().registered.get(rid) == n, 10,
+        n = before.registered.get(rid, 0) + s["registrations"]
+        wait_for(lambda rid=rid, n=n: latest().registered.get(rid) == n, 10,
                  f"the center's count for {rid}")
-    assert latest().rejected == {}
+    assert latest().rejected == before.rejected == {}
     assert _map_summary(session)["tiles"] > 0  # still answering queries

@@ -100,3 +100,9 @@ def test_ranges_outside_the_usable_interval_are_ignored(store):
     result = match_hector(store, bad, (truth[0] + 0.1, truth[1], truth[2]))
     dxy, dth = pose_error(result.pose, truth)
     assert dxy <= 0.01 and dth <= 0.3
+
+
+def test_non_finite_guess_is_rejected(store):
+    from mapping.errors import MappingError
+    with pytest.raises(MappingError, match="guess"):
+        match_hector(store, raycast(TRUTHS[0]), (float("nan"), 0.0, 0.0))

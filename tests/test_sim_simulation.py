@@ -102,17 +102,19 @@ def test_velocity_command_is_limited():
 def test_route_follower_makes_progress_without_touching_walls():
     world = load_world("office_maze")
     sim = Simulation(world, world.default_robots(3, 0), seed=0)
+    from scipy.ndimage import distance_transform_edt
+
     occupied, origin = world.truth_raster(0.05)
-    rr, cc = np.nonzero(occupied)
-    walls = np.stack([origin[0] + (cc + 0.5) * 0.05, origin[1] + (rr + 0.5) * 0.05], axis=1)
+    clearance = distance_transform_edt(~occupied) * 0.05  # to the nearest wall cell centre
     start = {r: sim.true_pose(r) for r in sim.robot_ids}
     poses = {r: [] for r in sim.robot_ids}
     for f in sim.run(20.0):
         poses[f.robot_id].append(f.true_pose[:2])
     for r in sim.robot_ids:
-        p = np.array(poses[r][::10])
-        d = np.sqrt(((p[:, None, :] - walls[None, :, :]) ** 2).sum(-1)).min()
-        assert d > 0.25  # the body (half width 0.25) never reached a wall cell centre
+        p = np.array(poses[r])
+        cells = np.floor((p - origin) / 0.05).astype(int)
+        # the body (half width 0.25) never reached a wall cell centre
+        assert clearance[cells[:, 1], cells[:, 0]].min() > 0.25
         assert sim.driver(r).waypoint_index >= 2
         assert math.dist(start[r][:2], poses[r][-1]) > 4.0
 
@@ -164,3 +166,19 @@ def test_realtime_clock_paces_and_fast_clock_does_not():
     for s in range(10):
         clock.wait(float(s))
     assert fast.slept == []
+
+
+def test_fast_turns_slip_sideways_and_slow_ones_barely():
+    world = load_world("office_maze")  # open hall around (30, 22)
+
+    def max_sideslip(v, w):
+        sim = Simulation(world, [RobotSpec("r0", (30.0, 22.0, 0.0), NO_ROUTE)], seed=0)
+        sim.set_velocity("r0", v, w)
+        lateral = []
+        for _ in range(240):
+            sim.step()
+            lateral.append(abs(sim._robots[0].velocity()[1]))
+        return max(lateral)
+
+    fast, slow = max_sideslip(0.7, 2.0), max_sideslip(0.2, 0.5)
+    assert fast > 0.03 and slow < 0.01 and fast > 5 * slow

@@ -150,3 +150,20 @@ def test_office_maze_gives_three_routes_and_generates_more():
     for s in specs:  # every waypoint is in the robots' reachable free space
         for x, y in s.route:
             assert grid.component[grid.to_cell((x, y))]
+
+
+@pytest.mark.parametrize("name", ["box", "office_maze"])
+def test_bundled_routes_keep_clear_of_walls(name):
+    from scipy.ndimage import distance_transform_edt
+
+    world = load_world(name)
+    res = 0.05
+    occupied, origin = world.truth_raster(res)
+    clearance = distance_transform_edt(~occupied) * res  # to the nearest wall cell centre
+    for spec in world.robots:
+        route = np.vstack([spec.start_pose[:2], spec.route])
+        pts = _route_cells(world, route, 0.2)
+        c = np.floor((pts[:, 0] - origin[0]) / res).astype(int)
+        r = np.floor((pts[:, 1] - origin[1]) / res).astype(int)
+        worst = clearance[r, c].min()
+        assert worst > 0.4, f"{name} {spec.robot_id} passes {worst:.2f} m from a wall"

@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--drop-late", type=float, default=0.0, metavar="S",
                         help="paced sim source: drop scans the agent is more than S late for "
                              "(like a real driver); default 0 = never drop")
+    parser.add_argument("--idle-exit", type=float, default=0.0, metavar="S",
+                        help="zenoh source: exit after S seconds without a scan (once scans "
+                             "came); default 0 = run until stopped")
     parser.add_argument("--out", type=Path, default=None,
                         help="write robot_<id>.tum (+ .truth.tum) and agent_<id>.json here")
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -96,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
             args.usable_range),
         log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],
-        out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late)
+        out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late,
+        idle_exit_s=args.idle_exit)
     try:
         conf = config_from_args(args)
         stop = stop_on_signals()

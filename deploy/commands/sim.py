@@ -17,6 +17,9 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="out/sim", help="output folder (default out/sim)")
     p.add_argument("--resolution", type=float, default=0.05,
                    help="cell size of the written maps [m] (default 0.05)")
+    p.add_argument("--odometry-noise", choices=["std", "variance"], default="std",
+                   help="read Eq. 12's b as the noise's standard deviation (the paper's "
+                        "text, default) or as its variance (much larger drift)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--fast", dest="realtime", action="store_false", default=False,
                       help="run as fast as possible (default)")
@@ -25,17 +28,22 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    import dataclasses
+
     from protocol.errors import MrmapError
     from sim2d.clock import Pacing
+    from sim2d.config import NoiseForm, OdometryNoiseConfig, SimConfig
     from sim2d.runner import run_sim
 
     if args.robots < 1 or args.duration <= 0:
         print("mrmap sim: --robots must be >= 1 and --duration > 0", file=sys.stderr)
         return 2
+    noise = OdometryNoiseConfig(form=NoiseForm(args.odometry_noise))
+    config = dataclasses.replace(SimConfig(), odometry=noise)
     try:
         result = run_sim(args.world, args.robots, args.duration, args.seed, args.out,
                          pacing=Pacing.REALTIME if args.realtime else Pacing.FAST,
-                         resolution=args.resolution,
+                         config=config, resolution=args.resolution,
                          progress=lambda line: print(line, file=sys.stderr, flush=True))
     except MrmapError as exc:
         print(f"mrmap sim: {exc}", file=sys.stderr)
