@@ -9,7 +9,9 @@ Registers scans of all robots in time order into one TileStore, on one core:
 - `batch`: the same through `register_scans` (one numba call for all),
 - `naive`: the baseline, a plain numba Bresenham per beam and per level straight into the
   tiles, no once-per-scan rule and no prob refresh (so it does less than RegisterScan).
-Prints scans/s, us/scan and cells changed per scan; the last line is one JSON object.
+Times are CPU time of this process (time.process_time: the machine is shared, so wall time
+would count other processes' turns). Prints scans/s, us/scan and cells updated per scan;
+the last line is one JSON object.
 `--synthetic` ray-casts a simple office of segments instead of the recording.
 """
 
@@ -143,9 +145,9 @@ def time_naive(store: TileStore, scans, poses, params: RegisterConfig) -> float:
             np.float32(params.logodds_min), np.float32(params.logodds_max),
             params.max_range_clear, g.resolution, g.tile_size, indices, origins, pools)
     _naive_register(poses[:1], ranges[:1], *args)  # compile
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     _naive_register(poses, ranges, *args)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def main(argv=None) -> int:
@@ -164,20 +166,20 @@ def main(argv=None) -> int:
     register_scans(warm_up, poses[:2], scans[:2], params)
 
     store = TileStore()
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for s, p in zip(scans, poses, strict=True):
         register_scan(store, (p[0], p[1], p[2]), s, params)
-    cold = time.perf_counter() - t0
+    cold = time.process_time() - t0
     raster = scan_raster(store)
 
     warm = math.inf
     touched = np.zeros(store.geometry.levels)
     for _ in range(args.repeats):
         touched[:] = 0
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for s, p in zip(scans, poses, strict=True):
             register_scan(store, (p[0], p[1], p[2]), s, params)
-        warm = min(warm, time.perf_counter() - t0)
+        warm = min(warm, time.process_time() - t0)
     raster.count_cells(True)
     for s, p in zip(scans[:200], poses[:200], strict=True):  # cells changed per scan
         register_scan(store, (p[0], p[1], p[2]), s, params)
@@ -186,9 +188,9 @@ def main(argv=None) -> int:
     touched /= min(200, n)
     batch = math.inf
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         register_scans(store, poses, scans, params)
-        batch = min(batch, time.perf_counter() - t0)
+        batch = min(batch, time.process_time() - t0)
     naive = min(time_naive(store, scans, poses, params) for _ in range(args.repeats))
 
     beams = int(scans[0].ranges.shape[0])

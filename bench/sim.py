@@ -4,8 +4,10 @@ segment_query_first over the same geometry.
 
     python3 -m bench.sim [--duration 30]
 
-Last line: one JSON object (real_time_factor_3, real_time_factor_12, raycast_us_per_ray,
-pymunk_us_per_ray, ...). Measures only; asserts nothing.
+Last line: one JSON object (real_time_factor_3, real_time_factor_12 [sim s per wall s],
+real_time_factor_cpu_3/12 [sim s per CPU s of this process: the figure that does not depend
+on how busy the machine is], raycast_us_per_ray, pymunk_us_per_ray [CPU µs]). Measures
+only; asserts nothing.
 """
 
 from __future__ import annotations
@@ -45,26 +47,26 @@ def raycast_costs(world, n_rays: int = 50_000, n_pymunk: int = 5_000, seed: int 
     sim = Simulation(world, world.default_robots(12, seed), seed)
     for _ in range(200):
         sim.step()
-    outlines = np.concatenate([r.outline() for r in sim._robots])
-    owners = np.repeat(np.arange(len(sim._robots)), 4)
+    outlines, owners = sim.robot_outlines()
     rng = np.random.default_rng(seed)
-    poses = [r.pose for r in sim._robots]
+    poses = [r.pose for r in sim.robots]
     beams = np.linspace(-0.75 * np.pi, 0.75 * np.pi, 541)
     cast_rays(sim.grid, poses[0][:2], beams, 30.0, outlines, owners, 0)
-    t0 = time.perf_counter()
+    # CPU time: the figure is the caster's cost, not how busy the machine is
+    t0 = time.process_time()
     done = 0
     while done < n_rays:
         k = int(rng.integers(len(poses)))
         cast_rays(sim.grid, poses[k][:2], beams + poses[k][2], 30.0, outlines, owners, k)
         done += len(beams)
-    ours = (time.perf_counter() - t0) / done * 1e6
-    t0 = time.perf_counter()
+    ours = (time.process_time() - t0) / done * 1e6
+    t0 = time.process_time()
     done = 0
     while done < n_pymunk:
         k = int(rng.integers(len(poses)))
         pymunk_cast(sim.space, poses[k][:2], beams + poses[k][2], 30.0, k + 1)
         done += len(beams)
-    ref = (time.perf_counter() - t0) / done * 1e6
+    ref = (time.process_time() - t0) / done * 1e6
     return {"raycast_us_per_ray": round(ours, 3), "pymunk_us_per_ray": round(ref, 3),
             "static_segments": int(len(world.segments)), "speedup": round(ref / ours, 1)}
 

@@ -3,10 +3,11 @@ and enqueue, one writer thread owning the map, one responder thread answering ma
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import threading
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import zenoh
@@ -26,6 +27,8 @@ from .stats import CenterCounters
 from .writer import MapWriter, TileCache
 
 log = logging.getLogger("mrmap.center")
+
+STATS_NAME = "center_stats.json"  # the final counts, written at shutdown beside the map
 
 
 @dataclass(frozen=True)
@@ -193,4 +196,8 @@ def run_center(conf_json5: str, config: CenterConfig,
             responder.join(timeout=5)
     registered, rejected, p50, p99 = counters.snapshot()
     log.info("center down: registered %s, rejected %s", registered, rejected)
-    return CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))
+    result = CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))
+    if config.out_dir is not None:
+        config.out_dir.mkdir(parents=True, exist_ok=True)
+        (config.out_dir / STATS_NAME).write_text(json.dumps(asdict(result), indent=2))
+    return result

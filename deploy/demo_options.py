@@ -20,6 +20,8 @@ class DemoOptions:
     fast: bool = False  # as fast as it can instead of paced to real time
     out: Path = field(default_factory=lambda: Path("out/demo"))
     serial: bool = False
+    # odometry noise alpha1..alpha4 (sim2d OdometryNoiseConfig); None = sim2d's (the paper's)
+    odom_alphas: tuple[float, float, float, float] | None = None
     odometry_baseline: bool = True  # serial: also build the odometry-only and true-pose maps
     progress: bool = True  # progress lines on stderr
 
@@ -48,6 +50,9 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="all robots in one process on one map (the serial baseline)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"),
                         help="output folder (default %(default)s)")
+    parser.add_argument("--odom-noise", dest="odom_alphas", type=float, nargs=4, default=None,
+                        metavar=("A1", "A2", "A3", "A4"),
+                        help="odometry noise alpha1..alpha4 (default: the paper's values)")
     parser.add_argument("--no-baseline", dest="odometry_baseline", action="store_false",
                         help="serial: skip the reference maps (odometry alone, true poses)")
     parser.add_argument("--quiet", dest="progress", action="store_false",
@@ -66,4 +71,8 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
     if opts.matcher not in MATCHERS:
         raise SystemExit(f"--matcher must be one of {MATCHERS}, got {opts.matcher!r}")
     opts.out = Path(opts.out)
+    if opts.odom_alphas is not None:
+        opts.odom_alphas = tuple(float(a) for a in opts.odom_alphas)
+        if len(opts.odom_alphas) != 4 or min(opts.odom_alphas) < 0:
+            raise SystemExit(f"--odom-noise needs 4 values >= 0, got {opts.odom_alphas}")
     return opts

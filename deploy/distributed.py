@@ -266,6 +266,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -
     import zenoh
 
     from center.mapfiles import SNAPSHOT_NAME, load_snapshot
+    from center.server import STATS_NAME
     from sim2d.world import load_world
 
     from . import outputs
@@ -311,7 +312,6 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -
                     next_line = time.monotonic() + PROGRESS_PERIOD_S
                 time.sleep(0.1)
             check_children(children, allow_exit=agent_names)
-            final_stats = watch.stats
             code = children.stop("center", CENTER_STOP_TIMEOUT_S)
             if code != 0:
                 raise DemoError(f"center exited with code {code}:\n{children.log_tail('center')}")
@@ -322,13 +322,15 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -
     wall_s = time.monotonic() - wall0
 
     store = load_snapshot(out / "center" / SNAPSHOT_NAME)
+    center_final = json.loads((out / "center" / STATS_NAME).read_text())
     summaries = load_agent_summaries(agents_dir, robot_ids)
     trajectories, truths, counters, latencies = {}, {}, {}, []
     for rid, s in summaries.items():
         stamps = np.asarray(s["stamps"], dtype=np.float64)
         trajectories[rid] = (stamps, np.asarray(s["poses"], dtype=np.float64).reshape(-1, 3))
         if s["truth"]:
-            truths[rid] = (stamps, np.asarray(s["truth"], dtype=np.float64).reshape(-1, 3))
+            truths[rid] = (np.asarray(s["truth_stamps"], dtype=np.float64),
+                           np.asarray(s["truth"], dtype=np.float64).reshape(-1, 3))
         counters[rid] = {"captured": s["scans"], "optimized": s["optimized"],
                          "registered": s["acked"], "registrations_sent": s["registrations"],
                          "resent": s["resent"], "dropped": s.get("dropped", 0)}
@@ -352,10 +354,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -
                        "samples": int(lat.size),
                        "what": "scan captured -> registered by the center -> tiles and ack "
                                "back at its agent"},
-        "center": {} if final_stats is None else {
-            "registered": final_stats.registered, "rejected": final_stats.rejected,
-            "latency_p50_ms": final_stats.latency_p50_ms,
-            "latency_p99_ms": final_stats.latency_p99_ms},
+        "center": center_final,
     })
     outputs.write_report(out, report)
     return report

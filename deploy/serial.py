@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import asdict
 import time
 from pathlib import Path
 
@@ -36,6 +37,18 @@ def mapping_config(opts: DemoOptions) -> MappingConfig:
 
     base = MappingConfig()
     return replace(base, hector=replace(base.hector, use_odometry=opts.use_odometry))
+
+
+def sim_config(opts: DemoOptions):
+    """sim2d's configuration of a demo run (its defaults, the odometry noise overridden)."""
+    from dataclasses import replace
+
+    from sim2d.config import OdometryNoiseConfig, SimConfig
+
+    base = SimConfig()
+    if opts.odom_alphas is None:
+        return base
+    return replace(base, odometry=OdometryNoiseConfig(*opts.odom_alphas))
 
 
 def store_for(grid: GridConfig) -> TileStore:
@@ -78,7 +91,7 @@ def run_serial(opts: DemoOptions) -> dict:
     world = load_world(opts.world)
     robots = world.default_robots(opts.robots, seed=opts.seed)
     initial = {r.robot_id: tuple(r.start_pose) for r in robots}
-    sim = Simulation(world, robots, seed=opts.seed)
+    sim = Simulation(world, robots, seed=opts.seed, config=sim_config(opts))
 
     store = store_for(config.grid)
     mapper = SerialMapper(store, initial, MatcherKind(opts.matcher), opts.use_odometry, config)
@@ -119,6 +132,7 @@ def run_serial(opts: DemoOptions) -> dict:
     report.update({
         "mode": "serial",
         "options": opts.as_dict(),
+        "sim_config": asdict(sim.config),
         "sim_time_s": sim.time - sim0,
         "wall_time_s": wall_s,
         "mapping_time_s": mapping_s,

@@ -49,6 +49,13 @@ class HectorConfig:
     decimate_coarse: bool = True  # coarse level l uses every 2**l-th endpoint
     min_points: int = 10  # fewer hit endpoints: no match, the guess is returned
     usable_range: float = 30.0  # [m] ranges beyond this are not matched
+    # Rescue of a poor match (real logs: scans whose stamp, hence odometry, is off by up to
+    # ~30 deg, stale odometry): a match scoring below rescue_below_score is retried from the
+    # guess turned by each rescue_angles [rad], from the constant-velocity guess and from the
+    # previous pose; a retry replaces it when it scores rescue_margin higher. 0 disables.
+    rescue_below_score: float = 0.6
+    rescue_angles: tuple[float, ...] = (-0.35, -0.17, 0.17, 0.35)
+    rescue_margin: float = 0.05
 
 
 @dataclass(frozen=True)

@@ -88,12 +88,19 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
     occ, wi0, wj0 = _occupancy_bits(points, n, gx, gy, gt, index, tx0, ty0, pool, tile_size,
                                     cell, threshold, _WINDOW_MARGIN + kernel * cell)
     valid = _valid_planes(occ)
+    rows, words = occ.shape
+    plane_size = rows * words
+    rot = np.empty((n, 2))  # for the current heading ...
+    planes = np.empty(n, dtype=np.int64)
+    rot_turn = np.empty((n, 2))  # ... and for a turn being tried
+    planes_turn = np.empty(n, dtype=np.int64)
     inv_sigma = 1.0 / sigma
     inv_lsigma = 1.0 / lsigma
     # every probed move and its likelihood, for the covariance (as gmapping's optimize(cov))
     moves = np.empty((max_evals + 7, 4))
     cur_x, cur_y, cur_t = gx, gy, gt
-    cur, cur_l, matched = _score(points, back, n, cur_x, cur_y, cur_t, valid, wi0, wj0, cell,
+    _rotate(points, back, n, cur_t, cell, plane_size, rot, planes)
+    cur, cur_l, matched = _score(rot, planes, n, cur_x, cur_y, valid, rows, words, wi0, wj0, cell,
                                  kernel, inv_sigma, inv_lsigma)
     moves[0, 0], moves[0, 1], moves[0, 2], moves[0, 3] = cur_x, cur_y, cur_t, cur_l
     evals = 1
@@ -122,14 +129,21 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
                 lt += adelta
             else:
                 lt -= adelta
-            s, lk, c = _score(points, back, n, lx, ly, lt, valid, wi0, wj0, cell, kernel,
-                              inv_sigma, inv_lsigma)
+            if move < 4:  # translations share the current heading's rotation
+                s, lk, c = _score(rot, planes, n, lx, ly, valid, rows, words, wi0, wj0, cell,
+                                  kernel, inv_sigma, inv_lsigma)
+            else:
+                _rotate(points, back, n, lt, cell, plane_size, rot_turn, planes_turn)
+                s, lk, c = _score(rot_turn, planes_turn, n, lx, ly, valid, rows, words, wi0,
+                                  wj0, cell, kernel, inv_sigma, inv_lsigma)
             moves[evals, 0], moves[evals, 1], moves[evals, 2], moves[evals, 3] = lx, ly, lt, lk
             evals += 1
             if s > cur:
                 cur = s
                 bx, by, bt = lx, ly, lt
                 matched = c
+        if bt != cur_t:
+            _rotate(points, back, n, bt, cell, plane_size, rot, planes)
         cur_x, cur_y, cur_t = bx, by, bt
         if not (cur > best or refinement < iterations):
             break
@@ -146,9 +160,10 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
 def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, threshold,
                     margin):
     """Occupancy (p > threshold) of the window the endpoints can reach, bit-packed by rows:
-    word w of a row holds columns [32 w, 32 w + 64) (overlapping, so any run of up to 31
-    bits starting at offset 1..32 is in one word). Returns (bits [rows, words] uint64, i0,
-    j0) with (i0, j0) the cell index of the window's lower-left corner."""
+    word w of a row holds columns [32 w, 32 w + 63) in bits 0..62 (overlapping, so any run
+    of up to 30 bits starting at offset 1..32 lies in one word; int64 with bit 63 unused, so
+    shifts stay logical and numba never mixes signed and unsigned). Returns (bits [rows,
+    words] int64, i0, j0) with (i0, j0) the cell index of the window's lower-left corner."""
     c, s = math.cos(t), math.sin(t)
     xmin = ymin = math.inf
     xmax = ymax = -math.inf
@@ -161,13 +176,26 @@ def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, 
     j0 = int(math.floor((ymin - margin) / cell))
     i1 = int(math.floor((xmax + margin) / cell))
     j1 = int(math.floor((ymax + margin) / cell))
-    bits = np.zeros((j1 - j0 + 1, (i1 - i0 + 1) // 32 + 2), dtype=np.uint64)
-    one = np.uint64(1)
-    # tile by tile: one index lookup per tile, contiguous rows inside it
-    for ty in range(j0 // tile_size, j1 // tile_size + 1):
+    rows = j1 - j0 + 1
+    words = (i1 - i0 + 1) // 32 + 2
+    bits = np.zeros((rows, words), dtype=np.int64)
+    # one byte per cell for a row (a vectorized compare), then 8 cells -> 8 bits at once by
+    # the multiply trick: (bytes as uint64) * 0x0102040810204080 >> 56 gathers byte k's
+    # low bit into bit k
+    n_bytes = 4 * words + 8
+    row = np.zeros(8 * n_bytes, dtype=np.uint8)
+    row64 = row.view(np.uint64)
+    packed = np.zeros(n_bytes, dtype=np.uint64)
+    magic = np.uint64(0x0102040810204080)
+    low63 = np.uint64(0x7FFFFFFFFFFFFFFF)
+    for j in range(j0, j1 + 1):
+        ty = j // tile_size
         r = ty - ty0
         if r < 0 or r >= index.shape[0]:
             continue
+        lj = j - ty * tile_size
+        row[:] = 0
+        seen = False
         for tx in range(i0 // tile_size, i1 // tile_size + 1):
             col = tx - tx0
             if col < 0 or col >= index.shape[1]:
@@ -175,30 +203,30 @@ def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, 
             slot = index[r, col]
             if slot < 0:
                 continue
-            ja = max(j0, ty * tile_size)
-            jb = min(j1, ty * tile_size + tile_size - 1)
-            ia = max(i0, tx * tile_size)
-            ib = min(i1, tx * tile_size + tile_size - 1)
-            for j in range(ja, jb + 1):
-                lj = j - ty * tile_size
-                for i in range(ia, ib + 1):
-                    if pool[slot, lj, i - tx * tile_size] > threshold:
-                        ci = i - i0
-                        w = ci >> 5
-                        bits[j - j0, w] |= one << np.uint64(ci - (w << 5))
-                        if w > 0:
-                            bits[j - j0, w - 1] |= one << np.uint64(ci - (w << 5) + 32)
+            seen = True
+            base = tx * tile_size
+            for i in range(max(i0, base), min(i1, base + tile_size - 1) + 1):
+                row[i - i0] = pool[slot, lj, i - base] > threshold
+        if not seen:
+            continue
+        for k in range(n_bytes):
+            packed[k] = (row64[k] * magic) >> np.uint64(56)
+        for w in range(words):  # word w = bytes 4w .. 4w + 7, bit 63 dropped
+            v = np.uint64(0)
+            for q in range(8):
+                v |= packed[4 * w + q] << np.uint64(8 * q)
+            bits[j - j0, w] = np.int64(v & low63)
     return bits, i0, j0
 
 
 @njit(cache=True)
 def _valid_planes(occ):
     """valid[d] = occupied cells whose neighbour in direction d = (oj + 1) * 3 + (oi + 1) is
-    not occupied (the free-cell test for beams whose back step is (oi, oj)), same packing.
-    Word-wide shifts: the bit lost at a word's edge lies outside the extracted runs."""
+    not occupied (the free-cell test for beams whose back step is (oi, oj)), same packing,
+    flattened: word (d, j, w) at (d * rows + j) * words + w. Word-wide shifts: the bit lost
+    at a word's edge lies outside the extracted runs."""
     rows, words = occ.shape
-    valid = np.zeros((9, rows, words), dtype=np.uint64)
-    one = np.uint64(1)
+    valid = np.zeros(9 * rows * words, dtype=np.int64)
     for oj in range(-1, 2):
         for oi in range(-1, 2):
             d = (oj + 1) * 3 + (oi + 1)
@@ -207,64 +235,77 @@ def _valid_planes(occ):
             for j in range(rows):
                 jn = j + oj
                 for w in range(words):
-                    nb = np.uint64(0)
+                    nb = 0
                     if 0 <= jn < rows:
                         nb = occ[jn, w]
                         if oi == 1:
-                            nb = nb >> one
+                            nb = nb >> 1
                         elif oi == -1:
-                            nb = nb << one
-                    valid[d, j, w] = occ[j, w] & ~nb
+                            nb = nb << 1
+                    valid[(d * rows + j) * words + w] = occ[j, w] & ~nb
     return valid
 
 
 @njit(cache=True)
-def _score(points, back, n, x, y, t, valid, wi0, wj0, cell, kernel, inv_sigma, inv_lsigma):
-    """gmapping's likelihoodAndScore at pose (x, y, t): (score, likelihood, matched beams).
-    Per beam: the (2k+1)^2 candidates around the endpoint's cell come as 2k+1 bit runs of the
-    valid plane of the beam's back step; only set bits cost a distance. Endpoints closer than
-    kernel + 3 cells to the window's edge count as unmatched (the window has a 1 m margin)."""
+def _rotate(points, back, n, t, cell, plane_size, rot, planes):
+    """For heading t: the endpoints rotated into the map axes in cells (rot [n, 2]) and the
+    flat offset of each beam's valid plane (its back step, one cell towards the sensor along
+    the beam, rounded to the 8-neighbourhood). Shared by every move with that heading."""
     c, s = math.cos(t), math.sin(t)
     inv_cell = 1.0 / cell
+    for k in range(n):
+        rot[k, 0] = (c * points[k, 0] - s * points[k, 1]) * inv_cell
+        rot[k, 1] = (s * points[k, 0] + c * points[k, 1]) * inv_cell
+        oi = int(math.floor(c * back[k, 0] - s * back[k, 1] + 0.5))
+        oj = int(math.floor(s * back[k, 0] + c * back[k, 1] + 0.5))
+        planes[k] = ((oj + 1) * 3 + (oi + 1)) * plane_size
+
+
+@njit(cache=True)
+def _score(rot, planes, n, x, y, valid, rows, words, wi0, wj0, cell, kernel, inv_sigma,
+           inv_lsigma):
+    """gmapping's likelihoodAndScore at (x, y) with the heading baked into rot / planes:
+    (score, likelihood, matched beams). Per beam the (2k+1)^2 candidates around the
+    endpoint's cell come as 2k+1 bit runs of its valid plane; only set bits cost a distance.
+    Endpoints closer than kernel + 3 cells to the window's edge count as unmatched (the
+    window has a margin for the climb to wander in)."""
     no_hit = _NULL_LIKELIHOOD * inv_lsigma
     pad = kernel + 3
-    rows = valid.shape[1] - pad
-    cols = (valid.shape[2] - 2) * 32 - pad
+    last_row = rows - pad
+    last_col = (words - 2) * 32 - pad
     span = 2 * kernel + 1
-    run_mask = np.uint64((1 << span) - 1)
+    run_mask = (1 << span) - 1
     unmatched = 1e30
+    ux0 = x / cell
+    uy0 = y / cell
     score = 0.0
     likelihood = 0.0
     matched = 0
     for k in range(n):
-        hx = x + c * points[k, 0] - s * points[k, 1]
-        hy = y + s * points[k, 0] + c * points[k, 1]
-        ux = hx * inv_cell
-        uy = hy * inv_cell
+        ux = ux0 + rot[k, 0]
+        uy = uy0 + rot[k, 1]
         fux = math.floor(ux)
         fuy = math.floor(uy)
         hi = int(fux) - wi0
         hj = int(fuy) - wj0
-        if hi < pad or hj < pad or hi >= cols or hj >= rows:
+        if hi < pad or hj < pad or hi >= last_col or hj >= last_row:
             likelihood += no_hit
             continue
-        # the back step, one cell towards the sensor along the beam (8-neighbourhood)
-        oi = int(round(c * back[k, 0] - s * back[k, 1]))
-        oj = int(round(s * back[k, 0] + c * back[k, 1]))
-        plane = (oj + 1) * 3 + (oi + 1)
         ox = (ux - fux - 0.5) * cell  # endpoint relative to its cell's centre
         oy = (uy - fuy - 0.5) * cell
         c0 = hi - kernel
         w = (c0 - 1) >> 5
-        off = np.uint64(c0 - (w << 5))
+        off = c0 - (w << 5)
+        # flat, unsigned index: 3-D indexing checks for negative indices on every read
+        first = planes[k] + (hj - kernel) * words + w
         best = unmatched
         for r in range(span):
-            run = (valid[plane, hj - kernel + r, w] >> off) & run_mask
+            run = (valid[np.uint64(first + r * words)] >> off) & run_mask
             if run == 0:
                 continue
             my = oy - (r - kernel) * cell
             for q in range(span):
-                if (run >> np.uint64(q)) & np.uint64(1):
+                if (run >> q) & 1:
                     mx = ox - (q - kernel) * cell
                     best = min(best, mx * mx + my * my)
         if best < unmatched:

@@ -99,8 +99,9 @@ class ScanRaster:
     def _alloc(self, mask_cells: int, rows: int, crossings: int, tiles: int) -> None:
         L = self.n_levels
         # level l mask is (h >> l) x (w >> l) of the fine bbox: a quarter of the one below
-        self.masks = tuple(np.zeros(max(mask_cells >> (2 * lv), 16), dtype=np.uint8)
+        self.masks = tuple(np.zeros(max(mask_cells >> (2 * lv), 16) & ~1, dtype=np.uint8)
                            for lv in range(L))
+        self.masks16 = tuple(m.view(np.uint16) for m in self.masks)  # for pooling
         # [row, 0] first written column, [row, 1] last (empty: first > last)
         self.extents = tuple(_empty_extents(max(rows >> lv, 4)) for lv in range(L))
         self.row_start = np.zeros(rows + 2, dtype=np.int64)  # crossings per row (CSR)
@@ -253,7 +254,7 @@ def _register_one(store, raster, x, y, th, ranges, range_min, range_max) -> None
                               range_min, range_max, raster.params, c0,
                               raster.ex, raster.ey, raster.lens, raster.cuts,
                               raster.inv_chord, raster.row_start, raster.cross_x,
-                              raster.cross_dir, raster.masks, raster.extents,
+                              raster.cross_dir, raster.masks, raster.masks16, raster.extents,
                               raster.tile_slots, raster.tile_changed, raster.tile_dims, raster.missing, raster.info,
                               idx, org, lo, pr, ver, dirty)
         if status == _GROW:
@@ -279,7 +280,7 @@ def _register_batch(store, raster, poses, ranges, range_min, range_max) -> None:
                                   range_min, range_max, raster.params, c0,
                                   raster.ex, raster.ey, raster.lens, raster.cuts,
                               raster.inv_chord, raster.row_start, raster.cross_x,
-                                  raster.cross_dir, raster.masks, raster.extents,
+                                  raster.cross_dir, raster.masks, raster.masks16, raster.extents,
                                   raster.tile_slots, raster.tile_changed, raster.tile_dims, raster.missing,
                                   raster.info, idx, org, lo, pr, ver, dirty)
         if status == _GROW:
@@ -310,13 +311,13 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
 
 @njit(**_KERNEL)
 def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max, params, c0,
-                  ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
+                  ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, masks16, extents,
                  tile_slots, tile_changed, tile_dims,
                   missing, info, indices, origins, logodds, probs, versions, dirty):
     for k in range(k0, poses.shape[0]):
         status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], cos_a, sin_a,
                               closed, range_min, range_max, params, c0, ex, ey, lens, cuts,
-                              inv_chord, row_start, cross_x, cross_dir, masks, extents,
+                              inv_chord, row_start, cross_x, cross_dir, masks, masks16, extents,
                               tile_slots, tile_changed, tile_dims,
                               missing, info, indices, origins, logodds, probs, versions, dirty)
         if status != _OK:
@@ -326,7 +327,7 @@ def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max,
 
 @njit(**_KERNEL)
 def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, params, c0,
-                 ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, extents,
+                 ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, masks16, extents,
                  tile_slots, tile_changed, tile_dims,
                  missing, info, indices, origins, logodds, probs, versions, dirty):
     """Rasterise one scan into the fine mask, pool the coarse masks, then plan + apply.
@@ -406,7 +407,7 @@ def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, p
             e0[cj, 0] = min(e0[cj, 0], ci)
             e0[cj, 1] = max(e0[cj, 1], ci)
     for lv in range(1, n_levels):
-        _pool(masks[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
+        _pool(masks16[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
               masks[lv], extents[lv])
     return _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info, params,
                        indices, origins, logodds, probs, versions, dirty)
@@ -581,9 +582,10 @@ def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
 
 
 @njit(**_KERNEL)
-def _pool(src, sext, sw, sh, dst, dext):
-    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents; chunks
-    of 8 coarse cells whose 32 fine cells are all 0 are skipped (dst is 0 there already)."""
+def _pool(src16, sext, sw, sh, dst, dext):
+    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents. The
+    source is read as uint16 pairs of horizontal neighbours, which vectorises; chunks of 16
+    coarse cells whose fine cells are all 0 are skipped (dst is 0 there already)."""
     dw = sw // 2
     for r in range(sh // 2):
         a0 = min(sext[2 * r, 0], sext[2 * r + 1, 0])
@@ -592,19 +594,21 @@ def _pool(src, sext, sw, sh, dst, dext):
             continue
         c0 = a0 // 2
         c1 = a1 // 2
-        top = 2 * r * sw
-        bot = top + sw
+        top = r * sw  # = (2 r sw) / 2 in uint16 units
+        bot = top + dw
         out = r * dw
         k0 = c0
         while k0 <= c1:
-            k1 = min(k0 + 8, c1 + 1)
-            seen = np.uint8(0)
-            for q in range(2 * k0, 2 * k1):
-                seen |= src[top + q] | src[bot + q]
+            k1 = min(k0 + 16, c1 + 1)
+            seen = np.uint16(0)
+            for c in range(k0, k1):
+                seen |= src16[top + c] | src16[bot + c]
             if seen:
                 for c in range(k0, k1):
-                    dst[out + c] = max(max(src[top + 2 * c], src[top + 2 * c + 1]),
-                                       max(src[bot + 2 * c], src[bot + 2 * c + 1]))
+                    a = src16[top + c]
+                    b = src16[bot + c]
+                    dst[out + c] = np.uint8(max(max(a & np.uint16(255), a >> np.uint16(8)),
+                                                max(b & np.uint16(255), b >> np.uint16(8))))
             k0 = k1
         dext[r, 0] = c0
         dext[r, 1] = c1

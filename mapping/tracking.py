@@ -62,6 +62,8 @@ class RobotTracker:
         self._odom: tuple | None = None
         self._points: np.ndarray | None = None  # previous scan's endpoints (PLICP)
         self.plicp_used = 0  # scans whose increment came from PLICP
+        self.rescued = 0  # poor hector matches replaced by a retry (HectorConfig.rescue_*)
+        self._velocity = (0.0, 0.0, 0.0)  # last estimated increment (map frame, robot axes)
 
     def step(self, store: TileStore, scan: Scan, odom_pose=None) -> TrackStep:
         """One scan: predict, match against `store`, gate. odom_pose: the odometry pose at
@@ -75,11 +77,29 @@ class RobotTracker:
         guess = compose(self.pose, self._increment(scan, odom))  # Eq. 4
         if self.matcher is MatcherKind.HECTOR:
             match = match_hector(store, scan, guess, self.hector)
+            if match.score < self.hector.rescue_below_score:
+                match = self._rescue(store, scan, guess, match)
         else:
             match = match_gmapping(store, scan, guess, self.gmapping)
+        self._velocity = between(self.pose, match.pose)
         self.pose = match.pose
         self._remember(scan, odom)
         return TrackStep(self.pose, self.gate.should_register(self.pose), match)
+
+    def _rescue(self, store: TileStore, scan: Scan, guess, match: MatchResult) -> MatchResult:
+        """Retry a poor hector match from other guesses (see HectorConfig.rescue_*); the
+        best-scoring one wins if it beats the first by the margin."""
+        h = self.hector
+        candidates = [(guess[0], guess[1], guess[2] + a) for a in h.rescue_angles]
+        candidates += [compose(self.pose, self._velocity), self.pose]
+        best = match
+        for candidate in candidates:
+            retry = match_hector(store, scan, candidate, h)
+            if retry.score > best.score + h.rescue_margin:
+                best = retry
+        if best is not match:
+            self.rescued += 1
+        return best
 
     def _increment(self, scan: Scan, odom) -> tuple[float, float, float]:
         """u_t (-) u_{t-1} (robot frame): wheel odometry, PLICP, or zero."""

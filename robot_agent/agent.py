@@ -57,6 +57,7 @@ class AgentResult:
     sim_s: float = 0.0
     stamps: list[float] = field(default_factory=list)
     poses: list[tuple[float, float, float]] = field(default_factory=list)
+    truth_stamps: list[float] = field(default_factory=list)
     truth: list[tuple[float, float, float]] = field(default_factory=list)
 
     def summary(self) -> dict:
@@ -71,7 +72,7 @@ class AgentResult:
                 "center_tiles_at_start": self.center_tiles_at_start,
                 "wall_s": self.wall_s, "sim_s": self.sim_s,
                 "stamps": self.stamps, "poses": [list(p) for p in self.poses],
-                "truth": [list(p) for p in self.truth]}
+                "truth_stamps": self.truth_stamps, "truth": [list(p) for p in self.truth]}
 
 
 class _AckInbox:
@@ -295,6 +296,7 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
         result.sim_s = frame.stamp
         pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
         if frame.true_pose is not None:
+            result.truth_stamps.append(frame.stamp)
             result.truth.append(frame.true_pose)
             if truth_pub is not None:
                 truth_pub.put(encode(PoseStamped(rid, frame.stamp, frame.true_pose)))
@@ -324,6 +326,6 @@ def _write_outputs(out_dir: Path, result: AgentResult) -> None:
     stamps = np.asarray(result.stamps, dtype=np.float64)
     write_tum(out_dir / f"robot_{rid}.tum", stamps, np.asarray(result.poses).reshape(-1, 3))
     if result.truth:
-        write_tum(out_dir / f"robot_{rid}.truth.tum", stamps,
+        write_tum(out_dir / f"robot_{rid}.truth.tum", np.asarray(result.truth_stamps),
                   np.asarray(result.truth).reshape(-1, 3))
     (out_dir / f"agent_{rid}.json").write_text(json.dumps(result.summary()))

@@ -28,8 +28,13 @@ class VelocityCommand:
 
 
 class RouteFollower:
+    """``planner(from_xy, to_xy) -> waypoints [k, 2]`` (optional) re-plans around whatever
+    stopped the robot (another robot, a cut corner); ``backoff_time`` [s] differs between
+    robots so two that block each other do not retry in lock-step."""
+
     def __init__(self, route: np.ndarray, config: FollowerConfig, v_max: float, w_max: float,
-                 half_length: float, half_width: float, beam_angles: np.ndarray):
+                 half_length: float, half_width: float, beam_angles: np.ndarray,
+                 planner=None, backoff_time: float = 1.0):
         self._route = np.asarray(route, dtype=np.float64).reshape(-1, 2)
         self._c = config
         self._v_max = min(config.cruise_speed, v_max)
@@ -44,6 +49,9 @@ class RouteFollower:
         self._backoff_until = -1.0
         self._backoff_turn = 1.0
         self._failures = 0
+        self._planner = planner
+        self._backoff_time = backoff_time
+        self._position = (0.0, 0.0)
 
     @property
     def waypoint_index(self) -> int:
@@ -58,13 +66,15 @@ class RouteFollower:
         if self._done:
             return 0.0, 0.0
         x, y, th = pose
+        self._position = (x, y)
         target = self._advance(x, y)
         if target is None:
             return 0.0, 0.0
         if time < self._backoff_until:
             return -0.15, self._backoff_turn
         dist = math.hypot(target[0] - x, target[1] - y)
-        self._watch_progress(time, dist)
+        if self._watch_progress(time, dist):
+            return -0.15, self._backoff_turn
         err = _wrap(math.atan2(target[1] - y, target[0] - x) - th)
         w = c.heading_gain * err
         v = 0.0 if abs(err) > c.turn_in_place_angle else self._v_max * math.cos(err)
@@ -94,19 +104,36 @@ class RouteFollower:
             else:
                 self._done = True
 
-    def _watch_progress(self, time, dist):
+    def _watch_progress(self, time, dist) -> bool:
+        """True when the robot is found stuck now (it then backs off)."""
         if dist < self._best - 0.1:
             self._best = dist
             self._best_time = time
-        elif time - self._best_time > self._c.stuck_time:
-            # stuck: back off turning, alternately left and right; skip after three tries
-            self._failures += 1
-            self._backoff_turn = 0.8 if self._failures % 2 else -0.8
-            self._backoff_until = time + 1.0
-            self._best = math.inf
-            self._best_time = time + 1.0
-            if self._failures >= 3:
-                self._next_waypoint()
+            return False
+        if time - self._best_time <= self._c.stuck_time:
+            return False
+        # stuck: back off turning, alternately left and right; re-plan to the waypoint;
+        # skip it after three tries
+        self._failures += 1
+        failures = self._failures
+        self._backoff_turn = 0.8 if failures % 2 else -0.8
+        self._backoff_until = time + self._backoff_time
+        self._best = math.inf
+        self._best_time = time + self._backoff_time
+        if failures >= 3:
+            self._next_waypoint()
+        elif self._planner is not None:
+            self._replan()
+            self._failures = failures  # a re-plan is not progress
+        return True
+
+    def _replan(self):
+        here = self._position
+        target = self._route[self._idx]
+        path = self._planner(here, target)
+        if len(path) >= 2:  # a detour, not just the straight line
+            self._route = np.vstack([self._route[:self._idx], path[:-1],
+                                     self._route[self._idx:]])
 
     def _react(self, scan: Scan, v, w, err):
         c = self._c

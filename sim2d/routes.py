@@ -64,6 +64,37 @@ def plan_grid(world) -> PlanGrid:
     return grid
 
 
+def plan_path(grid: PlanGrid, start_xy, goal_xy) -> np.ndarray:
+    """Waypoints [k, 2] [m] of a collision-free path from start to goal (the goal last, the
+    start not included); empty if there is none. A start or goal too close to a wall is
+    moved to the nearest cell with enough clearance (within 1 m)."""
+    a = _nearest_ok(grid, grid.to_cell(start_xy))
+    b = _nearest_ok(grid, grid.to_cell(goal_xy))
+    if a is None or b is None:
+        return np.zeros((0, 2))
+    cells = astar(grid.cost, a, b)
+    if len(cells) < 2:
+        return np.zeros((0, 2))
+    path = grid.to_xy(simplify_path(grid.ok, cells))[1:]
+    path[-1] = goal_xy
+    return path
+
+
+def _nearest_ok(grid, rc, radius_m: float = 1.0):
+    rows, cols = grid.ok.shape
+    rad = int(radius_m / grid.res)
+    r, c = rc
+    r0, r1 = max(0, r - rad), min(rows, r + rad + 1)
+    c0, c1 = max(0, c - rad), min(cols, c + rad + 1)
+    if r0 >= r1 or c0 >= c1:
+        return None
+    rr, cc = np.nonzero(grid.component[r0:r1, c0:c1])
+    if not len(rr):
+        return None
+    k = int(np.argmin((rr + r0 - r) ** 2 + (cc + c0 - c) ** 2))
+    return (int(rr[k] + r0), int(cc[k] + c0))
+
+
 def generate_robots(world, n: int, seed: int) -> list:
     """See World.default_robots."""
     from .world import RobotSpec

@@ -88,7 +88,10 @@ class Simulation:
                                              robot.pose))
             if len(spec.route):
                 driver = RouteFollower(spec.route, c.follower, c.robot.v_max, c.robot.w_max,
-                                       robot.half_length, robot.half_width, lidar.beam_angles)
+                                       robot.half_length, robot.half_width, lidar.beam_angles,
+                                       planner=self._plan,
+                                       backoff_time=1.0 + 0.35 * (stable_id_hash(spec.robot_id)
+                                                                  % 4))
             else:
                 driver = VelocityCommand()
             self._drivers.append(driver)
@@ -112,6 +115,18 @@ class Simulation:
     @property
     def robot_ids(self) -> list[str]:
         return [r.robot_id for r in self._robots]
+
+    @property
+    def robots(self) -> tuple[SkidSteerRobot, ...]:
+        """The robots' bodies, in robot_ids order (index k = owner k of the outlines)."""
+        return tuple(self._robots)
+
+    def robot_outlines(self) -> tuple[np.ndarray, np.ndarray]:
+        """All robots' box edges now [4n, 4] (x0, y0, x1, y1) [m] and their owner index [4n]:
+        the moving geometry the lidars see."""
+        if not self._robots:
+            return np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+        return np.concatenate([r.outline() for r in self._robots]), self._owner
 
     def true_pose(self, robot_id: str) -> tuple[float, float, float]:
         return self._robots[self._k(robot_id)].pose
@@ -159,14 +174,18 @@ class Simulation:
             raise SimError(f"no robot {robot_id!r} in this simulation "
                            f"(robots: {', '.join(self._index)})") from None
 
+    def _plan(self, start_xy, goal_xy) -> np.ndarray:
+        from .routes import plan_grid, plan_path
+
+        return plan_path(plan_grid(self.world), start_xy, goal_xy)
+
     def _scan_all(self) -> list[SensorFrame]:
         stamp = self.time
-        outlines = np.concatenate([r.outline() for r in self._robots]) if self._robots \
-            else np.zeros((0, 4))
+        outlines, owners = self.robot_outlines()
         frames = []
         for k, (robot, lidar) in enumerate(zip(self._robots, self._lidars, strict=True)):
             pose = robot.pose
-            scan = lidar.scan(stamp, pose, self.grid, outlines, self._owner, k)
+            scan = lidar.scan(stamp, pose, self.grid, outlines, owners, k)
             self._last_scan[k] = scan
             frames.append(SensorFrame(robot.robot_id, stamp, scan, self._odoms[k].pose, pose))
         self._command_all()

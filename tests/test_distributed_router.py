@@ -5,6 +5,7 @@ driver published is handled by the agent, and every registration is applied once
 import json
 import threading
 
+import pytest
 import zenoh
 
 from center.config import CenterConfig, RobotEntry
@@ -16,6 +17,7 @@ from protocol.messages import Stats
 from sim2d.world import load_world
 
 
+@pytest.mark.slow
 def test_center_driver_and_agent_through_a_router(tmp_path):
     port = free_port()
     router = f"tcp/127.0.0.1:{port}"

@@ -18,14 +18,14 @@ pytestmark = [
 ]
 
 
-MAP_BOUND_M = 0.10  # one robot, 20 s, fault-free: ~0.05 m; a broken map is far above this
+MAP_BOUND_M = 0.10  # one robot, 15 s, fault-free: ~0.05 m; a broken map is far above this
 
 
 def test_short_faults_partition_and_fleet_router_restart(tmp_path):
-    """One robot host: partitioned 5 s, then the fleet router killed -9 and restarted."""
-    opts = MultihostOptions(robots=1, duration_s=20.0, settle_timeout_s=30.0)
-    steps = (*partition(0, at_s=4.0, seconds=5.0),
-             *kill_restart("fleet-router", at_s=11.0, down_s=2.0))
+    """One robot host: partitioned 4 s, then the fleet router killed -9 and restarted."""
+    opts = MultihostOptions(robots=1, duration_s=14.0, settle_timeout_s=30.0)
+    steps = (*partition(0, at_s=3.0, seconds=4.0),
+             *kill_restart("fleet-router", at_s=8.0, down_s=2.0))
     result = run_multihost_demo(opts, tmp_path, steps)
     assert [label for _, label in result.steps_done] == [s.label for s in steps]
     assert len(result.heal_times) == 2

@@ -86,9 +86,8 @@ def test_numba_caster_equals_pymunk_reference(world_name, request):
     for _ in range(240):  # let the robots move off their starts (and rotate)
         sim.step()
     sim.space.reindex_static()
-    robots = sim._robots
-    outlines = np.concatenate([r.outline() for r in robots])
-    owners = np.repeat(np.arange(len(robots)), 4)
+    robots = sim.robots
+    outlines, owners = sim.robot_outlines()
     rng = np.random.default_rng(2)
     lo, hi = np.array(world.bounds[:2]), np.array(world.bounds[2:])
     worst, hits = 0.0, 0

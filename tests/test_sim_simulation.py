@@ -177,7 +177,7 @@ def test_fast_turns_slip_sideways_and_slow_ones_barely():
         lateral = []
         for _ in range(240):
             sim.step()
-            lateral.append(abs(sim._robots[0].velocity()[1]))
+            lateral.append(abs(sim.robots[0].velocity()[1]))
         return max(lateral)
 
     fast, slow = max_sideslip(0.7, 2.0), max_sideslip(0.2, 0.5)

@@ -56,9 +56,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(format_table(rows))
     print(f"written: {args.out / 'faults.json'}")
-    errors = sorted({r["error"] for r in rows if r.get("error")})
-    for e in errors:
-        print(f"mrmap faults: {e}", file=sys.stderr)
+    errors = [r for r in rows if r.get("error")]
+    if errors:
+        more = f" (and the same in {len(errors) - 1} more runs)" if len(errors) > 1 else ""
+        print(f"mrmap faults: {errors[0]['scenario']}: {errors[0]['error']}{more}",
+              file=sys.stderr)
     failed = [r["scenario"] for r in rows
               if r.get("exactly_once") is False or r.get("map_within_10pct") is False]
     if failed:

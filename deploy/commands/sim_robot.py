@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_size: int,
                   seed: int, duration_s: float, fast: bool, stop) -> int:
-    """Drive the body and publish odometry, then the scan, then the truth of every frame;
+    """Drive the body and publish odometry, truth, then the scan of every frame;
     returns the number of scans published."""
     import zenoh
 
@@ -47,9 +47,10 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
                 if source.finished:
                     break
                 continue
+            # odometry and truth first: an agent pairs each scan with the latest before it
             odom_pub.put(encode(Odometry(robot_id, frame.stamp, frame.odom_pose)))
-            scan_pub.put(encode(frame.scan))
             truth_pub.put(encode(PoseStamped(robot_id, frame.stamp, frame.true_pose)))
+            scan_pub.put(encode(frame.scan))
             published += 1
     return published
 

@@ -116,9 +116,10 @@ class FleetDeployment:
                                *self._client_of_local_router(),
                                "--listen", f"tcp/127.0.0.1:{CENTER_PORT}")
         host, _, part = name.rpartition("-")
-        k = [h.name for h in self.topo.robots].index(host) if host in self.topo.hosts else -1
-        if k < 0:
+        robots = [h.name for h in self.topo.robots]
+        if host not in robots:
             raise NetnsError(f"no process {name!r} in this deployment")
+        k = robots.index(host)
         rid = robot_id(k)
         if part == "router":
             return self._mrmap("router", "--listen", f"tcp/127.0.0.1:{ROUTER_PORT}",

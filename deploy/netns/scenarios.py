@@ -24,6 +24,10 @@ from deploy.netns.errors import NetnsError
 from deploy.netns.faults import NoFaults
 
 BASELINE = "baseline"
+# every scenario drives for one of two durations, so that each is compared with a fault-free
+# baseline of the same length (and seed)
+SHORT_S = 45.0
+LONG_S = 90.0
 MAP_TOLERANCE = 0.10  # a faulty run's avg grid distance within 10 % of the baseline's
 COLUMNS = ("scenario", "created", "applied", "duplicated", "lost", "recovery_s",
            "avg_grid_distance_m")
@@ -88,26 +92,29 @@ def kill_restart(process: str, at_s: float, down_s: float) -> tuple[Step, ...]:
 
 
 def _scenarios() -> dict[str, Scenario]:
-    all_in_one = (*partition(0, 8, 10), *loss(1, 30, 10, 20), *rate_cap(2, 256, 5, 60),
-                  *kill_restart("fleet-router", 35, 5), *kill_restart("center", 48, 5),
-                  *kill_restart("robot1-agent", 60, 5))
+    # robot0: partitioned 10 s; robot1: 30 % loss, later its agent killed; robot2: capped
+    # nearly all along and partitioned 60 s; the fleet router and the center each killed once
+    all_in_one = (*partition(0, 8, 10), *loss(1, 30, 10, 30), *rate_cap(2, 256, 5, 80),
+                  *partition(2, 15, 60), *kill_restart("fleet-router", 45, 5),
+                  *kill_restart("center", 55, 5), *kill_restart("robot1-agent", 65, 5))
     items = [
-        Scenario(BASELINE, "no fault (the reference map)", 40),
-        Scenario("partition-10s", "robot0 partitioned (nftables drop) for 10 s", 40,
+        Scenario(BASELINE, "no fault (the reference map; run once per scenario duration)",
+                 SHORT_S),
+        Scenario("partition-10s", "robot0 partitioned (nftables drop) for 10 s", SHORT_S,
                  partition(0, 10, 10)),
-        Scenario("partition-60s", "robot0 partitioned (nftables drop) for 60 s", 90,
+        Scenario("partition-60s", "robot0 partitioned (nftables drop) for 60 s", LONG_S,
                  partition(0, 10, 60)),
-        Scenario("loss-30pct", "30 % random loss on robot0's link for 30 s", 55,
+        Scenario("loss-30pct", "30 % random loss on robot0's link for 30 s", SHORT_S,
                  loss(0, 30, 10, 30)),
-        Scenario("cap-256kbit", "robot0's link capped at 256 kbit/s (tc tbf) for 30 s", 45,
-                 rate_cap(0, 256, 5, 30)),
+        Scenario("cap-256kbit", "robot0's link capped at 256 kbit/s (tc tbf) for 30 s",
+                 SHORT_S, rate_cap(0, 256, 5, 30)),
         Scenario("fleet-router-restart", "the fleet router killed -9, restarted after 5 s",
-                 40, kill_restart("fleet-router", 15, 5)),
-        Scenario("center-kill9", "the center killed -9, restarted after 5 s", 40,
+                 SHORT_S, kill_restart("fleet-router", 15, 5)),
+        Scenario("center-kill9", "the center killed -9, restarted after 5 s", SHORT_S,
                  kill_restart("center", 15, 5)),
-        Scenario("agent-kill9", "robot0's agent killed -9, restarted after 5 s", 40,
+        Scenario("agent-kill9", "robot0's agent killed -9, restarted after 5 s", SHORT_S,
                  kill_restart("robot0-agent", 15, 5)),
-        Scenario("all", "all of the above in one run", 80, all_in_one),
+        Scenario("all", "all of the above in one run", LONG_S, all_in_one),
     ]
     return {s.name: s for s in items}
 
@@ -139,6 +146,7 @@ def scenario_row(scenario: Scenario, result: DemoResult, baseline_m: float | Non
         "out": str(result.out),
     }
     if baseline_m is not None and result.avg_grid_distance_m is not None:
+        # one-sided: a map better than the baseline's is no failure
         row["map_within_10pct"] = (result.avg_grid_distance_m
                                    <= baseline_m * (1 + MAP_TOLERANCE))
     if result.missing:
@@ -154,29 +162,37 @@ def run_scenarios(
     baseline: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> list[dict]:
-    """Run the named scenarios (plus the fault-free baseline first, unless `baseline` is
-    False) each in fresh namespaces; writes out/<scenario>/ and out/faults.json."""
+    """Run the named scenarios each in fresh namespaces, after a fault-free baseline of each
+    duration they use (`baseline-45s`, `baseline-90s`; skipped when `baseline` is False);
+    writes out/<scenario>/ and out/faults.json (the rows, updated after every run)."""
     unknown = [n for n in names if n not in SCENARIOS]
     if unknown:
         raise NetnsError(f"unknown scenarios {unknown}; known: {', '.join(SCENARIOS)}")
     opts = opts or MultihostOptions()
     say = progress or (lambda text: None)
-    order = list(dict.fromkeys(([BASELINE] if baseline else []) + list(names)))
+    faulty = [SCENARIOS[n] for n in dict.fromkeys(names) if n != BASELINE]
+    durations = sorted({s.duration_s for s in faulty} | ({SHORT_S} if BASELINE in names else
+                                                          set()))
+    runs = ([Scenario(baseline_name(d), SCENARIOS[BASELINE].description, d) for d in durations]
+            if baseline or BASELINE in names else []) + faulty
     rows: list[dict] = []
-    baseline_m = None
+    baseline_m: dict[float, float | None] = {}
     out = Path(out)
-    for name in order:
-        scenario = SCENARIOS[name]
-        say(f"== {name}: {scenario.description}")
+    for scenario in runs:
+        say(f"== {scenario.name}: {scenario.description}")
         run_opts = replace(opts, duration_s=scenario.duration_s)
         faults = NoFaults() if not scenario.steps else None
-        result = run_multihost_demo(run_opts, out / name, scenario.steps, faults=faults,
-                                    progress=say)
-        if name == BASELINE:
-            baseline_m = result.avg_grid_distance_m
-        rows.append(scenario_row(scenario, result, baseline_m))
+        result = run_multihost_demo(run_opts, out / scenario.name, scenario.steps,
+                                    faults=faults, progress=say)
+        if not scenario.steps:
+            baseline_m[scenario.duration_s] = result.avg_grid_distance_m
+        rows.append(scenario_row(scenario, result, baseline_m.get(scenario.duration_s)))
         (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")
     return rows
+
+
+def baseline_name(duration_s: float) -> str:
+    return f"{BASELINE}-{duration_s:g}s"
 
 
 def format_table(rows: Sequence[dict]) -> str:

@@ -1,0 +1,68 @@
+"""The agent's pieces without Zenoh: the outbox (go-back-N resend, acks), the map replica
+(newer versions only, bad tiles refused), the raw-topic source (scan paired with the latest
+odometry)."""
+
+import numpy as np
+
+from protocol import keys
+from protocol.codec import encode
+from protocol.messages import Odometry, Registration, Scan, Tile
+from robot_agent.outbox import Outbox
+from robot_agent.replica import MapReplica
+from robot_agent.sources import ZenohRawSource
+
+
+def _scan(stamp=0.0):
+    return Scan(stamp, -1.0, 0.1, 0.1, 30.0, np.full(21, 2.0, dtype=np.float32))
+
+
+def _reg(seq, boot="b"):
+    return Registration("r0", boot, seq, float(seq), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), _scan())
+
+
+def test_outbox_acks_drop_and_timeouts_resend_everything_unacked_in_order():
+    box = Outbox("b")
+    for seq in range(4):
+        box.add(_reg(seq), now=float(seq))
+    assert [r.seq for r in box.on_ack("b", 1)] == [0, 1]
+    assert box.on_ack("other-boot", 3) == [] and len(box) == 2
+    assert box.due_for_resend(now=4.0, timeout_s=5.0) == []  # oldest (seq 2) sent at 2.0
+    assert [r.seq for r in box.due_for_resend(now=7.5, timeout_s=5.0)] == [2, 3]
+    assert box.due_for_resend(now=8.0, timeout_s=5.0) == []  # just resent
+    assert box.resent == 2
+    assert [r.seq for r in box.on_ack("b", 3)] == [2, 3] and len(box) == 0
+
+
+def _tile_bytes(version, value=1.0, level=0, tx=2, ty=-1, size=64):
+    return encode(Tile(level, tx, ty, version, np.full((size, size), value, np.float32)))
+
+
+def test_replica_installs_only_newer_versions_and_refuses_bad_tiles():
+    from mapping.grid import TileStore
+
+    replica = MapReplica(TileStore())
+    key = keys.tile_key("default", 0, 2, -1)
+    replica.on_tile_sample(key, _tile_bytes(3, 1.0))
+    replica.on_tile_sample(key, _tile_bytes(2, 5.0))  # older: ignored
+    replica.on_tile_sample(key, b"junk")  # refused at decode
+    replica.on_tile_sample(key, _tile_bytes(4, 7.0, size=32))  # wrong tile size for the store
+    replica.on_tile_sample(keys.map_meta_key("default"), b"whatever")  # not a tile key
+    assert replica.apply_pending() == 1
+    data, version = replica.store.tile(0, 2, -1)
+    assert version == 3 and np.all(data == 1.0)
+    assert replica.refused == 2
+    assert replica.summary() == {"tiles": 1, "version_sum": 3}
+
+
+def test_raw_source_pairs_each_scan_with_the_latest_odometry():
+    src = ZenohRawSource("r0")
+    src.on_scan(encode(_scan(0.0)))  # no odometry yet: cannot be used
+    src.on_odom(encode(Odometry("r0", 0.9, (1.0, 0.0, 0.0))))
+    src.on_odom(encode(Odometry("r1", 0.95, (9.0, 9.0, 0.0))))  # another robot's: refused
+    src.on_odom(encode(Odometry("r0", 1.0, (2.0, 0.0, 0.0))))
+    src.on_scan(encode(_scan(1.0)))
+    src.on_scan(b"\x00")
+    frame = src.next_frame(0.5)
+    assert frame.stamp == 1.0 and frame.odom_pose == (2.0, 0.0, 0.0)
+    assert src.next_frame(0.05) is None
+    assert src.refused == 2
