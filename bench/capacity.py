@@ -68,6 +68,7 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None) -> d
                 for k in range(robots)]
         time.sleep(1.0)  # let the publishers' routes to the center settle
         t0 = time.monotonic()
+        t0_wall = time.time()
         tick = 0
         while time.monotonic() - t0 < seconds:
             for pub, gen in zip(pubs, gens, strict=True):
@@ -79,7 +80,10 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None) -> d
                 if delay > 0:
                     time.sleep(delay)
         wall = time.monotonic() - t0
-    return {"published": published, "seconds": wall, "offered_per_s": published / wall}
+        t1_wall = time.time()
+        time.sleep(3.0)  # closing a session drops what its queues still hold: let them drain
+    return {"published": published, "seconds": wall, "offered_per_s": published / wall,
+            "start_wall": t0_wall, "end_wall": t1_wall}
 
 
 class _StatsWatch:
@@ -98,13 +102,19 @@ class _StatsWatch:
             with self.lock:
                 self.registered = sum(s.registered.values())
                 self.queue = s.queue_depth
-                self.samples.append((time.monotonic(), self.registered, self.queue))
+                self.samples.append((time.time(), self.registered, self.queue))
 
         self.sub = session.declare_subscriber(keys.center_stats_key("default"), on_stats)
 
     def now(self) -> tuple[int, int]:
         with self.lock:
             return self.registered, self.queue
+
+    def at(self, wall: float) -> tuple[int, int]:
+        """(registered, queue depth) of the last stats sample at or before a wall time."""
+        with self.lock:
+            before = [(n, q) for t, n, q in self.samples if t <= wall]
+        return before[-1] if before else (0, 0)
 
 
 def _run_generator(children, name, port, robots, seconds, rate_hz) -> dict:
@@ -143,36 +153,30 @@ def measure(trial_s: float, max_robots: int) -> dict:
                     keys.alive_center_key("default"), timeout=1.0))
             wait_for(center_up, 60, "the center", children)
             # 1. flood
-            before, _ = watch.now()
-            t0 = time.monotonic()
             gen = _run_generator(children, "flood", port, 10, trial_s, None)
-            wait_for(lambda: watch.now()[0] - before >= gen.get("published", 0), 120,
-                     "the flood to drain")
-            applied = watch.now()[0] - before
-            # steady-state rate from the stats samples while the queue was non-empty
+            wait_for(lambda: watch.now()[1] == 0 and
+                     watch.now()[0] >= watch.at(gen["end_wall"])[0], 300, "the flood drained")
             with watch.lock:
-                busy = [(t, n) for t, n, q in watch.samples if t >= t0 and q > 0]
-            if len(busy) >= 2 and busy[-1][0] > busy[0][0]:
-                rate = (busy[-1][1] - busy[0][1]) / (busy[-1][0] - busy[0][0])
-            else:
-                rate = applied / max(1e-9, time.monotonic() - t0)
+                busy = [(t, n) for t, n, q in watch.samples
+                        if gen["start_wall"] <= t and q > 0]
+            # steady state: the applied rate while the queue was non-empty
+            rate = (busy[-1][1] - busy[0][1]) / (busy[-1][0] - busy[0][0]) \
+                if len(busy) >= 2 and busy[-1][0] > busy[0][0] else 0.0
             result["registrations_per_s"] = rate
-            result["flood"] = {**gen, "applied": applied}
+            result["flood"] = {k: gen[k] for k in ("published", "seconds", "offered_per_s")}
             # 2. N robots at 40 Hz
             best = 0
             for n in [n for n in LADDER if n <= max_robots]:
-                before, _ = watch.now()
                 gen = _run_generator(children, f"rate_{n}", port, n, trial_s, RATE_HZ)
-                end_queue = watch.now()[1]
-                time.sleep(0.3)
-                applied_in_time = watch.now()[0] - before
-                offered = gen.get("published", 0)
-                ok = offered > 0 and applied_in_time >= 0.97 * offered and \
-                    end_queue <= 0.25 * n * RATE_HZ and \
-                    gen.get("offered_per_s", 0) >= 0.95 * n * RATE_HZ
+                start, _ = watch.at(gen["start_wall"])
+                end, end_queue = watch.at(gen["end_wall"] + 0.25)
+                offered = gen["published"]
+                applied = end - start
+                ok = applied >= 0.97 * offered and end_queue <= 0.25 * n * RATE_HZ and \
+                    gen["offered_per_s"] >= 0.95 * n * RATE_HZ
                 result["trials"].append({"robots": n, "offered": offered,
-                                         "offered_per_s": gen.get("offered_per_s"),
-                                         "applied_by_end": applied_in_time,
+                                         "offered_per_s": gen["offered_per_s"],
+                                         "applied_by_end": applied,
                                          "queue_at_end": end_queue, "sustained": ok})
                 wait_for(lambda: watch.now()[1] == 0, 300, "the backlog to drain")
                 if not ok:

@@ -5,8 +5,10 @@
 Builds the map with RegisterScan at the true poses (all robots, gated 0.1 m / 0.05 rad), then
 matches scans from their true poses perturbed by Gaussian noise (sigma_xy [m] per axis,
 sigma_theta [rad]; the defaults are several times the per-scan odometry error at 40 Hz) and
-times match_hector and match_gmapping on one core. Prints per-matcher scans/s and the mean
-pose error before/after matching; the last line is one JSON object of the figures.
+times match_hector and match_gmapping on one core (hector's iterations are Gauss-Newton
+steps, gmapping's are score evaluations). scans/s = 1 / median per-scan time (best of 3
+passes per scan); the wall rate over a whole pass is printed beside it. Also the mean pose
+error before/after matching; the last line is one JSON object of the figures.
 """
 
 from __future__ import annotations
@@ -53,16 +55,27 @@ def _errors(poses, truths) -> tuple[float, float]:
     return float(dxy.mean()), float(np.degrees(dth).mean())
 
 
-def time_matcher(match, store, scans, guesses, params, repeats: int = 3) -> tuple[float, list]:
-    """Best-of-repeats scans/s of match over all scans, and the poses of the last pass."""
+def time_matcher(match, store, scans, guesses, params, repeats: int = 3) -> dict:
+    """Time match over all scans, `repeats` passes. Per scan the fastest pass counts; the
+    rate is 1 / median of those per-scan times (robust to other processes taking the core
+    for a while, which the plain wall rate is not -- it is reported beside)."""
     match(store, scans[0], guesses[0], params)  # compile / load the cache
-    best = math.inf
+    per_scan = np.full(len(scans), np.inf)
+    wall = math.inf
     poses = []
+    iterations = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        poses = [match(store, s, g, params).pose for s, g in zip(scans, guesses, strict=True)]
-        best = min(best, time.perf_counter() - t0)
-    return len(scans) / best, poses
+        poses, iterations = [], []
+        t_pass = time.perf_counter()
+        for k, (s, g) in enumerate(zip(scans, guesses, strict=True)):
+            t0 = time.perf_counter()
+            r = match(store, s, g, params)
+            per_scan[k] = min(per_scan[k], time.perf_counter() - t0)
+            poses.append(r.pose)
+            iterations.append(r.iterations)
+        wall = min(wall, time.perf_counter() - t_pass)
+    return {"rate": 1.0 / float(np.median(per_scan)), "wall_rate": len(scans) / wall,
+            "poses": poses, "iterations": float(np.mean(iterations))}
 
 
 def main(argv=None) -> int:
@@ -95,12 +108,14 @@ def main(argv=None) -> int:
                "guess_error_m": round(before[0], 5), "guess_error_deg": round(before[1], 4)}
     for name, match, params in (("hector", match_hector, HectorConfig()),
                                 ("gmapping", match_gmapping, GMappingConfig())):
-        rate, poses = time_matcher(match, store, scans, guesses, params,
-                                   repeats=3 if name == "hector" else 1)
-        err = _errors(poses, truths)
-        print(f"{name:9s} {rate:9.0f} scans/s   error after {err[0] * 100:.2f} cm, "
-              f"{err[1]:.3f} deg")
-        figures[f"{name}_scans_per_s"] = round(rate, 1)
+        timing = time_matcher(match, store, scans, guesses, params, repeats=3)
+        err = _errors(timing["poses"], truths)
+        print(f"{name:9s} {timing['rate']:9.0f} scans/s (wall {timing['wall_rate']:.0f}/s, "
+              f"{timing['iterations']:.1f} iterations/scan)   error after {err[0] * 100:.2f} cm,"
+              f" {err[1]:.3f} deg")
+        figures[f"{name}_scans_per_s"] = round(timing["rate"], 1)
+        figures[f"{name}_wall_scans_per_s"] = round(timing["wall_rate"], 1)
+        figures[f"{name}_iterations_per_scan"] = round(timing["iterations"], 2)
         figures[f"{name}_error_m"] = round(err[0], 5)
         figures[f"{name}_error_deg"] = round(err[1], 4)
     print(json.dumps(figures))

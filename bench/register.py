@@ -1,6 +1,6 @@
 """RegisterScan throughput on recorded office_maze scans (all levels, at the true poses).
 
-    python3 -m bench.register [--scans 3000] [--repeats 3] [--synthetic]
+    python3 -m bench.register [--scans 3000] [--repeats 3] [--synthetic] [--usable-range M]
 
 Registers scans of all robots in time order into one TileStore, on one core:
 - `cold`: into a fresh store (includes allocating the tiles the scans reach),
@@ -155,11 +155,13 @@ def main(argv=None) -> int:
     ap.add_argument("--scans", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--synthetic", action="store_true")
+    ap.add_argument("--usable-range", type=float, default=RegisterConfig().usable_range,
+                    help="RegisterConfig.usable_range [m]: longer hits count as no-hit")
     args = ap.parse_args(argv)
     scans, poses, source = (synthetic_scans(args.scans) if args.synthetic
                             else recorded_scans(args.scans))
     n = len(scans)
-    params = RegisterConfig()
+    params = RegisterConfig(usable_range=args.usable_range)
     # compile / load the kernels' cache outside the timings
     warm_up = TileStore()
     register_scan(warm_up, tuple(poses[0]), scans[0], params)
@@ -196,6 +198,7 @@ def main(argv=None) -> int:
     beams = int(scans[0].ranges.shape[0])
     fig = {
         "source": source, "scans": n, "beams": beams, "levels": store.geometry.levels,
+        "usable_range_m": params.usable_range, "max_range_clear_m": params.max_range_clear,
         "median_range_m": round(float(np.median(np.stack([s.ranges for s in scans]))), 3),
         "scans_per_s": round(n / warm, 1),
         "us_per_scan": round(warm / n * 1e6, 2),
@@ -209,7 +212,8 @@ def main(argv=None) -> int:
     }
     print(f"{source}: {n} scans x {beams} beams, {fig['levels']} levels, median range "
           f"{fig['median_range_m']} m")
-    print(f"  register_scan   {fig['scans_per_s']:10.0f} scans/s  {fig['us_per_scan']:8.2f} us/scan")
+    print(f"  register_scan   {fig['scans_per_s']:10.0f} scans/s  "
+          f"{fig['us_per_scan']:8.2f} us/scan")
     print(f"  register_scans  {fig['batch_scans_per_s']:10.0f} scans/s  "
           f"{fig['batch_us_per_scan']:8.2f} us/scan")
     print(f"  cold store      {fig['cold_scans_per_s']:10.0f} scans/s")

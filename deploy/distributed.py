@@ -1,13 +1,13 @@
 """`mrmap demo` (distributed): the center and one agent per robot as separate OS processes.
 
 The demo writes the center's TOML (roster with the known initial poses) into the output
-folder, starts `mrmap center` and N `mrmap agent`s (each its own sim2d body; each waits for
-the center's liveliness token before its first map query), shows progress (robots alive,
-scans registered, queue depth from center/stats) on stderr, and when every agent is done
-stops the center (SIGTERM: it drains its queue and saves the final map and tile snapshot).
-Then it writes the serial demo's files (map.pgm/yaml/png, robot_<id>.tum/.truth.tum,
-report.json) plus `latency_ms` p50/p99:
-capture of a scan -> registered by the center -> its tiles and ack back at the agent.
+folder, starts `mrmap center`, waits for its liveliness token, starts N `mrmap agent`s (each
+its own sim2d body; each also waits for the center before its map query), shows progress
+(robots alive, scans registered, queue depth from center/stats) on stderr, and when every
+agent is done stops the center (SIGTERM: it drains its queue and saves the final map and
+tile snapshot). Then it writes the serial demo's files (map.pgm/yaml/png,
+robot_<id>.tum/.truth.tum, report.json) plus `latency_ms` p50/p99: capture of a scan ->
+registered by the center -> its tiles and ack back at the agent.
 
 Children run in their own process groups with a parent-death signal; they are stopped (by
 pid, TERM then KILL) on exit, on an error in any of them, and on Ctrl-C / SIGTERM.
@@ -31,7 +31,7 @@ import numpy as np
 from .demo_options import DemoOptions
 
 PROGRESS_PERIOD_S = 1.0
-CENTER_START_TIMEOUT_S = 60.0
+CENTER_START_TIMEOUT_S = 180.0
 CENTER_STOP_TIMEOUT_S = 60.0
 # fast mode: no tile rate limit, so every tile of a registration precedes its ack and the
 # agent (which then waits for each ack) matches against a map as current as the serial one
@@ -291,13 +291,13 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             watch = FleetWatch(session)
             children.start("center", center_argv(center_toml, port))
-            # agents start beside the center (they wait for its liveliness token before
-            # their first map query), so the processes' start-up times overlap
+            # the center first: N agents starting at once on a small machine would starve
+            # its start-up (each agent also waits for the center's token before its query)
+            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
+                     children)
             for rid in robot_ids:
                 children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir,
                                                           extra=agent_extra))
-            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
-                     children)
             agent_names = {f"agent_{rid}" for rid in robot_ids}
             budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
             deadline = time.monotonic() + budget

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import asdict
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 from mapping.config import GridConfig, MappingConfig

@@ -54,8 +54,9 @@ class HectorConfig:
     # guess turned by each rescue_angles [rad], from the constant-velocity guess and from the
     # previous pose; a retry replaces it when it scores rescue_margin higher. 0 disables.
     rescue_below_score: float = 0.6
-    rescue_angles: tuple[float, ...] = (-0.35, -0.17, 0.17, 0.35)
+    rescue_angles: tuple[float, ...] = (-0.7, -0.52, -0.35, -0.17, 0.17, 0.35, 0.52, 0.7)
     rescue_margin: float = 0.05
+    rescue_max_shift: float = 0.25  # [m] a retry that moved further from its start is refused
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class GMappingConfig:
     # factors (a hit outweighs ~5 free passes either way); unknown cells (0.5) are not occupied
     occupied_threshold: float = 0.5
     free_cell_ratio: float = math.sqrt(2.0)  # free check this many cells before the endpoint
+    free_cell_check: bool = True
     max_evaluations: int = 400  # hard cap on score evaluations per scan
     min_points: int = 10
     usable_range: float = 30.0  # [m]
@@ -97,8 +99,11 @@ class GatingConfig:
 
     min_distance: float = 0.1  # [m] measured best for Hector (mapping.gating)
     min_angle: float = 0.05  # [rad]
-    hector_min_distance: float | None = None  # [m]
-    hector_min_angle: float | None = None  # [rad]
+    # hector: measured on office_maze (3 robots, seeds 0-2, serial): with 0.1 m / 0.05 rad a
+    # robot that turns early registers scans at not-yet-settled poses and keeps a ~8 cm offset
+    # (r2: ATE 0.078 m on every seed); 0.2 m / 0.1 rad gives 0.035 m for every robot
+    hector_min_distance: float | None = 0.2  # [m]
+    hector_min_angle: float | None = 0.1  # [rad]
     gmapping_min_distance: float | None = None  # [m]
     gmapping_min_angle: float | None = None  # [rad]
 

@@ -65,43 +65,44 @@ def _numbers(p: GMappingConfig):
     """The config as the plain numbers the kernel takes (resolved once per config)."""
     return (float(p.sigma), int(p.kernel_size), float(p.lstep), float(p.astep),
             int(p.iterations), float(p.lsigma), float(p.occupied_threshold),
-            float(p.free_cell_ratio), int(p.max_evaluations), int(p.min_points))
+            float(p.free_cell_ratio), bool(p.free_cell_check), int(p.max_evaluations),
+            int(p.min_points))
 
 
 @njit(cache=True)
 def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell, gx, gy, gt):
     angle_min, angle_increment, range_min, range_limit = scan_numbers
-    (sigma, kernel, lstep, astep, iterations, lsigma, threshold, free_ratio, max_evals,
-     min_points) = numbers
+    (sigma, kernel, lstep, astep, iterations, lsigma, threshold, free_ratio, free_check,
+     max_evals, min_points) = numbers
     points = np.empty((ranges.shape[0], 2), dtype=np.float64)
     n = endpoints_kernel(ranges, angle_min, angle_increment, range_min, range_limit, points)
     cov = np.full((3, 3), np.inf)
     if n < min_points:
         return gx, gy, gt, 0.0, False, 0, cov
-    # beam directions (robot frame), scaled by -free_ratio: rounding their rotation gives
-    # the cell step from an endpoint's cell back towards the sensor
-    back = np.empty((n, 2))
+    # free point: free_ratio cells back from the endpoint along the beam (robot frame)
+    free = np.empty((n, 2))
     for k in range(n):
         r = math.hypot(points[k, 0], points[k, 1])
-        back[k, 0] = -free_ratio * points[k, 0] / r
-        back[k, 1] = -free_ratio * points[k, 1] / r
-    occ, wi0, wj0 = _occupancy_bits(points, n, gx, gy, gt, index, tx0, ty0, pool, tile_size,
+        f = max(r - free_ratio * cell, 0.0) / r
+        free[k, 0] = points[k, 0] * f
+        free[k, 1] = points[k, 1] * f
+    occ, wi0, wj0, cols = _occupancy_bits(points, n, gx, gy, gt, index, tx0, ty0, pool, tile_size,
                                     cell, threshold, _WINDOW_MARGIN + kernel * cell)
     valid = _valid_planes(occ)
     rows, words = occ.shape
-    plane_size = rows * words
     rot = np.empty((n, 2))  # for the current heading ...
-    planes = np.empty(n, dtype=np.int64)
+    rot_free = np.empty((n, 2))
     rot_turn = np.empty((n, 2))  # ... and for a turn being tried
-    planes_turn = np.empty(n, dtype=np.int64)
+    rot_free_turn = np.empty((n, 2))
     inv_sigma = 1.0 / sigma
     inv_lsigma = 1.0 / lsigma
     # every probed move and its likelihood, for the covariance (as gmapping's optimize(cov))
     moves = np.empty((max_evals + 7, 4))
     cur_x, cur_y, cur_t = gx, gy, gt
-    _rotate(points, back, n, cur_t, cell, plane_size, rot, planes)
-    cur, cur_l, matched = _score(rot, planes, n, cur_x, cur_y, valid, rows, words, wi0, wj0, cell,
-                                 kernel, inv_sigma, inv_lsigma)
+    _rotate(points, free, n, cur_t, cell, rot, rot_free)
+    window = (valid, rows, words, cols, wi0, wj0)
+    cur, cur_l, matched = _score(rot, rot_free, n, cur_x, cur_y, window, cell, kernel,
+                                 free_check, inv_sigma, inv_lsigma)
     moves[0, 0], moves[0, 1], moves[0, 2], moves[0, 3] = cur_x, cur_y, cur_t, cur_l
     evals = 1
     best = -1.0
@@ -130,12 +131,12 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
             else:
                 lt -= adelta
             if move < 4:  # translations share the current heading's rotation
-                s, lk, c = _score(rot, planes, n, lx, ly, valid, rows, words, wi0, wj0, cell,
-                                  kernel, inv_sigma, inv_lsigma)
+                s, lk, c = _score(rot, rot_free, n, lx, ly, window, cell, kernel, free_check,
+                                  inv_sigma, inv_lsigma)
             else:
-                _rotate(points, back, n, lt, cell, plane_size, rot_turn, planes_turn)
-                s, lk, c = _score(rot_turn, planes_turn, n, lx, ly, valid, rows, words, wi0,
-                                  wj0, cell, kernel, inv_sigma, inv_lsigma)
+                _rotate(points, free, n, lt, cell, rot_turn, rot_free_turn)
+                s, lk, c = _score(rot_turn, rot_free_turn, n, lx, ly, window, cell, kernel,
+                                  free_check, inv_sigma, inv_lsigma)
             moves[evals, 0], moves[evals, 1], moves[evals, 2], moves[evals, 3] = lx, ly, lt, lk
             evals += 1
             if s > cur:
@@ -143,7 +144,7 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
                 bx, by, bt = lx, ly, lt
                 matched = c
         if bt != cur_t:
-            _rotate(points, back, n, bt, cell, plane_size, rot, planes)
+            _rotate(points, free, n, bt, cell, rot, rot_free)
         cur_x, cur_y, cur_t = bx, by, bt
         if not (cur > best or refinement < iterations):
             break
@@ -163,7 +164,8 @@ def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, 
     word w of a row holds columns [32 w, 32 w + 63) in bits 0..62 (overlapping, so any run
     of up to 30 bits starting at offset 1..32 lies in one word; int64 with bit 63 unused, so
     shifts stay logical and numba never mixes signed and unsigned). Returns (bits [rows,
-    words] int64, i0, j0) with (i0, j0) the cell index of the window's lower-left corner."""
+    words] int64, i0, j0, cols) with (i0, j0) the cell index of the window's lower-left
+    corner and cols its width in cells."""
     c, s = math.cos(t), math.sin(t)
     xmin = ymin = math.inf
     xmax = ymax = -math.inf
@@ -216,21 +218,23 @@ def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, 
             for q in range(8):
                 v |= packed[4 * w + q] << np.uint64(8 * q)
             bits[j - j0, w] = np.int64(v & low63)
-    return bits, i0, j0
+    return bits, i0, j0, i1 - i0 + 1
 
 
 @njit(cache=True)
 def _valid_planes(occ):
-    """valid[d] = occupied cells whose neighbour in direction d = (oj + 1) * 3 + (oi + 1) is
-    not occupied (the free-cell test for beams whose back step is (oi, oj)), same packing,
-    flattened: word (d, j, w) at (d * rows + j) * words + w. Word-wide shifts: the bit lost
-    at a word's edge lies outside the extracted runs."""
+    """valid[d] = occupied cells whose neighbour at offset (oi, oj), d = (oj + 2) * 5 + oi + 2,
+    |oi|, |oj| <= 2, is not occupied (the free-cell test for a beam whose free point lies at
+    that offset), same packing, flattened: word (d, j, w) at (d * rows + j) * words + w.
+    Plane 25 is plain occupancy (free_cell_check off). Word-wide shifts lose two bits at
+    each edge of a word, outside the runs read."""
     rows, words = occ.shape
-    valid = np.zeros(9 * rows * words, dtype=np.int64)
-    for oj in range(-1, 2):
-        for oi in range(-1, 2):
-            d = (oj + 1) * 3 + (oi + 1)
-            if d == 4:
+    valid = np.zeros(26 * rows * words, dtype=np.int64)
+    valid[25 * rows * words:] = occ.ravel()  # plane 25: occupied, no free-cell test
+    for oj in range(-2, 3):
+        for oi in range(-2, 3):
+            d = (oj + 2) * 5 + (oi + 2)
+            if oi == 0 and oj == 0:
                 continue  # the "free" cell would be the cell itself: nothing passes
             for j in range(rows):
                 jn = j + oj
@@ -238,41 +242,40 @@ def _valid_planes(occ):
                     nb = 0
                     if 0 <= jn < rows:
                         nb = occ[jn, w]
-                        if oi == 1:
-                            nb = nb >> 1
-                        elif oi == -1:
-                            nb = nb << 1
+                        if oi > 0:
+                            nb = nb >> oi
+                        elif oi < 0:
+                            nb = nb << -oi
                     valid[(d * rows + j) * words + w] = occ[j, w] & ~nb
     return valid
 
 
 @njit(cache=True)
-def _rotate(points, back, n, t, cell, plane_size, rot, planes):
-    """For heading t: the endpoints rotated into the map axes in cells (rot [n, 2]) and the
-    flat offset of each beam's valid plane (its back step, one cell towards the sensor along
-    the beam, rounded to the 8-neighbourhood). Shared by every move with that heading."""
+def _rotate(points, free, n, t, cell, rot, rot_free):
+    """For heading t: the endpoints and the free points rotated into the map axes, in cells
+    (rot, rot_free [n, 2]). Shared by every move with that heading."""
     c, s = math.cos(t), math.sin(t)
     inv_cell = 1.0 / cell
     for k in range(n):
         rot[k, 0] = (c * points[k, 0] - s * points[k, 1]) * inv_cell
         rot[k, 1] = (s * points[k, 0] + c * points[k, 1]) * inv_cell
-        oi = int(math.floor(c * back[k, 0] - s * back[k, 1] + 0.5))
-        oj = int(math.floor(s * back[k, 0] + c * back[k, 1] + 0.5))
-        planes[k] = ((oj + 1) * 3 + (oi + 1)) * plane_size
+        rot_free[k, 0] = (c * free[k, 0] - s * free[k, 1]) * inv_cell
+        rot_free[k, 1] = (s * free[k, 0] + c * free[k, 1]) * inv_cell
 
 
 @njit(cache=True)
-def _score(rot, planes, n, x, y, valid, rows, words, wi0, wj0, cell, kernel, inv_sigma,
-           inv_lsigma):
-    """gmapping's likelihoodAndScore at (x, y) with the heading baked into rot / planes:
+def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, inv_lsigma):
+    """gmapping's likelihoodAndScore at (x, y) with the heading baked into rot / rot_free:
     (score, likelihood, matched beams). Per beam the (2k+1)^2 candidates around the
-    endpoint's cell come as 2k+1 bit runs of its valid plane; only set bits cost a distance.
+    endpoint's cell come as 2k+1 bit runs of the valid plane of its free point's offset;
+    only set bits cost a distance.
     Endpoints closer than kernel + 3 cells to the window's edge count as unmatched (the
     window has a margin for the climb to wander in)."""
+    valid, rows, words, cols, wi0, wj0 = window  # see _valid_planes / _occupancy_bits
     no_hit = _NULL_LIKELIHOOD * inv_lsigma
     pad = kernel + 3
     last_row = rows - pad
-    last_col = (words - 2) * 32 - pad
+    last_col = cols - pad
     span = 2 * kernel + 1
     run_mask = (1 << span) - 1
     unmatched = 1e30
@@ -288,16 +291,21 @@ def _score(rot, planes, n, x, y, valid, rows, words, wi0, wj0, cell, kernel, inv
         fuy = math.floor(uy)
         hi = int(fux) - wi0
         hj = int(fuy) - wj0
-        if hi < pad or hj < pad or hi >= last_col or hj >= last_row:
+        # the free cell's offset from the endpoint's cell (gmapping: pr + ipfree)
+        oi = int(math.floor(ux0 + rot_free[k, 0])) - wi0 - hi
+        oj = int(math.floor(uy0 + rot_free[k, 1])) - wj0 - hj
+        if (hi < pad or hj < pad or hi >= last_col or hj >= last_row or abs(oi) > 2
+                or abs(oj) > 2):
             likelihood += no_hit
             continue
         ox = (ux - fux - 0.5) * cell  # endpoint relative to its cell's centre
         oy = (uy - fuy - 0.5) * cell
         c0 = hi - kernel
-        w = (c0 - 1) >> 5
+        w = (c0 - 2) >> 5
         off = c0 - (w << 5)
         # flat, unsigned index: 3-D indexing checks for negative indices on every read
-        first = planes[k] + (hj - kernel) * words + w
+        plane = (oj + 2) * 5 + oi + 2 if free_check else 25
+        first = (plane * rows + hj - kernel) * words + w
         best = unmatched
         for r in range(span):
             run = (valid[np.uint64(first + r * words)] >> off) & run_mask

@@ -55,6 +55,7 @@ from .errors import MappingError
 from .grid import LevelGrid, TileStore, sigmoid32
 
 DEFAULT_FILL_GAP = 0.1  # [m] adjacent beam end points closer than this bound a free triangle
+DEFAULT_PARAMS = RegisterConfig()
 
 # status codes of the raster kernel
 _OK = 0
@@ -95,6 +96,7 @@ class ScanRaster:
         self.layout_key = None
         self.level_arrays = None
         self.closed = False
+        self._scan_args = None
 
     def _alloc(self, mask_cells: int, rows: int, crossings: int, tiles: int) -> None:
         L = self.n_levels
@@ -110,6 +112,22 @@ class ScanRaster:
         self.tile_slots = np.zeros((L, tiles), dtype=np.int64)
         self.tile_changed = np.zeros((L, tiles), dtype=np.uint8)
         self.tile_dims = np.zeros((L, 4), dtype=np.int64)  # tx_first, ty_first, ntx, nty
+        self._scan_args = None
+
+    def scan_args(self) -> tuple:
+        """The scratch arrays in the order of _raster_scan's parameters."""
+        if self._scan_args is None:
+            self._scan_args = (self.cos_a, self.sin_a, self.inv_chord, self.ex, self.ey,
+                               self.lens, self.cuts, self.row_start, self.cross_x,
+                               self.cross_dir, self.masks, self.masks16, self.extents,
+                               self.tile_slots, self.tile_changed, self.tile_dims,
+                               self.missing, self.info)
+        return self._scan_args
+
+    def plan_args(self) -> tuple:
+        """The scratch arrays in the order of _plan_apply's first parameters."""
+        return (self.masks, self.extents, self.tile_slots, self.tile_changed, self.tile_dims,
+                self.missing, self.info)
 
     def grow(self) -> None:
         """Enlarge the buffers the last kernel call found too small (info[_I_NEED_*])."""
@@ -148,6 +166,7 @@ class ScanRaster:
                              np.roll(self.sin_a, -1) - self.sin_a)
             self.inv_chord = np.where(chord > 1e-12, 1.0 / np.maximum(chord, 1e-12), 0.0)
             self._beams_key = key
+            self._scan_args = None
             self.closed = n * abs(key[2]) >= 2.0 * math.pi - 0.5 * abs(key[2])
 
     def set_params(self, params: RegisterConfig, fill_gap: float) -> None:
@@ -180,7 +199,7 @@ def scan_raster(store: TileStore) -> ScanRaster:
 
 
 def register_scan(store: TileStore, pose, scan: Scan,
-                  params: RegisterConfig = RegisterConfig(),
+                  params: RegisterConfig = DEFAULT_PARAMS,
                   fill_gap: float = DEFAULT_FILL_GAP) -> None:
     """Write `scan` taken at `pose` (x [m], y [m], theta [rad], map frame) into every level of
     `store` (see the module docstring for the update rule). `fill_gap` [m]: adjacent beam end
@@ -199,7 +218,7 @@ def register_scan(store: TileStore, pose, scan: Scan,
     store.map_version += 1
 
 
-def register_scans(store: TileStore, poses, scans, params: RegisterConfig = RegisterConfig(),
+def register_scans(store: TileStore, poses, scans, params: RegisterConfig = DEFAULT_PARAMS,
                    fill_gap: float = DEFAULT_FILL_GAP) -> None:
     """register_scan for each (poses[k], scans[k]) in order; poses [n, 3]. Scans that share
     one beam layout go through one numba call."""
@@ -246,52 +265,34 @@ def _level_arrays(raster: ScanRaster, levels: list[LevelGrid]):
 
 
 def _register_one(store, raster, x, y, th, ranges, range_min, range_max) -> None:
-    levels = store.levels
     c0 = store.geometry.resolution
     while True:
-        idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
-        status = _raster_scan(x, y, th, ranges, raster.cos_a, raster.sin_a, raster.closed,
-                              range_min, range_max, raster.params, c0,
-                              raster.ex, raster.ey, raster.lens, raster.cuts,
-                              raster.inv_chord, raster.row_start, raster.cross_x,
-                              raster.cross_dir, raster.masks, raster.masks16, raster.extents,
-                              raster.tile_slots, raster.tile_changed, raster.tile_dims, raster.missing, raster.info,
-                              idx, org, lo, pr, ver, dirty)
-        if status == _GROW:
-            raster.grow()
-            continue
-        break
+        status = _raster_scan(x, y, th, ranges, range_min, range_max, c0, raster.closed,
+                              raster.params, *raster.scan_args(),
+                              *_level_arrays(raster, store.levels))
+        if status != _GROW:
+            break
+        raster.grow()
     while status == _MISSING_TILES:
         _allocate_missing(store, raster)
-        idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
-        status = _plan_apply(raster.masks, raster.extents, raster.tile_slots, raster.tile_changed, raster.tile_dims,
-                             raster.missing, raster.info, raster.params,
-                             idx, org, lo, pr, ver, dirty)
+        status = _plan_apply(*raster.plan_args(), raster.params,
+                             *_level_arrays(raster, store.levels))
 
 
 def _register_batch(store, raster, poses, ranges, range_min, range_max) -> None:
-    levels = store.levels
     c0 = store.geometry.resolution
     k = 0
-    n = poses.shape[0]
-    while k < n:
-        idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
-        k, status = _raster_batch(poses, ranges, k, raster.cos_a, raster.sin_a, raster.closed,
-                                  range_min, range_max, raster.params, c0,
-                                  raster.ex, raster.ey, raster.lens, raster.cuts,
-                              raster.inv_chord, raster.row_start, raster.cross_x,
-                                  raster.cross_dir, raster.masks, raster.masks16, raster.extents,
-                                  raster.tile_slots, raster.tile_changed, raster.tile_dims, raster.missing,
-                                  raster.info, idx, org, lo, pr, ver, dirty)
+    while k < poses.shape[0]:
+        k, status = _raster_batch(poses, ranges, k, range_min, range_max, c0, raster.closed,
+                                  raster.params, *raster.scan_args(),
+                                  *_level_arrays(raster, store.levels))
         if status == _GROW:
             raster.grow()
-            continue
+            continue  # scan k again: nothing of it was written
         while status == _MISSING_TILES:
             _allocate_missing(store, raster)
-            idx, org, lo, pr, ver, dirty = _level_arrays(raster, levels)
-            status = _plan_apply(raster.masks, raster.extents, raster.tile_slots,
-                                 raster.tile_changed, raster.tile_dims, raster.missing, raster.info, raster.params,
-                                 idx, org, lo, pr, ver, dirty)
+            status = _plan_apply(*raster.plan_args(), raster.params,
+                                 *_level_arrays(raster, store.levels))
         k += 1
 
 
@@ -300,6 +301,7 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
     if int(raster.info[_I_NMISS]) > raster.missing.shape[0]:
         # more than the buffer holds: grow it; the plan pass will report the rest next time
         raster.missing = np.zeros((2 * int(raster.info[_I_NMISS]), 3), dtype=np.int64)
+        raster._scan_args = None
     for lv in range(store.geometry.levels):
         sel = m[m[:, 0] == lv]
         if sel.shape[0]:
@@ -310,26 +312,28 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
 # kernels (all lengths in fine-level cells; mask coordinates relative to the bbox)
 
 @njit(**_KERNEL)
-def _raster_batch(poses, ranges, k0, cos_a, sin_a, closed, range_min, range_max, params, c0,
-                  ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, masks16, extents,
-                 tile_slots, tile_changed, tile_dims,
-                  missing, info, indices, origins, logodds, probs, versions, dirty):
+def _raster_batch(poses, ranges, k0, range_min, range_max, c0, closed, params, cos_a, sin_a,
+                  inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks, masks16,
+                  extents, tile_slots, tile_changed, tile_dims, missing, info, indices,
+                  origins, logodds, probs, versions, dirty):
+    """_raster_scan for scans k0.. in turn; stops at the first that is not _OK and returns
+    (its index, its status), else (n, _OK)."""
     for k in range(k0, poses.shape[0]):
-        status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], cos_a, sin_a,
-                              closed, range_min, range_max, params, c0, ex, ey, lens, cuts,
-                              inv_chord, row_start, cross_x, cross_dir, masks, masks16, extents,
-                              tile_slots, tile_changed, tile_dims,
-                              missing, info, indices, origins, logodds, probs, versions, dirty)
+        status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], range_min,
+                              range_max, c0, closed, params, cos_a, sin_a, inv_chord, ex, ey,
+                              lens, cuts, row_start, cross_x, cross_dir, masks, masks16,
+                              extents, tile_slots, tile_changed, tile_dims, missing, info,
+                              indices, origins, logodds, probs, versions, dirty)
         if status != _OK:
             return k, status
     return poses.shape[0], _OK
 
 
 @njit(**_KERNEL)
-def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, params, c0,
-                 ex, ey, lens, cuts, inv_chord, row_start, cross_x, cross_dir, masks, masks16, extents,
-                 tile_slots, tile_changed, tile_dims,
-                 missing, info, indices, origins, logodds, probs, versions, dirty):
+def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos_a, sin_a,
+                 inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks, masks16,
+                 extents, tile_slots, tile_changed, tile_dims, missing, info, indices, origins,
+                 logodds, probs, versions, dirty):
     """Rasterise one scan into the fine mask, pool the coarse masks, then plan + apply.
     Returns _OK, _MISSING_TILES (masks kept for _plan_apply) or _GROW (nothing written)."""
     n_levels = len(masks)
@@ -409,8 +413,8 @@ def _raster_scan(x, y, th, ranges, cos_a, sin_a, closed, range_min, range_max, p
     for lv in range(1, n_levels):
         _pool(masks16[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
               masks[lv], extents[lv])
-    return _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info, params,
-                       indices, origins, logodds, probs, versions, dirty)
+    return _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info,
+                       params, indices, origins, logodds, probs, versions, dirty)
 
 
 @njit(**_KERNEL)
@@ -584,8 +588,7 @@ def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
 @njit(**_KERNEL)
 def _pool(src16, sext, sw, sh, dst, dext):
     """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents. The
-    source is read as uint16 pairs of horizontal neighbours, which vectorises; chunks of 16
-    coarse cells whose fine cells are all 0 are skipped (dst is 0 there already)."""
+    source is read as uint16 pairs of horizontal neighbours so that the loop vectorises."""
     dw = sw // 2
     for r in range(sh // 2):
         a0 = min(sext[2 * r, 0], sext[2 * r + 1, 0])
@@ -594,22 +597,14 @@ def _pool(src16, sext, sw, sh, dst, dext):
             continue
         c0 = a0 // 2
         c1 = a1 // 2
-        top = r * sw  # = (2 r sw) / 2 in uint16 units
+        top = r * sw  # row 2r in uint16 units
         bot = top + dw
         out = r * dw
-        k0 = c0
-        while k0 <= c1:
-            k1 = min(k0 + 16, c1 + 1)
-            seen = np.uint16(0)
-            for c in range(k0, k1):
-                seen |= src16[top + c] | src16[bot + c]
-            if seen:
-                for c in range(k0, k1):
-                    a = src16[top + c]
-                    b = src16[bot + c]
-                    dst[out + c] = np.uint8(max(max(a & np.uint16(255), a >> np.uint16(8)),
-                                                max(b & np.uint16(255), b >> np.uint16(8))))
-            k0 = k1
+        for c in range(c0, c1 + 1):
+            a = src16[top + c]
+            b = src16[bot + c]
+            dst[out + c] = np.uint8(max(max(a & np.uint16(255), a >> np.uint16(8)),
+                                        max(b & np.uint16(255), b >> np.uint16(8))))
         dext[r, 0] = c0
         dext[r, 1] = c1
 
@@ -741,37 +736,27 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
 
 @njit(inline="always", **_KERNEL)
 def _apply_run(mask, mo, lrow, prow, ci, nc, lo_free, lo_occ, lo_min, lo_max):
-    """One tile-row run, in chunks of 16 cells. A chunk is skipped when its mask is all 0
-    (row extents of a non-convex view hold long gaps) or when no value would change (cells
-    already at the clamp: most of a well-observed map); else it is written branch-free, so
-    that it vectorises, and `prob` is refreshed. Returns whether anything changed."""
-    changed = False
-    q0 = 0
-    while q0 < nc:
-        q1 = min(q0 + 16, nc)
-        seen = np.uint8(0)
-        for q in range(q0, q1):
-            seen |= mask[mo + q]
-        if seen:
-            differs = False
-            for q in range(q0, q1):
-                m = mask[mo + q]
-                v = lrow[ci + q]
-                d = lo_free if m == 1 else np.float32(0.0)
-                d = lo_occ if m == 2 else d
-                nv = min(max(v + d, lo_min), lo_max)
-                differs |= (nv != v) & (m != 0)
-            if differs:
-                changed = True
-                for q in range(q0, q1):
-                    m = mask[mo + q]
-                    v = lrow[ci + q]
-                    d = lo_free if m == 1 else np.float32(0.0)
-                    d = lo_occ if m == 2 else d
-                    nv = min(max(v + d, lo_min), lo_max)
-                    nv = nv if m != 0 else v
-                    lrow[ci + q] = nv
-                    p = sigmoid32(nv)
-                    prow[ci + q] = p if m != 0 else prow[ci + q]
-        q0 = q1
-    return changed
+    """One tile-row run (at most tile_size cells). Skipped when no value would change (mask
+    all 0, or every cell already at its clamp: most of a well-observed map); else written
+    branch-free, so that it vectorises (plain loops over the run: a chunked loop inside does
+    not), with `prob` refreshed. Returns whether anything changed."""
+    differs = False
+    for q in range(nc):
+        m = mask[mo + q]
+        v = lrow[ci + q]
+        d = lo_free if m == 1 else np.float32(0.0)
+        d = lo_occ if m == 2 else d
+        nv = min(max(v + d, lo_min), lo_max)
+        differs |= (nv != v) & (m != 0)
+    if differs:
+        for q in range(nc):
+            m = mask[mo + q]
+            v = lrow[ci + q]
+            d = lo_free if m == 1 else np.float32(0.0)
+            d = lo_occ if m == 2 else d
+            nv = min(max(v + d, lo_min), lo_max)
+            nv = nv if m != 0 else v
+            lrow[ci + q] = nv
+            p = sigmoid32(nv)
+            prow[ci + q] = p if m != 0 else prow[ci + q]
+    return differs

@@ -95,7 +95,9 @@ class RobotTracker:
         best = match
         for candidate in candidates:
             retry = match_hector(store, scan, candidate, h)
-            if retry.score > best.score + h.rescue_margin:
+            # a retry that slid far from where it started ran along a corridor: not a rescue
+            slid = math.hypot(retry.pose[0] - candidate[0], retry.pose[1] - candidate[1])
+            if retry.score > best.score + h.rescue_margin and slid <= h.rescue_max_shift:
                 best = retry
         if best is not match:
             self.rescued += 1

@@ -37,7 +37,7 @@ class AgentConfig:
     max_unacked: int = 1
     wait_for_acks: bool | None = None  # None: wait in fast mode only (a paced robot can't)
     ack_timeout_s: float = 5.0  # resend the unacknowledged after this long without an ack
-    center_wait_s: float = 60.0  # wait this long for the center before the first query
+    center_wait_s: float = 120.0  # wait this long for the center before the first query
     drain_timeout_s: float = 10.0  # at the end, wait this long for the last acks
     query_timeout_s: float = 10.0
     # log source: scans [log_first, log_stop) of log_path; the usable-range cutoff is

@@ -16,6 +16,12 @@ from protocol.messages import Scan
 
 from .config import FollowerConfig, RouteEnd
 
+# right of way between robots: wait for a priority robot closer than this in front, back off
+# when it is closer still
+GIVE_WAY_DISTANCE = 1.5  # [m], centre to centre
+GIVE_WAY_BACK_OFF = 0.9  # [m]
+GIVE_WAY_ANGLE = math.radians(70.0)
+
 
 class VelocityCommand:
     """A constant command until changed: v [m/s], w [rad/s]."""
@@ -23,7 +29,7 @@ class VelocityCommand:
     def __init__(self, v: float = 0.0, w: float = 0.0):
         self.v, self.w = float(v), float(w)
 
-    def command(self, time: float, pose, scan: Scan | None) -> tuple[float, float]:
+    def command(self, time: float, pose, scan: Scan | None, right_of_way=()):
         return self.v, self.w
 
 
@@ -61,7 +67,11 @@ class RouteFollower:
     def finished(self) -> bool:
         return self._done
 
-    def command(self, time: float, pose, scan: Scan | None) -> tuple[float, float]:
+    def command(self, time: float, pose, scan: Scan | None,
+                right_of_way=()) -> tuple[float, float]:
+        """(v, w) for the robot at pose (x, y, theta) given its latest scan; right_of_way:
+        positions (x, y) of robots this one gives way to (it waits, or backs off, while one
+        of them is close in front)."""
         c = self._c
         if self._done:
             return 0.0, 0.0
@@ -72,6 +82,10 @@ class RouteFollower:
             return 0.0, 0.0
         if time < self._backoff_until:
             return -0.15, self._backoff_turn
+        give_way = self._give_way(x, y, th, right_of_way)
+        if give_way is not None:
+            self._best_time = time  # waiting is not being stuck
+            return give_way, 0.0
         dist = math.hypot(target[0] - x, target[1] - y)
         if self._watch_progress(time, dist):
             return -0.15, self._backoff_turn
@@ -84,6 +98,14 @@ class RouteFollower:
         return v, min(max(w, -self._w_max), self._w_max)
 
     # ---- helpers ---------------------------------------------------------------------
+    def _give_way(self, x, y, th, others):
+        for ox, oy in others:
+            d = math.hypot(ox - x, oy - y)
+            if d < GIVE_WAY_DISTANCE and abs(_wrap(math.atan2(oy - y, ox - x) - th)) < \
+                    GIVE_WAY_ANGLE:
+                return -0.15 if d < GIVE_WAY_BACK_OFF else 0.0
+        return None
+
     def _advance(self, x, y):
         while True:
             wp = self._route[self._idx]

@@ -1,5 +1,9 @@
 """`mrmap demo --serial` end to end: a short run writes every output file, the report has
-its keys, and the matcher's map beats the odometry-only map of the same run."""
+its keys, and the matcher's map beats the odometry-only map of the same run.
+
+The run uses 300x the paper's odometry noise: sim2d applies the paper's per-increment noise
+at 40 Hz, where it averages out (odometry alone is then within millimetres of the truth);
+odometry as poor as the paper's Figure 1 is what the matcher must be shown to correct."""
 
 import json
 
@@ -19,7 +23,7 @@ REPORT_KEYS = ("avg_grid_distance_m", "avg_grid_distance_cells",
 def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     rc = main(["demo", "--serial", "--fast", "--quiet", "--robots", "3", "--duration", "15",
-               "--seed", "1", "--out", str(out)])
+               "--seed", "1", "--odom-noise", "0.06", "0.03", "0.6", "0.3", "--out", str(out)])
     return rc, out
 
 
@@ -52,8 +56,8 @@ def test_matcher_beats_odometry_alone(demo_run):
     _, out = demo_run
     report = json.loads((out / "report.json").read_text())
     base = report["odometry_only"]
-    assert report["avg_grid_distance_m"] < 0.8 * base["avg_grid_distance_m"], report
-    assert report["ate_rmse_m"] < base["ate_rmse_m"]
+    assert report["avg_grid_distance_m"] < 0.5 * base["avg_grid_distance_m"], report
+    assert report["ate_rmse_m"] < 0.5 * base["ate_rmse_m"], report
 
 
 def test_eval_command_rescores_the_saved_map(demo_run, tmp_path, capsys):

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+SWITCH_INTERVAL_S = 0.0005
+
 
 def _pose(text: str) -> tuple[float, float, float]:
     try:
@@ -89,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
+    # matching holds the GIL through numba; Zenoh's callbacks (tiles, acks) need it too
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     base = MappingConfig()
     config = AgentConfig(
         robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),

@@ -7,6 +7,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+SWITCH_INTERVAL_S = 0.0002
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocol.endpoints import Role, add_endpoint_arguments
@@ -34,6 +36,10 @@ def run(args: argparse.Namespace) -> int:
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
+    # The writer thread holds the GIL through its numba kernels; Zenoh's callback thread
+    # needs it for every sample. A shorter switch interval than the default 5 ms keeps the
+    # intake flowing while the writer works.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         if args.config is not None:
             config = load_center_config(args.config)
