@@ -81,7 +81,8 @@ def synthetic_scans(n_scans: int, seed: int = 0) -> tuple[list[Scan], np.ndarray
 
 @njit(cache=True, error_model="numpy")
 def _naive_register(poses, ranges, angle_min, angle_inc, range_min, range_max, lo_free,
-                    lo_occ, lo_min, lo_max, max_clear, res, tile_size, indices, origins, pools):
+                    lo_occ, lo_min, lo_max, max_clear, usable, res, tile_size, indices,
+                    origins, pools):
     """The baseline: every beam traced with Bresenham at every level on its own; each cell
     on the way gets a free update per beam, the end cell of a hit an occupied one."""
     for k in range(poses.shape[0]):
@@ -98,8 +99,8 @@ def _naive_register(poses, ranges, angle_min, angle_inc, range_min, range_max, l
                 r = ranges[k, b]
                 if not r >= range_min:
                     continue
-                hit = r < range_max
-                length = r if hit else min(range_max, max_clear)
+                hit = r < range_max and r < usable
+                length = r if hit else min(min(r, range_max), max_clear)
                 a = th + angle_min + angle_inc * b
                 i1 = math.floor((x + length * math.cos(a)) / c)
                 j1 = math.floor((y + length * math.sin(a)) / c)
@@ -143,7 +144,8 @@ def time_naive(store: TileStore, scans, poses, params: RegisterConfig) -> float:
     args = (s0.angle_min, s0.angle_increment, s0.range_min, s0.range_max,
             np.float32(params.logodds_free), np.float32(params.logodds_occupied),
             np.float32(params.logodds_min), np.float32(params.logodds_max),
-            params.max_range_clear, g.resolution, g.tile_size, indices, origins, pools)
+            params.max_range_clear, params.usable_range, g.resolution, g.tile_size, indices,
+            origins, pools)
     _naive_register(poses[:1], ranges[:1], *args)  # compile
     t0 = time.process_time()
     _naive_register(poses, ranges, *args)

@@ -103,6 +103,18 @@ def write_map(out_dir, store: TileStore, trajectories: dict | None = None,
     return {"pgm": pgm, "yaml": yaml, "png": png}
 
 
+def write_truth(out_dir, truth_grid: np.ndarray, truth_origin, resolution: float,
+                name: str = "truth") -> Path:
+    """The ground-truth grid as map_server <name>.pgm + <name>.yaml, so that
+    `mrmap eval --map map.yaml --truth truth.yaml` re-scores a run; returns the YAML path."""
+    grid = np.asarray(truth_grid)
+    if grid.dtype == np.bool_:
+        grid = np.where(grid, TRI_OCCUPIED, -1).astype(np.int8)
+    _, yaml = save_map(Path(out_dir) / name, grid, resolution,
+                       (truth_origin[0], truth_origin[1], 0.0))
+    return yaml
+
+
 def _write_tum(path: Path, stamps, poses) -> Path:
     from protocol import tum  # helper module for the TUM format
 

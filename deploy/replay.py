@@ -22,6 +22,13 @@ options, run first (its outputs go to ``<out>/single``), or read from a TUM file
 as ``initial_poses_from`` (e.g. the robot_r0.tum of an earlier single-robot replay). In
 the serial mode the K streams are interleaved by time since their segment's start.
 
+What the real logs need (measured, see bench/logs.py): a usable-range cutoff of 30 m; a
+registration gate of 0.1 m / 0.05 rad (the simulation-tuned hector gate of 0.2 m / 0.1 rad
+costs intel 0.035 -> 0.35 m); and the tracker's rescue of poor matches
+(HectorConfig.rescue_*): in intel the scan stamps jitter against the capture times, so the
+odometry interpolated at a stamp is off by up to ~35 deg while turning in place, and in
+mit-csail the odometry is stale for several scans and then jumps.
+
 Outputs in ``out``: map.pgm + map.yaml + map.png (with the trajectories), robot_<id>.tum
 per robot and trajectory.tum (all robots, one pose per replayed scan, in stamp order), and
 report.json: ``scans_per_s`` and, with a relations file, the Kümmerle et al. 2009 metric of
@@ -41,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.config import GridConfig, MappingConfig
+from mapping.config import GatingConfig, GridConfig, MappingConfig
 from mapping.grid import TileStore
 from mapping.kummerle import kummerle_metric
 from mapping.matching import MatcherKind
@@ -53,6 +60,7 @@ from protocol.geometry import TileGeometry
 from . import outputs
 
 DEFAULT_USABLE_RANGE = 30.0  # [m] intel's largest real reading is 26.4 m; see the datasets README
+LOG_GATE = (0.1, 0.05)  # [m], [rad] registration gate of a replay (see ReplayOptions)
 PROGRESS_PERIOD_S = 0.25  # wall seconds between progress bar refreshes
 
 
@@ -74,6 +82,10 @@ class ReplayOptions:
     usable_range: float = DEFAULT_USABLE_RANGE  # [m] readings beyond it are no-hit beams
     resolution: float = 0.05  # [m] finest map cell
     levels: int = 3
+    # registration gate [m, rad], both matchers: on the real logs 0.1 m / 0.05 rad is
+    # measured better than the simulation-tuned hector default (intel 0.035 vs 0.35 m)
+    gate_distance: float = LOG_GATE[0]
+    gate_angle: float = LOG_GATE[1]
     initial_poses_from: Path | None = None  # TUM of a single-robot run (--split)
     progress: bool = True
 
@@ -105,7 +117,8 @@ class ReplaySpan:
 
 def replay_config(opts: ReplayOptions) -> MappingConfig:
     """The resolved mapping config of a replay: grid from the options, one usable-range
-    cutoff for matching and registering, odometry in the prediction or not."""
+    cutoff for matching and registering, odometry in the prediction or not, one
+    registration gate for both matchers."""
     base = MappingConfig()
     r = float(opts.usable_range)
     return replace(
@@ -114,7 +127,10 @@ def replay_config(opts: ReplayOptions) -> MappingConfig:
                         tile_size=base.grid.tile_size),
         hector=replace(base.hector, usable_range=r, use_odometry=opts.use_odometry),
         gmapping=replace(base.gmapping, usable_range=r),
-        register=replace(base.register, usable_range=r))
+        register=replace(base.register, usable_range=r),
+        gating=GatingConfig(min_distance=opts.gate_distance, min_angle=opts.gate_angle,
+                            hector_min_distance=None, hector_min_angle=None,
+                            gmapping_min_distance=None, gmapping_min_angle=None))
 
 
 def split_segments(first: int, stop: int, k: int) -> tuple[tuple[int, int], ...]:
@@ -367,6 +383,7 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
     argv = cli_argv("agent", "--robot", rid, "--source", "log", "--log", str(opts.log),
                     "--log-scans", f"{seg[0]}:{seg[1]}", "--initial-pose", f"{x!r},{y!r},{th!r}",
                     "--usable-range", repr(float(opts.usable_range)), "--matcher", opts.matcher,
+                    "--gate", f"{opts.gate_distance!r},{opts.gate_angle!r}",
                     "--fast", "--out", str(agents_dir),
                     "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
     if not opts.use_odometry:

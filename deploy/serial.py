@@ -153,6 +153,7 @@ def write_outputs(out: Path, store, trajectories, truths, counters, config, worl
         ts, tp = truths.get(rid, (None, None))
         outputs.write_trajectories(out, rid, stamps, poses, tp, ts)
     truth_grid, truth_origin = truth_on_lattice(world, store.geometry.resolution)
+    outputs.write_truth(out, truth_grid, truth_origin, store.geometry.resolution)
     report = outputs.evaluate_run(store, truth_grid, truth_origin, trajectories, truths,
                                   counters, config)
     for name, ref in (references or {}).items():

@@ -4,14 +4,20 @@ From the guess, try the six moves +-x, +-y, +-theta by (lstep, astep); take the 
 raises the score, otherwise halve both steps; stop once the steps were halved `iterations`
 times and no move helps. The score (gmapping's `score()`) sums over the hit beams
 exp(-d^2 / sigma), d the distance from the endpoint to the centre of the nearest occupied cell
-in the (2k+1)^2 kernel around it whose "free cell" -- the cell free_cell_ratio cells back along
-the beam from it -- is not occupied (a wall seen from the right side). gmapping measures d to
-the mean of the hits accumulated in the cell; our map keeps no such mean, so the cell centre
-stands in for it. The map read is the finest level's probability pool: occupied means
-p > occupied_threshold (unknown 0.5 is not occupied).
+in the (2k+1)^2 kernel around it whose "free cell" is not occupied (a wall seen from the right
+side). As in gmapping, the free cell of a candidate is the candidate shifted by the offset
+between the cell of the point free_cell_ratio cells back along the beam and the endpoint's
+cell. (Upstream computes that offset with world2map() of a difference vector, which adds the
+map's centre offset, so in ROS gmapping the test usually reads a cell far outside the map and
+passes; we do what the code means. free_cell_check=False drops the test.) gmapping measures d
+to the mean of the hits accumulated in the cell; our map keeps no such mean, so the cell
+centre stands in for it. The map read is the finest level's probability pool: occupied
+means p > occupied_threshold (unknown 0.5 is not occupied).
 
-Speed: the occupancy of the window the scan can reach is copied once per call into a dense
-uint8 grid, so each of the ~60-100 score evaluations reads plain bytes instead of tiles.
+Speed: the occupancy of the window the scan can reach is packed once per call into 64-bit
+row words, so each of the ~60-100 score evaluations reads a (2k+1)-bit run per kernel row
+instead of (2k+1)^2 cells from tiles, and a heading's rotated endpoints are shared by the
+four translation moves.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from .scan_points import endpoints_kernel, hit_limit
 
 _DEFAULTS = GMappingConfig()
 _NULL_LIKELIHOOD = -0.5  # gmapping's ScanMatcher::nullLikelihood
-_WINDOW_MARGIN = 1.0  # [m] the hill climb may wander this far from the guess's endpoints
+_WINDOW_MARGIN = 0.5  # [m] the hill climb may wander this far from the guess's endpoints
 
 
 def match_gmapping(store: TileStore, scan: Scan, guess,
@@ -88,7 +94,6 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
         free[k, 1] = points[k, 1] * f
     occ, wi0, wj0, cols = _occupancy_bits(points, n, gx, gy, gt, index, tx0, ty0, pool, tile_size,
                                     cell, threshold, _WINDOW_MARGIN + kernel * cell)
-    valid = _valid_planes(occ)
     rows, words = occ.shape
     rot = np.empty((n, 2))  # for the current heading ...
     rot_free = np.empty((n, 2))
@@ -100,7 +105,7 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
     moves = np.empty((max_evals + 7, 4))
     cur_x, cur_y, cur_t = gx, gy, gt
     _rotate(points, free, n, cur_t, cell, rot, rot_free)
-    window = (valid, rows, words, cols, wi0, wj0)
+    window = (occ.ravel(), rows, words, cols, wi0, wj0)
     cur, cur_l, matched = _score(rot, rot_free, n, cur_x, cur_y, window, cell, kernel,
                                  free_check, inv_sigma, inv_lsigma)
     moves[0, 0], moves[0, 1], moves[0, 2], moves[0, 3] = cur_x, cur_y, cur_t, cur_l
@@ -222,35 +227,6 @@ def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, 
 
 
 @njit(cache=True)
-def _valid_planes(occ):
-    """valid[d] = occupied cells whose neighbour at offset (oi, oj), d = (oj + 2) * 5 + oi + 2,
-    |oi|, |oj| <= 2, is not occupied (the free-cell test for a beam whose free point lies at
-    that offset), same packing, flattened: word (d, j, w) at (d * rows + j) * words + w.
-    Plane 25 is plain occupancy (free_cell_check off). Word-wide shifts lose two bits at
-    each edge of a word, outside the runs read."""
-    rows, words = occ.shape
-    valid = np.zeros(26 * rows * words, dtype=np.int64)
-    valid[25 * rows * words:] = occ.ravel()  # plane 25: occupied, no free-cell test
-    for oj in range(-2, 3):
-        for oi in range(-2, 3):
-            d = (oj + 2) * 5 + (oi + 2)
-            if oi == 0 and oj == 0:
-                continue  # the "free" cell would be the cell itself: nothing passes
-            for j in range(rows):
-                jn = j + oj
-                for w in range(words):
-                    nb = 0
-                    if 0 <= jn < rows:
-                        nb = occ[jn, w]
-                        if oi > 0:
-                            nb = nb >> oi
-                        elif oi < 0:
-                            nb = nb << -oi
-                    valid[(d * rows + j) * words + w] = occ[j, w] & ~nb
-    return valid
-
-
-@njit(cache=True)
 def _rotate(points, free, n, t, cell, rot, rot_free):
     """For heading t: the endpoints and the free points rotated into the map axes, in cells
     (rot, rot_free [n, 2]). Shared by every move with that heading."""
@@ -267,11 +243,11 @@ def _rotate(points, free, n, t, cell, rot, rot_free):
 def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, inv_lsigma):
     """gmapping's likelihoodAndScore at (x, y) with the heading baked into rot / rot_free:
     (score, likelihood, matched beams). Per beam the (2k+1)^2 candidates around the
-    endpoint's cell come as 2k+1 bit runs of the valid plane of its free point's offset;
-    only set bits cost a distance.
+    endpoint's cell come as 2k+1 bit runs of the packed occupancy; only occupied candidates
+    cost a free-cell test and a distance.
     Endpoints closer than kernel + 3 cells to the window's edge count as unmatched (the
     window has a margin for the climb to wander in)."""
-    valid, rows, words, cols, wi0, wj0 = window  # see _valid_planes / _occupancy_bits
+    occ, rows, words, cols, wi0, wj0 = window  # see _occupancy_bits; occ flattened
     no_hit = _NULL_LIKELIHOOD * inv_lsigma
     pad = kernel + 3
     last_row = rows - pad
@@ -291,7 +267,7 @@ def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, 
         fuy = math.floor(uy)
         hi = int(fux) - wi0
         hj = int(fuy) - wj0
-        # the free cell's offset from the endpoint's cell (gmapping: pr + ipfree)
+        # the free cell's offset from the endpoint's cell (gmapping: pf = pr + ipfree)
         oi = int(math.floor(ux0 + rot_free[k, 0])) - wi0 - hi
         oj = int(math.floor(uy0 + rot_free[k, 1])) - wj0 - hj
         if (hi < pad or hj < pad or hi >= last_col or hj >= last_row or abs(oi) > 2
@@ -301,19 +277,24 @@ def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, 
         ox = (ux - fux - 0.5) * cell  # endpoint relative to its cell's centre
         oy = (uy - fuy - 0.5) * cell
         c0 = hi - kernel
-        w = (c0 - 2) >> 5
+        w = (c0 - 1) >> 5
         off = c0 - (w << 5)
-        # flat, unsigned index: 3-D indexing checks for negative indices on every read
-        plane = (oj + 2) * 5 + oi + 2 if free_check else 25
-        first = (plane * rows + hj - kernel) * words + w
         best = unmatched
         for r in range(span):
-            run = (valid[np.uint64(first + r * words)] >> off) & run_mask
+            cj = hj - kernel + r
+            # flat, unsigned index: 2-D indexing checks for negative indices on every read
+            run = (occ[np.uint64(cj * words + w)] >> off) & run_mask
             if run == 0:
                 continue
             my = oy - (r - kernel) * cell
+            fj = cj + oj
             for q in range(span):
                 if (run >> q) & 1:
+                    if free_check:  # its free cell must not be occupied (right side)
+                        fi = c0 + q + oi
+                        fw = fi >> 5
+                        if (occ[np.uint64(fj * words + fw)] >> (fi - (fw << 5))) & 1:
+                            continue
                     mx = ox - (q - kernel) * cell
                     best = min(best, mx * mx + my * my)
         if best < unmatched:

@@ -101,15 +101,37 @@ def _plicp(ref, cur, x, y, t, max_iterations, max_dist, keep_fraction, eps_xy, e
             return x, y, t, False, n_in, rms
         for a in range(3):
             h[a, a] += 1e-9  # keeps a corridor (unconstrained along it) solvable
-        step = np.linalg.solve(h, -g)
-        x += step[0]
-        y += step[1]
-        t += step[2]
-        if math.hypot(step[0], step[1]) < eps_xy and abs(step[2]) < eps_t:
+        solved, sx, sy, st = _solve3(h, g)
+        if not solved:
+            return x, y, t, False, n_in, rms
+        x += sx
+        y += sy
+        t += st
+        if math.hypot(sx, sy) < eps_xy and abs(st) < eps_t:
             converged = True
             break
     t = (t + math.pi) % (2.0 * math.pi) - math.pi
     return x, y, t, converged, n_in, rms
+
+
+@njit(cache=True)
+def _solve3(h, g):
+    """(ok, x) with h x = -g for a symmetric 3x3 h (Cramer; np.linalg would cost ~15 s of
+    compile time for this one call)."""
+    a, b, c = h[0, 0], h[0, 1], h[0, 2]
+    d, e, f = h[1, 1], h[1, 2], h[2, 2]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    if not (abs(det) > 1e-300):
+        return False, 0.0, 0.0, 0.0
+    c11 = a * f - c * c
+    c12 = b * c - a * e
+    c22 = a * d - b * b
+    r0, r1, r2 = -g[0] / det, -g[1] / det, -g[2] / det
+    return (True, c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2,
+            c02 * r0 + c12 * r1 + c22 * r2)
 
 
 @njit(cache=True)

@@ -1,7 +1,7 @@
 """RegisterScan (paper Eq. 2, first factor): write one laser scan at a known pose into every
 level of a TileStore as clamped log-odds updates.
 
-What a scan does to a level (the hector rule, each cell updated at most once per scan):
+What a scan does to a level (the hector rule: each cell updated at most once per scan):
 - a hit (range_min <= r < range_max and r < usable_range) puts `logodds_occupied` on the cell
   that holds its end point;
 - cells the beams saw through get `logodds_free` once, however many beams crossed them;
@@ -9,36 +9,57 @@ What a scan does to a level (the hector rule, each cell updated at most once per
   updateSetOccupied undoes the free mark of the same scan);
 - a no-hit beam (r >= range_max, or r >= usable_range) clears free space up to
   min(r, range_max, max_range_clear); an invalid beam (r < range_min, NaN) does nothing;
-- values are clamped to [logodds_min, logodds_max]; `prob` is kept current for the changed
-  cells, tile versions bump once per scan and the tiles go into the store's dirty set.
+  the end cell of a beam is never marked free (the traversed cells are the ones before it);
+- values are clamped to [logodds_min, logodds_max]; `prob` is refreshed for the changed
+  cells; a tile whose values changed bumps its version once and goes into the dirty set
+  (a tile the scan reached whose cells all sat at their clamp is left alone: nothing to
+  publish).
 
-How (chosen by measurement, see the figures below). Per scan, at the finest level only, the
-update is first rasterised into a byte mask over the scan's bounding box (0 none, 1 free,
-2 occupied), then applied to the tiles in one pass per level:
-1. Free space is the visibility polygon. Adjacent beams k, k+1 whose end points lie within
-   `fill_gap` of each other bound a triangle (sensor, e_k, e_k+1) that is free; where they do
-   not (depth discontinuities, grazing walls) the triangle is cut at the shorter range, and
-   the rest of the longer beam is traced with Bresenham, as hector would. The union of the
-   triangles is filled with one scan-line pass (non-zero winding, cell centres inside), so
-   the cost is the area seen plus the perimeter, not beams x range: in the near field,
-   where hundreds of beams cross the same cells, every cell is written once. Beyond a plain
-   per-beam trace it also fills the gaps between diverging beams on walls (no moire).
+How, chosen by measurement. Per scan, at the finest level only, the update is rasterised into
+a byte mask over the scan's bounding box (0 none, 1 free, 2 occupied), then applied to the
+tiles in one pass per level:
+1. Free space is the visibility polygon. Adjacent beams k, k+1 bound a free triangle
+   (sensor, e_k, e_k+1) if their end points lie within `fill_gap` (default 0.1 m) of each
+   other; otherwise (depth discontinuities, grazing walls) the triangle is cut where the two
+   rays are fill_gap apart, at most at the shorter range, and the rest of the longer beam is
+   traced with Bresenham, as hector would. The union of the triangles is filled in one
+   scan-line pass (non-zero winding, cell centres inside): the cost is area + perimeter, not
+   beams x range, and every near-field cell, crossed by hundreds of beams, is written once.
+   It also fills the gaps between diverging beams on far walls. fill_gap = 0 gives the plain
+   per-beam trace. Map quality at the true poses of the office_maze recording (3 robots,
+   120 s, gated 0.1 m / 0.05 rad): avg grid distance truth->map 0.0015 m with fill_gap 0.1 vs
+   0.0036 m per-beam; map->truth 0.0244 vs 0.0242 m; coverage 0.918 vs 0.918.
 2. Hit end cells are set to 2 (occupied wins by construction).
-3. Coarse level l is derived from the fine mask by 2x2 max-pooling (l times): a coarse cell is
-   occupied if any of its fine cells is, else free if any is. Hector traces each level on its
-   own; since the coarse end cell of a beam is exactly the parent of its fine end cell, the
-   occupied sets are identical and the free sets agree up to the sub-cell differences between
-   tracing at two resolutions, so every level stays a consistent map at its resolution.
-4. The apply pass walks each level's mask row by row within the written extent of the row,
-   split at tile borders (one index lookup per tile row): branch-free add + clamp + prob
-   refresh (`sigmoid32`, plain arithmetic, so it vectorises), and bumps version/dirty of the
-   tiles with any non-zero mask cell. Missing tiles are found before anything is written;
-   only then does Python allocate them (`LevelGrid.ensure`) and the apply pass runs again.
-All scratch lives in a ScanRaster kept in `store.scratch` (grown on demand, cleared only
-where written), so the hot path does not allocate; the Python wrapper is one numba call.
+3. Coarse level l comes from the fine mask by 2x2 max-pooling: a coarse cell is occupied if
+   any of its fine cells is, else free if any is. Hector traces each level on its own; the
+   coarse end cell of a beam is exactly the parent of its fine end cell, so the occupied sets
+   are identical, and the free sets agree up to the sub-cell differences of tracing at two
+   resolutions: each level stays a consistent map at its own resolution (tested: coarse
+   occupied = parents of fine occupied; coarse free = parents of fine free minus those).
+4. The apply pass walks each level's mask row by row within the row's written extent, split
+   at tile borders (one index lookup per run). A run is skipped when no value would change
+   (all 0, or all at the clamp); else it is written branch-free (so it vectorises: add,
+   clamp, and `prob` through `sigmoid32`, an exp in plain arithmetic), and its tile is marked
+   changed. Missing tiles are found before anything is written; only then does Python
+   allocate them (`LevelGrid.ensure`) and the apply pass runs again.
+Kernels run without NRT reference counting: the atomic incref/decref numba puts on every
+array handed to a helper cost ~20x the scan-line work. All scratch lives in a ScanRaster in
+`store.scratch` (grown on demand, cleared only where written): no allocation per call, and
+one numba call per scan (`register_scans`: one per batch).
 
-Measured (bench/register.py, this machine, one core, 541 beams over 270 deg, 3 levels):
-see the README figures section / the bench output. [filled in below after measuring]
+Measured with bench/register.py (office_maze recording, 3000 scans spread over the run, 541
+beams / 270 deg, 3 levels, median range 3.0 m but 10 % of beams beyond 10 m, so ~41,000 /
+12,400 / 3,500 cells updated per scan at levels 0 / 1 / 2; CPU time, machine shared with
+~7 other jobs, load ~10 on 2 cores, so +-30 %):
+- register_scan into an allocated map: ~2,500 scans/s (~400 us/scan, ~7 ns per updated
+  cell); register_scans ~2,800 scans/s; a fresh map (allocating tiles) ~1,900 scans/s;
+- the naive baseline (per-level Bresenham per beam, no dedupe, no prob refresh): ~750
+  scans/s in the same run, i.e. 3.4x slower;
+- with usable_range = 8 m: ~4,200 scans/s (24,500 cells/scan at level 0) vs naive ~770.
+The 20,000 scans/s target (50 us/scan) assumed ~4 m ranges; on this recording it would mean
+< 1 ns per updated cell including the prob refresh, which this machine does not give.
+Where the time goes (warm map): apply ~60 %, free-space fill ~15 %, pooling ~10 %, the rest
+plan/clear/Python (~6 us per call).
 """
 
 from __future__ import annotations
@@ -200,13 +221,14 @@ def scan_raster(store: TileStore) -> ScanRaster:
 
 def register_scan(store: TileStore, pose, scan: Scan,
                   params: RegisterConfig = DEFAULT_PARAMS,
-                  fill_gap: float = DEFAULT_FILL_GAP) -> None:
+                  fill_gap: float | None = None) -> None:
     """Write `scan` taken at `pose` (x [m], y [m], theta [rad], map frame) into every level of
     `store` (see the module docstring for the update rule). `fill_gap` [m]: adjacent beam end
-    points closer than this bound a free triangle; 0 traces every beam on its own."""
+    points closer than this bound a free triangle; 0 traces every beam on its own (plain
+    hector); None: `params.fill_gap` if the config has it, else DEFAULT_FILL_GAP."""
     raster = scan_raster(store)
     raster.beams(scan)
-    raster.set_params(params, fill_gap)
+    raster.set_params(params, _fill_gap(params, fill_gap))
     x, y, th = (float(v) for v in pose)
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
         raise MappingError(f"register_scan: pose {pose!r} is not finite")
@@ -219,7 +241,7 @@ def register_scan(store: TileStore, pose, scan: Scan,
 
 
 def register_scans(store: TileStore, poses, scans, params: RegisterConfig = DEFAULT_PARAMS,
-                   fill_gap: float = DEFAULT_FILL_GAP) -> None:
+                   fill_gap: float | None = None) -> None:
     """register_scan for each (poses[k], scans[k]) in order; poses [n, 3]. Scans that share
     one beam layout go through one numba call."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
@@ -228,7 +250,7 @@ def register_scans(store: TileStore, poses, scans, params: RegisterConfig = DEFA
     if not np.all(np.isfinite(poses)):
         raise MappingError("register_scans: poses contain NaN/inf")
     raster = scan_raster(store)
-    raster.set_params(params, fill_gap)
+    raster.set_params(params, _fill_gap(params, fill_gap))
     k = 0
     while k < len(scans):
         s0 = scans[k]
@@ -243,6 +265,15 @@ def register_scans(store: TileStore, poses, scans, params: RegisterConfig = DEFA
                         float(s0.range_max))
         store.map_version += e - k
         k = e
+
+
+def _fill_gap(params: RegisterConfig, fill_gap: float | None) -> float:
+    if fill_gap is None:
+        fill_gap = getattr(params, "fill_gap", DEFAULT_FILL_GAP)
+    fill_gap = float(fill_gap)
+    if not (math.isfinite(fill_gap) and fill_gap >= 0.0):
+        raise MappingError(f"register: fill_gap {fill_gap!r} must be a finite value >= 0 [m]")
+    return fill_gap
 
 
 def _same_layout(a: Scan, b: Scan) -> bool:
@@ -734,7 +765,7 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
     return _OK
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)  # not inlined: compiled on its own it vectorises, inside _plan_apply not
 def _apply_run(mask, mo, lrow, prow, ci, nc, lo_free, lo_occ, lo_min, lo_max):
     """One tile-row run (at most tile_size cells). Skipped when no value would change (mask
     all 0, or every cell already at its clamp: most of a well-observed map); else written

@@ -61,6 +61,8 @@ class RobotTracker:
         self._started = False
         self._odom: tuple | None = None
         self._points: np.ndarray | None = None  # previous scan's endpoints (PLICP)
+        self._points_of: Scan | None = None  # the scan _cur belongs to
+        self._cur: np.ndarray | None = None
         self.plicp_used = 0  # scans whose increment came from PLICP
         self.rescued = 0  # poor hector matches replaced by a retry (HectorConfig.rescue_*)
         self._velocity = (0.0, 0.0, 0.0)  # last estimated increment (map frame, robot axes)
@@ -110,7 +112,7 @@ class RobotTracker:
             wheel = between(self._odom, odom)
         g = self.gmapping
         if self.matcher is MatcherKind.GMAPPING and g.use_plicp and self._points is not None:
-            cur = scan_endpoints(scan, g.usable_range)
+            cur = self._scan_points(scan)
             icp, converged, inliers, _ = plicp(
                 self._points, cur, wheel or (0.0, 0.0, 0.0), g.plicp_max_iterations,
                 g.plicp_max_correspondence_dist)
@@ -124,7 +126,14 @@ class RobotTracker:
     def _remember(self, scan: Scan, odom) -> None:
         self._odom = odom
         if self.matcher is MatcherKind.GMAPPING and self.gmapping.use_plicp:
-            self._points = scan_endpoints(scan, self.gmapping.usable_range)
+            self._points = self._scan_points(scan)
+
+    def _scan_points(self, scan: Scan) -> np.ndarray:
+        """Endpoints of this scan, computed once per scan (PLICP and _remember both ask)."""
+        if self._points_of is not scan:
+            self._points_of = scan
+            self._cur = scan_endpoints(scan, self.gmapping.usable_range)
+        return self._cur
 
 
 def _disagree(a, b, distance: float, angle: float) -> bool:

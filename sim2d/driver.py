@@ -21,6 +21,8 @@ from .config import FollowerConfig, RouteEnd
 GIVE_WAY_DISTANCE = 1.5  # [m], centre to centre
 GIVE_WAY_BACK_OFF = 0.9  # [m]
 GIVE_WAY_ANGLE = math.radians(70.0)
+GIVE_WAY_PATIENCE = 6.0  # [s] of waiting, after which the right of way is ignored ...
+GIVE_WAY_IGNORE = 5.0  # ... for this long [s]
 
 
 class VelocityCommand:
@@ -58,6 +60,8 @@ class RouteFollower:
         self._planner = planner
         self._backoff_time = backoff_time
         self._position = (0.0, 0.0)
+        self._waiting_since: float | None = None
+        self._ignore_until = -1.0
 
     @property
     def waypoint_index(self) -> int:
@@ -82,10 +86,17 @@ class RouteFollower:
             return 0.0, 0.0
         if time < self._backoff_until:
             return -0.15, self._backoff_turn
-        give_way = self._give_way(x, y, th, right_of_way)
+        give_way = self._give_way(x, y, th, right_of_way) if time >= self._ignore_until \
+            else None
         if give_way is not None:
+            if self._waiting_since is None:
+                self._waiting_since = time
+            if time - self._waiting_since > GIVE_WAY_PATIENCE:
+                # the other robot is not getting clear (it may be waiting itself): go on
+                self._ignore_until = time + GIVE_WAY_IGNORE
             self._best_time = time  # waiting is not being stuck
             return give_way, 0.0
+        self._waiting_since = None
         dist = math.hypot(target[0] - x, target[1] - y)
         if self._watch_progress(time, dist):
             return -0.15, self._backoff_turn

@@ -60,14 +60,9 @@ def test_matcher_beats_odometry_alone(demo_run):
     assert report["ate_rmse_m"] < 0.5 * base["ate_rmse_m"], report
 
 
-def test_eval_command_rescores_the_saved_map(demo_run, tmp_path, capsys):
+def test_eval_command_rescores_the_saved_map(demo_run, capsys):
     _, out = demo_run
-    from deploy.serial import truth_on_lattice
-    from protocol.mapserver import save_map
-    from sim2d.world import load_world
-
-    trinary, origin = truth_on_lattice(load_world("office_maze"), 0.05)
-    _, truth_yaml = save_map(tmp_path / "truth", trinary, 0.05, (*origin, 0.0))
+    truth_yaml = out / "truth.yaml"
     capsys.readouterr()
     rc = main(["eval", "--map", str(out / "map.yaml"), "--truth", str(truth_yaml), "--json",
                "--traj", str(out / "robot_r0.tum"), "--truth-traj",

@@ -64,3 +64,27 @@ def test_empty_map_keeps_the_guess():
     assert result.pose == pytest.approx(guess)
     assert result.score == 0.0
     assert not result.converged
+
+
+def test_without_the_free_cell_check_more_beams_match(store):
+    truth = TRUTHS[2]
+    scan = raycast(truth)
+    still = dict(iterations=0, lstep=1e-6, astep=1e-9)
+    checked = match_gmapping(store, scan, truth, GMappingConfig(**still)).score
+    unchecked = match_gmapping(store, scan, truth,
+                               GMappingConfig(free_cell_check=False, **still)).score
+    assert unchecked >= checked > 0
+
+
+def test_far_endpoints_are_matched_too():
+    # a 24 m corridor seen from one end: endpoints 20+ m away must still be in the window
+    corridor = np.array([(0.025, 0.025, 24.025, 0.025), (24.025, 0.025, 24.025, 3.025),
+                         (24.025, 3.025, 0.025, 3.025), (0.025, 3.025, 0.025, 0.025),
+                         (12.025, 0.025, 12.025, 1.025), (18.025, 3.025, 18.025, 2.025)])
+    store = paint_store(corridor)
+    truth = (1.0, 1.5, 0.1)
+    scan = raycast(truth, corridor)
+    hits = int((scan.ranges < scan.range_max).sum())
+    still = GMappingConfig(iterations=0, lstep=1e-6, astep=1e-9)
+    result = match_gmapping(store, scan, truth, still)
+    assert result.score > 0.8 * hits

@@ -320,3 +320,27 @@ def test_bad_pose_is_rejected():
     from mapping.errors import MappingError
     with pytest.raises(MappingError):
         register_scan(store(), (np.nan, 0.0, 0.0), scan([1.0]))
+
+
+def test_saturated_tiles_are_not_republished():
+    st = store(levels=2, tile_size=8)
+    for _ in range(40):  # every cell of the beam at its clamp
+        register_scan(st, (0.5, 2.5, 0.0), scan([3.0]))
+    st.pop_dirty()
+    before = st.tile(0, 0, 0)
+    register_scan(st, (0.5, 2.5, 0.0), scan([3.0]))
+    assert st.pop_dirty() == []
+    after = st.tile(0, 0, 0)
+    assert after[1] == before[1] and np.array_equal(after[0], before[0])
+    register_scan(st, (0.5, 2.5, 0.0), scan([2.0]))  # (2, 2) turns occupied: a change
+    assert st.pop_dirty() == [(0, 0, 0), (1, 0, 0)]
+
+
+def test_inputs_are_not_mutated_and_bad_fill_gap_is_rejected():
+    from mapping.errors import MappingError
+    sc = scan([3.0, 2.0, np.nan])
+    copy = sc.ranges.copy()
+    register_scan(store(), (0.5, 2.5, 0.0), sc)
+    np.testing.assert_array_equal(sc.ranges, copy)
+    with pytest.raises(MappingError):
+        register_scan(store(), (0.5, 2.5, 0.0), sc, fill_gap=-1.0)

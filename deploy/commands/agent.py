@@ -25,6 +25,16 @@ def _scan_range(text: str) -> tuple[int, int | None]:
         raise argparse.ArgumentTypeError(f"scan range {text!r} is not 'A:B'") from None
 
 
+def _gate(text: str) -> tuple[float, float]:
+    try:
+        d, a = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"gate {text!r} is not 'metres,radians'") from None
+    if not (d >= 0 and a >= 0):
+        raise argparse.ArgumentTypeError(f"gate {text!r}: both must be >= 0")
+    return d, a
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocol.endpoints import Role, add_endpoint_arguments
 
@@ -41,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--usable-range", type=float, default=None, metavar="M",
                         help="ranges beyond this are no-hit beams [m] (default: the mapping "
                              "config's)")
+    parser.add_argument("--gate", type=_gate, default=None, metavar="M,RAD",
+                        help="registration gate: register after moving M metres or RAD "
+                             "radians (default: the mapping config's, per matcher)")
     parser.add_argument("--world", default="office_maze", help="sim2d world (sim source)")
     parser.add_argument("--fleet-size", type=int, default=3,
                         help="robots in the world's default fleet (the spec of robot k)")
@@ -78,6 +91,19 @@ def _with_usable_range(mapping, usable_range: float | None):
                    register=replace(mapping.register, usable_range=usable_range))
 
 
+def _with_gate(mapping, gate: tuple[float, float] | None):
+    """The mapping config with one registration gate for every matcher."""
+    from dataclasses import replace
+
+    from mapping.config import GatingConfig
+
+    if gate is None:
+        return mapping
+    return replace(mapping, gating=GatingConfig(
+        min_distance=gate[0], min_angle=gate[1], hector_min_distance=None,
+        hector_min_angle=None, gmapping_min_distance=None, gmapping_min_angle=None))
+
+
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -99,9 +125,9 @@ def run(args: argparse.Namespace) -> int:
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
         duration_s=args.duration, fast=args.fast, initial_pose=args.initial_pose,
         matcher=MatcherKind(args.matcher), use_odometry=args.use_odometry,
-        mapping=_with_usable_range(
+        mapping=_with_gate(_with_usable_range(
             replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
-            args.usable_range),
+            args.usable_range), args.gate),
         log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],
         out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late,
         idle_exit_s=args.idle_exit)

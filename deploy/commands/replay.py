@@ -9,6 +9,16 @@ import sys
 from pathlib import Path
 
 
+def _gate(text: str) -> tuple[float, float]:
+    try:
+        d, a = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"gate {text!r} is not 'metres,radians'") from None
+    if not (d >= 0 and a >= 0):
+        raise argparse.ArgumentTypeError(f"gate {text!r}: both must be >= 0")
+    return d, a
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from deploy.replay import DEFAULT_USABLE_RANGE
 
@@ -35,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--usable-range", type=float, default=DEFAULT_USABLE_RANGE,
                         metavar="M", help="readings beyond this are no-hit beams "
                                           "(default %(default)s m)")
+    parser.add_argument("--gate", type=_gate, default=None, metavar="M,RAD",
+                        help="registration gate: register a scan after moving M metres or "
+                             "RAD radians (default 0.1,0.05)")
     parser.add_argument("--resolution", type=float, default=0.05, metavar="M",
                         help="finest map cell (default %(default)s m)")
     parser.add_argument("--levels", type=int, default=3,
@@ -69,7 +82,7 @@ def summary_lines(report: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.replay import ReplayOptions, run_replay
+    from deploy.replay import LOG_GATE, ReplayOptions, run_replay
     from protocol.errors import MrmapError
 
     if args.split < 1:
@@ -78,12 +91,14 @@ def run(args: argparse.Namespace) -> int:
     if args.max_scans is not None and args.max_scans < 1:
         print(f"mrmap replay: --max-scans must be >= 1, got {args.max_scans}", file=sys.stderr)
         return 2
+    gate = args.gate or LOG_GATE
     opts = ReplayOptions(
         log=args.log, relations=args.relations, matcher=args.matcher,
         use_odometry=args.use_odometry, split=args.split, serial=args.serial,
         first_scan=args.first_scan, max_scans=args.max_scans, out=args.out,
         usable_range=args.usable_range, resolution=args.resolution, levels=args.levels,
-        initial_poses_from=args.initial_poses_from, progress=args.progress)
+        initial_poses_from=args.initial_poses_from, progress=args.progress,
+        gate_distance=gate[0], gate_angle=gate[1])
     try:
         report = run_replay(opts)
     except MrmapError as e:
