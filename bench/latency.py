@@ -4,11 +4,12 @@ by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms
     python3 -m bench.latency [--duration 30] [--robots 3] [--fast]
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
-office_maze, scans at 40 Hz paced to real time). The center publishes a registration's tiles
-before its ack on the same session, so the ack's arrival at the agent is when the tiles are
-there too (a tile published < 1/20 s before is held back by the center's rate limit and
-arrives later; that extra delay is not in this figure). Also reports the center-side figure
-(capture -> applied). Prints one JSON line last. Measures only; asserts nothing.
+office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
+center publishes a registration's tiles before its ack on the same session, so the ack's
+arrival at the agent is when the tiles are there too (a tile published < 1/20 s before is
+held back by the center's rate limit and arrives later; that extra delay is not in this
+figure). Also reports the center-side figure (capture -> applied). Prints one JSON line
+last. Measures only; asserts nothing.
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ def main(argv=None) -> int:
     p.add_argument("--robots", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fast", action="store_true", help="not paced (agents wait for acks)")
+    p.add_argument("--fleet-bodies", action="store_true",
+                   help="every agent simulates the whole fleet (the demo's default); default: "
+                        "its own body only, as a robot runs only its own sensors")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
 
@@ -35,7 +39,7 @@ def main(argv=None) -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
     opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
                        fast=args.fast, out=out, progress=False)
-    report = run_distributed_demo(opts)
+    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies)
     lat = report["latency_ms"]
     center = report.get("center", {})
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],

@@ -1,7 +1,8 @@
 """The paper's §6.4 table: scans optimized and registered per robot in 100 s, for 1, 2, 3,
 6 and 12 robots, three ways, all paced to real time (40 Hz scans) on this machine:
 
-* distributed: `mrmap center` + one `mrmap agent` process per robot (shared map);
+* distributed: `mrmap center` + one `mrmap agent` process per robot (shared map; each agent
+  simulates its own body only, as a robot runs only its own sensors);
 * serial: one process, one shared map, every robot's scans in turn (mapping.SerialMapper);
 * independent: N single-robot mapper processes, each with its own map (as the paper's
   three separate gMapping nodes).
@@ -75,7 +76,8 @@ def run_distributed(n: int, duration_s: float, seed: int) -> dict:
 
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_scaling_{n}_"))
     opts = DemoOptions(robots=n, duration=duration_s, seed=seed, out=out, progress=False)
-    report = run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)))
+    report = run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)),
+                                  fleet_bodies=False)
     return {rid: {"optimized": r.get("optimized", 0), "registered": r.get("registered", 0),
                   "dropped": r.get("dropped", 0)} for rid, r in report["robots"].items()}
 

@@ -74,6 +74,7 @@ class MapWriter:
         self._out_dir = out_dir
         self._save_period_s = save_period_s
         self.applied = 0
+        self._saver: threading.Thread | None = None
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -104,7 +105,7 @@ class MapWriter:
                 self._publish_meta()
                 next_stats = now + self._stats_period_s
             if now >= next_save:
-                self.save()
+                self.save(background=True)
                 next_save = now + self._save_period_s
             if stop.is_set() and self._inbox.empty():
                 break
@@ -172,12 +173,33 @@ class MapWriter:
         self._cache.meta = payload
         self._link.publish_meta(payload)
 
-    def save(self) -> None:
-        """Map files + tile snapshot into out_dir (if any); a failure is logged, not fatal."""
+    def save(self, background: bool = False) -> None:
+        """Map files + tile snapshot into out_dir (if any). The tiles are copied here (about
+        a millisecond); the files are written by a saver thread when `background`, so the
+        registrations do not wait for the disk. A failure is logged, not fatal."""
         if self._out_dir is None:
             return
-        try:
-            save_map_files(self.store, self._out_dir)
-            save_snapshot(self.store, self._out_dir / SNAPSHOT_NAME)
-        except Exception as e:  # noqa: BLE001 - a full disk must not stop the map server
-            log.error("saving the map into %s failed: %s", self._out_dir, e)
+        if self._saver is not None and self._saver.is_alive():
+            if background:
+                return  # the previous save is still being written: skip this one
+            self._saver.join()
+        tiles = [(t, *self.store.tile(*t)) for t in self.store.all_tiles()]
+        args = (self.store.geometry, tiles, self.store.map_version, self._out_dir)
+        if background:
+            self._saver = threading.Thread(target=_write_files, args=args, name="center-saver",
+                                           daemon=True)
+            self._saver.start()
+        else:
+            _write_files(*args)
+
+
+def _write_files(geometry, tiles, map_version: int, out_dir: Path) -> None:
+    try:
+        store = TileStore(geometry)
+        for (lv, tx, ty), data, version in tiles:
+            store.put_tile(lv, tx, ty, data, version)
+        store.map_version = map_version
+        save_map_files(store, out_dir)
+        save_snapshot(store, out_dir / SNAPSHOT_NAME)
+    except Exception as e:  # noqa: BLE001 - a full disk must not stop the map server
+        log.error("saving the map into %s failed: %s", out_dir, e)

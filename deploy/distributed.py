@@ -2,12 +2,13 @@
 
 The demo writes the center's TOML (roster with the known initial poses) into the output
 folder, starts `mrmap center`, waits for its liveliness token, starts N `mrmap agent`s (each
-its own sim2d body; each also waits for the center before its map query), shows progress
-(robots alive, scans registered, queue depth from center/stats) on stderr, and when every
-agent is done stops the center (SIGTERM: it drains its queue and saves the final map and
-tile snapshot). Then it writes the serial demo's files (map.pgm/yaml/png,
-robot_<id>.tum/.truth.tum, report.json) plus `latency_ms` p50/p99: capture of a scan ->
-registered by the center -> its tiles and ack back at the agent.
+its own sim2d simulation, by default of the whole fleet so that its scans are exactly the
+serial pipeline's, other robots' bodies included; each also waits for the center before its
+map query), shows progress (robots alive, scans registered, queue depth from center/stats)
+on stderr, and when every agent is done stops the center (SIGTERM: it drains its queue and
+saves the final map and tile snapshot). Then it writes the serial demo's files
+(map.pgm/yaml/png, robot_<id>.tum/.truth.tum, report.json) plus `latency_ms` p50/p99:
+capture of a scan -> registered by the center -> its tiles and ack back at the agent.
 
 Children run in their own process groups with a parent-death signal; they are stopped (by
 pid, TERM then KILL) on exit, on an error in any of them, and on Ctrl-C / SIGTERM.
@@ -259,10 +260,13 @@ def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:
     return out
 
 
-def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -> dict:
+def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
+                         fleet_bodies: bool = True) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
     opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
-    arguments (benchmarks: e.g. --drop-late)."""
+    arguments (benchmarks: e.g. --drop-late). fleet_bodies: every agent simulates the whole
+    fleet and keeps its own robot's frames, so the scans (other robots' bodies included) are
+    exactly the serial pipeline's; False: each agent simulates its own body only."""
     import zenoh
 
     from center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -296,8 +300,9 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = ()) -
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
             for rid in robot_ids:
+                extra = (*agent_extra, "--fleet-bodies") if fleet_bodies else agent_extra
                 children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir,
-                                                          extra=agent_extra))
+                                                          extra=extra))
             agent_names = {f"agent_{rid}" for rid in robot_ids}
             budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
             deadline = time.monotonic() + budget

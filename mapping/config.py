@@ -31,6 +31,7 @@ class RegisterConfig:
     logodds_max: float = 10.0
     max_range_clear: float = 8.0  # no-hit beams clear free space up to this distance [m]
     usable_range: float = 30.0  # ranges beyond this are treated as no-hit [m]
+    fill_gap: float = 0.1  # adjacent beams whose ends are closer bound one free triangle [m]
 
 
 @dataclass(frozen=True)
@@ -97,15 +98,16 @@ class GatingConfig:
     The per-matcher values are measured (see mapping.gating).
     """
 
-    min_distance: float = 0.1  # [m] measured best for Hector (mapping.gating)
+    min_distance: float = 0.1  # [m]
     min_angle: float = 0.05  # [rad]
     # hector: measured on office_maze (3 robots, seeds 0-2, serial): with 0.1 m / 0.05 rad a
     # robot that turns early registers scans at not-yet-settled poses and keeps a ~8 cm offset
     # (r2: ATE 0.078 m on every seed); 0.2 m / 0.1 rad gives 0.035 m for every robot
     hector_min_distance: float | None = 0.2  # [m]
     hector_min_angle: float | None = 0.1  # [rad]
-    gmapping_min_distance: float | None = None  # [m]
-    gmapping_min_angle: float | None = None  # [rad]
+    # gmapping: measured in mapping.gating (best ATE and map of 0.05 / 0.1 / 0.2 m)
+    gmapping_min_distance: float | None = 0.2  # [m]
+    gmapping_min_angle: float | None = 0.1  # [rad]
 
     def thresholds(self, matcher) -> tuple[float, float]:
         """(min_distance [m], min_angle [rad]) for a MatcherKind (or its value string)."""

@@ -114,14 +114,19 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
     ldelta, adelta = lstep, astep
     refinement = 0
     finished = True
+    came = -1  # the move that led to the current pose, at the current step sizes
     while True:
         if best >= cur:
             refinement += 1
             ldelta *= 0.5
             adelta *= 0.5
+            came = -1
         best = cur
         bx, by, bt = cur_x, cur_y, cur_t
+        chosen = -1
         for move in range(6):  # front, back, left, right, turn left, turn right
+            if came >= 0 and move == came ^ 1:
+                continue  # straight back to the last pose: scored already, and lower
             lx, ly, lt = cur_x, cur_y, cur_t
             if move == 0:
                 lx += ldelta
@@ -148,6 +153,8 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
                 cur = s
                 bx, by, bt = lx, ly, lt
                 matched = c
+                chosen = move
+        came = chosen
         if bt != cur_t:
             _rotate(points, free, n, bt, cell, rot, rot_free)
         cur_x, cur_y, cur_t = bx, by, bt
@@ -255,6 +262,7 @@ def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, 
     span = 2 * kernel + 1
     run_mask = (1 << span) - 1
     unmatched = 1e30
+    mx2 = np.empty(span)  # per beam: squared x distance to each kernel column's centre
     ux0 = x / cell
     uy0 = y / cell
     score = 0.0
@@ -279,31 +287,42 @@ def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, 
         c0 = hi - kernel
         w = (c0 - 1) >> 5
         off = c0 - (w << 5)
+        f0 = c0 + oi  # the candidates' free cells: the same run, shifted by (oi, oj)
+        fw = (f0 - 1) >> 5
+        foff = f0 - (fw << 5)
+        for q in range(span):
+            dx = ox - (q - kernel) * cell
+            mx2[q] = dx * dx
         best = unmatched
         for r in range(span):
             cj = hj - kernel + r
             # flat, unsigned index: 2-D indexing checks for negative indices on every read
             run = (occ[np.uint64(cj * words + w)] >> off) & run_mask
+            if free_check:  # occupied, and its free cell not (seen from the right side)
+                run &= ~(occ[np.uint64((cj + oj) * words + fw)] >> foff)
             if run == 0:
                 continue
-            my = oy - (r - kernel) * cell
-            fj = cj + oj
-            for q in range(span):
-                if (run >> q) & 1:
-                    if free_check:  # its free cell must not be occupied (right side)
-                        fi = c0 + q + oi
-                        fw = fi >> 5
-                        if (occ[np.uint64(fj * words + fw)] >> (fi - (fw << 5))) & 1:
-                            continue
-                    mx = ox - (q - kernel) * cell
-                    best = min(best, mx * mx + my * my)
+            dy = oy - (r - kernel) * cell
+            dy2 = dy * dy
+            for q in range(span):  # branch-free: the bit pattern defeats prediction
+                best = min(best, mx2[q] + dy2 + ((run >> q) & 1 ^ 1) * unmatched)
         if best < unmatched:
-            score += math.exp(-best * inv_sigma)
+            score += _exp_nonpositive(-best * inv_sigma)
             likelihood -= best * inv_lsigma
             matched += 1
         else:
             likelihood += no_hit
     return score, likelihood, matched
+
+
+@njit(cache=True, inline="always")
+def _exp_nonpositive(v):
+    """exp(v), v <= 0: a 4th-order Taylor series for v > -0.25 (error < 1e-5; kernel 1 with
+    sigma 0.05 at 5 cm cells keeps v > -0.12), math.exp below. exp was a fifth of the
+    score's time."""
+    if v > -0.25:
+        return 1.0 + v * (1.0 + v * (0.5 + v * (1.0 / 6.0 + v * (1.0 / 24.0))))
+    return math.exp(v)
 
 
 @njit(cache=True)

@@ -6,8 +6,11 @@ That keeps storage proportional to explored area while a numba kernel still reac
 in O(1) (see `cell_logodds` / `cell_prob`). Geometry and axes: protocol.geometry.TileGeometry.
 
 Two pools per level: `logodds` (what RegisterScan writes, what travels as a Tile) and
-`prob` (occupancy probability, what the matchers read; refreshed for touched tiles only).
-Unknown cells are log-odds 0, probability 0.5.
+`prob` (occupancy probability, what the matchers read; RegisterScan refreshes it for the cells
+it changes, `mark_touched` / `put_tile` for whole tiles, both through `sigmoid32`).
+Unknown cells are log-odds 0, probability 0.5. Per slot: `versions` (bumped on change) and
+`dirty` flags (read and cleared by `pop_dirty`); `layout` counts array reallocations so that
+callers may cache the arrays between calls.
 """
 
 from __future__ import annotations
@@ -260,7 +263,8 @@ def cell_prob(index, tx0, ty0, prob, tile_size, i, j):
     return prob[s, j - ty * tile_size, i - tx * tile_size]
 
 
-@njit(cache=True)
+# no NRT refcounting in these loops (nothing allocates; the row views would cost atomics)
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _fill_dense(index, tx0, ty0, pool, tile_size, i0, j0, out):
     # tile by tile: one index lookup per tile, then row copies (out is zero-filled already)
     h, w = out.shape
@@ -312,7 +316,7 @@ def sigmoid32(x):
     return np.float32(1.0) / (np.float32(1.0) + e)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _refresh_prob(logodds, prob, slots):
     t0, t1 = logodds.shape[1], logodds.shape[2]
     for k in range(slots.shape[0]):

@@ -51,11 +51,13 @@ Measured with bench/register.py (office_maze recording, 3000 scans spread over t
 beams / 270 deg, 3 levels, median range 3.0 m but 10 % of beams beyond 10 m, so ~41,000 /
 12,400 / 3,500 cells updated per scan at levels 0 / 1 / 2; CPU time, machine shared with
 ~7 other jobs, load ~10 on 2 cores, so +-30 %):
-- register_scan into an allocated map: ~2,500 scans/s (~400 us/scan, ~7 ns per updated
-  cell); register_scans ~2,800 scans/s; a fresh map (allocating tiles) ~1,900 scans/s;
-- the naive baseline (per-level Bresenham per beam, no dedupe, no prob refresh): ~750
-  scans/s in the same run, i.e. 3.4x slower;
-- with usable_range = 8 m: ~4,200 scans/s (24,500 cells/scan at level 0) vs naive ~770.
+- register_scan into an allocated map: 2,300-2,500 scans/s (400-430 us/scan, ~7 ns per
+  updated cell); register_scans 2,800-3,100 scans/s; into a fresh map (allocating the
+  tiles) ~1,850 scans/s;
+- the naive baseline (per-level Bresenham per beam, no dedupe, no prob refresh) in the same
+  runs: 750-800 scans/s, i.e. 2.9-3.4x slower;
+- with usable_range = 8 m: ~4,200 scans/s (24,500 cells/scan at level 0) vs naive ~770;
+  the synthetic office (--synthetic, 13,300 cells/scan): ~3,300 scans/s vs naive ~970.
 The 20,000 scans/s target (50 us/scan) assumed ~4 m ranges; on this recording it would mean
 < 1 ns per updated cell including the prob refresh, which this machine does not give.
 Where the time goes (warm map): apply ~60 %, free-space fill ~15 %, pooling ~10 %, the rest

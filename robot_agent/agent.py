@@ -51,6 +51,7 @@ class AgentResult:
     resent: int = 0
     dropped: int = 0  # scans the paced source dropped because the agent was late
     latency_ms: list[float] = field(default_factory=list)  # capture -> ack (tiles back) [ms]
+    ack_rtt_ms: list[float] = field(default_factory=list)  # registration sent -> its ack [ms]
     replica_at_first_match: dict = field(default_factory=dict)
     center_tiles_at_start: int = 0  # tiles answered by the initial query
     wall_s: float = 0.0
@@ -68,11 +69,20 @@ class AgentResult:
                 "acked": self.acked, "resent": self.resent, "dropped": self.dropped,
                 "latency_ms": {"p50": p50, "p99": p99, "n": int(lat.size)},
                 "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
+                "ack_rtt_ms": _percentiles(self.ack_rtt_ms),
                 "replica_at_first_match": self.replica_at_first_match,
                 "center_tiles_at_start": self.center_tiles_at_start,
                 "wall_s": self.wall_s, "sim_s": self.sim_s,
                 "stamps": self.stamps, "poses": [list(p) for p in self.poses],
                 "truth_stamps": self.truth_stamps, "truth": [list(p) for p in self.truth]}
+
+
+def _percentiles(values: list[float]) -> dict:
+    a = np.asarray(values, dtype=np.float64)
+    if a.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "n": 0}
+    p50, p99 = np.percentile(a, [50, 99]).tolist()
+    return {"p50": p50, "p99": p99, "n": int(a.size)}
 
 
 class _AckInbox:
@@ -229,7 +239,8 @@ def warm_up(config: AgentConfig, scan) -> None:
 def _make_source(config: AgentConfig):
     if config.source is SourceKind.SIM:
         return SimSource(config.world, config.robot_id, config.fleet_size, config.seed,
-                         config.duration_s, config.fast, drop_late_s=config.drop_late_s)
+                         config.duration_s, config.fast, drop_late_s=config.drop_late_s,
+                         fleet_bodies=config.fleet_bodies)
     if config.source is SourceKind.LOG:
         from .log_source import LogSource
 
@@ -248,7 +259,7 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
     tracker = RobotTracker(initial_pose, config.matcher, config.use_odometry, c.hector,
                            c.gmapping, c.gating)
     outbox = Outbox(result.boot_id)
-    sent_at: dict[int, float] = {}  # seq -> capture wall time, for the latency figure
+    sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
     rid = config.robot_id
 
     def handle_acks(block_s: float = 0.0) -> None:
@@ -262,7 +273,8 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
                 result.acked += 1
                 t = sent_at.pop(reg.seq, None)
                 if t is not None:
-                    result.latency_ms.append((at - t) * 1e3)
+                    result.latency_ms.append((at - t[0]) * 1e3)
+                    result.ack_rtt_ms.append((at - t[1]) * 1e3)
             try:
                 ack, at = acks.queue.get_nowait()
             except queue.Empty:
@@ -304,9 +316,10 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
             reg = Registration(rid, result.boot_id, outbox.next_seq, frame.stamp, pose,
                                frame.odom_pose, frame.scan, sent_at=frame.captured_at)
             outbox.add(reg, time.monotonic())
-            sent_at[reg.seq] = frame.captured_at
+            payload = encode(reg)
+            sent_at[reg.seq] = (frame.captured_at, time.time())
             result.registrations += 1
-            reg_pub.put(encode(reg))
+            reg_pub.put(payload)
         if config.waits_for_acks:
             while len(outbox) >= config.max_unacked and not stop.is_set():
                 handle_acks(0.05)

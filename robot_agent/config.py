@@ -27,6 +27,9 @@ class AgentConfig:
     seed: int = 0
     duration_s: float = 120.0  # sim time to run (sim source); 0 = until stopped
     fast: bool = False  # sim source: as fast as possible instead of paced to real time
+    # sim source: simulate the whole default fleet (other robots' bodies in the scans, the
+    # serial pipeline's exact world) instead of this robot's body alone
+    fleet_bodies: bool = False
     initial_pose: Pose2 | None = None  # None: the sim spec's start pose (known, as in the paper)
     matcher: MatcherKind = MatcherKind.HECTOR
     use_odometry: bool = True

@@ -3,7 +3,8 @@
 
 * SimSource: an in-process sim2d body — its own Simulation holding only this robot's spec of
   the world's default fleet (robot k's spec and noise seed do not depend on the fleet size),
-  paced to real time or as fast as possible.
+  or optionally the whole fleet (then its scans see the other robots' bodies, exactly as in
+  the serial pipeline), paced to real time or as fast as possible.
 * ZenohRawSource: raw `robot/<id>/raw/scan` and `raw/odom` topics from a driver; the
   callbacks only decode and enqueue, pairing happens in the consumer (each scan takes the
   latest odometry received before it).
@@ -38,18 +39,25 @@ class SimSource:
     """This robot's sim2d body; `duration_s` of sim time (0: unbounded)."""
 
     def __init__(self, world_name: str, robot_id: str, fleet_size: int, seed: int,
-                 duration_s: float, fast: bool, sim_config=None, drop_late_s: float = 0.0):
+                 duration_s: float, fast: bool, sim_config=None, drop_late_s: float = 0.0,
+                 fleet_bodies: bool = False):
         from sim2d.simulation import Simulation
         from sim2d.world import load_world
 
         world = load_world(world_name)
-        specs = [s for s in world.default_robots(fleet_size, seed) if s.robot_id == robot_id]
+        fleet = world.default_robots(fleet_size, seed)
+        specs = [s for s in fleet if s.robot_id == robot_id]
         if not specs:
             raise AgentError(f"robot {robot_id!r} is not one of the {fleet_size} default "
                              f"robots of world {world_name!r}")
         self.spec = specs[0]
-        self._sim = Simulation(world, [self.spec], seed=seed) if sim_config is None \
-            else Simulation(world, [self.spec], seed=seed, config=sim_config)
+        self.robot_id = robot_id
+        # fleet_bodies: simulate the whole fleet (the same deterministic world as the serial
+        # pipeline, other robots' bodies in this robot's scans) and keep this robot's frames;
+        # costs the simulation of every robot in every agent
+        bodies = fleet if fleet_bodies else [self.spec]
+        self._sim = Simulation(world, bodies, seed=seed) if sim_config is None \
+            else Simulation(world, bodies, seed=seed, config=sim_config)
         self._duration_s = duration_s
         self._fast = fast
         self._t0_wall: float | None = None
@@ -65,7 +73,7 @@ class SimSource:
     def peek_scan(self) -> Scan:
         """The first scan, without consuming it (for warming up the matcher)."""
         while not self._pending:
-            self._pending = list(self._sim.step())
+            self._pending = [f for f in self._sim.step() if f.robot_id == self.robot_id]
         return self._pending[0].scan
 
     def next_frame(self, timeout_s: float = 0.1) -> Frame | None:
@@ -75,7 +83,7 @@ class SimSource:
                 if self._duration_s > 0 and self._sim.time >= self._duration_s:
                     self.finished = True
                     return None
-                self._pending = list(self._sim.step())
+                self._pending = [f for f in self._sim.step() if f.robot_id == self.robot_id]
             f = self._pending.pop(0)
             if self._fast:
                 break

@@ -35,20 +35,24 @@ class LidarConfig:
 class NoiseForm(Enum):
     """How Eq. 12's b = alpha_i|delta| + alpha_j|delta| sets the noise of epsilon_b."""
 
-    STD = "std"  # b is the standard deviation: the paper's text (§4.1), the default
-    VARIANCE = "variance"  # b is the variance (N(0, b) read literally): much larger drift
+    STD = "std"  # b is the standard deviation (one reading of §4.1's prose)
+    # b is the variance: N(0, b) in the usual notation, and Probabilistic Robotics' sample(b).
+    # The default: its drift does not depend on the odometry rate (variance grows with the
+    # distance and rotation travelled), while the STD reading averages out at 40 Hz (3 cm of
+    # drift in 60 s), far below the drift of the paper's Figure 1.
+    VARIANCE = "variance"
 
 
 @dataclass(frozen=True)
 class OdometryNoiseConfig:
-    """The paper's Eq. 11-13 odometry noise; alpha_i are standard deviations per unit (§4.1):
-    alpha1 rad/rad, alpha2 rad/m, alpha3 m/m, alpha4 m/rad."""
+    """The paper's Eq. 11-13 odometry noise, alpha1 (rad/rad), alpha2 (rad/m), alpha3 (m/m),
+    alpha4 (m/rad); `form` says whether b of Eq. 12 is a variance (default) or a std."""
 
-    form: NoiseForm = NoiseForm.STD
     alpha1: float = 0.0002
     alpha2: float = 0.0001
     alpha3: float = 0.002
     alpha4: float = 0.001
+    form: NoiseForm = NoiseForm.VARIANCE
 
     @property
     def alphas(self) -> tuple[float, float, float, float]:

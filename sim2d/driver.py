@@ -3,7 +3,8 @@
 ``VelocityCommand`` holds an externally set command. ``RouteFollower`` drives to the route's
 waypoints in turn with a reactive layer on the latest scan: it slows down and stops before
 obstacles in front, turns towards the more open side when blocked, keeps off side walls,
-and backs off when it has made no progress for a while (robots never stay stuck on a wall).
+and backs off when it has made no progress for a while, then re-plans around the obstacle
+(robots never stay stuck on a wall).
 """
 
 from __future__ import annotations
@@ -16,14 +17,6 @@ from protocol.messages import Scan
 
 from .config import FollowerConfig, RouteEnd
 
-# right of way between robots: wait for a priority robot closer than this in front, back off
-# when it is closer still
-GIVE_WAY_DISTANCE = 1.5  # [m], centre to centre
-GIVE_WAY_BACK_OFF = 0.9  # [m]
-GIVE_WAY_ANGLE = math.radians(70.0)
-GIVE_WAY_PATIENCE = 6.0  # [s] of waiting, after which the right of way is ignored ...
-GIVE_WAY_IGNORE = 5.0  # ... for this long [s]
-
 
 class VelocityCommand:
     """A constant command until changed: v [m/s], w [rad/s]."""
@@ -31,7 +24,7 @@ class VelocityCommand:
     def __init__(self, v: float = 0.0, w: float = 0.0):
         self.v, self.w = float(v), float(w)
 
-    def command(self, time: float, pose, scan: Scan | None, right_of_way=()):
+    def command(self, time: float, pose, scan: Scan | None) -> tuple[float, float]:
         return self.v, self.w
 
 
@@ -60,8 +53,6 @@ class RouteFollower:
         self._planner = planner
         self._backoff_time = backoff_time
         self._position = (0.0, 0.0)
-        self._waiting_since: float | None = None
-        self._ignore_until = -1.0
 
     @property
     def waypoint_index(self) -> int:
@@ -71,11 +62,8 @@ class RouteFollower:
     def finished(self) -> bool:
         return self._done
 
-    def command(self, time: float, pose, scan: Scan | None,
-                right_of_way=()) -> tuple[float, float]:
-        """(v, w) for the robot at pose (x, y, theta) given its latest scan; right_of_way:
-        positions (x, y) of robots this one gives way to (it waits, or backs off, while one
-        of them is close in front)."""
+    def command(self, time: float, pose, scan: Scan | None) -> tuple[float, float]:
+        """(v, w) for the robot at pose (x, y, theta) given its latest scan (or None)."""
         c = self._c
         if self._done:
             return 0.0, 0.0
@@ -86,17 +74,6 @@ class RouteFollower:
             return 0.0, 0.0
         if time < self._backoff_until:
             return -0.15, self._backoff_turn
-        give_way = self._give_way(x, y, th, right_of_way) if time >= self._ignore_until \
-            else None
-        if give_way is not None:
-            if self._waiting_since is None:
-                self._waiting_since = time
-            if time - self._waiting_since > GIVE_WAY_PATIENCE:
-                # the other robot is not getting clear (it may be waiting itself): go on
-                self._ignore_until = time + GIVE_WAY_IGNORE
-            self._best_time = time  # waiting is not being stuck
-            return give_way, 0.0
-        self._waiting_since = None
         dist = math.hypot(target[0] - x, target[1] - y)
         if self._watch_progress(time, dist):
             return -0.15, self._backoff_turn
@@ -109,14 +86,6 @@ class RouteFollower:
         return v, min(max(w, -self._w_max), self._w_max)
 
     # ---- helpers ---------------------------------------------------------------------
-    def _give_way(self, x, y, th, others):
-        for ox, oy in others:
-            d = math.hypot(ox - x, oy - y)
-            if d < GIVE_WAY_DISTANCE and abs(_wrap(math.atan2(oy - y, ox - x) - th)) < \
-                    GIVE_WAY_ANGLE:
-                return -0.15 if d < GIVE_WAY_BACK_OFF else 0.0
-        return None
-
     def _advance(self, x, y):
         while True:
             wp = self._route[self._idx]

@@ -1,10 +1,10 @@
 """The paper's odometry noise model (§4.1, Eq. 11-13), as pure numpy functions.
 
 Each increment of true motion between two odometry samples is decomposed into a rotation,
-a translation and a second rotation (Eq. 11); each part gets zero-mean Gaussian noise whose
-STANDARD DEVIATION (the paper's reading of epsilon_b, §4.1) is a linear combination of the
-parts' magnitudes (Eq. 12); the noisy parts are composed onto the previous noisy pose
-(Eq. 13). Poses are (x [m], y [m], theta [rad]).
+a translation and a second rotation (Eq. 11); each part gets zero-mean Gaussian noise
+epsilon_b ~ N(0, b) where b is a linear combination of the parts' magnitudes (Eq. 12) — by
+default b is the variance (see sim2d.config.NoiseForm for why), optionally the std;
+the noisy parts are composed onto the previous noisy pose (Eq. 13). Poses are (x [m], y [m], theta [rad]).
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ def odometry_deltas(prev, now) -> np.ndarray:
     return np.stack([rot1, trans, rot2], axis=-1)
 
 
-def noise_std(deltas, alphas, form: NoiseForm = NoiseForm.STD) -> np.ndarray:
+def noise_std(deltas, alphas, form: NoiseForm = NoiseForm.VARIANCE) -> np.ndarray:
     """Eq. 12's standard deviations [rad, m, rad] [..., 3] for deltas [..., 3]: b itself
-    (NoiseForm.STD, the paper's text) or sqrt(b) (NoiseForm.VARIANCE)."""
+    (NoiseForm.STD) or sqrt(b) (NoiseForm.VARIANCE, the default)."""
     a1, a2, a3, a4 = alphas
     d = np.asarray(deltas, dtype=np.float64)
     rot1, trans, rot2 = np.abs(d[..., 0]), np.abs(d[..., 1]), np.abs(d[..., 2])
@@ -51,7 +51,7 @@ def noise_std(deltas, alphas, form: NoiseForm = NoiseForm.STD) -> np.ndarray:
 
 
 def noisy_deltas(deltas, alphas, rng: np.random.Generator,
-                 form: NoiseForm = NoiseForm.STD) -> np.ndarray:
+                 form: NoiseForm = NoiseForm.VARIANCE) -> np.ndarray:
     """Eq. 12: deltas [..., 3] plus Gaussian noise of std ``noise_std`` (one draw per part)."""
     d = np.asarray(deltas, dtype=np.float64)
     return d + rng.standard_normal(d.shape) * noise_std(d, alphas, form)
@@ -68,7 +68,7 @@ def compose_deltas(pose, deltas) -> np.ndarray:
 
 
 def odometry_noise(true_prev, true_now, odom_prev, alphas, rng: np.random.Generator,
-                   form: NoiseForm = NoiseForm.STD):
+                   form: NoiseForm = NoiseForm.VARIANCE):
     """One odometry sample (Eq. 11-13): the true increment true_prev -> true_now, with noise,
     applied to the previous odometry pose. Poses (x [m], y [m], theta [rad]); returns the new
     odometry pose as an ndarray [3]."""

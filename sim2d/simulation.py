@@ -192,12 +192,9 @@ class Simulation:
         return frames
 
     def _command_all(self) -> None:
-        # robot k gives way to robots 0..k-1 (a fixed priority keeps jams from locking up)
         t = self.time
-        poses = [r.pose for r in self._robots]
         for k, robot in enumerate(self._robots):
-            ahead = [p[:2] for p in poses[:k]]
-            v, w = self._drivers[k].command(t, poses[k], self._last_scan[k], ahead)
+            v, w = self._drivers[k].command(t, robot.pose, self._last_scan[k])
             robot.set_command(v, w)
 
 

@@ -129,3 +129,57 @@ def test_snapshot_unreadable_names_the_file(tmp_path):
     bad.write_bytes(b"\x01\x02")
     with pytest.raises(CenterError, match="tiles.msgpack"):
         load_snapshot(bad)
+
+
+class _RecordingLink:
+    def __init__(self):
+        self.tiles, self.acks, self.stats, self.meta = [], [], [], []
+
+    def publish_tile(self, tile, payload):
+        self.tiles.append(tile)
+
+    def publish_ack(self, robot_id, payload):
+        from protocol.codec import decode
+
+        self.acks.append(decode(payload))
+
+    def publish_stats(self, payload):
+        self.stats.append(payload)
+
+    def publish_meta(self, payload):
+        self.meta.append(payload)
+
+
+def test_writer_applies_in_order_acks_publishes_tiles_and_saves_periodically(tmp_path):
+    import threading
+    import time
+
+    from center.writer import MapWriter, TileCache
+    from mapping.config import RegisterConfig
+
+    intake, inbox, counters = _intake()
+    ledger = intake._ledger
+    link, cache = _RecordingLink(), TileCache()
+    store = TileStore()
+    writer = MapWriter(store, RegisterConfig(), inbox, ledger, counters, link, cache,
+                       tile_max_rate_hz=20.0, stats_period_s=0.05, out_dir=tmp_path,
+                       save_period_s=0.05)
+    stop = threading.Event()
+    thread = threading.Thread(target=writer.run, args=(stop,))
+    thread.start()
+    try:
+        for seq in range(5):
+            intake.on_register("r0", encode(_reg(seq=seq, pose=(0.05 * seq, 0.0, 0.0))))
+        deadline = time.monotonic() + 30
+        while not (tmp_path / "tiles.msgpack").exists() or not link.acks or \
+                link.acks[-1].seq != 4:
+            assert time.monotonic() < deadline, "no ack of seq 4 / no periodic save"
+            time.sleep(0.01)
+    finally:
+        stop.set()
+        thread.join(30)
+    assert [a.seq for a in link.acks] == sorted(a.seq for a in link.acks)  # contiguous acks
+    assert writer.applied == 5 and counters.snapshot()[0] == {"r0": 5}
+    assert set(link.tiles) == set(store.all_tiles())  # every changed tile went out
+    assert {t for t, _ in cache.items()} == set(store.all_tiles())  # and is answerable
+    assert load_snapshot(tmp_path / "tiles.msgpack").all_tiles() == store.all_tiles()

@@ -1,9 +1,9 @@
 """`mrmap demo --serial` end to end: a short run writes every output file, the report has
 its keys, and the matcher's map beats the odometry-only map of the same run.
 
-The run uses 300x the paper's odometry noise: sim2d applies the paper's per-increment noise
-at 40 Hz, where it averages out (odometry alone is then within millimetres of the truth);
-odometry as poor as the paper's Figure 1 is what the matcher must be shown to correct."""
+The run uses the paper's odometry noise (alphas of Eq. 12, b read as a variance: sim2d's
+default), which drifts by metres per minute, as in the paper's Figure 1: that is what the
+matcher must be shown to correct."""
 
 import json
 
@@ -23,7 +23,7 @@ REPORT_KEYS = ("avg_grid_distance_m", "avg_grid_distance_cells",
 def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     rc = main(["demo", "--serial", "--fast", "--quiet", "--robots", "3", "--duration", "15",
-               "--seed", "1", "--odom-noise", "0.06", "0.03", "0.6", "0.3", "--out", str(out)])
+               "--seed", "1", "--out", str(out)])
     return rc, out
 
 

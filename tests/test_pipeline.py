@@ -20,6 +20,7 @@ SEGMENTS = np.array([
     [4.0, 4.0, 4.0, 3.0], [4.0, 3.0, 4.6, 3.0],
 ], dtype=np.float64)
 BEAMS, FOV, RANGE_MAX = 541, math.radians(270), 30.0
+N_SCANS = 80  # per robot
 
 
 def _scan(pose, stamp, rng):
@@ -60,30 +61,30 @@ def _truth(shape_cells=(80, 120)):
 @pytest.mark.parametrize("matcher", [MatcherKind.HECTOR, MatcherKind.GMAPPING])
 def test_two_robots_share_one_map(matcher):
     rng = np.random.default_rng(0)
-    paths = {"r0": _path((1.0, 1.0), (5.0, 1.2), 120, 0.0),
-             "r1": _path((5.0, 2.8), (1.0, 3.0), 120, math.pi)}
+    paths = {"r0": _path((1.0, 1.0), (5.0, 1.2), N_SCANS, 0.0),
+             "r1": _path((5.0, 2.8), (1.0, 3.0), N_SCANS, math.pi)}
     store = TileStore()
     cfg = MappingConfig()
     initial = {rid: tuple(p[0]) for rid, p in paths.items()}
     mapper = SerialMapper(store, initial, matcher, True, cfg)
     dead = DeadReckoningMapper(TileStore(), initial, cfg)
     drift = {rid: np.zeros(3) for rid in paths}
-    for k in range(120):
+    for k in range(N_SCANS):
         for rid, p in paths.items():
             # odometry: the true pose plus a slowly growing bias (a frame that drifts)
-            drift[rid] += [0.002, -0.0015, 0.0008]
+            drift[rid] += [0.003, -0.002, 0.0012]
             odom = tuple(p[k] + drift[rid])
             scan = _scan(p[k], 0.025 * k, rng)
             mapper.process(rid, scan, odom)
             dead.process(rid, scan, odom)
     for rid, c in mapper.counters.items():
-        assert c.captured == 120 and c.optimized >= 115
-        assert 10 <= c.registered <= 120, (rid, c)
+        assert c.captured == N_SCANS and c.optimized == N_SCANS - 1
+        assert 10 <= c.registered < N_SCANS, (rid, c)
     truth = _truth()
     ate, ate_dead = [], []
     for rid, p in paths.items():
         stamps, poses = mapper.trajectory(rid)
-        assert poses.shape == (120, 3)
+        assert poses.shape == (N_SCANS, 3)
         ate.append(absolute_trajectory_error(stamps, poses, stamps, p).rmse)
         ate_dead.append(absolute_trajectory_error(*dead.trajectories()[rid], stamps, p).rmse)
     assert max(ate) < 0.05 and max(ate) < 0.5 * min(ate_dead), (ate, ate_dead)

@@ -332,8 +332,10 @@ def test_saturated_tiles_are_not_republished():
     assert st.pop_dirty() == []
     after = st.tile(0, 0, 0)
     assert after[1] == before[1] and np.array_equal(after[0], before[0])
-    register_scan(st, (0.5, 2.5, 0.0), scan([2.0]))  # (2, 2) turns occupied: a change
-    assert st.pop_dirty() == [(0, 0, 0), (1, 0, 0)]
+    # (2, 2) turns occupied: a change at level 0; its parent (1, 1) was already occupied
+    # (parent of the old end cell (3, 2)) and at the clamp: no change at level 1
+    register_scan(st, (0.5, 2.5, 0.0), scan([2.0]))
+    assert st.pop_dirty() == [(0, 0, 0)]
 
 
 def test_inputs_are_not_mutated_and_bad_fill_gap_is_rejected():

@@ -61,10 +61,12 @@ def test_zero_noise_odometry_equals_truth():
 def test_noise_std_is_eq12():
     d = np.array([0.1, 0.5, -0.2])
     a1, a2, a3, a4 = ALPHAS
-    np.testing.assert_allclose(noise_std(d, ALPHAS), [
+    np.testing.assert_allclose(noise_std(d, ALPHAS, NoiseForm.STD), [
         a1 * 0.1 + a2 * 0.5, a3 * 0.5 + a4 * abs(0.1 - 0.2), a1 * 0.2 + a2 * 0.5])
     np.testing.assert_allclose(noise_std(d, ALPHAS, NoiseForm.VARIANCE) ** 2,
-                               noise_std(d, ALPHAS))
+                               noise_std(d, ALPHAS, NoiseForm.STD))
+    # the default reading is the variance (sim2d.config.NoiseForm)
+    np.testing.assert_allclose(noise_std(d, ALPHAS), noise_std(d, ALPHAS, NoiseForm.VARIANCE))
 
 
 @pytest.mark.parametrize("form", list(NoiseForm))
@@ -82,16 +84,19 @@ def test_sampled_errors_have_eq12_mean_and_variance(form):
 
 def test_odometry_increments_over_a_trajectory_follow_eq12():
     """Recover each step's noisy deltas from the odometry poses; normalised by Eq. 12's std
-    they must be standard normal."""
+    they must be standard normal. (The std reading: under the variance reading the noise of
+    a 25 ms step can exceed the step itself, and a negative translation is not recoverable
+    from poses; both readings' sampling is checked above.)"""
     rng = np.random.default_rng(4)
     truth = _random_walk(rng, 20_001)
-    odom = OdometryNoise(OdometryNoiseConfig(), np.random.default_rng(5), truth[0])
+    config = OdometryNoiseConfig(form=NoiseForm.STD)
+    odom = OdometryNoise(config, np.random.default_rng(5), truth[0])
     out = np.vstack([truth[0], [odom.update(p) for p in truth[1:]]])
     true_d = odometry_deltas(truth[:-1], truth[1:])
     noisy_d = odometry_deltas(out[:-1], out[1:])
     z = (noisy_d - true_d)
     z[:, [0, 2]] = wrap_angle(z[:, [0, 2]])
-    z /= noise_std(true_d, ALPHAS)
+    z /= noise_std(true_d, ALPHAS, config.form)
     n = len(z)
     assert np.all(np.abs(z.mean(axis=0)) < 5 / math.sqrt(n))
     assert np.all(np.abs(z.var(axis=0) - 1.0) < 5 * math.sqrt(2.0 / n))

@@ -66,7 +66,7 @@ def test_odometry_drifts_with_the_default_noise():
     sim = Simulation(world, world.default_robots(1, 0), seed=1)
     f = _record(sim, 8.0)["r0"][-1]
     err = math.hypot(f.odom_pose[0] - f.true_pose[0], f.odom_pose[1] - f.true_pose[1])
-    assert 1e-5 < err < 0.2
+    assert 1e-3 < err < 1.0  # variance reading: ~1-3 m per minute in office_maze
 
 
 def test_a_robot_driven_into_a_wall_stops_at_it():

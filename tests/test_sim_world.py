@@ -167,3 +167,16 @@ def test_bundled_routes_keep_clear_of_walls(name):
         r = np.floor((pts[:, 1] - origin[1]) / res).astype(int)
         worst = clearance[r, c].min()
         assert worst > 0.4, f"{name} {spec.robot_id} passes {worst:.2f} m from a wall"
+
+
+def test_plan_path_reaches_the_goal_through_free_space():
+    from sim2d.routes import plan_path
+
+    world = load_world("office_maze")
+    grid = plan_grid(world)
+    path = plan_path(grid, (1.0, 14.0), (35.8, 27.1))  # west corridor -> north-east room
+    assert len(path) >= 3 and tuple(path[-1]) == (35.8, 27.1)
+    pts = np.vstack([(1.0, 14.0), path])
+    dense = _route_cells(world, pts, 0.1)
+    assert all(grid.ok[grid.to_cell(p)] for p in dense[:-1])
+    assert len(plan_path(grid, (1.0, 14.0), (-50.0, -50.0))) == 0  # outside the world

@@ -28,10 +28,12 @@ def test_gate_first_then_distance_or_angle():
 
 
 def test_gating_config_per_matcher():
-    g = GatingConfig(min_distance=0.2, min_angle=0.1, gmapping_min_distance=0.3)
+    g = GatingConfig(min_distance=0.2, min_angle=0.1, gmapping_min_distance=0.3,
+                     gmapping_min_angle=None)
     assert g.thresholds(MatcherKind.HECTOR) == (0.2, 0.1)
     assert g.thresholds(MatcherKind.GMAPPING) == (0.3, 0.1)
     assert g.thresholds("gmapping") == (0.3, 0.1)
+    assert GatingConfig(hector_min_distance=None).thresholds(MatcherKind.HECTOR)[0] == 0.1
 
 
 def trajectory(n=30):
@@ -67,7 +69,7 @@ def test_tracks_a_trajectory_and_gates(matcher, use_odometry, gmapping):
     truth = trajectory()
     odom = noisy_odometry(truth, np.random.default_rng(7))
     tracker = RobotTracker(truth[0], matcher, use_odometry, gmapping=gmapping,
-                           gating=GatingConfig(min_distance=0.1, min_angle=0.05))
+                           gating=GatingConfig(0.1, 0.05, None, None, None, None))
     registered = []
     for k, (t, o) in enumerate(zip(truth, odom, strict=True)):
         step = tracker.step(store, raycast(t, stamp=0.025 * k), o)

@@ -62,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds (sim source; 0 = until stopped)")
     parser.add_argument("--fast", action="store_true",
                         help="sim source as fast as possible (the agent then waits for acks)")
+    parser.add_argument("--fleet-bodies", action="store_true",
+                        help="sim source: simulate the whole fleet so this robot's scans see "
+                             "the other robots (the serial pipeline's world; costs the "
+                             "simulation of every robot in every agent)")
     parser.add_argument("--initial-pose", type=_pose, default=None, metavar="X,Y,THETA",
                         help="known initial pose (default: the sim spec's start pose)")
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
@@ -123,7 +127,8 @@ def run(args: argparse.Namespace) -> int:
     config = AgentConfig(
         robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
-        duration_s=args.duration, fast=args.fast, initial_pose=args.initial_pose,
+        duration_s=args.duration, fast=args.fast, fleet_bodies=args.fleet_bodies,
+        initial_pose=args.initial_pose,
         matcher=MatcherKind(args.matcher), use_odometry=args.use_odometry,
         mapping=_with_gate(_with_usable_range(
             replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
