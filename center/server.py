@@ -28,6 +28,9 @@ from .writer import MapWriter, TileCache
 
 log = logging.getLogger("mrmap.center")
 
+# register samples Zenoh may hold before the intake thread takes them; when full, Zenoh
+# blocks (reliable senders with congestion control BLOCK then wait: backpressure)
+_INTAKE_CHANNEL_CAPACITY = 8192
 STATS_NAME = "center_stats.json"  # the final counts, written at shutdown beside the map
 
 
@@ -159,6 +162,19 @@ def run_center(conf_json5: str, config: CenterConfig,
             robot_id = None
         intake.on_register(robot_id, sample.payload.to_bytes())
 
+    def intake_loop(channel) -> None:
+        """Zenoh queues register samples in a FIFO channel (no Python per sample on its
+        threads); this thread only decodes, validates and enqueues them, draining every
+        sample that is there per wake-up (one GIL hand-off for a burst, not one each)."""
+        while True:
+            try:
+                sample = channel.recv()
+                while sample is not None:
+                    on_register(sample)
+                    sample = channel.try_recv()
+            except zenoh.ZError:
+                return  # the subscriber was undeclared: the channel is closed
+
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
@@ -173,7 +189,11 @@ def run_center(conf_json5: str, config: CenterConfig,
         writer_thread.start()
         responder.start()
         subscriber = session.declare_subscriber(
-            keys.robots_wildcard_key(fleet, keys.KeyKind.REGISTER), on_register)
+            keys.robots_wildcard_key(fleet, keys.KeyKind.REGISTER),
+            zenoh.handlers.FifoChannel(_INTAKE_CHANNEL_CAPACITY))
+        intake_thread = threading.Thread(target=intake_loop, args=(subscriber.handler,),
+                                         name="center-intake", daemon=True)
+        intake_thread.start()
         queryable = session.declare_queryable(keys.map_query_key(fleet), requests.put)
         roster_sub = session.liveliness().declare_subscriber(
             keys.alive_robots_wildcard_key(fleet), roster.on_token, history=True)
@@ -187,6 +207,7 @@ def run_center(conf_json5: str, config: CenterConfig,
                     break
         finally:
             subscriber.undeclare()  # no new registrations; the writer drains what is queued
+            intake_thread.join(timeout=10)
             writer_stop.set()
             writer_thread.join()
             token.undeclare()

@@ -235,15 +235,17 @@ def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, 
 
 @njit(cache=True)
 def _rotate(points, free, n, t, cell, rot, rot_free):
-    """For heading t: the endpoints and the free points rotated into the map axes, in cells
-    (rot, rot_free [n, 2]). Shared by every move with that heading."""
+    """For heading t, in cells along the map axes: the endpoints (rot) and the free points
+    relative to them (rot_free), [n, 2]. Shared by every move with that heading."""
     c, s = math.cos(t), math.sin(t)
     inv_cell = 1.0 / cell
     for k in range(n):
         rot[k, 0] = (c * points[k, 0] - s * points[k, 1]) * inv_cell
         rot[k, 1] = (s * points[k, 0] + c * points[k, 1]) * inv_cell
-        rot_free[k, 0] = (c * free[k, 0] - s * free[k, 1]) * inv_cell
-        rot_free[k, 1] = (s * free[k, 0] + c * free[k, 1]) * inv_cell
+        dx = free[k, 0] - points[k, 0]
+        dy = free[k, 1] - points[k, 1]
+        rot_free[k, 0] = (c * dx - s * dy) * inv_cell
+        rot_free[k, 1] = (s * dx + c * dy) * inv_cell
 
 
 @njit(cache=True)
@@ -263,27 +265,32 @@ def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, 
     run_mask = (1 << span) - 1
     unmatched = 1e30
     mx2 = np.empty(span)  # per beam: squared x distance to each kernel column's centre
-    ux0 = x / cell
-    uy0 = y / cell
+    # window-relative cell coordinates: inside the window they are >= 0, so truncation is
+    # floor (no floor calls on the hot path)
+    ux0 = x / cell - wi0
+    uy0 = y / cell - wj0
     score = 0.0
     likelihood = 0.0
     matched = 0
     for k in range(n):
         ux = ux0 + rot[k, 0]
         uy = uy0 + rot[k, 1]
-        fux = math.floor(ux)
-        fuy = math.floor(uy)
-        hi = int(fux) - wi0
-        hj = int(fuy) - wj0
-        # the free cell's offset from the endpoint's cell (gmapping: pf = pr + ipfree)
-        oi = int(math.floor(ux0 + rot_free[k, 0])) - wi0 - hi
-        oj = int(math.floor(uy0 + rot_free[k, 1])) - wj0 - hj
-        if (hi < pad or hj < pad or hi >= last_col or hj >= last_row or abs(oi) > 2
-                or abs(oj) > 2):
+        if ux < pad or uy < pad or ux >= last_col or uy >= last_row:
             likelihood += no_hit
             continue
-        ox = (ux - fux - 0.5) * cell  # endpoint relative to its cell's centre
-        oy = (uy - fuy - 0.5) * cell
+        hi = int(ux)
+        hj = int(uy)
+        ax = ux - hi  # in [0, 1)
+        ay = uy - hj
+        # the free cell's offset from the endpoint's cell (gmapping: pf = pr + ipfree);
+        # ax + d > -2 for the back step d >= -1.5 cells, so truncation after +3 is floor
+        oi = int(ax + rot_free[k, 0] + 3.0) - 3
+        oj = int(ay + rot_free[k, 1] + 3.0) - 3
+        if abs(oi) > 2 or abs(oj) > 2:
+            likelihood += no_hit
+            continue
+        ox = (ax - 0.5) * cell  # endpoint relative to its cell's centre
+        oy = (ay - 0.5) * cell
         c0 = hi - kernel
         w = (c0 - 1) >> 5
         off = c0 - (w << 5)

@@ -400,11 +400,16 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos
         bx1 = max(bx1, fx)
         by0 = min(by0, fy)
         by1 = max(by1, fy)
-    # bbox with a one-cell margin, aligned to the coarsest level so pooling meets its grid
+    # bbox with a one-cell margin, aligned to the coarsest level so pooling meets its grid;
+    # in x to the tiles of the coarsest level, so that at every level a mask row is a whole
+    # number of tile rows and the apply pass works on whole tile rows (fixed-length loops
+    # vectorise; a ragged run is mostly scalar remainder: ~2x the cost of a whole row)
+    t = logodds[0].shape[1]
     a = 1 << (n_levels - 1)
-    i0 = ((bx0 - 1) // a) * a
+    ax = t << (n_levels - 1)
+    i0 = ((bx0 - 1) // ax) * ax
     j0 = ((by0 - 1) // a) * a
-    w = ((bx1 + 2 - i0 + a - 1) // a) * a
+    w = ((bx1 + 2 - i0 + ax - 1) // ax) * ax
     h = ((by1 + 2 - j0 + a - 1) // a) * a
     info[_I_I0] = i0
     info[_I_J0] = j0
@@ -414,7 +419,6 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos
     info[_I_NEED_CROSS] = 0
     if w * h > masks[0].shape[0] or h + 2 > row_start.shape[0] or h > extents[0].shape[0]:
         return _GROW
-    t = logodds[0].shape[1]
     for lv in range(n_levels):
         li0 = i0 >> lv
         lj0 = j0 >> lv
@@ -630,14 +634,19 @@ def _pool(src16, sext, sw, sh, dst, dext):
             continue
         c0 = a0 // 2
         c1 = a1 // 2
-        top = r * sw  # row 2r in uint16 units
+        top = r * sw + c0  # row 2r in uint16 units
         bot = top + dw
-        out = r * dw
-        for c in range(c0, c1 + 1):
-            a = src16[top + c]
-            b = src16[bot + c]
-            dst[out + c] = np.uint8(max(max(a & np.uint16(255), a >> np.uint16(8)),
-                                        max(b & np.uint16(255), b >> np.uint16(8))))
+        out = r * dw + c0
+        nc = c1 - c0 + 1
+        # slices indexed by the loop counter: no wraparound checks, so the loop vectorises
+        tops = src16[top:top + nc]
+        bots = src16[bot:bot + nc]
+        outs = dst[out:out + nc]
+        for c in range(nc):
+            a = tops[c]
+            b = bots[c]
+            outs[c] = np.uint8(max(max(a & np.uint16(255), a >> np.uint16(8)),
+                                   max(b & np.uint16(255), b >> np.uint16(8))))
         dext[r, 0] = c0
         dext[r, 1] = c1
 
@@ -648,7 +657,9 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
     """Find the tiles with any non-zero mask cell per level; if all exist, apply the masks
     to them, bump the versions of the tiles whose values changed, flag those dirty, clear the
     masks. Else record the missing tiles (level, tx, ty) and return _MISSING_TILES without
-    writing anything."""
+    writing anything. The candidates are the tiles the row extents overlap; only one that
+    does not exist has its mask cells read (an extent may span an all-zero tile, which must
+    not be allocated), so a scan into an allocated map reads the mask once, in the apply."""
     n_levels = len(masks)
     i0 = info[_I_I0]
     j0 = info[_I_J0]
@@ -671,48 +682,52 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
         tile_dims[lv, 2] = ntx
         tile_dims[lv, 3] = nty
         slots = tile_slots[lv]
-        slots[: ntx * nty] = -2  # -2 untouched, -1 touched (slot not looked up yet)
+        slots[: ntx * nty] = -2  # -2 not looked up, -3 missing (recorded), else the slot
         mask = masks[lv]
         ext = extents[lv]
+        index = indices[lv]
+        ox = origins[lv, 0]
+        oy = origins[lv, 1]
         if count_cells:
             touched = 0
             for r in range(lh):
-                for q in range(r * lw + ext[r, 0], r * lw + ext[r, 1] + 1):
-                    touched += mask[q] != 0
+                run = mask[r * lw + ext[r, 0]: r * lw + ext[r, 1] + 1]
+                for q in range(run.shape[0]):
+                    touched += run[q] != 0
             info[_I_TOUCHED + lv] = touched
         for r in range(lh):
             c0 = ext[r, 0]
             c1 = ext[r, 1]
-            row = ((lj0 + r) // t - tyf) * ntx - txf
-            c = c0
-            while c <= c1:
-                tx = (li0 + c) // t
-                cend = min(c1, (tx + 1) * t - li0 - 1)
-                if slots[row + tx] == -2:
-                    seen = np.uint8(0)
-                    for q in range(r * lw + c, r * lw + cend + 1):
-                        seen |= mask[q]
-                    if seen:
-                        slots[row + tx] = -1
-                c = cend + 1
-        index = indices[lv]
-        for k in range(ntx * nty):
-            if slots[k] == -1:
-                tx = txf + k % ntx
-                ty = tyf + k // ntx
-                rr = ty - origins[lv, 1]
-                cc = tx - origins[lv, 0]
-                s = -1
+            if c1 < c0:
+                continue
+            ty = (lj0 + r) // t
+            row = (ty - tyf) * ntx - txf
+            for tx in range((li0 + c0) // t, (li0 + c1) // t + 1):
+                k = row + tx
+                if slots[k] >= -1 or slots[k] == -3:
+                    continue
+                rr = ty - oy
+                cc = tx - ox
+                sl = -1
                 if 0 <= rr < index.shape[0] and 0 <= cc < index.shape[1]:
-                    s = index[rr, cc]
-                if s < 0:
+                    sl = index[rr, cc]
+                if sl >= 0:
+                    slots[k] = sl
+                    continue
+                # missing: only if this row has a non-zero cell in it
+                a = max(c0, tx * t - li0)
+                b = min(c1, (tx + 1) * t - li0 - 1)
+                run = mask[r * lw + a: r * lw + b + 1]
+                seen = np.uint8(0)
+                for q in range(run.shape[0]):
+                    seen |= run[q]
+                if seen:
+                    slots[k] = -3
                     if n_miss < missing.shape[0]:
                         missing[n_miss, 0] = lv
                         missing[n_miss, 1] = tx
                         missing[n_miss, 2] = ty
                     n_miss += 1
-                else:
-                    slots[k] = s
     info[_I_NMISS] = n_miss
     if n_miss > 0:
         return _MISSING_TILES
@@ -725,7 +740,6 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
         lj0 = j0 >> lv
         lw = w >> lv
         lh = h >> lv
-        txf = tile_dims[lv, 0]
         tyf = tile_dims[lv, 1]
         ntx = tile_dims[lv, 2]
         slots = tile_slots[lv]
@@ -742,18 +756,14 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
                 continue
             ty = (lj0 + r) // t
             rr = lj0 + r - ty * t
-            row = (ty - tyf) * ntx - txf
-            c = c0
-            while c <= c1:
-                tx = (li0 + c) // t
-                ci = li0 + c - tx * t
-                cend = min(c1, c + (t - ci) - 1)
-                s = slots[row + tx]
+            row = (ty - tyf) * ntx  # li0 is tile-aligned: mask column c is in tile c // t
+            for kx in range(c0 // t, c1 // t + 1):
+                s = slots[row + kx]
                 if s >= 0:
-                    if _apply_run(mask, r * lw + c, pool[s, rr], prob[s, rr], ci,
-                                  cend - c + 1, lo_free, lo_occ, lo_min, lo_max):
-                        changed[row + tx] = 1
-                c = cend + 1
+                    mo = r * lw + kx * t
+                    if _apply_run(mask[mo:mo + t], pool[s, rr], prob[s, rr], lo_free, lo_occ,
+                                  lo_min, lo_max):
+                        changed[row + kx] = 1
             mask[r * lw + c0: r * lw + c1 + 1] = 0
             ext[r, 0] = _EMPTY
             ext[r, 1] = -1
@@ -767,29 +777,31 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
     return _OK
 
 
-@njit(**_KERNEL)  # not inlined: compiled on its own it vectorises, inside _plan_apply not
-def _apply_run(mask, mo, lrow, prow, ci, nc, lo_free, lo_occ, lo_min, lo_max):
-    """One tile-row run (at most tile_size cells). Skipped when no value would change (mask
-    all 0, or every cell already at its clamp: most of a well-observed map); else written
-    branch-free, so that it vectorises (plain loops over the run: a chunked loop inside does
-    not), with `prob` refreshed. Returns whether anything changed."""
+@njit(inline="always", **_KERNEL)
+def _apply_run(mask, lrow, prow, lo_free, lo_occ, lo_min, lo_max):
+    """One tile-row run (at most tile_size cells; mask, lrow, prow are slices of the same
+    length). Skipped when no value would change (mask all 0, or every cell already at its
+    clamp: most of a well-observed map); else written branch-free, `prob` refreshed. Returns
+    whether anything changed. The arguments are slices so that the loops index from 0 with a
+    loop counter: numba then drops its negative-index wraparound and LLVM vectorises (with
+    `base + q` indexing neither loop vectorises: ~8x slower)."""
     differs = False
-    for q in range(nc):
-        m = mask[mo + q]
-        v = lrow[ci + q]
+    for q in range(mask.shape[0]):
+        m = mask[q]
+        v = lrow[q]
         d = lo_free if m == 1 else np.float32(0.0)
         d = lo_occ if m == 2 else d
         nv = min(max(v + d, lo_min), lo_max)
         differs |= (nv != v) & (m != 0)
     if differs:
-        for q in range(nc):
-            m = mask[mo + q]
-            v = lrow[ci + q]
+        for q in range(mask.shape[0]):
+            m = mask[q]
+            v = lrow[q]
             d = lo_free if m == 1 else np.float32(0.0)
             d = lo_occ if m == 2 else d
             nv = min(max(v + d, lo_min), lo_max)
             nv = nv if m != 0 else v
-            lrow[ci + q] = nv
+            lrow[q] = nv
             p = sigmoid32(nv)
-            prow[ci + q] = p if m != 0 else prow[ci + q]
+            prow[q] = p if m != 0 else prow[q]
     return differs

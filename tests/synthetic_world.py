@@ -57,13 +57,11 @@ def paint_store(segments: np.ndarray = ROOM_SEGMENTS,
 def _write_dense(store: TileStore, lv: int, i0: int, j0: int, dense: np.ndarray) -> None:
     g = store.geometry
     grid = store.level(lv)
-    t = g.tile_size
     jj, ii = np.mgrid[j0:j0 + dense.shape[0], i0:i0 + dense.shape[1]]
     tx, ty, ci, cj = g.cell_to_tile(ii.ravel(), jj.ravel())
     slots = grid.ensure(tx, ty)
     grid.logodds[slots, cj, ci] = dense.ravel()
     store.mark_touched(lv, np.unique(slots))
-    assert grid.tile_size == t
 
 
 def raycast(pose, segments: np.ndarray = ROOM_SEGMENTS, n_beams: int = 541,

@@ -110,5 +110,5 @@ def test_killing_an_agent_disturbs_neither_the_others_nor_the_center(fleet):
         n = before.registered.get(rid, 0) + s["registrations"]
         wait_for(lambda rid=rid, n=n: latest().registered.get(rid) == n, 10,
                  f"the center's count for {rid}")
-    assert latest().rejected == before.rejected == {}
+    assert set(latest().rejected) <= {"duplicate"}  # at most deduplicated resends
     assert _map_summary(session)["tiles"] > 0  # still answering queries

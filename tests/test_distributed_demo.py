@@ -27,7 +27,8 @@ def test_distributed_demo_matches_the_serial_pipeline(tmp_path):
     for rid, r in report["robots"].items():
         assert r["registered"] == r["registrations_sent"] > 0, rid
         assert report["center"]["registered"][rid] == r["registered"], rid
-    assert report["center"]["rejected"] == {}
+    # nothing refused but, at most, replays of a resend after a stalled ack (deduplicated)
+    assert set(report["center"]["rejected"]) <= {"duplicate"}
 
     serial = run_serial(DemoOptions(robots=3, duration=DURATION_S, seed=0, fast=True,
                                     progress=False, odometry_baseline=False,
