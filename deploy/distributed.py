@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.errors import MrmapError
+
 from .demo_options import DemoOptions
 
 PROGRESS_PERIOD_S = 1.0
@@ -39,7 +41,7 @@ CENTER_STOP_TIMEOUT_S = 60.0
 FAST_TILE_RATE_HZ = 0.0
 
 
-class DemoError(RuntimeError):
+class DemoError(MrmapError):
     """A child process failed or did not come up in time; the text names it and its log."""
 
 

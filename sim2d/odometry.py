@@ -4,7 +4,8 @@ Each increment of true motion between two odometry samples is decomposed into a 
 a translation and a second rotation (Eq. 11); each part gets zero-mean Gaussian noise
 epsilon_b ~ N(0, b) where b is a linear combination of the parts' magnitudes (Eq. 12) — by
 default b is the variance (see sim2d.config.NoiseForm for why), optionally the std;
-the noisy parts are composed onto the previous noisy pose (Eq. 13). Poses are (x [m], y [m], theta [rad]).
+the noisy parts are composed onto the previous noisy pose (Eq. 13).
+Poses are (x [m], y [m], theta [rad]).
 """
 
 from __future__ import annotations

@@ -46,14 +46,25 @@ def summary_lines(report: dict, out) -> list[str]:
 
 
 def run(args) -> int:
+    import sys
+
+    from protocol.errors import MrmapError
+
     opts = options_from_args(args)
-    if opts.serial:
-        from deploy.serial import run_serial
+    try:
+        if opts.serial:
+            from deploy.serial import run_serial
 
-        report = run_serial(opts)
-    else:
-        from deploy.distributed import run_distributed_demo
+            report = run_serial(opts)
+        else:
+            from deploy.distributed import run_distributed_demo
 
-        report = run_distributed_demo(opts)
+            report = run_distributed_demo(opts)
+    except KeyboardInterrupt:
+        print("mrmap demo: interrupted; child processes stopped", file=sys.stderr)
+        return 130
+    except MrmapError as e:  # DemoError, world/sim errors...: a clear line, no traceback
+        print(f"mrmap demo: {e}", file=sys.stderr)
+        return 1
     print("\n".join(summary_lines(report, opts.out)))
     return 0
