@@ -126,7 +126,6 @@ class ScanRaster:
         # level l mask is (h >> l) x (w >> l) of the fine bbox: a quarter of the one below
         self.masks = tuple(np.zeros(max(mask_cells >> (2 * lv), 16) & ~1, dtype=np.uint8)
                            for lv in range(L))
-        self.masks16 = tuple(m.view(np.uint16) for m in self.masks)  # for pooling
         # [row, 0] first written column, [row, 1] last (empty: first > last)
         self.extents = tuple(_empty_extents(max(rows >> lv, 4)) for lv in range(L))
         self.row_start = np.zeros(rows + 2, dtype=np.int64)  # crossings per row (CSR)
@@ -142,7 +141,7 @@ class ScanRaster:
         if self._scan_args is None:
             self._scan_args = (self.cos_a, self.sin_a, self.inv_chord, self.ex, self.ey,
                                self.lens, self.cuts, self.row_start, self.cross_x,
-                               self.cross_dir, self.masks, self.masks16, self.extents,
+                               self.cross_dir, self.masks, self.extents,
                                self.tile_slots, self.tile_changed, self.tile_dims,
                                self.missing, self.info)
         return self._scan_args
@@ -346,7 +345,7 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
 
 @njit(**_KERNEL)
 def _raster_batch(poses, ranges, k0, range_min, range_max, c0, closed, params, cos_a, sin_a,
-                  inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks, masks16,
+                  inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks,
                   extents, tile_slots, tile_changed, tile_dims, missing, info, indices,
                   origins, logodds, probs, versions, dirty):
     """_raster_scan for scans k0.. in turn; stops at the first that is not _OK and returns
@@ -354,7 +353,7 @@ def _raster_batch(poses, ranges, k0, range_min, range_max, c0, closed, params, c
     for k in range(k0, poses.shape[0]):
         status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], range_min,
                               range_max, c0, closed, params, cos_a, sin_a, inv_chord, ex, ey,
-                              lens, cuts, row_start, cross_x, cross_dir, masks, masks16,
+                              lens, cuts, row_start, cross_x, cross_dir, masks,
                               extents, tile_slots, tile_changed, tile_dims, missing, info,
                               indices, origins, logodds, probs, versions, dirty)
         if status != _OK:
@@ -364,7 +363,7 @@ def _raster_batch(poses, ranges, k0, range_min, range_max, c0, closed, params, c
 
 @njit(**_KERNEL)
 def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos_a, sin_a,
-                 inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks, masks16,
+                 inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks,
                  extents, tile_slots, tile_changed, tile_dims, missing, info, indices, origins,
                  logodds, probs, versions, dirty):
     """Rasterise one scan into the fine mask, pool the coarse masks, then plan + apply.
@@ -448,7 +447,7 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos
             e0[cj, 0] = min(e0[cj, 0], ci)
             e0[cj, 1] = max(e0[cj, 1], ci)
     for lv in range(1, n_levels):
-        _pool(masks16[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
+        _pool(masks[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
               masks[lv], extents[lv])
     return _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info,
                        params, indices, origins, logodds, probs, versions, dirty)
@@ -623,9 +622,10 @@ def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
 
 
 @njit(**_KERNEL)
-def _pool(src16, sext, sw, sh, dst, dext):
-    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents. The
-    source is read as uint16 pairs of horizontal neighbours so that the loop vectorises."""
+def _pool(src, sext, sw, sh, dst, dext):
+    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents. Rows
+    are taken as slices indexed by the loop counter so that the loop vectorises (stride-2
+    byte loads; ~3x faster than max over uint16 pairs, which numba widens to int64)."""
     dw = sw // 2
     for r in range(sh // 2):
         a0 = min(sext[2 * r, 0], sext[2 * r + 1, 0])
@@ -634,19 +634,12 @@ def _pool(src16, sext, sw, sh, dst, dext):
             continue
         c0 = a0 // 2
         c1 = a1 // 2
-        top = r * sw + c0  # row 2r in uint16 units
-        bot = top + dw
-        out = r * dw + c0
         nc = c1 - c0 + 1
-        # slices indexed by the loop counter: no wraparound checks, so the loop vectorises
-        tops = src16[top:top + nc]
-        bots = src16[bot:bot + nc]
-        outs = dst[out:out + nc]
+        top = src[2 * r * sw + 2 * c0: 2 * r * sw + 2 * c0 + 2 * nc]
+        bot = src[(2 * r + 1) * sw + 2 * c0: (2 * r + 1) * sw + 2 * c0 + 2 * nc]
+        out = dst[r * dw + c0: r * dw + c0 + nc]
         for c in range(nc):
-            a = tops[c]
-            b = bots[c]
-            outs[c] = np.uint8(max(max(a & np.uint16(255), a >> np.uint16(8)),
-                                   max(b & np.uint16(255), b >> np.uint16(8))))
+            out[c] = max(max(top[2 * c], top[2 * c + 1]), max(bot[2 * c], bot[2 * c + 1]))
         dext[r, 0] = c0
         dext[r, 1] = c1
 

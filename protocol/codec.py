@@ -99,7 +99,7 @@ def _fields_out(msg) -> dict:
         return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
                 "stamp": float(msg.stamp), "pose": _pose_out(msg.pose),
                 "odom": _pose_out(msg.odom), "scan": _scan_fields(msg.scan),
-                "sent_at": float(msg.sent_at)}
+                "sent_at": float(msg.sent_at), "floor_seq": int(msg.floor_seq)}
     if isinstance(msg, Ack):
         return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq)}
     if isinstance(msg, Tile):
@@ -263,7 +263,8 @@ def _registration(d, path: str) -> Registration:
         seq=_int(d, "seq", path, 0, MAX_SEQ), stamp=_float(d, "stamp", path),
         pose=_pose(d, "pose", path), odom=_pose(d, "odom", path),
         scan=_scan(_get(d, "scan", path), path + ".scan"),
-        sent_at=_float(d, "sent_at", path, 0.0))
+        sent_at=_float(d, "sent_at", path, 0.0),
+        floor_seq=_int(d, "floor_seq", path, 0, MAX_SEQ, 0))
 
 
 def _ack(d, path: str) -> Ack:

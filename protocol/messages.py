@@ -66,6 +66,9 @@ class Registration:
     odom: Pose2
     scan: Scan
     sent_at: float = 0.0  # sender's wall clock when captured, for latency figures [s]
+    # the sender holds no seq below this for this boot any more (its full outbox dropped
+    # them, issue 6): the center may skip the stream forward to it instead of waiting
+    floor_seq: int = 0
 
 
 @dataclass(frozen=True)
