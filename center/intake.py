@@ -61,7 +61,7 @@ class RegistrationIntake:
         if self._inbox.qsize() >= self._capacity:
             return self._refuse("queue_full", f"robot {reg.robot_id!r} seq {reg.seq}: "
                                 f"{self._capacity} registrations already queued")
-        verdict = self._ledger.admit(reg.robot_id, reg.boot_id, reg.seq)
+        verdict = self._ledger.admit(reg.robot_id, reg.boot_id, reg.seq, reg.floor_seq)
         if verdict is not Verdict.ACCEPT:
             return self._refuse(verdict.value, f"robot {reg.robot_id!r} boot {reg.boot_id} "
                                 f"seq {reg.seq}")

@@ -32,12 +32,32 @@ class RegistrationLedger:
         self._next_accept: dict[StreamKey, int] = {}
         self._applied: dict[StreamKey, int] = {}  # highest contiguous applied seq, -1 if none
         self._ack_requests: set[StreamKey] = set()
+        self.skipped = 0  # seqs given up by their senders (floor_seq), never applied
 
-    def admit(self, robot_id: str, boot_id: str, seq: int) -> Verdict:
-        """Decide whether a received registration may enter the queue (and reserve it)."""
+    def restore(self, streams: dict[StreamKey, int]) -> None:
+        """A restarted center's state (write-ahead log): per stream the highest contiguous
+        applied seq; those streams continue after it (and are re-acked)."""
+        with self._lock:
+            for key, seq in streams.items():
+                self._applied[key] = max(self._applied.get(key, -1), seq)
+                self._next_accept[key] = max(self._next_accept.get(key, 0), seq + 1)
+                self._ack_requests.add(key)
+
+    def streams(self) -> dict[StreamKey, int]:
+        """Per stream the highest applied seq (what a checkpoint records)."""
+        with self._lock:
+            return dict(self._applied)
+
+    def admit(self, robot_id: str, boot_id: str, seq: int, floor_seq: int = 0) -> Verdict:
+        """Decide whether a received registration may enter the queue (and reserve it).
+        floor_seq: the sender holds nothing below it (its full outbox dropped those), so the
+        stream skips forward to it rather than wait for them."""
         key = (robot_id, boot_id)
         with self._lock:
             expected = self._next_accept.get(key, 0)
+            if expected < floor_seq == seq:
+                self.skipped += floor_seq - expected
+                expected = floor_seq
             if seq == expected:
                 self._next_accept[key] = expected + 1
                 return Verdict.ACCEPT

@@ -16,7 +16,7 @@ from mapping.grid import TileStore
 from mapping.register import register_scan
 from protocol import keys
 from protocol.codec import decode, encode
-from protocol.errors import KeyExprError
+from protocol.errors import KeyExprError, MrmapError
 from protocol.geometry import TileGeometry
 from protocol.messages import Scan
 
@@ -24,6 +24,7 @@ from .config import CenterConfig
 from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
 from .stats import CenterCounters
+from .wal import CenterWal
 from .writer import MapWriter, TileCache
 
 log = logging.getLogger("mrmap.center")
@@ -138,6 +139,26 @@ def warm_up(config: CenterConfig) -> None:
     register_scan(scratch, (0.0, 0.0, 0.0), scan, config.register)
 
 
+def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
+             config: CenterConfig) -> TileStore:
+    """A restarted center's map and ledger: the checkpoint's, plus the log tail re-registered
+    (a fresh center: the empty store, nothing to restore)."""
+    rec = wal.recover()
+    if rec.store is not None:
+        store = rec.store
+    for reg in rec.tail:
+        try:
+            register_scan(store, reg.pose, reg.scan, config.register)
+        except MrmapError as e:
+            log.error("replaying robot %s seq %d: RegisterScan refused it: %s", reg.robot_id,
+                      reg.seq, e)
+    ledger.restore(rec.streams)
+    if rec.streams:
+        log.info("center recovered: %d tiles, streams %s", len(store.all_tiles()),
+                 {f"{r}/{b[:8]}": s for (r, b), s in sorted(rec.streams.items())})
+    return store
+
+
 def run_center(conf_json5: str, config: CenterConfig,
                stop: threading.Event | None = None) -> CenterResult:
     """Serve the map until `stop` is set; then drain the queue, save the map, close."""
@@ -147,6 +168,10 @@ def run_center(conf_json5: str, config: CenterConfig,
     store = TileStore(geometry)
     inbox: queue.Queue = queue.Queue()
     ledger = RegistrationLedger()
+    wal = None
+    if config.out_dir is not None:
+        wal = CenterWal(config.out_dir)
+        store = _recover(wal, store, ledger, config)
     counters = CenterCounters()
     cache = TileCache()
     intake = RegistrationIntake(config.robot_ids, ledger, inbox, counters,
@@ -179,7 +204,7 @@ def run_center(conf_json5: str, config: CenterConfig,
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
-                           config.save_period_s)
+                           config.save_period_s, wal=wal)
         writer_stop = threading.Event()
         writer_thread = threading.Thread(target=writer.run, args=(writer_stop,),
                                          name="center-writer", daemon=True)
@@ -215,6 +240,8 @@ def run_center(conf_json5: str, config: CenterConfig,
             queryable.undeclare()
             requests.put(None)
             responder.join(timeout=5)
+            if wal is not None:
+                wal.close()
     registered, rejected, p50, p99 = counters.snapshot()
     log.info("center down: registered %s, rejected %s", registered, rejected)
     result = CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))

@@ -61,7 +61,7 @@ class MapWriter:
     def __init__(self, store: TileStore, register_params: RegisterConfig, inbox: queue.Queue,
                  ledger: RegistrationLedger, counters: CenterCounters, link: CenterLink,
                  cache: TileCache, tile_max_rate_hz: float, stats_period_s: float,
-                 out_dir: Path | None, save_period_s: float):
+                 out_dir: Path | None, save_period_s: float, wal=None):
         self.store = store
         self._params = register_params
         self._inbox = inbox
@@ -75,6 +75,7 @@ class MapWriter:
         self._save_period_s = save_period_s
         self.applied = 0
         self._saver: threading.Thread | None = None
+        self._wal = wal  # center.wal.CenterWal or None: applied registrations logged, acked after
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -82,6 +83,7 @@ class MapWriter:
         next_stats = now
         next_save = now + self._save_period_s if self._save_period_s > 0 else float("inf")
         self._publish_meta()
+        self._coalescer.mark(self.store.all_tiles())  # a recovered map is published anew
         while True:
             wait = self._coalescer.next_due_in(now)
             wait = 0.05 if wait is None else min(0.05, wait)
@@ -137,11 +139,15 @@ class MapWriter:
             # moving (the seq is consumed so later ones are not blocked behind it)
             log.error("robot %s seq %d: RegisterScan refused it: %s", reg.robot_id, reg.seq, e)
             self._counters.count_rejected("register_error")
+            if self._wal is not None:
+                self._wal.append(reg)
             self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
             return
         self._applied(reg)
 
     def _applied(self, reg) -> None:
+        if self._wal is not None:
+            self._wal.append(reg)
         self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
         latency = time.time() - reg.sent_at if reg.sent_at > 0 else None
         self._counters.count_registered(reg.robot_id, latency)
@@ -158,6 +164,8 @@ class MapWriter:
             self._link.publish_tile((lv, tx, ty), payload)
 
     def _publish_acks(self) -> None:
+        if self._wal is not None:
+            self._wal.sync()  # an ack means "in the log": one fsync per batch
         for robot_id, boot_id, seq in self._ledger.pop_acks():
             self._link.publish_ack(robot_id, encode(Ack(robot_id, boot_id, seq)))
 
@@ -184,7 +192,10 @@ class MapWriter:
                 return  # the previous save is still being written: skip this one
             self._saver.join()
         tiles = [(t, *self.store.tile(*t)) for t in self.store.all_tiles()]
-        args = (self.store.geometry, tiles, self.store.map_version, self._out_dir)
+        checkpoint = None
+        if self._wal is not None:  # the copied tiles hold every segment up to the closed one
+            checkpoint = (self._wal, self._wal.rotate(), self._ledger.streams())
+        args = (self.store.geometry, tiles, self.store.map_version, self._out_dir, checkpoint)
         if background:
             self._saver = threading.Thread(target=_write_files, args=args, name="center-saver",
                                            daemon=True)
@@ -193,7 +204,7 @@ class MapWriter:
             _write_files(*args)
 
 
-def _write_files(geometry, tiles, map_version: int, out_dir: Path) -> None:
+def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=None) -> None:
     try:
         store = TileStore(geometry)
         for (lv, tx, ty), data, version in tiles:
@@ -201,5 +212,8 @@ def _write_files(geometry, tiles, map_version: int, out_dir: Path) -> None:
         store.map_version = map_version
         save_map_files(store, out_dir)
         save_snapshot(store, out_dir / SNAPSHOT_NAME)
+        if checkpoint is not None:
+            wal, segment, streams = checkpoint
+            wal.checkpoint(segment, store, streams)
     except Exception as e:  # noqa: BLE001 - a full disk must not stop the map server
         log.error("saving the map into %s failed: %s", out_dir, e)

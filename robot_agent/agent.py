@@ -34,6 +34,7 @@ from protocol.tum import write_tum
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .outbox import Outbox
+from .outbox_store import CREATED_NAME, CreatedRecords, DurableOutbox, outbox_path
 from .replica import MapReplica
 from .sources import Frame, SimSource, ZenohRawSource
 
@@ -50,6 +51,10 @@ class AgentResult:
     acked: int = 0  # registrations acknowledged by the center
     resent: int = 0
     dropped: int = 0  # scans the paced source dropped because the agent was late
+    outbox_dropped: int = 0  # registrations a full outbox dropped (oldest first)
+    outbox_reloaded: int = 0  # earlier boots' unacknowledged registrations resent
+    outbox_pending: int = 0  # still unacknowledged at exit (kept in the outbox file)
+    resumed_from: list | None = None  # the center's last registered pose, when resumed
     latency_ms: list[float] = field(default_factory=list)  # capture -> ack (tiles back) [ms]
     ack_rtt_ms: list[float] = field(default_factory=list)  # registration sent -> its ack [ms]
     replica_at_first_match: dict = field(default_factory=dict)
@@ -67,6 +72,9 @@ class AgentResult:
         return {"robot_id": self.robot_id, "boot_id": self.boot_id, "scans": self.scans,
                 "optimized": self.optimized, "registrations": self.registrations,
                 "acked": self.acked, "resent": self.resent, "dropped": self.dropped,
+                "outbox": {"dropped": self.outbox_dropped, "reloaded": self.outbox_reloaded,
+                           "pending": self.outbox_pending},
+                "resumed_from": self.resumed_from,
                 "latency_ms": {"p50": p50, "p99": p99, "n": int(lat.size)},
                 "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
                 "ack_rtt_ms": _percentiles(self.ack_rtt_ms),
@@ -91,6 +99,11 @@ class _AckInbox:
     def __init__(self, robot_id: str):
         self._robot_id = robot_id
         self.queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.center_back = threading.Event()  # set when the center's token (re)appears
+
+    def on_center_token(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.center_back.set()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -160,7 +173,9 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 early.put((key, payload))  # before the meta fixed the geometry
 
         subs = [session.declare_subscriber(keys.tile_wildcard_key(fleet), on_tile),
-                session.declare_subscriber(keys.ack_key(fleet, rid), acks.on_sample)]
+                session.declare_subscriber(keys.ack_key(fleet, rid), acks.on_sample),
+                session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
+                                                        acks.on_center_token)]
         if isinstance(source, ZenohRawSource):
             subs += [
                 session.declare_subscriber(keys.raw_scan_key(fleet, rid),
@@ -258,8 +273,42 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
     c = config.mapping
     tracker = RobotTracker(initial_pose, config.matcher, config.use_odometry, c.hector,
                            c.gmapping, c.gating)
-    outbox = Outbox(result.boot_id)
+    outbox, created = _open_outbox(config, result.boot_id)
+    result.outbox_reloaded = getattr(outbox, "reloaded", 0)
     sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
+    try:
+        _track_loop(config, source, tracker, replica, acks, pose_pub, truth_pub, reg_pub,
+                    result, stop, outbox, created, sent_at)
+    finally:
+        result.resent = outbox.resent
+        result.outbox_dropped = getattr(outbox, "dropped", 0)
+        result.outbox_pending = len(outbox)
+        if hasattr(outbox, "close"):
+            outbox.close()
+        if created is not None:
+            created.close()
+
+
+def _open_outbox(config: AgentConfig, boot_id: str):
+    """(outbox, created-records file or None). Durable when there is a state folder; the
+    earlier boots' pending registrations get their created record if a kill lost it."""
+    state_dir = config.state_dir
+    if state_dir is None and config.out_dir is not None:
+        state_dir = config.out_dir / "state"
+    if state_dir is None:
+        return Outbox(boot_id), None
+    outbox = DurableOutbox(outbox_path(state_dir, config.robot_id), boot_id,
+                           config.outbox_max_pending)
+    created = None
+    if config.out_dir is not None:
+        created = CreatedRecords(config.out_dir / CREATED_NAME)
+        for reg in outbox.pending():
+            created.ensure(reg)
+    return outbox, created
+
+
+def _track_loop(config, source, tracker, replica, acks, pose_pub, truth_pub, reg_pub, result,
+                stop, outbox, created, sent_at) -> None:
     rid = config.robot_id
 
     def handle_acks(block_s: float = 0.0) -> None:
@@ -270,6 +319,8 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
             return
         while True:
             for reg in outbox.on_ack(ack.boot_id, ack.seq):
+                if reg.boot_id != result.boot_id:
+                    continue  # an earlier boot's, resent
                 result.acked += 1
                 t = sent_at.pop(reg.seq, None)
                 if t is not None:
@@ -281,9 +332,17 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
                 return
 
     def resend_due() -> None:
-        for reg in outbox.due_for_resend(time.monotonic(), config.ack_timeout_s):
-            sent_at.pop(reg.seq, None)  # a resent one's latency would measure the timeout
+        now = time.monotonic()
+        regs = outbox.due_for_resend(now, config.ack_timeout_s)
+        if acks.center_back.is_set() and hasattr(outbox, "resend_all"):
+            acks.center_back.clear()  # the center (re)appeared: resend without waiting
+            regs = outbox.resend_all(now)
+        for reg in regs:
+            if reg.boot_id == result.boot_id:
+                sent_at.pop(reg.seq, None)  # a resent one's latency would measure the timeout
             reg_pub.put(encode(reg))
+
+    resend_due()  # an earlier boot's pending registrations go out first
 
     while not stop.is_set():
         frame: Frame | None = source.next_frame(0.1)
@@ -315,7 +374,9 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
         if step.register:
             reg = Registration(rid, result.boot_id, outbox.next_seq, frame.stamp, pose,
                                frame.odom_pose, frame.scan, sent_at=frame.captured_at)
-            outbox.add(reg, time.monotonic())
+            reg = outbox.add(reg, time.monotonic()) or reg
+            if created is not None:
+                created.write(reg)
             payload = encode(reg)
             sent_at[reg.seq] = (frame.captured_at, time.time())
             result.registrations += 1
@@ -330,7 +391,6 @@ def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks:
         resend_due()
     if len(outbox):
         log.warning("robot %s: %d registrations still unacknowledged at exit", rid, len(outbox))
-    result.resent = outbox.resent
 
 
 def _write_outputs(out_dir: Path, result: AgentResult) -> None:

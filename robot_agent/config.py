@@ -53,6 +53,12 @@ class AgentConfig:
     drop_late_s: float = 0.0
     # zenoh source: finish after this long without a frame, once frames came; 0 = never
     idle_exit_s: float = 0.0
+    # durable outbox (robot_agent.outbox_store): its folder; None = <out_dir>/state, or an
+    # in-memory outbox when there is no out_dir either
+    state_dir: Path | None = None
+    outbox_max_pending: int = 20_000  # beyond: the oldest pending registration is dropped
+    # on start, ask the center for the pose it last registered for this robot and start there
+    resume: bool = True
 
     @property
     def waits_for_acks(self) -> bool:

@@ -80,6 +80,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "came); default 0 = run until stopped")
     parser.add_argument("--out", type=Path, default=None,
                         help="write robot_<id>.tum (+ .truth.tum) and agent_<id>.json here")
+    parser.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
+                        help="the durable outbox's folder (unacknowledged registrations, "
+                             "resent after a restart); default <out>/state, or "
+                             "~/.mrmap/state/<robot> without --out")
+    parser.add_argument("--outbox-max", type=int, default=20_000, metavar="N",
+                        help="registrations kept unacknowledged at most; beyond, the oldest "
+                             "are dropped (counted in the result's outbox.dropped)")
+    parser.add_argument("--no-resume", dest="resume", action="store_false",
+                        help="start from --initial-pose even if the center has registered "
+                             "this robot before (default: resume from the center's last pose)")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
 
@@ -135,7 +145,10 @@ def run(args: argparse.Namespace) -> int:
             args.usable_range), args.gate),
         log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],
         out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late,
-        idle_exit_s=args.idle_exit)
+        idle_exit_s=args.idle_exit,
+        state_dir=args.state_dir or (args.out / "state" if args.out is not None
+                                     else Path.home() / ".mrmap" / "state" / args.robot),
+        outbox_max_pending=args.outbox_max, resume=args.resume)
     try:
         conf = config_from_args(args)
         stop = stop_on_signals()

@@ -1,0 +1,312 @@
+"""A durable outbox (issue 6 §1): every registration is kept in an append-only file until the
+center acknowledges it, so a restarted agent resends the previous boot's unacknowledged
+registrations under their original (boot, seq).
+
+File `<state_dir>/outbox_<robot>.bin`: records `<u32 length><u32 crc32><kind byte><payload>`;
+kinds: R (an encoded Registration), A (msgpack [boot, seq]: acked up to seq), D (msgpack
+[boot, seq]: dropped by a full outbox). A torn or corrupt tail (kill -9 mid-write) is cut off
+on reopen. Writes are flushed at once and fsynced in batches (every `fsync_interval_s` or
+`fsync_every` records). Once the acknowledged registrations in the file outnumber the pending
+ones (and exceed `compact_min`), the file is rewritten with the pending ones only (temporary
+file + rename).
+
+Bounded: beyond `max_pending` the OLDEST pending registration is dropped (newest kept),
+counted in `dropped` and logged. The sender then tells the center, via
+Registration.floor_seq, that the stream may skip past what was dropped.
+
+Go-back-N like robot_agent.outbox.Outbox (same method names): the center accepts a stream's
+seqs strictly in order, so a resend is every pending registration, oldest first.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import struct
+import time
+import zlib
+from collections import OrderedDict
+from dataclasses import replace
+from pathlib import Path
+
+import msgpack
+
+from protocol.codec import decode, encode
+from protocol.errors import DecodeError
+from protocol.messages import Registration
+
+from .errors import AgentError
+
+log = logging.getLogger("mrmap.agent")
+
+_HEADER = struct.Struct("<IIc")
+_KIND_REG, _KIND_ACK, _KIND_DROP = b"R", b"A", b"D"
+_MAX_RECORD = 64 << 20  # a length beyond this is a corrupt header, not a record
+StreamSeq = tuple[str, int]  # (boot_id, seq)
+
+
+class OutboxStoreError(AgentError):
+    """The outbox file cannot be opened or written; names the file."""
+
+
+def outbox_path(state_dir: Path, robot_id: str) -> Path:
+    return Path(state_dir) / f"outbox_{robot_id}.bin"
+
+
+class DurableOutbox:
+    def __init__(self, path: Path, boot_id: str, max_pending: int = 20_000,
+                 fsync_interval_s: float = 0.05, fsync_every: int = 64,
+                 compact_min: int = 1000):
+        if max_pending < 1:
+            raise OutboxStoreError(f"outbox {path}: max_pending must be >= 1")
+        self.path = Path(path)
+        self.boot_id = boot_id
+        self.max_pending = max_pending
+        self._fsync_interval_s = fsync_interval_s
+        self._fsync_every = fsync_every
+        self._compact_min = compact_min
+        self.next_seq = 0
+        self.acked_seq = -1  # of this boot
+        self.resent = 0
+        self.dropped = 0
+        self._pending: OrderedDict[StreamSeq, Registration] = OrderedDict()
+        self._sent_at: dict[StreamSeq, float] = {}
+        self._floor: dict[str, int] = {}  # per boot: lowest seq still held after a drop
+        self._done_records = 0  # acked/dropped records still in the file
+        self._unsynced = 0
+        self._last_sync = time.monotonic()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._load()
+            self._file = open(self.path, "ab")  # noqa: SIM115 - kept open for appends
+        except OSError as e:
+            raise OutboxStoreError(f"outbox {self.path}: {e}") from e
+        # what a previous boot left unacknowledged: resent at once (sent_at 0 = long due)
+        self.reloaded = len(self._pending)
+        for key in self._pending:
+            self._sent_at[key] = float("-inf")
+        if self.reloaded:
+            log.info("outbox %s: %d unacknowledged registrations of earlier boots reloaded",
+                     self.path, self.reloaded)
+
+    # -- loading --------------------------------------------------------------------------
+    def _load(self) -> None:
+        if not self.path.exists():
+            return
+        data = self.path.read_bytes()
+        pos, good_end = 0, 0
+        while pos + _HEADER.size <= len(data):
+            length, crc, kind = _HEADER.unpack_from(data, pos)
+            start, end = pos + _HEADER.size, pos + _HEADER.size + length
+            if length > _MAX_RECORD or end > len(data):
+                break
+            payload = data[start:end]
+            if zlib.crc32(kind + payload) != crc or not self._replay(kind, payload):
+                break
+            pos = good_end = end
+        if good_end < len(data):
+            log.warning("outbox %s: cut a torn or corrupt tail of %d bytes at offset %d",
+                        self.path, len(data) - good_end, good_end)
+            with open(self.path, "r+b") as f:
+                f.truncate(good_end)
+
+    def _replay(self, kind: bytes, payload: bytes) -> bool:
+        try:
+            if kind == _KIND_REG:
+                reg = decode(payload, expected_type=Registration)
+                self._pending[(reg.boot_id, reg.seq)] = reg
+                return True
+            boot, seq = msgpack.unpackb(payload, raw=False)
+        except (DecodeError, ValueError, TypeError, msgpack.UnpackException):
+            return False
+        if kind == _KIND_ACK:
+            self._done_records += len(self._drop_through(str(boot), int(seq)))
+            return True
+        elif kind == _KIND_DROP:
+            self._pending.pop((str(boot), int(seq)), None)
+            self._floor[str(boot)] = max(self._floor.get(str(boot), 0), int(seq) + 1)
+        else:
+            return False
+        self._done_records += 1
+        return True
+
+    # -- writing --------------------------------------------------------------------------
+    def _append(self, kind: bytes, payload: bytes) -> None:
+        header = _HEADER.pack(len(payload), zlib.crc32(kind + payload), kind)
+        try:
+            self._file.write(header + payload)
+            self._file.flush()  # in the OS: survives a kill -9 of this process
+            self._unsynced += 1
+            self.sync_if_due()
+        except OSError as e:
+            raise OutboxStoreError(f"outbox {self.path}: write failed: {e}") from e
+
+    def sync_if_due(self, now: float | None = None) -> None:
+        """fsync when `fsync_every` records or `fsync_interval_s` are pending (power loss)."""
+        if not self._unsynced:
+            return
+        now = time.monotonic() if now is None else now
+        if self._unsynced >= self._fsync_every or now - self._last_sync >= self._fsync_interval_s:
+            self.sync()
+
+    def sync(self) -> None:
+        if self._unsynced:
+            os.fsync(self._file.fileno())
+            self._unsynced = 0
+        self._last_sync = time.monotonic()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self.sync()
+            self._file.close()
+
+    # -- the Outbox interface -------------------------------------------------------------
+    def add(self, registration: Registration, now: float) -> Registration:
+        """Keep a registration of this boot (its seq must be next_seq) as sent at `now`
+        [s, monotonic]; returns it as it must be sent (with floor_seq after drops)."""
+        if registration.boot_id != self.boot_id or registration.seq != self.next_seq:
+            raise OutboxStoreError(f"outbox {self.path}: expected boot {self.boot_id} seq "
+                                   f"{self.next_seq}, got {registration.boot_id} "
+                                   f"{registration.seq}")
+        while len(self._pending) >= self.max_pending:
+            self._drop_oldest()
+        floor = self._floor.get(self.boot_id, 0)
+        if registration.floor_seq != floor:
+            registration = replace(registration, floor_seq=floor)
+        key = (self.boot_id, registration.seq)
+        self._append(_KIND_REG, encode(registration))
+        self._pending[key] = registration
+        self._sent_at[key] = now
+        self.next_seq += 1
+        return registration
+
+    def _drop_oldest(self) -> None:
+        (boot, seq), _ = self._pending.popitem(last=False)
+        self._sent_at.pop((boot, seq), None)
+        self._append(_KIND_DROP, msgpack.packb([boot, seq]))
+        self._done_records += 1
+        self._floor[boot] = max(self._floor.get(boot, 0), seq + 1)
+        self.dropped += 1
+        if self.dropped == 1 or self.dropped % 1000 == 0:
+            log.warning("outbox %s full (%d pending): dropped the oldest registration "
+                        "(boot %s seq %d); %d dropped so far", self.path, self.max_pending,
+                        boot, seq, self.dropped)
+        # the remaining ones of that stream tell the center it may skip past the drop
+        for key, reg in self._pending.items():
+            if key[0] == boot and reg.floor_seq != self._floor[boot]:
+                self._pending[key] = replace(reg, floor_seq=self._floor[boot])
+
+    def _drop_through(self, boot_id: str, seq: int) -> list[Registration]:
+        done = [k for k in self._pending if k[0] == boot_id and k[1] <= seq]
+        for k in done:
+            self._sent_at.pop(k, None)
+        return [self._pending.pop(k) for k in done]
+
+    def on_ack(self, boot_id: str, seq: int) -> list[Registration]:
+        """Drop (boot_id's) everything up to seq; returns the registrations newly acked."""
+        if boot_id == self.boot_id:
+            if seq <= self.acked_seq:
+                return []
+            self.acked_seq = seq
+        done = self._drop_through(boot_id, seq)
+        if not done:
+            return []
+        self._append(_KIND_ACK, msgpack.packb([boot_id, seq]))
+        self._done_records += len(done)  # registrations in the file no longer needed
+        if self._done_records >= max(self._compact_min, len(self._pending)):
+            self.compact()
+        return done
+
+    def due_for_resend(self, now: float, timeout_s: float) -> list[Registration]:
+        """Every pending registration, oldest first, if the oldest waited > timeout_s (they
+        are stamped as sent again at `now`); else nothing."""
+        self.sync_if_due()
+        if not self._pending:
+            return []
+        oldest = next(iter(self._pending))
+        if now - self._sent_at[oldest] < timeout_s:
+            return []
+        return self.resend_all(now)
+
+    def resend_all(self, now: float) -> list[Registration]:
+        """Every pending registration, oldest first (after a reconnect), stamped as sent."""
+        for key, reg in self._pending.items():
+            self._sent_at[key] = now
+            floor = self._floor.get(key[0], 0)
+            if reg.floor_seq < floor:
+                self._pending[key] = replace(reg, floor_seq=floor)
+        self.resent += len(self._pending)
+        return list(self._pending.values())
+
+    def pending(self) -> list[Registration]:
+        return list(self._pending.values())
+
+    def compact(self) -> None:
+        """Rewrite the file with the pending registrations only (and the drop floors)."""
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        try:
+            with open(tmp, "wb") as f:
+                for boot, floor in self._floor.items():
+                    body = msgpack.packb([boot, floor - 1])
+                    f.write(_HEADER.pack(len(body), zlib.crc32(_KIND_DROP + body), _KIND_DROP)
+                            + body)
+                for reg in self._pending.values():
+                    body = encode(reg)
+                    f.write(_HEADER.pack(len(body), zlib.crc32(_KIND_REG + body), _KIND_REG)
+                            + body)
+                f.flush()
+                os.fsync(f.fileno())
+            self._file.close()
+            os.replace(tmp, self.path)
+            self._file = open(self.path, "ab")  # noqa: SIM115
+        except OSError as e:
+            raise OutboxStoreError(f"outbox {self.path}: compaction failed: {e}") from e
+        self._done_records = 0
+        self._unsynced = 0
+
+    def __len__(self) -> int:
+        return len(self._pending)
+
+
+CREATED_NAME = "registrations_created.jsonl"
+
+
+class CreatedRecords:
+    """`registrations_created.jsonl`: one line `{"robot","boot","seq","t"}` per registration
+    when it is created (never on a resend), appended across restarts; the fault runner's
+    record (deploy/netns/ledger.py). A torn last line (kill -9) is cut on open."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._known: set[tuple[str, str, int]] = set()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if self.path.exists():
+                data = self.path.read_bytes()
+                if data and not data.endswith(b"\n"):
+                    with open(self.path, "r+b") as f:
+                        f.truncate(data.rfind(b"\n") + 1)
+                for line in data.splitlines():
+                    try:
+                        obj = json.loads(line)
+                        self._known.add((str(obj["robot"]), str(obj["boot"]), int(obj["seq"])))
+                    except (ValueError, KeyError, TypeError):
+                        continue
+            self._file = open(self.path, "a")  # noqa: SIM115 - kept open for appends
+        except OSError as e:
+            raise OutboxStoreError(f"created records {self.path}: {e}") from e
+
+    def write(self, reg: Registration) -> None:
+        self._file.write(json.dumps({"robot": reg.robot_id, "boot": reg.boot_id,
+                                     "seq": reg.seq, "t": time.time()}) + "\n")
+        self._file.flush()
+
+    def ensure(self, reg: Registration) -> None:
+        """Write the record unless the file has it (an earlier boot killed between its
+        outbox append and its record)."""
+        if (reg.robot_id, reg.boot_id, reg.seq) not in self._known:
+            self.write(reg)
+
+    def close(self) -> None:
+        self._file.close()
