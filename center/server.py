@@ -24,7 +24,7 @@ from .config import CenterConfig
 from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
 from .stats import CenterCounters
-from .wal import CenterWal
+from .wal import CenterWal, LastRegistrations
 from .writer import MapWriter, TileCache
 
 log = logging.getLogger("mrmap.center")
@@ -140,10 +140,12 @@ def warm_up(config: CenterConfig) -> None:
 
 
 def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
-             config: CenterConfig) -> TileStore:
+             config: CenterConfig, last: LastRegistrations | None = None) -> TileStore:
     """A restarted center's map and ledger: the checkpoint's, plus the log tail re-registered
     (a fresh center: the empty store, nothing to restore)."""
     rec = wal.recover()
+    if last is not None:
+        last.restore(rec.last)
     if rec.store is not None:
         store = rec.store
     for reg in rec.tail:
@@ -169,9 +171,10 @@ def run_center(conf_json5: str, config: CenterConfig,
     inbox: queue.Queue = queue.Queue()
     ledger = RegistrationLedger()
     wal = None
+    last = LastRegistrations()
     if config.out_dir is not None:
         wal = CenterWal(config.out_dir)
-        store = _recover(wal, store, ledger, config)
+        store = _recover(wal, store, ledger, config, last)
     counters = CenterCounters()
     cache = TileCache()
     intake = RegistrationIntake(config.robot_ids, ledger, inbox, counters,
@@ -204,7 +207,7 @@ def run_center(conf_json5: str, config: CenterConfig,
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
-                           config.save_period_s, wal=wal)
+                           config.save_period_s, wal=wal, last=last)
         writer_stop = threading.Event()
         writer_thread = threading.Thread(target=writer.run, args=(writer_stop,),
                                          name="center-writer", daemon=True)
@@ -220,6 +223,21 @@ def run_center(conf_json5: str, config: CenterConfig,
                                          name="center-intake", daemon=True)
         intake_thread.start()
         queryable = session.declare_queryable(keys.map_query_key(fleet), requests.put)
+
+        def on_last_query(query: zenoh.Query) -> None:
+            """robot/<id>/last: the robot's last applied Registration (none: no reply)."""
+            try:
+                robot_id = keys.parse_key(str(query.key_expr)).fields.get("robot_id")
+                payload = last.get(robot_id) if robot_id else None
+                if payload is not None:
+                    query.reply(keys.last_key(fleet, robot_id), payload)
+            except Exception as e:  # noqa: BLE001 - a bad query must not reach Zenoh
+                log.warning("last-pose query %s: %s", query.key_expr, e)
+            finally:
+                query.drop()
+
+        last_queryable = session.declare_queryable(
+            keys.robots_wildcard_key(fleet, keys.KeyKind.LAST), on_last_query)
         roster_sub = session.liveliness().declare_subscriber(
             keys.alive_robots_wildcard_key(fleet), roster.on_token, history=True)
         token = session.liveliness().declare_token(keys.alive_center_key(fleet))
@@ -238,6 +256,7 @@ def run_center(conf_json5: str, config: CenterConfig,
             token.undeclare()
             roster_sub.undeclare()
             queryable.undeclare()
+            last_queryable.undeclare()
             requests.put(None)
             responder.join(timeout=5)
             if wal is not None:

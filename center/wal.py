@@ -3,7 +3,8 @@
 Layout under `<out>/wal/`: segments `seg-<n>.bin` of records `<u32 length><u32 crc32>
 <encoded Registration>`; checkpoints `snap-<n>.msgpack` (mapfiles.save_snapshot: the map
 with every registration of segments <= n) + `snap-<n>.ledger.json` (per (robot, boot) the
-highest contiguous applied seq), made current by `CHECKPOINT` (text: n), written last and
+highest contiguous applied seq) + `snap-<n>.last.msgpack` (per robot its last applied
+Registration, encoded), made current by `CHECKPOINT` (text: n), written last and
 atomically. Recovery = the checkpoint's map and ledger + a replay of every later segment;
 segments <= n are deleted once their checkpoint is current.
 
@@ -26,6 +27,8 @@ import time
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import msgpack
 
 from protocol.codec import decode, encode
 from protocol.errors import DecodeError
@@ -55,6 +58,28 @@ class Recovered:
     store: object | None = None
     streams: dict[StreamKey, int] = field(default_factory=dict)
     tail: list[Registration] = field(default_factory=list)
+    last: dict[str, bytes] = field(default_factory=dict)  # robot -> its last, encoded
+
+
+class LastRegistrations:
+    """Per robot the encoded Registration the center applied last: what a restarted agent
+    resumes from (the queryable robot/<id>/last). Written by the writer thread, read by
+    Zenoh's (one dict assignment per update: atomic under the GIL)."""
+
+    def __init__(self, initial: dict[str, bytes] | None = None):
+        self._last: dict[str, bytes] = dict(initial or {})
+
+    def update(self, reg: Registration, payload: bytes | None = None) -> None:
+        self._last[reg.robot_id] = payload if payload is not None else encode(reg)
+
+    def restore(self, last: dict[str, bytes]) -> None:
+        self._last.update(last)
+
+    def get(self, robot_id: str) -> bytes | None:
+        return self._last.get(robot_id)
+
+    def copy(self) -> dict[str, bytes]:
+        return dict(self._last)
 
 
 def _frame(payload: bytes) -> bytes:
@@ -134,6 +159,12 @@ class CenterWal:
             except (OSError, ValueError, TypeError) as e:
                 raise WalError(f"write-ahead log ledger {ledger_path}: unreadable ({e})") \
                     from e
+            last_path = self.dir / f"snap-{n}.last.msgpack"
+            if last_path.exists():
+                try:
+                    rec.last = dict(msgpack.unpackb(last_path.read_bytes(), raw=False))
+                except (OSError, ValueError, TypeError, msgpack.UnpackException) as e:
+                    raise WalError(f"write-ahead log {last_path}: unreadable ({e})") from e
         last = n if n is not None else -1
         for k, path in self._segments():
             last = max(last, k)
@@ -145,6 +176,7 @@ class CenterWal:
                     continue  # cannot happen with one writer; never apply twice
                 rec.streams[key] = reg.seq
                 rec.tail.append(reg)
+                rec.last[reg.robot_id] = encode(reg)
         applied_path = self.out_dir / APPLIED_NAME
         try:
             recorded = _recorded_keys(applied_path)
@@ -167,16 +199,19 @@ class CenterWal:
         self._file = open(self.dir / f"seg-{self._segment:08d}.bin", "ab")  # noqa: SIM115
 
     # -- appending ------------------------------------------------------------------------
-    def append(self, reg: Registration) -> None:
-        """Log one applied registration (and its applied record); durable at `sync`."""
+    def append(self, reg: Registration) -> bytes:
+        """Log one applied registration (and its applied record); durable at `sync`.
+        Returns its encoding."""
+        payload = encode(reg)
         try:
-            self._file.write(_frame(encode(reg)))
+            self._file.write(_frame(payload))
             self._file.flush()
             self._write_applied(reg)
         except OSError as e:
             raise WalError(f"write-ahead log {self.dir}: write failed: {e}") from e
         self._unsynced += 1
         self.appended += 1
+        return payload
 
     def _write_applied(self, reg: Registration) -> None:
         self._applied.write(json.dumps({"robot": reg.robot_id, "boot": reg.boot_id,
@@ -206,12 +241,18 @@ class CenterWal:
         self._open_segment()
         return closed
 
-    def checkpoint(self, segment: int, store, streams: dict[StreamKey, int]) -> None:
+    def checkpoint(self, segment: int, store, streams: dict[StreamKey, int],
+                   last: dict[str, bytes] | None = None) -> None:
         """Make (store, streams) the recovery point for segments <= `segment`, then delete
         them and older checkpoints. May run on a saver thread (touches no open file)."""
         snap = save_snapshot(store, self.dir / f"snap-{segment}.msgpack")
         ledger = self.dir / f"snap-{segment}.ledger.json"
         _atomic_write(ledger, json.dumps([[r, b, s] for (r, b), s in sorted(streams.items())]))
+        last_path = self.dir / f"snap-{segment}.last.msgpack"
+        tmp = last_path.with_name(f".{last_path.name}.tmp")
+        tmp.write_bytes(msgpack.packb(last or {}, use_bin_type=True))
+        _fsync_path(tmp)
+        os.replace(tmp, last_path)
         _fsync_path(snap)
         _atomic_write(self.dir / "CHECKPOINT", f"{segment}\n")
         for k, path in self._segments():

@@ -61,7 +61,7 @@ class MapWriter:
     def __init__(self, store: TileStore, register_params: RegisterConfig, inbox: queue.Queue,
                  ledger: RegistrationLedger, counters: CenterCounters, link: CenterLink,
                  cache: TileCache, tile_max_rate_hz: float, stats_period_s: float,
-                 out_dir: Path | None, save_period_s: float, wal=None):
+                 out_dir: Path | None, save_period_s: float, wal=None, last=None):
         self.store = store
         self._params = register_params
         self._inbox = inbox
@@ -76,6 +76,7 @@ class MapWriter:
         self.applied = 0
         self._saver: threading.Thread | None = None
         self._wal = wal  # center.wal.CenterWal or None: applied registrations logged, acked after
+        self._last = last  # center.wal.LastRegistrations or None
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -146,8 +147,9 @@ class MapWriter:
         self._applied(reg)
 
     def _applied(self, reg) -> None:
-        if self._wal is not None:
-            self._wal.append(reg)
+        payload = self._wal.append(reg) if self._wal is not None else None
+        if self._last is not None:
+            self._last.update(reg, payload)
         self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
         latency = time.time() - reg.sent_at if reg.sent_at > 0 else None
         self._counters.count_registered(reg.robot_id, latency)
@@ -194,7 +196,8 @@ class MapWriter:
         tiles = [(t, *self.store.tile(*t)) for t in self.store.all_tiles()]
         checkpoint = None
         if self._wal is not None:  # the copied tiles hold every segment up to the closed one
-            checkpoint = (self._wal, self._wal.rotate(), self._ledger.streams())
+            checkpoint = (self._wal, self._wal.rotate(), self._ledger.streams(),
+                          self._last.copy() if self._last is not None else {})
         args = (self.store.geometry, tiles, self.store.map_version, self._out_dir, checkpoint)
         if background:
             self._saver = threading.Thread(target=_write_files, args=args, name="center-saver",
@@ -213,7 +216,7 @@ def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=No
         save_map_files(store, out_dir)
         save_snapshot(store, out_dir / SNAPSHOT_NAME)
         if checkpoint is not None:
-            wal, segment, streams = checkpoint
-            wal.checkpoint(segment, store, streams)
+            wal, segment, streams, last = checkpoint
+            wal.checkpoint(segment, store, streams, last)
     except Exception as e:  # noqa: BLE001 - a full disk must not stop the map server
         log.error("saving the map into %s failed: %s", out_dir, e)

@@ -36,32 +36,50 @@ tiles in one pass per level:
    are identical, and the free sets agree up to the sub-cell differences of tracing at two
    resolutions: each level stays a consistent map at its own resolution (tested: coarse
    occupied = parents of fine occupied; coarse free = parents of fine free minus those).
-4. The apply pass walks each level's mask row by row within the row's written extent, split
-   at tile borders (one index lookup per run). A run is skipped when no value would change
-   (all 0, or all at the clamp); else it is written branch-free (so it vectorises: add,
-   clamp, and `prob` through `sigmoid32`, an exp in plain arithmetic), and its tile is marked
-   changed. Missing tiles are found before anything is written; only then does Python
-   allocate them (`LevelGrid.ensure`) and the apply pass runs again.
-Kernels run without NRT reference counting: the atomic incref/decref numba puts on every
-array handed to a helper cost ~20x the scan-line work. All scratch lives in a ScanRaster in
-`store.scratch` (grown on demand, cleared only where written): no allocation per call, and
-one numba call per scan (`register_scans`: one per batch).
+4. The scan's bbox is aligned in x to the tiles of the coarsest level, so at every level a
+   mask row is a whole number of tile rows. A tile is a candidate where a row's written
+   extent overlaps it; only a candidate that does not exist has its mask cells read (an
+   extent may span an all-zero tile, which is not allocated). Missing tiles are found before
+   anything is written; only then does Python allocate them (`LevelGrid.ensure`) and the
+   apply pass runs again. The apply pass walks each level's mask row by row, one whole tile
+   row (tile_size cells) at a time: skipped when no value would change (all 0, or all at the
+   clamp); else written branch-free (add, clamp, `prob` through `sigmoid32`, an exp in plain
+   arithmetic), and its tile is marked changed.
+Vectorising, measured: every inner loop runs over slices indexed by the loop counter. With
+`base + q` indexing numba keeps its negative-index wraparound and LLVM does not vectorise
+(the tile-row check was ~1.7 ns/cell instead of ~0.2); whole tile rows rather than ragged
+runs avoid the scalar remainder loop (a 39-cell run cost about as much as two 64-cell rows).
+The 2x2 pooling reads bytes at stride 2 (max over uint16 pairs is widened to int64: 3x
+slower). Kernels run without NRT reference counting: the atomic incref/decref numba puts on
+every array handed to a helper cost ~20x the scan-line work. All scratch lives in a
+ScanRaster in `store.scratch` (grown on demand, cleared only where written): no allocation
+per call, and one numba call per scan (`register_scans`: one per batch). Results are
+bit-identical (log-odds, prob, versions, tiles, dirty set) to the earlier version of this
+module on the office_maze recording.
 
 Measured with bench/register.py (office_maze recording, 3000 scans spread over the run, 541
 beams / 270 deg, 3 levels, median range 3.0 m but 10 % of beams beyond 10 m, so ~41,000 /
 12,400 / 3,500 cells updated per scan at levels 0 / 1 / 2; CPU time, machine shared with
-~7 other jobs, load ~10 on 2 cores, so +-30 %):
-- register_scan into an allocated map: 2,300-2,500 scans/s (400-430 us/scan, ~7 ns per
-  updated cell); register_scans 2,800-3,100 scans/s; into a fresh map (allocating the
-  tiles) ~1,850 scans/s;
+other jobs, so +-15 %):
+- register_scan into an allocated map: 5,400 scans/s (185 us/scan, ~3 ns per updated cell);
+  register_scans 6,100 scans/s (165 us/scan); into a fresh map (allocating the tiles)
+  ~4,400 scans/s; the earlier version in the same conditions: 2,500 / 2,400 / 1,900;
 - the naive baseline (per-level Bresenham per beam, no dedupe, no prob refresh) in the same
-  runs: 750-800 scans/s, i.e. 2.9-3.4x slower;
-- with usable_range = 8 m: ~4,200 scans/s (24,500 cells/scan at level 0) vs naive ~770;
-  the synthetic office (--synthetic, 13,300 cells/scan): ~3,300 scans/s vs naive ~970.
+  runs: ~770 scans/s, i.e. 7x slower than register_scan.
+Where the time goes (register_scans, warm map, by cutting the kernel short): free-space fill
+~55 us (polygon edges + row fill ~35, Bresenham of the long beams ~11, per-beam set-up ~8),
+occupied cells + pooling ~10 us, tile plan ~10 us, apply ~80 us, of which ~35 us is the
+writes of the ~17 % of tile rows that change and the rest the checks of the others: about
+5x what the same loops cost on cache-resident data (one scan registered over and over: apply
+14 us, 64 us/scan in all), so the apply is bound by the pools (4 MB at level 0) not
+fitting in L2 next to the other jobs. Tried without gain: a 1-byte-per-cell shadow of "would
+a free / occupied update be a no-op" so the check reads 1 byte instead of 4 (no measurable
+change: the misses are not the log-odds reads alone); tile-major instead of row-major apply
+order; a separately compiled write loop. Python + numba dispatch is ~7 us per call (41
+array arguments), ~20 us with the per-scan set-up: use register_scans where scans queue up.
 The 20,000 scans/s target (50 us/scan) assumed ~4 m ranges; on this recording it would mean
-< 1 ns per updated cell including the prob refresh, which this machine does not give.
-Where the time goes (warm map): apply ~60 %, free-space fill ~15 %, pooling ~10 %, the rest
-plan/clear/Python (~6 us per call).
+< 1 ns per updated cell including the prob refresh and the cache misses of a map larger than
+L2; this is short of it by ~3x.
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ mrmap/<fleet>/robot/<id>/register          REGISTER
 mrmap/<fleet>/robot/<id>/pose              POSE
 mrmap/<fleet>/robot/<id>/ack               ACK
 mrmap/<fleet>/robot/<id>/truth             TRUTH
+mrmap/<fleet>/robot/<id>/last              LAST           (queryable: last registered)
 mrmap/<fleet>/robot/<id>/raw/scan          RAW_SCAN
 mrmap/<fleet>/robot/<id>/raw/odom          RAW_ODOM
 mrmap/<fleet>/map/meta                     MAP_META
@@ -43,6 +44,7 @@ class KeyKind(Enum):
     POSE = "pose"
     ACK = "ack"
     TRUTH = "truth"
+    LAST = "last"  # the center's queryable: this robot's last applied Registration
     RAW_SCAN = "raw/scan"
     RAW_ODOM = "raw/odom"
     MAP_META = "map/meta"
@@ -54,7 +56,7 @@ class KeyKind(Enum):
 
 # kinds of the form robot/<id>/<suffix>
 ROBOT_KINDS = (KeyKind.REGISTER, KeyKind.POSE, KeyKind.ACK, KeyKind.TRUTH, KeyKind.RAW_SCAN,
-               KeyKind.RAW_ODOM)
+               KeyKind.RAW_ODOM, KeyKind.LAST)
 _ROBOT_SUFFIX = {k.value: k for k in ROBOT_KINDS}
 
 
@@ -113,6 +115,10 @@ def ack_key(fleet: str, robot_id: str) -> str:
 
 def truth_key(fleet: str, robot_id: str) -> str:
     return robot_key(fleet, robot_id, KeyKind.TRUTH)
+
+
+def last_key(fleet: str, robot_id: str) -> str:
+    return robot_key(fleet, robot_id, KeyKind.LAST)
 
 
 def raw_scan_key(fleet: str, robot_id: str) -> str:

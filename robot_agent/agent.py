@@ -23,6 +23,7 @@ import numpy as np
 import zenoh
 
 from mapping.grid import TileStore
+from mapping.se2 import between, compose
 from mapping.tracking import RobotTracker
 from protocol import keys
 from protocol.codec import decode, encode
@@ -34,7 +35,7 @@ from protocol.tum import write_tum
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .outbox import Outbox
-from .outbox_store import CREATED_NAME, CreatedRecords, DurableOutbox, outbox_path
+from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
 from .replica import MapReplica
 from .sources import Frame, SimSource, ZenohRawSource
 
@@ -219,10 +220,13 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 except queue.Empty:
                     break
             replica.apply_pending()
+            resume_from = _query_last(session, config) if config.resume else None
+            if resume_from is not None:
+                result.resumed_from = [*resume_from.pose, *resume_from.odom]
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
-            _track(config, source, initial_pose, replica, acks, pose_pub, truth_pub, reg_pub,
-                   result, stop)
+            _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
+                   truth_pub, reg_pub, result, stop)
         finally:
             token.undeclare()
             for s in subs:
@@ -267,17 +271,58 @@ def _make_source(config: AgentConfig):
     return ZenohRawSource(config.robot_id, idle_timeout_s=config.idle_exit_s)
 
 
-def _track(config: AgentConfig, source, initial_pose, replica: MapReplica, acks: _AckInbox,
-           pose_pub, truth_pub, reg_pub, result: AgentResult, stop: threading.Event) -> None:
+def _query_last(session: zenoh.Session, config: AgentConfig) -> Registration | None:
+    """The Registration the center last applied for this robot (None: it has none, or no
+    answer): where a restarted agent resumes."""
+    replies = session.get(keys.last_key(config.fleet, config.robot_id),
+                          timeout=config.query_timeout_s)
+    last = None
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        try:
+            reg = decode(reply.ok.payload.to_bytes(), expected_type=Registration)
+        except DecodeError as e:
+            log.warning("robot %s: refused the center's last registration: %s",
+                        config.robot_id, e)
+            continue
+        if reg.robot_id == config.robot_id:
+            last = reg
+    return last
+
+
+def _start_pose(source, initial_pose, resume_from: Registration | None, first_odom):
+    """Where tracking starts. Resuming (the center registered this robot before): the
+    center's last registered pose composed with the odometry since that registration —
+    a driver's odometry runs on across an agent restart (zenoh and log sources). The
+    in-process sim restarts its body at the spec's start pose with fresh odometry, so there
+    the known start pose is where the robot is (the center's last pose is only logged)."""
+    if resume_from is None or isinstance(source, SimSource) or first_odom is None:
+        return initial_pose
+    return compose(resume_from.pose, between(resume_from.odom, first_odom))
+
+
+def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapReplica,
+           acks: _AckInbox, pose_pub, truth_pub, reg_pub, result: AgentResult,
+           stop: threading.Event) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
-    tracker = RobotTracker(initial_pose, config.matcher, config.use_odometry, c.hector,
-                           c.gmapping, c.gating)
+
+    def tracker_at(first_odom) -> RobotTracker:
+        pose = _start_pose(source, initial_pose, resume_from, first_odom)
+        if resume_from is not None:
+            log.info("robot %s: the center last registered it at %s (boot %s seq %d); "
+                     "starting at %s", config.robot_id, resume_from.pose,
+                     resume_from.boot_id, resume_from.seq, pose)
+        return RobotTracker(pose, config.matcher, config.use_odometry, c.hector, c.gmapping,
+                            c.gating)
+
     outbox, created = _open_outbox(config, result.boot_id)
     result.outbox_reloaded = getattr(outbox, "reloaded", 0)
     sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
     try:
-        _track_loop(config, source, tracker, replica, acks, pose_pub, truth_pub, reg_pub,
+        # the tracker is built at the first frame: its odometry is needed to resume
+        _track_loop(config, source, tracker_at, replica, acks, pose_pub, truth_pub, reg_pub,
                     result, stop, outbox, created, sent_at)
     finally:
         result.resent = outbox.resent
@@ -301,15 +346,16 @@ def _open_outbox(config: AgentConfig, boot_id: str):
                            config.outbox_max_pending)
     created = None
     if config.out_dir is not None:
-        created = CreatedRecords(config.out_dir / CREATED_NAME)
+        created = CreatedRecords(created_path(config.out_dir, config.robot_id))
         for reg in outbox.pending():
             created.ensure(reg)
     return outbox, created
 
 
-def _track_loop(config, source, tracker, replica, acks, pose_pub, truth_pub, reg_pub, result,
+def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub, reg_pub, result,
                 stop, outbox, created, sent_at) -> None:
     rid = config.robot_id
+    tracker = None
 
     def handle_acks(block_s: float = 0.0) -> None:
         try:
@@ -358,6 +404,8 @@ def _track_loop(config, source, tracker, replica, acks, pose_pub, truth_pub, reg
         replica.apply_pending()
         if result.scans == 0:
             result.replica_at_first_match = replica.summary()
+        if tracker is None:
+            tracker = make_tracker(frame.odom_pose)
         step = tracker.step(replica.store, frame.scan, frame.odom_pose)
         pose = tuple(float(v) for v in step.pose)
         result.scans += 1

@@ -70,7 +70,9 @@ class DurableOutbox:
         self.acked_seq = -1  # of this boot
         self.resent = 0
         self.dropped = 0
-        self._pending: OrderedDict[StreamSeq, Registration] = OrderedDict()
+        # per boot (oldest boot first) its pending registrations in seq order
+        self._streams: dict[str, OrderedDict[int, Registration]] = {}
+        self._count = 0
         self._sent_at: dict[StreamSeq, float] = {}
         self._floor: dict[str, int] = {}  # per boot: lowest seq still held after a drop
         self._done_records = 0  # acked/dropped records still in the file
@@ -83,8 +85,8 @@ class DurableOutbox:
         except OSError as e:
             raise OutboxStoreError(f"outbox {self.path}: {e}") from e
         # what a previous boot left unacknowledged: resent at once (sent_at 0 = long due)
-        self.reloaded = len(self._pending)
-        for key in self._pending:
+        self.reloaded = self._count
+        for key in self._keys():
             self._sent_at[key] = float("-inf")
         if self.reloaded:
             log.info("outbox %s: %d unacknowledged registrations of earlier boots reloaded",
@@ -115,7 +117,7 @@ class DurableOutbox:
         try:
             if kind == _KIND_REG:
                 reg = decode(payload, expected_type=Registration)
-                self._pending[(reg.boot_id, reg.seq)] = reg
+                self._put(reg)
                 return True
             boot, seq = msgpack.unpackb(payload, raw=False)
         except (DecodeError, ValueError, TypeError, msgpack.UnpackException):
@@ -124,7 +126,7 @@ class DurableOutbox:
             self._done_records += len(self._drop_through(str(boot), int(seq)))
             return True
         elif kind == _KIND_DROP:
-            self._pending.pop((str(boot), int(seq)), None)
+            self._pop(str(boot), int(seq))
             self._floor[str(boot)] = max(self._floor.get(str(boot), 0), int(seq) + 1)
         else:
             return False
@@ -169,20 +171,23 @@ class DurableOutbox:
             raise OutboxStoreError(f"outbox {self.path}: expected boot {self.boot_id} seq "
                                    f"{self.next_seq}, got {registration.boot_id} "
                                    f"{registration.seq}")
-        while len(self._pending) >= self.max_pending:
+        while self._count >= self.max_pending:
             self._drop_oldest()
         floor = self._floor.get(self.boot_id, 0)
         if registration.floor_seq != floor:
             registration = replace(registration, floor_seq=floor)
         key = (self.boot_id, registration.seq)
         self._append(_KIND_REG, encode(registration))
-        self._pending[key] = registration
+        self._put(registration)
         self._sent_at[key] = now
         self.next_seq += 1
+        if self._done_records >= max(self._compact_min, self._count):
+            self.compact()  # a long partition: the drop records must not grow the file
         return registration
 
     def _drop_oldest(self) -> None:
-        (boot, seq), _ = self._pending.popitem(last=False)
+        boot, seq = self._oldest()
+        self._pop(boot, seq)
         self._sent_at.pop((boot, seq), None)
         self._append(_KIND_DROP, msgpack.packb([boot, seq]))
         self._done_records += 1
@@ -192,16 +197,19 @@ class DurableOutbox:
             log.warning("outbox %s full (%d pending): dropped the oldest registration "
                         "(boot %s seq %d); %d dropped so far", self.path, self.max_pending,
                         boot, seq, self.dropped)
-        # the remaining ones of that stream tell the center it may skip past the drop
-        for key, reg in self._pending.items():
-            if key[0] == boot and reg.floor_seq != self._floor[boot]:
-                self._pending[key] = replace(reg, floor_seq=self._floor[boot])
+        # the stream's remaining ones carry the floor when (re)sent: add, resend_all
 
     def _drop_through(self, boot_id: str, seq: int) -> list[Registration]:
-        done = [k for k in self._pending if k[0] == boot_id and k[1] <= seq]
-        for k in done:
-            self._sent_at.pop(k, None)
-        return [self._pending.pop(k) for k in done]
+        stream = self._streams.get(boot_id)
+        done = []
+        while stream and next(iter(stream)) <= seq:
+            s, reg = stream.popitem(last=False)
+            self._sent_at.pop((boot_id, s), None)
+            done.append(reg)
+        self._count -= len(done)
+        if stream is not None and not stream:
+            del self._streams[boot_id]
+        return done
 
     def on_ack(self, boot_id: str, seq: int) -> list[Registration]:
         """Drop (boot_id's) everything up to seq; returns the registrations newly acked."""
@@ -214,7 +222,7 @@ class DurableOutbox:
             return []
         self._append(_KIND_ACK, msgpack.packb([boot_id, seq]))
         self._done_records += len(done)  # registrations in the file no longer needed
-        if self._done_records >= max(self._compact_min, len(self._pending)):
+        if self._done_records >= max(self._compact_min, self._count):
             self.compact()
         return done
 
@@ -222,25 +230,47 @@ class DurableOutbox:
         """Every pending registration, oldest first, if the oldest waited > timeout_s (they
         are stamped as sent again at `now`); else nothing."""
         self.sync_if_due()
-        if not self._pending:
+        if not self._count:
             return []
-        oldest = next(iter(self._pending))
+        oldest = self._oldest()
         if now - self._sent_at[oldest] < timeout_s:
             return []
         return self.resend_all(now)
 
     def resend_all(self, now: float) -> list[Registration]:
         """Every pending registration, oldest first (after a reconnect), stamped as sent."""
-        for key, reg in self._pending.items():
-            self._sent_at[key] = now
-            floor = self._floor.get(key[0], 0)
-            if reg.floor_seq < floor:
-                self._pending[key] = replace(reg, floor_seq=floor)
-        self.resent += len(self._pending)
-        return list(self._pending.values())
+        for boot, stream in self._streams.items():
+            floor = self._floor.get(boot, 0)
+            for seq, reg in stream.items():
+                self._sent_at[(boot, seq)] = now
+                if reg.floor_seq < floor:
+                    stream[seq] = replace(reg, floor_seq=floor)
+        self.resent += self._count
+        return self.pending()
 
     def pending(self) -> list[Registration]:
-        return list(self._pending.values())
+        """Every pending registration, oldest first."""
+        return [reg for stream in self._streams.values() for reg in stream.values()]
+
+    def _keys(self) -> list[StreamSeq]:
+        return [(boot, seq) for boot, stream in self._streams.items() for seq in stream]
+
+    def _oldest(self) -> StreamSeq:
+        boot, stream = next(iter(self._streams.items()))
+        return boot, next(iter(stream))
+
+    def _put(self, reg: Registration) -> None:
+        stream = self._streams.setdefault(reg.boot_id, OrderedDict())
+        if reg.seq not in stream:
+            self._count += 1
+        stream[reg.seq] = reg
+
+    def _pop(self, boot: str, seq: int) -> None:
+        stream = self._streams.get(boot)
+        if stream is not None and stream.pop(seq, None) is not None:
+            self._count -= 1
+            if not stream:
+                del self._streams[boot]
 
     def compact(self) -> None:
         """Rewrite the file with the pending registrations only (and the drop floors)."""
@@ -251,7 +281,7 @@ class DurableOutbox:
                     body = msgpack.packb([boot, floor - 1])
                     f.write(_HEADER.pack(len(body), zlib.crc32(_KIND_DROP + body), _KIND_DROP)
                             + body)
-                for reg in self._pending.values():
+                for reg in self.pending():
                     body = encode(reg)
                     f.write(_HEADER.pack(len(body), zlib.crc32(_KIND_REG + body), _KIND_REG)
                             + body)
@@ -266,14 +296,17 @@ class DurableOutbox:
         self._unsynced = 0
 
     def __len__(self) -> int:
-        return len(self._pending)
+        return self._count
 
 
-CREATED_NAME = "registrations_created.jsonl"
+def created_path(out_dir: Path, robot_id: str) -> Path:
+    """`<out>/registrations_created_<robot>.jsonl` (one file per robot: agents may share an
+    out folder; deploy/netns/ledger.py reads registrations_created*.jsonl)."""
+    return Path(out_dir) / f"registrations_created_{robot_id}.jsonl"
 
 
 class CreatedRecords:
-    """`registrations_created.jsonl`: one line `{"robot","boot","seq","t"}` per registration
+    """`registrations_created_<robot>.jsonl`: one line `{"robot","boot","seq","t"}` per registration
     when it is created (never on a resend), appended across restarts; the fault runner's
     record (deploy/netns/ledger.py). A torn last line (kill -9) is cut on open."""
 

@@ -55,7 +55,7 @@ def test_full_outbox_drops_the_oldest_counts_it_and_sets_the_floor(tmp_path):
     assert box.dropped == 3
     assert [r.seq for r in box.pending()] == [3, 4, 5, 6, 7]  # the newest kept
     assert sent[-1].floor_seq == 3
-    assert all(r.floor_seq == 3 for r in box.pending())  # what is resent says so too
+    assert all(r.floor_seq == 3 for r in box.resend_all(0.0))  # what is resent says so too
     reopened = DurableOutbox(path, "bootB", max_pending=5)
     assert [r.seq for r in reopened.pending()] == [3, 4, 5, 6, 7]
     assert all(r.floor_seq == 3 for r in reopened.resend_all(0.0))

@@ -346,3 +346,23 @@ def test_inputs_are_not_mutated_and_bad_fill_gap_is_rejected():
     np.testing.assert_array_equal(sc.ranges, copy)
     with pytest.raises(MappingError):
         register_scan(store(), (0.5, 2.5, 0.0), sc, fill_gap=-1.0)
+
+
+def test_tiles_spanned_by_a_row_but_not_reached_are_not_allocated():
+    # two beams from (0.5, 12.5): one steep to (3.5, 0.5), one shallow to (50.5, 0.5); on
+    # rows 0..7 both leave cells, so the rows' written extents span tile (1, 0) (x 8..15),
+    # which no beam reaches: it must not be allocated (nor any tile of an empty stretch)
+    st = store(levels=1, tile_size=8)
+    sx, sy = 0.5, 12.5
+    ends = [(3.5, 0.5), (50.5, 0.5)]
+    angs = [math.atan2(y - sy, x - sx) for x, y in ends]
+    rngs = [math.hypot(x - sx, y - sy) for x, y in ends]
+    sc = scan(rngs, angs[0], angs[1] - angs[0], 0.1, 100.0)
+    register_scan(st, (sx, sy, 0.0), sc, RegisterConfig(usable_range=100.0), fill_gap=0.0)
+    tiles = st.all_tiles()
+    assert (0, 0, 0) in tiles and (0, 2, 0) in tiles and (0, 6, 0) in tiles
+    assert (0, 1, 0) not in tiles
+    for _, tx, ty in tiles:  # every allocated tile holds an update
+        assert np.any(st.tile(0, tx, ty)[0] != 0)
+    d, _ = st.dense(0, (0, 0, 8, 8))
+    assert d[0, 3] > 0 and d[0, 0] == 0
