@@ -1,8 +1,9 @@
-"""Shared bits of the long-running subcommands: logging setup and a stop event set by
-SIGINT/SIGTERM."""
+"""Shared bits of the subcommands: logging setup, a stop event set by SIGINT/SIGTERM, and
+argument types used by more than one command."""
 
 from __future__ import annotations
 
+import argparse
 import logging
 import signal
 import threading
@@ -24,3 +25,14 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     return stop
+
+
+def gate_thresholds(text: str) -> tuple[float, float]:
+    """argparse type for --gate 'metres,radians' (registration gate thresholds)."""
+    try:
+        d, a = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"gate {text!r} is not 'metres,radians'") from None
+    if not (d >= 0 and a >= 0):
+        raise argparse.ArgumentTypeError(f"gate {text!r}: both must be >= 0")
+    return d, a

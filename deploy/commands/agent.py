@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from deploy.commands._process import gate_thresholds
+
 SWITCH_INTERVAL_S = 0.0005
 
 
@@ -25,16 +27,6 @@ def _scan_range(text: str) -> tuple[int, int | None]:
         raise argparse.ArgumentTypeError(f"scan range {text!r} is not 'A:B'") from None
 
 
-def _gate(text: str) -> tuple[float, float]:
-    try:
-        d, a = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"gate {text!r} is not 'metres,radians'") from None
-    if not (d >= 0 and a >= 0):
-        raise argparse.ArgumentTypeError(f"gate {text!r}: both must be >= 0")
-    return d, a
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocol.endpoints import Role, add_endpoint_arguments
 
@@ -51,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--usable-range", type=float, default=None, metavar="M",
                         help="ranges beyond this are no-hit beams [m] (default: the mapping "
                              "config's)")
-    parser.add_argument("--gate", type=_gate, default=None, metavar="M,RAD",
+    parser.add_argument("--gate", type=gate_thresholds, default=None, metavar="M,RAD",
                         help="registration gate: register after moving M metres or RAD "
                              "radians (default: the mapping config's, per matcher)")
     parser.add_argument("--world", default="office_maze", help="sim2d world (sim source)")

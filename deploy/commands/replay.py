@@ -8,15 +8,7 @@ import math
 import sys
 from pathlib import Path
 
-
-def _gate(text: str) -> tuple[float, float]:
-    try:
-        d, a = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"gate {text!r} is not 'metres,radians'") from None
-    if not (d >= 0 and a >= 0):
-        raise argparse.ArgumentTypeError(f"gate {text!r}: both must be >= 0")
-    return d, a
+from deploy.commands._process import gate_thresholds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--usable-range", type=float, default=DEFAULT_USABLE_RANGE,
                         metavar="M", help="readings beyond this are no-hit beams "
                                           "(default %(default)s m)")
-    parser.add_argument("--gate", type=_gate, default=None, metavar="M,RAD",
+    parser.add_argument("--gate", type=gate_thresholds, default=None, metavar="M,RAD",
                         help="registration gate: register a scan after moving M metres or "
                              "RAD radians (default 0.1,0.05)")
     parser.add_argument("--resolution", type=float, default=0.05, metavar="M",
