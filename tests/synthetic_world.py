@@ -90,3 +90,14 @@ def raycast(pose, segments: np.ndarray = ROOM_SEGMENTS, n_beams: int = 541,
     r = np.where(np.isfinite(r) & (r < range_max), r, range_max)
     return Scan(stamp=stamp, angle_min=angle_min, angle_increment=inc, range_min=range_min,
                 range_max=range_max, ranges=r.astype(np.float32))
+
+
+# poses inside ROOM_SEGMENTS that the matcher tests start from
+TRUTHS = [(0.3, 0.2, 0.4), (-2.2, -1.4, -2.0), (3.9, 3.0, 2.9)]
+
+
+def pose_error(pose, truth) -> tuple[float, float]:
+    """(translation error [m], absolute heading error [deg]) of a pose against the truth."""
+    dxy = math.hypot(pose[0] - truth[0], pose[1] - truth[1])
+    dth = abs((pose[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi)
+    return dxy, math.degrees(dth)

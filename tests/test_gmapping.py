@@ -2,24 +2,16 @@ import math
 
 import numpy as np
 import pytest
-from synthetic_world import paint_store, raycast
+from synthetic_world import TRUTHS, paint_store, pose_error, raycast
 
 from mapping.config import GMappingConfig
 from mapping.gmapping import match_gmapping
 from mapping.grid import TileStore
 
-TRUTHS = [(0.3, 0.2, 0.4), (-2.2, -1.4, -2.0), (3.9, 3.0, 2.9)]
-
 
 @pytest.fixture(scope="module")
 def store():
     return paint_store()
-
-
-def pose_error(pose, truth):
-    dxy = math.hypot(pose[0] - truth[0], pose[1] - truth[1])
-    dth = abs((pose[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi)
-    return dxy, math.degrees(dth)
 
 
 @pytest.mark.parametrize("truth", TRUTHS)
