@@ -31,9 +31,8 @@ from numba import njit
 from protocol.messages import Scan
 
 from .config import GMappingConfig
-from .errors import MappingError
 from .grid import TileStore
-from .matching import MatchResult
+from .matching import MatchResult, matcher_inputs
 from .scan_points import endpoints_kernel, hit_limit
 
 _DEFAULTS = GMappingConfig()
@@ -51,12 +50,7 @@ def match_gmapping(store: TileStore, scan: Scan, guess,
     evaluations.
     """
     grid = store.levels[0]
-    gx, gy, gt = (float(v) for v in guess)
-    if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
-        raise MappingError(f"match_gmapping: guess must be finite, got {guess!r}")
-    ranges = scan.ranges
-    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous:
-        ranges = np.ascontiguousarray(ranges, dtype=np.float32)
+    gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_gmapping")
     x, y, t, score, converged, evaluations, cov = _match(
         ranges, (float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
                  hit_limit(scan, params.usable_range)),

@@ -23,9 +23,8 @@ from numba import njit
 from protocol.messages import Scan
 
 from .config import HectorConfig
-from .errors import MappingError
 from .grid import TileStore
-from .matching import MatchResult
+from .matching import MatchResult, matcher_inputs
 from .scan_points import endpoints_kernel, hit_limit
 
 _DEFAULTS = HectorConfig()
@@ -43,12 +42,7 @@ def match_hector(store: TileStore, scan: Scan, guess,
     number of Gauss-Newton steps taken over all levels.
     """
     levels = store.levels
-    gx, gy, gt = (float(v) for v in guess)
-    if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
-        raise MappingError(f"match_hector: guess must be finite, got {guess!r}")
-    ranges = scan.ranges
-    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous:
-        ranges = np.ascontiguousarray(ranges, dtype=np.float32)
+    gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_hector")
     x, y, t, score, converged, iterations, cov = _match_levels(
         ranges, _scan_numbers(scan, params.usable_range), _numbers(params),
         tuple([g.index for g in levels]), tuple([g.prob for g in levels]),

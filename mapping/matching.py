@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import enum
+import math
 from typing import NamedTuple
 
 import numpy as np
+
+from protocol.messages import Scan
+
+from .errors import MappingError
 
 
 class MatcherKind(enum.Enum):
@@ -32,3 +37,15 @@ class MatchResult(NamedTuple):
     score: float
     converged: bool
     iterations: int
+
+
+def matcher_inputs(scan: Scan, guess, matcher: str):
+    """A matcher's checked inputs: the guess as finite floats (x [m], y [m], theta [rad]) and
+    the ranges as contiguous float32 [m] (a copy only when they are not already)."""
+    gx, gy, gt = (float(v) for v in guess)
+    if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
+        raise MappingError(f"{matcher}: guess must be finite, got {guess!r}")
+    ranges = scan.ranges
+    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous:
+        ranges = np.ascontiguousarray(ranges, dtype=np.float32)
+    return gx, gy, gt, ranges
