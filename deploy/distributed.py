@@ -17,6 +17,7 @@ Logs of every child: <out>/logs/<name>.log.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -288,12 +289,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     agents_dir = out / "agents"
     port = free_port()
     children = ChildProcesses(out / "logs")
-    previous_term = signal.getsignal(signal.SIGTERM)
-    in_main = threading.current_thread() is threading.main_thread()
-    if in_main:
-        signal.signal(signal.SIGTERM, _raise_interrupt)
     wall0 = time.monotonic()
-    try:
+    with supervised(children):
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             watch = FleetWatch(session)
             children.start("center", center_argv(center_toml, port))
@@ -319,13 +316,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                     next_line = time.monotonic() + PROGRESS_PERIOD_S
                 time.sleep(0.1)
             check_children(children, allow_exit=agent_names)
-            code = children.stop("center", CENTER_STOP_TIMEOUT_S)
-            if code != 0:
-                raise DemoError(f"center exited with code {code}:\n{children.log_tail('center')}")
-    finally:
-        children.stop_all()
-        if in_main:
-            signal.signal(signal.SIGTERM, previous_term)
+            stop_center(children)
     wall_s = time.monotonic() - wall0
 
     store = load_snapshot(out / "center" / SNAPSHOT_NAME)
@@ -369,4 +360,27 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
 
 def _raise_interrupt(signum, _frame):
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def supervised(children: ChildProcesses):
+    """While inside: SIGTERM interrupts like Ctrl-C (main thread only); on leaving, however
+    that happens, every child is stopped and the previous SIGTERM handler restored."""
+    in_main = threading.current_thread() is threading.main_thread()
+    previous_term = signal.getsignal(signal.SIGTERM)
+    if in_main:
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield children
+    finally:
+        children.stop_all()
+        if in_main:
+            signal.signal(signal.SIGTERM, previous_term)
+
+
+def stop_center(children: ChildProcesses) -> None:
+    """Stop the center (it saves the final map on SIGTERM); DemoError if it did not exit 0."""
+    code = children.stop("center", CENTER_STOP_TIMEOUT_S)
+    if code != 0:
+        raise DemoError(f"center exited with code {code}:\n{children.log_tail('center')}")
 

@@ -426,8 +426,6 @@ class _PoseCounter:
 
 
 def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig) -> dict:
-    import signal
-    import threading
 
     import zenoh
 
@@ -435,15 +433,15 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
 
     from .distributed import (
         CENTER_START_TIMEOUT_S,
-        CENTER_STOP_TIMEOUT_S,
         ChildProcesses,
         DemoError,
         FleetWatch,
-        _raise_interrupt,
         check_children,
         free_port,
         load_agent_summaries,
         member_conf,
+        stop_center,
+        supervised,
         wait_for,
     )
 
@@ -453,13 +451,9 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     agents_dir = out / "agents"
     port = free_port()
     children = ChildProcesses(out / "logs")
-    in_main = threading.current_thread() is threading.main_thread()
-    previous_term = signal.getsignal(signal.SIGTERM)
-    if in_main:
-        signal.signal(signal.SIGTERM, _raise_interrupt)
     n = span.stop - span.first
     bar = ProgressBar(n, f"replay x{len(initial)}", opts.progress)
-    try:
+    with supervised(children):
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             watch = FleetWatch(session)
             poses = _PoseCounter(session)
@@ -487,13 +481,7 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
             check_children(children, allow_exit=agent_names)
             bar.close(poses.count)
             final_stats = watch.stats
-            code = children.stop("center", CENTER_STOP_TIMEOUT_S)
-            if code != 0:
-                raise DemoError(f"center exited with code {code}:\n{children.log_tail('center')}")
-    finally:
-        children.stop_all()
-        if in_main:
-            signal.signal(signal.SIGTERM, previous_term)
+            stop_center(children)
 
     store = load_snapshot(out / "center" / SNAPSHOT_NAME)
     summaries = load_agent_summaries(agents_dir, span.robot_ids)
