@@ -5,6 +5,7 @@ deploy.netns.scenarios.run_scenarios)."""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -48,12 +49,17 @@ def run(args: argparse.Namespace) -> int:
         return 2
     opts = MultihostOptions(robots=args.robots, world=args.world, seed=args.seed,
                             matcher=args.matcher)
+    # SIGTERM unwinds like Ctrl-C, so every namespace and process of the run is torn down
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         rows = run_scenarios(names, args.out, opts, baseline=args.baseline,
                              progress=lambda text: print(text, file=sys.stderr, flush=True))
     except NetnsError as exc:
         print(f"mrmap faults: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("mrmap faults: interrupted; namespaces and processes torn down", file=sys.stderr)
+        return 130
     print(format_table(rows))
     print(f"written: {args.out / 'faults.json'}")
     errors = [r for r in rows if r.get("error")]
@@ -66,3 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         print(f"mrmap faults: checks failed in {', '.join(failed)}", file=sys.stderr)
     return 2 if errors else (1 if failed else 0)
+
+
+def _interrupt(signum, _frame):
+    raise KeyboardInterrupt(f"signal {signum}")

@@ -1,4 +1,5 @@
-"""`mrmap router`: a Zenoh router in Python (mode router) for runs across hosts."""
+"""`mrmap router`: a Zenoh router in Python (mode router) for runs across hosts (see
+deploy.router for its upstream-link watchdog)."""
 
 from __future__ import annotations
 
@@ -8,27 +9,22 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocol.endpoints import Role, add_endpoint_arguments
 
+    from ..router import RELINK_AFTER_S
+
     parser.add_argument("-v", "--verbose", action="store_true")
+    parser.add_argument("--relink-after", type=float, default=RELINK_AFTER_S, metavar="S",
+                        help="with --connect: reopen the session when it has had no router "
+                             "link for S seconds while an upstream endpoint accepts TCP "
+                             f"connections (default {RELINK_AFTER_S:g}; 0 disables)")
     add_endpoint_arguments(parser, Role.ROUTER)
-
-
-def run_router(conf_json5: str, stop) -> None:
-    """Serve as a Zenoh router until `stop` (a threading.Event) is set."""
-    import logging
-
-    import zenoh
-
-    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
-        logging.getLogger("mrmap.router").info("router %s up", session.zid())
-        while not stop.wait(0.5):
-            pass
 
 
 def run(args: argparse.Namespace) -> int:
     from protocol.endpoints import config_from_args
 
+    from ..router import run_router
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
-    run_router(config_from_args(args), stop_on_signals())
+    run_router(config_from_args(args), stop_on_signals(), args.relink_after)
     return 0

@@ -1,0 +1,109 @@
+"""A Zenoh router in Python (`mrmap router`), with a watchdog on its upstream link.
+
+Why the watchdog: measured in the partition-10s fault scenario (deploy/netns, Zenoh 1.10.2),
+a robot router whose link to the fleet router was black-holed for about one lease (10 s)
+never connected again in 3 runs out of 4: after the heal its admin space listed its local
+clients only, and the fleet router's link-state graph had lost it, for the rest of the run
+(90 s). Zenoh's own reconnection does work when the far end closes the connection (a killed
+and restarted fleet router relinks in ~2 s). So a router with connect endpoints checks, every
+`poll_s`, whether it has a session with any router; when it has had none for `relink_after_s`
+AND an upstream endpoint accepts a TCP connection (the network is back, so Zenoh should have
+relinked by itself), it closes its session and opens a fresh one, which relinks at once. The
+reachability test keeps it from churning during a partition: reopening drops the local
+clients for a moment (they reconnect by themselves), and a robot must keep hearing its own
+sensors while it is cut off.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import socket
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+from protocol.endpoints import parse_json5
+
+RELINK_AFTER_S = 4.0  # no router session this long, with the upstream reachable: reopen
+POLL_S = 0.5
+PROBE_TIMEOUT_S = 1.0
+
+_TCP = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[^:\[\]]+):(\d+)$")
+log = logging.getLogger("mrmap.router")
+
+
+def upstream_tcp_endpoints(conf_json5: str) -> list[tuple[str, int]]:
+    """(host, port) of the config's tcp connect endpoints (a router's upstream); [] for a
+    config that cannot be read (no watchdog then: Zenoh decides) or has none."""
+    try:
+        conf = parse_json5(conf_json5)
+    except Exception:  # noqa: BLE001 - any unreadable config means: no watchdog
+        return []
+    endpoints = (conf.get("connect") or {}).get("endpoints") or []
+    if isinstance(endpoints, dict):  # per-mode endpoints
+        endpoints = endpoints.get("router") or []
+    out = []
+    for ep in endpoints:
+        m = _TCP.match(str(ep).split("#", 1)[0])
+        if m:
+            out.append((m.group(1).strip("[]"), int(m.group(2))))
+    return out
+
+
+def tcp_reachable(host: str, port: int, timeout_s: float = PROBE_TIMEOUT_S) -> bool:
+    """Whether host:port accepts a TCP connection within timeout_s [s] (closed at once)."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+class LinkWatch:
+    """Decides when a router session should be reopened: `due(linked, now)` is called every
+    poll with whether the session has any router peer; it returns True once the session has
+    been without one for `relink_after_s` [s] and `reachable()` says the upstream is there."""
+
+    def __init__(self, relink_after_s: float, reachable: Callable[[], bool]):
+        self.relink_after_s = relink_after_s
+        self._reachable = reachable
+        self._unlinked_since: float | None = None
+
+    def due(self, linked: bool, now: float) -> bool:
+        if linked:
+            self._unlinked_since = None
+            return False
+        if self._unlinked_since is None:
+            self._unlinked_since = now
+        return now - self._unlinked_since >= self.relink_after_s and self._reachable()
+
+
+def run_router(conf_json5: str, stop: threading.Event,
+               relink_after_s: float = RELINK_AFTER_S, poll_s: float = POLL_S) -> int:
+    """Serve as a Zenoh router until `stop` is set; returns how many times the session was
+    reopened by the watchdog (see the module docstring; relink_after_s <= 0 disables it)."""
+    import zenoh
+
+    upstream = upstream_tcp_endpoints(conf_json5) if relink_after_s > 0 else []
+    reopened = 0
+    while not stop.is_set():
+        conf = zenoh.Config.from_json5(conf_json5)
+        # a read-only admin space (as zenohd has): `@/<zid>/router/**` shows links and routes
+        conf.insert_json5("adminspace/enabled", "true")
+        with zenoh.open(conf) as session:
+            log.info("router %s up", session.zid())
+            watch = LinkWatch(relink_after_s, lambda: _any_reachable(upstream))
+            while not stop.wait(poll_s):
+                if not upstream:
+                    continue
+                if watch.due(bool(list(session.info.routers_zid())), time.monotonic()):
+                    log.warning("no router link for %.0f s while the upstream accepts "
+                                "connections: reopening the session", relink_after_s)
+                    reopened += 1
+                    break
+    return reopened
+
+
+def _any_reachable(endpoints: Sequence[tuple[str, int]]) -> bool:
+    return any(tcp_reachable(h, p) for h, p in endpoints)
