@@ -4,12 +4,18 @@
 
 A load-generator process (this module with --generate) publishes recorded registrations
 (bench/record.py: simulated scans of 541 beams at their true poses; robot k replays recorded
-robot k mod 3) over Zenoh on loopback to a real `mrmap center` process:
+robot k mod 3, from its own offset into the 120 s recording: ((k // 3) * 157) mod 4800 scans,
+so the fleet is spread over the office; `--same-start`: all from scan 0, i.e. 33 copies of
+the same first seconds) over Zenoh on loopback to a real `mrmap center` process:
 1. flood: as fast as the generator can (reliable, congestion control BLOCK) ->
    `registrations_per_s`, the center's applied rate in steady state;
 2. N robots at 40 Hz each (every scan registered, the worst case), N stepped up until the
    center no longer keeps up (applied < 97 % of offered, or the queue still holds more than a
    quarter second of load at the end) -> `max_robots_40hz`, the largest N sustained.
+Also the center's CPU time per registration during the flood (/proc/<pid>/stat: user +
+system, all its threads) -> `center_cpu_us_per_registration`, and what one core would apply
+at that cost; these hold however busy the (shared) machine is, while the rates above count
+only the turns the center got (`load_avg_1min` is printed beside them).
 Prints one JSON line last. Measures only; asserts nothing.
 """
 
@@ -26,10 +32,12 @@ from pathlib import Path
 
 RATE_HZ = 40.0
 LADDER = (5, 10, 15, 20, 30, 40, 60, 80, 100, 125, 150, 200)
+OFFSET_STRIDE = 157  # scans between the starts of robots replaying the same recording
 
 
-def _registrations(rec: dict, k: int, boot: str):
-    """Endless registrations of robot r<k> replaying recorded robot k mod n."""
+def _registrations(rec: dict, k: int, boot: str, spread: bool = True):
+    """Endless registrations of robot r<k> replaying recorded robot k mod n (from its own
+    offset into the recording when `spread`)."""
     import numpy as np
 
     from protocol.messages import Registration, Scan
@@ -39,16 +47,18 @@ def _registrations(rec: dict, k: int, boot: str):
     ranges, truth, odom = rec[f"{src}/ranges"], rec[f"{src}/truth"], rec[f"{src}/odom"]
     a0, da = float(rec["angle_min"]), float(rec["angle_increment"])
     r0, r1 = float(rec["range_min"]), float(rec["range_max"])
+    offset = (k // len(ids)) * OFFSET_STRIDE if spread else 0
     seq = 0
     while True:
-        i = seq % len(ranges)
+        i = (offset + seq) % len(ranges)
         scan = Scan(float(seq) / RATE_HZ, a0, da, r0, r1, np.ascontiguousarray(ranges[i]))
         yield Registration(f"r{k}", boot, seq, scan.stamp, tuple(truth[i].tolist()),
                            tuple(odom[i].tolist()), scan, sent_at=time.time())
         seq += 1
 
 
-def generate(port: int, robots: int, seconds: float, rate_hz: float | None) -> dict:
+def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
+             spread: bool = True) -> dict:
     """Publish `robots` robots' registrations for `seconds` (each at rate_hz, or flat out)."""
     import zenoh
 
@@ -59,7 +69,7 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None) -> d
 
     rec = load_or_record("office_maze", 3, 120.0, 0)
     boot = uuid.uuid4().hex[:16]
-    gens = [_registrations(rec, k, boot) for k in range(robots)]
+    gens = [_registrations(rec, k, boot, spread) for k in range(robots)]
     published = 0
     with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
         pubs = [session.declare_publisher(keys.register_key("default", f"r{k}"),
@@ -117,18 +127,28 @@ class _StatsWatch:
         return before[-1] if before else (0, 0)
 
 
-def _run_generator(children, name, port, robots, seconds, rate_hz) -> dict:
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of a process (all its threads) [s]."""
+    import os
+
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True) -> dict:
     argv = [sys.executable, "-m", "bench.capacity", "--generate", "--port", str(port),
             "--robots", str(robots), "--seconds", str(seconds)]
     if rate_hz:
         argv += ["--rate", str(rate_hz)]
+    if not spread:
+        argv.append("--same-start")
     proc = children.start(name, argv)
     proc.wait(seconds + 60)
     lines = children.log_tail(name, 1).strip().splitlines()
     return json.loads(lines[-1]) if lines else {}
 
 
-def measure(trial_s: float, max_robots: int) -> dict:
+def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
     import zenoh
 
     from center.config import CenterConfig, RobotEntry
@@ -144,7 +164,7 @@ def measure(trial_s: float, max_robots: int) -> dict:
     children = ChildProcesses(tmp / "logs")
     result: dict = {"trials": []}
     try:
-        children.start("center", center_argv(tmp / "center.toml", port))
+        center = children.start("center", center_argv(tmp / "center.toml", port))
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             watch = _StatsWatch(session)
 
@@ -153,9 +173,13 @@ def measure(trial_s: float, max_robots: int) -> dict:
                     keys.alive_center_key("default"), timeout=1.0))
             wait_for(center_up, 60, "the center", children)
             # 1. flood
-            gen = _run_generator(children, "flood", port, 10, trial_s, None)
+            cpu0, reg0 = _cpu_s(center.pid), watch.now()[0]
+            gen = _run_generator(children, "flood", port, 10, trial_s, None, spread)
             wait_for(lambda: watch.now()[1] == 0 and
                      watch.now()[0] >= watch.at(gen["end_wall"])[0], 300, "the flood drained")
+            cpu1, reg1 = _cpu_s(center.pid), watch.now()[0]
+            if reg1 > reg0:
+                result["center_cpu_us_per_registration"] = (cpu1 - cpu0) / (reg1 - reg0) * 1e6
             with watch.lock:
                 busy = [(t, n) for t, n, q in watch.samples
                         if gen["start_wall"] <= t and q > 0]
@@ -167,7 +191,7 @@ def measure(trial_s: float, max_robots: int) -> dict:
             # 2. N robots at 40 Hz
             best = 0
             for n in [n for n in LADDER if n <= max_robots]:
-                gen = _run_generator(children, f"rate_{n}", port, n, trial_s, RATE_HZ)
+                gen = _run_generator(children, f"rate_{n}", port, n, trial_s, RATE_HZ, spread)
                 start, _ = watch.at(gen["start_wall"])
                 end, end_queue = watch.at(gen["end_wall"] + 0.25)
                 offered = gen["published"]
@@ -197,18 +221,28 @@ def main(argv=None) -> int:
     p.add_argument("--robots", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--seconds", type=float, default=4.0, help=argparse.SUPPRESS)
     p.add_argument("--rate", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--same-start", action="store_true",
+                   help="every robot replays its recording from scan 0 (the earlier workload)")
     args = p.parse_args(argv)
+    spread = not args.same_start
     if args.generate:
-        print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate)))
+        print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate, spread)))
         return 0
-    r = measure(args.trial, args.max_robots)
+    import os
+
+    r = measure(args.trial, args.max_robots, spread)
+    cpu_us = r.get("center_cpu_us_per_registration")
     for t in r["trials"]:
         print(f"{t['robots']:4d} robots @40 Hz: offered {t['offered_per_s']:.0f}/s, "
               f"applied {t['applied_by_end']}/{t['offered']}, queue {t['queue_at_end']}"
               f" -> {'ok' if t['sustained'] else 'BACKLOG'}", file=sys.stderr)
     print(json.dumps({"registrations_per_s": round(r["registrations_per_s"], 1),
                       "max_robots_40hz": r["max_robots_40hz"],
-                      "target_registrations_per_s": 4000, "trials": r["trials"]}))
+                      "target_registrations_per_s": 4000,
+                      "center_cpu_us_per_registration": round(cpu_us, 1) if cpu_us else None,
+                      "registrations_per_center_cpu_s": round(1e6 / cpu_us) if cpu_us else None,
+                      "workload": "spread" if spread else "same-start",
+                      "load_avg_1min": os.getloadavg()[0], "trials": r["trials"]}))
     return 0
 
 

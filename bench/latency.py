@@ -8,14 +8,17 @@ office_maze, scans at 40 Hz paced to real time, each agent simulating its own bo
 center publishes a registration's tiles before its ack on the same session, so the ack's
 arrival at the agent is when the tiles are there too (a tile published < 1/20 s before is
 held back by the center's rate limit and arrives later; that extra delay is not in this
-figure). Also reports the center-side figure (capture -> applied). Prints one JSON line
-last. Measures only; asserts nothing.
+figure). Also reports the center-side figure (capture -> applied), per robot the part after
+the agent's own matching (`ack_rtt_ms`: registration published -> its ack back), and the
+machine's load average (the machine is shared: the tail counts other processes' turns).
+Prints one JSON line last. Measures only; asserts nothing.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -42,10 +45,16 @@ def main(argv=None) -> int:
     report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies)
     lat = report["latency_ms"]
     center = report.get("center", {})
+    ack_rtt = {}
+    for path in sorted((out / "agents").glob("agent_*.json")):
+        summary = json.loads(path.read_text())
+        rtt = summary.get("ack_rtt_ms", {})
+        ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
                       "center_p50_ms": center.get("latency_p50_ms"),
                       "center_p99_ms": center.get("latency_p99_ms"),
+                      "ack_rtt_ms": ack_rtt, "load_avg_1min": os.getloadavg()[0],
                       "registered_total": report.get("registered_total"),
                       "avg_grid_distance_m": report.get("avg_grid_distance_m"),
                       "out": str(out)}))

@@ -1,13 +1,14 @@
 """The real-log accuracy and speed benchmark: intel, aces and mit-csail replayed serially.
 
-    python3 -m bench.logs [--matcher hector|gmapping] [--no-odom] [--logs intel,aces]
-                          [--out out/bench_logs] [--split K]
+    python3 -m bench.logs [--matcher hector|gmapping] [--no-odom] [--no-odom-prior]
+                          [--logs intel,aces] [--out out/bench_logs] [--split K]
 
 Each log runs through `mrmap replay --serial` (deploy.replay) with its relations file; the
 table gives the Kümmerle et al. 2009 translational / rotational error (mean ± std of the
 absolute errors, and the maximum) beside the log's odometry alone and the published
 scan-matching result, and the serial throughput (scans optimized per second of pipeline
-time, log reading excluded). The last line is one JSON object with the figures.
+time, log reading and the kernels' warm-up excluded; also per CPU second, the steadier figure
+on a shared machine). The last line is one JSON object with the figures.
 """
 
 from __future__ import annotations
@@ -46,11 +47,12 @@ def run_log(name: str, args) -> dict:
     opts = ReplayOptions(log=DATASETS / log, relations=DATASETS / rel, matcher=args.matcher,
                          use_odometry=args.use_odometry, serial=True, split=args.split,
                          out=Path(args.out) / name, usable_range=args.usable_range,
-                         progress=args.progress)
+                         progress=args.progress, odometry_prior=args.odometry_prior)
     report = run_replay(opts)
     k, o = report["kummerle"], report["kummerle_odometry"]
     row = {"log": name, "scans": report["scans_replayed"],
            "scans_per_s": report["scans_per_s"],
+           "scans_per_cpu_s": report.get("scans_per_cpu_s"),
            "registered": report["registered_total"],
            "trans_mean_m": k["trans_mean_m"], "trans_std_m": k["trans_std_m"],
            "trans_max_m": k["trans_max_m"], "rot_mean_deg": k["rot_mean_deg"],
@@ -71,6 +73,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false")
+    parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
+                        help="hector without the odometry prior (deploy.replay)")
     parser.add_argument("--logs", default=",".join(LOGS),
                         help="comma-separated subset of " + ", ".join(LOGS))
     parser.add_argument("--split", type=int, default=1, help="robots per log (serial)")
@@ -87,15 +91,18 @@ def main(argv=None) -> int:
         print(f"bench.logs: datasets missing under {DATASETS}: {missing}", file=sys.stderr)
         names = [n for n in names if n not in missing]
     rows = [run_log(n, args) for n in names]
-    print(f"{'log':10s} {'scans':>6s} {'scans/s':>8s}  {'trans mean ± std (max) m':>26s}  "
+    print(f"{'log':10s} {'scans':>6s} {'scans/s':>8s} {'/cpu-s':>7s}  "
+          f"{'trans mean ± std (max) m':>26s}  "
           f"{'rot mean ± std (max) deg':>25s}  {'odometry m / deg':>17s}  {'published SM':>12s}")
     for r in rows:
-        print(f"{r['log']:10s} {r['scans']:6d} {_f(r['scans_per_s'], 0):>8s}  "
+        print(f"{r['log']:10s} {r['scans']:6d} {_f(r['scans_per_s'], 0):>8s} "
+              f"{_f(r['scans_per_cpu_s'], 0):>7s}  "
               f"{_f(r['trans_mean_m']):>7s} ± {_f(r['trans_std_m']):6s} ({_f(r['trans_max_m'], 2)})"
               f"{'':3s}{_f(r['rot_mean_deg'], 2):>6s} ± {_f(r['rot_std_deg'], 2):5s} "
               f"({_f(r['rot_max_deg'], 1)})   {_f(r['odometry_trans_mean_m'])} / "
               f"{_f(r['odometry_rot_mean_deg'], 2):6s}  {r['published_scan_matching_trans_m']:.3f}")
     figures = {"bench": "logs", "matcher": args.matcher, "use_odometry": args.use_odometry,
+               "odometry_prior": args.odometry_prior,
                "split": args.split, "usable_range_m": args.usable_range,
                "target_scans_per_s": TARGET_SCANS_PER_S,
                "logs": {r["log"]: {k: v for k, v in r.items() if k != "log"} for r in rows}}

@@ -1,6 +1,7 @@
 """RegisterScan throughput on recorded office_maze scans (all levels, at the true poses).
 
     python3 -m bench.register [--scans 3000] [--repeats 3] [--synthetic] [--usable-range M]
+                              [--compare FILE]
 
 Registers scans of all robots in time order into one TileStore, on one core:
 - `cold`: into a fresh store (includes allocating the tiles the scans reach),
@@ -9,6 +10,10 @@ Registers scans of all robots in time order into one TileStore, on one core:
 - `batch`: the same through `register_scans` (one numba call for all),
 - `naive`: the baseline, a plain numba Bresenham per beam and per level straight into the
   tiles, no once-per-scan rule and no prob refresh (so it does less than RegisterScan).
+- `--compare FILE`: another version of mapping/register.py (e.g. an earlier commit's, from
+  `git show REV:mapping/register.py > FILE`) timed the same way in the same run, interleaved
+  repeat by repeat with this one (the machine is shared and noisy: only side-by-side ratios
+  mean much); its maps are checked to be identical to this version's, tile by tile.
 Times are CPU time of this process (time.process_time: the machine is shared, so wall time
 would count other processes' turns). Prints scans/s, us/scan and cells updated per scan;
 the last line is one JSON object.
@@ -18,10 +23,12 @@ the last line is one JSON object.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -152,6 +159,45 @@ def time_naive(store: TileStore, scans, poses, params: RegisterConfig) -> float:
     return time.process_time() - t0
 
 
+def load_register_module(path: str):
+    """A register module from a file, imported as part of the mapping package (its relative
+    imports resolve there)."""
+    name = "mapping._register_compare"
+    spec = importlib.util.spec_from_file_location(name, Path(path).resolve())
+    if spec is None or spec.loader is None:
+        raise SystemExit(f"--compare: cannot import {path}")
+    mod = importlib.util.module_from_spec(spec)
+    mod.__package__ = "mapping"
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def same_maps(a: TileStore, b: TileStore) -> bool:
+    """Same tiles with the same log-odds, probabilities and versions (slots may differ)."""
+    for ga, gb in zip(a.levels, b.levels, strict=True):
+        if ga.n != gb.n:
+            return False
+        for tx, ty, sa in ga.tiles():
+            sb = gb.slot(tx, ty)
+            if sb < 0 or ga.versions[sa] != gb.versions[sb] or \
+                    not np.array_equal(ga.logodds[sa], gb.logodds[sb]) or \
+                    not np.array_equal(ga.prob[sa], gb.prob[sb]):
+                return False
+    return a.pop_dirty() == b.pop_dirty()
+
+
+def time_module(mod, scans, poses, params, store: TileStore) -> tuple[float, float]:
+    """(seconds for register_scan over all scans, seconds for one register_scans call)."""
+    t0 = time.process_time()
+    for s, p in zip(scans, poses, strict=True):
+        mod.register_scan(store, (p[0], p[1], p[2]), s, params)
+    single = time.process_time() - t0
+    t0 = time.process_time()
+    mod.register_scans(store, poses, scans, params)
+    return single, time.process_time() - t0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scans", type=int, default=3000)
@@ -159,6 +205,8 @@ def main(argv=None) -> int:
     ap.add_argument("--synthetic", action="store_true")
     ap.add_argument("--usable-range", type=float, default=RegisterConfig().usable_range,
                     help="RegisterConfig.usable_range [m]: longer hits count as no-hit")
+    ap.add_argument("--compare", metavar="FILE",
+                    help="another mapping/register.py to time side by side with this one")
     args = ap.parse_args(argv)
     scans, poses, source = (synthetic_scans(args.scans) if args.synthetic
                             else recorded_scans(args.scans))
@@ -196,6 +244,30 @@ def main(argv=None) -> int:
         register_scans(store, poses, scans, params)
         batch = min(batch, time.process_time() - t0)
     naive = min(time_naive(store, scans, poses, params) for _ in range(args.repeats))
+    compare = {}
+    if args.compare:
+        import mapping.register as this
+        other = load_register_module(args.compare)
+        stores = {}
+        for key, mod in (("this", this), ("other", other)):  # cold + compile, then warm
+            stores[key] = TileStore()
+            mod.register_scans(stores[key], poses[:2], scans[:2], params)
+            mod.register_scans(stores[key], poses, scans, params)
+        best = {key: [math.inf, math.inf] for key in stores}
+        for _ in range(args.repeats):
+            for key, mod in (("this", this), ("other", other)):
+                single, batch = time_module(mod, scans, poses, params, stores[key])
+                best[key] = [min(best[key][0], single), min(best[key][1], batch)]
+        compare = {
+            "compare_file": str(args.compare),
+            "compare_this_scans_per_s": round(n / best["this"][0], 1),
+            "compare_this_batch_scans_per_s": round(n / best["this"][1], 1),
+            "compare_other_scans_per_s": round(n / best["other"][0], 1),
+            "compare_other_batch_scans_per_s": round(n / best["other"][1], 1),
+            "compare_speedup": round(best["other"][0] / best["this"][0], 2),
+            "compare_batch_speedup": round(best["other"][1] / best["this"][1], 2),
+            "compare_same_maps": same_maps(stores["this"], stores["other"]),
+        }
 
     beams = int(scans[0].ranges.shape[0])
     fig = {
@@ -211,6 +283,7 @@ def main(argv=None) -> int:
         "speedup_vs_naive": round(naive / warm, 2),
         "cells_changed_per_scan": [round(float(v), 1) for v in touched],
         "tiles": [lv.n for lv in store.levels],
+        **compare,
     }
     print(f"{source}: {n} scans x {beams} beams, {fig['levels']} levels, median range "
           f"{fig['median_range_m']} m")
@@ -222,6 +295,13 @@ def main(argv=None) -> int:
     print(f"  naive baseline  {fig['naive_scans_per_s']:10.0f} scans/s  "
           f"(x{fig['speedup_vs_naive']} slower than register_scan)")
     print(f"  cells changed per scan by level: {fig['cells_changed_per_scan']}")
+    if compare:
+        print(f"  side by side with {args.compare}: this {compare['compare_this_scans_per_s']:.0f}"
+              f" / batch {compare['compare_this_batch_scans_per_s']:.0f} scans/s, other "
+              f"{compare['compare_other_scans_per_s']:.0f} / batch "
+              f"{compare['compare_other_batch_scans_per_s']:.0f} scans/s (x"
+              f"{compare['compare_speedup']} / x{compare['compare_batch_speedup']}); same maps: "
+              f"{compare['compare_same_maps']}")
     print(json.dumps(fig))
     return 0
 

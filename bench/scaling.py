@@ -7,9 +7,24 @@
 * independent: N single-robot mapper processes, each with its own map (as the paper's
   three separate gMapping nodes).
 
-A scan a mapper is more than one scan period late for is dropped, as a real driver's would
-be, so the figures say how many of the 4,000 scans per robot per 100 s each arrangement
-keeps up with. Counts are scaled to 100 s when --duration is shorter.
+Per robot: captured (scans whose capture instant passed during the run: 4,000 per 100 s),
+optimized (matched), registered (acknowledged by the center / in the serial map), dropped
+(captured but never optimized: the mapper came for it more than one scan period after its
+capture instant, as a driver keeping only the newest scan would have overwritten it; see
+robot_agent.sources.SensorTiming, the one definition all three arrangements use), late
+(optimized, but handed over more than one period after capture: 0 when dropping at one
+period), and the CPU load [% of one core] of each process while it ran at 40 Hz. Every
+process of a run senses from one common instant (--start-at), after a start-up margin, so
+a dozen processes starting up do not eat into the first ones' real time; numba's caches
+are compiled once beforehand. Counts are scaled to 100 s when --duration is shorter.
+
+Measured, 12 robots, 100 s, on the shared 2-core machine at load average 11-25 (other
+sessions' work), per robot per 100 s (captured 4,000): distributed 3,108 optimized, 417
+registered, 891 dropped (22 %; before the replica/route changes 2,229 / 331 / 1,770 in the
+same hour), agents 9.9 % CPU each, center 22 %; serial 3,435 / 393 / 564 at 34 % CPU;
+independent 3,973 / 444 / 26 at 4.0 % CPU each. The drops follow the machine's load: a
+one-scan queue needs every agent scheduled within 25 ms, which processes near their fair
+share of a crowded machine (autogroup: ~2 cores / the number of busy sessions) are not.
 
     python3 -m bench.scaling [--duration 100] [--robots 1,2,3,6,12] [--modes ...]
 
@@ -20,6 +35,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -27,17 +44,52 @@ from pathlib import Path
 
 SCAN_PERIOD_S = 1.0 / 40.0
 MODES = ("distributed", "serial", "independent")
+COUNTS = ("captured", "optimized", "registered", "dropped", "late")
+# every process of a run senses from one instant, this long after the launch: the start-up
+# of a dozen processes (imports, numba kernels, the map query) must not eat into the first
+# agents' real time. An agent still not ready then has its missed scans dropped (counted).
+START_MARGIN_S = 8.0
+START_MARGIN_PER_PROCESS_S = 2.5
+CPU_SAMPLE_PERIOD_S = 1.0
+
+
+WARM_UP_CODE = """
+from robot_agent.agent import warm_up
+from robot_agent.config import AgentConfig
+from robot_agent.sources import SimSource
+source = SimSource("office_maze", "r0", 1, 0, 1.0, True)
+warm_up(AgentConfig(robot_id="r0"), source.peek_scan())
+while source.next_frame() is not None:
+    pass
+"""
+
+
+def warm_kernel_caches() -> None:
+    """Compile numba's on-disk caches once, in one child process, before a run: after a
+    change to a kernel's module, a dozen processes would otherwise all compile it at once
+    at start-up (measured: agents ready a minute late)."""
+    subprocess.run([sys.executable, "-c", WARM_UP_CODE], check=True, timeout=900,
+                   cwd=str(Path(__file__).resolve().parents[1]))
+
+
+def start_at_for(processes: int) -> float:
+    """The common start instant [s, Unix time] of a run of this many processes."""
+    return time.time() + START_MARGIN_S + START_MARGIN_PER_PROCESS_S * processes
 
 
 def paced_mapping(world_name: str, fleet_size: int, robot_ids: list[str], seed: int,
-                  duration_s: float, drop_late_s: float = SCAN_PERIOD_S) -> dict:
+                  duration_s: float, drop_late_s: float = SCAN_PERIOD_S,
+                  start_at: float | None = None) -> dict:
     """One process: a Simulation of `robot_ids` (specs of the world's fleet of fleet_size)
-    mapped on one map by a SerialMapper, paced to real time, late scans dropped.
-    Returns {robot_id: {captured, optimized, registered, dropped}}."""
+    mapped on one map by a SerialMapper, paced to real time from start_at (Unix time; None:
+    now), scans later than drop_late_s dropped (robot_agent.sources.SensorTiming, the agents'
+    own definition). Returns {robot_id: {captured, optimized, registered, dropped, late,
+    cpu_percent}}."""
     from deploy.demo_options import DemoOptions
     from deploy.serial import mapping_config, store_for
     from mapping.matching import MatcherKind
     from mapping.pipeline import SerialMapper
+    from robot_agent.sources import SensorTiming
     from sim2d.simulation import Simulation
     from sim2d.world import load_world
 
@@ -48,58 +100,150 @@ def paced_mapping(world_name: str, fleet_size: int, robot_ids: list[str], seed: 
     mapper = SerialMapper(store_for(config.grid), {s.robot_id: tuple(s.start_pose)
                                                    for s in specs},
                           MatcherKind.HECTOR, True, config)
-    dropped = {s.robot_id: 0 for s in specs}
+    timing = {s.robot_id: SensorTiming(SCAN_PERIOD_S, drop_late_s) for s in specs}
+    if start_at is not None and start_at > time.time():
+        time.sleep(start_at - time.time())
     wall0 = time.monotonic()
+    for t in timing.values():
+        t.start()
     while sim.time < duration_s:
         frames = sim.step()
         ahead = sim.time - (time.monotonic() - wall0)
         if ahead > 0:
             time.sleep(ahead)
         for f in frames:
-            if (time.monotonic() - wall0) - f.stamp > drop_late_s:
-                dropped[f.robot_id] += 1
-                continue
-            mapper.process(f.robot_id, f.scan, f.odom_pose)
-    return {rid: {**c.as_dict(), "dropped": dropped[rid]} for rid, c in mapper.counters.items()}
+            if timing[f.robot_id].take((time.monotonic() - wall0) - f.stamp):
+                mapper.process(f.robot_id, f.scan, f.odom_pose)
+    out = {}
+    for rid, c in mapper.counters.items():
+        t = timing[rid].summary()
+        out[rid] = {**c.as_dict(), "captured": t["captured"], "dropped": t["dropped"],
+                    "late": t["late"], "cpu_percent": t["cpu_percent"]}
+    return out
 
 
 def _per_robot(counters: dict, duration_s: float) -> dict:
     scale = 100.0 / duration_s
     n = max(1, len(counters))
-    return {k: round(sum(c.get(k, 0) for c in counters.values()) * scale / n, 1)
-            for k in ("optimized", "registered", "dropped")}
+    row = {k: round(sum(c.get(k, 0) for c in counters.values()) * scale / n, 1)
+           for k in COUNTS}
+    row["dropped_max_robot"] = round(max((c.get("dropped", 0) for c in counters.values()),
+                                         default=0) * scale, 1)
+    return row
 
 
-def run_distributed(n: int, duration_s: float, seed: int) -> dict:
+class ChildCpu:
+    """CPU time of this process's children, sampled from /proc/<pid>/stat (Linux): per
+    child, the CPU it used over the sampled part of its life, keyed by a name taken from
+    its command line (the robot id, "center", or "mapper_<id>")."""
+
+    def __init__(self, period_s: float = CPU_SAMPLE_PERIOD_S):
+        import threading
+
+        self._hz = os.sysconf("SC_CLK_TCK")
+        self._first: dict[int, tuple[str, float, float]] = {}
+        self._last: dict[int, tuple[float, float]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(period_s,), daemon=True)
+
+    def __enter__(self) -> ChildCpu:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def _run(self, period_s: float) -> None:
+        me = os.getpid()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            for entry in os.scandir("/proc"):
+                if not entry.name.isdigit():
+                    continue
+                pid = int(entry.name)
+                try:
+                    stat = Path(f"/proc/{pid}/stat").read_text()
+                    fields = stat[stat.rindex(")") + 2:].split()
+                    if int(fields[1]) != me:
+                        continue
+                    cpu = (int(fields[11]) + int(fields[12])) / self._hz
+                    if pid not in self._first:
+                        argv = Path(f"/proc/{pid}/cmdline").read_text().split("\0")
+                        self._first[pid] = (_child_name(argv), now, cpu)
+                except (OSError, ValueError, IndexError):
+                    continue
+                self._last[pid] = (now, cpu)
+            self._stop.wait(period_s)
+
+    def percent(self) -> dict[str, float]:
+        """Name -> mean CPU [% of one core] over the child's sampled life."""
+        out = {}
+        for pid, (name, t0, c0) in self._first.items():
+            t1, c1 = self._last[pid]
+            if t1 > t0:
+                out[name] = round(100.0 * (c1 - c0) / (t1 - t0), 2)
+        return out
+
+
+def _child_name(argv: list[str]) -> str:
+    for flag in ("--robot", "--single"):
+        if flag in argv:
+            return argv[argv.index(flag) + 1]
+    return "center" if "center" in argv else " ".join(argv[:4])
+
+
+def run_distributed(n: int, duration_s: float, seed: int) -> tuple[dict, dict]:
+    """`mrmap center` + n agents (own bodies) from one start instant; late scans dropped.
+    Returns ({robot_id: counts}, {"center_cpu_percent", "agent_cpu_percent"})."""
     from deploy.demo_options import DemoOptions
     from deploy.distributed import run_distributed_demo
 
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_scaling_{n}_"))
     opts = DemoOptions(robots=n, duration=duration_s, seed=seed, out=out, progress=False)
-    report = run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)),
-                                  fleet_bodies=False)
-    return {rid: {"optimized": r.get("optimized", 0), "registered": r.get("registered", 0),
-                  "dropped": r.get("dropped", 0)} for rid, r in report["robots"].items()}
+    extra = ("--drop-late", str(SCAN_PERIOD_S), "--start-at", f"{start_at_for(n + 1):.3f}")
+    with ChildCpu() as cpu:
+        run_distributed_demo(opts, agent_extra=extra, fleet_bodies=False)
+    counts = {}
+    for path in sorted((out / "agents").glob("agent_*.json")):
+        s = json.loads(path.read_text())
+        src = s.get("source", {})
+        counts[s["robot_id"]] = {
+            "captured": s.get("captured", s["scans"]), "optimized": s["optimized"],
+            "registered": s["acked"], "dropped": s["dropped"], "late": src.get("late", 0),
+            "cpu_percent": src.get("cpu_percent", 0.0),
+            "ready_lag_s": src.get("ready_lag_s", 0.0)}
+    lifetime = cpu.percent()
+    return counts, {"center_cpu_percent": lifetime.get("center"),
+                    "agent_cpu_percent": _mean(c["cpu_percent"] for c in counts.values())}
 
 
-def run_independent(n: int, duration_s: float, seed: int) -> dict:
+def run_independent(n: int, duration_s: float, seed: int) -> tuple[dict, dict]:
     from deploy.distributed import ChildProcesses
 
     logs = Path(tempfile.mkdtemp(prefix=f"mrmap_independent_{n}_"))
     children = ChildProcesses(logs)
+    start_at = start_at_for(n)
     try:
         for k in range(n):
             children.start(f"mapper_r{k}", [sys.executable, "-m", "bench.scaling", "--single",
                                             f"r{k}", "--fleet-size", str(n), "--duration",
-                                            str(duration_s), "--seed", str(seed)])
+                                            str(duration_s), "--seed", str(seed),
+                                            "--start-at", f"{start_at:.3f}"])
         counters = {}
         for k in range(n):
             proc = children.procs[f"mapper_r{k}"]
             proc.wait(duration_s * 3 + 300)
             counters.update(json.loads(children.log_tail(f"mapper_r{k}", 1)))
-        return counters
+        return counters, {"mapper_cpu_percent":
+                          _mean(c["cpu_percent"] for c in counters.values())}
     finally:
         children.stop_all()
+
+
+def _mean(values) -> float:
+    v = list(values)
+    return round(sum(v) / len(v), 2) if v else 0.0
 
 
 def main(argv=None) -> int:
@@ -110,28 +254,34 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--single", default=None, help=argparse.SUPPRESS)
     p.add_argument("--fleet-size", type=int, default=1, help=argparse.SUPPRESS)
+    p.add_argument("--start-at", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.single:
         print(json.dumps(paced_mapping("office_maze", args.fleet_size, [args.single],
-                                       args.seed, args.duration)))
+                                       args.seed, args.duration, start_at=args.start_at)))
         return 0
     counts = [int(v) for v in args.robots.split(",")]
     modes = [m for m in args.modes.split(",") if m]
+    warm_kernel_caches()
     rows = []
     for n in counts:
         row = {"robots": n}
         for mode in modes:
             if mode == "distributed":
-                c = run_distributed(n, args.duration, args.seed)
+                c, cpu = run_distributed(n, args.duration, args.seed)
             elif mode == "serial":
                 c = paced_mapping("office_maze", n, [f"r{k}" for k in range(n)], args.seed,
                                   args.duration)
+                cpu = {"process_cpu_percent": _mean(v["cpu_percent"] for v in c.values())}
             else:
-                c = run_independent(n, args.duration, args.seed)
-            row[mode] = _per_robot(c, args.duration)
-            print(f"{n:3d} robots  {mode:12s} per robot per 100 s: optimized "
-                  f"{row[mode]['optimized']:7.1f}  registered {row[mode]['registered']:6.1f}"
-                  f"  dropped {row[mode]['dropped']:7.1f}", file=sys.stderr, flush=True)
+                c, cpu = run_independent(n, args.duration, args.seed)
+            row[mode] = {**_per_robot(c, args.duration), **cpu}
+            r = row[mode]
+            print(f"{n:3d} robots  {mode:12s} per robot per 100 s: captured "
+                  f"{r['captured']:7.1f}  optimized {r['optimized']:7.1f}  registered "
+                  f"{r['registered']:6.1f}  dropped {r['dropped']:6.1f} (worst robot "
+                  f"{r['dropped_max_robot']:.0f})  late {r['late']:6.1f}  cpu {cpu}",
+                  file=sys.stderr, flush=True)
         rows.append(row)
     print(json.dumps({"duration_s": args.duration, "scans_available_per_robot_per_100s": 4000,
                       "rows": rows}))

@@ -1,13 +1,14 @@
-"""Simulator speed: real-time factor for 3 and 12 robots in office_maze at the default lidar
-(541 beams, 40 Hz), on one core; and the ray caster's cost per ray against pymunk's
-segment_query_first over the same geometry.
+"""Simulator speed: real-time factor for 1, 3 and 12 robots in office_maze at the default
+lidar (541 beams, 40 Hz), on one core (1 robot: what each agent simulates, its own body);
+the ray caster's cost per ray against pymunk's segment_query_first over the same geometry;
+and the time to plan a 12-robot fleet's routes, cold and from the on-disk memo.
 
     python3 -m bench.sim [--duration 30]
 
-Last line: one JSON object (real_time_factor_3, real_time_factor_12 [sim s per wall s],
-real_time_factor_cpu_3/12 [sim s per CPU s of this process: the figure that does not depend
-on how busy the machine is], raycast_us_per_ray, pymunk_us_per_ray [CPU µs]). Measures
-only; asserts nothing.
+Last line: one JSON object (real_time_factor_1/3/12 [sim s per wall s],
+real_time_factor_cpu_1/3/12 [sim s per CPU s of this process: the figure that does not
+depend on how busy the machine is], raycast_us_per_ray, pymunk_us_per_ray [CPU µs],
+plan_12_cold_s, plan_12_memo_s [wall s]). Measures only; asserts nothing.
 """
 
 from __future__ import annotations
@@ -71,6 +72,32 @@ def raycast_costs(world, n_rays: int = 50_000, n_pymunk: int = 5_000, seed: int 
             "static_segments": int(len(world.segments)), "speedup": round(ref / ours, 1)}
 
 
+def route_planning(world_name: str, n: int = 12, seed: int = 0) -> dict:
+    """Wall time [s] of World.default_robots(n): planned (into an empty memo folder) and
+    then from the memo, each in a fresh World (nothing cached in memory)."""
+    import os
+    import tempfile
+
+    from sim2d.world import load_world
+
+    previous = os.environ.get("MRMAP_CACHE_DIR")
+    with tempfile.TemporaryDirectory(prefix="mrmap_routes_") as folder:
+        os.environ["MRMAP_CACHE_DIR"] = folder
+        try:
+            times = []
+            for _ in range(2):
+                world = load_world(world_name)
+                t0 = time.perf_counter()
+                world.default_robots(n, seed)
+                times.append(time.perf_counter() - t0)
+        finally:
+            if previous is None:
+                os.environ.pop("MRMAP_CACHE_DIR", None)
+            else:
+                os.environ["MRMAP_CACHE_DIR"] = previous
+    return {f"plan_{n}_cold_s": round(times[0], 3), f"plan_{n}_memo_s": round(times[1], 4)}
+
+
 def main(argv=None) -> int:
     from sim2d.world import load_world
 
@@ -80,7 +107,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     world = load_world(args.world)
     figures = {"world": args.world}
-    for n in (3, 12):
+    for n in (1, 3, 12):
         r = real_time_factor(world, n, args.duration)
         print(f"{n:2d} robots: {r['sim_seconds']} sim s in {r['wall_seconds']} s wall "
               f"-> {r['real_time_factor']}x real time ({r['real_time_factor_cpu']}x per CPU s)",
@@ -92,6 +119,9 @@ def main(argv=None) -> int:
           f"{rc['pymunk_us_per_ray']} us/ray ({rc['speedup']}x, {rc['static_segments']} "
           "static segments + 12 robots)", file=sys.stderr)
     figures.update(rc)
+    figures.update(route_planning(args.world))
+    print(f"routes of 12 robots: planned in {figures['plan_12_cold_s']} s, from the memo in "
+          f"{figures['plan_12_memo_s']} s", file=sys.stderr)
     print(json.dumps(figures))
     return 0
 

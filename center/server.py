@@ -3,6 +3,7 @@ and enqueue, one writer thread owning the map, one responder thread answering ma
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import queue
@@ -13,7 +14,7 @@ import numpy as np
 import zenoh
 
 from mapping.grid import TileStore
-from mapping.register import register_scan
+from mapping.register import register_scans
 from protocol import keys
 from protocol.codec import decode, encode
 from protocol.errors import KeyExprError, MrmapError
@@ -47,18 +48,25 @@ class CenterResult:
 class _ZenohLink:
     """The writer's outputs over one session. Tiles may be dropped under congestion (a newer
     version follows whenever the tile changes again, and queries answer the latest); acks and
-    stats are reliable and block."""
+    stats are reliable and block. One declared publisher per tile key (made on its first
+    publication): a put through it skips the key parsing and route lookup of `session.put`
+    (measured, 16 KB tiles to 3 subscriber processes: ~31 vs ~36 us of the writer's CPU)."""
 
     def __init__(self, session: zenoh.Session, fleet: str):
         self._session = session
         self._fleet = fleet
         self._acks: dict[str, zenoh.Publisher] = {}
+        self._tiles: dict[tuple[int, int, int], zenoh.Publisher] = {}
         self._stats = session.declare_publisher(keys.center_stats_key(fleet))
         self._meta = session.declare_publisher(keys.map_meta_key(fleet))
 
     def publish_tile(self, tile, payload: bytes) -> None:
-        self._session.put(keys.tile_key(self._fleet, *tile), payload,
-                          congestion_control=zenoh.CongestionControl.DROP)
+        pub = self._tiles.get(tile)
+        if pub is None:
+            pub = self._session.declare_publisher(
+                keys.tile_key(self._fleet, *tile), congestion_control=zenoh.CongestionControl.DROP)
+            self._tiles[tile] = pub
+        pub.put(payload)
 
     def publish_ack(self, robot_id: str, payload: bytes) -> None:
         pub = self._acks.get(robot_id)
@@ -136,7 +144,9 @@ def warm_up(config: CenterConfig) -> None:
                 np.full(beams, 2.0, dtype=np.float32))
     # through the codec: decoded ranges are read-only views, a type numba compiles apart
     scan = decode(encode(scan), expected_type=Scan)
-    register_scan(scratch, (0.0, 0.0, 0.0), scan, config.register)
+    # the batch kernel: the only one the writer and the recovery call (warming the
+    # single-scan one instead left the first batch to load or compile it, ~0.6 s)
+    register_scans(scratch, [(0.0, 0.0, 0.0)] * 2, [scan] * 2, config.register)
 
 
 def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
@@ -150,7 +160,7 @@ def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
         store = rec.store
     for reg in rec.tail:
         try:
-            register_scan(store, reg.pose, reg.scan, config.register)
+            register_scans(store, [reg.pose], [reg.scan], config.register)
         except MrmapError as e:
             log.error("replaying robot %s seq %d: RegisterScan refused it: %s", reg.robot_id,
                       reg.seq, e)
@@ -175,6 +185,11 @@ def run_center(conf_json5: str, config: CenterConfig,
     if config.out_dir is not None:
         wal = CenterWal(config.out_dir)
         store = _recover(wal, store, ledger, config, last)
+    # Everything alive now (modules, numba's kernels, the recovered map) lives as long as
+    # the process: out of the collector's sight, a full collection no longer walks those
+    # ~120k objects (17-42 ms pauses of the writer measured mid-run without this). No
+    # gc.collect() first: it found 7 unreachable objects here and took 60 ms of CPU.
+    gc.freeze()
     counters = CenterCounters()
     cache = TileCache()
     intake = RegistrationIntake(config.robot_ids, ledger, inbox, counters,

@@ -329,7 +329,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
         if s["truth"]:
             truths[rid] = (np.asarray(s["truth_stamps"], dtype=np.float64),
                            np.asarray(s["truth"], dtype=np.float64).reshape(-1, 3))
-        counters[rid] = {"captured": s["scans"], "optimized": s["optimized"],
+        counters[rid] = {"captured": s.get("captured", s["scans"]), "optimized": s["optimized"],
                          "registered": s["acked"], "registrations_sent": s["registrations"],
                          "resent": s["resent"], "dropped": s.get("dropped", 0)}
         latencies += s["latency_samples_ms"]

@@ -27,7 +27,23 @@ registration gate of 0.1 m / 0.05 rad (the simulation-tuned hector gate of 0.2 m
 costs intel 0.035 -> 0.35 m); and the tracker's rescue of poor matches
 (HectorConfig.rescue_*): in intel the scan stamps jitter against the capture times, so the
 odometry interpolated at a stamp is off by up to ~35 deg while turning in place, and in
-mit-csail the odometry is stale for several scans and then jumps.
+mit-csail the odometry is stale for several scans and then jumps; and hector's odometry
+prior (LOG_ODOMETRY_PRIOR, see mapping.hector), which stops the slides along aces'
+corridors: on the relations at most 1.5 s apart (1,146 of aces' 1,279) the mean error goes
+0.045 -> 0.038 m (odometry alone 0.033 m: locally the matcher beats it only in angle), and
+the short relations whose error exceeds odometry's by > 8 cm or > 2 deg from 44 to 15; intel
+0.020 -> 0.017 m (38 -> 14), mit-csail 0.028 -> 0.029 m (5 -> 9). The whole-log figure
+(aces 0.204 -> 0.131 m, intel 0.035 -> 0.091, mit-csail 0.031 -> 0.031) is dominated by the
+long loop relations and is chaotic: the same replay started a few cm off (a different
+map-grid alignment) moves aces between 0.08 and 0.20 m with or without the prior (6 starts:
+mean 0.149 without, 0.153 with); intel without the prior gave 0.035 / 0.060 / 1.911 m on 3
+starts (a wrong 20 deg rescue at scan 4446), with it 0.091 / 0.060 / 0.027 m; mit-csail
+0.031 / 0.035 / 0.031 without, 0.031 / 0.038 / 0.032 with.
+
+Timing: the serial replay first runs a few scans through a throwaway pipeline (loading the
+numba kernels: 1-15 s on a shared machine, more after a kernel's source changed), then
+times the pipeline alone: ``scans_per_s`` (wall) and ``scans_per_cpu_s`` (CPU, the steadier
+figure when other jobs share the cores).
 
 Outputs in ``out``: map.pgm + map.yaml + map.png (with the trajectories), robot_<id>.tum
 per robot and trajectory.tum (all robots, one pose per replayed scan, in stamp order), and
@@ -48,7 +64,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.config import GatingConfig, GridConfig, MappingConfig
+from mapping.config import GatingConfig, GridConfig, HectorConfig, MappingConfig
 from mapping.grid import TileStore
 from mapping.kummerle import kummerle_metric
 from mapping.matching import MatcherKind
@@ -61,6 +77,11 @@ from . import outputs
 
 DEFAULT_USABLE_RANGE = 30.0  # [m] intel's largest real reading is 26.4 m; see the datasets README
 LOG_GATE = (0.1, 0.05)  # [m], [rad] registration gate of a replay (see ReplayOptions)
+# Hector's odometry prior on the real logs (HectorConfig.odometry_prior_*; see log_hector):
+# sigma 1 m / 0.5 rad per matched endpoint, Cauchy scales 5 cm / 0.05 rad
+LOG_ODOMETRY_PRIOR = {"odometry_prior_translation": 1.0, "odometry_prior_angle": 0.5,
+                      "odometry_prior_translation_scale": 0.05,
+                      "odometry_prior_angle_scale": 0.05}
 PROGRESS_PERIOD_S = 0.25  # wall seconds between progress bar refreshes
 
 
@@ -88,6 +109,7 @@ class ReplayOptions:
     gate_angle: float = LOG_GATE[1]
     initial_poses_from: Path | None = None  # TUM of a single-robot run (--split)
     progress: bool = True
+    odometry_prior: bool = True  # hector: LOG_ODOMETRY_PRIOR (with odometry only)
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -115,17 +137,26 @@ class ReplaySpan:
         return [f"r{k}" for k in range(len(self.segments))]
 
 
+def log_hector(hector: HectorConfig) -> HectorConfig:
+    """Hector's config for a real log: the odometry prior LOG_ODOMETRY_PRIOR on (it only
+    acts with odometry). The simulation keeps it off: on office_maze it moves the serial
+    demo from 0.0210 / 0.0355 m (avg grid distance / ATE) to 0.0217 / 0.0359 m."""
+    return replace(hector, **LOG_ODOMETRY_PRIOR)
+
+
 def replay_config(opts: ReplayOptions) -> MappingConfig:
     """The resolved mapping config of a replay: grid from the options, one usable-range
-    cutoff for matching and registering, odometry in the prediction or not, one
-    registration gate for both matchers."""
+    cutoff for matching and registering, odometry in the prediction or not (and with it
+    hector's odometry prior, unless opts.odometry_prior is off), one registration gate for
+    both matchers."""
     base = MappingConfig()
     r = float(opts.usable_range)
+    hector = replace(base.hector, usable_range=r, use_odometry=opts.use_odometry)
     return replace(
         base,
         grid=GridConfig(resolution=opts.resolution, levels=opts.levels,
                         tile_size=base.grid.tile_size),
-        hector=replace(base.hector, usable_range=r, use_odometry=opts.use_odometry),
+        hector=log_hector(hector) if opts.odometry_prior else hector,
         gmapping=replace(base.gmapping, usable_range=r),
         register=replace(base.register, usable_range=r),
         gating=GatingConfig(min_distance=opts.gate_distance, min_angle=opts.gate_angle,
@@ -218,17 +249,47 @@ def interleaved_order(span: ReplaySpan) -> list[tuple[str, int]]:
     return [items[i] for i in order]
 
 
+@dataclass(frozen=True)
+class MappingTimes:
+    """Where a serial replay's time went [s]: warm_up (loading / compiling the numba kernels
+    on a throwaway map, before the clock starts: the C++ library is compiled ahead of time
+    too), mapping (wall time in the pipeline), mapping_cpu (CPU time of it: on a shared
+    machine the steadier figure)."""
+
+    warm_up: float
+    mapping: float
+    mapping_cpu: float
+
+
+WARM_UP_SCANS = 3  # scans through a throwaway pipeline before the timed run
+
+
+def warm_up(span: ReplaySpan, initial_poses: dict, config: MappingConfig, matcher: str,
+            use_odometry: bool) -> float:
+    """Run the first few replayed scans through a throwaway SerialMapper (and map), so the
+    timed run does not pay for loading the kernels; returns the seconds it took."""
+    t0 = time.perf_counter()
+    mapper = SerialMapper(store_for(config.grid), initial_poses, MatcherKind(matcher),
+                          use_odometry, config)
+    for rid, k in interleaved_order(span)[:WARM_UP_SCANS]:
+        mapper.process(rid, span.log.scans[k], tuple(span.log.scan_odom[k].tolist()))
+    return time.perf_counter() - t0
+
+
 def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingConfig,
                        matcher: str, use_odometry: bool, progress: bool = True,
-                       label: str = "replay") -> tuple[SerialMapper, float]:
-    """Every replayed scan through one SerialMapper; returns it and the mapping time [s]
-    (time spent in the pipeline, reading the log excluded)."""
+                       label: str = "replay") -> tuple[SerialMapper, MappingTimes]:
+    """Every replayed scan through one SerialMapper; returns it and the times (pipeline time
+    only: reading the log and the warm-up are excluded)."""
+    warm_up_s = warm_up(span, initial_poses, config, matcher, use_odometry)
     store = store_for(config.grid)
     mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
-    scans, odom = span.log.scans, span.log.scan_odom
+    scans = span.log.scans
+    odom = [tuple(row) for row in span.log.scan_odom.tolist()]  # plain floats, once
     order = interleaved_order(span)
     bar = ProgressBar(len(order), label, progress)
     mapping_s = 0.0
+    cpu0 = time.process_time()
     process = mapper.process
     chunk = 256  # timed in chunks: perf_counter per scan would be a visible share
     for c0 in range(0, len(order), chunk):
@@ -237,8 +298,9 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
             process(rid, scans[k], odom[k])
         mapping_s += time.perf_counter() - t0
         bar.update(min(c0 + chunk, len(order)))
+    cpu_s = time.process_time() - cpu0  # includes the progress bar's few redraws
     bar.close(len(order))
-    return mapper, mapping_s
+    return mapper, MappingTimes(warm_up_s, mapping_s, cpu_s)
 
 
 def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConfig
@@ -283,15 +345,18 @@ def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
     if initial is None:
         initial, initial_source = initial_poses_for(span, opts, config)
     label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(initial)}"
-    mapper, mapping_s = run_serial_mapping(span, initial, config, opts.matcher,
-                                           opts.use_odometry, opts.progress, label)
+    mapper, times = run_serial_mapping(span, initial, config, opts.matcher,
+                                       opts.use_odometry, opts.progress, label)
     trajectories = mapper.trajectories()
     report = finish(opts, span, mapper.store, trajectories, mapper.counters, config)
     n = span.stop - span.first
     report.update({
         "mode": "serial",
-        "mapping_time_s": mapping_s,
-        "scans_per_s": n / mapping_s if mapping_s > 0 else float("nan"),
+        "mapping_time_s": times.mapping,
+        "mapping_cpu_s": times.mapping_cpu,
+        "warm_up_s": times.warm_up,
+        "scans_per_s": n / times.mapping if times.mapping > 0 else float("nan"),
+        "scans_per_cpu_s": n / times.mapping_cpu if times.mapping_cpu > 0 else float("nan"),
         "initial_poses": {rid: list(p) for rid, p in initial.items()},
         "initial_poses_source": initial_source,
     })
@@ -388,6 +453,8 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
                     "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
     if not opts.use_odometry:
         argv.append("--no-odom")
+    if not opts.odometry_prior:
+        argv.append("--no-odom-prior")
     return argv
 
 

@@ -58,6 +58,19 @@ class HectorConfig:
     rescue_angles: tuple[float, ...] = (-0.7, -0.52, -0.35, -0.17, 0.17, 0.35, 0.52, 0.7)
     rescue_margin: float = 0.05
     rescue_max_shift: float = 0.25  # [m] a retry that moved further from its start is refused
+    # Odometry prior (with odometry only): each Gauss-Newton step also pulls toward the
+    # odometry prediction x_hat, costing (offset / sigma)^2 per matched endpoint beside its
+    # (1 - M)^2; the map dominates where it constrains the pose, odometry holds along a
+    # corridor. Sigmas [m], [rad]; 0 disables that part (see mapping.hector).
+    odometry_prior_translation: float = 0.0
+    odometry_prior_angle: float = 0.0
+    # Cauchy scales of the prior [m], [rad]: its weight is 1 / (1 + (offset / scale)^2), so
+    # odometry the map puts far off (stale, time-shifted) stops pulling; 0: plain quadratic
+    odometry_prior_translation_scale: float = 0.0
+    odometry_prior_angle_scale: float = 0.0
+    # an odometry increment of exactly zero after the estimate moved more than this [m] in
+    # the last scan is stale odometry, not a stop: no prior for that scan
+    odometry_prior_stale_move: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -79,6 +92,8 @@ class GMappingConfig:
     max_evaluations: int = 400  # hard cap on score evaluations per scan
     min_points: int = 10
     usable_range: float = 30.0  # [m]
+    # gmapping's likelihoodSkip (lskip): score only every (likelihood_skip + 1)-th beam
+    likelihood_skip: int = 0
     use_plicp: bool = False  # scan-to-scan PLICP as fake odometry (paper 4.2)
     plicp_max_iterations: int = 30
     plicp_max_correspondence_dist: float = 0.3  # [m]

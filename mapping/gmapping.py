@@ -3,21 +3,46 @@
 From the guess, try the six moves +-x, +-y, +-theta by (lstep, astep); take the best if it
 raises the score, otherwise halve both steps; stop once the steps were halved `iterations`
 times and no move helps. The score (gmapping's `score()`) sums over the hit beams
-exp(-d^2 / sigma), d the distance from the endpoint to the centre of the nearest occupied cell
-in the (2k+1)^2 kernel around it whose "free cell" is not occupied (a wall seen from the right
+exp(-d^2 / sigma), d the distance from the endpoint to the nearest occupied cell in the
+(2k+1)^2 kernel around it whose "free cell" is not occupied (a wall seen from the right
 side). As in gmapping, the free cell of a candidate is the candidate shifted by the offset
 between the cell of the point free_cell_ratio cells back along the beam and the endpoint's
 cell. (Upstream computes that offset with world2map() of a difference vector, which adds the
 map's centre offset, so in ROS gmapping the test usually reads a cell far outside the map and
-passes; we do what the code means. free_cell_check=False drops the test.) gmapping measures d
-to the mean of the hits accumulated in the cell; our map keeps no such mean, so the cell
-centre stands in for it. The map read is the finest level's probability pool: occupied
-means p > occupied_threshold (unknown 0.5 is not occupied).
+passes; we do what the code means. free_cell_check=False drops the test.) The map read is
+the finest level's probability pool: occupied means p > occupied_threshold (unknown 0.5 is
+not occupied). likelihood_skip > 0 scores every (skip + 1)-th beam, as gmapping's lskip.
 
-Speed: the occupancy of the window the scan can reach is packed once per call into 64-bit
-row words, so each of the ~60-100 score evaluations reads a (2k+1)-bit run per kernel row
-instead of (2k+1)^2 cells from tiles, and a heading's rotated endpoints are shared by the
-four translation moves.
+gmapping measures d to the mean of the hits accumulated in the cell; our map keeps no such
+mean. The stand-in is the cell's centre, moved half a cell away from the sensor (on each axis
+of the free-cell offset) when the cell behind the candidate -- the candidate shifted the other
+way -- is occupied too: a wall two cells thick has its surface near their common border (the
+back cell only holds the hits that landed past it). With the plain centre the match sits on
+the front layer: on bench/matchers.py's map (built at the true poses) the match from the true
+pose was off by 1.8 cm backwards on average (robot frame; +0.8 cm forwards without the free
+check), 0.3 cm with the moved target, and the serial demo drifted: office_maze, 3 robots,
+120 s, seeds 0 / 1 / 2: ATE 0.060 / 0.042 / 0.042 m -> 0.039 / 0.038 / 0.045 m, avg grid
+distance 0.0067 / 0.0037 / 0.0032 m -> 0.0024 / 0.0028 / 0.0042 m, map -> truth 0.027 /
+0.020 / 0.021 m -> 0.019 / 0.019 / 0.021 m.
+
+Speed (bench/matchers.py: 2000 office_maze scans, 541 beams, guesses off by 2 cm / 1 deg,
+~76 score evaluations per scan; figures from one run, versions side by side):
+FIGURES_HERE
+The previous version packed the occupancy of the window the scan can reach from the tiles
+on every call (200-500 us of each 2 ms) and scored each beam with up to six scalar reads and
+a branchy kernel search (~15 ns per beam and evaluation).
+- The level's occupancy stays bit-packed in the store's scratch (OccupancyBits), refreshed
+  per call only for the tiles whose version changed (~8 us a tile); a 3 x 3 block of cells
+  anywhere is one read of its "triple" words.
+- With the default kernel 1 the score is branch-free, so that LLVM vectorises it (AVX2,
+  three gathers per beam: the block, its free cells, the cells behind); other kernels take a
+  scalar path.
+- The whole climb is one numba call; a heading's rotated endpoints (vectorised too) are
+  shared by its four translation moves.
+Measured and not taken: the free cell as the rounded back vector (one fixed neighbour per
+beam; bench error 1.8 instead of 2.5 cm with the plain centre, but the demo's avg grid
+distance 0.011-0.012 m over seeds 0-2); skipping the move opposite one that raised the score
+(7% fewer evaluations, bench error 2.4 instead of 2.2 cm).
 """
 
 from __future__ import annotations
@@ -31,13 +56,64 @@ from numba import njit
 from protocol.messages import Scan
 
 from .config import GMappingConfig
-from .grid import TileStore
+from .grid import LevelGrid, TileStore
 from .matching import MatchResult, matcher_inputs
 from .scan_points import endpoints_kernel, hit_limit
 
 _DEFAULTS = GMappingConfig()
 _NULL_LIKELIHOOD = -0.5  # gmapping's ScanMatcher::nullLikelihood
-_WINDOW_MARGIN = 0.5  # [m] the hill climb may wander this far from the guess's endpoints
+_SCRATCH_KEY = "gmapping"
+_MAX_KERNEL = 15  # a kernel row (2k + 1 cells) must fit one 32-column run of the packed map
+
+
+class OccupancyBits:
+    """The finest level's occupancy (p > threshold) bit-packed over the level's whole tile
+    index box, kept in the store's scratch and brought up to date tile by tile (by version).
+    Rows and columns count from the box's lower-left cell (tx0 * tile_size, ty0 *
+    tile_size); outside the box every cell is unknown, i.e. not occupied.
+
+    base [rows, words32] int64: bit b of word w = column 32 w + b (32-bit values, so that
+    base w | base w+1 << 32 is the run of 64 columns from 32 w, all arithmetic in int64).
+    triple [rows * words16] int64 (flattened): word w of row r holds columns [16 w, 16 w + 21)
+    of rows r - 1, r, r + 1 in bits 0..20, 21..41 and 42..62, so one read gives a 3 x 3 block
+    anywhere (what the kernel-1 score reads). 6 bits per cell of the box in all: smaller
+    than the tiles' two float pools (64 bits per cell) unless the box is mostly empty."""
+
+    def __init__(self, grid: LevelGrid, threshold: float):
+        t = grid.tile_size
+        rows, cols = grid.index.shape[0] * t, grid.index.shape[1] * t
+        self.threshold = threshold
+        self.layout = grid.layout
+        self.origin = (grid.tx0 * t, grid.ty0 * t)
+        self.rows, self.cols = rows, cols
+        self.base = np.zeros((rows, (cols + 31) // 32 + 1), dtype=np.int64)
+        self.words16 = (cols + 15) // 16
+        self.triple = np.zeros(rows * self.words16, dtype=np.int64)
+        self.seen = np.full(0, -1, dtype=np.int64)  # per slot: the tile version packed
+
+    def fits(self, grid: LevelGrid, threshold: float) -> bool:
+        return self.layout == grid.layout and self.threshold == threshold
+
+    def refresh(self, grid: LevelGrid) -> None:
+        """Repack the tiles whose version differs from the one packed last."""
+        if self.seen.shape[0] < grid.versions.shape[0]:
+            seen = np.full(grid.versions.shape[0], -1, dtype=np.int64)
+            seen[: self.seen.shape[0]] = self.seen
+            self.seen = seen
+        _refresh_bits(grid.versions, grid.coords, grid.n, grid.prob, grid.tile_size,
+                      grid.tx0, grid.ty0, np.float32(self.threshold), self.seen, self.base,
+                      self.triple, self.words16)
+
+
+def occupancy_bits(store: TileStore, threshold: float) -> OccupancyBits:
+    """The store's packed finest-level occupancy (p > threshold), up to date. Rebuilt when
+    the level's arrays were reallocated (LevelGrid.layout) or the threshold changed."""
+    grid = store.levels[0]
+    packed = store.scratch.get(_SCRATCH_KEY)
+    if packed is None or not packed.fits(grid, threshold):
+        packed = store.scratch[_SCRATCH_KEY] = OccupancyBits(grid, threshold)
+    packed.refresh(grid)
+    return packed
 
 
 def match_gmapping(store: TileStore, scan: Scan, guess,
@@ -49,13 +125,20 @@ def match_gmapping(store: TileStore, scan: Scan, guess,
     before max_evaluations with at least half the endpoints matched) and the number of score
     evaluations.
     """
-    grid = store.levels[0]
     gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_gmapping")
+    numbers = _numbers(params)
+    packed = occupancy_bits(store, numbers[6])
+    angle_min, angle_increment = float(scan.angle_min), float(scan.angle_increment)
+    skip = int(params.likelihood_skip)
+    if skip > 0:  # gmapping's likelihoodSkip: beams skip, 2 skip + 1, ... of each skip + 1
+        ranges = np.ascontiguousarray(ranges[skip::skip + 1])
+        angle_min += skip * angle_increment
+        angle_increment *= skip + 1
     x, y, t, score, converged, evaluations, cov = _match(
-        ranges, (float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
+        ranges, (angle_min, angle_increment, float(scan.range_min),
                  hit_limit(scan, params.usable_range)),
-        _numbers(params), grid.index, grid.tx0, grid.ty0, grid.prob, grid.tile_size,
-        grid.cell_size, gx, gy, gt)
+        numbers, (packed.base, packed.triple, packed.words16, packed.rows, packed.cols),
+        packed.origin, store.levels[0].cell_size, gx, gy, gt)
     return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
                        iterations=evaluations)
 
@@ -63,14 +146,65 @@ def match_gmapping(store: TileStore, scan: Scan, guess,
 @functools.lru_cache(maxsize=16)
 def _numbers(p: GMappingConfig):
     """The config as the plain numbers the kernel takes (resolved once per config)."""
-    return (float(p.sigma), int(p.kernel_size), float(p.lstep), float(p.astep),
-            int(p.iterations), float(p.lsigma), float(p.occupied_threshold),
+    return (float(p.sigma), min(max(int(p.kernel_size), 0), _MAX_KERNEL), float(p.lstep),
+            float(p.astep), int(p.iterations), float(p.lsigma), float(p.occupied_threshold),
             float(p.free_cell_ratio), bool(p.free_cell_check), int(p.max_evaluations),
             int(p.min_points))
 
 
+@njit(cache=True, inline="always")
+def _run(base, r, c):
+    """Bits of columns c .. c + 31 of row r of the base words (c >= 0), in bits 0..31."""
+    w = c >> 5
+    return ((base[r, w] | (base[r, w + 1] << 32)) >> (c & 31)) & 0xFFFFFFFF
+
+
 @njit(cache=True)
-def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell, gx, gy, gt):
+def _refresh_bits(versions, coords, n, prob, tile_size, tx0, ty0, threshold, seen, base,
+                  triple, words16):
+    """Repack every slot < n whose version is not seen[slot]; then seen[slot] = version."""
+    rows = base.shape[0]
+    field = (1 << 21) - 1
+    for s in range(n):
+        if seen[s] == versions[s]:
+            continue
+        seen[s] = versions[s]
+        c0 = (coords[s, 0] - tx0) * tile_size
+        r0 = (coords[s, 1] - ty0) * tile_size
+        for lj in range(tile_size):
+            row = r0 + lj
+            src = prob[s, lj]
+            if tile_size & 31 == 0:  # whole words (c0 is a multiple of 32 too)
+                for q in range(tile_size >> 5):
+                    v = np.int64(0)
+                    for b in range(32):
+                        v |= np.int64(src[32 * q + b] > threshold) << b
+                    base[row, (c0 >> 5) + q] = v
+                continue
+            for li in range(tile_size):
+                c = c0 + li
+                w = c >> 5
+                bit = np.int64(1) << (c & 31)
+                if src[li] > threshold:
+                    base[row, w] |= bit
+                else:
+                    base[row, w] &= ~bit
+        # the triple words whose columns [16 w, 16 w + 21) meet the tile's, one row around it
+        w_first = max((c0 - 20 + 15) >> 4, 0)
+        w_last = min((c0 + tile_size - 1) >> 4, words16 - 1)
+        for row in range(max(r0 - 1, 0), min(r0 + tile_size + 1, rows)):
+            for w in range(w_first, w_last + 1):
+                v = _run(base, row, 16 * w) & field
+                v <<= 21
+                if row > 0:
+                    v |= _run(base, row - 1, 16 * w) & field
+                if row + 1 < rows:
+                    v |= (_run(base, row + 1, 16 * w) & field) << 42
+                triple[row * words16 + w] = v
+
+
+@njit(cache=True)
+def _match(ranges, scan_numbers, numbers, packed, origin, cell, gx, gy, gt):
     angle_min, angle_increment, range_min, range_limit = scan_numbers
     (sigma, kernel, lstep, astep, iterations, lsigma, threshold, free_ratio, free_check,
      max_evals, min_points) = numbers
@@ -79,29 +213,38 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
     cov = np.full((3, 3), np.inf)
     if n < min_points:
         return gx, gy, gt, 0.0, False, 0, cov
-    # free point: free_ratio cells back from the endpoint along the beam (robot frame)
-    free = np.empty((n, 2))
+    # robot frame, structure of arrays: endpoints, and the vector free_ratio cells back from
+    # each endpoint along its beam
+    px = np.empty(n)
+    py = np.empty(n)
+    bx_ = np.empty(n)
+    by_ = np.empty(n)
     for k in range(n):
-        r = math.hypot(points[k, 0], points[k, 1])
-        f = max(r - free_ratio * cell, 0.0) / r
-        free[k, 0] = points[k, 0] * f
-        free[k, 1] = points[k, 1] * f
-    occ, wi0, wj0, cols = _occupancy_bits(points, n, gx, gy, gt, index, tx0, ty0, pool, tile_size,
-                                    cell, threshold, _WINDOW_MARGIN + kernel * cell)
-    rows, words = occ.shape
-    rot = np.empty((n, 2))  # for the current heading ...
-    rot_free = np.empty((n, 2))
-    rot_turn = np.empty((n, 2))  # ... and for a turn being tried
-    rot_free_turn = np.empty((n, 2))
-    inv_sigma = 1.0 / sigma
-    inv_lsigma = 1.0 / lsigma
+        px[k] = points[k, 0]
+        py[k] = points[k, 1]
+        r = math.hypot(px[k], py[k])
+        f = min(free_ratio * cell, r) / r
+        bx_[k] = -px[k] * f
+        by_[k] = -py[k] * f
+    robot = (px, py, bx_, by_)
+    cur_beams = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))  # current heading ...
+    turn_beams = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))  # ... a turn tried
+    inv_cell = 1.0 / cell
+    # d [cells] -> d^2 / sigma and d^2 / lsigma with d in metres
+    k_sigma = cell * cell / sigma
+    k_lsigma = cell * cell / lsigma
+    no_hit = _NULL_LIKELIHOOD / lsigma  # gmapping's noHit
+    # the branch-free 3 x 3 score: kernel 1, exp(-d^2 / sigma) within its polynomial's range
+    # for d up to a shifted corner target (2 cells on both axes), free cells within +-2 cells
+    fast = kernel == 1 and 8.0 * k_sigma <= 1.0 and free_ratio <= 1.5
+    weights = (k_sigma, k_lsigma, no_hit)
     # every probed move and its likelihood, for the covariance (as gmapping's optimize(cov))
     moves = np.empty((max_evals + 7, 4))
     cur_x, cur_y, cur_t = gx, gy, gt
-    _rotate(points, free, n, cur_t, cell, rot, rot_free)
-    window = (occ.ravel(), rows, words, cols, wi0, wj0)
-    cur, cur_l, matched = _score(rot, rot_free, n, cur_x, cur_y, window, cell, kernel,
-                                 free_check, inv_sigma, inv_lsigma)
+    ox, oy = origin
+    _rotate(robot, n, cur_t, inv_cell, cur_beams)
+    cur, cur_l, matched = _score(cur_beams, n, cur_x * inv_cell - ox, cur_y * inv_cell - oy,
+                                 packed, kernel, free_check, fast, weights)
     moves[0, 0], moves[0, 1], moves[0, 2], moves[0, 3] = cur_x, cur_y, cur_t, cur_l
     evals = 1
     best = -1.0
@@ -134,13 +277,14 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
                 lt += adelta
             else:
                 lt -= adelta
+            ux, uy = lx * inv_cell - ox, ly * inv_cell - oy
             if move < 4:  # translations share the current heading's rotation
-                s, lk, c = _score(rot, rot_free, n, lx, ly, window, cell, kernel, free_check,
-                                  inv_sigma, inv_lsigma)
+                s, lk, c = _score(cur_beams, n, ux, uy, packed, kernel, free_check, fast,
+                                  weights)
             else:
-                _rotate(points, free, n, lt, cell, rot_turn, rot_free_turn)
-                s, lk, c = _score(rot_turn, rot_free_turn, n, lx, ly, window, cell, kernel,
-                                  free_check, inv_sigma, inv_lsigma)
+                _rotate(robot, n, lt, inv_cell, turn_beams)
+                s, lk, c = _score(turn_beams, n, ux, uy, packed, kernel, free_check, fast,
+                                  weights)
             moves[evals, 0], moves[evals, 1], moves[evals, 2], moves[evals, 3] = lx, ly, lt, lk
             evals += 1
             if s > cur:
@@ -150,7 +294,7 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
                 chosen = move
         came = chosen
         if bt != cur_t:
-            _rotate(points, free, n, bt, cell, rot, rot_free)
+            _rotate(robot, n, bt, inv_cell, cur_beams)
         cur_x, cur_y, cur_t = bx, by, bt
         if not (cur > best or refinement < iterations):
             break
@@ -163,153 +307,174 @@ def _match(ranges, scan_numbers, numbers, index, tx0, ty0, pool, tile_size, cell
     return cur_x, cur_y, t, best, converged, evals, cov
 
 
-@njit(cache=True)
-def _occupancy_bits(points, n, x, y, t, index, tx0, ty0, pool, tile_size, cell, threshold,
-                    margin):
-    """Occupancy (p > threshold) of the window the endpoints can reach, bit-packed by rows:
-    word w of a row holds columns [32 w, 32 w + 63) in bits 0..62 (overlapping, so any run
-    of up to 30 bits starting at offset 1..32 lies in one word; int64 with bit 63 unused, so
-    shifts stay logical and numba never mixes signed and unsigned). Returns (bits [rows,
-    words] int64, i0, j0, cols) with (i0, j0) the cell index of the window's lower-left
-    corner and cols its width in cells."""
+@njit(cache=True, fastmath=True)
+def _rotate(robot, n, t, inv_cell, beams):
+    """For heading t, in cells along the map axes: the endpoints (ex, ey) and the back
+    vectors to their free points (fx, fy). Shared by every move with that heading."""
+    px, py, bx, by = robot
+    ex, ey, fx, fy = beams
     c, s = math.cos(t), math.sin(t)
-    xmin = ymin = math.inf
-    xmax = ymax = -math.inf
     for k in range(n):
-        wx = x + c * points[k, 0] - s * points[k, 1]
-        wy = y + s * points[k, 0] + c * points[k, 1]
-        xmin, xmax = min(xmin, wx), max(xmax, wx)
-        ymin, ymax = min(ymin, wy), max(ymax, wy)
-    i0 = int(math.floor((xmin - margin) / cell))
-    j0 = int(math.floor((ymin - margin) / cell))
-    i1 = int(math.floor((xmax + margin) / cell))
-    j1 = int(math.floor((ymax + margin) / cell))
-    rows = j1 - j0 + 1
-    words = (i1 - i0 + 1) // 32 + 2
-    bits = np.zeros((rows, words), dtype=np.int64)
-    # one byte per cell for a row (a vectorized compare), then 8 cells -> 8 bits at once by
-    # the multiply trick: (bytes as uint64) * 0x0102040810204080 >> 56 gathers byte k's
-    # low bit into bit k
-    n_bytes = 4 * words + 8
-    row = np.zeros(8 * n_bytes, dtype=np.uint8)
-    row64 = row.view(np.uint64)
-    packed = np.zeros(n_bytes, dtype=np.uint64)
-    magic = np.uint64(0x0102040810204080)
-    low63 = np.uint64(0x7FFFFFFFFFFFFFFF)
-    for j in range(j0, j1 + 1):
-        ty = j // tile_size
-        r = ty - ty0
-        if r < 0 or r >= index.shape[0]:
-            continue
-        lj = j - ty * tile_size
-        row[:] = 0
-        seen = False
-        for tx in range(i0 // tile_size, i1 // tile_size + 1):
-            col = tx - tx0
-            if col < 0 or col >= index.shape[1]:
-                continue
-            slot = index[r, col]
-            if slot < 0:
-                continue
-            seen = True
-            base = tx * tile_size
-            for i in range(max(i0, base), min(i1, base + tile_size - 1) + 1):
-                row[i - i0] = pool[slot, lj, i - base] > threshold
-        if not seen:
-            continue
-        for k in range(n_bytes):
-            packed[k] = (row64[k] * magic) >> np.uint64(56)
-        for w in range(words):  # word w = bytes 4w .. 4w + 7, bit 63 dropped
-            v = np.uint64(0)
-            for q in range(8):
-                v |= packed[4 * w + q] << np.uint64(8 * q)
-            bits[j - j0, w] = np.int64(v & low63)
-    return bits, i0, j0, i1 - i0 + 1
+        ex[k] = (c * px[k] - s * py[k]) * inv_cell
+        ey[k] = (s * px[k] + c * py[k]) * inv_cell
+        fx[k] = (c * bx[k] - s * by[k]) * inv_cell
+        fy[k] = (s * bx[k] + c * by[k]) * inv_cell
 
 
 @njit(cache=True)
-def _rotate(points, free, n, t, cell, rot, rot_free):
-    """For heading t, in cells along the map axes: the endpoints (rot) and the free points
-    relative to them (rot_free), [n, 2]. Shared by every move with that heading."""
-    c, s = math.cos(t), math.sin(t)
-    inv_cell = 1.0 / cell
+def _score(beams, n, ux0, uy0, packed, kernel, free_check, fast, weights):
+    """gmapping's likelihoodAndScore with the pose at (ux0, uy0) [cells from the packed map's
+    origin] and its heading baked into beams: (score, likelihood, matched beams).
+    Endpoints within kernel + 3 cells of the packed box's edge count as unmatched (outside
+    the tile index box every cell is unknown anyway)."""
+    base, triple, words16, rows, cols = packed
+    ex, ey, fx, fy = beams
+    k_sigma, k_lsigma, no_hit = weights
+    if fast:
+        return _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, words16, rows, cols,
+                              free_check, k_sigma, k_lsigma, no_hit)
+    return _score_any(ex, ey, fx, fy, n, ux0, uy0, base, rows, cols, kernel, free_check,
+                      k_sigma, k_lsigma, no_hit)
+
+
+# the bits of a 3 x 3 block in a triple word shifted to its first column
+_BLOCK = 0x7 | 0x7 << 21 | 0x7 << 42
+
+
+@njit(cache=True, inline="always")
+def _candidate(block, behind, bit, d2_centre, d2_shifted):
+    """Squared distance to the candidate at `bit` of a 3 x 3 block: to its centre, or to the
+    shifted target if the cell behind it is occupied; 1e30 if it is not a candidate."""
+    if (block >> bit) & 1 == 0:
+        return 1e30
+    return d2_shifted if (behind >> bit) & 1 else d2_centre
+
+
+@njit(cache=True, fastmath=True)
+def _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, words16, rows, cols, free_check,
+                   k_sigma, k_lsigma, no_hit):
+    """_score for kernel 1, branch-free so that LLVM vectorises it (with gathers): a beam's
+    3 x 3 candidates, their free cells and the cells behind them are three reads of the
+    triple words, the nearest target a min over nine masked squared distances, the exp a
+    polynomial (the caller guarantees d^2 / sigma <= 1 for d up to 2 cells on both axes)."""
+    pad = 3.0
+    last_row = rows - pad
+    last_col = cols - pad
+    unmatched = 1e30
+    score = 0.0
+    likelihood = 0.0
+    matched = 0
     for k in range(n):
-        rot[k, 0] = (c * points[k, 0] - s * points[k, 1]) * inv_cell
-        rot[k, 1] = (s * points[k, 0] + c * points[k, 1]) * inv_cell
-        dx = free[k, 0] - points[k, 0]
-        dy = free[k, 1] - points[k, 1]
-        rot_free[k, 0] = (c * dx - s * dy) * inv_cell
-        rot_free[k, 1] = (s * dx + c * dy) * inv_cell
+        ux = ux0 + ex[k]
+        uy = uy0 + ey[k]
+        inside = (ux >= pad) & (uy >= pad) & (ux < last_col) & (uy < last_row)
+        ux = min(max(ux, pad), last_col)  # keeps the reads in the box; outside is unmatched
+        uy = min(max(uy, pad), last_row)
+        hi = np.int64(ux)  # ux > 0: truncation is floor
+        hj = np.int64(uy)
+        dx = ux - hi - 0.5  # endpoint relative to its cell's centre [cells]
+        dy = uy - hj - 0.5
+        # the free point's cell minus the endpoint's, within +-2 (the caller guarantees
+        # free_cell_ratio <= 1.5; ux + fx > 0: truncation is floor). The candidates' free
+        # cells are the 3 x 3 block shifted by it, the cells behind them the block shifted
+        # the other way
+        oi = np.int64(ux + fx[k]) - hi
+        oj = np.int64(uy + fy[k]) - hj
+        c0 = hi - 1
+        f0 = c0 + oi
+        g0 = c0 - oi
+        block = (triple[hj * words16 + (c0 >> 4)] >> (c0 & 15)) & _BLOCK
+        free = triple[(hj + oj) * words16 + (f0 >> 4)] >> (f0 & 15)
+        behind = triple[(hj - oj) * words16 + (g0 >> 4)] >> (g0 & 15)
+        block &= ~free if free_check else block
+        # a candidate with an occupied cell behind it: its target moves half a cell away
+        # from the sensor on each axis the free cell's offset has (see the module docstring)
+        sx = 0.5 * min(max(np.float64(oi), -1.0), 1.0)
+        sy = 0.5 * min(max(np.float64(oj), -1.0), 1.0)
+        a0 = (dx + 1.0) * (dx + 1.0)
+        a1 = dx * dx
+        a2 = (dx - 1.0) * (dx - 1.0)
+        b0 = (dy + 1.0) * (dy + 1.0)
+        b1 = dy * dy
+        b2 = (dy - 1.0) * (dy - 1.0)
+        p0 = (dx + 1.0 + sx) * (dx + 1.0 + sx)
+        p1 = (dx + sx) * (dx + sx)
+        p2 = (dx - 1.0 + sx) * (dx - 1.0 + sx)
+        q0 = (dy + 1.0 + sy) * (dy + 1.0 + sy)
+        q1 = (dy + sy) * (dy + sy)
+        q2 = (dy - 1.0 + sy) * (dy - 1.0 + sy)
+        d2 = unmatched
+        d2 = min(d2, _candidate(block, behind, 0, a0 + b0, p0 + q0))
+        d2 = min(d2, _candidate(block, behind, 1, a1 + b0, p1 + q0))
+        d2 = min(d2, _candidate(block, behind, 2, a2 + b0, p2 + q0))
+        d2 = min(d2, _candidate(block, behind, 21, a0 + b1, p0 + q1))
+        d2 = min(d2, _candidate(block, behind, 22, a1 + b1, p1 + q1))
+        d2 = min(d2, _candidate(block, behind, 23, a2 + b1, p2 + q1))
+        d2 = min(d2, _candidate(block, behind, 42, a0 + b2, p0 + q2))
+        d2 = min(d2, _candidate(block, behind, 43, a1 + b2, p1 + q2))
+        d2 = min(d2, _candidate(block, behind, 44, a2 + b2, p2 + q2))
+        hit = inside & (d2 < unmatched)
+        # exp(v), -1 <= v <= 0: (degree-5 Taylor of exp(v / 4))^4, relative error < 2e-6
+        u = d2 * (-0.25 * k_sigma)
+        e = 1.0 + u * (1.0 + u * (0.5 + u * (1.0 / 6.0 + u * (1.0 / 24.0 + u * (1.0 / 120.0)))))
+        e = e * e
+        score += e * e if hit else 0.0
+        likelihood += -d2 * k_lsigma if hit else no_hit
+        matched += 1 if hit else 0
+    return score, likelihood, matched
 
 
 @njit(cache=True)
-def _score(rot, rot_free, n, x, y, window, cell, kernel, free_check, inv_sigma, inv_lsigma):
-    """gmapping's likelihoodAndScore at (x, y) with the heading baked into rot / rot_free:
-    (score, likelihood, matched beams). Per beam the (2k+1)^2 candidates around the
-    endpoint's cell come as 2k+1 bit runs of the packed occupancy; only occupied candidates
-    cost a free-cell test and a distance.
-    Endpoints closer than kernel + 3 cells to the window's edge count as unmatched (the
-    window has a margin for the climb to wander in)."""
-    occ, rows, words, cols, wi0, wj0 = window  # see _occupancy_bits; occ flattened
-    no_hit = _NULL_LIKELIHOOD * inv_lsigma
+def _score_any(ex, ey, fx, fy, n, ux0, uy0, base, rows, cols, kernel, free_check, k_sigma,
+               k_lsigma, no_hit):
+    """_score for any kernel (2k + 1 <= 32), scalar: the 2k + 1 rows of candidates, their
+    free cells and the cells behind them come as bit runs of the base words."""
     pad = kernel + 3
     last_row = rows - pad
     last_col = cols - pad
     span = 2 * kernel + 1
     run_mask = (1 << span) - 1
     unmatched = 1e30
-    mx2 = np.empty(span)  # per beam: squared x distance to each kernel column's centre
-    # window-relative cell coordinates: inside the window they are >= 0, so truncation is
-    # floor (no floor calls on the hot path)
-    ux0 = x / cell - wi0
-    uy0 = y / cell - wj0
     score = 0.0
     likelihood = 0.0
     matched = 0
     for k in range(n):
-        ux = ux0 + rot[k, 0]
-        uy = uy0 + rot[k, 1]
+        ux = ux0 + ex[k]
+        uy = uy0 + ey[k]
         if ux < pad or uy < pad or ux >= last_col or uy >= last_row:
             likelihood += no_hit
             continue
-        hi = int(ux)
+        hi = int(ux)  # ux > 0: truncation is floor
         hj = int(uy)
-        ax = ux - hi  # in [0, 1)
-        ay = uy - hj
-        # the free cell's offset from the endpoint's cell (gmapping: pf = pr + ipfree);
-        # ax + d > -2 for the back step d >= -1.5 cells, so truncation after +3 is floor
-        oi = int(ax + rot_free[k, 0] + 3.0) - 3
-        oj = int(ay + rot_free[k, 1] + 3.0) - 3
+        dx = ux - hi - 0.5  # endpoint relative to its cell's centre [cells]
+        dy = uy - hj - 0.5
+        # the free point's cell minus the endpoint's (ux + fx > 0: truncation is floor)
+        oi = int(ux + fx[k]) - hi
+        oj = int(uy + fy[k]) - hj
         if abs(oi) > 2 or abs(oj) > 2:
-            likelihood += no_hit
+            likelihood += no_hit  # beyond the packed box's margin
             continue
-        ox = (ax - 0.5) * cell  # endpoint relative to its cell's centre
-        oy = (ay - 0.5) * cell
-        c0 = hi - kernel
-        w = (c0 - 1) >> 5
-        off = c0 - (w << 5)
-        f0 = c0 + oi  # the candidates' free cells: the same run, shifted by (oi, oj)
-        fw = (f0 - 1) >> 5
-        foff = f0 - (fw << 5)
-        for q in range(span):
-            dx = ox - (q - kernel) * cell
-            mx2[q] = dx * dx
+        sx = 0.5 * min(max(oi, -1), 1)  # the shifted target (see _score_kernel1)
+        sy = 0.5 * min(max(oj, -1), 1)
         best = unmatched
+        c0 = hi - kernel
         for r in range(span):
             cj = hj - kernel + r
-            # flat, unsigned index: 2-D indexing checks for negative indices on every read
-            run = (occ[np.uint64(cj * words + w)] >> off) & run_mask
-            if free_check:  # occupied, and its free cell not (seen from the right side)
-                run &= ~(occ[np.uint64((cj + oj) * words + fw)] >> foff)
+            run = _run(base, cj, c0) & run_mask
+            if free_check and run != 0:
+                run &= ~_run(base, cj + oj, c0 + oi)
             if run == 0:
                 continue
-            dy = oy - (r - kernel) * cell
-            dy2 = dy * dy
-            for q in range(span):  # branch-free: the bit pattern defeats prediction
-                best = min(best, mx2[q] + dy2 + ((run >> q) & 1 ^ 1) * unmatched)
+            behind = _run(base, cj - oj, c0 - oi)
+            for q in range(span):
+                if (run >> q) & 1:
+                    shifted = (behind >> q) & 1
+                    dq = dx - (q - kernel) + shifted * sx
+                    dr = dy - (r - kernel) + shifted * sy
+                    best = min(best, dq * dq + dr * dr)
         if best < unmatched:
-            score += _exp_nonpositive(-best * inv_sigma)
-            likelihood -= best * inv_lsigma
+            score += _exp_nonpositive(-best * k_sigma)
+            likelihood -= best * k_lsigma
             matched += 1
         else:
             likelihood += no_hit

@@ -182,7 +182,8 @@ class TileStore:
         s = grid.slot(tx, ty)
         if s >= 0 and grid.versions[s] >= version:
             return False
-        s = int(grid.ensure([tx], [ty])[0])
+        if s < 0:  # (ensure's array work only for a new tile: replicas install ~300 tiles/s)
+            s = int(grid.ensure([tx], [ty])[0])
         grid.logodds[s] = data
         grid.versions[s] = version
         grid.refresh_prob([s])

@@ -10,6 +10,16 @@ value sits at its centre, so in level-map units u = x / cell - 0.5 the value of 
 u = i and M is the bilinear interpolation between the four surrounding centres. The whole
 coarse-to-fine loop is one numba call; coarse level l uses every 2**l-th endpoint (it only
 needs to land the estimate within a cell of the next level).
+
+Odometry prior (HectorConfig.odometry_prior_*, off by default; deploy.replay turns it on for
+the real logs): with a prediction x_hat the step solves (H + W) dx = g - W (x - x_hat), i.e.
+each matched endpoint also costs ((x - x_hat) / sigma)^2 beside its (1 - M)^2. W scales with
+the endpoints used, so the balance does not depend on the beam count or the coarse levels'
+decimation. Where the map constrains the pose its H dwarfs W; along a corridor H is ~0 in
+one direction and the odometry holds there (without it, hector slid up to 0.5 m per scan
+along aces' corridors). W is reweighted per step by a Cauchy factor 1 / (1 + (offset /
+scale)^2): odometry that the map puts far off (stale, or read at a jittered stamp while
+turning) stops pulling, instead of dragging the match.
 """
 
 from __future__ import annotations
@@ -33,28 +43,66 @@ _SETTLED_ANGLE = 0.005  # [rad] ... and this angle counts as converged
 
 
 def match_hector(store: TileStore, scan: Scan, guess,
-                 params: HectorConfig = _DEFAULTS) -> MatchResult:
+                 params: HectorConfig = _DEFAULTS, prior=None) -> MatchResult:
     """Match a scan against the store's map from an initial guess (x [m], y [m], theta [rad]).
 
-    Returns the optimized pose, the covariance (sigma^2 H^-1 in world units [m, rad] at the
-    finest level, sigma^2 the mean squared residual), the score (mean interpolated occupancy
-    of the endpoints at the finest level, 0..1), whether the finest level converged, and the
-    number of Gauss-Newton steps taken over all levels.
+    prior: the odometry prediction x_hat (x [m], y [m], theta [rad]) the odometry prior of
+    params (odometry_prior_*) pulls toward, or None for no prior (the plain Eq. 9 step).
+
+    Returns the optimized pose, the covariance (sigma^2 H^-1 of the map term alone, in world
+    units [m, rad] at the finest level, sigma^2 the mean squared residual), the score (mean
+    interpolated occupancy of the endpoints at the finest level, 0..1), whether the finest
+    level converged, and the number of Gauss-Newton steps taken over all levels.
     """
-    levels = store.levels
-    gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_hector")
-    x, y, t, score, converged, iterations, cov = _match_levels(
-        ranges, _scan_numbers(scan, params.usable_range), _numbers(params),
-        tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
-        tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size, levels[0].cell_size,
-        gx, gy, gt)
-    return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
-                       iterations=iterations)
+    return HectorMatcher(params).match(store, scan, guess, prior)
+
+
+class HectorMatcher:
+    """`match_hector` with its config resolved to plain numbers once: what a tracker calls
+    for every scan (resolving the frozen config per call, i.e. hashing it, costs a few us)."""
+
+    def __init__(self, params: HectorConfig = _DEFAULTS):
+        self.params = params
+        self._numbers = _numbers(params)
+        self._prior_weights = _prior_weights(params)
+        self._usable_range = float(params.usable_range)
+
+    def match(self, store: TileStore, scan: Scan, guess, prior=None) -> MatchResult:
+        """See `match_hector`."""
+        levels = store.levels
+        gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_hector")
+        if prior is None:
+            anchor, weights = (gx, gy, gt), _NO_PRIOR
+        else:
+            anchor, weights = (float(prior[0]), float(prior[1]), float(prior[2])), \
+                self._prior_weights
+        x, y, t, score, converged, iterations, cov = _match_levels(
+            ranges, _scan_numbers(scan, self._usable_range), self._numbers,
+            tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
+            tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size,
+            levels[0].cell_size, gx, gy, gt, anchor, weights)
+        return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
+                           iterations=iterations)
 
 
 def _scan_numbers(scan: Scan, usable_range: float):
     return (float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
             hit_limit(scan, usable_range))
+
+
+_NO_PRIOR = (0.0, 0.0, 0.0, 0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _prior_weights(params: HectorConfig) -> tuple[float, float, float, float]:
+    """The odometry prior as plain numbers: per-endpoint information of translation [1/m^2]
+    and angle [1/rad^2] (0: that part is off), and the inverse squared Cauchy scales
+    [1/m^2], [1/rad^2] (0: a plain quadratic prior)."""
+    def inv_sq(value: float) -> float:
+        return 0.0 if not value > 0.0 else 1.0 / (float(value) * float(value))
+    return (inv_sq(params.odometry_prior_translation), inv_sq(params.odometry_prior_angle),
+            inv_sq(params.odometry_prior_translation_scale),
+            inv_sq(params.odometry_prior_angle_scale))
 
 
 @functools.lru_cache(maxsize=16)
@@ -67,7 +115,7 @@ def _numbers(params: HectorConfig):
 
 @njit(cache=True)
 def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_size, resolution,
-                  gx, gy, gt):
+                  gx, gy, gt, prior, prior_weights):
     angle_min, angle_increment, range_min, range_limit = scan_numbers
     (iterations_coarse, iterations_fine, max_angle_step, max_translation_step,
      conv_translation, conv_angle, decimate_coarse, min_points) = numbers
@@ -80,6 +128,8 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
     work = _work_arrays(n)
     hess = np.zeros(6)  # H00 H01 H02 H11 H12 H22 of the last evaluation, level-map units
     grad = np.zeros(3)
+    prior_x, prior_y, prior_t = prior
+    info_translation, info_angle, cauchy_translation, cauchy_angle = prior_weights
     x, y, t = gx, gy, gt
     score = rss = 0.0
     used = total_steps = 0
@@ -91,6 +141,12 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
         tx0, ty0 = origins[lv]
         u = x / cell - 0.5  # pose in level-map units (cell centres at integers)
         v = y / cell - 0.5
+        # odometry prior in level-map units, per used endpoint (so the balance with the map
+        # term does not depend on the beam count or the coarse levels' decimation)
+        prior_u = prior_x / cell - 0.5
+        prior_v = prior_y / cell - 0.5
+        omega_uv0 = m * info_translation * cell * cell
+        omega_t0 = m * info_angle
         level_converged = False
         step = math.inf
         dt = math.inf
@@ -101,7 +157,15 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
             m_sum, rss = _accumulate(work, m, t, hess, grad)  # Eq. 9, 10
             used = m
             score = m_sum / m
-            du, dv, dt, ok = _solve_step(hess, grad)  # Eq. 9
+            off_u, off_v, off_t = u - prior_u, v - prior_v, _wrap(t - prior_t)
+            # Cauchy weights (iteratively reweighted): an odometry prediction the map puts
+            # far off (stale or time-shifted odometry) loses its pull; a small offset, as
+            # along a corridor, keeps it whole
+            omega_uv = omega_uv0 / (1.0 + (off_u * off_u + off_v * off_v) * cell * cell
+                                    * cauchy_translation)
+            omega_t = omega_t0 / (1.0 + off_t * off_t * cauchy_angle)
+            du, dv, dt, ok = _solve_step(hess, grad, omega_uv, omega_t, off_u, off_v,
+                                         off_t)  # Eq. 9
             if not ok:
                 step = dt = math.inf
                 break
@@ -307,17 +371,35 @@ def _inverse_sym3(h, out):
     return True
 
 
+@njit(cache=True, inline="always")
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 @njit(cache=True)
-def _solve_step(hess, grad):
-    """dx = H^-1 g (Eq. 9); ok=False when H is degenerate (as hector: H00 or H11 zero)."""
-    if hess[0] == 0.0 or hess[3] == 0.0:
+def _solve_step(hess, grad, omega_uv, omega_t, off_u, off_v, off_t):
+    """dx = (H + W)^-1 (g - W off) (Eq. 9 with the odometry prior: W = diag(omega_uv,
+    omega_uv, omega_t), off = x - x_hat, level-map units); without a prior (W = 0) as hector:
+    ok=False when H is degenerate (H00 or H11 zero)."""
+    with_prior = omega_uv > 0.0 or omega_t > 0.0
+    if not with_prior and (hess[0] == 0.0 or hess[3] == 0.0):
         return 0.0, 0.0, 0.0, False
+    h = np.empty(6)
+    h[:] = hess
+    g0, g1, g2 = grad[0], grad[1], grad[2]
+    if with_prior:
+        h[0] += omega_uv
+        h[3] += omega_uv
+        h[5] += omega_t
+        g0 -= omega_uv * off_u
+        g1 -= omega_uv * off_v
+        g2 -= omega_t * off_t
     inv = np.empty((3, 3))
-    if not _inverse_sym3(hess, inv):
+    if not _inverse_sym3(h, inv):
         return 0.0, 0.0, 0.0, False
-    du = inv[0, 0] * grad[0] + inv[0, 1] * grad[1] + inv[0, 2] * grad[2]
-    dv = inv[1, 0] * grad[0] + inv[1, 1] * grad[1] + inv[1, 2] * grad[2]
-    dt = inv[2, 0] * grad[0] + inv[2, 1] * grad[1] + inv[2, 2] * grad[2]
+    du = inv[0, 0] * g0 + inv[0, 1] * g1 + inv[0, 2] * g2
+    dv = inv[1, 0] * g0 + inv[1, 1] * g1 + inv[1, 2] * g2
+    dt = inv[2, 0] * g0 + inv[2, 1] * g1 + inv[2, 2] * g2
     return du, dv, dt, True
 
 

@@ -88,7 +88,7 @@ class SerialMapper:
             register_scan(self.store, step.pose, scan, self.config.register)
             counters.registered += 1
         self._stamps[robot_id].append(float(scan.stamp))
-        self._poses[robot_id].append(tuple(float(v) for v in step.pose))
+        self._poses[robot_id].append(step.pose)  # the tracker's pose: a tuple of 3 floats
         return step
 
     def trajectory(self, robot_id: str) -> tuple[np.ndarray, np.ndarray]:

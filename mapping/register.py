@@ -16,8 +16,8 @@ What a scan does to a level (the hector rule: each cell updated at most once per
   publish).
 
 How, chosen by measurement. Per scan, at the finest level only, the update is rasterised into
-a byte mask over the scan's bounding box (0 none, 1 free, 2 occupied), then applied to the
-tiles in one pass per level:
+two bit masks over the scan's bounding box (a free bit and an occupied bit per cell, rows of
+64-bit words), then applied to the tiles in one pass per level:
 1. Free space is the visibility polygon. Adjacent beams k, k+1 bound a free triangle
    (sensor, e_k, e_k+1) if their end points lie within `fill_gap` (default 0.1 m) of each
    other; otherwise (depth discontinuities, grazing walls) the triangle is cut where the two
@@ -29,57 +29,78 @@ tiles in one pass per level:
    per-beam trace. Map quality at the true poses of the office_maze recording (3 robots,
    120 s, gated 0.1 m / 0.05 rad): avg grid distance truth->map 0.0015 m with fill_gap 0.1 vs
    0.0036 m per-beam; map->truth 0.0244 vs 0.0242 m; coverage 0.918 vs 0.918.
-2. Hit end cells are set to 2 (occupied wins by construction).
-3. Coarse level l comes from the fine mask by 2x2 max-pooling: a coarse cell is occupied if
-   any of its fine cells is, else free if any is. Hector traces each level on its own; the
-   coarse end cell of a beam is exactly the parent of its fine end cell, so the occupied sets
-   are identical, and the free sets agree up to the sub-cell differences of tracing at two
-   resolutions: each level stays a consistent map at its own resolution (tested: coarse
-   occupied = parents of fine occupied; coarse free = parents of fine free minus those).
-4. The scan's bbox is aligned in x to the tiles of the coarsest level, so at every level a
-   mask row is a whole number of tile rows. A tile is a candidate where a row's written
-   extent overlaps it; only a candidate that does not exist has its mask cells read (an
-   extent may span an all-zero tile, which is not allocated). Missing tiles are found before
-   anything is written; only then does Python allocate them (`LevelGrid.ensure`) and the
-   apply pass runs again. The apply pass walks each level's mask row by row, one whole tile
-   row (tile_size cells) at a time: skipped when no value would change (all 0, or all at the
-   clamp); else written branch-free (add, clamp, `prob` through `sigmoid32`, an exp in plain
-   arithmetic), and its tile is marked changed.
-Vectorising, measured: every inner loop runs over slices indexed by the loop counter. With
-`base + q` indexing numba keeps its negative-index wraparound and LLVM does not vectorise
-(the tile-row check was ~1.7 ns/cell instead of ~0.2); whole tile rows rather than ragged
-runs avoid the scalar remainder loop (a 39-cell run cost about as much as two 64-cell rows).
-The 2x2 pooling reads bytes at stride 2 (max over uint16 pairs is widened to int64: 3x
-slower). Kernels run without NRT reference counting: the atomic incref/decref numba puts on
-every array handed to a helper cost ~20x the scan-line work. All scratch lives in a
+   The polygon edges are walked once, appending each crossing of a row centre line in edge
+   order, then counting-sorted by row (stable, so ties resolve as before); a row's spans set
+   whole words of bits.
+2. Hit end cells get their occupied bit (occupied wins: the apply drops free bits under
+   occupied ones).
+3. Coarse level l comes from the fine masks by 2x2 pooling: a coarse cell is occupied if
+   any of its fine cells is, else free if any is. In bits: OR the two rows, fold each word's
+   bit pairs (5 shift/mask steps), join two folded words. Hector traces each level on its
+   own; the coarse end cell of a beam is exactly the parent of its fine end cell, so the
+   occupied sets are identical, and the free sets agree up to the sub-cell differences of
+   tracing at two resolutions: each level stays a consistent map at its own resolution
+   (tested: coarse occupied = parents of fine occupied; coarse free = parents of fine free
+   minus those).
+4. The scan's bbox is aligned in x to the tiles of the coarsest level, so at every level mask
+   column c is in tile column c // tile_size (with tile_size a multiple of 64, mask word q is
+   one 64-cell segment of one tile row). A tile is a candidate where the union of the row
+   extents of its band of tile rows overlaps it (one index lookup per tile); only a candidate
+   that does not exist has its mask bits read (an extent may span an empty tile, which is not
+   allocated). Missing tiles are found before anything is written; only then does Python
+   allocate them (`LevelGrid.ensure`) and the apply pass runs again.
+5. The apply visits only the cells whose value changes. Per slot, RegisterScan keeps clamp
+   bits in its scratch: for every 64-cell segment of every tile row, which cells sit at
+   logodds_min and which at logodds_max. With logodds_free < 0 < logodds_occupied a free
+   update changes a cell iff it is not at logodds_min, an occupied one iff it is not at
+   logodds_max, so `(free & ~at_min) | (occ & ~at_max)` is exactly the set of cells to write
+   (other signs: every masked cell is visited and compared). Cells are visited by their bits
+   (de Bruijn lowest-bit index), their prob refresh queued and done in batches where
+   `sigmoid32` vectorises. The clamp bits of a slot are valid while the tile's version equals
+   the version they were computed at (RegisterScan bumps both; put_tile / mark_touched bump
+   the version, so a tile written by anyone else is recomputed from its log-odds when next
+   reached; new params reset all). Every other writer of `logodds` must bump the version, as
+   those do.
+Results are bit-identical (log-odds, prob, versions, tiles, dirty set; only the slot order of
+new tiles differs) to the byte-mask version of this module on the office_maze recording.
+Kernels: every helper in a per-cell or per-row loop is inlined (a non-inlined numba call cost
+~25 ns: as much as the row fill itself); loops over contiguous data run over slices indexed
+by the loop counter (with `base + q` indexing numba keeps its negative-index wraparound and
+LLVM does not vectorise); no NRT reference counting (the atomic incref/decref numba puts on
+every array handed to a helper cost ~20x the scan-line work); all scratch lives in a
 ScanRaster in `store.scratch` (grown on demand, cleared only where written): no allocation
-per call, and one numba call per scan (`register_scans`: one per batch). Results are
-bit-identical (log-odds, prob, versions, tiles, dirty set) to the earlier version of this
-module on the office_maze recording.
+per call, and one numba call per scan (`register_scans`: one per batch).
 
 Measured with bench/register.py (office_maze recording, 3000 scans spread over the run, 541
 beams / 270 deg, 3 levels, median range 3.0 m but 10 % of beams beyond 10 m, so ~41,000 /
-12,400 / 3,500 cells updated per scan at levels 0 / 1 / 2; CPU time, machine shared with
-other jobs, so +-15 %):
-- register_scan into an allocated map: 5,400 scans/s (185 us/scan, ~3 ns per updated cell);
-  register_scans 6,100 scans/s (165 us/scan); into a fresh map (allocating the tiles)
-  ~4,400 scans/s; the earlier version in the same conditions: 2,500 / 2,400 / 1,900;
-- the naive baseline (per-level Bresenham per beam, no dedupe, no prob refresh) in the same
-  runs: ~770 scans/s, i.e. 7x slower than register_scan.
-Where the time goes (register_scans, warm map, by cutting the kernel short): free-space fill
-~55 us (polygon edges + row fill ~35, Bresenham of the long beams ~11, per-beam set-up ~8),
-occupied cells + pooling ~10 us, tile plan ~10 us, apply ~80 us, of which ~35 us is the
-writes of the ~17 % of tile rows that change and the rest the checks of the others: about
-5x what the same loops cost on cache-resident data (one scan registered over and over: apply
-14 us, 64 us/scan in all), so the apply is bound by the pools (4 MB at level 0) not
-fitting in L2 next to the other jobs. Tried without gain: a 1-byte-per-cell shadow of "would
-a free / occupied update be a no-op" so the check reads 1 byte instead of 4 (no measurable
-change: the misses are not the log-odds reads alone); tile-major instead of row-major apply
-order; a separately compiled write loop. Python + numba dispatch is ~7 us per call (41
-array arguments), ~20 us with the per-scan set-up: use register_scans where scans queue up.
-The 20,000 scans/s target (50 us/scan) assumed ~4 m ranges; on this recording it would mean
-< 1 ns per updated cell including the prob refresh and the cache misses of a map larger than
-L2; this is short of it by ~3x.
+12,400 / 3,500 cells updated per scan at levels 0 / 1 / 2, of which only ~250 / 55 / 26
+change value in the warm map; CPU time, machine shared with ~7 other jobs, so +-20 %; the
+ratios are from side-by-side runs, `--compare` with the byte-mask version):
+- register_scan into an allocated map: ~9,500-10,500 scans/s (~100 us/scan), 2.0-2.3x the
+  byte-mask version in the same runs (4,200-5,500); register_scans ~10,000-11,000, 2.0-2.3x
+  (4,400-6,100); the naive baseline (per-level Bresenham per beam, no dedupe, no prob
+  refresh) ~700-770 scans/s, i.e. ~13x slower than register_scan.
+Where the time goes now (register_scans, warm map, by cutting the kernel short): end points
+~4 us, free-space fill ~45 (edges ~11, row spans ~8, Bresenham of the long beams ~6, the rest
+cache misses across 3000 different scans: the same scans repeated cost ~25), occupied bits +
+pooling ~11-14, tile plan ~1, apply ~25-40: the loop over the mask words ~6, the clamp bits
+~2, the ~330 changed cells the rest: their log-odds and prob lines are scattered over a map
+(4 MB of pools at level 0) that does not stay in L2 beside the other jobs (~80 ns per changed
+cell, of which the batched sigmoid is ~10). Python + numba dispatch is ~6 us per call (~44
+array arguments at ~100 ns each), ~10 us with the per-scan set-up.
+Tried, kept: the byte mask -> bit masks with clamp bits (the apply of the byte mask checked
+all ~1,240 tile rows of a scan, 64 cells each, ~45 us, even on cache-resident data: it was
+compute- not memory-bound); inlining the row fill and Bresenham (-15 us); one edge pass
+instead of count + store (-8 us); the whole-beam vertex without a division; the 2-crossing
+row fast path; the two-step pooling (2.2x over one step per coarse word).
+Tried, no gain: a saturation byte per 16-cell chunk of the byte mask (the per-chunk branches
+cost more than the skipped checks: apply 82 vs 55 us hot); (earlier) a 1-byte-per-cell
+shadow of "would an update be a no-op", tile-major apply order, a separately compiled write
+loop.
+Not tried (ideas, by expected gain): prefetching the changed cells' lines (a numba intrinsic
+for llvm.prefetch) in a first pass; fewer kernel arguments (pack the per-level arrays) for
+register_scan; int16 log-odds or a prob LUT in grid.py (halves the pools, but every user of
+the pools would change). The 20,000 scans/s target (50 us/scan) is short by ~2x here.
 """
 
 from __future__ import annotations
@@ -114,6 +135,16 @@ _INFO_SIZE = 24
 # passed to an inlined helper cost ~10x the work of the scan-line loop)
 _KERNEL = dict(cache=True, error_model="numpy", _nrt=False)
 _EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was written to
+# rows of ScanRaster.beam: per beam of the layout, then per scan
+_B_COS, _B_SIN, _B_INV_CHORD, _B_EX, _B_EY, _B_LEN, _B_CUT = range(7)
+_ONE = np.uint64(1)
+_ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
+_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DEBRUIJN_INDEX = np.array([0, 1, 48, 2, 57, 49, 28, 3, 61, 58, 50, 42, 38, 29, 17, 4,
+                            62, 55, 59, 36, 53, 51, 43, 22, 45, 39, 33, 30, 24, 18, 12, 5,
+                            63, 47, 56, 27, 60, 41, 37, 16, 54, 35, 52, 21, 44, 32, 23, 11,
+                            46, 26, 40, 15, 34, 20, 31, 10, 25, 14, 19, 9, 13, 8, 7, 6],
+                           dtype=np.int64)
 
 
 class ScanRaster:
@@ -127,28 +158,41 @@ class ScanRaster:
         self.tile_size = tile_size
         self.info = np.zeros(_INFO_SIZE, dtype=np.int64)
         self._beams_key = None
-        self.cos_a = np.zeros(0)
-        self.sin_a = np.zeros(0)
+        self.beam = np.zeros((7, 0))  # rows _B_*: per beam of the layout, then per scan
         self._params_key = None
+        self._params_arg = self._fill_gap_arg = None  # the arguments of the last use_params
         self.params = np.zeros(7)
         self.missing = np.zeros((64, 3), dtype=np.int64)
+        # prob refreshes queued by the apply: flat index, new log-odds, new prob
+        self.prob_queue = np.zeros((3, 2048), dtype=np.float64)
         self._alloc(mask_cells, rows, crossings, tiles)
-        self.ex = self.ey = self.lens = self.cuts = self.inv_chord = np.zeros(0)
         self.layout_key = None
         self.level_arrays = None
         self.closed = False
         self._scan_args = None
+        # per level, per slot: the clamp bits of every 64-cell segment of every tile row
+        # ([slot, row, segment, 0]: cells at logodds_min, [..., 1]: at logodds_max), valid
+        # while state_versions[slot] == the tile's version
+        self.states: list[np.ndarray] = []
+        self.state_versions: list[np.ndarray] = []
 
     def _alloc(self, mask_cells: int, rows: int, crossings: int, tiles: int) -> None:
         L = self.n_levels
-        # level l mask is (h >> l) x (w >> l) of the fine bbox: a quarter of the one below
-        self.masks = tuple(np.zeros(max(mask_cells >> (2 * lv), 16) & ~1, dtype=np.uint8)
-                           for lv in range(L))
+        self.mask_cells = mask_cells
+        # level l masks are (h >> l) x (w >> l) bits of the fine bbox, one row of words per
+        # mask row (plus a spare word): a free and an occupied bit per cell
+        words = tuple((mask_cells >> (2 * lv)) // 64 + 2 * (rows >> lv) + 16
+                      for lv in range(L))
+        self.free_bits = tuple(np.zeros(n, dtype=np.uint64) for n in words)
+        self.occ_bits = tuple(np.zeros(n, dtype=np.uint64) for n in words)
+        self.pool_tmp = np.zeros((2, words[0]), dtype=np.uint64)  # a row's folded words
         # [row, 0] first written column, [row, 1] last (empty: first > last)
         self.extents = tuple(_empty_extents(max(rows >> lv, 4)) for lv in range(L))
         self.row_start = np.zeros(rows + 2, dtype=np.int64)  # crossings per row (CSR)
         self.cross_x = np.zeros(crossings, dtype=np.float64)
         self.cross_dir = np.zeros(crossings, dtype=np.int8)
+        self.cross_tmp_x = np.zeros(crossings, dtype=np.float64)  # in edge order
+        self.cross_tmp_row = np.zeros(crossings, dtype=np.int64)  # 2 * row + (1 if upward)
         self.tile_slots = np.zeros((L, tiles), dtype=np.int64)
         self.tile_changed = np.zeros((L, tiles), dtype=np.uint8)
         self.tile_dims = np.zeros((L, 4), dtype=np.int64)  # tx_first, ty_first, ntx, nty
@@ -157,24 +201,22 @@ class ScanRaster:
     def scan_args(self) -> tuple:
         """The scratch arrays in the order of _raster_scan's parameters."""
         if self._scan_args is None:
-            self._scan_args = (self.cos_a, self.sin_a, self.inv_chord, self.ex, self.ey,
-                               self.lens, self.cuts, self.row_start, self.cross_x,
-                               self.cross_dir, self.masks, self.extents,
-                               self.tile_slots, self.tile_changed, self.tile_dims,
-                               self.missing, self.info)
+            self._scan_args = (self.beam, self.row_start, self.cross_x, self.cross_dir,
+                               self.cross_tmp_x, self.cross_tmp_row,
+                               self.pool_tmp) + self.plan_args()
         return self._scan_args
 
     def plan_args(self) -> tuple:
         """The scratch arrays in the order of _plan_apply's first parameters."""
-        return (self.masks, self.extents, self.tile_slots, self.tile_changed, self.tile_dims,
-                self.missing, self.info)
+        return (self.free_bits, self.occ_bits, self.extents, self.tile_slots,
+                self.tile_changed, self.tile_dims, self.missing, self.prob_queue, self.info)
 
     def grow(self) -> None:
         """Enlarge the buffers the last kernel call found too small (info[_I_NEED_*])."""
         need_mask = int(self.info[_I_NEED_MASK])
         need_cross = int(self.info[_I_NEED_CROSS])
         h = int(self.info[_I_H])
-        mask_cells = max(self.masks[0].size, 2 * need_mask)
+        mask_cells = max(self.mask_cells, 2 * need_mask)
         rows = max(self.row_start.size - 2, 2 * h)
         cross = max(self.cross_x.size, 2 * need_cross)
         t = self.tile_size
@@ -193,21 +235,51 @@ class ScanRaster:
     def beams(self, scan: Scan) -> None:
         """Cache cos/sin of the beam angles (sensor frame) for this scan layout."""
         n = int(scan.ranges.shape[0])
+        last = self._beams_key
+        if last is not None and n == last[0] and scan.angle_min == last[1] \
+                and scan.angle_increment == last[2]:
+            return
         key = (n, float(scan.angle_min), float(scan.angle_increment))
         if key != self._beams_key:
             a = key[1] + key[2] * np.arange(n, dtype=np.float64)
-            self.cos_a, self.sin_a = np.cos(a), np.sin(a)
-            self.ex = np.zeros(n)  # end points of the scan being registered [cells]
-            self.ey = np.zeros(n)
-            self.lens = np.zeros(n)  # beam lengths [cells]
-            self.cuts = np.zeros(n)  # reach of the triangle of pair (k, k+1) [cells]
+            # per scan: end points [cells], beam lengths [cells], reach of the triangle of
+            # pair (k, k+1) [cells]
+            self.beam = np.zeros((7, n))
+            cos_a, sin_a = np.cos(a), np.sin(a)
+            self.beam[_B_COS], self.beam[_B_SIN] = cos_a, sin_a
             # 1 / |d_k+1 - d_k| (unit beam directions): range per unit of gap between rays
-            chord = np.hypot(np.roll(self.cos_a, -1) - self.cos_a,
-                             np.roll(self.sin_a, -1) - self.sin_a)
-            self.inv_chord = np.where(chord > 1e-12, 1.0 / np.maximum(chord, 1e-12), 0.0)
+            chord = np.hypot(np.roll(cos_a, -1) - cos_a, np.roll(sin_a, -1) - sin_a)
+            self.beam[_B_INV_CHORD] = np.where(chord > 1e-12,
+                                               1.0 / np.maximum(chord, 1e-12), 0.0)
             self._beams_key = key
             self._scan_args = None
             self.closed = n * abs(key[2]) >= 2.0 * math.pi - 0.5 * abs(key[2])
+
+    def clamp_states(self, levels: list[LevelGrid]) -> tuple[tuple, tuple]:
+        """The per-level clamp bits, grown to the levels' slot capacity (contents kept)."""
+        t = self.tile_size
+        segments = (t + 63) // 64
+        for lv, g in enumerate(levels):
+            cap = g.logodds.shape[0]
+            if lv == len(self.states):
+                self.states.append(np.zeros((0, t, segments, 2), dtype=np.uint64))
+                self.state_versions.append(np.zeros(0, dtype=np.int64))
+            old, old_ver = self.states[lv], self.state_versions[lv]
+            if old.shape[0] < cap:
+                st = np.zeros((cap, t, segments, 2), dtype=np.uint64)
+                ver = np.full(cap, -1, dtype=np.int64)  # -1: not computed yet
+                st[: old.shape[0]] = old
+                ver[: old.shape[0]] = old_ver
+                self.states[lv], self.state_versions[lv] = st, ver
+        return tuple(self.states), tuple(self.state_versions)
+
+    def use_params(self, params: RegisterConfig, fill_gap: float | None) -> None:
+        """set_params(params, fill_gap resolved as register_scan documents), skipped when
+        called with the very objects of the last call (the per-scan fast path)."""
+        if params is self._params_arg and fill_gap is self._fill_gap_arg:
+            return
+        self.set_params(params, _fill_gap(params, fill_gap))
+        self._params_arg, self._fill_gap_arg = params, fill_gap
 
     def set_params(self, params: RegisterConfig, fill_gap: float) -> None:
         key = (params, fill_gap)
@@ -220,6 +292,8 @@ class ScanRaster:
                                     params.max_range_clear, params.usable_range, fill_gap],
                                    dtype=np.float64)
             self._params_key = key
+            for ver in self.state_versions:  # clamp bits are relative to the clamps
+                ver[:] = -1
 
 
 def _empty_extents(rows: int) -> np.ndarray:
@@ -247,8 +321,10 @@ def register_scan(store: TileStore, pose, scan: Scan,
     hector); None: `params.fill_gap` if the config has it, else DEFAULT_FILL_GAP."""
     raster = scan_raster(store)
     raster.beams(scan)
-    raster.set_params(params, _fill_gap(params, fill_gap))
-    x, y, th = (float(v) for v in pose)
+    raster.use_params(params, fill_gap)
+    if len(pose) != 3:
+        raise MappingError(f"register_scan: pose {pose!r} is not (x, y, theta)")
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
         raise MappingError(f"register_scan: pose {pose!r} is not finite")
     ranges = scan.ranges
@@ -269,7 +345,7 @@ def register_scans(store: TileStore, poses, scans, params: RegisterConfig = DEFA
     if not np.all(np.isfinite(poses)):
         raise MappingError("register_scans: poses contain NaN/inf")
     raster = scan_raster(store)
-    raster.set_params(params, _fill_gap(params, fill_gap))
+    raster.use_params(params, fill_gap)
     k = 0
     while k < len(scans):
         s0 = scans[k]
@@ -309,7 +385,8 @@ def _level_arrays(raster: ScanRaster, levels: list[LevelGrid]):
             tuple(g.index for g in levels),
             np.array([(g.tx0, g.ty0) for g in levels], dtype=np.int64).reshape(-1, 2),
             tuple(g.logodds for g in levels), tuple(g.prob for g in levels),
-            tuple(g.versions for g in levels), tuple(g.dirty for g in levels))
+            tuple(g.versions for g in levels), tuple(g.dirty for g in levels),
+            *raster.clamp_states(levels))
         raster.layout_key = key
     return raster.level_arrays
 
@@ -362,31 +439,46 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
 # kernels (all lengths in fine-level cells; mask coordinates relative to the bbox)
 
 @njit(**_KERNEL)
-def _raster_batch(poses, ranges, k0, range_min, range_max, c0, closed, params, cos_a, sin_a,
-                  inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks,
-                  extents, tile_slots, tile_changed, tile_dims, missing, info, indices,
-                  origins, logodds, probs, versions, dirty):
+def _raster_batch(poses, ranges, k0, range_min, range_max, c0, closed, params, beam,
+                  row_start, cross_x, cross_dir, cross_tmp_x, cross_tmp_row, pool_tmp, free_bits,
+                  occ_bits, extents, tile_slots, tile_changed, tile_dims, missing, queue,
+                  info, indices, origins, logodds, probs, versions, dirty, states,
+                  state_versions):
     """_raster_scan for scans k0.. in turn; stops at the first that is not _OK and returns
     (its index, its status), else (n, _OK)."""
     for k in range(k0, poses.shape[0]):
         status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], range_min,
-                              range_max, c0, closed, params, cos_a, sin_a, inv_chord, ex, ey,
-                              lens, cuts, row_start, cross_x, cross_dir, masks,
-                              extents, tile_slots, tile_changed, tile_dims, missing, info,
-                              indices, origins, logodds, probs, versions, dirty)
+                              range_max, c0, closed, params, beam, row_start, cross_x,
+                              cross_dir, cross_tmp_x, cross_tmp_row, pool_tmp, free_bits,
+                              occ_bits, extents, tile_slots, tile_changed, tile_dims, missing,
+                              queue, info, indices, origins, logodds, probs, versions,
+                              dirty, states, state_versions)
         if status != _OK:
             return k, status
     return poses.shape[0], _OK
 
 
+@njit(inline="always", **_KERNEL)
+def _row_words(lw):
+    """Words per bit-mask row of lw cells (one spare: a field read may touch the next)."""
+    return (lw + 63) // 64 + 1
+
+
 @njit(**_KERNEL)
-def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos_a, sin_a,
-                 inv_chord, ex, ey, lens, cuts, row_start, cross_x, cross_dir, masks,
-                 extents, tile_slots, tile_changed, tile_dims, missing, info, indices, origins,
-                 logodds, probs, versions, dirty):
-    """Rasterise one scan into the fine mask, pool the coarse masks, then plan + apply.
-    Returns _OK, _MISSING_TILES (masks kept for _plan_apply) or _GROW (nothing written)."""
-    n_levels = len(masks)
+def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, beam, row_start,
+                 cross_x, cross_dir, cross_tmp_x, cross_tmp_row, pool_tmp, free_bits, occ_bits,
+                 extents, tile_slots, tile_changed, tile_dims, missing, queue, info,
+                 indices, origins, logodds, probs, versions, dirty, states, state_versions):
+    """Rasterise one scan into the fine bit masks, pool the coarse ones, then plan + apply.
+    Returns _OK, _MISSING_TILES (masks kept for _plan_apply) or _GROW (nothing written).
+    beam rows: cos, sin of the beam angles, 1 / chord, then scratch end x, end y, length,
+    cut [cells]."""
+    n_levels = len(free_bits)
+    cos_a = beam[_B_COS]
+    sin_a = beam[_B_SIN]
+    ex = beam[_B_EX]
+    ey = beam[_B_EY]
+    lens = beam[_B_LEN]
     max_range_clear = params[4]
     usable = params[5]
     fill_gap = params[6] / c0
@@ -417,10 +509,9 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos
         bx1 = max(bx1, fx)
         by0 = min(by0, fy)
         by1 = max(by1, fy)
-    # bbox with a one-cell margin, aligned to the coarsest level so pooling meets its grid;
-    # in x to the tiles of the coarsest level, so that at every level a mask row is a whole
-    # number of tile rows and the apply pass works on whole tile rows (fixed-length loops
-    # vectorise; a ragged run is mostly scalar remainder: ~2x the cost of a whole row)
+    # bbox with a one-cell margin, aligned to the coarsest level so pooling meets its grid,
+    # in x to the tiles of the coarsest level, so that at every level mask column c is in
+    # tile column c // tile_size
     t = logodds[0].shape[1]
     a = 1 << (n_levels - 1)
     ax = t << (n_levels - 1)
@@ -434,9 +525,11 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos
     info[_I_H] = h
     info[_I_NEED_MASK] = w * h
     info[_I_NEED_CROSS] = 0
-    if w * h > masks[0].shape[0] or h + 2 > row_start.shape[0] or h > extents[0].shape[0]:
+    if h + 2 > row_start.shape[0] or h > extents[0].shape[0]:
         return _GROW
     for lv in range(n_levels):
+        if (h >> lv) * _row_words(w >> lv) > free_bits[lv].shape[0]:
+            return _GROW
         li0 = i0 >> lv
         lj0 = j0 >> lv
         ntx = (li0 + (w >> lv) - 1) // t - li0 // t + 1
@@ -449,36 +542,44 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, cos
         ey[k] -= j0
     rsx = sx - i0
     rsy = sy - j0
-    status = _fill_free(n, closed, rsx, rsy, ex, ey, lens, cuts, inv_chord, fill_gap,
-                        row_start, cross_x, cross_dir, masks[0], extents[0], w, h, info)
+    s0 = _row_words(w)
+    status = _fill_free(n, closed, rsx, rsy, beam, fill_gap, row_start, cross_x, cross_dir,
+                        cross_tmp_x, cross_tmp_row, free_bits[0], extents[0], s0, w, h, info)
     if status != _OK:
         return status
-    # occupied end cells of hits (written after the free cells: occupied wins)
-    m0 = masks[0]
+    # occupied end cells of hits (occupied wins: the apply clears their free bits)
+    ob = occ_bits[0]
     e0 = extents[0]
     for k in range(n):
         r = ranges[k]
         if r >= range_min and r < range_max and r < usable:
             ci = math.floor(ex[k])
             cj = math.floor(ey[k])
-            m0[cj * w + ci] = 2
+            ob[cj * s0 + (ci >> 6)] |= _ONE << np.uint64(ci & 63)
             e0[cj, 0] = min(e0[cj, 0], ci)
             e0[cj, 1] = max(e0[cj, 1], ci)
     for lv in range(1, n_levels):
-        _pool(masks[lv - 1], extents[lv - 1], w >> (lv - 1), h >> (lv - 1),
-              masks[lv], extents[lv])
-    return _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info,
-                       params, indices, origins, logodds, probs, versions, dirty)
+        _pool(free_bits[lv - 1], occ_bits[lv - 1], extents[lv - 1], _row_words(w >> (lv - 1)),
+              h >> (lv - 1), free_bits[lv], occ_bits[lv], extents[lv], _row_words(w >> lv),
+              pool_tmp)
+    return _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dims,
+                       missing, queue, info, params, indices, origins, logodds, probs,
+                       versions, dirty, states, state_versions)
 
 
 @njit(**_KERNEL)
-def _fill_free(n, closed, sx, sy, ex, ey, lens, cuts, inv_chord, fill_gap, row_start, cross_x,
-               cross_dir, mask, ext, w, h, info):
-    """Mark free cells (1) in the fine mask: the scan-line fill (non-zero winding, cell
+def _fill_free(n, closed, sx, sy, beam, fill_gap, row_start, cross_x, cross_dir, tmp_x,
+               tmp_row, bits, ext, stride, w, h, info):
+    """Mark free cells in the fine bit mask: the scan-line fill (non-zero winding, cell
     centres) of the union of the beam-pair triangles, then Bresenham traces of the beam parts
     no triangle covers. The polygon is s, a_0, b_1, a_1, ..., b_n-1 (open scans) or
     a_0, b_1, ..., a_n-1, b_0 (a full turn): a_k / b_k are beam k's vertices of the triangles
     of pairs (k, k+1) / (k-1, k); the fan of those triangles from s is the polygon."""
+    ex = beam[_B_EX]
+    ey = beam[_B_EY]
+    lens = beam[_B_LEN]
+    cuts = beam[_B_CUT]
+    inv_chord = beam[_B_INV_CHORD]
     n_pairs = n if closed else n - 1
     use_triangles = n_pairs > 0 and fill_gap > 0.0
     g2 = fill_gap * fill_gap
@@ -494,45 +595,62 @@ def _fill_free(n, closed, sx, sy, ex, ey, lens, cuts, inv_chord, fill_gap, row_s
         else:
             cuts[k] = min(min(lens[k], lens[k1]), fill_gap * inv_chord[k])
     if use_triangles:
+        # one pass over the polygon edges appends every crossing (row, x, winding) in edge
+        # order; a counting sort by row then gives each row its crossings (still in edge
+        # order, so ties resolve as before). One pass, not a count pass and a store pass:
+        # the edges' data-dependent branches (most cross 0 or 1 row) are the cost here
         for r in range(h + 1):
             row_start[r] = 0
+        cap = cross_x.shape[0]
         total = 0
-        for pass_ in range(2):  # 0: count crossings per row, 1: store them (CSR by row)
-            if pass_ == 1:
-                acc = 0
-                for r in range(h):
-                    c = row_start[r]
-                    row_start[r] = acc
-                    acc += c
-                total = acc
-                info[_I_NCROSS] = total
-                if total > cross_x.shape[0]:
-                    info[_I_NEED_CROSS] = total
-                    return _GROW
-            if closed:
-                px, py = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
-            else:
-                px, py = sx, sy
-            for k in range(n):
-                if k > 0 or closed:  # b_k
-                    qx, qy = _vertex(k, cuts[k - 1 if k > 0 else n - 1], sx, sy, ex, ey, lens)
-                    _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h)
+        if closed:
+            px, py = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
+        else:
+            px, py = sx, sy
+        for k in range(n):
+            if k > 0 or closed:  # b_k
+                cut_b = cuts[k - 1 if k > 0 else n - 1]
+                if k < n_pairs and cut_b >= lens[k] and cuts[k] >= lens[k] and lens[k] > 0.0:
+                    # b_k = a_k = e_k (both triangles take the whole beam, as along any
+                    # smooth wall): the edge b_k -> a_k is a point
+                    qx, qy = ex[k], ey[k]
+                    total = _edge(px, py, qx, qy, total, cap, row_start, tmp_x, tmp_row, h)
                     px, py = qx, qy
-                if k < n_pairs:  # a_k
-                    qx, qy = _vertex(k, cuts[k], sx, sy, ex, ey, lens)
-                    _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h)
-                    px, py = qx, qy
-            if closed:
-                qx, qy = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
-            else:
-                qx, qy = sx, sy
-            _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h)
-        # after pass 1 row_start[r] is the end of row r's crossings, i.e. the start of r+1
+                    continue
+                qx, qy = _vertex(k, cut_b, sx, sy, ex, ey, lens)
+                total = _edge(px, py, qx, qy, total, cap, row_start, tmp_x, tmp_row, h)
+                px, py = qx, qy
+            if k < n_pairs:  # a_k
+                qx, qy = _vertex(k, cuts[k], sx, sy, ex, ey, lens)
+                total = _edge(px, py, qx, qy, total, cap, row_start, tmp_x, tmp_row, h)
+                px, py = qx, qy
+        if closed:
+            qx, qy = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
+        else:
+            qx, qy = sx, sy
+        total = _edge(px, py, qx, qy, total, cap, row_start, tmp_x, tmp_row, h)
+        info[_I_NCROSS] = total
+        if total > cap:
+            info[_I_NEED_CROSS] = total
+            return _GROW
+        acc = 0
+        for r in range(h):
+            c = row_start[r]
+            row_start[r] = acc
+            acc += c
+        for i in range(total):  # scatter, stable
+            v = tmp_row[i]
+            r = v >> 1
+            pos = row_start[r]
+            cross_x[pos] = tmp_x[i]
+            cross_dir[pos] = 2 * (v & 1) - 1
+            row_start[r] = pos + 1
+        # now row_start[r] is the end of row r's crossings, i.e. the start of r+1
         a = 0
         for r in range(h):
             b = row_start[r]
             if b - a >= 2:
-                _fill_row(cross_x, cross_dir, a, b, mask, ext, r, w)
+                _fill_row(cross_x, cross_dir, a, b, bits, ext, r, stride, w)
             a = b
     # Bresenham for the beam parts beyond the triangles on either side of the beam
     for k in range(n):
@@ -549,7 +667,7 @@ def _fill_free(n, closed, sx, sy, ex, ey, lens, cuts, inv_chord, fill_gap, row_s
             continue
         f = cover / length
         _bresenham_free(math.floor(sx + f * (ex[k] - sx)), math.floor(sy + f * (ey[k] - sy)),
-                        math.floor(ex[k]), math.floor(ey[k]), mask, ext, w)
+                        math.floor(ex[k]), math.floor(ey[k]), bits, ext, stride)
     return _OK
 
 
@@ -559,36 +677,49 @@ def _vertex(k, cut, sx, sy, ex, ey, lens):
     lk = lens[k]
     if lk <= 0.0:
         return sx, sy
-    f = min(cut / lk, 1.0)
+    if cut >= lk:  # the whole beam (most pairs): no division, same result as min(cut/lk, 1)
+        return ex[k], ey[k]
+    f = cut / lk
     return sx + f * (ex[k] - sx), sy + f * (ey[k] - sy)
 
 
 @njit(inline="always", **_KERNEL)
-def _edge(px, py, qx, qy, pass_, row_start, cross_x, cross_dir, h):
-    """Crossings of polygon edge p->q with the row centre lines y = r + 0.5 (half-open)."""
+def _edge(px, py, qx, qy, total, cap, row_count, tmp_x, tmp_row, h):
+    """Append the crossings of polygon edge p->q with the row centre lines y = r + 0.5
+    (half-open) at tmp[total:] (as 2 * row + (1 if upward)); count them per row. Returns the
+    new total (counted on past `cap`, nothing stored there)."""
     if py == qy:
-        return
-    if py < qy:
-        ylo, yhi, d = py, qy, 1
-    else:
-        ylo, yhi, d = qy, py, -1
+        return total
+    up = 1 if py < qy else 0
+    ylo = min(py, qy)
+    yhi = max(py, qy)
     r0 = max(math.ceil(ylo - 0.5), 0)
     r1 = min(math.ceil(yhi - 0.5) - 1, h - 1)
-    if pass_ == 0:
-        for r in range(r0, r1 + 1):
-            row_start[r] += 1
-        return
+    if r1 < r0:
+        return total
     slope = (qx - px) / (qy - py)
     for r in range(r0, r1 + 1):
-        pos = row_start[r]
-        cross_x[pos] = px + (r + 0.5 - py) * slope
-        cross_dir[pos] = d
-        row_start[r] = pos + 1
+        if total < cap:
+            tmp_x[total] = px + (r + 0.5 - py) * slope
+            tmp_row[total] = 2 * r + up
+        row_count[r] += 1
+        total += 1
+    return total
 
 
-@njit(**_KERNEL)
-def _fill_row(xs, ds, a, b, mask, ext, r, w):
+@njit(inline="always", **_KERNEL)
+def _fill_row(xs, ds, a, b, bits, ext, r, stride, w):
     """Sort row r's crossings by x and mark the cells whose centre has non-zero winding."""
+    if b - a == 2 and ds[a] + ds[a + 1] == 0:  # the common row: one span
+        xa = min(xs[a], xs[a + 1])
+        xb = max(xs[a], xs[a + 1])
+        c0 = max(math.ceil(xa - 0.5), 0)
+        c1 = min(math.ceil(xb - 0.5) - 1, w - 1)
+        if c1 >= c0:
+            _set_span(bits, r * stride, c0, c1)
+            ext[r, 0] = min(ext[r, 0], c0)
+            ext[r, 1] = max(ext[r, 1], c1)
+        return
     for i in range(a + 1, b):  # insertion sort: a row holds a handful of crossings
         x = xs[i]
         d = ds[i]
@@ -601,7 +732,7 @@ def _fill_row(xs, ds, a, b, mask, ext, r, w):
         ds[j + 1] = d
     wnd = 0
     start = 0.0
-    base = r * w
+    base = r * stride
     for k in range(a, b):
         prev = wnd
         wnd += ds[k]
@@ -611,13 +742,29 @@ def _fill_row(xs, ds, a, b, mask, ext, r, w):
             c0 = max(math.ceil(start - 0.5), 0)
             c1 = min(math.ceil(xs[k] - 0.5) - 1, w - 1)
             if c1 >= c0:
-                mask[base + c0: base + c1 + 1] = 1
+                _set_span(bits, base, c0, c1)
                 ext[r, 0] = min(ext[r, 0], c0)
                 ext[r, 1] = max(ext[r, 1], c1)
 
 
-@njit(**_KERNEL)
-def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
+@njit(inline="always", **_KERNEL)
+def _set_span(bits, base, c0, c1):
+    """Set bits c0..c1 (inclusive) of the bit row starting at word `base`."""
+    w0 = c0 >> 6
+    w1 = c1 >> 6
+    lo = _ALL << np.uint64(c0 & 63)
+    hi = _ALL >> np.uint64(63 - (c1 & 63))
+    if w0 == w1:
+        bits[base + w0] |= lo & hi
+    else:
+        bits[base + w0] |= lo
+        for q in range(w0 + 1, w1):
+            bits[base + q] = _ALL
+        bits[base + w1] |= hi
+
+
+@njit(inline="always", **_KERNEL)
+def _bresenham_free(x0, y0, x1, y1, bits, ext, stride):
     """Mark the cells from (x0, y0) up to, not including, (x1, y1) free."""
     dx = abs(x1 - x0)
     dy = -abs(y1 - y0)
@@ -627,7 +774,7 @@ def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
     x = x0
     y = y0
     while x != x1 or y != y1:
-        mask[y * w + x] = 1
+        bits[y * stride + (x >> 6)] |= _ONE << np.uint64(x & 63)
         ext[y, 0] = min(ext[y, 0], x)
         ext[y, 1] = max(ext[y, 1], x)
         e2 = 2 * err
@@ -639,44 +786,99 @@ def _bresenham_free(x0, y0, x1, y1, mask, ext, w):
             y += sy
 
 
+@njit(inline="always", **_KERNEL)
+def _pairs_or(x):
+    """Bit k of the result = bit 2k | bit 2k+1 of x (k < 32): 2x2 pooling along a row."""
+    x = (x | (x >> np.uint64(1))) & np.uint64(0x5555555555555555)
+    x = (x | (x >> np.uint64(1))) & np.uint64(0x3333333333333333)
+    x = (x | (x >> np.uint64(2))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    x = (x | (x >> np.uint64(4))) & np.uint64(0x00FF00FF00FF00FF)
+    x = (x | (x >> np.uint64(8))) & np.uint64(0x0000FFFF0000FFFF)
+    x = (x | (x >> np.uint64(16))) & np.uint64(0x00000000FFFFFFFF)
+    return x
+
+
 @njit(**_KERNEL)
-def _pool(src, sext, sw, sh, dst, dext):
-    """2x2 max-pool of a mask (0 none < 1 free < 2 occupied) and of its row extents. Rows
-    are taken as slices indexed by the loop counter so that the loop vectorises (stride-2
-    byte loads; ~3x faster than max over uint16 pairs, which numba widens to int64)."""
-    dw = sw // 2
+def _pool(fsrc, osrc, sext, sstride, sh, fdst, odst, dext, dstride, tmp):
+    """2x2 pooling of the bit masks and their row extents: a coarse cell is occupied if any
+    of its four fine cells is, else free if any is (occupied wins: free bits under occupied
+    ones do not count). Two steps per row pair so that the heavy one runs over contiguous
+    slices and vectorises: OR the rows and fold each word's bit pairs into tmp, then join
+    two folded words into one coarse word (2.2x faster than doing both per coarse word)."""
+    to = tmp[0]
+    tf = tmp[1]
     for r in range(sh // 2):
         a0 = min(sext[2 * r, 0], sext[2 * r + 1, 0])
         a1 = max(sext[2 * r, 1], sext[2 * r + 1, 1])
         if a1 < a0:
             continue
-        c0 = a0 // 2
-        c1 = a1 // 2
-        nc = c1 - c0 + 1
-        top = src[2 * r * sw + 2 * c0: 2 * r * sw + 2 * c0 + 2 * nc]
-        bot = src[(2 * r + 1) * sw + 2 * c0: (2 * r + 1) * sw + 2 * c0 + 2 * nc]
-        out = dst[r * dw + c0: r * dw + c0 + nc]
-        for c in range(nc):
-            out[c] = max(max(top[2 * c], top[2 * c + 1]), max(bot[2 * c], bot[2 * c + 1]))
-        dext[r, 0] = c0
-        dext[r, 1] = c1
+        ca = (a0 >> 6) >> 1
+        cb = ((a1 >> 6) >> 1) + 1
+        nq = 2 * (cb - ca)  # fine words 2 ca .. 2 cb - 1 (the last may be the spare one)
+        top = 2 * r * sstride + 2 * ca
+        bot = top + sstride
+        ot = osrc[top: top + nq]
+        ob = osrc[bot: bot + nq]
+        ft = fsrc[top: top + nq]
+        fb = fsrc[bot: bot + nq]
+        for q in range(nq):
+            to[q] = _pairs_or(ot[q] | ob[q])
+            tf[q] = _pairs_or((ft[q] & ~ot[q]) | (fb[q] & ~ob[q]))
+        out_o = odst[r * dstride + ca: r * dstride + cb]
+        out_f = fdst[r * dstride + ca: r * dstride + cb]
+        for c in range(cb - ca):
+            occ = to[2 * c] | (to[2 * c + 1] << np.uint64(32))
+            out_o[c] = occ
+            out_f[c] = (tf[2 * c] | (tf[2 * c + 1] << np.uint64(32))) & ~occ
+        dext[r, 0] = a0 >> 1
+        dext[r, 1] = a1 >> 1
+
+
+@njit(inline="always", **_KERNEL)
+def _field(bits, base, b, n):
+    """n (1..64) bits at bit offset b of the bit row starting at word `base`, as the low
+    bits of a word."""
+    wi = base + (b >> 6)
+    off = np.uint64(b & 63)
+    x = bits[wi] >> off
+    if off != np.uint64(0):
+        x |= bits[wi + 1] << (np.uint64(64) - off)
+    if n < 64:
+        x &= (_ONE << np.uint64(n)) - _ONE
+    return x
+
+
+@njit(inline="always", **_KERNEL)
+def _low_bit(x):
+    """Index of the lowest set bit of x (x != 0), by de Bruijn multiplication."""
+    return _DEBRUIJN_INDEX[((x & (~x + _ONE)) * _DEBRUIJN) >> np.uint64(58)]
+
+
+@njit(inline="always", **_KERNEL)
+def _popcount(x):
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return (x * np.uint64(0x0101010101010101)) >> np.uint64(56)
 
 
 @njit(**_KERNEL)
-def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, info, params,
-                indices, origins, logodds, probs, versions, dirty):
-    """Find the tiles with any non-zero mask cell per level; if all exist, apply the masks
-    to them, bump the versions of the tiles whose values changed, flag those dirty, clear the
-    masks. Else record the missing tiles (level, tx, ty) and return _MISSING_TILES without
-    writing anything. The candidates are the tiles the row extents overlap; only one that
-    does not exist has its mask cells read (an extent may span an all-zero tile, which must
-    not be allocated), so a scan into an allocated map reads the mask once, in the apply."""
-    n_levels = len(masks)
+def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dims, missing,
+                queue, info, params, indices, origins, logodds, probs, versions, dirty,
+                states, state_versions):
+    """Find the tiles with any update per level; if all exist, apply the updates to them,
+    bump the versions of the tiles whose values changed, flag those dirty, clear the masks.
+    Else record the missing tiles (level, tx, ty) and return _MISSING_TILES without writing
+    anything. The candidates are the tiles the union of the row extents of their band of
+    tile rows overlaps (one index lookup per tile); only one that does not exist has its
+    mask bits read (an extent may span an empty tile, which must not be allocated)."""
+    n_levels = len(free_bits)
     i0 = info[_I_I0]
     j0 = info[_I_J0]
     w = info[_I_W]
     h = info[_I_H]
     t = logodds[0].shape[1]
+    segs = (t + 63) // 64  # 64-cell segments of a tile row
     n_miss = 0
     count_cells = info[_I_COUNT] != 0
     for lv in range(n_levels):
@@ -684,6 +886,7 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
         lj0 = j0 >> lv
         lw = w >> lv
         lh = h >> lv
+        stride = _row_words(lw)
         txf = li0 // t
         tyf = lj0 // t
         ntx = (li0 + lw - 1) // t - txf + 1
@@ -693,8 +896,9 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
         tile_dims[lv, 2] = ntx
         tile_dims[lv, 3] = nty
         slots = tile_slots[lv]
-        slots[: ntx * nty] = -2  # -2 not looked up, -3 missing (recorded), else the slot
-        mask = masks[lv]
+        slots[: ntx * nty] = -2  # -2 not needed, -3 missing (recorded), else the slot
+        fb = free_bits[lv]
+        ob = occ_bits[lv]
         ext = extents[lv]
         index = indices[lv]
         ox = origins[lv, 0]
@@ -702,38 +906,43 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
         if count_cells:
             touched = 0
             for r in range(lh):
-                run = mask[r * lw + ext[r, 0]: r * lw + ext[r, 1] + 1]
-                for q in range(run.shape[0]):
-                    touched += run[q] != 0
+                if ext[r, 1] >= ext[r, 0]:
+                    for q in range(ext[r, 0] >> 6, (ext[r, 1] >> 6) + 1):
+                        touched += np.int64(_popcount(fb[r * stride + q] | ob[r * stride + q]))
             info[_I_TOUCHED + lv] = touched
-        for r in range(lh):
-            c0 = ext[r, 0]
-            c1 = ext[r, 1]
-            if c1 < c0:
+        for by in range(nty):
+            ty = tyf + by
+            ra = max(ty * t - lj0, 0)
+            rb = min((ty + 1) * t - lj0, lh)
+            u0 = _EMPTY
+            u1 = -1
+            for r in range(ra, rb):
+                u0 = min(u0, ext[r, 0])
+                u1 = max(u1, ext[r, 1])
+            if u1 < u0:
                 continue
-            ty = (lj0 + r) // t
-            row = (ty - tyf) * ntx - txf
-            for tx in range((li0 + c0) // t, (li0 + c1) // t + 1):
-                k = row + tx
-                if slots[k] >= -1 or slots[k] == -3:
-                    continue
-                rr = ty - oy
+            rr = ty - oy
+            for kx in range(u0 // t, u1 // t + 1):  # li0 is tile-aligned
+                tx = txf + kx
                 cc = tx - ox
                 sl = -1
                 if 0 <= rr < index.shape[0] and 0 <= cc < index.shape[1]:
                     sl = index[rr, cc]
                 if sl >= 0:
-                    slots[k] = sl
+                    slots[by * ntx + kx] = sl
                     continue
-                # missing: only if this row has a non-zero cell in it
-                a = max(c0, tx * t - li0)
-                b = min(c1, (tx + 1) * t - li0 - 1)
-                run = mask[r * lw + a: r * lw + b + 1]
-                seen = np.uint8(0)
-                for q in range(run.shape[0]):
-                    seen |= run[q]
-                if seen:
-                    slots[k] = -3
+                # missing: only if a row of the band has an update in this tile
+                seen = np.uint64(0)
+                for r in range(ra, rb):
+                    if ext[r, 1] < ext[r, 0]:
+                        continue
+                    for g in range(segs):
+                        b = kx * t + 64 * g
+                        nb = min(64, t - 64 * g)
+                        seen |= (_field(fb, r * stride, b, nb)
+                                 | _field(ob, r * stride, b, nb))
+                if seen != 0:
+                    slots[by * ntx + kx] = -3
                     if n_miss < missing.shape[0]:
                         missing[n_miss, 0] = lv
                         missing[n_miss, 1] = tx
@@ -746,73 +955,163 @@ def _plan_apply(masks, extents, tile_slots, tile_changed, tile_dims, missing, in
     lo_occ = np.float32(params[1])
     lo_min = np.float32(params[2])
     lo_max = np.float32(params[3])
+    # with lo_free < 0 < lo_occ a free update changes a cell iff it is not at lo_min, an
+    # occupied one iff it is not at lo_max: the clamp bits say which cells to visit
+    by_clamp = lo_free < 0.0 and lo_occ > 0.0
+    word_tiles = t % 64 == 0
     for lv in range(n_levels):
-        li0 = i0 >> lv
         lj0 = j0 >> lv
         lw = w >> lv
         lh = h >> lv
+        stride = _row_words(lw)
         tyf = tile_dims[lv, 1]
         ntx = tile_dims[lv, 2]
         slots = tile_slots[lv]
         changed = tile_changed[lv]
         changed[: ntx * tile_dims[lv, 3]] = 0
-        mask = masks[lv]
+        fb = free_bits[lv]
+        ob = occ_bits[lv]
         ext = extents[lv]
         pool = logodds[lv]
-        prob = probs[lv]
+        prob_flat = probs[lv].reshape(probs[lv].size)
+        n_q = 0  # queued prob refreshes
+        ver = versions[lv]
+        state = states[lv]
+        state_ver = state_versions[lv]
+        ty = lj0 // t  # tile row and row in the tile of mask row r (no division per row)
+        rr = lj0 - ty * t
         for r in range(lh):
+            if r > 0:
+                rr += 1
+                if rr == t:
+                    rr = 0
+                    ty += 1
             c0 = ext[r, 0]
             c1 = ext[r, 1]
             if c1 < c0:
                 continue
-            ty = (lj0 + r) // t
-            rr = lj0 + r - ty * t
-            row = (ty - tyf) * ntx  # li0 is tile-aligned: mask column c is in tile c // t
-            for kx in range(c0 // t, c1 // t + 1):
-                s = slots[row + kx]
-                if s >= 0:
-                    mo = r * lw + kx * t
-                    if _apply_run(mask[mo:mo + t], pool[s, rr], prob[s, rr], lo_free, lo_occ,
-                                  lo_min, lo_max):
-                        changed[row + kx] = 1
-            mask[r * lw + c0: r * lw + c1 + 1] = 0
             ext[r, 0] = _EMPTY
             ext[r, 1] = -1
-        ver = versions[lv]
+            base = r * stride
+            row = (ty - tyf) * ntx
+            if word_tiles:  # a mask word is one 64-cell segment of one tile row
+                for q in range(c0 >> 6, (c1 >> 6) + 1):
+                    ov = ob[base + q]
+                    fv = fb[base + q] & ~ov
+                    ob[base + q] = 0
+                    fb[base + q] = 0
+                    if (fv | ov) == 0:
+                        continue
+                    kx = q if segs == 1 else q // segs
+                    sl = slots[row + kx]
+                    if sl >= 0:
+                        d, n_q = _update_segment(fv, ov, sl, rr, q - kx * segs, pool, prob_flat,
+                                                 state, state_ver, ver, lo_free, lo_occ,
+                                                 lo_min, lo_max, by_clamp, queue, n_q)
+                        if d:
+                            changed[row + kx] = 1
+                continue
+            for kx in range(c0 // t, c1 // t + 1):
+                sl = slots[row + kx]
+                if sl < 0:
+                    continue
+                ga = max(c0 - kx * t, 0) >> 6
+                gb = min(c1 - kx * t, t - 1) >> 6
+                for g in range(ga, gb + 1):
+                    b = kx * t + 64 * g
+                    nb = min(64, t - 64 * g)
+                    ov = _field(ob, base, b, nb)
+                    fv = _field(fb, base, b, nb) & ~ov
+                    if (fv | ov) != 0:
+                        d, n_q = _update_segment(fv, ov, sl, rr, g, pool, prob_flat, state,
+                                                 state_ver, ver, lo_free, lo_occ, lo_min,
+                                                 lo_max, by_clamp, queue, n_q)
+                        if d:
+                            changed[row + kx] = 1
+            for q in range(c0 >> 6, (c1 >> 6) + 1):
+                fb[base + q] = 0
+                ob[base + q] = 0
+        _refresh_queued(queue, n_q, prob_flat)
         dty = dirty[lv]
         for k in range(ntx * tile_dims[lv, 3]):
             s = slots[k]
             if s >= 0 and changed[k]:
                 ver[s] += 1
                 dty[s] = 1
+                state_ver[s] = ver[s]  # the clamp bits describe the values just written
     return _OK
 
 
 @njit(inline="always", **_KERNEL)
-def _apply_run(mask, lrow, prow, lo_free, lo_occ, lo_min, lo_max):
-    """One tile-row run (at most tile_size cells; mask, lrow, prow are slices of the same
-    length). Skipped when no value would change (mask all 0, or every cell already at its
-    clamp: most of a well-observed map); else written branch-free, `prob` refreshed. Returns
-    whether anything changed. The arguments are slices so that the loops index from 0 with a
-    loop counter: numba then drops its negative-index wraparound and LLVM vectorises (with
-    `base + q` indexing neither loop vectorises: ~8x slower)."""
+def _update_segment(fv, ov, s, rr, g, pool, prob_flat, state, state_ver, ver, lo_free,
+                    lo_occ, lo_min, lo_max, by_clamp, queue, n_q):
+    """Apply free updates to the cells of bits fv and occupied ones to those of ov (disjoint)
+    in 64-cell segment g of row rr of tile slot s, keeping the segment's clamp bits. Visits
+    only the cells the clamp bits say would change (by_clamp) or all. The prob refresh of a
+    changed cell is queued (queue[0] flat prob index, queue[1] new log-odds) and done in
+    batches by _refresh_queued, where the sigmoid vectorises. Returns (whether a value
+    changed, the new queue length)."""
+    if state_ver[s] != ver[s]:  # new tile, or written by someone else since
+        _clamp_bits(pool[s], state[s], lo_min, lo_max)
+        state_ver[s] = ver[s]
+    at_min = state[s, rr, g, 0]
+    at_max = state[s, rr, g, 1]
+    todo = (fv & ~at_min) | (ov & ~at_max) if by_clamp else fv | ov
+    if todo == 0:
+        return False, n_q
+    lrow = pool[s, rr]
+    t = lrow.shape[0]
     differs = False
-    for q in range(mask.shape[0]):
-        m = mask[q]
-        v = lrow[q]
-        d = lo_free if m == 1 else np.float32(0.0)
-        d = lo_occ if m == 2 else d
+    while todo != 0:
+        q = _low_bit(todo)
+        bit = _ONE << np.uint64(q)
+        todo &= ~bit
+        c = 64 * g + q
+        v = lrow[c]
+        d = lo_occ if (ov & bit) != 0 else lo_free
         nv = min(max(v + d, lo_min), lo_max)
-        differs |= (nv != v) & (m != 0)
-    if differs:
-        for q in range(mask.shape[0]):
-            m = mask[q]
-            v = lrow[q]
-            d = lo_free if m == 1 else np.float32(0.0)
-            d = lo_occ if m == 2 else d
-            nv = min(max(v + d, lo_min), lo_max)
-            nv = nv if m != 0 else v
-            lrow[q] = nv
-            p = sigmoid32(nv)
-            prow[q] = p if m != 0 else prow[q]
-    return differs
+        if nv != v:
+            lrow[c] = nv
+            if n_q == queue.shape[1]:
+                n_q = _refresh_queued(queue, n_q, prob_flat)
+            queue[0, n_q] = (s * t + rr) * t + c
+            queue[1, n_q] = nv
+            n_q += 1
+            differs = True
+            at_min = at_min | bit if nv == lo_min else at_min & ~bit
+            at_max = at_max | bit if nv == lo_max else at_max & ~bit
+    state[s, rr, g, 0] = at_min
+    state[s, rr, g, 1] = at_max
+    return differs, n_q
+
+
+@njit(inline="always", **_KERNEL)
+def _refresh_queued(queue, n_q, prob_flat):
+    """prob of the queued cells from their new log-odds; returns 0 (the emptied queue)."""
+    vals = queue[1, :n_q]
+    out = queue[2, :n_q]
+    for i in range(n_q):  # contiguous: vectorises
+        out[i] = sigmoid32(vals[i])
+    idx = queue[0, :n_q]
+    for i in range(n_q):
+        prob_flat[np.int64(idx[i])] = out[i]
+    return 0
+
+
+@njit(inline="always", **_KERNEL)
+def _clamp_bits(tile, bits, lo_min, lo_max):
+    """Recompute a tile's clamp bits: bits[row, g, 0] bit q = cell 64 g + q of the row is at
+    lo_min, bits[row, g, 1] the same for lo_max."""
+    t = tile.shape[1]
+    for a in range(tile.shape[0]):
+        row = tile[a]
+        for g in range(bits.shape[1]):
+            at_min = np.uint64(0)
+            at_max = np.uint64(0)
+            for q in range(min(64, t - 64 * g)):
+                v = row[64 * g + q]
+                bit = _ONE << np.uint64(q)
+                at_min |= bit if v == lo_min else np.uint64(0)
+                at_max |= bit if v == lo_max else np.uint64(0)
+            bits[a, g, 0] = at_min
+            bits[a, g, 1] = at_max

@@ -19,11 +19,10 @@ from .errors import MappingError
 from .gating import RegistrationGate
 from .gmapping import match_gmapping
 from .grid import TileStore
-from .hector import match_hector
+from .hector import HectorMatcher
 from .matching import MatcherKind, MatchResult
 from .plicp import plicp
 from .scan_points import scan_endpoints
-from .se2 import between, compose
 
 
 class TrackStep(NamedTuple):
@@ -65,38 +64,45 @@ class RobotTracker:
         self._cur: np.ndarray | None = None
         self.plicp_used = 0  # scans whose increment came from PLICP
         self.rescued = 0  # poor hector matches replaced by a retry (HectorConfig.rescue_*)
-        self._velocity = (0.0, 0.0, 0.0)  # last estimated increment (map frame, robot axes)
+        self._previous = pose  # the pose before the last step (the rescue's velocity guess)
+        self._hector = HectorMatcher(self.hector)
 
     def step(self, store: TileStore, scan: Scan, odom_pose=None) -> TrackStep:
         """One scan: predict, match against `store`, gate. odom_pose: the odometry pose at
         the scan (x [m], y [m], theta [rad], odometry frame), or None."""
-        odom = None if odom_pose is None else tuple(float(v) for v in odom_pose)
+        odom = None if odom_pose is None else tuple(map(float, odom_pose))
         if not self._started:
             # first scan: known initial pose, nothing to match against yet
             self._started = True
             self._remember(scan, odom)
             return TrackStep(self.pose, self.gate.should_register(self.pose), None)
-        guess = compose(self.pose, self._increment(scan, odom))  # Eq. 4
+        increment, measured = self._increment(scan, odom)
+        guess = _compose(self.pose, increment)  # Eq. 4
         if self.matcher is MatcherKind.HECTOR:
-            match = match_hector(store, scan, guess, self.hector)
+            # the odometry prior pulls toward the prediction only when there is a measured
+            # increment (wheel odometry or PLICP), never toward a constant-position guess
+            prior = guess if measured and not self._stale(increment) else None
+            match = self._hector.match(store, scan, guess, prior)
             if match.score < self.hector.rescue_below_score:
-                match = self._rescue(store, scan, guess, match)
+                match = self._rescue(store, scan, guess, match, prior)
         else:
             match = match_gmapping(store, scan, guess, self.gmapping)
-        self._velocity = between(self.pose, match.pose)
+        self._previous = self.pose
         self.pose = match.pose
         self._remember(scan, odom)
         return TrackStep(self.pose, self.gate.should_register(self.pose), match)
 
-    def _rescue(self, store: TileStore, scan: Scan, guess, match: MatchResult) -> MatchResult:
+    def _rescue(self, store: TileStore, scan: Scan, guess, match: MatchResult,
+                prior) -> MatchResult:
         """Retry a poor hector match from other guesses (see HectorConfig.rescue_*); the
         best-scoring one wins if it beats the first by the margin."""
         h = self.hector
         candidates = [(guess[0], guess[1], guess[2] + a) for a in h.rescue_angles]
-        candidates += [compose(self.pose, self._velocity), self.pose]
+        velocity = _between(self._previous, self.pose)  # the last estimated increment
+        candidates += [_compose(self.pose, velocity), self.pose]
         best = match
         for candidate in candidates:
-            retry = match_hector(store, scan, candidate, h)
+            retry = self._hector.match(store, scan, candidate, prior)
             # a retry that slid far from where it started ran along a corridor: not a rescue
             slid = math.hypot(retry.pose[0] - candidate[0], retry.pose[1] - candidate[1])
             if retry.score > best.score + h.rescue_margin and slid <= h.rescue_max_shift:
@@ -105,11 +111,20 @@ class RobotTracker:
             self.rescued += 1
         return best
 
-    def _increment(self, scan: Scan, odom) -> tuple[float, float, float]:
-        """u_t (-) u_{t-1} (robot frame): wheel odometry, PLICP, or zero."""
+    def _stale(self, increment) -> bool:
+        """An odometry increment of exactly zero while the estimate moves: stale odometry
+        (mit-csail repeats a pose for several scans, then jumps), not a stop."""
+        if increment[0] != 0.0 or increment[1] != 0.0 or increment[2] != 0.0:
+            return False
+        v = _between(self._previous, self.pose)
+        return math.hypot(v[0], v[1]) > self.hector.odometry_prior_stale_move
+
+    def _increment(self, scan: Scan, odom) -> tuple[tuple[float, float, float], bool]:
+        """(u_t (-) u_{t-1} (robot frame), measured): wheel odometry or PLICP (measured), or
+        zero (not measured)."""
         wheel = None
         if self.use_odometry and odom is not None and self._odom is not None:
-            wheel = between(self._odom, odom)
+            wheel = _between(self._odom, odom)
         g = self.gmapping
         if self.matcher is MatcherKind.GMAPPING and g.use_plicp and self._points is not None:
             cur = self._scan_points(scan)
@@ -120,8 +135,10 @@ class RobotTracker:
                 if wheel is None or _disagree(wheel, icp, g.plicp_disagree_distance,
                                               g.plicp_disagree_angle):
                     self.plicp_used += 1
-                    return icp
-        return wheel or (0.0, 0.0, 0.0)
+                    return icp, True
+        if wheel is None:
+            return (0.0, 0.0, 0.0), False
+        return wheel, True
 
     def _remember(self, scan: Scan, odom) -> None:
         self._odom = odom
@@ -136,6 +153,24 @@ class RobotTracker:
         return self._cur
 
 
+def _compose(a, b) -> tuple[float, float, float]:
+    """a (+) b for plain (x, y, theta) tuples (as mapping.se2.compose; scalar math: the
+    numpy version costs ~10 us a call on the per-scan path)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
+            (a[2] + b[2] + math.pi) % _TWO_PI - math.pi)
+
+
+def _between(a, b) -> tuple[float, float, float]:
+    """a (-) b = inverse(a) (+) b for plain (x, y, theta) tuples (as mapping.se2.between)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return (c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % _TWO_PI - math.pi)
+
+
+_TWO_PI = 2.0 * math.pi
+
+
 def _disagree(a, b, distance: float, angle: float) -> bool:
-    d = between(a, b)
+    d = _between(a, b)
     return math.hypot(d[0], d[1]) > distance or abs(d[2]) > angle

@@ -123,10 +123,20 @@ def _count(token: str, path: Path, lineno: int, what: str, lo: int, hi: int) -> 
     return n
 
 
-def _ranges(values: list[float], path: Path, lineno: int) -> np.ndarray:
-    ranges = np.array(values, dtype=np.float32)
-    if ranges.size and ranges.min() < 0.0:
-        raise FormatError(f"{path}:{lineno}: negative range reading")
+def _ranges(tokens: list[str], path: Path, lineno: int, what: str) -> np.ndarray:
+    """The range readings [m] as float32, checked (numbers, finite, >= 0). numpy parses the
+    strings itself: ~30 % faster than float() per token plus a Python NaN loop."""
+    try:
+        ranges = np.array(tokens, dtype=np.float64)
+    except ValueError:
+        _numbers(tokens, path, lineno, what)  # names the bad token
+        raise FormatError(f"{path}:{lineno}: {what}: not numbers") from None
+    ranges = ranges.astype(np.float32)
+    if ranges.size:
+        if not np.isfinite(ranges).all():
+            raise FormatError(f"{path}:{lineno}: {what}: NaN or inf value")
+        if ranges.min() < 0.0:
+            raise FormatError(f"{path}:{lineno}: negative range reading")
     return ranges
 
 
@@ -140,7 +150,7 @@ def _flaser(tokens, path, lineno, range_cap, min_range) -> LaserRecord:
     if len(tokens) != n + 11:
         raise FormatError(f"{path}:{lineno}: FLASER with {n} readings needs {n + 11} fields, "
                           f"has {len(tokens)}")
-    ranges = _ranges(_numbers(tokens[2:2 + n], path, lineno, "FLASER ranges"), path, lineno)
+    ranges = _ranges(tokens[2:2 + n], path, lineno, "FLASER ranges")
     x, y, th, ox, oy, oth = _numbers(tokens[2 + n:8 + n], path, lineno, "FLASER pose")
     (stamp,) = _numbers([tokens[-3]], path, lineno, "FLASER ipc_timestamp")
     angle_min, inc = flaser_angles(n)
@@ -167,8 +177,7 @@ def _robotlaser(tokens, path, lineno, max_range, min_range) -> LaserRecord:
                           f"{n} readings")
     if not sensor_max > min_range:
         raise FormatError(f"{path}:{lineno}: ROBOTLASER1 maximum_range {sensor_max} invalid")
-    ranges = _ranges(_numbers(tokens[9:9 + n], path, lineno, "ROBOTLASER1 ranges"), path,
-                     lineno)
+    ranges = _ranges(tokens[9:9 + n], path, lineno, "ROBOTLASER1 ranges")
     poses = _numbers(tokens[10 + n + m:16 + n + m], path, lineno, "ROBOTLASER1 poses")
     (stamp,) = _numbers([tokens[-3]], path, lineno, "ROBOTLASER1 ipc_timestamp")
     cap = sensor_max if max_range is None else min(sensor_max, max_range)

@@ -29,17 +29,19 @@ from protocol import keys
 from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.geometry import TileGeometry
-from protocol.messages import Ack, MapMeta, PoseStamped, Registration
+from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan
 from protocol.tum import write_tum
 
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
-from .outbox import Outbox
 from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
-from .replica import MapReplica
+from .replica import COARSE_TILE_PERIOD_S, MapReplica
 from .sources import Frame, SimSource, ZenohRawSource
 
 log = logging.getLogger("mrmap.agent")
+# tile samples held for the matching thread; beyond, the oldest go (as under congestion: a
+# newer version of a tile supersedes them). ~7 s of a 12-robot fleet's tiles, <= 35 MB
+TILE_CHANNEL_SAMPLES = 2048
 
 
 @dataclass
@@ -52,6 +54,7 @@ class AgentResult:
     acked: int = 0  # registrations acknowledged by the center
     resent: int = 0
     dropped: int = 0  # scans the paced source dropped because the agent was late
+    source: dict = field(default_factory=dict)  # the sim source's SensorTiming summary
     outbox_dropped: int = 0  # registrations a full outbox dropped (oldest first)
     outbox_reloaded: int = 0  # earlier boots' unacknowledged registrations resent
     outbox_pending: int = 0  # still unacknowledged at exit (kept in the outbox file)
@@ -71,6 +74,7 @@ class AgentResult:
         lat = np.asarray(self.latency_ms, dtype=np.float64)
         p50, p99 = (np.percentile(lat, [50, 99]).tolist() if lat.size else (0.0, 0.0))
         return {"robot_id": self.robot_id, "boot_id": self.boot_id, "scans": self.scans,
+                "captured": self.source.get("captured", self.scans), "source": self.source,
                 "optimized": self.optimized, "registrations": self.registrations,
                 "acked": self.acked, "resent": self.resent, "dropped": self.dropped,
                 "outbox": {"dropped": self.outbox_dropped, "reloaded": self.outbox_reloaded,
@@ -157,23 +161,18 @@ def run_agent(conf_json5: str, config: AgentConfig,
         if not hasattr(source, "start_pose"):
             raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
         initial_pose = source.start_pose
-    if isinstance(source, SimSource):
-        warm_up(config, source.peek_scan())
+    # compile (or load) the kernels before joining, so the first scans are not late; a
+    # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not sizes)
+    warm_up(config, source.peek_scan() if isinstance(source, SimSource) else _stand_in_scan())
     g = config.mapping.grid
     t_start = time.monotonic()
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         acks = _AckInbox(rid)
-        replica_box: list[MapReplica] = []
-        early: queue.SimpleQueue = queue.SimpleQueue()
-
-        def on_tile(sample: zenoh.Sample) -> None:
-            key, payload = str(sample.key_expr), sample.payload.to_bytes()
-            if replica_box:
-                replica_box[0].on_tile_sample(key, payload)
-            else:
-                early.put((key, payload))  # before the meta fixed the geometry
-
-        subs = [session.declare_subscriber(keys.tile_wildcard_key(fleet), on_tile),
+        # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
+        # matching thread (MapReplica.apply_pending); those before the query are in its reply
+        tile_sub = session.declare_subscriber(keys.tile_wildcard_key(fleet),
+                                              zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
+        subs = [tile_sub,
                 session.declare_subscriber(keys.ack_key(fleet, rid), acks.on_sample),
                 session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
                                                         acks.on_center_token)]
@@ -210,15 +209,11 @@ def run_agent(conf_json5: str, config: AgentConfig,
                     (g.resolution, g.levels, g.tile_size):
                 log.warning("robot %s: the center's map geometry %s differs from ours; "
                             "using the center's", rid, geometry)
-            replica = MapReplica(TileStore(geometry))
+            # fast mode: no wall-clock hold on coarse tiles (one wall second is many sim ones)
+            replica = MapReplica(TileStore(geometry), tile_sub,
+                                 coarse_period_s=0.0 if config.fast else COARSE_TILE_PERIOD_S)
             for key, payload in pending_query:
                 replica.on_tile_sample(key, payload)
-            replica_box.append(replica)
-            while True:
-                try:
-                    replica.on_tile_sample(*early.get_nowait())
-                except queue.Empty:
-                    break
             replica.apply_pending()
             resume_from = _query_last(session, config) if config.resume else None
             if resume_from is not None:
@@ -233,6 +228,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 s.undeclare()
             source.close()
     result.dropped = getattr(source, "dropped", 0)
+    result.source = source.stats() if hasattr(source, "stats") else {}
     result.wall_s = time.monotonic() - t_start
     if config.out_dir is not None:
         _write_outputs(config.out_dir, result)
@@ -255,11 +251,18 @@ def warm_up(config: AgentConfig, scan) -> None:
         tracker.step(store, scan, odom)
 
 
+def _stand_in_scan() -> Scan:
+    """A 541-beam, 270 deg scan of a 4 m circle: enough to run every kernel once."""
+    n = 541
+    return Scan(0.0, -0.75 * np.pi, 1.5 * np.pi / (n - 1), 0.1, 30.0,
+                np.full(n, 4.0, dtype=np.float32))
+
+
 def _make_source(config: AgentConfig):
     if config.source is SourceKind.SIM:
         return SimSource(config.world, config.robot_id, config.fleet_size, config.seed,
                          config.duration_s, config.fast, drop_late_s=config.drop_late_s,
-                         fleet_bodies=config.fleet_bodies)
+                         fleet_bodies=config.fleet_bodies, start_at=config.start_at)
     if config.source is SourceKind.LOG:
         from .log_source import LogSource
 
@@ -318,7 +321,7 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
                             c.gating)
 
     outbox, created = _open_outbox(config, result.boot_id)
-    result.outbox_reloaded = getattr(outbox, "reloaded", 0)
+    result.outbox_reloaded = outbox.reloaded
     sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
     try:
         # the tracker is built at the first frame: its odometry is needed to resume
@@ -326,10 +329,9 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
                     result, stop, outbox, created, sent_at)
     finally:
         result.resent = outbox.resent
-        result.outbox_dropped = getattr(outbox, "dropped", 0)
+        result.outbox_dropped = outbox.dropped
         result.outbox_pending = len(outbox)
-        if hasattr(outbox, "close"):
-            outbox.close()
+        outbox.close()
         if created is not None:
             created.close()
 
@@ -341,7 +343,7 @@ def _open_outbox(config: AgentConfig, boot_id: str):
     if state_dir is None and config.out_dir is not None:
         state_dir = config.out_dir / "state"
     if state_dir is None:
-        return Outbox(boot_id), None
+        return DurableOutbox(None, boot_id, config.outbox_max_pending), None
     outbox = DurableOutbox(outbox_path(state_dir, config.robot_id), boot_id,
                            config.outbox_max_pending)
     created = None
@@ -380,7 +382,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
     def resend_due() -> None:
         now = time.monotonic()
         regs = outbox.due_for_resend(now, config.ack_timeout_s)
-        if acks.center_back.is_set() and hasattr(outbox, "resend_all"):
+        if acks.center_back.is_set():
             acks.center_back.clear()  # the center (re)appeared: resend without waiting
             regs = outbox.resend_all(now)
         for reg in regs:

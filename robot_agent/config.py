@@ -51,6 +51,10 @@ class AgentConfig:
     # paced sim source: drop a scan the agent is later than this for (a real driver's scans
     # do not wait); 0 = never drop, fall behind instead
     drop_late_s: float = 0.0
+    # paced sim source: sense from this wall-clock instant [s, Unix time] (every agent of a
+    # run on one clock; scans an agent was not ready for count as dropped/late); None: at
+    # the first frame
+    start_at: float | None = None
     # zenoh source: finish after this long without a frame, once frames came; 0 = never
     idle_exit_s: float = 0.0
     # durable outbox (robot_agent.outbox_store): its folder; None = <out_dir>/state, or an

@@ -14,8 +14,9 @@ Bounded: beyond `max_pending` the OLDEST pending registration is dropped (newest
 counted in `dropped` and logged. The sender then tells the center, via
 Registration.floor_seq, that the stream may skip past what was dropped.
 
-Go-back-N like robot_agent.outbox.Outbox (same method names): the center accepts a stream's
-seqs strictly in order, so a resend is every pending registration, oldest first.
+Go-back-N: the center accepts a stream's seqs strictly in order, so a resend is every pending
+registration, oldest first. With `path=None` the same outbox is kept in memory only (a library
+run with no state folder): bounded and go-back-N alike, but a restart forgets it.
 """
 
 from __future__ import annotations
@@ -55,12 +56,12 @@ def outbox_path(state_dir: Path, robot_id: str) -> Path:
 
 
 class DurableOutbox:
-    def __init__(self, path: Path, boot_id: str, max_pending: int = 20_000,
+    def __init__(self, path: Path | None, boot_id: str, max_pending: int = 20_000,
                  fsync_interval_s: float = 0.05, fsync_every: int = 64,
                  compact_min: int = 1000):
         if max_pending < 1:
             raise OutboxStoreError(f"outbox {path}: max_pending must be >= 1")
-        self.path = Path(path)
+        self.path = Path(path) if path is not None else None
         self.boot_id = boot_id
         self.max_pending = max_pending
         self._fsync_interval_s = fsync_interval_s
@@ -78,12 +79,14 @@ class DurableOutbox:
         self._done_records = 0  # acked/dropped records still in the file
         self._unsynced = 0
         self._last_sync = time.monotonic()
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._load()
-            self._file = open(self.path, "ab")  # noqa: SIM115 - kept open for appends
-        except OSError as e:
-            raise OutboxStoreError(f"outbox {self.path}: {e}") from e
+        self._file = None
+        if self.path is not None:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._load()
+                self._file = open(self.path, "ab")  # noqa: SIM115 - kept open for appends
+            except OSError as e:
+                raise OutboxStoreError(f"outbox {self.path}: {e}") from e
         # what a previous boot left unacknowledged: resent at once (sent_at 0 = long due)
         self.reloaded = self._count
         for key in self._keys():
@@ -135,6 +138,8 @@ class DurableOutbox:
 
     # -- writing --------------------------------------------------------------------------
     def _append(self, kind: bytes, payload: bytes) -> None:
+        if self._file is None:
+            return  # memory only
         header = _HEADER.pack(len(payload), zlib.crc32(kind + payload), kind)
         try:
             self._file.write(header + payload)
@@ -153,13 +158,13 @@ class DurableOutbox:
             self.sync()
 
     def sync(self) -> None:
-        if self._unsynced:
+        if self._unsynced and self._file is not None:
             os.fsync(self._file.fileno())
             self._unsynced = 0
         self._last_sync = time.monotonic()
 
     def close(self) -> None:
-        if not self._file.closed:
+        if self._file is not None and not self._file.closed:
             self.sync()
             self._file.close()
 
@@ -274,6 +279,9 @@ class DurableOutbox:
 
     def compact(self) -> None:
         """Rewrite the file with the pending registrations only (and the drop floors)."""
+        if self._file is None:
+            self._done_records = 0
+            return
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         try:
             with open(tmp, "wb") as f:
@@ -311,7 +319,7 @@ class CreatedRecords:
     record (deploy/netns/ledger.py). A torn last line (kill -9) is cut on open."""
 
     def __init__(self, path: Path):
-        self.path = Path(path)
+        self.path = Path(path) if path is not None else None
         self._known: set[tuple[str, str, int]] = set()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -4,7 +4,8 @@
 * SimSource: an in-process sim2d body — its own Simulation holding only this robot's spec of
   the world's default fleet (robot k's spec and noise seed do not depend on the fleet size),
   or optionally the whole fleet (then its scans see the other robots' bodies, exactly as in
-  the serial pipeline), paced to real time or as fast as possible.
+  the serial pipeline), paced to real time or as fast as possible. SensorTiming counts what
+  a paced source captured, dropped (the agent was too late for it) and handed over late.
 * ZenohRawSource: raw `robot/<id>/raw/scan` and `raw/odom` topics from a driver; the
   callbacks only decode and enqueue, pairing happens in the consumer (each scan takes the
   latest odometry received before it).
@@ -32,15 +33,100 @@ class Frame:
     scan: Scan
     odom_pose: Pose2
     true_pose: Pose2 | None  # simulation only
-    captured_at: float  # wall clock when the frame reached the agent [s]
+    # Unix time [s] of the capture: a paced sim scan's instant on the run's clock, else when
+    # the frame reached the agent (so capture -> ack latency includes any backlog)
+    captured_at: float
+
+
+class SensorTiming:
+    """Real-time accounting of a paced sensor stream (what "dropped" means).
+
+    Every scan has a capture instant: the wall-clock time its sensor produced it (a paced
+    sim body: the run's start plus the scan's stamp). It is *captured* once that instant has
+    passed while the agent runs. The agent then either takes it (handed over; its *lag* is
+    hand-over time minus capture instant) or, when it comes for it more than `drop_late_s`
+    after the capture instant, the scan is *dropped*: never optimized because the agent fell
+    behind real time, as a driver whose queue holds drop_late_s / period scans overwrites
+    the oldest (drop_late_s = one scan period: a queue of one, the newest scan only).
+    drop_late_s = 0 never drops (the agent falls behind instead); a scan handed over more
+    than one scan period late is counted *late* either way. work: wall time from a hand-over
+    to the agent's next request (its matching, tile installs, publishing). CPU: CPU time
+    [s] of the whole process (all threads: matching, Zenoh, tile installs) from the first
+    capture instant to the last hand-over: cpu_percent is the agent's load on one core.
+    """
+
+    def __init__(self, period_s: float, drop_late_s: float = 0.0):
+        self.period_s = float(period_s)
+        self.drop_late_s = float(drop_late_s)
+        self.captured = 0
+        self.dropped = 0
+        self.late = 0
+        self.lags_s: list[float] = []
+        self.work_s: list[float] = []
+        self._handed_at: float | None = None
+        self._cpu0: float | None = None
+        self._wall0: float | None = None
+        self._cpu = 0.0
+        self._wall = 0.0
+        self.ready_lag_s = 0.0  # ready this long after the first capture instant (< 0: early)
+
+    def start(self, ready_lag_s: float = 0.0) -> None:
+        """At the first capture instant; the source was ready ready_lag_s after it."""
+        self._cpu0, self._wall0 = time.process_time(), time.monotonic()
+        self.ready_lag_s = float(ready_lag_s)
+
+    def asked(self) -> None:
+        """The agent asks for its next scan: the time since the last hand-over was its work
+        on that scan (matching, tile installs, publishing) [wall s]."""
+        if self._handed_at is not None:
+            self.work_s.append(time.monotonic() - self._handed_at)
+            self._handed_at = None
+
+    def take(self, lag_s: float) -> bool:
+        """A scan whose capture instant passed lag_s ago is asked for: True to hand it over,
+        False when it is dropped."""
+        self.captured += 1
+        if self.drop_late_s > 0 and lag_s > self.drop_late_s:
+            self.dropped += 1
+            return False
+        self.late += lag_s > self.period_s
+        self.lags_s.append(max(0.0, lag_s))
+        self._handed_at = time.monotonic()
+        if self._cpu0 is not None:
+            self._cpu = time.process_time() - self._cpu0
+            self._wall = time.monotonic() - self._wall0
+        return True
+
+    def summary(self) -> dict:
+        return {"captured": self.captured, "dropped": self.dropped, "late": self.late,
+                "drop_late_ms": round(1e3 * self.drop_late_s, 3),
+                "lag_ms": _ms_percentiles(self.lags_s),
+                "work_ms": _ms_percentiles(self.work_s),
+                "ready_lag_s": round(self.ready_lag_s, 3),
+                "cpu_s": round(self._cpu, 3), "wall_s": round(self._wall, 3),
+                "cpu_percent": round(100.0 * self._cpu / self._wall, 2) if self._wall else 0.0}
+
+
+def _ms_percentiles(values_s: list[float]) -> dict:
+    v = sorted(values_s)
+    if not v:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    return {"p50": round(1e3 * v[len(v) // 2], 3),
+            "p99": round(1e3 * v[min(len(v) - 1, int(0.99 * len(v)))], 3),
+            "max": round(1e3 * v[-1], 3)}
 
 
 class SimSource:
-    """This robot's sim2d body; `duration_s` of sim time (0: unbounded)."""
+    """This robot's sim2d body; `duration_s` of sim time (0: unbounded).
+
+    Paced (not fast): scan k is captured at start + stamp_k (start: `start_at` [s, Unix
+    time] if given, so that every agent of a run senses on one clock, else the first call);
+    an agent not ready by start_at has its missed scans dropped (drop_late_s > 0) or late.
+    Frame.captured_at is that capture instant. See SensorTiming for dropped/late."""
 
     def __init__(self, world_name: str, robot_id: str, fleet_size: int, seed: int,
                  duration_s: float, fast: bool, sim_config=None, drop_late_s: float = 0.0,
-                 fleet_bodies: bool = False):
+                 fleet_bodies: bool = False, start_at: float | None = None):
         from sim2d.simulation import Simulation
         from sim2d.world import load_world
 
@@ -58,48 +144,78 @@ class SimSource:
         bodies = fleet if fleet_bodies else [self.spec]
         self._sim = Simulation(world, bodies, seed=seed) if sim_config is None \
             else Simulation(world, bodies, seed=seed, config=sim_config)
+        self._only = None if fleet_bodies else 0  # own body alone: its frame is frames[0]
         self._duration_s = duration_s
         self._fast = fast
-        self._t0_wall: float | None = None
+        self._start_at = start_at
+        self._t0_wall: float | None = None  # monotonic clock of sim time 0
+        self._t0_epoch = 0.0  # the same instant on the Unix clock
         self._pending: list = []
-        self._drop_late_s = drop_late_s
-        self.dropped = 0
+        self.timing = SensorTiming(1.0 / self._sim.config.lidar.rate_hz, drop_late_s)
         self.finished = False
+
+    @property
+    def dropped(self) -> int:
+        return self.timing.dropped
+
+    @property
+    def captured(self) -> int:
+        return self.timing.captured
+
+    def stats(self) -> dict:
+        """SensorTiming.summary() (captured, dropped, late, lag, CPU)."""
+        return self.timing.summary()
 
     @property
     def start_pose(self) -> Pose2:
         return tuple(float(v) for v in self.spec.start_pose)
 
+    def _own_frames(self) -> list:
+        frames = self._sim.step()
+        if self._only is not None:
+            return frames
+        return [f for f in frames if f.robot_id == self.robot_id]
+
     def peek_scan(self) -> Scan:
         """The first scan, without consuming it (for warming up the matcher)."""
         while not self._pending:
-            self._pending = [f for f in self._sim.step() if f.robot_id == self.robot_id]
+            self._pending = self._own_frames()
         return self._pending[0].scan
 
+    def _start_clock(self) -> None:
+        now_mono, now_epoch = time.monotonic(), time.time()
+        start = now_epoch if self._start_at is None or self._fast else float(self._start_at)
+        self._t0_wall = now_mono + (start - now_epoch)
+        self._t0_epoch = start
+        if self._t0_wall > now_mono:
+            time.sleep(self._t0_wall - now_mono)  # every agent of the run starts together
+        self.timing.start(ready_lag_s=now_epoch - start)
+
     def next_frame(self, timeout_s: float = 0.1) -> Frame | None:
-        f = None
-        while f is None:
+        self.timing.asked()
+        while True:
             while not self._pending:
                 if self._duration_s > 0 and self._sim.time >= self._duration_s:
                     self.finished = True
                     return None
-                self._pending = [f for f in self._sim.step() if f.robot_id == self.robot_id]
+                self._pending = self._own_frames()
             f = self._pending.pop(0)
-            if self._fast:
-                break
             if self._t0_wall is None:
-                self._t0_wall = time.monotonic() - float(f.stamp)
-            delay = self._t0_wall + float(f.stamp) - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)  # pacing the sensor to real time: the body's clock
-            elif self._drop_late_s > 0 and -delay > self._drop_late_s:
-                # like a real driver: a scan the agent is too late for is gone
-                self.dropped += 1
-                f = None
-                continue
-            break
+                self._start_clock()
+            if self._fast:
+                self.timing.take(0.0)
+                return self._frame(f, time.time())
+            due = self._t0_wall + float(f.stamp)
+            wait = due - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)  # pacing the sensor to real time: the body's clock
+            if self.timing.take(time.monotonic() - due):
+                return self._frame(f, self._t0_epoch + float(f.stamp))
+
+    @staticmethod
+    def _frame(f, captured_at: float) -> Frame:
         return Frame(float(f.stamp), f.scan, tuple(float(v) for v in f.odom_pose),
-                     tuple(float(v) for v in f.true_pose), time.time())
+                     tuple(float(v) for v in f.true_pose), captured_at)
 
     def close(self) -> None:
         pass

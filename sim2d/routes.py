@@ -4,6 +4,8 @@ Routes are planned with A* on the ground-truth grid inflated by the robot's size
 goals sampled from the not-yet-covered free space ("nearest of a few random unexplored
 cells"), deterministically from (seed, robot index). Robot k's plan may depend on robots
 0..k-1 (it prefers what they do not cover) but never on how many robots follow.
+Generated fleets are memoised on disk (routecache): 12 robots of office_maze took 3.5-4.5 s
+of A* in every process of a run; a memo hit takes ~2 ms.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from protocol import mapserver
 
 from .errors import RouteError
 from .gridtools import astar, clearance, flood_fill, simplify_path
+from .routecache import load_specs, store_specs
 
 PLAN_RESOLUTION = 0.1  # [m]
 MIN_CLEARANCE = 0.5  # from a route cell centre to the nearest non-free cell centre [m]
@@ -97,13 +100,22 @@ def _nearest_ok(grid, rc, radius_m: float = 1.0):
 
 def generate_robots(world, n: int, seed: int) -> list:
     """See World.default_robots."""
-    from .world import RobotSpec
-
     if n < 0:
         raise RouteError(f"number of robots must be >= 0, got {n}")
     given = list(world.robots[:n])
     if len(given) == n:
         return given
+    memo = load_specs(world, seed, n)
+    if memo is not None:
+        return memo
+    specs = _plan_robots(world, n, seed, given)
+    store_specs(world, seed, specs)
+    return specs
+
+
+def _plan_robots(world, n: int, seed: int, given: list) -> list:
+    from .world import RobotSpec
+
     grid = plan_grid(world)
     if not grid.component.any():
         raise RouteError(f"world {world.name}: no free space wide enough for a robot")

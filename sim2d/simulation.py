@@ -25,6 +25,7 @@ from .robot import SkidSteerRobot
 from .world import RobotSpec, World, stable_id_hash
 
 STREAM_LIDAR, STREAM_ODOMETRY = 1, 2
+_NO_OUTLINES = (np.zeros((0, 4)), np.zeros(0, dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -181,7 +182,9 @@ class Simulation:
 
     def _scan_all(self) -> list[SensorFrame]:
         stamp = self.time
-        outlines, owners = self.robot_outlines()
+        # a lone robot's lidar ignores its own body: no moving geometry to build (an agent
+        # simulating its own body saves ~30 us per scan)
+        outlines, owners = self.robot_outlines() if len(self._robots) > 1 else _NO_OUTLINES
         frames = []
         for k, (robot, lidar) in enumerate(zip(self._robots, self._lidars, strict=True)):
             pose = robot.pose

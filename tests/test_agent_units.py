@@ -7,7 +7,7 @@ import numpy as np
 from protocol import keys
 from protocol.codec import encode
 from protocol.messages import Odometry, Registration, Scan, Tile
-from robot_agent.outbox import Outbox
+from robot_agent.outbox_store import DurableOutbox
 from robot_agent.replica import MapReplica
 from robot_agent.sources import ZenohRawSource
 
@@ -21,7 +21,7 @@ def _reg(seq, boot="b"):
 
 
 def test_outbox_acks_drop_and_timeouts_resend_everything_unacked_in_order():
-    box = Outbox("b")
+    box = DurableOutbox(None, "b")  # memory only
     for seq in range(4):
         box.add(_reg(seq), now=float(seq))
     assert [r.seq for r in box.on_ack("b", 1)] == [0, 1]

@@ -45,7 +45,7 @@ def test_ledger_accepts_in_order_once_and_acks_contiguous():
 
 
 def test_coalescer_rate_limits_each_tile_and_keeps_the_latest():
-    c = TileCoalescer(0.05)
+    c = TileCoalescer(0.05, burst=1)
     c.mark([(0, 1, 1), (0, 2, 2)])
     assert c.take_due(10.0) == [(0, 1, 1), (0, 2, 2)]
     c.mark([(0, 1, 1)])
@@ -53,6 +53,23 @@ def test_coalescer_rate_limits_each_tile_and_keeps_the_latest():
     assert math.isclose(c.next_due_in(10.01), 0.04)
     assert c.take_due(10.05) == [(0, 1, 1)]
     assert c.next_due_in(10.05) is None
+
+
+def test_coalescer_lets_a_burst_through_then_holds_to_the_rate():
+    c = TileCoalescer(0.25, burst=3)  # times below are exact binary fractions
+    tile = (0, 1, 1)
+    sent = []
+    for k in range(8):  # a change every 1/16 s (4x the rate) for half a second
+        now = k / 16
+        c.mark([tile])
+        sent += [now] * len(c.take_due(now))
+    assert sent == [0.0, 0.0625, 0.125, 0.25]  # the burst of 3 at once, then the rate
+    assert c.pending == 1  # the latest change waits ...
+    assert c.next_due_in(0.4375) == 0.0625
+    assert c.take_due(0.5) == [tile]  # ... for its turn, one interval after the last
+    c.mark([tile])  # sustained: one per interval
+    assert c.take_due(0.74) == []
+    assert c.take_due(0.75) == [tile]
 
 
 def _intake(known=("r0",)):
@@ -183,3 +200,67 @@ def test_writer_applies_in_order_acks_publishes_tiles_and_saves_periodically(tmp
     assert set(link.tiles) == set(store.all_tiles())  # every changed tile went out
     assert {t for t, _ in cache.items()} == set(store.all_tiles())  # and is answerable
     assert load_snapshot(tmp_path / "tiles.msgpack").all_tiles() == store.all_tiles()
+
+
+class _OrderedWal:
+    """A write-ahead log stand-in whose fsync lasts until a tile has gone out (or 10 s); the
+    link waits for a sync to be under way before it records a tile (or 10 s), so a writer that
+    syncs only after its tiles records "tile, no sync under way"."""
+
+    def __init__(self):
+        import threading
+
+        self.sync_started = threading.Event()
+        self.tile_out = threading.Event()
+        self.syncing = False
+        self.events: list[str] = []
+        self._unsynced = 0
+
+    def append(self, reg):
+        self._unsynced += 1
+        return encode(reg)
+
+    def sync(self):
+        if not self._unsynced:
+            return
+        self.syncing = True
+        self.sync_started.set()
+        self.tile_out.wait(10.0)
+        self.syncing = False
+        self.events.append("synced")
+        self._unsynced = 0
+
+
+def test_writer_publishes_tiles_during_the_wal_sync_and_acks_only_after_it():
+    import threading
+
+    from center.writer import MapWriter, TileCache
+    from mapping.config import RegisterConfig
+
+    intake, inbox, counters = _intake()
+    wal = _OrderedWal()
+
+    class Link(_RecordingLink):
+        def publish_tile(self, tile, payload):
+            super().publish_tile(tile, payload)
+            wal.sync_started.wait(10.0)
+            wal.events.append("tile during sync" if wal.syncing else "tile, no sync under way")
+            wal.tile_out.set()
+
+        def publish_ack(self, robot_id, payload):
+            super().publish_ack(robot_id, payload)
+            wal.events.append("ack")
+
+    link = Link()
+    writer = MapWriter(TileStore(), RegisterConfig(), inbox, intake._ledger, counters, link,
+                       TileCache(), tile_max_rate_hz=0.0, stats_period_s=10.0, out_dir=None,
+                       save_period_s=0.0, wal=wal)
+    intake.on_register("r0", encode(_reg(seq=0)))
+    stop = threading.Event()
+    stop.set()  # drain what is queued, then stop
+    writer.run(stop)
+    assert link.tiles and [a.seq for a in link.acks] == [0]
+    tiles = [e for e in wal.events if e.startswith("tile")]
+    assert tiles[0] == "tile during sync"  # the fsync overlapped the tiles (the first one
+    # ends it: later tiles may go out after it)
+    assert wal.events.index("ack") > wal.events.index("synced")  # the ack waited for it

@@ -98,3 +98,35 @@ def test_non_finite_guess_is_rejected(store):
     from mapping.errors import MappingError
     with pytest.raises(MappingError, match="guess"):
         match_hector(store, raycast(TRUTHS[0]), (float("nan"), 0.0, 0.0))
+
+
+# a straight corridor, 2 m wide and 40 m long, seen with an 8 m range: nothing constrains
+# the pose along it (the degenerate case the odometry prior is for)
+CORRIDOR = np.array([(-20.0, -1.0, 20.0, -1.0), (-20.0, 1.0, 20.0, 1.0)]) + 0.025
+PRIOR = HectorConfig(odometry_prior_translation=1.0, odometry_prior_angle=0.5,
+                     odometry_prior_translation_scale=0.05, odometry_prior_angle_scale=0.05)
+
+
+def test_prior_holds_the_odometry_along_a_corridor():
+    store = paint_store(CORRIDOR)
+    truth = (0.025, 0.025, 0.0)
+    scan = raycast(truth, CORRIDOR, range_max=8.0)
+    odometry = (0.125, 0.045, 0.02)  # 10 cm ahead along the corridor, 2 cm and ~1 deg off
+    start = (0.325, 0.045, 0.02)  # a matcher start further along than the prediction
+    held = match_hector(store, scan, start, PRIOR, prior=odometry)
+    # along the corridor the odometry holds; across it and in angle the walls win
+    assert held.pose[0] == pytest.approx(odometry[0], abs=0.02), held
+    assert abs(held.pose[1] - truth[1]) <= 0.01 and abs(held.pose[2]) <= 0.005, held
+    free = match_hector(store, scan, start, PRIOR)  # no prior: nothing moves it along
+    assert abs(free.pose[0] - odometry[0]) > 0.1, free
+
+
+@pytest.mark.parametrize("offset", [(0.04, -0.03, 0.02), (0.3, 0.2, 0.15)])
+def test_map_wins_over_the_prior_where_it_constrains_the_pose(store, offset):
+    # near (within the Cauchy scales) or far off, a wrong prediction must not drag the match
+    truth = TRUTHS[0]
+    guess = (truth[0] + 0.05, truth[1] - 0.04, truth[2] + 0.03)
+    prior = (truth[0] + offset[0], truth[1] + offset[1], truth[2] + offset[2])
+    result = match_hector(store, raycast(truth), guess, PRIOR, prior=prior)
+    dxy, dth = pose_error(result.pose, truth)
+    assert dxy <= 0.01 and dth <= 0.3, result

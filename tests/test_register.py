@@ -366,3 +366,55 @@ def test_tiles_spanned_by_a_row_but_not_reached_are_not_allocated():
         assert np.any(st.tile(0, tx, ty)[0] != 0)
     d, _ = st.dense(0, (0, 0, 8, 8))
     assert d[0, 3] > 0 and d[0, 0] == 0
+
+
+def test_tile_written_elsewhere_is_not_skipped_by_stale_clamp_bits():
+    # RegisterScan skips cells its clamp bits say are at the clamp; a tile replaced through
+    # put_tile (newer version) must be re-read, not trusted from the bits of the old values
+    st = store(levels=1, tile_size=8)
+    for _ in range(40):
+        register_scan(st, (0.5, 2.5, 0.0), scan([3.0]))
+    _, version = st.tile(0, 0, 0)
+    assert st.put_tile(0, 0, 0, np.zeros((8, 8), np.float32), version + 10)
+    register_scan(st, (0.5, 2.5, 0.0), scan([3.0]))
+    d, _ = st.dense(0, (0, 0, 5, 5))
+    np.testing.assert_allclose(d[2, :3], FREE, rtol=1e-6)
+    assert d[2, 3] == pytest.approx(OCC)
+
+
+def test_new_clamps_are_not_skipped_by_stale_clamp_bits():
+    st = store(levels=1, tile_size=8)
+    for _ in range(40):
+        register_scan(st, (0.5, 2.5, 0.0), scan([3.0]))  # free cells at -10
+    wider = RegisterConfig(logodds_min=-20.0, logodds_max=20.0)
+    register_scan(st, (0.5, 2.5, 0.0), scan([3.0]), wider)
+    d, _ = st.dense(0, (0, 0, 5, 5))
+    np.testing.assert_allclose(d[2, :3], -10.0 + FREE, rtol=1e-6)
+    assert d[2, 3] == pytest.approx(min(10.0 + OCC, 20.0))
+
+
+def test_non_negative_free_update_leaves_free_cells():
+    st = store(levels=1, tile_size=8)
+    params = RegisterConfig(logodds_free=0.0)
+    register_scan(st, (0.5, 2.5, 0.0), scan([3.0]), params)
+    d, _ = st.dense(0, (0, 0, 5, 5))
+    np.testing.assert_array_equal(d[2, :3], 0.0)
+    assert d[2, 3] == pytest.approx(OCC)
+
+
+@pytest.mark.parametrize("tile_size", [8, 16, 96, 128])
+def test_tile_size_does_not_change_the_map(tile_size):
+    # the apply has a word path (tile_size a multiple of 64) and a bit-field path (any other)
+    rng = np.random.default_rng(11)
+    poses = np.column_stack([rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6),
+                             rng.uniform(-3, 3, 6)])
+    scans = [scan(rng.uniform(0.2, 6.0, 181), -math.pi / 2, math.pi / 180, 0.1, 30.0)
+             for _ in range(6)]
+    maps = []
+    for t in (64, tile_size):
+        st = store(levels=3, tile_size=t, resolution=0.05)
+        for _ in range(3):  # revisits: saturation and clamp bits come into play
+            register_scans(st, poses, scans)
+        maps.append([_cells(st, lv) for lv in range(3)])
+    for lv in range(3):
+        assert maps[0][lv] == maps[1][lv], lv

@@ -94,3 +94,39 @@ def test_without_odometry_the_guess_is_the_last_pose():
     tracker.step(store, raycast(truth[0]), None)
     step = tracker.step(store, raycast(truth[1]), None)
     assert math.hypot(step.pose[0] - truth[1][0], step.pose[1] - truth[1][1]) < 0.01
+
+
+def test_odometry_prior_only_toward_measured_fresh_odometry(monkeypatch):
+    # the prior anchors at the odometry prediction; not without odometry, and not for a
+    # repeated (stale) odometry pose while the robot moves, but again once it stops
+    from mapping.config import HectorConfig
+    from mapping.hector import HectorMatcher
+
+    priors = []
+    real_match = HectorMatcher.match
+
+    def spy(self, store, scan, guess, prior=None):
+        priors.append(prior)
+        return real_match(self, store, scan, guess, prior)
+
+    monkeypatch.setattr(HectorMatcher, "match", spy)
+    store = paint_store()
+    truth = trajectory(6)
+    odom = list(truth)
+    odom[3] = odom[2]  # stale: the pose of the previous scan repeated while moving
+    tracker = RobotTracker(truth[0], MatcherKind.HECTOR, True,
+                           hector=HectorConfig(odometry_prior_translation=1.0))
+    for t, o in zip(truth, odom, strict=True):
+        tracker.step(store, raycast(t), o)
+    assert [p is None for p in priors] == [False, False, True, False, False]
+    assert priors[0] == pytest.approx(truth[1], abs=1e-6)  # the prediction (= the guess)
+    still = RobotTracker(truth[0], MatcherKind.HECTOR, True)
+    priors.clear()
+    for o in (truth[0], truth[0], truth[0]):  # standing still: zero increments are fresh
+        still.step(store, raycast(truth[0]), o)
+    assert [p is None for p in priors] == [False, False]
+    no_odometry = RobotTracker(truth[0], MatcherKind.HECTOR, False)
+    priors.clear()
+    for t in truth[:3]:
+        no_odometry.step(store, raycast(t), None)
+    assert priors == [None, None]

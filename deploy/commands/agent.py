@@ -62,11 +62,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="known initial pose (default: the sim spec's start pose)")
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false")
+    parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
+                        help="--source log: hector without the real logs' odometry prior "
+                             "(deploy.replay.LOG_ODOMETRY_PRIOR)")
     parser.add_argument("--max-unacked", type=int, default=1,
                         help="fast mode: registrations in flight before waiting for acks")
     parser.add_argument("--drop-late", type=float, default=0.0, metavar="S",
                         help="paced sim source: drop scans the agent is more than S late for "
                              "(like a real driver); default 0 = never drop")
+    parser.add_argument("--start-at", type=float, default=None, metavar="UNIX_TIME",
+                        help="paced sim source: start sensing at this wall-clock time (every "
+                             "agent of a run on one clock); default: when ready")
     parser.add_argument("--idle-exit", type=float, default=0.0, metavar="S",
                         help="zenoh source: exit after S seconds without a scan (once scans "
                              "came); default 0 = run until stopped")
@@ -126,6 +132,10 @@ def run(args: argparse.Namespace) -> int:
     # matching holds the GIL through numba; Zenoh's callbacks (tiles, acks) need it too
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     base = MappingConfig()
+    if args.source == "log" and args.odometry_prior:
+        from deploy.replay import log_hector
+
+        base = replace(base, hector=log_hector(base.hector))  # as the serial replay
     config = AgentConfig(
         robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
@@ -137,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
             args.usable_range), args.gate),
         log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],
         out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late,
+        start_at=args.start_at,
         idle_exit_s=args.idle_exit,
         state_dir=args.state_dir or (args.out / "state" if args.out is not None
                                      else Path.home() / ".mrmap" / "state" / args.robot),

@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scan matcher (default %(default)s)")
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false",
                         help="ignore the log's odometry in PositionUpdate (original Hector)")
+    parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
+                        help="hector without the odometry prior in its Gauss-Newton steps")
     parser.add_argument("--split", type=int, default=1, metavar="K",
                         help="cut the log into K time-disjoint segments replayed at once as K "
                              "robots, each starting at its pose in the single-robot run")
@@ -90,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         first_scan=args.first_scan, max_scans=args.max_scans, out=args.out,
         usable_range=args.usable_range, resolution=args.resolution, levels=args.levels,
         initial_poses_from=args.initial_poses_from, progress=args.progress,
+        odometry_prior=args.odometry_prior,
         gate_distance=gate[0], gate_angle=gate[1])
     try:
         report = run_replay(opts)
