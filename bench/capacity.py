@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import threading
@@ -209,6 +210,7 @@ def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
             result["max_robots_40hz"] = best
     finally:
         children.stop_all()
+    shutil.rmtree(tmp, ignore_errors=True)  # kept (config + child logs) only after an error
     return result
 
 

@@ -6,9 +6,10 @@ Builds the map with RegisterScan at the true poses (all robots, gated 0.1 m / 0.
 matches scans from their true poses perturbed by Gaussian noise (sigma_xy [m] per axis,
 sigma_theta [rad]; the defaults are several times the per-scan odometry error at 40 Hz) and
 times match_hector and match_gmapping on one core (hector's iterations are Gauss-Newton
-steps, gmapping's are score evaluations). scans/s = 1 / median per-scan time (best of 3
-passes per scan); the wall rate over a whole pass is printed beside it. Also the mean pose
-error before/after matching; the last line is one JSON object of the figures.
+steps, gmapping's are score evaluations; gmapping_border is gmapping with thick_wall_border
+on). scans/s = 1 / median per-scan time (best of 3 passes per scan); the wall rate over a
+whole pass is printed beside it. Also the mean pose error before/after matching; the last
+line is one JSON object of the figures.
 """
 
 from __future__ import annotations
@@ -107,10 +108,12 @@ def main(argv=None) -> int:
                "sigma_theta_rad": args.sigma_theta,
                "guess_error_m": round(before[0], 5), "guess_error_deg": round(before[1], 4)}
     for name, match, params in (("hector", match_hector, HectorConfig()),
-                                ("gmapping", match_gmapping, GMappingConfig())):
+                                ("gmapping", match_gmapping, GMappingConfig()),
+                                ("gmapping_border", match_gmapping,
+                                 GMappingConfig(thick_wall_border=True))):
         timing = time_matcher(match, store, scans, guesses, params, repeats=3)
         err = _errors(timing["poses"], truths)
-        print(f"{name:9s} {timing['rate']:9.0f} scans/s (wall {timing['wall_rate']:.0f}/s, "
+        print(f"{name:14s} {timing['rate']:9.0f} scans/s (wall {timing['wall_rate']:.0f}/s, "
               f"{timing['iterations']:.1f} iterations/scan)   error after {err[0] * 100:.2f} cm,"
               f" {err[1]:.3f} deg")
         figures[f"{name}_scans_per_s"] = round(timing["rate"], 1)

@@ -256,8 +256,8 @@ def main(argv=None) -> int:
         best = {key: [math.inf, math.inf] for key in stores}
         for _ in range(args.repeats):
             for key, mod in (("this", this), ("other", other)):
-                single, batch = time_module(mod, scans, poses, params, stores[key])
-                best[key] = [min(best[key][0], single), min(best[key][1], batch)]
+                t_single, t_batch = time_module(mod, scans, poses, params, stores[key])
+                best[key] = [min(best[key][0], t_single), min(best[key][1], t_batch)]
         compare = {
             "compare_file": str(args.compare),
             "compare_this_scans_per_s": round(n / best["this"][0], 1),

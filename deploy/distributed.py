@@ -263,13 +263,18 @@ def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:
     return out
 
 
+FLEET_BODIES_MAX_ROBOTS = 3  # beyond, each agent simulating every body costs > 2 cores in all
+
+
 def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
-                         fleet_bodies: bool = True) -> dict:
+                         fleet_bodies: bool | None = None) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
     opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
     arguments (benchmarks: e.g. --drop-late). fleet_bodies: every agent simulates the whole
     fleet and keeps its own robot's frames, so the scans (other robots' bodies included) are
-    exactly the serial pipeline's; False: each agent simulates its own body only."""
+    exactly the serial pipeline's; False: each agent simulates its own body only; None: the
+    former up to FLEET_BODIES_MAX_ROBOTS robots (18 % of a core per agent at 12 robots), else
+    the latter."""
     import zenoh
 
     from center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -279,6 +284,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     from . import outputs
     from .serial import mapping_config, truth_on_lattice
 
+    if fleet_bodies is None:
+        fleet_bodies = opts.robots <= FLEET_BODIES_MAX_ROBOTS
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     config = mapping_config(opts)

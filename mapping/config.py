@@ -94,6 +94,10 @@ class GMappingConfig:
     usable_range: float = 30.0  # [m]
     # gmapping's likelihoodSkip (lskip): score only every (likelihood_skip + 1)-th beam
     likelihood_skip: int = 0
+    # True: a candidate whose cell behind (away from the sensor) is occupied too is matched at
+    # their border, not at its centre (mapping.gmapping). Better in simulation (office_maze
+    # ATE 0.039 vs 0.060 m), worse on the real logs (intel, aces, mit-csail), ~30% slower
+    thick_wall_border: bool = False
     use_plicp: bool = False  # scan-to-scan PLICP as fake odometry (paper 4.2)
     plicp_max_iterations: int = 30
     plicp_max_correspondence_dist: float = 0.3  # [m]

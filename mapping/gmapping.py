@@ -14,35 +14,44 @@ the finest level's probability pool: occupied means p > occupied_threshold (unkn
 not occupied). likelihood_skip > 0 scores every (skip + 1)-th beam, as gmapping's lskip.
 
 gmapping measures d to the mean of the hits accumulated in the cell; our map keeps no such
-mean. The stand-in is the cell's centre, moved half a cell away from the sensor (on each axis
-of the free-cell offset) when the cell behind the candidate -- the candidate shifted the other
-way -- is occupied too: a wall two cells thick has its surface near their common border (the
-back cell only holds the hits that landed past it). With the plain centre the match sits on
-the front layer: on bench/matchers.py's map (built at the true poses) the match from the true
-pose was off by 1.8 cm backwards on average (robot frame; +0.8 cm forwards without the free
-check), 0.3 cm with the moved target, and the serial demo drifted: office_maze, 3 robots,
-120 s, seeds 0 / 1 / 2: ATE 0.060 / 0.042 / 0.042 m -> 0.039 / 0.038 / 0.045 m, avg grid
-distance 0.0067 / 0.0037 / 0.0032 m -> 0.0024 / 0.0028 / 0.0042 m, map -> truth 0.027 /
-0.020 / 0.021 m -> 0.019 / 0.019 / 0.021 m.
+mean, so the cell centre stands in for it. thick_wall_border=True moves that target half a
+cell away from the sensor (on each axis of the free-cell offset) when the cell behind the
+candidate -- the candidate shifted the other way -- is occupied too: a wall two cells thick
+has its surface near their common border (the back cell only holds the hits that landed past
+it). With the plain centre the match sits on the front layer: on bench/matchers.py's map
+(built at the true poses) the match from the true pose is off by 1.8 cm backwards on average
+(robot frame; +0.8 cm forwards without the free check), 0.3 cm with the border. Serial demo,
+office_maze, 3 robots, 120 s, seeds 0 / 1 / 2, plain -> border: ATE 0.060 / 0.042 / 0.042 m
+-> 0.039 / 0.038 / 0.045 m, avg grid distance 0.0067 / 0.0037 / 0.0032 m -> 0.0024 / 0.0028
+/ 0.0042 m. But on the real logs (mrmap replay --serial, Kuemmerle translational error)
+plain -> border: intel 0.78 -> 2.17 m, aces 0.059 -> 0.113 m, mit-csail 0.66 -> 1.41 m; so
+the default stays the plain centre.
 
 Speed (bench/matchers.py: 2000 office_maze scans, 541 beams, guesses off by 2 cm / 1 deg,
-~76 score evaluations per scan; figures from one run, versions side by side):
-FIGURES_HERE
+~75 score evaluations per scan; 1 / median per-scan time, the previous version side by side
+in one run, quiet machine): 3,156 scans/s vs 536 before, the same poses (199 of 200 scans
+identical; bench error 2.64 cm, 0.31 deg both); 2,281 with thick_wall_border (2.27 cm, 0.30
+deg). Under the usual load of other processes: 2,950 vs 485, and 2,040.
 The previous version packed the occupancy of the window the scan can reach from the tiles
 on every call (200-500 us of each 2 ms) and scored each beam with up to six scalar reads and
 a branchy kernel search (~15 ns per beam and evaluation).
 - The level's occupancy stays bit-packed in the store's scratch (OccupancyBits), refreshed
   per call only for the tiles whose version changed (~8 us a tile); a 3 x 3 block of cells
-  anywhere is one read of its "triple" words.
+  anywhere is one read of its "triple" words (rows at a power-of-two stride: +7%).
 - With the default kernel 1 the score is branch-free, so that LLVM vectorises it (AVX2,
-  three gathers per beam: the block, its free cells, the cells behind); other kernels take a
-  scalar path.
+  two gathers per beam: the block and its free cells, ~4 us per evaluation of 540 beams;
+  thick_wall_border adds a third, the cells behind, and the moved targets: ~6 us); other
+  kernels take a scalar path.
 - The whole climb is one numba call; a heading's rotated endpoints (vectorised too) are
   shared by its four translation moves.
 Measured and not taken: the free cell as the rounded back vector (one fixed neighbour per
-beam; bench error 1.8 instead of 2.5 cm with the plain centre, but the demo's avg grid
-distance 0.011-0.012 m over seeds 0-2); skipping the move opposite one that raised the score
-(7% fewer evaluations, bench error 2.4 instead of 2.2 cm).
+beam; bench error 1.8 instead of 2.5 cm, but the demo's avg grid distance 0.011-0.012 m over
+seeds 0-2); skipping the move opposite one that raised the score (7% fewer evaluations,
+bench error 2.7 instead of 2.5 cm; with the border 2.4 instead of 2.2); with the border,
+iterations 4 / 3 (63 / 50
+evaluations, bench error 2.23 / 2.32 cm); likelihood_skip 1 (every second beam: 3,450
+scans/s, bench error 2.13 cm, but demo ATE 0.044 / 0.047 / 0.046 m and avg grid distance
+0.0041 / 0.0032 / 0.0064 m over seeds 0-2); float32 distances (no faster: mixed widths).
 """
 
 from __future__ import annotations
@@ -74,10 +83,11 @@ class OccupancyBits:
 
     base [rows, words32] int64: bit b of word w = column 32 w + b (32-bit values, so that
     base w | base w+1 << 32 is the run of 64 columns from 32 w, all arithmetic in int64).
-    triple [rows * words16] int64 (flattened): word w of row r holds columns [16 w, 16 w + 21)
-    of rows r - 1, r, r + 1 in bits 0..20, 21..41 and 42..62, so one read gives a 3 x 3 block
-    anywhere (what the kernel-1 score reads). 6 bits per cell of the box in all: smaller
-    than the tiles' two float pools (64 bits per cell) unless the box is mostly empty."""
+    triple [rows << row_shift] int64 (flattened; words16 used per row): word w of row r holds
+    columns [16 w, 16 w + 21) of rows r - 1, r, r + 1 in bits 0..20, 21..41 and 42..62, so one
+    read gives a 3 x 3 block anywhere (what the kernel-1 score reads). 6-10 bits per cell of
+    the box in all: less than the tiles' two float pools (64 bits per cell) unless the box is
+    mostly empty."""
 
     def __init__(self, grid: LevelGrid, threshold: float):
         t = grid.tile_size
@@ -88,7 +98,10 @@ class OccupancyBits:
         self.rows, self.cols = rows, cols
         self.base = np.zeros((rows, (cols + 31) // 32 + 1), dtype=np.int64)
         self.words16 = (cols + 15) // 16
-        self.triple = np.zeros(rows * self.words16, dtype=np.int64)
+        # rows of triple words at a power-of-two stride: a shift, not a multiply, per read
+        # (the padding words are never read, so they cost no cache)
+        self.row_shift = max(int(self.words16 - 1).bit_length(), 0)
+        self.triple = np.zeros(rows << self.row_shift, dtype=np.int64)
         self.seen = np.full(0, -1, dtype=np.int64)  # per slot: the tile version packed
 
     def fits(self, grid: LevelGrid, threshold: float) -> bool:
@@ -102,7 +115,7 @@ class OccupancyBits:
             self.seen = seen
         _refresh_bits(grid.versions, grid.coords, grid.n, grid.prob, grid.tile_size,
                       grid.tx0, grid.ty0, np.float32(self.threshold), self.seen, self.base,
-                      self.triple, self.words16)
+                      self.triple, self.words16, self.row_shift)
 
 
 def occupancy_bits(store: TileStore, threshold: float) -> OccupancyBits:
@@ -137,7 +150,7 @@ def match_gmapping(store: TileStore, scan: Scan, guess,
     x, y, t, score, converged, evaluations, cov = _match(
         ranges, (angle_min, angle_increment, float(scan.range_min),
                  hit_limit(scan, params.usable_range)),
-        numbers, (packed.base, packed.triple, packed.words16, packed.rows, packed.cols),
+        numbers, (packed.base, packed.triple, packed.row_shift, packed.rows, packed.cols),
         packed.origin, store.levels[0].cell_size, gx, gy, gt)
     return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
                        iterations=evaluations)
@@ -149,7 +162,7 @@ def _numbers(p: GMappingConfig):
     return (float(p.sigma), min(max(int(p.kernel_size), 0), _MAX_KERNEL), float(p.lstep),
             float(p.astep), int(p.iterations), float(p.lsigma), float(p.occupied_threshold),
             float(p.free_cell_ratio), bool(p.free_cell_check), int(p.max_evaluations),
-            int(p.min_points))
+            int(p.min_points), bool(p.thick_wall_border))
 
 
 @njit(cache=True, inline="always")
@@ -161,7 +174,7 @@ def _run(base, r, c):
 
 @njit(cache=True)
 def _refresh_bits(versions, coords, n, prob, tile_size, tx0, ty0, threshold, seen, base,
-                  triple, words16):
+                  triple, words16, row_shift):
     """Repack every slot < n whose version is not seen[slot]; then seen[slot] = version."""
     rows = base.shape[0]
     field = (1 << 21) - 1
@@ -200,14 +213,14 @@ def _refresh_bits(versions, coords, n, prob, tile_size, tx0, ty0, threshold, see
                     v |= _run(base, row - 1, 16 * w) & field
                 if row + 1 < rows:
                     v |= (_run(base, row + 1, 16 * w) & field) << 42
-                triple[row * words16 + w] = v
+                triple[(row << row_shift) + w] = v
 
 
 @njit(cache=True)
 def _match(ranges, scan_numbers, numbers, packed, origin, cell, gx, gy, gt):
     angle_min, angle_increment, range_min, range_limit = scan_numbers
     (sigma, kernel, lstep, astep, iterations, lsigma, threshold, free_ratio, free_check,
-     max_evals, min_points) = numbers
+     max_evals, min_points, border) = numbers
     points = np.empty((ranges.shape[0], 2), dtype=np.float64)
     n = endpoints_kernel(ranges, angle_min, angle_increment, range_min, range_limit, points)
     cov = np.full((3, 3), np.inf)
@@ -217,16 +230,16 @@ def _match(ranges, scan_numbers, numbers, packed, origin, cell, gx, gy, gt):
     # each endpoint along its beam
     px = np.empty(n)
     py = np.empty(n)
-    bx_ = np.empty(n)
-    by_ = np.empty(n)
+    back_x = np.empty(n)
+    back_y = np.empty(n)
     for k in range(n):
         px[k] = points[k, 0]
         py[k] = points[k, 1]
         r = math.hypot(px[k], py[k])
         f = min(free_ratio * cell, r) / r
-        bx_[k] = -px[k] * f
-        by_[k] = -py[k] * f
-    robot = (px, py, bx_, by_)
+        back_x[k] = -px[k] * f
+        back_y[k] = -py[k] * f
+    robot = (px, py, back_x, back_y)
     cur_beams = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))  # current heading ...
     turn_beams = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))  # ... a turn tried
     inv_cell = 1.0 / cell
@@ -238,13 +251,14 @@ def _match(ranges, scan_numbers, numbers, packed, origin, cell, gx, gy, gt):
     # for d up to a shifted corner target (2 cells on both axes), free cells within +-2 cells
     fast = kernel == 1 and 8.0 * k_sigma <= 1.0 and free_ratio <= 1.5
     weights = (k_sigma, k_lsigma, no_hit)
+    checks = (free_check, border)
     # every probed move and its likelihood, for the covariance (as gmapping's optimize(cov))
     moves = np.empty((max_evals + 7, 4))
     cur_x, cur_y, cur_t = gx, gy, gt
     ox, oy = origin
     _rotate(robot, n, cur_t, inv_cell, cur_beams)
     cur, cur_l, matched = _score(cur_beams, n, cur_x * inv_cell - ox, cur_y * inv_cell - oy,
-                                 packed, kernel, free_check, fast, weights)
+                                 packed, kernel, checks, fast, weights)
     moves[0, 0], moves[0, 1], moves[0, 2], moves[0, 3] = cur_x, cur_y, cur_t, cur_l
     evals = 1
     best = -1.0
@@ -279,11 +293,11 @@ def _match(ranges, scan_numbers, numbers, packed, origin, cell, gx, gy, gt):
                 lt -= adelta
             ux, uy = lx * inv_cell - ox, ly * inv_cell - oy
             if move < 4:  # translations share the current heading's rotation
-                s, lk, c = _score(cur_beams, n, ux, uy, packed, kernel, free_check, fast,
+                s, lk, c = _score(cur_beams, n, ux, uy, packed, kernel, checks, fast,
                                   weights)
             else:
                 _rotate(robot, n, lt, inv_cell, turn_beams)
-                s, lk, c = _score(turn_beams, n, ux, uy, packed, kernel, free_check, fast,
+                s, lk, c = _score(turn_beams, n, ux, uy, packed, kernel, checks, fast,
                                   weights)
             moves[evals, 0], moves[evals, 1], moves[evals, 2], moves[evals, 3] = lx, ly, lt, lk
             evals += 1
@@ -307,7 +321,7 @@ def _match(ranges, scan_numbers, numbers, packed, origin, cell, gx, gy, gt):
     return cur_x, cur_y, t, best, converged, evals, cov
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, _nrt=False)
 def _rotate(robot, n, t, inv_cell, beams):
     """For heading t, in cells along the map axes: the endpoints (ex, ey) and the back
     vectors to their free points (fx, fy). Shared by every move with that heading."""
@@ -321,20 +335,25 @@ def _rotate(robot, n, t, inv_cell, beams):
         fy[k] = (s * bx[k] + c * by[k]) * inv_cell
 
 
-@njit(cache=True)
-def _score(beams, n, ux0, uy0, packed, kernel, free_check, fast, weights):
+@njit(cache=True, _nrt=False)
+def _score(beams, n, ux0, uy0, packed, kernel, checks, fast, weights):
     """gmapping's likelihoodAndScore with the pose at (ux0, uy0) [cells from the packed map's
     origin] and its heading baked into beams: (score, likelihood, matched beams).
     Endpoints within kernel + 3 cells of the packed box's edge count as unmatched (outside
     the tile index box every cell is unknown anyway)."""
-    base, triple, words16, rows, cols = packed
+    base, triple, row_shift, rows, cols = packed
     ex, ey, fx, fy = beams
     k_sigma, k_lsigma, no_hit = weights
+    free_check, border = checks
     if fast:
-        return _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, words16, rows, cols,
-                              free_check, k_sigma, k_lsigma, no_hit)
+        if border:  # separate instances: without the border the third read and the
+            # moved targets compile away (~40% of the time)
+            return _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, row_shift, rows, cols,
+                                  free_check, True, k_sigma, k_lsigma, no_hit)
+        return _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, row_shift, rows, cols,
+                              free_check, False, k_sigma, k_lsigma, no_hit)
     return _score_any(ex, ey, fx, fy, n, ux0, uy0, base, rows, cols, kernel, free_check,
-                      k_sigma, k_lsigma, no_hit)
+                      border, k_sigma, k_lsigma, no_hit)
 
 
 # the bits of a 3 x 3 block in a triple word shifted to its first column
@@ -350,9 +369,9 @@ def _candidate(block, behind, bit, d2_centre, d2_shifted):
     return d2_shifted if (behind >> bit) & 1 else d2_centre
 
 
-@njit(cache=True, fastmath=True)
-def _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, words16, rows, cols, free_check,
-                   k_sigma, k_lsigma, no_hit):
+@njit(cache=True, fastmath=True, _nrt=False)
+def _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, row_shift, rows, cols, free_check,
+                   border, k_sigma, k_lsigma, no_hit):
     """_score for kernel 1, branch-free so that LLVM vectorises it (with gathers): a beam's
     3 x 3 candidates, their free cells and the cells behind them are three reads of the
     triple words, the nearest target a min over nine masked squared distances, the exp a
@@ -383,9 +402,9 @@ def _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, words16, rows, cols, fre
         c0 = hi - 1
         f0 = c0 + oi
         g0 = c0 - oi
-        block = (triple[hj * words16 + (c0 >> 4)] >> (c0 & 15)) & _BLOCK
-        free = triple[(hj + oj) * words16 + (f0 >> 4)] >> (f0 & 15)
-        behind = triple[(hj - oj) * words16 + (g0 >> 4)] >> (g0 & 15)
+        block = (triple[(hj << row_shift) + (c0 >> 4)] >> (c0 & 15)) & _BLOCK
+        free = triple[((hj + oj) << row_shift) + (f0 >> 4)] >> (f0 & 15)
+        behind = triple[((hj - oj) << row_shift) + (g0 >> 4)] >> (g0 & 15) if border else 0
         block &= ~free if free_check else block
         # a candidate with an occupied cell behind it: its target moves half a cell away
         # from the sensor on each axis the free cell's offset has (see the module docstring)
@@ -425,8 +444,8 @@ def _score_kernel1(ex, ey, fx, fy, n, ux0, uy0, triple, words16, rows, cols, fre
 
 
 @njit(cache=True)
-def _score_any(ex, ey, fx, fy, n, ux0, uy0, base, rows, cols, kernel, free_check, k_sigma,
-               k_lsigma, no_hit):
+def _score_any(ex, ey, fx, fy, n, ux0, uy0, base, rows, cols, kernel, free_check, border,
+               k_sigma, k_lsigma, no_hit):
     """_score for any kernel (2k + 1 <= 32), scalar: the 2k + 1 rows of candidates, their
     free cells and the cells behind them come as bit runs of the base words."""
     pad = kernel + 3
@@ -465,7 +484,7 @@ def _score_any(ex, ey, fx, fy, n, ux0, uy0, base, rows, cols, kernel, free_check
                 run &= ~_run(base, cj + oj, c0 + oi)
             if run == 0:
                 continue
-            behind = _run(base, cj - oj, c0 - oi)
+            behind = _run(base, cj - oj, c0 - oi) if border else 0
             for q in range(span):
                 if (run >> q) & 1:
                     shifted = (behind >> q) & 1

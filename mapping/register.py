@@ -76,13 +76,15 @@ beams / 270 deg, 3 levels, median range 3.0 m but 10 % of beams beyond 10 m, so 
 12,400 / 3,500 cells updated per scan at levels 0 / 1 / 2, of which only ~250 / 55 / 26
 change value in the warm map; CPU time, machine shared with ~7 other jobs, so +-20 %; the
 ratios are from side-by-side runs, `--compare` with the byte-mask version):
-- register_scan into an allocated map: ~9,500-10,500 scans/s (~100 us/scan), 2.0-2.3x the
-  byte-mask version in the same runs (4,200-5,500); register_scans ~10,000-11,000, 2.0-2.3x
-  (4,400-6,100); the naive baseline (per-level Bresenham per beam, no dedupe, no prob
-  refresh) ~700-770 scans/s, i.e. ~13x slower than register_scan.
+- register_scan into an allocated map: ~8,200-10,400 scans/s (~96-120 us/scan), 1.6-2.3x
+  the byte-mask version in the same runs (3,800-6,400); register_scans ~9,200-11,200
+  (~90-108 us/scan), 1.75-2.35x (4,100-6,100); into a fresh map (allocating the tiles)
+  ~4,800-6,500; the naive baseline (per-level Bresenham per beam, no dedupe, no prob
+  refresh) ~720-850 scans/s, i.e. ~11-13x slower than register_scan.
 Where the time goes now (register_scans, warm map, by cutting the kernel short): end points
-~4 us, free-space fill ~45 (edges ~11, row spans ~8, Bresenham of the long beams ~6, the rest
-cache misses across 3000 different scans: the same scans repeated cost ~25), occupied bits +
+~4 us, free-space fill ~45 (with a few scans repeated: edges ~11, row spans ~8, Bresenham of
+the long beams ~6; the rest is branch mispredictions and misses across 3000 different
+scans), occupied bits +
 pooling ~11-14, tile plan ~1, apply ~25-40: the loop over the mask words ~6, the clamp bits
 ~2, the ~330 changed cells the rest: their log-odds and prob lines are scattered over a map
 (4 MB of pools at level 0) that does not stay in L2 beside the other jobs (~80 ns per changed
@@ -92,15 +94,21 @@ Tried, kept: the byte mask -> bit masks with clamp bits (the apply of the byte m
 all ~1,240 tile rows of a scan, 64 cells each, ~45 us, even on cache-resident data: it was
 compute- not memory-bound); inlining the row fill and Bresenham (-15 us); one edge pass
 instead of count + store (-8 us); the whole-beam vertex without a division; the 2-crossing
-row fast path; the two-step pooling (2.2x over one step per coarse word).
+row fast path; the two-step pooling (2.2x over one step per coarse word); the batched prob
+refresh (the scalar sigmoid of each changed cell was ~10 us of dependent arithmetic);
+integer shifts / incremental row counters instead of `// tile_size` per row (a division
+per row cost ~40 % of the bare apply loop).
 Tried, no gain: a saturation byte per 16-cell chunk of the byte mask (the per-chunk branches
-cost more than the skipped checks: apply 82 vs 55 us hot); (earlier) a 1-byte-per-cell
+cost more than the skipped checks: apply 82 vs 55 us hot); a two-pass apply that queues the
+changed segments and prefetches their first cell's lines (llvm.prefetch through a numba
+intrinsic) before updating them: within noise (+-2 %), removed; (earlier) a 1-byte-per-cell
 shadow of "would an update be a no-op", tile-major apply order, a separately compiled write
 loop.
-Not tried (ideas, by expected gain): prefetching the changed cells' lines (a numba intrinsic
-for llvm.prefetch) in a first pass; fewer kernel arguments (pack the per-level arrays) for
-register_scan; int16 log-odds or a prob LUT in grid.py (halves the pools, but every user of
-the pools would change). The 20,000 scans/s target (50 us/scan) is short by ~2x here.
+Not tried (ideas): branch-free edges for the common 0/1-crossing case (the edge pass is
+mostly mispredictions: the same scans repeated cost half); fewer kernel arguments (pack the
+per-level arrays) for register_scan; int16 log-odds or a prob LUT in grid.py (halves the
+pools, but every user of the pools would change). The 20,000 scans/s target (50 us/scan)
+is short by ~2x here.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ until acknowledged (resent on ack timeout). In fast mode the agent stays within
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import queue
@@ -164,6 +165,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
     # compile (or load) the kernels before joining, so the first scans are not late; a
     # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not sizes)
     warm_up(config, source.peek_scan() if isinstance(source, SimSource) else _stand_in_scan())
+    gc.freeze()  # start-up objects out of the collector's way: full collections paused 36-94 ms
     g = config.mapping.grid
     t_start = time.monotonic()
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
@@ -431,6 +433,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             sent_at[reg.seq] = (frame.captured_at, time.time())
             result.registrations += 1
             reg_pub.put(payload)
+            outbox.sync_if_due()
         if config.waits_for_acks:
             while len(outbox) >= config.max_unacked and not stop.is_set():
                 handle_acks(0.05)

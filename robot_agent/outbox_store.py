@@ -137,7 +137,7 @@ class DurableOutbox:
         return True
 
     # -- writing --------------------------------------------------------------------------
-    def _append(self, kind: bytes, payload: bytes) -> None:
+    def _append(self, kind: bytes, payload: bytes, sync: bool = True) -> None:
         if self._file is None:
             return  # memory only
         header = _HEADER.pack(len(payload), zlib.crc32(kind + payload), kind)
@@ -145,7 +145,8 @@ class DurableOutbox:
             self._file.write(header + payload)
             self._file.flush()  # in the OS: survives a kill -9 of this process
             self._unsynced += 1
-            self.sync_if_due()
+            if sync:
+                self.sync_if_due()
         except OSError as e:
             raise OutboxStoreError(f"outbox {self.path}: write failed: {e}") from e
 
@@ -182,7 +183,9 @@ class DurableOutbox:
         if registration.floor_seq != floor:
             registration = replace(registration, floor_seq=floor)
         key = (self.boot_id, registration.seq)
-        self._append(_KIND_REG, encode(registration))
+        # flushed to the OS (a kill -9 keeps it) before it is sent; its fsync (power loss)
+        # waits for the next sync_if_due, after the send, so it is not on the latency path
+        self._append(_KIND_REG, encode(registration), sync=False)
         self._put(registration)
         self._sent_at[key] = now
         self.next_seq += 1

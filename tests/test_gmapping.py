@@ -110,7 +110,7 @@ def _assert_packed_matches(store):
     cells = np.concatenate([cells, rng.integers(0, [rows, cols - 2], (len(cells), 2))])
     for r, c in cells:
         c = min(c, cols - 3)
-        word = int(packed.triple[r * packed.words16 + (c >> 4)]) >> (c & 15)
+        word = int(packed.triple[(r << packed.row_shift) + (c >> 4)]) >> (c & 15)
         got = [[(word >> (21 * dr + dc)) & 1 for dc in range(3)] for dr in range(3)]
         np.testing.assert_array_equal(got, padded[r:r + 3, c:c + 3], err_msg=f"cell {r},{c}")
 
@@ -137,7 +137,7 @@ def test_branch_free_kernel_agrees_with_the_general_one(store):
     # the default config takes the vectorised kernel-1 score; the general one must give the
     # same scores (up to its exact exp) at arbitrary poses around the truth
     packed = gmapping.occupancy_bits(store, 0.5)
-    arrays = (packed.base, packed.triple, packed.words16, packed.rows, packed.cols)
+    arrays = (packed.base, packed.triple, packed.row_shift, packed.rows, packed.cols)
     rng = np.random.default_rng(2)
     cell = store.levels[0].cell_size
     for truth in TRUTHS:
@@ -153,19 +153,21 @@ def test_branch_free_kernel_agrees_with_the_general_one(store):
             gmapping._rotate(robot, n, t, 1.0 / cell, beams)
             ux, uy = x / cell - packed.origin[0], y / cell - packed.origin[1]
             weights = (cell * cell / 0.05, cell * cell / 0.075, -0.5 / 0.075)
-            for free_check in (True, False):
-                fast = gmapping._score(beams, n, ux, uy, arrays, 1, free_check, True, weights)
-                slow = gmapping._score(beams, n, ux, uy, arrays, 1, free_check, False, weights)
+            for checks in ((True, True), (True, False), (False, True), (False, False)):
+                fast = gmapping._score(beams, n, ux, uy, arrays, 1, checks, True, weights)
+                slow = gmapping._score(beams, n, ux, uy, arrays, 1, checks, False, weights)
                 assert fast[2] == slow[2] and fast[2] > 0
                 assert fast[0] == pytest.approx(slow[0], rel=1e-6)
                 assert fast[1] == pytest.approx(slow[1], rel=1e-9)
 
 
 @pytest.mark.parametrize("behind_occupied", [True, False])
-def test_a_thick_wall_is_matched_at_its_border(behind_occupied):
+@pytest.mark.parametrize("border", [True, False])
+def test_a_thick_wall_is_matched_at_its_border(behind_occupied, border):
     # a beam along +x ends 0.3 cells past the centre of occupied cell A; the cell before A is
     # free. With the cell behind A occupied too (a wall two cells thick), the target is A's
-    # far border (0.2 cells away); with it free, A's centre (0.3 cells away)
+    # far border (0.2 cells away); with it free, or without thick_wall_border, A's centre
+    # (0.3 cells away)
     g = TileGeometry()
     store = TileStore(g)
     tile = np.full((g.tile_size, g.tile_size), -2.0, dtype=np.float32)  # free
@@ -174,7 +176,7 @@ def test_a_thick_wall_is_matched_at_its_border(behind_occupied):
         tile[5, 11] = 4.0
     store.put_tile(0, 0, 0, tile, 1)
     packed = gmapping.occupancy_bits(store, 0.5)
-    arrays = (packed.base, packed.triple, packed.words16, packed.rows, packed.cols)
+    arrays = (packed.base, packed.triple, packed.row_shift, packed.rows, packed.cols)
     n = 12  # the same beam repeated, as the kernels take arrays
     ex = np.full(n, 10.8 - packed.origin[0])
     ey = np.full(n, 5.5 - packed.origin[1])
@@ -182,9 +184,9 @@ def test_a_thick_wall_is_matched_at_its_border(behind_occupied):
     fy = np.zeros(n)
     k_lsigma = 0.05 ** 2 / 0.075
     weights = (0.05 ** 2 / 0.05, k_lsigma, -0.5 / 0.075)
-    expect = 0.2 ** 2 if behind_occupied else 0.3 ** 2
+    expect = 0.2 ** 2 if behind_occupied and border else 0.3 ** 2
     for fast in (True, False):
         score, likelihood, matched = gmapping._score((ex, ey, fx, fy), n, 0.0, 0.0, arrays, 1,
-                                                     True, fast, weights)
+                                                     (True, border), fast, weights)
         assert matched == n
         assert likelihood / n == pytest.approx(-expect * k_lsigma, rel=1e-9)
