@@ -140,8 +140,10 @@ _I_TOUCHED = 8  # 8 + level: cells changed at that level in the last scan (if co
 _INFO_SIZE = 24
 # numba options of every kernel here: no ZeroDivisionError checks (they block vectorising),
 # and no reference counting (nothing here allocates; NRT's atomic incref/decref of every array
-# passed to an inlined helper cost ~10x the work of the scan-line loop)
-_KERNEL = dict(cache=True, error_model="numpy", _nrt=False)
+# passed to an inlined helper cost ~10x the work of the scan-line loop), and without the GIL
+# (the center's intake decodes the next registrations meanwhile: bench.capacity flood
+# 3,900 -> 4,100-4,700 registrations/s)
+_KERNEL = dict(cache=True, error_model="numpy", _nrt=False, nogil=True)
 _EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was written to
 # rows of ScanRaster.beam: per beam of the layout, then per scan
 _B_COS, _B_SIN, _B_INV_CHORD, _B_EX, _B_EY, _B_LEN, _B_CUT = range(7)
