@@ -102,11 +102,11 @@ def throughput(args) -> dict:
         print(f"[paper] throughput: {mode}, 3 robots, {d:g} s paced", file=sys.stderr,
               flush=True)
         if mode == "distributed":
-            c = scaling.run_distributed(3, d, args.seed)
+            c, _cpu = scaling.run_distributed(3, d, args.seed)
         elif mode == "serial":
             c = scaling.paced_mapping("office_maze", 3, ["r0", "r1", "r2"], args.seed, d)
         else:
-            c = scaling.run_independent(3, d, args.seed)
+            c, _cpu = scaling.run_independent(3, d, args.seed)
         rows[mode] = {"per_robot_per_100s": scaling._per_robot(c, d),
                       "robots": {rid: {k: v for k, v in r.items()} for rid, r in c.items()}}
     return {"duration_s": d, "scans_available_per_robot_per_100s": 100.0 / scaling.SCAN_PERIOD_S,

@@ -11,6 +11,10 @@ it changes, `mark_touched` / `put_tile` for whole tiles, both through `sigmoid32
 Unknown cells are log-odds 0, probability 0.5. Per slot: `versions` (bumped on change) and
 `dirty` flags (read and cleared by `pop_dirty`); `layout` counts array reallocations so that
 callers may cache the arrays between calls.
+
+Rule for every writer: a change to a tile's `logodds` bumps its version (as RegisterScan,
+`put_tile` and `mark_touched` do). Caches keyed on versions rely on it: RegisterScan's clamp
+bits and gMapping's packed occupancy copy are re-read only for tiles whose version moved.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from .scan_points import scan_endpoints
 
 class TrackStep(NamedTuple):
     """pose: the optimized pose (x [m], y [m], theta [rad]); register: the gate passed it;
-    match: the matcher's result, None for the robot's first scan (not matched)."""
+    match: the matcher's result, None for a scan not matched (the first, or match=False)."""
 
     pose: tuple[float, float, float]
     register: bool
@@ -67,9 +67,12 @@ class RobotTracker:
         self._previous = pose  # the pose before the last step (the rescue's velocity guess)
         self._hector = HectorMatcher(self.hector)
 
-    def step(self, store: TileStore, scan: Scan, odom_pose=None) -> TrackStep:
+    def step(self, store: TileStore, scan: Scan, odom_pose=None,
+             match: bool = True) -> TrackStep:
         """One scan: predict, match against `store`, gate. odom_pose: the odometry pose at
-        the scan (x [m], y [m], theta [rad], odometry frame), or None."""
+        the scan (x [m], y [m], theta [rad], odometry frame), or None. match=False: the
+        prediction is the pose (a map not yet worth matching against, e.g. an agent whose
+        own first registration is not back from the center)."""
         odom = None if odom_pose is None else tuple(map(float, odom_pose))
         if not self._started:
             # first scan: known initial pose, nothing to match against yet
@@ -78,6 +81,10 @@ class RobotTracker:
             return TrackStep(self.pose, self.gate.should_register(self.pose), None)
         increment, measured = self._increment(scan, odom)
         guess = _compose(self.pose, increment)  # Eq. 4
+        if not match:
+            self._previous, self.pose = self.pose, guess
+            self._remember(scan, odom)
+            return TrackStep(self.pose, self.gate.should_register(self.pose), None)
         if self.matcher is MatcherKind.HECTOR:
             # the odometry prior pulls toward the prediction only when there is a measured
             # increment (wheel odometry or PLICP), never toward a constant-position guess

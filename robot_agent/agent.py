@@ -393,6 +393,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             reg_pub.put(encode(reg))
 
     resend_due()  # an earlier boot's pending registrations go out first
+    ready = result.center_tiles_at_start > 0  # the query gave a map to match against
 
     while not stop.is_set():
         frame: Frame | None = source.next_frame(0.1)
@@ -410,7 +411,11 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             result.replica_at_first_match = replica.summary()
         if tracker is None:
             tracker = make_tracker(frame.odom_pose)
-        step = tracker.step(replica.store, frame.scan, frame.odom_pose)
+        # a fleet starting on an empty map: until this robot's first registration is back
+        # in its replica, the map holds only other robots' first scans (or nothing), and
+        # matching against that threw robots 0.6 m off at their second scan
+        ready = ready or result.acked > 0
+        step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         pose = tuple(float(v) for v in step.pose)
         result.scans += 1
         result.optimized += step.match is not None

@@ -130,3 +130,20 @@ def test_odometry_prior_only_toward_measured_fresh_odometry(monkeypatch):
     for t in truth[:3]:
         no_odometry.step(store, raycast(t), None)
     assert priors == [None, None]
+
+
+def test_unmatched_steps_follow_the_odometry_prediction():
+    """match=False (an agent whose own first registration is not back yet): the pose is
+    Eq. 4's prediction, the matcher is not consulted, and matching resumes from there."""
+    from mapping.grid import TileStore
+    from mapping.tracking import RobotTracker
+    from protocol.messages import Scan
+
+    scan = Scan(0.0, -1.0, 0.01, 0.1, 30.0, np.full(201, 3.0, dtype=np.float32))
+    tracker = RobotTracker((1.0, 2.0, 0.0))
+    tracker.step(TileStore(), scan, (0.0, 0.0, 0.0))
+    step = tracker.step(TileStore(), scan, (0.3, 0.1, 0.2), match=False)
+    assert step.match is None
+    assert np.allclose(step.pose, (1.3, 2.1, 0.2))
+    step = tracker.step(TileStore(), scan, (0.4, 0.1, 0.2), match=True)
+    assert step.match is not None
