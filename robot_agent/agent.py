@@ -439,6 +439,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             result.registrations += 1
             reg_pub.put(payload)
             outbox.sync_if_due()
+            replica.register(pose, frame.scan, config.mapping.register)
         if config.waits_for_acks:
             while len(outbox) >= config.max_unacked and not stop.is_set():
                 handle_acks(0.05)

@@ -66,3 +66,24 @@ def test_raw_source_pairs_each_scan_with_the_latest_odometry():
     assert frame.stamp == 1.0 and frame.odom_pose == (2.0, 0.0, 0.0)
     assert src.next_frame(0.05) is None
     assert src.refused == 2
+
+
+def test_replica_local_registrations_yield_to_the_centers_tiles():
+    """The agent's own registrations go into its replica at once; a tile from the center
+    newer than the center's last one replaces them (the store's version still grows); an
+    older one does not."""
+    from mapping.config import RegisterConfig
+    from mapping.grid import TileStore
+
+    replica = MapReplica(TileStore())
+    replica.register((0.0, 0.0, 0.0), _scan(), RegisterConfig())
+    data, local_version = replica.store.tile(0, 0, 0)
+    assert local_version >= 1 and np.any(data != 0)  # written locally
+    key = keys.tile_key("default", 0, 0, 0)
+    replica.on_tile_sample(key, _tile_bytes(1, 2.0, tx=0, ty=0))  # version 1 from the center
+    assert replica.apply_pending() == 1
+    data, version = replica.store.tile(0, 0, 0)
+    assert np.all(data == 2.0) and version > local_version
+    replica.on_tile_sample(key, _tile_bytes(1, 9.0, tx=0, ty=0))  # not newer than the center's
+    assert replica.apply_pending() == 0
+    assert replica.summary() == {"tiles": 1, "version_sum": 1}
