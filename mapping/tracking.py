@@ -46,7 +46,11 @@ class RobotTracker:
 
     def __init__(self, initial_pose, matcher: MatcherKind = MatcherKind.HECTOR,
                  use_odometry: bool = True, hector: HectorConfig | None = None,
-                 gmapping: GMappingConfig | None = None, gating: GatingConfig | None = None):
+                 gmapping: GMappingConfig | None = None, gating: GatingConfig | None = None,
+                 initial_pose_known: bool = True):
+        """initial_pose_known=False: the initial pose is only a guess (a restarted agent's
+        resumed pose, odometry since its last registration): the first scan is matched
+        from it instead of being taken as the truth."""
         pose = tuple(float(v) for v in initial_pose)
         if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
             raise MappingError(f"tracker: initial_pose must be 3 finite numbers, got "
@@ -58,6 +62,7 @@ class RobotTracker:
         self.gate = RegistrationGate(*(gating or GatingConfig()).thresholds(self.matcher))
         self.pose = pose
         self._started = False
+        self._initial_pose_known = bool(initial_pose_known)
         self._odom: tuple | None = None
         self._points: np.ndarray | None = None  # previous scan's endpoints (PLICP)
         self._points_of: Scan | None = None  # the scan _cur belongs to
@@ -74,12 +79,16 @@ class RobotTracker:
         prediction is the pose (a map not yet worth matching against, e.g. an agent whose
         own first registration is not back from the center)."""
         odom = None if odom_pose is None else tuple(map(float, odom_pose))
-        if not self._started:
+        if not self._started and (self._initial_pose_known or not match):
             # first scan: known initial pose, nothing to match against yet
             self._started = True
             self._remember(scan, odom)
             return TrackStep(self.pose, self.gate.should_register(self.pose), None)
-        increment, measured = self._increment(scan, odom)
+        if not self._started:  # a guessed initial pose: match the first scan from it
+            self._started = True
+            increment, measured = (0.0, 0.0, 0.0), False
+        else:
+            increment, measured = self._increment(scan, odom)
         guess = _compose(self.pose, increment)  # Eq. 4
         if not match:
             self._previous, self.pose = self.pose, guess

@@ -319,8 +319,11 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
             log.info("robot %s: the center last registered it at %s (boot %s seq %d); "
                      "starting at %s", config.robot_id, resume_from.pose,
                      resume_from.boot_id, resume_from.seq, pose)
+        # a resumed pose carries the odometry drift since the last registration: matched,
+        # not trusted (trusted, a 0.6 m error stuck: the first scan went into the map there)
+        resumed = resume_from is not None and pose != tuple(initial_pose)
         return RobotTracker(pose, config.matcher, config.use_odometry, c.hector, c.gmapping,
-                            c.gating)
+                            c.gating, initial_pose_known=not resumed)
 
     outbox, created = _open_outbox(config, result.boot_id)
     result.outbox_reloaded = outbox.reloaded

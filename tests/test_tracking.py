@@ -147,3 +147,17 @@ def test_unmatched_steps_follow_the_odometry_prediction():
     assert np.allclose(step.pose, (1.3, 2.1, 0.2))
     step = tracker.step(TileStore(), scan, (0.4, 0.1, 0.2), match=True)
     assert step.match is not None
+
+
+def test_a_guessed_initial_pose_is_matched_at_the_first_scan():
+    """initial_pose_known=False (a restarted agent's resumed pose): the first scan is matched
+    from the guess, so a 0.1 m / 3 deg error is not written into the map as the truth."""
+    store = paint_store()
+    truth = (1.0, 2.0, 0.5)
+    guess = (1.1, 1.95, 0.55)
+    known = RobotTracker(guess).step(store, raycast(truth), (0.0, 0.0, 0.0))
+    assert known.match is None and known.pose == guess
+    step = RobotTracker(guess, initial_pose_known=False).step(store, raycast(truth),
+                                                              (0.0, 0.0, 0.0))
+    assert step.match is not None and step.register
+    assert math.hypot(step.pose[0] - truth[0], step.pose[1] - truth[1]) < 0.02
