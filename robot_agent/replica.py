@@ -18,6 +18,7 @@ import time
 
 from mapping.errors import MappingError
 from mapping.grid import TileStore
+from mapping.register import register_scan
 from protocol.codec import decode
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import KeyKind, parse_key
@@ -119,8 +120,6 @@ class MapReplica:
         the center will): the robot keeps localizing against its newest scans before the
         center's tiles come back, and through a partition, when they do not come at all
         (measured: a robot partitioned for 60 s drifted off the map 4 s in without it)."""
-        from mapping.register import register_scan
-
         register_scan(self.store, pose, scan, params)
 
     @property

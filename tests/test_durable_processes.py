@@ -3,9 +3,11 @@ center killed -9 mid-run and restarted rebuilds its map and ledger and every reg
 agents created is applied exactly once; an agent killed -9 and restarted resends its previous
 boot's unacknowledged registrations (from its outbox file)."""
 
+import contextlib
 import json
 import signal
 import time
+from types import SimpleNamespace
 
 import zenoh
 
@@ -45,6 +47,25 @@ class _Stats:
         return self.last.registered.get(rid, 0) if self.last else 0
 
 
+@contextlib.contextmanager
+def _center_running(tmp_path, robots, save_period_s):
+    """A center on a port of its own, up (its stats seen) on a watching session; yields
+    (port, toml, children, session, stats); every child is stopped on leaving."""
+    port = free_port()
+    toml = _center(tmp_path, robots, save_period_s=save_period_s)
+    children = ChildProcesses(tmp_path / "logs")
+    try:
+        children.start("center", center_argv(toml, port))
+        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+            stats = _Stats(session)
+            wait_for(lambda: stats.last is not None, 60, "the center's stats", children)
+            yield SimpleNamespace(port=port, toml=toml, children=children, session=session,
+                                  stats=stats)
+    finally:
+        children.signal("center", signal.SIGCONT)  # a frozen center can then be stopped
+        children.stop_all()
+
+
 def _tiles(session) -> int:
     return sum(1 for r in session.get(keys.map_query_key(FLEET), timeout=5)
                if r.ok is not None and "/map/tile/" in str(r.ok.key_expr))
@@ -56,37 +77,32 @@ def _applied_lines(center_out) -> int:
 
 def test_center_killed_and_restarted_applies_everything_exactly_once(tmp_path):
     robots = ("r0", "r1")
-    port = free_port()
-    toml = _center(tmp_path, robots, save_period_s=1.0)
-    children = ChildProcesses(tmp_path / "logs")
     opts = DemoOptions(robots=3)
     out = tmp_path / "agents"
-    try:
+    with _center_running(tmp_path, robots, 1.0) as run:
+        port, toml, children, session, stats = (run.port, run.toml, run.children,
+                                                run.session, run.stats)
+        for rid in robots:  # paced: they keep creating registrations while it is down
+            children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=14.0))
+        wait_for(lambda: all(stats.registered(r) >= 8 for r in robots), 90,
+                 "both robots registering", children)
+        time.sleep(1.2)  # let a periodic checkpoint happen: recovery = snapshot + tail
+        wait_for(lambda: list((tmp_path / "center" / "wal").glob("CHECKPOINT")), 10,
+                 "a checkpoint")
+        tiles_before = _tiles(session)
+        children.signal("center", signal.SIGKILL)
+        assert children.procs["center"].wait(10) == -signal.SIGKILL
+        applied_at_kill = _applied_lines(tmp_path / "center")
+        time.sleep(1.5)
+        stats.last = None
         children.start("center", center_argv(toml, port))
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
-            stats = _Stats(session)
-            wait_for(lambda: stats.last is not None, 60, "the center's stats", children)
-            for rid in robots:  # paced: they keep creating registrations while it is down
-                children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=14.0))
-            wait_for(lambda: all(stats.registered(r) >= 8 for r in robots), 90,
-                     "both robots registering", children)
-            time.sleep(1.2)  # let a periodic checkpoint happen: recovery = snapshot + tail
-            wait_for(lambda: list((tmp_path / "center" / "wal").glob("CHECKPOINT")), 10,
-                     "a checkpoint")
-            tiles_before = _tiles(session)
-            children.signal("center", signal.SIGKILL)
-            assert children.procs["center"].wait(10) == -signal.SIGKILL
-            applied_at_kill = _applied_lines(tmp_path / "center")
-            time.sleep(1.5)
-            stats.last = None
-            children.start("center", center_argv(toml, port))
-            wait_for(lambda: stats.last is not None, 60, "the restarted center", children)
-            # the map is back before anything new is registered into it
-            assert _tiles(session) >= tiles_before > 0
-            for rid in robots:
-                assert children.procs[f"agent_{rid}"].wait(120) == 0, \
-                    children.log_tail(f"agent_{rid}")
-            children.stop("center", 30)
+        wait_for(lambda: stats.last is not None, 60, "the restarted center", children)
+        # the map is back before anything new is registered into it
+        assert _tiles(session) >= tiles_before > 0
+        for rid in robots:
+            assert children.procs[f"agent_{rid}"].wait(120) == 0, \
+                children.log_tail(f"agent_{rid}")
+        children.stop("center", 30)
         log = (tmp_path / "logs" / "center.log").read_text()
         assert "write-ahead log: checkpoint" in log  # the second run recovered
         assert "seq_gap" not in log  # it knew where every stream was
@@ -98,36 +114,28 @@ def test_center_killed_and_restarted_applies_everything_exactly_once(tmp_path):
         for rid in robots:
             s = json.loads((out / f"agent_{rid}.json").read_text())
             assert s["acked"] == s["registrations"] > 0
-    finally:
-        children.stop_all()
 
 
 def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path):
-    port = free_port()
-    toml = _center(tmp_path, ("r0",), save_period_s=0.0)
-    children = ChildProcesses(tmp_path / "logs")
     opts = DemoOptions(robots=3)
     out = tmp_path / "agent"
-    try:
-        children.start("center", center_argv(toml, port))
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
-            stats = _Stats(session)
-            wait_for(lambda: stats.last is not None, 60, "the center's stats", children)
-            children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=30.0))
-            wait_for(lambda: stats.registered("r0") >= 3, 90, "r0 registering", children)
-            # freeze the center: no more acks, so the agent's outbox fills; then kill the agent
-            children.signal("center", signal.SIGSTOP)
-            created = out / "registrations_created_r0.jsonl"
-            n0 = len(read_rows([created]))
-            wait_for(lambda: len(read_rows([created])) >= n0 + 4, 30, "unacked registrations")
-            children.signal("agent_r0", signal.SIGKILL)
-            assert children.procs["agent_r0"].wait(10) == -signal.SIGKILL
-            children.signal("center", signal.SIGCONT)
-            first_boot = {r.key[1] for r in read_rows([created])}
-            assert len(first_boot) == 1
-            children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=3.0))
-            assert children.procs["agent_r0"].wait(120) == 0, children.log_tail("agent_r0")
-            children.stop("center", 30)
+    with _center_running(tmp_path, ("r0",), 0.0) as run:
+        port, children, stats = run.port, run.children, run.stats
+        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=30.0))
+        wait_for(lambda: stats.registered("r0") >= 3, 90, "r0 registering", children)
+        # freeze the center: no more acks, so the agent's outbox fills; then kill the agent
+        children.signal("center", signal.SIGSTOP)
+        created = out / "registrations_created_r0.jsonl"
+        n0 = len(read_rows([created]))
+        wait_for(lambda: len(read_rows([created])) >= n0 + 4, 30, "unacked registrations")
+        children.signal("agent_r0", signal.SIGKILL)
+        assert children.procs["agent_r0"].wait(10) == -signal.SIGKILL
+        children.signal("center", signal.SIGCONT)
+        first_boot = {r.key[1] for r in read_rows([created])}
+        assert len(first_boot) == 1
+        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=3.0))
+        assert children.procs["agent_r0"].wait(120) == 0, children.log_tail("agent_r0")
+        children.stop("center", 30)
         s = json.loads((out / "agent_r0.json").read_text())
         assert s["outbox"]["reloaded"] >= 1  # the first boot's pending, resent
         assert s["outbox"]["pending"] == 0 and s["outbox"]["dropped"] == 0
@@ -137,6 +145,3 @@ def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path)
         acc = account_run(tmp_path)
         assert (acc.lost, acc.duplicated, acc.unknown) == (0, 0, 0), acc
         assert find_files(tmp_path)[1]
-    finally:
-        children.signal("center", signal.SIGCONT)
-        children.stop_all()
