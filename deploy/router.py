@@ -12,10 +12,19 @@ relinked by itself), it closes its session and opens a fresh one, which relinks 
 reachability test keeps it from churning during a partition: reopening drops the local
 clients for a moment (they reconnect by themselves), and a robot must keep hearing its own
 sensors while it is cut off.
+
+The uplink. Reopening the router's one session dropped its local clients for ~1 s (their
+reconnect period): in every partition and fleet-router fault run the robot's agent lost ~40
+scans of its own driver, and in one all-in-one run it drifted 5 m from that gap. So a router
+that both listens and connects upstream runs two sessions in router mode: the *local* one
+holds the listen endpoints (its clients never see a reopen) and the *uplink* connects to the
+local one and to the upstream endpoints, and only the uplink is watched and reopened. Zenoh
+routers route through each other, so traffic goes client -> local -> uplink -> fleet.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import re
 import socket
@@ -33,22 +42,39 @@ _TCP = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[^:\[\]]+):(\d+)$")
 log = logging.getLogger("mrmap.router")
 
 
-def upstream_tcp_endpoints(conf_json5: str) -> list[tuple[str, int]]:
-    """(host, port) of the config's tcp connect endpoints (a router's upstream); [] for a
-    config that cannot be read (no watchdog then: Zenoh decides) or has none."""
+def _endpoints(conf_json5: str, section: str) -> list[str]:
+    """The config's `section` ("connect" / "listen") endpoints for a router; [] for a config
+    that cannot be read (no watchdog then: Zenoh decides) or has none."""
     try:
         conf = parse_json5(conf_json5)
     except Exception:  # noqa: BLE001 - any unreadable config means: no watchdog
         return []
-    endpoints = (conf.get("connect") or {}).get("endpoints") or []
+    endpoints = (conf.get(section) or {}).get("endpoints") or []
     if isinstance(endpoints, dict):  # per-mode endpoints
         endpoints = endpoints.get("router") or []
+    return [str(ep) for ep in endpoints]
+
+
+def _tcp(endpoints: list[str]) -> list[tuple[str, int]]:
     out = []
     for ep in endpoints:
-        m = _TCP.match(str(ep).split("#", 1)[0])
+        m = _TCP.match(ep.split("#", 1)[0])
         if m:
-            out.append((m.group(1).strip("[]"), int(m.group(2))))
+            out.append((m.group(1), int(m.group(2))))
     return out
+
+
+def upstream_tcp_endpoints(conf_json5: str) -> list[tuple[str, int]]:
+    """(host, port) of the config's tcp connect endpoints (a router's upstream)."""
+    return [(h.strip("[]"), p) for h, p in _tcp(_endpoints(conf_json5, "connect"))]
+
+
+def local_tcp_endpoints(conf_json5: str) -> list[str]:
+    """Endpoints a process on this host can connect to for the config's tcp listen
+    endpoints (a wildcard address becomes loopback; port 0 is skipped)."""
+    loopback = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+    return [f"tcp/{loopback.get(h, h)}:{p}" for h, p in _tcp(_endpoints(conf_json5, "listen"))
+            if p != 0]
 
 
 def tcp_reachable(host: str, port: int, timeout_s: float = PROBE_TIMEOUT_S) -> bool:
@@ -81,25 +107,57 @@ class LinkWatch:
 
 def run_router(conf_json5: str, stop: threading.Event,
                relink_after_s: float = RELINK_AFTER_S, poll_s: float = POLL_S) -> int:
-    """Serve as a Zenoh router until `stop` is set; returns how many times the session was
-    reopened by the watchdog (see the module docstring; relink_after_s <= 0 disables it)."""
+    """Serve as a Zenoh router until `stop` is set; returns how many times the upstream
+    link was reopened by the watchdog (see the module docstring; relink_after_s <= 0
+    disables it). With both tcp listen and tcp connect endpoints, only the uplink session
+    is ever reopened; otherwise the whole session is."""
     import zenoh
 
     upstream = upstream_tcp_endpoints(conf_json5) if relink_after_s > 0 else []
+    local = local_tcp_endpoints(conf_json5) if upstream else []
+    if not local:
+        return _serve(zenoh, lambda: _router_config(zenoh, conf_json5), set(), upstream,
+                      stop, relink_after_s, poll_s)
+    local_conf = _router_config(zenoh, conf_json5)
+    local_conf.insert_json5("connect/endpoints", "[]")
+    with zenoh.open(local_conf) as local_session:
+        log.info("router %s up (local)", local_session.zid())
+        own = {str(local_session.zid())}
+
+        def uplink_config():
+            conf = _router_config(zenoh, conf_json5)
+            conf.insert_json5("adminspace/enabled", "false")
+            conf.insert_json5("listen/endpoints", "[]")
+            ups = _endpoints(conf_json5, "connect")
+            conf.insert_json5("connect/endpoints", json.dumps(local + ups))
+            return conf
+
+        return _serve(zenoh, uplink_config, own, upstream, stop, relink_after_s, poll_s)
+
+
+def _router_config(zenoh, conf_json5: str):
+    conf = zenoh.Config.from_json5(conf_json5)
+    # a read-only admin space (as zenohd has): `@/<zid>/router/**` shows links and routes
+    conf.insert_json5("adminspace/enabled", "true")
+    return conf
+
+
+def _serve(zenoh, make_config, own: set[str], upstream, stop, relink_after_s, poll_s) -> int:
+    """Keep a session from make_config() open until stop, reopening it when the watchdog
+    says so; routers in `own` (this process's local session) do not count as a link."""
     reopened = 0
     while not stop.is_set():
-        conf = zenoh.Config.from_json5(conf_json5)
-        # a read-only admin space (as zenohd has): `@/<zid>/router/**` shows links and routes
-        conf.insert_json5("adminspace/enabled", "true")
-        with zenoh.open(conf) as session:
-            log.info("router %s up", session.zid())
+        with zenoh.open(make_config()) as session:
+            log.info("router %s up%s", session.zid(), " (uplink)" if own else "")
             watch = LinkWatch(relink_after_s, lambda: _any_reachable(upstream))
             while not stop.wait(poll_s):
                 if not upstream:
                     continue
-                if watch.due(bool(list(session.info.routers_zid())), time.monotonic()):
+                linked = {str(z) for z in session.info.routers_zid()} - own
+                if watch.due(bool(linked), time.monotonic()):
                     log.warning("no router link for %.0f s while the upstream accepts "
-                                "connections: reopening the session", relink_after_s)
+                                "connections: reopening the %s", relink_after_s,
+                                "uplink" if own else "session")
                     reopened += 1
                     break
     return reopened

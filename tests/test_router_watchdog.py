@@ -11,7 +11,13 @@ import time
 import pytest
 
 from deploy.distributed import free_port
-from deploy.router import LinkWatch, run_router, tcp_reachable, upstream_tcp_endpoints
+from deploy.router import (
+    LinkWatch,
+    local_tcp_endpoints,
+    run_router,
+    tcp_reachable,
+    upstream_tcp_endpoints,
+)
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -28,6 +34,13 @@ def test_upstream_endpoints_are_the_tcp_connect_ones():
     assert upstream_tcp_endpoints(conf) == [("10.0.0.1", 7447), ("::1", 7448)]
     assert upstream_tcp_endpoints(_conf("router", ["tcp/127.0.0.1:1"])) == []
     assert upstream_tcp_endpoints("{ not json") == []
+
+
+def test_local_endpoints_are_connectable_listen_ones():
+    conf = _conf("router", ["tcp/0.0.0.0:7447", "tcp/[::]:7448", "tcp/10.1.0.2:7449",
+                            "tcp/127.0.0.1:0", "udp/0.0.0.0:1"])
+    assert local_tcp_endpoints(conf) == ["tcp/127.0.0.1:7447", "tcp/[::1]:7448",
+                                         "tcp/10.1.0.2:7449"]
 
 
 def test_link_watch_waits_for_the_time_and_the_upstream():
@@ -87,10 +100,10 @@ def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog):
         t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
                               [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
         deadline = time.monotonic() + 20
-        while "reopening the session" not in caplog.text and time.monotonic() < deadline:
+        while "reopening the uplink" not in caplog.text and time.monotonic() < deadline:
             time.sleep(0.05)
     try:
-        assert "reopening the session" in caplog.text
+        assert "reopening the uplink" in caplog.text
         got = []
         with zenoh.open(zenoh.Config.from_json5(
                 _conf("router", [f"tcp/127.0.0.1:{up_port}"]))) as upstream, \
@@ -107,3 +120,50 @@ def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog):
         t.join(timeout=10)
     assert not t.is_alive()
     assert out["n"] >= 1
+
+
+def test_local_clients_keep_talking_while_the_uplink_is_reopened(caplog):
+    """The reason for the uplink: a robot's driver and agent, clients of its router, must not
+    lose each other when the router's upstream link is reopened."""
+    caplog.set_level(logging.INFO, logger="mrmap.router")
+    up_port, own_port = free_port(), free_port()
+    stop = threading.Event()
+    with socket.socket() as fake:  # reachable, never a Zenoh link: the uplink keeps reopening
+        fake.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        fake.bind(("127.0.0.1", up_port))
+        fake.listen(64)
+        t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
+                              [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
+        client = _conf("client", connect=[f"tcp/127.0.0.1:{own_port}"])
+        got = []
+        try:
+            with zenoh.open(zenoh.Config.from_json5(client)) as driver, \
+                 zenoh.open(zenoh.Config.from_json5(client)) as agent:
+                agent.declare_subscriber("robot/r0/raw/scan", lambda s: got.append(
+                    int(s.payload.to_bytes())))
+                pub = driver.declare_publisher("robot/r0/raw/scan")
+                deadline = time.monotonic() + 20
+                while not got and time.monotonic() < deadline:  # linked through the router
+                    pub.put(b"-1")
+                    time.sleep(0.05)
+                assert got, "the two clients of the router never linked"
+                got.clear()
+                n = 0
+                deadline = time.monotonic() + 20
+                while caplog.text.count("reopening the uplink") < 2 \
+                        and time.monotonic() < deadline:
+                    pub.put(str(n).encode())
+                    n += 1
+                    time.sleep(0.01)
+                for _ in range(20):
+                    pub.put(str(n).encode())
+                    n += 1
+                    time.sleep(0.01)
+                time.sleep(0.3)
+        finally:
+            stop.set()
+            t.join(timeout=10)
+    assert caplog.text.count("reopening the uplink") >= 2, caplog.text
+    assert out["n"] >= 2
+    assert n > 50
+    assert sorted(set(got)) == list(range(n)), f"lost {n - len(set(got))} of {n}"
