@@ -115,8 +115,13 @@ from __future__ import annotations
 
 import math
 
+import llvmlite.binding as llvm_binding
+import numba
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.cpython.unsafe.numbers import trailing_zeros
+from numba.extending import intrinsic
 
 from protocol.messages import Scan
 
@@ -148,13 +153,12 @@ _EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was wri
 # rows of ScanRaster.beam: per beam of the layout, then per scan
 _B_COS, _B_SIN, _B_INV_CHORD, _B_EX, _B_EY, _B_LEN, _B_CUT = range(7)
 _ONE = np.uint64(1)
+_EVEN = np.uint64(0x5555555555555555)
+# BMI2's pext (bit gather) for the 2x2 pooling, when numba compiles for this very CPU and it
+# has one; else the shift/mask fold
+_USE_PEXT = numba.config.CPU_NAME is None and \
+    llvm_binding.get_host_cpu_features().get("bmi2", False)
 _ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
-_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
-_DEBRUIJN_INDEX = np.array([0, 1, 48, 2, 57, 49, 28, 3, 61, 58, 50, 42, 38, 29, 17, 4,
-                            62, 55, 59, 36, 53, 51, 43, 22, 45, 39, 33, 30, 24, 18, 12, 5,
-                            63, 47, 56, 27, 60, 41, 37, 16, 54, 35, 52, 21, 44, 32, 23, 11,
-                            46, 26, 40, 15, 34, 20, 31, 10, 25, 14, 19, 9, 13, 8, 7, 6],
-                           dtype=np.int64)
 
 
 class ScanRaster:
@@ -212,14 +216,14 @@ class ScanRaster:
         """The scratch arrays in the order of _raster_scan's parameters."""
         if self._scan_args is None:
             self._scan_args = (self.beam, self.row_start, self.cross_x, self.cross_dir,
-                               self.cross_tmp_x, self.cross_tmp_row,
-                               self.pool_tmp) + self.plan_args()
+                               self.cross_tmp_x, self.cross_tmp_row) + self.plan_args()
         return self._scan_args
 
     def plan_args(self) -> tuple:
         """The scratch arrays in the order of _plan_apply's first parameters."""
         return (self.free_bits, self.occ_bits, self.extents, self.tile_slots,
-                self.tile_changed, self.tile_dims, self.missing, self.prob_queue, self.info)
+                self.tile_changed, self.tile_dims, self.missing, self.prob_queue, self.info,
+                self.pool_tmp)
 
     def grow(self) -> None:
         """Enlarge the buffers the last kernel call found too small (info[_I_NEED_*])."""
@@ -450,18 +454,18 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
 
 @njit(**_KERNEL)
 def _raster_batch(poses, ranges, k0, range_min, range_max, c0, closed, params, beam,
-                  row_start, cross_x, cross_dir, cross_tmp_x, cross_tmp_row, pool_tmp, free_bits,
+                  row_start, cross_x, cross_dir, cross_tmp_x, cross_tmp_row, free_bits,
                   occ_bits, extents, tile_slots, tile_changed, tile_dims, missing, queue,
-                  info, indices, origins, logodds, probs, versions, dirty, states,
+                  info, pool_tmp, indices, origins, logodds, probs, versions, dirty, states,
                   state_versions):
     """_raster_scan for scans k0.. in turn; stops at the first that is not _OK and returns
     (its index, its status), else (n, _OK)."""
     for k in range(k0, poses.shape[0]):
         status = _raster_scan(poses[k, 0], poses[k, 1], poses[k, 2], ranges[k], range_min,
                               range_max, c0, closed, params, beam, row_start, cross_x,
-                              cross_dir, cross_tmp_x, cross_tmp_row, pool_tmp, free_bits,
+                              cross_dir, cross_tmp_x, cross_tmp_row, free_bits,
                               occ_bits, extents, tile_slots, tile_changed, tile_dims, missing,
-                              queue, info, indices, origins, logodds, probs, versions,
+                              queue, info, pool_tmp, indices, origins, logodds, probs, versions,
                               dirty, states, state_versions)
         if status != _OK:
             return k, status
@@ -476,8 +480,8 @@ def _row_words(lw):
 
 @njit(**_KERNEL)
 def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, beam, row_start,
-                 cross_x, cross_dir, cross_tmp_x, cross_tmp_row, pool_tmp, free_bits, occ_bits,
-                 extents, tile_slots, tile_changed, tile_dims, missing, queue, info,
+                 cross_x, cross_dir, cross_tmp_x, cross_tmp_row, free_bits, occ_bits,
+                 extents, tile_slots, tile_changed, tile_dims, missing, queue, info, pool_tmp,
                  indices, origins, logodds, probs, versions, dirty, states, state_versions):
     """Rasterise one scan into the fine bit masks, pool the coarse ones, then plan + apply.
     Returns _OK, _MISSING_TILES (masks kept for _plan_apply) or _GROW (nothing written).
@@ -573,7 +577,7 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, bea
               h >> (lv - 1), free_bits[lv], occ_bits[lv], extents[lv], _row_words(w >> lv),
               pool_tmp)
     return _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dims,
-                       missing, queue, info, params, indices, origins, logodds, probs,
+                       missing, queue, info, pool_tmp, params, indices, origins, logodds, probs,
                        versions, dirty, states, state_versions)
 
 
@@ -697,24 +701,30 @@ def _vertex(k, cut, sx, sy, ex, ey, lens):
 def _edge(px, py, qx, qy, total, cap, row_count, tmp_x, tmp_row, h):
     """Append the crossings of polygon edge p->q with the row centre lines y = r + 0.5
     (half-open) at tmp[total:] (as 2 * row + (1 if upward)); count them per row. Returns the
-    new total (counted on past `cap`, nothing stored there)."""
-    if py == qy:
-        return total
+    new total (counted on past `cap`, nothing stored there). Most edges cross 0 or 1 row,
+    unpredictably: those take no branch (the crossing is stored either way, and kept, by
+    counting it, only if there is one; a horizontal edge crosses none, its inf / NaN x is
+    not kept)."""
     up = 1 if py < qy else 0
     ylo = min(py, qy)
     yhi = max(py, qy)
     r0 = max(math.ceil(ylo - 0.5), 0)
     r1 = min(math.ceil(yhi - 0.5) - 1, h - 1)
-    if r1 < r0:
-        return total
     slope = (qx - px) / (qy - py)
-    for r in range(r0, r1 + 1):
-        if total < cap:
-            tmp_x[total] = px + (r + 0.5 - py) * slope
-            tmp_row[total] = 2 * r + up
-        row_count[r] += 1
-        total += 1
-    return total
+    if r1 > r0:
+        for r in range(r0, r1 + 1):
+            if total < cap:
+                tmp_x[total] = px + (r + 0.5 - py) * slope
+                tmp_row[total] = 2 * r + up
+            row_count[r] += 1
+            total += 1
+        return total
+    i = min(total, cap - 1)  # overwritten by the next crossing if this one is not kept
+    tmp_x[i] = px + (r0 + 0.5 - py) * slope
+    tmp_row[i] = 2 * r0 + up
+    one = 1 if r1 == r0 else 0
+    row_count[r0] += one
+    return total + one
 
 
 @njit(inline="always", **_KERNEL)
@@ -775,25 +785,49 @@ def _set_span(bits, base, c0, c1):
 
 @njit(inline="always", **_KERNEL)
 def _bresenham_free(x0, y0, x1, y1, bits, ext, stride):
-    """Mark the cells from (x0, y0) up to, not including, (x1, y1) free."""
+    """Mark the cells from (x0, y0) up to, not including, (x1, y1) free. The bits of a run
+    of cells in one mask word, and a row's extent, gather in registers and are stored once
+    per word / row (a store per cell chains each cell on the previous one's store: ~5
+    cycles a cell); the steps are selects, not branches (the major axis moves every step,
+    so there are max(|dx|, |dy|) of them)."""
     dx = abs(x1 - x0)
     dy = -abs(y1 - y0)
+    n_steps = max(dx, -dy)
+    if n_steps == 0:
+        return
     sx = 1 if x0 < x1 else -1
     sy = 1 if y0 < y1 else -1
     err = dx + dy
     x = x0
     y = y0
-    while x != x1 or y != y1:
-        bits[y * stride + (x >> 6)] |= _ONE << np.uint64(x & 63)
-        ext[y, 0] = min(ext[y, 0], x)
-        ext[y, 1] = max(ext[y, 1], x)
+    row = y0  # the row and word being gathered, its bits, the row's first / last column
+    word = x0 >> 6
+    acc = np.uint64(0)
+    lo = x0
+    hi = x0
+    for _ in range(n_steps):
+        if y != row or (x >> 6) != word:
+            bits[row * stride + word] |= acc
+            acc = np.uint64(0)
+            word = x >> 6
+            if y != row:
+                ext[row, 0] = min(ext[row, 0], lo)
+                ext[row, 1] = max(ext[row, 1], hi)
+                row = y
+                lo = x
+                hi = x
+        acc |= _ONE << np.uint64(x & 63)
+        lo = min(lo, x)
+        hi = max(hi, x)
         e2 = 2 * err
-        if e2 >= dy:
-            err += dy
-            x += sx
-        if e2 <= dx:
-            err += dx
-            y += sy
+        step_x = e2 >= dy
+        step_y = e2 <= dx
+        err += (dy if step_x else 0) + (dx if step_y else 0)
+        x += sx if step_x else 0
+        y += sy if step_y else 0
+    bits[row * stride + word] |= acc
+    ext[row, 0] = min(ext[row, 0], lo)
+    ext[row, 1] = max(ext[row, 1], hi)
 
 
 @njit(inline="always", **_KERNEL)
@@ -809,8 +843,8 @@ def _pairs_or(x):
 
 
 @njit(**_KERNEL)
-def _pool(fsrc, osrc, sext, sstride, sh, fdst, odst, dext, dstride, tmp):
-    """2x2 pooling of the bit masks and their row extents: a coarse cell is occupied if any
+def _pool_fold(fsrc, osrc, sext, sstride, sh, fdst, odst, dext, dstride, tmp):
+    """2x2 pooling of the bit masks (the portable version of _pool_pext) and their row extents: a coarse cell is occupied if any
     of its four fine cells is, else free if any is (occupied wins: free bits under occupied
     ones do not count). Two steps per row pair so that the heavy one runs over contiguous
     slices and vectorises: OR the rows and fold each word's bit pairs into tmp, then join
@@ -844,6 +878,57 @@ def _pool(fsrc, osrc, sext, sstride, sh, fdst, odst, dext, dstride, tmp):
         dext[r, 1] = a1 >> 1
 
 
+@intrinsic
+def _pext(typingctx, x, mask):
+    """BMI2 parallel bit extract: the bits of x under mask, packed into the low bits."""
+    sig = types.uint64(types.uint64, types.uint64)
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        fn = builder.module.declare_intrinsic("llvm.x86.bmi.pext.64",
+                                              fnty=ir.FunctionType(i64, [i64, i64]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(**_KERNEL)
+def _pool_pext(fsrc, osrc, sext, sstride, sh, fdst, odst, dext, dstride, tmp):
+    """_pool_fold with pext: per coarse word, OR the two rows' fine words, OR each bit pair
+    and gather the even bits (~4x fewer operations than the fold)."""
+    for r in range(sh // 2):
+        a0 = min(sext[2 * r, 0], sext[2 * r + 1, 0])
+        a1 = max(sext[2 * r, 1], sext[2 * r + 1, 1])
+        if a1 < a0:
+            continue
+        ca = (a0 >> 6) >> 1
+        cb = ((a1 >> 6) >> 1) + 1
+        top = 2 * r * sstride
+        bot = top + sstride
+        out = r * dstride
+        for c in range(ca, cb):
+            q = 2 * c
+            ot0 = osrc[top + q]
+            ob0 = osrc[bot + q]
+            ot1 = osrc[top + q + 1]
+            ob1 = osrc[bot + q + 1]
+            o0 = ot0 | ob0
+            o1 = ot1 | ob1
+            f0 = (fsrc[top + q] & ~ot0) | (fsrc[bot + q] & ~ob0)
+            f1 = (fsrc[top + q + 1] & ~ot1) | (fsrc[bot + q + 1] & ~ob1)
+            occ = _pext(o0 | (o0 >> _ONE), _EVEN) | \
+                (_pext(o1 | (o1 >> _ONE), _EVEN) << np.uint64(32))
+            free = _pext(f0 | (f0 >> _ONE), _EVEN) | \
+                (_pext(f1 | (f1 >> _ONE), _EVEN) << np.uint64(32))
+            odst[out + c] = occ
+            fdst[out + c] = free & ~occ
+        dext[r, 0] = a0 >> 1
+        dext[r, 1] = a1 >> 1
+
+
+_pool = _pool_pext if _USE_PEXT else _pool_fold
+
+
 @njit(inline="always", **_KERNEL)
 def _field(bits, base, b, n):
     """n (1..64) bits at bit offset b of the bit row starting at word `base`, as the low
@@ -859,12 +944,6 @@ def _field(bits, base, b, n):
 
 
 @njit(inline="always", **_KERNEL)
-def _low_bit(x):
-    """Index of the lowest set bit of x (x != 0), by de Bruijn multiplication."""
-    return _DEBRUIJN_INDEX[((x & (~x + _ONE)) * _DEBRUIJN) >> np.uint64(58)]
-
-
-@njit(inline="always", **_KERNEL)
 def _popcount(x):
     x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
     x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
@@ -874,7 +953,7 @@ def _popcount(x):
 
 @njit(**_KERNEL)
 def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dims, missing,
-                queue, info, params, indices, origins, logodds, probs, versions, dirty,
+                queue, info, word_tmp, params, indices, origins, logodds, probs, versions, dirty,
                 states, state_versions):
     """Find the tiles with any update per level; if all exist, apply the updates to them,
     bump the versions of the tiles whose values changed, flag those dirty, clear the masks.
@@ -968,6 +1047,7 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
     # with lo_free < 0 < lo_occ a free update changes a cell iff it is not at lo_min, an
     # occupied one iff it is not at lo_max: the clamp bits say which cells to visit
     by_clamp = lo_free < 0.0 and lo_occ > 0.0
+    clamp_on = _ALL if by_clamp else np.uint64(0)  # else every masked cell is visited
     word_tiles = t % 64 == 0
     for lv in range(n_levels):
         lj0 = j0 >> lv
@@ -988,6 +1068,13 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
         ver = versions[lv]
         state = states[lv]
         state_ver = state_versions[lv]
+        n_cand = ntx * tile_dims[lv, 3]
+        for k in range(n_cand):  # clamp bits of new tiles, or of tiles written by others
+            sl = slots[k]
+            if sl >= 0 and state_ver[sl] != ver[sl]:
+                _clamp_bits(pool[sl], state[sl], lo_min, lo_max)
+                state_ver[sl] = ver[sl]
+        st_flat = state.reshape(state.size)  # [((slot * t + row) * segs + g) * 2 + 0 / 1]
         ty = lj0 // t  # tile row and row in the tile of mask row r (no division per row)
         rr = lj0 - ty * t
         for r in range(lh):
@@ -1004,6 +1091,40 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
             ext[r, 1] = -1
             base = r * stride
             row = (ty - tyf) * ntx
+            if segs == 1:  # t == 64: mask word q is row rr of tile column q
+                # first pass over contiguous slices (vectorises, the clamp bits by gather):
+                # the cells to visit per word; then visit the (few) words that have any
+                q0 = c0 >> 6
+                nq = (c1 >> 6) + 1 - q0
+                orow = ob[base + q0: base + q0 + nq]
+                frow = fb[base + q0: base + q0 + nq]
+                srow = slots[row + q0: row + q0 + nq]
+                todo_row = word_tmp[0, :nq]
+                occ_row = word_tmp[1, :nq]
+                for i in range(nq):
+                    ov = orow[i]
+                    fv = frow[i] & ~ov
+                    o = (max(srow[i], 0) * t + rr) * 2  # (no slot: no bits either)
+                    todo_row[i] = (fv & ~(st_flat[o] & clamp_on)) | \
+                        (ov & ~(st_flat[o + 1] & clamp_on))
+                    occ_row[i] = ov
+                    orow[i] = 0
+                    frow[i] = 0
+                for i in range(nq):
+                    todo = todo_row[i]
+                    if todo == 0:
+                        continue
+                    sl = srow[i]
+                    o = (sl * t + rr) * 2
+                    d, n_q, at_min, at_max = _update_cells(
+                        todo, occ_row[i], st_flat[o], st_flat[o + 1], pool[sl, rr],
+                        (sl * t + rr) * t, 0, prob_flat, lo_free, lo_occ, lo_min, lo_max,
+                        queue, n_q)
+                    st_flat[o] = at_min
+                    st_flat[o + 1] = at_max
+                    if d:
+                        changed[row + q0 + i] = 1
+                continue
             if word_tiles:  # a mask word is one 64-cell segment of one tile row
                 for q in range(c0 >> 6, (c1 >> 6) + 1):
                     ov = ob[base + q]
@@ -1012,14 +1133,24 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
                     fb[base + q] = 0
                     if (fv | ov) == 0:
                         continue
-                    kx = q if segs == 1 else q // segs
+                    kx = q // segs
                     sl = slots[row + kx]
-                    if sl >= 0:
-                        d, n_q = _update_segment(fv, ov, sl, rr, q - kx * segs, pool, prob_flat,
-                                                 state, state_ver, ver, lo_free, lo_occ,
-                                                 lo_min, lo_max, by_clamp, queue, n_q)
-                        if d:
-                            changed[row + kx] = 1
+                    if sl < 0:
+                        continue
+                    g = q - kx * segs
+                    o = ((sl * t + rr) * segs + g) * 2
+                    at_min = st_flat[o]
+                    at_max = st_flat[o + 1]
+                    todo = (fv & ~(at_min & clamp_on)) | (ov & ~(at_max & clamp_on))
+                    if todo == 0:
+                        continue
+                    d, n_q, at_min, at_max = _update_cells(
+                        todo, ov, at_min, at_max, pool[sl, rr], (sl * t + rr) * t + 64 * g,
+                        64 * g, prob_flat, lo_free, lo_occ, lo_min, lo_max, queue, n_q)
+                    st_flat[o] = at_min
+                    st_flat[o + 1] = at_max
+                    if d:
+                        changed[row + kx] = 1
                 continue
             for kx in range(c0 // t, c1 // t + 1):
                 sl = slots[row + kx]
@@ -1032,10 +1163,16 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
                     nb = min(64, t - 64 * g)
                     ov = _field(ob, base, b, nb)
                     fv = _field(fb, base, b, nb) & ~ov
-                    if (fv | ov) != 0:
-                        d, n_q = _update_segment(fv, ov, sl, rr, g, pool, prob_flat, state,
-                                                 state_ver, ver, lo_free, lo_occ, lo_min,
-                                                 lo_max, by_clamp, queue, n_q)
+                    o = ((sl * t + rr) * segs + g) * 2
+                    at_min = st_flat[o]
+                    at_max = st_flat[o + 1]
+                    todo = (fv & ~(at_min & clamp_on)) | (ov & ~(at_max & clamp_on))
+                    if todo != 0:
+                        d, n_q, at_min, at_max = _update_cells(
+                            todo, ov, at_min, at_max, pool[sl, rr], (sl * t + rr) * t + 64 * g,
+                            64 * g, prob_flat, lo_free, lo_occ, lo_min, lo_max, queue, n_q)
+                        st_flat[o] = at_min
+                        st_flat[o + 1] = at_max
                         if d:
                             changed[row + kx] = 1
             for q in range(c0 >> 6, (c1 >> 6) + 1):
@@ -1053,30 +1190,20 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
 
 
 @njit(inline="always", **_KERNEL)
-def _update_segment(fv, ov, s, rr, g, pool, prob_flat, state, state_ver, ver, lo_free,
-                    lo_occ, lo_min, lo_max, by_clamp, queue, n_q):
-    """Apply free updates to the cells of bits fv and occupied ones to those of ov (disjoint)
-    in 64-cell segment g of row rr of tile slot s, keeping the segment's clamp bits. Visits
-    only the cells the clamp bits say would change (by_clamp) or all. The prob refresh of a
-    changed cell is queued (queue[0] flat prob index, queue[1] new log-odds) and done in
-    batches by _refresh_queued, where the sigmoid vectorises. Returns (whether a value
-    changed, the new queue length)."""
-    if state_ver[s] != ver[s]:  # new tile, or written by someone else since
-        _clamp_bits(pool[s], state[s], lo_min, lo_max)
-        state_ver[s] = ver[s]
-    at_min = state[s, rr, g, 0]
-    at_max = state[s, rr, g, 1]
-    todo = (fv & ~at_min) | (ov & ~at_max) if by_clamp else fv | ov
-    if todo == 0:
-        return False, n_q
-    lrow = pool[s, rr]
-    t = lrow.shape[0]
+def _update_cells(todo, ov, at_min, at_max, lrow, flat0, c0, prob_flat, lo_free, lo_occ,
+                  lo_min, lo_max, queue, n_q):
+    """Update the cells of bits `todo` of one 64-cell segment (cells c0 + bit of the log-odds
+    row lrow; flat0 + bit their flat prob index): occupied where ov has the bit, else free;
+    keep the segment's clamp bits at_min / at_max. The prob refresh of a changed cell is
+    queued (queue[0] flat prob index, queue[1] new log-odds) and done in batches by
+    _refresh_queued, where the sigmoid vectorises. Returns (whether a value changed, the new
+    queue length, at_min, at_max)."""
     differs = False
     while todo != 0:
-        q = _low_bit(todo)
+        q = trailing_zeros(todo)  # the lowest set bit (llvm.cttz: tzcnt)
         bit = _ONE << np.uint64(q)
         todo &= ~bit
-        c = 64 * g + q
+        c = c0 + q
         v = lrow[c]
         d = lo_occ if (ov & bit) != 0 else lo_free
         nv = min(max(v + d, lo_min), lo_max)
@@ -1084,15 +1211,13 @@ def _update_segment(fv, ov, s, rr, g, pool, prob_flat, state, state_ver, ver, lo
             lrow[c] = nv
             if n_q == queue.shape[1]:
                 n_q = _refresh_queued(queue, n_q, prob_flat)
-            queue[0, n_q] = (s * t + rr) * t + c
+            queue[0, n_q] = flat0 + q
             queue[1, n_q] = nv
             n_q += 1
             differs = True
             at_min = at_min | bit if nv == lo_min else at_min & ~bit
             at_max = at_max | bit if nv == lo_max else at_max & ~bit
-    state[s, rr, g, 0] = at_min
-    state[s, rr, g, 1] = at_max
-    return differs, n_q
+    return differs, n_q, at_min, at_max
 
 
 @njit(inline="always", **_KERNEL)

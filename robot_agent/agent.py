@@ -218,8 +218,6 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 replica.on_tile_sample(key, payload)
             replica.apply_pending()
             resume_from = _query_last(session, config) if config.resume else None
-            if resume_from is not None:
-                result.resumed_from = [*resume_from.pose, *resume_from.odom]
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
@@ -296,6 +294,19 @@ def _query_last(session: zenoh.Session, config: AgentConfig) -> Registration | N
     return last
 
 
+def _newest(center_last: Registration | None, pending: list[Registration]):
+    """Where a restarted agent resumes: the newest (by sensor stamp) of the center's last
+    applied registration and the earlier boots' unacknowledged ones in its outbox. Measured
+    in the all-faults run: an agent killed 5 s after a center restart had 56 registrations
+    (~10 s of driving) not yet applied; resumed from the center's last one plus 15 s of
+    odometry it started 2 m off and stayed there."""
+    newest = center_last
+    for reg in pending:
+        if newest is None or reg.stamp > newest.stamp:
+            newest = reg
+    return newest
+
+
 def _start_pose(source, initial_pose, resume_from: Registration | None, first_odom):
     """Where tracking starts. Resuming (the center registered this robot before): the
     center's last registered pose composed with the odometry since that registration —
@@ -312,11 +323,17 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
            stop: threading.Event) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
+    outbox, created = _open_outbox(config, result.boot_id)
+    result.outbox_reloaded = outbox.reloaded
+    if config.resume:
+        resume_from = _newest(resume_from, outbox.pending())
+        if resume_from is not None:
+            result.resumed_from = [*resume_from.pose, *resume_from.odom]
 
     def tracker_at(first_odom) -> RobotTracker:
         pose = _start_pose(source, initial_pose, resume_from, first_odom)
         if resume_from is not None:
-            log.info("robot %s: the center last registered it at %s (boot %s seq %d); "
+            log.info("robot %s: last registration created at %s (boot %s seq %d); "
                      "starting at %s", config.robot_id, resume_from.pose,
                      resume_from.boot_id, resume_from.seq, pose)
         # a resumed pose carries the odometry drift since the last registration: matched,
@@ -325,8 +342,6 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
         return RobotTracker(pose, config.matcher, config.use_odometry, c.hector, c.gmapping,
                             c.gating, initial_pose_known=not resumed)
 
-    outbox, created = _open_outbox(config, result.boot_id)
-    result.outbox_reloaded = outbox.reloaded
     sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
     try:
         # the tracker is built at the first frame: its odometry is needed to resume

@@ -63,6 +63,7 @@ class SensorTiming:
         self.late = 0
         self.lags_s: list[float] = []
         self.work_s: list[float] = []
+        self.dropped_at_s: list[float] = []  # when (since start) the first 100 drops were
         self._handed_at: float | None = None
         self._cpu0: float | None = None
         self._wall0: float | None = None
@@ -88,6 +89,8 @@ class SensorTiming:
         self.captured += 1
         if self.drop_late_s > 0 and lag_s > self.drop_late_s:
             self.dropped += 1
+            if self._wall0 is not None and len(self.dropped_at_s) < 100:
+                self.dropped_at_s.append(round(time.monotonic() - self._wall0, 3))
             return False
         self.late += lag_s > self.period_s
         self.lags_s.append(max(0.0, lag_s))
@@ -100,6 +103,7 @@ class SensorTiming:
     def summary(self) -> dict:
         return {"captured": self.captured, "dropped": self.dropped, "late": self.late,
                 "drop_late_ms": round(1e3 * self.drop_late_s, 3),
+                "dropped_at_s": self.dropped_at_s,
                 "lag_ms": _ms_percentiles(self.lags_s),
                 "work_ms": _ms_percentiles(self.work_s),
                 "ready_lag_s": round(self.ready_lag_s, 3),

@@ -87,3 +87,18 @@ def test_replica_local_registrations_yield_to_the_centers_tiles():
     replica.on_tile_sample(key, _tile_bytes(1, 9.0, tx=0, ty=0))  # not newer than the center's
     assert replica.apply_pending() == 0
     assert replica.summary() == {"tiles": 1, "version_sum": 1}
+
+
+def test_a_restarted_agent_resumes_from_its_newest_registration():
+    """The center's last applied registration, unless the outbox holds a newer one that the
+    center has not applied yet (then that one: it is where the robot last was)."""
+    from robot_agent.agent import _newest
+
+    center_last = _reg(10, boot="a")
+    assert _newest(center_last, []) is center_last
+    assert _newest(None, []) is None
+    pending = [_reg(11, boot="a"), _reg(12, boot="a")]
+    assert _newest(center_last, pending) is pending[-1]
+    assert _newest(None, pending) is pending[-1]
+    # an older boot's leftovers never win over a newer applied registration
+    assert _newest(_reg(20, boot="b"), [_reg(5, boot="a")]).seq == 20

@@ -40,7 +40,9 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
                     "congestion_control": zenoh.CongestionControl.BLOCK}
         odom_pub = session.declare_publisher(keys.raw_odom_key(fleet, robot_id), **reliable)
         scan_pub = session.declare_publisher(keys.raw_scan_key(fleet, robot_id), **reliable)
-        truth_pub = session.declare_publisher(keys.truth_key(fleet, robot_id))
+        # reliable too: dropped truth samples left the agent pairing scans with a truth up
+        # to 1 s old in the all-faults run (its TUM truth then showed a 1.5 m phantom error)
+        truth_pub = session.declare_publisher(keys.truth_key(fleet, robot_id), **reliable)
         while not stop.is_set():
             frame = source.next_frame()
             if frame is None:
