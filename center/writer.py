@@ -181,7 +181,7 @@ class MapWriter:
             if found is None:
                 continue
             data, version = found
-            payload = encode(Tile(lv, tx, ty, version, data))
+            payload = encode(Tile(lv, tx, ty, version, data, self.store.map_version))
             self._cache.put((lv, tx, ty), payload)
             self._link.publish_tile((lv, tx, ty), payload)
 
@@ -189,7 +189,8 @@ class MapWriter:
         if self._wal is not None:
             self._wal.sync()  # an ack means "in the log": one fsync per batch
         for robot_id, boot_id, seq in self._ledger.pop_acks():
-            self._link.publish_ack(robot_id, encode(Ack(robot_id, boot_id, seq)))
+            self._link.publish_ack(robot_id, encode(Ack(robot_id, boot_id, seq,
+                                                        self.store.map_version)))
 
     def _publish_stats(self) -> None:
         registered, rejected, p50, p99 = self._counters.snapshot()

@@ -1091,7 +1091,7 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
             ext[r, 1] = -1
             base = r * stride
             row = (ty - tyf) * ntx
-            if segs == 1:  # t == 64: mask word q is row rr of tile column q
+            if t == 64:  # mask word q is row rr of tile column q
                 # first pass over contiguous slices (vectorises, the clamp bits by gather):
                 # the cells to visit per word; then visit the (few) words that have any
                 q0 = c0 >> 6
@@ -1133,7 +1133,7 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
                     fb[base + q] = 0
                     if (fv | ov) == 0:
                         continue
-                    kx = q // segs
+                    kx = q if segs == 1 else q // segs
                     sl = slots[row + kx]
                     if sl < 0:
                         continue

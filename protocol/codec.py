@@ -101,10 +101,12 @@ def _fields_out(msg) -> dict:
                 "odom": _pose_out(msg.odom), "scan": _scan_fields(msg.scan),
                 "sent_at": float(msg.sent_at), "floor_seq": int(msg.floor_seq)}
     if isinstance(msg, Ack):
-        return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq)}
+        return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
+                "map_version": int(msg.map_version)}
     if isinstance(msg, Tile):
         return {"level": int(msg.level), "tx": int(msg.tx), "ty": int(msg.ty),
-                "version": int(msg.version), "data": _array_out(msg.data, _F32)}
+                "version": int(msg.version), "data": _array_out(msg.data, _F32),
+                "map_version": int(msg.map_version)}
     if isinstance(msg, MapMeta):
         return {"resolution": float(msg.resolution), "levels": int(msg.levels),
                 "tile_size": int(msg.tile_size), "map_version": int(msg.map_version),
@@ -269,7 +271,7 @@ def _registration(d, path: str) -> Registration:
 
 def _ack(d, path: str) -> Ack:
     return Ack(_id(d, "robot_id", path), _id(d, "boot_id", path, _BOOT_ID),
-               _int(d, "seq", path, 0, MAX_SEQ))
+               _int(d, "seq", path, 0, MAX_SEQ), _int(d, "map_version", path, 0, MAX_SEQ, 0))
 
 
 def _tile(d, path: str, tile_size: int | None) -> Tile:
@@ -286,7 +288,7 @@ def _tile(d, path: str, tile_size: int | None) -> Tile:
                           f"{tile_size}")
     if not np.isfinite(data).all():
         raise DecodeError(f"{path}.data: contains NaN or inf")
-    return Tile(level, tx, ty, version, data)
+    return Tile(level, tx, ty, version, data, _int(d, "map_version", path, 0, MAX_SEQ, 0))
 
 
 def _map_meta(d, path: str) -> MapMeta:

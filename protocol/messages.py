@@ -78,6 +78,9 @@ class Ack:
     robot_id: str
     boot_id: str
     seq: int
+    # the center's map version once seq was applied: a Tile with map_version >= this holds
+    # it (0: unknown, an older center)
+    map_version: int = 0
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,9 @@ class Tile:
     ty: int
     version: int
     data: np.ndarray
+    # the center's map version when the tile was sent: it holds every registration applied
+    # before (see Ack.map_version); 0: unknown
+    map_version: int = 0
 
 
 @dataclass(frozen=True)

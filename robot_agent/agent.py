@@ -386,6 +386,8 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         except queue.Empty:
             return
         while True:
+            if ack.boot_id == result.boot_id:
+                replica.on_ack(ack.seq, ack.map_version)
             for reg in outbox.on_ack(ack.boot_id, ack.seq):
                 if reg.boot_id != result.boot_id:
                     continue  # an earlier boot's, resent
@@ -457,7 +459,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             result.registrations += 1
             reg_pub.put(payload)
             outbox.sync_if_due()
-            replica.register(pose, frame.scan, config.mapping.register)
+            replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
         if config.waits_for_acks:
             while len(outbox) >= config.max_unacked and not stop.is_set():
                 handle_acks(0.05)

@@ -5,10 +5,12 @@ registrations under their original (boot, seq).
 File `<state_dir>/outbox_<robot>.bin`: records `<u32 length><u32 crc32><kind byte><payload>`;
 kinds: R (an encoded Registration), A (msgpack [boot, seq]: acked up to seq), D (msgpack
 [boot, seq]: dropped by a full outbox). A torn or corrupt tail (kill -9 mid-write) is cut off
-on reopen. Writes are flushed at once and fsynced in batches (every `fsync_interval_s` or
-`fsync_every` records). Once the acknowledged registrations in the file outnumber the pending
-ones (and exceed `compact_min`), the file is rewritten with the pending ones only (temporary
-file + rename).
+on reopen. Writes are flushed at once (a kill -9 keeps them) and fsynced in batches (every
+`fsync_interval_s` or `fsync_every` records) by a background thread: an fsync on a busy disk
+can take tens of ms, longer than a scan period, and the matching thread must not wait for it
+(power-loss durability stays batched, as before). Once the acknowledged registrations in
+the file outnumber the pending ones (and exceed `compact_min`), the file is rewritten with the
+pending ones only (temporary file + rename).
 
 Bounded: beyond `max_pending` the OLDEST pending registration is dropped (newest kept),
 counted in `dropped` and logged. The sender then tells the center, via
@@ -25,6 +27,7 @@ import json
 import logging
 import os
 import struct
+import threading
 import time
 import zlib
 from collections import OrderedDict
@@ -77,8 +80,15 @@ class DurableOutbox:
         self._sent_at: dict[StreamSeq, float] = {}
         self._floor: dict[str, int] = {}  # per boot: lowest seq still held after a drop
         self._done_records = 0  # acked/dropped records still in the file
-        self._unsynced = 0
+        # records written / fsynced so far: each counter has one writer (the owner thread,
+        # the syncer thread), so neither needs a lock
+        self._written = 0
+        self._synced = 0
         self._last_sync = time.monotonic()
+        self._file_lock = threading.Lock()  # the syncer vs close / compaction of the file
+        self._sync_wanted = threading.Event()
+        self._syncer: threading.Thread | None = None
+        self._sync_error: OSError | None = None
         self._file = None
         if self.path is not None:
             try:
@@ -140,34 +150,72 @@ class DurableOutbox:
     def _append(self, kind: bytes, payload: bytes, sync: bool = True) -> None:
         if self._file is None:
             return  # memory only
+        if self._sync_error is not None:
+            raise OutboxStoreError(f"outbox {self.path}: fsync failed: {self._sync_error}")
         header = _HEADER.pack(len(payload), zlib.crc32(kind + payload), kind)
         try:
             self._file.write(header + payload)
             self._file.flush()  # in the OS: survives a kill -9 of this process
-            self._unsynced += 1
+            self._written += 1
             if sync:
                 self.sync_if_due()
         except OSError as e:
             raise OutboxStoreError(f"outbox {self.path}: write failed: {e}") from e
 
+    @property
+    def unsynced(self) -> int:
+        """Records written but not yet fsynced."""
+        return self._written - self._synced
+
     def sync_if_due(self, now: float | None = None) -> None:
-        """fsync when `fsync_every` records or `fsync_interval_s` are pending (power loss)."""
-        if not self._unsynced:
+        """Have the background thread fsync when `fsync_every` records or `fsync_interval_s`
+        are pending (power loss); never waits for it."""
+        unsynced = self.unsynced
+        if not unsynced or self._file is None:
             return
         now = time.monotonic() if now is None else now
-        if self._unsynced >= self._fsync_every or now - self._last_sync >= self._fsync_interval_s:
-            self.sync()
+        if unsynced >= self._fsync_every or now - self._last_sync >= self._fsync_interval_s:
+            self._last_sync = now
+            if self._syncer is None:
+                self._syncer = threading.Thread(target=self._sync_loop, daemon=True,
+                                                name=f"outbox-fsync-{self.boot_id[:8]}")
+                self._syncer.start()
+            self._sync_wanted.set()
+
+    def _sync_loop(self) -> None:
+        while True:
+            self._sync_wanted.wait()
+            self._sync_wanted.clear()
+            with self._file_lock:
+                if self._file is None or self._file.closed:
+                    return
+                try:
+                    self._fsync_locked()
+                except OSError as e:
+                    self._sync_error = e  # raised by the next write
+                    log.error("outbox %s: fsync failed: %s", self.path, e)
+                    return
+
+    def _fsync_locked(self) -> None:
+        written = self._written  # what is flushed to the OS by now
+        if written > self._synced:
+            os.fsync(self._file.fileno())
+            self._synced = written
 
     def sync(self) -> None:
-        if self._unsynced and self._file is not None:
-            os.fsync(self._file.fileno())
-            self._unsynced = 0
+        """fsync now, in this thread (shutdown, tests)."""
+        if self._file is not None:
+            with self._file_lock:
+                if not self._file.closed:
+                    self._fsync_locked()
         self._last_sync = time.monotonic()
 
     def close(self) -> None:
         if self._file is not None and not self._file.closed:
             self.sync()
-            self._file.close()
+            with self._file_lock:
+                self._file.close()
+            self._sync_wanted.set()  # the syncer sees the closed file and ends
 
     # -- the Outbox interface -------------------------------------------------------------
     def add(self, registration: Registration, now: float) -> Registration:
@@ -298,13 +346,14 @@ class DurableOutbox:
                             + body)
                 f.flush()
                 os.fsync(f.fileno())
-            self._file.close()
-            os.replace(tmp, self.path)
-            self._file = open(self.path, "ab")  # noqa: SIM115
+            with self._file_lock:
+                self._file.close()
+                os.replace(tmp, self.path)
+                self._file = open(self.path, "ab")  # noqa: SIM115
+                self._synced = self._written  # the rewritten file is fsynced
         except OSError as e:
             raise OutboxStoreError(f"outbox {self.path}: compaction failed: {e}") from e
         self._done_records = 0
-        self._unsynced = 0
 
     def __len__(self) -> int:
         return self._count

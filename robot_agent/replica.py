@@ -8,13 +8,27 @@ Measured with 12 agents at 40 Hz on the shared 2-core machine (~300-400 tiles/s 
 agent, ~10 per scan): with per-tile Python callbacks the tiles cost each agent ~0.84 ms CPU
 per scan (callbacks 39 us/tile + apply_pending 0.46 ms) and apply_pending 4.9 ms of wall time
 per scan (max 1.9 s, GIL contention with matching); drained from the channel, 0.67 ms CPU
-(decode + install) per scan, 3.8 ms wall (max 0.8 s) under the same kind of load."""
+(decode + install) per scan, 3.8 ms wall (max 0.8 s) under the same kind of load.
+
+Own registrations. The agent writes its own registrations into the replica at once
+(`register`). A center tile replaces the tile, so a tile the center sent before it had
+applied the robot's newest registrations would erase them here: measured in the all-faults
+run, after a 60 s partition on a link capped at 256 kbit/s the center's tiles came back
+seconds behind the robot's backlog, erased what it had mapped in the meantime, and it jumped
+1 m. So every tile and every ack carry the center's map version (Tile.map_version: the
+registrations it holds; Ack.map_version: by when the acked seq was applied), and after
+installing a tile the replica writes back into that tile, and only that one, its own
+registrations the tile does not hold yet (the newest OWN_KEPT, oldest first)."""
 
 from __future__ import annotations
 
+import bisect
 import logging
+import math
 import queue
 import time
+from collections import deque
+from dataclasses import dataclass
 
 from mapping.errors import MappingError
 from mapping.grid import TileStore
@@ -22,7 +36,7 @@ from mapping.register import register_scan
 from protocol.codec import decode
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import KeyKind, parse_key
-from protocol.messages import Tile
+from protocol.messages import Scan, Tile
 
 log = logging.getLogger("mrmap.agent")
 
@@ -32,6 +46,18 @@ log = logging.getLogger("mrmap.agent")
 # republishes it at its full rate; matching only starts from coarse levels (Hector refines on
 # level 0), so a coarse tile up to this much older costs nothing and saves ~half the installs
 COARSE_TILE_PERIOD_S = 0.2
+OWN_KEPT = 64  # own registrations kept for writing back over older center tiles (~10 s)
+_SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
+
+
+@dataclass
+class _Own:
+    """One of this robot's registrations (this boot), as it was written into the replica."""
+
+    seq: int
+    pose: tuple
+    scan: Scan
+    applied_at: int | None = None  # the center's map version by which it was applied
 
 
 class MapReplica:
@@ -52,6 +78,10 @@ class MapReplica:
         self.received = 0
         self.refused = 0
         self.superseded = 0  # channel samples skipped: a newer one of the tile came with them
+        self._own: deque[_Own] = deque(maxlen=OWN_KEPT)
+        self._register_params = None
+        self._scratch: TileStore | None = None
+        self.written_back = 0  # own registrations written back over center tiles (tile x reg)
 
     def on_tile_sample(self, key: str, payload: bytes) -> None:
         """Zenoh thread: decode a tile sample and queue it (anything else is ignored)."""
@@ -88,18 +118,22 @@ class MapReplica:
     def apply_pending(self) -> int:
         """Install every queued tile that is newer than ours; returns how many were new."""
         self.drain_channel()
-        applied = 0
+        installed: dict[tuple[int, int, int], int] = {}  # tile -> its map_version
         while True:
             try:
                 tile = self._inbox.get_nowait()
             except queue.Empty:
-                return applied
+                break
             self.received += 1
             try:
-                applied += self._install(tile)
+                if self._install(tile):
+                    installed[(tile.level, tile.tx, tile.ty)] = tile.map_version
             except (MappingError, IndexError) as e:
                 self.refused += 1
                 log.warning("refused tile (%d, %d, %d): %s", tile.level, tile.tx, tile.ty, e)
+        if installed and self._own:
+            self._write_back(installed)
+        return len(installed)
 
     def _install(self, tile: Tile) -> bool:
         """Install a tile newer than the center's last one: it replaces whatever the local
@@ -115,12 +149,58 @@ class MapReplica:
         self._center_versions[key] = tile.version
         return True
 
-    def register(self, pose, scan, params) -> None:
+    def register(self, pose, scan, params, seq: int | None = None) -> None:
         """Write this robot's own registration into the replica at once (RegisterScan, as
         the center will): the robot keeps localizing against its newest scans before the
         center's tiles come back, and through a partition, when they do not come at all
-        (measured: a robot partitioned for 60 s drifted off the map 4 s in without it)."""
+        (measured: a robot partitioned for 60 s drifted off the map 4 s in without it).
+        seq: its seq in this boot's stream, so that it is written back over center tiles
+        that do not hold it yet (see the module docstring; None: never)."""
         register_scan(self.store, pose, scan, params)
+        if seq is not None:
+            self._register_params = params
+            self._own.append(_Own(int(seq), tuple(pose), scan))
+
+    def on_ack(self, seq: int, map_version: int) -> None:
+        """This boot's registrations up to seq were applied by the center's map version
+        map_version (0, unknown: taken as held by every tile)."""
+        for own in self._own:
+            if own.seq > seq:
+                break
+            if own.applied_at is None:
+                own.applied_at = int(map_version)
+
+    def _write_back(self, installed: dict[tuple[int, int, int], int]) -> None:
+        """Re-register, into each just-installed tile only, the own registrations that tile
+        does not hold. Their seqs and applied_at grow together, so a tile lacks a suffix of
+        self._own: the registrations are replayed oldest first into a scratch map, each tile
+        copied in just before the first one it lacks, and the tiles copied back."""
+        own = list(self._own)
+        applied_at = [o.applied_at if o.applied_at is not None else math.inf for o in own]
+        starts: dict[int, list[tuple[int, int, int]]] = {}
+        for key, map_version in installed.items():
+            i = bisect.bisect_right(applied_at, map_version)  # the first one it lacks
+            if i < len(own):
+                starts.setdefault(i, []).append(key)
+        if not starts:
+            return
+        scratch = self._scratch
+        if scratch is None or sum(g.n for g in scratch.levels) > _SCRATCH_MAX_TILES:
+            scratch = self._scratch = TileStore(self.store.geometry)
+        copied = []
+        for i in range(min(starts), len(own)):
+            for key in starts.get(i, ()):
+                data, _ = self.store.tile(*key)
+                old = scratch.tile(*key)
+                scratch.put_tile(*key, data, (old[1] + 1) if old is not None else 1)
+                copied.append(key)
+                self.written_back += len(own) - i
+            register_scan(scratch, own[i].pose, own[i].scan, self._register_params)
+        for key in copied:
+            data, _ = scratch.tile(*key)
+            grid = self.store.levels[key[0]]
+            local = int(grid.versions[grid.slot(key[1], key[2])])
+            self.store.put_tile(*key, data, local + 1)
 
     @property
     def held(self) -> int:

@@ -102,3 +102,41 @@ def test_a_restarted_agent_resumes_from_its_newest_registration():
     assert _newest(None, pending) is pending[-1]
     # an older boot's leftovers never win over a newer applied registration
     assert _newest(_reg(20, boot="b"), [_reg(5, boot="a")]).seq == 20
+
+
+def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them():
+    """A center tile sent before the center applied this robot's newest registrations
+    (Tile.map_version below the one its ack named) gets them written back, into that tile
+    only; a tile that holds them replaces the local content as it is."""
+    from mapping.config import RegisterConfig
+    from mapping.grid import TileStore
+
+    params = RegisterConfig()
+    replica = MapReplica(TileStore())
+    replica.register((0.0, 0.0, 0.0), _scan(), params, seq=0)
+    local_here, _ = replica.store.tile(0, 0, 0)
+    local_beside, _ = replica.store.tile(0, 0, -1)  # the scan reaches this tile too
+    assert np.any(local_here != 0) and np.any(local_beside != 0)
+    replica.on_ack(0, map_version=10)
+    key = keys.tile_key("default", 0, 0, 0)
+
+    def center_tile(version, value, map_version):
+        return encode(Tile(0, 0, 0, version, np.full((64, 64), value, np.float32),
+                           map_version))
+
+    replica.on_tile_sample(key, center_tile(1, 0.0, map_version=5))  # sent before seq 0
+    assert replica.apply_pending() == 1
+    data, _ = replica.store.tile(0, 0, 0)
+    np.testing.assert_array_equal(data, local_here)  # seq 0 written back over the zeros
+    np.testing.assert_array_equal(replica.store.tile(0, 0, -1)[0], local_beside)  # once only
+    assert replica.written_back == 1
+
+    replica.on_tile_sample(key, center_tile(2, 2.0, map_version=10))  # holds seq 0
+    assert replica.apply_pending() == 1
+    assert np.all(replica.store.tile(0, 0, 0)[0] == 2.0)
+
+    replica.register((0.0, 0.0, 0.0), _scan(), params, seq=1)  # not acked yet: not held
+    replica.on_tile_sample(key, center_tile(3, 2.0, map_version=11))
+    assert replica.apply_pending() == 1
+    data, _ = replica.store.tile(0, 0, 0)
+    assert np.any(data != 2.0) and replica.written_back == 2

@@ -3,6 +3,7 @@ order, resends the earlier boot's pending ones, is bounded with drop-oldest coun
 torn tail, compacts; and the created-records file."""
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -101,3 +102,29 @@ def test_created_records_append_and_fill_in_a_lost_line(tmp_path):
     rec.close()
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     assert [(r["boot"], r["seq"]) for r in rows] == [("bootA", 0), ("bootA", 1)]
+
+
+def test_fsync_runs_beside_the_writer_and_close_leaves_nothing_unsynced(tmp_path, monkeypatch):
+    """The batched fsync happens on the outbox's own thread (the matching thread must not
+    wait for a disk), and close() fsyncs whatever is left."""
+    import os as _os
+    import threading as _threading
+
+    synced_on = []
+    real_fsync = _os.fsync
+
+    def fsync(fd):
+        synced_on.append(_threading.current_thread().name)
+        real_fsync(fd)
+
+    monkeypatch.setattr("robot_agent.outbox_store.os.fsync", fsync)
+    box = DurableOutbox(tmp_path / "o.bin", "boot", fsync_interval_s=0.0, fsync_every=1)
+    box.add(_reg("boot", 0), 0.0)
+    box.sync_if_due()
+    deadline = time.monotonic() + 5
+    while not synced_on and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert synced_on and synced_on[0].startswith("outbox-fsync"), synced_on
+    box.add(_reg("boot", 1), 0.0)
+    box.close()
+    assert box.unsynced == 0
