@@ -151,6 +151,16 @@ class MapWriter:
             for reg in regs:
                 self._applied(reg)
         self._coalescer.mark(self.store.pop_dirty())
+        self._publish_applied(regs)
+
+    def _publish_applied(self, regs) -> None:
+        """Applied notices (Ack durable=False), before the batch's tiles go out: an agent
+        learns by which map version its registration is in the tiles it receives next."""
+        for robot_id, boot_id in sorted({(r.robot_id, r.boot_id) for r in regs}):
+            seq = self._ledger.applied_seq(robot_id, boot_id)
+            if seq >= 0:
+                self._link.publish_ack(robot_id, encode(Ack(
+                    robot_id, boot_id, seq, self.store.map_version, durable=False)))
 
     def _apply_one(self, reg) -> None:
         try:  # the batch kernel with one scan: the one warm_up compiled

@@ -102,7 +102,7 @@ def _fields_out(msg) -> dict:
                 "sent_at": float(msg.sent_at), "floor_seq": int(msg.floor_seq)}
     if isinstance(msg, Ack):
         return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
-                "map_version": int(msg.map_version)}
+                "map_version": int(msg.map_version), "durable": bool(msg.durable)}
     if isinstance(msg, Tile):
         return {"level": int(msg.level), "tx": int(msg.tx), "ty": int(msg.ty),
                 "version": int(msg.version), "data": _array_out(msg.data, _F32),
@@ -167,6 +167,13 @@ def _int(d: dict, name: str, path: str, lo: int, hi: int, default=_MISSING) -> i
         raise DecodeError(f"{path}.{name}: expected an integer, got {type(v).__name__}")
     if not lo <= v <= hi:
         raise DecodeError(f"{path}.{name}: {v} not in [{lo}, {hi}]")
+    return v
+
+
+def _flag(d: dict, name: str, path: str, default=_MISSING) -> bool:
+    v = _get(d, name, path, default)
+    if type(v) is not bool:
+        raise DecodeError(f"{path}.{name}: expected true or false, got {type(v).__name__}")
     return v
 
 
@@ -271,7 +278,8 @@ def _registration(d, path: str) -> Registration:
 
 def _ack(d, path: str) -> Ack:
     return Ack(_id(d, "robot_id", path), _id(d, "boot_id", path, _BOOT_ID),
-               _int(d, "seq", path, 0, MAX_SEQ), _int(d, "map_version", path, 0, MAX_SEQ, 0))
+               _int(d, "seq", path, 0, MAX_SEQ), _int(d, "map_version", path, 0, MAX_SEQ, 0),
+               _flag(d, "durable", path, True))
 
 
 def _tile(d, path: str, tile_size: int | None) -> Tile:

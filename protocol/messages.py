@@ -73,7 +73,11 @@ class Registration:
 
 @dataclass(frozen=True)
 class Ack:
-    """Highest contiguous seq durably registered for (robot, boot) (center -> agent)."""
+    """Highest contiguous seq durably registered for (robot, boot) (center -> agent).
+
+    durable=False: an *applied* notice, sent before the tiles of the batch that applied seq
+    (the durable ack follows after the log's fsync, so it comes after those tiles): it only
+    tells the agent's replica by which map version seq is in the center's tiles."""
 
     robot_id: str
     boot_id: str
@@ -81,6 +85,7 @@ class Ack:
     # the center's map version once seq was applied: a Tile with map_version >= this holds
     # it (0: unknown, an older center)
     map_version: int = 0
+    durable: bool = True
 
 
 @dataclass(frozen=True)

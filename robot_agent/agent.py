@@ -242,13 +242,20 @@ def warm_up(config: AgentConfig, scan) -> None:
 
     g = config.mapping.grid
     c = config.mapping
-    store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
-    scan = decode(encode(scan))  # read-only decoded arrays are a type of their own to numba
-    tracker = RobotTracker((0.0, 0.0, 0.0), config.matcher, config.use_odometry, c.hector,
-                           c.gmapping, c.gating)
-    register_scan(store, (0.0, 0.0, 0.0), scan, c.register)
-    for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
-        tracker.step(store, scan, odom)
+    # read-only decoded arrays (zenoh, log sources) are a type of their own to numba, and a
+    # sim body's scans are writable: both, or the first real scan pays a compile or a cache
+    # load (~15-30 ms measured, twice: first registration, first match)
+    for variant in (decode(encode(scan)), _writable(scan)):
+        store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
+        tracker = RobotTracker((0.0, 0.0, 0.0), config.matcher, config.use_odometry, c.hector,
+                               c.gmapping, c.gating)
+        register_scan(store, (0.0, 0.0, 0.0), variant, c.register)
+        for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
+            tracker.step(store, variant, odom)
+
+
+def _writable(scan: Scan) -> Scan:
+    return replace(scan, ranges=np.array(scan.ranges))  # a writable copy, same dtype
 
 
 def _stand_in_scan() -> Scan:
@@ -388,7 +395,8 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         while True:
             if ack.boot_id == result.boot_id:
                 replica.on_ack(ack.seq, ack.map_version)
-            for reg in outbox.on_ack(ack.boot_id, ack.seq):
+            done = outbox.on_ack(ack.boot_id, ack.seq) if ack.durable else ()
+            for reg in done:
                 if reg.boot_id != result.boot_id:
                     continue  # an earlier boot's, resent
                 result.acked += 1
@@ -426,6 +434,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         if result.scans == 0 and not isinstance(source, SimSource):
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency
+        handle_acks()  # the applied notices that came with the tiles go first
         replica.apply_pending()
         if result.scans == 0:
             result.replica_at_first_match = replica.summary()

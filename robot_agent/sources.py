@@ -104,6 +104,7 @@ class SensorTiming:
         return {"captured": self.captured, "dropped": self.dropped, "late": self.late,
                 "drop_late_ms": round(1e3 * self.drop_late_s, 3),
                 "dropped_at_s": self.dropped_at_s,
+                "first_work_ms": [round(1e3 * w, 2) for w in self.work_s[:20]],
                 "lag_ms": _ms_percentiles(self.lags_s),
                 "work_ms": _ms_percentiles(self.work_s),
                 "ready_lag_s": round(self.ready_lag_s, 3),

@@ -151,14 +151,19 @@ def test_snapshot_unreadable_names_the_file(tmp_path):
 class _RecordingLink:
     def __init__(self):
         self.tiles, self.acks, self.stats, self.meta = [], [], [], []
+        self.notices = []  # applied notices (Ack durable=False), each before its tiles
+        self.order = []  # ("tile" | "notice" | "ack") as published
 
     def publish_tile(self, tile, payload):
         self.tiles.append(tile)
+        self.order.append("tile")
 
     def publish_ack(self, robot_id, payload):
         from protocol.codec import decode
 
-        self.acks.append(decode(payload))
+        ack = decode(payload)
+        (self.acks if ack.durable else self.notices).append(ack)
+        self.order.append("ack" if ack.durable else "notice")
 
     def publish_stats(self, payload):
         self.stats.append(payload)
@@ -249,7 +254,7 @@ def test_writer_publishes_tiles_during_the_wal_sync_and_acks_only_after_it():
 
         def publish_ack(self, robot_id, payload):
             super().publish_ack(robot_id, payload)
-            wal.events.append("ack")
+            wal.events.append(self.order[-1])
 
     link = Link()
     writer = MapWriter(TileStore(), RegisterConfig(), inbox, intake._ledger, counters, link,
@@ -260,6 +265,9 @@ def test_writer_publishes_tiles_during_the_wal_sync_and_acks_only_after_it():
     stop.set()  # drain what is queued, then stop
     writer.run(stop)
     assert link.tiles and [a.seq for a in link.acks] == [0]
+    # the applied notice went out before the tiles, with the map version they hold
+    assert [a.seq for a in link.notices] == [0] and link.order[0] == "notice"
+    assert link.notices[0].map_version == writer.store.map_version >= 1
     tiles = [e for e in wal.events if e.startswith("tile")]
     assert tiles[0] == "tile during sync"  # the fsync overlapped the tiles (the first one
     # ends it: later tiles may go out after it)
