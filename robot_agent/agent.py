@@ -30,7 +30,7 @@ from protocol import keys
 from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.geometry import TileGeometry
-from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan
+from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan, Tile
 from protocol.tum import write_tum
 
 from .config import AgentConfig, SourceKind
@@ -63,6 +63,7 @@ class AgentResult:
     latency_ms: list[float] = field(default_factory=list)  # capture -> ack (tiles back) [ms]
     ack_rtt_ms: list[float] = field(default_factory=list)  # registration sent -> its ack [ms]
     replica_at_first_match: dict = field(default_factory=dict)
+    replica: dict = field(default_factory=dict)  # MapReplica.counts() at the end
     center_tiles_at_start: int = 0  # tiles answered by the initial query
     wall_s: float = 0.0
     sim_s: float = 0.0
@@ -85,6 +86,7 @@ class AgentResult:
                 "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
                 "ack_rtt_ms": _percentiles(self.ack_rtt_ms),
                 "replica_at_first_match": self.replica_at_first_match,
+                "replica": self.replica,
                 "center_tiles_at_start": self.center_tiles_at_start,
                 "wall_s": self.wall_s, "sim_s": self.sim_s,
                 "stamps": self.stamps, "poses": [list(p) for p in self.poses],
@@ -252,6 +254,20 @@ def warm_up(config: AgentConfig, scan) -> None:
         register_scan(store, (0.0, 0.0, 0.0), variant, c.register)
         for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
             tracker.step(store, variant, odom)
+    _warm_replica(config, scan)
+
+
+def _warm_replica(config: AgentConfig, scan) -> None:
+    """The replica's paths once: a tile installed from the center, an own registration
+    written back over an older center tile (prob refresh, tile copies, a scratch map)."""
+    g = config.mapping.grid
+    replica = MapReplica(TileStore(TileGeometry(g.resolution, g.levels, g.tile_size)))
+    replica.register((0.0, 0.0, 0.0), _writable(scan), config.mapping.register, seq=0)
+    data, version = replica.store.tile(0, 0, 0) or (np.zeros((g.tile_size,) * 2, np.float32),
+                                                    0)
+    replica.on_tile_sample(keys.tile_key(config.fleet, 0, 0, 0),
+                           encode(Tile(0, 0, 0, version + 1, data, map_version=0)))
+    replica.apply_pending()
 
 
 def _writable(scan: Scan) -> Scan:
@@ -355,6 +371,7 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
         _track_loop(config, source, tracker_at, replica, acks, pose_pub, truth_pub, reg_pub,
                     result, stop, outbox, created, sent_at)
     finally:
+        result.replica = replica.counts()
         result.resent = outbox.resent
         result.outbox_dropped = outbox.dropped
         result.outbox_pending = len(outbox)

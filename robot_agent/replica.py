@@ -202,6 +202,12 @@ class MapReplica:
             local = int(grid.versions[grid.slot(key[1], key[2])])
             self.store.put_tile(*key, data, local + 1)
 
+    def counts(self) -> dict:
+        """What came and what was done with it (agent summary)."""
+        return {"received": self.received, "refused": self.refused,
+                "superseded": self.superseded, "written_back": self.written_back,
+                "own_kept": len(self._own)}
+
     @property
     def held(self) -> int:
         """Coarse tiles received but not installed yet (see COARSE_TILE_PERIOD_S)."""
