@@ -18,7 +18,8 @@ seconds behind the robot's backlog, erased what it had mapped in the meantime, a
 1 m. So every tile and every ack carry the center's map version (Tile.map_version: the
 registrations it holds; Ack.map_version: by when the acked seq was applied), and after
 installing a tile the replica writes back into that tile, and only that one, its own
-registrations the tile does not hold yet (the newest OWN_KEPT, oldest first)."""
+registrations the tile does not hold yet (the newest OWN_KEPT, oldest first), unless they
+are all younger than WRITE_BACK_AFTER_S."""
 
 from __future__ import annotations
 
@@ -47,6 +48,11 @@ log = logging.getLogger("mrmap.agent")
 # level 0), so a coarse tile up to this much older costs nothing and saves ~half the installs
 COARSE_TILE_PERIOD_S = 0.2
 OWN_KEPT = 64  # own registrations kept for writing back over older center tiles (~10 s)
+# a tile lacking only registrations younger than this is installed as it is: normally the
+# tile's next version, holding them, follows within ~50 ms (coalescing at 20 Hz), and writing
+# back every time cost ~1 ms a batch (measured: 230-430 write-backs per robot in 20 s, 3
+# robots sharing coarse tiles); what must not be erased is seconds of mapping
+WRITE_BACK_AFTER_S = 0.3
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
 
 
@@ -57,6 +63,7 @@ class _Own:
     seq: int
     pose: tuple
     scan: Scan
+    at: float  # when it was written here [s, monotonic]
     applied_at: int | None = None  # the center's map version by which it was applied
 
 
@@ -159,7 +166,7 @@ class MapReplica:
         register_scan(self.store, pose, scan, params)
         if seq is not None:
             self._register_params = params
-            self._own.append(_Own(int(seq), tuple(pose), scan))
+            self._own.append(_Own(int(seq), tuple(pose), scan, time.monotonic()))
 
     def on_ack(self, seq: int, map_version: int) -> None:
         """This boot's registrations up to seq were applied by the center's map version
@@ -178,9 +185,10 @@ class MapReplica:
         own = list(self._own)
         applied_at = [o.applied_at if o.applied_at is not None else math.inf for o in own]
         starts: dict[int, list[tuple[int, int, int]]] = {}
+        young = time.monotonic() - WRITE_BACK_AFTER_S
         for key, map_version in installed.items():
             i = bisect.bisect_right(applied_at, map_version)  # the first one it lacks
-            if i < len(own):
+            if i < len(own) and own[i].at <= young:
                 starts.setdefault(i, []).append(key)
         if not starts:
             return

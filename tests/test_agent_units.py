@@ -104,15 +104,18 @@ def test_a_restarted_agent_resumes_from_its_newest_registration():
     assert _newest(_reg(20, boot="b"), [_reg(5, boot="a")]).seq == 20
 
 
-def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them():
+def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them(monkeypatch):
     """A center tile sent before the center applied this robot's newest registrations
     (Tile.map_version below the one its ack named) gets them written back, into that tile
     only; a tile that holds them replaces the local content as it is."""
     from mapping.config import RegisterConfig
     from mapping.grid import TileStore
 
+    import robot_agent.replica as replica_module
+
     params = RegisterConfig()
     replica = MapReplica(TileStore())
+    monkeypatch.setattr(replica_module, "WRITE_BACK_AFTER_S", 0.0)  # every lacking tile
     replica.register((0.0, 0.0, 0.0), _scan(), params, seq=0)
     local_here, _ = replica.store.tile(0, 0, 0)
     local_beside, _ = replica.store.tile(0, 0, -1)  # the scan reaches this tile too
@@ -140,3 +143,9 @@ def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them():
     assert replica.apply_pending() == 1
     data, _ = replica.store.tile(0, 0, 0)
     assert np.any(data != 2.0) and replica.written_back == 2
+
+    monkeypatch.setattr(replica_module, "WRITE_BACK_AFTER_S", 60.0)  # lag this short: as is
+    replica.register((0.0, 0.0, 0.0), _scan(), params, seq=2)
+    replica.on_tile_sample(key, center_tile(4, 3.0, map_version=12))
+    assert replica.apply_pending() == 1
+    assert np.all(replica.store.tile(0, 0, 0)[0] == 3.0) and replica.written_back == 2
