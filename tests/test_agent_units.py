@@ -108,10 +108,9 @@ def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them(monkey
     """A center tile sent before the center applied this robot's newest registrations
     (Tile.map_version below the one its ack named) gets them written back, into that tile
     only; a tile that holds them replaces the local content as it is."""
+    import robot_agent.replica as replica_module
     from mapping.config import RegisterConfig
     from mapping.grid import TileStore
-
-    import robot_agent.replica as replica_module
 
     params = RegisterConfig()
     replica = MapReplica(TileStore())
