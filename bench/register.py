@@ -1,7 +1,7 @@
 """RegisterScan throughput on recorded office_maze scans (all levels, at the true poses).
 
     python3 -m bench.register [--scans 3000] [--repeats 3] [--synthetic] [--usable-range M]
-                              [--compare FILE]
+                              [--compare FILE [--compare-repeats N]]
 
 Registers scans of all robots in time order into one TileStore, on one core:
 - `cold`: into a fresh store (includes allocating the tiles the scans reach),
@@ -12,8 +12,11 @@ Registers scans of all robots in time order into one TileStore, on one core:
   tiles, no once-per-scan rule and no prob refresh (so it does less than RegisterScan).
 - `--compare FILE`: another version of mapping/register.py (e.g. an earlier commit's, from
   `git show REV:mapping/register.py > FILE`) timed the same way in the same run, interleaved
-  repeat by repeat with this one (the machine is shared and noisy: only side-by-side ratios
-  mean much); its maps are checked to be identical to this version's, tile by tile.
+  repeat by repeat with this one, alternating which goes first (the machine is shared and
+  noisy: only side-by-side ratios mean much; best vs best and the median of the per-repeat
+  ratios are reported, `--compare-repeats N` for more pairs); its maps are checked to be
+  identical to this version's, tile by tile. Do not pass the live mapping/register.py
+  itself: it would be compiled under another module name into the same numba cache.
 Times are CPU time of this process (time.process_time: the machine is shared, so wall time
 would count other processes' turns). Prints scans/s, us/scan and cells updated per scan;
 the last line is one JSON object.
@@ -163,6 +166,12 @@ def load_register_module(path: str):
     """A register module from a file, imported as part of the mapping package (its relative
     imports resolve there)."""
     name = "mapping._register_compare"
+    import mapping.register as live
+
+    if Path(path).resolve() == Path(live.__file__).resolve():
+        raise SystemExit("--compare: pass a copy (git show REV:mapping/register.py > FILE), "
+                         "not the live mapping/register.py: compiled under another module "
+                         "name into the same numba cache, it breaks later imports")
     spec = importlib.util.spec_from_file_location(name, Path(path).resolve())
     if spec is None or spec.loader is None:
         raise SystemExit(f"--compare: cannot import {path}")
@@ -207,6 +216,9 @@ def main(argv=None) -> int:
                     help="RegisterConfig.usable_range [m]: longer hits count as no-hit")
     ap.add_argument("--compare", metavar="FILE",
                     help="another mapping/register.py to time side by side with this one")
+    ap.add_argument("--compare-repeats", type=int, default=0,
+                    help="side-by-side repeats (default --repeats); on a noisy machine use"
+                         " more: the median ratio of the pairs is reported too")
     args = ap.parse_args(argv)
     scans, poses, source = (synthetic_scans(args.scans) if args.synthetic
                             else recorded_scans(args.scans))
@@ -254,10 +266,17 @@ def main(argv=None) -> int:
             mod.register_scans(stores[key], poses[:2], scans[:2], params)
             mod.register_scans(stores[key], poses, scans, params)
         best = {key: [math.inf, math.inf] for key in stores}
-        for _ in range(args.repeats):
-            for key, mod in (("this", this), ("other", other)):
-                t_single, t_batch = time_module(mod, scans, poses, params, stores[key])
-                best[key] = [min(best[key][0], t_single), min(best[key][1], t_batch)]
+        pair_ratios = []  # other / this per repeat: (register_scan, register_scans)
+        for rep in range(args.compare_repeats or args.repeats):
+            times = {}
+            pair = (("this", this), ("other", other))
+            for key, mod in (pair if rep % 2 == 0 else pair[::-1]):  # alternate who goes first
+                times[key] = time_module(mod, scans, poses, params, stores[key])
+                best[key] = [min(best[key][0], times[key][0]),
+                             min(best[key][1], times[key][1])]
+            pair_ratios.append((times["other"][0] / times["this"][0],
+                                times["other"][1] / times["this"][1]))
+        median_ratio = np.median(np.array(pair_ratios), axis=0)
         compare = {
             "compare_file": str(args.compare),
             "compare_this_scans_per_s": round(n / best["this"][0], 1),
@@ -266,6 +285,8 @@ def main(argv=None) -> int:
             "compare_other_batch_scans_per_s": round(n / best["other"][1], 1),
             "compare_speedup": round(best["other"][0] / best["this"][0], 2),
             "compare_batch_speedup": round(best["other"][1] / best["this"][1], 2),
+            "compare_speedup_median": round(float(median_ratio[0]), 2),
+            "compare_batch_speedup_median": round(float(median_ratio[1]), 2),
             "compare_same_maps": same_maps(stores["this"], stores["other"]),
         }
 
@@ -300,7 +321,9 @@ def main(argv=None) -> int:
               f" / batch {compare['compare_this_batch_scans_per_s']:.0f} scans/s, other "
               f"{compare['compare_other_scans_per_s']:.0f} / batch "
               f"{compare['compare_other_batch_scans_per_s']:.0f} scans/s (x"
-              f"{compare['compare_speedup']} / x{compare['compare_batch_speedup']}); same maps: "
+              f"{compare['compare_speedup']} / x{compare['compare_batch_speedup']}; median of "
+              f"the pairs x{compare['compare_speedup_median']} / "
+              f"x{compare['compare_batch_speedup_median']}); same maps: "
               f"{compare['compare_same_maps']}")
     print(json.dumps(fig))
     return 0

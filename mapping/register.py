@@ -30,13 +30,17 @@ two bit masks over the scan's bounding box (a free bit and an occupied bit per c
    120 s, gated 0.1 m / 0.05 rad): avg grid distance truth->map 0.0015 m with fill_gap 0.1 vs
    0.0036 m per-beam; map->truth 0.0244 vs 0.0242 m; coverage 0.918 vs 0.918.
    The polygon edges are walked once, appending each crossing of a row centre line in edge
-   order, then counting-sorted by row (stable, so ties resolve as before); a row's spans set
-   whole words of bits.
+   order, then counting-sorted by row; a row's spans set whole words of bits (rows with 2 or
+   4 crossings, ~95 % of them, without a sort loop). The cells a row marks depend only on
+   the winding along it, not on the order of its crossings. The beam parts no triangle
+   covers are traced with Bresenham in closed form (no loop-carried error term).
 2. Hit end cells get their occupied bit (occupied wins: the apply drops free bits under
    occupied ones).
 3. Coarse level l comes from the fine masks by 2x2 pooling: a coarse cell is occupied if
-   any of its fine cells is, else free if any is. In bits: OR the two rows, fold each word's
-   bit pairs (5 shift/mask steps), join two folded words. Hector traces each level on its
+   any of its fine cells is, else free if any is. In bits: OR the two rows, OR each bit
+   pair and gather the even bits with BMI2 pext (where numba compiles for this CPU and it
+   has pext; else fold them in 5 shift/mask steps and join two folded words, the same
+   result). Hector traces each level on its
    own; the coarse end cell of a beam is exactly the parent of its fine end cell, so the
    occupied sets are identical, and the free sets agree up to the sub-cell differences of
    tracing at two resolutions: each level stays a consistent map at its own resolution
@@ -54,42 +58,58 @@ two bit masks over the scan's bounding box (a free bit and an occupied bit per c
    logodds_min and which at logodds_max. With logodds_free < 0 < logodds_occupied a free
    update changes a cell iff it is not at logodds_min, an occupied one iff it is not at
    logodds_max, so `(free & ~at_min) | (occ & ~at_max)` is exactly the set of cells to write
-   (other signs: every masked cell is visited and compared). Cells are visited by their bits
-   (de Bruijn lowest-bit index), their prob refresh queued and done in batches where
-   `sigmoid32` vectorises. The clamp bits of a slot are valid while the tile's version equals
-   the version they were computed at (RegisterScan bumps both; put_tile / mark_touched bump
-   the version, so a tile written by anyone else is recomputed from its log-odds when next
-   reached; new params reset all). Every other writer of `logodds` must bump the version, as
-   those do.
+   (other signs: every masked cell is visited and compared). With 64-cell tiles (the
+   default) a first pass over the mask words lists the words that have cells to visit
+   (~1 in 8, unpredictably: each word is appended and kept, by counting it, only if it has
+   any, so no branch), then one loop runs over the cells of all listed words (lowest set
+   bit by tzcnt), moving on to the next word by a select; a loop per word mispredicted its
+   exit once per word. Their prob refresh is queued and done in batches where `sigmoid32`
+   vectorises. The clamp bits of a slot are valid while the tile's version equals the
+   version they were computed at (RegisterScan bumps both; put_tile / mark_touched bump the
+   version, so the clamp bits of a tile written by anyone else are recomputed from its
+   log-odds when a scan next reaches it, before the apply; new params reset all). Every
+   other writer of `logodds` must bump the version, as those do.
 Results are bit-identical (log-odds, prob, versions, tiles, dirty set; only the slot order of
-new tiles differs) to the byte-mask version of this module on the office_maze recording.
+new tiles differs) to the byte-mask version of this module on the office_maze recording, and
+to the bit-mask version before the changes of 2026-12-14 (bench.register --compare checks it
+tile by tile; tests/test_register_kernels.py checks the closed-form Bresenham, the pext
+pooling and the row fill against their plain versions).
 Kernels: every helper in a per-cell or per-row loop is inlined (a non-inlined numba call cost
 ~25 ns: as much as the row fill itself); loops over contiguous data run over slices indexed
 by the loop counter (with `base + q` indexing numba keeps its negative-index wraparound and
 LLVM does not vectorise); no NRT reference counting (the atomic incref/decref numba puts on
 every array handed to a helper cost ~20x the scan-line work); all scratch lives in a
 ScanRaster in `store.scratch` (grown on demand, cleared only where written): no allocation
-per call, and one numba call per scan (`register_scans`: one per batch).
+per call, and one numba call per scan (`register_scans`: one per batch). Branch
+mispredictions (~20 cycles each) were the largest cost left in the bit-mask version: where a
+data-dependent branch was unpredictable it is now a select or a counted append; in the edge
+pass, where the branch saves a division, it stays (branch-free edges were no faster).
 
 Measured with bench/register.py (office_maze recording, 3000 scans spread over the run, 541
 beams / 270 deg, 3 levels, median range 3.0 m but 10 % of beams beyond 10 m, so ~41,000 /
 12,400 / 3,500 cells updated per scan at levels 0 / 1 / 2, of which only ~250 / 55 / 26
-change value in the warm map; CPU time, machine shared with ~7 other jobs, so +-20 %; the
-ratios are from side-by-side runs, `--compare` with the byte-mask version):
-- register_scan into an allocated map: ~8,200-10,400 scans/s (~96-120 us/scan), 1.6-2.3x
-  the byte-mask version in the same runs (3,800-6,400); register_scans ~9,200-11,200
-  (~90-108 us/scan), 1.75-2.35x (4,100-6,100); into a fresh map (allocating the tiles)
-  ~4,800-6,500; the naive baseline (per-level Bresenham per beam, no dedupe, no prob
-  refresh) ~720-850 scans/s, i.e. ~11-13x slower than register_scan.
-Where the time goes now (register_scans, warm map, by cutting the kernel short): end points
-~4 us, free-space fill ~45 (with a few scans repeated: edges ~11, row spans ~8, Bresenham of
-the long beams ~6; the rest is branch mispredictions and misses across 3000 different
-scans), occupied bits +
-pooling ~11-14, tile plan ~1, apply ~25-40: the loop over the mask words ~6, the clamp bits
-~2, the ~330 changed cells the rest: their log-odds and prob lines are scattered over a map
-(4 MB of pools at level 0) that does not stay in L2 beside the other jobs (~80 ns per changed
-cell, of which the batched sigmoid is ~10). Python + numba dispatch is ~6 us per call (~44
-array arguments at ~100 ns each), ~10 us with the per-scan set-up.
+change value in the warm map; CPU time on a machine shared with other jobs whose load
+swung between 1 and 16 during the runs, so absolute figures vary ~2x; the ratios are from
+side-by-side runs interleaved repeat by repeat, against the bit-mask version before the
+changes of 2026-12-14):
+- register_scan into an allocated map: 1.29-1.55x that version in the same runs (median of
+  the per-repeat pairs 1.30-1.42x), e.g. 20,300 vs 13,000 and 19,300 vs 13,800 scans/s at
+  load ~1-3; 28,200 vs 23,800 at a quiet moment with only part of the changes in; alone
+  15,200-20,300; register_scans 1.30-1.47x (medians 1.33-1.45x), e.g. 22,800 vs 15,500,
+  alone 19,400-22,800; into a fresh map (allocating the tiles) ~7,700-9,500; the naive
+  baseline (per-level Bresenham per beam, no dedupe, no prob refresh) ~940-1,500 scans/s,
+  i.e. ~15-20x slower than register_scan. (The first runs of the earlier version, under a
+  heavier load, gave register_scan ~8,200-10,400 and register_scans ~9,200-11,200.)
+Where the time goes (register_scans, warm map, per scan, from TSC cycle counts around each
+stage at load ~1-1.5; before -> after the changes of 2026-12-14): end points 0.5 us,
+beam-pair cuts 0.9 -> 0.2, polygon edges 4.3, counting sort 1.0, row spans 4.2 -> 3.6,
+Bresenham of the uncovered beam parts (28 beams, ~1,900 cells) 5.8 -> 4.0, occupied bits
+1.5, pooling 4.2 -> 2.7, tile plan 0.9, apply 15.5 -> 8.3 (the pass over the ~1,170 mask
+words most of it, the ~330 changed cells ~2-3: their log-odds and prob lines are scattered
+over 4 MB of pools at level 0, beyond L2 when other jobs run; prob refresh 1.2); total
+~38 -> ~27 us. At load ~3 the same counts gave 83 -> 49 us (the apply 32 -> 15). Python +
+numba dispatch add ~3 us per register_scan call (~37 array arguments at ~35 ns, and the
+per-scan set-up).
 Tried, kept: the byte mask -> bit masks with clamp bits (the apply of the byte mask checked
 all ~1,240 tile rows of a scan, 64 cells each, ~45 us, even on cache-resident data: it was
 compute- not memory-bound); inlining the row fill and Bresenham (-15 us); one edge pass
@@ -97,18 +117,31 @@ instead of count + store (-8 us); the whole-beam vertex without a division; the 
 row fast path; the two-step pooling (2.2x over one step per coarse word); the batched prob
 refresh (the scalar sigmoid of each changed cell was ~10 us of dependent arithmetic);
 integer shifts / incremental row counters instead of `// tile_size` per row (a division
-per row cost ~40 % of the bare apply loop).
+per row cost ~40 % of the bare apply loop). 2026-12-14: the word list + one loop over the
+cells in the apply (-4 us), with tzcnt for the lowest bit, flat clamp-bit indexing and
+their refresh up front (-2.5 us); the closed-form Bresenham (-1.7 us; stepping with register
+accumulation instead of a store per cell gave only -0.3); pext pooling (-1.4 us); the
+4-crossing row path by a sorting network of selects (-0.8 us); the beam-pair cuts by
+selects over slices, which vectorise (-0.7 us); the per-level masks and extents as one
+array each (6 fewer kernel arguments).
 Tried, no gain: a saturation byte per 16-cell chunk of the byte mask (the per-chunk branches
-cost more than the skipped checks: apply 82 vs 55 us hot); a two-pass apply that queues the
-changed segments and prefetches their first cell's lines (llvm.prefetch through a numba
-intrinsic) before updating them: within noise (+-2 %), removed; (earlier) a 1-byte-per-cell
-shadow of "would an update be a no-op", tile-major apply order, a separately compiled write
-loop.
-Not tried (ideas): branch-free edges for the common 0/1-crossing case (the edge pass is
-mostly mispredictions: the same scans repeated cost half); fewer kernel arguments (pack the
-per-level arrays) for register_scan; int16 log-odds or a prob LUT in grid.py (halves the
-pools, but every user of the pools would change). The 20,000 scans/s target (50 us/scan)
-is short by ~2x here.
+cost more than the skipped checks: apply 82 vs 55 us hot); prefetching the changed cells'
+lines (llvm.prefetch through a numba intrinsic) before updating them, in the old two-pass
+apply and again before the new cell loop: within noise (+-3 %), removed; (earlier) a
+1-byte-per-cell shadow of "would an update be a no-op", tile-major apply order, a separately
+compiled write loop. 2026-12-14: branch-free edges for the 0/1/2-crossing case (the slope
+division then runs for every edge, and costs what the mispredictions did: no change);
+vertices and slopes precomputed in passes over the beams, all edges branch-free (+3 us:
+twice the divisions); only the e_k-1 -> e_k edges (most) branch-free, their slopes by one
+vectorised division pass up front (no gain either, within noise or worse: the edge pass's
+cost is not its divisions alone); the end-point loop by selects (no change).
+Not tried (ideas): int16 log-odds or a prob LUT in grid.py (halves the pools, but every
+user of the pools would change); the occupied bits without a store chain per beam (~1 us);
+packing the clamp bits and the remaining per-level arrays (~4 more arguments, ~0.15 us).
+The 20,000 scans/s
+target (50 us/scan) is reached in the quieter runs (best 20,300 register_scan / 22,800
+register_scans; the kernel's stages sum to ~27 us a scan at the quietest), not robustly on
+this shared machine.
 """
 
 from __future__ import annotations
@@ -154,6 +187,8 @@ _EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was wri
 _B_COS, _B_SIN, _B_INV_CHORD, _B_EX, _B_EY, _B_LEN, _B_CUT = range(7)
 _ONE = np.uint64(1)
 _EVEN = np.uint64(0x5555555555555555)
+_CLOSED_FORM_STEPS = 1 << 14  # longest Bresenham walk traced in closed form (_floor_exact)
+_FLOOR_EPS = 2.0 ** -20
 # BMI2's pext (bit gather) for the 2x2 pooling, when numba compiles for this very CPU and it
 # has one; else the shift/mask fold
 _USE_PEXT = numba.config.CPU_NAME is None and \
@@ -194,14 +229,16 @@ class ScanRaster:
         L = self.n_levels
         self.mask_cells = mask_cells
         # level l masks are (h >> l) x (w >> l) bits of the fine bbox, one row of words per
-        # mask row (plus a spare word): a free and an occupied bit per cell
-        words = tuple((mask_cells >> (2 * lv)) // 64 + 2 * (rows >> lv) + 16
-                      for lv in range(L))
-        self.free_bits = tuple(np.zeros(n, dtype=np.uint64) for n in words)
-        self.occ_bits = tuple(np.zeros(n, dtype=np.uint64) for n in words)
-        self.pool_tmp = np.zeros((2, words[0]), dtype=np.uint64)  # a row's folded words
+        # mask row (plus a spare word): a free and an occupied bit per cell; one array per
+        # kind, a row per level, all of the level-0 size (fewer kernel arguments: ~35 ns of
+        # dispatch each)
+        words = mask_cells // 64 + 2 * rows + 16
+        self.free_bits = np.zeros((L, words), dtype=np.uint64)
+        self.occ_bits = np.zeros((L, words), dtype=np.uint64)
+        # rows 0, 1: a row's folded words (_pool_fold); rows 0..3: the apply's word list
+        self.pool_tmp = np.zeros((4, words), dtype=np.uint64)
         # [row, 0] first written column, [row, 1] last (empty: first > last)
-        self.extents = tuple(_empty_extents(max(rows >> lv, 4)) for lv in range(L))
+        self.extents = np.stack([_empty_extents(max(rows, 4)) for _ in range(L)])
         self.row_start = np.zeros(rows + 2, dtype=np.int64)  # crossings per row (CSR)
         self.cross_x = np.zeros(crossings, dtype=np.float64)
         self.cross_dir = np.zeros(crossings, dtype=np.int8)
@@ -600,14 +637,30 @@ def _fill_free(n, closed, sx, sy, beam, fill_gap, row_start, cross_x, cross_dir,
     # cuts[k]: how far [cells] the triangle of pair (k, k+1) reaches: both whole beams if
     # their end points are within fill_gap, else where the two rays are still within
     # fill_gap of each other, at most the shorter beam
-    for k in range(n_pairs if use_triangles else 0):
-        k1 = k + 1 if k + 1 < n else 0
-        dx = ex[k] - ex[k1]
-        dy = ey[k] - ey[k1]
+    # (selects, not branches, over contiguous slices: the loop vectorises)
+    n_open = n - 1 if use_triangles else 0  # pairs (k, k + 1); a full turn adds (n - 1, 0)
+    ex0 = ex[:n_open]
+    ex1 = ex[1:n_open + 1]
+    ey0 = ey[:n_open]
+    ey1 = ey[1:n_open + 1]
+    len0 = lens[:n_open]
+    len1 = lens[1:n_open + 1]
+    inv_c = inv_chord[:n_open]
+    cut = cuts[:n_open]
+    for k in range(n_open):
+        dx = ex0[k] - ex1[k]
+        dy = ey0[k] - ey1[k]
+        near = dx * dx + dy * dy <= g2
+        cut[k] = max(len0[k], len1[k]) if near else \
+            min(min(len0[k], len1[k]), fill_gap * inv_c[k])
+    if use_triangles and closed:
+        k = n - 1
+        dx = ex[k] - ex[0]
+        dy = ey[k] - ey[0]
         if dx * dx + dy * dy <= g2:
-            cuts[k] = max(lens[k], lens[k1])
+            cuts[k] = max(lens[k], lens[0])
         else:
-            cuts[k] = min(min(lens[k], lens[k1]), fill_gap * inv_chord[k])
+            cuts[k] = min(min(lens[k], lens[0]), fill_gap * inv_chord[k])
     if use_triangles:
         # one pass over the polygon edges appends every crossing (row, x, winding) in edge
         # order; a counting sort by row then gives each row its crossings (still in edge
@@ -701,44 +754,49 @@ def _vertex(k, cut, sx, sy, ex, ey, lens):
 def _edge(px, py, qx, qy, total, cap, row_count, tmp_x, tmp_row, h):
     """Append the crossings of polygon edge p->q with the row centre lines y = r + 0.5
     (half-open) at tmp[total:] (as 2 * row + (1 if upward)); count them per row. Returns the
-    new total (counted on past `cap`, nothing stored there). Most edges cross 0 or 1 row,
-    unpredictably: those take no branch (the crossing is stored either way, and kept, by
-    counting it, only if there is one; a horizontal edge crosses none, its inf / NaN x is
-    not kept)."""
+    new total (counted on past `cap`, nothing stored there)."""
+    if py == qy:
+        return total
     up = 1 if py < qy else 0
     ylo = min(py, qy)
     yhi = max(py, qy)
     r0 = max(math.ceil(ylo - 0.5), 0)
     r1 = min(math.ceil(yhi - 0.5) - 1, h - 1)
-    slope = (qx - px) / (qy - py)
-    if r1 > r0:
-        for r in range(r0, r1 + 1):
-            if total < cap:
-                tmp_x[total] = px + (r + 0.5 - py) * slope
-                tmp_row[total] = 2 * r + up
-            row_count[r] += 1
-            total += 1
+    if r1 < r0:
         return total
-    i = min(total, cap - 1)  # overwritten by the next crossing if this one is not kept
-    tmp_x[i] = px + (r0 + 0.5 - py) * slope
-    tmp_row[i] = 2 * r0 + up
-    one = 1 if r1 == r0 else 0
-    row_count[r0] += one
-    return total + one
+    slope = (qx - px) / (qy - py)
+    for r in range(r0, r1 + 1):
+        if total < cap:
+            tmp_x[total] = px + (r + 0.5 - py) * slope
+            tmp_row[total] = 2 * r + up
+        row_count[r] += 1
+        total += 1
+    return total
 
 
 @njit(inline="always", **_KERNEL)
 def _fill_row(xs, ds, a, b, bits, ext, r, stride, w):
-    """Sort row r's crossings by x and mark the cells whose centre has non-zero winding."""
+    """Sort row r's crossings by x and mark the cells whose centre has non-zero winding.
+    The cells are a function of the winding along the row alone (crossings at equal x may
+    come in any order: the span between them holds no cell centre)."""
     if b - a == 2 and ds[a] + ds[a + 1] == 0:  # the common row: one span
-        xa = min(xs[a], xs[a + 1])
-        xb = max(xs[a], xs[a + 1])
-        c0 = max(math.ceil(xa - 0.5), 0)
-        c1 = min(math.ceil(xb - 0.5) - 1, w - 1)
-        if c1 >= c0:
-            _set_span(bits, r * stride, c0, c1)
-            ext[r, 0] = min(ext[r, 0], c0)
-            ext[r, 1] = max(ext[r, 1], c1)
+        _span(bits, ext, r, stride, w, min(xs[a], xs[a + 1]), max(xs[a], xs[a + 1]))
+        return
+    if b - a == 4 and ds[a] + ds[a + 1] + ds[a + 2] + ds[a + 3] == 0:
+        # the next most common (~60 rows a scan: corners, doorways): sorted by a network of
+        # selects, not branches; the winding is non-zero after the first crossing and before
+        # the last, so the spans are [x0, x3) if it is after the second, else [x0, x1) and
+        # [x2, x3)
+        x0, d0, x1, d1 = _order(xs[a], ds[a], xs[a + 1], ds[a + 1])
+        x2, d2, x3, d3 = _order(xs[a + 2], ds[a + 2], xs[a + 3], ds[a + 3])
+        x0, d0, x2, d2 = _order(x0, d0, x2, d2)
+        x1, d1, x3, d3 = _order(x1, d1, x3, d3)
+        x1, d1, x2, d2 = _order(x1, d1, x2, d2)
+        if d0 + d1 != 0:
+            _span(bits, ext, r, stride, w, x0, x3)
+        else:
+            _span(bits, ext, r, stride, w, x0, x1)
+            _span(bits, ext, r, stride, w, x2, x3)
         return
     for i in range(a + 1, b):  # insertion sort: a row holds a handful of crossings
         x = xs[i]
@@ -768,6 +826,24 @@ def _fill_row(xs, ds, a, b, bits, ext, r, stride, w):
 
 
 @njit(inline="always", **_KERNEL)
+def _order(xa, da, xb, db):
+    """The crossings (xa, da), (xb, db) in order of x."""
+    swap = xb < xa
+    return (xb if swap else xa, db if swap else da, xa if swap else xb, da if swap else db)
+
+
+@njit(inline="always", **_KERNEL)
+def _span(bits, ext, r, stride, w, xa, xb):
+    """Mark the cells of row r whose centre lies in [xa, xb)."""
+    c0 = max(math.ceil(xa - 0.5), 0)
+    c1 = min(math.ceil(xb - 0.5) - 1, w - 1)
+    if c1 >= c0:
+        _set_span(bits, r * stride, c0, c1)
+        ext[r, 0] = min(ext[r, 0], c0)
+        ext[r, 1] = max(ext[r, 1], c1)
+
+
+@njit(inline="always", **_KERNEL)
 def _set_span(bits, base, c0, c1):
     """Set bits c0..c1 (inclusive) of the bit row starting at word `base`."""
     w0 = c0 >> 6
@@ -785,49 +861,79 @@ def _set_span(bits, base, c0, c1):
 
 @njit(inline="always", **_KERNEL)
 def _bresenham_free(x0, y0, x1, y1, bits, ext, stride):
-    """Mark the cells from (x0, y0) up to, not including, (x1, y1) free. The bits of a run
-    of cells in one mask word, and a row's extent, gather in registers and are stored once
-    per word / row (a store per cell chains each cell on the previous one's store: ~5
-    cycles a cell); the steps are selects, not branches (the major axis moves every step,
-    so there are max(|dx|, |dy|) of them)."""
+    """Mark the cells from (x0, y0) up to, not including, (x1, y1) free: the cells of the
+    Bresenham walk (x0, y0) -> (x1, y1), in closed form, without its loop-carried error
+    term. The walk takes n = max(|dx|, |dy|) steps; before step i it is i along the major
+    axis and floor((2 m i + n) / (2 n)) along the minor one (m = min(|dx|, |dy|); checked
+    against the stepping loop for every |dx|, |dy| < 400). x-major walks are set a row's
+    run of cells at a time, y-major ones a cell per row, each independent of the last."""
+    a = abs(x1 - x0)
+    b = abs(y1 - y0)
+    n = max(a, b)
+    if n == 0:
+        return
+    if n > _CLOSED_FORM_STEPS:
+        _bresenham_steps(x0, y0, x1, y1, bits, ext, stride)
+        return
+    m = min(a, b)
+    sx = 1 if x0 < x1 else -1
+    sy = 1 if y0 < y1 else -1
+    if a >= b:
+        # row k holds steps i_k .. i_k+1 - 1, i_k = ceil((2k - 1) n / (2m)) (k >= 1)
+        last = (2 * m * (n - 1) + n) // (2 * n)  # the row of the last step
+        inv = 1.0 / max(2 * m, 1)
+        i_s = 0
+        for k in range(last + 1):
+            i_e = n - 1
+            if k < last:  # ceil(N / D) = floor((N + D - 1) / D)
+                i_e = _floor_exact((n * (2 * k + 1) + 2 * m - 1) * inv) - 1
+            y = y0 + sy * k
+            c0 = x0 + i_s if sx > 0 else x0 - i_e
+            c1 = x0 + i_e if sx > 0 else x0 - i_s
+            _set_span(bits, y * stride, c0, c1)
+            ext[y, 0] = min(ext[y, 0], c0)
+            ext[y, 1] = max(ext[y, 1], c1)
+            i_s = i_e + 1
+        return
+    inv = 1.0 / (2 * n)
+    for i in range(n):
+        x = x0 + sx * _floor_exact((2 * m * i + n) * inv)
+        y = y0 + sy * i
+        bits[y * stride + (x >> 6)] |= _ONE << np.uint64(x & 63)
+        ext[y, 0] = min(ext[y, 0], x)
+        ext[y, 1] = max(ext[y, 1], x)
+
+
+@njit(inline="always", **_KERNEL)
+def _floor_exact(q):
+    """floor(N / D) from q = N * (1 / D) in float64, for integers 0 <= N < 2^31 and
+    1 <= D <= 2^15 with N / D < 2^15 (as _bresenham_free's walks of at most
+    _CLOSED_FORM_STEPS give): q is within 2^-36 of N / D, which is an integer or at least
+    1 / D away from one, so rounding q + 2^-20 down is exact."""
+    return np.int64(math.floor(q + _FLOOR_EPS))
+
+
+@njit(inline="always", **_KERNEL)
+def _bresenham_steps(x0, y0, x1, y1, bits, ext, stride):
+    """_bresenham_free by stepping (for walks too long for its closed form)."""
     dx = abs(x1 - x0)
     dy = -abs(y1 - y0)
-    n_steps = max(dx, -dy)
-    if n_steps == 0:
-        return
     sx = 1 if x0 < x1 else -1
     sy = 1 if y0 < y1 else -1
     err = dx + dy
     x = x0
     y = y0
-    row = y0  # the row and word being gathered, its bits, the row's first / last column
-    word = x0 >> 6
-    acc = np.uint64(0)
-    lo = x0
-    hi = x0
-    for _ in range(n_steps):
-        if y != row or (x >> 6) != word:
-            bits[row * stride + word] |= acc
-            acc = np.uint64(0)
-            word = x >> 6
-            if y != row:
-                ext[row, 0] = min(ext[row, 0], lo)
-                ext[row, 1] = max(ext[row, 1], hi)
-                row = y
-                lo = x
-                hi = x
-        acc |= _ONE << np.uint64(x & 63)
-        lo = min(lo, x)
-        hi = max(hi, x)
+    while x != x1 or y != y1:
+        bits[y * stride + (x >> 6)] |= _ONE << np.uint64(x & 63)
+        ext[y, 0] = min(ext[y, 0], x)
+        ext[y, 1] = max(ext[y, 1], x)
         e2 = 2 * err
-        step_x = e2 >= dy
-        step_y = e2 <= dx
-        err += (dy if step_x else 0) + (dx if step_y else 0)
-        x += sx if step_x else 0
-        y += sy if step_y else 0
-    bits[row * stride + word] |= acc
-    ext[row, 0] = min(ext[row, 0], lo)
-    ext[row, 1] = max(ext[row, 1], hi)
+        if e2 >= dy:
+            err += dy
+            x += sx
+        if e2 <= dx:
+            err += dx
+            y += sy
 
 
 @njit(inline="always", **_KERNEL)
@@ -844,11 +950,12 @@ def _pairs_or(x):
 
 @njit(**_KERNEL)
 def _pool_fold(fsrc, osrc, sext, sstride, sh, fdst, odst, dext, dstride, tmp):
-    """2x2 pooling of the bit masks (the portable version of _pool_pext) and their row extents: a coarse cell is occupied if any
-    of its four fine cells is, else free if any is (occupied wins: free bits under occupied
-    ones do not count). Two steps per row pair so that the heavy one runs over contiguous
-    slices and vectorises: OR the rows and fold each word's bit pairs into tmp, then join
-    two folded words into one coarse word (2.2x faster than doing both per coarse word)."""
+    """2x2 pooling of the bit masks and their row extents, the portable version of
+    _pool_pext: a coarse cell is occupied if any of its four fine cells is, else free if any
+    is (occupied wins: free bits under occupied ones do not count). Two steps per row pair
+    so that the heavy one runs over contiguous slices and vectorises: OR the rows and fold
+    each word's bit pairs into tmp, then join two folded words into one coarse word (2.2x
+    faster than doing both per coarse word)."""
     to = tmp[0]
     tf = tmp[1]
     for r in range(sh // 2):
@@ -1075,6 +1182,11 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
                 _clamp_bits(pool[sl], state[sl], lo_min, lo_max)
                 state_ver[sl] = ver[sl]
         st_flat = state.reshape(state.size)  # [((slot * t + row) * segs + g) * 2 + 0 / 1]
+        words_todo = word_tmp[0]  # the t == 64 path's list of words with cells to visit
+        words_occ = word_tmp[1]
+        words_state = word_tmp[2]  # index in st_flat; the word's first cell is 32 times it
+        words_tile = word_tmp[3]  # index in slots / changed
+        n_words = 0
         ty = lj0 // t  # tile row and row in the tile of mask row r (no division per row)
         rr = lj0 - ty * t
         for r in range(lh):
@@ -1091,39 +1203,24 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
             ext[r, 1] = -1
             base = r * stride
             row = (ty - tyf) * ntx
-            if t == 64:  # mask word q is row rr of tile column q
-                # first pass over contiguous slices (vectorises, the clamp bits by gather):
-                # the cells to visit per word; then visit the (few) words that have any
-                q0 = c0 >> 6
-                nq = (c1 >> 6) + 1 - q0
-                orow = ob[base + q0: base + q0 + nq]
-                frow = fb[base + q0: base + q0 + nq]
-                srow = slots[row + q0: row + q0 + nq]
-                todo_row = word_tmp[0, :nq]
-                occ_row = word_tmp[1, :nq]
-                for i in range(nq):
-                    ov = orow[i]
-                    fv = frow[i] & ~ov
-                    o = (max(srow[i], 0) * t + rr) * 2  # (no slot: no bits either)
-                    todo_row[i] = (fv & ~(st_flat[o] & clamp_on)) | \
-                        (ov & ~(st_flat[o + 1] & clamp_on))
-                    occ_row[i] = ov
-                    orow[i] = 0
-                    frow[i] = 0
-                for i in range(nq):
-                    todo = todo_row[i]
-                    if todo == 0:
-                        continue
-                    sl = srow[i]
-                    o = (sl * t + rr) * 2
-                    d, n_q, at_min, at_max = _update_cells(
-                        todo, occ_row[i], st_flat[o], st_flat[o + 1], pool[sl, rr],
-                        (sl * t + rr) * t, 0, prob_flat, lo_free, lo_occ, lo_min, lo_max,
-                        queue, n_q)
-                    st_flat[o] = at_min
-                    st_flat[o + 1] = at_max
-                    if d:
-                        changed[row + q0 + i] = 1
+            if t == 64:  # mask word q is row rr of tile column q: list the words to visit
+                for q in range(c0 >> 6, (c1 >> 6) + 1):
+                    wi = np.uint64(base + q)  # unsigned: no negative-index wraparound code
+                    ov = ob[wi]
+                    fv = fb[wi] & ~ov
+                    ob[wi] = 0
+                    fb[wi] = 0
+                    sl = max(slots[np.uint64(row + q)], 0)  # (no tile here: no bits either)
+                    o = np.uint64((sl * 64 + rr) * 2)
+                    todo = (fv & ~(st_flat[o] & clamp_on)) | \
+                        (ov & ~(st_flat[o + _ONE] & clamp_on))
+                    # appended always, kept only if it has cells to visit: no branch on the
+                    # unpredictable todo != 0 (~1 word in 8)
+                    words_todo[n_words] = todo
+                    words_occ[n_words] = ov
+                    words_state[n_words] = o
+                    words_tile[n_words] = row + q
+                    n_words += 1 if todo != 0 else 0
                 continue
             if word_tiles:  # a mask word is one 64-cell segment of one tile row
                 for q in range(c0 >> 6, (c1 >> 6) + 1):
@@ -1178,6 +1275,10 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
             for q in range(c0 >> 6, (c1 >> 6) + 1):
                 fb[base + q] = 0
                 ob[base + q] = 0
+        if n_words > 0:
+            n_q = _visit_words(words_todo, words_occ, words_state, words_tile, n_words,
+                               pool.reshape(pool.size), st_flat, changed, prob_flat, lo_free,
+                               lo_occ, lo_min, lo_max, queue, n_q)
         _refresh_queued(queue, n_q, prob_flat)
         dty = dirty[lv]
         for k in range(ntx * tile_dims[lv, 3]):
@@ -1187,6 +1288,42 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
                 dty[s] = 1
                 state_ver[s] = ver[s]  # the clamp bits describe the values just written
     return _OK
+
+
+@njit(inline="always", **_KERNEL)
+def _visit_words(todo, occ, state_at, tile_at, n, logodds_flat, st_flat, changed, prob_flat,
+                 lo_free, lo_occ, lo_min, lo_max, queue, n_q):
+    """_update_cells for the listed words of a 64-cell tile level, as one loop over their
+    cells (one iteration per cell; moving on to the next word is a select, not the exit of
+    an inner loop, which would be mispredicted once per word). Returns the queue length."""
+    k = 0
+    cur = todo[0]
+    while True:
+        q = np.uint64(trailing_zeros(cur))
+        bit = _ONE << q
+        o = state_at[k]
+        c = o * np.uint64(32) + q  # flat cell index: (slot * 64 + row) * 64 + q
+        v = logodds_flat[c]
+        nv = min(max(v + (lo_occ if (occ[k] & bit) != 0 else lo_free), lo_min), lo_max)
+        if nv != v:
+            logodds_flat[c] = nv
+            if n_q == queue.shape[1]:
+                n_q = _refresh_queued(queue, n_q, prob_flat)
+            queue[0, n_q] = c
+            queue[1, n_q] = nv
+            n_q += 1
+            st_flat[o] = st_flat[o] | bit if nv == lo_min else st_flat[o] & ~bit
+            st_flat[o + _ONE] = st_flat[o + _ONE] | bit if nv == lo_max else \
+                st_flat[o + _ONE] & ~bit
+            changed[tile_at[k]] = 1
+        cur &= cur - _ONE
+        done = cur == 0
+        k += 1 if done else 0
+        if k == n:
+            break
+        nxt = todo[k]
+        cur = nxt if done else cur
+    return n_q
 
 
 @njit(inline="always", **_KERNEL)

@@ -18,8 +18,8 @@ seconds behind the robot's backlog, erased what it had mapped in the meantime, a
 1 m. So every tile and every ack carry the center's map version (Tile.map_version: the
 registrations it holds; Ack.map_version: by when the acked seq was applied), and after
 installing a tile the replica writes back into that tile, and only that one, its own
-registrations the tile does not hold yet (the newest OWN_KEPT, oldest first), unless they
-are all younger than WRITE_BACK_AFTER_S."""
+registrations the tile does not hold yet (the newest OWN_KEPT, oldest first).
+"""
 
 from __future__ import annotations
 
@@ -48,11 +48,12 @@ log = logging.getLogger("mrmap.agent")
 # level 0), so a coarse tile up to this much older costs nothing and saves ~half the installs
 COARSE_TILE_PERIOD_S = 0.2
 OWN_KEPT = 64  # own registrations kept for writing back over older center tiles (~10 s)
-# a tile lacking only registrations younger than this is installed as it is: normally the
-# tile's next version, holding them, follows within ~50 ms (coalescing at 20 Hz), and writing
-# back every time cost ~1 ms a batch (measured: 230-430 write-backs per robot in 20 s, 3
-# robots sharing coarse tiles); what must not be erased is seconds of mapping
-WRITE_BACK_AFTER_S = 0.3
+# a tile lacking only registrations younger than this is installed as it is. 0: every
+# lacking tile gets them back. Measured: with 0.3 s a robot jumped 8 cm / 3 deg at its sixth
+# scan, when a coarse tile sent before its first registration was applied erased that scan
+# (the map then held almost nothing else); written back every time, 230-430 write-backs per
+# robot in 20 s (3 robots share the coarse tiles) cost no visible work per scan
+WRITE_BACK_AFTER_S = 0.0
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
 
 
