@@ -20,6 +20,8 @@ that both listens and connects upstream runs two sessions in router mode: the *l
 holds the listen endpoints (its clients never see a reopen) and the *uplink* connects to the
 local one and to the upstream endpoints, and only the uplink is watched and reopened. Zenoh
 routers route through each other, so traffic goes client -> local -> uplink -> fleet.
+With the uplink, "linked" means more than a router link (see UpstreamProbe): the upstream
+router answers the local session's admin-space probe through the uplink.
 """
 
 from __future__ import annotations
@@ -116,8 +118,8 @@ def run_router(conf_json5: str, stop: threading.Event,
     upstream = upstream_tcp_endpoints(conf_json5) if relink_after_s > 0 else []
     local = local_tcp_endpoints(conf_json5) if upstream else []
     if not local:
-        return _serve(zenoh, lambda: _router_config(zenoh, conf_json5), set(), upstream,
-                      stop, relink_after_s, poll_s)
+        return _serve(zenoh, lambda: _router_config(zenoh, conf_json5), _has_router_link,
+                      "session", upstream, stop, relink_after_s, poll_s)
     local_conf = _router_config(zenoh, conf_json5)
     local_conf.insert_json5("connect/endpoints", "[]")
     with zenoh.open(local_conf) as local_session:
@@ -132,7 +134,9 @@ def run_router(conf_json5: str, stop: threading.Event,
             conf.insert_json5("connect/endpoints", json.dumps(local + ups))
             return conf
 
-        return _serve(zenoh, uplink_config, own, upstream, stop, relink_after_s, poll_s)
+        probe = UpstreamProbe(local_session, own)
+        return _serve(zenoh, uplink_config, probe.linked, "uplink", upstream, stop,
+                      relink_after_s, poll_s)
 
 
 def _router_config(zenoh, conf_json5: str):
@@ -142,25 +146,65 @@ def _router_config(zenoh, conf_json5: str):
     return conf
 
 
-def _serve(zenoh, make_config, own: set[str], upstream, stop, relink_after_s, poll_s) -> int:
+def _serve(zenoh, make_config, linked, what: str, upstream, stop, relink_after_s,
+           poll_s) -> int:
     """Keep a session from make_config() open until stop, reopening it when the watchdog
-    says so; routers in `own` (this process's local session) do not count as a link."""
+    says so; linked(session) tells whether its upstream link works."""
     reopened = 0
     while not stop.is_set():
         with zenoh.open(make_config()) as session:
-            log.info("router %s up%s", session.zid(), " (uplink)" if own else "")
+            log.info("router %s up%s", session.zid(), " (uplink)" if what == "uplink" else "")
             watch = LinkWatch(relink_after_s, lambda: _any_reachable(upstream))
             while not stop.wait(poll_s):
                 if not upstream:
                     continue
-                linked = {str(z) for z in session.info.routers_zid()} - own
-                if watch.due(bool(linked), time.monotonic()):
-                    log.warning("no router link for %.0f s while the upstream accepts "
-                                "connections: reopening the %s", relink_after_s,
-                                "uplink" if own else "session")
+                if watch.due(linked(session), time.monotonic()):
+                    log.warning("no working router link for %.0f s while the upstream "
+                                "accepts connections: reopening the %s", relink_after_s, what)
                     reopened += 1
                     break
     return reopened
+
+
+def _has_router_link(session) -> bool:
+    return bool(list(session.info.routers_zid()))
+
+
+class UpstreamProbe:
+    """Whether the uplink's route works. Measured (partition-10s, Zenoh 1.10.2): after a
+    heal the uplink sometimes kept its router link while nothing went through for the rest
+    of the run (146 registrations never delivered), so a router link alone is not enough:
+    a router beyond this process must answer an admin-space query from the local session
+    (through the uplink) and list the uplink among its sessions. An upstream that has never
+    answered (admin space off: not an `mrmap router`) is judged by the router link alone."""
+
+    def __init__(self, local_session, own: set[str]):
+        self._local = local_session
+        self._own = own
+        self.answered_once = False
+
+    def linked(self, uplink) -> bool:
+        if self._answers(str(uplink.zid())):
+            self.answered_once = True
+            return True
+        return not self.answered_once and \
+            bool({str(z) for z in uplink.info.routers_zid()} - self._own)
+
+    def _answers(self, uplink_zid: str) -> bool:
+        mine = self._own | {uplink_zid}
+        try:
+            for reply in self._local.get("@/*/router", timeout=PROBE_TIMEOUT_S):
+                if reply.ok is None:
+                    continue
+                zid = str(reply.ok.key_expr).split("/")[1]
+                if zid in mine:
+                    continue
+                info = json.loads(reply.ok.payload.to_bytes())
+                if any(str(s.get("peer")) == uplink_zid for s in info.get("sessions") or []):
+                    return True
+        except Exception as e:  # noqa: BLE001 - a failed probe means: no answer
+            log.debug("upstream probe failed: %s", e)
+        return False
 
 
 def _any_reachable(endpoints: Sequence[tuple[str, int]]) -> bool:

@@ -167,3 +167,28 @@ def test_local_clients_keep_talking_while_the_uplink_is_reopened(caplog):
     assert out["n"] >= 2
     assert n > 50
     assert sorted(set(got)) == list(range(n)), f"lost {n - len(set(got))} of {n}"
+
+
+@pytest.mark.parametrize("admin", [True, False])
+def test_no_reopen_while_the_upstream_router_works(caplog, admin):
+    """A working route is never reopened, however short relink_after is: with an upstream
+    admin space (an `mrmap router`) the probe through the uplink answers; without one
+    (another router) the router link alone decides."""
+    caplog.set_level(logging.INFO, logger="mrmap.router")
+    up_port, own_port = free_port(), free_port()
+    stop = threading.Event()
+    up_conf = zenoh.Config.from_json5(_conf("router", [f"tcp/127.0.0.1:{up_port}"]))
+    up_conf.insert_json5("adminspace/enabled", "true" if admin else "false")
+    with zenoh.open(up_conf):
+        t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
+                              [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
+        try:
+            deadline = time.monotonic() + 10
+            while "(uplink)" not in caplog.text and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(3.0)  # 10x relink_after with the route working
+        finally:
+            stop.set()
+            t.join(timeout=10)
+    assert "(uplink)" in caplog.text
+    assert out["n"] == 0, caplog.text
