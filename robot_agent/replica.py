@@ -18,7 +18,8 @@ seconds behind the robot's backlog, erased what it had mapped in the meantime, a
 1 m. So every tile and every ack carry the center's map version (Tile.map_version: the
 registrations it holds; Ack.map_version: by when the acked seq was applied), and after
 installing a tile the replica writes back into that tile, and only that one, its own
-registrations the tile does not hold yet (the newest OWN_KEPT, oldest first).
+registrations the tile does not hold yet (the newest OWN_KEPT, oldest first), once they
+are WRITE_BACK_AFTER_S old (the first EARLY_OWN of a boot at once).
 """
 
 from __future__ import annotations
@@ -48,12 +49,16 @@ log = logging.getLogger("mrmap.agent")
 # level 0), so a coarse tile up to this much older costs nothing and saves ~half the installs
 COARSE_TILE_PERIOD_S = 0.2
 OWN_KEPT = 64  # own registrations kept for writing back over older center tiles (~10 s)
-# a tile lacking only registrations younger than this is installed as it is. 0: every
-# lacking tile gets them back. Measured: with 0.3 s a robot jumped 8 cm / 3 deg at its sixth
-# scan, when a coarse tile sent before its first registration was applied erased that scan
-# (the map then held almost nothing else); written back every time, 230-430 write-backs per
-# robot in 20 s (3 robots share the coarse tiles) cost no visible work per scan
-WRITE_BACK_AFTER_S = 0.0
+# a tile lacking only registrations younger than this is installed as it is (0: every
+# lacking tile gets them back), except for the boot's first EARLY_OWN registrations. Measured:
+# written back every time, 12 robots at 40 Hz wrote back 10,000-14,000 registration x tile
+# per robot in 100 s (every coarse tile others changed lacked the newest own scan for the
+# few ms before the center applied it): agents' CPU 4.9 -> 12 %, 680 of 4,000 scans dropped.
+# Normally the tile's next version holds the scan within ~50 ms. But with 0.3 s for all,
+# a robot jumped 8 cm / 3 deg at its sixth scan: a coarse tile sent before its first
+# registration was applied erased that scan while the map held little else.
+WRITE_BACK_AFTER_S = 0.3
+EARLY_OWN = 16
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
 
 
@@ -189,7 +194,7 @@ class MapReplica:
         young = time.monotonic() - WRITE_BACK_AFTER_S
         for key, map_version in installed.items():
             i = bisect.bisect_right(applied_at, map_version)  # the first one it lacks
-            if i < len(own) and own[i].at <= young:
+            if i < len(own) and (own[i].at <= young or own[i].seq < EARLY_OWN):
                 starts.setdefault(i, []).append(key)
         if not starts:
             return

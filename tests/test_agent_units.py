@@ -115,6 +115,7 @@ def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them(monkey
     params = RegisterConfig()
     replica = MapReplica(TileStore())
     monkeypatch.setattr(replica_module, "WRITE_BACK_AFTER_S", 0.0)  # every lacking tile
+    monkeypatch.setattr(replica_module, "EARLY_OWN", 0)
     replica.register((0.0, 0.0, 0.0), _scan(), params, seq=0)
     local_here, _ = replica.store.tile(0, 0, 0)
     local_beside, _ = replica.store.tile(0, 0, -1)  # the scan reaches this tile too
@@ -148,3 +149,9 @@ def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them(monkey
     replica.on_tile_sample(key, center_tile(4, 3.0, map_version=12))
     assert replica.apply_pending() == 1
     assert np.all(replica.store.tile(0, 0, 0)[0] == 3.0) and replica.written_back == 2
+
+    monkeypatch.setattr(replica_module, "EARLY_OWN", 16)  # a boot's first ones: at once
+    replica.register((0.0, 0.0, 0.0), _scan(), params, seq=3)
+    replica.on_tile_sample(key, center_tile(5, 3.0, map_version=13))
+    assert replica.apply_pending() == 1
+    assert np.any(replica.store.tile(0, 0, 0)[0] != 3.0) and replica.written_back > 2
