@@ -101,6 +101,34 @@ def _percentiles(values: list[float]) -> dict:
     return {"p50": p50, "p99": p99, "n": int(a.size)}
 
 
+class RegisterPublisher:
+    """The registration publisher (reliable, congestion control block), re-declared by
+    `renew` before a resend. Measured (partition-10s, Zenoh 1.10.2, robot router with an
+    uplink): after the uplink was reopened the agent's liveliness token reached the center
+    again, but not one of its 2,309 resent registrations did, for the rest of the run: a
+    declared publisher can keep a stale idea of where its subscribers are; a new one asks
+    its router afresh."""
+
+    def __init__(self, session: zenoh.Session, key: str):
+        self._session = session
+        self._key = key
+        self._pub = self._declare()
+        self.renewed = 0
+
+    def _declare(self):
+        return self._session.declare_publisher(
+            self._key, reliability=zenoh.Reliability.RELIABLE,
+            congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def put(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+    def renew(self) -> None:
+        old, self._pub = self._pub, self._declare()
+        old.undeclare()
+        self.renewed += 1
+
+
 class _AckInbox:
     """Ack callback: decode + enqueue; the matching thread drains it (or waits on it)."""
 
@@ -191,9 +219,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
         pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
         truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
             if isinstance(source, SimSource) else None
-        reg_pub = session.declare_publisher(keys.register_key(fleet, rid),
-                                            reliability=zenoh.Reliability.RELIABLE,
-                                            congestion_control=zenoh.CongestionControl.BLOCK)
+        reg_pub = RegisterPublisher(session, keys.register_key(fleet, rid))
         token = session.liveliness().declare_token(keys.alive_robot_key(fleet, rid))
         try:
             deadline = time.monotonic() + config.center_wait_s
@@ -432,6 +458,8 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         if acks.center_back.is_set():
             acks.center_back.clear()  # the center (re)appeared: resend without waiting
             regs = outbox.resend_all(now)
+        if regs and not acks.queue.qsize():
+            reg_pub.renew()  # unanswered: the publisher may have lost its route (see there)
         for reg in regs:
             if reg.boot_id == result.boot_id:
                 sent_at.pop(reg.seq, None)  # a resent one's latency would measure the timeout
