@@ -59,6 +59,10 @@ OWN_KEPT = 64  # own registrations kept for writing back over older center tiles
 # registration was applied erased that scan while the map held little else.
 WRITE_BACK_AFTER_S = 0.3
 EARLY_OWN = 16
+# at most this many (the newest) are written back per batch: with a backlog (a partition
+# just healed, nothing acked for 25 s) every tile lacked all 64 and one run re-registered
+# 300,000 scans; the newest ~1.5 s of driving is what localization leans on
+WRITE_BACK_MAX = 8
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
 
 
@@ -195,7 +199,7 @@ class MapReplica:
         for key, map_version in installed.items():
             i = bisect.bisect_right(applied_at, map_version)  # the first one it lacks
             if i < len(own) and (own[i].at <= young or own[i].seq < EARLY_OWN):
-                starts.setdefault(i, []).append(key)
+                starts.setdefault(max(i, len(own) - WRITE_BACK_MAX), []).append(key)
         if not starts:
             return
         scratch = self._scratch
