@@ -101,32 +101,42 @@ def _percentiles(values: list[float]) -> dict:
     return {"p50": p50, "p99": p99, "n": int(a.size)}
 
 
-class RegisterPublisher:
-    """The registration publisher (reliable, congestion control block), re-declared by
-    `renew` before a resend. Measured (partition-10s, Zenoh 1.10.2, robot router with an
-    uplink): after the uplink was reopened the agent's liveliness token reached the center
-    again, but not one of its 2,309 resent registrations did, for the rest of the run: a
-    declared publisher can keep a stale idea of where its subscribers are; a new one asks
-    its router afresh."""
+class RegistrationLink:
+    """The registration publisher (reliable, congestion control block) and the ack
+    subscriber, both re-declared by `renew` before a timed-out resend. Measured
+    (partition-10s, Zenoh 1.10.2, a robot router with an uplink): after the uplink was
+    reopened, the agent's liveliness token reached the center again, but in one run not one
+    of its 2,309 resent registrations did, and in another the registrations did but no ack
+    came back, for the rest of the run, while tiles flowed: a declared publisher or
+    subscriber can keep stale routes; declared anew, it asks its router afresh."""
 
-    def __init__(self, session: zenoh.Session, key: str):
+    def __init__(self, session: zenoh.Session, register_key: str, ack_key: str, on_ack):
         self._session = session
-        self._key = key
-        self._pub = self._declare()
+        self._register_key = register_key
+        self._ack_key = ack_key
+        self._on_ack = on_ack
+        self._pub, self._sub = self._declare()
         self.renewed = 0
 
     def _declare(self):
-        return self._session.declare_publisher(
-            self._key, reliability=zenoh.Reliability.RELIABLE,
+        pub = self._session.declare_publisher(
+            self._register_key, reliability=zenoh.Reliability.RELIABLE,
             congestion_control=zenoh.CongestionControl.BLOCK)
+        return pub, self._session.declare_subscriber(self._ack_key, self._on_ack)
 
     def put(self, payload: bytes) -> None:
         self._pub.put(payload)
 
     def renew(self) -> None:
-        old, self._pub = self._pub, self._declare()
-        old.undeclare()
+        old = (self._pub, self._sub)
+        self._pub, self._sub = self._declare()  # the new ones first: no gap for acks
+        for entity in old:
+            entity.undeclare()
         self.renewed += 1
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+        self._sub.undeclare()
 
 
 class _AckInbox:
@@ -205,7 +215,6 @@ def run_agent(conf_json5: str, config: AgentConfig,
         tile_sub = session.declare_subscriber(keys.tile_wildcard_key(fleet),
                                               zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
         subs = [tile_sub,
-                session.declare_subscriber(keys.ack_key(fleet, rid), acks.on_sample),
                 session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
                                                         acks.on_center_token)]
         if isinstance(source, ZenohRawSource):
@@ -219,7 +228,8 @@ def run_agent(conf_json5: str, config: AgentConfig,
         pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
         truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
             if isinstance(source, SimSource) else None
-        reg_pub = RegisterPublisher(session, keys.register_key(fleet, rid))
+        reg_link = RegistrationLink(session, keys.register_key(fleet, rid),
+                                   keys.ack_key(fleet, rid), acks.on_sample)
         token = session.liveliness().declare_token(keys.alive_robot_key(fleet, rid))
         try:
             deadline = time.monotonic() + config.center_wait_s
@@ -249,9 +259,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
-                   truth_pub, reg_pub, result, stop)
+                   truth_pub, reg_link, result, stop)
         finally:
             token.undeclare()
+            reg_link.undeclare()
             for s in subs:
                 s.undeclare()
             source.close()
@@ -368,7 +379,7 @@ def _start_pose(source, initial_pose, resume_from: Registration | None, first_od
 
 
 def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapReplica,
-           acks: _AckInbox, pose_pub, truth_pub, reg_pub, result: AgentResult,
+           acks: _AckInbox, pose_pub, truth_pub, reg_link, result: AgentResult,
            stop: threading.Event) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
@@ -394,7 +405,7 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
     sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
     try:
         # the tracker is built at the first frame: its odometry is needed to resume
-        _track_loop(config, source, tracker_at, replica, acks, pose_pub, truth_pub, reg_pub,
+        _track_loop(config, source, tracker_at, replica, acks, pose_pub, truth_pub, reg_link,
                     result, stop, outbox, created, sent_at)
     finally:
         result.replica = replica.counts()
@@ -424,7 +435,7 @@ def _open_outbox(config: AgentConfig, boot_id: str):
     return outbox, created
 
 
-def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub, reg_pub, result,
+def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub, reg_link, result,
                 stop, outbox, created, sent_at) -> None:
     rid = config.robot_id
     tracker = None
@@ -459,11 +470,11 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             acks.center_back.clear()  # the center (re)appeared: resend without waiting
             regs = outbox.resend_all(now)
         if regs and not acks.queue.qsize():
-            reg_pub.renew()  # unanswered: the publisher may have lost its route (see there)
+            reg_link.renew()  # unanswered: its routes may be stale (RegistrationLink)
         for reg in regs:
             if reg.boot_id == result.boot_id:
                 sent_at.pop(reg.seq, None)  # a resent one's latency would measure the timeout
-            reg_pub.put(encode(reg))
+            reg_link.put(encode(reg))
 
     resend_due()  # an earlier boot's pending registrations go out first
     ready = result.center_tiles_at_start > 0  # the query gave a map to match against
@@ -511,7 +522,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             payload = encode(reg)
             sent_at[reg.seq] = (frame.captured_at, time.time())
             result.registrations += 1
-            reg_pub.put(payload)
+            reg_link.put(payload)
             outbox.sync_if_due()
             replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
         if config.waits_for_acks:
