@@ -22,6 +22,15 @@ local one and to the upstream endpoints, and only the uplink is watched and reop
 routers route through each other, so traffic goes client -> local -> uplink -> fleet.
 With the uplink, "linked" means more than a router link (see UpstreamProbe): the upstream
 router answers the local session's admin-space probe through the uplink.
+
+Why the uplink is not the default: measured in partition-10s re-runs (Zenoh 1.10.2), after a
+heal the traffic *toward* the robot (acks, tiles, probe replies) sometimes never came back
+through a reopened uplink while its registrations went up (6 reopens in a row did not help;
+in another run nothing went through either way): the local router keeps its id across the
+reopen, and the fleet router apparently keeps routing to it the stale way. A reopened single
+session comes back under a new id and routed in every run measured, at the price of the ~1 s
+its clients take to reconnect (`--uplink` turns the split on, for Zenoh versions without
+this behaviour).
 """
 
 from __future__ import annotations
@@ -108,15 +117,16 @@ class LinkWatch:
 
 
 def run_router(conf_json5: str, stop: threading.Event,
-               relink_after_s: float = RELINK_AFTER_S, poll_s: float = POLL_S) -> int:
+               relink_after_s: float = RELINK_AFTER_S, poll_s: float = POLL_S,
+               uplink: bool = False) -> int:
     """Serve as a Zenoh router until `stop` is set; returns how many times the upstream
     link was reopened by the watchdog (see the module docstring; relink_after_s <= 0
-    disables it). With both tcp listen and tcp connect endpoints, only the uplink session
-    is ever reopened; otherwise the whole session is."""
+    disables it). uplink (not the default, see the module docstring): with both tcp listen
+    and tcp connect endpoints, only an uplink session is ever reopened."""
     import zenoh
 
     upstream = upstream_tcp_endpoints(conf_json5) if relink_after_s > 0 else []
-    local = local_tcp_endpoints(conf_json5) if upstream else []
+    local = local_tcp_endpoints(conf_json5) if upstream and uplink else []
     if not local:
         return _serve(zenoh, lambda: _router_config(zenoh, conf_json5), _has_router_link,
                       "session", upstream, stop, relink_after_s, poll_s)

@@ -63,10 +63,10 @@ def test_tcp_reachable():
     assert not tcp_reachable("127.0.0.1", free_port(), timeout_s=0.5)
 
 
-def _start(conf, stop, relink_after_s):
+def _start(conf, stop, relink_after_s, uplink=True):
     out = {}
     t = threading.Thread(target=lambda: out.update(n=run_router(conf, stop, relink_after_s,
-                                                                0.1)), daemon=True)
+                                                                0.1, uplink)), daemon=True)
     t.start()
     return t, out
 
@@ -88,8 +88,10 @@ def test_no_reopen_while_the_upstream_is_unreachable(caplog):
     assert out["n"] == 0, caplog.text
 
 
-def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog):
+@pytest.mark.parametrize("uplink", [False, True])
+def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog, uplink):
     caplog.set_level(logging.INFO, logger="mrmap.router")
+    what = "uplink" if uplink else "session"
     up_port, own_port = free_port(), free_port()
     stop = threading.Event()
     # the upstream port accepts TCP but speaks no Zenoh: reachable, never linked
@@ -98,12 +100,12 @@ def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog):
         fake.bind(("127.0.0.1", up_port))
         fake.listen(16)
         t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
-                              [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
+                              [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3, uplink)
         deadline = time.monotonic() + 20
-        while "reopening the uplink" not in caplog.text and time.monotonic() < deadline:
+        while f"reopening the {what}" not in caplog.text and time.monotonic() < deadline:
             time.sleep(0.05)
     try:
-        assert "reopening the uplink" in caplog.text
+        assert f"reopening the {what}" in caplog.text
         got = []
         with zenoh.open(zenoh.Config.from_json5(
                 _conf("router", [f"tcp/127.0.0.1:{up_port}"]))) as upstream, \
