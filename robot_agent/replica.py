@@ -159,10 +159,7 @@ class MapReplica:
         key = (tile.level, tile.tx, tile.ty)
         if tile.version <= self._center_versions.get(key, -1):
             return False
-        grid = self.store.levels[tile.level]
-        slot = grid.slot(tile.tx, tile.ty)
-        local = int(grid.versions[slot]) if slot >= 0 else -1
-        self.store.put_tile(tile.level, tile.tx, tile.ty, tile.data, max(tile.version, local + 1))
+        self._put_local(key, tile.data, tile.version)
         self._center_versions[key] = tile.version
         return True
 
@@ -215,10 +212,15 @@ class MapReplica:
                 self.written_back += len(own) - i
             register_scan(scratch, own[i].pose, own[i].scan, self._register_params)
         for key in copied:
-            data, _ = scratch.tile(*key)
-            grid = self.store.levels[key[0]]
-            local = int(grid.versions[grid.slot(key[1], key[2])])
-            self.store.put_tile(*key, data, local + 1)
+            self._put_local(key, scratch.tile(*key)[0])
+
+    def _put_local(self, key: tuple[int, int, int], data, version: int = 0) -> None:
+        """Write a tile's data here under a version above both `version` and ours: the
+        store's versions only grow, so caches keyed on them see the change."""
+        grid = self.store.levels[key[0]]
+        slot = grid.slot(key[1], key[2])
+        local = int(grid.versions[slot]) if slot >= 0 else -1
+        self.store.put_tile(*key, data, max(version, local + 1))
 
     def counts(self) -> dict:
         """What came and what was done with it (agent summary)."""

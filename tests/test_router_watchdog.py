@@ -71,15 +71,21 @@ def _start(conf, stop, relink_after_s, uplink=True):
     return t, out
 
 
+def _await_log(caplog, text: str, timeout_s: float) -> bool:
+    """Wait (bounded) until the captured log holds text."""
+    deadline = time.monotonic() + timeout_s
+    while text not in caplog.text and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return text in caplog.text
+
+
 def test_no_reopen_while_the_upstream_is_unreachable(caplog):
     caplog.set_level(logging.INFO, logger="mrmap.router")
     stop = threading.Event()
     t, out = _start(_conf("router", [f"tcp/127.0.0.1:{free_port()}"],
                           [f"tcp/127.0.0.1:{free_port()}"]), stop, 0.3)
     try:
-        deadline = time.monotonic() + 10
-        while "up" not in caplog.text and time.monotonic() < deadline:
-            time.sleep(0.05)
+        _await_log(caplog, "up", 10)
         time.sleep(1.5)  # 5x relink_after with nothing listening upstream
     finally:
         stop.set()
@@ -101,9 +107,7 @@ def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog, uplink):
         fake.listen(16)
         t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
                               [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3, uplink)
-        deadline = time.monotonic() + 20
-        while f"reopening the {what}" not in caplog.text and time.monotonic() < deadline:
-            time.sleep(0.05)
+        _await_log(caplog, f"reopening the {what}", 20)
     try:
         assert f"reopening the {what}" in caplog.text
         got = []
@@ -185,9 +189,7 @@ def test_no_reopen_while_the_upstream_router_works(caplog, admin):
         t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
                               [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
         try:
-            deadline = time.monotonic() + 10
-            while "(uplink)" not in caplog.text and time.monotonic() < deadline:
-                time.sleep(0.05)
+            _await_log(caplog, "(uplink)", 10)
             time.sleep(3.0)  # 10x relink_after with the route working
         finally:
             stop.set()
