@@ -9,6 +9,11 @@ held back ~half of the changes of a tile they all touch (p90 40 ms; simulated, P
 changes); a burst of 3 holds back ~8 % (p90 0), and under sustained load (changes > 20/s) the
 bucket is empty and the limit is the same as before.
 
+Coarse tiles (level >= 1) have their own, slower budget: each covers 4x / 16x the area of a
+finest one, so nearly every registration of every robot changes it, and every agent
+received each one at the full rate only to install it at 5 Hz (matching starts from the
+coarse levels and Hector refines on level 0; see robot_agent.replica).
+
 A heap of (due time, tile) keeps `take_due` and `next_due_in` O(log n) per tile, however many
 tiles wait: the writer asks after every batch of registrations."""
 
@@ -22,20 +27,28 @@ DEFAULT_BURST = 3  # publications of one tile that may go out back to back
 
 
 class TileCoalescer:
-    def __init__(self, min_interval_s: float, burst: int = DEFAULT_BURST):
+    def __init__(self, min_interval_s: float, burst: int = DEFAULT_BURST,
+                 coarse_interval_s: float | None = None):
+        """min_interval_s: a finest-level tile's budget [s per publication];
+        coarse_interval_s: a coarse (level >= 1) tile's (None: the same)."""
         self.min_interval_s = float(min_interval_s)
+        self.coarse_interval_s = self.min_interval_s if coarse_interval_s is None \
+            else float(coarse_interval_s)
         self.burst = max(1, int(burst))
         # per tile: when its bucket is full again ("theoretical arrival time") [s]
         self._full_at: dict[TileId, float] = {}
         self._pending: set[TileId] = set()
         self._heap: list[tuple[float, TileId]] = []
 
+    def interval_s(self, tile: TileId) -> float:
+        """The tile's budget [s per publication]."""
+        return self.coarse_interval_s if tile[0] >= 1 else self.min_interval_s
+
     def mark(self, tiles) -> None:
-        slack = (self.burst - 1) * self.min_interval_s
         for t in tiles:
             if t not in self._pending:
                 self._pending.add(t)
-                due = self._full_at.get(t, -1e18) - slack
+                due = self._full_at.get(t, -1e18) - (self.burst - 1) * self.interval_s(t)
                 heapq.heappush(self._heap, (due, t))
 
     def take_due(self, now: float) -> list[TileId]:
@@ -46,7 +59,7 @@ class TileCoalescer:
         while heap and heap[0][0] <= now:
             _, t = heapq.heappop(heap)
             self._pending.discard(t)
-            self._full_at[t] = max(self._full_at.get(t, -1e18), now) + self.min_interval_s
+            self._full_at[t] = max(self._full_at.get(t, -1e18), now) + self.interval_s(t)
             due.append(t)
         return sorted(due)
 

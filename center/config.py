@@ -7,6 +7,7 @@ TOML layout::
     out_dir = "center_out"       # map.pgm / map.yaml / map.png and tiles.msgpack go here
     save_period_s = 10.0         # periodic map save; 0 disables (the final save always happens)
     tile_max_rate_hz = 20.0      # a tile is published at most this often (0: no limit)
+    coarse_tile_max_rate_hz = 5.0  # the same for a coarse tile (level >= 1)
     stats_period_s = 0.5
 
     [grid]                       # optional: mapping.config.GridConfig fields
@@ -45,6 +46,8 @@ class CenterConfig:
     out_dir: Path | None = None
     save_period_s: float = 10.0
     tile_max_rate_hz: float = 20.0
+    # coarse tiles change with nearly every registration; agents install them at 5 Hz
+    coarse_tile_max_rate_hz: float = 5.0
     stats_period_s: float = 0.5
     queue_capacity: int = 100_000  # registrations waiting for the writer; beyond: refused
     grid: GridConfig = field(default_factory=GridConfig)
@@ -61,6 +64,7 @@ class CenterConfig:
             lines.append(f"out_dir = {_toml_str(str(self.out_dir))}")
         lines += [f"save_period_s = {self.save_period_s!r}",
                   f"tile_max_rate_hz = {self.tile_max_rate_hz!r}",
+                  f"coarse_tile_max_rate_hz = {self.coarse_tile_max_rate_hz!r}",
                   f"stats_period_s = {self.stats_period_s!r}",
                   f"queue_capacity = {self.queue_capacity!r}", "", "[grid]"]
         lines += [f"{f.name} = {getattr(self.grid, f.name)!r}" for f in fields(self.grid)]
@@ -89,7 +93,8 @@ def load_center_config(path: str | Path) -> CenterConfig:
 
 
 def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterConfig:
-    known = {"fleet", "out_dir", "save_period_s", "tile_max_rate_hz", "stats_period_s",
+    known = {"fleet", "out_dir", "save_period_s", "tile_max_rate_hz",
+             "coarse_tile_max_rate_hz", "stats_period_s",
              "queue_capacity", "grid", "register", "robots"}
     extra = set(raw) - known
     if extra:
@@ -117,6 +122,7 @@ def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterC
             out_dir=Path(out_dir) if out_dir else None,
             save_period_s=float(raw.get("save_period_s", 10.0)),
             tile_max_rate_hz=float(raw.get("tile_max_rate_hz", 20.0)),
+            coarse_tile_max_rate_hz=float(raw.get("coarse_tile_max_rate_hz", 5.0)),
             stats_period_s=float(raw.get("stats_period_s", 0.5)),
             queue_capacity=int(raw.get("queue_capacity", 100_000)),
             grid=GridConfig(**raw.get("grid", {})),

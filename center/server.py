@@ -222,7 +222,8 @@ def run_center(conf_json5: str, config: CenterConfig,
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
-                           config.save_period_s, wal=wal, last=last)
+                           config.save_period_s, wal=wal, last=last,
+                           coarse_tile_max_rate_hz=config.coarse_tile_max_rate_hz)
         writer_stop = threading.Event()
         writer_thread = threading.Thread(target=writer.run, args=(writer_stop,),
                                          name="center-writer", daemon=True)

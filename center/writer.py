@@ -67,7 +67,10 @@ class MapWriter:
     def __init__(self, store: TileStore, register_params: RegisterConfig, inbox: queue.Queue,
                  ledger: RegistrationLedger, counters: CenterCounters, link: CenterLink,
                  cache: TileCache, tile_max_rate_hz: float, stats_period_s: float,
-                 out_dir: Path | None, save_period_s: float, wal=None, last=None):
+                 out_dir: Path | None, save_period_s: float, wal=None, last=None,
+                 coarse_tile_max_rate_hz: float | None = None):
+        """tile_max_rate_hz, coarse_tile_max_rate_hz: publications of one finest / coarse
+        tile per second at most (0: no limit; coarse None: as the finest)."""
         self.store = store
         self._params = register_params
         self._inbox = inbox
@@ -75,7 +78,9 @@ class MapWriter:
         self._counters = counters
         self._link = link
         self._cache = cache
-        self._coalescer = TileCoalescer(1.0 / tile_max_rate_hz if tile_max_rate_hz > 0 else 0)
+        coarse = tile_max_rate_hz if coarse_tile_max_rate_hz is None else coarse_tile_max_rate_hz
+        self._coalescer = TileCoalescer(_interval_s(tile_max_rate_hz),
+                                        coarse_interval_s=_interval_s(coarse))
         self._stats_period_s = stats_period_s
         self._out_dir = out_dir
         self._save_period_s = save_period_s
@@ -236,6 +241,10 @@ class MapWriter:
             self._saver.start()
         else:
             _write_files(*args)
+
+
+def _interval_s(rate_hz: float) -> float:
+    return 1.0 / rate_hz if rate_hz > 0 else 0.0
 
 
 def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=None) -> None:

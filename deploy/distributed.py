@@ -167,6 +167,7 @@ def write_center_config(opts: DemoOptions, out: Path, robots, mapping_config) ->
                      for r in robots),
         out_dir=out / "center", save_period_s=10.0,
         tile_max_rate_hz=FAST_TILE_RATE_HZ if opts.fast else 20.0,
+        coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if opts.fast else 5.0,
         grid=mapping_config.grid, register=mapping_config.register)
     path = out / "center.toml"
     out.mkdir(parents=True, exist_ok=True)

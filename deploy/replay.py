@@ -466,6 +466,7 @@ def _write_center_toml(out: Path, initial: dict, config: MappingConfig) -> Path:
     center = CenterConfig(
         robots=tuple(RobotEntry(rid, tuple(p)) for rid, p in initial.items()),
         out_dir=out / "center", save_period_s=30.0, tile_max_rate_hz=FAST_TILE_RATE_HZ,
+        coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ,
         grid=config.grid, register=config.register)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "center.toml"

@@ -36,13 +36,17 @@ from protocol.tum import write_tum
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
-from .replica import COARSE_TILE_PERIOD_S, MapReplica
+from .replica import MapReplica
 from .sources import Frame, SimSource, ZenohRawSource
+from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
 
 log = logging.getLogger("mrmap.agent")
 # tile samples held for the matching thread; beyond, the oldest go (as under congestion: a
 # newer version of a tile supersedes them). ~7 s of a 12-robot fleet's tiles, <= 35 MB
 TILE_CHANNEL_SAMPLES = 2048
+# the robot's view (the tiles it subscribes to) is taken from every this many scans: it
+# changes with tiles of 3.2 m, and taking it cost ~0.2 ms a scan with 12 agents on 2 cores
+VIEW_EVERY_SCANS = 4
 
 
 @dataclass
@@ -212,9 +216,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
         acks = _AckInbox(rid)
         # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
         # matching thread (MapReplica.apply_pending); those before the query are in its reply
-        tile_sub = session.declare_subscriber(keys.tile_wildcard_key(fleet),
-                                              zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
-        subs = [tile_sub,
+        # fast mode: no wall-clock hold on a tile (one wall second is many sim ones)
+        tile_subs = TileSubscriptions(session, fleet, TILE_CHANNEL_SAMPLES,
+                                      install_period_s=0.0 if config.fast else INSTALL_PERIOD_S)
+        subs = [
                 session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
                                                         acks.on_center_token)]
         if isinstance(source, ZenohRawSource):
@@ -249,9 +254,8 @@ def run_agent(conf_json5: str, config: AgentConfig,
                     (g.resolution, g.levels, g.tile_size):
                 log.warning("robot %s: the center's map geometry %s differs from ours; "
                             "using the center's", rid, geometry)
-            # fast mode: no wall-clock hold on coarse tiles (one wall second is many sim ones)
-            replica = MapReplica(TileStore(geometry), tile_sub,
-                                 coarse_period_s=0.0 if config.fast else COARSE_TILE_PERIOD_S)
+            replica = MapReplica(TileStore(geometry), tile_subs, on_view=tile_subs.follow)
+            tile_subs.on_reply = replica.on_tile_sample
             for key, payload in pending_query:
                 replica.on_tile_sample(key, payload)
             replica.apply_pending()
@@ -263,6 +267,8 @@ def run_agent(conf_json5: str, config: AgentConfig,
         finally:
             token.undeclare()
             reg_link.undeclare()
+            result.replica["subscriptions"] = tile_subs.counts()
+            tile_subs.close()
             for s in subs:
                 s.undeclare()
             source.close()
@@ -296,7 +302,8 @@ def warm_up(config: AgentConfig, scan) -> None:
 
 def _warm_replica(config: AgentConfig, scan) -> None:
     """The replica's paths once: a tile installed from the center, an own registration
-    written back over an older center tile (prob refresh, tile copies, a scratch map)."""
+    written back over an older center tile (prob refresh, tile copies, a scratch map), the
+    view."""
     g = config.mapping.grid
     replica = MapReplica(TileStore(TileGeometry(g.resolution, g.levels, g.tile_size)))
     replica.register((0.0, 0.0, 0.0), _writable(scan), config.mapping.register, seq=0)
@@ -305,6 +312,7 @@ def _warm_replica(config: AgentConfig, scan) -> None:
     replica.on_tile_sample(keys.tile_key(config.fleet, 0, 0, 0),
                            encode(Tile(0, 0, 0, version + 1, data, map_version=0)))
     replica.apply_pending()
+    replica.look_at((0.0, 0.0, 0.0), scan)
 
 
 def _writable(scan: Scan) -> Scan:
@@ -502,6 +510,8 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         ready = ready or result.acked > 0
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         pose = tuple(float(v) for v in step.pose)
+        if result.scans % VIEW_EVERY_SCANS == 1:
+            replica.look_at(pose, frame.scan)
         result.scans += 1
         result.optimized += step.match is not None
         result.stamps.append(frame.stamp)

@@ -4,6 +4,13 @@ threads never take the GIL for them) until the matching thread drains it between
 (`apply_pending`): the newest sample of each tile is decoded and installed, older ones are
 skipped. Query replies go through `on_tile_sample` (decode + enqueue).
 
+The view. A sample of a tile out of the robot's view (`look_at`: the tiles around its last
+scan's endpoints, on every level) waits undecoded, the newest one only, until the tile comes
+into view: the matcher reads the map only around the endpoints. Measured with 12 robots at
+40 Hz on office_maze: every agent received ~750 tiles/s, nearly all changed by other robots
+somewhere else in the building, and decoding and installing them was half of its matching
+thread's work.
+
 Measured with 12 agents at 40 Hz on the shared 2-core machine (~300-400 tiles/s reach every
 agent, ~10 per scan): with per-tile Python callbacks the tiles cost each agent ~0.84 ms CPU
 per scan (callbacks 39 us/tile + apply_pending 0.46 ms) and apply_pending 4.9 ms of wall time
@@ -32,9 +39,13 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+from numba import njit
+
 from mapping.errors import MappingError
 from mapping.grid import TileStore
 from mapping.register import register_scan
+from mapping.scan_points import scan_endpoints
 from protocol.codec import decode
 from protocol.errors import DecodeError, KeyExprError
 from protocol.keys import KeyKind, parse_key
@@ -42,12 +53,17 @@ from protocol.messages import Scan, Tile
 
 log = logging.getLogger("mrmap.agent")
 
+TileId = tuple[int, int, int]  # (level, tx, ty)
 
-# a coarse tile (level >= 1) from the channel is installed at most this often [s]: each covers
-# 4x / 16x the area of a finest one, so nearly every registration changes it and the center
-# republishes it at its full rate; matching only starts from coarse levels (Hector refines on
-# level 0), so a coarse tile up to this much older costs nothing and saves ~half the installs
-COARSE_TILE_PERIOD_S = 0.2
+
+# the view reaches this many tiles beyond the tiles holding the last scan's endpoints: the
+# matcher's bilinear reads cross tile borders, and the robot moves between looks
+VIEW_MARGIN_TILES = 1
+# endpoints farther than this [m] do not widen the view: in office_maze a 30 m lidar sees
+# down corridors into most of the building, and the view (the tiles an agent subscribes to)
+# held up to the whole map. A far tile keeps the version it had when it was last near (or
+# from the map query); only other robots' changes there wait until the robot comes closer
+VIEW_RANGE_M = 10.0
 OWN_KEPT = 64  # own registrations kept for writing back over older center tiles (~10 s)
 # a tile lacking only registrations younger than this is installed as it is (0: every
 # lacking tile gets them back), except for the boot's first EARLY_OWN registrations. Measured:
@@ -78,23 +94,25 @@ class _Own:
 
 
 class MapReplica:
-    def __init__(self, store: TileStore, channel=None,
-                 coarse_period_s: float = COARSE_TILE_PERIOD_S):
-        """channel: a Zenoh subscriber on the tile keys with a channel handler (`try_recv`),
-        or None (tiles only through on_tile_sample). coarse_period_s: see
-        COARSE_TILE_PERIOD_S (0: install every tile at once)."""
+    def __init__(self, store: TileStore, channel=None, on_view=None):
+        """channel: a Zenoh subscriber on the tile keys with a channel handler, or anything
+        with its `try_recv` (robot_agent.tile_subscriptions), or None (tiles only through
+        on_tile_sample). on_view(view): told every view `look_at` takes (the agent's tile
+        subscriptions follow it), or None."""
         self.store = store
+        self._on_view = on_view
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._channel = channel
-        self._coarse_period_s = float(coarse_period_s)
-        self._held: dict = {}  # key -> newest channel sample of a coarse tile not yet due
-        self._due: dict[str, float] = {}  # key -> monotonic time its next install may be
+        self._view: frozenset | None = None  # tiles in view (None: all, before a first look)
+        self._far: dict[TileId, tuple[str, object]] = {}  # out of view: newest (key, sample)
+        self._came_into_view: list[tuple[str, object]] = []
         # per tile, the newest version the center sent: what "newer" means for a received
         # tile (the store's own versions also move with local registrations, see register)
         self._center_versions: dict[tuple[int, int, int], int] = {}
         self.received = 0
         self.refused = 0
-        self.superseded = 0  # channel samples skipped: a newer one of the tile came with them
+        self.superseded = 0  # channel samples skipped: a newer one of the tile came after
+        self.deferred = 0  # channel samples that waited out of view (installed later or never)
         self._own: deque[_Own] = deque(maxlen=OWN_KEPT)
         self._register_params = None
         self._scratch: TileStore | None = None
@@ -114,23 +132,40 @@ class MapReplica:
 
     def drain_channel(self) -> None:
         """Move the channel's samples to the inbox, decoding only each tile's newest (one
-        publisher, the center, so the last sample of a key is its newest version)."""
+        publisher, the center, so the last sample of a key is its newest version) and only
+        in view; the newest of a tile out of view waits for `look_at`."""
         if self._channel is None:
             return
-        latest = self._held
+        near: dict[str, object] = dict(self._came_into_view)
+        self._came_into_view = []
+        far, view = self._far, self._view
         while (sample := self._channel.try_recv()) is not None:
             key = str(sample.key_expr)
-            self.superseded += key in latest
-            latest[key] = sample
-        self._held = {}
-        now = time.monotonic()
-        for key, sample in latest.items():
-            if self._coarse_period_s > 0 and _coarse(key):
-                if now < self._due.get(key, 0.0):
-                    self._held[key] = sample  # installed once due (or superseded before)
-                    continue
-                self._due[key] = now + self._coarse_period_s
+            tile = _tile_id(key)
+            if view is None or tile is None or tile in view:
+                self.superseded += key in near
+                near[key] = sample
+            else:
+                self.deferred += 1
+                self.superseded += tile in far
+                far[tile] = (key, sample)
+        for key, sample in near.items():
             self.on_tile_sample(key, sample.payload.to_bytes())
+
+    def look_at(self, pose, scan: Scan) -> None:
+        """The robot's view from now on: the tiles within VIEW_MARGIN_TILES of the endpoints
+        (up to VIEW_RANGE_M) of `scan` taken at `pose` (x [m], y [m], theta [rad]), on every
+        level. Waiting
+        samples of tiles that came into view are installed by the next apply_pending."""
+        endpoints = scan_endpoints(scan, VIEW_RANGE_M)
+        view = view_tiles(self.store.geometry, pose, endpoints, VIEW_MARGIN_TILES)
+        if not view:
+            return  # nothing hit: keep the last view
+        self._view = view
+        if self._on_view is not None:
+            self._on_view(view)
+        for tile in [t for t in self._far if t in view]:
+            self._came_into_view.append(self._far.pop(tile))
 
     def apply_pending(self) -> int:
         """Install every queued tile that is newer than ours; returns how many were new."""
@@ -225,13 +260,14 @@ class MapReplica:
     def counts(self) -> dict:
         """What came and what was done with it (agent summary)."""
         return {"received": self.received, "refused": self.refused,
-                "superseded": self.superseded, "written_back": self.written_back,
+                "superseded": self.superseded, "deferred": self.deferred,
+                "held": self.held, "written_back": self.written_back,
                 "own_kept": len(self._own)}
 
     @property
     def held(self) -> int:
-        """Coarse tiles received but not installed yet (see COARSE_TILE_PERIOD_S)."""
-        return len(self._held)
+        """Tiles whose newest sample waits out of view."""
+        return len(self._far)
 
     def summary(self) -> dict:
         """Tile count and the sum of tile versions received from the center (what "the
@@ -240,7 +276,68 @@ class MapReplica:
                 "version_sum": int(sum(self._center_versions.values()))}
 
 
-def _coarse(key: str) -> bool:
-    """A tile key (`.../map/tile/<level>/<tx>/<ty>`) of level >= 1."""
-    level = key.rsplit("/", 3)[-3] if key.count("/") >= 3 else ""
-    return level.isdigit() and level != "0"
+def _tile_id(key: str) -> TileId | None:
+    """(level, tx, ty) of a tile key (`.../map/tile/<level>/<tx>/<ty>`), None if it is not
+    one (on_tile_sample refuses and counts it)."""
+    parts = key.rsplit("/", 4)
+    if len(parts) != 5 or parts[1] != "tile":
+        return None
+    try:
+        return int(parts[2]), int(parts[3]), int(parts[4])
+    except ValueError:
+        return None
+
+
+def view_tiles(geometry, pose, endpoints: np.ndarray, margin: int) -> frozenset:
+    """The tiles (level, tx, ty) of every level of `geometry` within `margin` tiles of the
+    tiles holding the endpoints [n, 2] (metres, robot frame) seen from pose (x [m], y [m],
+    theta [rad])."""
+    if endpoints.shape[0] == 0:
+        return frozenset()
+    extents = np.array([geometry.tile_extent(lv) for lv in range(geometry.levels)])
+    x, y, th = (float(v) for v in pose)
+    found = _view_tiles_kernel(np.ascontiguousarray(endpoints, dtype=np.float64), x, y,
+                               math.cos(th), math.sin(th), extents, int(margin))
+    return frozenset(map(tuple, found.tolist()))
+
+
+@njit(cache=True)
+def _view_tiles_kernel(endpoints, x, y, c, s, extents, margin):
+    """[k, 3] int64 (level, tx, ty), each once: per level, a raster of the tiles holding
+    endpoints over their bounds, dilated by `margin`."""
+    n = endpoints.shape[0]
+    tx = np.empty(n, np.int64)
+    ty = np.empty(n, np.int64)
+    levels = extents.shape[0]
+    rasters = []
+    origins = np.empty((levels, 2), np.int64)
+    total = 0
+    for lv in range(levels):
+        inv = 1.0 / extents[lv]
+        for k in range(n):
+            ex, ey = endpoints[k, 0], endpoints[k, 1]
+            tx[k] = int(math.floor((x + c * ex - s * ey) * inv))
+            ty[k] = int(math.floor((y + s * ex + c * ey) * inv))
+        x0, y0 = tx.min() - margin, ty.min() - margin
+        w, h = tx.max() + margin - x0 + 1, ty.max() + margin - y0 + 1
+        held = np.zeros((w, h), np.bool_)
+        for k in range(n):
+            held[tx[k] - x0, ty[k] - y0] = True
+        near = np.zeros((w, h), np.bool_)
+        for i in range(margin, w - margin):
+            for j in range(margin, h - margin):
+                if held[i, j]:
+                    near[i - margin:i + margin + 1, j - margin:j + margin + 1] = True
+        total += near.sum()
+        rasters.append(near)
+        origins[lv, 0], origins[lv, 1] = x0, y0
+    out = np.empty((total, 3), np.int64)
+    m = 0
+    for lv in range(levels):
+        near = rasters[lv]
+        for i in range(near.shape[0]):
+            for j in range(near.shape[1]):
+                if near[i, j]:
+                    out[m, 0], out[m, 1], out[m, 2] = lv, i + origins[lv, 0], j + origins[lv, 1]
+                    m += 1
+    return out

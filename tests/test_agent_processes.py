@@ -36,7 +36,8 @@ def fleet(tmp_path_factory):
     cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0))
                                     for k in range(FLEET_SIZE)),
                        out_dir=tmp_path / "center", save_period_s=0.0, stats_period_s=0.1,
-                       tile_max_rate_hz=0.0)
+                       tile_max_rate_hz=0.0,
+                       coarse_tile_max_rate_hz=0.0)
     (tmp_path / "center.toml").write_text(cfg.to_toml())
     children = ChildProcesses(tmp_path / "logs")
     children.start("center", center_argv(tmp_path / "center.toml", port))

@@ -10,8 +10,8 @@ import pytest
 from mapping.grid import TileStore
 from protocol import keys
 from protocol.codec import encode
-from protocol.messages import Tile
-from robot_agent.replica import MapReplica
+from protocol.messages import Scan, Tile
+from robot_agent.replica import MapReplica, view_tiles
 from robot_agent.sources import SensorTiming, SimSource
 
 PERIOD = 0.025
@@ -93,20 +93,48 @@ def test_the_replica_installs_the_newest_sample_of_each_tile_from_its_channel():
     assert replica.apply_pending() == 0
 
 
-def test_coarse_tiles_from_the_channel_wait_for_their_period_and_fine_ones_do_not():
-    fine, coarse = keys.tile_key("default", 0, 1, 0), keys.tile_key("default", 1, 1, 0)
+def _scan_hitting(points_robot_frame):
+    """A scan whose beams hit exactly these robot-frame points (one beam each, others miss)."""
+    angles = np.arctan2(points_robot_frame[:, 1], points_robot_frame[:, 0])
+    inc = 2 * np.pi / 720
+    ranges = np.full(720, 30.0, np.float32)
+    for (px, py), a in zip(points_robot_frame, angles, strict=True):
+        ranges[int(round((a + np.pi) / inc)) % 720] = np.hypot(px, py)
+    return Scan(0.0, -np.pi, inc, 0.1, 30.0, ranges)
 
-    def tile(level, version):
-        return encode(Tile(level, 1, 0, version, np.full((64, 64), version, np.float32)))
 
-    channel = _Channel([_Sample(fine, tile(0, 1)), _Sample(coarse, tile(1, 1))])
-    replica = MapReplica(TileStore(), channel, coarse_period_s=1e6)
-    assert replica.apply_pending() == 2  # a coarse tile's first sample goes in at once
-    channel._samples += [_Sample(fine, tile(0, 2)), _Sample(coarse, tile(1, 2)),
-                         _Sample(coarse, tile(1, 3))]
-    assert replica.apply_pending() == 1  # the fine one; the coarse one is held, newest only
-    assert replica.held == 1 and replica.superseded == 1
-    assert replica.store.tile(1, 1, 0)[1] == 1 and replica.store.tile(0, 1, 0)[1] == 2
-    at_once = MapReplica(TileStore(), _Channel([_Sample(coarse, tile(1, v)) for v in (1, 2)]),
-                         coarse_period_s=0.0)
-    assert at_once.apply_pending() == 1 and at_once.store.tile(1, 1, 0)[1] == 2
+def test_view_tiles_are_the_endpoints_tiles_on_every_level_and_their_neighbours():
+    geometry = TileStore().geometry  # 64-cell tiles of 0.05 m: 3.2 / 6.4 / 12.8 m
+    rng = np.random.default_rng(3)
+    endpoints = rng.uniform(-12.0, 12.0, size=(300, 2))
+    pose = (4.0, -7.0, 0.7)
+    c, s_ = np.cos(0.7), np.sin(0.7)
+    wx = 4.0 + c * endpoints[:, 0] - s_ * endpoints[:, 1]
+    wy = -7.0 + s_ * endpoints[:, 0] + c * endpoints[:, 1]
+    expected = set()
+    for lv in range(geometry.levels):
+        tx, ty = geometry.world_to_tile(lv, wx, wy)
+        for a, b in zip(tx.tolist(), ty.tolist(), strict=True):
+            expected |= {(lv, a + da, b + db) for da in (-1, 0, 1) for db in (-1, 0, 1)}
+    assert view_tiles(geometry, pose, endpoints, 1) == expected
+    assert view_tiles(geometry, pose, endpoints[:0], 1) == frozenset()
+
+
+def test_tiles_out_of_view_wait_newest_only_until_they_come_into_view():
+    near, far = keys.tile_key("default", 0, 0, 0), keys.tile_key("default", 0, 5, 0)
+
+    def tile(tx, version):
+        return encode(Tile(0, tx, 0, version, np.full((64, 64), version, np.float32)))
+
+    replica = MapReplica(TileStore(), _Channel([_Sample(far, tile(5, 1))]))
+    assert replica.apply_pending() == 1  # no view yet: everything goes in
+    replica.look_at((1.0, 1.0, 0.0), _scan_hitting(np.array([[1.0, 0.5]])))  # tile (0, 0)
+    replica._channel._samples += [_Sample(near, tile(0, 1)), _Sample(far, tile(5, 2)),
+                                  _Sample(far, tile(5, 3))]
+    assert replica.apply_pending() == 1  # the near one; the far one waits, newest only
+    assert replica.held == 1 and replica.deferred == 2 and replica.superseded == 1
+    assert replica.store.tile(0, 5, 0)[1] == 1
+    replica.look_at((16.5, 1.0, 0.0), _scan_hitting(np.array([[0.3, 0.2]])))  # tile (5, 0)
+    assert replica.apply_pending() == 1 and replica.held == 0
+    data, version = replica.store.tile(0, 5, 0)
+    assert version == 3 and np.all(data == 3.0)

@@ -72,6 +72,20 @@ def test_coalescer_lets_a_burst_through_then_holds_to_the_rate():
     assert c.take_due(0.75) == [tile]
 
 
+def test_coalescer_holds_coarse_tiles_to_their_own_rate():
+    c = TileCoalescer(0.0625, burst=1, coarse_interval_s=0.25)
+    fine, coarse = (0, 4, 4), (2, 1, 1)
+    sent = {fine: [], coarse: []}
+    for k in range(8):  # both change every 1/16 s for half a second
+        now = k / 16
+        c.mark([fine, coarse])
+        for t in c.take_due(now):
+            sent[t].append(now)
+    assert sent[fine] == [k / 16 for k in range(8)]  # at its rate: every change
+    assert sent[coarse] == [0.0, 0.25]  # four times slower
+    assert c.pending == 1
+
+
 def _intake(known=("r0",)):
     counters = CenterCounters()
     inbox = queue.Queue()
@@ -105,7 +119,8 @@ def test_intake_queues_valid_in_order_and_caps_the_queue():
 
 def test_center_config_round_trips_through_toml(tmp_path):
     cfg = CenterConfig(robots=(RobotEntry("r0", (1.0, 2.0, 0.5)), RobotEntry("r1", (0, 0, 0))),
-                       fleet="f1", out_dir=tmp_path / "o", tile_max_rate_hz=50.0)
+                       fleet="f1", out_dir=tmp_path / "o", tile_max_rate_hz=50.0,
+                       coarse_tile_max_rate_hz=2.5)
     path = tmp_path / "c.toml"
     path.write_text(cfg.to_toml())
     assert load_center_config(path) == cfg

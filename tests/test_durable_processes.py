@@ -30,7 +30,8 @@ def wait_for(predicate, timeout_s, what, children=None):
 def _center(tmp_path, robots, save_period_s):
     cfg = CenterConfig(robots=tuple(RobotEntry(r, (0.0, 0.0, 0.0)) for r in robots),
                        out_dir=tmp_path / "center", save_period_s=save_period_s,
-                       stats_period_s=0.1, tile_max_rate_hz=0.0)
+                       stats_period_s=0.1, tile_max_rate_hz=0.0,
+                       coarse_tile_max_rate_hz=0.0)
     (tmp_path / "center.toml").write_text(cfg.to_toml())
     return tmp_path / "center.toml"
 

@@ -1,0 +1,161 @@
+"""The agent's subscriptions to map tiles: every tile until the robot first looks, then one
+subscriber per tile in its view (`follow`), kept LINGER_S after the tile leaves it.
+
+Why. Every agent subscribed to every tile: with 12 robots at 40 Hz on office_maze each agent
+received ~870 tiles/s (16 KB each), nearly all changed by other robots elsewhere in the
+building, and Zenoh's receive threads plus the drain were more than half of its CPU; with no
+tiles at all the same run dropped no scan, agents at 5 % CPU and the center at 10 %, against
+11 % / 23 % and ~100 scans dropped per robot. A per-tile key expression is the key space's
+own (`map/tile/<level>/<tx>/<ty>`), so Zenoh routes only the tiles a robot looks at.
+
+A tile that comes into view missed the samples published while it was out of it: its
+current state is asked for (`get` on its key, answered by the center's map queryable) and
+comes through `on_reply` like the initial query's tiles. Each subscriber's channel keeps its
+newest sample only (the replica installs the newest version of a tile, never an older one).
+The replica drains them all through `try_recv`, as one channel, each tile at most every
+INSTALL_PERIOD_S.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from protocol import keys
+
+log = logging.getLogger("mrmap.agent")
+
+TileId = tuple[int, int, int]  # (level, tx, ty)
+
+# a tile out of view keeps its subscriber this long [s]: the view follows the last scan's
+# endpoints, which flicker through doorways; re-declaring costs a declaration at every peer
+# and a query
+LINGER_S = 5.0
+PER_TILE_SAMPLES = 1  # a tile's channel: its newest sample only
+# a subscribed tile is taken from its channel at most this often [s] (Zenoh drops the older
+# samples meanwhile, with no Python work): the robot writes its own registrations into its
+# replica at once, so a center tile only brings other robots' scans, and those may come
+# a quarter second late; the center publishes a tile up to 20 times a second
+INSTALL_PERIOD_S = 0.25
+QUERY_TIMEOUT_S = 2.0
+
+
+class TileSubscriptions:
+    def __init__(self, session: zenoh.Session, fleet: str, all_capacity: int,
+                 on_reply: Callable[[str, bytes], None] | None = None,
+                 install_period_s: float = INSTALL_PERIOD_S):
+        """all_capacity: samples the every-tile channel holds before the oldest go.
+        on_reply(key, payload): a queried tile (a Zenoh thread calls it); settable later,
+        before the first `follow` (the replica is built after the map query).
+        install_period_s: see INSTALL_PERIOD_S (0: every sample at once)."""
+        self._session = session
+        self._install_period_s = float(install_period_s)
+        self._fleet = fleet
+        self.on_reply = on_reply
+        self._all = session.declare_subscriber(keys.tile_wildcard_key(fleet),
+                                               zenoh.handlers.RingChannel(all_capacity))
+        self._retire_all = False  # the every-tile subscriber goes once drained
+        self._subs: dict[TileId, zenoh.Subscriber] = {}
+        self._order: list[TileId] = []  # _subs' keys, for try_recv's round
+        self._cursor = 0
+        self._due_at: dict[TileId, float] = {}  # a tile's channel is taken from again then
+        self._round_at = 0.0  # the monotonic time of the current drain
+        self._left_at: dict[TileId, float] = {}  # out of view since [s, monotonic]
+        self._view: frozenset = frozenset()
+        self.declared = 0
+        self.undeclared = 0
+        self.queried = 0
+
+    # -- the replica's channel ------------------------------------------------------------
+    def try_recv(self):
+        """The next waiting sample of any tile subscription that is due, or None when none
+        waits (then the next call starts a new drain)."""
+        if self._all is not None:
+            sample = self._all.try_recv()
+            if sample is not None:
+                return sample
+            if self._retire_all:
+                self._all.undeclare()
+                self._all = None
+        order = self._order
+        if self._cursor == 0:
+            self._round_at = time.monotonic()
+        now, due_at = self._round_at, self._due_at
+        while self._cursor < len(order):
+            tile = order[self._cursor]
+            self._cursor += 1
+            if due_at.get(tile, 0.0) > now:
+                continue
+            sample = self._subs[tile].try_recv()
+            if sample is not None:
+                if self._install_period_s > 0:
+                    due_at[tile] = now + self._install_period_s
+                return sample
+        self._cursor = 0
+        return None
+
+    # -- the view -------------------------------------------------------------------------
+    def follow(self, view: frozenset, now: float | None = None) -> None:
+        """Subscribe to every tile of `view` (asking for the current state of each new one,
+        unless the every-tile subscription has covered it so far) and drop the tiles out of
+        it for LINGER_S."""
+        if view == self._view and not self._left_at:
+            return
+        now = time.monotonic() if now is None else now
+        covered = self._all is not None and not self._retire_all
+        for tile in view:
+            self._left_at.pop(tile, None)
+            if tile not in self._subs:
+                self._subscribe(tile, query=not covered)
+        for tile in self._subs.keys() - view:
+            left = self._left_at.setdefault(tile, now)
+            if now - left >= LINGER_S:
+                self._unsubscribe(tile)
+        self._view = view
+        self._retire_all = self._retire_all or bool(view)
+
+    def _subscribe(self, tile: TileId, query: bool) -> None:
+        key = keys.tile_key(self._fleet, *tile)
+        sub = self._session.declare_subscriber(key,
+                                               zenoh.handlers.RingChannel(PER_TILE_SAMPLES))
+        self._subs[tile] = sub
+        self._order.append(tile)
+        self.declared += 1
+        if query:
+            self.queried += 1
+            self._session.get(key, self._reply, timeout=QUERY_TIMEOUT_S)
+
+    def _unsubscribe(self, tile: TileId) -> None:
+        sub = self._subs.pop(tile)
+        self._left_at.pop(tile, None)
+        self._due_at.pop(tile, None)
+        self._cursor = 0
+        self._order.remove(tile)
+        sub.undeclare()
+        self.undeclared += 1
+
+    def _reply(self, reply) -> None:
+        """Zenoh thread: a queried tile into the replica."""
+        sample = reply.ok
+        if sample is not None and self.on_reply is not None:
+            self.on_reply(str(sample.key_expr), sample.payload.to_bytes())
+
+    @property
+    def tiles(self) -> int:
+        """Tiles subscribed one by one now."""
+        return len(self._subs)
+
+    def counts(self) -> dict:
+        return {"tiles": self.tiles, "declared": self.declared,
+                "undeclared": self.undeclared, "queried": self.queried,
+                "every_tile": self._all is not None}
+
+    def close(self) -> None:
+        for tile in list(self._subs):
+            self._unsubscribe(tile)
+        if self._all is not None:
+            self._all.undeclare()
+            self._all = None

@@ -1,0 +1,127 @@
+"""The agent's tile subscriptions over real Zenoh sessions on loopback (own port, multicast
+off): every tile until the robot first looks, then only the tiles of its view; a tile that
+comes into view is asked for; a tile out of view is dropped after the linger."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from deploy.distributed import free_port, member_conf, wait_for
+from protocol import keys
+from protocol.codec import decode, encode
+from protocol.endpoints import zenoh_config_json
+from protocol.messages import Tile
+from robot_agent.tile_subscriptions import LINGER_S, TileSubscriptions
+
+FLEET = "tsubs"
+A, B = (0, 0, 0), (0, 9, 9)
+
+
+class _Center:
+    """A stand-in center: publishes tiles and answers tile queries from what it sent."""
+
+    def __init__(self, session):
+        self.session = session
+        self.current: dict[str, bytes] = {}
+        self.pubs = {t: session.declare_publisher(keys.tile_key(FLEET, *t)) for t in (A, B)}
+        self.queryable = session.declare_queryable(keys.tile_wildcard_key(FLEET), self._answer)
+
+    def _answer(self, query):
+        for key, payload in list(self.current.items()):
+            if zenoh.KeyExpr(key).intersects(query.key_expr):
+                query.reply(key, payload)
+
+    def publish(self, tile, version):
+        payload = encode(Tile(*tile, version, np.full((64, 64), version, np.float32)))
+        self.current[keys.tile_key(FLEET, *tile)] = payload
+        self.pubs[tile].put(payload)
+
+    def matching(self, tile) -> bool:
+        return self.pubs[tile].matching_status.matching
+
+
+def _until(predicate) -> None:
+    wait_for(predicate, 10.0, "the tile subscriptions' expected state")
+
+
+def _drain(subs) -> dict:
+    got = {}
+    while (sample := subs.try_recv()) is not None:
+        tile = decode(sample.payload.to_bytes(), expected_type=Tile)
+        got[(tile.level, tile.tx, tile.ty)] = tile.version
+    return got
+
+
+@pytest.fixture
+def sessions():
+    port = free_port()
+    center_conf = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
+    with zenoh.open(zenoh.Config.from_json5(center_conf)) as center, \
+            zenoh.open(zenoh.Config.from_json5(member_conf(port))) as agent:
+        yield _Center(center), agent
+
+
+def test_subscriptions_follow_the_view_and_ask_for_a_tile_coming_into_it(sessions):
+    center, session = sessions
+    replies, lock = [], threading.Lock()
+
+    def on_reply(key, payload):
+        with lock:
+            replies.append(decode(payload, expected_type=Tile).version)
+
+    subs = TileSubscriptions(session, FLEET, 64, on_reply=on_reply, install_period_s=0.0)
+    _until(lambda: center.matching(A) and center.matching(B))
+    center.publish(A, 1)
+    center.publish(B, 1)
+    got = {}
+    _until(lambda: got.update(_drain(subs)) or got == {A: 1, B: 1})
+
+    t0 = time.monotonic()
+    subs.follow(frozenset({A}), now=t0)  # the every-tile subscription covered A: no query
+    assert subs.counts()["queried"] == 0
+    _drain(subs)  # drained, the every-tile subscriber goes
+    assert subs.counts()["every_tile"] is False
+    _until(lambda: not center.matching(B))  # nobody wants B now
+    center.publish(A, 2)
+    center.publish(B, 2)
+    got = {}
+    _until(lambda: got.update(_drain(subs)) or got.get(A) == 2)
+    assert B not in got
+
+    subs.follow(frozenset({A, B}), now=t0 + 1.0)  # B comes into view: its state is asked for
+    _until(lambda: replies == [2])
+    _until(lambda: center.matching(B))
+    center.publish(B, 3)
+    _until(lambda: _drain(subs).get(B) == 3)
+
+    subs.follow(frozenset({B}), now=t0 + 2.0)  # A leaves the view: kept for the linger ...
+    assert subs.tiles == 2
+    subs.follow(frozenset({B}), now=t0 + 2.0 + LINGER_S)  # ... then dropped
+    assert subs.tiles == 1 and subs.counts()["undeclared"] == 1
+    _until(lambda: not center.matching(A))
+    subs.close()
+
+
+def test_a_tile_is_taken_at_most_once_per_install_period(sessions):
+    center, session = sessions
+    subs = TileSubscriptions(session, FLEET, 64, install_period_s=3600.0)
+    subs.follow(frozenset({A}))
+    _drain(subs)
+    _until(lambda: center.matching(A) and not center.matching(B))
+    center.publish(A, 1)
+    _until(lambda: _drain(subs) == {A: 1})
+    witness = session.declare_subscriber(keys.tile_key(FLEET, *A),
+                                         zenoh.handlers.FifoChannel(16))
+    _until(lambda: center.pubs[A].matching_status.matching)
+    for v in (2, 3, 4):
+        center.publish(A, v)
+    seen = []
+    _until(lambda: seen.extend(_drain(witness).values()) or 4 in seen)
+    assert _drain(subs) == {}  # all three have arrived, none may be taken yet
+    subs._due_at.clear()  # the period is over: only the newest sample is left
+    assert _drain(subs) == {A: 4}
+    witness.undeclare()
+    subs.close()
