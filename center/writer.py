@@ -62,6 +62,10 @@ class TileCache:
         with self._lock:
             return sorted(self._tiles.items())
 
+    def get(self, tile: TileId) -> bytes | None:
+        with self._lock:
+            return self._tiles.get(tile)
+
 
 class MapWriter:
     def __init__(self, store: TileStore, register_params: RegisterConfig, inbox: queue.Queue,

@@ -122,6 +122,16 @@ def test_bad_registrations_are_refused_counted_and_never_reach_the_map(center):
     wait_for(lambda: watcher.rejected().get("duplicate") == 1, 20, "the replay refused")
     assert watcher.registered() == {"r0": 1}
 
+    # one tile asked for by its key (an agent's tile coming into view): that tile only
+    everything = [r.ok for r in session.get(keys.map_query_key(FLEET), timeout=5)
+                  if r.ok is not None and "/map/tile/" in str(r.ok.key_expr)]
+    one = everything[len(everything) // 2]
+    replies = [r.ok for r in session.get(str(one.key_expr), timeout=5) if r.ok is not None]
+    assert [str(r.key_expr) for r in replies] == [str(one.key_expr)]
+    assert replies[0].payload.to_bytes() == one.payload.to_bytes()
+    assert [r.ok for r in session.get(keys.tile_key(FLEET, 0, 999, 999), timeout=5)
+            if r.ok is not None] == []
+
 
 def test_sigterm_saves_the_final_map(center):
     session, watcher, children, tmp_path = center
