@@ -193,17 +193,28 @@ def _child_name(argv: list[str]) -> str:
     return "center" if "center" in argv else " ".join(argv[:4])
 
 
-def run_distributed(n: int, duration_s: float, seed: int) -> tuple[dict, dict]:
-    """`mrmap center` + n agents (own bodies) from one start instant; late scans dropped.
-    Returns ({robot_id: counts}, {"center_cpu_percent", "agent_cpu_percent"})."""
+def lidar_starts(start: float, n: int, phase_locked: bool) -> list[float]:
+    """Each of n robots' first scan instant [s, Unix time]: robot k's lidar k/n of a scan
+    period after robot 0's (independent robots' lidars are not in phase; a demo's agents,
+    each starting when ready, are not either), or all at `start` (phase_locked: every agent
+    wakes at the same instant, 40 times a second: the worst case for a shared machine)."""
+    return [start + (0.0 if phase_locked else SCAN_PERIOD_S * k / n) for k in range(n)]
+
+
+def run_distributed(n: int, duration_s: float, seed: int,
+                    phase_locked: bool = False) -> tuple[dict, dict]:
+    """`mrmap center` + n agents (own bodies) from one start instant (see lidar_starts); late
+    scans dropped. Returns ({robot_id: counts}, {"center_cpu_percent",
+    "agent_cpu_percent"})."""
     from deploy.demo_options import DemoOptions
     from deploy.distributed import run_distributed_demo
 
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_scaling_{n}_"))
     opts = DemoOptions(robots=n, duration=duration_s, seed=seed, out=out, progress=False)
-    extra = ("--drop-late", str(SCAN_PERIOD_S), "--start-at", f"{start_at_for(n + 1):.3f}")
+    extra = ("--drop-late", str(SCAN_PERIOD_S))
+    starts = lidar_starts(start_at_for(n + 1), n, phase_locked)
     with ChildCpu() as cpu:
-        run_distributed_demo(opts, agent_extra=extra, fleet_bodies=False)
+        run_distributed_demo(opts, agent_extra=extra, fleet_bodies=False, start_at=starts)
     counts = {}
     for path in sorted((out / "agents").glob("agent_*.json")):
         s = json.loads(path.read_text())
@@ -218,18 +229,19 @@ def run_distributed(n: int, duration_s: float, seed: int) -> tuple[dict, dict]:
                     "agent_cpu_percent": _mean(c["cpu_percent"] for c in counts.values())}
 
 
-def run_independent(n: int, duration_s: float, seed: int) -> tuple[dict, dict]:
+def run_independent(n: int, duration_s: float, seed: int,
+                    phase_locked: bool = False) -> tuple[dict, dict]:
     from deploy.distributed import ChildProcesses
 
     logs = Path(tempfile.mkdtemp(prefix=f"mrmap_independent_{n}_"))
     children = ChildProcesses(logs)
-    start_at = start_at_for(n)
+    starts = lidar_starts(start_at_for(n), n, phase_locked)
     try:
         for k in range(n):
             children.start(f"mapper_r{k}", [sys.executable, "-m", "bench.scaling", "--single",
                                             f"r{k}", "--fleet-size", str(n), "--duration",
                                             str(duration_s), "--seed", str(seed),
-                                            "--start-at", f"{start_at:.3f}"])
+                                            "--start-at", f"{starts[k]:.4f}"])
         counters = {}
         for k in range(n):
             proc = children.procs[f"mapper_r{k}"]
@@ -252,6 +264,8 @@ def main(argv=None) -> int:
     p.add_argument("--robots", default="1,2,3,6,12")
     p.add_argument("--modes", default=",".join(MODES))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--phase-locked", action="store_true",
+                   help="distributed: every robot's lidar in phase (see lidar_starts)")
     p.add_argument("--single", default=None, help=argparse.SUPPRESS)
     p.add_argument("--fleet-size", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--start-at", type=float, default=None, help=argparse.SUPPRESS)
@@ -268,13 +282,13 @@ def main(argv=None) -> int:
         row = {"robots": n}
         for mode in modes:
             if mode == "distributed":
-                c, cpu = run_distributed(n, args.duration, args.seed)
+                c, cpu = run_distributed(n, args.duration, args.seed, args.phase_locked)
             elif mode == "serial":
                 c = paced_mapping("office_maze", n, [f"r{k}" for k in range(n)], args.seed,
                                   args.duration)
                 cpu = {"process_cpu_percent": _mean(v["cpu_percent"] for v in c.values())}
             else:
-                c, cpu = run_independent(n, args.duration, args.seed)
+                c, cpu = run_independent(n, args.duration, args.seed, args.phase_locked)
             row[mode] = {**_per_robot(c, args.duration), **cpu}
             r = row[mode]
             print(f"{n:3d} robots  {mode:12s} per robot per 100 s: captured "

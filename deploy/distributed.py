@@ -26,6 +26,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -268,14 +269,16 @@ FLEET_BODIES_MAX_ROBOTS = 3  # beyond, each agent simulating every body costs > 
 
 
 def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
-                         fleet_bodies: bool | None = None) -> dict:
+                         fleet_bodies: bool | None = None,
+                         start_at: Sequence[float] | None = None) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
     opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
     arguments (benchmarks: e.g. --drop-late). fleet_bodies: every agent simulates the whole
     fleet and keeps its own robot's frames, so the scans (other robots' bodies included) are
     exactly the serial pipeline's; False: each agent simulates its own body only; None: the
     former up to FLEET_BODIES_MAX_ROBOTS robots (18 % of a core per agent at 12 robots), else
-    the latter."""
+    the latter. start_at: per robot, the wall-clock instant [s, Unix time] its sensor starts
+    (`mrmap agent --start-at`); None: each when it is ready."""
     import zenoh
 
     from center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -306,8 +309,10 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
             # its start-up (each agent also waits for the center's token before its query)
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
-            for rid in robot_ids:
+            for k, rid in enumerate(robot_ids):
                 extra = (*agent_extra, "--fleet-bodies") if fleet_bodies else agent_extra
+                if start_at is not None:
+                    extra = (*extra, "--start-at", f"{start_at[k]:.4f}")
                 children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir,
                                                           extra=extra))
             agent_names = {f"agent_{rid}" for rid in robot_ids}
