@@ -15,16 +15,19 @@ robot_agent.sources.SensorTiming, the one definition all three arrangements use)
 (optimized, but handed over more than one period after capture: 0 when dropping at one
 period), and the CPU load [% of one core] of each process while it ran at 40 Hz. Every
 process of a run senses from one common instant (--start-at), after a start-up margin, so
-a dozen processes starting up do not eat into the first ones' real time; numba's caches
-are compiled once beforehand. Counts are scaled to 100 s when --duration is shorter.
+a dozen processes starting up do not eat into the first ones' real time; robot k's lidar
+runs k/N of a scan period after robot 0's (`--phase-locked`: all in phase, every agent woken
+at the same instant 40 times a second); numba's caches are compiled once beforehand. Counts
+are scaled to 100 s when --duration is shorter.
 
-Measured, 12 robots, 100 s, on the shared 2-core machine at load average 11-25 (other
-sessions' work), per robot per 100 s (captured 4,000): distributed 3,108 optimized, 417
-registered, 891 dropped (22 %; before the replica/route changes 2,229 / 331 / 1,770 in the
-same hour), agents 9.9 % CPU each, center 22 %; serial 3,435 / 393 / 564 at 34 % CPU;
-independent 3,973 / 444 / 26 at 4.0 % CPU each. The drops follow the machine's load: a
-one-scan queue needs every agent scheduled within 25 ms, which processes near their fair
-share of a crowded machine (autogroup: ~2 cores / the number of busy sessions) are not.
+Measured, 12 robots, 100 s, distributed, on this 2-core machine with nothing else running,
+per robot per 100 s (captured 4,000). With every agent subscribed to every tile: 885 dropped
+(agents 11.8 % of a core each, center 23.8 %). With agents subscribed to the tiles of their
+view only (robot_agent.tile_subscriptions) and coarse tiles at 5 Hz: 0.9-6.3 dropped over 6
+runs (most in the first 0.25 s, when 12 agents start at once), 3,985-3,992 optimized, 445
+registered, agents 8.5-9.3 %, center 17.6-18.9 %; phase-locked 6.3 in the same hour.
+Without any tile traffic (an experiment) the same run dropped nothing with agents at 5.1 %
+and the center at 9.9 %: the rest of the agents' cost is the tiles of their view.
 
     python3 -m bench.scaling [--duration 100] [--robots 1,2,3,6,12] [--modes ...]
 
@@ -186,6 +189,39 @@ class ChildCpu:
         return out
 
 
+class MachineTime:
+    """The whole machine's CPU time over a block, from /proc/stat (Linux): the share stolen
+    by the hypervisor for other guests and the share left idle [% of all CPUs]. Measured
+    here: a run with 0.1 % stolen dropped 0.9 scans per robot, one with 7.7 % stolen 7.5."""
+
+    def __enter__(self) -> MachineTime:
+        self._t0 = _proc_stat()
+        self.steal_percent = self.idle_percent = None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        t0, t1 = self._t0, _proc_stat()
+        if t0 is None or t1 is None:
+            return
+        d = [b - a for a, b in zip(t0, t1, strict=True)]
+        total = sum(d) or 1
+        self.idle_percent = round(100.0 * (d[3] + d[4]) / total, 2)  # idle + iowait
+        if len(d) > 7:
+            self.steal_percent = round(100.0 * d[7] / total, 2)
+
+    def figures(self) -> dict:
+        return {"machine_steal_percent": self.steal_percent,
+                "machine_idle_percent": self.idle_percent}
+
+
+def _proc_stat() -> list[int] | None:
+    try:
+        with open("/proc/stat") as f:
+            return [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
 def _child_name(argv: list[str]) -> str:
     for flag in ("--robot", "--single"):
         if flag in argv:
@@ -213,7 +249,7 @@ def run_distributed(n: int, duration_s: float, seed: int,
     opts = DemoOptions(robots=n, duration=duration_s, seed=seed, out=out, progress=False)
     extra = ("--drop-late", str(SCAN_PERIOD_S))
     starts = lidar_starts(start_at_for(n + 1), n, phase_locked)
-    with ChildCpu() as cpu:
+    with ChildCpu() as cpu, MachineTime() as machine:
         run_distributed_demo(opts, agent_extra=extra, fleet_bodies=False, start_at=starts)
     counts = {}
     for path in sorted((out / "agents").glob("agent_*.json")):
@@ -226,7 +262,8 @@ def run_distributed(n: int, duration_s: float, seed: int,
             "ready_lag_s": src.get("ready_lag_s", 0.0)}
     lifetime = cpu.percent()
     return counts, {"center_cpu_percent": lifetime.get("center"),
-                    "agent_cpu_percent": _mean(c["cpu_percent"] for c in counts.values())}
+                    "agent_cpu_percent": _mean(c["cpu_percent"] for c in counts.values()),
+                    **machine.figures()}
 
 
 def run_independent(n: int, duration_s: float, seed: int,

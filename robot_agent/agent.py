@@ -264,6 +264,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 # the view's subscriptions declared before the sensor starts: with 12 agents
                 # starting together, each first scan's work was 20-110 ms
                 replica.look_at(initial_pose, source.peek_scan())
+                replica.prepare()
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,

@@ -4,18 +4,19 @@ threads never take the GIL for them) until the matching thread drains it between
 (`apply_pending`): the newest sample of each tile is decoded and installed, older ones are
 skipped. Query replies go through `on_tile_sample` (decode + enqueue).
 
-The view. A sample of a tile out of the robot's view (`look_at`: the tiles around its last
-scan's endpoints, on every level) waits undecoded, the newest one only, until the tile comes
-into view: the matcher reads the map only around the endpoints. Measured with 12 robots at
-40 Hz on office_maze: every agent received ~750 tiles/s, nearly all changed by other robots
-somewhere else in the building, and decoding and installing them was half of its matching
-thread's work.
+The view. The agent subscribes only to the tiles of the robot's view (`look_at`: the tiles
+around its last scan's endpoints within VIEW_RANGE_M, on every level; `on_view` tells
+robot_agent.tile_subscriptions). A sample of a tile that has left the view but is still
+subscribed (its linger) waits undecoded, the newest one only, until the tile comes back into
+view: the matcher reads the map only around the endpoints. Measured with 12 robots at 40 Hz
+on office_maze, every agent subscribed to every tile: each received ~750-870 tiles/s, nearly
+all changed by other robots elsewhere in the building; decoding and installing them was half
+of its matching thread's work, and 885 of 4,000 scans per robot were dropped.
 
-Measured with 12 agents at 40 Hz on the shared 2-core machine (~300-400 tiles/s reach every
-agent, ~10 per scan): with per-tile Python callbacks the tiles cost each agent ~0.84 ms CPU
-per scan (callbacks 39 us/tile + apply_pending 0.46 ms) and apply_pending 4.9 ms of wall time
-per scan (max 1.9 s, GIL contention with matching); drained from the channel, 0.67 ms CPU
-(decode + install) per scan, 3.8 ms wall (max 0.8 s) under the same kind of load.
+Samples wait in Zenoh channels (Rust side: Zenoh's threads never take the GIL for them)
+until the matching thread drains them between scans: per-tile Python callbacks had cost
+~39 us a tile and GIL contention with matching (measured: apply_pending 4.9 ms of wall time
+per scan against 3.8 ms drained from a channel, at ~300-400 tiles/s).
 
 Own registrations. The agent writes its own registrations into the replica at once
 (`register`). A center tile replaces the tile, so a tile the center sent before it had
@@ -166,6 +167,22 @@ class MapReplica:
             self._on_view(view)
         for tile in [t for t in self._far if t in view]:
             self._came_into_view.append(self._far.pop(tile))
+
+    def prepare(self) -> None:
+        """Create the view's tiles (empty: the same to the matcher as no tile) here and in
+        the write-back's scratch map, pages touched, so the first scans do not pay for
+        creating them (measured: a first registration into a new replica 1-2.6 ms against
+        0.2 ms after; 12 agents starting together dropped their 4th-6th scans)."""
+        if self._scratch is None:
+            self._scratch = TileStore(self.store.geometry)
+        for lv in range(self.store.geometry.levels):
+            tiles = np.array([(tx, ty) for level, tx, ty in self._view or () if level == lv],
+                             dtype=np.int64).reshape(-1, 2)
+            for store in (self.store, self._scratch):
+                grid = store.levels[lv]
+                fresh = [s for s in grid.ensure(tiles[:, 0], tiles[:, 1]).tolist()
+                         if not grid.versions[s]]
+                grid.logodds[fresh] = 0.0
 
     def apply_pending(self) -> int:
         """Install every queued tile that is newer than ours; returns how many were new."""

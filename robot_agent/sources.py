@@ -70,11 +70,13 @@ class SensorTiming:
         self._cpu = 0.0
         self._wall = 0.0
         self.ready_lag_s = 0.0  # ready this long after the first capture instant (< 0: early)
+        self.start_epoch_s = 0.0  # the first capture instant [s, Unix time]
 
     def start(self, ready_lag_s: float = 0.0) -> None:
         """At the first capture instant; the source was ready ready_lag_s after it."""
         self._cpu0, self._wall0 = time.process_time(), time.monotonic()
         self.ready_lag_s = float(ready_lag_s)
+        self.start_epoch_s = time.time() - max(0.0, self.ready_lag_s)
 
     def asked(self) -> None:
         """The agent asks for its next scan: the time since the last hand-over was its work
@@ -108,6 +110,7 @@ class SensorTiming:
                 "lag_ms": _ms_percentiles(self.lags_s),
                 "work_ms": _ms_percentiles(self.work_s),
                 "ready_lag_s": round(self.ready_lag_s, 3),
+                "start_epoch_s": round(self.start_epoch_s, 3),
                 "cpu_s": round(self._cpu, 3), "wall_s": round(self._wall, 3),
                 "cpu_percent": round(100.0 * self._cpu / self._wall, 2) if self._wall else 0.0}
 

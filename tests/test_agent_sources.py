@@ -138,3 +138,19 @@ def test_tiles_out_of_view_wait_newest_only_until_they_come_into_view():
     assert replica.apply_pending() == 1 and replica.held == 0
     data, version = replica.store.tile(0, 5, 0)
     assert version == 3 and np.all(data == 3.0)
+
+
+def test_prepare_creates_the_views_tiles_empty_and_center_tiles_still_go_in():
+    replica = MapReplica(TileStore())
+    replica.look_at((1.0, 1.0, 0.0), _scan_hitting(np.array([[1.0, 0.5]])))
+    replica.prepare()
+    tiles = replica.store.all_tiles()
+    assert set(tiles) == set(replica._view)
+    for tile in tiles:
+        data, version = replica.store.tile(*tile)
+        assert version == 0 and not data.any()
+    assert replica.summary() == {"tiles": 0, "version_sum": 0}  # nothing from the center
+    replica.on_tile_sample(keys.tile_key("default", 0, 0, 0), _tile(0, 1, 2.0))
+    assert replica.apply_pending() == 1
+    data, _ = replica.store.tile(0, 0, 0)
+    assert np.all(data == 2.0)
