@@ -38,8 +38,10 @@ PER_TILE_SAMPLES = 1  # a tile's channel: its newest sample only
 # a subscribed tile is taken from its channel at most this often [s] (Zenoh drops the older
 # samples meanwhile, with no Python work): the robot writes its own registrations into its
 # replica at once, so a center tile only brings other robots' scans, and those may come
-# a quarter second late; the center publishes a tile up to 20 times a second
-INSTALL_PERIOD_S = 0.25
+# half a second late; the center publishes a tile up to 20 times a second. Measured with 12
+# robots: 0.25 s -> 0.5 s halved the installs (110-220 -> 60-120 a second per agent), agents
+# 9.1 -> 8.4 % of a core, the map as good (0.0147 m)
+INSTALL_PERIOD_S = 0.5
 QUERY_TIMEOUT_S = 2.0
 
 
