@@ -43,6 +43,10 @@ PER_TILE_SAMPLES = 1  # a tile's channel: its newest sample only
 # 9.1 -> 8.4 % of a core, the map as good (0.0147 m)
 INSTALL_PERIOD_S = 0.5
 QUERY_TIMEOUT_S = 2.0
+# a robot turning into a new hall brought ~20 new tiles into view at once: each one a
+# subscriber and a query (~0.3 ms of the matching thread each, measured quiet), and the same
+# robots dropped a scan at the same instants run after run
+QUERIES_PER_FOLLOW = 6
 
 
 class TileSubscriptions:
@@ -102,21 +106,24 @@ class TileSubscriptions:
     # -- the view -------------------------------------------------------------------------
     def follow(self, view: frozenset, now: float | None = None) -> None:
         """Subscribe to every tile of `view` (asking for the current state of each new one,
-        unless the every-tile subscription has covered it so far) and drop the tiles out of
-        it for LINGER_S."""
+        unless the every-tile subscription has covered it so far; at most QUERIES_PER_FOLLOW
+        asked for per call, the rest at the next) and drop the tiles out of it for
+        LINGER_S."""
         if view == self._view and not self._left_at:
             return
         now = time.monotonic() if now is None else now
         covered = self._all is not None and not self._retire_all
+        missing = [t for t in view if t not in self._subs]
+        for tile in missing if covered else missing[:QUERIES_PER_FOLLOW]:
+            self._subscribe(tile, query=not covered)
         for tile in view:
             self._left_at.pop(tile, None)
-            if tile not in self._subs:
-                self._subscribe(tile, query=not covered)
         for tile in self._subs.keys() - view:
             left = self._left_at.setdefault(tile, now)
             if now - left >= LINGER_S:
                 self._unsubscribe(tile)
-        self._view = view
+        # a view not yet fully subscribed is taken up again at the next call
+        self._view = view if covered or len(missing) <= QUERIES_PER_FOLLOW else frozenset()
         self._retire_all = self._retire_all or bool(view)
 
     def _subscribe(self, tile: TileId, query: bool) -> None:

@@ -125,3 +125,22 @@ def test_a_tile_is_taken_at_most_once_per_install_period(sessions):
     assert _drain(subs) == {A: 4}
     witness.undeclare()
     subs.close()
+
+
+def test_a_view_of_many_new_tiles_is_subscribed_a_few_queries_at_a_time(sessions):
+    from robot_agent.tile_subscriptions import QUERIES_PER_FOLLOW
+
+    center, session = sessions
+    subs = TileSubscriptions(session, FLEET, 64, install_period_s=0.0)
+    subs.follow(frozenset({A}))
+    _drain(subs)  # the every-tile subscriber goes: new tiles are asked for from now on
+    view = frozenset({A} | {(0, k, 1) for k in range(2 * QUERIES_PER_FOLLOW + 1)})
+    calls = 0
+    while subs.tiles < len(view):
+        subs.follow(view)
+        calls += 1
+        assert subs.counts()["queried"] <= calls * QUERIES_PER_FOLLOW
+    assert calls == 3 and subs.counts()["queried"] == len(view) - 1
+    subs.follow(view)  # all subscribed: nothing more to do
+    assert subs.counts()["declared"] == len(view)
+    subs.close()
