@@ -23,11 +23,11 @@ are scaled to 100 s when --duration is shorter.
 Measured, 12 robots, 100 s, distributed, on this 2-core machine with nothing else running,
 per robot per 100 s (captured 4,000). With every agent subscribed to every tile: 885 dropped
 (agents 11.8 % of a core each, center 23.8 %). With agents subscribed to the tiles of their
-view only (robot_agent.tile_subscriptions) and coarse tiles at 5 Hz: 0.9-6.3 dropped over 6
-runs (most in the first 0.25 s, when 12 agents start at once), 3,985-3,992 optimized, 445
-registered, agents 8.5-9.3 %, center 17.6-18.9 %; phase-locked 6.3 in the same hour.
-Without any tile traffic (an experiment) the same run dropped nothing with agents at 5.1 %
-and the center at 9.9 %: the rest of the agents' cost is the tiles of their view.
+view only (robot_agent.tile_subscriptions) and coarse tiles at 5 Hz, final version, two runs:
+0.0 and 0.9 dropped (3,993 optimized, ~446 registered; agents 7.8 / 8.4 %, center 17.7 /
+19.1 %; 0.04 / 0.7 % of the machine's CPU stolen by the hypervisor). A run of an earlier
+version with 7.7 % stolen dropped 7.5. Without any tile traffic (an experiment) nothing was
+dropped with agents at 5.1 % and the center at 9.9 %.
 
     python3 -m bench.scaling [--duration 100] [--robots 1,2,3,6,12] [--modes ...]
 
