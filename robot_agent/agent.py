@@ -221,7 +221,9 @@ def run_agent(conf_json5: str, config: AgentConfig,
                                       install_period_s=0.0 if config.fast else INSTALL_PERIOD_S)
         subs = [
                 session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
-                                                        acks.on_center_token)]
+                                                        acks.on_center_token),
+                session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
+                                                        tile_subs.on_center_token)]
         if isinstance(source, ZenohRawSource):
             subs += [
                 session.declare_subscriber(keys.raw_scan_key(fleet, rid),

@@ -19,6 +19,7 @@ INSTALL_PERIOD_S.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 
@@ -71,6 +72,8 @@ class TileSubscriptions:
         self._round_at = 0.0  # the monotonic time of the current drain
         self._left_at: dict[TileId, float] = {}  # out of view since [s, monotonic]
         self._view: frozenset = frozenset()
+        self._center_back = threading.Event()  # set by on_center_token (a Zenoh thread)
+        self._ask_again: list[TileId] = []
         self.declared = 0
         self.undeclared = 0
         self.queried = 0
@@ -106,16 +109,25 @@ class TileSubscriptions:
     # -- the view -------------------------------------------------------------------------
     def follow(self, view: frozenset, now: float | None = None) -> None:
         """Subscribe to every tile of `view` (asking for the current state of each new one,
-        unless the every-tile subscription has covered it so far; at most QUERIES_PER_FOLLOW
-        asked for per call, the rest at the next) and drop the tiles out of it for
-        LINGER_S."""
-        if view == self._view and not self._left_at:
+        unless the every-tile subscription has covered it so far) and drop the tiles out of
+        it for LINGER_S. At most QUERIES_PER_FOLLOW tiles are asked for per call (new ones
+        first, then those to ask again); the rest wait for the next calls."""
+        if self._center_back.is_set():
+            self._center_back.clear()
+            self._ask_again = list(self._subs)
+        if view == self._view and not self._left_at and not self._ask_again:
             return
         now = time.monotonic() if now is None else now
         covered = self._all is not None and not self._retire_all
         missing = [t for t in view if t not in self._subs]
         for tile in missing if covered else missing[:QUERIES_PER_FOLLOW]:
             self._subscribe(tile, query=not covered)
+        budget = QUERIES_PER_FOLLOW - (0 if covered else min(len(missing), QUERIES_PER_FOLLOW))
+        while budget > 0 and self._ask_again:
+            tile = self._ask_again.pop()
+            if tile in self._subs:
+                self._query(tile)
+                budget -= 1
         for tile in view:
             self._left_at.pop(tile, None)
         for tile in self._subs.keys() - view:
@@ -126,6 +138,13 @@ class TileSubscriptions:
         self._view = view if covered or len(missing) <= QUERIES_PER_FOLLOW else frozenset()
         self._retire_all = self._retire_all or bool(view)
 
+    def on_center_token(self, sample) -> None:
+        """Zenoh thread: the center's liveliness token. When it (re)appears, every subscribed
+        tile is asked for again (a few per `follow`): tiles that came into view while the
+        center was unreachable got no answer, and tiles changed meanwhile were not sent."""
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._center_back.set()
+
     def _subscribe(self, tile: TileId, query: bool) -> None:
         key = keys.tile_key(self._fleet, *tile)
         sub = self._session.declare_subscriber(key,
@@ -134,8 +153,12 @@ class TileSubscriptions:
         self._order.append(tile)
         self.declared += 1
         if query:
-            self.queried += 1
-            self._session.get(key, self._reply, timeout=QUERY_TIMEOUT_S)
+            self._query(tile)
+
+    def _query(self, tile: TileId) -> None:
+        self.queried += 1
+        self._session.get(keys.tile_key(self._fleet, *tile), self._reply,
+                          timeout=QUERY_TIMEOUT_S)
 
     def _unsubscribe(self, tile: TileId) -> None:
         sub = self._subs.pop(tile)

@@ -144,3 +144,36 @@ def test_a_view_of_many_new_tiles_is_subscribed_a_few_queries_at_a_time(sessions
     subs.follow(view)  # all subscribed: nothing more to do
     assert subs.counts()["declared"] == len(view)
     subs.close()
+
+
+def test_every_subscribed_tile_is_asked_for_again_when_the_center_comes_back(sessions):
+    from robot_agent.tile_subscriptions import QUERIES_PER_FOLLOW
+
+    center, session = sessions
+    replies, lock = [], threading.Lock()
+
+    def on_reply(key, payload):
+        with lock:
+            replies.append(decode(payload, expected_type=Tile).version)
+
+    subs = TileSubscriptions(session, FLEET, 64, on_reply=on_reply, install_period_s=0.0)
+    view = frozenset({(0, k, 2) for k in range(QUERIES_PER_FOLLOW + 3)})
+    subs.follow(view)  # covered by the every-tile subscription: nothing asked for
+    _drain(subs)
+    assert subs.counts()["queried"] == 0
+    for tile in view:  # published while "unreachable": nobody has them
+        payload = encode(Tile(*tile, 7, np.full((64, 64), 7, np.float32)))
+        center.current[keys.tile_key(FLEET, *tile)] = payload
+    watch = session.liveliness().declare_subscriber(keys.alive_center_key(FLEET),
+                                                    subs.on_center_token)
+    token = center.session.liveliness().declare_token(keys.alive_center_key(FLEET))
+    _until(lambda: subs._center_back.is_set())
+    subs.follow(view)
+    assert subs.counts()["queried"] == QUERIES_PER_FOLLOW  # a few per look ...
+    subs.follow(view)
+    assert subs.counts()["queried"] == len(view)  # ... until every one was asked again
+    _until(lambda: len(replies) == len(view))
+    assert set(replies) == {7}
+    token.undeclare()
+    watch.undeclare()
+    subs.close()
