@@ -41,8 +41,9 @@ from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
 
 log = logging.getLogger("mrmap.agent")
-# tile samples held for the matching thread; beyond, the oldest go (as under congestion: a
-# newer version of a tile supersedes them). ~7 s of a 12-robot fleet's tiles, <= 35 MB
+# every-tile samples held for the matching thread until the robot's first look (then the
+# tiles of its view, one channel each); beyond, the oldest go (a newer version of a tile
+# supersedes them). <= 35 MB
 TILE_CHANNEL_SAMPLES = 2048
 # the robot's view (the tiles it subscribes to) is taken from every this many scans: it
 # changes with tiles of 3.2 m, and taking it cost ~0.2 ms a scan with 12 agents on 2 cores
@@ -220,10 +221,9 @@ def run_agent(conf_json5: str, config: AgentConfig,
         tile_subs = TileSubscriptions(session, fleet, TILE_CHANNEL_SAMPLES,
                                       install_period_s=0.0 if config.fast else INSTALL_PERIOD_S)
         subs = [
-                session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
-                                                        acks.on_center_token),
-                session.liveliness().declare_subscriber(keys.alive_center_key(fleet),
-                                                        tile_subs.on_center_token)]
+                session.liveliness().declare_subscriber(
+                    keys.alive_center_key(fleet),
+                    lambda s: (acks.on_center_token(s), tile_subs.on_center_token(s)))]
         if isinstance(source, ZenohRawSource):
             subs += [
                 session.declare_subscriber(keys.raw_scan_key(fleet, rid),

@@ -43,6 +43,19 @@ class _Center:
         return self.pubs[tile].matching_status.matching
 
 
+class _Replies(list):
+    """The versions of the queried tiles, as TileSubscriptions' on_reply (a Zenoh thread)
+    hands them over."""
+
+    def __init__(self):
+        super().__init__()
+        self._lock = threading.Lock()
+
+    def on_reply(self, key, payload) -> None:
+        with self._lock:
+            self.append(decode(payload, expected_type=Tile).version)
+
+
 def _until(predicate) -> None:
     wait_for(predicate, 10.0, "the tile subscriptions' expected state")
 
@@ -66,13 +79,9 @@ def sessions():
 
 def test_subscriptions_follow_the_view_and_ask_for_a_tile_coming_into_it(sessions):
     center, session = sessions
-    replies, lock = [], threading.Lock()
-
-    def on_reply(key, payload):
-        with lock:
-            replies.append(decode(payload, expected_type=Tile).version)
-
-    subs = TileSubscriptions(session, FLEET, 64, on_reply=on_reply, install_period_s=0.0)
+    replies = _Replies()
+    subs = TileSubscriptions(session, FLEET, 64, on_reply=replies.on_reply,
+                             install_period_s=0.0)
     _until(lambda: center.matching(A) and center.matching(B))
     center.publish(A, 1)
     center.publish(B, 1)
@@ -150,13 +159,9 @@ def test_every_subscribed_tile_is_asked_for_again_when_the_center_comes_back(ses
     from robot_agent.tile_subscriptions import QUERIES_PER_FOLLOW
 
     center, session = sessions
-    replies, lock = [], threading.Lock()
-
-    def on_reply(key, payload):
-        with lock:
-            replies.append(decode(payload, expected_type=Tile).version)
-
-    subs = TileSubscriptions(session, FLEET, 64, on_reply=on_reply, install_period_s=0.0)
+    replies = _Replies()
+    subs = TileSubscriptions(session, FLEET, 64, on_reply=replies.on_reply,
+                             install_period_s=0.0)
     view = frozenset({(0, k, 2) for k in range(QUERIES_PER_FOLLOW + 3)})
     subs.follow(view)  # covered by the every-tile subscription: nothing asked for
     _drain(subs)
