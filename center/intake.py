@@ -64,7 +64,8 @@ class RegistrationIntake:
         verdict = self._ledger.admit(reg.robot_id, reg.boot_id, reg.seq, reg.floor_seq)
         if verdict is not Verdict.ACCEPT:
             return self._refuse(verdict.value, f"robot {reg.robot_id!r} boot {reg.boot_id} "
-                                f"seq {reg.seq}")
+                                f"seq {reg.seq} (expected "
+                                f"{self._ledger.next_seq(reg.robot_id, reg.boot_id)})")
         self._inbox.put(QueuedRegistration(reg, time.time()))
 
     def _refuse(self, reason: str, text: str) -> None:

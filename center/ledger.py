@@ -79,6 +79,11 @@ class RegistrationLedger:
             return [(r, b, self._applied[(r, b)]) for r, b in sorted(keys)
                     if (r, b) in self._applied]
 
+    def next_seq(self, robot_id: str, boot_id: str) -> int:
+        """The seq this stream accepts next."""
+        with self._lock:
+            return self._next_accept.get((robot_id, boot_id), 0)
+
     def applied_seq(self, robot_id: str, boot_id: str) -> int:
         with self._lock:
             return self._applied.get((robot_id, boot_id), -1)

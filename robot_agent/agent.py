@@ -59,6 +59,7 @@ class AgentResult:
     registrations: int = 0  # registrations created
     acked: int = 0  # registrations acknowledged by the center
     resent: int = 0
+    held_for_center: int = 0  # created while the center was away: not put, resent on return
     dropped: int = 0  # scans the paced source dropped because the agent was late
     source: dict = field(default_factory=dict)  # the sim source's SensorTiming summary
     outbox_dropped: int = 0  # registrations a full outbox dropped (oldest first)
@@ -84,6 +85,7 @@ class AgentResult:
                 "captured": self.source.get("captured", self.scans), "source": self.source,
                 "optimized": self.optimized, "registrations": self.registrations,
                 "acked": self.acked, "resent": self.resent, "dropped": self.dropped,
+                "held_for_center": self.held_for_center,
                 "outbox": {"dropped": self.outbox_dropped, "reloaded": self.outbox_reloaded,
                            "pending": self.outbox_pending},
                 "resumed_from": self.resumed_from,
@@ -151,10 +153,15 @@ class _AckInbox:
         self._robot_id = robot_id
         self.queue: queue.SimpleQueue = queue.SimpleQueue()
         self.center_back = threading.Event()  # set when the center's token (re)appears
+        # False from the center's token leaving until it (or an ack) is back: a registration
+        # put then would reach a restarted center before the resend of the older ones, and
+        # be refused as a gap (seen in CI: the new center's subscriber is up before its token)
+        self.center_present = True
 
     def on_center_token(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
             self.center_back.set()
+        self.center_present = sample.kind == zenoh.SampleKind.PUT
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -163,6 +170,7 @@ class _AckInbox:
             log.warning("refused ack: %s", e)
             return
         if ack.robot_id == self._robot_id:
+            self.center_present = True  # whatever its token's routes say
             self.queue.put((ack, time.time()))
 
 
@@ -244,6 +252,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 if time.monotonic() > deadline:
                     log.warning("robot %s: no center after %.0f s; starting anyway", rid,
                                 config.center_wait_s)
+                    acks.center_present = False  # its registrations wait for it (or an ack)
                     break
                 stop.wait(0.2)
             pending_query: list = []
@@ -539,7 +548,10 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             payload = encode(reg)
             sent_at[reg.seq] = (frame.captured_at, time.time())
             result.registrations += 1
-            reg_link.put(payload)
+            if acks.center_present and not acks.center_back.is_set():
+                reg_link.put(payload)
+            else:  # the outbox holds it; the resend on the center's return sends it in order
+                result.held_for_center += 1
             outbox.sync_if_due()
             replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
         if config.waits_for_acks:

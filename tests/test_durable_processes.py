@@ -112,9 +112,12 @@ def test_center_killed_and_restarted_applies_everything_exactly_once(tmp_path):
         assert (acc.lost, acc.duplicated, acc.unknown) == (0, 0, 0), acc
         assert acc.applied == acc.created
         assert _applied_lines(tmp_path / "center") > applied_at_kill  # it carried on
+        held = 0
         for rid in robots:
             s = json.loads((out / f"agent_{rid}.json").read_text())
             assert s["acked"] == s["registrations"] > 0
+            held += s["held_for_center"]
+        assert held > 0  # created while it was down: held, then resent in order
 
 
 def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path):
