@@ -58,6 +58,12 @@ class HectorConfig:
     rescue_angles: tuple[float, ...] = (-0.7, -0.52, -0.35, -0.17, 0.17, 0.35, 0.52, 0.7)
     rescue_margin: float = 0.05
     rescue_max_shift: float = 0.25  # [m] a retry that moved further from its start is refused
+    # Slide check (with a measured increment): a match that moved further than this [m] from
+    # the prediction is compared with a finest-level-only refinement of the prediction, and
+    # the better-scoring one is kept. In office_maze's corridors the coarse levels threw
+    # 66 of 48,000 scans 0.4-1.1 m along the corridor (scoring 0.82-0.87, the scan after
+    # slid back at 0.93) and those were registered: ghost walls. 0 disables.
+    slide_check_distance: float = 0.15
     # Odometry prior (with odometry only): each Gauss-Newton step also pulls toward the
     # odometry prediction x_hat, costing (offset / sigma)^2 per matched endpoint beside its
     # (1 - M)^2; the map dominates where it constrains the pose, odometry holds along a

@@ -67,9 +67,11 @@ class HectorMatcher:
         self._prior_weights = _prior_weights(params)
         self._usable_range = float(params.usable_range)
 
-    def match(self, store: TileStore, scan: Scan, guess, prior=None) -> MatchResult:
-        """See `match_hector`."""
-        levels = store.levels
+    def match(self, store: TileStore, scan: Scan, guess, prior=None,
+              levels_used: int | None = None) -> MatchResult:
+        """See `match_hector`. levels_used: only this many levels from the finest (1: the
+        finest alone, a local refinement of the guess); None: all of them."""
+        levels = store.levels if levels_used is None else store.levels[:max(1, levels_used)]
         gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_hector")
         if prior is None:
             anchor, weights = (gx, gy, gt), _NO_PRIOR

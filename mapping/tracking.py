@@ -69,6 +69,7 @@ class RobotTracker:
         self._cur: np.ndarray | None = None
         self.plicp_used = 0  # scans whose increment came from PLICP
         self.rescued = 0  # poor hector matches replaced by a retry (HectorConfig.rescue_*)
+        self.slides_refused = 0  # far matches a local refinement beat (slide_check_distance)
         self._previous = pose  # the pose before the last step (the rescue's velocity guess)
         self._hector = HectorMatcher(self.hector)
 
@@ -99,6 +100,8 @@ class RobotTracker:
             # increment (wheel odometry or PLICP), never toward a constant-position guess
             prior = guess if measured and not self._stale(increment) else None
             match = self._hector.match(store, scan, guess, prior)
+            if measured:
+                match = self._check_slide(store, scan, guess, match, prior)
             if match.score < self.hector.rescue_below_score:
                 match = self._rescue(store, scan, guess, match, prior)
         else:
@@ -107,6 +110,20 @@ class RobotTracker:
         self.pose = match.pose
         self._remember(scan, odom)
         return TrackStep(self.pose, self.gate.should_register(self.pose), match)
+
+    def _check_slide(self, store: TileStore, scan: Scan, guess, match: MatchResult,
+                     prior) -> MatchResult:
+        """A match far from a measured prediction against the prediction refined on the
+        finest level alone (see HectorConfig.slide_check_distance): the better score wins."""
+        limit = self.hector.slide_check_distance
+        if not limit > 0.0 or math.hypot(match.pose[0] - guess[0],
+                                         match.pose[1] - guess[1]) <= limit:
+            return match
+        local = self._hector.match(store, scan, guess, prior, levels_used=1)
+        if local.score >= match.score:
+            self.slides_refused += 1
+            return local
+        return match
 
     def _rescue(self, store: TileStore, scan: Scan, guess, match: MatchResult,
                 prior) -> MatchResult:

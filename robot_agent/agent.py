@@ -33,6 +33,7 @@ from protocol.geometry import TileGeometry
 from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan, Tile
 from protocol.tum import write_tum
 
+from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
@@ -70,6 +71,7 @@ class AgentResult:
     ack_rtt_ms: list[float] = field(default_factory=list)  # registration sent -> its ack [ms]
     replica_at_first_match: dict = field(default_factory=dict)
     replica: dict = field(default_factory=dict)  # MapReplica.counts() at the end
+    collector: dict = field(default_factory=dict)  # CollectorPauses.summary()
     center_tiles_at_start: int = 0  # tiles answered by the initial query
     wall_s: float = 0.0
     sim_s: float = 0.0
@@ -93,7 +95,7 @@ class AgentResult:
                 "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
                 "ack_rtt_ms": _percentiles(self.ack_rtt_ms),
                 "replica_at_first_match": self.replica_at_first_match,
-                "replica": self.replica,
+                "replica": self.replica, "collector": self.collector,
                 "center_tiles_at_start": self.center_tiles_at_start,
                 "wall_s": self.wall_s, "sim_s": self.sim_s,
                 "stamps": self.stamps, "poses": [list(p) for p in self.poses],
@@ -219,6 +221,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
     # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not sizes)
     warm_up(config, source.peek_scan() if isinstance(source, SimSource) else _stand_in_scan())
     gc.freeze()  # start-up objects out of the collector's way: full collections paused 36-94 ms
+    pauses = CollectorPauses()
     g = config.mapping.grid
     t_start = time.monotonic()
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
@@ -288,6 +291,8 @@ def run_agent(conf_json5: str, config: AgentConfig,
             for s in subs:
                 s.undeclare()
             source.close()
+            pauses.close()
+    result.collector = pauses.summary()
     result.dropped = getattr(source, "dropped", 0)
     result.source = source.stats() if hasattr(source, "stats") else {}
     result.wall_s = time.monotonic() - t_start

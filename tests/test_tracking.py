@@ -161,3 +161,57 @@ def test_a_guessed_initial_pose_is_matched_at_the_first_scan():
                                                               (0.0, 0.0, 0.0))
     assert step.match is not None and step.register
     assert math.hypot(step.pose[0] - truth[0], step.pose[1] - truth[1]) < 0.02
+
+
+def _slid_primary(monkeypatch, score):
+    """HectorMatcher.match returning, for a full coarse-to-fine match, the result thrown
+    0.5 m along x with `score`; a finest-level-only match runs for real."""
+    from mapping.hector import HectorMatcher
+    from mapping.matching import MatchResult
+
+    real_match = HectorMatcher.match
+    calls = []
+
+    def slid(self, store, scan, guess, prior=None, levels_used=None):
+        calls.append(levels_used)
+        found = real_match(self, store, scan, guess, prior, levels_used)
+        if levels_used is not None:
+            return found
+        return MatchResult((found.pose[0] + 0.5, found.pose[1], found.pose[2]),
+                           found.covariance, score, True, found.iterations)
+
+    monkeypatch.setattr(HectorMatcher, "match", slid)
+    return calls
+
+
+def test_a_match_slid_far_from_measured_odometry_loses_to_a_local_refinement(monkeypatch):
+    calls = _slid_primary(monkeypatch, score=0.5)
+    store = paint_store()
+    truth = trajectory(3)
+    tracker = RobotTracker(truth[0], MatcherKind.HECTOR, True)
+    for t in truth:
+        step = tracker.step(store, raycast(t), t)
+    assert math.hypot(step.pose[0] - truth[2][0], step.pose[1] - truth[2][1]) < 0.02
+    assert tracker.slides_refused == 2
+    assert calls == [None, 1, None, 1]
+
+
+def test_a_far_match_scoring_better_stays_and_no_check_without_odometry(monkeypatch):
+    from mapping.config import HectorConfig
+
+    calls = _slid_primary(monkeypatch, score=2.0)  # beats any real score
+    store = paint_store()
+    truth = trajectory(2)
+    tracker = RobotTracker(truth[0], MatcherKind.HECTOR, True)
+    for t in truth:
+        step = tracker.step(store, raycast(t), t)
+    assert step.pose[0] == pytest.approx(truth[1][0] + 0.5, abs=0.02)
+    assert tracker.slides_refused == 0 and calls == [None, 1]
+    calls.clear()
+    for tracker in (RobotTracker(truth[0], MatcherKind.HECTOR, False),  # nothing measured
+                    RobotTracker(truth[0], MatcherKind.HECTOR, True,
+                                 hector=HectorConfig(slide_check_distance=0.0))):
+        for t in truth:
+            tracker.step(store, raycast(t), t)
+        assert tracker.slides_refused == 0
+    assert calls == [None, None]
