@@ -37,7 +37,7 @@ from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
-from .replica import MapReplica
+from .replica import INSTALLS_PER_SCAN, MapReplica
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
 
@@ -505,6 +505,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
                 sent_at.pop(reg.seq, None)  # a resent one's latency would measure the timeout
             reg_link.put(encode(reg))
 
+    install_budget = None if config.fast else INSTALLS_PER_SCAN
     resend_due()  # an earlier boot's pending registrations go out first
     ready = result.center_tiles_at_start > 0  # the query gave a map to match against
 
@@ -520,7 +521,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency
         handle_acks()  # the applied notices that came with the tiles go first
-        replica.apply_pending()
+        replica.apply_pending(install_budget)
         if result.scans == 0:
             result.replica_at_first_match = replica.summary()
         if tracker is None:

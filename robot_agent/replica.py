@@ -80,6 +80,12 @@ EARLY_OWN = 16
 # just healed, nothing acked for 25 s) every tile lacked all 64 and one run re-registered
 # 300,000 scans; the newest ~1.5 s of driving is what localization leans on
 WRITE_BACK_MAX = 8
+# a paced agent decodes and installs at most this many channel tiles per scan; the rest wait
+# in their channels (the newest sample each) for the next scans. Measured with 12 robots
+# starting together: 10-48 tiles arrived at each agent ~75 ms in, all agents installed them
+# in the same scan, and on 2 cores that scan's work took 12-23 ms of wall time (the
+# start's dropped scans); in steady state an agent installs 1.5-3 tiles per scan
+INSTALLS_PER_SCAN = 8
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
 
 
@@ -114,6 +120,7 @@ class MapReplica:
         self.refused = 0
         self.superseded = 0  # channel samples skipped: a newer one of the tile came after
         self.deferred = 0  # channel samples that waited out of view (installed later or never)
+        self.postponed = 0  # drains cut short by their install budget
         self._own: deque[_Own] = deque(maxlen=OWN_KEPT)
         self._register_params = None
         self._scratch: TileStore | None = None
@@ -131,16 +138,23 @@ class MapReplica:
             return
         self._inbox.put(tile)
 
-    def drain_channel(self) -> None:
+    def drain_channel(self, budget: int | None = None) -> None:
         """Move the channel's samples to the inbox, decoding only each tile's newest (one
         publisher, the center, so the last sample of a key is its newest version) and only
-        in view; the newest of a tile out of view waits for `look_at`."""
+        in view; the newest of a tile out of view waits for `look_at`. budget: at most this
+        many tiles are decoded (None: all); the channel keeps the rest."""
         if self._channel is None:
             return
         near: dict[str, object] = dict(self._came_into_view)
         self._came_into_view = []
         far, view = self._far, self._view
-        while (sample := self._channel.try_recv()) is not None:
+        while True:
+            if budget is not None and len(near) >= budget:
+                self.postponed += 1
+                break
+            sample = self._channel.try_recv()
+            if sample is None:
+                break
             key = str(sample.key_expr)
             tile = _tile_id(key)
             if view is None or tile is None or tile in view:
@@ -184,9 +198,10 @@ class MapReplica:
                          if not grid.versions[s]]
                 grid.logodds[fresh] = 0.0
 
-    def apply_pending(self) -> int:
-        """Install every queued tile that is newer than ours; returns how many were new."""
-        self.drain_channel()
+    def apply_pending(self, budget: int | None = None) -> int:
+        """Install every queued tile that is newer than ours (of the channel's, at most
+        `budget`; see drain_channel); returns how many were new."""
+        self.drain_channel(budget)
         installed: dict[tuple[int, int, int], int] = {}  # tile -> its map_version
         while True:
             try:
@@ -278,6 +293,7 @@ class MapReplica:
         """What came and what was done with it (agent summary)."""
         return {"received": self.received, "refused": self.refused,
                 "superseded": self.superseded, "deferred": self.deferred,
+                "postponed": self.postponed,
                 "held": self.held, "written_back": self.written_back,
                 "own_kept": len(self._own)}
 

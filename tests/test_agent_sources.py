@@ -93,6 +93,15 @@ def test_the_replica_installs_the_newest_sample_of_each_tile_from_its_channel():
     assert replica.apply_pending() == 0
 
 
+def test_an_install_budget_leaves_the_rest_in_the_channel_for_the_next_scans():
+    samples = [_Sample(keys.tile_key("default", 0, tx, 0), _tile(tx, 1, float(tx)))
+               for tx in range(5)]
+    replica = MapReplica(TileStore(), _Channel(samples))
+    assert [replica.apply_pending(2) for _ in range(4)] == [2, 2, 1, 0]
+    assert replica.postponed == 2
+    assert sorted(replica.store.all_tiles()) == [(0, tx, 0) for tx in range(5)]
+
+
 def _scan_hitting(points_robot_frame):
     """A scan whose beams hit exactly these robot-frame points (one beam each, others miss)."""
     angles = np.arctan2(points_robot_frame[:, 1], points_robot_frame[:, 0])
