@@ -9,6 +9,7 @@ round-trip repr, so write -> read gives back the same floats (theta up to 2 pi w
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -46,13 +47,85 @@ def write_tum(path: str | Path, stamps, poses, header: str | None = None) -> Pat
     lines = []
     if header:
         lines.extend(f"# {h}" for h in header.splitlines())
-    for t, (x, y, _), (qx, qy, qz, qw) in zip(stamps.tolist(), poses.tolist(), quats.tolist(),
-                                              strict=True):
-        lines.append(f"{t!r} {x!r} {y!r} 0.0 {qx!r} {qy!r} {qz!r} {qw!r}")
+    for t, (x, y, _), q in zip(stamps.tolist(), poses.tolist(), quats.tolist(), strict=True):
+        lines.append(_line(t, x, y, q))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _line(t: float, x: float, y: float, q) -> str:
+    qx, qy, qz, qw = q
+    return f"{t!r} {x!r} {y!r} 0.0 {qx!r} {qy!r} {qz!r} {qw!r}"
+
+
+class TumAppender:
+    """A TUM file written pose by pose as a run goes (write_tum's format): the lines are
+    handed to the OS at least every flush_period_s [s], so a process killed -9 leaves its
+    trajectory up to then. append=True continues an existing file (a restarted process of
+    the same run) when its last stamp is older than the first new pose's; otherwise (False,
+    no file, or time started over, e.g. a restarted simulation) the file starts afresh."""
+
+    def __init__(self, path: str | Path, append: bool = False, flush_period_s: float = 1.0):
+        self.path = Path(path)
+        self._append = bool(append)
+        self._flush_period_s = float(flush_period_s)
+        self._file = None  # opened at the first pose (whether to append depends on it)
+        self._lines: list[str] = []
+        self._last_flush = time.monotonic()
+        self.appended = False  # the file was continued
+
+    def add(self, stamp: float, pose) -> None:
+        """One pose: stamp [s], (x [m], y [m], theta [rad])."""
+        x, y, theta = (float(v) for v in pose)
+        if self._file is None:
+            self._open(float(stamp))
+        half = 0.5 * theta
+        self._lines.append(_line(float(stamp), x, y,
+                                 (0.0, 0.0, math.sin(half), math.cos(half))))
+        if time.monotonic() - self._last_flush >= self._flush_period_s:
+            self.flush()
+
+    def _open(self, first_stamp: float) -> None:
+        last = _last_stamp(self.path) if self._append else None
+        self.appended = last is not None and last < first_stamp
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "a" if self.appended else "w")  # noqa: SIM115
+        except OSError as exc:
+            raise FormatError(f"{self.path}: cannot write TUM file: {exc}") from None
+
+    def flush(self) -> None:
+        if self._lines and self._file is not None and not self._file.closed:
+            self._file.write("\n".join(self._lines) + "\n")
+            self._lines = []
+            self._file.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        if self._file is not None and not self._file.closed:
+            self.flush()
+            self._file.close()
+
+
+def _last_stamp(path: Path) -> float | None:
+    """The stamp of a TUM file's last pose line, or None (no file, no pose, unreadable)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            f.seek(max(0, f.tell() - 4096))
+            tail = f.read().decode("ascii", errors="replace")
+    except OSError:
+        return None
+    for line in reversed(tail.splitlines()):
+        parts = line.strip().split()
+        if len(parts) == 8 and not line.lstrip().startswith("#"):
+            try:
+                return float(parts[0])
+            except ValueError:
+                return None
+    return None
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -31,7 +31,7 @@ from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.geometry import TileGeometry
 from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan, Tile
-from protocol.tum import write_tum
+from protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
@@ -432,11 +432,16 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
                             c.gating, initial_pose_known=not resumed)
 
     sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
+    # a resumed robot continues its run: its trajectory files too
+    trajectory = None if config.out_dir is None else \
+        _Trajectory(config.out_dir, config.robot_id, append=resume_from is not None)
     try:
         # the tracker is built at the first frame: its odometry is needed to resume
         _track_loop(config, source, tracker_at, replica, acks, pose_pub, truth_pub, reg_link,
-                    result, stop, outbox, created, sent_at)
+                    result, stop, outbox, created, sent_at, trajectory)
     finally:
+        if trajectory is not None:
+            trajectory.close()
         result.replica = replica.counts()
         result.resent = outbox.resent
         result.outbox_dropped = outbox.dropped
@@ -444,6 +449,29 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
         outbox.close()
         if created is not None:
             created.close()
+
+
+class _Trajectory:
+    """robot_<id>.tum (the optimized poses) and, with ground truth, robot_<id>.truth.tum,
+    written as the run goes (a killed agent leaves them up to its last second)."""
+
+    def __init__(self, out_dir: Path, robot_id: str, append: bool):
+        self._estimate = TumAppender(out_dir / f"robot_{robot_id}.tum", append)
+        self._truth_path = out_dir / f"robot_{robot_id}.truth.tum"
+        self._append = append
+        self._truth: TumAppender | None = None
+
+    def add(self, stamp: float, pose, true_pose) -> None:
+        self._estimate.add(stamp, pose)
+        if true_pose is not None:
+            if self._truth is None:
+                self._truth = TumAppender(self._truth_path, self._append)
+            self._truth.add(stamp, true_pose)
+
+    def close(self) -> None:
+        self._estimate.close()
+        if self._truth is not None:
+            self._truth.close()
 
 
 def _open_outbox(config: AgentConfig, boot_id: str):
@@ -465,7 +493,7 @@ def _open_outbox(config: AgentConfig, boot_id: str):
 
 
 def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub, reg_link, result,
-                stop, outbox, created, sent_at) -> None:
+                stop, outbox, created, sent_at, trajectory) -> None:
     rid = config.robot_id
     tracker = None
 
@@ -540,6 +568,8 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         result.poses.append(pose)
         result.sim_s = frame.stamp
         pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
+        if trajectory is not None:
+            trajectory.add(frame.stamp, pose, frame.true_pose)
         if frame.true_pose is not None:
             result.truth_stamps.append(frame.stamp)
             result.truth.append(frame.true_pose)
@@ -575,9 +605,4 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
 def _write_outputs(out_dir: Path, result: AgentResult) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     rid = result.robot_id
-    stamps = np.asarray(result.stamps, dtype=np.float64)
-    write_tum(out_dir / f"robot_{rid}.tum", stamps, np.asarray(result.poses).reshape(-1, 3))
-    if result.truth:
-        write_tum(out_dir / f"robot_{rid}.truth.tum", np.asarray(result.truth_stamps),
-                  np.asarray(result.truth).reshape(-1, 3))
     (out_dir / f"agent_{rid}.json").write_text(json.dumps(result.summary()))

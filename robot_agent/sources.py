@@ -8,14 +8,16 @@
   a paced source captured, dropped (the agent was too late for it) and handed over late.
 * ZenohRawSource: raw `robot/<id>/raw/scan` and `raw/odom` topics from a driver; the
   callbacks only decode and enqueue, pairing happens in the consumer (each scan takes the
-  latest odometry received before it).
+  odometry at its stamp, interpolated).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from protocol.codec import decode
@@ -229,18 +231,70 @@ class SimSource:
         pass
 
 
+class StampedPoses:
+    """The recent poses of one stream (odometry or truth) by stamp, looked up at a scan's
+    stamp: the pose of that stamp, linear between the two around it (angle the short way),
+    or None while no pose at or after it has come (`latest` then gives the newest)."""
+
+    def __init__(self, keep: int = 400):
+        self._poses: deque[tuple[float, Pose2]] = deque(maxlen=keep)
+
+    def add(self, stamp: float, pose: Pose2) -> None:
+        if self._poses and stamp <= self._poses[-1][0]:
+            if stamp == self._poses[-1][0]:
+                self._poses[-1] = (stamp, pose)
+            return  # out of order: the stream is read forward only
+        self._poses.append((float(stamp), pose))
+
+    def __bool__(self) -> bool:
+        return bool(self._poses)
+
+    def latest(self) -> Pose2 | None:
+        return self._poses[-1][1] if self._poses else None
+
+    def ahead(self, stamp: float) -> bool:
+        """No pose at or after `stamp` yet (it may still come)."""
+        return not self._poses or self._poses[-1][0] < stamp
+
+    def at(self, stamp: float) -> Pose2 | None:
+        """The pose at `stamp`, or None if it is not between the oldest and newest kept."""
+        poses = self._poses
+        if not poses or poses[-1][0] < stamp or stamp < poses[0][0]:
+            return None
+        after = len(poses) - 1
+        while after > 0 and poses[after - 1][0] >= stamp:
+            after -= 1
+        t1, p1 = poses[after]
+        if t1 == stamp:
+            return p1
+        t0, p0 = poses[after - 1]
+        a = (stamp - t0) / (t1 - t0)
+        dt = (p1[2] - p0[2] + math.pi) % (2.0 * math.pi) - math.pi
+        theta = (p0[2] + a * dt + math.pi) % (2.0 * math.pi) - math.pi
+        return (p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]), theta)
+
+
 class ZenohRawSource:
     """Frames from raw topics; the agent declares the subscribers with `on_scan`/`on_odom`
-    (or `on_truth`)."""
+    (or `on_truth`). Each scan takes the odometry (and truth) at its own stamp, interpolated
+    between the two around it: a driver's odometry runs at its own rate (a ROS base at 50 Hz
+    beside a 40 Hz lidar: the latest odometry was up to 20 ms off the scan), and Zenoh keeps
+    the order within a key, not across keys (the fault topology's first frame came before
+    its truth). A scan waits up to PAIR_WAIT_S for odometry at or after its stamp, then takes
+    the newest (counted as `unpaired`); a scan older than all kept odometry is discarded."""
+
+    PAIR_WAIT_S = 0.1
 
     def __init__(self, robot_id: str, idle_timeout_s: float = 0.0):
         self.robot_id = robot_id
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self._odom: Pose2 | None = None
-        self._truth: Pose2 | None = None
+        self._odom = StampedPoses()
+        self._truth = StampedPoses()
+        self._waiting: deque[tuple[Scan, float, float]] = deque()  # (scan, at, since)
         self._idle_timeout_s = idle_timeout_s
         self._last_frame: float | None = None  # monotonic time of the last frame
         self.refused = 0
+        self.unpaired = 0  # scans that took the newest odometry, not their stamp's
         self.finished = False
 
     # Zenoh threads: decode + enqueue only
@@ -270,20 +324,54 @@ class ZenohRawSource:
     def next_frame(self, timeout_s: float = 0.1) -> Frame | None:
         deadline = time.monotonic() + timeout_s
         while True:
+            frame = self._paired()
+            if frame is not None:
+                self._last_frame = time.monotonic()
+                return frame
+            wait = deadline - time.monotonic()
+            if self._waiting:  # wake when the oldest scan has waited long enough
+                wait = min(wait, self._waiting[0][2] + self.PAIR_WAIT_S - time.monotonic())
             try:
-                what, msg, at = self._inbox.get(timeout=max(0.0, deadline - time.monotonic()))
+                what, msg, at = self._inbox.get(timeout=max(0.0, wait))
             except queue.Empty:
+                if time.monotonic() < deadline:
+                    continue  # a waiting scan's time is up
                 if self._idle_timeout_s and self._last_frame is not None and \
                         time.monotonic() - self._last_frame > self._idle_timeout_s:
                     self.finished = True
                 return None
             if what == "odom":
-                self._odom = msg.pose
+                self._odom.add(msg.stamp, msg.pose)
             elif what == "truth":
-                self._truth = msg.pose
-            elif self._odom is not None:
-                self._last_frame = time.monotonic()
-                return Frame(float(msg.stamp), msg, self._odom, self._truth, at)
+                self._truth.add(msg.stamp, msg.pose)
+            else:
+                self._waiting.append((msg, at, time.monotonic()))
+
+    def _paired(self) -> Frame | None:
+        """The oldest waiting scan with its stamp's odometry (and truth, if that stream has
+        any), or, once it has waited PAIR_WAIT_S, with the newest; a scan older than every
+        odometry kept is discarded. None: it waits on."""
+        while self._waiting:
+            scan, at, since = self._waiting[0]
+            stamp = float(scan.stamp)
+            odom, truth = self._odom.at(stamp), self._truth.at(stamp)
+            early = self._odom.ahead(stamp) or (truth is None and self._truth
+                                                and self._truth.ahead(stamp))
+            if early and time.monotonic() - since < self.PAIR_WAIT_S:
+                return None
+            self._waiting.popleft()
+            if odom is None:
+                odom = self._odom.latest() if self._odom.ahead(stamp) else None
+                self.unpaired += 1
+                if odom is None:
+                    continue  # no odometry for it (none yet, or all newer): not usable
+            if truth is None and self._truth.ahead(stamp):
+                truth = self._truth.latest()
+            return Frame(stamp, scan, odom, truth, at)
+        return None
+
+    def stats(self) -> dict:
+        return {"unpaired": self.unpaired, "refused": self.refused}
 
     def close(self) -> None:
         pass

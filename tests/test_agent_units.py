@@ -2,11 +2,13 @@
 (newer versions only, bad tiles refused), the raw-topic source (scan paired with the latest
 odometry)."""
 
+import time
+
 import numpy as np
 
 from protocol import keys
 from protocol.codec import encode
-from protocol.messages import Odometry, Registration, Scan, Tile
+from protocol.messages import Odometry, PoseStamped, Registration, Scan, Tile
 from robot_agent.outbox_store import DurableOutbox
 from robot_agent.replica import MapReplica
 from robot_agent.sources import ZenohRawSource
@@ -54,9 +56,9 @@ def test_replica_installs_only_newer_versions_and_refuses_bad_tiles():
     assert replica.summary() == {"tiles": 1, "version_sum": 3}
 
 
-def test_raw_source_pairs_each_scan_with_the_latest_odometry():
+def test_raw_source_pairs_each_scan_with_its_stamps_odometry():
     src = ZenohRawSource("r0")
-    src.on_scan(encode(_scan(0.0)))  # no odometry yet: cannot be used
+    src.on_scan(encode(_scan(0.0)))  # older than any odometry: cannot be used
     src.on_odom(encode(Odometry("r0", 0.9, (1.0, 0.0, 0.0))))
     src.on_odom(encode(Odometry("r1", 0.95, (9.0, 9.0, 0.0))))  # another robot's: refused
     src.on_odom(encode(Odometry("r0", 1.0, (2.0, 0.0, 0.0))))
@@ -66,6 +68,30 @@ def test_raw_source_pairs_each_scan_with_the_latest_odometry():
     assert frame.stamp == 1.0 and frame.odom_pose == (2.0, 0.0, 0.0)
     assert src.next_frame(0.05) is None
     assert src.refused == 2
+
+
+def test_raw_source_waits_for_the_odometry_of_a_scan_that_came_first_and_interpolates():
+    src = ZenohRawSource("r0")
+    src.on_odom(encode(Odometry("r0", 1.0, (1.0, 0.0, 3.0))))
+    src.on_truth(encode(PoseStamped("r0", 1.0, (5.0, 5.0, 0.0))))
+    src.on_scan(encode(_scan(1.025)))  # ahead of its odometry and truth (other keys)
+    src.on_scan(encode(_scan(1.05)))
+    src.on_odom(encode(Odometry("r0", 1.05, (2.0, 1.0, -3.0))))
+    src.on_truth(encode(PoseStamped("r0", 1.05, (6.0, 5.0, 0.0))))
+    first = src.next_frame(0.5)
+    assert first.stamp == 1.025
+    assert np.allclose(first.odom_pose[:2], (1.5, 0.5))
+    assert abs(abs(first.odom_pose[2]) - np.pi) < 1e-9  # halfway the short way round
+    assert np.allclose(first.true_pose, (5.5, 5.0, 0.0))
+    second = src.next_frame(0.5)
+    assert second.odom_pose == (2.0, 1.0, -3.0) and second.true_pose == (6.0, 5.0, 0.0)
+    assert src.unpaired == 0
+    src.on_scan(encode(_scan(1.2)))  # its odometry never comes: the newest, after the wait
+    t0 = time.monotonic()
+    late = src.next_frame(1.0)
+    assert late.stamp == 1.2 and late.odom_pose == (2.0, 1.0, -3.0)
+    assert time.monotonic() - t0 >= ZenohRawSource.PAIR_WAIT_S * 0.9
+    assert src.unpaired == 1
 
 
 def test_replica_local_registrations_yield_to_the_centers_tiles():

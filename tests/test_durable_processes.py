@@ -19,6 +19,7 @@ from deploy.netns.ledger import account_run, find_files, read_rows
 from protocol import keys
 from protocol.codec import decode
 from protocol.messages import Stats
+from protocol.tum import read_tum
 
 FLEET = "default"
 
@@ -134,6 +135,8 @@ def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path)
         wait_for(lambda: len(read_rows([created])) >= n0 + 4, 30, "unacked registrations")
         children.signal("agent_r0", signal.SIGKILL)
         assert children.procs["agent_r0"].wait(10) == -signal.SIGKILL
+        killed_stamps, _ = read_tum(out / "robot_r0.tum")  # written as it went
+        assert killed_stamps.size >= 20 and (killed_stamps[1:] > killed_stamps[:-1]).all()
         children.signal("center", signal.SIGCONT)
         first_boot = {r.key[1] for r in read_rows([created])}
         assert len(first_boot) == 1

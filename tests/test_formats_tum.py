@@ -73,3 +73,28 @@ def test_write_refuses_bad_shapes(tmp_path):
         write_tum(tmp_path / "x.txt", [1.0], [[0.0, float("nan"), 0.0]])
     with pytest.raises(FormatError, match="cannot read"):
         read_tum(tmp_path / "missing.txt")
+
+
+def test_tum_appender_writes_as_it_goes_and_continues_only_forward_in_time(tmp_path):
+    from protocol.tum import TumAppender
+
+    path = tmp_path / "robot_r0.tum"
+    first = TumAppender(path, flush_period_s=0.0)  # every pose handed to the OS at once
+    first.add(1.0, (0.5, -0.25, 0.3))
+    first.add(2.0, (0.75, -0.25, -3.0))
+    stamps, poses = read_tum(path)  # before close: what a kill -9 would leave
+    assert stamps.tolist() == [1.0, 2.0]
+    assert np.allclose(poses, [(0.5, -0.25, 0.3), (0.75, -0.25, -3.0)])
+    first.close()
+    later = TumAppender(path, append=True)
+    later.add(3.0, (1.0, 0.0, 0.0))
+    later.close()
+    assert later.appended and read_tum(path)[0].tolist() == [1.0, 2.0, 3.0]
+    over = TumAppender(path, append=True)  # time started over (a restarted simulation)
+    over.add(0.5, (0.0, 0.0, 0.0))
+    over.close()
+    assert not over.appended and read_tum(path)[0].tolist() == [0.5]
+    fresh = TumAppender(path)
+    fresh.add(9.0, (0.0, 0.0, 0.0))
+    fresh.close()
+    assert read_tum(path)[0].tolist() == [9.0]

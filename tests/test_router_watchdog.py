@@ -147,7 +147,11 @@ def test_local_clients_keep_talking_while_the_uplink_is_reopened(caplog):
                  zenoh.open(zenoh.Config.from_json5(client)) as agent:
                 agent.declare_subscriber("robot/r0/raw/scan", lambda s: got.append(
                     int(s.payload.to_bytes())))
-                pub = driver.declare_publisher("robot/r0/raw/scan")
+                # as the driver's (deploy/commands/sim_robot.py): by default a put may be
+                # dropped under congestion, and a loaded machine lost some here
+                pub = driver.declare_publisher("robot/r0/raw/scan",
+                                               reliability=zenoh.Reliability.RELIABLE,
+                                               congestion_control=zenoh.CongestionControl.BLOCK)
                 deadline = time.monotonic() + 20
                 while not got and time.monotonic() < deadline:  # linked through the router
                     pub.put(b"-1")

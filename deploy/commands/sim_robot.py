@@ -49,7 +49,8 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
                 if source.finished:
                     break
                 continue
-            # odometry and truth first: an agent pairs each scan with the latest before it
+            # odometry and truth first (an agent pairs each scan with those of its stamp,
+            # and waits for them less often this way)
             odom_pub.put(encode(Odometry(robot_id, frame.stamp, frame.odom_pose)))
             truth_pub.put(encode(PoseStamped(robot_id, frame.stamp, frame.true_pose)))
             scan_pub.put(encode(frame.scan))
