@@ -63,8 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false")
     parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
-                        help="--source log: hector without the real logs' odometry prior "
-                             "(deploy.replay.LOG_ODOMETRY_PRIOR)")
+                        help="--source log or zenoh: hector without the real logs' odometry "
+                             "prior (deploy.replay.LOG_ODOMETRY_PRIOR)")
     parser.add_argument("--max-unacked", type=int, default=1,
                         help="fast mode: registrations in flight before waiting for acks")
     parser.add_argument("--drop-late", type=float, default=0.0, metavar="S",
@@ -132,10 +132,14 @@ def run(args: argparse.Namespace) -> int:
     # matching holds the GIL through numba; Zenoh's callbacks (tiles, acks) need it too
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     base = MappingConfig()
-    if args.source == "log" and args.odometry_prior:
+    if args.source in ("log", "zenoh") and args.odometry_prior:
         from deploy.replay import log_hector
 
-        base = replace(base, hector=log_hector(base.hector))  # as the serial replay
+        # a driver's stream (a real robot, or a sim-robot showing the robot only its own
+        # body) as the real logs: without the prior, a robot starting down an empty corridor
+        # slid along it (serial, office_maze r2 alone: ATE 0.126 / 0.078 m on seeds 0 / 1,
+        # 0.035 with it; the in-process sim sees the fleet's bodies there and keeps it off)
+        base = replace(base, hector=log_hector(base.hector))
     config = AgentConfig(
         robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
