@@ -181,3 +181,23 @@ def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them(monkey
     replica.on_tile_sample(key, center_tile(5, 3.0, map_version=13))
     assert replica.apply_pending() == 1
     assert np.any(replica.store.tile(0, 0, 0)[0] != 3.0) and replica.written_back > 2
+
+
+def test_a_drivers_stream_gets_the_real_logs_odometry_prior_the_in_process_sim_not():
+    import argparse
+
+    from deploy.commands.agent import add_arguments, agent_config
+    from deploy.replay import LOG_ODOMETRY_PRIOR
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+
+    def hector(*argv):
+        return agent_config(parser.parse_args(["--robot", "r0", *argv])).mapping.hector
+
+    for source in ("zenoh", "log"):
+        h = hector("--source", source, "--initial-pose", "0,0,0")
+        assert {k: getattr(h, k) for k in LOG_ODOMETRY_PRIOR} == LOG_ODOMETRY_PRIOR
+        off = hector("--source", source, "--initial-pose", "0,0,0", "--no-odom-prior")
+        assert off.odometry_prior_translation == 0.0 and off.odometry_prior_angle == 0.0
+    assert hector("--source", "sim").odometry_prior_translation == 0.0

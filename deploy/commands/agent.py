@@ -116,21 +116,14 @@ def _with_gate(mapping, gate: tuple[float, float] | None):
         hector_min_angle=None, gmapping_min_distance=None, gmapping_min_angle=None))
 
 
-def run(args: argparse.Namespace) -> int:
+def agent_config(args: argparse.Namespace):
+    """The AgentConfig of parsed `mrmap agent` arguments."""
     from dataclasses import replace
 
     from mapping.config import MappingConfig
     from mapping.matching import MatcherKind
-    from protocol.endpoints import config_from_args
-    from protocol.errors import MrmapError
-    from robot_agent.agent import run_agent
     from robot_agent.config import AgentConfig, SourceKind
 
-    from ._process import setup_logging, stop_on_signals
-
-    setup_logging(args.verbose)
-    # matching holds the GIL through numba; Zenoh's callbacks (tiles, acks) need it too
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     base = MappingConfig()
     if args.source in ("log", "zenoh") and args.odometry_prior:
         from deploy.replay import log_hector
@@ -140,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         # slid along it (serial, office_maze r2 alone: ATE 0.126 / 0.078 m on seeds 0 / 1,
         # 0.035 with it; the in-process sim sees the fleet's bodies there and keeps it off)
         base = replace(base, hector=log_hector(base.hector))
-    config = AgentConfig(
+    return AgentConfig(
         robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
         duration_s=args.duration, fast=args.fast, fleet_bodies=args.fleet_bodies,
@@ -156,6 +149,19 @@ def run(args: argparse.Namespace) -> int:
         state_dir=args.state_dir or (args.out / "state" if args.out is not None
                                      else Path.home() / ".mrmap" / "state" / args.robot),
         outbox_max_pending=args.outbox_max, resume=args.resume)
+
+
+def run(args: argparse.Namespace) -> int:
+    from protocol.endpoints import config_from_args
+    from protocol.errors import MrmapError
+    from robot_agent.agent import run_agent
+
+    from ._process import setup_logging, stop_on_signals
+
+    setup_logging(args.verbose)
+    # matching holds the GIL through numba; Zenoh's callbacks (tiles, acks) need it too
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    config = agent_config(args)
     try:
         conf = config_from_args(args)
         stop = stop_on_signals()
