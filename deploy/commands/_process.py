@@ -4,6 +4,7 @@ argument types used by more than one command."""
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
 import signal
 import threading
@@ -14,6 +15,9 @@ def setup_logging(verbose: bool = False) -> None:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
 
 
+SHUTDOWN_STACKS_AFTER_S = 3.0
+
+
 def stop_on_signals() -> threading.Event:
     """An event set by the first SIGINT or SIGTERM (the process then shuts down cleanly)."""
     stop = threading.Event()
@@ -21,6 +25,10 @@ def stop_on_signals() -> threading.Event:
     def handler(signum, _frame):
         logging.getLogger("mrmap").info("signal %d: shutting down", signum)
         stop.set()
+        # still here this long after: every thread's stack to stderr (the log), from
+        # faulthandler's own thread, so a shutdown that hangs says where (a fault run's
+        # agent once outlived its 5 s and was killed -9 without a trace)
+        faulthandler.dump_traceback_later(SHUTDOWN_STACKS_AFTER_S, exit=False)
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
