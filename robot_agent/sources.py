@@ -231,6 +231,10 @@ class SimSource:
         pass
 
 
+# a stamp this far [s] behind a stream's newest: its clock started over, not a late sample
+TIME_RESTART_S = 1.0
+
+
 class StampedPoses:
     """The recent poses of one stream (odometry or truth) by stamp, looked up at a scan's
     stamp: the pose of that stamp, linear between the two around it (angle the short way),
@@ -243,7 +247,10 @@ class StampedPoses:
         if self._poses and stamp <= self._poses[-1][0]:
             if stamp == self._poses[-1][0]:
                 self._poses[-1] = (stamp, pose)
-            return  # out of order: the stream is read forward only
+                return
+            if stamp > self._poses[-1][0] - TIME_RESTART_S:
+                return  # out of order: the stream is read forward only
+            self._poses.clear()  # its clock started over (a restarted driver)
         self._poses.append((float(stamp), pose))
 
     def __bool__(self) -> bool:
@@ -346,6 +353,11 @@ class ZenohRawSource:
                 self._truth.add(msg.stamp, msg.pose)
             else:
                 self._waiting.append((msg, at, time.monotonic()))
+            if time.monotonic() >= deadline:  # a stream that never pairs must not keep
+                frame = self._paired()  # the caller from its stop checks
+                if frame is not None:
+                    self._last_frame = time.monotonic()
+                return frame
 
     def _paired(self) -> Frame | None:
         """The oldest waiting scan with its stamp's odometry (and truth, if that stream has

@@ -201,3 +201,16 @@ def test_a_drivers_stream_gets_the_real_logs_odometry_prior_the_in_process_sim_n
         off = hector("--source", source, "--initial-pose", "0,0,0", "--no-odom-prior")
         assert off.odometry_prior_translation == 0.0 and off.odometry_prior_angle == 0.0
     assert hector("--source", "sim").odometry_prior_translation == 0.0
+
+
+def test_raw_source_follows_a_restarted_drivers_clock():
+    src = ZenohRawSource("r0")
+    src.on_odom(encode(Odometry("r0", 10.0, (1.0, 0.0, 0.0))))
+    src.on_scan(encode(_scan(10.0)))
+    assert src.next_frame(0.5).odom_pose == (1.0, 0.0, 0.0)
+    src.on_odom(encode(Odometry("r0", 9.99, (9.0, 9.0, 0.0))))  # late: ignored
+    src.on_odom(encode(Odometry("r0", 0.025, (0.5, 0.0, 0.0))))  # started over
+    src.on_scan(encode(_scan(0.025)))
+    frame = src.next_frame(0.5)
+    assert frame.stamp == 0.025 and frame.odom_pose == (0.5, 0.0, 0.0)
+    assert src.unpaired == 0
