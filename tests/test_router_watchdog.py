@@ -71,6 +71,14 @@ def _start(conf, stop, relink_after_s, uplink=True):
     return t, out
 
 
+def _await_port(port: int, timeout_s: float) -> None:
+    """Wait (bounded) until the router in its thread listens on port: a client opened
+    before that fails to open (seen in a loaded CI run)."""
+    deadline = time.monotonic() + timeout_s
+    while not tcp_reachable("127.0.0.1", port) and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
 def _await_log(caplog, text: str, timeout_s: float) -> bool:
     """Wait (bounded) until the captured log holds text."""
     deadline = time.monotonic() + timeout_s
@@ -110,6 +118,7 @@ def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog, uplink):
         _await_log(caplog, f"reopening the {what}", 20)
     try:
         assert f"reopening the {what}" in caplog.text
+        _await_port(own_port, 20)
         got = []
         with zenoh.open(zenoh.Config.from_json5(
                 _conf("router", [f"tcp/127.0.0.1:{up_port}"]))) as upstream, \
@@ -141,6 +150,7 @@ def test_local_clients_keep_talking_while_the_uplink_is_reopened(caplog):
         t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
                               [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
         client = _conf("client", connect=[f"tcp/127.0.0.1:{own_port}"])
+        _await_port(own_port, 20)
         got = []
         try:
             with zenoh.open(zenoh.Config.from_json5(client)) as driver, \
