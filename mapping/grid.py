@@ -82,6 +82,17 @@ class LevelGrid:
             slots = self.index[tys - self.ty0, txs - self.tx0].astype(np.int64)
         return slots
 
+    def ensure_one(self, tx: int, ty: int) -> int:
+        """`ensure` for one tile, in scalar steps: a replica creates tiles one at a time as
+        they arrive (measured: ~130 us a new tile through `ensure`'s array work)."""
+        s = self.slot(tx, ty)
+        if s >= 0:
+            return s
+        self._grow_index(tx, ty, tx, ty)
+        s = self._new_slot(tx, ty)
+        self.index[ty - self.ty0, tx - self.tx0] = s
+        return s
+
     def _grow_index(self, x0: int, y0: int, x1: int, y1: int) -> None:
         h, w = self.index.shape
         if h and w and x0 >= self.tx0 and y0 >= self.ty0 and \
@@ -186,8 +197,8 @@ class TileStore:
         s = grid.slot(tx, ty)
         if s >= 0 and grid.versions[s] >= version:
             return False
-        if s < 0:  # (ensure's array work only for a new tile: replicas install ~300 tiles/s)
-            s = int(grid.ensure([tx], [ty])[0])
+        if s < 0:
+            s = grid.ensure_one(tx, ty)
         grid.logodds[s] = data
         grid.versions[s] = version
         grid.refresh_prob([s])

@@ -134,3 +134,18 @@ def test_cell_lookups():
     assert cell_prob(g.index, g.tx0, g.ty0, g.prob, 8, -1, 2) == pytest.approx(
         logodds_to_prob(3.0), abs=1e-6)
     assert cell_prob(g.index, g.tx0, g.ty0, g.prob, 8, -9, 2) == 0.5
+
+
+def test_ensure_one_creates_tiles_as_ensure_does():
+    from mapping.grid import LevelGrid
+
+    rng = np.random.default_rng(5)
+    coords = [tuple(c) for c in rng.integers(-40, 40, size=(300, 2)).tolist()]
+    batch, single = LevelGrid(64, 0.05), LevelGrid(64, 0.05)
+    for tx, ty in coords:
+        expected = int(batch.ensure([tx], [ty])[0])
+        assert single.ensure_one(tx, ty) == expected
+    assert single.n == batch.n == len(set(coords))
+    assert sorted(single.tiles()) == sorted(batch.tiles())
+    for tx, ty in coords:
+        assert single.slot(tx, ty) == batch.slot(tx, ty) >= 0
