@@ -15,7 +15,7 @@ def setup_logging(verbose: bool = False) -> None:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
 
 
-SHUTDOWN_STACKS_AFTER_S = 3.0
+SHUTDOWN_STACKS_AFTER_S = 10.0  # [s] the fault harness waits 30 s before its kill -9
 
 
 def stop_on_signals() -> threading.Event:
