@@ -76,9 +76,7 @@ class LevelGrid:
             keys = np.stack([txs[missing], tys[missing]], axis=1)
             _, first = np.unique(keys, axis=0, return_index=True)
             for k in np.sort(first):
-                tx, ty = int(keys[k, 0]), int(keys[k, 1])
-                s = self._new_slot(tx, ty)
-                self.index[ty - self.ty0, tx - self.tx0] = s
+                self._create(int(keys[k, 0]), int(keys[k, 1]))
             slots = self.index[tys - self.ty0, txs - self.tx0].astype(np.int64)
         return slots
 
@@ -89,6 +87,10 @@ class LevelGrid:
         if s >= 0:
             return s
         self._grow_index(tx, ty, tx, ty)
+        return self._create(tx, ty)
+
+    def _create(self, tx: int, ty: int) -> int:
+        """A new slot for tile (tx, ty), indexed (the index must already cover it)."""
         s = self._new_slot(tx, ty)
         self.index[ty - self.ty0, tx - self.tx0] = s
         return s

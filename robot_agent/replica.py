@@ -120,7 +120,7 @@ class MapReplica:
         self.refused = 0
         self.superseded = 0  # channel samples skipped: a newer one of the tile came after
         self.deferred = 0  # channel samples that waited out of view (installed later or never)
-        self.postponed = 0  # drains cut short by their install budget
+        self.postponed = 0  # drains that stopped at their install budget (more may wait)
         self._own: deque[_Own] = deque(maxlen=OWN_KEPT)
         self._register_params = None
         self._scratch: TileStore | None = None

@@ -335,29 +335,25 @@ class ZenohRawSource:
             if frame is not None:
                 self._last_frame = time.monotonic()
                 return frame
-            wait = deadline - time.monotonic()
+            now = time.monotonic()
+            if now >= deadline:  # also while samples keep coming: the caller checks its stop
+                if self._idle_timeout_s and self._last_frame is not None and \
+                        now - self._last_frame > self._idle_timeout_s:
+                    self.finished = True
+                return None
+            wait = deadline - now
             if self._waiting:  # wake when the oldest scan has waited long enough
-                wait = min(wait, self._waiting[0][2] + self.PAIR_WAIT_S - time.monotonic())
+                wait = min(wait, self._waiting[0][2] + self.PAIR_WAIT_S - now)
             try:
                 what, msg, at = self._inbox.get(timeout=max(0.0, wait))
             except queue.Empty:
-                if time.monotonic() < deadline:
-                    continue  # a waiting scan's time is up
-                if self._idle_timeout_s and self._last_frame is not None and \
-                        time.monotonic() - self._last_frame > self._idle_timeout_s:
-                    self.finished = True
-                return None
+                continue
             if what == "odom":
                 self._odom.add(msg.stamp, msg.pose)
             elif what == "truth":
                 self._truth.add(msg.stamp, msg.pose)
             else:
                 self._waiting.append((msg, at, time.monotonic()))
-            if time.monotonic() >= deadline:  # a stream that never pairs must not keep
-                frame = self._paired()  # the caller from its stop checks
-                if frame is not None:
-                    self._last_frame = time.monotonic()
-                return frame
 
     def _paired(self) -> Frame | None:
         """The oldest waiting scan with its stamp's odometry (and truth, if that stream has
