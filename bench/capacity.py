@@ -101,15 +101,22 @@ class _StatsWatch:
     def __init__(self, session):
         from protocol import keys
         from protocol.codec import decode
+        from protocol.errors import DecodeError
         from protocol.messages import Stats
 
         self.lock = threading.Lock()
         self.registered = 0
         self.queue = 0
+        self.undecodable = 0  # stats samples that did not decode (counted, not fatal)
         self.samples: list[tuple[float, int, int]] = []
 
         def on_stats(sample):
-            s = decode(sample.payload.to_bytes(), expected_type=Stats)
+            try:
+                s = decode(sample.payload.to_bytes(), expected_type=Stats)
+            except DecodeError:
+                with self.lock:
+                    self.undecodable += 1
+                return
             with self.lock:
                 self.registered = sum(s.registered.values())
                 self.queue = s.queue_depth
@@ -208,6 +215,7 @@ def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
                     break
                 best = n
             result["max_robots_40hz"] = best
+            result["stats_undecodable"] = watch.undecodable
     finally:
         children.stop_all()
     shutil.rmtree(tmp, ignore_errors=True)  # kept (config + child logs) only after an error
@@ -244,6 +252,7 @@ def main(argv=None) -> int:
                       "center_cpu_us_per_registration": round(cpu_us, 1) if cpu_us else None,
                       "registrations_per_center_cpu_s": round(1e6 / cpu_us) if cpu_us else None,
                       "workload": "spread" if spread else "same-start",
+                      "stats_undecodable": r.get("stats_undecodable"),
                       "load_avg_1min": os.getloadavg()[0], "trials": r["trials"]}))
     return 0
 

@@ -15,6 +15,9 @@ TOML layout::
 
     [register]                   # optional: mapping.config.RegisterConfig fields
 
+    [limits]                     # optional: center.plausibility.PlausibilityLimits fields
+    max_extent_m = 10000.0       # a pose beyond +-this [m] is refused
+
     [[robots]]
     id = "r0"
     initial_pose = [1.0, 2.0, 0.0]   # x [m], y [m], theta [rad]
@@ -31,6 +34,7 @@ from mapping.config import GridConfig, RegisterConfig
 from protocol.messages import Pose2
 
 from .errors import CenterError
+from .plausibility import PlausibilityLimits
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,7 @@ class CenterConfig:
     queue_capacity: int = 100_000  # registrations waiting for the writer; beyond: refused
     grid: GridConfig = field(default_factory=GridConfig)
     register: RegisterConfig = field(default_factory=RegisterConfig)
+    limits: PlausibilityLimits = field(default_factory=PlausibilityLimits)
 
     @property
     def robot_ids(self) -> frozenset[str]:
@@ -71,6 +76,8 @@ class CenterConfig:
         lines += ["", "[register]"]
         lines += [f"{f.name} = {getattr(self.register, f.name)!r}"
                   for f in fields(self.register)]
+        lines += ["", "[limits]"]
+        lines += [f"{f.name} = {getattr(self.limits, f.name)!r}" for f in fields(self.limits)]
         for r in self.robots:
             x, y, th = r.initial_pose
             lines += ["", "[[robots]]", f"id = {_toml_str(r.robot_id)}",
@@ -95,7 +102,7 @@ def load_center_config(path: str | Path) -> CenterConfig:
 def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterConfig:
     known = {"fleet", "out_dir", "save_period_s", "tile_max_rate_hz",
              "coarse_tile_max_rate_hz", "stats_period_s",
-             "queue_capacity", "grid", "register", "robots"}
+             "queue_capacity", "grid", "register", "limits", "robots"}
     extra = set(raw) - known
     if extra:
         raise CenterError(f"{name}: unknown keys {sorted(extra)}")
@@ -127,6 +134,7 @@ def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterC
             queue_capacity=int(raw.get("queue_capacity", 100_000)),
             grid=GridConfig(**raw.get("grid", {})),
             register=RegisterConfig(**raw.get("register", {})),
+            limits=PlausibilityLimits(**raw.get("limits", {})),
         )
     except (TypeError, ValueError) as e:
         raise CenterError(f"{name}: {e}") from e

@@ -12,10 +12,11 @@ import time
 from dataclasses import dataclass
 
 from protocol.codec import decode
-from protocol.errors import DecodeError
+from protocol.errors import DecodeError, shown
 from protocol.messages import Registration
 
 from .ledger import RegistrationLedger, Verdict
+from .plausibility import PlausibilityCheck
 from .stats import CenterCounters, RateLimitedLog
 
 
@@ -23,13 +24,18 @@ from .stats import CenterCounters, RateLimitedLog
 class QueuedRegistration:
     registration: Registration
     received_at: float  # wall clock [s]
+    # (reason, text) when the plausibility check refused it: the writer counts it and moves
+    # its stream past it in FIFO order (its seq is consumed, its ack stays in order)
+    refusal: tuple[str, str] | None = None
 
 
 class RegistrationIntake:
     def __init__(self, known_robots: frozenset[str], ledger: RegistrationLedger,
                  inbox: queue.Queue, counters: CenterCounters, capacity: int,
-                 refusal_log: RateLimitedLog | None = None):
+                 refusal_log: RateLimitedLog | None = None,
+                 plausibility: PlausibilityCheck | None = None):
         self._known = known_robots
+        self._plausibility = plausibility or PlausibilityCheck()
         self._ledger = ledger
         self._inbox = inbox
         self._counters = counters
@@ -41,17 +47,18 @@ class RegistrationIntake:
         try:
             self._admit(key_robot_id, payload)
         except Exception as e:  # noqa: BLE001 - a callback must never raise into Zenoh
-            self._refuse("internal", f"{type(e).__name__}: {e}")
+            self._refuse("internal", f"{type(e).__name__}: {shown(str(e))}")
 
     def _admit(self, key_robot_id: str | None, payload: bytes) -> None:
         if key_robot_id is None:
             return self._refuse("bad_key", "key is not robot/<id>/register")
+        key_shown = key_robot_id[:40]  # keys are bounded by Zenoh, not by us
         try:
             reg = decode(payload, expected_type=Registration)
         except DecodeError as e:
-            return self._refuse("decode", f"robot/{key_robot_id}/register: {e}")
+            return self._refuse("decode", f"robot/{key_shown}/register: {e}")
         if reg.robot_id != key_robot_id:
-            return self._refuse("robot_mismatch", f"robot/{key_robot_id}/register carries "
+            return self._refuse("robot_mismatch", f"robot/{key_shown}/register carries "
                                 f"robot_id {reg.robot_id!r}")
         if reg.robot_id not in self._known:
             return self._refuse("unknown_robot", f"robot {reg.robot_id!r} is not in the roster")
@@ -66,7 +73,8 @@ class RegistrationIntake:
             return self._refuse(verdict.value, f"robot {reg.robot_id!r} boot {reg.boot_id} "
                                 f"seq {reg.seq} (expected "
                                 f"{self._ledger.next_seq(reg.robot_id, reg.boot_id)})")
-        self._inbox.put(QueuedRegistration(reg, time.time()))
+        now = time.time()
+        self._inbox.put(QueuedRegistration(reg, now, self._plausibility.check(reg, now)))
 
     def _refuse(self, reason: str, text: str) -> None:
         self._counters.count_rejected(reason)

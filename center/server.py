@@ -17,13 +17,15 @@ from mapping.grid import TileStore
 from mapping.register import register_scans
 from protocol import keys
 from protocol.codec import decode, encode
-from protocol.errors import KeyExprError, MrmapError
+from protocol.errors import KeyExprError, MrmapError, shown
 from protocol.geometry import TileGeometry
 from protocol.messages import Scan
 
 from .config import CenterConfig
+from .errors import CenterError
 from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
+from .plausibility import PlausibilityCheck
 from .stats import CenterCounters
 from .wal import CenterWal, LastRegistrations
 from .writer import MapWriter, TileCache
@@ -213,7 +215,8 @@ def run_center(conf_json5: str, config: CenterConfig,
     counters = CenterCounters()
     cache = TileCache()
     intake = RegistrationIntake(config.robot_ids, ledger, inbox, counters,
-                                config.queue_capacity)
+                                config.queue_capacity,
+                                plausibility=PlausibilityCheck(config.limits))
     fleet = config.fleet
     roster = _Roster()
 
@@ -297,6 +300,9 @@ def run_center(conf_json5: str, config: CenterConfig,
             responder.join(timeout=5)
             if wal is not None:
                 wal.close()
+    if not writer.clean_exit:  # a supervisor must see the failure: exit non-zero
+        raise CenterError(f"the writer thread died ({type(writer.error).__name__}: "
+                          f"{shown(str(writer.error))}); the map was not saved at exit")
     registered, rejected, p50, p99 = counters.snapshot()
     log.info("center down: registered %s, rejected %s", registered, rejected)
     result = CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))

@@ -12,6 +12,13 @@ from collections import Counter, deque
 import numpy as np
 
 log = logging.getLogger("mrmap.center")
+MAX_LINE_CHARS = 400  # the longest refusal text logged
+
+
+# a latency outside [0, this] [s] comes from a clock that disagrees with the center's (a
+# robot clock 50 ms ahead gave negative ones, sent_at = 1e308 a NaN percentile): excluded
+# from the percentiles and counted instead
+MAX_LATENCY_S = 3600.0
 
 
 class CenterCounters:
@@ -22,12 +29,16 @@ class CenterCounters:
         self.registered: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self._latency_s: deque[float] = deque(maxlen=latency_window)
+        self.latency_excluded = 0  # latencies outside [0, MAX_LATENCY_S], not in the window
 
     def count_registered(self, robot_id: str, latency_s: float | None) -> None:
         with self._lock:
             self.registered[robot_id] += 1
             if latency_s is not None:
-                self._latency_s.append(latency_s)
+                if 0.0 <= latency_s <= MAX_LATENCY_S:  # False for NaN too
+                    self._latency_s.append(latency_s)
+                else:
+                    self.latency_excluded += 1
 
     def count_rejected(self, reason: str) -> None:
         with self._lock:
@@ -40,8 +51,8 @@ class CenterCounters:
             reg, rej = dict(self.registered), dict(self.rejected)
         if lat.size == 0:
             return reg, rej, 0.0, 0.0
-        p50, p99 = np.percentile(lat * 1e3, [50, 99])
-        return reg, rej, float(p50), float(p99)
+        p50, p99 = (float(v) for v in np.percentile(lat * 1e3, [50, 99]))
+        return reg, rej, p50, p99
 
 
 class RateLimitedLog:
@@ -63,4 +74,6 @@ class RateLimitedLog:
             self._last[reason] = now
             skipped = self._suppressed.pop(reason, 0)
         more = f" (+{skipped} more since last line)" if skipped else ""
+        if len(text) > MAX_LINE_CHARS:  # the texts show values cut already; this bounds all
+            text = text[: MAX_LINE_CHARS - 3] + "..."
         self._logger.warning("refused registration [%s]: %s%s", reason, text, more)

@@ -44,6 +44,9 @@ APPLIED_NAME = "registrations_applied.jsonl"
 WAL_DIR = "wal"
 _HEADER = struct.Struct("<II")
 _MAX_RECORD = 64 << 20
+# set in a record's length word: the registration was refused, not applied (its seq is
+# consumed so its stream moves on; recovery must not re-register it). Records are < 2**26.
+_REFUSED = 1 << 31
 StreamKey = tuple[str, str]
 
 
@@ -83,16 +86,20 @@ class LastRegistrations:
         return dict(self._last)
 
 
-def _frame(payload: bytes) -> bytes:
-    return _HEADER.pack(len(payload), zlib.crc32(payload)) + payload
+def _frame(payload: bytes, refused: bool = False) -> bytes:
+    return _HEADER.pack(len(payload) | (_REFUSED if refused else 0),
+                        zlib.crc32(payload)) + payload
 
 
-def _read_segment(path: Path) -> list[Registration]:
-    """Every intact record of a segment; a torn/corrupt tail is cut off (logged)."""
+def _read_segment(path: Path) -> list[tuple[Registration, bool]]:
+    """Every intact record of a segment, with whether it was refused; a torn/corrupt tail is
+    cut off (logged)."""
     data = path.read_bytes()
     regs, pos = [], 0
     while pos + _HEADER.size <= len(data):
         length, crc = _HEADER.unpack_from(data, pos)
+        refused = bool(length & _REFUSED)
+        length &= ~_REFUSED
         end = pos + _HEADER.size + length
         if length > _MAX_RECORD or end > len(data):
             break
@@ -100,7 +107,7 @@ def _read_segment(path: Path) -> list[Registration]:
         if zlib.crc32(payload) != crc:
             break
         try:
-            regs.append(decode(payload, expected_type=Registration))
+            regs.append((decode(payload, expected_type=Registration), refused))
         except DecodeError:
             break
         pos = end
@@ -172,11 +179,13 @@ class CenterWal:
             last = max(last, k)
             if n is not None and k <= n:
                 continue
-            for reg in _read_segment(path):
+            for reg, refused in _read_segment(path):
                 key = (reg.robot_id, reg.boot_id)
                 if reg.seq <= rec.streams.get(key, -1):
                     continue  # cannot happen with one writer; never apply twice
                 rec.streams[key] = reg.seq
+                if refused:
+                    continue  # its seq is consumed; it is not in the map
                 rec.tail.append(reg)
                 rec.last[reg.robot_id] = encode(reg)
         applied_path = self.out_dir / APPLIED_NAME
@@ -201,14 +210,17 @@ class CenterWal:
         self._file = open(self.dir / f"seg-{self._segment:08d}.bin", "ab")  # noqa: SIM115
 
     # -- appending ------------------------------------------------------------------------
-    def append(self, reg: Registration) -> bytes:
+    def append(self, reg: Registration, refused: bool = False) -> bytes:
         """Log one applied registration (and its applied record); durable at `sync`.
+        `refused`: one the writer refused; logged so that a restarted center's stream
+        continues after its seq, with no applied record and never re-registered.
         Returns its encoding."""
         payload = encode(reg)
         try:
-            self._file.write(_frame(payload))
+            self._file.write(_frame(payload, refused))
             self._file.flush()
-            self._write_applied(reg)
+            if not refused:
+                self._write_applied(reg)
         except OSError as e:
             raise WalError(f"write-ahead log {self.dir}: write failed: {e}") from e
         self._unsynced += 1

@@ -20,16 +20,16 @@ from typing import Protocol
 
 from mapping.config import RegisterConfig
 from mapping.grid import TileStore
-from mapping.register import register_scans
+from mapping.register import RegisterError, register_scans
 from protocol.codec import encode
-from protocol.errors import MrmapError
-from protocol.messages import Ack, MapMeta, Stats, Tile
+from protocol.errors import shown
+from protocol.messages import Ack, MapMeta, Registration, Stats, Tile
 
 from .coalesce import TileCoalescer, TileId
 from .intake import QueuedRegistration
 from .ledger import RegistrationLedger
 from .mapfiles import SNAPSHOT_NAME, save_map_files, save_snapshot
-from .stats import CenterCounters
+from .stats import CenterCounters, RateLimitedLog
 
 log = logging.getLogger("mrmap.center")
 
@@ -89,6 +89,9 @@ class MapWriter:
         self._out_dir = out_dir
         self._save_period_s = save_period_s
         self.applied = 0
+        self._refusals = RateLimitedLog()
+        self.clean_exit = False  # set when run() returns after its final save
+        self.error: BaseException | None = None  # what ended run() otherwise
         self._saver: threading.Thread | None = None
         self._wal = wal  # center.wal.CenterWal or None: applied registrations logged, acked after
         self._last = last  # center.wal.LastRegistrations or None
@@ -101,6 +104,9 @@ class MapWriter:
             if self._wal is not None else None
         try:
             self._run(stop, syncer)
+        except Exception as e:  # noqa: BLE001 - recorded: run_center exits non-zero on it
+            self.error = e
+            log.exception("the writer thread failed")
         finally:
             if syncer is not None:
                 syncer.shutdown()
@@ -145,22 +151,44 @@ class MapWriter:
         self._publish_acks()
         self._publish_stats()
         self.save()
+        self.clean_exit = True
 
     # -- steps ----------------------------------------------------------------------------
     def _apply(self, batch: list[QueuedRegistration]) -> None:
-        """RegisterScan for a batch in FIFO order (one numba call for scans of one layout)."""
-        regs = [item.registration for item in batch]
-        try:
-            register_scans(self.store, [r.pose for r in regs], [r.scan for r in regs],
-                           self._params)
-        except MrmapError:
-            for reg in regs:  # find the one RegisterScan refuses; apply the others
-                self._apply_one(reg)
-        else:
+        """RegisterScan for a batch in FIFO order (one numba call per run of scans of one
+        layout); the ones the intake marked implausible are refused in their place."""
+        run: list[Registration] = []
+        for item in batch:
+            if item.refusal is None:
+                run.append(item.registration)
+                continue
+            self._register_run(run)
+            run = []
+            self._refuse(item.registration, *item.refusal)
+        self._register_run(run)
+        self._coalescer.mark(self.store.pop_dirty())
+        self._publish_applied([item.registration for item in batch])
+
+    def _register_run(self, regs: list[Registration]) -> None:
+        """Register `regs` in order; one RegisterScan fails is refused, the rest applied (a
+        failure never escapes: it would end the writer, and the center with it)."""
+        while regs:
+            try:
+                register_scans(self.store, [r.pose for r in regs], [r.scan for r in regs],
+                               self._params)
+            except RegisterError as e:  # regs[:e.index] are in the map
+                for reg in regs[: e.index]:
+                    self._applied(reg)
+                self._refuse(regs[e.index], "register_error", str(e))
+                regs = regs[e.index + 1:]
+                continue
+            except Exception:  # noqa: BLE001 - raised before any scan was written
+                for reg in regs:  # find the one RegisterScan refuses; apply the others
+                    self._apply_one(reg)
+                return
             for reg in regs:
                 self._applied(reg)
-        self._coalescer.mark(self.store.pop_dirty())
-        self._publish_applied(regs)
+            return
 
     def _publish_applied(self, regs) -> None:
         """Applied notices (Ack durable=False), before the batch's tiles go out: an agent
@@ -174,16 +202,20 @@ class MapWriter:
     def _apply_one(self, reg) -> None:
         try:  # the batch kernel with one scan: the one warm_up compiled
             register_scans(self.store, [reg.pose], [reg.scan], self._params)
-        except MrmapError as e:
-            # validated input RegisterScan still refuses: count it, skip it, keep the stream
-            # moving (the seq is consumed so later ones are not blocked behind it)
-            log.error("robot %s seq %d: RegisterScan refused it: %s", reg.robot_id, reg.seq, e)
-            self._counters.count_rejected("register_error")
-            if self._wal is not None:
-                self._wal.append(reg)
-            self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
+        except Exception as e:  # noqa: BLE001 - one registration must not end the writer
+            self._refuse(reg, "register_error", f"{type(e).__name__}: {shown(str(e), 200)}")
             return
         self._applied(reg)
+
+    def _refuse(self, reg: Registration, reason: str, text: str) -> None:
+        """Count and log a registration refused here, and consume its seq (logged as refused
+        in the WAL) so that the stream moves on: later ones are not blocked behind it, and
+        the sender's resends of it are duplicates."""
+        self._refusals.warn(reason, f"robot {reg.robot_id!r} seq {reg.seq}: {text}")
+        self._counters.count_rejected(reason)
+        if self._wal is not None:
+            self._wal.append(reg, refused=True)
+        self._ledger.applied(reg.robot_id, reg.boot_id, reg.seq)
 
     def _applied(self, reg) -> None:
         payload = self._wal.append(reg) if self._wal is not None else None
@@ -214,7 +246,8 @@ class MapWriter:
     def _publish_stats(self) -> None:
         registered, rejected, p50, p99 = self._counters.snapshot()
         self._link.publish_stats(encode(Stats(time.time(), self._inbox.qsize(), registered,
-                                              rejected, p50, p99)))
+                                              rejected, p50, p99,
+                                              self._counters.latency_excluded)))
 
     def _publish_meta(self) -> None:
         g, p = self.store.geometry, self._params

@@ -27,13 +27,18 @@ from protocol.geometry import TileGeometry
 from .errors import MappingError
 
 _INDEX_MARGIN = 4  # tiles of slack added around the index bbox when it grows
+# the largest tile index of a level (entries of its int32 bbox index: 256 MiB); a map that
+# would need more is refused (MappingError), since a far-off pose must fail, not swap or die
+MAX_INDEX_ENTRIES = 1 << 26
 
 
 class LevelGrid:
     """The tiles of one level. Arrays are public so kernels can take them directly."""
 
-    def __init__(self, tile_size: int, cell_size: float, capacity: int = 64):
+    def __init__(self, tile_size: int, cell_size: float, capacity: int = 64,
+                 max_index_entries: int = MAX_INDEX_ENTRIES):
         self.tile_size = tile_size
+        self.max_index_entries = max_index_entries
         self.cell_size = cell_size
         self.tx0 = 0
         self.ty0 = 0
@@ -95,17 +100,38 @@ class LevelGrid:
         self.index[ty - self.ty0, tx - self.tx0] = s
         return s
 
-    def _grow_index(self, x0: int, y0: int, x1: int, y1: int) -> None:
+    def index_shape_for(self, x0: int, y0: int, x1: int, y1: int) -> tuple[int, int] | None:
+        """The (rows, cols) the index grows to so that it covers tiles x0..x1, y0..y1 (None:
+        it covers them already). MappingError if that exceeds `max_index_entries`."""
         h, w = self.index.shape
         if h and w and x0 >= self.tx0 and y0 >= self.ty0 and \
                 x1 < self.tx0 + w and y1 < self.ty0 + h:
-            return
+            return None
         if h and w:
             x0, y0 = min(x0, self.tx0), min(y0, self.ty0)
             x1, y1 = max(x1, self.tx0 + w - 1), max(y1, self.ty0 + h - 1)
         m = _INDEX_MARGIN
+        rows, cols = y1 - y0 + 1 + 2 * m, x1 - x0 + 1 + 2 * m
+        if rows * cols > self.max_index_entries:
+            raise MappingError(
+                f"tile index: tiles x {x0}..{x1}, y {y0}..{y1} need {rows} x {cols} index "
+                f"entries, more than {self.max_index_entries} (a pose or tile far off the map)")
+        return rows, cols
+
+    def _grow_index(self, x0: int, y0: int, x1: int, y1: int) -> None:
+        shape = self.index_shape_for(x0, y0, x1, y1)
+        if shape is None:
+            return
+        h, w = self.index.shape
+        if h and w:
+            x0, y0 = min(x0, self.tx0), min(y0, self.ty0)
+        m = _INDEX_MARGIN
         nx0, ny0 = x0 - m, y0 - m
-        new = np.full((y1 - y0 + 1 + 2 * m, x1 - x0 + 1 + 2 * m), -1, dtype=np.int32)
+        try:
+            new = np.full(shape, -1, dtype=np.int32)
+        except MemoryError as e:
+            raise MappingError(f"tile index: {shape[0]} x {shape[1]} entries cannot be "
+                               "allocated") from e
         if h and w:
             new[self.ty0 - ny0:self.ty0 - ny0 + h, self.tx0 - nx0:self.tx0 - nx0 + w] = self.index
         self.index, self.tx0, self.ty0 = new, nx0, ny0
@@ -114,11 +140,13 @@ class LevelGrid:
     def _new_slot(self, tx: int, ty: int) -> int:
         if self.n == self.logodds.shape[0]:
             cap = max(64, 2 * self.n)
-            self.logodds = _grow(self.logodds, cap, 0.0)
-            self.prob = _grow(self.prob, cap, 0.5)
-            self.versions = _grow(self.versions, cap, 0)
-            self.coords = _grow(self.coords, cap, 0)
-            self.dirty = _grow(self.dirty, cap, 0)
+            try:  # all five first, then swap: a failure leaves the level as it was
+                grown = [_grow(a, cap, fill) for a, fill in (
+                    (self.logodds, 0.0), (self.prob, 0.5), (self.versions, 0),
+                    (self.coords, 0), (self.dirty, 0))]
+            except MemoryError as e:
+                raise MappingError(f"tile pool: {cap} tiles cannot be allocated") from e
+            self.logodds, self.prob, self.versions, self.coords, self.dirty = grown
             self.layout += 1
         s = self.n
         self.coords[s] = (tx, ty)

@@ -169,6 +169,7 @@ DEFAULT_PARAMS = RegisterConfig()
 _OK = 0
 _MISSING_TILES = 1
 _GROW = 2
+_OUT_OF_RANGE = 3  # the scan reaches cells beyond _MAX_CELL: refused, nothing written
 
 # info[] slots written by the kernels
 _I_I0, _I_J0, _I_W, _I_H, _I_NCROSS, _I_NMISS, _I_NEED_MASK = range(7)
@@ -194,6 +195,21 @@ _FLOOR_EPS = 2.0 ** -20
 _USE_PEXT = numba.config.CPU_NAME is None and \
     llvm_binding.get_host_cpu_features().get("bmi2", False)
 _ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
+# the farthest fine cell a scan may reach, per axis: cell and bbox arithmetic stays far from
+# int64 overflow (a pose of 1e300 m segfaulted the kernel) and tile indices fit the codec's
+_MAX_CELL = float(1 << 31)
+# the largest bounding box of one scan [fine cells] the scratch masks grow to (~32 MiB a
+# mask level): beyond it the scan is refused instead of exhausting memory
+_MAX_MASK_CELLS = 1 << 28
+
+
+class RegisterError(MappingError):
+    """RegisterScan refused scan `index` of a call: the scans before it were written, it and
+    the ones after it were not (and the store is consistent)."""
+
+    def __init__(self, message: str, index: int):
+        super().__init__(message)
+        self.index = index
 
 
 class ScanRaster:
@@ -267,6 +283,9 @@ class ScanRaster:
         need_mask = int(self.info[_I_NEED_MASK])
         need_cross = int(self.info[_I_NEED_CROSS])
         h = int(self.info[_I_H])
+        if need_mask > _MAX_MASK_CELLS:
+            raise MappingError(f"register: a scan spanning {need_mask} cells is more than "
+                               f"{_MAX_MASK_CELLS} (ranges too long for the resolution)")
         mask_cells = max(self.mask_cells, 2 * need_mask)
         rows = max(self.row_start.size - 2, 2 * h)
         cross = max(self.cross_x.size, 2 * need_cross)
@@ -381,8 +400,12 @@ def register_scan(store: TileStore, pose, scan: Scan,
     ranges = scan.ranges
     if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1:
         ranges = np.ascontiguousarray(ranges, dtype=np.float32).ravel()
-    _register_one(store, raster, x, y, th, ranges, float(scan.range_min),
-                  float(scan.range_max))
+    _check_reach(store, np.array([[x, y]]), scan, 0)
+    try:
+        _register_one(store, raster, x, y, th, ranges, float(scan.range_min),
+                      float(scan.range_max))
+    except Exception as e:
+        raise _refused(store, e, 0) from e
     store.map_version += 1
 
 
@@ -407,10 +430,45 @@ def register_scans(store: TileStore, poses, scans, params: RegisterConfig = DEFA
         raster.beams(s0)
         ranges = np.ascontiguousarray(np.stack([s.ranges for s in scans[k:e]]),
                                       dtype=np.float32)
-        _register_batch(store, raster, poses[k:e], ranges, float(s0.range_min),
-                        float(s0.range_max))
+        _check_reach(store, poses[k:e, :2], s0, k)
+        try:
+            _register_batch(store, raster, poses[k:e], ranges, float(s0.range_min),
+                            float(s0.range_max))
+        except RegisterError as err:  # scans k .. k + err.index - 1 were written
+            store.map_version += err.index
+            raise _refused(store, err, k + err.index) from err
+        except Exception as err:
+            raise _refused(store, err, k) from err
         store.map_version += e - k
         k = e
+
+
+def _reach_cells(store: TileStore, scan: Scan) -> float:
+    """How far [fine cells] a beam of `scan` may reach from the sensor (see _raster_scan)."""
+    p = scan_raster(store).params
+    r = max(min(p[5], scan.range_max), min(p[4], scan.range_max))
+    return r / store.geometry.resolution + 2.0
+
+
+def _check_reach(store: TileStore, xy: np.ndarray, scan: Scan, first: int) -> None:
+    """RegisterError for the first sensor position in `xy` [m] whose scan could reach beyond
+    _MAX_CELL (the kernel refuses those too: this names it before anything is written)."""
+    limit = (_MAX_CELL - _reach_cells(store, scan)) * store.geometry.resolution
+    far = np.flatnonzero(~(np.abs(xy) < limit).all(axis=1))
+    if far.size:
+        x, y = (float(v) for v in xy[far[0]])
+        raise RegisterError(f"register: pose ({x:.6g}, {y:.6g}) m is beyond the grid's "
+                            f"reach (|x|, |y| < {limit:.3g} m)", first + int(far[0]))
+
+
+def _refused(store: TileStore, error: Exception, index: int) -> RegisterError:
+    """The RegisterError for a failure while writing scan `index`. The scratch is dropped:
+    it may hold the failed scan's masks, which the next scan must not inherit."""
+    store.scratch.pop("register", None)
+    if isinstance(error, RegisterError):
+        return RegisterError(str(error), index)
+    return RegisterError(f"register: scan {index} refused ({type(error).__name__}: "
+                         f"{str(error)[:200]})", index)
 
 
 def _fill_gap(params: RegisterConfig, fill_gap: float | None) -> float:
@@ -451,27 +509,38 @@ def _register_one(store, raster, x, y, th, ranges, range_min, range_max) -> None
         if status != _GROW:
             break
         raster.grow()
+    if status == _OUT_OF_RANGE:
+        raise MappingError(f"register: pose ({x:.6g}, {y:.6g}) m is beyond the grid's reach")
     while status == _MISSING_TILES:
         _allocate_missing(store, raster)
         status = _plan_apply(*raster.plan_args(), raster.params,
                              *_level_arrays(raster, store.levels))
 
 
-def _register_batch(store, raster, poses, ranges, range_min, range_max) -> None:
+def _register_batch(store, raster, poses, ranges, range_min, range_max) -> int:
+    """Write the scans in turn; returns how many were written (all, unless it raises: then
+    the scans before the failing one, which the caller learns through `_refused`)."""
     c0 = store.geometry.resolution
     k = 0
-    while k < poses.shape[0]:
-        k, status = _raster_batch(poses, ranges, k, range_min, range_max, c0, raster.closed,
-                                  raster.params, *raster.scan_args(),
-                                  *_level_arrays(raster, store.levels))
-        if status == _GROW:
-            raster.grow()
-            continue  # scan k again: nothing of it was written
-        while status == _MISSING_TILES:
-            _allocate_missing(store, raster)
-            status = _plan_apply(*raster.plan_args(), raster.params,
-                                 *_level_arrays(raster, store.levels))
-        k += 1
+    try:
+        while k < poses.shape[0]:
+            k, status = _raster_batch(poses, ranges, k, range_min, range_max, c0,
+                                      raster.closed, raster.params, *raster.scan_args(),
+                                      *_level_arrays(raster, store.levels))
+            if status == _GROW:
+                raster.grow()
+                continue  # scan k again: nothing of it was written
+            if status == _OUT_OF_RANGE:
+                raise MappingError(f"register: pose ({poses[k, 0]:.6g}, {poses[k, 1]:.6g}) m "
+                                   "is beyond the grid's reach")
+            while status == _MISSING_TILES:
+                _allocate_missing(store, raster)
+                status = _plan_apply(*raster.plan_args(), raster.params,
+                                     *_level_arrays(raster, store.levels))
+            k += 1
+    except Exception as e:
+        raise RegisterError(str(e), k) from e
+    return k
 
 
 def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
@@ -480,8 +549,12 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
         # more than the buffer holds: grow it; the plan pass will report the rest next time
         raster.missing = np.zeros((2 * int(raster.info[_I_NMISS]), 3), dtype=np.int64)
         raster._scan_args = None
-    for lv in range(store.geometry.levels):
-        sel = m[m[:, 0] == lv]
+    chosen = [(lv, m[m[:, 0] == lv]) for lv in range(store.geometry.levels)]
+    for lv, sel in chosen:  # every level's index growth checked before any tile is made
+        if sel.shape[0]:
+            store.levels[lv].index_shape_for(int(sel[:, 1].min()), int(sel[:, 2].min()),
+                                             int(sel[:, 1].max()), int(sel[:, 2].max()))
+    for lv, sel in chosen:
         if sel.shape[0]:
             store.levels[lv].ensure(sel[:, 1], sel[:, 2])
 
@@ -521,7 +594,8 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, bea
                  extents, tile_slots, tile_changed, tile_dims, missing, queue, info, pool_tmp,
                  indices, origins, logodds, probs, versions, dirty, states, state_versions):
     """Rasterise one scan into the fine bit masks, pool the coarse ones, then plan + apply.
-    Returns _OK, _MISSING_TILES (masks kept for _plan_apply) or _GROW (nothing written).
+    Returns _OK, _MISSING_TILES (masks kept for _plan_apply), _GROW or _OUT_OF_RANGE (nothing
+    written).
     beam rows: cos, sin of the beam angles, 1 / chord, then scratch end x, end y, length,
     cut [cells]."""
     n_levels = len(free_bits)
@@ -538,6 +612,11 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, bea
     st = math.sin(th)
     sx = x / c0  # sensor, in fine cells: cell (i, j) spans [i, i+1) x [j, j+1)
     sy = y / c0
+    # no beam reaches further than this [cells]; beyond _MAX_CELL the int64 cell arithmetic
+    # below would overflow (NaN fails the test too)
+    reach = max(min(usable, range_max), min(max_range_clear, range_max)) / c0 + 2.0
+    if not (abs(sx) + reach < _MAX_CELL and abs(sy) + reach < _MAX_CELL):
+        return _OUT_OF_RANGE
     bx0 = math.floor(sx)
     bx1 = bx0
     by0 = math.floor(sy)

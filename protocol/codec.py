@@ -34,7 +34,7 @@ import re
 import msgpack
 import numpy as np
 
-from .errors import DecodeError, EncodeError, KeyExprError
+from .errors import DecodeError, EncodeError, KeyExprError, shown
 from .keys import KeyKind, ParsedKey, parse_key
 from .messages import (
     SCHEMA_VERSION,
@@ -116,7 +116,8 @@ def _fields_out(msg) -> dict:
                 "registered": {str(k): int(v) for k, v in msg.registered.items()},
                 "rejected": {str(k): int(v) for k, v in msg.rejected.items()},
                 "latency_p50_ms": float(msg.latency_p50_ms),
-                "latency_p99_ms": float(msg.latency_p99_ms)}
+                "latency_p99_ms": float(msg.latency_p99_ms),
+                "latency_excluded": int(msg.latency_excluded)}
     raise EncodeError(f"encode: {type(msg).__name__} is not a protocol message")
 
 
@@ -210,13 +211,13 @@ def _array(d: dict, name: str, path: str, dtype: np.dtype, ndim: int, max_len: i
     if type(v) is not dict:
         raise DecodeError(f"{where}: expected an array map, got {type(v).__name__}")
     if v.get("dtype") != dtype.str:
-        raise DecodeError(f"{where}: dtype {v.get('dtype')!r}, expected {dtype.str!r}")
+        raise DecodeError(f"{where}: dtype {shown(v.get('dtype'))}, expected {dtype.str!r}")
     shape = v.get("shape")
     if type(shape) is not list or len(shape) != ndim:
-        raise DecodeError(f"{where}: shape {shape!r} is not {ndim}-dimensional")
+        raise DecodeError(f"{where}: shape {shown(shape)} is not {ndim}-dimensional")
     for s in shape:
         if type(s) is not int or not 0 <= s <= max_len:
-            raise DecodeError(f"{where}: shape {shape!r} has a size outside [0, {max_len}]")
+            raise DecodeError(f"{where}: shape {shown(shape)} has a size outside [0, {max_len}]")
     raw = v.get("data")
     if type(raw) is not bytes:
         raise DecodeError(f"{where}: data must be bytes, got {type(raw).__name__}")
@@ -321,9 +322,9 @@ def _counts(d, name: str, path: str) -> dict[str, int]:
         raise DecodeError(f"{path}.{name}: {len(v)} entries > {MAX_STATS_ENTRIES}")
     for k, c in v.items():
         if type(k) is not str or not 0 < len(k) <= 64:
-            raise DecodeError(f"{path}.{name}: key {k!r} is not a string of 1..64 chars")
+            raise DecodeError(f"{path}.{name}: key {shown(k)} is not a string of 1..64 chars")
         if type(c) is not int or not 0 <= c <= MAX_SEQ:
-            raise DecodeError(f"{path}.{name}[{k!r}]: {c!r} is not an integer in "
+            raise DecodeError(f"{path}.{name}[{shown(k)}]: {shown(c)} is not an integer in "
                               f"[0, {MAX_SEQ}]")
     return dict(v)
 
@@ -337,7 +338,8 @@ def _stats(d, path: str) -> Stats:
                  queue_depth=_int(d, "queue_depth", path, 0, MAX_SEQ),
                  registered=_counts(d, "registered", path),
                  rejected=_counts(d, "rejected", path),
-                 latency_p50_ms=p50, latency_p99_ms=p99)
+                 latency_p50_ms=p50, latency_p99_ms=p99,
+                 latency_excluded=_int(d, "latency_excluded", path, 0, MAX_SEQ, 0))
 
 
 def _decode_body(body, expected_type, tile_size):
@@ -347,12 +349,12 @@ def _decode_body(body, expected_type, tile_size):
     if version is _MISSING:
         raise DecodeError("message.v: missing schema version")
     if type(version) is not int or version != SCHEMA_VERSION:
-        raise DecodeError(f"message.v: schema version {version!r} not supported "
+        raise DecodeError(f"message.v: schema version {shown(version)} not supported "
                           f"(this is {SCHEMA_VERSION})")
     name = body.get("t")
     cls = MESSAGE_TYPES.get(name) if type(name) is str else None
     if cls is None:
-        raise DecodeError(f"message.t: unknown message type {name!r}")
+        raise DecodeError(f"message.t: unknown message type {shown(name)}")
     if expected_type is not None and cls is not expected_type:
         raise DecodeError(f"message.t: got {name}, expected {expected_type.__name__}")
     if cls is Registration:
@@ -384,13 +386,14 @@ def decode(data, expected_type: type | None = None, *, tile_size: int | None = N
     try:
         body = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises many types (ExtraData, FormatError, ValueError...)
-        raise DecodeError(f"message: not valid msgpack ({type(exc).__name__}: {exc})") from None
+        raise DecodeError(f"message: not valid msgpack ({type(exc).__name__}: "
+                          f"{shown(str(exc))})") from None
     try:
         return _decode_body(body, expected_type, tile_size)
     except DecodeError:
         raise
     except Exception as exc:  # the boundary: nothing but DecodeError may escape
-        raise DecodeError(f"message: invalid ({type(exc).__name__}: {exc})") from None
+        raise DecodeError(f"message: invalid ({type(exc).__name__}: {shown(str(exc))})") from None
 
 
 def decode_for_key(key: str, data, *, tile_size: int | None = None) -> tuple[ParsedKey, object]:
@@ -400,18 +403,18 @@ def decode_for_key(key: str, data, *, tile_size: int | None = None) -> tuple[Par
     try:
         parsed = parse_key(str(key))
     except KeyExprError as exc:
-        raise DecodeError(f"key: {exc}") from None
+        raise DecodeError(f"key: {shown(str(exc))}") from None
     expected = KIND_TYPES.get(parsed.kind)
     if expected is None:
-        raise DecodeError(f"key {key!r}: {parsed.kind.name} keys carry no message")
+        raise DecodeError(f"key {shown(key)}: {parsed.kind.name} keys carry no message")
     msg = decode(data, expected, tile_size=tile_size)
     fields = parsed.fields
     robot_id = fields.get("robot_id")
     if robot_id is not None and hasattr(msg, "robot_id") and msg.robot_id != robot_id:
         raise DecodeError(f"{expected.__name__}.robot_id: {msg.robot_id!r} does not match key "
-                          f"{key!r}")
+                          f"{shown(key)}")
     if expected is Tile and (msg.level, msg.tx, msg.ty) != (fields["level"], fields["tx"],
                                                              fields["ty"]):
         raise DecodeError(f"Tile: level/tx/ty ({msg.level}, {msg.tx}, {msg.ty}) do not match "
-                          f"key {key!r}")
+                          f"key {shown(key)}")
     return parsed, msg

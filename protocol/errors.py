@@ -34,3 +34,23 @@ class EndpointConfigError(ProtocolError):
 
 class EncodeError(ProtocolError):
     """A message could not be encoded (not a protocol message, or a field of the wrong type)."""
+
+
+SHOWN_CHARS = 80  # the most of one value an error text shows
+
+
+def shown(value, limit: int = SHOWN_CHARS) -> str:
+    """repr(value) cut to `limit` characters (with how long it was), for error texts: a
+    megabyte-long field must not become a megabyte-long log line. Floats in %g form."""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, dict) and len(value) > limit:
+        return f"<dict of {len(value)}>"
+    if isinstance(value, str | bytes | bytearray | list | tuple) and len(value) > 4 * limit:
+        text = repr(value[: 4 * limit])  # no repr of the whole: it may be megabytes
+    else:
+        text = repr(value)
+    if len(text) <= limit:
+        return text
+    size = len(value) if hasattr(value, "__len__") else len(text)
+    return f"{text[: limit - 3]}... ({type(value).__name__} of {size})"

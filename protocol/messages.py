@@ -124,3 +124,6 @@ class Stats:
     rejected: dict[str, int] = field(default_factory=dict)
     latency_p50_ms: float = 0.0
     latency_p99_ms: float = 0.0
+    # registrations whose latency a disagreeing clock made negative or absurd: not in the
+    # percentiles (issue 18)
+    latency_excluded: int = 0
