@@ -10,8 +10,10 @@ Registers scans of all robots in time order into one TileStore, on one core:
 - `batch`: the same through `register_scans` (one numba call for all),
 - `naive`: the baseline, a plain numba Bresenham per beam and per level straight into the
   tiles, no once-per-scan rule and no prob refresh (so it does less than RegisterScan).
-- `--compare FILE`: another version of mapping/register.py (e.g. an earlier commit's, from
-  `git show REV:mapping/register.py > FILE`) timed the same way in the same run, interleaved
+- `--compare FILE`: another version of RegisterScan (a copy of the mapping/register/ package,
+  e.g. DIR/mapping/register after `git archive REV mapping/register | tar -x -C DIR`, or,
+  before the package, a single file from `git show REV:mapping/register.py > FILE`) timed the
+  same way in the same run, interleaved
   repeat by repeat with this one, alternating which goes first (the machine is shared and
   noisy: only side-by-side ratios mean much; best vs best and the median of the per-repeat
   ratios are reported, `--compare-repeats N` for more pairs); its maps are checked to be
@@ -172,11 +174,18 @@ def load_register_module(path: str):
         raise SystemExit("--compare: pass a copy (git show REV:mapping/register.py > FILE), "
                          "not the live mapping/register.py: compiled under another module "
                          "name into the same numba cache, it breaks later imports")
-    spec = importlib.util.spec_from_file_location(name, Path(path).resolve())
+    where = Path(path).resolve()
+    if where.is_dir():  # a copy of the mapping/register/ package
+        if where == Path(live.__file__).resolve().parent:
+            raise SystemExit("--compare: pass a copy of mapping/register/, not the live one")
+        spec = importlib.util.spec_from_file_location(
+            name, where / "__init__.py", submodule_search_locations=[str(where)])
+    else:  # a single-file version (before the package)
+        spec = importlib.util.spec_from_file_location(name, where)
     if spec is None or spec.loader is None:
         raise SystemExit(f"--compare: cannot import {path}")
     mod = importlib.util.module_from_spec(spec)
-    mod.__package__ = "mapping"
+    mod.__package__ = name if where.is_dir() else "mapping"
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod

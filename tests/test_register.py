@@ -404,7 +404,7 @@ def test_non_negative_free_update_leaves_free_cells():
 
 @pytest.mark.parametrize("tile_size", [8, 16, 96, 128])
 def test_tile_size_does_not_change_the_map(tile_size):
-    # the apply has a word path (tile_size a multiple of 64) and a bit-field path (any other)
+    # the apply has a word path (tile_size 64, the default) and a bit-field path (any other)
     rng = np.random.default_rng(11)
     poses = np.column_stack([rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6),
                              rng.uniform(-3, 3, 6)])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from mapping import register as reg
+from mapping.register import masks, pooling, raster, scratch
 
 _BIG = 1 << 40
 
@@ -37,8 +37,8 @@ def _walks_differ(x0s, y0, reach, stride, rows):
                 ext_a[:, 1] = -1
                 ext_b[:, 0] = 1 << 40
                 ext_b[:, 1] = -1
-                reg._bresenham_free(x0, y0, x0 + dx, y0 + dy, bits_a, ext_a, stride)
-                reg._bresenham_steps(x0, y0, x0 + dx, y0 + dy, bits_b, ext_b, stride)
+                raster._bresenham_free(x0, y0, x0 + dx, y0 + dy, bits_a, ext_a, stride)
+                raster._bresenham_steps(x0, y0, x0 + dx, y0 + dy, bits_b, ext_b, stride)
                 if not (np.array_equal(bits_a, bits_b) and np.array_equal(ext_a, ext_b)):
                     bad += 1
     return bad
@@ -53,7 +53,7 @@ def test_bresenham_closed_form_equals_stepping_for_every_short_walk():
 def test_bresenham_closed_form_equals_stepping_for_long_walks(seed):
     rng = np.random.default_rng(seed)
     for _ in range(12):
-        n = int(rng.integers(100, reg._CLOSED_FORM_STEPS + 300))  # both sides of the limit
+        n = int(rng.integers(100, masks._CLOSED_FORM_STEPS + 300))  # both sides of the limit
         minor = int(rng.integers(0, 60))
         sx, sy = (int(v) for v in rng.choice([-1, 1], 2))
         if rng.random() < 0.5:  # x-major: a wide, low mask
@@ -62,13 +62,13 @@ def test_bresenham_closed_form_equals_stepping_for_long_walks(seed):
             x0, y0, x1, y1, stride, rows = 64, 17000, 64 + sx * minor, 17000 + sy * n, 4, 34100
         bits_a, ext_a = _fresh(rows, stride)
         bits_b, ext_b = _fresh(rows, stride)
-        reg._bresenham_free(x0, y0, x1, y1, bits_a, ext_a, stride)
-        reg._bresenham_steps(x0, y0, x1, y1, bits_b, ext_b, stride)
+        raster._bresenham_free(x0, y0, x1, y1, bits_a, ext_a, stride)
+        raster._bresenham_steps(x0, y0, x1, y1, bits_b, ext_b, stride)
         np.testing.assert_array_equal(bits_a, bits_b)
         np.testing.assert_array_equal(ext_a, ext_b)
 
 
-@pytest.mark.skipif(not reg._USE_PEXT, reason="no BMI2 pext on this CPU")
+@pytest.mark.skipif(not pooling._USE_PEXT, reason="no BMI2 pext on this CPU")
 def test_pext_pooling_equals_fold():
     rng = np.random.default_rng(5)
     rows, words = 40, 6  # fine rows, words per fine row (the last a spare)
@@ -80,12 +80,12 @@ def test_pext_pooling_equals_fold():
     ext = np.empty((rows, 2), dtype=np.int64)
     for r in range(rows):
         a, b = sorted(rng.integers(0, 64 * (words - 1), 2))
-        ext[r] = (a, b) if r % 7 else (reg._EMPTY, -1)  # some empty rows
+        ext[r] = (a, b) if r % 7 else (masks._EMPTY, -1)  # some empty rows
     outs = []
-    for pool in (reg._pool_fold, reg._pool_pext):
+    for pool in (pooling._pool_fold, pooling._pool_pext):
         free = np.zeros((rows // 2) * words, dtype=np.uint64)
         occ = np.zeros_like(free)
-        dext = reg._empty_extents(rows // 2)
+        dext = scratch._empty_extents(rows // 2)
         tmp = np.zeros((2, 64), dtype=np.uint64)
         pool(fine_free, fine_occ, ext, words, rows, free, occ, dext, words, tmp)
         outs.append((free, occ, dext))
@@ -114,7 +114,7 @@ def test_row_fill_marks_the_cells_of_non_zero_winding(n):
         ds = np.array([1, -1] * (n // 2), dtype=np.int8)
         rng.shuffle(ds)
         bits, ext = _fresh(3, stride)
-        reg._fill_row(xs.copy(), ds.copy(), 0, n, bits, ext, 1, stride, w)
+        raster._fill_row(xs.copy(), ds.copy(), 0, n, bits, ext, 1, stride, w)
         got = {c for c in range(w) if (int(bits[stride + (c >> 6)]) >> (c & 63)) & 1}
         want = _winding_cells(xs, ds, w)
         assert got == want, (xs, ds)
