@@ -19,17 +19,20 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from bench.record import load_or_record
-from mapping.config import GMappingConfig, HectorConfig, RegisterConfig
-from mapping.gating import RegistrationGate
-from mapping.gmapping import match_gmapping
-from mapping.grid import TileStore
-from mapping.hector import match_hector
-from mapping.register import register_scan
-from protocol.messages import Scan
+from mrmap.mapping.config import GMappingConfig, HectorConfig, RegisterConfig
+from mrmap.mapping.gating import RegistrationGate
+from mrmap.mapping.gmapping import match_gmapping
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.hector import match_hector
+from mrmap.mapping.register import register_scan
+from mrmap.protocol.messages import Scan
+
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def build_map(rec: dict) -> tuple[TileStore, list[tuple[Scan, tuple]]]:
@@ -86,6 +89,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma-theta", type=float, default=0.02)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+
+    from bench.record import load_or_record
 
     rec = load_or_record("office_maze", 3, 120.0, 0, progress=lambda m: print(m, file=sys.stderr))
     t0 = time.perf_counter()

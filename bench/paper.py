@@ -32,6 +32,9 @@ import sys
 import time
 from pathlib import Path
 
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_AVG_GRID_DISTANCE = {"gmapping": 0.0319, "hector": 0.0258}
 # the paper's §6.4 counts (scans per robot in 100 s, mean over its 3 robots)
@@ -60,7 +63,7 @@ def _f(value, digits=4) -> str:
 
 def run_mapping(name: str, matcher: str, robots: int, use_odometry: bool, distributed: bool,
                 args) -> dict:
-    from deploy.demo_options import DemoOptions
+    from mrmap.deploy.demo_options import DemoOptions
 
     out = Path(args.out) / name
     if out.exists():
@@ -70,11 +73,11 @@ def run_mapping(name: str, matcher: str, robots: int, use_odometry: bool, distri
                        out=out, serial=not distributed, progress=args.progress)
     t0 = time.monotonic()
     if distributed:
-        from deploy.distributed import run_distributed_demo
+        from mrmap.deploy.distributed import run_distributed_demo
 
         report = run_distributed_demo(opts)
     else:
-        from deploy.serial import run_serial
+        from mrmap.deploy.serial import run_serial
 
         report = run_serial(opts)
     report["bench_wall_s"] = time.monotonic() - t0

@@ -3,7 +3,19 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# the benchmarks (`bench/`) are imported by some tests as `bench`
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 DATASETS = Path(os.environ.get("MRMAP_DATASETS", ROOT.parent / "shared" / "datasets"))
+
+
+def dataset_file(*parts: str) -> Path:
+    """A file of the shared datasets; the calling test skips, naming it, when it is absent (a
+    clone without ../shared beside it)."""
+    import pytest
+
+    path = DATASETS.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"dataset file {path} not present (set MRMAP_DATASETS to the datasets folder)")
+    return path

@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
-from conftest import DATASETS
+from conftest import dataset_file
 
-from mapping.kummerle import kummerle_metric, poses_at
+from mrmap.mapping.kummerle import kummerle_metric, poses_at
 
 
 def _between(a, b):
@@ -85,13 +85,10 @@ def test_eight_column_relations_are_accepted():
     assert kummerle_metric(t, poses, rel8)["trans_mean_m"] == pytest.approx(0.1)
 
 
-ACES = DATASETS / "aces"
-
-
 def test_aces_odometry_alone_matches_the_datasets_readme():
-    carmen = pytest.importorskip("protocol.carmen")
-    log = carmen.read_carmen(ACES / "aces.recon.clf.gz")
-    rel = carmen.read_relations(ACES / "aces.relations")
+    carmen = pytest.importorskip("mrmap.protocol.carmen")
+    log = carmen.read_carmen(dataset_file("aces", "aces.recon.clf.gz"))
+    rel = carmen.read_relations(dataset_file("aces", "aces.relations"))
     stamps = np.array([s.stamp for s in log.scans])
     m = kummerle_metric(stamps, np.asarray(log.scan_odom), rel)
     assert m["skipped"] == 0

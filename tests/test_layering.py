@@ -25,9 +25,18 @@ def _imports(path: Path):
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
-                yield a.name.split(".")[0]
+                yield _package(a.name)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            yield node.module.split(".")[0]
+            yield _package(node.module)
+
+
+def _package(module: str) -> str:
+    """`mrmap.center.server` -> `center`; a bare `center...` stays `bare:center` (it is not
+    what the distribution installs)."""
+    parts = module.split(".")
+    if parts[0] == "mrmap" and len(parts) > 1:
+        return parts[1]
+    return f"bare:{parts[0]}" if parts[0] in OURS - {"bench"} else parts[0]
 
 
 def _files(pkg):
@@ -49,5 +58,14 @@ def test_package_imports_only_what_it_may(pkg):
 
 def test_rule_sees_a_violation(tmp_path):
     f = tmp_path / "x.py"
-    f.write_text("import zenoh\nfrom center.server import x\n")
-    assert set(_imports(f)) == {"zenoh", "center"}
+    f.write_text("import zenoh\nfrom mrmap.center.server import x\nfrom protocol import y\n")
+    assert set(_imports(f)) == {"zenoh", "center", "bare:protocol"}
+
+
+def test_nothing_imports_the_folders_by_their_bare_names():
+    """Installed, the folders exist only as `mrmap.<folder>`: a bare `import protocol` would
+    work from a checkout and fail for users."""
+    files = [f for pkg in sorted(OURS) for f in _files(pkg)] + sorted((ROOT / "tests").glob("*.py"))
+    bad = [f"{f.relative_to(ROOT)} imports {mod[5:]}" for f in files for mod in _imports(f)
+           if mod.startswith("bare:")]
+    assert not bad, "\n".join(bad)
