@@ -13,7 +13,6 @@ from __future__ import annotations
 import gc
 import json
 import logging
-import queue
 import threading
 import time
 import uuid
@@ -30,14 +29,15 @@ from protocol import keys
 from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.geometry import TileGeometry
-from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan, Tile
+from protocol.messages import MapMeta, PoseStamped, Registration, Scan, Tile
 from protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
-from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
+from .registration_sender import AckInbox, RegistrationLink, RegistrationSender, open_outbox
 from .replica import INSTALLS_PER_SCAN, MapReplica
+from .source import Source
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
 
@@ -110,72 +110,6 @@ def _percentiles(values: list[float]) -> dict:
     return {"p50": p50, "p99": p99, "n": int(a.size)}
 
 
-class RegistrationLink:
-    """The registration publisher (reliable, congestion control block) and the ack
-    subscriber, both re-declared by `renew` before a timed-out resend. Measured
-    (partition-10s, Zenoh 1.10.2, a robot router with an uplink): after the uplink was
-    reopened, the agent's liveliness token reached the center again, but in one run not one
-    of its 2,309 resent registrations did, and in another the registrations did but no ack
-    came back, for the rest of the run, while tiles flowed: a declared publisher or
-    subscriber can keep stale routes; declared anew, it asks its router afresh."""
-
-    def __init__(self, session: zenoh.Session, register_key: str, ack_key: str, on_ack):
-        self._session = session
-        self._register_key = register_key
-        self._ack_key = ack_key
-        self._on_ack = on_ack
-        self._pub, self._sub = self._declare()
-        self.renewed = 0
-
-    def _declare(self):
-        pub = self._session.declare_publisher(
-            self._register_key, reliability=zenoh.Reliability.RELIABLE,
-            congestion_control=zenoh.CongestionControl.BLOCK)
-        return pub, self._session.declare_subscriber(self._ack_key, self._on_ack)
-
-    def put(self, payload: bytes) -> None:
-        self._pub.put(payload)
-
-    def renew(self) -> None:
-        old = (self._pub, self._sub)
-        self._pub, self._sub = self._declare()  # the new ones first: no gap for acks
-        for entity in old:
-            entity.undeclare()
-        self.renewed += 1
-
-    def undeclare(self) -> None:
-        self._pub.undeclare()
-        self._sub.undeclare()
-
-
-class _AckInbox:
-    """Ack callback: decode + enqueue; the matching thread drains it (or waits on it)."""
-
-    def __init__(self, robot_id: str):
-        self._robot_id = robot_id
-        self.queue: queue.SimpleQueue = queue.SimpleQueue()
-        self.center_back = threading.Event()  # set when the center's token (re)appears
-        # False from the center's token leaving until it (or an ack) is back: a registration
-        # put then would reach a restarted center before the resend of the older ones, and
-        # be refused as a gap (seen in CI: the new center's subscriber is up before its token)
-        self.center_present = True
-
-    def on_center_token(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.center_back.set()
-        self.center_present = sample.kind == zenoh.SampleKind.PUT
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            ack = decode(sample.payload.to_bytes(), expected_type=Ack)
-        except DecodeError as e:
-            log.warning("refused ack: %s", e)
-            return
-        if ack.robot_id == self._robot_id:
-            self.center_present = True  # whatever its token's routes say
-            self.queue.put((ack, time.time()))
-
-
 def _center_alive(session: zenoh.Session, fleet: str) -> bool:
     replies = session.liveliness().get(keys.alive_center_key(fleet), timeout=1.0)
     return any(r.ok is not None for r in replies)
@@ -212,20 +146,19 @@ def run_agent(conf_json5: str, config: AgentConfig,
     boot_id = uuid.uuid4().hex
     result = AgentResult(rid, boot_id)
     source = _make_source(config)
-    initial_pose = config.initial_pose
+    initial_pose = config.initial_pose or source.start_pose
     if initial_pose is None:
-        if not hasattr(source, "start_pose"):
-            raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
-        initial_pose = source.start_pose
+        raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
     # compile (or load) the kernels before joining, so the first scans are not late; a
     # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not sizes)
-    warm_up(config, source.peek_scan() if isinstance(source, SimSource) else _stand_in_scan())
+    first_scan = source.warm_up_scan()
+    warm_up(config, first_scan if first_scan is not None else _stand_in_scan())
     gc.freeze()  # start-up objects out of the collector's way: full collections paused 36-94 ms
     pauses = CollectorPauses()
     g = config.mapping.grid
     t_start = time.monotonic()
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
-        acks = _AckInbox(rid)
+        acks = AckInbox(rid)
         # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
         # matching thread (MapReplica.apply_pending); those before the query are in its reply
         # fast mode: no wall-clock hold on a tile (one wall second is many sim ones)
@@ -235,17 +168,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 session.liveliness().declare_subscriber(
                     keys.alive_center_key(fleet),
                     lambda s: (acks.on_center_token(s), tile_subs.on_center_token(s)))]
-        if isinstance(source, ZenohRawSource):
-            subs += [
-                session.declare_subscriber(keys.raw_scan_key(fleet, rid),
-                                           lambda s: source.on_scan(s.payload.to_bytes())),
-                session.declare_subscriber(keys.raw_odom_key(fleet, rid),
-                                           lambda s: source.on_odom(s.payload.to_bytes())),
-                session.declare_subscriber(keys.truth_key(fleet, rid),
-                                           lambda s: source.on_truth(s.payload.to_bytes()))]
+        subs += source.subscribe(session, fleet, rid)
         pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
         truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
-            if isinstance(source, SimSource) else None
+            if source.publishes_truth else None
         reg_link = RegistrationLink(session, keys.register_key(fleet, rid),
                                    keys.ack_key(fleet, rid), acks.on_sample)
         token = session.liveliness().declare_token(keys.alive_robot_key(fleet, rid))
@@ -274,10 +200,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 replica.on_tile_sample(key, payload)
             replica.apply_pending()
             resume_from = _query_last(session, config) if config.resume else None
-            if isinstance(source, SimSource):
+            if first_scan is not None:
                 # the view's subscriptions declared before the sensor starts: with 12 agents
                 # starting together, each first scan's work was 20-110 ms
-                replica.look_at(initial_pose, source.peek_scan())
+                replica.look_at(initial_pose, first_scan)
                 replica.prepare()
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
@@ -293,8 +219,8 @@ def run_agent(conf_json5: str, config: AgentConfig,
             source.close()
             pauses.close()
     result.collector = pauses.summary()
-    result.dropped = getattr(source, "dropped", 0)
-    result.source = source.stats() if hasattr(source, "stats") else {}
+    result.dropped = source.dropped
+    result.source = source.stats()
     result.wall_s = time.monotonic() - t_start
     if config.out_dir is not None:
         _write_outputs(config.out_dir, result)
@@ -347,7 +273,7 @@ def _stand_in_scan() -> Scan:
                 np.full(n, 4.0, dtype=np.float32))
 
 
-def _make_source(config: AgentConfig):
+def _make_source(config: AgentConfig) -> Source:
     if config.source is SourceKind.SIM:
         return SimSource(config.world, config.robot_id, config.fleet_size, config.seed,
                          config.duration_s, config.fast, drop_late_s=config.drop_late_s,
@@ -396,23 +322,24 @@ def _newest(center_last: Registration | None, pending: list[Registration]):
     return newest
 
 
-def _start_pose(source, initial_pose, resume_from: Registration | None, first_odom):
+def _start_pose(source: Source, initial_pose, resume_from: Registration | None, first_odom):
     """Where tracking starts. Resuming (the center registered this robot before): the
     center's last registered pose composed with the odometry since that registration —
     a driver's odometry runs on across an agent restart (zenoh and log sources). The
     in-process sim restarts its body at the spec's start pose with fresh odometry, so there
     the known start pose is where the robot is (the center's last pose is only logged)."""
-    if resume_from is None or isinstance(source, SimSource) or first_odom is None:
+    if resume_from is None or not source.odometry_survives_restart or first_odom is None:
         return initial_pose
     return compose(resume_from.pose, between(resume_from.odom, first_odom))
 
 
-def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapReplica,
-           acks: _AckInbox, pose_pub, truth_pub, reg_link, result: AgentResult,
-           stop: threading.Event) -> None:
+def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
+           replica: MapReplica, acks: AckInbox, pose_pub, truth_pub, reg_link,
+           result: AgentResult, stop: threading.Event) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
-    outbox, created = _open_outbox(config, result.boot_id)
+    outbox, created = open_outbox(config.robot_id, result.boot_id, config.state_dir,
+                                  config.out_dir, config.outbox_max_pending)
     result.outbox_reloaded = outbox.reloaded
     if config.resume:
         resume_from = _newest(resume_from, outbox.pending())
@@ -431,24 +358,28 @@ def _track(config: AgentConfig, source, initial_pose, resume_from, replica: MapR
         return RobotTracker(pose, config.matcher, config.use_odometry, c.hector, c.gmapping,
                             c.gating, initial_pose_known=not resumed)
 
-    sent_at: dict[int, tuple[float, float]] = {}  # seq -> (capture, publish) wall times
+    sender = RegistrationSender(reg_link, acks, outbox, created, result.boot_id,
+                                config.ack_timeout_s, replica.on_ack)
     # a resumed robot continues its run: its trajectory files too
     trajectory = None if config.out_dir is None else \
         _Trajectory(config.out_dir, config.robot_id, append=resume_from is not None)
+    publish = _Publish(config.robot_id, pose_pub, truth_pub, trajectory, result)
     try:
         # the tracker is built at the first frame: its odometry is needed to resume
-        _track_loop(config, source, tracker_at, replica, acks, pose_pub, truth_pub, reg_link,
-                    result, stop, outbox, created, sent_at, trajectory)
+        _track_loop(config, source, tracker_at, replica, sender, publish, result, stop)
     finally:
         if trajectory is not None:
             trajectory.close()
         result.replica = replica.counts()
+        result.registrations = sender.created_count
+        result.acked = sender.acked
+        result.held_for_center = sender.held_for_center
+        result.latency_ms = sender.latency_ms
+        result.ack_rtt_ms = sender.ack_rtt_ms
         result.resent = outbox.resent
         result.outbox_dropped = outbox.dropped
         result.outbox_pending = len(outbox)
-        outbox.close()
-        if created is not None:
-            created.close()
+        sender.close()
 
 
 class _Trajectory:
@@ -474,81 +405,53 @@ class _Trajectory:
             self._truth.close()
 
 
-def _open_outbox(config: AgentConfig, boot_id: str):
-    """(outbox, created-records file or None). Durable when there is a state folder; the
-    earlier boots' pending registrations get their created record if a kill lost it."""
-    state_dir = config.state_dir
-    if state_dir is None and config.out_dir is not None:
-        state_dir = config.out_dir / "state"
-    if state_dir is None:
-        return DurableOutbox(None, boot_id, config.outbox_max_pending), None
-    outbox = DurableOutbox(outbox_path(state_dir, config.robot_id), boot_id,
-                           config.outbox_max_pending)
-    created = None
-    if config.out_dir is not None:
-        created = CreatedRecords(created_path(config.out_dir, config.robot_id))
-        for reg in outbox.pending():
-            created.ensure(reg)
-    return outbox, created
+class _Publish:
+    """Where a tracked frame goes: the pose (and truth) keys, the trajectory files and the
+    result's trajectory lists."""
+
+    def __init__(self, robot_id: str, pose_pub, truth_pub, trajectory, result: AgentResult):
+        self._robot_id = robot_id
+        self._pose_pub = pose_pub
+        self._truth_pub = truth_pub
+        self._trajectory = trajectory
+        self._result = result
+
+    def __call__(self, frame: Frame, pose) -> None:
+        rid, result = self._robot_id, self._result
+        result.stamps.append(frame.stamp)
+        result.poses.append(pose)
+        result.sim_s = frame.stamp
+        self._pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
+        if self._trajectory is not None:
+            self._trajectory.add(frame.stamp, pose, frame.true_pose)
+        if frame.true_pose is not None:
+            result.truth_stamps.append(frame.stamp)
+            result.truth.append(frame.true_pose)
+            if self._truth_pub is not None:
+                self._truth_pub.put(encode(PoseStamped(rid, frame.stamp, frame.true_pose)))
 
 
-def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub, reg_link, result,
-                stop, outbox, created, sent_at, trajectory) -> None:
-    rid = config.robot_id
-    tracker = None
-
-    def handle_acks(block_s: float = 0.0) -> None:
-        try:
-            ack, at = acks.queue.get(timeout=block_s) if block_s > 0 else \
-                acks.queue.get_nowait()
-        except queue.Empty:
-            return
-        while True:
-            if ack.boot_id == result.boot_id:
-                replica.on_ack(ack.seq, ack.map_version)
-            done = outbox.on_ack(ack.boot_id, ack.seq) if ack.durable else ()
-            for reg in done:
-                if reg.boot_id != result.boot_id:
-                    continue  # an earlier boot's, resent
-                result.acked += 1
-                t = sent_at.pop(reg.seq, None)
-                if t is not None:
-                    result.latency_ms.append((at - t[0]) * 1e3)
-                    result.ack_rtt_ms.append((at - t[1]) * 1e3)
-            try:
-                ack, at = acks.queue.get_nowait()
-            except queue.Empty:
-                return
-
-    def resend_due() -> None:
-        now = time.monotonic()
-        regs = outbox.due_for_resend(now, config.ack_timeout_s)
-        if acks.center_back.is_set():
-            acks.center_back.clear()  # the center (re)appeared: resend without waiting
-            regs = outbox.resend_all(now)
-        if regs and not acks.queue.qsize():
-            reg_link.renew()  # unanswered: its routes may be stale (RegistrationLink)
-        for reg in regs:
-            if reg.boot_id == result.boot_id:
-                sent_at.pop(reg.seq, None)  # a resent one's latency would measure the timeout
-            reg_link.put(encode(reg))
-
+def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapReplica,
+                sender: RegistrationSender, publish: _Publish, result: AgentResult,
+                stop: threading.Event) -> None:
+    """Per frame: acks and resends, tile installs, PositionUpdate + Optimization, publish,
+    and a registration when the gate says so; at the end, wait for the last acks."""
     install_budget = None if config.fast else INSTALLS_PER_SCAN
-    resend_due()  # an earlier boot's pending registrations go out first
+    warm_on_first_frame = source.warm_up_scan() is None
+    sender.resend_due()  # an earlier boot's pending registrations go out first
     ready = result.center_tiles_at_start > 0  # the query gave a map to match against
-
+    tracker = None
     while not stop.is_set():
-        frame: Frame | None = source.next_frame(0.1)
-        handle_acks()
-        resend_due()
+        frame = source.next_frame(0.1)
+        sender.service()
         if frame is None:
             if source.finished:
                 break
             continue
-        if result.scans == 0 and not isinstance(source, SimSource):
+        if result.scans == 0 and warm_on_first_frame:
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency
-        handle_acks()  # the applied notices that came with the tiles go first
+        sender.handle_acks()  # the applied notices that came with the tiles go first
         replica.apply_pending(install_budget)
         if result.scans == 0:
             result.replica_at_first_match = replica.summary()
@@ -557,49 +460,24 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         # a fleet starting on an empty map: until this robot's first registration is back
         # in its replica, the map holds only other robots' first scans (or nothing), and
         # matching against that threw robots 0.6 m off at their second scan
-        ready = ready or result.acked > 0
+        ready = ready or sender.acked > 0
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         pose = tuple(float(v) for v in step.pose)
         if result.scans % VIEW_EVERY_SCANS == 1:
             replica.look_at(pose, frame.scan)
         result.scans += 1
         result.optimized += step.match is not None
-        result.stamps.append(frame.stamp)
-        result.poses.append(pose)
-        result.sim_s = frame.stamp
-        pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
-        if trajectory is not None:
-            trajectory.add(frame.stamp, pose, frame.true_pose)
-        if frame.true_pose is not None:
-            result.truth_stamps.append(frame.stamp)
-            result.truth.append(frame.true_pose)
-            if truth_pub is not None:
-                truth_pub.put(encode(PoseStamped(rid, frame.stamp, frame.true_pose)))
+        publish(frame, pose)
         if step.register:
-            reg = Registration(rid, result.boot_id, outbox.next_seq, frame.stamp, pose,
-                               frame.odom_pose, frame.scan, sent_at=frame.captured_at)
-            reg = outbox.add(reg, time.monotonic()) or reg
-            if created is not None:
-                created.write(reg)
-            payload = encode(reg)
-            sent_at[reg.seq] = (frame.captured_at, time.time())
-            result.registrations += 1
-            if acks.center_present and not acks.center_back.is_set():
-                reg_link.put(payload)
-            else:  # the outbox holds it; the resend on the center's return sends it in order
-                result.held_for_center += 1
-            outbox.sync_if_due()
+            reg = sender.send(config.robot_id, frame.stamp, pose, frame.odom_pose, frame.scan,
+                              frame.captured_at)
             replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
         if config.waits_for_acks:
-            while len(outbox) >= config.max_unacked and not stop.is_set():
-                handle_acks(0.05)
-                resend_due()
-    deadline = time.monotonic() + config.drain_timeout_s
-    while len(outbox) and time.monotonic() < deadline and not stop.is_set():
-        handle_acks(0.05)
-        resend_due()
-    if len(outbox):
-        log.warning("robot %s: %d registrations still unacknowledged at exit", rid, len(outbox))
+            sender.wait_below(config.max_unacked, stop)
+    sender.drain(config.drain_timeout_s, stop)
+    if len(sender):
+        log.warning("robot %s: %d registrations still unacknowledged at exit",
+                    config.robot_id, len(sender))
 
 
 def _write_outputs(out_dir: Path, result: AgentResult) -> None:

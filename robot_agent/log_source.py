@@ -1,6 +1,5 @@
 """LogSource: a recorded CARMEN laser log as a robot's sensor, behind the same interface as
-the sources in `robot_agent.sources` (`next_frame(timeout_s) -> Frame | None`, `finished`,
-`close()`, `start_pose`).
+the sources in `robot_agent.sources` (`robot_agent.source.Source`).
 
 The scans keep the real sensor's geometry as the log reader gives it (beam count, angles,
 range_max = min(no-return value, usable range)); the odometry pose of each scan is the one
@@ -29,6 +28,10 @@ class LogSource:
     no-return value). no_return [m]: the FLASER no-return value (None: the reader's default).
     pace: 0 as fast as possible; r > 0 replays r times the log's real time.
     """
+
+    publishes_truth = False  # a log has no truth
+    odometry_survives_restart = True  # a restarted agent replays the log's one odometry
+    dropped = 0  # the consumer takes every scan
 
     def __init__(self, path: str | Path, first: int = 0, stop: int | None = None, *,
                  usable_range: float | None = None, no_return: float | None = None,
@@ -73,6 +76,15 @@ class LogSource:
             if delay > 0:
                 time.sleep(delay)  # pacing to the log's clock
         return Frame(float(scan.stamp), scan, self._odom[k], None, time.time())
+
+    def warm_up_scan(self) -> None:
+        return None  # warm again on the first frame (as the zenoh source)
+
+    def subscribe(self, session, fleet: str, robot_id: str) -> list:
+        return []
+
+    def stats(self) -> dict:
+        return {}
 
     def close(self) -> None:
         pass

@@ -1,5 +1,6 @@
-"""Sensor sources behind one interface: `next_frame(timeout_s) -> Frame | None` plus
-`finished` and `close()`.
+"""Sensor sources behind one interface (`robot_agent.source.Source`): `next_frame(timeout_s)
+-> Frame | None`, `finished`, `start_pose`, `warm_up_scan()`, `subscribe()`, `stats()`,
+`close()`.
 
 * SimSource: an in-process sim2d body — its own Simulation holding only this robot's spec of
   the world's default fleet (robot k's spec and noise seed do not depend on the fleet size),
@@ -20,6 +21,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
+from protocol import keys
 from protocol.codec import decode
 from protocol.errors import DecodeError
 from protocol.messages import Odometry, Pose2, PoseStamped, Scan
@@ -134,6 +136,9 @@ class SimSource:
     an agent not ready by start_at has its missed scans dropped (drop_late_s > 0) or late.
     Frame.captured_at is that capture instant. See SensorTiming for dropped/late."""
 
+    publishes_truth = True  # the agent publishes this body's true pose
+    odometry_survives_restart = False  # a restarted agent's body starts over
+
     def __init__(self, world_name: str, robot_id: str, fleet_size: int, seed: int,
                  duration_s: float, fast: bool, sim_config=None, drop_late_s: float = 0.0,
                  fleet_bodies: bool = False, start_at: float | None = None):
@@ -191,6 +196,13 @@ class SimSource:
         while not self._pending:
             self._pending = self._own_frames()
         return self._pending[0].scan
+
+    def warm_up_scan(self) -> Scan:
+        """The first scan (peek_scan): the kernels warm on this sensor's own geometry."""
+        return self.peek_scan()
+
+    def subscribe(self, session, fleet: str, robot_id: str) -> list:
+        return []  # in-process: nothing to listen to
 
     def _start_clock(self) -> None:
         now_mono, now_epoch = time.monotonic(), time.time()
@@ -291,6 +303,10 @@ class ZenohRawSource:
     the newest (counted as `unpaired`); a scan older than all kept odometry is discarded."""
 
     PAIR_WAIT_S = 0.1
+    publishes_truth = False  # the driver publishes its own
+    odometry_survives_restart = True  # the driver runs on across an agent restart
+    start_pose = None  # unknown: the agent must be given --initial-pose
+    dropped = 0  # a driver's queue drops, not this source
 
     def __init__(self, robot_id: str, idle_timeout_s: float = 0.0):
         self.robot_id = robot_id
@@ -303,6 +319,18 @@ class ZenohRawSource:
         self.refused = 0
         self.unpaired = 0  # scans that took the newest odometry, not their stamp's
         self.finished = False
+
+    def warm_up_scan(self) -> None:
+        return None  # no scan before the driver's first: warm again on it
+
+    def subscribe(self, session, fleet: str, robot_id: str) -> list:
+        """The driver's raw scan, odometry and truth keys of this robot."""
+        return [session.declare_subscriber(keys.raw_scan_key(fleet, robot_id),
+                                           lambda s: self.on_scan(s.payload.to_bytes())),
+                session.declare_subscriber(keys.raw_odom_key(fleet, robot_id),
+                                           lambda s: self.on_odom(s.payload.to_bytes())),
+                session.declare_subscriber(keys.truth_key(fleet, robot_id),
+                                           lambda s: self.on_truth(s.payload.to_bytes()))]
 
     # Zenoh threads: decode + enqueue only
     def on_scan(self, payload: bytes) -> None:
