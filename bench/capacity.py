@@ -41,7 +41,7 @@ def _registrations(rec: dict, k: int, boot: str, spread: bool = True):
     offset into the recording when `spread`)."""
     import numpy as np
 
-    from protocol.messages import Registration, Scan
+    from mrmap.protocol.messages import Registration, Scan
 
     ids = [str(r) for r in rec["robot_ids"]]
     src = ids[k % len(ids)]
@@ -64,9 +64,9 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
     import zenoh
 
     from bench.record import load_or_record
-    from deploy.distributed import member_conf
-    from protocol import keys
-    from protocol.codec import encode
+    from mrmap.deploy.distributed import member_conf
+    from mrmap.protocol import keys
+    from mrmap.protocol.codec import encode
 
     rec = load_or_record("office_maze", 3, 120.0, 0)
     boot = uuid.uuid4().hex[:16]
@@ -99,9 +99,9 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
 
 class _StatsWatch:
     def __init__(self, session):
-        from protocol import keys
-        from protocol.codec import decode
-        from protocol.messages import Stats
+        from mrmap.protocol import keys
+        from mrmap.protocol.codec import decode
+        from mrmap.protocol.messages import Stats
 
         self.lock = threading.Lock()
         self.registered = 0
@@ -152,9 +152,15 @@ def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True) 
 def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
     import zenoh
 
-    from center.config import CenterConfig, RobotEntry
-    from deploy.distributed import ChildProcesses, center_argv, free_port, member_conf, wait_for
-    from protocol import keys
+    from mrmap.center.config import CenterConfig, RobotEntry
+    from mrmap.deploy.distributed import (
+        ChildProcesses,
+        center_argv,
+        free_port,
+        member_conf,
+        wait_for,
+    )
+    from mrmap.protocol import keys
 
     tmp = Path(tempfile.mkdtemp(prefix="mrmap_capacity_"))
     port = free_port()

@@ -36,8 +36,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
 
-    from deploy.demo_options import DemoOptions
-    from deploy.distributed import run_distributed_demo
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.distributed import run_distributed_demo
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
     opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,

@@ -41,7 +41,7 @@ def _f(value, digits=3) -> str:
 
 
 def run_log(name: str, args) -> dict:
-    from deploy.replay import ReplayOptions, run_replay
+    from mrmap.deploy.replay import ReplayOptions, run_replay
 
     log, rel, published = LOGS[name]
     opts = ReplayOptions(log=DATASETS / log, relations=DATASETS / rel, matcher=args.matcher,

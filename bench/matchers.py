@@ -23,13 +23,13 @@ import time
 import numpy as np
 
 from bench.record import load_or_record
-from mapping.config import GMappingConfig, HectorConfig, RegisterConfig
-from mapping.gating import RegistrationGate
-from mapping.gmapping import match_gmapping
-from mapping.grid import TileStore
-from mapping.hector import match_hector
-from mapping.register import register_scan
-from protocol.messages import Scan
+from mrmap.mapping.config import GMappingConfig, HectorConfig, RegisterConfig
+from mrmap.mapping.gating import RegistrationGate
+from mrmap.mapping.gmapping import match_gmapping
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.hector import match_hector
+from mrmap.mapping.register import register_scan
+from mrmap.protocol.messages import Scan
 
 
 def build_map(rec: dict) -> tuple[TileStore, list[tuple[Scan, tuple]]]:

@@ -60,7 +60,7 @@ def _f(value, digits=4) -> str:
 
 def run_mapping(name: str, matcher: str, robots: int, use_odometry: bool, distributed: bool,
                 args) -> dict:
-    from deploy.demo_options import DemoOptions
+    from mrmap.deploy.demo_options import DemoOptions
 
     out = Path(args.out) / name
     if out.exists():
@@ -70,11 +70,11 @@ def run_mapping(name: str, matcher: str, robots: int, use_odometry: bool, distri
                        out=out, serial=not distributed, progress=args.progress)
     t0 = time.monotonic()
     if distributed:
-        from deploy.distributed import run_distributed_demo
+        from mrmap.deploy.distributed import run_distributed_demo
 
         report = run_distributed_demo(opts)
     else:
-        from deploy.serial import run_serial
+        from mrmap.deploy.serial import run_serial
 
         report = run_serial(opts)
     report["bench_wall_s"] = time.monotonic() - t0

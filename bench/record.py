@@ -33,8 +33,8 @@ def recording_path(world: str, n_robots: int, duration: float, seed: int) -> Pat
 def record_scans(world: str = "office_maze", n_robots: int = 3, duration: float = 120.0,
                  seed: int = 0, progress=None) -> dict:
     """Simulate and return the recording as a dict of arrays (see the module docstring)."""
-    from sim2d.simulation import Simulation
-    from sim2d.world import load_world
+    from mrmap.sim2d.simulation import Simulation
+    from mrmap.sim2d.world import load_world
 
     w = load_world(world)
     sim = Simulation(w, w.default_robots(n_robots, seed), seed)

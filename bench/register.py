@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from mapping.config import RegisterConfig
-from mapping.grid import TileStore
-from mapping.register import register_scan, register_scans, scan_raster
-from protocol.messages import Scan
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scan, register_scans, scan_raster
+from mrmap.protocol.messages import Scan
 
 
 def recorded_scans(n_scans: int) -> tuple[list[Scan], np.ndarray, str]:
@@ -165,8 +165,8 @@ def time_naive(store: TileStore, scans, poses, params: RegisterConfig) -> float:
 def load_register_module(path: str):
     """A register module from a file, imported as part of the mapping package (its relative
     imports resolve there)."""
-    name = "mapping._register_compare"
-    import mapping.register as live
+    name = "mrmap.mapping._register_compare"
+    import mrmap.mapping.register as live
 
     if Path(path).resolve() == Path(live.__file__).resolve():
         raise SystemExit("--compare: pass a copy (git show REV:mapping/register.py > FILE), "
@@ -176,7 +176,7 @@ def load_register_module(path: str):
     if spec is None or spec.loader is None:
         raise SystemExit(f"--compare: cannot import {path}")
     mod = importlib.util.module_from_spec(spec)
-    mod.__package__ = "mapping"
+    mod.__package__ = "mrmap.mapping"
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
@@ -258,7 +258,7 @@ def main(argv=None) -> int:
     naive = min(time_naive(store, scans, poses, params) for _ in range(args.repeats))
     compare = {}
     if args.compare:
-        import mapping.register as this
+        import mrmap.mapping.register as this
         other = load_register_module(args.compare)
         stores = {}
         for key, mod in (("this", this), ("other", other)):  # cold + compile, then warm

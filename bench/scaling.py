@@ -57,9 +57,9 @@ CPU_SAMPLE_PERIOD_S = 1.0
 
 
 WARM_UP_CODE = """
-from robot_agent.agent import warm_up
-from robot_agent.config import AgentConfig
-from robot_agent.sources import SimSource
+from mrmap.robot_agent.agent import warm_up
+from mrmap.robot_agent.config import AgentConfig
+from mrmap.robot_agent.sources import SimSource
 source = SimSource("office_maze", "r0", 1, 0, 1.0, True)
 warm_up(AgentConfig(robot_id="r0"), source.peek_scan())
 while source.next_frame() is not None:
@@ -88,13 +88,13 @@ def paced_mapping(world_name: str, fleet_size: int, robot_ids: list[str], seed: 
     now), scans later than drop_late_s dropped (robot_agent.sources.SensorTiming, the agents'
     own definition). Returns {robot_id: {captured, optimized, registered, dropped, late,
     cpu_percent}}."""
-    from deploy.demo_options import DemoOptions
-    from deploy.serial import mapping_config, store_for
-    from mapping.matching import MatcherKind
-    from mapping.pipeline import SerialMapper
-    from robot_agent.sources import SensorTiming
-    from sim2d.simulation import Simulation
-    from sim2d.world import load_world
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.serial import mapping_config, store_for
+    from mrmap.mapping.matching import MatcherKind
+    from mrmap.mapping.pipeline import SerialMapper
+    from mrmap.robot_agent.sources import SensorTiming
+    from mrmap.sim2d.simulation import Simulation
+    from mrmap.sim2d.world import load_world
 
     config = mapping_config(DemoOptions())
     world = load_world(world_name)
@@ -242,8 +242,8 @@ def run_distributed(n: int, duration_s: float, seed: int,
     """`mrmap center` + n agents (own bodies) from one start instant (see lidar_starts); late
     scans dropped. Returns ({robot_id: counts}, {"center_cpu_percent",
     "agent_cpu_percent"})."""
-    from deploy.demo_options import DemoOptions
-    from deploy.distributed import run_distributed_demo
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.distributed import run_distributed_demo
 
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_scaling_{n}_"))
     opts = DemoOptions(robots=n, duration=duration_s, seed=seed, out=out, progress=False)
@@ -268,7 +268,7 @@ def run_distributed(n: int, duration_s: float, seed: int,
 
 def run_independent(n: int, duration_s: float, seed: int,
                     phase_locked: bool = False) -> tuple[dict, dict]:
-    from deploy.distributed import ChildProcesses
+    from mrmap.deploy.distributed import ChildProcesses
 
     logs = Path(tempfile.mkdtemp(prefix=f"mrmap_independent_{n}_"))
     children = ChildProcesses(logs)

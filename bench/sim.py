@@ -22,7 +22,7 @@ import numpy as np
 
 
 def real_time_factor(world, n_robots: int, duration: float, seed: int = 0) -> dict:
-    from sim2d.simulation import Simulation
+    from mrmap.sim2d.simulation import Simulation
 
     sim = Simulation(world, world.default_robots(n_robots, seed), seed)
     for _ in range(10):  # JIT warm-up outside the timing
@@ -41,9 +41,9 @@ def real_time_factor(world, n_robots: int, duration: float, seed: int = 0) -> di
 
 
 def raycast_costs(world, n_rays: int = 50_000, n_pymunk: int = 5_000, seed: int = 0) -> dict:
-    from sim2d.raycast import cast_rays
-    from sim2d.raycast_ref import pymunk_cast
-    from sim2d.simulation import Simulation
+    from mrmap.sim2d.raycast import cast_rays
+    from mrmap.sim2d.raycast_ref import pymunk_cast
+    from mrmap.sim2d.simulation import Simulation
 
     sim = Simulation(world, world.default_robots(12, seed), seed)
     for _ in range(200):
@@ -78,7 +78,7 @@ def route_planning(world_name: str, n: int = 12, seed: int = 0) -> dict:
     import os
     import tempfile
 
-    from sim2d.world import load_world
+    from mrmap.sim2d.world import load_world
 
     previous = os.environ.get("MRMAP_CACHE_DIR")
     with tempfile.TemporaryDirectory(prefix="mrmap_routes_") as folder:
@@ -99,7 +99,7 @@ def route_planning(world_name: str, n: int = 12, seed: int = 0) -> dict:
 
 
 def main(argv=None) -> int:
-    from sim2d.world import load_world
+    from mrmap.sim2d.world import load_world
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--world", default="office_maze")

@@ -27,8 +27,8 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from mapping.config import GridConfig, RegisterConfig
-from protocol.messages import Pose2
+from mrmap.mapping.config import GridConfig, RegisterConfig
+from mrmap.protocol.messages import Pose2
 
 from .errors import CenterError
 

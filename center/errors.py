@@ -1,6 +1,6 @@
 """Errors of the center."""
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 
 class CenterError(MrmapError):

@@ -11,9 +11,9 @@ import queue
 import time
 from dataclasses import dataclass
 
-from protocol.codec import decode
-from protocol.errors import DecodeError
-from protocol.messages import Registration
+from mrmap.protocol.codec import decode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Registration
 
 from .ledger import RegistrationLedger, Verdict
 from .stats import CenterCounters, RateLimitedLog

@@ -13,9 +13,9 @@ import msgpack
 import numpy as np
 from PIL import Image
 
-from mapping.grid import TileStore, to_occupancy_int8
-from protocol.geometry import TileGeometry
-from protocol.mapserver import PGM_UNKNOWN, save_map
+from mrmap.mapping.grid import TileStore, to_occupancy_int8
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.mapserver import PGM_UNKNOWN, save_map
 
 from .errors import CenterError
 

@@ -13,13 +13,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import zenoh
 
-from mapping.grid import TileStore
-from mapping.register import register_scans
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.errors import KeyExprError, MrmapError
-from protocol.geometry import TileGeometry
-from protocol.messages import Scan
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scans
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import KeyExprError, MrmapError
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
 
 from .config import CenterConfig
 from .intake import RegistrationIntake

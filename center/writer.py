@@ -18,12 +18,12 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Protocol
 
-from mapping.config import RegisterConfig
-from mapping.grid import TileStore
-from mapping.register import register_scans
-from protocol.codec import encode
-from protocol.errors import MrmapError
-from protocol.messages import Ack, MapMeta, Stats, Tile
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scans
+from mrmap.protocol.codec import encode
+from mrmap.protocol.errors import MrmapError
+from mrmap.protocol.messages import Ack, MapMeta, Stats, Tile
 
 from .coalesce import TileCoalescer, TileId
 from .intake import QueuedRegistration

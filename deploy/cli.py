@@ -31,7 +31,7 @@ def build_parser(load: str | None = None) -> argparse.ArgumentParser:
 
 
 def _module(module: str):
-    return importlib.import_module(f"deploy.commands.{module}")
+    return importlib.import_module(f"mrmap.deploy.commands.{module}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 from .demo_options import DemoOptions
 
@@ -130,7 +130,7 @@ class ChildProcesses:
 
 
 def cli_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "deploy.cli", *args]
+    return [sys.executable, "-m", "mrmap.deploy.cli", *args]
 
 
 def center_argv(config_path: Path, port: int) -> list[str]:
@@ -153,7 +153,7 @@ def agent_argv(opts: DemoOptions, robot_id: str, port: int, out_dir: Path,
 
 
 def member_conf(port: int) -> str:
-    from protocol.endpoints import zenoh_config_json
+    from mrmap.protocol.endpoints import zenoh_config_json
 
     return zenoh_config_json("peer", connect=[f"tcp/127.0.0.1:{port}"],
                              listen=["tcp/127.0.0.1:0"])
@@ -161,7 +161,7 @@ def member_conf(port: int) -> str:
 
 def write_center_config(opts: DemoOptions, out: Path, robots, mapping_config) -> Path:
     """The center TOML of a demo run (roster = the world's default robots, known poses)."""
-    from center.config import CenterConfig, RobotEntry
+    from mrmap.center.config import CenterConfig, RobotEntry
 
     config = CenterConfig(
         robots=tuple(RobotEntry(r.robot_id, tuple(float(v) for v in r.start_pose))
@@ -183,10 +183,10 @@ class FleetWatch:
     def __init__(self, session, fleet: str = "default"):
         import zenoh
 
-        from protocol import keys
-        from protocol.codec import decode
-        from protocol.errors import DecodeError
-        from protocol.messages import Stats
+        from mrmap.protocol import keys
+        from mrmap.protocol.codec import decode
+        from mrmap.protocol.errors import DecodeError
+        from mrmap.protocol.messages import Stats
 
         self._lock = threading.Lock()
         self.alive: set[str] = set()
@@ -281,9 +281,9 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     (`mrmap agent --start-at`); None: each when it is ready."""
     import zenoh
 
-    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
-    from center.server import STATS_NAME
-    from sim2d.world import load_world
+    from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
+    from mrmap.center.server import STATS_NAME
+    from mrmap.sim2d.world import load_world
 
     from . import outputs
     from .serial import mapping_config, truth_on_lattice

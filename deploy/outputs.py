@@ -14,15 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.grid import TileStore
-from mapping.metrics import (
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.metrics import (
     TRI_FREE,
     TRI_OCCUPIED,
     ate_report,
     map_accuracy,
     trinary_from_logodds,
 )
-from protocol.mapserver import save_map
+from mrmap.protocol.mapserver import save_map
 
 # One colour per robot (RGB), then cycling; truth is drawn in the same hue, thin and dashed.
 PALETTE = [(230, 25, 75), (0, 130, 200), (60, 180, 75), (245, 130, 48), (145, 30, 180),
@@ -116,7 +116,7 @@ def write_truth(out_dir, truth_grid: np.ndarray, truth_origin, resolution: float
 
 
 def _write_tum(path: Path, stamps, poses) -> Path:
-    from protocol import tum  # helper module for the TUM format
+    from mrmap.protocol import tum  # helper module for the TUM format
 
     tum.write_tum(path, stamps, poses)
     return path

@@ -6,7 +6,7 @@ Two ways to run it, both as fast as they can:
   gated RegisterScan) on one TileStore;
 * distributed (default): `mrmap center` and one `mrmap agent --source log` per robot as
   separate OS processes over Zenoh on loopback (the demo's process orchestration, reused
-  from deploy.distributed); each agent stays within a few unacknowledged registrations of
+  from mrmap.deploy.distributed); each agent stays within a few unacknowledged registrations of
   the center, so it never runs ahead of the shared map.
 
 The scans keep the sensor's real geometry (beam count and angles from the log, range_max =
@@ -64,14 +64,14 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.config import GatingConfig, GridConfig, HectorConfig, MappingConfig
-from mapping.grid import TileStore
-from mapping.kummerle import kummerle_metric
-from mapping.matching import MatcherKind
-from mapping.pipeline import SerialMapper
-from protocol.carmen import CarmenLog, read_carmen, read_relations
-from protocol.errors import MrmapError
-from protocol.geometry import TileGeometry
+from mrmap.mapping.config import GatingConfig, GridConfig, HectorConfig, MappingConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.kummerle import kummerle_metric
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.pipeline import SerialMapper
+from mrmap.protocol.carmen import CarmenLog, read_carmen, read_relations
+from mrmap.protocol.errors import MrmapError
+from mrmap.protocol.geometry import TileGeometry
 
 from . import outputs
 
@@ -310,7 +310,7 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
     if len(span.segments) == 1:
         return {"r0": start}, {"source": "odometry pose of the first replayed scan"}
     if opts.initial_poses_from is not None:
-        from protocol.tum import read_tum
+        from mrmap.protocol.tum import read_tum
 
         ref_stamps, ref_poses = read_tum(opts.initial_poses_from)
         source = {"source": "single-robot trajectory", "file": str(opts.initial_poses_from)}
@@ -335,7 +335,7 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
 
 
 def _read_back(path: Path):
-    from protocol.tum import read_tum
+    from mrmap.protocol.tum import read_tum
 
     return read_tum(path)
 
@@ -408,7 +408,7 @@ def finish(opts: ReplayOptions, span: ReplaySpan, store: TileStore, trajectories
     all_stamps = np.concatenate([t[0] for t in trajectories.values()])
     all_poses = np.concatenate([t[1] for t in trajectories.values()])
     order = np.argsort(all_stamps, kind="stable")
-    from protocol.tum import write_tum
+    from mrmap.protocol.tum import write_tum
 
     write_tum(out / "trajectory.tum", all_stamps[order], all_poses[order],
               header=f"mrmap replay of {opts.log}: every replayed scan, all robots")
@@ -459,7 +459,7 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
 
 
 def _write_center_toml(out: Path, initial: dict, config: MappingConfig) -> Path:
-    from center.config import CenterConfig, RobotEntry
+    from mrmap.center.config import CenterConfig, RobotEntry
 
     from .distributed import FAST_TILE_RATE_HZ
 
@@ -480,7 +480,7 @@ class _PoseCounter:
     def __init__(self, session, fleet: str = "default"):
         import threading
 
-        from protocol import keys
+        from mrmap.protocol import keys
 
         self._lock = threading.Lock()
         self.count = 0
@@ -497,7 +497,7 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
 
     import zenoh
 
-    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
+    from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
 
     from .distributed import (
         CENTER_START_TIMEOUT_S,

@@ -43,7 +43,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
-from protocol.endpoints import parse_json5
+from mrmap.protocol.endpoints import parse_json5
 
 RELINK_AFTER_S = 4.0  # no router session this long, with the upstream reachable: reopen
 POLL_S = 0.5

@@ -15,11 +15,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from mapping.config import GridConfig, MappingConfig
-from mapping.grid import TileStore
-from mapping.matching import MatcherKind
-from mapping.pipeline import DeadReckoningMapper, GatedPoseMapper, SerialMapper
-from protocol.geometry import TileGeometry
+from mrmap.mapping.config import GridConfig, MappingConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.pipeline import DeadReckoningMapper, GatedPoseMapper, SerialMapper
+from mrmap.protocol.geometry import TileGeometry
 
 from . import outputs
 from .demo_options import DemoOptions
@@ -43,7 +43,7 @@ def sim_config(opts: DemoOptions):
     """sim2d's configuration of a demo run (its defaults, the odometry noise overridden)."""
     from dataclasses import replace
 
-    from sim2d.config import OdometryNoiseConfig, SimConfig
+    from mrmap.sim2d.config import OdometryNoiseConfig, SimConfig
 
     base = SimConfig()
     if opts.odom_alphas is None:
@@ -83,9 +83,9 @@ class _Progress:
 
 def run_serial(opts: DemoOptions) -> dict:
     """Simulate, map serially, write every output file into opts.out; returns the report."""
-    from sim2d.clock import Pacing, SimClock
-    from sim2d.simulation import Simulation
-    from sim2d.world import load_world
+    from mrmap.sim2d.clock import Pacing, SimClock
+    from mrmap.sim2d.simulation import Simulation
+    from mrmap.sim2d.world import load_world
 
     config = mapping_config(opts)
     world = load_world(opts.world)

@@ -1,6 +1,6 @@
 """Errors of the mapping core."""
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 
 class MappingError(MrmapError):

@@ -62,7 +62,7 @@ import math
 import numpy as np
 from numba import njit
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import GMappingConfig
 from .grid import LevelGrid, TileStore

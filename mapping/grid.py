@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from protocol.geometry import TileGeometry
+from mrmap.protocol.geometry import TileGeometry
 
 from .errors import MappingError
 

@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import HectorConfig
 from .grid import TileStore

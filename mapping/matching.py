@@ -8,7 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .errors import MappingError
 

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from protocol.mapserver import SAVE_FREE_THRESH, SAVE_OCCUPIED_THRESH
+from mrmap.protocol.mapserver import SAVE_FREE_THRESH, SAVE_OCCUPIED_THRESH
 
 from .errors import MappingError
 

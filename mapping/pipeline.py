@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from . import se2
 from .config import MappingConfig

@@ -156,7 +156,7 @@ from numba import njit, types
 from numba.cpython.unsafe.numbers import trailing_zeros
 from numba.extending import intrinsic
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import RegisterConfig
 from .errors import MappingError

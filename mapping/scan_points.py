@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 
 def scan_endpoints(scan: Scan, usable_range: float = math.inf) -> np.ndarray:

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import GatingConfig, GMappingConfig, HectorConfig
 from .errors import MappingError

@@ -22,15 +22,15 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from mapping.grid import TileStore
-from mapping.se2 import between, compose
-from mapping.tracking import RobotTracker
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.errors import DecodeError
-from protocol.geometry import TileGeometry
-from protocol.messages import MapMeta, PoseStamped, Registration, Scan, Tile
-from protocol.tum import TumAppender
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.se2 import between, compose
+from mrmap.mapping.tracking import RobotTracker
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Scan, Tile
+from mrmap.protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
@@ -230,7 +230,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
 def warm_up(config: AgentConfig, scan) -> None:
     """Compile (or load from numba's cache) the matcher's kernels on a scratch map with a
     real scan, so the first scans of the run are not delayed by it."""
-    from mapping.register import register_scan
+    from mrmap.mapping.register import register_scan
 
     g = config.mapping.grid
     c = config.mapping

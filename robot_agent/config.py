@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
-from mapping.config import MappingConfig
-from mapping.matching import MatcherKind
-from protocol.messages import Pose2
+from mrmap.mapping.config import MappingConfig
+from mrmap.mapping.matching import MatcherKind
+from mrmap.protocol.messages import Pose2
 
 
 class SourceKind(Enum):

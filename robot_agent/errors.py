@@ -1,6 +1,6 @@
 """Errors of the robot agent."""
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 
 class AgentError(MrmapError):

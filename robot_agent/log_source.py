@@ -14,8 +14,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from protocol.carmen import read_carmen
-from protocol.messages import Pose2
+from mrmap.protocol.carmen import read_carmen
+from mrmap.protocol.messages import Pose2
 
 from .errors import AgentError
 from .sources import Frame

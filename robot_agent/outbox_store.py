@@ -36,9 +36,9 @@ from pathlib import Path
 
 import msgpack
 
-from protocol.codec import decode, encode
-from protocol.errors import DecodeError
-from protocol.messages import Registration
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Registration
 
 from .errors import AgentError
 

@@ -18,9 +18,9 @@ import time
 
 import zenoh
 
-from protocol.codec import decode, encode
-from protocol.errors import DecodeError
-from protocol.messages import Ack, Registration
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Ack, Registration
 
 from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
 

@@ -43,14 +43,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from mapping.errors import MappingError
-from mapping.grid import TileStore
-from mapping.register import register_scan
-from mapping.scan_points import scan_endpoints
-from protocol.codec import decode
-from protocol.errors import DecodeError, KeyExprError
-from protocol.keys import KeyKind, parse_key
-from protocol.messages import Scan, Tile
+from mrmap.mapping.errors import MappingError
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scan
+from mrmap.mapping.scan_points import scan_endpoints
+from mrmap.protocol.codec import decode
+from mrmap.protocol.errors import DecodeError, KeyExprError
+from mrmap.protocol.keys import KeyKind, parse_key
+from mrmap.protocol.messages import Scan, Tile
 
 log = logging.getLogger("mrmap.agent")
 

@@ -8,7 +8,7 @@ from typing import Protocol
 
 import zenoh
 
-from protocol.messages import Pose2, Scan
+from mrmap.protocol.messages import Pose2, Scan
 
 from .sources import Frame
 

@@ -21,10 +21,10 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from protocol import keys
-from protocol.codec import decode
-from protocol.errors import DecodeError
-from protocol.messages import Odometry, Pose2, PoseStamped, Scan
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Odometry, Pose2, PoseStamped, Scan
 
 from .errors import AgentError
 
@@ -142,8 +142,8 @@ class SimSource:
     def __init__(self, world_name: str, robot_id: str, fleet_size: int, seed: int,
                  duration_s: float, fast: bool, sim_config=None, drop_late_s: float = 0.0,
                  fleet_bodies: bool = False, start_at: float | None = None):
-        from sim2d.simulation import Simulation
-        from sim2d.world import load_world
+        from mrmap.sim2d.simulation import Simulation
+        from mrmap.sim2d.world import load_world
 
         world = load_world(world_name)
         fleet = world.default_robots(fleet_size, seed)

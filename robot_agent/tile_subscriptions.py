@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from protocol import keys
+from mrmap.protocol import keys
 
 log = logging.getLogger("mrmap.agent")
 

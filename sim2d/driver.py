@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import FollowerConfig, RouteEnd
 

@@ -1,6 +1,6 @@
 """The exception tree of sim2d: one subclass of MrmapError per concern."""
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 
 class SimError(MrmapError):

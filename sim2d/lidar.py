@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import LidarConfig
 from .raycast import SegmentGrid, cast_rays

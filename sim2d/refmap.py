@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from protocol import mapserver
+from mrmap.protocol import mapserver
 
 LOGODDS_FREE = -0.4
 LOGODDS_OCCUPIED = 0.9

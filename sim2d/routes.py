@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol import mapserver
+from mrmap.protocol import mapserver
 
 from .errors import RouteError
 from .gridtools import astar, clearance, flood_fill, simplify_path

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol import mapserver
+from mrmap.protocol import mapserver
 
 from .clock import Pacing, SimClock
 from .config import SimConfig
@@ -101,7 +101,7 @@ def _moved(last, pose) -> bool:
 
 def _write_outputs(w, sim, tracks, odom_map, truth_map, out, res, duration, seed, wall,
                    pacing, config) -> SimRunResult:
-    from protocol.tum import write_tum
+    from mrmap.protocol.tum import write_tum
 
     files = {}
     truth_tri, truth_origin = w.truth_trinary(res)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import SimConfig
 from .driver import RouteFollower, VelocityCommand

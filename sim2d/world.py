@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol import mapserver
+from mrmap.protocol import mapserver
 
 from .errors import WorldError
 

@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from mapping.grid import TileStore
-from protocol.geometry import TileGeometry
-from protocol.messages import Scan
+from mrmap.mapping.grid import TileStore
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
 
 # An asymmetric room spanning negative and positive coordinates (so tiles with negative
 # indices are exercised), with interior walls and a few pillars: (x0, y0, x1, y1) [m].

@@ -9,9 +9,9 @@ import threading
 import pytest
 import zenoh
 
-from center.config import CenterConfig, RobotEntry
-from deploy.demo_options import DemoOptions
-from deploy.distributed import (
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.distributed import (
     ChildProcesses,
     agent_argv,
     center_argv,
@@ -19,9 +19,9 @@ from deploy.distributed import (
     member_conf,
     wait_for,
 )
-from protocol import keys
-from protocol.codec import decode
-from protocol.messages import Stats, Tile
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode
+from mrmap.protocol.messages import Stats, Tile
 
 FLEET = "default"
 

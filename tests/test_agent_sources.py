@@ -7,12 +7,12 @@ import time
 import numpy as np
 import pytest
 
-from mapping.grid import TileStore
-from protocol import keys
-from protocol.codec import encode
-from protocol.messages import Scan, Tile
-from robot_agent.replica import MapReplica, view_tiles
-from robot_agent.sources import SensorTiming, SimSource
+from mrmap.mapping.grid import TileStore
+from mrmap.protocol import keys
+from mrmap.protocol.codec import encode
+from mrmap.protocol.messages import Scan, Tile
+from mrmap.robot_agent.replica import MapReplica, view_tiles
+from mrmap.robot_agent.sources import SensorTiming, SimSource
 
 PERIOD = 0.025
 

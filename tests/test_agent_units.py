@@ -6,12 +6,12 @@ import time
 
 import numpy as np
 
-from protocol import keys
-from protocol.codec import encode
-from protocol.messages import Odometry, PoseStamped, Registration, Scan, Tile
-from robot_agent.outbox_store import DurableOutbox
-from robot_agent.replica import MapReplica
-from robot_agent.sources import ZenohRawSource
+from mrmap.protocol import keys
+from mrmap.protocol.codec import encode
+from mrmap.protocol.messages import Odometry, PoseStamped, Registration, Scan, Tile
+from mrmap.robot_agent.outbox_store import DurableOutbox
+from mrmap.robot_agent.replica import MapReplica
+from mrmap.robot_agent.sources import ZenohRawSource
 
 
 def _scan(stamp=0.0):
@@ -40,7 +40,7 @@ def _tile_bytes(version, value=1.0, level=0, tx=2, ty=-1, size=64):
 
 
 def test_replica_installs_only_newer_versions_and_refuses_bad_tiles():
-    from mapping.grid import TileStore
+    from mrmap.mapping.grid import TileStore
 
     replica = MapReplica(TileStore())
     key = keys.tile_key("default", 0, 2, -1)
@@ -98,8 +98,8 @@ def test_replica_local_registrations_yield_to_the_centers_tiles():
     """The agent's own registrations go into its replica at once; a tile from the center
     newer than the center's last one replaces them (the store's version still grows); an
     older one does not."""
-    from mapping.config import RegisterConfig
-    from mapping.grid import TileStore
+    from mrmap.mapping.config import RegisterConfig
+    from mrmap.mapping.grid import TileStore
 
     replica = MapReplica(TileStore())
     replica.register((0.0, 0.0, 0.0), _scan(), RegisterConfig())
@@ -118,7 +118,7 @@ def test_replica_local_registrations_yield_to_the_centers_tiles():
 def test_a_restarted_agent_resumes_from_its_newest_registration():
     """The center's last applied registration, unless the outbox holds a newer one that the
     center has not applied yet (then that one: it is where the robot last was)."""
-    from robot_agent.agent import _newest
+    from mrmap.robot_agent.agent import _newest
 
     center_last = _reg(10, boot="a")
     assert _newest(center_last, []) is center_last
@@ -134,9 +134,9 @@ def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them(monkey
     """A center tile sent before the center applied this robot's newest registrations
     (Tile.map_version below the one its ack named) gets them written back, into that tile
     only; a tile that holds them replaces the local content as it is."""
-    import robot_agent.replica as replica_module
-    from mapping.config import RegisterConfig
-    from mapping.grid import TileStore
+    import mrmap.robot_agent.replica as replica_module
+    from mrmap.mapping.config import RegisterConfig
+    from mrmap.mapping.grid import TileStore
 
     params = RegisterConfig()
     replica = MapReplica(TileStore())
@@ -186,8 +186,8 @@ def test_a_center_tile_older_than_the_robots_own_registrations_keeps_them(monkey
 def test_a_drivers_stream_gets_the_real_logs_odometry_prior_the_in_process_sim_not():
     import argparse
 
-    from deploy.commands.agent import add_arguments, agent_config
-    from deploy.replay import LOG_ODOMETRY_PRIOR
+    from mrmap.deploy.commands.agent import add_arguments, agent_config
+    from mrmap.deploy.replay import LOG_ODOMETRY_PRIOR
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)

@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 import zenoh
 
-from center.config import CenterConfig, RobotEntry
-from deploy.distributed import (
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.deploy.distributed import (
     ChildProcesses,
     center_argv,
     free_port,
     member_conf,
     wait_for,
 )
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.messages import Registration, Scan, Stats
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.messages import Registration, Scan, Stats
 
 FLEET = "default"
 

@@ -7,17 +7,22 @@ import queue
 import numpy as np
 import pytest
 
-from center.coalesce import TileCoalescer
-from center.config import CenterConfig, RobotEntry, center_config_from_dict, load_center_config
-from center.errors import CenterError
-from center.intake import RegistrationIntake
-from center.ledger import RegistrationLedger, Verdict
-from center.mapfiles import load_snapshot, save_map_files, save_snapshot
-from center.stats import CenterCounters
-from mapping.grid import TileStore
-from protocol.codec import encode
-from protocol.mapserver import load_map
-from protocol.messages import Registration, Scan
+from mrmap.center.coalesce import TileCoalescer
+from mrmap.center.config import (
+    CenterConfig,
+    RobotEntry,
+    center_config_from_dict,
+    load_center_config,
+)
+from mrmap.center.errors import CenterError
+from mrmap.center.intake import RegistrationIntake
+from mrmap.center.ledger import RegistrationLedger, Verdict
+from mrmap.center.mapfiles import load_snapshot, save_map_files, save_snapshot
+from mrmap.center.stats import CenterCounters
+from mrmap.mapping.grid import TileStore
+from mrmap.protocol.codec import encode
+from mrmap.protocol.mapserver import load_map
+from mrmap.protocol.messages import Registration, Scan
 
 
 def _scan(n=31, r=2.0):
@@ -138,7 +143,7 @@ def test_center_config_errors_name_the_field(raw, field):
 
 
 def test_snapshot_and_map_files_round_trip(tmp_path):
-    from mapping.register import register_scan
+    from mrmap.mapping.register import register_scan
 
     store = TileStore()
     for k in range(8):  # enough observations for free cells to pass map_saver's threshold
@@ -174,7 +179,7 @@ class _RecordingLink:
         self.order.append("tile")
 
     def publish_ack(self, robot_id, payload):
-        from protocol.codec import decode
+        from mrmap.protocol.codec import decode
 
         ack = decode(payload)
         (self.acks if ack.durable else self.notices).append(ack)
@@ -191,8 +196,8 @@ def test_writer_applies_in_order_acks_publishes_tiles_and_saves_periodically(tmp
     import threading
     import time
 
-    from center.writer import MapWriter, TileCache
-    from mapping.config import RegisterConfig
+    from mrmap.center.writer import MapWriter, TileCache
+    from mrmap.mapping.config import RegisterConfig
 
     intake, inbox, counters = _intake()
     ledger = intake._ledger
@@ -254,8 +259,8 @@ class _OrderedWal:
 def test_writer_publishes_tiles_during_the_wal_sync_and_acks_only_after_it():
     import threading
 
-    from center.writer import MapWriter, TileCache
-    from mapping.config import RegisterConfig
+    from mrmap.center.writer import MapWriter, TileCache
+    from mrmap.mapping.config import RegisterConfig
 
     intake, inbox, counters = _intake()
     wal = _OrderedWal()

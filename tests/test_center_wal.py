@@ -8,17 +8,17 @@ import queue
 
 import numpy as np
 
-from center.config import CenterConfig, RobotEntry
-from center.intake import QueuedRegistration
-from center.ledger import RegistrationLedger, Verdict
-from center.server import _recover
-from center.stats import CenterCounters
-from center.wal import APPLIED_NAME, CenterWal
-from center.writer import MapWriter, TileCache
-from mapping.config import RegisterConfig
-from mapping.grid import TileStore
-from protocol.geometry import TileGeometry
-from protocol.messages import Registration, Scan
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.center.intake import QueuedRegistration
+from mrmap.center.ledger import RegistrationLedger, Verdict
+from mrmap.center.server import _recover
+from mrmap.center.stats import CenterCounters
+from mrmap.center.wal import APPLIED_NAME, CenterWal
+from mrmap.center.writer import MapWriter, TileCache
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Registration, Scan
 
 CONFIG = CenterConfig(robots=(RobotEntry("r0", (0.0, 0.0, 0.0)),))
 

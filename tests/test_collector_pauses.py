@@ -1,7 +1,7 @@
 import gc
 import time
 
-from robot_agent.collector_pauses import CollectorPauses
+from mrmap.robot_agent.collector_pauses import CollectorPauses
 
 
 def test_full_collections_are_counted_timed_and_stamped_until_closed():

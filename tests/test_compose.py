@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy.cli import SUBCOMMANDS, build_parser
+from mrmap.deploy.cli import SUBCOMMANDS, build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "deploy" / "docker-compose.yml"
@@ -223,7 +223,7 @@ def test_every_subcommand_help_works_and_accepts_the_arguments(compose):
     subs = sorted({command[1] for command in _commands(compose).values()})
     failures = []
     for sub in subs:
-        done = subprocess.run([sys.executable, "-m", "deploy.cli", sub, "--help"], cwd=ROOT,
+        done = subprocess.run([sys.executable, "-m", "mrmap.deploy.cli", sub, "--help"], cwd=ROOT,
                               capture_output=True, text=True, timeout=120)
         if done.returncode != 0:
             failures.append(f"mrmap {sub} --help: exit {done.returncode}: "
@@ -249,7 +249,7 @@ def test_dockerfile_builds_the_package_and_provides_mrmap(compose):
 def test_initial_poses_agree_between_center_roster_agents_and_world(compose):
     import tomllib
 
-    from sim2d.world import load_world
+    from mrmap.sim2d.world import load_world
 
     roster = tomllib.loads(compose["configs"]["center_toml"]["content"])["robots"]
     poses = {r["id"]: r["initial_pose"] for r in roster}

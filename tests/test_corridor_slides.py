@@ -7,12 +7,12 @@ import math
 
 import pytest
 
-from deploy.demo_options import DemoOptions
-from deploy.serial import mapping_config, sim_config, store_for
-from mapping.matching import MatcherKind
-from mapping.pipeline import SerialMapper
-from sim2d.simulation import Simulation
-from sim2d.world import load_world
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.serial import mapping_config, sim_config, store_for
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.pipeline import SerialMapper
+from mrmap.sim2d.simulation import Simulation
+from mrmap.sim2d.world import load_world
 
 DURATION_S = 25.0  # r7 and r8 pass the spots in the first 25 s
 

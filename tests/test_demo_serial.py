@@ -10,8 +10,8 @@ import json
 import numpy as np
 import pytest
 
-from deploy.cli import main
-from protocol.mapserver import load_map
+from mrmap.deploy.cli import main
+from mrmap.protocol.mapserver import load_map
 
 REPORT_KEYS = ("avg_grid_distance_m", "avg_grid_distance_cells",
                "avg_grid_distance_map_to_truth_m", "avg_grid_distance_map_to_truth_cells",
@@ -76,9 +76,9 @@ def test_eval_command_rescores_the_saved_map(demo_run, capsys):
 
 
 def test_write_map_reloads_exactly_and_report_is_valid_json(tmp_path):
-    from deploy.outputs import evaluate_run, map_trinary, write_map, write_report
-    from mapping.grid import TileStore
-    from mapping.pipeline import RobotCounters
+    from mrmap.deploy.outputs import evaluate_run, map_trinary, write_map, write_report
+    from mrmap.mapping.grid import TileStore
+    from mrmap.mapping.pipeline import RobotCounters
 
     store = TileStore()
     rng = np.random.default_rng(2)

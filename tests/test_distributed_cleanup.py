@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy.distributed import wait_for
+from mrmap.deploy.distributed import wait_for
 
 pytestmark = pytest.mark.slow  # ~40 s each: three paced agents start up
 
@@ -33,7 +33,7 @@ def _ours(marker: str) -> list[int]:
 
 
 def _start_demo(out: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "deploy.cli", "demo", "--duration", "300",
+    return subprocess.Popen([sys.executable, "-m", "mrmap.deploy.cli", "demo", "--duration", "300",
                              "--quiet", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 

@@ -4,9 +4,9 @@ and a map as good as the serial pipeline's on the same seed (avg grid distance w
 
 import json
 
-from deploy.demo_options import DemoOptions
-from deploy.distributed import run_distributed_demo
-from deploy.serial import run_serial
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.distributed import run_distributed_demo
+from mrmap.deploy.serial import run_serial
 
 DURATION_S = 15.0
 

@@ -8,13 +8,13 @@ import threading
 import pytest
 import zenoh
 
-from center.config import CenterConfig, RobotEntry
-from deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for, wait_for_port
-from protocol import keys
-from protocol.codec import decode
-from protocol.endpoints import zenoh_config_json
-from protocol.messages import Stats
-from sim2d.world import load_world
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for, wait_for_port
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode
+from mrmap.protocol.endpoints import zenoh_config_json
+from mrmap.protocol.messages import Stats
+from mrmap.sim2d.world import load_world
 
 
 @pytest.mark.slow

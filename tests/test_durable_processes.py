@@ -11,15 +11,15 @@ from types import SimpleNamespace
 
 import zenoh
 
-from center.config import CenterConfig, RobotEntry
-from deploy.demo_options import DemoOptions
-from deploy.distributed import ChildProcesses, agent_argv, center_argv, free_port, member_conf
-from deploy.distributed import wait_for as _wait_for
-from deploy.netns.ledger import account_run, find_files, read_rows
-from protocol import keys
-from protocol.codec import decode
-from protocol.messages import Stats
-from protocol.tum import read_tum
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.distributed import ChildProcesses, agent_argv, center_argv, free_port, member_conf
+from mrmap.deploy.distributed import wait_for as _wait_for
+from mrmap.deploy.netns.ledger import account_run, find_files, read_rows
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode
+from mrmap.protocol.messages import Stats
+from mrmap.protocol.tum import read_tum
 
 FLEET = "default"
 

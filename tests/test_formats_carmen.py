@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import DATASETS
 
-from protocol.carmen import (
+from mrmap.protocol.carmen import (
     FLASER_NO_RETURN,
     LaserRecord,
     OdomRecord,
@@ -16,7 +16,7 @@ from protocol.carmen import (
     read_carmen,
     read_relations,
 )
-from protocol.errors import FormatError
+from mrmap.protocol.errors import FormatError
 
 INTEL = DATASETS / "intel" / "intel.recon.clf.gz"
 ACES = DATASETS / "aces" / "aces.recon.clf.gz"

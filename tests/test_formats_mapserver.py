@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from protocol.errors import FormatError
-from protocol.mapserver import MapMode, load_map, parse_flat_yaml, save_map
+from mrmap.protocol.errors import FormatError
+from mrmap.protocol.mapserver import MapMode, load_map, parse_flat_yaml, save_map
 
 
 def _write_yaml(path, image, **kw):

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.errors import FormatError
-from protocol.tum import quaternion_to_yaw, read_tum, write_tum, yaw_to_quaternion
+from mrmap.protocol.errors import FormatError
+from mrmap.protocol.tum import quaternion_to_yaw, read_tum, write_tum, yaw_to_quaternion
 
 
 @settings(max_examples=50, deadline=None)
@@ -76,7 +76,7 @@ def test_write_refuses_bad_shapes(tmp_path):
 
 
 def test_tum_appender_writes_as_it_goes_and_continues_only_forward_in_time(tmp_path):
-    from protocol.tum import TumAppender
+    from mrmap.protocol.tum import TumAppender
 
     path = tmp_path / "robot_r0.tum"
     first = TumAppender(path, flush_period_s=0.0)  # every pose handed to the OS at once

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from synthetic_world import TRUTHS, paint_store, pose_error, raycast
 
-from mapping import gmapping
-from mapping.config import GMappingConfig, RegisterConfig
-from mapping.gmapping import match_gmapping
-from mapping.grid import TileStore
-from mapping.register import register_scan
-from mapping.scan_points import scan_endpoints
-from protocol.geometry import TileGeometry
+from mrmap.mapping import gmapping
+from mrmap.mapping.config import GMappingConfig, RegisterConfig
+from mrmap.mapping.gmapping import match_gmapping
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scan
+from mrmap.mapping.scan_points import scan_endpoints
+from mrmap.protocol.geometry import TileGeometry
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from numba import njit
 
-from mapping.errors import MappingError
-from mapping.grid import (
+from mrmap.mapping.errors import MappingError
+from mrmap.mapping.grid import (
     TileStore,
     cell_logodds,
     cell_prob,
@@ -14,7 +14,7 @@ from mapping.grid import (
     sigmoid32,
     to_occupancy_int8,
 )
-from protocol.geometry import TileGeometry
+from mrmap.protocol.geometry import TileGeometry
 
 
 def store(levels=2, tile_size=8, resolution=1.0):
@@ -137,7 +137,7 @@ def test_cell_lookups():
 
 
 def test_ensure_one_creates_tiles_as_ensure_does():
-    from mapping.grid import LevelGrid
+    from mrmap.mapping.grid import LevelGrid
 
     rng = np.random.default_rng(5)
     coords = [tuple(c) for c in rng.integers(-40, 40, size=(300, 2)).tolist()]

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from synthetic_world import TRUTHS, paint_store, pose_error, raycast
 
-from mapping.config import HectorConfig
-from mapping.grid import TileStore
-from mapping.hector import match_hector
-from protocol.geometry import TileGeometry
-from protocol.messages import Scan
+from mrmap.mapping.config import HectorConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.hector import match_hector
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,7 @@ def test_ranges_outside_the_usable_interval_are_ignored(store):
 
 
 def test_non_finite_guess_is_rejected(store):
-    from mapping.errors import MappingError
+    from mrmap.mapping.errors import MappingError
     with pytest.raises(MappingError, match="guess"):
         match_hector(store, raycast(TRUTHS[0]), (float("nan"), 0.0, 0.0))
 

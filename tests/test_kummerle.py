@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import DATASETS
 
-from mapping.kummerle import kummerle_metric, poses_at
+from mrmap.mapping.kummerle import kummerle_metric, poses_at
 
 
 def _between(a, b):
@@ -89,7 +89,7 @@ ACES = DATASETS / "aces"
 
 
 def test_aces_odometry_alone_matches_the_datasets_readme():
-    carmen = pytest.importorskip("protocol.carmen")
+    carmen = pytest.importorskip("mrmap.protocol.carmen")
     log = carmen.read_carmen(ACES / "aces.recon.clf.gz")
     rel = carmen.read_relations(ACES / "aces.relations")
     stamps = np.array([s.stamp for s in log.scans])

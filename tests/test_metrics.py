@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_edt
 
-from mapping.metrics import (
+from mrmap.mapping.metrics import (
     TRI_FREE,
     TRI_OCCUPIED,
     TRI_UNKNOWN,

@@ -4,9 +4,9 @@ import time
 
 import pytest
 
-from deploy.netns import NetnsError, PartitionMode, Topology, missing_tools
-from deploy.netns.faults import LinkState, nft_script
-from deploy.netns.probe import run_probe, start_probe, wait_for_json
+from mrmap.deploy.netns import NetnsError, PartitionMode, Topology, missing_tools
+from mrmap.deploy.netns.faults import LinkState, nft_script
+from mrmap.deploy.netns.probe import run_probe, start_probe, wait_for_json
 
 pytestmark = [
     pytest.mark.netns,

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from deploy.netns.errors import NetnsError
-from deploy.netns.ledger import MissingLedgerError, Row, account, account_run, read_rows
-from deploy.netns.scenarios import SCENARIOS, format_table
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.ledger import MissingLedgerError, Row, account, account_run, read_rows
+from mrmap.deploy.netns.scenarios import SCENARIOS, format_table
 
 
 def _rows(*specs):

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from deploy.netns import NetnsError, Topology, missing_tools
+from mrmap.deploy.netns import NetnsError, Topology, missing_tools
 
 pytestmark = [
     pytest.mark.netns,

@@ -8,9 +8,15 @@ import math
 
 import pytest
 
-from deploy.netns import missing_tools
-from deploy.netns.demo import MultihostOptions, run_multihost_demo
-from deploy.netns.scenarios import SCENARIOS, SHORT_SET, kill_restart, partition, run_scenarios
+from mrmap.deploy.netns import missing_tools
+from mrmap.deploy.netns.demo import MultihostOptions, run_multihost_demo
+from mrmap.deploy.netns.scenarios import (
+    SCENARIOS,
+    SHORT_SET,
+    kill_restart,
+    partition,
+    run_scenarios,
+)
 
 pytestmark = [
     pytest.mark.netns,

@@ -6,9 +6,9 @@ import sys
 
 import pytest
 
-from deploy.netns import NetnsError, Topology, cleanup_stale, missing_tools
-from deploy.netns.probe import run_probe, start_probe, wait_for_json
-from deploy.netns.topology import list_namespaces
+from mrmap.deploy.netns import NetnsError, Topology, cleanup_stale, missing_tools
+from mrmap.deploy.netns.probe import run_probe, start_probe, wait_for_json
+from mrmap.deploy.netns.topology import list_namespaces
 
 pytestmark = [
     pytest.mark.netns,

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from protocol.messages import Registration, Scan
-from robot_agent.outbox_store import (
+from mrmap.protocol.messages import Registration, Scan
+from mrmap.robot_agent.outbox_store import (
     CreatedRecords,
     DurableOutbox,
     OutboxStoreError,
@@ -117,7 +117,7 @@ def test_fsync_runs_beside_the_writer_and_close_leaves_nothing_unsynced(tmp_path
         synced_on.append(_threading.current_thread().name)
         real_fsync(fd)
 
-    monkeypatch.setattr("robot_agent.outbox_store.os.fsync", fsync)
+    monkeypatch.setattr("mrmap.robot_agent.outbox_store.os.fsync", fsync)
     box = DurableOutbox(tmp_path / "o.bin", "boot", fsync_interval_s=0.0, fsync_every=1)
     box.add(_reg("boot", 0), 0.0)
     box.sync_if_due()

@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from mapping.config import MappingConfig
-from mapping.grid import TileStore
-from mapping.matching import MatcherKind
-from mapping.metrics import absolute_trajectory_error, map_accuracy, trinary_from_logodds
-from mapping.pipeline import DeadReckoningMapper, PipelineError, SerialMapper
-from protocol.messages import Scan
+from mrmap.mapping.config import MappingConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.metrics import absolute_trajectory_error, map_accuracy, trinary_from_logodds
+from mrmap.mapping.pipeline import DeadReckoningMapper, PipelineError, SerialMapper
+from mrmap.protocol.messages import Scan
 
 RES = 0.05
 # a 6 x 4 m room with a pillar and an L-shaped wall piece: (x0, y0, x1, y1) segments

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol import keys
-from protocol.codec import MAX_BEAMS, decode, decode_for_key, encode
-from protocol.errors import DecodeError, EncodeError
-from protocol.messages import (
+from mrmap.protocol import keys
+from mrmap.protocol.codec import MAX_BEAMS, decode, decode_for_key, encode
+from mrmap.protocol.errors import DecodeError, EncodeError
+from mrmap.protocol.messages import (
     SCHEMA_VERSION,
     Ack,
     MapMeta,

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from protocol.endpoints import (
+from mrmap.protocol.endpoints import (
     DEFAULT_CENTER_ENDPOINT,
     LOOPBACK_EPHEMERAL_ENDPOINT,
     Role,
@@ -16,7 +16,7 @@ from protocol.endpoints import (
     parse_json5,
     zenoh_config_json,
 )
-from protocol.errors import EndpointConfigError
+from mrmap.protocol.errors import EndpointConfigError
 
 JSON5 = """// a zenoh config, json5 style
 {

@@ -4,9 +4,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol import keys
-from protocol.errors import KeyExprError
-from protocol.keys import KeyKind, parse_key
+from mrmap.protocol import keys
+from mrmap.protocol.errors import KeyExprError
+from mrmap.protocol.keys import KeyKind, parse_key
 
 ids = st.from_regex(r"[A-Za-z0-9_-]{1,32}", fullmatch=True)
 indices = st.integers(-keys.MAX_TILE_INDEX, keys.MAX_TILE_INDEX)
@@ -88,5 +88,5 @@ def test_parse_refuses_non_keys(key):
 
 
 def test_old_error_name_still_works():
-    from protocol.errors import KeyError_
+    from mrmap.protocol.errors import KeyError_
     assert KeyError_ is KeyExprError

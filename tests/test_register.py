@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from mapping.config import RegisterConfig
-from mapping.grid import TileStore
-from mapping.register import register_scan, register_scans
-from protocol.geometry import TileGeometry
-from protocol.messages import Scan
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scan, register_scans
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
 
 FREE = RegisterConfig().logodds_free
 OCC = RegisterConfig().logodds_occupied
@@ -317,7 +317,7 @@ def test_full_turn_scan_fills_around_the_sensor():
 
 
 def test_bad_pose_is_rejected():
-    from mapping.errors import MappingError
+    from mrmap.mapping.errors import MappingError
     with pytest.raises(MappingError):
         register_scan(store(), (np.nan, 0.0, 0.0), scan([1.0]))
 
@@ -339,7 +339,7 @@ def test_saturated_tiles_are_not_republished():
 
 
 def test_inputs_are_not_mutated_and_bad_fill_gap_is_rejected():
-    from mapping.errors import MappingError
+    from mrmap.mapping.errors import MappingError
     sc = scan([3.0, 2.0, np.nan])
     copy = sc.ranges.copy()
     register_scan(store(), (0.5, 2.5, 0.0), sc)

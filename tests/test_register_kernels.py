@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from mapping import register as reg
+from mrmap.mapping import register as reg
 
 _BIG = 1 << 40
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from conftest import DATASETS
 
-from deploy.cli import main as cli_main
-from deploy.replay import (
+from mrmap.deploy.cli import main as cli_main
+from mrmap.deploy.replay import (
     ReplayError,
     ReplayOptions,
     interleaved_order,
@@ -19,7 +19,7 @@ from deploy.replay import (
     segment_of,
     split_segments,
 )
-from protocol.tum import read_tum
+from mrmap.protocol.tum import read_tum
 
 CSAIL_LOG = DATASETS / "mit-csail" / "mit-csail.clf.gz"
 CSAIL_RELATIONS = DATASETS / "mit-csail" / "mit-csail.relations"
@@ -176,8 +176,8 @@ def test_interleaved_order_runs_robots_together(tmp_path):
 
 @needs_csail
 def test_log_source_keeps_the_sensor_geometry():
-    from protocol.carmen import read_carmen
-    from robot_agent.log_source import LogSource
+    from mrmap.protocol.carmen import read_carmen
+    from mrmap.robot_agent.log_source import LogSource
 
     src = LogSource(CSAIL_LOG, 5, 15, usable_range=25.0)
     log = read_carmen(CSAIL_LOG, max_range=25.0)

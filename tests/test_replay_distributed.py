@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import DATASETS
 
-from deploy.cli import main as cli_main
-from protocol.carmen import read_carmen
-from protocol.tum import read_tum
+from mrmap.deploy.cli import main as cli_main
+from mrmap.protocol.carmen import read_carmen
+from mrmap.protocol.tum import read_tum
 
 CSAIL_LOG = DATASETS / "mit-csail" / "mit-csail.clf.gz"
 CSAIL_RELATIONS = DATASETS / "mit-csail" / "mit-csail.relations"

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from deploy.distributed import free_port
-from deploy.router import (
+from mrmap.deploy.distributed import free_port
+from mrmap.deploy.router import (
     LinkWatch,
     local_tcp_endpoints,
     run_router,

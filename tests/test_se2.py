@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapping import se2
-from mapping.motion import predict_pose
+from mrmap.mapping import se2
+from mrmap.mapping.motion import predict_pose
 
 coord = st.floats(-50.0, 50.0, allow_nan=False)
 angle = st.floats(-10.0, 10.0, allow_nan=False)

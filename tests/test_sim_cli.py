@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.cli import main
-from protocol import mapserver
-from protocol.tum import read_tum
+from mrmap.deploy.cli import main
+from mrmap.protocol import mapserver
+from mrmap.protocol.tum import read_tum
 
 DATA = Path(__file__).parent / "data"
 

@@ -6,12 +6,12 @@ import numpy as np
 import pymunk
 import pytest
 
-from sim2d.config import LidarConfig
-from sim2d.lidar import Lidar
-from sim2d.raycast import SegmentGrid, cast_rays
-from sim2d.raycast_ref import pymunk_cast
-from sim2d.simulation import Simulation, build_space
-from sim2d.world import RobotSpec, load_world, parse_world
+from mrmap.sim2d.config import LidarConfig
+from mrmap.sim2d.lidar import Lidar
+from mrmap.sim2d.raycast import SegmentGrid, cast_rays
+from mrmap.sim2d.raycast_ref import pymunk_cast
+from mrmap.sim2d.simulation import Simulation, build_space
+from mrmap.sim2d.world import RobotSpec, load_world, parse_world
 
 NO_ROUTE = np.zeros((0, 2))
 

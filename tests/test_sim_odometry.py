@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sim2d.config import NoiseForm, OdometryNoiseConfig
-from sim2d.odometry import (
+from mrmap.sim2d.config import NoiseForm, OdometryNoiseConfig
+from mrmap.sim2d.odometry import (
     OdometryNoise,
     compose_deltas,
     noise_std,

@@ -5,9 +5,9 @@ depends on changes the key, and a broken or disabled memo only costs the plannin
 import numpy as np
 import pytest
 
-from sim2d import routes
-from sim2d.routecache import cache_dir, routes_key
-from sim2d.world import parse_world
+from mrmap.sim2d import routes
+from mrmap.sim2d.routecache import cache_dir, routes_key
+from mrmap.sim2d.world import parse_world
 
 ROOM = """
 name memo_room

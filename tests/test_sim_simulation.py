@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from sim2d.clock import Pacing, SimClock
-from sim2d.config import OdometryNoiseConfig, SimConfig
-from sim2d.errors import SimError
-from sim2d.simulation import Simulation
-from sim2d.world import RobotSpec, load_world
+from mrmap.sim2d.clock import Pacing, SimClock
+from mrmap.sim2d.config import OdometryNoiseConfig, SimConfig
+from mrmap.sim2d.errors import SimError
+from mrmap.sim2d.simulation import Simulation
+from mrmap.sim2d.world import RobotSpec, load_world
 
 NO_ROUTE = np.zeros((0, 2))
 

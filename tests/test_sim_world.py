@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol import mapserver
-from sim2d.errors import WorldError
-from sim2d.routes import plan_grid
-from sim2d.world import load_world, merge_rectangles, parse_world
+from mrmap.protocol import mapserver
+from mrmap.sim2d.errors import WorldError
+from mrmap.sim2d.routes import plan_grid
+from mrmap.sim2d.world import load_world, merge_rectangles, parse_world
 
 DATA = Path(__file__).parent / "data"
 FLOORPLAN = DATA / "floorplan.yaml"
@@ -170,7 +170,7 @@ def test_bundled_routes_keep_clear_of_walls(name):
 
 
 def test_plan_path_reaches_the_goal_through_free_space():
-    from sim2d.routes import plan_path
+    from mrmap.sim2d.routes import plan_path
 
     world = load_world("office_maze")
     grid = plan_grid(world)

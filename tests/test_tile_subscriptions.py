@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from deploy.distributed import free_port, member_conf, wait_for
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.endpoints import zenoh_config_json
-from protocol.messages import Tile
-from robot_agent.tile_subscriptions import LINGER_S, TileSubscriptions
+from mrmap.deploy.distributed import free_port, member_conf, wait_for
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.endpoints import zenoh_config_json
+from mrmap.protocol.messages import Tile
+from mrmap.robot_agent.tile_subscriptions import LINGER_S, TileSubscriptions
 
 FLEET = "tsubs"
 A, B = (0, 0, 0), (0, 9, 9)
@@ -137,7 +137,7 @@ def test_a_tile_is_taken_at_most_once_per_install_period(sessions):
 
 
 def test_a_view_of_many_new_tiles_is_subscribed_a_few_queries_at_a_time(sessions):
-    from robot_agent.tile_subscriptions import QUERIES_PER_FOLLOW
+    from mrmap.robot_agent.tile_subscriptions import QUERIES_PER_FOLLOW
 
     center, session = sessions
     subs = TileSubscriptions(session, FLEET, 64, install_period_s=0.0)
@@ -156,7 +156,7 @@ def test_a_view_of_many_new_tiles_is_subscribed_a_few_queries_at_a_time(sessions
 
 
 def test_every_subscribed_tile_is_asked_for_again_when_the_center_comes_back(sessions):
-    from robot_agent.tile_subscriptions import QUERIES_PER_FOLLOW
+    from mrmap.robot_agent.tile_subscriptions import QUERIES_PER_FOLLOW
 
     center, session = sessions
     replies = _Replies()

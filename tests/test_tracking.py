@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from synthetic_world import paint_store, raycast
 
-from mapping import se2
-from mapping.config import GatingConfig, GMappingConfig
-from mapping.errors import MappingError
-from mapping.gating import RegistrationGate
-from mapping.grid import TileStore
-from mapping.matching import MatcherKind
-from mapping.tracking import RobotTracker
+from mrmap.mapping import se2
+from mrmap.mapping.config import GatingConfig, GMappingConfig
+from mrmap.mapping.errors import MappingError
+from mrmap.mapping.gating import RegistrationGate
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.tracking import RobotTracker
 
 
 def test_gate_first_then_distance_or_angle():
@@ -99,8 +99,8 @@ def test_without_odometry_the_guess_is_the_last_pose():
 def test_odometry_prior_only_toward_measured_fresh_odometry(monkeypatch):
     # the prior anchors at the odometry prediction; not without odometry, and not for a
     # repeated (stale) odometry pose while the robot moves, but again once it stops
-    from mapping.config import HectorConfig
-    from mapping.hector import HectorMatcher
+    from mrmap.mapping.config import HectorConfig
+    from mrmap.mapping.hector import HectorMatcher
 
     priors = []
     real_match = HectorMatcher.match
@@ -135,9 +135,9 @@ def test_odometry_prior_only_toward_measured_fresh_odometry(monkeypatch):
 def test_unmatched_steps_follow_the_odometry_prediction():
     """match=False (an agent whose own first registration is not back yet): the pose is
     Eq. 4's prediction, the matcher is not consulted, and matching resumes from there."""
-    from mapping.grid import TileStore
-    from mapping.tracking import RobotTracker
-    from protocol.messages import Scan
+    from mrmap.mapping.grid import TileStore
+    from mrmap.mapping.tracking import RobotTracker
+    from mrmap.protocol.messages import Scan
 
     scan = Scan(0.0, -1.0, 0.01, 0.1, 30.0, np.full(201, 3.0, dtype=np.float32))
     tracker = RobotTracker((1.0, 2.0, 0.0))
@@ -166,8 +166,8 @@ def test_a_guessed_initial_pose_is_matched_at_the_first_scan():
 def _slid_primary(monkeypatch, score):
     """HectorMatcher.match returning, for a full coarse-to-fine match, the result thrown
     0.5 m along x with `score`; a finest-level-only match runs for real."""
-    from mapping.hector import HectorMatcher
-    from mapping.matching import MatchResult
+    from mrmap.mapping.hector import HectorMatcher
+    from mrmap.mapping.matching import MatchResult
 
     real_match = HectorMatcher.match
     calls = []
@@ -197,7 +197,7 @@ def test_a_match_slid_far_from_measured_odometry_loses_to_a_local_refinement(mon
 
 
 def test_a_far_match_scoring_better_stays_and_no_check_without_odometry(monkeypatch):
-    from mapping.config import HectorConfig
+    from mrmap.mapping.config import HectorConfig
 
     calls = _slid_primary(monkeypatch, score=2.0)  # beats any real score
     store = paint_store()

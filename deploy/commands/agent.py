@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from deploy.commands._process import gate_thresholds
+from mrmap.deploy.commands._process import gate_thresholds
 
 SWITCH_INTERVAL_S = 0.0005
 
@@ -28,7 +28,7 @@ def _scan_range(text: str) -> tuple[int, int | None]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--robot", required=True, help="robot id, e.g. r0")
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
@@ -107,7 +107,7 @@ def _with_gate(mapping, gate: tuple[float, float] | None):
     """The mapping config with one registration gate for every matcher."""
     from dataclasses import replace
 
-    from mapping.config import GatingConfig
+    from mrmap.mapping.config import GatingConfig
 
     if gate is None:
         return mapping
@@ -120,13 +120,13 @@ def agent_config(args: argparse.Namespace):
     """The AgentConfig of parsed `mrmap agent` arguments."""
     from dataclasses import replace
 
-    from mapping.config import MappingConfig
-    from mapping.matching import MatcherKind
-    from robot_agent.config import AgentConfig, SourceKind
+    from mrmap.mapping.config import MappingConfig
+    from mrmap.mapping.matching import MatcherKind
+    from mrmap.robot_agent.config import AgentConfig, SourceKind
 
     base = MappingConfig()
     if args.source in ("log", "zenoh") and args.odometry_prior:
-        from deploy.replay import log_hector
+        from mrmap.deploy.replay import log_hector
 
         # a driver's stream (a real robot, or a sim-robot showing the robot only its own
         # body) as the real logs: without the prior, a robot starting down an empty corridor
@@ -152,9 +152,9 @@ def agent_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocol.endpoints import config_from_args
-    from protocol.errors import MrmapError
-    from robot_agent.agent import run_agent
+    from mrmap.protocol.endpoints import config_from_args
+    from mrmap.protocol.errors import MrmapError
+    from mrmap.robot_agent.agent import run_agent
 
     from ._process import setup_logging, stop_on_signals
 

@@ -11,7 +11,7 @@ SWITCH_INTERVAL_S = 0.0002
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--config", type=Path, default=None,
                         help="center TOML (roster of robots with initial poses, output, timing)")
@@ -28,10 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from center.config import CenterConfig, RobotEntry, load_center_config
-    from center.server import run_center
-    from protocol.endpoints import config_from_args
-    from protocol.errors import MrmapError
+    from mrmap.center.config import CenterConfig, RobotEntry, load_center_config
+    from mrmap.center.server import run_center
+    from mrmap.protocol.endpoints import config_from_args
+    from mrmap.protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
 

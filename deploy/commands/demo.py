@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from deploy.demo_options import add_demo_arguments, options_from_args
+from mrmap.deploy.demo_options import add_demo_arguments, options_from_args
 
 
 def add_arguments(parser) -> None:
@@ -48,16 +48,16 @@ def summary_lines(report: dict, out) -> list[str]:
 def run(args) -> int:
     import sys
 
-    from protocol.errors import MrmapError
+    from mrmap.protocol.errors import MrmapError
 
     opts = options_from_args(args)
     try:
         if opts.serial:
-            from deploy.serial import run_serial
+            from mrmap.deploy.serial import run_serial
 
             report = run_serial(opts)
         else:
-            from deploy.distributed import run_distributed_demo
+            from mrmap.deploy.distributed import run_distributed_demo
 
             report = run_distributed_demo(opts)
     except KeyboardInterrupt:

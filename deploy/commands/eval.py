@@ -11,7 +11,7 @@ import json
 import math
 from pathlib import Path
 
-from mapping.metrics import DEFAULT_REACH_CELLS
+from mrmap.mapping.metrics import DEFAULT_REACH_CELLS
 
 
 def add_arguments(parser) -> None:
@@ -34,9 +34,9 @@ def add_arguments(parser) -> None:
 
 def evaluate(args) -> dict:
     """The metrics the arguments ask for, as one dict (the library does the work)."""
-    from mapping.kummerle import kummerle_metric
-    from mapping.metrics import ate_report, map_accuracy
-    from protocol.mapserver import load_map
+    from mrmap.mapping.kummerle import kummerle_metric
+    from mrmap.mapping.metrics import ate_report, map_accuracy
+    from mrmap.protocol.mapserver import load_map
 
     result: dict = {}
     if args.map or args.truth:
@@ -69,14 +69,14 @@ def evaluate(args) -> dict:
 
 
 def _read_tum(path: Path):
-    from protocol import tum
+    from mrmap.protocol import tum
 
     stamps, poses = tum.read_tum(path)
     return stamps, poses
 
 
 def _read_relations(path: Path):
-    from protocol.carmen import read_relations
+    from mrmap.protocol.carmen import read_relations
 
     return read_relations(path)
 

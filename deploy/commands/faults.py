@@ -28,9 +28,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.netns import NetnsError, missing_tools
-    from deploy.netns.demo import MultihostOptions
-    from deploy.netns.scenarios import BASELINE, SCENARIOS, SHORT_SET, format_table, run_scenarios
+    from mrmap.deploy.netns import NetnsError, missing_tools
+    from mrmap.deploy.netns.demo import MultihostOptions
+    from mrmap.deploy.netns.scenarios import (
+        BASELINE,
+        SCENARIOS,
+        SHORT_SET,
+        format_table,
+        run_scenarios,
+    )
 
     if args.list:
         for s in SCENARIOS.values():

@@ -8,11 +8,11 @@ import math
 import sys
 from pathlib import Path
 
-from deploy.commands._process import gate_thresholds
+from mrmap.deploy.commands._process import gate_thresholds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from deploy.replay import DEFAULT_USABLE_RANGE
+    from mrmap.deploy.replay import DEFAULT_USABLE_RANGE
 
     parser.add_argument("log", type=Path, help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok)")
     parser.add_argument("--relations", type=Path, default=None, metavar="FILE",
@@ -76,8 +76,8 @@ def summary_lines(report: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.replay import LOG_GATE, ReplayOptions, run_replay
-    from protocol.errors import MrmapError
+    from mrmap.deploy.replay import LOG_GATE, ReplayOptions, run_replay
+    from mrmap.protocol.errors import MrmapError
 
     if args.split < 1:
         print(f"mrmap replay: --split must be >= 1, got {args.split}", file=sys.stderr)

@@ -7,7 +7,7 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     from ..router import RELINK_AFTER_S
 
@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocol.endpoints import config_from_args
+    from mrmap.protocol.endpoints import config_from_args
 
     from ..router import run_router
     from ._process import setup_logging, stop_on_signals

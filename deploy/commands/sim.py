@@ -30,10 +30,10 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     import dataclasses
 
-    from protocol.errors import MrmapError
-    from sim2d.clock import Pacing
-    from sim2d.config import NoiseForm, OdometryNoiseConfig, SimConfig
-    from sim2d.runner import run_sim
+    from mrmap.protocol.errors import MrmapError
+    from mrmap.sim2d.clock import Pacing
+    from mrmap.sim2d.config import NoiseForm, OdometryNoiseConfig, SimConfig
+    from mrmap.sim2d.runner import run_sim
 
     if args.robots < 1 or args.duration <= 0:
         print("mrmap sim: --robots must be >= 1 and --duration > 0", file=sys.stderr)

@@ -8,7 +8,7 @@ import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--robot", required=True, help="robot id, e.g. r0")
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
@@ -28,10 +28,10 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
     returns the number of scans published."""
     import zenoh
 
-    from protocol import keys
-    from protocol.codec import encode
-    from protocol.messages import Odometry, PoseStamped
-    from robot_agent.sources import SimSource
+    from mrmap.protocol import keys
+    from mrmap.protocol.codec import encode
+    from mrmap.protocol.messages import Odometry, PoseStamped
+    from mrmap.robot_agent.sources import SimSource
 
     source = SimSource(world, robot_id, fleet_size, seed, duration_s, fast)
     published = 0
@@ -59,8 +59,8 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocol.endpoints import config_from_args
-    from protocol.errors import MrmapError
+    from mrmap.protocol.endpoints import config_from_args
+    from mrmap.protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
 

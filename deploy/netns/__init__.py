@@ -6,10 +6,10 @@ starts processes inside a host; `deploy.netns.faults` injects network faults on 
 Needs root, iproute2 (`ip`, `tc`) and nftables (`nft`).
 """
 
-from deploy.netns.errors import NetnsError
-from deploy.netns.faults import Faults, NoFaults, PartitionMode
-from deploy.netns.process import ManagedProcess
-from deploy.netns.topology import Host, Topology, cleanup_stale, missing_tools
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.faults import Faults, NoFaults, PartitionMode
+from mrmap.deploy.netns.process import ManagedProcess
+from mrmap.deploy.netns.topology import Host, Topology, cleanup_stale, missing_tools
 
 __all__ = [
     "Faults",

@@ -22,12 +22,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from deploy.netns.errors import NetnsError
-from deploy.netns.faults import Faults, NoFaults
-from deploy.netns.ledger import Accounting, MissingLedgerError, account_run, all_applied
-from deploy.netns.probe import REPO_ROOT, probe_argv
-from deploy.netns.process import ManagedProcess
-from deploy.netns.topology import Host, Topology
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.faults import Faults, NoFaults
+from mrmap.deploy.netns.ledger import Accounting, MissingLedgerError, account_run, all_applied
+from mrmap.deploy.netns.probe import REPO_ROOT, probe_argv
+from mrmap.deploy.netns.process import ManagedProcess
+from mrmap.deploy.netns.topology import Host, Topology
 
 log = logging.getLogger("mrmap.netns")
 
@@ -87,7 +87,7 @@ class FleetDeployment:
         self.topo, self.opts, self.out = topo, opts, Path(out)
         self.processes: dict[str, ManagedProcess] = {}
         self._env = {"PYTHONPATH": str(REPO_ROOT), "PYTHONUNBUFFERED": "1"}
-        from sim2d.world import load_world
+        from mrmap.sim2d.world import load_world
 
         self.world = load_world(opts.world)
         self.specs = self.world.default_robots(opts.robots, opts.seed)
@@ -95,7 +95,7 @@ class FleetDeployment:
     # -- argv -------------------------------------------------------------------------------
 
     def _mrmap(self, *args: str) -> list[str]:
-        return [sys.executable, "-m", "deploy.cli", *args]
+        return [sys.executable, "-m", "mrmap.deploy.cli", *args]
 
     def _client_of_local_router(self) -> list[str]:
         return ["--mode", "client", "--connect", f"tcp/127.0.0.1:{ROUTER_PORT}"]
@@ -156,7 +156,7 @@ class FleetDeployment:
 
     def start(self) -> None:
         """Routers, center, agents; returns once every agent has its map (drivers not yet)."""
-        from center.config import CenterConfig, RobotEntry
+        from mrmap.center.config import CenterConfig, RobotEntry
 
         self.out.mkdir(parents=True, exist_ok=True)
         roster = tuple(RobotEntry(robot_id(k), tuple(s.start_pose))
@@ -293,9 +293,9 @@ def _agent_summaries(out: Path) -> dict[str, dict]:
 
 def _avg_grid_distance(center_out: Path, world) -> float | None:
     """The paper's metric of the center's final map (its tile snapshot) against the truth."""
-    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
-    from deploy.outputs import evaluate_run
-    from deploy.serial import truth_on_lattice
+    from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
+    from mrmap.deploy.outputs import evaluate_run
+    from mrmap.deploy.serial import truth_on_lattice
 
     snapshot = center_out / SNAPSHOT_NAME
     if not snapshot.exists():

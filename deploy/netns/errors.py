@@ -1,6 +1,6 @@
 """Errors of the network-namespace deployment."""
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 
 class NetnsError(MrmapError):

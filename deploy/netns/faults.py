@@ -27,11 +27,11 @@ import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from deploy.netns.errors import NetnsError
-from deploy.netns.shell import in_netns, run
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.shell import in_netns, run
 
 if TYPE_CHECKING:
-    from deploy.netns.topology import Host
+    from mrmap.deploy.netns.topology import Host
 
 NFT_TABLE = "mrmap_faults"
 TBF_LATENCY_MS = 100  # queue bound of the tbf: packets waiting longer than this are dropped

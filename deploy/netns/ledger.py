@@ -24,7 +24,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.errors import NetnsError
 
 CREATED_GLOB = "registrations_created*.jsonl"
 APPLIED_GLOB = "registrations_applied*.jsonl"

@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from deploy.netns.process import ManagedProcess
-    from deploy.netns.topology import Host
+    from mrmap.deploy.netns.process import ManagedProcess
+    from mrmap.deploy.netns.topology import Host
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -133,7 +133,7 @@ def tcp_blast(address: str, port: int, seconds: float) -> None:
 
 def probe_argv(command: str, *args: object) -> list[str]:
     """argv running this module's `command` with the current interpreter."""
-    return [sys.executable, "-m", "deploy.netns.probe", command, *map(str, args)]
+    return [sys.executable, "-m", "mrmap.deploy.netns.probe", command, *map(str, args)]
 
 
 def start_probe(host: Host, command: str, *args: object, name: str) -> ManagedProcess:

@@ -9,8 +9,8 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from deploy.netns.errors import NetnsError
-from deploy.netns.shell import in_netns
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.shell import in_netns
 
 
 class ManagedProcess:

@@ -13,15 +13,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from deploy.netns.demo import (
+from mrmap.deploy.netns.demo import (
     DemoResult,
     FleetDeployment,
     MultihostOptions,
     Step,
     run_multihost_demo,
 )
-from deploy.netns.errors import NetnsError
-from deploy.netns.faults import NoFaults
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.faults import NoFaults
 
 BASELINE = "baseline"
 # every scenario drives for one of two durations, so that each is compared with a fault-free

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import subprocess
 
-from deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.errors import NetnsError
 
 COMMAND_TIMEOUT_S = 10.0
 

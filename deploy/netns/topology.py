@@ -25,10 +25,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from deploy.netns.errors import NetnsError
-from deploy.netns.faults import Faults, LinkState, NoFaults, PartitionMode
-from deploy.netns.process import ManagedProcess
-from deploy.netns.shell import in_netns, run
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.faults import Faults, LinkState, NoFaults, PartitionMode
+from mrmap.deploy.netns.process import ManagedProcess
+from mrmap.deploy.netns.shell import in_netns, run
 
 NAME_PREFIX = "mrm"
 _STALE_NAME = re.compile(rf"^{NAME_PREFIX}(\d+)-[0-9a-f]+-")

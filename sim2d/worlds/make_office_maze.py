@@ -125,9 +125,9 @@ def _text(walls, routes=None):
 
 
 def main():
-    from sim2d.gridtools import astar, simplify_path
-    from sim2d.routes import plan_grid
-    from sim2d.world import parse_world
+    from mrmap.sim2d.gridtools import astar, simplify_path
+    from mrmap.sim2d.routes import plan_grid
+    from mrmap.sim2d.world import parse_world
 
     walls = _walls()
     world = parse_world(_text(walls), "office_maze.world")
