@@ -11,9 +11,9 @@ import queue
 import time
 from dataclasses import dataclass
 
-from protocol.codec import decode
-from protocol.errors import DecodeError, shown
-from protocol.messages import Registration
+from mrmap.protocol.codec import decode
+from mrmap.protocol.errors import DecodeError, shown
+from mrmap.protocol.messages import Registration
 
 from .ledger import RegistrationLedger, Verdict
 from .plausibility import PlausibilityCheck

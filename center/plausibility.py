@@ -21,8 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from protocol.errors import shown
-from protocol.messages import Registration
+from mrmap.protocol.errors import shown
+from mrmap.protocol.messages import Registration
 
 _ANGLE_LIMIT = 2.0 * math.pi + 1e-6  # rad, with float slack as the codec's field-of-view rule
 

@@ -15,19 +15,24 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from center.config import CenterConfig, RobotEntry, center_config_from_dict, load_center_config
-from center.errors import CenterError
-from center.intake import QueuedRegistration, RegistrationIntake
-from center.ledger import RegistrationLedger
-from center.plausibility import PlausibilityCheck, PlausibilityLimits
-from center.stats import CenterCounters
-from center.wal import CenterWal
-from center.writer import MapWriter, TileCache
-from mapping.config import RegisterConfig
-from mapping.grid import TileStore
-from protocol.codec import decode, encode
-from protocol.errors import DecodeError
-from protocol.messages import Ack, Registration, Scan, Stats
+from mrmap.center.config import (
+    CenterConfig,
+    RobotEntry,
+    center_config_from_dict,
+    load_center_config,
+)
+from mrmap.center.errors import CenterError
+from mrmap.center.intake import QueuedRegistration, RegistrationIntake
+from mrmap.center.ledger import RegistrationLedger
+from mrmap.center.plausibility import PlausibilityCheck, PlausibilityLimits
+from mrmap.center.stats import CenterCounters
+from mrmap.center.wal import CenterWal
+from mrmap.center.writer import MapWriter, TileCache
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Ack, Registration, Scan, Stats
 
 
 def _scan(n=61, r=2.0):
@@ -117,7 +122,7 @@ def test_implausible_registrations_are_refused_counted_and_never_reach_the_map(r
     assert center.counters.snapshot()[0] == {"r0": 1}
     assert center.link.acks[-1].seq == 1
     expected = TileStore()
-    from mapping.register import register_scans
+    from mrmap.mapping.register import register_scans
     register_scans(expected, [_reg(seq=1).pose], [_reg().scan])
     assert _snapshot(center.store) == _snapshot(expected)
 
@@ -173,7 +178,7 @@ def test_a_registration_registerscan_cannot_write_is_refused_and_the_writer_goes
     assert center.counters.snapshot()[0] == {"r0": 3}
     assert center.link.acks[-1].seq == 3  # acked past the refused one
     expected = TileStore()
-    from mapping.register import register_scans
+    from mrmap.mapping.register import register_scans
     register_scans(expected, [poses[0], poses[1], poses[3]], [_scan()] * 3)
     assert _snapshot(center.store) == _snapshot(expected)
     # and the center keeps applying
@@ -199,10 +204,10 @@ def test_stats_stay_decodable_and_exclude_latencies_of_disagreeing_clocks():
 
 
 def test_a_dead_writer_is_an_error_of_run_center_not_a_clean_exit(monkeypatch):
-    from center import writer as writer_module
-    from center.server import run_center
-    from deploy.distributed import free_port
-    from protocol.endpoints import zenoh_config_json
+    from mrmap.center import writer as writer_module
+    from mrmap.center.server import run_center
+    from mrmap.deploy.distributed import free_port
+    from mrmap.protocol.endpoints import zenoh_config_json
 
     def broken(self):
         raise RuntimeError("injected writer fault")

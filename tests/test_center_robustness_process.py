@@ -10,12 +10,12 @@ import msgpack
 import numpy as np
 import zenoh
 
-from center.config import CenterConfig, RobotEntry
-from deploy.distributed import ChildProcesses, center_argv, free_port, member_conf, wait_for
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.errors import DecodeError
-from protocol.messages import Ack, Registration, Scan, Stats
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.deploy.distributed import ChildProcesses, center_argv, free_port, member_conf, wait_for
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Ack, Registration, Scan, Stats
 
 FLEET = "default"
 

@@ -12,21 +12,21 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mapping.errors import MappingError
-from mapping.grid import LevelGrid, TileStore
-from mapping.register import RegisterError, register_scan, register_scans
-from protocol.codec import decode, encode
-from protocol.errors import DecodeError
-from protocol.geometry import TileGeometry
-from protocol.messages import Scan
+from mrmap.mapping.errors import MappingError
+from mrmap.mapping.grid import LevelGrid, TileStore
+from mrmap.mapping.register import RegisterError, register_scan, register_scans
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
 
 _FAR_POSES = """
 import json
 import numpy as np
-from mapping.grid import TileStore
-from mapping.register import RegisterError, register_scans, scan_raster, _register_one
-from protocol.geometry import TileGeometry
-from protocol.messages import Scan
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import RegisterError, register_scans, scan_raster, _register_one
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
 
 scan = Scan(0.0, -2.0, 4.0 / 540, 0.1, 30.0, np.full(541, 2.0, dtype=np.float32))
 out = {}
@@ -44,7 +44,7 @@ for name, pose in [("huge", (1e300, 0.0, 0.0)), ("far_corner", (1e6, 1e6, 0.0)),
 store = TileStore(TileGeometry())
 raster = scan_raster(store)
 raster.beams(scan)
-raster.use_params(__import__("mapping.register", fromlist=["x"]).DEFAULT_PARAMS, None)
+raster.use_params(__import__("mrmap.mapping.register", fromlist=["x"]).DEFAULT_PARAMS, None)
 try:
     _register_one(store, raster, 1e300, 0.0, 0.0, np.ascontiguousarray(scan.ranges), 0.1, 30.0)
     out["kernel"] = "applied"
@@ -114,7 +114,7 @@ def test_a_batch_failing_at_scan_k_wrote_scans_before_it_only_and_the_next_ones_
 
 
 def test_a_scan_too_wide_for_the_scratch_masks_is_refused():
-    from mapping.config import RegisterConfig
+    from mrmap.mapping.config import RegisterConfig
 
     params = RegisterConfig(usable_range=1e6, max_range_clear=1e6)
     scan = Scan(0.0, -1.0, 0.5, 0.0, 1e6, np.array([1e5, 9e5, 1e5, 5e5, 1e5], np.float32))

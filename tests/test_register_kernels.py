@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from mapping.register import masks, pooling, raster, scratch
+from mrmap.mapping.register import masks, pooling, raster, scratch
 
 _BIG = 1 << 40
 
