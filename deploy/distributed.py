@@ -18,7 +18,6 @@ Logs of every child: <out>/logs/<name>.log.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import signal
 import socket
@@ -159,23 +158,6 @@ def member_conf(port: int) -> str:
                              listen=["tcp/127.0.0.1:0"])
 
 
-def write_center_config(opts: DemoOptions, out: Path, robots, mapping_config) -> Path:
-    """The center TOML of a demo run (roster = the world's default robots, known poses)."""
-    from center.config import CenterConfig, RobotEntry
-
-    config = CenterConfig(
-        robots=tuple(RobotEntry(r.robot_id, tuple(float(v) for v in r.start_pose))
-                     for r in robots),
-        out_dir=out / "center", save_period_s=10.0,
-        tile_max_rate_hz=FAST_TILE_RATE_HZ if opts.fast else 20.0,
-        coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if opts.fast else 5.0,
-        grid=mapping_config.grid, register=mapping_config.register)
-    path = out / "center.toml"
-    out.mkdir(parents=True, exist_ok=True)
-    path.write_text(config.to_toml())
-    return path
-
-
 class FleetWatch:
     """The demo's own view over Zenoh: robots alive (liveliness) and the latest center/stats.
     Callbacks only decode and store."""
@@ -255,16 +237,6 @@ def check_children(children: ChildProcesses, allow_exit) -> None:
                         f"{children.log_tail(name)}")
 
 
-def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:
-    out = {}
-    for rid in robot_ids:
-        path = agents_dir / f"agent_{rid}.json"
-        if not path.exists():
-            raise DemoError(f"agent {rid} wrote no summary ({path})")
-        out[rid] = json.loads(path.read_text())
-    return out
-
-
 FLEET_BODIES_MAX_ROBOTS = 3  # beyond, each agent simulating every body costs > 2 cores in all
 
 
@@ -279,13 +251,10 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     former up to FLEET_BODIES_MAX_ROBOTS robots (18 % of a core per agent at 12 robots), else
     the latter. start_at: per robot, the wall-clock instant [s, Unix time] its sensor starts
     (`mrmap agent --start-at`); None: each when it is ready."""
-    import zenoh
-
-    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
-    from center.server import STATS_NAME
     from sim2d.world import load_world
 
     from . import outputs
+    from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
     from .serial import mapping_config, truth_on_lattice
 
     if fleet_bodies is None:
@@ -295,57 +264,31 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     config = mapping_config(opts)
     world = load_world(opts.world)
     robots = world.default_robots(opts.robots, seed=opts.seed)
-    robot_ids = [r.robot_id for r in robots]
-    center_toml = write_center_config(opts, out, robots, config)
+    center_toml = write_center_toml(out, {r.robot_id: r.start_pose for r in robots}, config,
+                                    fast=opts.fast, save_period_s=10.0)
     agents_dir = out / "agents"
-    port = free_port()
-    children = ChildProcesses(out / "logs")
-    wall0 = time.monotonic()
-    with supervised(children):
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
-            watch = FleetWatch(session)
-            children.start("center", center_argv(center_toml, port))
-            # the center first: N agents starting at once on a small machine would starve
-            # its start-up (each agent also waits for the center's token before its query)
-            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
-                     children)
-            for k, rid in enumerate(robot_ids):
-                extra = (*agent_extra, "--fleet-bodies") if fleet_bodies else agent_extra
-                if start_at is not None:
-                    extra = (*extra, "--start-at", f"{start_at[k]:.4f}")
-                children.start(f"agent_{rid}", agent_argv(opts, rid, port, agents_dir,
-                                                          extra=extra))
-            agent_names = {f"agent_{rid}" for rid in robot_ids}
-            budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
-            deadline = time.monotonic() + budget
-            next_line = time.monotonic()
-            while any(children.procs[n].poll() is None for n in agent_names):
-                check_children(children, allow_exit=agent_names)
-                if time.monotonic() > deadline:
-                    raise DemoError(f"agents still running after {budget:.0f} s")
-                if opts.progress and time.monotonic() >= next_line:
-                    print(watch.line(len(robot_ids), time.monotonic() - wall0),
-                          file=sys.stderr, flush=True)
-                    next_line = time.monotonic() + PROGRESS_PERIOD_S
-                time.sleep(0.1)
-            check_children(children, allow_exit=agent_names)
-            stop_center(children)
-    wall_s = time.monotonic() - wall0
 
-    store = load_snapshot(out / "center" / SNAPSHOT_NAME)
-    center_final = json.loads((out / "center" / STATS_NAME).read_text())
-    summaries = load_agent_summaries(agents_dir, robot_ids)
-    trajectories, truths, counters, latencies = {}, {}, {}, []
-    for rid, s in summaries.items():
-        stamps = np.asarray(s["stamps"], dtype=np.float64)
-        trajectories[rid] = (stamps, np.asarray(s["poses"], dtype=np.float64).reshape(-1, 3))
-        if s["truth"]:
-            truths[rid] = (np.asarray(s["truth_stamps"], dtype=np.float64),
-                           np.asarray(s["truth"], dtype=np.float64).reshape(-1, 3))
-        counters[rid] = {"captured": s.get("captured", s["scans"]), "optimized": s["optimized"],
-                         "registered": s["acked"], "registrations_sent": s["registrations"],
-                         "resent": s["resent"], "dropped": s.get("dropped", 0)}
-        latencies += s["latency_samples_ms"]
+    def argv_of(k: int, rid: str):
+        extra = (*agent_extra, "--fleet-bodies") if fleet_bodies else agent_extra
+        if start_at is not None:
+            extra = (*extra, "--start-at", f"{start_at[k]:.4f}")
+        return lambda port: agent_argv(opts, rid, port, agents_dir, extra=extra)
+
+    next_line = [0.0]
+
+    def progress(watch, _poses, elapsed) -> None:
+        if opts.progress and elapsed is not None and time.monotonic() >= next_line[0]:
+            print(watch.line(len(robots), elapsed), file=sys.stderr, flush=True)
+            next_line[0] = time.monotonic() + PROGRESS_PERIOD_S
+
+    budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
+    run = run_fleet(out, center_toml,
+                    {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},
+                    budget, on_poll=progress)
+    store = run.store
+    trajectories, truths = trajectories_of(run.summaries)
+    counters = {rid: counters_of(s) for rid, s in run.summaries.items()}
+    latencies = [v for s in run.summaries.values() for v in s["latency_samples_ms"]]
     outputs.write_map(out, store, trajectories, truths)
     for rid, (stamps, poses) in trajectories.items():
         ts, tp = truths.get(rid, (None, None))
@@ -359,13 +302,13 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
         "options": opts.as_dict(),
         "sim_time_s": max((float(t[0][-1]) for t in trajectories.values() if len(t[0])),
                           default=0.0),
-        "wall_time_s": wall_s,
+        "wall_time_s": run.wall_s,
         "latency_ms": {"p50": float(np.percentile(lat, 50)) if lat.size else None,
                        "p99": float(np.percentile(lat, 99)) if lat.size else None,
                        "samples": int(lat.size),
                        "what": "scan captured -> registered by the center -> tiles and ack "
                                "back at its agent"},
-        "center": center_final,
+        "center": run.center_stats_file(),
     })
     outputs.write_report(out, report)
     return report

@@ -5,8 +5,8 @@ Two ways to run it, both as fast as they can:
 * ``serial``: one process; every scan through SerialMapper (PositionUpdate -> Optimization ->
   gated RegisterScan) on one TileStore;
 * distributed (default): `mrmap center` and one `mrmap agent --source log` per robot as
-  separate OS processes over Zenoh on loopback (the demo's process orchestration, reused
-  from deploy.distributed); each agent stays within a few unacknowledged registrations of
+  separate OS processes over Zenoh on loopback (the fleet runner, deploy.fleet, as the
+  demo); each agent stays within a few unacknowledged registrations of
   the center, so it never runs ahead of the shared map.
 
 The scans keep the sensor's real geometry (beam count and angles from the log, range_max =
@@ -458,111 +458,38 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
     return argv
 
 
-def _write_center_toml(out: Path, initial: dict, config: MappingConfig) -> Path:
-    from center.config import CenterConfig, RobotEntry
-
-    from .distributed import FAST_TILE_RATE_HZ
-
-    center = CenterConfig(
-        robots=tuple(RobotEntry(rid, tuple(p)) for rid, p in initial.items()),
-        out_dir=out / "center", save_period_s=30.0, tile_max_rate_hz=FAST_TILE_RATE_HZ,
-        coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ,
-        grid=config.grid, register=config.register)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "center.toml"
-    path.write_text(center.to_toml())
-    return path
-
-
-class _PoseCounter:
-    """Counts robot/<id>/pose samples (one per optimized scan): the distributed progress."""
-
-    def __init__(self, session, fleet: str = "default"):
-        import threading
-
-        from protocol import keys
-
-        self._lock = threading.Lock()
-        self.count = 0
-
-        def on_pose(_sample):
-            with self._lock:
-                self.count += 1
-
-        self._sub = session.declare_subscriber(
-            keys.robots_wildcard_key(fleet, keys.KeyKind.POSE), on_pose)
-
-
 def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig) -> dict:
-
-    import zenoh
-
-    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
-
-    from .distributed import (
-        CENTER_START_TIMEOUT_S,
-        ChildProcesses,
-        DemoError,
-        FleetWatch,
-        check_children,
-        free_port,
-        load_agent_summaries,
-        member_conf,
-        stop_center,
-        supervised,
-        wait_for,
-    )
+    from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
 
     out = Path(opts.out)
     initial, initial_source = initial_poses_for(span, opts, config)
-    center_toml = _write_center_toml(out, initial, config)
+    center_toml = write_center_toml(out, initial, config, fast=True, save_period_s=30.0)
     agents_dir = out / "agents"
-    port = free_port()
-    children = ChildProcesses(out / "logs")
-    n = span.stop - span.first
-    bar = ProgressBar(n, f"replay x{len(initial)}", opts.progress)
-    with supervised(children):
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
-            watch = FleetWatch(session)
-            poses = _PoseCounter(session)
-            children.start("center", _center_argv(center_toml, port))
-            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
-                     children)
-            agent_names = set()
-            for rid, seg in zip(span.robot_ids, span.segments, strict=True):
-                name = f"agent_{rid}"
-                children.start(name, _replay_agent_argv(opts, rid, seg, initial[rid], port,
-                                                        agents_dir))
-                agent_names.add(name)
-            t_agents = time.monotonic()
-            deadline = t_agents + AGENT_BUDGET_S
-            while any(children.procs[a].poll() is None for a in agent_names):
-                check_children(children, allow_exit=agent_names)
-                if time.monotonic() > deadline:
-                    raise DemoError(f"replay agents still running after {AGENT_BUDGET_S:.0f} s")
-                s = watch.stats
-                extra = "" if s is None else \
-                    f" registered {sum(s.registered.values())} queue {s.queue_depth}"
-                bar.update(poses.count, extra)
-                time.sleep(0.1)
-            agents_s = time.monotonic() - t_agents
-            check_children(children, allow_exit=agent_names)
-            bar.close(poses.count)
-            final_stats = watch.stats
-            stop_center(children)
+    bar = ProgressBar(span.stop - span.first, f"replay x{len(initial)}", opts.progress)
 
-    store = load_snapshot(out / "center" / SNAPSHOT_NAME)
-    summaries = load_agent_summaries(agents_dir, span.robot_ids)
-    trajectories, counters = {}, {}
-    for rid, s in summaries.items():
-        trajectories[rid] = (np.asarray(s["stamps"], dtype=np.float64),
-                             np.asarray(s["poses"], dtype=np.float64).reshape(-1, 3))
-        counters[rid] = {"captured": s["scans"], "optimized": s["optimized"],
-                         "registered": s["acked"], "registrations_sent": s["registrations"],
-                         "resent": s["resent"], "wall_s": s["wall_s"],
+    def argv_of(rid: str, seg):
+        return lambda port: _replay_agent_argv(opts, rid, seg, initial[rid], port, agents_dir)
+
+    def progress(watch, poses, elapsed) -> None:
+        if elapsed is None:
+            bar.close(poses.count)
+            return
+        s = watch.stats
+        bar.update(poses.count, "" if s is None else
+                   f" registered {sum(s.registered.values())} queue {s.queue_depth}")
+
+    run = run_fleet(out, center_toml,
+                    {rid: argv_of(rid, seg)
+                     for rid, seg in zip(span.robot_ids, span.segments, strict=True)},
+                    AGENT_BUDGET_S, on_poll=progress, count_poses=True)
+    trajectories, _ = trajectories_of(run.summaries)
+    counters = {}
+    for rid, s in run.summaries.items():
+        counters[rid] = {**counters_of(s), "wall_s": s["wall_s"],
                          "scans_per_s": s["scans"] / s["wall_s"] if s["wall_s"] else None}
-    report = finish(opts, span, store, trajectories, counters, config)
+    report = finish(opts, span, run.store, trajectories, counters, config)
     scans = sum(c["captured"] for c in counters.values())
+    agents_s, final_stats = run.agents_s, run.final_stats
     report.update({
         "mode": "distributed",
         "wall_time_s": agents_s,
@@ -578,12 +505,6 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     })
     outputs.write_report(out, report)
     return report
-
-
-def _center_argv(config_path: Path, port: int) -> list[str]:
-    from .distributed import center_argv
-
-    return center_argv(config_path, port)
 
 
 # ---------------------------------------------------------------- entry

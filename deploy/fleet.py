@@ -1,0 +1,175 @@
+"""The fleet runner: one center and one agent per robot as OS processes on loopback, the
+orchestration shared by `mrmap demo`, `mrmap replay` and the benchmarks.
+
+Order: write nothing itself but the center's TOML (`write_center_toml`); start the center,
+wait for its liveliness token (N agents starting at once on a small machine would starve its
+start-up), start the agents, poll them (a child that fails ends the run with its log's
+tail), stop the center when every agent is done (SIGTERM: it drains its queue and saves the
+final map and tile snapshot), then load the snapshot and the agents' summaries. Children run
+in their own process groups and are stopped on any exit (`supervised`).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .distributed import (
+    CENTER_START_TIMEOUT_S,
+    FAST_TILE_RATE_HZ,
+    ChildProcesses,
+    DemoError,
+    FleetWatch,
+    center_argv,
+    check_children,
+    free_port,
+    member_conf,
+    stop_center,
+    supervised,
+    wait_for,
+)
+
+POLL_PERIOD_S = 0.1
+
+
+def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: bool,
+                      save_period_s: float) -> Path:
+    """<out>/center.toml: the roster with the robots' known initial poses, the map's grid
+    and RegisterScan config, and the tile rate limits (none in fast mode: every tile of a
+    registration then precedes its ack, so an agent waiting for acks matches against a map
+    as current as the serial one)."""
+    from center.config import CenterConfig, RobotEntry
+
+    config = CenterConfig(
+        robots=tuple(RobotEntry(rid, tuple(float(v) for v in pose))
+                     for rid, pose in initial_poses.items()),
+        out_dir=out / "center", save_period_s=save_period_s,
+        tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 20.0,
+        coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 5.0,
+        grid=mapping_config.grid, register=mapping_config.register)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "center.toml"
+    path.write_text(config.to_toml())
+    return path
+
+
+@dataclass
+class FleetRun:
+    """What a finished fleet run left: the center's final map, every agent's summary
+    (agent_<id>.json), the last center/stats seen, and wall times [s] (agents_s: from the
+    agents' start to the last one's exit; wall_s: the whole run)."""
+
+    store: object  # mapping.grid.TileStore
+    summaries: dict[str, dict]
+    final_stats: object | None  # protocol.messages.Stats
+    agents_s: float
+    wall_s: float
+    out: Path
+
+    def center_stats_file(self) -> dict:
+        from center.server import STATS_NAME
+
+        return json.loads((self.out / "center" / STATS_NAME).read_text())
+
+
+def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int], list[str]]],
+              budget_s: float, on_poll: Callable[..., None] | None = None,
+              count_poses: bool = False) -> FleetRun:
+    """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
+    is its command line, connecting to the run's port) until every agent has exited; agents
+    still running after budget_s [s] are a DemoError. on_poll(watch, poses, elapsed_s) is
+    called every POLL_PERIOD_S (progress lines); poses is a PoseCounter with count_poses,
+    else None (a subscriber to every pose costs the runner a share of a core with 12
+    robots). Logs: <out>/logs/<name>.log."""
+    import zenoh
+
+    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
+
+    port = free_port()
+    children = ChildProcesses(out / "logs")
+    wall0 = time.monotonic()
+    with supervised(children):
+        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+            watch = FleetWatch(session)
+            poses = PoseCounter(session) if count_poses else None
+            children.start("center", center_argv(center_toml, port))
+            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
+                     children)
+            agent_names = set()
+            for rid, argv in agent_argvs.items():
+                children.start(f"agent_{rid}", argv(port))
+                agent_names.add(f"agent_{rid}")
+            t_agents = time.monotonic()
+            deadline = t_agents + budget_s
+            while any(children.procs[n].poll() is None for n in agent_names):
+                check_children(children, allow_exit=agent_names)
+                if time.monotonic() > deadline:
+                    raise DemoError(f"agents still running after {budget_s:.0f} s")
+                if on_poll is not None:
+                    on_poll(watch, poses, time.monotonic() - wall0)
+                time.sleep(POLL_PERIOD_S)
+            agents_s = time.monotonic() - t_agents
+            check_children(children, allow_exit=agent_names)
+            final_stats = watch.stats
+            if on_poll is not None:
+                on_poll(watch, poses, None)  # the last call: elapsed None
+            stop_center(children)
+    wall_s = time.monotonic() - wall0
+    store = load_snapshot(out / "center" / SNAPSHOT_NAME)
+    summaries = load_agent_summaries(out / "agents", list(agent_argvs))
+    return FleetRun(store, summaries, final_stats, agents_s, wall_s, out)
+
+
+def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:
+    """agent_<id>.json of every robot; DemoError naming the first one missing."""
+    out = {}
+    for rid in robot_ids:
+        path = agents_dir / f"agent_{rid}.json"
+        if not path.exists():
+            raise DemoError(f"agent {rid} wrote no summary ({path})")
+        out[rid] = json.loads(path.read_text())
+    return out
+
+
+def trajectories_of(summaries: dict[str, dict]) -> tuple[dict, dict]:
+    """(trajectories, truths): per robot (stamps [s], poses N x 3 [m, m, rad]); truths only
+    for the robots whose summary has ground truth."""
+    trajectories, truths = {}, {}
+    for rid, s in summaries.items():
+        trajectories[rid] = (np.asarray(s["stamps"], dtype=np.float64),
+                             np.asarray(s["poses"], dtype=np.float64).reshape(-1, 3))
+        if s["truth"]:
+            truths[rid] = (np.asarray(s["truth_stamps"], dtype=np.float64),
+                           np.asarray(s["truth"], dtype=np.float64).reshape(-1, 3))
+    return trajectories, truths
+
+
+def counters_of(summary: dict) -> dict:
+    """A robot's counters for the report: captured, optimized, registered (acknowledged),
+    registrations_sent, resent, dropped."""
+    return {"captured": summary.get("captured", summary["scans"]),
+            "optimized": summary["optimized"], "registered": summary["acked"],
+            "registrations_sent": summary["registrations"], "resent": summary["resent"],
+            "dropped": summary.get("dropped", 0)}
+
+
+class PoseCounter:
+    """Counts robot/<id>/pose samples (one per tracked scan): a replay's progress."""
+
+    def __init__(self, session, fleet: str = "default"):
+        from protocol import keys
+
+        self._lock = threading.Lock()
+        self.count = 0
+        self._sub = session.declare_subscriber(
+            keys.robots_wildcard_key(fleet, keys.KeyKind.POSE), self._on_pose)
+
+    def _on_pose(self, _sample) -> None:
+        with self._lock:
+            self.count += 1
