@@ -112,20 +112,6 @@ class _Roster:
             return sorted(self._alive)
 
 
-def _one_tile(key: str) -> tuple[int, int, int] | None:
-    """(level, tx, ty) if `key` names exactly one tile (no wildcard), else None."""
-    if "*" in key or "$" in key:
-        return None
-    try:
-        parsed = keys.parse_key(key)
-    except KeyExprError:
-        return None
-    if parsed.kind is not keys.KeyKind.TILE:
-        return None
-    f = parsed.fields
-    return f["level"], f["tx"], f["ty"]
-
-
 def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
     """Answer each queued map query with the meta and every current tile it asks for."""
     while True:
@@ -134,7 +120,7 @@ def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
             return
         try:
             asked = query.key_expr
-            tile = _one_tile(str(asked))
+            tile = keys.tile_of(str(asked))
             if tile is not None:  # an agent asking for a tile coming into its view
                 payload = cache.get(tile)
                 if payload is not None:

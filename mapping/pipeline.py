@@ -9,7 +9,6 @@ distributed system is compared with.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -19,6 +18,7 @@ from protocol.messages import Scan
 from . import se2
 from .config import MappingConfig
 from .errors import MappingError
+from .gating import RegistrationGate
 from .grid import TileStore
 from .matching import MatcherKind
 from .register import register_scan
@@ -108,7 +108,9 @@ class GatedPoseMapper:
     def __init__(self, store: TileStore, robot_ids, config: MappingConfig | None = None):
         self.store = store
         self.config = config or MappingConfig()
-        self._last_registered: dict[str, tuple] = {}
+        gate = self.config.gating
+        self._gates = {rid: RegistrationGate(gate.min_distance, gate.min_angle)
+                       for rid in robot_ids}
         self.counters = {rid: RobotCounters() for rid in robot_ids}
         self._stamps: dict[str, list[float]] = {rid: [] for rid in robot_ids}
         self._poses: dict[str, list[tuple]] = {rid: [] for rid in robot_ids}
@@ -119,11 +121,8 @@ class GatedPoseMapper:
         pose = tuple(float(v) for v in pose)
         counters = self.counters[robot_id]
         counters.captured += 1
-        last = self._last_registered.get(robot_id)
-        gate = self.config.gating
-        if last is None or _moved(last, pose, gate.min_distance, gate.min_angle):
+        if self._gates[robot_id].should_register(pose):
             register_scan(self.store, pose, scan, self.config.register)
-            self._last_registered[robot_id] = pose
             counters.registered += 1
         self._stamps[robot_id].append(float(scan.stamp))
         self._poses[robot_id].append(pose)
@@ -151,8 +150,3 @@ class DeadReckoningMapper(GatedPoseMapper):
         odom0 = self._odom0.setdefault(robot_id, odom)
         pose = se2.compose(self._initial[robot_id], se2.between(odom0, odom))
         return super().process(robot_id, scan, pose)
-
-
-def _moved(a, b, min_distance: float, min_angle: float) -> bool:
-    d = se2.between(a, b)
-    return math.hypot(d[0], d[1]) >= min_distance or abs(d[2]) >= min_angle

@@ -228,3 +228,16 @@ def parse_key(key: str) -> ParsedKey:
             fields["robot_id"] = rest[2]
             return ParsedKey(KeyKind.ALIVE_ROBOT, fields)
     raise KeyExprError(f"key {key!r} is not an mrmap key")
+
+
+def tile_of(key: str) -> tuple[int, int, int] | None:
+    """(level, tx, ty) if `key` names exactly one tile, else None (a wildcard, another kind
+    of key, a malformed one): the one tile-key parser, so every reader agrees on it."""
+    try:
+        parsed = parse_key(key)
+    except KeyExprError:
+        return None
+    if parsed.kind is not KeyKind.TILE:
+        return None
+    f = parsed.fields
+    return f["level"], f["tx"], f["ty"]

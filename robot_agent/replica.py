@@ -49,7 +49,7 @@ from mapping.register import register_scan
 from mapping.scan_points import scan_endpoints
 from protocol.codec import decode
 from protocol.errors import DecodeError, KeyExprError
-from protocol.keys import KeyKind, parse_key
+from protocol.keys import KeyKind, parse_key, tile_of
 from protocol.messages import Scan, Tile
 
 log = logging.getLogger("mrmap.agent")
@@ -156,7 +156,7 @@ class MapReplica:
             if sample is None:
                 break
             key = str(sample.key_expr)
-            tile = _tile_id(key)
+            tile = tile_of(key)
             if view is None or tile is None or tile in view:
                 self.superseded += key in near
                 near[key] = sample
@@ -307,18 +307,6 @@ class MapReplica:
         whole map" is compared by)."""
         return {"tiles": len(self._center_versions),
                 "version_sum": int(sum(self._center_versions.values()))}
-
-
-def _tile_id(key: str) -> TileId | None:
-    """(level, tx, ty) of a tile key (`.../map/tile/<level>/<tx>/<ty>`), None if it is not
-    one (on_tile_sample refuses and counts it)."""
-    parts = key.rsplit("/", 4)
-    if len(parts) != 5 or parts[1] != "tile":
-        return None
-    try:
-        return int(parts[2]), int(parts[3]), int(parts[4])
-    except ValueError:
-        return None
 
 
 def view_tiles(geometry, pose, endpoints: np.ndarray, margin: int) -> frozenset:

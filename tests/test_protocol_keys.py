@@ -90,3 +90,13 @@ def test_parse_refuses_non_keys(key):
 def test_old_error_name_still_works():
     from protocol.errors import KeyError_
     assert KeyError_ is KeyExprError
+
+
+def test_tile_of_names_one_tile_or_none():
+    from protocol.keys import tile_of
+
+    assert tile_of(keys.tile_key("f1", 2, -3, 7)) == (2, -3, 7)
+    assert tile_of("mrmap/f1/map/tile/*/1/2") is None  # a wildcard
+    assert tile_of("mrmap/f1/map/tile/**") is None
+    assert tile_of(keys.map_meta_key("f1")) is None  # another kind
+    assert tile_of("mrmap/f1/map/tile/0/x/2") is None  # malformed
