@@ -13,29 +13,14 @@ reachability test keeps it from churning during a partition: reopening drops the
 clients for a moment (they reconnect by themselves), and a robot must keep hearing its own
 sensors while it is cut off.
 
-The uplink. Reopening the router's one session dropped its local clients for ~1 s (their
-reconnect period): in every partition and fleet-router fault run the robot's agent lost ~40
-scans of its own driver, and in one all-in-one run it drifted 5 m from that gap. So a router
-that both listens and connects upstream runs two sessions in router mode: the *local* one
-holds the listen endpoints (its clients never see a reopen) and the *uplink* connects to the
-local one and to the upstream endpoints, and only the uplink is watched and reopened. Zenoh
-routers route through each other, so traffic goes client -> local -> uplink -> fleet.
-With the uplink, "linked" means more than a router link (see UpstreamProbe): the upstream
-router answers the local session's admin-space probe through the uplink.
-
-Why the uplink is not the default: measured in partition-10s re-runs (Zenoh 1.10.2), after a
-heal the traffic *toward* the robot (acks, tiles, probe replies) sometimes never came back
-through a reopened uplink while its registrations went up (6 reopens in a row did not help;
-in another run nothing went through either way): the local router keeps its id across the
-reopen, and the fleet router apparently keeps routing to it the stale way. A reopened single
-session comes back under a new id and routed in every run measured, at the price of the ~1 s
-its clients take to reconnect (`--uplink` turns the split on, for Zenoh versions without
-this behaviour).
+Reopening drops the router's local clients (the driver and the agent) for about their
+reconnect period (~1 s; the agent predicts across the gap from odometry). A split into a
+local session and a reopened uplink was tried and removed: see
+docs/decisions/0002-router-single-session.md.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 import socket
@@ -80,14 +65,6 @@ def upstream_tcp_endpoints(conf_json5: str) -> list[tuple[str, int]]:
     return [(h.strip("[]"), p) for h, p in _tcp(_endpoints(conf_json5, "connect"))]
 
 
-def local_tcp_endpoints(conf_json5: str) -> list[str]:
-    """Endpoints a process on this host can connect to for the config's tcp listen
-    endpoints (a wildcard address becomes loopback; port 0 is skipped)."""
-    loopback = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
-    return [f"tcp/{loopback.get(h, h)}:{p}" for h, p in _tcp(_endpoints(conf_json5, "listen"))
-            if p != 0]
-
-
 def tcp_reachable(host: str, port: int, timeout_s: float = PROBE_TIMEOUT_S) -> bool:
     """Whether host:port accepts a TCP connection within timeout_s [s] (closed at once)."""
     try:
@@ -117,36 +94,15 @@ class LinkWatch:
 
 
 def run_router(conf_json5: str, stop: threading.Event,
-               relink_after_s: float = RELINK_AFTER_S, poll_s: float = POLL_S,
-               uplink: bool = False) -> int:
+               relink_after_s: float = RELINK_AFTER_S, poll_s: float = POLL_S) -> int:
     """Serve as a Zenoh router until `stop` is set; returns how many times the upstream
     link was reopened by the watchdog (see the module docstring; relink_after_s <= 0
-    disables it). uplink (not the default, see the module docstring): with both tcp listen
-    and tcp connect endpoints, only an uplink session is ever reopened."""
+    disables it)."""
     import zenoh
 
     upstream = upstream_tcp_endpoints(conf_json5) if relink_after_s > 0 else []
-    local = local_tcp_endpoints(conf_json5) if upstream and uplink else []
-    if not local:
-        return _serve(zenoh, lambda: _router_config(zenoh, conf_json5), _has_router_link,
-                      "session", upstream, stop, relink_after_s, poll_s)
-    local_conf = _router_config(zenoh, conf_json5)
-    local_conf.insert_json5("connect/endpoints", "[]")
-    with zenoh.open(local_conf) as local_session:
-        log.info("router %s up (local)", local_session.zid())
-        own = {str(local_session.zid())}
-
-        def uplink_config():
-            conf = _router_config(zenoh, conf_json5)
-            conf.insert_json5("adminspace/enabled", "false")
-            conf.insert_json5("listen/endpoints", "[]")
-            ups = _endpoints(conf_json5, "connect")
-            conf.insert_json5("connect/endpoints", json.dumps(local + ups))
-            return conf
-
-        probe = UpstreamProbe(local_session, own)
-        return _serve(zenoh, uplink_config, probe.linked, "uplink", upstream, stop,
-                      relink_after_s, poll_s)
+    return _serve(zenoh, lambda: _router_config(zenoh, conf_json5), _has_router_link,
+                  upstream, stop, relink_after_s, poll_s)
 
 
 def _router_config(zenoh, conf_json5: str):
@@ -156,21 +112,20 @@ def _router_config(zenoh, conf_json5: str):
     return conf
 
 
-def _serve(zenoh, make_config, linked, what: str, upstream, stop, relink_after_s,
-           poll_s) -> int:
+def _serve(zenoh, make_config, linked, upstream, stop, relink_after_s, poll_s) -> int:
     """Keep a session from make_config() open until stop, reopening it when the watchdog
     says so; linked(session) tells whether its upstream link works."""
     reopened = 0
     while not stop.is_set():
         with zenoh.open(make_config()) as session:
-            log.info("router %s up%s", session.zid(), " (uplink)" if what == "uplink" else "")
+            log.info("router %s up", session.zid())
             watch = LinkWatch(relink_after_s, lambda: _any_reachable(upstream))
             while not stop.wait(poll_s):
                 if not upstream:
                     continue
                 if watch.due(linked(session), time.monotonic()):
                     log.warning("no working router link for %.0f s while the upstream "
-                                "accepts connections: reopening the %s", relink_after_s, what)
+                                "accepts connections: reopening the session", relink_after_s)
                     reopened += 1
                     break
     return reopened
@@ -178,43 +133,6 @@ def _serve(zenoh, make_config, linked, what: str, upstream, stop, relink_after_s
 
 def _has_router_link(session) -> bool:
     return bool(list(session.info.routers_zid()))
-
-
-class UpstreamProbe:
-    """Whether the uplink's route works. Measured (partition-10s, Zenoh 1.10.2): after a
-    heal the uplink sometimes kept its router link while nothing went through for the rest
-    of the run (146 registrations never delivered), so a router link alone is not enough:
-    a router beyond this process must answer an admin-space query from the local session
-    (through the uplink) and list the uplink among its sessions. An upstream that has never
-    answered (admin space off: not an `mrmap router`) is judged by the router link alone."""
-
-    def __init__(self, local_session, own: set[str]):
-        self._local = local_session
-        self._own = own
-        self.answered_once = False
-
-    def linked(self, uplink) -> bool:
-        if self._answers(str(uplink.zid())):
-            self.answered_once = True
-            return True
-        return not self.answered_once and \
-            bool({str(z) for z in uplink.info.routers_zid()} - self._own)
-
-    def _answers(self, uplink_zid: str) -> bool:
-        mine = self._own | {uplink_zid}
-        try:
-            for reply in self._local.get("@/*/router", timeout=PROBE_TIMEOUT_S):
-                if reply.ok is None:
-                    continue
-                zid = str(reply.ok.key_expr).split("/")[1]
-                if zid in mine:
-                    continue
-                info = json.loads(reply.ok.payload.to_bytes())
-                if any(str(s.get("peer")) == uplink_zid for s in info.get("sessions") or []):
-                    return True
-        except Exception as e:  # noqa: BLE001 - a failed probe means: no answer
-            log.debug("upstream probe failed: %s", e)
-        return False
 
 
 def _any_reachable(endpoints: Sequence[tuple[str, int]]) -> bool:

@@ -13,7 +13,6 @@ import pytest
 from deploy.distributed import free_port
 from deploy.router import (
     LinkWatch,
-    local_tcp_endpoints,
     run_router,
     tcp_reachable,
     upstream_tcp_endpoints,
@@ -36,13 +35,6 @@ def test_upstream_endpoints_are_the_tcp_connect_ones():
     assert upstream_tcp_endpoints("{ not json") == []
 
 
-def test_local_endpoints_are_connectable_listen_ones():
-    conf = _conf("router", ["tcp/0.0.0.0:7447", "tcp/[::]:7448", "tcp/10.1.0.2:7449",
-                            "tcp/127.0.0.1:0", "udp/0.0.0.0:1"])
-    assert local_tcp_endpoints(conf) == ["tcp/127.0.0.1:7447", "tcp/[::1]:7448",
-                                         "tcp/10.1.0.2:7449"]
-
-
 def test_link_watch_waits_for_the_time_and_the_upstream():
     reachable = [False]
     w = LinkWatch(2.0, lambda: reachable[0])
@@ -63,10 +55,10 @@ def test_tcp_reachable():
     assert not tcp_reachable("127.0.0.1", free_port(), timeout_s=0.5)
 
 
-def _start(conf, stop, relink_after_s, uplink=True):
+def _start(conf, stop, relink_after_s):
     out = {}
     t = threading.Thread(target=lambda: out.update(n=run_router(conf, stop, relink_after_s,
-                                                                0.1, uplink)), daemon=True)
+                                                                0.1)), daemon=True)
     t.start()
     return t, out
 
@@ -102,10 +94,9 @@ def test_no_reopen_while_the_upstream_is_unreachable(caplog):
     assert out["n"] == 0, caplog.text
 
 
-@pytest.mark.parametrize("uplink", [False, True])
-def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog, uplink):
+def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog):
     caplog.set_level(logging.INFO, logger="mrmap.router")
-    what = "uplink" if uplink else "session"
+    what = "session"
     up_port, own_port = free_port(), free_port()
     stop = threading.Event()
     # the upstream port accepts TCP but speaks no Zenoh: reachable, never linked
@@ -114,7 +105,7 @@ def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog, uplink):
         fake.bind(("127.0.0.1", up_port))
         fake.listen(16)
         t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
-                              [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3, uplink)
+                              [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
         _await_log(caplog, f"reopening the {what}", 20)
     try:
         assert f"reopening the {what}" in caplog.text
@@ -137,63 +128,10 @@ def test_reopens_when_reachable_but_unlinked_and_then_routes(caplog, uplink):
     assert out["n"] >= 1
 
 
-def test_local_clients_keep_talking_while_the_uplink_is_reopened(caplog):
-    """The reason for the uplink: a robot's driver and agent, clients of its router, must not
-    lose each other when the router's upstream link is reopened."""
-    caplog.set_level(logging.INFO, logger="mrmap.router")
-    up_port, own_port = free_port(), free_port()
-    stop = threading.Event()
-    with socket.socket() as fake:  # reachable, never a Zenoh link: the uplink keeps reopening
-        fake.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        fake.bind(("127.0.0.1", up_port))
-        fake.listen(64)
-        t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
-                              [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
-        client = _conf("client", connect=[f"tcp/127.0.0.1:{own_port}"])
-        _await_port(own_port, 20)
-        got = []
-        try:
-            with zenoh.open(zenoh.Config.from_json5(client)) as driver, \
-                 zenoh.open(zenoh.Config.from_json5(client)) as agent:
-                agent.declare_subscriber("robot/r0/raw/scan", lambda s: got.append(
-                    int(s.payload.to_bytes())))
-                # as the driver's (deploy/commands/sim_robot.py): by default a put may be
-                # dropped under congestion, and a loaded machine lost some here
-                pub = driver.declare_publisher("robot/r0/raw/scan",
-                                               reliability=zenoh.Reliability.RELIABLE,
-                                               congestion_control=zenoh.CongestionControl.BLOCK)
-                deadline = time.monotonic() + 20
-                while not got and time.monotonic() < deadline:  # linked through the router
-                    pub.put(b"-1")
-                    time.sleep(0.05)
-                assert got, "the two clients of the router never linked"
-                got.clear()
-                n = 0
-                deadline = time.monotonic() + 20
-                while caplog.text.count("reopening the uplink") < 2 \
-                        and time.monotonic() < deadline:
-                    pub.put(str(n).encode())
-                    n += 1
-                    time.sleep(0.01)
-                for _ in range(20):
-                    pub.put(str(n).encode())
-                    n += 1
-                    time.sleep(0.01)
-                time.sleep(0.3)
-        finally:
-            stop.set()
-            t.join(timeout=10)
-    assert caplog.text.count("reopening the uplink") >= 2, caplog.text
-    assert out["n"] >= 2
-    assert n > 50
-    assert sorted(set(got)) == list(range(n)), f"lost {n - len(set(got))} of {n}"
-
-
 @pytest.mark.parametrize("admin", [True, False])
 def test_no_reopen_while_the_upstream_router_works(caplog, admin):
-    """A working route is never reopened, however short relink_after is: with an upstream
-    admin space (an `mrmap router`) the probe through the uplink answers; without one
-    (another router) the router link alone decides."""
+    """A working route is never reopened, however short relink_after is, whether the
+    upstream is an `mrmap router` (admin space on) or another router."""
     caplog.set_level(logging.INFO, logger="mrmap.router")
     up_port, own_port = free_port(), free_port()
     stop = threading.Event()
@@ -203,10 +141,10 @@ def test_no_reopen_while_the_upstream_router_works(caplog, admin):
         t, out = _start(_conf("router", [f"tcp/127.0.0.1:{own_port}"],
                               [f"tcp/127.0.0.1:{up_port}"]), stop, 0.3)
         try:
-            _await_log(caplog, "(uplink)", 10)
+            _await_log(caplog, "up", 10)
             time.sleep(3.0)  # 10x relink_after with the route working
         finally:
             stop.set()
             t.join(timeout=10)
-    assert "(uplink)" in caplog.text
+    assert "router" in caplog.text
     assert out["n"] == 0, caplog.text

@@ -16,10 +16,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --connect: reopen the session when it has had no router "
                              "link for S seconds while an upstream endpoint accepts TCP "
                              f"connections (default {RELINK_AFTER_S:g}; 0 disables)")
-    parser.add_argument("--uplink", action="store_true",
-                        help="with --listen and --connect: reopen only an uplink session, "
-                             "so local clients stay connected (see deploy/router.py for why "
-                             "this is not the default)")
     add_endpoint_arguments(parser, Role.ROUTER)
 
 
@@ -30,6 +26,5 @@ def run(args: argparse.Namespace) -> int:
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
-    run_router(config_from_args(args), stop_on_signals(), args.relink_after,
-               uplink=args.uplink)
+    run_router(config_from_args(args), stop_on_signals(), args.relink_after)
     return 0
