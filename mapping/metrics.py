@@ -4,7 +4,7 @@ Pure functions over arrays. Grids are [rows = y, cols = x] with row 0 the LOWEST
 TileStore / map_server-array convention); a grid's ``origin`` is the world (x, y) [m] of
 the lower-left corner of cell [0, 0].
 
-Average grid distance (DESIGN.md, Evaluation): every occupied cell of a *source* grid is
+Average grid distance (docs/design.md, Evaluation): every occupied cell of a *source* grid is
 paired with the nearest occupied cell of a *target* grid; the figure is the mean Euclidean
 distance of those pairs, in cells and in metres. Computed with an exact Euclidean distance
 transform (Felzenszwalb & Huttenlocher's 1-D squared EDT applied per axis), so it is exact,

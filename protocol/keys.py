@@ -1,4 +1,4 @@
-"""Every Zenoh key of DESIGN.md's key table, built and parsed in one place.
+"""Every Zenoh key of docs/design.md's key table, built and parsed in one place.
 
 All keys live under ``mrmap/<fleet>/`` (fleet default "default"). Fleet and robot ids match
 ``[A-Za-z0-9_-]{1,32}``, so no id can inject ``/``, ``*``, ``$``, ``?``, ``#`` or anything else

@@ -1,4 +1,4 @@
-"""Typed messages of the key table in DESIGN.md.
+"""Typed messages of the key table in docs/design.md.
 
 These are the domain-side plain structs; `protocol.codec` turns them into msgpack bytes and
 back, validating on decode. Poses are (x [m], y [m], theta [rad]) tuples in the map frame

@@ -23,6 +23,8 @@ from protocol import keys
 from protocol.codec import decode
 from protocol.messages import Stats, Tile
 
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
+
 FLEET = "default"
 
 

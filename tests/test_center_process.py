@@ -22,6 +22,8 @@ from protocol import keys
 from protocol.codec import decode, encode
 from protocol.messages import Registration, Scan, Stats
 
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
+
 FLEET = "default"
 
 

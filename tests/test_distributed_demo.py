@@ -4,9 +4,13 @@ and a map as good as the serial pipeline's on the same seed (avg grid distance w
 
 import json
 
+import pytest
+
 from deploy.demo_options import DemoOptions
 from deploy.distributed import run_distributed_demo
 from deploy.serial import run_serial
+
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
 
 DURATION_S = 15.0
 

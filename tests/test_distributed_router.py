@@ -16,6 +16,8 @@ from protocol.endpoints import zenoh_config_json
 from protocol.messages import Stats
 from sim2d.world import load_world
 
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
+
 
 @pytest.mark.slow
 def test_center_driver_and_agent_through_a_router(tmp_path):

@@ -9,6 +9,7 @@ import signal
 import time
 from types import SimpleNamespace
 
+import pytest
 import zenoh
 
 from center.config import CenterConfig, RobotEntry
@@ -20,6 +21,8 @@ from protocol import keys
 from protocol.codec import decode
 from protocol.messages import Stats
 from protocol.tum import read_tum
+
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
 
 FLEET = "default"
 

@@ -117,6 +117,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.integration
 def test_center_and_members_find_each_other_over_loopback():
     """The no-flags scheme, on a free port instead of 7447: members connect to the center's
     port (even when started first), and see each other's publications."""

@@ -20,6 +20,8 @@ from deploy.router import (
 
 zenoh = pytest.importorskip("zenoh")
 
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
+
 
 def _conf(mode, listen=(), connect=()):
     return json.dumps({"mode": mode, "listen": {"endpoints": list(listen)},

@@ -16,6 +16,8 @@ from protocol.endpoints import zenoh_config_json
 from protocol.messages import Tile
 from robot_agent.tile_subscriptions import LINGER_S, TileSubscriptions
 
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
+
 FLEET = "tsubs"
 A, B = (0, 0, 0), (0, 9, 9)
 
