@@ -22,23 +22,9 @@ options, run first (its outputs go to ``<out>/single``), or read from a TUM file
 as ``initial_poses_from`` (e.g. the robot_r0.tum of an earlier single-robot replay). In
 the serial mode the K streams are interleaved by time since their segment's start.
 
-What the real logs need (measured, see bench/logs.py): a usable-range cutoff of 30 m; a
-registration gate of 0.1 m / 0.05 rad (the simulation-tuned hector gate of 0.2 m / 0.1 rad
-costs intel 0.035 -> 0.35 m); and the tracker's rescue of poor matches
-(HectorConfig.rescue_*): in intel the scan stamps jitter against the capture times, so the
-odometry interpolated at a stamp is off by up to ~35 deg while turning in place, and in
-mit-csail the odometry is stale for several scans and then jumps; and hector's odometry
-prior (LOG_ODOMETRY_PRIOR, see mapping.hector), which stops the slides along aces'
-corridors: on the relations at most 1.5 s apart (1,146 of aces' 1,279) the mean error goes
-0.045 -> 0.038 m (odometry alone 0.033 m: locally the matcher beats it only in angle), and
-the short relations whose error exceeds odometry's by > 8 cm or > 2 deg from 44 to 15; intel
-0.020 -> 0.017 m (38 -> 14), mit-csail 0.028 -> 0.029 m (5 -> 9). The whole-log figure
-(aces 0.204 -> 0.131 m, intel 0.035 -> 0.091, mit-csail 0.031 -> 0.031) is dominated by the
-long loop relations and is chaotic: the same replay started a few cm off (a different
-map-grid alignment) moves aces between 0.08 and 0.20 m with or without the prior (6 starts:
-mean 0.149 without, 0.153 with); intel without the prior gave 0.035 / 0.060 / 1.911 m on 3
-starts (a wrong 20 deg rescue at scan 4446), with it 0.091 / 0.060 / 0.027 m; mit-csail
-0.031 / 0.035 / 0.031 without, 0.031 / 0.038 / 0.032 with.
+What the real logs need: a usable-range cutoff of 30 m, a registration gate of 0.1 m /
+0.05 rad, the tracker's rescue of poor matches and hector's odometry prior
+(LOG_ODOMETRY_PRIOR); why, with the measurements: docs/decisions/0005-real-log-profile.md.
 
 Timing: the serial replay first runs a few scans through a throwaway pipeline (loading the
 numba kernels: 1-15 s on a shared machine, more after a kernel's source changed), then
@@ -139,8 +125,8 @@ class ReplaySpan:
 
 def log_hector(hector: HectorConfig) -> HectorConfig:
     """Hector's config for a real log: the odometry prior LOG_ODOMETRY_PRIOR on (it only
-    acts with odometry). The simulation keeps it off: on office_maze it moves the serial
-    demo from 0.0210 / 0.0355 m (avg grid distance / ATE) to 0.0217 / 0.0359 m."""
+    acts with odometry). The simulation keeps it off (it costs the serial demo a little:
+    docs/decisions/0005-real-log-profile.md)."""
     return replace(hector, **LOG_ODOMETRY_PRIOR)
 
 

@@ -1,30 +1,8 @@
 """Registration gating: every scan is optimized, but a scan is registered into the map only
 once the robot has moved past a distance or an angle since its last registered scan.
 
-Defaults (GatingConfig): 0.2 m / 0.1 rad for both matchers. Measured on the recorded
-office_maze run (3 robots, 120 s, 40 Hz lidar, the paper's odometry noise, seed 0; serial
-pipeline with odometry; avg grid distance truth -> map, ATE RMSE, coverage, registrations of
-14,400 scans):
-
-    Hector           avg grid dist   ATE      coverage   registered
-    0.4  / 0.9       0.0225 m        0.0355   0.916        579   (hector_mapping's defaults)
-    0.2  / 0.1       0.0243 m        0.0353   0.928      1,613
-    0.1  / 0.05      0.0218 m        0.0352   0.931      3,028
-    0.05 / 0.025     0.0244 m        0.0353   0.932      5,798
-    0.02 / 0.01      0.0247 m        0.0354   0.933      8,478
-    gMapping
-    0.2  / 0.1       0.0066 m        0.0494   0.926      1,623   <- chosen
-    0.1  / 0.05      0.0068 m        0.0530   0.928      2,981
-    0.05 / 0.025     0.0083 m        0.0593   0.928      5,529
-
-On this seed Hector's map and trajectory hardly depend on the gate below hector_mapping's
-0.4 m / 0.9 rad (which leaves corners seen only at a slant: coverage 0.916), so the choice
-rests on other seeds: over seeds 0-2 with 0.1 m / 0.05 rad one robot that turns early keeps
-registering scans at not-yet-settled poses and holds an ~8 cm offset (ATE 0.078 m), while
-0.2 m / 0.1 rad gives 0.035 m for every robot (measured beside the serial demo). gMapping's
-flat score (exp(-d^2 / 0.05)) leaves each match a little loose, and registering more often
-writes that jitter into the map: 0.2 m / 0.1 rad is best on both metrics, at a ninth of the
-scans. Fewer registrations also unload the single map writer and the network.
+Defaults (GatingConfig): 0.2 m / 0.1 rad for both matchers: registering more often wrote
+unsettled poses and match jitter into the map (docs/decisions/0004-registration-gate.md).
 """
 
 from __future__ import annotations

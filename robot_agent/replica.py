@@ -8,26 +8,18 @@ The view. The agent subscribes only to the tiles of the robot's view (`look_at`:
 around its last scan's endpoints within VIEW_RANGE_M, on every level; `on_view` tells
 robot_agent.tile_subscriptions). A sample of a tile that has left the view but is still
 subscribed (its linger) waits undecoded, the newest one only, until the tile comes back into
-view: the matcher reads the map only around the endpoints. Measured with 12 robots at 40 Hz
-on office_maze, every agent subscribed to every tile: each received ~750-870 tiles/s, nearly
-all changed by other robots elsewhere in the building; decoding and installing them was half
-of its matching thread's work, and 885 of 4,000 scans per robot were dropped.
-
-Samples wait in Zenoh channels (Rust side: Zenoh's threads never take the GIL for them)
-until the matching thread drains them between scans: per-tile Python callbacks had cost
-~39 us a tile and GIL contention with matching (measured: apply_pending 4.9 ms of wall time
-per scan against 3.8 ms drained from a channel, at ~300-400 tiles/s).
+view: the matcher reads the map only around the endpoints (every tile to every agent
+dropped 885 of 4,000 scans per robot with 12 robots: docs/decisions/0003-tiles-by-view.md).
 
 Own registrations. The agent writes its own registrations into the replica at once
 (`register`). A center tile replaces the tile, so a tile the center sent before it had
-applied the robot's newest registrations would erase them here: measured in the all-faults
-run, after a 60 s partition on a link capped at 256 kbit/s the center's tiles came back
-seconds behind the robot's backlog, erased what it had mapped in the meantime, and it jumped
-1 m. So every tile and every ack carry the center's map version (Tile.map_version: the
-registrations it holds; Ack.map_version: by when the acked seq was applied), and after
-installing a tile the replica writes back into that tile, and only that one, its own
-registrations the tile does not hold yet (the newest OWN_KEPT, oldest first), once they
-are WRITE_BACK_AFTER_S old (the first EARLY_OWN of a boot at once).
+applied the robot's newest registrations would erase them here (after a partition a robot
+jumped 1 m so; docs/decisions/0003-tiles-by-view.md). So every tile and every ack carry the
+center's map version (Tile.map_version: the registrations it holds; Ack.map_version: by when
+the acked seq was applied), and after installing a tile the replica writes back into that
+tile, and only that one, its own registrations the tile does not hold yet (the newest
+OWN_KEPT, oldest first), once they are WRITE_BACK_AFTER_S old (the first EARLY_OWN of a boot
+at once).
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """The agent's subscriptions to map tiles: every tile until the robot first looks, then one
 subscriber per tile in its view (`follow`), kept LINGER_S after the tile leaves it.
 
-Why. Every agent subscribed to every tile: with 12 robots at 40 Hz on office_maze each agent
-received ~870 tiles/s (16 KB each), nearly all changed by other robots elsewhere in the
-building, and Zenoh's receive threads plus the drain were more than half of its CPU; with no
-tiles at all the same run dropped no scan, agents at 5 % CPU and the center at 10 %, against
-11 % / 23 % and ~100 scans dropped per robot. A per-tile key expression is the key space's
-own (`map/tile/<level>/<tx>/<ty>`), so Zenoh routes only the tiles a robot looks at.
+Why: every tile to every agent was ~870 tiles/s each with 12 robots, more than half of an
+agent's CPU (docs/decisions/0003-tiles-by-view.md). A per-tile key expression is the key
+space's own (`map/tile/<level>/<tx>/<ty>`), so Zenoh routes only the tiles a robot looks at.
 
 A tile that comes into view missed the samples published while it was out of it: its
 current state is asked for (`get` on its key, answered by the center's map queryable) and
