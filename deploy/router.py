@@ -83,6 +83,7 @@ class LinkWatch:
         self.relink_after_s = relink_after_s
         self._reachable = reachable
         self._unlinked_since: float | None = None
+        self.held_back = 0  # polls that were due but found the upstream unreachable
 
     def due(self, linked: bool, now: float) -> bool:
         if linked:
@@ -90,7 +91,12 @@ class LinkWatch:
             return False
         if self._unlinked_since is None:
             self._unlinked_since = now
-        return now - self._unlinked_since >= self.relink_after_s and self._reachable()
+        if now - self._unlinked_since < self.relink_after_s:
+            return False
+        if self._reachable():
+            return True
+        self.held_back += 1  # unlinked long enough, but the upstream is away: a partition
+        return False
 
 
 def run_router(conf_json5: str, stop: threading.Event,
@@ -123,7 +129,11 @@ def _serve(zenoh, make_config, linked, upstream, stop, relink_after_s, poll_s) -
             while not stop.wait(poll_s):
                 if not upstream:
                     continue
-                if watch.due(linked(session), time.monotonic()):
+                held_back = watch.held_back
+                due = watch.due(linked(session), time.monotonic())
+                if watch.held_back > held_back:
+                    log.debug("no router link and the upstream is unreachable: waiting")
+                if due:
                     log.warning("no working router link for %.0f s while the upstream "
                                 "accepts connections: reopening the session", relink_after_s)
                     reopened += 1

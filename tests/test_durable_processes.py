@@ -91,14 +91,19 @@ def test_center_killed_and_restarted_applies_everything_exactly_once(tmp_path):
             children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=14.0))
         wait_for(lambda: all(stats.registered(r) >= 8 for r in robots), 90,
                  "both robots registering", children)
-        time.sleep(1.2)  # let a periodic checkpoint happen: recovery = snapshot + tail
-        wait_for(lambda: list((tmp_path / "center" / "wal").glob("CHECKPOINT")), 10,
-                 "a checkpoint")
+        # a periodic checkpoint after these registrations: recovery = snapshot + tail
+        checkpoint = tmp_path / "center" / "wal" / "CHECKPOINT"
+        registered_at = time.time()
+        wait_for(lambda: checkpoint.exists() and checkpoint.stat().st_mtime > registered_at,
+                 20, "a checkpoint after the first registrations")
         tiles_before = _tiles(session)
         children.signal("center", signal.SIGKILL)
         assert children.procs["center"].wait(10) == -signal.SIGKILL
         applied_at_kill = _applied_lines(tmp_path / "center")
-        time.sleep(1.5)
+        created = [out / f"registrations_created_{rid}.jsonl" for rid in robots]
+        created_at_kill = len(read_rows(created))
+        wait_for(lambda: len(read_rows(created)) >= created_at_kill + 4, 30,
+                 "registrations created while the center is down")
         stats.last = None
         children.start("center", center_argv(toml, port))
         wait_for(lambda: stats.last is not None, 60, "the restarted center", children)

@@ -42,6 +42,7 @@ def test_link_watch_waits_for_the_time_and_the_upstream():
     w = LinkWatch(2.0, lambda: reachable[0])
     assert not w.due(False, 0.0)
     assert not w.due(False, 5.0)  # long unlinked but the network is still cut: keep going
+    assert w.held_back == 1
     reachable[0] = True
     assert w.due(False, 5.0)
     assert not w.due(True, 6.0)  # linked again: the clock restarts
@@ -82,13 +83,17 @@ def _await_log(caplog, text: str, timeout_s: float) -> bool:
 
 
 def test_no_reopen_while_the_upstream_is_unreachable(caplog):
-    caplog.set_level(logging.INFO, logger="mrmap.router")
+    caplog.set_level(logging.DEBUG, logger="mrmap.router")
     stop = threading.Event()
     t, out = _start(_conf("router", [f"tcp/127.0.0.1:{free_port()}"],
                           [f"tcp/127.0.0.1:{free_port()}"]), stop, 0.3)
+    waiting = "the upstream is unreachable: waiting"
     try:
-        _await_log(caplog, "up", 10)
-        time.sleep(1.5)  # 5x relink_after with nothing listening upstream
+        # the watchdog was due to reopen three times and held back each time
+        deadline = time.monotonic() + 20
+        while caplog.text.count(waiting) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert caplog.text.count(waiting) >= 3, caplog.text
     finally:
         stop.set()
         t.join(timeout=10)
