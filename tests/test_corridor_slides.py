@@ -14,6 +14,8 @@ from mapping.pipeline import SerialMapper
 from sim2d.simulation import Simulation
 from sim2d.world import load_world
 
+pytestmark = pytest.mark.integration  # a long run: 12 robots x 25 s through the pipeline
+
 DURATION_S = 25.0  # r7 and r8 pass the spots in the first 25 s
 
 
