@@ -1,7 +1,7 @@
 """The center's write-ahead log of applied registrations (issue 6 §1-3).
 
-Layout under `<out>/wal/`: segments `seg-<n>.bin` of records `<u32 length><u32 crc32>
-<encoded Registration>`; checkpoints `snap-<n>.msgpack` (mapfiles.save_snapshot: the map
+Layout under `<out>/wal/`: segments `seg-<n>.bin` of `protocol.record_log` records (kind R,
+an encoded Registration); checkpoints `snap-<n>.msgpack` (mapfiles.save_snapshot: the map
 with every registration of segments <= n) + `snap-<n>.ledger.json` (per (robot, boot) the
 highest contiguous applied seq) + `snap-<n>.last.msgpack` (per robot its last applied
 Registration, encoded), made current by `CHECKPOINT` (text: n), written last and
@@ -22,9 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import os
-import struct
 import time
-import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +32,7 @@ import msgpack
 from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.messages import Registration
+from protocol.record_log import frame, read_records
 
 from .errors import CenterError
 from .mapfiles import load_snapshot, save_snapshot
@@ -42,8 +41,7 @@ log = logging.getLogger("mrmap.center")
 
 APPLIED_NAME = "registrations_applied.jsonl"
 WAL_DIR = "wal"
-_HEADER = struct.Struct("<II")
-_MAX_RECORD = 64 << 20
+_KIND_REG = b"R"
 StreamKey = tuple[str, str]
 
 
@@ -83,32 +81,22 @@ class LastRegistrations:
         return dict(self._last)
 
 
-def _frame(payload: bytes) -> bytes:
-    return _HEADER.pack(len(payload), zlib.crc32(payload)) + payload
-
-
 def _read_segment(path: Path) -> list[Registration]:
     """Every intact record of a segment; a torn/corrupt tail is cut off (logged)."""
-    data = path.read_bytes()
-    regs, pos = [], 0
-    while pos + _HEADER.size <= len(data):
-        length, crc = _HEADER.unpack_from(data, pos)
-        end = pos + _HEADER.size + length
-        if length > _MAX_RECORD or end > len(data):
-            break
-        payload = data[pos + _HEADER.size:end]
-        if zlib.crc32(payload) != crc:
-            break
+    regs: list[Registration] = []
+
+    def accept(kind: bytes, payload: bytes) -> bool:
+        if kind != _KIND_REG:
+            return False
         try:
             regs.append(decode(payload, expected_type=Registration))
         except DecodeError:
-            break
-        pos = end
-    if pos < len(data):
-        log.warning("write-ahead log %s: cut a torn tail of %d bytes at offset %d", path,
-                    len(data) - pos, pos)
-        with open(path, "r+b") as f:
-            f.truncate(pos)
+            return False
+        return True
+
+    cut = read_records(path, accept)
+    if cut:
+        log.warning("write-ahead log %s: cut a torn tail of %d bytes", path, cut)
     return regs
 
 
@@ -206,7 +194,7 @@ class CenterWal:
         Returns its encoding."""
         payload = encode(reg)
         try:
-            self._file.write(_frame(payload))
+            self._file.write(frame(_KIND_REG, payload))
             self._file.flush()
             self._write_applied(reg)
         except OSError as e:

@@ -2,14 +2,14 @@
 center acknowledges it, so a restarted agent resends the previous boot's unacknowledged
 registrations under their original (boot, seq).
 
-File `<state_dir>/outbox_<robot>.bin`: records `<u32 length><u32 crc32><kind byte><payload>`;
-kinds: R (an encoded Registration), A (msgpack [boot, seq]: acked up to seq), D (msgpack
-[boot, seq]: dropped by a full outbox). A torn or corrupt tail (kill -9 mid-write) is cut off
-on reopen. Writes are flushed at once (a kill -9 keeps them) and fsynced in batches (every
-`fsync_interval_s` or `fsync_every` records) by a background thread: an fsync on a busy disk
-can take tens of ms, longer than a scan period, and the matching thread must not wait for it
-(power-loss durability stays batched, as before). Once the acknowledged registrations in
-the file outnumber the pending ones (and exceed `compact_min`), the file is rewritten with the
+File `<state_dir>/outbox_<robot>.bin`: `protocol.record_log` records; kinds: R (an encoded
+Registration), A (msgpack [boot, seq]: acked up to seq), D (msgpack [boot, seq]: dropped by
+a full outbox). A torn or corrupt tail (kill -9 mid-write) is cut off on reopen. Writes are
+flushed at once (a kill -9 keeps them) and fsynced in batches (every `fsync_interval_s` or
+`fsync_every` records) by a background thread: an fsync on a busy disk can take tens of ms,
+longer than a scan period, and the matching thread must not wait for it (power-loss
+durability stays batched, as before). Once the acknowledged registrations in the file
+outnumber the pending ones (and exceed `compact_min`), the file is rewritten with the
 pending ones only (temporary file + rename).
 
 Bounded: beyond `max_pending` the OLDEST pending registration is dropped (newest kept),
@@ -26,10 +26,8 @@ from __future__ import annotations
 import json
 import logging
 import os
-import struct
 import threading
 import time
-import zlib
 from collections import OrderedDict
 from dataclasses import replace
 from pathlib import Path
@@ -39,14 +37,13 @@ import msgpack
 from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.messages import Registration
+from protocol.record_log import frame, read_records
 
 from .errors import AgentError
 
 log = logging.getLogger("mrmap.agent")
 
-_HEADER = struct.Struct("<IIc")
 _KIND_REG, _KIND_ACK, _KIND_DROP = b"R", b"A", b"D"
-_MAX_RECORD = 64 << 20  # a length beyond this is a corrupt header, not a record
 StreamSeq = tuple[str, int]  # (boot_id, seq)
 
 
@@ -107,24 +104,9 @@ class DurableOutbox:
 
     # -- loading --------------------------------------------------------------------------
     def _load(self) -> None:
-        if not self.path.exists():
-            return
-        data = self.path.read_bytes()
-        pos, good_end = 0, 0
-        while pos + _HEADER.size <= len(data):
-            length, crc, kind = _HEADER.unpack_from(data, pos)
-            start, end = pos + _HEADER.size, pos + _HEADER.size + length
-            if length > _MAX_RECORD or end > len(data):
-                break
-            payload = data[start:end]
-            if zlib.crc32(kind + payload) != crc or not self._replay(kind, payload):
-                break
-            pos = good_end = end
-        if good_end < len(data):
-            log.warning("outbox %s: cut a torn or corrupt tail of %d bytes at offset %d",
-                        self.path, len(data) - good_end, good_end)
-            with open(self.path, "r+b") as f:
-                f.truncate(good_end)
+        cut = read_records(self.path, self._replay)
+        if cut:
+            log.warning("outbox %s: cut a torn or corrupt tail of %d bytes", self.path, cut)
 
     def _replay(self, kind: bytes, payload: bytes) -> bool:
         try:
@@ -152,9 +134,8 @@ class DurableOutbox:
             return  # memory only
         if self._sync_error is not None:
             raise OutboxStoreError(f"outbox {self.path}: fsync failed: {self._sync_error}")
-        header = _HEADER.pack(len(payload), zlib.crc32(kind + payload), kind)
         try:
-            self._file.write(header + payload)
+            self._file.write(frame(kind, payload))
             self._file.flush()  # in the OS: survives a kill -9 of this process
             self._written += 1
             if sync:
@@ -338,12 +319,10 @@ class DurableOutbox:
             with open(tmp, "wb") as f:
                 for boot, floor in self._floor.items():
                     body = msgpack.packb([boot, floor - 1])
-                    f.write(_HEADER.pack(len(body), zlib.crc32(_KIND_DROP + body), _KIND_DROP)
-                            + body)
+                    f.write(frame(_KIND_DROP, body))
                 for reg in self.pending():
                     body = encode(reg)
-                    f.write(_HEADER.pack(len(body), zlib.crc32(_KIND_REG + body), _KIND_REG)
-                            + body)
+                    f.write(frame(_KIND_REG, body))
                 f.flush()
                 os.fsync(f.fileno())
             with self._file_lock:
