@@ -178,8 +178,10 @@ def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
 
 
 def run_center(conf_json5: str, config: CenterConfig,
-               stop: threading.Event | None = None) -> CenterResult:
-    """Serve the map until `stop` is set; then drain the queue, save the map, close."""
+               stop: threading.Event | None = None, applied_records=None) -> CenterResult:
+    """Serve the map until `stop` is set; then drain the queue, save the map, close.
+    applied_records: an observer told of every registration applied (the fault harness's
+    ledger, protocol.registration_records; needs config.out_dir), or None."""
     stop = stop or threading.Event()
     warm_up(config)
     geometry = TileGeometry(config.grid.resolution, config.grid.levels, config.grid.tile_size)
@@ -189,7 +191,7 @@ def run_center(conf_json5: str, config: CenterConfig,
     wal = None
     last = LastRegistrations()
     if config.out_dir is not None:
-        wal = CenterWal(config.out_dir)
+        wal = CenterWal(config.out_dir, records=applied_records)
         store = _recover(wal, store, ledger, config, last)
     # Everything alive now (modules, numba's kernels, the recovered map) lives as long as
     # the process: out of the collector's sight, a full collection no longer walks those

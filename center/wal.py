@@ -8,10 +8,10 @@ Registration, encoded), made current by `CHECKPOINT` (text: n), written last and
 atomically. Recovery = the checkpoint's map and ledger + a replay of every later segment;
 segments <= n are deleted once their checkpoint is current.
 
-Beside it, `<out>/registrations_applied.jsonl`: one line `{"robot","boot","seq","t"}` per
-registration applied (the fault runner's record; deploy/netns/ledger.py). Replayed entries are
-not written again; an entry in the log without its line (a kill between the two writes) gets
-its line on recovery, so each applied registration has exactly one.
+An observer (`records`, a protocol.registration_records.RegistrationRecords: the fault
+harness's `registrations_applied.jsonl`) is told of every registration applied; replayed
+entries are not told again, and an entry in the log the observer lacks (a kill between the
+two writes) is recorded on recovery, so each applied registration has exactly one record.
 
 The writer calls `append` per applied registration and `sync` (one fsync per batch) before it
 publishes acks, so an ack means "in the log".
@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,7 +38,6 @@ from .mapfiles import load_snapshot, save_snapshot
 
 log = logging.getLogger("mrmap.center")
 
-APPLIED_NAME = "registrations_applied.jsonl"
 WAL_DIR = "wal"
 _KIND_REG = b"R"
 StreamKey = tuple[str, str]
@@ -101,13 +99,14 @@ def _read_segment(path: Path) -> list[Registration]:
 
 
 class CenterWal:
-    def __init__(self, out_dir: Path, fsync: bool = True):
+    def __init__(self, out_dir: Path, fsync: bool = True, records=None):
+        """records: the applied-registrations observer (None: no ledger)."""
         self.out_dir = Path(out_dir)
         self.dir = self.out_dir / WAL_DIR
         self._fsync = fsync
         self._segment = 0
         self._file = None
-        self._applied = None
+        self._applied = records
         self._unsynced = 0
         self._fsync_pool: ThreadPoolExecutor | None = None
         self.appended = 0
@@ -167,14 +166,14 @@ class CenterWal:
                 rec.streams[key] = reg.seq
                 rec.tail.append(reg)
                 rec.last[reg.robot_id] = encode(reg)
-        applied_path = self.out_dir / APPLIED_NAME
+        missing = []
         try:
-            recorded = _recorded_keys(applied_path)
-            self._applied = open(applied_path, "a")  # noqa: SIM115 - kept open for appends
-            missing = [r for r in rec.tail if (r.robot_id, r.boot_id, r.seq) not in recorded]
-            for reg in missing:
-                self._write_applied(reg)
-            self._applied.flush()
+            if self._applied is not None:
+                missing = [r for r in rec.tail
+                           if (r.robot_id, r.boot_id, r.seq) not in self._applied.known]
+                for reg in missing:
+                    self._applied.record(reg, flush=False)
+                self._applied.flush()
             self._segment = last + 1
             self._open_segment()
         except OSError as e:
@@ -196,31 +195,32 @@ class CenterWal:
         try:
             self._file.write(frame(_KIND_REG, payload))
             self._file.flush()
-            self._write_applied(reg)
+            if self._applied is not None:
+                self._applied.record(reg, flush=False)
         except OSError as e:
             raise WalError(f"write-ahead log {self.dir}: write failed: {e}") from e
         self._unsynced += 1
         self.appended += 1
         return payload
 
-    def _write_applied(self, reg: Registration) -> None:
-        self._applied.write(json.dumps({"robot": reg.robot_id, "boot": reg.boot_id,
-                                        "seq": reg.seq, "t": time.time()}) + "\n")
-
     def sync(self) -> None:
         """fsync what was appended since the last call (once per batch, before the acks)."""
         if not self._unsynced:
             return
         try:
-            self._applied.flush()
+            if self._applied is not None:
+                self._applied.flush()
             if self._fsync:
                 # the two files concurrently: their fsyncs then share one ext4 journal
                 # commit (measured under load: p50 0.9-1.4 ms vs 8.9 ms one after the other)
-                if self._fsync_pool is None:
-                    self._fsync_pool = ThreadPoolExecutor(1, thread_name_prefix="wal-fsync")
-                applied = self._fsync_pool.submit(os.fsync, self._applied.fileno())
+                applied = None
+                if self._applied is not None:
+                    if self._fsync_pool is None:
+                        self._fsync_pool = ThreadPoolExecutor(1, thread_name_prefix="wal-fsync")
+                    applied = self._fsync_pool.submit(self._applied.sync)
                 os.fsync(self._file.fileno())
-                applied.result()
+                if applied is not None:
+                    applied.result()
         except OSError as e:
             raise WalError(f"write-ahead log {self.dir}: fsync failed: {e}") from e
         self._unsynced = 0
@@ -261,28 +261,8 @@ class CenterWal:
         self.sync()
         if self._fsync_pool is not None:
             self._fsync_pool.shutdown()
-        for f in (self._file, self._applied):
-            if f is not None and not f.closed:
-                f.close()
-
-
-def _recorded_keys(path: Path) -> set[tuple[str, str, int]]:
-    found = set()
-    if not path.exists():
-        return found
-    for line in path.read_text(errors="replace").splitlines():
-        try:
-            obj = json.loads(line)
-            found.add((str(obj["robot"]), str(obj["boot"]), int(obj["seq"])))
-        except (ValueError, KeyError, TypeError):
-            continue  # a torn last line
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        # a torn last line (killed mid-write): cut it; its entry is in the log, and gets a
-        # whole line again from the recovery
-        with open(path, "r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
-    return found
+        if self._file is not None and not self._file.closed:
+            self._file.close()  # the records belong to whoever plugged them in
 
 
 def _atomic_write(path: Path, text: str) -> None:

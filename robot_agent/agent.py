@@ -137,9 +137,11 @@ def _query_map(session: zenoh.Session, fleet: str, replica_inbox, timeout_s: flo
 
 
 def run_agent(conf_json5: str, config: AgentConfig,
-              stop: threading.Event | None = None) -> AgentResult:
+              stop: threading.Event | None = None, records=None) -> AgentResult:
     """Run one robot until its source is finished or `stop` is set; returns its figures and
-    writes them (plus TUM trajectories) into config.out_dir if given."""
+    writes them (plus TUM trajectories) into config.out_dir if given. records: an observer
+    told of every registration created (`record(reg)`, `ensure(reg)`; the fault harness's
+    ledger, protocol.registration_records), or None."""
     stop = stop or threading.Event()
     rid, fleet = config.robot_id, config.fleet
     keys.check_id(rid)
@@ -208,7 +210,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
-                   truth_pub, reg_link, result, stop)
+                   truth_pub, reg_link, result, stop, records)
         finally:
             token.undeclare()
             reg_link.undeclare()
@@ -335,11 +337,11 @@ def _start_pose(source: Source, initial_pose, resume_from: Registration | None, 
 
 def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
            replica: MapReplica, acks: AckInbox, pose_pub, truth_pub, reg_link,
-           result: AgentResult, stop: threading.Event) -> None:
+           result: AgentResult, stop: threading.Event, records=None) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
-    outbox, created = open_outbox(config.robot_id, result.boot_id, config.state_dir,
-                                  config.out_dir, config.outbox_max_pending)
+    outbox = open_outbox(config.robot_id, result.boot_id, config.state_dir, config.out_dir,
+                         config.outbox_max_pending, records)
     result.outbox_reloaded = outbox.reloaded
     if config.resume:
         resume_from = _newest(resume_from, outbox.pending())
@@ -358,7 +360,7 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
         return RobotTracker(pose, config.matcher, config.use_odometry, c.hector, c.gmapping,
                             c.gating, initial_pose_known=not resumed)
 
-    sender = RegistrationSender(reg_link, acks, outbox, created, result.boot_id,
+    sender = RegistrationSender(reg_link, acks, outbox, records, result.boot_id,
                                 config.ack_timeout_s, replica.on_ack)
     # a resumed robot continues its run: its trajectory files too
     trajectory = None if config.out_dir is None else \

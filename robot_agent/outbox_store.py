@@ -23,7 +23,6 @@ run with no state folder): bounded and go-back-N alike, but a restart forgets it
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import threading
@@ -336,49 +335,3 @@ class DurableOutbox:
 
     def __len__(self) -> int:
         return self._count
-
-
-def created_path(out_dir: Path, robot_id: str) -> Path:
-    """`<out>/registrations_created_<robot>.jsonl` (one file per robot: agents may share an
-    out folder; deploy/netns/ledger.py reads registrations_created*.jsonl)."""
-    return Path(out_dir) / f"registrations_created_{robot_id}.jsonl"
-
-
-class CreatedRecords:
-    """`registrations_created_<robot>.jsonl`: one line `{"robot","boot","seq","t"}` per registration
-    when it is created (never on a resend), appended across restarts; the fault runner's
-    record (deploy/netns/ledger.py). A torn last line (kill -9) is cut on open."""
-
-    def __init__(self, path: Path):
-        self.path = Path(path) if path is not None else None
-        self._known: set[tuple[str, str, int]] = set()
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            if self.path.exists():
-                data = self.path.read_bytes()
-                if data and not data.endswith(b"\n"):
-                    with open(self.path, "r+b") as f:
-                        f.truncate(data.rfind(b"\n") + 1)
-                for line in data.splitlines():
-                    try:
-                        obj = json.loads(line)
-                        self._known.add((str(obj["robot"]), str(obj["boot"]), int(obj["seq"])))
-                    except (ValueError, KeyError, TypeError):
-                        continue
-            self._file = open(self.path, "a")  # noqa: SIM115 - kept open for appends
-        except OSError as e:
-            raise OutboxStoreError(f"created records {self.path}: {e}") from e
-
-    def write(self, reg: Registration) -> None:
-        self._file.write(json.dumps({"robot": reg.robot_id, "boot": reg.boot_id,
-                                     "seq": reg.seq, "t": time.time()}) + "\n")
-        self._file.flush()
-
-    def ensure(self, reg: Registration) -> None:
-        """Write the record unless the file has it (an earlier boot killed between its
-        outbox append and its record)."""
-        if (reg.robot_id, reg.boot_id, reg.seq) not in self._known:
-            self.write(reg)
-
-    def close(self) -> None:
-        self._file.close()

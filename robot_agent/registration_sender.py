@@ -22,7 +22,7 @@ from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.messages import Ack, Registration
 
-from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
+from .outbox_store import DurableOutbox, outbox_path
 
 log = logging.getLogger("mrmap.agent")
 
@@ -91,38 +91,41 @@ class AckInbox:
             self.queue.put((ack, time.time()))
 
 
-def open_outbox(robot_id: str, boot_id: str, state_dir, out_dir, max_pending: int):
-    """(outbox, created-records file or None). Durable when there is a state folder
-    (`state_dir`, else `<out_dir>/state`); the earlier boots' pending registrations get their
-    created record if a kill lost it."""
+def open_outbox(robot_id: str, boot_id: str, state_dir, out_dir, max_pending: int,
+                records=None) -> DurableOutbox:
+    """The outbox: durable when there is a state folder (`state_dir`, else
+    `<out_dir>/state`), else in memory. records (the created-registrations observer, or
+    None) is given the earlier boots' pending registrations, in case a kill lost their
+    record."""
     if state_dir is None and out_dir is not None:
         state_dir = out_dir / "state"
     if state_dir is None:
-        return DurableOutbox(None, boot_id, max_pending), None
-    outbox = DurableOutbox(outbox_path(state_dir, robot_id), boot_id, max_pending)
-    created = None
-    if out_dir is not None:
-        created = CreatedRecords(created_path(out_dir, robot_id))
+        outbox = DurableOutbox(None, boot_id, max_pending)
+    else:
+        outbox = DurableOutbox(outbox_path(state_dir, robot_id), boot_id, max_pending)
+    if records is not None:
         for reg in outbox.pending():
-            created.ensure(reg)
-    return outbox, created
+            records.ensure(reg)
+    return outbox
 
 
 class RegistrationSender:
     """Sends this boot's registrations and keeps them until acknowledged (module docstring).
 
     `on_applied(seq, map_version)` is called for each of this boot's acks (the replica
-    learns which of its own registrations the center's tiles now hold). Counts: created,
+    learns which of its own registrations the center's tiles now hold); `records` (an
+    observer with `record(reg)`, e.g. protocol.registration_records.RegistrationRecords,
+    or None) is told of each registration created. Counts: created,
     acked (this boot's), held_for_center; latency_ms is capture -> ack, ack_rtt_ms is
     put -> ack [ms], both of first sends only (a resend's would measure the timeout)."""
 
     def __init__(self, link: RegistrationLink, acks: AckInbox, outbox: DurableOutbox,
-                 created: CreatedRecords | None, boot_id: str, ack_timeout_s: float,
+                 records, boot_id: str, ack_timeout_s: float,
                  on_applied):
         self._link = link
         self._acks = acks
         self.outbox = outbox
-        self._created = created
+        self._records = records
         self._boot_id = boot_id
         self._ack_timeout_s = ack_timeout_s
         self._on_applied = on_applied
@@ -139,13 +142,13 @@ class RegistrationSender:
 
     def send(self, robot_id: str, stamp: float, pose, odom_pose, scan,
              captured_at: float) -> Registration:
-        """A new registration: into the outbox (and the created ledger), then put unless
+        """A new registration: into the outbox (and told to the records), then put unless
         the center is away."""
         reg = Registration(robot_id, self._boot_id, self.outbox.next_seq, stamp, pose,
                            odom_pose, scan, sent_at=captured_at)
         reg = self.outbox.add(reg, time.monotonic()) or reg
-        if self._created is not None:
-            self._created.write(reg)
+        if self._records is not None:
+            self._records.record(reg)
         payload = encode(reg)
         self._sent_at[reg.seq] = (captured_at, time.time())
         self.created_count += 1
@@ -211,6 +214,4 @@ class RegistrationSender:
             self.service(0.05)
 
     def close(self) -> None:
-        self.outbox.close()
-        if self._created is not None:
-            self._created.close()
+        self.outbox.close()  # the records belong to whoever plugged them in

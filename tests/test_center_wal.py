@@ -13,12 +13,13 @@ from center.intake import QueuedRegistration
 from center.ledger import RegistrationLedger, Verdict
 from center.server import _recover
 from center.stats import CenterCounters
-from center.wal import APPLIED_NAME, CenterWal
+from center.wal import CenterWal
 from center.writer import MapWriter, TileCache
 from mapping.config import RegisterConfig
 from mapping.grid import TileStore
 from protocol.geometry import TileGeometry
 from protocol.messages import Registration, Scan
+from protocol.registration_records import APPLIED_NAME, RegistrationRecords, applied_path
 
 CONFIG = CenterConfig(robots=(RobotEntry("r0", (0.0, 0.0, 0.0)),))
 
@@ -72,15 +73,20 @@ def _applied_keys(tmp_path):
     return [(r["robot"], r["boot"], r["seq"]) for r in rows]
 
 
+def _wal(tmp_path):
+    """A WAL with the fault harness's applied-records observer plugged in."""
+    return CenterWal(tmp_path, records=RegistrationRecords(applied_path(tmp_path)))
+
+
 def _restart(tmp_path):
     ledger = RegistrationLedger()
-    wal = CenterWal(tmp_path)
+    wal = _wal(tmp_path)
     store = _recover(wal, _store(), ledger, CONFIG)
     return store, ledger, wal
 
 
 def test_replay_restores_map_and_ledger_without_duplicate_records(tmp_path):
-    ledger, wal = RegistrationLedger(), CenterWal(tmp_path)
+    ledger, wal = RegistrationLedger(), _wal(tmp_path)
     wal.recover()
     store = _store()
     writer = _writer(tmp_path, store, ledger, wal)
@@ -108,7 +114,7 @@ def test_replay_restores_map_and_ledger_without_duplicate_records(tmp_path):
 
 
 def test_a_record_lost_to_a_kill_is_written_on_recovery_and_a_torn_log_is_cut(tmp_path):
-    ledger, wal = RegistrationLedger(), CenterWal(tmp_path)
+    ledger, wal = RegistrationLedger(), _wal(tmp_path)
     wal.recover()
     writer = _writer(tmp_path, _store(), ledger, wal)
     _apply(writer, ledger, [_reg(s) for s in range(3)])
@@ -131,3 +137,13 @@ def test_floor_seq_lets_the_stream_skip_what_the_sender_dropped():
     assert led.admit("r0", "b", 4, floor_seq=4) is Verdict.ACCEPT
     assert led.skipped == 3
     assert led.admit("r0", "b", 5, floor_seq=4) is Verdict.ACCEPT
+
+
+def test_without_an_observer_no_records_are_written(tmp_path):
+    ledger, wal = RegistrationLedger(), CenterWal(tmp_path)
+    wal.recover()
+    writer = _writer(tmp_path, _store(), ledger, wal)
+    _apply(writer, ledger, [_reg(s) for s in range(3)])
+    assert ledger.applied_seq("r0", "bootA") == 2
+    assert not (tmp_path / APPLIED_NAME).exists()
+    wal.close()

@@ -60,7 +60,7 @@ def _center_running(tmp_path, robots, save_period_s):
     toml = _center(tmp_path, robots, save_period_s=save_period_s)
     children = ChildProcesses(tmp_path / "logs")
     try:
-        children.start("center", center_argv(toml, port))
+        children.start("center", [*center_argv(toml, port), "--ledger"])
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             stats = _Stats(session)
             wait_for(lambda: stats.last is not None, 60, "the center's stats", children)
@@ -88,7 +88,8 @@ def test_center_killed_and_restarted_applies_everything_exactly_once(tmp_path):
         port, toml, children, session, stats = (run.port, run.toml, run.children,
                                                 run.session, run.stats)
         for rid in robots:  # paced: they keep creating registrations while it is down
-            children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=14.0))
+            children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=14.0,
+                                                      extra=("--ledger",)))
         wait_for(lambda: all(stats.registered(r) >= 8 for r in robots), 90,
                  "both robots registering", children)
         # a periodic checkpoint after these registrations: recovery = snapshot + tail
@@ -105,7 +106,7 @@ def test_center_killed_and_restarted_applies_everything_exactly_once(tmp_path):
         wait_for(lambda: len(read_rows(created)) >= created_at_kill + 4, 30,
                  "registrations created while the center is down")
         stats.last = None
-        children.start("center", center_argv(toml, port))
+        children.start("center", [*center_argv(toml, port), "--ledger"])
         wait_for(lambda: stats.last is not None, 60, "the restarted center", children)
         # the map is back before anything new is registered into it
         assert _tiles(session) >= tiles_before > 0
@@ -134,7 +135,8 @@ def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path)
     out = tmp_path / "agent"
     with _center_running(tmp_path, ("r0",), 0.0) as run:
         port, children, stats = run.port, run.children, run.stats
-        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=30.0))
+        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=30.0,
+                                                  extra=("--ledger",)))
         wait_for(lambda: stats.registered("r0") >= 3, 90, "r0 registering", children)
         # freeze the center: no more acks, so the agent's outbox fills; then kill the agent
         children.signal("center", signal.SIGSTOP)
@@ -148,7 +150,8 @@ def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path)
         children.signal("center", signal.SIGCONT)
         first_boot = {r.key[1] for r in read_rows([created])}
         assert len(first_boot) == 1
-        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=3.0))
+        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=3.0,
+                                                  extra=("--ledger",)))
         assert children.procs["agent_r0"].wait(120) == 0, children.log_tail("agent_r0")
         children.stop("center", 30)
         s = json.loads((out / "agent_r0.json").read_text())

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from protocol.messages import Registration, Scan
+from protocol.registration_records import RegistrationRecords
 from robot_agent.outbox_store import (
-    CreatedRecords,
     DurableOutbox,
     OutboxStoreError,
     outbox_path,
@@ -91,12 +91,12 @@ def test_add_refuses_a_foreign_seq(tmp_path):
 
 def test_created_records_append_and_fill_in_a_lost_line(tmp_path):
     path = tmp_path / "registrations_created.jsonl"
-    rec = CreatedRecords(path)
-    rec.write(_reg("bootA", 0))
+    rec = RegistrationRecords(path)
+    rec.record(_reg("bootA", 0))
     rec.close()
     with open(path, "a") as f:
         f.write('{"robot": "r0", "bo')  # torn by a kill
-    rec = CreatedRecords(path)
+    rec = RegistrationRecords(path)
     rec.ensure(_reg("bootA", 0))  # already there
     rec.ensure(_reg("bootA", 1))  # lost: written now
     rec.close()

@@ -88,6 +88,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-resume", dest="resume", action="store_false",
                         help="start from --initial-pose even if the center has registered "
                              "this robot before (default: resume from the center's last pose)")
+    parser.add_argument("--ledger", action="store_true",
+                        help="with --out: record every registration created in "
+                             "<out>/registrations_created_<robot>.jsonl (the fault harness's "
+                             "exactly-once check)")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
 
@@ -162,13 +166,25 @@ def run(args: argparse.Namespace) -> int:
     # matching holds the GIL through numba; Zenoh's callbacks (tiles, acks) need it too
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     config = agent_config(args)
+    if args.ledger and config.out_dir is None:
+        print("mrmap agent: --ledger needs --out (the folder of its records file)",
+              file=sys.stderr)
+        return 2
+    records = None
     try:
         conf = config_from_args(args)
+        if args.ledger:
+            from protocol.registration_records import RegistrationRecords, created_path
+
+            records = RegistrationRecords(created_path(config.out_dir, config.robot_id))
         stop = stop_on_signals()
-        result = run_agent(conf, config, stop)
+        result = run_agent(conf, config, stop, records)
     except MrmapError as e:
         print(f"mrmap agent: {e}", file=sys.stderr)
         return 2
+    finally:
+        if records is not None:
+            records.close()
     s = result.summary()
     print(f"robot {result.robot_id}: {result.scans} scans, {result.registrations} registered, "
           f"{result.acked} acked, latency p50 {s['latency_ms']['p50']:.1f} ms "

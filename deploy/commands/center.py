@@ -23,6 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory for map.pgm/yaml/png and tiles.msgpack")
     parser.add_argument("--save-period", type=float, default=None, metavar="S",
                         help="save the map every S seconds (0: only at shutdown)")
+    parser.add_argument("--ledger", action="store_true",
+                        help="record every registration applied in "
+                             "<out>/registrations_applied.jsonl (the fault harness's "
+                             "exactly-once check; needs an out folder)")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.CENTER)
 
@@ -36,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
+    records = None
     # The writer thread holds the GIL through its numba kernels; Zenoh's callback thread
     # needs it for every sample. A shorter switch interval than the default 5 ms keeps the
     # intake flowing while the writer works.
@@ -54,11 +59,22 @@ def run(args: argparse.Namespace) -> int:
         if args.save_period is not None:
             config = replace(config, save_period_s=args.save_period)
         conf = config_from_args(args)
+        if args.ledger:
+            from protocol.registration_records import RegistrationRecords, applied_path
+
+            if config.out_dir is None:
+                print("mrmap center: --ledger needs an out folder (--out or out_dir in the "
+                      "TOML)", file=sys.stderr)
+                return 2
+            records = RegistrationRecords(applied_path(config.out_dir))
         stop = stop_on_signals()
-        result = run_center(conf, config, stop)
+        result = run_center(conf, config, stop, records)
     except MrmapError as e:
         print(f"mrmap center: {e}", file=sys.stderr)
         return 2
+    finally:
+        if records is not None:
+            records.close()
     print(f"registered {sum(result.registered.values())} scans "
           f"({result.registered}), rejected {result.rejected}, {result.tiles} tiles",
           file=sys.stderr)

@@ -112,7 +112,7 @@ class FleetDeployment:
             return self._mrmap("router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}")
         if name == "center":
             return self._mrmap("center", "--config", str(self.out / "center.toml"),
-                               "--out", str(self.out / "center"),
+                               "--out", str(self.out / "center"), "--ledger",
                                *self._client_of_local_router(),
                                "--listen", f"tcp/127.0.0.1:{CENTER_PORT}")
         host, _, part = name.rpartition("-")
@@ -132,7 +132,8 @@ class FleetDeployment:
             pose = ",".join(repr(float(v)) for v in self.specs[k].start_pose)
             return self._mrmap("agent", "--robot", rid, "--source", "zenoh", *self._sim_args(),
                                "--initial-pose", pose, "--matcher", self.opts.matcher,
-                               "--out", str(self.out / host), *self._client_of_local_router())
+                               "--out", str(self.out / host), "--ledger",
+                               *self._client_of_local_router())
         raise NetnsError(f"no process {name!r} in this deployment")
 
     def host_of(self, name: str) -> Host:
