@@ -28,10 +28,10 @@ from pathlib import Path
 
 import msgpack
 
-from protocol.codec import decode, encode
-from protocol.errors import DecodeError
-from protocol.messages import Registration
-from protocol.record_log import frame, read_records
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Registration
+from mrmap.protocol.record_log import frame, read_records
 
 from .errors import CenterError
 from .mapfiles import load_snapshot, save_snapshot

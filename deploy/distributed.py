@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 from .demo_options import DemoOptions
 
@@ -129,7 +129,7 @@ class ChildProcesses:
 
 
 def cli_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "deploy.cli", *args]
+    return [sys.executable, "-m", "mrmap.deploy.cli", *args]
 
 
 def center_argv(config_path: Path, port: int) -> list[str]:
@@ -152,7 +152,7 @@ def agent_argv(opts: DemoOptions, robot_id: str, port: int, out_dir: Path,
 
 
 def member_conf(port: int) -> str:
-    from protocol.endpoints import zenoh_config_json
+    from mrmap.protocol.endpoints import zenoh_config_json
 
     return zenoh_config_json("peer", connect=[f"tcp/127.0.0.1:{port}"],
                              listen=["tcp/127.0.0.1:0"])
@@ -165,10 +165,10 @@ class FleetWatch:
     def __init__(self, session, fleet: str = "default"):
         import zenoh
 
-        from protocol import keys
-        from protocol.codec import decode
-        from protocol.errors import DecodeError
-        from protocol.messages import Stats
+        from mrmap.protocol import keys
+        from mrmap.protocol.codec import decode
+        from mrmap.protocol.errors import DecodeError
+        from mrmap.protocol.messages import Stats
 
         self._lock = threading.Lock()
         self.alive: set[str] = set()
@@ -251,7 +251,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     former up to FLEET_BODIES_MAX_ROBOTS robots (18 % of a core per agent at 12 robots), else
     the latter. start_at: per robot, the wall-clock instant [s, Unix time] its sensor starts
     (`mrmap agent --start-at`); None: each when it is ready."""
-    from sim2d.world import load_world
+    from mrmap.sim2d.world import load_world
 
     from . import outputs
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml

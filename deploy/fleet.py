@@ -44,7 +44,7 @@ def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: b
     and RegisterScan config, and the tile rate limits (none in fast mode: every tile of a
     registration then precedes its ack, so an agent waiting for acks matches against a map
     as current as the serial one)."""
-    from center.config import CenterConfig, RobotEntry
+    from mrmap.center.config import CenterConfig, RobotEntry
 
     config = CenterConfig(
         robots=tuple(RobotEntry(rid, tuple(float(v) for v in pose))
@@ -73,7 +73,7 @@ class FleetRun:
     out: Path
 
     def center_stats_file(self) -> dict:
-        from center.server import STATS_NAME
+        from mrmap.center.server import STATS_NAME
 
         return json.loads((self.out / "center" / STATS_NAME).read_text())
 
@@ -89,7 +89,7 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     robots). Logs: <out>/logs/<name>.log."""
     import zenoh
 
-    from center.mapfiles import SNAPSHOT_NAME, load_snapshot
+    from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
 
     port = free_port()
     children = ChildProcesses(out / "logs")
@@ -163,7 +163,7 @@ class PoseCounter:
     """Counts robot/<id>/pose samples (one per tracked scan): a replay's progress."""
 
     def __init__(self, session, fleet: str = "default"):
-        from protocol import keys
+        from mrmap.protocol import keys
 
         self._lock = threading.Lock()
         self.count = 0

@@ -50,14 +50,14 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.config import GatingConfig, GridConfig, HectorConfig, MappingConfig
-from mapping.grid import TileStore
-from mapping.kummerle import kummerle_metric
-from mapping.matching import MatcherKind
-from mapping.pipeline import SerialMapper
-from protocol.carmen import CarmenLog, read_carmen, read_relations
-from protocol.errors import MrmapError
-from protocol.geometry import TileGeometry
+from mrmap.mapping.config import GatingConfig, GridConfig, HectorConfig, MappingConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.kummerle import kummerle_metric
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.pipeline import SerialMapper
+from mrmap.protocol.carmen import CarmenLog, read_carmen, read_relations
+from mrmap.protocol.errors import MrmapError
+from mrmap.protocol.geometry import TileGeometry
 
 from . import outputs
 
@@ -296,7 +296,7 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
     if len(span.segments) == 1:
         return {"r0": start}, {"source": "odometry pose of the first replayed scan"}
     if opts.initial_poses_from is not None:
-        from protocol.tum import read_tum
+        from mrmap.protocol.tum import read_tum
 
         ref_stamps, ref_poses = read_tum(opts.initial_poses_from)
         source = {"source": "single-robot trajectory", "file": str(opts.initial_poses_from)}
@@ -321,7 +321,7 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
 
 
 def _read_back(path: Path):
-    from protocol.tum import read_tum
+    from mrmap.protocol.tum import read_tum
 
     return read_tum(path)
 
@@ -394,7 +394,7 @@ def finish(opts: ReplayOptions, span: ReplaySpan, store: TileStore, trajectories
     all_stamps = np.concatenate([t[0] for t in trajectories.values()])
     all_poses = np.concatenate([t[1] for t in trajectories.values()])
     order = np.argsort(all_stamps, kind="stable")
-    from protocol.tum import write_tum
+    from mrmap.protocol.tum import write_tum
 
     write_tum(out / "trajectory.tum", all_stamps[order], all_poses[order],
               header=f"mrmap replay of {opts.log}: every replayed scan, all robots")

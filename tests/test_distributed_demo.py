@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from deploy.demo_options import DemoOptions
-from deploy.distributed import run_distributed_demo
-from deploy.serial import run_serial
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.distributed import run_distributed_demo
+from mrmap.deploy.serial import run_serial
 
 pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
 

@@ -1,7 +1,7 @@
 """The CRC-framed record file shared by the center's WAL and the agent's outbox: records come
 back in order; a torn, corrupt or refused record ends the file and is cut off."""
 
-from protocol.record_log import HEADER, frame, read_records
+from mrmap.protocol.record_log import HEADER, frame, read_records
 
 
 def _read(path, refuse=None):

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from deploy.distributed import free_port
-from deploy.router import (
+from mrmap.deploy.distributed import free_port
+from mrmap.deploy.router import (
     LinkWatch,
     run_router,
     tcp_reachable,
