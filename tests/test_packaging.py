@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.integration  # builds a wheel and runs processes
+
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = ("protocol", "mapping", "center", "robot_agent", "sim2d", "deploy")
 
