@@ -10,16 +10,15 @@ import queue
 import threading
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import zenoh
 
+from mrmap.mapping.config import MappingConfig
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import register_scans
+from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
 from mrmap.protocol import keys
-from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import KeyExprError, MrmapError
 from mrmap.protocol.geometry import TileGeometry
-from mrmap.protocol.messages import Scan
 
 from .config import CenterConfig
 from .intake import RegistrationIntake
@@ -140,19 +139,9 @@ def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
 
 
 def warm_up(config: CenterConfig) -> None:
-    """Compile (or load from cache) RegisterScan's kernels on a scratch map, so the first
-    registrations are not delayed by numba."""
-    g = config.grid
-    scratch = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
-    beams = 541
-    angles = np.linspace(-2.356, 2.356, beams)
-    scan = Scan(0.0, float(angles[0]), float(angles[1] - angles[0]), 0.1, 30.0,
-                np.full(beams, 2.0, dtype=np.float32))
-    # through the codec: decoded ranges are read-only views, a type numba compiles apart
-    scan = decode(encode(scan), expected_type=Scan)
-    # the batch kernel: the only one the writer and the recovery call (warming the
-    # single-scan one instead left the first batch to load or compile it, ~0.6 s)
-    register_scans(scratch, [(0.0, 0.0, 0.0)] * 2, [scan] * 2, config.register)
+    """Compile (or load from cache) RegisterScan's kernels (mapping.warm_up; the batch one is
+    what the writer and the recovery call), so the first registrations are not delayed."""
+    warm_kernels(MappingConfig(grid=config.grid, register=config.register), stand_in_scan())
 
 
 def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,

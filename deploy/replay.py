@@ -26,9 +26,9 @@ What the real logs need: a usable-range cutoff of 30 m, a registration gate of 0
 0.05 rad, the tracker's rescue of poor matches and hector's odometry prior
 (LOG_ODOMETRY_PRIOR); why, with the measurements: docs/decisions/0005-real-log-profile.md.
 
-Timing: the serial replay first runs a few scans through a throwaway pipeline (loading the
-numba kernels: 1-15 s on a shared machine, more after a kernel's source changed), then
-times the pipeline alone: ``scans_per_s`` (wall) and ``scans_per_cpu_s`` (CPU, the steadier
+Timing: the serial replay first loads the numba kernels on the first scan (mapping.warm_up:
+1-15 s on a shared machine, more after a kernel's source changed), then times the pipeline
+alone: ``scans_per_s`` (wall) and ``scans_per_cpu_s`` (CPU, the steadier
 figure when other jobs share the cores).
 
 Outputs in ``out``: map.pgm + map.yaml + map.png (with the trajectories), robot_<id>.tum
@@ -55,6 +55,7 @@ from mrmap.mapping.grid import TileStore
 from mrmap.mapping.kummerle import kummerle_metric
 from mrmap.mapping.matching import MatcherKind
 from mrmap.mapping.pipeline import SerialMapper
+from mrmap.mapping.warm_up import warm_kernels
 from mrmap.protocol.carmen import CarmenLog, read_carmen, read_relations
 from mrmap.protocol.errors import MrmapError
 from mrmap.protocol.geometry import TileGeometry
@@ -247,18 +248,12 @@ class MappingTimes:
     mapping_cpu: float
 
 
-WARM_UP_SCANS = 3  # scans through a throwaway pipeline before the timed run
-
-
-def warm_up(span: ReplaySpan, initial_poses: dict, config: MappingConfig, matcher: str,
+def warm_up(span: ReplaySpan, config: MappingConfig, matcher: str,
             use_odometry: bool) -> float:
-    """Run the first few replayed scans through a throwaway SerialMapper (and map), so the
-    timed run does not pay for loading the kernels; returns the seconds it took."""
+    """Load (or compile) the pipeline's kernels on the first replayed scan
+    (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took."""
     t0 = time.perf_counter()
-    mapper = SerialMapper(store_for(config.grid), initial_poses, MatcherKind(matcher),
-                          use_odometry, config)
-    for rid, k in interleaved_order(span)[:WARM_UP_SCANS]:
-        mapper.process(rid, span.log.scans[k], tuple(span.log.scan_odom[k].tolist()))
+    warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry)
     return time.perf_counter() - t0
 
 
@@ -267,7 +262,7 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
                        label: str = "replay") -> tuple[SerialMapper, MappingTimes]:
     """Every replayed scan through one SerialMapper; returns it and the times (pipeline time
     only: reading the log and the warm-up are excluded)."""
-    warm_up_s = warm_up(span, initial_poses, config, matcher, use_odometry)
+    warm_up_s = warm_up(span, config, matcher, use_odometry)
     store = store_for(config.grid)
     mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
     scans = span.log.scans

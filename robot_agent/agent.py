@@ -25,11 +25,12 @@ import zenoh
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.se2 import between, compose
 from mrmap.mapping.tracking import RobotTracker
+from mrmap.mapping.warm_up import stand_in_scan, warm_kernels, writable
 from mrmap.protocol import keys
 from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.geometry import TileGeometry
-from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Scan, Tile
+from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Tile
 from mrmap.protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
@@ -154,7 +155,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
     # compile (or load) the kernels before joining, so the first scans are not late; a
     # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not sizes)
     first_scan = source.warm_up_scan()
-    warm_up(config, first_scan if first_scan is not None else _stand_in_scan())
+    warm_up(config, first_scan if first_scan is not None else stand_in_scan())
     gc.freeze()  # start-up objects out of the collector's way: full collections paused 36-94 ms
     pauses = CollectorPauses()
     g = config.mapping.grid
@@ -230,22 +231,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
 
 
 def warm_up(config: AgentConfig, scan) -> None:
-    """Compile (or load from numba's cache) the matcher's kernels on a scratch map with a
-    real scan, so the first scans of the run are not delayed by it."""
-    from mrmap.mapping.register import register_scan
-
-    g = config.mapping.grid
-    c = config.mapping
-    # read-only decoded arrays (zenoh, log sources) are a type of their own to numba, and a
-    # sim body's scans are writable: both, or the first real scan pays a compile or a cache
-    # load (~15-30 ms measured, twice: first registration, first match)
-    for variant in (decode(encode(scan)), _writable(scan)):
-        store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
-        tracker = RobotTracker((0.0, 0.0, 0.0), config.matcher, config.use_odometry, c.hector,
-                               c.gmapping, c.gating)
-        register_scan(store, (0.0, 0.0, 0.0), variant, c.register)
-        for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
-            tracker.step(store, variant, odom)
+    """Compile (or load from numba's cache) the matcher's and RegisterScan's kernels
+    (mapping.warm_up) and run the replica's paths once, so the first scans of the run are
+    not delayed by it."""
+    warm_kernels(config.mapping, scan, config.matcher, config.use_odometry)
     _warm_replica(config, scan)
 
 
@@ -255,24 +244,13 @@ def _warm_replica(config: AgentConfig, scan) -> None:
     view."""
     g = config.mapping.grid
     replica = MapReplica(TileStore(TileGeometry(g.resolution, g.levels, g.tile_size)))
-    replica.register((0.0, 0.0, 0.0), _writable(scan), config.mapping.register, seq=0)
+    replica.register((0.0, 0.0, 0.0), writable(scan), config.mapping.register, seq=0)
     data, version = replica.store.tile(0, 0, 0) or (np.zeros((g.tile_size,) * 2, np.float32),
                                                     0)
     replica.on_tile_sample(keys.tile_key(config.fleet, 0, 0, 0),
                            encode(Tile(0, 0, 0, version + 1, data, map_version=0)))
     replica.apply_pending()
     replica.look_at((0.0, 0.0, 0.0), scan)
-
-
-def _writable(scan: Scan) -> Scan:
-    return replace(scan, ranges=np.array(scan.ranges))  # a writable copy, same dtype
-
-
-def _stand_in_scan() -> Scan:
-    """A 541-beam, 270 deg scan of a 4 m circle: enough to run every kernel once."""
-    n = 541
-    return Scan(0.0, -0.75 * np.pi, 1.5 * np.pi / (n - 1), 0.1, 30.0,
-                np.full(n, 4.0, dtype=np.float32))
 
 
 def _make_source(config: AgentConfig) -> Source:

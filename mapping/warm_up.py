@@ -1,0 +1,54 @@
+"""Compile (or load from numba's cache) the mapping kernels before a process's first real
+scan, so that scan is not delayed by it: the center's RegisterScan, an agent's matcher and
+RegisterScan, a replay's pipeline, all through `warm_kernels`.
+
+Both forms of a scan's ranges are run: read-only arrays (decoded from the wire or a log) are
+a type of their own to numba, and a sim body's scans are writable; warming one form only left
+the first real scan of the other to pay a compile or a cache load (~15-30 ms, twice: first
+registration, first match). Kernels depend on dtypes, not sizes, so any scan will do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
+
+from .config import MappingConfig
+from .grid import TileStore
+from .matching import MatcherKind
+from .register import register_scan, register_scans
+from .tracking import RobotTracker
+
+
+def stand_in_scan(beams: int = 541) -> Scan:
+    """A 270 deg scan of a 4 m circle [m]: enough to run every kernel once when no real scan
+    is there yet."""
+    return Scan(0.0, -0.75 * np.pi, 1.5 * np.pi / (beams - 1), 0.1, 30.0,
+                np.full(beams, 4.0, dtype=np.float32))
+
+
+def writable(scan: Scan) -> Scan:
+    """The scan with a writable copy of its ranges (same dtype)."""
+    return replace(scan, ranges=np.array(scan.ranges))
+
+
+def warm_kernels(config: MappingConfig, scan: Scan, matcher: MatcherKind | None = None,
+                 use_odometry: bool = True) -> None:
+    """RegisterScan (one scan and a batch) on scratch maps, and with a matcher the tracker's
+    PositionUpdate + Optimization, for both forms of the scan's ranges."""
+    g = config.grid
+    for variant in (decode(encode(scan), expected_type=Scan), writable(scan)):
+        store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
+        register_scan(store, (0.0, 0.0, 0.0), variant, config.register)
+        register_scans(store, [(0.0, 0.0, 0.0)] * 2, [variant] * 2, config.register)
+        if matcher is None:
+            continue
+        tracker = RobotTracker((0.0, 0.0, 0.0), matcher, use_odometry, config.hector,
+                               config.gmapping, config.gating)
+        for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
+            tracker.step(store, variant, odom)
