@@ -10,16 +10,15 @@ import queue
 import threading
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import zenoh
 
+from mrmap.mapping.config import MappingConfig
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import register_scans
+from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
 from mrmap.protocol import keys
-from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import KeyExprError, MrmapError, shown
 from mrmap.protocol.geometry import TileGeometry
-from mrmap.protocol.messages import Scan
 
 from .config import CenterConfig
 from .errors import CenterError
@@ -114,20 +113,6 @@ class _Roster:
             return sorted(self._alive)
 
 
-def _one_tile(key: str) -> tuple[int, int, int] | None:
-    """(level, tx, ty) if `key` names exactly one tile (no wildcard), else None."""
-    if "*" in key or "$" in key:
-        return None
-    try:
-        parsed = keys.parse_key(key)
-    except KeyExprError:
-        return None
-    if parsed.kind is not keys.KeyKind.TILE:
-        return None
-    f = parsed.fields
-    return f["level"], f["tx"], f["ty"]
-
-
 def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
     """Answer each queued map query with the meta and every current tile it asks for."""
     while True:
@@ -136,7 +121,7 @@ def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
             return
         try:
             asked = query.key_expr
-            tile = _one_tile(str(asked))
+            tile = keys.tile_of(str(asked))
             if tile is not None:  # an agent asking for a tile coming into its view
                 payload = cache.get(tile)
                 if payload is not None:
@@ -156,19 +141,9 @@ def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
 
 
 def warm_up(config: CenterConfig) -> None:
-    """Compile (or load from cache) RegisterScan's kernels on a scratch map, so the first
-    registrations are not delayed by numba."""
-    g = config.grid
-    scratch = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
-    beams = 541
-    angles = np.linspace(-2.356, 2.356, beams)
-    scan = Scan(0.0, float(angles[0]), float(angles[1] - angles[0]), 0.1, 30.0,
-                np.full(beams, 2.0, dtype=np.float32))
-    # through the codec: decoded ranges are read-only views, a type numba compiles apart
-    scan = decode(encode(scan), expected_type=Scan)
-    # the batch kernel: the only one the writer and the recovery call (warming the
-    # single-scan one instead left the first batch to load or compile it, ~0.6 s)
-    register_scans(scratch, [(0.0, 0.0, 0.0)] * 2, [scan] * 2, config.register)
+    """Compile (or load from cache) RegisterScan's kernels (mapping.warm_up; the batch one is
+    what the writer and the recovery call), so the first registrations are not delayed."""
+    warm_kernels(MappingConfig(grid=config.grid, register=config.register), stand_in_scan())
 
 
 def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
@@ -194,8 +169,10 @@ def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
 
 
 def run_center(conf_json5: str, config: CenterConfig,
-               stop: threading.Event | None = None) -> CenterResult:
-    """Serve the map until `stop` is set; then drain the queue, save the map, close."""
+               stop: threading.Event | None = None, applied_records=None) -> CenterResult:
+    """Serve the map until `stop` is set; then drain the queue, save the map, close.
+    applied_records: an observer told of every registration applied (the fault harness's
+    ledger, protocol.registration_records; needs config.out_dir), or None."""
     stop = stop or threading.Event()
     warm_up(config)
     geometry = TileGeometry(config.grid.resolution, config.grid.levels, config.grid.tile_size)
@@ -205,7 +182,7 @@ def run_center(conf_json5: str, config: CenterConfig,
     wal = None
     last = LastRegistrations()
     if config.out_dir is not None:
-        wal = CenterWal(config.out_dir)
+        wal = CenterWal(config.out_dir, records=applied_records)
         store = _recover(wal, store, ledger, config, last)
     # Everything alive now (modules, numba's kernels, the recovered map) lives as long as
     # the process: out of the collector's sight, a full collection no longer walks those
