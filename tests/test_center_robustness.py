@@ -33,6 +33,7 @@ from mrmap.mapping.grid import TileStore
 from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.messages import Ack, Registration, Scan, Stats
+from mrmap.protocol.registration_records import RegistrationRecords, applied_path
 
 
 def _scan(n=61, r=2.0):
@@ -227,7 +228,7 @@ def test_a_dead_writer_is_an_error_of_run_center_not_a_clean_exit(monkeypatch):
 
 
 def test_refused_registrations_are_logged_as_refused_and_never_replayed(tmp_path):
-    wal = CenterWal(tmp_path)
+    wal = CenterWal(tmp_path, records=RegistrationRecords(applied_path(tmp_path)))
     wal.recover()
     center = _Center(wal=wal)
     center.send(_reg(seq=0))
@@ -237,7 +238,7 @@ def test_refused_registrations_are_logged_as_refused_and_never_replayed(tmp_path
     rec = CenterWal(tmp_path).recover()
     assert rec.streams == {("r0", "b1"): 1}  # the stream continues after the refused seq
     assert [r.seq for r in rec.tail] == [0]  # only the applied one is re-registered
-    applied = (tmp_path / "registrations_applied.jsonl").read_text().splitlines()
+    applied = applied_path(tmp_path).read_text().splitlines()
     assert len(applied) == 1
 
 
