@@ -69,7 +69,9 @@ from mapping.grid import TileStore
 from mapping.kummerle import kummerle_metric
 from mapping.matching import MatcherKind
 from mapping.pipeline import SerialMapper
-from protocol.carmen import CarmenLog, read_carmen, read_relations
+from protocol.carmen import CarmenLog, read_relations
+from protocol.log_files import read_log
+from protocol.rosbag import RobotTopics
 from protocol.errors import MrmapError
 from protocol.geometry import TileGeometry
 
@@ -110,6 +112,11 @@ class ReplayOptions:
     initial_poses_from: Path | None = None  # TUM of a single-robot run (--split)
     progress: bool = True
     odometry_prior: bool = True  # hector: LOG_ODOMETRY_PRIOR (with odometry only)
+    # a ROS bag: its topics (None: found from the bag's types) and the laser mount
+    # (x [m], y [m], yaw [rad]; None: from /tf_static)
+    scan_topic: str | None = None
+    odom_topic: str | None = None
+    laser_offset: tuple[float, float, float] | None = None
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -174,7 +181,9 @@ def split_segments(first: int, stop: int, k: int) -> tuple[tuple[int, int], ...]
 
 
 def load_span(opts: ReplayOptions) -> ReplaySpan:
-    log = read_carmen(opts.log, max_range=opts.usable_range)
+    log = read_log(opts.log, max_range=opts.usable_range,
+                   topics=RobotTopics("r0", opts.scan_topic, opts.odom_topic),
+                   laser_offset=opts.laser_offset)
     n = len(log.scans)
     if n == 0:
         raise ReplayError(f"{opts.log}: no laser scans (FLASER / ROBOTLASER1 lines)")
@@ -423,6 +432,8 @@ def finish(opts: ReplayOptions, span: ReplaySpan, store: TileStore, trajectories
         "sensor": _sensor_summary(log, span),
         "log_seconds": float(span.stamps[-1] - span.stamps[0]),
     })
+    if getattr(log, "topics", None):
+        report["bag"] = log.topics
     if opts.relations is not None:
         report.update(evaluate_relations(span, trajectories, read_relations(opts.relations)))
     return report
@@ -455,6 +466,11 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
         argv.append("--no-odom")
     if not opts.odometry_prior:
         argv.append("--no-odom-prior")
+    for flag, value in (("--scan-topic", opts.scan_topic), ("--odom-topic", opts.odom_topic)):
+        if value is not None:
+            argv += [flag, value]
+    if opts.laser_offset is not None:
+        argv += ["--laser-offset", ",".join(repr(float(v)) for v in opts.laser_offset)]
     return argv
 
 

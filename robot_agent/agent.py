@@ -353,13 +353,22 @@ def _make_source(config: AgentConfig):
                          config.duration_s, config.fast, drop_late_s=config.drop_late_s,
                          fleet_bodies=config.fleet_bodies, start_at=config.start_at)
     if config.source is SourceKind.LOG:
+        from protocol.rosbag import RobotTopics
+
         from .log_source import LogSource
 
         if config.log_path is None:
             raise AgentError(f"robot {config.robot_id}: the log source needs a log path")
         return LogSource(config.log_path, config.log_first, config.log_stop,
                          usable_range=config.mapping.register.usable_range,
-                         pace=0.0 if config.fast else 1.0)
+                         pace=0.0 if config.fast else 1.0,
+                         topics=RobotTopics(config.robot_id, config.ros.scan_topic,
+                                            config.ros.odom_topic),
+                         laser_offset=config.ros.laser_offset)
+    if config.source is SourceKind.ROS2:
+        from .ros2_source import Ros2Source
+
+        return Ros2Source(config.ros, idle_timeout_s=config.idle_exit_s)
     return ZenohRawSource(config.robot_id, idle_timeout_s=config.idle_exit_s)
 
 

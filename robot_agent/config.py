@@ -14,7 +14,21 @@ from protocol.messages import Pose2
 class SourceKind(Enum):
     SIM = "sim"  # an in-process sim2d body (its own Simulation with only this robot)
     ZENOH = "zenoh"  # raw scan/odom topics from a driver (`mrmap sim-robot` or hardware)
-    LOG = "log"  # a recorded CARMEN log (robot_agent.log_source.LogSource)
+    LOG = "log"  # a recorded CARMEN log or ROS bag (robot_agent.log_source.LogSource)
+    ROS2 = "ros2"  # a ROS 2 robot's LaserScan / Odometry over rmw_zenoh (robot_agent.ros2_source)
+
+
+@dataclass(frozen=True)
+class RosConfig:
+    """ROS side of an agent: the ros2 source's domain / namespace / topics, and a bag's
+    topics for the log source (None: found from the bag's types); laser mount on the robot
+    (x [m], y [m], yaw [rad]; None: the bag's /tf_static, or none on a live robot)."""
+
+    domain: int = 0
+    namespace: str = ""
+    scan_topic: str | None = None
+    odom_topic: str | None = None
+    laser_offset: Pose2 | None = None
 
 
 @dataclass(frozen=True)
@@ -48,6 +62,7 @@ class AgentConfig:
     log_path: Path | None = None
     log_first: int = 0
     log_stop: int | None = None
+    ros: RosConfig = field(default_factory=RosConfig)
     # paced sim source: drop a scan the agent is later than this for (a real driver's scans
     # do not wait); 0 = never drop, fall behind instead
     drop_late_s: float = 0.0

@@ -1,4 +1,4 @@
-"""LogSource: a recorded CARMEN laser log as a robot's sensor, behind the same interface as
+"""LogSource: a recorded CARMEN laser log or ROS bag as a robot's sensor, behind the same interface as
 the sources in `robot_agent.sources` (`next_frame(timeout_s) -> Frame | None`, `finished`,
 `close()`, `start_pose`).
 
@@ -15,15 +15,16 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from protocol.carmen import read_carmen
+from protocol.log_files import read_log
 from protocol.messages import Pose2
+from protocol.rosbag import RobotTopics
 
 from .errors import AgentError
 from .sources import Frame
 
 
 class LogSource:
-    """Scans first..stop-1 of a CARMEN log, in file order.
+    """Scans first..stop-1 of a CARMEN log (or a ROS bag: topics, laser_offset), in order.
 
     usable_range [m]: readings at or beyond it are no-hit beams (None: the sensor's / the
     no-return value). no_return [m]: the FLASER no-return value (None: the reader's default).
@@ -32,8 +33,15 @@ class LogSource:
 
     def __init__(self, path: str | Path, first: int = 0, stop: int | None = None, *,
                  usable_range: float | None = None, no_return: float | None = None,
-                 pace: float = 0.0):
-        log = read_carmen(path, max_range=usable_range, no_return=no_return)
+                 pace: float = 0.0, topics: RobotTopics = RobotTopics(),
+                 laser_offset: Pose2 | None = None):
+        if no_return is None:
+            log = read_log(path, max_range=usable_range, topics=topics,
+                           laser_offset=laser_offset)
+        else:
+            from protocol.carmen import read_carmen
+
+            log = read_carmen(path, max_range=usable_range, no_return=no_return)
         n = len(log.scans)
         stop = n if stop is None else min(int(stop), n)
         if not 0 <= first < stop:

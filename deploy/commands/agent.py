@@ -32,10 +32,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--robot", required=True, help="robot id, e.g. r0")
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
-    parser.add_argument("--source", choices=("sim", "zenoh", "log"), default="sim",
+    parser.add_argument("--source", choices=("sim", "zenoh", "log", "ros2"), default="sim",
                         help="sim: in-process sim2d body (default); zenoh: raw scan/odom "
                              "topics from a driver (mrmap sim-robot or a real robot); log: a "
-                             "CARMEN log (--log, --log-scans)")
+                             "CARMEN log or ROS bag (--log, --log-scans); ros2: a ROS 2 "
+                             "robot's LaserScan / Odometry over rmw_zenoh")
+    parser.add_argument("--ros-domain", type=int, default=0, metavar="N",
+                        help="ros2 source: ROS_DOMAIN_ID (default %(default)s)")
+    parser.add_argument("--ros-namespace", default="", metavar="NS",
+                        help="ros2 source: the robot's namespace, e.g. /r0 (default: none)")
+    parser.add_argument("--scan-topic", default=None, metavar="TOPIC",
+                        help="ros2 source: LaserScan topic (default scan); log source with a "
+                             "bag: its LaserScan topic (default: the bag's only one)")
+    parser.add_argument("--odom-topic", default=None, metavar="TOPIC",
+                        help="ros2 source: Odometry topic (default odom); bag: as --scan-topic")
+    parser.add_argument("--laser-offset", type=_pose, default=None, metavar="X,Y,YAW",
+                        help="the laser's mount on the robot [m, m, rad] (bag default: "
+                             "/tf_static; ros2 default: none)")
     parser.add_argument("--log", type=Path, default=None, metavar="FILE",
                         help="log source: the CARMEN log (plain or .gz)")
     parser.add_argument("--log-scans", type=_scan_range, default=(0, None), metavar="A:B",
@@ -122,10 +135,10 @@ def agent_config(args: argparse.Namespace):
 
     from mapping.config import MappingConfig
     from mapping.matching import MatcherKind
-    from robot_agent.config import AgentConfig, SourceKind
+    from robot_agent.config import AgentConfig, RosConfig, SourceKind
 
     base = MappingConfig()
-    if args.source in ("log", "zenoh") and args.odometry_prior:
+    if args.source in ("log", "zenoh", "ros2") and args.odometry_prior:
         from deploy.replay import log_hector
 
         # a driver's stream (a real robot, or a sim-robot showing the robot only its own
@@ -143,6 +156,8 @@ def agent_config(args: argparse.Namespace):
             replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
             args.usable_range), args.gate),
         log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],
+        ros=RosConfig(args.ros_domain, args.ros_namespace, args.scan_topic, args.odom_topic,
+                      args.laser_offset),
         out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late,
         start_at=args.start_at,
         idle_exit_s=args.idle_exit,

@@ -14,7 +14,20 @@ from deploy.commands._process import gate_thresholds
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from deploy.replay import DEFAULT_USABLE_RANGE
 
-    parser.add_argument("log", type=Path, help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok)")
+    parser.add_argument("log", type=Path,
+                        help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok) or ROS bag (ROS 1 "
+                             ".bag, ROS 2 bag directory or its .db3/.mcap)")
+    parser.add_argument("--scan-topic", default=None, metavar="TOPIC",
+                        help="bag: the sensor_msgs/LaserScan topic (default: the bag's only one)")
+    parser.add_argument("--odom-topic", default=None, metavar="TOPIC",
+                        help="bag: the nav_msgs/Odometry topic (default: the bag's only one, "
+                             "else /tf odom -> base)")
+    parser.add_argument("--laser-offset", type=_offset, default=None, metavar="X,Y,YAW",
+                        help="bag: the laser's mount on the robot [m, m, rad] (default: "
+                             "from /tf_static)")
+    parser.add_argument("--robot", dest="robot_topics", default=None,
+                        metavar="ID=SCAN[,ODOM]",
+                        help="bag: the robot's topics, e.g. r0=/r0/scan,/r0/odom")
     parser.add_argument("--relations", type=Path, default=None, metavar="FILE",
                         help="Kümmerle et al. relations file: score the trajectory")
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector",
@@ -52,6 +65,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="no progress bar on stderr")
 
 
+def _offset(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"laser offset {text!r} is not 'x,y,yaw'") from None
+    return x, y, yaw
+
+
 def _fmt(value, digits=3) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "n/a"
@@ -86,6 +107,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"mrmap replay: --max-scans must be >= 1, got {args.max_scans}", file=sys.stderr)
         return 2
     gate = args.gate or LOG_GATE
+    scan_topic, odom_topic = args.scan_topic, args.odom_topic
+    if args.robot_topics is not None:
+        from protocol.rosbag import parse_robot_topics
+
+        try:
+            robot = parse_robot_topics(args.robot_topics)
+        except MrmapError as e:
+            print(f"mrmap replay: --robot: {e}", file=sys.stderr)
+            return 2
+        if robot.robot_id != "r0":
+            print(f"mrmap replay: --robot: a bag replays one robot, r0 (got "
+                  f"{robot.robot_id!r}); use --split K for several", file=sys.stderr)
+            return 2
+        scan_topic, odom_topic = robot.scan_topic, robot.odom_topic or odom_topic
     opts = ReplayOptions(
         log=args.log, relations=args.relations, matcher=args.matcher,
         use_odometry=args.use_odometry, split=args.split, serial=args.serial,
@@ -93,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
         usable_range=args.usable_range, resolution=args.resolution, levels=args.levels,
         initial_poses_from=args.initial_poses_from, progress=args.progress,
         odometry_prior=args.odometry_prior,
-        gate_distance=gate[0], gate_angle=gate[1])
+        gate_distance=gate[0], gate_angle=gate[1],
+        scan_topic=scan_topic, odom_topic=odom_topic, laser_offset=args.laser_offset)
     try:
         report = run_replay(opts)
     except MrmapError as e:
