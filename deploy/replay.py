@@ -70,10 +70,10 @@ from mapping.kummerle import kummerle_metric
 from mapping.matching import MatcherKind
 from mapping.pipeline import SerialMapper
 from protocol.carmen import CarmenLog, read_relations
-from protocol.log_files import read_log
-from protocol.rosbag import RobotTopics
 from protocol.errors import MrmapError
 from protocol.geometry import TileGeometry
+from protocol.log_files import read_log
+from protocol.rosbag import RobotTopics
 
 from . import outputs
 

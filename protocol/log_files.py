@@ -11,7 +11,7 @@ from .rosbag import RobotTopics, is_bag, read_bag
 
 
 def read_log(path: str | Path, *, max_range: float | None = None,
-             topics: RobotTopics = RobotTopics(), laser_offset: Pose2 | None = None
+             topics: RobotTopics | None = None, laser_offset: Pose2 | None = None
              ) -> CarmenLog:
     """The scans and odometry of a log. max_range: usable-range cutoff [m]; topics and
     laser_offset (x [m], y [m], yaw [rad]) apply to bags only (see protocol.rosbag)."""

@@ -173,7 +173,7 @@ class BagLog(CarmenLog):
     mount: Pose2 = (0.0, 0.0, 0.0)
 
 
-def read_bag(path: str | Path, topics: RobotTopics = RobotTopics(), *,
+def read_bag(path: str | Path, topics: RobotTopics | None = None, *,
              max_range: float | None = None, min_range: float = DEFAULT_MIN_RANGE,
              laser_offset: Pose2 | None = None, odom_frame: str = "odom") -> BagLog:
     """One robot's scans and odometry of a bag as a CarmenLog (see the module docstring).
@@ -185,6 +185,7 @@ def read_bag(path: str | Path, topics: RobotTopics = RobotTopics(), *,
     from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
+    topics = topics or RobotTopics()
     try:
         with AnyReader([bag_paths(path)],
                        default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:

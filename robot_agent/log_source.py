@@ -1,6 +1,6 @@
-"""LogSource: a recorded CARMEN laser log or ROS bag as a robot's sensor, behind the same interface as
-the sources in `robot_agent.sources` (`next_frame(timeout_s) -> Frame | None`, `finished`,
-`close()`, `start_pose`).
+"""LogSource: a recorded CARMEN laser log or ROS bag as a robot's sensor, behind the same
+interface as the sources in `robot_agent.sources` (`next_frame(timeout_s) -> Frame | None`,
+`finished`, `close()`, `start_pose`).
 
 The scans keep the real sensor's geometry as the log reader gives it (beam count, angles,
 range_max = min(no-return value, usable range)); the odometry pose of each scan is the one
@@ -33,7 +33,7 @@ class LogSource:
 
     def __init__(self, path: str | Path, first: int = 0, stop: int | None = None, *,
                  usable_range: float | None = None, no_return: float | None = None,
-                 pace: float = 0.0, topics: RobotTopics = RobotTopics(),
+                 pace: float = 0.0, topics: RobotTopics | None = None,
                  laser_offset: Pose2 | None = None):
         if no_return is None:
             log = read_log(path, max_range=usable_range, topics=topics,
