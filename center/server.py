@@ -192,8 +192,10 @@ def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
 
 
 def run_center(conf_json5: str, config: CenterConfig,
-               stop: threading.Event | None = None) -> CenterResult:
-    """Serve the map until `stop` is set; then drain the queue, save the map, close."""
+               stop: threading.Event | None = None, on_session=None) -> CenterResult:
+    """Serve the map until `stop` is set; then drain the queue, save the map, close.
+    on_session(session) -> close(): an extra component on the center's session (the ROS 2
+    bridge), started once the center is up and closed first."""
     stop = stop or threading.Event()
     warm_up(config)
     geometry = TileGeometry(config.grid.resolution, config.grid.levels, config.grid.tile_size)
@@ -279,12 +281,15 @@ def run_center(conf_json5: str, config: CenterConfig,
         token = session.liveliness().declare_token(keys.alive_center_key(fleet))
         log.info("center up: fleet %s, roster %s, out %s", fleet, sorted(config.robot_ids),
                  config.out_dir)
+        close_extra = on_session(session) if on_session is not None else None
         try:
             while not stop.wait(0.2):
                 if not writer_thread.is_alive():
                     log.error("the writer thread died; shutting down")
                     break
         finally:
+            if close_extra is not None:
+                close_extra()
             subscriber.undeclare()  # no new registrations; the writer drains what is queued
             intake_thread.join(timeout=10)
             writer_stop.set()

@@ -235,7 +235,9 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 session.liveliness().declare_subscriber(
                     keys.alive_center_key(fleet),
                     lambda s: (acks.on_center_token(s), tile_subs.on_center_token(s)))]
-        if isinstance(source, ZenohRawSource):
+        if hasattr(source, "subscribe"):  # a source that declares its own (ROS 2)
+            subs += source.subscribe(session)
+        elif isinstance(source, ZenohRawSource):
             subs += [
                 session.declare_subscriber(keys.raw_scan_key(fleet, rid),
                                            lambda s: source.on_scan(s.payload.to_bytes())),
@@ -368,7 +370,7 @@ def _make_source(config: AgentConfig):
     if config.source is SourceKind.ROS2:
         from .ros2_source import Ros2Source
 
-        return Ros2Source(config.ros, idle_timeout_s=config.idle_exit_s)
+        return Ros2Source(config.ros, config.robot_id, idle_timeout_s=config.idle_exit_s)
     return ZenohRawSource(config.robot_id, idle_timeout_s=config.idle_exit_s)
 
 

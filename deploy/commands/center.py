@@ -23,14 +23,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory for map.pgm/yaml/png and tiles.msgpack")
     parser.add_argument("--save-period", type=float, default=None, metavar="S",
                         help="save the map every S seconds (0: only at shutdown)")
+    parser.add_argument("--ros2", action="store_true",
+                        help="also publish /map, /map_metadata, /<robot>/pose and /tf as ROS 2 "
+                             "topics over rmw_zenoh (center/ros2_bridge.py); joins a Zenoh "
+                             "router (rmw_zenohd) already listening on the default port")
+    parser.add_argument("--ros-domain", type=int, default=0, metavar="N",
+                        help="--ros2: ROS_DOMAIN_ID (default %(default)s)")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.CENTER)
+
+
+def _center_conf(args: argparse.Namespace) -> str:
+    """The center's Zenoh config; with no endpoint flags and the default port taken (by
+    rmw_zenohd, say), --ros2 joins that router as its peer, otherwise it says what to do."""
+    from deploy.ros2_port import default_port_conf
+
+    return default_port_conf(args)
+
+
+def _ros2_bridge(args: argparse.Namespace, config):
+    if not args.ros2:
+        return None
+    from center.ros2_bridge import Ros2BridgeConfig, start_ros2_bridge
+
+    bridge = Ros2BridgeConfig(fleet=config.fleet, domain=args.ros_domain)
+    return lambda session: start_ros2_bridge(session, bridge, config.grid.resolution,
+                                             config.grid.tile_size)
 
 
 def run(args: argparse.Namespace) -> int:
     from center.config import CenterConfig, RobotEntry, load_center_config
     from center.server import run_center
-    from protocol.endpoints import config_from_args
     from protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
@@ -53,9 +76,9 @@ def run(args: argparse.Namespace) -> int:
             config = replace(config, out_dir=args.out)
         if args.save_period is not None:
             config = replace(config, save_period_s=args.save_period)
-        conf = config_from_args(args)
+        conf = _center_conf(args)
         stop = stop_on_signals()
-        result = run_center(conf, config, stop)
+        result = run_center(conf, config, stop, on_session=_ros2_bridge(args, config))
     except MrmapError as e:
         print(f"mrmap center: {e}", file=sys.stderr)
         return 2

@@ -1,0 +1,263 @@
+"""`mrmap center --ros2`: the shared map and the robots' poses as ROS 2 topics over rmw_zenoh
+(protocol.rmw_zenoh), so RViz / nav2 on rmw_zenoh see them as ordinary topics:
+
+* ``/map`` nav_msgs/OccupancyGrid (frame ``map``; -1 unknown, 0 free, 100 occupied, the
+  thresholds of the saved map.pgm) and ``/map_metadata`` nav_msgs/MapMetaData, published
+  when the map changed (at most MAP_MIN_PERIOD_S apart) and at least every MAP_MAX_PERIOD_S;
+  /map is transient-local (a late RViz gets the last one from the publisher's cache);
+* ``/<robot>/pose`` geometry_msgs/PoseStamped (frame ``map``), every optimized pose;
+* ``/tf`` tf2_msgs/TFMessage ``map`` -> ``<robot>/base_link``, with each pose.
+
+The bridge only listens to the fleet's own keys (finest tiles, robot poses) like any other
+client and does its work in its own thread: the writer never waits for it. Callbacks store
+the newest bytes; the thread decodes, composes and publishes. Every publisher carries the
+rmw_zenoh attachment and a liveliness token, under one node token (``/mrmap_center``).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from mapping.grid import to_occupancy_int8
+from protocol import keys
+from protocol import rmw_zenoh as rz
+from protocol import ros_messages as rm
+from protocol.codec import decode
+from protocol.errors import DecodeError, KeyExprError
+from protocol.mapserver import SAVE_FREE_THRESH, SAVE_OCCUPIED_THRESH
+from protocol.messages import PoseStamped, Tile
+
+log = logging.getLogger("mrmap.center.ros2")
+
+MAP_MIN_PERIOD_S = 0.5  # [s] a changing map is sent at most this often (RViz redraws it all)
+MAP_MAX_PERIOD_S = 2.0  # [s] and at least this often, changed or not
+NODE_NAME = "mrmap_center"
+
+
+@dataclass(frozen=True)
+class Ros2BridgeConfig:
+    fleet: str = "default"
+    domain: int = 0
+    map_frame: str = "map"
+
+
+class RosPublisher:
+    """One rmw_zenoh publisher: key, MP liveliness token, attachment with seq and GID."""
+
+    def __init__(self, session: zenoh.Session, node: RosNode, topic: str, msgtype: str,
+                 qos: rz.Qos):
+        self.fqn = rz.fully_qualified("", topic)
+        self.msgtype = msgtype
+        h = rz.type_hash(node.typestore, msgtype)
+        self.key = rz.topic_key(node.domain, self.fqn, msgtype, h)
+        self.token_key = rz.endpoint_token("MP", node.domain, node.zid, node.nid,
+                                           node.next_entity_id(), "", node.name, self.fqn,
+                                           msgtype, h, qos)
+        self.gid = rz.entity_gid(self.token_key)
+        self._ts = node.typestore
+        self._seq = 0
+        if qos.durability is rz.Durability.TRANSIENT_LOCAL:
+            import zenoh.ext
+
+            self._pub = zenoh.ext.declare_advanced_publisher(
+                session, self.key, cache=zenoh.ext.CacheConfig(max_samples=qos.depth),
+                publisher_detection=True)
+        else:
+            self._pub = session.declare_publisher(self.key)
+        self._token = session.liveliness().declare_token(self.token_key)
+
+    def publish(self, msg) -> None:
+        self._seq += 1
+        attachment = rz.Attachment(self._seq, time.time_ns(), self.gid).encode()
+        self._pub.put(bytes(self._ts.serialize_cdr(msg, self.msgtype)), attachment=attachment)
+
+    def undeclare(self) -> None:
+        self._token.undeclare()
+        self._pub.undeclare()
+
+
+class RosNode:
+    """A ROS 2 node as rmw_zenoh announces it: its NN token and its entities' ids."""
+
+    def __init__(self, session: zenoh.Session, domain: int, name: str, typestore):
+        self.domain, self.name, self.typestore = domain, name, typestore
+        self.zid = str(session.info.zid())
+        self.nid = 0
+        self._eid = 0
+        self.token_key = rz.node_token(domain, self.zid, self.nid, "", name)
+        self._token = session.liveliness().declare_token(self.token_key)
+
+    def next_entity_id(self) -> int:
+        self._eid += 1
+        return self._eid
+
+    def undeclare(self) -> None:
+        self._token.undeclare()
+
+
+def trinary(occupancy: np.ndarray) -> np.ndarray:
+    """0..100 / -1 occupancy -> -1 / 0 / 100 by map_saver's thresholds (the saved map.pgm's
+    rule, so /map and map.pgm agree cell for cell)."""
+    out = np.full(occupancy.shape, -1, dtype=np.int8)
+    v = occupancy.astype(np.int16)
+    out[(v >= 0) & (v <= int(SAVE_FREE_THRESH * 100))] = 0
+    out[v >= int(SAVE_OCCUPIED_THRESH * 100)] = 100
+    return out
+
+
+def occupancy_of_tiles(tiles: dict[tuple[int, int], np.ndarray], tile_size: int
+                       ) -> tuple[np.ndarray, tuple[int, int]]:
+    """int8 [rows = y, cols = x] of the level-0 tiles ((tx, ty) -> log-odds) over their
+    bounding box, -1 where no tile is; and the box's first cell (i0, j0)."""
+    txs = [t[0] for t in tiles]
+    tys = [t[1] for t in tiles]
+    tx0, ty0 = min(txs), min(tys)
+    w, h = (max(txs) - tx0 + 1) * tile_size, (max(tys) - ty0 + 1) * tile_size
+    grid = np.full((h, w), -1, dtype=np.int8)
+    for (tx, ty), data in tiles.items():
+        r, c = (ty - ty0) * tile_size, (tx - tx0) * tile_size
+        grid[r:r + tile_size, c:c + tile_size] = trinary(to_occupancy_int8(data))
+    return grid, (tx0 * tile_size, ty0 * tile_size)
+
+
+class Ros2Bridge:
+    """Subscribes to the fleet's finest tiles and robot poses on `session`; `run` publishes
+    them as ROS 2 topics until `stop` is set."""
+
+    def __init__(self, session: zenoh.Session, config: Ros2BridgeConfig, resolution: float,
+                 tile_size: int):
+        self._session, self.config = session, config
+        self.resolution, self.tile_size = float(resolution), int(tile_size)
+        self._lock = threading.Lock()
+        self._tiles: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
+        self._new_tiles: list[bytes] = []
+        self._new_poses: list[bytes] = []
+        self._wake = threading.Event()
+        self.maps_sent = 0
+        self._node = RosNode(session, config.domain, NODE_NAME, rm.ros2_typestore())
+        ts = self._node.typestore
+        self._map_pub = RosPublisher(session, self._node, "/map", rm.OCCUPANCY_GRID_TYPE,
+                                     rz.MAP_QOS)
+        self._meta_pub = RosPublisher(session, self._node, "/map_metadata",
+                                      rm.MAP_METADATA_TYPE, rz.MAP_QOS)
+        self._tf_pub = RosPublisher(session, self._node, "/tf", rm.TF_TYPE, rz.TF_QOS)
+        self._pose_pubs: dict[str, RosPublisher] = {}
+        self._ts = ts
+        self._subs = [
+            session.declare_subscriber(keys.tile_wildcard_key(config.fleet, 0),
+                                       lambda s: self._store(self._new_tiles, s)),
+            session.declare_subscriber(keys.robots_wildcard_key(config.fleet,
+                                                                keys.KeyKind.POSE),
+                                       lambda s: self._store(self._new_poses, s))]
+
+    def _store(self, inbox: list, sample: zenoh.Sample) -> None:  # Zenoh thread: store only
+        with self._lock:
+            inbox.append(sample.payload.to_bytes())
+        self._wake.set()
+
+    def ask_for_map(self, timeout_s: float = 5.0) -> None:
+        """The center's current finest tiles (its map/** queryable), e.g. after a restart."""
+        for reply in self._session.get(keys.map_query_key(self.config.fleet),
+                                       timeout=timeout_s):
+            if reply.ok is not None:
+                with self._lock:
+                    self._new_tiles.append(reply.ok.payload.to_bytes())
+
+    def run(self, stop: threading.Event) -> None:
+        last_map, changed = 0.0, False
+        while not stop.is_set():
+            self._wake.wait(0.1)
+            self._wake.clear()
+            with self._lock:
+                tiles, poses = self._new_tiles, self._new_poses
+                self._new_tiles, self._new_poses = [], []
+            try:
+                changed |= self._install(tiles)
+                for payload in poses:
+                    self._publish_pose(payload)
+                now = time.monotonic()
+                if self._tiles and ((changed and now - last_map >= MAP_MIN_PERIOD_S)
+                                    or now - last_map >= MAP_MAX_PERIOD_S):
+                    self.publish_map()
+                    last_map, changed = now, False
+            except zenoh.ZError as e:  # a publisher's failure costs that sample, not the bridge
+                log.warning("ros2 bridge: %s", e)
+
+    def _install(self, payloads: list[bytes]) -> bool:
+        changed = False
+        for payload in payloads:
+            try:
+                msg = decode(payload)
+            except DecodeError as e:
+                log.warning("ros2 bridge: refused a tile: %s", e)
+                continue
+            if not isinstance(msg, Tile) or msg.level != 0:
+                continue
+            old = self._tiles.get((msg.tx, msg.ty))
+            if old is None or msg.version > old[0]:
+                self._tiles[(msg.tx, msg.ty)] = (msg.version, msg.data)
+                changed = True
+        return changed
+
+    def publish_map(self) -> None:
+        cells, (i0, j0) = occupancy_of_tiles({k: v[1] for k, v in self._tiles.items()},
+                                             self.tile_size)
+        stamp = time.time()
+        origin = (i0 * self.resolution, j0 * self.resolution, 0.0)
+        self._map_pub.publish(rm.occupancy_grid_msg(self._ts, stamp, self.resolution,
+                                                    origin, cells, self.config.map_frame))
+        h, w = cells.shape
+        self._meta_pub.publish(rm.map_metadata_msg(self._ts, stamp, self.resolution, w, h,
+                                                   origin))
+        self.maps_sent += 1
+
+    def _publish_pose(self, payload: bytes) -> None:
+        try:
+            msg = decode(payload, expected_type=PoseStamped)
+            keys.check_id(msg.robot_id)
+        except (DecodeError, KeyExprError) as e:
+            log.warning("ros2 bridge: refused a pose: %s", e)
+            return
+        pub = self._pose_pubs.get(msg.robot_id)
+        if pub is None:
+            pub = RosPublisher(self._session, self._node, f"/{msg.robot_id}/pose",
+                               rm.POSE_STAMPED_TYPE, rz.DEFAULT_QOS)
+            self._pose_pubs[msg.robot_id] = pub
+        frame = self.config.map_frame
+        pub.publish(rm.pose_stamped_msg(self._ts, msg.stamp, msg.pose, frame))
+        self._tf_pub.publish(rm.tf_message(self._ts, [rm.transform_stamped_msg(
+            self._ts, msg.stamp, frame, f"{msg.robot_id}/base_link", msg.pose)]))
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        for p in [self._map_pub, self._meta_pub, self._tf_pub, *self._pose_pubs.values()]:
+            p.undeclare()
+        self._node.undeclare()
+
+
+def start_ros2_bridge(session: zenoh.Session, config: Ros2BridgeConfig, resolution: float,
+                      tile_size: int):
+    """Start the bridge's thread on `session`; returns a function that stops it."""
+    bridge = Ros2Bridge(session, config, resolution, tile_size)
+    stop = threading.Event()
+
+    def body():
+        bridge.ask_for_map()
+        bridge.run(stop)
+
+    thread = threading.Thread(target=body, name="center-ros2", daemon=True)
+    thread.start()
+
+    def close():
+        stop.set()
+        thread.join(timeout=5)
+        bridge.close()
+
+    return close
