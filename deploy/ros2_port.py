@@ -12,7 +12,6 @@ import json
 import socket
 
 from protocol.endpoints import (
-    DEFAULT_CENTER_ENDPOINT,
     DEFAULT_CENTER_PORT,
     LOOPBACK_EPHEMERAL_ENDPOINT,
     config_from_args,
@@ -39,18 +38,19 @@ def with_timestamping(conf_json: str) -> str:
     return json.dumps(conf, indent=2)
 
 
-def default_port_conf(args: argparse.Namespace) -> str:
-    """The center's config text (see the module docstring)."""
+def default_port_conf(args: argparse.Namespace, port: int = DEFAULT_CENTER_PORT) -> str:
+    """The center's config text (see the module docstring); port: the default one."""
     ros2 = getattr(args, "ros2", False)
     flags = args.connect or args.listen or args.zenoh_config or args.mode
-    if flags or not port_taken():
+    if flags or not port_taken(port=port):
         conf = config_from_args(args)
         return with_timestamping(conf) if ros2 else conf
+    endpoint = f"tcp/127.0.0.1:{port}"
     if ros2:
         return with_timestamping(zenoh_config_json(
-            mode="peer", connect=[DEFAULT_CENTER_ENDPOINT], listen=[LOOPBACK_EPHEMERAL_ENDPOINT],
+            mode="peer", connect=[endpoint], listen=[LOOPBACK_EPHEMERAL_ENDPOINT],
             multicast=True if args.multicast else None))
     raise EndpointConfigError(
-        f"{DEFAULT_CENTER_ENDPOINT} is already in use (a Zenoh router such as rmw_zenohd?): "
-        f"add --ros2 or --connect {DEFAULT_CENTER_ENDPOINT} to join it, or --listen "
-        "tcp/127.0.0.1:<port> for a port of its own")
+        f"{endpoint} is already in use (a Zenoh router such as rmw_zenohd?): add --ros2 or "
+        f"--connect {endpoint} to join it, or --listen tcp/127.0.0.1:<port> for a port of "
+        "its own")

@@ -35,10 +35,13 @@ def ros1_typestore():
 
 
 def ros_time(ts, stamp: float):
-    """builtin_interfaces/Time of a stamp [s] (nanoseconds rounded)."""
-    ns = int(round(stamp * 1e9))
-    return ts.types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000,
-                                                   nanosec=ns % 1_000_000_000)
+    """builtin_interfaces/Time of a stamp [s] (nanoseconds rounded; split before scaling,
+    since a float of ns since the epoch is only good to ~256 ns)."""
+    sec = math.floor(stamp)
+    ns = int(round((stamp - sec) * 1e9))
+    if ns >= 1_000_000_000:
+        sec, ns = sec + 1, ns - 1_000_000_000
+    return ts.types["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=ns)
 
 
 def header(ts, stamp: float, frame_id: str, seq: int = 0):
