@@ -17,7 +17,9 @@ with a message naming the field and the problem. The rules:
   ``(beams - 1) * angle_increment <= 2*pi``; ``0 <= range_min < range_max``, both finite;
   ranges float32, 1-D, finite and ``>= 0``. Ranges above range_max are allowed: any
   ``r >= range_max`` is a no-hit beam, and ``r < range_min`` an invalid reading, both for the
-  consumer to skip (drivers commonly report no-return as max range or beyond);
+  consumer to skip (drivers commonly report no-return as max range or beyond); ``mount``
+  (optional, default [0, 0, 0]: the laser at the base) three finite numbers, offset at most
+  MAX_MOUNT_OFFSET m;
 * Tile: data float32, square ``(T, T)`` with ``1 <= T <= MAX_TILE_SIZE`` (and ``T ==
   tile_size`` when `decode` is given one), finite; level ``0..63``; ``|tx|, |ty| < 2**31``;
 * MapMeta: geometry limits of protocol.geometry.TileGeometry; ``logodds_min < logodds_max``;
@@ -68,6 +70,8 @@ _ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _BOOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _F32 = np.dtype("<f4")
 _MISSING = object()
+NO_MOUNT = (0.0, 0.0, 0.0)
+MAX_MOUNT_OFFSET = 100.0  # [m] a laser further than this from its robot's base is an error
 
 
 # ---------------------------------------------------------------------------------------
@@ -85,9 +89,12 @@ def _array_out(arr: np.ndarray, dtype: np.dtype) -> dict:
 
 
 def _scan_fields(s: Scan) -> dict:
-    return {"stamp": float(s.stamp), "angle_min": float(s.angle_min),
-            "angle_increment": float(s.angle_increment), "range_min": float(s.range_min),
-            "range_max": float(s.range_max), "ranges": _array_out(s.ranges, _F32)}
+    fields = {"stamp": float(s.stamp), "angle_min": float(s.angle_min),
+              "angle_increment": float(s.angle_increment), "range_min": float(s.range_min),
+              "range_max": float(s.range_max), "ranges": _array_out(s.ranges, _F32)}
+    if tuple(s.mount) != NO_MOUNT:  # omitted at its default: the bytes older senders send
+        fields["mount"] = _pose_out(s.mount)
+    return fields
 
 
 def _fields_out(msg) -> dict:
@@ -259,7 +266,13 @@ def _scan(d, path: str) -> Scan:
     if not (lo >= 0.0 and hi < np.inf):  # NaN fails both comparisons
         raise DecodeError(f"{path}.ranges: values must be finite and >= 0 "
                           f"(min {lo}, max {hi})")
-    return Scan(stamp, angle_min, inc, range_min, range_max, ranges)
+    mount = NO_MOUNT
+    if "mount" in d:
+        mount = _pose(d, "mount", path)
+        if max(abs(mount[0]), abs(mount[1])) > MAX_MOUNT_OFFSET:
+            raise DecodeError(f"{path}.mount: offset ({mount[0]}, {mount[1]}) m is more than "
+                              f"{MAX_MOUNT_OFFSET} m from the base")
+    return Scan(stamp, angle_min, inc, range_min, range_max, ranges, mount)
 
 
 def _odometry(d, path: str, cls):

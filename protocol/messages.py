@@ -21,7 +21,8 @@ Pose2 = tuple[float, float, float]
 @dataclass(frozen=True)
 class Scan:
     """One planar laser scan. Beam k is at angle angle_min + k*angle_increment [rad] in the
-    sensor frame (which is the robot frame: no mounting offset). ranges [m], float32; a range
+    sensor frame; mount is the sensor frame's pose (x [m], y [m], yaw [rad]) in the robot
+    (base) frame, (0, 0, 0) when the laser sits at the base. ranges [m], float32; a range
     >= range_max is a no-hit beam."""
 
     stamp: float
@@ -30,6 +31,7 @@ class Scan:
     range_min: float
     range_max: float
     ranges: np.ndarray
+    mount: Pose2 = (0.0, 0.0, 0.0)  # added in the wire protocol's schema 1, default: none
 
     @property
     def angles(self) -> np.ndarray:

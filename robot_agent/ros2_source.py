@@ -4,9 +4,9 @@ rmw_zenoh's keys (protocol.rmw_zenoh; CDR decoded by rosbags), with no ROS insta
 It pairs scans with odometry as ZenohRawSource does (each scan takes the odometry at its
 stamp, interpolated); only the decoding differs. The agent shows up in the ROS graph as node
 ``/<namespace>/mrmap_agent_<robot>`` with one subscription token per topic. A laser mounted
-off the base (`RosConfig.laser_offset`) maps the laser's frame: each odometry pose is
-composed with the mount, as the bag reader does. Subscriptions use rmw_zenoh's key for the
-exact type hash, so a publisher of another definition of the type is not heard.
+off the base (`RosConfig.laser_offset`) is the scans' mount: the agent then maps the
+laser's frame (sources.sensor_frame), as the bag reader does. Subscriptions use rmw_zenoh's
+key for the exact type hash, so a publisher of another definition of the type is not heard.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from protocol import rmw_zenoh as rz
 from protocol import ros_messages as rm
 from protocol.messages import Odometry, Pose2, Scan
-from protocol.rosbag import compose, stamp_of, yaw_of
+from protocol.rosbag import stamp_of, yaw_of
 
 from .config import RosConfig
 from .sources import ZenohRawSource
@@ -30,14 +30,16 @@ DEFAULT_SCAN_TOPIC = "scan"
 DEFAULT_ODOM_TOPIC = "odom"
 
 
-def scan_of_laser_scan(msg) -> Scan:
-    """A Scan of a decoded LaserScan: NaN / +inf / beyond range_max -> no-hit (range_max)."""
+def scan_of_laser_scan(msg, mount: Pose2 | None = None) -> Scan:
+    """A Scan of a decoded LaserScan: NaN / +inf / beyond range_max -> no-hit (range_max);
+    mount: the laser's pose on the base [m, m, rad] (None: at the base)."""
     ranges = np.asarray(msg.ranges, dtype=np.float32)
     rmax = np.float32(msg.range_max)
     ranges = np.where(np.isnan(ranges) | (ranges > rmax), rmax, ranges)
     ranges = np.where(ranges < 0.0, np.float32(0.0), ranges).astype(np.float32)
     return Scan(stamp_of(msg.header), float(msg.angle_min), float(msg.angle_increment),
-                float(msg.range_min), float(msg.range_max), ranges)
+                float(msg.range_min), float(msg.range_max), ranges,
+                tuple(float(v) for v in mount) if mount is not None else (0.0, 0.0, 0.0))
 
 
 class Ros2Source(ZenohRawSource):
@@ -85,7 +87,8 @@ class Ros2Source(ZenohRawSource):
     # Zenoh threads: decode + enqueue only
     def on_laser_scan(self, payload: bytes) -> None:
         try:
-            scan = scan_of_laser_scan(self._ts.deserialize_cdr(payload, rm.LASER_SCAN_TYPE))
+            scan = scan_of_laser_scan(self._ts.deserialize_cdr(payload, rm.LASER_SCAN_TYPE),
+                                      self._mount)
         except Exception as e:  # noqa: BLE001 - any malformed CDR is refused, not raised
             self._refuse("LaserScan", e)
             return
@@ -99,8 +102,6 @@ class Ros2Source(ZenohRawSource):
         except Exception as e:  # noqa: BLE001 - any malformed CDR is refused, not raised
             self._refuse("Odometry", e)
             return
-        if self._mount is not None:
-            pose = compose(pose, self._mount)
         self._inbox.put(("odom", Odometry(self.robot_id, stamp_of(msg.header), pose),
                          time.time()))
 

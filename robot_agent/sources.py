@@ -40,6 +40,24 @@ class Frame:
     captured_at: float
 
 
+def sensor_frame(frame: Frame) -> Frame:
+    """A frame whose scan has a mount (the laser off the base) as the laser's own: its
+    odometry (and truth) composed with the mount, the scan's mount then none. The pipeline
+    maps the sensor frame, so its poses are the laser's (as a CARMEN log stores them)."""
+    mount = frame.scan.mount
+    if tuple(mount) == (0.0, 0.0, 0.0):
+        return frame
+    from dataclasses import replace
+
+    from mapping.se2 import compose
+
+    def at_laser(pose):
+        return None if pose is None else tuple(float(v) for v in compose(pose, mount))
+
+    return replace(frame, scan=replace(frame.scan, mount=(0.0, 0.0, 0.0)),
+                   odom_pose=at_laser(frame.odom_pose), true_pose=at_laser(frame.true_pose))
+
+
 class SensorTiming:
     """Real-time accounting of a paced sensor stream (what "dropped" means).
 
@@ -375,7 +393,7 @@ class ZenohRawSource:
                     continue  # no odometry for it (none yet, or all newer): not usable
             if truth is None and self._truth.ahead(stamp):
                 truth = self._truth.latest()
-            return Frame(stamp, scan, odom, truth, at)
+            return sensor_frame(Frame(stamp, scan, odom, truth, at))
         return None
 
     def stats(self) -> dict:
