@@ -117,6 +117,9 @@ class ReplayOptions:
     scan_topic: str | None = None
     odom_topic: str | None = None
     laser_offset: tuple[float, float, float] | None = None
+    # a bag of several robots recorded together: each one's topics (robot id, scan, odom);
+    # they replay at once on one map, each starting at its odometry pose of its first scan
+    robots: tuple[RobotTopics, ...] = ()
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -134,6 +137,9 @@ class ReplaySpan:
     first: int  # index in the log of the first replayed scan
     stop: int  # one past the last
     segments: tuple[tuple[int, int], ...]  # per robot: [a, b) in log scan indices
+    # robots recorded together (a multi-robot bag: one segment each, on one clock) and their
+    # topics; empty: one robot's log, cut into time-disjoint segments r0, r1, ...
+    robots: tuple[RobotTopics, ...] = ()
 
     @property
     def stamps(self) -> np.ndarray:
@@ -141,6 +147,8 @@ class ReplaySpan:
 
     @property
     def robot_ids(self) -> list[str]:
+        if self.robots:
+            return [r.robot_id for r in self.robots]
         return [f"r{k}" for k in range(len(self.segments))]
 
 
@@ -180,7 +188,30 @@ def split_segments(first: int, stop: int, k: int) -> tuple[tuple[int, int], ...]
     return tuple((edges[i], edges[i + 1]) for i in range(k))
 
 
+def load_robots_span(opts: ReplayOptions) -> ReplaySpan:
+    """Several robots of one bag: their scans one after the other in one CarmenLog, one
+    segment each."""
+    if opts.split > 1 or opts.first_scan or opts.max_scans is not None:
+        raise ReplayError("several --robot: --split, --first-scan and --max-scans do not apply")
+    ids = [r.robot_id for r in opts.robots]
+    if len(set(ids)) != len(ids):
+        raise ReplayError(f"--robot: robot ids repeat ({', '.join(ids)})")
+    logs = [read_log(opts.log, max_range=opts.usable_range, topics=r,
+                     laser_offset=opts.laser_offset) for r in opts.robots]
+    edges = np.cumsum([0] + [len(g.scans) for g in logs])
+    merged = replace(logs[0], scans=[s for g in logs for s in g.scans],
+                     scan_odom=np.vstack([g.scan_odom for g in logs]),
+                     scan_pose=np.vstack([g.scan_pose for g in logs]),
+                     odom=np.vstack([g.odom for g in logs]),
+                     topics={r.robot_id: g.topics for r, g in zip(opts.robots, logs,
+                                                                  strict=True)})
+    segments = tuple((int(edges[k]), int(edges[k + 1])) for k in range(len(logs)))
+    return ReplaySpan(merged, 0, int(edges[-1]), segments, tuple(opts.robots))
+
+
 def load_span(opts: ReplayOptions) -> ReplaySpan:
+    if len(opts.robots) > 1:
+        return load_robots_span(opts)
     log = read_log(opts.log, max_range=opts.usable_range,
                    topics=RobotTopics("r0", opts.scan_topic, opts.odom_topic),
                    laser_offset=opts.laser_offset)
@@ -251,7 +282,7 @@ def interleaved_order(span: ReplaySpan) -> list[tuple[str, int]]:
     stamps = span.log.scan_stamps
     keys, items = [], []
     for rid, (a, b) in zip(span.robot_ids, span.segments, strict=True):
-        rel = stamps[a:b] - stamps[a]
+        rel = stamps[a:b] - (0.0 if span.robots else stamps[a])  # together: one clock
         keys.append(rel)
         items.extend((rid, k) for k in range(a, b))
     order = np.argsort(np.concatenate(keys), kind="stable")
@@ -318,6 +349,10 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
     start = tuple(float(v) for v in span.log.scan_odom[span.first])
     if len(span.segments) == 1:
         return {"r0": start}, {"source": "odometry pose of the first replayed scan"}
+    if span.robots:
+        return ({rid: tuple(float(v) for v in span.log.scan_odom[a])
+                 for rid, (a, _b) in zip(span.robot_ids, span.segments, strict=True)},
+                {"source": "each robot's odometry pose at its first scan (one shared frame)"})
     if opts.initial_poses_from is not None:
         from protocol.tum import read_tum
 
@@ -399,7 +434,7 @@ def evaluate_relations(span: ReplaySpan, trajectories: dict, relations: np.ndarr
     out["kummerle"] = kummerle_metric(stamps, poses, rel)
     out["kummerle_odometry"] = kummerle_metric(
         span.stamps, span.log.scan_odom[span.first:span.stop], rel)
-    if len(span.segments) > 1:
+    if len(span.segments) > 1 and not span.robots:
         starts = span.log.scan_stamps[[a for a, _ in span.segments]]
         same = segment_of(rel[:, 0], starts) == segment_of(rel[:, 1], starts)
         out["kummerle_intra"] = kummerle_metric(stamps, poses, rel[same])
@@ -452,10 +487,16 @@ AGENT_BUDGET_S = 3600.0  # the longest a replay may take before it is called stu
 
 
 def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
-                       agents_dir: Path) -> list[str]:
+                       agents_dir: Path, topics: RobotTopics | None = None) -> list[str]:
+    """A replay agent's command line; topics: a robot of a multi-robot bag (it reads its own
+    topics, all of its scans)."""
     from .distributed import cli_argv
 
     x, y, th = pose
+    if topics is not None:
+        seg = (0, "")
+        opts = replace(opts, scan_topic=topics.scan_topic,
+                       odom_topic=topics.odom_topic or opts.odom_topic)
     argv = cli_argv("agent", "--robot", rid, "--source", "log", "--log", str(opts.log),
                     "--log-scans", f"{seg[0]}:{seg[1]}", "--initial-pose", f"{x!r},{y!r},{th!r}",
                     "--usable-range", repr(float(opts.usable_range)), "--matcher", opts.matcher,
@@ -545,10 +586,11 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
             agent_names = set()
-            for rid, seg in zip(span.robot_ids, span.segments, strict=True):
+            robots = span.robots or (None,) * len(span.segments)
+            for rid, seg, topics in zip(span.robot_ids, span.segments, robots, strict=True):
                 name = f"agent_{rid}"
                 children.start(name, _replay_agent_argv(opts, rid, seg, initial[rid], port,
-                                                        agents_dir))
+                                                        agents_dir, topics))
                 agent_names.add(name)
             t_agents = time.monotonic()
             deadline = t_agents + AGENT_BUDGET_S

@@ -109,3 +109,48 @@ def test_intel_bag_replay_gives_the_carmen_trajectory(tmp_path):
     if not INTEL.exists():
         pytest.skip(f"needs the shared datasets ({INTEL} is not there)")
     _same_trajectory_as_carmen(tmp_path, INTEL, "sqlite3", 3000)
+
+
+def _two_robot_bag(tmp_path: Path, kind: str = "mcap") -> Path:
+    """intel's excerpt cut in two halves replayed as robots r0 and r1 driving at the same
+    time (r1's stamps moved back onto r0's clock)."""
+    from dataclasses import replace
+
+    from protocol.rosbag_write import BagRobot, write_robots_bag
+
+    log = read_carmen(EXCERPT)
+    shift = log.scans[200].stamp - log.scans[0].stamp
+    later = replace(log, scans=[replace(s, stamp=s.stamp - shift) for s in log.scans])
+    return write_robots_bag(tmp_path / "two_robots", [
+        BagRobot(log, 0, 200, MOUNT, "/r0/scan", "/r0/odom", "r0/"),
+        BagRobot(later, 200, 400, MOUNT, "/r1/scan", "/r1/odom", "r1/")], kind)
+
+
+def test_two_robots_of_one_bag_replay_together(tmp_path):
+    bag = _two_robot_bag(tmp_path)
+    log = read_carmen(EXCERPT)
+    proc = subprocess.run([sys.executable, "-m", "deploy.cli", "replay", str(bag), "--serial",
+                           "--quiet", "--robot", "r0=/r0/scan,/r0/odom",
+                           "--robot", "r1=/r1/scan,/r1/odom", "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    import json
+
+    report = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert report["segments"] == {"r0": [0, 200], "r1": [200, 400]}
+    assert report["bag"]["r1"]["base_frame"] == "r1/base_link"
+    for rid, k in (("r0", 0), ("r1", 200)):  # each starts at its own odometry pose
+        stamps, poses = read_tum(tmp_path / "o" / f"robot_{rid}.tum")
+        assert len(poses) == 200
+        np.testing.assert_allclose(poses[0], log.scan_odom[k], atol=1e-6)
+    # r1 drives on r0's clock: its stamps are r0's
+    assert abs(read_tum(tmp_path / "o" / "robot_r1.tum")[0][0] - log.scans[0].stamp) < 1e-6
+
+
+def test_two_robots_of_one_bag_as_agent_processes(tmp_path):
+    bag = _two_robot_bag(tmp_path, "sqlite3")
+    report = run_replay(ReplayOptions(log=bag, out=tmp_path / "d", progress=False, robots=(
+        RobotTopics("r0", "/r0/scan", "/r0/odom"), RobotTopics("r1", "/r1/scan", "/r1/odom"))))
+    assert report["mode"] == "distributed"
+    assert {rid: r["captured"] for rid, r in report["robots"].items()} == \
+        {"r0": 200, "r1": 200}

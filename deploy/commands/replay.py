@@ -25,9 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--laser-offset", type=_offset, default=None, metavar="X,Y,YAW",
                         help="bag: the laser's mount on the robot [m, m, rad] (default: "
                              "from /tf_static)")
-    parser.add_argument("--robot", dest="robot_topics", default=None,
+    parser.add_argument("--robot", dest="robot_topics", action="append", default=[],
                         metavar="ID=SCAN[,ODOM]",
-                        help="bag: the robot's topics, e.g. r0=/r0/scan,/r0/odom")
+                        help="bag: a robot's topics, e.g. r0=/r0/scan,/r0/odom; repeat it for "
+                             "several robots recorded together (each starts at its odometry "
+                             "pose: one shared frame)")
     parser.add_argument("--relations", type=Path, default=None, metavar="FILE",
                         help="Kümmerle et al. relations file: score the trajectory")
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector",
@@ -108,19 +110,22 @@ def run(args: argparse.Namespace) -> int:
         return 2
     gate = args.gate or LOG_GATE
     scan_topic, odom_topic = args.scan_topic, args.odom_topic
-    if args.robot_topics is not None:
+    robots = ()
+    if args.robot_topics:
         from protocol.rosbag import parse_robot_topics
 
         try:
-            robot = parse_robot_topics(args.robot_topics)
+            robots = tuple(parse_robot_topics(t) for t in args.robot_topics)
         except MrmapError as e:
             print(f"mrmap replay: --robot: {e}", file=sys.stderr)
             return 2
-        if robot.robot_id != "r0":
-            print(f"mrmap replay: --robot: a bag replays one robot, r0 (got "
-                  f"{robot.robot_id!r}); use --split K for several", file=sys.stderr)
-            return 2
-        scan_topic, odom_topic = robot.scan_topic, robot.odom_topic or odom_topic
+        if len(robots) == 1:
+            if robots[0].robot_id != "r0":
+                print(f"mrmap replay: --robot: one robot is r0 (got {robots[0].robot_id!r})",
+                      file=sys.stderr)
+                return 2
+            scan_topic, odom_topic = robots[0].scan_topic, robots[0].odom_topic or odom_topic
+            robots = ()
     opts = ReplayOptions(
         log=args.log, relations=args.relations, matcher=args.matcher,
         use_odometry=args.use_odometry, split=args.split, serial=args.serial,
@@ -129,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
         initial_poses_from=args.initial_poses_from, progress=args.progress,
         odometry_prior=args.odometry_prior,
         gate_distance=gate[0], gate_angle=gate[1],
-        scan_topic=scan_topic, odom_topic=odom_topic, laser_offset=args.laser_offset)
+        scan_topic=scan_topic, odom_topic=odom_topic, laser_offset=args.laser_offset,
+        robots=robots)
     try:
         report = run_replay(opts)
     except MrmapError as e:
