@@ -52,13 +52,13 @@ class RosPublisher:
 
     def __init__(self, session: zenoh.Session, node: RosNode, topic: str, msgtype: str,
                  qos: rz.Qos):
-        self.fqn = rz.fully_qualified("", topic)
+        self.fqn = rz.fully_qualified(node.namespace, topic)
         self.msgtype = msgtype
         h = rz.type_hash(node.typestore, msgtype)
         self.key = rz.topic_key(node.domain, self.fqn, msgtype, h)
         self.token_key = rz.endpoint_token("MP", node.domain, node.zid, node.nid,
-                                           node.next_entity_id(), "", node.name, self.fqn,
-                                           msgtype, h, qos)
+                                           node.next_entity_id(), node.namespace, node.name,
+                                           self.fqn, msgtype, h, qos)
         self.gid = rz.entity_gid(self.token_key)
         self._ts = node.typestore
         self._seq = 0
@@ -73,9 +73,13 @@ class RosPublisher:
         self._token = session.liveliness().declare_token(self.token_key)
 
     def publish(self, msg) -> None:
+        self.put_raw(bytes(self._ts.serialize_cdr(msg, self.msgtype)))
+
+    def put_raw(self, cdr: bytes) -> None:
+        """Serialized CDR, with the next attachment (seq, now, GID)."""
         self._seq += 1
         attachment = rz.Attachment(self._seq, time.time_ns(), self.gid).encode()
-        self._pub.put(bytes(self._ts.serialize_cdr(msg, self.msgtype)), attachment=attachment)
+        self._pub.put(cdr, attachment=attachment)
 
     def undeclare(self) -> None:
         self._token.undeclare()
@@ -85,12 +89,14 @@ class RosPublisher:
 class RosNode:
     """A ROS 2 node as rmw_zenoh announces it: its NN token and its entities' ids."""
 
-    def __init__(self, session: zenoh.Session, domain: int, name: str, typestore):
+    def __init__(self, session: zenoh.Session, domain: int, name: str, typestore,
+                 namespace: str = ""):
         self.domain, self.name, self.typestore = domain, name, typestore
+        self.namespace = namespace
         self.zid = str(session.info.zid())
         self.nid = 0
         self._eid = 0
-        self.token_key = rz.node_token(domain, self.zid, self.nid, "", name)
+        self.token_key = rz.node_token(domain, self.zid, self.nid, namespace, name)
         self._token = session.liveliness().declare_token(self.token_key)
 
     def next_entity_id(self) -> int:

@@ -2,11 +2,13 @@
 rmw_zenoh's keys (protocol.rmw_zenoh; CDR decoded by rosbags), with no ROS installed.
 
 It pairs scans with odometry as ZenohRawSource does (each scan takes the odometry at its
-stamp, interpolated); only the decoding differs. The agent shows up in the ROS graph as node
-``/<namespace>/mrmap_agent_<robot>`` with one subscription token per topic. A laser mounted
-off the base (`RosConfig.laser_offset`) is the scans' mount: the agent then maps the
-laser's frame (sources.sensor_frame), as the bag reader does. Subscriptions use rmw_zenoh's
-key for the exact type hash, so a publisher of another definition of the type is not heard.
+stamp, interpolated); only the decoding differs, and a frame's capture time is the
+publisher's source timestamp from the attachment (same host, or clocks in sync). The agent
+shows up in the ROS graph as node ``/<namespace>/mrmap_agent_<robot>`` with one
+subscription token per topic. A laser mounted off the base (`RosConfig.laser_offset`) is
+the scans' mount: the agent then maps the laser's frame (sources.sensor_frame), as the bag
+reader does. Subscriptions use rmw_zenoh's key for the exact type hash, so a publisher of
+another definition of the type is not heard.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 
 from protocol import rmw_zenoh as rz
 from protocol import ros_messages as rm
+from protocol.errors import ProtocolError
 from protocol.messages import Odometry, Pose2, Scan
 from protocol.rosbag import stamp_of, yaw_of
 
@@ -40,6 +43,18 @@ def scan_of_laser_scan(msg, mount: Pose2 | None = None) -> Scan:
     return Scan(stamp_of(msg.header), float(msg.angle_min), float(msg.angle_increment),
                 float(msg.range_min), float(msg.range_max), ranges,
                 tuple(float(v) for v in mount) if mount is not None else (0.0, 0.0, 0.0))
+
+
+def source_time(sample) -> float | None:
+    """The publisher's wall clock at the put [s, Unix time], from the rmw_zenoh attachment
+    (None: no valid attachment). A frame's capture time: latency then includes the link."""
+    att = sample.attachment
+    if att is None:
+        return None
+    try:
+        return rz.Attachment.decode(att.to_bytes()).source_timestamp_ns * 1e-9
+    except ProtocolError:
+        return None
 
 
 class Ros2Source(ZenohRawSource):
@@ -78,23 +93,23 @@ class Ros2Source(ZenohRawSource):
                 "MS", self.ros.domain, zid, 0, eid, self.ros.namespace, node, fqn, msgtype,
                 h, qos)))
             handler = handlers[what]
-            out.append(session.declare_subscriber(self.keys[what],
-                                                  lambda s, f=handler: f(s.payload.to_bytes())))
+            out.append(session.declare_subscriber(
+                self.keys[what], lambda s, f=handler: f(s.payload.to_bytes(), source_time(s))))
         log.info("robot %s: ROS 2 scan on %s, odometry on %s", self.robot_id,
                  self.keys["scan"], self.keys["odom"])
         return out
 
     # Zenoh threads: decode + enqueue only
-    def on_laser_scan(self, payload: bytes) -> None:
+    def on_laser_scan(self, payload: bytes, at: float | None = None) -> None:
         try:
             scan = scan_of_laser_scan(self._ts.deserialize_cdr(payload, rm.LASER_SCAN_TYPE),
                                       self._mount)
         except Exception as e:  # noqa: BLE001 - any malformed CDR is refused, not raised
             self._refuse("LaserScan", e)
             return
-        self._inbox.put(("scan", scan, time.time()))
+        self._inbox.put(("scan", scan, time.time() if at is None else at))
 
-    def on_ros_odometry(self, payload: bytes) -> None:
+    def on_ros_odometry(self, payload: bytes, at: float | None = None) -> None:
         try:
             msg = self._ts.deserialize_cdr(payload, rm.ODOMETRY_TYPE)
             p = msg.pose.pose
@@ -103,7 +118,7 @@ class Ros2Source(ZenohRawSource):
             self._refuse("Odometry", e)
             return
         self._inbox.put(("odom", Odometry(self.robot_id, stamp_of(msg.header), pose),
-                         time.time()))
+                         time.time() if at is None else at))
 
     def _refuse(self, what: str, e: Exception) -> None:
         self.refused += 1

@@ -18,12 +18,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=120.0,
                         help="simulated seconds (0 = until stopped)")
     parser.add_argument("--fast", action="store_true", help="not paced to real time")
+    parser.add_argument("--ros2", action="store_true",
+                        help="publish as a ROS 2 robot over rmw_zenoh instead: LaserScan on "
+                             "/<robot>/scan, Odometry on /<robot>/odom (for `mrmap agent "
+                             "--source ros2 --ros-namespace /<robot>`)")
+    parser.add_argument("--ros-domain", type=int, default=0, metavar="N")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
 
 
 def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_size: int,
-                  seed: int, duration_s: float, fast: bool, stop) -> int:
+                  seed: int, duration_s: float, fast: bool, stop, ros2_domain: int | None = None
+                  ) -> int:
     """Drive the body and publish odometry, truth, then the scan of every frame;
     returns the number of scans published."""
     import zenoh
@@ -34,6 +40,10 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
     from robot_agent.sources import SimSource
 
     source = SimSource(world, robot_id, fleet_size, seed, duration_s, fast)
+    if ros2_domain is not None:
+        from deploy.ros2_talker import run_ros2_driver
+
+        return run_ros2_driver(conf_json5, source, robot_id, ros2_domain, stop)
     published = 0
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         reliable = {"reliability": zenoh.Reliability.RELIABLE,
@@ -68,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         n = run_sim_robot(config_from_args(args), args.robot, args.fleet, args.world,
                           args.fleet_size, args.seed, args.duration, args.fast,
-                          stop_on_signals())
+                          stop_on_signals(), args.ros_domain if args.ros2 else None)
     except MrmapError as e:
         print(f"mrmap sim-robot: {e}", file=sys.stderr)
         return 2
