@@ -1,7 +1,7 @@
 """End-to-end latency of the distributed system: a scan captured by an agent -> registered
 by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms].
 
-    python3 -m bench.latency [--duration 30] [--robots 3] [--fast]
+    python3 -m bench.latency [--duration 30] [--robots 3] [--fast] [--source sim|ros2]
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
 office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
@@ -34,7 +34,15 @@ def main(argv=None) -> int:
                    help="every agent simulates the whole fleet (the demo's default); default: "
                         "its own body only, as a robot runs only its own sensors")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--source", choices=("sim", "ros2"), default="sim",
+                   help="sim: agents simulating their robots (default); ros2: ROS 2 drivers "
+                        "on rmw_zenoh against msgpack drivers, side by side "
+                        "(bench/driver_latency.py)")
     args = p.parse_args(argv)
+    if args.source == "ros2":
+        from bench.driver_latency import main as driver_main
+
+        return driver_main(args)
 
     from deploy.demo_options import DemoOptions
     from deploy.distributed import run_distributed_demo
