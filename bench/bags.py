@@ -34,8 +34,8 @@ POSE_TOLERANCE_M = 1e-3  # [m] largest pose difference from the CARMEN trajector
 
 
 def _replay(log: Path, relations: Path, out: Path, max_scans):
-    from deploy.replay import ReplayOptions, run_replay
-    from protocol.tum import read_tum
+    from mrmap.deploy.replay import ReplayOptions, run_replay
+    from mrmap.protocol.tum import read_tum
 
     t0 = time.process_time()
     report = run_replay(ReplayOptions(log=log, relations=relations, serial=True, out=out,
@@ -45,8 +45,8 @@ def _replay(log: Path, relations: Path, out: Path, max_scans):
 
 
 def run_log(name: str, out: Path, max_scans) -> list[dict]:
-    from protocol.log_files import read_log
-    from protocol.rosbag_write import write_bag
+    from mrmap.protocol.log_files import read_log
+    from mrmap.protocol.rosbag_write import write_bag
 
     log_path, rel, _published = LOGS[name]
     carmen = DATASETS / log_path

@@ -29,8 +29,8 @@ TARGET_P99_MS = 25.0
 def run_source(source: str, robots: int, duration: float, seed: int, out: Path) -> dict:
     import zenoh
 
-    from deploy.demo_options import DemoOptions
-    from deploy.distributed import (
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.distributed import (
         CENTER_START_TIMEOUT_S,
         ChildProcesses,
         FleetWatch,
@@ -45,8 +45,8 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path) 
         wait_for,
         write_center_config,
     )
-    from deploy.serial import mapping_config
-    from sim2d.world import load_world
+    from mrmap.deploy.serial import mapping_config
+    from mrmap.sim2d.world import load_world
 
     opts = DemoOptions(robots=robots, duration=duration, seed=seed, out=out, progress=False)
     world = load_world(opts.world)

@@ -44,8 +44,8 @@ def main(argv=None) -> int:
 
         return driver_main(args)
 
-    from deploy.demo_options import DemoOptions
-    from deploy.distributed import run_distributed_demo
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.distributed import run_distributed_demo
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
     opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,

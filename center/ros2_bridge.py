@@ -24,14 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from mapping.grid import to_occupancy_int8
-from protocol import keys
-from protocol import rmw_zenoh as rz
-from protocol import ros_messages as rm
-from protocol.codec import decode
-from protocol.errors import DecodeError, KeyExprError
-from protocol.mapserver import SAVE_FREE_THRESH, SAVE_OCCUPIED_THRESH
-from protocol.messages import PoseStamped, Tile
+from mrmap.mapping.grid import to_occupancy_int8
+from mrmap.protocol import keys
+from mrmap.protocol import rmw_zenoh as rz
+from mrmap.protocol import ros_messages as rm
+from mrmap.protocol.codec import decode
+from mrmap.protocol.errors import DecodeError, KeyExprError
+from mrmap.protocol.mapserver import SAVE_FREE_THRESH, SAVE_OCCUPIED_THRESH
+from mrmap.protocol.messages import PoseStamped, Tile
 
 log = logging.getLogger("mrmap.center.ros2")
 

@@ -11,13 +11,13 @@ import argparse
 import json
 import socket
 
-from protocol.endpoints import (
+from mrmap.protocol.endpoints import (
     DEFAULT_CENTER_PORT,
     LOOPBACK_EPHEMERAL_ENDPOINT,
     config_from_args,
     zenoh_config_json,
 )
-from protocol.errors import EndpointConfigError
+from mrmap.protocol.errors import EndpointConfigError
 
 
 def port_taken(host: str = "127.0.0.1", port: int = DEFAULT_CENTER_PORT,

@@ -5,10 +5,10 @@ drivers do) with the rmw_zenoh attachment and node / publisher tokens. `mrmap si
 
 from __future__ import annotations
 
-from center.ros2_bridge import RosNode, RosPublisher
-from protocol import rmw_zenoh as rz
-from protocol import ros_messages as rm
-from protocol.messages import Pose2, Scan
+from mrmap.center.ros2_bridge import RosNode, RosPublisher
+from mrmap.protocol import rmw_zenoh as rz
+from mrmap.protocol import ros_messages as rm
+from mrmap.protocol.messages import Pose2, Scan
 
 
 class Ros2Talker:

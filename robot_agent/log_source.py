@@ -15,9 +15,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from protocol.log_files import read_log
-from protocol.messages import Pose2
-from protocol.rosbag import RobotTopics
+from mrmap.protocol.log_files import read_log
+from mrmap.protocol.messages import Pose2
+from mrmap.protocol.rosbag import RobotTopics
 
 from .errors import AgentError
 from .sources import Frame
@@ -39,7 +39,7 @@ class LogSource:
             log = read_log(path, max_range=usable_range, topics=topics,
                            laser_offset=laser_offset)
         else:
-            from protocol.carmen import read_carmen
+            from mrmap.protocol.carmen import read_carmen
 
             log = read_carmen(path, max_range=usable_range, no_return=no_return)
         n = len(log.scans)

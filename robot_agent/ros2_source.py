@@ -18,11 +18,11 @@ import time
 
 import numpy as np
 
-from protocol import rmw_zenoh as rz
-from protocol import ros_messages as rm
-from protocol.errors import ProtocolError
-from protocol.messages import Odometry, Pose2, Scan
-from protocol.rosbag import stamp_of, yaw_of
+from mrmap.protocol import rmw_zenoh as rz
+from mrmap.protocol import ros_messages as rm
+from mrmap.protocol.errors import ProtocolError
+from mrmap.protocol.messages import Odometry, Pose2, Scan
+from mrmap.protocol.rosbag import stamp_of, yaw_of
 
 from .config import RosConfig
 from .sources import ZenohRawSource

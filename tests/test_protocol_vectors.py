@@ -1,7 +1,7 @@
 """The wire protocol's test vectors (tests/data/vectors/, msgpack bytes beside their JSON
 reading) and docs/protocol.md: the codec reads every valid vector to its fields, writes the
 fields back to the same bytes, refuses every bad one; the committed files are what
-`python -m protocol.docgen` generates from protocol/ (so neither can drift from the code)."""
+`python -m mrmap.protocol.docgen` generates from protocol/ (so neither can drift from the code)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol import codec, docgen, keys
-from protocol.errors import DecodeError
-from protocol.messages import Scan
+from mrmap.protocol import codec, docgen, keys
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Scan
 
 VECTORS = Path(__file__).parent / "data" / "vectors"
 NAMES = sorted(p.stem for p in VECTORS.glob("*.json"))
@@ -54,7 +54,7 @@ def test_a_scan_without_mount_is_a_laser_at_the_base_and_its_bytes_are_unchanged
 
 
 def test_generated_files_are_up_to_date():
-    assert docgen.main(["--check"]) == 0, "run python -m protocol.docgen"
+    assert docgen.main(["--check"]) == 0, "run python -m mrmap.protocol.docgen"
     assert (docgen.DOC_PATH).read_text() == docgen.render()
 
 
@@ -66,7 +66,7 @@ def test_every_field_and_key_is_documented():
 
 
 def test_a_mounted_laser_is_mapped_in_its_own_frame():
-    from robot_agent.sources import Frame, sensor_frame
+    from mrmap.robot_agent.sources import Frame, sensor_frame
 
     scan = Scan(1.0, 0.0, 0.1, 0.1, 10.0, np.ones(3, dtype=np.float32), (0.5, 0.0, 0.0))
     f = sensor_frame(Frame(1.0, scan, (1.0, 2.0, np.pi / 2), None, 0.0))

@@ -12,13 +12,13 @@ import struct
 import numpy as np
 import pytest
 
-from deploy.ros2_port import default_port_conf
-from protocol import rmw_zenoh as rz
-from protocol import ros_messages as rm
-from protocol.endpoints import Role, add_endpoint_arguments
-from protocol.errors import EndpointConfigError, ProtocolError
-from protocol.messages import Scan
-from robot_agent.ros2_source import scan_of_laser_scan
+from mrmap.deploy.ros2_port import default_port_conf
+from mrmap.protocol import rmw_zenoh as rz
+from mrmap.protocol import ros_messages as rm
+from mrmap.protocol.endpoints import Role, add_endpoint_arguments
+from mrmap.protocol.errors import EndpointConfigError, ProtocolError
+from mrmap.protocol.messages import Scan
+from mrmap.robot_agent.ros2_source import scan_of_laser_scan
 
 TS = rm.ros2_typestore()
 STRING_HASH = rz.type_hash(TS, "std_msgs/msg/String")
@@ -100,7 +100,7 @@ def test_cdr_round_trips_through_rosbags():
         pytest.approx((-1.5, 0.01, 30.0))
     np.testing.assert_array_equal(back.ranges, ranges)
     odom = _roundtrip(rm.odometry_msg(TS, 5.0, (1.0, -2.0, 0.7)), rm.ODOMETRY_TYPE)
-    from protocol.rosbag import yaw_of
+    from mrmap.protocol.rosbag import yaw_of
 
     assert (odom.pose.pose.position.x, odom.pose.pose.position.y) == (1.0, -2.0)
     assert yaw_of(odom.pose.pose.orientation) == pytest.approx(0.7)

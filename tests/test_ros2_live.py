@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from deploy.distributed import ChildProcesses, cli_argv, free_port, member_conf, wait_for
-from deploy.replay import ReplayOptions, _write_center_toml, replay_config, run_replay
-from mapping.metrics import map_accuracy
-from protocol import rmw_zenoh as rz
-from protocol import ros_messages as rm
-from protocol.carmen import read_carmen
-from protocol.mapserver import load_map
-from protocol.rosbag_write import write_bag
+from mrmap.deploy.distributed import ChildProcesses, cli_argv, free_port, member_conf, wait_for
+from mrmap.deploy.replay import ReplayOptions, _write_center_toml, replay_config, run_replay
+from mrmap.mapping.metrics import map_accuracy
+from mrmap.protocol import rmw_zenoh as rz
+from mrmap.protocol import ros_messages as rm
+from mrmap.protocol.carmen import read_carmen
+from mrmap.protocol.mapserver import load_map
+from mrmap.protocol.rosbag_write import write_bag
 
 EXCERPT = Path(__file__).parent / "data" / "intel_excerpt.clf.gz"
 SCAN_PERIOD_S = 0.025  # 40 Hz

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.replay import ReplayOptions, run_replay
-from protocol.carmen import read_carmen
-from protocol.errors import FormatError
-from protocol.rosbag import RobotTopics, parse_robot_topics, read_bag
-from protocol.rosbag_write import write_bag
-from protocol.tum import read_tum
+from mrmap.deploy.replay import ReplayOptions, run_replay
+from mrmap.protocol.carmen import read_carmen
+from mrmap.protocol.errors import FormatError
+from mrmap.protocol.rosbag import RobotTopics, parse_robot_topics, read_bag
+from mrmap.protocol.rosbag_write import write_bag
+from mrmap.protocol.tum import read_tum
 
 EXCERPT = Path(__file__).parent / "data" / "intel_excerpt.clf.gz"  # intel's first 400 scans
 INTEL = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "intel" / \
@@ -75,7 +75,7 @@ def test_topics_are_named_or_refused_in_one_line(tmp_path):
 def test_cli_refuses_a_bag_without_scans_in_one_line(tmp_path):
     log = read_carmen(EXCERPT)
     path = write_bag(tmp_path / "b.bag", log, "ros1", stop=5, scan_topic="/front")
-    proc = subprocess.run([sys.executable, "-m", "deploy.cli", "replay", str(path),
+    proc = subprocess.run([sys.executable, "-m", "mrmap.deploy.cli", "replay", str(path),
                            "--scan-topic", "/nope", "--serial", "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
@@ -116,7 +116,7 @@ def _two_robot_bag(tmp_path: Path, kind: str = "mcap") -> Path:
     time (r1's stamps moved back onto r0's clock)."""
     from dataclasses import replace
 
-    from protocol.rosbag_write import BagRobot, write_robots_bag
+    from mrmap.protocol.rosbag_write import BagRobot, write_robots_bag
 
     log = read_carmen(EXCERPT)
     shift = log.scans[200].stamp - log.scans[0].stamp
@@ -129,7 +129,7 @@ def _two_robot_bag(tmp_path: Path, kind: str = "mcap") -> Path:
 def test_two_robots_of_one_bag_replay_together(tmp_path):
     bag = _two_robot_bag(tmp_path)
     log = read_carmen(EXCERPT)
-    proc = subprocess.run([sys.executable, "-m", "deploy.cli", "replay", str(bag), "--serial",
+    proc = subprocess.run([sys.executable, "-m", "mrmap.deploy.cli", "replay", str(bag), "--serial",
                            "--quiet", "--robot", "r0=/r0/scan,/r0/odom",
                            "--robot", "r1=/r1/scan,/r1/odom", "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=300)

@@ -11,7 +11,7 @@ SWITCH_INTERVAL_S = 0.0002
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--config", type=Path, default=None,
                         help="center TOML (roster of robots with initial poses, output, timing)")
@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _center_conf(args: argparse.Namespace) -> str:
     """The center's Zenoh config; with no endpoint flags and the default port taken (by
     rmw_zenohd, say), --ros2 joins that router as its peer, otherwise it says what to do."""
-    from deploy.ros2_port import default_port_conf
+    from mrmap.deploy.ros2_port import default_port_conf
 
     return default_port_conf(args)
 
@@ -44,7 +44,7 @@ def _center_conf(args: argparse.Namespace) -> str:
 def _ros2_bridge(args: argparse.Namespace, config):
     if not args.ros2:
         return None
-    from center.ros2_bridge import Ros2BridgeConfig, start_ros2_bridge
+    from mrmap.center.ros2_bridge import Ros2BridgeConfig, start_ros2_bridge
 
     bridge = Ros2BridgeConfig(fleet=config.fleet, domain=args.ros_domain)
     return lambda session: start_ros2_bridge(session, bridge, config.grid.resolution,
@@ -52,9 +52,9 @@ def _ros2_bridge(args: argparse.Namespace, config):
 
 
 def run(args: argparse.Namespace) -> int:
-    from center.config import CenterConfig, RobotEntry, load_center_config
-    from center.server import run_center
-    from protocol.errors import MrmapError
+    from mrmap.center.config import CenterConfig, RobotEntry, load_center_config
+    from mrmap.center.server import run_center
+    from mrmap.protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
 
