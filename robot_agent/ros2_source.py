@@ -79,9 +79,9 @@ class Ros2Source(ZenohRawSource):
         """The map frame starts at the robot's first pose (as slam_toolbox's does)."""
         return (0.0, 0.0, 0.0)
 
-    def subscribe(self, session) -> list:
-        """Declare the subscribers and the graph's tokens on `session`; returns what the
-        caller undeclares."""
+    def subscribe(self, session, fleet: str = "", robot_id: str = "") -> list:
+        """Declare the subscribers and the graph's tokens on `session` (ROS 2 keys: no
+        fleet); returns what the caller undeclares."""
         zid = str(session.info.zid())
         node = f"mrmap_agent_{self.robot_id}"
         out = [session.liveliness().declare_token(
