@@ -150,7 +150,7 @@ def test_ros2_robot_mapped_live_and_map_seen_by_a_ros_subscriber(tmp_path):
     h, w = saved.trinary.shape
     window = cells[r0:r0 + h, c0:c0 + w]
     np.testing.assert_array_equal(window, saved.trinary)
-    assert (np.delete(cells.reshape(-1), [], 0) != -1).sum() == (saved.trinary != -1).sum()
+    assert (cells != -1).sum() == (saved.trinary != -1).sum()  # nothing known outside it
 
     replay_map = load_map(tmp_path / "replay" / "map.yaml")
     acc = map_accuracy(replay_map.trinary, replay_map.origin[:2], cells, origin, res)
