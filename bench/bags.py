@@ -20,12 +20,16 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.logs import DATASETS, LOGS
+if not __package__:  # run as `python bench/bags.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.logs import DATASETS, LOGS  # noqa: E402
 
 KINDS = ("ros1", "sqlite3", "mcap")
 MOUNT = (0.1, 0.0, 0.0)  # [m, m, rad] a laser 10 cm ahead of the base

@@ -40,6 +40,8 @@ def main(argv=None) -> int:
                         "(bench/driver_latency.py)")
     args = p.parse_args(argv)
     if args.source == "ros2":
+        if not __package__:  # run as a file: `bench` lives in the repository root
+            sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
         from bench.driver_latency import main as driver_main
 
         return driver_main(args)
