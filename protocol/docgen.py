@@ -112,6 +112,9 @@ FIELD_DOCS = {
     (Stats, "rejected"): ("map robot -> count", "refused per robot"),
     (Stats, "latency_p50_ms"): ("ms", "capture -> applied, median"),
     (Stats, "latency_p99_ms"): ("ms", "capture -> applied, 99th percentile"),
+    (Stats, "latency_excluded"): ("", "registrations left out of the percentiles: a "
+                                      "disagreeing clock made their latency negative or "
+                                      "absurd"),
 }
 
 _WIRE_TYPES = {"float": "float64", "int": "int", "str": "string", "bool": "bool",
