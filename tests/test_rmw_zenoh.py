@@ -146,3 +146,48 @@ def test_default_port_taken_joins_it_with_ros2_or_says_what_to_do():
         conf = json.loads(default_port_conf(_center_args("--listen", "tcp/127.0.0.1:1"),
                                             port=port))
         assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:1"]
+
+
+def test_sim_robot_ros2_driver_publishes_what_a_ros_subscriber_decodes():
+    """`mrmap sim-robot --ros2`'s driver: LaserScan / Odometry CDR on the rmw_zenoh keys of
+    namespace /r0, each with a 33-byte attachment whose GID is its MP token's."""
+    import threading
+    import time
+
+    import zenoh
+
+    from mrmap.deploy.distributed import free_port
+    from mrmap.deploy.ros2_talker import run_ros2_driver
+    from mrmap.protocol.endpoints import zenoh_config_json
+    from mrmap.robot_agent.sources import SimSource
+
+    port = free_port()
+    listen = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
+    member = zenoh_config_json("peer", connect=[f"tcp/127.0.0.1:{port}"],
+                               listen=["tcp/127.0.0.1:0"])
+    scan_key = rz.topic_key(0, "/r0/scan", rm.LASER_SCAN_TYPE,
+                            rz.type_hash(TS, rm.LASER_SCAN_TYPE))
+    got, lock = [], threading.Lock()
+
+    def on_scan(sample):
+        with lock:
+            got.append((sample.payload.to_bytes(), sample.attachment.to_bytes()))
+
+    with zenoh.open(zenoh.Config.from_json5(listen)) as session:
+        sub = session.declare_subscriber(scan_key, on_scan)
+        source = SimSource("office_maze", "r0", 3, 0, 1.0, True)
+        n = run_ros2_driver(member, source, "r0", 0, threading.Event())
+        tokens = [str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**",
+                                                                        timeout=1)
+                  if r.ok is not None]
+        deadline = time.monotonic() + 5
+        while len(got) < n and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sub.undeclare()
+    assert n == 40 and len(got) >= n - 2  # 1 s at 40 Hz; the last may be in flight at close
+    assert tokens == []  # the driver's tokens went with its session
+    payload, attachment = got[0]
+    msg = TS.deserialize_cdr(payload, rm.LASER_SCAN_TYPE)
+    assert msg.header.frame_id == "r0/laser" and len(msg.ranges) > 100
+    att = rz.Attachment.decode(attachment)
+    assert att.sequence_number == 1 and len(att.gid) == 16
