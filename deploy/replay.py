@@ -56,9 +56,11 @@ from mrmap.mapping.kummerle import kummerle_metric
 from mrmap.mapping.matching import MatcherKind
 from mrmap.mapping.pipeline import SerialMapper
 from mrmap.mapping.warm_up import warm_kernels
-from mrmap.protocol.carmen import CarmenLog, read_carmen, read_relations
+from mrmap.protocol.carmen import CarmenLog, read_relations
 from mrmap.protocol.errors import MrmapError
 from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.log_files import read_log
+from mrmap.protocol.rosbag import RobotTopics
 
 from . import outputs
 
@@ -97,6 +99,14 @@ class ReplayOptions:
     initial_poses_from: Path | None = None  # TUM of a single-robot run (--split)
     progress: bool = True
     odometry_prior: bool = True  # hector: LOG_ODOMETRY_PRIOR (with odometry only)
+    # a ROS bag: its topics (None: found from the bag's types) and the laser mount
+    # (x [m], y [m], yaw [rad]; None: from /tf_static)
+    scan_topic: str | None = None
+    odom_topic: str | None = None
+    laser_offset: tuple[float, float, float] | None = None
+    # a bag of several robots recorded together: each one's topics (robot id, scan, odom);
+    # they replay at once on one map, each starting at its odometry pose of its first scan
+    robots: tuple[RobotTopics, ...] = ()
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -114,6 +124,9 @@ class ReplaySpan:
     first: int  # index in the log of the first replayed scan
     stop: int  # one past the last
     segments: tuple[tuple[int, int], ...]  # per robot: [a, b) in log scan indices
+    # robots recorded together (a multi-robot bag: one segment each, on one clock) and their
+    # topics; empty: one robot's log, cut into time-disjoint segments r0, r1, ...
+    robots: tuple[RobotTopics, ...] = ()
 
     @property
     def stamps(self) -> np.ndarray:
@@ -121,6 +134,8 @@ class ReplaySpan:
 
     @property
     def robot_ids(self) -> list[str]:
+        if self.robots:
+            return [r.robot_id for r in self.robots]
         return [f"r{k}" for k in range(len(self.segments))]
 
 
@@ -160,8 +175,33 @@ def split_segments(first: int, stop: int, k: int) -> tuple[tuple[int, int], ...]
     return tuple((edges[i], edges[i + 1]) for i in range(k))
 
 
+def load_robots_span(opts: ReplayOptions) -> ReplaySpan:
+    """Several robots of one bag: their scans one after the other in one CarmenLog, one
+    segment each."""
+    if opts.split > 1 or opts.first_scan or opts.max_scans is not None:
+        raise ReplayError("several --robot: --split, --first-scan and --max-scans do not apply")
+    ids = [r.robot_id for r in opts.robots]
+    if len(set(ids)) != len(ids):
+        raise ReplayError(f"--robot: robot ids repeat ({', '.join(ids)})")
+    logs = [read_log(opts.log, max_range=opts.usable_range, topics=r,
+                     laser_offset=opts.laser_offset) for r in opts.robots]
+    edges = np.cumsum([0] + [len(g.scans) for g in logs])
+    merged = replace(logs[0], scans=[s for g in logs for s in g.scans],
+                     scan_odom=np.vstack([g.scan_odom for g in logs]),
+                     scan_pose=np.vstack([g.scan_pose for g in logs]),
+                     odom=np.vstack([g.odom for g in logs]),
+                     topics={r.robot_id: g.topics for r, g in zip(opts.robots, logs,
+                                                                  strict=True)})
+    segments = tuple((int(edges[k]), int(edges[k + 1])) for k in range(len(logs)))
+    return ReplaySpan(merged, 0, int(edges[-1]), segments, tuple(opts.robots))
+
+
 def load_span(opts: ReplayOptions) -> ReplaySpan:
-    log = read_carmen(opts.log, max_range=opts.usable_range)
+    if len(opts.robots) > 1:
+        return load_robots_span(opts)
+    log = read_log(opts.log, max_range=opts.usable_range,
+                   topics=RobotTopics("r0", opts.scan_topic, opts.odom_topic),
+                   laser_offset=opts.laser_offset)
     n = len(log.scans)
     if n == 0:
         raise ReplayError(f"{opts.log}: no laser scans (FLASER / ROBOTLASER1 lines)")
@@ -229,7 +269,7 @@ def interleaved_order(span: ReplaySpan) -> list[tuple[str, int]]:
     stamps = span.log.scan_stamps
     keys, items = [], []
     for rid, (a, b) in zip(span.robot_ids, span.segments, strict=True):
-        rel = stamps[a:b] - stamps[a]
+        rel = stamps[a:b] - (0.0 if span.robots else stamps[a])  # together: one clock
         keys.append(rel)
         items.extend((rid, k) for k in range(a, b))
     order = np.argsort(np.concatenate(keys), kind="stable")
@@ -290,6 +330,10 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
     start = tuple(float(v) for v in span.log.scan_odom[span.first])
     if len(span.segments) == 1:
         return {"r0": start}, {"source": "odometry pose of the first replayed scan"}
+    if span.robots:
+        return ({rid: tuple(float(v) for v in span.log.scan_odom[a])
+                 for rid, (a, _b) in zip(span.robot_ids, span.segments, strict=True)},
+                {"source": "each robot's odometry pose at its first scan (one shared frame)"})
     if opts.initial_poses_from is not None:
         from mrmap.protocol.tum import read_tum
 
@@ -371,7 +415,7 @@ def evaluate_relations(span: ReplaySpan, trajectories: dict, relations: np.ndarr
     out["kummerle"] = kummerle_metric(stamps, poses, rel)
     out["kummerle_odometry"] = kummerle_metric(
         span.stamps, span.log.scan_odom[span.first:span.stop], rel)
-    if len(span.segments) > 1:
+    if len(span.segments) > 1 and not span.robots:
         starts = span.log.scan_stamps[[a for a, _ in span.segments]]
         same = segment_of(rel[:, 0], starts) == segment_of(rel[:, 1], starts)
         out["kummerle_intra"] = kummerle_metric(stamps, poses, rel[same])
@@ -404,6 +448,8 @@ def finish(opts: ReplayOptions, span: ReplaySpan, store: TileStore, trajectories
         "sensor": _sensor_summary(log, span),
         "log_seconds": float(span.stamps[-1] - span.stamps[0]),
     })
+    if getattr(log, "topics", None):
+        report["bag"] = log.topics
     if opts.relations is not None:
         report.update(evaluate_relations(span, trajectories, read_relations(opts.relations)))
     return report
@@ -422,10 +468,16 @@ AGENT_BUDGET_S = 3600.0  # the longest a replay may take before it is called stu
 
 
 def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
-                       agents_dir: Path) -> list[str]:
+                       agents_dir: Path, topics: RobotTopics | None = None) -> list[str]:
+    """A replay agent's command line; topics: a robot of a multi-robot bag (it reads its own
+    topics, all of its scans)."""
     from .distributed import cli_argv
 
     x, y, th = pose
+    if topics is not None:
+        seg = (0, "")
+        opts = replace(opts, scan_topic=topics.scan_topic,
+                       odom_topic=topics.odom_topic or opts.odom_topic)
     argv = cli_argv("agent", "--robot", rid, "--source", "log", "--log", str(opts.log),
                     "--log-scans", f"{seg[0]}:{seg[1]}", "--initial-pose", f"{x!r},{y!r},{th!r}",
                     "--usable-range", repr(float(opts.usable_range)), "--matcher", opts.matcher,
@@ -436,6 +488,11 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
         argv.append("--no-odom")
     if not opts.odometry_prior:
         argv.append("--no-odom-prior")
+    for flag, value in (("--scan-topic", opts.scan_topic), ("--odom-topic", opts.odom_topic)):
+        if value is not None:
+            argv += [flag, value]
+    if opts.laser_offset is not None:
+        argv += ["--laser-offset", ",".join(repr(float(v)) for v in opts.laser_offset)]
     return argv
 
 
@@ -448,8 +505,9 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     agents_dir = out / "agents"
     bar = ProgressBar(span.stop - span.first, f"replay x{len(initial)}", opts.progress)
 
-    def argv_of(rid: str, seg):
-        return lambda port: _replay_agent_argv(opts, rid, seg, initial[rid], port, agents_dir)
+    def argv_of(rid: str, seg, topics):
+        return lambda port: _replay_agent_argv(opts, rid, seg, initial[rid], port, agents_dir,
+                                               topics)
 
     def progress(watch, poses, elapsed) -> None:
         if elapsed is None:
@@ -460,8 +518,10 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
                    f" registered {sum(s.registered.values())} queue {s.queue_depth}")
 
     run = run_fleet(out, center_toml,
-                    {rid: argv_of(rid, seg)
-                     for rid, seg in zip(span.robot_ids, span.segments, strict=True)},
+                    {rid: argv_of(rid, seg, topics)
+                     for rid, seg, topics in zip(span.robot_ids, span.segments,
+                                                 span.robots or (None,) * len(span.segments),
+                                                 strict=True)},
                     AGENT_BUDGET_S, on_poll=progress, count_poses=True)
     trajectories, _ = trajectories_of(run.summaries)
     counters = {}

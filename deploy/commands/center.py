@@ -27,14 +27,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="record every registration applied in "
                              "<out>/registrations_applied.jsonl (the fault harness's "
                              "exactly-once check; needs an out folder)")
+    parser.add_argument("--ros2", action="store_true",
+                        help="also publish /map, /map_metadata, /<robot>/pose and /tf as ROS 2 "
+                             "topics over rmw_zenoh (center/ros2_bridge.py); joins a Zenoh "
+                             "router (rmw_zenohd) already listening on the default port")
+    parser.add_argument("--ros-domain", type=int, default=0, metavar="N",
+                        help="--ros2: ROS_DOMAIN_ID (default %(default)s)")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.CENTER)
+
+
+def _center_conf(args: argparse.Namespace) -> str:
+    """The center's Zenoh config; with no endpoint flags and the default port taken (by
+    rmw_zenohd, say), --ros2 joins that router as its peer, otherwise it says what to do."""
+    from mrmap.deploy.ros2_port import default_port_conf
+
+    return default_port_conf(args)
+
+
+def _ros2_bridge(args: argparse.Namespace, config):
+    if not args.ros2:
+        return None
+    from mrmap.center.ros2_bridge import Ros2BridgeConfig, start_ros2_bridge
+
+    bridge = Ros2BridgeConfig(fleet=config.fleet, domain=args.ros_domain)
+    return lambda session: start_ros2_bridge(session, bridge, config.grid.resolution,
+                                             config.grid.tile_size)
 
 
 def run(args: argparse.Namespace) -> int:
     from mrmap.center.config import CenterConfig, RobotEntry, load_center_config
     from mrmap.center.server import run_center
-    from mrmap.protocol.endpoints import config_from_args
     from mrmap.protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
@@ -58,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
             config = replace(config, out_dir=args.out)
         if args.save_period is not None:
             config = replace(config, save_period_s=args.save_period)
-        conf = config_from_args(args)
+        conf = _center_conf(args)
         if args.ledger:
             from mrmap.protocol.registration_records import RegistrationRecords, applied_path
 
@@ -68,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
                 return 2
             records = RegistrationRecords(applied_path(config.out_dir))
         stop = stop_on_signals()
-        result = run_center(conf, config, stop, records)
+        result = run_center(conf, config, stop, records, on_session=_ros2_bridge(args, config))
     except MrmapError as e:
         print(f"mrmap center: {e}", file=sys.stderr)
         return 2
