@@ -30,6 +30,7 @@ from mapping.grid import TileStore
 from mapping.hector import match_hector
 from mapping.register import register_scan
 from protocol.messages import Scan
+from protocol.se2 import wrap_angle
 
 
 def build_map(rec: dict) -> tuple[TileStore, list[tuple[Scan, tuple]]]:
@@ -52,7 +53,7 @@ def build_map(rec: dict) -> tuple[TileStore, list[tuple[Scan, tuple]]]:
 def _errors(poses, truths) -> tuple[float, float]:
     p, t = np.asarray(poses), np.asarray(truths)
     dxy = np.hypot(p[:, 0] - t[:, 0], p[:, 1] - t[:, 1])
-    dth = np.abs((p[:, 2] - t[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    dth = np.abs(wrap_angle(p[:, 2] - t[:, 2]))
     return float(dxy.mean()), float(np.degrees(dth).mean())
 
 

@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import math
 
+from protocol.se2 import wrap
+
 from .errors import MappingError
 
 
@@ -52,7 +54,7 @@ class RegistrationGate:
         last = self.last_registered
         if last is not None:
             moved = math.hypot(x - last[0], y - last[1])
-            turned = abs((t - last[2] + math.pi) % (2.0 * math.pi) - math.pi)
+            turned = abs(wrap(t - last[2]))
             if moved < self.min_distance and turned < self.min_angle:
                 return False
         self.last_registered = (x, y, t)

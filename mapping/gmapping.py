@@ -63,6 +63,7 @@ import numpy as np
 from numba import njit
 
 from protocol.messages import Scan
+from protocol.se2 import wrap_angle_s
 
 from .config import GMappingConfig
 from .grid import LevelGrid, TileStore
@@ -316,7 +317,7 @@ def _match(ranges, scan_numbers, numbers, packed, origin, cell, gx, gy, gt):
             finished = False
             break
     _moves_covariance(moves, evals, ldelta, adelta, cov)
-    t = (cur_t + math.pi) % (2.0 * math.pi) - math.pi
+    t = wrap_angle_s(cur_t)
     converged = finished and 2 * matched >= n
     return cur_x, cur_y, t, best, converged, evals, cov
 
@@ -533,7 +534,7 @@ def _moves_covariance(moves, count, ldelta, adelta, cov):
     cov[:, :] = 0.0
     for k in range(count):
         d = (moves[k, 0] - mx, moves[k, 1] - my,
-             (moves[k, 2] - mt + math.pi) % (2.0 * math.pi) - math.pi)
+             wrap_angle_s(moves[k, 2] - mt))
         for a in range(3):
             for b in range(3):
                 cov[a, b] += w[k] * d[a] * d[b] / acc

@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit
 
 from protocol.messages import Scan
+from protocol.se2 import wrap_angle_s
 
 from .config import HectorConfig
 from .grid import TileStore
@@ -159,7 +160,7 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
             m_sum, rss = _accumulate(work, m, t, hess, grad)  # Eq. 9, 10
             used = m
             score = m_sum / m
-            off_u, off_v, off_t = u - prior_u, v - prior_v, _wrap(t - prior_t)
+            off_u, off_v, off_t = u - prior_u, v - prior_v, wrap_angle_s(t - prior_t)
             # Cauchy weights (iteratively reweighted): an odometry prediction the map puts
             # far off (stale or time-shifted odometry) loses its pull; a small offset, as
             # along a corridor, keeps it whole
@@ -200,7 +201,7 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
             converged = level_converged or (step < _SETTLED_CELLS * cell
                                             and abs(dt) < _SETTLED_ANGLE)
             _covariance(hess, rss, used, cell, cov)
-    t = (t + math.pi) % (2.0 * math.pi) - math.pi
+    t = wrap_angle_s(t)
     return x, y, t, score, converged, total_steps, cov
 
 
@@ -371,11 +372,6 @@ def _inverse_sym3(h, out):
     out[1, 2] = out[2, 1] = (b * c - a * e) * inv
     out[2, 2] = (a * d - b * b) * inv
     return True
-
-
-@njit(cache=True, inline="always")
-def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True)

@@ -19,15 +19,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from protocol.se2 import wrap_angle
+
 from .errors import MappingError
 
 
 class KummerleError(MappingError):
     """Bad input to the relative-pose metric (shapes, unsorted stamps)."""
-
-
-def _wrap(a):
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def poses_at(stamps, poses, query, *, exact_dt: float = 1e-6,
@@ -53,7 +51,7 @@ def poses_at(stamps, poses, query, *, exact_dt: float = 1e-6,
     gap = np.where(hi > lo, s[hi] - s[lo], 1.0)
     w = np.clip((q - s[lo]) / gap, 0.0, 1.0)
     out[:, :2] = p[lo, :2] + w[:, None] * (p[hi, :2] - p[lo, :2])
-    out[:, 2] = _wrap(p[lo, 2] + w * _wrap(p[hi, 2] - p[lo, 2]))
+    out[:, 2] = wrap_angle(p[lo, 2] + w * wrap_angle(p[hi, 2] - p[lo, 2]))
     out[exact_lo] = p[lo[exact_lo]]
     out[exact_hi] = p[hi[exact_hi]]
     return out, exact_lo | exact_hi | inside
@@ -70,9 +68,9 @@ def relative_errors(pose_i: np.ndarray, pose_j: np.ndarray, reference: np.ndarra
     # δ = x_i⁻¹ ⊕ x_j: the translation rotated into frame i
     delta_x = c * dx + s * dy
     delta_y = -s * dx + c * dy
-    delta_t = _wrap(pj[:, 2] - pi[:, 2])
+    delta_t = wrap_angle(pj[:, 2] - pi[:, 2])
     eps_t = np.hypot(delta_x - ref[:, 0], delta_y - ref[:, 1])
-    eps_r = np.abs(_wrap(delta_t - ref[:, 2]))
+    eps_r = np.abs(wrap_angle(delta_t - ref[:, 2]))
     return eps_t, eps_r
 
 

@@ -14,9 +14,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from protocol import se2
 from protocol.messages import Scan
 
-from . import se2
 from .config import MappingConfig
 from .errors import MappingError
 from .grid import TileStore

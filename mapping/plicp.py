@@ -17,6 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
+from protocol.se2 import wrap_angle_s
+
 _MIN_PAIRS = 6
 
 
@@ -110,7 +112,7 @@ def _plicp(ref, cur, x, y, t, max_iterations, max_dist, keep_fraction, eps_xy, e
         if math.hypot(sx, sy) < eps_xy and abs(st) < eps_t:
             converged = True
             break
-    t = (t + math.pi) % (2.0 * math.pi) - math.pi
+    t = wrap_angle_s(t)
     return x, y, t, converged, n_in, rms
 
 

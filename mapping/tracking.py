@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from protocol.messages import Scan
+from protocol.se2 import between, compose
 
 from .config import GatingConfig, GMappingConfig, HectorConfig
 from .errors import MappingError
@@ -21,6 +22,7 @@ from .gmapping import match_gmapping
 from .grid import TileStore
 from .hector import HectorMatcher
 from .matching import MatcherKind, MatchResult
+from .motion import odometry_increment, predict_pose
 from .plicp import plicp
 from .scan_points import scan_endpoints
 
@@ -75,41 +77,49 @@ class RobotTracker:
 
     def step(self, store: TileStore, scan: Scan, odom_pose=None,
              match: bool = True) -> TrackStep:
-        """One scan: predict, match against `store`, gate. odom_pose: the odometry pose at
-        the scan (x [m], y [m], theta [rad], odometry frame), or None. match=False: the
-        prediction is the pose (a map not yet worth matching against, e.g. an agent whose
-        own first registration is not back from the center)."""
+        """One scan: PositionUpdate -> Optimization against `store` -> the gate. odom_pose:
+        the odometry pose at the scan (x [m], y [m], theta [rad], odometry frame), or None.
+        match=False: the prediction is the pose (a map not yet worth matching against, e.g.
+        an agent whose own first registration is not back from the center)."""
         odom = None if odom_pose is None else tuple(map(float, odom_pose))
-        if not self._started and (self._initial_pose_known or not match):
-            # first scan: known initial pose, nothing to match against yet
+        if not self._started:
             self._started = True
-            self._remember(scan, odom)
-            return TrackStep(self.pose, self.gate.should_register(self.pose), None)
-        if not self._started:  # a guessed initial pose: match the first scan from it
-            self._started = True
+            if self._initial_pose_known or not match:
+                # first scan: known initial pose, nothing to match against yet
+                self._remember(scan, odom)
+                return TrackStep(self.pose, self.gate.should_register(self.pose), None)
+            # a guessed initial pose: the first scan is matched from it
             increment, measured = (0.0, 0.0, 0.0), False
         else:
             increment, measured = self._increment(scan, odom)
-        guess = _compose(self.pose, increment)  # Eq. 4
-        if not match:
-            self._previous, self.pose = self.pose, guess
-            self._remember(scan, odom)
-            return TrackStep(self.pose, self.gate.should_register(self.pose), None)
-        if self.matcher is MatcherKind.HECTOR:
-            # the odometry prior pulls toward the prediction only when there is a measured
-            # increment (wheel odometry or PLICP), never toward a constant-position guess
-            prior = guess if measured and not self._stale(increment) else None
-            match = self._hector.match(store, scan, guess, prior)
-            if measured:
-                match = self._check_slide(store, scan, guess, match, prior)
-            if match.score < self.hector.rescue_below_score:
-                match = self._rescue(store, scan, guess, match, prior)
-        else:
-            match = match_gmapping(store, scan, guess, self.gmapping)
+        prediction = self.position_update(increment)  # Eq. 4
+        result = self.optimize(store, scan, prediction, increment, measured) if match \
+            else None  # Eq. 5
         self._previous = self.pose
-        self.pose = match.pose
+        self.pose = prediction if result is None else result.pose
         self._remember(scan, odom)
-        return TrackStep(self.pose, self.gate.should_register(self.pose), match)
+        return TrackStep(self.pose, self.gate.should_register(self.pose), result)
+
+    def position_update(self, increment) -> tuple[float, float, float]:
+        """PositionUpdate (Eq. 4): the last pose moved by the robot-frame increment."""
+        return predict_pose(self.pose, increment)
+
+    def optimize(self, store: TileStore, scan: Scan, prediction, increment,
+                 measured: bool) -> MatchResult:
+        """Optimization (Eq. 5): the scan matched against the map from the prediction.
+        Hector: coarse to fine, then the slide check (a measured prediction only) and the
+        rescue of a poor match; gMapping: hill climbing."""
+        if self.matcher is not MatcherKind.HECTOR:
+            return match_gmapping(store, scan, prediction, self.gmapping)
+        # the odometry prior pulls toward the prediction only when there is a measured
+        # increment (wheel odometry or PLICP), never toward a constant-position guess
+        prior = prediction if measured and not self._stale(increment) else None
+        result = self._hector.match(store, scan, prediction, prior)
+        if measured:
+            result = self._check_slide(store, scan, prediction, result, prior)
+        if result.score < self.hector.rescue_below_score:
+            result = self._rescue(store, scan, prediction, result, prior)
+        return result
 
     def _check_slide(self, store: TileStore, scan: Scan, guess, match: MatchResult,
                      prior) -> MatchResult:
@@ -131,8 +141,8 @@ class RobotTracker:
         best-scoring one wins if it beats the first by the margin."""
         h = self.hector
         candidates = [(guess[0], guess[1], guess[2] + a) for a in h.rescue_angles]
-        velocity = _between(self._previous, self.pose)  # the last estimated increment
-        candidates += [_compose(self.pose, velocity), self.pose]
+        velocity = between(self._previous, self.pose)  # the last estimated increment
+        candidates += [compose(self.pose, velocity), self.pose]
         best = match
         for candidate in candidates:
             retry = self._hector.match(store, scan, candidate, prior)
@@ -149,7 +159,7 @@ class RobotTracker:
         (mit-csail repeats a pose for several scans, then jumps), not a stop."""
         if increment[0] != 0.0 or increment[1] != 0.0 or increment[2] != 0.0:
             return False
-        v = _between(self._previous, self.pose)
+        v = between(self._previous, self.pose)
         return math.hypot(v[0], v[1]) > self.hector.odometry_prior_stale_move
 
     def _increment(self, scan: Scan, odom) -> tuple[tuple[float, float, float], bool]:
@@ -157,7 +167,7 @@ class RobotTracker:
         zero (not measured)."""
         wheel = None
         if self.use_odometry and odom is not None and self._odom is not None:
-            wheel = _between(self._odom, odom)
+            wheel = odometry_increment(self._odom, odom)
         g = self.gmapping
         if self.matcher is MatcherKind.GMAPPING and g.use_plicp and self._points is not None:
             cur = self._scan_points(scan)
@@ -186,24 +196,6 @@ class RobotTracker:
         return self._cur
 
 
-def _compose(a, b) -> tuple[float, float, float]:
-    """a (+) b for plain (x, y, theta) tuples (as mapping.se2.compose; scalar math: the
-    numpy version costs ~10 us a call on the per-scan path)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
-            (a[2] + b[2] + math.pi) % _TWO_PI - math.pi)
-
-
-def _between(a, b) -> tuple[float, float, float]:
-    """a (-) b = inverse(a) (+) b for plain (x, y, theta) tuples (as mapping.se2.between)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return (c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % _TWO_PI - math.pi)
-
-
-_TWO_PI = 2.0 * math.pi
-
-
 def _disagree(a, b, distance: float, angle: float) -> bool:
-    d = _between(a, b)
+    d = between(a, b)
     return math.hypot(d[0], d[1]) > distance or abs(d[2]) > angle

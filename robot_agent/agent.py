@@ -24,13 +24,13 @@ import numpy as np
 import zenoh
 
 from mapping.grid import TileStore
-from mapping.se2 import between, compose
 from mapping.tracking import RobotTracker
 from protocol import keys
 from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.geometry import TileGeometry
 from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan, Tile
+from protocol.se2 import between, compose
 from protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses

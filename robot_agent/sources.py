@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import time
 from collections import deque
@@ -23,6 +22,7 @@ from dataclasses import dataclass
 from protocol.codec import decode
 from protocol.errors import DecodeError
 from protocol.messages import Odometry, Pose2, PoseStamped, Scan
+from protocol.se2 import wrap
 
 from .errors import AgentError
 
@@ -276,8 +276,8 @@ class StampedPoses:
             return p1
         t0, p0 = poses[after - 1]
         a = (stamp - t0) / (t1 - t0)
-        dt = (p1[2] - p0[2] + math.pi) % (2.0 * math.pi) - math.pi
-        theta = (p0[2] + a * dt + math.pi) % (2.0 * math.pi) - math.pi
+        dt = wrap(p1[2] - p0[2])
+        theta = wrap(p0[2] + a * dt)
         return (p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]), theta)
 
 

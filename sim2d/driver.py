@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from protocol.messages import Scan
+from protocol.se2 import wrap
 
 from .config import FollowerConfig, RouteEnd
 
@@ -77,7 +78,7 @@ class RouteFollower:
         dist = math.hypot(target[0] - x, target[1] - y)
         if self._watch_progress(time, dist):
             return -0.15, self._backoff_turn
-        err = _wrap(math.atan2(target[1] - y, target[0] - x) - th)
+        err = wrap(math.atan2(target[1] - y, target[0] - x) - th)
         w = c.heading_gain * err
         v = 0.0 if abs(err) > c.turn_in_place_angle else self._v_max * math.cos(err)
         v = min(v, max(0.15, 1.2 * dist))  # ease into the waypoint
@@ -164,5 +165,3 @@ class RouteFollower:
         return v, w
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi

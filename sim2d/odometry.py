@@ -14,16 +14,13 @@ import math
 
 import numpy as np
 
+from protocol.se2 import wrap, wrap_angle
+
 from .config import NoiseForm, OdometryNoiseConfig
 
 # Below this translation the heading of the motion (atan2 in Eq. 11) is undefined: the
 # increment is a pure rotation and delta_rot1 is taken as 0 (Probabilistic Robotics' rule).
 PURE_ROTATION_TRANS = 1e-9  # [m]
-
-
-def wrap_angle(a):
-    """Angle(s) [rad] wrapped to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def odometry_deltas(prev, now) -> np.ndarray:
@@ -105,8 +102,8 @@ class OdometryNoise:
         dx, dy = x - px, y - py
         trans = math.hypot(dx, dy)
         heading = math.atan2(dy, dx) if trans > PURE_ROTATION_TRANS else pt
-        rot1 = _wrap(heading - pt)
-        rot2 = _wrap(t - pt - rot1)
+        rot1 = wrap(heading - pt)
+        rot2 = wrap(t - pt - rot1)
         a1, a2, a3, a4 = self._alphas
         n1, n2, n3 = self._rng.standard_normal(3)
         b1 = a1 * abs(rot1) + a2 * trans  # Eq. 12
@@ -120,10 +117,8 @@ class OdometryNoise:
         ox, oy, ot = self._odom
         h = ot + rot1_hat  # Eq. 13
         self._odom = (ox + trans_hat * math.cos(h), oy + trans_hat * math.sin(h),
-                      _wrap(h + rot2_hat))
+                      wrap(h + rot2_hat))
         self._true = (x, y, t)
         return self._odom
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi

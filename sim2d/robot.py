@@ -14,6 +14,8 @@ import math
 import numpy as np
 import pymunk
 
+from protocol.se2 import wrap
+
 from .config import RobotConfig
 
 
@@ -62,7 +64,7 @@ class SkidSteerRobot:
     @property
     def pose(self) -> tuple[float, float, float]:
         p = self.body.position
-        a = (self.body.angle + math.pi) % (2.0 * math.pi) - math.pi
+        a = wrap(self.body.angle)
         return (p.x, p.y, a)
 
     def velocity(self) -> tuple[float, float, float]:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from protocol import mapserver
+from protocol.se2 import wrap, wrap_angle
 
 from .clock import Pacing, SimClock
 from .config import SimConfig
@@ -94,7 +95,7 @@ def run_sim(world: str | Path | World, n_robots: int, duration: float, seed: int
 def _moved(last, pose) -> bool:
     if last is None:
         return True
-    turn = abs((pose[2] - last[2] + math.pi) % (2 * math.pi) - math.pi)
+    turn = abs(wrap(pose[2] - last[2]))
     return (math.hypot(pose[0] - last[0], pose[1] - last[1]) >= MAP_UPDATE_DISTANCE
             or turn >= MAP_UPDATE_ANGLE)
 
@@ -150,7 +151,7 @@ def _drift(truth: np.ndarray, odom: np.ndarray) -> dict:
     if len(truth) == 0:
         return {}
     err = np.hypot(*(odom[:, :2] - truth[:, :2]).T)
-    dth = (odom[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    dth = wrap_angle(odom[:, 2] - truth[:, 2])
     dist = float(np.hypot(*np.diff(truth[:, :2], axis=0).T).sum()) if len(truth) > 1 else 0.0
     return {
         "distance_travelled_m": round(dist, 3),

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from mapping.grid import TileStore
+from protocol import se2
 from protocol.geometry import TileGeometry
 from protocol.messages import Scan
 
@@ -99,5 +100,5 @@ TRUTHS = [(0.3, 0.2, 0.4), (-2.2, -1.4, -2.0), (3.9, 3.0, 2.9)]
 def pose_error(pose, truth) -> tuple[float, float]:
     """(translation error [m], absolute heading error [deg]) of a pose against the truth."""
     dxy = math.hypot(pose[0] - truth[0], pose[1] - truth[1])
-    dth = abs((pose[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi)
+    dth = abs(se2.wrap(pose[2] - truth[2]))
     return dxy, math.degrees(dth)

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from synthetic_world import raycast
 
-from mapping import se2
 from mapping.plicp import plicp
 from mapping.scan_points import scan_endpoints
+from protocol import se2
 
 
 @pytest.mark.parametrize("a, b", [

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapping import se2
-from mapping.motion import predict_pose
+from mapping.motion import odometry_increment, predict_pose
+from protocol import se2
 
 coord = st.floats(-50.0, 50.0, allow_nan=False)
 angle = st.floats(-10.0, 10.0, allow_nan=False)
@@ -65,12 +65,23 @@ def test_transform_points():
 @given(poses, poses, poses)
 def test_predict_pose_applies_the_odometry_increment(prev, u0, u1):
     # Eq. 4: the predicted pose relates to prev exactly as u1 relates to u0
-    pred = predict_pose(prev, u0, u1)
+    pred = predict_pose(prev, odometry_increment(u0, u1))
     assert close(se2.between(prev, pred), se2.between(u0, u1), 1e-6)
 
 
 def test_predict_pose_ignores_the_odometry_frame():
     prev = (2.0, 1.0, 0.3)
-    assert close(predict_pose(prev, (5, 5, 1.0), (5, 5, 1.0)), prev)
-    assert close(predict_pose(prev, (0, 0, 0), (1, 0, 0)),
+    assert close(predict_pose(prev, odometry_increment((5, 5, 1.0), (5, 5, 1.0))), prev)
+    assert close(predict_pose(prev, odometry_increment((0, 0, 0), (1, 0, 0))),
                  (2.0 + math.cos(0.3), 1.0 + math.sin(0.3), 0.3))
+
+
+@given(poses, poses)
+def test_the_scalar_tuple_form_matches_the_array_form(a, b):
+    arr_a, arr_b = np.array([a]), np.array([b])
+    for scalar, array in ((se2.compose(a, b), se2.compose(arr_a, arr_b)[0]),
+                          (se2.between(a, b), se2.between(arr_a, arr_b)[0]),
+                          (se2.inverse(a), se2.inverse(arr_a)[0])):
+        assert type(scalar) is tuple and close(scalar, array, 1e-9)
+    assert se2.wrap(a[2]) == se2.wrap_angle(np.array([a[2]]))[0]
+    assert -math.pi <= se2.wrap(a[2]) < math.pi

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from synthetic_world import paint_store, raycast
 
-from mapping import se2
 from mapping.config import GatingConfig, GMappingConfig
 from mapping.errors import MappingError
 from mapping.gating import RegistrationGate
 from mapping.grid import TileStore
 from mapping.matching import MatcherKind
 from mapping.tracking import RobotTracker
+from protocol import se2
 
 
 def test_gate_first_then_distance_or_angle():
