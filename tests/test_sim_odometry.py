@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from protocol.se2 import wrap_angle
 from sim2d.config import NoiseForm, OdometryNoiseConfig
 from sim2d.odometry import (
     OdometryNoise,
@@ -13,7 +14,6 @@ from sim2d.odometry import (
     noisy_deltas,
     odometry_deltas,
     odometry_noise,
-    wrap_angle,
 )
 
 ALPHAS = OdometryNoiseConfig().alphas
