@@ -50,12 +50,10 @@ class RegistrationGate:
         self.last_registered: tuple[float, float, float] | None = None
 
     def should_register(self, pose) -> bool:
-        x, y, t = (float(v) for v in pose)
+        x, y, t = float(pose[0]), float(pose[1]), float(pose[2])
         last = self.last_registered
-        if last is not None:
-            moved = math.hypot(x - last[0], y - last[1])
-            turned = abs(wrap(t - last[2]))
-            if moved < self.min_distance and turned < self.min_angle:
-                return False
+        if last is not None and math.hypot(x - last[0], y - last[1]) < self.min_distance \
+                and abs(wrap(t - last[2])) < self.min_angle:
+            return False
         self.last_registered = (x, y, t)
         return True

@@ -34,6 +34,7 @@ from protocol.messages import Scan
 from protocol.se2 import wrap_angle_s
 
 from .config import HectorConfig
+from .cycles import cycle_count
 from .grid import TileStore
 from .matching import MatchResult, matcher_inputs
 from .scan_points import endpoints_kernel, hit_limit
@@ -67,25 +68,59 @@ class HectorMatcher:
         self._numbers = _numbers(params)
         self._prior_weights = _prior_weights(params)
         self._usable_range = float(params.usable_range)
+        self._levels = _LevelArrays()
+        self._scan_layout: tuple = ()  # (angle_min, angle_increment, range_min, range_max)
+        self._scan_numbers: tuple = ()  # ... resolved for the kernel
+        # per level (finest first), summed over every match: [0] cycle-counter ticks spent
+        # (mapping.cycles), [1] Gauss-Newton steps; what a stage profile reads
+        self.level_stats = np.zeros((2, 0), dtype=np.int64)
 
     def match(self, store: TileStore, scan: Scan, guess, prior=None,
               levels_used: int | None = None) -> MatchResult:
         """See `match_hector`. levels_used: only this many levels from the finest (1: the
         finest alone, a local refinement of the guess); None: all of them."""
-        levels = store.levels if levels_used is None else store.levels[:max(1, levels_used)]
         gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_hector")
         if prior is None:
             anchor, weights = (gx, gy, gt), _NO_PRIOR
         else:
             anchor, weights = (float(prior[0]), float(prior[1]), float(prior[2])), \
                 self._prior_weights
+        indices, pools, origins = self._levels.of(store)
+        if levels_used is not None:
+            keep = max(1, levels_used)
+            indices, pools, origins = indices[:keep], pools[:keep], origins[:keep]
+        layout = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+        if layout != self._scan_layout:
+            self._scan_layout = layout
+            self._scan_numbers = _scan_numbers(scan, self._usable_range)
+        if self.level_stats.shape[1] < len(indices):
+            self.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
+        level0 = store.levels[0]
         x, y, t, score, converged, iterations, cov = _match_levels(
-            ranges, _scan_numbers(scan, self._usable_range), self._numbers,
-            tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
-            tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size,
-            levels[0].cell_size, gx, gy, gt, anchor, weights)
+            ranges, self._scan_numbers, self._numbers, indices, pools, origins,
+            level0.tile_size, level0.cell_size, gx, gy, gt, anchor, weights, self.level_stats)
         return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
                            iterations=iterations)
+
+
+class _LevelArrays:
+    """A store's per-level index, probability pool and origin as the kernel's tuples, rebuilt
+    only when the store or a level's arrays change (LevelGrid.layout): building them is a
+    few us of the per-scan Python."""
+
+    def __init__(self):
+        self._store: TileStore | None = None
+        self._layouts: list[int] = []
+        self._arrays: tuple = ((), (), ())
+
+    def of(self, store: TileStore) -> tuple[tuple, tuple, tuple]:
+        levels = store.levels
+        layouts = [g.layout for g in levels]
+        if store is not self._store or layouts != self._layouts:
+            self._store, self._layouts = store, layouts
+            self._arrays = (tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
+                            tuple([(g.tx0, g.ty0) for g in levels]))
+        return self._arrays
 
 
 def _scan_numbers(scan: Scan, usable_range: float):
@@ -118,7 +153,9 @@ def _numbers(params: HectorConfig):
 
 @njit(cache=True)
 def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_size, resolution,
-                  gx, gy, gt, prior, prior_weights):
+                  gx, gy, gt, prior, prior_weights, level_stats):
+    """The whole coarse-to-fine match (see match_hector); adds each level's cycle-counter
+    ticks and steps to level_stats[0, lv], level_stats[1, lv]."""
     angle_min, angle_increment, range_min, range_limit = scan_numbers
     (iterations_coarse, iterations_fine, max_angle_step, max_translation_step,
      conv_translation, conv_angle, decimate_coarse, min_points) = numbers
@@ -138,6 +175,8 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
     used = total_steps = 0
     converged = False
     for lv in range(len(indices) - 1, -1, -1):
+        level_start = cycle_count()
+        steps_before = total_steps
         cell = resolution * (1 << lv)
         m = _level_points(points, n, (1 << lv) if decimate_coarse else 1, 1.0 / cell, work)
         max_iter = iterations_fine if lv == 0 else iterations_coarse
@@ -201,6 +240,8 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
             converged = level_converged or (step < _SETTLED_CELLS * cell
                                             and abs(dt) < _SETTLED_ANGLE)
             _covariance(hess, rss, used, cell, cov)
+        level_stats[0, lv] += cycle_count() - level_start
+        level_stats[1, lv] += total_steps - steps_before
     t = wrap_angle_s(t)
     return x, y, t, score, converged, total_steps, cov
 

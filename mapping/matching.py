@@ -42,10 +42,15 @@ class MatchResult(NamedTuple):
 def matcher_inputs(scan: Scan, guess, matcher: str):
     """A matcher's checked inputs: the guess as finite floats (x [m], y [m], theta [rad]) and
     the ranges as contiguous float32 [m] (a copy only when they are not already)."""
-    gx, gy, gt = (float(v) for v in guess)
+    if len(guess) != 3:
+        raise MappingError(f"{matcher}: guess must be (x, y, theta), got {guess!r}")
+    gx, gy, gt = float(guess[0]), float(guess[1]), float(guess[2])
     if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
         raise MappingError(f"{matcher}: guess must be finite, got {guess!r}")
     ranges = scan.ranges
-    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous:
+    if ranges.dtype is not _FLOAT32 or not ranges.flags.c_contiguous:
         ranges = np.ascontiguousarray(ranges, dtype=np.float32)
     return gx, gy, gt, ranges
+
+
+_FLOAT32 = np.dtype(np.float32)

@@ -379,11 +379,14 @@ def register_scan(store: TileStore, pose, scan: Scan,
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
         raise MappingError(f"register_scan: pose {pose!r} is not finite")
     ranges = scan.ranges
-    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1:
+    if ranges.dtype is not _FLOAT32 or not ranges.flags.c_contiguous or ranges.ndim != 1:
         ranges = np.ascontiguousarray(ranges, dtype=np.float32).ravel()
     _register_one(store, raster, x, y, th, ranges, float(scan.range_min),
                   float(scan.range_max))
     store.map_version += 1
+
+
+_FLOAT32 = np.dtype(np.float32)  # `is` against it: a dtype == type test costs ~0.3 us
 
 
 def register_scans(store: TileStore, poses, scans, params: RegisterConfig = DEFAULT_PARAMS,

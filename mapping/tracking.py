@@ -81,7 +81,8 @@ class RobotTracker:
         the odometry pose at the scan (x [m], y [m], theta [rad], odometry frame), or None.
         match=False: the prediction is the pose (a map not yet worth matching against, e.g.
         an agent whose own first registration is not back from the center)."""
-        odom = None if odom_pose is None else tuple(map(float, odom_pose))
+        odom = None if odom_pose is None else (float(odom_pose[0]), float(odom_pose[1]),
+                                              float(odom_pose[2]))
         if not self._started:
             self._started = True
             if self._initial_pose_known or not match:
