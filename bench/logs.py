@@ -8,7 +8,11 @@ table gives the Kümmerle et al. 2009 translational / rotational error (mean ± 
 absolute errors, and the maximum) beside the log's odometry alone and the published
 scan-matching result, and the serial throughput (scans optimized per second of pipeline
 time, log reading and the kernels' warm-up excluded; also per CPU second, the steadier figure
-on a shared machine). The last line is one JSON object with the figures.
+on a shared machine). Each log is then replayed once more with every stage timed
+(mapping.stage_profile: us per scan of PositionUpdate, Optimization per level and the Python
+around the kernel, the gate, RegisterScan and the rest of the per-scan Python), in the JSON
+as `stage_profile_us_per_scan` and printed per log. The last line is one JSON object with
+the figures.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import json
 import math
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,6 +37,7 @@ LOGS = {
                   (0.106, 0.325)),
 }
 TARGET_SCANS_PER_S = 10_900  # the C++ hector library on intel (issue 5)
+_NOT_STAGES = ("register_per_registration_us", "timer_cost_us")  # in the profile, not stages
 
 
 def _f(value, digits=3) -> str:
@@ -50,6 +56,11 @@ def run_log(name: str, args) -> dict:
                          progress=args.progress, odometry_prior=args.odometry_prior)
     report = run_replay(opts)
     k, o = report["kummerle"], report["kummerle_odometry"]
+    profile = None
+    if args.profile:
+        from deploy.replay_profile import profile_serial_replay
+
+        profile = profile_serial_replay(replace(opts, progress=False))
     row = {"log": name, "scans": report["scans_replayed"],
            "scans_per_s": report["scans_per_s"],
            "scans_per_cpu_s": report.get("scans_per_cpu_s"),
@@ -60,7 +71,8 @@ def run_log(name: str, args) -> dict:
            "relations": k["n"],
            "odometry_trans_mean_m": o["trans_mean_m"], "odometry_rot_mean_deg": o["rot_mean_deg"],
            "published_scan_matching_trans_m": published[0],
-           "published_scan_matching_trans_std_m": published[1]}
+           "published_scan_matching_trans_std_m": published[1],
+           "stage_profile_us_per_scan": profile}
     for key in ("kummerle_intra", "kummerle_inter"):
         if key in report:
             row[f"{key}_trans_mean_m"] = report[key]["trans_mean_m"]
@@ -81,6 +93,8 @@ def main(argv=None) -> int:
     parser.add_argument("--usable-range", type=float, default=30.0)
     parser.add_argument("--out", type=Path, default=ROOT / "out" / "bench_logs")
     parser.add_argument("--progress", action="store_true", help="progress bars on stderr")
+    parser.add_argument("--no-profile", dest="profile", action="store_false",
+                        help="skip the per-stage profile (mapping.stage_profile) of each log")
     args = parser.parse_args(argv)
     names = [n.strip() for n in args.logs.split(",") if n.strip()]
     unknown = [n for n in names if n not in LOGS]
@@ -101,6 +115,12 @@ def main(argv=None) -> int:
               f"{'':3s}{_f(r['rot_mean_deg'], 2):>6s} ± {_f(r['rot_std_deg'], 2):5s} "
               f"({_f(r['rot_max_deg'], 1)})   {_f(r['odometry_trans_mean_m'])} / "
               f"{_f(r['odometry_rot_mean_deg'], 2):6s}  {r['published_scan_matching_trans_m']:.3f}")
+    for r in rows:
+        p = r["stage_profile_us_per_scan"]
+        if p:
+            parts = ", ".join(f"{k[:-3]} {v}" for k, v in p.items()
+                              if k.endswith("_us") and k not in _NOT_STAGES)
+            print(f"{r['log']:10s} us per scan: {parts}")
     figures = {"bench": "logs", "matcher": args.matcher, "use_odometry": args.use_odometry,
                "odometry_prior": args.odometry_prior,
                "split": args.split, "usable_range_m": args.usable_range,

@@ -49,8 +49,11 @@ class SerialMapper:
     says so. The estimated pose of every scan is kept (``trajectory``)."""
 
     def __init__(self, store: TileStore, initial_poses: dict, matcher: MatcherKind,
-                 use_odometry: bool = True, config: MappingConfig | None = None):
+                 use_odometry: bool = True, config: MappingConfig | None = None,
+                 tracker_class: type[RobotTracker] = RobotTracker):
+        """tracker_class: what tracks each robot (a subclass, e.g. a stage profile's)."""
         self.store = store
+        self.register = register_scan  # RegisterScan, called as register_scan is
         self.config = config or MappingConfig()
         self.matcher = MatcherKind(matcher)
         c = self.config
@@ -63,11 +66,14 @@ class SerialMapper:
             if len(pose) != 3 or not np.all(np.isfinite(pose)):
                 raise PipelineError(f"initial pose of robot {rid!r} must be 3 finite numbers, "
                                     f"got {pose!r}")
-            self._trackers[rid] = RobotTracker(pose, self.matcher, use_odometry, c.hector,
-                                               c.gmapping, c.gating)
+            self._trackers[rid] = tracker_class(pose, self.matcher, use_odometry, c.hector,
+                                                c.gmapping, c.gating)
             self.counters[rid] = RobotCounters()
             self._stamps[rid] = []
             self._poses[rid] = []
+
+    def tracker(self, robot_id: str) -> RobotTracker:
+        return self._trackers[robot_id]
 
     @property
     def robot_ids(self) -> list[str]:
@@ -85,7 +91,7 @@ class SerialMapper:
         if step.match is not None:
             counters.optimized += 1
         if step.register:
-            register_scan(self.store, step.pose, scan, self.config.register)
+            self.register(self.store, step.pose, scan, self.config.register)
             counters.registered += 1
         self._stamps[robot_id].append(float(scan.stamp))
         self._poses[robot_id].append(step.pose)  # the tracker's pose: a tuple of 3 floats
