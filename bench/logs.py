@@ -47,7 +47,7 @@ def _f(value, digits=3) -> str:
 
 
 def run_log(name: str, args) -> dict:
-    from deploy.replay import ReplayOptions, run_replay
+    from mrmap.deploy.replay import ReplayOptions, run_replay
 
     log, rel, published = LOGS[name]
     opts = ReplayOptions(log=DATASETS / log, relations=DATASETS / rel, matcher=args.matcher,
@@ -58,7 +58,7 @@ def run_log(name: str, args) -> dict:
     k, o = report["kummerle"], report["kummerle_odometry"]
     profile = None
     if args.profile:
-        from deploy.replay_profile import profile_serial_replay
+        from mrmap.deploy.replay_profile import profile_serial_replay
 
         profile = profile_serial_replay(replace(opts, progress=False))
     row = {"log": name, "scans": report["scans_replayed"],

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol.se2 import wrap_angle
+from mrmap.protocol.se2 import wrap_angle
 
 ROOT = Path(__file__).resolve().parents[1]
 DATASETS = Path(os.environ.get("MRMAP_DATASETS", ROOT.parent / "shared" / "datasets"))
@@ -42,17 +42,30 @@ CHILD_TIMEOUT_S = 900.0
 
 
 def run_child(code_dir: Path, log: Path, gate: str, max_scans, poses: Path) -> dict:
-    """One timed replay with the code under code_dir; its JSON line as a dict."""
-    env = dict(os.environ, PYTHONPATH=str(code_dir))
+    """One timed replay with the code under code_dir; its JSON line as a dict. A checkout
+    from after the mrmap.* rename (a root __init__.py) is imported as `mrmap` through a
+    symlink beside the poses file; an older one from its top-level packages."""
+    flat = not (code_dir / "__init__.py").exists()
+    if flat:
+        path = code_dir
+    else:
+        path = poses.parent / f"{poses.stem}_import"
+        link = path / "mrmap"
+        if not link.exists():
+            path.mkdir(parents=True, exist_ok=True)
+            link.symlink_to(code_dir.resolve(), target_is_directory=True)
+    env = dict(os.environ, PYTHONPATH=str(path))
     argv = [sys.executable, str(CHILD), str(log), "--gate", gate, "--poses", str(poses)]
     if max_scans:
         argv += ["--max-scans", str(max_scans)]
+    if flat:
+        argv.append("--flat")
     done = subprocess.run(argv, env=env, capture_output=True, text=True,
                           timeout=CHILD_TIMEOUT_S, check=False)
     if done.returncode != 0:
         raise SystemExit(f"bench.replay_speed: child with {code_dir} failed:\n{done.stderr}")
     out = json.loads(done.stdout.strip().splitlines()[-1])
-    if Path(out["code"]) != code_dir.resolve():
+    if Path(out["code"]).resolve() != code_dir.resolve():
         raise SystemExit(f"bench.replay_speed: child imported {out['code']}, not {code_dir}")
     return out
 

@@ -3,8 +3,8 @@
 
 from __future__ import annotations
 
-from mapping.matching import MatcherKind
-from mapping.stage_profile import profile_serial
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.stage_profile import profile_serial
 
 from .replay import (
     ReplayOptions,

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 
-from protocol.se2 import wrap
+from mrmap.protocol.se2 import wrap
 
 from .errors import MappingError
 

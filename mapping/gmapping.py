@@ -62,8 +62,8 @@ import math
 import numpy as np
 from numba import njit
 
-from protocol.messages import Scan
-from protocol.se2 import wrap_angle_s
+from mrmap.protocol.messages import Scan
+from mrmap.protocol.se2 import wrap_angle_s
 
 from .config import GMappingConfig
 from .grid import LevelGrid, TileStore

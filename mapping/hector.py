@@ -30,8 +30,8 @@ import math
 import numpy as np
 from numba import njit
 
-from protocol.messages import Scan
-from protocol.se2 import wrap_angle_s
+from mrmap.protocol.messages import Scan
+from mrmap.protocol.se2 import wrap_angle_s
 
 from .config import HectorConfig
 from .cycles import cycle_count

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.se2 import wrap_angle
+from mrmap.protocol.se2 import wrap_angle
 
 from .errors import MappingError
 

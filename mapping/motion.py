@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from protocol.se2 import between, compose
+from mrmap.protocol.se2 import between, compose
 
 
 def odometry_increment(odom_prev, odom_now) -> tuple[float, float, float]:

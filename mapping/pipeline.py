@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from protocol import se2
-from protocol.messages import Scan
+from mrmap.protocol import se2
+from mrmap.protocol.messages import Scan
 
 from .config import MappingConfig
 from .errors import MappingError

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from protocol.se2 import wrap_angle_s
+from mrmap.protocol.se2 import wrap_angle_s
 
 _MIN_PAIRS = 6
 

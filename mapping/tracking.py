@@ -12,8 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from protocol.messages import Scan
-from protocol.se2 import between, compose
+from mrmap.protocol.messages import Scan
+from mrmap.protocol.se2 import between, compose
 
 from .config import GatingConfig, GMappingConfig, HectorConfig
 from .errors import MappingError

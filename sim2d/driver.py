@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from protocol.messages import Scan
-from protocol.se2 import wrap
+from mrmap.protocol.messages import Scan
+from mrmap.protocol.se2 import wrap
 
 from .config import FollowerConfig, RouteEnd
 

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from protocol.se2 import wrap, wrap_angle
+from mrmap.protocol.se2 import wrap, wrap_angle
 
 from .config import NoiseForm, OdometryNoiseConfig
 

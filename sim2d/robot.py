@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pymunk
 
-from protocol.se2 import wrap
+from mrmap.protocol.se2 import wrap
 
 from .config import RobotConfig
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from synthetic_world import raycast
 
-from mapping.plicp import plicp
-from mapping.scan_points import scan_endpoints
-from protocol import se2
+from mrmap.mapping.plicp import plicp
+from mrmap.mapping.scan_points import scan_endpoints
+from mrmap.protocol import se2
 
 
 @pytest.mark.parametrize("a, b", [

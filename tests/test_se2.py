@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapping.motion import odometry_increment, predict_pose
-from protocol import se2
+from mrmap.mapping.motion import odometry_increment, predict_pose
+from mrmap.protocol import se2
 
 coord = st.floats(-50.0, 50.0, allow_nan=False)
 angle = st.floats(-10.0, 10.0, allow_nan=False)

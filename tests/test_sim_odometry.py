@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from protocol.se2 import wrap_angle
-from sim2d.config import NoiseForm, OdometryNoiseConfig
-from sim2d.odometry import (
+from mrmap.protocol.se2 import wrap_angle
+from mrmap.sim2d.config import NoiseForm, OdometryNoiseConfig
+from mrmap.sim2d.odometry import (
     OdometryNoise,
     compose_deltas,
     noise_std,

@@ -5,12 +5,12 @@ import math
 import numpy as np
 from test_pipeline import N_SCANS, _path, _scan
 
-from mapping.config import MappingConfig
-from mapping.cycles import cycle_count, cycles_per_second
-from mapping.grid import TileStore
-from mapping.matching import MatcherKind
-from mapping.pipeline import SerialMapper
-from mapping.stage_profile import profile_serial
+from mrmap.mapping.config import MappingConfig
+from mrmap.mapping.cycles import cycle_count, cycles_per_second
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.pipeline import SerialMapper
+from mrmap.mapping.stage_profile import profile_serial
 
 STAGES = ("position_update_us", "optimize_level_2_us", "optimize_level_1_us",
           "optimize_level_0_us", "optimize_python_us", "gate_us", "register_us",
@@ -45,7 +45,7 @@ def test_the_profile_sums_its_stages_and_leaves_the_trajectory_alone():
 
 
 def test_the_profiled_mapper_computes_the_same_trajectory():
-    from mapping.stage_profile import ProfiledTracker, StageTotals
+    from mrmap.mapping.stage_profile import ProfiledTracker, StageTotals
 
     start, items = _items()
     cfg = MappingConfig()
