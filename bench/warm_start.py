@@ -1,0 +1,111 @@
+"""Warm start: process start to the first scan processed, with a warm numba cache (issue 19).
+
+    python3 -m bench.warm_start [--log intel] [--repeats 5]
+
+Each repeat starts a fresh interpreter that imports the serial pipeline, streams the log's
+first laser record (protocol.carmen.iter_carmen), builds the map and one tracker and runs
+that scan through SerialMapper.process, then reports its CPU time (time.process_time counts
+from process start) at each step: `imports` (interpreter and our modules, numba included),
+`first_record`, `first_scan` (the first call into the kernels: numba's own start-up and the
+cached kernels' loading). A second scan is timed too (the steady state, for scale), and the
+CPU of reading the whole log (what `mrmap replay`, which loads the log first, adds before its
+first scan). One untimed run first, so the cache is warm. Wall times are reported but mean
+little on a shared machine. Target (issue 19): <= 1 s from process start to the first scan
+processed; `meets_target` compares the median CPU figure. The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATASETS = Path(os.environ.get("MRMAP_DATASETS", ROOT.parent / "shared" / "datasets"))
+LOGS = {"intel": "intel/intel.recon.clf.gz", "aces": "aces/aces.recon.clf.gz",
+        "mit-csail": "mit-csail/mit-csail.clf.gz"}
+TARGET_S = 1.0
+CHILD_TIMEOUT_S = 300.0
+
+# what the child runs: stdlib first, so `imports` counts ours and numpy / numba
+CHILD = r"""
+import json, sys, time
+cpu = time.process_time
+marks = {"interpreter": cpu()}
+from mrmap.mapping.config import MappingConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.matching import MatcherKind
+from mrmap.mapping.pipeline import SerialMapper
+from mrmap.protocol.carmen import LaserRecord, iter_carmen
+from mrmap.protocol.geometry import TileGeometry
+marks["imports"] = cpu()
+records = (r for r in iter_carmen(sys.argv[1], max_range=30.0) if isinstance(r, LaserRecord))
+first, second = next(records), next(records)
+marks["first_record"] = cpu()
+mapper = SerialMapper(TileStore(TileGeometry(resolution=0.05, levels=3, tile_size=64)),
+                      {"r0": first.odom}, MatcherKind.HECTOR, True, MappingConfig())
+mapper.process("r0", first.scan, first.odom)
+marks["first_scan"] = cpu()
+wall_first = time.time()
+mapper.process("r0", second.scan, second.odom)
+marks["second_scan"] = cpu()
+print(json.dumps({"marks": marks, "wall_first_scan_epoch": wall_first}))
+"""
+
+READ_LOG = r"""
+import sys, time
+from mrmap.protocol.carmen import read_carmen
+t = time.process_time()
+read_carmen(sys.argv[1], max_range=30.0)
+print(time.process_time() - t)
+"""
+
+
+def run_child(log: Path) -> dict:
+    t0 = time.time()
+    done = subprocess.run([sys.executable, "-c", CHILD, str(log)], capture_output=True,
+                          text=True, timeout=CHILD_TIMEOUT_S, check=False)
+    if done.returncode != 0:
+        raise SystemExit(f"bench.warm_start: child failed:\n{done.stderr}")
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    m = out["marks"]
+    return {"cpu_to_first_scan_s": m["first_scan"],
+            "wall_to_first_scan_s": out["wall_first_scan_epoch"] - t0,
+            "interpreter_s": m["interpreter"],
+            "imports_s": m["imports"] - m["interpreter"],
+            "first_record_s": m["first_record"] - m["imports"],
+            "first_scan_s": m["first_scan"] - m["first_record"],
+            "second_scan_s": m["second_scan"] - m["first_scan"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--log", choices=sorted(LOGS), default="intel")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    log = DATASETS / LOGS[args.log]
+    if not log.exists():
+        raise SystemExit(f"bench.warm_start: {log} is missing (set MRMAP_DATASETS)")
+    run_child(log)  # warms the numba cache if it is not
+    runs = [run_child(log) for _ in range(max(1, args.repeats))]
+    median = {k: round(statistics.median(r[k] for r in runs), 3) for k in runs[0]}
+    read = subprocess.run([sys.executable, "-c", READ_LOG, str(log)], capture_output=True,
+                          text=True, timeout=CHILD_TIMEOUT_S, check=True)
+    median["read_whole_log_s"] = round(float(read.stdout.strip()), 3)
+    for key, value in median.items():
+        print(f"{key:22s} {value:7.3f} s (median of {len(runs)})")
+    cpu = median["cpu_to_first_scan_s"]
+    print(f"process start -> first scan processed: {cpu:.3f} CPU s (target {TARGET_S} s)")
+    print(json.dumps({"bench": "warm_start", "log": args.log, "repeats": len(runs),
+                      "median_s": median, "runs": runs, "target_s": TARGET_S,
+                      "meets_target": bool(cpu <= TARGET_S)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
