@@ -69,7 +69,8 @@ class HectorMatcher:
         self._prior_weights = _prior_weights(params)
         self._usable_range = float(params.usable_range)
         self._levels = _LevelArrays()
-        self._scan_layout: tuple = ()  # (angle_min, angle_increment, range_min, range_max)
+        # (angle_min, angle_increment, range_min, range_max) of the last scan
+        self._scan_layout: tuple = (math.nan,) * 4
         self._scan_numbers: tuple = ()  # ... resolved for the kernel
         # per level (finest first), summed over every match: [0] cycle-counter ticks spent
         # (mapping.cycles), [1] Gauss-Newton steps; what a stage profile reads
@@ -85,22 +86,23 @@ class HectorMatcher:
         else:
             anchor, weights = (float(prior[0]), float(prior[1]), float(prior[2])), \
                 self._prior_weights
-        indices, pools, origins = self._levels.of(store)
+        indices, pools, origins, tile_size, cell_size = self._levels.of(store)
         if levels_used is not None:
             keep = max(1, levels_used)
             indices, pools, origins = indices[:keep], pools[:keep], origins[:keep]
-        layout = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
-        if layout != self._scan_layout:
-            self._scan_layout = layout
+        if scan.angle_min != self._scan_layout[0] or scan.angle_increment != \
+                self._scan_layout[1] or scan.range_min != self._scan_layout[2] or \
+                scan.range_max != self._scan_layout[3]:
+            self._scan_layout = (scan.angle_min, scan.angle_increment, scan.range_min,
+                                 scan.range_max)
             self._scan_numbers = _scan_numbers(scan, self._usable_range)
-        if self.level_stats.shape[1] < len(indices):
-            self.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
-        level0 = store.levels[0]
+        stats = self.level_stats
+        if stats.shape[1] < len(indices):
+            stats = self.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
         x, y, t, score, converged, iterations, cov = _match_levels(
-            ranges, self._scan_numbers, self._numbers, indices, pools, origins,
-            level0.tile_size, level0.cell_size, gx, gy, gt, anchor, weights, self.level_stats)
-        return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
-                           iterations=iterations)
+            ranges, self._scan_numbers, self._numbers, indices, pools, origins, tile_size,
+            cell_size, gx, gy, gt, anchor, weights, stats)
+        return MatchResult((x, y, t), cov, score, converged, iterations)
 
 
 class _LevelArrays:
@@ -111,15 +113,17 @@ class _LevelArrays:
     def __init__(self):
         self._store: TileStore | None = None
         self._layouts: list[int] = []
-        self._arrays: tuple = ((), (), ())
+        self._arrays: tuple = ()
 
-    def of(self, store: TileStore) -> tuple[tuple, tuple, tuple]:
+    def of(self, store: TileStore) -> tuple:
+        """(indices, pools, origins, tile_size, finest cell size [m]) of the store."""
         levels = store.levels
         layouts = [g.layout for g in levels]
         if store is not self._store or layouts != self._layouts:
             self._store, self._layouts = store, layouts
             self._arrays = (tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
-                            tuple([(g.tx0, g.ty0) for g in levels]))
+                            tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size,
+                            levels[0].cell_size)
         return self._arrays
 
 
@@ -396,23 +400,19 @@ def _accumulate(work, m, t, hess, grad):
 
 
 @njit(cache=True, inline="always")
-def _inverse_sym3(h, out):
-    """Inverse of the symmetric 3x3 given by its 6 unique entries; False if singular."""
-    a, b, c, d, e, f = h[0], h[1], h[2], h[3], h[4], h[5]
+def _inverse_sym3(a, b, c, d, e, f):
+    """Inverse of the symmetric 3x3 given by its 6 unique entries (a b c / d e / f, row by
+    row): (ok, i00, i01, i02, i11, i12, i22); ok=False if singular. Scalars, no array: it
+    runs on every Gauss-Newton step."""
     c00 = d * f - e * e
     c01 = c * e - b * f
     c02 = b * e - c * d
     det = a * c00 + b * c01 + c * c02
     if not (abs(det) > 1e-12 * max(a * d * f, 1e-300)):
-        return False
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     inv = 1.0 / det
-    out[0, 0] = c00 * inv
-    out[0, 1] = out[1, 0] = c01 * inv
-    out[0, 2] = out[2, 0] = c02 * inv
-    out[1, 1] = (a * f - c * c) * inv
-    out[1, 2] = out[2, 1] = (b * c - a * e) * inv
-    out[2, 2] = (a * d - b * b) * inv
-    return True
+    return (True, c00 * inv, c01 * inv, c02 * inv, (a * f - c * c) * inv,
+            (b * c - a * e) * inv, (a * d - b * b) * inv)
 
 
 @njit(cache=True)
@@ -423,22 +423,21 @@ def _solve_step(hess, grad, omega_uv, omega_t, off_u, off_v, off_t):
     with_prior = omega_uv > 0.0 or omega_t > 0.0
     if not with_prior and (hess[0] == 0.0 or hess[3] == 0.0):
         return 0.0, 0.0, 0.0, False
-    h = np.empty(6)
-    h[:] = hess
+    h0, h1, h2, h3, h4, h5 = hess[0], hess[1], hess[2], hess[3], hess[4], hess[5]
     g0, g1, g2 = grad[0], grad[1], grad[2]
     if with_prior:
-        h[0] += omega_uv
-        h[3] += omega_uv
-        h[5] += omega_t
+        h0 += omega_uv
+        h3 += omega_uv
+        h5 += omega_t
         g0 -= omega_uv * off_u
         g1 -= omega_uv * off_v
         g2 -= omega_t * off_t
-    inv = np.empty((3, 3))
-    if not _inverse_sym3(h, inv):
+    ok, i00, i01, i02, i11, i12, i22 = _inverse_sym3(h0, h1, h2, h3, h4, h5)
+    if not ok:
         return 0.0, 0.0, 0.0, False
-    du = inv[0, 0] * g0 + inv[0, 1] * g1 + inv[0, 2] * g2
-    dv = inv[1, 0] * g0 + inv[1, 1] * g1 + inv[1, 2] * g2
-    dt = inv[2, 0] * g0 + inv[2, 1] * g1 + inv[2, 2] * g2
+    du = i00 * g0 + i01 * g1 + i02 * g2
+    dv = i01 * g0 + i11 * g1 + i12 * g2
+    dt = i02 * g0 + i12 * g1 + i22 * g2
     return du, dv, dt, True
 
 
@@ -446,12 +445,16 @@ def _solve_step(hess, grad, omega_uv, omega_t, off_u, off_v, off_t):
 def _covariance(hess, rss, used, cell, cov):
     """cov = sigma^2 H^-1 in world units, sigma^2 = rss / (used - 3); H and rss are those of
     the last evaluation (the final step is below the convergence threshold, so close enough)."""
-    inv = np.empty((3, 3))
-    if used < 4 or not _inverse_sym3(hess, inv):
+    if used < 4:
+        return
+    ok, i00, i01, i02, i11, i12, i22 = _inverse_sym3(hess[0], hess[1], hess[2], hess[3],
+                                                     hess[4], hess[5])
+    if not ok:
         return
     sigma2 = rss / (used - 3)
+    inv = (i00, i01, i02, i01, i11, i12, i02, i12, i22)
     # level-map units -> world: the translation derivatives scale by 1/cell
-    scale = np.array([cell, cell, 1.0])
+    scale = (cell, cell, 1.0)
     for i in range(3):
         for j in range(3):
-            cov[i, j] = sigma2 * inv[i, j] * scale[i] * scale[j]
+            cov[i, j] = sigma2 * inv[3 * i + j] * scale[i] * scale[j]
