@@ -30,6 +30,7 @@ from mrmap.mapping.grid import TileStore
 from mrmap.mapping.hector import match_hector
 from mrmap.mapping.register import register_scan
 from mrmap.protocol.messages import Scan
+from mrmap.protocol.se2 import wrap_angle
 
 if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -55,7 +56,7 @@ def build_map(rec: dict) -> tuple[TileStore, list[tuple[Scan, tuple]]]:
 def _errors(poses, truths) -> tuple[float, float]:
     p, t = np.asarray(poses), np.asarray(truths)
     dxy = np.hypot(p[:, 0] - t[:, 0], p[:, 1] - t[:, 1])
-    dth = np.abs((p[:, 2] - t[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    dth = np.abs(wrap_angle(p[:, 2] - t[:, 2]))
     return float(dxy.mean()), float(np.degrees(dth).mean())
 
 

@@ -31,8 +31,10 @@ import numpy as np
 from numba import njit
 
 from mrmap.protocol.messages import Scan
+from mrmap.protocol.se2 import wrap_angle_s
 
 from .config import HectorConfig
+from .cycles import cycle_count
 from .grid import TileStore
 from .matching import MatchResult, matcher_inputs
 from .scan_points import endpoints_kernel, hit_limit
@@ -66,25 +68,63 @@ class HectorMatcher:
         self._numbers = _numbers(params)
         self._prior_weights = _prior_weights(params)
         self._usable_range = float(params.usable_range)
+        self._levels = _LevelArrays()
+        # (angle_min, angle_increment, range_min, range_max) of the last scan
+        self._scan_layout: tuple = (math.nan,) * 4
+        self._scan_numbers: tuple = ()  # ... resolved for the kernel
+        # per level (finest first), summed over every match: [0] cycle-counter ticks spent
+        # (mapping.cycles), [1] Gauss-Newton steps; what a stage profile reads
+        self.level_stats = np.zeros((2, 0), dtype=np.int64)
 
     def match(self, store: TileStore, scan: Scan, guess, prior=None,
               levels_used: int | None = None) -> MatchResult:
         """See `match_hector`. levels_used: only this many levels from the finest (1: the
         finest alone, a local refinement of the guess); None: all of them."""
-        levels = store.levels if levels_used is None else store.levels[:max(1, levels_used)]
         gx, gy, gt, ranges = matcher_inputs(scan, guess, "match_hector")
         if prior is None:
             anchor, weights = (gx, gy, gt), _NO_PRIOR
         else:
             anchor, weights = (float(prior[0]), float(prior[1]), float(prior[2])), \
                 self._prior_weights
+        indices, pools, origins, tile_size, cell_size = self._levels.of(store)
+        if levels_used is not None:
+            keep = max(1, levels_used)
+            indices, pools, origins = indices[:keep], pools[:keep], origins[:keep]
+        if scan.angle_min != self._scan_layout[0] or scan.angle_increment != \
+                self._scan_layout[1] or scan.range_min != self._scan_layout[2] or \
+                scan.range_max != self._scan_layout[3]:
+            self._scan_layout = (scan.angle_min, scan.angle_increment, scan.range_min,
+                                 scan.range_max)
+            self._scan_numbers = _scan_numbers(scan, self._usable_range)
+        stats = self.level_stats
+        if stats.shape[1] < len(indices):
+            stats = self.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
         x, y, t, score, converged, iterations, cov = _match_levels(
-            ranges, _scan_numbers(scan, self._usable_range), self._numbers,
-            tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
-            tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size,
-            levels[0].cell_size, gx, gy, gt, anchor, weights)
-        return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,
-                           iterations=iterations)
+            ranges, self._scan_numbers, self._numbers, indices, pools, origins, tile_size,
+            cell_size, gx, gy, gt, anchor, weights, stats)
+        return MatchResult((x, y, t), cov, score, converged, iterations)
+
+
+class _LevelArrays:
+    """A store's per-level index, probability pool and origin as the kernel's tuples, rebuilt
+    only when the store or a level's arrays change (LevelGrid.layout): building them is a
+    few us of the per-scan Python."""
+
+    def __init__(self):
+        self._store: TileStore | None = None
+        self._layouts: list[int] = []
+        self._arrays: tuple = ()
+
+    def of(self, store: TileStore) -> tuple:
+        """(indices, pools, origins, tile_size, finest cell size [m]) of the store."""
+        levels = store.levels
+        layouts = [g.layout for g in levels]
+        if store is not self._store or layouts != self._layouts:
+            self._store, self._layouts = store, layouts
+            self._arrays = (tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
+                            tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size,
+                            levels[0].cell_size)
+        return self._arrays
 
 
 def _scan_numbers(scan: Scan, usable_range: float):
@@ -117,7 +157,9 @@ def _numbers(params: HectorConfig):
 
 @njit(cache=True)
 def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_size, resolution,
-                  gx, gy, gt, prior, prior_weights):
+                  gx, gy, gt, prior, prior_weights, level_stats):
+    """The whole coarse-to-fine match (see match_hector); adds each level's cycle-counter
+    ticks and steps to level_stats[0, lv], level_stats[1, lv]."""
     angle_min, angle_increment, range_min, range_limit = scan_numbers
     (iterations_coarse, iterations_fine, max_angle_step, max_translation_step,
      conv_translation, conv_angle, decimate_coarse, min_points) = numbers
@@ -137,6 +179,8 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
     used = total_steps = 0
     converged = False
     for lv in range(len(indices) - 1, -1, -1):
+        level_start = cycle_count()
+        steps_before = total_steps
         cell = resolution * (1 << lv)
         m = _level_points(points, n, (1 << lv) if decimate_coarse else 1, 1.0 / cell, work)
         max_iter = iterations_fine if lv == 0 else iterations_coarse
@@ -159,7 +203,7 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
             m_sum, rss = _accumulate(work, m, t, hess, grad)  # Eq. 9, 10
             used = m
             score = m_sum / m
-            off_u, off_v, off_t = u - prior_u, v - prior_v, _wrap(t - prior_t)
+            off_u, off_v, off_t = u - prior_u, v - prior_v, wrap_angle_s(t - prior_t)
             # Cauchy weights (iteratively reweighted): an odometry prediction the map puts
             # far off (stale or time-shifted odometry) loses its pull; a small offset, as
             # along a corridor, keeps it whole
@@ -200,7 +244,9 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
             converged = level_converged or (step < _SETTLED_CELLS * cell
                                             and abs(dt) < _SETTLED_ANGLE)
             _covariance(hess, rss, used, cell, cov)
-    t = (t + math.pi) % (2.0 * math.pi) - math.pi
+        level_stats[0, lv] += cycle_count() - level_start
+        level_stats[1, lv] += total_steps - steps_before
+    t = wrap_angle_s(t)
     return x, y, t, score, converged, total_steps, cov
 
 
@@ -354,28 +400,19 @@ def _accumulate(work, m, t, hess, grad):
 
 
 @njit(cache=True, inline="always")
-def _inverse_sym3(h, out):
-    """Inverse of the symmetric 3x3 given by its 6 unique entries; False if singular."""
-    a, b, c, d, e, f = h[0], h[1], h[2], h[3], h[4], h[5]
+def _inverse_sym3(a, b, c, d, e, f):
+    """Inverse of the symmetric 3x3 given by its 6 unique entries (a b c / d e / f, row by
+    row): (ok, i00, i01, i02, i11, i12, i22); ok=False if singular. Scalars, no array: it
+    runs on every Gauss-Newton step."""
     c00 = d * f - e * e
     c01 = c * e - b * f
     c02 = b * e - c * d
     det = a * c00 + b * c01 + c * c02
     if not (abs(det) > 1e-12 * max(a * d * f, 1e-300)):
-        return False
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     inv = 1.0 / det
-    out[0, 0] = c00 * inv
-    out[0, 1] = out[1, 0] = c01 * inv
-    out[0, 2] = out[2, 0] = c02 * inv
-    out[1, 1] = (a * f - c * c) * inv
-    out[1, 2] = out[2, 1] = (b * c - a * e) * inv
-    out[2, 2] = (a * d - b * b) * inv
-    return True
-
-
-@njit(cache=True, inline="always")
-def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return (True, c00 * inv, c01 * inv, c02 * inv, (a * f - c * c) * inv,
+            (b * c - a * e) * inv, (a * d - b * b) * inv)
 
 
 @njit(cache=True)
@@ -386,22 +423,21 @@ def _solve_step(hess, grad, omega_uv, omega_t, off_u, off_v, off_t):
     with_prior = omega_uv > 0.0 or omega_t > 0.0
     if not with_prior and (hess[0] == 0.0 or hess[3] == 0.0):
         return 0.0, 0.0, 0.0, False
-    h = np.empty(6)
-    h[:] = hess
+    h0, h1, h2, h3, h4, h5 = hess[0], hess[1], hess[2], hess[3], hess[4], hess[5]
     g0, g1, g2 = grad[0], grad[1], grad[2]
     if with_prior:
-        h[0] += omega_uv
-        h[3] += omega_uv
-        h[5] += omega_t
+        h0 += omega_uv
+        h3 += omega_uv
+        h5 += omega_t
         g0 -= omega_uv * off_u
         g1 -= omega_uv * off_v
         g2 -= omega_t * off_t
-    inv = np.empty((3, 3))
-    if not _inverse_sym3(h, inv):
+    ok, i00, i01, i02, i11, i12, i22 = _inverse_sym3(h0, h1, h2, h3, h4, h5)
+    if not ok:
         return 0.0, 0.0, 0.0, False
-    du = inv[0, 0] * g0 + inv[0, 1] * g1 + inv[0, 2] * g2
-    dv = inv[1, 0] * g0 + inv[1, 1] * g1 + inv[1, 2] * g2
-    dt = inv[2, 0] * g0 + inv[2, 1] * g1 + inv[2, 2] * g2
+    du = i00 * g0 + i01 * g1 + i02 * g2
+    dv = i01 * g0 + i11 * g1 + i12 * g2
+    dt = i02 * g0 + i12 * g1 + i22 * g2
     return du, dv, dt, True
 
 
@@ -409,12 +445,16 @@ def _solve_step(hess, grad, omega_uv, omega_t, off_u, off_v, off_t):
 def _covariance(hess, rss, used, cell, cov):
     """cov = sigma^2 H^-1 in world units, sigma^2 = rss / (used - 3); H and rss are those of
     the last evaluation (the final step is below the convergence threshold, so close enough)."""
-    inv = np.empty((3, 3))
-    if used < 4 or not _inverse_sym3(hess, inv):
+    if used < 4:
+        return
+    ok, i00, i01, i02, i11, i12, i22 = _inverse_sym3(hess[0], hess[1], hess[2], hess[3],
+                                                     hess[4], hess[5])
+    if not ok:
         return
     sigma2 = rss / (used - 3)
+    inv = (i00, i01, i02, i01, i11, i12, i02, i12, i22)
     # level-map units -> world: the translation derivatives scale by 1/cell
-    scale = np.array([cell, cell, 1.0])
+    scale = (cell, cell, 1.0)
     for i in range(3):
         for j in range(3):
-            cov[i, j] = sigma2 * inv[i, j] * scale[i] * scale[j]
+            cov[i, j] = sigma2 * inv[3 * i + j] * scale[i] * scale[j]

@@ -23,7 +23,6 @@ import numpy as np
 import zenoh
 
 from mrmap.mapping.grid import TileStore
-from mrmap.mapping.se2 import between, compose
 from mrmap.mapping.tracking import RobotTracker
 from mrmap.mapping.warm_up import stand_in_scan, warm_kernels, writable
 from mrmap.protocol import keys
@@ -31,6 +30,7 @@ from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Tile
+from mrmap.protocol.se2 import between, compose
 from mrmap.protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses

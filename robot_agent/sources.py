@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import time
 from collections import deque
@@ -25,6 +24,7 @@ from mrmap.protocol import keys
 from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.messages import Odometry, Pose2, PoseStamped, Scan
+from mrmap.protocol.se2 import wrap
 
 from .errors import AgentError
 
@@ -51,7 +51,7 @@ def sensor_frame(frame: Frame) -> Frame:
         return frame
     from dataclasses import replace
 
-    from mrmap.mapping.se2 import compose
+    from mrmap.protocol.se2 import compose
 
     def at_laser(pose):
         return None if pose is None else tuple(float(v) for v in compose(pose, mount))
@@ -306,8 +306,8 @@ class StampedPoses:
             return p1
         t0, p0 = poses[after - 1]
         a = (stamp - t0) / (t1 - t0)
-        dt = (p1[2] - p0[2] + math.pi) % (2.0 * math.pi) - math.pi
-        theta = (p0[2] + a * dt + math.pi) % (2.0 * math.pi) - math.pi
+        dt = wrap(p1[2] - p0[2])
+        theta = wrap(p0[2] + a * dt)
         return (p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]), theta)
 
 

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from synthetic_world import paint_store, raycast
 
-from mrmap.mapping import se2
 from mrmap.mapping.config import GatingConfig, GMappingConfig
 from mrmap.mapping.errors import MappingError
 from mrmap.mapping.gating import RegistrationGate
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.matching import MatcherKind
 from mrmap.mapping.tracking import RobotTracker
+from mrmap.protocol import se2
 
 
 def test_gate_first_then_distance_or_angle():
