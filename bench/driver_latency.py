@@ -38,20 +38,20 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path) 
         check_children,
         cli_argv,
         free_port,
-        load_agent_summaries,
         member_conf,
         stop_center,
         supervised,
         wait_for,
-        write_center_config,
     )
+    from mrmap.deploy.fleet import load_agent_summaries, write_center_toml
     from mrmap.deploy.serial import mapping_config
     from mrmap.sim2d.world import load_world
 
     opts = DemoOptions(robots=robots, duration=duration, seed=seed, out=out, progress=False)
     world = load_world(opts.world)
     specs = world.default_robots(robots, seed=seed)
-    center_toml = write_center_config(opts, out, specs, mapping_config(opts))
+    center_toml = write_center_toml(out, {r.robot_id: r.start_pose for r in specs},
+                                    mapping_config(opts), fast=opts.fast, save_period_s=10.0)
     port = free_port()
     endpoint = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
     children = ChildProcesses(out / "logs")

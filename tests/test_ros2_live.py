@@ -13,7 +13,8 @@ import numpy as np
 import zenoh
 
 from mrmap.deploy.distributed import ChildProcesses, cli_argv, free_port, member_conf, wait_for
-from mrmap.deploy.replay import ReplayOptions, _write_center_toml, replay_config, run_replay
+from mrmap.deploy.fleet import write_center_toml
+from mrmap.deploy.replay import ReplayOptions, replay_config, run_replay
 from mrmap.mapping.metrics import map_accuracy
 from mrmap.protocol import rmw_zenoh as rz
 from mrmap.protocol import ros_messages as rm
@@ -83,8 +84,9 @@ def test_ros2_robot_mapped_live_and_map_seen_by_a_ros_subscriber(tmp_path):
                                       progress=False))
     port = free_port()
     start = tuple(float(v) for v in log.scan_odom[0])
-    center_toml = _write_center_toml(tmp_path, {"r0": start},
-                                     replay_config(ReplayOptions(log=EXCERPT)))
+    center_toml = write_center_toml(tmp_path, {"r0": start},
+                                    replay_config(ReplayOptions(log=EXCERPT)), fast=True,
+                                    save_period_s=30.0)
     children = ChildProcesses(tmp_path / "logs")
     endpoint = f"tcp/127.0.0.1:{port}"
     ts = rm.ros2_typestore()
