@@ -41,6 +41,7 @@ from .messages import (
     Ack,
     MapMeta,
     Odometry,
+    PoseScan,
     PoseStamped,
     Registration,
     Scan,
@@ -59,10 +60,11 @@ _FOV_SLACK = 1e-6  # rad, float rounding of n * (2 pi / n)
 # the payload type carried on each key kind (liveliness keys carry none)
 KIND_TYPES = {KeyKind.REGISTER: Registration, KeyKind.POSE: PoseStamped, KeyKind.ACK: Ack,
               KeyKind.TRUTH: PoseStamped, KeyKind.RAW_SCAN: Scan, KeyKind.RAW_ODOM: Odometry,
-              KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.CENTER_STATS: Stats}
+              KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.CENTER_STATS: Stats,
+              KeyKind.SCAN: PoseScan}
 
 MESSAGE_TYPES = {cls.__name__: cls for cls in (Scan, Odometry, PoseStamped, Registration, Ack,
-                                               Tile, MapMeta, Stats)}
+                                               Tile, MapMeta, Stats, PoseScan)}
 
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _BOOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -100,6 +102,9 @@ def _fields_out(msg) -> dict:
                 "stamp": float(msg.stamp), "pose": _pose_out(msg.pose),
                 "odom": _pose_out(msg.odom), "scan": _scan_fields(msg.scan),
                 "sent_at": float(msg.sent_at), "floor_seq": int(msg.floor_seq)}
+    if isinstance(msg, PoseScan):
+        return {"robot_id": msg.robot_id, "pose": _pose_out(msg.pose),
+                "scan": _scan_fields(msg.scan)}
     if isinstance(msg, Ack):
         return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
                 "map_version": int(msg.map_version), "durable": bool(msg.durable)}
@@ -276,6 +281,11 @@ def _registration(d, path: str) -> Registration:
         floor_seq=_int(d, "floor_seq", path, 0, MAX_SEQ, 0))
 
 
+def _pose_scan(d, path: str) -> PoseScan:
+    return PoseScan(_id(d, "robot_id", path), _pose(d, "pose", path),
+                    _scan(_get(d, "scan", path), path + ".scan"))
+
+
 def _ack(d, path: str) -> Ack:
     return Ack(_id(d, "robot_id", path), _id(d, "boot_id", path, _BOOT_ID),
                _int(d, "seq", path, 0, MAX_SEQ), _int(d, "map_version", path, 0, MAX_SEQ, 0),
@@ -367,6 +377,8 @@ def _decode_body(body, expected_type, tile_size):
         return _tile(body, name, tile_size)
     if cls is MapMeta:
         return _map_meta(body, name)
+    if cls is PoseScan:
+        return _pose_scan(body, name)
     return _stats(body, name)
 
 

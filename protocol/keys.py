@@ -14,11 +14,13 @@ mrmap/<fleet>/robot/<id>/truth             TRUTH
 mrmap/<fleet>/robot/<id>/last              LAST           (queryable: last registered)
 mrmap/<fleet>/robot/<id>/raw/scan          RAW_SCAN
 mrmap/<fleet>/robot/<id>/raw/odom          RAW_ODOM
+mrmap/<fleet>/robot/<id>/scan              SCAN           (rate-limited, only while a viewer is)
 mrmap/<fleet>/map/meta                     MAP_META
 mrmap/<fleet>/map/tile/<level>/<tx>/<ty>   TILE
 mrmap/<fleet>/center/stats                 CENTER_STATS
 mrmap/<fleet>/alive/center                 ALIVE_CENTER   (liveliness token)
 mrmap/<fleet>/alive/robot/<id>             ALIVE_ROBOT    (liveliness token)
+mrmap/<fleet>/alive/viewer/<id>            ALIVE_VIEWER   (liveliness token: send scans)
 =========================================  ==================
 """
 
@@ -47,16 +49,18 @@ class KeyKind(Enum):
     LAST = "last"  # the center's queryable: this robot's last applied Registration
     RAW_SCAN = "raw/scan"
     RAW_ODOM = "raw/odom"
+    SCAN = "scan"  # a scan at its optimized pose, for viewers (PoseScan)
     MAP_META = "map/meta"
     TILE = "map/tile"
     CENTER_STATS = "center/stats"
     ALIVE_CENTER = "alive/center"
     ALIVE_ROBOT = "alive/robot"
+    ALIVE_VIEWER = "alive/viewer"
 
 
 # kinds of the form robot/<id>/<suffix>
 ROBOT_KINDS = (KeyKind.REGISTER, KeyKind.POSE, KeyKind.ACK, KeyKind.TRUTH, KeyKind.RAW_SCAN,
-               KeyKind.RAW_ODOM, KeyKind.LAST)
+               KeyKind.RAW_ODOM, KeyKind.LAST, KeyKind.SCAN)
 _ROBOT_SUFFIX = {k.value: k for k in ROBOT_KINDS}
 
 
@@ -129,6 +133,10 @@ def raw_odom_key(fleet: str, robot_id: str) -> str:
     return robot_key(fleet, robot_id, KeyKind.RAW_ODOM)
 
 
+def scan_key(fleet: str, robot_id: str) -> str:
+    return robot_key(fleet, robot_id, KeyKind.SCAN)
+
+
 def map_meta_key(fleet: str = DEFAULT_FLEET) -> str:
     return f"{fleet_prefix(fleet)}/map/meta"
 
@@ -168,6 +176,14 @@ def alive_robot_key(fleet: str, robot_id: str) -> str:
 
 def alive_robots_wildcard_key(fleet: str = DEFAULT_FLEET) -> str:
     return f"{fleet_prefix(fleet)}/alive/robot/*"
+
+
+def alive_viewer_key(fleet: str, viewer_id: str) -> str:
+    return f"{fleet_prefix(fleet)}/alive/viewer/{check_id(viewer_id, 'viewer id')}"
+
+
+def alive_viewers_wildcard_key(fleet: str = DEFAULT_FLEET) -> str:
+    return f"{fleet_prefix(fleet)}/alive/viewer/*"
 
 
 def alive_wildcard_key(fleet: str = DEFAULT_FLEET) -> str:
@@ -227,4 +243,7 @@ def parse_key(key: str) -> ParsedKey:
                 raise KeyExprError(f"key {key!r}: robot id {rest[2]!r} invalid")
             fields["robot_id"] = rest[2]
             return ParsedKey(KeyKind.ALIVE_ROBOT, fields)
+        if len(rest) == 3 and rest[1] == "viewer" and _ID.fullmatch(rest[2]):
+            fields["viewer_id"] = rest[2]
+            return ParsedKey(KeyKind.ALIVE_VIEWER, fields)
     raise KeyExprError(f"key {key!r} is not an mrmap key")

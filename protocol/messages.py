@@ -55,6 +55,16 @@ class PoseStamped:
 
 
 @dataclass(frozen=True)
+class PoseScan:
+    """A robot's scan at its optimized pose (agent -> viewers, on robot/<id>/scan): what a
+    viewer draws as the robot's latest scan."""
+
+    robot_id: str
+    pose: Pose2
+    scan: Scan
+
+
+@dataclass(frozen=True)
 class Registration:
     """A scan to be written into the shared map at an optimized pose (agent -> center)."""
 

@@ -38,6 +38,7 @@ from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
 from .replica import INSTALLS_PER_SCAN, MapReplica
+from .scan_stream import PosePublisher, ScanStream
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
 
@@ -244,6 +245,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 session.declare_subscriber(keys.truth_key(fleet, rid),
                                            lambda s: source.on_truth(s.payload.to_bytes()))]
         pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
+        scan_stream = ScanStream(session, fleet, rid)  # sends only while a viewer is up
         truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
             if isinstance(source, SimSource) else None
         reg_link = RegistrationLink(session, keys.register_key(fleet, rid),
@@ -281,10 +283,11 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 replica.prepare()
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
-            _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
-                   truth_pub, reg_link, result, stop)
+            _track(config, source, initial_pose, resume_from, replica, acks,
+                   PosePublisher(pose_pub, scan_stream), truth_pub, reg_link, result, stop)
         finally:
             token.undeclare()
+            scan_stream.close()
             reg_link.undeclare()
             result.replica["subscriptions"] = tile_subs.counts()
             tile_subs.close()
@@ -567,7 +570,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         result.stamps.append(frame.stamp)
         result.poses.append(pose)
         result.sim_s = frame.stamp
-        pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
+        pose_pub.publish(rid, frame.stamp, pose, frame.scan)
         if trajectory is not None:
             trajectory.add(frame.stamp, pose, frame.true_pose)
         if frame.true_pose is not None:

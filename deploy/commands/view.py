@@ -1,0 +1,78 @@
+"""`mrmap view`: watch the fleet live in a browser page and/or Foxglove (thin shell over
+deploy.viewer.process.run_viewer)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """argparse type for HOST:PORT (port 0: any free one)."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:8080)")
+    return host, int(port)
+
+
+def add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    """The viewer's own flags (also on `mrmap demo --view` and `mrmap replay --view`)."""
+    parser.add_argument("--http", type=host_port, default=("127.0.0.1", 8080),
+                        metavar="HOST:PORT",
+                        help="the built-in page's address (default 127.0.0.1:8080)")
+    parser.add_argument("--level", type=int, default=0,
+                        help="map level shown (0: finest; coarser for large maps)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from protocol.endpoints import Role, add_endpoint_arguments
+
+    parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
+    add_view_arguments(parser)
+    parser.add_argument("--no-http", dest="no_http", action="store_true",
+                        help="no built-in page")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    add_endpoint_arguments(parser, Role.MEMBER)
+
+
+def viewer_config(args: argparse.Namespace):
+    from deploy.viewer.process import ViewerConfig
+
+    return ViewerConfig(fleet=args.fleet, level=args.level,
+                        http=None if getattr(args, "no_http", False) else args.http,
+                        record=getattr(args, "record", None))
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.viewer.process import run_viewer
+    from protocol.endpoints import config_from_args
+    from protocol.errors import MrmapError
+
+    from ._process import setup_logging, stop_on_signals
+
+    setup_logging(args.verbose)
+    if not 0 <= args.level <= 7:
+        print(f"mrmap view: --level {args.level} is not a map level; use 0..7",
+              file=sys.stderr)
+        return 2
+    try:
+        config = viewer_config(args)
+        conf = config_from_args(args)
+        stop = stop_on_signals()
+
+        def ready(addresses) -> None:
+            for label, url in (("page", addresses.http_url),
+                               ("foxglove", addresses.foxglove_url)):
+                if url:
+                    print(f"mrmap view: {label} at {url}", flush=True)
+        run_viewer(conf, config, stop, on_ready=ready)
+    except OSError as e:  # the address is taken or not ours
+        print(f"mrmap view: cannot serve ({e}); pick another --http/--foxglove address",
+              file=sys.stderr)
+        return 2
+    except MrmapError as e:
+        print(f"mrmap view: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+

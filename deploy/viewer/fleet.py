@@ -1,0 +1,165 @@
+"""The viewer's side of the fleet: Zenoh subscriptions feeding a ViewState.
+
+Tiles are taken as an agent takes them: the shown level's tiles wait in a Zenoh ring
+channel (newest samples kept, no Python on Zenoh's threads, never a back-pressure on the
+center, whose tile publishers drop under congestion), drained by `drain_tiles` on the
+viewer's own thread. The current map comes from one query of the level's tiles, repeated
+when the center's token comes back. Poses, scans, stats and liveliness are small: their
+callbacks decode and store. The viewer's own liveliness token (`alive/viewer/<id>`) is
+what turns the agents' scan streams on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+
+import numpy as np
+import zenoh
+
+from protocol import keys
+from protocol.codec import decode, decode_for_key
+from protocol.errors import DecodeError, KeyExprError
+from protocol.messages import MapMeta, PoseScan, PoseStamped, Stats, Tile
+
+from .state import ViewState, scan_endpoints
+
+log = logging.getLogger("mrmap.viewer")
+
+TILE_CHANNEL_SAMPLES = 4096  # ~16 KB each: <= 64 MB, drained every DRAIN_PERIOD_S
+QUERY_TIMEOUT_S = 5.0
+
+
+def level_tiles_key(fleet: str, level: int) -> str:
+    return keys.tile_wildcard_key(fleet, level)
+
+
+class FleetSubscriptions:
+    """Declares everything on `session`; `drain_tiles` from one thread; `close` at the end.
+    on_sample(kind, key, payload): optional tap of every sample kept (the recorder)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, state: ViewState,
+                 viewer_id: str | None = None, on_sample=None):
+        self._session = session
+        self._fleet = fleet
+        self._state = state
+        self._tap = on_sample
+        self._requery = threading.Event()
+        self.viewer_id = viewer_id or f"v{uuid.uuid4().hex[:12]}"
+        self._tiles = session.declare_subscriber(level_tiles_key(fleet, state.level),
+                                                 zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
+        self._subs = [
+            session.declare_subscriber(keys.robots_wildcard_key(fleet, keys.KeyKind.POSE),
+                                       self._on_pose),
+            session.declare_subscriber(keys.robots_wildcard_key(fleet, keys.KeyKind.SCAN),
+                                       self._on_scan),
+            session.declare_subscriber(keys.center_stats_key(fleet), self._on_stats),
+            session.declare_subscriber(keys.map_meta_key(fleet), self._on_meta),
+            session.liveliness().declare_subscriber(keys.alive_wildcard_key(fleet),
+                                                    self._on_token, history=True)]
+        self._token = session.liveliness().declare_token(
+            keys.alive_viewer_key(fleet, self.viewer_id))
+        self.query_map()
+
+    # -- tiles ----------------------------------------------------------------------------
+    def query_map(self) -> int:
+        """The meta and the current tiles of the shown level (blocking, bounded by
+        QUERY_TIMEOUT_S); returns the tiles installed."""
+        n = 0
+        for selector in (keys.map_meta_key(self._fleet),
+                         level_tiles_key(self._fleet, self._state.level)):
+            for reply in self._session.get(selector, timeout=QUERY_TIMEOUT_S):
+                if reply.ok is not None:
+                    n += self._take(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+        return n
+
+    def drain_tiles(self, max_samples: int = 100_000) -> int:
+        """Install the waiting tile samples (at most max_samples); returns how many."""
+        if self._requery.is_set():
+            self._requery.clear()
+            self.query_map()
+        n = 0
+        while n < max_samples:
+            sample = self._tiles.try_recv()
+            if sample is None:
+                break
+            n += self._take(str(sample.key_expr), sample.payload.to_bytes())
+        return n
+
+    def _take(self, key: str, payload: bytes) -> int:
+        try:
+            parsed, msg = decode_for_key(key, payload)
+        except DecodeError as e:
+            log.warning("refused %s: %s", key, e)
+            return 0
+        if isinstance(msg, MapMeta):
+            self._state.set_meta(msg)
+            self._record(keys.KeyKind.MAP_META, key, payload)
+            return 0
+        if not isinstance(msg, Tile) or msg.level != self._state.level:
+            return 0
+        installed = self._state.put_tile(msg.tx, msg.ty, msg.version, msg.data)
+        if installed:
+            self._record(keys.KeyKind.TILE, key, payload)
+        return int(installed)
+
+    def _record(self, kind, key: str, payload: bytes) -> None:
+        if self._tap is not None:
+            self._tap(kind, key, payload)
+
+    # -- small streams (Zenoh threads) ------------------------------------------------------
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        try:
+            _, msg = decode_for_key(key, payload)
+        except DecodeError:
+            return
+        if isinstance(msg, PoseStamped):
+            self._state.put_pose(msg.robot_id, msg.stamp, msg.pose)
+            self._record(keys.KeyKind.POSE, key, payload)
+
+    def _on_scan(self, sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        try:
+            _, msg = decode_for_key(key, payload)
+        except DecodeError:
+            return
+        if isinstance(msg, PoseScan):
+            s = msg.scan
+            angles = s.angle_min + s.angle_increment * np.arange(len(s.ranges))
+            self._state.put_scan(msg.robot_id, msg.pose,
+                                 scan_endpoints(msg.pose, angles, s.ranges, s.range_min,
+                                                s.range_max))
+            self._record(keys.KeyKind.SCAN, key, payload)
+
+    def _on_stats(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        try:
+            stats = decode(payload, expected_type=Stats)
+        except DecodeError:
+            return
+        self._state.set_stats(stats)
+        self._record(keys.KeyKind.CENTER_STATS, str(sample.key_expr), payload)
+
+    def _on_meta(self, sample: zenoh.Sample) -> None:
+        self._take(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = keys.parse_key(str(sample.key_expr))
+        except KeyExprError:
+            return
+        up = sample.kind == zenoh.SampleKind.PUT
+        if parsed.kind is keys.KeyKind.ALIVE_CENTER:
+            self._state.set_center_alive(up)
+            if up:
+                self._requery.set()  # tiles changed while it was away were not sent
+        elif parsed.kind is keys.KeyKind.ALIVE_ROBOT:
+            self._state.set_alive(parsed.fields["robot_id"], up)
+
+    def close(self) -> None:
+        self._token.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
+        self._tiles.undeclare()

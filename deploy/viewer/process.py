@@ -1,0 +1,69 @@
+"""`run_viewer`: the viewer's process body, a client of the fleet like an agent.
+
+It opens one Zenoh session, subscribes (deploy.viewer.fleet), and serves what it sees to
+the built-in page (deploy.viewer.web) and, when asked, to Foxglove (deploy.viewer.foxglove)
+and an MCAP file. Its loop drains the tile channel every DRAIN_PERIOD_S until `stop`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from .fleet import FleetSubscriptions
+from .state import ViewState
+from .web import PageServer
+
+log = logging.getLogger("mrmap.viewer")
+
+DRAIN_PERIOD_S = 0.1  # tiles reach the page within this plus web.PUSH_PERIOD_S
+
+
+@dataclass(frozen=True)
+class ViewerConfig:
+    fleet: str = "default"
+    level: int = 0  # the map level shown (0: finest)
+    http: tuple[str, int] | None = ("127.0.0.1", 8080)
+    foxglove: tuple[str, int] | None = None
+    record: Path | None = None
+    viewer_id: str | None = None
+
+
+@dataclass
+class ViewerAddresses:
+    """Where the viewer serves (ports resolved when 0 was asked)."""
+
+    http_url: str | None = None
+    foxglove_url: str | None = None
+
+
+def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
+               on_ready=None) -> ViewState:
+    """Serve until `stop` is set; on_ready(ViewerAddresses) once every server is up.
+    Returns the final state."""
+    state = ViewState(config.level)
+    page = foxglove = None
+    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+        fleet = FleetSubscriptions(session, config.fleet, state, config.viewer_id)
+        try:
+            addresses = ViewerAddresses()
+            if config.http is not None:
+                page = PageServer(state, *config.http)
+                page.start()
+                addresses.http_url = page.url
+            if on_ready is not None:
+                on_ready(addresses)
+            while not stop.is_set():
+                fleet.drain_tiles()
+                stop.wait(DRAIN_PERIOD_S)
+        finally:
+            if page is not None:
+                page.close()
+            if foxglove is not None:
+                foxglove.close()
+            fleet.close()
+    return state

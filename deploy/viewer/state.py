@@ -1,0 +1,180 @@
+"""What a viewer knows of the fleet: the shown map level's tiles (as occupancy bytes), each
+robot's pose, trajectory and latest scan, the roster (liveliness) and the center's stats.
+
+Writers (the Zenoh side) and readers (the page's and Foxglove's pushers) run on different
+threads; every access takes the one lock and readers get copies. Each change gets a number
+from one counter, so a reader asks "what changed after n" and never misses or repeats one.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.geometry import TileGeometry
+from protocol.messages import MapMeta, Stats
+
+# occupancy byte of a tile cell: 0..254 = round(254 * p(occupied)), UNKNOWN for a cell
+# never observed (log-odds exactly 0): the page leaves those transparent
+UNKNOWN = 255
+# a trajectory point is kept when the robot moved this far [m] or turned this much [rad]:
+# the page redraws every point each frame, and 40 Hz poses are 4,800 points in 2 minutes
+TRAIL_MIN_STEP_M = 0.05
+TRAIL_MIN_TURN_RAD = 0.1
+TRAIL_MAX_POINTS = 20_000  # per robot; beyond, the oldest go
+SCAN_MAX_POINTS = 360  # endpoints of a robot's latest scan kept for drawing
+
+
+def occupancy_bytes(logodds: np.ndarray) -> np.ndarray:
+    """Log-odds tile (float32, row = cell y) -> uint8 occupancy bytes (see UNKNOWN), same
+    layout: 254 * p(occupied), with p = 1 / (1 + exp(-logodds))."""
+    lo = np.asarray(logodds, dtype=np.float32)
+    p = 1.0 / (1.0 + np.exp(-np.clip(lo, -30.0, 30.0)))
+    out = np.rint(p * 254.0).astype(np.uint8)
+    out[lo == 0.0] = UNKNOWN
+    return out
+
+
+def scan_endpoints(pose, angles: np.ndarray, ranges: np.ndarray, range_min: float,
+                   range_max: float, max_points: int = SCAN_MAX_POINTS) -> np.ndarray:
+    """World endpoints [m] (k x 2) of a scan's hit beams at pose (x, y, theta), at most
+    max_points (every n-th beam)."""
+    ranges = np.asarray(ranges, dtype=np.float64)
+    hit = (ranges >= range_min) & (ranges < range_max)
+    idx = np.flatnonzero(hit)
+    if idx.size > max_points:
+        idx = idx[:: math.ceil(idx.size / max_points)]
+    x, y, th = pose
+    a = angles[idx] + th
+    r = ranges[idx]
+    return np.stack([x + r * np.cos(a), y + r * np.sin(a)], axis=1)
+
+
+@dataclass
+class RobotView:
+    robot_id: str
+    stamp: float = 0.0
+    pose: tuple[float, float, float] | None = None
+    trail: list[tuple[float, float]] = field(default_factory=list)
+    trail_dropped: int = 0  # points dropped from the trail's front (TRAIL_MAX_POINTS)
+    scan: np.ndarray | None = None  # world endpoints (k x 2) of the latest scan
+    scan_pose: tuple[float, float, float] | None = None
+    alive: bool = False
+    changed: int = 0  # the change counter at its last change
+
+
+@dataclass(frozen=True)
+class TileView:
+    tx: int
+    ty: int
+    version: int
+    occupancy: np.ndarray  # uint8 (T x T), row = cell y (see occupancy_bytes)
+    changed: int
+
+
+class ViewState:
+    def __init__(self, level: int = 0):
+        self.level = level
+        self._lock = threading.Lock()
+        self._counter = 0
+        self._tiles: dict[tuple[int, int], TileView] = {}
+        self._robots: dict[str, RobotView] = {}
+        self.meta: MapMeta | None = None
+        self.stats: Stats | None = None
+        self.center_alive = False
+        self.tiles_received = 0
+
+    def _bump(self) -> int:
+        self._counter += 1
+        return self._counter
+
+    @property
+    def counter(self) -> int:
+        with self._lock:
+            return self._counter
+
+    def geometry(self) -> TileGeometry:
+        m = self.meta
+        return TileGeometry(m.resolution, m.levels, m.tile_size) if m else TileGeometry()
+
+    # -- writers ----------------------------------------------------------------------------
+    def set_meta(self, meta: MapMeta) -> None:
+        with self._lock:
+            self.meta = meta
+
+    def put_tile(self, tx: int, ty: int, version: int, logodds: np.ndarray) -> bool:
+        """Install a tile of the shown level unless an equal or newer version is in."""
+        occupancy = occupancy_bytes(logodds)
+        with self._lock:
+            old = self._tiles.get((tx, ty))
+            if old is not None and old.version >= version:
+                return False
+            self._tiles[(tx, ty)] = TileView(tx, ty, version, occupancy, self._bump())
+            self.tiles_received += 1
+            return True
+
+    def _robot(self, robot_id: str) -> RobotView:
+        robot = self._robots.get(robot_id)
+        if robot is None:
+            robot = self._robots[robot_id] = RobotView(robot_id)
+        return robot
+
+    def put_pose(self, robot_id: str, stamp: float, pose) -> None:
+        pose = (float(pose[0]), float(pose[1]), float(pose[2]))
+        with self._lock:
+            robot = self._robot(robot_id)
+            if robot.pose is not None and stamp < robot.stamp:
+                robot.trail.clear()  # a restarted run: a new trajectory
+            last = robot.pose
+            robot.pose, robot.stamp = pose, stamp
+            if (last is None or not robot.trail
+                    or math.hypot(pose[0] - robot.trail[-1][0], pose[1] - robot.trail[-1][1])
+                    >= TRAIL_MIN_STEP_M
+                    or abs(math.remainder(pose[2] - last[2], math.tau)) >= TRAIL_MIN_TURN_RAD):
+                robot.trail.append((pose[0], pose[1]))
+                if len(robot.trail) > TRAIL_MAX_POINTS:
+                    del robot.trail[0]
+                    robot.trail_dropped += 1
+            robot.changed = self._bump()
+
+    def put_scan(self, robot_id: str, pose, endpoints: np.ndarray) -> None:
+        with self._lock:
+            robot = self._robot(robot_id)
+            robot.scan, robot.scan_pose = endpoints, tuple(pose)
+            robot.changed = self._bump()
+
+    def set_alive(self, robot_id: str, alive: bool) -> None:
+        with self._lock:
+            robot = self._robot(robot_id)
+            robot.alive = alive
+            robot.changed = self._bump()
+
+    def set_stats(self, stats: Stats) -> None:
+        with self._lock:
+            self.stats = stats
+            self._bump()
+
+    def set_center_alive(self, alive: bool) -> None:
+        with self._lock:
+            self.center_alive = alive
+            self._bump()
+
+    # -- readers ----------------------------------------------------------------------------
+    def tiles_since(self, after: int) -> list[TileView]:
+        """Tiles changed after change number `after` (TileView is immutable: shared)."""
+        with self._lock:
+            return [t for t in self._tiles.values() if t.changed > after]
+
+    def robots(self) -> list[RobotView]:
+        """Copies of every robot's view (trail and scan lists copied)."""
+        with self._lock:
+            return [RobotView(r.robot_id, r.stamp, r.pose, list(r.trail), r.trail_dropped,
+                              r.scan, r.scan_pose, r.alive, r.changed)
+                    for r in self._robots.values()]
+
+    def tile_count(self) -> int:
+        with self._lock:
+            return len(self._tiles)

@@ -1,0 +1,151 @@
+"""The built-in page: one HTTP + WebSocket server (websockets, asyncio, on its own thread).
+
+`GET /` is the page (deploy/viewer/page.html: no build step, nothing fetched from elsewhere);
+`/ws` is the WebSocket the page opens. Every PUSH_PERIOD_S the server sends each page what
+changed since its last push: tiles as binary frames (16-byte header of little-endian int32
+tx, ty, tile_size, version mod 2**31, then tile_size**2 occupancy bytes, row = cell y), and
+one JSON text frame with the map geometry, the robots (pose, the trajectory's new points,
+the latest scan's endpoints), the roster and the center's stats.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import struct
+import threading
+from importlib import resources
+
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Response
+
+from .state import ViewState
+
+log = logging.getLogger("mrmap.viewer")
+
+PUSH_PERIOD_S = 0.1  # a changed tile reaches the page within about this (plus the drain's)
+TILE_HEADER = struct.Struct("<iiii")
+
+
+def page_html() -> bytes:
+    return resources.files("deploy.viewer").joinpath("page.html").read_bytes()
+
+
+def tile_frame(tile) -> bytes:
+    return TILE_HEADER.pack(tile.tx, tile.ty, tile.occupancy.shape[0],
+                            tile.version % 2**31) + tile.occupancy.tobytes()
+
+
+class _PageCursor:
+    """What one page has been sent: the tiles' change number, each robot's trail length."""
+
+    def __init__(self):
+        self.tiles_after = 0
+        self.counter = -1
+        self.trail_sent: dict[str, int] = {}
+
+
+def state_message(state: ViewState, cursor: _PageCursor) -> dict:
+    """The JSON push for one page (advances its trail cursor)."""
+    g = state.geometry()
+    robots = []
+    for r in sorted(state.robots(), key=lambda r: r.robot_id):
+        total = r.trail_dropped + len(r.trail)
+        sent = cursor.trail_sent.get(r.robot_id, 0)
+        reset = sent > total  # a new trajectory (the robot's stamps started over)
+        start = r.trail_dropped if reset else max(sent, r.trail_dropped)
+        new = r.trail[start - r.trail_dropped:]
+        cursor.trail_sent[r.robot_id] = total
+        robots.append({
+            "id": r.robot_id, "alive": r.alive, "stamp": r.stamp,
+            "pose": list(r.pose) if r.pose is not None else None,
+            "trail_reset": reset, "trail_new": [[round(x, 3), round(y, 3)]
+                                                       for x, y in new],
+            "scan": None if r.scan is None else [[round(float(x), 3), round(float(y), 3)]
+                                                 for x, y in r.scan]})
+    s = state.stats
+    stats = None if s is None else {
+        "stamp": s.stamp, "queue_depth": s.queue_depth,
+        "registered": sum(s.registered.values()), "rejected": sum(s.rejected.values()),
+        "latency_p50_ms": s.latency_p50_ms, "latency_p99_ms": s.latency_p99_ms}
+    return {"type": "state", "level": state.level,
+            "cell": g.cell_size(state.level), "tile_size": g.tile_size,
+            "center_alive": state.center_alive, "tiles": state.tile_count(),
+            "robots": robots, "stats": stats}
+
+
+class PageServer:
+    """`start()` binds and serves on a thread; `url`; `close()` stops it."""
+
+    def __init__(self, state: ViewState, host: str = "127.0.0.1", port: int = 8080):
+        self._state = state
+        self._host, self._port = host, port
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._stop: asyncio.Event | None = None
+        self._error: BaseException | None = None
+        self.pages_served = 0
+        self.port = port
+
+    @property
+    def url(self) -> str:
+        return f"http://{self._host}:{self.port}/"
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="viewer-http", daemon=True)
+        self._thread.start()
+        self._ready.wait(10.0)
+        if self._error is not None:
+            raise self._error
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._serve())
+        except BaseException as e:  # noqa: BLE001 - reported to start()
+            self._error = e
+            self._ready.set()
+
+    async def _serve(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        async with serve(self._connection, self._host, self._port,
+                         process_request=self._http, compression=None) as server:
+            self.port = server.sockets[0].getsockname()[1]
+            self._ready.set()
+            await self._stop.wait()
+
+    def _http(self, connection: ServerConnection, request):
+        if request.path.split("?")[0] == "/ws":
+            return None  # the WebSocket handshake
+        if request.path.split("?")[0] in ("/", "/index.html"):
+            self.pages_served += 1
+            body = page_html()
+            return Response(200, "OK", Headers({"Content-Type": "text/html; charset=utf-8",
+                                                 "Content-Length": str(len(body)),
+                                                 "Cache-Control": "no-store"}), body)
+        return connection.respond(404, "not found\n")
+
+    async def _connection(self, ws: ServerConnection) -> None:
+        cursor = _PageCursor()
+        try:
+            while True:
+                counter = self._state.counter
+                if counter != cursor.counter:
+                    cursor.counter = counter
+                    for tile in self._state.tiles_since(cursor.tiles_after):
+                        await ws.send(tile_frame(tile))
+                        cursor.tiles_after = max(cursor.tiles_after, tile.changed)
+                    await ws.send(json.dumps(state_message(self._state, cursor)))
+                await asyncio.sleep(PUSH_PERIOD_S)
+        except ConnectionClosed:
+            return
+
+    def close(self) -> None:
+        if self._loop is not None and self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+        if self._thread is not None:
+            self._thread.join(10.0)
