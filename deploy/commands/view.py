@@ -20,6 +20,11 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--http", type=host_port, default=("127.0.0.1", 8080),
                         metavar="HOST:PORT",
                         help="the built-in page's address (default 127.0.0.1:8080)")
+    parser.add_argument("--foxglove", type=host_port, default=("127.0.0.1", 8765),
+                        metavar="HOST:PORT",
+                        help="the Foxglove WebSocket server's address (default "
+                             "127.0.0.1:8765; open it in Foxglove or Lichtblick with "
+                             "deploy/viewer/foxglove_layout.json)")
     parser.add_argument("--level", type=int, default=0,
                         help="map level shown (0: finest; coarser for large maps)")
 
@@ -31,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_view_arguments(parser)
     parser.add_argument("--no-http", dest="no_http", action="store_true",
                         help="no built-in page")
+    parser.add_argument("--no-foxglove", dest="no_foxglove", action="store_true",
+                        help="no Foxglove server")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
 
@@ -40,6 +47,8 @@ def viewer_config(args: argparse.Namespace):
 
     return ViewerConfig(fleet=args.fleet, level=args.level,
                         http=None if getattr(args, "no_http", False) else args.http,
+                        foxglove=None if getattr(args, "no_foxglove", False)
+                        else args.foxglove,
                         record=getattr(args, "record", None))
 
 

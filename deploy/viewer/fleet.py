@@ -15,7 +15,6 @@ import logging
 import threading
 import uuid
 
-import numpy as np
 import zenoh
 
 from protocol import keys
@@ -23,7 +22,7 @@ from protocol.codec import decode, decode_for_key
 from protocol.errors import DecodeError, KeyExprError
 from protocol.messages import MapMeta, PoseScan, PoseStamped, Stats, Tile
 
-from .state import ViewState, scan_endpoints
+from .state import ViewState
 
 log = logging.getLogger("mrmap.viewer")
 
@@ -126,11 +125,7 @@ class FleetSubscriptions:
         except DecodeError:
             return
         if isinstance(msg, PoseScan):
-            s = msg.scan
-            angles = s.angle_min + s.angle_increment * np.arange(len(s.ranges))
-            self._state.put_scan(msg.robot_id, msg.pose,
-                                 scan_endpoints(msg.pose, angles, s.ranges, s.range_min,
-                                                s.range_max))
+            self._state.put_scan(msg.robot_id, msg.pose, msg.scan)
             self._record(keys.KeyKind.SCAN, key, payload)
 
     def _on_stats(self, sample: zenoh.Sample) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 import zenoh
 
 from .fleet import FleetSubscriptions
+from .foxglove_out import FoxgloveOutputs
 from .state import ViewState
 from .web import PageServer
 
@@ -55,6 +56,9 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
                 page = PageServer(state, *config.http)
                 page.start()
                 addresses.http_url = page.url
+            if config.foxglove is not None or config.record is not None:
+                foxglove = FoxgloveOutputs(state, config.foxglove, config.record)
+                addresses.foxglove_url = foxglove.url
             if on_ready is not None:
                 on_ready(addresses)
             while not stop.is_set():

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol.geometry import TileGeometry
-from protocol.messages import MapMeta, Stats
+from protocol.messages import MapMeta, Scan, Stats
 
 # occupancy byte of a tile cell: 0..254 = round(254 * p(occupied)), UNKNOWN for a cell
 # never observed (log-odds exactly 0): the page leaves those transparent
@@ -62,6 +62,7 @@ class RobotView:
     trail_dropped: int = 0  # points dropped from the trail's front (TRAIL_MAX_POINTS)
     scan: np.ndarray | None = None  # world endpoints (k x 2) of the latest scan
     scan_pose: tuple[float, float, float] | None = None
+    scan_raw: Scan | None = None  # the latest scan itself (ranges), for LaserScan
     alive: bool = False
     changed: int = 0  # the change counter at its last change
 
@@ -140,10 +141,12 @@ class ViewState:
                     robot.trail_dropped += 1
             robot.changed = self._bump()
 
-    def put_scan(self, robot_id: str, pose, endpoints: np.ndarray) -> None:
+    def put_scan(self, robot_id: str, pose, scan: Scan) -> None:
+        endpoints = scan_endpoints(pose, scan.angles, scan.ranges, scan.range_min,
+                                   scan.range_max)
         with self._lock:
             robot = self._robot(robot_id)
-            robot.scan, robot.scan_pose = endpoints, tuple(pose)
+            robot.scan, robot.scan_pose, robot.scan_raw = endpoints, tuple(pose), scan
             robot.changed = self._bump()
 
     def set_alive(self, robot_id: str, alive: bool) -> None:
@@ -172,7 +175,7 @@ class ViewState:
         """Copies of every robot's view (trail and scan lists copied)."""
         with self._lock:
             return [RobotView(r.robot_id, r.stamp, r.pose, list(r.trail), r.trail_dropped,
-                              r.scan, r.scan_pose, r.alive, r.changed)
+                              r.scan, r.scan_pose, r.scan_raw, r.alive, r.changed)
                     for r in self._robots.values()]
 
     def tile_count(self) -> int:

@@ -1,0 +1,208 @@
+"""The viewer's state as Foxglove messages, on the channels of one foxglove.Context: a
+WebSocket server (`foxglove.start_server`) and/or an MCAP file (`foxglove.open_mcap`) are
+sinks of that context.
+
+Topics (frame "map": x right, y up, metres; every timestamp is the wall clock, so the
+live 3D panel needs no time sync with the robots' sensor clocks):
+  /map                      foxglove.Grid, the shown level's tiles as one RGBA grid
+                            (occupied black, free white, never observed transparent)
+  /tf                       foxglove.FrameTransform map -> <robot id>, per robot
+  /robots/<id>/trajectory   foxglove.PosesInFrame
+  /robots/<id>/scan         foxglove.LaserScan, the latest scan at its optimized pose
+  /center/stats             JSON: the center's stats and the roster
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import foxglove
+import numpy as np
+from foxglove.channels import (
+    FrameTransformChannel,
+    GridChannel,
+    LaserScanChannel,
+    PosesInFrameChannel,
+)
+from foxglove.messages import (
+    FrameTransform,
+    Grid,
+    LaserScan,
+    PackedElementField,
+    PackedElementFieldNumericType,
+    Pose,
+    PosesInFrame,
+    Quaternion,
+    Timestamp,
+    Vector2,
+    Vector3,
+)
+
+from .state import UNKNOWN, ViewState
+
+MAP_FRAME = "map"
+MAP_PERIOD_S = 1.0  # the whole-map Grid at most this often: ~4 bytes a cell each time
+POSE_PERIOD_S = 0.1
+RGBA_FIELDS = [PackedElementField(name=n, offset=k, type=PackedElementFieldNumericType.Uint8)
+               for k, n in enumerate(("red", "green", "blue", "alpha"))]
+
+
+def _stamp(t: float) -> Timestamp:
+    return Timestamp.from_epoch_secs(t)
+
+
+def _quaternion(theta: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0))
+
+
+def _pose(x: float, y: float, theta: float) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_quaternion(theta))
+
+
+def map_rgba(state: ViewState) -> tuple[np.ndarray, tuple[float, float], float] | None:
+    """The shown level's tiles as one RGBA image (rows x cols x 4, row = cell y), its lower
+    left corner in the map [m] and its cell size [m]; None: no tile yet."""
+    tiles = state.tiles_since(0)
+    if not tiles:
+        return None
+    g = state.geometry()
+    t = tiles[0].occupancy.shape[0]
+    tx0, ty0 = min(v.tx for v in tiles), min(v.ty for v in tiles)
+    cols = (max(v.tx for v in tiles) - tx0 + 1) * t
+    rows = (max(v.ty for v in tiles) - ty0 + 1) * t
+    occ = np.full((rows, cols), UNKNOWN, dtype=np.uint8)
+    for v in tiles:
+        r, c = (v.ty - ty0) * t, (v.tx - tx0) * t
+        occ[r:r + t, c:c + t] = v.occupancy
+    rgba = np.empty((rows, cols, 4), dtype=np.uint8)
+    gray = (255 - (occ.astype(np.uint16) * 255 + 127) // 254).astype(np.uint8)
+    rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = gray
+    rgba[..., 3] = np.where(occ == UNKNOWN, 0, 255)
+    cell = g.cell_size(state.level)
+    return rgba, (tx0 * cell * t, ty0 * cell * t), cell
+
+
+def map_grid(state: ViewState, now: float) -> Grid | None:
+    """The shown level's tiles as one RGBA foxglove.Grid (None: no tile yet)."""
+    image = map_rgba(state)
+    if image is None:
+        return None
+    rgba, (x0, y0), cell = image
+    cols = rgba.shape[1]
+    return Grid(timestamp=_stamp(now), frame_id=MAP_FRAME, pose=_pose(x0, y0, 0.0),
+                column_count=cols, cell_size=Vector2(x=cell, y=cell), row_stride=cols * 4,
+                cell_stride=4, fields=RGBA_FIELDS, data=rgba.tobytes())
+
+
+class ResendOnSubscribe(foxglove.ServerListener):
+    """The server's listener: a subscription asks the bridge to publish everything anew."""
+
+    def __init__(self, resend: threading.Event):
+        self._resend = resend
+
+    def on_subscribe(self, client, channel) -> None:
+        self._resend.set()
+
+
+class FoxgloveBridge:
+    """Publishes `state` on `context`'s channels from its own thread (start/close)."""
+
+    def __init__(self, state: ViewState, context: foxglove.Context):
+        self._state = state
+        self._context = context
+        self._map = GridChannel("/map", context=context)
+        self._tf = FrameTransformChannel("/tf", context=context)
+        self._stats = foxglove.Channel("/center/stats", context=context)
+        self._trajectories: dict[str, PosesInFrameChannel] = {}
+        self._scans: dict[str, LaserScanChannel] = {}
+        self._scan_sent: dict[str, object] = {}
+        self._map_counter = -1
+        # a client that subscribes gets the map and the latest scans at the next tick: they
+        # are published only when they change, and a sink keeps no backlog
+        self.resend = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.published = {"grid": 0, "transform": 0, "trajectory": 0, "scan": 0, "stats": 0}
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="viewer-foxglove", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_map = 0.0
+        while not self._stop.is_set():
+            now = time.time()
+            if self.resend.is_set():
+                self.resend.clear()
+                self._map_counter, self._scan_sent, next_map = -1, {}, 0.0
+            if time.monotonic() >= next_map:
+                self.publish_map(now)
+                next_map = time.monotonic() + MAP_PERIOD_S
+                self.publish_stats(now)
+            self.publish_robots(now)
+            self._stop.wait(POSE_PERIOD_S)
+
+    def publish_map(self, now: float) -> None:
+        tiles_changed = max((t.changed for t in self._state.tiles_since(self._map_counter)),
+                            default=None)
+        if tiles_changed is None:
+            return
+        grid = map_grid(self._state, now)
+        if grid is not None:
+            self._map.log(grid)
+            self.published["grid"] += 1
+            self._map_counter = tiles_changed
+
+    def publish_robots(self, now: float) -> None:
+        for r in self._state.robots():
+            if r.pose is None:
+                continue
+            x, y, th = r.pose
+            self._tf.log(FrameTransform(timestamp=_stamp(now), parent_frame_id=MAP_FRAME,
+                                        child_frame_id=r.robot_id,
+                                        translation=Vector3(x=x, y=y, z=0.0),
+                                        rotation=_quaternion(th)))
+            self.published["transform"] += 1
+            channel = self._trajectories.get(r.robot_id)
+            if channel is None:
+                channel = self._trajectories[r.robot_id] = PosesInFrameChannel(
+                    f"/robots/{r.robot_id}/trajectory", context=self._context)
+            channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME,
+                                     poses=[_pose(px, py, 0.0) for px, py in r.trail]))
+            self.published["trajectory"] += 1
+            if r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw:
+                self._scan_sent[r.robot_id] = r.scan_raw
+                self._log_scan(r.robot_id, r.scan_pose, r.scan_raw, now)
+
+    def _log_scan(self, robot_id: str, pose, scan, now: float) -> None:
+        channel = self._scans.get(robot_id)
+        if channel is None:
+            channel = self._scans[robot_id] = LaserScanChannel(f"/robots/{robot_id}/scan",
+                                                               context=self._context)
+        n = len(scan.ranges)
+        ranges = np.where(np.asarray(scan.ranges) < scan.range_max, scan.ranges, np.inf)
+        channel.log(LaserScan(timestamp=_stamp(now), frame_id=MAP_FRAME, pose=_pose(*pose),
+                              start_angle=float(scan.angle_min),
+                              end_angle=float(scan.angle_min + (n - 1) * scan.angle_increment),
+                              ranges=[float(v) for v in ranges]))
+        self.published["scan"] += 1
+
+    def publish_stats(self, now: float) -> None:
+        s = self._state.stats
+        robots = self._state.robots()
+        doc = {"stamp": now, "center_alive": self._state.center_alive,
+               "robots_alive": sorted(r.robot_id for r in robots if r.alive),
+               "tiles": self._state.tile_count()}
+        if s is not None:
+            doc.update({"queue_depth": s.queue_depth, "registered": s.registered,
+                        "rejected": s.rejected, "latency_p50_ms": s.latency_p50_ms,
+                        "latency_p99_ms": s.latency_p99_ms})
+        self._stats.log(doc)
+        self.published["stats"] += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(10.0)

@@ -1,0 +1,43 @@
+"""The viewer's Foxglove sinks on one private foxglove.Context (no SDK-global state): the
+WebSocket server for a live Foxglove / Lichtblick and, with --record, an MCAP file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import foxglove
+
+from .foxglove_bridge import FoxgloveBridge, ResendOnSubscribe
+from .state import ViewState
+
+
+class FoxgloveOutputs:
+    def __init__(self, state: ViewState, address: tuple[str, int] | None,
+                 record: Path | None = None):
+        self.context = foxglove.Context()
+        self.server = None
+        self.mcap = None
+        self.bridge = FoxgloveBridge(state, self.context)
+        if address is not None:
+            host, port = address
+            self.server = foxglove.start_server(
+                name="mrmap", host=host, port=port, context=self.context,
+                server_listener=ResendOnSubscribe(self.bridge.resend))
+            self._host = host
+        if record is not None:
+            self.mcap = foxglove.open_mcap(str(record), allow_overwrite=True,
+                                           context=self.context)
+        self.bridge.start()
+
+    @property
+    def url(self) -> str | None:
+        if self.server is None:
+            return None
+        return f"ws://{self._host}:{self.server.port}"
+
+    def close(self) -> None:
+        self.bridge.close()
+        if self.server is not None:
+            self.server.stop()
+        if self.mcap is not None:
+            self.mcap.close()
