@@ -24,6 +24,7 @@ class DemoOptions:
     odom_alphas: tuple[float, float, float, float] | None = None
     odometry_baseline: bool = True  # serial: also build the odometry-only and true-pose maps
     progress: bool = True  # progress lines on stderr
+    viewer: object = None  # deploy.viewer.child.ViewRequest: --view / --record
 
     def as_dict(self) -> dict:
         d = asdict(self)

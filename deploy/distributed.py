@@ -309,6 +309,10 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
             # its start-up (each agent also waits for the center's token before its query)
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
+            if opts.viewer is not None:  # --view / --record: one more client of the center
+                from .viewer.child import start_viewer
+
+                start_viewer(children, port, opts.viewer)
             for k, rid in enumerate(robot_ids):
                 extra = (*agent_extra, "--fleet-bodies") if fleet_bodies else agent_extra
                 if start_at is not None:

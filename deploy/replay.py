@@ -110,6 +110,7 @@ class ReplayOptions:
     initial_poses_from: Path | None = None  # TUM of a single-robot run (--split)
     progress: bool = True
     odometry_prior: bool = True  # hector: LOG_ODOMETRY_PRIOR (with odometry only)
+    viewer: object = None  # deploy.viewer.child.ViewRequest: --view / --record
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -528,6 +529,10 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
             children.start("center", _center_argv(center_toml, port))
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
+            if opts.viewer is not None:  # --view / --record: one more client of the center
+                from .viewer.child import start_viewer
+
+                start_viewer(children, port, opts.viewer)
             agent_names = set()
             for rid, seg in zip(span.robot_ids, span.segments, strict=True):
                 name = f"agent_{rid}"

@@ -9,7 +9,10 @@ from deploy.demo_options import add_demo_arguments, options_from_args
 
 
 def add_arguments(parser) -> None:
+    from deploy.viewer.child import add_view_request_arguments
+
     add_demo_arguments(parser)
+    add_view_request_arguments(parser)
 
 
 def _fmt(value, unit="", scale=1.0, digits=4) -> str:
@@ -48,9 +51,15 @@ def summary_lines(report: dict, out) -> list[str]:
 def run(args) -> int:
     import sys
 
+    from deploy.viewer.child import view_request_from_args
     from protocol.errors import MrmapError
 
     opts = options_from_args(args)
+    opts.viewer = view_request_from_args(args)
+    if opts.serial and opts.viewer is not None:
+        print("mrmap demo: --view and --record watch the distributed demo's fleet; drop "
+              "--serial", file=sys.stderr)
+        return 2
     try:
         if opts.serial:
             from deploy.serial import run_serial

@@ -13,7 +13,9 @@ from deploy.commands._process import gate_thresholds
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from deploy.replay import DEFAULT_USABLE_RANGE
+    from deploy.viewer.child import add_view_request_arguments
 
+    add_view_request_arguments(parser)
     parser.add_argument("log", type=Path, help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok)")
     parser.add_argument("--relations", type=Path, default=None, metavar="FILE",
                         help="Kümmerle et al. relations file: score the trajectory")
@@ -77,6 +79,7 @@ def summary_lines(report: dict) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from deploy.replay import LOG_GATE, ReplayOptions, run_replay
+    from deploy.viewer.child import view_request_from_args
     from protocol.errors import MrmapError
 
     if args.split < 1:
@@ -93,7 +96,11 @@ def run(args: argparse.Namespace) -> int:
         usable_range=args.usable_range, resolution=args.resolution, levels=args.levels,
         initial_poses_from=args.initial_poses_from, progress=args.progress,
         odometry_prior=args.odometry_prior,
-        gate_distance=gate[0], gate_angle=gate[1])
+        gate_distance=gate[0], gate_angle=gate[1], viewer=view_request_from_args(args))
+    if opts.serial and opts.viewer is not None:
+        print("mrmap replay: --view and --record watch the distributed replay's fleet; drop "
+              "--serial", file=sys.stderr)
+        return 2
     try:
         report = run_replay(opts)
     except MrmapError as e:

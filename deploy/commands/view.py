@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def host_port(text: str) -> tuple[str, int]:
@@ -38,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="no built-in page")
     parser.add_argument("--no-foxglove", dest="no_foxglove", action="store_true",
                         help="no Foxglove server")
+    parser.add_argument("--record", type=Path, default=None, metavar="FILE.mcap",
+                        help="record what the viewer sees (map as Grid, poses, scans, "
+                             "stats) into an MCAP file with Foxglove schemas")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
 

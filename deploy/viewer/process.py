@@ -16,6 +16,7 @@ import zenoh
 
 from .fleet import FleetSubscriptions
 from .foxglove_out import FoxgloveOutputs
+from .raw_record import RawRecorder
 from .state import ViewState
 from .web import PageServer
 
@@ -47,7 +48,7 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
     """Serve until `stop` is set; on_ready(ViewerAddresses) once every server is up.
     Returns the final state."""
     state = ViewState(config.level)
-    page = foxglove = None
+    page = foxglove = raw = None
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         fleet = FleetSubscriptions(session, config.fleet, state, config.viewer_id)
         try:
@@ -59,6 +60,8 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
             if config.foxglove is not None or config.record is not None:
                 foxglove = FoxgloveOutputs(state, config.foxglove, config.record)
                 addresses.foxglove_url = foxglove.url
+                if config.record is not None:
+                    raw = RawRecorder(session, config.fleet, foxglove.context)
             if on_ready is not None:
                 on_ready(addresses)
             while not stop.is_set():
@@ -67,6 +70,8 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
         finally:
             if page is not None:
                 page.close()
+            if raw is not None:
+                raw.close()
             if foxglove is not None:
                 foxglove.close()
             fleet.close()
