@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("replay", "map a real CARMEN laser log (optionally split into K robots)"),
     "faults": ("faults", "run network fault scenarios in network namespaces"),
     "view": ("view", "watch the fleet live: a browser page and a Foxglove server"),
+    "record": ("record", "record a live fleet into an MCAP file (Foxglove schemas)"),
 }
 
 

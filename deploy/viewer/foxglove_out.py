@@ -25,6 +25,7 @@ class FoxgloveOutputs:
                 server_listener=ResendOnSubscribe(self.bridge.resend))
             self._host = host
         if record is not None:
+            Path(record).parent.mkdir(parents=True, exist_ok=True)
             self.mcap = foxglove.open_mcap(str(record), allow_overwrite=True,
                                            context=self.context)
         self.bridge.start()

@@ -1,0 +1,48 @@
+"""`mrmap record --out FILE.mcap`: record a live fleet (a viewer with no page and no
+Foxglove server: deploy.viewer.process.run_viewer with record set)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from protocol.endpoints import Role, add_endpoint_arguments
+
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE.mcap",
+                        help="the MCAP file (overwritten)")
+    parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
+    parser.add_argument("--level", type=int, default=0,
+                        help="map level recorded as the Grid (0: finest)")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    add_endpoint_arguments(parser, Role.MEMBER)
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.viewer.process import ViewerConfig, run_viewer
+    from protocol.endpoints import config_from_args
+    from protocol.errors import MrmapError
+
+    from ._process import setup_logging, stop_on_signals
+
+    setup_logging(args.verbose)
+    if args.out.suffix != ".mcap":
+        print(f"mrmap record: --out {args.out} must end in .mcap", file=sys.stderr)
+        return 2
+    if not 0 <= args.level <= 7:
+        print(f"mrmap record: --level {args.level} is not a map level; use 0..7",
+              file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        stop = stop_on_signals()
+        run_viewer(config_from_args(args),
+                   ViewerConfig(fleet=args.fleet, level=args.level, http=None, foxglove=None,
+                                record=args.out), stop)
+    except MrmapError as e:
+        print(f"mrmap record: {e}", file=sys.stderr)
+        return 2
+    print(f"mrmap record: wrote {args.out}", file=sys.stderr)
+    return 0

@@ -1,0 +1,45 @@
+"""`mrmap demo --record FILE.mcap`: the file read back with `mcap` holds every channel with
+its schema, every registration the center applied and every pose of every robot."""
+
+import json
+import subprocess
+from collections import Counter
+
+from mcap.reader import make_reader
+
+from deploy.distributed import cli_argv
+from protocol.codec import decode
+from protocol.messages import PoseStamped, Registration
+
+FOXGLOVE_TOPICS = {"/map": "foxglove.Grid", "/tf": "foxglove.FrameTransform"}
+
+
+def test_a_recorded_demo_reads_back_with_every_schema_and_message(tmp_path):
+    mcap_path = tmp_path / "run.mcap"
+    out = tmp_path / "demo"
+    proc = subprocess.run(cli_argv("demo", "--fast", "--robots", "2", "--duration", "6",
+                                   "--record", str(mcap_path), "--out", str(out), "--quiet"),
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    counts, schemas, regs = Counter(), {}, {}
+    with open(mcap_path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            counts[channel.topic] += 1
+            schemas[channel.topic] = (schema.name, channel.message_encoding)
+            if channel.topic.endswith("/register"):
+                reg = decode(message.data, expected_type=Registration)
+                regs.setdefault(reg.robot_id, set()).add(reg.seq)
+            elif channel.topic.startswith("/mrmap/") and channel.topic.endswith("/pose"):
+                decode(message.data, expected_type=PoseStamped)
+    for topic, name in FOXGLOVE_TOPICS.items():
+        assert schemas[topic] == (name, "protobuf") and counts[topic] >= 1
+    assert schemas["/center/stats"][1] == "json" and counts["/center/stats"] >= 1
+    for rid, robot in report["robots"].items():
+        assert schemas[f"/mrmap/robot/{rid}/register"] == ("mrmap.Registration", "msgpack")
+        assert len(regs[rid]) == robot["registered"] > 0
+        # poses go best effort (congestion drop): nearly all reach the recorder
+        assert 0.95 * robot["captured"] <= counts[f"/mrmap/robot/{rid}/pose"] \
+            <= robot["captured"]
+        assert schemas[f"/robots/{rid}/trajectory"] == ("foxglove.PosesInFrame", "protobuf")
+        assert schemas[f"/robots/{rid}/scan"] == ("foxglove.LaserScan", "protobuf")

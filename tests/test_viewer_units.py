@@ -1,0 +1,102 @@
+"""The viewer's pieces: the scan stream's key and message, the agents' ScanStream (off until
+a viewer's token is up, then rate-limited; real Zenoh sessions on loopback), the viewer's
+state and the page's pushes."""
+
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from deploy.distributed import free_port
+from deploy.viewer.state import TRAIL_MIN_STEP_M, ViewState
+from deploy.viewer.web import _PageCursor, state_message, tile_frame
+from protocol import keys
+from protocol.codec import decode_for_key, encode
+from protocol.endpoints import zenoh_config_json
+from protocol.messages import PoseScan, Scan
+from robot_agent.scan_stream import ScanStream
+
+
+def _scan(n=181) -> Scan:
+    return Scan(1.0, -1.5, 3.0 / (n - 1), 0.1, 30.0, np.full(n, 2.0, np.float32))
+
+
+def test_scan_key_and_message_round_trip():
+    key = keys.scan_key("default", "r3")
+    assert key == "mrmap/default/robot/r3/scan"
+    payload = encode(PoseScan("r3", (1.0, 2.0, 0.5), _scan()))
+    parsed, msg = decode_for_key(key, payload)
+    assert parsed.kind is keys.KeyKind.SCAN and msg.pose == (1.0, 2.0, 0.5)
+    assert np.array_equal(msg.scan.ranges, _scan().ranges)
+    viewer = keys.parse_key(keys.alive_viewer_key("default", "v1"))
+    assert viewer.kind is keys.KeyKind.ALIVE_VIEWER and "robot_id" not in viewer.fields
+
+
+def _sessions():
+    port = free_port()
+    a = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
+    b = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])))
+    return a, b
+
+
+def _until(predicate, timeout_s=10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_scan_stream_is_off_until_a_viewer_and_rate_limited_then():
+    agent_side, viewer_side = _sessions()
+    got: list = []
+    lock = threading.Lock()
+    try:
+        sub = viewer_side.declare_subscriber(keys.scan_key("default", "r0"),
+                                             lambda s: (lock.acquire(), got.append(1),
+                                                        lock.release()))
+        stream = ScanStream(agent_side, "default", "r0", max_rate_hz=5.0)
+        time.sleep(0.5)
+        assert not any(stream.offer((0.0, 0.0, 0.0), _scan()) for _ in range(20))
+        token = viewer_side.liveliness().declare_token(keys.alive_viewer_key("default", "v1"))
+        assert _until(lambda: stream.watched)
+        sent = 0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0:  # offered at ~100 Hz for a second
+            sent += stream.offer((0.0, 0.0, 0.0), _scan())
+            time.sleep(0.01)
+        assert 4 <= sent <= 7
+        assert _until(lambda: len(got) == sent)
+        token.undeclare()
+        assert _until(lambda: not stream.watched)
+        assert not stream.offer((0.0, 0.0, 0.0), _scan())
+        stream.close()
+        sub.undeclare()
+    finally:
+        agent_side.close()
+        viewer_side.close()
+
+
+def test_state_keeps_newest_tiles_and_pushes_only_changes():
+    state = ViewState(0)
+    assert state.put_tile(0, 0, 2, np.full((8, 8), 1.0, np.float32))
+    assert not state.put_tile(0, 0, 1, np.zeros((8, 8), np.float32))  # older: refused
+    cursor = _PageCursor()
+    tiles = state.tiles_since(cursor.tiles_after)
+    assert len(tiles) == 1 and len(tile_frame(tiles[0])) == 16 + 64
+    cursor.tiles_after = tiles[0].changed
+    assert state.tiles_since(cursor.tiles_after) == []
+    for k in range(10):
+        state.put_pose("r0", k * 0.1, (k * TRAIL_MIN_STEP_M * 2, 0.0, 0.0))
+    first = state_message(state, cursor)["robots"][0]
+    assert len(first["trail_new"]) == 10 and not first["trail_reset"]
+    state.put_pose("r0", 2.0, (5.0, 0.0, 0.0))
+    second = state_message(state, cursor)["robots"][0]
+    assert second["trail_new"] == [[5.0, 0.0]]
+    state.put_pose("r0", 0.0, (0.0, 0.0, 0.0))  # stamps started over: a new run
+    third = state_message(state, cursor)["robots"][0]
+    assert third["trail_reset"] and third["trail_new"] == [[0.0, 0.0]]
