@@ -21,6 +21,7 @@ mrmap/<fleet>/center/stats                 CENTER_STATS
 mrmap/<fleet>/alive/center                 ALIVE_CENTER   (liveliness token)
 mrmap/<fleet>/alive/robot/<id>             ALIVE_ROBOT    (liveliness token)
 mrmap/<fleet>/alive/viewer/<id>            ALIVE_VIEWER   (liveliness token: send scans)
+mrmap/<fleet>/alive/recorder/<id>          ALIVE_RECORDER (token: in-process sims send raw)
 =========================================  ==================
 """
 
@@ -56,6 +57,7 @@ class KeyKind(Enum):
     ALIVE_CENTER = "alive/center"
     ALIVE_ROBOT = "alive/robot"
     ALIVE_VIEWER = "alive/viewer"
+    ALIVE_RECORDER = "alive/recorder"
 
 
 # kinds of the form robot/<id>/<suffix>
@@ -186,6 +188,14 @@ def alive_viewers_wildcard_key(fleet: str = DEFAULT_FLEET) -> str:
     return f"{fleet_prefix(fleet)}/alive/viewer/*"
 
 
+def alive_recorder_key(fleet: str, recorder_id: str) -> str:
+    return f"{fleet_prefix(fleet)}/alive/recorder/{check_id(recorder_id, 'recorder id')}"
+
+
+def alive_recorders_wildcard_key(fleet: str = DEFAULT_FLEET) -> str:
+    return f"{fleet_prefix(fleet)}/alive/recorder/*"
+
+
 def alive_wildcard_key(fleet: str = DEFAULT_FLEET) -> str:
     """Every liveliness token of the fleet (center and robots)."""
     return f"{fleet_prefix(fleet)}/alive/**"
@@ -246,4 +256,7 @@ def parse_key(key: str) -> ParsedKey:
         if len(rest) == 3 and rest[1] == "viewer" and _ID.fullmatch(rest[2]):
             fields["viewer_id"] = rest[2]
             return ParsedKey(KeyKind.ALIVE_VIEWER, fields)
+        if len(rest) == 3 and rest[1] == "recorder" and _ID.fullmatch(rest[2]):
+            fields["recorder_id"] = rest[2]
+            return ParsedKey(KeyKind.ALIVE_RECORDER, fields)
     raise KeyExprError(f"key {key!r} is not an mrmap key")

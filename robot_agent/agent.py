@@ -38,7 +38,7 @@ from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .outbox_store import CreatedRecords, DurableOutbox, created_path, outbox_path
 from .replica import INSTALLS_PER_SCAN, MapReplica
-from .scan_stream import PosePublisher, ScanStream
+from .scan_stream import PosePublisher, RawFrameStream, ScanStream
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
 
@@ -246,6 +246,8 @@ def run_agent(conf_json5: str, config: AgentConfig,
                                            lambda s: source.on_truth(s.payload.to_bytes()))]
         pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
         scan_stream = ScanStream(session, fleet, rid)  # sends only while a viewer is up
+        raw_stream = RawFrameStream(session, fleet, rid) \
+            if isinstance(source, SimSource) else None  # only while a recorder is up
         truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
             if isinstance(source, SimSource) else None
         reg_link = RegistrationLink(session, keys.register_key(fleet, rid),
@@ -284,10 +286,13 @@ def run_agent(conf_json5: str, config: AgentConfig,
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks,
-                   PosePublisher(pose_pub, scan_stream), truth_pub, reg_link, result, stop)
+                   PosePublisher(pose_pub, scan_stream, raw_stream), truth_pub, reg_link,
+                   result, stop)
         finally:
             token.undeclare()
             scan_stream.close()
+            if raw_stream is not None:
+                raw_stream.close()
             reg_link.undeclare()
             result.replica["subscriptions"] = tile_subs.counts()
             tile_subs.close()
@@ -570,7 +575,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
         result.stamps.append(frame.stamp)
         result.poses.append(pose)
         result.sim_s = frame.stamp
-        pose_pub.publish(rid, frame.stamp, pose, frame.scan)
+        pose_pub.publish(rid, frame, pose)
         if trajectory is not None:
             trajectory.add(frame.stamp, pose, frame.true_pose)
         if frame.true_pose is not None:

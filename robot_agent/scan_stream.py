@@ -1,4 +1,6 @@
-"""The optional `robot/<id>/scan` stream: the robot's scans at its optimized poses, for
+"""The optional streams for viewers and recorders.
+
+`robot/<id>/scan`: the robot's scans at its optimized poses, for
 viewers, at most `max_rate_hz`, and only while a viewer's liveliness token is up.
 
 Why off by default: a 541-beam scan is ~2.2 KB; 12 robots at 40 Hz would put ~1 MB/s on
@@ -6,6 +8,10 @@ the fleet's links for nobody. A viewer announces itself with `alive/viewer/<id>`
 liveliness subscriber (history on) counts the tokens on Zenoh's thread, and `offer` is
 one comparison while none is up. Scans go best effort with congestion drop: a viewer is
 never allowed to slow the robot.
+
+`robot/<id>/raw/scan` + `raw/odom` from an in-process simulated robot (a driver publishes
+those itself): every frame, only while a recorder's token (`alive/recorder/<id>`) is up, so
+a recording holds the raw data a later `mrmap replay FILE.mcap` re-runs; best effort too.
 """
 
 from __future__ import annotations
@@ -17,9 +23,59 @@ import zenoh
 
 from protocol import keys
 from protocol.codec import encode
-from protocol.messages import PoseScan, PoseStamped, Scan
+from protocol.messages import Odometry, PoseScan, PoseStamped, Scan
 
 DEFAULT_SCAN_RATE_HZ = 5.0  # a viewer draws the latest scan; more is invisible
+
+
+def _best_effort(session: zenoh.Session, key: str):
+    return session.declare_publisher(key, reliability=zenoh.Reliability.BEST_EFFORT,
+                                     congestion_control=zenoh.CongestionControl.DROP)
+
+
+class _Watchers:
+    """The liveliness tokens under one wildcard, counted on Zenoh's thread."""
+
+    def __init__(self, session: zenoh.Session, wildcard: str):
+        self._lock = threading.Lock()
+        self.keys: set[str] = set()
+        self._sub = session.liveliness().declare_subscriber(wildcard, self._on_token,
+                                                            history=True)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.keys.add(key)
+            else:
+                self.keys.discard(key)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class RawFrameStream:
+    """Raw scan + odometry of every frame while a recorder is up (in-process sims only)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, robot_id: str):
+        self._robot_id = robot_id
+        self._recorders = _Watchers(session, keys.alive_recorders_wildcard_key(fleet))
+        self._scan = _best_effort(session, keys.raw_scan_key(fleet, robot_id))
+        self._odom = _best_effort(session, keys.raw_odom_key(fleet, robot_id))
+        self.sent = 0
+
+    def offer(self, scan: Scan, stamp: float, odom_pose) -> bool:
+        if not self._recorders.keys:
+            return False
+        self._odom.put(encode(Odometry(self._robot_id, stamp, tuple(odom_pose))))
+        self._scan.put(encode(scan))
+        self.sent += 1
+        return True
+
+    def close(self) -> None:
+        self._recorders.close()
+        self._scan.undeclare()
+        self._odom.undeclare()
 
 
 class ScanStream:
@@ -27,34 +83,21 @@ class ScanStream:
                  max_rate_hz: float = DEFAULT_SCAN_RATE_HZ):
         self._robot_id = robot_id
         self._period_s = 1.0 / max_rate_hz if max_rate_hz > 0 else 0.0
-        self._lock = threading.Lock()
-        self._viewers: set[str] = set()
         self._next_at = float("-inf")  # monotonic [s]
         self.sent = 0
-        self._pub = session.declare_publisher(
-            keys.scan_key(fleet, robot_id), reliability=zenoh.Reliability.BEST_EFFORT,
-            congestion_control=zenoh.CongestionControl.DROP)
-        self._sub = session.liveliness().declare_subscriber(
-            keys.alive_viewers_wildcard_key(fleet), self._on_token, history=True)
-
-    def _on_token(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._viewers.add(key)
-            else:
-                self._viewers.discard(key)
+        self._pub = _best_effort(session, keys.scan_key(fleet, robot_id))
+        self._viewers = _Watchers(session, keys.alive_viewers_wildcard_key(fleet))
 
     @property
     def watched(self) -> bool:
         """Whether any viewer's token is up."""
-        return bool(self._viewers)
+        return bool(self._viewers.keys)
 
     def offer(self, pose, scan: Scan) -> bool:
         """Publish this scan if a viewer is up and the last one went out at least a period
         ago (wall clock: the rate is the network's, also in fast mode); returns whether it
         was sent."""
-        if not self._viewers:
+        if not self._viewers.keys:
             return False
         now = time.monotonic()
         if now < self._next_at:
@@ -65,17 +108,22 @@ class ScanStream:
         return True
 
     def close(self) -> None:
-        self._sub.undeclare()
+        self._viewers.close()
         self._pub.undeclare()
 
 
 class PosePublisher:
-    """robot/<id>/pose for every frame, and the scan for viewers (ScanStream, rate-limited)."""
+    """robot/<id>/pose for every frame, the scan for viewers (ScanStream, rate-limited) and
+    the raw frame for recorders (RawFrameStream, in-process sims only; else None)."""
 
-    def __init__(self, pose_pub, scan_stream: ScanStream):
+    def __init__(self, pose_pub, scan_stream: ScanStream, raw: RawFrameStream | None = None):
         self._pose_pub = pose_pub
         self._scan_stream = scan_stream
+        self._raw = raw
 
-    def publish(self, robot_id: str, stamp: float, pose, scan: Scan) -> None:
-        self._pose_pub.put(encode(PoseStamped(robot_id, stamp, pose)))
-        self._scan_stream.offer(pose, scan)
+    def publish(self, robot_id: str, frame, pose) -> None:
+        """frame: robot_agent.sources.Frame (stamp, scan, odom_pose)."""
+        self._pose_pub.put(encode(PoseStamped(robot_id, frame.stamp, pose)))
+        self._scan_stream.offer(pose, frame.scan)
+        if self._raw is not None:
+            self._raw.offer(frame.scan, frame.stamp, frame.odom_pose)

@@ -1,5 +1,6 @@
 """`mrmap demo --record FILE.mcap`: the file read back with `mcap` holds every channel with
-its schema, every registration the center applied and every pose of every robot."""
+its schema, every registration the center applied and every pose of every robot; `mrmap
+replay FILE.mcap` re-runs the pipeline from its raw scans and odometry."""
 
 import json
 import subprocess
@@ -43,3 +44,28 @@ def test_a_recorded_demo_reads_back_with_every_schema_and_message(tmp_path):
             <= robot["captured"]
         assert schemas[f"/robots/{rid}/trajectory"] == ("foxglove.PosesInFrame", "protobuf")
         assert schemas[f"/robots/{rid}/scan"] == ("foxglove.LaserScan", "protobuf")
+        assert schemas[f"/mrmap/robot/{rid}/raw/scan"] == ("mrmap.Scan", "msgpack")
+        assert schemas[f"/mrmap/robot/{rid}/raw/odom"] == ("mrmap.Odometry", "msgpack")
+        assert 0.95 * robot["captured"] <= counts[f"/mrmap/robot/{rid}/raw/scan"] \
+            <= robot["captured"]
+
+    replayed = tmp_path / "replayed"
+    proc = subprocess.run(cli_argv("replay", str(mcap_path), "--out", str(replayed)),
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    again = json.loads((replayed / "report.json").read_text())
+    assert again["mode"] == "mcap" and set(again["robots"]) == set(report["robots"])
+    for rid, robot in again["robots"].items():
+        assert robot["captured"] == counts[f"/mrmap/robot/{rid}/raw/scan"]
+        assert robot["registered"] > 0
+    assert again["ate_rmse_m"] < 0.1  # the live run's: ~0.035 m
+    assert (replayed / "map.pgm").exists() and (replayed / "robot_r0.tum").exists()
+
+
+def test_replay_of_a_file_that_is_no_recording_says_so(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file")
+    proc = subprocess.run(cli_argv("replay", str(bad), "--out", str(tmp_path / "o")),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("mrmap replay: ") and "Traceback" not in proc.stderr

@@ -16,7 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from deploy.viewer.child import add_view_request_arguments
 
     add_view_request_arguments(parser)
-    parser.add_argument("log", type=Path, help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok)")
+    parser.add_argument("log", type=Path, help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok), "
+                        "or an MCAP recording (FILE.mcap: the serial pipeline on its raw "
+                        "scans and odometry)")
     parser.add_argument("--relations", type=Path, default=None, metavar="FILE",
                         help="Kümmerle et al. relations file: score the trajectory")
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector",
@@ -77,11 +79,36 @@ def summary_lines(report: dict) -> list[str]:
     return lines
 
 
+def _replay_mcap(args: argparse.Namespace) -> int:
+    """`mrmap replay FILE.mcap`: the serial pipeline on a recording's raw data."""
+    from deploy.mcap_replay import replay_recording
+    from protocol.errors import MrmapError
+
+    if getattr(args, "view", False) or args.record is not None:
+        print("mrmap replay: --view and --record are for a log's distributed replay, not "
+              "for a recording", file=sys.stderr)
+        return 2
+    try:
+        report = replay_recording(args.log, args.out, args.matcher, args.use_odometry)
+    except MrmapError as e:
+        print(f"mrmap replay: {e}", file=sys.stderr)
+        return 2
+    for rid, r in sorted(report["robots"].items()):
+        rec = report["recorded"][rid]
+        print(f"  {rid}: {rec['raw_scans']} recorded scans, optimized {r.get('optimized', 0)}"
+              f" registered {r.get('registered', 0)}  ATE {_fmt(r.get('ate_rmse_m'), 4)} m")
+    print(f"ATE RMSE {_fmt(report.get('ate_rmse_m'), 4)} m; outputs: {args.out}/map.yaml "
+          "map.pgm map.png robot_*.tum report.json")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from deploy.replay import LOG_GATE, ReplayOptions, run_replay
     from deploy.viewer.child import view_request_from_args
     from protocol.errors import MrmapError
 
+    if args.log.suffix == ".mcap":
+        return _replay_mcap(args)
     if args.split < 1:
         print(f"mrmap replay: --split must be >= 1, got {args.split}", file=sys.stderr)
         return 2

@@ -61,7 +61,8 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
                 foxglove = FoxgloveOutputs(state, config.foxglove, config.record)
                 addresses.foxglove_url = foxglove.url
                 if config.record is not None:
-                    raw = RawRecorder(session, config.fleet, foxglove.context)
+                    raw = RawRecorder(session, config.fleet, foxglove.context,
+                                      fleet.viewer_id)
             if on_ready is not None:
                 on_ready(addresses)
             while not stop.is_set():

@@ -1,10 +1,12 @@
 """With --record: the fleet's own messages into the MCAP file as they travel, beside the
 Foxglove-schema topics (deploy.viewer.foxglove_bridge): what a later re-run needs.
 
-Topics `/mrmap/robot/<id>/register`, `/raw/scan`, `/raw/odom` and `/pose` carry the
+Topics `/mrmap/robot/<id>/register`, `/raw/scan`, `/raw/odom`, `/pose` and `/truth` carry the
 messages' msgpack bytes unchanged (message encoding "msgpack", protocol.codec decodes
 them); one schemaless channel per topic, made on its first message. The callbacks only
-log the bytes (foxglove's writer is thread-safe) and never hold Zenoh's thread long.
+log the bytes (foxglove's writer is thread-safe) and never hold Zenoh's thread long. The
+recorder's liveliness token asks in-process simulated robots for their raw frames
+(robot_agent.scan_stream.RawFrameStream; a driver publishes them anyway).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from protocol import keys
 from protocol.codec import KIND_TYPES
 
 RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM,
-                  keys.KeyKind.POSE)
+                  keys.KeyKind.POSE, keys.KeyKind.TRUTH)
 TOPIC_PREFIX = "/mrmap/"
 SCHEMA_ENCODING = "mrmap-msgpack"  # protocol.codec's wire form; the schema names the type
 
@@ -35,7 +37,8 @@ def topic_of(key: str, fleet: str) -> str:
 
 
 class RawRecorder:
-    def __init__(self, session: zenoh.Session, fleet: str, context: foxglove.Context):
+    def __init__(self, session: zenoh.Session, fleet: str, context: foxglove.Context,
+                 recorder_id: str):
         self._fleet = fleet
         self._context = context
         self._lock = threading.Lock()
@@ -44,6 +47,9 @@ class RawRecorder:
         self._subs = [session.declare_subscriber(
             keys.robots_wildcard_key(fleet, kind),
             lambda sample, kind=kind: self._on_sample(kind, sample)) for kind in RECORDED_KINDS]
+        # declared after the subscribers: the first raw frames find them up
+        self._token = session.liveliness().declare_token(
+            keys.alive_recorder_key(fleet, recorder_id))
 
     def _on_sample(self, kind: keys.KeyKind, sample: zenoh.Sample) -> None:
         topic = topic_of(str(sample.key_expr), self._fleet)
@@ -57,5 +63,6 @@ class RawRecorder:
         channel.log(sample.payload.to_bytes())
 
     def close(self) -> None:
+        self._token.undeclare()
         for sub in self._subs:
             sub.undeclare()

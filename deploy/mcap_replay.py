@@ -1,0 +1,162 @@
+"""`mrmap replay FILE.mcap`: the mapping pipeline re-run from a recording's raw data.
+
+A recording (`--record`, `mrmap record`) holds each robot's raw scans and odometry as the
+fleet's own msgpack messages (`/mrmap/robot/<id>/raw/scan`, `/raw/odom`; see
+deploy.viewer.raw_record), its poses and, in simulation, its true poses. The replay pairs
+every scan with the odometry of its stamp (interpolated between the two nearest odometry
+messages), starts each robot at its first recorded pose (the known initial pose an agent
+starts from), and runs every scan, in stamp order over all robots, through one SerialMapper
+(the serial pipeline: PositionUpdate -> Optimization -> gated RegisterScan on one map).
+
+Outputs in `out`: map.pgm/yaml/png, robot_<id>.tum (+ .truth.tum when recorded) and
+report.json (ATE per robot against the recorded truth, the counts, the recording's own
+figures: scans, registrations, poses per robot).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from protocol.codec import decode
+from protocol.errors import DecodeError, MrmapError
+from protocol.messages import Odometry, PoseStamped, Scan
+
+TOPIC = "/mrmap/robot/"
+
+
+class RecordingError(MrmapError):
+    """A recording that cannot be replayed (unreadable, or without raw scans)."""
+
+
+@dataclass
+class RecordedRobot:
+    robot_id: str
+    scans: list[Scan] = field(default_factory=list)
+    odom: list[tuple[float, float, float]] = field(default_factory=list)  # stamp, pose
+    odom_stamps: list[float] = field(default_factory=list)
+    poses: list[tuple[float, tuple]] = field(default_factory=list)  # (stamp, pose)
+    truth: list[tuple[float, tuple]] = field(default_factory=list)
+    registrations: int = 0
+
+    def initial_pose(self) -> tuple[float, float, float]:
+        """The earliest recorded pose (an agent's known initial pose), else the origin."""
+        if not self.poses:
+            return (0.0, 0.0, 0.0)
+        return min(self.poses, key=lambda p: p[0])[1]
+
+    def odometry_at(self, stamps: np.ndarray) -> np.ndarray:
+        """Odometry poses [n, 3] at the stamps: linear between the nearest two messages
+        (theta unwrapped first), held beyond the ends."""
+        order = np.argsort(self.odom_stamps, kind="stable")
+        t = np.asarray(self.odom_stamps, dtype=np.float64)[order]
+        p = np.asarray(self.odom, dtype=np.float64).reshape(-1, 3)[order]
+        theta = np.unwrap(p[:, 2])
+        out = np.stack([np.interp(stamps, t, p[:, 0]), np.interp(stamps, t, p[:, 1]),
+                        np.interp(stamps, t, theta)], axis=1)
+        out[:, 2] = (out[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        return out
+
+
+def read_recording(path: Path) -> dict[str, RecordedRobot]:
+    """Every robot's recorded raw data, poses and truth (RecordingError if unreadable)."""
+    from mcap.reader import make_reader
+
+    robots: dict[str, RecordedRobot] = {}
+    try:
+        with open(path, "rb") as f:
+            for _schema, channel, message in make_reader(f).iter_messages():
+                if not channel.topic.startswith(TOPIC):
+                    continue
+                rid, _, what = channel.topic[len(TOPIC):].partition("/")
+                robot = robots.get(rid) or robots.setdefault(rid, RecordedRobot(rid))
+                _take(robot, what, message.data)
+    except (OSError, ValueError) as e:
+        raise RecordingError(f"{path}: not a readable MCAP file ({e})") from None
+    except Exception as e:  # noqa: BLE001 - the mcap reader's own errors
+        raise RecordingError(f"{path}: not a readable MCAP file ({type(e).__name__}: "
+                             f"{e})") from None
+    robots = {rid: r for rid, r in robots.items() if r.scans}
+    if not robots:
+        raise RecordingError(f"{path} holds no raw scans: record with --record while the "
+                             "robots run (a recorder asks simulated robots for them)")
+    for r in robots.values():
+        if not r.odom:
+            raise RecordingError(f"{path}: robot {r.robot_id} has raw scans but no odometry")
+    return robots
+
+
+def _take(robot: RecordedRobot, what: str, data: bytes) -> None:
+    try:
+        if what == "raw/scan":
+            robot.scans.append(decode(data, expected_type=Scan))
+        elif what == "raw/odom":
+            odom = decode(data, expected_type=Odometry)
+            robot.odom_stamps.append(odom.stamp)
+            robot.odom.append(odom.pose)
+        elif what == "pose":
+            msg = decode(data, expected_type=PoseStamped)
+            robot.poses.append((msg.stamp, msg.pose))
+        elif what == "truth":
+            msg = decode(data, expected_type=PoseStamped)
+            robot.truth.append((msg.stamp, msg.pose))
+        elif what == "register":
+            robot.registrations += 1
+    except DecodeError:
+        return  # a damaged message: skipped, as a live subscriber would
+
+
+def replay_recording(path: Path, out: Path, matcher: str = "hector",
+                     use_odometry: bool = True) -> dict:
+    """Re-run the serial pipeline on a recording; write the outputs; return the report."""
+    from dataclasses import replace
+
+    from mapping.config import MappingConfig
+    from mapping.matching import MatcherKind
+    from mapping.pipeline import SerialMapper
+
+    from . import outputs
+    from .serial import store_for
+
+    robots = read_recording(Path(path))
+    base = MappingConfig()
+    config = replace(base, hector=replace(base.hector, use_odometry=use_odometry))
+    store = store_for(config.grid)
+    mapper = SerialMapper(store, {rid: r.initial_pose() for rid, r in robots.items()},
+                          MatcherKind(matcher), use_odometry, config)
+    order = []
+    for rid, r in robots.items():
+        r.scans.sort(key=lambda s: s.stamp)
+        stamps = np.array([s.stamp for s in r.scans], dtype=np.float64)
+        odom = [tuple(p) for p in r.odometry_at(stamps).tolist()]
+        order += [(s.stamp, rid, s, o) for s, o in zip(r.scans, odom, strict=True)]
+    order.sort(key=lambda e: (e[0], e[1]))
+    for _stamp, rid, scan, odom in order:
+        mapper.process(rid, scan, odom)
+    trajectories = mapper.trajectories()
+    truths = {}
+    for rid, r in robots.items():
+        if r.truth:
+            r.truth.sort(key=lambda p: p[0])
+            truths[rid] = (np.array([t for t, _ in r.truth], dtype=np.float64),
+                           np.array([p for _, p in r.truth], dtype=np.float64).reshape(-1, 3))
+    out = Path(out)
+    outputs.write_map(out, store, trajectories, truths or None)
+    for rid, (stamps, poses) in trajectories.items():
+        ts, tp = truths.get(rid, (None, None))
+        outputs.write_trajectories(out, rid, stamps, poses, tp, ts)
+    report = outputs.evaluate_run(store, None, None, trajectories, truths or None,
+                                  {rid: c.as_dict() for rid, c in mapper.counters.items()},
+                                  config)
+    report.update({
+        "mode": "mcap",
+        "recording": str(path),
+        "recorded": {rid: {"raw_scans": len(r.scans), "odometry": len(r.odom),
+                           "poses": len(r.poses), "registrations": r.registrations,
+                           "truth": len(r.truth)} for rid, r in robots.items()},
+    })
+    outputs.write_report(out, report)
+    return report
