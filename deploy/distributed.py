@@ -270,7 +270,8 @@ FLEET_BODIES_MAX_ROBOTS = 3  # beyond, each agent simulating every body costs > 
 
 def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                          fleet_bodies: bool | None = None,
-                         start_at: Sequence[float] | None = None) -> dict:
+                         start_at: Sequence[float] | None = None,
+                         port: int | None = None) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
     opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
     arguments (benchmarks: e.g. --drop-late). fleet_bodies: every agent simulates the whole
@@ -278,7 +279,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     exactly the serial pipeline's; False: each agent simulates its own body only; None: the
     former up to FLEET_BODIES_MAX_ROBOTS robots (18 % of a core per agent at 12 robots), else
     the latter. start_at: per robot, the wall-clock instant [s, Unix time] its sensor starts
-    (`mrmap agent --start-at`); None: each when it is ready."""
+    (`mrmap agent --start-at`); None: each when it is ready. port: the center's loopback
+    port (None: a free one; a benchmark passes its own to watch the fleet)."""
     import zenoh
 
     from center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -298,7 +300,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     robot_ids = [r.robot_id for r in robots]
     center_toml = write_center_config(opts, out, robots, config)
     agents_dir = out / "agents"
-    port = free_port()
+    port = port or free_port()
     children = ChildProcesses(out / "logs")
     wall0 = time.monotonic()
     with supervised(children):

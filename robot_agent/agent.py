@@ -246,8 +246,9 @@ def run_agent(conf_json5: str, config: AgentConfig,
                                            lambda s: source.on_truth(s.payload.to_bytes()))]
         pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
         scan_stream = ScanStream(session, fleet, rid)  # sends only while a viewer is up
-        raw_stream = RawFrameStream(session, fleet, rid) \
-            if isinstance(source, SimSource) else None  # only while a recorder is up
+        # a driver publishes its raw frames itself; a sim or log source, only for a recorder
+        raw_stream = None if isinstance(source, ZenohRawSource) \
+            else RawFrameStream(session, fleet, rid)
         truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
             if isinstance(source, SimSource) else None
         reg_link = RegistrationLink(session, keys.register_key(fleet, rid),

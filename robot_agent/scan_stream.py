@@ -9,9 +9,10 @@ liveliness subscriber (history on) counts the tokens on Zenoh's thread, and `off
 one comparison while none is up. Scans go best effort with congestion drop: a viewer is
 never allowed to slow the robot.
 
-`robot/<id>/raw/scan` + `raw/odom` from an in-process simulated robot (a driver publishes
-those itself): every frame, only while a recorder's token (`alive/recorder/<id>`) is up, so
-a recording holds the raw data a later `mrmap replay FILE.mcap` re-runs; best effort too.
+`robot/<id>/raw/scan` + `raw/odom` from an agent whose frames come from an in-process
+simulation or a log (a driver publishes those itself): every frame, only while a
+recorder's token (`alive/recorder/<id>`) is up, so a recording holds the raw data a later
+`mrmap replay FILE.mcap` re-runs; best effort too.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ class _Watchers:
 
 
 class RawFrameStream:
-    """Raw scan + odometry of every frame while a recorder is up (in-process sims only)."""
+    """Raw scan + odometry of every frame while a recorder is up (sim and log sources)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, robot_id: str):
         self._robot_id = robot_id
@@ -114,7 +115,7 @@ class ScanStream:
 
 class PosePublisher:
     """robot/<id>/pose for every frame, the scan for viewers (ScanStream, rate-limited) and
-    the raw frame for recorders (RawFrameStream, in-process sims only; else None)."""
+    the raw frame for recorders (RawFrameStream; None with a driver's stream)."""
 
     def __init__(self, pose_pub, scan_stream: ScanStream, raw: RawFrameStream | None = None):
         self._pose_pub = pose_pub

@@ -15,7 +15,7 @@ from protocol import keys
 from protocol.codec import decode_for_key, encode
 from protocol.endpoints import zenoh_config_json
 from protocol.messages import PoseScan, Scan
-from robot_agent.scan_stream import ScanStream
+from robot_agent.scan_stream import RawFrameStream, ScanStream
 
 
 def _scan(n=181) -> Scan:
@@ -100,3 +100,28 @@ def test_state_keeps_newest_tiles_and_pushes_only_changes():
     state.put_pose("r0", 0.0, (0.0, 0.0, 0.0))  # stamps started over: a new run
     third = state_message(state, cursor)["robots"][0]
     assert third["trail_reset"] and third["trail_new"] == [[0.0, 0.0]]
+
+
+def test_raw_frames_go_out_only_while_a_recorder_is_up():
+    agent_side, recorder_side = _sessions()
+    got: list = []
+    try:
+        subs = [recorder_side.declare_subscriber(key, lambda s: got.append(str(s.key_expr)))
+                for key in (keys.raw_scan_key("default", "r0"),
+                            keys.raw_odom_key("default", "r0"))]
+        raw = RawFrameStream(agent_side, "default", "r0")
+        time.sleep(0.5)
+        assert not raw.offer(_scan(), 1.0, (0.0, 0.0, 0.0))
+        token = recorder_side.liveliness().declare_token(
+            keys.alive_recorder_key("default", "rec1"))
+        assert _until(lambda: raw.offer(_scan(), 1.0, (0.0, 0.0, 0.0)))
+        assert _until(lambda: {keys.raw_scan_key("default", "r0"),
+                               keys.raw_odom_key("default", "r0")} <= set(got))
+        token.undeclare()
+        assert _until(lambda: not raw.offer(_scan(), 2.0, (0.0, 0.0, 0.0)))
+        raw.close()
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        agent_side.close()
+        recorder_side.close()

@@ -5,8 +5,8 @@ Topics `/mrmap/robot/<id>/register`, `/raw/scan`, `/raw/odom`, `/pose` and `/tru
 messages' msgpack bytes unchanged (message encoding "msgpack", protocol.codec decodes
 them); one schemaless channel per topic, made on its first message. The callbacks only
 log the bytes (foxglove's writer is thread-safe) and never hold Zenoh's thread long. The
-recorder's liveliness token asks in-process simulated robots for their raw frames
-(robot_agent.scan_stream.RawFrameStream; a driver publishes them anyway).
+recorder's liveliness token asks agents with a simulated or logged sensor for their raw
+frames (robot_agent.scan_stream.RawFrameStream; a driver publishes them anyway).
 """
 
 from __future__ import annotations

@@ -1,0 +1,224 @@
+"""What a viewer costs and how fast it shows the map: paced distributed runs (`mrmap center`
++ N agents with their own bodies, late scans dropped, as bench.scaling), side by side in one
+invocation, without a viewer and with `mrmap view` (page + Foxglove server + MCAP
+recording), alternating which goes first.
+
+Per run: the center's CPU [% of one core over its life], the agents' mean CPU, scans dropped
+per robot, the capture -> tiles-and-ack-back latency p99 of the agents, and with the
+viewer: the viewer's CPU; the tile-to-page latency: a page client (a WebSocket client of the
+viewer's /ws, as the page is) and a Zenoh subscriber of the level-0 tiles in this process
+stamp each tile version's arrival; for every version the subscriber got, the first version
+>= it on the page, against the target of 0.5 s; the recording's size per robot-minute and
+whether it kept up (raw scans recorded against scans captured).
+
+    python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1]
+
+Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents' latency
+p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
+the raw scans). Prints a table on stderr and one JSON line last. Measures only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.scaling import SCAN_PERIOD_S, ChildCpu, MachineTime, lidar_starts, start_at_for
+
+TILE_TARGET_S = 0.5
+CENTER_CPU_TARGET = 1.05
+LATENCY_TARGET = 1.1
+
+
+class TileArrivals:
+    """(tx, ty) -> [(arrival [s, Unix], version)], appended on a receiving thread."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.by_tile: dict[tuple[int, int], list[tuple[float, int]]] = {}
+
+    def add(self, tile: tuple[int, int], version: int) -> None:
+        now = time.time()
+        with self.lock:
+            self.by_tile.setdefault(tile, []).append((now, version))
+
+
+def _zenoh_tiles(port: int, arrivals: TileArrivals, stop: threading.Event) -> None:
+    import zenoh
+
+    from deploy.distributed import member_conf
+    from protocol import keys
+    from protocol.codec import decode
+    from protocol.messages import Tile
+
+    def on_tile(sample):
+        tile = decode(sample.payload.to_bytes(), expected_type=Tile)
+        arrivals.add((tile.tx, tile.ty), tile.version % 2**31)
+
+    with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+        sub = session.declare_subscriber(keys.tile_wildcard_key("default", 0), on_tile)
+        stop.wait()
+        sub.undeclare()
+
+
+def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -> None:
+    from websockets.sync.client import connect
+
+    head = struct.Struct("<iiii")
+    deadline = time.monotonic() + 300
+    while not stop.is_set() and time.monotonic() < deadline:
+        try:
+            with connect(f"ws://127.0.0.1:{http_port}/ws", max_size=None) as ws:
+                while not stop.is_set():
+                    try:
+                        frame = ws.recv(timeout=0.5)
+                    except TimeoutError:
+                        continue
+                    if isinstance(frame, bytes):
+                        tx, ty, _size, version = head.unpack_from(frame)
+                        arrivals.add((tx, ty), version)
+                return
+        except OSError:
+            stop.wait(0.5)  # the viewer is not up yet
+
+
+def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
+    """For every tile version that reached the Zenoh subscriber: the delay until the page
+    had that version or a newer one of that tile [s]; versions never shown count as
+    missing."""
+    delays, missing = [], 0
+    for tile, sent in center.by_tile.items():
+        shown = sorted(page.by_tile.get(tile, []))
+        for t0, version in sent:
+            t1 = next((t for t, v in shown if v >= version and t >= t0 - 0.05), None)
+            if t1 is None:
+                missing += 1
+            else:
+                delays.append(max(0.0, t1 - t0))
+    a = np.asarray(delays)
+    if a.size == 0:
+        return {"n": 0, "missing": missing}
+    return {"n": int(a.size), "missing": missing, "p50_s": float(np.percentile(a, 50)),
+            "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()),
+            "within_target": float(np.mean(a <= TILE_TARGET_S))}
+
+
+def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> dict:
+    from deploy.demo_options import DemoOptions
+    from deploy.distributed import free_port, run_distributed_demo
+    from deploy.viewer.child import ViewRequest
+
+    out = Path(tempfile.mkdtemp(prefix=f"mrmap_viewer_{robots}_{int(with_viewer)}_"))
+    port, http_port, fox_port = free_port(), free_port(), free_port()
+    record = out / "run.mcap"
+    viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port), str(record)) \
+        if with_viewer else None
+    opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
+                       progress=False, viewer=viewer)
+    center_tiles, page_tiles = TileArrivals(), TileArrivals()
+    stop = threading.Event()
+    threads = []
+    if with_viewer:
+        threads = [threading.Thread(target=_zenoh_tiles, args=(port, center_tiles, stop)),
+                   threading.Thread(target=_page_tiles, args=(http_port, page_tiles, stop))]
+        for t in threads:
+            t.start()
+    starts = lidar_starts(start_at_for(robots + 2), robots, False)
+    try:
+        with ChildCpu() as cpu, MachineTime() as machine:
+            report = run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)),
+                                          fleet_bodies=False, start_at=starts, port=port)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(30)
+    life = cpu.percent()
+    dropped = [r.get("dropped", 0) for r in report["robots"].values()]
+    captured = sum(r.get("captured", 0) for r in report["robots"].values())
+    row = {"center_cpu_percent": life.get("center"),
+           "agent_cpu_percent": round(float(np.mean([v for k, v in life.items()
+                                                     if k.startswith("r")] or [0])), 2),
+           "dropped_per_robot": float(np.mean(dropped)) if dropped else 0.0,
+           "latency_p99_ms": report["latency_ms"]["p99"], **machine.figures()}
+    if with_viewer:
+        row["viewer_cpu_percent"] = next((v for k, v in life.items() if " view" in k), None)
+        row["tile_to_page"] = tile_to_page_latency(center_tiles, page_tiles)
+        row.update(_recording(record, robots, duration_s, captured))
+    return row
+
+
+def _recording(path: Path, robots: int, duration_s: float, captured: int) -> dict:
+    from mcap.reader import make_reader
+
+    raw = 0
+    with open(path, "rb") as f:
+        for _s, channel, _m in make_reader(f).iter_messages():
+            raw += channel.topic.endswith("/raw/scan")
+    size = path.stat().st_size
+    return {"recording_bytes": size,
+            "recording_mb_per_robot_minute": round(size / 1e6 / (robots * duration_s / 60), 3),
+            "recorded_raw_scans": raw, "captured_scans": captured,
+            "recording_kept_up": raw >= 0.99 * captured}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--robots", type=int, default=3)
+    p.add_argument("--duration", type=float, default=40.0, help="seconds per run")
+    p.add_argument("--pairs", type=int, default=1, help="runs with and without, alternated")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    from bench.scaling import warm_kernel_caches
+
+    warm_kernel_caches()
+    runs = {"without": [], "with": []}
+    for k in range(args.pairs):
+        order = (False, True) if k % 2 == 0 else (True, False)
+        for with_viewer in order:
+            row = run_once(args.robots, args.duration, args.seed, with_viewer)
+            runs["with" if with_viewer else "without"].append(row)
+            print(f"[viewer bench] {'with' if with_viewer else 'without'} viewer: "
+                  f"{json.dumps(row)}", file=sys.stderr, flush=True)
+
+    def mean(rows, key):
+        values = [r[key] for r in rows if r.get(key) is not None]
+        return float(np.mean(values)) if values else None
+
+    c0, c1 = mean(runs["without"], "center_cpu_percent"), mean(runs["with"],
+                                                                "center_cpu_percent")
+    l0, l1 = mean(runs["without"], "latency_p99_ms"), mean(runs["with"], "latency_p99_ms")
+    page_p99 = max((r["tile_to_page"].get("p99_s", float("inf")) for r in runs["with"]),
+                   default=None)
+    result = {
+        "bench": "viewer", "robots": args.robots, "duration_s": args.duration,
+        "pairs": args.pairs,
+        "center_cpu_ratio": round(c1 / c0, 3) if c0 and c1 else None,
+        "center_cpu_target": CENTER_CPU_TARGET,
+        "agent_latency_p99_ratio": round(l1 / l0, 3) if l0 and l1 else None,
+        "agent_latency_target": LATENCY_TARGET,
+        "tile_to_page_p99_s": page_p99, "tile_to_page_target_s": TILE_TARGET_S,
+        "recording_mb_per_robot_minute": mean(runs["with"], "recording_mb_per_robot_minute"),
+        "recording_kept_up": all(r.get("recording_kept_up") for r in runs["with"]),
+        "runs": runs,
+    }
+    result["meets"] = {
+        "center_cpu": result["center_cpu_ratio"] is not None
+        and result["center_cpu_ratio"] <= CENTER_CPU_TARGET,
+        "agent_latency": result["agent_latency_p99_ratio"] is not None
+        and result["agent_latency_p99_ratio"] <= LATENCY_TARGET,
+        "tile_to_page": page_p99 is not None and page_p99 <= TILE_TARGET_S,
+        "recording": result["recording_kept_up"]}
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
