@@ -70,6 +70,7 @@ def _zenoh_tiles(port: int, arrivals: TileArrivals, stop: threading.Event) -> No
 
 
 def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -> None:
+    from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
     head = struct.Struct("<iiii")
@@ -86,6 +87,8 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
                         tx, ty, _size, version = head.unpack_from(frame)
                         arrivals.add((tx, ty), version)
                 return
+        except ConnectionClosed:
+            return  # the viewer stopped
         except OSError:
             stop.wait(0.5)  # the viewer is not up yet
 

@@ -125,3 +125,25 @@ def test_raw_frames_go_out_only_while_a_recorder_is_up():
     finally:
         agent_side.close()
         recorder_side.close()
+
+
+def test_view_on_a_taken_address_says_so_in_one_line():
+    import socket
+    import subprocess
+
+    from deploy.distributed import cli_argv
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        for flag in ("--http", "--foxglove"):
+            other = "--no-foxglove" if flag == "--http" else "--no-http"
+            proc = subprocess.run(
+                cli_argv("view", flag, f"127.0.0.1:{port}", other, "--connect",
+                         f"tcp/127.0.0.1:{free_port()}", "--listen", "tcp/127.0.0.1:0"),
+                capture_output=True, text=True, timeout=120)
+            assert proc.returncode == 2
+            lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("mrmap view: ")]
+            assert len(lines) == 1 and flag in lines[0], proc.stderr
+            assert "Traceback" not in proc.stderr

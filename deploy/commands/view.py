@@ -79,11 +79,7 @@ def run(args: argparse.Namespace) -> int:
                 if url:
                     print(f"mrmap view: {label} at {url}", flush=True)
         run_viewer(conf, config, stop, on_ready=ready)
-    except OSError as e:  # the address is taken or not ours
-        print(f"mrmap view: cannot serve ({e}); pick another --http/--foxglove address",
-              file=sys.stderr)
-        return 2
-    except MrmapError as e:
+    except MrmapError as e:  # ViewerError: an address taken, a file not writable
         print(f"mrmap view: {e}", file=sys.stderr)
         return 2
     return 0

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import foxglove
 
+from .errors import ViewerError
 from .foxglove_bridge import FoxgloveBridge, ResendOnSubscribe
 from .state import ViewState
 
@@ -20,14 +21,24 @@ class FoxgloveOutputs:
         self.bridge = FoxgloveBridge(state, self.context)
         if address is not None:
             host, port = address
-            self.server = foxglove.start_server(
-                name="mrmap", host=host, port=port, context=self.context,
-                server_listener=ResendOnSubscribe(self.bridge.resend))
+            try:
+                self.server = foxglove.start_server(
+                    name="mrmap", host=host, port=port, context=self.context,
+                    server_listener=ResendOnSubscribe(self.bridge.resend))
+            except RuntimeError as e:  # the SDK's FoxgloveError
+                raise ViewerError(f"the Foxglove server cannot listen on {host}:{port} "
+                                  f"({e}); pick another --foxglove HOST:PORT") from None
             self._host = host
         if record is not None:
-            Path(record).parent.mkdir(parents=True, exist_ok=True)
-            self.mcap = foxglove.open_mcap(str(record), allow_overwrite=True,
-                                           context=self.context)
+            try:
+                Path(record).parent.mkdir(parents=True, exist_ok=True)
+                self.mcap = foxglove.open_mcap(str(record), allow_overwrite=True,
+                                               context=self.context)
+            except (OSError, RuntimeError) as e:
+                if self.server is not None:
+                    self.server.stop()
+                raise ViewerError(f"cannot record into {record} ({e}); pick another "
+                                  "--record FILE.mcap") from None
         self.bridge.start()
 
     @property

@@ -68,12 +68,12 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
             while not stop.is_set():
                 fleet.drain_tiles()
                 stop.wait(DRAIN_PERIOD_S)
-        finally:
-            if page is not None:
-                page.close()
+        finally:  # the recording first: a slow page must not keep the MCAP file open
             if raw is not None:
                 raw.close()
             if foxglove is not None:
                 foxglove.close()
+            if page is not None:
+                page.close()
             fleet.close()
     return state

@@ -22,6 +22,7 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Response
 
+from .errors import ViewerError
 from .state import ViewState
 
 log = logging.getLogger("mrmap.viewer")
@@ -100,7 +101,8 @@ class PageServer:
         self._thread.start()
         self._ready.wait(10.0)
         if self._error is not None:
-            raise self._error
+            raise ViewerError(f"the page cannot listen on {self._host}:{self._port} "
+                              f"({self._error}); pick another --http HOST:PORT")
 
     def _run(self) -> None:
         try:
@@ -132,7 +134,8 @@ class PageServer:
     async def _connection(self, ws: ServerConnection) -> None:
         cursor = _PageCursor()
         try:
-            while True:
+            # ends with the server: its close waits for every handler
+            while not self._stop.is_set():
                 counter = self._state.counter
                 if counter != cursor.counter:
                     cursor.counter = counter
@@ -145,7 +148,8 @@ class PageServer:
             return
 
     def close(self) -> None:
-        if self._loop is not None and self._stop is not None:
+        alive = self._thread is not None and self._thread.is_alive()
+        if alive and self._loop is not None and self._stop is not None:
             self._loop.call_soon_threadsafe(self._stop.set)
         if self._thread is not None:
             self._thread.join(10.0)

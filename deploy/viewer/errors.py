@@ -1,0 +1,5 @@
+from protocol.errors import MrmapError
+
+
+class ViewerError(MrmapError):
+    """The viewer cannot serve or record (an address taken, a file not writable)."""
