@@ -147,3 +147,15 @@ def test_view_on_a_taken_address_says_so_in_one_line():
             lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("mrmap view: ")]
             assert len(lines) == 1 and flag in lines[0], proc.stderr
             assert "Traceback" not in proc.stderr
+
+
+def test_a_scan_is_pushed_to_a_page_once():
+    state = ViewState(0)
+    state.put_pose("r0", 0.0, (0.0, 0.0, 0.0))
+    state.put_scan("r0", (0.0, 0.0, 0.0), _scan())
+    cursor = _PageCursor()
+    first = state_message(state, cursor)["robots"][0]["scan"]
+    assert len(first) == 181 and abs(first[90][0] - 2.0) < 1e-3  # the beam straight ahead
+    assert state_message(state, cursor)["robots"][0]["scan"] is None
+    state.put_scan("r0", (1.0, 0.0, 0.0), _scan())
+    assert len(state_message(state, cursor)["robots"][0]["scan"]) == 181

@@ -43,8 +43,10 @@ from foxglove.messages import (
 from .state import UNKNOWN, ViewState
 
 MAP_FRAME = "map"
-MAP_PERIOD_S = 1.0  # the whole-map Grid at most this often: ~4 bytes a cell each time
-POSE_PERIOD_S = 0.1
+# the whole-map Grid (~4 bytes a cell), the trajectories (whole trails, thousands of poses
+# per robot) and the stats: at most this often
+SLOW_PERIOD_S = 1.0
+POSE_PERIOD_S = 0.1  # the transforms and new scans
 RGBA_FIELDS = [PackedElementField(name=n, offset=k, type=PackedElementFieldNumericType.Uint8)
                for k, n in enumerate(("red", "green", "blue", "alpha"))]
 
@@ -137,11 +139,12 @@ class FoxgloveBridge:
             if self.resend.is_set():
                 self.resend.clear()
                 self._map_counter, self._scan_sent, next_map = -1, {}, 0.0
-            if time.monotonic() >= next_map:
+            slow = time.monotonic() >= next_map
+            if slow:
                 self.publish_map(now)
-                next_map = time.monotonic() + MAP_PERIOD_S
+                next_map = time.monotonic() + SLOW_PERIOD_S
                 self.publish_stats(now)
-            self.publish_robots(now)
+            self.publish_robots(now, trajectories=slow)
             self._stop.wait(POSE_PERIOD_S)
 
     def publish_map(self, now: float) -> None:
@@ -155,7 +158,7 @@ class FoxgloveBridge:
             self.published["grid"] += 1
             self._map_counter = tiles_changed
 
-    def publish_robots(self, now: float) -> None:
+    def publish_robots(self, now: float, trajectories: bool = True) -> None:
         for r in self._state.robots():
             if r.pose is None:
                 continue
@@ -165,16 +168,20 @@ class FoxgloveBridge:
                                         translation=Vector3(x=x, y=y, z=0.0),
                                         rotation=_quaternion(th)))
             self.published["transform"] += 1
-            channel = self._trajectories.get(r.robot_id)
-            if channel is None:
-                channel = self._trajectories[r.robot_id] = PosesInFrameChannel(
-                    f"/robots/{r.robot_id}/trajectory", context=self._context)
-            channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME,
-                                     poses=[_pose(px, py, 0.0) for px, py in r.trail]))
-            self.published["trajectory"] += 1
+            if trajectories:
+                self._log_trajectory(r.robot_id, r.trail, now)
             if r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw:
                 self._scan_sent[r.robot_id] = r.scan_raw
                 self._log_scan(r.robot_id, r.scan_pose, r.scan_raw, now)
+
+    def _log_trajectory(self, robot_id: str, trail, now: float) -> None:
+        channel = self._trajectories.get(robot_id)
+        if channel is None:
+            channel = self._trajectories[robot_id] = PosesInFrameChannel(
+                f"/robots/{robot_id}/trajectory", context=self._context)
+        channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME,
+                                 poses=[_pose(px, py, 0.0) for px, py in trail]))
+        self.published["trajectory"] += 1
 
     def _log_scan(self, robot_id: str, pose, scan, now: float) -> None:
         channel = self._scans.get(robot_id)

@@ -17,6 +17,7 @@ import struct
 import threading
 from importlib import resources
 
+import numpy as np
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
@@ -47,6 +48,7 @@ class _PageCursor:
         self.tiles_after = 0
         self.counter = -1
         self.trail_sent: dict[str, int] = {}
+        self.scan_sent: dict[str, object] = {}  # the scan array last sent, by robot
 
 
 def state_message(state: ViewState, cursor: _PageCursor) -> dict:
@@ -60,13 +62,16 @@ def state_message(state: ViewState, cursor: _PageCursor) -> dict:
         start = r.trail_dropped if reset else max(sent, r.trail_dropped)
         new = r.trail[start - r.trail_dropped:]
         cursor.trail_sent[r.robot_id] = total
+        new_scan = r.scan is not None and cursor.scan_sent.get(r.robot_id) is not r.scan
+        if new_scan:
+            cursor.scan_sent[r.robot_id] = r.scan
         robots.append({
             "id": r.robot_id, "alive": r.alive, "stamp": r.stamp,
             "pose": list(r.pose) if r.pose is not None else None,
             "trail_reset": reset, "trail_new": [[round(x, 3), round(y, 3)]
                                                        for x, y in new],
-            "scan": None if r.scan is None else [[round(float(x), 3), round(float(y), 3)]
-                                                 for x, y in r.scan]})
+            # only a new scan (the page keeps the last one)
+            "scan": np.round(r.scan, 3).tolist() if new_scan else None})
     s = state.stats
     stats = None if s is None else {
         "stamp": s.stamp, "queue_depth": s.queue_depth,
