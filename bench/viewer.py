@@ -7,9 +7,11 @@ Per run: the center's CPU [% of one core over its life], the agents' mean CPU, s
 per robot, the capture -> tiles-and-ack-back latency p99 of the agents, and with the
 viewer: the viewer's CPU; the tile-to-page latency: a page client (a WebSocket client of the
 viewer's /ws, as the page is) and a Zenoh subscriber of the level-0 tiles in this process
-stamp each tile version's arrival; for every version the subscriber got, the first version
+stamp each tile version's arrival (the Zenoh stamper runs in both runs, so the viewer is
+the one difference); for every version the subscriber got, the first version
 >= it on the page, against the target of 0.5 s; the recording's size per robot-minute and
-whether it kept up (raw scans recorded against scans captured).
+whether it kept up (raw scans recorded against the frames the agents handled: a scan
+dropped late never becomes a frame).
 
     python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1]
 
@@ -128,12 +130,12 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> di
                        progress=False, viewer=viewer)
     center_tiles, page_tiles = TileArrivals(), TileArrivals()
     stop = threading.Event()
-    threads = []
+    # the tile stamper runs in both runs: the one difference between them is the viewer
+    threads = [threading.Thread(target=_zenoh_tiles, args=(port, center_tiles, stop))]
     if with_viewer:
-        threads = [threading.Thread(target=_zenoh_tiles, args=(port, center_tiles, stop)),
-                   threading.Thread(target=_page_tiles, args=(http_port, page_tiles, stop))]
-        for t in threads:
-            t.start()
+        threads.append(threading.Thread(target=_page_tiles, args=(http_port, page_tiles, stop)))
+    for t in threads:
+        t.start()
     starts = lidar_starts(start_at_for(robots + 2), robots, False)
     try:
         with ChildCpu() as cpu, MachineTime() as machine:
@@ -145,7 +147,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> di
             t.join(30)
     life = cpu.percent()
     dropped = [r.get("dropped", 0) for r in report["robots"].values()]
-    captured = sum(r.get("captured", 0) for r in report["robots"].values())
+    # the frames the agents handled (a dropped scan never became a frame to record)
+    handled = sum(r.get("captured", 0) - r.get("dropped", 0) for r in report["robots"].values())
     row = {"center_cpu_percent": life.get("center"),
            "agent_cpu_percent": round(float(np.mean([v for k, v in life.items()
                                                      if k.startswith("r")] or [0])), 2),
@@ -154,11 +157,11 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> di
     if with_viewer:
         row["viewer_cpu_percent"] = next((v for k, v in life.items() if " view" in k), None)
         row["tile_to_page"] = tile_to_page_latency(center_tiles, page_tiles)
-        row.update(_recording(record, robots, duration_s, captured))
+        row.update(_recording(record, robots, duration_s, handled))
     return row
 
 
-def _recording(path: Path, robots: int, duration_s: float, captured: int) -> dict:
+def _recording(path: Path, robots: int, duration_s: float, handled: int) -> dict:
     from mcap.reader import make_reader
 
     raw = 0
@@ -168,8 +171,8 @@ def _recording(path: Path, robots: int, duration_s: float, captured: int) -> dic
     size = path.stat().st_size
     return {"recording_bytes": size,
             "recording_mb_per_robot_minute": round(size / 1e6 / (robots * duration_s / 60), 3),
-            "recorded_raw_scans": raw, "captured_scans": captured,
-            "recording_kept_up": raw >= 0.99 * captured}
+            "recorded_raw_scans": raw, "handled_scans": handled,
+            "recording_kept_up": raw >= 0.99 * handled}
 
 
 def main(argv=None) -> int:

@@ -74,17 +74,20 @@ class FleetSubscriptions:
         return n
 
     def drain_tiles(self, max_samples: int = 100_000) -> int:
-        """Install the waiting tile samples (at most max_samples); returns how many."""
+        """Install the newest waiting sample of each tile (of at most max_samples taken);
+        returns how many were installed. Older samples of a tile in the same drain are
+        dropped undecoded: the center sends a busy tile up to 20 times a second."""
         if self._requery.is_set():
             self._requery.clear()
             self.query_map()
-        n = 0
-        while n < max_samples:
+        newest: dict[str, object] = {}
+        for _ in range(max_samples):
             sample = self._tiles.try_recv()
             if sample is None:
                 break
-            n += self._take(str(sample.key_expr), sample.payload.to_bytes())
-        return n
+            newest[str(sample.key_expr)] = sample  # arrival order: the last one wins
+        return sum(self._take(key, sample.payload.to_bytes())
+                   for key, sample in newest.items())
 
     def _take(self, key: str, payload: bytes) -> int:
         try:

@@ -22,7 +22,9 @@ from .web import PageServer
 
 log = logging.getLogger("mrmap.viewer")
 
-DRAIN_PERIOD_S = 0.1  # tiles reach the page within this plus web.PUSH_PERIOD_S
+# tiles reach the page within this plus web.PUSH_PERIOD_S (target 0.5 s); a longer period
+# decodes fewer superseded versions of busy tiles
+DRAIN_PERIOD_S = 0.25
 
 
 @dataclass(frozen=True)
