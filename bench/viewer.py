@@ -56,10 +56,10 @@ class TileArrivals:
 def _zenoh_tiles(port: int, arrivals: TileArrivals, stop: threading.Event) -> None:
     import zenoh
 
-    from deploy.distributed import member_conf
-    from protocol import keys
-    from protocol.codec import decode
-    from protocol.messages import Tile
+    from mrmap.deploy.distributed import member_conf
+    from mrmap.protocol import keys
+    from mrmap.protocol.codec import decode
+    from mrmap.protocol.messages import Tile
 
     def on_tile(sample):
         tile = decode(sample.payload.to_bytes(), expected_type=Tile)
@@ -117,9 +117,9 @@ def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
 
 
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> dict:
-    from deploy.demo_options import DemoOptions
-    from deploy.distributed import free_port, run_distributed_demo
-    from deploy.viewer.child import ViewRequest
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.distributed import free_port, run_distributed_demo
+    from mrmap.deploy.viewer.child import ViewRequest
 
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_viewer_{robots}_{int(with_viewer)}_"))
     port, http_port, fox_port = free_port(), free_port(), free_port()

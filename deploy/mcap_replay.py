@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from protocol.codec import decode
-from protocol.errors import DecodeError, MrmapError
-from protocol.messages import Odometry, PoseStamped, Scan
+from mrmap.protocol.codec import decode
+from mrmap.protocol.errors import DecodeError, MrmapError
+from mrmap.protocol.messages import Odometry, PoseStamped, Scan
 
 TOPIC = "/mrmap/robot/"
 
@@ -114,9 +114,9 @@ def replay_recording(path: Path, out: Path, matcher: str = "hector",
     """Re-run the serial pipeline on a recording; write the outputs; return the report."""
     from dataclasses import replace
 
-    from mapping.config import MappingConfig
-    from mapping.matching import MatcherKind
-    from mapping.pipeline import SerialMapper
+    from mrmap.mapping.config import MappingConfig
+    from mrmap.mapping.matching import MatcherKind
+    from mrmap.mapping.pipeline import SerialMapper
 
     from . import outputs
     from .serial import store_for

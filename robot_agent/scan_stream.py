@@ -22,9 +22,9 @@ import time
 
 import zenoh
 
-from protocol import keys
-from protocol.codec import encode
-from protocol.messages import Odometry, PoseScan, PoseStamped, Scan
+from mrmap.protocol import keys
+from mrmap.protocol.codec import encode
+from mrmap.protocol.messages import Odometry, PoseScan, Scan
 
 DEFAULT_SCAN_RATE_HZ = 5.0  # a viewer draws the latest scan; more is invisible
 
@@ -113,18 +113,21 @@ class ScanStream:
         self._pub.undeclare()
 
 
-class PosePublisher:
-    """robot/<id>/pose for every frame, the scan for viewers (ScanStream, rate-limited) and
-    the raw frame for recorders (RawFrameStream; None with a driver's stream)."""
+class ViewerStreams:
+    """A tracked frame's scan for viewers (ScanStream, rate-limited) and raw frame for
+    recorders (RawFrameStream; None with a driver's stream)."""
 
-    def __init__(self, pose_pub, scan_stream: ScanStream, raw: RawFrameStream | None = None):
-        self._pose_pub = pose_pub
+    def __init__(self, scan_stream: ScanStream, raw: RawFrameStream | None = None):
         self._scan_stream = scan_stream
         self._raw = raw
 
-    def publish(self, robot_id: str, frame, pose) -> None:
+    def offer(self, frame, pose) -> None:
         """frame: robot_agent.sources.Frame (stamp, scan, odom_pose)."""
-        self._pose_pub.put(encode(PoseStamped(robot_id, frame.stamp, pose)))
         self._scan_stream.offer(pose, frame.scan)
         if self._raw is not None:
             self._raw.offer(frame.scan, frame.stamp, frame.odom_pose)
+
+    def close(self) -> None:
+        self._scan_stream.close()
+        if self._raw is not None:
+            self._raw.close()

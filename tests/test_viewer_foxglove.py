@@ -9,10 +9,10 @@ import time
 
 import numpy as np
 
-from deploy.viewer.foxglove_bridge import map_rgba
-from deploy.viewer.foxglove_out import FoxgloveOutputs
-from deploy.viewer.state import UNKNOWN, ViewState, occupancy_bytes
-from protocol.messages import MapMeta, Scan, Stats
+from mrmap.deploy.viewer.foxglove_bridge import map_rgba
+from mrmap.deploy.viewer.foxglove_out import FoxgloveOutputs
+from mrmap.deploy.viewer.state import UNKNOWN, ViewState, occupancy_bytes
+from mrmap.protocol.messages import MapMeta, Scan, Stats
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01  # binary opcode: u32 subscription id, u64 log time [ns], payload

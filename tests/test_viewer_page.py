@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from center.config import CenterConfig, RobotEntry
-from center.mapfiles import SNAPSHOT_NAME, load_snapshot
-from deploy.demo_options import DemoOptions
-from deploy.distributed import (
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.distributed import (
     ChildProcesses,
     agent_argv,
     center_argv,

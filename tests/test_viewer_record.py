@@ -8,9 +8,9 @@ from collections import Counter
 
 from mcap.reader import make_reader
 
-from deploy.distributed import cli_argv
-from protocol.codec import decode
-from protocol.messages import PoseStamped, Registration
+from mrmap.deploy.distributed import cli_argv
+from mrmap.protocol.codec import decode
+from mrmap.protocol.messages import PoseStamped, Registration
 
 FOXGLOVE_TOPICS = {"/map": "foxglove.Grid", "/tf": "foxglove.FrameTransform"}
 

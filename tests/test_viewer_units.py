@@ -8,14 +8,14 @@ import time
 import numpy as np
 import zenoh
 
-from deploy.distributed import free_port
-from deploy.viewer.state import TRAIL_MIN_STEP_M, ViewState
-from deploy.viewer.web import _PageCursor, state_message, tile_frame
-from protocol import keys
-from protocol.codec import decode_for_key, encode
-from protocol.endpoints import zenoh_config_json
-from protocol.messages import PoseScan, Scan
-from robot_agent.scan_stream import RawFrameStream, ScanStream
+from mrmap.deploy.distributed import free_port
+from mrmap.deploy.viewer.state import TRAIL_MIN_STEP_M, ViewState
+from mrmap.deploy.viewer.web import _PageCursor, state_message, tile_frame
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode_for_key, encode
+from mrmap.protocol.endpoints import zenoh_config_json
+from mrmap.protocol.messages import PoseScan, Scan
+from mrmap.robot_agent.scan_stream import RawFrameStream, ScanStream
 
 
 def _scan(n=181) -> Scan:
@@ -131,7 +131,7 @@ def test_view_on_a_taken_address_says_so_in_one_line():
     import socket
     import subprocess
 
-    from deploy.distributed import cli_argv
+    from mrmap.deploy.distributed import cli_argv
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import math
 
-from deploy.demo_options import add_demo_arguments, options_from_args
+from mrmap.deploy.demo_options import add_demo_arguments, options_from_args
 
 
 def add_arguments(parser) -> None:
-    from deploy.viewer.child import add_view_request_arguments
+    from mrmap.deploy.viewer.child import add_view_request_arguments
 
     add_demo_arguments(parser)
     add_view_request_arguments(parser)
@@ -51,8 +51,8 @@ def summary_lines(report: dict, out) -> list[str]:
 def run(args) -> int:
     import sys
 
-    from deploy.viewer.child import view_request_from_args
-    from protocol.errors import MrmapError
+    from mrmap.deploy.viewer.child import view_request_from_args
+    from mrmap.protocol.errors import MrmapError
 
     opts = options_from_args(args)
     opts.viewer = view_request_from_args(args)
@@ -62,11 +62,11 @@ def run(args) -> int:
         return 2
     try:
         if opts.serial:
-            from deploy.serial import run_serial
+            from mrmap.deploy.serial import run_serial
 
             report = run_serial(opts)
         else:
-            from deploy.distributed import run_distributed_demo
+            from mrmap.deploy.distributed import run_distributed_demo
 
             report = run_distributed_demo(opts)
     except KeyboardInterrupt:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--out", type=Path, required=True, metavar="FILE.mcap",
                         help="the MCAP file (overwritten)")
@@ -21,9 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.viewer.process import ViewerConfig, run_viewer
-    from protocol.endpoints import config_from_args
-    from protocol.errors import MrmapError
+    from mrmap.deploy.viewer.process import ViewerConfig, run_viewer
+    from mrmap.protocol.endpoints import config_from_args
+    from mrmap.protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
 

@@ -8,12 +8,12 @@ import math
 import sys
 from pathlib import Path
 
-from deploy.commands._process import gate_thresholds
+from mrmap.deploy.commands._process import gate_thresholds
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from deploy.replay import DEFAULT_USABLE_RANGE
-    from deploy.viewer.child import add_view_request_arguments
+    from mrmap.deploy.replay import DEFAULT_USABLE_RANGE
+    from mrmap.deploy.viewer.child import add_view_request_arguments
 
     add_view_request_arguments(parser)
     parser.add_argument("log", type=Path, help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok), "
@@ -81,8 +81,8 @@ def summary_lines(report: dict) -> list[str]:
 
 def _replay_mcap(args: argparse.Namespace) -> int:
     """`mrmap replay FILE.mcap`: the serial pipeline on a recording's raw data."""
-    from deploy.mcap_replay import replay_recording
-    from protocol.errors import MrmapError
+    from mrmap.deploy.mcap_replay import replay_recording
+    from mrmap.protocol.errors import MrmapError
 
     if getattr(args, "view", False) or args.record is not None:
         print("mrmap replay: --view and --record are for a log's distributed replay, not "
@@ -103,9 +103,9 @@ def _replay_mcap(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.replay import LOG_GATE, ReplayOptions, run_replay
-    from deploy.viewer.child import view_request_from_args
-    from protocol.errors import MrmapError
+    from mrmap.deploy.replay import LOG_GATE, ReplayOptions, run_replay
+    from mrmap.deploy.viewer.child import view_request_from_args
+    from mrmap.protocol.errors import MrmapError
 
     if args.log.suffix == ".mcap":
         return _replay_mcap(args)

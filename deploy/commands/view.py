@@ -31,7 +31,7 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
     add_view_arguments(parser)
@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def viewer_config(args: argparse.Namespace):
-    from deploy.viewer.process import ViewerConfig
+    from mrmap.deploy.viewer.process import ViewerConfig
 
     return ViewerConfig(fleet=args.fleet, level=args.level,
                         http=None if getattr(args, "no_http", False) else args.http,
@@ -57,9 +57,9 @@ def viewer_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.viewer.process import run_viewer
-    from protocol.endpoints import config_from_args
-    from protocol.errors import MrmapError
+    from mrmap.deploy.viewer.process import run_viewer
+    from mrmap.protocol.endpoints import config_from_args
+    from mrmap.protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
 

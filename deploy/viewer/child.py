@@ -20,7 +20,7 @@ VIEWER_START_TIMEOUT_S = 60.0
 
 
 def add_view_request_arguments(parser: argparse.ArgumentParser) -> None:
-    from deploy.commands.view import host_port
+    from mrmap.deploy.commands.view import host_port
 
     parser.add_argument("--view", action="store_true",
                         help="start a viewer (mrmap view): a browser page at --http and a "
@@ -48,7 +48,7 @@ def view_request_from_args(args: argparse.Namespace) -> ViewRequest | None:
 
 
 def viewer_argv(port: int, request: ViewRequest) -> list[str]:
-    from deploy.distributed import cli_argv
+    from mrmap.deploy.distributed import cli_argv
 
     argv = cli_argv("view", "--connect", f"tcp/127.0.0.1:{port}", "--listen",
                     "tcp/127.0.0.1:0")
@@ -64,7 +64,7 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
 def start_viewer(children, port: int, request: ViewRequest) -> None:
     """Start the viewer child (named "viewer"), wait for its servers and print where they
     are."""
-    from deploy.distributed import wait_for_port
+    from mrmap.deploy.distributed import wait_for_port
 
     children.start("viewer", viewer_argv(port, request))
     for label, address, scheme in (("page", request.http, "http"),

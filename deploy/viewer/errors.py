@@ -1,4 +1,4 @@
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 
 class ViewerError(MrmapError):

@@ -17,10 +17,10 @@ import uuid
 
 import zenoh
 
-from protocol import keys
-from protocol.codec import decode, decode_for_key
-from protocol.errors import DecodeError, KeyExprError
-from protocol.messages import MapMeta, PoseScan, PoseStamped, Stats, Tile
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode, decode_for_key
+from mrmap.protocol.errors import DecodeError, KeyExprError
+from mrmap.protocol.messages import MapMeta, PoseScan, PoseStamped, Stats, Tile
 
 from .state import ViewState
 

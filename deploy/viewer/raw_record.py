@@ -16,8 +16,8 @@ import threading
 import foxglove
 import zenoh
 
-from protocol import keys
-from protocol.codec import KIND_TYPES
+from mrmap.protocol import keys
+from mrmap.protocol.codec import KIND_TYPES
 
 RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM,
                   keys.KeyKind.POSE, keys.KeyKind.TRUTH)
@@ -28,7 +28,7 @@ SCHEMA_ENCODING = "mrmap-msgpack"  # protocol.codec's wire form; the schema name
 def schema_for(kind: keys.KeyKind) -> foxglove.Schema:
     name = KIND_TYPES[kind].__name__
     return foxglove.Schema(name=f"mrmap.{name}", encoding=SCHEMA_ENCODING,
-                           data=f"protocol.codec msgpack {name} (schema version 1)".encode())
+                           data=f"mrmap.protocol.codec msgpack {name} (schema version 1)".encode())
 
 
 def topic_of(key: str, fleet: str) -> str:

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.geometry import TileGeometry
-from protocol.messages import MapMeta, Scan, Stats
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import MapMeta, Scan, Stats
 
 # occupancy byte of a tile cell: 0..254 = round(254 * p(occupied)), UNKNOWN for a cell
 # never observed (log-odds exactly 0): the page leaves those transparent

@@ -33,7 +33,7 @@ TILE_HEADER = struct.Struct("<iiii")
 
 
 def page_html() -> bytes:
-    return resources.files("deploy.viewer").joinpath("page.html").read_bytes()
+    return resources.files("mrmap.deploy.viewer").joinpath("page.html").read_bytes()
 
 
 def tile_frame(tile) -> bytes:
