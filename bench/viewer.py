@@ -33,7 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.scaling import SCAN_PERIOD_S, ChildCpu, MachineTime, lidar_starts, start_at_for
+if not __package__:  # run as `python bench/viewer.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.scaling import (  # noqa: E402 - after the path fix above
+    SCAN_PERIOD_S,
+    ChildCpu,
+    MachineTime,
+    lidar_starts,
+    start_at_for,
+)
 
 TILE_TARGET_S = 0.5
 CENTER_CPU_TARGET = 1.05
