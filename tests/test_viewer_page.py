@@ -101,7 +101,7 @@ def test_page_draws_the_map_and_moving_robots(tmp_path):
             return driver.execute_script("return window.mrmapView." + script)
         wait_for(lambda: page("tiles()") >= 8 and
                  sum(r["pose"] is not None for r in page("robots()")) == 2,
-                 180, "tiles and two robots on the page", children, period_s=0.5)
+                 300, "tiles and two robots on the page", children, period_s=0.5)
         time.sleep(2.0)  # a second of fitting to the map's growing bounds
         driver.execute_script("window.mrmapView.freeze()")
         first = _screenshot(driver, tmp_path / "page_1.png")

@@ -159,3 +159,11 @@ def test_a_scan_is_pushed_to_a_page_once():
     assert state_message(state, cursor)["robots"][0]["scan"] is None
     state.put_scan("r0", (1.0, 0.0, 0.0), _scan())
     assert len(state_message(state, cursor)["robots"][0]["scan"]) == 181
+
+
+def test_the_page_is_one_self_contained_file():
+    from mrmap.deploy.viewer.web import page_html
+
+    html = page_html().decode()
+    assert "<canvas" in html and "new WebSocket" in html
+    assert "http://" not in html and "https://" not in html and "<script src" not in html
