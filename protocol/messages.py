@@ -1,4 +1,4 @@
-"""Typed messages of the key table in DESIGN.md.
+"""Typed messages of the key table in docs/design.md.
 
 These are the domain-side plain structs; `protocol.codec` turns them into msgpack bytes and
 back, validating on decode. Poses are (x [m], y [m], theta [rad]) tuples in the map frame
@@ -134,3 +134,6 @@ class Stats:
     rejected: dict[str, int] = field(default_factory=dict)
     latency_p50_ms: float = 0.0
     latency_p99_ms: float = 0.0
+    # registrations whose latency a disagreeing clock made negative or absurd: not in the
+    # percentiles (issue 18)
+    latency_excluded: int = 0

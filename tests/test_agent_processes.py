@@ -23,6 +23,8 @@ from mrmap.protocol import keys
 from mrmap.protocol.codec import decode
 from mrmap.protocol.messages import Stats, Tile
 
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
+
 FLEET = "default"
 
 

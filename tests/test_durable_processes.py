@@ -9,6 +9,7 @@ import signal
 import time
 from types import SimpleNamespace
 
+import pytest
 import zenoh
 
 from mrmap.center.config import CenterConfig, RobotEntry
@@ -20,6 +21,8 @@ from mrmap.protocol import keys
 from mrmap.protocol.codec import decode
 from mrmap.protocol.messages import Stats
 from mrmap.protocol.tum import read_tum
+
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
 
 FLEET = "default"
 
@@ -57,7 +60,7 @@ def _center_running(tmp_path, robots, save_period_s):
     toml = _center(tmp_path, robots, save_period_s=save_period_s)
     children = ChildProcesses(tmp_path / "logs")
     try:
-        children.start("center", center_argv(toml, port))
+        children.start("center", [*center_argv(toml, port), "--ledger"])
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             stats = _Stats(session)
             wait_for(lambda: stats.last is not None, 60, "the center's stats", children)
@@ -85,19 +88,25 @@ def test_center_killed_and_restarted_applies_everything_exactly_once(tmp_path):
         port, toml, children, session, stats = (run.port, run.toml, run.children,
                                                 run.session, run.stats)
         for rid in robots:  # paced: they keep creating registrations while it is down
-            children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=14.0))
+            children.start(f"agent_{rid}", agent_argv(opts, rid, port, out, duration=14.0,
+                                                      extra=("--ledger",)))
         wait_for(lambda: all(stats.registered(r) >= 8 for r in robots), 90,
                  "both robots registering", children)
-        time.sleep(1.2)  # let a periodic checkpoint happen: recovery = snapshot + tail
-        wait_for(lambda: list((tmp_path / "center" / "wal").glob("CHECKPOINT")), 10,
-                 "a checkpoint")
+        # a periodic checkpoint after these registrations: recovery = snapshot + tail
+        checkpoint = tmp_path / "center" / "wal" / "CHECKPOINT"
+        registered_at = time.time()
+        wait_for(lambda: checkpoint.exists() and checkpoint.stat().st_mtime > registered_at,
+                 20, "a checkpoint after the first registrations")
         tiles_before = _tiles(session)
         children.signal("center", signal.SIGKILL)
         assert children.procs["center"].wait(10) == -signal.SIGKILL
         applied_at_kill = _applied_lines(tmp_path / "center")
-        time.sleep(1.5)
+        created = [out / f"registrations_created_{rid}.jsonl" for rid in robots]
+        created_at_kill = len(read_rows(created))
+        wait_for(lambda: len(read_rows(created)) >= created_at_kill + 4, 30,
+                 "registrations created while the center is down")
         stats.last = None
-        children.start("center", center_argv(toml, port))
+        children.start("center", [*center_argv(toml, port), "--ledger"])
         wait_for(lambda: stats.last is not None, 60, "the restarted center", children)
         # the map is back before anything new is registered into it
         assert _tiles(session) >= tiles_before > 0
@@ -126,7 +135,8 @@ def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path)
     out = tmp_path / "agent"
     with _center_running(tmp_path, ("r0",), 0.0) as run:
         port, children, stats = run.port, run.children, run.stats
-        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=30.0))
+        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=30.0,
+                                                  extra=("--ledger",)))
         wait_for(lambda: stats.registered("r0") >= 3, 90, "r0 registering", children)
         # freeze the center: no more acks, so the agent's outbox fills; then kill the agent
         children.signal("center", signal.SIGSTOP)
@@ -140,7 +150,8 @@ def test_agent_killed_and_restarted_resends_its_previous_boots_pending(tmp_path)
         children.signal("center", signal.SIGCONT)
         first_boot = {r.key[1] for r in read_rows([created])}
         assert len(first_boot) == 1
-        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=3.0))
+        children.start("agent_r0", agent_argv(opts, "r0", port, out, duration=3.0,
+                                                  extra=("--ledger",)))
         assert children.procs["agent_r0"].wait(120) == 0, children.log_tail("agent_r0")
         children.stop("center", 30)
         s = json.loads((out / "agent_r0.json").read_text())
