@@ -30,10 +30,10 @@ CHROME_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                 "--no-first-run", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--window-size=1600,1300")
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.integration, pytest.mark.skipif(
     not (CHROMIUM.exists() and CHROMEDRIVER.exists()) or shutil.which("chromium") is None,
     reason="needs Debian's chromium and chromium-driver (/usr/bin/chromium, "
-           "/usr/bin/chromedriver; .ci/run installs them)")
+           "/usr/bin/chromedriver; .ci/run installs them)")]
 
 
 def _browser(tmp_path: Path):

@@ -6,11 +6,14 @@ import json
 import subprocess
 from collections import Counter
 
+import pytest
 from mcap.reader import make_reader
 
 from mrmap.deploy.distributed import cli_argv
 from mrmap.protocol.codec import decode
 from mrmap.protocol.messages import PoseStamped, Registration
+
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
 
 FOXGLOVE_TOPICS = {"/map": "foxglove.Grid", "/tf": "foxglove.FrameTransform"}
 

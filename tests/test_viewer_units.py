@@ -6,6 +6,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 import zenoh
 
 from mrmap.deploy.distributed import free_port
@@ -51,6 +52,7 @@ def _until(predicate, timeout_s=10.0) -> bool:
     return False
 
 
+@pytest.mark.integration  # Zenoh sessions / a process
 def test_scan_stream_is_off_until_a_viewer_and_rate_limited_then():
     agent_side, viewer_side = _sessions()
     got: list = []
@@ -102,6 +104,7 @@ def test_state_keeps_newest_tiles_and_pushes_only_changes():
     assert third["trail_reset"] and third["trail_new"] == [[0.0, 0.0]]
 
 
+@pytest.mark.integration  # Zenoh sessions / a process
 def test_raw_frames_go_out_only_while_a_recorder_is_up():
     agent_side, recorder_side = _sessions()
     got: list = []
@@ -127,6 +130,7 @@ def test_raw_frames_go_out_only_while_a_recorder_is_up():
         recorder_side.close()
 
 
+@pytest.mark.integration  # Zenoh sessions / a process
 def test_view_on_a_taken_address_says_so_in_one_line():
     import socket
     import subprocess
