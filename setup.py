@@ -11,5 +11,6 @@ setup(
     package_data={
         "mrmap.sim2d": ["worlds/*"],
         "mrmap.deploy": ["*.yml", "*.toml", "*.json5", "Dockerfile", "netns/*"],
+        "mrmap.deploy.viewer": ["*.html", "*.json"],  # the page, the Foxglove layout
     },
 )

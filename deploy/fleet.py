@@ -80,18 +80,20 @@ class FleetRun:
 
 def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int], list[str]]],
               budget_s: float, on_poll: Callable[..., None] | None = None,
-              count_poses: bool = False) -> FleetRun:
+              count_poses: bool = False, viewer=None, port: int | None = None) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
     is its command line, connecting to the run's port) until every agent has exited; agents
     still running after budget_s [s] are a DemoError. on_poll(watch, poses, elapsed_s) is
     called every POLL_PERIOD_S (progress lines); poses is a PoseCounter with count_poses,
     else None (a subscriber to every pose costs the runner a share of a core with 12
-    robots). Logs: <out>/logs/<name>.log."""
+    robots). viewer: a deploy.viewer.child.ViewRequest (--view / --record), started as one
+    more child once the center is up. port: the center's (None: a free one; a benchmark
+    passes its own to watch the fleet). Logs: <out>/logs/<name>.log."""
     import zenoh
 
     from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
 
-    port = free_port()
+    port = port or free_port()
     children = ChildProcesses(out / "logs")
     wall0 = time.monotonic()
     with supervised(children):
@@ -101,6 +103,10 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
             children.start("center", center_argv(center_toml, port))
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
+            if viewer is not None:  # --view / --record: one more client of the center
+                from .viewer.child import start_viewer
+
+                start_viewer(children, port, viewer)
             agent_names = set()
             for rid, argv in agent_argvs.items():
                 children.start(f"agent_{rid}", argv(port))

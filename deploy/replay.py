@@ -107,6 +107,7 @@ class ReplayOptions:
     # a bag of several robots recorded together: each one's topics (robot id, scan, odom);
     # they replay at once on one map, each starting at its odometry pose of its first scan
     robots: tuple[RobotTopics, ...] = ()
+    viewer: object = None  # deploy.viewer.child.ViewRequest: --view / --record
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -522,7 +523,7 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
                      for rid, seg, topics in zip(span.robot_ids, span.segments,
                                                  span.robots or (None,) * len(span.segments),
                                                  strict=True)},
-                    AGENT_BUDGET_S, on_poll=progress, count_poses=True)
+                    AGENT_BUDGET_S, on_poll=progress, count_poses=True, viewer=opts.viewer)
     trajectories, _ = trajectories_of(run.summaries)
     counters = {}
     for rid, s in run.summaries.items():

@@ -38,6 +38,7 @@ from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .registration_sender import AckInbox, RegistrationLink, RegistrationSender, open_outbox
 from .replica import INSTALLS_PER_SCAN, MapReplica
+from .scan_stream import RawFrameStream, ScanStream, ViewerStreams
 from .source import Source
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
@@ -173,6 +174,11 @@ def run_agent(conf_json5: str, config: AgentConfig,
                     lambda s: (acks.on_center_token(s), tile_subs.on_center_token(s)))]
         subs += source.subscribe(session, fleet, rid)
         pose_pub = session.declare_publisher(keys.pose_key(fleet, rid))
+        # for viewers and recorders, sending only while one is up; a driver's stream (zenoh
+        # source) has its raw frames published by the driver itself
+        streams = ViewerStreams(ScanStream(session, fleet, rid),
+                                None if isinstance(source, ZenohRawSource)
+                                else RawFrameStream(session, fleet, rid))
         truth_pub = session.declare_publisher(keys.truth_key(fleet, rid)) \
             if source.publishes_truth else None
         reg_link = RegistrationLink(session, keys.register_key(fleet, rid),
@@ -211,9 +217,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
-                   truth_pub, reg_link, result, stop, records)
+                   truth_pub, reg_link, result, stop, records, streams=streams)
         finally:
             token.undeclare()
+            streams.close()
             reg_link.undeclare()
             result.replica["subscriptions"] = tile_subs.counts()
             tile_subs.close()
@@ -324,7 +331,8 @@ def _start_pose(source: Source, initial_pose, resume_from: Registration | None, 
 
 def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
            replica: MapReplica, acks: AckInbox, pose_pub, truth_pub, reg_link,
-           result: AgentResult, stop: threading.Event, records=None) -> None:
+           result: AgentResult, stop: threading.Event, records=None,
+           streams: ViewerStreams | None = None) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
     outbox = open_outbox(config.robot_id, result.boot_id, config.state_dir, config.out_dir,
@@ -352,7 +360,7 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
     # a resumed robot continues its run: its trajectory files too
     trajectory = None if config.out_dir is None else \
         _Trajectory(config.out_dir, config.robot_id, append=resume_from is not None)
-    publish = _Publish(config.robot_id, pose_pub, truth_pub, trajectory, result)
+    publish = _Publish(config.robot_id, pose_pub, truth_pub, trajectory, result, streams)
     try:
         # the tracker is built at the first frame: its odometry is needed to resume
         _track_loop(config, source, tracker_at, replica, sender, publish, result, stop)
@@ -398,7 +406,9 @@ class _Publish:
     """Where a tracked frame goes: the pose (and truth) keys, the trajectory files and the
     result's trajectory lists."""
 
-    def __init__(self, robot_id: str, pose_pub, truth_pub, trajectory, result: AgentResult):
+    def __init__(self, robot_id: str, pose_pub, truth_pub, trajectory, result: AgentResult,
+                 streams: ViewerStreams | None = None):
+        self._streams = streams
         self._robot_id = robot_id
         self._pose_pub = pose_pub
         self._truth_pub = truth_pub
@@ -411,6 +421,8 @@ class _Publish:
         result.poses.append(pose)
         result.sim_s = frame.stamp
         self._pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
+        if self._streams is not None:
+            self._streams.offer(frame, pose)
         if self._trajectory is not None:
             self._trajectory.add(frame.stamp, pose, frame.true_pose)
         if frame.true_pose is not None:

@@ -13,10 +13,13 @@ from mrmap.deploy.commands._process import gate_thresholds
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mrmap.deploy.replay import DEFAULT_USABLE_RANGE
+    from mrmap.deploy.viewer.child import add_view_request_arguments
 
+    add_view_request_arguments(parser)
     parser.add_argument("log", type=Path,
-                        help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok) or ROS bag (ROS 1 "
-                             ".bag, ROS 2 bag directory or its .db3/.mcap)")
+                        help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok), ROS bag (ROS 1 "
+                             ".bag, ROS 2 bag directory or its .db3/.mcap), or an mrmap MCAP "
+                             "recording (the serial pipeline on its raw scans and odometry)")
     parser.add_argument("--scan-topic", default=None, metavar="TOPIC",
                         help="bag: the sensor_msgs/LaserScan topic (default: the bag's only one)")
     parser.add_argument("--odom-topic", default=None, metavar="TOPIC",
@@ -98,10 +101,37 @@ def summary_lines(report: dict) -> list[str]:
     return lines
 
 
-def run(args: argparse.Namespace) -> int:
-    from mrmap.deploy.replay import LOG_GATE, ReplayOptions, run_replay
+def _replay_mcap(args: argparse.Namespace) -> int:
+    """`mrmap replay FILE.mcap`: the serial pipeline on a recording's raw data."""
+    from mrmap.deploy.mcap_replay import replay_recording
     from mrmap.protocol.errors import MrmapError
 
+    if getattr(args, "view", False) or args.record is not None:
+        print("mrmap replay: --view and --record are for a log's distributed replay, not "
+              "for a recording", file=sys.stderr)
+        return 2
+    try:
+        report = replay_recording(args.log, args.out, args.matcher, args.use_odometry)
+    except MrmapError as e:
+        print(f"mrmap replay: {e}", file=sys.stderr)
+        return 2
+    for rid, r in sorted(report["robots"].items()):
+        rec = report["recorded"][rid]
+        print(f"  {rid}: {rec['raw_scans']} recorded scans, optimized {r.get('optimized', 0)}"
+              f" registered {r.get('registered', 0)}  ATE {_fmt(r.get('ate_rmse_m'), 4)} m")
+    print(f"ATE RMSE {_fmt(report.get('ate_rmse_m'), 4)} m; outputs: {args.out}/map.yaml "
+          "map.pgm map.png robot_*.tum report.json")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from mrmap.deploy.mcap_replay import is_recording
+    from mrmap.deploy.replay import LOG_GATE, ReplayOptions, run_replay
+    from mrmap.deploy.viewer.child import view_request_from_args
+    from mrmap.protocol.errors import MrmapError
+
+    if args.log.suffix == ".mcap" and args.log.is_file() and is_recording(args.log):
+        return _replay_mcap(args)
     if args.split < 1:
         print(f"mrmap replay: --split must be >= 1, got {args.split}", file=sys.stderr)
         return 2
@@ -135,7 +165,11 @@ def run(args: argparse.Namespace) -> int:
         odometry_prior=args.odometry_prior,
         gate_distance=gate[0], gate_angle=gate[1],
         scan_topic=scan_topic, odom_topic=odom_topic, laser_offset=args.laser_offset,
-        robots=robots)
+        robots=robots, viewer=view_request_from_args(args))
+    if opts.serial and opts.viewer is not None:
+        print("mrmap replay: --view and --record watch the distributed replay's fleet; drop "
+              "--serial", file=sys.stderr)
+        return 2
     try:
         report = run_replay(opts)
     except MrmapError as e:

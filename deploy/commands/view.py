@@ -1,0 +1,87 @@
+"""`mrmap view`: watch the fleet live in a browser page and/or Foxglove (thin shell over
+deploy.viewer.process.run_viewer)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """argparse type for HOST:PORT (port 0: any free one)."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:8080)")
+    return host, int(port)
+
+
+def add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    """The viewer's own flags (also on `mrmap demo --view` and `mrmap replay --view`)."""
+    parser.add_argument("--http", type=host_port, default=("127.0.0.1", 8080),
+                        metavar="HOST:PORT",
+                        help="the built-in page's address (default 127.0.0.1:8080)")
+    parser.add_argument("--foxglove", type=host_port, default=("127.0.0.1", 8765),
+                        metavar="HOST:PORT",
+                        help="the Foxglove WebSocket server's address (default "
+                             "127.0.0.1:8765; open it in Foxglove or Lichtblick with "
+                             "deploy/viewer/foxglove_layout.json)")
+    parser.add_argument("--level", type=int, default=0,
+                        help="map level shown (0: finest; coarser for large maps)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
+
+    parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
+    add_view_arguments(parser)
+    parser.add_argument("--no-http", dest="no_http", action="store_true",
+                        help="no built-in page")
+    parser.add_argument("--no-foxglove", dest="no_foxglove", action="store_true",
+                        help="no Foxglove server")
+    parser.add_argument("--record", type=Path, default=None, metavar="FILE.mcap",
+                        help="record what the viewer sees (map as Grid, poses, scans, "
+                             "stats) into an MCAP file with Foxglove schemas")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    add_endpoint_arguments(parser, Role.MEMBER)
+
+
+def viewer_config(args: argparse.Namespace):
+    from mrmap.deploy.viewer.process import ViewerConfig
+
+    return ViewerConfig(fleet=args.fleet, level=args.level,
+                        http=None if getattr(args, "no_http", False) else args.http,
+                        foxglove=None if getattr(args, "no_foxglove", False)
+                        else args.foxglove,
+                        record=getattr(args, "record", None))
+
+
+def run(args: argparse.Namespace) -> int:
+    from mrmap.deploy.viewer.process import run_viewer
+    from mrmap.protocol.endpoints import config_from_args
+    from mrmap.protocol.errors import MrmapError
+
+    from ._process import setup_logging, stop_on_signals
+
+    setup_logging(args.verbose)
+    if not 0 <= args.level <= 7:
+        print(f"mrmap view: --level {args.level} is not a map level; use 0..7",
+              file=sys.stderr)
+        return 2
+    try:
+        config = viewer_config(args)
+        conf = config_from_args(args)
+        stop = stop_on_signals()
+
+        def ready(addresses) -> None:
+            for label, url in (("page", addresses.http_url),
+                               ("foxglove", addresses.foxglove_url)):
+                if url:
+                    print(f"mrmap view: {label} at {url}", flush=True)
+        run_viewer(conf, config, stop, on_ready=ready)
+    except MrmapError as e:  # ViewerError: an address taken, a file not writable
+        print(f"mrmap view: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
