@@ -24,6 +24,7 @@ from .messages import (
     Ack,
     MapMeta,
     Odometry,
+    PoseScan,
     PoseStamped,
     Registration,
     Scan,
@@ -58,6 +59,13 @@ KEY_DOCS = {
     keys.KeyKind.ALIVE_CENTER: ("center", "liveliness token (no payload): the center is up"),
     keys.KeyKind.ALIVE_ROBOT: ("agent", "liveliness token (no payload): the robot's agent is "
                                         "up"),
+    keys.KeyKind.SCAN: ("agent -> viewers", "the robot's latest scan at its optimized pose, "
+                                            "rate-limited, sent only while a viewer is up"),
+    keys.KeyKind.ALIVE_VIEWER: ("viewer", "liveliness token (no payload): a viewer is up, so "
+                                          "agents send robot/<id>/scan"),
+    keys.KeyKind.ALIVE_RECORDER: ("recorder", "liveliness token (no payload): a recorder is "
+                                              "up, so in-process simulated robots publish "
+                                              "their raw scans and odometry"),
 }
 
 _POSE = "[x, y, theta] float64: m, m, rad (CCW from +x)"
@@ -75,6 +83,9 @@ FIELD_DOCS = {
     (Odometry, "robot_id"): ("", "the robot"),
     (Odometry, "stamp"): ("s", "time of the pose (same clock as the scans)"),
     (Odometry, "pose"): (_POSE, "integrated wheel odometry in the odometry frame"),
+    (PoseScan, "robot_id"): ("", "the robot"),
+    (PoseScan, "pose"): (_POSE, "the optimized pose in the map frame the scan was taken at"),
+    (PoseScan, "scan"): ("Scan map", "the scan"),
     (PoseStamped, "robot_id"): ("", "the robot"),
     (PoseStamped, "stamp"): ("s", "sensor time of the scan it belongs to"),
     (PoseStamped, "pose"): (_POSE, "pose in the map frame"),
@@ -134,6 +145,9 @@ _EXAMPLE_KEYS = {
     keys.KeyKind.CENTER_STATS: keys.center_stats_key("default"),
     keys.KeyKind.ALIVE_CENTER: keys.alive_center_key("default"),
     keys.KeyKind.ALIVE_ROBOT: keys.alive_robot_key("default", "r0"),
+    keys.KeyKind.SCAN: keys.scan_key("default", "r0"),
+    keys.KeyKind.ALIVE_VIEWER: keys.alive_viewer_key("default", "viewer-1"),
+    keys.KeyKind.ALIVE_RECORDER: keys.alive_recorder_key("default", "recorder-1"),
 }
 
 PROTOCOL_RULES = """\
