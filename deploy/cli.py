@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim-robot": ("sim_robot", "a simulated robot driver publishing raw scan/odom over Zenoh"),
     "replay": ("replay", "map a real CARMEN laser log (optionally split into K robots)"),
     "faults": ("faults", "run network fault scenarios in network namespaces"),
+    "certs": ("certs", "a fleet CA and a key + certificate per robot, center, router, viewer"),
 }
 
 

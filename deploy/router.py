@@ -49,7 +49,7 @@ RELINK_AFTER_S = 4.0  # no router session this long, with the upstream reachable
 POLL_S = 0.5
 PROBE_TIMEOUT_S = 1.0
 
-_TCP = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[^:\[\]]+):(\d+)$")
+_TCP = re.compile(r"^(?:tcp|tls)/(\[[0-9a-fA-F:]+\]|[^:\[\]]+):(\d+)$")  # tls runs over TCP
 log = logging.getLogger("mrmap.router")
 
 

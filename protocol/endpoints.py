@@ -39,6 +39,7 @@ from enum import Enum
 from pathlib import Path
 
 from .errors import EndpointConfigError
+from .tls import CENTER_IDENTITY, ROUTER_IDENTITY, secure_config_json
 
 DEFAULT_CENTER_PORT = 7447
 DEFAULT_CENTER_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_CENTER_PORT}"
@@ -139,6 +140,12 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser, role: Role = Role.ME
                        help="enable multicast scouting (default: off)")
     group.add_argument("--zenoh-config", default=None, metavar="FILE",
                        help="zenoh json5 config file; flags given override it")
+    group.add_argument("--secure", default=None, metavar="DIR",
+                       help="fleet directory from `mrmap certs`: TLS links only, mutual TLS "
+                            "with this process's identity, no scouting, client of a router")
+    group.add_argument("--identity", default=None, metavar="NAME",
+                       help="with --secure: the certificate to use (default: the robot id, "
+                            "'center' or 'router')")
     parser.set_defaults(zenoh_role=role)
 
 
@@ -148,16 +155,42 @@ def config_from_args(args: argparse.Namespace, role: Role | None = None) -> str:
     connect = list(args.connect or [])
     listen = list(args.listen or [])
     mode = args.mode
+    certs_dir = getattr(args, "secure", None)
+    if certs_dir is not None and role is Role.CENTER:
+        # a secure center is a client of the fleet router, found where agents find it
+        listen, role_defaults = [], Role.MEMBER
+    else:
+        role_defaults = role
     if args.zenoh_config is None:
-        if role is Role.MEMBER:
+        if role_defaults is Role.MEMBER:
             connect = connect or [DEFAULT_CENTER_ENDPOINT]
             listen = listen or [LOOPBACK_EPHEMERAL_ENDPOINT]
         else:
             listen = listen or [DEFAULT_CENTER_ENDPOINT]
         mode = mode or ("router" if role is Role.ROUTER else "peer")
-    return zenoh_config_json(mode=mode, connect=connect, listen=listen,
+    text = zenoh_config_json(mode=mode, connect=connect, listen=listen,
                              config_file=args.zenoh_config,
                              multicast=True if args.multicast else None)
+    if certs_dir is None:
+        return text
+    if args.multicast:
+        raise EndpointConfigError("--multicast and --secure: a secure fleet has no scouting")
+    return secure_config_json(text, certs_dir, secure_identity(args, role),
+                              router=role is Role.ROUTER)
+
+
+def secure_identity(args: argparse.Namespace, role: Role) -> str:
+    """--identity, else the role's own: "router", "center", or the process's --robot."""
+    if getattr(args, "identity", None):
+        return args.identity
+    if role is Role.ROUTER:
+        return ROUTER_IDENTITY
+    if role is Role.CENTER:
+        return CENTER_IDENTITY
+    robot = getattr(args, "robot", None)
+    if not robot:
+        raise EndpointConfigError("--secure needs --identity NAME (the certificate to use)")
+    return robot
 
 
 # ---------------------------------------------------------------------------------------

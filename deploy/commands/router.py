@@ -29,7 +29,19 @@ def run(args: argparse.Namespace) -> int:
     from ..router import run_router
     from ._process import setup_logging, stop_on_signals
 
+    import sys
+
+    from protocol.errors import MrmapError
+
     setup_logging(args.verbose)
-    run_router(config_from_args(args), stop_on_signals(), args.relink_after,
-               uplink=args.uplink)
+    try:
+        conf = config_from_args(args)
+        if args.secure is not None:
+            from ..access_control import with_access_control
+
+            conf = with_access_control(conf, args.secure)
+    except MrmapError as e:
+        print(f"mrmap router: {e}", file=sys.stderr)
+        return 2
+    run_router(conf, stop_on_signals(), args.relink_after, uplink=args.uplink)
     return 0

@@ -1,0 +1,44 @@
+"""`mrmap certs`: a fleet CA and one key + certificate per identity (thin shell over
+deploy.certs)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, required=True, help="the fleet directory")
+    parser.add_argument("--robots", default=None, metavar="R0,R1,...",
+                        help="robot ids of a new fleet (each gets a certificate, CN = id)")
+    parser.add_argument("--hosts", default="", metavar="NAME,...",
+                        help="the routers' host names or addresses (certificate SANs, checked "
+                             "by connecting clients); localhost and 127.0.0.1 always")
+    parser.add_argument("--add", default=None, metavar="R3,...",
+                        help="add robots to the existing fleet in --out (restart the routers "
+                             "afterwards: their rules are fixed when they start)")
+    parser.add_argument("--fleet", default="default", help="fleet id (key prefix mrmap/<fleet>/)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from deploy.certs import add_robots, create_fleet
+    from protocol.errors import MrmapError
+
+    if (args.robots is None) == (args.add is None):
+        print("mrmap certs: give either --robots R0,R1,... (a new fleet) or --add R3 "
+              "(an existing one)", file=sys.stderr)
+        return 2
+    try:
+        if args.add is not None:
+            fleet = add_robots(args.out, args.add.split(","))
+        else:
+            fleet = create_fleet(args.out, args.robots.split(","),
+                                 [h.strip() for h in args.hosts.split(",") if h.strip()],
+                                 args.fleet)
+    except (MrmapError, OSError) as e:
+        print(f"mrmap certs: {e}", file=sys.stderr)
+        return 2
+    print(f"fleet {fleet.fleet} in {args.out}: robots {', '.join(fleet.robots)}; router names "
+          f"{', '.join(fleet.hosts)}", file=sys.stderr)
+    return 0
