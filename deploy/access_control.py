@@ -20,8 +20,9 @@ publisher sends nothing unless the router may tell it about the subscribers on i
 a subscription is matched as its declared expression (the center's ``robot/*/register`` is
 not inside ``robot/r0/**``), so robots and the center get *egress* ``declare_subscriber`` on
 ``F/**`` (they learn which keys are subscribed, nothing more: what they may put is decided
-on ingress), and a querier egress ``declare_queryable`` on what it asks. ``**`` never matches a chunk starting with
-``@`` (``@adv`` of advanced pub/sub, ``@/`` of the admin space): only routers get those.
+on ingress), and a querier egress ``declare_queryable`` on what it asks. ``**`` never
+matches a chunk starting with ``@`` (``@adv`` of advanced pub/sub, ``@/`` of the admin
+space): only routers get those.
 The rules are read when the router starts: a robot added later needs a router restart.
 """
 

@@ -24,14 +24,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from protocol.endpoints import config_from_args
+    from protocol.errors import MrmapError
 
     from ..router import run_router
     from ._process import setup_logging, stop_on_signals
-
-    import sys
-
-    from protocol.errors import MrmapError
 
     setup_logging(args.verbose)
     try:
