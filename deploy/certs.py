@@ -11,7 +11,8 @@ Layout of a fleet directory (what `protocol.tls` reads)::
 Every certificate's subject common name is its identity (the routers' access control matches
 on it). Client identities carry the clientAuth extended key usage; the router's carries
 serverAuth and clientAuth (it listens, and connects to an upstream router) and its host names
-as subject alternative names (DNS, or IP for addresses), checked by connecting clients.
+as subject alternative names (DNS, or IP for addresses), checked by connecting clients;
+every certificate also names its identity as a DNS SAN.
 Keys are ECDSA P-256 in PKCS#8 PEM, mode 0600.
 """
 
@@ -138,10 +139,10 @@ def issue(out: str | Path, identity: str, server_names: Sequence[str] = (),
                               critical=False)
                .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(
                    ca_key.public_key()), critical=False))
-    if server_names:
-        builder = builder.add_extension(
-            x509.SubjectAlternativeName([_general_name(n) for n in server_names]),
-            critical=False)
+    # a client's own name as its SAN too (verifiers require the extension in every leaf)
+    names = [identity, *server_names] if identity not in server_names else list(server_names)
+    builder = builder.add_extension(
+        x509.SubjectAlternativeName([_general_name(n) for n in names]), critical=False)
     cert = builder.sign(ca_key, hashes.SHA256())
     _write_key(out / f"{identity}.key", key)
     path = out / f"{identity}.pem"
