@@ -9,6 +9,7 @@ TOML layout::
     tile_max_rate_hz = 20.0      # a tile is published at most this often (0: no limit)
     coarse_tile_max_rate_hz = 5.0  # the same for a coarse tile (level >= 1)
     stats_period_s = 0.5
+    max_registration_bytes = 98304  # a larger registration payload is refused
 
     [grid]                       # optional: mapping.config.GridConfig fields
     resolution = 0.05
@@ -18,6 +19,7 @@ TOML layout::
     [[robots]]
     id = "r0"
     initial_pose = [1.0, 2.0, 0.0]   # x [m], y [m], theta [rad]
+    max_rate_hz = 40.0               # optional: registrations/s admitted (center/admission.py)
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pathlib import Path
 from mapping.config import GridConfig, RegisterConfig
 from protocol.messages import Pose2
 
+from .admission import DEFAULT_MAX_REGISTRATION_BYTES
 from .errors import CenterError
 
 
@@ -37,6 +40,7 @@ from .errors import CenterError
 class RobotEntry:
     robot_id: str
     initial_pose: Pose2
+    max_rate_hz: float | None = None  # registrations/s the center admits (None: no limit)
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,7 @@ class CenterConfig:
     coarse_tile_max_rate_hz: float = 5.0
     stats_period_s: float = 0.5
     queue_capacity: int = 100_000  # registrations waiting for the writer; beyond: refused
+    max_registration_bytes: int = DEFAULT_MAX_REGISTRATION_BYTES  # larger: refused
     grid: GridConfig = field(default_factory=GridConfig)
     register: RegisterConfig = field(default_factory=RegisterConfig)
 
@@ -66,7 +71,8 @@ class CenterConfig:
                   f"tile_max_rate_hz = {self.tile_max_rate_hz!r}",
                   f"coarse_tile_max_rate_hz = {self.coarse_tile_max_rate_hz!r}",
                   f"stats_period_s = {self.stats_period_s!r}",
-                  f"queue_capacity = {self.queue_capacity!r}", "", "[grid]"]
+                  f"queue_capacity = {self.queue_capacity!r}",
+                  f"max_registration_bytes = {self.max_registration_bytes!r}", "", "[grid]"]
         lines += [f"{f.name} = {getattr(self.grid, f.name)!r}" for f in fields(self.grid)]
         lines += ["", "[register]"]
         lines += [f"{f.name} = {getattr(self.register, f.name)!r}"
@@ -75,6 +81,8 @@ class CenterConfig:
             x, y, th = r.initial_pose
             lines += ["", "[[robots]]", f"id = {_toml_str(r.robot_id)}",
                       f"initial_pose = [{x!r}, {y!r}, {th!r}]"]
+            if r.max_rate_hz is not None:
+                lines.append(f"max_rate_hz = {r.max_rate_hz!r}")
         return "\n".join(lines) + "\n"
 
 
@@ -95,7 +103,7 @@ def load_center_config(path: str | Path) -> CenterConfig:
 def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterConfig:
     known = {"fleet", "out_dir", "save_period_s", "tile_max_rate_hz",
              "coarse_tile_max_rate_hz", "stats_period_s",
-             "queue_capacity", "grid", "register", "robots"}
+             "queue_capacity", "max_registration_bytes", "grid", "register", "robots"}
     extra = set(raw) - known
     if extra:
         raise CenterError(f"{name}: unknown keys {sorted(extra)}")
@@ -113,7 +121,11 @@ def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterC
         if entry["id"] in seen:
             raise CenterError(f"{where}: duplicate robot id {entry['id']!r}")
         seen.add(entry["id"])
-        robots.append(RobotEntry(entry["id"], (float(pose[0]), float(pose[1]), float(pose[2]))))
+        rate = entry.get("max_rate_hz")
+        if rate is not None and not (isinstance(rate, int | float) and rate > 0):
+            raise CenterError(f"{where}: max_rate_hz must be a number > 0")
+        robots.append(RobotEntry(entry["id"], (float(pose[0]), float(pose[1]), float(pose[2])),
+                                 None if rate is None else float(rate)))
     out_dir = raw.get("out_dir")
     try:
         return CenterConfig(
@@ -125,6 +137,8 @@ def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterC
             coarse_tile_max_rate_hz=float(raw.get("coarse_tile_max_rate_hz", 5.0)),
             stats_period_s=float(raw.get("stats_period_s", 0.5)),
             queue_capacity=int(raw.get("queue_capacity", 100_000)),
+            max_registration_bytes=int(raw.get("max_registration_bytes",
+                                               DEFAULT_MAX_REGISTRATION_BYTES)),
             grid=GridConfig(**raw.get("grid", {})),
             register=RegisterConfig(**raw.get("register", {})),
         )

@@ -15,6 +15,7 @@ from protocol.codec import decode
 from protocol.errors import DecodeError
 from protocol.messages import Registration
 
+from .admission import RegistrationAdmission
 from .ledger import RegistrationLedger, Verdict
 from .stats import CenterCounters, RateLimitedLog
 
@@ -28,7 +29,9 @@ class QueuedRegistration:
 class RegistrationIntake:
     def __init__(self, known_robots: frozenset[str], ledger: RegistrationLedger,
                  inbox: queue.Queue, counters: CenterCounters, capacity: int,
-                 refusal_log: RateLimitedLog | None = None):
+                 refusal_log: RateLimitedLog | None = None,
+                 admission: RegistrationAdmission | None = None):
+        self._admission = admission or RegistrationAdmission()
         self._known = known_robots
         self._ledger = ledger
         self._inbox = inbox
@@ -46,6 +49,9 @@ class RegistrationIntake:
     def _admit(self, key_robot_id: str | None, payload: bytes) -> None:
         if key_robot_id is None:
             return self._refuse("bad_key", "key is not robot/<id>/register")
+        if self._admission.oversized(len(payload)):
+            return self._refuse("oversized", f"robot/{key_robot_id}/register: "
+                                f"{len(payload)} bytes")
         try:
             reg = decode(payload, expected_type=Registration)
         except DecodeError as e:
@@ -58,6 +64,11 @@ class RegistrationIntake:
         problem = _sanity(reg)
         if problem:
             return self._refuse("invalid", f"robot {reg.robot_id!r} seq {reg.seq}: {problem}")
+        if reg.seq >= self._ledger.next_seq(reg.robot_id, reg.boot_id):  # not a resend
+            refusal = self._admission.refusal(reg.robot_id, reg.boot_id, reg.seq)
+            if refusal:
+                return self._refuse(refusal, f"robot {reg.robot_id!r} boot {reg.boot_id} "
+                                    f"seq {reg.seq}")
         if self._inbox.qsize() >= self._capacity:
             return self._refuse("queue_full", f"robot {reg.robot_id!r} seq {reg.seq}: "
                                 f"{self._capacity} registrations already queued")

@@ -21,6 +21,7 @@ from protocol.errors import KeyExprError, MrmapError
 from protocol.geometry import TileGeometry
 from protocol.messages import Scan
 
+from .admission import admission_of
 from .config import CenterConfig
 from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
@@ -213,7 +214,7 @@ def run_center(conf_json5: str, config: CenterConfig,
     counters = CenterCounters()
     cache = TileCache()
     intake = RegistrationIntake(config.robot_ids, ledger, inbox, counters,
-                                config.queue_capacity)
+                                config.queue_capacity, admission=admission_of(config))
     fleet = config.fleet
     roster = _Roster()
 
