@@ -10,113 +10,137 @@
 # runs its own copy of the world with only its own body in it: robots do not see each
 # other's bodies in this mode. The map (map.pgm/.yaml/.png, tiles) lands in the `map` volume,
 # each agent's outputs in its robot's own volume.
+# Secure by default: the one-shot `certs` service writes the fleet CA and one identity per
+# robot, the center and the routers into the `certs` volume (kept across restarts), and
+# every process runs with `--secure /certs`: TLS links only, mutual TLS, the routers' access
+# control generated from the fleet (a robot writes only under its own id). On a single
+# trusted host, drop the `--secure /certs` arguments and use tcp/ endpoints instead.
 # deploy/netns/ runs the same topology without Docker (`mrmap faults`), one network
 # namespace per host. This file is written in the YAML subset tests/test_compose.py reads
 # (no anchors, no flow mappings, no mappings inside sequences), so it repeats itself.
 name: mrmap
 
 services:
+  certs:
+    image: mrmap:latest
+    network_mode: "none"
+    volumes: ["certs:/certs"]
+    # a new robot: add it here and restart the routers (their rules are fixed at start)
+    command: ["mrmap", "certs", "--out", "/certs", "--robots", "r0,r1,r2",
+              "--hosts", "fleet-router", "--keep-existing"]
+
   fleet-router:
     build:
       context: ..
       dockerfile: deploy/Dockerfile
     image: mrmap:latest
+    volumes: ["certs:/certs:ro"]
+    depends_on:
+      certs:
+        condition: service_completed_successfully
     networks: ["wireless"]
-    command: ["mrmap", "router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["mrmap", "router", "--listen", "tls/0.0.0.0:7447", "--secure", "/certs"]
 
   center:
     image: mrmap:latest
     network_mode: "service:fleet-router"
     depends_on: ["fleet-router"]
-    volumes: ["map:/data"]
+    volumes: ["map:/data", "certs:/certs:ro"]
     configs: ["center_toml"]
     stop_signal: SIGTERM
     stop_grace_period: 30s
-    # a client of its host's router; --listen on a spare port keeps off the router's 7447
+    # a client of its host's router
     command: ["mrmap", "center", "--config", "/center_toml", "--out", "/data",
-              "--mode", "client", "--connect", "tcp/127.0.0.1:7447",
-              "--listen", "tcp/127.0.0.1:7448"]
+              "--mode", "client", "--connect", "tls/127.0.0.1:7447",
+              "--secure", "/certs"]
 
   robot0-router:
     image: mrmap:latest
+    volumes: ["certs:/certs:ro"]
     depends_on: ["fleet-router"]
     networks: ["wireless"]
-    command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
-              "--connect", "tcp/fleet-router:7447"]
+    command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
+              "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
 
   robot0-driver:
     image: mrmap:latest
     network_mode: "service:robot0-router"
+    volumes: ["certs:/certs:ro"]
     depends_on: ["robot0-router"]
     command: ["mrmap", "sim-robot", "--robot", "r0", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
-              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+              "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
 
   robot0-agent:
     image: mrmap:latest
     network_mode: "service:robot0-router"
     depends_on: ["robot0-router", "robot0-driver"]
-    volumes: ["robot0-data:/var/lib/mrmap"]
+    volumes: ["robot0-data:/var/lib/mrmap", "certs:/certs:ro"]
     # the zenoh source needs the known initial pose (office_maze's given robot r0)
     command: ["mrmap", "agent", "--robot", "r0", "--source", "zenoh",
               "--initial-pose", "1.0,14.0,0.0", "--out", "/var/lib/mrmap",
-              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+              "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
 
   robot1-router:
     image: mrmap:latest
+    volumes: ["certs:/certs:ro"]
     depends_on: ["fleet-router"]
     networks: ["wireless"]
-    command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
-              "--connect", "tcp/fleet-router:7447"]
+    command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
+              "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
 
   robot1-driver:
     image: mrmap:latest
     network_mode: "service:robot1-router"
+    volumes: ["certs:/certs:ro"]
     depends_on: ["robot1-router"]
     command: ["mrmap", "sim-robot", "--robot", "r1", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
-              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+              "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
 
   robot1-agent:
     image: mrmap:latest
     network_mode: "service:robot1-router"
     depends_on: ["robot1-router", "robot1-driver"]
-    volumes: ["robot1-data:/var/lib/mrmap"]
+    volumes: ["robot1-data:/var/lib/mrmap", "certs:/certs:ro"]
     # the zenoh source needs the known initial pose (office_maze's given robot r1)
     command: ["mrmap", "agent", "--robot", "r1", "--source", "zenoh",
               "--initial-pose", "19.5,14.5,1.5707963267948966", "--out", "/var/lib/mrmap",
-              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+              "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
 
   robot2-router:
     image: mrmap:latest
+    volumes: ["certs:/certs:ro"]
     depends_on: ["fleet-router"]
     networks: ["wireless"]
-    command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
-              "--connect", "tcp/fleet-router:7447"]
+    command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
+              "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
 
   robot2-driver:
     image: mrmap:latest
     network_mode: "service:robot2-router"
+    volumes: ["certs:/certs:ro"]
     depends_on: ["robot2-router"]
     command: ["mrmap", "sim-robot", "--robot", "r2", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
-              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+              "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
 
   robot2-agent:
     image: mrmap:latest
     network_mode: "service:robot2-router"
     depends_on: ["robot2-router", "robot2-driver"]
-    volumes: ["robot2-data:/var/lib/mrmap"]
+    volumes: ["robot2-data:/var/lib/mrmap", "certs:/certs:ro"]
     # the zenoh source needs the known initial pose (office_maze's given robot r2)
     command: ["mrmap", "agent", "--robot", "r2", "--source", "zenoh",
               "--initial-pose", "37.0,14.0,3.141592653589793", "--out", "/var/lib/mrmap",
-              "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+              "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
 
 networks:
   wireless:
     driver: bridge
 
 volumes:
+  certs:
   map:
   robot0-data:
   robot1-data:

@@ -104,3 +104,11 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, says):
     assert main(["certs", "--out", str(tmp_path / "f"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert says in err and err.startswith("mrmap certs: ") and "\n" not in err
+
+
+def test_keep_existing_leaves_a_fleet_as_it_is(tmp_path, capsys):
+    argv = ["certs", "--out", str(tmp_path), "--robots", "r0", "--keep-existing"]
+    assert main(argv) == 0
+    ca = (tmp_path / "ca.pem").read_bytes()
+    assert main(argv) == 0  # a container started again: same CA, no error
+    assert (tmp_path / "ca.pem").read_bytes() == ca

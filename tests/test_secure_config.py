@@ -65,3 +65,17 @@ def test_the_center_becomes_a_client_and_the_router_serves_tls(certs):
 def test_bad_secure_arguments_say_what_to_do(certs, argv, robot, says):
     with pytest.raises(EndpointConfigError, match=says):
         _conf(Role.MEMBER, ["--secure", str(certs), *argv], robot=robot)
+
+
+def test_the_compose_deployment_is_secure_by_default():
+    from test_compose import COMPOSE, parse_subset
+
+    services = parse_subset(COMPOSE.read_text())["services"]
+    for name, service in services.items():
+        command = service["command"]
+        if name == "certs":
+            assert command[:2] == ["mrmap", "certs"]
+            continue
+        assert command[command.index("--secure") + 1] == "/certs", name
+        assert "certs:/certs:ro" in service["volumes"], name
+        assert not any(a.startswith("tcp/") for a in command), name

@@ -19,10 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="add robots to the existing fleet in --out (restart the routers "
                              "afterwards: their rules are fixed when they start)")
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix mrmap/<fleet>/)")
+    parser.add_argument("--keep-existing", action="store_true",
+                        help="with --robots: a directory that already holds a fleet is left "
+                             "as it is (exit 0), e.g. a container started again")
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.certs import add_robots, create_fleet
+    from deploy.certs import add_robots, create_fleet, load_fleet
     from protocol.errors import MrmapError
 
     if (args.robots is None) == (args.add is None):
@@ -30,6 +33,11 @@ def run(args: argparse.Namespace) -> int:
               "(an existing one)", file=sys.stderr)
         return 2
     try:
+        if args.keep_existing and args.robots is not None and (args.out / "ca.key").exists():
+            fleet = load_fleet(args.out)
+            print(f"fleet {fleet.fleet} in {args.out} kept: robots {', '.join(fleet.robots)}",
+                  file=sys.stderr)
+            return 0
         if args.add is not None:
             fleet = add_robots(args.out, args.add.split(","))
         else:
