@@ -33,6 +33,7 @@ def test_short_faults_partition_and_fleet_router_restart(tmp_path):
                                  "robot0-driver"}
     assert result.exits["robot0-driver"] == 0, result.exits  # it finished driving by itself
     assert result.avg_grid_distance_m is not None
+    assert (tmp_path / "certs" / "router.pem").exists()  # secure by default
     assert math.isfinite(result.avg_grid_distance_m)
     assert result.avg_grid_distance_m < MAP_BOUND_M
     if result.accounting is None:

@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", default="office_maze")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
+    parser.add_argument("--insecure", action="store_true",
+                        help="plain tcp, no certificates or access control (default: every "
+                             "process with --secure, certificates made for the run)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"mrmap faults: needs {', '.join(missing)}", file=sys.stderr)
         return 2
     opts = MultihostOptions(robots=args.robots, world=args.world, seed=args.seed,
-                            matcher=args.matcher)
+                            matcher=args.matcher, secure=not args.insecure)
     # SIGTERM unwinds like Ctrl-C, so every namespace and process of the run is torn down
     signal.signal(signal.SIGTERM, _interrupt)
     try:

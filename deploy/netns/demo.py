@@ -46,6 +46,9 @@ class MultihostOptions:
     fleet: str = "default"
     startup_timeout_s: float = 90.0  # per process group (numba compiles on first start)
     settle_timeout_s: float = 60.0  # after driving: wait for every registration to be applied
+    # every process with --secure <out>/certs (TLS, mutual TLS, the routers' access control);
+    # False (`mrmap faults --insecure`): plain tcp, for a single trusted host
+    secure: bool = True
 
 
 @dataclass(frozen=True)
@@ -94,8 +97,13 @@ class FleetDeployment:
 
     # -- argv -------------------------------------------------------------------------------
 
+    @property
+    def certs_dir(self) -> Path:
+        return self.out / "certs"
+
     def _mrmap(self, *args: str) -> list[str]:
-        return [sys.executable, "-m", "deploy.cli", *args]
+        secure = ("--secure", str(self.certs_dir)) if self.opts.secure else ()
+        return [sys.executable, "-m", "deploy.cli", *args, *secure]
 
     def _client_of_local_router(self) -> list[str]:
         return ["--mode", "client", "--connect", f"tcp/127.0.0.1:{ROUTER_PORT}"]
@@ -163,6 +171,12 @@ class FleetDeployment:
                        for k, s in enumerate(self.specs))
         config = CenterConfig(robots=roster, fleet=self.opts.fleet, out_dir=self.out / "center")
         (self.out / "center.toml").write_text(config.to_toml())
+        if self.opts.secure and not (self.certs_dir / "ca.key").exists():
+            from deploy.certs import create_fleet
+
+            # the fleet router's address is its name for the robot routers' verification
+            create_fleet(self.certs_dir, [r.robot_id for r in roster],
+                         hosts=[self.topo.fleet.address], fleet=self.opts.fleet)
         self._spawn("fleet-router")
         self.wait_router(self.topo.fleet)
         self._spawn("center")
