@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", default="office_maze")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--matcher", choices=("hector", "gmapping"), default="hector")
+    parser.add_argument("--security", action="store_true",
+                        help="the attack suite instead (certificates, forged keys, replays, "
+                             "oversized payloads, a writing viewer) -> DIR/security.json")
     parser.add_argument("--insecure", action="store_true",
                         help="plain tcp, no certificates or access control (default: every "
                              "process with --secure, certificates made for the run)")
@@ -54,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
                             matcher=args.matcher, secure=not args.insecure)
     # SIGTERM unwinds like Ctrl-C, so every namespace and process of the run is torn down
     signal.signal(signal.SIGTERM, _interrupt)
+    if args.security:
+        return _run_security(args, opts)
     try:
         rows = run_scenarios(names, args.out, opts, baseline=args.baseline,
                              progress=lambda text: print(text, file=sys.stderr, flush=True))
@@ -75,6 +80,28 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         print(f"mrmap faults: checks failed in {', '.join(failed)}", file=sys.stderr)
     return 2 if errors else (1 if failed else 0)
+
+
+def _run_security(args: argparse.Namespace, opts) -> int:
+    from deploy.netns import NetnsError
+    from deploy.netns.security import format_security_table, run_security
+
+    try:
+        rows = run_security(args.out, opts,
+                            progress=lambda text: print(text, file=sys.stderr, flush=True))
+    except NetnsError as exc:
+        print(f"mrmap faults: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mrmap faults: interrupted; namespaces and processes torn down", file=sys.stderr)
+        return 130
+    print(format_security_table(rows))
+    print(f"written: {args.out / 'security.json'}")
+    failed = [r["attack"] for r in rows if r["accepted"] != 0
+              or r["effect_on_map"]["within_10pct"] is False]
+    if failed:
+        print(f"mrmap faults: attacks not fully refused: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _interrupt(signum, _frame):
