@@ -3,13 +3,14 @@ mutual TLS and the routers' access control, side by side in one run (modes alter
 
     python3 -m bench.secure [--seconds 20] [--rounds 1]
 
-Per mode: `mrmap router`, `mrmap center` (a client of it) and robot processes publishing
-real-sized registrations (541 beams) through the router: first 3 robots at 40 Hz each for
---seconds (registration put -> its ack back at the robot, p50 / p99 [ms]: the center applies
+Modes: plain tcp, TLS + mutual TLS without access control (a bare Zenoh router: what the
+rules add), and `--secure`. Per mode: a router, `mrmap center` (a client of it) and robot
+processes publishing real-sized registrations (541 beams) through the router: first 3 robots
+at 40 Hz each for --seconds (registration put -> its ack back at the robot, p50 / p99 [ms]: the center applies
 it with RegisterScan, as in bench.latency's ack round trip), then one robot flat out for
 --seconds / 2 (registrations acked per second, as bench.capacity's flood). Ratios are
-secure / insecure (latency: > 1 is slower; throughput: < 1 is slower); the target is a cost
-of at most 10 %. Prints one JSON line last. Measures only; asserts nothing.
+against plain tcp (latency: > 1 is slower; throughput: < 1 is slower); the target is a
+cost of at most 10 % for `--secure`. Prints one JSON line last. Measures only; asserts nothing.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ BEAMS = 541
 LATENCY_ROBOTS = 3
 RATE_HZ = 40.0
 TARGET_COST = 0.10
+# plain tcp; TLS + mutual TLS alone (a bare router); `--secure` (TLS + access control)
+MODES = ("insecure", "tls", "secure")
 
 
 def _registration_payload(robot: str, boot: str, seq: int) -> bytes:
@@ -99,22 +102,41 @@ def robot_process(conf_json: str, robot: str, seconds: float, rate_hz: float | N
     return {"robot": robot, "sent": seq, "acked": done, "seconds": elapsed, "rtt_ms": times}
 
 
-def _run_mode(secure: bool, certs: Path, tmp: Path, seconds: float) -> dict:
+def router_process(conf_json: str) -> None:
+    """A bare Zenoh router (the bench's TLS-without-access-control mode) until SIGTERM."""
+    import zenoh
+
+    from deploy.commands._process import stop_on_signals
+
+    stop = stop_on_signals()
+    with zenoh.open(zenoh.Config.from_json5(conf_json)):
+        while not stop.wait(0.5):
+            pass
+
+
+def _run_mode(mode: str, certs: Path, tmp: Path, seconds: float) -> dict:
     import numpy as np
 
     from deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for_port
     from protocol.endpoints import zenoh_config_json
     from protocol.tls import secure_config_json
 
-    mode = "secure" if secure else "insecure"
+    secure = mode != "insecure"
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     flags = ("--secure", str(certs)) if secure else ("--mode", "client")
     children = ChildProcesses(tmp / mode / "logs")
     robots = [f"r{k}" for k in range(LATENCY_ROBOTS)]
     try:
-        children.start("router", cli_argv("router", "--listen", endpoint,
-                                          *(("--secure", str(certs)) if secure else ())))
+        if mode == "tls":  # TLS and mutual TLS, no access control: what the rules cost
+            router_conf = tmp / mode / "router.json5"
+            router_conf.write_text(secure_config_json(
+                zenoh_config_json("router", listen=[endpoint]), certs, "router", router=True))
+            children.start("router", [sys.executable, "-m", "bench.secure", "--router-role",
+                                      "--conf", str(router_conf)])
+        else:
+            children.start("router", cli_argv("router", "--listen", endpoint,
+                                              *(("--secure", str(certs)) if secure else ())))
         wait_for_port(port, 60, children)
         children.start("center", cli_argv("center", "--robots", ",".join(robots),
                                           "--connect", endpoint, *flags))
@@ -161,9 +183,13 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--rounds", type=int, default=1, help="insecure/secure pairs, alternating")
     p.add_argument("--robot-role", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--router-role", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--conf", type=Path, default=None, help=argparse.SUPPRESS)
     p.add_argument("--rate", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.router_role:
+        router_process(args.conf.read_text())
+        return 0
     if args.robot_role:
         result = robot_process(args.conf.read_text(), args.robot_role, args.seconds, args.rate)
         print(json.dumps(result))
@@ -176,8 +202,8 @@ def main(argv=None) -> int:
     create_fleet(certs, [f"r{k}" for k in range(LATENCY_ROBOTS)])
     runs = []
     for _ in range(args.rounds):
-        for secure in (False, True):
-            run = _run_mode(secure, certs, tmp, args.seconds)
+        for mode in MODES:
+            run = _run_mode(mode, certs, tmp, args.seconds)
             print(json.dumps(run), file=sys.stderr)
             runs.append(run)
 
@@ -187,9 +213,13 @@ def main(argv=None) -> int:
 
     summary = {"bench": "secure", "seconds": args.seconds, "rounds": args.rounds}
     for key in ("rtt_p50_ms", "rtt_p99_ms", "flood_acked_per_s"):
-        a, b = mean("insecure", key), mean("secure", key)
-        summary[f"insecure_{key}"], summary[f"secure_{key}"] = a, b
-        summary[f"ratio_{key}"] = None if not a or b is None else b / a
+        a = mean("insecure", key)
+        for mode in MODES:
+            summary[f"{mode}_{key}"] = mean(mode, key)
+        for mode in MODES[1:]:
+            b = mean(mode, key)
+            summary[f"ratio_{key}" if mode == "secure" else f"ratio_{mode}_{key}"] = \
+                None if not a or b is None else b / a
     p99, flood = summary["ratio_rtt_p99_ms"], summary["ratio_flood_acked_per_s"]
     summary["within_target"] = None if p99 is None or flood is None else \
         (p99 <= 1 + TARGET_COST and flood >= 1 - TARGET_COST)
