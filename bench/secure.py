@@ -3,14 +3,15 @@ mutual TLS and the routers' access control, side by side in one run (modes alter
 
     python3 -m bench.secure [--seconds 20] [--rounds 1]
 
-Modes: plain tcp, TLS + mutual TLS without access control (a bare Zenoh router: what the
-rules add), and `--secure`. Per mode: a router, `mrmap center` (a client of it) and robot
-processes publishing real-sized registrations (541 beams) through the router: first 3 robots
-at 40 Hz each for --seconds (registration put -> its ack back at the robot, p50 / p99 [ms]: the center applies
-it with RegisterScan, as in bench.latency's ack round trip), then one robot flat out for
---seconds / 2 (registrations acked per second, as bench.capacity's flood). Ratios are
-against plain tcp (latency: > 1 is slower; throughput: < 1 is slower); the target is a
-cost of at most 10 % for `--secure`. Prints one JSON line last. Measures only; asserts nothing.
+Modes: plain tcp; TLS + mutual TLS without access control (a bare Zenoh router: what the
+rules add); `--secure`. Per mode: a router, `mrmap center` (a client of it) and robot
+processes publishing real-sized registrations (541 beams) through the router. First 3
+robots at 40 Hz each for --seconds: registration put -> its ack back at the robot, p50 / p99
+[ms] (the center applies it with RegisterScan first, as in bench.latency's ack round trip).
+Then one robot flat out for --seconds / 2: registrations acked per second (as
+bench.capacity's flood). Ratios are against plain tcp (latency: > 1 is slower; throughput:
+< 1 is slower); the target is a cost of at most 10 % for `--secure`. Prints one JSON line
+last. Measures only; asserts nothing.
 """
 
 from __future__ import annotations
