@@ -116,12 +116,14 @@ def run_witness(conf_json: str, fleet: str, seconds: float) -> dict:
     from protocol import keys
 
     counts: Counter[str] = Counter()
+    seen = [0]  # every sample: a witness that hears nothing proves nothing
     lock = threading.Lock()
 
     def on_sample(sample) -> None:
         payload = sample.payload.to_bytes()
-        if payload.startswith(MARKER):
-            with lock:
+        with lock:
+            seen[0] += 1
+            if payload.startswith(MARKER):
                 counts[payload[len(MARKER):].decode(errors="replace")] += 1
     with zenoh.open(zenoh.Config.from_json5(conf_json)) as session:
         session.declare_subscriber(keys.fleet_wildcard_key(fleet), on_sample)
@@ -129,7 +131,7 @@ def run_witness(conf_json: str, fleet: str, seconds: float) -> dict:
         while time.monotonic() < deadline:
             time.sleep(0.2)
     with lock:
-        return {"witness": dict(counts)}
+        return {"witness": dict(counts), "samples_seen": seen[0]}
 
 
 def main(argv: list[str] | None = None) -> int:

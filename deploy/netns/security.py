@@ -152,7 +152,9 @@ def _applied_forged(center_out: Path) -> int:
 
 def security_rows(out: Path, result, baseline_m: float | None) -> list[dict]:
     """One row per attack from the run's files (see the module docstring)."""
-    witness = _read_json(out / "attacks" / "witness.json").get("witness")
+    witness_file = _read_json(out / "attacks" / "witness.json")
+    # the witness heard the fleet (tiles, poses, stats): its zero counts mean something
+    witness = witness_file.get("witness") if witness_file.get("samples_seen") else None
     center = _read_json(out / "center" / "center_stats.json")
     refused = center.get("rejected", {})
     map_m = result.avg_grid_distance_m
@@ -175,6 +177,7 @@ def security_rows(out: Path, result, baseline_m: float | None) -> list[dict]:
         rows.append({"attack": attack.name, "description": attack.description,
                      "attempts": tried.get("attempts"), "connected": tried.get("connected"),
                      "accepted": accepted, "effect_on_map": effect,
+                     "witness_samples": witness_file.get("samples_seen"),
                      **({"error": "the attacker wrote no result"} if not tried else {})})
     return rows
 
