@@ -127,6 +127,7 @@ def _run_mode(mode: str, certs: Path, tmp: Path, seconds: float) -> dict:
     endpoint = f"tcp/127.0.0.1:{port}"
     flags = ("--secure", str(certs)) if secure else ("--mode", "client")
     children = ChildProcesses(tmp / mode / "logs")
+    (tmp / mode).mkdir(parents=True, exist_ok=True)
     robots = [f"r{k}" for k in range(LATENCY_ROBOTS)]
     try:
         if mode == "tls":  # TLS and mutual TLS, no access control: what the rules cost
