@@ -35,8 +35,8 @@ MODES = ("insecure", "tls", "secure")
 def _registration_payload(robot: str, boot: str, seq: int) -> bytes:
     import numpy as np
 
-    from protocol.codec import encode
-    from protocol.messages import Registration, Scan
+    from mrmap.protocol.codec import encode
+    from mrmap.protocol.messages import Registration, Scan
 
     ranges = (3.0 + np.sin(np.arange(BEAMS) * 0.05 + seq * 0.01)).astype(np.float32)
     scan = Scan(float(seq), -2.356, 4.712 / (BEAMS - 1), 0.1, 30.0, ranges)
@@ -52,9 +52,9 @@ def robot_process(conf_json: str, robot: str, seconds: float, rate_hz: float | N
 
     import zenoh
 
-    from protocol import keys
-    from protocol.codec import decode
-    from protocol.messages import Ack
+    from mrmap.protocol import keys
+    from mrmap.protocol.codec import decode
+    from mrmap.protocol.messages import Ack
 
     boot = uuid.uuid4().hex
     sent_at: dict[int, float] = {}
@@ -107,7 +107,7 @@ def router_process(conf_json: str) -> None:
     """A bare Zenoh router (the bench's TLS-without-access-control mode) until SIGTERM."""
     import zenoh
 
-    from deploy.commands._process import stop_on_signals
+    from mrmap.deploy.commands._process import stop_on_signals
 
     stop = stop_on_signals()
     with zenoh.open(zenoh.Config.from_json5(conf_json)):
@@ -118,9 +118,9 @@ def router_process(conf_json: str) -> None:
 def _run_mode(mode: str, certs: Path, tmp: Path, seconds: float) -> dict:
     import numpy as np
 
-    from deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for_port
-    from protocol.endpoints import zenoh_config_json
-    from protocol.tls import secure_config_json
+    from mrmap.deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for_port
+    from mrmap.protocol.endpoints import zenoh_config_json
+    from mrmap.protocol.tls import secure_config_json
 
     secure = mode != "insecure"
     port = free_port()
@@ -197,7 +197,7 @@ def main(argv=None) -> int:
         print(json.dumps(result))
         return 0
 
-    from deploy.certs import create_fleet
+    from mrmap.deploy.certs import create_fleet
 
     tmp = Path(tempfile.mkdtemp(prefix="mrmap_bench_secure_"))
     certs = tmp / "certs"

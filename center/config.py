@@ -29,8 +29,8 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from mapping.config import GridConfig, RegisterConfig
-from protocol.messages import Pose2
+from mrmap.mapping.config import GridConfig, RegisterConfig
+from mrmap.protocol.messages import Pose2
 
 from .admission import DEFAULT_MAX_REGISTRATION_BYTES
 from .errors import CenterError

@@ -32,8 +32,8 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from protocol.endpoints import parse_json5
-from protocol.keys import fleet_prefix
+from mrmap.protocol.endpoints import parse_json5
+from mrmap.protocol.keys import fleet_prefix
 
 from .certs import CENTER, ROUTER, VIEWER, Fleet, load_fleet
 

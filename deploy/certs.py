@@ -31,8 +31,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from protocol.errors import KeyExprError, MrmapError
-from protocol.keys import DEFAULT_FLEET, check_id
+from mrmap.protocol.errors import KeyExprError, MrmapError
+from mrmap.protocol.keys import DEFAULT_FLEET, check_id
 
 CA_NAME = "ca"
 CENTER = "center"

@@ -4,8 +4,8 @@ what the issue lists (checked with Zenoh's own key-expression inclusion)."""
 import pytest
 import zenoh
 
-from deploy.access_control import access_control
-from deploy.certs import Fleet
+from mrmap.deploy.access_control import access_control
+from mrmap.deploy.certs import Fleet
 
 F = "mrmap/default"
 ACL = access_control(Fleet("default", ("r0", "r1"), ("localhost",)))

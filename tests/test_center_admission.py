@@ -6,13 +6,13 @@ import queue
 
 import numpy as np
 
-from center.admission import AdmissionLimits, RegistrationAdmission, admission_of
-from center.config import CenterConfig, RobotEntry, center_config_from_dict
-from center.intake import RegistrationIntake
-from center.ledger import RegistrationLedger
-from center.stats import CenterCounters
-from protocol.codec import encode
-from protocol.messages import Registration, Scan
+from mrmap.center.admission import AdmissionLimits, RegistrationAdmission, admission_of
+from mrmap.center.config import CenterConfig, RobotEntry, center_config_from_dict
+from mrmap.center.intake import RegistrationIntake
+from mrmap.center.ledger import RegistrationLedger
+from mrmap.center.stats import CenterCounters
+from mrmap.protocol.codec import encode
+from mrmap.protocol.messages import Registration, Scan
 
 
 class FakeClock:

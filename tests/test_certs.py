@@ -16,8 +16,8 @@ from cryptography.x509.verification import (
     VerificationError,
 )
 
-from deploy.certs import CertsError, add_robots, create_fleet, load_fleet
-from deploy.cli import main
+from mrmap.deploy.certs import CertsError, add_robots, create_fleet, load_fleet
+from mrmap.deploy.cli import main
 
 ROBOTS = ["r0", "r1", "r2"]
 

@@ -3,9 +3,9 @@
 
 import pytest
 
-from deploy.netns import missing_tools
-from deploy.netns.demo import MultihostOptions
-from deploy.netns.security import ATTACKS, run_security
+from mrmap.deploy.netns import missing_tools
+from mrmap.deploy.netns.demo import MultihostOptions
+from mrmap.deploy.netns.security import ATTACKS, run_security
 
 pytestmark = [
     pytest.mark.netns,

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from deploy.certs import create_fleet
-from protocol.endpoints import Role, add_endpoint_arguments, config_from_args
-from protocol.errors import EndpointConfigError
+from mrmap.deploy.certs import create_fleet
+from mrmap.protocol.endpoints import Role, add_endpoint_arguments, config_from_args
+from mrmap.protocol.errors import EndpointConfigError
 
 
 @pytest.fixture(scope="module")

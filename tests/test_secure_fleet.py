@@ -10,11 +10,11 @@ import time
 import pytest
 import zenoh
 
-from deploy.access_control import access_control
-from deploy.certs import create_fleet, issue, load_fleet
-from deploy.distributed import free_port
-from protocol import keys
-from protocol.tls import secure_config
+from mrmap.deploy.access_control import access_control
+from mrmap.deploy.certs import create_fleet, issue, load_fleet
+from mrmap.deploy.distributed import free_port
+from mrmap.protocol import keys
+from mrmap.protocol.tls import secure_config
 
 F = "default"
 SETTLE_S = 1.0  # [s] routing declarations propagate through the router before a put

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 import zenoh
 
-from center.config import CenterConfig, RobotEntry
-from deploy.cli import main
-from deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for, wait_for_port
-from protocol import keys
-from protocol.codec import decode, encode
-from protocol.endpoints import zenoh_config_json
-from protocol.messages import Registration, Scan, Stats
-from protocol.tls import secure_config_json
-from sim2d.world import load_world
+from mrmap.center.config import CenterConfig, RobotEntry
+from mrmap.deploy.cli import main
+from mrmap.deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for, wait_for_port
+from mrmap.protocol import keys
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.endpoints import zenoh_config_json
+from mrmap.protocol.messages import Registration, Scan, Stats
+from mrmap.protocol.tls import secure_config_json
+from mrmap.sim2d.world import load_world
 
 
 def _forged_registration(seq: int) -> Registration:

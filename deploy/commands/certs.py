@@ -25,8 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.certs import add_robots, create_fleet, load_fleet
-    from protocol.errors import MrmapError
+    from mrmap.deploy.certs import add_robots, create_fleet, load_fleet
+    from mrmap.protocol.errors import MrmapError
 
     if (args.robots is None) == (args.add is None):
         print("mrmap certs: give either --robots R0,R1,... (a new fleet) or --add R3 "

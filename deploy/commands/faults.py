@@ -34,9 +34,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.netns import NetnsError, missing_tools
-    from deploy.netns.demo import MultihostOptions
-    from deploy.netns.scenarios import BASELINE, SCENARIOS, SHORT_SET, format_table, run_scenarios
+    from mrmap.deploy.netns import NetnsError, missing_tools
+    from mrmap.deploy.netns.demo import MultihostOptions
+    from mrmap.deploy.netns.scenarios import (
+        BASELINE,
+        SCENARIOS,
+        SHORT_SET,
+        format_table,
+        run_scenarios,
+    )
 
     if args.list:
         for s in SCENARIOS.values():
@@ -83,8 +89,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_security(args: argparse.Namespace, opts) -> int:
-    from deploy.netns import NetnsError
-    from deploy.netns.security import format_security_table, run_security
+    from mrmap.deploy.netns import NetnsError
+    from mrmap.deploy.netns.security import format_security_table, run_security
 
     try:
         rows = run_security(args.out, opts,

@@ -1,7 +1,7 @@
 """The attack suite's programs, run inside a host namespace by `mrmap faults --security`:
 
-    python -m deploy.netns.attacker ATTACK --conf FILE --out FILE [--robot r0] [--victim r0]
-    python -m deploy.netns.attacker witness --conf FILE --out FILE --seconds S
+    python -m mrmap.deploy.netns.attacker ATTACK --conf FILE --out FILE [--robot r0] [--victim r0]
+    python -m mrmap.deploy.netns.attacker witness --conf FILE --out FILE --seconds S
 
 An attacker opens one Zenoh session from the given config (whatever identity it was given,
 or none) and tries its attack; it writes `{"attack", "connected", "attempts"}` to --out.
@@ -32,7 +32,7 @@ def marker(attack: str) -> bytes:
 def _registration(robot: str, boot: str, seq: int, beams: int = 181):
     import numpy as np
 
-    from protocol.messages import Registration, Scan
+    from mrmap.protocol.messages import Registration, Scan
 
     scan = Scan(float(seq), -1.57, 3.14 / (beams - 1), 0.1, 30.0,
                 np.full(beams, 0.3, dtype=np.float32))  # a ring of walls at 0.3 m
@@ -53,8 +53,8 @@ def run_attack(attack: str, conf_json: str, fleet: str, robot: str, victim: str)
     """Open a session and try `attack`; returns what was tried (not what got through)."""
     import zenoh
 
-    from protocol import keys
-    from protocol.codec import encode
+    from mrmap.protocol import keys
+    from mrmap.protocol.codec import encode
 
     try:
         session = zenoh.open(zenoh.Config.from_json5(conf_json))
@@ -113,7 +113,7 @@ def run_witness(conf_json: str, fleet: str, seconds: float) -> dict:
     """Count, per attack, the marked samples this read-only session receives."""
     import zenoh
 
-    from protocol import keys
+    from mrmap.protocol import keys
 
     counts: Counter[str] = Counter()
     seen = [0]  # every sample: a witness that hears nothing proves nothing
@@ -135,7 +135,7 @@ def run_witness(conf_json: str, fleet: str, seconds: float) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m deploy.netns.attacker")
+    p = argparse.ArgumentParser(prog="python -m mrmap.deploy.netns.attacker")
     p.add_argument("attack")
     p.add_argument("--conf", type=Path, required=True, help="zenoh json5 config of the session")
     p.add_argument("--out", type=Path, required=True)

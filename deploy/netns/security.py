@@ -17,16 +17,16 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from deploy.netns.attacker import FORGED_BOOT_PREFIX
-from deploy.netns.demo import (
+from mrmap.deploy.netns.attacker import FORGED_BOOT_PREFIX
+from mrmap.deploy.netns.demo import (
     ROUTER_PORT,
     FleetDeployment,
     MultihostOptions,
     Step,
     run_multihost_demo,
 )
-from deploy.netns.errors import NetnsError
-from deploy.netns.probe import REPO_ROOT
+from mrmap.deploy.netns.errors import NetnsError
+from mrmap.deploy.netns.probe import REPO_ROOT
 
 DURATION_S = 45.0
 WITNESS_AT_S = 0.5
@@ -60,8 +60,8 @@ ATTACKS = (
 
 
 def _conf_text(dep: FleetDeployment, attack: Attack, attack_dir: Path) -> str:
-    from protocol.endpoints import zenoh_config_json
-    from protocol.tls import secure_config_json
+    from mrmap.protocol.endpoints import zenoh_config_json
+    from mrmap.protocol.tls import secure_config_json
 
     fleet_ep = f"tcp/{dep.topo.fleet.address}:{ROUTER_PORT}"
     local_ep = f"tcp/127.0.0.1:{ROUTER_PORT}"
@@ -75,7 +75,7 @@ def _conf_text(dep: FleetDeployment, attack: Attack, attack_dir: Path) -> str:
 
 def prepare_certificates(certs_dir: Path, attack_dir: Path) -> None:
     """Another CA's fleet, and an expired r1 certificate of the fleet's own CA."""
-    from deploy.certs import create_fleet, issue
+    from mrmap.deploy.certs import create_fleet, issue
 
     create_fleet(attack_dir / "other-ca", ["r1"])
     expired = attack_dir / "expired"
@@ -95,7 +95,7 @@ def _spawn_program(dep: FleetDeployment, host, name: str, conf: str, out: Path,
     attack_dir.mkdir(parents=True, exist_ok=True)
     conf_path = attack_dir / f"{name}.json5"
     conf_path.write_text(conf)
-    argv = [sys.executable, "-m", "deploy.netns.attacker", *args, "--conf", str(conf_path),
+    argv = [sys.executable, "-m", "mrmap.deploy.netns.attacker", *args, "--conf", str(conf_path),
             "--out", str(out), "--fleet", dep.opts.fleet]
     host.spawn(argv, env={"PYTHONPATH": str(REPO_ROOT)}, name=name,
                log=dep.out / "logs" / f"attack-{name}.log", cwd=dep.out)
@@ -104,8 +104,8 @@ def _spawn_program(dep: FleetDeployment, host, name: str, conf: str, out: Path,
 def security_steps(duration_s: float) -> tuple[Step, ...]:
     """The witness first, then one attack every ATTACK_SPACING_S."""
     def witness(dep: FleetDeployment) -> None:
-        from protocol.endpoints import zenoh_config_json
-        from protocol.tls import secure_config_json
+        from mrmap.protocol.endpoints import zenoh_config_json
+        from mrmap.protocol.tls import secure_config_json
 
         prepare_certificates(dep.certs_dir, dep.out / "attacks")
         conf = secure_config_json(zenoh_config_json("client", [f"tcp/127.0.0.1:{ROUTER_PORT}"]),
