@@ -28,6 +28,7 @@ BEAMS = 541
 LATENCY_ROBOTS = 3
 RATE_HZ = 40.0
 TARGET_COST = 0.10
+CENTER_WAIT_S = 120.0  # [s] a robot waits this long at most for the center's token
 # plain tcp; TLS + mutual TLS alone (a bare router); `--secure` (TLS + access control)
 MODES = ("insecure", "tls", "secure")
 
@@ -80,6 +81,11 @@ def robot_process(conf_json: str, robot: str, seconds: float, rate_hz: float | N
         pub = session.declare_publisher(keys.register_key("default", robot),
                                         reliability=zenoh.Reliability.RELIABLE,
                                         congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + CENTER_WAIT_S  # the center is up (its token), bounded
+        while time.monotonic() < deadline and not any(
+                r.ok for r in session.liveliness().get(keys.alive_center_key("default"),
+                                                       timeout=1.0)):
+            time.sleep(0.2)
         time.sleep(1.0)
         start = time.perf_counter()
         seq = 0
@@ -142,7 +148,6 @@ def _run_mode(mode: str, certs: Path, tmp: Path, seconds: float) -> dict:
         wait_for_port(port, 60, children)
         children.start("center", cli_argv("center", "--robots", ",".join(robots),
                                           "--connect", endpoint, *flags))
-        time.sleep(8.0)  # the center warms its kernels before it subscribes
 
         def conf(robot: str) -> Path:
             text = zenoh_config_json("client", [endpoint])
