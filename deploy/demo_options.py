@@ -24,10 +24,15 @@ class DemoOptions:
     odom_alphas: tuple[float, float, float, float] | None = None
     odometry_baseline: bool = True  # serial: also build the odometry-only and true-pose maps
     progress: bool = True  # progress lines on stderr
+    # a fleet directory (`mrmap certs`): a secure router between the center and the agents,
+    # every process with --secure (the distributed demo only)
+    secure: Path | None = None
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["out"] = str(self.out)
+        if self.secure is not None:
+            d["secure"] = str(self.secure)
         return d
 
 
@@ -50,6 +55,9 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="all robots in one process on one map (the serial baseline)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"),
                         help="output folder (default %(default)s)")
+    parser.add_argument("--secure", type=Path, default=None, metavar="DIR",
+                        help="fleet directory from `mrmap certs` (robots r0..rN-1): a secure "
+                             "router, TLS and access control between the processes")
     parser.add_argument("--odom-noise", dest="odom_alphas", type=float, nargs=4, default=None,
                         metavar=("A1", "A2", "A3", "A4"),
                         help="odometry noise alpha1..alpha4 (default: the paper's values)")

@@ -302,9 +302,16 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     children = ChildProcesses(out / "logs")
     wall0 = time.monotonic()
     with supervised(children):
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+        secure = ()  # --secure: a secure router on the port, the processes its clients
+        watch_conf = member_conf(port)
+        if opts.secure is not None:
+            from .secure_demo import start_secure_router
+
+            watch_conf, secure, agent_secure = start_secure_router(children, opts.secure, port)
+            agent_extra = (*agent_extra, *agent_secure)
+        with zenoh.open(zenoh.Config.from_json5(watch_conf)) as session:
             watch = FleetWatch(session)
-            children.start("center", center_argv(center_toml, port))
+            children.start("center", [*center_argv(center_toml, port), *secure])
             # the center first: N agents starting at once on a small machine would starve
             # its start-up (each agent also waits for the center's token before its query)
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",

@@ -55,7 +55,10 @@ def secure_config(conf: dict, certs_dir: str | Path, identity: str,
     conf["mode"] = "router" if router else "client"
     for section in ("connect", "listen"):
         endpoints = conf.get(section, {}).get("endpoints", [])
-        if endpoints:
+        if isinstance(endpoints, dict):  # per-mode lists (a --zenoh-config file)
+            conf[section]["endpoints"] = {m: tls_endpoints(eps, section)
+                                          for m, eps in endpoints.items()}
+        elif endpoints:
             conf[section]["endpoints"] = tls_endpoints(endpoints, section)
     if not router:
         conf.pop("listen", None)  # a client listens on nothing

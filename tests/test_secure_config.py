@@ -79,3 +79,13 @@ def test_the_compose_deployment_is_secure_by_default():
         assert command[command.index("--secure") + 1] == "/certs", name
         assert "certs:/certs:ro" in service["volumes"], name
         assert not any(a.startswith("tcp/") for a in command), name
+
+
+def test_demo_takes_a_fleet_directory(certs):
+    from mrmap.deploy.demo_options import add_demo_arguments, options_from_args
+
+    p = argparse.ArgumentParser()
+    add_demo_arguments(p)
+    opts = options_from_args(p.parse_args(["--secure", str(certs)]))
+    assert opts.secure == certs
+    assert json.loads(json.dumps(opts.as_dict()))["secure"] == str(certs)
