@@ -16,6 +16,9 @@ TOML layout::
 
     [register]                   # optional: mapping.config.RegisterConfig fields
 
+    [limits]                     # optional: center.plausibility.PlausibilityLimits fields
+    max_extent_m = 10000.0       # a pose beyond +-this [m] is refused
+
     [[robots]]
     id = "r0"
     initial_pose = [1.0, 2.0, 0.0]   # x [m], y [m], theta [rad]
@@ -34,6 +37,7 @@ from mrmap.protocol.messages import Pose2
 
 from .admission import DEFAULT_MAX_REGISTRATION_BYTES
 from .errors import CenterError
+from .plausibility import PlausibilityLimits
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,7 @@ class CenterConfig:
     max_registration_bytes: int = DEFAULT_MAX_REGISTRATION_BYTES  # larger: refused
     grid: GridConfig = field(default_factory=GridConfig)
     register: RegisterConfig = field(default_factory=RegisterConfig)
+    limits: PlausibilityLimits = field(default_factory=PlausibilityLimits)
 
     @property
     def robot_ids(self) -> frozenset[str]:
@@ -77,6 +82,8 @@ class CenterConfig:
         lines += ["", "[register]"]
         lines += [f"{f.name} = {getattr(self.register, f.name)!r}"
                   for f in fields(self.register)]
+        lines += ["", "[limits]"]
+        lines += [f"{f.name} = {getattr(self.limits, f.name)!r}" for f in fields(self.limits)]
         for r in self.robots:
             x, y, th = r.initial_pose
             lines += ["", "[[robots]]", f"id = {_toml_str(r.robot_id)}",
@@ -103,7 +110,8 @@ def load_center_config(path: str | Path) -> CenterConfig:
 def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterConfig:
     known = {"fleet", "out_dir", "save_period_s", "tile_max_rate_hz",
              "coarse_tile_max_rate_hz", "stats_period_s",
-             "queue_capacity", "max_registration_bytes", "grid", "register", "robots"}
+             "queue_capacity", "max_registration_bytes", "grid", "register", "limits",
+             "robots"}
     extra = set(raw) - known
     if extra:
         raise CenterError(f"{name}: unknown keys {sorted(extra)}")
@@ -141,6 +149,7 @@ def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterC
                                                DEFAULT_MAX_REGISTRATION_BYTES)),
             grid=GridConfig(**raw.get("grid", {})),
             register=RegisterConfig(**raw.get("register", {})),
+            limits=PlausibilityLimits(**raw.get("limits", {})),
         )
     except (TypeError, ValueError) as e:
         raise CenterError(f"{name}: {e}") from e
