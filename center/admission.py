@@ -22,7 +22,12 @@ from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-DEFAULT_MAX_REGISTRATION_BYTES = 96 * 1024  # above a 16,384-beam scan (codec's MAX_BEAMS)
+# 0: no limit of its own (the codec's bounds decide); the default keeps the refusal reasons
+# of an unconfigured center as they were ("decode" for garbage of any size)
+DEFAULT_MAX_REGISTRATION_BYTES = 0
+# what the secure deployments configure: above a 16,384-beam scan (the codec's MAX_BEAMS),
+# so only payloads no valid registration reaches are refused before they are decoded
+SECURE_MAX_REGISTRATION_BYTES = 96 * 1024
 DEFAULT_BURST_S = 30.0  # [s] of the configured rate a robot may send at once
 OLD_BOOTS_KEPT = 16  # closed streams remembered per robot
 
@@ -84,7 +89,8 @@ class RegistrationAdmission:
         self._buckets: dict[str, _Bucket] = {}
 
     def oversized(self, payload_bytes: int) -> bool:
-        return payload_bytes > self._limits.max_registration_bytes
+        limit = self._limits.max_registration_bytes
+        return 0 < limit < payload_bytes
 
     def refusal(self, robot_id: str, boot_id: str, seq: int) -> str | None:
         """None to admit a (not duplicate) registration, else the reason to refuse it."""

@@ -9,7 +9,7 @@ TOML layout::
     tile_max_rate_hz = 20.0      # a tile is published at most this often (0: no limit)
     coarse_tile_max_rate_hz = 5.0  # the same for a coarse tile (level >= 1)
     stats_period_s = 0.5
-    max_registration_bytes = 98304  # a larger registration payload is refused
+    max_registration_bytes = 98304  # optional: a larger payload is refused (0: no limit)
 
     [grid]                       # optional: mapping.config.GridConfig fields
     resolution = 0.05

@@ -151,6 +151,7 @@ configs:
     content: |
       fleet = "default"
       save_period_s = 10.0
+      max_registration_bytes = 98304
 
       [[robots]]
       id = "r0"

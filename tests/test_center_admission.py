@@ -102,7 +102,8 @@ def test_center_config_carries_the_limits(tmp_path):
     assert center_config_from_dict(_toml_dict(cfg.to_toml())) == cfg
     admission = admission_of(cfg)
     assert admission.oversized(4097) and not admission.oversized(4096)
-    assert CenterConfig(robots=(RobotEntry("r0", (0, 0, 0)),)).max_registration_bytes > 70_000
+    unlimited = admission_of(CenterConfig(robots=(RobotEntry("r0", (0, 0, 0)),)))
+    assert not unlimited.oversized(10**9)  # unconfigured: the codec's bounds decide
 
 
 def _toml_dict(text: str) -> dict:

@@ -164,12 +164,15 @@ class FleetDeployment:
 
     def start(self) -> None:
         """Routers, center, agents; returns once every agent has its map (drivers not yet)."""
+        from mrmap.center.admission import SECURE_MAX_REGISTRATION_BYTES
         from mrmap.center.config import CenterConfig, RobotEntry
 
         self.out.mkdir(parents=True, exist_ok=True)
         roster = tuple(RobotEntry(robot_id(k), tuple(s.start_pose))
                        for k, s in enumerate(self.specs))
-        config = CenterConfig(robots=roster, fleet=self.opts.fleet, out_dir=self.out / "center")
+        config = CenterConfig(robots=roster, fleet=self.opts.fleet, out_dir=self.out / "center",
+                              max_registration_bytes=SECURE_MAX_REGISTRATION_BYTES
+                              if self.opts.secure else 0)
         (self.out / "center.toml").write_text(config.to_toml())
         if self.opts.secure and not (self.certs_dir / "ca.key").exists():
             from mrmap.deploy.certs import create_fleet
