@@ -15,6 +15,7 @@ from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, shown
 from mrmap.protocol.messages import Registration
 
+from .admission import RegistrationAdmission
 from .ledger import RegistrationLedger, Verdict
 from .plausibility import PlausibilityCheck
 from .stats import CenterCounters, RateLimitedLog
@@ -33,7 +34,9 @@ class RegistrationIntake:
     def __init__(self, known_robots: frozenset[str], ledger: RegistrationLedger,
                  inbox: queue.Queue, counters: CenterCounters, capacity: int,
                  refusal_log: RateLimitedLog | None = None,
-                 plausibility: PlausibilityCheck | None = None):
+                 plausibility: PlausibilityCheck | None = None,
+                 admission: RegistrationAdmission | None = None):
+        self._admission = admission or RegistrationAdmission()
         self._known = known_robots
         self._plausibility = plausibility or PlausibilityCheck()
         self._ledger = ledger
@@ -52,6 +55,9 @@ class RegistrationIntake:
     def _admit(self, key_robot_id: str | None, payload: bytes) -> None:
         if key_robot_id is None:
             return self._refuse("bad_key", "key is not robot/<id>/register")
+        if self._admission.oversized(len(payload)):
+            return self._refuse("oversized", f"robot/{key_robot_id[:40]}/register: "
+                                f"{len(payload)} bytes")
         key_shown = key_robot_id[:40]  # keys are bounded by Zenoh, not by us
         try:
             reg = decode(payload, expected_type=Registration)
@@ -65,6 +71,11 @@ class RegistrationIntake:
         problem = _sanity(reg)
         if problem:
             return self._refuse("invalid", f"robot {reg.robot_id!r} seq {reg.seq}: {problem}")
+        if reg.seq >= self._ledger.next_seq(reg.robot_id, reg.boot_id):  # not a resend
+            refusal = self._admission.refusal(reg.robot_id, reg.boot_id, reg.seq)
+            if refusal:
+                return self._refuse(refusal, f"robot {reg.robot_id!r} boot {reg.boot_id} "
+                                    f"seq {reg.seq}")
         if self._inbox.qsize() >= self._capacity:
             return self._refuse("queue_full", f"robot {reg.robot_id!r} seq {reg.seq}: "
                                 f"{self._capacity} registrations already queued")

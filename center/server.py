@@ -20,6 +20,7 @@ from mrmap.protocol import keys
 from mrmap.protocol.errors import KeyExprError, MrmapError, shown
 from mrmap.protocol.geometry import TileGeometry
 
+from .admission import admission_of
 from .config import CenterConfig
 from .errors import CenterError
 from .intake import RegistrationIntake
@@ -196,7 +197,8 @@ def run_center(conf_json5: str, config: CenterConfig,
     cache = TileCache()
     intake = RegistrationIntake(config.robot_ids, ledger, inbox, counters,
                                 config.queue_capacity,
-                                plausibility=PlausibilityCheck(config.limits))
+                                plausibility=PlausibilityCheck(config.limits),
+                                admission=admission_of(config))
     fleet = config.fleet
     roster = _Roster()
 

@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "faults": ("faults", "run network fault scenarios in network namespaces"),
     "view": ("view", "watch the fleet live: a browser page and a Foxglove server"),
     "record": ("record", "record a live fleet into an MCAP file (Foxglove schemas)"),
+    "certs": ("certs", "a fleet CA and a key + certificate per robot, center, router, viewer"),
 }
 
 

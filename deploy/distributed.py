@@ -286,7 +286,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
     run = run_fleet(out, center_toml,
                     {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},
-                    budget, on_poll=progress, viewer=opts.viewer, port=port)
+                    budget, on_poll=progress, viewer=opts.viewer, port=port,
+                    secure=opts.secure)
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
     counters = {rid: counters_of(s) for rid, s in run.summaries.items()}

@@ -80,7 +80,8 @@ class FleetRun:
 
 def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int], list[str]]],
               budget_s: float, on_poll: Callable[..., None] | None = None,
-              count_poses: bool = False, viewer=None, port: int | None = None) -> FleetRun:
+              count_poses: bool = False, viewer=None, port: int | None = None,
+              secure: Path | None = None) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
     is its command line, connecting to the run's port) until every agent has exited; agents
     still running after budget_s [s] are a DemoError. on_poll(watch, poses, elapsed_s) is
@@ -88,7 +89,9 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     else None (a subscriber to every pose costs the runner a share of a core with 12
     robots). viewer: a deploy.viewer.child.ViewRequest (--view / --record), started as one
     more child once the center is up. port: the center's (None: a free one; a benchmark
-    passes its own to watch the fleet). Logs: <out>/logs/<name>.log."""
+    passes its own to watch the fleet). secure: a fleet directory (`mrmap certs`): a secure
+    router on the port, the center and the agents its TLS clients, the runner's own watch a
+    viewer. Logs: <out>/logs/<name>.log."""
     import zenoh
 
     from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -97,10 +100,15 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     children = ChildProcesses(out / "logs")
     wall0 = time.monotonic()
     with supervised(children):
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+        watch_conf, center_secure, agent_secure = member_conf(port), (), ()
+        if secure is not None:
+            from .secure_demo import start_secure_router
+
+            watch_conf, center_secure, agent_secure = start_secure_router(children, secure, port)
+        with zenoh.open(zenoh.Config.from_json5(watch_conf)) as session:
             watch = FleetWatch(session)
             poses = PoseCounter(session) if count_poses else None
-            children.start("center", center_argv(center_toml, port))
+            children.start("center", [*center_argv(center_toml, port), *center_secure])
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
             if viewer is not None:  # --view / --record: one more client of the center
@@ -109,7 +117,7 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
                 start_viewer(children, port, viewer)
             agent_names = set()
             for rid, argv in agent_argvs.items():
-                children.start(f"agent_{rid}", argv(port))
+                children.start(f"agent_{rid}", [*argv(port), *agent_secure])
                 agent_names.add(f"agent_{rid}")
             t_agents = time.monotonic()
             deadline = t_agents + budget_s
