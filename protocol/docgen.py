@@ -330,6 +330,7 @@ def example_messages() -> dict[str, tuple[str, object]]:
                      Odometry("r0", 1700000000.5, (1.5, -2.25, 0.75))),
         "pose": (keys.pose_key("default", "r0"),
                  PoseStamped("r0", 1700000000.5, (10.0, 4.5, -3.0))),
+        "pose_scan": (keys.scan_key("default", "r0"), PoseScan("r0", (10.0, 4.5, -3.0), scan)),
         "registration": (keys.register_key("default", "r0"),
                          Registration("r0", "boot-1", 41, 1700000000.5, (10.0, 4.5, -3.0),
                                       (1.5, -2.25, 0.75), mounted, sent_at=1700000000.75,
