@@ -6,6 +6,8 @@ import argparse
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from deploy.commands._process import positive_float, positive_int
+
 MATCHERS = ("hector", "gmapping")
 
 
@@ -34,9 +36,9 @@ class DemoOptions:
 def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", default=DemoOptions.world,
                         help="sim2d world name or file (default %(default)s)")
-    parser.add_argument("--robots", type=int, default=DemoOptions.robots,
+    parser.add_argument("--robots", type=positive_int, default=DemoOptions.robots,
                         help="number of robots (default %(default)s)")
-    parser.add_argument("--duration", type=float, default=DemoOptions.duration,
+    parser.add_argument("--duration", type=positive_float, default=DemoOptions.duration,
                         help="simulated seconds (default %(default)s)")
     parser.add_argument("--seed", type=int, default=DemoOptions.seed,
                         help="random seed of the simulation noise (default %(default)s)")
@@ -55,24 +57,26 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="odometry noise alpha1..alpha4 (default: the paper's values)")
     parser.add_argument("--no-baseline", dest="odometry_baseline", action="store_false",
                         help="serial: skip the reference maps (odometry alone, true poses)")
-    parser.add_argument("--quiet", dest="progress", action="store_false",
+    parser.add_argument("-q", "--quiet", dest="progress", action="store_false",
                         help="no progress lines on stderr")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:
     """DemoOptions from parsed arguments; fields a parser lacks keep their defaults."""
+    from deploy.user_errors import UsageError
+
     base = DemoOptions()
     values = {k: getattr(args, k) for k in base.as_dict() if hasattr(args, k)}
     opts = DemoOptions(**values)
     if opts.robots < 1:
-        raise SystemExit(f"--robots must be >= 1, got {opts.robots}")
+        raise UsageError(f"--robots must be >= 1, got {opts.robots}")
     if not opts.duration > 0:
-        raise SystemExit(f"--duration must be > 0, got {opts.duration}")
+        raise UsageError(f"--duration must be > 0, got {opts.duration}")
     if opts.matcher not in MATCHERS:
-        raise SystemExit(f"--matcher must be one of {MATCHERS}, got {opts.matcher!r}")
+        raise UsageError(f"--matcher must be one of {MATCHERS}, got {opts.matcher!r}")
     opts.out = Path(opts.out)
     if opts.odom_alphas is not None:
         opts.odom_alphas = tuple(float(a) for a in opts.odom_alphas)
         if len(opts.odom_alphas) != 4 or min(opts.odom_alphas) < 0:
-            raise SystemExit(f"--odom-noise needs 4 values >= 0, got {opts.odom_alphas}")
+            raise UsageError(f"--odom-noise needs 4 values >= 0, got {opts.odom_alphas}")
     return opts

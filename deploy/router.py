@@ -43,7 +43,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
-from protocol.endpoints import parse_json5
+from deploy.zenoh_config import config_value
 
 RELINK_AFTER_S = 4.0  # no router session this long, with the upstream reachable: reopen
 POLL_S = 0.5
@@ -56,11 +56,7 @@ log = logging.getLogger("mrmap.router")
 def _endpoints(conf_json5: str, section: str) -> list[str]:
     """The config's `section` ("connect" / "listen") endpoints for a router; [] for a config
     that cannot be read (no watchdog then: Zenoh decides) or has none."""
-    try:
-        conf = parse_json5(conf_json5)
-    except Exception:  # noqa: BLE001 - any unreadable config means: no watchdog
-        return []
-    endpoints = (conf.get(section) or {}).get("endpoints") or []
+    endpoints = config_value(conf_json5, f"{section}/endpoints") or []
     if isinstance(endpoints, dict):  # per-mode endpoints
         endpoints = endpoints.get("router") or []
     return [str(ep) for ep in endpoints]

@@ -1,6 +1,8 @@
 """Zenoh 1.x session configuration from command-line arguments (text only: no zenoh import).
 
-The process turns the text into a config with ``zenoh.Config.from_json5(text)``.
+The process turns the text into a config with ``zenoh.Config.from_json5(text)``; a
+``--zenoh-config`` file is read by Zenoh's own loader (``deploy.zenoh_config``), so it means
+exactly what it means to zenohd.
 
 How processes find each other with no flags (one host, multicast scouting off)
 -----------------------------------------------------------------------------
@@ -32,11 +34,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 from collections.abc import Sequence
 from enum import Enum
-from pathlib import Path
 
 from .errors import EndpointConfigError
 
@@ -55,61 +55,68 @@ class Role(Enum):
     ROUTER = "router"  # a zenoh router: listens on DEFAULT_CENTER_ENDPOINT, router mode
 
 
-def _check_endpoints(name: str, endpoints: Sequence[str]) -> list[str]:
+_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-_]+):(\S*)$")
+IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")  # their address is host:port
+
+
+def check_endpoint(ep: str) -> str:
+    """`ep` if it is a Zenoh endpoint '<proto>/<address>', with host:port (port 0-65535) for
+    the IP protocols; EndpointConfigError otherwise (Zenoh itself would accept a missing
+    port at start and then wait forever in silence)."""
+    if not isinstance(ep, str) or not _ENDPOINT.match(ep):
+        raise EndpointConfigError(f"endpoint {ep!r} is not '<proto>/<address>' "
+                                  "(e.g. tcp/127.0.0.1:7447)")
+    proto, address = ep.split("/", 1)
+    if proto in IP_PROTOCOLS:
+        address = re.split(r"[?#]", address, maxsplit=1)[0]  # Zenoh's ?metadata / #config
+        m = _HOST_PORT.match(address)
+        if not m:
+            raise EndpointConfigError(f"endpoint {ep!r} has no port: give '{proto}/<host>:"
+                                      "<port>', e.g. tcp/127.0.0.1:7447")
+        port = m.group(2)
+        if not port.isdigit() or int(port) > 65535:
+            raise EndpointConfigError(f"endpoint {ep!r}: port {port!r} is not a number "
+                                      "0-65535")
+    return ep
+
+
+def endpoint_argument(text: str) -> str:
+    """argparse type for --connect/--listen: refused at parse time, with the reason."""
+    try:
+        return check_endpoint(text)
+    except EndpointConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def check_endpoints(name: str, endpoints: Sequence[str]) -> list[str]:
     if isinstance(endpoints, str):
         raise EndpointConfigError(f"{name}: expected a list of endpoints, got the string "
                                   f"{endpoints!r}")
     out = []
     for ep in endpoints:
-        if not isinstance(ep, str) or not _ENDPOINT.match(ep):
-            raise EndpointConfigError(f"{name}: endpoint {ep!r} is not '<proto>/<address>' "
-                                      "(e.g. tcp/127.0.0.1:7447)")
-        out.append(ep)
+        try:
+            out.append(check_endpoint(ep))
+        except EndpointConfigError as exc:
+            raise EndpointConfigError(f"{name}: {exc}") from None
     return out
 
 
 def zenoh_config_json(mode: str | None = "peer", connect: Sequence[str] = (),
-                      listen: Sequence[str] = (), config_file: str | Path | None = None,
-                      multicast: bool | None = False) -> str:
-    """Build a Zenoh 1.x json5 config text.
-
-    Without ``config_file``: mode (None means "peer"), connect/listen endpoints exactly as
-    given (empty listen = Zenoh's own default), multicast scouting on or off (None = off).
-    With ``config_file``: start from that json5 file and override only what was passed:
-    ``mode`` and ``multicast`` when not None, and connect/listen when non-empty. (Callers that
-    want the file's own mode/multicast pass None for them.)
-    Raises EndpointConfigError for a bad mode, endpoint or file.
-    """
-    if config_file is not None:
-        path = Path(config_file)
-        try:
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise EndpointConfigError(f"zenoh config {path}: cannot read: {exc}") from None
-        try:
-            conf = parse_json5(text)
-        except EndpointConfigError as exc:
-            raise EndpointConfigError(f"zenoh config {path}: {exc}") from None
-        if not isinstance(conf, dict):
-            raise EndpointConfigError(f"zenoh config {path}: top level must be an object")
-    else:
-        conf = {}
-        if mode is None:
-            mode = "peer"
-        if multicast is None:
-            multicast = False
-    if mode is not None:
-        if mode not in MODES:
-            raise EndpointConfigError(f"mode: {mode!r} not one of {', '.join(MODES)}")
-        conf["mode"] = mode
-    connect = _check_endpoints("connect", connect)
-    listen = _check_endpoints("listen", listen)
-    if connect or config_file is None:
-        _section(conf, "connect")["endpoints"] = connect
+                      listen: Sequence[str] = (), multicast: bool | None = False) -> str:
+    """Build a Zenoh 1.x json5 config text: mode (None means "peer"), connect/listen endpoints
+    exactly as given (empty listen = Zenoh's own default), multicast scouting on or off
+    (None = off). A config file is read by Zenoh's own loader (deploy.zenoh_config).
+    Raises EndpointConfigError for a bad mode or endpoint."""
+    conf: dict = {}
+    mode = "peer" if mode is None else mode
+    if mode not in MODES:
+        raise EndpointConfigError(f"mode: {mode!r} not one of {', '.join(MODES)}")
+    conf["mode"] = mode
+    _section(conf, "connect")["endpoints"] = check_endpoints("connect", connect)
+    listen = check_endpoints("listen", listen)
     if listen:
         _section(conf, "listen")["endpoints"] = listen
-    if multicast is not None:
-        _section(_section(conf, "scouting"), "multicast")["enabled"] = bool(multicast)
+    _section(_section(conf, "scouting"), "multicast")["enabled"] = bool(multicast)
     return json.dumps(conf, indent=2)
 
 
@@ -125,10 +132,12 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser, role: Role = Role.ME
     """Add --connect/--listen (repeatable), --mode, --multicast and --zenoh-config."""
     group = parser.add_argument_group("zenoh")
     group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       type=endpoint_argument,
                        help="endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable); "
                        + ("default: none" if role is not Role.MEMBER
                           else f"default: {DEFAULT_CENTER_ENDPOINT}"))
     group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       type=endpoint_argument,
                        help="endpoint to listen on (repeatable); default: "
                        + (LOOPBACK_EPHEMERAL_ENDPOINT if role is Role.MEMBER
                           else DEFAULT_CENTER_ENDPOINT))
@@ -142,8 +151,11 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser, role: Role = Role.ME
     parser.set_defaults(zenoh_role=role)
 
 
-def config_from_args(args: argparse.Namespace, role: Role | None = None) -> str:
-    """The json5 config text for arguments added by `add_endpoint_arguments`."""
+def endpoints_from_args(args: argparse.Namespace,
+                        role: Role | None = None) -> tuple[str | None, list[str], list[str]]:
+    """(mode, connect, listen) for arguments added by `add_endpoint_arguments`: with a
+    --zenoh-config file only what was passed (None / empty = the file's), else the role's
+    defaults filled in."""
     role = role or getattr(args, "zenoh_role", Role.MEMBER)
     connect = list(args.connect or [])
     listen = list(args.listen or [])
@@ -155,156 +167,15 @@ def config_from_args(args: argparse.Namespace, role: Role | None = None) -> str:
         else:
             listen = listen or [DEFAULT_CENTER_ENDPOINT]
         mode = mode or ("router" if role is Role.ROUTER else "peer")
+    return mode, connect, listen
+
+
+def config_from_args(args: argparse.Namespace, role: Role | None = None) -> str:
+    """The json5 config text for arguments added by `add_endpoint_arguments`, without a
+    --zenoh-config file (a file needs Zenoh's loader: deploy.zenoh_config.config_from_args)."""
+    if args.zenoh_config is not None:
+        raise EndpointConfigError("--zenoh-config is read by deploy.zenoh_config."
+                                  "config_from_args")
+    mode, connect, listen = endpoints_from_args(args, role)
     return zenoh_config_json(mode=mode, connect=connect, listen=listen,
-                             config_file=args.zenoh_config,
-                             multicast=True if args.multicast else None)
-
-
-# ---------------------------------------------------------------------------------------
-# a small JSON5 reader (comments, unquoted keys, single quotes, trailing commas, hex, ±Infinity)
-
-
-_IDENT = re.compile(r"[A-Za-z_$][A-Za-z0-9_$]*")
-_NUM = re.compile(r"[+-]?(0[xX][0-9a-fA-F]+|(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|Infinity|NaN)")
-_ESCAPES = {"b": "\b", "f": "\f", "n": "\n", "r": "\r", "t": "\t", "v": "\v", "0": "\0"}
-
-
-def parse_json5(text: str):
-    """Parse JSON5 text into Python objects; EndpointConfigError with the line on bad input."""
-    parser = _Json5(text)
-    value = parser.value()
-    parser.skip()
-    if parser.pos != len(text):
-        parser.fail("trailing characters")
-    return value
-
-
-class _Json5:
-    def __init__(self, text: str):
-        self.text = text
-        self.pos = 0
-
-    def fail(self, what: str):
-        line = self.text.count("\n", 0, self.pos) + 1
-        raise EndpointConfigError(f"json5 line {line}: {what}")
-
-    def skip(self) -> None:
-        t, n = self.text, len(self.text)
-        while self.pos < n:
-            c = t[self.pos]
-            if c.isspace():
-                self.pos += 1
-            elif t.startswith("//", self.pos):
-                end = t.find("\n", self.pos)
-                self.pos = n if end < 0 else end + 1
-            elif t.startswith("/*", self.pos):
-                end = t.find("*/", self.pos + 2)
-                if end < 0:
-                    self.fail("unterminated comment")
-                self.pos = end + 2
-            else:
-                return
-
-    def value(self):
-        self.skip()
-        if self.pos >= len(self.text):
-            self.fail("unexpected end")
-        c = self.text[self.pos]
-        if c == "{":
-            return self.obj()
-        if c == "[":
-            return self.arr()
-        if c in "'\"":
-            return self.string()
-        for word, val in (("true", True), ("false", False), ("null", None)):
-            if self.text.startswith(word, self.pos):
-                self.pos += len(word)
-                return val
-        m = _NUM.match(self.text, self.pos)
-        if not m:
-            self.fail(f"unexpected {c!r}")
-        self.pos = m.end()
-        s = m.group(0)
-        sign = -1 if s.startswith("-") else 1
-        body = s.lstrip("+-")
-        if body == "Infinity":
-            return sign * math.inf
-        if body == "NaN":
-            return math.nan
-        if body[:2] in ("0x", "0X"):
-            return sign * int(body, 16)
-        return float(s) if any(ch in s for ch in ".eE") else int(s)
-
-    def string(self) -> str:
-        quote = self.text[self.pos]
-        self.pos += 1
-        out = []
-        t = self.text
-        while True:
-            if self.pos >= len(t):
-                self.fail("unterminated string")
-            c = t[self.pos]
-            self.pos += 1
-            if c == quote:
-                return "".join(out)
-            if c == "\\":
-                if self.pos >= len(t):
-                    self.fail("unterminated string")
-                e = t[self.pos]
-                self.pos += 1
-                if e == "u":
-                    try:
-                        out.append(chr(int(t[self.pos:self.pos + 4], 16)))
-                    except ValueError:
-                        self.fail("bad \\u escape")
-                    self.pos += 4
-                elif e == "\n":
-                    continue  # line continuation
-                else:
-                    out.append(_ESCAPES.get(e, e))
-            elif c == "\n":
-                self.fail("newline in string")
-            else:
-                out.append(c)
-
-    def obj(self) -> dict:
-        self.pos += 1
-        out = {}
-        while True:
-            self.skip()
-            if self.text.startswith("}", self.pos):
-                self.pos += 1
-                return out
-            if self.pos < len(self.text) and self.text[self.pos] in "'\"":
-                key = self.string()
-            else:
-                m = _IDENT.match(self.text, self.pos)
-                if not m:
-                    self.fail("expected a key")
-                key = m.group(0)
-                self.pos = m.end()
-            self.skip()
-            if not self.text.startswith(":", self.pos):
-                self.fail(f"expected ':' after key {key!r}")
-            self.pos += 1
-            out[key] = self.value()
-            self.skip()
-            if self.text.startswith(",", self.pos):
-                self.pos += 1
-            elif not self.text.startswith("}", self.pos):
-                self.fail("expected ',' or '}'")
-
-    def arr(self) -> list:
-        self.pos += 1
-        out = []
-        while True:
-            self.skip()
-            if self.text.startswith("]", self.pos):
-                self.pos += 1
-                return out
-            out.append(self.value())
-            self.skip()
-            if self.text.startswith(",", self.pos):
-                self.pos += 1
-            elif not self.text.startswith("]", self.pos):
-                self.fail("expected ',' or ']'")
+                             multicast=bool(args.multicast))

@@ -31,6 +31,7 @@ from protocol.codec import decode, encode
 from protocol.errors import DecodeError
 from protocol.geometry import TileGeometry
 from protocol.messages import Ack, MapMeta, PoseStamped, Registration, Scan, Tile
+from protocol.session_wait import connect_endpoints, open_waiting
 from protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
@@ -224,7 +225,9 @@ def run_agent(conf_json5: str, config: AgentConfig,
     pauses = CollectorPauses()
     g = config.mapping.grid
     t_start = time.monotonic()
-    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    zconf = zenoh.Config.from_json5(conf_json5)
+    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:
         acks = _AckInbox(rid)
         # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
         # matching thread (MapReplica.apply_pending); those before the query are in its reply
@@ -251,7 +254,12 @@ def run_agent(conf_json5: str, config: AgentConfig,
         token = session.liveliness().declare_token(keys.alive_robot_key(fleet, rid))
         try:
             deadline = time.monotonic() + config.center_wait_s
+            said_waiting = False
             while not stop.is_set() and not _center_alive(session, fleet):
+                if not said_waiting:  # once, with where it looks
+                    log.warning("robot %s: waiting for the center (fleet %s, via %s)", rid,
+                                fleet, where)
+                    said_waiting = True
                 if time.monotonic() > deadline:
                     log.warning("robot %s: no center after %.0f s; starting anyway", rid,
                                 config.center_wait_s)

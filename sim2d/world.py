@@ -275,7 +275,13 @@ def load_world(name_or_path) -> World:
         return world_from_mapserver(path)
     if not path.is_file():
         raise WorldError(f"world file {path} not found")
-    return parse_world(path.read_text(), str(path))
+    text = path.read_text(errors="replace")
+    if text.lstrip().startswith("<"):  # XML: a Gazebo SDF .world is not this format
+        raise WorldError(f"{path} is XML (a Gazebo SDF world?): a .world here is mrmap's own "
+                         "vector format (sim2d/world.py); give a bundled name "
+                         f"({', '.join(sorted(p.stem for p in WORLDS_DIR.glob('*.world')))}), "
+                         "an mrmap .world file, or a ROS map_server .yaml")
+    return parse_world(text, str(path))
 
 
 def parse_world(text: str, source: str = "<world>") -> World:

@@ -12,46 +12,17 @@ from protocol.endpoints import (
     LOOPBACK_EPHEMERAL_ENDPOINT,
     Role,
     add_endpoint_arguments,
+    check_endpoint,
     config_from_args,
-    parse_json5,
     zenoh_config_json,
 )
 from protocol.errors import EndpointConfigError
-
-JSON5 = """// a zenoh config, json5 style
-{
-  /* block
-     comment */
-  mode: 'client',
-  connect: { endpoints: ["tcp/10.0.0.1:7447",], timeout_ms: -1 },
-  "listen": { endpoints: [] },
-  scouting: { multicast: { enabled: true, address: "224.0.0.224:7446" },
-              gossip: { enabled: true }, },
-  transport: { link: { tx: { lease: 0x2710, x: +1.5e1, y: .5, z: -Infinity } } },
-  escaped: "a\\tb\\u0041",
-}
-"""
 
 
 def _args(role, argv):
     p = argparse.ArgumentParser()
     add_endpoint_arguments(p, role)
     return p.parse_args(argv)
-
-
-def test_parse_json5_features():
-    conf = parse_json5(JSON5)
-    assert conf["mode"] == "client"
-    assert conf["connect"] == {"endpoints": ["tcp/10.0.0.1:7447"], "timeout_ms": -1}
-    assert conf["transport"]["link"]["tx"] == {"lease": 10000, "x": 15.0, "y": 0.5,
-                                               "z": float("-inf")}
-    assert conf["escaped"] == "a\tbA"
-
-
-@pytest.mark.parametrize("bad", ["{a: }", "{a: 1", "[1 2]", "{'a': 'x}", "{a: 1} x", "/* x"])
-def test_parse_json5_refuses_garbage(bad):
-    with pytest.raises(EndpointConfigError, match="json5 line"):
-        parse_json5(bad)
 
 
 def test_plain_config():
@@ -62,26 +33,28 @@ def test_plain_config():
                     "scouting": {"multicast": {"enabled": False}}}
 
 
-def test_file_overrides_only_what_is_passed(tmp_path):
-    f = tmp_path / "z.json5"
-    f.write_text(JSON5)
-    kept = json.loads(zenoh_config_json(mode=None, config_file=f, multicast=None))
-    assert kept["mode"] == "client" and kept["scouting"]["multicast"]["enabled"] is True
-    assert kept["connect"]["endpoints"] == ["tcp/10.0.0.1:7447"]
-    assert kept["scouting"]["gossip"] == {"enabled": True}
-    over = json.loads(zenoh_config_json(mode="peer", config_file=f, multicast=False,
-                                         connect=["tcp/127.0.0.1:9"]))
-    assert over["mode"] == "peer" and over["scouting"]["multicast"]["enabled"] is False
-    assert over["connect"] == {"endpoints": ["tcp/127.0.0.1:9"], "timeout_ms": -1}
-    assert over["transport"]["link"]["tx"]["lease"] == 10000
-
-
 @pytest.mark.parametrize("kw", [{"mode": "server"}, {"connect": ["10.0.0.1:7447"]},
-                                {"listen": "tcp/127.0.0.1:0"}, {"connect": ["tcp/ a"]},
-                                {"config_file": "/nonexistent/z.json5"}])
+                                {"listen": "tcp/127.0.0.1:0"}, {"connect": ["tcp/ a"]}])
 def test_bad_arguments_refused(kw):
     with pytest.raises(EndpointConfigError):
         zenoh_config_json(**kw)
+
+
+@pytest.mark.parametrize("bad", ["tcp/127.0.0.1", "tcp/127.0.0.1:abc", "tcp/127.0.0.1:70000",
+                                 "udp//", "tcp/:7447", "7447", "tcp/10.0.0.1:"])
+def test_bad_endpoints_refused_at_parse_time(bad, capsys):
+    """Zenoh accepts a portless endpoint and then waits in silence: refused by argparse."""
+    with pytest.raises(SystemExit):
+        _args(Role.MEMBER, ["--connect", bad])
+    assert "endpoint" in capsys.readouterr().err
+    with pytest.raises(EndpointConfigError):
+        check_endpoint(bad)
+
+
+@pytest.mark.parametrize("good", ["tcp/127.0.0.1:7447", "tcp/[::1]:0", "udp/robot-1.lan:7447",
+                                  "tcp/10.0.0.1:7447#iface=eth0", "unixsock-stream//tmp/z"])
+def test_good_endpoints_pass(good):
+    assert check_endpoint(good) == good
 
 
 def test_role_defaults():
@@ -99,16 +72,6 @@ def test_role_defaults():
         "--mode", "client", "--multicast"])))
     assert given["connect"]["endpoints"] == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
     assert given["mode"] == "client" and given["scouting"]["multicast"]["enabled"] is True
-
-
-def test_zenoh_config_file_argument_keeps_file(tmp_path):
-    f = tmp_path / "z.json5"
-    f.write_text(JSON5)
-    conf = json.loads(config_from_args(_args(Role.MEMBER, ["--zenoh-config", str(f)])))
-    assert conf["mode"] == "client" and conf["connect"]["endpoints"] == ["tcp/10.0.0.1:7447"]
-    conf = json.loads(config_from_args(_args(Role.MEMBER, ["--zenoh-config", str(f),
-                                                           "--mode", "peer"])))
-    assert conf["mode"] == "peer" and conf["scouting"]["multicast"]["enabled"] is True
 
 
 def _free_port():

@@ -44,3 +44,25 @@ def gate_thresholds(text: str) -> tuple[float, float]:
     if not (d >= 0 and a >= 0):
         raise argparse.ArgumentTypeError(f"gate {text!r}: both must be >= 0")
     return d, a
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (robots, segments, scans)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (durations, resolutions)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text}")
+    return value

@@ -152,7 +152,7 @@ def agent_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocol.endpoints import config_from_args
+    from deploy.zenoh_config import config_from_args
     from protocol.errors import MrmapError
     from robot_agent.agent import run_agent
 

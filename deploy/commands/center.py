@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from center.config import CenterConfig, RobotEntry, load_center_config
     from center.server import run_center
-    from protocol.endpoints import config_from_args
+    from deploy.zenoh_config import config_from_args
     from protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals

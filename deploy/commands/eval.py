@@ -34,6 +34,7 @@ def add_arguments(parser) -> None:
 
 def evaluate(args) -> dict:
     """The metrics the arguments ask for, as one dict (the library does the work)."""
+    from deploy.user_errors import UsageError
     from mapping.kummerle import kummerle_metric
     from mapping.metrics import ate_report, map_accuracy
     from protocol.mapserver import load_map
@@ -41,29 +42,29 @@ def evaluate(args) -> dict:
     result: dict = {}
     if args.map or args.truth:
         if not (args.map and args.truth):
-            raise SystemExit("eval: --map and --truth go together")
+            raise UsageError("--map and --truth go together")
         est, truth = load_map(args.map), load_map(args.truth)
         if not math.isclose(est.resolution, truth.resolution, rel_tol=1e-9):
-            raise SystemExit(f"eval: resolutions differ ({est.resolution} vs "
+            raise UsageError(f"resolutions differ ({est.resolution} vs "
                              f"{truth.resolution} m)")
         if est.origin[2] != 0.0 or truth.origin[2] != 0.0:
-            raise SystemExit("eval: maps with a rotated origin (yaw != 0) are not supported")
+            raise UsageError("maps with a rotated origin (yaw != 0) are not supported")
         acc = map_accuracy(truth.trinary, truth.origin[:2], est.trinary, est.origin[:2],
                            est.resolution, reach_cells=args.reach)
         result["map"] = acc.as_dict()
     if args.truth_traj:
         if len(args.truth_traj) != len(args.traj):
-            raise SystemExit("eval: give one --truth-traj per --traj")
+            raise UsageError("give one --truth-traj per --traj")
         est_trajs = {p.stem: _read_tum(p) for p in args.traj}
         truths = {e.stem: _read_tum(t) for e, t in zip(args.traj, args.truth_traj, strict=True)}
         result["ate"] = ate_report(est_trajs, truths, max_dt=args.max_dt, align=args.align)
     if args.relations:
         if not args.traj:
-            raise SystemExit("eval: --relations needs a --traj")
+            raise UsageError("--relations needs a --traj")
         stamps, poses = _read_tum(args.traj[0])
         result["kummerle"] = kummerle_metric(stamps, poses, _read_relations(args.relations))
     if not result:
-        raise SystemExit("eval: nothing to do (give --map/--truth, --traj/--truth-traj or "
+        raise UsageError("nothing to do (give --map/--truth, --traj/--truth-traj or "
                          "--relations)")
     return result
 

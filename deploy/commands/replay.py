@@ -8,7 +8,7 @@ import math
 import sys
 from pathlib import Path
 
-from deploy.commands._process import gate_thresholds
+from deploy.commands._process import gate_thresholds, positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ignore the log's odometry in PositionUpdate (original Hector)")
     parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
                         help="hector without the odometry prior in its Gauss-Newton steps")
-    parser.add_argument("--split", type=int, default=1, metavar="K",
+    parser.add_argument("--split", type=positive_int, default=1, metavar="K",
                         help="cut the log into K time-disjoint segments replayed at once as K "
                              "robots, each starting at its pose in the single-robot run")
     parser.add_argument("--initial-poses", type=Path, default=None, metavar="TUM",
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one process (SerialMapper) instead of center + agent processes")
     parser.add_argument("--first-scan", type=int, default=0, metavar="N",
                         help="start at the log's N-th scan (default 0)")
-    parser.add_argument("--max-scans", type=int, default=None, metavar="N",
+    parser.add_argument("--max-scans", type=positive_int, default=None, metavar="N",
                         help="replay at most N scans")
     parser.add_argument("--usable-range", type=float, default=DEFAULT_USABLE_RANGE,
                         metavar="M", help="readings beyond this are no-hit beams "
@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="map resolution levels (default %(default)s)")
     parser.add_argument("--out", type=Path, default=Path("out/replay"),
                         help="output folder (default %(default)s)")
-    parser.add_argument("--quiet", dest="progress", action="store_false",
+    parser.add_argument("-q", "--quiet", dest="progress", action="store_false",
                         help="no progress bar on stderr")
 
 
@@ -77,6 +77,7 @@ def summary_lines(report: dict) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from deploy.replay import LOG_GATE, ReplayOptions, run_replay
+    from deploy.user_errors import UsageError
     from protocol.errors import MrmapError
 
     if args.split < 1:
@@ -85,6 +86,13 @@ def run(args: argparse.Namespace) -> int:
     if args.max_scans is not None and args.max_scans < 1:
         print(f"mrmap replay: --max-scans must be >= 1, got {args.max_scans}", file=sys.stderr)
         return 2
+    if args.relations is not None:
+        from protocol.carmen import read_relations
+
+        # a bad file fails now, not after the whole replay
+        if len(read_relations(args.relations)) == 0:
+            raise UsageError(f"--relations {args.relations}: no relations in it (one "
+                             "'t_i t_j dx dy dz droll dpitch dyaw' per line)")
     gate = args.gate or LOG_GATE
     opts = ReplayOptions(
         log=args.log, relations=args.relations, matcher=args.matcher,

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocol.endpoints import config_from_args
+    from deploy.zenoh_config import config_from_args
 
     from ..router import run_router
     from ._process import setup_logging, stop_on_signals

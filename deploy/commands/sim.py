@@ -8,14 +8,17 @@ import sys
 
 
 def add_arguments(p) -> None:
+    from deploy.commands._process import positive_float, positive_int
+
     p.add_argument("--world", default="office_maze",
                    help="bundled world name (office_maze, box), a .world file, or a ROS "
                         "map_server YAML (default: office_maze)")
-    p.add_argument("--robots", type=int, default=3, help="number of robots (default 3)")
-    p.add_argument("--duration", type=float, default=120.0, help="sim seconds (default 120)")
+    p.add_argument("--robots", type=positive_int, default=3, help="number of robots (default 3)")
+    p.add_argument("--duration", type=positive_float, default=120.0,
+                   help="sim seconds (default 120)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/sim", help="output folder (default out/sim)")
-    p.add_argument("--resolution", type=float, default=0.05,
+    p.add_argument("--resolution", type=positive_float, default=0.05,
                    help="cell size of the written maps [m] (default 0.05)")
     p.add_argument("--odometry-noise", choices=["std", "variance"], default="std",
                    help="read Eq. 12's b as the noise's standard deviation (the paper's "

@@ -31,11 +31,14 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
     from protocol import keys
     from protocol.codec import encode
     from protocol.messages import Odometry, PoseStamped
+    from protocol.session_wait import connect_endpoints, open_waiting
     from robot_agent.sources import SimSource
 
     source = SimSource(world, robot_id, fleet_size, seed, duration_s, fast)
     published = 0
-    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+    zconf = zenoh.Config.from_json5(conf_json5)
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:
         reliable = {"reliability": zenoh.Reliability.RELIABLE,
                     "congestion_control": zenoh.CongestionControl.BLOCK}
         odom_pub = session.declare_publisher(keys.raw_odom_key(fleet, robot_id), **reliable)
@@ -59,7 +62,7 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocol.endpoints import config_from_args
+    from deploy.zenoh_config import config_from_args
     from protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
