@@ -56,3 +56,12 @@ def test_record_scans_and_cache(tmp_path, monkeypatch):
     assert float(rec["angle_increment"]) > 0 and list(rec["robot_ids"]) == ["r0"]
     again = record.load_or_record("box", n_robots=1, duration=1.0, seed=2)  # from the cache
     assert np.array_equal(again["r0/ranges"], rec["r0/ranges"])
+
+
+def test_mrmap_sim_odometry_noise_default_is_the_library_one():
+    """One reading of Eq. 12's b everywhere: `mrmap sim` defaults to the library's (variance)."""
+    from deploy.cli import build_parser
+    from sim2d.config import NoiseForm, OdometryNoiseConfig
+
+    args = build_parser("sim").parse_args(["sim"])
+    assert NoiseForm(args.odometry_noise) is OdometryNoiseConfig().form is NoiseForm.VARIANCE

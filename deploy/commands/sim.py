@@ -9,6 +9,7 @@ import sys
 
 def add_arguments(p) -> None:
     from deploy.commands._process import positive_float, positive_int
+    from sim2d.config import NoiseForm, OdometryNoiseConfig
 
     p.add_argument("--world", default="office_maze",
                    help="bundled world name (office_maze, box), a .world file, or a ROS "
@@ -20,9 +21,11 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="out/sim", help="output folder (default out/sim)")
     p.add_argument("--resolution", type=positive_float, default=0.05,
                    help="cell size of the written maps [m] (default 0.05)")
-    p.add_argument("--odometry-noise", choices=["std", "variance"], default="std",
-                   help="read Eq. 12's b as the noise's standard deviation (the paper's "
-                        "text, default) or as its variance (much larger drift)")
+    p.add_argument("--odometry-noise", choices=[f.value for f in NoiseForm],
+                   default=OdometryNoiseConfig.form.value,
+                   help="read Eq. 12's b as the noise's variance (default, as the library, "
+                        "mrmap demo and the README: metres of drift per minute) or as its "
+                        "standard deviation (averages out to cm at 40 Hz)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--fast", dest="realtime", action="store_false", default=False,
                       help="run as fast as possible (default)")
