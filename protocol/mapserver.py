@@ -24,6 +24,7 @@ from enum import Enum
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from .errors import FormatError
 
@@ -78,73 +79,33 @@ class MapServerMap:
 
 
 # ---------------------------------------------------------------------------------------
-# YAML subset
+# YAML
 
 
-_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+class _MapYamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, plus YAML 1.2's exponent floats without a dot (`5e-2`), which
+    map_server's yaml-cpp reads as numbers and YAML 1.1 as strings."""
 
 
-def _scalar(text: str):
-    text = text.strip()
-    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
-        return text[1:-1]
-    low = text.lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    if _NUMBER.match(text):
-        return float(text) if any(c in text for c in ".eE") else int(text)
-    return text
+_MapYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
 
 
-def _strip_comment(line: str) -> str:
-    # a '#' starts a comment unless inside quotes
-    quote = None
-    for k, c in enumerate(line):
-        if quote:
-            if c == quote:
-                quote = None
-        elif c in "'\"":
-            quote = c
-        elif c == "#" and (k == 0 or line[k - 1].isspace()):
-            return line[:k]
-    return line
-
-
-def parse_flat_yaml(text: str, name: str = "<yaml>") -> dict:
-    """Parse a flat YAML mapping of scalars and flow/block lists of scalars."""
-    out: dict = {}
-    pending_list_key = None
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        line = _strip_comment(raw).rstrip()
-        if not line.strip() or line.strip() in ("---", "..."):
-            continue
-        stripped = line.strip()
-        if stripped.startswith("- "):
-            if pending_list_key is None:
-                raise FormatError(f"{name}:{lineno}: list item outside a key: {raw!r}")
-            out[pending_list_key].append(_scalar(stripped[2:]))
-            continue
-        if ":" not in line:
-            raise FormatError(f"{name}:{lineno}: expected 'key: value', got {raw!r}")
-        key, _, value = line.partition(":")
-        key = key.strip().strip("'\"")
-        value = value.strip()
-        if not key:
-            raise FormatError(f"{name}:{lineno}: empty key in {raw!r}")
-        pending_list_key = None
-        if value == "":
-            out[key] = []
-            pending_list_key = key
-        elif value.startswith("["):
-            if not value.endswith("]"):
-                raise FormatError(f"{name}:{lineno}: unterminated list in {raw!r}")
-            inner = value[1:-1].strip()
-            out[key] = [_scalar(v) for v in inner.split(",")] if inner else []
-        else:
-            out[key] = _scalar(value)
-    return out
+def parse_map_yaml(text: str, name: str = "<yaml>") -> dict:
+    """A map_server YAML's top-level mapping (PyYAML's safe loader: block or flow style, any
+    valid YAML); FormatError naming the file and line otherwise."""
+    try:
+        meta = yaml.load(text, Loader=_MapYamlLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{name}:{mark.line + 1}" if mark is not None else name
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise FormatError(f"{where}: not valid YAML: {problem}") from None
+    if not isinstance(meta, dict):
+        raise FormatError(f"{name}: expected a YAML mapping (image: ..., resolution: ...), "
+                          f"got {type(meta).__name__}")
+    return meta
 
 
 # ---------------------------------------------------------------------------------------
@@ -292,7 +253,7 @@ def load_map(yaml_path: str | Path) -> MapServerMap:
         text = yaml_path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise FormatError(f"{yaml_path}: cannot read map YAML: {exc}") from None
-    meta = parse_flat_yaml(text, str(yaml_path))
+    meta = parse_map_yaml(text, str(yaml_path))
     image = meta.get("image")
     if not isinstance(image, str) or not image:
         raise FormatError(f"{yaml_path}: missing or invalid key 'image'")

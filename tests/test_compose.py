@@ -1,18 +1,14 @@
 """deploy/docker-compose.yml parses, and every command in it is a real `mrmap` subcommand whose
 `--help` works and whose arguments that subcommand's parser accepts.
-
-PyYAML is not a dependency: the file is written in a small YAML subset that `parse_subset`
-below reads (block mappings and sequences, flow sequences of scalars, quoted and plain
-scalars, `|` literal blocks, comments). When PyYAML is installed the two readings must agree.
 """
 
-import json
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from deploy.cli import SUBCOMMANDS, build_parser
 
@@ -21,172 +17,9 @@ COMPOSE = ROOT / "deploy" / "docker-compose.yml"
 DOCKERFILE = ROOT / "deploy" / "Dockerfile"
 
 
-class SubsetError(ValueError):
-    pass
-
-
-def _scalar(text: str, where: str):
-    text = text.strip()
-    if text.startswith('"'):
-        if not text.endswith('"') or len(text) < 2:
-            raise SubsetError(f"{where}: unterminated string {text!r}")
-        return json.loads(text)  # double-quoted YAML = JSON for the escapes used here
-    if text.startswith("'"):
-        if not text.endswith("'") or len(text) < 2:
-            raise SubsetError(f"{where}: unterminated string {text!r}")
-        return text[1:-1].replace("''", "'")
-    if text.startswith("["):
-        if not text.endswith("]"):
-            raise SubsetError(f"{where}: unterminated flow sequence {text!r}")
-        inner = text[1:-1].strip()
-        items = re.findall(r'\s*("(?:[^"\\]|\\.)*"|\'(?:[^\']|\'\')*\'|[^,]+)\s*(?:,|$)', inner)
-        return [_scalar(i, where) for i in items] if inner else []
-    if text.startswith(("{", "&", "*", "!", "?", "|", ">")) and text != "{}":
-        raise SubsetError(f"{where}: {text[0]!r} is outside the subset this file uses")
-    if text == "{}":
-        return {}
-    if text in ("", "~", "null"):
-        return None
-    if text in ("true", "false"):
-        return text == "true"
-    if re.fullmatch(r"[-+]?\d+", text):
-        return int(text)
-    return text
-
-
-def _strip_comment(line: str) -> str:
-    quote = None
-    for i, c in enumerate(line):
-        if quote:
-            quote = None if c == quote else quote
-        elif c in "\"'":
-            quote = c
-        elif c == "#" and (i == 0 or line[i - 1].isspace()):
-            return line[:i].rstrip()
-    return line.rstrip()
-
-
-def parse_subset(text: str):
-    """Parse the YAML subset; SubsetError names the line."""
-    raw = text.splitlines()
-    lines = []  # (line number, indent, content) of meaningful lines; literal blocks kept raw
-    i = 0
-    while i < len(raw):
-        content = _strip_comment(raw[i])
-        if content.strip():
-            if "\t" in raw[i][: len(raw[i]) - len(raw[i].lstrip())]:
-                raise SubsetError(f"line {i + 1}: tab in indentation")
-            indent = len(content) - len(content.lstrip())
-            if content.endswith(": |"):
-                block, j = [], i + 1
-                while j < len(raw) and (not raw[j].strip()
-                                        or len(raw[j]) - len(raw[j].lstrip()) > indent):
-                    block.append(raw[j])
-                    j += 1
-                while block and not block[-1].strip():
-                    block.pop()
-                cut = min(len(b) - len(b.lstrip()) for b in block if b.strip())
-                lines.append((i + 1, indent, content.strip()[:-1].rstrip(),
-                              "\n".join(b[cut:] for b in block) + "\n"))
-                i = j
-                continue
-            start = i
-            # a flow sequence may continue over several lines until its closing bracket
-            while content.count("[") > content.count("]") and i + 1 < len(raw):
-                i += 1
-                content += " " + _strip_comment(raw[i]).strip()
-            if content.count("[") != content.count("]"):
-                raise SubsetError(f"line {start + 1}: unterminated flow sequence")
-            lines.append((start + 1, indent, content.strip(), None))
-        i += 1
-    value, end = _block(lines, 0, lines[0][1] if lines else 0)
-    if end != len(lines):
-        raise SubsetError(f"line {lines[end][0]}: unexpected indentation")
-    return value
-
-
-def _block(lines, pos, indent):
-    is_seq = lines[pos][2].startswith("- ") or lines[pos][2] == "-"
-    out = [] if is_seq else {}
-    while pos < len(lines):
-        number, ind, content, literal = lines[pos]
-        where = f"line {number}"
-        if ind < indent:
-            break
-        if ind > indent:
-            raise SubsetError(f"{where}: unexpected indentation")
-        if is_seq:
-            if not content.startswith("-"):
-                raise SubsetError(f"{where}: expected '- item' in a sequence")
-            item = content[1:].strip()
-            if re.match(r"^[^\"'\[]*:( |$)", item):
-                raise SubsetError(f"{where}: mappings inside sequences are outside the subset")
-            out.append(_scalar(item, where))
-            pos += 1
-            continue
-        m = re.match(r'^("[^"]*"|[^:"\']+):(?: (.*))?$', content)
-        if not m:
-            raise SubsetError(f"{where}: expected 'key: value', got {content!r}")
-        key = m.group(1).strip('"')
-        if key in out:
-            raise SubsetError(f"{where}: duplicate key {key!r}")
-        if literal is not None:
-            out[key], pos = literal, pos + 1
-        elif m.group(2) is not None and m.group(2).strip():
-            out[key], pos = _scalar(m.group(2), where), pos + 1
-        elif pos + 1 < len(lines) and lines[pos + 1][1] > ind:
-            out[key], pos = _block(lines, pos + 1, lines[pos + 1][1])
-        else:
-            out[key], pos = None, pos + 1
-    return out, pos
-
-
-# -- the parser itself ------------------------------------------------------------------------
-
-def test_subset_parser_reads_what_it_claims():
-    text = (
-        "# top\n"
-        "a:\n"
-        "  b: \"x # not a comment\"  # a comment\n"
-        "  c: [\"mrmap\", 'it''s',\n"
-        "      plain, 7]  # continued\n"
-        "  d:\n"
-        "    - one\n"
-        "    - \"two\"\n"
-        "  e:\n"
-        "  f: |\n"
-        "    line 1\n"
-        "      line 2\n"
-        "  g: true\n"
-    )
-    assert parse_subset(text) == {"a": {
-        "b": "x # not a comment", "c": ["mrmap", "it's", "plain", 7], "d": ["one", "two"],
-        "e": None, "f": "line 1\n  line 2\n", "g": True}}
-
-
-@pytest.mark.parametrize("bad", [
-    "a:\n  b: 1\n   c: 2\n",  # bad indentation
-    "a: {b: 1}\n",  # flow mapping
-    "a: &x 1\n",  # anchor
-    "a:\n  - b: 1\n",  # mapping in a sequence
-    "a: 1\na: 2\n",  # duplicate key
-    'a: "open\n',  # unterminated string
-])
-def test_subset_parser_refuses_what_it_does_not_read(bad):
-    with pytest.raises(SubsetError):
-        parse_subset(bad)
-
-
-# -- the compose file -------------------------------------------------------------------------
-
 @pytest.fixture(scope="module")
 def compose():
-    return parse_subset(COMPOSE.read_text())
-
-
-def test_pyyaml_agrees_when_installed(compose):
-    yaml = pytest.importorskip("yaml")
-    assert yaml.safe_load(COMPOSE.read_text()) == compose
+    return yaml.safe_load(COMPOSE.read_text())
 
 
 def test_topology_fleet_router_center_and_three_robot_hosts(compose):

@@ -5,7 +5,7 @@ import pytest
 from PIL import Image
 
 from protocol.errors import FormatError
-from protocol.mapserver import MapMode, load_map, parse_flat_yaml, save_map
+from protocol.mapserver import MapMode, load_map, parse_map_yaml, save_map
 
 
 def _write_yaml(path, image, **kw):
@@ -100,11 +100,28 @@ def test_p2_ascii_pgm_with_comments_and_maxval(tmp_path):
     np.testing.assert_array_equal(m.trinary, [[100, 0, 0], [0, 100, -1]])
 
 
-def test_yaml_subset_parser():
-    meta = parse_flat_yaml("image: 'my map.pgm'  # c\nresolution: 5e-2\norigin:\n- -1\n- 2.5\n"
+def test_yaml_block_style():
+    meta = parse_map_yaml("image: 'my map.pgm'  # c\nresolution: 5e-2\norigin:\n- -1\n- 2.5\n"
                            "- 0\nnegate: false\n")
     assert meta == {"image": "my map.pgm", "resolution": 0.05, "origin": [-1, 2.5, 0],
                     "negate": False}
+
+
+def test_yaml_flow_mapping_is_valid_map_server_yaml(tmp_path):
+    """`{image: m.pgm, resolution: 0.05, ...}` is valid YAML (the hand-written subset read it
+    into a key '{image')."""
+    save_map(tmp_path / "m", np.zeros((2, 3), np.int8), 0.05)
+    (tmp_path / "flow.yaml").write_text("{image: m.pgm, resolution: 0.05, origin: [1.0, 2.0, 0.0],"
+                                        " negate: 0, occupied_thresh: 0.65, free_thresh: 0.196}\n")
+    m = load_map(tmp_path / "flow.yaml")
+    assert m.resolution == 0.05 and m.origin == (1.0, 2.0, 0.0) and m.trinary.shape == (2, 3)
+
+
+@pytest.mark.parametrize("text", ["image: [unclosed\n", "- just\n- a list\n", "a: b: c\n"])
+def test_yaml_not_a_mapping_refused_with_the_file(tmp_path, text):
+    (tmp_path / "bad.yaml").write_text(text)
+    with pytest.raises(FormatError, match="bad.yaml"):
+        load_map(tmp_path / "bad.yaml")
 
 
 @pytest.mark.parametrize("fields, match", [
