@@ -22,12 +22,15 @@ TOML layout::
 
 from __future__ import annotations
 
-import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from mapping.config import GridConfig, RegisterConfig
+from mapping.config_check import config_from_dict
+from mapping.errors import MappingError
+from protocol import keys
+from protocol.errors import KeyExprError
 from protocol.messages import Pose2
 
 from .errors import CenterError
@@ -93,40 +96,41 @@ def load_center_config(path: str | Path) -> CenterConfig:
 
 
 def center_config_from_dict(raw: dict, name: str = "<center config>") -> CenterConfig:
-    known = {"fleet", "out_dir", "save_period_s", "tile_max_rate_hz",
-             "coarse_tile_max_rate_hz", "stats_period_s",
-             "queue_capacity", "grid", "register", "robots"}
-    extra = set(raw) - known
-    if extra:
-        raise CenterError(f"{name}: unknown keys {sorted(extra)}")
-    robots = []
-    seen = set()
-    for k, entry in enumerate(raw.get("robots", [])):
-        where = f"{name}: robots[{k}]"
-        if not isinstance(entry, dict) or not isinstance(entry.get("id"), str) \
-                or not entry["id"]:
-            raise CenterError(f"{where}: needs a non-empty string 'id'")
-        pose = entry.get("initial_pose", [0.0, 0.0, 0.0])
-        if not (isinstance(pose, list) and len(pose) == 3
-                and all(isinstance(v, int | float) and math.isfinite(v) for v in pose)):
-            raise CenterError(f"{where}: initial_pose must be [x, y, theta] finite numbers")
-        if entry["id"] in seen:
-            raise CenterError(f"{where}: duplicate robot id {entry['id']!r}")
-        seen.add(entry["id"])
-        robots.append(RobotEntry(entry["id"], (float(pose[0]), float(pose[1]), float(pose[2]))))
-    out_dir = raw.get("out_dir")
+    """A CenterConfig from a TOML table: unknown keys, wrong types, out-of-range values and
+    bad robot ids refused by the key's name (mapping.config_check); absent keys keep the
+    dataclass defaults."""
+    if not isinstance(raw, dict):
+        raise CenterError(f"{name}: expected a table of keys")
+    raw = dict(raw)
+    robots_raw = raw.pop("robots", [])
     try:
-        return CenterConfig(
-            robots=tuple(robots),
-            fleet=str(raw.get("fleet", "default")),
-            out_dir=Path(out_dir) if out_dir else None,
-            save_period_s=float(raw.get("save_period_s", 10.0)),
-            tile_max_rate_hz=float(raw.get("tile_max_rate_hz", 20.0)),
-            coarse_tile_max_rate_hz=float(raw.get("coarse_tile_max_rate_hz", 5.0)),
-            stats_period_s=float(raw.get("stats_period_s", 0.5)),
-            queue_capacity=int(raw.get("queue_capacity", 100_000)),
-            grid=GridConfig(**raw.get("grid", {})),
-            register=RegisterConfig(**raw.get("register", {})),
-        )
-    except (TypeError, ValueError) as e:
-        raise CenterError(f"{name}: {e}") from e
+        config = config_from_dict(CenterConfig, raw, name)
+        if not isinstance(robots_raw, list):
+            raise CenterError(f"{name}: robots: expected [[robots]] tables")
+        robots = tuple(_robot_entry(e, f"{name}: robots[{k}]")
+                       for k, e in enumerate(robots_raw))
+        keys.check_id(config.fleet, "fleet id")
+    except (MappingError, KeyExprError) as e:
+        raise CenterError(str(e)) from None
+    seen: set[str] = set()
+    for k, r in enumerate(robots):
+        if r.robot_id in seen:
+            raise CenterError(f"{name}: robots[{k}]: duplicate robot id {r.robot_id!r}")
+        seen.add(r.robot_id)
+    return replace(config, robots=robots)
+
+
+def _robot_entry(entry, where: str) -> RobotEntry:
+    if not isinstance(entry, dict):
+        raise CenterError(f"{where}: expected a table with 'id' and 'initial_pose'")
+    extra = set(entry) - {"id", "initial_pose"}
+    if extra:
+        raise CenterError(f"{where}: unknown keys {sorted(extra)} (known: id, initial_pose)")
+    if "id" not in entry:
+        raise CenterError(f"{where}: needs an 'id'")
+    try:
+        robot_id = keys.check_id(entry["id"])
+    except KeyExprError as e:
+        raise CenterError(f"{where}: id: {e}") from None
+    fields_ = {"robot_id": robot_id, "initial_pose": entry.get("initial_pose", [0.0, 0.0, 0.0])}
+    return config_from_dict(RobotEntry, fields_, where)

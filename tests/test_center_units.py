@@ -129,8 +129,18 @@ def test_center_config_round_trips_through_toml(tmp_path):
 @pytest.mark.parametrize("raw,field", [
     ({"robots": [{"id": "r0", "initial_pose": [0, 0]}]}, r"robots\[0\]"),
     ({"robots": [{"id": "r0"}, {"id": "r0"}]}, "duplicate"),
-    ({"bogus": 1}, "unknown keys"),
-    ({"grid": {"resolution": 0.05, "nope": 1}}, "nope"),
+    ({"bogus": 1}, "bogus: unknown key"),
+    ({"grid": {"resolution": 0.05, "nope": 1}}, "grid.nope: unknown key"),
+    ({"save_period_s": "ten"}, "save_period_s: input should be a valid number"),
+    ({"stats_period_s": -1}, "stats_period_s: input should be greater than 0"),
+    ({"tile_max_rate_hz": -5.0}, "tile_max_rate_hz"),
+    ({"queue_capacity": 1.5}, "queue_capacity"),
+    ({"grid": {"levels": 0}}, "grid.levels"),
+    ({"register": {"usable_range": "far"}}, "register.usable_range"),
+    ({"fleet": "a/b"}, "fleet id"),
+    ({"robots": [{"id": "r 0"}]}, r"robots\[0\]: id"),
+    ({"robots": [{"id": "r0", "pose": [0, 0, 0]}]}, r"robots\[0\]: unknown keys \['pose'\]"),
+    ({"robots": [{"id": "r0", "initial_pose": [0, "x", 0]}]}, r"robots\[0\]: initial_pose.1"),
 ])
 def test_center_config_errors_name_the_field(raw, field):
     with pytest.raises(CenterError, match=field):
