@@ -25,6 +25,7 @@ from .config import CenterConfig
 from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
 from .stats import CenterCounters
+from .stats_query import declare_stats_queryable
 from .wal import CenterWal, LastRegistrations
 from .writer import MapWriter, TileCache
 
@@ -274,6 +275,7 @@ def run_center(conf_json5: str, config: CenterConfig,
 
         last_queryable = session.declare_queryable(
             keys.robots_wildcard_key(fleet, keys.KeyKind.LAST), on_last_query)
+        stats_queryable = declare_stats_queryable(session, fleet, counters, inbox)
         roster_sub = session.liveliness().declare_subscriber(
             keys.alive_robots_wildcard_key(fleet), roster.on_token, history=True)
         token = session.liveliness().declare_token(keys.alive_center_key(fleet))
@@ -293,6 +295,7 @@ def run_center(conf_json5: str, config: CenterConfig,
             roster_sub.undeclare()
             queryable.undeclare()
             last_queryable.undeclare()
+            stats_queryable.undeclare()
             requests.put(None)
             responder.join(timeout=5)
             if wal is not None:

@@ -2,6 +2,7 @@
 input on register keys is refused and counted, the map stays untouched, the center keeps
 serving; SIGTERM shuts it down cleanly with the map saved."""
 
+import json
 import signal
 import threading
 
@@ -131,6 +132,14 @@ def test_bad_registrations_are_refused_counted_and_never_reach_the_map(center):
     assert replies[0].payload.to_bytes() == one.payload.to_bytes()
     assert [r.ok for r in session.get(keys.tile_key(FLEET, 0, 999, 999), timeout=5)
             if r.ok is not None] == []
+
+    # the stats as JSON for any Zenoh client (z_get on the stats key)
+    replies = [r.ok for r in session.get(keys.center_stats_key(FLEET), timeout=5)
+               if r.ok is not None]
+    assert len(replies) == 1 and str(replies[0].encoding).startswith("application/json")
+    stats = json.loads(replies[0].payload.to_bytes())
+    assert stats["registered"] == {"r0": 1} and stats["rejected"]["duplicate"] == 1
+    assert stats["queue_depth"] == 0
 
 
 def test_sigterm_saves_the_final_map(center):
