@@ -20,6 +20,7 @@ from protocol.codec import decode, encode
 from protocol.errors import KeyExprError, MrmapError
 from protocol.geometry import TileGeometry
 from protocol.messages import Scan
+from protocol.session_wait import connect_endpoints, open_waiting
 
 from .config import CenterConfig
 from .intake import RegistrationIntake
@@ -239,7 +240,9 @@ def run_center(conf_json5: str, config: CenterConfig,
             except zenoh.ZError:
                 return  # the subscriber was undeclared: the channel is closed
 
-    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+    zconf = zenoh.Config.from_json5(conf_json5)
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:  # a client: waits
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,

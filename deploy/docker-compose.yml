@@ -11,8 +11,10 @@
 # other's bodies in this mode. The map (map.pgm/.yaml/.png, tiles) lands in the `map` volume,
 # each agent's outputs in its robot's own volume.
 # deploy/netns/ runs the same topology without Docker (`mrmap faults`), one network
-# namespace per host. This file is written in the YAML subset tests/test_compose.py reads
-# (no anchors, no flow mappings, no mappings inside sequences), so it repeats itself.
+# namespace per host. Every client waits for its host's router to be healthy (it accepts
+# TCP on 7447) and restarts on failure; a client started early also waits and retries by
+# itself. zenoh-client.json5 beside this file is a sample --zenoh-config for a robot host's
+# clients.
 name: mrmap
 
 services:
@@ -23,11 +25,20 @@ services:
     image: mrmap:latest
     networks: ["wireless"]
     command: ["mrmap", "router", "--listen", "tcp/0.0.0.0:7447"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
 
   center:
     image: mrmap:latest
     network_mode: "service:fleet-router"
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     volumes: ["map:/data"]
     configs: ["center_toml"]
     stop_signal: SIGTERM
@@ -39,15 +50,27 @@ services:
 
   robot0-router:
     image: mrmap:latest
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     networks: ["wireless"]
     command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
               "--connect", "tcp/fleet-router:7447"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
 
   robot0-driver:
     image: mrmap:latest
     network_mode: "service:robot0-router"
-    depends_on: ["robot0-router"]
+    depends_on:
+      robot0-router:
+        condition: service_healthy
+    restart: on-failure
     command: ["mrmap", "sim-robot", "--robot", "r0", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
@@ -55,7 +78,12 @@ services:
   robot0-agent:
     image: mrmap:latest
     network_mode: "service:robot0-router"
-    depends_on: ["robot0-router", "robot0-driver"]
+    depends_on:
+      robot0-router:
+        condition: service_healthy
+      robot0-driver:
+        condition: service_started
+    restart: on-failure
     volumes: ["robot0-data:/var/lib/mrmap"]
     # the zenoh source needs the known initial pose (office_maze's given robot r0)
     command: ["mrmap", "agent", "--robot", "r0", "--source", "zenoh",
@@ -64,15 +92,27 @@ services:
 
   robot1-router:
     image: mrmap:latest
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     networks: ["wireless"]
     command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
               "--connect", "tcp/fleet-router:7447"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
 
   robot1-driver:
     image: mrmap:latest
     network_mode: "service:robot1-router"
-    depends_on: ["robot1-router"]
+    depends_on:
+      robot1-router:
+        condition: service_healthy
+    restart: on-failure
     command: ["mrmap", "sim-robot", "--robot", "r1", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
@@ -80,7 +120,12 @@ services:
   robot1-agent:
     image: mrmap:latest
     network_mode: "service:robot1-router"
-    depends_on: ["robot1-router", "robot1-driver"]
+    depends_on:
+      robot1-router:
+        condition: service_healthy
+      robot1-driver:
+        condition: service_started
+    restart: on-failure
     volumes: ["robot1-data:/var/lib/mrmap"]
     # the zenoh source needs the known initial pose (office_maze's given robot r1)
     command: ["mrmap", "agent", "--robot", "r1", "--source", "zenoh",
@@ -89,15 +134,27 @@ services:
 
   robot2-router:
     image: mrmap:latest
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     networks: ["wireless"]
     command: ["mrmap", "router", "--listen", "tcp/127.0.0.1:7447",
               "--connect", "tcp/fleet-router:7447"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
 
   robot2-driver:
     image: mrmap:latest
     network_mode: "service:robot2-router"
-    depends_on: ["robot2-router"]
+    depends_on:
+      robot2-router:
+        condition: service_healthy
+    restart: on-failure
     command: ["mrmap", "sim-robot", "--robot", "r2", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
@@ -105,7 +162,12 @@ services:
   robot2-agent:
     image: mrmap:latest
     network_mode: "service:robot2-router"
-    depends_on: ["robot2-router", "robot2-driver"]
+    depends_on:
+      robot2-router:
+        condition: service_healthy
+      robot2-driver:
+        condition: service_started
+    restart: on-failure
     volumes: ["robot2-data:/var/lib/mrmap"]
     # the zenoh source needs the known initial pose (office_maze's given robot r2)
     command: ["mrmap", "agent", "--robot", "r2", "--source", "zenoh",

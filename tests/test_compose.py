@@ -93,3 +93,28 @@ def test_initial_poses_agree_between_center_roster_agents_and_world(compose):
         assert command[command.index("--robot") + 1] == spec.robot_id
         given = [float(v) for v in command[command.index("--initial-pose") + 1].split(",")]
         assert given == pytest.approx(list(spec.start_pose))
+
+
+def test_clients_wait_for_a_healthy_router_and_restart_on_failure(compose):
+    services = compose["services"]
+    routers = {n for n, s in services.items() if s["command"][1] == "router"}
+    for name in routers:
+        assert "healthcheck" in services[name], name
+    for name, s in services.items():
+        if name == "fleet-router":
+            continue
+        deps = s["depends_on"]
+        assert isinstance(deps, dict), f"{name}: depends_on needs conditions"
+        for dep, cond in deps.items():
+            want = "service_healthy" if dep in routers else "service_started"
+            assert cond == {"condition": want}, (name, dep)
+        assert s.get("restart") == "on-failure", name
+
+
+def test_sample_json5_beside_compose_is_a_zenoh_client_config():
+    from deploy.zenoh_config import config_file_json, config_value
+
+    text = config_file_json(COMPOSE.parent / "zenoh-client.json5")
+    assert config_value(text, "mode") == "client"
+    assert config_value(text, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
+    assert config_value(text, "scouting/multicast/enabled") is False
