@@ -40,13 +40,14 @@ def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float) 
     proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "demo", "--robots", str(robots),
                              "--duration", "60", "--out", str(out)], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    found, messages = None, {}
+    found, messages, tail = None, {}, []
     try:
         while time.monotonic() - t0 < timeout_s:
             line = proc.stderr.readline()
             if not line:
                 break
             elapsed = round(time.monotonic() - t0, 2)
+            tail = (tail + [line.rstrip()[:200]])[-5:]
             if "[demo]" in line and "robots alive" not in line and len(messages) < 8:
                 messages[line.strip()[:80]] = elapsed
             m = _REGISTERED.search(line)
@@ -60,7 +61,11 @@ def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float) 
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
-    return {"first_registration_s": found, "messages": messages}
+    out = {"first_registration_s": found, "messages": messages}
+    if found is None:
+        out["exit"] = proc.returncode
+        out["stderr_tail"] = tail
+    return out
 
 
 def main(argv=None) -> int:

@@ -7,8 +7,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from deploy.commands._process import positive_float, positive_int
+from mapping.matching import MatcherKind
 
-MATCHERS = ("hector", "gmapping")
+MATCHERS = tuple(k.value for k in MatcherKind)
 
 
 @dataclass
@@ -17,7 +18,7 @@ class DemoOptions:
     robots: int = 3
     duration: float = 120.0  # simulated seconds
     seed: int = 0
-    matcher: str = "hector"  # "hector" | "gmapping"
+    matcher: MatcherKind = MatcherKind.HECTOR
     use_odometry: bool = True
     fast: bool = False  # as fast as it can instead of paced to real time
     out: Path = field(default_factory=lambda: Path("out/demo"))
@@ -27,9 +28,19 @@ class DemoOptions:
     odometry_baseline: bool = True  # serial: also build the odometry-only and true-pose maps
     progress: bool = True  # progress lines on stderr
 
+    def __post_init__(self):
+        from deploy.user_errors import UsageError
+
+        try:
+            self.matcher = MatcherKind(self.matcher)  # a caller's string too
+        except ValueError:
+            raise UsageError(f"--matcher must be one of {MATCHERS}, got {self.matcher!r}") \
+                from None
+
     def as_dict(self) -> dict:
         d = asdict(self)
         d["out"] = str(self.out)
+        d["matcher"] = self.matcher.value
         return d
 
 
@@ -42,7 +53,7 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds (default %(default)s)")
     parser.add_argument("--seed", type=int, default=DemoOptions.seed,
                         help="random seed of the simulation noise (default %(default)s)")
-    parser.add_argument("--matcher", choices=MATCHERS, default=DemoOptions.matcher,
+    parser.add_argument("--matcher", choices=MATCHERS, default=DemoOptions.matcher.value,
                         help="scan matcher (default %(default)s)")
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false",
                         help="ignore wheel odometry in PositionUpdate (original Hector)")
@@ -72,8 +83,6 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
         raise UsageError(f"--robots must be >= 1, got {opts.robots}")
     if not opts.duration > 0:
         raise UsageError(f"--duration must be > 0, got {opts.duration}")
-    if opts.matcher not in MATCHERS:
-        raise UsageError(f"--matcher must be one of {MATCHERS}, got {opts.matcher!r}")
     opts.out = Path(opts.out)
     if opts.odom_alphas is not None:
         opts.odom_alphas = tuple(float(a) for a in opts.odom_alphas)

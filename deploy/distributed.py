@@ -143,7 +143,7 @@ def agent_argv(opts: DemoOptions, robot_id: str, port: int, out_dir: Path,
     argv = cli_argv("agent", "--robot", robot_id, "--world", opts.world,
                     "--fleet-size", str(opts.robots), "--seed", str(opts.seed),
                     "--duration", str(opts.duration if duration is None else duration),
-                    "--matcher", opts.matcher, "--out", str(out_dir),
+                    "--matcher", opts.matcher.value, "--out", str(out_dir),
                     "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0", *extra)
     if not opts.use_odometry:
         argv.append("--no-odom")
@@ -286,6 +286,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     from sim2d.world import load_world
 
     from . import outputs
+    from .kernels import prepare_kernels
     from .serial import mapping_config, truth_on_lattice
 
     if fleet_bodies is None:
@@ -298,6 +299,9 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     robot_ids = [r.robot_id for r in robots]
     center_toml = write_center_config(opts, out, robots, config)
     agents_dir = out / "agents"
+    # the kernels compiled once here, loaded from numba's cache by every child
+    prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
+                    if opts.progress else (lambda _line: None), fleet_bodies)
     port = free_port()
     children = ChildProcesses(out / "logs")
     wall0 = time.monotonic()

@@ -64,24 +64,27 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.config import GatingConfig, GridConfig, HectorConfig, MappingConfig
+from mapping.config import GridConfig, HectorConfig, MappingConfig
+from mapping.config_check import check_config
 from mapping.grid import TileStore
 from mapping.kummerle import kummerle_metric
 from mapping.matching import MatcherKind
 from mapping.pipeline import SerialMapper
+from mapping.presets import (  # noqa: F401 - LOG_GATE, LOG_ODOMETRY_PRIOR kept for callers
+    LOG_GATE,
+    LOG_ODOMETRY_PRIOR,
+    LOG_USABLE_RANGE,
+    real_logs,
+    with_odometry_prior,
+)
 from protocol.carmen import CarmenLog, read_carmen, read_relations
 from protocol.errors import MrmapError
 from protocol.geometry import TileGeometry
 
 from . import outputs
 
-DEFAULT_USABLE_RANGE = 30.0  # [m] intel's largest real reading is 26.4 m; see the datasets README
-LOG_GATE = (0.1, 0.05)  # [m], [rad] registration gate of a replay (see ReplayOptions)
-# Hector's odometry prior on the real logs (HectorConfig.odometry_prior_*; see log_hector):
-# sigma 1 m / 0.5 rad per matched endpoint, Cauchy scales 5 cm / 0.05 rad
-LOG_ODOMETRY_PRIOR = {"odometry_prior_translation": 1.0, "odometry_prior_angle": 0.5,
-                      "odometry_prior_translation_scale": 0.05,
-                      "odometry_prior_angle_scale": 0.05}
+# the real-log profile lives in mapping.presets (these names kept for callers)
+DEFAULT_USABLE_RANGE = LOG_USABLE_RANGE
 PROGRESS_PERIOD_S = 0.25  # wall seconds between progress bar refreshes
 
 
@@ -93,7 +96,7 @@ class ReplayError(MrmapError):
 class ReplayOptions:
     log: Path
     relations: Path | None = None
-    matcher: str = "hector"  # "hector" | "gmapping"
+    matcher: MatcherKind = MatcherKind.HECTOR
     use_odometry: bool = True
     split: int = 1  # robots the log is cut into
     serial: bool = False
@@ -111,11 +114,20 @@ class ReplayOptions:
     progress: bool = True
     odometry_prior: bool = True  # hector: LOG_ODOMETRY_PRIOR (with odometry only)
 
+    def __post_init__(self):
+        try:
+            self.matcher = MatcherKind(self.matcher)  # a caller's string too
+        except ValueError:
+            raise ReplayError(f"matcher must be hector or gmapping, got {self.matcher!r}") \
+                from None
+
     def as_dict(self) -> dict:
         d = asdict(self)
         for k, v in d.items():
             if isinstance(v, Path):
                 d[k] = str(v)
+            elif isinstance(v, MatcherKind):
+                d[k] = v.value
         return d
 
 
@@ -138,30 +150,20 @@ class ReplaySpan:
 
 
 def log_hector(hector: HectorConfig) -> HectorConfig:
-    """Hector's config for a real log: the odometry prior LOG_ODOMETRY_PRIOR on (it only
-    acts with odometry). The simulation keeps it off: on office_maze it moves the serial
-    demo from 0.0210 / 0.0355 m (avg grid distance / ATE) to 0.0217 / 0.0359 m."""
-    return replace(hector, **LOG_ODOMETRY_PRIOR)
+    """Hector's config for a real log (mapping.presets.with_odometry_prior)."""
+    return with_odometry_prior(hector)
 
 
 def replay_config(opts: ReplayOptions) -> MappingConfig:
-    """The resolved mapping config of a replay: grid from the options, one usable-range
-    cutoff for matching and registering, odometry in the prediction or not (and with it
-    hector's odometry prior, unless opts.odometry_prior is off), one registration gate for
-    both matchers."""
+    """The resolved mapping config of a replay: the real_logs preset (mapping.presets) with
+    the options' grid, usable-range cutoff, odometry prior on or off and registration gate."""
     base = MappingConfig()
-    r = float(opts.usable_range)
-    hector = replace(base.hector, usable_range=r, use_odometry=opts.use_odometry)
-    return replace(
-        base,
-        grid=GridConfig(resolution=opts.resolution, levels=opts.levels,
-                        tile_size=base.grid.tile_size),
-        hector=log_hector(hector) if opts.odometry_prior else hector,
-        gmapping=replace(base.gmapping, usable_range=r),
-        register=replace(base.register, usable_range=r),
-        gating=GatingConfig(min_distance=opts.gate_distance, min_angle=opts.gate_angle,
-                            hector_min_distance=None, hector_min_angle=None,
-                            gmapping_min_distance=None, gmapping_min_angle=None))
+    return check_config(real_logs(odometry_prior=opts.odometry_prior,
+                                  gate=(opts.gate_distance, opts.gate_angle),
+                                  usable_range=opts.usable_range,
+                                  grid=GridConfig(resolution=opts.resolution, levels=opts.levels,
+                                                  tile_size=base.grid.tile_size)),
+                        "replay mapping config")
 
 
 def split_segments(first: int, stop: int, k: int) -> tuple[tuple[int, int], ...]:
@@ -264,7 +266,8 @@ class MappingTimes:
 WARM_UP_SCANS = 3  # scans through a throwaway pipeline before the timed run
 
 
-def warm_up(span: ReplaySpan, initial_poses: dict, config: MappingConfig, matcher: str,
+def warm_up(span: ReplaySpan, initial_poses: dict, config: MappingConfig,
+            matcher: MatcherKind | str,
             use_odometry: bool) -> float:
     """Run the first few replayed scans through a throwaway SerialMapper (and map), so the
     timed run does not pay for loading the kernels; returns the seconds it took."""
@@ -277,7 +280,8 @@ def warm_up(span: ReplaySpan, initial_poses: dict, config: MappingConfig, matche
 
 
 def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingConfig,
-                       matcher: str, use_odometry: bool, progress: bool = True,
+                       matcher: MatcherKind | str, use_odometry: bool,
+                       progress: bool = True,
                        label: str = "replay") -> tuple[SerialMapper, MappingTimes]:
     """Every replayed scan through one SerialMapper; returns it and the times (pipeline time
     only: reading the log and the warm-up are excluded)."""
@@ -447,7 +451,8 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
     x, y, th = pose
     argv = cli_argv("agent", "--robot", rid, "--source", "log", "--log", str(opts.log),
                     "--log-scans", f"{seg[0]}:{seg[1]}", "--initial-pose", f"{x!r},{y!r},{th!r}",
-                    "--usable-range", repr(float(opts.usable_range)), "--matcher", opts.matcher,
+                    "--usable-range", repr(float(opts.usable_range)),
+                    "--matcher", opts.matcher.value,
                     "--gate", f"{opts.gate_distance!r},{opts.gate_angle!r}",
                     "--fast", "--out", str(agents_dir),
                     "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
@@ -592,8 +597,6 @@ def _center_argv(config_path: Path, port: int) -> list[str]:
 def run_replay(opts: ReplayOptions) -> dict:
     """Replay opts.log (serially or as processes); write the files into opts.out; return
     the report as written to report.json."""
-    if opts.matcher not in ("hector", "gmapping"):
-        raise ReplayError(f"matcher must be hector or gmapping, got {opts.matcher!r}")
     if not (math.isfinite(opts.usable_range) and opts.usable_range > 0):
         raise ReplayError(f"usable range must be a positive number, got {opts.usable_range}")
     config = replay_config(opts)

@@ -32,11 +32,12 @@ REFERENCE_KEYS = ("avg_grid_distance_m", "avg_grid_distance_cells",
 
 
 def mapping_config(opts: DemoOptions) -> MappingConfig:
-    """The resolved mapping configuration of a demo run (defaults + the options)."""
-    from dataclasses import replace
+    """The resolved mapping configuration of a demo run: the simulation preset, checked
+    (mapping.config_check); odometry in PositionUpdate is the tracker's own argument."""
+    from mapping.config_check import check_config
+    from mapping.presets import simulation
 
-    base = MappingConfig()
-    return replace(base, hector=replace(base.hector, use_odometry=opts.use_odometry))
+    return check_config(simulation(), "demo mapping config")
 
 
 def sim_config(opts: DemoOptions):

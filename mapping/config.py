@@ -38,7 +38,6 @@ class RegisterConfig:
 class HectorConfig:
     """Gauss-Newton scan matcher (Eq. 8-10), coarse to fine."""
 
-    use_odometry: bool = True  # x_hat = x_{t-1} (+) u (the paper's improvement) vs x_{t-1}
     # Gauss-Newton steps per level (hector: 1 + 3 on coarse levels, 1 + 5 on the finest);
     # a level stops early once a step is below the convergence thresholds
     iterations_coarse: int = 4

@@ -64,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false")
     parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
                         help="--source log or zenoh: hector without the real logs' odometry "
-                             "prior (deploy.replay.LOG_ODOMETRY_PRIOR)")
+                             "prior (mapping.presets.LOG_ODOMETRY_PRIOR)")
     parser.add_argument("--max-unacked", type=int, default=1,
                         help="fast mode: registrations in flight before waiting for acks")
     parser.add_argument("--drop-late", type=float, default=0.0, metavar="S",
@@ -92,63 +92,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_endpoint_arguments(parser, Role.MEMBER)
 
 
-def _with_usable_range(mapping, usable_range: float | None):
-    """The mapping config with one usable-range cutoff for matching and registering."""
-    from dataclasses import replace
-
-    if usable_range is None:
-        return mapping
-    return replace(mapping, hector=replace(mapping.hector, usable_range=usable_range),
-                   gmapping=replace(mapping.gmapping, usable_range=usable_range),
-                   register=replace(mapping.register, usable_range=usable_range))
-
-
-def _with_gate(mapping, gate: tuple[float, float] | None):
-    """The mapping config with one registration gate for every matcher."""
-    from dataclasses import replace
-
-    from mapping.config import GatingConfig
-
-    if gate is None:
-        return mapping
-    return replace(mapping, gating=GatingConfig(
-        min_distance=gate[0], min_angle=gate[1], hector_min_distance=None,
-        hector_min_angle=None, gmapping_min_distance=None, gmapping_min_angle=None))
-
-
 def agent_config(args: argparse.Namespace):
     """The AgentConfig of parsed `mrmap agent` arguments."""
     from dataclasses import replace
 
-    from mapping.config import MappingConfig
+    from mapping.config_check import check_config
     from mapping.matching import MatcherKind
+    from mapping.presets import simulation, with_gate, with_odometry_prior, with_usable_range
     from robot_agent.config import AgentConfig, SourceKind
 
-    base = MappingConfig()
+    mapping = simulation()
     if args.source in ("log", "zenoh") and args.odometry_prior:
-        from deploy.replay import log_hector
-
         # a driver's stream (a real robot, or a sim-robot showing the robot only its own
         # body) as the real logs: without the prior, a robot starting down an empty corridor
         # slid along it (serial, office_maze r2 alone: ATE 0.126 / 0.078 m on seeds 0 / 1,
         # 0.035 with it; the in-process sim sees the fleet's bodies there and keeps it off)
-        base = replace(base, hector=log_hector(base.hector))
-    return AgentConfig(
+        mapping = replace(mapping, hector=with_odometry_prior(mapping.hector))
+    mapping = with_gate(with_usable_range(mapping, args.usable_range), args.gate)
+    return check_config(AgentConfig(
         robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
         duration_s=args.duration, fast=args.fast, fleet_bodies=args.fleet_bodies,
         initial_pose=args.initial_pose,
         matcher=MatcherKind(args.matcher), use_odometry=args.use_odometry,
-        mapping=_with_gate(_with_usable_range(
-            replace(base, hector=replace(base.hector, use_odometry=args.use_odometry)),
-            args.usable_range), args.gate),
+        mapping=mapping,
         log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],
         out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late,
         start_at=args.start_at,
         idle_exit_s=args.idle_exit,
         state_dir=args.state_dir or (args.out / "state" if args.out is not None
                                      else Path.home() / ".mrmap" / "state" / args.robot),
-        outbox_max_pending=args.outbox_max, resume=args.resume)
+        outbox_max_pending=args.outbox_max, resume=args.resume), "mrmap agent")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -28,6 +28,7 @@ from deploy.netns.ledger import Accounting, MissingLedgerError, account_run, all
 from deploy.netns.probe import REPO_ROOT, probe_argv
 from deploy.netns.process import ManagedProcess
 from deploy.netns.topology import Host, Topology
+from mapping.matching import MatcherKind
 
 log = logging.getLogger("mrmap.netns")
 
@@ -42,10 +43,13 @@ class MultihostOptions:
     world: str = "office_maze"
     seed: int = 0
     duration_s: float = 40.0  # simulated seconds each driver drives (paced to real time)
-    matcher: str = "hector"
+    matcher: MatcherKind = MatcherKind.HECTOR
     fleet: str = "default"
     startup_timeout_s: float = 90.0  # per process group (numba compiles on first start)
     settle_timeout_s: float = 60.0  # after driving: wait for every registration to be applied
+
+    def __post_init__(self):
+        object.__setattr__(self, "matcher", MatcherKind(self.matcher))  # a caller's string too
 
 
 @dataclass(frozen=True)
@@ -131,7 +135,7 @@ class FleetDeployment:
         if part == "agent":
             pose = ",".join(repr(float(v)) for v in self.specs[k].start_pose)
             return self._mrmap("agent", "--robot", rid, "--source", "zenoh", *self._sim_args(),
-                               "--initial-pose", pose, "--matcher", self.opts.matcher,
+                               "--initial-pose", pose, "--matcher", self.opts.matcher.value,
                                "--out", str(self.out / host), *self._client_of_local_router())
         raise NetnsError(f"no process {name!r} in this deployment")
 
