@@ -36,9 +36,10 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from mapping.config import RegisterConfig
+from mapping.config import RegisterConfig, SensorConfig
 from mapping.grid import TileStore
 from mapping.register import register_scan, register_scans, scan_raster
+from mapping.scan_points import within_usable_range
 from protocol.messages import Scan
 
 
@@ -154,7 +155,7 @@ def time_naive(store: TileStore, scans, poses, params: RegisterConfig) -> float:
     args = (s0.angle_min, s0.angle_increment, s0.range_min, s0.range_max,
             np.float32(params.logodds_free), np.float32(params.logodds_occupied),
             np.float32(params.logodds_min), np.float32(params.logodds_max),
-            params.max_range_clear, params.usable_range, g.resolution, g.tile_size, indices,
+            params.max_range_clear, math.inf, g.resolution, g.tile_size, indices,
             origins, pools)
     _naive_register(poses[:1], ranges[:1], *args)  # compile
     t0 = time.process_time()
@@ -212,8 +213,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scans", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--synthetic", action="store_true")
-    ap.add_argument("--usable-range", type=float, default=RegisterConfig().usable_range,
-                    help="RegisterConfig.usable_range [m]: longer hits count as no-hit")
+    ap.add_argument("--usable-range", type=float, default=SensorConfig().usable_range,
+                    help="SensorConfig.usable_range [m]: longer hits count as no-hit")
     ap.add_argument("--compare", metavar="FILE",
                     help="another mapping/register.py to time side by side with this one")
     ap.add_argument("--compare-repeats", type=int, default=0,
@@ -222,8 +223,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     scans, poses, source = (synthetic_scans(args.scans) if args.synthetic
                             else recorded_scans(args.scans))
+    scans = [within_usable_range(s, args.usable_range) for s in scans]
     n = len(scans)
-    params = RegisterConfig(usable_range=args.usable_range)
+    params = RegisterConfig()
     # compile / load the kernels' cache outside the timings
     warm_up = TileStore()
     register_scan(warm_up, tuple(poses[0]), scans[0], params)
@@ -293,7 +295,7 @@ def main(argv=None) -> int:
     beams = int(scans[0].ranges.shape[0])
     fig = {
         "source": source, "scans": n, "beams": beams, "levels": store.geometry.levels,
-        "usable_range_m": params.usable_range, "max_range_clear_m": params.max_range_clear,
+        "usable_range_m": args.usable_range, "max_range_clear_m": params.max_range_clear,
         "median_range_m": round(float(np.median(np.stack([s.ranges for s in scans]))), 3),
         "scans_per_s": round(n / warm, 1),
         "us_per_scan": round(warm / n * 1e6, 2),

@@ -15,6 +15,16 @@ def _logodds(p: float) -> float:
 
 
 @dataclass(frozen=True)
+class SensorConfig:
+    """The lidar as the mapping uses it: the one place of the usable range. Readings at or
+    beyond it are no-hit beams for matching and registering alike; it is applied once, to
+    each scan where it enters (mapping.scan_points.within_usable_range lowers its
+    range_max), so no stage keeps its own copy."""
+
+    usable_range: float = 30.0  # [m]
+
+
+@dataclass(frozen=True)
 class GridConfig:
     resolution: float = 0.05  # finest cell [m]
     levels: int = 3  # level l has cells of resolution * 2**l
@@ -30,7 +40,6 @@ class RegisterConfig:
     logodds_min: float = -10.0
     logodds_max: float = 10.0
     max_range_clear: float = 8.0  # no-hit beams clear free space up to this distance [m]
-    usable_range: float = 30.0  # ranges beyond this are treated as no-hit [m]
     fill_gap: float = 0.1  # adjacent beams whose ends are closer bound one free triangle [m]
 
 
@@ -48,7 +57,6 @@ class HectorConfig:
     convergence_angle: float = 2e-3  # [rad] ... below this ends the level
     decimate_coarse: bool = True  # coarse level l uses every 2**l-th endpoint
     min_points: int = 10  # fewer hit endpoints: no match, the guess is returned
-    usable_range: float = 30.0  # [m] ranges beyond this are not matched
     # Rescue of a poor match (real logs: scans whose stamp, hence odometry, is off by up to
     # ~30 deg, stale odometry): a match scoring below rescue_below_score is retried from the
     # guess turned by each rescue_angles [rad], from the constant-velocity guess and from the
@@ -96,7 +104,6 @@ class GMappingConfig:
     free_cell_check: bool = True
     max_evaluations: int = 400  # hard cap on score evaluations per scan
     min_points: int = 10
-    usable_range: float = 30.0  # [m]
     # gmapping's likelihoodSkip (lskip): score only every (likelihood_skip + 1)-th beam
     likelihood_skip: int = 0
     # True: a candidate whose cell behind (away from the sensor) is occupied too is matched at
@@ -143,6 +150,7 @@ class GatingConfig:
 
 @dataclass(frozen=True)
 class MappingConfig:
+    sensor: SensorConfig = field(default_factory=SensorConfig)
     grid: GridConfig = field(default_factory=GridConfig)
     register: RegisterConfig = field(default_factory=RegisterConfig)
     hector: HectorConfig = field(default_factory=HectorConfig)

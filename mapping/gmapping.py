@@ -149,7 +149,7 @@ def match_gmapping(store: TileStore, scan: Scan, guess,
         angle_increment *= skip + 1
     x, y, t, score, converged, evaluations, cov = _match(
         ranges, (angle_min, angle_increment, float(scan.range_min),
-                 hit_limit(scan, params.usable_range)),
+                 hit_limit(scan)),
         numbers, (packed.base, packed.triple, packed.row_shift, packed.rows, packed.cols),
         packed.origin, store.levels[0].cell_size, gx, gy, gt)
     return MatchResult(pose=(x, y, t), covariance=cov, score=score, converged=converged,

@@ -65,7 +65,6 @@ class HectorMatcher:
         self.params = params
         self._numbers = _numbers(params)
         self._prior_weights = _prior_weights(params)
-        self._usable_range = float(params.usable_range)
 
     def match(self, store: TileStore, scan: Scan, guess, prior=None,
               levels_used: int | None = None) -> MatchResult:
@@ -79,7 +78,7 @@ class HectorMatcher:
             anchor, weights = (float(prior[0]), float(prior[1]), float(prior[2])), \
                 self._prior_weights
         x, y, t, score, converged, iterations, cov = _match_levels(
-            ranges, _scan_numbers(scan, self._usable_range), self._numbers,
+            ranges, _scan_numbers(scan), self._numbers,
             tuple([g.index for g in levels]), tuple([g.prob for g in levels]),
             tuple([(g.tx0, g.ty0) for g in levels]), levels[0].tile_size,
             levels[0].cell_size, gx, gy, gt, anchor, weights)
@@ -87,9 +86,9 @@ class HectorMatcher:
                            iterations=iterations)
 
 
-def _scan_numbers(scan: Scan, usable_range: float):
+def _scan_numbers(scan: Scan):
     return (float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
-            hit_limit(scan, usable_range))
+            hit_limit(scan))
 
 
 _NO_PRIOR = (0.0, 0.0, 0.0, 0.0)

@@ -22,6 +22,7 @@ from .errors import MappingError
 from .grid import TileStore
 from .matching import MatcherKind
 from .register import register_scan
+from .scan_points import within_usable_range
 from .tracking import RobotTracker, TrackStep
 
 
@@ -81,6 +82,7 @@ class SerialMapper:
                                 f"(known: {', '.join(self._trackers)})")
         counters = self.counters[robot_id]
         counters.captured += 1
+        scan = within_usable_range(scan, self.config.sensor.usable_range)
         step = tracker.step(self.store, scan, odom_pose)
         if step.match is not None:
             counters.optimized += 1
@@ -122,6 +124,7 @@ class GatedPoseMapper:
         last = self._last_registered.get(robot_id)
         gate = self.config.gating
         if last is None or _moved(last, pose, gate.min_distance, gate.min_angle):
+            scan = within_usable_range(scan, self.config.sensor.usable_range)
             register_scan(self.store, pose, scan, self.config.register)
             self._last_registered[robot_id] = pose
             counters.registered += 1

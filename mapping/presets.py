@@ -41,10 +41,7 @@ def with_usable_range(config: MappingConfig, usable_range: float | None) -> Mapp
     it is)."""
     if usable_range is None:
         return config
-    r = float(usable_range)
-    return replace(config, hector=replace(config.hector, usable_range=r),
-                   gmapping=replace(config.gmapping, usable_range=r),
-                   register=replace(config.register, usable_range=r))
+    return replace(config, sensor=replace(config.sensor, usable_range=float(usable_range)))
 
 
 def with_gate(config: MappingConfig, gate: tuple[float, float] | None) -> MappingConfig:

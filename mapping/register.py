@@ -2,12 +2,13 @@
 level of a TileStore as clamped log-odds updates.
 
 What a scan does to a level (the hector rule: each cell updated at most once per scan):
-- a hit (range_min <= r < range_max and r < usable_range) puts `logodds_occupied` on the cell
+- a hit (range_min <= r < range_max) puts `logodds_occupied` on the cell
   that holds its end point;
 - cells the beams saw through get `logodds_free` once, however many beams crossed them;
 - a cell that is both gets only the occupied update ("occupied wins", as hector's
   updateSetOccupied undoes the free mark of the same scan);
-- a no-hit beam (r >= range_max, or r >= usable_range) clears free space up to
+- a no-hit beam (r >= range_max; the sensor's usable range is already in range_max, see
+  mapping.config.SensorConfig) clears free space up to
   min(r, range_max, max_range_clear); an invalid beam (r < range_min, NaN) does nothing;
   the end cell of a beam is never marked free (the traversed cells are the ones before it);
 - values are clamped to [logodds_min, logodds_max]; `prob` is refreshed for the changed
@@ -340,7 +341,7 @@ class ScanRaster:
                                    f"[{params.logodds_min}, {params.logodds_max}]")
             self.params = np.array([params.logodds_free, params.logodds_occupied,
                                     params.logodds_min, params.logodds_max,
-                                    params.max_range_clear, params.usable_range, fill_gap],
+                                    params.max_range_clear, fill_gap],
                                    dtype=np.float64)
             self._params_key = key
             for ver in self.state_versions:  # clamp bits are relative to the clamps
@@ -531,8 +532,7 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, bea
     ey = beam[_B_EY]
     lens = beam[_B_LEN]
     max_range_clear = params[4]
-    usable = params[5]
-    fill_gap = params[6] / c0
+    fill_gap = params[5] / c0
     n = ranges.shape[0]
     ct = math.cos(th)
     st = math.sin(th)
@@ -546,7 +546,7 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, bea
         r = ranges[k]
         length = 0.0
         if r >= range_min:  # False for NaN: an invalid beam stays at the sensor
-            if r < range_max and r < usable:
+            if r < range_max:
                 length = r
             else:
                 length = min(min(r, range_max), max_range_clear)
@@ -603,7 +603,7 @@ def _raster_scan(x, y, th, ranges, range_min, range_max, c0, closed, params, bea
     e0 = extents[0]
     for k in range(n):
         r = ranges[k]
-        if r >= range_min and r < range_max and r < usable:
+        if r >= range_min and r < range_max:
             ci = math.floor(ex[k])
             cj = math.floor(ey[k])
             ob[cj * s0 + (ci >> 6)] |= _ONE << np.uint64(ci & 63)

@@ -2,10 +2,13 @@
 
 A beam counts as a hit when range_min <= r < min(range_max, usable_range) and r is finite;
 no-hit beams carry no endpoint (they only clear free space, which RegisterScan handles).
+The sensor's usable range is put into the scan once where it enters the mapping
+(`within_usable_range`), so the stages read range_max alone.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -22,6 +25,14 @@ def scan_endpoints(scan: Scan, usable_range: float = math.inf) -> np.ndarray:
     n = endpoints_kernel(ranges, float(scan.angle_min), float(scan.angle_increment),
                          float(scan.range_min), hit_limit(scan, usable_range), out)
     return out[:n]
+
+
+def within_usable_range(scan: Scan, usable_range: float) -> Scan:
+    """The scan with range_max lowered to the usable range [m] (mapping.config.SensorConfig),
+    the same object when it is not above it."""
+    if scan.range_max <= usable_range:
+        return scan
+    return dataclasses.replace(scan, range_max=float(usable_range))
 
 
 def hit_limit(scan: Scan, usable_range: float = math.inf) -> float:

@@ -182,7 +182,7 @@ class RobotTracker:
         """Endpoints of this scan, computed once per scan (PLICP and _remember both ask)."""
         if self._points_of is not scan:
             self._points_of = scan
-            self._cur = scan_endpoints(scan, self.gmapping.usable_range)
+            self._cur = scan_endpoints(scan)
         return self._cur
 
 

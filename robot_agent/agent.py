@@ -24,6 +24,7 @@ import numpy as np
 import zenoh
 
 from mapping.grid import TileStore
+from mapping.scan_points import within_usable_range
 from mapping.se2 import between, compose
 from mapping.tracking import RobotTracker
 from protocol import keys
@@ -366,7 +367,7 @@ def _make_source(config: AgentConfig):
         if config.log_path is None:
             raise AgentError(f"robot {config.robot_id}: the log source needs a log path")
         return LogSource(config.log_path, config.log_first, config.log_stop,
-                         usable_range=config.mapping.register.usable_range,
+                         usable_range=config.mapping.sensor.usable_range,
                          pace=0.0 if config.fast else 1.0)
     return ZenohRawSource(config.robot_id, idle_timeout_s=config.idle_exit_s)
 
@@ -542,6 +543,7 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             reg_link.put(encode(reg))
 
     install_budget = None if config.fast else INSTALLS_PER_SCAN
+    usable_range = config.mapping.sensor.usable_range
     resend_due()  # an earlier boot's pending registrations go out first
     ready = result.center_tiles_at_start > 0  # the query gave a map to match against
 
@@ -553,6 +555,9 @@ def _track_loop(config, source, make_tracker, replica, acks, pose_pub, truth_pub
             if source.finished:
                 break
             continue
+        scan = within_usable_range(frame.scan, usable_range)  # the sensor's range, once
+        if scan is not frame.scan:
+            frame = replace(frame, scan=scan)
         if result.scans == 0 and not isinstance(source, SimSource):
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency

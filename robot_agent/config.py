@@ -44,7 +44,7 @@ class AgentConfig:
     drain_timeout_s: float = 10.0  # at the end, wait this long for the last acks
     query_timeout_s: float = 10.0
     # log source: scans [log_first, log_stop) of log_path; the usable-range cutoff is
-    # mapping.register.usable_range; fast replays as fast as acks allow, else real time
+    # mapping.sensor.usable_range; fast replays as fast as acks allow, else real time
     log_path: Path | None = None
     log_first: int = 0
     log_stop: int | None = None

@@ -136,7 +136,7 @@ def test_center_config_round_trips_through_toml(tmp_path):
     ({"tile_max_rate_hz": -5.0}, "tile_max_rate_hz"),
     ({"queue_capacity": 1.5}, "queue_capacity"),
     ({"grid": {"levels": 0}}, "grid.levels"),
-    ({"register": {"usable_range": "far"}}, "register.usable_range"),
+    ({"register": {"max_range_clear": "far"}}, "register.max_range_clear"),
     ({"fleet": "a/b"}, "fleet id"),
     ({"robots": [{"id": "r 0"}]}, r"robots\[0\]: id"),
     ({"robots": [{"id": "r0", "pose": [0, 0, 0]}]}, r"robots\[0\]: unknown keys \['pose'\]"),

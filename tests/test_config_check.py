@@ -23,8 +23,9 @@ def test_defaults_pass_and_round_trip():
     ({"grid": {"resolution": 0}}, "grid.resolution: input should be greater than 0"),
     ({"gird": {}}, "gird: unknown key"),
     ({"hector": {"decimate_coarse": 1}}, "hector.decimate_coarse: input should be a valid bool"),
-    ({"register": {"usable_range": float("nan")}}, "register.usable_range"),
-    ({"register": {"usable_range": -1.0}}, "register.usable_range"),
+    ({"sensor": {"usable_range": float("nan")}}, "sensor.usable_range"),
+    ({"sensor": {"usable_range": -1.0}}, "sensor.usable_range"),
+    ({"register": {"usable_range": 30.0}}, "register.usable_range: unknown key"),
     ({"hector": {"rescue_angles": ["a"]}}, "hector.rescue_angles.0"),
     ({"gating": {"hector_min_distance": "x"}}, "gating.hector_min_distance"),
 ])

@@ -98,17 +98,33 @@ def test_no_hit_beam_clears_up_to_max_range_clear():
         ...???""")
 
 
-def test_no_hit_clears_at_most_to_range_max_and_usable_range_is_no_hit():
+def test_no_hit_clears_at_most_to_range_max():
     st = store()
-    params = RegisterConfig(max_range_clear=8.0, usable_range=2.5)
+    params = RegisterConfig(max_range_clear=8.0)
     register_scan(st, (0.5, 2.5, 0.0), scan([4.0], range_max=4.0), params)  # no hit at 4
-    register_scan(st, (0.5, 0.5, 0.0), scan([3.0], range_max=10.0), params)  # beyond usable
+    register_scan(st, (0.5, 0.5, 0.0), scan([3.0], range_max=3.0), params)  # no hit at 3
     assert draw(st, 0, 0, 0, 6, 5) == table("""
         ??????
         ??????
         ....??
         ??????
         ...???""")
+
+
+def test_a_reading_beyond_the_usable_range_is_a_no_hit_at_it():
+    """The sensor's usable range (SensorConfig) lowers range_max where a scan enters: a
+    reading beyond it is a no-hit beam clearing up to it, for RegisterScan and matching."""
+    from mapping.scan_points import scan_endpoints, within_usable_range
+
+    beyond = within_usable_range(scan([3.0, 1.0], range_max=10.0), 2.5)
+    assert beyond.range_max == 2.5
+    assert within_usable_range(beyond, 5.0) is beyond
+    assert scan_endpoints(beyond).shape == (1, 2)  # the 1 m hit only
+    got, want = store(), store()
+    register_scan(got, (0.5, 0.5, 0.0), beyond, RegisterConfig())
+    register_scan(want, (0.5, 0.5, 0.0), scan([2.5, 1.0], range_max=2.5), RegisterConfig())
+    assert draw(got, 0, 0, 0, 6, 5) == draw(want, 0, 0, 0, 6, 5)
+    assert draw(got, 0, 0, 0, 6, 5) != draw(store(), 0, 0, 0, 6, 5)
 
 
 def test_invalid_beams_do_nothing():
@@ -358,7 +374,7 @@ def test_tiles_spanned_by_a_row_but_not_reached_are_not_allocated():
     angs = [math.atan2(y - sy, x - sx) for x, y in ends]
     rngs = [math.hypot(x - sx, y - sy) for x, y in ends]
     sc = scan(rngs, angs[0], angs[1] - angs[0], 0.1, 100.0)
-    register_scan(st, (sx, sy, 0.0), sc, RegisterConfig(usable_range=100.0), fill_gap=0.0)
+    register_scan(st, (sx, sy, 0.0), sc, RegisterConfig(), fill_gap=0.0)
     tiles = st.all_tiles()
     assert (0, 0, 0) in tiles and (0, 2, 0) in tiles and (0, 6, 0) in tiles
     assert (0, 1, 0) not in tiles
