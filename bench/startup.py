@@ -37,8 +37,8 @@ def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float) 
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache / "numba"),
            "MRMAP_CACHE_DIR": str(cache / "routes"), "PYTHONPATH": str(ROOT)}
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "demo", "--robots", str(robots),
-                             "--duration", "60", "--out", str(out)], cwd=ROOT, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "mrmap.deploy.cli", "demo", "--robots",
+                             str(robots), "--duration", "60", "--out", str(out)], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     found, messages, tail = None, {}, []
     try:

@@ -26,12 +26,12 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from mapping.config import GridConfig, RegisterConfig
-from mapping.config_check import config_from_dict
-from mapping.errors import MappingError
-from protocol import keys
-from protocol.errors import KeyExprError
-from protocol.messages import Pose2
+from mrmap.mapping.config import GridConfig, RegisterConfig
+from mrmap.mapping.config_check import config_from_dict
+from mrmap.mapping.errors import MappingError
+from mrmap.protocol import keys
+from mrmap.protocol.errors import KeyExprError
+from mrmap.protocol.messages import Pose2
 
 from .errors import CenterError
 

@@ -11,7 +11,7 @@ import time
 
 import zenoh
 
-from protocol import keys
+from mrmap.protocol import keys
 
 from .stats import CenterCounters
 

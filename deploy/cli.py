@@ -72,7 +72,7 @@ def build_parser(load: str | None = None) -> argparse.ArgumentParser:
 
 
 def _module(module: str):
-    return importlib.import_module(f"deploy.commands.{module}")
+    return importlib.import_module(f"mrmap.deploy.commands.{module}")
 
 
 def log_level(args: argparse.Namespace) -> int:
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mrmap {args.command}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # one handler: a user error is one line, a bug its traceback
-        from deploy.user_errors import user_error_text
+        from mrmap.deploy.user_errors import user_error_text
 
         text = user_error_text(exc)
         if text is None:

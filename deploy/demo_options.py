@@ -6,8 +6,8 @@ import argparse
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from deploy.commands._process import positive_float, positive_int
-from mapping.matching import MatcherKind
+from mrmap.deploy.commands._process import positive_float, positive_int
+from mrmap.mapping.matching import MatcherKind
 
 MATCHERS = tuple(k.value for k in MatcherKind)
 
@@ -29,7 +29,7 @@ class DemoOptions:
     progress: bool = True  # progress lines on stderr
 
     def __post_init__(self):
-        from deploy.user_errors import UsageError
+        from mrmap.deploy.user_errors import UsageError
 
         try:
             self.matcher = MatcherKind(self.matcher)  # a caller's string too
@@ -74,7 +74,7 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:
     """DemoOptions from parsed arguments; fields a parser lacks keep their defaults."""
-    from deploy.user_errors import UsageError
+    from mrmap.deploy.user_errors import UsageError
 
     base = DemoOptions()
     values = {k: getattr(args, k) for k in base.as_dict() if hasattr(args, k)}

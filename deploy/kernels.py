@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from deploy.demo_options import DemoOptions
+from mrmap.deploy.demo_options import DemoOptions
 
 FIRST_RUN_NOTE = ("compiling kernels, first run only (about a minute on 2 cores; later runs "
                   "load them in seconds)")
@@ -21,12 +21,12 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
     batch kernel, the matcher's, the replica's paths and the lidar caster; `say` gets one
     line before and one after. fleet_bodies: as the agents will simulate (the whole fleet's
     routes are then planned and memoized here). Returns the seconds it took."""
-    from center.config import CenterConfig
-    from center.server import warm_up as warm_center
-    from mapping.matching import MatcherKind
-    from robot_agent.agent import warm_up as warm_agent
-    from robot_agent.config import AgentConfig
-    from robot_agent.sources import SimSource
+    from mrmap.center.config import CenterConfig
+    from mrmap.center.server import warm_up as warm_center
+    from mrmap.mapping.matching import MatcherKind
+    from mrmap.robot_agent.agent import warm_up as warm_agent
+    from mrmap.robot_agent.config import AgentConfig
+    from mrmap.robot_agent.sources import SimSource
 
     say(f"[demo] {FIRST_RUN_NOTE}")
     t0 = time.monotonic()

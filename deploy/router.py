@@ -43,7 +43,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
-from deploy.zenoh_config import config_value
+from mrmap.deploy.zenoh_config import config_value
 
 RELINK_AFTER_S = 4.0  # no router session this long, with the upstream reachable: reopen
 POLL_S = 0.5

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-from protocol.errors import MrmapError
+from mrmap.protocol.errors import MrmapError
 
 
 class UsageError(MrmapError):

@@ -10,15 +10,15 @@ from pathlib import Path
 
 import zenoh
 
-from deploy.user_errors import zenoh_error_text
-from protocol.endpoints import (
+from mrmap.deploy.user_errors import zenoh_error_text
+from mrmap.protocol.endpoints import (
     MODES,
     Role,
     check_endpoints,
     endpoints_from_args,
     zenoh_config_json,
 )
-from protocol.errors import EndpointConfigError
+from mrmap.protocol.errors import EndpointConfigError
 
 
 def config_file_json(path: str | Path, mode: str | None = None, connect=(), listen=(),

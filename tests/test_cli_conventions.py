@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from deploy.cli import build_parser, log_level
-from deploy.distributed import free_port
+from mrmap.deploy.cli import build_parser, log_level
+from mrmap.deploy.distributed import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 LONG_RUNNING = ["demo", "center", "agent", "router", "sim-robot", "replay", "faults"]
@@ -31,7 +31,7 @@ def test_log_level_and_quiet_on_long_running_commands(command):
 def test_rust_log_shows_zenoh_own_log():
     port = free_port()
     env = {**os.environ, "RUST_LOG": "info", "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", "router", "--listen",
+    proc = subprocess.Popen([sys.executable, "-m", "mrmap.deploy.cli", "router", "--listen",
                              f"tcp/127.0.0.1:{port}", "--relink-after", "0"], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

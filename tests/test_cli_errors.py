@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from deploy.cli import main
-from deploy.distributed import free_port
+from mrmap.deploy.cli import main
+from mrmap.deploy.distributed import free_port
 
 DATA = Path(__file__).parent / "data"
-MRMAP = [sys.executable, "-m", "deploy.cli"]
+MRMAP = [sys.executable, "-m", "mrmap.deploy.cli"]
 
 
 def _one_line(capsys, command: str) -> str:
@@ -105,8 +105,8 @@ def test_replay_checks_relations_before_the_replay(tmp_path, capsys):
 
 def test_client_without_router_waits_then_connects(tmp_path, caplog):
     """A client whose router is absent says so once and retries, then runs when it comes."""
-    from deploy.commands.sim_robot import run_sim_robot
-    from protocol.endpoints import zenoh_config_json
+    from mrmap.deploy.commands.sim_robot import run_sim_robot
+    from mrmap.protocol.endpoints import zenoh_config_json
 
     port = free_port()
     conf = zenoh_config_json("client", connect=[f"tcp/127.0.0.1:{port}"])

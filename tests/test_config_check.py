@@ -3,9 +3,9 @@ type or value is refused by its dotted name."""
 
 import pytest
 
-from mapping.config import GridConfig, HectorConfig, MappingConfig
-from mapping.config_check import check_config, config_from_dict
-from mapping.errors import MappingError
+from mrmap.mapping.config import GridConfig, HectorConfig, MappingConfig
+from mrmap.mapping.config_check import check_config, config_from_dict
+from mrmap.mapping.errors import MappingError
 
 
 def test_defaults_pass_and_round_trip():

@@ -31,7 +31,7 @@ def test_bounded_above_and_met(name):
 
 
 def test_version_flag(capsys):
-    from deploy.cli import main
+    from mrmap.deploy.cli import main
 
     with pytest.raises(SystemExit) as exc:
         main(["--version"])

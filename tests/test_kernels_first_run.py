@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from deploy.demo_options import DemoOptions
-from deploy.kernels import FIRST_RUN_NOTE, prepare_kernels
-from deploy.serial import mapping_config
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.kernels import FIRST_RUN_NOTE, prepare_kernels
+from mrmap.deploy.serial import mapping_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,7 +27,7 @@ def test_the_demo_prepares_kernels_before_starting_children():
     """The order in the source of run_distributed_demo: prepare, then the first child."""
     import inspect
 
-    from deploy import distributed
+    from mrmap.deploy import distributed
 
     src = inspect.getsource(distributed.run_distributed_demo)
     assert src.index("prepare_kernels(") < src.index('children.start("center"')

@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from mapping.config import RegisterConfig
-from mapping.grid import TileStore
-from mapping.register import register_scan, register_scans
-from protocol.geometry import TileGeometry
-from protocol.messages import Scan
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scan, register_scans
+from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.messages import Scan
 
 FREE = RegisterConfig().logodds_free
 OCC = RegisterConfig().logodds_occupied
@@ -114,7 +114,7 @@ def test_no_hit_clears_at_most_to_range_max():
 def test_a_reading_beyond_the_usable_range_is_a_no_hit_at_it():
     """The sensor's usable range (SensorConfig) lowers range_max where a scan enters: a
     reading beyond it is a no-hit beam clearing up to it, for RegisterScan and matching."""
-    from mapping.scan_points import scan_endpoints, within_usable_range
+    from mrmap.mapping.scan_points import scan_endpoints, within_usable_range
 
     beyond = within_usable_range(scan([3.0, 1.0], range_max=10.0), 2.5)
     assert beyond.range_max == 2.5
@@ -333,7 +333,7 @@ def test_full_turn_scan_fills_around_the_sensor():
 
 
 def test_bad_pose_is_rejected():
-    from mapping.errors import MappingError
+    from mrmap.mapping.errors import MappingError
     with pytest.raises(MappingError):
         register_scan(store(), (np.nan, 0.0, 0.0), scan([1.0]))
 
@@ -355,7 +355,7 @@ def test_saturated_tiles_are_not_republished():
 
 
 def test_inputs_are_not_mutated_and_bad_fill_gap_is_rejected():
-    from mapping.errors import MappingError
+    from mrmap.mapping.errors import MappingError
     sc = scan([3.0, 2.0, np.nan])
     copy = sc.ranges.copy()
     register_scan(store(), (0.5, 2.5, 0.0), sc)

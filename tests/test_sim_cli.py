@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.cli import main
-from protocol import mapserver
-from protocol.tum import read_tum
+from mrmap.deploy.cli import main
+from mrmap.protocol import mapserver
+from mrmap.protocol.tum import read_tum
 
 DATA = Path(__file__).parent / "data"
 
@@ -60,8 +60,8 @@ def test_record_scans_and_cache(tmp_path, monkeypatch):
 
 def test_mrmap_sim_odometry_noise_default_is_the_library_one():
     """One reading of Eq. 12's b everywhere: `mrmap sim` defaults to the library's (variance)."""
-    from deploy.cli import build_parser
-    from sim2d.config import NoiseForm, OdometryNoiseConfig
+    from mrmap.deploy.cli import build_parser
+    from mrmap.sim2d.config import NoiseForm, OdometryNoiseConfig
 
     args = build_parser("sim").parse_args(["sim"])
     assert NoiseForm(args.odometry_noise) is OdometryNoiseConfig().form is NoiseForm.VARIANCE

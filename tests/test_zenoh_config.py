@@ -5,10 +5,10 @@ import json
 
 import pytest
 
-from deploy.router import upstream_tcp_endpoints
-from deploy.zenoh_config import config_file_json, config_from_args, config_value
-from protocol.endpoints import Role, add_endpoint_arguments
-from protocol.errors import EndpointConfigError
+from mrmap.deploy.router import upstream_tcp_endpoints
+from mrmap.deploy.zenoh_config import config_file_json, config_from_args, config_value
+from mrmap.protocol.endpoints import Role, add_endpoint_arguments
+from mrmap.protocol.errors import EndpointConfigError
 
 JSON5 = """// a zenoh config, json5 style
 {

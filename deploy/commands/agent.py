@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from deploy.commands._process import gate_thresholds
+from mrmap.deploy.commands._process import gate_thresholds
 
 SWITCH_INTERVAL_S = 0.0005
 
@@ -28,7 +28,7 @@ def _scan_range(text: str) -> tuple[int, int | None]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.endpoints import Role, add_endpoint_arguments
+    from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
     parser.add_argument("--robot", required=True, help="robot id, e.g. r0")
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
@@ -96,10 +96,10 @@ def agent_config(args: argparse.Namespace):
     """The AgentConfig of parsed `mrmap agent` arguments."""
     from dataclasses import replace
 
-    from mapping.config_check import check_config
-    from mapping.matching import MatcherKind
-    from mapping.presets import simulation, with_gate, with_odometry_prior, with_usable_range
-    from robot_agent.config import AgentConfig, SourceKind
+    from mrmap.mapping.config_check import check_config
+    from mrmap.mapping.matching import MatcherKind
+    from mrmap.mapping.presets import simulation, with_gate, with_odometry_prior, with_usable_range
+    from mrmap.robot_agent.config import AgentConfig, SourceKind
 
     mapping = simulation()
     if args.source in ("log", "zenoh") and args.odometry_prior:
@@ -126,9 +126,9 @@ def agent_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.zenoh_config import config_from_args
-    from protocol.errors import MrmapError
-    from robot_agent.agent import run_agent
+    from mrmap.deploy.zenoh_config import config_from_args
+    from mrmap.protocol.errors import MrmapError
+    from mrmap.robot_agent.agent import run_agent
 
     from ._process import setup_logging, stop_on_signals
 

@@ -8,11 +8,11 @@ import math
 import sys
 from pathlib import Path
 
-from deploy.commands._process import gate_thresholds, positive_int
+from mrmap.deploy.commands._process import gate_thresholds, positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from deploy.replay import DEFAULT_USABLE_RANGE
+    from mrmap.deploy.replay import DEFAULT_USABLE_RANGE
 
     parser.add_argument("log", type=Path, help="CARMEN log (FLASER/ROBOTLASER1/ODOM; .gz ok)")
     parser.add_argument("--relations", type=Path, default=None, metavar="FILE",
@@ -76,9 +76,9 @@ def summary_lines(report: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.replay import LOG_GATE, ReplayOptions, run_replay
-    from deploy.user_errors import UsageError
-    from protocol.errors import MrmapError
+    from mrmap.deploy.replay import LOG_GATE, ReplayOptions, run_replay
+    from mrmap.deploy.user_errors import UsageError
+    from mrmap.protocol.errors import MrmapError
 
     if args.split < 1:
         print(f"mrmap replay: --split must be >= 1, got {args.split}", file=sys.stderr)
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"mrmap replay: --max-scans must be >= 1, got {args.max_scans}", file=sys.stderr)
         return 2
     if args.relations is not None:
-        from protocol.carmen import read_relations
+        from mrmap.protocol.carmen import read_relations
 
         # a bad file fails now, not after the whole replay
         if len(read_relations(args.relations)) == 0:

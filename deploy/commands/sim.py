@@ -8,8 +8,8 @@ import sys
 
 
 def add_arguments(p) -> None:
-    from deploy.commands._process import positive_float, positive_int
-    from sim2d.config import NoiseForm, OdometryNoiseConfig
+    from mrmap.deploy.commands._process import positive_float, positive_int
+    from mrmap.sim2d.config import NoiseForm, OdometryNoiseConfig
 
     p.add_argument("--world", default="office_maze",
                    help="bundled world name (office_maze, box), a .world file, or a ROS "
@@ -36,10 +36,10 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     import dataclasses
 
-    from protocol.errors import MrmapError
-    from sim2d.clock import Pacing
-    from sim2d.config import NoiseForm, OdometryNoiseConfig, SimConfig
-    from sim2d.runner import run_sim
+    from mrmap.protocol.errors import MrmapError
+    from mrmap.sim2d.clock import Pacing
+    from mrmap.sim2d.config import NoiseForm, OdometryNoiseConfig, SimConfig
+    from mrmap.sim2d.runner import run_sim
 
     if args.robots < 1 or args.duration <= 0:
         print("mrmap sim: --robots must be >= 1 and --duration > 0", file=sys.stderr)
