@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 from mrmap.deploy.demo_options import DemoOptions
 
-FIRST_RUN_NOTE = ("compiling kernels, first run only (about a minute on 2 cores; later runs "
+FIRST_RUN_NOTE = ("compiling kernels, first run only (a minute or more on 2 cores; later runs "
                   "load them in seconds)")
 
 
