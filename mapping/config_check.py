@@ -39,6 +39,9 @@ RANGES: dict[str, dict[str, float]] = {
     "HectorConfig.rescue_below_score": {"ge": 0.0, "le": 1.0},
     "CenterConfig.stats_period_s": {"gt": 0.0},
     "CenterConfig.queue_capacity": {"ge": 1},
+    "AgentTuning.view_every_scans": {"ge": 1},
+    "AgentTuning.installs_per_scan": {"ge": 1},
+    "AgentTuning.tile_channel_samples": {"ge": 1},
 }
 _NON_NEGATIVE = re.compile(r"(_s|_hz|_range|_distance|_capacity|_size|_points|_inliers"
                            r"|_evaluations|_step|_margin|_shift|_translation|_angle)$"

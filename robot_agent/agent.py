@@ -38,19 +38,12 @@ from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .registration_sender import AckInbox, RegistrationLink, RegistrationSender, open_outbox
-from .replica import INSTALLS_PER_SCAN, MapReplica
+from .replica import MapReplica
 from .source import Source
 from .sources import Frame, SimSource, ZenohRawSource
-from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
+from .tile_subscriptions import TileSubscriptions
 
 log = logging.getLogger("mrmap.agent")
-# every-tile samples held for the matching thread until the robot's first look (then the
-# tiles of its view, one channel each); beyond, the oldest go (a newer version of a tile
-# supersedes them). <= 35 MB
-TILE_CHANNEL_SAMPLES = 2048
-# the robot's view (the tiles it subscribes to) is taken from every this many scans: it
-# changes with tiles of 3.2 m, and taking it cost ~0.2 ms a scan with 12 agents on 2 cores
-VIEW_EVERY_SCANS = 4
 
 
 @dataclass
@@ -166,8 +159,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
         # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
         # matching thread (MapReplica.apply_pending); those before the query are in its reply
         # fast mode: no wall-clock hold on a tile (one wall second is many sim ones)
-        tile_subs = TileSubscriptions(session, fleet, TILE_CHANNEL_SAMPLES,
-                                      install_period_s=0.0 if config.fast else INSTALL_PERIOD_S)
+        tuning = config.tuning
+        tile_subs = TileSubscriptions(session, fleet, tuning.tile_channel_samples,
+                                      install_period_s=0.0 if config.fast
+                                      else tuning.install_period_s)
         subs = [
                 session.liveliness().declare_subscriber(
                     keys.alive_center_key(fleet),
@@ -445,7 +440,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
                 stop: threading.Event) -> None:
     """Per frame: acks and resends, tile installs, PositionUpdate + Optimization, publish,
     and a registration when the gate says so; at the end, wait for the last acks."""
-    install_budget = None if config.fast else INSTALLS_PER_SCAN
+    install_budget = None if config.fast else config.tuning.installs_per_scan
     usable_range = config.mapping.sensor.usable_range
     warm_on_first_frame = source.warm_up_scan() is None
     sender.resend_due()  # an earlier boot's pending registrations go out first
@@ -476,7 +471,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         ready = ready or sender.acked > 0
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         pose = tuple(float(v) for v in step.pose)
-        if result.scans % VIEW_EVERY_SCANS == 1:
+        if result.scans % config.tuning.view_every_scans == 1:
             replica.look_at(pose, frame.scan)
         result.scans += 1
         result.optimized += step.match is not None

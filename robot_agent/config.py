@@ -11,6 +11,25 @@ from mrmap.mapping.matching import MatcherKind
 from mrmap.protocol.messages import Pose2
 
 
+@dataclass(frozen=True)
+class AgentTuning:
+    """The agent loop's tuning (the replica's and the tile channels' own rules, with their
+    measurements, stay in robot_agent/replica.py and tile_subscriptions.py)."""
+
+    # every-tile samples held for the matching thread until the robot's first look (then
+    # the tiles of its view, one channel each); beyond, the oldest go (a newer version of a
+    # tile supersedes them). <= 35 MB
+    tile_channel_samples: int = 2048
+    # the robot's view (the tiles it subscribes to) is taken every this many scans: it
+    # changes with tiles of 3.2 m, and taking it cost ~0.2 ms a scan with 12 agents on 2 cores
+    view_every_scans: int = 4
+    # paced runs: center tiles installed per scan at most, each tile's channel taken from
+    # at most every install_period_s [s] (fast runs: no limit; see replica.INSTALLS_PER_SCAN
+    # and tile_subscriptions.INSTALL_PERIOD_S for what was measured)
+    installs_per_scan: int = 8
+    install_period_s: float = 0.5
+
+
 class SourceKind(Enum):
     SIM = "sim"  # an in-process sim2d body (its own Simulation with only this robot)
     ZENOH = "zenoh"  # raw scan/odom topics from a driver (`mrmap sim-robot` or hardware)
@@ -63,6 +82,7 @@ class AgentConfig:
     outbox_max_pending: int = 20_000  # beyond: the oldest pending registration is dropped
     # on start, ask the center for the pose it last registered for this robot and start there
     resume: bool = True
+    tuning: AgentTuning = field(default_factory=AgentTuning)
 
     @property
     def waits_for_acks(self) -> bool:

@@ -40,3 +40,20 @@ def test_a_resolved_config_out_of_range_is_refused():
     bad = replace(MappingConfig(), hector=replace(HectorConfig(), iterations_fine=-2))
     with pytest.raises(MappingError, match="hector.iterations_fine"):
         check_config(bad, "resolved")
+
+
+def test_agent_tuning_defaults_are_the_modules_measured_ones():
+    """The agent loop's tuning lives in its config; its defaults are the replica's and the
+    tile channels' documented constants, and a bad one is refused by name."""
+    from mrmap.robot_agent.config import AgentConfig, AgentTuning
+    from mrmap.robot_agent.replica import INSTALLS_PER_SCAN
+    from mrmap.robot_agent.tile_subscriptions import INSTALL_PERIOD_S
+
+    tuning = AgentConfig("r0").tuning
+    assert tuning == AgentTuning()
+    assert (tuning.installs_per_scan, tuning.install_period_s) == (INSTALLS_PER_SCAN,
+                                                                   INSTALL_PERIOD_S)
+    check_config(AgentConfig("r0"), "agent")
+    with pytest.raises(MappingError, match="tuning.view_every_scans"):
+        config_from_dict(AgentConfig, {"robot_id": "r0", "tuning": {"view_every_scans": "4"}},
+                         "agent")
