@@ -87,7 +87,7 @@ def _open_text(path: Path):
         with path.open("rb") as f:
             magic = f.read(2)
     except OSError as exc:
-        raise FormatError(f"{path}: cannot open log: {exc}") from None
+        raise FormatError(f"{path}: cannot open: {exc}") from None
     if magic == b"\x1f\x8b":
         return gzip.open(path, "rt", encoding="latin-1", newline=None)
     return path.open("rt", encoding="latin-1", newline=None)

@@ -90,7 +90,11 @@ def run(args: argparse.Namespace) -> int:
         from mrmap.protocol.carmen import read_relations
 
         # a bad file fails now, not after the whole replay
-        if len(read_relations(args.relations)) == 0:
+        try:
+            relations = read_relations(args.relations)
+        except MrmapError as e:
+            raise UsageError(f"--relations: {e}") from None
+        if len(relations) == 0:
             raise UsageError(f"--relations {args.relations}: no relations in it (one "
                              "'t_i t_j dx dy dz droll dpitch dyaw' per line)")
     gate = args.gate or LOG_GATE
