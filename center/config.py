@@ -15,6 +15,9 @@ TOML layout::
 
     [register]                   # optional: mapping.config.RegisterConfig fields
 
+    [limits]                     # optional: center.plausibility.PlausibilityLimits fields
+    max_extent_m = 10000.0       # a pose beyond +-this [m] is refused
+
     [[robots]]
     id = "r0"
     initial_pose = [1.0, 2.0, 0.0]   # x [m], y [m], theta [rad]
@@ -34,6 +37,7 @@ from mrmap.protocol.errors import KeyExprError
 from mrmap.protocol.messages import Pose2
 
 from .errors import CenterError
+from .plausibility import PlausibilityLimits
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,7 @@ class CenterConfig:
     queue_capacity: int = 100_000  # registrations waiting for the writer; beyond: refused
     grid: GridConfig = field(default_factory=GridConfig)
     register: RegisterConfig = field(default_factory=RegisterConfig)
+    limits: PlausibilityLimits = field(default_factory=PlausibilityLimits)
 
     @property
     def robot_ids(self) -> frozenset[str]:
@@ -74,6 +79,8 @@ class CenterConfig:
         lines += ["", "[register]"]
         lines += [f"{f.name} = {getattr(self.register, f.name)!r}"
                   for f in fields(self.register)]
+        lines += ["", "[limits]"]
+        lines += [f"{f.name} = {getattr(self.limits, f.name)!r}" for f in fields(self.limits)]
         for r in self.robots:
             x, y, th = r.initial_pose
             lines += ["", "[[robots]]", f"id = {_toml_str(r.robot_id)}",

@@ -142,7 +142,10 @@ def config_from_dict(cls: type[T], raw: dict, name: str = "config") -> T:
         validated = _model(cls).model_validate(raw)
     except ValidationError as exc:
         raise MappingError(_text(exc, name)) from None
-    return _build(cls, _as_values(validated), raw)
+    try:
+        return _build(cls, _as_values(validated), raw)
+    except (TypeError, ValueError) as exc:  # a dataclass's own __post_init__ check
+        raise MappingError(f"{name}: {exc}") from None
 
 
 def _as_values(model: BaseModel) -> dict:
