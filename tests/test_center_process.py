@@ -23,6 +23,8 @@ from mrmap.protocol import keys
 from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.messages import Registration, Scan, Stats
 
+pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
+
 FLEET = "default"
 
 
