@@ -28,6 +28,7 @@ def test_log_level_and_quiet_on_long_running_commands(command):
     assert log_level(parse(base + ["-v"])) == logging.DEBUG
 
 
+@pytest.mark.integration  # a real router process
 def test_rust_log_shows_zenoh_own_log():
     port = free_port()
     env = {**os.environ, "RUST_LOG": "info", "PYTHONPATH": str(ROOT)}

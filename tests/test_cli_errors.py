@@ -70,6 +70,7 @@ def test_bad_arguments_refused_at_parse_time(capsys, argv):
     _one_line(capsys, argv[0])
 
 
+@pytest.mark.integration  # a real Zenoh session
 def test_center_on_a_port_in_use(tmp_path, capsys):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -103,6 +104,7 @@ def test_replay_checks_relations_before_the_replay(tmp_path, capsys):
     assert not (tmp_path / "o" / "report.json").exists()
 
 
+@pytest.mark.integration  # a real router process and Zenoh client
 def test_client_without_router_waits_then_connects(tmp_path, caplog):
     """A client whose router is absent says so once and retries, then runs when it comes."""
     from mrmap.deploy.commands.sim_robot import run_sim_robot

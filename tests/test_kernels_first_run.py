@@ -24,13 +24,14 @@ def test_prepare_kernels_says_what_it_does():
 
 
 def test_the_demo_prepares_kernels_before_starting_children():
-    """The order in the source of run_distributed_demo: prepare, then the first child."""
+    """The order in the source of run_distributed_demo: prepare, then the fleet (the center
+    and the agents, deploy.fleet.run_fleet)."""
     import inspect
 
     from mrmap.deploy import distributed
 
     src = inspect.getsource(distributed.run_distributed_demo)
-    assert src.index("prepare_kernels(") < src.index('children.start("center"')
+    assert src.index("prepare_kernels(") < src.index("run_fleet(")
 
 
 @pytest.mark.slow
