@@ -19,6 +19,7 @@ from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
 from mrmap.protocol import keys
 from mrmap.protocol.errors import KeyExprError, MrmapError, shown
 from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.session_wait import connect_endpoints, open_waiting
 
 from .admission import admission_of
 from .config import CenterConfig
@@ -27,6 +28,7 @@ from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
 from .plausibility import PlausibilityCheck
 from .stats import CenterCounters
+from .stats_query import declare_stats_queryable
 from .wal import CenterWal, LastRegistrations
 from .writer import MapWriter, TileCache
 
@@ -223,7 +225,9 @@ def run_center(conf_json5: str, config: CenterConfig,
             except zenoh.ZError:
                 return  # the subscriber was undeclared: the channel is closed
 
-    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+    zconf = zenoh.Config.from_json5(conf_json5)
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:  # a client: waits
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
@@ -259,6 +263,7 @@ def run_center(conf_json5: str, config: CenterConfig,
 
         last_queryable = session.declare_queryable(
             keys.robots_wildcard_key(fleet, keys.KeyKind.LAST), on_last_query)
+        stats_queryable = declare_stats_queryable(session, fleet, counters, inbox)
         roster_sub = session.liveliness().declare_subscriber(
             keys.alive_robots_wildcard_key(fleet), roster.on_token, history=True)
         token = session.liveliness().declare_token(keys.alive_center_key(fleet))
@@ -281,6 +286,7 @@ def run_center(conf_json5: str, config: CenterConfig,
             roster_sub.undeclare()
             queryable.undeclare()
             last_queryable.undeclare()
+            stats_queryable.undeclare()
             requests.put(None)
             responder.join(timeout=5)
             if wal is not None:

@@ -32,7 +32,6 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from mrmap.protocol.endpoints import parse_json5
 from mrmap.protocol.keys import fleet_prefix
 
 from .certs import CENTER, ROUTER, VIEWER, Fleet, load_fleet
@@ -47,7 +46,7 @@ BOTH = ("ingress", "egress")
 
 def with_access_control(conf_json: str, certs_dir: str | Path) -> str:
     """A secure router's config text plus the access control of the fleet in `certs_dir`."""
-    conf = parse_json5(conf_json)
+    conf = json.loads(conf_json)  # the session config is JSON (protocol.endpoints, zenoh)
     conf["access_control"] = access_control(load_fleet(certs_dir))
     return json.dumps(conf, indent=2)
 

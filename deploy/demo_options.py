@@ -6,7 +6,10 @@ import argparse
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-MATCHERS = ("hector", "gmapping")
+from mrmap.deploy.commands._process import positive_float, positive_int
+from mrmap.mapping.matching import MatcherKind
+
+MATCHERS = tuple(k.value for k in MatcherKind)
 
 
 @dataclass
@@ -15,7 +18,7 @@ class DemoOptions:
     robots: int = 3
     duration: float = 120.0  # simulated seconds
     seed: int = 0
-    matcher: str = "hector"  # "hector" | "gmapping"
+    matcher: MatcherKind = MatcherKind.HECTOR
     use_odometry: bool = True
     fast: bool = False  # as fast as it can instead of paced to real time
     out: Path = field(default_factory=lambda: Path("out/demo"))
@@ -29,24 +32,34 @@ class DemoOptions:
     # every process with --secure (the distributed demo only)
     secure: Path | None = None
 
+    def __post_init__(self):
+        from mrmap.deploy.user_errors import UsageError
+
+        try:
+            self.matcher = MatcherKind(self.matcher)  # a caller's string too
+        except ValueError:
+            raise UsageError(f"--matcher must be one of {MATCHERS}, got {self.matcher!r}") \
+                from None
+
     def as_dict(self) -> dict:
         d = asdict(self)
         d["out"] = str(self.out)
         if self.secure is not None:
             d["secure"] = str(self.secure)
+        d["matcher"] = self.matcher.value
         return d
 
 
 def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", default=DemoOptions.world,
                         help="sim2d world name or file (default %(default)s)")
-    parser.add_argument("--robots", type=int, default=DemoOptions.robots,
+    parser.add_argument("--robots", type=positive_int, default=DemoOptions.robots,
                         help="number of robots (default %(default)s)")
-    parser.add_argument("--duration", type=float, default=DemoOptions.duration,
+    parser.add_argument("--duration", type=positive_float, default=DemoOptions.duration,
                         help="simulated seconds (default %(default)s)")
     parser.add_argument("--seed", type=int, default=DemoOptions.seed,
                         help="random seed of the simulation noise (default %(default)s)")
-    parser.add_argument("--matcher", choices=MATCHERS, default=DemoOptions.matcher,
+    parser.add_argument("--matcher", choices=MATCHERS, default=DemoOptions.matcher.value,
                         help="scan matcher (default %(default)s)")
     parser.add_argument("--no-odom", dest="use_odometry", action="store_false",
                         help="ignore wheel odometry in PositionUpdate (original Hector)")
@@ -64,24 +77,24 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="odometry noise alpha1..alpha4 (default: the paper's values)")
     parser.add_argument("--no-baseline", dest="odometry_baseline", action="store_false",
                         help="serial: skip the reference maps (odometry alone, true poses)")
-    parser.add_argument("--quiet", dest="progress", action="store_false",
+    parser.add_argument("-q", "--quiet", dest="progress", action="store_false",
                         help="no progress lines on stderr")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:
     """DemoOptions from parsed arguments; fields a parser lacks keep their defaults."""
+    from mrmap.deploy.user_errors import UsageError
+
     base = DemoOptions()
     values = {k: getattr(args, k) for k in base.as_dict() if hasattr(args, k)}
     opts = DemoOptions(**values)
     if opts.robots < 1:
-        raise SystemExit(f"--robots must be >= 1, got {opts.robots}")
+        raise UsageError(f"--robots must be >= 1, got {opts.robots}")
     if not opts.duration > 0:
-        raise SystemExit(f"--duration must be > 0, got {opts.duration}")
-    if opts.matcher not in MATCHERS:
-        raise SystemExit(f"--matcher must be one of {MATCHERS}, got {opts.matcher!r}")
+        raise UsageError(f"--duration must be > 0, got {opts.duration}")
     opts.out = Path(opts.out)
     if opts.odom_alphas is not None:
         opts.odom_alphas = tuple(float(a) for a in opts.odom_alphas)
         if len(opts.odom_alphas) != 4 or min(opts.odom_alphas) < 0:
-            raise SystemExit(f"--odom-noise needs 4 values >= 0, got {opts.odom_alphas}")
+            raise UsageError(f"--odom-noise needs 4 values >= 0, got {opts.odom_alphas}")
     return opts

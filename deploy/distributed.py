@@ -142,7 +142,7 @@ def agent_argv(opts: DemoOptions, robot_id: str, port: int, out_dir: Path,
     argv = cli_argv("agent", "--robot", robot_id, "--world", opts.world,
                     "--fleet-size", str(opts.robots), "--seed", str(opts.seed),
                     "--duration", str(opts.duration if duration is None else duration),
-                    "--matcher", opts.matcher, "--out", str(out_dir),
+                    "--matcher", opts.matcher.value, "--out", str(out_dir),
                     "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0", *extra)
     if not opts.use_odometry:
         argv.append("--no-odom")
@@ -257,6 +257,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
 
     from . import outputs
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
+    from .kernels import prepare_kernels
     from .serial import mapping_config, truth_on_lattice
 
     if fleet_bodies is None:
@@ -283,6 +284,9 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
             print(watch.line(len(robots), elapsed), file=sys.stderr, flush=True)
             next_line[0] = time.monotonic() + PROGRESS_PERIOD_S
 
+    # the kernels compiled once here, loaded from numba's cache by every child
+    prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
+                    if opts.progress else (lambda _line: None), fleet_bodies)
     budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
     run = run_fleet(out, center_toml,
                     {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},

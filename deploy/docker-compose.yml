@@ -16,8 +16,10 @@
 # control generated from the fleet (a robot writes only under its own id). On a single
 # trusted host, drop the `--secure /certs` arguments and use tcp/ endpoints instead.
 # deploy/netns/ runs the same topology without Docker (`mrmap faults`), one network
-# namespace per host. This file is written in the YAML subset tests/test_compose.py reads
-# (no anchors, no flow mappings, no mappings inside sequences), so it repeats itself.
+# namespace per host. Every client waits for its host's router to be healthy (it accepts
+# TCP on 7447) and restarts on failure; a client started early also waits and retries by
+# itself. zenoh-client.json5 beside this file is a sample --zenoh-config for a robot host's
+# clients.
 name: mrmap
 
 services:
@@ -39,12 +41,21 @@ services:
       certs:
         condition: service_completed_successfully
     networks: ["wireless"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
     command: ["mrmap", "router", "--listen", "tls/0.0.0.0:7447", "--secure", "/certs"]
 
   center:
     image: mrmap:latest
     network_mode: "service:fleet-router"
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     volumes: ["map:/data", "certs:/certs:ro"]
     configs: ["center_toml"]
     stop_signal: SIGTERM
@@ -57,8 +68,17 @@ services:
   robot0-router:
     image: mrmap:latest
     volumes: ["certs:/certs:ro"]
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     networks: ["wireless"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
     command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
               "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
 
@@ -66,7 +86,10 @@ services:
     image: mrmap:latest
     network_mode: "service:robot0-router"
     volumes: ["certs:/certs:ro"]
-    depends_on: ["robot0-router"]
+    depends_on:
+      robot0-router:
+        condition: service_healthy
+    restart: on-failure
     command: ["mrmap", "sim-robot", "--robot", "r0", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
@@ -74,7 +97,12 @@ services:
   robot0-agent:
     image: mrmap:latest
     network_mode: "service:robot0-router"
-    depends_on: ["robot0-router", "robot0-driver"]
+    depends_on:
+      robot0-router:
+        condition: service_healthy
+      robot0-driver:
+        condition: service_started
+    restart: on-failure
     volumes: ["robot0-data:/var/lib/mrmap", "certs:/certs:ro"]
     # the zenoh source needs the known initial pose (office_maze's given robot r0)
     command: ["mrmap", "agent", "--robot", "r0", "--source", "zenoh",
@@ -84,8 +112,17 @@ services:
   robot1-router:
     image: mrmap:latest
     volumes: ["certs:/certs:ro"]
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     networks: ["wireless"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
     command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
               "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
 
@@ -93,7 +130,10 @@ services:
     image: mrmap:latest
     network_mode: "service:robot1-router"
     volumes: ["certs:/certs:ro"]
-    depends_on: ["robot1-router"]
+    depends_on:
+      robot1-router:
+        condition: service_healthy
+    restart: on-failure
     command: ["mrmap", "sim-robot", "--robot", "r1", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
@@ -101,7 +141,12 @@ services:
   robot1-agent:
     image: mrmap:latest
     network_mode: "service:robot1-router"
-    depends_on: ["robot1-router", "robot1-driver"]
+    depends_on:
+      robot1-router:
+        condition: service_healthy
+      robot1-driver:
+        condition: service_started
+    restart: on-failure
     volumes: ["robot1-data:/var/lib/mrmap", "certs:/certs:ro"]
     # the zenoh source needs the known initial pose (office_maze's given robot r1)
     command: ["mrmap", "agent", "--robot", "r1", "--source", "zenoh",
@@ -111,8 +156,17 @@ services:
   robot2-router:
     image: mrmap:latest
     volumes: ["certs:/certs:ro"]
-    depends_on: ["fleet-router"]
+    depends_on:
+      fleet-router:
+        condition: service_healthy
+    restart: on-failure
     networks: ["wireless"]
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
     command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
               "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
 
@@ -120,7 +174,10 @@ services:
     image: mrmap:latest
     network_mode: "service:robot2-router"
     volumes: ["certs:/certs:ro"]
-    depends_on: ["robot2-router"]
+    depends_on:
+      robot2-router:
+        condition: service_healthy
+    restart: on-failure
     command: ["mrmap", "sim-robot", "--robot", "r2", "--world", "office_maze",
               "--fleet-size", "3", "--seed", "0", "--duration", "0",
               "--mode", "client", "--connect", "tls/127.0.0.1:7447", "--secure", "/certs"]
@@ -128,7 +185,12 @@ services:
   robot2-agent:
     image: mrmap:latest
     network_mode: "service:robot2-router"
-    depends_on: ["robot2-router", "robot2-driver"]
+    depends_on:
+      robot2-router:
+        condition: service_healthy
+      robot2-driver:
+        condition: service_started
+    restart: on-failure
     volumes: ["robot2-data:/var/lib/mrmap", "certs:/certs:ro"]
     # the zenoh source needs the known initial pose (office_maze's given robot r2)
     command: ["mrmap", "agent", "--robot", "r2", "--source", "zenoh",

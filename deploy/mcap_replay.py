@@ -128,18 +128,15 @@ def _take(robot: RecordedRobot, what: str, data: bytes) -> None:
 def replay_recording(path: Path, out: Path, matcher: str = "hector",
                      use_odometry: bool = True) -> dict:
     """Re-run the serial pipeline on a recording; write the outputs; return the report."""
-    from dataclasses import replace
-
-    from mrmap.mapping.config import MappingConfig
     from mrmap.mapping.matching import MatcherKind
     from mrmap.mapping.pipeline import SerialMapper
+    from mrmap.mapping.presets import simulation
 
     from . import outputs
     from .serial import store_for
 
     robots = read_recording(Path(path))
-    base = MappingConfig()
-    config = replace(base, hector=replace(base.hector, use_odometry=use_odometry))
+    config = simulation()
     store = store_for(config.grid)
     mapper = SerialMapper(store, {rid: r.initial_pose() for rid, r in robots.items()},
                           MatcherKind(matcher), use_odometry, config)

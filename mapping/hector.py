@@ -67,7 +67,6 @@ class HectorMatcher:
         self.params = params
         self._numbers = _numbers(params)
         self._prior_weights = _prior_weights(params)
-        self._usable_range = float(params.usable_range)
         self._levels = _LevelArrays()
         # (angle_min, angle_increment, range_min, range_max) of the last scan
         self._scan_layout: tuple = (math.nan,) * 4
@@ -95,7 +94,7 @@ class HectorMatcher:
                 scan.range_max != self._scan_layout[3]:
             self._scan_layout = (scan.angle_min, scan.angle_increment, scan.range_min,
                                  scan.range_max)
-            self._scan_numbers = _scan_numbers(scan, self._usable_range)
+            self._scan_numbers = _scan_numbers(scan)
         stats = self.level_stats
         if stats.shape[1] < len(indices):
             stats = self.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
@@ -127,9 +126,9 @@ class _LevelArrays:
         return self._arrays
 
 
-def _scan_numbers(scan: Scan, usable_range: float):
+def _scan_numbers(scan: Scan):
     return (float(scan.angle_min), float(scan.angle_increment), float(scan.range_min),
-            hit_limit(scan, usable_range))
+            hit_limit(scan))
 
 
 _NO_PRIOR = (0.0, 0.0, 0.0, 0.0)

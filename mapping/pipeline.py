@@ -22,6 +22,7 @@ from .gating import RegistrationGate
 from .grid import TileStore
 from .matching import MatcherKind
 from .register import register_scan
+from .scan_points import within_usable_range
 from .tracking import RobotTracker, TrackStep
 
 
@@ -87,6 +88,7 @@ class SerialMapper:
                                 f"(known: {', '.join(self._trackers)})")
         counters = self.counters[robot_id]
         counters.captured += 1
+        scan = within_usable_range(scan, self.config.sensor.usable_range)
         step = tracker.step(self.store, scan, odom_pose)
         if step.match is not None:
             counters.optimized += 1
@@ -128,6 +130,7 @@ class GatedPoseMapper:
         counters = self.counters[robot_id]
         counters.captured += 1
         if self._gates[robot_id].should_register(pose):
+            scan = within_usable_range(scan, self.config.sensor.usable_range)
             register_scan(self.store, pose, scan, self.config.register)
             counters.registered += 1
         self._stamps[robot_id].append(float(scan.stamp))

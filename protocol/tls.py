@@ -81,9 +81,10 @@ def secure_config_json(conf_json: str, certs_dir: str | Path, identity: str,
                        router: bool = False) -> str:
     """`secure_config` on json text (what `protocol.endpoints.zenoh_config_json` returns);
     e.g. a viewer: ``secure_config_json(zenoh_config_json("client", [ep]), DIR, "viewer")``."""
-    from .endpoints import parse_json5
-
-    conf = parse_json5(conf_json)
+    try:
+        conf = json.loads(conf_json)
+    except ValueError as e:
+        raise EndpointConfigError(f"--secure: the session config is not JSON ({e})") from None
     return json.dumps(secure_config(conf, certs_dir, identity, router), indent=2)
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import zenoh
 
 from mrmap.mapping.grid import TileStore
+from mrmap.mapping.scan_points import within_usable_range
 from mrmap.mapping.tracking import RobotTracker
 from mrmap.mapping.warm_up import stand_in_scan, warm_kernels, writable
 from mrmap.protocol import keys
@@ -31,26 +32,20 @@ from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Tile
 from mrmap.protocol.se2 import between, compose
+from mrmap.protocol.session_wait import connect_endpoints, open_waiting
 from mrmap.protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
 from .errors import AgentError
 from .registration_sender import AckInbox, RegistrationLink, RegistrationSender, open_outbox
-from .replica import INSTALLS_PER_SCAN, MapReplica
+from .replica import MapReplica
 from .scan_stream import RawFrameStream, ScanStream, ViewerStreams
 from .source import Source
 from .sources import Frame, SimSource, ZenohRawSource
-from .tile_subscriptions import INSTALL_PERIOD_S, TileSubscriptions
+from .tile_subscriptions import TileSubscriptions
 
 log = logging.getLogger("mrmap.agent")
-# every-tile samples held for the matching thread until the robot's first look (then the
-# tiles of its view, one channel each); beyond, the oldest go (a newer version of a tile
-# supersedes them). <= 35 MB
-TILE_CHANNEL_SAMPLES = 2048
-# the robot's view (the tiles it subscribes to) is taken from every this many scans: it
-# changes with tiles of 3.2 m, and taking it cost ~0.2 ms a scan with 12 agents on 2 cores
-VIEW_EVERY_SCANS = 4
 
 
 @dataclass
@@ -161,13 +156,17 @@ def run_agent(conf_json5: str, config: AgentConfig,
     pauses = CollectorPauses()
     g = config.mapping.grid
     t_start = time.monotonic()
-    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    zconf = zenoh.Config.from_json5(conf_json5)
+    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:
         acks = AckInbox(rid)
         # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
         # matching thread (MapReplica.apply_pending); those before the query are in its reply
         # fast mode: no wall-clock hold on a tile (one wall second is many sim ones)
-        tile_subs = TileSubscriptions(session, fleet, TILE_CHANNEL_SAMPLES,
-                                      install_period_s=0.0 if config.fast else INSTALL_PERIOD_S)
+        tuning = config.tuning
+        tile_subs = TileSubscriptions(session, fleet, tuning.tile_channel_samples,
+                                      install_period_s=0.0 if config.fast
+                                      else tuning.install_period_s)
         subs = [
                 session.liveliness().declare_subscriber(
                     keys.alive_center_key(fleet),
@@ -186,7 +185,12 @@ def run_agent(conf_json5: str, config: AgentConfig,
         token = session.liveliness().declare_token(keys.alive_robot_key(fleet, rid))
         try:
             deadline = time.monotonic() + config.center_wait_s
+            said_waiting = False
             while not stop.is_set() and not _center_alive(session, fleet):
+                if not said_waiting:  # once, with where it looks
+                    log.warning("robot %s: waiting for the center (fleet %s, via %s)", rid,
+                                fleet, where)
+                    said_waiting = True
                 if time.monotonic() > deadline:
                     log.warning("robot %s: no center after %.0f s; starting anyway", rid,
                                 config.center_wait_s)
@@ -273,7 +277,7 @@ def _make_source(config: AgentConfig) -> Source:
         if config.log_path is None:
             raise AgentError(f"robot {config.robot_id}: the log source needs a log path")
         return LogSource(config.log_path, config.log_first, config.log_stop,
-                         usable_range=config.mapping.register.usable_range,
+                         usable_range=config.mapping.sensor.usable_range,
                          pace=0.0 if config.fast else 1.0,
                          topics=RobotTopics(config.robot_id, config.ros.scan_topic,
                                             config.ros.odom_topic),
@@ -437,7 +441,8 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
                 stop: threading.Event) -> None:
     """Per frame: acks and resends, tile installs, PositionUpdate + Optimization, publish,
     and a registration when the gate says so; at the end, wait for the last acks."""
-    install_budget = None if config.fast else INSTALLS_PER_SCAN
+    install_budget = None if config.fast else config.tuning.installs_per_scan
+    usable_range = config.mapping.sensor.usable_range
     warm_on_first_frame = source.warm_up_scan() is None
     sender.resend_due()  # an earlier boot's pending registrations go out first
     ready = result.center_tiles_at_start > 0  # the query gave a map to match against
@@ -449,6 +454,9 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
             if source.finished:
                 break
             continue
+        scan = within_usable_range(frame.scan, usable_range)  # the sensor's range, once
+        if scan is not frame.scan:
+            frame = replace(frame, scan=scan)
         if result.scans == 0 and warm_on_first_frame:
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency
@@ -464,7 +472,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         ready = ready or sender.acked > 0
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         pose = tuple(float(v) for v in step.pose)
-        if result.scans % VIEW_EVERY_SCANS == 1:
+        if result.scans % config.tuning.view_every_scans == 1:
             replica.look_at(pose, frame.scan)
         result.scans += 1
         result.optimized += step.match is not None

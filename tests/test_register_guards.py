@@ -116,7 +116,7 @@ def test_a_batch_failing_at_scan_k_wrote_scans_before_it_only_and_the_next_ones_
 def test_a_scan_too_wide_for_the_scratch_masks_is_refused():
     from mrmap.mapping.config import RegisterConfig
 
-    params = RegisterConfig(usable_range=1e6, max_range_clear=1e6)
+    params = RegisterConfig(max_range_clear=1e6)  # the usable range: the scan's 1e6 range_max
     scan = Scan(0.0, -1.0, 0.5, 0.0, 1e6, np.array([1e5, 9e5, 1e5, 5e5, 1e5], np.float32))
     store = TileStore(TileGeometry())
     with pytest.raises(RegisterError, match="spanning"):

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from mrmap.protocol.endpoints import config_from_args
+    from mrmap.deploy.zenoh_config import config_from_args
     from mrmap.protocol.errors import MrmapError
 
     from ..router import run_router

@@ -2,12 +2,13 @@
 level of a TileStore as clamped log-odds updates.
 
 What a scan does to a level (the hector rule: each cell updated at most once per scan):
-- a hit (range_min <= r < range_max and r < usable_range) puts `logodds_occupied` on the cell
+- a hit (range_min <= r < range_max) puts `logodds_occupied` on the cell
   that holds its end point;
 - cells the beams saw through get `logodds_free` once, however many beams crossed them;
 - a cell that is both gets only the occupied update ("occupied wins", as hector's
   updateSetOccupied undoes the free mark of the same scan);
-- a no-hit beam (r >= range_max, or r >= usable_range) clears free space up to
+- a no-hit beam (r >= range_max; the sensor's usable range is already in range_max, see
+  mapping.config.SensorConfig) clears free space up to
   min(r, range_max, max_range_clear); an invalid beam (r < range_min, NaN) does nothing;
   the end cell of a beam is never marked free (the traversed cells are the ones before it);
 - values are clamped to [logodds_min, logodds_max]; `prob` is refreshed for the changed

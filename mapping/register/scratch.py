@@ -179,11 +179,13 @@ class ScanRaster:
                                    f"[{params.logodds_min}, {params.logodds_max}]")
             self.params = np.array([params.logodds_free, params.logodds_occupied,
                                     params.logodds_min, params.logodds_max,
-                                    params.max_range_clear, params.usable_range, fill_gap],
+                                    params.max_range_clear, math.inf, fill_gap],
                                    dtype=np.float64)
             self._params_key = key
             # (usable_range, max_range_clear) [m] as floats: RegisterScan's reach check
-            self.reach_params = (float(params.usable_range), float(params.max_range_clear))
+            # the usable-range slot is infinite: the sensor's usable range is already in
+            # each scan's range_max (mapping.config.SensorConfig)
+            self.reach_params = (math.inf, float(params.max_range_clear))
             for ver in self.state_versions:  # clamp bits are relative to the clamps
                 ver[:] = -1
 
