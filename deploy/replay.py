@@ -110,6 +110,7 @@ class ReplayOptions:
     initial_poses_from: Path | None = None  # TUM of a single-robot run (--split)
     progress: bool = True
     odometry_prior: bool = True  # hector: LOG_ODOMETRY_PRIOR (with odometry only)
+    loop_closure: bool = True  # serial: mapping.loop_pipeline (the distributed replay: not yet)
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -278,12 +279,19 @@ def warm_up(span: ReplaySpan, initial_poses: dict, config: MappingConfig, matche
 
 def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingConfig,
                        matcher: str, use_odometry: bool, progress: bool = True,
-                       label: str = "replay") -> tuple[SerialMapper, MappingTimes]:
-    """Every replayed scan through one SerialMapper; returns it and the times (pipeline time
-    only: reading the log and the warm-up are excluded)."""
+                       label: str = "replay", loops=None) -> tuple[SerialMapper, MappingTimes]:
+    """Every replayed scan through one SerialMapper (a LoopClosingMapper with loops, a
+    LoopClosureConfig); returns it and the times (pipeline time only: reading the log and
+    the warm-up are excluded)."""
     warm_up_s = warm_up(span, initial_poses, config, matcher, use_odometry)
     store = store_for(config.grid)
-    mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
+    if loops is None:
+        mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
+    else:
+        from mapping.loop_pipeline import LoopClosingMapper
+
+        mapper = LoopClosingMapper(store, initial_poses, MatcherKind(matcher), use_odometry,
+                                   config, loops)
     scans = span.log.scans
     odom = [tuple(row) for row in span.log.scan_odom.tolist()]  # plain floats, once
     order = interleaved_order(span)
@@ -334,6 +342,24 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
     return poses, source
 
 
+def _loop_closure_report(opts: ReplayOptions, span: ReplaySpan, mapper) -> dict:
+    """The loop closer's counters; robot_<id>.online.tum (the live poses) beside the
+    optimized robot_<id>.tum, and with relations the live trajectory's metric."""
+    from protocol.tum import write_tum
+
+    online = mapper.online_trajectories()
+    for rid, (stamps, poses) in online.items():
+        write_tum(Path(opts.out) / f"robot_{rid}.online.tum", stamps, poses,
+                  header=f"mrmap replay: robot {rid} as estimated live (before loop closure)")
+    out = {"loop_closure": mapper.summary()}
+    if opts.relations is not None:
+        rel = span_relations(read_relations(opts.relations), span.stamps)
+        stamps = np.concatenate([t[0] for t in online.values()])
+        poses = np.concatenate([t[1] for t in online.values()])
+        out["kummerle_online"] = kummerle_metric(stamps, poses, rel)
+    return out
+
+
 def _read_back(path: Path):
     from protocol.tum import read_tum
 
@@ -345,10 +371,17 @@ def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
     if initial is None:
         initial, initial_source = initial_poses_for(span, opts, config)
     label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(initial)}"
+    loops = None
+    if opts.loop_closure:
+        from mapping.loop_closure import LoopClosureConfig
+
+        loops = LoopClosureConfig()
     mapper, times = run_serial_mapping(span, initial, config, opts.matcher,
-                                       opts.use_odometry, opts.progress, label)
+                                       opts.use_odometry, opts.progress, label, loops)
     trajectories = mapper.trajectories()
     report = finish(opts, span, mapper.store, trajectories, mapper.counters, config)
+    if loops is not None:
+        report.update(_loop_closure_report(opts, span, mapper))
     n = span.stop - span.first
     report.update({
         "mode": "serial",

@@ -111,6 +111,16 @@ class RobotTracker:
         self._remember(scan, odom)
         return TrackStep(self.pose, self.gate.should_register(self.pose), match)
 
+    def reframe(self, correction) -> None:
+        """Move the tracker into a corrected map frame: correction (x [m], y [m], theta
+        [rad]) maps an old-frame pose p to correction (+) p (a loop closure moved the map).
+        The odometry reference stays: it lives in the odometry frame."""
+        self.pose = _compose(correction, self.pose)
+        self._previous = _compose(correction, self._previous)
+        last = self.gate.last_registered
+        if last is not None:
+            self.gate.last_registered = _compose(correction, last)
+
     def _check_slide(self, store: TileStore, scan: Scan, guess, match: MatchResult,
                      prior) -> MatchResult:
         """A match far from a measured prediction against the prediction refined on the

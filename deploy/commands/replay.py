@@ -23,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ignore the log's odometry in PositionUpdate (original Hector)")
     parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
                         help="hector without the odometry prior in its Gauss-Newton steps")
+    parser.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
+                        help="serial: no pose graph / loop closure (the mapping as before)")
     parser.add_argument("--split", type=int, default=1, metavar="K",
                         help="cut the log into K time-disjoint segments replayed at once as K "
                              "robots, each starting at its pose in the single-robot run")
@@ -62,7 +64,8 @@ def summary_lines(report: dict) -> list[str]:
     lines = [f"{report['mode']} replay of {report['log']}: {report['scans_replayed']} scans "
              f"({_fmt(report.get('log_seconds'), 1)} s of log), "
              f"{_fmt(report.get('scans_per_s'), 0)} scans/s"]
-    for key, what in (("kummerle", "mapping"), ("kummerle_intra", "  within a robot"),
+    for key, what in (("kummerle", "mapping"), ("kummerle_online", "  live (no loops)"),
+                      ("kummerle_intra", "  within a robot"),
                       ("kummerle_inter", "  across robots"),
                       ("kummerle_odometry", "odometry alone")):
         k = report.get(key)
@@ -92,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         first_scan=args.first_scan, max_scans=args.max_scans, out=args.out,
         usable_range=args.usable_range, resolution=args.resolution, levels=args.levels,
         initial_poses_from=args.initial_poses_from, progress=args.progress,
-        odometry_prior=args.odometry_prior,
+        odometry_prior=args.odometry_prior, loop_closure=args.loop_closure,
         gate_distance=gate[0], gate_angle=gate[1])
     try:
         report = run_replay(opts)

@@ -1,0 +1,272 @@
+"""Loop closure over the registered scans: candidates, correlative matching, the pose graph.
+
+Every registered scan of every robot becomes a node of a `PoseGraph`, chained to the same
+robot's previous node by the relative motion its tracker estimated. Every `search_every`-th
+node of a robot looks for a closure: candidates are earlier nodes (of any robot; of its own
+only once `min_chain_gap` metres of path lie between them) within a radius that grows with
+the path travelled since that robot's last accepted closure (its drift can only have grown
+that much). The nearest candidate's neighbourhood on its robot's chain is a submap (its kept
+scans' endpoints at their current estimates); the new node's scan is matched against it by
+branch and bound (mapping.correlative) within the same window. A match is a closure when it
+scores at least `min_score` and the best pose outside its neighbourhood scores less than
+`ambiguity_ratio` times it (a corridor matches all along itself: refused). An accepted
+closure is a robust edge in the graph; the graph is optimized and what moved is reported.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from . import se2
+from .correlative import build_likelihood_grid, match_correlative
+from .errors import MappingError
+from .posegraph import PoseGraph
+
+
+class LoopClosureError(MappingError):
+    """A node for a robot whose chain was not started, or a bad configuration."""
+
+
+@dataclass(frozen=True)
+class LoopClosureConfig:
+    """The loop closer's parameters (see the module docstring)."""
+
+    search_every: int = 4  # a robot's every n-th node searches for a closure
+    min_chain_gap: float = 8.0  # [m] of own path between two nodes before they may close
+    radius_base: float = 1.0  # [m] search radius right after a closure
+    radius_growth: float = 0.1  # [m] more per metre travelled since the last closure
+    radius_max: float = 4.0  # [m]
+    window_theta_base: float = 0.15  # [rad] angular window right after a closure
+    window_theta_growth: float = 0.01  # [rad] more per metre travelled
+    window_theta_max: float = 0.5  # [rad]
+    submap_nodes: int = 20  # chain nodes either side of the candidate in its submap
+    max_points: int = 200  # scan endpoints matched (decimated beyond)
+    match_range: float = 15.0  # [m] endpoints farther than this are not matched
+    resolution: float = 0.05  # [m] likelihood grid cell
+    sigma: float = 0.05  # [m] likelihood falloff
+    min_score: float = 0.55  # mean endpoint likelihood of an acceptable closure
+    ambiguity_ratio: float = 0.9  # the second hypothesis must score below this x the best
+    exclude_xy: float = 0.3  # [m] the best pose's neighbourhood for the second hypothesis
+    exclude_theta: float = 0.1  # [rad]
+    # edges: a chain edge's sigmas grow with the motion (x, y per metre, theta per radian)
+    odometry_sigma_xy: float = 0.01  # [m]
+    odometry_sigma_xy_per_m: float = 0.02
+    odometry_sigma_theta: float = 0.005  # [rad]
+    odometry_sigma_theta_per_rad: float = 0.02
+    closure_sigma_xy: float = 0.03  # [m]
+    closure_sigma_theta: float = 0.01  # [rad]
+    closure_kernel: float = 1.0  # Cauchy width [sigmas]
+    moved_xy: float = 0.01  # [m] a node that moved more (or turned moved_theta) is re-rendered
+    moved_theta: float = 0.005  # [rad]
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class ClosureCounters:
+    searched: int = 0  # searches run (nodes that looked for a closure)
+    candidates: int = 0  # candidate submaps matched
+    accepted: int = 0
+    rejected_score: int = 0
+    rejected_ambiguous: int = 0
+    optimizations: int = 0
+    poses_scored: int = 0  # branch-and-bound bounds and leaves evaluated
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class GraphUpdate:
+    """What an optimization changed: node ids that moved beyond the thresholds, their
+    poses before and after [k, 3], and per robot the correction old frame -> new frame
+    (new (+) inverse(old) of the robot's newest node)."""
+
+    moved: np.ndarray
+    old_poses: np.ndarray
+    new_poses: np.ndarray
+    corrections: dict = field(default_factory=dict)
+
+
+@dataclass
+class _Node:
+    robot: str
+    chain_index: int
+    path: float  # [m] along its robot's chain from the robot's first node
+    points: np.ndarray  # endpoints matched, robot frame [k, 2]
+
+
+class LoopCloser:
+    """Nodes, the graph, the closure search. add_node returns a GraphUpdate when the node
+    closed a loop (the graph was optimized), else None."""
+
+    def __init__(self, config: LoopClosureConfig | None = None):
+        self.config = config or LoopClosureConfig()
+        c = self.config
+        if c.search_every < 1 or c.submap_nodes < 1 or not 0.0 < c.ambiguity_ratio <= 1.0:
+            raise LoopClosureError(f"loop closure: bad config {c!r}")
+        self.graph = PoseGraph(c.closure_kernel)
+        self.counters = ClosureCounters()
+        self._nodes: list[_Node] = []
+        self._chains: dict[str, list[int]] = {}
+        self._last_local: dict[str, tuple] = {}  # newest node's pose in its tracker's frame
+        self._path_at_closure: dict[str, float] = {}
+        self._xy = np.zeros((0, 2))
+        self._submaps: dict = {}
+        self.closures: list[tuple[int, int, tuple, float]] = []  # (from, to, relative, score)
+
+    def __len__(self) -> int:
+        return len(self._nodes)
+
+    @property
+    def chains(self) -> dict[str, list[int]]:
+        return self._chains
+
+    def node_robot(self, i: int) -> str:
+        return self._nodes[i].robot
+
+    def add_node(self, robot: str, pose, points: np.ndarray, anchored_start: bool = True
+                 ) -> tuple[int, GraphUpdate | None]:
+        """A registered scan of a robot at its tracker's pose (x [m], y [m], theta [rad],
+        the current map frame), with its hit endpoints [n, 2] (robot frame [m]). Returns
+        (node id, the update if it closed a loop)."""
+        c = self.config
+        pose = tuple(float(v) for v in pose)
+        chain = self._chains.setdefault(robot, [])
+        i = self.graph.add_node(pose, anchored=anchored_start and not chain)
+        path = 0.0
+        if chain:
+            prev = chain[-1]
+            rel = se2.between(self._last_local[robot], pose)
+            dist = math.hypot(rel[0], rel[1])
+            path = self._nodes[prev].path + dist
+            self.graph.add_odometry(prev, i, rel, (
+                c.odometry_sigma_xy + c.odometry_sigma_xy_per_m * dist,
+                c.odometry_sigma_xy + c.odometry_sigma_xy_per_m * dist,
+                c.odometry_sigma_theta + c.odometry_sigma_theta_per_rad * abs(rel[2])))
+        else:
+            self._path_at_closure[robot] = 0.0
+        chain.append(i)
+        self._nodes.append(_Node(robot, len(chain) - 1, path, _matched_points(points, c)))
+        self._last_local[robot] = pose
+        self._append_xy(pose)
+        if len(chain) % c.search_every != 0:
+            return i, None
+        return i, self._search(i, pose)
+
+    def corrected(self, robot: str, correction) -> None:
+        """The robot's tracker moved into the corrected frame (see GraphUpdate)."""
+        self._last_local[robot] = se2.compose(correction, self._last_local[robot])
+
+    def add_closure(self, j: int, i: int, relative, score: float = 1.0) -> GraphUpdate:
+        """A closure edge j -> i (pose i seen from pose j), then an optimization: what a
+        search accepts, and what tests use to inject wrong closures."""
+        c = self.config
+        self.graph.add_closure(j, i, relative, (c.closure_sigma_xy, c.closure_sigma_xy,
+                                                c.closure_sigma_theta))
+        self.closures.append((j, i, tuple(float(v) for v in relative), float(score)))
+        self._path_at_closure[self._nodes[i].robot] = self._nodes[i].path
+        return self.optimize()
+
+    def optimize(self) -> GraphUpdate:
+        c = self.config
+        old = self.graph.poses()
+        new = self.graph.optimize()
+        self.counters.optimizations += 1
+        d = se2.between(old, new) if len(old) else np.zeros((0, 3))
+        moved = np.flatnonzero((np.hypot(new[:, 0] - old[:, 0], new[:, 1] - old[:, 1])
+                                > c.moved_xy) | (np.abs(d[:, 2]) > c.moved_theta))
+        corrections = {}
+        for robot, chain in self._chains.items():
+            k = chain[-1]
+            corrections[robot] = se2.compose(tuple(new[k]), se2.inverse(tuple(old[k])))
+        self._xy = new[:, :2].copy()
+        self._submaps.clear()
+        return GraphUpdate(moved, old[moved], new[moved], corrections)
+
+    # -- search ---------------------------------------------------------------------------
+    def _search(self, i: int, pose) -> GraphUpdate | None:
+        c = self.config
+        node = self._nodes[i]
+        travelled = node.path - self._path_at_closure.get(node.robot, 0.0)
+        radius = min(c.radius_max, c.radius_base + c.radius_growth * travelled)
+        window_theta = min(c.window_theta_max,
+                           c.window_theta_base + c.window_theta_growth * travelled)
+        j = self._nearest_candidate(i, pose, radius)
+        self.counters.searched += 1
+        if j is None:
+            return None
+        grid = self._submap(j, i)
+        if grid is None:
+            return None
+        self.counters.candidates += 1
+        m = match_correlative(grid, node.points, pose, radius, window_theta, c.min_score,
+                              c.exclude_xy, c.exclude_theta)
+        self.counters.poses_scored += m.candidates
+        if m.score < c.min_score:
+            self.counters.rejected_score += 1
+            return None
+        if m.second_score >= c.ambiguity_ratio * m.score:
+            self.counters.rejected_ambiguous += 1
+            return None
+        self.counters.accepted += 1
+        rel = se2.between(self.graph.pose(j), m.pose)
+        return self.add_closure(j, i, rel, m.score)
+
+    def _nearest_candidate(self, i: int, pose, radius: float) -> int | None:
+        c = self.config
+        node = self._nodes[i]
+        d = np.hypot(self._xy[:i, 0] - pose[0], self._xy[:i, 1] - pose[1])
+        near = np.flatnonzero(d <= radius)
+        best, best_d = None, math.inf
+        for j in near:
+            other = self._nodes[j]
+            if other.robot == node.robot and node.path - other.path < c.min_chain_gap:
+                continue
+            if d[j] < best_d:
+                best, best_d = int(j), float(d[j])
+        return best
+
+    def _submap(self, j: int, i: int):
+        """The likelihood grid of j's chain neighbourhood (nodes recent to i excluded)."""
+        c = self.config
+        anchor = self._nodes[j]
+        chain = self._chains[anchor.robot]
+        step = max(1, c.submap_nodes // 2)
+        centre = (anchor.chain_index // step) * step
+        lo, hi = max(0, centre - c.submap_nodes), min(len(chain), centre + c.submap_nodes + 1)
+        me = self._nodes[i]
+        members = [k for k in chain[lo:hi] if not (
+            self._nodes[k].robot == me.robot and me.path - self._nodes[k].path
+            < c.min_chain_gap)]
+        if not members:
+            return None
+        key = (anchor.robot, centre, members[-1])
+        grid = self._submaps.get(key)
+        if grid is None:
+            poses = self.graph.poses()
+            pts = [se2.transform_points(tuple(poses[k]), self._nodes[k].points)
+                   for k in members if len(self._nodes[k].points)]
+            if not pts:
+                return None
+            margin = c.radius_max + 1.0
+            depth = max(0, int(math.ceil(math.log2(max(2.0, 2 * c.radius_max / c.resolution)))))
+            grid = build_likelihood_grid(np.concatenate(pts), c.resolution, c.sigma, margin,
+                                         depth)
+            self._submaps[key] = grid
+        return grid
+
+    def _append_xy(self, pose) -> None:
+        self._xy = np.vstack([self._xy, np.asarray(pose[:2], dtype=np.float64)[None, :]])
+
+
+def _matched_points(points: np.ndarray, c: LoopClosureConfig) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= c.match_range]
+    if len(pts) > c.max_points:
+        pts = pts[np.linspace(0, len(pts) - 1, c.max_points).astype(np.int64)]
+    return pts

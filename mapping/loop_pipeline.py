@@ -1,0 +1,99 @@
+"""The serial pipeline with loop closure: SerialMapper + a LoopCloser over its registrations.
+
+Every scan the gate registers is also a pose-graph node. When a node closes a loop the
+graph is optimized; the tiles under the scans that moved are re-rendered from the kept
+scans at their new poses (mapping.rerender), and every robot's tracker moves into the
+corrected frame (old frame -> new frame of its newest node), so it keeps matching against
+the corrected map. Each scan's pose is also kept relative to its robot's newest node: the
+optimized trajectory is that node's optimized pose (+) the offset (`trajectories`), the
+live one what the tracker said (`online_trajectories`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocol.messages import Scan
+
+from . import se2
+from .config import MappingConfig
+from .grid import TileStore
+from .loop_closure import LoopCloser, LoopClosureConfig
+from .matching import MatcherKind
+from .pipeline import SerialMapper
+from .rerender import rerender, scan_box
+from .scan_points import scan_endpoints
+from .tracking import TrackStep
+
+
+class LoopClosingMapper(SerialMapper):
+    """SerialMapper whose registrations feed a LoopCloser (see the module docstring)."""
+
+    def __init__(self, store: TileStore, initial_poses: dict, matcher: MatcherKind,
+                 use_odometry: bool = True, config: MappingConfig | None = None,
+                 loops: LoopClosureConfig | None = None):
+        super().__init__(store, initial_poses, matcher, use_odometry, config)
+        self.closer = LoopCloser(loops)
+        self._scans: list[Scan] = []
+        self._boxes: list[np.ndarray] = []
+        self._anchor: dict[str, list[int]] = {rid: [] for rid in initial_poses}
+        self._offset: dict[str, list[tuple]] = {rid: [] for rid in initial_poses}
+        self._node_local: dict[str, tuple] = {}
+        self.tiles_rerendered = 0
+        self.rerenders = 0
+
+    def process(self, robot_id: str, scan: Scan, odom_pose) -> TrackStep:
+        step = super().process(robot_id, scan, odom_pose)  # raises for an unknown robot
+        update = None
+        if step.register:
+            c = self.config
+            points = scan_endpoints(scan, c.register.usable_range)
+            node, update = self.closer.add_node(robot_id, step.pose, points)
+            self._scans.append(scan)
+            self._boxes.append(scan_box(scan, c.register.usable_range,
+                                        c.register.max_range_clear))
+            self._node_local[robot_id] = step.pose
+            self._anchor[robot_id].append(node)
+            self._offset[robot_id].append((0.0, 0.0, 0.0))
+        else:
+            anchor = self.closer.chains[robot_id][-1]
+            self._anchor[robot_id].append(anchor)
+            self._offset[robot_id].append(se2.between(self._node_local[robot_id], step.pose))
+        if update is not None:
+            self._apply(update)
+        return step
+
+    def _apply(self, update) -> None:
+        poses = self.closer.graph.poses()
+        if update.moved.size:
+            self.tiles_rerendered += rerender(self.store, self._scans, np.asarray(self._boxes),
+                                              poses, update.moved, update.old_poses,
+                                              self.config.register)
+            self.rerenders += 1
+        for rid, correction in update.corrections.items():
+            self._trackers[rid].reframe(correction)
+            self.closer.corrected(rid, correction)
+            self._node_local[rid] = se2.compose(correction, self._node_local[rid])
+
+    def trajectory(self, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps [n] [s], poses [n, 3]) of every scan of a robot, optimized: its newest
+        node's optimized pose (+) the scan's offset from that node."""
+        stamps, _ = self.online_trajectory(robot_id)
+        anchors = np.asarray(self._anchor[robot_id], dtype=np.int64)
+        if anchors.size == 0:
+            return stamps, np.zeros((0, 3))
+        nodes = self.closer.graph.poses()[anchors]
+        return stamps, np.asarray(se2.compose(nodes, np.asarray(self._offset[robot_id])))
+
+    def online_trajectory(self, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
+        return super().trajectory(robot_id)
+
+    def online_trajectories(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return {rid: self.online_trajectory(rid) for rid in self._trackers}
+
+    def summary(self) -> dict:
+        """The loop closer's counters, for the report."""
+        return {**self.closer.counters.as_dict(), "nodes": len(self.closer),
+                "rerenders": self.rerenders, "tiles_rerendered": self.tiles_rerendered,
+                "config": self.closer.config.as_dict()}
+

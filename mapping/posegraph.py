@@ -1,0 +1,117 @@
+"""A 2D pose graph over gtsam: Pose2 nodes, BetweenFactorPose2 edges, iSAM2.
+
+Nodes are registered scans (x [m], y [m], theta [rad], map frame). Edges: each robot's
+consecutive registrations (the relative motion its tracker estimated, Gaussian) and loop
+closures (a correlative match, behind a Cauchy kernel so that a wrong closure that slipped
+past the matcher's checks is down-weighted instead of bending the map). Each robot's first
+node is anchored by a tight prior at its known start. iSAM2 (Kaess et al. 2012) keeps the
+factorization between updates: adding a chain node is cheap, and an update after a closure
+relinearizes only what the closure moved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from .errors import MappingError
+
+_ANCHOR_SIGMAS = np.array([1e-4, 1e-4, 1e-5])  # [m, m, rad] prior on a robot's start
+
+
+class PoseGraphError(MappingError):
+    """An edge to a node that does not exist, or a bad pose or sigma."""
+
+
+class PoseGraph:
+    """Nodes 0..n-1, added in order. closure_kernel: the Cauchy kernel's width in whitened
+    units (a closure off by this many sigmas weighs half)."""
+
+    def __init__(self, closure_kernel: float = 1.0, relinearize_threshold: float = 0.01):
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(relinearize_threshold)
+        params.relinearizeSkip = 1
+        self._isam = gtsam.ISAM2(params)
+        self._kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(float(closure_kernel))
+        self._pending_factors = gtsam.NonlinearFactorGraph()
+        self._pending_values = gtsam.Values()
+        self._poses: list[tuple[float, float, float]] = []
+        self.closures = 0
+
+    def __len__(self) -> int:
+        return len(self._poses)
+
+    def add_node(self, guess, anchored: bool = False) -> int:
+        """A new node at the pose guess; anchored: a robot's first node (fixed at guess)."""
+        x, y, t = _pose_tuple(guess)
+        i = len(self._poses)
+        self._poses.append((x, y, t))
+        self._pending_values.insert(i, gtsam.Pose2(x, y, t))
+        if anchored:
+            self._pending_factors.add(gtsam.PriorFactorPose2(
+                i, gtsam.Pose2(x, y, t), gtsam.noiseModel.Diagonal.Sigmas(_ANCHOR_SIGMAS)))
+        return i
+
+    def add_odometry(self, i: int, j: int, relative, sigmas) -> None:
+        """Edge i -> j: pose j seen from pose i (x [m], y [m], theta [rad]), Gaussian with
+        sigmas (x [m], y [m], theta [rad])."""
+        self._add(i, j, relative, _noise(sigmas))
+
+    def add_closure(self, i: int, j: int, relative, sigmas) -> None:
+        """A loop-closure edge i -> j, robust (Cauchy) with sigmas (x [m], y [m], theta
+        [rad])."""
+        self._add(i, j, relative, gtsam.noiseModel.Robust.Create(self._kernel, _noise(sigmas)))
+        self.closures += 1
+
+    def pose(self, i: int) -> tuple[float, float, float]:
+        """The latest estimate of node i (the guess until an optimization moved it)."""
+        return self._poses[i]
+
+    def poses(self) -> np.ndarray:
+        """Every node's latest estimate [n, 3]."""
+        return np.asarray(self._poses, dtype=np.float64).reshape(-1, 3)
+
+    def optimize(self, extra_iterations: int = 2) -> np.ndarray:
+        """Hand the pending nodes and edges to iSAM2, run extra_iterations more updates (the
+        robust kernel's weights settle over relinearizations); returns every node's
+        estimate [n, 3]."""
+        self._isam.update(self._pending_factors, self._pending_values)
+        self._pending_factors = gtsam.NonlinearFactorGraph()
+        self._pending_values = gtsam.Values()
+        for _ in range(max(0, int(extra_iterations))):
+            self._isam.update()
+        est = gtsam.utilities.extractPose2(self._isam.calculateEstimate())
+        self._poses = [tuple(float(v) for v in row) for row in est]
+        return np.asarray(est, dtype=np.float64).reshape(-1, 3)
+
+    def set_guess(self, i: int, guess) -> None:
+        """Replace the guess of a node not yet handed to the solver (after a correction of
+        the frame it was estimated in)."""
+        x, y, t = _pose_tuple(guess)
+        if not self._pending_values.exists(i):
+            raise PoseGraphError(f"pose graph: node {i} is already in the solver")
+        self._pending_values.update(i, gtsam.Pose2(x, y, t))
+        self._poses[i] = (x, y, t)
+
+    def _add(self, i: int, j: int, relative, noise) -> None:
+        n = len(self._poses)
+        if not (0 <= i < n and 0 <= j < n) or i == j:
+            raise PoseGraphError(f"pose graph: edge {i} -> {j} with {n} nodes")
+        x, y, t = _pose_tuple(relative)
+        self._pending_factors.add(gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(x, y, t), noise))
+
+
+def _pose_tuple(p) -> tuple[float, float, float]:
+    v = tuple(float(a) for a in p)
+    if len(v) != 3 or not all(math.isfinite(a) for a in v):
+        raise PoseGraphError(f"pose graph: {p!r} is not 3 finite numbers")
+    return v
+
+
+def _noise(sigmas):
+    s = np.asarray(sigmas, dtype=np.float64).reshape(-1)
+    if s.shape != (3,) or not np.all(s > 0.0):
+        raise PoseGraphError(f"pose graph: sigmas {sigmas!r} must be 3 positive numbers")
+    return gtsam.noiseModel.Diagonal.Sigmas(s)

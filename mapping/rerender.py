@@ -1,0 +1,104 @@
+"""Re-render the tiles a pose-graph optimization moved, from the kept scans at their new poses.
+
+A scan's footprint is the bounding box of its sensor and its beams (hits at their range,
+no-hit beams cleared to max_range_clear), taken through its pose. The affected tiles are the
+finest-level tiles under the footprints of the moved scans at their old and at their new
+poses (the old ones must be erased, the new ones drawn), and on each coarser level the tiles
+above them. Every kept scan whose footprint meets an affected coarsest tile is registered, in
+node order, into a fresh TileStore, and the affected tiles of every level are copied from it
+into the map (a tile the fresh store lacks becomes unknown again). RegisterScan writes
+whole scans; rendering into a fresh store and copying only the affected tiles keeps the
+other tiles exactly as they are. Each copied tile's version is bumped (`mark_touched`), so it
+goes out as a changed tile like any other.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocol.messages import Scan
+
+from .config import RegisterConfig
+from .grid import TileStore
+from .register import register_scans
+
+
+def scan_box(scan: Scan, usable_range: float, max_range_clear: float) -> np.ndarray:
+    """The scan's footprint in its own frame: (xmin, ymin, xmax, ymax) [m], sensor included."""
+    r = np.asarray(scan.ranges, dtype=np.float64)
+    hit = np.isfinite(r) & (r >= scan.range_min) & (r < min(scan.range_max, usable_range))
+    reach = np.where(hit, r, max_range_clear)
+    reach = np.where(np.isfinite(reach), reach, max_range_clear)
+    a = scan.angle_min + scan.angle_increment * np.arange(len(r))
+    xs = np.concatenate([[0.0], reach * np.cos(a)])
+    ys = np.concatenate([[0.0], reach * np.sin(a)])
+    return np.array([xs.min(), ys.min(), xs.max(), ys.max()])
+
+
+def world_boxes(local_boxes: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Local boxes [n, 4] through poses [n, 3] -> world boxes [n, 4] (the box of the
+    rotated box's corners: conservative)."""
+    b = np.asarray(local_boxes, dtype=np.float64).reshape(-1, 4)
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    cx = np.stack([b[:, 0], b[:, 2], b[:, 2], b[:, 0]], axis=1)
+    cy = np.stack([b[:, 1], b[:, 1], b[:, 3], b[:, 3]], axis=1)
+    c, s = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
+    wx = p[:, 0:1] + c * cx - s * cy
+    wy = p[:, 1:2] + s * cx + c * cy
+    return np.stack([wx.min(1), wy.min(1), wx.max(1), wy.max(1)], axis=1)
+
+
+def rerender(store: TileStore, scans: list[Scan], local_boxes: np.ndarray, poses: np.ndarray,
+             moved: np.ndarray, old_poses: np.ndarray, params: RegisterConfig) -> int:
+    """Re-render the tiles under the moved scans (ids `moved` into scans/poses, their
+    previous poses old_poses [k, 3]); poses [n, 3] are every kept scan's current poses.
+    Returns the number of tiles (all levels) rewritten."""
+    moved = np.asarray(moved, dtype=np.int64)
+    if moved.size == 0:
+        return 0
+    g = store.geometry
+    e0 = g.tile_extent(0)
+    boxes = world_boxes(local_boxes, poses)
+    touched = np.concatenate([boxes[moved], world_boxes(local_boxes[moved], old_poses)])
+    fine = set()
+    for x0, y0, x1, y1 in touched:
+        for tx in range(int(np.floor(x0 / e0)), int(np.floor(x1 / e0)) + 1):
+            for ty in range(int(np.floor(y0 / e0)), int(np.floor(y1 / e0)) + 1):
+                fine.add((tx, ty))
+    top = g.levels - 1
+    coarse = {(tx >> top, ty >> top) for tx, ty in fine}
+    et = g.tile_extent(top)
+    meets = np.zeros(len(boxes), dtype=bool)
+    for tx, ty in coarse:
+        meets |= ((boxes[:, 2] >= tx * et) & (boxes[:, 0] <= (tx + 1) * et)
+                  & (boxes[:, 3] >= ty * et) & (boxes[:, 1] <= (ty + 1) * et))
+    ids = np.flatnonzero(meets)
+    fresh = TileStore(g)
+    if ids.size:
+        register_scans(fresh, poses[ids], [scans[k] for k in ids], params)
+    written = 0
+    for lv in range(g.levels):
+        tiles = {(tx >> lv, ty >> lv) for tx, ty in fine}
+        written += _copy_tiles(fresh, store, lv, tiles)
+    return written
+
+
+def _copy_tiles(src: TileStore, dst: TileStore, lv: int, tiles) -> int:
+    """Copy the tiles (tx, ty) of level lv from src into dst (zeros where src has none)."""
+    sgrid, dgrid = src.level(lv), dst.level(lv)
+    slots = []
+    for tx, ty in tiles:
+        s = sgrid.slot(tx, ty)
+        d = dgrid.slot(tx, ty)
+        if s < 0 and d < 0:
+            continue
+        if d < 0:
+            d = dgrid.ensure_one(tx, ty)
+        if s < 0:
+            dgrid.logodds[d] = 0.0
+        else:
+            dgrid.logodds[d] = sgrid.logodds[s]
+        slots.append(d)
+    if slots:
+        dst.mark_touched(lv, slots)
+    return len(slots)

@@ -1,0 +1,162 @@
+"""Loop closure: the correlative matcher, the pose graph, the closer on a synthetic corridor
+loop, wrong closures, and the re-render of moved scans."""
+
+import math
+
+import numpy as np
+import pytest
+from loop_world import drifted, loop_path, loop_scans
+from synthetic_world import ROOM_SEGMENTS, raycast
+
+from mapping import se2
+from mapping.config import RegisterConfig
+from mapping.correlative import (
+    _branch_and_bound,
+    _rotated_cells,
+    angular_step,
+    build_likelihood_grid,
+    match_correlative,
+)
+from mapping.grid import TileStore
+from mapping.loop_closure import LoopCloser, LoopClosureConfig
+from mapping.posegraph import PoseGraph
+from mapping.register import register_scans
+from mapping.rerender import rerender, scan_box
+from mapping.scan_points import scan_endpoints
+
+
+def _segment_points(segments, spacing=0.02):
+    pts = []
+    for x0, y0, x1, y1 in segments:
+        n = max(2, int(math.hypot(x1 - x0, y1 - y0) / spacing) + 1)
+        pts.append(np.stack([np.linspace(x0, x1, n), np.linspace(y0, y1, n)], axis=1))
+    return np.concatenate(pts)
+
+
+def test_correlative_match_recovers_a_pose_from_far_off():
+    grid = build_likelihood_grid(_segment_points(ROOM_SEGMENTS), 0.05, 0.05, 2.0, 6)
+    truth = (0.3, 0.2, 0.4)
+    pts = scan_endpoints(raycast(truth, noise=0.01, rng=np.random.default_rng(1)))[::3]
+    m = match_correlative(grid, pts, (0.9, -0.3, 0.2), 1.0, 0.3, 0.4, 0.3, 0.1)
+    assert m.score > 0.7
+    assert math.hypot(m.pose[0] - truth[0], m.pose[1] - truth[1]) < 0.03
+    assert abs(m.pose[2] - truth[2]) < math.radians(1.0)
+    assert m.second_score < 0.9 * m.score
+
+
+def test_branch_and_bound_finds_the_exhaustive_optimum():
+    rng = np.random.default_rng(3)
+    grid = build_likelihood_grid(rng.uniform(0, 6, (300, 2)), 0.05, 0.08, 1.0, 4)
+    pts = rng.uniform(-2, 2, (40, 2))
+    guess = (3.0, 3.0, 0.1)
+    thetas = guess[2] + angular_step(pts, 0.05) * np.arange(-3, 4)
+    cells = _rotated_cells(pts, thetas, guess[0], guess[1], grid.origin[0], grid.origin[1],
+                           0.05)
+    n_xy = 10
+    stack = np.empty((len(thetas) * 4 + 64, 4), dtype=np.int64)
+    best, _ = _branch_and_bound(grid.pyramid, cells, n_xy, 4, 0.0, -1, 0, 0, 0, 0, 0, stack)
+    values = grid.values
+    brute = -1.0
+    for k in range(len(thetas)):
+        for iy in range(-n_xy, n_xy + 1):
+            for ix in range(-n_xy, n_xy + 1):
+                c, r = cells[k, :, 0] + ix, cells[k, :, 1] + iy
+                ok = (c >= 0) & (c < values.shape[1]) & (r >= 0) & (r < values.shape[0])
+                brute = max(brute, float(values[r[ok], c[ok]].sum() / len(pts)))
+    assert best[0] == pytest.approx(brute, abs=1e-6)
+
+
+def test_a_featureless_corridor_is_refused_as_ambiguous():
+    corridor = np.array([(-30.0, -1.5, 30.0, -1.5), (-30.0, 1.5, 30.0, 1.5)])
+    grid = build_likelihood_grid(_segment_points(corridor), 0.05, 0.05, 2.0, 6)
+    pts = scan_endpoints(raycast((0.0, 0.0, 0.0), corridor, range_max=10.0))
+    m = match_correlative(grid, pts, (0.5, 0.1, 0.0), 1.5, 0.1, 0.4, 0.3, 0.1)
+    assert m.score > 0.8
+    assert m.second_score >= 0.9 * m.score
+
+
+def _run_closer(truth, estimate, scans, enabled=True):
+    config = LoopClosureConfig(search_every=4 if enabled else 10 ** 9)
+    closer = LoopCloser(config)
+    correction = (0.0, 0.0, 0.0)
+    for est, scan in zip(estimate, scans, strict=True):
+        pose = se2.compose(correction, tuple(est))  # the tracker follows every correction
+        _, update = closer.add_node("r0", pose, scan_endpoints(scan))
+        if update is not None:
+            correction = se2.compose(update.corrections["r0"], correction)
+            closer.corrected("r0", update.corrections["r0"])
+    poses = closer.graph.poses()
+    return closer, np.hypot(poses[:, 0] - truth[:, 0], poses[:, 1] - truth[:, 1])
+
+
+@pytest.fixture(scope="module")
+def corridor_loop():
+    rng = np.random.default_rng(7)
+    truth = loop_path()
+    return truth, drifted(truth, 0.004, rng), loop_scans(truth, rng)
+
+
+def test_corridor_loop_drifts_without_closure_and_closes_with_it(corridor_loop):
+    truth, estimate, scans = corridor_loop
+    _, err_open = _run_closer(truth, estimate, scans, enabled=False)
+    closer, err = _run_closer(truth, estimate, scans)
+    assert err_open.max() > 1.5  # the drift the loop must remove
+    assert closer.counters.accepted >= 3
+    assert err[-1] < 0.1
+    assert err.max() < 0.15 * err_open.max()
+
+
+def test_injected_false_closures_are_absorbed(corridor_loop):
+    truth, estimate, scans = corridor_loop
+    closer, _ = _run_closer(truth, estimate, scans)
+    rng = np.random.default_rng(11)
+    n = len(closer)
+    for _ in range(6):  # closures between far-apart places, claiming they are 1-3 m apart
+        j, i = sorted(rng.choice(n, 2, replace=False))
+        closer.add_closure(int(j), int(i), (rng.uniform(1, 3), rng.uniform(-1, 1),
+                                            rng.uniform(-0.5, 0.5)))
+    poses = closer.graph.poses()
+    err = np.hypot(poses[:, 0] - truth[:, 0], poses[:, 1] - truth[:, 1])
+    assert np.percentile(err, 95) < 0.25
+    assert np.median(err) < 0.1
+
+
+def test_pose_graph_puts_consistent_edges_back_on_a_unit_square():
+    graph = PoseGraph()
+    graph.add_node((0.0, 0.0, 0.0), anchored=True)
+    rng = np.random.default_rng(2)
+    square = [(0.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi),
+              (0.0, 1.0, -math.pi / 2)]
+    for k in range(1, 4):  # guesses 10-20 cm off; edges 1 m then a quarter turn
+        graph.add_node(np.asarray(square[k]) + rng.uniform(-0.2, 0.2, 3))
+        graph.add_odometry(k - 1, k, (1.0, 0.0, math.pi / 2), (0.05, 0.05, 0.01))
+    graph.add_closure(3, 0, (1.0, 0.0, math.pi / 2), (0.05, 0.05, 0.01))
+    poses = graph.optimize()
+    for got, want in zip(poses, square, strict=True):
+        assert se2.between(tuple(got), want) == pytest.approx((0, 0, 0), abs=1e-4)
+
+
+def test_rerender_equals_a_fresh_render_at_the_new_poses():
+    rng = np.random.default_rng(5)
+    truth = loop_path(0.5)[:60]
+    scans = loop_scans(truth, rng)
+    params = RegisterConfig()
+    store = TileStore()
+    register_scans(store, truth, scans, params)
+    moved = np.arange(30, 60)
+    new = truth.copy()
+    new[moved] = se2.compose((0.3, -0.2, 0.05), truth[moved])
+    boxes = np.array([scan_box(s, params.usable_range, params.max_range_clear)
+                      for s in scans])
+    written = rerender(store, scans, boxes, new, moved, truth[moved], params)
+    assert written > 0
+    fresh = TileStore()
+    register_scans(fresh, new, scans, params)
+    for lv in range(store.geometry.levels):
+        x0, y0, x1, y1 = store.bounds(lv)
+        f0, g0, f1, g1 = fresh.bounds(lv)
+        box = (min(x0, f0), min(y0, g0), max(x1, f1), max(y1, g1))
+        a, oa = store.dense(lv, box)
+        b, ob = fresh.dense(lv, box)
+        assert oa == ob
+        np.testing.assert_allclose(a, b, atol=1e-5)
