@@ -210,14 +210,20 @@ def _rotated_cells(pts, thetas, gx, gy, ox, oy, res):
 
 
 @njit(cache=True)
-def _bound(level, cells, k, ix, iy):
-    """Mean of level[cell + (ix, iy)] over the endpoints of rotation k (0 outside)."""
+def _bound(level, cells, k, ix, iy, width):
+    """Mean of level[cell + (ix, iy)] over the endpoints of rotation k. level's cell holds
+    the max over the width x width cells above-right of it; a cell left of (below) the grid
+    whose window reaches into it takes column (row) 0's value, which covers that window."""
     rows, cols = level.shape
     n = cells.shape[1]
     acc = 0.0
     for i in range(n):
         c = cells[k, i, 0] + ix
         r = cells[k, i, 1] + iy
+        if -width < c < 0:
+            c = 0
+        if -width < r < 0:
+            r = 0
         if 0 <= c < cols and 0 <= r < rows:
             acc += level[r, c]
     return acc / n
@@ -260,7 +266,8 @@ def _branch_and_bound(pyramid, cells, n_xy, depth, min_score, ek, eix, eiy, ex_s
     # bounds of the roots; visit best first by sorting them
     bounds = np.empty(top)
     for i in range(top):
-        bounds[i] = _bound(pyramid[stack[i, 3]], cells, stack[i, 0], stack[i, 1], stack[i, 2])
+        bounds[i] = _bound(pyramid[depth], cells, stack[i, 0], stack[i, 1], stack[i, 2],
+                           width)
         count += 1
     order = np.argsort(bounds)  # ascending: the best ends on the top of the stack
     roots = stack[:top].copy()
@@ -298,7 +305,7 @@ def _branch_and_bound(pyramid, cells, n_xy, depth, min_score, ek, eix, eiy, ex_s
                 child[m, 1] = cx
                 child[m, 2] = cy
                 child[m, 3] = h - 1
-                child_bound[m] = _bound(pyramid[h - 1], cells, k, cx, cy)
+                child_bound[m] = _bound(pyramid[h - 1], cells, k, cx, cy, half)
                 count += 1
                 m += 1
         # insertion sort ascending, then push in that order: the best child is popped next

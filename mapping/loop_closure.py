@@ -59,8 +59,9 @@ class LoopClosureConfig:
     closure_sigma_xy: float = 0.03  # [m]
     closure_sigma_theta: float = 0.01  # [rad]
     closure_kernel: float = 1.0  # Cauchy width [sigmas]
-    moved_xy: float = 0.01  # [m] a node that moved more (or turned moved_theta) is re-rendered
-    moved_theta: float = 0.005  # [rad]
+    # a node drawn more than this far (or turned) from its optimized pose is re-rendered
+    moved_xy: float = 0.03  # [m]
+    moved_theta: float = 0.01  # [rad]
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -115,7 +116,6 @@ class LoopCloser:
         self._chains: dict[str, list[int]] = {}
         self._last_local: dict[str, tuple] = {}  # newest node's pose in its tracker's frame
         self._path_at_closure: dict[str, float] = {}
-        self._xy = np.zeros((0, 2))
         self._submaps: dict = {}
         self.closures: list[tuple[int, int, tuple, float]] = []  # (from, to, relative, score)
 
@@ -153,7 +153,6 @@ class LoopCloser:
         chain.append(i)
         self._nodes.append(_Node(robot, len(chain) - 1, path, _matched_points(points, c)))
         self._last_local[robot] = pose
-        self._append_xy(pose)
         if len(chain) % c.search_every != 0:
             return i, None
         return i, self._search(i, pose)
@@ -174,7 +173,7 @@ class LoopCloser:
 
     def optimize(self) -> GraphUpdate:
         c = self.config
-        old = self.graph.poses()
+        old = self.graph.poses().copy()
         new = self.graph.optimize()
         self.counters.optimizations += 1
         d = se2.between(old, new) if len(old) else np.zeros((0, 3))
@@ -184,7 +183,6 @@ class LoopCloser:
         for robot, chain in self._chains.items():
             k = chain[-1]
             corrections[robot] = se2.compose(tuple(new[k]), se2.inverse(tuple(old[k])))
-        self._xy = new[:, :2].copy()
         self._submaps.clear()
         return GraphUpdate(moved, old[moved], new[moved], corrections)
 
@@ -220,7 +218,8 @@ class LoopCloser:
     def _nearest_candidate(self, i: int, pose, radius: float) -> int | None:
         c = self.config
         node = self._nodes[i]
-        d = np.hypot(self._xy[:i, 0] - pose[0], self._xy[:i, 1] - pose[1])
+        xy = self.graph.poses()[:i, :2]
+        d = np.hypot(xy[:, 0] - pose[0], xy[:, 1] - pose[1])
         near = np.flatnonzero(d <= radius)
         best, best_d = None, math.inf
         for j in near:
@@ -253,15 +252,12 @@ class LoopCloser:
                    for k in members if len(self._nodes[k].points)]
             if not pts:
                 return None
-            margin = c.radius_max + 1.0
+            margin = 4.0 * c.sigma + c.resolution
             depth = max(0, int(math.ceil(math.log2(max(2.0, 2 * c.radius_max / c.resolution)))))
             grid = build_likelihood_grid(np.concatenate(pts), c.resolution, c.sigma, margin,
                                          depth)
             self._submaps[key] = grid
         return grid
-
-    def _append_xy(self, pose) -> None:
-        self._xy = np.vstack([self._xy, np.asarray(pose[:2], dtype=np.float64)[None, :]])
 
 
 def _matched_points(points: np.ndarray, c: LoopClosureConfig) -> np.ndarray:

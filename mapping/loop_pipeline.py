@@ -35,7 +35,8 @@ class LoopClosingMapper(SerialMapper):
         super().__init__(store, initial_poses, matcher, use_odometry, config)
         self.closer = LoopCloser(loops)
         self._scans: list[Scan] = []
-        self._boxes: list[np.ndarray] = []
+        self._boxes = np.zeros((64, 4))  # per node: its scan's footprint, own frame
+        self._rendered = np.zeros((64, 3))  # per node: the pose it is drawn at in the map
         self._anchor: dict[str, list[int]] = {rid: [] for rid in initial_poses}
         self._offset: dict[str, list[tuple]] = {rid: [] for rid in initial_poses}
         self._node_local: dict[str, tuple] = {}
@@ -50,8 +51,12 @@ class LoopClosingMapper(SerialMapper):
             points = scan_endpoints(scan, c.register.usable_range)
             node, update = self.closer.add_node(robot_id, step.pose, points)
             self._scans.append(scan)
-            self._boxes.append(scan_box(scan, c.register.usable_range,
-                                        c.register.max_range_clear))
+            if node >= len(self._boxes):
+                self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
+                self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])
+            self._boxes[node] = scan_box(scan, c.register.usable_range,
+                                         c.register.max_range_clear)
+            self._rendered[node] = step.pose
             self._node_local[robot_id] = step.pose
             self._anchor[robot_id].append(node)
             self._offset[robot_id].append((0.0, 0.0, 0.0))
@@ -64,11 +69,18 @@ class LoopClosingMapper(SerialMapper):
         return step
 
     def _apply(self, update) -> None:
+        """Re-render the nodes drawn too far from their optimized poses; move the trackers."""
         poses = self.closer.graph.poses()
-        if update.moved.size:
-            self.tiles_rerendered += rerender(self.store, self._scans, np.asarray(self._boxes),
-                                              poses, update.moved, update.old_poses,
-                                              self.config.register)
+        n = len(poses)
+        drawn = self._rendered[:n]
+        lc = self.closer.config
+        d = se2.between(drawn, poses)
+        moved = np.flatnonzero((np.hypot(d[:, 0], d[:, 1]) > lc.moved_xy)
+                               | (np.abs(d[:, 2]) > lc.moved_theta))
+        if moved.size:
+            self.tiles_rerendered += rerender(self.store, self._scans, self._boxes[:n], poses,
+                                              moved, drawn[moved].copy(), self.config.register)
+            self._rendered[moved] = poses[moved]
             self.rerenders += 1
         for rid, correction in update.corrections.items():
             self._trackers[rid].reframe(correction)

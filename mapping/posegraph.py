@@ -37,17 +37,21 @@ class PoseGraph:
         self._kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(float(closure_kernel))
         self._pending_factors = gtsam.NonlinearFactorGraph()
         self._pending_values = gtsam.Values()
-        self._poses: list[tuple[float, float, float]] = []
+        self._poses = np.zeros((64, 3))  # latest estimates, rows 0..n-1
+        self._n = 0
         self.closures = 0
 
     def __len__(self) -> int:
-        return len(self._poses)
+        return self._n
 
     def add_node(self, guess, anchored: bool = False) -> int:
         """A new node at the pose guess; anchored: a robot's first node (fixed at guess)."""
         x, y, t = _pose_tuple(guess)
-        i = len(self._poses)
-        self._poses.append((x, y, t))
+        i = self._n
+        if i == len(self._poses):
+            self._poses = np.concatenate([self._poses, np.zeros_like(self._poses)])
+        self._poses[i] = (x, y, t)
+        self._n += 1
         self._pending_values.insert(i, gtsam.Pose2(x, y, t))
         if anchored:
             self._pending_factors.add(gtsam.PriorFactorPose2(
@@ -67,13 +71,14 @@ class PoseGraph:
 
     def pose(self, i: int) -> tuple[float, float, float]:
         """The latest estimate of node i (the guess until an optimization moved it)."""
-        return self._poses[i]
+        x, y, t = self._poses[i].tolist()
+        return (x, y, t)
 
     def poses(self) -> np.ndarray:
-        """Every node's latest estimate [n, 3]."""
-        return np.asarray(self._poses, dtype=np.float64).reshape(-1, 3)
+        """Every node's latest estimate [n, 3] (a view: do not write into it)."""
+        return self._poses[:self._n]
 
-    def optimize(self, extra_iterations: int = 2) -> np.ndarray:
+    def optimize(self, extra_iterations: int = 1) -> np.ndarray:
         """Hand the pending nodes and edges to iSAM2, run extra_iterations more updates (the
         robust kernel's weights settle over relinearizations); returns every node's
         estimate [n, 3]."""
@@ -82,9 +87,10 @@ class PoseGraph:
         self._pending_values = gtsam.Values()
         for _ in range(max(0, int(extra_iterations))):
             self._isam.update()
-        est = gtsam.utilities.extractPose2(self._isam.calculateEstimate())
-        self._poses = [tuple(float(v) for v in row) for row in est]
-        return np.asarray(est, dtype=np.float64).reshape(-1, 3)
+        est = np.asarray(gtsam.utilities.extractPose2(self._isam.calculateEstimate()),
+                         dtype=np.float64).reshape(-1, 3)
+        self._poses[:len(est)] = est
+        return self._poses[:self._n].copy()
 
     def set_guess(self, i: int, guess) -> None:
         """Replace the guess of a node not yet handed to the solver (after a correction of
@@ -96,7 +102,7 @@ class PoseGraph:
         self._poses[i] = (x, y, t)
 
     def _add(self, i: int, j: int, relative, noise) -> None:
-        n = len(self._poses)
+        n = self._n
         if not (0 <= i < n and 0 <= j < n) or i == j:
             raise PoseGraphError(f"pose graph: edge {i} -> {j} with {n} nodes")
         x, y, t = _pose_tuple(relative)
