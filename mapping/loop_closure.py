@@ -10,12 +10,14 @@ scans' endpoints at their current estimates); the new node's scan is matched aga
 branch and bound (mapping.correlative) within the same window. A match is a closure when it
 scores at least `min_score` and the best pose outside its neighbourhood scores less than
 `ambiguity_ratio` times it (a corridor matches all along itself: refused). An accepted
-closure is a robust edge in the graph; the graph is optimized and what moved is reported.
+closure is a robust edge in the graph; the graph is optimized once a batch of them waits (see
+`optimize_every_*`), and what moved is reported.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -59,6 +61,11 @@ class LoopClosureConfig:
     closure_sigma_xy: float = 0.03  # [m]
     closure_sigma_theta: float = 0.01  # [rad]
     closure_kernel: float = 1.0  # Cauchy width [sigmas]
+    # accepted closures wait for the graph to be optimized until this many nodes were added
+    # after the first of them, or this many closures are waiting (an optimization moves
+    # most nodes, so iSAM2 relinearizes most of the graph: batching them keeps it cheap)
+    optimize_every_nodes: int = 20
+    optimize_every_closures: int = 8
     # a node drawn more than this far (or turned) from its optimized pose is re-rendered
     moved_xy: float = 0.03  # [m]
     moved_theta: float = 0.01  # [rad]
@@ -76,6 +83,9 @@ class ClosureCounters:
     rejected_ambiguous: int = 0
     optimizations: int = 0
     poses_scored: int = 0  # branch-and-bound bounds and leaves evaluated
+    match_s: float = 0.0  # [s] wall time in the correlative matcher
+    submap_s: float = 0.0  # [s] building likelihood grids
+    optimize_s: float = 0.0  # [s] in the solver
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -103,7 +113,7 @@ class _Node:
 
 class LoopCloser:
     """Nodes, the graph, the closure search. add_node returns a GraphUpdate when the node
-    closed a loop (the graph was optimized), else None."""
+    led to an optimization (after a batch of closures), else None."""
 
     def __init__(self, config: LoopClosureConfig | None = None):
         self.config = config or LoopClosureConfig()
@@ -118,6 +128,7 @@ class LoopCloser:
         self._path_at_closure: dict[str, float] = {}
         self._submaps: dict = {}
         self.closures: list[tuple[int, int, tuple, float]] = []  # (from, to, relative, score)
+        self._waiting: list[int] = []  # node ids at which closures wait for the optimizer
 
     def __len__(self) -> int:
         return len(self._nodes)
@@ -133,7 +144,7 @@ class LoopCloser:
                  ) -> tuple[int, GraphUpdate | None]:
         """A registered scan of a robot at its tracker's pose (x [m], y [m], theta [rad],
         the current map frame), with its hit endpoints [n, 2] (robot frame [m]). Returns
-        (node id, the update if it closed a loop)."""
+        (node id, the update if the graph was optimized)."""
         c = self.config
         pose = tuple(float(v) for v in pose)
         chain = self._chains.setdefault(robot, [])
@@ -153,28 +164,35 @@ class LoopCloser:
         chain.append(i)
         self._nodes.append(_Node(robot, len(chain) - 1, path, _matched_points(points, c)))
         self._last_local[robot] = pose
-        if len(chain) % c.search_every != 0:
-            return i, None
-        return i, self._search(i, pose)
+        if len(chain) % c.search_every == 0:
+            self._search(i, pose)
+        if self._waiting and (i - self._waiting[0] >= c.optimize_every_nodes
+                              or len(self._waiting) >= c.optimize_every_closures):
+            return i, self.optimize()
+        return i, None
 
     def corrected(self, robot: str, correction) -> None:
         """The robot's tracker moved into the corrected frame (see GraphUpdate)."""
         self._last_local[robot] = se2.compose(correction, self._last_local[robot])
 
-    def add_closure(self, j: int, i: int, relative, score: float = 1.0) -> GraphUpdate:
-        """A closure edge j -> i (pose i seen from pose j), then an optimization: what a
-        search accepts, and what tests use to inject wrong closures."""
+    def add_closure(self, j: int, i: int, relative, score: float = 1.0) -> None:
+        """A closure edge j -> i (pose i seen from pose j), optimized with the next batch:
+        what a search accepts, and what tests use to inject wrong closures."""
         c = self.config
         self.graph.add_closure(j, i, relative, (c.closure_sigma_xy, c.closure_sigma_xy,
                                                 c.closure_sigma_theta))
         self.closures.append((j, i, tuple(float(v) for v in relative), float(score)))
         self._path_at_closure[self._nodes[i].robot] = self._nodes[i].path
-        return self.optimize()
+        self._waiting.append(i)
 
     def optimize(self) -> GraphUpdate:
+        """Optimize the graph now (the waiting closures with it)."""
         c = self.config
+        self._waiting.clear()
         old = self.graph.poses().copy()
+        t0 = time.perf_counter()
         new = self.graph.optimize()
+        self.counters.optimize_s += time.perf_counter() - t0
         self.counters.optimizations += 1
         d = se2.between(old, new) if len(old) else np.zeros((0, 3))
         moved = np.flatnonzero((np.hypot(new[:, 0] - old[:, 0], new[:, 1] - old[:, 1])
@@ -187,7 +205,7 @@ class LoopCloser:
         return GraphUpdate(moved, old[moved], new[moved], corrections)
 
     # -- search ---------------------------------------------------------------------------
-    def _search(self, i: int, pose) -> GraphUpdate | None:
+    def _search(self, i: int, pose) -> None:
         c = self.config
         node = self._nodes[i]
         travelled = node.path - self._path_at_closure.get(node.robot, 0.0)
@@ -202,8 +220,10 @@ class LoopCloser:
         if grid is None:
             return None
         self.counters.candidates += 1
+        t0 = time.perf_counter()
         m = match_correlative(grid, node.points, pose, radius, window_theta, c.min_score,
                               c.exclude_xy, c.exclude_theta)
+        self.counters.match_s += time.perf_counter() - t0
         self.counters.poses_scored += m.candidates
         if m.score < c.min_score:
             self.counters.rejected_score += 1
@@ -212,8 +232,7 @@ class LoopCloser:
             self.counters.rejected_ambiguous += 1
             return None
         self.counters.accepted += 1
-        rel = se2.between(self.graph.pose(j), m.pose)
-        return self.add_closure(j, i, rel, m.score)
+        self.add_closure(j, i, se2.between(self.graph.pose(j), m.pose), m.score)
 
     def _nearest_candidate(self, i: int, pose, radius: float) -> int | None:
         c = self.config
@@ -252,11 +271,13 @@ class LoopCloser:
                    for k in members if len(self._nodes[k].points)]
             if not pts:
                 return None
+            t0 = time.perf_counter()
             margin = 4.0 * c.sigma + c.resolution
             depth = max(0, int(math.ceil(math.log2(max(2.0, 2 * c.radius_max / c.resolution)))))
             grid = build_likelihood_grid(np.concatenate(pts), c.resolution, c.sigma, margin,
                                          depth)
             self._submaps[key] = grid
+            self.counters.submap_s += time.perf_counter() - t0
         return grid
 
 

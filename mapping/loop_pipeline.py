@@ -11,6 +11,8 @@ live one what the tracker said (`online_trajectories`).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from protocol.messages import Scan
@@ -42,6 +44,7 @@ class LoopClosingMapper(SerialMapper):
         self._node_local: dict[str, tuple] = {}
         self.tiles_rerendered = 0
         self.rerenders = 0
+        self.rerender_s = 0.0  # [s] wall time re-rendering
 
     def process(self, robot_id: str, scan: Scan, odom_pose) -> TrackStep:
         step = super().process(robot_id, scan, odom_pose)  # raises for an unknown robot
@@ -78,10 +81,12 @@ class LoopClosingMapper(SerialMapper):
         moved = np.flatnonzero((np.hypot(d[:, 0], d[:, 1]) > lc.moved_xy)
                                | (np.abs(d[:, 2]) > lc.moved_theta))
         if moved.size:
+            t0 = time.perf_counter()
             self.tiles_rerendered += rerender(self.store, self._scans, self._boxes[:n], poses,
                                               moved, drawn[moved].copy(), self.config.register)
             self._rendered[moved] = poses[moved]
             self.rerenders += 1
+            self.rerender_s += time.perf_counter() - t0
         for rid, correction in update.corrections.items():
             self._trackers[rid].reframe(correction)
             self.closer.corrected(rid, correction)
@@ -107,5 +112,6 @@ class LoopClosingMapper(SerialMapper):
         """The loop closer's counters, for the report."""
         return {**self.closer.counters.as_dict(), "nodes": len(self.closer),
                 "rerenders": self.rerenders, "tiles_rerendered": self.tiles_rerendered,
+                "rerender_s": self.rerender_s,
                 "config": self.closer.config.as_dict()}
 

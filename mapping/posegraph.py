@@ -29,7 +29,7 @@ class PoseGraph:
     """Nodes 0..n-1, added in order. closure_kernel: the Cauchy kernel's width in whitened
     units (a closure off by this many sigmas weighs half)."""
 
-    def __init__(self, closure_kernel: float = 1.0, relinearize_threshold: float = 0.01):
+    def __init__(self, closure_kernel: float = 1.0, relinearize_threshold: float = 0.05):
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(relinearize_threshold)
         params.relinearizeSkip = 1

@@ -85,6 +85,7 @@ def _run_closer(truth, estimate, scans, enabled=True):
         if update is not None:
             correction = se2.compose(update.corrections["r0"], correction)
             closer.corrected("r0", update.corrections["r0"])
+    closer.optimize()
     poses = closer.graph.poses()
     return closer, np.hypot(poses[:, 0] - truth[:, 0], poses[:, 1] - truth[:, 1])
 
@@ -115,6 +116,7 @@ def test_injected_false_closures_are_absorbed(corridor_loop):
         j, i = sorted(rng.choice(n, 2, replace=False))
         closer.add_closure(int(j), int(i), (rng.uniform(1, 3), rng.uniform(-1, 1),
                                             rng.uniform(-0.5, 0.5)))
+    closer.optimize()
     poses = closer.graph.poses()
     err = np.hypot(poses[:, 0] - truth[:, 0], poses[:, 1] - truth[:, 1])
     assert np.percentile(err, 95) < 0.25
