@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping import se2
-from mapping.posegraph import PoseGraph
+from mrmap.mapping import se2
+from mrmap.mapping.posegraph import PoseGraph
 
 DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
 TARGETS = {"intel_trans_mean_m": 0.040, "incremental_ms_10000": 50.0,
@@ -86,7 +86,7 @@ def time_solver(n: int, seed: int = 0, increments: int = 5) -> dict:
 
 
 def replay_pair(log: Path, relations: Path | None, max_scans: int | None, out: Path) -> dict:
-    from deploy.replay import ReplayOptions, run_replay
+    from mrmap.deploy.replay import ReplayOptions, run_replay
 
     out_fig = {}
     for name, loops in (("loops", True), ("none", False)):

@@ -288,7 +288,7 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
     if loops is None:
         mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
     else:
-        from mapping.loop_pipeline import LoopClosingMapper
+        from mrmap.mapping.loop_pipeline import LoopClosingMapper
 
         mapper = LoopClosingMapper(store, initial_poses, MatcherKind(matcher), use_odometry,
                                    config, loops)
@@ -345,7 +345,7 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
 def _loop_closure_report(opts: ReplayOptions, span: ReplaySpan, mapper) -> dict:
     """The loop closer's counters; robot_<id>.online.tum (the live poses) beside the
     optimized robot_<id>.tum, and with relations the live trajectory's metric."""
-    from protocol.tum import write_tum
+    from mrmap.protocol.tum import write_tum
 
     online = mapper.online_trajectories()
     for rid, (stamps, poses) in online.items():
@@ -373,7 +373,7 @@ def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
     label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(initial)}"
     loops = None
     if opts.loop_closure:
-        from mapping.loop_closure import LoopClosureConfig
+        from mrmap.mapping.loop_closure import LoopClosureConfig
 
         loops = LoopClosureConfig()
     mapper, times = run_serial_mapping(span, initial, config, opts.matcher,

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from . import se2
 from .config import MappingConfig

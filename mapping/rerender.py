@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.messages import Scan
+from mrmap.protocol.messages import Scan
 
 from .config import RegisterConfig
 from .grid import TileStore

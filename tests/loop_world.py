@@ -10,7 +10,7 @@ import math
 import numpy as np
 from synthetic_world import raycast
 
-from mapping import se2
+from mrmap.mapping import se2
 
 
 def _box(x0, y0, x1, y1):

@@ -8,21 +8,21 @@ import pytest
 from loop_world import drifted, loop_path, loop_scans
 from synthetic_world import ROOM_SEGMENTS, raycast
 
-from mapping import se2
-from mapping.config import RegisterConfig
-from mapping.correlative import (
+from mrmap.mapping import se2
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.correlative import (
     _branch_and_bound,
     _rotated_cells,
     angular_step,
     build_likelihood_grid,
     match_correlative,
 )
-from mapping.grid import TileStore
-from mapping.loop_closure import LoopCloser, LoopClosureConfig
-from mapping.posegraph import PoseGraph
-from mapping.register import register_scans
-from mapping.rerender import rerender, scan_box
-from mapping.scan_points import scan_endpoints
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig
+from mrmap.mapping.posegraph import PoseGraph
+from mrmap.mapping.register import register_scans
+from mrmap.mapping.rerender import rerender, scan_box
+from mrmap.mapping.scan_points import scan_endpoints
 
 
 def _segment_points(segments, spacing=0.02):
