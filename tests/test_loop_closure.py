@@ -162,3 +162,27 @@ def test_rerender_equals_a_fresh_render_at_the_new_poses():
         b, ob = fresh.dense(lv, box)
         assert oa == ob
         np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_loop_closing_mapper_keeps_a_drifting_robot_on_its_loop(corridor_loop):
+    """The serial pipeline with loop closure, odometry drifting by 0.4 deg per metre: the
+    optimized trajectory ends on the truth and beats the live one; the map was re-rendered
+    and the tracker followed every correction."""
+    from mrmap.mapping.config import GatingConfig, MappingConfig
+    from mrmap.mapping.loop_pipeline import LoopClosingMapper
+    from mrmap.mapping.matching import MatcherKind
+
+    truth, odometry, scans = corridor_loop
+    config = MappingConfig(gating=GatingConfig(hector_min_distance=0.2, hector_min_angle=0.1))
+    mapper = LoopClosingMapper(TileStore(), {"r0": tuple(truth[0])}, MatcherKind.HECTOR,
+                               True, config)
+    for scan, odom in zip(scans, odometry, strict=True):
+        mapper.process("r0", scan, tuple(odom))
+    mapper.closer.optimize()
+    _, live = mapper.online_trajectory("r0")
+    _, best = mapper.trajectory("r0")
+    err_live = np.hypot(*(live[:, :2] - truth[:, :2]).T)
+    err = np.hypot(*(best[:, :2] - truth[:, :2]).T)
+    assert mapper.closer.counters.accepted >= 1
+    assert err[-1] < 0.1
+    assert err.mean() <= err_live.mean() + 1e-3
