@@ -14,6 +14,8 @@ goes out as a changed tile like any other.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from mrmap.protocol.messages import Scan
@@ -48,15 +50,33 @@ def world_boxes(local_boxes: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return np.stack([wx.min(1), wy.min(1), wx.max(1), wy.max(1)], axis=1)
 
 
+@dataclass(frozen=True)
+class RenderBatch:
+    """Re-rendered tiles: (level, tx, ty) -> log-odds [tile, tile] (None: the tile becomes
+    unknown), and the ids of the kept scans drawn into them. Built off the map (it only
+    reads the kept scans), installed by the map's one writer (`install`)."""
+
+    tiles: dict
+    drawn: np.ndarray
+
+
 def rerender(store: TileStore, scans: list[Scan], local_boxes: np.ndarray, poses: np.ndarray,
              moved: np.ndarray, old_poses: np.ndarray, params: RegisterConfig) -> int:
     """Re-render the tiles under the moved scans (ids `moved` into scans/poses, their
     previous poses old_poses [k, 3]); poses [n, 3] are every kept scan's current poses.
     Returns the number of tiles (all levels) rewritten."""
+    return install(store, render_moved(store.geometry, scans, local_boxes, poses, moved,
+                                       old_poses, params))
+
+
+def render_moved(geometry, scans: list[Scan], local_boxes: np.ndarray, poses: np.ndarray,
+                 moved: np.ndarray, old_poses: np.ndarray, params: RegisterConfig
+                 ) -> RenderBatch:
+    """The RenderBatch of `rerender` (see the module docstring), for a map of `geometry`."""
     moved = np.asarray(moved, dtype=np.int64)
     if moved.size == 0:
-        return 0
-    g = store.geometry
+        return RenderBatch({}, np.zeros(0, dtype=np.int64))
+    g = geometry
     e0 = g.tile_extent(0)
     boxes = world_boxes(local_boxes, poses)
     touched = np.concatenate([boxes[moved], world_boxes(local_boxes[moved], old_poses)])
@@ -76,29 +96,28 @@ def rerender(store: TileStore, scans: list[Scan], local_boxes: np.ndarray, poses
     fresh = TileStore(g)
     if ids.size:
         register_scans(fresh, poses[ids], [scans[k] for k in ids], params)
-    written = 0
+    tiles = {}
     for lv in range(g.levels):
-        tiles = {(tx >> lv, ty >> lv) for tx, ty in fine}
-        written += _copy_tiles(fresh, store, lv, tiles)
-    return written
+        grid = fresh.level(lv)
+        for tx, ty in {(tx >> lv, ty >> lv) for tx, ty in fine}:
+            s = grid.slot(tx, ty)
+            tiles[(lv, tx, ty)] = None if s < 0 else grid.logodds[s].copy()
+    return RenderBatch(tiles, ids)
 
 
-def _copy_tiles(src: TileStore, dst: TileStore, lv: int, tiles) -> int:
-    """Copy the tiles (tx, ty) of level lv from src into dst (zeros where src has none)."""
-    sgrid, dgrid = src.level(lv), dst.level(lv)
-    slots = []
-    for tx, ty in tiles:
-        s = sgrid.slot(tx, ty)
-        d = dgrid.slot(tx, ty)
-        if s < 0 and d < 0:
+def install(store: TileStore, batch: RenderBatch) -> int:
+    """Write a RenderBatch into the map (the writer's step): each tile replaced (zeros for
+    None, where the map has the tile), its version bumped. Returns the tiles written."""
+    slots: dict[int, list[int]] = {}
+    for (lv, tx, ty), data in batch.tiles.items():
+        grid = store.level(lv)
+        d = grid.slot(tx, ty)
+        if data is None and d < 0:
             continue
         if d < 0:
-            d = dgrid.ensure_one(tx, ty)
-        if s < 0:
-            dgrid.logodds[d] = 0.0
-        else:
-            dgrid.logodds[d] = sgrid.logodds[s]
-        slots.append(d)
-    if slots:
-        dst.mark_touched(lv, slots)
-    return len(slots)
+            d = grid.ensure_one(tx, ty)
+        grid.logodds[d] = 0.0 if data is None else data
+        slots.setdefault(lv, []).append(d)
+    for lv, ss in slots.items():
+        store.mark_touched(lv, ss)
+    return sum(len(ss) for ss in slots.values())
