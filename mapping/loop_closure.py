@@ -37,7 +37,7 @@ class LoopClosureConfig:
     """The loop closer's parameters (see the module docstring)."""
 
     search_every: int = 4  # a robot's every n-th node searches for a closure ...
-    search_after: float = 1.5  # [m] ... once it travelled this far since its last closure
+    search_after: float = 0.0  # [m] ... once it travelled this far since its last closure
     min_chain_gap: float = 8.0  # [m] of own path between two nodes before they may close
     radius_base: float = 1.0  # [m] search radius right after a closure
     radius_growth: float = 0.1  # [m] more per metre travelled since the last closure
@@ -68,8 +68,8 @@ class LoopClosureConfig:
     optimize_every_nodes: int = 20
     optimize_every_closures: int = 8
     # a node drawn more than this far (or turned) from its optimized pose is re-rendered
-    moved_xy: float = 0.05  # [m]
-    moved_theta: float = 0.02  # [rad]
+    moved_xy: float = 0.03  # [m]
+    moved_theta: float = 0.01  # [rad]
 
     def as_dict(self) -> dict:
         return asdict(self)
