@@ -50,7 +50,7 @@ class LoopClosureConfig:
     match_range: float = 15.0  # [m] endpoints farther than this are not matched
     resolution: float = 0.05  # [m] likelihood grid cell
     sigma: float = 0.05  # [m] likelihood falloff
-    min_score: float = 0.55  # mean endpoint likelihood of an acceptable closure
+    min_score: float = 0.65  # mean endpoint likelihood of an acceptable closure
     ambiguity_ratio: float = 0.9  # the second hypothesis must score below this x the best
     exclude_xy: float = 0.3  # [m] the best pose's neighbourhood for the second hypothesis
     exclude_theta: float = 0.1  # [rad]
