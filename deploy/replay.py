@@ -598,6 +598,8 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     scans = sum(c["captured"] for c in counters.values())
     report.update({
         "mode": "distributed",
+        "loop_closure": {"enabled": False,
+                         "why": "the distributed replay does not close loops yet"},
         "wall_time_s": agents_s,
         "scans_per_s": scans / agents_s if agents_s > 0 else float("nan"),
         "scans_per_s_what": "all robots' scans / wall time from the agents' start to the "
