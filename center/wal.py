@@ -1,17 +1,17 @@
 """The center's write-ahead log of applied registrations (issue 6 §1-3).
 
-Layout under `<out>/wal/`: segments `seg-<n>.bin` of records `<u32 length><u32 crc32>
-<encoded Registration>`; checkpoints `snap-<n>.msgpack` (mapfiles.save_snapshot: the map
+Layout under `<out>/wal/`: segments `seg-<n>.bin` of `protocol.record_log` records (kind R,
+an encoded Registration); checkpoints `snap-<n>.msgpack` (mapfiles.save_snapshot: the map
 with every registration of segments <= n) + `snap-<n>.ledger.json` (per (robot, boot) the
 highest contiguous applied seq) + `snap-<n>.last.msgpack` (per robot its last applied
 Registration, encoded), made current by `CHECKPOINT` (text: n), written last and
 atomically. Recovery = the checkpoint's map and ledger + a replay of every later segment;
 segments <= n are deleted once their checkpoint is current.
 
-Beside it, `<out>/registrations_applied.jsonl`: one line `{"robot","boot","seq","t"}` per
-registration applied (the fault runner's record; deploy/netns/ledger.py). Replayed entries are
-not written again; an entry in the log without its line (a kill between the two writes) gets
-its line on recovery, so each applied registration has exactly one.
+An observer (`records`, a protocol.registration_records.RegistrationRecords: the fault
+harness's `registrations_applied.jsonl`) is told of every registration applied; replayed
+entries are not told again, and an entry in the log the observer lacks (a kill between the
+two writes) is recorded on recovery, so each applied registration has exactly one record.
 
 The writer calls `append` per applied registration and `sync` (one fsync per batch) before it
 publishes acks, so an ack means "in the log".
@@ -22,9 +22,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import struct
-import time
-import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,16 +31,18 @@ import msgpack
 from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.messages import Registration
+from mrmap.protocol.record_log import frame, read_records
 
 from .errors import CenterError
 from .mapfiles import load_snapshot, save_snapshot
 
 log = logging.getLogger("mrmap.center")
 
-APPLIED_NAME = "registrations_applied.jsonl"
 WAL_DIR = "wal"
-_HEADER = struct.Struct("<II")
-_MAX_RECORD = 64 << 20
+_KIND_REG = b"R"
+# a registration the writer refused: its seq is consumed so its stream moves on; recovery must
+# not re-register it
+_KIND_REFUSED = b"X"
 StreamKey = tuple[str, str]
 
 
@@ -83,43 +82,35 @@ class LastRegistrations:
         return dict(self._last)
 
 
-def _frame(payload: bytes) -> bytes:
-    return _HEADER.pack(len(payload), zlib.crc32(payload)) + payload
+def _read_segment(path: Path) -> list[tuple[Registration, bool]]:
+    """Every intact record of a segment, with whether it was refused; a torn/corrupt tail is
+    cut off (logged)."""
+    regs: list[tuple[Registration, bool]] = []
 
-
-def _read_segment(path: Path) -> list[Registration]:
-    """Every intact record of a segment; a torn/corrupt tail is cut off (logged)."""
-    data = path.read_bytes()
-    regs, pos = [], 0
-    while pos + _HEADER.size <= len(data):
-        length, crc = _HEADER.unpack_from(data, pos)
-        end = pos + _HEADER.size + length
-        if length > _MAX_RECORD or end > len(data):
-            break
-        payload = data[pos + _HEADER.size:end]
-        if zlib.crc32(payload) != crc:
-            break
+    def accept(kind: bytes, payload: bytes) -> bool:
+        if kind not in (_KIND_REG, _KIND_REFUSED):
+            return False
         try:
-            regs.append(decode(payload, expected_type=Registration))
+            regs.append((decode(payload, expected_type=Registration), kind == _KIND_REFUSED))
         except DecodeError:
-            break
-        pos = end
-    if pos < len(data):
-        log.warning("write-ahead log %s: cut a torn tail of %d bytes at offset %d", path,
-                    len(data) - pos, pos)
-        with open(path, "r+b") as f:
-            f.truncate(pos)
+            return False
+        return True
+
+    cut = read_records(path, accept)
+    if cut:
+        log.warning("write-ahead log %s: cut a torn tail of %d bytes", path, cut)
     return regs
 
 
 class CenterWal:
-    def __init__(self, out_dir: Path, fsync: bool = True):
+    def __init__(self, out_dir: Path, fsync: bool = True, records=None):
+        """records: the applied-registrations observer (None: no ledger)."""
         self.out_dir = Path(out_dir)
         self.dir = self.out_dir / WAL_DIR
         self._fsync = fsync
         self._segment = 0
         self._file = None
-        self._applied = None
+        self._applied = records
         self._unsynced = 0
         self._fsync_pool: ThreadPoolExecutor | None = None
         self.appended = 0
@@ -172,21 +163,23 @@ class CenterWal:
             last = max(last, k)
             if n is not None and k <= n:
                 continue
-            for reg in _read_segment(path):
+            for reg, refused in _read_segment(path):
                 key = (reg.robot_id, reg.boot_id)
                 if reg.seq <= rec.streams.get(key, -1):
                     continue  # cannot happen with one writer; never apply twice
                 rec.streams[key] = reg.seq
+                if refused:
+                    continue  # its seq is consumed; it is not in the map
                 rec.tail.append(reg)
                 rec.last[reg.robot_id] = encode(reg)
-        applied_path = self.out_dir / APPLIED_NAME
+        missing = []
         try:
-            recorded = _recorded_keys(applied_path)
-            self._applied = open(applied_path, "a")  # noqa: SIM115 - kept open for appends
-            missing = [r for r in rec.tail if (r.robot_id, r.boot_id, r.seq) not in recorded]
-            for reg in missing:
-                self._write_applied(reg)
-            self._applied.flush()
+            if self._applied is not None:
+                missing = [r for r in rec.tail
+                           if (r.robot_id, r.boot_id, r.seq) not in self._applied.known]
+                for reg in missing:
+                    self._applied.record(reg, flush=False)
+                self._applied.flush()
             self._segment = last + 1
             self._open_segment()
         except OSError as e:
@@ -201,38 +194,41 @@ class CenterWal:
         self._file = open(self.dir / f"seg-{self._segment:08d}.bin", "ab")  # noqa: SIM115
 
     # -- appending ------------------------------------------------------------------------
-    def append(self, reg: Registration) -> bytes:
+    def append(self, reg: Registration, refused: bool = False) -> bytes:
         """Log one applied registration (and its applied record); durable at `sync`.
+        `refused`: one the writer refused; logged so that a restarted center's stream
+        continues after its seq, with no applied record and never re-registered.
         Returns its encoding."""
         payload = encode(reg)
         try:
-            self._file.write(_frame(payload))
+            self._file.write(frame(_KIND_REFUSED if refused else _KIND_REG, payload))
             self._file.flush()
-            self._write_applied(reg)
+            if self._applied is not None and not refused:
+                self._applied.record(reg, flush=False)
         except OSError as e:
             raise WalError(f"write-ahead log {self.dir}: write failed: {e}") from e
         self._unsynced += 1
         self.appended += 1
         return payload
 
-    def _write_applied(self, reg: Registration) -> None:
-        self._applied.write(json.dumps({"robot": reg.robot_id, "boot": reg.boot_id,
-                                        "seq": reg.seq, "t": time.time()}) + "\n")
-
     def sync(self) -> None:
         """fsync what was appended since the last call (once per batch, before the acks)."""
         if not self._unsynced:
             return
         try:
-            self._applied.flush()
+            if self._applied is not None:
+                self._applied.flush()
             if self._fsync:
                 # the two files concurrently: their fsyncs then share one ext4 journal
                 # commit (measured under load: p50 0.9-1.4 ms vs 8.9 ms one after the other)
-                if self._fsync_pool is None:
-                    self._fsync_pool = ThreadPoolExecutor(1, thread_name_prefix="wal-fsync")
-                applied = self._fsync_pool.submit(os.fsync, self._applied.fileno())
+                applied = None
+                if self._applied is not None:
+                    if self._fsync_pool is None:
+                        self._fsync_pool = ThreadPoolExecutor(1, thread_name_prefix="wal-fsync")
+                    applied = self._fsync_pool.submit(self._applied.sync)
                 os.fsync(self._file.fileno())
-                applied.result()
+                if applied is not None:
+                    applied.result()
         except OSError as e:
             raise WalError(f"write-ahead log {self.dir}: fsync failed: {e}") from e
         self._unsynced = 0
@@ -273,28 +269,8 @@ class CenterWal:
         self.sync()
         if self._fsync_pool is not None:
             self._fsync_pool.shutdown()
-        for f in (self._file, self._applied):
-            if f is not None and not f.closed:
-                f.close()
-
-
-def _recorded_keys(path: Path) -> set[tuple[str, str, int]]:
-    found = set()
-    if not path.exists():
-        return found
-    for line in path.read_text(errors="replace").splitlines():
-        try:
-            obj = json.loads(line)
-            found.add((str(obj["robot"]), str(obj["boot"]), int(obj["seq"])))
-        except (ValueError, KeyError, TypeError):
-            continue  # a torn last line
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        # a torn last line (killed mid-write): cut it; its entry is in the log, and gets a
-        # whole line again from the recovery
-        with open(path, "r+b") as f:
-            f.truncate(data.rfind(b"\n") + 1)
-    return found
+        if self._file is not None and not self._file.closed:
+            self._file.close()  # the records belong to whoever plugged them in
 
 
 def _atomic_write(path: Path, text: str) -> None:

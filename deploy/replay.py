@@ -5,8 +5,8 @@ Two ways to run it, both as fast as they can:
 * ``serial``: one process; every scan through SerialMapper (PositionUpdate -> Optimization ->
   gated RegisterScan) on one TileStore;
 * distributed (default): `mrmap center` and one `mrmap agent --source log` per robot as
-  separate OS processes over Zenoh on loopback (the demo's process orchestration, reused
-  from mrmap.deploy.distributed); each agent stays within a few unacknowledged registrations of
+  separate OS processes over Zenoh on loopback (the fleet runner, deploy.fleet, as the
+  demo); each agent stays within a few unacknowledged registrations of
   the center, so it never runs ahead of the shared map.
 
 The scans keep the sensor's real geometry (beam count and angles from the log, range_max =
@@ -22,27 +22,13 @@ options, run first (its outputs go to ``<out>/single``), or read from a TUM file
 as ``initial_poses_from`` (e.g. the robot_r0.tum of an earlier single-robot replay). In
 the serial mode the K streams are interleaved by time since their segment's start.
 
-What the real logs need (measured, see bench/logs.py): a usable-range cutoff of 30 m; a
-registration gate of 0.1 m / 0.05 rad (the simulation-tuned hector gate of 0.2 m / 0.1 rad
-costs intel 0.035 -> 0.35 m); and the tracker's rescue of poor matches
-(HectorConfig.rescue_*): in intel the scan stamps jitter against the capture times, so the
-odometry interpolated at a stamp is off by up to ~35 deg while turning in place, and in
-mit-csail the odometry is stale for several scans and then jumps; and hector's odometry
-prior (LOG_ODOMETRY_PRIOR, see mapping.hector), which stops the slides along aces'
-corridors: on the relations at most 1.5 s apart (1,146 of aces' 1,279) the mean error goes
-0.045 -> 0.038 m (odometry alone 0.033 m: locally the matcher beats it only in angle), and
-the short relations whose error exceeds odometry's by > 8 cm or > 2 deg from 44 to 15; intel
-0.020 -> 0.017 m (38 -> 14), mit-csail 0.028 -> 0.029 m (5 -> 9). The whole-log figure
-(aces 0.204 -> 0.131 m, intel 0.035 -> 0.091, mit-csail 0.031 -> 0.031) is dominated by the
-long loop relations and is chaotic: the same replay started a few cm off (a different
-map-grid alignment) moves aces between 0.08 and 0.20 m with or without the prior (6 starts:
-mean 0.149 without, 0.153 with); intel without the prior gave 0.035 / 0.060 / 1.911 m on 3
-starts (a wrong 20 deg rescue at scan 4446), with it 0.091 / 0.060 / 0.027 m; mit-csail
-0.031 / 0.035 / 0.031 without, 0.031 / 0.038 / 0.032 with.
+What the real logs need: a usable-range cutoff of 30 m, a registration gate of 0.1 m /
+0.05 rad, the tracker's rescue of poor matches and hector's odometry prior
+(LOG_ODOMETRY_PRIOR); why, with the measurements: docs/decisions/0005-real-log-profile.md.
 
-Timing: the serial replay first runs a few scans through a throwaway pipeline (loading the
-numba kernels: 1-15 s on a shared machine, more after a kernel's source changed), then
-times the pipeline alone: ``scans_per_s`` (wall) and ``scans_per_cpu_s`` (CPU, the steadier
+Timing: the serial replay first loads the numba kernels on the first scan (mapping.warm_up:
+1-15 s on a shared machine, more after a kernel's source changed), then times the pipeline
+alone: ``scans_per_s`` (wall) and ``scans_per_cpu_s`` (CPU, the steadier
 figure when other jobs share the cores).
 
 Outputs in ``out``: map.pgm + map.yaml + map.png (with the trajectories), robot_<id>.tum
@@ -69,6 +55,7 @@ from mrmap.mapping.grid import TileStore
 from mrmap.mapping.kummerle import kummerle_metric
 from mrmap.mapping.matching import MatcherKind
 from mrmap.mapping.pipeline import SerialMapper
+from mrmap.mapping.warm_up import warm_kernels
 from mrmap.protocol.carmen import CarmenLog, read_carmen, read_relations
 from mrmap.protocol.errors import MrmapError
 from mrmap.protocol.geometry import TileGeometry
@@ -140,8 +127,8 @@ class ReplaySpan:
 
 def log_hector(hector: HectorConfig) -> HectorConfig:
     """Hector's config for a real log: the odometry prior LOG_ODOMETRY_PRIOR on (it only
-    acts with odometry). The simulation keeps it off: on office_maze it moves the serial
-    demo from 0.0210 / 0.0355 m (avg grid distance / ATE) to 0.0217 / 0.0359 m."""
+    acts with odometry). The simulation keeps it off (it costs the serial demo a little:
+    docs/decisions/0005-real-log-profile.md)."""
     return replace(hector, **LOG_ODOMETRY_PRIOR)
 
 
@@ -262,18 +249,12 @@ class MappingTimes:
     mapping_cpu: float
 
 
-WARM_UP_SCANS = 3  # scans through a throwaway pipeline before the timed run
-
-
-def warm_up(span: ReplaySpan, initial_poses: dict, config: MappingConfig, matcher: str,
+def warm_up(span: ReplaySpan, config: MappingConfig, matcher: str,
             use_odometry: bool) -> float:
-    """Run the first few replayed scans through a throwaway SerialMapper (and map), so the
-    timed run does not pay for loading the kernels; returns the seconds it took."""
+    """Load (or compile) the pipeline's kernels on the first replayed scan
+    (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took."""
     t0 = time.perf_counter()
-    mapper = SerialMapper(store_for(config.grid), initial_poses, MatcherKind(matcher),
-                          use_odometry, config)
-    for rid, k in interleaved_order(span)[:WARM_UP_SCANS]:
-        mapper.process(rid, span.log.scans[k], tuple(span.log.scan_odom[k].tolist()))
+    warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry)
     return time.perf_counter() - t0
 
 
@@ -283,7 +264,7 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
     """Every replayed scan through one SerialMapper (a LoopClosingMapper with loops, a
     LoopClosureConfig); returns it and the times (pipeline time only: reading the log and
     the warm-up are excluded)."""
-    warm_up_s = warm_up(span, initial_poses, config, matcher, use_odometry)
+    warm_up_s = warm_up(span, config, matcher, use_odometry)
     store = store_for(config.grid)
     if loops is None:
         mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
@@ -491,111 +472,38 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
     return argv
 
 
-def _write_center_toml(out: Path, initial: dict, config: MappingConfig) -> Path:
-    from mrmap.center.config import CenterConfig, RobotEntry
-
-    from .distributed import FAST_TILE_RATE_HZ
-
-    center = CenterConfig(
-        robots=tuple(RobotEntry(rid, tuple(p)) for rid, p in initial.items()),
-        out_dir=out / "center", save_period_s=30.0, tile_max_rate_hz=FAST_TILE_RATE_HZ,
-        coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ,
-        grid=config.grid, register=config.register)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "center.toml"
-    path.write_text(center.to_toml())
-    return path
-
-
-class _PoseCounter:
-    """Counts robot/<id>/pose samples (one per optimized scan): the distributed progress."""
-
-    def __init__(self, session, fleet: str = "default"):
-        import threading
-
-        from mrmap.protocol import keys
-
-        self._lock = threading.Lock()
-        self.count = 0
-
-        def on_pose(_sample):
-            with self._lock:
-                self.count += 1
-
-        self._sub = session.declare_subscriber(
-            keys.robots_wildcard_key(fleet, keys.KeyKind.POSE), on_pose)
-
-
 def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig) -> dict:
-
-    import zenoh
-
-    from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
-
-    from .distributed import (
-        CENTER_START_TIMEOUT_S,
-        ChildProcesses,
-        DemoError,
-        FleetWatch,
-        check_children,
-        free_port,
-        load_agent_summaries,
-        member_conf,
-        stop_center,
-        supervised,
-        wait_for,
-    )
+    from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
 
     out = Path(opts.out)
     initial, initial_source = initial_poses_for(span, opts, config)
-    center_toml = _write_center_toml(out, initial, config)
+    center_toml = write_center_toml(out, initial, config, fast=True, save_period_s=30.0)
     agents_dir = out / "agents"
-    port = free_port()
-    children = ChildProcesses(out / "logs")
-    n = span.stop - span.first
-    bar = ProgressBar(n, f"replay x{len(initial)}", opts.progress)
-    with supervised(children):
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
-            watch = FleetWatch(session)
-            poses = _PoseCounter(session)
-            children.start("center", _center_argv(center_toml, port))
-            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
-                     children)
-            agent_names = set()
-            for rid, seg in zip(span.robot_ids, span.segments, strict=True):
-                name = f"agent_{rid}"
-                children.start(name, _replay_agent_argv(opts, rid, seg, initial[rid], port,
-                                                        agents_dir))
-                agent_names.add(name)
-            t_agents = time.monotonic()
-            deadline = t_agents + AGENT_BUDGET_S
-            while any(children.procs[a].poll() is None for a in agent_names):
-                check_children(children, allow_exit=agent_names)
-                if time.monotonic() > deadline:
-                    raise DemoError(f"replay agents still running after {AGENT_BUDGET_S:.0f} s")
-                s = watch.stats
-                extra = "" if s is None else \
-                    f" registered {sum(s.registered.values())} queue {s.queue_depth}"
-                bar.update(poses.count, extra)
-                time.sleep(0.1)
-            agents_s = time.monotonic() - t_agents
-            check_children(children, allow_exit=agent_names)
-            bar.close(poses.count)
-            final_stats = watch.stats
-            stop_center(children)
+    bar = ProgressBar(span.stop - span.first, f"replay x{len(initial)}", opts.progress)
 
-    store = load_snapshot(out / "center" / SNAPSHOT_NAME)
-    summaries = load_agent_summaries(agents_dir, span.robot_ids)
-    trajectories, counters = {}, {}
-    for rid, s in summaries.items():
-        trajectories[rid] = (np.asarray(s["stamps"], dtype=np.float64),
-                             np.asarray(s["poses"], dtype=np.float64).reshape(-1, 3))
-        counters[rid] = {"captured": s["scans"], "optimized": s["optimized"],
-                         "registered": s["acked"], "registrations_sent": s["registrations"],
-                         "resent": s["resent"], "wall_s": s["wall_s"],
+    def argv_of(rid: str, seg):
+        return lambda port: _replay_agent_argv(opts, rid, seg, initial[rid], port, agents_dir)
+
+    def progress(watch, poses, elapsed) -> None:
+        if elapsed is None:
+            bar.close(poses.count)
+            return
+        s = watch.stats
+        bar.update(poses.count, "" if s is None else
+                   f" registered {sum(s.registered.values())} queue {s.queue_depth}")
+
+    run = run_fleet(out, center_toml,
+                    {rid: argv_of(rid, seg)
+                     for rid, seg in zip(span.robot_ids, span.segments, strict=True)},
+                    AGENT_BUDGET_S, on_poll=progress, count_poses=True)
+    trajectories, _ = trajectories_of(run.summaries)
+    counters = {}
+    for rid, s in run.summaries.items():
+        counters[rid] = {**counters_of(s), "wall_s": s["wall_s"],
                          "scans_per_s": s["scans"] / s["wall_s"] if s["wall_s"] else None}
-    report = finish(opts, span, store, trajectories, counters, config)
+    report = finish(opts, span, run.store, trajectories, counters, config)
     scans = sum(c["captured"] for c in counters.values())
+    agents_s, final_stats = run.agents_s, run.final_stats
     report.update({
         "mode": "distributed",
         "loop_closure": {"enabled": False,
@@ -613,12 +521,6 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     })
     outputs.write_report(out, report)
     return report
-
-
-def _center_argv(config_path: Path, port: int) -> list[str]:
-    from .distributed import center_argv
-
-    return center_argv(config_path, port)
 
 
 # ---------------------------------------------------------------- entry

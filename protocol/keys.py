@@ -1,4 +1,4 @@
-"""Every Zenoh key of DESIGN.md's key table, built and parsed in one place.
+"""Every Zenoh key of docs/design.md's key table, built and parsed in one place.
 
 All keys live under ``mrmap/<fleet>/`` (fleet default "default"). Fleet and robot ids match
 ``[A-Za-z0-9_-]{1,32}``, so no id can inject ``/``, ``*``, ``$``, ``?``, ``#`` or anything else
@@ -228,3 +228,16 @@ def parse_key(key: str) -> ParsedKey:
             fields["robot_id"] = rest[2]
             return ParsedKey(KeyKind.ALIVE_ROBOT, fields)
     raise KeyExprError(f"key {key!r} is not an mrmap key")
+
+
+def tile_of(key: str) -> tuple[int, int, int] | None:
+    """(level, tx, ty) if `key` names exactly one tile, else None (a wildcard, another kind
+    of key, a malformed one): the one tile-key parser, so every reader agrees on it."""
+    try:
+        parsed = parse_key(key)
+    except KeyExprError:
+        return None
+    if parsed.kind is not KeyKind.TILE:
+        return None
+    f = parsed.fields
+    return f["level"], f["tx"], f["ty"]

@@ -2,6 +2,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 # the benchmarks (`bench/`) are imported by some tests as `bench`
 if str(ROOT) not in sys.path:
@@ -13,9 +15,16 @@ DATASETS = Path(os.environ.get("MRMAP_DATASETS", ROOT.parent / "shared" / "datas
 def dataset_file(*parts: str) -> Path:
     """A file of the shared datasets; the calling test skips, naming it, when it is absent (a
     clone without ../shared beside it)."""
-    import pytest
-
     path = DATASETS.joinpath(*parts)
     if not path.exists():
         pytest.skip(f"dataset file {path} not present (set MRMAP_DATASETS to the datasets folder)")
     return path
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Every slow or netns test is an integration test too, so the fast tier
+    (`-m "not integration"`, which replaces the default `-m 'not slow'`) leaves them out."""
+    for item in items:
+        if item.get_closest_marker("slow") or item.get_closest_marker("netns"):
+            item.add_marker(pytest.mark.integration)
