@@ -24,6 +24,7 @@ class DemoOptions:
     odom_alphas: tuple[float, float, float, float] | None = None
     odometry_baseline: bool = True  # serial: also build the odometry-only and true-pose maps
     progress: bool = True  # progress lines on stderr
+    loop_closure: bool = False  # serial: mapping.loop_pipeline (opt-in, see docs/results.md)
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -57,6 +58,8 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="serial: skip the reference maps (odometry alone, true poses)")
     parser.add_argument("--quiet", dest="progress", action="store_false",
                         help="no progress lines on stderr")
+    parser.add_argument("--loop-closure", action="store_true",
+                        help="serial: close loops (pose graph; robot_<id>.online.tum = live)")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:

@@ -94,7 +94,14 @@ def run_serial(opts: DemoOptions) -> dict:
     sim = Simulation(world, robots, seed=opts.seed, config=sim_config(opts))
 
     store = store_for(config.grid)
-    mapper = SerialMapper(store, initial, MatcherKind(opts.matcher), opts.use_odometry, config)
+    if opts.loop_closure:
+        from mrmap.mapping.loop_pipeline import LoopClosingMapper
+
+        mapper = LoopClosingMapper(store, initial, MatcherKind(opts.matcher),
+                                   opts.use_odometry, config)
+    else:
+        mapper = SerialMapper(store, initial, MatcherKind(opts.matcher), opts.use_odometry,
+                              config)
     references = {}
     if opts.odometry_baseline:
         references = {"odometry_only": DeadReckoningMapper(store_for(config.grid), initial,
@@ -128,6 +135,12 @@ def run_serial(opts: DemoOptions) -> dict:
     trajectories = mapper.trajectories()
     report = write_outputs(opts.out, store, trajectories, truths, mapper.counters, config,
                            world, references)
+    if opts.loop_closure:
+        from mrmap.protocol.tum import write_tum
+
+        for rid, (stamps, poses) in mapper.online_trajectories().items():
+            write_tum(opts.out / f"robot_{rid}.online.tum", stamps, poses)
+        report["loop_closure"] = mapper.summary()
     captured = sum(c.captured for c in mapper.counters.values())
     report.update({
         "mode": "serial",
