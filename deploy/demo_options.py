@@ -31,6 +31,7 @@ class DemoOptions:
     # a fleet directory (`mrmap certs`): a secure router between the center and the agents,
     # every process with --secure (the distributed demo only)
     secure: Path | None = None
+    loop_closure: bool = False  # serial: mapping.loop_pipeline (opt-in, see docs/results.md)
 
     def __post_init__(self):
         from mrmap.deploy.user_errors import UsageError
@@ -79,6 +80,8 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="serial: skip the reference maps (odometry alone, true poses)")
     parser.add_argument("-q", "--quiet", dest="progress", action="store_false",
                         help="no progress lines on stderr")
+    parser.add_argument("--loop-closure", action="store_true",
+                        help="serial: close loops (pose graph; robot_<id>.online.tum = live)")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:

@@ -111,6 +111,7 @@ class ReplayOptions:
     # they replay at once on one map, each starting at its odometry pose of its first scan
     robots: tuple[RobotTopics, ...] = ()
     viewer: object = None  # deploy.viewer.child.ViewRequest: --view / --record
+    loop_closure: bool = True  # serial: mapping.loop_pipeline (the distributed replay: not yet)
 
     def __post_init__(self):
         try:
@@ -303,13 +304,20 @@ def warm_up(span: ReplaySpan, config: MappingConfig, matcher: MatcherKind | str,
 
 def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingConfig,
                        matcher: MatcherKind | str, use_odometry: bool,
-                       progress: bool = True,
-                       label: str = "replay") -> tuple[SerialMapper, MappingTimes]:
-    """Every replayed scan through one SerialMapper; returns it and the times (pipeline time
-    only: reading the log and the warm-up are excluded)."""
+                       progress: bool = True, label: str = "replay",
+                       loops=None) -> tuple[SerialMapper, MappingTimes]:
+    """Every replayed scan through one SerialMapper (a LoopClosingMapper with loops, a
+    LoopClosureConfig); returns it and the times (pipeline time only: reading the log and
+    the warm-up are excluded)."""
     warm_up_s = warm_up(span, config, matcher, use_odometry)
     store = store_for(config.grid)
-    mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
+    if loops is None:
+        mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
+    else:
+        from mrmap.mapping.loop_pipeline import LoopClosingMapper
+
+        mapper = LoopClosingMapper(store, initial_poses, MatcherKind(matcher), use_odometry,
+                                   config, loops)
     scans = span.log.scans
     odom = [tuple(row) for row in span.log.scan_odom.tolist()]  # plain floats, once
     order = interleaved_order(span)
@@ -364,6 +372,24 @@ def initial_poses_for(span: ReplaySpan, opts: ReplayOptions, config: MappingConf
     return poses, source
 
 
+def _loop_closure_report(opts: ReplayOptions, span: ReplaySpan, mapper) -> dict:
+    """The loop closer's counters; robot_<id>.online.tum (the live poses) beside the
+    optimized robot_<id>.tum, and with relations the live trajectory's metric."""
+    from mrmap.protocol.tum import write_tum
+
+    online = mapper.online_trajectories()
+    for rid, (stamps, poses) in online.items():
+        write_tum(Path(opts.out) / f"robot_{rid}.online.tum", stamps, poses,
+                  header=f"mrmap replay: robot {rid} as estimated live (before loop closure)")
+    out = {"loop_closure": mapper.summary()}
+    if opts.relations is not None:
+        rel = span_relations(read_relations(opts.relations), span.stamps)
+        stamps = np.concatenate([t[0] for t in online.values()])
+        poses = np.concatenate([t[1] for t in online.values()])
+        out["kummerle_online"] = kummerle_metric(stamps, poses, rel)
+    return out
+
+
 def _read_back(path: Path):
     from mrmap.protocol.tum import read_tum
 
@@ -375,10 +401,17 @@ def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
     if initial is None:
         initial, initial_source = initial_poses_for(span, opts, config)
     label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(initial)}"
+    loops = None
+    if opts.loop_closure:
+        from mrmap.mapping.loop_closure import LoopClosureConfig
+
+        loops = LoopClosureConfig()
     mapper, times = run_serial_mapping(span, initial, config, opts.matcher,
-                                       opts.use_odometry, opts.progress, label)
+                                       opts.use_odometry, opts.progress, label, loops)
     trajectories = mapper.trajectories()
     report = finish(opts, span, mapper.store, trajectories, mapper.counters, config)
+    if loops is not None:
+        report.update(_loop_closure_report(opts, span, mapper))
     n = span.stop - span.first
     report.update({
         "mode": "serial",
@@ -539,6 +572,8 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     agents_s, final_stats = run.agents_s, run.final_stats
     report.update({
         "mode": "distributed",
+        "loop_closure": {"enabled": False,
+                         "why": "the distributed replay does not close loops yet"},
         "wall_time_s": agents_s,
         "scans_per_s": scans / agents_s if agents_s > 0 else float("nan"),
         "scans_per_s_what": "all robots' scans / wall time from the agents' start to the "

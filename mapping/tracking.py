@@ -122,6 +122,16 @@ class RobotTracker:
             result = self._rescue(store, scan, prediction, result, prior)
         return result
 
+    def reframe(self, correction) -> None:
+        """Move the tracker into a corrected map frame: correction (x [m], y [m], theta
+        [rad]) maps an old-frame pose p to correction (+) p (a loop closure moved the map).
+        The odometry reference stays: it lives in the odometry frame."""
+        self.pose = compose(correction, self.pose)
+        self._previous = compose(correction, self._previous)
+        last = self.gate.last_registered
+        if last is not None:
+            self.gate.last_registered = compose(correction, last)
+
     def _check_slide(self, store: TileStore, scan: Scan, guess, match: MatchResult,
                      prior) -> MatchResult:
         """A match far from a measured prediction against the prediction refined on the
