@@ -24,7 +24,7 @@ from .loop_closure import LoopCloser, LoopClosureConfig
 from .matching import MatcherKind
 from .pipeline import SerialMapper
 from .rerender import rerender, scan_box
-from .scan_points import scan_endpoints
+from .scan_points import scan_endpoints, within_usable_range
 from .tracking import TrackStep
 
 
@@ -51,13 +51,15 @@ class LoopClosingMapper(SerialMapper):
         update = None
         if step.register:
             c = self.config
-            points = scan_endpoints(scan, c.register.usable_range)
+            # kept as RegisterScan saw it: capped at the usable range where it entered
+            scan = within_usable_range(scan, c.sensor.usable_range)
+            points = scan_endpoints(scan)
             node, update = self.closer.add_node(robot_id, step.pose, points)
             self._scans.append(scan)
             if node >= len(self._boxes):
                 self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
                 self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])
-            self._boxes[node] = scan_box(scan, c.register.usable_range,
+            self._boxes[node] = scan_box(scan, c.sensor.usable_range,
                                          c.register.max_range_clear)
             self._rendered[node] = step.pose
             self._node_local[robot_id] = step.pose

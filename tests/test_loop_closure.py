@@ -148,7 +148,7 @@ def test_rerender_equals_a_fresh_render_at_the_new_poses():
     moved = np.arange(30, 60)
     new = truth.copy()
     new[moved] = se2.compose((0.3, -0.2, 0.05), truth[moved])
-    boxes = np.array([scan_box(s, params.usable_range, params.max_range_clear)
+    boxes = np.array([scan_box(s, math.inf, params.max_range_clear)
                       for s in scans])
     written = rerender(store, scans, boxes, new, moved, truth[moved], params)
     assert written > 0
