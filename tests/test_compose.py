@@ -101,7 +101,10 @@ def test_clients_wait_for_a_healthy_router_and_restart_on_failure(compose):
     for name in routers:
         assert "healthcheck" in services[name], name
     for name, s in services.items():
-        if name == "fleet-router":
+        if name == "certs":  # the one-shot that writes the fleet's identities
+            continue
+        if name == "fleet-router":  # starts once the identities exist
+            assert s["depends_on"] == {"certs": {"condition": "service_completed_successfully"}}
             continue
         deps = s["depends_on"]
         assert isinstance(deps, dict), f"{name}: depends_on needs conditions"

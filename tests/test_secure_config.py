@@ -68,9 +68,10 @@ def test_bad_secure_arguments_say_what_to_do(certs, argv, robot, says):
 
 
 def test_the_compose_deployment_is_secure_by_default():
-    from test_compose import COMPOSE, parse_subset
+    import yaml
+    from test_compose import COMPOSE
 
-    services = parse_subset(COMPOSE.read_text())["services"]
+    services = yaml.safe_load(COMPOSE.read_text())["services"]
     for name, service in services.items():
         command = service["command"]
         if name == "certs":

@@ -225,9 +225,12 @@ def _register_batch(store, raster, poses, ranges, range_min, range_max) -> int:
 def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
     m = raster.missing[: int(raster.info[_I_NMISS])]
     if int(raster.info[_I_NMISS]) > raster.missing.shape[0]:
-        # more than the buffer holds: grow it; the plan pass will report the rest next time
+        # more than the buffer holds: grow it and create nothing yet, so the next plan pass
+        # reports every missing tile and the index check below sees them all at once (a
+        # refused scan must leave the store as it was)
         raster.missing = np.zeros((2 * int(raster.info[_I_NMISS]), 3), dtype=np.int64)
         raster._scan_args = None
+        return
     chosen = [(lv, m[m[:, 0] == lv]) for lv in range(store.geometry.levels)]
     for lv, sel in chosen:  # every level's index growth checked before any tile is made
         if sel.shape[0]:
