@@ -168,7 +168,7 @@ class FoxgloveBridge:
                                         translation=Vector3(x=x, y=y, z=0.0),
                                         rotation=_quaternion(th)))
             self.published["transform"] += 1
-            if trajectories:
+            if trajectories or r.robot_id not in self._trajectories:  # a new robot at once
                 self._log_trajectory(r.robot_id, r.trail, now)
             if r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw:
                 self._scan_sent[r.robot_id] = r.scan_raw
@@ -210,6 +210,13 @@ class FoxgloveBridge:
         self.published["stats"] += 1
 
     def close(self) -> None:
+        """Stop the publishing thread, then publish the final map, robots and stats once
+        (a short run's recording ends with the state it reached)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(10.0)
+            if not self._thread.is_alive():
+                now = time.time()
+                self.publish_map(now)
+                self.publish_stats(now)
+                self.publish_robots(now)
