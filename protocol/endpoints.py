@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from enum import Enum
 
 from .errors import EndpointConfigError
-from .tls import CENTER_IDENTITY, ROUTER_IDENTITY, secure_config_json
+from .tls import CENTER_IDENTITY, ROUTER_IDENTITY, config_section, secure_config_json
 
 DEFAULT_CENTER_PORT = 7447
 DEFAULT_CENTER_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_CENTER_PORT}"
@@ -113,20 +113,12 @@ def zenoh_config_json(mode: str | None = "peer", connect: Sequence[str] = (),
     if mode not in MODES:
         raise EndpointConfigError(f"mode: {mode!r} not one of {', '.join(MODES)}")
     conf["mode"] = mode
-    _section(conf, "connect")["endpoints"] = check_endpoints("connect", connect)
+    config_section(conf, "connect")["endpoints"] = check_endpoints("connect", connect)
     listen = check_endpoints("listen", listen)
     if listen:
-        _section(conf, "listen")["endpoints"] = listen
-    _section(_section(conf, "scouting"), "multicast")["enabled"] = bool(multicast)
+        config_section(conf, "listen")["endpoints"] = listen
+    config_section(config_section(conf, "scouting"), "multicast")["enabled"] = bool(multicast)
     return json.dumps(conf, indent=2)
-
-
-def _section(conf: dict, key: str) -> dict:
-    sub = conf.get(key)
-    if not isinstance(sub, dict):
-        sub = {}
-        conf[key] = sub
-    return sub
 
 
 def add_endpoint_arguments(parser: argparse.ArgumentParser, role: Role = Role.MEMBER) -> None:

@@ -62,18 +62,18 @@ def secure_config(conf: dict, certs_dir: str | Path, identity: str,
             conf[section]["endpoints"] = tls_endpoints(endpoints, section)
     if not router:
         conf.pop("listen", None)  # a client listens on nothing
-    transport = _section(conf, "transport")
-    link = _section(transport, "link")
+    transport = config_section(conf, "transport")
+    link = config_section(transport, "link")
     link["protocols"] = ["tls"]
-    tls = _section(link, "tls")
+    tls = config_section(link, "tls")
     tls.update({"root_ca_certificate": str(ca), "enable_mtls": True,
                 "connect_private_key": str(key), "connect_certificate": str(cert),
                 "verify_name_on_connect": True})
     if router:
         tls.update({"listen_private_key": str(key), "listen_certificate": str(cert)})
-    scouting = _section(conf, "scouting")
-    _section(scouting, "multicast")["enabled"] = False
-    _section(scouting, "gossip")["enabled"] = False
+    scouting = config_section(conf, "scouting")
+    config_section(scouting, "multicast")["enabled"] = False
+    config_section(scouting, "gossip")["enabled"] = False
     return conf
 
 
@@ -104,7 +104,8 @@ def tls_endpoints(endpoints: Sequence[str], what: str = "endpoints") -> list[str
     return out
 
 
-def _section(conf: dict, key: str) -> dict:
+def config_section(conf: dict, key: str) -> dict:
+    """conf[key] as a dict, created (or replacing a non-dict) when absent."""
     sub = conf.get(key)
     if not isinstance(sub, dict):
         sub = {}
