@@ -9,6 +9,7 @@ from mrmap.center.ros2_bridge import RosNode, RosPublisher
 from mrmap.protocol import rmw_zenoh as rz
 from mrmap.protocol import ros_messages as rm
 from mrmap.protocol.messages import Pose2, Scan
+from mrmap.robot_agent.sources import frames_until
 
 
 class Ros2Talker:
@@ -49,12 +50,7 @@ def run_ros2_driver(conf_json5: str, source, robot_id: str, domain: int, stop) -
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         talker = Ros2Talker(session, f"/{robot_id}", domain)
         try:
-            while not stop.is_set():
-                frame = source.next_frame()
-                if frame is None:
-                    if source.finished:
-                        break
-                    continue
+            for frame in frames_until(source, stop):
                 talker.publish(frame.scan, frame.odom_pose, f"{robot_id}/")
                 published += 1
         finally:

@@ -429,3 +429,15 @@ class ZenohRawSource:
 
     def close(self) -> None:
         pass
+
+
+def frames_until(source, stop):
+    """Every frame of `source` until it finishes or `stop` (a threading.Event) is set; its
+    next_frame returns None while it waits between frames (a driver's publishing loop)."""
+    while not stop.is_set():
+        frame = source.next_frame()
+        if frame is None:
+            if source.finished:
+                return
+            continue
+        yield frame

@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrmap.deploy.netns import NetnsError, missing_tools
+    from mrmap.deploy.netns import missing_tools
     from mrmap.deploy.netns.demo import MultihostOptions
     from mrmap.deploy.netns.scenarios import (
         BASELINE,
@@ -65,15 +65,10 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     if args.security:
         return _run_security(args, opts)
-    try:
-        rows = run_scenarios(names, args.out, opts, baseline=args.baseline,
-                             progress=lambda text: print(text, file=sys.stderr, flush=True))
-    except NetnsError as exc:
-        print(f"mrmap faults: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mrmap faults: interrupted; namespaces and processes torn down", file=sys.stderr)
-        return 130
+    rows = _guarded(lambda: run_scenarios(names, args.out, opts, baseline=args.baseline,
+                                          progress=_progress))
+    if isinstance(rows, int):
+        return rows
     print(format_table(rows))
     print(f"written: {args.out / 'faults.json'}")
     errors = [r for r in rows if r.get("error")]
@@ -89,18 +84,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_security(args: argparse.Namespace, opts) -> int:
-    from mrmap.deploy.netns import NetnsError
     from mrmap.deploy.netns.security import format_security_table, run_security
 
-    try:
-        rows = run_security(args.out, opts,
-                            progress=lambda text: print(text, file=sys.stderr, flush=True))
-    except NetnsError as exc:
-        print(f"mrmap faults: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mrmap faults: interrupted; namespaces and processes torn down", file=sys.stderr)
-        return 130
+    rows = _guarded(lambda: run_security(args.out, opts, progress=_progress))
+    if isinstance(rows, int):
+        return rows
     print(format_security_table(rows))
     print(f"written: {args.out / 'security.json'}")
     failed = [r["attack"] for r in rows if r["accepted"] != 0
@@ -112,3 +100,22 @@ def _run_security(args: argparse.Namespace, opts) -> int:
 
 def _interrupt(signum, _frame):
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _progress(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _guarded(run_rows):
+    """run_rows()'s rows, or the exit status after a harness error (2) or Ctrl-C / SIGTERM
+    (130), each said in one line; the harness has torn its namespaces down either way."""
+    from mrmap.deploy.netns import NetnsError
+
+    try:
+        return run_rows()
+    except NetnsError as exc:
+        print(f"mrmap faults: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mrmap faults: interrupted; namespaces and processes torn down", file=sys.stderr)
+        return 130

@@ -38,7 +38,7 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
     from mrmap.protocol.codec import encode
     from mrmap.protocol.messages import Odometry, PoseStamped
     from mrmap.protocol.session_wait import connect_endpoints, open_waiting
-    from mrmap.robot_agent.sources import SimSource
+    from mrmap.robot_agent.sources import SimSource, frames_until
 
     source = SimSource(world, robot_id, fleet_size, seed, duration_s, fast)
     if ros2_domain is not None:
@@ -56,12 +56,7 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
         # reliable too: dropped truth samples left the agent pairing scans with a truth up
         # to 1 s old in the all-faults run (its TUM truth then showed a 1.5 m phantom error)
         truth_pub = session.declare_publisher(keys.truth_key(fleet, robot_id), **reliable)
-        while not stop.is_set():
-            frame = source.next_frame()
-            if frame is None:
-                if source.finished:
-                    break
-                continue
+        for frame in frames_until(source, stop):
             # odometry and truth first (an agent pairs each scan with those of its stamp,
             # and waits for them less often this way)
             odom_pub.put(encode(Odometry(robot_id, frame.stamp, frame.odom_pose)))

@@ -112,24 +112,27 @@ class FleetSubscriptions:
 
     # -- small streams (Zenoh threads) ------------------------------------------------------
     def _on_pose(self, sample: zenoh.Sample) -> None:
-        key, payload = str(sample.key_expr), sample.payload.to_bytes()
-        try:
-            _, msg = decode_for_key(key, payload)
-        except DecodeError:
-            return
-        if isinstance(msg, PoseStamped):
-            self._state.put_pose(msg.robot_id, msg.stamp, msg.pose)
-            self._record(keys.KeyKind.POSE, key, payload)
+        taken = self._decoded(sample, PoseStamped, keys.KeyKind.POSE)
+        if taken is not None:
+            self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
 
     def _on_scan(self, sample: zenoh.Sample) -> None:
+        taken = self._decoded(sample, PoseScan, keys.KeyKind.SCAN)
+        if taken is not None:
+            self._state.put_scan(taken.robot_id, taken.pose, taken.scan)
+
+    def _decoded(self, sample: zenoh.Sample, message_type, kind):
+        """The sample's message if it decodes as message_type for its key (recorded), else
+        None."""
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
         try:
             _, msg = decode_for_key(key, payload)
         except DecodeError:
-            return
-        if isinstance(msg, PoseScan):
-            self._state.put_scan(msg.robot_id, msg.pose, msg.scan)
-            self._record(keys.KeyKind.SCAN, key, payload)
+            return None
+        if not isinstance(msg, message_type):
+            return None
+        self._record(kind, key, payload)
+        return msg
 
     def _on_stats(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
