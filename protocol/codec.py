@@ -23,6 +23,7 @@ with a message naming the field and the problem. The rules:
 * Tile: data float32, square ``(T, T)`` with ``1 <= T <= MAX_TILE_SIZE`` (and ``T ==
   tile_size`` when `decode` is given one), finite; level ``0..63``; ``|tx|, |ty| < 2**31``;
 * MapMeta: geometry limits of protocol.geometry.TileGeometry; ``logodds_min < logodds_max``;
+* Correction: generation ``>= 1``; transform and since_start poses;
 * Stats: dicts of at most MAX_STATS_ENTRIES ``str -> int >= 0``.
 
 Decoded arrays are read-only views of the received bytes: copy before writing into them.
@@ -41,6 +42,7 @@ from .keys import KeyKind, ParsedKey, parse_key
 from .messages import (
     SCHEMA_VERSION,
     Ack,
+    Correction,
     MapMeta,
     Odometry,
     PoseScan,
@@ -63,10 +65,11 @@ _FOV_SLACK = 1e-6  # rad, float rounding of n * (2 pi / n)
 KIND_TYPES = {KeyKind.REGISTER: Registration, KeyKind.POSE: PoseStamped, KeyKind.ACK: Ack,
               KeyKind.TRUTH: PoseStamped, KeyKind.RAW_SCAN: Scan, KeyKind.RAW_ODOM: Odometry,
               KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.CENTER_STATS: Stats,
-              KeyKind.SCAN: PoseScan}
+              KeyKind.SCAN: PoseScan, KeyKind.CORRECTION: Correction}
 
 MESSAGE_TYPES = {cls.__name__: cls for cls in (Scan, Odometry, PoseStamped, Registration, Ack,
-                                               Tile, MapMeta, Stats, PoseScan)}
+                                               Tile, MapMeta, Stats, PoseScan,
+                                               Correction)}
 
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _BOOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -105,10 +108,18 @@ def _fields_out(msg) -> dict:
     if isinstance(msg, Odometry | PoseStamped):
         return {"robot_id": msg.robot_id, "stamp": float(msg.stamp), "pose": _pose_out(msg.pose)}
     if isinstance(msg, Registration):
-        return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
-                "stamp": float(msg.stamp), "pose": _pose_out(msg.pose),
-                "odom": _pose_out(msg.odom), "scan": _scan_fields(msg.scan),
-                "sent_at": float(msg.sent_at), "floor_seq": int(msg.floor_seq)}
+        fields = {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
+                  "stamp": float(msg.stamp), "pose": _pose_out(msg.pose),
+                  "odom": _pose_out(msg.odom), "scan": _scan_fields(msg.scan),
+                  "sent_at": float(msg.sent_at), "floor_seq": int(msg.floor_seq)}
+        if msg.frame:  # omitted at its default: the bytes older senders send
+            fields["frame"] = int(msg.frame)
+        return fields
+    if isinstance(msg, Correction):
+        return {"robot_id": msg.robot_id, "generation": int(msg.generation),
+                "transform": _pose_out(msg.transform),
+                "since_start": _pose_out(msg.since_start),
+                "map_version": int(msg.map_version), "stamp": float(msg.stamp)}
     if isinstance(msg, PoseScan):
         return {"robot_id": msg.robot_id, "pose": _pose_out(msg.pose),
                 "scan": _scan_fields(msg.scan)}
@@ -292,7 +303,15 @@ def _registration(d, path: str) -> Registration:
         pose=_pose(d, "pose", path), odom=_pose(d, "odom", path),
         scan=_scan(_get(d, "scan", path), path + ".scan"),
         sent_at=_float(d, "sent_at", path, 0.0),
-        floor_seq=_int(d, "floor_seq", path, 0, MAX_SEQ, 0))
+        floor_seq=_int(d, "floor_seq", path, 0, MAX_SEQ, 0),
+        frame=_int(d, "frame", path, 0, MAX_SEQ, 0))
+
+
+def _correction(d, path: str) -> Correction:
+    return Correction(_id(d, "robot_id", path), _int(d, "generation", path, 1, MAX_SEQ),
+                      _pose(d, "transform", path), _pose(d, "since_start", path),
+                      _int(d, "map_version", path, 0, MAX_SEQ, 0),
+                      _float(d, "stamp", path, 0.0))
 
 
 def _pose_scan(d, path: str) -> PoseScan:
@@ -394,6 +413,8 @@ def _decode_body(body, expected_type, tile_size):
         return _map_meta(body, name)
     if cls is PoseScan:
         return _pose_scan(body, name)
+    if cls is Correction:
+        return _correction(body, name)
     return _stats(body, name)
 
 

@@ -22,6 +22,7 @@ from . import codec, keys, rmw_zenoh
 from .messages import (
     SCHEMA_VERSION,
     Ack,
+    Correction,
     MapMeta,
     Odometry,
     PoseScan,
@@ -61,6 +62,9 @@ KEY_DOCS = {
                                         "up"),
     keys.KeyKind.SCAN: ("agent -> viewers", "the robot's latest scan at its optimized pose, "
                                             "rate-limited, sent only while a viewer is up"),
+    keys.KeyKind.CORRECTION: ("center -> agent", "a loop closure moved the robot's map frame: "
+                                                 "the agent continues in the new frame and "
+                                                 "tags its registrations with it (reliable)"),
     keys.KeyKind.ALIVE_VIEWER: ("viewer", "liveliness token (no payload): a viewer is up, so "
                                           "agents send robot/<id>/scan"),
     keys.KeyKind.ALIVE_RECORDER: ("recorder", "liveliness token (no payload): a recorder is "
@@ -99,6 +103,16 @@ FIELD_DOCS = {
     (Registration, "sent_at"): ("s, Unix time", "the sender's wall clock at capture (latency)"),
     (Registration, "floor_seq"): ("", "the sender holds no seq below it any more (its full "
                                       "outbox dropped them): skip ahead to it"),
+    (Registration, "frame"): ("", "corrections the sender had applied when it estimated "
+                                  "pose: the map frame of pose (0: its starting frame)"),
+    (Correction, "robot_id"): ("", "the robot"),
+    (Correction, "generation"): ("", "1, 2, ... per robot: the frame this correction leads to"),
+    (Correction, "transform"): (_POSE, "maps a pose p of frame generation-1 to transform (+) p"),
+    (Correction, "since_start"): (_POSE, "maps a pose of frame 0 into frame generation"),
+    (Correction, "map_version"): ("", "the center's map version once the re-rendered tiles "
+                                      "were in: a Tile with map_version >= it is drawn in "
+                                      "the new frame"),
+    (Correction, "stamp"): ("s, Unix time", "the center's clock when sent"),
     (Ack, "robot_id"): ("", "the robot"),
     (Ack, "boot_id"): ("", "the boot acknowledged"),
     (Ack, "seq"): ("", "highest contiguous seq applied (and, durable, logged)"),
@@ -146,6 +160,7 @@ _EXAMPLE_KEYS = {
     keys.KeyKind.ALIVE_CENTER: keys.alive_center_key("default"),
     keys.KeyKind.ALIVE_ROBOT: keys.alive_robot_key("default", "r0"),
     keys.KeyKind.SCAN: keys.scan_key("default", "r0"),
+    keys.KeyKind.CORRECTION: keys.correction_key("default", "r0"),
     keys.KeyKind.ALIVE_VIEWER: keys.alive_viewer_key("default", "viewer-1"),
     keys.KeyKind.ALIVE_RECORDER: keys.alive_recorder_key("default", "recorder-1"),
 }
@@ -220,7 +235,8 @@ def key_table() -> str:
 
 def render() -> str:
     """The whole of docs/protocol.md."""
-    messages = (Scan, Odometry, PoseStamped, Registration, Ack, Tile, MapMeta, Stats)
+    messages = (Scan, Odometry, PoseStamped, Registration, Ack, Tile, MapMeta, Stats,
+                Correction)
     parts = [
         "# mrmap wire protocol",
         "",
@@ -335,6 +351,13 @@ def example_messages() -> dict[str, tuple[str, object]]:
                          Registration("r0", "boot-1", 41, 1700000000.5, (10.0, 4.5, -3.0),
                                       (1.5, -2.25, 0.75), mounted, sent_at=1700000000.75,
                                       floor_seq=3)),
+        "registration_in_frame": (keys.register_key("default", "r0"),
+                                  Registration("r0", "boot-1", 42, 1700000000.75,
+                                               (10.5, 4.5, -3.0), (1.5, -2.25, 0.75), scan,
+                                               frame=2)),
+        "correction": (keys.correction_key("default", "r0"),
+                       Correction("r0", 2, (0.25, -0.5, 0.125), (0.5, -0.75, 0.25), 980,
+                                  1700000002.5)),
         "ack": (keys.ack_key("default", "r0"), Ack("r0", "boot-1", 41, 977, True)),
         "applied_notice": (keys.ack_key("default", "r0"), Ack("r0", "boot-1", 42, 978, False)),
         "tile": (keys.tile_key("default", 0, -3, 12), Tile(0, -3, 12, 7, tile, 977)),

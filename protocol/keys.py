@@ -15,6 +15,7 @@ mrmap/<fleet>/robot/<id>/last              LAST           (queryable: last regis
 mrmap/<fleet>/robot/<id>/raw/scan          RAW_SCAN
 mrmap/<fleet>/robot/<id>/raw/odom          RAW_ODOM
 mrmap/<fleet>/robot/<id>/scan              SCAN           (rate-limited, only while a viewer is)
+mrmap/<fleet>/robot/<id>/correction        CORRECTION     (center -> agent: loop closure)
 mrmap/<fleet>/map/meta                     MAP_META
 mrmap/<fleet>/map/tile/<level>/<tx>/<ty>   TILE
 mrmap/<fleet>/center/stats                 CENTER_STATS
@@ -51,6 +52,7 @@ class KeyKind(Enum):
     RAW_SCAN = "raw/scan"
     RAW_ODOM = "raw/odom"
     SCAN = "scan"  # a scan at its optimized pose, for viewers (PoseScan)
+    CORRECTION = "correction"  # center -> agent: its map frame moved (Correction)
     MAP_META = "map/meta"
     TILE = "map/tile"
     CENTER_STATS = "center/stats"
@@ -62,7 +64,7 @@ class KeyKind(Enum):
 
 # kinds of the form robot/<id>/<suffix>
 ROBOT_KINDS = (KeyKind.REGISTER, KeyKind.POSE, KeyKind.ACK, KeyKind.TRUTH, KeyKind.RAW_SCAN,
-               KeyKind.RAW_ODOM, KeyKind.LAST, KeyKind.SCAN)
+               KeyKind.RAW_ODOM, KeyKind.LAST, KeyKind.SCAN, KeyKind.CORRECTION)
 _ROBOT_SUFFIX = {k.value: k for k in ROBOT_KINDS}
 
 
@@ -137,6 +139,10 @@ def raw_odom_key(fleet: str, robot_id: str) -> str:
 
 def scan_key(fleet: str, robot_id: str) -> str:
     return robot_key(fleet, robot_id, KeyKind.SCAN)
+
+
+def correction_key(fleet: str, robot_id: str) -> str:
+    return robot_key(fleet, robot_id, KeyKind.CORRECTION)
 
 
 def map_meta_key(fleet: str = DEFAULT_FLEET) -> str:

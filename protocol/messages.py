@@ -81,6 +81,9 @@ class Registration:
     # the sender holds no seq below this for this boot any more (its full outbox dropped
     # them, issue 6): the center may skip the stream forward to it instead of waiting
     floor_seq: int = 0
+    # the sender's map frame: how many loop-closure corrections (robot/<id>/correction) it
+    # had applied when it estimated pose (0: its starting frame, and every older sender)
+    frame: int = 0
 
 
 @dataclass(frozen=True)
@@ -98,6 +101,25 @@ class Ack:
     # it (0: unknown, an older center)
     map_version: int = 0
     durable: bool = True
+
+
+@dataclass(frozen=True)
+class Correction:
+    """A loop closure moved a robot's map frame (center -> agent, robot/<id>/correction).
+
+    generation: this correction's number for the robot (1, 2, ...): the frame it leads to.
+    transform (x [m], y [m], theta [rad]) maps a pose p of frame generation-1 to
+    transform (+) p; since_start maps frame 0 (the robot's starting frame) to this one, so an
+    agent that missed one can still move into the newest frame. map_version: the center's
+    map version once the re-rendered tiles were in its map (a Tile with map_version >= it
+    is drawn in the new frame)."""
+
+    robot_id: str
+    generation: int
+    transform: Pose2
+    since_start: Pose2
+    map_version: int = 0
+    stamp: float = 0.0  # center's wall clock when sent [s]
 
 
 @dataclass(frozen=True)

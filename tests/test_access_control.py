@@ -100,3 +100,15 @@ def test_only_routers_reach_at_chunks():
         assert permits("router", "query", "ingress", key)
         assert not permits("r0", "put", "ingress", key)
         assert not permits("center", "query", "egress", key)
+
+
+def test_a_robot_hears_only_its_own_correction_and_the_center_sends_every_one():
+    from mrmap.protocol import keys
+
+    own, other = keys.correction_key("default", "r0"), keys.correction_key("default", "r1")
+    assert permits("center", "put", "ingress", own) and permits("center", "put", "ingress", other)
+    assert permits("r0", "declare_subscriber", "ingress", own)
+    assert permits("r0", "put", "egress", own)  # the router delivers the center's put to r0
+    assert not permits("r0", "declare_subscriber", "ingress", other)
+    assert not permits("r0", "put", "egress", other)
+    assert not permits("r1", "put", "ingress", own)  # nobody else forges r0's correction
