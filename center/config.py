@@ -10,6 +10,7 @@ TOML layout::
     coarse_tile_max_rate_hz = 5.0  # the same for a coarse tile (level >= 1)
     stats_period_s = 0.5
     max_registration_bytes = 98304  # optional: a larger payload is refused (0: no limit)
+    loop_closure = true          # pose graph + loop closure on its own thread (false: off)
 
     [grid]                       # optional: mapping.config.GridConfig fields
     resolution = 0.05
@@ -65,6 +66,9 @@ class CenterConfig:
     grid: GridConfig = field(default_factory=GridConfig)
     register: RegisterConfig = field(default_factory=RegisterConfig)
     limits: PlausibilityLimits = field(default_factory=PlausibilityLimits)
+    # a pose graph of the registrations, closed and optimized on its own thread
+    # (center/loop_closure_thread.py); False: the map is never revisited
+    loop_closure: bool = True
 
     @property
     def robot_ids(self) -> frozenset[str]:
@@ -80,7 +84,8 @@ class CenterConfig:
                   f"coarse_tile_max_rate_hz = {self.coarse_tile_max_rate_hz!r}",
                   f"stats_period_s = {self.stats_period_s!r}",
                   f"queue_capacity = {self.queue_capacity!r}",
-                  f"max_registration_bytes = {self.max_registration_bytes!r}", "", "[grid]"]
+                  f"max_registration_bytes = {self.max_registration_bytes!r}",
+                  f"loop_closure = {'true' if self.loop_closure else 'false'}", "", "[grid]"]
         lines += [f"{f.name} = {getattr(self.grid, f.name)!r}" for f in fields(self.grid)]
         lines += ["", "[register]"]
         lines += [f"{f.name} = {getattr(self.register, f.name)!r}"

@@ -26,6 +26,7 @@ from .config import CenterConfig
 from .errors import CenterError
 from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
+from .loop_closure_thread import start_center_loops
 from .plausibility import PlausibilityCheck
 from .stats import CenterCounters
 from .stats_query import declare_stats_queryable
@@ -187,9 +188,12 @@ def run_center(conf_json5: str, config: CenterConfig,
     ledger = RegistrationLedger()
     wal = None
     last = LastRegistrations()
+    rebuild_from = None
     if config.out_dir is not None:
-        wal = CenterWal(config.out_dir, records=applied_records)
+        wal = CenterWal(config.out_dir, records=applied_records,
+                        keep_segments=config.loop_closure)
         store = _recover(wal, store, ledger, config, last)
+        rebuild_from = wal.registrations() if config.loop_closure else None
     # Everything alive now (modules, numba's kernels, the recovered map) lives as long as
     # the process: out of the collector's sight, a full collection no longer walks those
     # ~120k objects (17-42 ms pauses of the writer measured mid-run without this). No
@@ -233,6 +237,7 @@ def run_center(conf_json5: str, config: CenterConfig,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
                            config.save_period_s, wal=wal, last=last,
                            coarse_tile_max_rate_hz=config.coarse_tile_max_rate_hz)
+        loops = start_center_loops(config, geometry, session, writer, rebuild_from)
         writer_stop = threading.Event()
         writer_thread = threading.Thread(target=writer.run, args=(writer_stop,),
                                          name="center-writer", daemon=True)
@@ -297,6 +302,8 @@ def run_center(conf_json5: str, config: CenterConfig,
     registered, rejected, p50, p99 = counters.snapshot()
     log.info("center down: registered %s, rejected %s", registered, rejected)
     result = CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))
+    if config.out_dir is not None and loops is not None:
+        loops.write_outputs(config.out_dir)
     if config.out_dir is not None:
         config.out_dir.mkdir(parents=True, exist_ok=True)
         (config.out_dir / STATS_NAME).write_text(json.dumps(asdict(result), indent=2))

@@ -103,9 +103,12 @@ def _read_segment(path: Path) -> list[tuple[Registration, bool]]:
 
 
 class CenterWal:
-    def __init__(self, out_dir: Path, fsync: bool = True, records=None):
-        """records: the applied-registrations observer (None: no ledger)."""
+    def __init__(self, out_dir: Path, fsync: bool = True, records=None,
+                 keep_segments: bool = False):
+        """records: the applied-registrations observer (None: no ledger). keep_segments: a
+        checkpoint deletes no segment (the loop closer rebuilds its graph from all of them)."""
         self.out_dir = Path(out_dir)
+        self._keep_segments = keep_segments
         self.dir = self.out_dir / WAL_DIR
         self._fsync = fsync
         self._segment = 0
@@ -190,6 +193,21 @@ class CenterWal:
                      len(missing))
         return rec
 
+    def registrations(self) -> list[Registration]:
+        """Every applied (not refused) registration in the kept segments, in log order, once
+        each (what the loop closer rebuilds its graph from)."""
+        seen: dict[StreamKey, int] = {}
+        out = []
+        for _, path in self._segments():
+            for reg, refused in _read_segment(path):
+                key = (reg.robot_id, reg.boot_id)
+                if reg.seq <= seen.get(key, -1):
+                    continue
+                seen[key] = reg.seq
+                if not refused:
+                    out.append(reg)
+        return out
+
     def _open_segment(self) -> None:
         self._file = open(self.dir / f"seg-{self._segment:08d}.bin", "ab")  # noqa: SIM115
 
@@ -259,7 +277,7 @@ class CenterWal:
         _fsync_path(snap)
         _atomic_write(self.dir / "CHECKPOINT", f"{segment}\n")
         for k, path in self._segments():
-            if k <= segment:
+            if k <= segment and not self._keep_segments:
                 path.unlink(missing_ok=True)
         for p in self.dir.glob("snap-*"):
             if not p.name.startswith(f"snap-{segment}."):

@@ -95,6 +95,9 @@ class MapWriter:
         self._saver: threading.Thread | None = None
         self._wal = wal  # center.wal.CenterWal or None: applied registrations logged, acked after
         self._last = last  # center.wal.LastRegistrations or None
+        # center.loop_closure_thread.CenterLoopCloser or None: told of every applied
+        # registration; its re-rendered tiles are installed here, between batches
+        self.loops = None
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -132,6 +135,8 @@ class MapWriter:
                     except queue.Empty:
                         break
                 self._apply(batch)
+            if self.loops is not None and self.loops.install_due(self.store):
+                self._coalescer.mark(self.store.pop_dirty())
             syncing = syncer.submit(self._wal.sync) if syncer and item is not None else None
             now = time.monotonic()
             self._publish_tiles(self._coalescer.take_due(now))
@@ -147,6 +152,9 @@ class MapWriter:
                 next_save = now + self._save_period_s
             if stop.is_set() and self._inbox.empty():
                 break
+        if self.loops is not None:  # its last optimization's tiles go into the final map
+            self.loops.close(self.store)
+            self._coalescer.mark(self.store.pop_dirty())
         self._publish_tiles(self._coalescer.take_due(float("inf")))
         self._publish_acks()
         self._publish_stats()
@@ -225,6 +233,8 @@ class MapWriter:
         latency = time.time() - reg.sent_at if reg.sent_at > 0 else None
         self._counters.count_registered(reg.robot_id, latency)
         self.applied += 1
+        if self.loops is not None:
+            self.loops.offer(reg)
 
     def _publish_tiles(self, tiles: list[TileId]) -> None:
         for lv, tx, ty in tiles:

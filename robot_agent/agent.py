@@ -37,6 +37,7 @@ from mrmap.protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
 from .config import AgentConfig, SourceKind
+from .corrections import CorrectionInbox
 from .errors import AgentError
 from .registration_sender import AckInbox, RegistrationLink, RegistrationSender, open_outbox
 from .replica import MapReplica
@@ -76,6 +77,8 @@ class AgentResult:
     poses: list[tuple[float, float, float]] = field(default_factory=list)
     truth_stamps: list[float] = field(default_factory=list)
     truth: list[tuple[float, float, float]] = field(default_factory=list)
+    # [scan index, frame]: from that scan on, the live poses are in that map frame
+    corrections: list[list[int]] = field(default_factory=list)
 
     def summary(self) -> dict:
         lat = np.asarray(self.latency_ms, dtype=np.float64)
@@ -96,7 +99,8 @@ class AgentResult:
                 "center_tiles_at_start": self.center_tiles_at_start,
                 "wall_s": self.wall_s, "sim_s": self.sim_s,
                 "stamps": self.stamps, "poses": [list(p) for p in self.poses],
-                "truth_stamps": self.truth_stamps, "truth": [list(p) for p in self.truth]}
+                "truth_stamps": self.truth_stamps, "truth": [list(p) for p in self.truth],
+                "corrections": self.corrections}
 
 
 def _percentiles(values: list[float]) -> dict:
@@ -183,6 +187,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
         reg_link = RegistrationLink(session, keys.register_key(fleet, rid),
                                    keys.ack_key(fleet, rid), acks.on_sample)
         token = session.liveliness().declare_token(keys.alive_robot_key(fleet, rid))
+        corrections = CorrectionInbox(session, fleet, rid)
         try:
             deadline = time.monotonic() + config.center_wait_s
             said_waiting = False
@@ -221,8 +226,11 @@ def run_agent(conf_json5: str, config: AgentConfig,
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
-                   truth_pub, reg_link, result, stop, records, streams=streams)
+                   truth_pub, reg_link, result, stop, records, streams=streams,
+                   corrections=corrections)
         finally:
+            corrections.close()
+            result.corrections = corrections.applied
             token.undeclare()
             streams.close()
             reg_link.undeclare()
@@ -336,7 +344,8 @@ def _start_pose(source: Source, initial_pose, resume_from: Registration | None, 
 def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
            replica: MapReplica, acks: AckInbox, pose_pub, truth_pub, reg_link,
            result: AgentResult, stop: threading.Event, records=None,
-           streams: ViewerStreams | None = None) -> None:
+           streams: ViewerStreams | None = None,
+           corrections: CorrectionInbox | None = None) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
     outbox = open_outbox(config.robot_id, result.boot_id, config.state_dir, config.out_dir,
@@ -356,6 +365,8 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
         # a resumed pose carries the odometry drift since the last registration: matched,
         # not trusted (trusted, a 0.6 m error stuck: the first scan went into the map there)
         resumed = resume_from is not None and pose != tuple(initial_pose)
+        if resumed and corrections is not None:  # its pose is in that registration's frame
+            corrections.frame = resume_from.frame
         return RobotTracker(pose, config.matcher, config.use_odometry, c.hector, c.gmapping,
                             c.gating, initial_pose_known=not resumed)
 
@@ -367,7 +378,8 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
     publish = _Publish(config.robot_id, pose_pub, truth_pub, trajectory, result, streams)
     try:
         # the tracker is built at the first frame: its odometry is needed to resume
-        _track_loop(config, source, tracker_at, replica, sender, publish, result, stop)
+        _track_loop(config, source, tracker_at, replica, sender, publish, result, stop,
+                    corrections)
     finally:
         if trajectory is not None:
             trajectory.close()
@@ -438,7 +450,7 @@ class _Publish:
 
 def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapReplica,
                 sender: RegistrationSender, publish: _Publish, result: AgentResult,
-                stop: threading.Event) -> None:
+                stop: threading.Event, corrections: CorrectionInbox | None = None) -> None:
     """Per frame: acks and resends, tile installs, PositionUpdate + Optimization, publish,
     and a registration when the gate says so; at the end, wait for the last acks."""
     install_budget = None if config.fast else config.tuning.installs_per_scan
@@ -470,6 +482,8 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         # in its replica, the map holds only other robots' first scans (or nothing), and
         # matching against that threw robots 0.6 m off at their second scan
         ready = ready or sender.acked > 0
+        if corrections is not None:  # a loop closure moved the map: into its new frame
+            corrections.apply_due(tracker, replica.newest_map_version, result.scans)
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         pose = tuple(float(v) for v in step.pose)
         if result.scans % config.tuning.view_every_scans == 1:
@@ -479,7 +493,8 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         publish(frame, pose)
         if step.register:
             reg = sender.send(config.robot_id, frame.stamp, pose, frame.odom_pose, frame.scan,
-                              frame.captured_at)
+                              frame.captured_at,
+                              corrections.frame if corrections is not None else 0)
             replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
         if config.waits_for_acks:
             sender.wait_below(config.max_unacked, stop)

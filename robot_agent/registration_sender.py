@@ -141,11 +141,11 @@ class RegistrationSender:
         return len(self.outbox)
 
     def send(self, robot_id: str, stamp: float, pose, odom_pose, scan,
-             captured_at: float) -> Registration:
+             captured_at: float, frame: int = 0) -> Registration:
         """A new registration: into the outbox (and told to the records), then put unless
-        the center is away."""
+        the center is away. frame: the map frame pose is in (Registration.frame)."""
         reg = Registration(robot_id, self._boot_id, self.outbox.next_seq, stamp, pose,
-                           odom_pose, scan, sent_at=captured_at)
+                           odom_pose, scan, sent_at=captured_at, frame=frame)
         reg = self.outbox.add(reg, time.monotonic()) or reg
         if self._records is not None:
             self._records.record(reg)

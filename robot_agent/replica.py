@@ -109,6 +109,7 @@ class MapReplica:
         # tile (the store's own versions also move with local registrations, see register)
         self._center_versions: dict[tuple[int, int, int], int] = {}
         self.received = 0
+        self.newest_map_version = 0  # the highest Tile.map_version installed
         self.refused = 0
         self.superseded = 0  # channel samples skipped: a newer one of the tile came after
         self.deferred = 0  # channel samples that waited out of view (installed later or never)
@@ -207,6 +208,8 @@ class MapReplica:
             except (MappingError, IndexError) as e:
                 self.refused += 1
                 log.warning("refused tile (%d, %d, %d): %s", tile.level, tile.tx, tile.ty, e)
+        if installed:
+            self.newest_map_version = max(self.newest_map_version, *installed.values())
         if installed and self._own:
             self._write_back(installed)
         return len(installed)

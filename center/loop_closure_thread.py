@@ -1,0 +1,351 @@
+"""Loop closure in the center: a pose graph of the registrations the writer applied, searched
+and optimized on a thread of its own; the writer only installs the re-rendered tiles.
+
+The writer hands every applied registration to `offer` (a queue put: the writer never
+waits). The loop thread moves its pose into the robot's newest frame (center.corrections),
+adds it as a node of a `LoopCloser` (mapping.loop_closure: correlative closure search,
+gtsam iSAM2) and keeps the scan. After an optimization it renders, off the map, the tiles
+under the scans that moved (mapping.rerender.render_moved, from the kept scans at their
+optimized poses) into a `RenderJob` with the robots' corrections, written to the frames file
+first. The writer installs a job between its batches (`install_due`): registrations it
+applied after the loop thread rendered are re-registered into the job's tiles first (they
+would be erased otherwise), then the tiles replace the map's, and each correction goes out
+on robot/<id>/correction with the map version that holds the new tiles. RegisterScan stays
+the map's single writer.
+
+A registration estimated in an older frame than the newest (in flight when a correction went
+out) is drawn by the writer where its pose says; its node is put into the newest frame and
+re-rendered with the next job (or within `MISDRAWN_FLUSH_NODES` nodes).
+
+Restart: `rebuild` re-adds the write-ahead log's registrations (center.wal keeps its segments
+when loop closure is on), each pose moved into its robot's frame 0 by the frames file (so
+consecutive poses differ by the motion the robot estimated, across corrections too), then
+optimizes once, sends each robot the correction from the frame it is in to the optimized
+graph and re-renders what the optimized graph moved.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig
+from mrmap.mapping.register import register_scans
+from mrmap.mapping.rerender import RenderBatch, install, render_moved, scan_box
+from mrmap.mapping.scan_points import scan_endpoints, within_usable_range
+from mrmap.protocol import keys, se2
+from mrmap.protocol.codec import encode
+from mrmap.protocol.messages import Correction, Registration
+from mrmap.protocol.tum import write_tum
+
+from .corrections import CORRECTIONS_NAME, FrameBook
+
+log = logging.getLogger("mrmap.center")
+
+# a correction smaller than this is not sent (nor applied to the graph's chain): the agent's
+# live pose stays within it of the optimized one, and every edge is relative
+CORRECTION_MIN_XY = 0.01  # [m]
+CORRECTION_MIN_THETA = 0.005  # [rad]
+# nodes drawn in a stale frame wait at most this many nodes for a job to re-render them
+MISDRAWN_FLUSH_NODES = 20
+SUMMARY_NAME = "loop_closure.json"
+
+
+@dataclass(frozen=True)
+class RenderJob:
+    """Tiles to install (RenderBatch), the count of offered registrations the loop thread
+    had taken when it rendered them, and the corrections to send once they are in the map
+    (map_version filled in by the writer)."""
+
+    batch: RenderBatch
+    taken: int
+    corrections: tuple[Correction, ...] = ()
+
+
+class CenterLoopCloser:
+    """The center's loop closer (see the module docstring). `offer` and `install_due` are
+    the writer thread's; `run` is the loop thread's body."""
+
+    def __init__(self, config: LoopClosureConfig, register: RegisterConfig, geometry,
+                 usable_range: float, frames: FrameBook,
+                 publish_correction: Callable[[str, bytes], None] | None = None):
+        self.closer = LoopCloser(config)
+        self.frames = frames
+        self._register = register
+        self._geometry = geometry
+        self._usable_range = float(usable_range)
+        self._publish = publish_correction
+        self._inbox: queue.Queue = queue.Queue()
+        self._jobs: queue.Queue = queue.Queue()
+        self._recent: deque = deque()  # writer only: (offer index, registration)
+        self._offered = 0  # writer only
+        self._taken = 0  # loop thread writes, writer reads: offered registrations processed
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._scans: list = []
+        self._boxes = np.zeros((64, 4))  # per node: its scan's footprint, own frame
+        self._rendered = np.zeros((64, 3))  # per node: where the map holds it drawn
+        self._raw: list[tuple] = []  # per node: the pose as registered (its own frame)
+        self._meta: list[tuple[str, float, int]] = []  # per node: robot, stamp, frame
+        self._misdrawn: list[int] = []
+        self.rerenders = 0
+        self.tiles_rerendered = 0
+        self.rerender_s = 0.0  # [s] loop thread, rendering
+        self.install_s = 0.0  # [s] writer thread, installing
+        self.corrections_sent = 0
+        self.stale_frame = 0  # registrations estimated in an older frame than the newest
+        self.rebuilt = 0  # nodes re-added from the write-ahead log at start
+
+    # -- the writer's side ----------------------------------------------------------------
+    def offer(self, reg: Registration) -> None:
+        """An applied registration (writer thread; never blocks)."""
+        self._recent.append((self._offered, reg))
+        self._offered += 1
+        taken = self._taken
+        while self._recent and self._recent[0][0] < taken - 1024:
+            self._recent.popleft()
+        self._inbox.put(reg)
+
+    def install_due(self, store: TileStore) -> int:
+        """Install every rendered job into the map (writer thread) and send its corrections;
+        returns the tiles written."""
+        written = 0
+        while True:
+            try:
+                job = self._jobs.get_nowait()
+            except queue.Empty:
+                return written
+            t0 = time.perf_counter()
+            late = [reg for i, reg in self._recent if i >= job.taken]
+            written += install(store, _with_late(store.geometry, job.batch, late,
+                                                 self._register))
+            store.map_version += 1  # a Tile at this version holds the new frame's tiles
+            self.install_s += time.perf_counter() - t0
+            for c in job.corrections:
+                if self._publish is not None:
+                    self._publish(c.robot_id, encode(replace(
+                        c, map_version=store.map_version, stamp=time.time())))
+                self.corrections_sent += 1
+
+    # -- the loop thread ------------------------------------------------------------------
+    def start(self, rebuild_from=None) -> None:
+        """Start the loop thread (center-loops); rebuild_from: the write-ahead log's
+        registrations to rebuild the graph from first (a restart)."""
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self.run, args=(self._stop, rebuild_from),
+                                        name="center-loops", daemon=True)
+        self._thread.start()
+
+    def close(self, store: TileStore, timeout_s: float = 120.0) -> None:
+        """Writer thread, at shutdown (no more offers): let the loop thread take what is
+        queued, optimize once more and stop; install its last jobs."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                log.warning("loop closure: still busy after %.0f s at shutdown", timeout_s)
+        self.install_due(store)
+
+    def run(self, stop: threading.Event, rebuild_from=None) -> None:
+        """Take registrations until `stop` is set and none is waiting, then optimize once
+        more; rebuild_from: registrations to rebuild the graph from first."""
+        if rebuild_from:
+            self.rebuild(rebuild_from)
+        while True:
+            try:
+                reg = self._inbox.get(timeout=0.05)
+            except queue.Empty:
+                if self._misdrawn:
+                    self._flush_misdrawn()
+                if stop.is_set():
+                    break
+                continue
+            try:
+                self._add(reg, live=True)
+            except Exception:  # noqa: BLE001 - the map server must outlive a loop closer bug
+                log.exception("loop closure: robot %s seq %d", reg.robot_id, reg.seq)
+            self._taken += 1
+        if len(self.closer):  # the closures still waiting for the optimizer
+            self._optimized(self.closer.optimize(), live=True)
+
+    def rebuild(self, regs) -> None:
+        """The graph from registrations applied before a restart (see the module docstring)."""
+        for reg in regs:
+            self._add(reg, live=False)
+        self.rebuilt = len(self._raw)
+        if not self.rebuilt:
+            return
+        for rid in self.closer.chains:  # the chains were built in frame 0: into the newest
+            self.closer.corrected(rid, self.frames.since_start(rid))
+        self._optimized(self.closer.optimize(), live=True, guesses_drawn=True)
+        log.info("loop closure: rebuilt %d nodes (%d closures) from the write-ahead log",
+                 self.rebuilt, len(self.closer.closures))
+
+    def _add(self, reg: Registration, live: bool) -> None:
+        rid = reg.robot_id
+        # live, the chain is kept in the robot's newest frame (moved with each correction);
+        # rebuilt, in its frame 0, where its first node is anchored
+        pose = self.frames.to_newest(rid, reg.pose, reg.frame) if live else \
+            self.frames.to_start(rid, reg.pose, reg.frame)
+        scan = within_usable_range(reg.scan, self._usable_range)
+        node, update = self.closer.add_node(rid, pose, scan_endpoints(scan))
+        if node >= len(self._boxes):
+            self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
+            self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])
+        self._scans.append(scan)
+        self._boxes[node] = scan_box(scan, self._usable_range, self._register.max_range_clear)
+        self._raw.append(tuple(float(v) for v in reg.pose))
+        self._meta.append((rid, float(reg.stamp), int(reg.frame)))
+        # live, the writer drew it at its pose as sent; rebuilt, taken as drawn in the newest
+        # frame (the re-render after the rebuild moves what the optimization moved)
+        self._rendered[node] = reg.pose if live else pose
+        if live and reg.frame < self.frames.generation(rid):
+            self.stale_frame += 1
+            self._misdrawn.append(node)
+        if update is not None and live:
+            self._optimized(update, live=True)
+        elif live and self._misdrawn and node - self._misdrawn[0] >= MISDRAWN_FLUSH_NODES:
+            self._flush_misdrawn()
+
+    def _optimized(self, update, live: bool, guesses_drawn: bool = False) -> None:
+        """After an optimization: corrections for the robots whose newest node moved, and a
+        job re-rendering every node drawn too far from its optimized pose. guesses_drawn
+        (after a rebuild): a robot's correction is from its newest node's guess (the pose
+        its agent is in) to the optimized pose, not from the last optimization's."""
+        poses = self.closer.graph.poses()
+        corrections = []
+        for rid, chain in self.closer.chains.items():
+            k = chain[-1]
+            if guesses_drawn:
+                guess = self.frames.to_newest(rid, self._raw[k], self._meta[k][2])
+                t = se2.compose(tuple(poses[k]), se2.inverse(guess))
+            else:
+                t = update.corrections.get(rid)
+            if t is None or (abs(t[0]) < CORRECTION_MIN_XY and abs(t[1]) < CORRECTION_MIN_XY
+                             and abs(t[2]) < CORRECTION_MIN_THETA):
+                continue
+            self.closer.corrected(rid, t)
+            generation, since = self.frames.add(rid, t)
+            corrections.append(Correction(rid, generation, tuple(t), tuple(since)))
+        if live:
+            self._render(poses, tuple(corrections))
+
+    def _flush_misdrawn(self) -> None:
+        self._render(self.closer.graph.poses(), ())
+
+    def _render(self, poses: np.ndarray, corrections: tuple) -> None:
+        n = len(poses)
+        lc = self.closer.config
+        drawn = self._rendered[:n]
+        d = se2.between(drawn, poses)
+        moved = np.flatnonzero((np.hypot(d[:, 0], d[:, 1]) > lc.moved_xy)
+                               | (np.abs(d[:, 2]) > lc.moved_theta))
+        self._misdrawn.clear()
+        if not moved.size and not corrections:
+            return
+        t0 = time.perf_counter()
+        batch = render_moved(self._geometry, self._scans, self._boxes[:n], poses, moved,
+                             drawn[moved].copy(), self._register)
+        self._rendered[moved] = poses[moved]
+        self.rerender_s += time.perf_counter() - t0
+        self.rerenders += 1
+        self.tiles_rerendered += len(batch.tiles)
+        self._jobs.put(RenderJob(batch, self._taken + 1, corrections))
+
+    # -- outputs --------------------------------------------------------------------------
+    def summary(self) -> dict:
+        """Counters for center_stats / report.json."""
+        return {**self.closer.counters.as_dict(), "nodes": len(self.closer),
+                "closures": len(self.closer.closures), "rerenders": self.rerenders,
+                "tiles_rerendered": self.tiles_rerendered, "rerender_s": self.rerender_s,
+                "install_s": self.install_s, "corrections_sent": self.corrections_sent,
+                "stale_frame": self.stale_frame, "rebuilt": self.rebuilt}
+
+    def write_outputs(self, out_dir: Path) -> None:
+        """robot_<id>.tum (optimized) and robot_<id>.online.tum (as registered live) per robot
+        at its registrations' stamps, and loop_closure.json: the summary, every node (robot,
+        stamp, frame, pose as registered, optimized pose) and every robot's frames."""
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        poses = self.closer.graph.poses()
+        nodes = [[rid, stamp, frame, list(raw), poses[k].tolist()]
+                 for k, ((rid, stamp, frame), raw) in enumerate(zip(self._meta, self._raw,
+                                                                    strict=True))]
+        for rid, chain in self.closer.chains.items():
+            ids = np.asarray(chain, dtype=np.int64)
+            stamps = np.array([self._meta[k][1] for k in chain])
+            write_tum(out_dir / f"robot_{rid}.tum", stamps, poses[ids],
+                      header=f"mrmap center: robot {rid}'s registrations, optimized")
+            write_tum(out_dir / f"robot_{rid}.online.tum", stamps,
+                      np.asarray([self._raw[k] for k in chain]),
+                      header=f"mrmap center: robot {rid}'s registrations as estimated live")
+        (out_dir / SUMMARY_NAME).write_text(json.dumps(
+            {"summary": self.summary(), "frames": self.frames.as_dict(), "nodes": nodes}))
+
+
+def _with_late(geometry, batch: RenderBatch, late: list[Registration],
+               params: RegisterConfig) -> RenderBatch:
+    """The batch with the registrations the writer applied after it was rendered drawn into
+    its tiles (where they are in the map now: at their poses as sent)."""
+    if not late or not batch.tiles:
+        return batch
+    fresh = TileStore(geometry)
+    for (lv, tx, ty), data in batch.tiles.items():
+        if data is not None:
+            fresh.put_tile(lv, tx, ty, data, 1)
+    register_scans(fresh, [r.pose for r in late], [r.scan for r in late], params)
+    tiles = {}
+    for key in batch.tiles:
+        found = fresh.tile(*key)
+        tiles[key] = None if found is None else found[0].copy()
+    return RenderBatch(tiles, batch.drawn)
+
+
+class CorrectionLink:
+    """robot/<id>/correction publishers on the center's session (reliable, blocking: a
+    correction must not be dropped), one per robot, made at its first correction."""
+
+    def __init__(self, session, fleet: str):
+        self._session = session
+        self._fleet = fleet
+        self._pubs: dict = {}
+
+    def __call__(self, robot_id: str, payload: bytes) -> None:
+        import zenoh
+
+        pub = self._pubs.get(robot_id)
+        if pub is None:
+            pub = self._session.declare_publisher(
+                keys.correction_key(self._fleet, robot_id),
+                reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.BLOCK)
+            self._pubs[robot_id] = pub
+        pub.put(payload)
+
+
+def start_center_loops(config, geometry, session, writer,
+                       rebuild_from=None) -> CenterLoopCloser | None:
+    """The center's loop closer (config.loop_closure; None when off), hooked into the
+    writer and started; corrections go out on `session`; rebuild_from: the write-ahead
+    log's registrations (a restart)."""
+    if not config.loop_closure:
+        return None
+    frames = FrameBook(None if config.out_dir is None
+                       else Path(config.out_dir) / CORRECTIONS_NAME)
+    loops = CenterLoopCloser(LoopClosureConfig(), config.register, geometry, math.inf, frames,
+                             CorrectionLink(session, config.fleet))
+    writer.loops = loops
+    loops.start(rebuild_from)
+    return loops
