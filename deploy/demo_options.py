@@ -31,7 +31,9 @@ class DemoOptions:
     # a fleet directory (`mrmap certs`): a secure router between the center and the agents,
     # every process with --secure (the distributed demo only)
     secure: Path | None = None
-    loop_closure: bool = False  # serial: mapping.loop_pipeline (opt-in, see docs/results.md)
+    # None: the mode's default (distributed: the center closes loops; serial: off, opt-in
+    # with True: mapping.loop_pipeline, see docs/results.md); False: off everywhere
+    loop_closure: bool | None = None
 
     def __post_init__(self):
         from mrmap.deploy.user_errors import UsageError
@@ -80,8 +82,11 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="serial: skip the reference maps (odometry alone, true poses)")
     parser.add_argument("-q", "--quiet", dest="progress", action="store_false",
                         help="no progress lines on stderr")
-    parser.add_argument("--loop-closure", action="store_true",
-                        help="serial: close loops (pose graph; robot_<id>.online.tum = live)")
+    parser.add_argument("--loop-closure", action="store_true", default=None,
+                        help="serial: close loops (pose graph; robot_<id>.online.tum = live); "
+                             "the distributed demo closes loops in the center by default")
+    parser.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
+                        help="no loop closure (distributed: the center's pose graph off)")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:

@@ -268,7 +268,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     world = load_world(opts.world)
     robots = world.default_robots(opts.robots, seed=opts.seed)
     center_toml = write_center_toml(out, {r.robot_id: r.start_pose for r in robots}, config,
-                                    fast=opts.fast, save_period_s=10.0)
+                                    fast=opts.fast, save_period_s=10.0,
+                                    loop_closure=opts.loop_closure is not False)
     agents_dir = out / "agents"
 
     def argv_of(k: int, rid: str):
@@ -294,6 +295,11 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                     secure=opts.secure)
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
+    from .loop_outputs import loop_closure_outputs
+
+    loops = loop_closure_outputs(out, trajectories, truths, run.summaries, "mrmap demo")
+    if loops is not None:
+        trajectories = loops.pop("trajectories")
     counters = {rid: counters_of(s) for rid, s in run.summaries.items()}
     latencies = [v for s in run.summaries.values() for v in s["latency_samples_ms"]]
     outputs.write_map(out, store, trajectories, truths)
@@ -316,6 +322,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                        "what": "scan captured -> registered by the center -> tiles and ack "
                                "back at its agent"},
         "center": run.center_stats_file(),
+        "loop_closure": loops if loops is not None else {"enabled": False},
     })
     outputs.write_report(out, report)
     return report

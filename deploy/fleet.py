@@ -39,7 +39,7 @@ POLL_PERIOD_S = 0.1
 
 
 def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: bool,
-                      save_period_s: float) -> Path:
+                      save_period_s: float, loop_closure: bool = True) -> Path:
     """<out>/center.toml: the roster with the robots' known initial poses, the map's grid
     and RegisterScan config, and the tile rate limits (none in fast mode: every tile of a
     registration then precedes its ack, so an agent waiting for acks matches against a map
@@ -52,7 +52,8 @@ def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: b
         out_dir=out / "center", save_period_s=save_period_s,
         tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 20.0,
         coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 5.0,
-        grid=mapping_config.grid, register=mapping_config.register)
+        grid=mapping_config.grid, register=mapping_config.register,
+        loop_closure=loop_closure)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "center.toml"
     path.write_text(config.to_toml())

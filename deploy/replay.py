@@ -111,7 +111,9 @@ class ReplayOptions:
     # they replay at once on one map, each starting at its odometry pose of its first scan
     robots: tuple[RobotTopics, ...] = ()
     viewer: object = None  # deploy.viewer.child.ViewRequest: --view / --record
-    loop_closure: bool = True  # serial: mapping.loop_pipeline (the distributed replay: not yet)
+    # serial: mapping.loop_pipeline; distributed: the center's pose graph
+    # (center/loop_closure_thread.py)
+    loop_closure: bool = True
 
     def __post_init__(self):
         try:
@@ -540,7 +542,8 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
 
     out = Path(opts.out)
     initial, initial_source = initial_poses_for(span, opts, config)
-    center_toml = write_center_toml(out, initial, config, fast=True, save_period_s=30.0)
+    center_toml = write_center_toml(out, initial, config, fast=True, save_period_s=30.0,
+                                    loop_closure=opts.loop_closure)
     agents_dir = out / "agents"
     bar = ProgressBar(span.stop - span.first, f"replay x{len(initial)}", opts.progress)
 
@@ -563,6 +566,12 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
                                                  strict=True)},
                     AGENT_BUDGET_S, on_poll=progress, count_poses=True, viewer=opts.viewer)
     trajectories, _ = trajectories_of(run.summaries)
+    from .loop_outputs import loop_closure_outputs
+
+    live = trajectories
+    loops = loop_closure_outputs(out, live, None, run.summaries, f"mrmap replay of {opts.log}")
+    if loops is not None:
+        trajectories = loops.pop("trajectories")
     counters = {}
     for rid, s in run.summaries.items():
         counters[rid] = {**counters_of(s), "wall_s": s["wall_s"],
@@ -572,8 +581,7 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     agents_s, final_stats = run.agents_s, run.final_stats
     report.update({
         "mode": "distributed",
-        "loop_closure": {"enabled": False,
-                         "why": "the distributed replay does not close loops yet"},
+        "loop_closure": loops if loops is not None else {"enabled": False},
         "wall_time_s": agents_s,
         "scans_per_s": scans / agents_s if agents_s > 0 else float("nan"),
         "scans_per_s_what": "all robots' scans / wall time from the agents' start to the "
@@ -585,6 +593,9 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
             "latency_p50_ms": final_stats.latency_p50_ms,
             "latency_p99_ms": final_stats.latency_p99_ms},
     })
+    if loops is not None and opts.relations is not None:
+        report["kummerle_online"] = evaluate_relations(
+            span, live, read_relations(opts.relations))["kummerle"]
     outputs.write_report(out, report)
     return report
 

@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "router (rmw_zenohd) already listening on the default port")
     parser.add_argument("--ros-domain", type=int, default=0, metavar="N",
                         help="--ros2: ROS_DOMAIN_ID (default %(default)s)")
+    parser.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
+                        help="no pose graph / loop closure (the map is never revisited)")
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.CENTER)
 
@@ -81,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
             config = replace(config, out_dir=args.out)
         if args.save_period is not None:
             config = replace(config, save_period_s=args.save_period)
+        if not args.loop_closure:
+            config = replace(config, loop_closure=False)
         conf = _center_conf(args)
         if args.ledger:
             from mrmap.protocol.registration_records import RegistrationRecords, applied_path

@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-odom-prior", dest="odometry_prior", action="store_false",
                         help="hector without the odometry prior in its Gauss-Newton steps")
     parser.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
-                        help="serial: no pose graph / loop closure (the mapping as before)")
+                        help="no pose graph / loop closure (serial: in the pipeline; "
+                             "distributed: in the center)")
     parser.add_argument("--split", type=positive_int, default=1, metavar="K",
                         help="cut the log into K time-disjoint segments replayed at once as K "
                              "robots, each starting at its pose in the single-robot run")
