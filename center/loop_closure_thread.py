@@ -15,7 +15,9 @@ the map's single writer.
 
 A registration estimated in an older frame than the newest (in flight when a correction went
 out) is drawn by the writer where its pose says; its node is put into the newest frame and
-re-rendered with the next job (or within `MISDRAWN_FLUSH_NODES` nodes).
+re-rendered with the next job, or when the loop thread finds no registration waiting (a
+re-render registers every kept scan near the moved ones: measured on intel, flushing them
+every 20 nodes kept the loop thread minutes behind a fast replay).
 
 Restart: `rebuild` re-adds the write-ahead log's registrations (center.wal keeps its segments
 when loop closure is on), each pose moved into its robot's frame 0 by the frames file (so
@@ -58,8 +60,11 @@ log = logging.getLogger("mrmap.center")
 # live pose stays within it of the optimized one, and every edge is relative
 CORRECTION_MIN_XY = 0.01  # [m]
 CORRECTION_MIN_THETA = 0.005  # [rad]
-# nodes drawn in a stale frame wait at most this many nodes for a job to re-render them
-MISDRAWN_FLUSH_NODES = 20
+# a re-render registers every kept scan near the moved ones (on intel nearly all: 0.5 s for
+# 7,000 scans), so jobs are at least this far apart and take at most 1 / (1 + RENDER_DUTY)
+# of the loop thread; what moved in between goes with the next one (corrections too)
+RENDER_MIN_PERIOD_S = 1.0
+RENDER_DUTY = 2.0
 SUMMARY_NAME = "loop_closure.json"
 
 
@@ -100,6 +105,8 @@ class CenterLoopCloser:
         self._raw: list[tuple] = []  # per node: the pose as registered (its own frame)
         self._meta: list[tuple[str, float, int]] = []  # per node: robot, stamp, frame
         self._misdrawn: list[int] = []
+        self._corrections: list[Correction] = []  # sent with the next job
+        self._next_render = 0.0  # [s, monotonic] no job before
         self.rerenders = 0
         self.tiles_rerendered = 0
         self.rerender_s = 0.0  # [s] loop thread, rendering
@@ -167,18 +174,19 @@ class CenterLoopCloser:
             try:
                 reg = self._inbox.get(timeout=0.05)
             except queue.Empty:
-                if self._misdrawn:
-                    self._flush_misdrawn()
                 if stop.is_set():
                     break
+                if self._misdrawn or self._corrections:
+                    self._render_when_due()
                 continue
+            self._taken += 1  # this one is in the graph (and in any render) from here on
             try:
                 self._add(reg, live=True)
             except Exception:  # noqa: BLE001 - the map server must outlive a loop closer bug
                 log.exception("loop closure: robot %s seq %d", reg.robot_id, reg.seq)
-            self._taken += 1
-        if len(self.closer):  # the closures still waiting for the optimizer
+        if len(self.closer):  # the closures still waiting for the optimizer, then all drawn
             self._optimized(self.closer.optimize(), live=True)
+            self._render_when_due(force=True)
 
     def rebuild(self, regs) -> None:
         """The graph from registrations applied before a restart (see the module docstring)."""
@@ -216,8 +224,6 @@ class CenterLoopCloser:
             self._misdrawn.append(node)
         if update is not None and live:
             self._optimized(update, live=True)
-        elif live and self._misdrawn and node - self._misdrawn[0] >= MISDRAWN_FLUSH_NODES:
-            self._flush_misdrawn()
 
     def _optimized(self, update, live: bool, guesses_drawn: bool = False) -> None:
         """After an optimization: corrections for the robots whose newest node moved, and a
@@ -239,11 +245,22 @@ class CenterLoopCloser:
             self.closer.corrected(rid, t)
             generation, since = self.frames.add(rid, t)
             corrections.append(Correction(rid, generation, tuple(t), tuple(since)))
+        self._corrections += corrections
         if live:
-            self._render(poses, tuple(corrections))
+            self._render_when_due()
 
-    def _flush_misdrawn(self) -> None:
-        self._render(self.closer.graph.poses(), ())
+    def _render_when_due(self, force: bool = False) -> None:
+        """A job for what the graph moved since the last one, with the corrections waiting,
+        unless the last job was too recent (RENDER_MIN_PERIOD_S, RENDER_DUTY) or the center
+        is shutting down (then only the last, forced one)."""
+        now = time.monotonic()
+        if not force and (now < self._next_render or self._stop.is_set()):
+            return
+        t0 = time.perf_counter()
+        self._render(self.closer.graph.poses(), tuple(self._corrections))
+        self._corrections.clear()
+        self._next_render = now + max(RENDER_MIN_PERIOD_S,
+                                      RENDER_DUTY * (time.perf_counter() - t0))
 
     def _render(self, poses: np.ndarray, corrections: tuple) -> None:
         n = len(poses)
@@ -262,7 +279,7 @@ class CenterLoopCloser:
         self.rerender_s += time.perf_counter() - t0
         self.rerenders += 1
         self.tiles_rerendered += len(batch.tiles)
-        self._jobs.put(RenderJob(batch, self._taken + 1, corrections))
+        self._jobs.put(RenderJob(batch, self._taken, corrections))
 
     # -- outputs --------------------------------------------------------------------------
     def summary(self) -> dict:

@@ -24,7 +24,10 @@ def test_distributed_demo_matches_the_serial_pipeline(tmp_path):
         assert (out / name).is_file(), name
     for rid in ("r0", "r1", "r2"):
         assert (out / f"robot_{rid}.tum").is_file() and (out / f"robot_{rid}.truth.tum").is_file()
+        assert (out / f"robot_{rid}.online.tum").is_file()  # the center closes loops
     on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk["loop_closure"]["enabled"] and on_disk["loop_closure"]["nodes"] == \
+        sum(r["registered"] for r in report["robots"].values())
     assert on_disk["latency_ms"]["p50"] > 0 and on_disk["latency_ms"]["p99"] >= \
         on_disk["latency_ms"]["p50"]
     # exactly once: what every agent created was acknowledged and counted once by the center
