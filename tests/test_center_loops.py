@@ -206,3 +206,22 @@ def test_registrations_applied_after_a_render_are_kept_when_it_is_installed():
     register_scans(full, truth, scans, params)
     for key, data in merged.tiles.items():
         np.testing.assert_allclose(data, full.tile(*key)[0], atol=1e-5)
+
+
+def test_live_poses_in_two_frames_are_put_on_the_optimized_graph():
+    from mrmap.deploy.loop_outputs import live_frames, optimized_trajectory
+
+    rng = np.random.default_rng(3)
+    truth = loop_path(0.5)[:12]
+    t1 = (0.3, -0.1, 0.05)  # correction 1, from scan 6 on the robot is in frame 1
+    frames = live_frames(len(truth), [[6, 1]])
+    assert frames.tolist() == [0] * 6 + [1] * 6
+    drift = (0.2, 0.1, 0.02)  # the live estimate: the truth seen through a drifted frame
+    live0 = np.asarray(se2.compose(drift, truth))
+    live = np.where(frames[:, None] == 1, np.asarray(se2.compose(t1, live0)), live0)
+    nodes = [["r0", float(k), int(frames[k]), live[k].tolist(), truth[k].tolist()]
+             for k in range(0, 12, 3)]  # every third scan registered; optimized = the truth
+    graph = {"nodes": nodes, "frames": {"r0": [[0.0, 0.0, 0.0], list(t1)]}}
+    stamps = np.arange(12, dtype=float) + rng.uniform(0, 0.5)
+    got = optimized_trajectory(graph, "r0", stamps, live, frames)
+    np.testing.assert_allclose(got, truth, atol=1e-9)
