@@ -30,6 +30,7 @@ version with 7.7 % stolen dropped 7.5. Without any tile traffic (an experiment) 
 dropped with agents at 5.1 % and the center at 9.9 %.
 
     python3 -m bench.scaling [--duration 100] [--robots 1,2,3,6,12] [--modes ...]
+    python3 -m bench.scaling --robots 12 --modes distributed,distributed_no_loops
 
 Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
 """
@@ -47,6 +48,9 @@ from pathlib import Path
 
 SCAN_PERIOD_S = 1.0 / 40.0
 MODES = ("distributed", "serial", "independent")
+# also accepted by --modes: the distributed run with the center's loop closure off
+# (`distributed` has it on, the default), to show its cost side by side
+NO_LOOPS = "distributed_no_loops"
 COUNTS = ("captured", "optimized", "registered", "dropped", "late")
 # every process of a run senses from one instant, this long after the launch: the start-up
 # of a dozen processes (imports, numba kernels, the map query) must not eat into the first
@@ -238,7 +242,7 @@ def lidar_starts(start: float, n: int, phase_locked: bool) -> list[float]:
 
 
 def run_distributed(n: int, duration_s: float, seed: int,
-                    phase_locked: bool = False) -> tuple[dict, dict]:
+                    phase_locked: bool = False, loop_closure: bool = True) -> tuple[dict, dict]:
     """`mrmap center` + n agents (own bodies) from one start instant (see lidar_starts); late
     scans dropped. Returns ({robot_id: counts}, {"center_cpu_percent",
     "agent_cpu_percent"})."""
@@ -246,7 +250,8 @@ def run_distributed(n: int, duration_s: float, seed: int,
     from mrmap.deploy.distributed import run_distributed_demo
 
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_scaling_{n}_"))
-    opts = DemoOptions(robots=n, duration=duration_s, seed=seed, out=out, progress=False)
+    opts = DemoOptions(robots=n, duration=duration_s, seed=seed, out=out, progress=False,
+                       loop_closure=loop_closure)
     extra = ("--drop-late", str(SCAN_PERIOD_S))
     starts = lidar_starts(start_at_for(n + 1), n, phase_locked)
     with ChildCpu() as cpu, MachineTime() as machine:
@@ -318,8 +323,9 @@ def main(argv=None) -> int:
     for n in counts:
         row = {"robots": n}
         for mode in modes:
-            if mode == "distributed":
-                c, cpu = run_distributed(n, args.duration, args.seed, args.phase_locked)
+            if mode in ("distributed", NO_LOOPS):
+                c, cpu = run_distributed(n, args.duration, args.seed, args.phase_locked,
+                                         loop_closure=mode == "distributed")
             elif mode == "serial":
                 c = paced_mapping("office_maze", n, [f"r{k}" for k in range(n)], args.seed,
                                   args.duration)
@@ -333,6 +339,9 @@ def main(argv=None) -> int:
                   f"{r['registered']:6.1f}  dropped {r['dropped']:6.1f} (worst robot "
                   f"{r['dropped_max_robot']:.0f})  late {r['late']:6.1f}  cpu {cpu}",
                   file=sys.stderr, flush=True)
+        if "distributed" in row and NO_LOOPS in row:  # side by side: what loop closure costs
+            row["dropped_loops_minus_no_loops"] = round(
+                row["distributed"]["dropped"] - row[NO_LOOPS]["dropped"], 2)
         rows.append(row)
     print(json.dumps({"duration_s": args.duration, "scans_available_per_robot_per_100s": 4000,
                       "rows": rows}))
