@@ -64,6 +64,9 @@ CORRECTION_MIN_THETA = 0.005  # [rad]
 # 7,000 scans), so jobs are at least this far apart and take at most 1 / (1 + RENDER_DUTY)
 # of the loop thread; what moved in between goes with the next one (corrections too)
 RENDER_MIN_PERIOD_S = 1.0
+# at shutdown the loop thread may take this long [s] for what is queued (the fleet runner
+# stops a center after 60 s: twice this plus the final save must fit)
+CLOSE_TIMEOUT_S = 25.0
 RENDER_DUTY = 2.0
 SUMMARY_NAME = "loop_closure.json"
 
@@ -99,6 +102,7 @@ class CenterLoopCloser:
         self._taken = 0  # loop thread writes, writer reads: offered registrations processed
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._abandon = False  # set at shutdown when the thread is too far behind
         self._scans: list = []
         self._boxes = np.zeros((64, 4))  # per node: its scan's footprint, own frame
         self._rendered = np.zeros((64, 3))  # per node: where the map holds it drawn
@@ -150,19 +154,23 @@ class CenterLoopCloser:
     def start(self, rebuild_from=None) -> None:
         """Start the loop thread (center-loops); rebuild_from: the write-ahead log's
         registrations to rebuild the graph from first (a restart)."""
-        self._stop = threading.Event()
         self._thread = threading.Thread(target=self.run, args=(self._stop, rebuild_from),
                                         name="center-loops", daemon=True)
         self._thread.start()
 
-    def close(self, store: TileStore, timeout_s: float = 120.0) -> None:
+    def close(self, store: TileStore, timeout_s: float = CLOSE_TIMEOUT_S) -> None:
         """Writer thread, at shutdown (no more offers): let the loop thread take what is
-        queued, optimize once more and stop; install its last jobs."""
+        queued, optimize once more and stop; install its last jobs. A loop thread still busy
+        after timeout_s [s] is told to give up (what it has is kept)."""
         if self._thread is not None:
             self._stop.set()
             self._thread.join(timeout_s)
             if self._thread.is_alive():
-                log.warning("loop closure: still busy after %.0f s at shutdown", timeout_s)
+                log.warning("loop closure: %d registrations not taken after %.0f s at "
+                            "shutdown; giving up on them", self._offered - self._taken,
+                            timeout_s)
+                self._abandon = True
+                self._thread.join(timeout_s)
         self.install_due(store)
 
     def run(self, stop: threading.Event, rebuild_from=None) -> None:
@@ -170,7 +178,7 @@ class CenterLoopCloser:
         more; rebuild_from: registrations to rebuild the graph from first."""
         if rebuild_from:
             self.rebuild(rebuild_from)
-        while True:
+        while not self._abandon:
             try:
                 reg = self._inbox.get(timeout=0.05)
             except queue.Empty:
@@ -184,13 +192,15 @@ class CenterLoopCloser:
                 self._add(reg, live=True)
             except Exception:  # noqa: BLE001 - the map server must outlive a loop closer bug
                 log.exception("loop closure: robot %s seq %d", reg.robot_id, reg.seq)
-        if len(self.closer):  # the closures still waiting for the optimizer, then all drawn
+        if len(self.closer) and not self._abandon:  # the closures waiting, then all drawn
             self._optimized(self.closer.optimize(), live=True)
             self._render_when_due(force=True)
 
     def rebuild(self, regs) -> None:
         """The graph from registrations applied before a restart (see the module docstring)."""
         for reg in regs:
+            if self._abandon:
+                return
             self._add(reg, live=False)
         self.rebuilt = len(self._raw)
         if not self.rebuilt:

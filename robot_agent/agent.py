@@ -366,7 +366,7 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
         # not trusted (trusted, a 0.6 m error stuck: the first scan went into the map there)
         resumed = resume_from is not None and pose != tuple(initial_pose)
         if resumed and corrections is not None:  # its pose is in that registration's frame
-            corrections.frame = resume_from.frame
+            corrections.resume_in(resume_from.frame)
         return RobotTracker(pose, config.matcher, config.use_odometry, c.hector, c.gmapping,
                             c.gating, initial_pose_known=not resumed)
 

@@ -43,6 +43,11 @@ class CorrectionInbox:
         self._sub = session.declare_subscriber(keys.correction_key(fleet, robot_id),
                                                self._on_sample)
 
+    def resume_in(self, frame: int) -> None:
+        """The tracker resumes from a registration made in `frame` (a restarted agent)."""
+        self.frame = int(frame)
+        self._since_start = (0.0, 0.0, 0.0) if self.frame == 0 else None
+
     def _on_sample(self, sample) -> None:
         try:
             _, msg = decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
