@@ -8,6 +8,7 @@ Plus the frame book and the writer-side install, without Zenoh."""
 from __future__ import annotations
 
 import json
+import logging
 import queue
 import threading
 import time
@@ -126,7 +127,7 @@ def _drive(port: int, truth, estimate, scans) -> tuple[CorrectionInbox, list]:
 
 @pytest.mark.integration
 def test_the_center_closes_the_corridor_loop_and_rebuilds_it_after_a_restart(tmp_path,
-                                                                             corridor):
+                                                                             corridor, caplog):
     truth, estimate, scans = corridor
     out = tmp_path / "center"
     config = CenterConfig(robots=(RobotEntry("r0", tuple(truth[0])),), out_dir=out,
@@ -156,9 +157,9 @@ def test_the_center_closes_the_corridor_loop_and_rebuilds_it_after_a_restart(tmp
     np.testing.assert_allclose(online, np.array([r.pose for r in sent]), atol=1e-9)
 
     # a restarted center: the same graph from the write-ahead log, nothing new to send
+    caplog.set_level(logging.INFO, logger="mrmap.center")
     center = _CenterThread(config, free_port())
-    _wait(lambda: (out / SUMMARY_NAME).exists(), 5, "the summary")
-    time.sleep(1.0)
+    _wait(lambda: "loop closure: rebuilt" in caplog.text, 120, "the rebuild")
     center.close()
     again = json.loads((out / SUMMARY_NAME).read_text())
     assert again["summary"]["rebuilt"] == len(scans)
