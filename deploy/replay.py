@@ -519,7 +519,8 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
         opts = replace(opts, scan_topic=topics.scan_topic,
                        odom_topic=topics.odom_topic or opts.odom_topic)
     argv = cli_argv("agent", "--robot", rid, "--source", "log", "--log", str(opts.log),
-                    "--log-scans", f"{seg[0]}:{seg[1]}", "--initial-pose", f"{x!r},{y!r},{th!r}",
+                    "--log-scans", f"{seg[0]}:{seg[1]}",
+                    f"--initial-pose={x!r},{y!r},{th!r}",  # "=": a pose may start with "-"
                     "--usable-range", repr(float(opts.usable_range)),
                     "--matcher", opts.matcher.value,
                     "--gate", f"{opts.gate_distance!r},{opts.gate_angle!r}",
