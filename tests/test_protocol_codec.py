@@ -15,6 +15,7 @@ from mrmap.protocol.errors import DecodeError, EncodeError
 from mrmap.protocol.messages import (
     SCHEMA_VERSION,
     Ack,
+    Correction,
     MapMeta,
     Odometry,
     PoseStamped,
@@ -48,7 +49,8 @@ def scans(draw):
 
 
 registrations = st.builds(Registration, robot_id=ids, boot_id=boot_ids, seq=seqs,
-                          stamp=stamps, pose=poses, odom=poses, scan=scans(), sent_at=stamps)
+                          stamp=stamps, pose=poses, odom=poses, scan=scans(), sent_at=stamps,
+                          frame=seqs)
 
 
 @st.composite
@@ -68,6 +70,8 @@ messages = st.one_of(
     st.builds(PoseStamped, robot_id=ids, stamp=stamps, pose=poses),
     registrations,
     st.builds(Ack, robot_id=ids, boot_id=boot_ids, seq=seqs),
+    st.builds(Correction, robot_id=ids, generation=st.integers(1, 2**53 - 1), transform=poses,
+              since_start=poses, map_version=seqs, stamp=stamps),
     tiles(),
     st.builds(MapMeta, resolution=st.floats(1e-4, 10.0), levels=st.integers(1, 8),
               tile_size=st.integers(8, 1024), map_version=seqs,
@@ -323,3 +327,15 @@ def test_decode_for_key_checks_key_against_payload():
         decode_for_key("mrmap/default/robot/a*b/register", VALID)
     with pytest.raises(DecodeError, match="carry no message"):
         decode_for_key(keys.alive_center_key(), VALID)
+
+
+def test_a_correction_names_a_frame_after_the_first_and_rides_its_own_key():
+    c = Correction("r0", 1, (0.1, -0.2, 0.03), (0.1, -0.2, 0.03), 7, 1.5)
+    parsed, back = decode_for_key(keys.correction_key("default", "r0"), encode(c))
+    assert parsed.kind is keys.KeyKind.CORRECTION and back == c
+    body = msgpack.unpackb(encode(c))
+    body["generation"] = 0  # frame 0 is the start: no correction leads to it
+    with pytest.raises(DecodeError, match="generation"):
+        decode(msgpack.packb(body))
+    with pytest.raises(DecodeError, match="does not match"):
+        decode_for_key(keys.correction_key("default", "r1"), encode(c))
