@@ -226,3 +226,30 @@ def test_live_poses_in_two_frames_are_put_on_the_optimized_graph():
     stamps = np.arange(12, dtype=float) + rng.uniform(0, 0.5)
     got = optimized_trajectory(graph, "r0", stamps, live, frames)
     np.testing.assert_allclose(got, truth, atol=1e-9)
+
+
+@pytest.mark.integration
+def test_the_agent_waits_for_the_new_tiles_and_skips_a_lost_correction():
+    from mrmap.protocol.messages import Correction
+
+    conf = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{free_port()}"])
+    with zenoh.open(zenoh.Config.from_json5(conf)) as session:
+        inbox = CorrectionInbox(session, FLEET, "r0")
+        pub = session.declare_publisher(keys.correction_key(FLEET, "r0"))
+        tracker = _Tracker()
+        t1, t2, t3 = (0.2, 0.0, 0.01), (0.0, -0.1, 0.0), (0.05, 0.05, -0.02)
+        since = se2.compose(t1, (0.0, 0.0, 0.0))
+        pub.put(encode(Correction("r0", 1, t1, since, map_version=10)))
+        _wait(lambda: not inbox._queue.empty(), 10, "the correction")
+        assert not inbox.apply_due(tracker, 9, 0, now=100.0)  # its tiles are not here yet
+        assert inbox.apply_due(tracker, 10, 1, now=100.1)
+        assert inbox.frame == 1 and tracker.correction == pytest.approx(t1)
+        since3 = se2.compose(t3, se2.compose(t2, since))  # correction 2 never arrives
+        pub.put(encode(Correction("r0", 3, t3, since3, map_version=20)))
+        pub.put(encode(Correction("r0", 1, t1, since, map_version=10)))  # a stale repeat
+        _wait(lambda: inbox._queue.qsize() >= 2, 10, "the corrections")
+        assert inbox.apply_due(tracker, 0, 2, now=200.0 + 0.0) is False
+        assert inbox.apply_due(tracker, 0, 3, now=200.0 + 2.0)  # held at most HOLD_S
+        assert inbox.frame == 3 and tracker.correction == pytest.approx(since3)
+        assert inbox.applied == [[1, 1], [3, 3]]
+        inbox.close()
