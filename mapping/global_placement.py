@@ -1,0 +1,271 @@
+"""Global placement: where in the shared map a robot that mapped in its own frame is.
+
+A robot with an unknown start maps in its own frame (its first pose is (0, 0, 0) there).
+`place_robot` looks for the rigid transform shared <- own: it cuts a few *probes* out of the
+robot's kept scans (a probe: the endpoints of a few consecutive kept scans, in the frame of
+the middle one, at their own-frame poses) and matches each against the whole shared map, over
+x, y and the full 360 degrees of heading, by multi-resolution branch and bound
+(mapping.correlative) on a coarse likelihood grid, then again locally on a fine one. Each
+probe that scores well and has no second hypothesis nearly as good proposes a transform
+(its matched pose (+) inverse(its own-frame pose)); the robot is placed only when several
+probes -- different scans -- propose the same transform. One match alone is never trusted:
+a corridor, a repeated room or an unexplored part of the map can each produce one.
+
+The interface is arrays only, so the serial pipeline (mapping.joining) and the center's
+loop-closure thread call it the same way:
+
+    grids = shared_map_grids(occupied_points(store), config)   # rebuild as the map grows
+    placement = place_robot(grids, own_poses, own_points, config)
+    if placement.placed: shared_pose = se2.compose(placement.transform, own_pose)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from mrmap.protocol import se2
+
+from .correlative import LikelihoodGrid, build_likelihood_grid, match_correlative
+from .errors import MappingError
+from .grid import TileStore
+
+
+class PlacementError(MappingError):
+    """Bad input to the global placement (mismatched arrays, bad configuration)."""
+
+
+@dataclass(frozen=True)
+class PlacementConfig:
+    """The global search's parameters (see the module docstring)."""
+
+    probes: int = 4  # probes cut from the robot's most recent kept scans
+    probe_spacing: int = 8  # kept scans between two probes' middle scans
+    probe_scans: int = 5  # consecutive kept scans in one probe
+    min_agree: int = 3  # probes that must propose the same transform
+    agree_xy: float = 0.25  # [m] two transforms agree within this (at the probe) ...
+    agree_theta: float = 0.05  # [rad] ... and this
+    max_points: int = 300  # endpoints per probe (decimated beyond)
+    match_range: float = 12.0  # [m] endpoints farther than this from the probe are dropped
+    coarse_resolution: float = 0.1  # [m] the global search's likelihood cell
+    coarse_sigma: float = 0.1  # [m]
+    coarse_min_score: float = 0.45  # coarse matches below this are pruned
+    fine_resolution: float = 0.05  # [m] the local refinement's likelihood cell
+    fine_sigma: float = 0.05  # [m]
+    fine_window_xy: float = 0.3  # [m] the refinement searches this far around the coarse pose
+    fine_window_theta: float = 0.06  # [rad]
+    min_score: float = 0.6  # a probe's fine match must score this (mean endpoint likelihood)
+    ambiguity_ratio: float = 0.9  # its coarse second hypothesis must score below this x best
+    exclude_xy: float = 1.0  # [m] the best pose's neighbourhood for the second hypothesis
+    exclude_theta: float = 0.3  # [rad]
+    min_map_points: int = 200  # occupied map cells needed before a search is worth it
+    occupied_logodds: float = 1.0  # a map cell with more log-odds is a wall point
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def min_scans(self) -> int:
+        """Kept scans a robot needs before its probes can be cut."""
+        return (self.probes - 1) * self.probe_spacing + self.probe_scans
+
+
+@dataclass(frozen=True)
+class SharedMapGrids:
+    """The shared map as likelihood grids: coarse (the global search, its pyramid deep enough
+    to bound the whole map at once) and fine (the refinement); n_points: wall points used."""
+
+    coarse: LikelihoodGrid
+    fine: LikelihoodGrid
+    n_points: int
+    centre: tuple[float, float]  # [m] middle of the map's points
+    half_extent: float  # [m] the search window: every point lies within it of the centre
+
+
+@dataclass(frozen=True)
+class ProbeMatch:
+    """One probe: its middle scan's index in the robot's kept scans, own-frame pose, matched
+    shared-frame pose, fine score, coarse best and second scores, and the transform
+    shared <- own it proposes (None when it failed: `why`)."""
+
+    index: int
+    own_pose: tuple[float, float, float]
+    shared_pose: tuple[float, float, float]
+    score: float
+    coarse_score: float
+    second_score: float
+    transform: tuple[float, float, float] | None
+    why: str
+
+
+@dataclass(frozen=True)
+class Placement:
+    """The result: transform shared <- own (x [m], y [m], theta [rad]) when placed, else None;
+    why: "placed", "too_few_scans", "empty_map", "no_good_match", "inconsistent";
+    probes: every probe's match; seconds: wall time of the search."""
+
+    transform: tuple[float, float, float] | None
+    why: str
+    probes: list[ProbeMatch] = field(default_factory=list)
+    agreeing: int = 0
+    seconds: float = 0.0
+    poses_scored: int = 0
+
+    @property
+    def placed(self) -> bool:
+        return self.transform is not None
+
+    def as_dict(self) -> dict:
+        return {"placed": self.placed, "why": self.why,
+                "transform": None if self.transform is None else list(self.transform),
+                "agreeing": self.agreeing, "probes": len(self.probes),
+                "seconds": self.seconds, "poses_scored": self.poses_scored,
+                "scores": [round(p.score, 3) for p in self.probes]}
+
+
+def occupied_points(store: TileStore, level: int = 0, min_logodds: float = 1.0) -> np.ndarray:
+    """Centres [n, 2] (world frame, metres) of the cells of a map level whose log-odds exceed
+    min_logodds: the shared map's walls as points."""
+    dense, (x0, y0) = store.dense(level)
+    if dense.size == 0:
+        return np.zeros((0, 2))
+    rows, cols = np.nonzero(dense > min_logodds)
+    c = store.geometry.cell_size(level)
+    return np.column_stack([x0 + (cols + 0.5) * c, y0 + (rows + 0.5) * c])
+
+
+def shared_map_grids(points: np.ndarray, config: PlacementConfig | None = None
+                     ) -> SharedMapGrids | None:
+    """The likelihood grids of the shared map's wall points [n, 2] (metres); None when there
+    are fewer than config.min_map_points."""
+    c = config or PlacementConfig()
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts) < c.min_map_points:
+        return None
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = (float(lo[0] + hi[0]) / 2.0, float(lo[1] + hi[1]) / 2.0)
+    half = float(max(hi[0] - lo[0], hi[1] - lo[1])) / 2.0 + c.coarse_resolution
+    depth = max(1, int(math.ceil(math.log2(max(2.0, 2.0 * half / c.coarse_resolution)))))
+    coarse = build_likelihood_grid(pts, c.coarse_resolution, c.coarse_sigma,
+                                   4.0 * c.coarse_sigma + c.coarse_resolution, depth)
+    fine_depth = max(1, int(math.ceil(math.log2(max(2.0, 2.0 * c.fine_window_xy
+                                                    / c.fine_resolution)))))
+    fine = build_likelihood_grid(pts, c.fine_resolution, c.fine_sigma,
+                                 4.0 * c.fine_sigma + c.fine_resolution, fine_depth)
+    return SharedMapGrids(coarse, fine, len(pts), centre, half)
+
+
+def place_robot(grids: SharedMapGrids | None, own_poses: np.ndarray, own_points: list,
+                config: PlacementConfig | None = None) -> Placement:
+    """Search the shared map for a robot mapped in its own frame.
+
+    own_poses [k, 3]: its kept scans' poses (x [m], y [m], theta [rad], own frame), oldest
+    first; own_points: per kept scan its hit endpoints [n_i, 2] (robot frame, metres). The
+    probes are cut from the most recent kept scans (where the robot is now is where it most
+    likely overlaps the map). Returns a Placement (see there)."""
+    c = config or PlacementConfig()
+    t0 = time.perf_counter()
+    poses = np.asarray(own_poses, dtype=np.float64).reshape(-1, 3)
+    if len(poses) != len(own_points):
+        raise PlacementError(f"placement: {len(poses)} poses but {len(own_points)} scans")
+    if c.min_agree < 2 or c.probes < c.min_agree or c.probe_scans < 1:
+        raise PlacementError(f"placement: bad config {c!r} (need probes >= min_agree >= 2)")
+    if len(poses) < c.min_scans():
+        return Placement(None, "too_few_scans", seconds=time.perf_counter() - t0)
+    if grids is None:
+        return Placement(None, "empty_map", seconds=time.perf_counter() - t0)
+    n = len(poses)
+    last_middle = n - 1 - c.probe_scans // 2
+    middles = [last_middle - k * c.probe_spacing for k in range(c.probes)]
+    probes, scored = [], 0
+    for m in middles:
+        probe, count = _match_probe(grids, poses, own_points, m, c)
+        probes.append(probe)
+        scored += count
+    transform, agreeing = _consensus(probes, c)
+    why = "placed" if transform is not None else (
+        "no_good_match" if sum(p.transform is not None for p in probes) < c.min_agree
+        else "inconsistent")
+    return Placement(transform, why, probes, agreeing, time.perf_counter() - t0, scored)
+
+
+def probe_points(poses: np.ndarray, own_points: list, middle: int, scans: int,
+                 max_points: int, match_range: float) -> np.ndarray:
+    """The endpoints [n, 2] of kept scans middle - scans//2 .. (scans in all) in the frame of
+    the middle scan, within match_range [m] of it, decimated to max_points."""
+    lo = max(0, middle - scans // 2)
+    hi = min(len(poses), lo + scans)
+    centre = tuple(poses[middle])
+    parts = []
+    for k in range(lo, hi):
+        pts = np.asarray(own_points[k], dtype=np.float64).reshape(-1, 2)
+        if len(pts):
+            parts.append(se2.transform_points(se2.between(centre, tuple(poses[k])), pts))
+    if not parts:
+        return np.zeros((0, 2))
+    pts = np.concatenate(parts)
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= match_range]
+    if len(pts) > max_points:
+        # every scan's points are in beam order: an even stride keeps the shape of each
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(np.int64)]
+    return pts
+
+
+def _match_probe(grids: SharedMapGrids, poses, own_points, middle: int,
+                 c: PlacementConfig) -> tuple[ProbeMatch, int]:
+    own = tuple(float(v) for v in poses[middle])
+    pts = probe_points(poses, own_points, middle, c.probe_scans, c.max_points, c.match_range)
+    if len(pts) < 20:
+        return ProbeMatch(middle, own, own, 0.0, 0.0, 0.0, None, "few_points"), 0
+    guess = (grids.centre[0], grids.centre[1], 0.0)
+    coarse = match_correlative(grids.coarse, pts, guess, grids.half_extent, math.pi,
+                               c.coarse_min_score, c.exclude_xy, c.exclude_theta,
+                               refine_iterations=0)
+    count = coarse.candidates
+    if coarse.score < c.coarse_min_score:
+        return ProbeMatch(middle, own, own, 0.0, coarse.score, 0.0, None, "low_score"), count
+    fine = match_correlative(grids.fine, pts, coarse.pose, c.fine_window_xy,
+                             c.fine_window_theta, 0.0, c.fine_window_xy, c.fine_window_theta)
+    count += fine.candidates
+    pose = tuple(float(v) for v in fine.pose)
+    score = max(fine.refined_score, fine.score)
+    if score < c.min_score:
+        why, transform = "low_score", None
+    elif coarse.second_score >= c.ambiguity_ratio * coarse.score:
+        why, transform = "ambiguous", None
+    else:
+        why, transform = "ok", se2.compose(pose, se2.inverse(own))
+    return ProbeMatch(middle, own, pose, float(score), float(coarse.score),
+                      float(coarse.second_score), transform, why), count
+
+
+def _consensus(probes: list[ProbeMatch], c: PlacementConfig
+               ) -> tuple[tuple[float, float, float] | None, int]:
+    """The mean transform of the largest group of probes that agree with each other (each
+    pair compared where the robot is: the newest probe's own pose moved by both), if it has
+    at least min_agree members."""
+    good = [p for p in probes if p.transform is not None]
+    if len(good) < c.min_agree:
+        return None, 0
+    at = good[0].own_pose
+    best: list[ProbeMatch] = []
+    for p in good:
+        a = se2.compose(p.transform, at)
+        group = [q for q in good if _close(a, se2.compose(q.transform, at), c)]
+        if len(group) > len(best):
+            best = group
+    if len(best) < c.min_agree:
+        return None, len(best)
+    # the mean taken at the probe (not at the own frame's origin, where a small angle
+    # difference would be a large lever)
+    placed = np.array([se2.compose(q.transform, at) for q in best])
+    px, py = float(placed[:, 0].mean()), float(placed[:, 1].mean())
+    pt = math.atan2(float(np.sin(placed[:, 2]).mean()), float(np.cos(placed[:, 2]).mean()))
+    return se2.compose((px, py, pt), se2.inverse(at)), len(best)
+
+
+def _close(a, b, c: PlacementConfig) -> bool:
+    return (math.hypot(a[0] - b[0], a[1] - b[1]) <= c.agree_xy
+            and abs(se2.wrap(a[2] - b[2])) <= c.agree_theta)

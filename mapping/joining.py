@@ -1,0 +1,224 @@
+"""Robots with an unknown start in the serial pipeline: map in an own frame, join once placed.
+
+A robot whose start is unknown gets its own private map and frame (its first pose is
+(0, 0, 0) there): it tracks and registers against that map alone, and its registrations
+are kept, never written into the shared map. Every `attempt_every` kept scans the global
+search (mapping.global_placement) looks for it in the shared map. Once placed (several
+probes agreeing on one transform shared <- own), its kept scans are registered into the
+shared map at transform (+) own pose, become pose-graph nodes (unanchored: a robust
+placement edge from the nearest shared node to the probe ties them in, so a later closure
+can still move them), the graph is optimized and the robot's tracker continues in the
+shared frame, as any robot. A robot that never overlaps stays in its own frame and says so
+(`joining`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from mrmap.protocol import se2
+from mrmap.protocol.messages import Scan
+
+from .config import MappingConfig
+from .global_placement import (
+    Placement,
+    PlacementConfig,
+    occupied_points,
+    place_robot,
+    shared_map_grids,
+)
+from .grid import TileStore
+from .loop_closure import LoopClosureConfig
+from .loop_pipeline import LoopClosingMapper
+from .matching import MatcherKind
+from .pipeline import PipelineError
+from .register import register_scan
+from .scan_points import scan_endpoints, within_usable_range
+from .tracking import TrackStep
+
+_ORIGIN = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class _OwnFrame:
+    """An unplaced robot: its private map, its kept scans (own frame) and, per scan handed
+    in, its own-frame pose and whether it was kept."""
+
+    store: TileStore
+    kept_scans: list = field(default_factory=list)
+    kept_poses: list = field(default_factory=list)
+    kept_points: list = field(default_factory=list)
+    scan_poses: list = field(default_factory=list)
+    scan_kept: list = field(default_factory=list)
+    first_stamp: float | None = None
+    attempts: int = 0
+    last: Placement | None = None
+
+
+@dataclass(frozen=True)
+class JoinRecord:
+    """How a robot joined: the transform shared <- own, after how many seconds of its own
+    stream (from its first scan), after how many attempts and kept scans."""
+
+    transform: tuple[float, float, float]
+    after_s: float
+    attempts: int
+    kept_scans: int
+    placement: dict
+
+
+class JoiningMapper(LoopClosingMapper):
+    """LoopClosingMapper whose `unknown` robots start unplaced (see the module docstring).
+
+    initial_poses: the robots with a known start; unknown: ids of robots without one."""
+
+    def __init__(self, store: TileStore, initial_poses: dict, unknown, matcher: MatcherKind,
+                 use_odometry: bool = True, config: MappingConfig | None = None,
+                 loops: LoopClosureConfig | None = None,
+                 placement: PlacementConfig | None = None, attempt_every: int = 10):
+        unknown = list(unknown)
+        clash = [rid for rid in unknown if rid in initial_poses]
+        if clash:
+            raise PipelineError(f"robots {clash} have a known start and are unknown-start")
+        if not initial_poses:
+            raise PipelineError("unknown start: at least one robot needs a known start "
+                                "(the shared map's frame)")
+        if attempt_every < 1:
+            raise PipelineError(f"unknown start: attempt_every must be >= 1, "
+                                f"got {attempt_every}")
+        super().__init__(store, {**initial_poses, **{rid: _ORIGIN for rid in unknown}},
+                         matcher, use_odometry, config, loops)
+        self.placement_config = placement or PlacementConfig()
+        self.attempt_every = int(attempt_every)
+        self._own = {rid: _OwnFrame(TileStore(store.geometry)) for rid in unknown}
+        self.joins: dict[str, JoinRecord] = {}
+        self.placement_s = 0.0  # [s] wall time in the global search
+
+    def placed(self, robot_id: str) -> bool:
+        return robot_id not in self._own
+
+    def process(self, robot_id: str, scan: Scan, odom_pose) -> TrackStep:
+        own = self._own.get(robot_id)
+        if own is None:
+            return super().process(robot_id, scan, odom_pose)
+        counters = self.counters[robot_id]
+        counters.captured += 1
+        scan = within_usable_range(scan, self.config.sensor.usable_range)
+        step = self._trackers[robot_id].step(own.store, scan, odom_pose)
+        if step.match is not None:
+            counters.optimized += 1
+        if own.first_stamp is None:
+            own.first_stamp = float(scan.stamp)
+        if step.register:
+            register_scan(own.store, step.pose, scan, self.config.register)
+            own.kept_scans.append(scan)
+            own.kept_poses.append(step.pose)
+            own.kept_points.append(scan_endpoints(scan))
+        own.scan_poses.append(step.pose)
+        own.scan_kept.append(bool(step.register))
+        self._stamps[robot_id].append(float(scan.stamp))
+        self._poses[robot_id].append(step.pose)
+        n = len(own.kept_poses)
+        if step.register and n >= self.placement_config.min_scans() \
+                and n % self.attempt_every == 0:
+            self._attempt(robot_id, own, float(scan.stamp))
+        return step
+
+    def _attempt(self, robot_id: str, own: _OwnFrame, stamp: float) -> None:
+        c = self.placement_config
+        grids = shared_map_grids(occupied_points(self.store, 0, c.occupied_logodds), c)
+        placement = place_robot(grids, np.asarray(own.kept_poses), own.kept_points, c)
+        own.attempts += 1
+        own.last = placement
+        self.placement_s += placement.seconds
+        if placement.placed:
+            self._join(robot_id, own, placement, stamp)
+
+    def _join(self, robot_id: str, own: _OwnFrame, placement: Placement, stamp: float) -> None:
+        """Register the robot's kept scans into the shared map in the shared frame, make
+        them nodes tied in by the placement edge, optimize, continue in the shared frame."""
+        transform = placement.transform
+        del self._own[robot_id]
+        self._trackers[robot_id].reframe(transform)
+        self._poses[robot_id] = [se2.compose(transform, p) for p in self._poses[robot_id]]
+        closer = self.closer
+        saved = closer.config
+        # no optimization until the placement edge is in: the new nodes have no anchor yet
+        closer.config = replace(saved, optimize_every_nodes=10 ** 9,
+                                optimize_every_closures=10 ** 9)
+        probe = max((p for p in placement.probes if p.transform is not None),
+                    key=lambda p: p.index)
+        probe_node = None
+        first_node = len(closer)
+        try:
+            k = 0
+            for pose, kept in zip(own.scan_poses, own.scan_kept, strict=True):
+                shared = se2.compose(transform, pose)
+                if not kept:
+                    self._follow(robot_id, shared)
+                    continue
+                scan = own.kept_scans[k]
+                self.register(self.store, shared, scan, self.config.register)
+                self.counters[robot_id].registered += 1
+                self._keep(robot_id, shared, scan, anchored_start=False)
+                if k == probe.index:
+                    probe_node = closer.chains[robot_id][-1]
+                k += 1
+        finally:
+            closer.config = saved
+        self._tie_in(robot_id, probe_node, first_node, placement)
+        self._apply(closer.optimize())
+        self.joins[robot_id] = JoinRecord(
+            tuple(float(v) for v in transform),
+            stamp - (own.first_stamp if own.first_stamp is not None else stamp),
+            own.attempts, len(own.kept_scans), placement.as_dict())
+
+    def _tie_in(self, robot_id: str, probe_node: int | None, first_node: int,
+                placement: Placement) -> None:
+        """The placement edge: the probe's shared pose seen from the nearest node of the
+        robots placed before (what the probe was matched against)."""
+        closer = self.closer
+        poses = closer.graph.poses()
+        i = probe_node if probe_node is not None else first_node
+        earlier = np.arange(first_node)
+        earlier = earlier[[closer.node_robot(int(j)) != robot_id for j in earlier]]
+        d = np.hypot(poses[earlier, 0] - poses[i, 0], poses[earlier, 1] - poses[i, 1])
+        j = int(earlier[int(np.argmin(d))])
+        score = max((p.score for p in placement.probes), default=1.0)
+        closer.add_closure(j, i, se2.between(tuple(poses[j]), tuple(poses[i])), score)
+
+    def trajectory(self, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """As LoopClosingMapper's; an unplaced robot's in its own frame (as estimated)."""
+        if robot_id in self._own:
+            return self.online_trajectory(robot_id)
+        return super().trajectory(robot_id)
+
+    def joining(self) -> dict:
+        """Per robot: joined (bool), joined_after_s (seconds of its own stream; 0 for a
+        known start, None while unplaced), and how (attempts, transform, the last search)."""
+        out = {}
+        for rid in self._trackers:
+            if rid in self.joins:
+                j = self.joins[rid]
+                out[rid] = {"start": "unknown", "joined": True, "joined_after_s": j.after_s,
+                            "attempts": j.attempts, "kept_scans_at_join": j.kept_scans,
+                            "transform": list(j.transform), "placement": j.placement}
+            elif rid in self._own:
+                own = self._own[rid]
+                out[rid] = {"start": "unknown", "joined": False, "joined_after_s": None,
+                            "attempts": own.attempts, "kept_scans": len(own.kept_scans),
+                            "why": ("never overlapped the shared map" if own.attempts else
+                                    "too few kept scans to search"),
+                            "last_placement": None if own.last is None else own.last.as_dict(),
+                            "frame": "own (its trajectory is in its own frame)"}
+            else:
+                out[rid] = {"start": "known", "joined": True, "joined_after_s": 0.0}
+        return out
+
+    def summary(self) -> dict:
+        return {**super().summary(), "placement_s": self.placement_s,
+                "placement_config": self.placement_config.as_dict(),
+                "attempt_every": self.attempt_every}
+
