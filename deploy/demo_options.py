@@ -32,6 +32,7 @@ class DemoOptions:
     # every process with --secure (the distributed demo only)
     secure: Path | None = None
     loop_closure: bool = False  # serial: mapping.loop_pipeline (opt-in, see docs/results.md)
+    unknown_start: tuple[str, ...] = ()  # serial: robots mapped in own frames until placed
 
     def __post_init__(self):
         from mrmap.deploy.user_errors import UsageError
@@ -82,6 +83,11 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                         help="no progress lines on stderr")
     parser.add_argument("--loop-closure", action="store_true",
                         help="serial: close loops (pose graph; robot_<id>.online.tum = live)")
+    from mrmap.deploy.unknown_start import robot_list
+
+    parser.add_argument("--unknown-start", type=robot_list, default=(), metavar="R1,R2",
+                        help="serial: these robots start at an unknown pose and join once the "
+                             "global search places them in the shared map")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:

@@ -112,6 +112,7 @@ class ReplayOptions:
     robots: tuple[RobotTopics, ...] = ()
     viewer: object = None  # deploy.viewer.child.ViewRequest: --view / --record
     loop_closure: bool = True  # serial: mapping.loop_pipeline (the distributed replay: not yet)
+    unknown_start: bool = False  # serial, several robots: all but r0 start unknown (joining)
 
     def __post_init__(self):
         try:
@@ -305,13 +306,18 @@ def warm_up(span: ReplaySpan, config: MappingConfig, matcher: MatcherKind | str,
 def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingConfig,
                        matcher: MatcherKind | str, use_odometry: bool,
                        progress: bool = True, label: str = "replay",
-                       loops=None) -> tuple[SerialMapper, MappingTimes]:
+                       loops=None, unknown=()) -> tuple[SerialMapper, MappingTimes]:
     """Every replayed scan through one SerialMapper (a LoopClosingMapper with loops, a
-    LoopClosureConfig); returns it and the times (pipeline time only: reading the log and
-    the warm-up are excluded)."""
+    LoopClosureConfig; a JoiningMapper with unknown-start robots); returns it and the times
+    (pipeline time only: reading the log and the warm-up are excluded)."""
     warm_up_s = warm_up(span, config, matcher, use_odometry)
     store = store_for(config.grid)
-    if loops is None:
+    if unknown:
+        from .unknown_start import joining_mapper
+
+        mapper = joining_mapper(store, initial_poses, unknown, matcher, use_odometry, config,
+                                loops is not None)
+    elif loops is None:
         mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
     else:
         from mrmap.mapping.loop_pipeline import LoopClosingMapper
@@ -398,6 +404,11 @@ def _read_back(path: Path):
 
 def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
                    initial: dict | None = None, initial_source: dict | None = None) -> dict:
+    unknown = tuple(span.robot_ids[1:]) if opts.unknown_start else ()
+    if initial is None and unknown:  # only r0's start is known: the log's odometry there
+        a0 = span.segments[0][0] if span.robots else span.first
+        initial = {"r0": tuple(float(v) for v in span.log.scan_odom[a0])}
+        initial_source = {"source": "r0: odometry pose of its first scan; the others unknown"}
     if initial is None:
         initial, initial_source = initial_poses_for(span, opts, config)
     label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(initial)}"
@@ -407,11 +418,13 @@ def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
 
         loops = LoopClosureConfig()
     mapper, times = run_serial_mapping(span, initial, config, opts.matcher,
-                                       opts.use_odometry, opts.progress, label, loops)
+                                       opts.use_odometry, opts.progress, label, loops, unknown)
     trajectories = mapper.trajectories()
     report = finish(opts, span, mapper.store, trajectories, mapper.counters, config)
-    if loops is not None:
+    if loops is not None or unknown:
         report.update(_loop_closure_report(opts, span, mapper))
+    if unknown:
+        report["joining"] = mapper.joining()
     n = span.stop - span.first
     report.update({
         "mode": "serial",
@@ -597,6 +610,9 @@ def run_replay(opts: ReplayOptions) -> dict:
     the report as written to report.json."""
     if not (math.isfinite(opts.usable_range) and opts.usable_range > 0):
         raise ReplayError(f"usable range must be a positive number, got {opts.usable_range}")
+    if opts.unknown_start and (not opts.serial or (opts.split < 2 and len(opts.robots) < 2)):
+        raise ReplayError("--unknown-start needs --serial and several robots (--split K, "
+                          "K >= 2): the center does not place robots yet")
     config = replay_config(opts)
     span = load_span(opts)
     Path(opts.out).mkdir(parents=True, exist_ok=True)

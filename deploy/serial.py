@@ -95,7 +95,12 @@ def run_serial(opts: DemoOptions) -> dict:
     sim = Simulation(world, robots, seed=opts.seed, config=sim_config(opts))
 
     store = store_for(config.grid)
-    if opts.loop_closure:
+    if opts.unknown_start:
+        from .unknown_start import check_unknown, joining_mapper
+
+        mapper = joining_mapper(store, initial, check_unknown(initial, opts.unknown_start),
+                                opts.matcher, opts.use_odometry, config, opts.loop_closure)
+    elif opts.loop_closure:
         from mrmap.mapping.loop_pipeline import LoopClosingMapper
 
         mapper = LoopClosingMapper(store, initial, MatcherKind(opts.matcher),
@@ -136,12 +141,14 @@ def run_serial(opts: DemoOptions) -> dict:
     trajectories = mapper.trajectories()
     report = write_outputs(opts.out, store, trajectories, truths, mapper.counters, config,
                            world, references)
-    if opts.loop_closure:
+    if opts.loop_closure or opts.unknown_start:
         from mrmap.protocol.tum import write_tum
 
         for rid, (stamps, poses) in mapper.online_trajectories().items():
             write_tum(opts.out / f"robot_{rid}.online.tum", stamps, poses)
         report["loop_closure"] = mapper.summary()
+    if opts.unknown_start:
+        report["joining"] = mapper.joining()
     captured = sum(c.captured for c in mapper.counters.values())
     report.update({
         "mode": "serial",

@@ -40,6 +40,10 @@ def summary_lines(report: dict, out) -> list[str]:
         lines.append(f"  {rid}: captured {r.get('captured', 0)} optimized "
                      f"{r.get('optimized', 0)} registered {r.get('registered', 0)}"
                      f"  ATE {_fmt(r.get('ate_rmse_m'), ' m')}")
+    if report.get("joining"):
+        from mrmap.deploy.unknown_start import summary_lines as joining_lines
+
+        lines.extend(joining_lines(report["joining"]))
     if "latency_ms" in report:
         lat = report["latency_ms"]
         lines.append(f"latency p50 {_fmt(lat.get('p50'), ' ms', digits=1)} "
@@ -56,6 +60,10 @@ def run(args) -> int:
 
     opts = options_from_args(args)
     opts.viewer = view_request_from_args(args)
+    if opts.unknown_start and not opts.serial:
+        print("mrmap demo: --unknown-start needs --serial (the center does not place robots "
+              "yet)", file=sys.stderr)
+        return 2
     if opts.serial and opts.viewer is not None:
         print("mrmap demo: --view and --record watch the distributed demo's fleet; drop "
               "--serial", file=sys.stderr)

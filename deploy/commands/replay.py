@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", type=positive_int, default=1, metavar="K",
                         help="cut the log into K time-disjoint segments replayed at once as K "
                              "robots, each starting at its pose in the single-robot run")
+    parser.add_argument("--unknown-start", action="store_true",
+                        help="--serial --split K: robots after r0 start at an unknown pose and "
+                             "join once the global search places them in the shared map")
     parser.add_argument("--initial-poses", type=Path, default=None, metavar="TUM",
                         dest="initial_poses_from",
                         help="--split: take the start poses from this single-robot TUM "
@@ -99,6 +102,10 @@ def summary_lines(report: dict) -> list[str]:
             lines.append(f"{what:16s} trans {_fmt(k['trans_mean_m'])} ± {_fmt(k['trans_std_m'])}"
                          f" m (max {_fmt(k['trans_max_m'], 2)})  rot {_fmt(k['rot_mean_deg'], 2)}"
                          f" ± {_fmt(k['rot_std_deg'], 2)} deg  ({k['n']} relations)")
+    if report.get("joining"):
+        from mrmap.deploy.unknown_start import summary_lines as joining_lines
+
+        lines.extend(joining_lines(report["joining"]))
     lines.append(f"outputs: {report['options']['out']}/map.yaml map.pgm map.png robot_*.tum "
                  f"trajectory.tum report.json")
     return lines
@@ -178,6 +185,7 @@ def run(args: argparse.Namespace) -> int:
         usable_range=args.usable_range, resolution=args.resolution, levels=args.levels,
         initial_poses_from=args.initial_poses_from, progress=args.progress,
         odometry_prior=args.odometry_prior, loop_closure=args.loop_closure,
+        unknown_start=args.unknown_start,
         gate_distance=gate[0], gate_angle=gate[1],
         scan_topic=scan_topic, odom_topic=odom_topic, laser_offset=args.laser_offset,
         robots=robots, viewer=view_request_from_args(args))
