@@ -168,3 +168,39 @@ def test_a_robot_cannot_be_both_known_and_unknown():
         JoiningMapper(TileStore(), {"r0": (0, 0, 0)}, ["r0"], MatcherKind.HECTOR)
     with pytest.raises(PipelineError):
         JoiningMapper(TileStore(), {}, ["r1"], MatcherKind.HECTOR)
+
+
+def _one_line_error(capsys, command: str) -> str:
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"mrmap {command}: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["demo", "--unknown-start", "r1"], "--serial"),
+    (["demo", "--serial", "--unknown-start", "r0,r1,r2"], "known start"),
+    (["demo", "--serial", "--robots", "2", "--unknown-start", "r2"], "no robot r2"),
+    (["replay", "{excerpt}", "--split", "2", "--unknown-start"], "--serial"),
+    (["replay", "{excerpt}", "--serial", "--unknown-start"], "--split"),
+])
+def test_unknown_start_misuse_is_one_line(tmp_path, capsys, argv, says):
+    from pathlib import Path
+
+    from mrmap.deploy.cli import main
+
+    excerpt = Path(__file__).parent / "data" / "intel_excerpt.clf.gz"
+    argv = [a.format(excerpt=excerpt) for a in argv] + ["--out", str(tmp_path / "o")]
+    assert main(argv) != 0
+    assert says in _one_line_error(capsys, argv[0])
+    assert not (tmp_path / "o" / "report.json").exists()
+
+
+def test_unknown_start_list_is_checked_at_parse_time(capsys):
+    from mrmap.deploy.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--serial", "--unknown-start", "r1,,r 2"])
+    assert exc.value.code != 0
+    _one_line_error(capsys, "demo")

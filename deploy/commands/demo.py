@@ -64,6 +64,14 @@ def run(args) -> int:
         print("mrmap demo: --unknown-start needs --serial (the center does not place robots "
               "yet)", file=sys.stderr)
         return 2
+    if opts.unknown_start:
+        from mrmap.deploy.unknown_start import check_unknown
+
+        try:
+            check_unknown([f"r{k}" for k in range(opts.robots)], opts.unknown_start)
+        except MrmapError as e:
+            print(f"mrmap demo: {e}", file=sys.stderr)
+            return 2
     if opts.serial and opts.viewer is not None:
         print("mrmap demo: --view and --record watch the distributed demo's fleet; drop "
               "--serial", file=sys.stderr)
