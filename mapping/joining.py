@@ -14,6 +14,7 @@ shared frame, as any robot. A robot that never overlaps stays in its own frame a
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -94,7 +95,10 @@ class JoiningMapper(LoopClosingMapper):
         self.attempt_every = int(attempt_every)
         self._own = {rid: _OwnFrame(TileStore(store.geometry)) for rid in unknown}
         self.joins: dict[str, JoinRecord] = {}
-        self.placement_s = 0.0  # [s] wall time in the global search
+        self.placement_s = 0.0  # [s] wall time in the global search and its grids
+        self.regrid_every = 20  # shared-map registrations before its grids are rebuilt
+        self._grids = None
+        self._grids_at = 0
 
     def placed(self, robot_id: str) -> bool:
         return robot_id not in self._own
@@ -126,9 +130,22 @@ class JoiningMapper(LoopClosingMapper):
             self._attempt(robot_id, own, float(scan.stamp))
         return step
 
+    def _shared_grids(self):
+        """The shared map's likelihood grids, rebuilt once regrid_every scans were registered
+        into it since the last build (the unplaced robots share them)."""
+        registered = sum(c.registered for c in self.counters.values())
+        if self._grids is None or registered - self._grids_at >= self.regrid_every:
+            c = self.placement_config
+            self._grids = shared_map_grids(occupied_points(self.store, 0, c.occupied_logodds),
+                                           c)
+            self._grids_at = registered
+        return self._grids
+
     def _attempt(self, robot_id: str, own: _OwnFrame, stamp: float) -> None:
         c = self.placement_config
-        grids = shared_map_grids(occupied_points(self.store, 0, c.occupied_logodds), c)
+        t0 = time.perf_counter()
+        grids = self._shared_grids()
+        self.placement_s += time.perf_counter() - t0
         placement = place_robot(grids, np.asarray(own.kept_poses), own.kept_points, c)
         own.attempts += 1
         own.last = placement
