@@ -5,11 +5,14 @@ A robot with an unknown start maps in its own frame (its first pose is (0, 0, 0)
 robot's kept scans (a probe: the endpoints of a few consecutive kept scans, in the frame of
 the middle one, at their own-frame poses) and matches each against the whole shared map, over
 x, y and the full 360 degrees of heading, by multi-resolution branch and bound
-(mapping.correlative) on a coarse likelihood grid, then again locally on a fine one. Each
-probe that scores well and has no second hypothesis nearly as good proposes a transform
-(its matched pose (+) inverse(its own-frame pose)); the robot is placed only when several
-probes -- different scans -- propose the same transform. One match alone is never trusted:
-a corridor, a repeated room or an unexplored part of the map can each produce one.
+(mapping.correlative) on a coarse likelihood grid, then again locally on a fine one (the
+newest `global_probes` probes; the global search is what costs). Each that scores well and
+has no second hypothesis nearly as good proposes a transform (its matched pose (+)
+inverse(its own-frame pose)); every probe is then matched locally around each proposal,
+and the robot is placed only when the global probes agree with each other and at least
+`min_agree` probes -- different scans -- land on the same transform. One match alone is
+never trusted: a corridor, a repeated room or an unexplored part of the map can each
+produce one.
 
 The interface is arrays only, so the serial pipeline (mapping.joining) and the center's
 loop-closure thread call it the same way:
@@ -43,15 +46,17 @@ class PlacementConfig:
     """The global search's parameters (see the module docstring)."""
 
     probes: int = 4  # probes cut from the robot's most recent kept scans
+    global_probes: int = 2  # of them, the newest searched over the whole map: all must agree
     probe_spacing: int = 8  # kept scans between two probes' middle scans
     probe_scans: int = 5  # consecutive kept scans in one probe
-    min_agree: int = 3  # probes that must propose the same transform
+    min_agree: int = 3  # probes (global or verified locally) on the same transform
     agree_xy: float = 0.25  # [m] two transforms agree within this (at the probe) ...
     agree_theta: float = 0.05  # [rad] ... and this
     max_points: int = 300  # endpoints per probe (decimated beyond)
+    coarse_points: int = 120  # of them, in the global search (its cost is linear in them)
     match_range: float = 12.0  # [m] endpoints farther than this from the probe are dropped
-    coarse_resolution: float = 0.1  # [m] the global search's likelihood cell
-    coarse_sigma: float = 0.1  # [m]
+    coarse_resolution: float = 0.2  # [m] the global search's likelihood cell
+    coarse_sigma: float = 0.15  # [m]
     coarse_min_score: float = 0.45  # coarse matches below this are pruned
     fine_resolution: float = 0.05  # [m] the local refinement's likelihood cell
     fine_sigma: float = 0.05  # [m]
@@ -104,7 +109,8 @@ class ProbeMatch:
 class Placement:
     """The result: transform shared <- own (x [m], y [m], theta [rad]) when placed, else None;
     why: "placed", "too_few_scans", "empty_map", "no_good_match", "inconsistent";
-    probes: every probe's match; seconds: wall time of the search."""
+    probes: the global probes' matches; agreeing: probes (global or local) on the
+    transform; seconds: wall time of the search."""
 
     transform: tuple[float, float, float] | None
     why: str
@@ -170,8 +176,10 @@ def place_robot(grids: SharedMapGrids | None, own_poses: np.ndarray, own_points:
     poses = np.asarray(own_poses, dtype=np.float64).reshape(-1, 3)
     if len(poses) != len(own_points):
         raise PlacementError(f"placement: {len(poses)} poses but {len(own_points)} scans")
-    if c.min_agree < 2 or c.probes < c.min_agree or c.probe_scans < 1:
-        raise PlacementError(f"placement: bad config {c!r} (need probes >= min_agree >= 2)")
+    if c.min_agree < 2 or c.probes < c.min_agree or c.probe_scans < 1 \
+            or not 1 <= c.global_probes <= c.probes:
+        raise PlacementError(f"placement: bad config {c!r} (need probes >= min_agree >= 2, "
+                             "1 <= global_probes <= probes)")
     if len(poses) < c.min_scans():
         return Placement(None, "too_few_scans", seconds=time.perf_counter() - t0)
     if grids is None:
@@ -180,15 +188,22 @@ def place_robot(grids: SharedMapGrids | None, own_poses: np.ndarray, own_points:
     last_middle = n - 1 - c.probe_scans // 2
     middles = [last_middle - k * c.probe_spacing for k in range(c.probes)]
     probes, scored = [], 0
-    for m in middles:
+    for m in middles[:c.global_probes]:
         probe, count = _match_probe(grids, poses, own_points, m, c)
         probes.append(probe)
         scored += count
-    transform, agreeing = _consensus(probes, c)
-    why = "placed" if transform is not None else (
-        "no_good_match" if sum(p.transform is not None for p in probes) < c.min_agree
-        else "inconsistent")
-    return Placement(transform, why, probes, agreeing, time.perf_counter() - t0, scored)
+    proposals = [p.transform for p in probes if p.transform is not None]
+    if len(proposals) < min(c.global_probes, c.probes):
+        return Placement(None, "no_good_match", probes, 0, time.perf_counter() - t0, scored)
+    if any(not _close(se2.compose(t, probes[0].own_pose),
+                      se2.compose(proposals[0], probes[0].own_pose), c) for t in proposals):
+        return Placement(None, "inconsistent", probes, 0, time.perf_counter() - t0, scored)
+    transform, agreeing, count = _verify(grids, poses, own_points, middles, proposals[0], c)
+    scored += count
+    if agreeing < c.min_agree:
+        return Placement(None, "inconsistent", probes, agreeing, time.perf_counter() - t0,
+                         scored)
+    return Placement(transform, "placed", probes, agreeing, time.perf_counter() - t0, scored)
 
 
 def probe_points(poses: np.ndarray, own_points: list, middle: int, scans: int,
@@ -220,7 +235,9 @@ def _match_probe(grids: SharedMapGrids, poses, own_points, middle: int,
     if len(pts) < 20:
         return ProbeMatch(middle, own, own, 0.0, 0.0, 0.0, None, "few_points"), 0
     guess = (grids.centre[0], grids.centre[1], 0.0)
-    coarse = match_correlative(grids.coarse, pts, guess, grids.half_extent, math.pi,
+    few = pts if len(pts) <= c.coarse_points else \
+        pts[np.linspace(0, len(pts) - 1, c.coarse_points).astype(np.int64)]
+    coarse = match_correlative(grids.coarse, few, guess, grids.half_extent, math.pi,
                                c.coarse_min_score, c.exclude_xy, c.exclude_theta,
                                refine_iterations=0)
     count = coarse.candidates
@@ -241,29 +258,34 @@ def _match_probe(grids: SharedMapGrids, poses, own_points, middle: int,
                       float(coarse.second_score), transform, why), count
 
 
-def _consensus(probes: list[ProbeMatch], c: PlacementConfig
-               ) -> tuple[tuple[float, float, float] | None, int]:
-    """The mean transform of the largest group of probes that agree with each other (each
-    pair compared where the robot is: the newest probe's own pose moved by both), if it has
-    at least min_agree members."""
-    good = [p for p in probes if p.transform is not None]
-    if len(good) < c.min_agree:
-        return None, 0
-    at = good[0].own_pose
-    best: list[ProbeMatch] = []
-    for p in good:
-        a = se2.compose(p.transform, at)
-        group = [q for q in good if _close(a, se2.compose(q.transform, at), c)]
-        if len(group) > len(best):
-            best = group
-    if len(best) < c.min_agree:
-        return None, len(best)
-    # the mean taken at the probe (not at the own frame's origin, where a small angle
-    # difference would be a large lever)
-    placed = np.array([se2.compose(q.transform, at) for q in best])
-    px, py = float(placed[:, 0].mean()), float(placed[:, 1].mean())
-    pt = math.atan2(float(np.sin(placed[:, 2]).mean()), float(np.cos(placed[:, 2]).mean()))
-    return se2.compose((px, py, pt), se2.inverse(at)), len(best)
+def _verify(grids: SharedMapGrids, poses, own_points, middles, proposal, c: PlacementConfig):
+    """Every probe matched on the fine grid around proposal (+) its own pose; those scoring
+    min_score whose transform agrees with the proposal are counted. Returns the mean
+    transform of the agreeing ones (taken at the newest probe: a small angle difference
+    would be a large lever at the own frame's origin), their number, poses scored."""
+    at = tuple(float(v) for v in poses[middles[0]])
+    placed, scored = [], 0
+    for m in middles:
+        own = tuple(float(v) for v in poses[m])
+        pts = probe_points(poses, own_points, m, c.probe_scans, c.max_points, c.match_range)
+        if len(pts) < 20:
+            continue
+        guess = se2.compose(proposal, own)
+        fine = match_correlative(grids.fine, pts, guess, c.fine_window_xy,
+                                 c.fine_window_theta, 0.0, c.fine_window_xy,
+                                 c.fine_window_theta)
+        scored += fine.candidates
+        score = max(fine.refined_score, fine.score)
+        transform = se2.compose(tuple(float(v) for v in fine.pose), se2.inverse(own))
+        if score >= c.min_score and _close(se2.compose(transform, at),
+                                           se2.compose(proposal, at), c):
+            placed.append(se2.compose(transform, at))
+    if not placed:
+        return None, 0, scored
+    p = np.array(placed)
+    mean = (float(p[:, 0].mean()), float(p[:, 1].mean()),
+            math.atan2(float(np.sin(p[:, 2]).mean()), float(np.cos(p[:, 2]).mean())))
+    return se2.compose(mean, se2.inverse(at)), len(placed), scored
 
 
 def _close(a, b, c: PlacementConfig) -> bool:

@@ -2,14 +2,14 @@
 
 A robot whose start is unknown gets its own private map and frame (its first pose is
 (0, 0, 0) there): it tracks and registers against that map alone, and its registrations
-are kept, never written into the shared map. Every `attempt_every` kept scans the global
-search (mapping.global_placement) looks for it in the shared map. Once placed (several
-probes agreeing on one transform shared <- own), its kept scans are registered into the
-shared map at transform (+) own pose, become pose-graph nodes (unanchored: a robust
-placement edge from the nearest shared node to the probe ties them in, so a later closure
-can still move them), the graph is optimized and the robot's tracker continues in the
-shared frame, as any robot. A robot that never overlaps stays in its own frame and says so
-(`joining`).
+are kept, never written into the shared map. Every `attempt_every` kept scans (longer after
+failures, up to 4x) the global search (mapping.global_placement) looks for it in the shared
+map. Once placed (several probes agreeing on one transform shared <- own), its kept scans
+are registered into the shared map at transform (+) own pose, become pose-graph nodes
+(unanchored: a robust placement edge from the nearest shared node to the probe ties them
+in, so a later closure can still move them), the graph is optimized and the robot's tracker
+continues in the shared frame, as any robot. A robot that never overlaps stays in its own
+frame and says so (`joining`).
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ class _OwnFrame:
     scan_kept: list = field(default_factory=list)
     first_stamp: float | None = None
     attempts: int = 0
+    next_attempt: int = 0  # kept scans at which the next search runs
     last: Placement | None = None
 
 
@@ -124,10 +125,13 @@ class JoiningMapper(LoopClosingMapper):
         own.scan_kept.append(bool(step.register))
         self._stamps[robot_id].append(float(scan.stamp))
         self._poses[robot_id].append(step.pose)
-        n = len(own.kept_poses)
-        if step.register and n >= self.placement_config.min_scans() \
-                and n % self.attempt_every == 0:
+        if step.register and len(own.kept_poses) >= max(own.next_attempt,
+                                                         self.placement_config.min_scans()):
             self._attempt(robot_id, own, float(scan.stamp))
+            # every failed search waits longer, up to 4x: a robot far from the known map
+            # would otherwise pay a whole-map search every few scans
+            own.next_attempt = len(own.kept_poses) + self.attempt_every * min(
+                4, 1 + own.attempts // 2)
         return step
 
     def _shared_grids(self):
