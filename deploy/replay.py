@@ -316,7 +316,7 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
         from .unknown_start import joining_mapper
 
         mapper = joining_mapper(store, initial_poses, unknown, matcher, use_odometry, config,
-                                loops is not None)
+                                loops)
     elif loops is None:
         mapper = SerialMapper(store, initial_poses, MatcherKind(matcher), use_odometry, config)
     else:
@@ -411,7 +411,7 @@ def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
         initial_source = {"source": "r0: odometry pose of its first scan; the others unknown"}
     if initial is None:
         initial, initial_source = initial_poses_for(span, opts, config)
-    label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(initial)}"
+    label = "replay serial" if len(span.segments) == 1 else f"replay serial x{len(span.segments)}"
     loops = None
     if opts.loop_closure:
         from mrmap.mapping.loop_closure import LoopClosureConfig

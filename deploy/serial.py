@@ -96,10 +96,13 @@ def run_serial(opts: DemoOptions) -> dict:
 
     store = store_for(config.grid)
     if opts.unknown_start:
+        from mrmap.mapping.loop_closure import LoopClosureConfig
+
         from .unknown_start import check_unknown, joining_mapper
 
         mapper = joining_mapper(store, initial, check_unknown(initial, opts.unknown_start),
-                                opts.matcher, opts.use_odometry, config, opts.loop_closure)
+                                opts.matcher, opts.use_odometry, config,
+                                LoopClosureConfig() if opts.loop_closure else None)
     elif opts.loop_closure:
         from mrmap.mapping.loop_pipeline import LoopClosingMapper
 

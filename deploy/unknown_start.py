@@ -45,14 +45,15 @@ def check_unknown(robot_ids, unknown) -> tuple[str, ...]:
 
 
 def joining_mapper(store: TileStore, initial_poses: dict, unknown, matcher, use_odometry: bool,
-                   config: MappingConfig, loop_closure: bool):
+                   config: MappingConfig, loops: LoopClosureConfig | None):
     """The serial mapper of a run with unknown-start robots: initial_poses of the known
-    ones; loop closure searched for when loop_closure, else only the placement edges."""
+    ones; loops: the loop closer's config (None: no closure searches, NO_SEARCH; the graph
+    still ties a placed robot in)."""
     from mrmap.mapping.joining import JoiningMapper
 
     known = {rid: p for rid, p in initial_poses.items() if rid not in unknown}
     return JoiningMapper(store, known, list(unknown), MatcherKind(matcher), use_odometry,
-                         config, LoopClosureConfig() if loop_closure else NO_SEARCH)
+                         config, loops or NO_SEARCH)
 
 
 def summary_lines(joining: dict) -> list[str]:

@@ -36,6 +36,7 @@ from .loop_pipeline import LoopClosingMapper
 from .matching import MatcherKind
 from .pipeline import PipelineError
 from .register import register_scan
+from .rerender import scan_box
 from .scan_points import scan_endpoints, within_usable_range
 from .tracking import TrackStep
 
@@ -183,7 +184,7 @@ class JoiningMapper(LoopClosingMapper):
                 scan = own.kept_scans[k]
                 self.register(self.store, shared, scan, self.config.register)
                 self.counters[robot_id].registered += 1
-                self._keep(robot_id, shared, scan, anchored_start=False)
+                self._keep(robot_id, shared, scan)
                 if k == probe.index:
                     probe_node = closer.chains[robot_id][-1]
                 k += 1
@@ -209,6 +210,28 @@ class JoiningMapper(LoopClosingMapper):
         j = int(earlier[int(np.argmin(d))])
         score = max((p.score for p in placement.probes), default=1.0)
         closer.add_closure(j, i, se2.between(tuple(poses[j]), tuple(poses[i])), score)
+
+    def _keep(self, robot_id: str, pose, scan: Scan) -> None:
+        """A joined robot's kept scan, already in the shared map at pose (shared frame),
+        becomes an unanchored node, with LoopClosingMapper's bookkeeping of a registered
+        scan (no optimization runs: _join holds it back until the placement edge is in)."""
+        c = self.config
+        node, _ = self.closer.add_node(robot_id, pose, scan_endpoints(scan),
+                                       anchored_start=False)
+        self._scans.append(scan)
+        if node >= len(self._boxes):
+            self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
+            self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])
+        self._boxes[node] = scan_box(scan, c.sensor.usable_range, c.register.max_range_clear)
+        self._rendered[node] = pose
+        self._node_local[robot_id] = tuple(float(v) for v in pose)
+        self._anchor[robot_id].append(node)
+        self._offset[robot_id].append((0.0, 0.0, 0.0))
+
+    def _follow(self, robot_id: str, pose) -> None:
+        """A joined robot's scan that was not kept: an offset from its newest node."""
+        self._anchor[robot_id].append(self.closer.chains[robot_id][-1])
+        self._offset[robot_id].append(se2.between(self._node_local[robot_id], pose))
 
     def trajectory(self, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
         """As LoopClosingMapper's; an unplaced robot's in its own frame (as estimated)."""

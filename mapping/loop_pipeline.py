@@ -50,37 +50,28 @@ class LoopClosingMapper(SerialMapper):
         step = super().process(robot_id, scan, odom_pose)  # raises for an unknown robot
         update = None
         if step.register:
+            c = self.config
             # kept as RegisterScan saw it: capped at the usable range where it entered
-            scan = within_usable_range(scan, self.config.sensor.usable_range)
-            update = self._keep(robot_id, step.pose, scan)
+            scan = within_usable_range(scan, c.sensor.usable_range)
+            points = scan_endpoints(scan)
+            node, update = self.closer.add_node(robot_id, step.pose, points)
+            self._scans.append(scan)
+            if node >= len(self._boxes):
+                self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
+                self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])
+            self._boxes[node] = scan_box(scan, c.sensor.usable_range,
+                                         c.register.max_range_clear)
+            self._rendered[node] = step.pose
+            self._node_local[robot_id] = step.pose
+            self._anchor[robot_id].append(node)
+            self._offset[robot_id].append((0.0, 0.0, 0.0))
         else:
-            self._follow(robot_id, step.pose)
+            anchor = self.closer.chains[robot_id][-1]
+            self._anchor[robot_id].append(anchor)
+            self._offset[robot_id].append(se2.between(self._node_local[robot_id], step.pose))
         if update is not None:
             self._apply(update)
         return step
-
-    def _keep(self, robot_id: str, pose, scan: Scan, anchored_start: bool = True):
-        """A registered scan (already in the map at pose) becomes a node; returns the
-        loop closer's update, if the node led to an optimization (not yet applied)."""
-        c = self.config
-        points = scan_endpoints(scan)
-        node, update = self.closer.add_node(robot_id, pose, points, anchored_start)
-        self._scans.append(scan)
-        if node >= len(self._boxes):
-            self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
-            self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])
-        self._boxes[node] = scan_box(scan, c.sensor.usable_range, c.register.max_range_clear)
-        self._rendered[node] = pose
-        self._node_local[robot_id] = tuple(float(v) for v in pose)
-        self._anchor.setdefault(robot_id, []).append(node)
-        self._offset.setdefault(robot_id, []).append((0.0, 0.0, 0.0))
-        return update
-
-    def _follow(self, robot_id: str, pose) -> None:
-        """A scan that was not registered: kept as an offset from its robot's newest node."""
-        anchor = self.closer.chains[robot_id][-1]
-        self._anchor[robot_id].append(anchor)
-        self._offset[robot_id].append(se2.between(self._node_local[robot_id], pose))
 
     def _apply(self, update) -> None:
         """Re-render the nodes drawn too far from their optimized poses; move the trackers."""
