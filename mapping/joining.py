@@ -253,7 +253,8 @@ class JoiningMapper(LoopClosingMapper):
                 own = self._own[rid]
                 out[rid] = {"start": "unknown", "joined": False, "joined_after_s": None,
                             "attempts": own.attempts, "kept_scans": len(own.kept_scans),
-                            "why": ("never overlapped the shared map" if own.attempts else
+                            "why": (f"no search placed it (the last: {own.last.why})"
+                                    if own.last is not None else
                                     "too few kept scans to search"),
                             "last_placement": None if own.last is None else own.last.as_dict(),
                             "frame": "own (its trajectory is in its own frame)"}
