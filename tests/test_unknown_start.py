@@ -204,3 +204,26 @@ def test_unknown_start_list_is_checked_at_parse_time(capsys):
         main(["demo", "--serial", "--unknown-start", "r1,,r 2"])
     assert exc.value.code != 0
     _one_line_error(capsys, "demo")
+
+
+def test_replay_split_unknown_start_reports_every_robot(tmp_path, capsys):
+    """`mrmap replay EXCERPT --serial --split 2 --unknown-start`: report.json says per robot
+    joined / joined_after_s; a robot that joined has registrations in the shared map, one
+    that did not has none."""
+    import json
+    from pathlib import Path
+
+    from mrmap.deploy.cli import main
+
+    excerpt = Path(__file__).parent / "data" / "intel_excerpt.clf.gz"
+    rc = main(["replay", str(excerpt), "--serial", "--split", "2", "--unknown-start", "-q",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    joining = report["joining"]
+    assert joining["r0"] == {"start": "known", "joined": True, "joined_after_s": 0.0}
+    r1 = joining["r1"]
+    assert r1["start"] == "unknown" and isinstance(r1["joined"], bool)
+    assert (r1["joined_after_s"] is None) == (not r1["joined"])
+    assert (report["robots"]["r1"]["registered"] > 0) == r1["joined"]
+    assert "r1: unknown start" in capsys.readouterr().out
