@@ -8,8 +8,10 @@ map. Once placed (several probes agreeing on one transform shared <- own), its k
 are registered into the shared map at transform (+) own pose, become pose-graph nodes
 (unanchored: a robust placement edge from the nearest shared node to the probe ties them
 in, so a later closure can still move them), the graph is optimized and the robot's tracker
-continues in the shared frame, as any robot. A robot that never overlaps stays in its own
-frame and says so (`joining`).
+continues in the shared frame, as any robot. A robot the shared map does not place is
+searched for in the other unplaced robots' maps too: found there, it moves into that
+robot's frame and map (a group), and the group joins together once any of its robots is
+placed. A robot that never overlaps stays in its own frame and says so (`joining`).
 """
 
 from __future__ import annotations
@@ -58,6 +60,9 @@ class _OwnFrame:
     attempts: int = 0
     next_attempt: int = 0  # kept scans at which the next search runs
     last: Placement | None = None
+    group: str = ""  # unplaced robots found in each other's maps share one frame and store
+    merged_into: str | None = None  # the group it was placed into, if any
+    to_group: tuple = _ORIGIN  # its first own frame -> its group's frame
 
 
 @dataclass(frozen=True)
@@ -65,7 +70,8 @@ class JoinRecord:
     """How a robot joined: the transform shared <- own, after how many seconds of its own
     stream (from its first scan), after how many attempts and kept scans."""
 
-    transform: tuple[float, float, float]
+    transform: tuple[float, float, float]  # shared <- the robot's first own frame
+    via: str | None  # the unplaced robot in whose map it was found first, if any
     after_s: float
     attempts: int
     kept_scans: int
@@ -75,12 +81,16 @@ class JoinRecord:
 class JoiningMapper(LoopClosingMapper):
     """LoopClosingMapper whose `unknown` robots start unplaced (see the module docstring).
 
-    initial_poses: the robots with a known start; unknown: ids of robots without one."""
+    initial_poses: the robots with a known start; unknown: ids of robots without one;
+    merge_unplaced: an unplaced robot the shared map does not place is searched for in the
+    other unplaced robots' maps too, and placed there joins their frame (a group joins the
+    shared map together, when any of its robots is placed)."""
 
     def __init__(self, store: TileStore, initial_poses: dict, unknown, matcher: MatcherKind,
                  use_odometry: bool = True, config: MappingConfig | None = None,
                  loops: LoopClosureConfig | None = None,
-                 placement: PlacementConfig | None = None, attempt_every: int = 10):
+                 placement: PlacementConfig | None = None, attempt_every: int = 10,
+                 merge_unplaced: bool = True):
         unknown = list(unknown)
         clash = [rid for rid in unknown if rid in initial_poses]
         if clash:
@@ -95,7 +105,9 @@ class JoiningMapper(LoopClosingMapper):
                          matcher, use_odometry, config, loops)
         self.placement_config = placement or PlacementConfig()
         self.attempt_every = int(attempt_every)
-        self._own = {rid: _OwnFrame(TileStore(store.geometry)) for rid in unknown}
+        self._own = {rid: _OwnFrame(TileStore(store.geometry), group=rid) for rid in unknown}
+        self.merge_unplaced = bool(merge_unplaced)
+        self.merges: list[dict] = []
         self.joins: dict[str, JoinRecord] = {}
         self.placement_s = 0.0  # [s] wall time in the global search and its grids
         self.regrid_every = 20  # shared-map registrations before its grids are rebuilt
@@ -151,16 +163,58 @@ class JoiningMapper(LoopClosingMapper):
         t0 = time.perf_counter()
         grids = self._shared_grids()
         self.placement_s += time.perf_counter() - t0
-        placement = place_robot(grids, np.asarray(own.kept_poses), own.kept_points, c)
+        poses = np.asarray(own.kept_poses)
+        placement = place_robot(grids, poses, own.kept_points, c)
         own.attempts += 1
         own.last = placement
         self.placement_s += placement.seconds
         if placement.placed:
-            self._join(robot_id, own, placement, stamp)
+            probe = max((p for p in placement.probes if p.transform is not None),
+                        key=lambda p: p.index)
+            for rid in self._members(own.group):
+                self._join(rid, self._own[rid], placement,
+                           probe.index if rid == robot_id else None, stamp)
+            return
+        if not self.merge_unplaced:
+            return
+        for group in sorted({o.group for o in self._own.values()} - {own.group}):
+            t0 = time.perf_counter()
+            other = self._own[group].store
+            grids = shared_map_grids(occupied_points(other, 0, c.occupied_logodds), c)
+            found = place_robot(grids, poses, own.kept_points, c)
+            self.placement_s += time.perf_counter() - t0
+            if found.placed:
+                self._merge(own.group, group, found.transform)
+                return
 
-    def _join(self, robot_id: str, own: _OwnFrame, placement: Placement, stamp: float) -> None:
+    def _members(self, group: str) -> list[str]:
+        return [rid for rid, o in self._own.items() if o.group == group]
+
+    def _merge(self, group: str, into: str, transform) -> None:
+        """Every robot of `group` moves into the frame and map of `into`: transform maps
+        group-frame poses to into-frame poses."""
+        target = self._own[into]
+        for rid in self._members(group):
+            own = self._own[rid]
+            own.kept_poses = [se2.compose(transform, p) for p in own.kept_poses]
+            own.scan_poses = [se2.compose(transform, p) for p in own.scan_poses]
+            for scan, pose in zip(own.kept_scans, own.kept_poses, strict=True):
+                register_scan(target.store, pose, scan, self.config.register)
+            own.store = target.store
+            own.group = into
+            own.merged_into = into
+            own.to_group = se2.compose(transform, own.to_group)
+            self._trackers[rid].reframe(transform)
+            self._poses[rid] = [se2.compose(transform, p) for p in self._poses[rid]]
+        self.merges.append({"group": group, "into": into,
+                            "transform": [float(v) for v in transform]})
+
+    def _join(self, robot_id: str, own: _OwnFrame, placement: Placement,
+              probe_index: int | None, stamp: float) -> None:
         """Register the robot's kept scans into the shared map in the shared frame, make
-        them nodes tied in by the placement edge, optimize, continue in the shared frame."""
+        them nodes tied in by the placement edge (at the probe's kept scan, or at its newest
+        for a robot of the group that did not search), optimize, continue in the shared
+        frame."""
         transform = placement.transform
         del self._own[robot_id]
         self._trackers[robot_id].reframe(transform)
@@ -170,8 +224,8 @@ class JoiningMapper(LoopClosingMapper):
         # no optimization until the placement edge is in: the new nodes have no anchor yet
         closer.config = replace(saved, optimize_every_nodes=10 ** 9,
                                 optimize_every_closures=10 ** 9)
-        probe = max((p for p in placement.probes if p.transform is not None),
-                    key=lambda p: p.index)
+        if probe_index is None:
+            probe_index = len(own.kept_scans) - 1
         probe_node = None
         first_node = len(closer)
         try:
@@ -185,7 +239,7 @@ class JoiningMapper(LoopClosingMapper):
                 self.register(self.store, shared, scan, self.config.register)
                 self.counters[robot_id].registered += 1
                 self._keep(robot_id, shared, scan)
-                if k == probe.index:
+                if k == probe_index:
                     probe_node = closer.chains[robot_id][-1]
                 k += 1
         finally:
@@ -193,7 +247,7 @@ class JoiningMapper(LoopClosingMapper):
         self._tie_in(robot_id, probe_node, first_node, placement)
         self._apply(closer.optimize())
         self.joins[robot_id] = JoinRecord(
-            tuple(float(v) for v in transform),
+            tuple(float(v) for v in se2.compose(transform, own.to_group)), own.merged_into,
             stamp - (own.first_stamp if own.first_stamp is not None else stamp),
             own.attempts, len(own.kept_scans), placement.as_dict())
 
@@ -248,11 +302,13 @@ class JoiningMapper(LoopClosingMapper):
                 j = self.joins[rid]
                 out[rid] = {"start": "unknown", "joined": True, "joined_after_s": j.after_s,
                             "attempts": j.attempts, "kept_scans_at_join": j.kept_scans,
-                            "transform": list(j.transform), "placement": j.placement}
+                            "transform": list(j.transform), "placement": j.placement,
+                            "found_in_map_of": j.via}
             elif rid in self._own:
                 own = self._own[rid]
                 out[rid] = {"start": "unknown", "joined": False, "joined_after_s": None,
                             "attempts": own.attempts, "kept_scans": len(own.kept_scans),
+                            "found_in_map_of": own.merged_into,
                             "why": (f"no search placed it (the last: {own.last.why})"
                                     if own.last is not None else
                                     "too few kept scans to search"),

@@ -227,3 +227,32 @@ def test_replay_split_unknown_start_reports_every_robot(tmp_path, capsys):
     assert (r1["joined_after_s"] is None) == (not r1["joined"])
     assert (report["robots"]["r1"]["registered"] > 0) == r1["joined"]
     assert "r1: unknown start" in capsys.readouterr().out
+
+
+def test_unplaced_robots_found_in_each_others_maps_join_together(loop):
+    """r0 maps only the loop's first 8 m; r1 starts unknown on the far side; r2, unknown
+    too, drives where r1 has been but never where r0 was: r2 is found in r1's map, and both
+    join once r1 reaches r0's part, on their true trajectories."""
+    truth, odometry, scans = loop
+    r0 = [(scans[k], tuple(odometry[k])) for k in range(0, 32)]
+    r1 = [(scans[k], tuple(odometry[k])) for k in range(100, len(truth))]
+    r2 = [(scans[k], tuple(odometry[k])) for k in range(118, 175)]
+    mapper = JoiningMapper(TileStore(), {"r0": tuple(truth[0])}, ["r1", "r2"],
+                           MatcherKind.HECTOR, True, CONFIG)
+    r2_from = 70  # r2's first scan after r1's 70th: r1 has mapped the top corridor
+    for k in range(len(r1)):
+        if k < len(r0):
+            mapper.process("r0", *r0[k])
+        mapper.process("r1", *r1[k])
+        if 0 <= k - r2_from < len(r2):
+            mapper.process("r2", *r2[k - r2_from])
+    info = mapper.joining()
+    assert mapper.merges and mapper.merges[0]["group"] == "r2"
+    assert info["r1"]["joined"] and info["r2"]["joined"], (info["r1"], info["r2"])
+    assert info["r2"]["found_in_map_of"] == "r1"
+    # placed where they are: each optimized trajectory follows the truth (a wrong
+    # placement is metres off; the own-frame drift of r1's 30 m before it joined remains)
+    for rid, start in (("r1", 100), ("r2", 118)):
+        _, est = mapper.trajectory(rid)
+        err = np.hypot(*(est[:, :2] - truth[start:start + len(est), :2]).T)
+        assert err.max() < 0.2 and err[-1] < 0.1, (rid, err.max(), err[-1])
