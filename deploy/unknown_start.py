@@ -62,9 +62,10 @@ def summary_lines(joining: dict) -> list[str]:
     for rid, j in sorted(joining.items()):
         if j.get("start") != "unknown":
             continue
+        via = f", found in {j['found_in_map_of']}'s map" if j.get("found_in_map_of") else ""
         if j["joined"]:
             lines.append(f"  {rid}: unknown start, joined after {j['joined_after_s']:.1f} s "
-                         f"({j['attempts']} searches)")
+                         f"({j['attempts']} searches{via})")
         else:
             lines.append(f"  {rid}: unknown start, NOT joined ({j['why']}; "
                          f"{j['attempts']} searches)")

@@ -319,7 +319,7 @@ class JoiningMapper(LoopClosingMapper):
         return out
 
     def summary(self) -> dict:
-        return {**super().summary(), "placement_s": self.placement_s,
+        return {**super().summary(), "placement_s": self.placement_s, "merges": self.merges,
                 "placement_config": self.placement_config.as_dict(),
                 "attempt_every": self.attempt_every}
 
