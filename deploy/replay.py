@@ -112,6 +112,7 @@ class ReplayOptions:
     robots: tuple[RobotTopics, ...] = ()
     viewer: object = None  # deploy.viewer.child.ViewRequest: --view / --record
     loop_closure: bool = True  # serial: mapping.loop_pipeline (the distributed replay: not yet)
+    loop_config: object = None  # mapping.loop_closure.LoopClosureConfig (None: its defaults)
 
     def __post_init__(self):
         try:
@@ -332,6 +333,8 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
             process(rid, scans[k], odom[k])
         mapping_s += time.perf_counter() - t0
         bar.update(min(c0 + chunk, len(order)))
+    if loops is not None:
+        mapper.flush()  # the re-render still waiting: the saved map at the final poses
     cpu_s = time.process_time() - cpu0  # includes the progress bar's few redraws
     bar.close(len(order))
     return mapper, MappingTimes(warm_up_s, mapping_s, cpu_s)
@@ -405,7 +408,7 @@ def _serial_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig,
     if opts.loop_closure:
         from mrmap.mapping.loop_closure import LoopClosureConfig
 
-        loops = LoopClosureConfig()
+        loops = opts.loop_config or LoopClosureConfig()
     mapper, times = run_serial_mapping(span, initial, config, opts.matcher,
                                        opts.use_odometry, opts.progress, label, loops)
     trajectories = mapper.trajectories()

@@ -71,6 +71,14 @@ class LoopClosureConfig:
     # a node drawn more than this far (or turned) from its optimized pose is re-rendered
     moved_xy: float = 0.03  # [m]
     moved_theta: float = 0.01  # [rad]
+    # the re-render (and the trackers' move into the corrected frame) waits until a robot's
+    # correction not yet applied exceeds this, or `rerender_every_nodes` nodes were added
+    # since the last one: a re-render redraws most of the kept scans however little moved,
+    # and a tracker left in its frame stays consistent with the map it sees (0, 0, 0: after
+    # every optimization)
+    rerender_correction_xy: float = 0.05  # [m]
+    rerender_correction_theta: float = 0.02  # [rad]
+    rerender_every_nodes: int = 400
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -4,13 +4,17 @@ Every scan the gate registers is also a pose-graph node. When a node closes a lo
 graph is optimized; the tiles under the scans that moved are re-rendered from the kept
 scans at their new poses (mapping.rerender), and every robot's tracker moves into the
 corrected frame (old frame -> new frame of its newest node), so it keeps matching against
-the corrected map. Each scan's pose is also kept relative to its robot's newest node: the
-optimized trajectory is that node's optimized pose (+) the offset (`trajectories`), the
-live one what the tracker said (`online_trajectories`).
+the corrected map. The re-render waits while every robot's correction not yet applied is
+small (LoopClosureConfig.rerender_*): meanwhile each tracker stays in the frame of the map
+it sees, and its poses enter the graph through that pending correction. `flush` re-renders
+what still waits (the replay calls it at the end). Each scan's pose is also kept relative
+to its robot's newest node: the optimized trajectory is that node's optimized pose (+) the
+offset (`trajectories`), the live one what the tracker said (`online_trajectories`).
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -41,7 +45,10 @@ class LoopClosingMapper(SerialMapper):
         self._rendered = np.zeros((64, 3))  # per node: the pose it is drawn at in the map
         self._anchor: dict[str, list[int]] = {rid: [] for rid in initial_poses}
         self._offset: dict[str, list[tuple]] = {rid: [] for rid in initial_poses}
-        self._node_local: dict[str, tuple] = {}
+        self._node_local: dict[str, tuple] = {}  # newest node, its tracker's frame
+        # per robot: tracker frame -> graph frame, the corrections not yet applied
+        self._pending: dict[str, tuple] = {rid: (0.0, 0.0, 0.0) for rid in initial_poses}
+        self._rerendered_at = 0  # nodes in the graph at the last re-render
         self.tiles_rerendered = 0
         self.rerenders = 0
         self.rerender_s = 0.0  # [s] wall time re-rendering
@@ -54,7 +61,8 @@ class LoopClosingMapper(SerialMapper):
             # kept as RegisterScan saw it: capped at the usable range where it entered
             scan = within_usable_range(scan, c.sensor.usable_range)
             points = scan_endpoints(scan)
-            node, update = self.closer.add_node(robot_id, step.pose, points)
+            node, update = self.closer.add_node(
+                robot_id, se2.compose(self._pending[robot_id], step.pose), points)
             self._scans.append(scan)
             if node >= len(self._boxes):
                 self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
@@ -74,25 +82,46 @@ class LoopClosingMapper(SerialMapper):
         return step
 
     def _apply(self, update) -> None:
-        """Re-render the nodes drawn too far from their optimized poses; move the trackers."""
+        """Take an optimization's corrections; re-render when one is large or it is time."""
+        for rid, correction in update.corrections.items():
+            self.closer.corrected(rid, correction)
+            self._pending[rid] = tuple(float(v) for v in
+                                       se2.compose(correction, self._pending[rid]))
+        lc = self.closer.config
+        due = (lc.rerender_correction_xy <= 0.0 and lc.rerender_correction_theta <= 0.0) or (
+            0 < lc.rerender_every_nodes <= len(self.closer) - self._rerendered_at)
+        for x, y, t in self._pending.values():
+            due = due or math.hypot(x, y) > lc.rerender_correction_xy \
+                or abs(t) > lc.rerender_correction_theta
+        if due:
+            self.flush()
+
+    def flush(self) -> int:
+        """Re-render the nodes drawn too far from their optimized poses and move every
+        tracker into the graph's frame; returns the tiles rewritten."""
         poses = self.closer.graph.poses()
         n = len(poses)
+        self._rerendered_at = n
         drawn = self._rendered[:n]
         lc = self.closer.config
         d = se2.between(drawn, poses)
         moved = np.flatnonzero((np.hypot(d[:, 0], d[:, 1]) > lc.moved_xy)
                                | (np.abs(d[:, 2]) > lc.moved_theta))
+        written = 0
         if moved.size:
             t0 = time.perf_counter()
-            self.tiles_rerendered += rerender(self.store, self._scans, self._boxes[:n], poses,
-                                              moved, drawn[moved].copy(), self.config.register)
+            written = rerender(self.store, self._scans, self._boxes[:n], poses, moved,
+                               drawn[moved].copy(), self.config.register)
+            self.tiles_rerendered += written
             self._rendered[moved] = poses[moved]
             self.rerenders += 1
             self.rerender_s += time.perf_counter() - t0
-        for rid, correction in update.corrections.items():
-            self._trackers[rid].reframe(correction)
-            self.closer.corrected(rid, correction)
-            self._node_local[rid] = se2.compose(correction, self._node_local[rid])
+        for rid, correction in self._pending.items():
+            if correction != (0.0, 0.0, 0.0):
+                self._trackers[rid].reframe(correction)
+                self._node_local[rid] = se2.compose(correction, self._node_local[rid])
+                self._pending[rid] = (0.0, 0.0, 0.0)
+        return written
 
     def trajectory(self, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
         """(stamps [n] [s], poses [n, 3]) of every scan of a robot, optimized: its newest

@@ -50,6 +50,22 @@ def world_boxes(local_boxes: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return np.stack([wx.min(1), wy.min(1), wx.max(1), wy.max(1)], axis=1)
 
 
+def _tile_spans(boxes: np.ndarray, extent: float):
+    """Per box [n, 4] (m), the first and last tile column and row it meets, tiles `extent`
+    [m] wide: (tx0, ty0, tx1, ty1) int arrays [n]."""
+    b = np.floor(np.asarray(boxes, dtype=np.float64).reshape(-1, 4) / extent).astype(np.int64)
+    return b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+
+
+def box_tiles(boxes: np.ndarray, extent: float) -> set:
+    """The (tx, ty) of every tile `extent` [m] wide that one of the boxes [n, 4] (m) meets."""
+    out: set = set()
+    for x0, y0, x1, y1 in zip(*(a.tolist() for a in _tile_spans(boxes, extent)),
+                                  strict=True):
+        out.update((tx, ty) for tx in range(x0, x1 + 1) for ty in range(y0, y1 + 1))
+    return out
+
+
 @dataclass(frozen=True)
 class RenderBatch:
     """Re-rendered tiles: (level, tx, ty) -> log-odds [tile, tile] (None: the tile becomes
@@ -77,31 +93,32 @@ def render_moved(geometry, scans: list[Scan], local_boxes: np.ndarray, poses: np
     if moved.size == 0:
         return RenderBatch({}, np.zeros(0, dtype=np.int64))
     g = geometry
-    e0 = g.tile_extent(0)
     boxes = world_boxes(local_boxes, poses)
     touched = np.concatenate([boxes[moved], world_boxes(local_boxes[moved], old_poses)])
-    fine = set()
-    for x0, y0, x1, y1 in touched:
-        for tx in range(int(np.floor(x0 / e0)), int(np.floor(x1 / e0)) + 1):
-            for ty in range(int(np.floor(y0 / e0)), int(np.floor(y1 / e0)) + 1):
-                fine.add((tx, ty))
+    fine = box_tiles(touched, g.tile_extent(0))
     top = g.levels - 1
     coarse = {(tx >> top, ty >> top) for tx, ty in fine}
-    et = g.tile_extent(top)
+    bx0, by0, bx1, by1 = _tile_spans(boxes, g.tile_extent(top))
     meets = np.zeros(len(boxes), dtype=bool)
     for tx, ty in coarse:
-        meets |= ((boxes[:, 2] >= tx * et) & (boxes[:, 0] <= (tx + 1) * et)
-                  & (boxes[:, 3] >= ty * et) & (boxes[:, 1] <= (ty + 1) * et))
+        meets |= (bx0 <= tx) & (tx <= bx1) & (by0 <= ty) & (ty <= by1)
     ids = np.flatnonzero(meets)
     fresh = TileStore(g)
     if ids.size:
+        # every tile the drawn footprints reach made first: RegisterScan otherwise stops at
+        # each scan that reaches a new tile to have Python create it
+        for lv in range(g.levels):
+            t = np.array(sorted(box_tiles(boxes[ids], g.tile_extent(lv))), dtype=np.int64)
+            fresh.level(lv).ensure(t[:, 0], t[:, 1])
         register_scans(fresh, poses[ids], [scans[k] for k in ids], params)
     tiles = {}
     for lv in range(g.levels):
         grid = fresh.level(lv)
         for tx, ty in {(tx >> lv, ty >> lv) for tx, ty in fine}:
             s = grid.slot(tx, ty)
-            tiles[(lv, tx, ty)] = None if s < 0 else grid.logodds[s].copy()
+            # a made tile no scan changed (version 0) is one the fresh render never reached
+            written = s >= 0 and grid.versions[s] != 0
+            tiles[(lv, tx, ty)] = grid.logodds[s].copy() if written else None
     return RenderBatch(tiles, ids)
 
 

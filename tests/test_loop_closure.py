@@ -20,9 +20,10 @@ from mrmap.mapping.grid import TileStore
 from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig
 from mrmap.mapping.posegraph import PoseGraph
 from mrmap.mapping.register import register_scans
-from mrmap.mapping.rerender import rerender, scan_box
+from mrmap.mapping.rerender import install, render_moved, rerender, scan_box
 from mrmap.mapping.scan_points import scan_endpoints
 from mrmap.protocol import se2
+from mrmap.protocol.geometry import TileGeometry
 
 
 def _segment_points(segments, spacing=0.02):
@@ -186,3 +187,77 @@ def test_loop_closing_mapper_keeps_a_drifting_robot_on_its_loop(corridor_loop):
     assert mapper.closer.counters.accepted >= 1
     assert err[-1] < 0.1
     assert err.mean() <= err_live.mean() + 1e-3
+
+
+def test_rerender_of_a_few_moved_scans_equals_a_fresh_render_everywhere():
+    """Golden test of the partial case: a few scans of the whole loop move; the re-render
+    draws only part of the kept scans, rewrites only part of the tiles, and afterwards
+    every cell of every level equals a fresh render of all scans at the new poses."""
+    rng = np.random.default_rng(11)
+    truth = loop_path(0.5)
+    scans = loop_scans(truth, rng)
+    params = RegisterConfig()
+    geometry = TileGeometry(resolution=0.025, levels=2, tile_size=64)  # 3.2 m coarse tiles
+    store = TileStore(geometry)
+    register_scans(store, truth, scans, params)
+    versions = [store.level(lv).versions[:store.level(lv).n].copy()
+                for lv in range(store.geometry.levels)]
+    moved = np.arange(10, 16)
+    new = truth.copy()
+    new[moved] = se2.compose((0.15, -0.1, 0.03), truth[moved])
+    boxes = np.array([scan_box(s, math.inf, params.max_range_clear) for s in scans])
+    batch = render_moved(store.geometry, scans, boxes, new, moved, truth[moved], params)
+    assert 0 < len(batch.drawn) < len(scans)
+    written = install(store, batch)
+    fresh = TileStore(geometry)
+    register_scans(fresh, new, scans, params)
+    untouched = 0
+    for lv in range(store.geometry.levels):
+        grid = store.level(lv)
+        untouched += int((grid.versions[:len(versions[lv])] == versions[lv]).sum())
+        x0, y0, x1, y1 = store.bounds(lv)
+        f0, g0, f1, g1 = fresh.bounds(lv)
+        box = (min(x0, f0), min(y0, g0), max(x1, f1), max(y1, g1))
+        a, oa = store.dense(lv, box)
+        b, ob = fresh.dense(lv, box)
+        assert oa == ob
+        np.testing.assert_array_equal(a, b)
+    assert written > 0 and untouched > 0  # a partial re-render, exact everywhere
+
+
+def test_deferred_rerender_keeps_the_map_and_trackers_consistent(corridor_loop):
+    """Re-renders wait for a large correction (or a count of nodes): fewer of them than the
+    eager setting, the same accuracy, and after `flush` every node is drawn within the moved
+    thresholds of its optimized pose and no correction is left pending."""
+    from mrmap.mapping.config import GatingConfig, MappingConfig
+    from mrmap.mapping.loop_pipeline import LoopClosingMapper
+    from mrmap.mapping.matching import MatcherKind
+
+    truth, odometry, scans = corridor_loop
+    config = MappingConfig(gating=GatingConfig(hector_min_distance=0.2, hector_min_angle=0.1))
+    runs = {}
+    every = {"optimize_every_nodes": 2, "optimize_every_closures": 1}  # many optimizations
+    for name, loops in (("eager", LoopClosureConfig(rerender_correction_xy=0.0,
+                                                    rerender_correction_theta=0.0,
+                                                    rerender_every_nodes=0, **every)),
+                        ("deferred", LoopClosureConfig(rerender_correction_xy=0.2,
+                                                       rerender_correction_theta=0.05,
+                                                       rerender_every_nodes=10 ** 6,
+                                                       **every))):
+        mapper = LoopClosingMapper(TileStore(), {"r0": tuple(truth[0])}, MatcherKind.HECTOR,
+                                   True, config, loops)
+        for scan, odom in zip(scans, odometry, strict=True):
+            mapper.process("r0", scan, tuple(odom))
+        mapper.flush()
+        poses = mapper.closer.graph.poses()
+        d = se2.between(mapper._rendered[:len(poses)], poses)
+        assert np.hypot(d[:, 0], d[:, 1]).max() <= loops.moved_xy
+        assert np.abs(d[:, 2]).max() <= loops.moved_theta
+        assert all(c == (0.0, 0.0, 0.0) for c in mapper._pending.values())
+        _, best = mapper.trajectory("r0")
+        runs[name] = (mapper, np.hypot(*(best[:, :2] - truth[:, :2]).T))
+    eager, deferred = runs["eager"][0], runs["deferred"][0]
+    assert deferred.closer.counters.optimizations >= 3
+    assert deferred.rerenders < eager.rerenders
+    assert runs["deferred"][1][-1] < 0.1
+    assert runs["deferred"][1].mean() <= runs["eager"][1].mean() + 0.02
