@@ -1,14 +1,18 @@
 """Loop closure: solver time, matcher and re-render rates, and what it does on a real log.
 
     python3 -m bench.loops [--log intel.recon.clf.gz --relations intel.relations]
-                           [--max-scans N] [--no-replay] [--out out/bench_loops]
+                           [--max-scans N] [--no-replay] [--no-before] [--out out/bench_loops]
 
 1. The pose graph (mapping.posegraph, gtsam iSAM2) on synthetic graphs of 1,000 and 10,000
    nodes (a chain around a spiral, a closure every 25 nodes to a node 200 back, 2 % of the
    closures wrong by metres): the first update of the whole graph (batch) and the median
    update after one more node with one closure (incremental), in ms.
-2. The serial replay of the log (default intel) with and without loop closure, side by side
-   in one run: the Kümmerle translational / rotational means of both (and their ratio), the
+2. The serial replay of the log (default intel) with loop closure as configured now
+   (`loops`), with the settings before issue 12's speed work (`before`: a re-render after
+   every optimization, see BEFORE) and without loop closure (`none`), side by side in one
+   run (`--no-before` leaves out `before`): the loop closure's CPU seconds over the run
+   without (`after_vs_before` compares them), the Kümmerle translational / rotational
+   means of all (and their ratios), the
    closures searched / accepted / rejected (low score, ambiguous), candidates matched per
    second of matcher time, bounds and leaves scored per second, likelihood grids built per
    second, tiles re-rendered per second of re-render time, scans per CPU second of both runs.
@@ -31,7 +35,13 @@ from mrmap.protocol import se2
 
 DATASETS = Path(__file__).resolve().parents[2] / "shared" / "datasets"
 TARGETS = {"intel_trans_mean_m": 0.040, "incremental_ms_10000": 50.0,
-           "trans_ratio_loops_vs_none": 1.0}
+           "trans_ratio_loops_vs_none": 1.0,
+           # issue 12: loop closure's own CPU (replay CPU minus the run without) several
+           # times cheaper than before, at no more than 5 % more error
+           "loop_cpu_ratio_after_vs_before": 0.33, "trans_ratio_after_vs_before": 1.05}
+# the loop closer's settings before the speed work: re-render after every optimization
+BEFORE = {"rerender_seen_xy": 0.0, "rerender_seen_theta": 0.0,
+          "rerender_every_nodes": 0}
 
 
 def synthetic_graph(n: int, rng: np.random.Generator, wrong_fraction: float = 0.02):
@@ -85,13 +95,19 @@ def time_solver(n: int, seed: int = 0, increments: int = 5) -> dict:
             "median_error_m": round(err, 4)}
 
 
-def replay_pair(log: Path, relations: Path | None, max_scans: int | None, out: Path) -> dict:
+def replay_pair(log: Path, relations: Path | None, max_scans: int | None, out: Path,
+                before: bool = True) -> dict:
     from mrmap.deploy.replay import ReplayOptions, run_replay
+    from mrmap.mapping.loop_closure import LoopClosureConfig
 
     out_fig = {}
-    for name, loops in (("loops", True), ("none", False)):
+    runs = [("loops", True, None), ("none", False, None)]
+    if before:
+        runs.insert(1, ("before", True, LoopClosureConfig(**BEFORE)))
+    for name, loops, config in runs:
         opts = ReplayOptions(log=log, relations=relations, serial=True, max_scans=max_scans,
-                             out=out / name, progress=False, loop_closure=loops)
+                             out=out / name, progress=False, loop_closure=loops,
+                             loop_config=config)
         t0 = time.process_time()
         report = run_replay(opts)
         cpu = time.process_time() - t0
@@ -111,6 +127,7 @@ def replay_pair(log: Path, relations: Path | None, max_scans: int | None, out: P
                 "optimize_ms_mean": _rate(1e3 * lc["optimize_s"], lc["optimizations"]),
                 "tiles_rerendered": lc["tiles_rerendered"],
                 "tiles_rerendered_per_s": _rate(lc["tiles_rerendered"], lc["rerender_s"]),
+                "rerenders": lc["rerenders"],
                 "rerender_s": round(lc["rerender_s"], 2), "match_s": round(lc["match_s"], 2),
                 "submap_s": round(lc["submap_s"], 2)})
             online = report.get("kummerle_online") or {}
@@ -119,11 +136,27 @@ def replay_pair(log: Path, relations: Path | None, max_scans: int | None, out: P
     a, b = out_fig["loops"]["trans_mean_m"], out_fig["none"]["trans_mean_m"]
     if a is not None and b:
         out_fig["trans_ratio_loops_vs_none"] = round(a / b, 3)
+    if before:
+        out_fig["after_vs_before"] = compare(out_fig)
     return out_fig
 
 
-def _rate(a, b):
-    return round(a / b, 1) if b else None
+def compare(fig: dict) -> dict:
+    """Ratios after / before of the loop closure's own CPU, its parts and the error."""
+    none_cpu = fig["none"]["process_cpu_s"]
+    a, b = fig["loops"], fig["before"]
+    out = {"loop_cpu_s_after": round(a["process_cpu_s"] - none_cpu, 1),
+           "loop_cpu_s_before": round(b["process_cpu_s"] - none_cpu, 1)}
+    out["loop_cpu_ratio"] = _rate(out["loop_cpu_s_after"], out["loop_cpu_s_before"], 3)
+    for k in ("rerender_s", "match_s", "submap_s", "trans_mean_m", "online_trans_mean_m"):
+        if a.get(k) is not None and b.get(k):
+            out[k.removesuffix("_m").removesuffix("_s") + "_ratio"] = round(a[k] / b[k], 3)
+    out["optimize_ms_mean"] = [a.get("optimize_ms_mean"), b.get("optimize_ms_mean")]
+    return out
+
+
+def _rate(a, b, digits=1):
+    return round(a / b, digits) if b else None
 
 
 def main(argv=None) -> int:
@@ -132,6 +165,8 @@ def main(argv=None) -> int:
     p.add_argument("--relations", type=Path, default=DATASETS / "intel" / "intel.relations")
     p.add_argument("--max-scans", type=int, default=None)
     p.add_argument("--no-replay", action="store_true", help="only the solver timings")
+    p.add_argument("--no-before", action="store_true",
+                   help="leave out the replay with the settings before the speed work")
     p.add_argument("--out", type=Path, default=Path("out/bench_loops"))
     args = p.parse_args(argv)
     figures = {}
@@ -142,9 +177,11 @@ def main(argv=None) -> int:
         figures[f"solver_{n}"] = s
     if not args.no_replay:
         rel = args.relations if args.relations and args.relations.exists() else None
-        figures["replay"] = replay_pair(args.log, rel, args.max_scans, args.out)
-        for name in ("loops", "none"):
-            print(f"replay {name}: {figures['replay'][name]}")
+        figures["replay"] = replay_pair(args.log, rel, args.max_scans, args.out,
+                                        not args.no_before)
+        for name in ("loops", "before", "none"):
+            if name in figures["replay"]:
+                print(f"replay {name}: {figures['replay'][name]}")
     meets = {"incremental_ms_10000": figures["solver_10000"]["incremental_ms"]
              <= TARGETS["incremental_ms_10000"]}
     rp = figures.get("replay")
@@ -152,6 +189,12 @@ def main(argv=None) -> int:
         meets["intel_trans_mean_m"] = rp["loops"]["trans_mean_m"] <= TARGETS["intel_trans_mean_m"]
         meets["trans_ratio_loops_vs_none"] = (rp.get("trans_ratio_loops_vs_none", 9)
                                               <= TARGETS["trans_ratio_loops_vs_none"])
+        cmp = rp.get("after_vs_before")
+        if cmp and cmp["loop_cpu_ratio"] is not None and cmp.get("trans_mean_ratio"):
+            meets["loop_cpu_ratio_after_vs_before"] = (
+                0 < cmp["loop_cpu_ratio"] <= TARGETS["loop_cpu_ratio_after_vs_before"])
+            meets["trans_ratio_after_vs_before"] = (
+                cmp["trans_mean_ratio"] <= TARGETS["trans_ratio_after_vs_before"])
     figures["targets"] = TARGETS
     figures["meets"] = meets
     print(json.dumps(figures))

@@ -4,9 +4,10 @@ Every scan the gate registers is also a pose-graph node. When a node closes a lo
 graph is optimized; the tiles under the scans that moved are re-rendered from the kept
 scans at their new poses (mapping.rerender), and every robot's tracker moves into the
 corrected frame (old frame -> new frame of its newest node), so it keeps matching against
-the corrected map. The re-render waits while every robot's correction not yet applied is
-small (LoopClosureConfig.rerender_*): meanwhile each tracker stays in the frame of the map
-it sees, and its poses enter the graph through that pending correction. `flush` re-renders
+the corrected map. The re-render waits while the map each robot's tracker sees (the kept
+scans near its newest node) agrees with the graph seen from the tracker's frame
+(LoopClosureConfig.rerender_*): meanwhile each tracker stays in the frame of the map it
+sees, and its poses enter the graph through its correction not yet applied. `flush` re-renders
 what still waits (the replay calls it at the end). Each scan's pose is also kept relative
 to its robot's newest node: the optimized trajectory is that node's optimized pose (+) the
 offset (`trajectories`), the live one what the tracker said (`online_trajectories`).
@@ -14,7 +15,6 @@ offset (`trajectories`), the live one what the tracker said (`online_trajectorie
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -88,13 +88,29 @@ class LoopClosingMapper(SerialMapper):
             self._pending[rid] = tuple(float(v) for v in
                                        se2.compose(correction, self._pending[rid]))
         lc = self.closer.config
-        due = (lc.rerender_correction_xy <= 0.0 and lc.rerender_correction_theta <= 0.0) or (
+        due = (lc.rerender_seen_xy <= 0.0 and lc.rerender_seen_theta <= 0.0) or (
             0 < lc.rerender_every_nodes <= len(self.closer) - self._rerendered_at)
-        for x, y, t in self._pending.values():
-            due = due or math.hypot(x, y) > lc.rerender_correction_xy \
-                or abs(t) > lc.rerender_correction_theta
+        if not due:
+            due = any(self._sees_moved(rid) for rid in self._pending)
         if due:
             self.flush()
+
+    def _sees_moved(self, robot_id: str) -> bool:
+        """Whether a kept scan near the robot's newest node is drawn off its optimized pose
+        by more than the rerender_seen thresholds, seen from the robot's frame (the map its
+        tracker matches against disagrees with the graph there)."""
+        chain = self.closer.chains.get(robot_id)
+        if not chain:
+            return False
+        lc = self.closer.config
+        poses = self.closer.graph.poses()
+        near = np.flatnonzero(np.hypot(poses[:, 0] - poses[chain[-1], 0],
+                                       poses[:, 1] - poses[chain[-1], 1])
+                              <= lc.rerender_view_radius)
+        # where the robot's frame puts each drawn scan in the graph's frame, against the graph
+        d = se2.between(se2.compose(self._pending[robot_id], self._rendered[near]), poses[near])
+        return bool(np.any((np.hypot(d[:, 0], d[:, 1]) > lc.rerender_seen_xy)
+                           | (np.abs(d[:, 2]) > lc.rerender_seen_theta)))
 
     def flush(self) -> int:
         """Re-render the nodes drawn too far from their optimized poses and move every
