@@ -6,7 +6,7 @@ scans at their new poses (mapping.rerender), and every robot's tracker moves int
 corrected frame (old frame -> new frame of its newest node), so it keeps matching against
 the corrected map. The re-render waits while the map each robot's tracker sees (the kept
 scans near its newest node) agrees with the graph seen from the tracker's frame
-(LoopClosureConfig.rerender_*): meanwhile each tracker stays in the frame of the map it
+(mapping.rerender_policy): meanwhile each tracker stays in the frame of the map it
 sees, and its poses enter the graph through its correction not yet applied. `flush` re-renders
 what still waits (the replay calls it at the end). Each scan's pose is also kept relative
 to its robot's newest node: the optimized trajectory is that node's optimized pose (+) the
@@ -28,6 +28,7 @@ from .loop_closure import LoopCloser, LoopClosureConfig
 from .matching import MatcherKind
 from .pipeline import SerialMapper
 from .rerender import rerender, scan_box
+from .rerender_policy import rerender_due
 from .scan_points import scan_endpoints, within_usable_range
 from .tracking import TrackStep
 
@@ -82,35 +83,16 @@ class LoopClosingMapper(SerialMapper):
         return step
 
     def _apply(self, update) -> None:
-        """Take an optimization's corrections; re-render when one is large or it is time."""
+        """Take an optimization's corrections; re-render when rerender_due says so."""
         for rid, correction in update.corrections.items():
             self.closer.corrected(rid, correction)
             self._pending[rid] = tuple(float(v) for v in
                                        se2.compose(correction, self._pending[rid]))
-        lc = self.closer.config
-        due = (lc.rerender_seen_xy <= 0.0 and lc.rerender_seen_theta <= 0.0) or (
-            0 < lc.rerender_every_nodes <= len(self.closer) - self._rerendered_at)
-        if not due:
-            due = any(self._sees_moved(rid) for rid in self._pending)
-        if due:
-            self.flush()
-
-    def _sees_moved(self, robot_id: str) -> bool:
-        """Whether a kept scan near the robot's newest node is drawn off its optimized pose
-        by more than the rerender_seen thresholds, seen from the robot's frame (the map its
-        tracker matches against disagrees with the graph there)."""
-        chain = self.closer.chains.get(robot_id)
-        if not chain:
-            return False
-        lc = self.closer.config
         poses = self.closer.graph.poses()
-        near = np.flatnonzero(np.hypot(poses[:, 0] - poses[chain[-1], 0],
-                                       poses[:, 1] - poses[chain[-1], 1])
-                              <= lc.rerender_view_radius)
-        # where the robot's frame puts each drawn scan in the graph's frame, against the graph
-        d = se2.between(se2.compose(self._pending[robot_id], self._rendered[near]), poses[near])
-        return bool(np.any((np.hypot(d[:, 0], d[:, 1]) > lc.rerender_seen_xy)
-                           | (np.abs(d[:, 2]) > lc.rerender_seen_theta)))
+        newest = {rid: chain[-1] for rid, chain in self.closer.chains.items() if chain}
+        if rerender_due(self.closer.config, poses, self._rendered[:len(poses)], newest,
+                        self._pending, len(poses) - self._rerendered_at):
+            self.flush()
 
     def flush(self) -> int:
         """Re-render the nodes drawn too far from their optimized poses and move every
