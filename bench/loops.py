@@ -40,7 +40,7 @@ TARGETS = {"intel_trans_mean_m": 0.040, "incremental_ms_10000": 50.0,
            # times cheaper than before, at no more than 5 % more error
            "loop_cpu_ratio_after_vs_before": 0.33, "trans_ratio_after_vs_before": 1.05}
 # the loop closer's settings before the speed work: re-render after every optimization
-BEFORE = {"rerender_seen_xy": 0.0, "rerender_seen_theta": 0.0,
+BEFORE = {"rerender_correction_xy": 0.0, "rerender_correction_theta": 0.0,
           "rerender_every_nodes": 0}
 
 

@@ -71,17 +71,12 @@ class LoopClosureConfig:
     # a node drawn more than this far (or turned) from its optimized pose is re-rendered
     moved_xy: float = 0.03  # [m]
     moved_theta: float = 0.01  # [rad]
-    # the re-render (and the trackers' move into the corrected frame) waits until a kept
-    # scan within rerender_view_radius of a robot's newest node is drawn off its optimized
-    # pose, seen from that robot's frame, by more than rerender_seen_xy / _theta, or
-    # `rerender_every_nodes` nodes were added since the last one: a re-render redraws most
-    # kept scans however little moved, and a tracker left in its frame stays consistent
-    # with the map it sees until an optimization moves what it sees against it (0 for both
-    # thresholds: after every optimization)
-    rerender_seen_xy: float = 0.05  # [m]
-    rerender_seen_theta: float = 0.02  # [rad]
-    rerender_view_radius: float = 10.0  # [m]
-    rerender_every_nodes: int = 2000
+    # the re-render (and the trackers' move into the corrected frame) waits until a robot's
+    # correction not yet applied exceeds this, or `rerender_every_nodes` nodes were added
+    # since the last one (mapping.rerender_policy; 0, 0: after every optimization)
+    rerender_correction_xy: float = 0.05  # [m]
+    rerender_correction_theta: float = 0.02  # [rad]
+    rerender_every_nodes: int = 400
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -4,10 +4,9 @@ Every scan the gate registers is also a pose-graph node. When a node closes a lo
 graph is optimized; the tiles under the scans that moved are re-rendered from the kept
 scans at their new poses (mapping.rerender), and every robot's tracker moves into the
 corrected frame (old frame -> new frame of its newest node), so it keeps matching against
-the corrected map. The re-render waits while the map each robot's tracker sees (the kept
-scans near its newest node) agrees with the graph seen from the tracker's frame
-(mapping.rerender_policy): meanwhile each tracker stays in the frame of the map it
-sees, and its poses enter the graph through its correction not yet applied. `flush` re-renders
+the corrected map. The re-render waits while every robot's correction not yet applied is
+small (mapping.rerender_policy): meanwhile each tracker stays in the frame of the map it
+sees, and its poses enter the graph through that pending correction. `flush` re-renders
 what still waits (the replay calls it at the end). Each scan's pose is also kept relative
 to its robot's newest node: the optimized trajectory is that node's optimized pose (+) the
 offset (`trajectories`), the live one what the tracker said (`online_trajectories`).
@@ -88,10 +87,8 @@ class LoopClosingMapper(SerialMapper):
             self.closer.corrected(rid, correction)
             self._pending[rid] = tuple(float(v) for v in
                                        se2.compose(correction, self._pending[rid]))
-        poses = self.closer.graph.poses()
-        newest = {rid: chain[-1] for rid, chain in self.closer.chains.items() if chain}
-        if rerender_due(self.closer.config, poses, self._rendered[:len(poses)], newest,
-                        self._pending, len(poses) - self._rerendered_at):
+        if rerender_due(self.closer.config, self._pending,
+                        len(self.closer) - self._rerendered_at):
             self.flush()
 
     def flush(self) -> int:

@@ -237,11 +237,11 @@ def test_deferred_rerender_keeps_the_map_and_trackers_consistent(corridor_loop):
     config = MappingConfig(gating=GatingConfig(hector_min_distance=0.2, hector_min_angle=0.1))
     runs = {}
     every = {"optimize_every_nodes": 2, "optimize_every_closures": 1}  # many optimizations
-    for name, loops in (("eager", LoopClosureConfig(rerender_seen_xy=0.0,
-                                                    rerender_seen_theta=0.0,
+    for name, loops in (("eager", LoopClosureConfig(rerender_correction_xy=0.0,
+                                                    rerender_correction_theta=0.0,
                                                     rerender_every_nodes=0, **every)),
-                        ("deferred", LoopClosureConfig(rerender_seen_xy=0.2,
-                                                       rerender_seen_theta=0.05,
+                        ("deferred", LoopClosureConfig(rerender_correction_xy=0.2,
+                                                       rerender_correction_theta=0.05,
                                                        rerender_every_nodes=10 ** 6,
                                                        **every))):
         mapper = LoopClosingMapper(TileStore(), {"r0": tuple(truth[0])}, MatcherKind.HECTOR,
