@@ -74,9 +74,9 @@ class LoopClosureConfig:
     # the re-render (and the trackers' move into the corrected frame) waits until a robot's
     # correction not yet applied exceeds this, or `rerender_every_nodes` nodes were added
     # since the last one (mapping.rerender_policy; 0, 0: after every optimization)
-    rerender_correction_xy: float = 0.10  # [m]
-    rerender_correction_theta: float = 0.03  # [rad]
-    rerender_every_nodes: int = 1000
+    rerender_correction_xy: float = 0.05  # [m]
+    rerender_correction_theta: float = 0.02  # [rad]
+    rerender_every_nodes: int = 400
 
     def as_dict(self) -> dict:
         return asdict(self)
