@@ -7,9 +7,8 @@ frame of the map it matches against, and its poses enter the graph through its c
 not yet applied (`pending`: that frame -> the graph's). A small pending correction leaves
 the map it sees close to the graph; once one exceeds `rerender_correction_xy` /
 `rerender_correction_theta`, or `rerender_every_nodes` nodes were added since the last
-re-render (the map must not stay stale for long), a re-render is due. (Measured on intel
-against re-rendering when a scan near the robot is drawn off its optimized pose as the
-robot's frame sees it: that fired more often and gave a worse trajectory; docs/results.md.)
+re-render (the map must not stay stale for long), a re-render is due. Why these
+thresholds and not larger ones or another rule: docs/results.md, "the cost of loop closure".
 """
 
 from __future__ import annotations
