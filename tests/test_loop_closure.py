@@ -261,3 +261,17 @@ def test_deferred_rerender_keeps_the_map_and_trackers_consistent(corridor_loop):
     assert deferred.rerenders < eager.rerenders
     assert runs["deferred"][1][-1] < 0.1
     assert runs["deferred"][1].mean() <= runs["eager"][1].mean() + 0.02
+
+
+def test_rerender_is_due_on_a_large_pending_correction_or_a_count_of_nodes():
+    from mrmap.mapping.rerender_policy import rerender_due
+
+    c = LoopClosureConfig(rerender_correction_xy=0.05, rerender_correction_theta=0.02,
+                          rerender_every_nodes=400)
+    small = {"r0": (0.03, -0.02, 0.01), "r1": (0.0, 0.0, 0.0)}
+    assert not rerender_due(c, small, 399)
+    assert rerender_due(c, small, 400)
+    assert rerender_due(c, {**small, "r1": (0.0, 0.06, 0.0)}, 0)
+    assert rerender_due(c, {**small, "r1": (0.0, 0.0, -0.03)}, 0)
+    eager = LoopClosureConfig(rerender_correction_xy=0.0, rerender_correction_theta=0.0)
+    assert rerender_due(eager, {"r0": (0.0, 0.0, 0.0)}, 0)
