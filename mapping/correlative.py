@@ -92,12 +92,16 @@ def angular_step(points: np.ndarray, resolution: float) -> float:
 
 def match_correlative(grid: LikelihoodGrid, points: np.ndarray, guess, window_xy: float,
                       window_theta: float, min_score: float, exclude_xy: float,
-                      exclude_theta: float, refine_iterations: int = 10) -> CorrelativeMatch:
+                      exclude_theta: float, refine_iterations: int = 10,
+                      ambiguity_ratio: float = 0.0) -> CorrelativeMatch:
     """The pose of a scan (endpoints [n, 2], robot frame, metres) in the grid, searched
     within guess (x [m], y [m], theta [rad]) +- window_xy [m] and +- window_theta [rad];
     poses scoring below min_score (0..1) are pruned. The second hypothesis is the best pose
-    more than exclude_xy [m] or exclude_theta [rad] from the optimum. A result with
-    score < min_score found nothing (its pose is the guess)."""
+    more than exclude_xy [m] or exclude_theta [rad] from the optimum; it is searched only
+    above ambiguity_ratio x the best score when that exceeds min_score (a caller that refuses
+    a match whose second scores >= that ratio x the best needs no more, and the higher floor
+    prunes more bounds; below it second_score is 0). A result with score < min_score found
+    nothing (its pose is the guess)."""
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
     if pts.shape[0] == 0:
         raise CorrelativeError("correlative match: no points")
@@ -122,7 +126,9 @@ def match_correlative(grid: LikelihoodGrid, points: np.ndarray, guess, window_xy
     k, ix, iy = int(best[1]), int(best[2]), int(best[3])
     ex_cells = int(math.ceil(exclude_xy / res))
     ex_steps = int(math.ceil(exclude_theta / step))
-    second, count2 = _branch_and_bound(grid.pyramid, rotated, n_xy, depth, min_score,
+    # just below the ratio: a second exactly at it must still be found (it is refused)
+    floor = max(min_score, float(np.nextafter(ambiguity_ratio * best[0], -np.inf)))
+    second, count2 = _branch_and_bound(grid.pyramid, rotated, n_xy, depth, floor,
                                        k, ix, iy, ex_steps, ex_cells, 1, stack)
     coarse = (gx + ix * res, gy + iy * res, float(thetas[k]))
     refined = refine_pose(grid, pts, coarse, refine_iterations)

@@ -231,7 +231,7 @@ class LoopCloser:
         self.counters.candidates += 1
         t0 = time.perf_counter()
         m = match_correlative(grid, node.points, pose, radius, window_theta, c.min_score,
-                              c.exclude_xy, c.exclude_theta)
+                              c.exclude_xy, c.exclude_theta, ambiguity_ratio=c.ambiguity_ratio)
         self.counters.match_s += time.perf_counter() - t0
         self.counters.poses_scored += m.candidates
         if m.score < c.min_score:

@@ -275,3 +275,26 @@ def test_rerender_is_due_on_a_large_pending_correction_or_a_count_of_nodes():
     assert rerender_due(c, {**small, "r1": (0.0, 0.0, -0.03)}, 0)
     eager = LoopClosureConfig(rerender_correction_xy=0.0, rerender_correction_theta=0.0)
     assert rerender_due(eager, {"r0": (0.0, 0.0, 0.0)}, 0)
+
+
+def test_the_ambiguity_floor_keeps_every_decision_and_scores_fewer_bounds():
+    """Searching the second hypothesis only above ambiguity_ratio x the best: the same pose
+    and the same accept / refuse decision as above min_score, in fewer bounds."""
+    room = build_likelihood_grid(_segment_points(ROOM_SEGMENTS), 0.05, 0.05, 2.0, 6)
+    room_pts = scan_endpoints(raycast((0.3, 0.2, 0.4), noise=0.01,
+                                      rng=np.random.default_rng(1)))[::3]
+    corridor = np.array([(-30.0, -1.5, 30.0, -1.5), (-30.0, 1.5, 30.0, 1.5)])
+    hall = build_likelihood_grid(_segment_points(corridor), 0.05, 0.05, 2.0, 6)
+    hall_pts = scan_endpoints(raycast((0.0, 0.0, 0.0), corridor, range_max=10.0))
+    decisions = []
+    for grid, pts, guess, window in ((room, room_pts, (0.9, -0.3, 0.2), 1.0),
+                                     (hall, hall_pts, (0.5, 0.1, 0.0), 1.5)):
+        full = match_correlative(grid, pts, guess, window, 0.3, 0.4, 0.3, 0.1)
+        floored = match_correlative(grid, pts, guess, window, 0.3, 0.4, 0.3, 0.1,
+                                    ambiguity_ratio=0.9)
+        assert floored.pose == full.pose and floored.score == full.score
+        refused = full.second_score >= 0.9 * full.score
+        assert (floored.second_score >= 0.9 * floored.score) == refused
+        assert floored.candidates <= full.candidates
+        decisions.append(refused)
+    assert decisions == [False, True]  # one of each: the room accepted, the corridor refused
