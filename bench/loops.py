@@ -39,9 +39,10 @@ TARGETS = {"intel_trans_mean_m": 0.040, "incremental_ms_10000": 50.0,
            # issue 12: loop closure's own CPU (replay CPU minus the run without) several
            # times cheaper than before, at no more than 5 % more error
            "loop_cpu_ratio_after_vs_before": 0.33, "trans_ratio_after_vs_before": 1.05}
-# the loop closer's settings before the speed work: re-render after every optimization
+# the loop closer's settings before the speed work: re-render after every optimization,
+# the ambiguity search above min_score
 BEFORE = {"rerender_correction_xy": 0.0, "rerender_correction_theta": 0.0,
-          "rerender_every_nodes": 0}
+          "rerender_every_nodes": 0, "ambiguity_floor": False}
 
 
 def synthetic_graph(n: int, rng: np.random.Generator, wrong_fraction: float = 0.02):

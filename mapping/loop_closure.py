@@ -55,6 +55,9 @@ class LoopClosureConfig:
     ambiguity_ratio: float = 0.9  # the second hypothesis must score below this x the best
     exclude_xy: float = 0.3  # [m] the best pose's neighbourhood for the second hypothesis
     exclude_theta: float = 0.1  # [rad]
+    # the second hypothesis is searched only above ambiguity_ratio x the best score (the
+    # same decisions, fewer bounds; False: above min_score)
+    ambiguity_floor: bool = True
     # edges: a chain edge's sigmas grow with the motion (x, y per metre, theta per radian)
     odometry_sigma_xy: float = 0.01  # [m]
     odometry_sigma_xy_per_m: float = 0.02
@@ -231,7 +234,8 @@ class LoopCloser:
         self.counters.candidates += 1
         t0 = time.perf_counter()
         m = match_correlative(grid, node.points, pose, radius, window_theta, c.min_score,
-                              c.exclude_xy, c.exclude_theta, ambiguity_ratio=c.ambiguity_ratio)
+                              c.exclude_xy, c.exclude_theta,
+                              ambiguity_ratio=c.ambiguity_ratio if c.ambiguity_floor else 0.0)
         self.counters.match_s += time.perf_counter() - t0
         self.counters.poses_scored += m.candidates
         if m.score < c.min_score:
