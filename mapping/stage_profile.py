@@ -45,9 +45,11 @@ class StageTotals:
 
 class ProfiledTracker(RobotTracker):
     """A RobotTracker whose PositionUpdate, Optimization and gate are timed into `totals`
-    (set by profile_serial before the first scan)."""
+    (set by profile_serial before the first scan). It runs the staged path (the fused one
+    has no stages to time)."""
 
     totals: StageTotals
+    fused_hector = False
 
     def _increment(self, scan, odom):
         t0 = _now()

@@ -21,6 +21,7 @@ from .gating import RegistrationGate
 from .gmapping import match_gmapping
 from .grid import TileStore
 from .hector import HectorMatcher
+from .hector_track import HectorTrackKernel
 from .matching import MatcherKind, MatchResult
 from .motion import odometry_increment, predict_pose
 from .plicp import plicp
@@ -38,6 +39,11 @@ class TrackStep(NamedTuple):
 
 class RobotTracker:
     """Tracks one robot against a (shared) map.
+
+    fused_hector: a Hector scan after the first goes through one compiled call
+    (mapping.hector_track, the same computation) instead of the staged methods below; False
+    (a class or instance attribute) runs the staged path, what the stage profile times and
+    what tests that patch the matcher need.
 
     initial_pose: the known pose of the first scan (map frame). use_odometry: seed each
     match with x_{t-1} (+) (u_t (-) u_{t-1}) (the paper's improvement) instead of x_{t-1}
@@ -74,6 +80,9 @@ class RobotTracker:
         self.slides_refused = 0  # far matches a local refinement beat (slide_check_distance)
         self._previous = pose  # the pose before the last step (the rescue's velocity guess)
         self._hector = HectorMatcher(self.hector)
+        self._fused = HectorTrackKernel(self._hector, self.hector)
+
+    fused_hector = True
 
     def step(self, store: TileStore, scan: Scan, odom_pose=None,
              match: bool = True) -> TrackStep:
@@ -91,6 +100,12 @@ class RobotTracker:
                 return TrackStep(self.pose, self.gate.should_register(self.pose), None)
             # a guessed initial pose: the first scan is matched from it
             increment, measured = (0.0, 0.0, 0.0), False
+        elif match and self.fused_hector and self.matcher is MatcherKind.HECTOR \
+                and type(self.gate) is RegistrationGate:
+            step = self._fused_step(store, scan, odom)
+            if step is not None:
+                return step
+            increment, measured = self._increment(scan, odom)
         else:
             increment, measured = self._increment(scan, odom)
         prediction = self.position_update(increment)  # Eq. 4
@@ -100,6 +115,23 @@ class RobotTracker:
         self.pose = prediction if result is None else result.pose
         self._remember(scan, odom)
         return TrackStep(self.pose, self.gate.should_register(self.pose), result)
+
+    def _fused_step(self, store: TileStore, scan: Scan, odom) -> TrackStep | None:
+        """step() for a Hector scan after the first in one compiled call; None when the
+        prediction is not finite (the staged path then raises its error)."""
+        odom_prev = self._odom if self.use_odometry and odom is not None else None
+        fused = self._fused.step(store, scan, self.pose, self._previous, odom_prev, odom,
+                                 self.gate)
+        if fused is None:
+            return None
+        self.rescued += fused.rescued
+        self.slides_refused += fused.slide_refused
+        self._previous = self.pose
+        self.pose = fused.pose
+        self._odom = odom
+        if fused.register:
+            self.gate.last_registered = fused.pose
+        return TrackStep(fused.pose, fused.register, fused.match)
 
     def position_update(self, increment) -> tuple[float, float, float]:
         """PositionUpdate (Eq. 4): the last pose moved by the robot-frame increment."""

@@ -110,6 +110,7 @@ def test_odometry_prior_only_toward_measured_fresh_odometry(monkeypatch):
         return real_match(self, store, scan, guess, prior)
 
     monkeypatch.setattr(HectorMatcher, "match", spy)
+    monkeypatch.setattr(RobotTracker, "fused_hector", False)  # the staged path calls match
     store = paint_store()
     truth = trajectory(6)
     odom = list(truth)
@@ -181,6 +182,7 @@ def _slid_primary(monkeypatch, score):
                            found.covariance, score, True, found.iterations)
 
     monkeypatch.setattr(HectorMatcher, "match", slid)
+    monkeypatch.setattr(RobotTracker, "fused_hector", False)  # the staged path calls match
     return calls
 
 

@@ -1,0 +1,177 @@
+"""One Hector tracking step in one compiled call: PositionUpdate (Eq. 4) -> Optimization
+(Eq. 5, coarse to fine, the slide check and the rescue) -> the registration gate.
+
+The same computation as RobotTracker's staged Python path (`position_update`, `optimize`,
+`_check_slide`, `_rescue`, `_stale`, RegistrationGate.should_register), written out in numba
+so that a scan costs one dispatch instead of ~1.3 matcher calls plus ~20 us of Python around
+them (issue 19's profile). The staged path stays the readable reference, what the stage
+profile times and what tests patch; tests/test_hector_track.py checks that both give the
+same poses scan by scan. The state (pose, previous pose, odometry, the gate's last
+registered pose) stays in the tracker: the kernel reads it and returns the new values.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from mrmap.protocol.messages import Scan
+from mrmap.protocol.se2 import between_s, compose_s, wrap_angle_s
+
+from .config import HectorConfig
+from .gating import RegistrationGate
+from .grid import TileStore
+from .hector import HectorMatcher, _match_levels, _scan_numbers
+from .matching import MatchResult, matcher_inputs
+
+# out[] slots of the kernel
+_OK, _X, _Y, _T, _SCORE, _CONVERGED, _ITERATIONS, _REGISTER, _RESCUED, _SLIDE_REFUSED = \
+    range(10)
+_N_OUT = 10
+
+
+class FusedStep(NamedTuple):
+    """pose (x [m], y [m], theta [rad]); register: the gate passed it; match: the result;
+    rescued / slide_refused: this scan's match came from a rescue retry / the slide check's
+    local refinement."""
+
+    pose: tuple[float, float, float]
+    register: bool
+    match: MatchResult
+    rescued: bool
+    slide_refused: bool
+
+
+class HectorTrackKernel:
+    """The fused step for one tracker: its HectorMatcher's resolved numbers and level arrays,
+    plus the slide / rescue / gate thresholds as plain numbers (resolved once)."""
+
+    def __init__(self, matcher: HectorMatcher, params: HectorConfig):
+        self._matcher = matcher
+        self._checks = (float(params.slide_check_distance), float(params.rescue_below_score),
+                        float(params.rescue_margin), float(params.rescue_max_shift),
+                        float(params.odometry_prior_stale_move))
+        self._rescue_angles = np.asarray(params.rescue_angles, dtype=np.float64).reshape(-1)
+        self._out = np.zeros(_N_OUT, dtype=np.float64)
+        self._scan_layout: tuple = (math.nan,) * 4  # the last scan's beam layout ...
+        self._scan_numbers: tuple = ()  # ... resolved for the kernel
+
+    def step(self, store: TileStore, scan: Scan, pose, previous, odom_prev, odom_now,
+             gate: RegistrationGate) -> FusedStep | None:
+        """One scan from `pose` (the last optimized pose), `previous` (the one before it),
+        the odometry poses at the last and this scan (None: no increment measured) and the
+        tracker's gate (read, not changed). None when the prediction is not finite: the
+        staged path then raises the error it raises."""
+        m = self._matcher
+        _gx, _gy, _gt, ranges = matcher_inputs(scan, pose, "match_hector")
+        indices, pools, origins, tile_size, cell_size = m._levels.of(store)
+        layout = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+        if layout != self._scan_layout:
+            self._scan_layout, self._scan_numbers = layout, _scan_numbers(scan)
+        stats = m.level_stats
+        if stats.shape[1] < len(indices):
+            stats = m.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
+        has_odom = odom_prev is not None and odom_now is not None
+        if not has_odom:
+            odom_prev = odom_now = (0.0, 0.0, 0.0)
+        last = gate.last_registered
+        has_last = last is not None
+        if not has_last:
+            last = (0.0, 0.0, 0.0)
+        cov = np.full((3, 3), np.inf)
+        out = self._out
+        _track_step(ranges, self._scan_numbers, m._numbers, indices, pools, origins, tile_size,
+                    cell_size, pose, previous, odom_prev, odom_now, has_odom,
+                    m._prior_weights, self._checks, self._rescue_angles, has_last, last,
+                    (gate.min_distance, gate.min_angle), stats, out, cov)
+        (ok, x, y, t, score, converged, iterations, register, rescued,
+         refused) = out.tolist()
+        if not ok:
+            return None
+        match = MatchResult((x, y, t), cov, score, converged != 0.0, int(iterations))
+        return FusedStep((x, y, t), register != 0.0, match, rescued != 0.0, refused != 0.0)
+
+
+@njit(cache=True)
+def _track_step(ranges, scan_numbers, numbers, indices, pools, origins, tile_size, cell_size,
+                pose, previous, odom_prev, odom_now, has_odom, prior_weights, checks,
+                rescue_angles, has_last, last, gate, level_stats, out, cov_out):
+    """See HectorTrackKernel.step: writes out[_OK.._SLIDE_REFUSED] and the match's
+    covariance [m^2, m*rad, rad^2] into cov_out. Poses (x [m], y [m], theta [rad])."""
+    slide_limit, rescue_below, rescue_margin, rescue_max_shift, stale_move = checks
+    min_distance, min_angle = gate
+    out[:] = 0.0
+    px, py, pt = pose
+    # PositionUpdate (Eq. 4): the odometry increment u_t (-) u_{t-1}, robot frame
+    if has_odom:
+        ix, iy, it = between_s(odom_prev[0], odom_prev[1], odom_prev[2], odom_now[0],
+                               odom_now[1], odom_now[2])
+    else:
+        ix = iy = it = 0.0
+    gx, gy, gt = compose_s(px, py, pt, ix, iy, it)
+    if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
+        return
+    # the odometry prior only toward a measured, fresh increment (RobotTracker._stale)
+    use_prior = has_odom
+    if has_odom and ix == 0.0 and iy == 0.0 and it == 0.0:
+        vx, vy, _vt = between_s(previous[0], previous[1], previous[2], px, py, pt)
+        if math.hypot(vx, vy) > stale_move:
+            use_prior = False
+    no_weights = (0.0, 0.0, 0.0, 0.0)
+    weights = prior_weights if use_prior else no_weights
+    anchor = (gx, gy, gt)
+    x, y, t, score, converged, steps, cov = _match_levels(
+        ranges, scan_numbers, numbers, indices, pools, origins, tile_size, cell_size, gx, gy,
+        gt, anchor, weights, level_stats)
+    # the slide check (RobotTracker._check_slide): a far match against the prediction
+    # refined on the finest level alone
+    if has_odom and slide_limit > 0.0 and math.hypot(x - gx, y - gy) > slide_limit:
+        lx, ly, lt, ls, lc, lsteps, lcov = _match_levels(
+            ranges, scan_numbers, numbers, indices[:1], pools[:1], origins[:1], tile_size,
+            cell_size, gx, gy, gt, anchor, weights, level_stats)
+        if ls >= score:
+            x, y, t, score, converged, steps, cov = lx, ly, lt, ls, lc, lsteps, lcov
+            out[_SLIDE_REFUSED] = 1.0
+    # the rescue of a poor match (RobotTracker._rescue): retries from turned guesses, the
+    # constant-velocity guess and the last pose; the best beating it by the margin wins
+    if score < rescue_below:
+        vx, vy, vt = between_s(previous[0], previous[1], previous[2], px, py, pt)
+        cvx, cvy, cvt = compose_s(px, py, pt, vx, vy, vt)
+        n_angles = rescue_angles.shape[0]
+        best_score = score
+        replaced = False
+        for k in range(n_angles + 2):
+            if k < n_angles:
+                cx, cy, ct = gx, gy, gt + rescue_angles[k]
+            elif k == n_angles:
+                cx, cy, ct = cvx, cvy, cvt
+            else:
+                cx, cy, ct = px, py, pt
+            retry_anchor = anchor if use_prior else (cx, cy, ct)
+            rx, ry, rt, rs, rc, rsteps, rcov = _match_levels(
+                ranges, scan_numbers, numbers, indices, pools, origins, tile_size, cell_size,
+                cx, cy, ct, retry_anchor, weights, level_stats)
+            slid = math.hypot(rx - cx, ry - cy)
+            if rs > best_score + rescue_margin and slid <= rescue_max_shift:
+                x, y, t, score, converged, steps, cov = rx, ry, rt, rs, rc, rsteps, rcov
+                best_score = rs
+                replaced = True
+        if replaced:
+            out[_RESCUED] = 1.0
+    # the gate (RegistrationGate.should_register)
+    register = True
+    if has_last and math.hypot(x - last[0], y - last[1]) < min_distance \
+            and abs(wrap_angle_s(t - last[2])) < min_angle:
+        register = False
+    out[_OK] = 1.0
+    out[_X] = x
+    out[_Y] = y
+    out[_T] = t
+    out[_SCORE] = score
+    out[_CONVERGED] = 1.0 if converged else 0.0
+    out[_ITERATIONS] = steps
+    out[_REGISTER] = 1.0 if register else 0.0
+    cov_out[:, :] = cov
