@@ -159,16 +159,35 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
                   gx, gy, gt, prior, prior_weights, level_stats):
     """The whole coarse-to-fine match (see match_hector); adds each level's cycle-counter
     ticks and steps to level_stats[0, lv], level_stats[1, lv]."""
+    points, n, work = _scan_work(ranges, scan_numbers)
+    cov = np.full((3, 3), np.inf)
+    x, y, t, score, converged, steps = _match_points(
+        points, n, work, numbers, indices, pools, origins, tile_size, resolution, gx, gy, gt,
+        prior, prior_weights, level_stats, cov)
+    return x, y, t, score, converged, steps, cov
+
+
+@njit(cache=True)
+def _scan_work(ranges, scan_numbers):
+    """(endpoints [n, 2] [m] robot frame, n, the Gauss-Newton scratch for n points): what
+    every match of one scan shares."""
     angle_min, angle_increment, range_min, range_limit = scan_numbers
-    (iterations_coarse, iterations_fine, max_angle_step, max_translation_step,
-     conv_translation, conv_angle, decimate_coarse, min_points) = numbers
     points = np.empty((ranges.shape[0], 2), dtype=np.float64)
     n = endpoints_kernel(ranges, angle_min, angle_increment, range_min, range_limit, points)
-    cov = np.full((3, 3), np.inf)
+    return points, n, _work_arrays(n)
+
+
+@njit(cache=True)
+def _match_points(points, n, work, numbers, indices, pools, origins, tile_size, resolution,
+                  gx, gy, gt, prior, prior_weights, level_stats, cov):
+    """_match_levels on a scan's endpoints points[:n] (see _scan_work) from the guess (gx,
+    gy, gt); writes the covariance into cov (left as it is when not computed); returns (x,
+    y, theta, score, converged, steps)."""
+    (iterations_coarse, iterations_fine, max_angle_step, max_translation_step,
+     conv_translation, conv_angle, decimate_coarse, min_points) = numbers
     if n < min_points:
-        return gx, gy, gt, 0.0, False, 0, cov
+        return gx, gy, gt, 0.0, False, 0
     shift = _log2_or_minus1(tile_size)
-    work = _work_arrays(n)
     hess = np.zeros(6)  # H00 H01 H02 H11 H12 H22 of the last evaluation, level-map units
     grad = np.zeros(3)
     prior_x, prior_y, prior_t = prior
@@ -246,7 +265,7 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
         level_stats[0, lv] += cycle_count() - level_start
         level_stats[1, lv] += total_steps - steps_before
     t = wrap_angle_s(t)
-    return x, y, t, score, converged, total_steps, cov
+    return x, y, t, score, converged, total_steps
 
 
 @njit(cache=True)

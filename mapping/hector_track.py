@@ -24,7 +24,7 @@ from mrmap.protocol.se2 import between_s, compose_s, wrap_angle_s
 from .config import HectorConfig
 from .gating import RegistrationGate
 from .grid import TileStore
-from .hector import HectorMatcher, _match_levels, _scan_numbers
+from .hector import HectorMatcher, _match_points, _scan_numbers, _scan_work
 from .matching import MatchResult, matcher_inputs
 
 # out[] slots of the kernel
@@ -81,7 +81,7 @@ class HectorTrackKernel:
         has_last = last is not None
         if not has_last:
             last = (0.0, 0.0, 0.0)
-        cov = np.full((3, 3), np.inf)
+        cov = np.empty((3, 3))  # the kernel fills it; a fresh one per step (callers keep it)
         out = self._out
         _track_step(ranges, self._scan_numbers, m._numbers, indices, pools, origins, tile_size,
                     cell_size, pose, previous, odom_prev, odom_now, has_odom,
@@ -123,17 +123,22 @@ def _track_step(ranges, scan_numbers, numbers, indices, pools, origins, tile_siz
     no_weights = (0.0, 0.0, 0.0, 0.0)
     weights = prior_weights if use_prior else no_weights
     anchor = (gx, gy, gt)
-    x, y, t, score, converged, steps, cov = _match_levels(
-        ranges, scan_numbers, numbers, indices, pools, origins, tile_size, cell_size, gx, gy,
-        gt, anchor, weights, level_stats)
+    points, n, work = _scan_work(ranges, scan_numbers)  # shared by every match below
+    cov_out[:, :] = np.inf
+    x, y, t, score, converged, steps = _match_points(
+        points, n, work, numbers, indices, pools, origins, tile_size, cell_size, gx, gy, gt,
+        anchor, weights, level_stats, cov_out)
+    cov_try = np.empty((3, 3))
     # the slide check (RobotTracker._check_slide): a far match against the prediction
     # refined on the finest level alone
     if has_odom and slide_limit > 0.0 and math.hypot(x - gx, y - gy) > slide_limit:
-        lx, ly, lt, ls, lc, lsteps, lcov = _match_levels(
-            ranges, scan_numbers, numbers, indices[:1], pools[:1], origins[:1], tile_size,
-            cell_size, gx, gy, gt, anchor, weights, level_stats)
+        cov_try[:, :] = np.inf
+        lx, ly, lt, ls, lc, lsteps = _match_points(
+            points, n, work, numbers, indices[:1], pools[:1], origins[:1], tile_size,
+            cell_size, gx, gy, gt, anchor, weights, level_stats, cov_try)
         if ls >= score:
-            x, y, t, score, converged, steps, cov = lx, ly, lt, ls, lc, lsteps, lcov
+            x, y, t, score, converged, steps = lx, ly, lt, ls, lc, lsteps
+            cov_out[:, :] = cov_try
             out[_SLIDE_REFUSED] = 1.0
     # the rescue of a poor match (RobotTracker._rescue): retries from turned guesses, the
     # constant-velocity guess and the last pose; the best beating it by the margin wins
@@ -151,12 +156,14 @@ def _track_step(ranges, scan_numbers, numbers, indices, pools, origins, tile_siz
             else:
                 cx, cy, ct = px, py, pt
             retry_anchor = anchor if use_prior else (cx, cy, ct)
-            rx, ry, rt, rs, rc, rsteps, rcov = _match_levels(
-                ranges, scan_numbers, numbers, indices, pools, origins, tile_size, cell_size,
-                cx, cy, ct, retry_anchor, weights, level_stats)
+            cov_try[:, :] = np.inf
+            rx, ry, rt, rs, rc, rsteps = _match_points(
+                points, n, work, numbers, indices, pools, origins, tile_size, cell_size, cx,
+                cy, ct, retry_anchor, weights, level_stats, cov_try)
             slid = math.hypot(rx - cx, ry - cy)
             if rs > best_score + rescue_margin and slid <= rescue_max_shift:
-                x, y, t, score, converged, steps, cov = rx, ry, rt, rs, rc, rsteps, rcov
+                x, y, t, score, converged, steps = rx, ry, rt, rs, rc, rsteps
+                cov_out[:, :] = cov_try
                 best_score = rs
                 replaced = True
         if replaced:
@@ -174,4 +181,3 @@ def _track_step(ranges, scan_numbers, numbers, indices, pools, origins, tile_siz
     out[_CONVERGED] = 1.0 if converged else 0.0
     out[_ITERATIONS] = steps
     out[_REGISTER] = 1.0 if register else 0.0
-    cov_out[:, :] = cov

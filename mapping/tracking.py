@@ -18,13 +18,11 @@ from mrmap.protocol.se2 import between, compose
 from .config import GatingConfig, GMappingConfig, HectorConfig
 from .errors import MappingError
 from .gating import RegistrationGate
-from .gmapping import match_gmapping
 from .grid import TileStore
 from .hector import HectorMatcher
 from .hector_track import HectorTrackKernel
 from .matching import MatcherKind, MatchResult
 from .motion import odometry_increment, predict_pose
-from .plicp import plicp
 from .scan_points import scan_endpoints
 
 
@@ -143,6 +141,8 @@ class RobotTracker:
         Hector: coarse to fine, then the slide check (a measured prediction only) and the
         rescue of a poor match; gMapping: hill climbing."""
         if self.matcher is not MatcherKind.HECTOR:
+            from .gmapping import match_gmapping  # here: a Hector process never loads it
+
             return match_gmapping(store, scan, prediction, self.gmapping)
         # the odometry prior pulls toward the prediction only when there is a measured
         # increment (wheel odometry or PLICP), never toward a constant-position guess
@@ -213,6 +213,8 @@ class RobotTracker:
             wheel = odometry_increment(self._odom, odom)
         g = self.gmapping
         if self.matcher is MatcherKind.GMAPPING and g.use_plicp and self._points is not None:
+            from .plicp import plicp  # here: a Hector process never loads it
+
             cur = self._scan_points(scan)
             icp, converged, inliers, _ = plicp(
                 self._points, cur, wheel or (0.0, 0.0, 0.0), g.plicp_max_iterations,
