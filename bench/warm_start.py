@@ -1,6 +1,6 @@
 """Warm start: process start to the first scan processed, with a warm numba cache (issue 19).
 
-    python3 -m bench.warm_start [--log intel] [--repeats 5]
+    python3 -m bench.warm_start [--log intel] [--repeats 5] [--compare DIR]
 
 Each repeat starts a fresh interpreter that imports the serial pipeline, streams the log's
 first laser record (protocol.carmen.iter_carmen), builds the map and one tracker and runs
@@ -11,7 +11,10 @@ cached kernels' loading). A second scan is timed too (the steady state, for scal
 CPU of reading the whole log (what `mrmap replay`, which loads the log first, adds before its
 first scan). One untimed run first, so the cache is warm. Wall times are reported but mean
 little on a shared machine. Target (issue 19): <= 1 s from process start to the first scan
-processed; `meets_target` compares the median CPU figure. The last line is one JSON object.
+processed; `meets_target` compares the median CPU figure. `--compare DIR` (another checkout,
+e.g. `git archive REV | tar -x -C DIR`, imported as `mrmap` through a symlink) runs the same
+child alternately with this code, repeat by repeat, and reports the median of the per-repeat
+ratios this / other. The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -66,10 +70,20 @@ print(time.process_time() - t)
 """
 
 
-def run_child(log: Path) -> dict:
+def import_path_for(code_dir: Path, tmp: Path) -> dict:
+    """The environment under which a child imports `mrmap` from code_dir (a checkout)."""
+    path = tmp / "import_other"
+    link = path / "mrmap"
+    if not link.exists():
+        path.mkdir(parents=True, exist_ok=True)
+        link.symlink_to(code_dir.resolve(), target_is_directory=True)
+    return dict(os.environ, PYTHONPATH=str(path))
+
+
+def run_child(log: Path, env: dict | None = None) -> dict:
     t0 = time.time()
     done = subprocess.run([sys.executable, "-c", CHILD, str(log)], capture_output=True,
-                          text=True, timeout=CHILD_TIMEOUT_S, check=False)
+                          text=True, timeout=CHILD_TIMEOUT_S, check=False, env=env)
     if done.returncode != 0:
         raise SystemExit(f"bench.warm_start: child failed:\n{done.stderr}")
     out = json.loads(done.stdout.strip().splitlines()[-1])
@@ -87,23 +101,47 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", choices=sorted(LOGS), default="intel")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--compare", type=Path, default=None, metavar="DIR",
+                    help="another checkout of the repository to time side by side")
     args = ap.parse_args(argv)
     log = DATASETS / LOGS[args.log]
     if not log.exists():
         raise SystemExit(f"bench.warm_start: {log} is missing (set MRMAP_DATASETS)")
-    run_child(log)  # warms the numba cache if it is not
-    runs = [run_child(log) for _ in range(max(1, args.repeats))]
-    median = {k: round(statistics.median(r[k] for r in runs), 3) for k in runs[0]}
+    if args.compare is not None and not (args.compare / "mapping" / "pipeline.py").exists():
+        raise SystemExit(f"bench.warm_start: {args.compare} is not a checkout of mrmap")
+    with tempfile.TemporaryDirectory() as tmp:
+        envs = {"this": None}
+        if args.compare is not None:
+            envs["other"] = import_path_for(args.compare, Path(tmp))
+        for env in envs.values():
+            run_child(log, env)  # warms the numba cache if it is not
+        runs = {key: [] for key in envs}
+        for rep in range(max(1, args.repeats)):
+            for key in (list(envs) if rep % 2 == 0 else list(envs)[::-1]):
+                runs[key].append(run_child(log, envs[key]))
+    median = {k: round(statistics.median(r[k] for r in runs["this"]), 3)
+              for k in runs["this"][0]}
     read = subprocess.run([sys.executable, "-c", READ_LOG, str(log)], capture_output=True,
                           text=True, timeout=CHILD_TIMEOUT_S, check=True)
     median["read_whole_log_s"] = round(float(read.stdout.strip()), 3)
+    n = len(runs["this"])
     for key, value in median.items():
-        print(f"{key:22s} {value:7.3f} s (median of {len(runs)})")
+        print(f"{key:22s} {value:7.3f} s (median of {n})")
     cpu = median["cpu_to_first_scan_s"]
     print(f"process start -> first scan processed: {cpu:.3f} CPU s (target {TARGET_S} s)")
-    print(json.dumps({"bench": "warm_start", "log": args.log, "repeats": len(runs),
-                      "median_s": median, "runs": runs, "target_s": TARGET_S,
-                      "meets_target": bool(cpu <= TARGET_S)}))
+    figures = {"bench": "warm_start", "log": args.log, "repeats": n, "median_s": median,
+               "runs": runs["this"], "target_s": TARGET_S, "meets_target": bool(cpu <= TARGET_S)}
+    if "other" in runs:
+        other = {k: round(statistics.median(r[k] for r in runs["other"]), 3)
+                 for k in runs["other"][0]}
+        ratio = round(statistics.median(
+            a["cpu_to_first_scan_s"] / b["cpu_to_first_scan_s"]
+            for a, b in zip(runs["this"], runs["other"], strict=True)), 3)
+        print(f"other ({args.compare}): {other['cpu_to_first_scan_s']:.3f} CPU s; "
+              f"this / other {ratio}")
+        figures.update({"compare": str(args.compare), "other_median_s": other,
+                        "ratio_median": ratio})
+    print(json.dumps(figures))
     return 0
 
 
