@@ -41,7 +41,8 @@ class RobotTracker:
     fused_hector: a Hector scan after the first goes through one compiled call
     (mapping.hector_track, the same computation) instead of the staged methods below; False
     (a class or instance attribute) runs the staged path, what the stage profile times and
-    what tests that patch the matcher need.
+    what tests that patch the matcher need. A subclass overriding a staged method
+    (position_update, optimize, _increment) must set it False, or its override is skipped.
 
     initial_pose: the known pose of the first scan (map frame). use_odometry: seed each
     match with x_{t-1} (+) (u_t (-) u_{t-1}) (the paper's improvement) instead of x_{t-1}
@@ -49,6 +50,8 @@ class RobotTracker:
     PLICP supplies the increment when there is no wheel odometry, or replaces the wheel
     increment when the two disagree by more than plicp_disagree_* (a slip).
     """
+
+    fused_hector = True
 
     def __init__(self, initial_pose, matcher: MatcherKind = MatcherKind.HECTOR,
                  use_odometry: bool = True, hector: HectorConfig | None = None,
@@ -79,8 +82,6 @@ class RobotTracker:
         self._previous = pose  # the pose before the last step (the rescue's velocity guess)
         self._hector = HectorMatcher(self.hector)
         self._fused = HectorTrackKernel(self._hector, self.hector)
-
-    fused_hector = True
 
     def step(self, store: TileStore, scan: Scan, odom_pose=None,
              match: bool = True) -> TrackStep:

@@ -122,3 +122,27 @@ def test_intel_fused_and_staged_give_the_same_trajectory_and_map():
     for la, lb in zip(a.store.levels, b.store.levels, strict=True):
         assert la.n == lb.n and np.array_equal(la.index, lb.index)
         assert np.array_equal(la.logodds[: la.n], lb.logodds[: lb.n])
+
+
+def test_the_fused_path_runs_without_the_python_matcher(monkeypatch):
+    """The equivalence above compares two paths, not one path with itself: a fused tracker
+    never calls HectorMatcher.match, a staged one does for every matched scan."""
+    from mrmap.mapping.hector import HectorMatcher
+
+    calls = []
+    real_match = HectorMatcher.match
+
+    def counted(self, *args, **kwargs):
+        calls.append(1)
+        return real_match(self, *args, **kwargs)
+
+    monkeypatch.setattr(HectorMatcher, "match", counted)
+    store = paint_store()
+    truth = _trajectory(5)
+    fused, staged, steps = _track_both(store, truth, truth, matcher=MatcherKind.HECTOR,
+                                       use_odometry=True)
+    assert len(calls) >= len(truth) - 1  # all of them the staged tracker's
+    calls.clear()
+    for t in truth:
+        fused.step(store, raycast(t), t)
+    assert calls == []
