@@ -30,6 +30,8 @@ _INDEX_MARGIN = 4  # tiles of slack added around the index bbox when it grows
 # the largest tile index of a level (entries of its int32 bbox index: 256 MiB); a map that
 # would need more is refused (MappingError), since a far-off pose must fail, not swap or die
 MAX_INDEX_ENTRIES = 1 << 26
+# up to this many tiles per `ensure` call are created in scalar steps (see _ensure_scalar)
+_SCALAR_ENSURE = 64
 
 
 class LevelGrid:
@@ -74,6 +76,8 @@ class LevelGrid:
         if txs.size == 0:
             return np.zeros(0, dtype=np.int64)
         self._grow_index(int(txs.min()), int(tys.min()), int(txs.max()), int(tys.max()))
+        if txs.size <= _SCALAR_ENSURE:
+            return self._ensure_scalar(txs.tolist(), tys.tolist())
         slots = self.index[tys - self.ty0, txs - self.tx0].astype(np.int64)
         missing = np.flatnonzero(slots < 0)
         if missing.size:
@@ -83,6 +87,17 @@ class LevelGrid:
             for k in np.sort(first):
                 self._create(int(keys[k, 0]), int(keys[k, 1]))
             slots = self.index[tys - self.ty0, txs - self.tx0].astype(np.int64)
+        return slots
+
+    def _ensure_scalar(self, txs: list, tys: list) -> np.ndarray:
+        """`ensure`'s creation in scalar steps, the index already grown: the same tiles in
+        the same first-seen order (RegisterScan asks for a few tiles at a time, where the
+        array work, np.unique above all, cost ~0.3 ms a call: 4 % of an intel replay)."""
+        slots = np.empty(len(txs), dtype=np.int64)
+        index, tx0, ty0 = self.index, self.tx0, self.ty0
+        for k, (tx, ty) in enumerate(zip(txs, tys, strict=True)):
+            s = int(index[ty - ty0, tx - tx0])
+            slots[k] = s if s >= 0 else self._create(tx, ty)
         return slots
 
     def ensure_one(self, tx: int, ty: int) -> int:

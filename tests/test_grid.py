@@ -149,3 +149,23 @@ def test_ensure_one_creates_tiles_as_ensure_does():
     assert sorted(single.tiles()) == sorted(batch.tiles())
     for tx, ty in coords:
         assert single.slot(tx, ty) == batch.slot(tx, ty) >= 0
+
+
+def test_ensure_in_scalar_steps_makes_the_same_tiles_as_the_array_path(monkeypatch):
+    """A few tiles per call are created in scalar steps (speed): the same slots, in the same
+    first-seen order, the same index, as the array path gives them."""
+    import mrmap.mapping.grid as grid_module
+    from mrmap.mapping.grid import LevelGrid
+
+    rng = np.random.default_rng(3)
+    calls = [(rng.integers(-6, 6, k), rng.integers(-6, 6, k)) for k in rng.integers(1, 40, 30)]
+    grids = {}
+    for path, limit in (("scalar", 64), ("array", 0)):
+        monkeypatch.setattr(grid_module, "_SCALAR_ENSURE", limit)
+        g = LevelGrid(64, 0.05, capacity=8)
+        grids[path] = (g, [g.ensure(txs, tys) for txs, tys in calls])
+    (a, slots_a), (b, slots_b) = grids["scalar"], grids["array"]
+    assert all(np.array_equal(x, y) and x.dtype == y.dtype for x, y in zip(slots_a, slots_b,
+                                                                          strict=True))
+    assert a.n == b.n and np.array_equal(a.coords[: a.n], b.coords[: b.n])
+    assert (a.tx0, a.ty0) == (b.tx0, b.ty0) and np.array_equal(a.index, b.index)
