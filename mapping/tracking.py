@@ -18,12 +18,11 @@ from mrmap.protocol.se2 import between, compose
 from .config import GatingConfig, GMappingConfig, HectorConfig
 from .errors import MappingError
 from .gating import RegistrationGate
-from .gmapping import match_gmapping
 from .grid import TileStore
 from .hector import HectorMatcher
+from .hector_track import HectorTrackKernel
 from .matching import MatcherKind, MatchResult
 from .motion import odometry_increment, predict_pose
-from .plicp import plicp
 from .scan_points import scan_endpoints
 
 
@@ -39,12 +38,20 @@ class TrackStep(NamedTuple):
 class RobotTracker:
     """Tracks one robot against a (shared) map.
 
+    fused_hector: a Hector scan after the first goes through one compiled call
+    (mapping.hector_track, the same computation) instead of the staged methods below; False
+    (a class or instance attribute) runs the staged path, what the stage profile times and
+    what tests that patch the matcher need. A subclass overriding a staged method
+    (position_update, optimize, _increment) must set it False, or its override is skipped.
+
     initial_pose: the known pose of the first scan (map frame). use_odometry: seed each
     match with x_{t-1} (+) (u_t (-) u_{t-1}) (the paper's improvement) instead of x_{t-1}
     (the original Hector). With the gMapping matcher and gmapping.use_plicp, scan-to-scan
     PLICP supplies the increment when there is no wheel odometry, or replaces the wheel
     increment when the two disagree by more than plicp_disagree_* (a slip).
     """
+
+    fused_hector = True
 
     def __init__(self, initial_pose, matcher: MatcherKind = MatcherKind.HECTOR,
                  use_odometry: bool = True, hector: HectorConfig | None = None,
@@ -74,6 +81,7 @@ class RobotTracker:
         self.slides_refused = 0  # far matches a local refinement beat (slide_check_distance)
         self._previous = pose  # the pose before the last step (the rescue's velocity guess)
         self._hector = HectorMatcher(self.hector)
+        self._fused = HectorTrackKernel(self._hector, self.hector)
 
     def step(self, store: TileStore, scan: Scan, odom_pose=None,
              match: bool = True) -> TrackStep:
@@ -91,6 +99,12 @@ class RobotTracker:
                 return TrackStep(self.pose, self.gate.should_register(self.pose), None)
             # a guessed initial pose: the first scan is matched from it
             increment, measured = (0.0, 0.0, 0.0), False
+        elif match and self.fused_hector and self.matcher is MatcherKind.HECTOR \
+                and type(self.gate) is RegistrationGate:
+            step = self._fused_step(store, scan, odom)
+            if step is not None:
+                return step
+            increment, measured = self._increment(scan, odom)
         else:
             increment, measured = self._increment(scan, odom)
         prediction = self.position_update(increment)  # Eq. 4
@@ -100,6 +114,23 @@ class RobotTracker:
         self.pose = prediction if result is None else result.pose
         self._remember(scan, odom)
         return TrackStep(self.pose, self.gate.should_register(self.pose), result)
+
+    def _fused_step(self, store: TileStore, scan: Scan, odom) -> TrackStep | None:
+        """step() for a Hector scan after the first in one compiled call; None when the
+        prediction is not finite (the staged path then raises its error)."""
+        odom_prev = self._odom if self.use_odometry and odom is not None else None
+        fused = self._fused.step(store, scan, self.pose, self._previous, odom_prev, odom,
+                                 self.gate)
+        if fused is None:
+            return None
+        self.rescued += fused.rescued
+        self.slides_refused += fused.slide_refused
+        self._previous = self.pose
+        self.pose = fused.pose
+        self._odom = odom
+        if fused.register:
+            self.gate.last_registered = fused.pose
+        return TrackStep(fused.pose, fused.register, fused.match)
 
     def position_update(self, increment) -> tuple[float, float, float]:
         """PositionUpdate (Eq. 4): the last pose moved by the robot-frame increment."""
@@ -111,6 +142,8 @@ class RobotTracker:
         Hector: coarse to fine, then the slide check (a measured prediction only) and the
         rescue of a poor match; gMapping: hill climbing."""
         if self.matcher is not MatcherKind.HECTOR:
+            from .gmapping import match_gmapping  # here: a Hector process never loads it
+
             return match_gmapping(store, scan, prediction, self.gmapping)
         # the odometry prior pulls toward the prediction only when there is a measured
         # increment (wheel odometry or PLICP), never toward a constant-position guess
@@ -181,6 +214,8 @@ class RobotTracker:
             wheel = odometry_increment(self._odom, odom)
         g = self.gmapping
         if self.matcher is MatcherKind.GMAPPING and g.use_plicp and self._points is not None:
+            from .plicp import plicp  # here: a Hector process never loads it
+
             cur = self._scan_points(scan)
             icp, converged, inliers, _ = plicp(
                 self._points, cur, wheel or (0.0, 0.0, 0.0), g.plicp_max_iterations,
