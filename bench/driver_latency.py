@@ -1,16 +1,20 @@
 """Latency of a robot driver's stream through the distributed system, a ROS 2 robot on
-rmw_zenoh against mrmap's own msgpack driver, side by side in one run:
+rmw_zenoh against mrmap's own msgpack driver, side by side in one run (one fleet after the
+other), or one fleet alone:
 
-    python3 -m bench.latency --source ros2 [--duration 30] [--robots 3]
+    python3 -m bench.latency --source ros2 [--duration 30] [--robots 3] [--fleets ros2,zenoh]
 
-Per source, runs `mrmap center` (with --ros2 for the ROS 2 run: the bridge publishes /map,
+Per fleet, runs `mrmap center` (with --ros2 for the ROS 2 fleet: the bridge publishes /map,
 poses and TF while it is measured), N `mrmap sim-robot` drivers (own body, 40 Hz, paced;
 --ros2: LaserScan + Odometry CDR on rmw_zenoh keys with attachments) and N `mrmap agent`
-(--source ros2 / zenoh). Latency per scan: the driver's put (the rmw_zenoh attachment's
-source timestamp; the msgpack driver: the scan's arrival, so the ROS 2 figure includes the
-link and the CDR decoding, the msgpack one does not) -> registered -> its ack and tiles
-back at the agent. Reports p50 / p99 per source, their ratio, the target (p99 <= 25 ms) and
-the load average; one JSON line last. Measures only.
+(--source ros2 / zenoh). Latency per registered scan, both fleets from the same start: the
+driver's put (the rmw_zenoh attachment's source timestamp; the msgpack driver's Zenoh
+timestamp of the put) -> registered -> its ack and tiles back at the agent. Per stage (each
+robot's p50 / p99, the worst robot shown): link (put -> the agent's callback), decode,
+to_agent (put -> the agent loop has the frame), capture_to_put (put -> the registration
+sent: includes matching), ack_rtt (registration sent -> its ack). Reports p50 / p99 per
+fleet, their ratio, the target (p99 <= 25 ms) and the load average; one JSON line last.
+Measures only.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 SOURCES = ("ros2", "zenoh")
+STAGES = ("link", "decode", "to_agent")  # the source's stages_ms (robot_agent.stage_times)
 TARGET_P99_MS = 25.0
 
 
@@ -93,25 +98,55 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path) 
             "p50_ms": float(np.percentile(samples, 50)) if samples.size else None,
             "p99_ms": float(np.percentile(samples, 99)) if samples.size else None,
             "scans": {rid: s["scans"] for rid, s in summaries.items()},
-            "registered": {rid: s["acked"] for rid, s in summaries.items()}}
+            "registered": {rid: s["acked"] for rid, s in summaries.items()},
+            "stages_ms": stage_table(summaries),
+            "extrapolated": sum(s["source"].get("extrapolated", 0)
+                                for s in summaries.values()),
+            "unpaired": sum(s["source"].get("unpaired", 0) for s in summaries.values())}
+
+
+def stage_table(summaries: dict) -> dict:
+    """{stage: {"p50": median of the robots' p50, "p99": the worst robot's p99}} [ms]."""
+    per_stage: dict[str, list[dict]] = {}
+    for s in summaries.values():
+        for stage in STAGES:
+            got = s["source"].get("stages_ms", {}).get(stage)
+            if got:
+                per_stage.setdefault(stage, []).append(got)
+        for stage in ("capture_to_put_ms", "ack_rtt_ms"):
+            if s.get(stage, {}).get("n"):
+                per_stage.setdefault(stage.removesuffix("_ms"), []).append(s[stage])
+    return {stage: {"p50": round(float(np.median([r["p50"] for r in rows])), 3),
+                    "p99": round(max(r["p99"] for r in rows), 3)}
+            for stage, rows in per_stage.items()}
 
 
 def main(args) -> int:
     import tempfile
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_driver_latency_"))
-    rows = {}
-    for source in SOURCES:
+    fleets = [f.strip() for f in str(getattr(args, "fleets", ",".join(SOURCES))).split(",")
+              if f.strip()]
+    unknown = sorted(set(fleets) - set(SOURCES))
+    if unknown or not fleets:
+        print(f"bench.latency: --fleets {args.fleets!r}: give ros2, zenoh or ros2,zenoh")
+        return 2
+    rows, loads = {}, {}
+    for source in fleets:
         rows[source] = run_source(source, args.robots, args.duration, args.seed, out / source)
+        loads[source] = round(os.getloadavg()[0], 2)
         r = rows[source]
         print(f"{source:6s} p50 {r['p50_ms']:.2f} ms  p99 {r['p99_ms']:.2f} ms  "
-              f"({r['samples']} scans)")
-    ros2, own = rows["ros2"], rows["zenoh"]
-    ratio = ros2["p99_ms"] / own["p99_ms"] if own["p99_ms"] else None
-    print(json.dumps({"bench": "latency", "source": "ros2", "robots": args.robots,
-                      "rate_hz": 40, "rows": rows, "p99_ratio_ros2_to_msgpack": ratio,
-                      "target_p99_ms": TARGET_P99_MS,
-                      "meets_target": ros2["p99_ms"] is not None
-                      and ros2["p99_ms"] <= TARGET_P99_MS,
-                      "load_avg_1min": os.getloadavg()[0], "out": str(out)}))
+              f"({r['samples']} scans, load {loads[source]})")
+        for stage, v in r["stages_ms"].items():
+            print(f"    {stage:15s} p50 {v['p50']:8.3f} ms  p99 {v['p99']:8.3f} ms")
+    ros2, own = rows.get("ros2"), rows.get("zenoh")
+    ratio = ros2["p99_ms"] / own["p99_ms"] if ros2 and own and own["p99_ms"] else None
+    print(json.dumps({"bench": "latency", "source": "ros2", "fleets": fleets,
+                      "robots": args.robots, "rate_hz": 40, "rows": rows,
+                      "p99_ratio_ros2_to_msgpack": ratio, "target_p99_ms": TARGET_P99_MS,
+                      "meets_target": {f: r["p99_ms"] is not None
+                                       and r["p99_ms"] <= TARGET_P99_MS
+                                       for f, r in rows.items()},
+                      "load_avg_1min_after": loads, "out": str(out)}))
     return 0

@@ -2,6 +2,7 @@
 by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms].
 
     python3 -m bench.latency [--duration 30] [--robots 3] [--fast] [--source sim|ros2]
+        [--fleets ros2,zenoh]
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
 office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
@@ -38,6 +39,9 @@ def main(argv=None) -> int:
                    help="sim: agents simulating their robots (default); ros2: ROS 2 drivers "
                         "on rmw_zenoh against msgpack drivers, side by side "
                         "(bench/driver_latency.py)")
+    p.add_argument("--fleets", default="ros2,zenoh",
+                   help="with --source ros2: the driver fleets to run, one after the other "
+                        "(ros2, zenoh or both: ros2,zenoh, the default, gives their ratio)")
     args = p.parse_args(argv)
     if args.source == "ros2":
         if not __package__:  # run as a file: `bench` lives in the repository root

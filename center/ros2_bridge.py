@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import zenoh
+import zenoh.ext
 
 from mrmap.mapping.grid import to_occupancy_int8
 from mrmap.protocol import keys
@@ -62,14 +63,25 @@ class RosPublisher:
         self.gid = rz.entity_gid(self.token_key)
         self._ts = node.typestore
         self._seq = 0
+        # as rmw_zenoh's PublisherData::make: reliability from the QoS, congestion DROP
+        # (BLOCK only for reliable keep-all); transient-local: an advanced publisher with a
+        # cache of `depth` samples, detectable, and (reliable) sporadic heartbeats so a
+        # subscriber notices a missed last sample
+        reliable = qos.reliability is rz.Reliability.RELIABLE
+        options = {"reliability": zenoh.Reliability.RELIABLE if reliable
+                   else zenoh.Reliability.BEST_EFFORT,
+                   "congestion_control": zenoh.CongestionControl.BLOCK
+                   if reliable and qos.history is rz.History.KEEP_ALL
+                   else zenoh.CongestionControl.DROP}
         if qos.durability is rz.Durability.TRANSIENT_LOCAL:
-            import zenoh.ext
-
+            miss = zenoh.ext.MissDetectionConfig(
+                heartbeat=None, sporadic_heartbeat=rz.MISS_DETECTION_HEARTBEAT_S) \
+                if reliable else None
             self._pub = zenoh.ext.declare_advanced_publisher(
                 session, self.key, cache=zenoh.ext.CacheConfig(max_samples=qos.depth),
-                publisher_detection=True)
+                publisher_detection=True, sample_miss_detection=miss, **options)
         else:
-            self._pub = session.declare_publisher(self.key)
+            self._pub = session.declare_publisher(self.key, **options)
         self._token = session.liveliness().declare_token(self.token_key)
 
     def publish(self, msg) -> None:
@@ -121,6 +133,15 @@ def occupancy_of_tiles(tiles: dict[tuple[int, int], np.ndarray], tile_size: int
                        ) -> tuple[np.ndarray, tuple[int, int]]:
     """int8 [rows = y, cols = x] of the level-0 tiles ((tx, ty) -> log-odds) over their
     bounding box, -1 where no tile is; and the box's first cell (i0, j0)."""
+    return grid_of_blocks({k: trinary(to_occupancy_int8(v)) for k, v in tiles.items()},
+                          tile_size)
+
+
+def grid_of_blocks(blocks: dict[tuple[int, int], np.ndarray], tile_size: int
+                   ) -> tuple[np.ndarray, tuple[int, int]]:
+    """int8 [rows = y, cols = x] of trinary tile blocks ((tx, ty) -> int8 [tile, tile]) over
+    their bounding box, -1 where no tile is; and the box's first cell (i0, j0)."""
+    tiles = blocks
     txs = [t[0] for t in tiles]
     tys = [t[1] for t in tiles]
     tx0, ty0 = min(txs), min(tys)
@@ -128,8 +149,41 @@ def occupancy_of_tiles(tiles: dict[tuple[int, int], np.ndarray], tile_size: int
     grid = np.full((h, w), -1, dtype=np.int8)
     for (tx, ty), data in tiles.items():
         r, c = (ty - ty0) * tile_size, (tx - tx0) * tile_size
-        grid[r:r + tile_size, c:c + tile_size] = trinary(to_occupancy_int8(data))
+        grid[r:r + tile_size, c:c + tile_size] = data
     return grid, (tx0 * tile_size, ty0 * tile_size)
+
+
+class TrinaryMap:
+    """The newest version of each finest tile and its trinary block (-1 / 0 / 100), each
+    block converted once per change, when a map is asked for. Why: converting the whole
+    map at every /map took 17 ms of the center's GIL for 120 tiles, beside the writer."""
+
+    def __init__(self, tile_size: int):
+        self.tile_size = int(tile_size)
+        self._tiles: dict[tuple[int, int], tuple[int, np.ndarray]] = {}  # -> (version, lo)
+        self._blocks: dict[tuple[int, int], np.ndarray] = {}
+        self._dirty: set[tuple[int, int]] = set()
+        self.converted = 0  # blocks converted so far
+
+    def __bool__(self) -> bool:
+        return bool(self._tiles)
+
+    def update(self, tx: int, ty: int, version: int, logodds: np.ndarray) -> bool:
+        """A tile's log-odds at `version`; False when an equal or newer one is held."""
+        old = self._tiles.get((tx, ty))
+        if old is not None and version <= old[0]:
+            return False
+        self._tiles[(tx, ty)] = (version, logodds)
+        self._dirty.add((tx, ty))
+        return True
+
+    def grid(self) -> tuple[np.ndarray, tuple[int, int]]:
+        """grid_of_blocks of every tile (the changed ones converted now)."""
+        for key in self._dirty:
+            self._blocks[key] = trinary(to_occupancy_int8(self._tiles[key][1]))
+        self.converted += len(self._dirty)
+        self._dirty.clear()
+        return grid_of_blocks(self._blocks, self.tile_size)
 
 
 class Ros2Bridge:
@@ -141,8 +195,8 @@ class Ros2Bridge:
         self._session, self.config = session, config
         self.resolution, self.tile_size = float(resolution), int(tile_size)
         self._lock = threading.Lock()
-        self._tiles: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
-        self._new_tiles: list[bytes] = []
+        self._map = TrinaryMap(tile_size)
+        self._new_tiles: dict[str, bytes] = {}  # key -> newest payload: one decode per key
         self._new_poses: list[bytes] = []
         self._wake = threading.Event()
         self.maps_sent = 0
@@ -157,10 +211,15 @@ class Ros2Bridge:
         self._ts = ts
         self._subs = [
             session.declare_subscriber(keys.tile_wildcard_key(config.fleet, 0),
-                                       lambda s: self._store(self._new_tiles, s)),
+                                       self._store_tile),
             session.declare_subscriber(keys.robots_wildcard_key(config.fleet,
                                                                 keys.KeyKind.POSE),
                                        lambda s: self._store(self._new_poses, s))]
+
+    def _store_tile(self, sample: zenoh.Sample) -> None:  # Zenoh thread: store only
+        with self._lock:
+            self._new_tiles[str(sample.key_expr)] = sample.payload.to_bytes()
+        self._wake.set()
 
     def _store(self, inbox: list, sample: zenoh.Sample) -> None:  # Zenoh thread: store only
         with self._lock:
@@ -173,7 +232,8 @@ class Ros2Bridge:
                                        timeout=timeout_s):
             if reply.ok is not None:
                 with self._lock:
-                    self._new_tiles.append(reply.ok.payload.to_bytes())
+                    self._new_tiles.setdefault(str(reply.ok.key_expr),
+                                               reply.ok.payload.to_bytes())
 
     def run(self, stop: threading.Event) -> None:
         last_map, changed = 0.0, False
@@ -181,14 +241,14 @@ class Ros2Bridge:
             self._wake.wait(0.1)
             self._wake.clear()
             with self._lock:
-                tiles, poses = self._new_tiles, self._new_poses
-                self._new_tiles, self._new_poses = [], []
+                tiles, poses = list(self._new_tiles.values()), self._new_poses
+                self._new_tiles, self._new_poses = {}, []
             try:
                 changed |= self._install(tiles)
                 for payload in poses:
                     self._publish_pose(payload)
                 now = time.monotonic()
-                if self._tiles and ((changed and now - last_map >= MAP_MIN_PERIOD_S)
+                if self._map and ((changed and now - last_map >= MAP_MIN_PERIOD_S)
                                     or now - last_map >= MAP_MAX_PERIOD_S):
                     self.publish_map()
                     last_map, changed = now, False
@@ -205,15 +265,11 @@ class Ros2Bridge:
                 continue
             if not isinstance(msg, Tile) or msg.level != 0:
                 continue
-            old = self._tiles.get((msg.tx, msg.ty))
-            if old is None or msg.version > old[0]:
-                self._tiles[(msg.tx, msg.ty)] = (msg.version, msg.data)
-                changed = True
+            changed |= self._map.update(msg.tx, msg.ty, msg.version, msg.data)
         return changed
 
     def publish_map(self) -> None:
-        cells, (i0, j0) = occupancy_of_tiles({k: v[1] for k, v in self._tiles.items()},
-                                             self.tile_size)
+        cells, (i0, j0) = self._map.grid()
         stamp = time.time()
         origin = (i0 * self.resolution, j0 * self.resolution, 0.0)
         self._map_pub.publish(rm.occupancy_grid_msg(self._ts, stamp, self.resolution,

@@ -43,11 +43,17 @@ class Ros2Talker:
 
 def run_ros2_driver(conf_json5: str, source, robot_id: str, domain: int, stop) -> int:
     """Every frame of `source` (a SimSource) as ROS 2 samples in namespace /<robot_id>, until
-    it is finished or `stop` is set; returns the number of scans published."""
+    it is finished or `stop` is set; returns the number of scans published. A client whose
+    router is not up yet waits for it, saying so once (protocol.session_wait), as the other
+    clients do; NoRouterError when it does not come."""
     import zenoh
 
+    from mrmap.protocol.session_wait import connect_endpoints, open_waiting
+
     published = 0
-    with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+    zconf = zenoh.Config.from_json5(conf_json5)
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:
         talker = Ros2Talker(session, f"/{robot_id}", domain)
         try:
             for frame in frames_until(source, stop):

@@ -33,6 +33,9 @@ ADMIN_SPACE = "@ros2_lv"
 ATTACHMENT_SIZE = 33
 GID_SIZE = 16
 DEFAULT_DEPTH = 42  # rmw_zenoh's default history depth (a depth of 0 means it too)
+# [s] a reliable transient-local publisher's sporadic heartbeat (rmw_zenoh's
+# SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD, 500 ms): lets a subscriber detect a missed sample
+MISS_DETECTION_HEARTBEAT_S = 0.5
 
 
 class Reliability(IntEnum):  # rmw_qos_reliability_policy_e

@@ -66,6 +66,7 @@ class AgentResult:
     resumed_from: list | None = None  # the center's last registered pose, when resumed
     latency_ms: list[float] = field(default_factory=list)  # capture -> ack (tiles back) [ms]
     ack_rtt_ms: list[float] = field(default_factory=list)  # registration sent -> its ack [ms]
+    capture_to_put_ms: list[float] = field(default_factory=list)  # capture -> sent [ms]
     replica_at_first_match: dict = field(default_factory=dict)
     replica: dict = field(default_factory=dict)  # MapReplica.counts() at the end
     collector: dict = field(default_factory=dict)  # CollectorPauses.summary()
@@ -91,6 +92,7 @@ class AgentResult:
                 "latency_ms": {"p50": p50, "p99": p99, "n": int(lat.size)},
                 "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
                 "ack_rtt_ms": _percentiles(self.ack_rtt_ms),
+                "capture_to_put_ms": _percentiles(self.capture_to_put_ms),
                 "replica_at_first_match": self.replica_at_first_match,
                 "replica": self.replica, "collector": self.collector,
                 "center_tiles_at_start": self.center_tiles_at_start,
@@ -377,6 +379,7 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
         result.held_for_center = sender.held_for_center
         result.latency_ms = sender.latency_ms
         result.ack_rtt_ms = sender.ack_rtt_ms
+        result.capture_to_put_ms = sender.capture_to_put_ms
         result.resent = outbox.resent
         result.outbox_dropped = outbox.dropped
         result.outbox_pending = len(outbox)

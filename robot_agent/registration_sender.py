@@ -135,6 +135,7 @@ class RegistrationSender:
         self.held_for_center = 0
         self.latency_ms: list[float] = []
         self.ack_rtt_ms: list[float] = []
+        self.capture_to_put_ms: list[float] = []  # capture -> this registration's put [ms]
 
     def __len__(self) -> int:
         """Registrations not yet acknowledged (this boot's and earlier boots')."""
@@ -150,7 +151,9 @@ class RegistrationSender:
         if self._records is not None:
             self._records.record(reg)
         payload = encode(reg)
-        self._sent_at[reg.seq] = (captured_at, time.time())
+        put_at = time.time()
+        self._sent_at[reg.seq] = (captured_at, put_at)
+        self.capture_to_put_ms.append((put_at - captured_at) * 1e3)
         self.created_count += 1
         if self._acks.center_present and not self._acks.center_back.is_set():
             self._link.put(payload)

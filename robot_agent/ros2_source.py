@@ -1,9 +1,13 @@
 """Ros2Source: a ROS 2 robot's sensor_msgs/LaserScan and nav_msgs/Odometry, read straight off
-rmw_zenoh's keys (protocol.rmw_zenoh; CDR decoded by rosbags), with no ROS installed.
+rmw_zenoh's keys (protocol.rmw_zenoh; little-endian CDR read by protocol.ros_cdr, anything
+else by rosbags), with no ROS installed.
 
 It pairs scans with odometry as ZenohRawSource does (each scan takes the odometry at its
-stamp, interpolated); only the decoding differs, and a frame's capture time is the
-publisher's source timestamp from the attachment (same host, or clocks in sync). The agent
+stamp, interpolated), except that a scan up to ODOM_EXTRAPOLATE_S past the newest odometry
+takes it extrapolated instead of waiting for the next sample (a ROS base publishes odometry
+at its own rate: waiting cost up to one odometry period). A frame's capture time is the
+publisher's source timestamp from the attachment when plausible (same host, or clocks in
+sync; stage_times.put_time), else its arrival. The agent
 shows up in the ROS graph as node ``/<namespace>/mrmap_agent_<robot>`` with one
 subscription token per topic. A laser mounted off the base (`RosConfig.laser_offset`) is
 the scans' mount: the agent then maps the laser's frame (sources.sensor_frame), as the bag
@@ -19,6 +23,7 @@ import time
 import numpy as np
 
 from mrmap.protocol import rmw_zenoh as rz
+from mrmap.protocol import ros_cdr
 from mrmap.protocol import ros_messages as rm
 from mrmap.protocol.errors import ProtocolError
 from mrmap.protocol.messages import Odometry, Pose2, Scan
@@ -33,16 +38,45 @@ DEFAULT_SCAN_TOPIC = "scan"
 DEFAULT_ODOM_TOPIC = "odom"
 
 
+def no_hits_at_range_max(ranges: np.ndarray, range_max: float) -> np.ndarray:
+    """float32 ranges [m] with NaN / +inf / beyond range_max -> range_max (no hit) and
+    negative -> 0, changed in place when the array is writable (else on a copy)."""
+    ranges = np.asarray(ranges, dtype=np.float32)
+    if not ranges.flags.writeable:
+        ranges = ranges.copy()
+    rmax = np.float32(range_max)
+    np.fmin(ranges, rmax, out=ranges)  # fmin takes the number over a NaN: a no-hit too
+    return np.maximum(ranges, np.float32(0.0), out=ranges)
+
+
 def scan_of_laser_scan(msg, mount: Pose2 | None = None) -> Scan:
-    """A Scan of a decoded LaserScan: NaN / +inf / beyond range_max -> no-hit (range_max);
-    mount: the laser's pose on the base [m, m, rad] (None: at the base)."""
-    ranges = np.asarray(msg.ranges, dtype=np.float32)
-    rmax = np.float32(msg.range_max)
-    ranges = np.where(np.isnan(ranges) | (ranges > rmax), rmax, ranges)
-    ranges = np.where(ranges < 0.0, np.float32(0.0), ranges).astype(np.float32)
-    return Scan(stamp_of(msg.header), float(msg.angle_min), float(msg.angle_increment),
+    """A Scan of a decoded LaserScan (a rosbags message or ros_cdr.LaserScanFields):
+    NaN / +inf / beyond range_max -> no-hit (range_max); mount: the laser's pose on the
+    base [m, m, rad] (None: at the base)."""
+    stamp = msg.stamp if isinstance(msg, ros_cdr.LaserScanFields) else stamp_of(msg.header)
+    ranges = no_hits_at_range_max(msg.ranges, msg.range_max)
+    return Scan(stamp, float(msg.angle_min), float(msg.angle_increment),
                 float(msg.range_min), float(msg.range_max), ranges,
                 tuple(float(v) for v in mount) if mount is not None else (0.0, 0.0, 0.0))
+
+
+def laser_scan_of_cdr(typestore, payload, mount: Pose2 | None = None) -> Scan:
+    """A Scan of LaserScan CDR bytes (ros_cdr for little endian, rosbags otherwise)."""
+    fields = ros_cdr.decode_laser_scan(payload)
+    if fields is None:
+        fields = typestore.deserialize_cdr(bytes(payload), rm.LASER_SCAN_TYPE)
+    return scan_of_laser_scan(fields, mount)
+
+
+def odometry_pose_of_cdr(typestore, payload) -> tuple[float, Pose2]:
+    """(stamp [s], planar pose) of Odometry CDR bytes (ros_cdr, or rosbags for big endian)."""
+    got = ros_cdr.decode_odometry_pose(payload)
+    if got is not None:
+        return got
+    msg = typestore.deserialize_cdr(bytes(payload), rm.ODOMETRY_TYPE)
+    p = msg.pose.pose
+    return stamp_of(msg.header), (float(p.position.x), float(p.position.y),
+                                  yaw_of(p.orientation))
 
 
 def source_time(sample) -> float | None:
@@ -59,6 +93,8 @@ def source_time(sample) -> float | None:
 
 class Ros2Source(ZenohRawSource):
     """Frames from a ROS 2 robot over rmw_zenoh; the agent calls `subscribe(session)`."""
+
+    ODOM_EXTRAPOLATE_S = 0.05  # [s] covers one period of a base's odometry down to 20 Hz
 
     def __init__(self, ros: RosConfig, robot_id: str = "r0", idle_timeout_s: float = 0.0):
         super().__init__(robot_id, idle_timeout_s=idle_timeout_s)
@@ -100,25 +136,24 @@ class Ros2Source(ZenohRawSource):
         return out
 
     # Zenoh threads: decode + enqueue only
-    def on_laser_scan(self, payload: bytes, at: float | None = None) -> None:
+    def on_laser_scan(self, payload, at: float | None = None) -> None:
+        """payload: LaserScan CDR; at: the publisher's put [s, Unix time] (None: unknown)."""
+        received = time.time()
         try:
-            scan = scan_of_laser_scan(self._ts.deserialize_cdr(payload, rm.LASER_SCAN_TYPE),
-                                      self._mount)
+            scan = laser_scan_of_cdr(self._ts, payload, self._mount)
         except Exception as e:  # noqa: BLE001 - any malformed CDR is refused, not raised
             self._refuse("LaserScan", e)
             return
-        self._inbox.put(("scan", scan, time.time() if at is None else at))
+        self._queue("scan", scan, at, received)
 
-    def on_ros_odometry(self, payload: bytes, at: float | None = None) -> None:
+    def on_ros_odometry(self, payload, at: float | None = None) -> None:
+        received = time.time()
         try:
-            msg = self._ts.deserialize_cdr(payload, rm.ODOMETRY_TYPE)
-            p = msg.pose.pose
-            pose = (float(p.position.x), float(p.position.y), yaw_of(p.orientation))
+            stamp, pose = odometry_pose_of_cdr(self._ts, payload)
         except Exception as e:  # noqa: BLE001 - any malformed CDR is refused, not raised
             self._refuse("Odometry", e)
             return
-        self._inbox.put(("odom", Odometry(self.robot_id, stamp_of(msg.header), pose),
-                         time.time() if at is None else at))
+        self._queue("odom", Odometry(self.robot_id, stamp, pose), at, received)
 
     def _refuse(self, what: str, e: Exception) -> None:
         self.refused += 1

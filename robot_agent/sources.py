@@ -9,7 +9,9 @@
   a paced source captured, dropped (the agent was too late for it) and handed over late.
 * ZenohRawSource: raw `robot/<id>/raw/scan` and `raw/odom` topics from a driver; the
   callbacks only decode and enqueue, pairing happens in the consumer (each scan takes the
-  odometry at its stamp, interpolated).
+  odometry at its stamp, interpolated). A frame's capture time is the driver's put (the
+  sample's Zenoh timestamp, when the driver stamps it and the clocks agree), else its
+  arrival; `stats()["stages_ms"]` says where the time went (robot_agent.stage_times).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from mrmap.protocol.messages import Odometry, Pose2, PoseStamped, Scan
 from mrmap.protocol.se2 import wrap
 
 from .errors import AgentError
+from .stage_times import StageTimes, put_time
 
 log = logging.getLogger("mrmap.agent")
 
@@ -293,6 +296,22 @@ class StampedPoses:
         """No pose at or after `stamp` yet (it may still come)."""
         return not self._poses or self._poses[-1][0] < stamp
 
+    def extrapolated(self, stamp: float, max_ahead_s: float) -> Pose2 | None:
+        """The pose at `stamp` up to max_ahead_s [s] after the newest, at the velocity of
+        the newest two (None: fewer than two, or too far ahead). Why: a driver's odometry
+        runs at its own rate, and waiting for the sample after a scan costs up to one
+        odometry period of latency; over a period the velocity hardly changes."""
+        poses = self._poses
+        if len(poses) < 2:
+            return None
+        (t0, p0), (t1, p1) = poses[-2], poses[-1]
+        ahead = stamp - t1
+        if ahead < 0.0 or ahead > max_ahead_s or t1 <= t0:
+            return None
+        a = ahead / (t1 - t0)
+        return (p1[0] + a * (p1[0] - p0[0]), p1[1] + a * (p1[1] - p0[1]),
+                wrap(p1[2] + a * wrap(p1[2] - p0[2])))
+
     def at(self, stamp: float) -> Pose2 | None:
         """The pose at `stamp`, or None if it is not between the oldest and newest kept."""
         poses = self._poses
@@ -318,9 +337,12 @@ class ZenohRawSource:
     beside a 40 Hz lidar: the latest odometry was up to 20 ms off the scan), and Zenoh keeps
     the order within a key, not across keys (the fault topology's first frame came before
     its truth). A scan waits up to PAIR_WAIT_S for odometry at or after its stamp, then takes
-    the newest (counted as `unpaired`); a scan older than all kept odometry is discarded."""
+    the newest (counted as `unpaired`); a scan older than all kept odometry is discarded.
+    With ODOM_EXTRAPOLATE_S > 0 a scan up to that far past the newest odometry does not
+    wait: it takes the odometry extrapolated to its stamp (counted as `extrapolated`)."""
 
     PAIR_WAIT_S = 0.1
+    ODOM_EXTRAPOLATE_S = 0.0  # [s] 0: wait for the odometry after the scan (msgpack drivers)
     publishes_truth = False  # the driver publishes its own
     odometry_survives_restart = True  # the driver runs on across an agent restart
     start_pose = None  # unknown: the agent must be given --initial-pose
@@ -336,6 +358,8 @@ class ZenohRawSource:
         self._last_frame: float | None = None  # monotonic time of the last frame
         self.refused = 0
         self.unpaired = 0  # scans that took the newest odometry, not their stamp's
+        self.extrapolated = 0  # scans that took the odometry extrapolated to their stamp
+        self.stages = StageTimes()
         self.finished = False
 
     def warm_up_scan(self) -> None:
@@ -343,16 +367,18 @@ class ZenohRawSource:
 
     def subscribe(self, session, fleet: str, robot_id: str) -> list:
         """The driver's raw scan, odometry and truth keys of this robot."""
-        return [session.declare_subscriber(keys.raw_scan_key(fleet, robot_id),
-                                           lambda s: self.on_scan(s.payload.to_bytes())),
+        return [session.declare_subscriber(
+                    keys.raw_scan_key(fleet, robot_id),
+                    lambda s: self.on_scan(s.payload.to_bytes(), sample_put_time(s))),
                 session.declare_subscriber(keys.raw_odom_key(fleet, robot_id),
                                            lambda s: self.on_odom(s.payload.to_bytes())),
                 session.declare_subscriber(keys.truth_key(fleet, robot_id),
                                            lambda s: self.on_truth(s.payload.to_bytes()))]
 
     # Zenoh threads: decode + enqueue only
-    def on_scan(self, payload: bytes) -> None:
-        self._enqueue(payload, Scan, "scan")
+    def on_scan(self, payload: bytes, put_at: float | None = None) -> None:
+        """put_at: the driver's put [s, Unix time] (None: unknown, the arrival counts)."""
+        self._enqueue(payload, Scan, "scan", put_at)
 
     def on_odom(self, payload: bytes) -> None:
         self._enqueue(payload, Odometry, "odom")
@@ -360,7 +386,8 @@ class ZenohRawSource:
     def on_truth(self, payload: bytes) -> None:
         self._enqueue(payload, PoseStamped, "truth")
 
-    def _enqueue(self, payload: bytes, cls, what: str) -> None:
+    def _enqueue(self, payload: bytes, cls, what: str, put_at: float | None = None) -> None:
+        received = time.time()
         try:
             msg = decode(payload, expected_type=cls)
         except DecodeError as e:
@@ -372,7 +399,16 @@ class ZenohRawSource:
             log.warning("refused raw %s: robot_id %r on %s's key", what, msg.robot_id,
                         self.robot_id)
             return
-        self._inbox.put((what, msg, time.time()))
+        self._queue(what, msg, put_at, received)
+
+    def _queue(self, what: str, msg, put_at: float | None, received: float) -> None:
+        """Hand a decoded message to the consumer; a scan's stages are recorded."""
+        at = put_time(put_at, received)
+        if what == "scan":
+            if at != received:
+                self.stages.add("link", received - at)
+            self.stages.add("decode", time.time() - received)
+        self._inbox.put((what, msg, at))
 
     def next_frame(self, timeout_s: float = 0.1) -> Frame | None:
         deadline = time.monotonic() + timeout_s
@@ -380,6 +416,7 @@ class ZenohRawSource:
             frame = self._paired()
             if frame is not None:
                 self._last_frame = time.monotonic()
+                self.stages.add("to_agent", time.time() - frame.captured_at)
                 return frame
             now = time.monotonic()
             if now >= deadline:  # also while samples keep coming: the caller checks its stop
@@ -409,8 +446,11 @@ class ZenohRawSource:
             scan, at, since = self._waiting[0]
             stamp = float(scan.stamp)
             odom, truth = self._odom.at(stamp), self._truth.at(stamp)
-            early = self._odom.ahead(stamp) or (truth is None and self._truth
-                                                and self._truth.ahead(stamp))
+            if odom is None and self.ODOM_EXTRAPOLATE_S > 0:
+                odom = self._odom.extrapolated(stamp, self.ODOM_EXTRAPOLATE_S)
+                self.extrapolated += odom is not None
+            early = odom is None and self._odom.ahead(stamp) or (
+                truth is None and self._truth and self._truth.ahead(stamp))
             if early and time.monotonic() - since < self.PAIR_WAIT_S:
                 return None
             self._waiting.popleft()
@@ -425,10 +465,18 @@ class ZenohRawSource:
         return None
 
     def stats(self) -> dict:
-        return {"unpaired": self.unpaired, "refused": self.refused}
+        return {"unpaired": self.unpaired, "refused": self.refused,
+                "extrapolated": self.extrapolated, "stages_ms": self.stages.summary()}
 
     def close(self) -> None:
         pass
+
+
+def sample_put_time(sample) -> float | None:
+    """The Zenoh timestamp of a sample [s, Unix time] (the publisher's put when it stamps
+    its samples; None: unstamped)."""
+    ts = sample.timestamp
+    return None if ts is None else ts.get_time().timestamp()
 
 
 def frames_until(source, stop):

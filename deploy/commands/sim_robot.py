@@ -61,7 +61,9 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
             # and waits for them less often this way)
             odom_pub.put(encode(Odometry(robot_id, frame.stamp, frame.odom_pose)))
             truth_pub.put(encode(PoseStamped(robot_id, frame.stamp, frame.true_pose)))
-            scan_pub.put(encode(frame.scan))
+            # stamped at the put: the agent measures its latency from here, as from a
+            # ROS 2 driver's attachment (robot_agent.stage_times)
+            scan_pub.put(encode(frame.scan), timestamp=session.new_timestamp())
             published += 1
     return published
 
