@@ -31,7 +31,9 @@ STAGES = ("link", "decode", "to_agent")  # the source's stages_ms (robot_agent.s
 TARGET_P99_MS = 25.0
 
 
-def run_source(source: str, robots: int, duration: float, seed: int, out: Path) -> dict:
+def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
+               bridge: bool | None = None) -> dict:
+    """One fleet's run; bridge: the center runs --ros2 (None: for the ROS 2 fleet only)."""
     import zenoh
 
     from mrmap.deploy.demo_options import DemoOptions
@@ -61,10 +63,11 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path) 
     endpoint = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
     children = ChildProcesses(out / "logs")
     ros2 = source == "ros2"
+    bridge = ros2 if bridge is None else bridge
     with supervised(children):
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             watch = FleetWatch(session)
-            children.start("center", center_argv(center_toml, port) + (["--ros2"] if ros2
+            children.start("center", center_argv(center_toml, port) + (["--ros2"] if bridge
                                                                        else []))
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
@@ -94,7 +97,7 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path) 
     summaries = load_agent_summaries(out / "agents", [s.robot_id for s in specs])
     samples = np.concatenate([np.asarray(s["latency_samples_ms"], dtype=np.float64)
                               for s in summaries.values()])
-    return {"source": source, "samples": int(samples.size),
+    return {"source": source, "center_ros2_bridge": bridge, "samples": int(samples.size),
             "p50_ms": float(np.percentile(samples, 50)) if samples.size else None,
             "p99_ms": float(np.percentile(samples, 99)) if samples.size else None,
             "scans": {rid: s["scans"] for rid, s in summaries.items()},
@@ -133,7 +136,10 @@ def main(args) -> int:
         return 2
     rows, loads = {}, {}
     for source in fleets:
-        rows[source] = run_source(source, args.robots, args.duration, args.seed, out / source)
+        bridge = {"fleet": None, "both": True, "none": False}[getattr(args, "ros2_bridge",
+                                                                      "fleet")]
+        rows[source] = run_source(source, args.robots, args.duration, args.seed, out / source,
+                                  bridge)
         loads[source] = round(os.getloadavg()[0], 2)
         r = rows[source]
         print(f"{source:6s} p50 {r['p50_ms']:.2f} ms  p99 {r['p99_ms']:.2f} ms  "

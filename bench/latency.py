@@ -42,6 +42,9 @@ def main(argv=None) -> int:
     p.add_argument("--fleets", default="ros2,zenoh",
                    help="with --source ros2: the driver fleets to run, one after the other "
                         "(ros2, zenoh or both: ros2,zenoh, the default, gives their ratio)")
+    p.add_argument("--ros2-bridge", choices=("fleet", "both", "none"), default="fleet",
+                   help="with --source ros2: whose center runs --ros2 (the ROS 2 bridge): the "
+                        "ROS 2 fleet's (default), both fleets' or none (isolates its cost)")
     args = p.parse_args(argv)
     if args.source == "ros2":
         if not __package__:  # run as a file: `bench` lives in the repository root

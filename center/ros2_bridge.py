@@ -5,7 +5,8 @@
   thresholds of the saved map.pgm) and ``/map_metadata`` nav_msgs/MapMetaData, published
   when the map changed (at most MAP_MIN_PERIOD_S apart) and at least every MAP_MAX_PERIOD_S;
   /map is transient-local (a late RViz gets the last one from the publisher's cache);
-* ``/<robot>/pose`` geometry_msgs/PoseStamped (frame ``map``), every optimized pose;
+* ``/<robot>/pose`` geometry_msgs/PoseStamped (frame ``map``), every optimized pose (when
+  the bridge falls behind, each robot's newest);
 * ``/tf`` tf2_msgs/TFMessage ``map`` -> ``<robot>/base_link``, with each pose.
 
 The bridge only listens to the fleet's own keys (finest tiles, robot poses) like any other
@@ -197,7 +198,9 @@ class Ros2Bridge:
         self._lock = threading.Lock()
         self._map = TrinaryMap(tile_size)
         self._new_tiles: dict[str, bytes] = {}  # key -> newest payload: one decode per key
-        self._new_poses: list[bytes] = []
+        # key -> newest payload: a bridge that fell behind publishes each robot's newest
+        # pose, not a backlog of old ones
+        self._new_poses: dict[str, bytes] = {}
         self._wake = threading.Event()
         self.maps_sent = 0
         self._node = RosNode(session, config.domain, NODE_NAME, rm.ros2_typestore())
@@ -216,14 +219,12 @@ class Ros2Bridge:
                                                                 keys.KeyKind.POSE),
                                        lambda s: self._store(self._new_poses, s))]
 
-    def _store_tile(self, sample: zenoh.Sample) -> None:  # Zenoh thread: store only
-        with self._lock:
-            self._new_tiles[str(sample.key_expr)] = sample.payload.to_bytes()
-        self._wake.set()
+    def _store_tile(self, sample: zenoh.Sample) -> None:
+        self._store(self._new_tiles, sample)
 
-    def _store(self, inbox: list, sample: zenoh.Sample) -> None:  # Zenoh thread: store only
+    def _store(self, inbox: dict, sample: zenoh.Sample) -> None:  # Zenoh thread: store only
         with self._lock:
-            inbox.append(sample.payload.to_bytes())
+            inbox[str(sample.key_expr)] = sample.payload.to_bytes()
         self._wake.set()
 
     def ask_for_map(self, timeout_s: float = 5.0) -> None:
@@ -241,8 +242,8 @@ class Ros2Bridge:
             self._wake.wait(0.1)
             self._wake.clear()
             with self._lock:
-                tiles, poses = list(self._new_tiles.values()), self._new_poses
-                self._new_tiles, self._new_poses = {}, []
+                tiles, poses = list(self._new_tiles.values()), list(self._new_poses.values())
+                self._new_tiles, self._new_poses = {}, {}
             try:
                 changed |= self._install(tiles)
                 for payload in poses:
