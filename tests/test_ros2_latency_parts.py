@@ -207,3 +207,65 @@ def test_ros2_driver_without_router_waits_then_publishes(caplog):
     assert result.get("n") == 80
     assert len(got) > 20  # it published to the router that came
     assert caplog.text.count("no router answers") == 1
+
+
+def test_the_bridge_process_connects_where_the_center_does():
+    import json
+
+    from mrmap.center.ros2_bridge_process import bridge_conf
+    from mrmap.protocol.endpoints import zenoh_config_json
+
+    joined = json.loads(bridge_conf(zenoh_config_json(
+        "peer", connect=["tcp/127.0.0.1:7447"], listen=["tcp/127.0.0.1:0"])))
+    assert joined["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert joined["listen"]["endpoints"] == [] and joined["mode"] == "peer"
+    alone = json.loads(bridge_conf(zenoh_config_json("peer", listen=["tcp/0.0.0.0:7447"])))
+    assert alone["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert bridge_conf(zenoh_config_json("peer", listen=["tcp/127.0.0.1:0"])) is None
+    assert bridge_conf("{mode: 'peer', /* json5 */}") is None  # stays in the center
+
+
+@pytest.mark.integration  # a child process and Zenoh sessions on loopback
+def test_the_bridge_process_publishes_map_and_stops_with_its_pipe():
+    import os
+
+    import zenoh
+
+    from mrmap.center.ros2_bridge import Ros2BridgeConfig
+    from mrmap.center.ros2_bridge_process import start_ros2_bridge_process
+    from mrmap.deploy.distributed import free_port
+    from mrmap.protocol import keys
+    from mrmap.protocol import rmw_zenoh as rz
+    from mrmap.protocol.codec import encode
+    from mrmap.protocol.endpoints import zenoh_config_json
+    from mrmap.protocol.messages import Tile
+
+    port = free_port()
+    listen = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
+    center_like = zenoh_config_json("peer", connect=[f"tcp/127.0.0.1:{port}"],
+                                    listen=["tcp/127.0.0.1:0"])
+    lo = np.full((64, 64), 3.0, dtype=np.float32)  # occupied
+    tile = encode(Tile(0, 1, -1, 1, lo))
+    map_key = rz.topic_key(0, "/map", rm.OCCUPANCY_GRID_TYPE,
+                           rz.type_hash(TS, rm.OCCUPANCY_GRID_TYPE))
+    grids = []
+    with zenoh.open(zenoh.Config.from_json5(listen)) as session:
+        sub = session.declare_subscriber(map_key, lambda s: grids.append(
+            TS.deserialize_cdr(s.payload.to_bytes(), rm.OCCUPANCY_GRID_TYPE)))
+        close = start_ros2_bridge_process(center_like, Ros2BridgeConfig(), 0.05, 64)
+        assert close is not None
+        try:
+            deadline = time.monotonic() + 60
+            while not grids and time.monotonic() < deadline:
+                session.put(keys.tile_key("default", 0, 1, -1), tile)
+                time.sleep(0.3)
+        finally:
+            close()
+        sub.undeclare()
+    assert grids, "no /map from the bridge process"
+    grid = grids[-1]
+    assert (grid.info.width, grid.info.height) == (64, 64)
+    assert grid.info.origin.position.x == pytest.approx(64 * 0.05)
+    assert set(np.asarray(grid.data).tolist()) == {100}
+    with pytest.raises(ProcessLookupError):  # gone once its pipe closed (reaped by close)
+        os.kill(close.pid, 0)

@@ -45,14 +45,19 @@ def _center_conf(args: argparse.Namespace) -> str:
     return default_port_conf(args)
 
 
-def _ros2_bridge(args: argparse.Namespace, config):
+def _ros2_bridge(args: argparse.Namespace, config, conf: str):
+    """The bridge in a process of its own (center/ros2_bridge_process.py), or in the center's
+    when its config cannot be shared (a user's json5)."""
     if not args.ros2:
         return None
     from mrmap.center.ros2_bridge import Ros2BridgeConfig, start_ros2_bridge
+    from mrmap.center.ros2_bridge_process import start_ros2_bridge_process
 
     bridge = Ros2BridgeConfig(fleet=config.fleet, domain=args.ros_domain)
-    return lambda session: start_ros2_bridge(session, bridge, config.grid.resolution,
-                                             config.grid.tile_size)
+    grid = config.grid
+    return lambda session: (
+        start_ros2_bridge_process(conf, bridge, grid.resolution, grid.tile_size)
+        or start_ros2_bridge(session, bridge, grid.resolution, grid.tile_size))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
                 return 2
             records = RegistrationRecords(applied_path(config.out_dir))
         stop = stop_on_signals()
-        result = run_center(conf, config, stop, records, on_session=_ros2_bridge(args, config))
+        result = run_center(conf, config, stop, records, on_session=_ros2_bridge(args, config,
+                                                                          conf))
     except MrmapError as e:
         print(f"mrmap center: {e}", file=sys.stderr)
         return 2
