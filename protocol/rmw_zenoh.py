@@ -16,6 +16,10 @@ mrmap meets ROS 2 nodes with no ROS installed. Pure functions (no transport here
   <node>/<topic>/<type>/<hash>/<qos>``, names mangled ('/' -> '%', empty -> '%');
 * an entity's GID is the XXH3-128 hash of its liveliness key expression (low 64 bits then
   high 64 bits, little-endian), as rmw_zenoh derives it;
+* publishers as rmw_zenoh declares them: Zenoh reliability from the QoS, congestion control
+  drop (block only for reliable keep-all); transient-local: an advanced publisher with a
+  cache of `depth` samples and publisher detection, plus (reliable) sporadic heartbeats
+  every MISS_DETECTION_HEARTBEAT_S for sample-miss detection;
 * QoS in a token: ``<reliability>:<durability>:<history>,<depth>:<deadline s>,<ns>:
   <lifespan s>,<ns>:<liveliness>,<lease s>,<ns>`` with rmw's enum numbers, each field equal
   to rmw_zenoh's default (reliable, volatile, keep-last 42, infinite, automatic) left empty.
