@@ -13,7 +13,9 @@ timestamp of the put) -> registered -> its ack and tiles back at the agent. Per 
 robot's p50 / p99, the worst robot shown): link (put -> the agent's callback), decode,
 to_agent (put -> the agent loop has the frame), capture_to_put (put -> the registration
 sent: includes matching), ack_rtt (registration sent -> its ack). Reports p50 / p99 per
-fleet, their ratio, the target (p99 <= 25 ms) and the load average; one JSON line last.
+fleet, their ratio, the target (p99 <= 25 ms), scans dropped for a newer one (--drop-late,
+default one scan period: an agent behind real time skips to the newest) and the load
+average; one JSON line last.
 Measures only.
 """
 
@@ -32,7 +34,7 @@ TARGET_P99_MS = 25.0
 
 
 def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
-               bridge: bool | None = None) -> dict:
+               bridge: bool | None = None, drop_late_s: float = 0.0) -> dict:
     """One fleet's run; bridge: the center runs --ros2 (None: for the ROS 2 fleet only)."""
     import zenoh
 
@@ -75,7 +77,8 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
                 x, y, th = spec.start_pose
                 argv = cli_argv("agent", "--robot", spec.robot_id, "--source", source,
                                 "--initial-pose", f"{x!r},{y!r},{th!r}", "--idle-exit", "3",
-                                "--out", str(out / "agents"), *endpoint)
+                                "--out", str(out / "agents"), "--drop-late",
+                                str(drop_late_s), *endpoint)
                 if ros2:
                     argv += ["--ros-namespace", f"/{spec.robot_id}"]
                 children.start(f"agent_{spec.robot_id}", argv)
@@ -105,7 +108,8 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
             "stages_ms": stage_table(summaries),
             "extrapolated": sum(s["source"].get("extrapolated", 0)
                                 for s in summaries.values()),
-            "unpaired": sum(s["source"].get("unpaired", 0) for s in summaries.values())}
+            "unpaired": sum(s["source"].get("unpaired", 0) for s in summaries.values()),
+            "dropped": {rid: s["source"].get("dropped", 0) for rid, s in summaries.items()}}
 
 
 def stage_table(summaries: dict) -> dict:
@@ -139,7 +143,7 @@ def main(args) -> int:
         bridge = {"fleet": None, "both": True, "none": False}[getattr(args, "ros2_bridge",
                                                                       "fleet")]
         rows[source] = run_source(source, args.robots, args.duration, args.seed, out / source,
-                                  bridge)
+                                  bridge, getattr(args, "drop_late", 0.0))
         loads[source] = round(os.getloadavg()[0], 2)
         r = rows[source]
         print(f"{source:6s} p50 {r['p50_ms']:.2f} ms  p99 {r['p99_ms']:.2f} ms  "

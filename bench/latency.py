@@ -45,6 +45,9 @@ def main(argv=None) -> int:
     p.add_argument("--ros2-bridge", choices=("fleet", "both", "none"), default="fleet",
                    help="with --source ros2: whose center runs --ros2 (the ROS 2 bridge): the "
                         "ROS 2 fleet's (default), both fleets' or none (isolates its cost)")
+    p.add_argument("--drop-late", type=float, default=0.025, metavar="S",
+                   help="with --source ros2: the agents' --drop-late (default one scan "
+                        "period; 0: every scan, however late)")
     args = p.parse_args(argv)
     if args.source == "ros2":
         if not __package__:  # run as a file: `bench` lives in the repository root

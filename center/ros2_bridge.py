@@ -27,7 +27,7 @@ import zenoh
 import zenoh.ext
 
 from mrmap.mapping.grid import to_occupancy_int8
-from mrmap.protocol import keys
+from mrmap.protocol import keys, ros_cdr
 from mrmap.protocol import rmw_zenoh as rz
 from mrmap.protocol import ros_messages as rm
 from mrmap.protocol.codec import decode
@@ -237,22 +237,28 @@ class Ros2Bridge:
                                                reply.ok.payload.to_bytes())
 
     def run(self, stop: threading.Event) -> None:
-        last_map, changed = 0.0, False
+        last_map = 0.0
+        pending: dict[str, bytes] = {}  # tile key -> newest payload not yet decoded
         while not stop.is_set():
             self._wake.wait(0.1)
             self._wake.clear()
             with self._lock:
-                tiles, poses = list(self._new_tiles.values()), list(self._new_poses.values())
+                tiles, poses = self._new_tiles, list(self._new_poses.values())
                 self._new_tiles, self._new_poses = {}, {}
+            pending.update(tiles)
             try:
-                changed |= self._install(tiles)
                 for payload in poses:
                     self._publish_pose(payload)
                 now = time.monotonic()
-                if self._map and ((changed and now - last_map >= MAP_MIN_PERIOD_S)
-                                    or now - last_map >= MAP_MAX_PERIOD_S):
-                    self.publish_map()
-                    last_map, changed = now, False
+                # tiles are decoded only when a map is due: each once however often it
+                # changed in between (the center sends a finest tile up to 20 times a second)
+                if (pending and now - last_map >= MAP_MIN_PERIOD_S) or \
+                        now - last_map >= MAP_MAX_PERIOD_S:
+                    self._install(list(pending.values()))
+                    pending.clear()
+                    if self._map:
+                        self.publish_map()
+                    last_map = now
             except zenoh.ZError as e:  # a publisher's failure costs that sample, not the bridge
                 log.warning("ros2 bridge: %s", e)
 
@@ -293,9 +299,10 @@ class Ros2Bridge:
                                rm.POSE_STAMPED_TYPE, rz.DEFAULT_QOS)
             self._pose_pubs[msg.robot_id] = pub
         frame = self.config.map_frame
-        pub.publish(rm.pose_stamped_msg(self._ts, msg.stamp, msg.pose, frame))
-        self._tf_pub.publish(rm.tf_message(self._ts, [rm.transform_stamped_msg(
-            self._ts, msg.stamp, frame, f"{msg.robot_id}/base_link", msg.pose)]))
+        # CDR written directly (ros_cdr; byte for byte what rosbags writes): per pose
+        pub.put_raw(ros_cdr.encode_pose_stamped(msg.stamp, frame, msg.pose))
+        self._tf_pub.put_raw(ros_cdr.encode_tf_message(
+            [(msg.stamp, frame, f"{msg.robot_id}/base_link", msg.pose)]))
 
     def close(self) -> None:
         for s in self._subs:

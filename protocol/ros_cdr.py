@@ -1,8 +1,9 @@
-"""The two ROS 2 messages an agent reads at 40 Hz, decoded straight from their CDR bytes:
-sensor_msgs/LaserScan (its ranges a float32 view on the payload, one copy) and
-nav_msgs/Odometry (the planar pose only). Why: rosbags' generic deserializer builds a
-message object per field (20-30 us a message plus the conversion to mrmap's types); these
-read the fixed layout directly.
+"""The ROS 2 messages of the live path, read or written straight as CDR bytes: the two an
+agent reads at 40 Hz, sensor_msgs/LaserScan (its ranges a float32 view on the payload, one
+copy) and nav_msgs/Odometry (the planar pose only), and the two the bridge writes with every
+pose, geometry_msgs/PoseStamped and tf2_msgs/TFMessage. Why: rosbags' generic (de)serializer
+builds a message object per field (20-45 us a message plus the conversion to mrmap's
+types); these use the fixed layout directly.
 
 CDR as ROS 2 writes it (XCDR1, "plain CDR"): a 4-byte encapsulation header (0x00 0x01:
 little endian), then each primitive aligned to its own size relative to the byte after the
@@ -109,3 +110,62 @@ def decode_odometry_pose(payload) -> tuple[float, tuple[float, float, float]] | 
     x, y, _z, qx, qy, qz, qw = _POSE.unpack_from(body, offset)
     yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
     return stamp, (x, y, yaw)
+
+
+def _sec_nanosec(stamp: float) -> tuple[int, int]:
+    """A stamp [s] as builtin_interfaces/Time (as ros_messages.ros_time rounds it)."""
+    sec = math.floor(stamp)
+    ns = int(round((stamp - sec) * 1e9))
+    if ns >= 1_000_000_000:
+        sec, ns = sec + 1, ns - 1_000_000_000
+    return int(sec), ns
+
+
+class _Writer:
+    """Plain little-endian CDR after the encapsulation header, aligned as CDR aligns."""
+
+    def __init__(self):
+        self.body = bytearray()
+
+    def align(self, size: int) -> None:
+        self.body.extend(b"\x00" * (_align(len(self.body), size) - len(self.body)))
+
+    def stamp(self, stamp: float) -> None:
+        self.align(4)
+        self.body.extend(_STAMP.pack(*_sec_nanosec(stamp)))
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b"\x00"
+        self.align(4)
+        self.body.extend(_UINT32.pack(len(data)))
+        self.body.extend(data)
+
+    def pose(self, x: float, y: float, yaw: float) -> None:
+        """Point (x, y, 0) then the quaternion of `yaw` about z, as float64s."""
+        self.align(8)
+        self.body.extend(_POSE.pack(x, y, 0.0, 0.0, 0.0, math.sin(yaw / 2.0),
+                                    math.cos(yaw / 2.0)))
+
+    def payload(self) -> bytes:
+        return CDR_LE + b"\x00\x00" + bytes(self.body)
+
+
+def encode_pose_stamped(stamp: float, frame_id: str, pose) -> bytes:
+    """geometry_msgs/msg/PoseStamped CDR of a planar pose (x [m], y [m], yaw [rad])."""
+    w = _Writer()
+    w.stamp(stamp)
+    w.string(frame_id)
+    w.pose(float(pose[0]), float(pose[1]), float(pose[2]))
+    return w.payload()
+
+
+def encode_tf_message(transforms: list[tuple[float, str, str, tuple]]) -> bytes:
+    """tf2_msgs/msg/TFMessage CDR of planar transforms (stamp [s], parent, child, pose)."""
+    w = _Writer()
+    w.body.extend(_UINT32.pack(len(transforms)))
+    for stamp, parent, child, pose in transforms:
+        w.stamp(stamp)
+        w.string(parent)
+        w.string(child)
+        w.pose(float(pose[0]), float(pose[1]), float(pose[2]))
+    return w.payload()

@@ -287,8 +287,10 @@ def _make_source(config: AgentConfig) -> Source:
     if config.source is SourceKind.ROS2:
         from .ros2_source import Ros2Source
 
-        return Ros2Source(config.ros, config.robot_id, idle_timeout_s=config.idle_exit_s)
-    return ZenohRawSource(config.robot_id, idle_timeout_s=config.idle_exit_s)
+        return Ros2Source(config.ros, config.robot_id, idle_timeout_s=config.idle_exit_s,
+                          drop_late_s=config.drop_late_s)
+    return ZenohRawSource(config.robot_id, idle_timeout_s=config.idle_exit_s,
+                          drop_late_s=config.drop_late_s)
 
 
 def _query_last(session: zenoh.Session, config: AgentConfig) -> Registration | None:

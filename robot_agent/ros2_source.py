@@ -96,8 +96,9 @@ class Ros2Source(ZenohRawSource):
 
     ODOM_EXTRAPOLATE_S = 0.05  # [s] covers one period of a base's odometry down to 20 Hz
 
-    def __init__(self, ros: RosConfig, robot_id: str = "r0", idle_timeout_s: float = 0.0):
-        super().__init__(robot_id, idle_timeout_s=idle_timeout_s)
+    def __init__(self, ros: RosConfig, robot_id: str = "r0", idle_timeout_s: float = 0.0,
+                 drop_late_s: float = 0.0):
+        super().__init__(robot_id, idle_timeout_s=idle_timeout_s, drop_late_s=drop_late_s)
         self.ros = ros
         self._ts = rm.ros2_typestore()
         self._mount = ros.laser_offset

@@ -346,10 +346,13 @@ class ZenohRawSource:
     publishes_truth = False  # the driver publishes its own
     odometry_survives_restart = True  # the driver runs on across an agent restart
     start_pose = None  # unknown: the agent must be given --initial-pose
-    dropped = 0  # a driver's queue drops, not this source
-
-    def __init__(self, robot_id: str, idle_timeout_s: float = 0.0):
+    def __init__(self, robot_id: str, idle_timeout_s: float = 0.0, drop_late_s: float = 0.0):
+        """drop_late_s > 0: a scan captured more than that long ago [s] is dropped when a
+        newer one is already waiting (an agent behind real time catches up on the newest
+        scan instead of working through a backlog); 0: every scan is handed over."""
         self.robot_id = robot_id
+        self.drop_late_s = float(drop_late_s)
+        self.dropped = 0  # scans dropped for a newer one (drop_late_s)
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._odom = StampedPoses()
         self._truth = StampedPoses()
@@ -412,6 +415,7 @@ class ZenohRawSource:
 
     def next_frame(self, timeout_s: float = 0.1) -> Frame | None:
         deadline = time.monotonic() + timeout_s
+        self._take_queued()  # everything that came: a backlog shows as waiting scans
         while True:
             frame = self._paired()
             if frame is not None:
@@ -428,15 +432,25 @@ class ZenohRawSource:
             if self._waiting:  # wake when the oldest scan has waited long enough
                 wait = min(wait, self._waiting[0][2] + self.PAIR_WAIT_S - now)
             try:
-                what, msg, at = self._inbox.get(timeout=max(0.0, wait))
+                self._take(*self._inbox.get(timeout=max(0.0, wait)))
             except queue.Empty:
                 continue
-            if what == "odom":
-                self._odom.add(msg.stamp, msg.pose)
-            elif what == "truth":
-                self._truth.add(msg.stamp, msg.pose)
-            else:
-                self._waiting.append((msg, at, time.monotonic()))
+
+    def _take(self, what: str, msg, at: float) -> None:
+        if what == "odom":
+            self._odom.add(msg.stamp, msg.pose)
+        elif what == "truth":
+            self._truth.add(msg.stamp, msg.pose)
+        else:
+            self._waiting.append((msg, at, time.monotonic()))
+
+    def _take_queued(self, limit: int = 10_000) -> None:
+        """Move what the callbacks queued into the pairing state (at most `limit` items)."""
+        for _ in range(limit):
+            try:
+                self._take(*self._inbox.get_nowait())
+            except queue.Empty:
+                return
 
     def _paired(self) -> Frame | None:
         """The oldest waiting scan with its stamp's odometry (and truth, if that stream has
@@ -444,6 +458,11 @@ class ZenohRawSource:
         odometry kept is discarded. None: it waits on."""
         while self._waiting:
             scan, at, since = self._waiting[0]
+            if self.drop_late_s > 0 and len(self._waiting) > 1 and \
+                    time.time() - at > self.drop_late_s:
+                self._waiting.popleft()  # late, and a newer scan waits behind it
+                self.dropped += 1
+                continue
             stamp = float(scan.stamp)
             odom, truth = self._odom.at(stamp), self._truth.at(stamp)
             if odom is None and self.ODOM_EXTRAPOLATE_S > 0:
@@ -465,7 +484,7 @@ class ZenohRawSource:
         return None
 
     def stats(self) -> dict:
-        return {"unpaired": self.unpaired, "refused": self.refused,
+        return {"unpaired": self.unpaired, "refused": self.refused, "dropped": self.dropped,
                 "extrapolated": self.extrapolated, "stages_ms": self.stages.summary()}
 
     def close(self) -> None:

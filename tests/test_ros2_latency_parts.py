@@ -269,3 +269,35 @@ def test_the_bridge_process_publishes_map_and_stops_with_its_pipe():
     assert set(np.asarray(grid.data).tolist()) == {100}
     with pytest.raises(ProcessLookupError):  # gone once its pipe closed (reaped by close)
         os.kill(close.pid, 0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(stamp=stamps, frame=frame_ids, child=frame_ids,
+       pose=st.tuples(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4), st.floats(-3.1, 3.1)))
+def test_pose_and_tf_cdr_written_directly_equal_rosbags_bytes(stamp, frame, child, pose):
+    assert ros_cdr.encode_pose_stamped(stamp, frame, pose) == bytes(TS.serialize_cdr(
+        rm.pose_stamped_msg(TS, stamp, pose, frame), rm.POSE_STAMPED_TYPE))
+    transforms = [(stamp, frame, child, pose), (stamp + 1.0, "map", child + "x", pose)]
+    assert ros_cdr.encode_tf_message(transforms) == bytes(TS.serialize_cdr(rm.tf_message(
+        TS, [rm.transform_stamped_msg(TS, *t) for t in transforms]), rm.TF_TYPE))
+
+
+def test_an_agent_behind_real_time_skips_to_the_newest_scan():
+    """drop_late_s: scans captured longer ago than that are dropped while a newer one
+    waits; the newest is handed over with its own odometry; 0 hands over every scan."""
+    for drop_late_s, want in ((0.025, [10.1]), (0.0, [10.0, 10.025, 10.05, 10.075, 10.1])):
+        source = Ros2Source(RosConfig(), "r0", drop_late_s=drop_late_s)
+        put = time.time() - 0.5  # captured half a second ago: the agent was busy
+        for k in range(5):
+            t = 10.0 + k * 0.025
+            source.on_ros_odometry(_odom_cdr(t, (t - 10.0, 0.0, 0.0)), put + 0.025 * k)
+            source.on_laser_scan(_scan_cdr(t), put + 0.025 * k)
+        got = []
+        for _ in range(len(want)):
+            frame = source.next_frame(0.05)
+            assert frame is not None
+            got.append(frame)
+        assert [f.stamp for f in got] == pytest.approx(want)
+        assert [f.odom_pose[0] for f in got] == pytest.approx([w - 10.0 for w in want])
+        assert source.dropped == 5 - len(want)
+        assert source.next_frame(0.01) is None  # nothing left behind

@@ -82,7 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fast mode: registrations in flight before waiting for acks")
     parser.add_argument("--drop-late", type=float, default=0.0, metavar="S",
                         help="paced sim source: drop scans the agent is more than S late for "
-                             "(like a real driver); default 0 = never drop")
+                             "(like a real driver); a driver's stream (zenoh, ros2): drop a "
+                             "scan captured more than S ago when a newer one waits; default "
+                             "0 = never drop")
     parser.add_argument("--start-at", type=float, default=None, metavar="UNIX_TIME",
                         help="paced sim source: start sensing at this wall-clock time (every "
                              "agent of a run on one clock); default: when ready")
