@@ -38,11 +38,12 @@ DEFAULT_SCAN_TOPIC = "scan"
 DEFAULT_ODOM_TOPIC = "odom"
 
 
-def no_hits_at_range_max(ranges: np.ndarray, range_max: float) -> np.ndarray:
+def no_hits_at_range_max(ranges: np.ndarray, range_max: float, in_place: bool = False
+                         ) -> np.ndarray:
     """float32 ranges [m] with NaN / +inf / beyond range_max -> range_max (no hit) and
-    negative -> 0, changed in place when the array is writable (else on a copy)."""
+    negative -> 0; in place only when asked and the array is writable float32."""
     ranges = np.asarray(ranges, dtype=np.float32)
-    if not ranges.flags.writeable:
+    if not (in_place and ranges.flags.writeable):
         ranges = ranges.copy()
     rmax = np.float32(range_max)
     np.fmin(ranges, rmax, out=ranges)  # fmin takes the number over a NaN: a no-hit too
@@ -53,8 +54,9 @@ def scan_of_laser_scan(msg, mount: Pose2 | None = None) -> Scan:
     """A Scan of a decoded LaserScan (a rosbags message or ros_cdr.LaserScanFields):
     NaN / +inf / beyond range_max -> no-hit (range_max); mount: the laser's pose on the
     base [m, m, rad] (None: at the base)."""
-    stamp = msg.stamp if isinstance(msg, ros_cdr.LaserScanFields) else stamp_of(msg.header)
-    ranges = no_hits_at_range_max(msg.ranges, msg.range_max)
+    ours = isinstance(msg, ros_cdr.LaserScanFields)  # its ranges are a private copy
+    stamp = msg.stamp if ours else stamp_of(msg.header)
+    ranges = no_hits_at_range_max(msg.ranges, msg.range_max, in_place=ours)
     return Scan(stamp, float(msg.angle_min), float(msg.angle_increment),
                 float(msg.range_min), float(msg.range_max), ranges,
                 tuple(float(v) for v in mount) if mount is not None else (0.0, 0.0, 0.0))

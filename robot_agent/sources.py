@@ -40,8 +40,9 @@ class Frame:
     scan: Scan
     odom_pose: Pose2
     true_pose: Pose2 | None  # simulation only
-    # Unix time [s] of the capture: a paced sim scan's instant on the run's clock, else when
-    # the frame reached the agent (so capture -> ack latency includes any backlog)
+    # Unix time [s] of the capture: a paced sim scan's instant on the run's clock, a driver's
+    # put when its stamp is plausible (stage_times.put_time), else when the frame reached
+    # the agent (so capture -> ack latency includes any backlog)
     captured_at: float
 
 
@@ -346,6 +347,7 @@ class ZenohRawSource:
     publishes_truth = False  # the driver publishes its own
     odometry_survives_restart = True  # the driver runs on across an agent restart
     start_pose = None  # unknown: the agent must be given --initial-pose
+
     def __init__(self, robot_id: str, idle_timeout_s: float = 0.0, drop_late_s: float = 0.0):
         """drop_late_s > 0: a scan captured more than that long ago [s] is dropped when a
         newer one is already waiting (an agent behind real time catches up on the newest
