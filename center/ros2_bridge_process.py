@@ -42,8 +42,8 @@ def _reachable(endpoint: str) -> str | None:
 
 def bridge_conf(center_conf: str) -> str | None:
     """The child's Zenoh config from the center's: its connect endpoints (else its listen
-    endpoints, reached on loopback), listening nowhere; None when the center's config is
-    not plain JSON or gives nothing to connect to."""
+    endpoints, reached on loopback), listening on an ephemeral loopback port; None when the
+    center's config is not plain JSON or gives nothing to connect to."""
     try:
         conf = json.loads(center_conf)
     except ValueError:
@@ -61,7 +61,12 @@ def bridge_conf(center_conf: str) -> str | None:
     if not connect:
         return None
     conf["connect"] = {**(conf.get("connect") or {}), "endpoints": list(connect)}
-    conf["listen"] = {"endpoints": []}
+    # an ephemeral loopback port of the center's link kind: ROS 2 peers on this host that
+    # learn of the bridge by gossip connect to it directly, as to the center
+    listen = (conf.get("listen") or {}).get("endpoints") or []
+    proto = str(listen[0]).partition("/")[0] if listen and not isinstance(listen, dict) \
+        else "tcp"
+    conf["listen"] = {"endpoints": [f"{proto}/127.0.0.1:0"]}
     return json.dumps(conf)
 
 

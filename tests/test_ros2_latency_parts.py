@@ -218,7 +218,7 @@ def test_the_bridge_process_connects_where_the_center_does():
     joined = json.loads(bridge_conf(zenoh_config_json(
         "peer", connect=["tcp/127.0.0.1:7447"], listen=["tcp/127.0.0.1:0"])))
     assert joined["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"]
-    assert joined["listen"]["endpoints"] == [] and joined["mode"] == "peer"
+    assert joined["listen"]["endpoints"] == ["tcp/127.0.0.1:0"] and joined["mode"] == "peer"
     alone = json.loads(bridge_conf(zenoh_config_json("peer", listen=["tcp/0.0.0.0:7447"])))
     assert alone["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"]
     assert bridge_conf(zenoh_config_json("peer", listen=["tcp/127.0.0.1:0"])) is None
