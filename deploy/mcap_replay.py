@@ -25,6 +25,8 @@ from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, MrmapError
 from mrmap.protocol.messages import Odometry, PoseStamped, Scan
 
+from .viewer.raw_record import RECORDING_METADATA_NAME
+
 TOPIC = "/mrmap/robot/"
 
 
@@ -77,6 +79,28 @@ def is_recording(path: Path) -> bool:
     return any(c.topic.startswith(TOPIC) for c in summary.channels.values())
 
 
+def recorded_preset(path: Path) -> str | None:
+    """The mapping preset written into a recording's metadata (raw_record.
+    RECORDING_METADATA_NAME), or None (an older recording, `mrmap record` without
+    --preset); RecordingError for a name that is not a preset."""
+    from mcap.reader import make_reader
+
+    from mrmap.mapping.presets import Preset
+
+    try:
+        with open(path, "rb") as f:
+            records = [m for m in make_reader(f).iter_metadata()
+                       if m.name == RECORDING_METADATA_NAME]
+    except Exception as e:  # noqa: BLE001 - the mcap reader's own errors
+        raise RecordingError(f"{path}: not a readable MCAP file ({type(e).__name__}: "
+                             f"{e})") from None
+    name = records[-1].metadata.get("preset") if records else None
+    if name is not None and name not in {p.value for p in Preset}:
+        raise RecordingError(f"{path}: recorded preset {name!r} is not one of "
+                             f"{', '.join(p.value for p in Preset)}")
+    return name
+
+
 def read_recording(path: Path) -> dict[str, RecordedRobot]:
     """Every robot's recorded raw data, poses and truth (RecordingError if unreadable)."""
     from mcap.reader import make_reader
@@ -127,16 +151,19 @@ def _take(robot: RecordedRobot, what: str, data: bytes) -> None:
 
 def replay_recording(path: Path, out: Path, matcher: str = "hector",
                      use_odometry: bool = True) -> dict:
-    """Re-run the serial pipeline on a recording; write the outputs; return the report."""
+    """Re-run the serial pipeline on a recording with the mapping preset it names (the
+    simulation preset when it names none); write the outputs; return the report."""
     from mrmap.mapping.matching import MatcherKind
     from mrmap.mapping.pipeline import SerialMapper
-    from mrmap.mapping.presets import simulation
+    from mrmap.mapping.presets import Preset, preset
 
     from . import outputs
     from .serial import store_for
 
     robots = read_recording(Path(path))
-    config = simulation()
+    recorded = recorded_preset(Path(path))
+    preset_name = recorded or Preset.SIMULATION.value
+    config = preset(preset_name)
     store = store_for(config.grid)
     mapper = SerialMapper(store, {rid: r.initial_pose() for rid, r in robots.items()},
                           MatcherKind(matcher), use_odometry, config)
@@ -167,6 +194,8 @@ def replay_recording(path: Path, out: Path, matcher: str = "hector",
     report.update({
         "mode": "mcap",
         "recording": str(path),
+        "preset": preset_name,
+        "preset_from": "recording" if recorded else "default",
         "recorded": {rid: {"raw_scans": len(r.scans), "odometry": len(r.odom),
                            "poses": len(r.poses), "registrations": r.registrations,
                            "truth": len(r.truth)} for rid, r in robots.items()},

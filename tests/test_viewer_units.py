@@ -158,11 +158,13 @@ def test_a_scan_is_pushed_to_a_page_once():
     state.put_pose("r0", 0.0, (0.0, 0.0, 0.0))
     state.put_scan("r0", (0.0, 0.0, 0.0), _scan())
     cursor = _PageCursor()
-    first = state_message(state, cursor)["robots"][0]["scan"]
-    assert len(first) == 181 and abs(first[90][0] - 2.0) < 1e-3  # the beam straight ahead
-    assert state_message(state, cursor)["robots"][0]["scan"] is None
+    first = state_message(state, cursor)["robots"][0]["scan_cm"]
+    # x0, y0, x1, ... in whole centimetres; the beam straight ahead ends at 2 m
+    assert len(first) == 2 * 181 and first[2 * 90] == 200 and first[2 * 90 + 1] == 0
+    assert all(isinstance(v, int) for v in first)
+    assert state_message(state, cursor)["robots"][0]["scan_cm"] is None
     state.put_scan("r0", (1.0, 0.0, 0.0), _scan())
-    assert len(state_message(state, cursor)["robots"][0]["scan"]) == 181
+    assert len(state_message(state, cursor)["robots"][0]["scan_cm"]) == 2 * 181
 
 
 def test_the_page_is_one_self_contained_file():

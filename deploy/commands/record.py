@@ -16,12 +16,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fleet", default="default", help="fleet id (key prefix)")
     parser.add_argument("--level", type=int, default=0,
                         help="map level recorded as the Grid (0: finest)")
+    from .view import add_process_arguments
+
+    add_process_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrmap.deploy.viewer.process import ViewerConfig, run_viewer
+    from mrmap.deploy.viewer.process import ViewerConfig, lower_priority, run_viewer
     from mrmap.protocol.endpoints import config_from_args
     from mrmap.protocol.errors import MrmapError
 
@@ -35,12 +38,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"mrmap record: --level {args.level} is not a map level; use 0..7",
               file=sys.stderr)
         return 2
+    if args.nice < 0:
+        print(f"mrmap record: --nice {args.nice} would raise the priority; use 0 or more",
+              file=sys.stderr)
+        return 2
+    lower_priority(args.nice)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     try:
         stop = stop_on_signals()
         run_viewer(config_from_args(args),
                    ViewerConfig(fleet=args.fleet, level=args.level, http=None, foxglove=None,
-                                record=args.out), stop)
+                                record=args.out, preset=args.preset), stop)
     except MrmapError as e:
         print(f"mrmap record: {e}", file=sys.stderr)
         return 2

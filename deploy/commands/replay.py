@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
         odometry_prior=args.odometry_prior, loop_closure=args.loop_closure,
         gate_distance=gate[0], gate_angle=gate[1],
         scan_topic=scan_topic, odom_topic=odom_topic, laser_offset=args.laser_offset,
-        robots=robots, viewer=view_request_from_args(args))
+        robots=robots, viewer=view_request_from_args(args, preset="real_logs"))
     if opts.serial and opts.viewer is not None:
         print("mrmap replay: --view and --record watch the distributed replay's fleet; drop "
               "--serial", file=sys.stderr)

@@ -30,6 +30,19 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                         help="map level shown (0: finest; coarser for large maps)")
 
 
+def add_process_arguments(parser: argparse.ArgumentParser) -> None:
+    """`mrmap view` and `mrmap record`: the recording's preset and the process's priority."""
+    from mrmap.deploy.viewer.process import DEFAULT_NICE
+
+    parser.add_argument("--preset", choices=("simulation", "real_logs"), default=None,
+                        help="with --record: the mapping preset the fleet runs, written into "
+                             "the recording for `mrmap replay FILE.mcap` (default: not "
+                             "written; the replay then maps with the simulation preset)")
+    parser.add_argument("--nice", type=int, default=DEFAULT_NICE, metavar="N",
+                        help=f"raise this process's niceness by N (default {DEFAULT_NICE}; "
+                             "0: not), so the viewer never takes an agent's turn on the CPU")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
@@ -42,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", type=Path, default=None, metavar="FILE.mcap",
                         help="record what the viewer sees (map as Grid, poses, scans, "
                              "stats) into an MCAP file with Foxglove schemas")
+    add_process_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser, Role.MEMBER)
 
@@ -53,11 +67,12 @@ def viewer_config(args: argparse.Namespace):
                         http=None if getattr(args, "no_http", False) else args.http,
                         foxglove=None if getattr(args, "no_foxglove", False)
                         else args.foxglove,
-                        record=getattr(args, "record", None))
+                        record=getattr(args, "record", None),
+                        preset=getattr(args, "preset", None))
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrmap.deploy.viewer.process import run_viewer
+    from mrmap.deploy.viewer.process import lower_priority, run_viewer
     from mrmap.protocol.endpoints import config_from_args
     from mrmap.protocol.errors import MrmapError
 
@@ -68,6 +83,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"mrmap view: --level {args.level} is not a map level; use 0..7",
               file=sys.stderr)
         return 2
+    if args.nice < 0:
+        print(f"mrmap view: --nice {args.nice} would raise the priority; use 0 or more",
+              file=sys.stderr)
+        return 2
+    lower_priority(args.nice)
     try:
         config = viewer_config(args)
         conf = config_from_args(args)

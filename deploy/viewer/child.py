@@ -14,6 +14,7 @@ class ViewRequest:
     http: tuple[str, int] | None = ("127.0.0.1", 8080)
     foxglove: tuple[str, int] | None = ("127.0.0.1", 8765)
     record: str | None = None  # an MCAP file
+    preset: str | None = None  # the run's mapping preset, into the recording's metadata
 
 
 VIEWER_START_TIMEOUT_S = 60.0
@@ -34,7 +35,8 @@ def add_view_request_arguments(parser: argparse.ArgumentParser) -> None:
                         help="record the run (map, poses, scans, stats) into an MCAP file")
 
 
-def view_request_from_args(args: argparse.Namespace) -> ViewRequest | None:
+def view_request_from_args(args: argparse.Namespace,
+                           preset: str | None = None) -> ViewRequest | None:
     record = getattr(args, "record", None)
     if not getattr(args, "view", False) and record is None:
         return None
@@ -44,7 +46,8 @@ def view_request_from_args(args: argparse.Namespace) -> ViewRequest | None:
     return ViewRequest(http=args.http if view else None,
                        foxglove=args.foxglove if view else None,
                        # absolute: the viewer child runs in another folder
-                       record=None if record is None else str(Path(record).resolve()))
+                       record=None if record is None else str(Path(record).resolve()),
+                       preset=preset)
 
 
 def viewer_argv(port: int, request: ViewRequest) -> list[str]:
@@ -58,6 +61,8 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
         if request.foxglove else ["--no-foxglove"]
     if request.record:
         argv += ["--record", str(request.record)]
+        if request.preset:
+            argv += ["--preset", request.preset]
     return argv
 
 

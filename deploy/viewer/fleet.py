@@ -3,16 +3,20 @@
 Tiles are taken as an agent takes them: the shown level's tiles wait in a Zenoh ring
 channel (newest samples kept, no Python on Zenoh's threads, never a back-pressure on the
 center, whose tile publishers drop under congestion), drained by `drain_tiles` on the
-viewer's own thread. The current map comes from one query of the level's tiles, repeated
-when the center's token comes back. Poses, scans, stats and liveliness are small: their
-callbacks decode and store. The viewer's own liveliness token (`alive/viewer/<id>`) is
-what turns the agents' scan streams on.
+viewer's own thread; a tile is decoded at most every TILE_MIN_INTERVAL_S (a newer sample
+waits undecoded meanwhile), so a busy tile costs at most 1 / TILE_MIN_INTERVAL_S decodes a
+second while a quiet one is shown at the next drain. The current map comes from one query
+of the level's tiles, repeated when the center's token comes back. Poses (40 Hz a robot)
+wait in a ring channel too and `drain_poses` decodes only each robot's newest. Scans, stats
+and liveliness are few: their callbacks decode and store. The viewer's own liveliness
+token (`alive/viewer/<id>`) is what turns the agents' scan streams on.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 import uuid
 
 import zenoh
@@ -27,6 +31,10 @@ from .state import ViewState
 log = logging.getLogger("mrmap.viewer")
 
 TILE_CHANNEL_SAMPLES = 4096  # ~16 KB each: <= 64 MB, drained every DRAIN_PERIOD_S
+# a tile is decoded at most this often [s]: the center sends a busy finest tile up to 20
+# times a second, and each decode + occupancy conversion is ~0.1 ms of the viewer's CPU
+TILE_MIN_INTERVAL_S = 0.25
+POSE_CHANNEL_SAMPLES = 2048  # ~100 B each; 12 robots at 40 Hz fill it in ~4 s undrained
 QUERY_TIMEOUT_S = 5.0
 
 
@@ -48,9 +56,12 @@ class FleetSubscriptions:
         self.viewer_id = viewer_id or f"v{uuid.uuid4().hex[:12]}"
         self._tiles = session.declare_subscriber(level_tiles_key(fleet, state.level),
                                                  zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
+        self._pending: dict[str, zenoh.Sample] = {}  # key -> newest sample not decoded yet
+        self._decoded_at: dict[str, float] = {}  # key -> monotonic [s] of its last decode
+        self._poses = session.declare_subscriber(
+            keys.robots_wildcard_key(fleet, keys.KeyKind.POSE),
+            zenoh.handlers.RingChannel(POSE_CHANNEL_SAMPLES))
         self._subs = [
-            session.declare_subscriber(keys.robots_wildcard_key(fleet, keys.KeyKind.POSE),
-                                       self._on_pose),
             session.declare_subscriber(keys.robots_wildcard_key(fleet, keys.KeyKind.SCAN),
                                        self._on_scan),
             session.declare_subscriber(keys.center_stats_key(fleet), self._on_stats),
@@ -73,21 +84,31 @@ class FleetSubscriptions:
                     n += self._take(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
         return n
 
-    def drain_tiles(self, max_samples: int = 100_000) -> int:
-        """Install the newest waiting sample of each tile (of at most max_samples taken);
-        returns how many were installed. Older samples of a tile in the same drain are
-        dropped undecoded: the center sends a busy tile up to 20 times a second."""
+    def drain_tiles(self, max_samples: int = 100_000, now: float | None = None) -> int:
+        """Install the newest waiting sample of each tile whose last decode is at least
+        TILE_MIN_INTERVAL_S old (of at most max_samples taken; now: monotonic [s]); returns
+        how many were installed. A tile's older samples are dropped undecoded and its newest
+        waits for its turn: the center sends a busy tile up to 20 times a second."""
         if self._requery.is_set():
             self._requery.clear()
             self.query_map()
-        newest: dict[str, object] = {}
         for _ in range(max_samples):
             sample = self._tiles.try_recv()
             if sample is None:
                 break
-            newest[str(sample.key_expr)] = sample  # arrival order: the last one wins
-        return sum(self._take(key, sample.payload.to_bytes())
-                   for key, sample in newest.items())
+            self._pending[str(sample.key_expr)] = sample  # arrival order: the last one wins
+        now = time.monotonic() if now is None else now
+        due = [key for key in self._pending
+               if now - self._decoded_at.get(key, -TILE_MIN_INTERVAL_S) >= TILE_MIN_INTERVAL_S]
+        installed = 0
+        for key in due:
+            self._decoded_at[key] = now
+            installed += self._take(key, self._pending.pop(key).payload.to_bytes())
+        return installed
+
+    def tiles_waiting(self) -> int:
+        """Tiles with a newer sample waiting for their turn (TILE_MIN_INTERVAL_S)."""
+        return len(self._pending)
 
     def _take(self, key: str, payload: bytes) -> int:
         try:
@@ -110,11 +131,26 @@ class FleetSubscriptions:
         if self._tap is not None:
             self._tap(kind, key, payload)
 
+    # -- poses (the viewer's thread) -------------------------------------------------------
+    def drain_poses(self, max_samples: int = 100_000) -> int:
+        """Store each robot's newest waiting pose (of at most max_samples taken); returns how
+        many were stored. The page and Foxglove show poses at 10 Hz and the trail keeps a
+        point per 5 cm, so the 40 Hz in between are dropped undecoded."""
+        newest: dict[str, zenoh.Sample] = {}
+        for _ in range(max_samples):
+            sample = self._poses.try_recv()
+            if sample is None:
+                break
+            newest[str(sample.key_expr)] = sample
+        stored = 0
+        for sample in newest.values():
+            taken = self._decoded(sample, PoseStamped, keys.KeyKind.POSE)
+            if taken is not None:
+                self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
+                stored += 1
+        return stored
+
     # -- small streams (Zenoh threads) ------------------------------------------------------
-    def _on_pose(self, sample: zenoh.Sample) -> None:
-        taken = self._decoded(sample, PoseStamped, keys.KeyKind.POSE)
-        if taken is not None:
-            self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
 
     def _on_scan(self, sample: zenoh.Sample) -> None:
         taken = self._decoded(sample, PoseScan, keys.KeyKind.SCAN)
@@ -163,4 +199,5 @@ class FleetSubscriptions:
         self._token.undeclare()
         for sub in self._subs:
             sub.undeclare()
+        self._poses.undeclare()
         self._tiles.undeclare()

@@ -47,6 +47,10 @@ MAP_FRAME = "map"
 # per robot) and the stats: at most this often
 SLOW_PERIOD_S = 1.0
 POSE_PERIOD_S = 0.1  # the transforms and new scans
+# a trajectory message holds at most this many poses (every k-th point and the last): a
+# PosesInFrame replaces the whole trail each second, so its cost and its bytes in a
+# recording would otherwise grow with the run
+TRAJECTORY_MAX_POSES = 2000
 RGBA_FIELDS = [PackedElementField(name=n, offset=k, type=PackedElementFieldNumericType.Uint8)
                for k, n in enumerate(("red", "green", "blue", "alpha"))]
 
@@ -61,6 +65,31 @@ def _quaternion(theta: float) -> Quaternion:
 
 def _pose(x: float, y: float, theta: float) -> Pose:
     return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_quaternion(theta))
+
+
+class TrailPoses:
+    """One robot's trail as foxglove Poses, built once per point: making a Pose is ~3 us,
+    and a whole trail is sent every SLOW_PERIOD_S."""
+
+    def __init__(self):
+        self.poses: list[Pose] = []
+        self.taken = 0  # trail points taken so far, the dropped front ones included
+
+    def update(self, trail: list[tuple[float, float]], dropped: int) -> list[Pose]:
+        """The poses of `trail` (RobotView.trail; `dropped` points gone from its front),
+        decimated to at most TRAJECTORY_MAX_POSES."""
+        total = dropped + len(trail)
+        if total < self.taken:  # a new trajectory (the robot's stamps started over)
+            self.poses, self.taken = [], dropped
+        start = max(self.taken, dropped) - dropped
+        self.poses += [_pose(x, y, 0.0) for x, y in trail[start:]]
+        self.taken = total
+        if len(self.poses) > len(trail):
+            del self.poses[:len(self.poses) - len(trail)]
+        if len(self.poses) <= TRAJECTORY_MAX_POSES:
+            return self.poses
+        step = math.ceil(len(self.poses) / (TRAJECTORY_MAX_POSES - 1))
+        return self.poses[::step] + self.poses[-1:]
 
 
 def map_rgba(state: ViewState) -> tuple[np.ndarray, tuple[float, float], float] | None:
@@ -118,6 +147,7 @@ class FoxgloveBridge:
         self._tf = FrameTransformChannel("/tf", context=context)
         self._stats = foxglove.Channel("/center/stats", context=context)
         self._trajectories: dict[str, PosesInFrameChannel] = {}
+        self._trails: dict[str, TrailPoses] = {}
         self._scans: dict[str, LaserScanChannel] = {}
         self._scan_sent: dict[str, object] = {}
         self._map_counter = -1
@@ -169,18 +199,19 @@ class FoxgloveBridge:
                                         rotation=_quaternion(th)))
             self.published["transform"] += 1
             if trajectories or r.robot_id not in self._trajectories:  # a new robot at once
-                self._log_trajectory(r.robot_id, r.trail, now)
+                self._log_trajectory(r.robot_id, r.trail, r.trail_dropped, now)
             if r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw:
                 self._scan_sent[r.robot_id] = r.scan_raw
                 self._log_scan(r.robot_id, r.scan_pose, r.scan_raw, now)
 
-    def _log_trajectory(self, robot_id: str, trail, now: float) -> None:
+    def _log_trajectory(self, robot_id: str, trail, dropped: int, now: float) -> None:
         channel = self._trajectories.get(robot_id)
         if channel is None:
             channel = self._trajectories[robot_id] = PosesInFrameChannel(
                 f"/robots/{robot_id}/trajectory", context=self._context)
-        channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME,
-                                 poses=[_pose(px, py, 0.0) for px, py in trail]))
+            self._trails[robot_id] = TrailPoses()
+        poses = self._trails[robot_id].update(trail, dropped)
+        channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME, poses=poses))
         self.published["trajectory"] += 1
 
     def _log_scan(self, robot_id: str, pose, scan, now: float) -> None:

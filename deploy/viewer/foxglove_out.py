@@ -1,5 +1,6 @@
 """The viewer's Foxglove sinks on one private foxglove.Context (no SDK-global state): the
-WebSocket server for a live Foxglove / Lichtblick and, with --record, an MCAP file."""
+WebSocket server for a live Foxglove / Lichtblick and, with --record, an MCAP file (with
+the recording's metadata record, raw_record.RECORDING_METADATA_NAME, when given)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,13 @@ import foxglove
 
 from .errors import ViewerError
 from .foxglove_bridge import FoxgloveBridge, ResendOnSubscribe
+from .raw_record import RECORDING_METADATA_NAME
 from .state import ViewState
 
 
 class FoxgloveOutputs:
     def __init__(self, state: ViewState, address: tuple[str, int] | None,
-                 record: Path | None = None):
+                 record: Path | None = None, metadata: dict[str, str] | None = None):
         self.context = foxglove.Context()
         self.server = None
         self.mcap = None
@@ -39,6 +41,8 @@ class FoxgloveOutputs:
                     self.server.stop()
                 raise ViewerError(f"cannot record into {record} ({e}); pick another "
                                   "--record FILE.mcap") from None
+            if metadata:
+                self.mcap.write_metadata(RECORDING_METADATA_NAME, dict(metadata))
         self.bridge.start()
 
     @property

@@ -2,12 +2,15 @@
 
 It opens one Zenoh session, subscribes (deploy.viewer.fleet), and serves what it sees to
 the built-in page (deploy.viewer.web) and, when asked, to Foxglove (deploy.viewer.foxglove)
-and an MCAP file. Its loop drains the tile channel every DRAIN_PERIOD_S until `stop`.
+and an MCAP file. Its loop drains the tile and pose channels every DRAIN_PERIOD_S until
+`stop` and tells the page at once when tiles changed. `lower_priority` is for the command
+that runs it as its own process: a viewer must never take an agent's turn on the CPU.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,9 +25,23 @@ from .web import PageServer
 
 log = logging.getLogger("mrmap.viewer")
 
-# tiles reach the page within this plus web.PUSH_PERIOD_S (target 0.5 s); a longer period
-# decodes fewer superseded versions of busy tiles
-DRAIN_PERIOD_S = 0.25
+# a quiet tile reaches the page within this, a busy one within fleet.TILE_MIN_INTERVAL_S
+# more (target 0.5 s); the decode rate is bounded by that interval, not by this period
+DRAIN_PERIOD_S = 0.05
+# the viewer's process niceness: CFS then gives an agent ~9x its weight on a busy machine
+DEFAULT_NICE = 10
+
+
+def lower_priority(increment: int = DEFAULT_NICE) -> int:
+    """Raise this process's niceness by `increment` (0: leave it); returns the niceness now.
+    Only for a viewer or recorder process of its own (it nices the whole process)."""
+    if increment <= 0 or not hasattr(os, "nice"):
+        return os.nice(0) if hasattr(os, "nice") else 0
+    try:
+        return os.nice(increment)
+    except OSError as e:  # not allowed here: run as it is
+        log.warning("could not lower the viewer's priority: %s", e)
+        return os.nice(0)
 
 
 @dataclass(frozen=True)
@@ -35,6 +52,9 @@ class ViewerConfig:
     foxglove: tuple[str, int] | None = None
     record: Path | None = None
     viewer_id: str | None = None
+    # the mapping preset the fleet runs (mapping.presets), written into a recording's
+    # metadata for `mrmap replay FILE.mcap`; None: not known, not written
+    preset: str | None = None
 
 
 @dataclass
@@ -60,7 +80,8 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
                 page.start()
                 addresses.http_url = page.url
             if config.foxglove is not None or config.record is not None:
-                foxglove = FoxgloveOutputs(state, config.foxglove, config.record)
+                metadata = {"preset": config.preset} if config.preset else None
+                foxglove = FoxgloveOutputs(state, config.foxglove, config.record, metadata)
                 addresses.foxglove_url = foxglove.url
                 if config.record is not None:
                     raw = RawRecorder(session, config.fleet, foxglove.context,
@@ -68,7 +89,9 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
             if on_ready is not None:
                 on_ready(addresses)
             while not stop.is_set():
-                fleet.drain_tiles()
+                fleet.drain_poses()
+                if fleet.drain_tiles() and page is not None:
+                    page.notify()
                 stop.wait(DRAIN_PERIOD_S)
         finally:  # the recording first: a slow page must not keep the MCAP file open
             if raw is not None:

@@ -22,6 +22,9 @@ from mrmap.protocol.codec import KIND_TYPES
 RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM,
                   keys.KeyKind.POSE, keys.KeyKind.TRUTH)
 TOPIC_PREFIX = "/mrmap/"
+# the MCAP metadata record naming how the recorded fleet mapped: {"preset": "simulation" or
+# "real_logs"}; `mrmap replay FILE.mcap` maps with the same preset
+RECORDING_METADATA_NAME = "mrmap"
 SCHEMA_ENCODING = "mrmap-msgpack"  # protocol.codec's wire form; the schema names the type
 
 

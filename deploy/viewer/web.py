@@ -1,11 +1,13 @@
 """The built-in page: one HTTP + WebSocket server (websockets, asyncio, on its own thread).
 
 `GET /` is the page (deploy/viewer/page.html: no build step, nothing fetched from elsewhere);
-`/ws` is the WebSocket the page opens. Every PUSH_PERIOD_S the server sends each page what
-changed since its last push: tiles as binary frames (16-byte header of little-endian int32
-tx, ty, tile_size, version mod 2**31, then tile_size**2 occupancy bytes, row = cell y), and
-one JSON text frame with the map geometry, the robots (pose, the trajectory's new points,
-the latest scan's endpoints), the roster and the center's stats.
+`/ws` is the WebSocket the page opens. When the viewer installs tiles (`notify`), and else
+every PUSH_PERIOD_S, the server sends each page what changed since its last push: tiles as
+binary frames (16-byte header of little-endian int32 tx, ty, tile_size, version mod 2**31,
+then tile_size**2 occupancy bytes, row = cell y), and one JSON text frame with the map
+geometry, the robots (pose, the trajectory's new points, the latest scan's endpoints as one
+flat list of whole centimetres x0, y0, x1, ...: integers encode ~3x faster than floats, and
+a 12-robot push carries thousands), the roster and the center's stats.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from .state import ViewState
 
 log = logging.getLogger("mrmap.viewer")
 
-PUSH_PERIOD_S = 0.1  # a changed tile reaches the page within about this (plus the drain's)
+PUSH_PERIOD_S = 0.1  # poses and stats at most this late; tiles go at once (notify)
 TILE_HEADER = struct.Struct("<iiii")
 
 
@@ -39,6 +41,11 @@ def page_html() -> bytes:
 def tile_frame(tile) -> bytes:
     return TILE_HEADER.pack(tile.tx, tile.ty, tile.occupancy.shape[0],
                             tile.version % 2**31) + tile.occupancy.tobytes()
+
+
+def scan_centimetres(endpoints: np.ndarray) -> list[int]:
+    """World endpoints [m] (k x 2) -> [x0, y0, x1, y1, ...] in whole centimetres."""
+    return np.rint(np.asarray(endpoints) * 100.0).astype(np.int64).ravel().tolist()
 
 
 class _PageCursor:
@@ -71,7 +78,7 @@ def state_message(state: ViewState, cursor: _PageCursor) -> dict:
             "trail_reset": reset, "trail_new": [[round(x, 3), round(y, 3)]
                                                        for x, y in new],
             # only a new scan (the page keeps the last one)
-            "scan": np.round(r.scan, 3).tolist() if new_scan else None})
+            "scan_cm": scan_centimetres(r.scan) if new_scan else None})
     s = state.stats
     stats = None if s is None else {
         "stamp": s.stamp, "queue_depth": s.queue_depth,
@@ -94,6 +101,7 @@ class PageServer:
         self._ready = threading.Event()
         self._stop: asyncio.Event | None = None
         self._error: BaseException | None = None
+        self._wakeups: set[asyncio.Event] = set()  # one per connected page
         self.pages_served = 0
         self.port = port
 
@@ -136,11 +144,27 @@ class PageServer:
                                                  "Cache-Control": "no-store"}), body)
         return connection.respond(404, "not found\n")
 
+    def notify(self) -> None:
+        """Push to every page now (from any thread): tiles were installed."""
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(self._wake_all)
+            except RuntimeError:  # the loop closed meanwhile
+                pass
+
+    def _wake_all(self) -> None:
+        for wakeup in self._wakeups:
+            wakeup.set()
+
     async def _connection(self, ws: ServerConnection) -> None:
         cursor = _PageCursor()
+        wakeup = asyncio.Event()
+        self._wakeups.add(wakeup)
         try:
             # ends with the server: its close waits for every handler
             while not self._stop.is_set():
+                wakeup.clear()  # before reading: a notify during the push is kept
                 counter = self._state.counter
                 if counter != cursor.counter:
                     cursor.counter = counter
@@ -148,9 +172,14 @@ class PageServer:
                         await ws.send(tile_frame(tile))
                         cursor.tiles_after = max(cursor.tiles_after, tile.changed)
                     await ws.send(json.dumps(state_message(self._state, cursor)))
-                await asyncio.sleep(PUSH_PERIOD_S)
+                try:
+                    await asyncio.wait_for(wakeup.wait(), PUSH_PERIOD_S)
+                except TimeoutError:
+                    pass
         except ConnectionClosed:
             return
+        finally:
+            self._wakeups.discard(wakeup)
 
     def close(self) -> None:
         alive = self._thread is not None and self._thread.is_alive()

@@ -1,0 +1,130 @@
+"""What keeps the viewer cheap with many robots: a busy tile is decoded at most every
+TILE_MIN_INTERVAL_S (its newest sample waits, none is lost), only each robot's newest pose
+is decoded per drain, Foxglove trajectories reuse their poses and stay bounded, and the
+viewer process lowers its own priority."""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from mrmap.deploy.distributed import free_port
+from mrmap.deploy.viewer.fleet import TILE_MIN_INTERVAL_S, FleetSubscriptions
+from mrmap.deploy.viewer.foxglove_bridge import TRAJECTORY_MAX_POSES, TrailPoses
+from mrmap.deploy.viewer.state import ViewState
+from mrmap.protocol import keys
+from mrmap.protocol.codec import encode
+from mrmap.protocol.endpoints import zenoh_config_json
+from mrmap.protocol.messages import PoseStamped, Tile
+
+
+def _sessions():
+    port = free_port()
+    a = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
+    b = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])))
+    return a, b
+
+
+def _until(predicate, timeout_s=10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _tile(version: int) -> bytes:
+    return encode(Tile(0, 2, 3, version, np.full((64, 64), float(version), np.float32)))
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
+    center, viewer = _sessions()
+    state = ViewState(0)
+    fleet = FleetSubscriptions(viewer, "default", state)
+    try:
+        pub = center.declare_publisher(keys.tile_key("default", 0, 2, 3))
+        time.sleep(0.5)
+        for version in (1, 2, 3):
+            pub.put(_tile(version))
+        assert _until(lambda: fleet.drain_tiles(now=100.0) == 1)
+        assert state.tiles_since(0)[0].version == 3  # the newest of the three, decoded once
+        pub.put(_tile(4))
+        pub.put(_tile(5))
+        # within the interval: taken from the channel, not decoded, waiting
+        mid = 100.0 + TILE_MIN_INTERVAL_S / 2
+        assert _until(lambda: fleet.drain_tiles(now=mid) == 0 and fleet.tiles_waiting() == 1)
+        time.sleep(0.3)  # version 5 in too
+        assert fleet.drain_tiles(now=mid) == 0 and fleet.tiles_waiting() == 1
+        assert state.tiles_since(0)[0].version == 3
+        assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S) == 1
+        assert state.tiles_since(0)[0].version == 5 and fleet.tiles_waiting() == 0
+        pub.undeclare()
+    finally:
+        fleet.close()
+        viewer.close()
+        center.close()
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_only_each_robots_newest_pose_is_decoded():
+    agents, viewer = _sessions()
+    state = ViewState(0)
+    fleet = FleetSubscriptions(viewer, "default", state)
+    try:
+        pubs = {rid: agents.declare_publisher(keys.pose_key("default", rid))
+                for rid in ("r0", "r1")}
+        time.sleep(0.5)
+        for k in range(10):
+            for rid, pub in pubs.items():
+                pub.put(encode(PoseStamped(rid, k * 0.025, (k * 0.1, 0.0, 0.0))))
+        stored = []
+
+        def drained_all() -> bool:
+            stored.append(fleet.drain_poses())
+            return {r.robot_id: r.pose for r in state.robots()} == {
+                "r0": (0.9, 0.0, 0.0), "r1": (0.9, 0.0, 0.0)}
+        assert _until(drained_all)
+        assert sum(stored) < 20  # not one decode per pose sent
+        for pub in pubs.values():
+            pub.undeclare()
+    finally:
+        fleet.close()
+        viewer.close()
+        agents.close()
+
+
+def test_trail_poses_are_made_once_follow_the_trail_and_stay_bounded():
+    poses = TrailPoses()  # foxglove Poses are opaque: checked by identity and count
+    trail = [(0.1 * k, 0.0) for k in range(10)]
+    made = list(poses.update(trail, 0))
+    assert len(made) == 10
+    trail += [(5.0, 1.0)]
+    second = poses.update(trail, 0)
+    assert len(second) == 11 and all(a is b for a, b in zip(second[:10], made, strict=True))
+    # 3 points dropped from the trail's front: the poses follow
+    third = poses.update(trail[3:], 3)
+    assert len(third) == 8 and third[0] is made[3] and third[-1] is second[-1]
+    # stamps started over: a new, shorter trail, new poses
+    fresh = poses.update([(7.0, 0.0)], 0)
+    assert len(fresh) == 1 and fresh[0] is not second[-1]
+    long = [(0.01 * k, 0.0) for k in range(5 * TRAJECTORY_MAX_POSES)]
+    sent = poses.update(long, 0)
+    assert len(sent) <= TRAJECTORY_MAX_POSES and len(poses.poses) == len(long)
+    assert sent[0] is poses.poses[0] and sent[-1] is poses.poses[-1]  # both ends kept
+
+
+def test_lower_priority_nices_the_process_it_runs_in():
+    code = ("import os; from mrmap.deploy.viewer.process import lower_priority; "
+            "before = os.nice(0); after = lower_priority(3); print(after - before)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, env={**os.environ})
+    assert proc.returncode == 0, proc.stderr
+    assert int(proc.stdout.strip()) == 3
