@@ -11,9 +11,10 @@ stamp each tile version's arrival (the Zenoh stamper runs in both runs, so the v
 the one difference); for every version the subscriber got, the first version
 >= it on the page, against the target of 0.5 s; the recording's size per robot-minute and
 whether it kept up (raw scans recorded against the frames the agents handled: a scan
-dropped late never becomes a frame).
+dropped late never becomes a frame), and its bytes by topic kind (messages' payloads, before
+compression). Each run notes the load average at its start and end.
 
-    python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1]
+    python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1] [--viewer-nice N]
 
 Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents' latency
 p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import struct
 import sys
 import tempfile
@@ -125,7 +127,8 @@ def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
             "within_target": float(np.mean(a <= TILE_TARGET_S))}
 
 
-def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> dict:
+def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
+             viewer_nice: int | None = None) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -133,8 +136,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> di
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_viewer_{robots}_{int(with_viewer)}_"))
     port, http_port, fox_port = free_port(), free_port(), free_port()
     record = out / "run.mcap"
-    viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port), str(record)) \
-        if with_viewer else None
+    viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port), str(record),
+                         preset="simulation", nice=viewer_nice) if with_viewer else None
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, viewer=viewer)
     center_tiles, page_tiles = TileArrivals(), TileArrivals()
@@ -146,6 +149,7 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> di
     for t in threads:
         t.start()
     starts = lidar_starts(start_at_for(robots + 2), robots, False)
+    load_before = os.getloadavg()[0]
     try:
         with ChildCpu() as cpu, MachineTime() as machine:
             report = run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)),
@@ -162,7 +166,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> di
            "agent_cpu_percent": round(float(np.mean([v for k, v in life.items()
                                                      if k.startswith("r")] or [0])), 2),
            "dropped_per_robot": float(np.mean(dropped)) if dropped else 0.0,
-           "latency_p99_ms": report["latency_ms"]["p99"], **machine.figures()}
+           "latency_p99_ms": report["latency_ms"]["p99"], **machine.figures(),
+           "load_1min_start_end": [round(load_before, 2), round(os.getloadavg()[0], 2)]}
     if with_viewer:
         row["viewer_cpu_percent"] = next((v for k, v in life.items() if " view" in k), None)
         row["tile_to_page"] = tile_to_page_latency(center_tiles, page_tiles)
@@ -170,18 +175,38 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool) -> di
     return row
 
 
+def topic_kind(topic: str) -> str:
+    """`/robots/r3/scan` -> `robots/scan`, `/mrmap/robot/r0/raw/odom` -> `mrmap/raw/odom`,
+    `/map` -> `map`: a topic without its robot id."""
+    parts = topic.strip("/").split("/")
+    if parts[0] == "robots" and len(parts) > 2:
+        return "/".join(["robots", *parts[2:]])
+    if parts[:2] == ["mrmap", "robot"] and len(parts) > 3:
+        return "/".join(["mrmap", *parts[3:]])
+    return "/".join(parts)
+
+
+KEPT_UP_SHARE = 0.99  # the recording keeps up when it holds this share of the handled scans
+
+
 def _recording(path: Path, robots: int, duration_s: float, handled: int) -> dict:
+    """The recording's size per robot-minute, its raw scans against the frames the agents
+    handled (kept up: >= KEPT_UP_SHARE of them) and its payload bytes by topic kind."""
     from mcap.reader import make_reader
 
     raw = 0
+    by_kind: dict[str, int] = {}
     with open(path, "rb") as f:
-        for _s, channel, _m in make_reader(f).iter_messages():
+        for _s, channel, message in make_reader(f).iter_messages():
             raw += channel.topic.endswith("/raw/scan")
+            kind = topic_kind(channel.topic)
+            by_kind[kind] = by_kind.get(kind, 0) + len(message.data)
     size = path.stat().st_size
     return {"recording_bytes": size,
             "recording_mb_per_robot_minute": round(size / 1e6 / (robots * duration_s / 60), 3),
             "recorded_raw_scans": raw, "handled_scans": handled,
-            "recording_kept_up": raw >= 0.99 * handled}
+            "recording_kept_up": raw >= KEPT_UP_SHARE * handled,
+            "recording_payload_bytes_by_kind": dict(sorted(by_kind.items()))}
 
 
 def main(argv=None) -> int:
@@ -190,6 +215,8 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=40.0, help="seconds per run")
     p.add_argument("--pairs", type=int, default=1, help="runs with and without, alternated")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--viewer-nice", type=int, default=None, metavar="N",
+                   help="the viewer's --nice (default: its own default)")
     args = p.parse_args(argv)
     from bench.scaling import warm_kernel_caches
 
@@ -198,7 +225,8 @@ def main(argv=None) -> int:
     for k in range(args.pairs):
         order = (False, True) if k % 2 == 0 else (True, False)
         for with_viewer in order:
-            row = run_once(args.robots, args.duration, args.seed, with_viewer)
+            row = run_once(args.robots, args.duration, args.seed, with_viewer,
+                           args.viewer_nice)
             runs["with" if with_viewer else "without"].append(row)
             print(f"[viewer bench] {'with' if with_viewer else 'without'} viewer: "
                   f"{json.dumps(row)}", file=sys.stderr, flush=True)
@@ -214,7 +242,7 @@ def main(argv=None) -> int:
                    default=None)
     result = {
         "bench": "viewer", "robots": args.robots, "duration_s": args.duration,
-        "pairs": args.pairs,
+        "pairs": args.pairs, "viewer_nice": args.viewer_nice,
         "center_cpu_ratio": round(c1 / c0, 3) if c0 and c1 else None,
         "center_cpu_target": CENTER_CPU_TARGET,
         "agent_latency_p99_ratio": round(l1 / l0, 3) if l0 and l1 else None,

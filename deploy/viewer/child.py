@@ -15,6 +15,7 @@ class ViewRequest:
     foxglove: tuple[str, int] | None = ("127.0.0.1", 8765)
     record: str | None = None  # an MCAP file
     preset: str | None = None  # the run's mapping preset, into the recording's metadata
+    nice: int | None = None  # the viewer's --nice (None: its default)
 
 
 VIEWER_START_TIMEOUT_S = 60.0
@@ -59,6 +60,8 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
         else ["--no-http"]
     argv += ["--foxglove", f"{request.foxglove[0]}:{request.foxglove[1]}"] \
         if request.foxglove else ["--no-foxglove"]
+    if request.nice is not None:
+        argv += ["--nice", str(request.nice)]
     if request.record:
         argv += ["--record", str(request.record)]
         if request.preset:

@@ -92,32 +92,78 @@ class TrailPoses:
         return self.poses[::step] + self.poses[-1:]
 
 
-def map_rgba(state: ViewState) -> tuple[np.ndarray, tuple[float, float], float] | None:
-    """The shown level's tiles as one RGBA image (rows x cols x 4, row = cell y), its lower
-    left corner in the map [m] and its cell size [m]; None: no tile yet."""
-    tiles = state.tiles_since(0)
-    if not tiles:
-        return None
-    g = state.geometry()
-    t = tiles[0].occupancy.shape[0]
-    tx0, ty0 = min(v.tx for v in tiles), min(v.ty for v in tiles)
-    cols = (max(v.tx for v in tiles) - tx0 + 1) * t
-    rows = (max(v.ty for v in tiles) - ty0 + 1) * t
-    occ = np.full((rows, cols), UNKNOWN, dtype=np.uint8)
-    for v in tiles:
-        r, c = (v.ty - ty0) * t, (v.tx - tx0) * t
-        occ[r:r + t, c:c + t] = v.occupancy
-    rgba = np.empty((rows, cols, 4), dtype=np.uint8)
-    gray = (255 - (occ.astype(np.uint16) * 255 + 127) // 254).astype(np.uint8)
+def tile_rgba(occupancy: np.ndarray) -> np.ndarray:
+    """Occupancy bytes (T x T, state.occupancy_bytes) -> RGBA (T x T x 4): occupied black,
+    free white, never observed transparent."""
+    rgba = np.empty(occupancy.shape + (4,), dtype=np.uint8)
+    gray = (255 - (occupancy.astype(np.uint16) * 255 + 127) // 254).astype(np.uint8)
     rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = gray
-    rgba[..., 3] = np.where(occ == UNKNOWN, 0, 255)
-    cell = g.cell_size(state.level)
-    return rgba, (tx0 * cell * t, ty0 * cell * t), cell
+    rgba[..., 3] = np.where(occupancy == UNKNOWN, 0, 255)
+    return rgba
 
 
-def map_grid(state: ViewState, now: float) -> Grid | None:
-    """The shown level's tiles as one RGBA foxglove.Grid (None: no tile yet)."""
-    image = map_rgba(state)
+class MapImage:
+    """The shown level as one RGBA image kept between publications: `update` redraws only
+    the tiles changed since its last call (a 12-robot map is ~150 tiles, a second brings a
+    few dozen), and grows the image when a tile lands outside it."""
+
+    def __init__(self):
+        self.rgba: np.ndarray | None = None  # rows x cols x 4, row = cell y
+        self.tile0 = (0, 0)  # the tile at the image's lower left corner
+        self.tile_cells = 0  # cells per tile side
+        self._after = 0  # state change number drawn up to
+
+    def update(self, state: ViewState) -> bool:
+        """Draw the tiles changed since the last update; returns whether any was."""
+        tiles = state.tiles_since(self._after)
+        if not tiles:
+            return False
+        t = self.tile_cells = tiles[0].occupancy.shape[0]
+        self._fit(tiles, t)
+        tx0, ty0 = self.tile0
+        for v in tiles:
+            r, c = (v.ty - ty0) * t, (v.tx - tx0) * t
+            self.rgba[r:r + t, c:c + t] = tile_rgba(v.occupancy)
+            self._after = max(self._after, v.changed)
+        return True
+
+    def _fit(self, tiles, t: int) -> None:
+        """Grow the image (copying what it holds) to cover `tiles` too."""
+        lo_x, lo_y = min(v.tx for v in tiles), min(v.ty for v in tiles)
+        hi_x, hi_y = max(v.tx for v in tiles), max(v.ty for v in tiles)
+        if self.rgba is not None:
+            (ox, oy), (rows, cols) = self.tile0, self.rgba.shape[:2]
+            if (lo_x >= ox and lo_y >= oy and hi_x < ox + cols // t
+                    and hi_y < oy + rows // t):
+                return
+            lo_x, lo_y = min(lo_x, ox), min(lo_y, oy)
+            hi_x, hi_y = max(hi_x, ox + cols // t - 1), max(hi_y, oy + rows // t - 1)
+        grown = np.zeros(((hi_y - lo_y + 1) * t, (hi_x - lo_x + 1) * t, 4), dtype=np.uint8)
+        if self.rgba is not None:  # zeros: transparent, as a never observed cell
+            (ox, oy), (rows, cols) = self.tile0, self.rgba.shape[:2]
+            r, c = (oy - lo_y) * t, (ox - lo_x) * t
+            grown[r:r + rows, c:c + cols] = self.rgba
+        self.rgba, self.tile0 = grown, (lo_x, lo_y)
+
+
+def map_rgba(state: ViewState, image: MapImage | None = None
+             ) -> tuple[np.ndarray, tuple[float, float], float] | None:
+    """The shown level's tiles as one RGBA image (rows x cols x 4, row = cell y), its lower
+    left corner in the map [m] and its cell size [m]; None: no tile yet. image: the kept
+    image to update (None: drawn from scratch)."""
+    image = MapImage() if image is None else image
+    image.update(state)
+    if image.rgba is None:
+        return None
+    cell = state.geometry().cell_size(state.level)
+    side = cell * image.tile_cells
+    return image.rgba, (image.tile0[0] * side, image.tile0[1] * side), cell
+
+
+def map_grid(state: ViewState, now: float, kept: MapImage | None = None) -> Grid | None:
+    """The shown level's tiles as one RGBA foxglove.Grid (None: no tile yet); kept: the
+    image kept between calls (MapImage)."""
+    image = map_rgba(state, kept)
     if image is None:
         return None
     rgba, (x0, y0), cell = image
@@ -151,6 +197,7 @@ class FoxgloveBridge:
         self._scans: dict[str, LaserScanChannel] = {}
         self._scan_sent: dict[str, object] = {}
         self._map_counter = -1
+        self._map_image = MapImage()
         # a client that subscribes gets the map and the latest scans at the next tick: they
         # are published only when they change, and a sink keeps no backlog
         self.resend = threading.Event()
@@ -182,7 +229,7 @@ class FoxgloveBridge:
                             default=None)
         if tiles_changed is None:
             return
-        grid = map_grid(self._state, now)
+        grid = map_grid(self._state, now, self._map_image)
         if grid is not None:
             self._map.log(grid)
             self.published["grid"] += 1
@@ -224,7 +271,7 @@ class FoxgloveBridge:
         channel.log(LaserScan(timestamp=_stamp(now), frame_id=MAP_FRAME, pose=_pose(*pose),
                               start_angle=float(scan.angle_min),
                               end_angle=float(scan.angle_min + (n - 1) * scan.angle_increment),
-                              ranges=[float(v) for v in ranges]))
+                              ranges=ranges.astype(np.float64).tolist()))
         self.published["scan"] += 1
 
     def publish_stats(self, now: float) -> None:

@@ -32,8 +32,13 @@ def occupancy_bytes(logodds: np.ndarray) -> np.ndarray:
     """Log-odds tile (float32, row = cell y) -> uint8 occupancy bytes (see UNKNOWN), same
     layout: 254 * p(occupied), with p = 1 / (1 + exp(-logodds))."""
     lo = np.asarray(logodds, dtype=np.float32)
-    p = 1.0 / (1.0 + np.exp(-np.clip(lo, -30.0, 30.0)))
-    out = np.rint(p * 254.0).astype(np.uint8)
+    t = np.clip(lo, -30.0, 30.0)  # one scratch array, worked in place: ~2x fewer passes
+    np.negative(t, out=t)
+    np.exp(t, out=t)
+    t += 1.0
+    np.divide(254.0, t, out=t)
+    np.rint(t, out=t)
+    out = t.astype(np.uint8)
     out[lo == 0.0] = UNKNOWN
     return out
 
