@@ -128,3 +128,18 @@ def test_lower_priority_nices_the_process_it_runs_in():
                           timeout=60, env={**os.environ})
     assert proc.returncode == 0, proc.stderr
     assert int(proc.stdout.strip()) == 3
+
+
+@pytest.mark.integration  # a process
+def test_a_negative_nice_is_refused_in_one_line():
+    from mrmap.deploy.distributed import cli_argv
+
+    for command, extra in (("view", ["--no-http", "--no-foxglove"]),
+                           ("record", ["--out", "x.mcap"])):
+        proc = subprocess.run(cli_argv(command, "--nice", "-2", *extra, "--connect",
+                                       f"tcp/127.0.0.1:{free_port()}"),
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, proc.stderr
+        lines = [ln for ln in proc.stderr.splitlines() if ln.startswith(f"mrmap {command}: ")]
+        assert len(lines) == 1 and "--nice" in lines[0], proc.stderr
+        assert "Traceback" not in proc.stderr

@@ -1,0 +1,52 @@
+"""bench.viewer's figures can fall short: a tile version shown late or never counts against
+the page's target, and a recording that holds fewer raw scans than the agents handled did
+not keep up; its size per robot-minute and bytes by topic kind are reported."""
+
+import foxglove
+import numpy as np
+
+from bench.viewer import TileArrivals, _recording, tile_to_page_latency, topic_kind
+from mrmap.deploy.viewer.raw_record import schema_for
+from mrmap.protocol import keys
+from mrmap.protocol.codec import encode
+from mrmap.protocol.messages import Scan
+
+
+def _arrivals(rows) -> TileArrivals:
+    a = TileArrivals()
+    for tile, t, version in rows:
+        a.by_tile.setdefault(tile, []).append((t, version))
+    return a
+
+
+def test_tile_to_page_counts_late_and_missing_versions():
+    center = _arrivals([((0, 0), 10.0, 1), ((0, 0), 10.1, 2), ((1, 0), 10.0, 1),
+                        ((2, 0), 10.0, 7)])
+    page = _arrivals([((0, 0), 10.3, 2),  # covers versions 1 and 2 (0.3 s, 0.2 s)
+                      ((1, 0), 12.0, 1)])  # 2 s late; tile (2, 0) never shown
+    figures = tile_to_page_latency(center, page)
+    assert figures["n"] == 3 and figures["missing"] == 1
+    assert abs(figures["max_s"] - 2.0) < 1e-9 and figures["within_target"] < 1.0
+
+
+def test_a_recording_short_of_the_handled_scans_did_not_keep_up(tmp_path):
+    path = tmp_path / "run.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context)
+    channel = foxglove.Channel("/mrmap/robot/r0/raw/scan", message_encoding="msgpack",
+                               schema=schema_for(keys.KeyKind.RAW_SCAN), context=context)
+    for k in range(90):
+        channel.log(encode(Scan(k * 0.025, -1.0, 0.01, 0.1, 30.0,
+                                np.full(201, 2.0, np.float32))))
+    writer.close()
+    short = _recording(path, robots=1, duration_s=60.0, handled=100)
+    assert short["recorded_raw_scans"] == 90 and not short["recording_kept_up"]
+    assert _recording(path, robots=1, duration_s=60.0, handled=90)["recording_kept_up"]
+    assert short["recording_mb_per_robot_minute"] == round(path.stat().st_size / 1e6, 3)
+    assert set(short["recording_payload_bytes_by_kind"]) == {"mrmap/raw/scan"}
+
+
+def test_topic_kinds_drop_the_robot_id():
+    assert topic_kind("/robots/r3/scan") == "robots/scan"
+    assert topic_kind("/mrmap/robot/r10/raw/odom") == "mrmap/raw/odom"
+    assert topic_kind("/map") == "map" and topic_kind("/center/stats") == "center/stats"
