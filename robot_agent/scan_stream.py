@@ -1,7 +1,8 @@
 """The optional streams for viewers and recorders.
 
 `robot/<id>/scan`: the robot's scans at its optimized poses, for
-viewers, at most `max_rate_hz`, and only while a viewer's liveliness token is up.
+viewers, at most `max_rate_hz`, every k-th beam (at most `max_beams`), and only while a
+viewer's liveliness token is up.
 
 Why off by default: a 541-beam scan is ~2.2 KB; 12 robots at 40 Hz would put ~1 MB/s on
 the fleet's links for nobody. A viewer announces itself with `alive/viewer/<id>`; the
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 
 import zenoh
 
@@ -27,6 +29,19 @@ from mrmap.protocol.codec import encode
 from mrmap.protocol.messages import Odometry, PoseScan, Scan
 
 DEFAULT_SCAN_RATE_HZ = 5.0  # a viewer draws the latest scan; more is invisible
+# beams per viewer scan at most (every k-th beam): a viewer draws 360 endpoints, and each
+# beam costs its decode, endpoint and Foxglove LaserScan work (541 beams: every 2nd)
+DEFAULT_SCAN_MAX_BEAMS = 360
+
+
+def decimated(scan: Scan, max_beams: int) -> Scan:
+    """The scan with every k-th beam (k the smallest giving <= max_beams), same first
+    angle; the scan itself when it has no more."""
+    n = len(scan.ranges)
+    if max_beams <= 0 or n <= max_beams:
+        return scan
+    k = -(-n // max_beams)
+    return replace(scan, angle_increment=scan.angle_increment * k, ranges=scan.ranges[::k])
 
 
 def _best_effort(session: zenoh.Session, key: str):
@@ -81,8 +96,10 @@ class RawFrameStream:
 
 class ScanStream:
     def __init__(self, session: zenoh.Session, fleet: str, robot_id: str,
-                 max_rate_hz: float = DEFAULT_SCAN_RATE_HZ):
+                 max_rate_hz: float = DEFAULT_SCAN_RATE_HZ,
+                 max_beams: int = DEFAULT_SCAN_MAX_BEAMS):
         self._robot_id = robot_id
+        self._max_beams = max_beams
         self._period_s = 1.0 / max_rate_hz if max_rate_hz > 0 else 0.0
         self._next_at = float("-inf")  # monotonic [s]
         self.sent = 0
@@ -104,7 +121,8 @@ class ScanStream:
         if now < self._next_at:
             return False
         self._next_at = now + self._period_s
-        self._pub.put(encode(PoseScan(self._robot_id, tuple(pose), scan)))
+        self._pub.put(encode(PoseScan(self._robot_id, tuple(pose),
+                                      decimated(scan, self._max_beams))))
         self.sent += 1
         return True
 

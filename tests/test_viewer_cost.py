@@ -143,3 +143,42 @@ def test_a_negative_nice_is_refused_in_one_line():
         lines = [ln for ln in proc.stderr.splitlines() if ln.startswith(f"mrmap {command}: ")]
         assert len(lines) == 1 and "--nice" in lines[0], proc.stderr
         assert "Traceback" not in proc.stderr
+
+
+def test_the_kept_map_image_matches_one_drawn_from_scratch():
+    from mrmap.deploy.viewer.foxglove_bridge import MapImage, map_rgba
+
+    rng = np.random.default_rng(1)
+    state, kept = ViewState(0), MapImage()
+    lo = (rng.standard_normal((64, 64)) * 5).astype(np.float32)
+    lo[:5] = 0.0  # never observed: transparent
+    for tx in range(3, 6):
+        for ty in range(-2, 1):
+            state.put_tile(tx, ty, 1, lo)
+    map_rgba(state, kept)
+    state.put_tile(9, -6, 2, np.full((64, 64), 3.0, np.float32))  # outside: the image grows
+    state.put_tile(4, -1, 3, -lo)  # redrawn in place
+    for _ in range(2):  # the second call draws nothing new and returns the same image
+        rgba, origin, cell = map_rgba(state, kept)
+        fresh, fresh_origin, _ = map_rgba(state)
+        side = cell * 64
+        r = round((fresh_origin[1] - origin[1]) / side) * 64
+        c = round((fresh_origin[0] - origin[0]) / side) * 64
+        assert r >= 0 and c >= 0
+        inside = rgba[r:r + fresh.shape[0], c:c + fresh.shape[1]]
+        assert np.array_equal(inside, fresh)
+        outside = rgba.copy()
+        outside[r:r + fresh.shape[0], c:c + fresh.shape[1]] = 0
+        assert not outside.any()  # the growth margin is transparent
+
+
+def test_a_viewer_scan_keeps_every_kth_beam():
+    from mrmap.protocol.messages import Scan
+    from mrmap.robot_agent.scan_stream import decimated
+
+    scan = Scan(1.0, -1.5, 3.0 / 540, 0.1, 30.0, np.arange(541, dtype=np.float32))
+    half = decimated(scan, 360)
+    assert len(half.ranges) == 271 and half.angle_increment == 2 * scan.angle_increment
+    assert np.array_equal(half.ranges, scan.ranges[::2]) and half.angle_min == -1.5
+    assert np.allclose(half.angles, scan.angles[::2])
+    assert decimated(scan, 600) is scan

@@ -47,6 +47,9 @@ MAP_FRAME = "map"
 # per robot) and the stats: at most this often
 SLOW_PERIOD_S = 1.0
 POSE_PERIOD_S = 0.1  # the transforms and new scans
+# an image that must grow grows by this many tiles more on each side that grew: a map
+# being explored grows often, and each growth copies the whole image
+MAP_GROW_MARGIN_TILES = 4
 # a trajectory message holds at most this many poses (every k-th point and the last): a
 # PosesInFrame replaces the whole trail each second, so its cost and its bytes in a
 # recording would otherwise grow with the run
@@ -136,8 +139,11 @@ class MapImage:
             if (lo_x >= ox and lo_y >= oy and hi_x < ox + cols // t
                     and hi_y < oy + rows // t):
                 return
-            lo_x, lo_y = min(lo_x, ox), min(lo_y, oy)
-            hi_x, hi_y = max(hi_x, ox + cols // t - 1), max(hi_y, oy + rows // t - 1)
+            m = MAP_GROW_MARGIN_TILES
+            old_hi_x, old_hi_y = ox + cols // t - 1, oy + rows // t - 1
+            lo_x, lo_y = (ox if lo_x >= ox else lo_x - m), (oy if lo_y >= oy else lo_y - m)
+            hi_x = old_hi_x if hi_x <= old_hi_x else hi_x + m
+            hi_y = old_hi_y if hi_y <= old_hi_y else hi_y + m
         grown = np.zeros(((hi_y - lo_y + 1) * t, (hi_x - lo_x + 1) * t, 4), dtype=np.uint8)
         if self.rgba is not None:  # zeros: transparent, as a never observed cell
             (ox, oy), (rows, cols) = self.tile0, self.rgba.shape[:2]
