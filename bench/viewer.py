@@ -18,7 +18,9 @@ compression). Each run notes the load average at its start and end.
 
 Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents' latency
 p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
-the raw scans). Prints a table on stderr and one JSON line last. Measures only.
+the raw scans). `all_runs_real_time` says whether every run's agents kept real time (<= 1 %
+of their scans dropped late): when not, the machine was saturated and the ratios are noise.
+Prints each run on stderr and one JSON line last. Measures only.
 """
 
 from __future__ import annotations
@@ -160,12 +162,14 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
             t.join(30)
     life = cpu.percent()
     dropped = [r.get("dropped", 0) for r in report["robots"].values()]
+    captured = sum(r.get("captured", 0) for r in report["robots"].values())
     # the frames the agents handled (a dropped scan never became a frame to record)
     handled = sum(r.get("captured", 0) - r.get("dropped", 0) for r in report["robots"].values())
     row = {"center_cpu_percent": life.get("center"),
            "agent_cpu_percent": round(float(np.mean([v for k, v in life.items()
                                                      if k.startswith("r")] or [0])), 2),
            "dropped_per_robot": float(np.mean(dropped)) if dropped else 0.0,
+           "real_time": captured > 0 and sum(dropped) <= REAL_TIME_DROPPED_SHARE * captured,
            "latency_p99_ms": report["latency_ms"]["p99"], **machine.figures(),
            "load_1min_start_end": [round(load_before, 2), round(os.getloadavg()[0], 2)]}
     if with_viewer:
@@ -186,6 +190,9 @@ def topic_kind(topic: str) -> str:
     return "/".join(parts)
 
 
+# a run kept real time when its agents dropped at most this share of their scans late; the
+# with/without ratios mean something only when both runs did (a saturated machine: neither)
+REAL_TIME_DROPPED_SHARE = 0.01
 KEPT_UP_SHARE = 0.99  # the recording keeps up when it holds this share of the handled scans
 
 
@@ -250,6 +257,7 @@ def main(argv=None) -> int:
         "tile_to_page_p99_s": page_p99, "tile_to_page_target_s": TILE_TARGET_S,
         "recording_mb_per_robot_minute": mean(runs["with"], "recording_mb_per_robot_minute"),
         "recording_kept_up": all(r.get("recording_kept_up") for r in runs["with"]),
+        "all_runs_real_time": all(r["real_time"] for rows in runs.values() for r in rows),
         "runs": runs,
     }
     result["meets"] = {

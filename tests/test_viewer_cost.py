@@ -161,15 +161,8 @@ def test_the_kept_map_image_matches_one_drawn_from_scratch():
     for _ in range(2):  # the second call draws nothing new and returns the same image
         rgba, origin, cell = map_rgba(state, kept)
         fresh, fresh_origin, _ = map_rgba(state)
-        side = cell * 64
-        r = round((fresh_origin[1] - origin[1]) / side) * 64
-        c = round((fresh_origin[0] - origin[0]) / side) * 64
-        assert r >= 0 and c >= 0
-        inside = rgba[r:r + fresh.shape[0], c:c + fresh.shape[1]]
-        assert np.array_equal(inside, fresh)
-        outside = rgba.copy()
-        outside[r:r + fresh.shape[0], c:c + fresh.shape[1]] = 0
-        assert not outside.any()  # the growth margin is transparent
+        assert origin == fresh_origin and np.array_equal(rgba, fresh)
+    assert kept.rgba.shape[0] > rgba.shape[0]  # grown with a margin, published cropped
 
 
 def test_a_viewer_scan_keeps_every_kth_beam():

@@ -48,7 +48,8 @@ MAP_FRAME = "map"
 SLOW_PERIOD_S = 1.0
 POSE_PERIOD_S = 0.1  # the transforms and new scans
 # an image that must grow grows by this many tiles more on each side that grew: a map
-# being explored grows often, and each growth copies the whole image
+# being explored grows often, and each growth copies the whole image (the published Grid
+# is cropped to the tiles drawn: the margin costs no bytes)
 MAP_GROW_MARGIN_TILES = 4
 # a trajectory message holds at most this many poses (every k-th point and the last): a
 # PosesInFrame replaces the whole trail each second, so its cost and its bytes in a
@@ -108,12 +109,15 @@ def tile_rgba(occupancy: np.ndarray) -> np.ndarray:
 class MapImage:
     """The shown level as one RGBA image kept between publications: `update` redraws only
     the tiles changed since its last call (a 12-robot map is ~150 tiles, a second brings a
-    few dozen), and grows the image when a tile lands outside it."""
+    few dozen), and grows the image when a tile lands outside it; `drawn` is the part the
+    drawn tiles cover."""
 
     def __init__(self):
         self.rgba: np.ndarray | None = None  # rows x cols x 4, row = cell y
         self.tile0 = (0, 0)  # the tile at the image's lower left corner
         self.tile_cells = 0  # cells per tile side
+        self.tiles_lo: tuple[int, int] | None = None  # the drawn tiles' bounds (inclusive)
+        self.tiles_hi: tuple[int, int] | None = None
         self._after = 0  # state change number drawn up to
 
     def update(self, state: ViewState) -> bool:
@@ -128,7 +132,23 @@ class MapImage:
             r, c = (v.ty - ty0) * t, (v.tx - tx0) * t
             self.rgba[r:r + t, c:c + t] = tile_rgba(v.occupancy)
             self._after = max(self._after, v.changed)
+        lo_x, lo_y = min(v.tx for v in tiles), min(v.ty for v in tiles)
+        hi_x, hi_y = max(v.tx for v in tiles), max(v.ty for v in tiles)
+        if self.tiles_lo is not None:
+            lo_x, lo_y = min(lo_x, self.tiles_lo[0]), min(lo_y, self.tiles_lo[1])
+            hi_x, hi_y = max(hi_x, self.tiles_hi[0]), max(hi_y, self.tiles_hi[1])
+        self.tiles_lo, self.tiles_hi = (lo_x, lo_y), (hi_x, hi_y)
         return True
+
+    def drawn(self) -> tuple[np.ndarray, tuple[int, int]] | None:
+        """The image cropped to the drawn tiles (a view) and its lower left tile; None: no
+        tile yet."""
+        if self.rgba is None:
+            return None
+        t, (ox, oy) = self.tile_cells, self.tile0
+        (lo_x, lo_y), (hi_x, hi_y) = self.tiles_lo, self.tiles_hi
+        crop = self.rgba[(lo_y - oy) * t:(hi_y - oy + 1) * t, (lo_x - ox) * t:(hi_x - ox + 1) * t]
+        return crop, (lo_x, lo_y)
 
     def _fit(self, tiles, t: int) -> None:
         """Grow the image (copying what it holds) to cover `tiles` too."""
@@ -159,11 +179,13 @@ def map_rgba(state: ViewState, image: MapImage | None = None
     image to update (None: drawn from scratch)."""
     image = MapImage() if image is None else image
     image.update(state)
-    if image.rgba is None:
+    drawn = image.drawn()
+    if drawn is None:
         return None
+    rgba, (tx0, ty0) = drawn
     cell = state.geometry().cell_size(state.level)
     side = cell * image.tile_cells
-    return image.rgba, (image.tile0[0] * side, image.tile0[1] * side), cell
+    return rgba, (tx0 * side, ty0 * side), cell
 
 
 def map_grid(state: ViewState, now: float, kept: MapImage | None = None) -> Grid | None:
