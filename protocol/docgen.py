@@ -60,7 +60,8 @@ KEY_DOCS = {
     keys.KeyKind.ALIVE_ROBOT: ("agent", "liveliness token (no payload): the robot's agent is "
                                         "up"),
     keys.KeyKind.SCAN: ("agent -> viewers", "the robot's latest scan at its optimized pose, "
-                                            "rate-limited, sent only while a viewer is up"),
+                                            "rate-limited, every k-th beam (at most 360), sent "
+                                            "only while a viewer is up"),
     keys.KeyKind.ALIVE_VIEWER: ("viewer", "liveliness token (no payload): a viewer is up, so "
                                           "agents send robot/<id>/scan"),
     keys.KeyKind.ALIVE_RECORDER: ("recorder", "liveliness token (no payload): a recorder is "
