@@ -175,3 +175,8 @@ def test_a_viewer_scan_keeps_every_kth_beam():
     assert np.array_equal(half.ranges, scan.ranges[::2]) and half.angle_min == -1.5
     assert np.allclose(half.angles, scan.angles[::2])
     assert decimated(scan, 600) is scan
+    from mrmap.protocol.codec import decode, encode
+    from mrmap.protocol.messages import PoseScan
+
+    sent = decode(encode(PoseScan("r0", (0.0, 0.0, 0.0), half)), expected_type=PoseScan)
+    assert np.array_equal(sent.scan.ranges, scan.ranges[::2])  # a strided view encodes
