@@ -15,6 +15,7 @@ figures: scans, registrations, poses per robot).
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,13 +80,9 @@ def is_recording(path: Path) -> bool:
     return any(c.topic.startswith(TOPIC) for c in summary.channels.values())
 
 
-def recorded_preset(path: Path) -> str | None:
-    """The mapping preset written into a recording's metadata (raw_record.
-    RECORDING_METADATA_NAME), or None (an older recording, `mrmap record` without
-    --preset); RecordingError for a name that is not a preset."""
+def recorded_metadata(path: Path) -> dict[str, str]:
+    """The recording's metadata record (raw_record.RECORDING_METADATA_NAME; {}: none)."""
     from mcap.reader import make_reader
-
-    from mrmap.mapping.presets import Preset
 
     try:
         with open(path, "rb") as f:
@@ -94,7 +91,35 @@ def recorded_preset(path: Path) -> str | None:
     except Exception as e:  # noqa: BLE001 - the mcap reader's own errors
         raise RecordingError(f"{path}: not a readable MCAP file ({type(e).__name__}: "
                              f"{e})") from None
-    name = records[-1].metadata.get("preset") if records else None
+    return dict(records[-1].metadata) if records else {}
+
+
+def recorded_config(path: Path):
+    """The MappingConfig a recording names: its resolved config when written (demo,
+    replay LOG), else its preset's, else None (an older recording, `mrmap record` without
+    --preset); RecordingError for a config or preset that does not check."""
+    from mrmap.mapping.config import MappingConfig
+    from mrmap.mapping.config_check import config_from_dict
+    from mrmap.mapping.presets import preset
+
+    meta = recorded_metadata(path)
+    name, text = recorded_preset(path, meta), meta.get("mapping_config")
+    if text is None:
+        return None if name is None else preset(name)
+    try:
+        return config_from_dict(MappingConfig, json.loads(text), "recorded mapping config")
+    except (ValueError, MrmapError) as e:
+        raise RecordingError(f"{path}: its recorded mapping config does not check ({e})") \
+            from None
+
+
+def recorded_preset(path: Path, meta: dict[str, str] | None = None) -> str | None:
+    """The mapping preset written into a recording's metadata, or None (see
+    recorded_config); RecordingError for a name that is not a preset."""
+    from mrmap.mapping.presets import Preset
+
+    meta = recorded_metadata(path) if meta is None else meta
+    name = meta.get("preset")
     if name is not None and name not in {p.value for p in Preset}:
         raise RecordingError(f"{path}: recorded preset {name!r} is not one of "
                              f"{', '.join(p.value for p in Preset)}")
@@ -151,8 +176,9 @@ def _take(robot: RecordedRobot, what: str, data: bytes) -> None:
 
 def replay_recording(path: Path, out: Path, matcher: str = "hector",
                      use_odometry: bool = True) -> dict:
-    """Re-run the serial pipeline on a recording with the mapping preset it names (the
-    simulation preset when it names none); write the outputs; return the report."""
+    """Re-run the serial pipeline on a recording with the mapping config it names
+    (recorded_config; the simulation preset when it names none); write the outputs; return
+    the report."""
     from mrmap.mapping.matching import MatcherKind
     from mrmap.mapping.pipeline import SerialMapper
     from mrmap.mapping.presets import Preset, preset
@@ -161,9 +187,10 @@ def replay_recording(path: Path, out: Path, matcher: str = "hector",
     from .serial import store_for
 
     robots = read_recording(Path(path))
-    recorded = recorded_preset(Path(path))
-    preset_name = recorded or Preset.SIMULATION.value
-    config = preset(preset_name)
+    meta = recorded_metadata(Path(path))
+    recorded = recorded_config(Path(path))
+    preset_name = meta.get("preset") or Preset.SIMULATION.value
+    config = recorded if recorded is not None else preset(preset_name)
     store = store_for(config.grid)
     mapper = SerialMapper(store, {rid: r.initial_pose() for rid, r in robots.items()},
                           MatcherKind(matcher), use_odometry, config)
@@ -195,7 +222,8 @@ def replay_recording(path: Path, out: Path, matcher: str = "hector",
         "mode": "mcap",
         "recording": str(path),
         "preset": preset_name,
-        "preset_from": "recording" if recorded else "default",
+        "preset_from": ("recorded config" if "mapping_config" in meta else "recording")
+        if recorded is not None else "default",
         "recorded": {rid: {"raw_scans": len(r.scans), "odometry": len(r.odom),
                            "poses": len(r.poses), "registrations": r.registrations,
                            "truth": len(r.truth)} for rid, r in robots.items()},

@@ -1,5 +1,6 @@
-"""A recording names the mapping preset its fleet ran (MCAP metadata) and `mrmap replay
-FILE.mcap` maps with it; without one, the simulation preset. The shipped Foxglove layout
+"""A recording names the mapping preset its fleet ran (MCAP metadata), and from `demo` /
+`replay LOG` its resolved mapping config; `mrmap replay FILE.mcap` maps with it; without
+one, the simulation preset. The shipped Foxglove layout
 names only topics the viewer publishes."""
 
 import json
@@ -10,7 +11,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from mrmap.deploy.mcap_replay import RecordingError, recorded_preset, replay_recording
+from mrmap.deploy.mcap_replay import (
+    RecordingError,
+    recorded_config,
+    recorded_preset,
+    replay_recording,
+)
 from mrmap.deploy.viewer.foxglove_bridge import MAP_FRAME
 from mrmap.deploy.viewer.foxglove_out import FoxgloveOutputs
 from mrmap.deploy.viewer.raw_record import RECORDING_METADATA_NAME, schema_for
@@ -21,13 +27,16 @@ from mrmap.protocol.codec import encode
 from mrmap.protocol.messages import MapMeta, Odometry, PoseStamped, Scan
 
 
-def _write_recording(path, preset: str | None, scans: int = 12) -> None:
+def _write_recording(path, preset: str | None, scans: int = 12,
+                     mapping_config: str | None = None) -> None:
     """A small recording as the viewer writes one: r0 driving 5 cm a scan along a corridor
-    (raw scans, odometry and poses on the /mrmap/ topics), with `preset` in its metadata."""
+    (raw scans, odometry and poses on the /mrmap/ topics), with `preset` (and
+    `mapping_config`, JSON) in its metadata."""
     context = foxglove.Context()
     writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=context)
-    if preset is not None:
-        writer.write_metadata(RECORDING_METADATA_NAME, {"preset": preset})
+    meta = {k: v for k, v in (("preset", preset), ("mapping_config", mapping_config)) if v}
+    if meta:
+        writer.write_metadata(RECORDING_METADATA_NAME, meta)
     channels = {kind: foxglove.Channel(f"/mrmap/robot/r0/{what}", message_encoding="msgpack",
                                        schema=schema_for(kind), context=context)
                 for kind, what in ((keys.KeyKind.RAW_SCAN, "raw/scan"),
@@ -66,6 +75,26 @@ def test_a_recording_without_a_preset_replays_with_the_simulation_preset(tmp_pat
     assert report["preset"] == "simulation" and report["preset_from"] == "default"
     assert report["config"]["gating"]["hector_min_distance"] == 0.2  # the sim's gate
     assert report["config"]["hector"]["odometry_prior_translation"] == 0.0
+
+
+def test_the_replay_maps_with_the_recorded_config(tmp_path):
+    from mrmap.mapping.presets import real_logs
+
+    rec = tmp_path / "tuned.mcap"
+    tuned = real_logs(gate=(0.3, 0.2), usable_range=12.0)
+    _write_recording(rec, "real_logs", mapping_config=json.dumps(tuned.to_dict()))
+    assert recorded_config(rec) == tuned
+    report = replay_recording(rec, tmp_path / "out")
+    assert report["preset_from"] == "recorded config"
+    assert report["config"]["gating"]["min_distance"] == 0.3
+    assert report["config"]["sensor"]["usable_range"] == 12.0
+
+
+def test_a_recorded_config_that_does_not_check_is_refused(tmp_path):
+    rec = tmp_path / "bad_config.mcap"
+    _write_recording(rec, "real_logs", mapping_config=json.dumps({"gating": {"nope": 1}}))
+    with pytest.raises(RecordingError, match="recorded mapping config"):
+        replay_recording(rec, tmp_path / "out")
 
 
 def test_a_recorded_preset_that_is_none_is_refused(tmp_path):

@@ -59,7 +59,8 @@ def test_a_recorded_demo_reads_back_with_every_schema_and_message(tmp_path):
     again = json.loads((replayed / "report.json").read_text())
     assert again["mode"] == "mcap" and set(again["robots"]) == set(report["robots"])
     # the demo wrote its preset into the recording and the replay mapped with it
-    assert again["preset"] == "simulation" and again["preset_from"] == "recording"
+    assert again["preset"] == "simulation" and again["preset_from"] == "recorded config"
+    assert again["config"] == report["config"]  # the demo's own resolved mapping config
     for rid, robot in again["robots"].items():
         assert robot["captured"] == counts[f"/mrmap/robot/{rid}/raw/scan"]
         assert robot["registered"] > 0

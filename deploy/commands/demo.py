@@ -55,7 +55,10 @@ def run(args) -> int:
     from mrmap.protocol.errors import MrmapError
 
     opts = options_from_args(args)
-    opts.viewer = view_request_from_args(args, preset="simulation")
+    from mrmap.deploy.serial import mapping_config
+
+    opts.viewer = view_request_from_args(args, preset="simulation",
+                                         mapping_config=mapping_config(opts).to_dict())
     if opts.serial and opts.viewer is not None:
         print("mrmap demo: --view and --record watch the distributed demo's fleet; drop "
               "--serial", file=sys.stderr)

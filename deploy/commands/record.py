@@ -48,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
         stop = stop_on_signals()
         run_viewer(config_from_args(args),
                    ViewerConfig(fleet=args.fleet, level=args.level, http=None, foxglove=None,
-                                record=args.out, preset=args.preset), stop)
+                                record=args.out, preset=args.preset,
+                                mapping_config=args.mapping_config_json), stop)
     except MrmapError as e:
         print(f"mrmap record: {e}", file=sys.stderr)
         return 2

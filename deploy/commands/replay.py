@@ -186,6 +186,14 @@ def run(args: argparse.Namespace) -> int:
               "--serial", file=sys.stderr)
         return 2
     try:
+        if opts.viewer is not None and opts.viewer.record:  # the config, for a later replay
+            import json
+            from dataclasses import replace
+
+            from mrmap.deploy.replay import replay_config
+
+            opts.viewer = replace(opts.viewer, mapping_config=json.dumps(
+                replay_config(opts).to_dict(), sort_keys=True))
         report = run_replay(opts)
     except MrmapError as e:
         print(f"mrmap replay: {e}", file=sys.stderr)

@@ -38,6 +38,8 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --record: the mapping preset the fleet runs, written into "
                              "the recording for `mrmap replay FILE.mcap` (default: not "
                              "written; the replay then maps with the simulation preset)")
+    # the resolved MappingConfig as JSON, from a run that starts the viewer (demo, replay)
+    parser.add_argument("--mapping-config-json", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--nice", type=int, default=DEFAULT_NICE, metavar="N",
                         help=f"raise this process's niceness by N (default {DEFAULT_NICE}; "
                              "0: not), so the viewer never takes an agent's turn on the CPU")
@@ -68,7 +70,8 @@ def viewer_config(args: argparse.Namespace):
                         foxglove=None if getattr(args, "no_foxglove", False)
                         else args.foxglove,
                         record=getattr(args, "record", None),
-                        preset=getattr(args, "preset", None))
+                        preset=getattr(args, "preset", None),
+                        mapping_config=getattr(args, "mapping_config_json", None))
 
 
 def run(args: argparse.Namespace) -> int:

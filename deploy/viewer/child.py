@@ -4,6 +4,7 @@ process of the run, a client of its center like the agents."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ class ViewRequest:
     record: str | None = None  # an MCAP file
     preset: str | None = None  # the run's mapping preset, into the recording's metadata
     nice: int | None = None  # the viewer's --nice (None: its default)
+    mapping_config: str | None = None  # the run's resolved MappingConfig (JSON), likewise
 
 
 VIEWER_START_TIMEOUT_S = 60.0
@@ -36,8 +38,10 @@ def add_view_request_arguments(parser: argparse.ArgumentParser) -> None:
                         help="record the run (map, poses, scans, stats) into an MCAP file")
 
 
-def view_request_from_args(args: argparse.Namespace,
-                           preset: str | None = None) -> ViewRequest | None:
+def view_request_from_args(args: argparse.Namespace, preset: str | None = None,
+                           mapping_config: dict | None = None) -> ViewRequest | None:
+    """The run's --view / --record request (None: neither); preset and mapping_config
+    (MappingConfig.to_dict()) go into a recording's metadata."""
     record = getattr(args, "record", None)
     if not getattr(args, "view", False) and record is None:
         return None
@@ -48,7 +52,9 @@ def view_request_from_args(args: argparse.Namespace,
                        foxglove=args.foxglove if view else None,
                        # absolute: the viewer child runs in another folder
                        record=None if record is None else str(Path(record).resolve()),
-                       preset=preset)
+                       preset=preset,
+                       mapping_config=None if mapping_config is None
+                       else json.dumps(mapping_config, sort_keys=True))
 
 
 def viewer_argv(port: int, request: ViewRequest) -> list[str]:
@@ -66,6 +72,8 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
         argv += ["--record", str(request.record)]
         if request.preset:
             argv += ["--preset", request.preset]
+        if request.mapping_config:
+            argv += ["--mapping-config-json", request.mapping_config]
     return argv
 
 

@@ -55,6 +55,7 @@ class ViewerConfig:
     # the mapping preset the fleet runs (mapping.presets), written into a recording's
     # metadata for `mrmap replay FILE.mcap`; None: not known, not written
     preset: str | None = None
+    mapping_config: str | None = None  # the resolved MappingConfig (JSON), when known
 
 
 @dataclass
@@ -80,7 +81,8 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
                 page.start()
                 addresses.http_url = page.url
             if config.foxglove is not None or config.record is not None:
-                metadata = {"preset": config.preset} if config.preset else None
+                metadata = {k: v for k, v in (("preset", config.preset),
+                                              ("mapping_config", config.mapping_config)) if v}
                 foxglove = FoxgloveOutputs(state, config.foxglove, config.record, metadata)
                 addresses.foxglove_url = foxglove.url
                 if config.record is not None:

@@ -23,7 +23,8 @@ RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW
                   keys.KeyKind.POSE, keys.KeyKind.TRUTH)
 TOPIC_PREFIX = "/mrmap/"
 # the MCAP metadata record naming how the recorded fleet mapped: {"preset": "simulation" or
-# "real_logs"}; `mrmap replay FILE.mcap` maps with the same preset
+# "real_logs"} and, from `demo` and `replay LOG`, "mapping_config": the resolved
+# MappingConfig as JSON; `mrmap replay FILE.mcap` maps with the same
 RECORDING_METADATA_NAME = "mrmap"
 SCHEMA_ENCODING = "mrmap-msgpack"  # protocol.codec's wire form; the schema names the type
 
