@@ -110,6 +110,8 @@ def test_page_draws_the_map_and_moving_robots(tmp_path):
         a, b = _markers(first), _markers(second)
         assert a.sum() > 20 and b.sum() > 20, "no robot markers drawn"
         assert (a & ~b).sum() > 10, "the robot markers did not move in 3 s"
+        # each robot's latest scan reached the page (x, y pairs in cm, decimated beams)
+        assert all(r["scanPoints"] > 50 for r in page("robots()")), page("robots()")
 
         for rid in ("r0", "r1"):
             assert children.procs[f"agent_{rid}"].wait(240) == 0, \
