@@ -49,25 +49,30 @@ def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
     center, viewer = _sessions()
     state = ViewState(0)
     fleet = FleetSubscriptions(viewer, "default", state)
+    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+    counter = viewer.declare_subscriber(keys.tile_key("default", 0, 2, 3),
+                                        lambda sample: arrived.append(1))
     try:
         pub = center.declare_publisher(keys.tile_key("default", 0, 2, 3))
         time.sleep(0.5)
         for version in (1, 2, 3):
             pub.put(_tile(version))
-        assert _until(lambda: fleet.drain_tiles(now=100.0) == 1)
+        assert _until(lambda: len(arrived) == 3)
+        time.sleep(0.2)
+        assert fleet.drain_tiles(now=100.0) == 1
         assert state.tiles_since(0)[0].version == 3  # the newest of the three, decoded once
         pub.put(_tile(4))
         pub.put(_tile(5))
+        assert _until(lambda: len(arrived) == 5)
+        time.sleep(0.2)
         # within the interval: taken from the channel, not decoded, waiting
-        mid = 100.0 + TILE_MIN_INTERVAL_S / 2
-        assert _until(lambda: fleet.drain_tiles(now=mid) == 0 and fleet.tiles_waiting() == 1)
-        time.sleep(0.3)  # version 5 in too
-        assert fleet.drain_tiles(now=mid) == 0 and fleet.tiles_waiting() == 1
-        assert state.tiles_since(0)[0].version == 3
+        assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S / 2) == 0
+        assert fleet.tiles_waiting() == 1 and state.tiles_since(0)[0].version == 3
         assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S) == 1
         assert state.tiles_since(0)[0].version == 5 and fleet.tiles_waiting() == 0
         pub.undeclare()
     finally:
+        counter.undeclare()
         fleet.close()
         viewer.close()
         center.close()
@@ -78,6 +83,9 @@ def test_only_each_robots_newest_pose_is_decoded():
     agents, viewer = _sessions()
     state = ViewState(0)
     fleet = FleetSubscriptions(viewer, "default", state)
+    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+    counter = viewer.declare_subscriber(keys.robots_wildcard_key("default", keys.KeyKind.POSE),
+                                        lambda sample: arrived.append(1))
     try:
         pubs = {rid: agents.declare_publisher(keys.pose_key("default", rid))
                 for rid in ("r0", "r1")}
@@ -85,17 +93,16 @@ def test_only_each_robots_newest_pose_is_decoded():
         for k in range(10):
             for rid, pub in pubs.items():
                 pub.put(encode(PoseStamped(rid, k * 0.025, (k * 0.1, 0.0, 0.0))))
-        stored = []
-
-        def drained_all() -> bool:
-            stored.append(fleet.drain_poses())
-            return {r.robot_id: r.pose for r in state.robots()} == {
-                "r0": (0.9, 0.0, 0.0), "r1": (0.9, 0.0, 0.0)}
-        assert _until(drained_all)
-        assert sum(stored) < 20  # not one decode per pose sent
+        assert _until(lambda: len(arrived) == 20)
+        time.sleep(0.2)
+        assert fleet.drain_poses() == 2  # one decode per robot, not one per pose
+        assert {r.robot_id: r.pose for r in state.robots()} == {
+            "r0": (0.9, 0.0, 0.0), "r1": (0.9, 0.0, 0.0)}
+        assert fleet.drain_poses() == 0
         for pub in pubs.values():
             pub.undeclare()
     finally:
+        counter.undeclare()
         fleet.close()
         viewer.close()
         agents.close()
@@ -146,7 +153,7 @@ def test_a_negative_nice_is_refused_in_one_line():
 
 
 def test_the_kept_map_image_matches_one_drawn_from_scratch():
-    from mrmap.deploy.viewer.foxglove_bridge import MapImage, map_rgba
+    from mrmap.deploy.viewer.map_image import MapImage, map_rgba
 
     rng = np.random.default_rng(1)
     state, kept = ViewState(0), MapImage()
