@@ -425,8 +425,6 @@ class _Publish:
         result.poses.append(pose)
         result.sim_s = frame.stamp
         self._pose_pub.put(encode(PoseStamped(rid, frame.stamp, pose)))
-        if self._streams is not None:
-            self._streams.offer(frame, pose)
         if self._trajectory is not None:
             self._trajectory.add(frame.stamp, pose, frame.true_pose)
         if frame.true_pose is not None:
@@ -434,6 +432,12 @@ class _Publish:
             result.truth.append(frame.true_pose)
             if self._truth_pub is not None:
                 self._truth_pub.put(encode(PoseStamped(rid, frame.stamp, frame.true_pose)))
+
+    def to_viewers(self, frame: Frame, pose) -> None:
+        """The frame's viewer scan and recorder frame; called after the registration is
+        sent, so that a viewer adds nothing to the capture -> registration path."""
+        if self._streams is not None:
+            self._streams.offer(frame, pose)
 
 
 def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapReplica,
@@ -481,6 +485,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
             reg = sender.send(config.robot_id, frame.stamp, pose, frame.odom_pose, frame.scan,
                               frame.captured_at)
             replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
+        publish.to_viewers(frame, pose)
         if config.waits_for_acks:
             sender.wait_below(config.max_unacked, stop)
     sender.drain(config.drain_timeout_s, stop)
