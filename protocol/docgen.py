@@ -61,7 +61,8 @@ KEY_DOCS = {
     keys.KeyKind.ALIVE_ROBOT: ("agent", "liveliness token (no payload): the robot's agent is "
                                         "up"),
     keys.KeyKind.SCAN: ("agent -> viewers", "the robot's latest scan at its optimized pose, "
-                                            "rate-limited, sent only while a viewer is up"),
+                                            "rate-limited, every k-th beam (at most 360), sent "
+                                            "only while a viewer is up"),
     keys.KeyKind.CORRECTION: ("center -> agent", "a loop closure moved the robot's map frame: "
                                                  "the agent continues in the new frame and "
                                                  "tags its registrations with it (reliable)"),

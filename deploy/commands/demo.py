@@ -59,7 +59,10 @@ def run(args) -> int:
     from mrmap.protocol.errors import MrmapError
 
     opts = options_from_args(args)
-    opts.viewer = view_request_from_args(args)
+    from mrmap.deploy.serial import mapping_config
+
+    opts.viewer = view_request_from_args(args, preset="simulation",
+                                         mapping_config=mapping_config(opts).to_dict())
     if opts.unknown_start and not opts.serial:
         print("mrmap demo: --unknown-start needs --serial (the center does not place robots "
               "yet)", file=sys.stderr)

@@ -189,12 +189,20 @@ def run(args: argparse.Namespace) -> int:
         unknown_start=args.unknown_start,
         gate_distance=gate[0], gate_angle=gate[1],
         scan_topic=scan_topic, odom_topic=odom_topic, laser_offset=args.laser_offset,
-        robots=robots, viewer=view_request_from_args(args))
+        robots=robots, viewer=view_request_from_args(args, preset="real_logs"))
     if opts.serial and opts.viewer is not None:
         print("mrmap replay: --view and --record watch the distributed replay's fleet; drop "
               "--serial", file=sys.stderr)
         return 2
     try:
+        if opts.viewer is not None and opts.viewer.record:  # the config, for a later replay
+            import json
+            from dataclasses import replace
+
+            from mrmap.deploy.replay import replay_config
+
+            opts.viewer = replace(opts.viewer, mapping_config=json.dumps(
+                replay_config(opts).to_dict(), sort_keys=True))
         report = run_replay(opts)
     except MrmapError as e:
         print(f"mrmap replay: {e}", file=sys.stderr)

@@ -40,13 +40,18 @@ from foxglove.messages import (
     Vector3,
 )
 
-from .state import UNKNOWN, ViewState
+from .map_image import MapImage, map_rgba
+from .state import ViewState
 
 MAP_FRAME = "map"
 # the whole-map Grid (~4 bytes a cell), the trajectories (whole trails, thousands of poses
 # per robot) and the stats: at most this often
 SLOW_PERIOD_S = 1.0
 POSE_PERIOD_S = 0.1  # the transforms and new scans
+# a trajectory message holds at most this many poses (every k-th point and the last): a
+# PosesInFrame replaces the whole trail each second, so its cost and its bytes in a
+# recording would otherwise grow with the run
+TRAJECTORY_MAX_POSES = 2000
 RGBA_FIELDS = [PackedElementField(name=n, offset=k, type=PackedElementFieldNumericType.Uint8)
                for k, n in enumerate(("red", "green", "blue", "alpha"))]
 
@@ -63,32 +68,35 @@ def _pose(x: float, y: float, theta: float) -> Pose:
     return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_quaternion(theta))
 
 
-def map_rgba(state: ViewState) -> tuple[np.ndarray, tuple[float, float], float] | None:
-    """The shown level's tiles as one RGBA image (rows x cols x 4, row = cell y), its lower
-    left corner in the map [m] and its cell size [m]; None: no tile yet."""
-    tiles = state.tiles_since(0)
-    if not tiles:
-        return None
-    g = state.geometry()
-    t = tiles[0].occupancy.shape[0]
-    tx0, ty0 = min(v.tx for v in tiles), min(v.ty for v in tiles)
-    cols = (max(v.tx for v in tiles) - tx0 + 1) * t
-    rows = (max(v.ty for v in tiles) - ty0 + 1) * t
-    occ = np.full((rows, cols), UNKNOWN, dtype=np.uint8)
-    for v in tiles:
-        r, c = (v.ty - ty0) * t, (v.tx - tx0) * t
-        occ[r:r + t, c:c + t] = v.occupancy
-    rgba = np.empty((rows, cols, 4), dtype=np.uint8)
-    gray = (255 - (occ.astype(np.uint16) * 255 + 127) // 254).astype(np.uint8)
-    rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = gray
-    rgba[..., 3] = np.where(occ == UNKNOWN, 0, 255)
-    cell = g.cell_size(state.level)
-    return rgba, (tx0 * cell * t, ty0 * cell * t), cell
+class TrailPoses:
+    """One robot's trail as foxglove Poses, built once per point: making a Pose is ~3 us,
+    and a whole trail is sent every SLOW_PERIOD_S."""
+
+    def __init__(self):
+        self.poses: list[Pose] = []
+        self.taken = 0  # trail points taken so far, the dropped front ones included
+
+    def update(self, trail: list[tuple[float, float]], dropped: int) -> list[Pose]:
+        """The poses of `trail` (RobotView.trail; `dropped` points gone from its front),
+        decimated to at most TRAJECTORY_MAX_POSES."""
+        total = dropped + len(trail)
+        if total < self.taken:  # a new trajectory (the robot's stamps started over)
+            self.poses, self.taken = [], dropped
+        start = max(self.taken, dropped) - dropped
+        self.poses += [_pose(x, y, 0.0) for x, y in trail[start:]]
+        self.taken = total
+        if len(self.poses) > len(trail):
+            del self.poses[:len(self.poses) - len(trail)]
+        if len(self.poses) <= TRAJECTORY_MAX_POSES:
+            return self.poses
+        step = math.ceil(len(self.poses) / (TRAJECTORY_MAX_POSES - 1))
+        return self.poses[::step] + self.poses[-1:]
 
 
-def map_grid(state: ViewState, now: float) -> Grid | None:
-    """The shown level's tiles as one RGBA foxglove.Grid (None: no tile yet)."""
-    image = map_rgba(state)
+def map_grid(state: ViewState, now: float, kept: MapImage | None = None) -> Grid | None:
+    """The shown level's tiles as one RGBA foxglove.Grid (None: no tile yet); kept: the
+    image kept between calls (MapImage)."""
+    image = map_rgba(state, kept)
     if image is None:
         return None
     rgba, (x0, y0), cell = image
@@ -118,9 +126,11 @@ class FoxgloveBridge:
         self._tf = FrameTransformChannel("/tf", context=context)
         self._stats = foxglove.Channel("/center/stats", context=context)
         self._trajectories: dict[str, PosesInFrameChannel] = {}
+        self._trails: dict[str, TrailPoses] = {}
         self._scans: dict[str, LaserScanChannel] = {}
         self._scan_sent: dict[str, object] = {}
         self._map_counter = -1
+        self._map_image = MapImage()
         # a client that subscribes gets the map and the latest scans at the next tick: they
         # are published only when they change, and a sink keeps no backlog
         self.resend = threading.Event()
@@ -152,7 +162,7 @@ class FoxgloveBridge:
                             default=None)
         if tiles_changed is None:
             return
-        grid = map_grid(self._state, now)
+        grid = map_grid(self._state, now, self._map_image)
         if grid is not None:
             self._map.log(grid)
             self.published["grid"] += 1
@@ -169,18 +179,19 @@ class FoxgloveBridge:
                                         rotation=_quaternion(th)))
             self.published["transform"] += 1
             if trajectories or r.robot_id not in self._trajectories:  # a new robot at once
-                self._log_trajectory(r.robot_id, r.trail, now)
+                self._log_trajectory(r.robot_id, r.trail, r.trail_dropped, now)
             if r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw:
                 self._scan_sent[r.robot_id] = r.scan_raw
                 self._log_scan(r.robot_id, r.scan_pose, r.scan_raw, now)
 
-    def _log_trajectory(self, robot_id: str, trail, now: float) -> None:
+    def _log_trajectory(self, robot_id: str, trail, dropped: int, now: float) -> None:
         channel = self._trajectories.get(robot_id)
         if channel is None:
             channel = self._trajectories[robot_id] = PosesInFrameChannel(
                 f"/robots/{robot_id}/trajectory", context=self._context)
-        channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME,
-                                 poses=[_pose(px, py, 0.0) for px, py in trail]))
+            self._trails[robot_id] = TrailPoses()
+        poses = self._trails[robot_id].update(trail, dropped)
+        channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME, poses=poses))
         self.published["trajectory"] += 1
 
     def _log_scan(self, robot_id: str, pose, scan, now: float) -> None:
@@ -193,7 +204,7 @@ class FoxgloveBridge:
         channel.log(LaserScan(timestamp=_stamp(now), frame_id=MAP_FRAME, pose=_pose(*pose),
                               start_angle=float(scan.angle_min),
                               end_angle=float(scan.angle_min + (n - 1) * scan.angle_increment),
-                              ranges=[float(v) for v in ranges]))
+                              ranges=ranges.astype(np.float64).tolist()))
         self.published["scan"] += 1
 
     def publish_stats(self, now: float) -> None:

@@ -1,0 +1,189 @@
+"""What keeps the viewer cheap with many robots: a busy tile is decoded at most every
+TILE_MIN_INTERVAL_S (its newest sample waits, none is lost), only each robot's newest pose
+is decoded per drain, Foxglove trajectories reuse their poses and stay bounded, and the
+viewer process lowers its own priority."""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from mrmap.deploy.distributed import free_port
+from mrmap.deploy.viewer.fleet import TILE_MIN_INTERVAL_S, FleetSubscriptions
+from mrmap.deploy.viewer.foxglove_bridge import TRAJECTORY_MAX_POSES, TrailPoses
+from mrmap.deploy.viewer.state import ViewState
+from mrmap.protocol import keys
+from mrmap.protocol.codec import encode
+from mrmap.protocol.endpoints import zenoh_config_json
+from mrmap.protocol.messages import PoseStamped, Tile
+
+
+def _sessions():
+    port = free_port()
+    a = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
+    b = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])))
+    return a, b
+
+
+def _until(predicate, timeout_s=10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _tile(version: int) -> bytes:
+    return encode(Tile(0, 2, 3, version, np.full((64, 64), float(version), np.float32)))
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
+    center, viewer = _sessions()
+    state = ViewState(0)
+    fleet = FleetSubscriptions(viewer, "default", state)
+    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+    counter = viewer.declare_subscriber(keys.tile_key("default", 0, 2, 3),
+                                        lambda sample: arrived.append(1))
+    try:
+        pub = center.declare_publisher(keys.tile_key("default", 0, 2, 3))
+        time.sleep(0.5)
+        for version in (1, 2, 3):
+            pub.put(_tile(version))
+        assert _until(lambda: len(arrived) == 3)
+        time.sleep(0.2)
+        assert fleet.drain_tiles(now=100.0) == 1
+        assert state.tiles_since(0)[0].version == 3  # the newest of the three, decoded once
+        pub.put(_tile(4))
+        pub.put(_tile(5))
+        assert _until(lambda: len(arrived) == 5)
+        time.sleep(0.2)
+        # within the interval: taken from the channel, not decoded, waiting
+        assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S / 2) == 0
+        assert fleet.tiles_waiting() == 1 and state.tiles_since(0)[0].version == 3
+        assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S) == 1
+        assert state.tiles_since(0)[0].version == 5 and fleet.tiles_waiting() == 0
+        pub.undeclare()
+    finally:
+        counter.undeclare()
+        fleet.close()
+        viewer.close()
+        center.close()
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_only_each_robots_newest_pose_is_decoded():
+    agents, viewer = _sessions()
+    state = ViewState(0)
+    fleet = FleetSubscriptions(viewer, "default", state)
+    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+    counter = viewer.declare_subscriber(keys.robots_wildcard_key("default", keys.KeyKind.POSE),
+                                        lambda sample: arrived.append(1))
+    try:
+        pubs = {rid: agents.declare_publisher(keys.pose_key("default", rid))
+                for rid in ("r0", "r1")}
+        time.sleep(0.5)
+        for k in range(10):
+            for rid, pub in pubs.items():
+                pub.put(encode(PoseStamped(rid, k * 0.025, (k * 0.1, 0.0, 0.0))))
+        assert _until(lambda: len(arrived) == 20)
+        time.sleep(0.2)
+        assert fleet.drain_poses() == 2  # one decode per robot, not one per pose
+        assert {r.robot_id: r.pose for r in state.robots()} == {
+            "r0": (0.9, 0.0, 0.0), "r1": (0.9, 0.0, 0.0)}
+        assert fleet.drain_poses() == 0
+        for pub in pubs.values():
+            pub.undeclare()
+    finally:
+        counter.undeclare()
+        fleet.close()
+        viewer.close()
+        agents.close()
+
+
+def test_trail_poses_are_made_once_follow_the_trail_and_stay_bounded():
+    poses = TrailPoses()  # foxglove Poses are opaque: checked by identity and count
+    trail = [(0.1 * k, 0.0) for k in range(10)]
+    made = list(poses.update(trail, 0))
+    assert len(made) == 10
+    trail += [(5.0, 1.0)]
+    second = poses.update(trail, 0)
+    assert len(second) == 11 and all(a is b for a, b in zip(second[:10], made, strict=True))
+    # 3 points dropped from the trail's front: the poses follow
+    third = poses.update(trail[3:], 3)
+    assert len(third) == 8 and third[0] is made[3] and third[-1] is second[-1]
+    # stamps started over: a new, shorter trail, new poses
+    fresh = poses.update([(7.0, 0.0)], 0)
+    assert len(fresh) == 1 and fresh[0] is not second[-1]
+    long = [(0.01 * k, 0.0) for k in range(5 * TRAJECTORY_MAX_POSES)]
+    sent = poses.update(long, 0)
+    assert len(sent) <= TRAJECTORY_MAX_POSES and len(poses.poses) == len(long)
+    assert sent[0] is poses.poses[0] and sent[-1] is poses.poses[-1]  # both ends kept
+
+
+def test_lower_priority_nices_the_process_it_runs_in():
+    code = ("import os; from mrmap.deploy.viewer.process import lower_priority; "
+            "before = os.nice(0); after = lower_priority(3); print(after - before)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, env={**os.environ})
+    assert proc.returncode == 0, proc.stderr
+    assert int(proc.stdout.strip()) == 3
+
+
+@pytest.mark.integration  # a process
+def test_a_negative_nice_is_refused_in_one_line():
+    from mrmap.deploy.distributed import cli_argv
+
+    for command, extra in (("view", ["--no-http", "--no-foxglove"]),
+                           ("record", ["--out", "x.mcap"])):
+        proc = subprocess.run(cli_argv(command, "--nice", "-2", *extra, "--connect",
+                                       f"tcp/127.0.0.1:{free_port()}"),
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, proc.stderr
+        lines = [ln for ln in proc.stderr.splitlines() if ln.startswith(f"mrmap {command}: ")]
+        assert len(lines) == 1 and "--nice" in lines[0], proc.stderr
+        assert "Traceback" not in proc.stderr
+
+
+def test_the_kept_map_image_matches_one_drawn_from_scratch():
+    from mrmap.deploy.viewer.map_image import MapImage, map_rgba
+
+    rng = np.random.default_rng(1)
+    state, kept = ViewState(0), MapImage()
+    lo = (rng.standard_normal((64, 64)) * 5).astype(np.float32)
+    lo[:5] = 0.0  # never observed: transparent
+    for tx in range(3, 6):
+        for ty in range(-2, 1):
+            state.put_tile(tx, ty, 1, lo)
+    map_rgba(state, kept)
+    state.put_tile(9, -6, 2, np.full((64, 64), 3.0, np.float32))  # outside: the image grows
+    state.put_tile(4, -1, 3, -lo)  # redrawn in place
+    for _ in range(2):  # the second call draws nothing new and returns the same image
+        rgba, origin, cell = map_rgba(state, kept)
+        fresh, fresh_origin, _ = map_rgba(state)
+        assert origin == fresh_origin and np.array_equal(rgba, fresh)
+    assert kept.rgba.shape[0] > rgba.shape[0]  # grown with a margin, published cropped
+
+
+def test_a_viewer_scan_keeps_every_kth_beam():
+    from mrmap.protocol.messages import Scan
+    from mrmap.robot_agent.scan_stream import decimated
+
+    scan = Scan(1.0, -1.5, 3.0 / 540, 0.1, 30.0, np.arange(541, dtype=np.float32))
+    half = decimated(scan, 360)
+    assert len(half.ranges) == 271 and half.angle_increment == 2 * scan.angle_increment
+    assert np.array_equal(half.ranges, scan.ranges[::2]) and half.angle_min == -1.5
+    assert np.allclose(half.angles, scan.angles[::2])
+    assert decimated(scan, 600) is scan
+    from mrmap.protocol.codec import decode, encode
+    from mrmap.protocol.messages import PoseScan
+
+    sent = decode(encode(PoseScan("r0", (0.0, 0.0, 0.0), half)), expected_type=PoseScan)
+    assert np.array_equal(sent.scan.ranges, scan.ranges[::2])  # a strided view encodes
