@@ -1,6 +1,7 @@
 """Center capacity: how many registrations per second ONE center process applies.
 
     python3 -m bench.capacity [--trial 4] [--max-robots 200]
+    python3 -m bench.capacity --secure [--rounds 3] [--max-robots 60]   # plain tcp vs --secure
 
 A load-generator process (this module with --generate) publishes recorded registrations
 (bench/record.py: simulated scans of 541 beams at their true poses; robot k replays recorded
@@ -61,13 +62,29 @@ def _registrations(rec: dict, k: int, boot: str, spread: bool = True):
         seq += 1
 
 
+def _robot_confs(port: int, robots: int, link: str, certs: Path | None) -> list[str]:
+    """The generator's Zenoh configs: one peer session for every robot (link "direct": to
+    the center itself), or one client session per robot ("router": through a router, with
+    robot k's own certificate when certs is given, as its agent would have)."""
+    from mrmap.deploy.distributed import member_conf
+    from mrmap.protocol.endpoints import zenoh_config_json
+    from mrmap.protocol.tls import secure_config_json
+
+    if link == "direct":
+        return [member_conf(port)]
+    conf = zenoh_config_json("client", [f"tcp/127.0.0.1:{port}"])
+    return [conf if certs is None else secure_config_json(conf, certs, f"r{k}")
+            for k in range(robots)]
+
+
 def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
-             spread: bool = True) -> dict:
+             spread: bool = True, link: str = "direct", certs: Path | None = None) -> dict:
     """Publish `robots` robots' registrations for `seconds` (each at rate_hz, or flat out)."""
+    from contextlib import ExitStack
+
     import zenoh
 
     from bench.record import load_or_record
-    from mrmap.deploy.distributed import member_conf
     from mrmap.protocol import keys
     from mrmap.protocol.codec import encode
 
@@ -75,10 +92,13 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
     boot = uuid.uuid4().hex[:16]
     gens = [_registrations(rec, k, boot, spread) for k in range(robots)]
     published = 0
-    with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
-        pubs = [session.declare_publisher(keys.register_key("default", f"r{k}"),
-                                          reliability=zenoh.Reliability.RELIABLE,
-                                          congestion_control=zenoh.CongestionControl.BLOCK)
+    confs = _robot_confs(port, robots, link, certs)
+    with ExitStack() as stack:
+        sessions = [stack.enter_context(zenoh.open(zenoh.Config.from_json5(c))) for c in confs]
+        pubs = [sessions[k % len(sessions)].declare_publisher(
+                    keys.register_key("default", f"r{k}"),
+                    reliability=zenoh.Reliability.RELIABLE,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
                 for k in range(robots)]
         time.sleep(1.0)  # let the publishers' routes to the center settle
         t0 = time.monotonic()
@@ -146,9 +166,12 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True) -> dict:
+def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True,
+                   link: str = "direct", certs: Path | None = None) -> dict:
     argv = [sys.executable, "-m", "bench.capacity", "--generate", "--port", str(port),
-            "--robots", str(robots), "--seconds", str(seconds)]
+            "--robots", str(robots), "--seconds", str(seconds), "--link", link]
+    if certs is not None:
+        argv += ["--certs", str(certs)]
     if rate_hz:
         argv += ["--rate", str(rate_hz)]
     if not spread:
@@ -159,13 +182,18 @@ def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True) 
     return json.loads(lines[-1]) if lines else {}
 
 
-def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
+def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "direct",
+            certs: Path | None = None) -> dict:
+    """The flood and the 40 Hz ladder against one center. link "direct": the generator
+    and the watch are peers of the center; "router": a router on the port (`--secure certs`
+    when given) and every process its client, as bench.capacity --secure compares."""
     import zenoh
 
     from mrmap.center.config import CenterConfig, RobotEntry
     from mrmap.deploy.distributed import (
         ChildProcesses,
         center_argv,
+        cli_argv,
         free_port,
         member_conf,
         wait_for,
@@ -181,8 +209,18 @@ def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
     children = ChildProcesses(tmp / "logs")
     result: dict = {"trials": []}
     try:
-        center = children.start("center", center_argv(tmp / "center.toml", port))
-        with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
+        watch_conf, router = member_conf(port), None
+        if link == "router":
+            from mrmap.deploy.secure_demo import start_fleet_router
+
+            watch_conf, center_extra, _ = start_fleet_router(children, certs, port)
+            router = children.procs["router"]
+            center = children.start("center", cli_argv(
+                "center", "--config", str(tmp / "center.toml"), "--listen",
+                "tcp/127.0.0.1:0", *center_extra))
+        else:
+            center = children.start("center", center_argv(tmp / "center.toml", port))
+        with zenoh.open(zenoh.Config.from_json5(watch_conf)) as session:
             watch = _StatsWatch(session)
 
             def center_up():
@@ -191,12 +229,16 @@ def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
             wait_for(center_up, 60, "the center", children)
             # 1. flood
             cpu0, reg0 = _cpu_s(center.pid), watch.now()[0]
-            gen = _run_generator(children, "flood", port, 10, trial_s, None, spread)
+            router_cpu0 = _cpu_s(router.pid) if router else 0.0
+            gen = _run_generator(children, "flood", port, 10, trial_s, None, spread, link, certs)
             wait_for(lambda: watch.now()[1] == 0 and
                      watch.now()[0] >= watch.at(gen["end_wall"])[0], 300, "the flood drained")
             cpu1, reg1 = _cpu_s(center.pid), watch.now()[0]
             if reg1 > reg0:
                 result["center_cpu_us_per_registration"] = (cpu1 - cpu0) / (reg1 - reg0) * 1e6
+                if router:
+                    result["router_cpu_us_per_registration"] = \
+                        (_cpu_s(router.pid) - router_cpu0) / (reg1 - reg0) * 1e6
             with watch.lock:
                 busy = [(t, n) for t, n, q in watch.samples
                         if gen["start_wall"] <= t and q > 0]
@@ -208,7 +250,8 @@ def measure(trial_s: float, max_robots: int, spread: bool = True) -> dict:
             # 2. N robots at 40 Hz
             best = 0
             for n in [n for n in LADDER if n <= max_robots]:
-                gen = _run_generator(children, f"rate_{n}", port, n, trial_s, RATE_HZ, spread)
+                gen = _run_generator(children, f"rate_{n}", port, n, trial_s, RATE_HZ, spread,
+                                     link, certs)
                 start, _ = watch.at(gen["start_wall"])
                 end, end_queue = watch.at(gen["end_wall"] + 0.25)
                 offered = gen["published"]
@@ -242,11 +285,23 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--same-start", action="store_true",
                    help="every robot replays its recording from scan 0 (the earlier workload)")
+    p.add_argument("--link", choices=("direct", "router"), default="direct",
+                   help=argparse.SUPPRESS)
+    p.add_argument("--certs", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--secure", action="store_true",
+                   help="plain tcp against --secure, same router topology, side by side "
+                        "(bench/capacity_secure.py)")
+    p.add_argument("--rounds", type=int, default=3, help="with --secure: pairs of runs")
     args = p.parse_args(argv)
     spread = not args.same_start
     if args.generate:
-        print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate, spread)))
+        print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate, spread,
+                                  args.link, args.certs)))
         return 0
+    if args.secure:
+        from bench.capacity_secure import compare_secure
+
+        return compare_secure(args)
     import os
 
     r = measure(args.trial, args.max_robots, spread)

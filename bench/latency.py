@@ -2,6 +2,7 @@
 by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms].
 
     python3 -m bench.latency [--duration 30] [--robots 3] [--fast] [--source sim|ros2]
+    python3 -m bench.latency --secure [--rounds 4] [--duration 20]   # plain tcp vs --secure
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
 office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
@@ -38,7 +39,17 @@ def main(argv=None) -> int:
                    help="sim: agents simulating their robots (default); ros2: ROS 2 drivers "
                         "on rmw_zenoh against msgpack drivers, side by side "
                         "(bench/driver_latency.py)")
+    p.add_argument("--secure", action="store_true",
+                   help="plain tcp against --secure, same router topology, side by side "
+                        "(bench/latency_secure.py)")
+    p.add_argument("--rounds", type=int, default=4, help="with --secure: pairs of runs")
     args = p.parse_args(argv)
+    if args.secure:
+        if not __package__:  # run as a file: `bench` lives in the repository root
+            sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+        from bench.latency_secure import compare_secure
+
+        return compare_secure(args)
     if args.source == "ros2":
         if not __package__:  # run as a file: `bench` lives in the repository root
             sys.path.insert(0, str(Path(__file__).resolve().parents[1]))

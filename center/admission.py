@@ -7,7 +7,11 @@ Stale boots. A restarted agent first resends its old boot's unacknowledged regis
 boot first arrives, the old boot's stream is closed at the highest seq offered so far: later
 registrations of the old boot up to that seq are resends (the ledger applies or re-acks
 them), any above it are refused as ``stale_boot``: a second, older process of the same robot
-(a zombie agent, or a replay of its old boot) cannot keep writing the map.
+(a zombie agent, or a replay of its old boot) cannot keep writing the map. A boot first seen
+*after* the current one (its resends delayed, or a center that restarted since) is not a
+replacement when its registration was captured (``sent_at``, the robot's own clock) before
+the current boot's earliest one: it is older, and only what it captured before then is
+admitted; otherwise the robot's live boot would be cut off by its own old records.
 
 Rate. A token bucket per robot: ``max_rate_hz`` tokens a second, ``burst_s`` seconds of them
 at most, so the resend after a partition (an outbox backlog at once) passes while a flood at
@@ -56,25 +60,43 @@ class _Bucket:
 
 
 class _Boots:
-    """One robot's current boot, the highest seq offered in it, and its closed old boots."""
+    """One robot's current boot, the highest seq offered in it and its earliest capture
+    time seen, its closed old boots, and the older boots found after their replacement."""
 
     def __init__(self):
         self.current: str | None = None
         self.offered = -1
+        self.current_since: float | None = None  # earliest sent_at of the current boot [s]
         self.closed: OrderedDict[str, int] = OrderedDict()  # old boot -> last seq it may use
+        # older boot seen late -> it may send what it captured before this instant [s]
+        self.older: OrderedDict[str, float] = OrderedDict()
 
-    def refusal(self, boot_id: str, seq: int) -> str | None:
+    def refusal(self, boot_id: str, seq: int, sent_at: float = 0.0) -> str | None:
+        """sent_at: the registration's capture time [s, the robot's clock]; 0: not given."""
         if boot_id == self.current:
             self.offered = max(self.offered, seq)
+            if sent_at > 0:
+                self.current_since = min(self.current_since or sent_at, sent_at)
             return None
         if boot_id in self.closed:
             return "stale_boot" if seq > self.closed[boot_id] else None
+        if boot_id in self.older:
+            return None if 0 < sent_at < self.older[boot_id] else "stale_boot"
+        if self.current_since is not None and 0 < sent_at < self.current_since:
+            self.older[boot_id] = self.current_since  # captured before the current boot
+            _bound(self.older)
+            return None
         if self.current is not None:  # a new boot: the current one is closed where it is
             self.closed[self.current] = self.offered
-            while len(self.closed) > OLD_BOOTS_KEPT:
-                self.closed.popitem(last=False)
+            _bound(self.closed)
         self.current, self.offered = boot_id, seq
+        self.current_since = sent_at if sent_at > 0 else None
         return None
+
+
+def _bound(boots: OrderedDict) -> None:
+    while len(boots) > OLD_BOOTS_KEPT:
+        boots.popitem(last=False)
 
 
 class RegistrationAdmission:
@@ -92,10 +114,12 @@ class RegistrationAdmission:
         limit = self._limits.max_registration_bytes
         return 0 < limit < payload_bytes
 
-    def refusal(self, robot_id: str, boot_id: str, seq: int) -> str | None:
-        """None to admit a (not duplicate) registration, else the reason to refuse it."""
+    def refusal(self, robot_id: str, boot_id: str, seq: int,
+                sent_at: float = 0.0) -> str | None:
+        """None to admit a (not duplicate) registration, else the reason to refuse it.
+        sent_at: its capture time [s] (0: not given; boots are then ordered by arrival)."""
         with self._lock:
-            stale = self._boots.setdefault(robot_id, _Boots()).refusal(boot_id, seq)
+            stale = self._boots.setdefault(robot_id, _Boots()).refusal(boot_id, seq, sent_at)
             if stale:
                 return stale
             rate = (self._limits.rate_hz or {}).get(robot_id)

@@ -72,7 +72,7 @@ class RegistrationIntake:
         if problem:
             return self._refuse("invalid", f"robot {reg.robot_id!r} seq {reg.seq}: {problem}")
         if reg.seq >= self._ledger.next_seq(reg.robot_id, reg.boot_id):  # not a resend
-            refusal = self._admission.refusal(reg.robot_id, reg.boot_id, reg.seq)
+            refusal = self._admission.refusal(reg.robot_id, reg.boot_id, reg.seq, reg.sent_at)
             if refusal:
                 return self._refuse(refusal, f"robot {reg.robot_id!r} boot {reg.boot_id} "
                                     f"seq {reg.seq}")

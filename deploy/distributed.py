@@ -243,7 +243,7 @@ FLEET_BODIES_MAX_ROBOTS = 3  # beyond, each agent simulating every body costs > 
 def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                          fleet_bodies: bool | None = None,
                          start_at: Sequence[float] | None = None,
-                         port: int | None = None) -> dict:
+                         port: int | None = None, router: bool = False) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
     opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
     arguments (benchmarks: e.g. --drop-late). fleet_bodies: every agent simulates the whole
@@ -252,7 +252,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     former up to FLEET_BODIES_MAX_ROBOTS robots (18 % of a core per agent at 12 robots), else
     the latter. start_at: per robot, the wall-clock instant [s, Unix time] its sensor starts
     (`mrmap agent --start-at`); None: each when it is ready. port: the center's loopback
-    port (None: a free one; a benchmark passes its own to watch the fleet)."""
+    port (None: a free one; a benchmark passes its own to watch the fleet). router: a plain
+    tcp router between them as `--secure` has (bench.latency --secure compares the two)."""
     from mrmap.sim2d.world import load_world
 
     from . import outputs
@@ -291,7 +292,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     run = run_fleet(out, center_toml,
                     {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},
                     budget, on_poll=progress, viewer=opts.viewer, port=port,
-                    secure=opts.secure)
+                    secure=opts.secure, router=router)
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
     counters = {rid: counters_of(s) for rid, s in run.summaries.items()}

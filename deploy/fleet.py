@@ -28,6 +28,7 @@ from .distributed import (
     FleetWatch,
     center_argv,
     check_children,
+    cli_argv,
     free_port,
     member_conf,
     stop_center,
@@ -81,7 +82,7 @@ class FleetRun:
 def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int], list[str]]],
               budget_s: float, on_poll: Callable[..., None] | None = None,
               count_poses: bool = False, viewer=None, port: int | None = None,
-              secure: Path | None = None) -> FleetRun:
+              secure: Path | None = None, router: bool = False) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
     is its command line, connecting to the run's port) until every agent has exited; agents
     still running after budget_s [s] are a DemoError. on_poll(watch, poses, elapsed_s) is
@@ -91,7 +92,8 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     more child once the center is up. port: the center's (None: a free one; a benchmark
     passes its own to watch the fleet). secure: a fleet directory (`mrmap certs`): a secure
     router on the port, the center and the agents its TLS clients, the runner's own watch a
-    viewer. Logs: <out>/logs/<name>.log."""
+    viewer. router: the same router topology over plain tcp (what `--secure` is compared
+    with). Logs: <out>/logs/<name>.log."""
     import zenoh
 
     from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -101,14 +103,18 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     wall0 = time.monotonic()
     with supervised(children):
         watch_conf, center_secure, agent_secure = member_conf(port), (), ()
-        if secure is not None:
-            from .secure_demo import start_secure_router
+        center_cmd = center_argv(center_toml, port)
+        if secure is not None or router:
+            from .secure_demo import start_fleet_router
 
-            watch_conf, center_secure, agent_secure = start_secure_router(children, secure, port)
+            watch_conf, center_secure, agent_secure = start_fleet_router(children, secure, port)
+            # the router holds the port: the center, its client, listens on none of it
+            center_cmd = cli_argv("center", "--config", str(center_toml),
+                                  "--listen", "tcp/127.0.0.1:0")
         with zenoh.open(zenoh.Config.from_json5(watch_conf)) as session:
             watch = FleetWatch(session)
             poses = PoseCounter(session) if count_poses else None
-            children.start("center", [*center_argv(center_toml, port), *center_secure])
+            children.start("center", [*center_cmd, *center_secure])
             wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
                      children)
             if viewer is not None:  # --view / --record: one more client of the center

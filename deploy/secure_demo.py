@@ -1,5 +1,7 @@
 """`mrmap demo --secure DIR`: the distributed demo behind a secure router on its port (the
-center and the agents become its TLS clients, the demo's own watch a viewer)."""
+center and the agents become its TLS clients, the demo's own watch a viewer). The same
+topology over plain tcp (`start_fleet_router(children, None, port)`) is what benchmarks
+compare `--secure` with, so the router hop is in both."""
 
 from __future__ import annotations
 
@@ -13,15 +15,26 @@ def start_secure_router(children, certs_dir: Path,
     """Start `mrmap router --secure` on 127.0.0.1:port; returns the viewer's Zenoh config
     for the demo's watch, and the arguments that make the center and an agent its clients
     (the agents already connect to the port)."""
+    return start_fleet_router(children, certs_dir, port)
+
+
+def start_fleet_router(children, certs_dir: Path | None,
+                       port: int) -> tuple[str, tuple[str, ...], tuple[str, ...]]:
+    """Start `mrmap router` on 127.0.0.1:port, `--secure certs_dir` unless it is None (then
+    plain tcp, every process a client of the router as a secure fleet has it); returns the
+    watch's Zenoh config and the center's and an agent's extra arguments."""
     from mrmap.protocol.endpoints import zenoh_config_json
     from mrmap.protocol.tls import secure_config_json
 
     from .distributed import cli_argv, wait_for_port
 
     endpoint = f"tcp/127.0.0.1:{port}"
-    children.start("router", cli_argv("router", "--secure", str(certs_dir), "--listen",
-                                      endpoint))
+    secure = ("--secure", str(certs_dir)) if certs_dir is not None else ()
+    children.start("router", cli_argv("router", *secure, "--listen", endpoint))
     wait_for_port(port, ROUTER_START_TIMEOUT_S, children)
-    watch = secure_config_json(zenoh_config_json("client", [endpoint]), certs_dir, "viewer")
-    secure = ("--secure", str(certs_dir))
+    watch = zenoh_config_json("client", [endpoint])
+    if certs_dir is None:
+        client = ("--mode", "client")
+        return watch, (*client, "--connect", endpoint), client
+    watch = secure_config_json(watch, certs_dir, "viewer")
     return watch, (*secure, "--connect", endpoint), secure

@@ -110,3 +110,36 @@ def _toml_dict(text: str) -> dict:
     import tomllib
 
     return tomllib.loads(text)
+
+
+def _reg_at(boot, seq, sent_at):
+    reg = _reg(boot=boot, seq=seq)
+    return Registration(reg.robot_id, reg.boot_id, reg.seq, reg.stamp, reg.pose, reg.odom,
+                        reg.scan, sent_at=sent_at)
+
+
+def test_a_new_boot_is_not_cut_off_by_its_own_older_boots_late_records():
+    # the new boot's first registration arrives before the old boot's resends (delayed, or
+    # the center restarted since): the old records were captured earlier, so they are the
+    # old boot's backlog, not a replacement of the live boot
+    intake, inbox, counters = _intake()
+    intake.on_register("r0", encode(_reg_at("new", 0, 1000.0)))
+    intake.on_register("r0", encode(_reg_at("old", 0, 990.0)))  # a resend of the old boot
+    intake.on_register("r0", encode(_reg_at("old", 1, 991.0)))
+    for seq in range(1, 4):
+        intake.on_register("r0", encode(_reg_at("new", seq, 1000.0 + seq)))
+    intake.on_register("r0", encode(_reg_at("old", 2, 1005.0)))  # captured after: refused
+    queued = [(q.registration.boot_id, q.registration.seq) for q in list(inbox.queue)]
+    assert queued == [("new", 0), ("old", 0), ("old", 1), ("new", 1), ("new", 2), ("new", 3)]
+    assert _rejected(counters) == {"stale_boot": 1}
+
+
+def test_a_boot_captured_later_still_replaces_the_current_one():
+    intake, inbox, counters = _intake()
+    intake.on_register("r0", encode(_reg_at("old", 0, 990.0)))
+    intake.on_register("r0", encode(_reg_at("new", 0, 1000.0)))
+    intake.on_register("r0", encode(_reg_at("old", 1, 1001.0)))  # new from a replaced boot
+    intake.on_register("r0", encode(_reg_at("new", 1, 1001.0)))
+    queued = [(q.registration.boot_id, q.registration.seq) for q in list(inbox.queue)]
+    assert queued == [("old", 0), ("new", 0), ("new", 1)]
+    assert _rejected(counters) == {"stale_boot": 1}
