@@ -23,6 +23,7 @@ from pathlib import Path
 MARKER = b"mrmap-attack:"
 FORGED_BOOT_PREFIX = "attack-"
 SEND_PERIOD_S = 0.02  # [s] between an attacker's puts (a rate the fleet copes with)
+OVERSIZED_BYTES = 200_000  # above the secure deployments' 96 KB registration limit
 
 
 def marker(attack: str) -> bytes:
@@ -79,23 +80,51 @@ def run_attack(attack: str, conf_json: str, fleet: str, robot: str, victim: str)
                 attempts += 1
                 time.sleep(SEND_PERIOD_S)
         elif attack == "oversized-registrations":
-            attempts = _puts(session, [(keys.register_key(fleet, robot), b"\0" * 200_000)], 20)
+            attempts = _puts(session, [(keys.register_key(fleet, robot), oversized_payload())],
+                             20)
         elif attack == "replayed-registrations":
-            attempts = _replay(session, keys.register_key(fleet, robot))
+            attempts = _replay(session, keys.register_key(fleet, robot), robot)
         else:
             raise ValueError(f"unknown attack {attack!r}")
         time.sleep(1.0)
     return {"attack": attack, "connected": True, "attempts": attempts}
 
 
-def _replay(session, key: str, capture_s: float = 5.0) -> int:
+def oversized_payload(size: int = OVERSIZED_BYTES) -> bytes:
+    """The oversized attack's payload: marked, so no other attack mistakes it for a
+    registration (the replay attack records the same key while it runs)."""
+    mark = marker("oversized-registrations")
+    return mark + b"\0" * (size - len(mark))
+
+
+def replayable(payload: bytes, robot: str) -> bool:
+    """Whether a sample on robot/<robot>/register is one of that robot's registrations
+    (the replay attack sends only those again: in the first netns run it also recorded
+    and re-sent the oversized attack's 20 payloads, and the center counted 40 oversized
+    for 20 sent and 24 duplicates for 44 "replays")."""
+    from mrmap.protocol.codec import decode
+    from mrmap.protocol.errors import DecodeError
+    from mrmap.protocol.messages import Registration
+
+    if payload.startswith(MARKER):
+        return False
+    try:
+        return decode(payload, expected_type=Registration).robot_id == robot
+    except DecodeError:
+        return False
+
+
+def _replay(session, key: str, robot: str, capture_s: float = 5.0) -> int:
     """Record the robot's own registrations for capture_s, then send them all again."""
     captured: list[bytes] = []
     lock = threading.Lock()
 
     def on_sample(sample) -> None:
+        payload = sample.payload.to_bytes()
+        if not replayable(payload, robot):
+            return
         with lock:
-            captured.append(sample.payload.to_bytes())
+            captured.append(payload)
     sub = session.declare_subscriber(key, on_sample)
     time.sleep(capture_s)
     sub.undeclare()
