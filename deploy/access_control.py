@@ -12,8 +12,11 @@ router sends to it. With ``F = mrmap/<fleet>``:
   ``F/center/stats``; token ``F/alive/center``; subscribe to ``F/robot/*/register``;
   answer queries on ``F/map/**`` and ``F/robot/*/last``; watch ``F/alive/robot/*``.
 * ``viewer``: subscribe, query and watch tokens on ``F/**``; sends nothing.
-* ``router`` (a router linked to this one): everything; it enforces these rules on its own
-  clients.
+* ``<id>-router`` (robot ``<id>``'s host router, linked to the fleet router): robot
+  ``<id>``'s rules, as it relays only that robot's agent and driver (its key is on that
+  host: a host taken over gets no more than its robot's rights).
+* ``router`` (the fleet router, linked to a robot host's router): everything; it enforces
+  these rules on its own clients.
 
 Measured with Zenoh 1.10.2 (tests/test_secure_fleet.py): under deny-by-default a declared
 publisher sends nothing unless the router may tell it about the subscribers on its keys, and
@@ -34,7 +37,7 @@ from pathlib import Path
 
 from mrmap.protocol.keys import fleet_prefix
 
-from .certs import CENTER, ROUTER, VIEWER, Fleet, load_fleet
+from .certs import CENTER, ROUTER, VIEWER, Fleet, load_fleet, robot_router_identity
 
 PUT = ("put", "delete")
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
@@ -56,6 +59,7 @@ def access_control(fleet: Fleet) -> dict:
     grants: dict[str, list[dict]] = {}
     for robot in fleet.robots:
         grants[robot] = robot_rules(fleet.fleet, robot)
+        grants[robot_router_identity(robot)] = robot_rules(fleet.fleet, robot)
     grants[CENTER] = center_rules(fleet.fleet)
     grants[VIEWER] = viewer_rules(fleet.fleet)
     grants[ROUTER] = [_rule(ALL_MESSAGES, BOTH, ["**", "@/**", "**/@adv/**"])]

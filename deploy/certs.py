@@ -4,7 +4,10 @@ a viewer, written with the `cryptography` library.
 Layout of a fleet directory (what `protocol.tls` reads)::
 
     ca.pem  ca.key                 the fleet CA (ca.key never leaves the operator's host)
-    <identity>.pem <identity>.key  one per identity: r0, r1, ..., center, router, viewer
+    <identity>.pem <identity>.key  one per identity: r0, r1, ..., center, router, viewer,
+                                   and r0-router, ...: each robot host's own router
+    hosts/<host>/                  what each host holds (deploy/host_certs.py): ca.pem,
+                                   fleet.json and only its own identities' files
     fleet.json                     {"fleet", "robots", "hosts"}: what the routers' access
                                    control is generated from
 
@@ -38,6 +41,8 @@ CA_NAME = "ca"
 CENTER = "center"
 ROUTER = "router"
 VIEWER = "viewer"
+# a robot host's router: its own identity (its key stays on that host), the robot's rights
+ROBOT_ROUTER_SUFFIX = "-router"
 FLEET_FILE = "fleet.json"
 # always in the router's names: single-host runs connect to tls/localhost or tls/127.0.0.1
 ROUTER_DEFAULT_HOSTS = ("localhost", "127.0.0.1")
@@ -94,9 +99,24 @@ def create_fleet(out: str | Path, robots: Sequence[str], hosts: Sequence[str] = 
     issue(out, ROUTER, server_names=router_hosts)
     for identity in (CENTER, VIEWER, *robots):
         issue(out, identity)
+    for robot in robots:
+        issue(out, robot_router_identity(robot), server_names=ROUTER_DEFAULT_HOSTS)
     result = Fleet(fleet, tuple(robots), tuple(router_hosts))
     (out / FLEET_FILE).write_text(result.to_json())
+    _write_bundles(out, result)
     return result
+
+
+def robot_router_identity(robot: str) -> str:
+    """The identity of robot `robot`'s host router (it serves its local clients on
+    localhost and connects to the fleet router)."""
+    return f"{robot}{ROBOT_ROUTER_SUFFIX}"
+
+
+def _write_bundles(out: Path, fleet: Fleet) -> None:
+    from .host_certs import write_host_bundles
+
+    write_host_bundles(out, fleet)
 
 
 def add_robots(out: str | Path, robots: Sequence[str]) -> Fleet:
@@ -107,8 +127,10 @@ def add_robots(out: str | Path, robots: Sequence[str]) -> Fleet:
     current = load_fleet(out)
     for robot in robots:
         issue(out, robot)
+        issue(out, robot_router_identity(robot), server_names=ROUTER_DEFAULT_HOSTS)
     result = Fleet(current.fleet, tuple(_unique([*current.robots, *robots])), current.hosts)
     (out / FLEET_FILE).write_text(result.to_json())
+    _write_bundles(out, result)
     return result
 
 
@@ -157,7 +179,7 @@ def _check_robots(robots: Iterable[str]) -> list[str]:
     for r in robots:
         if not _valid(r):
             raise CertsError(f"robot id {r!r} must match [A-Za-z0-9_-]{{1,32}}")
-        if r in (CA_NAME, CENTER, ROUTER, VIEWER):
+        if r in (CA_NAME, CENTER, ROUTER, VIEWER) or r.endswith(ROBOT_ROUTER_SUFFIX):
             raise CertsError(f"robot id {r!r} is reserved for the fleet's own identities")
     return _unique(robots)
 

@@ -29,7 +29,7 @@ def test_deny_by_default_and_one_subject_per_identity():
     assert ACL["enabled"] is True and ACL["default_permission"] == "deny"
     assert all(r["permission"] == "allow" for r in ACL["rules"])
     names = sorted(n for s in ACL["subjects"] for n in s["cert_common_names"])
-    assert names == ["center", "r0", "r1", "router", "viewer"]
+    assert names == ["center", "r0", "r0-router", "r1", "r1-router", "router", "viewer"]
     assert len({r["id"] for r in ACL["rules"]}) == len(ACL["rules"])
     assert not permits("intruder", "put", "ingress", f"{F}/robot/r0/register")
 
@@ -100,3 +100,17 @@ def test_only_routers_reach_at_chunks():
         assert permits("router", "query", "ingress", key)
         assert not permits("r0", "put", "ingress", key)
         assert not permits("center", "query", "egress", key)
+
+
+@pytest.mark.parametrize("message,flow,key", [
+    ("put", "ingress", "robot/r0/register"), ("put", "ingress", "robot/r1/register"),
+    ("put", "ingress", "map/tile/0/1/2"), ("liveliness_token", "ingress", "alive/robot/r0"),
+    ("liveliness_token", "ingress", "alive/center"), ("declare_subscriber", "ingress", "map/**"),
+    ("declare_subscriber", "ingress", "robot/*/register"), ("put", "egress", "robot/r0/ack"),
+    ("put", "egress", "robot/r1/ack"), ("query", "ingress", "robot/r1/last")])
+def test_a_robot_hosts_router_has_exactly_its_robots_rights(message, flow, key):
+    # its key is on the robot's host: taking the host over must give no more than the robot
+    assert permits("r0-router", message, flow, f"{F}/{key}") is \
+        permits("r0", message, flow, f"{F}/{key}")
+    assert not permits("r0-router", "put", "ingress", f"{F}/robot/r1/register")
+    assert permits("router", "put", "ingress", f"{F}/robot/r1/register")

@@ -112,3 +112,26 @@ def test_keep_existing_leaves_a_fleet_as_it_is(tmp_path, capsys):
     ca = (tmp_path / "ca.pem").read_bytes()
     assert main(argv) == 0  # a container started again: same CA, no error
     assert (tmp_path / "ca.pem").read_bytes() == ca
+
+
+def test_each_host_folder_holds_only_its_own_keys(fleet_dir):
+    # a robot host gets its robot's and its own router's key, never router.key or ca.key
+    hosts = fleet_dir / "hosts"
+    keys = {h.name: sorted(p.name for p in h.glob("*.key")) for h in hosts.iterdir()}
+    assert keys["fleet"] == ["center.key", "router.key"]
+    assert keys["viewer"] == ["viewer.key"]
+    for robot in ROBOTS:
+        assert keys[robot] == [f"{robot}-router.key", f"{robot}.key"]
+    for host in hosts.iterdir():
+        assert (host / "ca.pem").read_bytes() == (fleet_dir / "ca.pem").read_bytes()
+        assert load_fleet(host).robots == tuple(ROBOTS)
+        assert all(stat.S_IMODE(k.stat().st_mode) == 0o600 for k in host.glob("*.key"))
+
+
+def test_a_robot_hosts_router_serves_localhost_and_is_a_client_too(fleet_dir):
+    cert = x509.load_pem_x509_certificate((fleet_dir / "r0-router.pem").read_bytes())
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "r0-router"
+    usages = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    assert ExtendedKeyUsageOID.SERVER_AUTH in usages and ExtendedKeyUsageOID.CLIENT_AUTH in usages
+    sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "localhost" in sans.get_values_for_type(x509.DNSName)

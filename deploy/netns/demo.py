@@ -105,9 +105,19 @@ class FleetDeployment:
     def certs_dir(self) -> Path:
         return self.out / "certs"
 
+    def host_certs_dir(self, name: str) -> Path:
+        """What process `name`'s host holds of the fleet (deploy/host_certs.py): ca.pem,
+        fleet.json and only that host's identities' keys (the fleet host's: center, router)."""
+        from mrmap.deploy.host_certs import FLEET_HOST, host_dir
+
+        host = self.host_of(name)
+        if host is self.topo.fleet:
+            return host_dir(self.certs_dir, FLEET_HOST)
+        return host_dir(self.certs_dir, robot_id([h.name for h in self.topo.robots]
+                                                 .index(host.name)))
+
     def _mrmap(self, *args: str) -> list[str]:
-        secure = ("--secure", str(self.certs_dir)) if self.opts.secure else ()
-        return [sys.executable, "-m", "mrmap.deploy.cli", *args, *secure]
+        return [sys.executable, "-m", "mrmap.deploy.cli", *args]
 
     def _client_of_local_router(self) -> list[str]:
         return ["--mode", "client", "--connect", f"tcp/127.0.0.1:{ROUTER_PORT}"]
@@ -118,7 +128,20 @@ class FleetDeployment:
                 "--seed", str(o.seed)]
 
     def argv(self, name: str) -> list[str]:
-        """The command of process `name` (fleet-router, center, robotN-router/-agent/-driver)."""
+        """The command of process `name` (fleet-router, center, robotN-router/-agent/-driver);
+        secure: with its own host's certificates, a robot host's router as `<robot>-router`."""
+        argv = self._command(name)
+        if not self.opts.secure:
+            return argv
+        if name.endswith("-router") and name != "fleet-router":
+            from mrmap.deploy.certs import robot_router_identity
+
+            host = self.host_of(name)
+            rid = robot_id([h.name for h in self.topo.robots].index(host.name))
+            argv += ["--identity", robot_router_identity(rid)]
+        return [*argv, "--secure", str(self.host_certs_dir(name))]
+
+    def _command(self, name: str) -> list[str]:
         fleet_ip = self.topo.fleet.address
         if name == "fleet-router":
             return self._mrmap("router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}")
