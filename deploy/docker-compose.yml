@@ -13,7 +13,10 @@
 # Secure by default: the one-shot `certs` service writes the fleet CA and one identity per
 # robot, the center and the routers into the `certs` volume (kept across restarts), and
 # every process runs with `--secure /certs`: TLS links only, mutual TLS, the routers' access
-# control generated from the fleet (a robot writes only under its own id). On a single
+# control generated from the fleet (a robot writes only under its own id). Each host mounts
+# only its own folder of it (`hosts/fleet`, `hosts/rN`: ca.pem, fleet.json and that host's
+# keys; a robot host's router is `rN-router`, never the fleet router's key; volume subpaths
+# need Docker Compose 2.23 / Engine 26). On a single
 # trusted host, drop the `--secure /certs` arguments and use tcp/ endpoints instead.
 # deploy/netns/ runs the same topology without Docker (`mrmap faults`), one network
 # namespace per host. Every client waits for its host's router to be healthy (it accepts
@@ -36,7 +39,8 @@ services:
       context: ..
       dockerfile: deploy/Dockerfile
     image: mrmap:latest
-    volumes: ["certs:/certs:ro"]
+    volumes: [{type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/fleet"}}]
     depends_on:
       certs:
         condition: service_completed_successfully
@@ -56,7 +60,9 @@ services:
       fleet-router:
         condition: service_healthy
     restart: on-failure
-    volumes: ["map:/data", "certs:/certs:ro"]
+    volumes: ["map:/data",
+              {type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/fleet"}}]
     configs: ["center_toml"]
     stop_signal: SIGTERM
     stop_grace_period: 30s
@@ -67,7 +73,8 @@ services:
 
   robot0-router:
     image: mrmap:latest
-    volumes: ["certs:/certs:ro"]
+    volumes: [{type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r0"}}]
     depends_on:
       fleet-router:
         condition: service_healthy
@@ -80,12 +87,14 @@ services:
       timeout: 2s
       retries: 30
     command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
-              "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
+              "--connect", "tls/fleet-router:7447", "--secure", "/certs",
+              "--identity", "r0-router"]
 
   robot0-driver:
     image: mrmap:latest
     network_mode: "service:robot0-router"
-    volumes: ["certs:/certs:ro"]
+    volumes: [{type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r0"}}]
     depends_on:
       robot0-router:
         condition: service_healthy
@@ -103,7 +112,9 @@ services:
       robot0-driver:
         condition: service_started
     restart: on-failure
-    volumes: ["robot0-data:/var/lib/mrmap", "certs:/certs:ro"]
+    volumes: ["robot0-data:/var/lib/mrmap",
+              {type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r0"}}]
     # the zenoh source needs the known initial pose (office_maze's given robot r0)
     command: ["mrmap", "agent", "--robot", "r0", "--source", "zenoh",
               "--initial-pose", "1.0,14.0,0.0", "--out", "/var/lib/mrmap",
@@ -111,7 +122,8 @@ services:
 
   robot1-router:
     image: mrmap:latest
-    volumes: ["certs:/certs:ro"]
+    volumes: [{type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r1"}}]
     depends_on:
       fleet-router:
         condition: service_healthy
@@ -124,12 +136,14 @@ services:
       timeout: 2s
       retries: 30
     command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
-              "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
+              "--connect", "tls/fleet-router:7447", "--secure", "/certs",
+              "--identity", "r1-router"]
 
   robot1-driver:
     image: mrmap:latest
     network_mode: "service:robot1-router"
-    volumes: ["certs:/certs:ro"]
+    volumes: [{type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r1"}}]
     depends_on:
       robot1-router:
         condition: service_healthy
@@ -147,7 +161,9 @@ services:
       robot1-driver:
         condition: service_started
     restart: on-failure
-    volumes: ["robot1-data:/var/lib/mrmap", "certs:/certs:ro"]
+    volumes: ["robot1-data:/var/lib/mrmap",
+              {type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r1"}}]
     # the zenoh source needs the known initial pose (office_maze's given robot r1)
     command: ["mrmap", "agent", "--robot", "r1", "--source", "zenoh",
               "--initial-pose", "19.5,14.5,1.5707963267948966", "--out", "/var/lib/mrmap",
@@ -155,7 +171,8 @@ services:
 
   robot2-router:
     image: mrmap:latest
-    volumes: ["certs:/certs:ro"]
+    volumes: [{type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r2"}}]
     depends_on:
       fleet-router:
         condition: service_healthy
@@ -168,12 +185,14 @@ services:
       timeout: 2s
       retries: 30
     command: ["mrmap", "router", "--listen", "tls/127.0.0.1:7447",
-              "--connect", "tls/fleet-router:7447", "--secure", "/certs"]
+              "--connect", "tls/fleet-router:7447", "--secure", "/certs",
+              "--identity", "r2-router"]
 
   robot2-driver:
     image: mrmap:latest
     network_mode: "service:robot2-router"
-    volumes: ["certs:/certs:ro"]
+    volumes: [{type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r2"}}]
     depends_on:
       robot2-router:
         condition: service_healthy
@@ -191,7 +210,9 @@ services:
       robot2-driver:
         condition: service_started
     restart: on-failure
-    volumes: ["robot2-data:/var/lib/mrmap", "certs:/certs:ro"]
+    volumes: ["robot2-data:/var/lib/mrmap",
+              {type: volume, source: certs, target: /certs, read_only: true,
+               volume: {subpath: "hosts/r2"}}]
     # the zenoh source needs the known initial pose (office_maze's given robot r2)
     command: ["mrmap", "agent", "--robot", "r2", "--source", "zenoh",
               "--initial-pose", "37.0,14.0,3.141592653589793", "--out", "/var/lib/mrmap",

@@ -38,7 +38,7 @@ def test_topology_fleet_router_center_and_three_robot_hosts(compose):
         assert set(services[name]["networks"]) <= set(compose["networks"])
     # the map is written to a named volume
     volumes = services["center"]["volumes"]
-    assert any(v.split(":")[0] in compose["volumes"] for v in volumes)
+    assert any(isinstance(v, str) and v.split(":")[0] in compose["volumes"] for v in volumes)
     assert "--out" in services["center"]["command"]
 
 
@@ -121,3 +121,20 @@ def test_sample_json5_beside_compose_is_a_zenoh_client_config():
     assert config_value(text, "mode") == "client"
     assert config_value(text, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
     assert config_value(text, "scouting/multicast/enabled") is False
+
+
+def test_each_host_mounts_only_its_own_certificates(compose):
+    # a robot host gets hosts/rN (its robot's and its router's keys), never the fleet router's
+    services = compose["services"]
+    for name, s in services.items():
+        if name == "certs":
+            continue
+        mounts = [v for v in s.get("volumes", []) if isinstance(v, dict) and v["source"] == "certs"]
+        assert not [v for v in s.get("volumes", []) if isinstance(v, str) and
+                    v.startswith("certs:")], name
+        assert len(mounts) == 1 and mounts[0]["read_only"] is True, name
+        host = "fleet" if name in ("fleet-router", "center") else f"r{name[5]}"
+        assert mounts[0]["volume"]["subpath"] == f"hosts/{host}", name
+        if name.startswith("robot") and name.endswith("-router"):
+            command = s["command"]
+            assert command[command.index("--identity") + 1] == f"{host}-router"
