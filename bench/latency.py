@@ -2,7 +2,7 @@
 by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms].
 
     python3 -m bench.latency [--duration 30] [--robots 3] [--fast] [--source sim|ros2]
-    python3 -m bench.latency --secure [--rounds 4] [--duration 20]   # plain tcp vs --secure
+    python3 -m bench.latency --secure [--rounds 4] [--duration 20] [--concurrent]  # tcp vs --secure
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
 office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
@@ -43,6 +43,8 @@ def main(argv=None) -> int:
                    help="plain tcp against --secure, same router topology, side by side "
                         "(bench/latency_secure.py)")
     p.add_argument("--rounds", type=int, default=4, help="with --secure: pairs of runs")
+    p.add_argument("--concurrent", action="store_true",
+                   help="with --secure: both modes of a round at the same time")
     args = p.parse_args(argv)
     if args.secure:
         if not __package__:  # run as a file: `bench` lives in the repository root

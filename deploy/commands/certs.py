@@ -48,5 +48,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"mrmap certs: {e}", file=sys.stderr)
         return 2
     print(f"fleet {fleet.fleet} in {args.out}: robots {', '.join(fleet.robots)}; router names "
-          f"{', '.join(fleet.hosts)}", file=sys.stderr)
+          f"{', '.join(fleet.hosts)}; give each host only its folder {args.out}/hosts/<host>",
+          file=sys.stderr)
     return 0
