@@ -7,8 +7,9 @@ agents' registrations, and the registration -> ack round trip (`ack_rtt_ms`, the
 after the agent's own matching). The first WARMUP_REGISTRATIONS of each agent are left out
 in both modes: they wait for the first tile subscriptions and routes, once per process.
 p99 of one round is the few slowest of some hundred registrations, i.e. the worst
-scheduler stalls of a loaded machine; the pooled p99 (every round's samples together) is
-the steadier figure, the per-round ratios show how far one round can be trusted.
+scheduler stalls of a loaded machine. The pooled p99 (every round's samples together) is
+steadier only while the load is: one saturated round sets it for its mode alone, so the
+verdict rests on the per-round ratios (adjacent runs) and their spread.
 
 `--concurrent`: each round runs both fleets at the same time (each in a process of its
 own, on its own port) instead of one after the other, so both see the same load from other
