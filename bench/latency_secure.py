@@ -27,6 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 from bench.secure_pairs import PLAIN, SECURE, TARGET_COST, ratio_summary, round_order
 
 WARMUP_REGISTRATIONS = 5  # per agent, left out in both modes
