@@ -10,14 +10,6 @@ from pathlib import Path
 ROUTER_START_TIMEOUT_S = 60.0
 
 
-def start_secure_router(children, certs_dir: Path,
-                        port: int) -> tuple[str, tuple[str, ...], tuple[str, ...]]:
-    """Start `mrmap router --secure` on 127.0.0.1:port; returns the viewer's Zenoh config
-    for the demo's watch, and the arguments that make the center and an agent its clients
-    (the agents already connect to the port)."""
-    return start_fleet_router(children, certs_dir, port)
-
-
 def start_fleet_router(children, certs_dir: Path | None,
                        port: int) -> tuple[str, tuple[str, ...], tuple[str, ...]]:
     """Start `mrmap router` on 127.0.0.1:port, `--secure certs_dir` unless it is None (then
