@@ -78,7 +78,8 @@ def test_the_compose_deployment_is_secure_by_default():
             assert command[:2] == ["mrmap", "certs"]
             continue
         assert command[command.index("--secure") + 1] == "/certs", name
-        assert "certs:/certs:ro" in service["volumes"], name
+        certs = [v for v in service["volumes"] if isinstance(v, dict) and v["source"] == "certs"]
+        assert [(v["target"], v["read_only"]) for v in certs] == [("/certs", True)], name
         assert not any(a.startswith("tcp/") for a in command), name
 
 
