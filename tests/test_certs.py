@@ -90,6 +90,9 @@ def test_add_extends_the_fleet_under_the_same_ca(tmp_path):
     assert (tmp_path / "ca.pem").read_bytes() == ca_before
     verifier = PolicyBuilder().store(Store([_cert(tmp_path, "ca")])).build_client_verifier()
     verifier.verify(_cert(tmp_path, "r3"), [])
+    verifier.verify(_cert(tmp_path, "r3-router"), [])  # its host's router, and its folder
+    assert (tmp_path / "hosts" / "r3" / "r3-router.key").exists()
+    assert load_fleet(tmp_path / "hosts" / "r0").robots == ("r0", "r3")  # the new roster
     with pytest.raises(CertsError, match="already holds a fleet CA"):
         create_fleet(tmp_path, ["r9"])
 
@@ -97,6 +100,7 @@ def test_add_extends_the_fleet_under_the_same_ca(tmp_path):
 @pytest.mark.parametrize("argv, says", [
     (["--robots", "r0,a/b"], "must match"),
     (["--robots", "center"], "reserved"),
+    (["--robots", "r0,r1-router"], "reserved"),
     ([], "either --robots"),
     (["--add", "r3"], "create it with"),
 ])
