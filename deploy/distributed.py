@@ -238,6 +238,9 @@ def check_children(children: ChildProcesses, allow_exit) -> None:
 
 
 FLEET_BODIES_MAX_ROBOTS = 3  # beyond, each agent simulating every body costs > 2 cores in all
+# up to this many agents start beside the center (each waits for its token itself): the
+# center's start-up is then not in series with theirs; more would starve the center's start
+AGENTS_WITH_CENTER_MAX_ROBOTS = 3
 
 
 def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
@@ -257,7 +260,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
 
     from . import outputs
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
-    from .kernels import prepare_kernels
+    from .kernels import kernels_cached, prepare_kernels
     from .serial import mapping_config, truth_on_lattice
 
     if fleet_bodies is None:
@@ -284,14 +287,17 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
             print(watch.line(len(robots), elapsed), file=sys.stderr, flush=True)
             next_line[0] = time.monotonic() + PROGRESS_PERIOD_S
 
-    # the kernels compiled once here, loaded from numba's cache by every child
-    prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
-                    if opts.progress else (lambda _line: None), fleet_bodies)
+    # the kernels compiled once here, loaded from numba's cache by every child (when the
+    # cache is known complete the children load them at once, without the parent's load)
+    if not kernels_cached(opts, config):
+        prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
+                        if opts.progress else (lambda _line: None), fleet_bodies)
     budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
     run = run_fleet(out, center_toml,
                     {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},
                     budget, on_poll=progress, viewer=opts.viewer, port=port,
-                    secure=opts.secure)
+                    secure=opts.secure,
+                    agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS)
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
     counters = {rid: counters_of(s) for rid, s in run.summaries.items()}

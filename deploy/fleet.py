@@ -81,7 +81,7 @@ class FleetRun:
 def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int], list[str]]],
               budget_s: float, on_poll: Callable[..., None] | None = None,
               count_poses: bool = False, viewer=None, port: int | None = None,
-              secure: Path | None = None) -> FleetRun:
+              secure: Path | None = None, agents_with_center: bool = False) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
     is its command line, connecting to the run's port) until every agent has exited; agents
     still running after budget_s [s] are a DemoError. on_poll(watch, poses, elapsed_s) is
@@ -91,7 +91,9 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     more child once the center is up. port: the center's (None: a free one; a benchmark
     passes its own to watch the fleet). secure: a fleet directory (`mrmap certs`): a secure
     router on the port, the center and the agents its TLS clients, the runner's own watch a
-    viewer. Logs: <out>/logs/<name>.log."""
+    viewer. agents_with_center: start the agents right after the center, not once its token
+    is seen (each agent waits for it itself; not with a viewer, which starts in between).
+    Logs: <out>/logs/<name>.log."""
     import zenoh
 
     from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
@@ -109,16 +111,22 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
             watch = FleetWatch(session)
             poses = PoseCounter(session) if count_poses else None
             children.start("center", [*center_argv(center_toml, port), *center_secure])
-            wait_for(lambda: watch.center_alive, CENTER_START_TIMEOUT_S, "the center",
-                     children)
+            agent_names = set()
+            if agents_with_center and viewer is None:  # the agents wait for its token
+                agent_names = _start_agents(children, agent_argvs, port, agent_secure)
+
+            def center_up() -> bool:  # progress lines while it starts, too
+                if on_poll is not None:
+                    on_poll(watch, poses, time.monotonic() - wall0)
+                return watch.center_alive
+
+            wait_for(center_up, CENTER_START_TIMEOUT_S, "the center", children)
             if viewer is not None:  # --view / --record: one more client of the center
                 from .viewer.child import start_viewer
 
                 start_viewer(children, port, viewer)
-            agent_names = set()
-            for rid, argv in agent_argvs.items():
-                children.start(f"agent_{rid}", [*argv(port), *agent_secure])
-                agent_names.add(f"agent_{rid}")
+            if not agent_names:
+                agent_names = _start_agents(children, agent_argvs, port, agent_secure)
             t_agents = time.monotonic()
             deadline = t_agents + budget_s
             while any(children.procs[n].poll() is None for n in agent_names):
@@ -138,6 +146,15 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     store = load_snapshot(out / "center" / SNAPSHOT_NAME)
     summaries = load_agent_summaries(out / "agents", list(agent_argvs))
     return FleetRun(store, summaries, final_stats, agents_s, wall_s, out)
+
+
+def _start_agents(children: ChildProcesses, agent_argvs: dict, port: int,
+                  agent_secure) -> set[str]:
+    names = set()
+    for rid, argv in agent_argvs.items():
+        children.start(f"agent_{rid}", [*argv(port), *agent_secure])
+        names.add(f"agent_{rid}")
+    return names
 
 
 def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:

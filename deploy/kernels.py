@@ -2,25 +2,80 @@
 start: they then load them from numba's on-disk cache instead of compiling the same kernels
 in every process at once (a fresh clone's first `mrmap demo`: four processes compiling on
 two cores printed nothing for 43 s). The route memo (sim2d.routecache) is filled on the way.
+
+"compiling kernels, first run only" is said only when numba really compiles (its
+`numba:compile` event fires on a cache miss only), and once every kernel is in the cache a
+marker (`kernels_cached`) lets the next demo start its children at once, without loading the
+kernels in its own process first.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 from mrmap.deploy.demo_options import DemoOptions
 
 FIRST_RUN_NOTE = ("compiling kernels, first run only (a minute or more on 2 cores; later runs "
                   "load them in seconds)")
+# the package folders whose sources hold (or feed) the kernels the demo's processes run
+_KERNEL_PACKAGES = ("protocol", "mapping", "sim2d", "center", "robot_agent")
+_PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class KernelsReady:
+    """What prepare_kernels did: seconds it took, kernels numba compiled (0: all loaded from
+    its cache)."""
+
+    took_s: float
+    compiled: int
+
+
+class CompileWatch:
+    """While inside: counts numba's compilations (cache misses; a kernel loaded from the cache
+    is none) and calls on_first_compile() once, when the first one starts."""
+
+    def __init__(self, on_first_compile: Callable[[], None] = lambda: None):
+        self.compiled = 0
+        self._on_first = on_first_compile
+        self._installed = None
+
+    def __enter__(self) -> CompileWatch:
+        from numba.core import event
+
+        watch = self
+
+        class _Listener(event.Listener):
+            def on_start(self, _event) -> None:
+                watch.compiled += 1
+                if watch.compiled == 1:
+                    watch._on_first()
+
+            def on_end(self, _event) -> None:
+                pass
+
+        self._installed = event.install_listener("numba:compile", _Listener())
+        self._installed.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._installed.__exit__(*exc)
 
 
 def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
-                    fleet_bodies: bool = True) -> float:
+                    fleet_bodies: bool = True) -> KernelsReady:
     """Compile (or load) the kernels the center and an agent of this demo run: RegisterScan's
-    batch kernel, the matcher's, the replica's paths and the lidar caster; `say` gets one
-    line before and one after. fleet_bodies: as the agents will simulate (the whole fleet's
-    routes are then planned and memoized here). Returns the seconds it took."""
+    batch kernel, the matcher's, the replica's paths and the lidar caster. `say` gets
+    FIRST_RUN_NOTE when the first kernel has to be compiled and, then, one line when all are
+    ready (nothing when every kernel came from the cache). fleet_bodies: as the agents will
+    simulate (the whole fleet's routes are then planned and memoized here). Marks the cache
+    complete for `kernels_cached`."""
     from mrmap.center.config import CenterConfig
     from mrmap.center.server import warm_up as warm_center
     from mrmap.mapping.matching import MatcherKind
@@ -28,15 +83,74 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
     from mrmap.robot_agent.config import AgentConfig
     from mrmap.robot_agent.sources import SimSource
 
-    say(f"[demo] {FIRST_RUN_NOTE}")
     t0 = time.monotonic()
-    warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
-    source = SimSource(opts.world, "r0", opts.robots, opts.seed, opts.duration, fast=True,
-                       fleet_bodies=fleet_bodies)
-    agent = AgentConfig(robot_id="r0", world=opts.world, fleet_size=opts.robots,
-                        seed=opts.seed, matcher=MatcherKind(opts.matcher),
-                        use_odometry=opts.use_odometry, mapping=mapping)
-    warm_agent(agent, source.peek_scan())
+    with CompileWatch(lambda: say(f"[demo] {FIRST_RUN_NOTE}")) as watch:
+        warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
+        source = SimSource(opts.world, "r0", opts.robots, opts.seed, opts.duration, fast=True,
+                           fleet_bodies=fleet_bodies)
+        agent = AgentConfig(robot_id="r0", world=opts.world, fleet_size=opts.robots,
+                            seed=opts.seed, matcher=MatcherKind(opts.matcher),
+                            use_odometry=opts.use_odometry, mapping=mapping)
+        warm_agent(agent, source.peek_scan())
     took = time.monotonic() - t0
-    say(f"[demo] kernels ready in {took:.0f} s")
-    return took
+    if watch.compiled:
+        say(f"[demo] kernels ready in {took:.0f} s ({watch.compiled} compiled)")
+    mark_cached(opts, mapping)
+    return KernelsReady(took, watch.compiled)
+
+
+def kernels_cached(opts: DemoOptions, mapping) -> bool:
+    """Whether a prepare_kernels of this demo's kernels ran to its end against the cache as
+    it is now (same numba, Python, sources and cache index files): the children can then
+    load every kernel themselves and the demo's own process need not."""
+    marker = _marker(opts, mapping)
+    return marker is not None and marker.exists()
+
+
+def mark_cached(opts: DemoOptions, mapping) -> None:
+    """Remember that this demo's kernels are all in the cache as it is now."""
+    marker = _marker(opts, mapping)
+    if marker is None:
+        return
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text("numba cache complete for this fingerprint\n")
+    except OSError:
+        pass  # an unwritable cache folder only costs the parent's load next time
+
+
+def _marker(opts: DemoOptions, mapping) -> Path | None:
+    from mrmap.sim2d.routecache import cache_dir
+
+    folder = cache_dir()
+    index_files = _cache_index_files()
+    if folder is None or not index_files:
+        return None
+    import numba
+
+    h = hashlib.sha256()
+    h.update(repr((numba.__version__, sys.version, sys.executable,
+                   os.environ.get("NUMBA_CACHE_DIR", ""), opts.matcher.value,
+                   bool(opts.use_odometry), repr(mapping.grid), repr(mapping.register)))
+             .encode())
+    for path in (*_kernel_sources(), *index_files):
+        try:
+            st = path.stat()
+        except OSError:
+            continue
+        h.update(f"{path}|{st.st_mtime_ns}|{st.st_size}\n".encode())
+    return folder / f"kernels-{h.hexdigest()[:32]}.ready"
+
+
+def _kernel_sources() -> list[Path]:
+    return sorted(p for pkg in _KERNEL_PACKAGES for p in (_PACKAGE_ROOT / pkg).rglob("*.py"))
+
+
+def _cache_index_files() -> list[Path]:
+    """numba's cache index files (*.nbi) of our kernels: under NUMBA_CACHE_DIR when set, else
+    in the __pycache__ folders beside the sources. A deleted cache changes this list."""
+    explicit = os.environ.get("NUMBA_CACHE_DIR")
+    if explicit:
+        return sorted(Path(explicit).rglob("*.nbi"))
+    return sorted(p for pkg in _KERNEL_PACKAGES
+                  for p in (_PACKAGE_ROOT / pkg).rglob("__pycache__/*.nbi"))
