@@ -13,6 +13,11 @@ def add_arguments(parser) -> None:
 
     add_demo_arguments(parser)
     add_view_request_arguments(parser)
+    parser.add_argument("--multihost", action="store_true",
+                        help="as root: a fleet host and one host per robot (router, driver, "
+                             "agent) in network namespaces, secure (deploy/netns/multihost.py)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="--multihost over plain tcp, no certificates or access control")
 
 
 def _fmt(value, unit="", scale=1.0, digits=4) -> str:
@@ -60,8 +65,17 @@ def run(args) -> int:
         print("mrmap demo: --view and --record watch the distributed demo's fleet; drop "
               "--serial", file=sys.stderr)
         return 2
+    if getattr(args, "insecure", False) and not getattr(args, "multihost", False):
+        print("mrmap demo: --insecure goes with --multihost (the loopback demo is plain tcp "
+              "unless --secure DIR)", file=sys.stderr)
+        return 2
     try:
-        if opts.serial:
+        if getattr(args, "multihost", False):
+            from mrmap.deploy.netns.multihost import run_multihost
+
+            report = run_multihost(opts, secure=not args.insecure, say=(lambda line: print(
+                line, file=sys.stderr, flush=True)) if opts.progress else (lambda _line: None))
+        elif opts.serial:
             from mrmap.deploy.serial import run_serial
 
             report = run_serial(opts)

@@ -257,11 +257,14 @@ def run_multihost_demo(
     *,
     faults: Faults | NoFaults | None = None,
     progress: Callable[[str], None] | None = None,
+    on_poll: Callable[[FleetDeployment, float], None] | None = None,
 ) -> DemoResult:
     """Run the deployment in fresh namespaces with timed fault `steps`; tear everything down.
 
     Writes under `out`: logs/, center/ (the center's map, snapshot and log), robotN/ (each
     agent's outputs) and demo.json. Needs root, ip, tc and nft (see deploy.netns).
+    on_poll(deployment, seconds since the drivers started): called while they drive and
+    while the center catches up (progress lines).
     """
     say = progress or (lambda text: log.info("%s", text))
     out = Path(out)
@@ -283,12 +286,16 @@ def run_multihost_demo(
                 result.steps_done.append((round(time.time() - t0, 2), step.label))
                 if step.heals:
                     result.heal_times.append(time.time())
+            if on_poll is not None:
+                on_poll(dep, time.time() - t0)
             time.sleep(0.05)
         for host in topo.hosts.values():
             topo.clear_faults(host)
         say(f"t={time.time() - t0:6.1f} s  driving done; waiting for the center to catch up")
         settle = time.monotonic() + opts.settle_timeout_s
         while time.monotonic() < settle and all_applied(out) is False:
+            if on_poll is not None:
+                on_poll(dep, time.time() - t0)
             time.sleep(0.2)
         if all_applied(out) is None:
             time.sleep(5.0)  # no ledger files to watch: give acks a moment (report says so)
