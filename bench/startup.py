@@ -1,15 +1,20 @@
 """How long a user waits for `mrmap demo`'s first registration: on a cold start (numba's
 kernel cache and the route memo empty, as on a fresh clone) and a warm one (both filled by
-the cold run), side by side in one run.
+the cold run), side by side in one run; with --baseline, the same for another checkout of
+the code (e.g. `git archive <rev> | tar -x -C /tmp/base`), the runs interleaved.
 
-    python3 -m bench.startup [--robots 3] [--timeout 300]
+    python3 -m bench.startup [--robots 3] [--timeout 300] [--baseline DIR] [--warm-runs 1]
+                             [--cache-root DIR]
 
 Each run is the paced `mrmap demo` (what a new user types) in a fresh process with
-NUMBA_CACHE_DIR and MRMAP_CACHE_DIR pointed at this run's own folders; the time is from
+NUMBA_CACHE_DIR and MRMAP_CACHE_DIR pointed at the variant's own folders; the time is from
 the launch to the first progress line that shows a registration (lines come once a
-second), then the demo is stopped with SIGINT. Targets: cold <= 30 s, warm <= 5 s on this
-machine. Last line: one JSON object (first_registration_cold_s, first_registration_warm_s,
-cold_target_met, warm_target_met, and the launch-to-line times of the demo's own messages).
+second), then the demo is stopped with SIGINT. --cache-root keeps those folders between
+invocations (a later invocation then has no cold figure: its caches are not empty).
+Targets: cold <= 30 s, warm <= 5 s on this machine. Last line: one JSON object
+(first_registration_cold_s, first_registration_warm_s (median of the warm runs),
+*_target_met, the launch-to-line times of the demo's own messages, and with --baseline the
+baseline's figures and warm_over_baseline).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import json
 import os
 import re
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,15 +37,19 @@ WARM_TARGET_S = 5.0
 _REGISTERED = re.compile(r"registered (\d+)")
 
 
-def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float) -> dict:
-    """Launch one paced demo; seconds to its first registration (None: not within
-    timeout_s) and to each of its first messages."""
+def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float,
+                         code: Path = ROOT, import_dir: Path | None = None) -> dict:
+    """Launch one paced demo of the checkout `code` (import_dir: a folder whose `mrmap` is
+    that checkout; None: this one, as installed); seconds to its first registration (None:
+    not within timeout_s) and to each of its first messages."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache / "numba"),
-           "MRMAP_CACHE_DIR": str(cache / "routes"), "PYTHONPATH": str(ROOT)}
+           "MRMAP_CACHE_DIR": str(cache / "routes"),
+           "PYTHONPATH": str(import_dir if import_dir is not None else code)}
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "mrmap.deploy.cli", "demo", "--robots",
-                             str(robots), "--duration", "60", "--out", str(out)], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                             str(robots), "--duration", "60", "--out", str(out)], cwd=code,
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
     found, messages, tail = None, {}, []
     try:
         while time.monotonic() - t0 < timeout_s:
@@ -50,6 +60,8 @@ def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float) 
             tail = (tail + [line.rstrip()[:200]])[-5:]
             if "[demo]" in line and "robots alive" not in line and len(messages) < 8:
                 messages[line.strip()[:80]] = elapsed
+            if "robots alive" in line and "first_progress_line" not in messages:
+                messages["first_progress_line"] = elapsed
             m = _REGISTERED.search(line)
             if m and int(m.group(1)) > 0:
                 found = elapsed
@@ -68,27 +80,78 @@ def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float) 
     return out
 
 
+def _load() -> float:
+    return round(os.getloadavg()[0], 1)
+
+
+def _variant_runs(name: str, code: Path, import_dir: Path | None, cache: Path, work: Path,
+                  args) -> dict:
+    """The cold run (only when the variant's cache is empty) of one variant."""
+    cold_possible = not (cache / "numba").exists()
+    load = _load()
+    cold = first_registration_s(cache, work / f"{name}-cold", args.robots, args.timeout, code,
+                                import_dir) if cold_possible else None
+    print(f"{name} cold (load {load}): {cold}", file=sys.stderr)
+    return {"cold": cold, "cold_load": load, "warm": [], "warm_load": []}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=3)
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S")
+    parser.add_argument("--baseline", type=Path, default=None, metavar="DIR",
+                        help="another checkout of mrmap, measured the same way, interleaved")
+    parser.add_argument("--warm-runs", type=int, default=1, metavar="N")
+    parser.add_argument("--cache-root", type=Path, default=None, metavar="DIR",
+                        help="keep the variants' caches here (default: a temporary folder)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mrmap-startup-") as tmp:
-        cache = Path(tmp) / "cache"
-        cold = first_registration_s(cache, Path(tmp) / "cold", args.robots, args.timeout)
-        print(f"cold: {cold}", file=sys.stderr)
-        warm = first_registration_s(cache, Path(tmp) / "warm", args.robots, args.timeout)
-        print(f"warm: {warm}", file=sys.stderr)
-    c, w = cold["first_registration_s"], warm["first_registration_s"]
-    print(json.dumps({
-        "bench": "startup", "robots": args.robots,
-        "first_registration_cold_s": c, "first_registration_warm_s": w,
-        "cold_target_s": COLD_TARGET_S, "warm_target_s": WARM_TARGET_S,
-        "cold_target_met": c is not None and c <= COLD_TARGET_S,
-        "warm_target_met": w is not None and w <= WARM_TARGET_S,
-        "cold_over_warm": round(c / w, 2) if c and w else None,
-        "cold_messages": cold["messages"], "warm_messages": warm["messages"]}))
+        work = Path(tmp)
+        caches = args.cache_root or work / "cache"
+        variants = {"current": (ROOT, None)}
+        if args.baseline is not None:
+            import_dir = work / "baseline-import"
+            import_dir.mkdir()
+            (import_dir / "mrmap").symlink_to(args.baseline.resolve())
+            variants["baseline"] = (args.baseline.resolve(), import_dir)
+        runs = {name: _variant_runs(name, code, imp, caches / name, work, args)
+                for name, (code, imp) in variants.items()}
+        for k in range(args.warm_runs):  # interleaved, so load swings hit both alike
+            for name, (code, imp) in variants.items():
+                load = _load()
+                warm = first_registration_s(caches / name, work / f"{name}-warm{k}",
+                                            args.robots, args.timeout, code, imp)
+                print(f"{name} warm {k} (load {load}): {warm}", file=sys.stderr)
+                runs[name]["warm"].append(warm)
+                runs[name]["warm_load"].append(load)
+    print(json.dumps(_summary(runs, args)))
     return 0
+
+
+def _summary(runs: dict, args) -> dict:
+    def figures(r: dict) -> dict:
+        cold = r["cold"]["first_registration_s"] if r["cold"] else None
+        warms = [w["first_registration_s"] for w in r["warm"]]
+        warm = statistics.median(warms) if warms and None not in warms else None
+        return {"first_registration_cold_s": cold, "first_registration_warm_s": warm,
+                "warm_runs_s": warms, "load_cold": r["cold_load"], "load_warm": r["warm_load"],
+                "cold_messages": r["cold"]["messages"] if r["cold"] else None,
+                "warm_messages": [w["messages"] for w in r["warm"]]}
+
+    cur = figures(runs["current"])
+    c, w = cur["first_registration_cold_s"], cur["first_registration_warm_s"]
+    out = {"bench": "startup", "robots": args.robots, **cur,
+           "cold_target_s": COLD_TARGET_S, "warm_target_s": WARM_TARGET_S,
+           "cold_target_met": c is not None and c <= COLD_TARGET_S,
+           "warm_target_met": w is not None and w <= WARM_TARGET_S,
+           "cold_over_warm": round(c / w, 2) if c and w else None}
+    if "baseline" in runs:
+        base = figures(runs["baseline"])
+        bw, bc = base["first_registration_warm_s"], base["first_registration_cold_s"]
+        out["baseline"] = base
+        out["warm_over_baseline"] = round(w / bw, 2) if w and bw else None
+        out["cold_over_baseline"] = round(c / bc, 2) if c and bc else None
+    return out
 
 
 if __name__ == "__main__":
