@@ -146,7 +146,8 @@ def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
 def warm_up(config: CenterConfig) -> None:
     """Compile (or load from cache) RegisterScan's kernels (mapping.warm_up; the batch one is
     what the writer and the recovery call), so the first registrations are not delayed."""
-    warm_kernels(MappingConfig(grid=config.grid, register=config.register), stand_in_scan())
+    warm_kernels(MappingConfig(grid=config.grid, register=config.register), stand_in_scan(),
+                 single=False)  # the writer and the recovery register in batches only
 
 
 def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,

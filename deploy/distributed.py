@@ -260,7 +260,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
 
     from . import outputs
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
-    from .kernels import kernels_cached, prepare_kernels
+    from .kernels import kernels_cached, mark_cached, prepare_kernels
     from .serial import mapping_config, truth_on_lattice
 
     if fleet_bodies is None:
@@ -287,17 +287,22 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
             print(watch.line(len(robots), elapsed), file=sys.stderr, flush=True)
             next_line[0] = time.monotonic() + PROGRESS_PERIOD_S
 
-    # the kernels compiled once here, loaded from numba's cache by every child (when the
-    # cache is known complete the children load them at once, without the parent's load)
-    if not kernels_cached(opts, config):
+    # each kernel compiled once: the center's by the center (started first), the agents' here
+    # meanwhile, then loaded from numba's cache by every agent; when the cache is known
+    # complete the agents start beside the center at once
+    cached = kernels_cached(opts, config)
+
+    def compile_agent_kernels() -> None:
         prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
-                        if opts.progress else (lambda _line: None), fleet_bodies)
+                        if opts.progress else (lambda _line: None), fleet_bodies, center=False)
     budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
     run = run_fleet(out, center_toml,
                     {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},
                     budget, on_poll=progress, viewer=opts.viewer, port=port,
                     secure=opts.secure,
-                    agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS)
+                    agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS,
+                    before_agents=None if cached else compile_agent_kernels)
+    mark_cached(opts, config)  # every process of the run has saved what it compiled
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
     counters = {rid: counters_of(s) for rid, s in run.summaries.items()}

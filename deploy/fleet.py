@@ -81,7 +81,8 @@ class FleetRun:
 def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int], list[str]]],
               budget_s: float, on_poll: Callable[..., None] | None = None,
               count_poses: bool = False, viewer=None, port: int | None = None,
-              secure: Path | None = None, agents_with_center: bool = False) -> FleetRun:
+              secure: Path | None = None, agents_with_center: bool = False,
+              before_agents: Callable[[], None] | None = None) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
     is its command line, connecting to the run's port) until every agent has exited; agents
     still running after budget_s [s] are a DemoError. on_poll(watch, poses, elapsed_s) is
@@ -93,6 +94,8 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     router on the port, the center and the agents its TLS clients, the runner's own watch a
     viewer. agents_with_center: start the agents right after the center, not once its token
     is seen (each agent waits for it itself; not with a viewer, which starts in between).
+    before_agents(): run once the center is started, before the agents start (the demo
+    compiles the agents' kernels there while the center compiles its own).
     Logs: <out>/logs/<name>.log."""
     import zenoh
 
@@ -111,6 +114,8 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
             watch = FleetWatch(session)
             poses = PoseCounter(session) if count_poses else None
             children.start("center", [*center_argv(center_toml, port), *center_secure])
+            if before_agents is not None:
+                before_agents()
             agent_names = set()
             if agents_with_center and viewer is None:  # the agents wait for its token
                 agent_names = _start_agents(children, agent_argvs, port, agent_secure)

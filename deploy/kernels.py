@@ -69,13 +69,14 @@ class CompileWatch:
 
 
 def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
-                    fleet_bodies: bool = True) -> KernelsReady:
+                    fleet_bodies: bool = True, center: bool = True) -> KernelsReady:
     """Compile (or load) the kernels the center and an agent of this demo run: RegisterScan's
     batch kernel, the matcher's, the replica's paths and the lidar caster. `say` gets
     FIRST_RUN_NOTE when the first kernel has to be compiled and, then, one line when all are
     ready (nothing when every kernel came from the cache). fleet_bodies: as the agents will
-    simulate (the whole fleet's routes are then planned and memoized here). Marks the cache
-    complete for `kernels_cached`."""
+    simulate (the whole fleet's routes are then planned and memoized here). center: the
+    center's kernels too (False: a center already started compiles its own meanwhile, on the
+    other core). Marks the cache complete for `kernels_cached`."""
     from mrmap.center.config import CenterConfig
     from mrmap.center.server import warm_up as warm_center
     from mrmap.mapping.matching import MatcherKind
@@ -85,7 +86,8 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
 
     t0 = time.monotonic()
     with CompileWatch(lambda: say(f"[demo] {FIRST_RUN_NOTE}")) as watch:
-        warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
+        if center:
+            warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
         source = SimSource(opts.world, "r0", opts.robots, opts.seed, opts.duration, fast=True,
                            fleet_bodies=fleet_bodies)
         agent = AgentConfig(robot_id="r0", world=opts.world, fleet_size=opts.robots,

@@ -38,14 +38,18 @@ def writable(scan: Scan) -> Scan:
 
 
 def warm_kernels(config: MappingConfig, scan: Scan, matcher: MatcherKind | None = None,
-                 use_odometry: bool = True) -> None:
-    """RegisterScan (one scan and a batch) on scratch maps, and with a matcher the tracker's
-    PositionUpdate + Optimization, for both forms of the scan's ranges."""
+                 use_odometry: bool = True, *, single: bool = True, batch: bool = True) -> None:
+    """RegisterScan (single: one scan, what an agent's replica calls; batch: a batch, what the
+    center's writer calls) on scratch maps, and with a matcher the tracker's PositionUpdate +
+    Optimization, for both forms of the scan's ranges. A process warms only what it calls:
+    each form is a kernel of its own, compiled or loaded in seconds."""
     g = config.grid
     for variant in (decode(encode(scan), expected_type=Scan), writable(scan)):
         store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
-        register_scan(store, (0.0, 0.0, 0.0), variant, config.register)
-        register_scans(store, [(0.0, 0.0, 0.0)] * 2, [variant] * 2, config.register)
+        if single or matcher is not None:  # the tracker's map needs a registered scan
+            register_scan(store, (0.0, 0.0, 0.0), variant, config.register)
+        if batch:
+            register_scans(store, [(0.0, 0.0, 0.0)] * 2, [variant] * 2, config.register)
         if matcher is None:
             continue
         tracker = RobotTracker((0.0, 0.0, 0.0), matcher, use_odometry, config.hector,

@@ -245,7 +245,8 @@ def warm_up(config: AgentConfig, scan) -> None:
     """Compile (or load from numba's cache) the matcher's and RegisterScan's kernels
     (mapping.warm_up) and run the replica's paths once, so the first scans of the run are
     not delayed by it."""
-    warm_kernels(config.mapping, scan, config.matcher, config.use_odometry)
+    warm_kernels(config.mapping, scan, config.matcher, config.use_odometry,
+                 batch=False)  # the replica registers one scan at a time
     _warm_replica(config, scan)
 
 

@@ -104,15 +104,18 @@ def test_the_cache_marker_follows_numbas_index_files(tmp_path, monkeypatch):
     assert not kernels_cached(opts, config)
 
 
-def test_the_demo_prepares_kernels_before_starting_children():
-    """The order in the source of run_distributed_demo: prepare (unless the cache is known
-    complete), then the fleet (the center and the agents, deploy.fleet.run_fleet)."""
+def test_the_demo_prepares_the_agents_kernels_before_starting_them():
+    """In run_distributed_demo: unless the cache is known complete, the agents' kernels are
+    prepared (run_fleet's before_agents: after the center's start, before the agents'), and
+    the cache is marked complete after the run."""
     import inspect
 
     from mrmap.deploy import distributed
 
     src = inspect.getsource(distributed.run_distributed_demo)
     assert src.index("kernels_cached(") < src.index("prepare_kernels(") < src.index("run_fleet(")
+    assert "before_agents=None if cached else compile_agent_kernels" in src
+    assert src.index("run_fleet(") < src.index("mark_cached(")
 
 
 @pytest.mark.slow
