@@ -10,7 +10,8 @@ Each run is the paced `mrmap demo` (what a new user types) in a fresh process wi
 NUMBA_CACHE_DIR and MRMAP_CACHE_DIR pointed at the variant's own folders; the time is from
 the launch to the first progress line that shows a registration (lines come once a
 second), then the demo is stopped with SIGINT. --cache-root keeps those folders between
-invocations (a later invocation then has no cold figure: its caches are not empty).
+invocations (a later invocation then has no cold figure: its caches are not empty);
+--default-caches: warm runs only, against each checkout's own (filled) __pycache__.
 Targets: cold <= 30 s, warm <= 5 s on this machine. Last line: one JSON object
 (first_registration_cold_s, first_registration_warm_s (median of the warm runs),
 *_target_met, the launch-to-line times of the demo's own messages, and with --baseline the
@@ -37,14 +38,15 @@ WARM_TARGET_S = 5.0
 _REGISTERED = re.compile(r"registered (\d+)")
 
 
-def first_registration_s(cache: Path, out: Path, robots: int, timeout_s: float,
+def first_registration_s(cache: Path | None, out: Path, robots: int, timeout_s: float,
                          code: Path = ROOT, import_dir: Path | None = None) -> dict:
     """Launch one paced demo of the checkout `code` (import_dir: a folder whose `mrmap` is
-    that checkout; None: this one, as installed); seconds to its first registration (None:
-    not within timeout_s) and to each of its first messages."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache / "numba"),
-           "MRMAP_CACHE_DIR": str(cache / "routes"),
-           "PYTHONPATH": str(import_dir if import_dir is not None else code)}
+    that checkout; None: this one, as installed) with its caches in `cache` (None: numba's
+    and the route memo's default places); seconds to its first registration (None: not
+    within timeout_s) and to each of its first messages."""
+    env = {**os.environ, "PYTHONPATH": str(import_dir if import_dir is not None else code)}
+    if cache is not None:
+        env.update(NUMBA_CACHE_DIR=str(cache / "numba"), MRMAP_CACHE_DIR=str(cache / "routes"))
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "mrmap.deploy.cli", "demo", "--robots",
                              str(robots), "--duration", "60", "--out", str(out)], cwd=code,
@@ -87,7 +89,7 @@ def _load() -> float:
 def _variant_runs(name: str, code: Path, import_dir: Path | None, cache: Path, work: Path,
                   args) -> dict:
     """The cold run (only when the variant's cache is empty) of one variant."""
-    cold_possible = not (cache / "numba").exists()
+    cold_possible = not args.default_caches and not (cache / "numba").exists()
     load = _load()
     cold = first_registration_s(cache, work / f"{name}-cold", args.robots, args.timeout, code,
                                 import_dir) if cold_possible else None
@@ -104,6 +106,9 @@ def main(argv=None) -> int:
     parser.add_argument("--warm-runs", type=int, default=1, metavar="N")
     parser.add_argument("--cache-root", type=Path, default=None, metavar="DIR",
                         help="keep the variants' caches here (default: a temporary folder)")
+    parser.add_argument("--default-caches", action="store_true",
+                        help="warm runs only, each checkout with numba's cache in its own "
+                             "__pycache__ folders (already filled: no cold run)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mrmap-startup-") as tmp:
         work = Path(tmp)
@@ -119,7 +124,8 @@ def main(argv=None) -> int:
         for k in range(args.warm_runs):  # interleaved, so load swings hit both alike
             for name, (code, imp) in variants.items():
                 load = _load()
-                warm = first_registration_s(caches / name, work / f"{name}-warm{k}",
+                cache = None if args.default_caches else caches / name
+                warm = first_registration_s(cache, work / f"{name}-warm{k}",
                                             args.robots, args.timeout, code, imp)
                 print(f"{name} warm {k} (load {load}): {warm}", file=sys.stderr)
                 runs[name]["warm"].append(warm)
