@@ -72,9 +72,10 @@ def check_can_run(opts: DemoOptions) -> None:
     refuse_options(opts)
     missing = missing_for_multihost()
     if missing:
-        raise UsageError(f"--multihost needs {', '.join(missing)}; run it as root with "
-                         f"iproute2 installed: sudo {sys.executable} -m mrmap.deploy.cli demo "
-                         f"--multihost ... (or `sudo .venv/bin/mrmap demo --multihost ...`)")
+        script = Path(sys.executable).parent / "mrmap"  # sudo's PATH lacks the venv
+        mrmap = str(script) if script.exists() else f"{sys.executable} -m mrmap.deploy.cli"
+        raise UsageError(f"--multihost needs {', '.join(missing)}; run it as root on a machine "
+                         f"with iproute2: sudo {mrmap} demo --multihost ...")
 
 
 class LedgerProgress:
