@@ -302,7 +302,6 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                     secure=opts.secure,
                     agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS,
                     before_agents=None if cached else compile_agent_kernels)
-    mark_cached(opts, config)  # every process of the run has saved what it compiled
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
     counters = {rid: counters_of(s) for rid, s in run.summaries.items()}
@@ -329,6 +328,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
         "center": run.center_stats_file(),
     })
     outputs.write_report(out, report)
+    mark_cached(opts, config)  # every process of the run, this one too, saved what it compiled
     return report
 
 

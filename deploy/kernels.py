@@ -131,7 +131,7 @@ def _marker(opts: DemoOptions, mapping) -> Path | None:
     import numba
 
     h = hashlib.sha256()
-    h.update(repr((numba.__version__, sys.version, sys.executable,
+    h.update(repr((numba.__version__, sys.version, sys.prefix,
                    os.environ.get("NUMBA_CACHE_DIR", ""), opts.matcher.value,
                    bool(opts.use_odometry), repr(mapping.grid), repr(mapping.register)))
              .encode())

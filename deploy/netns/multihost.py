@@ -139,7 +139,7 @@ def run_multihost(opts: DemoOptions, *, secure: bool = True,
                   say: Callable[[str], None] = lambda _text: None) -> dict:
     """Run the multi-host demo into opts.out; return its report (as written to report.json).
     secure: every process with --secure (certificates made for the run)."""
-    from mrmap.deploy.kernels import kernels_cached, prepare_kernels
+    from mrmap.deploy.kernels import kernels_cached, mark_cached, prepare_kernels
     from mrmap.deploy.netns.demo import MultihostOptions, run_multihost_demo
     from mrmap.deploy.netns.faults import NoFaults
     from mrmap.deploy.serial import mapping_config
@@ -162,6 +162,7 @@ def run_multihost(opts: DemoOptions, *, secure: bool = True,
     from mrmap.deploy import outputs
 
     outputs.write_report(out, report)
+    mark_cached(opts, config)  # the evaluation's kernels are in the cache now too
     return report
 
 
