@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,14 +38,36 @@ class KernelsReady:
     compiled: int
 
 
+STILL_COMPILING_PERIOD_S = 20.0  # a line at most this often while compiling: not hung
+
+
 class CompileWatch:
     """While inside: counts numba's compilations (cache misses; a kernel loaded from the cache
-    is none) and calls on_first_compile() once, when the first one starts."""
+    is none), calls on_first_compile() once, when the first one starts, and from then on
+    on_progress(compiled so far, seconds since) every period_s [s] from a thread of its own
+    (one kernel can take minutes), until the block ends."""
 
-    def __init__(self, on_first_compile: Callable[[], None] = lambda: None):
+    def __init__(self, on_first_compile: Callable[[], None] = lambda: None,
+                 on_progress: Callable[[int, float], None] | None = None,
+                 period_s: float = STILL_COMPILING_PERIOD_S):
         self.compiled = 0
-        self._on_first = on_first_compile
+        self._on_first, self._on_progress, self._period_s = on_first_compile, on_progress, period_s
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
         self._installed = None
+
+    def _started(self) -> None:
+        self.compiled += 1
+        if self.compiled == 1:
+            self._on_first()
+            if self._on_progress is not None:
+                self._ticker = threading.Thread(target=self._tick, args=(time.monotonic(),),
+                                                name="compile-progress", daemon=True)
+                self._ticker.start()
+
+    def _tick(self, t0: float) -> None:
+        while not self._stop.wait(self._period_s):
+            self._on_progress(self.compiled, time.monotonic() - t0)
 
     def __enter__(self) -> CompileWatch:
         from numba.core import event
@@ -53,9 +76,7 @@ class CompileWatch:
 
         class _Listener(event.Listener):
             def on_start(self, _event) -> None:
-                watch.compiled += 1
-                if watch.compiled == 1:
-                    watch._on_first()
+                watch._started()
 
             def on_end(self, _event) -> None:
                 pass
@@ -66,6 +87,9 @@ class CompileWatch:
 
     def __exit__(self, *exc) -> None:
         self._installed.__exit__(*exc)
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join()
 
 
 def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
@@ -85,7 +109,10 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
     from mrmap.robot_agent.sources import SimSource
 
     t0 = time.monotonic()
-    with CompileWatch(lambda: say(f"[demo] {FIRST_RUN_NOTE}")) as watch:
+    def still(compiled: int, seconds: float) -> None:
+        say(f"[demo] still compiling kernels: {compiled} so far, {seconds:.0f} s")
+
+    with CompileWatch(lambda: say(f"[demo] {FIRST_RUN_NOTE}"), still) as watch:
         if center:
             warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
         source = SimSource(opts.world, "r0", opts.robots, opts.seed, opts.duration, fast=True,

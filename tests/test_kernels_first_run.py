@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -45,11 +46,19 @@ def test_compile_watch_counts_a_compilation_and_calls_once():
     def add_one(x):
         return x + 1
 
-    calls = []
-    with CompileWatch(lambda: calls.append("first")) as watch:
+    calls, progress = [], []
+    with CompileWatch(lambda: calls.append("first"),
+                      lambda n, s: progress.append((n, s)), period_s=0.05) as watch:
         assert add_one(1) == 2
         assert add_one(2.5) == 3.5  # a second signature: a second compilation, no second call
+        deadline = time.monotonic() + 30
+        while not progress and time.monotonic() < deadline:  # a tick while inside the block
+            time.sleep(0.01)
     assert watch.compiled == 2 and calls == ["first"]
+    assert progress and progress[-1][0] == 2 and progress[-1][1] > 0
+    ticks = len(progress)
+    time.sleep(0.2)
+    assert len(progress) == ticks  # no tick after the block
     with CompileWatch(lambda: calls.append("again")) as watch:
         add_one(3)  # already compiled in this process
     assert watch.compiled == 0 and calls == ["first"]
