@@ -238,6 +238,9 @@ def check_children(children: ChildProcesses, allow_exit) -> None:
 
 
 FLEET_BODIES_MAX_ROBOTS = 3  # beyond, each agent simulating every body costs > 2 cores in all
+# up to this many agents start beside the center (each waits for its token itself): the
+# center's start-up is then not in series with theirs; more would starve the center's start
+AGENTS_WITH_CENTER_MAX_ROBOTS = 3
 
 
 def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
@@ -258,7 +261,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
 
     from . import outputs
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
-    from .kernels import prepare_kernels
+    from .kernels import kernels_cached, mark_cached, prepare_kernels
     from .serial import mapping_config, truth_on_lattice
 
     if fleet_bodies is None:
@@ -286,14 +289,21 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
             print(watch.line(len(robots), elapsed), file=sys.stderr, flush=True)
             next_line[0] = time.monotonic() + PROGRESS_PERIOD_S
 
-    # the kernels compiled once here, loaded from numba's cache by every child
-    prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
-                    if opts.progress else (lambda _line: None), fleet_bodies)
+    # each kernel compiled once: the center's by the center (started first), the agents' here
+    # meanwhile, then loaded from numba's cache by every agent; when the cache is known
+    # complete the agents start beside the center at once
+    cached = kernels_cached(opts, config)
+
+    def compile_agent_kernels() -> None:
+        prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
+                        if opts.progress else (lambda _line: None), fleet_bodies, center=False)
     budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
     run = run_fleet(out, center_toml,
                     {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},
                     budget, on_poll=progress, viewer=opts.viewer, port=port,
-                    secure=opts.secure, router=router)
+                    secure=opts.secure, router=router,
+                    agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS,
+                    before_agents=None if cached else compile_agent_kernels)
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
     from .loop_outputs import loop_closure_outputs
@@ -326,6 +336,7 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
         "loop_closure": loops if loops is not None else {"enabled": False},
     })
     outputs.write_report(out, report)
+    mark_cached(opts, config)  # every process of the run, this one too, saved what it compiled
     return report
 
 
