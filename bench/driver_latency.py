@@ -76,7 +76,7 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
             for spec in specs:
                 x, y, th = spec.start_pose
                 argv = cli_argv("agent", "--robot", spec.robot_id, "--source", source,
-                                "--initial-pose", f"{x!r},{y!r},{th!r}", "--idle-exit", "3",
+                                f"--initial-pose={x!r},{y!r},{th!r}", "--idle-exit", "3",
                                 "--out", str(out / "agents"), "--drop-late",
                                 str(drop_late_s), *endpoint)
                 if ros2:
