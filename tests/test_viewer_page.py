@@ -88,7 +88,9 @@ def test_page_draws_the_map_and_moving_robots(tmp_path):
         children.start("center", center_argv(tmp_path / "center.toml", port))
         children.start("viewer", cli_argv("view", "--connect", f"tcp/127.0.0.1:{port}",
                                           "--listen", "tcp/127.0.0.1:0",
-                                          "--http", f"127.0.0.1:{http_port}"))
+                                          "--http", f"127.0.0.1:{http_port}",
+                                          # a free port: other runs may hold the default
+                                          "--foxglove", f"127.0.0.1:{free_port()}"))
         wait_for_port(http_port, 60, children)
         opts = DemoOptions(robots=3)  # paced: the robots move in real time
         for rid in ("r0", "r1"):
