@@ -117,8 +117,12 @@ def _drive(port: int, truth, estimate, scans) -> tuple[CorrectionInbox, list]:
                 ack = acks.get(timeout=max(0.01, deadline - time.monotonic()))
                 if ack.durable and ack.seq >= k:
                     break
-        time.sleep(0.5)  # a correction sent with the last batch
-        inbox.apply_due(tracker, 1 << 40, len(scans))
+        deadline = time.monotonic() + 10.0  # a correction sent with the last batch
+        while True:  # bounded: 10 s (the loop thread may lag the last acks under load)
+            inbox.apply_due(tracker, 1 << 40, len(scans))
+            if inbox.applied or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
         inbox.close()
         for s in (token_sub, ack_sub):
             s.undeclare()
