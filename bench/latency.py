@@ -36,6 +36,8 @@ def main(argv=None) -> int:
                    help="every agent simulates the whole fleet (the demo's default); default: "
                         "its own body only, as a robot runs only its own sensors")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
+                   help="sim: the center without its pose graph (what loop closure costs)")
     p.add_argument("--source", choices=("sim", "ros2"), default="sim",
                    help="sim: agents simulating their robots (default); ros2: ROS 2 drivers "
                         "on rmw_zenoh against msgpack drivers, side by side "
@@ -75,7 +77,8 @@ def main(argv=None) -> int:
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
     opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
-                       fast=args.fast, out=out, progress=False)
+                       fast=args.fast, out=out, progress=False,
+                       loop_closure=None if args.loop_closure else False)
     report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies)
     lat = report["latency_ms"]
     center = report.get("center", {})
@@ -86,6 +89,7 @@ def main(argv=None) -> int:
         ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
+                      "loop_closure": args.loop_closure,
                       "center_p50_ms": center.get("latency_p50_ms"),
                       "center_p99_ms": center.get("latency_p99_ms"),
                       "ack_rtt_ms": ack_rtt, "load_avg_1min": os.getloadavg()[0],

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-import zenoh
+from zenoh_pair import peer_sessions, until
 
 from mrmap.deploy.distributed import free_port
 from mrmap.deploy.viewer.fleet import TILE_MIN_INTERVAL_S, FleetSubscriptions
@@ -18,26 +18,7 @@ from mrmap.deploy.viewer.foxglove_bridge import TRAJECTORY_MAX_POSES, TrailPoses
 from mrmap.deploy.viewer.state import ViewState
 from mrmap.protocol import keys
 from mrmap.protocol.codec import encode
-from mrmap.protocol.endpoints import zenoh_config_json
 from mrmap.protocol.messages import PoseStamped, Tile
-
-
-def _sessions():
-    port = free_port()
-    a = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
-        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
-    b = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
-        "peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])))
-    return a, b
-
-
-def _until(predicate, timeout_s=10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def _tile(version: int) -> bytes:
@@ -46,7 +27,7 @@ def _tile(version: int) -> bytes:
 
 @pytest.mark.integration  # Zenoh sessions
 def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
-    center, viewer = _sessions()
+    center, viewer = peer_sessions()
     state = ViewState(0)
     fleet = FleetSubscriptions(viewer, "default", state)
     arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
@@ -57,13 +38,13 @@ def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
         time.sleep(0.5)
         for version in (1, 2, 3):
             pub.put(_tile(version))
-        assert _until(lambda: len(arrived) == 3)
+        assert until(lambda: len(arrived) == 3)
         time.sleep(0.2)
         assert fleet.drain_tiles(now=100.0) == 1
         assert state.tiles_since(0)[0].version == 3  # the newest of the three, decoded once
         pub.put(_tile(4))
         pub.put(_tile(5))
-        assert _until(lambda: len(arrived) == 5)
+        assert until(lambda: len(arrived) == 5)
         time.sleep(0.2)
         # within the interval: taken from the channel, not decoded, waiting
         assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S / 2) == 0
@@ -80,7 +61,7 @@ def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
 
 @pytest.mark.integration  # Zenoh sessions
 def test_only_each_robots_newest_pose_is_decoded():
-    agents, viewer = _sessions()
+    agents, viewer = peer_sessions()
     state = ViewState(0)
     fleet = FleetSubscriptions(viewer, "default", state)
     arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
@@ -93,7 +74,7 @@ def test_only_each_robots_newest_pose_is_decoded():
         for k in range(10):
             for rid, pub in pubs.items():
                 pub.put(encode(PoseStamped(rid, k * 0.025, (k * 0.1, 0.0, 0.0))))
-        assert _until(lambda: len(arrived) == 20)
+        assert until(lambda: len(arrived) == 20)
         time.sleep(0.2)
         assert fleet.drain_poses() == 2  # one decode per robot, not one per pose
         assert {r.robot_id: r.pose for r in state.robots()} == {

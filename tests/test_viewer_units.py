@@ -7,14 +7,13 @@ import time
 
 import numpy as np
 import pytest
-import zenoh
+from zenoh_pair import peer_sessions, until
 
 from mrmap.deploy.distributed import free_port
 from mrmap.deploy.viewer.state import TRAIL_MIN_STEP_M, ViewState
 from mrmap.deploy.viewer.web import _PageCursor, state_message, tile_frame
 from mrmap.protocol import keys
 from mrmap.protocol.codec import decode_for_key, encode
-from mrmap.protocol.endpoints import zenoh_config_json
 from mrmap.protocol.messages import PoseScan, Scan
 from mrmap.robot_agent.scan_stream import RawFrameStream, ScanStream
 
@@ -34,27 +33,11 @@ def test_scan_key_and_message_round_trip():
     assert viewer.kind is keys.KeyKind.ALIVE_VIEWER and "robot_id" not in viewer.fields
 
 
-def _sessions():
-    port = free_port()
-    a = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
-        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
-    b = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
-        "peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])))
-    return a, b
-
-
-def _until(predicate, timeout_s=10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 @pytest.mark.integration  # Zenoh sessions / a process
 def test_scan_stream_is_off_until_a_viewer_and_rate_limited_then():
-    agent_side, viewer_side = _sessions()
+    agent_side, viewer_side = peer_sessions()
     got: list = []
     lock = threading.Lock()
     try:
@@ -65,16 +48,16 @@ def test_scan_stream_is_off_until_a_viewer_and_rate_limited_then():
         time.sleep(0.5)
         assert not any(stream.offer((0.0, 0.0, 0.0), _scan()) for _ in range(20))
         token = viewer_side.liveliness().declare_token(keys.alive_viewer_key("default", "v1"))
-        assert _until(lambda: stream.watched)
+        assert until(lambda: stream.watched)
         sent = 0
         t0 = time.monotonic()
         while time.monotonic() - t0 < 1.0:  # offered at ~100 Hz for a second
             sent += stream.offer((0.0, 0.0, 0.0), _scan())
             time.sleep(0.01)
         assert 4 <= sent <= 7
-        assert _until(lambda: len(got) == sent)
+        assert until(lambda: len(got) == sent)
         token.undeclare()
-        assert _until(lambda: not stream.watched)
+        assert until(lambda: not stream.watched)
         assert not stream.offer((0.0, 0.0, 0.0), _scan())
         stream.close()
         sub.undeclare()
@@ -106,7 +89,7 @@ def test_state_keeps_newest_tiles_and_pushes_only_changes():
 
 @pytest.mark.integration  # Zenoh sessions / a process
 def test_raw_frames_go_out_only_while_a_recorder_is_up():
-    agent_side, recorder_side = _sessions()
+    agent_side, recorder_side = peer_sessions()
     got: list = []
     try:
         subs = [recorder_side.declare_subscriber(key, lambda s: got.append(str(s.key_expr)))
@@ -117,11 +100,11 @@ def test_raw_frames_go_out_only_while_a_recorder_is_up():
         assert not raw.offer(_scan(), 1.0, (0.0, 0.0, 0.0))
         token = recorder_side.liveliness().declare_token(
             keys.alive_recorder_key("default", "rec1"))
-        assert _until(lambda: raw.offer(_scan(), 1.0, (0.0, 0.0, 0.0)))
-        assert _until(lambda: {keys.raw_scan_key("default", "r0"),
+        assert until(lambda: raw.offer(_scan(), 1.0, (0.0, 0.0, 0.0)))
+        assert until(lambda: {keys.raw_scan_key("default", "r0"),
                                keys.raw_odom_key("default", "r0")} <= set(got))
         token.undeclare()
-        assert _until(lambda: not raw.offer(_scan(), 2.0, (0.0, 0.0, 0.0)))
+        assert until(lambda: not raw.offer(_scan(), 2.0, (0.0, 0.0, 0.0)))
         raw.close()
         for sub in subs:
             sub.undeclare()
