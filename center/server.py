@@ -15,7 +15,7 @@ import zenoh
 from mrmap.mapping.config import MappingConfig
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import register_scans
-from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
+from mrmap.mapping.warm_up import stand_in_scan, warm_kernels, warm_loop_closure
 from mrmap.protocol import keys
 from mrmap.protocol.errors import KeyExprError, MrmapError, shown
 from mrmap.protocol.geometry import TileGeometry
@@ -146,9 +146,12 @@ def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
 
 def warm_up(config: CenterConfig) -> None:
     """Compile (or load from cache) RegisterScan's kernels (mapping.warm_up; the batch one is
-    what the writer and the recovery call), so the first registrations are not delayed."""
+    what the writer and the recovery call) and, with loop closure, the search's, so the first
+    registrations and closures are not delayed."""
     warm_kernels(MappingConfig(grid=config.grid, register=config.register), stand_in_scan(),
                  single=False)  # the writer and the recovery register in batches only
+    if config.loop_closure:
+        warm_loop_closure()
 
 
 def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,

@@ -122,6 +122,12 @@ class _Node:
     points: np.ndarray  # endpoints matched, robot frame [k, 2]
 
 
+
+def submap_depth(c: LoopClosureConfig) -> int:
+    """Pyramid levels of a submap's likelihood grid: enough for the widest search window
+    (a numba kernel is compiled per pyramid length, so every grid of a config has this one)."""
+    return max(0, int(math.ceil(math.log2(max(2.0, 2 * c.radius_max / c.resolution)))))
+
 class LoopCloser:
     """Nodes, the graph, the closure search. add_node returns a GraphUpdate when the node
     led to an optimization (after a batch of closures), else None."""
@@ -286,9 +292,8 @@ class LoopCloser:
                 return None
             t0 = time.perf_counter()
             margin = 4.0 * c.sigma + c.resolution
-            depth = max(0, int(math.ceil(math.log2(max(2.0, 2 * c.radius_max / c.resolution)))))
             grid = build_likelihood_grid(np.concatenate(pts), c.resolution, c.sigma, margin,
-                                         depth)
+                                         submap_depth(c))
             self._submaps[key] = grid
             self.counters.submap_s += time.perf_counter() - t0
         return grid

@@ -56,3 +56,31 @@ def warm_kernels(config: MappingConfig, scan: Scan, matcher: MatcherKind | None 
                                config.gmapping, config.gating)
         for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
             tracker.step(store, variant, odom)
+
+
+def warm_loop_closure(config=None) -> None:
+    """The loop-closure search's kernels (mapping.correlative: likelihood grid, branch and
+    bound with its ambiguity search, refinement; a scan's endpoints in both forms; SE(2) on
+    poses and arrays) on a stand-in scan matched against itself,
+    so a center's first closures are not held up by compiling them (tens of seconds cold).
+    config: the mapping.loop_closure.LoopClosureConfig the search will use (None: defaults);
+    its submap pyramid depth is part of the kernels' signature."""
+    from mrmap.protocol import se2
+
+    from .correlative import build_likelihood_grid, match_correlative
+    from .loop_closure import LoopClosureConfig, submap_depth
+    from .scan_points import scan_endpoints
+
+    scan = stand_in_scan(181)
+    for variant in (decode(encode(scan), expected_type=Scan), writable(scan)):
+        points = scan_endpoints(variant)
+    poses = np.zeros((2, 3))
+    se2.transform_points((0.1, 0.2, 0.3), points)
+    se2.between(poses, se2.compose(poses, se2.inverse(poses)))
+    se2.between((0.0, 0.0, 0.0), se2.compose((0.1, 0.0, 0.0), se2.inverse((0.0, 0.1, 0.2))))
+    c = config or LoopClosureConfig()
+    grid = build_likelihood_grid(points, c.resolution, c.sigma, 4.0 * c.sigma + c.resolution,
+                                 submap_depth(c))
+    for ratio in (0.0, 0.9):
+        match_correlative(grid, points, (0.05, -0.05, 0.02), 0.5, 0.1, 0.3, 0.2, 0.1,
+                          ambiguity_ratio=ratio)

@@ -102,7 +102,7 @@ def _drive(port: int, truth, estimate, scans) -> tuple[CorrectionInbox, list]:
         inbox = CorrectionInbox(session, FLEET, "r0")
         pub = session.declare_publisher(keys.register_key(FLEET, "r0"),
                                         reliability=zenoh.Reliability.RELIABLE)
-        _wait(lambda: zenoh.SampleKind.PUT in alive, 60, "the center")
+        _wait(lambda: zenoh.SampleKind.PUT in alive, 300, "the center")  # cold: compiles
         time.sleep(0.5)  # the center's subscriber reaches this peer
         tracker, sent = _Tracker(), []
         for k, (est, scan) in enumerate(zip(estimate, scans, strict=True)):
