@@ -155,14 +155,7 @@ def test_rerender_equals_a_fresh_render_at_the_new_poses():
     assert written > 0
     fresh = TileStore()
     register_scans(fresh, new, scans, params)
-    for lv in range(store.geometry.levels):
-        x0, y0, x1, y1 = store.bounds(lv)
-        f0, g0, f1, g1 = fresh.bounds(lv)
-        box = (min(x0, f0), min(y0, g0), max(x1, f1), max(y1, g1))
-        a, oa = store.dense(lv, box)
-        b, ob = fresh.dense(lv, box)
-        assert oa == ob
-        np.testing.assert_allclose(a, b, atol=1e-5)
+    _assert_same_map(store, fresh, atol=1e-5)
 
 
 def test_loop_closing_mapper_keeps_a_drifting_robot_on_its_loop(corridor_loop):
@@ -211,17 +204,9 @@ def test_rerender_of_a_few_moved_scans_equals_a_fresh_render_everywhere():
     written = install(store, batch)
     fresh = TileStore(geometry)
     register_scans(fresh, new, scans, params)
-    untouched = 0
-    for lv in range(store.geometry.levels):
-        grid = store.level(lv)
-        untouched += int((grid.versions[:len(versions[lv])] == versions[lv]).sum())
-        x0, y0, x1, y1 = store.bounds(lv)
-        f0, g0, f1, g1 = fresh.bounds(lv)
-        box = (min(x0, f0), min(y0, g0), max(x1, f1), max(y1, g1))
-        a, oa = store.dense(lv, box)
-        b, ob = fresh.dense(lv, box)
-        assert oa == ob
-        np.testing.assert_array_equal(a, b)
+    untouched = sum(int((store.level(lv).versions[:len(versions[lv])] == versions[lv]).sum())
+                    for lv in range(store.geometry.levels))
+    _assert_same_map(store, fresh, atol=0.0)
     assert written > 0 and untouched > 0  # a partial re-render, exact everywhere
 
 
@@ -298,3 +283,18 @@ def test_the_ambiguity_floor_keeps_every_decision_and_scores_fewer_bounds():
         assert floored.candidates <= full.candidates
         decisions.append(refused)
     assert decisions == [False, True]  # one of each: the room accepted, the corridor refused
+
+
+def _assert_same_map(store, fresh, atol: float) -> None:
+    """Every level of store equals fresh's over both maps' bounds (atol 0: bit for bit)."""
+    for lv in range(store.geometry.levels):
+        x0, y0, x1, y1 = store.bounds(lv)
+        f0, g0, f1, g1 = fresh.bounds(lv)
+        box = (min(x0, f0), min(y0, g0), max(x1, f1), max(y1, g1))
+        a, oa = store.dense(lv, box)
+        b, ob = fresh.dense(lv, box)
+        assert oa == ob
+        if atol == 0.0:
+            np.testing.assert_array_equal(a, b)
+        else:
+            np.testing.assert_allclose(a, b, atol=atol)
