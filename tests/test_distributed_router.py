@@ -3,17 +3,20 @@ driver and an agent with `--source zenoh` all as Zenoh clients of that router. E
 driver published is handled by the agent, and every registration is applied once."""
 
 import json
-import threading
 
 import pytest
 import zenoh
 
 from mrmap.center.config import CenterConfig, RobotEntry
-from mrmap.deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for, wait_for_port
-from mrmap.protocol import keys
-from mrmap.protocol.codec import decode
+from mrmap.deploy.distributed import (
+    ChildProcesses,
+    FleetWatch,
+    cli_argv,
+    free_port,
+    wait_for,
+    wait_for_port,
+)
 from mrmap.protocol.endpoints import zenoh_config_json
-from mrmap.protocol.messages import Stats
 from mrmap.sim2d.world import load_world
 
 pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
@@ -40,18 +43,9 @@ def test_center_driver_and_agent_through_a_router(tmp_path):
                                          "--out", str(tmp_path / "agents"), *client))
         conf = zenoh_config_json("client", connect=[router])
         with zenoh.open(zenoh.Config.from_json5(conf)) as session:
-            stats: list[Stats] = []
-            lock = threading.Lock()
-
-            def on_stats(sample):
-                with lock:
-                    stats.append(decode(sample.payload.to_bytes(), expected_type=Stats))
-            session.declare_subscriber(keys.center_stats_key("default"), on_stats)
-            alive: set[str] = set()
-            session.liveliness().declare_subscriber(
-                keys.alive_wildcard_key("default"),
-                lambda s: alive.add(str(s.key_expr)), history=True)
-            wait_for(lambda: len(alive) >= 2 and bool(stats), 90,
+            watch = FleetWatch(session)
+            wait_for(lambda: watch.center_alive and "r0" in watch.alive
+                     and watch.stats is not None, 90,
                      "the center and the agent via the router", children)
             driver = children.start("driver", cli_argv("sim-robot", "--robot", "r0",
                                                        "--duration", "3", *client))
@@ -63,7 +57,7 @@ def test_center_driver_and_agent_through_a_router(tmp_path):
             assert summary["scans"] == published == 120  # 3 s at 40 Hz, none lost
             assert summary["acked"] == summary["registrations"] > 0
             assert len(summary["truth"]) == summary["scans"]  # the driver's truth paired
-            wait_for(lambda: stats[-1].registered.get("r0") == summary["registrations"], 10,
+            wait_for(lambda: watch.stats.registered.get("r0") == summary["registrations"], 10,
                      "the center's count")
     finally:
         children.stop_all()

@@ -5,7 +5,6 @@ registration is applied once; meanwhile r1's certificate forging r0's registrati
 nothing to the center, and a viewer (read only) sees the center's stats."""
 
 import json
-import threading
 
 import numpy as np
 import pytest
@@ -13,11 +12,18 @@ import zenoh
 
 from mrmap.center.config import CenterConfig, RobotEntry
 from mrmap.deploy.cli import main
-from mrmap.deploy.distributed import ChildProcesses, cli_argv, free_port, wait_for, wait_for_port
+from mrmap.deploy.distributed import (
+    ChildProcesses,
+    FleetWatch,
+    cli_argv,
+    free_port,
+    wait_for,
+    wait_for_port,
+)
 from mrmap.protocol import keys
-from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.codec import encode
 from mrmap.protocol.endpoints import zenoh_config_json
-from mrmap.protocol.messages import Registration, Scan, Stats
+from mrmap.protocol.messages import Registration, Scan
 from mrmap.protocol.tls import secure_config_json
 from mrmap.sim2d.world import load_world
 
@@ -56,18 +62,9 @@ def test_secure_fleet_maps_and_refuses_a_forger(tmp_path):
                                          certs, "r1")
         with zenoh.open(zenoh.Config.from_json5(viewer_conf)) as viewer, \
                 zenoh.open(zenoh.Config.from_json5(forger_conf)) as forger:
-            stats: list[Stats] = []
-            lock = threading.Lock()
-
-            def on_stats(sample):
-                with lock:
-                    stats.append(decode(sample.payload.to_bytes(), expected_type=Stats))
-            viewer.declare_subscriber(keys.center_stats_key("default"), on_stats)
-            alive: set[str] = set()
-            viewer.liveliness().declare_subscriber(
-                keys.alive_wildcard_key("default"),
-                lambda s: alive.add(str(s.key_expr)), history=True)
-            wait_for(lambda: len(alive) >= 2 and bool(stats), 240,
+            watch = FleetWatch(viewer)
+            wait_for(lambda: watch.center_alive and "r0" in watch.alive
+                     and watch.stats is not None, 240,
                      "the center and the agent via the secure router", children)
             driver = children.start("driver", cli_argv("sim-robot", "--robot", "r0",
                                                        "--duration", "3", *secure))
@@ -81,9 +78,8 @@ def test_secure_fleet_maps_and_refuses_a_forger(tmp_path):
             published = int(children.log_tail("driver", 1).split("published ")[1].split()[0])
             assert summary["scans"] == published == 120  # 3 s at 40 Hz, none lost
             assert summary["acked"] == summary["registrations"] > 0
-            wait_for(lambda: stats[-1].registered.get("r0") == summary["registrations"], 10,
+            wait_for(lambda: watch.stats.registered.get("r0") == summary["registrations"], 10,
                      "the center's count")
-            with lock:
-                assert stats[-1].rejected == {}  # the forgeries never reached the center
+            assert watch.stats.rejected == {}  # the forgeries never reached the center
     finally:
         children.stop_all()

@@ -29,18 +29,15 @@ def run(args: argparse.Namespace) -> int:
     from mrmap.protocol.errors import MrmapError
 
     from ._process import setup_logging, stop_on_signals
+    from .view import process_argument_error
 
     setup_logging(args.verbose)
     if args.out.suffix != ".mcap":
         print(f"mrmap record: --out {args.out} must end in .mcap", file=sys.stderr)
         return 2
-    if not 0 <= args.level <= 7:
-        print(f"mrmap record: --level {args.level} is not a map level; use 0..7",
-              file=sys.stderr)
-        return 2
-    if args.nice < 0:
-        print(f"mrmap record: --nice {args.nice} would raise the priority; use 0 or more",
-              file=sys.stderr)
+    error = process_argument_error("record", args)
+    if error is not None:
+        print(error, file=sys.stderr)
         return 2
     lower_priority(args.nice)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -45,6 +45,16 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
                              "0: not), so the viewer never takes an agent's turn on the CPU")
 
 
+def process_argument_error(command: str, args: argparse.Namespace) -> str | None:
+    """The one-line refusal of a bad --level or --nice (`mrmap view` / `mrmap record`), or
+    None."""
+    if not 0 <= args.level <= 7:
+        return f"mrmap {command}: --level {args.level} is not a map level; use 0..7"
+    if args.nice < 0:
+        return f"mrmap {command}: --nice {args.nice} would raise the priority; use 0 or more"
+    return None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from mrmap.protocol.endpoints import Role, add_endpoint_arguments
 
@@ -82,13 +92,9 @@ def run(args: argparse.Namespace) -> int:
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
-    if not 0 <= args.level <= 7:
-        print(f"mrmap view: --level {args.level} is not a map level; use 0..7",
-              file=sys.stderr)
-        return 2
-    if args.nice < 0:
-        print(f"mrmap view: --nice {args.nice} would raise the priority; use 0 or more",
-              file=sys.stderr)
+    error = process_argument_error("view", args)
+    if error is not None:
+        print(error, file=sys.stderr)
         return 2
     lower_priority(args.nice)
     try:
