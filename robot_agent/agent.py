@@ -242,12 +242,14 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 s.undeclare()
             source.close()
             pauses.close()
-    result.collector = pauses.summary()
-    result.dropped = source.dropped
-    result.source = source.stats()
-    result.wall_s = time.monotonic() - t_start
-    if config.out_dir is not None:
-        _write_outputs(config.out_dir, result)
+        # written before the session closes: a close that stalls (a router gone) or a kill
+        # after the stop timeout must not cost the run its summary
+        result.collector = pauses.summary()
+        result.dropped = source.dropped
+        result.source = source.stats()
+        result.wall_s = time.monotonic() - t_start
+        if config.out_dir is not None:
+            _write_outputs(config.out_dir, result)
     return result
 
 

@@ -79,7 +79,11 @@ def test_multihost_demo_writes_the_demos_outputs(tmp_path):
     done = subprocess.run([*MRMAP, "demo", "--multihost", "--robots", "1", "--duration", "12",
                            "--out", str(out)], capture_output=True, text=True, timeout=900,
                           cwd=Path(__file__).resolve().parents[1])
-    assert done.returncode == 0, done.stderr[-3000:]
+    if done.returncode != 0:
+        logs = out / "logs"
+        tails = {name: (logs / name).read_text(errors="replace")[-2000:]
+                 for name in ("robot0-agent.log", "center.log") if (logs / name).exists()}
+        pytest.fail(done.stderr[-3000:] + "".join(f"\n--- {n} ---\n{t}" for n, t in tails.items()))
     assert "robots alive 1/1  registered" in done.stderr, done.stderr[-3000:]
     for name in ("map.pgm", "map.yaml", "map.png", "robot_r0.tum", "robot_r0.truth.tum",
                  "report.json", "certs/ca.pem"):

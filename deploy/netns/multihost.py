@@ -179,9 +179,12 @@ def write_outputs(out: Path, opts: DemoOptions, config, result) -> dict:
     snapshot = out / "center" / SNAPSHOT_NAME
     if not snapshot.exists():
         raise DemoError(f"the center saved no map ({snapshot}); see {out / 'logs'}/center.log")
-    missing = [f"r{k}" for k in range(opts.robots) if f"r{k}" not in result.agents]
+    missing = [k for k in range(opts.robots) if f"r{k}" not in result.agents]
     if missing:
-        raise DemoError(f"agents {missing} wrote no summary; see {out / 'logs'}/robot*-agent.log")
+        codes = {f"r{k}": result.exits.get(f"robot{k}-agent") for k in missing}
+        last = _last_log_line(out / "logs" / f"robot{missing[0]}-agent.log")
+        raise DemoError(f"agents {sorted(codes)} wrote no summary (exit codes {codes}; "
+                        f"last log line: {last!r}); see {out / 'logs'}/robot*-agent.log")
     store = load_snapshot(snapshot)
     trajectories, truths = trajectories_of(result.agents)
     outputs.write_map(out, store, trajectories, truths)
@@ -208,3 +211,12 @@ def write_outputs(out: Path, opts: DemoOptions, config, result) -> dict:
         "logs": sorted(str(p.relative_to(out)) for p in (out / "logs").glob("*.log")),
     })
     return report
+
+
+def _last_log_line(path: Path) -> str:
+    """The last non-empty line of a process log, at most 200 characters ('' if none)."""
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1][-200:] if lines else ""
