@@ -22,7 +22,8 @@ TOML layout::
 
     [[robots]]
     id = "r0"
-    initial_pose = [1.0, 2.0, 0.0]   # x [m], y [m], theta [rad]
+    initial_pose = [1.0, 2.0, 0.0]   # x [m], y [m], theta [rad]; absent: an unknown start
+                                     # (mapped apart until placed: center/joining.py)
     max_rate_hz = 40.0               # optional: registrations/s admitted (center/admission.py)
 """
 
@@ -47,7 +48,7 @@ from .plausibility import PlausibilityLimits
 @dataclass(frozen=True)
 class RobotEntry:
     robot_id: str
-    initial_pose: Pose2
+    initial_pose: Pose2 | None  # None: an unknown start (center/joining.py places it)
     max_rate_hz: float | None = None  # registrations/s the center admits (None: no limit)
 
 
@@ -74,6 +75,11 @@ class CenterConfig:
     def robot_ids(self) -> frozenset[str]:
         return frozenset(r.robot_id for r in self.robots)
 
+    @property
+    def unknown_start_ids(self) -> frozenset[str]:
+        """The robots without an initial pose: kept apart until the center places them."""
+        return frozenset(r.robot_id for r in self.robots if r.initial_pose is None)
+
     def to_toml(self) -> str:
         """The config as TOML text that `load_center_config` reads back to an equal config."""
         lines = [f"fleet = {_toml_str(self.fleet)}"]
@@ -93,9 +99,10 @@ class CenterConfig:
         lines += ["", "[limits]"]
         lines += [f"{f.name} = {getattr(self.limits, f.name)!r}" for f in fields(self.limits)]
         for r in self.robots:
-            x, y, th = r.initial_pose
-            lines += ["", "[[robots]]", f"id = {_toml_str(r.robot_id)}",
-                      f"initial_pose = [{x!r}, {y!r}, {th!r}]"]
+            lines += ["", "[[robots]]", f"id = {_toml_str(r.robot_id)}"]
+            if r.initial_pose is not None:
+                x, y, th = r.initial_pose
+                lines.append(f"initial_pose = [{x!r}, {y!r}, {th!r}]")
             if r.max_rate_hz is not None:
                 lines.append(f"max_rate_hz = {r.max_rate_hz!r}")
         return "\n".join(lines) + "\n"
@@ -153,7 +160,7 @@ def _robot_entry(entry, where: str) -> RobotEntry:
         robot_id = keys.check_id(entry["id"])
     except KeyExprError as e:
         raise CenterError(f"{where}: id: {e}") from None
-    fields_ = {"robot_id": robot_id, "initial_pose": entry.get("initial_pose", [0.0, 0.0, 0.0])}
+    fields_ = {"robot_id": robot_id, "initial_pose": entry.get("initial_pose")}
     if "max_rate_hz" in entry:
         fields_["max_rate_hz"] = entry["max_rate_hz"]
     return config_from_dict(RobotEntry, fields_, where)

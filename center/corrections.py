@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import threading
 from pathlib import Path
 
 from mrmap.protocol import se2
@@ -27,11 +28,13 @@ _IDENTITY = (0.0, 0.0, 0.0)
 
 
 class FrameBook:
-    """Per robot since_start[0..G] (G: its newest frame). One thread (the loop closer's)
-    adds and reads; `path` None: kept in memory only."""
+    """Per robot since_start[0..G] (G: its newest frame). The loop closer's thread adds and
+    reads; the writer adds a robot's placement (center/joining.py), so `add` holds a lock;
+    `path` None: kept in memory only."""
 
     def __init__(self, path: Path | None = None):
         self._path = Path(path) if path is not None else None
+        self._lock = threading.Lock()
         self._since: dict[str, list[tuple]] = {}
         if self._path is not None and self._path.exists():
             self._load()
@@ -69,10 +72,14 @@ class FrameBook:
     def add(self, robot: str, transform) -> tuple[int, tuple]:
         """A new correction of a robot (frame G -> G+1): written down (durably, if a path
         is set) before anyone is told; returns (its generation, since_start)."""
-        transform = tuple(float(v) for v in transform)
-        chain = self._since.setdefault(robot, [_IDENTITY])
+        with self._lock:
+            return self._add(robot, tuple(float(v) for v in transform))
+
+    def _add(self, robot: str, transform: tuple) -> tuple[int, tuple]:
+        chain = list(self._since.get(robot, [_IDENTITY]))
         since = se2.compose(transform, chain[-1])
         chain.append(since)
+        self._since[robot] = chain  # a new list: a reader on another thread sees old or new
         generation = len(chain) - 1
         if self._path is not None:
             line = json.dumps({"robot": robot, "generation": generation,

@@ -118,6 +118,9 @@ class CenterLoopCloser:
         self.corrections_sent = 0
         self.stale_frame = 0  # registrations estimated in an older frame than the newest
         self.rebuilt = 0  # nodes re-added from the write-ahead log at start
+        # per robot placed by center/joining.py: the frame its chain is rebuilt in (frame 0
+        # -> the shared frame; its frame 0 is its own, unrelated to the graph's)
+        self.rebuild_base: dict[str, tuple] = {}
 
     # -- the writer's side ----------------------------------------------------------------
     def offer(self, reg: Registration) -> None:
@@ -206,7 +209,9 @@ class CenterLoopCloser:
         if not self.rebuilt:
             return
         for rid in self.closer.chains:  # the chains were built in frame 0: into the newest
-            self.closer.corrected(rid, self.frames.since_start(rid))
+            base = self.rebuild_base.get(rid, (0.0, 0.0, 0.0))
+            self.closer.corrected(rid, se2.compose(self.frames.since_start(rid),
+                                                   se2.inverse(base)))
         self._optimized(self.closer.optimize(), live=True, guesses_drawn=True)
         log.info("loop closure: rebuilt %d nodes (%d closures) from the write-ahead log",
                  self.rebuilt, len(self.closer.closures))
@@ -216,7 +221,8 @@ class CenterLoopCloser:
         # live, the chain is kept in the robot's newest frame (moved with each correction);
         # rebuilt, in its frame 0, where its first node is anchored
         pose = self.frames.to_newest(rid, reg.pose, reg.frame) if live else \
-            self.frames.to_start(rid, reg.pose, reg.frame)
+            se2.compose(self.rebuild_base.get(rid, (0.0, 0.0, 0.0)),
+                        self.frames.to_start(rid, reg.pose, reg.frame))
         scan = within_usable_range(reg.scan, self._usable_range)
         node, update = self.closer.add_node(rid, pose, scan_endpoints(scan))
         if node >= len(self._boxes):
@@ -362,17 +368,25 @@ class CorrectionLink:
         pub.put(payload)
 
 
+def frame_book(config) -> FrameBook:
+    """The robots' frames, kept in <out_dir>/corrections.jsonl (in memory without one)."""
+    return FrameBook(None if config.out_dir is None
+                     else Path(config.out_dir) / CORRECTIONS_NAME)
+
+
 def start_center_loops(config, geometry, session, writer,
-                       rebuild_from=None) -> CenterLoopCloser | None:
+                       rebuild_from=None, frames: FrameBook | None = None,
+                       rebuild_base: dict | None = None) -> CenterLoopCloser | None:
     """The center's loop closer (config.loop_closure; None when off), hooked into the
     writer and started; corrections go out on `session`; rebuild_from: the write-ahead
-    log's registrations (a restart)."""
+    log's registrations (a restart); frames: the robots' frames (None: frame_book(config));
+    rebuild_base: per placed robot the frame its chain is rebuilt in (CenterLoopCloser)."""
     if not config.loop_closure:
         return None
-    frames = FrameBook(None if config.out_dir is None
-                       else Path(config.out_dir) / CORRECTIONS_NAME)
+    frames = frames if frames is not None else frame_book(config)
     loops = CenterLoopCloser(LoopClosureConfig(), config.register, geometry, math.inf, frames,
                              CorrectionLink(session, config.fleet))
+    loops.rebuild_base = dict(rebuild_base or {})
     writer.loops = loops
     loops.start(rebuild_from)
     return loops

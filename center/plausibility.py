@@ -7,8 +7,9 @@ Rules (each failure is one refusal reason, counted like the center's other refus
 - `implausible_pose`: |x| or |y| of the pose beyond `max_extent_m`;
 - `implausible_motion`: farther from both the robot's last accepted pose and its last
   received one than `jump_slack_m + max_speed_m_s * dt` (dt from the robot's own stamps;
-  a new boot starts without a reference). Two references, so that a single outlier costs one
-  refusal and a real jump (a robot carried elsewhere) costs one too, then tracks again;
+  a new boot or map frame starts without a reference). Two references, so that a single
+  outlier costs one refusal and a real jump (a robot carried elsewhere) costs one too, then
+  tracks again;
 - `implausible_clock`: `sent_at` (the sender's wall clock; 0: not given) more than
   `clock_ahead_s` ahead of the center's clock or `clock_behind_s` behind it (resends after a
   long partition are old, so the window behind is wide);
@@ -55,6 +56,7 @@ class _Reference:
     boot_id: str
     accepted: tuple[float, float, float] | None  # x, y [m], stamp [s]
     received: tuple[float, float, float]
+    frame: int = 0  # the map frame of its poses (a correction or a placement moves it)
 
 
 class PlausibilityCheck:
@@ -105,8 +107,10 @@ class PlausibilityCheck:
         x, y, _ = reg.pose
         here = (x, y, reg.stamp)
         ref = self._refs.get(reg.robot_id)
-        if ref is None or ref.boot_id != reg.boot_id:
-            self._refs[reg.robot_id] = _Reference(reg.boot_id, here, here)
+        # a new boot or map frame starts afresh: a placement (center/joining.py) moves a
+        # robot's poses from its own frame into the shared one, meters away
+        if ref is None or ref.boot_id != reg.boot_id or ref.frame != reg.frame:
+            self._refs[reg.robot_id] = _Reference(reg.boot_id, here, here, reg.frame)
             return None
         lim = self.limits
         candidates = [r for r in (ref.accepted, ref.received) if r is not None]

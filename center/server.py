@@ -25,8 +25,9 @@ from .admission import admission_of
 from .config import CenterConfig
 from .errors import CenterError
 from .intake import RegistrationIntake
+from .joining import unknown_start_joining
 from .ledger import RegistrationLedger
-from .loop_closure_thread import start_center_loops
+from .loop_closure_thread import CorrectionLink, frame_book, start_center_loops
 from .plausibility import PlausibilityCheck
 from .stats import CenterCounters
 from .stats_query import declare_stats_queryable
@@ -155,15 +156,19 @@ def warm_up(config: CenterConfig) -> None:
 
 
 def _recover(wal: CenterWal, store: TileStore, ledger: RegistrationLedger,
-             config: CenterConfig, last: LastRegistrations | None = None) -> TileStore:
+             config: CenterConfig, last: LastRegistrations | None = None,
+             joining=None) -> TileStore:
     """A restarted center's map and ledger: the checkpoint's, plus the log tail re-registered
-    (a fresh center: the empty store, nothing to restore)."""
+    (a fresh center: the empty store, nothing to restore); joining: the unknown-start
+    robots' rules for what of the log is in the shared map (center.joining)."""
     rec = wal.recover()
     if last is not None:
         last.restore(rec.last)
     if rec.store is not None:
         store = rec.store
-    for reg in rec.tail:
+    tail = rec.tail if joining is None else \
+        joining.shared_replay(rec.tail, wal.registrations(), store.map_version)
+    for reg in tail:
         try:
             register_scans(store, [reg.pose], [reg.scan], config.register)
         except MrmapError as e:
@@ -193,11 +198,17 @@ def run_center(conf_json5: str, config: CenterConfig,
     wal = None
     last = LastRegistrations()
     rebuild_from = None
+    frames = frame_book(config)
+    joining = unknown_start_joining(config, geometry, frames)
     if config.out_dir is not None:
-        wal = CenterWal(config.out_dir, records=applied_records,
-                        keep_segments=config.loop_closure)
-        store = _recover(wal, store, ledger, config, last)
-        rebuild_from = wal.registrations() if config.loop_closure else None
+        wal = CenterWal(config.out_dir, records=applied_records,  # joining: kept regs too
+                        keep_segments=config.loop_closure or joining is not None)
+        store = _recover(wal, store, ledger, config, last, joining)
+        rebuild_from = wal.registrations() if config.loop_closure or joining else None
+        if joining is not None:
+            joining.restore(rebuild_from)
+            rebuild_from = [r for r in rebuild_from if joining.in_shared(r)] \
+                if config.loop_closure else None
     # Everything alive now (modules, numba's kernels, the recovered map) lives as long as
     # the process: out of the collector's sight, a full collection no longer walks those
     # ~120k objects (17-42 ms pauses of the writer measured mid-run without this). No
@@ -241,7 +252,12 @@ def run_center(conf_json5: str, config: CenterConfig,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
                            config.save_period_s, wal=wal, last=last,
                            coarse_tile_max_rate_hz=config.coarse_tile_max_rate_hz)
-        loops = start_center_loops(config, geometry, session, writer, rebuild_from)
+        loops = start_center_loops(config, geometry, session, writer, rebuild_from, frames,
+                                   joining.rebuild_base() if joining is not None else None)
+        if joining is not None:
+            joining.publish_correction = CorrectionLink(session, fleet)
+            writer.joining = joining
+            joining.start()
         writer_stop = threading.Event()
         writer_thread = threading.Thread(target=writer.run, args=(writer_stop,),
                                          name="center-writer", daemon=True)
@@ -291,6 +307,8 @@ def run_center(conf_json5: str, config: CenterConfig,
             intake_thread.join(timeout=10)
             writer_stop.set()
             writer_thread.join()
+            if joining is not None:
+                joining.close()
             token.undeclare()
             roster_sub.undeclare()
             queryable.undeclare()
@@ -308,6 +326,8 @@ def run_center(conf_json5: str, config: CenterConfig,
     result = CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))
     if config.out_dir is not None and loops is not None:
         loops.write_outputs(config.out_dir)
+    if config.out_dir is not None and joining is not None:
+        joining.write_outputs(config.out_dir)
     if config.out_dir is not None:
         config.out_dir.mkdir(parents=True, exist_ok=True)
         (config.out_dir / STATS_NAME).write_text(json.dumps(asdict(result), indent=2))

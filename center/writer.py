@@ -98,6 +98,9 @@ class MapWriter:
         # center.loop_closure_thread.CenterLoopCloser or None: told of every applied
         # registration; its re-rendered tiles are installed here, between batches
         self.loops = None
+        # center.joining.CenterJoining or None: the unknown-start robots' registrations are
+        # kept apart (not registered); their placements are installed here, between batches
+        self.joining = None
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -137,6 +140,8 @@ class MapWriter:
                 self._apply(batch)
             if self.loops is not None and self.loops.install_due(self.store):
                 self._coalescer.mark(self.store.pop_dirty())
+            if self.joining is not None and self.joining.service(self.store, self.loops):
+                self._coalescer.mark(self.store.pop_dirty())
             syncing = syncer.submit(self._wal.sync) if syncer and item is not None else None
             now = time.monotonic()
             self._publish_tiles(self._coalescer.take_due(now))
@@ -168,7 +173,15 @@ class MapWriter:
         run: list[Registration] = []
         for item in batch:
             if item.refusal is None:
-                run.append(item.registration)
+                reg = item.registration
+                if self.joining is not None:  # an unplaced robot's: applied, not drawn
+                    if self.joining.holds(reg.robot_id):
+                        self._register_run(run)
+                        run = []
+                        self._applied(reg)
+                        continue
+                    reg = self.joining.to_shared(reg)
+                run.append(reg)
                 continue
             self._register_run(run)
             run = []
@@ -233,6 +246,8 @@ class MapWriter:
         latency = time.time() - reg.sent_at if reg.sent_at > 0 else None
         self._counters.count_registered(reg.robot_id, latency)
         self.applied += 1
+        if self.joining is not None and self.joining.keep(reg):
+            return  # kept apart: not in the shared map, nor in the pose graph
         if self.loops is not None:
             self.loops.offer(reg)
 

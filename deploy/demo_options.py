@@ -34,7 +34,7 @@ class DemoOptions:
     # None: the mode's default (distributed: the center closes loops; serial: off, opt-in
     # with True: mapping.loop_pipeline, see docs/results.md); False: off everywhere
     loop_closure: bool | None = None
-    unknown_start: tuple[str, ...] = ()  # serial: robots mapped in own frames until placed
+    unknown_start: tuple[str, ...] = ()  # robots mapped in own frames until placed
 
     def __post_init__(self):
         from mrmap.deploy.user_errors import UsageError
@@ -91,8 +91,9 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     from mrmap.deploy.unknown_start import robot_list
 
     parser.add_argument("--unknown-start", type=robot_list, default=(), metavar="R1,R2",
-                        help="serial: these robots start at an unknown pose and join once the "
-                             "global search places them in the shared map")
+                        help="these robots start at an unknown pose and join once the global "
+                             "search (serial: in the process; distributed: in the center) "
+                             "places them in the shared map")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:

@@ -271,13 +271,17 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     config = mapping_config(opts)
     world = load_world(opts.world)
     robots = world.default_robots(opts.robots, seed=opts.seed)
-    center_toml = write_center_toml(out, {r.robot_id: r.start_pose for r in robots}, config,
+    from .unknown_start import agent_flags, center_roster
+
+    center_toml = write_center_toml(out, center_roster({r.robot_id: r.start_pose for r in robots},
+                                                       opts.unknown_start), config,
                                     fast=opts.fast, save_period_s=10.0,
                                     loop_closure=opts.loop_closure is not False)
     agents_dir = out / "agents"
 
     def argv_of(k: int, rid: str):
         extra = (*agent_extra, "--fleet-bodies") if fleet_bodies else agent_extra
+        extra = (*extra, *agent_flags(rid, opts.unknown_start))
         if start_at is not None:
             extra = (*extra, "--start-at", f"{start_at[k]:.4f}")
         return lambda port: agent_argv(opts, rid, port, agents_dir, extra=extra)
@@ -311,6 +315,13 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     loops = loop_closure_outputs(out, trajectories, truths, run.summaries, "mrmap demo")
     if loops is not None:
         trajectories = loops.pop("trajectories")
+    joining = None
+    if opts.unknown_start:
+        from .unknown_start import distributed_joining, placed_trajectories
+
+        joining = distributed_joining(out / "center", run.summaries, truths)
+        if loops is None:
+            trajectories = placed_trajectories(trajectories, run.summaries, joining)
     counters = {rid: counters_of(s) for rid, s in run.summaries.items()}
     latencies = [v for s in run.summaries.values() for v in s["latency_samples_ms"]]
     outputs.write_map(out, store, trajectories, truths)
@@ -335,6 +346,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
         "center": run.center_stats_file(),
         "loop_closure": loops if loops is not None else {"enabled": False},
     })
+    if joining is not None:
+        report["joining"] = joining
     outputs.write_report(out, report)
     mark_cached(opts, config)  # every process of the run, this one too, saved what it compiled
     return report

@@ -48,8 +48,8 @@ def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: b
     from mrmap.center.config import CenterConfig, RobotEntry
 
     config = CenterConfig(
-        robots=tuple(RobotEntry(rid, tuple(float(v) for v in pose))
-                     for rid, pose in initial_poses.items()),
+        robots=tuple(RobotEntry(rid, None if pose is None else tuple(float(v) for v in pose))
+                     for rid, pose in initial_poses.items()),  # None: an unknown start
         out_dir=out / "center", save_period_s=save_period_s,
         tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 20.0,
         coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 5.0,

@@ -114,7 +114,7 @@ class ReplayOptions:
     # serial: mapping.loop_pipeline; distributed: the center's pose graph
     # (center/loop_closure_thread.py)
     loop_closure: bool = True
-    unknown_start: bool = False  # serial, several robots: all but r0 start unknown (joining)
+    unknown_start: bool = False  # several robots: all but r0 start unknown (joining)
     loop_config: object = None  # mapping.loop_closure.LoopClosureConfig (None: its defaults)
 
     def __post_init__(self):
@@ -556,17 +556,25 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
 
 def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig) -> dict:
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
+    from .unknown_start import agent_flags, center_roster
 
     out = Path(opts.out)
-    initial, initial_source = initial_poses_for(span, opts, config)
-    center_toml = write_center_toml(out, initial, config, fast=True, save_period_s=30.0,
-                                    loop_closure=opts.loop_closure)
+    unknown = tuple(span.robot_ids[1:]) if opts.unknown_start else ()
+    if unknown:  # only r0's start is known (the log's odometry there); the others: (0, 0, 0)
+        a0 = span.segments[0][0] if span.robots else span.first
+        initial = {rid: (0.0, 0.0, 0.0) for rid in span.robot_ids}
+        initial["r0"] = tuple(float(v) for v in span.log.scan_odom[a0])
+        initial_source = {"source": "r0: odometry pose of its first scan; the others unknown"}
+    else:
+        initial, initial_source = initial_poses_for(span, opts, config)
+    center_toml = write_center_toml(out, center_roster(initial, unknown), config, fast=True,
+                                    save_period_s=30.0, loop_closure=opts.loop_closure)
     agents_dir = out / "agents"
     bar = ProgressBar(span.stop - span.first, f"replay x{len(initial)}", opts.progress)
 
     def argv_of(rid: str, seg, topics):
         return lambda port: _replay_agent_argv(opts, rid, seg, initial[rid], port, agents_dir,
-                                               topics)
+                                               topics) + list(agent_flags(rid, unknown))
 
     def progress(watch, poses, elapsed) -> None:
         if elapsed is None:
@@ -589,6 +597,13 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     loops = loop_closure_outputs(out, live, None, run.summaries, f"mrmap replay of {opts.log}")
     if loops is not None:
         trajectories = loops.pop("trajectories")
+    joining = None
+    if unknown:
+        from .unknown_start import distributed_joining, placed_trajectories
+
+        joining = distributed_joining(out / "center", run.summaries)
+        if loops is None:
+            trajectories = placed_trajectories(trajectories, run.summaries, joining)
     counters = {}
     for rid, s in run.summaries.items():
         counters[rid] = {**counters_of(s), "wall_s": s["wall_s"],
@@ -613,6 +628,8 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     if loops is not None and opts.relations is not None:
         report["kummerle_online"] = evaluate_relations(
             span, live, read_relations(opts.relations))["kummerle"]
+    if joining is not None:
+        report["joining"] = joining
     outputs.write_report(out, report)
     return report
 
@@ -625,9 +642,8 @@ def run_replay(opts: ReplayOptions) -> dict:
     the report as written to report.json."""
     if not (math.isfinite(opts.usable_range) and opts.usable_range > 0):
         raise ReplayError(f"usable range must be a positive number, got {opts.usable_range}")
-    if opts.unknown_start and (not opts.serial or (opts.split < 2 and len(opts.robots) < 2)):
-        raise ReplayError("--unknown-start needs --serial and several robots (--split K, "
-                          "K >= 2): the center does not place robots yet")
+    if opts.unknown_start and opts.split < 2 and len(opts.robots) < 2:
+        raise ReplayError("--unknown-start needs several robots (--split K, K >= 2)")
     config = replay_config(opts)
     span = load_span(opts)
     Path(opts.out).mkdir(parents=True, exist_ok=True)

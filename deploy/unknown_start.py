@@ -70,3 +70,70 @@ def summary_lines(joining: dict) -> list[str]:
             lines.append(f"  {rid}: unknown start, NOT joined ({j['why']}; "
                          f"{j['attempts']} searches)")
     return lines
+
+
+# -- distributed: the center places them (center/joining.py) ------------------------------
+JOINING_NAME = "joining.json"  # center.joining.SUMMARY_NAME (no import: deploy reads files)
+
+
+def center_roster(initial_poses: dict, unknown) -> dict:
+    """The center TOML's roster: an unknown-start robot without an initial pose (None)."""
+    return {rid: (None if rid in unknown else pose) for rid, pose in initial_poses.items()}
+
+
+def agent_flags(robot_id: str, unknown) -> tuple[str, ...]:
+    """`mrmap agent` arguments of a robot: --unknown-start for an unknown-start one."""
+    return ("--unknown-start",) if robot_id in unknown else ()
+
+
+def distributed_joining(center_dir, robot_ids, truths: dict | None = None) -> dict:
+    """report.json `joining` of a distributed run: per robot joined / joined_after_s (from
+    the center's joining.json) and, with ground truth (per robot (stamps, poses)), how far
+    its placement is from the truth: the own frame's origin is the robot's true first pose,
+    so the placement transform should be that pose (placement_error_m / _deg)."""
+    import json
+    import math
+    from pathlib import Path
+
+    from mrmap.protocol import se2
+
+    path = Path(center_dir) / JOINING_NAME
+    placed = json.loads(path.read_text())["robots"] if path.exists() else {}
+    out = {}
+    for rid in sorted(robot_ids):
+        j = placed.get(rid)
+        if j is None:
+            out[rid] = {"start": "known", "joined": True, "joined_after_s": 0.0}
+            continue
+        j = dict(j)
+        if j["joined"] and truths and rid in truths and len(truths[rid][1]):
+            d = se2.between(tuple(float(v) for v in truths[rid][1][0]),
+                            tuple(j["transform"]))
+            j["placement_error_m"] = math.hypot(d[0], d[1])
+            j["placement_error_deg"] = math.degrees(abs(se2.wrap(d[2])))
+        if not j["joined"]:
+            j["frame"] = "own (its trajectory is in its own frame)"
+        out[rid] = j
+    return out
+
+
+def placed_trajectories(trajectories: dict, summaries: dict, joining: dict) -> dict:
+    """Without the center's pose graph: a joined robot's live poses from before its
+    placement (its own frame) moved into the shared frame by its placement transform."""
+    import numpy as np
+
+    from mrmap.protocol import se2
+
+    out = dict(trajectories)
+    for rid, (stamps, poses) in trajectories.items():
+        j = joining.get(rid, {})
+        placed_at = next((int(i) for i, frame in summaries.get(rid, {}).get("corrections", [])
+                          if int(frame) >= 1), None)
+        if not j.get("joined") or j.get("start") != "unknown" or placed_at is None:
+            continue
+        moved = np.asarray(poses, dtype=np.float64).copy()
+        if placed_at:
+            moved[:placed_at] = np.asarray(se2.compose(tuple(j["transform"]),
+                                                       moved[:placed_at]))
+        out[rid] = (stamps, moved)
+    return out

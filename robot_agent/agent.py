@@ -45,6 +45,7 @@ from .scan_stream import RawFrameStream, ScanStream, ViewerStreams
 from .source import Source
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import TileSubscriptions
+from .unplaced import OWN_FRAME_START, UnplacedStart
 
 log = logging.getLogger("mrmap.agent")
 
@@ -151,7 +152,8 @@ def run_agent(conf_json5: str, config: AgentConfig,
     boot_id = uuid.uuid4().hex
     result = AgentResult(rid, boot_id)
     source = _make_source(config)
-    initial_pose = config.initial_pose or source.start_pose
+    initial_pose = OWN_FRAME_START if config.unknown_start else \
+        (config.initial_pose or source.start_pose)
     if initial_pose is None:
         raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
     # compile (or load) the kernels before joining, so the first scans are not late; a
@@ -216,9 +218,17 @@ def run_agent(conf_json5: str, config: AgentConfig,
                             "using the center's", rid, geometry)
             replica = MapReplica(TileStore(geometry), tile_subs, on_view=tile_subs.follow)
             tile_subs.on_reply = replica.on_tile_sample
-            for key, payload in pending_query:
+            for key, payload in pending_query if not config.unknown_start else ():
                 replica.on_tile_sample(key, payload)
             replica.apply_pending()
+            unplaced = None
+            if config.unknown_start:  # no center tile until placed: see robot_agent/unplaced
+
+                def requery() -> None:
+                    _query_map(session, fleet, replica.on_tile_sample, config.query_timeout_s)
+                    replica.apply_pending()
+
+                unplaced = UnplacedStart(requery)
             resume_from = _query_last(session, config) if config.resume else None
             if first_scan is not None:
                 # the view's subscriptions declared before the sensor starts: with 12 agents
@@ -229,7 +239,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,
                    truth_pub, reg_link, result, stop, records, streams=streams,
-                   corrections=corrections)
+                   corrections=corrections, unplaced=unplaced)
         finally:
             corrections.close()
             result.corrections = corrections.applied
@@ -352,7 +362,8 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
            replica: MapReplica, acks: AckInbox, pose_pub, truth_pub, reg_link,
            result: AgentResult, stop: threading.Event, records=None,
            streams: ViewerStreams | None = None,
-           corrections: CorrectionInbox | None = None) -> None:
+           corrections: CorrectionInbox | None = None,
+           unplaced: UnplacedStart | None = None) -> None:
     """The matching loop (this thread is the only reader and writer of the replica)."""
     c = config.mapping
     outbox = open_outbox(config.robot_id, result.boot_id, config.state_dir, config.out_dir,
@@ -386,7 +397,7 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
     try:
         # the tracker is built at the first frame: its odometry is needed to resume
         _track_loop(config, source, tracker_at, replica, sender, publish, result, stop,
-                    corrections)
+                    corrections, unplaced)
     finally:
         if trajectory is not None:
             trajectory.close()
@@ -462,14 +473,16 @@ class _Publish:
 
 def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapReplica,
                 sender: RegistrationSender, publish: _Publish, result: AgentResult,
-                stop: threading.Event, corrections: CorrectionInbox | None = None) -> None:
+                stop: threading.Event, corrections: CorrectionInbox | None = None,
+                unplaced: UnplacedStart | None = None) -> None:
     """Per frame: acks and resends, tile installs, PositionUpdate + Optimization, publish,
     and a registration when the gate says so; at the end, wait for the last acks."""
     install_budget = None if config.fast else config.tuning.installs_per_scan
     usable_range = config.mapping.sensor.usable_range
     warm_on_first_frame = source.warm_up_scan() is None
     sender.resend_due()  # an earlier boot's pending registrations go out first
-    ready = result.center_tiles_at_start > 0  # the query gave a map to match against
+    # the query gave a map to match against (not to an unplaced robot: it has its own)
+    ready = result.center_tiles_at_start > 0 and unplaced is None
     tracker = None
     while not stop.is_set():
         frame = source.next_frame(0.1)
@@ -485,7 +498,8 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency
         sender.handle_acks()  # the applied notices that came with the tiles go first
-        replica.apply_pending(install_budget)
+        if unplaced is None or unplaced.installs_tiles():
+            replica.apply_pending(install_budget)
         if result.scans == 0:
             result.replica_at_first_match = replica.summary()
         if tracker is None:
@@ -495,10 +509,16 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         # matching against that threw robots 0.6 m off at their second scan
         ready = ready or sender.acked > 0
         if corrections is not None:  # a loop closure moved the map: into its new frame
-            corrections.apply_due(tracker, replica.newest_map_version, result.scans)
+            version = replica.newest_map_version
+            if corrections.apply_due(tracker, version if unplaced is None
+                                     else unplaced.due_version(version), result.scans) \
+                    and unplaced is not None:
+                unplaced.placed_by(corrections.frame, replica, corrections.since_start,
+                                   result.scans)
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         pose = tuple(float(v) for v in step.pose)
-        if result.scans % config.tuning.view_every_scans == 1:
+        if result.scans % config.tuning.view_every_scans == 1 and \
+                (unplaced is None or unplaced.installs_tiles()):
             replica.look_at(pose, frame.scan)
         result.scans += 1
         result.optimized += step.match is not None

@@ -64,6 +64,9 @@ class AgentConfig:
     # serial pipeline's exact world) instead of this robot's body alone
     fleet_bodies: bool = False
     initial_pose: Pose2 | None = None  # None: the sim spec's start pose (known, as in the paper)
+    # the start is unknown: (0, 0, 0) in its own frame until the center places it
+    # (robot_agent/unplaced.py); the roster entry must have no initial pose
+    unknown_start: bool = False
     matcher: MatcherKind = MatcherKind.HECTOR
     use_odometry: bool = True
     mapping: MappingConfig = field(default_factory=MappingConfig)

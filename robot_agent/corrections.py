@@ -43,6 +43,11 @@ class CorrectionInbox:
         self._sub = session.declare_subscriber(keys.correction_key(fleet, robot_id),
                                                self._on_sample)
 
+    @property
+    def since_start(self):
+        """The transform frame 0 -> the tracker's frame (None: unknown, a resumed agent)."""
+        return self._since_start
+
     def resume_in(self, frame: int) -> None:
         """The tracker resumes from a registration made in `frame` (a restarted agent)."""
         self.frame = int(frame)

@@ -30,7 +30,7 @@ import math
 import queue
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -43,6 +43,7 @@ from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, KeyExprError
 from mrmap.protocol.keys import KeyKind, parse_key, tile_of
 from mrmap.protocol.messages import Scan, Tile
+from mrmap.protocol.se2 import compose
 
 log = logging.getLogger("mrmap.agent")
 
@@ -236,6 +237,22 @@ class MapReplica:
         if seq is not None:
             self._register_params = params
             self._own.append(_Own(int(seq), tuple(pose), scan, time.monotonic()))
+
+    def restart_in_frame(self, transform) -> None:
+        """The robot was placed (an unknown start, center/joining.py): what it mapped in its
+        own frame is cleared here (the shared map's tiles hold it, drawn in the shared
+        frame; versions still grow, for the caches), and its own registrations are moved by
+        transform (shared <- own, x [m], y [m], theta [rad]) for the write-back."""
+        zeros = np.zeros((self.store.geometry.tile_size,) * 2, dtype=np.float32)
+        for key in self.store.all_tiles():
+            self._put_local(key, zeros)
+        self._center_versions.clear()
+        self._far.clear()
+        self._came_into_view = []
+        self._view = None
+        self._scratch = None
+        self._own = deque((replace(o, pose=compose(transform, o.pose)) for o in self._own),
+                          maxlen=OWN_KEPT)
 
     def on_ack(self, seq: int, map_version: int) -> None:
         """This boot's registrations up to seq were applied by the center's map version

@@ -103,6 +103,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-resume", dest="resume", action="store_false",
                         help="start from --initial-pose even if the center has registered "
                              "this robot before (default: resume from the center's last pose)")
+    parser.add_argument("--unknown-start", action="store_true",
+                        help="the robot's start is unknown: it maps in its own frame from "
+                             "(0, 0, 0) until the center places it (its roster entry has no "
+                             "initial_pose)")
     parser.add_argument("--ledger", action="store_true",
                         help="with --out: record every registration created in "
                              "<out>/registrations_created_<robot>.jsonl (the fault harness's "
@@ -132,7 +136,7 @@ def agent_config(args: argparse.Namespace):
         robot_id=args.robot, fleet=args.fleet, source=SourceKind(args.source),
         world=args.world, fleet_size=args.fleet_size, seed=args.seed,
         duration_s=args.duration, fast=args.fast, fleet_bodies=args.fleet_bodies,
-        initial_pose=args.initial_pose,
+        initial_pose=args.initial_pose, unknown_start=args.unknown_start,
         matcher=MatcherKind(args.matcher), use_odometry=args.use_odometry,
         mapping=mapping,
         log_path=args.log, log_first=args.log_scans[0], log_stop=args.log_scans[1],

@@ -68,9 +68,9 @@ def run(args) -> int:
 
     opts.viewer = view_request_from_args(args, preset="simulation",
                                          mapping_config=mapping_config(opts).to_dict())
-    if opts.unknown_start and not opts.serial:
-        print("mrmap demo: --unknown-start needs --serial (the center does not place robots "
-              "yet)", file=sys.stderr)
+    if opts.unknown_start and getattr(args, "multihost", False):
+        print("mrmap demo: --unknown-start runs on loopback (serial or distributed), not "
+              "with --multihost", file=sys.stderr)
         return 2
     if opts.unknown_start:
         from mrmap.deploy.unknown_start import check_unknown

@@ -48,8 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cut the log into K time-disjoint segments replayed at once as K "
                              "robots, each starting at its pose in the single-robot run")
     parser.add_argument("--unknown-start", action="store_true",
-                        help="--serial --split K: robots after r0 start at an unknown pose and "
-                             "join once the global search places them in the shared map")
+                        help="--split K: robots after r0 start at an unknown pose and join "
+                             "once the global search (serial: in the process; distributed: in "
+                             "the center) places them in the shared map")
     parser.add_argument("--initial-poses", type=Path, default=None, metavar="TUM",
                         dest="initial_poses_from",
                         help="--split: take the start poses from this single-robot TUM "

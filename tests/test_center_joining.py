@@ -1,0 +1,245 @@
+"""Robots with an unknown start in the center (center/joining.py), over a real center and
+real Zenoh on loopback (its own port, multicast off): r0 (known start) maps the synthetic
+corridor loop, r1 (no initial pose in the roster) registers in its own frame; the center
+keeps r1's registrations out of the shared map, places it, installs its kept scans in the
+shared frame and sends its correction; one that never overlaps stays unjoined and never
+touches the shared map; a restarted center keeps the unplaced (and the joined) state."""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from loop_world import loop_path, loop_scans
+from scipy.ndimage import binary_dilation
+from synthetic_world import ROOM_SEGMENTS, raycast
+
+from mrmap.center.config import CenterConfig, RobotEntry, center_config_from_dict
+from mrmap.center.joining import JOINS_NAME, SUMMARY_NAME
+from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
+from mrmap.center.server import run_center
+from mrmap.deploy.distributed import free_port
+from mrmap.mapping.config import RegisterConfig
+from mrmap.mapping.grid import TileStore
+from mrmap.mapping.register import register_scans
+from mrmap.protocol import keys, se2
+from mrmap.protocol.codec import decode, encode
+from mrmap.protocol.endpoints import zenoh_config_json
+from mrmap.protocol.messages import Ack, Registration
+from mrmap.robot_agent.corrections import CorrectionInbox
+
+FLEET = "default"
+JOIN_AT = 50  # r1's scans start here on the loop: its own frame's origin is truth[JOIN_AT]
+
+
+class _Tracker:
+    """What CorrectionInbox moves: the transform from the robot's own frame to its current."""
+
+    def __init__(self):
+        self.correction = (0.0, 0.0, 0.0)
+
+    def reframe(self, t) -> None:
+        self.correction = se2.compose(t, self.correction)
+
+
+class _CenterThread:
+    def __init__(self, config: CenterConfig, port: int):
+        self.stop = threading.Event()
+        self.error = None
+        conf = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
+
+        def body():
+            try:
+                run_center(conf, config, self.stop)
+            except BaseException as e:  # noqa: BLE001 - the test reports it
+                self.error = e
+
+        self.thread = threading.Thread(target=body, daemon=True)
+        self.thread.start()
+
+    def close(self, timeout_s: float = 120.0) -> None:
+        self.stop.set()
+        self.thread.join(timeout_s)
+        assert not self.thread.is_alive(), "the center did not stop"
+        assert self.error is None, self.error
+
+
+class _Robot:
+    """One robot's registrations over its own session: each sent once the previous one is
+    acknowledged (30 s at most each), its corrections applied as they come."""
+
+    def __init__(self, session, rid: str):
+        self.rid = rid
+        self._acks: queue.Queue = queue.Queue()
+        self._sub = session.declare_subscriber(
+            keys.ack_key(FLEET, rid),
+            lambda s: self._acks.put(decode(s.payload.to_bytes(), expected_type=Ack)))
+        self.inbox = CorrectionInbox(session, FLEET, rid)
+        self._pub = session.declare_publisher(keys.register_key(FLEET, rid),
+                                              reliability=zenoh.Reliability.RELIABLE)
+        self.tracker = _Tracker()
+        self.seq = 0
+
+    def send(self, own_pose, scan) -> Registration:
+        self.inbox.apply_due(self.tracker, 1 << 40, self.seq)
+        pose = se2.compose(self.tracker.correction, tuple(own_pose))
+        reg = Registration(self.rid, "boot1", self.seq, float(scan.stamp), pose, pose, scan,
+                           frame=self.inbox.frame)
+        self._pub.put(encode(reg))
+        deadline = time.monotonic() + 30
+        while True:
+            ack = self._acks.get(timeout=max(0.01, deadline - time.monotonic()))
+            if ack.durable and ack.seq >= self.seq:
+                break
+        self.seq += 1
+        return reg
+
+    def close(self) -> None:
+        self.inbox.close()
+        self._sub.undeclare()
+
+
+def _session(port: int):
+    conf = zenoh_config_json("peer", connect=[f"tcp/127.0.0.1:{port}"],
+                             listen=["tcp/127.0.0.1:0"])
+    return zenoh.open(zenoh.Config.from_json5(conf))
+
+
+def _wait_for_center(session) -> None:
+    alive = []
+    sub = session.liveliness().declare_subscriber(
+        keys.alive_center_key(FLEET), lambda s: alive.append(s.kind), history=True)
+    deadline = time.monotonic() + 300  # cold: the center compiles its kernels
+    while zenoh.SampleKind.PUT not in alive:
+        assert time.monotonic() < deadline, "no center"
+        time.sleep(0.05)
+    sub.undeclare()
+    time.sleep(0.5)  # the center's subscriber reaches this peer
+
+
+def _config(out, r0_start) -> CenterConfig:
+    return CenterConfig(robots=(RobotEntry("r0", tuple(r0_start)), RobotEntry("r1", None)),
+                        out_dir=out, save_period_s=0.0, stats_period_s=0.2,
+                        tile_max_rate_hz=0.0, coarse_tile_max_rate_hz=0.0)
+
+
+def _tiles_equal(a: TileStore, b: TileStore) -> bool:
+    if a.all_tiles() != b.all_tiles():
+        return False
+    return all(np.allclose(a.tile(*t)[0], b.tile(*t)[0], atol=1e-4) for t in a.all_tiles())
+
+
+def test_a_roster_robot_without_an_initial_pose_is_an_unknown_start():
+    config = center_config_from_dict({"robots": [{"id": "r0", "initial_pose": [1, 2, 0]},
+                                                 {"id": "r1"}]})
+    assert config.unknown_start_ids == {"r1"}
+    assert "initial_pose" not in config.to_toml().split('id = "r1"')[1]
+
+
+@pytest.mark.integration
+def test_an_unknown_start_robot_is_placed_joins_and_survives_a_restart(tmp_path):
+    rng = np.random.default_rng(11)
+    truth = loop_path()
+    scans = loop_scans(truth, rng)
+    out = tmp_path / "center"
+    config = _config(out, truth[0])
+    origin = tuple(truth[JOIN_AT])
+    center = _CenterThread(config, port := free_port())
+    try:
+        with _session(port) as session:
+            _wait_for_center(session)
+            r0, r1 = _Robot(session, "r0"), _Robot(session, "r1")
+            for k in range(0, 140):
+                r0.send(truth[k], scans[k])
+            r1_sent = []
+            for k in range(JOIN_AT, len(truth)):
+                r1_sent.append(r1.send(se2.between(origin, tuple(truth[k])), scans[k]))
+            deadline = time.monotonic() + 10  # a correction sent with the last batch
+            while not r1.inbox.applied and time.monotonic() < deadline:
+                r1.inbox.apply_due(r1.tracker, 1 << 40, r1.seq)
+                time.sleep(0.1)
+            r0.close()
+            r1.close()
+    finally:
+        center.close()
+    # placed within 0.1 m / 2 degrees: the correction is shared <- own, i.e. truth[JOIN_AT]
+    # (loop closure may move it on after: frame 1 is the placement, later ones closures)
+    assert r1.inbox.frame >= 1 and r1.inbox.applied[0][1] == 1, "r1 got no correction"
+    joined = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]
+    assert joined["joined"] is True and joined["joined_after_s"] > 0
+    d = se2.between(origin, tuple(joined["transform"]))
+    assert math.hypot(d[0], d[1]) < 0.1 and math.degrees(abs(d[2])) < 2.0
+    d = se2.between(origin, r1.tracker.correction)  # where its agent went on from
+    assert math.hypot(d[0], d[1]) < 0.1 and math.degrees(abs(d[2])) < 2.0
+    assert any(r.frame == 1 for r in r1_sent)  # it went on in the shared frame
+    # the shared map: r0's scans and all of r1's, each where it truly was
+    store = load_snapshot(out / SNAPSHOT_NAME)
+    ref = TileStore()
+    register_scans(ref, truth[:140], scans[:140], RegisterConfig())
+    register_scans(ref, truth[JOIN_AT:], scans[JOIN_AT:], RegisterConfig())
+    assert set(store.all_tiles()) == set(ref.all_tiles())
+    occ_ref = ref.dense(0)[0] > 1.0
+    occ = binary_dilation(store.dense(0)[0] > 1.0)  # within a cell (5 cm)
+    assert occ.shape == occ_ref.shape and (occ & occ_ref).sum() > 0.95 * occ_ref.sum()
+
+    # restarted: still joined (the joins file), nothing re-sent, the same map recovered
+    center = _CenterThread(config, free_port())
+    time.sleep(1.0)
+    center.close()
+    again = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]
+    assert again["joined"] is True and again["transform"] == joined["transform"]
+    assert len((out / JOINS_NAME).read_text().splitlines()) == 1
+    assert _tiles_equal(load_snapshot(out / SNAPSHOT_NAME), store)
+
+
+@pytest.mark.integration
+def test_an_unknown_start_robot_that_never_overlaps_stays_apart_across_a_restart(tmp_path):
+    """r0 maps the synthetic room; r1 drives the corridor loop, nowhere in it: r1 is never
+    placed, the shared map is exactly r0's, and a restarted center has r1's kept scans back
+    (and still keeps them out)."""
+    rng = np.random.default_rng(5)
+    room = [(x, y, th) for x, y, th in ((-3.0, -2.0, 0.0), (-1.0, 1.5, 0.5), (1.0, -2.0, 1.0),
+                                        (4.5, -1.5, 2.0), (4.5, 4.0, 3.0), (0.0, 4.2, -2.5),
+                                        (-3.0, 4.0, -1.5), (2.5, 0.5, 0.2))]
+    room_scans = [raycast(p, ROOM_SEGMENTS, rng=rng, stamp=0.1 * k)
+                  for k, p in enumerate(room)]
+    truth = loop_path()[:60]
+    scans = loop_scans(truth, rng)
+    out = tmp_path / "center"
+    config = _config(out, room[0])
+    center = _CenterThread(config, port := free_port())
+    try:
+        with _session(port) as session:
+            _wait_for_center(session)
+            r0, r1 = _Robot(session, "r0"), _Robot(session, "r1")
+            for p, s in zip(room, room_scans, strict=True):
+                r0.send(p, s)
+            for k in range(len(truth)):
+                r1.send(se2.between(tuple(truth[0]), tuple(truth[k])), scans[k])
+            time.sleep(2.0)  # the searches run
+            assert r1.inbox.frame == 0
+            r0.close()
+            r1.close()
+    finally:
+        center.close()
+    summary = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]
+    assert summary["joined"] is False and summary["joined_after_s"] is None
+    assert summary["kept_scans"] == len(truth) and summary["attempts"] >= 1
+    assert summary["why"] == "never_overlapped"
+    ref = TileStore()
+    register_scans(ref, room, room_scans, RegisterConfig())
+    assert _tiles_equal(load_snapshot(out / SNAPSHOT_NAME), ref)
+    assert (out / "private_r1.pgm").exists()  # its own map, in its own frame
+
+    center = _CenterThread(config, free_port())
+    time.sleep(1.0)
+    center.close()
+    again = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]
+    assert again["joined"] is False and again["kept_scans"] == len(truth)
+    assert _tiles_equal(load_snapshot(out / SNAPSHOT_NAME), ref)
