@@ -21,6 +21,11 @@ frame: its agent (`mrmap agent --unknown-start`) starts at (0, 0, 0) there. The 
   file), then the correction out on robot/<id>/correction (generation 1, T, the map version
   holding the batch). Its registrations still estimated in frame 0 (in flight) are moved by
   T before they are applied (`to_shared`). From there it is any robot.
+- Through another unplaced robot. A robot the shared map does not place is searched for in
+  the other unplaced robots' private maps too; found in one (transform M: its own frame ->
+  the other's), the two are linked, and once either is placed the other is placed with it
+  (T (+) M, or T (+) inverse(M)), its agent told as if the shared map had placed it (its
+  agent stays in its own frame until then: a link changes nothing it maps against).
 - Restart. While a robot is unknown-start the write-ahead log keeps every segment: the kept
   registrations of a robot not joined are read back from it (`restore`); a joined robot's
   frame-0 registrations go into the recovered shared map at T (+) pose (`shared_replay`).
@@ -83,6 +88,7 @@ class JoinRecord:
     kept: int
     map_version: int
     placement: dict = field(default_factory=dict)
+    via: str | None = None  # the unplaced robot in whose map it was found first, if any
 
 
 @dataclass
@@ -96,6 +102,11 @@ class _Unplaced:
     next_attempt: int = 0  # kept registrations at which the next search runs
     placing: bool = False  # a placement is waiting for the writer
     last: dict | None = None  # the last search's Placement.as_dict()
+    private: TileStore | None = None  # search thread: its kept scans drawn in its own frame
+    drawn: int = 0  # kept registrations drawn into `private`
+    grids: object = None  # the likelihood grids of `private` (global_placement)
+    grids_at: int = -REGRID_AFTER  # `drawn` when they were built
+    via: str | None = None  # the unplaced robot in whose map it was found, if any
 
 
 @dataclass(frozen=True)
@@ -105,6 +116,7 @@ class _PlacementJob:
     searched: int  # kept registrations the search used
     attempts: int
     placement: dict
+    via: str | None = None  # placed through this robot's map (a link), if any
 
 
 class CenterJoining:
@@ -115,7 +127,8 @@ class CenterJoining:
     def __init__(self, unknown_ids, geometry, register: RegisterConfig, frames: FrameBook,
                  out_dir: Path | None = None,
                  publish_correction: Callable[[str, bytes], None] | None = None,
-                 placement: PlacementConfig | None = None, attempt_every: int = 10):
+                 placement: PlacementConfig | None = None, attempt_every: int = 10,
+                 link_unplaced: bool = True):
         if attempt_every < 1:
             raise CenterError(f"unknown start: attempt_every must be >= 1, got {attempt_every}")
         self._geometry = geometry
@@ -126,6 +139,10 @@ class CenterJoining:
         self.placement_config = placement or PlacementConfig()
         self.attempt_every = int(attempt_every)
         self.unknown_ids = frozenset(unknown_ids)
+        self.link_unplaced = bool(link_unplaced)
+        # search thread: links[a][b] = M, a's own frame -> b's (both unplaced when found)
+        self._links: dict[str, dict[str, tuple]] = {}
+        self.links_found: list[dict] = []
         self.joins: dict[str, JoinRecord] = self._load_joins()
         for rid, rec in self.joins.items():  # a crash between the two files: frame 1 = T
             if self.frames.generation(rid) == 0:
@@ -231,7 +248,7 @@ class CenterJoining:
         first = u.kept[0].stamp if u.kept else 0.0
         newest = u.kept[min(job.searched, len(u.kept)) - 1].stamp if u.kept else 0.0
         rec = JoinRecord(rid, t, float(newest - first), job.attempts, len(u.kept), 0,
-                         job.placement)
+                         job.placement, job.via)
         self.joins[rid] = rec  # to_shared moves its frame-0 registrations from here on
         moved = [self.to_shared(r) for r in u.kept]
         if moved:
@@ -275,14 +292,18 @@ class CenterJoining:
         while not stop.is_set():
             self._wake.wait(0.5)
             self._wake.clear()
-            for rid, u in sorted(list(self._unplaced.items())):
-                if stop.is_set():
-                    return
-                try:
-                    self._search_if_due(rid, u, stop)
-                except Exception:  # noqa: BLE001 - the map server must outlive a search bug
-                    log.exception("unknown start: searching for robot %s", rid)
-                    u.next_attempt = len(u.kept) + 4 * self.attempt_every
+            self.search_pass(stop)
+
+    def search_pass(self, stop: threading.Event) -> None:
+        """One pass: a search for every unplaced robot that is due (the search thread's)."""
+        for rid, u in sorted(list(self._unplaced.items())):
+            if stop.is_set():
+                return
+            try:
+                self._search_if_due(rid, u, stop)
+            except Exception:  # noqa: BLE001 - the map server must outlive a search bug
+                log.exception("unknown start: searching for robot %s", rid)
+                u.next_attempt = len(u.kept) + 4 * self.attempt_every
 
     def _search_if_due(self, rid: str, u: _Unplaced, stop: threading.Event) -> None:
         c = self.placement_config
@@ -303,9 +324,77 @@ class CenterJoining:
         log.info("unknown start: robot %s search %d on %d kept scans: %s", rid, u.attempts,
                  n, placement.why)
         if placement.placed:
-            u.placing = True
-            self._jobs.put(_PlacementJob(rid, tuple(float(v) for v in placement.transform),
-                                         n, u.attempts, placement.as_dict()))
+            self._place_group(rid, tuple(float(v) for v in placement.transform),
+                              placement.as_dict())
+        elif self.link_unplaced:
+            self._link_if_found(rid, u, poses, stop)
+
+    def _place_group(self, rid: str, transform: tuple, placement: dict) -> None:
+        """Jobs placing rid at transform and every unplaced robot linked to it (through
+        the links' transforms)."""
+        for member, to_rid in self._group(rid).items():
+            m = self._unplaced.get(member)
+            if m is None or m.placing:
+                continue
+            m.placing = True
+            self._jobs.put(_PlacementJob(member, se2.compose(transform, to_rid), len(m.kept),
+                                         m.attempts, placement,
+                                         None if member == rid else (m.via or rid)))
+
+    def _group(self, rid: str) -> dict[str, tuple]:
+        """rid and every robot linked to it (transitively), each with the transform from
+        its own frame to rid's."""
+        group = {rid: (0.0, 0.0, 0.0)}
+        todo = [rid]
+        while todo:
+            z = todo.pop()
+            for y, m_zy in self._links.get(z, {}).items():  # z's frame -> y's
+                if y not in group:
+                    group[y] = se2.compose(group[z], se2.inverse(m_zy))
+                    todo.append(y)
+        return group
+
+    def _link_if_found(self, rid: str, u: _Unplaced, poses, stop: threading.Event) -> None:
+        """rid searched for in the private map of each unplaced robot not linked to it yet;
+        the first that places it is linked (see the module docstring)."""
+        c = self.placement_config
+        linked = self._group(rid)
+        for other, o in sorted(list(self._unplaced.items())):
+            if other in linked or o.placing or stop.is_set():
+                continue
+            grids = self._private_grids(o)
+            if grids is None:
+                continue
+            t0 = time.perf_counter()
+            found = place_robot(grids, poses, u.points[:len(poses)], c)
+            self.search_s += time.perf_counter() - t0
+            if found.placed:
+                m = tuple(float(v) for v in found.transform)  # rid's frame -> other's
+                self._links.setdefault(rid, {})[other] = m
+                self._links.setdefault(other, {})[rid] = se2.inverse(m)
+                u.via = u.via or other
+                self.links_found.append({"robot": rid, "in_map_of": other,
+                                         "transform": list(m)})
+                log.info("unknown start: robot %s found in robot %s's map at (%.3f m, "
+                         "%.3f m, %.4f rad)", rid, other, *m)
+                return
+
+    def _private_grids(self, o: _Unplaced):
+        """The likelihood grids of an unplaced robot's private map (rebuilt once it has
+        REGRID_AFTER more kept scans; None while it has too few wall points)."""
+        kept = list(o.kept)
+        if o.private is None:
+            o.private = TileStore(self._geometry)
+        if o.drawn < len(kept):
+            new = kept[o.drawn:]
+            register_scans(o.private, [r.pose for r in new], [r.scan for r in new],
+                           self._register)
+            o.drawn = len(kept)
+        if o.grids is None or o.drawn - o.grids_at >= REGRID_AFTER:
+            c = self.placement_config
+            o.grids = shared_map_grids(occupied_points(o.private, 0, c.occupied_logodds), c)
+            o.grids_at = o.drawn
+        return o.grids
 
     def _shared_grids(self, stop: threading.Event):
         """The shared map's likelihood grids, from a new copy once REGRID_AFTER registrations
@@ -340,12 +429,13 @@ class CenterJoining:
                 out[rid] = {"start": "unknown", "joined": True, "joined_after_s": rec.after_s,
                             "attempts": rec.attempts, "kept_scans": rec.kept,
                             "transform": list(rec.transform), "map_version": rec.map_version,
-                            "placement": rec.placement}
+                            "placement": rec.placement, "found_in_map_of": rec.via}
                 continue
             u = self._unplaced.get(rid, _Unplaced())
             why = (u.last or {}).get("why", "too_few_scans")
             out[rid] = {"start": "unknown", "joined": False, "joined_after_s": None,
                         "attempts": u.attempts, "kept_scans": len(u.kept),
+                        "found_in_map_of": u.via,
                         "why": "never_overlapped" if why in ("no_good_match", "inconsistent")
                         else why, "last_search": u.last}
         return out
@@ -367,7 +457,8 @@ class CenterJoining:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / SUMMARY_NAME).write_text(json.dumps(
-            {"robots": self.summary(), "search_s": self.search_s, "copies": self.copies},
+            {"robots": self.summary(), "search_s": self.search_s, "copies": self.copies,
+             "links": self.links_found},
             indent=2))
         for rid, store in self.private_maps().items():
             if store.all_tiles():
@@ -384,7 +475,8 @@ class CenterJoining:
                 d = json.loads(line)
                 rec = JoinRecord(str(d["robot_id"]), tuple(float(v) for v in d["transform"]),
                                  float(d["after_s"]), int(d["attempts"]), int(d["kept"]),
-                                 int(d["map_version"]), dict(d.get("placement", {})))
+                                 int(d["map_version"]), dict(d.get("placement", {})),
+                                 d.get("via"))
             except (ValueError, KeyError, TypeError):
                 log.warning("joins file %s line %d: unreadable, ignored (a torn last write)",
                             path, k + 1)
@@ -398,7 +490,8 @@ class CenterJoining:
             return
         line = json.dumps({"robot_id": rec.robot_id, "transform": list(rec.transform),
                            "after_s": rec.after_s, "attempts": rec.attempts, "kept": rec.kept,
-                           "map_version": rec.map_version, "placement": rec.placement})
+                           "map_version": rec.map_version, "placement": rec.placement,
+                           "via": rec.via})
         path = self._out_dir / JOINS_NAME
         try:
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from loop_world import loop_path, loop_scans
+from loop_world import drifted, loop_path, loop_scans
 from scipy.ndimage import binary_dilation
 from synthetic_world import ROOM_SEGMENTS, raycast
 
@@ -195,7 +195,9 @@ def test_an_unknown_start_robot_is_placed_joins_and_survives_a_restart(tmp_path)
     again = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]
     assert again["joined"] is True and again["transform"] == joined["transform"]
     assert len((out / JOINS_NAME).read_text().splitlines()) == 1
-    assert _tiles_equal(load_snapshot(out / SNAPSHOT_NAME), store)
+    # (rebuilt from the log: r1's scans in the shared frame again; the graph re-rendered)
+    occ = binary_dilation(load_snapshot(out / SNAPSHOT_NAME).dense(0)[0] > 1.0)
+    assert occ.shape == occ_ref.shape and (occ & occ_ref).sum() > 0.95 * occ_ref.sum()
 
 
 @pytest.mark.integration
@@ -243,3 +245,73 @@ def test_an_unknown_start_robot_that_never_overlaps_stays_apart_across_a_restart
     again = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]
     assert again["joined"] is False and again["kept_scans"] == len(truth)
     assert _tiles_equal(load_snapshot(out / SNAPSHOT_NAME), ref)
+
+
+def test_unplaced_robots_found_in_each_others_maps_are_placed_together():
+    """Without Zenoh: a thread plays the writer (the map copies, the installs), this one
+    sends the registrations and runs the search passes. r1 starts unknown on the loop's
+    far side; r2, unknown too, drives only where r1 has been; r0 (the shared map) maps the
+    loop's first 14 m late: r2 is linked to r1 (found in its private map) and both are
+    placed once r1 reaches r0's part, each within 0.1 m / 2 degrees."""
+    from mrmap.center.corrections import FrameBook
+    from mrmap.center.joining import CenterJoining
+
+    rng = np.random.default_rng(3)  # the scans of test_unknown_start's serial case
+    truth = loop_path()
+    drifted(truth, 0.002, rng)
+    scans = loop_scans(truth, rng)
+    store = TileStore()
+    version0 = store.map_version
+    sent = []
+    joining = CenterJoining({"r1", "r2"}, store.geometry, RegisterConfig(), FrameBook(None),
+                            publish_correction=lambda rid, payload: sent.append(rid))
+    starts = {"r1": 100, "r2": 118}
+
+    def reg(rid, seq, k):
+        own = se2.between(tuple(truth[starts[rid]]), tuple(truth[k]))
+        return Registration(rid, "b", seq, float(scans[k].stamp), own, own, scans[k])
+
+    stop = threading.Event()
+    inbox: queue.Queue = queue.Queue()
+
+    def writer():  # as MapWriter: kept apart, or moved into the shared frame and drawn
+        deadline = time.monotonic() + 600
+        while not stop.is_set() and time.monotonic() < deadline:
+            try:
+                r = inbox.get(timeout=0.005)
+            except queue.Empty:
+                r = None
+            if r is not None:
+                if not joining.holds(r.robot_id):
+                    r = joining.to_shared(r)
+                    register_scans(store, [r.pose], [r.scan], RegisterConfig())
+                joining.keep(r)
+                inbox.task_done()
+            joining.service(store)
+
+    thread = threading.Thread(target=writer, daemon=True)
+    thread.start()
+    try:
+        for i, k in enumerate(range(100, len(truth))):
+            inbox.put(reg("r1", i, k))
+            if 0 <= i - 70 < 57:
+                inbox.put(reg("r2", i - 70, 118 + i - 70))
+            if k >= 200:  # r0 (known start) maps the first 14 m only now
+                inbox.put(Registration("r0", "b", k - 200, 0.0, tuple(truth[k - 200]),
+                                       tuple(truth[k - 200]), scans[k - 200]))
+            inbox.join()  # applied (bounded: the writer ends within 600 s)
+            joining.search_pass(stop)
+        deadline = time.monotonic() + 30  # the writer installs the placements
+        while len(joining.joins) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        stop.set()
+        thread.join(30)
+    assert set(joining.joins) == {"r1", "r2"}, joining.summary()
+    assert joining.joins["r2"].via == "r1"
+    for rid, rec in joining.joins.items():
+        d = se2.between(tuple(truth[starts[rid]]), rec.transform)
+        assert math.hypot(d[0], d[1]) < 0.1 and math.degrees(abs(d[2])) < 2.0, (rid, d)
+        assert joining.frames.generation(rid) == 1
+    assert sorted(sent) == ["r1", "r2"] and store.map_version > version0
+    assert not joining.holds("r1") and not joining.holds("r2")

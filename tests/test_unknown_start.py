@@ -179,10 +179,10 @@ def _one_line_error(capsys, command: str) -> str:
 
 
 @pytest.mark.parametrize("argv, says", [
-    (["demo", "--unknown-start", "r1"], "--serial"),
+    (["demo", "--unknown-start", "r0,r1,r2"], "known start"),  # distributed: the same check
     (["demo", "--serial", "--unknown-start", "r0,r1,r2"], "known start"),
     (["demo", "--serial", "--robots", "2", "--unknown-start", "r2"], "no robot r2"),
-    (["replay", "{excerpt}", "--split", "2", "--unknown-start"], "--serial"),
+    (["replay", "{excerpt}", "--unknown-start"], "--split"),  # distributed: the same check
     (["replay", "{excerpt}", "--serial", "--unknown-start"], "--split"),
 ])
 def test_unknown_start_misuse_is_one_line(tmp_path, capsys, argv, says):
