@@ -9,8 +9,10 @@ frame: its agent (`mrmap agent --unknown-start`) starts at (0, 0, 0) there. The 
   registrations (it installs no center tile while unplaced): the private map. The center
   draws the same private map (`private_maps`, saved as private_<id>.pgm at shutdown).
 - Searched for off the writer thread, on a thread of its own (center-joining): every
-  `attempt_every` kept scans (up to 4x as far apart after failures: a robot far from the
-  known map would cost a whole-map search every few scans) mapping.global_placement matches
+  `attempt_every` kept scans, the thread busy SEARCH_DUTY of the time at most (a search
+  of d seconds is followed by (1 / SEARCH_DUTY - 1) d idle; the serial pipeline's 4x count
+  backoff missed office_maze's r1 in the center: it places only from ~5 s of its stream
+  around 107 s, see docs/results.md), mapping.global_placement matches
   its newest kept scans against the shared map (branch and bound over the whole map and all
   headings; several probes must agree on one transform, none with a second hypothesis
   within 0.9x), on a copy of the shared map's finest tiles that the writer makes between
@@ -72,6 +74,7 @@ PLACED_FRAME = 1  # a placed robot's shared frame: the first correction it gets
 # shared-map registrations applied before the search's grids are rebuilt from a new copy
 REGRID_AFTER = 20
 SNAPSHOT_WAIT_S = 5.0  # [s] the longest the search waits for the writer's copy of the map
+SEARCH_DUTY = 0.33  # the search thread's share of wall time at most (a core's third)
 
 
 @dataclass(frozen=True)
@@ -292,7 +295,10 @@ class CenterJoining:
         while not stop.is_set():
             self._wake.wait(0.5)
             self._wake.clear()
+            t0 = time.perf_counter()
             self.search_pass(stop)
+            busy = time.perf_counter() - t0
+            stop.wait(busy * (1.0 / SEARCH_DUTY - 1.0))  # the duty cycle (see the docstring)
 
     def search_pass(self, stop: threading.Event) -> None:
         """One pass: a search for every unplaced robot that is due (the search thread's)."""
@@ -320,7 +326,7 @@ class CenterJoining:
         self.search_s += time.perf_counter() - t0
         u.attempts += 1
         u.last = placement.as_dict()
-        u.next_attempt = n + self.attempt_every * min(4, 1 + u.attempts // 2)
+        u.next_attempt = n + self.attempt_every
         log.info("unknown start: robot %s search %d on %d kept scans: %s", rid, u.attempts,
                  n, placement.why)
         if placement.placed:
