@@ -9,8 +9,8 @@ frame: its agent (`mrmap agent --unknown-start`) starts at (0, 0, 0) there. The 
   registrations (it installs no center tile while unplaced): the private map. The center
   draws the same private map (`private_maps`, saved as private_<id>.pgm at shutdown).
 - Searched for off the writer thread, on a thread of its own (center-joining): every
-  `attempt_every` kept scans, the thread busy SEARCH_DUTY of the time at most (a search
-  of d seconds is followed by (1 / SEARCH_DUTY - 1) d idle; the serial pipeline's 4x count
+  `attempt_every` kept scans, the thread busy SEARCH_DUTY of the time at most (a pass of
+  d seconds is followed by (1 / SEARCH_DUTY - 1) d idle; the serial pipeline's 4x count
   backoff missed office_maze's r1 in the center: it places only from ~5 s of its stream
   around 107 s, see docs/results.md), mapping.global_placement matches
   its newest kept scans against the shared map (branch and bound over the whole map and all
@@ -72,9 +72,11 @@ JOINS_NAME = "joins.jsonl"
 SUMMARY_NAME = "joining.json"
 PLACED_FRAME = 1  # a placed robot's shared frame: the first correction it gets
 # shared-map registrations applied before the search's grids are rebuilt from a new copy
-REGRID_AFTER = 20
+# (a rebuild of office_maze's grids costs about what a search does)
+REGRID_AFTER = 100
+PRIVATE_REGRID_AFTER = 20  # the same for an unplaced robot's private map (its own kept scans)
 SNAPSHOT_WAIT_S = 5.0  # [s] the longest the search waits for the writer's copy of the map
-SEARCH_DUTY = 0.33  # the search thread's share of wall time at most (a core's third)
+SEARCH_DUTY = 0.5  # the search thread's share of wall time at most (half a core)
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,7 @@ class _Unplaced:
     private: TileStore | None = None  # search thread: its kept scans drawn in its own frame
     drawn: int = 0  # kept registrations drawn into `private`
     grids: object = None  # the likelihood grids of `private` (global_placement)
-    grids_at: int = -REGRID_AFTER  # `drawn` when they were built
+    grids_at: int = -PRIVATE_REGRID_AFTER  # `drawn` when they were built
     via: str | None = None  # the unplaced robot in whose map it was found, if any
 
 
@@ -387,7 +389,7 @@ class CenterJoining:
 
     def _private_grids(self, o: _Unplaced):
         """The likelihood grids of an unplaced robot's private map (rebuilt once it has
-        REGRID_AFTER more kept scans; None while it has too few wall points)."""
+        PRIVATE_REGRID_AFTER more kept scans; None while it has too few wall points)."""
         kept = list(o.kept)
         if o.private is None:
             o.private = TileStore(self._geometry)
@@ -396,7 +398,7 @@ class CenterJoining:
             register_scans(o.private, [r.pose for r in new], [r.scan for r in new],
                            self._register)
             o.drawn = len(kept)
-        if o.grids is None or o.drawn - o.grids_at >= REGRID_AFTER:
+        if o.grids is None or o.drawn - o.grids_at >= PRIVATE_REGRID_AFTER:
             c = self.placement_config
             o.grids = shared_map_grids(occupied_points(o.private, 0, c.occupied_logodds), c)
             o.grids_at = o.drawn
@@ -404,8 +406,11 @@ class CenterJoining:
 
     def _shared_grids(self, stop: threading.Event):
         """The shared map's likelihood grids, from a new copy once REGRID_AFTER registrations
-        went into it since the last (None: the map is nearly empty, or no copy came)."""
-        if self._grids is not None and self._shared_applied - self._grids_at < REGRID_AFTER:
+        (fewer while it is small) went into it since the last (None: the map is nearly empty,
+        or no copy came)."""
+        # a small map is rebuilt sooner: once it has grown by half (10 registrations at least)
+        due = min(REGRID_AFTER, max(10, self._grids_at // 2))
+        if self._grids is not None and self._shared_applied - self._grids_at < due:
             return self._grids
         at = self._shared_applied
         self._want_copy.set()
