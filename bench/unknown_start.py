@@ -13,8 +13,9 @@
 2. `mrmap demo --serial --fast` on office_maze, 3 robots, --duration s, with and without
    `--unknown-start r1,r2`: avg grid distance, ATE, joined.
 --distributed: both as processes (the center places the robots, center/joining.py) instead
-of serially; --no-replay: the demo only. Every unknown-start robot's placement error
-against the truth (distributed demo) is in `demo_unknown.placement_error_m`.
+of serially, the demo paced to real time; --no-replay: the demo only. Every unknown-start
+robot's placement error against the truth (distributed demo) is in
+`demo_unknown.placement_error_m`.
 The last line is one JSON object; `meets` says which of issue 12's targets each reaches.
 """
 
@@ -57,7 +58,10 @@ def _replay(log: Path, relations: Path, split: int, max_scans, out: Path, unknow
 def _demo(duration: float, out: Path, unknown: tuple, distributed: bool = False):
     from mrmap.deploy.demo_options import DemoOptions
 
-    opts = DemoOptions(duration=duration, fast=True, out=out, serial=not distributed,
+    # distributed: paced, as the default demo (in --fast the searches fall behind the
+    # stream on a loaded machine: docs/results.md)
+    opts = DemoOptions(duration=duration, fast=not distributed, out=out,
+                       serial=not distributed,
                        odometry_baseline=False, progress=False, unknown_start=unknown)
     if distributed:
         from mrmap.deploy.distributed import run_distributed_demo
