@@ -155,6 +155,7 @@ class CenterJoining:
         self._unplaced = {rid: _Unplaced() for rid in sorted(self.unknown_ids)
                           if rid not in self.joins}
         self._jobs: queue.Queue = queue.Queue()
+        self._told: set[tuple[str, str]] = set()  # writer: (robot, boot) sent its placement
         self._want_copy = threading.Event()
         self._copies: queue.Queue = queue.Queue(maxsize=1)
         self._wake = threading.Event()
@@ -225,7 +226,17 @@ class CenterJoining:
         rec = self.joins.get(reg.robot_id)
         if rec is None or reg.frame != 0:
             return reg
+        if (reg.robot_id, reg.boot_id) not in self._told:  # a boot that was not told (an
+            self._told.add((reg.robot_id, reg.boot_id))    # agent restarted afresh): told
+            self._send_correction(rec)
         return replace(reg, pose=se2.compose(rec.transform, reg.pose), frame=PLACED_FRAME)
+
+    def _send_correction(self, rec: JoinRecord) -> None:
+        if self.publish_correction is not None:
+            self.publish_correction(rec.robot_id, encode(Correction(
+                rec.robot_id, PLACED_FRAME, rec.transform,
+                self.frames.since_start(rec.robot_id, PLACED_FRAME), rec.map_version,
+                time.time())))
 
     def service(self, store: TileStore, loops=None) -> bool:
         """Between the writer's batches: a copy of the shared map's finest tiles when the
@@ -255,6 +266,7 @@ class CenterJoining:
         rec = JoinRecord(rid, t, float(newest - first), job.attempts, len(u.kept), 0,
                          job.placement, job.via)
         self.joins[rid] = rec  # to_shared moves its frame-0 registrations from here on
+        self._told.update((rid, r.boot_id) for r in u.kept)  # told below, once
         moved = [self.to_shared(r) for r in u.kept]
         if moved:
             try:
@@ -273,10 +285,7 @@ class CenterJoining:
         if loops is not None:
             for r in moved:
                 loops.offer(r)
-        if self.publish_correction is not None:
-            self.publish_correction(rid, encode(Correction(
-                rid, PLACED_FRAME, t, self.frames.since_start(rid, PLACED_FRAME),
-                store.map_version, time.time())))
+        self._send_correction(rec)
         log.info("unknown start: robot %s joined at (%.3f m, %.3f m, %.4f rad) after %d "
                  "searches, %d kept registrations", rid, *t, job.attempts, len(moved))
 

@@ -229,7 +229,12 @@ def run_agent(conf_json5: str, config: AgentConfig,
                     replica.apply_pending()
 
                 unplaced = UnplacedStart(requery)
+            if unplaced is not None:
+                config = unplaced.resume_rule(config, source.odometry_survives_restart)
             resume_from = _query_last(session, config) if config.resume else None
+            if unplaced is not None and unplaced.placed_before(resume_from):
+                requery()  # resumed in the shared frame: it is any robot, with the map
+                unplaced = None
             if first_scan is not None:
                 # the view's subscriptions declared before the sensor starts: with 12 agents
                 # starting together, each first scan's work was 20-110 ms

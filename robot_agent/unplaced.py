@@ -8,12 +8,20 @@ comes as its first correction (generation 1, shared <- own): applied at once (no
 tiles to wait for: the replica has none), then the replica is cleared, its own
 registrations moved into the shared frame (replica.restart_in_frame) and the whole shared
 map queried; from there the agent is any agent.
+
+Restarted: a source whose odometry runs on (a driver's, a log) resumes from the center's last
+registration as any robot does, in that registration's frame (placed when it is >= 1). The
+in-process simulator restarts its body at its start, the own frame's origin, whose pose in
+the shared frame this agent does not know: it starts afresh there (no resume), and the
+center, seeing a new boot of a placed robot register in frame 0, sends it its placement
+again (center/joining.py).
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import replace
 
 log = logging.getLogger("mrmap.agent")
 
@@ -51,3 +59,16 @@ class UnplacedStart:
         log.info("robot placed into the shared map at scan %d: (%.3f m, %.3f m, %.4f rad)",
                  scan_index, *transform)
         return True
+
+    @staticmethod
+    def resume_rule(config, odometry_survives_restart: bool):
+        """The agent config for a restart (see the module docstring): no resume when the
+        source restarts at the own frame's origin."""
+        if odometry_survives_restart or not config.resume:
+            return config
+        return replace(config, resume=False)
+
+    @staticmethod
+    def placed_before(resume_from) -> bool:
+        """Resuming from a registration made after the placement (frame >= 1)."""
+        return resume_from is not None and int(resume_from.frame) >= 1
