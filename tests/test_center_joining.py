@@ -12,6 +12,7 @@ import math
 import queue
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -74,8 +75,9 @@ class _Robot:
     """One robot's registrations over its own session: each sent once the previous one is
     acknowledged (30 s at most each), its corrections applied as they come."""
 
-    def __init__(self, session, rid: str):
+    def __init__(self, session, rid: str, boot: str = "boot1"):
         self.rid = rid
+        self.boot = boot
         self._acks: queue.Queue = queue.Queue()
         self._sub = session.declare_subscriber(
             keys.ack_key(FLEET, rid),
@@ -89,7 +91,7 @@ class _Robot:
     def send(self, own_pose, scan) -> Registration:
         self.inbox.apply_due(self.tracker, 1 << 40, self.seq)
         pose = se2.compose(self.tracker.correction, tuple(own_pose))
-        reg = Registration(self.rid, "boot1", self.seq, float(scan.stamp), pose, pose, scan,
+        reg = Registration(self.rid, self.boot, self.seq, float(scan.stamp), pose, pose, scan,
                            frame=self.inbox.frame)
         self._pub.put(encode(reg))
         deadline = time.monotonic() + 30
@@ -166,6 +168,16 @@ def test_an_unknown_start_robot_is_placed_joins_and_survives_a_restart(tmp_path)
                 time.sleep(0.1)
             r0.close()
             r1.close()
+            # r1's agent restarted afresh in its own frame (a simulator's body restarts at
+            # its start): its first registration in frame 0 gets it its placement again
+            again = _Robot(session, "r1", boot="boot2")
+            again.send((0.0, 0.0, 0.0), scans[JOIN_AT])
+            deadline = time.monotonic() + 10
+            while not again.inbox.applied and time.monotonic() < deadline:
+                again.inbox.apply_due(again.tracker, 1 << 40, again.seq)
+                time.sleep(0.1)
+            again.close()
+            assert again.inbox.frame == 1, "the restarted agent was not told its placement"
     finally:
         center.close()
     # placed within 0.1 m / 2 degrees: the correction is shared <- own, i.e. truth[JOIN_AT]
@@ -315,3 +327,21 @@ def test_unplaced_robots_found_in_each_others_maps_are_placed_together():
         assert joining.frames.generation(rid) == 1
     assert sorted(sent) == ["r1", "r2"] and store.map_version > version0
     assert not joining.holds("r1") and not joining.holds("r2")
+
+
+def test_without_the_pose_graph_live_poses_before_the_placement_are_moved_by_it():
+    from mrmap.deploy.unknown_start import distributed_joining, placed_trajectories
+
+    t = (5.0, -2.0, 0.7)  # shared <- own
+    own = np.array([[0.0, 0.0, 0.0], [0.5, 0.1, 0.05], [1.0, 0.2, 0.1]])
+    live = own.copy()
+    live[2] = se2.compose(t, tuple(own[2]))  # from scan 2 on the agent is in frame 1
+    joining = {"r1": {"start": "unknown", "joined": True, "transform": list(t)},
+               "r0": {"start": "known", "joined": True}}
+    summaries = {"r1": {"corrections": [[2, 1]]}, "r0": {"corrections": []}}
+    r0 = (np.arange(3.0), own.copy())
+    got = placed_trajectories({"r1": (np.arange(3.0), live), "r0": r0}, summaries, joining)
+    np.testing.assert_allclose(got["r1"][1], np.asarray(se2.compose(t, own)), atol=1e-12)
+    np.testing.assert_allclose(got["r0"][1], own)  # a known start is left as it is
+    assert distributed_joining(Path("/nonexistent"), ["r0"]) == {
+        "r0": {"start": "known", "joined": True, "joined_after_s": 0.0}}
