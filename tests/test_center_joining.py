@@ -345,3 +345,11 @@ def test_without_the_pose_graph_live_poses_before_the_placement_are_moved_by_it(
     np.testing.assert_allclose(got["r0"][1], own)  # a known start is left as it is
     assert distributed_joining(Path("/nonexistent"), ["r0"]) == {
         "r0": {"start": "known", "joined": True, "joined_after_s": 0.0}}
+
+
+def test_an_agent_with_an_unknown_start_and_an_initial_pose_is_refused_in_one_line(capsys):
+    from mrmap.deploy.cli import main
+
+    assert main(["agent", "--robot", "r1", "--unknown-start", "--initial-pose=1,2,0"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("mrmap agent: --unknown-start")

@@ -165,6 +165,10 @@ def run(args: argparse.Namespace) -> int:
         print("mrmap agent: --ledger needs --out (the folder of its records file)",
               file=sys.stderr)
         return 2
+    if args.unknown_start and args.initial_pose is not None:
+        print("mrmap agent: --unknown-start and --initial-pose contradict each other; give "
+              "one (an unknown start starts at 0,0,0 in its own frame)", file=sys.stderr)
+        return 2
     records = None
     try:
         conf = config_from_args(args)
