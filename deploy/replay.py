@@ -602,6 +602,7 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
         from .unknown_start import distributed_joining, placed_trajectories
 
         joining = distributed_joining(out / "center", run.summaries)
+        live = placed_trajectories(live, run.summaries, joining)  # the live metric too
         if loops is None:
             trajectories = placed_trajectories(trajectories, run.summaries, joining)
     counters = {}
