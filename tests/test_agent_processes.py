@@ -52,7 +52,8 @@ def fleet(tmp_path_factory):
                 with lock:
                     stats.append(decode(sample.payload.to_bytes(), expected_type=Stats))
             sub = session.declare_subscriber(keys.center_stats_key(FLEET), on_stats)
-            wait_for(lambda: bool(stats), 60, "the center's stats", children)
+            # from a cold numba cache the center compiles its kernels before it publishes
+            wait_for(lambda: bool(stats), 300, "the center's stats", children)
 
             def latest() -> Stats:
                 with lock:

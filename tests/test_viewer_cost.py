@@ -111,11 +111,12 @@ def test_trail_poses_are_made_once_follow_the_trail_and_stay_bounded():
 
 def test_lower_priority_nices_the_process_it_runs_in():
     code = ("import os; from mrmap.deploy.viewer.process import lower_priority; "
-            "before = os.nice(0); after = lower_priority(3); print(after - before)")
+            "before = os.nice(0); after = lower_priority(3); print(before, after)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60, env={**os.environ})
     assert proc.returncode == 0, proc.stderr
-    assert int(proc.stdout.strip()) == 3
+    before, after = map(int, proc.stdout.split())
+    assert after == min(before + 3, 19)  # the kernel caps niceness at 19 (tests run niced)
 
 
 @pytest.mark.integration  # a process
