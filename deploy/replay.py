@@ -556,7 +556,7 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
 
 def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingConfig) -> dict:
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
-    from .unknown_start import agent_flags, center_roster
+    from .unknown_start import center_roster, unknown_start_argv
 
     out = Path(opts.out)
     unknown = tuple(span.robot_ids[1:]) if opts.unknown_start else ()
@@ -573,8 +573,8 @@ def _distributed_replay(opts: ReplayOptions, span: ReplaySpan, config: MappingCo
     bar = ProgressBar(span.stop - span.first, f"replay x{len(initial)}", opts.progress)
 
     def argv_of(rid: str, seg, topics):
-        return lambda port: _replay_agent_argv(opts, rid, seg, initial[rid], port, agents_dir,
-                                               topics) + list(agent_flags(rid, unknown))
+        return lambda port: unknown_start_argv(_replay_agent_argv(
+            opts, rid, seg, initial[rid], port, agents_dir, topics), rid, unknown)
 
     def progress(watch, poses, elapsed) -> None:
         if elapsed is None:

@@ -86,6 +86,14 @@ def agent_flags(robot_id: str, unknown) -> tuple[str, ...]:
     return ("--unknown-start",) if robot_id in unknown else ()
 
 
+def unknown_start_argv(argv: list[str], robot_id: str, unknown) -> list[str]:
+    """An agent's command line for an unknown-start robot: --unknown-start instead of its
+    --initial-pose=... (the two contradict each other); any other robot's as it is."""
+    if robot_id not in unknown:
+        return argv
+    return [a for a in argv if not a.startswith("--initial-pose=")] + ["--unknown-start"]
+
+
 def distributed_joining(center_dir, robot_ids, truths: dict | None = None) -> dict:
     """report.json `joining` of a distributed run: per robot joined / joined_after_s (from
     the center's joining.json) and, with ground truth (per robot (stamps, poses)), how far

@@ -36,3 +36,23 @@ def test_a_distributed_demo_with_an_unknown_start_robot_joins(tmp_path):
     for rid, r in report["robots"].items():
         assert r["registered"] == r["registrations_sent"] > 0, rid
     assert json.loads((out / "center" / "joining.json").read_text())["robots"]["r1"]["joined"]
+
+
+def test_a_distributed_replay_split_unknown_start_reports_every_robot(tmp_path, capsys):
+    """`mrmap replay EXCERPT --split 2 --unknown-start` as processes: r1's agent runs with
+    --unknown-start (no --initial-pose), report.json says per robot joined / joined_after_s,
+    and an unjoined r1's registrations are all kept apart by the center."""
+    from mrmap.deploy.cli import main
+
+    excerpt = Path(__file__).parent / "data" / "intel_excerpt.clf.gz"
+    assert main(["replay", str(excerpt), "--split", "2", "--unknown-start", "-q",
+                 "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["mode"] == "distributed"
+    joining = report["joining"]
+    assert joining["r0"] == {"start": "known", "joined": True, "joined_after_s": 0.0}
+    r1 = joining["r1"]
+    assert r1["start"] == "unknown" and (r1["joined_after_s"] is None) == (not r1["joined"])
+    if not r1["joined"]:
+        assert r1["kept_scans"] == report["robots"]["r1"]["registered"] > 0
+    assert "r1: unknown start" in capsys.readouterr().out
