@@ -10,9 +10,8 @@ frame: its agent (`mrmap agent --unknown-start`) starts at (0, 0, 0) there. The 
   draws the same private map (`private_maps`, saved as private_<id>.pgm at shutdown).
 - Searched for off the writer thread, on a thread of its own (center-joining): every
   `attempt_every` kept scans, the thread busy SEARCH_DUTY of the time at most (a pass of
-  d seconds is followed by (1 / SEARCH_DUTY - 1) d idle; the serial pipeline's 4x count
-  backoff missed office_maze's r1 in the center: it places only from ~5 s of its stream
-  around 107 s, see docs/results.md), mapping.global_placement matches
+  d seconds is followed by (1 / SEARCH_DUTY - 1) d idle; a count backoff stepped over the
+  few seconds of stream that place office_maze's r1, docs/results.md), global_placement matches
   its newest kept scans against the shared map (branch and bound over the whole map and all
   headings; several probes must agree on one transform, none with a second hypothesis
   within 0.9x), on a copy of the shared map's finest tiles that the writer makes between
@@ -22,7 +21,8 @@ frame: its agent (`mrmap agent --unknown-start`) starts at (0, 0, 0) there. The 
   loop closer), the join written down (joins.jsonl, fsynced; frame 1 = T in the frames
   file), then the correction out on robot/<id>/correction (generation 1, T, the map version
   holding the batch). Its registrations still estimated in frame 0 (in flight) are moved by
-  T before they are applied (`to_shared`). From there it is any robot.
+  T before they are applied (`to_shared`), and a new boot registering in frame 0 (an agent
+  restarted afresh in its own frame) is sent the placement again. From there it is any robot.
 - Through another unplaced robot. A robot the shared map does not place is searched for in
   the other unplaced robots' private maps too; found in one (transform M: its own frame ->
   the other's), the two are linked, and once either is placed the other is placed with it
