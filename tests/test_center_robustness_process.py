@@ -77,16 +77,20 @@ def test_a_live_center_survives_absurd_registrations_and_keeps_the_stream_moving
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
             watcher = _Watcher(session)
             wait_for(lambda: watcher.center_up, 60, "the center", children)
-            key = keys.register_key(FLEET, "r0")
+            # the center's token can reach us before its registration subscriber does: a put
+            # with no matching subscriber yet is dropped, so wait for the match
+            pub = session.declare_publisher(keys.register_key(FLEET, "r0"))
+            wait_for(lambda: pub.matching_status.matching, 60, "the center's subscriber",
+                     children)
             tagged = msgpack.unpackb(encode(_registration(0)), raw=False)
             tagged["t"] = "x" * (1 << 20)
-            session.put(key, msgpack.packb(tagged))  # refused by the codec: no seq consumed
-            session.put(key, encode(_registration(0)))
-            session.put(key, encode(_registration(1, pose=(1e300, 0.0, 0.0))))
-            session.put(key, encode(_registration(2, pose=(1e6, 1e6, 0.0))))
+            pub.put(msgpack.packb(tagged))  # refused by the codec: no seq consumed
+            pub.put(encode(_registration(0)))
+            pub.put(encode(_registration(1, pose=(1e300, 0.0, 0.0))))
+            pub.put(encode(_registration(2, pose=(1e6, 1e6, 0.0))))
             for seq in range(3, 8):
-                session.put(key, encode(_registration(seq, sent_at=1e308)))
-            session.put(key, encode(_registration(8, pose=(0.6, 0.5, 0.1))))
+                pub.put(encode(_registration(seq, sent_at=1e308)))
+            pub.put(encode(_registration(8, pose=(0.6, 0.5, 0.1))))
             wait_for(lambda: watcher.acked == 8, 30, "the ack past the refused ones", children)
             wait_for(lambda: sum(watcher.counts()[1].values()) == 8, 20, "the refusals")
             registered, rejected = watcher.counts()
