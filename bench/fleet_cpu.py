@@ -1,0 +1,269 @@
+"""Where the CPU of a paced distributed fleet goes: `bench.scaling`'s distributed run (center
++ N agents, each simulating its own body, scans later than one period dropped) with every
+thread of every process of the run sampled from /proc: CPU [% of one core] and the time it
+waited runnable for a core (schedstat run delay [% of wall]), per process kind (agents,
+center, this benchmark's own process) and per thread kind (the Python main thread, other
+Python threads, Zenoh's runtime threads by name), over the sensing window only (from the
+last lidar's start to the end of the run's sim time).
+
+Also per agent: dropped scans, when they fell (seconds into the run, the first 100), the
+agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage collections.
+
+    python3 -m bench.fleet_cpu [--robots 12] [--duration 30] [--no-loop-closure]
+
+Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench.scaling import (
+    SCAN_PERIOD_S,
+    MachineTime,
+    _child_name,
+    lidar_starts,
+    start_at_for,
+    warm_kernel_caches,
+)
+
+SAMPLE_PERIOD_S = 0.5
+
+
+@dataclass
+class ThreadSample:
+    """One thread's cumulative counters at one instant."""
+    process: str  # the process's name (robot id, "center", "bench")
+    kind: str  # the thread's kind (see thread_kind)
+    cpu_s: float  # user + system CPU [s]
+    wait_s: float  # time runnable but waiting for a core [s] (schedstat)
+
+
+@dataclass
+class Snapshot:
+    at: float  # Unix time [s]
+    threads: dict[int, ThreadSample] = field(default_factory=dict)
+
+
+def thread_kind(comm: str, is_main: bool) -> str:
+    """A thread's kind from its name: 'main' (the Python main thread), 'python' (another
+    thread Python started: they keep the process's name), else the name with its digits cut
+    (Zenoh's runtime threads are named e.g. rx-0, tx-2, net-1, acc-0, app-0)."""
+    if is_main:
+        return "main"
+    base = re.sub(r"[-_]?\d+$", "", comm)
+    return "python" if base in ("python", "python3", "mrmap") else base
+
+
+def _read_threads(pid: int, process: str, hz: int) -> dict[int, ThreadSample]:
+    out = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for name in tids:
+        tid = int(name)
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+            comm = stat[stat.index("(") + 1:stat.rindex(")")]
+            fields = stat[stat.rindex(")") + 2:].split()
+            cpu = (int(fields[11]) + int(fields[12])) / hz
+            sched = Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()
+            wait = int(sched[1]) / 1e9
+        except (OSError, ValueError, IndexError):
+            continue
+        out[tid] = ThreadSample(process, thread_kind(comm, tid == pid), cpu, wait)
+    return out
+
+
+def _children_of(root: int) -> dict[int, list[str]]:
+    """Every descendant of `root`: pid -> its command line."""
+    parents: dict[int, int] = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry.name}/stat").read_text()
+            parents[int(entry.name)] = int(stat[stat.rindex(")") + 2:].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+    out = {}
+    for pid in parents:
+        p, hops = parents.get(pid), 0
+        while p is not None and p != root and hops < 8:
+            p, hops = parents.get(p), hops + 1
+        if p == root:
+            try:
+                out[pid] = Path(f"/proc/{pid}/cmdline").read_text().split("\0")
+            except OSError:
+                continue
+    return out
+
+
+class FleetThreads:
+    """Samples every thread of this process and its descendants every period_s [s] on a
+    thread of its own, until `__exit__`."""
+
+    def __init__(self, period_s: float = SAMPLE_PERIOD_S):
+        self._hz = os.sysconf("SC_CLK_TCK")
+        self.snapshots: list[Snapshot] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(period_s,), daemon=True)
+
+    def __enter__(self) -> FleetThreads:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def _run(self, period_s: float) -> None:
+        me = os.getpid()
+        names: dict[int, str] = {}
+        while not self._stop.is_set():
+            snap = Snapshot(time.time(), _read_threads(me, "bench", self._hz))
+            for pid, argv in _children_of(me).items():
+                name = names.setdefault(pid, _child_name(argv))
+                snap.threads.update(_read_threads(pid, name, self._hz))
+            self.snapshots.append(snap)
+            self._stop.wait(period_s)
+
+    def window(self, t0: float, t1: float) -> dict:
+        """CPU and run-queue wait [% of one core / of wall] of every thread alive through
+        both snapshots nearest inside [t0, t1] (Unix time), summed by (process, kind)."""
+        inside = [s for s in self.snapshots if t0 <= s.at <= t1]
+        if len(inside) < 2:
+            return {"wall_s": 0.0, "threads": {}}
+        a, b = inside[0], inside[-1]
+        wall = b.at - a.at
+        rows: dict[tuple[str, str], list[float]] = {}
+        for tid, end in b.threads.items():
+            start = a.threads.get(tid)
+            if start is None or start.process != end.process:
+                continue
+            row = rows.setdefault((end.process, end.kind), [0.0, 0.0, 0])
+            row[0] += end.cpu_s - start.cpu_s
+            row[1] += end.wait_s - start.wait_s
+            row[2] += 1
+        return {"wall_s": round(wall, 2),
+                "threads": {f"{p}/{k}": {"cpu_percent": round(100 * c / wall, 2),
+                                         "wait_percent": round(100 * w / wall, 2),
+                                         "count": n}
+                            for (p, k), (c, w, n) in sorted(rows.items())}}
+
+
+def by_role(threads: dict) -> dict:
+    """Sums of window()'s rows by role: agents (mean per agent and total), center, bench;
+    and per thread kind within each role."""
+    roles: dict[str, dict] = {}
+    agents = {name.split("/")[0] for name in threads if re.fullmatch(r"r\d+", name.split("/")[0])}
+    for name, row in threads.items():
+        process, kind = name.split("/", 1)
+        role = "agents" if process in agents else process
+        r = roles.setdefault(role, {"cpu_percent": 0.0, "wait_percent": 0.0, "kinds": {}})
+        r["cpu_percent"] += row["cpu_percent"]
+        r["wait_percent"] += row["wait_percent"]
+        k = r["kinds"].setdefault(kind, {"cpu_percent": 0.0, "wait_percent": 0.0})
+        k["cpu_percent"] += row["cpu_percent"]
+        k["wait_percent"] += row["wait_percent"]
+    n = max(1, len(agents))
+    for role, r in roles.items():
+        div = n if role == "agents" else 1
+        r["cpu_percent_each"] = round(r["cpu_percent"] / div, 2)
+        r["wait_percent_each"] = round(r["wait_percent"] / div, 2)
+        r["cpu_percent"] = round(r["cpu_percent"], 2)
+        r["wait_percent"] = round(r["wait_percent"], 2)
+        r["kinds"] = {k: {"cpu_percent_each": round(v["cpu_percent"] / div, 2),
+                          "wait_percent_each": round(v["wait_percent"] / div, 2)}
+                      for k, v in sorted(r["kinds"].items())}
+    return roles
+
+
+def agent_figures(agents_dir: Path, duration_s: float) -> dict:
+    """Per agent, from its summary: dropped (scaled to 100 s), when the drops fell, work and
+    lag per scan, full collections."""
+    scale = 100.0 / duration_s
+    out = {}
+    for path in sorted(agents_dir.glob("agent_*.json")):
+        s = json.loads(path.read_text())
+        src = s.get("source", {})
+        coll = s.get("collector", {})
+        out[s["robot_id"]] = {
+            "dropped_per_100s": round(s["dropped"] * scale, 1),
+            "dropped_at_s": src.get("dropped_at_s", [])[:30],
+            "work_ms": src.get("work_ms"), "lag_ms": src.get("lag_ms"),
+            "ready_lag_s": src.get("ready_lag_s"), "cpu_percent": src.get("cpu_percent"),
+            "collector": {k: coll.get(k) for k in ("collections", "total_ms", "max_ms")
+                          if k in coll}}
+    return out
+
+
+def run(robots: int, duration_s: float, seed: int, loop_closure: bool) -> dict:
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.distributed import run_distributed_demo
+
+    out = Path(tempfile.mkdtemp(prefix=f"mrmap_fleet_cpu_{robots}_"))
+    opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
+                       progress=False, loop_closure=loop_closure)
+    starts = lidar_starts(start_at_for(robots + 1), robots, phase_locked=False)
+    with FleetThreads() as threads, MachineTime() as machine:
+        run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)),
+                             fleet_bodies=False, start_at=starts)
+    # the sensing window: every lidar running, up to the end of the sim time (+ a margin
+    # of one sample for the last scans' work)
+    window = threads.window(max(starts) + 1.0, min(starts) + duration_s + SAMPLE_PERIOD_S)
+    agents = agent_figures(out / "agents", duration_s)
+    dropped = [a["dropped_per_100s"] for a in agents.values()]
+    return {"robots": robots, "duration_s": duration_s, "loop_closure": loop_closure,
+            "dropped_per_robot_per_100s": round(sum(dropped) / max(1, len(dropped)), 1),
+            "dropped_max_robot_per_100s": max(dropped, default=0.0),
+            "window_s": window["wall_s"], "roles": by_role(window["threads"]),
+            "threads": window["threads"], "agents": agents, **machine.figures(),
+            "out": str(out)}
+
+
+def _print_table(result: dict) -> None:
+    print(f"{result['robots']} robots, {result['duration_s']:.0f} s, loop closure "
+          f"{result['loop_closure']}: dropped per robot per 100 s "
+          f"{result['dropped_per_robot_per_100s']} (worst {result['dropped_max_robot_per_100s']})"
+          f"; steal {result['machine_steal_percent']} %, idle {result['machine_idle_percent']} %",
+          file=sys.stderr)
+    for role, r in result["roles"].items():
+        print(f"  {role:8s} cpu {r['cpu_percent_each']:6.2f} % each ({r['cpu_percent']:6.2f} "
+              f"total), waiting for a core {r['wait_percent_each']:6.2f} % each", file=sys.stderr)
+        for kind, k in r["kinds"].items():
+            print(f"      {kind:10s} cpu {k['cpu_percent_each']:6.2f} %  wait "
+                  f"{k['wait_percent_each']:6.2f} %", file=sys.stderr)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--robots", type=int, default=12)
+    p.add_argument("--duration", type=float, default=30.0, help="seconds of sim time")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-loop-closure", action="store_true")
+    p.add_argument("--no-warm", action="store_true", help="skip compiling the caches first")
+    args = p.parse_args(argv)
+    if args.robots < 1 or args.duration <= 0:
+        print("bench.fleet_cpu: --robots and --duration must be positive", file=sys.stderr)
+        return 2
+    if not args.no_warm:
+        warm_kernel_caches()
+    result = run(args.robots, args.duration, args.seed, not args.no_loop_closure)
+    _print_table(result)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
