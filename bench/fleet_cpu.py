@@ -129,11 +129,12 @@ class FleetThreads:
 
     def _run(self, period_s: float) -> None:
         me = os.getpid()
-        names: dict[int, str] = {}
+        own_argv = Path(f"/proc/{me}/cmdline").read_text().split("\0")
         while not self._stop.is_set():
             snap = Snapshot(time.time(), _read_threads(me, "bench", self._hz))
             for pid, argv in _children_of(me).items():
-                name = names.setdefault(pid, _child_name(argv))
+                # a child forked but not yet exec'd still has this process's command line
+                name = "forking" if argv == own_argv else _child_name(argv)
                 snap.threads.update(_read_threads(pid, name, self._hz))
             self.snapshots.append(snap)
             self._stop.wait(period_s)
