@@ -46,6 +46,7 @@ class ThreadSample:
     kind: str  # the thread's kind (see thread_kind)
     cpu_s: float  # user + system CPU [s]
     wait_s: float  # time runnable but waiting for a core [s] (schedstat)
+    runs: int  # times it was put on a core (schedstat)
 
 
 @dataclass
@@ -78,10 +79,10 @@ def _read_threads(pid: int, process: str, hz: int) -> dict[int, ThreadSample]:
             fields = stat[stat.rindex(")") + 2:].split()
             cpu = (int(fields[11]) + int(fields[12])) / hz
             sched = Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()
-            wait = int(sched[1]) / 1e9
+            wait, runs = int(sched[1]) / 1e9, int(sched[2])
         except (OSError, ValueError, IndexError):
             continue
-        out[tid] = ThreadSample(process, thread_kind(comm, tid == pid), cpu, wait)
+        out[tid] = ThreadSample(process, thread_kind(comm, tid == pid), cpu, wait, runs)
     return out
 
 
@@ -141,7 +142,8 @@ class FleetThreads:
 
     def window(self, t0: float, t1: float) -> dict:
         """CPU and run-queue wait [% of one core / of wall] of every thread alive through
-        both snapshots nearest inside [t0, t1] (Unix time), summed by (process, kind)."""
+        both snapshots nearest inside [t0, t1] (Unix time), summed by (process, kind), and
+        the mean wait per time on a core [ms] (how long a wake-up waited for a core)."""
         inside = [s for s in self.snapshots if t0 <= s.at <= t1]
         if len(inside) < 2:
             return {"wall_s": 0.0, "threads": {}}
@@ -152,15 +154,17 @@ class FleetThreads:
             start = a.threads.get(tid)
             if start is None or start.process != end.process:
                 continue
-            row = rows.setdefault((end.process, end.kind), [0.0, 0.0, 0])
+            row = rows.setdefault((end.process, end.kind), [0.0, 0.0, 0, 0])
             row[0] += end.cpu_s - start.cpu_s
             row[1] += end.wait_s - start.wait_s
             row[2] += 1
+            row[3] += end.runs - start.runs
         return {"wall_s": round(wall, 2),
                 "threads": {f"{p}/{k}": {"cpu_percent": round(100 * c / wall, 2),
                                          "wait_percent": round(100 * w / wall, 2),
-                                         "count": n}
-                            for (p, k), (c, w, n) in sorted(rows.items())}}
+                                         "count": n, "runs": r,
+                                         "wait_ms_per_run": round(1e3 * w / r, 3) if r else 0.0}
+                            for (p, k), (c, w, n, r) in sorted(rows.items())}}
 
 
 def by_role(threads: dict) -> dict:
@@ -174,9 +178,12 @@ def by_role(threads: dict) -> dict:
         r = roles.setdefault(role, {"cpu_percent": 0.0, "wait_percent": 0.0, "kinds": {}})
         r["cpu_percent"] += row["cpu_percent"]
         r["wait_percent"] += row["wait_percent"]
-        k = r["kinds"].setdefault(kind, {"cpu_percent": 0.0, "wait_percent": 0.0})
+        k = r["kinds"].setdefault(kind, {"cpu_percent": 0.0, "wait_percent": 0.0,
+                                         "wait_ms": 0.0, "runs": 0})
         k["cpu_percent"] += row["cpu_percent"]
         k["wait_percent"] += row["wait_percent"]
+        k["wait_ms"] += row["wait_ms_per_run"] * row["runs"]
+        k["runs"] += row["runs"]
     n = max(1, len(agents))
     for role, r in roles.items():
         div = n if role == "agents" else 1
@@ -185,7 +192,9 @@ def by_role(threads: dict) -> dict:
         r["cpu_percent"] = round(r["cpu_percent"], 2)
         r["wait_percent"] = round(r["wait_percent"], 2)
         r["kinds"] = {k: {"cpu_percent_each": round(v["cpu_percent"] / div, 2),
-                          "wait_percent_each": round(v["wait_percent"] / div, 2)}
+                          "wait_percent_each": round(v["wait_percent"] / div, 2),
+                          "wait_ms_per_run": round(v["wait_ms"] / v["runs"], 3)
+                          if v["runs"] else 0.0}
                       for k, v in sorted(r["kinds"].items())}
     return roles
 
@@ -244,7 +253,8 @@ def _print_table(result: dict) -> None:
               f"total), waiting for a core {r['wait_percent_each']:6.2f} % each", file=sys.stderr)
         for kind, k in r["kinds"].items():
             print(f"      {kind:10s} cpu {k['cpu_percent_each']:6.2f} %  wait "
-                  f"{k['wait_percent_each']:6.2f} %", file=sys.stderr)
+                  f"{k['wait_percent_each']:6.2f} %  ({k['wait_ms_per_run']:.3f} ms a run)",
+                  file=sys.stderr)
 
 
 def main(argv=None) -> int:
