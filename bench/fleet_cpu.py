@@ -10,6 +10,7 @@ Also per agent: dropped scans, when they fell (seconds into the run, the first 1
 agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage collections.
 
     python3 -m bench.fleet_cpu [--robots 12] [--duration 30] [--no-loop-closure]
+                               [--agent-args '--sched-slice-ms 0.3']
 
 Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
 """
@@ -218,7 +219,8 @@ def agent_figures(agents_dir: Path, duration_s: float) -> dict:
     return out
 
 
-def run(robots: int, duration_s: float, seed: int, loop_closure: bool) -> dict:
+def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
+        agent_args: tuple[str, ...] = ()) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
 
@@ -227,7 +229,8 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool) -> dict:
                        progress=False, loop_closure=loop_closure)
     starts = lidar_starts(start_at_for(robots + 1), robots, phase_locked=False)
     with FleetThreads() as threads, MachineTime() as machine:
-        run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)),
+        run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S),
+                                                *agent_args),
                              fleet_bodies=False, start_at=starts)
     # the sensing window: every lidar running, up to the end of the sim time (+ a margin
     # of one sample for the last scans' work)
@@ -235,6 +238,7 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool) -> dict:
     agents = agent_figures(out / "agents", duration_s)
     dropped = [a["dropped_per_100s"] for a in agents.values()]
     return {"robots": robots, "duration_s": duration_s, "loop_closure": loop_closure,
+            "agent_args": list(agent_args),
             "dropped_per_robot_per_100s": round(sum(dropped) / max(1, len(dropped)), 1),
             "dropped_max_robot_per_100s": max(dropped, default=0.0),
             "window_s": window["wall_s"], "roles": by_role(window["threads"]),
@@ -244,7 +248,8 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool) -> dict:
 
 def _print_table(result: dict) -> None:
     print(f"{result['robots']} robots, {result['duration_s']:.0f} s, loop closure "
-          f"{result['loop_closure']}: dropped per robot per 100 s "
+          f"{result['loop_closure']}, agents {' '.join(result['agent_args']) or 'as default'}"
+          f": dropped per robot per 100 s "
           f"{result['dropped_per_robot_per_100s']} (worst {result['dropped_max_robot_per_100s']})"
           f"; steal {result['machine_steal_percent']} %, idle {result['machine_idle_percent']} %",
           file=sys.stderr)
@@ -264,13 +269,16 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-loop-closure", action="store_true")
     p.add_argument("--no-warm", action="store_true", help="skip compiling the caches first")
+    p.add_argument("--agent-args", default="",
+                   help="more `mrmap agent` arguments, e.g. '--sched-slice-ms 0.3'")
     args = p.parse_args(argv)
     if args.robots < 1 or args.duration <= 0:
         print("bench.fleet_cpu: --robots and --duration must be positive", file=sys.stderr)
         return 2
     if not args.no_warm:
         warm_kernel_caches()
-    result = run(args.robots, args.duration, args.seed, not args.no_loop_closure)
+    result = run(args.robots, args.duration, args.seed, not args.no_loop_closure,
+                 tuple(args.agent_args.split()))
     _print_table(result)
     print(json.dumps(result))
     return 0
