@@ -6,6 +6,9 @@ center, this benchmark's own process) and per thread kind (the Python main threa
 Python threads, Zenoh's runtime threads by name), over the sensing window only (from the
 last lidar's start to the end of the run's sim time).
 
+With --stages every agent runs through bench.agent_stages: its matching thread's CPU per
+frame by stage (the sim body, tile installs, tracking, the view, publishing, ...).
+
 Also per agent: dropped scans, when they fell (seconds into the run, the first 100), the
 agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage collections.
 
@@ -18,6 +21,7 @@ Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -28,6 +32,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from bench import agent_stages
 from bench.scaling import (
     SCAN_PERIOD_S,
     MachineTime,
@@ -219,16 +224,39 @@ def agent_figures(agents_dir: Path, duration_s: float) -> dict:
     return out
 
 
+@contextlib.contextmanager
+def agents_by_stage(out: Path):
+    """While open, the fleet runner starts every agent through bench.agent_stages (its
+    matching thread's CPU by stage, into `out`)."""
+    from mrmap.deploy import distributed
+
+    plain = distributed.cli_argv
+
+    def staged(*args: str) -> list[str]:
+        argv = plain(*args)
+        return [argv[0], "-m", "bench.agent_stages", *args] if args[:1] == ("agent",) \
+            else argv
+
+    os.environ[agent_stages.OUT_ENV] = str(out)
+    distributed.cli_argv = staged
+    try:
+        yield
+    finally:
+        distributed.cli_argv = plain
+        os.environ.pop(agent_stages.OUT_ENV, None)
+
+
 def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
-        agent_args: tuple[str, ...] = ()) -> dict:
+        agent_args: tuple[str, ...] = (), stages: bool = False) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
 
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_fleet_cpu_{robots}_"))
+    staging = agents_by_stage(out) if stages else contextlib.nullcontext()
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, loop_closure=loop_closure)
     starts = lidar_starts(start_at_for(robots + 1), robots, phase_locked=False)
-    with FleetThreads() as threads, MachineTime() as machine:
+    with staging, FleetThreads() as threads, MachineTime() as machine:
         run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S),
                                                 *agent_args),
                              fleet_bodies=False, start_at=starts)
@@ -243,10 +271,14 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
             "dropped_max_robot_per_100s": max(dropped, default=0.0),
             "window_s": window["wall_s"], "roles": by_role(window["threads"]),
             "threads": window["threads"], "agents": agents, **machine.figures(),
+            "agent_stages": agent_stages.per_frame(sorted(out.glob("stages_*.json"))),
             "out": str(out)}
 
 
 def _print_table(result: dict) -> None:
+    for label, row in result["agent_stages"].items():
+        print(f"  stage {label:22s} {row['calls_per_frame']:6.3f} calls "
+              f"{row['cpu_us_per_frame']:8.1f} us CPU per frame", file=sys.stderr)
     print(f"{result['robots']} robots, {result['duration_s']:.0f} s, loop closure "
           f"{result['loop_closure']}, agents {' '.join(result['agent_args']) or 'as default'}"
           f": dropped per robot per 100 s "
@@ -269,6 +301,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-loop-closure", action="store_true")
     p.add_argument("--no-warm", action="store_true", help="skip compiling the caches first")
+    p.add_argument("--stages", action="store_true",
+                   help="agents' matching thread CPU by stage (bench.agent_stages)")
     p.add_argument("--agent-args", default="",
                    help="more `mrmap agent` arguments, e.g. '--sched-slice-ms 0.3'")
     args = p.parse_args(argv)
@@ -278,7 +312,7 @@ def main(argv=None) -> int:
     if not args.no_warm:
         warm_kernel_caches()
     result = run(args.robots, args.duration, args.seed, not args.no_loop_closure,
-                 tuple(args.agent_args.split()))
+                 tuple(args.agent_args.split()), args.stages)
     _print_table(result)
     print(json.dumps(result))
     return 0

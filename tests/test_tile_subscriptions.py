@@ -184,3 +184,46 @@ def test_every_subscribed_tile_is_asked_for_again_when_the_center_comes_back(ses
     token.undeclare()
     watch.undeclare()
     subs.close()
+
+
+def test_a_paced_drain_polls_a_share_of_the_channels_and_the_next_goes_on(sessions):
+    center, session = sessions
+    tiles = [(0, k, 0) for k in range(5)]
+    pubs = {t: center.session.declare_publisher(keys.tile_key(FLEET, *t)) for t in tiles}
+    subs = TileSubscriptions(session, FLEET, 64, install_period_s=1e-6, polls_per_drain=2)
+    subs.follow(frozenset(tiles))
+    _drain(subs)  # the every-tile subscriber goes
+    _until(lambda: all(p.matching_status.matching for p in pubs.values()))
+    witness = session.declare_subscriber(keys.tile_wildcard_key(FLEET),
+                                         zenoh.handlers.FifoChannel(64))
+    _until(lambda: all(p.matching_status.matching for p in pubs.values()))
+    for t, p in pubs.items():
+        p.put(encode(Tile(*t, 1, np.zeros((64, 64), np.float32))))
+    seen = set()
+    _until(lambda: seen.update(_drain(witness)) or len(seen) == len(tiles))
+    drains = [_drain(subs) for _ in range(3)]  # 2 + 2 + 1 channels polled
+    assert [len(d) for d in drains] == [2, 2, 1]
+    assert set().union(*drains) == set(tiles)
+    assert _drain(subs) == {}  # nothing new waits
+    witness.undeclare()
+    subs.close()
+
+
+def test_a_fast_run_polls_every_channel_in_every_drain(sessions):
+    center, session = sessions
+    tiles = [(0, k, 0) for k in range(5)]
+    pubs = {t: center.session.declare_publisher(keys.tile_key(FLEET, *t)) for t in tiles}
+    subs = TileSubscriptions(session, FLEET, 64, install_period_s=0.0, polls_per_drain=2)
+    subs.follow(frozenset(tiles))
+    _drain(subs)
+    _until(lambda: all(p.matching_status.matching for p in pubs.values()))
+    witness = session.declare_subscriber(keys.tile_wildcard_key(FLEET),
+                                         zenoh.handlers.FifoChannel(64))
+    _until(lambda: all(p.matching_status.matching for p in pubs.values()))
+    for t, p in pubs.items():
+        p.put(encode(Tile(*t, 1, np.zeros((64, 64), np.float32))))
+    seen = set()
+    _until(lambda: seen.update(_drain(witness)) or len(seen) == len(tiles))
+    assert set(_drain(subs)) == set(tiles)  # one drain takes them all
+    witness.undeclare()
+    subs.close()
