@@ -40,13 +40,6 @@ PER_TILE_SAMPLES = 1  # a tile's channel: its newest sample only
 # robots: 0.25 s -> 0.5 s halved the installs (110-220 -> 60-120 a second per agent), agents
 # 9.1 -> 8.4 % of a core, the map as good (0.0147 m)
 INSTALL_PERIOD_S = 0.5
-# a drain (one per scan) polls at most this many tile channels, going on from where the
-# last one stopped: each tile is looked at every ceil(subscribed / this) scans. Why: a paced
-# agent holds ~100 subscriptions, and polling them all 40 times a second was 0.1-0.25 ms of
-# the matching thread per scan (bench.fleet_cpu --stages: replica.drain), for 1.5-3 tiles
-# installed per scan; a tile waits at most ~0.1 s longer (it is taken at most every
-# INSTALL_PERIOD_S anyway)
-POLLS_PER_DRAIN = 32
 QUERY_TIMEOUT_S = 2.0
 # a robot turning into a new hall brought ~20 new tiles into view at once: each one a
 # subscriber and a query (~0.3 ms of the matching thread each, measured quiet), and the same
@@ -57,13 +50,11 @@ QUERIES_PER_FOLLOW = 6
 class TileSubscriptions:
     def __init__(self, session: zenoh.Session, fleet: str, all_capacity: int,
                  on_reply: Callable[[str, bytes], None] | None = None,
-                 install_period_s: float = INSTALL_PERIOD_S,
-                 polls_per_drain: int | None = POLLS_PER_DRAIN):
+                 install_period_s: float = INSTALL_PERIOD_S):
         """all_capacity: samples the every-tile channel holds before the oldest go.
         on_reply(key, payload): a queried tile (a Zenoh thread calls it); settable later,
         before the first `follow` (the replica is built after the map query).
-        install_period_s: see INSTALL_PERIOD_S (0: every sample at once, every channel
-        polled in every drain). polls_per_drain: see POLLS_PER_DRAIN (None: all)."""
+        install_period_s: see INSTALL_PERIOD_S (0: every sample at once)."""
         self._session = session
         self._install_period_s = float(install_period_s)
         self._fleet = fleet
@@ -73,10 +64,7 @@ class TileSubscriptions:
         self._retire_all = False  # the every-tile subscriber goes once drained
         self._subs: dict[TileId, zenoh.Subscriber] = {}
         self._order: list[TileId] = []  # _subs' keys, for try_recv's round
-        self._cursor = 0  # where the next drain's polling goes on in _order
-        self._polled = 0  # subscriptions polled in the current drain
-        # None: every subscription in every drain (fast runs take every tile at once)
-        self._polls_per_drain = polls_per_drain if install_period_s > 0 else None
+        self._cursor = 0
         self._due_at: dict[TileId, float] = {}  # a tile's channel is taken from again then
         self._round_at = 0.0  # the monotonic time of the current drain
         self._left_at: dict[TileId, float] = {}  # out of view since [s, monotonic]
@@ -90,8 +78,7 @@ class TileSubscriptions:
     # -- the replica's channel ------------------------------------------------------------
     def try_recv(self):
         """The next waiting sample of any tile subscription that is due, or None when none
-        waits or this drain has polled its share (then the next call starts a new drain,
-        going on from where this one stopped)."""
+        waits (then the next call starts a new drain)."""
         if self._all is not None:
             sample = self._all.try_recv()
             if sample is not None:
@@ -100,17 +87,12 @@ class TileSubscriptions:
                 self._all.undeclare()
                 self._all = None
         order = self._order
-        if self._polled == 0:
+        if self._cursor == 0:
             self._round_at = time.monotonic()
         now, due_at = self._round_at, self._due_at
-        share = len(order) if self._polls_per_drain is None else \
-            min(len(order), self._polls_per_drain)
-        while self._polled < share:
-            if self._cursor >= len(order):
-                self._cursor = 0
+        while self._cursor < len(order):
             tile = order[self._cursor]
             self._cursor += 1
-            self._polled += 1
             if due_at.get(tile, 0.0) > now:
                 continue
             sample = self._subs[tile].try_recv()
@@ -118,7 +100,7 @@ class TileSubscriptions:
                 if self._install_period_s > 0:
                     due_at[tile] = now + self._install_period_s
                 return sample
-        self._polled = 0
+        self._cursor = 0
         return None
 
     # -- the view -------------------------------------------------------------------------
@@ -179,10 +161,8 @@ class TileSubscriptions:
         sub = self._subs.pop(tile)
         self._left_at.pop(tile, None)
         self._due_at.pop(tile, None)
-        at = self._order.index(tile)
-        del self._order[at]
-        if at < self._cursor:  # the polling goes on at the same next tile
-            self._cursor -= 1
+        self._cursor = 0
+        self._order.remove(tile)
         sub.undeclare()
         self.undeclared += 1
 
