@@ -158,7 +158,7 @@ class FleetThreads:
         rows: dict[tuple[str, str], list[float]] = {}
         for tid, end in b.threads.items():
             start = a.threads.get(tid)
-            if start is None or start.process != end.process:
+            if start is None:  # (a child named "forking" then is the same thread)
                 continue
             row = rows.setdefault((end.process, end.kind), [0.0, 0.0, 0, 0])
             row[0] += end.cpu_s - start.cpu_s

@@ -1,0 +1,86 @@
+"""bench.fleet_cpu's accounting (threads by kind, a real child sampled from /proc) and the
+agent's scheduling request (robot_agent.scheduling, read back from the kernel)."""
+
+import ctypes
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from bench.fleet_cpu import FleetThreads, by_role, thread_kind
+from mrmap.robot_agent.scheduling import _SYS_SCHED_SETATTR, _SchedAttr, request_slice
+
+# busy for 0.4 s of CPU, then says so and idles (a thread is counted while alive through
+# the window)
+BUSY_CHILD = ("import time\nt = time.process_time()\nwhile time.process_time() - t < 0.4: pass\n"
+              "print('busy', flush=True)\ntime.sleep(30)")
+
+
+def test_threads_are_grouped_by_kind():
+    assert thread_kind("python", is_main=True) == "main"
+    assert thread_kind("python3", is_main=False) == "python"
+    assert thread_kind("rx-3", is_main=False) == "rx"
+    assert thread_kind("net-0", is_main=False) == "net"
+    assert thread_kind("center-loops", is_main=False) == "center-loops"
+
+
+def test_a_busy_child_shows_under_its_name_with_its_cpu():
+    with FleetThreads(period_s=0.05) as sampler:
+        t0 = time.time()
+        child = subprocess.Popen([sys.executable, "-c", BUSY_CHILD], stdout=subprocess.PIPE,
+                                 text=True)
+        try:
+            assert child.stdout.readline().strip() == "busy"
+            time.sleep(0.2)  # a snapshot after the busy part
+            t1 = time.time()
+        finally:
+            child.kill()
+            child.wait(10)
+    window = sampler.window(t0, t1)
+    mains = {name: row for name, row in window["threads"].items() if name.endswith("/main")
+             and not name.startswith("bench/")}
+    assert mains, window  # the child's main thread was seen
+    assert max(row["cpu_percent"] for row in mains.values()) > 0.0
+
+
+def test_roles_average_agents_and_keep_the_rest():
+    threads = {"r0/main": {"cpu_percent": 4.0, "wait_percent": 1.0, "runs": 10,
+                           "wait_ms_per_run": 0.1},
+               "r1/main": {"cpu_percent": 6.0, "wait_percent": 3.0, "runs": 10,
+                           "wait_ms_per_run": 0.3},
+               "center/python": {"cpu_percent": 20.0, "wait_percent": 5.0, "runs": 4,
+                                 "wait_ms_per_run": 2.0}}
+    roles = by_role(threads)
+    assert roles["agents"]["cpu_percent_each"] == 5.0
+    assert roles["agents"]["cpu_percent"] == 10.0
+    assert roles["agents"]["kinds"]["main"]["wait_ms_per_run"] == pytest.approx(0.2)
+    assert roles["center"]["cpu_percent_each"] == 20.0
+
+
+def _slice_of_this_thread() -> int:
+    libc = ctypes.CDLL(None, use_errno=True)
+    attr = _SchedAttr()
+    attr.size = ctypes.sizeof(_SchedAttr)
+    number = _SYS_SCHED_SETATTR["x86_64"] + 1  # sched_getattr follows sched_setattr
+    assert libc.syscall(number, 0, ctypes.byref(attr), ctypes.sizeof(_SchedAttr), 0) == 0
+    return int(attr.sched_runtime)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or
+                    __import__("platform").machine() != "x86_64", reason="Linux x86_64 only")
+def test_the_matching_thread_gets_the_slice_it_asks_for():
+    got = {}
+
+    def ask():
+        got["taken"] = request_slice(0.0003)
+        got["slice_ns"] = _slice_of_this_thread()
+
+    t = threading.Thread(target=ask)
+    t.start()
+    t.join(10)
+    if not got.get("taken"):
+        pytest.skip("this kernel refuses sched_setattr slices (needs Linux 6.6+ EEVDF)")
+    assert got["slice_ns"] == 300_000
+    assert _slice_of_this_thread() != 300_000  # the asking thread only: this one keeps its
