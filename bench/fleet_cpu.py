@@ -147,8 +147,8 @@ class FleetThreads:
             self._stop.wait(period_s)
 
     def window(self, t0: float, t1: float) -> dict:
-        """CPU and run-queue wait [% of one core / of wall] of every thread alive through
-        both snapshots nearest inside [t0, t1] (Unix time), summed by (process, kind), and
+        """CPU and run-queue wait [% of one core / of wall] of every thread alive at the last
+        snapshot inside [t0, t1] (Unix time), from the first one, summed by (process, kind), and
         the mean wait per time on a core [ms] (how long a wake-up waited for a core)."""
         inside = [s for s in self.snapshots if t0 <= s.at <= t1]
         if len(inside) < 2:
@@ -157,9 +157,9 @@ class FleetThreads:
         wall = b.at - a.at
         rows: dict[tuple[str, str], list[float]] = {}
         for tid, end in b.threads.items():
-            start = a.threads.get(tid)
-            if start is None:  # (a child named "forking" then is the same thread)
-                continue
+            # a thread started inside the window counts from zero (it ran only in it); one
+            # named "forking" at the start is the same thread; one that ended is not seen
+            start = a.threads.get(tid, ThreadSample(end.process, end.kind, 0.0, 0.0, 0))
             row = rows.setdefault((end.process, end.kind), [0.0, 0.0, 0, 0])
             row[0] += end.cpu_s - start.cpu_s
             row[1] += end.wait_s - start.wait_s
