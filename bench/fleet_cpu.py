@@ -138,11 +138,12 @@ class FleetThreads:
         me = os.getpid()
         own_argv = Path(f"/proc/{me}/cmdline").read_text().split("\0")
         while not self._stop.is_set():
-            snap = Snapshot(time.time(), _read_threads(me, "bench", self._hz))
+            snap = Snapshot(0.0, _read_threads(me, "bench", self._hz))
             for pid, argv in _children_of(me).items():
                 # a child forked but not yet exec'd still has this process's command line
                 name = "forking" if argv == own_argv else _child_name(argv)
                 snap.threads.update(_read_threads(pid, name, self._hz))
+            snap.at = time.time()  # read by now (a busy machine takes a while over /proc)
             self.snapshots.append(snap)
             self._stop.wait(period_s)
 

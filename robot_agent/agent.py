@@ -31,6 +31,7 @@ from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Tile
+from mrmap.protocol.scheduling import request_slice
 from mrmap.protocol.se2 import between, compose
 from mrmap.protocol.session_wait import connect_endpoints, open_waiting
 from mrmap.protocol.tum import TumAppender
@@ -42,7 +43,6 @@ from .errors import AgentError
 from .registration_sender import AckInbox, RegistrationLink, RegistrationSender, open_outbox
 from .replica import MapReplica
 from .scan_stream import RawFrameStream, ScanStream, ViewerStreams
-from .scheduling import request_slice
 from .source import Source
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import TileSubscriptions

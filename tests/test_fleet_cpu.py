@@ -1,5 +1,5 @@
 """bench.fleet_cpu's accounting (threads by kind, a real child sampled from /proc) and the
-agent's scheduling request (robot_agent.scheduling, read back from the kernel)."""
+scheduling requests (protocol.scheduling, read back from the kernel)."""
 
 import ctypes
 import subprocess
@@ -10,7 +10,7 @@ import time
 import pytest
 
 from bench.fleet_cpu import FleetThreads, by_role, thread_kind
-from mrmap.robot_agent.scheduling import _SYS_SCHED_SETATTR, _SchedAttr, request_slice
+from mrmap.protocol.scheduling import _SYS_SCHED_SETATTR, _SchedAttr, request_slice
 
 # busy for 0.4 s of CPU, then says so and idles (a thread is counted while alive through
 # the window)
@@ -33,7 +33,11 @@ def test_a_busy_child_shows_under_its_name_with_its_cpu():
                                  text=True)
         try:
             assert child.stdout.readline().strip() == "busy"
-            time.sleep(0.2)  # a snapshot after the busy part
+            busy_at = time.time()
+            for _ in range(200):  # a snapshot read after the busy part (<= 20 s)
+                if sampler.snapshots and sampler.snapshots[-1].at > busy_at:
+                    break
+                time.sleep(0.1)
             t1 = time.time()
         finally:
             child.kill()
@@ -84,3 +88,24 @@ def test_the_matching_thread_gets_the_slice_it_asks_for():
         pytest.skip("this kernel refuses sched_setattr slices (needs Linux 6.6+ EEVDF)")
     assert got["slice_ns"] == 300_000
     assert _slice_of_this_thread() != 300_000  # the asking thread only: this one keeps its
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux thread priorities")
+def test_a_background_thread_lowers_its_own_priority_only():
+    import os
+
+    from mrmap.protocol.scheduling import lower_thread_priority
+
+    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    got = {}
+
+    def background():
+        got["done"] = lower_thread_priority(3)
+        got["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    t = threading.Thread(target=background)
+    t.start()
+    t.join(10)
+    assert got["done"] is True
+    assert got["nice"] == min(19, base + 3)
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base
