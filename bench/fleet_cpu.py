@@ -13,7 +13,7 @@ Also per agent: dropped scans, when they fell (seconds into the run, the first 1
 agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage collections.
 
     python3 -m bench.fleet_cpu [--robots 12] [--duration 30] [--no-loop-closure]
-                               [--agent-args '--sched-slice-ms 0.3']
+                               [--agent-args '--max-unacked 2'] [--stages]
 
 Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
 """
@@ -305,7 +305,7 @@ def main(argv=None) -> int:
     p.add_argument("--stages", action="store_true",
                    help="agents' matching thread CPU by stage (bench.agent_stages)")
     p.add_argument("--agent-args", default="",
-                   help="more `mrmap agent` arguments, e.g. '--sched-slice-ms 0.3'")
+                   help="more `mrmap agent` arguments, e.g. '--usable-range 20'")
     args = p.parse_args(argv)
     if args.robots < 1 or args.duration <= 0:
         print("bench.fleet_cpu: --robots and --duration must be positive", file=sys.stderr)

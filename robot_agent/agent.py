@@ -31,7 +31,6 @@ from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Tile
-from mrmap.protocol.scheduling import request_slice
 from mrmap.protocol.se2 import between, compose
 from mrmap.protocol.session_wait import connect_endpoints, open_waiting
 from mrmap.protocol.tum import TumAppender
@@ -81,7 +80,6 @@ class AgentResult:
     truth: list[tuple[float, float, float]] = field(default_factory=list)
     # [scan index, frame]: from that scan on, the live poses are in that map frame
     corrections: list[list[int]] = field(default_factory=list)
-    sched_slice_ms: float = 0.0  # the matching thread's time slice (0: the kernel's default)
 
     def summary(self) -> dict:
         lat = np.asarray(self.latency_ms, dtype=np.float64)
@@ -104,7 +102,7 @@ class AgentResult:
                 "wall_s": self.wall_s, "sim_s": self.sim_s,
                 "stamps": self.stamps, "poses": [list(p) for p in self.poses],
                 "truth_stamps": self.truth_stamps, "truth": [list(p) for p in self.truth],
-                "corrections": self.corrections, "sched_slice_ms": self.sched_slice_ms}
+                "corrections": self.corrections}
 
 
 def _percentiles(values: list[float]) -> dict:
@@ -468,8 +466,6 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
     """Per frame: acks and resends, tile installs, PositionUpdate + Optimization, publish,
     and a registration when the gate says so; at the end, wait for the last acks."""
     install_budget = None if config.fast else config.tuning.installs_per_scan
-    if config.tuning.sched_slice_s > 0 and request_slice(config.tuning.sched_slice_s):
-        result.sched_slice_ms = 1e3 * config.tuning.sched_slice_s
     usable_range = config.mapping.sensor.usable_range
     warm_on_first_frame = source.warm_up_scan() is None
     sender.resend_due()  # an earlier boot's pending registrations go out first

@@ -28,8 +28,6 @@ class AgentTuning:
     # and tile_subscriptions.INSTALL_PERIOD_S for what was measured)
     installs_per_scan: int = 8
     install_period_s: float = 0.5
-    # the matching thread's time slice [s] (protocol.scheduling; 0: the kernel's default)
-    sched_slice_s: float = 0.0
 
 
 class SourceKind(Enum):

@@ -1,7 +1,6 @@
 """bench.fleet_cpu's accounting (threads by kind, a real child sampled from /proc) and the
-scheduling requests (protocol.scheduling, read back from the kernel)."""
+background thread's priority (protocol.scheduling, read back from the kernel)."""
 
-import ctypes
 import subprocess
 import sys
 import threading
@@ -10,7 +9,6 @@ import time
 import pytest
 
 from bench.fleet_cpu import FleetThreads, by_role, thread_kind
-from mrmap.protocol.scheduling import _SYS_SCHED_SETATTR, _SchedAttr, request_slice
 
 # busy for 0.4 s of CPU, then says so and idles (a thread is counted while alive through
 # the window)
@@ -61,33 +59,6 @@ def test_roles_average_agents_and_keep_the_rest():
     assert roles["agents"]["cpu_percent"] == 10.0
     assert roles["agents"]["kinds"]["main"]["wait_ms_per_run"] == pytest.approx(0.2)
     assert roles["center"]["cpu_percent_each"] == 20.0
-
-
-def _slice_of_this_thread() -> int:
-    libc = ctypes.CDLL(None, use_errno=True)
-    attr = _SchedAttr()
-    attr.size = ctypes.sizeof(_SchedAttr)
-    number = _SYS_SCHED_SETATTR["x86_64"] + 1  # sched_getattr follows sched_setattr
-    assert libc.syscall(number, 0, ctypes.byref(attr), ctypes.sizeof(_SchedAttr), 0) == 0
-    return int(attr.sched_runtime)
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux") or
-                    __import__("platform").machine() != "x86_64", reason="Linux x86_64 only")
-def test_the_matching_thread_gets_the_slice_it_asks_for():
-    got = {}
-
-    def ask():
-        got["taken"] = request_slice(0.0003)
-        got["slice_ns"] = _slice_of_this_thread()
-
-    t = threading.Thread(target=ask)
-    t.start()
-    t.join(10)
-    if not got.get("taken"):
-        pytest.skip("this kernel refuses sched_setattr slices (needs Linux 6.6+ EEVDF)")
-    assert got["slice_ns"] == 300_000
-    assert _slice_of_this_thread() != 300_000  # the asking thread only: this one keeps its
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux thread priorities")

@@ -88,10 +88,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-at", type=float, default=None, metavar="UNIX_TIME",
                         help="paced sim source: start sensing at this wall-clock time (every "
                              "agent of a run on one clock); default: when ready")
-    parser.add_argument("--sched-slice-ms", type=float, default=0.0, metavar="MS",
-                        help="ask Linux for this time slice [ms] for the matching thread "
-                             "(0.1-100; EEVDF: wake-ups preempt long-running threads "
-                             "sooner, the CPU share stays); default 0 = the kernel's")
     parser.add_argument("--idle-exit", type=float, default=0.0, metavar="S",
                         help="zenoh source: exit after S seconds without a scan (once scans "
                              "came); default 0 = run until stopped")
@@ -147,19 +143,7 @@ def agent_config(args: argparse.Namespace):
         idle_exit_s=args.idle_exit,
         state_dir=args.state_dir or (args.out / "state" if args.out is not None
                                      else Path.home() / ".mrmap" / "state" / args.robot),
-        outbox_max_pending=args.outbox_max, resume=args.resume,
-        tuning=_tuning(args)), "mrmap agent")
-
-
-def _tuning(args: argparse.Namespace):
-    """The agent loop's tuning with --sched-slice-ms."""
-    from mrmap.deploy.user_errors import UsageError
-    from mrmap.robot_agent.config import AgentTuning
-
-    if args.sched_slice_ms != 0 and not 0.1 <= args.sched_slice_ms <= 100:
-        raise UsageError(f"--sched-slice-ms {args.sched_slice_ms:g}: give 0 (the kernel's "
-                         "slice) or 0.1-100 ms")
-    return AgentTuning(sched_slice_s=args.sched_slice_ms / 1e3)
+        outbox_max_pending=args.outbox_max, resume=args.resume), "mrmap agent")
 
 
 def run(args: argparse.Namespace) -> int:
