@@ -13,7 +13,7 @@ Also per agent: dropped scans, when they fell (seconds into the run, the first 1
 agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage collections.
 
     python3 -m bench.fleet_cpu [--robots 12] [--duration 30] [--no-loop-closure]
-                               [--agent-args '--max-unacked 2'] [--stages]
+                               [--agent-args '--usable-range 20'] [--stages]
 
 Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
 """
