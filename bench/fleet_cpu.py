@@ -14,6 +14,7 @@ agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage col
 
     python3 -m bench.fleet_cpu [--robots 12] [--duration 30] [--no-loop-closure]
                                [--agent-args '--usable-range 20'] [--stages]
+                               [--center-save-period S]
 
 Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
 """
@@ -247,8 +248,30 @@ def agents_by_stage(out: Path):
         os.environ.pop(agent_stages.OUT_ENV, None)
 
 
+@contextlib.contextmanager
+def center_save_period(period_s: float | None):
+    """While open, the fleet runner's center TOML saves the map every period_s [s] (0: only
+    at shutdown; None: the runner's own period)."""
+    from mrmap.deploy import fleet
+
+    plain = fleet.write_center_toml
+    if period_s is None:
+        yield
+        return
+
+    def with_period(*args, **kwargs):
+        return plain(*args, **{**kwargs, "save_period_s": float(period_s)})
+
+    fleet.write_center_toml = with_period
+    try:
+        yield
+    finally:
+        fleet.write_center_toml = plain
+
+
 def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
-        agent_args: tuple[str, ...] = (), stages: bool = False) -> dict:
+        agent_args: tuple[str, ...] = (), stages: bool = False,
+        save_period_s: float | None = None) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
 
@@ -257,7 +280,8 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, loop_closure=loop_closure)
     starts = lidar_starts(start_at_for(robots + 1), robots, phase_locked=False)
-    with staging, FleetThreads() as threads, MachineTime() as machine:
+    with staging, center_save_period(save_period_s), FleetThreads() as threads, \
+            MachineTime() as machine:
         run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S),
                                                 *agent_args),
                              fleet_bodies=False, start_at=starts)
@@ -267,7 +291,7 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
     agents = agent_figures(out / "agents", duration_s)
     dropped = [a["dropped_per_100s"] for a in agents.values()]
     return {"robots": robots, "duration_s": duration_s, "loop_closure": loop_closure,
-            "agent_args": list(agent_args),
+            "agent_args": list(agent_args), "center_save_period_s": save_period_s,
             "dropped_per_robot_per_100s": round(sum(dropped) / max(1, len(dropped)), 1),
             "dropped_max_robot_per_100s": max(dropped, default=0.0),
             "window_s": window["wall_s"], "roles": by_role(window["threads"]),
@@ -282,6 +306,7 @@ def _print_table(result: dict) -> None:
               f"{row['cpu_us_per_frame']:8.1f} us CPU per frame", file=sys.stderr)
     print(f"{result['robots']} robots, {result['duration_s']:.0f} s, loop closure "
           f"{result['loop_closure']}, agents {' '.join(result['agent_args']) or 'as default'}"
+          f", center save period {result['center_save_period_s']}"
           f": dropped per robot per 100 s "
           f"{result['dropped_per_robot_per_100s']} (worst {result['dropped_max_robot_per_100s']})"
           f"; steal {result['machine_steal_percent']} %, idle {result['machine_idle_percent']} %",
@@ -302,6 +327,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-loop-closure", action="store_true")
     p.add_argument("--no-warm", action="store_true", help="skip compiling the caches first")
+    p.add_argument("--center-save-period", type=float, default=None, metavar="S",
+                   help="the center saves its map every S s (0: only at the end; default: "
+                        "the fleet runner's 10 s)")
     p.add_argument("--stages", action="store_true",
                    help="agents' matching thread CPU by stage (bench.agent_stages)")
     p.add_argument("--agent-args", default="",
@@ -313,7 +341,7 @@ def main(argv=None) -> int:
     if not args.no_warm:
         warm_kernel_caches()
     result = run(args.robots, args.duration, args.seed, not args.no_loop_closure,
-                 tuple(args.agent_args.split()), args.stages)
+                 tuple(args.agent_args.split()), args.stages, args.center_save_period)
     _print_table(result)
     print(json.dumps(result))
     return 0
