@@ -11,7 +11,10 @@ replica.drain (taking the tile channels), replica.decode, replica.install,
 replica.write_back; tracker.step (PositionUpdate + Optimization + gate); replica.look_at (the
 view), of which tiles.follow (subscriptions); publish (pose and truth puts, TUM lines);
 sender.service / sender.handle_acks / sender.send; replica.register (own registrations);
-corrections; the whole loop as loop.
+corrections; outbox.append (writing a registration into the durable outbox file) and
+tum.flush (the trajectory files); the whole loop as loop. Beside the CPU, each stage's wall
+time, longest call and calls over SLOW_CALL_S: a stage whose wall time far exceeds its CPU
+waited (for a core, the GIL or the disk).
 """
 
 from __future__ import annotations
@@ -25,19 +28,24 @@ import time
 from pathlib import Path
 
 OUT_ENV = "MRMAP_STAGES_OUT"
+SLOW_CALL_S = 0.010  # a call taking longer than this [wall s] is counted as slow
 
 
 def _wrap(owner, name: str, label: str, totals: dict) -> None:
     inner = getattr(owner, name)
 
     def timed(*args, **kwargs):
-        t0 = time.thread_time()
+        t0, w0 = time.thread_time(), time.perf_counter()
         try:
             return inner(*args, **kwargs)
         finally:
-            row = totals.setdefault(label, [0, 0.0])
+            wall = time.perf_counter() - w0
+            row = totals.setdefault(label, [0, 0.0, 0.0, 0.0, 0])
             row[0] += 1
             row[1] += time.thread_time() - t0
+            row[2] += wall
+            row[3] = max(row[3], wall)
+            row[4] += wall > SLOW_CALL_S
 
     setattr(owner, name, timed)
 
@@ -45,9 +53,11 @@ def _wrap(owner, name: str, label: str, totals: dict) -> None:
 def instrument(totals: dict) -> None:
     """Wrap every stage's function (see the module docstring) to add into totals."""
     from mrmap.mapping import tracking
+    from mrmap.protocol import tum
     from mrmap.robot_agent import (
         agent,
         corrections,
+        outbox_store,
         registration_sender,
         replica,
         sources,
@@ -76,6 +86,8 @@ def instrument(totals: dict) -> None:
         (sender, "handle_acks", "sender.handle_acks"),
         (sender, "send", "sender.send"),
         (corrections.CorrectionInbox, "apply_due", "corrections"),
+        (outbox_store.DurableOutbox, "_append", "outbox.append"),
+        (tum.TumAppender, "flush", "tum.flush"),
         (agent, "_track_loop", "loop"),
     ]
     for owner, name, label in stages:
@@ -84,17 +96,25 @@ def instrument(totals: dict) -> None:
 
 def per_frame(paths: list[Path]) -> dict:
     """The stage files of a run summed: per stage, calls and CPU [us] per frame handed to
-    the agent (next_frame's calls), over every agent."""
+    the agent (next_frame's calls), over every agent; its wall time per frame (the CPU plus
+    waiting: for a core, for the GIL, for I/O; next_frame's includes its pacing sleep), its
+    longest call [ms] and the calls slower than SLOW_CALL_S."""
     totals: dict[str, list] = {}
     for path in paths:
-        for label, (calls, cpu_s) in json.loads(path.read_text()).items():
-            row = totals.setdefault(label, [0, 0.0])
+        for label, (calls, cpu_s, wall_s, max_s, slow) in json.loads(path.read_text()).items():
+            row = totals.setdefault(label, [0, 0.0, 0.0, 0.0, 0])
             row[0] += calls
             row[1] += cpu_s
+            row[2] += wall_s
+            row[3] = max(row[3], max_s)
+            row[4] += slow
     frames = max(1, totals.get("next_frame", [1])[0])
     return {label: {"calls_per_frame": round(calls / frames, 3),
-                    "cpu_us_per_frame": round(1e6 * cpu_s / frames, 1)}
-            for label, (calls, cpu_s) in sorted(totals.items(), key=lambda kv: -kv[1][1])}
+                    "cpu_us_per_frame": round(1e6 * cpu_s / frames, 1),
+                    "wall_us_per_frame": round(1e6 * wall_s / frames, 1),
+                    "max_ms": round(1e3 * max_s, 2), "slow_calls": slow}
+            for label, (calls, cpu_s, wall_s, max_s, slow)
+            in sorted(totals.items(), key=lambda kv: -kv[1][1])}
 
 
 def main() -> None:

@@ -303,7 +303,9 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
 def _print_table(result: dict) -> None:
     for label, row in result["agent_stages"].items():
         print(f"  stage {label:22s} {row['calls_per_frame']:6.3f} calls "
-              f"{row['cpu_us_per_frame']:8.1f} us CPU per frame", file=sys.stderr)
+              f"{row['cpu_us_per_frame']:8.1f} us CPU {row['wall_us_per_frame']:8.1f} us wall "
+              f"per frame, longest {row['max_ms']:7.2f} ms, {row['slow_calls']} slow",
+              file=sys.stderr)
     print(f"{result['robots']} robots, {result['duration_s']:.0f} s, loop closure "
           f"{result['loop_closure']}, agents {' '.join(result['agent_args']) or 'as default'}"
           f", center save period {result['center_save_period_s']}"
