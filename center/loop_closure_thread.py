@@ -50,7 +50,6 @@ from mrmap.mapping.scan_points import scan_endpoints, within_usable_range
 from mrmap.protocol import keys, se2
 from mrmap.protocol.codec import encode
 from mrmap.protocol.messages import Correction, Registration
-from mrmap.protocol.scheduling import lower_thread_priority
 from mrmap.protocol.tum import write_tum
 
 from .corrections import CORRECTIONS_NAME, FrameBook
@@ -70,10 +69,6 @@ RENDER_MIN_PERIOD_S = 1.0
 CLOSE_TIMEOUT_S = 25.0
 RENDER_DUTY = 2.0
 SUMMARY_NAME = "loop_closure.json"
-# the loop thread's nice value above the center's: its searches and re-renders are
-# background work, and on a saturated machine they must yield to the agents' real-time
-# loops and to the writer (bench.fleet_cpu: the 12-robot fleet's drops fell at its renders)
-LOOP_THREAD_NICE = 5
 
 
 @dataclass(frozen=True)
@@ -181,7 +176,6 @@ class CenterLoopCloser:
     def run(self, stop: threading.Event, rebuild_from=None) -> None:
         """Take registrations until `stop` is set and none is waiting, then optimize once
         more; rebuild_from: registrations to rebuild the graph from first."""
-        lower_thread_priority(LOOP_THREAD_NICE)
         if rebuild_from:
             self.rebuild(rebuild_from)
         while not self._abandon:

@@ -1,9 +1,7 @@
-"""bench.fleet_cpu's accounting (threads by kind, a real child sampled from /proc) and the
-background thread's priority (protocol.scheduling, read back from the kernel)."""
+"""bench.fleet_cpu's accounting: threads by kind, a real child sampled from /proc, roles."""
 
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -59,24 +57,3 @@ def test_roles_average_agents_and_keep_the_rest():
     assert roles["agents"]["cpu_percent"] == 10.0
     assert roles["agents"]["kinds"]["main"]["wait_ms_per_run"] == pytest.approx(0.2)
     assert roles["center"]["cpu_percent_each"] == 20.0
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux thread priorities")
-def test_a_background_thread_lowers_its_own_priority_only():
-    import os
-
-    from mrmap.protocol.scheduling import lower_thread_priority
-
-    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-    got = {}
-
-    def background():
-        got["done"] = lower_thread_priority(3)
-        got["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-
-    t = threading.Thread(target=background)
-    t.start()
-    t.join(10)
-    assert got["done"] is True
-    assert got["nice"] == min(19, base + 3)
-    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base
