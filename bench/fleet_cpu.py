@@ -16,7 +16,8 @@ agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage col
                                [--agent-args '--usable-range 20'] [--stages]
                                [--center-save-period S]
 
-Prints a table on stderr and one JSON line last. Measures only; asserts nothing.
+Prints a table on stderr and one JSON line last (`meets_target`: no scan dropped, the 12-robot
+target of issues 12, 14 and 19). Measures only; asserts nothing.
 """
 
 from __future__ import annotations
@@ -290,9 +291,11 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
     window = threads.window(max(starts) + 1.0, min(starts) + duration_s + SAMPLE_PERIOD_S)
     agents = agent_figures(out / "agents", duration_s)
     dropped = [a["dropped_per_100s"] for a in agents.values()]
+    mean_dropped = round(sum(dropped) / max(1, len(dropped)), 1)
     return {"robots": robots, "duration_s": duration_s, "loop_closure": loop_closure,
+            "meets_target": mean_dropped == 0.0,  # the fleet's target: no scan dropped
             "agent_args": list(agent_args), "center_save_period_s": save_period_s,
-            "dropped_per_robot_per_100s": round(sum(dropped) / max(1, len(dropped)), 1),
+            "dropped_per_robot_per_100s": mean_dropped,
             "dropped_max_robot_per_100s": max(dropped, default=0.0),
             "window_s": window["wall_s"], "roles": by_role(window["threads"]),
             "threads": window["threads"], "agents": agents, **machine.figures(),
@@ -311,7 +314,8 @@ def _print_table(result: dict) -> None:
           f", center save period {result['center_save_period_s']}"
           f": dropped per robot per 100 s "
           f"{result['dropped_per_robot_per_100s']} (worst {result['dropped_max_robot_per_100s']})"
-          f"; steal {result['machine_steal_percent']} %, idle {result['machine_idle_percent']} %",
+          f"; steal {result['machine_steal_percent']} %, idle {result['machine_idle_percent']} %"
+          f"; target (none dropped) {'met' if result['meets_target'] else 'missed'}",
           file=sys.stderr)
     for role, r in result["roles"].items():
         print(f"  {role:8s} cpu {r['cpu_percent_each']:6.2f} % each ({r['cpu_percent']:6.2f} "
