@@ -57,3 +57,38 @@ def test_roles_average_agents_and_keep_the_rest():
     assert roles["agents"]["cpu_percent"] == 10.0
     assert roles["agents"]["kinds"]["main"]["wait_ms_per_run"] == pytest.approx(0.2)
     assert roles["center"]["cpu_percent_each"] == 20.0
+
+
+def test_a_wrapped_stage_counts_its_calls_cpu_wall_and_slow_calls():
+    from bench.agent_stages import SLOW_CALL_S, _wrap
+
+    class Stage:
+        def work(self, wait_s):
+            time.sleep(wait_s)
+            return wait_s
+
+    totals: dict = {}
+    _wrap(Stage, "work", "stage.work", totals)
+    assert Stage().work(0.0) == 0.0
+    Stage().work(2 * SLOW_CALL_S)
+    calls, cpu_s, wall_s, longest_s, slow = totals["stage.work"]
+    assert calls == 2 and slow == 1
+    assert longest_s >= 2 * SLOW_CALL_S and wall_s >= longest_s
+    assert 0.0 <= cpu_s < wall_s  # sleeping is wall time, not CPU
+
+
+def test_stage_files_sum_per_frame_handed_over(tmp_path):
+    import json
+
+    from bench.agent_stages import per_frame
+
+    (tmp_path / "stages_r0.json").write_text(json.dumps(
+        {"next_frame": [100, 0.05, 2.5, 0.03, 0], "tracker.step": [100, 0.02, 0.03, 0.004, 0]}))
+    (tmp_path / "stages_r1.json").write_text(json.dumps(
+        {"next_frame": [300, 0.15, 7.5, 0.02, 1], "tracker.step": [300, 0.06, 0.07, 0.02, 2]}))
+    rows = per_frame(sorted(tmp_path.glob("stages_*.json")))
+    assert rows["next_frame"]["calls_per_frame"] == 1.0
+    assert rows["next_frame"]["cpu_us_per_frame"] == 500.0  # 0.2 s over 400 frames
+    assert rows["tracker.step"]["cpu_us_per_frame"] == 200.0
+    assert rows["tracker.step"]["max_ms"] == 20.0 and rows["tracker.step"]["slow_calls"] == 2
+    assert list(rows) == ["next_frame", "tracker.step"]  # most CPU first
