@@ -117,7 +117,11 @@ def per_frame(paths: list[Path]) -> dict:
             in sorted(totals.items(), key=lambda kv: -kv[1][1])}
 
 
-def main() -> None:
+def main() -> int:
+    if OUT_ENV not in os.environ or sys.argv[1:2] in (["-h"], ["--help"]):
+        print(__doc__.strip())
+        print(f"\n(needs {OUT_ENV}: the folder for the stage files)")
+        return 0 if sys.argv[1:2] in (["-h"], ["--help"]) else 2
     out = Path(os.environ[OUT_ENV])
     totals: dict = {}
     instrument(totals)
@@ -129,7 +133,8 @@ def main() -> None:
     atexit.register(dump)
     sys.argv = ["mrmap", *sys.argv[1:]]
     runpy.run_module("mrmap.deploy.cli", run_name="__main__")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

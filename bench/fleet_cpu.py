@@ -34,8 +34,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bench import agent_stages
-from bench.scaling import (
+if not __package__:  # run as `python bench/fleet_cpu.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench import agent_stages  # noqa: E402
+from bench.scaling import (  # noqa: E402
     SCAN_PERIOD_S,
     MachineTime,
     _child_name,
