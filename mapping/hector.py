@@ -40,6 +40,8 @@ from .matching import MatchResult, matcher_inputs
 from .scan_points import endpoints_kernel, hit_limit
 
 _DEFAULTS = HectorConfig()
+SCRATCH_ROWS = 12  # float64 scratch per beam: endpoints 2, level points 2, fractions 2,
+# cells 2 (as int64), corners 4 (see _work_views)
 _SETTLED_CELLS = 0.1  # a finest-level last step below this many cells ...
 _SETTLED_ANGLE = 0.005  # [rad] ... and this angle counts as converged
 
@@ -71,6 +73,7 @@ class HectorMatcher:
         # (angle_min, angle_increment, range_min, range_max) of the last scan
         self._scan_layout: tuple = (math.nan,) * 4
         self._scan_numbers: tuple = ()  # ... resolved for the kernel
+        self._scratch = np.empty(0)  # the kernel's per-scan scratch (scratch_for)
         # per level (finest first), summed over every match: [0] cycle-counter ticks spent
         # (mapping.cycles), [1] Gauss-Newton steps; what a stage profile reads
         self.level_stats = np.zeros((2, 0), dtype=np.int64)
@@ -100,8 +103,15 @@ class HectorMatcher:
             stats = self.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
         x, y, t, score, converged, iterations, cov = _match_levels(
             ranges, self._scan_numbers, self._numbers, indices, pools, origins, tile_size,
-            cell_size, gx, gy, gt, anchor, weights, stats)
+            cell_size, gx, gy, gt, anchor, weights, stats, self.scratch_for(ranges.shape[0]))
         return MatchResult((x, y, t), cov, score, converged, iterations)
+
+    def scratch_for(self, n_beams: int) -> np.ndarray:
+        """The kernel's scratch for a scan of n_beams beams (SCRATCH_ROWS float64 per beam),
+        kept between calls: allocating its eight arrays per scan was ~1 us of every match."""
+        if self._scratch.shape[0] < SCRATCH_ROWS * n_beams:
+            self._scratch = np.empty(SCRATCH_ROWS * n_beams, dtype=np.float64)
+        return self._scratch
 
 
 class _LevelArrays:
@@ -156,10 +166,11 @@ def _numbers(params: HectorConfig):
 
 @njit(cache=True)
 def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_size, resolution,
-                  gx, gy, gt, prior, prior_weights, level_stats):
+                  gx, gy, gt, prior, prior_weights, level_stats, scratch):
     """The whole coarse-to-fine match (see match_hector); adds each level's cycle-counter
-    ticks and steps to level_stats[0, lv], level_stats[1, lv]."""
-    points, n, work = _scan_work(ranges, scan_numbers)
+    ticks and steps to level_stats[0, lv], level_stats[1, lv]. scratch: SCRATCH_ROWS float64
+    per beam or more (HectorMatcher.scratch_for)."""
+    points, n, work = _scan_work(ranges, scan_numbers, scratch)
     cov = np.full((3, 3), np.inf)
     x, y, t, score, converged, steps = _match_points(
         points, n, work, numbers, indices, pools, origins, tile_size, resolution, gx, gy, gt,
@@ -168,13 +179,15 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
 
 
 @njit(cache=True)
-def _scan_work(ranges, scan_numbers):
-    """(endpoints [n, 2] [m] robot frame, n, the Gauss-Newton scratch for n points): what
-    every match of one scan shares."""
+def _scan_work(ranges, scan_numbers, scratch):
+    """(endpoints [n, 2] [m] robot frame, n, the Gauss-Newton scratch for n points), all
+    views into scratch (SCRATCH_ROWS float64 per beam or more): what every match of one
+    scan shares."""
     angle_min, angle_increment, range_min, range_limit = scan_numbers
-    points = np.empty((ranges.shape[0], 2), dtype=np.float64)
+    beams = ranges.shape[0]
+    points = scratch[:2 * beams].reshape((beams, 2))
     n = endpoints_kernel(ranges, angle_min, angle_increment, range_min, range_limit, points)
-    return points, n, _work_arrays(n)
+    return points, n, _work_views(scratch, beams)
 
 
 @njit(cache=True)
@@ -280,14 +293,16 @@ def _log2_or_minus1(value):
 
 
 @njit(cache=True)
-def _work_arrays(n):
-    """Per-call scratch, structure of arrays: the three passes below each run a simple loop
-    over it (the transform and accumulate loops vectorize; one loop doing everything does
-    not, and runs ~2x slower)."""
+def _work_views(scratch, beams):
+    """Per-scan scratch, structure of arrays, as views into scratch past the endpoints: the
+    three passes below each run a simple loop over it (the transform and accumulate loops
+    vectorize; one loop doing everything does not, and runs ~2x slower)."""
     # px, py: level-map endpoint coords (robot frame); a, b: bilinear fractions;
-    # i, j: lower-left cell; corners: v00, v10, v01, v11
-    return (np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-            np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty((4, n)))
+    # i, j: lower-left cell (int64 views); corners: v00, v10, v01, v11
+    b = beams
+    return (scratch[2 * b:3 * b], scratch[3 * b:4 * b], scratch[4 * b:5 * b],
+            scratch[5 * b:6 * b], scratch[6 * b:7 * b].view(np.int64),
+            scratch[7 * b:8 * b].view(np.int64), scratch[8 * b:12 * b].reshape((4, b)))
 
 
 @njit(cache=True)
@@ -321,10 +336,15 @@ def _transform(work, m, u, v, t):
 @njit(cache=True)
 def _gather_corners(work, m, index, tx0, ty0, pool, tile_size, shift):
     """The four cell probabilities around each point (0.5 where no tile exists). Written out
-    without helper calls: passing arrays to a helper per point costs refcount traffic."""
+    without helper calls (passing arrays to a helper per point costs refcount traffic), on
+    flat views with unsigned offsets: a signed index costs a negative-wraparound test per
+    read, five reads a point."""
     ci, cj, corners = work[4], work[5], work[6]
     nr = index.shape[0]
     nc = index.shape[1]
+    flat_index = index.reshape(index.size)
+    flat_pool = pool.reshape(pool.size)
+    area = tile_size * tile_size
     last = tile_size - 1
     for k in range(m):
         i0 = ci[k]
@@ -342,12 +362,14 @@ def _gather_corners(work, m, index, tx0, ty0, pool, tile_size, shift):
         if li < last and lj < last:  # common case: all four cells in one tile
             s = -1
             if r >= 0 and c >= 0 and r < nr and c < nc:
-                s = index[r, c]
+                s = flat_index[np.uint64(r * nc + c)]
             if s >= 0:
-                corners[0, k] = pool[s, lj, li]
-                corners[1, k] = pool[s, lj, li + 1]
-                corners[2, k] = pool[s, lj + 1, li]
-                corners[3, k] = pool[s, lj + 1, li + 1]
+                base = np.uint64(s * area + lj * tile_size + li)
+                row = np.uint64(tile_size)
+                corners[0, k] = flat_pool[base]
+                corners[1, k] = flat_pool[base + np.uint64(1)]
+                corners[2, k] = flat_pool[base + row]
+                corners[3, k] = flat_pool[base + row + np.uint64(1)]
             else:
                 corners[0, k] = corners[1, k] = corners[2, k] = corners[3, k] = 0.5
             continue

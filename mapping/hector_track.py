@@ -13,7 +13,6 @@ registered pose) stays in the tracker: the kernel reads it and returns the new v
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -25,7 +24,7 @@ from .config import HectorConfig
 from .gating import RegistrationGate
 from .grid import TileStore
 from .hector import HectorMatcher, _match_points, _scan_numbers, _scan_work
-from .matching import MatchResult, matcher_inputs
+from .matching import MatchResult
 
 # out[] slots of the kernel
 _OK, _X, _Y, _T, _SCORE, _CONVERGED, _ITERATIONS, _REGISTER, _RESCUED, _SLIDE_REFUSED = \
@@ -33,76 +32,102 @@ _OK, _X, _Y, _T, _SCORE, _CONVERGED, _ITERATIONS, _REGISTER, _RESCUED, _SLIDE_RE
 _N_OUT = 10
 
 
-class FusedStep(NamedTuple):
-    """pose (x [m], y [m], theta [rad]); register: the gate passed it; match: the result;
-    rescued / slide_refused: this scan's match came from a rescue retry / the slide check's
-    local refinement."""
-
-    pose: tuple[float, float, float]
-    register: bool
-    match: MatchResult
-    rescued: bool
-    slide_refused: bool
-
-
 class HectorTrackKernel:
-    """The fused step for one tracker: its HectorMatcher's resolved numbers and level arrays,
-    plus the slide / rescue / gate thresholds as plain numbers (resolved once)."""
+    """The fused step for one tracker: its HectorMatcher's level arrays and scratch, and the
+    whole config (matcher numbers, odometry prior, slide / rescue thresholds, the gate's,
+    the scan's beam layout) as one float64 array built once (the `config[]` slots below):
+    one argument instead of six tuples, whose dispatch was ~0.1 us an element every scan."""
 
     def __init__(self, matcher: HectorMatcher, params: HectorConfig):
         self._matcher = matcher
-        self._checks = (float(params.slide_check_distance), float(params.rescue_below_score),
-                        float(params.rescue_margin), float(params.rescue_max_shift),
-                        float(params.odometry_prior_stale_move))
-        self._rescue_angles = np.asarray(params.rescue_angles, dtype=np.float64).reshape(-1)
+        checks = (float(params.slide_check_distance), float(params.rescue_below_score),
+                  float(params.rescue_margin), float(params.rescue_max_shift),
+                  float(params.odometry_prior_stale_move))
+        angles = np.asarray(params.rescue_angles, dtype=np.float64).reshape(-1)
+        self._config = np.concatenate([
+            np.full(_SCAN_SLOTS, np.nan), np.asarray(matcher._numbers, dtype=np.float64),
+            np.asarray(matcher._prior_weights, dtype=np.float64), np.asarray(checks),
+            np.full(_GATE_SLOTS, np.nan), angles])
         self._out = np.zeros(_N_OUT, dtype=np.float64)
-        self._scan_layout: tuple = (math.nan,) * 4  # the last scan's beam layout ...
-        self._scan_numbers: tuple = ()  # ... resolved for the kernel
+        self._scan_layout: tuple = (math.nan,) * 4  # the beam layout config[:4] is for
+        self._gate: tuple = (math.nan, math.nan)  # the gate thresholds config holds
 
     def step(self, store: TileStore, scan: Scan, pose, previous, odom_prev, odom_now,
-             gate: RegistrationGate) -> FusedStep | None:
-        """One scan from `pose` (the last optimized pose), `previous` (the one before it),
-        the odometry poses at the last and this scan (None: no increment measured) and the
-        tracker's gate (read, not changed). None when the prediction is not finite: the
-        staged path then raises the error it raises."""
+             gate: RegistrationGate) -> tuple | None:
+        """One scan from `pose` (the last optimized pose, finite), `previous` (the one before
+        it), the odometry poses at the last and this scan (None: no increment measured) and
+        the tracker's gate (read, not changed). (pose, register, match, rescued,
+        slide_refused), or None when the prediction is not finite: the staged path then
+        raises the error it raises."""
         m = self._matcher
-        _gx, _gy, _gt, ranges = matcher_inputs(scan, pose, "match_hector")
-        indices, pools, origins, tile_size, cell_size = m._levels.of(store)
+        ranges = scan.ranges
+        if ranges.dtype is not _FLOAT32 or not ranges.flags.c_contiguous:
+            ranges = np.ascontiguousarray(ranges, dtype=np.float32)
+        indices, pools, origins, _tile_size, cell_size = m._levels.of(store)
+        config = self._config
         layout = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
         if layout != self._scan_layout:
-            self._scan_layout, self._scan_numbers = layout, _scan_numbers(scan)
+            self._scan_layout = layout
+            config[:_SCAN_SLOTS] = _scan_numbers(scan)
+        thresholds = (gate.min_distance, gate.min_angle)
+        if thresholds != self._gate:
+            self._gate = thresholds
+            config[_GATE:_GATE + _GATE_SLOTS] = thresholds
         stats = m.level_stats
         if stats.shape[1] < len(indices):
             stats = m.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
         has_odom = odom_prev is not None and odom_now is not None
         if not has_odom:
-            odom_prev = odom_now = (0.0, 0.0, 0.0)
+            odom_prev = odom_now = _ZERO
         last = gate.last_registered
         has_last = last is not None
         if not has_last:
-            last = (0.0, 0.0, 0.0)
+            last = _ZERO
         cov = np.empty((3, 3))  # the kernel fills it; a fresh one per step (callers keep it)
         out = self._out
-        _track_step(ranges, self._scan_numbers, m._numbers, indices, pools, origins, tile_size,
-                    cell_size, pose, previous, odom_prev, odom_now, has_odom,
-                    m._prior_weights, self._checks, self._rescue_angles, has_last, last,
-                    (gate.min_distance, gate.min_angle), stats, out, cov)
+        _track_step(ranges, config, indices, pools, origins, cell_size, pose, previous,
+                    odom_prev, odom_now, has_odom, has_last, last, stats, out, cov,
+                    m.scratch_for(ranges.shape[0]))
         (ok, x, y, t, score, converged, iterations, register, rescued,
          refused) = out.tolist()
         if not ok:
             return None
-        match = MatchResult((x, y, t), cov, score, converged != 0.0, int(iterations))
-        return FusedStep((x, y, t), register != 0.0, match, rescued != 0.0, refused != 0.0)
+        pose = (x, y, t)
+        return (pose, register != 0.0,
+                MatchResult(pose, cov, score, converged != 0.0, int(iterations)),
+                rescued != 0.0, refused != 0.0)
+
+
+_FLOAT32 = np.dtype(np.float32)
+_ZERO = (0.0, 0.0, 0.0)
+# config[] slots: the scan's numbers (hector._scan_numbers), the matcher's (hector._numbers),
+# the prior weights (hector._prior_weights), the checks, the gate, then the rescue angles
+_SCAN_SLOTS, _NUMBER_SLOTS, _WEIGHT_SLOTS, _CHECK_SLOTS, _GATE_SLOTS = 4, 8, 4, 5, 2
+_NUMBERS = _SCAN_SLOTS
+_WEIGHTS = _NUMBERS + _NUMBER_SLOTS
+_CHECKS = _WEIGHTS + _WEIGHT_SLOTS
+_GATE = _CHECKS + _CHECK_SLOTS
+_ANGLES = _GATE + _GATE_SLOTS
 
 
 @njit(cache=True)
-def _track_step(ranges, scan_numbers, numbers, indices, pools, origins, tile_size, cell_size,
-                pose, previous, odom_prev, odom_now, has_odom, prior_weights, checks,
-                rescue_angles, has_last, last, gate, level_stats, out, cov_out):
+def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previous, odom_prev,
+                odom_now, has_odom, has_last, last, level_stats, out, cov_out, scratch):
     """See HectorTrackKernel.step: writes out[_OK.._SLIDE_REFUSED] and the match's
-    covariance [m^2, m*rad, rad^2] into cov_out. Poses (x [m], y [m], theta [rad])."""
-    slide_limit, rescue_below, rescue_margin, rescue_max_shift, stale_move = checks
-    min_distance, min_angle = gate
+    covariance [m^2, m*rad, rad^2] into cov_out. Poses (x [m], y [m], theta [rad]); config:
+    the `config[]` slots; scratch: hector.SCRATCH_ROWS float64 per beam or more."""
+    scan_numbers = (config[0], config[1], config[2], config[3])
+    c = config[_NUMBERS:]
+    numbers = (np.int64(c[0]), np.int64(c[1]), c[2], c[3], c[4], c[5], c[6] != 0.0,
+               np.int64(c[7]))
+    prior_weights = (config[_WEIGHTS], config[_WEIGHTS + 1], config[_WEIGHTS + 2],
+                     config[_WEIGHTS + 3])
+    slide_limit, rescue_below, rescue_margin, rescue_max_shift, stale_move = (
+        config[_CHECKS], config[_CHECKS + 1], config[_CHECKS + 2], config[_CHECKS + 3],
+        config[_CHECKS + 4])
+    min_distance, min_angle = config[_GATE], config[_GATE + 1]
+    rescue_angles = config[_ANGLES:]
+    tile_size = pools[0].shape[1]
     out[:] = 0.0
     px, py, pt = pose
     # PositionUpdate (Eq. 4): the odometry increment u_t (-) u_{t-1}, robot frame
@@ -123,7 +148,7 @@ def _track_step(ranges, scan_numbers, numbers, indices, pools, origins, tile_siz
     no_weights = (0.0, 0.0, 0.0, 0.0)
     weights = prior_weights if use_prior else no_weights
     anchor = (gx, gy, gt)
-    points, n, work = _scan_work(ranges, scan_numbers)  # shared by every match below
+    points, n, work = _scan_work(ranges, scan_numbers, scratch)  # shared by every match below
     cov_out[:, :] = np.inf
     x, y, t, score, converged, steps = _match_points(
         points, n, work, numbers, indices, pools, origins, tile_size, cell_size, gx, gy, gt,

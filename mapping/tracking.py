@@ -123,14 +123,17 @@ class RobotTracker:
                                  self.gate)
         if fused is None:
             return None
-        self.rescued += fused.rescued
-        self.slides_refused += fused.slide_refused
+        pose, register, match, rescued, slide_refused = fused
+        if rescued:
+            self.rescued += 1
+        if slide_refused:
+            self.slides_refused += 1
         self._previous = self.pose
-        self.pose = fused.pose
+        self.pose = pose
         self._odom = odom
-        if fused.register:
-            self.gate.last_registered = fused.pose
-        return TrackStep(fused.pose, fused.register, fused.match)
+        if register:
+            self.gate.last_registered = pose
+        return TrackStep(pose, register, match)
 
     def position_update(self, increment) -> tuple[float, float, float]:
         """PositionUpdate (Eq. 4): the last pose moved by the robot-frame increment."""
