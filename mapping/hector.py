@@ -40,8 +40,8 @@ from .matching import MatchResult, matcher_inputs
 from .scan_points import endpoints_kernel, hit_limit
 
 _DEFAULTS = HectorConfig()
-SCRATCH_ROWS = 12  # float64 scratch per beam: endpoints 2, level points 2, fractions 2,
-# cells 2 (as int64), corners 4 (see _work_views)
+SCRATCH_ROWS = 10  # float64 scratch per beam: endpoints 2, level points 2, fractions and
+# float32 points 2 (as 4 float32), cells 2 (as int64), corners 2 (as 4 float32): _work_views
 _SETTLED_CELLS = 0.1  # a finest-level last step below this many cells ...
 _SETTLED_ANGLE = 0.005  # [rad] ... and this angle counts as converged
 
@@ -297,21 +297,29 @@ def _work_views(scratch, beams):
     """Per-scan scratch, structure of arrays, as views into scratch past the endpoints: the
     three passes below each run a simple loop over it (the transform and accumulate loops
     vectorize; one loop doing everything does not, and runs ~2x slower)."""
-    # px, py: level-map endpoint coords (robot frame); a, b: bilinear fractions;
-    # i, j: lower-left cell (int64 views); corners: v00, v10, v01, v11
+    # px, py: level-map endpoint coords (robot frame); a, b: bilinear fractions (float32);
+    # i, j: lower-left cell (int64); corners: v00, v10, v01, v11 (float32, as the pool);
+    # px32, py32: px, py for the float32 accumulation
     b = beams
-    return (scratch[2 * b:3 * b], scratch[3 * b:4 * b], scratch[4 * b:5 * b],
-            scratch[5 * b:6 * b], scratch[6 * b:7 * b].view(np.int64),
-            scratch[7 * b:8 * b].view(np.int64), scratch[8 * b:12 * b].reshape((4, b)))
+    fractions = scratch[4 * b:5 * b].view(np.float32)
+    points32 = scratch[5 * b:6 * b].view(np.float32)
+    return (scratch[2 * b:3 * b], scratch[3 * b:4 * b], fractions[:b], fractions[b:],
+            scratch[6 * b:7 * b].view(np.int64), scratch[7 * b:8 * b].view(np.int64),
+            scratch[8 * b:10 * b].view(np.float32).reshape((4, b)), points32[:b],
+            points32[b:])
 
 
 @njit(cache=True)
 def _level_points(points, n, stride, inv_cell, work):
-    px, py = work[0], work[1]
+    px, py, px32, py32 = work[0], work[1], work[7], work[8]
     m = 0
     for k in range(0, n, stride):
-        px[m] = points[k, 0] * inv_cell
-        py[m] = points[k, 1] * inv_cell
+        x = points[k, 0] * inv_cell
+        y = points[k, 1] * inv_cell
+        px[m] = x
+        py[m] = y
+        px32[m] = x
+        py32[m] = y
         m += 1
     return m
 
@@ -396,14 +404,18 @@ def _gather_corners(work, m, index, tx0, ty0, pool, tile_size, shift):
 def _accumulate(work, m, t, hess, grad):
     """H = sum A^T A and g = sum A^T (1 - M) with A = grad M dS/dx (Eq. 9, 10), bilinear M
     between cell centres; return (sum of M, sum of (1 - M)^2). Points in missing tiles have
-    M = 0.5 and no gradient, so they add nothing to H or g."""
-    px, py, fa, fb, corners = work[0], work[1], work[2], work[3], work[6]
-    ct = math.cos(t)
-    st = math.sin(t)
-    h00 = h01 = h02 = h11 = h12 = h22 = 0.0
-    g0 = g1 = g2 = 0.0
-    m_sum = 0.0
-    rss = 0.0
+    M = 0.5 and no gradient, so they add nothing to H or g. In float32 (the map's own
+    precision; the sums of a few thousand terms keep ~5 digits, the solve is float64):
+    twice the SIMD width of float64."""
+    fa, fb, corners, px, py = work[2], work[3], work[6], work[7], work[8]
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    ct = np.float32(math.cos(t))
+    st = np.float32(math.sin(t))
+    h00 = h01 = h02 = h11 = h12 = h22 = zero
+    g0 = g1 = g2 = zero
+    m_sum = zero
+    rss = zero
     for k in range(m):
         a = fa[k]
         b = fb[k]
@@ -411,11 +423,11 @@ def _accumulate(work, m, t, hess, grad):
         v10 = corners[1, k]
         v01 = corners[2, k]
         v11 = corners[3, k]
-        val = (v00 * (1.0 - a) + v10 * a) * (1.0 - b) + (v01 * (1.0 - a) + v11 * a) * b
-        dmu = (v10 - v00) * (1.0 - b) + (v11 - v01) * b
-        dmv = (v01 - v00) * (1.0 - a) + (v11 - v10) * a
+        val = (v00 * (one - a) + v10 * a) * (one - b) + (v01 * (one - a) + v11 * a) * b
+        dmu = (v10 - v00) * (one - b) + (v11 - v01) * b
+        dmv = (v01 - v00) * (one - a) + (v11 - v10) * a
         drot = (-st * px[k] - ct * py[k]) * dmu + (ct * px[k] - st * py[k]) * dmv
-        r = 1.0 - val
+        r = one - val
         m_sum += val
         rss += r * r
         g0 += dmu * r
@@ -436,7 +448,7 @@ def _accumulate(work, m, t, hess, grad):
     grad[0] = g0
     grad[1] = g1
     grad[2] = g2
-    return m_sum, rss
+    return np.float64(m_sum), np.float64(rss)
 
 
 @njit(cache=True, inline="always")
