@@ -180,6 +180,8 @@ def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previo
                 cx, cy, ct = cvx, cvy, cvt
             else:
                 cx, cy, ct = px, py, pt
+            if cx == gx and cy == gy and ct == gt:
+                continue  # the first match again (a zero increment): it cannot beat itself
             retry_anchor = anchor if use_prior else (cx, cy, ct)
             cov_try[:, :] = np.inf
             rx, ry, rt, rs, rc, rsteps = _match_points(

@@ -191,7 +191,10 @@ class RobotTracker:
         velocity = between(self._previous, self.pose)  # the last estimated increment
         candidates += [compose(self.pose, velocity), self.pose]
         best = match
+        guess = tuple(guess)
         for candidate in candidates:
+            if tuple(candidate) == guess:
+                continue  # the first match again (a zero increment): it cannot beat itself
             retry = self._hector.match(store, scan, candidate, prior)
             # a retry that slid far from where it started ran along a corridor: not a rescue
             slid = math.hypot(retry.pose[0] - candidate[0], retry.pose[1] - candidate[1])

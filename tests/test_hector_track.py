@@ -146,3 +146,34 @@ def test_the_fused_path_runs_without_the_python_matcher(monkeypatch):
     for t in truth:
         fused.step(store, raycast(t), t)
     assert calls == []
+
+
+def test_a_rescue_does_not_retry_from_the_first_guess(monkeypatch):
+    """Without odometry the last pose is the guess: the rescue skips that retry (it would
+    repeat the first match exactly), on both paths, with the same poses; every other
+    candidate is still tried."""
+    from mrmap.mapping.hector import HectorMatcher
+
+    guesses = []
+    real_match = HectorMatcher.match
+
+    def recorded(self, store, scan, guess, prior=None, levels_used=None):
+        guesses.append(tuple(guess))
+        return real_match(self, store, scan, guess, prior, levels_used)
+
+    store = paint_store()
+    truth = _trajectory(6)
+    hector = HectorConfig(rescue_below_score=1.0)  # every match is poor: the rescue always runs
+    kwargs = {"matcher": MatcherKind.HECTOR, "use_odometry": False, "hector": hector}
+    fused, staged, steps = _track_both(store, truth, [None] * len(truth), **kwargs)
+    _same(steps, fused, staged)
+    monkeypatch.setattr(HectorMatcher, "match", recorded)
+    tracker = StagedTracker(truth[0], **kwargs)
+    tracker.step(store, raycast(truth[0]))
+    guesses.clear()
+    tracker.step(store, raycast(truth[1]))
+    first, retries = guesses[0], guesses[1:]
+    assert first == truth[0]  # no odometry: the guess is the last pose
+    assert first not in retries
+    # the turned guesses and the constant-velocity one (here the guess too: no motion yet)
+    assert len(retries) == len(hector.rescue_angles)
