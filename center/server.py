@@ -20,6 +20,7 @@ from mrmap.protocol import keys
 from mrmap.protocol.errors import KeyExprError, MrmapError, shown
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.session_wait import connect_endpoints, open_waiting
+from mrmap.protocol.startup_marks import mark
 
 from .admission import admission_of
 from .config import CenterConfig
@@ -186,6 +187,7 @@ def run_center(conf_json5: str, config: CenterConfig,
     bridge), started once the center is up and closed first."""
     stop = stop or threading.Event()
     warm_up(config)
+    mark("kernels_loaded")
     geometry = TileGeometry(config.grid.resolution, config.grid.levels, config.grid.tile_size)
     store = TileStore(geometry)
     inbox: queue.Queue = queue.Queue()
@@ -236,6 +238,7 @@ def run_center(conf_json5: str, config: CenterConfig,
     zconf = zenoh.Config.from_json5(conf_json5)
     where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
     with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:  # a client: waits
+        mark("session_open")
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
@@ -276,6 +279,7 @@ def run_center(conf_json5: str, config: CenterConfig,
         roster_sub = session.liveliness().declare_subscriber(
             keys.alive_robots_wildcard_key(fleet), roster.on_token, history=True)
         token = session.liveliness().declare_token(keys.alive_center_key(fleet))
+        mark("center_token")
         log.info("center up: fleet %s, roster %s, out %s", fleet, sorted(config.robot_ids),
                  config.out_dir)
         close_extra = on_session(session) if on_session is not None else None

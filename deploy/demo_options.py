@@ -88,11 +88,18 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
                              "the distributed demo closes loops in the center by default")
     parser.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
                         help="no loop closure (distributed: the center's pose graph off)")
-    from mrmap.deploy.unknown_start import robot_list
-
-    parser.add_argument("--unknown-start", type=robot_list, default=(), metavar="R1,R2",
+    parser.add_argument("--unknown-start", type=_robot_list, default=(), metavar="R1,R2",
                         help="serial: these robots start at an unknown pose and join once the "
                              "global search places them in the shared map")
+
+
+def _robot_list(text: str) -> tuple[str, ...]:
+    """argparse type of --unknown-start (deploy.unknown_start.robot_list), imported only
+    when the option is given: that module imports the mapper, numba with it, and the
+    distributed demo's own process starts its children without numba."""
+    from mrmap.deploy.unknown_start import robot_list
+
+    return robot_list(text)
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:

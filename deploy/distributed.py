@@ -128,6 +128,18 @@ class ChildProcesses:
                 proc.wait(10)
 
 
+# how often a loopback member retries its connect to the center while the center starts
+# (Zenoh's endpoint #config): its default backoff, 1 s doubling to 4 s, saw the center up
+# to 4 s late; a refused loopback connect costs microseconds
+LOOPBACK_CONNECT_RETRY = ("#retry_period_init_ms=50;retry_period_max_ms=200;"
+                          "retry_period_increase_factor=1.5")
+
+
+def center_endpoint(port: int) -> str:
+    """The endpoint a loopback member connects to the center's port through."""
+    return f"tcp/127.0.0.1:{port}{LOOPBACK_CONNECT_RETRY}"
+
+
 def cli_argv(*args: str) -> list[str]:
     return [sys.executable, "-m", "mrmap.deploy.cli", *args]
 
@@ -143,7 +155,7 @@ def agent_argv(opts: DemoOptions, robot_id: str, port: int, out_dir: Path,
                     "--fleet-size", str(opts.robots), "--seed", str(opts.seed),
                     "--duration", str(opts.duration if duration is None else duration),
                     "--matcher", opts.matcher.value, "--out", str(out_dir),
-                    "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0", *extra)
+                    "--connect", center_endpoint(port), "--listen", "tcp/127.0.0.1:0", *extra)
     if not opts.use_odometry:
         argv.append("--no-odom")
     if opts.fast:
@@ -154,7 +166,7 @@ def agent_argv(opts: DemoOptions, robot_id: str, port: int, out_dir: Path,
 def member_conf(port: int) -> str:
     from mrmap.protocol.endpoints import zenoh_config_json
 
-    return zenoh_config_json("peer", connect=[f"tcp/127.0.0.1:{port}"],
+    return zenoh_config_json("peer", connect=[center_endpoint(port)],
                              listen=["tcp/127.0.0.1:0"])
 
 
@@ -257,12 +269,12 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     (`mrmap agent --start-at`); None: each when it is ready. port: the center's loopback
     port (None: a free one; a benchmark passes its own to watch the fleet). router: a plain
     tcp router between them as `--secure` has (bench.latency --secure compares the two)."""
+    # numba-free up to the children's start (they import it themselves meanwhile)
     from mrmap.sim2d.world import load_world
 
-    from . import outputs
+    from .demo_config import mapping_config
     from .fleet import counters_of, run_fleet, trajectories_of, write_center_toml
     from .kernels import kernels_cached, mark_cached, prepare_kernels
-    from .serial import mapping_config, truth_on_lattice
 
     if fleet_bodies is None:
         fleet_bodies = opts.robots <= FLEET_BODIES_MAX_ROBOTS
@@ -304,6 +316,9 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                     secure=opts.secure, router=router,
                     agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS,
                     before_agents=None if cached else compile_agent_kernels)
+    from . import outputs
+    from .serial import truth_on_lattice
+
     store = run.store
     trajectories, truths = trajectories_of(run.summaries)
     from .loop_outputs import loop_closure_outputs

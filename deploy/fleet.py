@@ -103,7 +103,7 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     Logs: <out>/logs/<name>.log."""
     import zenoh
 
-    from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
+    from mrmap.protocol.startup_marks import mark
 
     port = port or free_port()
     children = ChildProcesses(out / "logs")
@@ -118,15 +118,20 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
             # the router holds the port: the center, its client, listens on none of it
             center_cmd = cli_argv("center", "--config", str(center_toml),
                                   "--listen", "tcp/127.0.0.1:0")
+        # the children first, this process's own session after: opening it takes ~0.5 s
+        # while nothing listens on the port yet, and the children need nothing of it
+        children.start("center", [*center_cmd, *center_secure])
+        mark("center_started")
+        if before_agents is not None:
+            before_agents()
+        agent_names = set()
+        if agents_with_center and viewer is None:  # the agents wait for its token
+            agent_names = _start_agents(children, agent_argvs, port, agent_secure)
+            mark("agents_started")
         with zenoh.open(zenoh.Config.from_json5(watch_conf)) as session:
-            watch = FleetWatch(session)
+            mark("session_open")
+            watch = FleetWatch(session)  # history: the center's token even if already up
             poses = PoseCounter(session) if count_poses else None
-            children.start("center", [*center_cmd, *center_secure])
-            if before_agents is not None:
-                before_agents()
-            agent_names = set()
-            if agents_with_center and viewer is None:  # the agents wait for its token
-                agent_names = _start_agents(children, agent_argvs, port, agent_secure)
 
             def center_up() -> bool:  # progress lines while it starts, too
                 if on_poll is not None:
@@ -134,12 +139,14 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
                 return watch.center_alive
 
             wait_for(center_up, CENTER_START_TIMEOUT_S, "the center", children)
+            mark("center_token")
             if viewer is not None:  # --view / --record: one more client of the center
                 from .viewer.child import start_viewer
 
                 start_viewer(children, port, viewer)
             if not agent_names:
                 agent_names = _start_agents(children, agent_argvs, port, agent_secure)
+                mark("agents_started")
             t_agents = time.monotonic()
             deadline = t_agents + budget_s
             while any(children.procs[n].poll() is None for n in agent_names):
@@ -156,6 +163,8 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
                 on_poll(watch, poses, None)  # the last call: elapsed None
             stop_center(children)
     wall_s = time.monotonic() - wall0
+    from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot  # numba: after the run
+
     store = load_snapshot(out / "center" / SNAPSHOT_NAME)
     summaries = load_agent_summaries(out / "agents", list(agent_argvs))
     return FleetRun(store, summaries, final_stats, agents_s, wall_s, out)

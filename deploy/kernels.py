@@ -155,10 +155,11 @@ def _marker(opts: DemoOptions, mapping) -> Path | None:
     index_files = _cache_index_files()
     if folder is None or not index_files:
         return None
-    import numba
+    from importlib.metadata import version  # not `import numba`: the demo starts its
+    # children before its own process imports numba (if it does at all)
 
     h = hashlib.sha256()
-    h.update(repr((numba.__version__, sys.version, sys.prefix,
+    h.update(repr((version("numba"), sys.version, sys.prefix,
                    os.environ.get("NUMBA_CACHE_DIR", ""), opts.matcher.value,
                    bool(opts.use_odometry), repr(mapping.grid), repr(mapping.register)))
              .encode())

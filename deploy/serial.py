@@ -22,6 +22,7 @@ from mrmap.mapping.pipeline import DeadReckoningMapper, GatedPoseMapper, SerialM
 from mrmap.protocol.geometry import TileGeometry
 
 from . import outputs
+from .demo_config import mapping_config as demo_mapping_config
 from .demo_options import DemoOptions
 
 PROGRESS_PERIOD_S = 1.0  # wall seconds between progress lines
@@ -32,12 +33,8 @@ REFERENCE_KEYS = ("avg_grid_distance_m", "avg_grid_distance_cells",
 
 
 def mapping_config(opts: DemoOptions) -> MappingConfig:
-    """The resolved mapping configuration of a demo run: the simulation preset, checked
-    (mapping.config_check); odometry in PositionUpdate is the tracker's own argument."""
-    from mrmap.mapping.config_check import check_config
-    from mrmap.mapping.presets import simulation
-
-    return check_config(simulation(), "demo mapping config")
+    """The resolved mapping configuration of a demo run (deploy.demo_config, numba-free)."""
+    return demo_mapping_config(opts)
 
 
 def sim_config(opts: DemoOptions):

@@ -33,6 +33,7 @@ from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Tile
 from mrmap.protocol.se2 import between, compose
 from mrmap.protocol.session_wait import connect_endpoints, open_waiting
+from mrmap.protocol.startup_marks import mark
 from mrmap.protocol.tum import TumAppender
 
 from .collector_pauses import CollectorPauses
@@ -151,6 +152,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
     boot_id = uuid.uuid4().hex
     result = AgentResult(rid, boot_id)
     source = _make_source(config)
+    mark("source_ready")
     initial_pose = config.initial_pose or source.start_pose
     if initial_pose is None:
         raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
@@ -158,6 +160,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
     # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not sizes)
     first_scan = source.warm_up_scan()
     warm_up(config, first_scan if first_scan is not None else stand_in_scan())
+    mark("kernels_loaded")
     gc.freeze()  # start-up objects out of the collector's way: full collections paused 36-94 ms
     pauses = CollectorPauses()
     g = config.mapping.grid
@@ -165,6 +168,7 @@ def run_agent(conf_json5: str, config: AgentConfig,
     where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
     zconf = zenoh.Config.from_json5(conf_json5)
     with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:
+        mark("session_open")
         acks = AckInbox(rid)
         # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
         # matching thread (MapReplica.apply_pending); those before the query are in its reply
@@ -193,7 +197,11 @@ def run_agent(conf_json5: str, config: AgentConfig,
         try:
             deadline = time.monotonic() + config.center_wait_s
             said_waiting = False
-            while not stop.is_set() and not _center_alive(session, fleet):
+            # the token subscriber (center_back) ends the wait when the token comes; the
+            # query finds a token declared before that subscriber was
+            while not stop.is_set() and not (acks.center_back.is_set() and
+                                             acks.center_present) \
+                    and not _center_alive(session, fleet):
                 if not said_waiting:  # once, with where it looks
                     log.warning("robot %s: waiting for the center (fleet %s, via %s)", rid,
                                 fleet, where)
@@ -203,11 +211,13 @@ def run_agent(conf_json5: str, config: AgentConfig,
                                 config.center_wait_s)
                     acks.center_present = False  # its registrations wait for it (or an ack)
                     break
-                stop.wait(0.2)
+                acks.center_back.wait(0.2)
+            mark("center_token")
             pending_query: list = []
             meta, result.center_tiles_at_start = _query_map(
                 session, fleet, lambda k, p: pending_query.append((k, p)),
                 config.query_timeout_s)
+            mark("map_query")
             geometry = TileGeometry(meta.resolution, meta.levels, meta.tile_size) if meta \
                 else TileGeometry(g.resolution, g.levels, g.tile_size)
             if (geometry.resolution, geometry.levels, geometry.tile_size) != \
@@ -471,6 +481,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
     sender.resend_due()  # an earlier boot's pending registrations go out first
     ready = result.center_tiles_at_start > 0  # the query gave a map to match against
     tracker = None
+    first_ack_marked = False
     while not stop.is_set():
         frame = source.next_frame(0.1)
         sender.service()
@@ -501,6 +512,8 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         if result.scans % config.tuning.view_every_scans == 1:
             replica.look_at(pose, frame.scan)
         result.scans += 1
+        if result.scans == 1:
+            mark("first_scan")
         result.optimized += step.match is not None
         publish(frame, pose)
         if step.register:
@@ -511,6 +524,9 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         publish.to_viewers(frame, pose)
         if config.waits_for_acks:
             sender.wait_below(config.max_unacked, stop)
+        if sender.acked and not first_ack_marked:  # within a frame (25 ms) of its arrival
+            mark("first_ack")
+            first_ack_marked = True
     sender.drain(config.drain_timeout_s, stop)
     if len(sender):
         log.warning("robot %s: %d registrations still unacknowledged at exit",

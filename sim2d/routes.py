@@ -18,7 +18,6 @@ import numpy as np
 from mrmap.protocol import mapserver
 
 from .errors import RouteError
-from .gridtools import astar, clearance, flood_fill, simplify_path
 from .routecache import load_specs, store_specs
 
 PLAN_RESOLUTION = 0.1  # [m]
@@ -55,6 +54,8 @@ def plan_grid(world) -> PlanGrid:
     key = ("plan", PLAN_RESOLUTION)
     if key in world._cache:
         return world._cache[key]
+    from .gridtools import clearance, flood_fill  # the planner's kernels: numba on first use
+
     trinary, origin = world.truth_trinary(PLAN_RESOLUTION)
     clr = clearance(trinary != mapserver.FREE, PLAN_RESOLUTION)
     ok = clr >= MIN_CLEARANCE
@@ -71,6 +72,8 @@ def plan_path(grid: PlanGrid, start_xy, goal_xy) -> np.ndarray:
     """Waypoints [k, 2] [m] of a collision-free path from start to goal (the goal last, the
     start not included); empty if there is none. A start or goal too close to a wall is
     moved to the nearest cell with enough clearance (within 1 m)."""
+    from .gridtools import astar, simplify_path
+
     a = _nearest_ok(grid, grid.to_cell(start_xy))
     b = _nearest_ok(grid, grid.to_cell(goal_xy))
     if a is None or b is None:
@@ -149,6 +152,8 @@ def _sample_start(grid, rng, earlier):
 def _explore(grid, rng, start_rc, covered):
     # covered: what earlier robots cover (updated with this robot's route for later robots);
     # own: what this robot covers. Once the others' leftovers are done, cover the rest again.
+    from .gridtools import astar, simplify_path
+
     here = start_rc
     cells = [np.array([start_rc])]
     own = np.zeros(covered.shape, dtype=bool)
@@ -200,6 +205,8 @@ def _cover(grid, covered, points_xy, dense=True):
 
 
 def _largest_component(ok):
+    from .gridtools import flood_fill
+
     best = np.zeros(ok.shape, dtype=bool)
     left = ok.copy()
     for _ in range(500):

@@ -149,11 +149,13 @@ def agent_config(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from mrmap.deploy.zenoh_config import config_from_args
     from mrmap.protocol.errors import MrmapError
+    from mrmap.protocol.startup_marks import mark_exec_and_imports
     from mrmap.robot_agent.agent import run_agent
 
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
+    mark_exec_and_imports()
     # matching holds the GIL through numba; Zenoh's callbacks (tiles, acks) need it too
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     config = agent_config(args)

@@ -66,10 +66,12 @@ def run(args: argparse.Namespace) -> int:
     from mrmap.center.config import CenterConfig, RobotEntry, load_center_config
     from mrmap.center.server import run_center
     from mrmap.protocol.errors import MrmapError
+    from mrmap.protocol.startup_marks import mark_exec_and_imports
 
     from ._process import setup_logging, stop_on_signals
 
     setup_logging(args.verbose)
+    mark_exec_and_imports()
     records = None
     # The writer thread holds the GIL through its numba kernels; Zenoh's callback thread
     # needs it for every sample. A shorter switch interval than the default 5 ms keeps the

@@ -62,9 +62,11 @@ def run(args) -> int:
 
     from mrmap.deploy.viewer.child import view_request_from_args
     from mrmap.protocol.errors import MrmapError
+    from mrmap.protocol.startup_marks import mark_exec_and_imports
 
+    mark_exec_and_imports()
     opts = options_from_args(args)
-    from mrmap.deploy.serial import mapping_config
+    from mrmap.deploy.demo_config import mapping_config
 
     opts.viewer = view_request_from_args(args, preset="simulation",
                                          mapping_config=mapping_config(opts).to_dict())

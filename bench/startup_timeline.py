@@ -1,0 +1,162 @@
+"""Where a warm `mrmap demo`'s start-up goes: every process's start-up marks on one clock.
+
+    python3 -m bench.startup_timeline [--robots 3] [--runs 1] [--timeout 120] [--baseline DIR]
+
+Each run launches the paced demo (what a user types, `--log-level info` so the demo's own
+marks reach its stderr) with numba's cache and the route memo in their default places (warm:
+run a demo once before), waits until an agent's first registration is acknowledged, stops
+the demo with SIGINT and reads the marks (protocol.startup_marks) of the demo's process
+(stderr) and of each child (<out>/logs/<name>.log). Every mark is given in seconds after the
+launch. Stages: demo exec, imports, session_open, center_started, agents_started,
+center_token; center exec, imports, kernels_loaded, session_open, center_token; agent exec,
+imports, source_ready, kernels_loaded, session_open, center_token (seen), map_query
+(answered), first_scan, first_ack. `first_registration_s` is the earliest agent's
+first_ack (target: WARM_TARGET_S); `first_progress_registration_s` the first progress line
+showing one (lines come once a second, what bench.startup times).
+
+--baseline DIR: another checkout (e.g. `git archive REV | tar -x -C DIR`), run alternately
+with this one; its marks may be missing (older code has none) but its progress-line time is
+there, and `warm_over_baseline` is the ratio of the medians of that figure. Last line: one
+JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+WARM_TARGET_S = 5.0
+# the same pattern as mrmap.protocol.startup_marks.MARK_PATTERN (a baseline may lack it)
+_MARK = re.compile(r"startup (?P<stage>[a-z_]+) t=(?P<t>\d+\.\d+)")
+_REGISTERED = re.compile(r"registered (\d+)")
+
+
+def _marks(lines, t0: float) -> dict[str, float]:
+    out = {}
+    for line in lines:
+        m = _MARK.search(line)
+        if m and m.group("stage") not in out:
+            out[m.group("stage")] = round(float(m.group("t")) - t0, 3)
+    return out
+
+
+def one_run(out: Path, robots: int, timeout_s: float, code: Path = ROOT,
+            import_dir: Path | None = None) -> dict:
+    """One paced demo of checkout `code` (import_dir: a folder whose `mrmap` is it; None:
+    this one) until an agent's first ack (or timeout_s [s]); its timeline."""
+    env = {**os.environ, "PYTHONPATH": str(import_dir if import_dir is not None else code)}
+    argv = [sys.executable, "-m", "mrmap.deploy.cli", "demo", "--log-level", "info",
+            "--robots", str(robots), "--duration", "60", "--out", str(out)]
+    t0 = time.time()
+    proc = subprocess.Popen(argv, cwd=code, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    demo_lines, progress_s, tail = [], None, []
+    try:
+        while time.time() - t0 < timeout_s:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            demo_lines.append(line)
+            tail = (tail + [line.rstrip()[:200]])[-5:]
+            m = _REGISTERED.search(line)
+            if m and int(m.group(1)) > 0 and progress_s is None:
+                progress_s = round(time.time() - t0, 3)
+            acked = [p for p in (out / "logs").glob("agent_*.log")
+                     if "startup first_ack" in p.read_text(errors="replace")]
+            if acked and progress_s is not None:
+                break
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            rest = proc.communicate(timeout=60)[1] or ""
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rest = proc.communicate()[1] or ""
+    demo_lines += rest.splitlines()
+    timeline = {"demo": _marks(demo_lines, t0)}
+    for log in sorted((out / "logs").glob("*.log")):
+        timeline[log.stem] = _marks(log.read_text(errors="replace").splitlines(), t0)
+    acks = [m["first_ack"] for name, m in timeline.items()
+            if name.startswith("agent_") and "first_ack" in m]
+    result = {"first_registration_s": min(acks) if acks else None,
+              "first_progress_registration_s": progress_s, "timeline": timeline}
+    if progress_s is None:
+        result["stderr_tail"] = tail
+    return result
+
+
+def _print_timeline(name: str, run: dict) -> None:
+    print(f"{name}: first ack {run['first_registration_s']} s, progress line "
+          f"{run['first_progress_registration_s']} s", file=sys.stderr)
+    for proc, marks in run["timeline"].items():
+        stages = "  ".join(f"{k} {v:.2f}" for k, v in sorted(marks.items(), key=lambda kv: kv[1]))
+        print(f"  {proc:10s} {stages}", file=sys.stderr)
+
+
+def _median(values):
+    values = [v for v in values if v is not None]
+    return round(statistics.median(values), 3) if values else None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--timeout", type=float, default=120.0, metavar="S")
+    ap.add_argument("--baseline", type=Path, default=None, metavar="DIR",
+                    help="another checkout of mrmap, run alternately with this one")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="mrmap-timeline-") as tmp:
+        work = Path(tmp)
+        variants = {"current": (ROOT, None)}
+        if args.baseline is not None:
+            link_dir = work / "baseline-import"
+            link_dir.mkdir()
+            (link_dir / "mrmap").symlink_to(args.baseline.resolve())
+            variants["baseline"] = (args.baseline.resolve(), link_dir)
+        runs: dict[str, list] = {name: [] for name in variants}
+        loads: dict[str, list] = {name: [] for name in variants}
+        for k in range(max(1, args.runs)):
+            order = list(variants) if k % 2 == 0 else list(variants)[::-1]
+            for name in order:
+                code, import_dir = variants[name]
+                loads[name].append(round(os.getloadavg()[0], 1))
+                run = one_run(work / f"{name}-{k}", args.robots, args.timeout, code,
+                              import_dir)
+                _print_timeline(f"{name} run {k} (load {loads[name][-1]})", run)
+                runs[name].append(run)
+    cur = runs["current"]
+    first = _median(r["first_registration_s"] for r in cur)
+    summary = {"bench": "startup_timeline", "robots": args.robots, "runs": len(cur),
+               "first_registration_s": first,
+               "first_registration_runs_s": [r["first_registration_s"] for r in cur],
+               "first_progress_registration_s": _median(
+                   r["first_progress_registration_s"] for r in cur),
+               "load": loads["current"], "warm_target_s": WARM_TARGET_S,
+               "warm_target_met": first is not None and first <= WARM_TARGET_S,
+               "timelines": [r["timeline"] for r in cur]}
+    if "baseline" in runs:
+        base = _median(r["first_progress_registration_s"] for r in runs["baseline"])
+        mine = summary["first_progress_registration_s"]
+        summary.update({"baseline": str(args.baseline), "baseline_load": loads["baseline"],
+                        "baseline_first_progress_registration_s": base,
+                        "baseline_first_registration_s": _median(
+                            r["first_registration_s"] for r in runs["baseline"]),
+                        "baseline_timelines": [r["timeline"] for r in runs["baseline"]],
+                        "warm_over_baseline": round(mine / base, 3) if mine and base else None})
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
