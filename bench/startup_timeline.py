@@ -10,7 +10,8 @@ the demo with SIGINT and reads the marks (protocol.startup_marks) of the demo's 
 launch. Stages: demo exec, imports, session_open, center_started, agents_started,
 center_token; center exec, imports, kernels_loaded, session_open, center_token; agent exec,
 imports, source_ready, kernels_loaded, session_open, center_token (seen), map_query
-(answered), first_scan, first_ack. `first_registration_s` is the earliest agent's
+(answered), first_scan, first_ack; in parentheses (and `cpu_s`) the process's CPU seconds
+at each mark. `first_registration_s` is the earliest agent's
 first_ack (target: WARM_TARGET_S); `first_progress_registration_s` the first progress line
 showing one (lines come once a second, what bench.startup times).
 
@@ -37,17 +38,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 WARM_TARGET_S = 5.0
 # the same pattern as mrmap.protocol.startup_marks.MARK_PATTERN (a baseline may lack it)
-_MARK = re.compile(r"startup (?P<stage>[a-z_]+) t=(?P<t>\d+\.\d+)")
+_MARK = re.compile(r"startup (?P<stage>[a-z_]+) t=(?P<t>\d+\.\d+)"
+                   r"(?: exec\+\S+ s cpu=(?P<cpu>\d+\.\d+))?")
 _REGISTERED = re.compile(r"registered (\d+)")
 
 
-def _marks(lines, t0: float) -> dict[str, float]:
-    out = {}
+def _marks(lines, t0: float) -> tuple[dict[str, float], dict[str, float]]:
+    """(stage -> seconds after the launch, stage -> the process's CPU seconds by then)."""
+    at, cpu = {}, {}
     for line in lines:
         m = _MARK.search(line)
-        if m and m.group("stage") not in out:
-            out[m.group("stage")] = round(float(m.group("t")) - t0, 3)
-    return out
+        if m and m.group("stage") not in at:
+            at[m.group("stage")] = round(float(m.group("t")) - t0, 3)
+            if m.group("cpu") is not None:
+                cpu[m.group("stage")] = float(m.group("cpu"))
+    return at, cpu
 
 
 def one_run(out: Path, robots: int, timeout_s: float, code: Path = ROOT,
@@ -83,13 +88,16 @@ def one_run(out: Path, robots: int, timeout_s: float, code: Path = ROOT,
             proc.kill()
             rest = proc.communicate()[1] or ""
     demo_lines += rest.splitlines()
-    timeline = {"demo": _marks(demo_lines, t0)}
+    timeline, cpu = {}, {}
+    timeline["demo"], cpu["demo"] = _marks(demo_lines, t0)
     for log in sorted((out / "logs").glob("*.log")):
-        timeline[log.stem] = _marks(log.read_text(errors="replace").splitlines(), t0)
+        timeline[log.stem], cpu[log.stem] = _marks(
+            log.read_text(errors="replace").splitlines(), t0)
     acks = [m["first_ack"] for name, m in timeline.items()
             if name.startswith("agent_") and "first_ack" in m]
     result = {"first_registration_s": min(acks) if acks else None,
-              "first_progress_registration_s": progress_s, "timeline": timeline}
+              "first_progress_registration_s": progress_s, "timeline": timeline,
+              "cpu": cpu}
     if progress_s is None:
         result["stderr_tail"] = tail
     return result
@@ -99,7 +107,9 @@ def _print_timeline(name: str, run: dict) -> None:
     print(f"{name}: first ack {run['first_registration_s']} s, progress line "
           f"{run['first_progress_registration_s']} s", file=sys.stderr)
     for proc, marks in run["timeline"].items():
-        stages = "  ".join(f"{k} {v:.2f}" for k, v in sorted(marks.items(), key=lambda kv: kv[1]))
+        cpu = run["cpu"].get(proc, {})
+        stages = "  ".join(f"{k} {v:.2f}" + (f" ({cpu[k]:.2f})" if k in cpu else "")
+                           for k, v in sorted(marks.items(), key=lambda kv: kv[1]))
         print(f"  {proc:10s} {stages}", file=sys.stderr)
 
 
@@ -144,7 +154,8 @@ def main(argv=None) -> int:
                    r["first_progress_registration_s"] for r in cur),
                "load": loads["current"], "warm_target_s": WARM_TARGET_S,
                "warm_target_met": first is not None and first <= WARM_TARGET_S,
-               "timelines": [r["timeline"] for r in cur]}
+               "timelines": [r["timeline"] for r in cur],
+               "cpu_s": [r["cpu"] for r in cur]}
     if "baseline" in runs:
         base = _median(r["first_progress_registration_s"] for r in runs["baseline"])
         mine = summary["first_progress_registration_s"]

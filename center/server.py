@@ -19,7 +19,7 @@ from mrmap.mapping.warm_up import stand_in_scan, warm_kernels, warm_loop_closure
 from mrmap.protocol import keys
 from mrmap.protocol.errors import KeyExprError, MrmapError, shown
 from mrmap.protocol.geometry import TileGeometry
-from mrmap.protocol.session_wait import connect_endpoints, open_waiting
+from mrmap.protocol.session_wait import BackgroundOpen, connect_endpoints, open_waiting
 from mrmap.protocol.startup_marks import mark
 
 from .admission import admission_of
@@ -186,20 +186,30 @@ def run_center(conf_json5: str, config: CenterConfig,
     on_session(session) -> close(): an extra component on the center's session (the ROS 2
     bridge), started once the center is up and closed first."""
     stop = stop or threading.Event()
-    warm_up(config)
-    mark("kernels_loaded")
-    geometry = TileGeometry(config.grid.resolution, config.grid.levels, config.grid.tile_size)
-    store = TileStore(geometry)
-    inbox: queue.Queue = queue.Queue()
-    ledger = RegistrationLedger()
-    wal = None
-    last = LastRegistrations()
-    rebuild_from = None
-    if config.out_dir is not None:
-        wal = CenterWal(config.out_dir, records=applied_records,
-                        keep_segments=config.loop_closure)
-        store = _recover(wal, store, ledger, config, last)
-        rebuild_from = wal.registrations() if config.loop_closure else None
+    zconf = zenoh.Config.from_json5(conf_json5)
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    # the session opens (and listens) while the kernels load; nothing is declared on it
+    # before the writer is ready, and the agents wait for the token
+    opening = BackgroundOpen(lambda: open_waiting(lambda: zenoh.open(zconf), where, stop))
+    try:
+        warm_up(config)
+        mark("kernels_loaded")
+        geometry = TileGeometry(config.grid.resolution, config.grid.levels,
+                                config.grid.tile_size)
+        store = TileStore(geometry)
+        inbox: queue.Queue = queue.Queue()
+        ledger = RegistrationLedger()
+        wal = None
+        last = LastRegistrations()
+        rebuild_from = None
+        if config.out_dir is not None:
+            wal = CenterWal(config.out_dir, records=applied_records,
+                            keep_segments=config.loop_closure)
+            store = _recover(wal, store, ledger, config, last)
+            rebuild_from = wal.registrations() if config.loop_closure else None
+    except BaseException:
+        opening.close_unused()
+        raise
     # Everything alive now (modules, numba's kernels, the recovered map) lives as long as
     # the process: out of the collector's sight, a full collection no longer walks those
     # ~120k objects (17-42 ms pauses of the writer measured mid-run without this). No
@@ -235,9 +245,7 @@ def run_center(conf_json5: str, config: CenterConfig,
             except zenoh.ZError:
                 return  # the subscriber was undeclared: the channel is closed
 
-    zconf = zenoh.Config.from_json5(conf_json5)
-    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
-    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:  # a client: waits
+    with opening.result() as session:  # a client: waits for its router
         mark("session_open")
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,

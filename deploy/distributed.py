@@ -212,6 +212,11 @@ class FleetWatch:
                                                     history=True),
             session.declare_subscriber(keys.center_stats_key(fleet), on_stats)]
 
+    def registered(self) -> int:
+        """Registrations the center has applied, by its latest stats (0 before any)."""
+        with self._lock:
+            return sum(self.stats.registered.values()) if self.stats is not None else 0
+
     def line(self, n_robots: int, elapsed: float) -> str:
         with self._lock:
             s = self.stats
@@ -295,9 +300,15 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
         return lambda port: agent_argv(opts, rid, port, agents_dir, extra=extra)
 
     next_line = [0.0]
+    shown_registered = [False]
 
     def progress(watch, _poses, elapsed) -> None:
-        if opts.progress and elapsed is not None and time.monotonic() >= next_line[0]:
+        if not opts.progress or elapsed is None:
+            return
+        # the first registration is shown when its stats come, not at the next period
+        first = not shown_registered[0] and watch.registered() > 0
+        if first or time.monotonic() >= next_line[0]:
+            shown_registered[0] = shown_registered[0] or first
             print(watch.line(len(robots), elapsed), file=sys.stderr, flush=True)
             next_line[0] = time.monotonic() + PROGRESS_PERIOD_S
 

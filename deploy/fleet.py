@@ -37,6 +37,9 @@ from .distributed import (
 )
 
 POLL_PERIOD_S = 0.1
+# center/stats period of a fleet run's center: the progress lines' registered count (the
+# first registration shown) within this of the center's (its own default: 0.5 s)
+FLEET_STATS_PERIOD_S = 0.25
 
 
 def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: bool,
@@ -53,7 +56,8 @@ def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: b
         out_dir=out / "center", save_period_s=save_period_s,
         tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 20.0,
         coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 5.0,
-        grid=mapping_config.grid, register=mapping_config.register,
+        stats_period_s=FLEET_STATS_PERIOD_S, grid=mapping_config.grid,
+        register=mapping_config.register,
         loop_closure=loop_closure)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "center.toml"

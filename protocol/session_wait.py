@@ -67,3 +67,43 @@ def open_waiting(open_session: Callable[[], T], where: str, stop: threading.Even
                                 "it (mrmap router / zenohd), or check --connect")
         if stop.wait(period_s):
             raise NoRouterError(f"stopped while waiting for a router at {where}")
+
+
+class BackgroundOpen:
+    """`open_session()` (e.g. an open_waiting) on a thread of its own, started at once: a
+    process opens its session while it loads its kernels (Zenoh's open waits ~0.3-0.5 s with
+    the GIL released) and takes it with result(). A process that fails before taking it
+    calls close_unused()."""
+
+    CLOSE_JOIN_S = 2.0  # [s] close_unused waits this long for an open still under way
+
+    def __init__(self, open_session: Callable[[], T]):
+        self._value = None
+        self._error: BaseException | None = None
+        self._taken = False
+        self._thread = threading.Thread(target=self._run, args=(open_session,),
+                                        name="session-open", daemon=True)
+        self._thread.start()
+
+    def _run(self, open_session) -> None:
+        try:
+            self._value = open_session()
+        except BaseException as exc:  # noqa: BLE001 - re-raised by result() in the caller
+            self._error = exc
+
+    def result(self):
+        """The session (waits for the open); the open's exception if it failed."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        self._taken = True
+        return self._value
+
+    def close_unused(self) -> None:
+        """Close the session if nobody took it (an open still waiting for a router after
+        CLOSE_JOIN_S is left to its daemon thread and the process's exit)."""
+        if self._taken:
+            return
+        self._thread.join(self.CLOSE_JOIN_S)
+        if self._value is not None:
+            self._value.close()

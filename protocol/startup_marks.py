@@ -1,5 +1,6 @@
 """Start-up timeline marks: one log line per stage of a process's start,
-``startup <stage> t=<unix time [s]> exec+<s since the process began [s]>``, so a benchmark
+``startup <stage> t=<unix time [s]> exec+<s since the process began> cpu=<its CPU [s]>``
+(CPU time of all its threads so far: what a stage costs whatever the load), so a benchmark
 can lay every process of a run on one clock (bench.startup_timeline reads them from the
 children's logs and the demo's stderr). Log lines only, at info on ``mrmap.startup``: a
 process that logs warnings only shows none of them. No state: each call reads the clock.
@@ -15,7 +16,8 @@ import time
 log = logging.getLogger("mrmap.startup")
 
 # what bench.startup_timeline parses (the stage, the Unix time)
-MARK_PATTERN = re.compile(r"startup (?P<stage>[a-z_]+) t=(?P<t>\d+\.\d+)")
+MARK_PATTERN = re.compile(r"startup (?P<stage>[a-z_]+) t=(?P<t>\d+\.\d+)"
+                          r"(?: exec\+\S+ s cpu=(?P<cpu>\d+\.\d+))?")
 
 
 def exec_epoch() -> float | None:
@@ -39,7 +41,7 @@ def mark(stage: str, at: float | None = None) -> None:
     t = time.time() if at is None else at
     began = exec_epoch()
     since = f"{t - began:.3f}" if began is not None else "?"
-    log.info("startup %s t=%.3f exec+%s s", stage, t, since)
+    log.info("startup %s t=%.3f exec+%s s cpu=%.3f", stage, t, since, time.process_time())
 
 
 def mark_exec_and_imports() -> None:

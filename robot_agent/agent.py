@@ -32,7 +32,7 @@ from mrmap.protocol.errors import DecodeError
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Tile
 from mrmap.protocol.se2 import between, compose
-from mrmap.protocol.session_wait import connect_endpoints, open_waiting
+from mrmap.protocol.session_wait import BackgroundOpen, connect_endpoints, open_waiting
 from mrmap.protocol.startup_marks import mark
 from mrmap.protocol.tum import TumAppender
 
@@ -151,23 +151,31 @@ def run_agent(conf_json5: str, config: AgentConfig,
     keys.check_id(rid)
     boot_id = uuid.uuid4().hex
     result = AgentResult(rid, boot_id)
-    source = _make_source(config)
-    mark("source_ready")
-    initial_pose = config.initial_pose or source.start_pose
-    if initial_pose is None:
-        raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
-    # compile (or load) the kernels before joining, so the first scans are not late; a
-    # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not sizes)
-    first_scan = source.warm_up_scan()
-    warm_up(config, first_scan if first_scan is not None else stand_in_scan())
-    mark("kernels_loaded")
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    zconf = zenoh.Config.from_json5(conf_json5)
+    # the session opens while the source and the kernels load (it joins nothing yet: the
+    # token and the subscriptions are declared below)
+    opening = BackgroundOpen(lambda: open_waiting(lambda: zenoh.open(zconf), where, stop))
+    try:
+        source = _make_source(config)
+        mark("source_ready")
+        initial_pose = config.initial_pose or source.start_pose
+        if initial_pose is None:
+            raise AgentError(f"robot {rid}: --initial-pose is needed with the zenoh source")
+        # compile (or load) the kernels before joining, so the first scans are not late; a
+        # source with no scan yet is warmed on a stand-in (kernels depend on dtypes, not
+        # sizes)
+        first_scan = source.warm_up_scan()
+        warm_up(config, first_scan if first_scan is not None else stand_in_scan())
+        mark("kernels_loaded")
+    except BaseException:
+        opening.close_unused()
+        raise
     gc.freeze()  # start-up objects out of the collector's way: full collections paused 36-94 ms
     pauses = CollectorPauses()
     g = config.mapping.grid
     t_start = time.monotonic()
-    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
-    zconf = zenoh.Config.from_json5(conf_json5)
-    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:
+    with opening.result() as session:
         mark("session_open")
         acks = AckInbox(rid)
         # tiles wait in a Zenoh ring channel (no GIL on Zenoh's threads), drained by the
