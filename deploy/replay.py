@@ -527,7 +527,7 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
                        agents_dir: Path, topics: RobotTopics | None = None) -> list[str]:
     """A replay agent's command line; topics: a robot of a multi-robot bag (it reads its own
     topics, all of its scans)."""
-    from .distributed import cli_argv
+    from .distributed import center_endpoint, cli_argv
 
     x, y, th = pose
     if topics is not None:
@@ -541,7 +541,7 @@ def _replay_agent_argv(opts: ReplayOptions, rid: str, seg, pose, port: int,
                     "--matcher", opts.matcher.value,
                     "--gate", f"{opts.gate_distance!r},{opts.gate_angle!r}",
                     "--fast", "--out", str(agents_dir),
-                    "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0")
+                    "--connect", center_endpoint(port), "--listen", "tcp/127.0.0.1:0")
     if not opts.use_odometry:
         argv.append("--no-odom")
     if not opts.odometry_prior:
