@@ -19,7 +19,8 @@ from mrmap.mapping.warm_up import stand_in_scan, warm_kernels, warm_loop_closure
 from mrmap.protocol import keys
 from mrmap.protocol.errors import KeyExprError, MrmapError, shown
 from mrmap.protocol.geometry import TileGeometry
-from mrmap.protocol.session_wait import connect_endpoints, open_waiting
+from mrmap.protocol.session_wait import BackgroundOpen, connect_endpoints, open_waiting
+from mrmap.protocol.startup_marks import mark
 
 from .admission import admission_of
 from .config import CenterConfig
@@ -190,25 +191,36 @@ def run_center(conf_json5: str, config: CenterConfig,
     on_session(session) -> close(): an extra component on the center's session (the ROS 2
     bridge), started once the center is up and closed first."""
     stop = stop or threading.Event()
-    warm_up(config)
-    geometry = TileGeometry(config.grid.resolution, config.grid.levels, config.grid.tile_size)
-    store = TileStore(geometry)
-    inbox: queue.Queue = queue.Queue()
-    ledger = RegistrationLedger()
-    wal = None
-    last = LastRegistrations()
-    rebuild_from = None
-    frames = frame_book(config)
-    joining = unknown_start_joining(config, geometry, frames)
-    if config.out_dir is not None:
-        wal = CenterWal(config.out_dir, records=applied_records,  # joining: kept regs too
-                        keep_segments=config.loop_closure or joining is not None)
-        store = _recover(wal, store, ledger, config, last, joining)
-        rebuild_from = wal.registrations() if config.loop_closure or joining else None
-        if joining is not None:
-            joining.restore(rebuild_from)
-            rebuild_from = [r for r in rebuild_from if joining.in_shared(r)] \
-                if config.loop_closure else None
+    zconf = zenoh.Config.from_json5(conf_json5)
+    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
+    # the session opens (and listens) while the kernels load; nothing is declared on it
+    # before the writer is ready, and the agents wait for the token
+    opening = BackgroundOpen(lambda: open_waiting(lambda: zenoh.open(zconf), where, stop))
+    try:
+        warm_up(config)
+        mark("kernels_loaded")
+        geometry = TileGeometry(config.grid.resolution, config.grid.levels,
+                                config.grid.tile_size)
+        store = TileStore(geometry)
+        inbox: queue.Queue = queue.Queue()
+        ledger = RegistrationLedger()
+        wal = None
+        last = LastRegistrations()
+        rebuild_from = None
+        frames = frame_book(config)
+        joining = unknown_start_joining(config, geometry, frames)
+        if config.out_dir is not None:
+            wal = CenterWal(config.out_dir, records=applied_records,  # joining: kept regs too
+                            keep_segments=config.loop_closure or joining is not None)
+            store = _recover(wal, store, ledger, config, last, joining)
+            rebuild_from = wal.registrations() if config.loop_closure or joining else None
+            if joining is not None:
+                joining.restore(rebuild_from)
+                rebuild_from = [r for r in rebuild_from if joining.in_shared(r)] \
+                    if config.loop_closure else None
+    except BaseException:
+        opening.close_unused()
+        raise
     # Everything alive now (modules, numba's kernels, the recovered map) lives as long as
     # the process: out of the collector's sight, a full collection no longer walks those
     # ~120k objects (17-42 ms pauses of the writer measured mid-run without this). No
@@ -244,9 +256,8 @@ def run_center(conf_json5: str, config: CenterConfig,
             except zenoh.ZError:
                 return  # the subscriber was undeclared: the channel is closed
 
-    zconf = zenoh.Config.from_json5(conf_json5)
-    where = ", ".join(connect_endpoints(conf_json5)) or "its connect endpoints"
-    with open_waiting(lambda: zenoh.open(zconf), where, stop) as session:  # a client: waits
+    with opening.result() as session:  # a client: waits for its router
+        mark("session_open")
         link = _ZenohLink(session, fleet)
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
@@ -292,6 +303,7 @@ def run_center(conf_json5: str, config: CenterConfig,
         roster_sub = session.liveliness().declare_subscriber(
             keys.alive_robots_wildcard_key(fleet), roster.on_token, history=True)
         token = session.liveliness().declare_token(keys.alive_center_key(fleet))
+        mark("center_token")
         log.info("center up: fleet %s, roster %s, out %s", fleet, sorted(config.robot_ids),
                  config.out_dir)
         close_extra = on_session(session) if on_session is not None else None
