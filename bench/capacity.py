@@ -1,7 +1,8 @@
 """Center capacity: how many registrations per second ONE center process applies.
 
     python3 -m bench.capacity [--trial 4] [--max-robots 200]
-    python3 -m bench.capacity --secure [--rounds 3] [--max-robots 60]   # plain tcp vs --secure
+    python3 -m bench.capacity --secure [--pairs 8] [--max-robots 60|0] [--lock FILE]
+                                                          # plain tcp vs --secure
 
 A load-generator process (this module with --generate) publishes recorded registrations
 (bench/record.py: simulated scans of 541 beams at their true poses; robot k replays recorded
@@ -36,6 +37,7 @@ if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repos
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 RATE_HZ = 40.0
+FLOOD_ROBOTS = 10  # the flood publishes as this many robots
 LADDER = (5, 10, 15, 20, 30, 40, 60, 80, 100, 125, 150, 200)
 OFFSET_STRIDE = 157  # scans between the starts of robots replaying the same recording
 
@@ -203,7 +205,7 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
     tmp = Path(tempfile.mkdtemp(prefix="mrmap_capacity_"))
     port = free_port()
     cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0))
-                                    for k in range(max_robots)),
+                                    for k in range(max(max_robots, FLOOD_ROBOTS))),
                        out_dir=None, save_period_s=0.0, stats_period_s=0.1)
     (tmp / "center.toml").write_text(cfg.to_toml())
     children = ChildProcesses(tmp / "logs")
@@ -230,7 +232,8 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
             # 1. flood
             cpu0, reg0 = _cpu_s(center.pid), watch.now()[0]
             router_cpu0 = _cpu_s(router.pid) if router else 0.0
-            gen = _run_generator(children, "flood", port, 10, trial_s, None, spread, link, certs)
+            gen = _run_generator(children, "flood", port, FLOOD_ROBOTS, trial_s, None, spread,
+                                 link, certs)
             wait_for(lambda: watch.now()[1] == 0 and
                      watch.now()[0] >= watch.at(gen["end_wall"])[0], 300, "the flood drained")
             cpu1, reg1 = _cpu_s(center.pid), watch.now()[0]
@@ -292,6 +295,10 @@ def main(argv=None) -> int:
                    help="plain tcp against --secure, same router topology, side by side "
                         "(bench/capacity_secure.py)")
     p.add_argument("--rounds", type=int, default=3, help="with --secure: pairs of runs")
+    p.add_argument("--pairs", type=int, default=None,
+                   help="with --secure: pairs of runs, alternating (same as --rounds)")
+    p.add_argument("--lock", default=None, metavar="FILE",
+                   help="with --secure: hold an flock on FILE during each pair's runs")
     args = p.parse_args(argv)
     spread = not args.same_start
     if args.generate:

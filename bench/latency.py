@@ -3,7 +3,8 @@ by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms
 
     python3 -m bench.latency [--duration 30] [--robots 3] [--fast] [--source sim|ros2]
         [--fleets ros2,zenoh]
-    python3 -m bench.latency --secure [--rounds 4] [--duration 20] [--concurrent]  # tcp vs --secure
+    python3 -m bench.latency --secure [--pairs 8] [--duration 20] [--modes tcp,secure]
+        [--concurrent] [--lock FILE]                                   # tcp vs --secure
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
 office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
@@ -56,6 +57,13 @@ def main(argv=None) -> int:
                    help="plain tcp against --secure, same router topology, side by side "
                         "(bench/latency_secure.py)")
     p.add_argument("--rounds", type=int, default=4, help="with --secure: pairs of runs")
+    p.add_argument("--pairs", type=int, default=None,
+                   help="with --secure: pairs (blocks) of runs, alternating (same as --rounds)")
+    p.add_argument("--modes", default="tcp,secure",
+                   help="with --secure: the router variants of each block, tcp among them "
+                        "(tcp, tcp_acl, tls, secure; bench/secure_routers.py)")
+    p.add_argument("--lock", default=None, metavar="FILE",
+                   help="with --secure: hold an flock on FILE during each block's runs")
     p.add_argument("--concurrent", action="store_true",
                    help="with --secure: both modes of a round at the same time")
     args = p.parse_args(argv)

@@ -1,18 +1,23 @@
-"""`python3 -m bench.latency --secure [--rounds 4] [--duration 20]`: the latency demo over plain
-tcp and over `--secure`, side by side in one run (bench/secure_pairs.py: same router
-topology, alternating order, per-round ratios and the verdict from their spread).
+"""`python3 -m bench.latency --secure [--pairs 8] [--duration 20] [--modes tcp,secure]`: the
+latency demo over plain tcp and over `--secure`, side by side in one run (bench/secure_pairs.py:
+same router topology, pairs alternating their order, the median of the per-pair ratios with
+its sign-test bound, and the verdict from that bound).
 
-Per mode and round: capture -> applied -> tiles back at the agent, p50 / p99 [ms] over the
-agents' registrations, and the registration -> ack round trip (`ack_rtt_ms`, the part
-after the agent's own matching). The first WARMUP_REGISTRATIONS of each agent are left out
-in both modes: they wait for the first tile subscriptions and routes, once per process.
-p99 of one round is the few slowest of some hundred registrations, i.e. the worst
-scheduler stalls of a loaded machine. The pooled p99 (every round's samples together) is
-steadier only while the load is: one saturated round sets it for its mode alone, so the
-verdict rests on the per-round ratios (adjacent runs) and their spread.
+Per mode and pair: capture -> applied -> tiles back at the agent, p50 / p99 [ms] over the
+agents' registrations, and the slowest agent's registration -> ack round trip p99
+(`ack_rtt_p99_ms`, the part after the agent's own matching). The first WARMUP_REGISTRATIONS
+of each agent are left out in every mode: they wait for the first tile subscriptions and
+routes, once per process. p99 of one run is the few slowest of some hundred registrations,
+i.e. the worst scheduler stalls of a loaded machine; the pooled p99 (every pair's samples
+together) is steadier only while the load is, so the verdict rests on the per-pair ratios.
 
-`--concurrent`: each round runs both fleets at the same time (each in a process of its
-own, on its own port) instead of one after the other, so both see the same load from other
+`--modes tcp,tcp_acl,tls,secure` (bench/secure_routers.py): more router variants in each
+block, the order rotating from block to block, each one's ratios against tcp of its own
+block: which of TLS and the access control costs. `--lock FILE`: hold an flock on FILE for
+each block's runs only (a machine shared by several benchmarks measures one at a time).
+
+`--concurrent`: each block runs its fleets at the same time (each in a process of its
+own, on its own port) instead of one after the other, so all see the same load from other
 jobs; they then share the cores with each other too, which on a saturated machine dilutes
 the difference (on a machine with room for both they do not compete).
 """
@@ -30,7 +35,15 @@ import numpy as np
 if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.secure_pairs import PLAIN, SECURE, TARGET_COST, ratio_summary, round_order
+from bench.secure_pairs import (
+    PLAIN,
+    SECURE,
+    TARGET_COST,
+    measurement_lock,
+    ratio_summary,
+    round_order,
+)
+from bench.secure_routers import VARIANTS, clients_secure, router_argv
 
 WARMUP_REGISTRATIONS = 5  # per agent, left out in both modes
 
@@ -53,18 +66,22 @@ def _percentiles(samples: list[float]) -> dict:
 
 
 def run_one(args, mode: str, certs: Path, out: Path) -> dict:
-    """One latency demo behind a router, plain tcp or `--secure certs`; its report."""
+    """One latency demo behind a router of variant `mode` (bench/secure_routers.py: tcp,
+    tcp_acl, tls, secure); its report."""
     from mrmap.deploy.demo_options import DemoOptions
-    from mrmap.deploy.distributed import run_distributed_demo
+    from mrmap.deploy.distributed import free_port, run_distributed_demo
 
+    port = free_port()
+    argv = router_argv(mode, certs, port, out / "router")
     opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
                        fast=args.fast, out=out, progress=False,
-                       secure=certs if mode == SECURE else None)
-    return run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, router=True)
+                       secure=certs if clients_secure(mode) else None)
+    return run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, port=port,
+                                router=True if argv is None else argv)
 
 
 def _run_both_at_once(args, certs: Path, outs: dict[str, Path]) -> dict[str, dict]:
-    """Both modes' demos at the same time, each in a child process; their reports."""
+    """Every mode's demo of a block at the same time, each in a child process; reports."""
     import subprocess
 
     procs = {}
@@ -85,43 +102,77 @@ def _run_both_at_once(args, certs: Path, outs: dict[str, Path]) -> dict[str, dic
     return reports
 
 
+def _agent_figures(out: Path) -> dict:
+    """The agents' own tails of a run: the slowest agent's put -> ack p99 [ms]."""
+    p99 = [json.loads(p.read_text()).get("ack_rtt_ms", {}).get("p99")
+           for p in sorted((out / "agents").glob("agent_*.json"))]
+    p99 = [v for v in p99 if v is not None]
+    return {"ack_rtt_p99_ms": round(max(p99), 3) if p99 else None}
+
+
+def parse_modes(text: str) -> tuple[str, ...]:
+    """`--modes tcp,secure` -> the modes, the plain one first (every ratio is against it)."""
+    modes = tuple(m.strip() for m in text.split(",") if m.strip())
+    unknown = [m for m in modes if m not in VARIANTS]
+    if unknown or PLAIN not in modes or len(set(modes)) != len(modes) or len(modes) < 2:
+        raise SystemExit(f"bench.latency: --modes {text!r}: give {PLAIN} and at least one of "
+                         f"{', '.join(v for v in VARIANTS if v != PLAIN)}, each once")
+    return (PLAIN, *(m for m in modes if m != PLAIN))
+
+
 def compare_secure(args) -> int:
     from mrmap.deploy.certs import create_fleet
 
+    modes = parse_modes(getattr(args, "modes", f"{PLAIN},{SECURE}"))
+    pairs = args.pairs if getattr(args, "pairs", None) else args.rounds
     root = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_secure_"))
     certs = root / "certs"
     create_fleet(certs, [f"r{k}" for k in range(args.robots)])
     runs: list[dict] = []
-    samples: dict[str, list[float]] = {PLAIN: [], SECURE: []}
-    for k in range(args.rounds):
-        outs = {mode: root / f"round{k}_{mode}" for mode in round_order(k)}
-        if args.concurrent:
-            reports = _run_both_at_once(args, certs, outs)
-        else:
-            reports = {mode: run_one(args, mode, certs, out) for mode, out in outs.items()}
-        for mode, out in outs.items():
+    samples: dict[str, list[float]] = {mode: [] for mode in modes}
+    for k in range(pairs):
+        order = round_order(k, modes)
+        outs = {mode: root / f"pair{k}_{mode}" for mode in order}
+        with measurement_lock(getattr(args, "lock", None)) as load_before:
+            if args.concurrent:
+                reports = _run_both_at_once(args, certs, outs)
+            else:
+                reports = {mode: run_one(args, mode, certs, out) for mode, out in outs.items()}
+            load_after = round(os.getloadavg()[0], 2)
+        for place, (mode, out) in enumerate(outs.items()):
             latency = _agent_samples(out)
             samples[mode] += latency
-            run = {"round": k, "mode": mode, **_percentiles(latency),
+            run = {"pair": k, "mode": mode, "place": place, **_percentiles(latency),
+                   **_agent_figures(out),
                    "registered_total": reports[mode].get("registered_total"),
-                   "load_avg_1min": round(os.getloadavg()[0], 2)}
+                   "load_avg_1min": [load_before, load_after]}
             print(json.dumps(run), file=sys.stderr, flush=True)
             runs.append(run)
 
-    def per_round(mode: str, key: str) -> list[float | None]:
-        return [next(r[key] for r in runs if r["round"] == k and r["mode"] == mode)
-                for k in range(args.rounds)]
+    def per_pair(mode: str, key: str) -> list[float | None]:
+        return [next(r[key] for r in runs if r["pair"] == k and r["mode"] == mode)
+                for k in range(pairs)]
 
-    pooled = {mode: _percentiles(samples[mode]) for mode in (PLAIN, SECURE)}
-    result = {"bench": "latency", "compare": "secure", "robots": args.robots,
-              "concurrent": bool(args.concurrent),
-              "duration_s": args.duration, "rounds": args.rounds, "target_cost": TARGET_COST,
+    pooled = {mode: _percentiles(samples[mode]) for mode in modes}
+    result = {"bench": "latency", "compare": "secure", "modes": list(modes),
+              "robots": args.robots, "concurrent": bool(args.concurrent),
+              "duration_s": args.duration, "pairs": pairs, "target_cost": TARGET_COST,
               "warmup_registrations_left_out": WARMUP_REGISTRATIONS,
               "pooled": pooled, "runs": runs}
-    for key in ("p50_ms", "p99_ms"):
-        result[key] = ratio_summary(per_round(PLAIN, key), per_round(SECURE, key), True,
-                                    pooled[PLAIN][key], pooled[SECURE][key])
-    result["within_target"] = result["p99_ms"]["verdict"]
+    for mode in modes[1:]:
+        figures = {}
+        for key in ("p50_ms", "p99_ms", "ack_rtt_p99_ms"):
+            pooled_key = pooled if key != "ack_rtt_p99_ms" else None
+            figures[key] = ratio_summary(
+                per_pair(PLAIN, key), per_pair(mode, key), True,
+                pooled_key[PLAIN][key] if pooled_key else None,
+                pooled_key[mode][key] if pooled_key else None)
+        if mode == SECURE:
+            result.update(figures)
+        else:
+            result[mode] = figures
+    if SECURE in modes:
+        result["within_target"] = result["p99_ms"]["verdict"]
     result["load_avg_1min"] = round(os.getloadavg()[0], 2)
     result["out"] = str(root)
     print(json.dumps(result))
@@ -133,7 +184,7 @@ def main(argv=None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(description="one mode of bench.latency --secure")
-    p.add_argument("--one", choices=(PLAIN, SECURE), required=True)
+    p.add_argument("--one", choices=VARIANTS, required=True)
     p.add_argument("--certs", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--duration", type=float, default=20.0)

@@ -246,7 +246,8 @@ AGENTS_WITH_CENTER_MAX_ROBOTS = 3
 def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                          fleet_bodies: bool | None = None,
                          start_at: Sequence[float] | None = None,
-                         port: int | None = None, router: bool = False) -> dict:
+                         port: int | None = None,
+                         router: bool | Sequence[str] = False) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
     opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
     arguments (benchmarks: e.g. --drop-late). fleet_bodies: every agent simulates the whole
@@ -256,7 +257,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     the latter. start_at: per robot, the wall-clock instant [s, Unix time] its sensor starts
     (`mrmap agent --start-at`); None: each when it is ready. port: the center's loopback
     port (None: a free one; a benchmark passes its own to watch the fleet). router: a plain
-    tcp router between them as `--secure` has (bench.latency --secure compares the two)."""
+    tcp router between them as `--secure` has (bench.latency --secure compares the two), or
+    a router's command line (a benchmark's router variant, deploy/fleet.py run_fleet)."""
     from mrmap.sim2d.world import load_world
 
     from . import outputs

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,7 +83,7 @@ class FleetRun:
 def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int], list[str]]],
               budget_s: float, on_poll: Callable[..., None] | None = None,
               count_poses: bool = False, viewer=None, port: int | None = None,
-              secure: Path | None = None, router: bool = False,
+              secure: Path | None = None, router: bool | Sequence[str] = False,
               agents_with_center: bool = False,
               before_agents: Callable[[], None] | None = None) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
@@ -96,8 +96,10 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     passes its own to watch the fleet). secure: a fleet directory (`mrmap certs`): a secure
     router on the port, the center and the agents its TLS clients, the runner's own watch a
     viewer. router: the same router topology over plain tcp (what `--secure` is compared
-    with). agents_with_center: start the agents right after the center, not once its token
-    is seen (each agent waits for it itself; not with a viewer, which starts in between).
+    with); a command line: that router instead (a benchmark's variant, see
+    secure_demo.start_fleet_router). agents_with_center: start the agents right after the
+    center, not once its token is seen (each agent waits for it itself; not with a viewer,
+    which starts in between).
     before_agents(): run once the center is started, before the agents start (the demo
     compiles the agents' kernels there while the center compiles its own).
     Logs: <out>/logs/<name>.log."""
@@ -114,7 +116,8 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
         if secure is not None or router:
             from .secure_demo import start_fleet_router
 
-            watch_conf, center_secure, agent_secure = start_fleet_router(children, secure, port)
+            watch_conf, center_secure, agent_secure = start_fleet_router(
+                children, secure, port, None if isinstance(router, bool) else router)
             # the router holds the port: the center, its client, listens on none of it
             center_cmd = cli_argv("center", "--config", str(center_toml),
                                   "--listen", "tcp/127.0.0.1:0")

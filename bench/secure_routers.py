@@ -1,0 +1,62 @@
+"""The router variants `bench.latency --secure --modes ...` puts between the same center and
+agents, to say which part of `--secure` costs what:
+
+* ``tcp``: `mrmap router` over plain tcp, every process its client (the baseline);
+* ``tcp_acl``: plain tcp with the fleet's access control on; tcp links carry no certificate,
+  so every rule of every identity goes to one subject, the loopback interface: the same
+  interceptor and rule tree on every message, without TLS (its cost, not its meaning);
+* ``tls``: TLS and mutual TLS with the fleet's certificates, no access control (a bare Zenoh
+  router, `bench.secure --router-role`);
+* ``secure``: `mrmap router --secure` (TLS, mutual TLS and the generated rules).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+VARIANTS = ("tcp", "tcp_acl", "tls", "secure")
+TLS_CLIENTS = frozenset({"tls", "secure"})  # the center and agents run with --secure
+LOOPBACK_SUBJECT = "loopback"
+
+
+def clients_secure(variant: str) -> bool:
+    """Whether the center and the agents of `variant` are TLS clients with certificates."""
+    return variant in TLS_CLIENTS
+
+
+def tcp_access_control(certs: Path) -> dict:
+    """The fleet's access control with one subject (the loopback interface) holding every
+    identity's rules: what a tcp router evaluates per message with the rules on."""
+    from mrmap.deploy.access_control import access_control
+    from mrmap.deploy.certs import load_fleet
+
+    acl = access_control(load_fleet(certs))
+    rule_ids = [rule["id"] for rule in acl["rules"]]
+    return {**acl, "subjects": [{"id": LOOPBACK_SUBJECT, "interfaces": ["lo"]}],
+            "policies": [{"id": LOOPBACK_SUBJECT, "rules": rule_ids,
+                          "subjects": [LOOPBACK_SUBJECT]}]}
+
+
+def router_argv(variant: str, certs: Path, port: int, work: Path) -> list[str] | None:
+    """The router command line of `variant` on 127.0.0.1:port (its config written into
+    `work`), or None for the two `mrmap router` ones (deploy/secure_demo.py starts those)."""
+    from mrmap.protocol.endpoints import zenoh_config_json
+    from mrmap.protocol.tls import secure_config_json
+
+    if variant not in VARIANTS:
+        raise ValueError(f"router variant {variant!r}: not one of {', '.join(VARIANTS)}")
+    if variant in ("tcp", "secure"):
+        return None
+    conf = zenoh_config_json("router", listen=[f"tcp/127.0.0.1:{port}"])
+    if variant == "tls":
+        conf = secure_config_json(conf, certs, "router", router=True)
+    else:
+        conf_dict = json.loads(conf)
+        conf_dict["access_control"] = tcp_access_control(certs)
+        conf = json.dumps(conf_dict, indent=2)
+    work.mkdir(parents=True, exist_ok=True)
+    path = work / f"router_{variant}.json5"
+    path.write_text(conf)
+    return [sys.executable, "-m", "bench.secure", "--router-role", "--conf", str(path)]
