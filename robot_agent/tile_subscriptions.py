@@ -11,6 +11,13 @@ comes through `on_reply` like the initial query's tiles. Each subscriber's chann
 newest sample only (the replica installs the newest version of a tile, never an older one).
 The replica drains them all through `try_recv`, as one channel, each tile at most every
 INSTALL_PERIOD_S.
+
+The every-tile subscription goes at the first look, at once: what its channel holds then is
+kept and served first, and the view's own subscriptions (declared before it goes, on the
+same link) carry every later sample of a tile in view. Why not "once its channel is
+drained": the replica takes a few tiles per scan, a channel fed by the whole fleet faster
+than that never drains, and the agent then installed every tile the fleet changed and fell
+up to a second behind its sensor (docs/results.md, 2026-12-20 session 8, issue 15).
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import zenoh
@@ -61,7 +69,8 @@ class TileSubscriptions:
         self.on_reply = on_reply
         self._all = session.declare_subscriber(keys.tile_wildcard_key(fleet),
                                                zenoh.handlers.RingChannel(all_capacity))
-        self._retire_all = False  # the every-tile subscriber goes once drained
+        self._all_capacity = int(all_capacity)
+        self._all_left: deque = deque()  # its channel's samples when it went, served first
         self._subs: dict[TileId, zenoh.Subscriber] = {}
         self._order: list[TileId] = []  # _subs' keys, for try_recv's round
         self._cursor = 0
@@ -79,13 +88,12 @@ class TileSubscriptions:
     def try_recv(self):
         """The next waiting sample of any tile subscription that is due, or None when none
         waits (then the next call starts a new drain)."""
+        if self._all_left:
+            return self._all_left.popleft()
         if self._all is not None:
             sample = self._all.try_recv()
             if sample is not None:
                 return sample
-            if self._retire_all:
-                self._all.undeclare()
-                self._all = None
         order = self._order
         if self._cursor == 0:
             self._round_at = time.monotonic()
@@ -115,7 +123,7 @@ class TileSubscriptions:
         if view == self._view and not self._left_at and not self._ask_again:
             return
         now = time.monotonic() if now is None else now
-        covered = self._all is not None and not self._retire_all
+        covered = self._all is not None
         missing = [t for t in view if t not in self._subs]
         for tile in missing if covered else missing[:QUERIES_PER_FOLLOW]:
             self._subscribe(tile, query=not covered)
@@ -133,7 +141,20 @@ class TileSubscriptions:
                 self._unsubscribe(tile)
         # a view not yet fully subscribed is taken up again at the next call
         self._view = view if covered or len(missing) <= QUERIES_PER_FOLLOW else frozenset()
-        self._retire_all = self._retire_all or bool(view)
+        if view and self._all is not None:
+            self._retire_every_tile()
+
+    def _retire_every_tile(self) -> None:
+        """Undeclare the every-tile subscriber, keeping what its channel holds now (at most
+        its capacity: a sample arriving meanwhile for a tile in view reaches that tile's own
+        subscriber too, declared before)."""
+        for _ in range(self._all_capacity):
+            sample = self._all.try_recv()
+            if sample is None:
+                break
+            self._all_left.append(sample)
+        self._all.undeclare()
+        self._all = None
 
     def on_center_token(self, sample) -> None:
         """Zenoh thread: the center's liveliness token. When it (re)appears, every subscribed

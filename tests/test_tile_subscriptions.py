@@ -184,3 +184,26 @@ def test_every_subscribed_tile_is_asked_for_again_when_the_center_comes_back(ses
     token.undeclare()
     watch.undeclare()
     subs.close()
+
+
+def test_the_every_tile_subscription_goes_at_the_first_look_keeping_what_it_held(sessions):
+    """A channel the fleet feeds faster than the replica drains it never runs empty: the
+    every-tile subscriber must go at the first look, not once drained, and hand over what it
+    held (tiles out of view included: the replica keeps those for when they come into view)."""
+    center, session = sessions
+    subs = TileSubscriptions(session, FLEET, 64, install_period_s=0.0)
+    _until(lambda: center.matching(A) and center.matching(B))
+    witness = session.declare_subscriber(keys.tile_wildcard_key(FLEET),
+                                         zenoh.handlers.FifoChannel(16))
+    center.publish(A, 1)
+    center.publish(B, 1)
+    seen = {}
+    _until(lambda: seen.update(_drain(witness)) or seen == {A: 1, B: 1})
+    witness.undeclare()  # both samples are in the every-tile channel by now too
+    subs.follow(frozenset({A}))  # nothing taken from the channel yet
+    assert subs.counts()["every_tile"] is False
+    assert _drain(subs) == {A: 1, B: 1}  # what it held, served after it went
+    _until(lambda: not center.matching(B))
+    center.publish(A, 2)  # a tile in view: its own subscriber carries it
+    _until(lambda: _drain(subs).get(A) == 2)
+    subs.close()
