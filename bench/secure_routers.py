@@ -3,8 +3,9 @@ agents, to say which part of `--secure` costs what:
 
 * ``tcp``: `mrmap router` over plain tcp, every process its client (the baseline);
 * ``tcp_acl``: plain tcp with the fleet's access control on; tcp links carry no certificate,
-  so every rule of every identity goes to one subject, the loopback interface: the same
-  interceptor and rule tree on every message, without TLS (its cost, not its meaning);
+  so every rule of every identity but the fleet router's goes to one subject, the loopback
+  interface: the same interceptor and rule tree on every message, without TLS (its cost,
+  not its meaning: any client gets the union of the rights);
 * ``tls``: TLS and mutual TLS with the fleet's certificates, no access control (a bare Zenoh
   router, `bench.secure --router-role`);
 * ``secure``: `mrmap router --secure` (TLS, mutual TLS and the generated rules).
@@ -30,10 +31,14 @@ def tcp_access_control(certs: Path) -> dict:
     """The fleet's access control with one subject (the loopback interface) holding every
     identity's rules: what a tcp router evaluates per message with the rules on."""
     from mrmap.deploy.access_control import access_control
-    from mrmap.deploy.certs import load_fleet
+    from mrmap.deploy.certs import ROUTER, load_fleet
 
     acl = access_control(load_fleet(certs))
-    rule_ids = [rule["id"] for rule in acl["rules"]]
+    # every identity's rules but the fleet router's (everything on `**`: with it in the one
+    # subject nothing would be denied)
+    rule_ids = [rule_id for policy in acl["policies"] if policy["id"] != ROUTER
+                for rule_id in policy["rules"]]
+    acl = {**acl, "rules": [rule for rule in acl["rules"] if rule["id"] in set(rule_ids)]}
     return {**acl, "subjects": [{"id": LOOPBACK_SUBJECT, "interfaces": ["lo"]}],
             "policies": [{"id": LOOPBACK_SUBJECT, "rules": rule_ids,
                           "subjects": [LOOPBACK_SUBJECT]}]}

@@ -78,6 +78,11 @@ def test_tcp_router_variant_gives_every_rule_to_the_loopback(tmp_path):
     create_fleet(tmp_path, ["r0", "r1"])
     fleet_acl = access_control(load_fleet(tmp_path))
     tcp_acl = tcp_access_control(tmp_path)
-    assert tcp_acl["default_permission"] == "deny" and tcp_acl["rules"] == fleet_acl["rules"]
+    assert tcp_acl["default_permission"] == "deny"
     assert [s["interfaces"] for s in tcp_acl["subjects"]] == [["lo"]]
-    assert tcp_acl["policies"][0]["rules"] == [r["id"] for r in fleet_acl["rules"]]
+    # the fleet router's allow-everything rule is left out: else nothing would be denied
+    routers = [r for r in fleet_acl["rules"] if r["id"].startswith("router-")]
+    assert routers and all("**" in r["key_exprs"] for r in routers)
+    assert tcp_acl["rules"] == [r for r in fleet_acl["rules"] if r not in routers]
+    assert tcp_acl["policies"][0]["rules"] == [r["id"] for r in tcp_acl["rules"]]
+    assert not any("**" == k for r in tcp_acl["rules"] for k in r["key_exprs"])
