@@ -185,10 +185,13 @@ def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True,
 
 
 def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "direct",
-            certs: Path | None = None) -> dict:
+            certs: Path | None = None, router_variant: str | None = None,
+            variant_certs: Path | None = None) -> dict:
     """The flood and the 40 Hz ladder against one center. link "direct": the generator
     and the watch are peers of the center; "router": a router on the port (`--secure certs`
-    when given) and every process its client, as bench.capacity --secure compares."""
+    when given) and every process its client, as bench.capacity --secure compares;
+    router_variant "tls" / "tcp_acl": that router instead (bench/secure_routers.py, made from
+    the fleet in variant_certs), the clients as `certs` says."""
     import zenoh
 
     from mrmap.center.config import CenterConfig, RobotEntry
@@ -215,7 +218,12 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
         if link == "router":
             from mrmap.deploy.secure_demo import start_fleet_router
 
-            watch_conf, center_extra, _ = start_fleet_router(children, certs, port)
+            argv = None
+            if router_variant is not None:  # bench/secure_routers.py: tls, tcp_acl
+                from bench.secure_routers import router_argv
+
+                argv = router_argv(router_variant, variant_certs, port, tmp / "router")
+            watch_conf, center_extra, _ = start_fleet_router(children, certs, port, argv)
             router = children.procs["router"]
             center = children.start("center", cli_argv(
                 "center", "--config", str(tmp / "center.toml"), "--listen",
@@ -299,6 +307,9 @@ def main(argv=None) -> int:
                    help="with --secure: pairs of runs, alternating (same as --rounds)")
     p.add_argument("--lock", default=None, metavar="FILE",
                    help="with --secure: hold an flock on FILE during each pair's runs")
+    p.add_argument("--modes", default="tcp,secure",
+                   help="with --secure: the router variants of each block, tcp among them "
+                        "(tcp, tcp_acl, tls, secure; bench/secure_routers.py)")
     args = p.parse_args(argv)
     spread = not args.same_start
     if args.generate:

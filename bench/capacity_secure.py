@@ -9,6 +9,8 @@ is: where TLS and the rules cost), and, unless `--max-robots 0` (the flood alone
 pairs, many of them), the most robots sustained at 40 Hz. The generator opens one client
 session per robot in both modes (with robot k's certificate under `--secure`, so the router
 checks each robot's own rules). `--lock FILE`: hold an flock on FILE for each pair's runs.
+`--modes tcp,tcp_acl,tls,secure`: more router variants per block (bench/secure_routers.py),
+each against tcp of its own block.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bench.latency_secure import parse_modes
 from bench.secure_pairs import (
     PLAIN,
     SECURE,
@@ -27,6 +30,7 @@ from bench.secure_pairs import (
     ratio_summary,
     round_order,
 )
+from bench.secure_routers import TCP_ACL, TLS_ONLY, clients_secure
 
 # (figure, higher is worse)
 FIGURES = (("registrations_per_s", False), ("center_cpu_us_per_registration", True),
@@ -47,12 +51,14 @@ def compare_secure(args) -> int:
     certs = root / "certs"
     fleet_size = max(max_robots, FLOOD_ROBOTS)
     create_fleet(certs, [f"r{k}" for k in range(fleet_size)])
+    modes = parse_modes(getattr(args, "modes", f"{PLAIN},{SECURE}"), "bench.capacity")
     runs: list[dict] = []
     for k in range(pairs):
         with measurement_lock(getattr(args, "lock", None)) as load_before:
             results = [(mode, measure(args.trial, max_robots, not args.same_start, "router",
-                                      certs if mode == SECURE else None))
-                       for mode in round_order(k)]
+                                      certs if clients_secure(mode) else None,
+                                      mode if mode in (TLS_ONLY, TCP_ACL) else None, certs))
+                       for mode in round_order(k, modes)]
             load_after = round(os.getloadavg()[0], 2)
         for place, (mode, r) in enumerate(results):
             run = {"pair": k, "mode": mode, "place": place,
@@ -65,12 +71,18 @@ def compare_secure(args) -> int:
         return [next(r[key] for r in runs if r["pair"] == k and r["mode"] == mode)
                 for k in range(pairs)]
 
-    result = {"bench": "capacity", "compare": "secure", "pairs": pairs,
+    result = {"bench": "capacity", "compare": "secure", "modes": list(modes), "pairs": pairs,
               "trial_s": args.trial, "max_robots": max_robots, "target_cost": TARGET_COST}
-    for figure, worse_up in figures:
-        result[figure] = ratio_summary(per_pair(PLAIN, figure), per_pair(SECURE, figure),
-                                       worse_up)
-    result["within_target"] = result["registrations_per_s"]["verdict"]
+    for mode in modes[1:]:
+        summaries = {figure: ratio_summary(per_pair(PLAIN, figure), per_pair(mode, figure),
+                                           worse_up)
+                     for figure, worse_up in figures}
+        if mode == SECURE:
+            result.update(summaries)
+        else:
+            result[mode] = summaries
+    if SECURE in modes:
+        result["within_target"] = result["registrations_per_s"]["verdict"]
     result["runs"] = runs
     result["load_avg_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(result))

@@ -110,12 +110,12 @@ def _agent_figures(out: Path) -> dict:
     return {"ack_rtt_p99_ms": round(max(p99), 3) if p99 else None}
 
 
-def parse_modes(text: str) -> tuple[str, ...]:
+def parse_modes(text: str, bench: str = "bench.latency") -> tuple[str, ...]:
     """`--modes tcp,secure` -> the modes, the plain one first (every ratio is against it)."""
     modes = tuple(m.strip() for m in text.split(",") if m.strip())
     unknown = [m for m in modes if m not in VARIANTS]
     if unknown or PLAIN not in modes or len(set(modes)) != len(modes) or len(modes) < 2:
-        raise SystemExit(f"bench.latency: --modes {text!r}: give {PLAIN} and at least one of "
+        raise SystemExit(f"{bench}: --modes {text!r}: give {PLAIN} and at least one of "
                          f"{', '.join(v for v in VARIANTS if v != PLAIN)}, each once")
     return (PLAIN, *(m for m in modes if m != PLAIN))
 

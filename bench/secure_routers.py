@@ -17,7 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-VARIANTS = ("tcp", "tcp_acl", "tls", "secure")
+TCP_ACL, TLS_ONLY = "tcp_acl", "tls"
+VARIANTS = ("tcp", TCP_ACL, TLS_ONLY, "secure")
 TLS_CLIENTS = frozenset({"tls", "secure"})  # the center and agents run with --secure
 LOOPBACK_SUBJECT = "loopback"
 
