@@ -103,11 +103,19 @@ def _run_both_at_once(args, certs: Path, outs: dict[str, Path]) -> dict[str, dic
 
 
 def _agent_figures(out: Path) -> dict:
-    """The agents' own tails of a run: the slowest agent's put -> ack p99 [ms]."""
-    p99 = [json.loads(p.read_text()).get("ack_rtt_ms", {}).get("p99")
-           for p in sorted((out / "agents").glob("agent_*.json"))]
-    p99 = [v for v in p99 if v is not None]
-    return {"ack_rtt_p99_ms": round(max(p99), 3) if p99 else None}
+    """The agents' own tails of a run, each the slowest agent's p99 [ms]: registration put ->
+    ack (`ack_rtt`: the links, the router and the center), capture -> put (`capture_to_put`:
+    the agent behind its sensor) and one scan's work in the agent loop (`work`)."""
+    summaries = [json.loads(p.read_text()) for p in sorted((out / "agents").glob("agent_*.json"))]
+    figures = {}
+    for name, get in (("ack_rtt_p99_ms", lambda s: s.get("ack_rtt_ms", {}).get("p99")),
+                      ("capture_to_put_p99_ms",
+                       lambda s: s.get("capture_to_put_ms", {}).get("p99")),
+                      ("agent_work_p99_ms",
+                       lambda s: s.get("source", {}).get("work_ms", {}).get("p99"))):
+        values = [v for v in map(get, summaries) if v is not None]
+        figures[name] = round(max(values), 3) if values else None
+    return figures
 
 
 def parse_modes(text: str, bench: str = "bench.latency") -> tuple[str, ...]:
@@ -161,8 +169,9 @@ def compare_secure(args) -> int:
               "pooled": pooled, "runs": runs}
     for mode in modes[1:]:
         figures = {}
-        for key in ("p50_ms", "p99_ms", "ack_rtt_p99_ms"):
-            pooled_key = pooled if key != "ack_rtt_p99_ms" else None
+        for key in ("p50_ms", "p99_ms", "ack_rtt_p99_ms", "capture_to_put_p99_ms",
+                    "agent_work_p99_ms"):
+            pooled_key = pooled if key in ("p50_ms", "p99_ms") else None
             figures[key] = ratio_summary(
                 per_pair(PLAIN, key), per_pair(mode, key), True,
                 pooled_key[PLAIN][key] if pooled_key else None,
