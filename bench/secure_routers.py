@@ -1,20 +1,19 @@
 """The router variants `bench.latency --secure --modes ...` puts between the same center and
-agents, to say which part of `--secure` costs what:
+agents, to say which part of `--secure` costs what (every one `mrmap router`, its Zenoh
+config all that differs):
 
 * ``tcp``: `mrmap router` over plain tcp, every process its client (the baseline);
 * ``tcp_acl``: plain tcp with the fleet's access control on; tcp links carry no certificate,
   so every rule of every identity but the fleet router's goes to one subject, the loopback
   interface: the same interceptor and rule tree on every message, without TLS (its cost,
   not its meaning: any client gets the union of the rights);
-* ``tls``: TLS and mutual TLS with the fleet's certificates, no access control (a bare Zenoh
-  router, `bench.secure --router-role`);
+* ``tls``: TLS and mutual TLS with the fleet's certificates, no access control;
 * ``secure``: `mrmap router --secure` (TLS, mutual TLS and the generated rules).
 """
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 TCP_ACL, TLS_ONLY = "tcp_acl", "tls"
@@ -48,6 +47,7 @@ def tcp_access_control(certs: Path) -> dict:
 def router_argv(variant: str, certs: Path, port: int, work: Path) -> list[str] | None:
     """The router command line of `variant` on 127.0.0.1:port (its config written into
     `work`), or None for the two `mrmap router` ones (deploy/secure_demo.py starts those)."""
+    from mrmap.deploy.distributed import cli_argv
     from mrmap.protocol.endpoints import zenoh_config_json
     from mrmap.protocol.tls import secure_config_json
 
@@ -65,4 +65,6 @@ def router_argv(variant: str, certs: Path, port: int, work: Path) -> list[str] |
     work.mkdir(parents=True, exist_ok=True)
     path = work / f"router_{variant}.json5"
     path.write_text(conf)
-    return [sys.executable, "-m", "bench.secure", "--router-role", "--conf", str(path)]
+    # the same program as the other two (`mrmap router`: its admin space, its watchdog),
+    # only its Zenoh config differs
+    return cli_argv("router", "--zenoh-config", str(path))
