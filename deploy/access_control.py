@@ -10,7 +10,8 @@ router sends to it. With ``F = mrmap/<fleet>``:
   and ``F/robot/<id>/last``; watch ``F/alive/center``. It receives only those.
 * ``center``: put under ``F/map/**``, ``F/robot/*/ack``, ``F/robot/*/correction``,
   ``F/center/stats``; token ``F/alive/center``; subscribe to ``F/robot/*/register``;
-  answer queries on ``F/map/**`` and ``F/robot/*/last``; watch ``F/alive/robot/*``.
+  answer queries on ``F/map/**``, ``F/robot/*/last`` and ``F/center/stats``; watch
+  ``F/alive/robot/*``.
 * ``viewer``: subscribe, query and watch tokens on ``F/**``; sends nothing.
 * ``<id>-router`` (robot ``<id>``'s host router, linked to the fleet router): robot
   ``<id>``'s rules, as it relays only that robot's agent and driver (its key is on that
@@ -98,7 +99,8 @@ def center_rules(fleet: str) -> list[dict]:
     f = fleet_prefix(fleet)
     writes = [f"{f}/map/**", f"{f}/robot/*/ack", f"{f}/robot/*/correction",
               f"{f}/center/stats"]
-    answers = [f"{f}/map/**", f"{f}/robot/*/last"]
+    # center/stats: its JSON answer to `z_get` (center/stats_query.py), as in a plain fleet
+    answers = [f"{f}/map/**", f"{f}/robot/*/last", f"{f}/center/stats"]
     return [
         _rule(PUT, INGRESS, writes),
         _rule(("declare_subscriber",), EGRESS, [f"{f}/**"]),

@@ -83,9 +83,13 @@ def test_the_center_reads_registrations_and_answers_queries():
     assert permits("center", "put", "egress", f"{F}/robot/r1/register")
     assert not permits("center", "put", "egress", f"{F}/robot/r1/raw/scan")
     assert not permits("center", "put", "ingress", f"{F}/robot/r0/register")
-    for key in (f"{F}/map/**", f"{F}/robot/*/last"):
+    for key in (f"{F}/map/**", f"{F}/robot/*/last", f"{F}/center/stats"):
         assert permits("center", "declare_queryable", "ingress", key)
         assert permits("center", "reply", "ingress", key)
+    # its stats as JSON to any reader that asks (a viewer), as in a plain fleet
+    assert permits("center", "query", "egress", f"{F}/center/stats")
+    assert permits("viewer", "query", "ingress", f"{F}/center/stats")
+    assert permits("viewer", "reply", "egress", f"{F}/center/stats")
 
 
 def test_a_viewer_only_reads():

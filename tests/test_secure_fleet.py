@@ -175,3 +175,20 @@ def test_a_viewer_reads_but_cannot_write(router, fleet_dir):
         time.sleep(0.5)
         got = inbox.wait_for(99, 0.0)
     assert got == [f"PUT:{keys.tile_key(F, 0, 5, 5)}:real"]
+
+
+def test_the_centers_stats_answer_a_viewers_query(router, fleet_dir):
+    """`z_get center/stats` works in a secure fleet as in a plain one: the center may
+    declare that queryable and reply on it, a viewer may ask (and nobody else answers)."""
+    endpoint, _ = router
+    with client(fleet_dir, "center", endpoint) as center, \
+            client(fleet_dir, "r0", endpoint) as r0, \
+            client(fleet_dir, "viewer", endpoint) as viewer:
+        center.declare_queryable(keys.center_stats_key(F),
+                                 lambda q: q.reply(keys.center_stats_key(F), b'{"real": 1}'))
+        r0.declare_queryable(keys.center_stats_key(F),
+                             lambda q: q.reply(keys.center_stats_key(F), b'{"forged": 1}'))
+        time.sleep(SETTLE_S)
+        answers = [r.ok.payload.to_bytes() for r in
+                   viewer.get(keys.center_stats_key(F), timeout=5.0) if r.ok is not None]
+    assert answers == [b'{"real": 1}']
