@@ -54,11 +54,19 @@ LATENCY_TARGET = 1.1
 
 
 class TileArrivals:
-    """(tx, ty) -> [(arrival [s, Unix], version)], appended on a receiving thread."""
+    """(tx, ty) -> [(arrival [s, Unix], version)], appended on a receiving thread; for the
+    page, also the viewer's stamps of each version sent (tx, ty, version) -> (taken,
+    installed, sent) [s, Unix] from its tile_timing."""
 
     def __init__(self):
         self.lock = threading.Lock()
         self.by_tile: dict[tuple[int, int], list[tuple[float, int]]] = {}
+        self.stamps: dict[tuple[int, int, int], tuple[float, float, float]] = {}
+
+    def add_stamps(self, rows) -> None:
+        with self.lock:
+            for tx, ty, version, taken, installed, sent in rows:
+                self.stamps.setdefault((tx, ty, version), (taken, installed, sent))
 
     def add(self, tile: tuple[int, int], version: int) -> None:
         now = time.time()
@@ -92,7 +100,7 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
     deadline = time.monotonic() + 300
     while not stop.is_set() and time.monotonic() < deadline:
         try:
-            with connect(f"ws://127.0.0.1:{http_port}/ws", max_size=None) as ws:
+            with connect(f"ws://127.0.0.1:{http_port}/ws?timing=1", max_size=None) as ws:
                 while not stop.is_set():
                     try:
                         frame = ws.recv(timeout=0.5)
@@ -101,6 +109,8 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
                     if isinstance(frame, bytes):
                         tx, ty, _size, version = head.unpack_from(frame)
                         arrivals.add((tx, ty), version)
+                    else:
+                        arrivals.add_stamps(json.loads(frame).get("tile_timing", ()))
                 return
         except ConnectionClosed:
             return  # the viewer stopped
@@ -108,25 +118,55 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
             stop.wait(0.5)  # the viewer is not up yet
 
 
+# the tile -> page path's stages, each from the previous stamp: the center's publication
+# (this process's Zenoh subscriber) -> the viewer takes the sample from its channel (drain
+# period, starvation) -> decoded and installed (the per-tile decode interval) -> the page
+# push starts -> the page client has the frame
+PATH_STAGES = ("to_viewer", "decode_wait", "to_push", "push")
+
+
+def _stage_split(t0: float, t1: float, stamps) -> list[float] | None:
+    if stamps is None:
+        return None
+    taken, installed, sent = stamps
+    points = [t0, max(t0, taken), max(t0, installed), max(t0, sent), t1]
+    return [max(0.0, b - a) for a, b in zip(points, points[1:], strict=False)]
+
+
 def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
     """For every tile version that reached the Zenoh subscriber: the delay until the page
     had that version or a newer one of that tile [s]; versions never shown count as
-    missing."""
-    delays, missing = [], 0
+    missing. `stages`: the delay split along the path (PATH_STAGES, from the viewer's
+    stamps of the version shown), p50 and p99 of each and their mean over the delays at or
+    above the p99 (where the tail's time is)."""
+    delays, splits, missing = [], [], 0
     for tile, sent in center.by_tile.items():
         shown = sorted(page.by_tile.get(tile, []))
         for t0, version in sent:
-            t1 = next((t for t, v in shown if v >= version and t >= t0 - 0.05), None)
-            if t1 is None:
+            hit = next(((t, v) for t, v in shown if v >= version and t >= t0 - 0.05), None)
+            if hit is None:
                 missing += 1
-            else:
-                delays.append(max(0.0, t1 - t0))
+                continue
+            t1, v1 = hit
+            delays.append(max(0.0, t1 - t0))
+            splits.append(_stage_split(t0, t1, page.stamps.get((*tile, v1))))
     a = np.asarray(delays)
     if a.size == 0:
         return {"n": 0, "missing": missing}
-    return {"n": int(a.size), "missing": missing, "p50_s": float(np.percentile(a, 50)),
-            "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()),
-            "within_target": float(np.mean(a <= TILE_TARGET_S))}
+    row = {"n": int(a.size), "missing": missing, "p50_s": float(np.percentile(a, 50)),
+           "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()),
+           "within_target": float(np.mean(a <= TILE_TARGET_S))}
+    known = [(d, s) for d, s in zip(delays, splits, strict=True) if s is not None]
+    if known:
+        d = np.asarray([k[0] for k in known])
+        parts = np.asarray([k[1] for k in known])
+        tail = parts[d >= np.percentile(d, 99)]
+        row["stages"] = {name: {"p50_s": round(float(np.percentile(parts[:, k], 50)), 4),
+                                "p99_s": round(float(np.percentile(parts[:, k], 99)), 4),
+                                "mean_in_tail_s": round(float(tail[:, k].mean()), 4)}
+                         for k, name in enumerate(PATH_STAGES)}
+        row["stamped_share"] = round(len(known) / len(delays), 4)
+    return row
 
 
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,

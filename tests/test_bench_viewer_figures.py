@@ -50,3 +50,18 @@ def test_topic_kinds_drop_the_robot_id():
     assert topic_kind("/robots/r3/scan") == "robots/scan"
     assert topic_kind("/mrmap/robot/r10/raw/odom") == "mrmap/raw/odom"
     assert topic_kind("/map") == "map" and topic_kind("/center/stats") == "center/stats"
+
+
+def test_the_tile_to_page_delay_is_split_along_the_path_where_stamped():
+    center = _arrivals([((0, 0), 10.0, 1), ((1, 0), 10.0, 1)])
+    page = _arrivals([((0, 0), 10.5, 1), ((1, 0), 10.2, 1)])
+    # tile (0, 0): taken 0.1 s after the center sent it, decoded 0.3 s later, pushed at
+    # once, at the page 0.1 s after; tile (1, 0) carries no stamps (not counted in stages)
+    page.add_stamps([[0, 0, 1, 10.1, 10.4, 10.4]])
+    figures = tile_to_page_latency(center, page)
+    assert figures["n"] == 2 and figures["stamped_share"] == 0.5
+    stages = figures["stages"]
+    assert abs(stages["to_viewer"]["p50_s"] - 0.1) < 1e-6
+    assert abs(stages["decode_wait"]["p99_s"] - 0.3) < 1e-6
+    assert stages["to_push"]["p50_s"] == 0.0
+    assert abs(stages["push"]["mean_in_tail_s"] - 0.1) < 1e-6

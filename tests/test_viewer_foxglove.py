@@ -90,3 +90,32 @@ def test_a_foxglove_client_receives_the_advertised_channels():
     assert "/center/stats" in topics
     assert wanted <= set(received), received.keys()
     assert max(received["foxglove.Grid"]) > 128 * 64 * 4  # the whole RGBA grid
+
+
+def test_the_recording_takes_the_map_less_often_than_the_live_server(tmp_path):
+    import foxglove
+    from mcap.reader import make_reader
+
+    from mrmap.deploy.viewer.foxglove_bridge import (
+        RECORD_MAP_PERIOD_S,
+        SINK_METADATA_KEY,
+        SLOW_PERIOD_S,
+        FoxgloveBridge,
+        for_record,
+    )
+
+    state, path = _state(), tmp_path / "run.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context, channel_filter=for_record)
+    bridge = FoxgloveBridge(state, context, live=True, record=True)  # its thread not started
+    step_s, steps = SLOW_PERIOD_S / 2, int(2 * RECORD_MAP_PERIOD_S / (SLOW_PERIOD_S / 2))
+    for k in range(steps):  # a tile changes every half live period, for two record periods
+        state.put_tile(0, 0, 2 + k, np.full((64, 64), -1.0 - k, np.float32))
+        bridge.publish_map(float(k), clock=100.0 + k * step_s)
+    bridge.publish_map(99.0, final=True)
+    bridge.publish_map(99.5, final=True)  # nothing changed since: nothing more
+    assert bridge.grids_published() == {"live": steps // 2 + 1, "record": 3}
+    writer.close()
+    with open(path, "rb") as f:
+        maps = [c.metadata for _s, c, _m in make_reader(f).iter_messages(topics=["/map"])]
+    assert len(maps) == 3 and all(m[SINK_METADATA_KEY] == "record" for m in maps)

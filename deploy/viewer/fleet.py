@@ -56,7 +56,8 @@ class FleetSubscriptions:
         self.viewer_id = viewer_id or f"v{uuid.uuid4().hex[:12]}"
         self._tiles = session.declare_subscriber(level_tiles_key(fleet, state.level),
                                                  zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
-        self._pending: dict[str, zenoh.Sample] = {}  # key -> newest sample not decoded yet
+        # key -> (newest sample not decoded yet, when it was taken [s, Unix])
+        self._pending: dict[str, tuple[zenoh.Sample, float]] = {}
         self._decoded_at: dict[str, float] = {}  # key -> monotonic [s] of its last decode
         self._poses = session.declare_subscriber(
             keys.robots_wildcard_key(fleet, keys.KeyKind.POSE),
@@ -92,25 +93,28 @@ class FleetSubscriptions:
         if self._requery.is_set():
             self._requery.clear()
             self.query_map()
+        taken_at = time.time()
         for _ in range(max_samples):
             sample = self._tiles.try_recv()
             if sample is None:
                 break
-            self._pending[str(sample.key_expr)] = sample  # arrival order: the last one wins
+            # arrival order: the last one wins
+            self._pending[str(sample.key_expr)] = (sample, taken_at)
         now = time.monotonic() if now is None else now
         due = [key for key in self._pending
                if now - self._decoded_at.get(key, -TILE_MIN_INTERVAL_S) >= TILE_MIN_INTERVAL_S]
         installed = 0
         for key in due:
             self._decoded_at[key] = now
-            installed += self._take(key, self._pending.pop(key).payload.to_bytes())
+            sample, taken = self._pending.pop(key)
+            installed += self._take(key, sample.payload.to_bytes(), taken)
         return installed
 
     def tiles_waiting(self) -> int:
         """Tiles with a newer sample waiting for their turn (TILE_MIN_INTERVAL_S)."""
         return len(self._pending)
 
-    def _take(self, key: str, payload: bytes) -> int:
+    def _take(self, key: str, payload: bytes, taken_at: float = 0.0) -> int:
         try:
             parsed, msg = decode_for_key(key, payload)
         except DecodeError as e:
@@ -122,7 +126,7 @@ class FleetSubscriptions:
             return 0
         if not isinstance(msg, Tile) or msg.level != self._state.level:
             return 0
-        installed = self._state.put_tile(msg.tx, msg.ty, msg.version, msg.data)
+        installed = self._state.put_tile(msg.tx, msg.ty, msg.version, msg.data, taken_at)
         if installed:
             self._record(keys.KeyKind.TILE, key, payload)
         return int(installed)

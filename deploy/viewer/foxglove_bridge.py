@@ -5,7 +5,10 @@ sinks of that context.
 Topics (frame "map": x right, y up, metres; every timestamp is the wall clock, so the
 live 3D panel needs no time sync with the robots' sensor clocks):
   /map                      foxglove.Grid, the shown level's tiles as one RGBA grid
-                            (occupied black, free white, never observed transparent)
+                            (occupied black, free white, never observed transparent):
+                            live every SLOW_PERIOD_S, into a recording every
+                            RECORD_MAP_PERIOD_S (two channels of one topic, told apart by
+                            their metadata, each sink filtering out the other's)
   /tf                       foxglove.FrameTransform map -> <robot id>, per robot
   /robots/<id>/trajectory   foxglove.PosesInFrame
   /robots/<id>/scan         foxglove.LaserScan, the latest scan at its optimized pose
@@ -48,6 +51,22 @@ MAP_FRAME = "map"
 # per robot) and the stats: at most this often
 SLOW_PERIOD_S = 1.0
 POSE_PERIOD_S = 0.1  # the transforms and new scans
+# the recording's whole-map Grid at most this often, and only when a tile changed: once a
+# second it was 61-85 % of a recording's bytes; the final map is written at the end
+RECORD_MAP_PERIOD_S = 5.0
+# channel metadata naming the one sink a channel is for (absent: every sink)
+SINK_METADATA_KEY = "mrmap_sink"
+LIVE_SINK, RECORD_SINK = "live", "record"
+
+
+def for_live(channel: foxglove.ChannelDescriptor) -> bool:
+    """The live server's channel filter: every channel but the recording's own."""
+    return (channel.metadata or {}).get(SINK_METADATA_KEY) != RECORD_SINK
+
+
+def for_record(channel: foxglove.ChannelDescriptor) -> bool:
+    """The MCAP writer's channel filter: every channel but the live server's own."""
+    return (channel.metadata or {}).get(SINK_METADATA_KEY) != LIVE_SINK
 # a trajectory message holds at most this many poses (every k-th point and the last): a
 # PosesInFrame replaces the whole trail each second, so its cost and its bytes in a
 # recording would otherwise grow with the run
@@ -116,20 +135,36 @@ class ResendOnSubscribe(foxglove.ServerListener):
         self._resend.set()
 
 
-class FoxgloveBridge:
-    """Publishes `state` on `context`'s channels from its own thread (start/close)."""
+class _MapOutput:
+    """One sink's /map channel: the Grid at most every `period_s`, when tiles changed."""
 
-    def __init__(self, state: ViewState, context: foxglove.Context):
+    def __init__(self, context: foxglove.Context, sink: str, period_s: float):
+        self.channel = GridChannel("/map", context=context,
+                                   metadata={SINK_METADATA_KEY: sink})
+        self.sink = sink
+        self.period_s = period_s
+        self.counter = -1  # the state's change number published up to
+        self.next_at = 0.0  # monotonic [s]
+        self.published = 0
+
+
+class FoxgloveBridge:
+    """Publishes `state` on `context`'s channels from its own thread (start/close); `live`
+    and `record`: which sinks the context has (the map's rate differs between them)."""
+
+    def __init__(self, state: ViewState, context: foxglove.Context, live: bool = True,
+                 record: bool = False):
         self._state = state
         self._context = context
-        self._map = GridChannel("/map", context=context)
+        self._maps = [_MapOutput(context, sink, period) for sink, period, wanted in (
+            (LIVE_SINK, SLOW_PERIOD_S, live), (RECORD_SINK, RECORD_MAP_PERIOD_S, record))
+            if wanted]
         self._tf = FrameTransformChannel("/tf", context=context)
         self._stats = foxglove.Channel("/center/stats", context=context)
         self._trajectories: dict[str, PosesInFrameChannel] = {}
         self._trails: dict[str, TrailPoses] = {}
         self._scans: dict[str, LaserScanChannel] = {}
         self._scan_sent: dict[str, object] = {}
-        self._map_counter = -1
         self._map_image = MapImage()
         # a client that subscribes gets the map and the latest scans at the next tick: they
         # are published only when they change, and a sink keeps no backlog
@@ -146,27 +181,45 @@ class FoxgloveBridge:
         next_map = 0.0
         while not self._stop.is_set():
             now = time.time()
-            if self.resend.is_set():
+            if self.resend.is_set():  # a live client subscribed
                 self.resend.clear()
-                self._map_counter, self._scan_sent, next_map = -1, {}, 0.0
+                self._scan_sent, next_map = {}, 0.0
+                for out in self._maps:
+                    if out.sink == LIVE_SINK:
+                        out.counter, out.next_at = -1, 0.0
+            self.publish_map(now)
             slow = time.monotonic() >= next_map
             if slow:
-                self.publish_map(now)
                 next_map = time.monotonic() + SLOW_PERIOD_S
                 self.publish_stats(now)
             self.publish_robots(now, trajectories=slow)
             self._stop.wait(POSE_PERIOD_S)
 
-    def publish_map(self, now: float) -> None:
-        tiles_changed = max((t.changed for t in self._state.tiles_since(self._map_counter)),
-                            default=None)
-        if tiles_changed is None:
-            return
-        grid = map_grid(self._state, now, self._map_image)
-        if grid is not None:
-            self._map.log(grid)
+    def publish_map(self, now: float, final: bool = False, clock: float | None = None) -> None:
+        """The Grid to each sink whose period is up (final: to every sink) and whose last
+        one misses a tile change; drawn once for all of them. now: its stamp [s, Unix];
+        clock: monotonic now [s] (None: read it)."""
+        grid = None
+        clock = time.monotonic() if clock is None else clock
+        for out in self._maps:
+            if not final and clock < out.next_at:
+                continue
+            tiles_changed = max((t.changed for t in self._state.tiles_since(out.counter)),
+                                default=None)
+            if tiles_changed is None:
+                continue
+            if grid is None:
+                grid = map_grid(self._state, now, self._map_image)
+                if grid is None:
+                    return
+            out.channel.log(grid)
+            out.counter, out.next_at = tiles_changed, clock + out.period_s
+            out.published += 1
             self.published["grid"] += 1
-            self._map_counter = tiles_changed
+
+    def grids_published(self) -> dict[str, int]:
+        """Grids logged so far, by sink (live, record)."""
+        return {out.sink: out.published for out in self._maps}
 
     def publish_robots(self, now: float, trajectories: bool = True) -> None:
         for r in self._state.robots():
@@ -228,6 +281,6 @@ class FoxgloveBridge:
             self._thread.join(10.0)
             if not self._thread.is_alive():
                 now = time.time()
-                self.publish_map(now)
+                self.publish_map(now, final=True)
                 self.publish_stats(now)
                 self.publish_robots(now)

@@ -9,7 +9,7 @@ from pathlib import Path
 import foxglove
 
 from .errors import ViewerError
-from .foxglove_bridge import FoxgloveBridge, ResendOnSubscribe
+from .foxglove_bridge import FoxgloveBridge, ResendOnSubscribe, for_live, for_record
 from .raw_record import RECORDING_METADATA_NAME
 from .state import ViewState
 
@@ -20,13 +20,15 @@ class FoxgloveOutputs:
         self.context = foxglove.Context()
         self.server = None
         self.mcap = None
-        self.bridge = FoxgloveBridge(state, self.context)
+        self.bridge = FoxgloveBridge(state, self.context, live=address is not None,
+                                     record=record is not None)
         if address is not None:
             host, port = address
             try:
                 self.server = foxglove.start_server(
                     name="mrmap", host=host, port=port, context=self.context,
-                    server_listener=ResendOnSubscribe(self.bridge.resend))
+                    server_listener=ResendOnSubscribe(self.bridge.resend),
+                    channel_filter=for_live)
             except RuntimeError as e:  # the SDK's FoxgloveError
                 raise ViewerError(f"the Foxglove server cannot listen on {host}:{port} "
                                   f"({e}); pick another --foxglove HOST:PORT") from None
@@ -35,7 +37,8 @@ class FoxgloveOutputs:
             try:
                 Path(record).parent.mkdir(parents=True, exist_ok=True)
                 self.mcap = foxglove.open_mcap(str(record), allow_overwrite=True,
-                                               context=self.context)
+                                               context=self.context,
+                                               channel_filter=for_record)
             except (OSError, RuntimeError) as e:
                 if self.server is not None:
                     self.server.stop()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,6 +80,10 @@ class TileView:
     version: int
     occupancy: np.ndarray  # uint8 (T x T), row = cell y (see occupancy_bytes)
     changed: int
+    # the tile -> page path's stamps [s, Unix]: its sample taken from Zenoh's channel by the
+    # viewer's thread, and installed here (decoded): what a page asked for timing is sent
+    taken_at: float = 0.0
+    installed_at: float = 0.0
 
 
 class ViewState:
@@ -111,14 +116,17 @@ class ViewState:
         with self._lock:
             self.meta = meta
 
-    def put_tile(self, tx: int, ty: int, version: int, logodds: np.ndarray) -> bool:
-        """Install a tile of the shown level unless an equal or newer version is in."""
+    def put_tile(self, tx: int, ty: int, version: int, logodds: np.ndarray,
+                 taken_at: float = 0.0) -> bool:
+        """Install a tile of the shown level unless an equal or newer version is in;
+        taken_at: when its sample left Zenoh's channel [s, Unix] (TileView)."""
         occupancy = occupancy_bytes(logodds)
         with self._lock:
             old = self._tiles.get((tx, ty))
             if old is not None and old.version >= version:
                 return False
-            self._tiles[(tx, ty)] = TileView(tx, ty, version, occupancy, self._bump())
+            self._tiles[(tx, ty)] = TileView(tx, ty, version, occupancy, self._bump(),
+                                             taken_at, time.time())
             self.tiles_received += 1
             return True
 

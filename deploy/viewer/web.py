@@ -7,7 +7,10 @@ binary frames (16-byte header of little-endian int32 tx, ty, tile_size, version 
 then tile_size**2 occupancy bytes, row = cell y), and one JSON text frame with the map
 geometry, the robots (pose, the trajectory's new points, the latest scan's endpoints as one
 flat list of whole centimetres x0, y0, x1, ...: integers encode ~3x faster than floats, and
-a 12-robot push carries thousands), the roster and the center's stats.
+a 12-robot push carries thousands), the roster and the center's stats. A page that opens
+`/ws?timing=1` (a benchmark's) also gets, in each JSON push, `tile_timing`: per tile sent
+since the last one [tx, ty, version, taken, installed, sent] (seconds, Unix): when the viewer
+took its sample from Zenoh, decoded it, and started sending it.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import json
 import logging
 import struct
 import threading
+import time
 from importlib import resources
 
 import numpy as np
@@ -51,7 +55,8 @@ def scan_centimetres(endpoints: np.ndarray) -> list[int]:
 class _PageCursor:
     """What one page has been sent: the tiles' change number, each robot's trail length."""
 
-    def __init__(self):
+    def __init__(self, timing: bool = False):
+        self.timing = timing  # the page asked for tile_timing (/ws?timing=1)
         self.tiles_after = 0
         self.counter = -1
         self.trail_sent: dict[str, int] = {}
@@ -158,7 +163,7 @@ class PageServer:
             wakeup.set()
 
     async def _connection(self, ws: ServerConnection) -> None:
-        cursor = _PageCursor()
+        cursor = _PageCursor(timing="timing=1" in ws.request.path.partition("?")[2])
         wakeup = asyncio.Event()
         self._wakeups.add(wakeup)
         try:
@@ -168,10 +173,16 @@ class PageServer:
                 counter = self._state.counter
                 if counter != cursor.counter:
                     cursor.counter = counter
-                    for tile in self._state.tiles_since(cursor.tiles_after):
+                    tiles, sent_at = self._state.tiles_since(cursor.tiles_after), time.time()
+                    for tile in tiles:
                         await ws.send(tile_frame(tile))
                         cursor.tiles_after = max(cursor.tiles_after, tile.changed)
-                    await ws.send(json.dumps(state_message(self._state, cursor)))
+                    message = state_message(self._state, cursor)
+                    if cursor.timing:
+                        message["tile_timing"] = [
+                            [t.tx, t.ty, t.version % 2**31, t.taken_at, t.installed_at,
+                             sent_at] for t in tiles]
+                    await ws.send(json.dumps(message))
                 try:
                     await asyncio.wait_for(wakeup.wait(), PUSH_PERIOD_S)
                 except TimeoutError:
