@@ -1,6 +1,7 @@
 """The viewer's Foxglove server, spoken to as Foxglove does: a WebSocket client with the
 `foxglove.sdk.v1` subprotocol reads the advertised channels, subscribes to all of them and
-receives Grid, FrameTransform, PosesInFrame, LaserScan and stats messages."""
+receives Grid, FrameTransform, PosesInFrame, LaserScan and stats messages; with no client
+the bridge makes none of them."""
 
 import asyncio
 import json
@@ -77,6 +78,8 @@ async def _session(url: str, wanted: set[str], timeout_s: float) -> tuple[dict, 
 def test_a_foxglove_client_receives_the_advertised_channels():
     outputs = FoxgloveOutputs(_state(), ("127.0.0.1", 0))
     try:
+        time.sleep(1.5)  # 15 ticks of the bridge with no client: nothing made for no one
+        assert not any(outputs.bridge.published.values()), outputs.bridge.published
         wanted = {"foxglove.Grid", "foxglove.FrameTransform", "foxglove.PosesInFrame",
                   "foxglove.LaserScan"}
         channels, received = asyncio.run(_session(outputs.url, wanted, 20.0))
@@ -114,7 +117,8 @@ def test_the_recording_takes_the_map_less_often_than_the_live_server(tmp_path):
         bridge.publish_map(float(k), clock=100.0 + k * step_s)
     bridge.publish_map(99.0, final=True)
     bridge.publish_map(99.5, final=True)  # nothing changed since: nothing more
-    assert bridge.grids_published() == {"live": steps // 2 + 1, "record": 3}
+    # no live sink in this context: its Grids are never made; the recording's every period
+    assert bridge.grids_published() == {"live": 0, "record": 3}
     writer.close()
     with open(path, "rb") as f:
         maps = [c.metadata for _s, c, _m in make_reader(f).iter_messages(topics=["/map"])]

@@ -202,8 +202,8 @@ class FoxgloveBridge:
         grid = None
         clock = time.monotonic() if clock is None else clock
         for out in self._maps:
-            if not final and clock < out.next_at:
-                continue
+            if (not final and clock < out.next_at) or not out.channel.has_sinks():
+                continue  # not due, or no one takes it: a live server with no client
             tiles_changed = max((t.changed for t in self._state.tiles_since(out.counter)),
                                 default=None)
             if tiles_changed is None:
@@ -222,20 +222,26 @@ class FoxgloveBridge:
         return {out.sink: out.published for out in self._maps}
 
     def publish_robots(self, now: float, trajectories: bool = True) -> None:
+        """Each robot's transform, trajectory (trajectories, or a new robot) and new scan,
+        each made only for a channel that a sink takes (channels are made on a robot's
+        first sight either way, so that a client sees them advertised)."""
         for r in self._state.robots():
             if r.pose is None:
                 continue
             x, y, th = r.pose
-            self._tf.log(FrameTransform(timestamp=_stamp(now), parent_frame_id=MAP_FRAME,
-                                        child_frame_id=r.robot_id,
-                                        translation=Vector3(x=x, y=y, z=0.0),
-                                        rotation=_quaternion(th)))
-            self.published["transform"] += 1
+            if self._tf.has_sinks():
+                self._tf.log(FrameTransform(timestamp=_stamp(now), parent_frame_id=MAP_FRAME,
+                                            child_frame_id=r.robot_id,
+                                            translation=Vector3(x=x, y=y, z=0.0),
+                                            rotation=_quaternion(th)))
+                self.published["transform"] += 1
             if trajectories or r.robot_id not in self._trajectories:  # a new robot at once
                 self._log_trajectory(r.robot_id, r.trail, r.trail_dropped, now)
-            if r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw:
+            scan_channel = self._scan_channel(r.robot_id)
+            if (r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw
+                    and scan_channel.has_sinks()):
                 self._scan_sent[r.robot_id] = r.scan_raw
-                self._log_scan(r.robot_id, r.scan_pose, r.scan_raw, now)
+                self._log_scan(scan_channel, r.scan_pose, r.scan_raw, now)
 
     def _log_trajectory(self, robot_id: str, trail, dropped: int, now: float) -> None:
         channel = self._trajectories.get(robot_id)
@@ -243,15 +249,20 @@ class FoxgloveBridge:
             channel = self._trajectories[robot_id] = PosesInFrameChannel(
                 f"/robots/{robot_id}/trajectory", context=self._context)
             self._trails[robot_id] = TrailPoses()
+        if not channel.has_sinks():
+            return
         poses = self._trails[robot_id].update(trail, dropped)
         channel.log(PosesInFrame(timestamp=_stamp(now), frame_id=MAP_FRAME, poses=poses))
         self.published["trajectory"] += 1
 
-    def _log_scan(self, robot_id: str, pose, scan, now: float) -> None:
+    def _scan_channel(self, robot_id: str) -> LaserScanChannel:
         channel = self._scans.get(robot_id)
         if channel is None:
             channel = self._scans[robot_id] = LaserScanChannel(f"/robots/{robot_id}/scan",
                                                                context=self._context)
+        return channel
+
+    def _log_scan(self, channel: LaserScanChannel, pose, scan, now: float) -> None:
         n = len(scan.ranges)
         ranges = np.where(np.asarray(scan.ranges) < scan.range_max, scan.ranges, np.inf)
         channel.log(LaserScan(timestamp=_stamp(now), frame_id=MAP_FRAME, pose=_pose(*pose),
@@ -261,6 +272,8 @@ class FoxgloveBridge:
         self.published["scan"] += 1
 
     def publish_stats(self, now: float) -> None:
+        if not self._stats.has_sinks():
+            return
         s = self._state.stats
         robots = self._state.robots()
         doc = {"stamp": now, "center_alive": self._state.center_alive,
