@@ -168,3 +168,41 @@ def test_a_viewer_scan_keeps_every_kth_beam():
 
     sent = decode(encode(PoseScan("r0", (0.0, 0.0, 0.0), half)), expected_type=PoseScan)
     assert np.array_equal(sent.scan.ranges, scan.ranges[::2])  # a strided view encodes
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_recorder_logs_from_its_own_thread_every_sample_in_order(tmp_path):
+    import threading
+
+    import foxglove
+    from mcap.reader import make_reader
+
+    from mrmap.deploy.viewer.raw_record import RawRecorder
+    from mrmap.protocol.codec import decode
+    from mrmap.protocol.messages import Odometry
+
+    agent, viewer = peer_sessions()
+    path = tmp_path / "run.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context)
+    recorder = RawRecorder(viewer, "default", context, "rec1")
+    logging_threads = set()
+    log = recorder._log
+    recorder._log = lambda kind, sample: (logging_threads.add(threading.current_thread().name),
+                                          log(kind, sample))
+    try:
+        pub = agent.declare_publisher(keys.raw_odom_key("default", "r0"))
+        time.sleep(0.5)
+        for k in range(200):  # a burst far above 40 Hz: the ring channel holds it
+            pub.put(encode(Odometry("r0", k * 0.025, (k * 0.01, 0.0, 0.0))))
+        assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/odom") == 200)
+        pub.undeclare()
+    finally:
+        recorder.close()
+        writer.close()
+        viewer.close()
+        agent.close()
+    assert logging_threads == {"viewer-record"}  # never Zenoh's receiving thread
+    with open(path, "rb") as f:
+        stamps = [decode(m.data).stamp for _s, _c, m in make_reader(f).iter_messages()]
+    assert stamps == [k * 0.025 for k in range(200)]

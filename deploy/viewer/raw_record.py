@@ -3,8 +3,11 @@ Foxglove-schema topics (deploy.viewer.foxglove_bridge): what a later re-run need
 
 Topics `/mrmap/robot/<id>/register`, `/raw/scan`, `/raw/odom`, `/pose` and `/truth` carry the
 messages' msgpack bytes unchanged (message encoding "msgpack", protocol.codec decodes
-them); one schemaless channel per topic, made on its first message. The callbacks only
-log the bytes (foxglove's writer is thread-safe) and never hold Zenoh's thread long. The
+them); one schemaless channel per topic, made on its first message. The samples wait in
+Zenoh ring channels (no Python on Zenoh's threads: 12 robots send ~2,000 a second, and a
+callback each took the GIL from the viewer's other threads and held up Zenoh's receiving
+thread behind it) and the recorder's own thread logs them every RECORD_DRAIN_PERIOD_S; the
+replay orders by the messages' stamps, so the drain's delay is harmless. The
 recorder's liveliness token asks agents with a simulated or logged sensor for their raw
 frames (robot_agent.scan_stream.RawFrameStream; a driver publishes them anyway).
 """
@@ -27,6 +30,10 @@ TOPIC_PREFIX = "/mrmap/"
 # MappingConfig as JSON; `mrmap replay FILE.mcap` maps with the same
 RECORDING_METADATA_NAME = "mrmap"
 SCHEMA_ENCODING = "mrmap-msgpack"  # protocol.codec's wire form; the schema names the type
+RECORD_DRAIN_PERIOD_S = 0.1
+# per recorded kind: 12 robots at 40 Hz fill it in ~34 s undrained (a full ring drops its
+# oldest: a starved recorder loses samples, it never blocks Zenoh)
+RECORD_CHANNEL_SAMPLES = 16384
 
 
 def schema_for(kind: keys.KeyKind) -> foxglove.Schema:
@@ -48,25 +55,49 @@ class RawRecorder:
         self._lock = threading.Lock()
         self._channels: dict[str, foxglove.Channel] = {}
         self.counts: dict[str, int] = {}
-        self._subs = [session.declare_subscriber(
+        self._subs = [(kind, session.declare_subscriber(
             keys.robots_wildcard_key(fleet, kind),
-            lambda sample, kind=kind: self._on_sample(kind, sample)) for kind in RECORDED_KINDS]
+            zenoh.handlers.RingChannel(RECORD_CHANNEL_SAMPLES))) for kind in RECORDED_KINDS]
         # declared after the subscribers: the first raw frames find them up
         self._token = session.liveliness().declare_token(
             keys.alive_recorder_key(fleet, recorder_id))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="viewer-record", daemon=True)
+        self._thread.start()
 
-    def _on_sample(self, kind: keys.KeyKind, sample: zenoh.Sample) -> None:
+    def _run(self) -> None:
+        while not self._stop.wait(RECORD_DRAIN_PERIOD_S):
+            self.drain()
+
+    def drain(self, max_samples: int = RECORD_CHANNEL_SAMPLES) -> int:
+        """Log what waits in every kind's channel (at most max_samples of each); returns
+        how many were logged."""
+        logged = 0
+        with self._lock:  # the thread's drain and close's last one
+            for kind, sub in self._subs:
+                for _ in range(max_samples):
+                    sample = sub.try_recv()
+                    if sample is None:
+                        break
+                    self._log(kind, sample)
+                    logged += 1
+        return logged
+
+    def _log(self, kind: keys.KeyKind, sample: zenoh.Sample) -> None:
         topic = topic_of(str(sample.key_expr), self._fleet)
-        with self._lock:
-            channel = self._channels.get(topic)
-            if channel is None:
-                channel = self._channels[topic] = foxglove.Channel(
-                    topic, message_encoding="msgpack", schema=schema_for(kind),
-                    context=self._context)
-            self.counts[topic] = self.counts.get(topic, 0) + 1
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channels[topic] = foxglove.Channel(
+                topic, message_encoding="msgpack", schema=schema_for(kind),
+                context=self._context)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
         channel.log(sample.payload.to_bytes())
 
     def close(self) -> None:
+        """Stop the thread, log what still waits, and undeclare."""
         self._token.undeclare()
-        for sub in self._subs:
+        self._stop.set()
+        self._thread.join(10.0)
+        self.drain()
+        for _kind, sub in self._subs:
             sub.undeclare()
