@@ -2,7 +2,9 @@
 
 `robot/<id>/scan`: the robot's scans at its optimized poses, for
 viewers, at most `max_rate_hz`, every k-th beam (at most `max_beams`), and only while a
-viewer's liveliness token is up.
+viewer's liveliness token is up. `mrmap view` declares none: it draws each robot's latest
+registration's scan, which the agent sends anyway; the stream is for a viewer that wants
+scans at a steady rate.
 
 Why off by default: a 541-beam scan is ~2.2 KB; 12 robots at 40 Hz would put ~1 MB/s on
 the fleet's links for nobody. A viewer announces itself with `alive/viewer/<id>`; the

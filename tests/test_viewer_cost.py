@@ -206,3 +206,46 @@ def test_the_recorder_logs_from_its_own_thread_every_sample_in_order(tmp_path):
     with open(path, "rb") as f:
         stamps = [decode(m.data).stamp for _s, _c, m in make_reader(f).iter_messages()]
     assert stamps == [k * 0.025 for k in range(200)]
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_viewer_draws_each_robots_newest_registration_and_asks_agents_for_nothing():
+    from mrmap.protocol.messages import Registration, Scan
+
+    agents, viewer = peer_sessions()
+    state = ViewState(0)
+    fleet = FleetSubscriptions(viewer, "default", state)
+    tokens = []
+    watcher = agents.liveliness().declare_subscriber(
+        keys.alive_viewers_wildcard_key("default"), lambda s: tokens.append(str(s.key_expr)),
+        history=True)
+    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+    counter = viewer.declare_subscriber(
+        keys.robots_wildcard_key("default", keys.KeyKind.REGISTER),
+        lambda sample: arrived.append(1))
+    try:
+        pubs = {rid: agents.declare_publisher(keys.register_key("default", rid))
+                for rid in ("r0", "r1")}
+        time.sleep(0.5)
+        for k in range(5):
+            for rid, pub in pubs.items():
+                scan = Scan(k * 0.1, -1.0, 0.01, 0.1, 30.0, np.full(201, 1.0 + k, np.float32))
+                pub.put(encode(Registration(rid, "boot1", k + 1, k * 0.1, (k * 0.5, 0.0, 0.0),
+                                            (0.0, 0.0, 0.0), scan, sent_at=time.time())))
+        assert until(lambda: len(arrived) == 10)
+        time.sleep(0.2)
+        assert fleet.drain_scans() == 2  # one decode per robot, not one per registration
+        robots = {r.robot_id: r for r in state.robots()}
+        assert {rid: r.scan_pose for rid, r in robots.items()} == {
+            "r0": (2.0, 0.0, 0.0), "r1": (2.0, 0.0, 0.0)}
+        assert float(robots["r0"].scan_raw.ranges[0]) == 5.0
+        assert fleet.drain_scans() == 0
+        assert tokens == []  # no alive/viewer token: the agents' scan streams stay off
+        for pub in pubs.values():
+            pub.undeclare()
+    finally:
+        counter.undeclare()
+        watcher.undeclare()
+        fleet.close()
+        viewer.close()
+        agents.close()

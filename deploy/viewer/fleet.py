@@ -7,9 +7,12 @@ viewer's own thread; a tile is decoded at most every TILE_MIN_INTERVAL_S (a newe
 waits undecoded meanwhile), so a busy tile costs at most 1 / TILE_MIN_INTERVAL_S decodes a
 second while a quiet one is shown at the next drain. The current map comes from one query
 of the level's tiles, repeated when the center's token comes back. Poses (40 Hz a robot)
-wait in a ring channel too and `drain_poses` decodes only each robot's newest. Scans, stats
-and liveliness are few: their callbacks decode and store. The viewer's own liveliness
-token (`alive/viewer/<id>`) is what turns the agents' scan streams on.
+wait in a ring channel too and `drain_poses` decodes only each robot's newest. A robot's
+latest scan is its latest registration's (pose + scan, which every agent sends the center
+anyway): they wait in a ring channel and `drain_scans` decodes each robot's newest, so a
+viewer asks the agents for nothing (it declares no `alive/viewer/<id>` token: the agents'
+optional scan stream, robot_agent.scan_stream.ScanStream, stays off). Stats and liveliness
+are few: their callbacks decode and store.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import zenoh
 from mrmap.protocol import keys
 from mrmap.protocol.codec import decode, decode_for_key
 from mrmap.protocol.errors import DecodeError, KeyExprError
-from mrmap.protocol.messages import MapMeta, PoseScan, PoseStamped, Stats, Tile
+from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Stats, Tile
 
 from .state import ViewState
 
@@ -35,6 +38,8 @@ TILE_CHANNEL_SAMPLES = 4096  # ~16 KB each: <= 64 MB, drained every DRAIN_PERIOD
 # times a second, and each decode + occupancy conversion is ~0.1 ms of the viewer's CPU
 TILE_MIN_INTERVAL_S = 0.25
 POSE_CHANNEL_SAMPLES = 2048  # ~100 B each; 12 robots at 40 Hz fill it in ~4 s undrained
+# registrations (~2.3 KB each, a few a second a robot): newest per robot decoded per drain
+REGISTRATION_CHANNEL_SAMPLES = 512
 QUERY_TIMEOUT_S = 5.0
 
 
@@ -62,15 +67,14 @@ class FleetSubscriptions:
         self._poses = session.declare_subscriber(
             keys.robots_wildcard_key(fleet, keys.KeyKind.POSE),
             zenoh.handlers.RingChannel(POSE_CHANNEL_SAMPLES))
+        self._registrations = session.declare_subscriber(
+            keys.robots_wildcard_key(fleet, keys.KeyKind.REGISTER),
+            zenoh.handlers.RingChannel(REGISTRATION_CHANNEL_SAMPLES))
         self._subs = [
-            session.declare_subscriber(keys.robots_wildcard_key(fleet, keys.KeyKind.SCAN),
-                                       self._on_scan),
             session.declare_subscriber(keys.center_stats_key(fleet), self._on_stats),
             session.declare_subscriber(keys.map_meta_key(fleet), self._on_meta),
             session.liveliness().declare_subscriber(keys.alive_wildcard_key(fleet),
                                                     self._on_token, history=True)]
-        self._token = session.liveliness().declare_token(
-            keys.alive_viewer_key(fleet, self.viewer_id))
         self.query_map()
 
     # -- tiles ----------------------------------------------------------------------------
@@ -154,12 +158,23 @@ class FleetSubscriptions:
                 stored += 1
         return stored
 
-    # -- small streams (Zenoh threads) ------------------------------------------------------
-
-    def _on_scan(self, sample: zenoh.Sample) -> None:
-        taken = self._decoded(sample, PoseScan, keys.KeyKind.SCAN)
-        if taken is not None:
-            self._state.put_scan(taken.robot_id, taken.pose, taken.scan)
+    def drain_scans(self, max_samples: int = 100_000) -> int:
+        """Store each robot's newest waiting registration's scan at its pose (of at most
+        max_samples taken); returns how many were stored. The page and Foxglove draw one
+        scan a robot, so the older ones are dropped undecoded."""
+        newest: dict[str, zenoh.Sample] = {}
+        for _ in range(max_samples):
+            sample = self._registrations.try_recv()
+            if sample is None:
+                break
+            newest[str(sample.key_expr)] = sample
+        stored = 0
+        for sample in newest.values():
+            taken = self._decoded(sample, Registration, keys.KeyKind.REGISTER)
+            if taken is not None:
+                self._state.put_scan(taken.robot_id, taken.pose, taken.scan)
+                stored += 1
+        return stored
 
     def _decoded(self, sample: zenoh.Sample, message_type, kind):
         """The sample's message if it decodes as message_type for its key (recorded), else
@@ -173,6 +188,8 @@ class FleetSubscriptions:
             return None
         self._record(kind, key, payload)
         return msg
+
+    # -- small streams (Zenoh threads) ------------------------------------------------------
 
     def _on_stats(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
@@ -200,8 +217,8 @@ class FleetSubscriptions:
             self._state.set_alive(parsed.fields["robot_id"], up)
 
     def close(self) -> None:
-        self._token.undeclare()
         for sub in self._subs:
             sub.undeclare()
+        self._registrations.undeclare()
         self._poses.undeclare()
         self._tiles.undeclare()

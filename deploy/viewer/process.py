@@ -2,9 +2,10 @@
 
 It opens one Zenoh session, subscribes (deploy.viewer.fleet), and serves what it sees to
 the built-in page (deploy.viewer.web) and, when asked, to Foxglove (deploy.viewer.foxglove)
-and an MCAP file. Its loop drains the tile and pose channels every DRAIN_PERIOD_S until
-`stop` and tells the page at once when tiles changed. `lower_priority` is for the command
-that runs it as its own process: a viewer must never take an agent's turn on the CPU.
+and an MCAP file. Its loop drains the tile, pose and registration channels every
+DRAIN_PERIOD_S until `stop` and tells the page at once when tiles changed.
+`lower_priority` is for the command that runs it as its own process: a viewer must never
+take an agent's turn on the CPU.
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
                 on_ready(addresses)
             while not stop.is_set():
                 fleet.drain_poses()
+                fleet.drain_scans()
                 if fleet.drain_tiles() and page is not None:
                     page.notify()
                 stop.wait(DRAIN_PERIOD_S)
