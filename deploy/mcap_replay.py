@@ -27,6 +27,7 @@ from mrmap.protocol.errors import DecodeError, MrmapError
 from mrmap.protocol.messages import Odometry, PoseStamped, Scan
 
 from .viewer.raw_record import RECORDING_METADATA_NAME
+from .viewer.scan_pack import SCAN_PACK_SCHEMA, unpack_scan
 
 TOPIC = "/mrmap/robot/"
 
@@ -133,12 +134,12 @@ def read_recording(path: Path) -> dict[str, RecordedRobot]:
     robots: dict[str, RecordedRobot] = {}
     try:
         with open(path, "rb") as f:
-            for _schema, channel, message in make_reader(f).iter_messages():
+            for schema, channel, message in make_reader(f).iter_messages():
                 if not channel.topic.startswith(TOPIC):
                     continue
                 rid, _, what = channel.topic[len(TOPIC):].partition("/")
                 robot = robots.get(rid) or robots.setdefault(rid, RecordedRobot(rid))
-                _take(robot, what, message.data)
+                _take(robot, what, message.data, schema.name if schema else "")
     except (OSError, ValueError) as e:
         raise RecordingError(f"{path}: not a readable MCAP file ({e})") from None
     except Exception as e:  # noqa: BLE001 - the mcap reader's own errors
@@ -154,10 +155,11 @@ def read_recording(path: Path) -> dict[str, RecordedRobot]:
     return robots
 
 
-def _take(robot: RecordedRobot, what: str, data: bytes) -> None:
+def _take(robot: RecordedRobot, what: str, data: bytes, schema: str = "") -> None:
     try:
-        if what == "raw/scan":
-            robot.scans.append(decode(data, expected_type=Scan))
+        if what == "raw/scan":  # compact (scan_pack) since session 8, the codec's before
+            robot.scans.append(unpack_scan(data) if schema == SCAN_PACK_SCHEMA
+                               else decode(data, expected_type=Scan))
         elif what == "raw/odom":
             odom = decode(data, expected_type=Odometry)
             robot.odom_stamps.append(odom.stamp)

@@ -20,6 +20,7 @@ from mrmap.deploy.mcap_replay import (
 from mrmap.deploy.viewer.foxglove_bridge import MAP_FRAME
 from mrmap.deploy.viewer.foxglove_out import FoxgloveOutputs
 from mrmap.deploy.viewer.raw_record import RECORDING_METADATA_NAME, schema_for
+from mrmap.deploy.viewer.scan_pack import pack_scan
 from mrmap.deploy.viewer.state import ViewState
 from mrmap.mapping.presets import LOG_GATE
 from mrmap.protocol import keys
@@ -47,8 +48,8 @@ def _write_recording(path, preset: str | None, scans: int = 12,
     ranges = np.minimum(1.0 / np.maximum(np.abs(np.sin(angles)), 1e-3), 8.0).astype(np.float32)
     for k in range(scans):
         x, stamp = 0.05 * k, 0.025 * k
-        channels[keys.KeyKind.RAW_SCAN].log(encode(Scan(stamp, -np.pi / 2, np.pi / 180, 0.1,
-                                                        30.0, ranges)))
+        channels[keys.KeyKind.RAW_SCAN].log(pack_scan(encode(Scan(  # as the recorder does
+            stamp, -np.pi / 2, np.pi / 180, 0.1, 30.0, ranges))))
         channels[keys.KeyKind.RAW_ODOM].log(encode(Odometry("r0", stamp, (x, 0.0, 0.0))))
         channels[keys.KeyKind.POSE].log(encode(PoseStamped("r0", stamp, (x, 0.0, 0.0))))
     writer.close()

@@ -47,7 +47,7 @@ def test_a_recorded_demo_reads_back_with_every_schema_and_message(tmp_path):
             <= robot["captured"]
         assert schemas[f"/robots/{rid}/trajectory"] == ("foxglove.PosesInFrame", "protobuf")
         assert schemas[f"/robots/{rid}/scan"] == ("foxglove.LaserScan", "protobuf")
-        assert schemas[f"/mrmap/robot/{rid}/raw/scan"] == ("mrmap.Scan", "msgpack")
+        assert schemas[f"/mrmap/robot/{rid}/raw/scan"] == ("mrmap.ScanMillimetres", "msgpack")
         assert schemas[f"/mrmap/robot/{rid}/raw/odom"] == ("mrmap.Odometry", "msgpack")
         assert 0.95 * robot["captured"] <= counts[f"/mrmap/robot/{rid}/raw/scan"] \
             <= robot["captured"]

@@ -1,9 +1,11 @@
 """With --record: the fleet's own messages into the MCAP file as they travel, beside the
 Foxglove-schema topics (deploy.viewer.foxglove_bridge): what a later re-run needs.
 
-Topics `/mrmap/robot/<id>/register`, `/raw/scan`, `/raw/odom`, `/pose` and `/truth` carry the
+Topics `/mrmap/robot/<id>/register`, `/raw/odom`, `/pose` and `/truth` carry the
 messages' msgpack bytes unchanged (message encoding "msgpack", protocol.codec decodes
-them); one schemaless channel per topic, made on its first message. The samples wait in
+them); `/raw/scan` carries each scan in the compact form of deploy.viewer.scan_pack
+(ranges to 0.5 mm: the raw scans were ~80 % of a compressed recording); one channel per
+topic, made on its first message. The samples wait in
 Zenoh ring channels (no Python on Zenoh's threads: 12 robots send ~2,000 a second, and a
 callback each took the GIL from the viewer's other threads and held up Zenoh's receiving
 thread behind it) and the recorder's own thread logs them every RECORD_DRAIN_PERIOD_S; the
@@ -22,6 +24,8 @@ import zenoh
 from mrmap.protocol import keys
 from mrmap.protocol.codec import KIND_TYPES
 
+from .scan_pack import SCAN_PACK_SCHEMA, pack_scan
+
 RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM,
                   keys.KeyKind.POSE, keys.KeyKind.TRUTH)
 TOPIC_PREFIX = "/mrmap/"
@@ -37,6 +41,9 @@ RECORD_CHANNEL_SAMPLES = 16384
 
 
 def schema_for(kind: keys.KeyKind) -> foxglove.Schema:
+    if kind is keys.KeyKind.RAW_SCAN:
+        return foxglove.Schema(name=SCAN_PACK_SCHEMA, encoding=SCHEMA_ENCODING,
+                               data=b"mrmap.deploy.viewer.scan_pack (schema version 1)")
     name = KIND_TYPES[kind].__name__
     return foxglove.Schema(name=f"mrmap.{name}", encoding=SCHEMA_ENCODING,
                            data=f"mrmap.protocol.codec msgpack {name} (schema version 1)".encode())
@@ -55,6 +62,7 @@ class RawRecorder:
         self._lock = threading.Lock()
         self._channels: dict[str, foxglove.Channel] = {}
         self.counts: dict[str, int] = {}
+        self.skipped = 0  # raw scans that were no valid Scan (not recorded)
         self._subs = [(kind, session.declare_subscriber(
             keys.robots_wildcard_key(fleet, kind),
             zenoh.handlers.RingChannel(RECORD_CHANNEL_SAMPLES))) for kind in RECORDED_KINDS]
@@ -84,6 +92,12 @@ class RawRecorder:
         return logged
 
     def _log(self, kind: keys.KeyKind, sample: zenoh.Sample) -> None:
+        data = sample.payload.to_bytes()
+        if kind is keys.KeyKind.RAW_SCAN:
+            data = pack_scan(data)
+            if data is None:
+                self.skipped += 1
+                return
         topic = topic_of(str(sample.key_expr), self._fleet)
         channel = self._channels.get(topic)
         if channel is None:
@@ -91,7 +105,7 @@ class RawRecorder:
                 topic, message_encoding="msgpack", schema=schema_for(kind),
                 context=self._context)
         self.counts[topic] = self.counts.get(topic, 0) + 1
-        channel.log(sample.payload.to_bytes())
+        channel.log(data)
 
     def close(self) -> None:
         """Stop the thread, log what still waits, and undeclare."""
