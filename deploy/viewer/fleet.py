@@ -35,8 +35,10 @@ log = logging.getLogger("mrmap.viewer")
 
 TILE_CHANNEL_SAMPLES = 4096  # ~16 KB each: <= 64 MB, drained every DRAIN_PERIOD_S
 # a tile is decoded at most this often [s]: the center sends a busy finest tile up to 20
-# times a second, and each decode + occupancy conversion is ~0.1 ms of the viewer's CPU
-TILE_MIN_INTERVAL_S = 0.25
+# times a second, and each decode + occupancy conversion is ~0.1 ms of the viewer's CPU;
+# a busy tile's newest version waits up to this long (was 0.25 s: the tile -> page p99's
+# biggest part on a machine that keeps up, bench.viewer's stages)
+TILE_MIN_INTERVAL_S = 0.15
 POSE_CHANNEL_SAMPLES = 2048  # ~100 B each; 12 robots at 40 Hz fill it in ~4 s undrained
 # registrations (~2.3 KB each, a few a second a robot): newest per robot decoded per drain
 REGISTRATION_CHANNEL_SAMPLES = 512

@@ -28,7 +28,7 @@ log = logging.getLogger("mrmap.viewer")
 
 # a quiet tile reaches the page within this, a busy one within fleet.TILE_MIN_INTERVAL_S
 # more (target 0.5 s); the decode rate is bounded by that interval, not by this period
-DRAIN_PERIOD_S = 0.05
+DRAIN_PERIOD_S = 0.03
 # the viewer's process niceness: CFS then gives an agent ~9x its weight on a busy machine
 DEFAULT_NICE = 10
 
