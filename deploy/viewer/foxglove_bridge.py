@@ -52,11 +52,19 @@ MAP_FRAME = "map"
 SLOW_PERIOD_S = 1.0
 POSE_PERIOD_S = 0.1  # the transforms and new scans
 # the recording's whole-map Grid at most this often, and only when a tile changed: once a
-# second it was 61-85 % of a recording's bytes; the final map is written at the end
+# second it was 61-85 % of a recording's payload bytes (its compressed share is small:
+# the raw scans were ~80 % of the file, see scan_pack); the final map is written at the end
 RECORD_MAP_PERIOD_S = 5.0
 # channel metadata naming the one sink a channel is for (absent: every sink)
 SINK_METADATA_KEY = "mrmap_sink"
 LIVE_SINK, RECORD_SINK = "live", "record"
+
+# a trajectory message holds at most this many poses (every k-th point and the last): a
+# PosesInFrame replaces the whole trail each second, so its cost and its bytes in a
+# recording would otherwise grow with the run
+TRAJECTORY_MAX_POSES = 2000
+RGBA_FIELDS = [PackedElementField(name=n, offset=k, type=PackedElementFieldNumericType.Uint8)
+               for k, n in enumerate(("red", "green", "blue", "alpha"))]
 
 
 def for_live(channel: foxglove.ChannelDescriptor) -> bool:
@@ -67,12 +75,6 @@ def for_live(channel: foxglove.ChannelDescriptor) -> bool:
 def for_record(channel: foxglove.ChannelDescriptor) -> bool:
     """The MCAP writer's channel filter: every channel but the live server's own."""
     return (channel.metadata or {}).get(SINK_METADATA_KEY) != LIVE_SINK
-# a trajectory message holds at most this many poses (every k-th point and the last): a
-# PosesInFrame replaces the whole trail each second, so its cost and its bytes in a
-# recording would otherwise grow with the run
-TRAJECTORY_MAX_POSES = 2000
-RGBA_FIELDS = [PackedElementField(name=n, offset=k, type=PackedElementFieldNumericType.Uint8)
-               for k, n in enumerate(("red", "green", "blue", "alpha"))]
 
 
 def _stamp(t: float) -> Timestamp:

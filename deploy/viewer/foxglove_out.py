@@ -20,6 +20,8 @@ class FoxgloveOutputs:
         self.context = foxglove.Context()
         self.server = None
         self.mcap = None
+        # the bridge's channels before the sinks: with both, /map is two channels (one per
+        # sink), and the SDK warns of a repeated topic only when a sink is up already
         self.bridge = FoxgloveBridge(state, self.context, live=address is not None,
                                      record=record is not None)
         if address is not None:
