@@ -15,6 +15,7 @@ dropped late never becomes a frame), and its bytes by topic kind (messages' payl
 compression). Each run notes the load average at its start and end.
 
     python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1] [--viewer-nice N]
+                            [--viewer-outputs-nice N]
 
 Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents' latency
 p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
@@ -170,7 +171,7 @@ def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
 
 
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
-             viewer_nice: int | None = None) -> dict:
+             viewer_nice: int | None = None, outputs_nice: int | None = None) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -179,7 +180,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
     port, http_port, fox_port = free_port(), free_port(), free_port()
     record = out / "run.mcap"
     viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port), str(record),
-                         preset="simulation", nice=viewer_nice) if with_viewer else None
+                         preset="simulation", nice=viewer_nice,
+                         outputs_nice=outputs_nice) if with_viewer else None
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, viewer=viewer)
     center_tiles, page_tiles = TileArrivals(), TileArrivals()
@@ -264,6 +266,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--viewer-nice", type=int, default=None, metavar="N",
                    help="the viewer's --nice (default: its own default)")
+    p.add_argument("--viewer-outputs-nice", type=int, default=None, metavar="N",
+                   help="the viewer's --outputs-nice: Foxglove and the recording N nicer "
+                        "than its page path (default: its own default)")
     args = p.parse_args(argv)
     from bench.scaling import warm_kernel_caches
 
@@ -273,7 +278,7 @@ def main(argv=None) -> int:
         order = (False, True) if k % 2 == 0 else (True, False)
         for with_viewer in order:
             row = run_once(args.robots, args.duration, args.seed, with_viewer,
-                           args.viewer_nice)
+                           args.viewer_nice, args.viewer_outputs_nice)
             runs["with" if with_viewer else "without"].append(row)
             print(f"[viewer bench] {'with' if with_viewer else 'without'} viewer: "
                   f"{json.dumps(row)}", file=sys.stderr, flush=True)
@@ -290,6 +295,7 @@ def main(argv=None) -> int:
     result = {
         "bench": "viewer", "robots": args.robots, "duration_s": args.duration,
         "pairs": args.pairs, "viewer_nice": args.viewer_nice,
+        "viewer_outputs_nice": args.viewer_outputs_nice,
         "center_cpu_ratio": round(c1 / c0, 3) if c0 and c1 else None,
         "center_cpu_target": CENTER_CPU_TARGET,
         "agent_latency_p99_ratio": round(l1 / l0, 3) if l0 and l1 else None,

@@ -249,3 +249,32 @@ def test_the_viewer_draws_each_robots_newest_registration_and_asks_agents_for_no
         fleet.close()
         viewer.close()
         agents.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread niceness: Linux")
+def test_the_outputs_threads_run_niced_and_the_callers_thread_does_not():
+    import threading
+
+    from mrmap.deploy.viewer.process import on_lowered_thread
+
+    me = threading.get_native_id()
+    base = os.getpriority(os.PRIO_PROCESS, me)
+    seen = {}
+
+    def make():
+        def worker():
+            seen["worker"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        t = threading.Thread(target=worker)
+        t.start()
+        t.join()
+        seen["maker"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        return "made"
+
+    assert on_lowered_thread(3, make) == "made"
+    assert seen == {"maker": min(19, base + 3), "worker": min(19, base + 3)}
+    assert os.getpriority(os.PRIO_PROCESS, me) == base  # the page path's thread: as it was
+
+    def fails():
+        raise ValueError("no")
+    with pytest.raises(ValueError):
+        on_lowered_thread(3, fails)

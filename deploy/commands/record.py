@@ -46,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
         run_viewer(config_from_args(args),
                    ViewerConfig(fleet=args.fleet, level=args.level, http=None, foxglove=None,
                                 record=args.out, preset=args.preset,
-                                mapping_config=args.mapping_config_json), stop)
+                                mapping_config=args.mapping_config_json,
+                                outputs_nice=args.outputs_nice), stop)
     except MrmapError as e:
         print(f"mrmap record: {e}", file=sys.stderr)
         return 2

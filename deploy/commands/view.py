@@ -43,6 +43,10 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nice", type=int, default=DEFAULT_NICE, metavar="N",
                         help=f"raise this process's niceness by N (default {DEFAULT_NICE}; "
                              "0: not), so the viewer never takes an agent's turn on the CPU")
+    parser.add_argument("--outputs-nice", type=int, default=0, metavar="N",
+                        help="Foxglove and the recording at N more niceness than the page "
+                             "(Linux, per thread; default 0): e.g. --nice 0 --outputs-nice 10 "
+                             "keeps the page prompt on a busy machine")
 
 
 def process_argument_error(command: str, args: argparse.Namespace) -> str | None:
@@ -50,8 +54,9 @@ def process_argument_error(command: str, args: argparse.Namespace) -> str | None
     None."""
     if not 0 <= args.level <= 7:
         return f"mrmap {command}: --level {args.level} is not a map level; use 0..7"
-    if args.nice < 0:
-        return f"mrmap {command}: --nice {args.nice} would raise the priority; use 0 or more"
+    for flag, value in (("--nice", args.nice), ("--outputs-nice", args.outputs_nice)):
+        if value < 0:
+            return f"mrmap {command}: {flag} {value} would raise the priority; use 0 or more"
     return None
 
 
@@ -81,7 +86,8 @@ def viewer_config(args: argparse.Namespace):
                         else args.foxglove,
                         record=getattr(args, "record", None),
                         preset=getattr(args, "preset", None),
-                        mapping_config=getattr(args, "mapping_config_json", None))
+                        mapping_config=getattr(args, "mapping_config_json", None),
+                        outputs_nice=getattr(args, "outputs_nice", 0))
 
 
 def run(args: argparse.Namespace) -> int:

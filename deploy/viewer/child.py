@@ -17,6 +17,7 @@ class ViewRequest:
     record: str | None = None  # an MCAP file
     preset: str | None = None  # the run's mapping preset, into the recording's metadata
     nice: int | None = None  # the viewer's --nice (None: its default)
+    outputs_nice: int | None = None  # its --outputs-nice (None: its default)
     mapping_config: str | None = None  # the run's resolved MappingConfig (JSON), likewise
 
 
@@ -68,6 +69,8 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
         if request.foxglove else ["--no-foxglove"]
     if request.nice is not None:
         argv += ["--nice", str(request.nice)]
+    if request.outputs_nice is not None:
+        argv += ["--outputs-nice", str(request.outputs_nice)]
     if request.record:
         argv += ["--record", str(request.record)]
         if request.preset:

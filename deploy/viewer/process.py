@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +32,43 @@ log = logging.getLogger("mrmap.viewer")
 DRAIN_PERIOD_S = 0.03
 # the viewer's process niceness: CFS then gives an agent ~9x its weight on a busy machine
 DEFAULT_NICE = 10
+
+
+def lower_thread_priority(increment: int) -> int | None:
+    """Raise the calling thread's niceness by `increment` (Linux: a thread's own; threads
+    it starts inherit it); returns its niceness now, None where threads have none."""
+    if not sys.platform.startswith("linux") or increment <= 0:
+        return None
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + increment)
+        return os.getpriority(os.PRIO_PROCESS, tid)
+    except OSError as e:
+        log.warning("could not lower the viewer outputs' priority: %s", e)
+        return None
+
+
+def on_lowered_thread(increment: int, make):
+    """make() on a thread of its own at `increment` more niceness (lower_thread_priority),
+    so that every thread it starts (the Foxglove bridge, the recorder, the SDK's server and
+    MCAP threads) runs niced; returns make()'s result or raises its exception."""
+    if increment <= 0:
+        return make()
+    result: dict = {}
+
+    def body() -> None:
+        lower_thread_priority(increment)
+        try:
+            result["value"] = make()
+        except BaseException as e:  # noqa: BLE001 - raised again on the caller's thread
+            result["error"] = e
+
+    thread = threading.Thread(target=body, name="viewer-outputs-start")
+    thread.start()
+    thread.join()
+    if "error" in result:
+        raise result["error"]
+    return result["value"]
 
 
 def lower_priority(increment: int = DEFAULT_NICE) -> int:
@@ -57,6 +95,10 @@ class ViewerConfig:
     # metadata for `mrmap replay FILE.mcap`; None: not known, not written
     preset: str | None = None
     mapping_config: str | None = None  # the resolved MappingConfig (JSON), when known
+    # Foxglove and the recording at this much more niceness than the tile -> page path
+    # (the drain loop, the page's thread, Zenoh's): on a saturated machine the page keeps
+    # its turns while the outputs that can wait give theirs up
+    outputs_nice: int = 0
 
 
 @dataclass
@@ -84,11 +126,12 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
             if config.foxglove is not None or config.record is not None:
                 metadata = {k: v for k, v in (("preset", config.preset),
                                               ("mapping_config", config.mapping_config)) if v}
-                foxglove = FoxgloveOutputs(state, config.foxglove, config.record, metadata)
+                foxglove = on_lowered_thread(config.outputs_nice, lambda: FoxgloveOutputs(
+                    state, config.foxglove, config.record, metadata))
                 addresses.foxglove_url = foxglove.url
                 if config.record is not None:
-                    raw = RawRecorder(session, config.fleet, foxglove.context,
-                                      fleet.viewer_id)
+                    raw = on_lowered_thread(config.outputs_nice, lambda: RawRecorder(
+                        session, config.fleet, foxglove.context, fleet.viewer_id))
             if on_ready is not None:
                 on_ready(addresses)
             while not stop.is_set():
