@@ -150,6 +150,7 @@ class ChildCpu:
         self._hz = os.sysconf("SC_CLK_TCK")
         self._first: dict[int, tuple[str, float, float]] = {}
         self._last: dict[int, tuple[float, float]] = {}
+        self._names: dict[int, str] = {}  # pid -> its name at its last sample
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(period_s,), daemon=True)
 
@@ -175,9 +176,12 @@ class ChildCpu:
                     if int(fields[1]) != me:
                         continue
                     cpu = (int(fields[11]) + int(fields[12])) / self._hz
+                    # named at every sample: a child seen between its fork and its exec
+                    # still shows this process's command line (the viewer went unnamed)
+                    argv = Path(f"/proc/{pid}/cmdline").read_text().split("\0")
                     if pid not in self._first:
-                        argv = Path(f"/proc/{pid}/cmdline").read_text().split("\0")
                         self._first[pid] = (_child_name(argv), now, cpu)
+                    self._names[pid] = _child_name(argv)
                 except (OSError, ValueError, IndexError):
                     continue
                 self._last[pid] = (now, cpu)
@@ -186,7 +190,8 @@ class ChildCpu:
     def percent(self) -> dict[str, float]:
         """Name -> mean CPU [% of one core] over the child's sampled life."""
         out = {}
-        for pid, (name, t0, c0) in self._first.items():
+        for pid, (_first_name, t0, c0) in self._first.items():
+            name = self._names.get(pid, _first_name)
             t1, c1 = self._last[pid]
             if t1 > t0:
                 out[name] = round(100.0 * (c1 - c0) / (t1 - t0), 2)
