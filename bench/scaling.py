@@ -181,7 +181,8 @@ class ChildCpu:
                     argv = Path(f"/proc/{pid}/cmdline").read_text().split("\0")
                     if pid not in self._first:
                         self._first[pid] = (_child_name(argv), now, cpu)
-                    self._names[pid] = _child_name(argv)
+                    if argv[0]:  # a zombie's command line is empty: keep its name
+                        self._names[pid] = _child_name(argv)
                 except (OSError, ValueError, IndexError):
                     continue
                 self._last[pid] = (now, cpu)

@@ -13,7 +13,7 @@ def test_a_child_is_named_by_its_own_command_line():
         proc = subprocess.Popen([sys.executable, "-c",
                                  "import time\nt = time.time()\nwhile time.time() - t < 1.0: pass",
                                  "--robot", "r9"])
-        proc.wait(timeout=30)
-        time.sleep(0.3)
+        time.sleep(1.8)  # it ends after 1 s (wall) and stays a zombie, unreaped, meanwhile
+        proc.wait(timeout=30)  # (a zombie's command line is empty: it keeps its name)
     life = cpu.percent()
     assert "r9" in life, life  # a CPU figure under its name (its share: the load's)
