@@ -15,6 +15,7 @@ dropped late never becomes a frame), and its bytes by topic kind (messages' payl
 compression). Each run notes the load average at its start and end.
 
     python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1] [--viewer-nice N]
+                            [--viewer-outputs-nice N]
 
 Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents' latency
 p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
@@ -54,11 +55,19 @@ LATENCY_TARGET = 1.1
 
 
 class TileArrivals:
-    """(tx, ty) -> [(arrival [s, Unix], version)], appended on a receiving thread."""
+    """(tx, ty) -> [(arrival [s, Unix], version)], appended on a receiving thread; for the
+    page, also the viewer's stamps of each version sent (tx, ty, version) -> (taken,
+    installed, sent) [s, Unix] from its tile_timing."""
 
     def __init__(self):
         self.lock = threading.Lock()
         self.by_tile: dict[tuple[int, int], list[tuple[float, int]]] = {}
+        self.stamps: dict[tuple[int, int, int], tuple[float, float, float]] = {}
+
+    def add_stamps(self, rows) -> None:
+        with self.lock:
+            for tx, ty, version, taken, installed, sent in rows:
+                self.stamps.setdefault((tx, ty, version), (taken, installed, sent))
 
     def add(self, tile: tuple[int, int], version: int) -> None:
         now = time.time()
@@ -92,7 +101,7 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
     deadline = time.monotonic() + 300
     while not stop.is_set() and time.monotonic() < deadline:
         try:
-            with connect(f"ws://127.0.0.1:{http_port}/ws", max_size=None) as ws:
+            with connect(f"ws://127.0.0.1:{http_port}/ws?timing=1", max_size=None) as ws:
                 while not stop.is_set():
                     try:
                         frame = ws.recv(timeout=0.5)
@@ -101,6 +110,8 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
                     if isinstance(frame, bytes):
                         tx, ty, _size, version = head.unpack_from(frame)
                         arrivals.add((tx, ty), version)
+                    else:
+                        arrivals.add_stamps(json.loads(frame).get("tile_timing", ()))
                 return
         except ConnectionClosed:
             return  # the viewer stopped
@@ -108,29 +119,59 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
             stop.wait(0.5)  # the viewer is not up yet
 
 
+# the tile -> page path's stages, each from the previous stamp: the center's publication
+# (this process's Zenoh subscriber) -> the viewer takes the sample from its channel (drain
+# period, starvation) -> decoded and installed (the per-tile decode interval) -> the page
+# push starts -> the page client has the frame
+PATH_STAGES = ("to_viewer", "decode_wait", "to_push", "push")
+
+
+def _stage_split(t0: float, t1: float, stamps) -> list[float] | None:
+    if stamps is None:
+        return None
+    taken, installed, sent = stamps
+    points = [t0, max(t0, taken), max(t0, installed), max(t0, sent), t1]
+    return [max(0.0, b - a) for a, b in zip(points, points[1:], strict=False)]
+
+
 def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
     """For every tile version that reached the Zenoh subscriber: the delay until the page
     had that version or a newer one of that tile [s]; versions never shown count as
-    missing."""
-    delays, missing = [], 0
+    missing. `stages`: the delay split along the path (PATH_STAGES, from the viewer's
+    stamps of the version shown), p50 and p99 of each and their mean over the delays at or
+    above the p99 (where the tail's time is)."""
+    delays, splits, missing = [], [], 0
     for tile, sent in center.by_tile.items():
         shown = sorted(page.by_tile.get(tile, []))
         for t0, version in sent:
-            t1 = next((t for t, v in shown if v >= version and t >= t0 - 0.05), None)
-            if t1 is None:
+            hit = next(((t, v) for t, v in shown if v >= version and t >= t0 - 0.05), None)
+            if hit is None:
                 missing += 1
-            else:
-                delays.append(max(0.0, t1 - t0))
+                continue
+            t1, v1 = hit
+            delays.append(max(0.0, t1 - t0))
+            splits.append(_stage_split(t0, t1, page.stamps.get((*tile, v1))))
     a = np.asarray(delays)
     if a.size == 0:
         return {"n": 0, "missing": missing}
-    return {"n": int(a.size), "missing": missing, "p50_s": float(np.percentile(a, 50)),
-            "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()),
-            "within_target": float(np.mean(a <= TILE_TARGET_S))}
+    row = {"n": int(a.size), "missing": missing, "p50_s": float(np.percentile(a, 50)),
+           "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()),
+           "within_target": float(np.mean(a <= TILE_TARGET_S))}
+    known = [(d, s) for d, s in zip(delays, splits, strict=True) if s is not None]
+    if known:
+        d = np.asarray([k[0] for k in known])
+        parts = np.asarray([k[1] for k in known])
+        tail = parts[d >= np.percentile(d, 99)]
+        row["stages"] = {name: {"p50_s": round(float(np.percentile(parts[:, k], 50)), 4),
+                                "p99_s": round(float(np.percentile(parts[:, k], 99)), 4),
+                                "mean_in_tail_s": round(float(tail[:, k].mean()), 4)}
+                         for k, name in enumerate(PATH_STAGES)}
+        row["stamped_share"] = round(len(known) / len(delays), 4)
+    return row
 
 
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
-             viewer_nice: int | None = None) -> dict:
+             viewer_nice: int | None = None, outputs_nice: int | None = None) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -139,7 +180,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
     port, http_port, fox_port = free_port(), free_port(), free_port()
     record = out / "run.mcap"
     viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port), str(record),
-                         preset="simulation", nice=viewer_nice) if with_viewer else None
+                         preset="simulation", nice=viewer_nice,
+                         outputs_nice=outputs_nice) if with_viewer else None
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, viewer=viewer)
     center_tiles, page_tiles = TileArrivals(), TileArrivals()
@@ -224,6 +266,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--viewer-nice", type=int, default=None, metavar="N",
                    help="the viewer's --nice (default: its own default)")
+    p.add_argument("--viewer-outputs-nice", type=int, default=None, metavar="N",
+                   help="the viewer's --outputs-nice: Foxglove and the recording N nicer "
+                        "than its page path (default: its own default)")
     args = p.parse_args(argv)
     from bench.scaling import warm_kernel_caches
 
@@ -233,7 +278,7 @@ def main(argv=None) -> int:
         order = (False, True) if k % 2 == 0 else (True, False)
         for with_viewer in order:
             row = run_once(args.robots, args.duration, args.seed, with_viewer,
-                           args.viewer_nice)
+                           args.viewer_nice, args.viewer_outputs_nice)
             runs["with" if with_viewer else "without"].append(row)
             print(f"[viewer bench] {'with' if with_viewer else 'without'} viewer: "
                   f"{json.dumps(row)}", file=sys.stderr, flush=True)
@@ -250,6 +295,7 @@ def main(argv=None) -> int:
     result = {
         "bench": "viewer", "robots": args.robots, "duration_s": args.duration,
         "pairs": args.pairs, "viewer_nice": args.viewer_nice,
+        "viewer_outputs_nice": args.viewer_outputs_nice,
         "center_cpu_ratio": round(c1 / c0, 3) if c0 and c1 else None,
         "center_cpu_target": CENTER_CPU_TARGET,
         "agent_latency_p99_ratio": round(l1 / l0, 3) if l0 and l1 else None,

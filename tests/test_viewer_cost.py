@@ -169,3 +169,113 @@ def test_a_viewer_scan_keeps_every_kth_beam():
 
     sent = decode(encode(PoseScan("r0", (0.0, 0.0, 0.0), half)), expected_type=PoseScan)
     assert np.array_equal(sent.scan.ranges, scan.ranges[::2])  # a strided view encodes
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_recorder_logs_from_its_own_thread_every_sample_in_order(tmp_path):
+    import threading
+
+    import foxglove
+    from mcap.reader import make_reader
+
+    from mrmap.deploy.viewer.raw_record import RawRecorder
+    from mrmap.protocol.codec import decode
+    from mrmap.protocol.messages import Odometry
+
+    agent, viewer = peer_sessions()
+    path = tmp_path / "run.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context)
+    recorder = RawRecorder(viewer, "default", context, "rec1")
+    logging_threads = set()
+    log = recorder._log
+    recorder._log = lambda kind, sample: (logging_threads.add(threading.current_thread().name),
+                                          log(kind, sample))
+    try:
+        pub = agent.declare_publisher(keys.raw_odom_key("default", "r0"))
+        time.sleep(0.5)
+        for k in range(200):  # a burst far above 40 Hz: the ring channel holds it
+            pub.put(encode(Odometry("r0", k * 0.025, (k * 0.01, 0.0, 0.0))))
+        assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/odom") == 200)
+        pub.undeclare()
+    finally:
+        recorder.close()
+        writer.close()
+        viewer.close()
+        agent.close()
+    assert logging_threads == {"viewer-record"}  # never Zenoh's receiving thread
+    with open(path, "rb") as f:
+        stamps = [decode(m.data).stamp for _s, _c, m in make_reader(f).iter_messages()]
+    assert stamps == [k * 0.025 for k in range(200)]
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_viewer_draws_each_robots_newest_registration_and_asks_agents_for_nothing():
+    from mrmap.protocol.messages import Registration, Scan
+
+    agents, viewer = peer_sessions()
+    state = ViewState(0)
+    fleet = FleetSubscriptions(viewer, "default", state)
+    tokens = []
+    watcher = agents.liveliness().declare_subscriber(
+        keys.alive_viewers_wildcard_key("default"), lambda s: tokens.append(str(s.key_expr)),
+        history=True)
+    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+    counter = viewer.declare_subscriber(
+        keys.robots_wildcard_key("default", keys.KeyKind.REGISTER),
+        lambda sample: arrived.append(1))
+    try:
+        pubs = {rid: agents.declare_publisher(keys.register_key("default", rid))
+                for rid in ("r0", "r1")}
+        time.sleep(0.5)
+        for k in range(5):
+            for rid, pub in pubs.items():
+                scan = Scan(k * 0.1, -1.0, 0.01, 0.1, 30.0, np.full(201, 1.0 + k, np.float32))
+                pub.put(encode(Registration(rid, "boot1", k + 1, k * 0.1, (k * 0.5, 0.0, 0.0),
+                                            (0.0, 0.0, 0.0), scan, sent_at=time.time())))
+        assert until(lambda: len(arrived) == 10)
+        time.sleep(0.2)
+        assert fleet.drain_scans() == 2  # one decode per robot, not one per registration
+        robots = {r.robot_id: r for r in state.robots()}
+        assert {rid: r.scan_pose for rid, r in robots.items()} == {
+            "r0": (2.0, 0.0, 0.0), "r1": (2.0, 0.0, 0.0)}
+        assert float(robots["r0"].scan_raw.ranges[0]) == 5.0
+        assert fleet.drain_scans() == 0
+        assert tokens == []  # no alive/viewer token: the agents' scan streams stay off
+        for pub in pubs.values():
+            pub.undeclare()
+    finally:
+        counter.undeclare()
+        watcher.undeclare()
+        fleet.close()
+        viewer.close()
+        agents.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread niceness: Linux")
+def test_the_outputs_threads_run_niced_and_the_callers_thread_does_not():
+    import threading
+
+    from mrmap.deploy.viewer.process import on_lowered_thread
+
+    me = threading.get_native_id()
+    base = os.getpriority(os.PRIO_PROCESS, me)
+    seen = {}
+
+    def make():
+        def worker():
+            seen["worker"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        t = threading.Thread(target=worker)
+        t.start()
+        t.join()
+        seen["maker"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        return "made"
+
+    assert on_lowered_thread(3, make) == "made"
+    assert seen == {"maker": min(19, base + 3), "worker": min(19, base + 3)}
+    assert os.getpriority(os.PRIO_PROCESS, me) == base  # the page path's thread: as it was
+
+    def fails():
+        raise ValueError("no")
+    with pytest.raises(ValueError):
+        on_lowered_thread(3, fails)

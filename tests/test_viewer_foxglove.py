@@ -1,6 +1,7 @@
 """The viewer's Foxglove server, spoken to as Foxglove does: a WebSocket client with the
 `foxglove.sdk.v1` subprotocol reads the advertised channels, subscribes to all of them and
-receives Grid, FrameTransform, PosesInFrame, LaserScan and stats messages."""
+receives Grid, FrameTransform, PosesInFrame, LaserScan and stats messages; with no client
+the bridge makes none of them."""
 
 import asyncio
 import json
@@ -77,6 +78,8 @@ async def _session(url: str, wanted: set[str], timeout_s: float) -> tuple[dict, 
 def test_a_foxglove_client_receives_the_advertised_channels():
     outputs = FoxgloveOutputs(_state(), ("127.0.0.1", 0))
     try:
+        time.sleep(1.5)  # 15 ticks of the bridge with no client: nothing made for no one
+        assert not any(outputs.bridge.published.values()), outputs.bridge.published
         wanted = {"foxglove.Grid", "foxglove.FrameTransform", "foxglove.PosesInFrame",
                   "foxglove.LaserScan"}
         channels, received = asyncio.run(_session(outputs.url, wanted, 20.0))
@@ -90,3 +93,33 @@ def test_a_foxglove_client_receives_the_advertised_channels():
     assert "/center/stats" in topics
     assert wanted <= set(received), received.keys()
     assert max(received["foxglove.Grid"]) > 128 * 64 * 4  # the whole RGBA grid
+
+
+def test_the_recording_takes_the_map_less_often_than_the_live_server(tmp_path):
+    import foxglove
+    from mcap.reader import make_reader
+
+    from mrmap.deploy.viewer.foxglove_bridge import (
+        RECORD_MAP_PERIOD_S,
+        SINK_METADATA_KEY,
+        SLOW_PERIOD_S,
+        FoxgloveBridge,
+        for_record,
+    )
+
+    state, path = _state(), tmp_path / "run.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context, channel_filter=for_record)
+    bridge = FoxgloveBridge(state, context, live=True, record=True)  # its thread not started
+    step_s, steps = SLOW_PERIOD_S / 2, int(2 * RECORD_MAP_PERIOD_S / (SLOW_PERIOD_S / 2))
+    for k in range(steps):  # a tile changes every half live period, for two record periods
+        state.put_tile(0, 0, 2 + k, np.full((64, 64), -1.0 - k, np.float32))
+        bridge.publish_map(float(k), clock=100.0 + k * step_s)
+    bridge.publish_map(99.0, final=True)
+    bridge.publish_map(99.5, final=True)  # nothing changed since: nothing more
+    # no live sink in this context: its Grids are never made; the recording's every period
+    assert bridge.grids_published() == {"live": 0, "record": 3}
+    writer.close()
+    with open(path, "rb") as f:
+        maps = [c.metadata for _s, c, _m in make_reader(f).iter_messages(topics=["/map"])]
+    assert len(maps) == 3 and all(m[SINK_METADATA_KEY] == "record" for m in maps)
