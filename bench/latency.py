@@ -13,7 +13,10 @@ held back by the center's rate limit and arrives later; that extra delay is not 
 figure). Also reports the center-side figure (capture -> applied), per robot the part after
 the agent's own matching (`ack_rtt_ms`: registration published -> its ack back), and the
 machine's load average (the machine is shared: the tail counts other processes' turns).
-Prints one JSON line last. Measures only; asserts nothing.
+`stages_ms`: each registration's capture -> ack split into stages (bench/latency_stages.py:
+the agent's matching, the link in, the center's queue, apply, tiles, WAL sync, acks, the link
+back), p50 / p99 and their mean over the run's slowest 1 %. Prints one JSON line last.
+Measures only; asserts nothing.
 """
 
 from __future__ import annotations
@@ -72,6 +75,9 @@ def main(argv=None) -> int:
 
         return driver_main(args)
 
+    if not __package__:  # run as a file: `bench` lives in the repository root
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench.latency_stages import joined_stages, stage_summary
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
 
@@ -95,6 +101,7 @@ def main(argv=None) -> int:
                       "ack_rtt_ms": ack_rtt, "load_avg_1min": os.getloadavg()[0],
                       "registered_total": report.get("registered_total"),
                       "avg_grid_distance_m": report.get("avg_grid_distance_m"),
+                      "stages_ms": stage_summary(joined_stages(out)),
                       "out": str(out)}))
     return 0
 

@@ -28,6 +28,7 @@ from .intake import RegistrationIntake
 from .ledger import RegistrationLedger
 from .loop_closure_thread import start_center_loops
 from .plausibility import PlausibilityCheck
+from .stage_clock import StageClock
 from .stats import CenterCounters
 from .stats_query import declare_stats_queryable
 from .wal import CenterWal, LastRegistrations
@@ -39,6 +40,7 @@ log = logging.getLogger("mrmap.center")
 # blocks (reliable senders with congestion control BLOCK then wait: backpressure)
 _INTAKE_CHANNEL_CAPACITY = 8192
 STATS_NAME = "center_stats.json"  # the final counts, written at shutdown beside the map
+STAGES_NAME = "center_stages.json"  # per-stage times of the registrations (stage_clock)
 
 
 @dataclass(frozen=True)
@@ -241,6 +243,7 @@ def run_center(conf_json5: str, config: CenterConfig,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
                            config.save_period_s, wal=wal, last=last,
                            coarse_tile_max_rate_hz=config.coarse_tile_max_rate_hz)
+        writer.stage_clock = StageClock()
         loops = start_center_loops(config, geometry, session, writer, rebuild_from)
         writer_stop = threading.Event()
         writer_thread = threading.Thread(target=writer.run, args=(writer_stop,),
@@ -311,4 +314,5 @@ def run_center(conf_json5: str, config: CenterConfig,
     if config.out_dir is not None:
         config.out_dir.mkdir(parents=True, exist_ok=True)
         (config.out_dir / STATS_NAME).write_text(json.dumps(asdict(result), indent=2))
+        (config.out_dir / STAGES_NAME).write_text(json.dumps(writer.stage_clock.summary()))
     return result

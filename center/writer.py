@@ -98,6 +98,8 @@ class MapWriter:
         # center.loop_closure_thread.CenterLoopCloser or None: told of every applied
         # registration; its re-rendered tiles are installed here, between batches
         self.loops = None
+        # center.stage_clock.StageClock or None: each batch's instants through this loop
+        self.stage_clock = None
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -127,7 +129,9 @@ class MapWriter:
                 item = self._inbox.get(timeout=wait) if wait > 0 else self._inbox.get_nowait()
             except queue.Empty:
                 item = None
+            batch = []
             if item is not None:
+                taken = time.time()
                 batch = [item]
                 while len(batch) < _MAX_BATCH:
                     try:
@@ -135,14 +139,20 @@ class MapWriter:
                     except queue.Empty:
                         break
                 self._apply(batch)
+                applied = time.time()
             if self.loops is not None and self.loops.install_due(self.store):
                 self._coalescer.mark(self.store.pop_dirty())
             syncing = syncer.submit(self._wal.sync) if syncer and item is not None else None
             now = time.monotonic()
             self._publish_tiles(self._coalescer.take_due(now))
+            tiles_out = time.time()
             if syncing is not None:
                 syncing.result()  # durable before any ack (a WalError is raised here)
+            synced = time.time()
             self._publish_acks()
+            if batch and self.stage_clock is not None:
+                self.stage_clock.record_batch(batch, taken, applied, tiles_out, synced,
+                                              time.time())
             if now >= next_stats:
                 self._publish_stats()
                 self._publish_meta()

@@ -68,6 +68,7 @@ class AgentResult:
     latency_ms: list[float] = field(default_factory=list)  # capture -> ack (tiles back) [ms]
     ack_rtt_ms: list[float] = field(default_factory=list)  # registration sent -> its ack [ms]
     capture_to_put_ms: list[float] = field(default_factory=list)  # capture -> sent [ms]
+    timeline: list[list] = field(default_factory=list)  # RegistrationSender.timeline
     replica_at_first_match: dict = field(default_factory=dict)
     replica: dict = field(default_factory=dict)  # MapReplica.counts() at the end
     collector: dict = field(default_factory=dict)  # CollectorPauses.summary()
@@ -96,6 +97,7 @@ class AgentResult:
                 "latency_samples_ms": [round(v, 3) for v in self.latency_ms],
                 "ack_rtt_ms": _percentiles(self.ack_rtt_ms),
                 "capture_to_put_ms": _percentiles(self.capture_to_put_ms),
+                "registration_timeline": self.timeline,
                 "replica_at_first_match": self.replica_at_first_match,
                 "replica": self.replica, "collector": self.collector,
                 "center_tiles_at_start": self.center_tiles_at_start,
@@ -397,6 +399,7 @@ def _track(config: AgentConfig, source: Source, initial_pose, resume_from,
         result.latency_ms = sender.latency_ms
         result.ack_rtt_ms = sender.ack_rtt_ms
         result.capture_to_put_ms = sender.capture_to_put_ms
+        result.timeline = sender.timeline
         result.resent = outbox.resent
         result.outbox_dropped = outbox.dropped
         result.outbox_pending = len(outbox)

@@ -25,6 +25,7 @@ from mrmap.protocol.messages import Ack, Registration
 from .outbox_store import DurableOutbox, outbox_path
 
 log = logging.getLogger("mrmap.agent")
+MAX_TIMELINE = 100_000  # registrations whose instants the summary keeps
 
 
 class RegistrationLink:
@@ -136,6 +137,9 @@ class RegistrationSender:
         self.latency_ms: list[float] = []
         self.ack_rtt_ms: list[float] = []
         self.capture_to_put_ms: list[float] = []  # capture -> this registration's put [ms]
+        # [seq, capture, put, ack arrival] Unix [s] of first sends, for joining with the
+        # center's stage_clock records (at most MAX_TIMELINE)
+        self.timeline: list[list] = []
 
     def __len__(self) -> int:
         """Registrations not yet acknowledged (this boot's and earlier boots')."""
@@ -181,6 +185,8 @@ class RegistrationSender:
                 if t is not None:
                     self.latency_ms.append((at - t[0]) * 1e3)
                     self.ack_rtt_ms.append((at - t[1]) * 1e3)
+                    if len(self.timeline) < MAX_TIMELINE:
+                        self.timeline.append([reg.seq, t[0], t[1], at])
             try:
                 ack, at = self._acks.queue.get_nowait()
             except queue.Empty:

@@ -1,0 +1,92 @@
+"""Where a run's capture -> ack latency goes, per registration and per stage: the agents'
+timelines (`registration_timeline` in agent_<id>.json: seq, capture, put, ack arrival) joined
+with the center's (`center_stages.json`, center/stage_clock.py) by robot and seq.
+
+    python3 -m bench.latency_stages OUT_DIR [--worst 10]
+
+Stages [ms]: ``match`` capture -> put (the agent's matching and gate), ``link_in`` put -> the
+center's intake, ``queued`` -> the writer takes the batch, ``apply`` RegisterScan, ``tiles``
+the batch's tiles published, ``sync`` the WAL fsync waited for, ``ack`` the acks published,
+``link_out`` -> the ack's callback in the agent. All on one host's clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+STAGES = ("match", "link_in", "queued", "apply", "tiles", "sync", "ack", "link_out")
+
+
+def joined_stages(out: Path) -> list[dict]:
+    """One dict per registration present on both sides: robot, seq, t (capture, s since the
+    first capture), total and each stage [ms]."""
+    center_file = out / "center" / "center_stages.json"
+    if not center_file.exists():
+        return []
+    center = json.loads(center_file.read_text())
+    at_center = {(r[0], r[1]): r for r in center.get("records", [])}
+    rows = []
+    for path in sorted((out / "agents").glob("agent_*.json")):
+        summary = json.loads(path.read_text())
+        rid = summary["robot_id"]
+        for seq, capture, put, ack_at in summary.get("registration_timeline", []):
+            c = at_center.get((rid, seq))
+            if c is None:
+                continue
+            _, _, _sent, received, taken, applied, tiles, synced, acked = c
+            instants = (capture, put, received, taken, applied, tiles, synced, acked, ack_at)
+            steps = [1e3 * (b - a) for a, b in zip(instants[:-1], instants[1:], strict=True)]
+            rows.append({"robot": rid, "seq": seq, "capture": capture,
+                         "total": 1e3 * (ack_at - capture),
+                         **dict(zip(STAGES, steps, strict=True))})
+    if rows:
+        t0 = min(r["capture"] for r in rows)
+        for r in rows:
+            r["t"] = r.pop("capture") - t0
+    return rows
+
+
+def _pct(values: list[float], q: float) -> float:
+    v = sorted(values)
+    return v[min(len(v) - 1, int(q * len(v)))] if v else 0.0
+
+
+def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
+    """p50 / p99 of each stage and of the total [ms], and the stages' mean share of the
+    registrations at or above the total's tail_q quantile (what the tail is made of)."""
+    if not rows:
+        return {}
+    totals = [r["total"] for r in rows]
+    cut = _pct(totals, tail_q)
+    tail = [r for r in rows if r["total"] >= cut]
+    out = {"n": len(rows), "total": {"p50": round(_pct(totals, 0.5), 2),
+                                     "p99": round(_pct(totals, 0.99), 2)}}
+    for s in STAGES:
+        vals = [r[s] for r in rows]
+        out[s] = {"p50": round(_pct(vals, 0.5), 2), "p99": round(_pct(vals, 0.99), 2),
+                  "tail_mean": round(sum(r[s] for r in tail) / len(tail), 2)}
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("out", type=Path, help="a bench.latency / mrmap demo out folder")
+    p.add_argument("--worst", type=int, default=10, help="list this many slowest")
+    args = p.parse_args(argv)
+    rows = joined_stages(args.out)
+    if not rows:
+        print(f"bench.latency_stages: no joined records in {args.out} (needs agents/ and "
+              "center/center_stages.json)", file=sys.stderr)
+        return 2
+    for r in sorted(rows, key=lambda r: -r["total"])[: args.worst]:
+        print(f"{r['robot']} seq {r['seq']:4d} t {r['t']:6.2f} s total {r['total']:6.1f} | "
+              + " ".join(f"{s} {r[s]:5.1f}" for s in STAGES))
+    print(json.dumps(stage_summary(rows)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
