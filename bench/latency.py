@@ -6,11 +6,7 @@ by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms
     python3 -m bench.latency --secure [--rounds 4] [--duration 20] [--concurrent]  # tcp vs --secure
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
-office_maze, scans at 40 Hz paced to real time, each agent simulating its own body; every
-sensor starts at one instant after a start-up margin, as in bench.scaling, so a robot's
-first seconds are not measured against its fleet-mates' process start-up, which took each
-run's first registration to 45-190 ms and its first seconds to 30-70 ms;
-`--start-when-ready`: as before). The
+office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
 center publishes a registration's tiles before its ack on the same session, so the ack's
 arrival at the agent is when the tiles are there too (a tile published < 1/20 s before is
 held back by the center's rate limit and arrives later; that extra delay is not in this
@@ -32,9 +28,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-# [s] beyond bench.scaling's margin: under load 10-20 the center's warm-up alone took 8 s
-COMMON_START_EXTRA_S = 7.0
-
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -46,11 +39,6 @@ def main(argv=None) -> int:
                    help="every agent simulates the whole fleet (the demo's default); default: "
                         "its own body only, as a robot runs only its own sensors")
     p.add_argument("--out", type=Path, default=None)
-    p.add_argument("--start-when-ready", dest="common_start", action="store_false",
-                   help="sim: each agent's sensor starts when that agent is ready (the figure "
-                        "before 2026-12-20 late: its first seconds overlap the other "
-                        "processes' start-up); default: all from one instant after a "
-                        "start-up margin, as bench.scaling")
     p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
                    help="sim: the center without its pose graph (what loop closure costs)")
     p.add_argument("--source", choices=("sim", "ros2"), default="sim",
@@ -97,26 +85,17 @@ def main(argv=None) -> int:
     opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
                        fast=args.fast, out=out, progress=False,
                        loop_closure=None if args.loop_closure else False)
-    start_at = None
-    if args.common_start and not args.fast:
-        from bench.scaling import start_at_for
-
-        # + 1: the center; + COMMON_START_EXTRA_S: its kernels load before the agents start
-        start_at = [start_at_for(args.robots + 1) + COMMON_START_EXTRA_S] * args.robots
-    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, start_at=start_at)
+    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies)
     lat = report["latency_ms"]
     center = report.get("center", {})
-    ack_rtt, ready_lag = {}, []
+    ack_rtt = {}
     for path in sorted((out / "agents").glob("agent_*.json")):
         summary = json.loads(path.read_text())
-        ready_lag.append(summary.get("source", {}).get("ready_lag_s", 0.0))
         rtt = summary.get("ack_rtt_ms", {})
         ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
-                      "loop_closure": args.loop_closure, "common_start": start_at is not None,
-                      # > 0: an agent was not ready at the common start (its first scans late)
-                      "ready_lag_s_max": max(ready_lag, default=0.0),
+                      "loop_closure": args.loop_closure,
                       "center_p50_ms": center.get("latency_p50_ms"),
                       "center_p99_ms": center.get("latency_p99_ms"),
                       "ack_rtt_ms": ack_rtt, "load_avg_1min": os.getloadavg()[0],
