@@ -62,8 +62,13 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
     totals = [r["total"] for r in rows]
     cut = _pct(totals, tail_q)
     tail = [r for r in rows if r["total"] >= cut]
+    later = [r["total"] for r in rows if r["seq"] > 0]
     out = {"n": len(rows), "total": {"p50": round(_pct(totals, 0.5), 2),
-                                     "p99": round(_pct(totals, 0.99), 2)}}
+                                     "p99": round(_pct(totals, 0.99), 2)},
+           # each robot's first registration is a start transient of the fleet (empty map:
+           # every tile new), 45-190 ms in every run; one per robot in a 20 s run's ~240
+           "total_after_first": {"p50": round(_pct(later, 0.5), 2),
+                                 "p99": round(_pct(later, 0.99), 2)}}
     for s in STAGES:
         vals = [r[s] for r in rows]
         out[s] = {"p50": round(_pct(vals, 0.5), 2), "p99": round(_pct(vals, 0.99), 2),

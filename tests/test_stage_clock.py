@@ -124,4 +124,5 @@ def test_latency_stages_joins_agent_and_center_by_seq(tmp_path: Path):
     assert rows[1]["t"] == 1.0
     summary = stage_summary(rows)
     assert summary["n"] == 2 and summary["total"]["p99"] == 13.0
+    assert abs(summary["total_after_first"]["p99"] - 8.0) < 1e-6  # seq 1 alone
     assert summary["link_in"]["tail_mean"] == 3.0  # the tail is seq 0 alone
