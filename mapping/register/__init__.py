@@ -76,8 +76,11 @@ def register_scan(store: TileStore, pose, scan: Scan,
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
         raise MappingError(f"register_scan: pose {pose!r} is not finite")
     ranges = scan.ranges
-    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1:
-        ranges = np.ascontiguousarray(ranges, dtype=np.float32).ravel()
+    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1 \
+            or not ranges.flags.writeable:
+        # a writable copy of a decoded scan's read-only view: to numba a read-only array is
+        # a type of its own, i.e. a second compile of the whole kernel
+        ranges = np.array(ranges, dtype=np.float32, order="C").ravel()
     limit = _reach_limit_m(store, raster, scan)
     if not (abs(x) < limit and abs(y) < limit):
         raise _beyond_reach(x, y, limit, 0)

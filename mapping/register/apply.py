@@ -31,7 +31,7 @@ from .masks import (
 )
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _field(bits, base, b, n):
     """n (1..64) bits at bit offset b of the bit row starting at word `base`, as the low
     bits of a word."""
@@ -45,7 +45,7 @@ def _field(bits, base, b, n):
     return x
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _popcount(x):
     x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
     x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
@@ -165,7 +165,7 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
         ext = extents[lv]
         pool = logodds[lv]
         prob_flat = probs[lv].reshape(probs[lv].size)
-        n_q = 0  # queued prob refreshes
+        n_q = np.int64(0)  # queued prob refreshes (not a literal 0: see _fill_free's total)
         ver = versions[lv]
         state = states[lv]
         state_ver = state_versions[lv]
@@ -180,7 +180,7 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
         words_occ = word_tmp[1]
         words_state = word_tmp[2]  # index in st_flat; the word's first cell is 32 times it
         words_tile = word_tmp[3]  # index in slots / changed
-        n_words = 0
+        n_words = np.int64(0)
         ty = lj0 // t  # tile row and row in the tile of mask row r (no division per row)
         rr = lj0 - ty * t
         for r in range(lh):
@@ -259,7 +259,7 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
     return _OK
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _visit_words(todo, occ, state_at, tile_at, n, logodds_flat, st_flat, changed, prob_flat,
                  lo_free, lo_occ, lo_min, lo_max, queue, n_q):
     """_update_cells for the listed words of a 64-cell tile level, as one loop over their
@@ -295,7 +295,7 @@ def _visit_words(todo, occ, state_at, tile_at, n, logodds_flat, st_flat, changed
     return n_q
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _update_cells(todo, ov, at_min, at_max, lrow, flat0, c0, prob_flat, lo_free, lo_occ,
                   lo_min, lo_max, queue, n_q):
     """Update the cells of bits `todo` of one 64-cell segment (cells c0 + bit of the log-odds
@@ -326,7 +326,7 @@ def _update_cells(todo, ov, at_min, at_max, lrow, flat0, c0, prob_flat, lo_free,
     return differs, n_q, at_min, at_max
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _refresh_queued(queue, n_q, prob_flat):
     """prob of the queued cells from their new log-odds; returns 0 (the emptied queue)."""
     vals = queue[1, :n_q]
@@ -339,7 +339,7 @@ def _refresh_queued(queue, n_q, prob_flat):
     return 0
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _clamp_bits(tile, bits, lo_min, lo_max):
     """Recompute a tile's clamp bits: bits[row, g, 0] bit q = cell 64 g + q of the row is at
     lo_min, bits[row, g, 1] the same for lo_max."""

@@ -38,7 +38,7 @@ _MAX_CELL = float(1 << 31)
 _MAX_MASK_CELLS = 1 << 28
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _row_words(lw):
     """Words per bit-mask row of lw cells (one spare: a field read may touch the next)."""
     return (lw + 63) // 64 + 1

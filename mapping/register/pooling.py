@@ -20,7 +20,7 @@ _USE_PEXT = numba.config.CPU_NAME is None and \
     llvm_binding.get_host_cpu_features().get("bmi2", False)
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _pairs_or(x):
     """Bit k of the result = bit 2k | bit 2k+1 of x (k < 32): 2x2 pooling along a row."""
     x = (x | (x >> np.uint64(1))) & np.uint64(0x5555555555555555)

@@ -225,9 +225,9 @@ def _fill_free(n, closed, sx, sy, beam, fill_gap, row_start, cross_x, cross_dir,
         for r in range(h + 1):
             row_start[r] = 0
         cap = cross_x.shape[0]
-        total = 0
+        total = np.int64(0)  # not the literal 0: a helper would compile for Literal[int](0) too
         if closed:
-            px, py = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
+            px, py = _vertex(np.int64(0), cuts[n - 1], sx, sy, ex, ey, lens)
         else:
             px, py = sx, sy
         for k in range(n):
@@ -248,7 +248,7 @@ def _fill_free(n, closed, sx, sy, beam, fill_gap, row_start, cross_x, cross_dir,
                 total = _edge(px, py, qx, qy, total, cap, row_start, tmp_x, tmp_row, h)
                 px, py = qx, qy
         if closed:
-            qx, qy = _vertex(0, cuts[n - 1], sx, sy, ex, ey, lens)
+            qx, qy = _vertex(np.int64(0), cuts[n - 1], sx, sy, ex, ey, lens)
         else:
             qx, qy = sx, sy
         total = _edge(px, py, qx, qy, total, cap, row_start, tmp_x, tmp_row, h)
@@ -269,7 +269,7 @@ def _fill_free(n, closed, sx, sy, beam, fill_gap, row_start, cross_x, cross_dir,
             cross_dir[pos] = 2 * (v & 1) - 1
             row_start[r] = pos + 1
         # now row_start[r] is the end of row r's crossings, i.e. the start of r+1
-        a = 0
+        a = np.int64(0)
         for r in range(h):
             b = row_start[r]
             if b - a >= 2:
@@ -294,7 +294,7 @@ def _fill_free(n, closed, sx, sy, beam, fill_gap, row_start, cross_x, cross_dir,
     return _OK
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _vertex(k, cut, sx, sy, ex, ey, lens):
     """Beam k's vertex of a triangle that reaches `cut` [cells]."""
     lk = lens[k]
@@ -306,7 +306,7 @@ def _vertex(k, cut, sx, sy, ex, ey, lens):
     return sx + f * (ex[k] - sx), sy + f * (ey[k] - sy)
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _edge(px, py, qx, qy, total, cap, row_count, tmp_x, tmp_row, h):
     """Append the crossings of polygon edge p->q with the row centre lines y = r + 0.5
     (half-open) at tmp[total:] (as 2 * row + (1 if upward)); count them per row. Returns the
@@ -330,7 +330,7 @@ def _edge(px, py, qx, qy, total, cap, row_count, tmp_x, tmp_row, h):
     return total
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _fill_row(xs, ds, a, b, bits, ext, r, stride, w):
     """Sort row r's crossings by x and mark the cells whose centre has non-zero winding.
     The cells are a function of the winding along the row alone (crossings at equal x may
@@ -381,14 +381,14 @@ def _fill_row(xs, ds, a, b, bits, ext, r, stride, w):
                 ext[r, 1] = max(ext[r, 1], c1)
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _order(xa, da, xb, db):
     """The crossings (xa, da), (xb, db) in order of x."""
     swap = xb < xa
     return (xb if swap else xa, db if swap else da, xa if swap else xb, da if swap else db)
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _span(bits, ext, r, stride, w, xa, xb):
     """Mark the cells of row r whose centre lies in [xa, xb)."""
     c0 = max(math.ceil(xa - 0.5), 0)
@@ -399,7 +399,7 @@ def _span(bits, ext, r, stride, w, xa, xb):
         ext[r, 1] = max(ext[r, 1], c1)
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _set_span(bits, base, c0, c1):
     """Set bits c0..c1 (inclusive) of the bit row starting at word `base`."""
     w0 = c0 >> 6
@@ -415,7 +415,7 @@ def _set_span(bits, base, c0, c1):
         bits[base + w1] |= hi
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _bresenham_free(x0, y0, x1, y1, bits, ext, stride):
     """Mark the cells from (x0, y0) up to, not including, (x1, y1) free: the cells of the
     Bresenham walk (x0, y0) -> (x1, y1), in closed form, without its loop-carried error
@@ -460,7 +460,7 @@ def _bresenham_free(x0, y0, x1, y1, bits, ext, stride):
         ext[y, 1] = max(ext[y, 1], x)
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _floor_exact(q):
     """floor(N / D) from q = N * (1 / D) in float64, for integers 0 <= N < 2^31 and
     1 <= D <= 2^15 with N / D < 2^15 (as _bresenham_free's walks of at most
@@ -469,7 +469,7 @@ def _floor_exact(q):
     return np.int64(math.floor(q + _FLOOR_EPS))
 
 
-@njit(inline="always", **_KERNEL)
+@njit(**_KERNEL)
 def _bresenham_steps(x0, y0, x1, y1, bits, ext, stride):
     """_bresenham_free by stepping (for walks too long for its closed form)."""
     dx = abs(x1 - x0)
