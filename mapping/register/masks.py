@@ -19,7 +19,7 @@ _I_COUNT = 7  # set to 1 to have the kernels count the cells changed (statistics
 _I_TOUCHED = 8  # 8 + level: cells changed at that level in the last scan (if counted)
 _INFO_SIZE = 24
 # numba options of every kernel: no ZeroDivisionError checks (they block vectorising), no
-# reference counting (nothing allocates; NRT's atomics on every array handed to an inlined
+# reference counting (nothing allocates; NRT's atomics on every array handed to a
 # helper outweighed the work), no GIL (the center's intake decodes meanwhile)
 _KERNEL = dict(cache=True, error_model="numpy", _nrt=False, nogil=True)
 _EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was written to
