@@ -22,10 +22,11 @@ bit mask over the scan's bounding box (`raster`), the coarse levels are pooled f
 ScanRaster in `store.scratch` (`scratch`), shared constants in `masks`. Why: a scan touches
 ~41,000 cells at level 0 but changes ~250 in a warm map, so the work goes into finding those.
 The kernels turn unpredictable branches into selects (each measured: docs/results.md,
-"RegisterScan kernels"); their helpers are plain @njit functions, which LLVM inlines when it
-links them in (numba's own IR inlining cost compile time, not run time: docs/results.md, cold
-start), each compiled for one signature only (no literal arguments, writable ranges). Results are bit-identical to the byte-mask
-version it replaced (`python -m bench.register --compare` checks versions tile by tile).
+"RegisterScan kernels"); their per-cell helpers are inlined by LLVM (masks._HELPER), not by
+numba's IR inlining (same machine code, minutes less compile time on a cold start: docs/
+results.md), and each kernel compiles for one signature only (no literal arguments, writable
+ranges). Results are bit-identical to the byte-mask version it replaced (`python -m
+bench.register --compare` checks versions tile by tile).
 
 A pose or scan the grid cannot hold is refused with a RegisterError naming it (the kernels
 check their reach before any cell arithmetic; a far-off pose once segfaulted them).

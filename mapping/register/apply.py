@@ -16,6 +16,7 @@ from ..grid import sigmoid32
 from .masks import (
     _ALL,
     _EMPTY,
+    _HELPER,
     _I_COUNT,
     _I_H,
     _I_I0,
@@ -31,7 +32,7 @@ from .masks import (
 )
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _field(bits, base, b, n):
     """n (1..64) bits at bit offset b of the bit row starting at word `base`, as the low
     bits of a word."""
@@ -45,7 +46,7 @@ def _field(bits, base, b, n):
     return x
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _popcount(x):
     x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
     x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
@@ -259,7 +260,7 @@ def _plan_apply(free_bits, occ_bits, extents, tile_slots, tile_changed, tile_dim
     return _OK
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _visit_words(todo, occ, state_at, tile_at, n, logodds_flat, st_flat, changed, prob_flat,
                  lo_free, lo_occ, lo_min, lo_max, queue, n_q):
     """_update_cells for the listed words of a 64-cell tile level, as one loop over their
@@ -295,7 +296,7 @@ def _visit_words(todo, occ, state_at, tile_at, n, logodds_flat, st_flat, changed
     return n_q
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _update_cells(todo, ov, at_min, at_max, lrow, flat0, c0, prob_flat, lo_free, lo_occ,
                   lo_min, lo_max, queue, n_q):
     """Update the cells of bits `todo` of one 64-cell segment (cells c0 + bit of the log-odds
@@ -326,7 +327,7 @@ def _update_cells(todo, ov, at_min, at_max, lrow, flat0, c0, prob_flat, lo_free,
     return differs, n_q, at_min, at_max
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _refresh_queued(queue, n_q, prob_flat):
     """prob of the queued cells from their new log-odds; returns 0 (the emptied queue)."""
     vals = queue[1, :n_q]
@@ -339,7 +340,7 @@ def _refresh_queued(queue, n_q, prob_flat):
     return 0
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _clamp_bits(tile, bits, lo_min, lo_max):
     """Recompute a tile's clamp bits: bits[row, g, 0] bit q = cell 64 g + q of the row is at
     lo_min, bits[row, g, 1] the same for lo_max."""

@@ -22,6 +22,10 @@ _INFO_SIZE = 24
 # reference counting (nothing allocates; NRT's atomics on every array handed to a
 # helper outweighed the work), no GIL (the center's intake decodes meanwhile)
 _KERNEL = dict(cache=True, error_model="numpy", _nrt=False, nogil=True)
+# their per-cell / per-row helpers: inlined by LLVM (alwaysinline) where they are linked in,
+# not by numba's IR inlining (inline="always"), which cost minutes of compile time on 2
+# busy cores for the same machine code (docs/results.md, cold start)
+_HELPER = dict(_KERNEL, forceinline=True)
 _EMPTY = np.iinfo(np.int64).max // 4  # extents[row, 0] of a row nothing was written to
 # rows of ScanRaster.beam: per beam of the layout, then per scan
 _B_COS, _B_SIN, _B_INV_CHORD, _B_EX, _B_EY, _B_LEN, _B_CUT = range(7)
@@ -38,7 +42,7 @@ _MAX_CELL = float(1 << 31)
 _MAX_MASK_CELLS = 1 << 28
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _row_words(lw):
     """Words per bit-mask row of lw cells (one spare: a field read may touch the next)."""
     return (lw + 63) // 64 + 1

@@ -12,7 +12,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-from .masks import _EVEN, _KERNEL, _ONE
+from .masks import _EVEN, _HELPER, _KERNEL, _ONE
 
 # BMI2's pext (bit gather) for the 2x2 pooling, when numba compiles for this very CPU and it
 # has one; else the shift/mask fold
@@ -20,7 +20,7 @@ _USE_PEXT = numba.config.CPU_NAME is None and \
     llvm_binding.get_host_cpu_features().get("bmi2", False)
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _pairs_or(x):
     """Bit k of the result = bit 2k | bit 2k+1 of x (k < 32): 2x2 pooling along a row."""
     x = (x | (x >> np.uint64(1))) & np.uint64(0x5555555555555555)

@@ -28,6 +28,7 @@ from .masks import (
     _CLOSED_FORM_STEPS,
     _FLOOR_EPS,
     _GROW,
+    _HELPER,
     _I_H,
     _I_I0,
     _I_J0,
@@ -294,7 +295,7 @@ def _fill_free(n, closed, sx, sy, beam, fill_gap, row_start, cross_x, cross_dir,
     return _OK
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _vertex(k, cut, sx, sy, ex, ey, lens):
     """Beam k's vertex of a triangle that reaches `cut` [cells]."""
     lk = lens[k]
@@ -306,7 +307,7 @@ def _vertex(k, cut, sx, sy, ex, ey, lens):
     return sx + f * (ex[k] - sx), sy + f * (ey[k] - sy)
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _edge(px, py, qx, qy, total, cap, row_count, tmp_x, tmp_row, h):
     """Append the crossings of polygon edge p->q with the row centre lines y = r + 0.5
     (half-open) at tmp[total:] (as 2 * row + (1 if upward)); count them per row. Returns the
@@ -330,7 +331,7 @@ def _edge(px, py, qx, qy, total, cap, row_count, tmp_x, tmp_row, h):
     return total
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _fill_row(xs, ds, a, b, bits, ext, r, stride, w):
     """Sort row r's crossings by x and mark the cells whose centre has non-zero winding.
     The cells are a function of the winding along the row alone (crossings at equal x may
@@ -381,14 +382,14 @@ def _fill_row(xs, ds, a, b, bits, ext, r, stride, w):
                 ext[r, 1] = max(ext[r, 1], c1)
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _order(xa, da, xb, db):
     """The crossings (xa, da), (xb, db) in order of x."""
     swap = xb < xa
     return (xb if swap else xa, db if swap else da, xa if swap else xb, da if swap else db)
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _span(bits, ext, r, stride, w, xa, xb):
     """Mark the cells of row r whose centre lies in [xa, xb)."""
     c0 = max(math.ceil(xa - 0.5), 0)
@@ -399,7 +400,7 @@ def _span(bits, ext, r, stride, w, xa, xb):
         ext[r, 1] = max(ext[r, 1], c1)
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _set_span(bits, base, c0, c1):
     """Set bits c0..c1 (inclusive) of the bit row starting at word `base`."""
     w0 = c0 >> 6
@@ -415,7 +416,7 @@ def _set_span(bits, base, c0, c1):
         bits[base + w1] |= hi
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _bresenham_free(x0, y0, x1, y1, bits, ext, stride):
     """Mark the cells from (x0, y0) up to, not including, (x1, y1) free: the cells of the
     Bresenham walk (x0, y0) -> (x1, y1), in closed form, without its loop-carried error
@@ -460,7 +461,7 @@ def _bresenham_free(x0, y0, x1, y1, bits, ext, stride):
         ext[y, 1] = max(ext[y, 1], x)
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _floor_exact(q):
     """floor(N / D) from q = N * (1 / D) in float64, for integers 0 <= N < 2^31 and
     1 <= D <= 2^15 with N / D < 2^15 (as _bresenham_free's walks of at most
@@ -469,7 +470,7 @@ def _floor_exact(q):
     return np.int64(math.floor(q + _FLOOR_EPS))
 
 
-@njit(**_KERNEL)
+@njit(**_HELPER)
 def _bresenham_steps(x0, y0, x1, y1, bits, ext, stride):
     """_bresenham_free by stepping (for walks too long for its closed form)."""
     dx = abs(x1 - x0)
