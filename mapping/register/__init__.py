@@ -21,9 +21,12 @@ bit mask over the scan's bounding box (`raster`), the coarse levels are pooled f
 (`pooling`), and the changed cells are written tile by tile (`apply`); all scratch lives in a
 ScanRaster in `store.scratch` (`scratch`), shared constants in `masks`. Why: a scan touches
 ~41,000 cells at level 0 but changes ~250 in a warm map, so the work goes into finding those.
-The kernels inline every per-cell helper and turn unpredictable branches into selects (each
-measured: docs/results.md, "RegisterScan kernels"). Results are bit-identical to the byte-mask
-version it replaced (`python -m bench.register --compare` checks versions tile by tile).
+The kernels turn unpredictable branches into selects (each measured: docs/results.md,
+"RegisterScan kernels"); their per-cell helpers are inlined by LLVM (masks._HELPER), not by
+numba's IR inlining (same machine code, minutes less compile time on a cold start: docs/
+results.md), and each kernel compiles for one signature only (no literal arguments, writable
+ranges). Results are bit-identical to the byte-mask version it replaced (`python -m
+bench.register --compare` checks versions tile by tile).
 
 A pose or scan the grid cannot hold is refused with a RegisterError naming it (the kernels
 check their reach before any cell arithmetic; a far-off pose once segfaulted them).
@@ -76,8 +79,11 @@ def register_scan(store: TileStore, pose, scan: Scan,
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
         raise MappingError(f"register_scan: pose {pose!r} is not finite")
     ranges = scan.ranges
-    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1:
-        ranges = np.ascontiguousarray(ranges, dtype=np.float32).ravel()
+    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1 \
+            or not ranges.flags.writeable:
+        # a writable copy of a decoded scan's read-only view: to numba a read-only array is
+        # a type of its own, i.e. a second compile of the whole kernel
+        ranges = np.array(ranges, dtype=np.float32, order="C").ravel()
     limit = _reach_limit_m(store, raster, scan)
     if not (abs(x) < limit and abs(y) < limit):
         raise _beyond_reach(x, y, limit, 0)
