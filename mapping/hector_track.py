@@ -24,7 +24,7 @@ from .config import HectorConfig
 from .gating import RegistrationGate
 from .grid import TileStore
 from .hector import HectorMatcher, _match_points, _scan_numbers, _scan_work
-from .matching import MatchResult
+from .matching import MatchResult, kernel_ranges
 
 # out[] slots of the kernel
 _OK, _X, _Y, _T, _SCORE, _CONVERGED, _ITERATIONS, _REGISTER, _RESCUED, _SLIDE_REFUSED = \
@@ -60,9 +60,7 @@ class HectorTrackKernel:
         slide_refused), or None when the prediction is not finite: the staged path then
         raises the error it raises."""
         m = self._matcher
-        ranges = scan.ranges
-        if ranges.dtype is not _FLOAT32 or not ranges.flags.c_contiguous:
-            ranges = np.ascontiguousarray(ranges, dtype=np.float32)
+        ranges = kernel_ranges(scan.ranges)
         indices, pools, origins, _tile_size, cell_size = m._levels.of(store)
         config = self._config
         layout = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
@@ -98,7 +96,6 @@ class HectorTrackKernel:
                 rescued != 0.0, refused != 0.0)
 
 
-_FLOAT32 = np.dtype(np.float32)
 _ZERO = (0.0, 0.0, 0.0)
 # config[] slots: the scan's numbers (hector._scan_numbers), the matcher's (hector._numbers),
 # the prior weights (hector._prior_weights), the checks, the gate, then the rescue angles

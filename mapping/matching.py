@@ -47,10 +47,17 @@ def matcher_inputs(scan: Scan, guess, matcher: str):
     gx, gy, gt = float(guess[0]), float(guess[1]), float(guess[2])
     if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gt)):
         raise MappingError(f"{matcher}: guess must be finite, got {guess!r}")
-    ranges = scan.ranges
-    if ranges.dtype is not _FLOAT32 or not ranges.flags.c_contiguous:
-        ranges = np.ascontiguousarray(ranges, dtype=np.float32)
-    return gx, gy, gt, ranges
+    return gx, gy, gt, kernel_ranges(scan.ranges)
+
+
+def kernel_ranges(ranges: np.ndarray) -> np.ndarray:
+    """Ranges [m] as the kernels take them: one-dimensional, contiguous, writable float32 (a
+    copy only when they are not). Writable because numba types a read-only array (a decoded
+    scan's view of its message) apart: every kernel would compile and load twice."""
+    if ranges.dtype is not _FLOAT32 or not ranges.flags.c_contiguous or ranges.ndim != 1 \
+            or not ranges.flags.writeable:
+        ranges = np.array(ranges, dtype=np.float32, order="C").ravel()
+    return ranges
 
 
 _FLOAT32 = np.dtype(np.float32)

@@ -16,11 +16,13 @@ from numba import njit
 
 from mrmap.protocol.messages import Scan
 
+from .matching import kernel_ranges
+
 
 def scan_endpoints(scan: Scan, usable_range: float = math.inf) -> np.ndarray:
     """Endpoints [n, 2] (float64, metres, robot frame) of the hit beams of a scan, in beam
     order. usable_range [m] caps the ranges that count as hits."""
-    ranges = np.ascontiguousarray(scan.ranges, dtype=np.float32)
+    ranges = kernel_ranges(scan.ranges)
     out = np.empty((ranges.shape[0], 2), dtype=np.float64)
     n = endpoints_kernel(ranges, float(scan.angle_min), float(scan.angle_increment),
                          float(scan.range_min), hit_limit(scan, usable_range), out)

@@ -43,6 +43,7 @@ from mrmap.protocol.messages import Scan
 from ..config import RegisterConfig
 from ..errors import MappingError
 from ..grid import LevelGrid, TileStore
+from ..matching import kernel_ranges
 from .apply import _plan_apply
 from .masks import _GROW, _I_NMISS, _MAX_CELL, _MISSING_TILES, _OUT_OF_RANGE
 from .raster import _raster_batch, _raster_scan
@@ -78,12 +79,7 @@ def register_scan(store: TileStore, pose, scan: Scan,
     x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
         raise MappingError(f"register_scan: pose {pose!r} is not finite")
-    ranges = scan.ranges
-    if ranges.dtype != np.float32 or not ranges.flags.c_contiguous or ranges.ndim != 1 \
-            or not ranges.flags.writeable:
-        # a writable copy of a decoded scan's read-only view: to numba a read-only array is
-        # a type of its own, i.e. a second compile of the whole kernel
-        ranges = np.array(ranges, dtype=np.float32, order="C").ravel()
+    ranges = kernel_ranges(scan.ranges)
     limit = _reach_limit_m(store, raster, scan)
     if not (abs(x) < limit and abs(y) < limit):
         raise _beyond_reach(x, y, limit, 0)
