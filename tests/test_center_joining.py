@@ -177,7 +177,8 @@ def test_an_unknown_start_robot_is_placed_joins_and_survives_a_restart(tmp_path)
                 again.inbox.apply_due(again.tracker, 1 << 40, again.seq)
                 time.sleep(0.1)
             again.close()
-            assert again.inbox.frame == 1, "the restarted agent was not told its placement"
+            # told its robot's newest frame: the placement (1), or a loop closure after it
+            assert again.inbox.frame >= 1, "the restarted agent was not told its placement"
     finally:
         center.close()
     # placed within 0.1 m / 2 degrees: the correction is shared <- own, i.e. truth[JOIN_AT]
