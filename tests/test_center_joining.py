@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from center_thread import CenterThread
 from loop_world import drifted, loop_path, loop_scans
 from scipy.ndimage import binary_dilation
 from synthetic_world import ROOM_SEGMENTS, raycast
@@ -24,7 +25,6 @@ from synthetic_world import ROOM_SEGMENTS, raycast
 from mrmap.center.config import CenterConfig, RobotEntry, center_config_from_dict
 from mrmap.center.joining import JOINS_NAME, SUMMARY_NAME
 from mrmap.center.mapfiles import SNAPSHOT_NAME, load_snapshot
-from mrmap.center.server import run_center
 from mrmap.deploy.distributed import free_port
 from mrmap.mapping.config import RegisterConfig
 from mrmap.mapping.grid import TileStore
@@ -47,28 +47,6 @@ class _Tracker:
 
     def reframe(self, t) -> None:
         self.correction = se2.compose(t, self.correction)
-
-
-class _CenterThread:
-    def __init__(self, config: CenterConfig, port: int):
-        self.stop = threading.Event()
-        self.error = None
-        conf = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
-
-        def body():
-            try:
-                run_center(conf, config, self.stop)
-            except BaseException as e:  # noqa: BLE001 - the test reports it
-                self.error = e
-
-        self.thread = threading.Thread(target=body, daemon=True)
-        self.thread.start()
-
-    def close(self, timeout_s: float = 120.0) -> None:
-        self.stop.set()
-        self.thread.join(timeout_s)
-        assert not self.thread.is_alive(), "the center did not stop"
-        assert self.error is None, self.error
 
 
 class _Robot:
@@ -152,20 +130,24 @@ def test_an_unknown_start_robot_is_placed_joins_and_survives_a_restart(tmp_path)
     out = tmp_path / "center"
     config = _config(out, truth[0])
     origin = tuple(truth[JOIN_AT])
-    center = _CenterThread(config, port := free_port())
+    center = CenterThread(config, port := free_port())
     try:
         with _session(port) as session:
             _wait_for_center(session)
             r0, r1 = _Robot(session, "r0"), _Robot(session, "r1")
             for k in range(0, 140):
                 r0.send(truth[k], scans[k])
-            r1_sent = []
-            for k in range(JOIN_AT, len(truth)):
+            r1_sent, last = [], len(truth) - 5
+            for k in range(JOIN_AT, last):
                 r1_sent.append(r1.send(se2.between(origin, tuple(truth[k])), scans[k]))
-            deadline = time.monotonic() + 10  # a correction sent with the last batch
+            # the search runs beside the writer (from a cold cache it compiles first): the
+            # last scans go once the placement is in, so they are sent in the shared frame
+            deadline = time.monotonic() + 300
             while not r1.inbox.applied and time.monotonic() < deadline:
                 r1.inbox.apply_due(r1.tracker, 1 << 40, r1.seq)
                 time.sleep(0.1)
+            for k in range(last, len(truth)):
+                r1_sent.append(r1.send(se2.between(origin, tuple(truth[k])), scans[k]))
             r0.close()
             r1.close()
             # r1's agent restarted afresh in its own frame (a simulator's body restarts at
@@ -202,7 +184,7 @@ def test_an_unknown_start_robot_is_placed_joins_and_survives_a_restart(tmp_path)
     assert occ.shape == occ_ref.shape and (occ & occ_ref).sum() > 0.95 * occ_ref.sum()
 
     # restarted: still joined (the joins file), nothing re-sent, the same map recovered
-    center = _CenterThread(config, free_port())
+    center = CenterThread(config, free_port())
     time.sleep(1.0)
     center.close()
     again = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]
@@ -228,7 +210,7 @@ def test_an_unknown_start_robot_that_never_overlaps_stays_apart_across_a_restart
     scans = loop_scans(truth, rng)
     out = tmp_path / "center"
     config = _config(out, room[0])
-    center = _CenterThread(config, port := free_port())
+    center = CenterThread(config, port := free_port())
     try:
         with _session(port) as session:
             _wait_for_center(session)
@@ -252,7 +234,7 @@ def test_an_unknown_start_robot_that_never_overlaps_stays_apart_across_a_restart
     assert _tiles_equal(load_snapshot(out / SNAPSHOT_NAME), ref)
     assert (out / "private_r1.pgm").exists()  # its own map, in its own frame
 
-    center = _CenterThread(config, free_port())
+    center = CenterThread(config, free_port())
     time.sleep(1.0)
     center.close()
     again = json.loads((out / SUMMARY_NAME).read_text())["robots"]["r1"]

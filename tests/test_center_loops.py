@@ -10,18 +10,17 @@ from __future__ import annotations
 import json
 import logging
 import queue
-import threading
 import time
 
 import numpy as np
 import pytest
 import zenoh
+from center_thread import CenterThread
 from loop_world import drifted, loop_path, loop_scans
 
 from mrmap.center.config import CenterConfig, RobotEntry
 from mrmap.center.corrections import CORRECTIONS_NAME, FrameBook
 from mrmap.center.loop_closure_thread import SUMMARY_NAME, _with_late
-from mrmap.center.server import run_center
 from mrmap.deploy.distributed import free_port
 from mrmap.mapping.config import RegisterConfig
 from mrmap.mapping.grid import TileStore
@@ -45,29 +44,6 @@ class _Tracker:
 
     def reframe(self, t) -> None:
         self.correction = se2.compose(t, self.correction)
-
-
-class _CenterThread:
-    def __init__(self, config: CenterConfig, port: int):
-        self.stop = threading.Event()
-        self.result = None
-        self.error = None
-        conf = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
-
-        def body():
-            try:
-                self.result = run_center(conf, config, self.stop)
-            except BaseException as e:  # noqa: BLE001 - the test reports it
-                self.error = e
-
-        self.thread = threading.Thread(target=body, daemon=True)
-        self.thread.start()
-
-    def close(self, timeout_s: float = 120.0) -> None:
-        self.stop.set()
-        self.thread.join(timeout_s)
-        assert not self.thread.is_alive(), "the center did not stop"
-        assert self.error is None, self.error
 
 
 def _wait(cond, timeout_s: float, what: str) -> None:
@@ -138,7 +114,7 @@ def test_the_center_closes_the_corridor_loop_and_rebuilds_it_after_a_restart(tmp
                           save_period_s=0.0, stats_period_s=0.2, tile_max_rate_hz=0.0,
                           coarse_tile_max_rate_hz=0.0)
     port = free_port()
-    center = _CenterThread(config, port)
+    center = CenterThread(config, port)
     try:
         inbox, sent = _drive(port, truth, estimate, scans)
     finally:
@@ -162,7 +138,7 @@ def test_the_center_closes_the_corridor_loop_and_rebuilds_it_after_a_restart(tmp
 
     # a restarted center: the same graph from the write-ahead log, nothing new to send
     caplog.set_level(logging.INFO, logger="mrmap.center")
-    center = _CenterThread(config, free_port())
+    center = CenterThread(config, free_port())
     _wait(lambda: "loop closure: rebuilt" in caplog.text, 120, "the rebuild")
     center.close()
     again = json.loads((out / SUMMARY_NAME).read_text())
