@@ -146,14 +146,8 @@ class FleetSubscriptions:
         """Store each robot's newest waiting pose (of at most max_samples taken); returns how
         many were stored. The page and Foxglove show poses at 10 Hz and the trail keeps a
         point per 5 cm, so the 40 Hz in between are dropped undecoded."""
-        newest: dict[str, zenoh.Sample] = {}
-        for _ in range(max_samples):
-            sample = self._poses.try_recv()
-            if sample is None:
-                break
-            newest[str(sample.key_expr)] = sample
         stored = 0
-        for sample in newest.values():
+        for sample in _newest_per_key(self._poses, max_samples):
             taken = self._decoded(sample, PoseStamped, keys.KeyKind.POSE)
             if taken is not None:
                 self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
@@ -164,14 +158,8 @@ class FleetSubscriptions:
         """Store each robot's newest waiting registration's scan at its pose (of at most
         max_samples taken); returns how many were stored. The page and Foxglove draw one
         scan a robot, so the older ones are dropped undecoded."""
-        newest: dict[str, zenoh.Sample] = {}
-        for _ in range(max_samples):
-            sample = self._registrations.try_recv()
-            if sample is None:
-                break
-            newest[str(sample.key_expr)] = sample
         stored = 0
-        for sample in newest.values():
+        for sample in _newest_per_key(self._registrations, max_samples):
             taken = self._decoded(sample, Registration, keys.KeyKind.REGISTER)
             if taken is not None:
                 self._state.put_scan(taken.robot_id, taken.pose, taken.scan)
@@ -224,3 +212,15 @@ class FleetSubscriptions:
         self._registrations.undeclare()
         self._poses.undeclare()
         self._tiles.undeclare()
+
+
+def _newest_per_key(channel, max_samples: int) -> list:
+    """The newest of the samples waiting in a Zenoh channel for each key (of at most
+    max_samples taken, in the order their keys first came)."""
+    newest: dict[str, zenoh.Sample] = {}
+    for _ in range(max_samples):
+        sample = channel.try_recv()
+        if sample is None:
+            break
+        newest[str(sample.key_expr)] = sample
+    return list(newest.values())
