@@ -34,6 +34,11 @@ import tempfile
 import time
 from pathlib import Path
 
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.checkouts import code_variants
+
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = ("register", "caster", "replica", "tracker", "center", "demo")
 
@@ -171,12 +176,7 @@ def main(argv=None) -> int:
         return 2
     with tempfile.TemporaryDirectory(prefix="mrmap-compile-") as tmp:
         work = Path(tmp)
-        variants = {"current": (ROOT, None)}
-        if args.baseline is not None:
-            import_dir = work / "baseline-import"
-            import_dir.mkdir()
-            (import_dir / "mrmap").symlink_to(args.baseline.resolve())
-            variants["baseline"] = (args.baseline.resolve(), import_dir)
+        variants = code_variants(work, args.baseline)
         runs: dict = {name: {t: [] for t in targets} for name in variants}
         for r in range(args.rounds):
             order = list(variants) if r % 2 == 0 else list(variants)[::-1]

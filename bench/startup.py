@@ -32,6 +32,11 @@ import tempfile
 import time
 from pathlib import Path
 
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.checkouts import code_variants
+
 ROOT = Path(__file__).resolve().parents[1]
 COLD_TARGET_S = 30.0
 WARM_TARGET_S = 5.0
@@ -113,12 +118,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="mrmap-startup-") as tmp:
         work = Path(tmp)
         caches = args.cache_root or work / "cache"
-        variants = {"current": (ROOT, None)}
-        if args.baseline is not None:
-            import_dir = work / "baseline-import"
-            import_dir.mkdir()
-            (import_dir / "mrmap").symlink_to(args.baseline.resolve())
-            variants["baseline"] = (args.baseline.resolve(), import_dir)
+        variants = code_variants(work, args.baseline)
         runs = {name: _variant_runs(name, code, imp, caches / name, work, args)
                 for name, (code, imp) in variants.items()}
         for k in range(args.warm_runs):  # interleaved, so load swings hit both alike

@@ -35,6 +35,11 @@ import tempfile
 import time
 from pathlib import Path
 
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.checkouts import code_variants
+
 ROOT = Path(__file__).resolve().parents[1]
 WARM_TARGET_S = 5.0
 # the same pattern as mrmap.protocol.startup_marks.MARK_PATTERN (a baseline may lack it)
@@ -128,12 +133,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mrmap-timeline-") as tmp:
         work = Path(tmp)
-        variants = {"current": (ROOT, None)}
-        if args.baseline is not None:
-            link_dir = work / "baseline-import"
-            link_dir.mkdir()
-            (link_dir / "mrmap").symlink_to(args.baseline.resolve())
-            variants["baseline"] = (args.baseline.resolve(), link_dir)
+        variants = code_variants(work, args.baseline)
         runs: dict[str, list] = {name: [] for name in variants}
         loads: dict[str, list] = {name: [] for name in variants}
         for k in range(max(1, args.runs)):
