@@ -25,6 +25,7 @@ from mrmap.protocol.startup_marks import mark
 from .admission import admission_of
 from .config import CenterConfig
 from .errors import CenterError
+from .first_tiles import first_tiles
 from .intake import RegistrationIntake
 from .joining import unknown_start_joining
 from .ledger import RegistrationLedger
@@ -69,13 +70,22 @@ class _ZenohLink:
         self._stats = session.declare_publisher(keys.center_stats_key(fleet))
         self._meta = session.declare_publisher(keys.map_meta_key(fleet))
 
-    def publish_tile(self, tile, payload: bytes) -> None:
+    def declare_tiles(self, tiles) -> None:
+        """Declare the publishers of these tiles now, before their first publication
+        (center.first_tiles)."""
+        for tile in tiles:
+            self._tile_publisher(tile)
+
+    def _tile_publisher(self, tile) -> zenoh.Publisher:
         pub = self._tiles.get(tile)
         if pub is None:
             pub = self._session.declare_publisher(
                 keys.tile_key(self._fleet, *tile), congestion_control=zenoh.CongestionControl.DROP)
             self._tiles[tile] = pub
-        pub.put(payload)
+        return pub
+
+    def publish_tile(self, tile, payload: bytes) -> None:
+        self._tile_publisher(tile).put(payload)
 
     def publish_ack(self, robot_id: str, payload: bytes) -> None:
         pub = self._acks.get(robot_id)
@@ -261,6 +271,7 @@ def run_center(conf_json5: str, config: CenterConfig,
     with opening.result() as session:  # a client: waits for its router
         mark("session_open")
         link = _ZenohLink(session, fleet)
+        link.declare_tiles(first_tiles(geometry, config.robots))
         writer = MapWriter(store, config.register, inbox, ledger, counters, link, cache,
                            config.tile_max_rate_hz, config.stats_period_s, config.out_dir,
                            config.save_period_s, wal=wal, last=last,

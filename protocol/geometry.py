@@ -75,6 +75,26 @@ class TileGeometry:
         e = self.tile_extent(level)
         return tx * e, ty * e
 
+    def tiles_within(self, x: float, y: float, radius_m: float,
+                     margin_tiles: int = 0) -> list[tuple[int, int, int]]:
+        """Every (level, tx, ty), on every level, whose square comes within radius_m [m] of
+        the point (x, y) [m], and the tiles within margin_tiles (tile steps, diagonals too)
+        of those; sorted."""
+        out: set[tuple[int, int, int]] = set()
+        m = int(margin_tiles)
+        for lv in range(self.levels):
+            e = self.tile_extent(lv)
+            x0, x1 = math.floor((x - radius_m) / e), math.floor((x + radius_m) / e)
+            y0, y1 = math.floor((y - radius_m) / e), math.floor((y + radius_m) / e)
+            for tx in range(x0, x1 + 1):
+                dx = max(tx * e - x, 0.0, x - (tx + 1) * e)
+                for ty in range(y0, y1 + 1):
+                    dy = max(ty * e - y, 0.0, y - (ty + 1) * e)
+                    if dx * dx + dy * dy <= radius_m * radius_m:
+                        out.update((lv, tx + i, ty + j) for i in range(-m, m + 1)
+                                   for j in range(-m, m + 1))
+        return sorted(out)
+
     def contains(self, level: int, tx: int, ty: int, x: float, y: float) -> bool:
         """Whether world point (x, y) lies in tile (tx, ty) of a level."""
         ttx, tty = self.world_to_tile(level, x, y)

@@ -260,6 +260,10 @@ def run_agent(conf_json5: str, config: AgentConfig,
                 # starting together, each first scan's work was 20-110 ms
                 replica.look_at(initial_pose, first_scan)
                 replica.prepare()
+            elif not config.unknown_start:  # a driver's robot: no scan yet; where it starts
+                replica.look_around(resume_from.pose if resume_from is not None
+                                    else initial_pose)
+                replica.prepare()
             log.info("robot %s (boot %s): map replica has %d tiles from the query", rid,
                      boot_id, len(replica.store.all_tiles()))
             _track(config, source, initial_pose, resume_from, replica, acks, pose_pub,

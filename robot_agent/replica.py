@@ -167,7 +167,19 @@ class MapReplica:
         level. Waiting
         samples of tiles that came into view are installed by the next apply_pending."""
         endpoints = scan_endpoints(scan, VIEW_RANGE_M)
-        view = view_tiles(self.store.geometry, pose, endpoints, VIEW_MARGIN_TILES)
+        self._take_view(view_tiles(self.store.geometry, pose, endpoints, VIEW_MARGIN_TILES))
+
+    def look_around(self, pose) -> None:
+        """The view before a first scan: every tile within VIEW_RANGE_M (and
+        VIEW_MARGIN_TILES) of the pose (x [m], y [m], theta [rad]), on every level. Why: a
+        driver's robot has no scan before its stream starts, and its first look then
+        subscribed ~50-100 tiles at the instant the fleet's first registrations were
+        published; a first scan's view lies within this disc."""
+        x, y = float(pose[0]), float(pose[1])
+        self._take_view(frozenset(self.store.geometry.tiles_within(x, y, VIEW_RANGE_M,
+                                                                   VIEW_MARGIN_TILES)))
+
+    def _take_view(self, view: frozenset) -> None:
         if not view:
             return  # nothing hit: keep the last view
         self._view = view

@@ -53,6 +53,10 @@ QUERY_TIMEOUT_S = 2.0
 # subscriber and a query (~0.3 ms of the matching thread each, measured quiet), and the same
 # robots dropped a scan at the same instants run after run
 QUERIES_PER_FOLLOW = 6
+# a start-up view (robot_agent.replica.look_around: a disc, wider than a scan's view) left
+# ~40 tiles at once LINGER_S after the first scan: undeclared a few per `follow`, so no
+# one scan pays for all of them (each an undeclaration at every peer)
+UNDECLARES_PER_FOLLOW = 8
 
 
 class TileSubscriptions:
@@ -135,10 +139,12 @@ class TileSubscriptions:
                 budget -= 1
         for tile in view:
             self._left_at.pop(tile, None)
+        expired = 0
         for tile in self._subs.keys() - view:
             left = self._left_at.setdefault(tile, now)
-            if now - left >= LINGER_S:
+            if now - left >= LINGER_S and expired < UNDECLARES_PER_FOLLOW:
                 self._unsubscribe(tile)
+                expired += 1
         # a view not yet fully subscribed is taken up again at the next call
         self._view = view if covered or len(missing) <= QUERIES_PER_FOLLOW else frozenset()
         if view and self._all is not None:
