@@ -53,9 +53,9 @@ QUERY_TIMEOUT_S = 2.0
 # subscriber and a query (~0.3 ms of the matching thread each, measured quiet), and the same
 # robots dropped a scan at the same instants run after run
 QUERIES_PER_FOLLOW = 6
-# a start-up view (robot_agent.replica.look_around: a disc, wider than a scan's view) left
-# ~40 tiles at once LINGER_S after the first scan: undeclared a few per `follow`, so no
-# one scan pays for all of them (each an undeclaration at every peer)
+# a start-up view (robot_agent.replica.look_around: a disc of ~120 tiles, a first scan's
+# view 50-117) leaves the rest at once LINGER_S after the first scan: undeclared a few per
+# `follow`, so no one scan pays for all of them (each an undeclaration at every peer)
 UNDECLARES_PER_FOLLOW = 8
 
 
