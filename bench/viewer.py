@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import struct
 import sys
 import tempfile
 import threading
@@ -76,16 +75,18 @@ class TileArrivals:
 
 
 def _zenoh_tiles(port: int, arrivals: TileArrivals, stop: threading.Event) -> None:
+    import msgpack
     import zenoh
 
     from mrmap.deploy.distributed import member_conf
     from mrmap.protocol import keys
-    from mrmap.protocol.codec import decode
-    from mrmap.protocol.messages import Tile
 
     def on_tile(sample):
-        tile = decode(sample.payload.to_bytes(), expected_type=Tile)
-        arrivals.add((tile.tx, tile.ty), tile.version % 2**31)
+        # the center's own tiles: read tx, ty and version from the msgpack map, without the
+        # codec's checks of 4,096 cells (this stamper sees every version, ~900 a second at 12
+        # robots, in both runs of a pair)
+        body = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        arrivals.add((body["tx"], body["ty"]), body["version"] % 2**31)
 
     with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
         sub = session.declare_subscriber(keys.tile_wildcard_key("default", 0), on_tile)
@@ -97,7 +98,7 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
-    head = struct.Struct("<iiii")
+    from mrmap.deploy.viewer.web import split_tiles_frame
     deadline = time.monotonic() + 300
     while not stop.is_set() and time.monotonic() < deadline:
         try:
@@ -107,9 +108,9 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
                         frame = ws.recv(timeout=0.5)
                     except TimeoutError:
                         continue
-                    if isinstance(frame, bytes):
-                        tx, ty, _size, version = head.unpack_from(frame)
-                        arrivals.add((tx, ty), version)
+                    if isinstance(frame, bytes):  # one tile or several (web.tiles_frame)
+                        for tx, ty, _size, version, _occ in split_tiles_frame(frame):
+                            arrivals.add((tx, ty), version)
                     else:
                         arrivals.add_stamps(json.loads(frame).get("tile_timing", ()))
                 return

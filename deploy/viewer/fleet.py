@@ -106,6 +106,7 @@ class FleetSubscriptions:
                 break
             # arrival order: the last one wins
             self._pending[str(sample.key_expr)] = (sample, taken_at)
+            self._state.tile_samples_taken += 1
         now = time.monotonic() if now is None else now
         due = [key for key in self._pending
                if now - self._decoded_at.get(key, -TILE_MIN_INTERVAL_S) >= TILE_MIN_INTERVAL_S]

@@ -110,10 +110,11 @@ class ViewerAddresses:
 
 
 def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
-               on_ready=None) -> ViewState:
+               on_ready=None, state: ViewState | None = None) -> ViewState:
     """Serve until `stop` is set; on_ready(ViewerAddresses) once every server is up.
-    Returns the final state."""
-    state = ViewState(config.level)
+    state: the ViewState to fill (a benchmark's, to watch it; None: a new one). Returns the
+    final state."""
+    state = ViewState(config.level) if state is None else state
     page = foxglove = raw = None
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         fleet = FleetSubscriptions(session, config.fleet, state, config.viewer_id)

@@ -96,7 +96,8 @@ class ViewState:
         self.meta: MapMeta | None = None
         self.stats: Stats | None = None
         self.center_alive = False
-        self.tiles_received = 0
+        self.tiles_received = 0  # tile versions installed
+        self.tile_samples_taken = 0  # tile samples taken from Zenoh (installed or coalesced)
 
     def _bump(self) -> int:
         self._counter += 1

@@ -1,16 +1,19 @@
 """The built-in page: one HTTP + WebSocket server (websockets, asyncio, on its own thread).
 
 `GET /` is the page (deploy/viewer/page.html: no build step, nothing fetched from elsewhere);
-`/ws` is the WebSocket the page opens. When the viewer installs tiles (`notify`), and else
-every PUSH_PERIOD_S, the server sends each page what changed since its last push: tiles as
-binary frames (16-byte header of little-endian int32 tx, ty, tile_size, version mod 2**31,
-then tile_size**2 occupancy bytes, row = cell y), and one JSON text frame with the map
-geometry, the robots (pose, the trajectory's new points, the latest scan's endpoints as one
-flat list of whole centimetres x0, y0, x1, ...: integers encode ~3x faster than floats, and
-a 12-robot push carries thousands), the roster and the center's stats. A page that opens
-`/ws?timing=1` (a benchmark's) also gets, in each JSON push, `tile_timing`: per tile sent
-since the last one [tx, ty, version, taken, installed, sent] (seconds, Unix): when the viewer
-took its sample from Zenoh, decoded it, and started sending it.
+`/ws` is the WebSocket the page opens. When the viewer installs tiles (`notify`) the server
+sends each page, at once, the tiles changed since its last push (each tile's newest version
+only) as ONE binary frame: records of a 16-byte header (little-endian int32 tx, ty,
+tile_size, version mod 2**31) and tile_size**2 occupancy bytes (row = cell y), one after the
+other (a frame per tile was ~500 WebSocket frames a second at 12 robots, most of the page
+thread's CPU). At most every PUSH_PERIOD_S it also sends one JSON text frame ("type":
+"state") with the map geometry, the robots (pose, the trajectory's new points, the latest
+scan's endpoints as one flat list of whole centimetres x0, y0, x1, ...: integers encode ~3x
+faster than floats, and a 12-robot push carries thousands), the roster and the center's
+stats: poses and stats need no more, and the tiles do not wait for it. A page that opens
+`/ws?timing=1` (a benchmark's) also gets, after each tile frame, a JSON frame ("type":
+"tile_timing") with per tile sent [tx, ty, version, taken, installed, sent] (seconds, Unix):
+when the viewer took its sample from Zenoh, decoded it, and started sending it.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from .state import ViewState
 
 log = logging.getLogger("mrmap.viewer")
 
-PUSH_PERIOD_S = 0.1  # poses and stats at most this late; tiles go at once (notify)
+PUSH_PERIOD_S = 0.1  # the JSON state (poses, scans, stats) at most this often and late
 TILE_HEADER = struct.Struct("<iiii")
 
 
@@ -43,8 +46,26 @@ def page_html() -> bytes:
 
 
 def tile_frame(tile) -> bytes:
+    """One tile's record: header + occupancy bytes (see the module docstring)."""
     return TILE_HEADER.pack(tile.tx, tile.ty, tile.occupancy.shape[0],
                             tile.version % 2**31) + tile.occupancy.tobytes()
+
+
+def tiles_frame(tiles) -> bytes:
+    """Tiles as one binary frame: their records one after the other."""
+    return b"".join(tile_frame(t) for t in tiles)
+
+
+def split_tiles_frame(frame: bytes) -> list[tuple[int, int, int, int, bytes]]:
+    """A tiles frame -> [(tx, ty, tile_size, version, occupancy bytes)] (a page client's
+    reading of tiles_frame)."""
+    out, offset = [], 0
+    while offset + TILE_HEADER.size <= len(frame):
+        tx, ty, size, version = TILE_HEADER.unpack_from(frame, offset)
+        offset += TILE_HEADER.size
+        out.append((tx, ty, size, version, frame[offset:offset + size * size]))
+        offset += size * size
+    return out
 
 
 def scan_centimetres(endpoints: np.ndarray) -> list[int]:
@@ -61,6 +82,7 @@ class _PageCursor:
         self.counter = -1
         self.trail_sent: dict[str, int] = {}
         self.scan_sent: dict[str, object] = {}  # the scan array last sent, by robot
+        self.state_due = 0.0  # monotonic [s]: the next JSON state not before
 
 
 def state_message(state: ViewState, cursor: _PageCursor) -> dict:
@@ -174,17 +196,23 @@ class PageServer:
                 if counter != cursor.counter:
                     cursor.counter = counter
                     tiles, sent_at = self._state.tiles_since(cursor.tiles_after), time.time()
-                    for tile in tiles:
-                        await ws.send(tile_frame(tile))
-                        cursor.tiles_after = max(cursor.tiles_after, tile.changed)
-                    message = state_message(self._state, cursor)
-                    if cursor.timing:
-                        message["tile_timing"] = [
-                            [t.tx, t.ty, t.version % 2**31, t.taken_at, t.installed_at,
-                             sent_at] for t in tiles]
-                    await ws.send(json.dumps(message))
+                    if tiles:
+                        await ws.send(tiles_frame(tiles))
+                        cursor.tiles_after = max(t.changed for t in tiles)
+                        if cursor.timing:
+                            await ws.send(json.dumps({"type": "tile_timing", "tile_timing": [
+                                [t.tx, t.ty, t.version % 2**31, t.taken_at, t.installed_at,
+                                 sent_at] for t in tiles]}))
+                    if time.monotonic() >= cursor.state_due:
+                        cursor.state_due = time.monotonic() + PUSH_PERIOD_S
+                        await ws.send(json.dumps(state_message(self._state, cursor)))
+                    else:
+                        cursor.counter = -1  # the state is still to send: look again
                 try:
-                    await asyncio.wait_for(wakeup.wait(), PUSH_PERIOD_S)
+                    await asyncio.wait_for(
+                        wakeup.wait(),
+                        max(0.0, min(PUSH_PERIOD_S, cursor.state_due - time.monotonic()))
+                        if cursor.counter == -1 else PUSH_PERIOD_S)
                 except TimeoutError:
                     pass
         except ConnectionClosed:
