@@ -2,8 +2,9 @@
 
 It opens one Zenoh session, subscribes (deploy.viewer.fleet), and serves what it sees to
 the built-in page (deploy.viewer.web) and, when asked, to Foxglove (deploy.viewer.foxglove)
-and an MCAP file. Its loop drains the tile, pose and registration channels every
-DRAIN_PERIOD_S until `stop` and tells the page at once when tiles changed.
+and an MCAP file. Its loop drains the tile channel every DRAIN_PERIOD_S and the pose and
+registration channels every ROBOTS_DRAIN_PERIOD_S until `stop`, and tells the page at once
+when tiles changed.
 `lower_priority` is for the command that runs it as its own process: a viewer must never
 take an agent's turn on the CPU.
 """
@@ -14,6 +15,7 @@ import logging
 import os
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +32,9 @@ log = logging.getLogger("mrmap.viewer")
 # a quiet tile reaches the page within this, a busy one within fleet.TILE_MIN_INTERVAL_S
 # more (target 0.5 s); the decode rate is bounded by that interval, not by this period
 DRAIN_PERIOD_S = 0.03
+# poses and scans are drained (each robot's newest decoded) at most this often: the page's
+# JSON state and Foxglove's transforms go at 10 Hz, and a drain decodes 12 poses at 12 robots
+ROBOTS_DRAIN_PERIOD_S = 0.1
 # the viewer's process niceness: CFS then gives an agent ~9x its weight on a busy machine
 DEFAULT_NICE = 10
 
@@ -135,9 +140,12 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
                         session, config.fleet, foxglove.context, fleet.viewer_id))
             if on_ready is not None:
                 on_ready(addresses)
+            robots_due = 0.0  # monotonic [s]
             while not stop.is_set():
-                fleet.drain_poses()
-                fleet.drain_scans()
+                if time.monotonic() >= robots_due:
+                    robots_due = time.monotonic() + ROBOTS_DRAIN_PERIOD_S
+                    fleet.drain_poses()
+                    fleet.drain_scans()
                 if fleet.drain_tiles() and page is not None:
                     page.notify()
                 stop.wait(DRAIN_PERIOD_S)
