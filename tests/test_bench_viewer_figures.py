@@ -65,3 +65,22 @@ def test_the_tile_to_page_delay_is_split_along_the_path_where_stamped():
     assert abs(stages["decode_wait"]["p99_s"] - 0.3) < 1e-6
     assert stages["to_push"]["p50_s"] == 0.0
     assert abs(stages["push"]["mean_in_tail_s"] - 0.1) < 1e-6
+
+
+def test_viewer_pair_refuses_a_baseline_that_is_no_checkout(tmp_path, capsys):
+    from bench.viewer_pair import main
+
+    assert main(["--baseline", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--baseline" in err[0] and "deploy/viewer/" in err[0]
+
+
+def test_a_process_cpu_reading_grows_with_work():
+    import os
+
+    from bench.viewer_pair import process_cpu_s
+
+    before = process_cpu_s(os.getpid())
+    sum(k * k for k in range(2_000_000))
+    assert process_cpu_s(os.getpid()) > before
+    assert process_cpu_s(2**22 + 12345) is None  # no such process
