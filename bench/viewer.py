@@ -21,6 +21,8 @@ Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents
 p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
 the raw scans). `all_runs_real_time` says whether every run's agents kept real time (<= 1 %
 of their scans dropped late): when not, the machine was saturated and the ratios are noise.
+`fleet_real_time_without_viewer` false: the fleet drops scans with no viewer at all (the
+machine is short, not the viewer): say so beside the figures and measure fewer robots.
 Prints each run on stderr and one JSON line last. Measures only.
 """
 
@@ -302,9 +304,17 @@ def main(argv=None) -> int:
         "agent_latency_p99_ratio": round(l1 / l0, 3) if l0 and l1 else None,
         "agent_latency_target": LATENCY_TARGET,
         "tile_to_page_p99_s": page_p99, "tile_to_page_target_s": TILE_TARGET_S,
+        # the worst run's median and its share of versions on the page within the target
+        "tile_to_page_p50_s": max((r["tile_to_page"].get("p50_s", float("inf"))
+                                   for r in runs["with"]), default=None),
+        "tile_to_page_within_target": min((r["tile_to_page"].get("within_target", 0.0)
+                                           for r in runs["with"]), default=None),
         "recording_mb_per_robot_minute": mean(runs["with"], "recording_mb_per_robot_minute"),
         "recording_kept_up": all(r.get("recording_kept_up") for r in runs["with"]),
         "all_runs_real_time": all(r["real_time"] for rows in runs.values() for r in rows),
+        # False: the fleet drops scans late with no viewer at all (the machine is short,
+        # not the viewer's doing): say so beside the figures, and try fewer robots
+        "fleet_real_time_without_viewer": all(r["real_time"] for r in runs["without"]),
         "runs": runs,
     }
     result["meets"] = {
