@@ -21,6 +21,8 @@ Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents
 p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
 the raw scans). `all_runs_real_time` says whether every run's agents kept real time (<= 1 %
 of their scans dropped late): when not, the machine was saturated and the ratios are noise.
+`fleet_real_time_without_viewer` false: the fleet drops scans with no viewer at all (the
+machine is short, not the viewer): say so beside the figures and measure fewer robots.
 Prints each run on stderr and one JSON line last. Measures only.
 """
 
@@ -29,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import struct
 import sys
 import tempfile
 import threading
@@ -76,16 +77,18 @@ class TileArrivals:
 
 
 def _zenoh_tiles(port: int, arrivals: TileArrivals, stop: threading.Event) -> None:
+    import msgpack
     import zenoh
 
     from mrmap.deploy.distributed import member_conf
     from mrmap.protocol import keys
-    from mrmap.protocol.codec import decode
-    from mrmap.protocol.messages import Tile
 
     def on_tile(sample):
-        tile = decode(sample.payload.to_bytes(), expected_type=Tile)
-        arrivals.add((tile.tx, tile.ty), tile.version % 2**31)
+        # the center's own tiles: read tx, ty and version from the msgpack map, without the
+        # codec's checks of 4,096 cells (this stamper sees every version, ~900 a second at 12
+        # robots, in both runs of a pair)
+        body = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        arrivals.add((body["tx"], body["ty"]), body["version"] % 2**31)
 
     with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
         sub = session.declare_subscriber(keys.tile_wildcard_key("default", 0), on_tile)
@@ -97,7 +100,7 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
-    head = struct.Struct("<iiii")
+    from mrmap.deploy.viewer.web import split_tiles_frame
     deadline = time.monotonic() + 300
     while not stop.is_set() and time.monotonic() < deadline:
         try:
@@ -107,9 +110,9 @@ def _page_tiles(http_port: int, arrivals: TileArrivals, stop: threading.Event) -
                         frame = ws.recv(timeout=0.5)
                     except TimeoutError:
                         continue
-                    if isinstance(frame, bytes):
-                        tx, ty, _size, version = head.unpack_from(frame)
-                        arrivals.add((tx, ty), version)
+                    if isinstance(frame, bytes):  # one tile or several (web.tiles_frame)
+                        for tx, ty, _size, version, _occ in split_tiles_frame(frame):
+                            arrivals.add((tx, ty), version)
                     else:
                         arrivals.add_stamps(json.loads(frame).get("tile_timing", ()))
                 return
@@ -301,9 +304,17 @@ def main(argv=None) -> int:
         "agent_latency_p99_ratio": round(l1 / l0, 3) if l0 and l1 else None,
         "agent_latency_target": LATENCY_TARGET,
         "tile_to_page_p99_s": page_p99, "tile_to_page_target_s": TILE_TARGET_S,
+        # the worst run's median and its share of versions on the page within the target
+        "tile_to_page_p50_s": max((r["tile_to_page"].get("p50_s", float("inf"))
+                                   for r in runs["with"]), default=None),
+        "tile_to_page_within_target": min((r["tile_to_page"].get("within_target", 0.0)
+                                           for r in runs["with"]), default=None),
         "recording_mb_per_robot_minute": mean(runs["with"], "recording_mb_per_robot_minute"),
         "recording_kept_up": all(r.get("recording_kept_up") for r in runs["with"]),
         "all_runs_real_time": all(r["real_time"] for rows in runs.values() for r in rows),
+        # False: the fleet drops scans late with no viewer at all (the machine is short,
+        # not the viewer's doing): say so beside the figures, and try fewer robots
+        "fleet_real_time_without_viewer": all(r["real_time"] for r in runs["without"]),
         "runs": runs,
     }
     result["meets"] = {
