@@ -6,8 +6,8 @@ folder named by the environment variable MRMAP_STAGES_OUT: {stage: [calls, cpu_s
 
 Stages (nested ones are inside their parents): next_frame (the in-process sim body: physics,
 driver, lidar cast, pacing), of which sim.step, sim.scan (lidar and noise), sim.cast (the
-caster), sim.command (the driver's reaction); replica.apply_pending (tile installs), of which
-replica.drain (taking the tile channels), replica.decode, replica.install,
+caster with the noise and clipping, one compiled call), sim.command (the driver's
+reaction); replica.apply_pending (tile installs), of which replica.drain (taking the tile channels), replica.decode, replica.install,
 replica.write_back; tracker.step (PositionUpdate + Optimization + gate); replica.look_at (the
 view), of which tiles.follow (subscriptions); publish (pose and truth puts, TUM lines);
 sender.service / sender.handle_acks / sender.send; replica.register (own registrations);
@@ -70,7 +70,7 @@ def instrument(totals: dict) -> None:
         (sources.SimSource, "next_frame", "next_frame"),
         (simulation.Simulation, "step", "sim.step"),
         (simulation.Simulation, "_scan_all", "sim.scan"),
-        (lidar.Lidar, "true_ranges", "sim.cast"),
+        (lidar, "noisy_ranges", "sim.cast"),  # the cast, noise and clipping: one call
         (simulation.Simulation, "_command_all", "sim.command"),
         (replica.MapReplica, "apply_pending", "replica.apply_pending"),
         (replica.MapReplica, "drain_channel", "replica.drain"),

@@ -17,6 +17,7 @@ from mrmap.protocol.messages import Scan
 from mrmap.protocol.se2 import wrap
 
 from .config import FollowerConfig, RouteEnd
+from .reaction_kernel import react
 
 
 class VelocityCommand:
@@ -139,29 +140,8 @@ class RouteFollower:
                                      self._route[self._idx:]])
 
     def _react(self, scan: Scan, v, w, err):
+        """The command after reacting to the scan (sim2d.reaction_kernel.react)."""
         c = self._c
-        r = np.asarray(scan.ranges, dtype=np.float64)
-        valid = r < scan.range_max
-        px = r * self._cos
-        py = r * self._sin
-        margin = 0.08
-        front = valid & (px > 0.0) & (np.abs(py) < self._hw + margin)
-        gap = (px[front].min() - self._hl) if front.any() else math.inf
-        if gap < c.slow_clearance:
-            scale = (gap - c.stop_clearance) / (c.slow_clearance - c.stop_clearance)
-            v = min(v, max(0.0, self._v_max * scale))
-        if gap < c.stop_clearance and abs(err) < math.radians(60.0):
-            # blocked ahead: turn towards the freer side (right on a tie: robots pass)
-            left = np.where(valid & (py > 0) & (px > -self._hl), r, scan.range_max)
-            right = np.where(valid & (py < 0) & (px > -self._hl), r, scan.range_max)
-            turn = 1.0 if left.mean() > right.mean() + 0.2 else -1.0
-            w = turn * 0.8 * self._w_max
-        beside = valid & (np.abs(px) < self._hl + 0.1)
-        side_gap = np.abs(py) - self._hw
-        near = beside & (side_gap < c.side_clearance)
-        if near.any():
-            push = np.sum(-np.sign(py[near]) * (c.side_clearance - side_gap[near]))
-            w += 3.0 * push / max(1, near.sum()) * (1.0 if v >= 0 else -1.0)
-        return v, w
-
-
+        return react(scan.ranges, scan.range_max, self._cos, self._sin, self._hl, self._hw,
+                     self._v_max, self._w_max, c.slow_clearance, c.stop_clearance,
+                     c.side_clearance, v, w, err)

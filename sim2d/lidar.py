@@ -7,6 +7,7 @@ import numpy as np
 from mrmap.protocol.messages import Scan
 
 from .config import LidarConfig
+from .lidar_kernel import noisy_ranges
 from .raycast import SegmentGrid, cast_rays
 
 
@@ -32,9 +33,8 @@ class Lidar:
     def scan(self, stamp: float, pose, grid: SegmentGrid, dynamic, dynamic_owner,
              owner: int) -> Scan:
         c = self._c
-        d = self.true_ranges(pose, grid, dynamic, dynamic_owner, owner)
-        noisy = d + c.noise_sigma * self._rng.standard_normal(d.shape[0])
-        ranges = np.where(np.isfinite(d) & (noisy < c.range_max),
-                          np.maximum(noisy, c.range_min), c.range_max).astype(np.float32)
+        noise = self._rng.standard_normal(self._beam_angles.shape[0])
+        ranges = noisy_ranges(grid, pose, self._beam_angles, noise, c.noise_sigma,
+                              c.range_min, c.range_max, dynamic, dynamic_owner, owner)
         return Scan(stamp=float(stamp), angle_min=c.angle_min, angle_increment=c.angle_increment,
                     range_min=c.range_min, range_max=c.range_max, ranges=ranges)

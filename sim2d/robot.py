@@ -83,17 +83,22 @@ class SkidSteerRobot:
         dw = self._w_cmd - self._w_ref
         lim = self._alpha_max * dt
         self._w_ref += min(max(dw, -lim), lim)
-        fwd, lat, w = self.velocity()
+        # the body's state read once (velocity()'s arithmetic): each pymunk property is a
+        # cffi call, and this runs at every physics tick
+        body = self.body
+        vel = body.velocity
+        a = body.angle
+        c, s = math.cos(a), math.sin(a)
+        fwd, lat = vel.x * c + vel.y * s, -vel.x * s + vel.y * c
+        w = body.angular_velocity
         # never push harder than one tick needs to reach the target (no overshoot at small dt)
         tau = max(self._tau, dt)
         a_fwd = min(max((self._v_ref - fwd) / tau, -self._a_trac), self._a_trac)
         a_lat = min(max(-lat / tau, -self._a_lat), self._a_lat)
         alpha = min(max((self._w_ref - w) / tau, -self._alpha_trac), self._alpha_trac)
-        a = self.body.angle
-        c, s = math.cos(a), math.sin(a)
         m = self._mass
-        self.body.force = (m * (a_fwd * c - a_lat * s), m * (a_fwd * s + a_lat * c))
-        self.body.torque = self._inertia * alpha
+        body.force = (m * (a_fwd * c - a_lat * s), m * (a_fwd * s + a_lat * c))
+        body.torque = self._inertia * alpha
 
     def outline(self) -> np.ndarray:
         """The body's four edges in the world frame [4, 4] (x0, y0, x1, y1) [m]."""
