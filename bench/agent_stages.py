@@ -7,8 +7,8 @@ folder named by the environment variable MRMAP_STAGES_OUT: {stage: [calls, cpu_s
 Stages (nested ones are inside their parents): next_frame (the in-process sim body: physics,
 driver, lidar cast, pacing), of which sim.step, sim.scan (lidar and noise), sim.cast (the
 caster with the noise and clipping, one compiled call), sim.command (the driver's
-reaction); replica.apply_pending (tile installs), of which replica.drain (taking the tile channels), replica.decode, replica.install,
-replica.write_back; tracker.step (PositionUpdate + Optimization + gate); replica.look_at (the
+reaction); replica.apply_pending (tile installs), of which replica.drain (taking the tile
+channels), replica.decode, replica.install, replica.write_back; tracker.step (PositionUpdate + Optimization + gate); replica.look_at (the
 view), of which tiles.follow (subscriptions); publish (pose and truth puts, TUM lines);
 sender.service / sender.handle_acks / sender.send; replica.register (own registrations);
 corrections; outbox.append (writing a registration into the durable outbox file) and
