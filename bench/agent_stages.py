@@ -4,16 +4,17 @@ does for every agent). Each stage's function is wrapped to add the thread's CPU 
 (time.thread_time, ~5 us a call here) it took; at exit `stages_<robot>.json` goes into the
 folder named by the environment variable MRMAP_STAGES_OUT: {stage: [calls, cpu_s]}.
 
-Stages (nested ones are inside their parents): next_frame (the in-process sim body: physics,
-driver, lidar cast, pacing), of which sim.step, sim.scan (lidar and noise), sim.cast (the
-caster with the noise and clipping, one compiled call), sim.command (the driver's
-reaction); replica.apply_pending (tile installs), of which replica.drain (taking the tile
-channels), replica.decode, replica.install, replica.write_back; tracker.step (PositionUpdate + Optimization + gate); replica.look_at (the
-view), of which tiles.follow (subscriptions); publish (pose and truth puts, TUM lines);
-sender.service / sender.handle_acks / sender.send; replica.register (own registrations);
-corrections; outbox.append (writing a registration into the durable outbox file) and
-tum.flush (the trajectory files); the whole loop as loop. Beside the CPU, each stage's wall
-time, longest call and calls over SLOW_CALL_S: a stage whose wall time far exceeds its CPU
+Stages (nested ones are inside their parents): next_frame (the in-process sim body:
+physics, driver, lidar cast, pacing), of which sim.step, sim.scan (lidar and noise),
+sim.cast (the caster with the noise and clipping, one compiled call), sim.command (the
+driver's reaction); replica.apply_pending (tile installs), of which replica.drain (taking
+the tile channels), replica.decode, replica.install, replica.write_back; tracker.step
+(PositionUpdate + Optimization + gate); replica.look_at (the view), of which tiles.follow
+(subscriptions); publish (pose and truth puts, TUM lines); sender.service /
+sender.handle_acks / sender.send; replica.register (own registrations); corrections;
+outbox.append (writing a registration into the durable outbox file) and tum.flush (the
+trajectory files); the whole loop as loop. Beside the CPU, each stage's wall time, longest
+call and calls over SLOW_CALL_S: a stage whose wall time far exceeds its CPU
 waited (for a core, the GIL or the disk).
 """
 
