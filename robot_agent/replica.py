@@ -80,6 +80,9 @@ WRITE_BACK_MAX = 8
 # start's dropped scans); in steady state an agent installs 1.5-3 tiles per scan
 INSTALLS_PER_SCAN = 8
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
+# tile keys parsed once, then looked up: parsing a key was ~10 us, twice per tile sample
+# (its view check and its decode); started afresh beyond this many keys
+_TILE_KEYS_MAX = 65536
 
 
 @dataclass
@@ -119,18 +122,38 @@ class MapReplica:
         self._register_params = None
         self._scratch: TileStore | None = None
         self.written_back = 0  # own registrations written back over center tiles (tile x reg)
+        self._tile_keys: dict[str, TileId] = {}  # tile key -> (level, tx, ty), see _tile_of
 
     def on_tile_sample(self, key: str, payload: bytes) -> None:
         """Zenoh thread: decode a tile sample and queue it (anything else is ignored)."""
         try:
-            if parse_key(key).kind is not KeyKind.TILE:
-                return
+            if key not in self._tile_keys:
+                parsed = parse_key(key)
+                if parsed.kind is not KeyKind.TILE:
+                    return
+                self._remember(key, parsed.fields)
             tile = decode(payload, expected_type=Tile)
         except (DecodeError, KeyExprError) as e:
             self.refused += 1
             log.warning("refused tile on %s: %s", key, e)
             return
         self._inbox.put(tile)
+
+    def _remember(self, key: str, fields: dict) -> TileId:
+        """Keep a parsed tile key's (level, tx, ty) for the next samples on it."""
+        if len(self._tile_keys) >= _TILE_KEYS_MAX:
+            self._tile_keys = {}
+        tile = self._tile_keys[key] = (fields["level"], fields["tx"], fields["ty"])
+        return tile
+
+    def _tile_of(self, key: str) -> TileId | None:
+        """protocol.keys.tile_of, each key parsed once."""
+        tile = self._tile_keys.get(key)
+        if tile is None:
+            tile = tile_of(key)
+            if tile is not None:
+                self._remember(key, {"level": tile[0], "tx": tile[1], "ty": tile[2]})
+        return tile
 
     def drain_channel(self, budget: int | None = None) -> None:
         """Move the channel's samples to the inbox, decoding only each tile's newest (one
@@ -150,7 +173,7 @@ class MapReplica:
             if sample is None:
                 break
             key = str(sample.key_expr)
-            tile = tile_of(key)
+            tile = self._tile_of(key)
             if view is None or tile is None or tile in view:
                 self.superseded += key in near
                 near[key] = sample

@@ -9,8 +9,8 @@ A tile that comes into view missed the samples published while it was out of it:
 current state is asked for (`get` on its key, answered by the center's map queryable) and
 comes through `on_reply` like the initial query's tiles. Each subscriber's channel keeps its
 newest sample only (the replica installs the newest version of a tile, never an older one).
-The replica drains them all through `try_recv`, as one channel, each tile at most every
-INSTALL_PERIOD_S.
+The replica drains them through `try_recv`, as one channel, each tile at most every
+INSTALL_PERIOD_S, a share of the channels per drain (POLL_ROUNDS).
 
 The every-tile subscription goes at the first look, at once: what its channel holds then is
 kept and served first, and the view's own subscriptions (declared before it goes, on the
@@ -53,6 +53,12 @@ QUERY_TIMEOUT_S = 2.0
 # subscriber and a query (~0.3 ms of the matching thread each, measured quiet), and the same
 # robots dropped a scan at the same instants run after run
 QUERIES_PER_FOLLOW = 6
+# with an install period, a drain looks into this share (1 / POLL_ROUNDS) of the tile
+# channels, the next drain into the next share: each channel is looked into every
+# POLL_ROUNDS-th scan (10 Hz at 40 Hz), against a tile taken at most every INSTALL_PERIOD_S.
+# Why: looking into every channel of a view (100-250 tiles) at every scan was ~120 us of an
+# agent's ~1.2 ms frame with 12 robots, for ~2.5 samples (bench.fleet_cpu --stages)
+POLL_ROUNDS = 4
 
 
 class TileSubscriptions:
@@ -74,6 +80,7 @@ class TileSubscriptions:
         self._subs: dict[TileId, zenoh.Subscriber] = {}
         self._order: list[TileId] = []  # _subs' keys, for try_recv's round
         self._cursor = 0
+        self._left_to_poll: int | None = None  # channels this drain still looks into
         self._due_at: dict[TileId, float] = {}  # a tile's channel is taken from again then
         self._round_at = 0.0  # the monotonic time of the current drain
         self._left_at: dict[TileId, float] = {}  # out of view since [s, monotonic]
@@ -95,12 +102,17 @@ class TileSubscriptions:
             if sample is not None:
                 return sample
         order = self._order
-        if self._cursor == 0:
+        n = len(order)
+        if self._left_to_poll is None:  # a new drain: the next share of the channels
             self._round_at = time.monotonic()
+            self._left_to_poll = n if self._install_period_s <= 0 else -(-n // POLL_ROUNDS)
         now, due_at = self._round_at, self._due_at
-        while self._cursor < len(order):
+        while self._left_to_poll > 0 and n:
+            if self._cursor >= n:
+                self._cursor = 0
             tile = order[self._cursor]
             self._cursor += 1
+            self._left_to_poll -= 1
             if due_at.get(tile, 0.0) > now:
                 continue
             sample = self._subs[tile].try_recv()
@@ -108,7 +120,7 @@ class TileSubscriptions:
                 if self._install_period_s > 0:
                     due_at[tile] = now + self._install_period_s
                 return sample
-        self._cursor = 0
+        self._left_to_poll = None
         return None
 
     # -- the view -------------------------------------------------------------------------
@@ -182,8 +194,10 @@ class TileSubscriptions:
         sub = self._subs.pop(tile)
         self._left_at.pop(tile, None)
         self._due_at.pop(tile, None)
-        self._cursor = 0
-        self._order.remove(tile)
+        i = self._order.index(tile)
+        del self._order[i]
+        if i < self._cursor:  # the round goes on where it was
+            self._cursor -= 1
         sub.undeclare()
         self.undeclared += 1
 

@@ -207,3 +207,33 @@ def test_the_every_tile_subscription_goes_at_the_first_look_keeping_what_it_held
     center.publish(A, 2)  # a tile in view: its own subscriber carries it
     _until(lambda: _drain(subs).get(A) == 2)
     subs.close()
+
+
+def test_a_paced_drain_looks_into_a_share_of_the_channels_and_the_next_into_the_next(
+        sessions):
+    """With an install period, each drain polls 1 / POLL_ROUNDS of the tile channels, round
+    robin: every waiting tile is taken within POLL_ROUNDS drains, each exactly once."""
+    from mrmap.robot_agent.tile_subscriptions import POLL_ROUNDS
+
+    center, session = sessions
+    tiles = [(0, k, 0) for k in range(2 * POLL_ROUNDS)]
+    pubs = {t: center.session.declare_publisher(keys.tile_key(FLEET, *t)) for t in tiles}
+    subs = TileSubscriptions(session, FLEET, 64, install_period_s=3600.0)
+    subs.follow(frozenset(tiles))
+    _drain(subs)  # the every-tile subscription goes
+    _until(lambda: all(p.matching_status.matching for p in pubs.values()))
+    witness = session.declare_subscriber(keys.tile_key(FLEET, *tiles[-1]),
+                                         zenoh.handlers.FifoChannel(4))
+    _until(lambda: pubs[tiles[-1]].matching_status.matching)
+    for t, pub in pubs.items():
+        pub.put(encode(Tile(*t, 1, np.zeros((64, 64), np.float32))))
+    _until(lambda: witness.try_recv() is not None)  # the last one sent has arrived
+    time.sleep(0.2)  # (the others, sent before it on the same link, too)
+    per_drain = [_drain(subs) for _ in range(POLL_ROUNDS)]
+    assert [len(d) for d in per_drain] == [2] * POLL_ROUNDS
+    assert set().union(*per_drain) == set(tiles)
+    assert _drain(subs) == {}  # each taken once (the period holds them now)
+    witness.undeclare()
+    for pub in pubs.values():
+        pub.undeclare()
+    subs.close()
