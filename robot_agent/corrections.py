@@ -66,7 +66,7 @@ class CorrectionInbox:
         """Move the tracker into the newest frame received, if due (see the module
         docstring); True when it did."""
         now = time.monotonic() if now is None else now
-        while True:
+        while not self._queue.empty():  # (the usual frame: nothing, no Empty raised)
             try:
                 c = self._queue.get_nowait()
             except queue.Empty:

@@ -168,6 +168,8 @@ class RegistrationSender:
 
     def handle_acks(self, block_s: float = 0.0) -> None:
         """Take every queued ack (waiting up to block_s for the first)."""
+        if block_s <= 0 and self._acks.queue.empty():
+            return  # the usual frame: no ack, and no Empty raised and caught for it
         try:
             ack, at = self._acks.queue.get(timeout=block_s) if block_s > 0 else \
                 self._acks.queue.get_nowait()

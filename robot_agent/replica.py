@@ -220,7 +220,7 @@ class MapReplica:
         `budget`; see drain_channel); returns how many were new."""
         self.drain_channel(budget)
         installed: dict[tuple[int, int, int], int] = {}  # tile -> its map_version
-        while True:
+        while not self._inbox.empty():  # (no Empty raised and caught at every frame)
             try:
                 tile = self._inbox.get_nowait()
             except queue.Empty:
