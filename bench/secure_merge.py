@@ -5,6 +5,12 @@ per mode and figure, as one run of that many pairs would give.
 
     python3 -m bench.secure_merge RUN.json [RUN.json ...]
 
+For latency runs whose output folders are still there (`out` in their JSON), also the
+pooled p50 / p99 (every pair's registrations together, per mode: what one long run would
+report) with a 90 % interval from resampling whole pairs (a cluster bootstrap: a pair's
+samples stay together, so a loaded stretch weighs on both modes of its pair alike), and the
+verdict from that interval.
+
 Why: on a machine shared by others the lock is held for a few minutes at a time, so the
 pairs that decide the target come from several short runs, minutes apart; each pair is
 still two runs seconds apart with the order alternating, which is what the statistic
@@ -21,7 +27,7 @@ from pathlib import Path
 if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.secure_pairs import PLAIN, SECURE, ratio_summary
+from bench.secure_pairs import ALPHA, PLAIN, SECURE, TARGET_COST, ratio_summary
 
 # (figure, higher is worse) per benchmark
 FIGURES = {
@@ -42,6 +48,51 @@ def last_json(path: Path) -> dict:
         if isinstance(value, dict):
             return value
     raise ValueError(f"{path}: no JSON result line")
+
+
+BOOTSTRAP_DRAWS = 2000
+BOOTSTRAP_SEED = 15  # fixed: the same runs give the same interval
+
+
+def pair_samples(results: list[dict], modes: list[str]) -> list[dict[str, list[float]]]:
+    """Per pair of every latency result whose folder exists: mode -> its agents'
+    latencies [ms] (bench/latency_secure.py's samples, warm-up left out)."""
+    from bench.latency_secure import _agent_samples
+
+    pairs = []
+    for r in results:
+        root = Path(r.get("out") or "")
+        if not r.get("out") or not root.is_dir():
+            continue
+        for k in range(r["pairs"]):
+            per_mode = {m: _agent_samples(root / f"pair{k}_{m}") for m in modes}
+            if all(per_mode.values()):
+                pairs.append(per_mode)
+    return pairs
+
+
+def pooled_ratio(pairs: list[dict[str, list[float]]], mode: str, q: float,
+                 target: float = TARGET_COST) -> dict:
+    """The ratio mode / tcp of the q-th percentile of every pair's samples pooled, its 90 %
+    cluster-bootstrap interval (pairs resampled whole) and the verdict from it."""
+    import numpy as np
+
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+
+    def ratio(chosen) -> float:
+        plain = np.concatenate([pairs[i][PLAIN] for i in chosen])
+        other = np.concatenate([pairs[i][mode] for i in chosen])
+        return float(np.percentile(other, q) / np.percentile(plain, q))
+
+    n = len(pairs)
+    draws = sorted(ratio(rng.integers(0, n, n)) for _ in range(BOOTSTRAP_DRAWS))
+    lo = draws[int(ALPHA * BOOTSTRAP_DRAWS)]
+    hi = draws[int((1 - ALPHA) * BOOTSTRAP_DRAWS) - 1]
+    limit = 1 + target
+    verdict = "met" if hi <= limit else "missed" if lo > limit else "undecided"
+    return {"pairs": n, "ratio": round(ratio(range(n)), 3),
+            "interval": [round(lo, 3), round(hi, 3)], "confidence": 1 - 2 * ALPHA,
+            "verdict": verdict}
 
 
 def merge(results: list[dict]) -> dict:
@@ -72,6 +123,11 @@ def merge(results: list[dict]) -> dict:
             out.update(summaries)
         else:
             out[mode] = summaries
+    if bench == "latency":
+        samples = pair_samples(results, modes)
+        if len(samples) >= 2:
+            out["pooled"] = {mode: {f"p{q}": pooled_ratio(samples, mode, q) for q in (50, 99)}
+                             for mode in modes if mode != PLAIN}
     return out
 
 
