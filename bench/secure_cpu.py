@@ -66,6 +66,19 @@ def thread_cpu(pid: int | str = "self") -> dict[str, float]:
     return out
 
 
+def timeslices(pid: int | str = "self") -> int:
+    """How many times the threads of `pid` now alive have been put on a CPU (schedstat's
+    third field, summed): each wake-up of a thread is one, so more of them for the same
+    messages means smaller batches, more syscalls and more context switches."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            total += int((task / "schedstat").read_text().split()[2])
+        except (OSError, ValueError, IndexError):
+            continue
+    return total
+
+
 def thread_groups(before: dict[str, float], after: dict[str, float]) -> dict[str, float]:
     """CPU seconds between two thread_cpu snapshots, summed per thread kind (the name without
     its number: `rx-0`, `rx-1` -> `rx`); a thread that started in between counts from 0."""
@@ -163,7 +176,7 @@ def robots_process(port: int, robots: int, seconds: float, rate_hz: float,
         deadline = time.monotonic() + READY_TIMEOUT_S
         while not (sync / "go").exists() and time.monotonic() < deadline:
             time.sleep(POLL_S)
-        threads0 = thread_cpu()
+        threads0, slices0 = thread_cpu(), timeslices()
         t0 = time.monotonic()
         tick = 0
         while time.monotonic() - t0 < seconds:
@@ -181,11 +194,12 @@ def robots_process(port: int, robots: int, seconds: float, rate_hz: float,
                 if min(acked) >= per_robot - 1:
                     break
             time.sleep(POLL_S)
-        threads1 = thread_cpu()
+        threads1, slices1 = thread_cpu(), timeslices()
         with lock:
             result = {"published": published, "acked": sum(a + 1 for a in acked),
                       "acks_received": acks[0], "tiles_received": tiles[0],
-                      "threads_s": thread_groups(threads0, threads1)}
+                      "threads_s": thread_groups(threads0, threads1),
+                      "timeslices": slices1 - slices0}
         (sync / "done").write_text(json.dumps(result))
         deadline = time.monotonic() + READY_TIMEOUT_S
         while not (sync / "stop").exists() and time.monotonic() < deadline:
@@ -295,10 +309,12 @@ def run_one(mode: str, certs: Path, args, work: Path) -> dict:
         _wait_file(sync / "ready", READY_TIMEOUT_S, children, "the robots' sessions")
         pids = {"router": children.procs["router"].pid, "center": center.pid}
         before = {name: thread_cpu(pid) for name, pid in pids.items()}
+        slices = {name: timeslices(pid) for name, pid in pids.items()}
         profilers = _start_perf(pids, work) if args.perf else {}
         (sync / "go").write_text("")
         _wait_file(sync / "done", args.seconds + ACK_WAIT_S + 30, children, "the robots' run")
         after = {name: thread_cpu(pid) for name, pid in pids.items()}
+        slices = {name: timeslices(pid) - slices[name] for name, pid in pids.items()}
         perf = _stop_perf(profilers, args.perf, f"{work.name}")
         robots_result = json.loads((sync / "done").read_text())
         (sync / "stop").write_text("")
@@ -311,6 +327,7 @@ def run_one(mode: str, certs: Path, args, work: Path) -> dict:
     threads["robots"] = robots_result["threads_s"]
     cpu = {name: sum(threads[name].values()) for name in pids}
     cpu["robots"] = sum(threads["robots"].values())
+    slices["robots"] = robots_result["timeslices"]
     # what crosses the router: registrations in and out, acks in and out, each tile in from
     # the center once and out to every robot subscribed
     messages = 2 * robots_result["published"] + 2 * robots_result["acks_received"] + \
@@ -321,6 +338,8 @@ def run_one(mode: str, certs: Path, args, work: Path) -> dict:
             "tiles_received": robots_result["tiles_received"],
             **{f"{name}_cpu_s_per_1000": round(cpu[name] * scale, 4) for name in PROCESSES},
             "total_cpu_s_per_1000": round(sum(cpu.values()) * scale, 4),
+            **{f"{name}_wakeups_per_registration": round(slices[name] / acked, 2) if acked
+               else None for name in PROCESSES},
             "router_messages": round(messages),
             "router_cpu_us_per_message": round(cpu["router"] / messages * 1e6, 2),
             "threads_cpu_s_per_1000": {
@@ -404,6 +423,9 @@ def main(argv=None) -> int:
                 figures[f"{name}_ratio"] = {k: summary.get(k) for k in
                                             ("ratios", "ratio_median", "median_bound",
                                              "verdict")}
+        for name in PROCESSES:
+            figures[f"{name}_wakeups_per_registration"] = round(statistics.median(
+                per_block(mode, f"{name}_wakeups_per_registration")), 2)
         figures["router_cpu_us_per_message"] = round(statistics.median(
             per_block(mode, "router_cpu_us_per_message")), 2)
         figures["tiles_per_registration"] = round(statistics.median(
