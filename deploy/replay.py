@@ -63,6 +63,7 @@ from mrmap.mapping.presets import (  # noqa: F401 - LOG_GATE, LOG_ODOMETRY_PRIOR
     real_logs,
     with_odometry_prior,
 )
+from mrmap.mapping.serial_run import process_in_order
 from mrmap.mapping.warm_up import warm_kernels
 from mrmap.protocol.carmen import CarmenLog, read_relations
 from mrmap.protocol.errors import MrmapError
@@ -334,11 +335,16 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
     mapping_s = 0.0
     cpu0 = time.process_time()
     process = mapper.process
+    # a plain SerialMapper takes each robot's consecutive scans as one compiled run
+    in_runs = loops is None and not unknown
     chunk = 256  # timed in chunks: perf_counter per scan would be a visible share
     for c0 in range(0, len(order), chunk):
         t0 = time.perf_counter()
-        for rid, k in order[c0:c0 + chunk]:
-            process(rid, scans[k], odom[k])
+        if in_runs:
+            process_in_order(mapper, scans, span.log.scan_odom, order[c0:c0 + chunk])
+        else:
+            for rid, k in order[c0:c0 + chunk]:
+                process(rid, scans[k], odom[k])
         mapping_s += time.perf_counter() - t0
         bar.update(min(c0 + chunk, len(order)))
     if loops is not None or unknown:

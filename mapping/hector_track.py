@@ -61,19 +61,7 @@ class HectorTrackKernel:
         raises the error it raises."""
         m = self._matcher
         ranges = kernel_ranges(scan.ranges)
-        indices, pools, origins, _tile_size, cell_size = m._levels.of(store)
-        config = self._config
-        layout = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
-        if layout != self._scan_layout:
-            self._scan_layout = layout
-            config[:_SCAN_SLOTS] = _scan_numbers(scan)
-        thresholds = (gate.min_distance, gate.min_angle)
-        if thresholds != self._gate:
-            self._gate = thresholds
-            config[_GATE:_GATE + _GATE_SLOTS] = thresholds
-        stats = m.level_stats
-        if stats.shape[1] < len(indices):
-            stats = m.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
+        config, indices, pools, origins, cell_size, stats = self.map_args(store, scan, gate)
         has_odom = odom_prev is not None and odom_now is not None
         if not has_odom:
             odom_prev = odom_now = _ZERO
@@ -94,6 +82,30 @@ class HectorTrackKernel:
         return (pose, register != 0.0,
                 MatchResult(pose, cov, score, converged != 0.0, int(iterations)),
                 rescued != 0.0, refused != 0.0)
+
+    def map_args(self, store: TileStore, scan: Scan, gate: RegistrationGate) -> tuple:
+        """_track_step's (config, indices, pools, origins, cell_size, level_stats) for a
+        scan of this beam layout against `store` behind `gate` (the config's scan and gate
+        slots refreshed when they changed); also what mapping.serial_run hands its loop."""
+        m = self._matcher
+        indices, pools, origins, _tile_size, cell_size = m._levels.of(store)
+        config = self._config
+        layout = (scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+        if layout != self._scan_layout:
+            self._scan_layout = layout
+            config[:_SCAN_SLOTS] = _scan_numbers(scan)
+        thresholds = (gate.min_distance, gate.min_angle)
+        if thresholds != self._gate:
+            self._gate = thresholds
+            config[_GATE:_GATE + _GATE_SLOTS] = thresholds
+        stats = m.level_stats
+        if stats.shape[1] < len(indices):
+            stats = m.level_stats = np.zeros((2, len(indices)), dtype=np.int64)
+        return config, indices, pools, origins, cell_size, stats
+
+    def scratch_for(self, n_beams: int) -> np.ndarray:
+        """The matcher's Gauss-Newton scratch for a scan of n_beams beams."""
+        return self._matcher.scratch_for(n_beams)
 
 
 _ZERO = (0.0, 0.0, 0.0)
