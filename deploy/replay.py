@@ -63,7 +63,7 @@ from mrmap.mapping.presets import (  # noqa: F401 - LOG_GATE, LOG_ODOMETRY_PRIOR
     real_logs,
     with_odometry_prior,
 )
-from mrmap.mapping.serial_run import process_in_order
+from mrmap.mapping.serial_run import process_in_order, warm_run
 from mrmap.mapping.warm_up import warm_kernels
 from mrmap.protocol.carmen import CarmenLog, read_relations
 from mrmap.protocol.errors import MrmapError
@@ -304,6 +304,8 @@ def warm_up(span: ReplaySpan, config: MappingConfig, matcher: MatcherKind | str,
     (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took."""
     t0 = time.perf_counter()
     warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry)
+    if MatcherKind(matcher) is MatcherKind.HECTOR:  # the compiled runs of run_serial_mapping
+        warm_run(config, span.log.scans[span.first], use_odometry)
     return time.perf_counter() - t0
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import Scan
 
 from .config import MappingConfig
@@ -255,4 +256,18 @@ def _track_and_register(ranges, odom, k0, has_odom, state, out, cov, scratch, co
     return n, RUN_DONE
 
 
-__all__ = ["MIN_RUN", "process_in_order", "process_run", "runnable"]
+def warm_run(config: MappingConfig, scan: Scan, use_odometry: bool = True) -> None:
+    """Load (or compile) the compiled loop: a stand-in run of `scan` on a scratch map, so a
+    replay's first run does not pay for it (mapping.warm_up warms the scan-by-scan path)."""
+    from .pipeline import SerialMapper
+
+    g = config.grid
+    store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
+    mapper = SerialMapper(store, {"r0": (0.0, 0.0, 0.0)}, MatcherKind.HECTOR, use_odometry,
+                          config)
+    odoms = np.zeros((MIN_RUN + 1, 3))
+    odoms[:, 0] = 0.01 * np.arange(MIN_RUN + 1)
+    process_run(mapper, "r0", [scan] * (MIN_RUN + 1), odoms)
+
+
+__all__ = ["MIN_RUN", "process_in_order", "process_run", "runnable", "warm_run"]
