@@ -89,8 +89,12 @@ def process_in_order(mapper, scans: list[Scan], odoms: np.ndarray, items) -> Non
         j = i + 1
         while j < n and items[j][0] == rid:
             j += 1
-        index = [k for _rid, k in items[i:j]]
-        process_run(mapper, rid, [scans[k] for k in index], odoms[index])
+        if j - i < MIN_RUN:  # interleaved robots: scan by scan, without the run's set-up
+            for _rid, k in items[i:j]:
+                mapper.process(rid, scans[k], tuple(odoms[k].tolist()))
+        else:
+            index = [k for _rid, k in items[i:j]]
+            process_run(mapper, rid, [scans[k] for k in index], odoms[index])
         i = j
 
 
