@@ -9,6 +9,8 @@ import os
 import sys
 import traceback
 
+from mrmap.protocol.start_up_collector import collector_paused_for_start_up
+
 # name -> (module under deploy.commands, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("sim", "drive simulated robots; write ground truth, odometry-only map, trajectories"),
@@ -47,6 +49,19 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """--version: the installed version, read from the metadata only when asked (reading it
+    costs every command's start ~20 ms)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show program's version number and exit"):
+        super().__init__(option_strings, dest, nargs=0, default=default, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"mrmap {_version()}")
+        parser.exit()
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     """-v, --log-level and -q on every command (those a command already has stay its own)."""
     taken = p._option_string_actions
@@ -62,7 +77,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 def build_parser(load: str | None = None) -> argparse.ArgumentParser:
     parser = OneLineParser(prog="mrmap", description=__doc__)
-    parser.add_argument("--version", action="version", version=f"mrmap {_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     parser.add_argument("-v", dest="main_verbose", action="store_true",
                         help="a traceback with an error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -104,8 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     name = next((a for a in argv if not a.startswith("-")), None)
     load = name if name in SUBCOMMANDS else None
-    parser = build_parser(load)
-    args = parser.parse_args(argv)
+    with collector_paused_for_start_up():  # the command's imports: no garbage to trace
+        parser = build_parser(load)
+        args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2

@@ -53,6 +53,7 @@ import numpy as np
 from mrmap.mapping.config import GridConfig, HectorConfig, MappingConfig
 from mrmap.mapping.config_check import check_config
 from mrmap.mapping.grid import TileStore
+from mrmap.mapping.kernel_load_collector import collector_paused_for_kernel_loads
 from mrmap.mapping.kummerle import kummerle_metric
 from mrmap.mapping.matching import MatcherKind
 from mrmap.mapping.pipeline import SerialMapper
@@ -303,9 +304,10 @@ def warm_up(span: ReplaySpan, config: MappingConfig, matcher: MatcherKind | str,
     """Load (or compile) the pipeline's kernels on the first replayed scan
     (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took."""
     t0 = time.perf_counter()
-    warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry)
-    if MatcherKind(matcher) is MatcherKind.HECTOR:  # the compiled runs of run_serial_mapping
-        warm_run(config, span.log.scans[span.first], use_odometry)
+    with collector_paused_for_kernel_loads():  # numba's start-up: no garbage to trace
+        warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry)
+        if MatcherKind(matcher) is MatcherKind.HECTOR:  # the compiled runs
+            warm_run(config, span.log.scans[span.first], use_odometry)
     return time.perf_counter() - t0
 
 
