@@ -300,12 +300,14 @@ class MappingTimes:
 
 
 def warm_up(span: ReplaySpan, config: MappingConfig, matcher: MatcherKind | str,
-            use_odometry: bool) -> float:
+            use_odometry: bool, batch: bool = True) -> float:
     """Load (or compile) the pipeline's kernels on the first replayed scan
-    (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took."""
+    (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took.
+    batch: also RegisterScan's batch form (only re-renders and joins call it)."""
     t0 = time.perf_counter()
     with collector_paused_for_kernel_loads():  # numba's start-up: no garbage to trace
-        warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry)
+        warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry,
+                     batch=batch)
         if MatcherKind(matcher) is MatcherKind.HECTOR:  # the compiled runs
             warm_run(config, span.log.scans[span.first], use_odometry)
     return time.perf_counter() - t0
@@ -318,7 +320,8 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
     """Every replayed scan through one SerialMapper (a LoopClosingMapper with loops, a
     LoopClosureConfig; a JoiningMapper with unknown-start robots); returns it and the times
     (pipeline time only: reading the log and the warm-up are excluded)."""
-    warm_up_s = warm_up(span, config, matcher, use_odometry)
+    warm_up_s = warm_up(span, config, matcher, use_odometry,
+                        batch=loops is not None or bool(unknown))
     store = store_for(config.grid)
     if unknown:
         from .unknown_start import joining_mapper

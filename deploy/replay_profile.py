@@ -23,7 +23,7 @@ def profile_serial_replay(opts: ReplayOptions) -> dict:
     config = replay_config(opts)
     span = load_span(opts)
     initial, _ = initial_poses_for(span, opts, config)
-    warm_up(span, initial, config, opts.matcher, opts.use_odometry)
+    warm_up(span, config, opts.matcher, opts.use_odometry)
     odom = [tuple(row) for row in span.log.scan_odom.tolist()]
     items = [(rid, span.log.scans[k], odom[k]) for rid, k in interleaved_order(span)]
     return profile_serial({"store": store_for(config.grid), "initial_poses": initial,
