@@ -53,6 +53,7 @@ import numpy as np
 from mrmap.mapping.config import GridConfig, HectorConfig, MappingConfig
 from mrmap.mapping.config_check import check_config
 from mrmap.mapping.grid import TileStore
+from mrmap.mapping.kernel_load_collector import collector_paused_for_kernel_loads
 from mrmap.mapping.kummerle import kummerle_metric
 from mrmap.mapping.matching import MatcherKind
 from mrmap.mapping.pipeline import SerialMapper
@@ -63,6 +64,7 @@ from mrmap.mapping.presets import (  # noqa: F401 - LOG_GATE, LOG_ODOMETRY_PRIOR
     real_logs,
     with_odometry_prior,
 )
+from mrmap.mapping.serial_run import process_in_order, warm_run
 from mrmap.mapping.warm_up import warm_kernels
 from mrmap.protocol.carmen import CarmenLog, read_relations
 from mrmap.protocol.errors import MrmapError
@@ -298,11 +300,16 @@ class MappingTimes:
 
 
 def warm_up(span: ReplaySpan, config: MappingConfig, matcher: MatcherKind | str,
-            use_odometry: bool) -> float:
+            use_odometry: bool, batch: bool = True) -> float:
     """Load (or compile) the pipeline's kernels on the first replayed scan
-    (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took."""
+    (mapping.warm_up), so the timed run does not pay for it; returns the seconds it took.
+    batch: also RegisterScan's batch form (only re-renders and joins call it)."""
     t0 = time.perf_counter()
-    warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry)
+    with collector_paused_for_kernel_loads():  # numba's start-up: no garbage to trace
+        warm_kernels(config, span.log.scans[span.first], MatcherKind(matcher), use_odometry,
+                     batch=batch)
+        if MatcherKind(matcher) is MatcherKind.HECTOR:  # the compiled runs
+            warm_run(config, span.log.scans[span.first], use_odometry)
     return time.perf_counter() - t0
 
 
@@ -313,7 +320,8 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
     """Every replayed scan through one SerialMapper (a LoopClosingMapper with loops, a
     LoopClosureConfig; a JoiningMapper with unknown-start robots); returns it and the times
     (pipeline time only: reading the log and the warm-up are excluded)."""
-    warm_up_s = warm_up(span, config, matcher, use_odometry)
+    warm_up_s = warm_up(span, config, matcher, use_odometry,
+                        batch=loops is not None or bool(unknown))
     store = store_for(config.grid)
     if unknown:
         from .unknown_start import joining_mapper
@@ -334,11 +342,16 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
     mapping_s = 0.0
     cpu0 = time.process_time()
     process = mapper.process
+    # a plain SerialMapper takes each robot's consecutive scans as one compiled run
+    in_runs = loops is None and not unknown
     chunk = 256  # timed in chunks: perf_counter per scan would be a visible share
     for c0 in range(0, len(order), chunk):
         t0 = time.perf_counter()
-        for rid, k in order[c0:c0 + chunk]:
-            process(rid, scans[k], odom[k])
+        if in_runs:
+            process_in_order(mapper, scans, span.log.scan_odom, order[c0:c0 + chunk])
+        else:
+            for rid, k in order[c0:c0 + chunk]:
+                process(rid, scans[k], odom[k])
         mapping_s += time.perf_counter() - t0
         bar.update(min(c0 + chunk, len(order)))
     if loops is not None or unknown:
