@@ -21,7 +21,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from mrmap.protocol.kernel_cache import njit
 
 from .errors import MappingError
 

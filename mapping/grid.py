@@ -20,9 +20,9 @@ bits and gMapping's packed occupancy copy are re-read only for tiles whose versi
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.kernel_cache import njit
 
 from .errors import MappingError
 

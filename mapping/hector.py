@@ -28,8 +28,8 @@ import functools
 import math
 
 import numpy as np
-from numba import njit
 
+from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.messages import Scan
 from mrmap.protocol.se2 import wrap_angle_s
 

@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.messages import Scan
 from mrmap.protocol.se2 import between_s, compose_s, wrap_angle_s
 

@@ -35,8 +35,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.mapserver import SAVE_FREE_THRESH, SAVE_OCCUPIED_THRESH
 
 from .errors import MappingError

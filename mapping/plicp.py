@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.se2 import wrap_angle_s
 
 _MIN_PAIRS = 6

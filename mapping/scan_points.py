@@ -12,8 +12,8 @@ import dataclasses
 import math
 
 import numpy as np
-from numba import njit
 
+from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.messages import Scan
 
 from .matching import kernel_ranges

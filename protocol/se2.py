@@ -17,7 +17,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from mrmap.protocol.kernel_cache import njit
 
 TWO_PI = 2.0 * math.pi
 

@@ -33,7 +33,6 @@ from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
 
 from mrmap.mapping.errors import MappingError
 from mrmap.mapping.grid import TileStore
@@ -41,6 +40,7 @@ from mrmap.mapping.register import register_scan
 from mrmap.mapping.scan_points import scan_endpoints
 from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, KeyExprError
+from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.keys import KeyKind, parse_key, tile_of
 from mrmap.protocol.messages import Scan, Tile
 from mrmap.protocol.se2 import compose

@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from mrmap.protocol import mapserver
+from mrmap.protocol.kernel_cache import njit
 
 LOGODDS_FREE = -0.4
 LOGODDS_OCCUPIED = 0.9

@@ -9,8 +9,9 @@ at (every writer of `logodds` bumps the version, see mapping.grid)."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
+
+from mrmap.protocol.kernel_cache import njit
 
 from ..grid import sigmoid32
 from .masks import (

@@ -4,7 +4,8 @@ kernels report through, the bit-mask constants and row stride, the numba options
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from mrmap.protocol.kernel_cache import njit
 
 # status codes of the raster kernel
 _OK = 0

@@ -9,8 +9,10 @@ import llvmlite.binding as llvm_binding
 import numba
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import types
 from numba.extending import intrinsic
+
+from mrmap.protocol.kernel_cache import njit
 
 from .masks import _EVEN, _HELPER, _KERNEL, _ONE
 

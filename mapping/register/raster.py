@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from mrmap.protocol.kernel_cache import njit
 
 from .apply import _plan_apply
 from .masks import (
