@@ -148,13 +148,13 @@ def _responder(requests: queue.Queue, cache: TileCache, fleet: str) -> None:
             query.drop()  # finalizes the query: the querier's get() completes
 
 
-def warm_up(config: CenterConfig) -> None:
+def warm_up(config: CenterConfig, loop_closure: bool = True) -> None:
     """Compile (or load from cache) RegisterScan's kernels (mapping.warm_up; the batch one is
-    what the writer and the recovery call) and, with loop closure, the search's, so the first
-    registrations and closures are not delayed."""
+    what the writer and the recovery call) and, with loop closure (config's and the
+    argument's), the search's, so the first registrations and closures are not delayed."""
     warm_kernels(MappingConfig(grid=config.grid, register=config.register), stand_in_scan(),
                  single=False)  # the writer and the recovery register in batches only
-    if config.loop_closure:
+    if config.loop_closure and loop_closure:
         warm_loop_closure()
 
 
@@ -199,7 +199,7 @@ def run_center(conf_json5: str, config: CenterConfig,
     # before the writer is ready, and the agents wait for the token
     opening = BackgroundOpen(lambda: open_waiting(lambda: zenoh.open(zconf), where, stop))
     try:
-        warm_up(config)
+        warm_up(config, loop_closure=False)  # the loop thread warms its own (not before the token)
         mark("kernels_loaded")
         geometry = TileGeometry(config.grid.resolution, config.grid.levels,
                                 config.grid.tile_size)

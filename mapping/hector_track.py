@@ -160,7 +160,8 @@ def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previo
             cell_size, gx, gy, gt, anchor, weights, level_stats, cov_try)
         if ls >= score:
             x, y, t, score, converged, steps = lx, ly, lt, ls, lc, lsteps
-            cov_out[:, :] = cov_try
+            for a in range(9):  # not cov_out[:, :] = cov_try: that compiles numba's
+                cov_out[a // 3, a % 3] = cov_try[a // 3, a % 3]  # shape-error path (3.5 s)
             out[_SLIDE_REFUSED] = 1.0
     # the rescue of a poor match (RobotTracker._rescue): retries from turned guesses, the
     # constant-velocity guess and the last pose; the best beating it by the margin wins
@@ -187,7 +188,8 @@ def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previo
             slid = math.hypot(rx - cx, ry - cy)
             if rs > best_score + rescue_margin and slid <= rescue_max_shift:
                 x, y, t, score, converged, steps = rx, ry, rt, rs, rc, rsteps
-                cov_out[:, :] = cov_try
+                for a in range(9):
+                    cov_out[a // 3, a % 3] = cov_try[a // 3, a % 3]
                 best_score = rs
                 replaced = True
         if replaced:

@@ -42,20 +42,33 @@ def warm_kernels(config: MappingConfig, scan: Scan, matcher: MatcherKind | None 
     """RegisterScan (single: one scan, what an agent's replica calls; batch: a batch, what the
     center's writer calls) on scratch maps, and with a matcher the tracker's PositionUpdate +
     Optimization, for both forms of the scan's ranges. A process warms only what it calls:
-    each form is a kernel of its own, compiled or loaded in seconds."""
+    each form is a kernel of its own, compiled or loaded in seconds.
+
+    The tracker runs first, on the empty map (its kernels' types do not depend on what the
+    map holds), then again on the registered scan: on a cold demo the center compiles
+    RegisterScan meanwhile (its batch kernel compiles the single-scan one), so by the time
+    the agents' warm-up reaches RegisterScan it is loaded from the cache, not compiled twice
+    at once on two cores."""
     g = config.grid
     for variant in (decode(encode(scan), expected_type=Scan), writable(scan)):
         store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
-        if single or matcher is not None:  # the tracker's map needs a registered scan
+        if matcher is not None:
+            _track_twice(store, variant, matcher, use_odometry, config)
+        if single or matcher is not None:
             register_scan(store, (0.0, 0.0, 0.0), variant, config.register)
         if batch:
             register_scans(store, [(0.0, 0.0, 0.0)] * 2, [variant] * 2, config.register)
-        if matcher is None:
-            continue
-        tracker = RobotTracker((0.0, 0.0, 0.0), matcher, use_odometry, config.hector,
-                               config.gmapping, config.gating)
-        for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
-            tracker.step(store, variant, odom)
+        if matcher is not None:
+            _track_twice(store, variant, matcher, use_odometry, config)
+
+
+def _track_twice(store: TileStore, scan: Scan, matcher: MatcherKind, use_odometry: bool,
+                 config: MappingConfig) -> None:
+    """A fresh tracker's first scan (not matched) and second (matched) against `store`."""
+    tracker = RobotTracker((0.0, 0.0, 0.0), matcher, use_odometry, config.hector,
+                           config.gmapping, config.gating)
+    for odom in ((0.0, 0.0, 0.0), (0.01, 0.0, 0.0)):
+        tracker.step(store, scan, odom)
 
 
 def warm_loop_closure(config=None) -> None:
