@@ -93,39 +93,78 @@ class CompileWatch:
 
 
 def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
-                    fleet_bodies: bool = True, center: bool = True) -> KernelsReady:
+                    fleet_bodies: bool = True, center: bool = True,
+                    sim_helper: bool = False) -> KernelsReady:
     """Compile (or load) the kernels the center and an agent of this demo run: RegisterScan's
     batch kernel, the matcher's, the replica's paths and the lidar caster. `say` gets
     FIRST_RUN_NOTE when the first kernel has to be compiled and, then, one line when all are
     ready (nothing when every kernel came from the cache). fleet_bodies: as the agents will
     simulate (the whole fleet's routes are then planned and memoized here). center: the
     center's kernels too (False: a center already started compiles its own meanwhile, on the
-    other core). Marks the cache complete for `kernels_cached`."""
+    other core). sim_helper: at the first compile (a cold cache), the simulation's kernels
+    go to a helper process (deploy.kernel_helper) while this one compiles the matcher's.
+    Marks the cache complete for `kernels_cached`."""
     from mrmap.center.config import CenterConfig
     from mrmap.center.server import warm_up as warm_center
     from mrmap.mapping.matching import MatcherKind
-    from mrmap.robot_agent.agent import warm_up as warm_agent
-    from mrmap.robot_agent.config import AgentConfig
-    from mrmap.robot_agent.sources import SimSource
+    from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
+
+    from .kernel_helper import start_helper, warm_sim_kernels
 
     t0 = time.monotonic()
+    helpers: list = []  # the helper process, started at the first compile
+
+    def first_compile() -> None:
+        say(f"[demo] {FIRST_RUN_NOTE}")
+        if sim_helper:
+            helpers.append(start_helper(opts, fleet_bodies))
+
     def still(compiled: int, seconds: float) -> None:
         say(f"[demo] still compiling kernels: {compiled} so far, {seconds:.0f} s")
 
-    with CompileWatch(lambda: say(f"[demo] {FIRST_RUN_NOTE}"), still) as watch:
-        if center:
-            warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
-        source = SimSource(opts.world, "r0", opts.robots, opts.seed, opts.duration, fast=True,
-                           fleet_bodies=fleet_bodies)
-        agent = AgentConfig(robot_id="r0", world=opts.world, fleet_size=opts.robots,
-                            seed=opts.seed, matcher=MatcherKind(opts.matcher),
-                            use_odometry=opts.use_odometry, mapping=mapping)
-        warm_agent(agent, source.peek_scan())
+    try:
+        with CompileWatch(first_compile, still) as watch:
+            if center:
+                warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
+            # the matcher's kernels (and RegisterScan's single form) on a stand-in scan: they
+            # depend on the ranges' dtype, not on the sensor (robot_agent.agent.warm_up)
+            warm_kernels(mapping, stand_in_scan(), MatcherKind(opts.matcher),
+                         opts.use_odometry, batch=False)
+            if not helpers or not _helper_done(helpers[0], say):
+                warm_sim_kernels(opts, fleet_bodies)
+    finally:
+        for helper in helpers:  # an interrupted demo leaves no helper behind
+            if helper.poll() is None:
+                helper.kill()
+                helper.communicate()
     took = time.monotonic() - t0
     if watch.compiled:
         say(f"[demo] kernels ready in {took:.0f} s ({watch.compiled} compiled)")
     mark_cached(opts, mapping)
     return KernelsReady(took, watch.compiled)
+
+
+HELPER_TIMEOUT_S = 900.0  # a helper not done by then is stopped; the demo compiles its part
+
+
+def _helper_done(helper, say: Callable[[str], None]) -> bool:
+    """Wait for the helper; True when it compiled its part (else why, said once)."""
+    import subprocess
+
+    try:
+        _out, err = helper.communicate(timeout=HELPER_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        helper.kill()
+        helper.communicate()
+        say(f"[demo] the simulation's kernels took over {HELPER_TIMEOUT_S:.0f} s in a helper; "
+            "compiling them here")
+        return False
+    if helper.returncode != 0:
+        why = (err or "").strip().splitlines()[-1:] or [f"exit {helper.returncode}"]
+        say(f"[demo] the simulation's kernels did not compile in a helper ({why[0]}); "
+            "compiling them here")
+        return False
+    return True
 
 
 def kernels_cached(opts: DemoOptions, mapping) -> bool:

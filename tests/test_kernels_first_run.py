@@ -30,7 +30,9 @@ def test_prepare_kernels_says_what_it_does_only_when_compiling():
     assert ready.took_s >= 0
     if ready.compiled:
         assert lines[0] == f"[demo] {FIRST_RUN_NOTE}" and "first run only" in lines[0]
-        assert lines[1].startswith("[demo] kernels ready in")
+        assert lines[-1].startswith("[demo] kernels ready in")
+        # a compile longer than the progress period says so in between
+        assert all(line.startswith("[demo] still compiling") for line in lines[1:-1])
     else:
         assert lines == []
     # in this process every kernel is now loaded: a second call compiles nothing, says nothing
