@@ -30,6 +30,7 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder installed as `m
 _FROM = re.compile(r"^[ \t]*from[ \t]+(\.+[\w.]*|mrmap(?:\.[\w.]+)?)[ \t]+import[ \t]+"
                    r"(\([^)]*\)|[^\n#]*)", re.M)
 _IMPORT = re.compile(r"^[ \t]*import[ \t]+(mrmap[\w. ,]*)", re.M)
+_WORD = re.compile(r"\w+")
 
 
 def njit(*args, **options):
@@ -53,32 +54,40 @@ def njit(*args, **options):
 def dependency_salt(source: Path, root: Path = PACKAGE_ROOT) -> str:
     """Hex digest of the contents of every module under `root` (the package) that the module
     at `source` imports, transitively; itself left out (numba stamps it)."""
-    source = Path(source).resolve()
+    source_s, root_s = os.path.realpath(source), os.path.realpath(root)
     h = hashlib.sha256()
-    for path in sorted(dependency_files(source, root)):
-        if path != source:
-            h.update(f"{path.relative_to(root)}\0{_digest(*_stat_key(path))}\n".encode())
+    for path in sorted(_closure(source_s, root_s)):
+        if path != source_s:
+            h.update(f"{path[len(root_s) + 1:]}\0{_digest(*_stat_key(path))}\n".encode())
     return h.hexdigest()
 
 
 def dependency_files(source: Path, root: Path = PACKAGE_ROOT) -> set[Path]:
     """The module files under `root` that `source` imports, directly or through each other
     (source included)."""
-    root = Path(root).resolve()
-    seen: set[Path] = set()
-    todo = [Path(source).resolve()]
-    while todo:
+    return {Path(p) for p in _closure(os.path.realpath(source), os.path.realpath(root))}
+
+
+def _closure(source: str, root: str) -> set[str]:
+    seen: set[str] = set()
+    todo = [source]
+    while todo:  # bounded: each file of the package is visited at most once
         path = todo.pop()
-        if path in seen or not path.is_file():
+        if path in seen or not _is_file(path):
             continue
         seen.add(path)
-        todo.extend(_imported_files(*_stat_key(path), str(root)))
+        todo.extend(_imported_files(*_stat_key(path), root))
     return seen
 
 
-def _stat_key(path: Path) -> tuple[str, int, int]:
+def _stat_key(path: str) -> tuple[str, int, int]:
     st = os.stat(path)
-    return str(path), st.st_mtime_ns, st.st_size
+    return path, st.st_mtime_ns, st.st_size
+
+
+@cache
+def _is_file(path: str) -> bool:
+    return os.path.isfile(path)
 
 
 @cache
@@ -89,13 +98,13 @@ def _digest(path: str, _mtime_ns: int, _size: int) -> str:
 
 
 @cache
-def _imported_files(path: str, _mtime_ns: int, _size: int, root: str) -> tuple[Path, ...]:
+def _imported_files(path: str, _mtime_ns: int, _size: int, root: str) -> tuple[str, ...]:
     """The files under root of the modules (and imported submodules) that one file names in
     its import statements."""
-    base = Path(root)
-    file = Path(path)
-    package = list(file.relative_to(base).parent.parts)
-    text = file.read_text(encoding="utf-8", errors="replace")
+    package = os.path.relpath(os.path.dirname(path), root).split(os.sep)
+    package = [] if package == ["."] else package
+    with open(path, encoding="utf-8", errors="replace") as f:
+        text = f.read()
     targets: list[list[str]] = []
     for module, names in _FROM.findall(text):
         if module.startswith("."):
@@ -105,7 +114,7 @@ def _imported_files(path: str, _mtime_ns: int, _size: int, root: str) -> tuple[P
         else:
             parts = module.split(".")[1:]
         targets.append(parts)
-        for name in re.findall(r"\w+", names):  # aliases too: a superset, missing files skipped
+        for name in _WORD.findall(names):  # aliases too: a superset, missing files skipped
             targets.append(parts + [name])
     for group in _IMPORT.findall(text):
         for module in group.split(","):
@@ -114,10 +123,10 @@ def _imported_files(path: str, _mtime_ns: int, _size: int, root: str) -> tuple[P
                 targets.append(words[0].split(".")[1:])
     found = []
     for parts in targets:
-        candidates = [base.joinpath(*parts, "__init__.py")]
-        if parts:
-            candidates.append(base.joinpath(*parts).with_suffix(".py"))
-        found.extend(c for c in candidates if c.is_file())
+        stem = os.path.join(root, *parts)
+        for candidate in (os.path.join(stem, "__init__.py"), stem + ".py" if parts else None):
+            if candidate is not None and _is_file(candidate):
+                found.append(candidate)
     return tuple(found)
 
 
@@ -137,8 +146,10 @@ class _SaltedLocator:
 class _DependencyStampedImpl(CompileResultCacheImpl):
     def __init__(self, py_func):
         super().__init__(py_func)
-        source = Path(inspect.getfile(py_func)).resolve()
-        root = PACKAGE_ROOT if source.is_relative_to(PACKAGE_ROOT) else source.parent
+        source = os.path.realpath(inspect.getfile(py_func))
+        root = str(PACKAGE_ROOT)
+        if not source.startswith(root + os.sep):
+            root = os.path.dirname(source)  # a kernel outside the package: its folder
         self._locator = _SaltedLocator(self._locator, dependency_salt(source, root))
 
 
