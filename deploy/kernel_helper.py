@@ -1,7 +1,7 @@
 """The third compiling process of a cold `mrmap demo`: while the center compiles RegisterScan
 and the demo's own process the agents' matcher, this one compiles the simulated robots'
 kernels into numba's on-disk cache (the lidar caster, the route planner, whose memo it fills,
-and the replica's view); the agents then load them. Without it the demo's process compiled
+and the replica's view kernel); the agents then load them. Without it the demo's process compiled
 them after the matcher, alone, while the center's core sat idle.
 
     python -m mrmap.deploy.kernel_helper '{"world": ..., "robots": ..., "seed": ...,
@@ -33,9 +33,12 @@ def start_helper(opts: DemoOptions, fleet_bodies: bool) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
-def warm_sim_kernels(opts: DemoOptions, fleet_bodies: bool) -> None:
-    """In this process: robot r0's simulated source (caster, routes planned and memoized)
-    and the replica's paths on its first scan, as an agent of this demo runs them."""
+def warm_sim_kernels(opts: DemoOptions, fleet_bodies: bool, whole_replica: bool = True) -> None:
+    """In this process: robot r0's simulated source (caster; routes planned and memoized) and
+    the replica's paths on its first scan, as an agent of this demo runs them.
+    whole_replica=False (the helper): only the replica's view kernel, not its registration
+    and tile installs, which call RegisterScan: the center compiles that meanwhile, and a
+    helper getting there first would compile it a second time at once."""
     from mrmap.deploy.demo_config import mapping_config
     from mrmap.robot_agent.agent import _warm_replica
     from mrmap.robot_agent.config import AgentConfig
@@ -45,7 +48,21 @@ def warm_sim_kernels(opts: DemoOptions, fleet_bodies: bool) -> None:
                        fleet_bodies=fleet_bodies)
     agent = AgentConfig(robot_id="r0", world=opts.world, fleet_size=opts.robots,
                         seed=opts.seed, mapping=mapping_config(opts))
-    _warm_replica(agent, source.peek_scan())
+    if whole_replica:
+        _warm_replica(agent, source.peek_scan())
+    else:
+        warm_view(agent, source.peek_scan())
+
+
+def warm_view(agent, scan) -> None:
+    """The replica's view kernel (robot_agent.replica.view_tiles) on an empty replica."""
+    from mrmap.mapping.grid import TileStore
+    from mrmap.protocol.geometry import TileGeometry
+    from mrmap.robot_agent.replica import MapReplica
+
+    g = agent.mapping.grid
+    MapReplica(TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))).look_at(
+        (0.0, 0.0, 0.0), scan)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         spec = json.loads(argv[0])
         opts = DemoOptions(world=spec["world"], robots=int(spec["robots"]),
                            seed=int(spec["seed"]), duration=float(spec["duration"]))
-        warm_sim_kernels(opts, bool(spec["fleet_bodies"]))
+        warm_sim_kernels(opts, bool(spec["fleet_bodies"]), whole_replica=False)
     except Exception as e:  # noqa: BLE001 - the demo compiles them itself after this line
         print(f"mrmap kernel_helper: {type(e).__name__}: {e}", file=sys.stderr)
         return 1

@@ -108,6 +108,8 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
     from mrmap.center.server import warm_up as warm_center
     from mrmap.mapping.matching import MatcherKind
     from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
+    from mrmap.robot_agent.agent import _warm_replica
+    from mrmap.robot_agent.config import AgentConfig
 
     from .kernel_helper import start_helper, warm_sim_kernels
 
@@ -130,7 +132,12 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
             # depend on the ranges' dtype, not on the sensor (robot_agent.agent.warm_up)
             warm_kernels(mapping, stand_in_scan(), MatcherKind(opts.matcher),
                          opts.use_odometry, batch=False)
-            if not helpers or not _helper_done(helpers[0], say):
+            if helpers and _helper_done(helpers[0], say):
+                # the replica's other paths: RegisterScan, by now loaded from the center's
+                _warm_replica(AgentConfig(robot_id="r0", world=opts.world,
+                                          fleet_size=opts.robots, mapping=mapping),
+                              stand_in_scan())
+            else:
                 warm_sim_kernels(opts, fleet_bodies)
     finally:
         for helper in helpers:  # an interrupted demo leaves no helper behind
@@ -168,21 +175,31 @@ def _helper_done(helper, say: Callable[[str], None]) -> bool:
 
 
 def kernels_cached(opts: DemoOptions, mapping) -> bool:
-    """Whether a prepare_kernels of this demo's kernels ran to its end against the cache as
-    it is now (same numba, Python, sources and cache index files): the children can then
-    load every kernel themselves and the demo's own process need not."""
+    """Whether a prepare_kernels of this demo's kernels ran to its end against this cache
+    (same numba, Python and sources, and every cache index file it saw still there): the
+    children can then load every kernel themselves and the demo's own process need not.
+    Index files written since (the center compiles its loop-closure search after its first
+    registration) do not unmark it: they add kernels, they take none away."""
     marker = _marker(opts, mapping)
-    return marker is not None and marker.exists()
+    if marker is None:
+        return False
+    try:
+        listed = marker.read_text().splitlines()
+    except OSError:
+        return False
+    return bool(listed) and all(os.path.exists(path) for path in listed)
 
 
 def mark_cached(opts: DemoOptions, mapping) -> None:
-    """Remember that this demo's kernels are all in the cache as it is now."""
+    """Remember that this demo's kernels are all in the cache as it is now (the marker
+    lists numba's index files)."""
     marker = _marker(opts, mapping)
-    if marker is None:
+    index_files = _cache_index_files()
+    if marker is None or not index_files:
         return
     try:
         marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text("numba cache complete for this fingerprint\n")
+        marker.write_text("".join(f"{path}\n" for path in index_files))
     except OSError:
         pass  # an unwritable cache folder only costs the parent's load next time
 
@@ -191,8 +208,7 @@ def _marker(opts: DemoOptions, mapping) -> Path | None:
     from mrmap.sim2d.routecache import cache_dir
 
     folder = cache_dir()
-    index_files = _cache_index_files()
-    if folder is None or not index_files:
+    if folder is None:
         return None
     from importlib.metadata import version  # not `import numba`: the demo starts its
     # children before its own process imports numba (if it does at all)
@@ -202,7 +218,7 @@ def _marker(opts: DemoOptions, mapping) -> Path | None:
                    os.environ.get("NUMBA_CACHE_DIR", ""), opts.matcher.value,
                    bool(opts.use_odometry), repr(mapping.grid), repr(mapping.register)))
              .encode())
-    for path in (*_kernel_sources(), *index_files):
+    for path in _kernel_sources():
         try:
             st = path.stat()
         except OSError:
@@ -217,7 +233,7 @@ def _kernel_sources() -> list[Path]:
 
 def _cache_index_files() -> list[Path]:
     """numba's cache index files (*.nbi) of our kernels: under NUMBA_CACHE_DIR when set, else
-    in the __pycache__ folders beside the sources. A deleted cache changes this list."""
+    in the __pycache__ folders beside the sources."""
     explicit = os.environ.get("NUMBA_CACHE_DIR")
     if explicit:
         return sorted(Path(explicit).rglob("*.nbi"))

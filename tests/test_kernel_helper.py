@@ -22,7 +22,8 @@ def test_the_helper_fills_numbas_cache_and_the_route_memo(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     cached = {p.name.split("-")[0] for p in (tmp_path / "numba").rglob("*.nbi")}
     assert {"raycast._cast_rays", "replica._view_tiles_kernel"} <= cached
-    assert not any(name.startswith("hector") for name in cached)  # the matcher is not its part
+    # neither the matcher nor RegisterScan (the demo's and the center's parts)
+    assert not any(name.startswith(("hector", "raster", "apply")) for name in cached)
 
 
 def test_a_bad_spec_is_one_line_and_exit_1(capsys):

@@ -110,7 +110,8 @@ def test_the_cache_marker_follows_numbas_index_files(tmp_path, monkeypatch):
     assert kernels_cached(opts, config)
     assert not kernels_cached(DemoOptions(robots=2, duration=1.0, matcher="gmapping"), config)
     index.write_bytes(b"index with a new overload")  # a process saved another kernel
-    assert not kernels_cached(opts, config)
+    (index.parent / "correlative.kernel-2.py311.nbi").write_bytes(b"a kernel compiled later")
+    assert kernels_cached(opts, config)  # kernels added, none taken away
     index.unlink()  # the cache deleted
     assert not kernels_cached(opts, config)
 
