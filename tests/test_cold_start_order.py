@@ -7,7 +7,6 @@ token. Why: docs/results.md, "a cold start's first registration"."""
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 from mrmap.center import loop_closure_thread, server
@@ -81,4 +80,4 @@ def test_the_loop_thread_warms_its_kernels_at_its_first_registration(monkeypatch
         loops._thread.join(30)
     assert added == [0, 1]
     assert warmed == [(config, 0)]  # once, before the first registration was added
-    assert not any(t.name == "center-loops" and t.is_alive() for t in threading.enumerate())
+    assert not loops._thread.is_alive()
