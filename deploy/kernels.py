@@ -93,34 +93,57 @@ class CompileWatch:
 
 
 def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
-                    fleet_bodies: bool = True, center: bool = True) -> KernelsReady:
+                    fleet_bodies: bool = True, center: bool = True,
+                    sim_helper: bool = False) -> KernelsReady:
     """Compile (or load) the kernels the center and an agent of this demo run: RegisterScan's
     batch kernel, the matcher's, the replica's paths and the lidar caster. `say` gets
     FIRST_RUN_NOTE when the first kernel has to be compiled and, then, one line when all are
     ready (nothing when every kernel came from the cache). fleet_bodies: as the agents will
     simulate (the whole fleet's routes are then planned and memoized here). center: the
     center's kernels too (False: a center already started compiles its own meanwhile, on the
-    other core). Marks the cache complete for `kernels_cached`."""
+    other core). sim_helper: at the first compile (a cold cache), the simulation's kernels
+    go to a helper process (deploy.kernel_helper) while this one compiles the matcher's.
+    Marks the cache complete for `kernels_cached`."""
     from mrmap.center.config import CenterConfig
     from mrmap.center.server import warm_up as warm_center
     from mrmap.mapping.matching import MatcherKind
-    from mrmap.robot_agent.agent import warm_up as warm_agent
+    from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
+    from mrmap.robot_agent.agent import _warm_replica
     from mrmap.robot_agent.config import AgentConfig
-    from mrmap.robot_agent.sources import SimSource
+
+    from .kernel_helper import start_helper, warm_sim_kernels
 
     t0 = time.monotonic()
+    helpers: list = []  # the helper process, started at the first compile
+
+    def first_compile() -> None:
+        say(f"[demo] {FIRST_RUN_NOTE}")
+        if sim_helper:
+            helpers.append(start_helper(opts, fleet_bodies))
+
     def still(compiled: int, seconds: float) -> None:
         say(f"[demo] still compiling kernels: {compiled} so far, {seconds:.0f} s")
 
-    with CompileWatch(lambda: say(f"[demo] {FIRST_RUN_NOTE}"), still) as watch:
-        if center:
-            warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
-        source = SimSource(opts.world, "r0", opts.robots, opts.seed, opts.duration, fast=True,
-                           fleet_bodies=fleet_bodies)
-        agent = AgentConfig(robot_id="r0", world=opts.world, fleet_size=opts.robots,
-                            seed=opts.seed, matcher=MatcherKind(opts.matcher),
-                            use_odometry=opts.use_odometry, mapping=mapping)
-        warm_agent(agent, source.peek_scan())
+    try:
+        with CompileWatch(first_compile, still) as watch:
+            if center:
+                warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
+            # the matcher's kernels (and RegisterScan's single form) on a stand-in scan: they
+            # depend on the ranges' dtype, not on the sensor (robot_agent.agent.warm_up)
+            warm_kernels(mapping, stand_in_scan(), MatcherKind(opts.matcher),
+                         opts.use_odometry, batch=False)
+            if helpers and _helper_done(helpers[0], say):
+                # the replica's other paths: RegisterScan, by now loaded from the center's
+                _warm_replica(AgentConfig(robot_id="r0", world=opts.world,
+                                          fleet_size=opts.robots, mapping=mapping),
+                              stand_in_scan())
+            else:
+                warm_sim_kernels(opts, fleet_bodies)
+    finally:
+        for helper in helpers:  # an interrupted demo leaves no helper behind
+            if helper.poll() is None:
+                helper.kill()
+                helper.communicate()
     took = time.monotonic() - t0
     if watch.compiled:
         say(f"[demo] kernels ready in {took:.0f} s ({watch.compiled} compiled)")
@@ -128,22 +151,55 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
     return KernelsReady(took, watch.compiled)
 
 
+HELPER_TIMEOUT_S = 900.0  # a helper not done by then is stopped; the demo compiles its part
+
+
+def _helper_done(helper, say: Callable[[str], None]) -> bool:
+    """Wait for the helper; True when it compiled its part (else why, said once)."""
+    import subprocess
+
+    try:
+        _out, err = helper.communicate(timeout=HELPER_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        helper.kill()
+        helper.communicate()
+        say(f"[demo] the simulation's kernels took over {HELPER_TIMEOUT_S:.0f} s in a helper; "
+            "compiling them here")
+        return False
+    if helper.returncode != 0:
+        why = (err or "").strip().splitlines()[-1:] or [f"exit {helper.returncode}"]
+        say(f"[demo] the simulation's kernels did not compile in a helper ({why[0]}); "
+            "compiling them here")
+        return False
+    return True
+
+
 def kernels_cached(opts: DemoOptions, mapping) -> bool:
-    """Whether a prepare_kernels of this demo's kernels ran to its end against the cache as
-    it is now (same numba, Python, sources and cache index files): the children can then
-    load every kernel themselves and the demo's own process need not."""
+    """Whether a prepare_kernels of this demo's kernels ran to its end against this cache
+    (same numba, Python and sources, and every cache index file it saw still there): the
+    children can then load every kernel themselves and the demo's own process need not.
+    Index files written since (the center compiles its loop-closure search after its first
+    registration) do not unmark it: they add kernels, they take none away."""
     marker = _marker(opts, mapping)
-    return marker is not None and marker.exists()
+    if marker is None:
+        return False
+    try:
+        listed = marker.read_text().splitlines()
+    except OSError:
+        return False
+    return bool(listed) and all(os.path.exists(path) for path in listed)
 
 
 def mark_cached(opts: DemoOptions, mapping) -> None:
-    """Remember that this demo's kernels are all in the cache as it is now."""
+    """Remember that this demo's kernels are all in the cache as it is now (the marker
+    lists numba's index files)."""
     marker = _marker(opts, mapping)
-    if marker is None:
+    index_files = _cache_index_files()
+    if marker is None or not index_files:
         return
     try:
         marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text("numba cache complete for this fingerprint\n")
+        marker.write_text("".join(f"{path}\n" for path in index_files))
     except OSError:
         pass  # an unwritable cache folder only costs the parent's load next time
 
@@ -152,8 +208,7 @@ def _marker(opts: DemoOptions, mapping) -> Path | None:
     from mrmap.sim2d.routecache import cache_dir
 
     folder = cache_dir()
-    index_files = _cache_index_files()
-    if folder is None or not index_files:
+    if folder is None:
         return None
     from importlib.metadata import version  # not `import numba`: the demo starts its
     # children before its own process imports numba (if it does at all)
@@ -163,7 +218,7 @@ def _marker(opts: DemoOptions, mapping) -> Path | None:
                    os.environ.get("NUMBA_CACHE_DIR", ""), opts.matcher.value,
                    bool(opts.use_odometry), repr(mapping.grid), repr(mapping.register)))
              .encode())
-    for path in (*_kernel_sources(), *index_files):
+    for path in _kernel_sources():
         try:
             st = path.stat()
         except OSError:
@@ -178,7 +233,7 @@ def _kernel_sources() -> list[Path]:
 
 def _cache_index_files() -> list[Path]:
     """numba's cache index files (*.nbi) of our kernels: under NUMBA_CACHE_DIR when set, else
-    in the __pycache__ folders beside the sources. A deleted cache changes this list."""
+    in the __pycache__ folders beside the sources."""
     explicit = os.environ.get("NUMBA_CACHE_DIR")
     if explicit:
         return sorted(Path(explicit).rglob("*.nbi"))

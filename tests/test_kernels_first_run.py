@@ -30,7 +30,9 @@ def test_prepare_kernels_says_what_it_does_only_when_compiling():
     assert ready.took_s >= 0
     if ready.compiled:
         assert lines[0] == f"[demo] {FIRST_RUN_NOTE}" and "first run only" in lines[0]
-        assert lines[1].startswith("[demo] kernels ready in")
+        assert lines[-1].startswith("[demo] kernels ready in")
+        # a compile longer than the progress period says so in between
+        assert all(line.startswith("[demo] still compiling") for line in lines[1:-1])
     else:
         assert lines == []
     # in this process every kernel is now loaded: a second call compiles nothing, says nothing
@@ -108,7 +110,8 @@ def test_the_cache_marker_follows_numbas_index_files(tmp_path, monkeypatch):
     assert kernels_cached(opts, config)
     assert not kernels_cached(DemoOptions(robots=2, duration=1.0, matcher="gmapping"), config)
     index.write_bytes(b"index with a new overload")  # a process saved another kernel
-    assert not kernels_cached(opts, config)
+    (index.parent / "correlative.kernel-2.py311.nbi").write_bytes(b"a kernel compiled later")
+    assert kernels_cached(opts, config)  # kernels added, none taken away
     index.unlink()  # the cache deleted
     assert not kernels_cached(opts, config)
 
