@@ -14,9 +14,9 @@ or a refusal (a pose beyond the grid's reach, a prediction that is not finite).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from mrmap.protocol.geometry import TileGeometry
+from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.messages import Scan
 
 from .config import MappingConfig

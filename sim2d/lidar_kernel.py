@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from mrmap.protocol.kernel_cache import njit
 
 from .raycast import SegmentGrid, _cast_rays
 

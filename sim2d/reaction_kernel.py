@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from mrmap.protocol.kernel_cache import njit
 
 BLOCKED_HEADING = math.radians(60.0)  # blocked ahead within this heading error: turn away
 FRONT_MARGIN = 0.08  # [m] beside the body's half width, what counts as in front
