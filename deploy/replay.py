@@ -342,7 +342,7 @@ def run_serial_mapping(span: ReplaySpan, initial_poses: dict, config: MappingCon
         mapping_s += time.perf_counter() - t0
         bar.update(min(c0 + chunk, len(order)))
     if loops is not None or unknown:
-        mapper.flush()  # the re-render still waiting: the saved map at the final poses
+        mapper.finish()  # last closures, whole-graph optimization, re-render at the final poses
     cpu_s = time.process_time() - cpu0  # includes the progress bar's few redraws
     bar.close(len(order))
     return mapper, MappingTimes(warm_up_s, mapping_s, cpu_s)

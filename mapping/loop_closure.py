@@ -80,6 +80,14 @@ class LoopClosureConfig:
     rerender_correction_xy: float = 0.05  # [m]
     rerender_correction_theta: float = 0.02  # [rad]
     rerender_every_nodes: int = 400
+    # at the end of a run (LoopCloser.finish): every `final_search_every`-th node (0: none)
+    # searches once more, against every other node of any robot, within this window around
+    # its optimized pose; then one batch optimization over the whole graph
+    final_search_every: int = 2
+    final_radius: float = 0.5  # [m]
+    final_window_theta: float = 0.1  # [rad]
+    final_each_robot: bool = True  # one search per robot's nearest node (not only the nearest)
+    final_batch: bool = True
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -92,6 +100,8 @@ class ClosureCounters:
     accepted: int = 0
     rejected_score: int = 0
     rejected_ambiguous: int = 0
+    final_searched: int = 0  # of `searched`, in the end-of-run search (finish)
+    final_accepted: int = 0  # of `accepted`, the same
     optimizations: int = 0
     poses_scored: int = 0  # branch-and-bound bounds and leaves evaluated
     match_s: float = 0.0  # [s] wall time in the correlative matcher
@@ -205,13 +215,19 @@ class LoopCloser:
 
     def optimize(self) -> GraphUpdate:
         """Optimize the graph now (the waiting closures with it)."""
-        c = self.config
         self._waiting.clear()
         old = self.graph.poses().copy()
         t0 = time.perf_counter()
-        new = self.graph.optimize()
+        self.graph.optimize()
         self.counters.optimize_s += time.perf_counter() - t0
         self.counters.optimizations += 1
+        self._submaps.clear()
+        return self._update_since(old)
+
+    def _update_since(self, old: np.ndarray) -> GraphUpdate:
+        """The GraphUpdate from the node estimates old [n, 3] to the graph's current ones."""
+        c = self.config
+        new = self.graph.poses().copy()
         d = se2.between(old, new) if len(old) else np.zeros((0, 3))
         moved = np.flatnonzero((np.hypot(new[:, 0] - old[:, 0], new[:, 1] - old[:, 1])
                                 > c.moved_xy) | (np.abs(d[:, 2]) > c.moved_theta))
@@ -219,20 +235,62 @@ class LoopCloser:
         for robot, chain in self._chains.items():
             k = chain[-1]
             corrections[robot] = se2.compose(tuple(new[k]), se2.inverse(tuple(old[k])))
-        self._submaps.clear()
         return GraphUpdate(moved, old[moved], new[moved], corrections)
 
+    def finish(self) -> GraphUpdate | None:
+        """The end of a run: the closures still waiting, a last search of every
+        `final_search_every`-th node against all others (earlier and later, any robot) around
+        its optimized pose (the whole run's map is known now, and drift is small after the
+        optimization, so a narrow window suffices), and one batch optimization of the whole
+        graph. Returns the update (None with nothing to do)."""
+        c = self.config
+        if not self._nodes:
+            return None
+        before = self.graph.poses().copy()
+        if self._waiting:
+            self.optimize()
+        if c.final_search_every > 0:
+            pairs = {(a, b) for a, b, _r, _s in self.closures}
+            pairs |= {(b, a) for a, b in pairs}
+            poses = self.graph.poses().copy()
+            accepted = self.counters.accepted
+            robots = list(self._chains) if c.final_each_robot else [None]
+            for i in range(c.final_search_every // 2, len(self._nodes), c.final_search_every):
+                for robot in robots:
+                    self.counters.final_searched += 1
+                    self._search(i, tuple(poses[i]),
+                                 window=(c.final_radius, c.final_window_theta),
+                                 anywhere=True, skip_pairs=pairs, of_robot=robot)
+            self.counters.final_accepted += self.counters.accepted - accepted
+        if self._waiting:
+            self.optimize()
+        if c.final_batch:
+            t0 = time.perf_counter()
+            self.graph.batch_optimize()
+            self.counters.optimize_s += time.perf_counter() - t0
+            self.counters.optimizations += 1
+        self._submaps.clear()
+        return self._update_since(before)
+
     # -- search ---------------------------------------------------------------------------
-    def _search(self, i: int, pose) -> None:
+    def _search(self, i: int, pose, window: tuple | None = None, anywhere: bool = False,
+                skip_pairs: set | None = None, of_robot: str | None = None) -> None:
+        """Match node i's scan against the submap of its nearest candidate. window: (radius
+        [m], theta [rad]) instead of the one grown since the robot's last closure; anywhere:
+        candidates later than i too; skip_pairs: (j, i) pairs not to close again; of_robot:
+        the nearest candidate of that robot only."""
         c = self.config
         node = self._nodes[i]
-        travelled = node.path - self._path_at_closure.get(node.robot, 0.0)
-        radius = min(c.radius_max, c.radius_base + c.radius_growth * travelled)
-        window_theta = min(c.window_theta_max,
-                           c.window_theta_base + c.window_theta_growth * travelled)
-        j = self._nearest_candidate(i, pose, radius)
+        if window is None:
+            travelled = node.path - self._path_at_closure.get(node.robot, 0.0)
+            radius = min(c.radius_max, c.radius_base + c.radius_growth * travelled)
+            window_theta = min(c.window_theta_max,
+                               c.window_theta_base + c.window_theta_growth * travelled)
+        else:
+            radius, window_theta = window
+        j = self._nearest_candidate(i, pose, radius, anywhere, of_robot)
         self.counters.searched += 1
-        if j is None:
+        if j is None or (skip_pairs is not None and (j, i) in skip_pairs):
             return None
         grid = self._submap(j, i)
         if grid is None:
@@ -253,16 +311,19 @@ class LoopCloser:
         self.counters.accepted += 1
         self.add_closure(j, i, se2.between(self.graph.pose(j), m.pose), m.score)
 
-    def _nearest_candidate(self, i: int, pose, radius: float) -> int | None:
+    def _nearest_candidate(self, i: int, pose, radius: float, anywhere: bool = False,
+                           of_robot: str | None = None) -> int | None:
         c = self.config
         node = self._nodes[i]
-        xy = self.graph.poses()[:i, :2]
+        xy = self.graph.poses()[:len(self._nodes) if anywhere else i, :2]
         d = np.hypot(xy[:, 0] - pose[0], xy[:, 1] - pose[1])
         near = np.flatnonzero(d <= radius)
         best, best_d = None, math.inf
         for j in near:
             other = self._nodes[j]
-            if other.robot == node.robot and node.path - other.path < c.min_chain_gap:
+            if of_robot is not None and other.robot != of_robot:
+                continue
+            if other.robot == node.robot and abs(node.path - other.path) < c.min_chain_gap:
                 continue
             if d[j] < best_d:
                 best, best_d = int(j), float(d[j])
@@ -278,7 +339,7 @@ class LoopCloser:
         lo, hi = max(0, centre - c.submap_nodes), min(len(chain), centre + c.submap_nodes + 1)
         me = self._nodes[i]
         members = [k for k in chain[lo:hi] if not (
-            self._nodes[k].robot == me.robot and me.path - self._nodes[k].path
+            self._nodes[k].robot == me.robot and abs(me.path - self._nodes[k].path)
             < c.min_chain_gap)]
         if not members:
             return None

@@ -7,7 +7,8 @@ corrected frame (old frame -> new frame of its newest node), so it keeps matchin
 the corrected map. The re-render waits while every robot's correction not yet applied is
 small (mapping.rerender_policy): meanwhile each tracker stays in the frame of the map it
 sees, and its poses enter the graph through that pending correction. `flush` re-renders
-what still waits (the replay calls it at the end). Each scan's pose is also kept relative
+what still waits; `finish` (the replay calls it at the end) first lets the loop closer search
+once more and optimize the whole graph in one batch. Each scan's pose is also kept relative
 to its robot's newest node: the optimized trajectory is that node's optimized pose (+) the
 offset (`trajectories`), the live one what the tracker said (`online_trajectories`).
 """
@@ -90,6 +91,18 @@ class LoopClosingMapper(SerialMapper):
         if rerender_due(self.closer.config, self._pending,
                         len(self.closer) - self._rerendered_at):
             self.flush()
+
+    def finish(self) -> int:
+        """The end of a run: the loop closer's last search and whole-graph optimization
+        (LoopCloser.finish), then the re-render at the final poses; returns the tiles
+        rewritten."""
+        update = self.closer.finish()
+        if update is not None:
+            for rid, correction in update.corrections.items():
+                self.closer.corrected(rid, correction)
+                self._pending[rid] = tuple(float(v) for v in
+                                           se2.compose(correction, self._pending[rid]))
+        return self.flush()
 
     def flush(self) -> int:
         """Re-render the nodes drawn too far from their optimized poses and move every

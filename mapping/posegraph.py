@@ -35,8 +35,10 @@ class PoseGraph:
         params.relinearizeSkip = 1
         self._isam = gtsam.ISAM2(params)
         self._kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(float(closure_kernel))
+        self._params = params
         self._pending_factors = gtsam.NonlinearFactorGraph()
         self._pending_values = gtsam.Values()
+        self._all_factors = gtsam.NonlinearFactorGraph()  # every edge and prior, for batch_optimize
         self._poses = np.zeros((64, 3))  # latest estimates, rows 0..n-1
         self._n = 0
         self.closures = 0
@@ -54,8 +56,10 @@ class PoseGraph:
         self._n += 1
         self._pending_values.insert(i, gtsam.Pose2(x, y, t))
         if anchored:
-            self._pending_factors.add(gtsam.PriorFactorPose2(
-                i, gtsam.Pose2(x, y, t), gtsam.noiseModel.Diagonal.Sigmas(_ANCHOR_SIGMAS)))
+            prior = gtsam.PriorFactorPose2(
+                i, gtsam.Pose2(x, y, t), gtsam.noiseModel.Diagonal.Sigmas(_ANCHOR_SIGMAS))
+            self._pending_factors.add(prior)
+            self._all_factors.add(prior)
         return i
 
     def add_odometry(self, i: int, j: int, relative, sigmas) -> None:
@@ -92,6 +96,27 @@ class PoseGraph:
         self._poses[:len(est)] = est
         return self._poses[:self._n].copy()
 
+    def batch_optimize(self, max_iterations: int = 100) -> np.ndarray:
+        """Levenberg-Marquardt over every node and edge at once, from the latest estimate
+        (iSAM2 relinearizes only what moved past its threshold, so its estimate can stop
+        short of the optimum); iSAM2 restarts from the result, so the graph stays
+        incremental. Returns every node's estimate [n, 3]."""
+        self.optimize(extra_iterations=0)  # pending nodes and edges in first
+        if self._n == 0:
+            return self._poses[:0].copy()
+        values = gtsam.Values()
+        for i in range(self._n):
+            x, y, t = self._poses[i].tolist()
+            values.insert(i, gtsam.Pose2(x, y, t))
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(int(max_iterations))
+        result = gtsam.LevenbergMarquardtOptimizer(self._all_factors, values, params).optimize()
+        self._isam = gtsam.ISAM2(self._params)
+        self._isam.update(self._all_factors, result)
+        est = np.asarray(gtsam.utilities.extractPose2(result), dtype=np.float64).reshape(-1, 3)
+        self._poses[:len(est)] = est
+        return self._poses[:self._n].copy()
+
     def set_guess(self, i: int, guess) -> None:
         """Replace the guess of a node not yet handed to the solver (after a correction of
         the frame it was estimated in)."""
@@ -106,7 +131,9 @@ class PoseGraph:
         if not (0 <= i < n and 0 <= j < n) or i == j:
             raise PoseGraphError(f"pose graph: edge {i} -> {j} with {n} nodes")
         x, y, t = _pose_tuple(relative)
-        self._pending_factors.add(gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(x, y, t), noise))
+        factor = gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(x, y, t), noise)
+        self._pending_factors.add(factor)
+        self._all_factors.add(factor)
 
 
 def _pose_tuple(p) -> tuple[float, float, float]:

@@ -298,3 +298,51 @@ def _assert_same_map(store, fresh, atol: float) -> None:
             np.testing.assert_array_equal(a, b)
         else:
             np.testing.assert_allclose(a, b, atol=atol)
+
+
+def test_batch_optimize_reaches_the_optimum_and_the_graph_stays_incremental():
+    """The end-of-run batch (Levenberg-Marquardt over every edge) puts a perturbed square
+    back, and iSAM2 continues from it: a node added afterwards lands where its edge says."""
+    graph = PoseGraph()
+    graph.add_node((0.0, 0.0, 0.0), anchored=True)
+    rng = np.random.default_rng(5)
+    square = [(0.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi),
+              (0.0, 1.0, -math.pi / 2)]
+    for k in range(1, 4):
+        graph.add_node(np.asarray(square[k]) + rng.uniform(-0.2, 0.2, 3))
+        graph.add_odometry(k - 1, k, (1.0, 0.0, math.pi / 2), (0.05, 0.05, 0.01))
+    graph.add_closure(3, 0, (1.0, 0.0, math.pi / 2), (0.05, 0.05, 0.01))
+    poses = graph.batch_optimize()
+    for got, want in zip(poses, square, strict=True):
+        assert se2.between(tuple(got), want) == pytest.approx((0, 0, 0), abs=1e-4)
+    graph.add_node((0.3, 0.2, 0.5))
+    graph.add_odometry(0, 4, (0.5, 0.0, 0.0), (0.01, 0.01, 0.01))
+    assert se2.between(tuple(graph.optimize()[4]), (0.5, 0.0, 0.0)) == pytest.approx(
+        (0, 0, 0), abs=1e-4)
+
+
+def test_finish_closes_across_robots_what_the_live_search_left(corridor_loop):
+    """Two robots on the corridor loop (r1 starts where r0 stops and drives on over r0's
+    start), no live search: the end-of-run search finds the closures between them and the
+    batch pulls r1's drifted end back onto r0's map."""
+    truth, _, scans = corridor_loop
+    split = 130
+    r1_truth = truth[split:]
+    r1_est = drifted(r1_truth, 0.0008, np.random.default_rng(3))
+    closer = LoopCloser(LoopClosureConfig(search_every=10 ** 9))
+    for k in range(split):
+        closer.add_node("r0", tuple(truth[k]), scan_endpoints(scans[k]))
+    for k, est in enumerate(r1_est):
+        closer.add_node("r1", tuple(est), scan_endpoints(scans[split + k]))
+    closer.optimize()
+    before = closer.graph.poses().copy()
+    update = closer.finish()
+    after = closer.graph.poses()
+    err_before = np.hypot(*(before[split:, :2] - r1_truth[:, :2]).T)
+    err_after = np.hypot(*(after[split:, :2] - r1_truth[:, :2]).T)
+    across = [(j, i) for j, i, _r, _s in closer.closures
+              if closer.node_robot(j) != closer.node_robot(i)]
+    assert closer.counters.final_accepted >= 5 and len(across) >= 5
+    assert err_before[-20:].mean() > 0.1  # the drift there is to remove (0.15 m)
+    assert err_after[-20:].mean() < 0.03  # (0.005 m; 0.15 m without the final search)
+    assert update is not None and "r1" in update.corrections
