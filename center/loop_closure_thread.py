@@ -67,6 +67,8 @@ RENDER_MIN_PERIOD_S = 1.0
 # at shutdown the loop thread may take this long [s] for what is queued (the fleet runner
 # stops a center after 60 s: twice this plus the final save must fit)
 CLOSE_TIMEOUT_S = 25.0
+# of it, the end-of-run closure search may take this long [s] (LoopCloser.finish)
+FINISH_BUDGET_S = 8.0
 RENDER_DUTY = 2.0
 SUMMARY_NAME = "loop_closure.json"
 
@@ -195,8 +197,10 @@ class CenterLoopCloser:
                 self._add(reg, live=True)
             except Exception:  # noqa: BLE001 - the map server must outlive a loop closer bug
                 log.exception("loop closure: robot %s seq %d", reg.robot_id, reg.seq)
-        if len(self.closer) and not self._abandon:  # the closures waiting, then all drawn
-            self._optimized(self.closer.optimize(), live=True)
+        if len(self.closer) and not self._abandon:  # the last search and batch, all drawn
+            update = self.closer.finish(budget_s=FINISH_BUDGET_S)
+            if update is not None:
+                self._optimized(update, live=True)
             self._render_when_due(force=True)
 
     def rebuild(self, regs) -> None:

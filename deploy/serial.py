@@ -137,7 +137,7 @@ def run_serial(opts: DemoOptions) -> dict:
         progress.maybe(lambda: _progress_line(sim.time - sim0, opts.duration, mapper))
     wall_s = time.monotonic() - wall0
     if opts.loop_closure or opts.unknown_start:
-        mapper.flush()  # the re-render still waiting: the saved map at the final poses
+        mapper.finish()  # last closures, whole-graph optimization, re-render at the final poses
 
     truths = {rid: (truth_stamps[rid], truth_poses[rid]) for rid in initial}
     trajectories = mapper.trajectories()

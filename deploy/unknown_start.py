@@ -16,7 +16,7 @@ from .user_errors import UsageError
 
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]+$")
 # with loop closure off: no closure searches; the graph still ties a placed robot in
-NO_SEARCH = LoopClosureConfig(search_every=10 ** 9)
+NO_SEARCH = LoopClosureConfig(search_every=10 ** 9, final_search_every=0)
 
 
 def robot_list(text: str) -> tuple[str, ...]:

@@ -12,7 +12,8 @@ inverse(its own-frame pose)); every probe is then matched locally around each pr
 and the robot is placed only when the global probes agree with each other and at least
 `min_agree` probes -- different scans -- land on the same transform. One match alone is
 never trusted: a corridor, a repeated room or an unexplored part of the map can each
-produce one.
+produce one. Nor is a transform when one turned by more than a quarter turn from it is
+verified by as many probes nearly as well (a layout symmetric under a half turn).
 
 The interface is arrays only, so the serial pipeline (mapping.joining) and the center's
 loop-closure thread call it the same way:
@@ -66,6 +67,13 @@ class PlacementConfig:
     ambiguity_ratio: float = 0.9  # its coarse second hypothesis must score below this x best
     exclude_xy: float = 1.0  # [m] the best pose's neighbourhood for the second hypothesis
     exclude_theta: float = 0.3  # [rad]
+    # a transform turned by more than rotated_turn from the found one refuses the placement
+    # (a layout symmetric under a turn: the wrong one would corrupt the shared map) when the
+    # newest probe scores at least rotated_ratio x its coarse score there and min_agree
+    # probes verify it with a mean fine score of at least rotated_fit_ratio x the found one's
+    rotated_turn: float = math.pi / 2  # [rad]
+    rotated_ratio: float = 0.8
+    rotated_fit_ratio: float = 0.9
     min_map_points: int = 200  # occupied map cells needed before a search is worth it
     occupied_logodds: float = 1.0  # a map cell with more log-odds is a wall point
 
@@ -108,7 +116,8 @@ class ProbeMatch:
 @dataclass(frozen=True)
 class Placement:
     """The result: transform shared <- own (x [m], y [m], theta [rad]) when placed, else None;
-    why: "placed", "too_few_scans", "empty_map", "no_good_match", "inconsistent";
+    why: "placed", "too_few_scans", "empty_map", "no_good_match", "inconsistent",
+    "ambiguous_rotation" (a transform turned by more than rotated_turn fits nearly as well);
     probes: the global probes' matches; agreeing: probes (global or local) on the
     transform; seconds: wall time of the search."""
 
@@ -198,11 +207,18 @@ def place_robot(grids: SharedMapGrids | None, own_poses: np.ndarray, own_points:
     if any(not _close(se2.compose(t, probes[0].own_pose),
                       se2.compose(proposals[0], probes[0].own_pose), c) for t in proposals):
         return Placement(None, "inconsistent", probes, 0, time.perf_counter() - t0, scored)
-    transform, agreeing, count = _verify(grids, poses, own_points, middles, proposals[0], c)
+    transform, agreeing, count, fit = _verify(grids, poses, own_points, middles,
+                                              proposals[0], c)
     scored += count
     if agreeing < c.min_agree:
         return Placement(None, "inconsistent", probes, agreeing, time.perf_counter() - t0,
                          scored)
+    rotated, count = _rotated_alternative(grids, poses, own_points, middles, probes[0], fit,
+                                          c)
+    scored += count
+    if rotated:
+        return Placement(None, "ambiguous_rotation", probes, agreeing,
+                         time.perf_counter() - t0, scored)
     return Placement(transform, "placed", probes, agreeing, time.perf_counter() - t0, scored)
 
 
@@ -258,13 +274,42 @@ def _match_probe(grids: SharedMapGrids, poses, own_points, middle: int,
                       float(coarse.second_score), transform, why), count
 
 
+def _rotated_alternative(grids: SharedMapGrids, poses, own_points, middles, probe: ProbeMatch,
+                         fit: float, c: PlacementConfig) -> tuple[bool, int]:
+    """Whether a transform turned by more than rotated_turn [rad] from the found one fits
+    nearly as well (a corridor ring or a building symmetric under a half turn): the newest
+    probe's best coarse pose among those headings scores at least rotated_ratio x its coarse
+    score, and min_agree probes verify the transform it proposes with a mean fine score of
+    at least rotated_fit_ratio x fit (the found transform's). Returns it and the poses
+    scored."""
+    pts = probe_points(poses, own_points, probe.index, c.probe_scans, c.max_points,
+                       c.match_range)
+    few = pts if len(pts) <= c.coarse_points else \
+        pts[np.linspace(0, len(pts) - 1, c.coarse_points).astype(np.int64)]
+    floor = c.rotated_ratio * probe.coarse_score
+    guess = (grids.centre[0], grids.centre[1], probe.shared_pose[2] + math.pi)
+    coarse = match_correlative(grids.coarse, few, guess, grids.half_extent,
+                               max(0.0, math.pi - c.rotated_turn), floor, 0.0, 0.0,
+                               refine_iterations=0, ambiguity_ratio=1.0)
+    count = coarse.candidates
+    if coarse.score < floor:
+        return False, count
+    fine = match_correlative(grids.fine, pts, coarse.pose, c.fine_window_xy,
+                             c.fine_window_theta, 0.0, c.fine_window_xy, c.fine_window_theta)
+    count += fine.candidates
+    turned = se2.compose(tuple(float(v) for v in fine.pose), se2.inverse(probe.own_pose))
+    _t, agreeing, n, turned_fit = _verify(grids, poses, own_points, middles, turned, c)
+    return agreeing >= c.min_agree and turned_fit >= c.rotated_fit_ratio * fit, count + n
+
+
 def _verify(grids: SharedMapGrids, poses, own_points, middles, proposal, c: PlacementConfig):
     """Every probe matched on the fine grid around proposal (+) its own pose; those scoring
     min_score whose transform agrees with the proposal are counted. Returns the mean
     transform of the agreeing ones (taken at the newest probe: a small angle difference
-    would be a large lever at the own frame's origin), their number, poses scored."""
+    would be a large lever at the own frame's origin), their number, poses scored and their
+    mean fine score."""
     at = tuple(float(v) for v in poses[middles[0]])
-    placed, scored = [], 0
+    placed, scores, scored = [], [], 0
     for m in middles:
         own = tuple(float(v) for v in poses[m])
         pts = probe_points(poses, own_points, m, c.probe_scans, c.max_points, c.match_range)
@@ -280,12 +325,13 @@ def _verify(grids: SharedMapGrids, poses, own_points, middles, proposal, c: Plac
         if score >= c.min_score and _close(se2.compose(transform, at),
                                            se2.compose(proposal, at), c):
             placed.append(se2.compose(transform, at))
+            scores.append(score)
     if not placed:
-        return None, 0, scored
+        return None, 0, scored, 0.0
     p = np.array(placed)
     mean = (float(p[:, 0].mean()), float(p[:, 1].mean()),
             math.atan2(float(np.sin(p[:, 2]).mean()), float(np.cos(p[:, 2]).mean())))
-    return se2.compose(mean, se2.inverse(at)), len(placed), scored
+    return se2.compose(mean, se2.inverse(at)), len(placed), scored, float(np.mean(scores))
 
 
 def _close(a, b, c: PlacementConfig) -> bool:

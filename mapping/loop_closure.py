@@ -237,13 +237,15 @@ class LoopCloser:
             corrections[robot] = se2.compose(tuple(new[k]), se2.inverse(tuple(old[k])))
         return GraphUpdate(moved, old[moved], new[moved], corrections)
 
-    def finish(self) -> GraphUpdate | None:
+    def finish(self, budget_s: float | None = None) -> GraphUpdate | None:
         """The end of a run: the closures still waiting, a last search of every
         `final_search_every`-th node against all others (earlier and later, any robot) around
         its optimized pose (the whole run's map is known now, and drift is small after the
         optimization, so a narrow window suffices), and one batch optimization of the whole
-        graph. Returns the update (None with nothing to do)."""
+        graph. budget_s: the search stops after this many seconds (a center's shutdown is
+        bounded). Returns the update (None with nothing to do)."""
         c = self.config
+        t_end = math.inf if budget_s is None else time.perf_counter() + budget_s
         if not self._nodes:
             return None
         before = self.graph.poses().copy()
@@ -256,6 +258,8 @@ class LoopCloser:
             accepted = self.counters.accepted
             robots = list(self._chains) if c.final_each_robot else [None]
             for i in range(c.final_search_every // 2, len(self._nodes), c.final_search_every):
+                if time.perf_counter() > t_end:
+                    break
                 for robot in robots:
                     self.counters.final_searched += 1
                     self._search(i, tuple(poses[i]),

@@ -256,3 +256,41 @@ def test_unplaced_robots_found_in_each_others_maps_join_together(loop):
         _, est = mapper.trajectory(rid)
         err = np.hypot(*(est[:, :2] - truth[start:start + len(est), :2]).T)
         assert err.max() < 0.2 and err[-1] < 0.1, (rid, err.max(), err[-1])
+
+
+def _half_turn(boxes, cx: float = 10.0, cy: float = 6.0):
+    return [(2 * cx - x0, 2 * cy - y0, 2 * cx - x1, 2 * cy - y1) for x0, y0, x1, y1 in boxes]
+
+
+def test_a_layout_symmetric_under_a_half_turn_is_not_placed():
+    """The corridor ring with its pillars repeated under a half turn about its centre, and
+    two small notches that only one side has: the probes match the true place best, but
+    the half-turned transform nearly as well (and every probe verifies it), so the robot
+    stays unplaced (a wrong placement would corrupt the shared map); without the rotation
+    check the same search places it (the true transform, this time)."""
+    from dataclasses import replace
+
+    from loop_world import _box
+
+    pillars = (_box(6.0, 0.0, 6.4, 0.5) + _box(19.4, 4.2, 20.0, 5.1)
+               + _box(9.0, 11.2, 9.3, 12.0) + _box(2.5, 4.6, 3.0, 5.6))
+    segments = np.array(_box(0.0, 0.0, 20.0, 12.0) + _box(3.0, 3.0, 17.0, 9.0) + pillars
+                        + _half_turn(pillars) + _box(12.0, 0.0, 13.0, 0.6)
+                        + _box(8.0, 2.4, 8.5, 3.0))
+    rng = np.random.default_rng(3)
+    truth = loop_path()
+    scans = [raycast(tuple(p), segments, n_beams=360, fov=math.radians(359.0),
+                     range_max=12.0, noise=0.01, rng=rng) for p in truth]
+    grids = shared_map_grids(np.concatenate(
+        [se2.transform_points(tuple(truth[k]), scan_endpoints(scans[k]))
+         for k in range(0, len(truth), 2)]))
+    own_from_shared = (-5.0, 7.0, 2.4)
+    idx = range(0, 40)
+    own = np.array([se2.compose(own_from_shared, tuple(truth[k])) for k in idx])
+    points = [scan_endpoints(scans[k]) for k in idx]
+    placement = place_robot(grids, own, points)
+    assert not placement.placed and placement.why == "ambiguous_rotation", placement.as_dict()
+    unchecked = place_robot(grids, own, points, replace(PlacementConfig(), rotated_fit_ratio=1.01))
+    assert unchecked.placed, unchecked.as_dict()
+    dxy, dth = _transform_error(unchecked.transform, se2.inverse(own_from_shared))
+    assert dxy < 0.1 and dth < 2.0
