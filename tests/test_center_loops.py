@@ -123,6 +123,8 @@ def test_the_center_closes_the_corridor_loop_and_rebuilds_it_after_a_restart(tmp
     assert first["summary"]["accepted"] >= 3
     assert first["summary"]["corrections_sent"] >= 1
     assert first["summary"]["nodes"] == len(scans)
+    # at shutdown: the end-of-run search (every 2nd node, within its 8 s budget) and batch
+    assert first["summary"]["final_searched"] >= 1
     # the corrections reached the robot, and its registrations said which frame they were in
     assert len(inbox.applied) >= 1 and inbox.frame >= 1
     assert max(r.frame for r in sent) >= 1
