@@ -262,9 +262,13 @@ class LoopCloser:
                     break
                 for robot in robots:
                     self.counters.final_searched += 1
+                    closures = len(self.closures)
                     self._search(i, tuple(poses[i]),
                                  window=(c.final_radius, c.final_window_theta),
                                  anywhere=True, skip_pairs=pairs, of_robot=robot)
+                    if len(self.closures) > closures:  # closed once: not again from j
+                        j, k = self.closures[-1][:2]
+                        pairs |= {(j, k), (k, j)}
             self.counters.final_accepted += self.counters.accepted - accepted
         if self._waiting:
             self.optimize()
