@@ -163,8 +163,7 @@ def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previo
             cov_out[:, :] = cov_try
             out[_SLIDE_REFUSED] = 1.0
     # the rescue of a poor match (RobotTracker._rescue): retries from turned guesses, the
-    # constant-velocity guess and the last pose; the best beating it by the margin wins if
-    # it is a good match itself (>= rescue_below)
+    # constant-velocity guess and the last pose; the best beating it by the margin wins
     if score < rescue_below:
         vx, vy, vt = between_s(previous[0], previous[1], previous[2], px, py, pt)
         cvx, cvy, cvt = compose_s(px, py, pt, vx, vy, vt)
@@ -186,8 +185,7 @@ def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previo
                 points, n, work, numbers, indices, pools, origins, tile_size, cell_size, cx,
                 cy, ct, retry_anchor, weights, level_stats, cov_try)
             slid = math.hypot(rx - cx, ry - cy)
-            if rs > best_score + rescue_margin and slid <= rescue_max_shift \
-                    and rs >= rescue_below:
+            if rs > best_score + rescue_margin and slid <= rescue_max_shift:
                 x, y, t, score, converged, steps = rx, ry, rt, rs, rc, rsteps
                 cov_out[:, :] = cov_try
                 best_score = rs

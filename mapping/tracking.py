@@ -185,9 +185,7 @@ class RobotTracker:
     def _rescue(self, store: TileStore, scan: Scan, guess, match: MatchResult,
                 prior) -> MatchResult:
         """Retry a poor hector match from other guesses (see HectorConfig.rescue_*); the
-        best-scoring one wins if it beats the first by the margin and is itself a good match
-        (score >= rescue_below_score): a retry that stays poor, e.g. a turned guess after an
-        out-of-order scan, is no evidence, and taking it turned intel's r2 by 0.52 rad."""
+        best-scoring one wins if it beats the first by the margin."""
         h = self.hector
         candidates = [(guess[0], guess[1], guess[2] + a) for a in h.rescue_angles]
         velocity = between(self._previous, self.pose)  # the last estimated increment
@@ -200,8 +198,7 @@ class RobotTracker:
             retry = self._hector.match(store, scan, candidate, prior)
             # a retry that slid far from where it started ran along a corridor: not a rescue
             slid = math.hypot(retry.pose[0] - candidate[0], retry.pose[1] - candidate[1])
-            if retry.score > best.score + h.rescue_margin and slid <= h.rescue_max_shift \
-                    and retry.score >= h.rescue_below_score:
+            if retry.score > best.score + h.rescue_margin and slid <= h.rescue_max_shift:
                 best = retry
         if best is not match:
             self.rescued += 1

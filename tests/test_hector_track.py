@@ -177,34 +177,3 @@ def test_a_rescue_does_not_retry_from_the_first_guess(monkeypatch):
     assert first not in retries
     # the turned guesses and the constant-velocity one (here the guess too: no motion yet)
     assert len(retries) == len(hector.rescue_angles)
-
-
-def test_a_rescue_that_stays_poor_is_refused(monkeypatch):
-    """A retry beating a poor first match by the margin but still poor itself (below
-    rescue_below_score) is refused; a good one is taken (staged path; the fused one is held
-    to it by the equality tests above)."""
-    from mrmap.mapping.hector import HectorMatcher
-    from mrmap.mapping.matching import MatchResult
-
-    retry_score = {"value": 0.0}
-
-    def scripted(self, store, scan, guess, prior=None, levels_used=None):
-        first = not scripted.calls
-        scripted.calls += 1
-        score = 0.30 if first else retry_score["value"]
-        return MatchResult(tuple(guess), np.eye(3), score, True, 3)
-
-    scripted.calls = 0
-    hector = HectorConfig(rescue_below_score=0.6, rescue_margin=0.05)
-    truth = _trajectory(2)
-    store = paint_store()
-    monkeypatch.setattr(HectorMatcher, "match", scripted)
-    for value, rescued in ((0.45, 0), (0.65, 1)):
-        retry_score["value"] = value
-        tracker = StagedTracker(truth[0], matcher=MatcherKind.HECTOR, use_odometry=False,
-                                hector=hector)
-        tracker.step(store, raycast(truth[0]))
-        scripted.calls = 0
-        step = tracker.step(store, raycast(truth[1]))
-        assert tracker.rescued == rescued
-        assert step.match.score == (0.30 if rescued == 0 else value)
