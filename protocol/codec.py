@@ -1,15 +1,21 @@
 """msgpack codec of the protocol messages, validating everything on decode.
 
-Wire form: a msgpack map ``{"v": SCHEMA_VERSION, "t": <type name>, <field>: <value>...}``.
-Poses are ``[x, y, theta]``; a Registration's scan is a nested map of the Scan fields (no
-"v"/"t"); numpy arrays are maps ``{"dtype": "<f4", "shape": [...], "data": <raw
-little-endian bytes>}``. Unknown extra fields are ignored (a newer sender may add fields with
-defaults, see protocol.messages); missing fields that have a default take it.
+Wire form: a msgpack map ``{"v": <the type's version>, "t": <type name>, <field>:
+<value>...}``. Poses are ``[x, y, theta]``; a Registration's scan is a nested map of the Scan
+fields (no "v"/"t"); numpy arrays are maps ``{"dtype": "<f4", "shape": [...], "data": <raw
+little-endian bytes>}``. A Tile's data (Tile version 2) adds ``"codec": "lz4"`` and its
+``data`` is then one LZ4 block (the block format, no frame and no size prefix) of those raw
+bytes, ``prod(shape) * 4`` of them: compressed once per tile version by the center, as most of
+a tile is unknown or evenly free (runs of equal floats LZ4 shrinks several-fold). Unknown
+extra fields are ignored (a newer sender may add fields with defaults, see
+protocol.messages); missing fields that have a default take it.
 
 `decode` raises only `DecodeError` (whatever the input: truncated, garbage, wrong types...),
 with a message naming the field and the problem. The rules:
 
-* ``v`` must be SCHEMA_VERSION and ``t`` a known type (and the expected one, if given);
+* ``t`` a known type (and the expected one, if given) and ``v`` an integer from 1 to that
+  type's version (MESSAGE_VERSIONS): a decoder still reads the older versions' bytes (a Tile
+  of version 1 has raw data);
 * numbers must be int/float (not bool) and finite; ints must be ints;
 * poses: three finite numbers; stamps: finite; seq and versions: ``0 <= n < 2**53``;
 * robot ids and fleet-like ids ``[A-Za-z0-9_-]{1,32}``; boot ids ``[A-Za-z0-9_-]{1,64}``;
@@ -20,7 +26,8 @@ with a message naming the field and the problem. The rules:
   consumer to skip (drivers commonly report no-return as max range or beyond); ``mount``
   (optional, default [0, 0, 0]: the laser at the base) three finite numbers, offset at most
   MAX_MOUNT_OFFSET m;
-* Tile: data float32, square ``(T, T)`` with ``1 <= T <= MAX_TILE_SIZE`` (and ``T ==
+* Tile: data float32 (``codec`` absent, or ``"lz4"`` decompressing to exactly the shape's
+  bytes), square ``(T, T)`` with ``1 <= T <= MAX_TILE_SIZE`` (and ``T ==
   tile_size`` when `decode` is given one), finite; level ``0..63``; ``|tx|, |ty| < 2**31``;
 * MapMeta: geometry limits of protocol.geometry.TileGeometry; ``logodds_min < logodds_max``;
 * Correction: generation ``>= 1``; transform and since_start poses;
@@ -34,13 +41,14 @@ from __future__ import annotations
 import math
 import re
 
+import lz4.block
 import msgpack
 import numpy as np
 
 from .errors import DecodeError, EncodeError, KeyExprError, shown
 from .keys import KeyKind, ParsedKey, parse_key
 from .messages import (
-    SCHEMA_VERSION,
+    MESSAGE_VERSIONS,
     Ack,
     Correction,
     MapMeta,
@@ -74,6 +82,7 @@ MESSAGE_TYPES = {cls.__name__: cls for cls in (Scan, Odometry, PoseStamped, Regi
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _BOOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _F32 = np.dtype("<f4")
+TILE_CODEC = "lz4"  # the "codec" of a compressed array map: one LZ4 block, no size prefix
 _MISSING = object()
 NO_MOUNT = (0.0, 0.0, 0.0)
 MAX_MOUNT_OFFSET = 100.0  # [m] a laser further than this from its robot's base is an error
@@ -93,6 +102,12 @@ def _array_out(arr: np.ndarray, dtype: np.dtype) -> dict:
     return {"dtype": dtype.str, "shape": list(a.shape), "data": a.tobytes()}
 
 
+def _compressed_array_out(arr: np.ndarray, dtype: np.dtype) -> dict:
+    a = np.ascontiguousarray(arr, dtype=dtype)
+    return {"dtype": dtype.str, "shape": list(a.shape), "codec": TILE_CODEC,
+            "data": lz4.block.compress(a.tobytes(), store_size=False)}
+
+
 def _scan_fields(s: Scan) -> dict:
     fields = {"stamp": float(s.stamp), "angle_min": float(s.angle_min),
               "angle_increment": float(s.angle_increment), "range_min": float(s.range_min),
@@ -102,7 +117,7 @@ def _scan_fields(s: Scan) -> dict:
     return fields
 
 
-def _fields_out(msg) -> dict:
+def _fields_out(msg, compress_tiles: bool) -> dict:
     if isinstance(msg, Scan):
         return _scan_fields(msg)
     if isinstance(msg, Odometry | PoseStamped):
@@ -128,7 +143,9 @@ def _fields_out(msg) -> dict:
                 "map_version": int(msg.map_version), "durable": bool(msg.durable)}
     if isinstance(msg, Tile):
         return {"level": int(msg.level), "tx": int(msg.tx), "ty": int(msg.ty),
-                "version": int(msg.version), "data": _array_out(msg.data, _F32),
+                "version": int(msg.version),
+                "data": (_compressed_array_out if compress_tiles else _array_out)(msg.data,
+                                                                                   _F32),
                 "map_version": int(msg.map_version)}
     if isinstance(msg, MapMeta):
         return {"resolution": float(msg.resolution), "levels": int(msg.levels),
@@ -144,15 +161,20 @@ def _fields_out(msg) -> dict:
     raise EncodeError(f"encode: {type(msg).__name__} is not a protocol message")
 
 
-def encode(msg) -> bytes:
-    """Message -> msgpack bytes. Encoding does not validate values (decode does)."""
+def encode(msg, *, compress_tiles: bool = True) -> bytes:
+    """Message -> msgpack bytes. Encoding does not validate values (decode does).
+
+    compress_tiles=False writes a Tile at version 1 (raw data), the form receivers of the
+    previous protocol read; every other type is the same either way."""
     try:
-        fields = _fields_out(msg)
+        fields = _fields_out(msg, compress_tiles)
     except EncodeError:
         raise
     except (TypeError, ValueError, OverflowError) as exc:
         raise EncodeError(f"encode {type(msg).__name__}: {exc}") from None
-    body = {"v": SCHEMA_VERSION, "t": type(msg).__name__}
+    name = type(msg).__name__
+    version = 1 if isinstance(msg, Tile) and not compress_tiles else MESSAGE_VERSIONS[name]
+    body = {"v": version, "t": name}
     body.update(fields)
     try:
         return msgpack.packb(body, use_bin_type=True)
@@ -227,8 +249,8 @@ def _pose(d: dict, name: str, path: str) -> tuple[float, float, float]:
     return out[0], out[1], out[2]
 
 
-def _array(d: dict, name: str, path: str, dtype: np.dtype, ndim: int, max_len: int
-           ) -> np.ndarray:
+def _array(d: dict, name: str, path: str, dtype: np.dtype, ndim: int, max_len: int,
+           compressed: bool = False) -> np.ndarray:
     v = _get(d, name, path)
     where = f"{path}.{name}"
     if type(v) is not dict:
@@ -245,10 +267,27 @@ def _array(d: dict, name: str, path: str, dtype: np.dtype, ndim: int, max_len: i
     if type(raw) is not bytes:
         raise DecodeError(f"{where}: data must be bytes, got {type(raw).__name__}")
     count = math.prod(shape)
+    codec = v.get("codec")
+    if codec is not None:
+        if not compressed or codec != TILE_CODEC:
+            raise DecodeError(f"{where}: codec {shown(codec)} not supported here")
+        raw = _lz4_block(raw, count * dtype.itemsize, where)
     if len(raw) != count * dtype.itemsize:
         raise DecodeError(f"{where}: {len(raw)} data bytes do not match shape {shape} "
                           f"of {dtype.str}")
     return np.frombuffer(raw, dtype=dtype).reshape(shape)
+
+
+def _lz4_block(block: bytes, size: int, where: str) -> bytes:
+    """One LZ4 block -> its `size` bytes (at most MAX_TILE_SIZE**2 * 4: the shape was checked)."""
+    try:
+        raw = lz4.block.decompress(block, uncompressed_size=size)
+    except lz4.block.LZ4BlockError as exc:
+        raise DecodeError(f"{where}: lz4 data does not decompress ({shown(str(exc))})") from None
+    if len(raw) != size:
+        raise DecodeError(f"{where}: lz4 data decompresses to {len(raw)} bytes, the shape "
+                          f"needs {size}")
+    return raw
 
 
 # ---------------------------------------------------------------------------------------
@@ -330,7 +369,7 @@ def _tile(d, path: str, tile_size: int | None) -> Tile:
     tx = _int(d, "tx", path, -MAX_TILE_INDEX, MAX_TILE_INDEX)
     ty = _int(d, "ty", path, -MAX_TILE_INDEX, MAX_TILE_INDEX)
     version = _int(d, "version", path, 0, MAX_SEQ)
-    data = _array(d, "data", path, _F32, 2, MAX_TILE_SIZE)
+    data = _array(d, "data", path, _F32, 2, MAX_TILE_SIZE, compressed=True)
     rows, cols = data.shape
     if rows != cols or rows == 0:
         raise DecodeError(f"{path}.data: shape {data.shape} is not a non-empty square")
@@ -390,11 +429,12 @@ def _decode_body(body, expected_type, tile_size):
     version = body.get("v", _MISSING)
     if version is _MISSING:
         raise DecodeError("message.v: missing schema version")
-    if type(version) is not int or version != SCHEMA_VERSION:
-        raise DecodeError(f"message.v: schema version {shown(version)} not supported "
-                          f"(this is {SCHEMA_VERSION})")
     name = body.get("t")
     cls = MESSAGE_TYPES.get(name) if type(name) is str else None
+    newest = MESSAGE_VERSIONS.get(name, 1) if cls is not None else 1
+    if type(version) is not int or not 1 <= version <= newest:
+        raise DecodeError(f"message.v: schema version {shown(version)} not supported "
+                          f"(this reads {name if cls else 'a message'} 1..{newest})")
     if cls is None:
         raise DecodeError(f"message.t: unknown message type {shown(name)}")
     if expected_type is not None and cls is not expected_type:

@@ -20,6 +20,7 @@ import numpy as np
 
 from . import codec, keys, rmw_zenoh
 from .messages import (
+    MESSAGE_VERSIONS,
     SCHEMA_VERSION,
     Ack,
     Correction,
@@ -190,11 +191,16 @@ PROTOCOL_RULES = """\
 
 ## Versioning
 
-Every message carries `"v": %(version)d`. A decoder refuses any other version. Within a version,
-a new field always has a default and is optional on the wire (an older sender omits it, an
-older receiver ignores it): unknown fields are ignored, missing optional fields take their
-default. `Scan.mount` was added that way: a scan without it is a laser at the base. A change
-that an older receiver could misread bumps `v`.
+Every message carries `"v"`, its type's version: protocol version %(version)d writes
+%(versions)s. A decoder reads every version from 1 to its type's and refuses any other.
+Within a version, a new field always has a default and is optional on the wire (an older
+sender omits it, an older receiver ignores it): unknown fields are ignored, missing optional
+fields take their default. `Scan.mount` was added that way: a scan without it is a laser at
+the base. A change that an older receiver could misread moves that type's `v` up to the new
+protocol version; the other types keep theirs, so older receivers go on reading them.
+Protocol 2: Tile version 2 (its data lz4-compressed, `"codec": "lz4"`); a protocol-1
+receiver refuses such a Tile by its `v` instead of misreading it, and a protocol-2 decoder
+still reads Tile version 1 (raw data; the `tile_v1` vector).
 """
 
 
@@ -264,13 +270,14 @@ def render() -> str:
         "",
         "## Messages",
         "",
-        f"Schema version {SCHEMA_VERSION}. Frames: the map frame (x right, y up, theta "
+        f"Protocol version {SCHEMA_VERSION}. Frames: the map frame (x right, y up, theta "
         "counter-clockwise from +x); the odometry frame of each robot; the sensor frame of a "
         "scan (its `mount` in the robot's base frame).",
         "",
         "\n\n".join(message_table(cls) for cls in messages),
         "",
-        PROTOCOL_RULES % {"version": SCHEMA_VERSION},
+        PROTOCOL_RULES % {"version": SCHEMA_VERSION, "versions": ", ".join(
+            f"{name} {v}" for name, v in MESSAGE_VERSIONS.items())},
         "## ROS 2 (rmw_zenoh)",
         "",
         "`mrmap agent --source ros2` reads a ROS 2 robot's topics and `mrmap center --ros2` "
@@ -284,10 +291,15 @@ def render() -> str:
         "`tests/data/vectors/<name>.msgpack` holds the exact bytes of a message and "
         "`<name>.json` its reading: `{\"key\", \"type\", \"fields\"}` with arrays as "
         "`{\"dtype\", \"shape\", \"values\"}` (every value exact in JSON), or, for a payload a "
-        "decoder must refuse, `{\"type\", \"error\"}` with a phrase of the error. A decoder "
+        "decoder must refuse, `{\"type\", \"error\"}` with a phrase of the error; "
+        "`\"read_only\": true` marks an older version's bytes that a decoder must still read "
+        "(an encoder writes the current version instead). A decoder "
         "passes when it reads each valid vector to its fields and refuses each bad one; an "
         "encoder when it writes the fields to the same bytes (fields in the order listed "
-        "above, `v` and `t` first, msgpack's smallest encodings, floats as float64).",
+        "above, `v` and `t` first, msgpack's smallest encodings, floats as float64; a "
+        "Tile's lz4 block as python-lz4's `lz4.block.compress(raw, store_size=False)` "
+        "writes it: another LZ4 compressor may write other valid blocks, so compare a "
+        "Tile's data decompressed).",
         "",
     ]
     return "\n".join(parts)
@@ -368,12 +380,18 @@ def example_messages() -> dict[str, tuple[str, object]]:
     }
 
 
+def older_version_messages() -> dict[str, tuple[str, object]]:
+    """name -> (key, message) written in an older version a decoder still reads: the tile
+    with raw data (Tile version 1, every protocol-1 center's)."""
+    return {"tile_v1": example_messages()["tile"]}
+
+
 def bad_payloads() -> dict[str, tuple[str, bytes, str]]:
     """name -> (type, payload a decoder must refuse, a phrase of the error)."""
     import msgpack
 
     def scan_with(**changes):
-        body = {"v": SCHEMA_VERSION, "t": "Scan", "stamp": 1.0, "angle_min": 0.0,
+        body = {"v": MESSAGE_VERSIONS["Scan"], "t": "Scan", "stamp": 1.0, "angle_min": 0.0,
                 "angle_increment": 0.25, "range_min": 0.0625, "range_max": 30.0,
                 "ranges": {"dtype": "<f4", "shape": [2],
                            "data": np.array([1.0, 2.0], dtype="<f4").tobytes()}}
@@ -381,7 +399,7 @@ def bad_payloads() -> dict[str, tuple[str, bytes, str]]:
         return msgpack.packb(body, use_bin_type=True)
 
     return {
-        "bad_version": ("Scan", scan_with(v=SCHEMA_VERSION + 1), "schema version"),
+        "bad_version": ("Scan", scan_with(v=MESSAGE_VERSIONS["Scan"] + 1), "schema version"),
         "bad_nan_range": ("Scan", scan_with(ranges={
             "dtype": "<f4", "shape": [2],
             "data": np.array([1.0, np.nan], dtype="<f4").tobytes()}), "finite"),
@@ -398,6 +416,12 @@ def write_vectors(directory: Path = VECTORS_DIR) -> list[Path]:
     for name, (key, msg) in example_messages().items():
         (directory / f"{name}.msgpack").write_bytes(codec.encode(msg))
         reading = {"key": key, "type": type(msg).__name__, "fields": to_reading(msg)}
+        (directory / f"{name}.json").write_text(json.dumps(reading, indent=1) + "\n")
+        written += [directory / f"{name}.msgpack", directory / f"{name}.json"]
+    for name, (key, msg) in older_version_messages().items():
+        (directory / f"{name}.msgpack").write_bytes(codec.encode(msg, compress_tiles=False))
+        reading = {"key": key, "type": type(msg).__name__, "read_only": True,
+                   "fields": to_reading(msg)}
         (directory / f"{name}.json").write_text(json.dumps(reading, indent=1) + "\n")
         written += [directory / f"{name}.msgpack", directory / f"{name}.json"]
     for name, (type_name, payload, error) in bad_payloads().items():

@@ -13,7 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # the protocol's version: the newest of MESSAGE_VERSIONS
+# the version each message type is written at ("v" on the wire). A change an older receiver
+# could misread moves that type's number up to the protocol's; the others keep theirs, so
+# older receivers go on reading them. Tile 2: its data lz4-compressed (1: raw float32).
+MESSAGE_VERSIONS = {"Scan": 1, "Odometry": 1, "PoseStamped": 1, "Registration": 1, "Ack": 1,
+                    "Tile": 2, "MapMeta": 1, "Stats": 1, "PoseScan": 1, "Correction": 1}
 
 Pose2 = tuple[float, float, float]
 

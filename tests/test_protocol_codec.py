@@ -3,6 +3,7 @@ and fuzzing (random bytes, bit flips) that may only ever raise DecodeError."""
 
 import math
 
+import lz4.block
 import msgpack
 import numpy as np
 import pytest
@@ -137,6 +138,15 @@ def _ranges(values, dtype="<f4"):
     return {"dtype": np.dtype(dtype).str, "shape": list(a.shape), "data": a.tobytes()}
 
 
+def _lz4(changes: dict) -> dict:
+    """A compressed 64 x 64 tile data map with `changes` ("raw": what the block holds)."""
+    raw = changes.pop("raw", np.zeros((64, 64), "<f4").tobytes())
+    d = {"dtype": "<f4", "shape": [64, 64], "codec": "lz4",
+         "data": lz4.block.compress(raw, store_size=False)}
+    d.update(changes)
+    return d
+
+
 NAN_RANGES = np.linspace(1, 2, 541).astype(np.float32)
 NAN_RANGES[100] = np.nan
 INF_RANGES = NAN_RANGES.copy()
@@ -203,6 +213,19 @@ MALFORMED = {
     "tile NaN": (_patched(["data"], _ranges(np.full((8, 8), np.nan)), GOOD_TILE), "NaN"),
     "tile float64": (_patched(["data"], _ranges(np.zeros((8, 8)), "<f8"), GOOD_TILE), "dtype"),
     "tile level": (_patched(["level"], 64, GOOD_TILE), "level"),
+    "tile lz4 corrupt": (_patched(["data"], _lz4({"data": b"\xff" * 20}), GOOD_TILE), "lz4"),
+    "tile lz4 short": (_patched(["data"], _lz4({"raw": b"\x00" * 100}), GOOD_TILE),
+                       "decompresses to 100 bytes"),
+    "tile lz4 long": (_patched(["data"], _lz4({"raw": b"\x00" * (64 * 64 * 4 + 4)}),
+                                GOOD_TILE), "lz4"),
+    "tile lz4 NaN": (_patched(["data"], _lz4({"raw": np.full((64, 64), np.nan, "<f4")
+                                              .tobytes()}), GOOD_TILE), "NaN"),
+    "tile unknown codec": (_patched(["data"], _lz4({"codec": "zstd"}), GOOD_TILE), "codec"),
+    "scan ranges compressed": (_patched(["scan", "ranges"], {
+        **_ranges(np.ones(3)), "codec": "lz4",
+        "data": lz4.block.compress(np.ones(3, "<f4").tobytes(), store_size=False)}), "codec"),
+    "registration at tile's version": (_patched(["v"], 2), "schema version"),
+    "tile version 3": (_patched(["v"], 3, GOOD_TILE), "schema version"),
     "tile tx huge": (_patched(["tx"], 2**40, GOOD_TILE), "tx"),
     "stats bad count": (msgpack.packb({"v": 1, "t": "Stats", "stamp": 1.0, "queue_depth": 0,
                                        "registered": {"r1": -1}}), "registered"),
@@ -230,6 +253,24 @@ def test_malformed_input_refused(name):
 def test_good_payloads_of_the_table_decode():
     assert_same(decode(VALID, Registration), GOOD)
     assert_same(decode(encode(GOOD_TILE), Tile, tile_size=64), GOOD_TILE)
+
+
+def test_a_tile_goes_out_compressed_once_and_reads_as_float32_like_its_raw_form():
+    data = np.zeros((64, 64), np.float32)
+    data[:, :38] = -0.405 * (1 + np.arange(38) // 6)
+    data[20, :38] = 6.5
+    tile = Tile(0, 5, -2, 9, data, 31)
+    wire, older = encode(tile), encode(tile, compress_tiles=False)
+    body = msgpack.unpackb(wire)
+    assert (body["v"], body["data"]["codec"]) == (2, "lz4")
+    assert len(wire) * 4 < len(older) and msgpack.unpackb(older)["v"] == 1
+    for payload in (wire, older):
+        got = decode(payload, Tile, tile_size=64)
+        assert_same(got, tile)
+        assert got.data.dtype == np.float32 and not got.data.flags.writeable
+    # fields other than the data are where they were: readers of tx/ty/version unchanged
+    assert {k: body[k] for k in ("tx", "ty", "version")} == {"tx": 5, "ty": -2, "version": 9}
+    assert encode(GOOD, compress_tiles=False) == encode(GOOD)  # only tiles change
 
 
 def test_expected_type_and_tile_size_enforced():

@@ -9,6 +9,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -37,9 +38,28 @@ def test_vector(name):
         return
     msg = codec.decode(payload, expected_type=cls)
     assert docgen.to_reading(msg) == reading["fields"]
-    assert codec.encode(docgen.from_reading(cls, reading["fields"])) == payload
+    if reading.get("read_only"):  # an older version's bytes: written today in the current one
+        assert docgen.to_reading(codec.decode(codec.encode(msg))) == reading["fields"]
+    else:
+        assert codec.encode(docgen.from_reading(cls, reading["fields"])) == payload
     parsed, _ = codec.decode_for_key(reading["key"], payload)
     assert codec.KIND_TYPES[parsed.kind] is cls
+
+
+def _same_tile(a, b) -> bool:
+    return (dataclasses.replace(a, data=None) == dataclasses.replace(b, data=None)
+            and np.array_equal(a.data, b.data))
+
+
+def test_the_tile_is_written_compressed_and_its_older_raw_form_still_reads():
+    new = (VECTORS / "tile.msgpack").read_bytes()
+    old = (VECTORS / "tile_v1.msgpack").read_bytes()
+    assert msgpack.unpackb(new)["v"] == 2 and msgpack.unpackb(new)["data"]["codec"] == "lz4"
+    assert msgpack.unpackb(old)["v"] == 1 and "codec" not in msgpack.unpackb(old)["data"]
+    assert len(new) < len(old)
+    a, b = codec.decode(new), codec.decode(old)
+    assert _same_tile(a, b) and a.data.dtype == np.float32 and a.data.shape == (8, 8)
+    assert codec.encode(b, compress_tiles=False) == old  # the previous protocol's bytes
 
 
 def test_a_scan_without_mount_is_a_laser_at_the_base_and_its_bytes_are_unchanged():
