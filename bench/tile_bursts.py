@@ -1,8 +1,10 @@
 """What a burst of tile publications costs the center's writer thread, by the tiles' size: the
 writer's CPU [ms] for one burst of N declared tile publishers' puts to K subscriber processes
-(real Zenoh sessions on loopback, multicast off), as the tiles go out today (16 KB of
-float32) against the same tiles compressed (zlib level 1; lz4 where installed; their CPU
-counted), bursts repeated on the same links, side by side in one run:
+(real Zenoh sessions on loopback, multicast off), as protocol 1 sent them ("raw": Tile
+version 1, 16 KB of float32) against the same tiles as the codec sends them now ("codec":
+Tile version 2, its data one LZ4 block, compressed inside encode) and zlib level 1 (bare
+compressed bytes, for comparison), their encoding CPU counted, bursts repeated on the same
+links, side by side in one run:
 
     python3 -m bench.tile_bursts [--tiles 70] [--subscribers 3] [--bursts 6] [--gap 0.3]
 
@@ -85,15 +87,10 @@ def main(argv=None) -> int:
     tiles = list(range(args.tiles))
     datas = [_stand_in_tile(k) for k in tiles]
     variants = {  # name -> (its key space's level, the payload of tile k)
-        "raw": (0, lambda k: encode(Tile(0, k, 0, 1, datas[k], 1))),
+        "raw": (0, lambda k: encode(Tile(0, k, 0, 1, datas[k], 1), compress_tiles=False)),
         "zlib1": (1, lambda k: zlib.compress(datas[k].tobytes(), 1)),
+        "codec": (2, lambda k: encode(Tile(0, k, 0, 1, datas[k], 1))),
     }
-    try:  # not a dependency of mrmap: measured where it is installed
-        import lz4.block
-
-        variants["lz4"] = (2, lambda k: lz4.block.compress(datas[k].tobytes()))
-    except ImportError:
-        pass
     port = free_port()
     conf = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
     procs = []
