@@ -4,6 +4,7 @@ intake refusals, the TOML roster, map files and the tile snapshot."""
 import math
 import queue
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -20,7 +21,7 @@ from mrmap.center.ledger import RegistrationLedger, Verdict
 from mrmap.center.mapfiles import load_snapshot, save_map_files, save_snapshot
 from mrmap.center.stats import CenterCounters
 from mrmap.mapping.grid import TileStore
-from mrmap.protocol.codec import encode
+from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.mapserver import load_map
 from mrmap.protocol.messages import Registration, Scan
 
@@ -181,11 +182,13 @@ def test_snapshot_unreadable_names_the_file(tmp_path):
 class _RecordingLink:
     def __init__(self):
         self.tiles, self.acks, self.stats, self.meta = [], [], [], []
+        self.tile_payloads = []
         self.notices = []  # applied notices (Ack durable=False), each before its tiles
         self.order = []  # ("tile" | "notice" | "ack") as published
 
     def publish_tile(self, tile, payload):
         self.tiles.append(tile)
+        self.tile_payloads.append(payload)
         self.order.append("tile")
 
     def publish_ack(self, robot_id, payload):
@@ -235,6 +238,18 @@ def test_writer_applies_in_order_acks_publishes_tiles_and_saves_periodically(tmp
     assert set(link.tiles) == set(store.all_tiles())  # every changed tile went out
     assert {t for t, _ in cache.items()} == set(store.all_tiles())  # and is answerable
     assert load_snapshot(tmp_path / "tiles.msgpack").all_tiles() == store.all_tiles()
+    # each tile version is compressed once: the bytes put are the bytes the cache answers with
+    last = dict(zip(link.tiles, link.tile_payloads, strict=True))
+    for tile_id, payload in cache.items():
+        assert payload is last[tile_id]
+        body = msgpack.unpackb(payload)
+        assert (body["v"], body["data"]["codec"]) == (2, "lz4")
+        tile = decode(payload)
+        data, version = store.tile(*tile_id)
+        assert (tile.level, tile.tx, tile.ty) == tile_id and tile.data.dtype == np.float32
+        assert tile.version <= version  # a rate-held newer version may not be out yet
+        if tile.version == version:
+            assert np.array_equal(tile.data, data)
 
 
 class _OrderedWal:
