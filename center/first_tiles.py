@@ -4,7 +4,7 @@ level.
 
 Why: on an empty map a robot's first registration makes ~50 new tiles at once, and the
 center's batch that publishes them paid a publisher declaration and a key's first put for
-each (the run's slowest registrations: 45-190 ms, docs/results.md, 2026-12-20 `lat`).
+each, and those were the run's slowest registrations.
 Declared at start-up, while nothing is registered yet, that batch pays only its puts. A
 robot with an unknown start has no pose to declare around; its tiles are declared at their
 first publication, as any tile beyond the radius.

@@ -183,8 +183,8 @@ class CenterLoopCloser:
         """Take registrations until `stop` is set and none is waiting, then optimize once
         more; rebuild_from: registrations to rebuild the graph from first. The search's
         kernels are compiled (or loaded) here before the first registration is added, not
-        before the center's token: a cold start's first registration does not wait for them
-        (~12 CPU s on a fresh clone; 0.07 s from the cache)."""
+        before the center's token: a cold start's first registration does not wait for
+        their compile."""
         warmed = False
         if rebuild_from:
             warm_loop_closure(self.closer.config)

@@ -51,7 +51,7 @@ def _version() -> str:
 
 class _VersionAction(argparse.Action):
     """--version: the installed version, read from the metadata only when asked (reading it
-    costs every command's start ~20 ms)."""
+    would slow every command's start)."""
 
     def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
                  help="show program's version number and exit"):

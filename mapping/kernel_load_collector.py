@@ -2,8 +2,8 @@
 cache, back on at once if numba has to compile one.
 
 A warm process's first dispatch starts numba's target (its registries, a few hundred thousand
-long-lived objects) and loads cached kernels; the collections through them were ~0.05 CPU s
-of a ~0.9 s warm start (issue 19, docs/results.md). A compile is the other case: it makes
+long-lived objects) and loads cached kernels: collecting through them is wasted work on a
+warm start. A compile is the other case: it makes
 cyclic garbage by the hundreds of MB, so the collector must run through it (numba's
 "numba:compile" event, which fires only on a cache miss, turns it back on).
 """

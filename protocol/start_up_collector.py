@@ -2,9 +2,8 @@
 
 A start-up (imports of numpy and numba, numba's target start-up at the first dispatch, the
 kernels' cache load) allocates a few hundred thousand objects that live as long as the
-process and almost no cyclic garbage, yet the collector keeps tracing them: ~240 young and 2
-full collections, 0.06-0.09 CPU s of a ~0.9 s warm start (issue 19, docs/results.md). So a
-process pauses it for its start-up, and at the end freezes what exists then (moved out of
+process and almost no cyclic garbage, yet the collector keeps tracing them, a sizeable share
+of a warm start. So a process pauses it for its start-up, and at the end freezes what exists then (moved out of
 every later collection's way, as the agent does after its warm-up) and turns it back on.
 """
 

@@ -80,8 +80,8 @@ WRITE_BACK_MAX = 8
 # start's dropped scans); in steady state an agent installs 1.5-3 tiles per scan
 INSTALLS_PER_SCAN = 8
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
-# tile keys parsed once, then looked up: parsing a key was ~10 us, twice per tile sample
-# (its view check and its decode); started afresh beyond this many keys
+# tile keys parsed once, then looked up (a key was parsed twice per tile sample: its view
+# check and its decode); started afresh beyond this many keys
 _TILE_KEYS_MAX = 65536
 
 

@@ -61,8 +61,8 @@ UNDECLARES_PER_FOLLOW = 8
 # with an install period, a drain looks into this share (1 / POLL_ROUNDS) of the tile
 # channels, the next drain into the next share: each channel is looked into every
 # POLL_ROUNDS-th scan (10 Hz at 40 Hz), against a tile taken at most every INSTALL_PERIOD_S.
-# Why: looking into every channel of a view (100-250 tiles) at every scan was ~120 us of an
-# agent's ~1.2 ms frame with 12 robots, for ~2.5 samples (bench.fleet_cpu --stages)
+# Why: looking into every channel of a view (100-250 tiles) at every scan was a tenth of an
+# agent's frame with 12 robots, for a few samples
 POLL_ROUNDS = 4
 
 

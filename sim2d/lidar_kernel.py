@@ -2,9 +2,8 @@
 `Lidar.scan` does, fused, with the same float64 arithmetic in the same order as the numpy
 expressions they replace (so scans are bit for bit the same).
 
-Why: an agent simulating its own body spent ~80 us of its ~480 us sim frame on the numpy
-temporaries around the cast (angles, noise, `where`, `maximum`, `astype`; bench.fleet_cpu
---stages, 12 robots).
+Why: an agent simulating its own body spent a sixth of its sim frame on the numpy
+temporaries around the cast (angles, noise, `where`, `maximum`, `astype`).
 """
 
 from __future__ import annotations

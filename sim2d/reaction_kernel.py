@@ -2,8 +2,8 @@
 call, with numpy's own summation order (`pairwise_sum`), so commands are bit for bit the
 ones of the numpy expressions it replaces.
 
-Why: the reaction's ~15 numpy temporaries over 541 beams cost ~75 us of an agent's sim frame
-with 12 robots (bench.fleet_cpu --stages, `sim.command`); compiled it is a few microseconds.
+Why: the reaction's ~15 numpy temporaries over 541 beams were a large share of an agent's
+sim frame; compiled, the reaction is a small fraction of it.
 """
 
 from __future__ import annotations
