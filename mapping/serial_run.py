@@ -4,10 +4,11 @@ the gate), then RegisterScan of the scans the gate passes, straight into the sha
 
 The same computation as SerialMapper.process scan by scan (tests/test_serial_run.py checks
 poses and maps bit for bit); what it saves is the per-scan Python and the two dispatches
-(the tracker's step and register_scan, each with dozens of kernel arguments). The loop hands back to Python, which finishes that
-scan as register_scan does and goes on, only when a registration needs what only Python
-does: tiles allocated (a scan reaching cells with no tile yet), the raster's scratch grown,
-or a refusal (a pose beyond the grid's reach, a prediction that is not finite).
+(the tracker's step and register_scan, each with dozens of kernel arguments). The loop
+hands back to Python, which finishes that scan as register_scan does and goes on, only
+when a registration needs what only Python does: tiles allocated (a scan reaching cells
+with no tile yet), the raster's scratch grown, or a refusal (a pose beyond the grid's reach,
+a prediction that is not finite).
 """
 
 from __future__ import annotations
