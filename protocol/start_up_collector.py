@@ -4,7 +4,8 @@ A start-up (imports of numpy and numba, numba's target start-up at the first dis
 kernels' cache load) allocates a few hundred thousand objects that live as long as the
 process and almost no cyclic garbage, yet the collector keeps tracing them, a sizeable share
 of a warm start. So a process pauses it for its start-up, and at the end freezes what
-exists then (moved out of every later collection's way, as the agent does after its warm-up) and turns it back on.
+exists then (moved out of every later collection's way, as the agent does after its
+warm-up) and turns it back on.
 """
 
 from __future__ import annotations
