@@ -28,3 +28,17 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("slow") or item.get_closest_marker("netns"):
             item.add_marker(pytest.mark.integration)
+
+
+@pytest.fixture
+def collector_restored():
+    """Python's cyclic collector as it was before the test, nothing left frozen."""
+    import gc
+
+    was_enabled = gc.isenabled()
+    yield
+    gc.unfreeze()
+    if was_enabled:
+        gc.enable()
+    else:
+        gc.disable()

@@ -7,16 +7,7 @@ import pytest
 
 from mrmap.mapping.kernel_load_collector import collector_paused_for_kernel_loads
 
-
-@pytest.fixture(autouse=True)
-def _collector_restored():
-    was_enabled = gc.isenabled()
-    yield
-    gc.unfreeze()
-    if was_enabled:
-        gc.enable()
-    else:
-        gc.disable()
+pytestmark = pytest.mark.usefixtures("collector_restored")
 
 
 def test_a_compile_turns_it_on_and_nothing_is_frozen_then_a_load_keeps_it_off():

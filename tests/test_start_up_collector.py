@@ -6,16 +6,7 @@ import pytest
 
 from mrmap.protocol.start_up_collector import collector_paused_for_start_up
 
-
-@pytest.fixture(autouse=True)
-def _collector_restored():
-    was_enabled = gc.isenabled()
-    yield
-    gc.unfreeze()
-    if was_enabled:
-        gc.enable()
-    else:
-        gc.disable()
+pytestmark = pytest.mark.usefixtures("collector_restored")
 
 
 class _Collections:
