@@ -29,7 +29,6 @@ import os
 import re
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ if not __package__:  # run as `python bench/fleet_cpu.py`: `bench` lives in the 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench import agent_stages  # noqa: E402
+from bench.background_sampler import BackgroundSampler  # noqa: E402
 from bench.scaling import (  # noqa: E402
     SCAN_PERIOD_S,
     MachineTime,
@@ -121,23 +121,13 @@ def _children_of(root: int) -> dict[int, list[str]]:
     return out
 
 
-class FleetThreads:
+class FleetThreads(BackgroundSampler):
     """Samples every thread of this process and its descendants every period_s [s] on a
     thread of its own, until `__exit__`."""
 
     def __init__(self, period_s: float = SAMPLE_PERIOD_S):
-        self._hz = os.sysconf("SC_CLK_TCK")
         self.snapshots: list[Snapshot] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(period_s,), daemon=True)
-
-    def __enter__(self) -> FleetThreads:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
+        super().__init__(period_s)
 
     def _run(self, period_s: float) -> None:
         me = os.getpid()

@@ -46,6 +46,11 @@ import tempfile
 import time
 from pathlib import Path
 
+if not __package__:  # run as `python bench/scaling.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.background_sampler import BackgroundSampler  # noqa: E402
+
 SCAN_PERIOD_S = 1.0 / 40.0
 MODES = ("distributed", "serial", "independent")
 # also accepted by --modes: the distributed run with the center's loop closure off
@@ -139,28 +144,16 @@ def _per_robot(counters: dict, duration_s: float) -> dict:
     return row
 
 
-class ChildCpu:
+class ChildCpu(BackgroundSampler):
     """CPU time of this process's children, sampled from /proc/<pid>/stat (Linux): per
     child, the CPU it used over the sampled part of its life, keyed by a name taken from
     its command line (the robot id, "center", or "mapper_<id>")."""
 
     def __init__(self, period_s: float = CPU_SAMPLE_PERIOD_S):
-        import threading
-
-        self._hz = os.sysconf("SC_CLK_TCK")
         self._first: dict[int, tuple[str, float, float]] = {}
         self._last: dict[int, tuple[float, float]] = {}
         self._names: dict[int, str] = {}  # pid -> its name at its last sample
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(period_s,), daemon=True)
-
-    def __enter__(self) -> ChildCpu:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
+        super().__init__(period_s)
 
     def _run(self, period_s: float) -> None:
         me = os.getpid()
