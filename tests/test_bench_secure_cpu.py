@@ -4,6 +4,7 @@ and the pooled-percentile ratio's bootstrap verdict (it must be able to say "mis
 
 import json
 import os
+import threading
 import random
 import sys
 from pathlib import Path
@@ -29,7 +30,9 @@ def test_thread_cpu_reads_this_process_and_grows_with_work():
     for k in range(200_000):  # bounded work on this thread
         total += k * k
     assert total > 0
-    assert sum(thread_cpu(os.getpid()).values()) > sum(first.values())
+    # this thread's own entry: other threads of the test process may end in between
+    mine = next(k for k in first if k.endswith(f"/{threading.get_native_id()}"))
+    assert thread_cpu(os.getpid())[mine] > first[mine]
 
 
 def test_perf_kinds_sorts_symbols_and_keeps_uring_out_of_tls():
