@@ -4,9 +4,9 @@ and the pooled-percentile ratio's bootstrap verdict (it must be able to say "mis
 
 import json
 import os
-import threading
 import random
 import sys
+import threading
 from pathlib import Path
 
 import pytest
