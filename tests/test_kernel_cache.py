@@ -44,16 +44,67 @@ def _package_copy(tmp_path: Path) -> Path:
     return dest.parent
 
 
-def _heading(code: Path, cache: Path) -> float:
+# a package of two modules and this package's kernel_cache: the kernel in `mapping/kern.py`
+# inlines `protocol/shift.py`'s function; the same mechanism as plicp's, compiled in a second
+_SHIFT = textwrap.dedent("""
+    from mrmap.protocol.kernel_cache import njit
+
+    @njit(cache=True, inline="always")
+    def shifted(x):
+        return x + OFFSET
+
+    OFFSET = 0.0
+""")
+_KERN = textwrap.dedent("""
+    from mrmap.protocol.kernel_cache import njit
+    from mrmap.protocol.shift import shifted
+
+    @njit(cache=True)
+    def kernel(x):
+        return shifted(x) * 1.0
+""")
+_CALL = "from mrmap.mapping.kern import kernel; print(kernel(1.0))"
+
+
+def _tiny_package(tmp_path: Path) -> Path:
+    dest = tmp_path / "code" / "mrmap"
+    (dest / "protocol").mkdir(parents=True)
+    (dest / "mapping").mkdir()
+    for init in (dest, dest / "protocol", dest / "mapping"):
+        (init / "__init__.py").write_text("")
+    shutil.copy(ROOT / "protocol" / "kernel_cache.py", dest / "protocol" / "kernel_cache.py")
+    (dest / "protocol" / "shift.py").write_text(_SHIFT)
+    (dest / "mapping" / "kern.py").write_text(_KERN)
+    return dest.parent
+
+
+def _run(code: Path, cache: Path, script: str) -> str:
     env = {**os.environ, "PYTHONPATH": str(code), "NUMBA_CACHE_DIR": str(cache)}
-    proc = subprocess.run([sys.executable, "-c", _PLICP], env=env, capture_output=True,
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                           text=True, timeout=600, cwd=code)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return proc.stdout.strip().splitlines()[-1]
+
+
+def _heading(code: Path, cache: Path) -> float:
+    return json.loads(_run(code, cache, _PLICP))
 
 
 @pytest.mark.integration
+def test_a_cached_kernel_follows_the_file_it_inlines(tmp_path):
+    code, cache = _tiny_package(tmp_path), tmp_path / "numba"
+    assert float(_run(code, cache, _CALL)) == 1.0  # compiled, saved
+    assert any(cache.rglob("kern.kernel-*.nbi"))
+    assert float(_run(code, cache, _CALL)) == 1.0  # loaded: the index is still valid
+    shift = code / "mrmap" / "protocol" / "shift.py"
+    shift.write_text(_SHIFT.replace("OFFSET = 0.0", "OFFSET = 0.25"))  # only the inlined file
+    assert float(_run(code, cache, _CALL)) == 1.25  # not the stale kernel
+
+
+@pytest.mark.slow
 def test_a_cached_kernel_is_recompiled_when_a_file_it_inlines_changes(tmp_path):
+    """The same on one of the package's own kernels (plicp inlines protocol.se2): minutes of
+    cold compiling, so behind the slow marker."""
     code, cache = _package_copy(tmp_path), tmp_path / "numba"
     assert abs(_heading(code, cache)) < 1e-6  # compiled, saved: a scan matched to itself
     assert any(cache.rglob("plicp._plicp-*.nbi"))

@@ -13,6 +13,7 @@ from mrmap.deploy.kernel_helper import helper_argv, main
 from mrmap.deploy.kernels import _helper_done
 
 
+@pytest.mark.slow
 @pytest.mark.integration
 def test_the_helper_fills_numbas_cache_and_the_route_memo(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"),

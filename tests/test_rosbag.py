@@ -105,7 +105,9 @@ def test_bag_replay_gives_the_carmen_trajectory(tmp_path, kind):
     _same_trajectory_as_carmen(tmp_path, EXCERPT, kind, 400)
 
 
+@pytest.mark.slow
 def test_intel_bag_replay_gives_the_carmen_trajectory(tmp_path):
+    """3,000 intel scans as a bag and as CARMEN (the excerpt's tests above run by default)."""
     if not INTEL.exists():
         pytest.skip(f"needs the shared datasets ({INTEL} is not there)")
     _same_trajectory_as_carmen(tmp_path, INTEL, "sqlite3", 3000)
