@@ -69,10 +69,12 @@ def test_a_wrapped_stage_counts_its_calls_cpu_wall_and_slow_calls():
 
     totals: dict = {}
     _wrap(Stage, "work", "stage.work", totals)
+    start = time.perf_counter()
     assert Stage().work(0.0) == 0.0
+    quick_wall_s = time.perf_counter() - start  # a preempted test may itself take longer
     Stage().work(2 * SLOW_CALL_S)
     calls, cpu_s, wall_s, longest_s, slow = totals["stage.work"]
-    assert calls == 2 and slow == 1
+    assert calls == 2 and slow in ({1} if quick_wall_s <= SLOW_CALL_S else {1, 2})
     assert longest_s >= 2 * SLOW_CALL_S and wall_s >= longest_s
     assert 0.0 <= cpu_s < wall_s  # sleeping is wall time, not CPU
 
