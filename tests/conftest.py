@@ -3,11 +3,17 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 ROOT = Path(__file__).resolve().parents[1]
 # the benchmarks (`bench/`) are imported by some tests as `bench`
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+# tests never assert on wall-clock time: hypothesis's per-example deadline fails a property
+# test on a loaded machine (a preempted or compiling example), so it is off for every test
+settings.register_profile("mrmap", deadline=None)
+settings.load_profile("mrmap")
 
 DATASETS = Path(os.environ.get("MRMAP_DATASETS", ROOT.parent / "shared" / "datasets"))
 
