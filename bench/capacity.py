@@ -103,6 +103,7 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
                     congestion_control=zenoh.CongestionControl.BLOCK)
                 for k in range(robots)]
         time.sleep(1.0)  # let the publishers' routes to the center settle
+        cpu0 = _own_cpu_s()
         t0 = time.monotonic()
         t0_wall = time.time()
         tick = 0
@@ -116,10 +117,20 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
                 if delay > 0:
                     time.sleep(delay)
         wall = time.monotonic() - t0
+        cpu_s = _own_cpu_s() - cpu0
         t1_wall = time.time()
         time.sleep(3.0)  # closing a session drops what its queues still hold: let them drain
     return {"published": published, "seconds": wall, "offered_per_s": published / wall,
-            "start_wall": t0_wall, "end_wall": t1_wall}
+            "start_wall": t0_wall, "end_wall": t1_wall,
+            "cpu_us_per_registration": cpu_s / published * 1e6 if published else None}
+
+
+def _own_cpu_s() -> float:
+    """This process's user + system CPU time, all its threads (Zenoh's included) [s]."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 class _StatsWatch:
@@ -258,6 +269,9 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
                 if len(busy) >= 2 and busy[-1][0] > busy[0][0] else 0.0
             result["registrations_per_s"] = rate
             result["flood"] = {k: gen[k] for k in ("published", "seconds", "offered_per_s")}
+            # the generator's CPU per published registration (encode, put, its links): on
+            # one machine it shares the cores with the router and the center
+            result["generator_cpu_us_per_registration"] = gen.get("cpu_us_per_registration")
             # 2. N robots at 40 Hz
             best = 0
             for n in [n for n in LADDER if n <= max_robots]:

@@ -34,7 +34,8 @@ from bench.secure_routers import TCP_ACL, TLS_ONLY, clients_secure
 
 # (figure, higher is worse)
 FIGURES = (("registrations_per_s", False), ("center_cpu_us_per_registration", True),
-           ("router_cpu_us_per_registration", True), ("max_robots_40hz", False))
+           ("router_cpu_us_per_registration", True), ("generator_cpu_us_per_registration", True),
+           ("max_robots_40hz", False))
 DEFAULT_MAX_ROBOTS = 60  # a session and a certificate per robot: the ladder stops here
 
 
