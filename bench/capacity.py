@@ -249,15 +249,24 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
                     keys.alive_center_key("default"), timeout=1.0))
             wait_for(center_up, 60, "the center", children)
             # 1. flood
+            from bench.secure_cpu import thread_cpu, thread_groups
+
             cpu0, reg0 = _cpu_s(center.pid), watch.now()[0]
+            threads0 = thread_cpu(center.pid)
             router_cpu0 = _cpu_s(router.pid) if router else 0.0
             gen = _run_generator(children, "flood", port, FLOOD_ROBOTS, trial_s, None, spread,
                                  link, certs)
             wait_for(lambda: watch.now()[1] == 0 and
                      watch.now()[0] >= watch.at(gen["end_wall"])[0], 300, "the flood drained")
             cpu1, reg1 = _cpu_s(center.pid), watch.now()[0]
+            threads1 = thread_cpu(center.pid)
             if reg1 > reg0:
                 result["center_cpu_us_per_registration"] = (cpu1 - cpu0) / (reg1 - reg0) * 1e6
+                # by thread kind: `python` (the writer's RegisterScan, the main thread),
+                # Zenoh's `rx` (links read, TLS decrypted, the subscriber callback), `tx`, ...
+                result["center_threads_us_per_registration"] = {
+                    kind: round(s / (reg1 - reg0) * 1e6, 1)
+                    for kind, s in thread_groups(threads0, threads1).items() if s > 0}
                 if router:
                     result["router_cpu_us_per_registration"] = \
                         (_cpu_s(router.pid) - router_cpu0) / (reg1 - reg0) * 1e6

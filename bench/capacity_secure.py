@@ -64,6 +64,8 @@ def compare_secure(args) -> int:
         for place, (mode, r) in enumerate(results):
             run = {"pair": k, "mode": mode, "place": place,
                    **{f: r.get(f) for f, _ in figures},
+                   "center_threads_us_per_registration":
+                       r.get("center_threads_us_per_registration"),
                    "load_avg_1min": [load_before, load_after]}
             print(json.dumps(run), file=sys.stderr, flush=True)
             runs.append(run)

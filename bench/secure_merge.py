@@ -34,7 +34,8 @@ FIGURES = {
     "latency": (("p50_ms", True), ("p99_ms", True), ("ack_rtt_p99_ms", True),
                 ("capture_to_put_p99_ms", True), ("agent_work_p99_ms", True)),
     "capacity": (("registrations_per_s", False), ("center_cpu_us_per_registration", True),
-                 ("router_cpu_us_per_registration", True)),
+                 ("router_cpu_us_per_registration", True),
+                 ("generator_cpu_us_per_registration", True)),
 }
 
 
