@@ -66,6 +66,7 @@ def compare_secure(args) -> int:
                    **{f: r.get(f) for f, _ in figures},
                    "center_threads_us_per_registration":
                        r.get("center_threads_us_per_registration"),
+                   "flood_published": r.get("flood", {}).get("published"),
                    "load_avg_1min": [load_before, load_after]}
             print(json.dumps(run), file=sys.stderr, flush=True)
             runs.append(run)
