@@ -3,6 +3,7 @@
     python3 -m bench.capacity [--trial 4] [--max-robots 200]
     python3 -m bench.capacity --secure [--pairs 8] [--max-robots 60|0] [--lock FILE]
                                                           # plain tcp vs --secure
+    ... [--no-loop-closure]                               # the center's RegisterScan alone
 
 A load-generator process (this module with --generate) publishes recorded registrations
 (bench/record.py: simulated scans of 541 beams at their true poses; robot k replays recorded
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -197,12 +199,13 @@ def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True,
 
 def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "direct",
             certs: Path | None = None, router_variant: str | None = None,
-            variant_certs: Path | None = None) -> dict:
+            variant_certs: Path | None = None, loop_closure: bool = True) -> dict:
     """The flood and the 40 Hz ladder against one center. link "direct": the generator
     and the watch are peers of the center; "router": a router on the port (`--secure certs`
     when given) and every process its client, as bench.capacity --secure compares;
     router_variant "tls" / "tcp_acl": that router instead (bench/secure_routers.py, made from
-    the fleet in variant_certs), the clients as `certs` says."""
+    the fleet in variant_certs), the clients as `certs` says. loop_closure False: the center
+    without it (its search and re-renders run beside the writer at times no two runs share)."""
     import zenoh
 
     from mrmap.center.config import CenterConfig, RobotEntry
@@ -220,7 +223,8 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
     port = free_port()
     cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0))
                                     for k in range(max(max_robots, FLOOD_ROBOTS))),
-                       out_dir=None, save_period_s=0.0, stats_period_s=0.1)
+                       out_dir=None, save_period_s=0.0, stats_period_s=0.1,
+                       loop_closure=loop_closure)
     (tmp / "center.toml").write_text(cfg.to_toml())
     children = ChildProcesses(tmp / "logs")
     result: dict = {"trials": []}
@@ -330,10 +334,14 @@ def main(argv=None) -> int:
                    help="with --secure: pairs of runs, alternating (same as --rounds)")
     p.add_argument("--lock", default=None, metavar="FILE",
                    help="with --secure: hold an flock on FILE during each pair's runs")
+    p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
+                   help="the center without loop closure: RegisterScan alone per registration")
     p.add_argument("--modes", default="tcp,secure",
                    help="with --secure: the router variants of each block, tcp among them "
                         "(tcp, tcp_acl, tls, secure; bench/secure_routers.py)")
     args = p.parse_args(argv)
+    # `timeout` ends a run with SIGTERM: exit through the finally blocks that stop the children
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     spread = not args.same_start
     if args.generate:
         print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate, spread,
@@ -345,7 +353,7 @@ def main(argv=None) -> int:
         return compare_secure(args)
     import os
 
-    r = measure(args.trial, args.max_robots, spread)
+    r = measure(args.trial, args.max_robots, spread, loop_closure=args.loop_closure)
     cpu_us = r.get("center_cpu_us_per_registration")
     for t in r["trials"]:
         print(f"{t['robots']:4d} robots @40 Hz: offered {t['offered_per_s']:.0f}/s, "

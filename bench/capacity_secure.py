@@ -58,7 +58,8 @@ def compare_secure(args) -> int:
         with measurement_lock(getattr(args, "lock", None)) as load_before:
             results = [(mode, measure(args.trial, max_robots, not args.same_start, "router",
                                       certs if clients_secure(mode) else None,
-                                      mode if mode in (TLS_ONLY, TCP_ACL) else None, certs))
+                                      mode if mode in (TLS_ONLY, TCP_ACL) else None, certs,
+                                      getattr(args, "loop_closure", True)))
                        for mode in round_order(k, modes)]
             load_after = round(os.getloadavg()[0], 2)
         for place, (mode, r) in enumerate(results):
@@ -76,7 +77,8 @@ def compare_secure(args) -> int:
                 for k in range(pairs)]
 
     result = {"bench": "capacity", "compare": "secure", "modes": list(modes), "pairs": pairs,
-              "trial_s": args.trial, "max_robots": max_robots, "target_cost": TARGET_COST}
+              "trial_s": args.trial, "max_robots": max_robots, "target_cost": TARGET_COST,
+              "loop_closure": getattr(args, "loop_closure", True)}
     for mode in modes[1:]:
         summaries = {figure: ratio_summary(per_pair(PLAIN, figure), per_pair(mode, figure),
                                            worse_up)
