@@ -76,6 +76,17 @@ def test_merge_puts_the_pairs_of_several_runs_into_one_sign_test():
     assert alone["verdict"] == "undecided"  # 3 pairs: no bound
 
 
+def test_merge_takes_a_figure_only_from_the_runs_that_have_it():
+    # runs from before the generator's CPU was measured merge with newer ones
+    old = _result("capacity", [100.0] * 2, [90.0, 95.0], "registrations_per_s")
+    new = _result("capacity", [20.0] * 5, [30.0] * 5, "generator_cpu_us_per_registration")
+    merged = merge([old, new])
+    assert merged["pairs"] == 7
+    generator = merged["generator_cpu_us_per_registration"]
+    assert generator["pairs"] == 5 and generator["verdict"] == "missed"  # 1.5x in every pair
+    assert merged["registrations_per_s"]["pairs"] == 2
+
+
 def test_merge_refuses_runs_of_different_benchmarks():
     with pytest.raises(ValueError):
         merge([_result("capacity", [1.0], [1.0], "registrations_per_s"),
