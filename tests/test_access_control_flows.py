@@ -4,7 +4,9 @@ on every tile copy, but under deny-by-default Zenoh creates the egress intercept
 it then denies every delivery; under allow-by-default a deny rule matches only the keys it
 includes, so a robot's wildcard put (``F/**``, ``F/robot/*/register``) passes every deny that
 spares its own keys and reaches the center's registrations and every robot's map. The fleet's
-own rules refuse those wildcard puts (checked here beside the legitimate puts)."""
+own rules refuse those wildcard puts, and keep a robot's wildcard put inside its own keys
+(``F/robot/r0/**``) from the center: the center's egress rule includes only
+``robot/*/register`` (checked here beside the legitimate puts)."""
 
 import json
 import threading
@@ -73,8 +75,8 @@ def secure_router(fleet_dir, acl: dict):
 def deliveries(fleet_dir, acl: dict, expected: int) -> list[str]:
     """What the center's registration subscriber and r0's map subscriber receive when r0
     registers (declared publisher), the center puts a tile, and r1 forges: r0's registration,
-    a tile, and wildcard puts. Each entry `<receiver> <key> <payload>`; waits for `expected`
-    entries (bounded), then a drain for more."""
+    a tile, and wildcard puts (one of r0's, within its own keys). Each entry
+    `<receiver> <key> <payload>`; waits for `expected` entries (bounded), then a drain."""
     got: list[str] = []
     lock = threading.Lock()
 
@@ -102,6 +104,7 @@ def deliveries(fleet_dir, acl: dict, expected: int) -> list[str]:
         r1.put(keys.tile_key(F, 0, 1, 2), b"forged")
         r1.put(f"{P}/**", b"wild")
         r1.put(f"{P}/robot/*/register", b"wild")
+        r0.put(f"{P}/robot/r0/**", b"wild")  # inside r0's own keys: ingress allows it
         deadline = time.monotonic() + ARRIVE_S
         while time.monotonic() < deadline:
             with lock:
@@ -126,8 +129,10 @@ def test_ingress_only_rules_deliver_nothing_under_deny_by_default(fleet_dir):
 
 def test_deny_rules_under_allow_by_default_let_wildcard_puts_through(fleet_dir):
     got = deliveries(fleet_dir,
-                     allow_by_default_with_denies(access_control(load_fleet(fleet_dir))), 5)
+                     allow_by_default_with_denies(access_control(load_fleet(fleet_dir))), 6)
     assert set(LEGITIMATE) <= set(got)
     assert not any(g.endswith("forged") for g in got)  # the concrete forgeries are denied
     assert f"center {P}/robot/*/register wild" in got  # ... the wildcard ones are not
     assert f"center {P}/** wild" in got and f"r0 {P}/** wild" in got
+    # the fleet's egress rule is what keeps r0's own-key wildcard from the center
+    assert f"center {P}/robot/r0/** wild" in got
