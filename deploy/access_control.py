@@ -27,10 +27,10 @@ not inside ``robot/r0/**``), so robots and the center get *egress* ``declare_sub
 on ingress), and a querier egress ``declare_queryable`` on what it asks. ``**`` never
 matches a chunk starting with ``@`` (``@adv`` of advanced pub/sub, ``@/`` of the admin
 space): only routers get those.
-The egress half stays (measured, tests/test_access_control_flows.py): under deny-by-default
-Zenoh creates the egress interceptor whatever the rules' flows, so ingress-only rules deliver
-nothing; under allow-by-default a deny rule matches only keys it includes, so a robot's
-wildcard put (``F/**``) would pass every deny that spares its own keys.
+The egress half stays (docs/decisions/0006, tests/test_access_control_flows.py): under
+deny-by-default Zenoh creates the egress interceptor whatever the rules' flows, so
+ingress-only rules deliver nothing; under allow-by-default a deny rule matches only keys it
+includes, so a robot's wildcard put (``F/**``) would pass every deny that spares its own keys.
 The rules are read when the router starts: a robot added later needs a router restart.
 """
 
