@@ -266,8 +266,9 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
             threads1 = thread_cpu(center.pid)
             if reg1 > reg0:
                 result["center_cpu_us_per_registration"] = (cpu1 - cpu0) / (reg1 - reg0) * 1e6
-                # by thread kind: `python` (the writer's RegisterScan, the main thread),
-                # Zenoh's `rx` (links read, TLS decrypted, the subscriber callback), `tx`, ...
+                # by thread kind: `python` (the writer's RegisterScan, loop closure's thread,
+                # the main one), Zenoh's `rx` (links read, TLS decrypted, the subscriber
+                # callback), `tx`, ...
                 result["center_threads_us_per_registration"] = {
                     kind: round(s / (reg1 - reg0) * 1e6, 1)
                     for kind, s in thread_groups(threads0, threads1).items() if s > 0}
