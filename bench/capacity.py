@@ -3,6 +3,7 @@
     python3 -m bench.capacity [--trial 4] [--max-robots 200]
     python3 -m bench.capacity --secure [--pairs 8] [--max-robots 60|0] [--lock FILE]
                                                           # plain tcp vs --secure
+    ... [--no-loop-closure]                               # the center's RegisterScan alone
 
 A load-generator process (this module with --generate) publishes recorded registrations
 (bench/record.py: simulated scans of 541 beams at their true poses; robot k replays recorded
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -103,6 +105,7 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
                     congestion_control=zenoh.CongestionControl.BLOCK)
                 for k in range(robots)]
         time.sleep(1.0)  # let the publishers' routes to the center settle
+        cpu0 = _own_cpu_s()
         t0 = time.monotonic()
         t0_wall = time.time()
         tick = 0
@@ -116,10 +119,20 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
                 if delay > 0:
                     time.sleep(delay)
         wall = time.monotonic() - t0
+        cpu_s = _own_cpu_s() - cpu0
         t1_wall = time.time()
         time.sleep(3.0)  # closing a session drops what its queues still hold: let them drain
     return {"published": published, "seconds": wall, "offered_per_s": published / wall,
-            "start_wall": t0_wall, "end_wall": t1_wall}
+            "start_wall": t0_wall, "end_wall": t1_wall,
+            "cpu_us_per_registration": cpu_s / published * 1e6 if published else None}
+
+
+def _own_cpu_s() -> float:
+    """This process's user + system CPU time, all its threads (Zenoh's included) [s]."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 class _StatsWatch:
@@ -186,12 +199,13 @@ def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True,
 
 def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "direct",
             certs: Path | None = None, router_variant: str | None = None,
-            variant_certs: Path | None = None) -> dict:
+            variant_certs: Path | None = None, loop_closure: bool = True) -> dict:
     """The flood and the 40 Hz ladder against one center. link "direct": the generator
     and the watch are peers of the center; "router": a router on the port (`--secure certs`
     when given) and every process its client, as bench.capacity --secure compares;
     router_variant "tls" / "tcp_acl": that router instead (bench/secure_routers.py, made from
-    the fleet in variant_certs), the clients as `certs` says."""
+    the fleet in variant_certs), the clients as `certs` says. loop_closure False: the center
+    without it (its search and re-renders run beside the writer at times no two runs share)."""
     import zenoh
 
     from mrmap.center.config import CenterConfig, RobotEntry
@@ -209,7 +223,8 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
     port = free_port()
     cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0))
                                     for k in range(max(max_robots, FLOOD_ROBOTS))),
-                       out_dir=None, save_period_s=0.0, stats_period_s=0.1)
+                       out_dir=None, save_period_s=0.0, stats_period_s=0.1,
+                       loop_closure=loop_closure)
     (tmp / "center.toml").write_text(cfg.to_toml())
     children = ChildProcesses(tmp / "logs")
     result: dict = {"trials": []}
@@ -238,15 +253,25 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
                     keys.alive_center_key("default"), timeout=1.0))
             wait_for(center_up, 60, "the center", children)
             # 1. flood
+            from bench.secure_cpu import thread_cpu, thread_groups
+
             cpu0, reg0 = _cpu_s(center.pid), watch.now()[0]
+            threads0 = thread_cpu(center.pid)
             router_cpu0 = _cpu_s(router.pid) if router else 0.0
             gen = _run_generator(children, "flood", port, FLOOD_ROBOTS, trial_s, None, spread,
                                  link, certs)
             wait_for(lambda: watch.now()[1] == 0 and
                      watch.now()[0] >= watch.at(gen["end_wall"])[0], 300, "the flood drained")
             cpu1, reg1 = _cpu_s(center.pid), watch.now()[0]
+            threads1 = thread_cpu(center.pid)
             if reg1 > reg0:
                 result["center_cpu_us_per_registration"] = (cpu1 - cpu0) / (reg1 - reg0) * 1e6
+                # by thread kind: `python` (the writer's RegisterScan, loop closure's thread,
+                # the main one), Zenoh's `rx` (links read, TLS decrypted, the subscriber
+                # callback), `tx`, ...
+                result["center_threads_us_per_registration"] = {
+                    kind: round(s / (reg1 - reg0) * 1e6, 1)
+                    for kind, s in thread_groups(threads0, threads1).items() if s > 0}
                 if router:
                     result["router_cpu_us_per_registration"] = \
                         (_cpu_s(router.pid) - router_cpu0) / (reg1 - reg0) * 1e6
@@ -258,6 +283,9 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
                 if len(busy) >= 2 and busy[-1][0] > busy[0][0] else 0.0
             result["registrations_per_s"] = rate
             result["flood"] = {k: gen[k] for k in ("published", "seconds", "offered_per_s")}
+            # the generator's CPU per published registration (encode, put, its links): on
+            # one machine it shares the cores with the router and the center
+            result["generator_cpu_us_per_registration"] = gen.get("cpu_us_per_registration")
             # 2. N robots at 40 Hz
             best = 0
             for n in [n for n in LADDER if n <= max_robots]:
@@ -307,10 +335,14 @@ def main(argv=None) -> int:
                    help="with --secure: pairs of runs, alternating (same as --rounds)")
     p.add_argument("--lock", default=None, metavar="FILE",
                    help="with --secure: hold an flock on FILE during each pair's runs")
+    p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
+                   help="the center without loop closure: RegisterScan alone per registration")
     p.add_argument("--modes", default="tcp,secure",
                    help="with --secure: the router variants of each block, tcp among them "
                         "(tcp, tcp_acl, tls, secure; bench/secure_routers.py)")
     args = p.parse_args(argv)
+    # `timeout` ends a run with SIGTERM: exit through the finally blocks that stop the children
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     spread = not args.same_start
     if args.generate:
         print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate, spread,
@@ -322,7 +354,7 @@ def main(argv=None) -> int:
         return compare_secure(args)
     import os
 
-    r = measure(args.trial, args.max_robots, spread)
+    r = measure(args.trial, args.max_robots, spread, loop_closure=args.loop_closure)
     cpu_us = r.get("center_cpu_us_per_registration")
     for t in r["trials"]:
         print(f"{t['robots']:4d} robots @40 Hz: offered {t['offered_per_s']:.0f}/s, "

@@ -34,7 +34,8 @@ from bench.secure_routers import TCP_ACL, TLS_ONLY, clients_secure
 
 # (figure, higher is worse)
 FIGURES = (("registrations_per_s", False), ("center_cpu_us_per_registration", True),
-           ("router_cpu_us_per_registration", True), ("max_robots_40hz", False))
+           ("router_cpu_us_per_registration", True), ("generator_cpu_us_per_registration", True),
+           ("max_robots_40hz", False))
 DEFAULT_MAX_ROBOTS = 60  # a session and a certificate per robot: the ladder stops here
 
 
@@ -57,12 +58,16 @@ def compare_secure(args) -> int:
         with measurement_lock(getattr(args, "lock", None)) as load_before:
             results = [(mode, measure(args.trial, max_robots, not args.same_start, "router",
                                       certs if clients_secure(mode) else None,
-                                      mode if mode in (TLS_ONLY, TCP_ACL) else None, certs))
+                                      mode if mode in (TLS_ONLY, TCP_ACL) else None, certs,
+                                      getattr(args, "loop_closure", True)))
                        for mode in round_order(k, modes)]
             load_after = round(os.getloadavg()[0], 2)
         for place, (mode, r) in enumerate(results):
             run = {"pair": k, "mode": mode, "place": place,
                    **{f: r.get(f) for f, _ in figures},
+                   "center_threads_us_per_registration":
+                       r.get("center_threads_us_per_registration"),
+                   "flood_published": r.get("flood", {}).get("published"),
                    "load_avg_1min": [load_before, load_after]}
             print(json.dumps(run), file=sys.stderr, flush=True)
             runs.append(run)
@@ -72,7 +77,8 @@ def compare_secure(args) -> int:
                 for k in range(pairs)]
 
     result = {"bench": "capacity", "compare": "secure", "modes": list(modes), "pairs": pairs,
-              "trial_s": args.trial, "max_robots": max_robots, "target_cost": TARGET_COST}
+              "trial_s": args.trial, "max_robots": max_robots, "target_cost": TARGET_COST,
+              "loop_closure": getattr(args, "loop_closure", True)}
     for mode in modes[1:]:
         summaries = {figure: ratio_summary(per_pair(PLAIN, figure), per_pair(mode, figure),
                                            worse_up)
