@@ -14,8 +14,10 @@ whether it kept up (raw scans recorded against the frames the agents handled: a 
 dropped late never becomes a frame), and its bytes by topic kind (messages' payloads, before
 compression). Each run notes the load average at its start and end.
 
-    python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1] [--viewer-nice N]
-                            [--viewer-outputs-nice N]
+    python3 -m bench.viewer [--robots 3] [--duration 40] [--pairs 1] [--control]
+                            [--runs without,with,without] [--lock FILE]
+                            [--viewer-nice N] [--viewer-outputs-nice N]
+                            [--viewer-sched idle|normal]
 
 Targets (issue 14): the center's CPU with a viewer <= 1.05 x without; the agents' latency
 p99 not above 1.1 x without; tile-to-page p99 <= 0.5 s; the recording keeps up (>= 99 % of
@@ -23,6 +25,11 @@ the raw scans). `all_runs_real_time` says whether every run's agents kept real t
 of their scans dropped late): when not, the machine was saturated and the ratios are noise.
 `fleet_real_time_without_viewer` false: the fleet drops scans with no viewer at all (the
 machine is short, not the viewer): say so beside the figures and measure fewer robots.
+`agent_latency_p99_noise_ratios`: each run without a viewer against the previous one (with
+`--control` or more pairs): a ratio beyond 1.1 there means one pair cannot decide the
+latency target, and `agent_latency_p99_pairs` decides it over pairs (per-pair ratios, their
+median and its sign-test bound, bench.secure_pairs: run `--pairs 5` or more). `with-normal`
+runs (in `--runs`) put the viewer at `--sched normal`: what SCHED_IDLE changes.
 Prints each run on stderr and one JSON line last. Measures only.
 """
 
@@ -174,7 +181,8 @@ def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
 
 
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
-             viewer_nice: int | None = None, outputs_nice: int | None = None) -> dict:
+             viewer_nice: int | None = None, outputs_nice: int | None = None,
+             viewer_sched: str | None = None) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -184,7 +192,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
     record = out / "run.mcap"
     viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port), str(record),
                          preset="simulation", nice=viewer_nice,
-                         outputs_nice=outputs_nice) if with_viewer else None
+                         outputs_nice=outputs_nice, sched=viewer_sched) \
+        if with_viewer else None
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, viewer=viewer)
     center_tiles, page_tiles = TileArrivals(), TileArrivals()
@@ -261,62 +270,151 @@ def _recording(path: Path, robots: int, duration_s: float, handled: int) -> dict
             "recording_payload_bytes_by_kind": dict(sorted(by_kind.items()))}
 
 
+WITHOUT = "without"
+WITH = "with"  # the viewer at its defaults (or --viewer-sched / --viewer-nice)
+WITH_NORMAL = "with-normal"  # the viewer at --sched normal: what SCHED_IDLE changes
+RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL)
+
+
+def run_plan(pairs: int, control: bool, runs: str | None = None) -> list[str]:
+    """The runs in order: `runs` as given (comma separated RUN_KINDS), else `pairs` pairs
+    without / with, alternating which goes first, and with `control` one more run without
+    at the end (two runs without a viewer against each other: the noise of the ratios)."""
+    if runs:
+        plan = [r.strip() for r in runs.split(",") if r.strip()]
+        bad = [r for r in plan if r not in RUN_KINDS]
+        if bad or not plan:
+            raise ValueError(f"--runs {runs!r}: use a comma list of {', '.join(RUN_KINDS)}")
+        return plan
+    plan = []
+    for k in range(pairs):
+        plan += [WITHOUT, WITH] if k % 2 == 0 else [WITH, WITHOUT]
+    return plan + ([WITHOUT] if control else [])
+
+
+def pairs_of(plan: list[str], rows: list[dict], kind: str = WITH) -> list[tuple[dict, dict]]:
+    """(without, with) rows of back-to-back pairs in plan order: each `kind` run with the
+    run without a viewer next to it (taken once)."""
+    out, used = [], set()
+    for k, run in enumerate(plan):
+        if run != kind:
+            continue
+        for j in (k - 1, k + 1) if k % 2 else (k + 1, k - 1):
+            if 0 <= j < len(plan) and plan[j] == WITHOUT and j not in used:
+                used.add(j)
+                out.append((rows[j], rows[k]))
+                break
+    return out
+
+
+def noise_ratios(rows: list[dict], key: str) -> list[float]:
+    """Each run without a viewer against the one before it (key's figure): what the ratio
+    is with no difference between the runs at all."""
+    values = [r.get(key) for r in rows]
+    return [round(b / a, 3) for a, b in zip(values, values[1:], strict=False)
+            if a and b is not None]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--robots", type=int, default=3)
     p.add_argument("--duration", type=float, default=40.0, help="seconds per run")
     p.add_argument("--pairs", type=int, default=1, help="runs with and without, alternated")
+    p.add_argument("--control", action="store_true",
+                   help="one more run without a viewer at the end: the no-viewer runs' "
+                        "ratio to each other is the figures' noise")
+    p.add_argument("--runs", default=None, metavar="KINDS",
+                   help=f"the runs in this order instead of --pairs ({', '.join(RUN_KINDS)}; "
+                        "e.g. without,with,without)")
+    p.add_argument("--lock", default=None, metavar="FILE",
+                   help="hold an exclusive flock on FILE for each run (not between runs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--viewer-nice", type=int, default=None, metavar="N",
                    help="the viewer's --nice (default: its own default)")
     p.add_argument("--viewer-outputs-nice", type=int, default=None, metavar="N",
                    help="the viewer's --outputs-nice: Foxglove and the recording N nicer "
                         "than its page path (default: its own default)")
+    p.add_argument("--viewer-sched", choices=("idle", "normal"), default=None,
+                   help="the viewer's --sched in the `with` runs (default: its own, idle)")
     args = p.parse_args(argv)
+    try:
+        plan = run_plan(args.pairs, args.control, args.runs)
+    except ValueError as e:
+        print(f"bench.viewer: {e}", file=sys.stderr)
+        return 2
     from bench.scaling import warm_kernel_caches
+    from bench.secure_pairs import measurement_lock, ratio_summary
 
     warm_kernel_caches()
-    runs = {"without": [], "with": []}
-    for k in range(args.pairs):
-        order = (False, True) if k % 2 == 0 else (True, False)
-        for with_viewer in order:
-            row = run_once(args.robots, args.duration, args.seed, with_viewer,
-                           args.viewer_nice, args.viewer_outputs_nice)
-            runs["with" if with_viewer else "without"].append(row)
-            print(f"[viewer bench] {'with' if with_viewer else 'without'} viewer: "
-                  f"{json.dumps(row)}", file=sys.stderr, flush=True)
+    rows: list[dict] = []
+    for kind in plan:
+        sched = "normal" if kind == WITH_NORMAL else args.viewer_sched
+        with measurement_lock(args.lock):
+            row = run_once(args.robots, args.duration, args.seed, kind != WITHOUT,
+                           args.viewer_nice, args.viewer_outputs_nice, sched)
+        row["kind"] = kind
+        rows.append(row)
+        print(f"[viewer bench] {kind}: {json.dumps(row)}", file=sys.stderr, flush=True)
+    runs = {kind: [r for r in rows if r["kind"] == kind] for kind in RUN_KINDS}
 
     def mean(rows, key):
         values = [r[key] for r in rows if r.get(key) is not None]
         return float(np.mean(values)) if values else None
 
-    c0, c1 = mean(runs["without"], "center_cpu_percent"), mean(runs["with"],
-                                                                "center_cpu_percent")
-    l0, l1 = mean(runs["without"], "latency_p99_ms"), mean(runs["with"], "latency_p99_ms")
-    page_p99 = max((r["tile_to_page"].get("p99_s", float("inf")) for r in runs["with"]),
+    def ratio(kind, key):
+        a, b = mean(runs[WITHOUT], key), mean(runs[kind], key)
+        return round(b / a, 3) if a and b else None
+
+    viewed = runs[WITH] + runs[WITH_NORMAL]
+    page_p99 = max((r["tile_to_page"].get("p99_s", float("inf")) for r in runs[WITH]),
                    default=None)
+    pairs = pairs_of(plan, rows)
+    latency_noise = noise_ratios(runs[WITHOUT], "latency_p99_ms")
     result = {
         "bench": "viewer", "robots": args.robots, "duration_s": args.duration,
-        "pairs": args.pairs, "viewer_nice": args.viewer_nice,
-        "viewer_outputs_nice": args.viewer_outputs_nice,
-        "center_cpu_ratio": round(c1 / c0, 3) if c0 and c1 else None,
+        "plan": plan, "viewer_nice": args.viewer_nice,
+        "viewer_outputs_nice": args.viewer_outputs_nice, "viewer_sched": args.viewer_sched,
+        "center_cpu_ratio": ratio(WITH, "center_cpu_percent"),
         "center_cpu_target": CENTER_CPU_TARGET,
-        "agent_latency_p99_ratio": round(l1 / l0, 3) if l0 and l1 else None,
+        "agent_latency_p99_ratio": ratio(WITH, "latency_p99_ms"),
         "agent_latency_target": LATENCY_TARGET,
+        # two runs without a viewer against each other: a ratio beyond the target here
+        # means one pair cannot decide it (the paired verdict below, over --pairs)
+        "agent_latency_p99_noise_ratios": latency_noise,
+        "center_cpu_noise_ratios": noise_ratios(runs[WITHOUT], "center_cpu_percent"),
+        "dropped_per_robot_noise_ratios": noise_ratios(runs[WITHOUT], "dropped_per_robot"),
+        "noise_beyond_latency_target": any(max(r, 1 / r) > LATENCY_TARGET
+                                           for r in latency_noise if r > 0),
+        # per back-to-back pair with / without: median, sign-test bound, verdict
+        "agent_latency_p99_pairs": ratio_summary(
+            [a["latency_p99_ms"] for a, _ in pairs], [b["latency_p99_ms"] for _, b in pairs],
+            higher_is_worse=True, target=LATENCY_TARGET - 1),
+        "center_cpu_pairs": ratio_summary(
+            [a["center_cpu_percent"] for a, _ in pairs],
+            [b["center_cpu_percent"] for _, b in pairs],
+            higher_is_worse=True, target=CENTER_CPU_TARGET - 1),
         "tile_to_page_p99_s": page_p99, "tile_to_page_target_s": TILE_TARGET_S,
         # the worst run's median and its share of versions on the page within the target
         "tile_to_page_p50_s": max((r["tile_to_page"].get("p50_s", float("inf"))
-                                   for r in runs["with"]), default=None),
+                                   for r in runs[WITH]), default=None),
         "tile_to_page_within_target": min((r["tile_to_page"].get("within_target", 0.0)
-                                           for r in runs["with"]), default=None),
-        "recording_mb_per_robot_minute": mean(runs["with"], "recording_mb_per_robot_minute"),
-        "recording_kept_up": all(r.get("recording_kept_up") for r in runs["with"]),
-        "all_runs_real_time": all(r["real_time"] for rows in runs.values() for r in rows),
+                                           for r in runs[WITH]), default=None),
+        "recording_mb_per_robot_minute": mean(viewed, "recording_mb_per_robot_minute"),
+        "recording_kept_up": all(r.get("recording_kept_up") for r in viewed),
+        "dropped_per_robot": {kind: mean(runs[kind], "dropped_per_robot")
+                              for kind in RUN_KINDS if runs[kind]},
+        "all_runs_real_time": all(r["real_time"] for r in rows),
         # False: the fleet drops scans late with no viewer at all (the machine is short,
         # not the viewer's doing): say so beside the figures, and try fewer robots
-        "fleet_real_time_without_viewer": all(r["real_time"] for r in runs["without"]),
+        "fleet_real_time_without_viewer": all(r["real_time"] for r in runs[WITHOUT]),
         "runs": runs,
     }
+    if runs[WITH_NORMAL]:
+        result["with_normal"] = {
+            "center_cpu_ratio": ratio(WITH_NORMAL, "center_cpu_percent"),
+            "agent_latency_p99_ratio": ratio(WITH_NORMAL, "latency_p99_ms"),
+            "tile_to_page_p99_s": max(r["tile_to_page"].get("p99_s", float("inf"))
+                                      for r in runs[WITH_NORMAL])}
     result["meets"] = {
         "center_cpu": result["center_cpu_ratio"] is not None
         and result["center_cpu_ratio"] <= CENTER_CPU_TARGET,

@@ -4,6 +4,7 @@ not keep up; its size per robot-minute and bytes by topic kind are reported."""
 
 import foxglove
 import numpy as np
+import pytest
 
 from bench.viewer import TileArrivals, _recording, tile_to_page_latency, topic_kind
 from mrmap.deploy.viewer.raw_record import schema_for
@@ -84,3 +85,34 @@ def test_a_process_cpu_reading_grows_with_work():
     sum(k * k for k in range(2_000_000))
     assert process_cpu_s(os.getpid()) > before
     assert process_cpu_s(2**22 + 12345) is None  # no such process
+
+
+def test_the_run_plan_alternates_pairs_and_adds_a_control_run():
+    from bench.viewer import pairs_of, run_plan
+
+    assert run_plan(1, False) == ["without", "with"]
+    plan = run_plan(2, True)
+    assert plan == ["without", "with", "with", "without", "without"]
+    rows = [{"n": k} for k in range(len(plan))]
+    # each run with a viewer against the run without next to it; the control run is left
+    assert [(a["n"], b["n"]) for a, b in pairs_of(plan, rows)] == [(0, 1), (3, 2)]
+    assert run_plan(5, False, "without,with-normal,with") == ["without", "with-normal", "with"]
+    with pytest.raises(ValueError):
+        run_plan(1, False, "without,wiht")
+
+
+def test_two_runs_without_a_viewer_give_the_noise_and_refuse_nothing_missing():
+    from bench.viewer import noise_ratios
+
+    rows = [{"latency_p99_ms": 100.0}, {"latency_p99_ms": 150.0}, {"latency_p99_ms": None},
+            {"latency_p99_ms": 75.0}]
+    assert noise_ratios(rows, "latency_p99_ms") == [1.5]
+    assert noise_ratios(rows[:1], "latency_p99_ms") == []
+
+
+def test_bench_viewer_refuses_an_unknown_run_kind_in_one_line(capsys):
+    from bench.viewer import main
+
+    assert main(["--runs", "without,sometimes"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bench.viewer: --runs")

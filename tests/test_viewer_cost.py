@@ -119,6 +119,27 @@ def test_lower_priority_nices_the_process_it_runs_in():
     assert after == min(before + 3, 19)  # the kernel caps niceness at 19 (tests run niced)
 
 
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE: Linux")
+def test_the_idle_policy_covers_threads_started_before_and_after_it():
+    code = ("import os, threading\n"
+            "from mrmap.deploy.viewer.idle_policy import apply_policy, threads_not_idle\n"
+            "stop = threading.Event()\n"
+            "before = threading.Thread(target=stop.wait); before.start()\n"
+            "normal = apply_policy('normal'); still = len(threads_not_idle())\n"
+            "n = apply_policy('idle')\n"
+            "after = threading.Thread(target=stop.wait); after.start()\n"
+            "print(normal, still, n, len(threads_not_idle()), "
+            "os.sched_getscheduler(after.native_id) == os.SCHED_IDLE)\n"
+            "stop.set()\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    normal, still, n, left, after_idle = proc.stdout.split()
+    # normal leaves both threads alone; idle sets both, and a thread started later inherits
+    assert (normal, still) == ("0", "2") and int(n) >= 2 and left == "0"
+    assert after_idle == "True"
+
+
 @pytest.mark.integration  # a process
 def test_a_negative_nice_is_refused_in_one_line():
     from mrmap.deploy.distributed import cli_argv

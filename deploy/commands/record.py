@@ -24,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mrmap.deploy.viewer.idle_policy import apply_policy
     from mrmap.deploy.viewer.process import ViewerConfig, lower_priority, run_viewer
     from mrmap.protocol.endpoints import config_from_args
     from mrmap.protocol.errors import MrmapError
@@ -40,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         print(error, file=sys.stderr)
         return 2
     lower_priority(args.nice)
+    apply_policy(args.sched)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     try:
         stop = stop_on_signals()

@@ -32,6 +32,7 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
     """`mrmap view` and `mrmap record`: the recording's preset and the process's priority."""
+    from mrmap.deploy.viewer.idle_policy import DEFAULT_POLICY, POLICIES
     from mrmap.deploy.viewer.process import DEFAULT_NICE
 
     parser.add_argument("--preset", choices=("simulation", "real_logs"), default=None,
@@ -47,6 +48,9 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Foxglove and the recording at N more niceness than the page "
                              "(Linux, per thread; default 0): e.g. --nice 0 --outputs-nice 10 "
                              "keeps the page prompt on a busy machine")
+    parser.add_argument("--sched", choices=POLICIES, default=DEFAULT_POLICY,
+                        help="idle (default, Linux): run under SCHED_IDLE, only on CPU the "
+                             "fleet leaves idle; normal: at --nice only")
 
 
 def process_argument_error(command: str, args: argparse.Namespace) -> str | None:
@@ -91,6 +95,7 @@ def viewer_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from mrmap.deploy.viewer.idle_policy import apply_policy
     from mrmap.deploy.viewer.process import lower_priority, run_viewer
     from mrmap.protocol.endpoints import config_from_args
     from mrmap.protocol.errors import MrmapError
@@ -103,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         print(error, file=sys.stderr)
         return 2
     lower_priority(args.nice)
+    apply_policy(args.sched)
     try:
         config = viewer_config(args)
         conf = config_from_args(args)

@@ -18,6 +18,7 @@ class ViewRequest:
     preset: str | None = None  # the run's mapping preset, into the recording's metadata
     nice: int | None = None  # the viewer's --nice (None: its default)
     outputs_nice: int | None = None  # its --outputs-nice (None: its default)
+    sched: str | None = None  # its --sched (None: its default, idle)
     mapping_config: str | None = None  # the run's resolved MappingConfig (JSON), likewise
 
 
@@ -71,6 +72,8 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
         argv += ["--nice", str(request.nice)]
     if request.outputs_nice is not None:
         argv += ["--outputs-nice", str(request.outputs_nice)]
+    if request.sched is not None:
+        argv += ["--sched", request.sched]
     if request.record:
         argv += ["--record", str(request.record)]
         if request.preset:
