@@ -6,6 +6,7 @@ viewer process lowers its own priority."""
 import os
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -120,24 +121,30 @@ def test_lower_priority_nices_the_process_it_runs_in():
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE: Linux")
-def test_the_idle_policy_covers_threads_started_before_and_after_it():
+def test_the_idle_policy_covers_threads_started_before_and_after_it_but_the_kept():
     code = ("import os, threading\n"
-            "from mrmap.deploy.viewer.idle_policy import apply_policy, threads_not_idle\n"
+            "from mrmap.deploy.viewer.idle_policy import threads_not_idle, use_idle_policy\n"
             "stop = threading.Event()\n"
-            "before = threading.Thread(target=stop.wait); before.start()\n"
-            "normal = apply_policy('normal'); still = len(threads_not_idle())\n"
-            "n = apply_policy('idle')\n"
+            "kept = threading.Thread(target=stop.wait); kept.start()\n"
+            "other = threading.Thread(target=stop.wait); other.start()\n"
+            "n = use_idle_policy(keep=lambda tid: tid == kept.native_id)\n"
             "after = threading.Thread(target=stop.wait); after.start()\n"
-            "print(normal, still, n, len(threads_not_idle()), "
+            "print(n, threads_not_idle() == [kept.native_id], "
             "os.sched_getscheduler(after.native_id) == os.SCHED_IDLE)\n"
             "stop.set()\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
-    normal, still, n, left, after_idle = proc.stdout.split()
-    # normal leaves both threads alone; idle sets both, and a thread started later inherits
-    assert (normal, still) == ("0", "2") and int(n) >= 2 and left == "0"
-    assert after_idle == "True"
+    n, only_kept_left, after_idle = proc.stdout.split()
+    # the caller and `other` set, `kept` left alone; a thread started later inherits it
+    assert int(n) >= 2 and only_kept_left == "True" and after_idle == "True"
+
+
+def test_zenoh_runtime_threads_are_told_apart_by_name():
+    from mrmap.deploy.viewer.idle_policy import ZENOH_RUNTIME_THREADS, is_zenoh_runtime_thread
+
+    assert {"rx", "tx", "net"} <= ZENOH_RUNTIME_THREADS
+    assert not is_zenoh_runtime_thread(threading.get_native_id())  # "python" or pytest's
 
 
 @pytest.mark.integration  # a process

@@ -23,7 +23,12 @@ from mrmap.deploy.distributed import (
     wait_for,
     wait_for_port,
 )
-from mrmap.deploy.viewer.idle_policy import threads_not_idle
+from mrmap.deploy.viewer.idle_policy import (
+    is_zenoh_runtime_thread,
+    thread_ids,
+    thread_name,
+    threads_not_idle,
+)
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
@@ -93,8 +98,13 @@ def test_page_draws_the_map_and_moving_robots(tmp_path):
                                           # a free port: other runs may hold the default
                                           "--foxglove", f"127.0.0.1:{free_port()}"))
         wait_for_port(http_port, 60, children)
-        # an observer by default: every thread of the viewer under SCHED_IDLE (idle_policy)
-        assert threads_not_idle(children.procs["viewer"].pid) == []
+        # an observer by default: every thread of the viewer under SCHED_IDLE but Zenoh's
+        # own (idle_policy), which keep its links to the fleet drained
+        viewer_pid = children.procs["viewer"].pid
+        normal = threads_not_idle(viewer_pid)
+        assert normal and all(is_zenoh_runtime_thread(t, viewer_pid) for t in normal), \
+            [thread_name(t, viewer_pid) for t in normal]
+        assert len(thread_ids(viewer_pid)) > len(normal)
         opts = DemoOptions(robots=3)  # paced: the robots move in real time
         for rid in ("r0", "r1"):
             children.start(f"agent_{rid}", agent_argv(opts, rid, port, tmp_path / "agents",

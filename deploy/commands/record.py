@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrmap.deploy.viewer.idle_policy import apply_policy
+    from mrmap.deploy.viewer.idle_policy import idle_policy_wanted
     from mrmap.deploy.viewer.process import ViewerConfig, lower_priority, run_viewer
     from mrmap.protocol.endpoints import config_from_args
     from mrmap.protocol.errors import MrmapError
@@ -41,7 +41,6 @@ def run(args: argparse.Namespace) -> int:
         print(error, file=sys.stderr)
         return 2
     lower_priority(args.nice)
-    apply_policy(args.sched)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     try:
         stop = stop_on_signals()
@@ -49,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
                    ViewerConfig(fleet=args.fleet, level=args.level, http=None, foxglove=None,
                                 record=args.out, preset=args.preset,
                                 mapping_config=args.mapping_config_json,
-                                outputs_nice=args.outputs_nice), stop)
+                                outputs_nice=args.outputs_nice,
+                                idle_policy=idle_policy_wanted(args.sched)), stop)
     except MrmapError as e:
         print(f"mrmap record: {e}", file=sys.stderr)
         return 2

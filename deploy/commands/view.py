@@ -82,6 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def viewer_config(args: argparse.Namespace):
+    from mrmap.deploy.viewer.idle_policy import NORMAL, idle_policy_wanted
     from mrmap.deploy.viewer.process import ViewerConfig
 
     return ViewerConfig(fleet=args.fleet, level=args.level,
@@ -91,11 +92,11 @@ def viewer_config(args: argparse.Namespace):
                         record=getattr(args, "record", None),
                         preset=getattr(args, "preset", None),
                         mapping_config=getattr(args, "mapping_config_json", None),
-                        outputs_nice=getattr(args, "outputs_nice", 0))
+                        outputs_nice=getattr(args, "outputs_nice", 0),
+                        idle_policy=idle_policy_wanted(getattr(args, "sched", NORMAL)))
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrmap.deploy.viewer.idle_policy import apply_policy
     from mrmap.deploy.viewer.process import lower_priority, run_viewer
     from mrmap.protocol.endpoints import config_from_args
     from mrmap.protocol.errors import MrmapError
@@ -108,7 +109,6 @@ def run(args: argparse.Namespace) -> int:
         print(error, file=sys.stderr)
         return 2
     lower_priority(args.nice)
-    apply_policy(args.sched)
     try:
         config = viewer_config(args)
         conf = config_from_args(args)

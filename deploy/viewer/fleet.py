@@ -11,8 +11,9 @@ wait in a ring channel too and `drain_poses` decodes only each robot's newest. A
 latest scan is its latest registration's (pose + scan, which every agent sends the center
 anyway): they wait in a ring channel and `drain_scans` decodes each robot's newest, so a
 viewer asks the agents for nothing (it declares no `alive/viewer/<id>` token: the agents'
-optional scan stream, robot_agent.scan_stream.ScanStream, stays off). Stats and liveliness
-are few: their callbacks decode and store.
+optional scan stream, robot_agent.scan_stream.ScanStream, stays off). Stats, the map meta
+and liveliness wait in ring channels as well (`drain_small`): no Python runs on Zenoh's
+threads at all.
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ POSE_CHANNEL_SAMPLES = 2048  # ~100 B each; 12 robots at 40 Hz fill it in ~4 s u
 # registrations (~2.3 KB each, a few a second a robot): newest per robot decoded per drain
 REGISTRATION_CHANNEL_SAMPLES = 512
 QUERY_TIMEOUT_S = 5.0
+SMALL_CHANNEL_SAMPLES = 64  # center stats (2 a second), map meta (rare)
+TOKEN_CHANNEL_SAMPLES = 4096  # liveliness changes, kept in order
 
 
 def level_tiles_key(fleet: str, level: int) -> str:
@@ -72,12 +75,19 @@ class FleetSubscriptions:
         self._registrations = session.declare_subscriber(
             keys.robots_wildcard_key(fleet, keys.KeyKind.REGISTER),
             zenoh.handlers.RingChannel(REGISTRATION_CHANNEL_SAMPLES))
-        self._subs = [
-            session.declare_subscriber(keys.center_stats_key(fleet), self._on_stats),
-            session.declare_subscriber(keys.map_meta_key(fleet), self._on_meta),
-            session.liveliness().declare_subscriber(keys.alive_wildcard_key(fleet),
-                                                    self._on_token, history=True)]
+        # stats, meta and liveliness wait in channels too (drain_small): a Python callback
+        # takes the GIL on Zenoh's receiving thread, and a viewer thread holding it under
+        # SCHED_IDLE (idle_policy) would stall that thread and back up the link to the center
+        self._stats = session.declare_subscriber(
+            keys.center_stats_key(fleet), zenoh.handlers.RingChannel(SMALL_CHANNEL_SAMPLES))
+        self._meta = session.declare_subscriber(
+            keys.map_meta_key(fleet), zenoh.handlers.RingChannel(SMALL_CHANNEL_SAMPLES))
+        self._tokens = session.liveliness().declare_subscriber(
+            keys.alive_wildcard_key(fleet), zenoh.handlers.RingChannel(TOKEN_CHANNEL_SAMPLES),
+            history=True)
+        self._subs = [self._stats, self._meta, self._tokens]
         self.query_map()
+        self.drain_small()
 
     # -- tiles ----------------------------------------------------------------------------
     def query_map(self) -> int:
@@ -180,7 +190,24 @@ class FleetSubscriptions:
         self._record(kind, key, payload)
         return msg
 
-    # -- small streams (Zenoh threads) ------------------------------------------------------
+    # -- small streams (the viewer's thread) -------------------------------------------------
+    def drain_small(self, max_samples: int = 10_000) -> int:
+        """Take the waiting liveliness changes (in order), the newest map meta and the
+        newest center stats (of at most max_samples each); returns how many were taken."""
+        taken = 0
+        for _ in range(max_samples):
+            sample = self._tokens.try_recv()
+            if sample is None:
+                break
+            self._on_token(sample)
+            taken += 1
+        for channel, on_sample in ((self._meta, self._on_meta), (self._stats, self._on_stats)):
+            newest = _newest_per_key(channel, max_samples)
+            for sample in newest:
+                on_sample(sample)
+            taken += len(newest)
+        return taken
+
 
     def _on_stats(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()

@@ -3,16 +3,21 @@
 An observer must use only CPU the fleet leaves idle: a SCHED_IDLE thread runs only when no
 normal thread wants the core, and a waking agent preempts it at once, so the viewer cannot
 delay an agent's scan, whatever its niceness (nice 10 still takes ~10 % of a contended core).
-The policy is per thread on Linux and threads inherit it from the thread that starts them:
-`use_idle_policy` sets it on every thread the process has, so Zenoh's, the page's, the
-Foxglove SDK's and the recorder's threads started later inherit it too. Leaving SCHED_IDLE
-needs privileges (RLIMIT_NICE), so `--sched normal` must be chosen at start.
+The policy is per thread on Linux and threads inherit it from the thread that starts them.
+Zenoh's own threads (its runtimes' app-, net-, acc-, rx-, tx- threads, which start the link
+threads themselves) are kept at the process's niceness: they only move bytes into ring
+channels, and a starved receiving thread would back up its link, so that the center's and
+the agents' puts to the viewer wait (a reliable put blocks, a tile's waits before it is
+dropped). `use_idle_policy` is called once the session is open and before the page's,
+Foxglove's and the recorder's threads start (they inherit it). Leaving SCHED_IDLE needs
+privileges (RLIMIT_NICE), so `--sched normal` must be chosen at start.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import threading
 from pathlib import Path
 
 log = logging.getLogger("mrmap.viewer")
@@ -36,15 +41,37 @@ def thread_ids(pid: int | None = None) -> list[int]:
         return []
 
 
-def use_idle_policy() -> int:
-    """Put every thread of this process under SCHED_IDLE; returns how many were set (0 where
+# thread names (comm, up to the first "-") of Zenoh's tokio runtimes
+ZENOH_RUNTIME_THREADS = frozenset({"app", "net", "acc", "rx", "tx"})
+
+
+def thread_name(tid: int, pid: int | None = None) -> str:
+    path = f"/proc/self/task/{tid}/comm" if pid is None else f"/proc/{pid}/task/{tid}/comm"
+    try:
+        return Path(path).read_text().strip()
+    except OSError:
+        return ""
+
+
+def is_zenoh_runtime_thread(tid: int, pid: int | None = None) -> bool:
+    name = thread_name(tid, pid)
+    head, sep, tail = name.partition("-")
+    return bool(sep) and head in ZENOH_RUNTIME_THREADS and tail.isdigit()
+
+
+def use_idle_policy(keep=None) -> int:
+    """Put every thread of this process under SCHED_IDLE but those keep(tid) is true for
+    (None: every thread); the calling thread always. Returns how many were set (0 where
     the policy does not exist: the process runs as it is, with a warning)."""
     if not idle_policy_supported():
         log.warning("no SCHED_IDLE on this system: the viewer runs at its niceness only")
         return 0
     param = os.sched_param(0)
     done = 0
-    for tid in thread_ids() or [0]:
+    me = threading.get_native_id()
+    for tid in thread_ids() or [me]:
+        if tid != me and keep is not None and keep(tid):
+            continue
         try:
             os.sched_setscheduler(tid, os.SCHED_IDLE, param)
             done += 1
@@ -68,7 +95,6 @@ def threads_not_idle(pid: int | None = None) -> list[int]:
     return out
 
 
-def apply_policy(policy: str) -> int:
-    """`--sched`: IDLE puts the process under SCHED_IDLE (use_idle_policy), NORMAL leaves
-    it to its niceness; returns the threads set."""
-    return use_idle_policy() if policy == IDLE else 0
+def idle_policy_wanted(policy: str) -> bool:
+    """`--sched`: IDLE (ViewerConfig.idle_policy), NORMAL: the niceness only."""
+    return policy == IDLE

@@ -23,6 +23,7 @@ import zenoh
 
 from .fleet import FleetSubscriptions
 from .foxglove_out import FoxgloveOutputs
+from .idle_policy import is_zenoh_runtime_thread, use_idle_policy
 from .raw_record import RawRecorder
 from .state import ViewState
 from .web import PageServer
@@ -104,6 +105,9 @@ class ViewerConfig:
     # (the drain loop, the page's thread, Zenoh's): on a saturated machine the page keeps
     # its turns while the outputs that can wait give theirs up
     outputs_nice: int = 0
+    # every Python thread under SCHED_IDLE (idle_policy), Zenoh's own at the niceness: the
+    # commands' --sched idle (their default); False for a viewer run inside another process
+    idle_policy: bool = False
 
 
 @dataclass
@@ -123,6 +127,10 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
     page = foxglove = raw = None
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         fleet = FleetSubscriptions(session, config.fleet, state, config.viewer_id)
+        if config.idle_policy:
+            # after the session is up, so Zenoh's threads keep the process's niceness;
+            # before the page's, Foxglove's and the recorder's threads, which inherit it
+            use_idle_policy(keep=is_zenoh_runtime_thread)
         try:
             addresses = ViewerAddresses()
             if config.http is not None:
@@ -144,6 +152,7 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
             while not stop.is_set():
                 if time.monotonic() >= robots_due:
                     robots_due = time.monotonic() + ROBOTS_DRAIN_PERIOD_S
+                    fleet.drain_small()
                     fleet.drain_poses()
                     fleet.drain_scans()
                 if fleet.drain_tiles() and page is not None:
