@@ -225,7 +225,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
            "dropped_per_robot": float(np.mean(dropped)) if dropped else 0.0,
            "real_time": captured > 0 and sum(dropped) <= REAL_TIME_DROPPED_SHARE * captured,
            "latency_p99_ms": report["latency_ms"]["p99"], **machine.figures(),
-           "load_1min_start_end": [round(load_before, 2), round(os.getloadavg()[0], 2)]}
+           "load_1min_start_end": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+           "out": str(out)}  # bench.latency_stages OUT: where the agents' latency went
     if with_viewer:
         row["viewer_cpu_percent"] = next((v for k, v in life.items() if " view" in k), None)
         row["tile_to_page"] = tile_to_page_latency(center_tiles, page_tiles)
