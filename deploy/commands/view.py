@@ -49,8 +49,9 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
                              "(Linux, per thread; default 0): e.g. --nice 0 --outputs-nice 10 "
                              "keeps the page prompt on a busy machine")
     parser.add_argument("--sched", choices=POLICIES, default=DEFAULT_POLICY,
-                        help="idle (default, Linux): run under SCHED_IDLE, only on CPU the "
-                             "fleet leaves idle; normal: at --nice only")
+                        help="idle (default, Linux): the Python threads under SCHED_IDLE, "
+                             "only on CPU the fleet leaves idle (Zenoh's threads at --nice); "
+                             "normal: every thread at --nice")
 
 
 def process_argument_error(command: str, args: argparse.Namespace) -> str | None:
