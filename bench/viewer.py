@@ -29,7 +29,9 @@ machine is short, not the viewer): say so beside the figures and measure fewer r
 `--control` or more pairs): a ratio beyond 1.1 there means one pair cannot decide the
 latency target, and `agent_latency_p99_pairs` decides it over pairs (per-pair ratios, their
 median and its sign-test bound, bench.secure_pairs: run `--pairs 5` or more). `with-normal`
-runs (in `--runs`) put the viewer at `--sched normal`: what SCHED_IDLE changes.
+runs (in `--runs`) put the viewer at `--sched normal`: what SCHED_IDLE changes;
+`with-no-record` runs leave the recording out (the agents then publish no raw frames): the
+viewer's cost apart from the recording's.
 Prints each run on stderr and one JSON line last. Measures only.
 """
 
@@ -182,7 +184,7 @@ def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
 
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
              viewer_nice: int | None = None, outputs_nice: int | None = None,
-             viewer_sched: str | None = None) -> dict:
+             viewer_sched: str | None = None, recording: bool = True) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -190,7 +192,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
     out = Path(tempfile.mkdtemp(prefix=f"mrmap_viewer_{robots}_{int(with_viewer)}_"))
     port, http_port, fox_port = free_port(), free_port(), free_port()
     record = out / "run.mcap"
-    viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port), str(record),
+    viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port),
+                         str(record) if recording else None,
                          preset="simulation", nice=viewer_nice,
                          outputs_nice=outputs_nice, sched=viewer_sched) \
         if with_viewer else None
@@ -230,7 +233,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
     if with_viewer:
         row["viewer_cpu_percent"] = next((v for k, v in life.items() if " view" in k), None)
         row["tile_to_page"] = tile_to_page_latency(center_tiles, page_tiles)
-        row.update(_recording(record, robots, duration_s, handled))
+        if recording:
+            row.update(_recording(record, robots, duration_s, handled))
     return row
 
 
@@ -274,7 +278,10 @@ def _recording(path: Path, robots: int, duration_s: float, handled: int) -> dict
 WITHOUT = "without"
 WITH = "with"  # the viewer at its defaults (or --viewer-sched / --viewer-nice)
 WITH_NORMAL = "with-normal"  # the viewer at --sched normal: what SCHED_IDLE changes
-RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL)
+# the page and Foxglove only: no recording, so the agents publish no raw frames (a recorder's
+# token asks for them): the viewer's cost apart from the recording's
+WITH_NO_RECORD = "with-no-record"
+RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL, WITH_NO_RECORD)
 
 
 def run_plan(pairs: int, control: bool, runs: str | None = None) -> list[str]:
@@ -352,7 +359,8 @@ def main(argv=None) -> int:
         sched = "normal" if kind == WITH_NORMAL else args.viewer_sched
         with measurement_lock(args.lock):
             row = run_once(args.robots, args.duration, args.seed, kind != WITHOUT,
-                           args.viewer_nice, args.viewer_outputs_nice, sched)
+                           args.viewer_nice, args.viewer_outputs_nice, sched,
+                           recording=kind != WITH_NO_RECORD)
         row["kind"] = kind
         rows.append(row)
         print(f"[viewer bench] {kind}: {json.dumps(row)}", file=sys.stderr, flush=True)
@@ -366,7 +374,7 @@ def main(argv=None) -> int:
         a, b = mean(runs[WITHOUT], key), mean(runs[kind], key)
         return round(b / a, 3) if a and b else None
 
-    viewed = runs[WITH] + runs[WITH_NORMAL]
+    viewed = runs[WITH] + runs[WITH_NORMAL]  # the runs that record
     page_p99 = max((r["tile_to_page"].get("p99_s", float("inf")) for r in runs[WITH]),
                    default=None)
     pairs = pairs_of(plan, rows)
@@ -379,6 +387,7 @@ def main(argv=None) -> int:
         "center_cpu_target": CENTER_CPU_TARGET,
         "agent_latency_p99_ratio": ratio(WITH, "latency_p99_ms"),
         "agent_latency_target": LATENCY_TARGET,
+        "agent_cpu_ratio": ratio(WITH, "agent_cpu_percent"),
         # two runs without a viewer against each other: a ratio beyond the target here
         # means one pair cannot decide it (the paired verdict below, over --pairs)
         "agent_latency_p99_noise_ratios": latency_noise,
@@ -410,12 +419,14 @@ def main(argv=None) -> int:
         "fleet_real_time_without_viewer": all(r["real_time"] for r in runs[WITHOUT]),
         "runs": runs,
     }
-    if runs[WITH_NORMAL]:
-        result["with_normal"] = {
-            "center_cpu_ratio": ratio(WITH_NORMAL, "center_cpu_percent"),
-            "agent_latency_p99_ratio": ratio(WITH_NORMAL, "latency_p99_ms"),
-            "tile_to_page_p99_s": max(r["tile_to_page"].get("p99_s", float("inf"))
-                                      for r in runs[WITH_NORMAL])}
+    for kind in (WITH_NORMAL, WITH_NO_RECORD):
+        if runs[kind]:
+            result[kind.replace("-", "_")] = {
+                "center_cpu_ratio": ratio(kind, "center_cpu_percent"),
+                "agent_latency_p99_ratio": ratio(kind, "latency_p99_ms"),
+                "agent_cpu_ratio": ratio(kind, "agent_cpu_percent"),
+                "tile_to_page_p99_s": max(r["tile_to_page"].get("p99_s", float("inf"))
+                                          for r in runs[kind])}
     result["meets"] = {
         "center_cpu": result["center_cpu_ratio"] is not None
         and result["center_cpu_ratio"] <= CENTER_CPU_TARGET,

@@ -96,7 +96,8 @@ def test_the_run_plan_alternates_pairs_and_adds_a_control_run():
     rows = [{"n": k} for k in range(len(plan))]
     # each run with a viewer against the run without next to it; the control run is left
     assert [(a["n"], b["n"]) for a, b in pairs_of(plan, rows)] == [(0, 1), (3, 2)]
-    assert run_plan(5, False, "without,with-normal,with") == ["without", "with-normal", "with"]
+    assert run_plan(5, False, "without,with-normal,with-no-record") == [
+        "without", "with-normal", "with-no-record"]
     with pytest.raises(ValueError):
         run_plan(1, False, "without,wiht")
 
