@@ -45,9 +45,10 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"raise this process's niceness by N (default {DEFAULT_NICE}; "
                              "0: not), so the viewer never takes an agent's turn on the CPU")
     parser.add_argument("--outputs-nice", type=int, default=0, metavar="N",
-                        help="Foxglove and the recording at N more niceness than the page "
-                             "(Linux, per thread; default 0): e.g. --nice 0 --outputs-nice 10 "
-                             "keeps the page prompt on a busy machine")
+                        help="with --sched normal: Foxglove and the recording at N more "
+                             "niceness than the page (Linux, per thread; default 0): e.g. "
+                             "--nice 0 --outputs-nice 10 keeps the page prompt on a busy "
+                             "machine (under SCHED_IDLE niceness counts for nothing)")
     parser.add_argument("--sched", choices=POLICIES, default=DEFAULT_POLICY,
                         help="idle (default, Linux): the Python threads under SCHED_IDLE, "
                              "only on CPU the fleet leaves idle (Zenoh's threads at --nice); "
