@@ -6,9 +6,9 @@ delay an agent's scan, whatever its niceness (nice 10 still takes ~10 % of a con
 The policy is per thread on Linux and threads inherit it from the thread that starts them.
 Zenoh's own threads (its runtimes' app-, net-, acc-, rx-, tx- threads, which start the link
 threads themselves) are kept at the process's niceness: they only move bytes into ring
-channels, and a starved receiving thread would back up its link, so that the center's and
-the agents' puts to the viewer wait (a reliable put blocks, a tile's waits before it is
-dropped). `use_idle_policy` is called once the session is open and before the page's,
+channels, and a starved receiving thread would back up its links, so that the agents'
+reliable registration puts to the viewer block (up to seconds: bench.viewer_link).
+`use_idle_policy` is called once the session is open and before the page's,
 Foxglove's and the recorder's threads start (they inherit it). Leaving SCHED_IDLE needs
 privileges (RLIMIT_NICE), so `--sched normal` must be chosen at start.
 """
