@@ -32,6 +32,7 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
     """`mrmap view` and `mrmap record`: the recording's preset and the process's priority."""
+    from mrmap.deploy.viewer.idle_policy import DEFAULT_POLICY, POLICIES
     from mrmap.deploy.viewer.process import DEFAULT_NICE
 
     parser.add_argument("--preset", choices=("simulation", "real_logs"), default=None,
@@ -44,9 +45,14 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"raise this process's niceness by N (default {DEFAULT_NICE}; "
                              "0: not), so the viewer never takes an agent's turn on the CPU")
     parser.add_argument("--outputs-nice", type=int, default=0, metavar="N",
-                        help="Foxglove and the recording at N more niceness than the page "
-                             "(Linux, per thread; default 0): e.g. --nice 0 --outputs-nice 10 "
-                             "keeps the page prompt on a busy machine")
+                        help="with --sched normal: Foxglove and the recording at N more "
+                             "niceness than the page (Linux, per thread; default 0): e.g. "
+                             "--nice 0 --outputs-nice 10 keeps the page prompt on a busy "
+                             "machine (under SCHED_IDLE niceness counts for nothing)")
+    parser.add_argument("--sched", choices=POLICIES, default=DEFAULT_POLICY,
+                        help="idle (default, Linux): the Python threads under SCHED_IDLE, "
+                             "only on CPU the fleet leaves idle (Zenoh's threads at --nice); "
+                             "normal: every thread at --nice")
 
 
 def process_argument_error(command: str, args: argparse.Namespace) -> str | None:
@@ -78,6 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def viewer_config(args: argparse.Namespace):
+    from mrmap.deploy.viewer.idle_policy import NORMAL, idle_policy_wanted
     from mrmap.deploy.viewer.process import ViewerConfig
 
     return ViewerConfig(fleet=args.fleet, level=args.level,
@@ -87,7 +94,8 @@ def viewer_config(args: argparse.Namespace):
                         record=getattr(args, "record", None),
                         preset=getattr(args, "preset", None),
                         mapping_config=getattr(args, "mapping_config_json", None),
-                        outputs_nice=getattr(args, "outputs_nice", 0))
+                        outputs_nice=getattr(args, "outputs_nice", 0),
+                        idle_policy=idle_policy_wanted(getattr(args, "sched", NORMAL)))
 
 
 def run(args: argparse.Namespace) -> int:
