@@ -89,6 +89,13 @@ class LevelGrid:
             slots = self.index[tys - self.ty0, txs - self.tx0].astype(np.int64)
         return slots
 
+    def ensure_few(self, txs: list[int], tys: list[int]) -> None:
+        """`ensure` for a short list of tiles as Python ints, slots not returned: what
+        RegisterScan's allocation calls (a few tiles at a time, no array work at all)."""
+        if txs:
+            self._grow_index(min(txs), min(tys), max(txs), max(tys))
+            self._ensure_scalar(txs, tys)
+
     def _ensure_scalar(self, txs: list, tys: list) -> np.ndarray:
         """`ensure`'s creation in scalar steps, the index already grown: the same tiles in
         the same first-seen order (RegisterScan asks for a few tiles at a time, where the
@@ -176,8 +183,11 @@ class LevelGrid:
 
 
 def _grow(a: np.ndarray, cap: int, fill) -> np.ndarray:
-    new = np.full((cap,) + a.shape[1:], fill, dtype=a.dtype)
+    """a grown to cap rows, the new ones `fill` (each byte written once: np.full then a
+    copy wrote the old rows twice, ~1/3 of a growth's time)."""
+    new = np.empty((cap,) + a.shape[1:], dtype=a.dtype)
     new[: a.shape[0]] = a
+    new[a.shape[0]:] = fill
     return new
 
 

@@ -65,10 +65,7 @@ def process_run(mapper, robot_id: str, scans: list[Scan], odoms: np.ndarray) -> 
     n = len(scans)
     k = 0
     while k < n:
-        first = scans[k]
-        e = k + 1
-        while e < n and _same_layout(scans[e], first):
-            e += 1
+        e = _layout_run_end(scans, k)
         while k < e:
             if e - k >= MIN_RUN and runnable(mapper, robot_id, scans[k]):
                 k = _run_layout(mapper, robot_id, scans, odoms, k, e)
@@ -106,8 +103,9 @@ def _run_layout(mapper, robot_id: str, scans: list[Scan], odoms: np.ndarray, k0:
     tracker: RobotTracker = mapper.tracker(robot_id)
     store: TileStore = mapper.store
     scan0 = within_usable_range(scans[k0], config.sensor.usable_range)
-    ranges = np.ascontiguousarray(np.stack([s.ranges for s in scans[k0:k1]]),
-                                  dtype=np.float32)
+    # one float32 row per scan (np.array of the rows: the same array as np.stack, ~1/3 of
+    # its cost)
+    ranges = np.array([s.ranges for s in scans[k0:k1]], dtype=np.float32)
     odom = np.ascontiguousarray(odoms[k0:k1], dtype=np.float64)
     has_odom = tracker.use_odometry and tracker._odom is not None
     state = np.zeros(_STATE_SLOTS)
@@ -165,8 +163,8 @@ def _settle(mapper, robot_id, scans, odom, poses, registered, state) -> None:
     counters.captured += len(scans)
     counters.optimized += len(scans)
     counters.registered += int(registered.sum())
-    mapper._stamps[robot_id].extend(float(s.stamp) for s in scans)
-    mapper._poses[robot_id].extend(tuple(p) for p in poses.tolist())
+    mapper._stamps[robot_id].extend([float(s.stamp) for s in scans])
+    mapper._poses[robot_id].extend(map(tuple, poses.tolist()))
 
 
 def _finish_registration(store, raster, config, pose, scan, raster_status) -> None:
@@ -190,10 +188,22 @@ def _finish_registration(store, raster, config, pose, scan, raster_status) -> No
     store.map_version -= 1  # counted with the run's registrations
 
 
-def _same_layout(a: Scan, b: Scan) -> bool:
-    return (a.ranges.shape == b.ranges.shape and a.angle_min == b.angle_min
-            and a.angle_increment == b.angle_increment and a.range_min == b.range_min
-            and a.range_max == b.range_max)
+def _layout_run_end(scans: list[Scan], k: int) -> int:
+    """The end of the run of scans from k on with scans[k]'s beam layout (shape, angles,
+    range limits), compared inline: a helper call per scan was ~1 % of an intel replay."""
+    first = scans[k]
+    shape, angle_min, increment = first.ranges.shape, first.angle_min, first.angle_increment
+    range_min, range_max = first.range_min, first.range_max
+    n = len(scans)
+    e = k + 1
+    while e < n:
+        s = scans[e]
+        if not (s.angle_increment == increment and s.angle_min == angle_min
+                and s.range_max == range_max and s.range_min == range_min
+                and s.ranges.shape == shape):
+            break
+        e += 1
+    return e
 
 
 @njit(cache=True)

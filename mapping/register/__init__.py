@@ -233,11 +233,17 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
         raster.missing = np.zeros((2 * int(raster.info[_I_NMISS]), 3), dtype=np.int64)
         raster._scan_args = None
         return
-    chosen = [(lv, m[m[:, 0] == lv]) for lv in range(store.geometry.levels)]
-    for lv, sel in chosen:  # every level's index growth checked before any tile is made
-        if sel.shape[0]:
-            store.levels[lv].index_shape_for(int(sel[:, 1].min()), int(sel[:, 2].min()),
-                                             int(sel[:, 1].max()), int(sel[:, 2].max()))
-    for lv, sel in chosen:
-        if sel.shape[0]:
-            store.levels[lv].ensure(sel[:, 1], sel[:, 2])
+    # a scan misses a few tiles at a time: grouped in plain Python (numpy's masks and
+    # reductions on a 3-row array cost ~0.1 ms a call, ~4 % of an intel replay)
+    txs: list[list[int]] = [[] for _ in range(store.geometry.levels)]
+    tys: list[list[int]] = [[] for _ in range(store.geometry.levels)]
+    for lv, tx, ty in m.tolist():  # in the kernel's order: each level's first-seen order
+        txs[lv].append(tx)
+        tys[lv].append(ty)
+    for lv in range(store.geometry.levels):  # every level's index growth checked first
+        if txs[lv]:
+            store.levels[lv].index_shape_for(min(txs[lv]), min(tys[lv]), max(txs[lv]),
+                                             max(tys[lv]))
+    for lv in range(store.geometry.levels):
+        if txs[lv]:
+            store.levels[lv].ensure_few(txs[lv], tys[lv])
