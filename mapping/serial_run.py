@@ -13,6 +13,9 @@ a prediction that is not finite).
 
 from __future__ import annotations
 
+import math
+import operator
+
 import numpy as np
 
 from mrmap.protocol.geometry import TileGeometry
@@ -81,17 +84,20 @@ def process_in_order(mapper, scans: list[Scan], odoms: np.ndarray, items) -> Non
     """SerialMapper.process(robot_id, scans[k], odoms[k]) for each (robot_id, k) of `items`
     in order; each robot's consecutive items go in as one process_run."""
     i, n = 0, len(items)
+    # the per-item work as C-level maps (a Python loop per item was ~2 % of an intel replay)
+    rids = list(map(_FIRST, items))
+    one_robot = n > 0 and rids.count(rids[0]) == n
     while i < n:
-        rid = items[i][0]
-        j = i + 1
-        while j < n and items[j][0] == rid:
+        rid = rids[i]
+        j = n if one_robot else i + 1
+        while j < n and rids[j] == rid:
             j += 1
         if j - i < MIN_RUN:  # interleaved robots: scan by scan, without the run's set-up
             for _rid, k in items[i:j]:
                 mapper.process(rid, scans[k], tuple(odoms[k].tolist()))
         else:
-            index = [k for _rid, k in items[i:j]]
-            process_run(mapper, rid, [scans[k] for k in index], odoms[index])
+            index = list(map(_SECOND, items[i:j]))
+            process_run(mapper, rid, list(map(scans.__getitem__, index)), odoms[index])
         i = j
 
 
@@ -195,6 +201,10 @@ def _layout_run_end(scans: list[Scan], k: int) -> int:
     shape, angle_min, increment = first.ranges.shape, first.angle_min, first.angle_increment
     range_min, range_max = first.range_min, first.range_max
     n = len(scans)
+    if k == 0 and all(map(_is_finite_number, _LAYOUT(first)[:4])):
+        layouts = list(map(_LAYOUT, scans))  # the common case, every scan alike: one C pass
+        if layouts.count(layouts[0]) == n:
+            return n
     e = k + 1
     while e < n:
         s = scans[e]
@@ -204,6 +214,17 @@ def _layout_run_end(scans: list[Scan], k: int) -> int:
             break
         e += 1
     return e
+
+
+def _is_finite_number(value) -> bool:
+    """A layout field that compares equal to itself (tuple equality takes an identical NaN
+    for equal; the field by field test above does not)."""
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+_LAYOUT = operator.attrgetter("angle_min", "angle_increment", "range_min", "range_max",
+                              "ranges.shape")
+_FIRST, _SECOND = operator.itemgetter(0), operator.itemgetter(1)
 
 
 @njit(cache=True)
