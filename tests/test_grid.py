@@ -169,3 +169,25 @@ def test_ensure_in_scalar_steps_makes_the_same_tiles_as_the_array_path(monkeypat
                                                                           strict=True))
     assert a.n == b.n and np.array_equal(a.coords[: a.n], b.coords[: b.n])
     assert (a.tx0, a.ty0) == (b.tx0, b.ty0) and np.array_equal(a.index, b.index)
+
+
+def test_ensure_few_makes_the_same_tiles_as_ensure_and_growth_fills_new_slots():
+    """RegisterScan's allocation (ensure_few: Python ints, no slots returned) creates the
+    same tiles in the same order, with the same index, as ensure; a grown pool keeps the old
+    rows and starts the new ones at log-odds 0, prob 0.5."""
+    from mrmap.mapping.grid import LevelGrid
+
+    rng = np.random.default_rng(11)
+    calls = [(rng.integers(-9, 9, k).tolist(), rng.integers(-9, 9, k).tolist())
+             for k in rng.integers(1, 6, 60)]
+    few, full = LevelGrid(8, 1.0, capacity=4), LevelGrid(8, 1.0, capacity=4)
+    for txs, tys in calls:
+        full.ensure(txs, tys)
+        few.ensure_few(txs, tys)
+        full.logodds[: full.n] += 1.0  # rows written before the next growth must survive it
+        few.logodds[: few.n] += 1.0
+    assert few.n == full.n > 4 and np.array_equal(few.coords[: few.n], full.coords[: full.n])
+    assert (few.tx0, few.ty0) == (full.tx0, full.ty0) and np.array_equal(few.index, full.index)
+    assert np.array_equal(few.logodds, full.logodds)
+    assert np.all(few.prob[few.n:] == 0.5) and np.all(few.logodds[few.n:] == 0.0)
+    assert np.all(few.versions == 0) and np.all(few.dirty == 0)
