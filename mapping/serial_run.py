@@ -13,6 +13,9 @@ a prediction that is not finite).
 
 from __future__ import annotations
 
+import math
+import operator
+
 import numpy as np
 
 from mrmap.protocol.geometry import TileGeometry
@@ -65,10 +68,7 @@ def process_run(mapper, robot_id: str, scans: list[Scan], odoms: np.ndarray) -> 
     n = len(scans)
     k = 0
     while k < n:
-        first = scans[k]
-        e = k + 1
-        while e < n and _same_layout(scans[e], first):
-            e += 1
+        e = _layout_run_end(scans, k)
         while k < e:
             if e - k >= MIN_RUN and runnable(mapper, robot_id, scans[k]):
                 k = _run_layout(mapper, robot_id, scans, odoms, k, e)
@@ -84,17 +84,20 @@ def process_in_order(mapper, scans: list[Scan], odoms: np.ndarray, items) -> Non
     """SerialMapper.process(robot_id, scans[k], odoms[k]) for each (robot_id, k) of `items`
     in order; each robot's consecutive items go in as one process_run."""
     i, n = 0, len(items)
+    # the per-item work as C-level maps (a Python loop per item was ~2 % of an intel replay)
+    rids = list(map(_FIRST, items))
+    one_robot = n > 0 and rids.count(rids[0]) == n
     while i < n:
-        rid = items[i][0]
-        j = i + 1
-        while j < n and items[j][0] == rid:
+        rid = rids[i]
+        j = n if one_robot else i + 1
+        while j < n and rids[j] == rid:
             j += 1
         if j - i < MIN_RUN:  # interleaved robots: scan by scan, without the run's set-up
             for _rid, k in items[i:j]:
                 mapper.process(rid, scans[k], tuple(odoms[k].tolist()))
         else:
-            index = [k for _rid, k in items[i:j]]
-            process_run(mapper, rid, [scans[k] for k in index], odoms[index])
+            index = list(map(_SECOND, items[i:j]))
+            process_run(mapper, rid, list(map(scans.__getitem__, index)), odoms[index])
         i = j
 
 
@@ -106,8 +109,9 @@ def _run_layout(mapper, robot_id: str, scans: list[Scan], odoms: np.ndarray, k0:
     tracker: RobotTracker = mapper.tracker(robot_id)
     store: TileStore = mapper.store
     scan0 = within_usable_range(scans[k0], config.sensor.usable_range)
-    ranges = np.ascontiguousarray(np.stack([s.ranges for s in scans[k0:k1]]),
-                                  dtype=np.float32)
+    # one float32 row per scan (np.array of the rows: the same array as np.stack, ~1/3 of
+    # its cost)
+    ranges = np.array([s.ranges for s in scans[k0:k1]], dtype=np.float32)
     odom = np.ascontiguousarray(odoms[k0:k1], dtype=np.float64)
     has_odom = tracker.use_odometry and tracker._odom is not None
     state = np.zeros(_STATE_SLOTS)
@@ -165,8 +169,8 @@ def _settle(mapper, robot_id, scans, odom, poses, registered, state) -> None:
     counters.captured += len(scans)
     counters.optimized += len(scans)
     counters.registered += int(registered.sum())
-    mapper._stamps[robot_id].extend(float(s.stamp) for s in scans)
-    mapper._poses[robot_id].extend(tuple(p) for p in poses.tolist())
+    mapper._stamps[robot_id].extend([float(s.stamp) for s in scans])
+    mapper._poses[robot_id].extend(map(tuple, poses.tolist()))
 
 
 def _finish_registration(store, raster, config, pose, scan, raster_status) -> None:
@@ -190,10 +194,37 @@ def _finish_registration(store, raster, config, pose, scan, raster_status) -> No
     store.map_version -= 1  # counted with the run's registrations
 
 
-def _same_layout(a: Scan, b: Scan) -> bool:
-    return (a.ranges.shape == b.ranges.shape and a.angle_min == b.angle_min
-            and a.angle_increment == b.angle_increment and a.range_min == b.range_min
-            and a.range_max == b.range_max)
+def _layout_run_end(scans: list[Scan], k: int) -> int:
+    """The end of the run of scans from k on with scans[k]'s beam layout (shape, angles,
+    range limits), compared inline: a helper call per scan was ~1 % of an intel replay."""
+    first = scans[k]
+    shape, angle_min, increment = first.ranges.shape, first.angle_min, first.angle_increment
+    range_min, range_max = first.range_min, first.range_max
+    n = len(scans)
+    if k == 0 and all(map(_is_finite_number, _LAYOUT(first)[:4])):
+        layouts = list(map(_LAYOUT, scans))  # the common case, every scan alike: one C pass
+        if layouts.count(layouts[0]) == n:
+            return n
+    e = k + 1
+    while e < n:
+        s = scans[e]
+        if not (s.angle_increment == increment and s.angle_min == angle_min
+                and s.range_max == range_max and s.range_min == range_min
+                and s.ranges.shape == shape):
+            break
+        e += 1
+    return e
+
+
+def _is_finite_number(value) -> bool:
+    """A layout field that compares equal to itself (tuple equality takes an identical NaN
+    for equal; the field by field test above does not)."""
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+_LAYOUT = operator.attrgetter("angle_min", "angle_increment", "range_min", "range_max",
+                              "ranges.shape")
+_FIRST, _SECOND = operator.itemgetter(0), operator.itemgetter(1)
 
 
 @njit(cache=True)
