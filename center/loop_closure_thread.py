@@ -47,13 +47,13 @@ from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig
 from mrmap.mapping.register import register_scans
 from mrmap.mapping.rerender import RenderBatch, install, render_moved, scan_box
 from mrmap.mapping.scan_points import scan_endpoints, within_usable_range
-from mrmap.mapping.warm_up import warm_loop_closure
 from mrmap.protocol import keys, se2
 from mrmap.protocol.codec import encode
 from mrmap.protocol.messages import Correction, Registration
 from mrmap.protocol.tum import write_tum
 
 from .corrections import CORRECTIONS_NAME, FrameBook
+from .loop_closure_warm import warm_loop_kernels
 
 log = logging.getLogger("mrmap.center")
 
@@ -182,12 +182,13 @@ class CenterLoopCloser:
     def run(self, stop: threading.Event, rebuild_from=None) -> None:
         """Take registrations until `stop` is set and none is waiting, then optimize once
         more; rebuild_from: registrations to rebuild the graph from first. The search's
-        kernels are compiled (or loaded) here before the first registration is added, not
-        before the center's token: a cold start's first registration does not wait for
-        their compile."""
+        kernels are loaded here before the first registration is added, not before the
+        center's token: a cold start's first registration does not wait for their compile,
+        which runs in a child process (center.loop_closure_warm), not on this thread, where
+        it held the GIL the writer's acks need."""
         warmed = False
         if rebuild_from:
-            warm_loop_closure(self.closer.config)
+            warm_loop_kernels(self.closer.config)
             warmed = True
             self.rebuild(rebuild_from)
         while not self._abandon:
@@ -200,7 +201,7 @@ class CenterLoopCloser:
                     self._render_when_due()
                 continue
             if not warmed:
-                warm_loop_closure(self.closer.config)
+                warm_loop_kernels(self.closer.config)
                 warmed = True
             self._taken += 1  # this one is in the graph (and in any render) from here on
             try:

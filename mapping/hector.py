@@ -173,8 +173,8 @@ def _match_levels(ranges, scan_numbers, numbers, indices, pools, origins, tile_s
     points, n, work = _scan_work(ranges, scan_numbers, scratch)
     cov = np.full((3, 3), np.inf)
     x, y, t, score, converged, steps = _match_points(
-        points, n, work, numbers, indices, pools, origins, tile_size, resolution, gx, gy, gt,
-        prior, prior_weights, level_stats, cov)
+        points, n, work, numbers, indices, pools, origins, np.int64(len(indices)), tile_size,
+        resolution, gx, gy, gt, prior, prior_weights, level_stats, cov)
     return x, y, t, score, converged, steps, cov
 
 
@@ -191,11 +191,13 @@ def _scan_work(ranges, scan_numbers, scratch):
 
 
 @njit(cache=True)
-def _match_points(points, n, work, numbers, indices, pools, origins, tile_size, resolution,
-                  gx, gy, gt, prior, prior_weights, level_stats, cov):
+def _match_points(points, n, work, numbers, indices, pools, origins, n_levels, tile_size,
+                  resolution, gx, gy, gt, prior, prior_weights, level_stats, cov):
     """_match_levels on a scan's endpoints points[:n] (see _scan_work) from the guess (gx,
-    gy, gt); writes the covariance into cov (left as it is when not computed); returns (x,
-    y, theta, score, converged, steps)."""
+    gy, gt), on the finest n_levels levels of indices / pools / origins (an int64 count, not
+    a shorter tuple: a tuple's length is part of its type, so a slice compiled this kernel a
+    second time); writes the covariance into cov (left as it is when not computed); returns
+    (x, y, theta, score, converged, steps)."""
     (iterations_coarse, iterations_fine, max_angle_step, max_translation_step,
      conv_translation, conv_angle, decimate_coarse, min_points) = numbers
     if n < min_points:
@@ -209,7 +211,7 @@ def _match_points(points, n, work, numbers, indices, pools, origins, tile_size, 
     score = rss = 0.0
     used = total_steps = 0
     converged = False
-    for lv in range(len(indices) - 1, -1, -1):
+    for lv in range(n_levels - 1, -1, -1):
         level_start = cycle_count()
         steps_before = total_steps
         cell = resolution * (1 << lv)

@@ -159,16 +159,17 @@ def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previo
     anchor = (gx, gy, gt)
     points, n, work = _scan_work(ranges, scan_numbers, scratch)  # shared by every match below
     cov_out[:, :] = np.inf
+    all_levels, finest_only = np.int64(len(indices)), np.int64(1)
     x, y, t, score, converged, steps = _match_points(
-        points, n, work, numbers, indices, pools, origins, tile_size, cell_size, gx, gy, gt,
-        anchor, weights, level_stats, cov_out)
+        points, n, work, numbers, indices, pools, origins, all_levels, tile_size, cell_size,
+        gx, gy, gt, anchor, weights, level_stats, cov_out)
     cov_try = np.empty((3, 3))
     # the slide check (RobotTracker._check_slide): a far match against the prediction
     # refined on the finest level alone
     if has_odom and slide_limit > 0.0 and math.hypot(x - gx, y - gy) > slide_limit:
         cov_try[:, :] = np.inf
         lx, ly, lt, ls, lc, lsteps = _match_points(
-            points, n, work, numbers, indices[:1], pools[:1], origins[:1], tile_size,
+            points, n, work, numbers, indices, pools, origins, finest_only, tile_size,
             cell_size, gx, gy, gt, anchor, weights, level_stats, cov_try)
         if ls >= score:
             x, y, t, score, converged, steps = lx, ly, lt, ls, lc, lsteps
@@ -195,8 +196,8 @@ def _track_step(ranges, config, indices, pools, origins, cell_size, pose, previo
             retry_anchor = anchor if use_prior else (cx, cy, ct)
             cov_try[:, :] = np.inf
             rx, ry, rt, rs, rc, rsteps = _match_points(
-                points, n, work, numbers, indices, pools, origins, tile_size, cell_size, cx,
-                cy, ct, retry_anchor, weights, level_stats, cov_try)
+                points, n, work, numbers, indices, pools, origins, all_levels, tile_size,
+                cell_size, cx, cy, ct, retry_anchor, weights, level_stats, cov_try)
             slid = math.hypot(rx - cx, ry - cy)
             if rs > best_score + rescue_margin and slid <= rescue_max_shift:
                 x, y, t, score, converged, steps = rx, ry, rt, rs, rc, rsteps
