@@ -108,6 +108,7 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
     from mrmap.center.server import warm_up as warm_center
     from mrmap.mapping.matching import MatcherKind
     from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
+    from mrmap.protocol.startup_marks import mark
     from mrmap.robot_agent.agent import _warm_replica
     from mrmap.robot_agent.config import AgentConfig
 
@@ -132,7 +133,9 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
             # depend on the ranges' dtype, not on the sensor (robot_agent.agent.warm_up)
             warm_kernels(mapping, stand_in_scan(), MatcherKind(opts.matcher),
                          opts.use_odometry, batch=False)
+            mark("matcher_kernels")
             if helpers and _helper_done(helpers[0], say):
+                mark("helper_done")
                 # the replica's other paths: RegisterScan, by now loaded from the center's
                 _warm_replica(AgentConfig(robot_id="r0", world=opts.world,
                                           fleet_size=opts.robots, mapping=mapping),
@@ -145,6 +148,7 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
                 helper.kill()
                 helper.communicate()
     took = time.monotonic() - t0
+    mark("kernels_ready")
     if watch.compiled:
         say(f"[demo] kernels ready in {took:.0f} s ({watch.compiled} compiled)")
     mark_cached(opts, mapping)
