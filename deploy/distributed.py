@@ -333,7 +333,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                     budget, on_poll=progress, viewer=opts.viewer, port=port,
                     secure=opts.secure, router=router,
                     agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS,
-                    before_agents=None if cached else compile_agent_kernels)
+                    before_agents=None if cached else compile_agent_kernels,
+                    lead_agent_first=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS)
     from . import outputs
     from .serial import truth_on_lattice
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .agent_starts import AgentStarts
 from .distributed import (
     CENTER_START_TIMEOUT_S,
     FAST_TILE_RATE_HZ,
@@ -89,7 +90,8 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
               count_poses: bool = False, viewer=None, port: int | None = None,
               secure: Path | None = None, router: bool | Sequence[str] = False,
               agents_with_center: bool = False,
-              before_agents: Callable[[], None] | None = None) -> FleetRun:
+              before_agents: Callable[[], None] | None = None,
+              lead_agent_first: bool = False) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
     is its command line, connecting to the run's port) until every agent has exited; agents
     still running after budget_s [s] are a DemoError. on_poll(watch, poses, elapsed_s) is
@@ -106,6 +108,7 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     which starts in between).
     before_agents(): run once the center is started, before the agents start (the demo
     compiles the agents' kernels there while the center compiles its own).
+    lead_agent_first: the first robot's agent starts before the others (deploy.agent_starts).
     Logs: <out>/logs/<name>.log."""
     import zenoh
 
@@ -131,9 +134,9 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
         mark("center_started")
         if before_agents is not None:
             before_agents()
-        agent_names = set()
+        agents = AgentStarts(children, agent_argvs, port, agent_secure, lead_agent_first)
         if agents_with_center and viewer is None:  # the agents wait for its token
-            agent_names = _start_agents(children, agent_argvs, port, agent_secure)
+            agents.start_first()
             mark("agents_started")
         with zenoh.open(zenoh.Config.from_json5(watch_conf)) as session:
             mark("session_open")
@@ -141,6 +144,7 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
             poses = PoseCounter(session) if count_poses else None
 
             def center_up() -> bool:  # progress lines while it starts, too
+                agents.poll(watch)
                 if on_poll is not None:
                     on_poll(watch, poses, time.monotonic() - wall0)
                 return watch.center_alive
@@ -151,12 +155,15 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
                 from .viewer.child import start_viewer
 
                 start_viewer(children, port, viewer)
-            if not agent_names:
-                agent_names = _start_agents(children, agent_argvs, port, agent_secure)
+            if not agents.started:
+                agents.start_first()
                 mark("agents_started")
+            agent_names = agents.names  # grows when the others start
             t_agents = time.monotonic()
             deadline = t_agents + budget_s
-            while any(children.procs[n].poll() is None for n in agent_names):
+            while not agents.all_started or \
+                    any(children.procs[n].poll() is None for n in agent_names):
+                agents.poll(watch)
                 check_children(children, allow_exit=agent_names)
                 if time.monotonic() > deadline:
                     raise DemoError(f"agents still running after {budget_s:.0f} s")
@@ -175,15 +182,6 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     store = load_snapshot(out / "center" / SNAPSHOT_NAME)
     summaries = load_agent_summaries(out / "agents", list(agent_argvs))
     return FleetRun(store, summaries, final_stats, agents_s, wall_s, out)
-
-
-def _start_agents(children: ChildProcesses, agent_argvs: dict, port: int,
-                  agent_secure) -> set[str]:
-    names = set()
-    for rid, argv in agent_argvs.items():
-        children.start(f"agent_{rid}", [*argv(port), *agent_secure])
-        names.add(f"agent_{rid}")
-    return names
 
 
 def load_agent_summaries(agents_dir: Path, robot_ids) -> dict[str, dict]:
