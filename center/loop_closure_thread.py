@@ -201,7 +201,11 @@ class CenterLoopCloser:
                     self._render_when_due()
                 continue
             if not warmed:
-                warm_loop_kernels(self.closer.config)
+                if warm_loop_kernels(self.closer.config, stop=stop) == "stopped":
+                    log.warning("loop closure: stopped before its kernels were compiled; "
+                                "the registrations waiting are not searched")
+                    self._abandon = True
+                    break
                 warmed = True
             self._taken += 1  # this one is in the graph (and in any render) from here on
             try:

@@ -27,12 +27,17 @@ from mrmap.protocol.kernel_probe import NotCached, cache_only
 log = logging.getLogger("mrmap.center")
 
 CHILD_TIMEOUT_S = 600.0  # a child not done by then is stopped; the kernels compile here
+STOP_GRACE_S = 5.0  # [s] after a child ended by a signal, how long a stop may take to come
+_SIGNALLED = "the child was ended by signal"
 CHILD_NICE = 10  # the child yields the cores to the fleet's processes (agents, writer)
 
 
-def warm_loop_kernels(config: LoopClosureConfig, timeout_s: float = CHILD_TIMEOUT_S) -> str:
+def warm_loop_kernels(config: LoopClosureConfig, timeout_s: float = CHILD_TIMEOUT_S,
+                      stop=None) -> str:
     """Load the search's kernels for `config`, compiling them in a child process when they are
-    not cached. Which way it went: "cached", "child" or "here" (the child failed)."""
+    not cached. Which way it went: "cached", "child", "here" (the child failed) or "stopped"
+    (the child failed while `stop`, a threading.Event, was set: the center is shutting down,
+    which also ends the child, and nothing is compiled here)."""
     try:
         with cache_only():
             warm_loop_closure(config)
@@ -47,6 +52,11 @@ def warm_loop_kernels(config: LoopClosureConfig, timeout_s: float = CHILD_TIMEOU
             return "child"
         except NotCached as missing:  # e.g. an unwritable cache folder
             why = str(missing)
+    # a child ended by a signal: most likely the center's stop (its process group is
+    # signalled), which reaches this thread a moment later
+    if stop is not None and (stop.is_set() or
+                             (why.startswith(_SIGNALLED) and stop.wait(STOP_GRACE_S))):
+        return "stopped"
     log.warning("loop closure: its kernels compile on the loop thread (%s)", why)
     warm_loop_closure(config)
     return "here"
@@ -69,6 +79,8 @@ def _compile_in_child(config: LoopClosureConfig, timeout_s: float) -> str | None
         return f"the child took over {timeout_s:.0f} s"
     except OSError as e:
         return f"the child did not start: {e}"
+    if done.returncode < 0:
+        return f"{_SIGNALLED} {-done.returncode}"
     if done.returncode != 0:
         last = (done.stderr or "").strip().splitlines()[-1:] or [f"exit {done.returncode}"]
         return f"the child failed: {last[0]}"
