@@ -6,17 +6,25 @@ from __future__ import annotations
 
 import argparse
 import re
+from typing import TYPE_CHECKING
 
 from mrmap.mapping.config import MappingConfig
-from mrmap.mapping.grid import TileStore
-from mrmap.mapping.loop_closure import LoopClosureConfig
-from mrmap.mapping.matching import MatcherKind
 
 from .user_errors import UsageError
 
+if TYPE_CHECKING:  # the mapper's modules import numba and gtsam: the demo's own process
+    # imports this module before it starts its children and needs neither (0.5 CPU s)
+    from mrmap.mapping.grid import TileStore
+    from mrmap.mapping.loop_closure import LoopClosureConfig
+
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]+$")
-# with loop closure off: no closure searches; the graph still ties a placed robot in
-NO_SEARCH = LoopClosureConfig(search_every=10 ** 9, final_search_every=0)
+
+
+def no_search() -> LoopClosureConfig:
+    """With loop closure off: no closure searches; the graph still ties a placed robot in."""
+    from mrmap.mapping.loop_closure import LoopClosureConfig
+
+    return LoopClosureConfig(search_every=10 ** 9, final_search_every=0)
 
 
 def robot_list(text: str) -> tuple[str, ...]:
@@ -47,13 +55,14 @@ def check_unknown(robot_ids, unknown) -> tuple[str, ...]:
 def joining_mapper(store: TileStore, initial_poses: dict, unknown, matcher, use_odometry: bool,
                    config: MappingConfig, loops: LoopClosureConfig | None):
     """The serial mapper of a run with unknown-start robots: initial_poses of the known
-    ones; loops: the loop closer's config (None: no closure searches, NO_SEARCH; the graph
+    ones; loops: the loop closer's config (None: no closure searches, no_search(); the graph
     still ties a placed robot in)."""
     from mrmap.mapping.joining import JoiningMapper
+    from mrmap.mapping.matching import MatcherKind
 
     known = {rid: p for rid, p in initial_poses.items() if rid not in unknown}
     return JoiningMapper(store, known, list(unknown), MatcherKind(matcher), use_odometry,
-                         config, loops or NO_SEARCH)
+                         config, loops or no_search())
 
 
 def summary_lines(joining: dict) -> list[str]:

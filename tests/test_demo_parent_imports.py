@@ -17,6 +17,7 @@ args = build_parser("demo").parse_args(["demo", "--out", str(out)])
 from mrmap.deploy import distributed, fleet, kernels
 from mrmap.deploy.demo_config import mapping_config
 from mrmap.deploy.demo_options import options_from_args
+from mrmap.deploy.unknown_start import agent_flags, center_roster
 from mrmap.deploy.viewer.child import view_request_from_args
 from mrmap.sim2d.world import load_world
 opts = options_from_args(args)
@@ -24,8 +25,10 @@ config = mapping_config(opts)
 view_request_from_args(args, preset="simulation", mapping_config=config.to_dict())
 world = load_world(opts.world)
 robots = world.default_robots(opts.robots, seed=opts.seed)
-toml = fleet.write_center_toml(out, {r.robot_id: r.start_pose for r in robots}, config,
+toml = fleet.write_center_toml(out, center_roster({r.robot_id: r.start_pose for r in robots},
+                                                 opts.unknown_start), config,
                                fast=opts.fast, save_period_s=10.0)
+flags = [agent_flags(r.robot_id, opts.unknown_start) for r in robots]
 kernels.kernels_cached(opts, config)
 argvs = [distributed.center_argv(toml, 7447),
          *(distributed.agent_argv(opts, r.robot_id, 7447, out) for r in robots)]

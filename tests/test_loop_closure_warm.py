@@ -18,12 +18,13 @@ from numba.core import event
 from mrmap.center.loop_closure_warm import warm_loop_kernels
 from mrmap.mapping.loop_closure import LoopClosureConfig
 
-compiled = []
+compiled = []  # compiles that ran to their end here (cache_only's refusals are not)
 class Count(event.Listener):
     def on_start(self, ev):
-        compiled.append(ev.data["dispatcher"].py_func.__qualname__)
-    def on_end(self, ev):
         pass
+    def on_end(self, ev):
+        if not ev.is_failed:
+            compiled.append(ev.data["dispatcher"].py_func.__qualname__)
 with event.install_listener("numba:compile", Count()):
     first = warm_loop_kernels(LoopClosureConfig())
     again = warm_loop_kernels(LoopClosureConfig())
