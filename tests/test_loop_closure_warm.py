@@ -22,8 +22,8 @@ compiled = []  # compiles that ran to their end here (cache_only's refusals are 
 class Count(event.Listener):
     def on_start(self, ev):
         pass
-    def on_end(self, ev):
-        if not ev.is_failed:
+    def on_end(self, ev):  # compiled: the signature is the dispatcher's now
+        if tuple(ev.data["args"]) in ev.data["dispatcher"].overloads:
             compiled.append(ev.data["dispatcher"].py_func.__qualname__)
 with event.install_listener("numba:compile", Count()):
     first = warm_loop_kernels(LoopClosureConfig())
