@@ -91,9 +91,9 @@ def test_a_live_center_survives_absurd_registrations_and_keeps_the_stream_moving
             for seq in range(3, 8):
                 pub.put(encode(_registration(seq, sent_at=1e308)))
             pub.put(encode(_registration(8, pose=(0.6, 0.5, 0.1))))
-            # a cold center compiles its loop-closure search at its first registration, which
-            # holds the GIL for a while; the acks come after it
-            wait_for(lambda: watcher.acked == 8, 120, "the ack past the refused ones", children)
+            # a cold center compiles its loop-closure search in a child process
+            # (center.loop_closure_warm), not beside its writer: the acks do not wait for it
+            wait_for(lambda: watcher.acked == 8, 30, "the ack past the refused ones", children)
             wait_for(lambda: sum(watcher.counts()[1].values()) == 8, 20, "the refusals")
             registered, rejected = watcher.counts()
             assert registered == {"r0": 2}
