@@ -60,8 +60,8 @@ def _registration(seq: int) -> Registration:
 def test_the_loop_thread_warms_its_kernels_at_its_first_registration(monkeypatch):
     warmed = []
     added = []
-    monkeypatch.setattr(loop_closure_thread, "warm_loop_closure",
-                        lambda config: warmed.append((config, len(added))))
+    monkeypatch.setattr(loop_closure_thread, "warm_loop_kernels",
+                        lambda config, stop=None: warmed.append((config, len(added))))
     config = LoopClosureConfig()
     loops = CenterLoopCloser(config, RegisterConfig(), TileGeometry(0.05, 3, 64), math.inf,
                              FrameBook(None))
