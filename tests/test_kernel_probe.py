@@ -28,8 +28,7 @@ def _fresh_module(path, name):
     return module
 
 
-def test_a_missing_kernel_is_refused_uncompiled_and_a_cached_one_loads(tmp_path, monkeypatch):
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+def test_a_missing_kernel_is_refused_uncompiled_and_a_cached_one_loads(tmp_path):
     source = tmp_path / "probe_kernel.py"
     source.write_text(KERNEL)
     try:
@@ -47,8 +46,7 @@ def test_a_missing_kernel_is_refused_uncompiled_and_a_cached_one_loads(tmp_path,
         sys.modules.pop("probe_kernel_b", None)
 
 
-def test_other_threads_still_compile(tmp_path, monkeypatch):
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+def test_other_threads_still_compile(tmp_path):
     source = tmp_path / "probe_kernel_t.py"
     source.write_text(KERNEL)
     try:
