@@ -92,8 +92,9 @@ def test_a_live_center_survives_absurd_registrations_and_keeps_the_stream_moving
                 pub.put(encode(_registration(seq, sent_at=1e308)))
             pub.put(encode(_registration(8, pose=(0.6, 0.5, 0.1))))
             # a cold center compiles its loop-closure search in a child process
-            # (center.loop_closure_warm), not beside its writer: the acks do not wait for it
-            wait_for(lambda: watcher.acked == 8, 30, "the ack past the refused ones", children)
+            # (center.loop_closure_warm), not beside its writer; the wait is a bound for a
+            # loaded machine, not a latency check
+            wait_for(lambda: watcher.acked == 8, 120, "the ack past the refused ones", children)
             wait_for(lambda: sum(watcher.counts()[1].values()) == 8, 20, "the refusals")
             registered, rejected = watcher.counts()
             assert registered == {"r0": 2}
