@@ -137,7 +137,12 @@ class TileSubscriptions:
         if self._center_back.is_set():
             self._center_back.clear()
             self._ask_again = list(self._subs)
-        if view == self._view and not self._left_at and not self._ask_again:
+        if view == self._view and not self._ask_again:
+            # the same view, wholly subscribed: only the linger of the tiles that left it
+            # runs on (they are exactly _left_at's); why: walking the view's 100-250 tiles
+            # at every look was most of `follow`'s cost, for a view that rarely changes
+            if self._left_at:
+                self._expire(time.monotonic() if now is None else now)
             return
         now = time.monotonic() if now is None else now
         covered = self._all is not None
@@ -162,6 +167,13 @@ class TileSubscriptions:
         self._view = view if covered or len(missing) <= QUERIES_PER_FOLLOW else frozenset()
         if view and self._all is not None:
             self._retire_every_tile()
+
+    def _expire(self, now: float) -> None:
+        """Undeclare up to UNDECLARES_PER_FOLLOW of the tiles out of view for LINGER_S [s]
+        by `now` [s, monotonic], those that left first first."""
+        due = [tile for tile, left in self._left_at.items() if now - left >= LINGER_S]
+        for tile in due[:UNDECLARES_PER_FOLLOW]:
+            self._unsubscribe(tile)
 
     def _retire_every_tile(self) -> None:
         """Undeclare the every-tile subscriber, keeping what its channel holds now (at most
