@@ -38,13 +38,12 @@ from mrmap.mapping.errors import MappingError
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import register_scan
 from mrmap.mapping.scan_points import scan_endpoints
+from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, KeyExprError
 from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.keys import KeyKind, parse_key, tile_of
 from mrmap.protocol.messages import Scan, Tile
 from mrmap.protocol.se2 import compose
-
-from .tile_decode import decode_tile
 
 log = logging.getLogger("mrmap.agent")
 
@@ -133,7 +132,7 @@ class MapReplica:
                 if parsed.kind is not KeyKind.TILE:
                     return
                 self._remember(key, parsed.fields)
-            tile = decode_tile(payload)
+            tile = decode(payload, expected_type=Tile)
         except (DecodeError, KeyExprError) as e:
             self.refused += 1
             log.warning("refused tile on %s: %s", key, e)
