@@ -32,6 +32,7 @@ from .errors import AgentError
 from .stage_times import StageTimes, put_time
 
 log = logging.getLogger("mrmap.agent")
+FIRST_WORK = 20  # a paced source's first frames whose work is kept one by one (summary)
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,11 @@ class SensorTiming:
         self.lags_s: list[float] = []
         self.work_s: list[float] = []
         self.dropped_at_s: list[float] = []  # when (since start) the first 100 drops were
+        # the first FIRST_WORK frames' work on this thread [CPU s]: beside first_work_ms'
+        # wall time, whether a slow start computes or waits for a core
+        self.first_work_cpu_s: list[float] = []
         self._handed_at: float | None = None
+        self._handed_cpu: float | None = None
         self._cpu0: float | None = None
         self._wall0: float | None = None
         self._cpu = 0.0
@@ -110,6 +115,9 @@ class SensorTiming:
         if self._handed_at is not None:
             self.work_s.append(time.monotonic() - self._handed_at)
             self._handed_at = None
+        if self._handed_cpu is not None:
+            self.first_work_cpu_s.append(time.thread_time() - self._handed_cpu)
+            self._handed_cpu = None
 
     def take(self, lag_s: float) -> bool:
         """A scan whose capture instant passed lag_s ago is asked for: True to hand it over,
@@ -123,6 +131,8 @@ class SensorTiming:
         self.late += lag_s > self.period_s
         self.lags_s.append(max(0.0, lag_s))
         self._handed_at = time.monotonic()
+        if len(self.first_work_cpu_s) < FIRST_WORK:
+            self._handed_cpu = time.thread_time()
         if self._cpu0 is not None:
             self._cpu = time.process_time() - self._cpu0
             self._wall = time.monotonic() - self._wall0
@@ -132,7 +142,8 @@ class SensorTiming:
         return {"captured": self.captured, "dropped": self.dropped, "late": self.late,
                 "drop_late_ms": round(1e3 * self.drop_late_s, 3),
                 "dropped_at_s": self.dropped_at_s,
-                "first_work_ms": [round(1e3 * w, 2) for w in self.work_s[:20]],
+                "first_work_ms": [round(1e3 * w, 2) for w in self.work_s[:FIRST_WORK]],
+                "first_work_cpu_ms": [round(1e3 * w, 2) for w in self.first_work_cpu_s],
                 "lag_ms": _ms_percentiles(self.lags_s),
                 "work_ms": _ms_percentiles(self.work_s),
                 "ready_lag_s": round(self.ready_lag_s, 3),

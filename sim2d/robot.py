@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pymunk
+from pymunk._chipmunk import lib as _chipmunk
 
 from mrmap.protocol.se2 import wrap
 
@@ -43,6 +44,7 @@ class SkidSteerRobot:
         # group = index + 1: the robot's own lidar query ignores its own body
         self.shape.filter = pymunk.ShapeFilter(group=index + 1)
         space.add(self.body, self.shape)
+        self._cp_body = self.body._body  # chipmunk's cpBody, for the per-tick calls
         self._v_cmd = 0.0
         self._w_cmd = 0.0
         self._v_ref = 0.0
@@ -63,9 +65,11 @@ class SkidSteerRobot:
 
     @property
     def pose(self) -> tuple[float, float, float]:
-        p = self.body.position
-        a = wrap(self.body.angle)
-        return (p.x, p.y, a)
+        # chipmunk's getters called as pymunk's properties call them (the same values): the
+        # properties' Python wrappers were a third of a physics tick
+        body = self._cp_body
+        p = _chipmunk.cpBodyGetPosition(body)
+        return (p.x, p.y, wrap(_chipmunk.cpBodyGetAngle(body)))
 
     def velocity(self) -> tuple[float, float, float]:
         """(forward [m/s], lateral [m/s], turn rate [rad/s]) in the body frame."""
@@ -83,22 +87,23 @@ class SkidSteerRobot:
         dw = self._w_cmd - self._w_ref
         lim = self._alpha_max * dt
         self._w_ref += min(max(dw, -lim), lim)
-        # the body's state read once (velocity()'s arithmetic): each pymunk property is a
-        # cffi call, and this runs at every physics tick
-        body = self.body
-        vel = body.velocity
-        a = body.angle
+        # the body's state read once (velocity()'s arithmetic), through chipmunk's own
+        # getters and setters, which pymunk's properties wrap (the same calls, the same
+        # values): this runs at every physics tick
+        body = self._cp_body
+        vel = _chipmunk.cpBodyGetVelocity(body)
+        a = _chipmunk.cpBodyGetAngle(body)
         c, s = math.cos(a), math.sin(a)
         fwd, lat = vel.x * c + vel.y * s, -vel.x * s + vel.y * c
-        w = body.angular_velocity
+        w = _chipmunk.cpBodyGetAngularVelocity(body)
         # never push harder than one tick needs to reach the target (no overshoot at small dt)
         tau = max(self._tau, dt)
         a_fwd = min(max((self._v_ref - fwd) / tau, -self._a_trac), self._a_trac)
         a_lat = min(max(-lat / tau, -self._a_lat), self._a_lat)
         alpha = min(max((self._w_ref - w) / tau, -self._alpha_trac), self._alpha_trac)
         m = self._mass
-        body.force = (m * (a_fwd * c - a_lat * s), m * (a_fwd * s + a_lat * c))
-        body.torque = self._inertia * alpha
+        _chipmunk.cpBodySetForce(body, (m * (a_fwd * c - a_lat * s), m * (a_fwd * s + a_lat * c)))
+        _chipmunk.cpBodySetTorque(body, self._inertia * alpha)
 
     def outline(self) -> np.ndarray:
         """The body's four edges in the world frame [4, 4] (x0, y0, x1, y1) [m]."""
