@@ -237,3 +237,21 @@ def test_a_paced_drain_looks_into_a_share_of_the_channels_and_the_next_into_the_
     for pub in pubs.values():
         pub.undeclare()
     subs.close()
+
+
+def test_the_same_view_again_undeclares_the_lingering_tiles_a_few_per_look(sessions):
+    from mrmap.robot_agent.tile_subscriptions import UNDECLARES_PER_FOLLOW
+
+    _, session = sessions
+    subs = TileSubscriptions(session, FLEET, 64, install_period_s=0.0)
+    t0 = time.monotonic()
+    first = frozenset((0, k, 0) for k in range(UNDECLARES_PER_FOLLOW + 4))
+    subs.follow(first, now=t0)
+    subs.follow(frozenset({B}), now=t0 + 1.0)  # every tile of the first view lingers
+    subs.follow(frozenset({B}), now=t0 + 1.0 + 0.5 * LINGER_S)  # the same view: kept
+    assert subs.tiles == len(first) + 1
+    subs.follow(frozenset({B}), now=t0 + 1.0 + LINGER_S)
+    assert subs.tiles == len(first) + 1 - UNDECLARES_PER_FOLLOW
+    subs.follow(frozenset({B}), now=t0 + 1.0 + LINGER_S)
+    assert subs.tiles == 1 and subs.counts()["undeclared"] == len(first)
+    subs.close()
