@@ -48,6 +48,9 @@ from bench.scaling import (  # noqa: E402
 )
 
 SAMPLE_PERIOD_S = 0.5
+# a drop within this long [s] of an agent's first capture instant counts as the run's start
+# (the first registrations, the first views' subscriptions and tiles, the first matches)
+START_S = 3.0
 
 
 @dataclass
@@ -213,6 +216,9 @@ def agent_figures(agents_dir: Path, duration_s: float) -> dict:
         out[s["robot_id"]] = {
             "dropped_per_100s": round(s["dropped"] * scale, 1),
             "dropped_at_s": src.get("dropped_at_s", [])[:30],
+            # of the first 100 drops (SensorTiming keeps their instants), those of the start
+            "dropped_at_start": sum(t < START_S for t in src.get("dropped_at_s", [])),
+            "first_work_cpu_ms": src.get("first_work_cpu_ms", [])[:10],
             "work_ms": src.get("work_ms"), "lag_ms": src.get("lag_ms"),
             "ready_lag_s": src.get("ready_lag_s"), "cpu_percent": src.get("cpu_percent"),
             "collector": {k: coll.get(k) for k in ("collections", "total_ms", "max_ms")
@@ -285,11 +291,13 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
     agents = agent_figures(out / "agents", duration_s)
     dropped = [a["dropped_per_100s"] for a in agents.values()]
     mean_dropped = round(sum(dropped) / max(1, len(dropped)), 1)
+    at_start = sum(a["dropped_at_start"] for a in agents.values())
     return {"robots": robots, "duration_s": duration_s, "loop_closure": loop_closure,
             "meets_target": mean_dropped == 0.0,  # the fleet's target: no scan dropped
             "agent_args": list(agent_args), "center_save_period_s": save_period_s,
             "dropped_per_robot_per_100s": mean_dropped,
             "dropped_max_robot_per_100s": max(dropped, default=0.0),
+            "dropped_at_start_per_robot": round(at_start / max(1, len(agents)), 1),
             "window_s": window["wall_s"], "roles": by_role(window["threads"]),
             "threads": window["threads"], "agents": agents, **machine.figures(),
             "agent_stages": agent_stages.per_frame(sorted(out.glob("stages_*.json"))),
@@ -307,6 +315,7 @@ def _print_table(result: dict) -> None:
           f", center save period {result['center_save_period_s']}"
           f": dropped per robot per 100 s "
           f"{result['dropped_per_robot_per_100s']} (worst {result['dropped_max_robot_per_100s']})"
+          f", of them in the first {START_S:.0f} s {result['dropped_at_start_per_robot']} a robot"
           f"; steal {result['machine_steal_percent']} %, idle {result['machine_idle_percent']} %"
           f"; target (none dropped) {'met' if result['meets_target'] else 'missed'}",
           file=sys.stderr)
