@@ -85,6 +85,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(like a real driver); a driver's stream (zenoh, ros2): drop a "
                              "scan captured more than S ago when a newer one waits; default "
                              "0 = never drop")
+    parser.add_argument("--install-period", type=float, default=None, metavar="S",
+                        help="paced runs: a subscribed tile is installed from the center at "
+                             "most every S seconds (default 0.5; the robot's own scans are in "
+                             "its replica at once)")
     parser.add_argument("--start-at", type=float, default=None, metavar="UNIX_TIME",
                         help="paced sim source: start sensing at this wall-clock time (every "
                              "agent of a run on one clock); default: when ready")
@@ -122,7 +126,7 @@ def agent_config(args: argparse.Namespace):
     from mrmap.mapping.config_check import check_config
     from mrmap.mapping.matching import MatcherKind
     from mrmap.mapping.presets import simulation, with_gate, with_odometry_prior, with_usable_range
-    from mrmap.robot_agent.config import AgentConfig, RosConfig, SourceKind
+    from mrmap.robot_agent.config import AgentConfig, AgentTuning, RosConfig, SourceKind
 
     mapping = simulation()
     if args.source in ("log", "zenoh", "ros2") and args.odometry_prior:
@@ -147,7 +151,9 @@ def agent_config(args: argparse.Namespace):
         idle_exit_s=args.idle_exit,
         state_dir=args.state_dir or (args.out / "state" if args.out is not None
                                      else Path.home() / ".mrmap" / "state" / args.robot),
-        outbox_max_pending=args.outbox_max, resume=args.resume), "mrmap agent")
+        outbox_max_pending=args.outbox_max, resume=args.resume,
+        tuning=AgentTuning() if args.install_period is None
+        else AgentTuning(install_period_s=args.install_period)), "mrmap agent")
 
 
 def run(args: argparse.Namespace) -> int:
