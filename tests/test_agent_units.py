@@ -5,6 +5,7 @@ odometry)."""
 import time
 
 import numpy as np
+import pytest
 
 from mrmap.protocol import keys
 from mrmap.protocol.codec import encode
@@ -214,3 +215,35 @@ def test_raw_source_follows_a_restarted_drivers_clock():
     frame = src.next_frame(0.5)
     assert frame.stamp == 0.025 and frame.odom_pose == (0.5, 0.0, 0.0)
     assert src.unpaired == 0
+
+
+def test_install_period_flag_sets_the_tuning_and_a_negative_one_is_refused():
+    import argparse
+
+    from mrmap.deploy.commands.agent import add_arguments, agent_config
+    from mrmap.mapping.errors import MappingError
+    from mrmap.robot_agent.config import AgentTuning
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+
+    def tuning(*argv):
+        return agent_config(parser.parse_args(["--robot", "r0", *argv])).tuning
+
+    assert tuning() == AgentTuning()
+    assert tuning("--install-period", "1.0").install_period_s == 1.0
+    with pytest.raises(MappingError, match="install_period_s"):
+        tuning("--install-period", "-1")
+
+
+def test_sensor_timing_keeps_the_first_frames_work_in_cpu():
+    from mrmap.robot_agent.sources import FIRST_WORK, SensorTiming
+
+    timing = SensorTiming(0.025)
+    timing.start()
+    for _ in range(FIRST_WORK + 5):
+        assert timing.take(0.0)
+        sum(range(20_000))  # some work on this thread before the next request
+        timing.asked()
+    cpu = timing.summary()["first_work_cpu_ms"]
+    assert len(cpu) == FIRST_WORK and all(ms > 0.0 for ms in cpu)
