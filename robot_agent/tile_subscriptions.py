@@ -139,8 +139,8 @@ class TileSubscriptions:
             self._ask_again = list(self._subs)
         if view == self._view and not self._ask_again:
             # the same view, wholly subscribed: only the linger of the tiles that left it
-            # runs on (they are exactly _left_at's); why: walking the view's 100-250 tiles
-            # at every look was most of `follow`'s cost, for a view that rarely changes
+            # runs on (they are exactly _left_at's); why: most looks see the same view, and
+            # walking its 100-250 tiles at each of them found nothing to do
             if self._left_at:
                 self._expire(time.monotonic() if now is None else now)
             return

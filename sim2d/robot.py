@@ -65,8 +65,8 @@ class SkidSteerRobot:
 
     @property
     def pose(self) -> tuple[float, float, float]:
-        # chipmunk's getters called as pymunk's properties call them (the same values): the
-        # properties' Python wrappers were a third of a physics tick
+        # chipmunk's getters called as pymunk's properties call them (the same values), without
+        # the properties' Python wrappers: this runs several times a physics tick
         body = self._cp_body
         p = _chipmunk.cpBodyGetPosition(body)
         return (p.x, p.y, wrap(_chipmunk.cpBodyGetAngle(body)))
