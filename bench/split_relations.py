@@ -79,10 +79,11 @@ def main(argv=None) -> int:
     ap.add_argument("--single-run", type=Path, default=None)
     args = ap.parse_args(argv)
     from mrmap.deploy.replay import span_relations
-    from mrmap.protocol.carmen import read_carmen, read_relations
+    from mrmap.protocol.carmen import read_relations
+    from mrmap.protocol.log_files import read_log
 
     report = json.loads((args.split_run / "report.json").read_text())
-    log = read_carmen(Path(report["log"]))
+    log = read_log(Path(report["log"]))  # the replay's scans: segments index the kept ones
     relations = read_relations(Path(report["options"]["relations"]))
     first, stop = report["span"]
     relations = span_relations(relations, log.scan_stamps[first:stop])

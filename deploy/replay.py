@@ -70,6 +70,7 @@ from mrmap.protocol.carmen import CarmenLog, read_relations
 from mrmap.protocol.errors import MrmapError
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.log_files import read_log
+from mrmap.protocol.log_glitches import merge_skipped, skipped_report
 from mrmap.protocol.rosbag import RobotTopics
 
 from . import outputs
@@ -201,6 +202,7 @@ def load_robots_span(opts: ReplayOptions) -> ReplaySpan:
                      scan_odom=np.vstack([g.scan_odom for g in logs]),
                      scan_pose=np.vstack([g.scan_pose for g in logs]),
                      odom=np.vstack([g.odom for g in logs]),
+                     skipped=merge_skipped([g.skipped for g in logs]),
                      topics={r.robot_id: g.topics for r, g in zip(opts.robots, logs,
                                                                   strict=True)})
     segments = tuple((int(edges[k]), int(edges[k + 1])) for k in range(len(logs)))
@@ -516,6 +518,7 @@ def finish(opts: ReplayOptions, span: ReplaySpan, store: TileStore, trajectories
                                                         strict=True)},
         "sensor": _sensor_summary(log, span),
         "log_seconds": float(span.stamps[-1] - span.stamps[0]),
+        "log_skipped": skipped_report(log.skipped),
     })
     if getattr(log, "topics", None):
         report["bag"] = log.topics

@@ -32,7 +32,7 @@ import gzip
 import math
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -69,13 +69,16 @@ class OdomRecord:
 @dataclass(frozen=True)
 class CarmenLog:
     """A whole log. scans in file order; scan_odom / scan_pose [n, 3] row k belongs to
-    scans[k]; odom [m, 4] (t, x, y, theta) from the ODOM lines (empty if there are none)."""
+    scans[k]; odom [m, 4] (t, x, y, theta) from the ODOM lines (empty if there are none).
+    skipped: per reason, the file-order indices of the scans the reader dropped as corrupt
+    (protocol.log_glitches; empty when read raw)."""
 
     path: Path
     scans: list[Scan]
     scan_odom: np.ndarray
     scan_pose: np.ndarray
     odom: np.ndarray
+    skipped: dict = field(default_factory=dict)
 
     @property
     def scan_stamps(self) -> np.ndarray:

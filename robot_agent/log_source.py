@@ -4,7 +4,8 @@ interface as the sources in `robot_agent.sources` (`robot_agent.source.Source`).
 The scans keep the real sensor's geometry as the log reader gives it (beam count, angles,
 range_max = min(no-return value, usable range)); the odometry pose of each scan is the one
 the log stores with it (FLASER ``odom_*`` / ROBOTLASER1 ``robot_pose_*``; in the "recon" logs
-that is the ODOM stream interpolated at the scan stamp). A segment ``[first, stop)`` of the
+that is the ODOM stream interpolated at the scan stamp). The reader drops the log's corrupt scans
+(protocol.log_glitches), so scan indices count the kept ones. A segment ``[first, stop)`` of the
 log's scans can be replayed alone, as one robot of a log split into time-disjoint parts.
 Replayed as fast as the consumer takes the frames, or paced to the log's own clock.
 """
@@ -38,13 +39,8 @@ class LogSource:
                  usable_range: float | None = None, no_return: float | None = None,
                  pace: float = 0.0, topics: RobotTopics | None = None,
                  laser_offset: Pose2 | None = None):
-        if no_return is None:
-            log = read_log(path, max_range=usable_range, topics=topics,
-                           laser_offset=laser_offset)
-        else:
-            from mrmap.protocol.carmen import read_carmen
-
-            log = read_carmen(path, max_range=usable_range, no_return=no_return)
+        log = read_log(path, max_range=usable_range, topics=topics, laser_offset=laser_offset,
+                       no_return=no_return)
         n = len(log.scans)
         stop = n if stop is None else min(int(stop), n)
         if not 0 <= first < stop:
