@@ -121,7 +121,7 @@ def test_real_motion_is_never_dropped(seed, speed, turn, period):
 def test_real_logs_lose_few_scans_and_intel_its_714_s_glitch():
     intel = read_log(dataset_file("intel", "intel.recon.clf.gz"))
     excursion = intel.skipped[ODOMETRY_EXCURSION]
-    assert {12710, 12711} <= set(excursion) and len(excursion) <= 10
+    assert {12710, 12711} <= set(excursion) and len(excursion) <= 5
     assert intel.skipped[STAMP_BACK] == []
     aces = read_log(dataset_file("aces", "aces.recon.clf.gz"))
     assert aces.skipped == {STAMP_BACK: [], ODOMETRY_EXCURSION: []}
