@@ -126,3 +126,20 @@ def test_real_logs_lose_few_scans_and_intel_its_714_s_glitch():
     aces = read_log(dataset_file("aces", "aces.recon.clf.gz"))
     assert aces.skipped == {STAMP_BACK: [], ODOMETRY_EXCURSION: []}
 
+
+
+def test_an_agents_log_source_skips_them_too(tmp_path):
+    """`mrmap agent --source log` reads through the same reader: its frames are the kept
+    scans, so the replay's segment indices mean the same scans in every agent."""
+    from mrmap.robot_agent.log_source import LogSource
+
+    path = _glitched_log(tmp_path / "glitch.clf")
+    kept = read_log(path)
+    for no_return in (None, 40.0):
+        src = LogSource(path, 0, None, usable_range=25.0, no_return=no_return)
+        frames = []
+        while (f := src.next_frame()) is not None:
+            frames.append(f)
+        assert [f.stamp for f in frames] == [s.stamp for s in kept.scans]
+        assert max(abs(f.odom_pose[0] - _truth(round((f.stamp - 100.0) / PERIOD_S))[0])
+                   for f in frames) < 1e-5
