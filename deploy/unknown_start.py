@@ -13,7 +13,7 @@ from mrmap.mapping.config import MappingConfig
 from .user_errors import UsageError
 
 if TYPE_CHECKING:  # the mapper's modules import numba and gtsam: the demo's own process
-    # imports this module before it starts its children and needs neither (0.5 CPU s)
+    # imports this module before it starts its children, on their critical path
     from mrmap.mapping.grid import TileStore
     from mrmap.mapping.loop_closure import LoopClosureConfig
 

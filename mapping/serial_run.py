@@ -84,7 +84,7 @@ def process_in_order(mapper, scans: list[Scan], odoms: np.ndarray, items) -> Non
     """SerialMapper.process(robot_id, scans[k], odoms[k]) for each (robot_id, k) of `items`
     in order; each robot's consecutive items go in as one process_run."""
     i, n = 0, len(items)
-    # the per-item work as C-level maps (a Python loop per item was ~2 % of an intel replay)
+    # the per-item work as C-level maps (a Python loop per item is per-scan overhead)
     rids = list(map(_FIRST, items))
     one_robot = n > 0 and rids.count(rids[0]) == n
     while i < n:
@@ -196,7 +196,7 @@ def _finish_registration(store, raster, config, pose, scan, raster_status) -> No
 
 def _layout_run_end(scans: list[Scan], k: int) -> int:
     """The end of the run of scans from k on with scans[k]'s beam layout (shape, angles,
-    range limits), compared inline: a helper call per scan was ~1 % of an intel replay."""
+    range limits), compared inline: a helper call per scan is per-scan overhead."""
     first = scans[k]
     shape, angle_min, increment = first.ranges.shape, first.angle_min, first.angle_increment
     range_min, range_max = first.range_min, first.range_max

@@ -234,7 +234,7 @@ def _allocate_missing(store: TileStore, raster: ScanRaster) -> None:
         raster._scan_args = None
         return
     # a scan misses a few tiles at a time: grouped in plain Python (numpy's masks and
-    # reductions on a 3-row array cost ~0.1 ms a call, ~4 % of an intel replay)
+    # reductions cost more than the loop on arrays this small)
     txs: list[list[int]] = [[] for _ in range(store.geometry.levels)]
     tys: list[list[int]] = [[] for _ in range(store.geometry.levels)]
     for lv, tx, ty in m.tolist():  # in the kernel's order: each level's first-seen order
