@@ -2,7 +2,8 @@
 
 An observer must use only CPU the fleet leaves idle: a SCHED_IDLE thread runs only when no
 normal thread wants the core, and a waking agent preempts it at once, so the viewer cannot
-delay an agent's scan, whatever its niceness (nice 10 still takes ~10 % of a contended core).
+delay an agent's scan, whatever its niceness (a niced thread still takes a share of a
+contended core).
 The policy is per thread on Linux and threads inherit it from the thread that starts them.
 Zenoh's own threads (its runtimes' app-, net-, acc-, rx-, tx- threads, which start the link
 threads themselves) are kept at the process's niceness: they only move bytes into ring
