@@ -186,7 +186,7 @@ def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True,
 
 def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "direct",
             certs: Path | None = None, router_variant: str | None = None,
-            variant_certs: Path | None = None) -> dict:
+            variant_certs: Path | None = None, loop_closure: bool = True) -> dict:
     """The flood and the 40 Hz ladder against one center. link "direct": the generator
     and the watch are peers of the center; "router": a router on the port (`--secure certs`
     when given) and every process its client, as bench.capacity --secure compares;
@@ -209,7 +209,8 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
     port = free_port()
     cfg = CenterConfig(robots=tuple(RobotEntry(f"r{k}", (0.0, 0.0, 0.0))
                                     for k in range(max(max_robots, FLOOD_ROBOTS))),
-                       out_dir=None, save_period_s=0.0, stats_period_s=0.1)
+                       out_dir=None, save_period_s=0.0, stats_period_s=0.1,
+                       loop_closure=loop_closure)
     (tmp / "center.toml").write_text(cfg.to_toml())
     children = ChildProcesses(tmp / "logs")
     result: dict = {"trials": []}
@@ -279,6 +280,10 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
                 best = n
             result["max_robots_40hz"] = best
             result["stats_undecodable"] = watch.undecodable
+        # the center's own shutdown after the load (SIGTERM -> exit; killed after 60 s)
+        t_stop = time.monotonic()
+        result["center_exit_code"] = children.stop("center", 60.0)
+        result["center_stop_s"] = time.monotonic() - t_stop
     finally:
         children.stop_all()
     shutil.rmtree(tmp, ignore_errors=True)  # kept (config + child logs) only after an error
@@ -294,6 +299,8 @@ def main(argv=None) -> int:
     p.add_argument("--robots", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--seconds", type=float, default=4.0, help=argparse.SUPPRESS)
     p.add_argument("--rate", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
+                   help="the center without its pose graph (mrmap center --no-loop-closure)")
     p.add_argument("--same-start", action="store_true",
                    help="every robot replays its recording from scan 0 (the earlier workload)")
     p.add_argument("--link", choices=("direct", "router"), default="direct",
@@ -322,7 +329,7 @@ def main(argv=None) -> int:
         return compare_secure(args)
     import os
 
-    r = measure(args.trial, args.max_robots, spread)
+    r = measure(args.trial, args.max_robots, spread, loop_closure=args.loop_closure)
     cpu_us = r.get("center_cpu_us_per_registration")
     for t in r["trials"]:
         print(f"{t['robots']:4d} robots @40 Hz: offered {t['offered_per_s']:.0f}/s, "
@@ -334,7 +341,10 @@ def main(argv=None) -> int:
                       "center_cpu_us_per_registration": round(cpu_us, 1) if cpu_us else None,
                       "registrations_per_center_cpu_s": round(1e6 / cpu_us) if cpu_us else None,
                       "workload": "spread" if spread else "same-start",
+                      "loop_closure": args.loop_closure,
                       "stats_undecodable": r.get("stats_undecodable"),
+                      "center_stop_s": round(r.get("center_stop_s", -1.0), 2),
+                      "center_exit_code": r.get("center_exit_code"),
                       "load_avg_1min": os.getloadavg()[0], "trials": r["trials"]}))
     return 0
 

@@ -11,6 +11,7 @@ TOML layout::
     stats_period_s = 0.5
     max_registration_bytes = 98304  # optional: a larger payload is refused (0: no limit)
     loop_closure = true          # pose graph + loop closure on its own thread (false: off)
+    shutdown_budget_s = 7.0      # SIGTERM -> final save within this (center/shutdown.py)
 
     [grid]                       # optional: mapping.config.GridConfig fields
     resolution = 0.05
@@ -43,6 +44,7 @@ from mrmap.protocol.messages import Pose2
 from .admission import DEFAULT_MAX_REGISTRATION_BYTES
 from .errors import CenterError
 from .plausibility import PlausibilityLimits
+from .shutdown import SHUTDOWN_BUDGET_S
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,9 @@ class CenterConfig:
     # a pose graph of the registrations, closed and optimized on its own thread
     # (center/loop_closure_thread.py); False: the map is never revisited
     loop_closure: bool = True
+    # [s] stop request -> the final save begins; each shutdown step has its share
+    # (center/shutdown.py): a supervisor's grace period (docker: 10 s) is not outlived
+    shutdown_budget_s: float = SHUTDOWN_BUDGET_S
 
     @property
     def robot_ids(self) -> frozenset[str]:
@@ -91,7 +96,8 @@ class CenterConfig:
                   f"stats_period_s = {self.stats_period_s!r}",
                   f"queue_capacity = {self.queue_capacity!r}",
                   f"max_registration_bytes = {self.max_registration_bytes!r}",
-                  f"loop_closure = {'true' if self.loop_closure else 'false'}", "", "[grid]"]
+                  f"loop_closure = {'true' if self.loop_closure else 'false'}",
+                  f"shutdown_budget_s = {self.shutdown_budget_s!r}", "", "[grid]"]
         lines += [f"{f.name} = {getattr(self.grid, f.name)!r}" for f in fields(self.grid)]
         lines += ["", "[register]"]
         lines += [f"{f.name} = {getattr(self.register, f.name)!r}"

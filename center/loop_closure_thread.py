@@ -54,6 +54,7 @@ from mrmap.protocol.messages import Correction, Registration
 from mrmap.protocol.tum import write_tum
 
 from .corrections import CORRECTIONS_NAME, FrameBook
+from .shutdown import LOOPS_SHARE, LOOPS_TAKE_SHARE, ShutdownDeadline
 
 log = logging.getLogger("mrmap.center")
 
@@ -65,11 +66,12 @@ CORRECTION_MIN_THETA = 0.005  # [rad]
 # 7,000 scans), so jobs are at least this far apart and take at most 1 / (1 + RENDER_DUTY)
 # of the loop thread; what moved in between goes with the next one (corrections too)
 RENDER_MIN_PERIOD_S = 1.0
-# at shutdown the loop thread may take this long [s] for what is queued (the fleet runner
-# stops a center after 60 s: twice this plus the final save must fit)
-CLOSE_TIMEOUT_S = 25.0
-# of it, the end-of-run closure search may take this long [s] (LoopCloser.finish)
+# at shutdown (center/shutdown.py's shares) the end-of-run closure search may take this
+# long [s] at most (LoopCloser.finish), and is skipped with less than FINISH_MIN_S for it
 FINISH_BUDGET_S = 8.0
+FINISH_MIN_S = 0.2
+# [s] a re-render's cost per node before one was measured (on intel: 0.5 s for 7,000)
+RENDER_S_PER_NODE = 1e-4
 RENDER_DUTY = 2.0
 SUMMARY_NAME = "loop_closure.json"
 
@@ -124,6 +126,11 @@ class CenterLoopCloser:
         # per robot placed by center/joining.py: the frame its chain is rebuilt in (frame 0
         # -> the shared frame; its frame 0 is its own, unrelated to the graph's)
         self.rebuild_base: dict[str, tuple] = {}
+        self._shutdown: ShutdownDeadline | None = None  # set by close
+        # [s] a re-render's cost per graph node, the highest seen (a re-render registers
+        # nearly every kept scan); before the first: RENDER_S_PER_NODE
+        self._render_s_per_node = RENDER_S_PER_NODE
+        self.final_render = "none"  # at shutdown: done, skipped, abandoned (or none)
 
     # -- the writer's side ----------------------------------------------------------------
     def offer(self, reg: Registration) -> None:
@@ -164,19 +171,29 @@ class CenterLoopCloser:
                                         name="center-loops", daemon=True)
         self._thread.start()
 
-    def close(self, store: TileStore, timeout_s: float = CLOSE_TIMEOUT_S) -> None:
+    def close(self, store: TileStore, shutdown: ShutdownDeadline | None = None) -> None:
         """Writer thread, at shutdown (no more offers): let the loop thread take what is
-        queued, optimize once more and stop; install its last jobs. A loop thread still busy
-        after timeout_s [s] is told to give up (what it has is kept)."""
+        queued, optimize once more and stop; install its last jobs. Bounded by `shutdown`
+        (None: a deadline of SHUTDOWN_BUDGET_S from now): a loop thread still taking when
+        its share is spent gives up on the rest (what it has is kept; the write-ahead log
+        holds them all for a restart's rebuild), and one still busy when loop closure's
+        share is spent is left behind (its last job is not installed)."""
+        self._shutdown = shutdown if shutdown is not None else ShutdownDeadline()
         if self._thread is not None:
             self._stop.set()
-            self._thread.join(timeout_s)
+            self._thread.join(self._shutdown.left(LOOPS_TAKE_SHARE))
             if self._thread.is_alive():
-                log.warning("loop closure: %d registrations not taken after %.0f s at "
+                log.warning("loop closure: %d registrations not taken after %.1f s at "
                             "shutdown; giving up on them", self._offered - self._taken,
-                            timeout_s)
+                            LOOPS_TAKE_SHARE * self._shutdown.budget_s)
                 self._abandon = True
-                self._thread.join(timeout_s)
+                self._thread.join(self._shutdown.left(LOOPS_SHARE))
+            if self._thread.is_alive():
+                log.warning("loop closure: still busy when its %.1f s of the shutdown were "
+                            "spent; the map is saved without its last re-render",
+                            LOOPS_SHARE * self._shutdown.budget_s)
+                self.final_render = "abandoned"
+                return
         self.install_due(store)
 
     def run(self, stop: threading.Event, rebuild_from=None) -> None:
@@ -207,11 +224,36 @@ class CenterLoopCloser:
                 self._add(reg, live=True)
             except Exception:  # noqa: BLE001 - the map server must outlive a loop closer bug
                 log.exception("loop closure: robot %s seq %d", reg.robot_id, reg.seq)
-        if len(self.closer) and not self._abandon:  # the last search and batch, all drawn
-            update = self.closer.finish(budget_s=FINISH_BUDGET_S)
+        if len(self.closer) and self._abandon:  # given up at shutdown: nothing re-rendered
+            self.final_render = "skipped"
+        elif len(self.closer):  # the last search and batch, all drawn
+            self._finish()
+
+    def _finish(self) -> None:
+        """The end-of-run search and batch optimization, then the forced re-render, each
+        only when the shutdown's loop-closure share has time left for it (the re-render's
+        cost estimated from the ones before, per node): otherwise skipped with one log line,
+        and the saved map is the last one rendered (robot_<id>.tum then say where it holds
+        each scan drawn: see write_outputs)."""
+        shutdown = self._shutdown if self._shutdown is not None else ShutdownDeadline()
+        render_s = self._render_s_per_node * len(self.closer)
+        search_s = min(FINISH_BUDGET_S, (shutdown.left(LOOPS_SHARE) - 2.0 * render_s) / 3.0)
+        if search_s >= FINISH_MIN_S:
+            update = self.closer.finish(budget_s=search_s)
             if update is not None:
                 self._optimized(update, live=True)
-            self._render_when_due(force=True)
+        else:
+            log.warning("loop closure: no time for the end-of-run search at shutdown "
+                        "(%.1f s left, re-render ~%.1f s); skipped",
+                        shutdown.left(LOOPS_SHARE), render_s)
+        if shutdown.left(LOOPS_SHARE) < render_s:
+            log.warning("loop closure: no time for the last re-render at shutdown (%.1f s "
+                        "left, ~%.1f s needed); the map saved is the last one rendered",
+                        shutdown.left(LOOPS_SHARE), render_s)
+            self.final_render = "skipped"
+            return
+        self._render_when_due(force=True)
+        self.final_render = "done"
 
     def rebuild(self, regs) -> None:
         """The graph from registrations applied before a restart (see the module docstring)."""
@@ -308,6 +350,8 @@ class CenterLoopCloser:
         self._rendered[moved] = poses[moved]
         self.rerender_s += time.perf_counter() - t0
         self.rerenders += 1
+        self._render_s_per_node = max(self._render_s_per_node,
+                                      (time.perf_counter() - t0) / max(1, n))
         self.tiles_rerendered += len(batch.tiles)
         self._jobs.put(RenderJob(batch, self._taken, corrections))
 
@@ -318,23 +362,35 @@ class CenterLoopCloser:
                 "closures": len(self.closer.closures), "rerenders": self.rerenders,
                 "tiles_rerendered": self.tiles_rerendered, "rerender_s": self.rerender_s,
                 "install_s": self.install_s, "corrections_sent": self.corrections_sent,
-                "stale_frame": self.stale_frame, "rebuilt": self.rebuilt}
+                "stale_frame": self.stale_frame, "rebuilt": self.rebuilt,
+                "final_render": self.final_render,
+                "not_taken": self._offered - self._taken}
 
     def write_outputs(self, out_dir: Path) -> None:
         """robot_<id>.tum (optimized) and robot_<id>.online.tum (as registered live) per robot
         at its registrations' stamps, and loop_closure.json: the summary, every node (robot,
-        stamp, frame, pose as registered, optimized pose) and every robot's frames."""
+        stamp, frame, pose as registered, optimized pose) and every robot's frames. When the
+        shutdown had no time for the last re-render, robot_<id>.tum holds the poses the saved
+        map has the scans drawn at (consistent with it; the optimized ones stay in
+        loop_closure.json)."""
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        poses = self.closer.graph.poses()
+        poses = self.closer.graph.poses().copy()
+        n = len(poses)
+        drawn = self._rendered[:n].copy() if self.final_render in ("skipped", "abandoned") \
+            else poses
+        m = min(n, len(self._meta), len(self._raw))  # a loop thread left behind may be adding
         nodes = [[rid, stamp, frame, list(raw), poses[k].tolist()]
-                 for k, ((rid, stamp, frame), raw) in enumerate(zip(self._meta, self._raw,
+                 for k, ((rid, stamp, frame), raw) in enumerate(zip(self._meta[:m],
+                                                                    self._raw[:m],
                                                                     strict=True))]
-        for rid, chain in self.closer.chains.items():
+        for rid, chain in list(self.closer.chains.items()):
+            chain = [k for k in chain if k < m]
             ids = np.asarray(chain, dtype=np.int64)
             stamps = np.array([self._meta[k][1] for k in chain])
-            write_tum(out_dir / f"robot_{rid}.tum", stamps, poses[ids],
-                      header=f"mrmap center: robot {rid}'s registrations, optimized")
+            write_tum(out_dir / f"robot_{rid}.tum", stamps, drawn[ids],
+                      header=f"mrmap center: robot {rid}'s registrations, "
+                             + ("optimized" if drawn is poses else "as the map holds them"))
             write_tum(out_dir / f"robot_{rid}.online.tum", stamps,
                       np.asarray([self._raw[k] for k in chain]),
                       header=f"mrmap center: robot {rid}'s registrations as estimated live")

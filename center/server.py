@@ -31,6 +31,7 @@ from .joining import unknown_start_joining
 from .ledger import RegistrationLedger
 from .loop_closure_thread import CorrectionLink, frame_book, start_center_loops
 from .plausibility import PlausibilityCheck
+from .shutdown import DRAIN_SHARE, ShutdownDeadline
 from .stage_clock import StageClock
 from .stats import CenterCounters
 from .stats_query import declare_stats_queryable
@@ -327,10 +328,14 @@ def run_center(conf_json5: str, config: CenterConfig,
                     log.error("the writer thread died; shutting down")
                     break
         finally:
+            # the whole shutdown within config.shutdown_budget_s (center/shutdown.py); a
+            # second signal makes it urgent (protocol.stop_request)
+            writer.shutdown = ShutdownDeadline(config.shutdown_budget_s,
+                                               getattr(stop, "urgent", None))
             if close_extra is not None:
                 close_extra()
             subscriber.undeclare()  # no new registrations; the writer drains what is queued
-            intake_thread.join(timeout=10)
+            intake_thread.join(timeout=max(0.1, writer.shutdown.left(DRAIN_SHARE)))
             writer_stop.set()
             writer_thread.join()
             if joining is not None:

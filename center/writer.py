@@ -29,6 +29,7 @@ from .coalesce import TileCoalescer, TileId
 from .intake import QueuedRegistration
 from .ledger import RegistrationLedger
 from .mapfiles import SNAPSHOT_NAME, save_map_files, save_snapshot
+from .shutdown import DRAIN_SHARE
 from .stats import CenterCounters, RateLimitedLog
 
 log = logging.getLogger("mrmap.center")
@@ -103,6 +104,8 @@ class MapWriter:
         self.joining = None
         # center.stage_clock.StageClock or None: each batch's instants through this loop
         self.stage_clock = None
+        # center.shutdown.ShutdownDeadline, set at the stop request (None: no deadline)
+        self.shutdown = None
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -165,16 +168,26 @@ class MapWriter:
             if now >= next_save:
                 self.save(background=True)
                 next_save = now + self._save_period_s
-            if stop.is_set() and self._inbox.empty():
+            if stop.is_set() and (self._inbox.empty() or self._drain_spent()):
                 break
         if self.loops is not None:  # its last optimization's tiles go into the final map
-            self.loops.close(self.store)
+            self.loops.close(self.store, self.shutdown)
             self._coalescer.mark(self.store.pop_dirty())
         self._publish_tiles(self._coalescer.take_due(float("inf")))
         self._publish_acks()
         self._publish_stats()
         self.save()
         self.clean_exit = True
+
+    def _drain_spent(self) -> bool:
+        """At shutdown: the drain's share of the budget is spent (center/shutdown.py); what
+        is still queued is not applied (nor acknowledged: its robots resend it)."""
+        if self.shutdown is None or not self.shutdown.spent(DRAIN_SHARE):
+            return False
+        log.warning("shutdown: %d queued registrations not applied (the drain's %.1f s "
+                    "are spent; not acknowledged, their robots resend them)",
+                    self._inbox.qsize(), DRAIN_SHARE * self.shutdown.budget_s)
+        return True
 
     # -- steps ----------------------------------------------------------------------------
     def _apply(self, batch: list[QueuedRegistration]) -> None:

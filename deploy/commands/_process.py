@@ -9,6 +9,8 @@ import logging
 import signal
 import threading
 
+from mrmap.protocol.stop_request import StopRequest
+
 
 def setup_logging(verbose: bool = False) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
@@ -19,12 +21,18 @@ SHUTDOWN_STACKS_AFTER_S = 10.0  # [s] the fault harness waits 30 s before its ki
 
 
 def stop_on_signals() -> threading.Event:
-    """An event set by the first SIGINT or SIGTERM (the process then shuts down cleanly)."""
-    stop = threading.Event()
+    """An event set by the first SIGINT or SIGTERM (the process then shuts down cleanly);
+    a second one sets its `urgent` (protocol.stop_request: the center then skips what it
+    can of its shutdown)."""
+    stop = StopRequest()
 
     def handler(signum, _frame):
-        logging.getLogger("mrmap").info("signal %d: shutting down", signum)
-        stop.set()
+        again = stop.is_set()
+        logging.getLogger("mrmap").info("signal %d: %s", signum,
+                                        "stopping at once" if again else "shutting down")
+        stop.request()
+        if again:
+            return
         # still here this long after: every thread's stack to stderr (the log), from
         # faulthandler's own thread, so a shutdown that hangs says where (a fault run's
         # agent once outlived its 5 s and was killed -9 without a trace)
