@@ -177,7 +177,7 @@ class CenterLoopCloser:
         (None: a deadline of SHUTDOWN_BUDGET_S from now): a loop thread still taking when
         its share is spent gives up on the rest (what it has is kept; the write-ahead log
         holds them all for a restart's rebuild), and one still busy when loop closure's
-        share is spent is left behind (its last job is not installed)."""
+        share is spent is left behind (a job it renders after that is not installed)."""
         self._shutdown = shutdown if shutdown is not None else ShutdownDeadline()
         if self._thread is not None:
             self._stop.set()
@@ -193,8 +193,7 @@ class CenterLoopCloser:
                             "spent; the map is saved without its last re-render",
                             LOOPS_SHARE * self._shutdown.budget_s)
                 self.final_render = "abandoned"
-                return
-        self.install_due(store)
+        self.install_due(store)  # the jobs rendered so far (a job is the map's as a whole)
 
     def run(self, stop: threading.Event, rebuild_from=None) -> None:
         """Take registrations until `stop` is set and none is waiting, then optimize once
