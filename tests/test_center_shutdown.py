@@ -17,10 +17,12 @@ from loop_world import loop_path, loop_scans
 from mrmap.center.config import CenterConfig, RobotEntry
 from mrmap.center.loop_closure_thread import SUMMARY_NAME
 from mrmap.center.server import STATS_NAME
+from mrmap.center.shutdown import DRAIN_SHARE, ShutdownDeadline
 from mrmap.deploy.distributed import ChildProcesses, center_argv, free_port, member_conf, wait_for
 from mrmap.protocol import keys
 from mrmap.protocol.codec import decode, encode
 from mrmap.protocol.messages import Registration, Stats
+from mrmap.protocol.stop_request import StopRequest
 from mrmap.protocol.tum import read_tum
 
 pytestmark = pytest.mark.integration  # real processes / Zenoh sessions (pyproject markers)
@@ -100,3 +102,15 @@ def test_a_center_behind_on_its_graph_stops_within_its_budget_with_outputs_consi
     assert len(stamps) == len(nodes)  # the trajectory is the graph's, node for node
     assert np.allclose(stamps, [node[1] for node in nodes])
     assert np.all(np.isfinite(poses))
+
+
+def test_a_second_stop_request_makes_the_shutdown_deadline_spent_at_once():
+    stop = StopRequest()
+    deadline = ShutdownDeadline(3600.0, stop.urgent)
+    stop.request()
+    assert stop.is_set() and not stop.urgent.is_set()
+    assert deadline.left(DRAIN_SHARE) > 0 and not deadline.spent()
+    stop.request()  # the second signal
+    assert stop.urgent.is_set()
+    assert deadline.left() == 0.0 and deadline.spent(DRAIN_SHARE)
+    assert ShutdownDeadline(0.0).spent()  # a zero budget: every step skipped
