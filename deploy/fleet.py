@@ -40,6 +40,11 @@ POLL_PERIOD_S = 0.1
 # center/stats period of a fleet run's center: the progress lines' registered count (the
 # first registration shown) within this of the center's (its own default: 0.5 s)
 FLEET_STATS_PERIOD_S = 0.25
+# [s] a fleet run's center: its shutdown budget (center/shutdown.py). The run's result is
+# the map and trajectories after the end-of-run search, so this is as long as the runner's
+# wait for the center's exit allows (CENTER_STOP_TIMEOUT_S, 60 s) less the final save; a
+# user's center (no supervisor this patient) keeps the default
+FLEET_SHUTDOWN_BUDGET_S = 45.0
 
 
 def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: bool,
@@ -58,7 +63,7 @@ def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: b
         coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 5.0,
         stats_period_s=FLEET_STATS_PERIOD_S, grid=mapping_config.grid,
         register=mapping_config.register,
-        loop_closure=loop_closure)
+        loop_closure=loop_closure, shutdown_budget_s=FLEET_SHUTDOWN_BUDGET_S)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "center.toml"
     path.write_text(config.to_toml())
