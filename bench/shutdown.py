@@ -66,7 +66,7 @@ def stop_time(work: Path, registrations: int, import_dir: Path | None) -> dict:
     def on_stats(sample):
         stats = decode(sample.payload.to_bytes(), expected_type=Stats)
         with lock:
-            applied[0] = sum(stats.registered.values())
+            applied[0] = sum(stats.registered.values()) + sum(stats.rejected.values())
 
     try:
         with zenoh.open(zenoh.Config.from_json5(member_conf(port))) as session:
@@ -97,7 +97,8 @@ def stop_time(work: Path, registrations: int, import_dir: Path | None) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--registrations", type=int, default=3000)
+    p.add_argument("--registrations", type=int, default=4500,
+                   help="published (the recording holds 4,800; applied or refused)")
     p.add_argument("--rounds", type=int, default=1, help="runs of each variant, alternating")
     p.add_argument("--baseline", type=Path, default=None, metavar="DIR",
                    help="a checkout of the code to compare with (run side by side)")
