@@ -7,7 +7,10 @@ with the center's (`center_stages.json`, center/stage_clock.py) by robot and seq
 Stages [ms]: ``match`` capture -> put (the agent's matching and gate), ``link_in`` put -> the
 center's intake, ``queued`` -> the writer takes the batch, ``apply`` RegisterScan, ``tiles``
 the batch's tiles published, ``sync`` the WAL fsync waited for, ``ack`` the acks published,
-``link_out`` -> the ack's callback in the agent. All on one host's clock.
+``link_out`` -> the ack's callback in the agent. All on one host's clock. Beside them (not
+stages: they overlap queued..ack) the center writer thread's own account of its batch, taken
+-> acked: ``w_cpu`` on a CPU, ``w_runq`` runnable waiting for a core, ``w_blocked`` the rest
+(the GIL held by another thread, the fsync, a put), when the center's kernel kept them.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import sys
 from pathlib import Path
 
 STAGES = ("match", "link_in", "queued", "apply", "tiles", "sync", "ack", "link_out")
+WRITER_ACCOUNT = ("w_cpu", "w_runq", "w_blocked")  # the writer's taken -> acked, split
 
 
 def joined_stages(out: Path) -> list[dict]:
@@ -28,6 +32,8 @@ def joined_stages(out: Path) -> list[dict]:
         return []
     center = json.loads(center_file.read_text())
     at_center = {(r[0], r[1]): r for r in center.get("records", [])}
+    sched = {(r[0], r[1]): s for r, s in zip(center.get("records", []),
+                                              center.get("writer_sched", []), strict=False)}
     rows = []
     for path in sorted((out / "agents").glob("agent_*.json")):
         summary = json.loads(path.read_text())
@@ -39,9 +45,13 @@ def joined_stages(out: Path) -> list[dict]:
             _, _, _sent, received, taken, applied, tiles, synced, acked = c
             instants = (capture, put, received, taken, applied, tiles, synced, acked, ack_at)
             steps = [1e3 * (b - a) for a, b in zip(instants[:-1], instants[1:], strict=True)]
-            rows.append({"robot": rid, "seq": seq, "capture": capture,
-                         "total": 1e3 * (ack_at - capture),
-                         **dict(zip(STAGES, steps, strict=True))})
+            row = {"robot": rid, "seq": seq, "capture": capture,
+                   "total": 1e3 * (ack_at - capture), **dict(zip(STAGES, steps, strict=True))}
+            on_cpu_runq = sched.get((rid, seq))
+            if on_cpu_runq:
+                row["w_cpu"], row["w_runq"] = on_cpu_runq
+                row["w_blocked"] = 1e3 * (acked - taken) - sum(on_cpu_runq)
+            rows.append(row)
     if rows:
         t0 = min(r["capture"] for r in rows)
         for r in rows:
@@ -69,10 +79,13 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
            # every tile new), 45-190 ms in every run; one per robot in a 20 s run's ~240
            "total_after_first": {"p50": round(_pct(later, 0.5), 2),
                                  "p99": round(_pct(later, 0.99), 2)}}
-    for s in STAGES:
-        vals = [r[s] for r in rows]
+    for s in STAGES + WRITER_ACCOUNT:
+        vals = [r[s] for r in rows if s in r]
+        if not vals:
+            continue
+        tail_vals = [r[s] for r in tail if s in r] or [0.0]
         out[s] = {"p50": round(_pct(vals, 0.5), 2), "p99": round(_pct(vals, 0.99), 2),
-                  "tail_mean": round(sum(r[s] for r in tail) / len(tail), 2)}
+                  "tail_mean": round(sum(tail_vals) / len(tail_vals), 2)}
     return out
 
 
@@ -88,7 +101,9 @@ def main(argv=None) -> int:
         return 2
     for r in sorted(rows, key=lambda r: -r["total"])[: args.worst]:
         print(f"{r['robot']} seq {r['seq']:4d} t {r['t']:6.2f} s total {r['total']:6.1f} | "
-              + " ".join(f"{s} {r[s]:5.1f}" for s in STAGES))
+              + " ".join(f"{s} {r[s]:5.1f}" for s in STAGES)
+              + "".join(f" | {s} {r[s]:5.1f}" if s == "w_cpu" else f" {s} {r[s]:5.1f}"
+                        for s in WRITER_ACCOUNT if s in r))
     print(json.dumps(stage_summary(rows)))
     return 0
 

@@ -134,7 +134,8 @@ class MapWriter:
                 item = None
             batch = []
             if item is not None:
-                taken = time.time()
+                taken = self.stage_clock.batch_taken() if self.stage_clock is not None \
+                    else time.time()
                 batch = [item]
                 while len(batch) < _MAX_BATCH:
                     try:
