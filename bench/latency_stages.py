@@ -52,6 +52,9 @@ def joined_stages(out: Path) -> list[dict]:
                 row["w_cpu"], row["w_runq"] = on_cpu_runq
                 row["w_blocked"] = 1e3 * (acked - taken) - sum(on_cpu_runq)
             rows.append(row)
+    for r in rows:  # overlapped a periodic map save (copy on the writer -> files written)
+        r["in_save"] = any(a <= r["capture"] + r["total"] / 1e3 and r["capture"] <= b
+                           for a, b in center.get("saves", []))
     if rows:
         t0 = min(r["capture"] for r in rows)
         for r in rows:
@@ -79,6 +82,9 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
            # every tile new), 45-190 ms in every run; one per robot in a 20 s run's ~240
            "total_after_first": {"p50": round(_pct(later, 0.5), 2),
                                  "p99": round(_pct(later, 0.99), 2)}}
+    saving = [r["total"] for r in rows if r.get("in_save")]
+    out["in_save"] = {"n": len(saving), "of_tail": sum(1 for r in tail if r.get("in_save")),
+                      "tail_n": len(tail)}
     for s in STAGES + WRITER_ACCOUNT:
         vals = [r[s] for r in rows if s in r]
         if not vals:
@@ -101,7 +107,7 @@ def main(argv=None) -> int:
         return 2
     for r in sorted(rows, key=lambda r: -r["total"])[: args.worst]:
         print(f"{r['robot']} seq {r['seq']:4d} t {r['t']:6.2f} s total {r['total']:6.1f} | "
-              + " ".join(f"{s} {r[s]:5.1f}" for s in STAGES)
+              + " ".join(f"{s} {r[s]:5.1f}" for s in STAGES) + (" SAVE" if r["in_save"] else "")
               + "".join(f" | {s} {r[s]:5.1f}" if s == "w_cpu" else f" {s} {r[s]:5.1f}"
                         for s in WRITER_ACCOUNT if s in r))
     print(json.dumps(stage_summary(rows)))

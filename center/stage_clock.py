@@ -40,6 +40,7 @@ class StageClock:
         # per record: the writer's [on-CPU, run-queue wait] ms from taken to acked
         self._sched: list[list[float]] = []
         self._sched_at_taken: tuple[int, int] | None = None
+        self._saves: list[list[float]] = []  # [started, written] [s, Unix] of periodic saves
 
     def batch_taken(self) -> float:
         """The writer took a batch: its instant [s, Unix], and its scheduler account now."""
@@ -62,12 +63,19 @@ class StageClock:
                                       taken, applied, tiles_out, synced, acked))
                 self._sched.append(sched)
 
+    def record_save(self, started: float, written: float) -> None:
+        """A periodic map save (copied on the writer, written by the saver) [s, Unix]."""
+        with self._lock:
+            if len(self._saves) < self._max:
+                self._saves.append([started, written])
+
     def summary(self) -> dict:
         """{"stages_ms": {stage: {"p50", "p99", "max", "n"}}, "records": [...]} (records'
         instants in Unix seconds, fields named in "fields")."""
         with self._lock:
             records = list(self._records)
             sched = list(self._sched)
+            saves = list(self._saves)
         durations: dict[str, list[float]] = {s: [] for s in STAGES}
         for _rid, _seq, sent, received, taken, applied, tiles, synced, acked in records:
             steps = (received - sent if sent > 0 else None, taken - received,
@@ -81,7 +89,8 @@ class StageClock:
                 "records": [list(r) for r in records],
                 # per record: the writer's [on-CPU, run-queue wait] ms of its batch ([]:
                 # not kept by this kernel)
-                "writer_sched_fields": ["on_cpu_ms", "runq_ms"], "writer_sched": sched}
+                "writer_sched_fields": ["on_cpu_ms", "runq_ms"], "writer_sched": sched,
+                "saves": saves}
 
 
 def _percentiles_ms(values: list[float]) -> dict:

@@ -302,12 +302,16 @@ class MapWriter:
             if background:
                 return  # the previous save is still being written: skip this one
             self._saver.join()
+        started = time.time()
         tiles = [(t, *self.store.tile(*t)) for t in self.store.all_tiles()]
         checkpoint = None
         if self._wal is not None:  # the copied tiles hold every segment up to the closed one
             checkpoint = (self._wal, self._wal.rotate(), self._ledger.streams(),
                           self._last.copy() if self._last is not None else {})
-        args = (self.store.geometry, tiles, self.store.map_version, self._out_dir, checkpoint)
+        clock = self.stage_clock
+        done = (lambda: clock.record_save(started, time.time())) if clock is not None else None
+        args = (self.store.geometry, tiles, self.store.map_version, self._out_dir, checkpoint,
+                done)
         if background:
             self._saver = threading.Thread(target=_write_files, args=args, name="center-saver",
                                            daemon=True)
@@ -320,7 +324,9 @@ def _interval_s(rate_hz: float) -> float:
     return 1.0 / rate_hz if rate_hz > 0 else 0.0
 
 
-def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=None) -> None:
+def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=None,
+                 done=None) -> None:
+    """done(): called once the files are written (or failed to be)."""
     try:
         store = TileStore(geometry)
         for (lv, tx, ty), data, version in tiles:
@@ -333,3 +339,5 @@ def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=No
             wal.checkpoint(segment, store, streams, last)
     except Exception as e:  # noqa: BLE001 - a full disk must not stop the map server
         log.error("saving the map into %s failed: %s", out_dir, e)
+    if done is not None:
+        done()
