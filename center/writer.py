@@ -30,6 +30,7 @@ from .intake import QueuedRegistration
 from .ledger import RegistrationLedger
 from .mapfiles import SNAPSHOT_NAME, save_map_files, save_snapshot
 from .stats import CenterCounters, RateLimitedLog
+from .thread_priority import lower_this_thread
 
 log = logging.getLogger("mrmap.center")
 
@@ -313,8 +314,8 @@ class MapWriter:
         args = (self.store.geometry, tiles, self.store.map_version, self._out_dir, checkpoint,
                 done)
         if background:
-            self._saver = threading.Thread(target=_write_files, args=args, name="center-saver",
-                                           daemon=True)
+            self._saver = threading.Thread(target=_write_in_background, args=args,
+                                           name="center-saver", daemon=True)
             self._saver.start()
         else:
             _write_files(*args)
@@ -322,6 +323,12 @@ class MapWriter:
 
 def _interval_s(rate_hz: float) -> float:
     return 1.0 / rate_hz if rate_hz > 0 else 0.0
+
+
+def _write_in_background(*args) -> None:
+    """The saver thread: _write_files below the registration path (center.thread_priority)."""
+    lower_this_thread()
+    _write_files(*args)
 
 
 def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=None,
