@@ -14,7 +14,9 @@ entries are not told again, and an entry in the log the observer lacks (a kill b
 two writes) is recorded on recovery, so each applied registration has exactly one record.
 
 The writer calls `append` per applied registration and `sync` (one fsync per batch) before it
-publishes acks, so an ack means "in the log".
+publishes acks, so an ack means "in the log". Segments are prepared ahead, full of zeros and
+durable (center/wal_segments.py), so that sync is an `fdatasync` of blocks already on disk;
+a segment that could not be prepared is appended to and fsynced as before.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from mrmap.protocol.record_log import frame, read_records
 
 from .errors import CenterError
 from .mapfiles import load_snapshot, save_snapshot
+from .wal_segments import PREPARED_BYTES, SegmentPreparer, is_zero_tail
 
 log = logging.getLogger("mrmap.center")
 
@@ -96,17 +99,22 @@ def _read_segment(path: Path) -> list[tuple[Registration, bool]]:
             return False
         return True
 
+    try:
+        data = path.read_bytes()
+    except OSError:
+        data = b""
     cut = read_records(path, accept)
-    if cut:
+    if cut and not is_zero_tail(data[len(data) - cut:]):  # a prepared segment's unused zeros
         log.warning("write-ahead log %s: cut a torn tail of %d bytes", path, cut)
     return regs
 
 
 class CenterWal:
     def __init__(self, out_dir: Path, fsync: bool = True, records=None,
-                 keep_segments: bool = False):
+                 keep_segments: bool = False, prepared_bytes: int = PREPARED_BYTES):
         """records: the applied-registrations observer (None: no ledger). keep_segments: a
-        checkpoint deletes no segment (the loop closer rebuilds its graph from all of them)."""
+        checkpoint deletes no segment (the loop closer rebuilds its graph from all of them).
+        prepared_bytes: zeros a segment is prepared with (0, or no fsync: appended)."""
         self.out_dir = Path(out_dir)
         self._keep_segments = keep_segments
         self.dir = self.out_dir / WAL_DIR
@@ -117,6 +125,10 @@ class CenterWal:
         self._unsynced = 0
         self._fsync_pool: ThreadPoolExecutor | None = None
         self.appended = 0
+        self._preparer = SegmentPreparer(prepared_bytes) if fsync and prepared_bytes > 0 \
+            else None
+        self._prepared = False  # the open segment was prepared: fdatasync suffices
+        self._in_segment = 0  # records written into the open segment
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
@@ -198,7 +210,9 @@ class CenterWal:
         each (what the loop closer rebuilds its graph from)."""
         seen: dict[StreamKey, int] = {}
         out = []
-        for _, path in self._segments():
+        for k, path in self._segments():
+            if k > self._segment or (k == self._segment and not self._in_segment):
+                continue  # prepared ahead, or the open one with nothing in it yet
             for reg, refused in _read_segment(path):
                 key = (reg.robot_id, reg.boot_id)
                 if reg.seq <= seen.get(key, -1):
@@ -208,8 +222,18 @@ class CenterWal:
                     out.append(reg)
         return out
 
+    def _segment_path(self, k: int) -> Path:
+        return self.dir / f"seg-{k:08d}.bin"
+
     def _open_segment(self) -> None:
-        self._file = open(self.dir / f"seg-{self._segment:08d}.bin", "ab")  # noqa: SIM115
+        """Open segment self._segment for records: prepared (overwritten from its start), or
+        appended to; the next one is prepared meanwhile."""
+        path = self._segment_path(self._segment)
+        self._prepared = self._preparer is not None and self._preparer.take(path)
+        self._file = open(path, "r+b" if self._prepared else "ab")  # noqa: SIM115
+        self._in_segment = 0
+        if self._preparer is not None:
+            self._preparer.start(self._segment_path(self._segment + 1))
 
     # -- appending ------------------------------------------------------------------------
     def append(self, reg: Registration, refused: bool = False) -> bytes:
@@ -226,6 +250,7 @@ class CenterWal:
         except OSError as e:
             raise WalError(f"write-ahead log {self.dir}: write failed: {e}") from e
         self._unsynced += 1
+        self._in_segment += 1
         self.appended += 1
         return payload
 
@@ -244,7 +269,9 @@ class CenterWal:
                     if self._fsync_pool is None:
                         self._fsync_pool = ThreadPoolExecutor(1, thread_name_prefix="wal-fsync")
                     applied = self._fsync_pool.submit(self._applied.sync)
-                os.fsync(self._file.fileno())
+                # prepared: its blocks and directory entry are durable already; fdatasync
+                # writes the data (and the size, should a record outgrow the zeros)
+                (os.fdatasync if self._prepared else os.fsync)(self._file.fileno())
                 if applied is not None:
                     applied.result()
         except OSError as e:
@@ -287,6 +314,8 @@ class CenterWal:
         self.sync()
         if self._fsync_pool is not None:
             self._fsync_pool.shutdown()
+        if self._preparer is not None:
+            self._preparer.close()
         if self._file is not None and not self._file.closed:
             self._file.close()  # the records belong to whoever plugged them in
 
