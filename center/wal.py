@@ -225,6 +225,14 @@ class CenterWal:
     def _segment_path(self, k: int) -> Path:
         return self.dir / f"seg-{k:08d}.bin"
 
+    def _close_segment(self) -> None:
+        """Close the open segment; a prepared one's unused zeros are cut off afterwards (a
+        kept segment holds only its records)."""
+        used = self._file.tell()
+        self._file.close()
+        if self._prepared and self._preparer is not None:
+            self._preparer.trim(self._segment_path(self._segment), used)
+
     def _open_segment(self) -> None:
         """Open segment self._segment for records: prepared (overwritten from its start), or
         appended to; the next one is prepared meanwhile."""
@@ -283,7 +291,7 @@ class CenterWal:
         """Close the current segment and open the next; returns the closed one's number:
         a snapshot taken now covers every segment <= it. Writer thread only."""
         self.sync()
-        self._file.close()
+        self._close_segment()
         closed = self._segment
         self._segment += 1
         self._open_segment()
@@ -314,10 +322,10 @@ class CenterWal:
         self.sync()
         if self._fsync_pool is not None:
             self._fsync_pool.shutdown()
+        if self._file is not None and not self._file.closed:
+            self._close_segment()  # the records belong to whoever plugged them in
         if self._preparer is not None:
             self._preparer.close()
-        if self._file is not None and not self._file.closed:
-            self._file.close()  # the records belong to whoever plugged them in
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -79,6 +79,11 @@ class SegmentPreparer:
             return False
         return True
 
+    def trim(self, path: Path, used: int) -> None:
+        """Cut a closed segment's unused zeros (on the helper thread: the records before
+        `used` are durable already, and a crash before the cut only leaves zeros to skip)."""
+        self._pool.submit(_truncate, path, used)
+
     def close(self) -> None:
         """Stop, and delete the segments prepared but never taken (they hold no record)."""
         self._pool.shutdown(wait=True)
@@ -86,3 +91,10 @@ class SegmentPreparer:
             if future.exception() is None:
                 path.unlink(missing_ok=True)
         self._pending.clear()
+
+
+def _truncate(path: Path, used: int) -> None:
+    try:
+        os.truncate(path, used)
+    except OSError:
+        pass  # its zeros stay: read as the end of its records

@@ -1,7 +1,7 @@
 """center/wal_segments.py through the center's WAL: segments prepared full of zeros are
 overwritten in place (their size stays), their zero tail is no torn record, a record beyond
-the zeros is still logged, a real torn record after them is still cut, and an unused
-prepared segment is removed at close."""
+the zeros is still logged, a real torn record after them is still cut, a closed segment is
+cut to its records and an unused prepared segment is removed at close."""
 
 import logging
 
@@ -62,6 +62,8 @@ def test_close_removes_the_unused_prepared_segment_and_a_restart_continues(tmp_p
     wal.close()
     names = sorted(p.name for p in (tmp_path / "wal").glob("seg-*.bin"))
     assert names == ["seg-00000000.bin", "seg-00000001.bin"]  # seg 2 (prepared) removed
+    sizes = [(tmp_path / "wal" / n).stat().st_size for n in names]
+    assert all(0 < s < 4096 for s in sizes)  # closed segments keep their records, not zeros
     wal2 = CenterWal(tmp_path, prepared_bytes=4096)
     rec = wal2.recover()
     assert [r.seq for r in rec.tail] == [0, 1, 2, 3]
