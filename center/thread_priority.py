@@ -1,8 +1,8 @@
 """Lowering one of the center's background threads below the registration path (Linux: a
 thread's nice value is its own, `setpriority` on its thread id).
 
-Why: the periodic map save (map files, the tile snapshot, the checkpoint; 0.1-0.7 s of a
-thread every save period) competes for the same two cores as the writer, the intake and the
+Why: the periodic map save (map files, the tile snapshot, the checkpoint, every save
+period) competes for the same two cores as the writer, the intake and the
 agents; at a higher nice value it takes a core only when one is free, so a registration
 arriving during a save waits less for its turn.
 """

@@ -5,10 +5,9 @@ Rule: a prepared segment is created, filled with PREPARED_BYTES zero bytes, and 
 (the file, then its directory) on a helper thread before its first record; records then
 overwrite those zeros from the start. Why: an fsync of an appended file must commit the
 file system's journal (its size and blocks changed), and on a shared ext4 disk that commit
-waits for every other writer's data in the transaction (probe, 9 KB records at ~60 Hz, disk
-shared with other jobs: appended + fsync p50 1.2-4.0 ms, p99 24-28 ms; prepared +
-fdatasync p50 0.43-0.46 ms, p99 13-14 ms); an overwrite changes no metadata that fdatasync
-must write, so it needs only the data and the device's flush. fdatasync still writes the
+waits for every other writer's data in the transaction; an overwrite changes no metadata
+that fdatasync must write, so it needs only the data and the device's flush (measured in
+docs/results.md, `bench.wal_sync`). fdatasync still writes the
 size if a segment outgrows its zeros, so a record beyond them is as durable, only slower.
 
 A segment's zero tail is not a torn record: the reader stops at it (record_log's framing never
@@ -21,7 +20,7 @@ import os
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
-PREPARED_BYTES = 2 << 20  # a segment lives one save period (10 s: ~0.3 MB for 3 robots)
+PREPARED_BYTES = 2 << 20  # a segment lives one save period; beyond its zeros it grows
 _CHUNK = 1 << 20
 
 
