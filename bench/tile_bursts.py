@@ -3,7 +3,9 @@ writer's CPU [ms] for one burst of N declared tile publishers' puts to K subscri
 (real Zenoh sessions on loopback, multicast off), as protocol 1 sent them ("raw": Tile
 version 1, 16 KB of float32) against the same tiles as the codec sends them now ("codec":
 Tile version 2, its data one LZ4 block, compressed inside encode) and zlib level 1 (bare
-compressed bytes, for comparison), their encoding CPU counted, bursts repeated on the same
+compressed bytes, for comparison) and the center writer's two ways of encoding a tile of its
+map (``writer_copy``: copied out of the pool, then encode(Tile); ``writer_view``: encode_tile
+from the pool's view, the same bytes), their encoding CPU counted, bursts repeated on the same
 links, side by side in one run:
 
     python3 -m bench.tile_bursts [--tiles 70] [--subscribers 3] [--bursts 6] [--gap 0.3]
@@ -29,6 +31,7 @@ import zlib
 import numpy as np
 
 FLEET = "bursts"
+VARIANTS = 5  # key spaces (levels) the subscribers subscribe to, one per variant
 
 
 def _stand_in_tile(seed: int) -> np.ndarray:
@@ -74,23 +77,29 @@ def main(argv=None) -> int:
     p.add_argument("--subscriber", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.subscriber is not None:
-        return _subscriber(args.subscriber, args.tiles, 3)
+        return _subscriber(args.subscriber, args.tiles, VARIANTS)
 
     import zenoh
 
     from mrmap.deploy.distributed import free_port
     from mrmap.protocol import keys
-    from mrmap.protocol.codec import encode
+    from mrmap.protocol.codec import encode, encode_tile
     from mrmap.protocol.endpoints import zenoh_config_json
     from mrmap.protocol.messages import Tile
 
     tiles = list(range(args.tiles))
     datas = [_stand_in_tile(k) for k in tiles]
+    pool = np.stack(datas)  # the tiles as the map holds them: one pool array
     variants = {  # name -> (its key space's level, the payload of tile k)
         "raw": (0, lambda k: encode(Tile(0, k, 0, 1, datas[k], 1), compress_tiles=False)),
         "zlib1": (1, lambda k: zlib.compress(datas[k].tobytes(), 1)),
         "codec": (2, lambda k: encode(Tile(0, k, 0, 1, datas[k], 1))),
+        # the center writer's way before / after 2026-12-21 (lat): a copy out of the map's
+        # pool + encode(Tile), against encode_tile straight from the pool's view (same bytes)
+        "writer_copy": (3, lambda k: encode(Tile(0, k, 0, 1, pool[k].copy(), 1))),
+        "writer_view": (4, lambda k: encode_tile(0, k, 0, 1, pool[k], 1)),
     }
+    assert len(variants) == VARIANTS
     port = free_port()
     conf = zenoh_config_json("peer", listen=[f"tcp/127.0.0.1:{port}"])
     procs = []

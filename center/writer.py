@@ -21,9 +21,9 @@ from typing import Protocol
 from mrmap.mapping.config import RegisterConfig
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import RegisterError, register_scans
-from mrmap.protocol.codec import encode
+from mrmap.protocol.codec import encode, encode_tile
 from mrmap.protocol.errors import shown
-from mrmap.protocol.messages import Ack, MapMeta, Registration, Stats, Tile
+from mrmap.protocol.messages import Ack, MapMeta, Registration, Stats
 
 from .coalesce import TileCoalescer, TileId
 from .intake import QueuedRegistration
@@ -264,12 +264,15 @@ class MapWriter:
             self.loops.offer(reg)
 
     def _publish_tiles(self, tiles: list[TileId]) -> None:
+        """Each tile encoded once per publication, from a view of the map (this thread is
+        its only writer, and the bytes are made before the next write)."""
+        map_version = self.store.map_version
         for lv, tx, ty in tiles:
-            found = self.store.tile(lv, tx, ty)
+            found = self.store.tile_view(lv, tx, ty)
             if found is None:
                 continue
             data, version = found
-            payload = encode(Tile(lv, tx, ty, version, data, self.store.map_version))
+            payload = encode_tile(lv, tx, ty, version, data, map_version)
             self._cache.put((lv, tx, ty), payload)
             self._link.publish_tile((lv, tx, ty), payload)
 

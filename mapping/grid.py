@@ -233,6 +233,16 @@ class TileStore:
             return None
         return grid.logodds[s].copy(), int(grid.versions[s])
 
+    def tile_view(self, lv: int, tx: int, ty: int) -> tuple[np.ndarray, int] | None:
+        """(log-odds view into the pool, version) of a tile, or None: no copy, so it is
+        valid only until the map is next written (or its arrays grow); for a reader on the
+        writing thread that is done with it before then (the center's tile encoding)."""
+        grid = self.levels[lv]
+        s = grid.slot(tx, ty)
+        if s < 0:
+            return None
+        return grid.logodds[s], int(grid.versions[s])
+
     def put_tile(self, lv: int, tx: int, ty: int, data: np.ndarray, version: int) -> bool:
         """Install a received tile if it is newer than ours; True if it was applied."""
         grid = self.levels[lv]

@@ -182,6 +182,27 @@ def encode(msg, *, compress_tiles: bool = True) -> bytes:
         raise EncodeError(f"encode {type(msg).__name__}: {exc}") from None
 
 
+def encode_tile(level: int, tx: int, ty: int, version: int, data: np.ndarray,
+                map_version: int) -> bytes:
+    """A Tile's bytes, the same as encode(Tile(level, tx, ty, version, data, map_version)),
+    for the center's tile publication: data (tile_size x tile_size log-odds) is compressed
+    straight from its buffer when it is C-contiguous float32 (a view into the map's pool
+    will do; it is read before this returns), with no Tile, no copy and no type dispatch.
+    Why: a batch publishes 40-76 tiles, and encode's copies and dispatch were a third of
+    their encoding CPU (docs/results.md, 2026-12-21, the tile step)."""
+    a = data if data.dtype == _F32 and data.flags.c_contiguous \
+        else np.ascontiguousarray(data, dtype=_F32)
+    try:
+        return msgpack.packb(
+            {"v": MESSAGE_VERSIONS["Tile"], "t": "Tile", "level": int(level), "tx": int(tx),
+             "ty": int(ty), "version": int(version),
+             "data": {"dtype": _F32.str, "shape": list(a.shape), "codec": TILE_CODEC,
+                      "data": lz4.block.compress(a, store_size=False)},
+             "map_version": int(map_version)}, use_bin_type=True)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise EncodeError(f"encode Tile: {exc}") from None
+
+
 # ---------------------------------------------------------------------------------------
 # decode: field readers, each naming the field on failure
 
