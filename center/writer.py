@@ -21,9 +21,9 @@ from typing import Protocol
 from mrmap.mapping.config import RegisterConfig
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import RegisterError, register_scans
-from mrmap.protocol.codec import encode
+from mrmap.protocol.codec import encode, encode_tile
 from mrmap.protocol.errors import shown
-from mrmap.protocol.messages import Ack, MapMeta, Registration, Stats, Tile
+from mrmap.protocol.messages import Ack, MapMeta, Registration, Stats
 
 from .coalesce import TileCoalescer, TileId
 from .intake import QueuedRegistration
@@ -31,6 +31,7 @@ from .ledger import RegistrationLedger
 from .mapfiles import SNAPSHOT_NAME, save_map_files, save_snapshot
 from .shutdown import DRAIN_SHARE
 from .stats import CenterCounters, RateLimitedLog
+from .thread_priority import lower_this_thread
 
 log = logging.getLogger("mrmap.center")
 
@@ -137,7 +138,8 @@ class MapWriter:
                 item = None
             batch = []
             if item is not None:
-                taken = time.time()
+                taken = self.stage_clock.batch_taken() if self.stage_clock is not None \
+                    else time.time()
                 batch = [item]
                 while len(batch) < _MAX_BATCH:
                     try:
@@ -275,12 +277,15 @@ class MapWriter:
             self.loops.offer(reg)
 
     def _publish_tiles(self, tiles: list[TileId]) -> None:
+        """Each tile encoded once per publication, from a view of the map (this thread is
+        its only writer, and the bytes are made before the next write)."""
+        map_version = self.store.map_version
         for lv, tx, ty in tiles:
-            found = self.store.tile(lv, tx, ty)
+            found = self.store.tile_view(lv, tx, ty)
             if found is None:
                 continue
             data, version = found
-            payload = encode(Tile(lv, tx, ty, version, data, self.store.map_version))
+            payload = encode_tile(lv, tx, ty, version, data, map_version)
             self._cache.put((lv, tx, ty), payload)
             self._link.publish_tile((lv, tx, ty), payload)
 
@@ -314,15 +319,19 @@ class MapWriter:
             if background:
                 return  # the previous save is still being written: skip this one
             self._saver.join()
+        started = time.time()
         tiles = [(t, *self.store.tile(*t)) for t in self.store.all_tiles()]
         checkpoint = None
         if self._wal is not None:  # the copied tiles hold every segment up to the closed one
             checkpoint = (self._wal, self._wal.rotate(), self._ledger.streams(),
                           self._last.copy() if self._last is not None else {})
-        args = (self.store.geometry, tiles, self.store.map_version, self._out_dir, checkpoint)
+        clock = self.stage_clock
+        done = (lambda: clock.record_save(started, time.time())) if clock is not None else None
+        args = (self.store.geometry, tiles, self.store.map_version, self._out_dir, checkpoint,
+                done)
         if background:
-            self._saver = threading.Thread(target=_write_files, args=args, name="center-saver",
-                                           daemon=True)
+            self._saver = threading.Thread(target=_write_in_background, args=args,
+                                           name="center-saver", daemon=True)
             self._saver.start()
         else:
             _write_files(*args)
@@ -332,7 +341,15 @@ def _interval_s(rate_hz: float) -> float:
     return 1.0 / rate_hz if rate_hz > 0 else 0.0
 
 
-def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=None) -> None:
+def _write_in_background(*args) -> None:
+    """The saver thread: _write_files below the registration path (center.thread_priority)."""
+    lower_this_thread()
+    _write_files(*args)
+
+
+def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=None,
+                 done=None) -> None:
+    """done(): called once the files are written (or failed to be)."""
     try:
         store = TileStore(geometry)
         for (lv, tx, ty), data, version in tiles:
@@ -345,3 +362,5 @@ def _write_files(geometry, tiles, map_version: int, out_dir: Path, checkpoint=No
             wal.checkpoint(segment, store, streams, last)
     except Exception as e:  # noqa: BLE001 - a full disk must not stop the map server
         log.error("saving the map into %s failed: %s", out_dir, e)
+    if done is not None:
+        done()
