@@ -54,7 +54,8 @@ def test_compile_watch_counts_a_compilation_and_calls_once():
         assert add_one(1) == 2
         assert add_one(2.5) == 3.5  # a second signature: a second compilation, no second call
         deadline = time.monotonic() + 30
-        while not progress and time.monotonic() < deadline:  # a tick while inside the block
+        # a tick while inside the block that has seen both (one may come between the two)
+        while not (progress and progress[-1][0] == 2) and time.monotonic() < deadline:
             time.sleep(0.01)
     assert watch.compiled == 2 and calls == ["first"]
     assert progress and progress[-1][0] == 2 and progress[-1][1] > 0
