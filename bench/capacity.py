@@ -341,8 +341,6 @@ def main(argv=None) -> int:
                    help="with --secure: pairs of runs, alternating (same as --rounds)")
     p.add_argument("--lock", default=None, metavar="FILE",
                    help="with --secure: hold an flock on FILE during each pair's runs")
-    p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
-                   help="the center without loop closure: RegisterScan alone per registration")
     p.add_argument("--modes", default="tcp,secure",
                    help="with --secure: the router variants of each block, tcp among them "
                         "(tcp, tcp_acl, tls, secure; bench/secure_routers.py)")
