@@ -37,7 +37,7 @@ from mrmap.protocol.record_log import frame, read_records
 
 from .errors import CenterError
 from .mapfiles import load_snapshot, save_snapshot
-from .wal_segments import PREPARED_BYTES, SegmentPreparer, is_zero_tail
+from .wal_segments import PREPARED_BYTES, SegmentPreparer, fsync_path, is_zero_tail
 
 log = logging.getLogger("mrmap.center")
 
@@ -307,9 +307,9 @@ class CenterWal:
         last_path = self.dir / f"snap-{segment}.last.msgpack"
         tmp = last_path.with_name(f".{last_path.name}.tmp")
         tmp.write_bytes(msgpack.packb(last or {}, use_bin_type=True))
-        _fsync_path(tmp)
+        fsync_path(tmp)
         os.replace(tmp, last_path)
-        _fsync_path(snap)
+        fsync_path(snap)
         _atomic_write(self.dir / "CHECKPOINT", f"{segment}\n")
         for k, path in self._segments():
             if k <= segment and not self._keep_segments:
@@ -335,11 +335,3 @@ def _atomic_write(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-
-
-def _fsync_path(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
