@@ -66,6 +66,25 @@ def _registrations(rec: dict, k: int, boot: str, spread: bool = True):
         seq += 1
 
 
+def publish_paced(pubs, gens, seconds: float, rate_hz: float | None, t0: float) -> int:
+    """Each publisher puts its generator's next registration once per tick, a tick every
+    1 / rate_hz s from monotonic time t0 (rate_hz None or 0: flat out), for `seconds`; the
+    number put."""
+    from mrmap.protocol.codec import encode
+
+    published, tick = 0, 0
+    while time.monotonic() - t0 < seconds:
+        for pub, gen in zip(pubs, gens, strict=True):
+            pub.put(encode(next(gen)))
+            published += 1
+        tick += 1
+        if rate_hz:
+            delay = t0 + tick / rate_hz - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    return published
+
+
 def _robot_confs(port: int, robots: int, link: str, certs: Path | None) -> list[str]:
     """The generator's Zenoh configs: one peer session for every robot (link "direct": to
     the center itself), or one client session per robot ("router": through a router, with
@@ -90,7 +109,6 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
 
     from bench.record import load_or_record
     from mrmap.protocol import keys
-    from mrmap.protocol.codec import encode
 
     rec = load_or_record("office_maze", 3, 120.0, 0)
     boot = uuid.uuid4().hex[:16]
@@ -108,16 +126,7 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
         cpu0 = _own_cpu_s()
         t0 = time.monotonic()
         t0_wall = time.time()
-        tick = 0
-        while time.monotonic() - t0 < seconds:
-            for pub, gen in zip(pubs, gens, strict=True):
-                pub.put(encode(next(gen)))
-                published += 1
-            tick += 1
-            if rate_hz:
-                delay = t0 + tick / rate_hz - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+        published += publish_paced(pubs, gens, seconds, rate_hz, t0)
         wall = time.monotonic() - t0
         cpu_s = _own_cpu_s() - cpu0
         t1_wall = time.time()

@@ -116,10 +116,10 @@ def robots_process(port: int, robots: int, seconds: float, rate_hz: float,
 
     import zenoh
 
-    from bench.capacity import _registrations
+    from bench.capacity import _registrations, publish_paced
     from bench.record import load_or_record
     from mrmap.protocol import keys
-    from mrmap.protocol.codec import decode, encode
+    from mrmap.protocol.codec import decode
     from mrmap.protocol.endpoints import zenoh_config_json
     from mrmap.protocol.messages import Ack
     from mrmap.protocol.tls import secure_config_json
@@ -177,16 +177,7 @@ def robots_process(port: int, robots: int, seconds: float, rate_hz: float,
         while not (sync / "go").exists() and time.monotonic() < deadline:
             time.sleep(POLL_S)
         threads0, slices0 = thread_cpu(), timeslices()
-        t0 = time.monotonic()
-        tick = 0
-        while time.monotonic() - t0 < seconds:
-            for pub, gen in zip(pubs, gens, strict=True):
-                pub.put(encode(next(gen)))
-                published += 1
-            tick += 1
-            delay = t0 + tick / rate_hz - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+        published += publish_paced(pubs, gens, seconds, rate_hz, time.monotonic())
         per_robot = published // robots
         deadline = time.monotonic() + ACK_WAIT_S
         while time.monotonic() < deadline:
