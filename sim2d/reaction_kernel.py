@@ -98,7 +98,7 @@ def array_sum(a, n):
     the whole run pairwise; 0.0 for n == 0)."""
     if n == 0:
         return 0.0
-    return pairwise_sum(a, 0, n)
+    return pairwise_sum(a, np.int64(0), n)  # a literal 0 would be a signature of its own
 
 
 def react(ranges: np.ndarray, range_max: float, cos_beam: np.ndarray, sin_beam: np.ndarray,
@@ -154,7 +154,9 @@ def _react(ranges, range_max, cos_beam, sin_beam, hl, hw, v_max, w_max, slow, st
         turn = 1.0 if array_sum(left, n) / n > array_sum(right, n) / n + 0.2 else -1.0
         w = turn * 0.8 * w_max
     pushes = np.empty(n)
-    near = 0
+    # int64 from the start: a literal 0 let numba's type inference compile array_sum for
+    # Literal[int](0) on its way, a second signature of it and of what it calls
+    near = np.int64(0)
     beside_length = hl + BESIDE_MARGIN
     for i in range(n):
         if valid[i] and abs(px[i]) < beside_length:
