@@ -372,7 +372,8 @@ def view_tiles(geometry, pose, endpoints: np.ndarray, margin: int) -> frozenset:
 @njit(cache=True)
 def _view_tiles_kernel(endpoints, x, y, c, s, extents, margin):
     """[k, 3] int64 (level, tx, ty), each once: per level, a raster of the tiles holding
-    endpoints over their bounds, dilated by `margin`."""
+    endpoints over their bounds, dilated by `margin`. Plain loops, no array min / max / sum /
+    slice assignment: numba's library forms of those were half of this kernel's compile."""
     n = endpoints.shape[0]
     tx = np.empty(n, np.int64)
     ty = np.empty(n, np.int64)
@@ -382,12 +383,21 @@ def _view_tiles_kernel(endpoints, x, y, c, s, extents, margin):
     total = 0
     for lv in range(levels):
         inv = 1.0 / extents[lv]
+        x_lo, x_hi, y_lo, y_hi = 0, 0, 0, 0
         for k in range(n):
             ex, ey = endpoints[k, 0], endpoints[k, 1]
             tx[k] = int(math.floor((x + c * ex - s * ey) * inv))
             ty[k] = int(math.floor((y + s * ex + c * ey) * inv))
-        x0, y0 = tx.min() - margin, ty.min() - margin
-        w, h = tx.max() + margin - x0 + 1, ty.max() + margin - y0 + 1
+            if k == 0 or tx[k] < x_lo:
+                x_lo = tx[k]
+            if k == 0 or tx[k] > x_hi:
+                x_hi = tx[k]
+            if k == 0 or ty[k] < y_lo:
+                y_lo = ty[k]
+            if k == 0 or ty[k] > y_hi:
+                y_hi = ty[k]
+        x0, y0 = x_lo - margin, y_lo - margin
+        w, h = x_hi + margin - x0 + 1, y_hi + margin - y0 + 1
         held = np.zeros((w, h), np.bool_)
         for k in range(n):
             held[tx[k] - x0, ty[k] - y0] = True
@@ -395,8 +405,13 @@ def _view_tiles_kernel(endpoints, x, y, c, s, extents, margin):
         for i in range(margin, w - margin):
             for j in range(margin, h - margin):
                 if held[i, j]:
-                    near[i - margin:i + margin + 1, j - margin:j + margin + 1] = True
-        total += near.sum()
+                    for a in range(i - margin, i + margin + 1):
+                        for b in range(j - margin, j + margin + 1):
+                            near[a, b] = True
+        for i in range(w):
+            for j in range(h):
+                if near[i, j]:
+                    total += 1
         rasters.append(near)
         origins[lv, 0], origins[lv, 1] = x0, y0
     out = np.empty((total, 3), np.int64)
