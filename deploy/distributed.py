@@ -323,10 +323,10 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     # complete the agents start beside the center at once
     cached = kernels_cached(opts, config)
 
-    def compile_agent_kernels() -> None:
+    def compile_agent_kernels(center_running) -> None:
         prepare_kernels(opts, config, (lambda line: print(line, file=sys.stderr, flush=True))
                         if opts.progress else (lambda _line: None), fleet_bodies, center=False,
-                        sim_helper=True)
+                        sim_helper=True, center_running=center_running)
     budget = (opts.duration * (1.0 if not opts.fast else 3.0)) + 300.0
     run = run_fleet(out, center_toml,
                     {r.robot_id: argv_of(k, r.robot_id) for k, r in enumerate(robots)},

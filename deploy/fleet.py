@@ -95,7 +95,7 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
               count_poses: bool = False, viewer=None, port: int | None = None,
               secure: Path | None = None, router: bool | Sequence[str] = False,
               agents_with_center: bool = False,
-              before_agents: Callable[[], None] | None = None,
+              before_agents: Callable[[Callable[[], bool]], None] | None = None,
               lead_agent_first: bool = False) -> FleetRun:
     """Run the center (`center_toml`) and one agent per robot id (`agent_argvs[rid](port)`
     is its command line, connecting to the run's port) until every agent has exited; agents
@@ -111,8 +111,9 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
     secure_demo.start_fleet_router). agents_with_center: start the agents right after the
     center, not once its token is seen (each agent waits for it itself; not with a viewer,
     which starts in between).
-    before_agents(): run once the center is started, before the agents start (the demo
-    compiles the agents' kernels there while the center compiles its own).
+    before_agents(center_running): run once the center is started, before the agents start
+    (the demo compiles the agents' kernels there while the center compiles its own;
+    center_running() says whether the center's process is still there).
     lead_agent_first: the first robot's agent starts before the others (deploy.agent_starts).
     Logs: <out>/logs/<name>.log."""
     import zenoh
@@ -138,7 +139,7 @@ def run_fleet(out: Path, center_toml: Path, agent_argvs: dict[str, Callable[[int
         children.start("center", [*center_cmd, *center_secure])
         mark("center_started")
         if before_agents is not None:
-            before_agents()
+            before_agents(lambda: children.procs["center"].poll() is None)
         agents = AgentStarts(children, agent_argvs, port, agent_secure, lead_agent_first)
         if agents_with_center and viewer is None:  # the agents wait for its token
             agents.start_first()

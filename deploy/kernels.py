@@ -11,12 +11,13 @@ kernels in its own process first.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,8 +56,21 @@ class CompileWatch:
         self._stop = threading.Event()
         self._ticker: threading.Thread | None = None
         self._installed = None
+        self._paused = False
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """While inside, compile events are not counted: a probe refused by
+        protocol.kernel_probe.cache_only starts one (and compiles nothing)."""
+        self._paused = True
+        try:
+            yield
+        finally:
+            self._paused = False
 
     def _started(self) -> None:
+        if self._paused:
+            return
         self.compiled += 1
         if self.compiled == 1:
             self._on_first()
@@ -94,20 +108,23 @@ class CompileWatch:
 
 def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
                     fleet_bodies: bool = True, center: bool = True,
-                    sim_helper: bool = False) -> KernelsReady:
+                    sim_helper: bool = False,
+                    center_running: Callable[[], bool] = lambda: True) -> KernelsReady:
     """Compile (or load) the kernels the center and an agent of this demo run: RegisterScan's
     batch kernel, the matcher's, the replica's paths and the lidar caster. `say` gets
     FIRST_RUN_NOTE when the first kernel has to be compiled and, then, one line when all are
     ready (nothing when every kernel came from the cache). fleet_bodies: as the agents will
     simulate (the whole fleet's routes are then planned and memoized here). center: the
     center's kernels too (False: a center already started compiles its own meanwhile, on the
-    other core). sim_helper: at the first compile (a cold cache), the simulation's kernels
-    go to a helper process (deploy.kernel_helper) while this one compiles the matcher's.
+    other core; RegisterScan is then not compiled here but loaded once that center has put it
+    in the cache, while center_running() says it is still there). sim_helper: at the first
+    compile (a cold cache), the simulation's kernels go to a helper process
+    (deploy.kernel_helper) while this one compiles the matcher's.
     Marks the cache complete for `kernels_cached`."""
     from mrmap.center.config import CenterConfig
     from mrmap.center.server import warm_up as warm_center
     from mrmap.mapping.matching import MatcherKind
-    from mrmap.mapping.warm_up import stand_in_scan, warm_kernels
+    from mrmap.mapping.warm_up import stand_in_scan, warm_kernels, warm_tracker
     from mrmap.protocol.startup_marks import mark
     from mrmap.robot_agent.agent import _warm_replica
     from mrmap.robot_agent.config import AgentConfig
@@ -127,13 +144,20 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
 
     try:
         with CompileWatch(first_compile, still) as watch:
-            if center:
+            # the matcher's kernels on a stand-in scan: they depend on the ranges' dtype, not
+            # on the sensor (robot_agent.agent.warm_up)
+            if center:  # RegisterScan's batch form, then its single form loaded from it
                 warm_center(CenterConfig(grid=mapping.grid, register=mapping.register))
-            # the matcher's kernels (and RegisterScan's single form) on a stand-in scan: they
-            # depend on the ranges' dtype, not on the sensor (robot_agent.agent.warm_up)
-            warm_kernels(mapping, stand_in_scan(), MatcherKind(opts.matcher),
-                         opts.use_odometry, batch=False)
+                warm_kernels(mapping, stand_in_scan(), MatcherKind(opts.matcher),
+                             opts.use_odometry, batch=False)
+            else:
+                warm_tracker(mapping, stand_in_scan(), MatcherKind(opts.matcher),
+                             opts.use_odometry)
             mark("matcher_kernels")
+            if not center:
+                with watch.paused():
+                    if _center_register_loaded(mapping, center_running):
+                        mark("center_kernels")
             if helpers and _helper_done(helpers[0], say):
                 mark("helper_done")
                 # the replica's other paths: RegisterScan, by now loaded from the center's
@@ -153,6 +177,25 @@ def prepare_kernels(opts: DemoOptions, mapping, say: Callable[[str], None],
         say(f"[demo] kernels ready in {took:.0f} s ({watch.compiled} compiled)")
     mark_cached(opts, mapping)
     return KernelsReady(took, watch.compiled)
+
+
+def _center_register_loaded(mapping, center_running: Callable[[], bool]) -> bool:
+    """Wait for the center's RegisterScan in numba's cache (the center compiles it at its
+    start) and load it: True; False, compiling nothing, if the center ends first. Why: this
+    process, done with the matcher first, compiled the same 15 CPU s kernel beside it."""
+    from mrmap.mapping.grid import TileStore
+    from mrmap.mapping.register import register_scan
+    from mrmap.mapping.warm_up import stand_in_scan, writable
+    from mrmap.protocol.geometry import TileGeometry
+    from mrmap.protocol.kernel_probe import load_when_cached
+
+    g = mapping.grid
+
+    def register_once() -> None:  # the single-scan form, as an agent's replica registers
+        register_scan(TileStore(TileGeometry(g.resolution, g.levels, g.tile_size)),
+                      (0.0, 0.0, 0.0), writable(stand_in_scan()), mapping.register)
+
+    return load_when_cached(register_once, center_running)
 
 
 HELPER_TIMEOUT_S = 900.0  # a helper not done by then is stopped; the demo compiles its part

@@ -62,6 +62,17 @@ def warm_kernels(config: MappingConfig, scan: Scan, matcher: MatcherKind | None 
             _track_twice(store, variant, matcher, use_odometry, config)
 
 
+def warm_tracker(config: MappingConfig, scan: Scan, matcher: MatcherKind,
+                 use_odometry: bool = True) -> None:
+    """The tracker's PositionUpdate + Optimization only (no RegisterScan), for both forms of
+    the scan's ranges, on empty maps (its kernels' types do not depend on what the map
+    holds): what a process compiles while another compiles RegisterScan."""
+    g = config.grid
+    for variant in (decode(encode(scan), expected_type=Scan), writable(scan)):
+        store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
+        _track_twice(store, variant, matcher, use_odometry, config)
+
+
 def _track_twice(store: TileStore, scan: Scan, matcher: MatcherKind, use_odometry: bool,
                  config: MappingConfig) -> None:
     """A fresh tracker's first scan (not matched) and second (matched) against `store`."""

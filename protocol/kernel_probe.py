@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 
 
 class NotCached(RuntimeError):
@@ -38,3 +39,36 @@ def cache_only() -> Iterator[None]:
 
     with event.install_listener("numba:compile", _Refuse()):
         yield
+
+
+def load_when_cached(load: Callable[[], None], keep_waiting: Callable[[], bool],
+                     period_s: float = 0.25, timeout_s: float = 900.0) -> bool:
+    """Run load() under cache_only() until it runs with every kernel it calls loaded from
+    numba's cache (True), trying again every period_s [s] while another process compiles
+    them into it; False, with nothing compiled here, as soon as keep_waiting() is False or
+    timeout_s [s] have passed (the caller then compiles them itself). Why: two processes
+    compiling the same kernel at once on 2 cores cost the whole compile twice. load() may
+    stop part-way at each try, so it must start from scratch every time."""
+    deadline = time.monotonic() + timeout_s
+    while True:  # bounded: by the deadline
+        try:
+            with cache_only():
+                load()
+            return True
+        except Exception as e:  # noqa: BLE001 - anything but a refusal is raised again
+            if not _refused(e):
+                raise
+            if not keep_waiting() or time.monotonic() >= deadline:
+                return False
+            time.sleep(period_s)
+
+
+def _refused(error: BaseException) -> bool:
+    """Whether NotCached is the error or what caused it (a caller may wrap it: RegisterScan
+    turns any failure into its RegisterError)."""
+    seen = 0
+    while error is not None and seen < 20:  # bounded: a chain of causes
+        if isinstance(error, NotCached):
+            return True
+        error, seen = error.__cause__ or error.__context__, seen + 1
+    return False

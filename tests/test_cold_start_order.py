@@ -81,3 +81,56 @@ def test_the_loop_thread_warms_its_kernels_at_its_first_registration(monkeypatch
     assert added == [0, 1]
     assert warmed == [(config, 0)]  # once, before the first registration was added
     assert not loops._thread.is_alive()
+
+
+def test_beside_a_compiling_center_the_demo_registers_only_after_loading_its_kernel(
+        monkeypatch):
+    """prepare_kernels(center=False): the matcher compiles on empty maps, RegisterScan is left
+    to the center until it is in numba's cache (deploy.kernels._center_register_loaded), and
+    the simulation's kernels come after; nothing here registers before that."""
+    from mrmap.deploy import kernel_helper, kernels
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.serial import mapping_config
+
+    calls = []
+
+    class Tracker:
+        def __init__(self, *args):
+            pass
+
+        def step(self, store, scan, odom):
+            calls.append("track")
+
+    monkeypatch.setattr(warm_up, "RobotTracker", Tracker)
+    monkeypatch.setattr(warm_up, "register_scan", lambda *a, **k: calls.append("register"))
+    monkeypatch.setattr(warm_up, "register_scans", lambda *a, **k: calls.append("register"))
+    monkeypatch.setattr(kernels, "_center_register_loaded",
+                        lambda mapping, running: calls.append(f"center {running()}") or True)
+    monkeypatch.setattr(kernel_helper, "warm_sim_kernels", lambda *a, **k: calls.append("sim"))
+    monkeypatch.setattr(kernels, "mark_cached", lambda *a: None)  # the cache is not complete
+    opts = DemoOptions(robots=2, duration=1.0)
+    kernels.prepare_kernels(opts, mapping_config(opts), lambda _line: None, center=False,
+                            center_running=lambda: True)
+    assert calls == ["track"] * 4 + ["center True", "sim"]
+
+
+_GIVE_UP = """
+from mrmap.deploy.demo_options import DemoOptions
+from mrmap.deploy.kernels import _center_register_loaded
+from mrmap.deploy.serial import mapping_config
+from mrmap.mapping.register import raster
+o = DemoOptions(robots=2, duration=1.0)
+print(_center_register_loaded(mapping_config(o), lambda: False), raster._raster_scan.signatures)
+"""
+
+
+def test_with_the_center_gone_the_demo_stops_waiting_having_compiled_nothing(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}  # empty: not cached
+    out = subprocess.run([sys.executable, "-c", _GIVE_UP], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["False", "[]"]
