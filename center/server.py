@@ -36,6 +36,7 @@ from .stage_clock import StageClock
 from .stats import CenterCounters
 from .stats_query import declare_stats_queryable
 from .wal import CenterWal, LastRegistrations
+from .warm_thread import warm_up_unless_stopped
 from .writer import MapWriter, TileCache
 
 log = logging.getLogger("mrmap.center")
@@ -210,7 +211,12 @@ def run_center(conf_json5: str, config: CenterConfig,
     # before the writer is ready, and the agents wait for the token
     opening = BackgroundOpen(lambda: open_waiting(lambda: zenoh.open(zconf), where, stop))
     try:
-        warm_up(config, loop_closure=False)  # the loop thread warms its own (not before the token)
+        # the loop thread warms its own (not before the token); on a thread of its own, so
+        # this one keeps answering signals through a cold compile (center.warm_thread)
+        if not warm_up_unless_stopped(lambda: warm_up(config, loop_closure=False), stop):
+            log.info("center: stopped while its kernels compiled")
+            opening.close_unused()
+            return CenterResult({}, {}, 0.0, 0.0, 0)
         mark("kernels_loaded")
         geometry = TileGeometry(config.grid.resolution, config.grid.levels,
                                 config.grid.tile_size)
