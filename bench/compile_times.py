@@ -1,7 +1,7 @@
 """What numba spends compiling each kernel on a cold start (an empty kernel cache, as on a
 fresh clone), per kernel, side by side with another checkout of the code.
 
-    python3 -m bench.compile_times [--targets register,caster,replica,tracker,center,demo]
+    python3 -m bench.compile_times [--targets register,caster,replica,tracker,center,demo,helper]
                                    [--baseline DIR] [--rounds 1]
 
 Each target runs in a fresh process with NUMBA_CACHE_DIR and MRMAP_CACHE_DIR pointed at new
@@ -14,7 +14,9 @@ signature compiled; they nest: a kernel compiles the kernels it calls first):
   (they include RegisterScan's single-scan form);
 - `center`: the center's warm-up (RegisterScan's batch form, the loop-closure search);
 - `demo`: everything a cold `mrmap demo` compiles in its own process (deploy.kernels'
-  prepare_kernels, the center's part included).
+  prepare_kernels, the center's part included);
+- `helper`: what a cold demo's helper process compiles (deploy.kernel_helper: the caster,
+  the follower's reaction, the replica's view).
 Per kernel: inclusive seconds (wall and this thread's CPU, the nested compiles included),
 exclusive CPU seconds (nested ones taken out) and the signatures compiled. --baseline DIR
 (e.g. `git archive <rev> | tar -x -C DIR`) runs the same targets against that checkout,
@@ -40,7 +42,7 @@ if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repos
 from bench.checkouts import code_variants
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGETS = ("register", "caster", "replica", "tracker", "center", "demo")
+TARGETS = ("register", "caster", "replica", "tracker", "center", "demo", "helper")
 
 
 def _run_target(target: str) -> None:
@@ -83,6 +85,11 @@ def _run_target(target: str) -> None:
             from mrmap.mapping.warm_up import warm_kernels
 
             warm_kernels(agent.mapping, stand_in_scan(), agent.matcher, True, batch=False)
+    elif target == "helper":
+        from mrmap.deploy.demo_options import DemoOptions
+        from mrmap.deploy.kernel_helper import warm_sim_kernels
+
+        warm_sim_kernels(DemoOptions(robots=3, duration=5.0), True, whole_replica=False)
     elif target == "center":
         from mrmap.center.config import CenterConfig
         from mrmap.center.server import warm_up
