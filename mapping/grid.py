@@ -25,7 +25,6 @@ from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.kernel_cache import njit
 
 from .errors import MappingError
-from .huge_pages import pool_empty
 
 _INDEX_MARGIN = 4  # tiles of slack added around the index bbox when it grows
 # the largest tile index of a level (entries of its int32 bbox index: 256 MiB); a map that
@@ -186,7 +185,7 @@ class LevelGrid:
 def _grow(a: np.ndarray, cap: int, fill) -> np.ndarray:
     """a grown to cap rows, the new ones `fill` (each byte written once: np.full then a
     copy wrote the old rows twice, ~1/3 of a growth's time)."""
-    new = pool_empty((cap,) + a.shape[1:], a.dtype)  # a grown pool on huge pages
+    new = np.empty((cap,) + a.shape[1:], dtype=a.dtype)
     new[: a.shape[0]] = a
     new[a.shape[0]:] = fill
     return new
