@@ -28,6 +28,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 from bench.replay_speed import DATASETS, LOGS
 
 _SYMBOL = re.compile(r"^([0-9a-f]+) ([0-9a-f]+) ([TtWw]) (\S+)$")
@@ -192,6 +195,9 @@ def main(argv=None) -> int:
                              f"(perf_event_paranoid?):\n{done.stderr[-2000:]}")
         info = json.loads((Path(tmp) / "libs.json").read_text())
         libs = info["libraries"]
+        if not any(lib["name"] == "_track_and_register" for lib in libs):
+            raise SystemExit("bench.kernel_perf: the serial loop's kernels were compiled in "
+                             "this run, not loaded from numba's cache: run it again")
         script = subprocess.run(["perf", "script", "-i", str(data), "-F", "ip"],
                                 capture_output=True, text=True, check=True).stdout
         addresses = [int(v, 16) for v in script.split()]
