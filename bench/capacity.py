@@ -4,13 +4,16 @@
     python3 -m bench.capacity --secure [--pairs 8] [--max-robots 60|0] [--lock FILE]
                                                           # plain tcp vs --secure
     ... [--no-loop-closure]                               # the center's RegisterScan alone
+    ... [--flood-count N]                                 # the flood: exactly N registrations
 
 A load-generator process (this module with --generate) publishes recorded registrations
 (bench/record.py: simulated scans of 541 beams at their true poses; robot k replays recorded
 robot k mod 3, from its own offset into the 120 s recording: ((k // 3) * 157) mod 4800 scans,
 so the fleet is spread over the office; `--same-start`: all from scan 0, i.e. 33 copies of
 the same first seconds) over Zenoh on loopback to a real `mrmap center` process:
-1. flood: as fast as the generator can (reliable, congestion control BLOCK) ->
+1. flood: as fast as the generator can (reliable, congestion control BLOCK) for --trial
+   seconds, or until it has published `--flood-count` registrations (the same ones in every
+   run, so two runs' centers do the same work, loop closure included) ->
    `registrations_per_s`, the center's applied rate in steady state;
 2. N robots at 40 Hz each (every scan registered, the worst case), N stepped up until the
    center no longer keeps up (applied < 97 % of offered, or the queue still holds more than a
@@ -66,14 +69,15 @@ def _registrations(rec: dict, k: int, boot: str, spread: bool = True):
         seq += 1
 
 
-def publish_paced(pubs, gens, seconds: float, rate_hz: float | None, t0: float) -> int:
+def publish_paced(pubs, gens, seconds: float, rate_hz: float | None, t0: float,
+                  max_count: int | None = None) -> int:
     """Each publisher puts its generator's next registration once per tick, a tick every
-    1 / rate_hz s from monotonic time t0 (rate_hz None or 0: flat out), for `seconds`; the
-    number put."""
+    1 / rate_hz s from monotonic time t0 (rate_hz None or 0: flat out), for `seconds` or
+    until max_count are put (rounded up to whole ticks); the number put."""
     from mrmap.protocol.codec import encode
 
     published, tick = 0, 0
-    while time.monotonic() - t0 < seconds:
+    while time.monotonic() - t0 < seconds and (max_count is None or published < max_count):
         for pub, gen in zip(pubs, gens, strict=True):
             pub.put(encode(next(gen)))
             published += 1
@@ -101,8 +105,10 @@ def _robot_confs(port: int, robots: int, link: str, certs: Path | None) -> list[
 
 
 def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
-             spread: bool = True, link: str = "direct", certs: Path | None = None) -> dict:
-    """Publish `robots` robots' registrations for `seconds` (each at rate_hz, or flat out)."""
+             spread: bool = True, link: str = "direct", certs: Path | None = None,
+             count: int | None = None) -> dict:
+    """Publish `robots` robots' registrations for `seconds` (each at rate_hz, or flat out),
+    or until `count` are published."""
     from contextlib import ExitStack
 
     import zenoh
@@ -126,7 +132,7 @@ def generate(port: int, robots: int, seconds: float, rate_hz: float | None,
         cpu0 = _own_cpu_s()
         t0 = time.monotonic()
         t0_wall = time.time()
-        published += publish_paced(pubs, gens, seconds, rate_hz, t0)
+        published += publish_paced(pubs, gens, seconds, rate_hz, t0, count)
         wall = time.monotonic() - t0
         cpu_s = _own_cpu_s() - cpu0
         t1_wall = time.time()
@@ -191,9 +197,12 @@ def _cpu_s(pid: int) -> float:
 
 
 def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True,
-                   link: str = "direct", certs: Path | None = None) -> dict:
+                   link: str = "direct", certs: Path | None = None,
+                   count: int | None = None) -> dict:
     argv = [sys.executable, "-m", "bench.capacity", "--generate", "--port", str(port),
             "--robots", str(robots), "--seconds", str(seconds), "--link", link]
+    if count:
+        argv += ["--count", str(count)]
     if certs is not None:
         argv += ["--certs", str(certs)]
     if rate_hz:
@@ -208,13 +217,16 @@ def _run_generator(children, name, port, robots, seconds, rate_hz, spread=True,
 
 def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "direct",
             certs: Path | None = None, router_variant: str | None = None,
-            variant_certs: Path | None = None, loop_closure: bool = True) -> dict:
+            variant_certs: Path | None = None, loop_closure: bool = True,
+            flood_count: int | None = None) -> dict:
     """The flood and the 40 Hz ladder against one center. link "direct": the generator
     and the watch are peers of the center; "router": a router on the port (`--secure certs`
     when given) and every process its client, as bench.capacity --secure compares;
     router_variant "tls" / "tcp_acl": that router instead (bench/secure_routers.py, made from
     the fleet in variant_certs), the clients as `certs` says. loop_closure False: the center
-    without it (its search and re-renders run beside the writer at times no two runs share)."""
+    without it (its search and re-renders run beside the writer at times no two runs share).
+    flood_count: the flood publishes that many registrations (at most trial_s * 10 s long),
+    not for trial_s."""
     import zenoh
 
     from mrmap.center.config import CenterConfig, RobotEntry
@@ -267,8 +279,9 @@ def measure(trial_s: float, max_robots: int, spread: bool = True, link: str = "d
             cpu0, reg0 = _cpu_s(center.pid), watch.now()[0]
             threads0 = thread_cpu(center.pid)
             router_cpu0 = _cpu_s(router.pid) if router else 0.0
-            gen = _run_generator(children, "flood", port, FLOOD_ROBOTS, trial_s, None, spread,
-                                 link, certs)
+            gen = _run_generator(children, "flood", port, FLOOD_ROBOTS,
+                                 trial_s * 10 if flood_count else trial_s, None, spread,
+                                 link, certs, flood_count)
             wait_for(lambda: watch.now()[1] == 0 and
                      watch.now()[0] >= watch.at(gen["end_wall"])[0], 300, "the flood drained")
             cpu1, reg1 = _cpu_s(center.pid), watch.now()[0]
@@ -335,6 +348,11 @@ def main(argv=None) -> int:
     p.add_argument("--robots", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--seconds", type=float, default=4.0, help=argparse.SUPPRESS)
     p.add_argument("--rate", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--count", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--flood-count", type=int, default=None, metavar="N",
+                   help="the flood publishes exactly N registrations (N / 10 per robot) "
+                        "instead of for --trial seconds (with --secure the default is "
+                        "FLOOD_COUNT_SECURE, 0: --trial seconds)")
     p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
                    help="the center without its pose graph (mrmap center --no-loop-closure)")
     p.add_argument("--same-start", action="store_true",
@@ -359,7 +377,7 @@ def main(argv=None) -> int:
     spread = not args.same_start
     if args.generate:
         print(json.dumps(generate(args.port, args.robots, args.seconds, args.rate, spread,
-                                  args.link, args.certs)))
+                                  args.link, args.certs, args.count)))
         return 0
     if args.secure:
         from bench.capacity_secure import compare_secure
@@ -367,7 +385,8 @@ def main(argv=None) -> int:
         return compare_secure(args)
     import os
 
-    r = measure(args.trial, args.max_robots, spread, loop_closure=args.loop_closure)
+    r = measure(args.trial, args.max_robots, spread, loop_closure=args.loop_closure,
+                flood_count=args.flood_count or None)
     cpu_us = r.get("center_cpu_us_per_registration")
     for t in r["trials"]:
         print(f"{t['robots']:4d} robots @40 Hz: offered {t['offered_per_s']:.0f}/s, "

@@ -11,6 +11,13 @@ session per robot in both modes (with robot k's certificate under `--secure`, so
 checks each robot's own rules). `--lock FILE`: hold an flock on FILE for each pair's runs.
 `--modes tcp,tcp_acl,tls,secure`: more router variants per block (bench/secure_routers.py),
 each against tcp of its own block.
+
+The flood is FLOOD_COUNT_SECURE registrations (`--flood-count N`; 0: `--trial` seconds, the
+earlier flood): the same registrations in both modes of a pair, so both centers do the same
+RegisterScan and loop-closure work. A flood of fixed seconds publishes as many as the links
+take meanwhile (16,630-30,180 in 2 s, results.md 2026-12-21 03:23), and with loop closure a
+center's CPU per registration grows with the graph it closes loops in, so the two modes'
+centers did different work.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ FIGURES = (("registrations_per_s", False), ("center_cpu_us_per_registration", Tr
            ("router_cpu_us_per_registration", True), ("generator_cpu_us_per_registration", True),
            ("max_robots_40hz", False))
 DEFAULT_MAX_ROBOTS = 60  # a session and a certificate per robot: the ladder stops here
+FLOOD_COUNT_SECURE = 10_000  # registrations per flood, 1,000 per robot (a few s to apply)
 
 
 def compare_secure(args) -> int:
@@ -53,13 +61,15 @@ def compare_secure(args) -> int:
     fleet_size = max(max_robots, FLOOD_ROBOTS)
     create_fleet(certs, [f"r{k}" for k in range(fleet_size)])
     modes = parse_modes(getattr(args, "modes", f"{PLAIN},{SECURE}"), "bench.capacity")
+    flood_count = getattr(args, "flood_count", None)
+    flood_count = FLOOD_COUNT_SECURE if flood_count is None else (flood_count or None)
     runs: list[dict] = []
     for k in range(pairs):
         with measurement_lock(getattr(args, "lock", None)) as load_before:
             results = [(mode, measure(args.trial, max_robots, not args.same_start, "router",
                                       certs if clients_secure(mode) else None,
                                       mode if mode in (TLS_ONLY, TCP_ACL) else None, certs,
-                                      getattr(args, "loop_closure", True)))
+                                      getattr(args, "loop_closure", True), flood_count))
                        for mode in round_order(k, modes)]
             load_after = round(os.getloadavg()[0], 2)
         for place, (mode, r) in enumerate(results):
@@ -78,7 +88,7 @@ def compare_secure(args) -> int:
 
     result = {"bench": "capacity", "compare": "secure", "modes": list(modes), "pairs": pairs,
               "trial_s": args.trial, "max_robots": max_robots, "target_cost": TARGET_COST,
-              "loop_closure": getattr(args, "loop_closure", True)}
+              "loop_closure": getattr(args, "loop_closure", True), "flood_count": flood_count}
     for mode in modes[1:]:
         summaries = {figure: ratio_summary(per_pair(PLAIN, figure), per_pair(mode, figure),
                                            worse_up)

@@ -5,11 +5,13 @@ its sign-test bound, and the verdict from that bound).
 
 Per mode and pair: capture -> applied -> tiles back at the agent, p50 / p99 [ms] over the
 agents' registrations, and the slowest agent's registration -> ack round trip p99
-(`ack_rtt_p99_ms`, the part after the agent's own matching). The first WARMUP_REGISTRATIONS
-of each agent are left out in every mode: they wait for the first tile subscriptions and
-routes, once per process. p99 of one run is the few slowest of some hundred registrations,
-i.e. the worst scheduler stalls of a loaded machine; the pooled p99 (every pair's samples
-together) is steadier only while the load is, so the verdict rests on the per-pair ratios.
+(`ack_rtt_p99_ms`, the part after the agent's own matching). Only the steady state counts:
+registrations captured SETTLE_S after the last agent's first ack (the fleet's start-up, its
+agents starting one after the other, left out in every mode); `p99_first_out_ms` is the
+earlier figure, each agent's first WARMUP_REGISTRATIONS left out. p99 of one run is the
+few slowest of some hundred registrations, i.e. the worst scheduler stalls of a loaded
+machine; the pooled p99 (every pair's samples together) is steadier only while the load is,
+so the verdict rests on the per-pair ratios.
 
 `--modes tcp,tcp_acl,tls,secure` (bench/secure_routers.py): more router variants in each
 block, the order rotating from block to block, each one's ratios against tcp of its own
@@ -45,11 +47,28 @@ from bench.secure_pairs import (
 )
 from bench.secure_routers import VARIANTS, clients_secure, router_argv
 
-WARMUP_REGISTRATIONS = 5  # per agent, left out in both modes
+WARMUP_REGISTRATIONS = 5  # per agent, left out in both modes (the earlier warm-up)
+SETTLE_S = 1.0  # [s] after the last agent's first ack: its first tiles and routes are in
 
 
 def _agent_samples(out: Path) -> list[float]:
-    """Capture -> ack latencies [ms] of every agent of a run, each one's warm-up left out."""
+    """Capture -> ack latencies [ms] of every agent of a run in steady state: registrations
+    captured SETTLE_S after the last agent's first ack. Why: the agents after the first one
+    start once it is up (deploy/agent_starts.py), so the lead's first seconds share the
+    cores with the others' imports and kernel loads, a transient no two runs place alike."""
+    timelines = [json.loads(p.read_text()).get("registration_timeline", [])
+                 for p in sorted((out / "agents").glob("agent_*.json"))]
+    timelines = [t for t in timelines if t]
+    if not timelines:
+        return []
+    steady_from = max(t[0][3] for t in timelines) + SETTLE_S  # rows: seq, capture, put, ack
+    return [(ack - capture) * 1e3 for t in timelines for _, capture, _, ack in t
+            if capture >= steady_from]
+
+
+def _agent_samples_first_out(out: Path) -> list[float]:
+    """The same latencies with only each agent's first WARMUP_REGISTRATIONS left out (the
+    figure of sessions 8-10, start-up transient included)."""
     latency: list[float] = []
     for path in sorted((out / "agents").glob("agent_*.json")):
         summary = json.loads(path.read_text())
@@ -76,8 +95,10 @@ def run_one(args, mode: str, certs: Path, out: Path) -> dict:
     opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
                        fast=args.fast, out=out, progress=False,
                        secure=certs if clients_secure(mode) else None)
+    # every agent at once (not the demo's lead first): one start-up transient at the run's
+    # beginning, so the steady state measured spans nearly the whole run of every agent
     return run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, port=port,
-                                router=True if argv is None else argv)
+                                router=True if argv is None else argv, lead_agent_first=False)
 
 
 def _run_both_at_once(args, certs: Path, outs: dict[str, Path]) -> dict[str, dict]:
@@ -150,7 +171,10 @@ def compare_secure(args) -> int:
         for place, (mode, out) in enumerate(outs.items()):
             latency = _agent_samples(out)
             samples[mode] += latency
+            first_out = _percentiles(_agent_samples_first_out(out))
             run = {"pair": k, "mode": mode, "place": place, **_percentiles(latency),
+                   "p99_first_out_ms": first_out["p99_ms"],
+                   "samples_first_out": first_out["samples"],
                    **_agent_figures(out),
                    "registered_total": reports[mode].get("registered_total"),
                    "load_avg_1min": [load_before, load_after]}
@@ -165,12 +189,13 @@ def compare_secure(args) -> int:
     result = {"bench": "latency", "compare": "secure", "modes": list(modes),
               "robots": args.robots, "concurrent": bool(args.concurrent),
               "duration_s": args.duration, "pairs": pairs, "target_cost": TARGET_COST,
-              "warmup_registrations_left_out": WARMUP_REGISTRATIONS,
+              "steady_after_last_first_ack_s": SETTLE_S,
+              "warmup_registrations_left_out_first_out": WARMUP_REGISTRATIONS,
               "pooled": pooled, "runs": runs}
     for mode in modes[1:]:
         figures = {}
-        for key in ("p50_ms", "p99_ms", "ack_rtt_p99_ms", "capture_to_put_p99_ms",
-                    "agent_work_p99_ms"):
+        for key in ("p50_ms", "p99_ms", "p99_first_out_ms", "ack_rtt_p99_ms",
+                    "capture_to_put_p99_ms", "agent_work_p99_ms"):
             pooled_key = pooled if key in ("p50_ms", "p99_ms") else None
             figures[key] = ratio_summary(
                 per_pair(PLAIN, key), per_pair(mode, key), True,

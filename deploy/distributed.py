@@ -264,7 +264,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                          fleet_bodies: bool | None = None,
                          start_at: Sequence[float] | None = None,
                          port: int | None = None,
-                         router: bool | Sequence[str] = False) -> dict:
+                         router: bool | Sequence[str] = False,
+                         lead_agent_first: bool | None = None) -> dict:
     """Run the center and opts.robots agents as processes; write the demo's files into
     opts.out; return the report (as written to report.json). agent_extra: more `mrmap agent`
     arguments (benchmarks: e.g. --drop-late). fleet_bodies: every agent simulates the whole
@@ -275,7 +276,9 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
     (`mrmap agent --start-at`); None: each when it is ready. port: the center's loopback
     port (None: a free one; a benchmark passes its own to watch the fleet). router: a plain
     tcp router between them as `--secure` has (bench.latency --secure compares the two), or
-    a router's command line (a benchmark's router variant, deploy/fleet.py run_fleet)."""
+    a router's command line (a benchmark's router variant, deploy/fleet.py run_fleet).
+    lead_agent_first: the first robot's agent before the others (deploy/agent_starts.py);
+    None: up to AGENTS_WITH_CENTER_MAX_ROBOTS robots, as the demo starts."""
     # numba-free up to the children's start (they import it themselves meanwhile)
     from mrmap.sim2d.world import load_world
 
@@ -334,7 +337,8 @@ def run_distributed_demo(opts: DemoOptions, agent_extra: tuple[str, ...] = (),
                     secure=opts.secure, router=router,
                     agents_with_center=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS,
                     before_agents=None if cached else compile_agent_kernels,
-                    lead_agent_first=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS)
+                    lead_agent_first=opts.robots <= AGENTS_WITH_CENTER_MAX_ROBOTS
+                    if lead_agent_first is None else lead_agent_first)
     from . import outputs
     from .serial import truth_on_lattice
 

@@ -128,9 +128,14 @@ def test_merge_adds_the_pooled_latency_from_the_run_folders(tmp_path):
         for mode, samples in pair.items():
             agents = tmp_path / f"pair{k}_{mode}" / "agents"
             agents.mkdir(parents=True)
-            # the first 5 of an agent are its warm-up, left out by the loader
+            # the loader keeps registrations captured SETTLE_S after the first ack (the
+            # last agent's; here the only one): rows seq, capture, put, ack [s]
+            warm = [[0, 100.0, 100.0, 100.5]]
+            steady = [[k + 1, 102.0 + k, 102.0 + k, 102.0 + k + v / 1e3]
+                      for k, v in enumerate(samples)]
             (agents / "agent_r0.json").write_text(json.dumps(
-                {"latency_samples_ms": [0.0] * 5 + samples}))
+                {"registration_timeline": warm + steady,
+                 "latency_samples_ms": [500.0] + samples}))
     result = _result("latency", [10.0] * 3, [10.0] * 3, "p99_ms", out=tmp_path)
     pooled = merge([result])["pooled"]["secure"]
     assert pooled["p99"]["pairs"] == 3 and 0.7 < pooled["p50"]["ratio"] < 1.3
