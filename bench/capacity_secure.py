@@ -34,6 +34,7 @@ from bench.secure_pairs import (
     SECURE,
     TARGET_COST,
     measurement_lock,
+    order_split,
     ratio_summary,
     round_order,
 )
@@ -99,6 +100,10 @@ def compare_secure(args) -> int:
             result[mode] = summaries
     if SECURE in modes:
         result["within_target"] = result["registrations_per_s"]["verdict"]
+        if len(modes) == 2:  # which mode ran first: pairs alternate
+            result["registrations_per_s"]["by_first"] = order_split(
+                per_pair(PLAIN, "registrations_per_s"), per_pair(SECURE, "registrations_per_s"),
+                [place == 0 for place in per_pair(SECURE, "place")])
     result["runs"] = runs
     result["load_avg_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(result))

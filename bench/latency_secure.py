@@ -42,6 +42,7 @@ from bench.secure_pairs import (
     SECURE,
     TARGET_COST,
     measurement_lock,
+    order_split,
     ratio_summary,
     round_order,
 )
@@ -207,6 +208,10 @@ def compare_secure(args) -> int:
             result[mode] = figures
     if SECURE in modes:
         result["within_target"] = result["p99_ms"]["verdict"]
+        if len(modes) == 2:  # which mode ran first: pairs alternate
+            result["p99_ms"]["by_first"] = order_split(
+                per_pair(PLAIN, "p99_ms"), per_pair(SECURE, "p99_ms"),
+                [place == 0 for place in per_pair(SECURE, "place")])
     result["load_avg_1min"] = round(os.getloadavg()[0], 2)
     result["out"] = str(root)
     print(json.dumps(result))

@@ -27,11 +27,12 @@ from pathlib import Path
 if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.secure_pairs import ALPHA, PLAIN, SECURE, TARGET_COST, ratio_summary
+from bench.secure_pairs import ALPHA, PLAIN, SECURE, TARGET_COST, order_split, ratio_summary
 
 # (figure, higher is worse) per benchmark
 FIGURES = {
-    "latency": (("p50_ms", True), ("p99_ms", True), ("ack_rtt_p99_ms", True),
+    "latency": (("p50_ms", True), ("p99_ms", True), ("p99_first_out_ms", True),
+                ("ack_rtt_p99_ms", True),
                 ("capture_to_put_p99_ms", True), ("agent_work_p99_ms", True)),
     "capacity": (("registrations_per_s", False), ("center_cpu_us_per_registration", True),
                  ("router_cpu_us_per_registration", True),
@@ -122,6 +123,12 @@ def merge(results: list[dict]) -> dict:
             summaries[figure] = ratio_summary(plain, other, worse_up)
         if mode == SECURE:
             out.update(summaries)
+            if len(modes) == 2 and all("place" in p[mode] for p in pairs):  # who ran first
+                main_figure = "p99_ms" if bench == "latency" else "registrations_per_s"
+                out[main_figure]["by_first"] = order_split(
+                    [p[PLAIN].get(main_figure) for p in pairs],
+                    [p[mode].get(main_figure) for p in pairs],
+                    [p[mode]["place"] == 0 for p in pairs])
         else:
             out[mode] = summaries
     if bench == "latency":

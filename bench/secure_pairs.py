@@ -56,6 +56,24 @@ def median_bounds(values: Sequence[float], alpha: float = ALPHA) -> tuple[float,
     return xs[k - 1], xs[n - k]
 
 
+def order_split(plain: Sequence[float | None], secure: Sequence[float | None],
+                secure_first: Sequence[bool]) -> dict:
+    """Per-pair ratios secure / plain split by which mode ran first in the pair: the median
+    of each side and their geometric mean (`balanced`). Why: a first (or second) run slower
+    for reasons of its own (a falling load, a cache) pushes the two sides apart by the same
+    factor, and the geometric mean of the two sides cancels it."""
+    sides: dict[str, list[float]] = {"plain_first": [], "secure_first": []}
+    for p, s, first in zip(plain, secure, secure_first, strict=True):
+        if p is not None and s is not None and p > 0:
+            sides["secure_first" if first else "plain_first"].append(s / p)
+    out: dict = {side: {"ratios": [round(r, 3) for r in rs],
+                        "median": round(statistics.median(rs), 3) if rs else None}
+                 for side, rs in sides.items()}
+    medians = [out[side]["median"] for side in sides]
+    out["balanced"] = None if None in medians else round(math.sqrt(medians[0] * medians[1]), 3)
+    return out
+
+
 def ratio_summary(plain: Sequence[float | None], secure: Sequence[float | None],
                   higher_is_worse: bool, pooled_plain: float | None = None,
                   pooled_secure: float | None = None, target: float = TARGET_COST) -> dict:

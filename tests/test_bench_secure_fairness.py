@@ -74,3 +74,22 @@ def test_the_flood_stops_at_its_count_in_whole_ticks():
     t0 = time.monotonic()
     n = publish_paced([_Collect()], [_registrations(rec, 0, "boot")], 0.05, 200.0, t0)
     assert time.monotonic() - t0 >= 0.05 and 1 <= n <= 12
+
+
+def test_order_split_cancels_a_slower_first_run():
+    from bench.secure_pairs import order_split
+
+    # no cost at all, but the first run of every pair is 1.5x slower: the per-pair ratios
+    # swing 1.5 / (1 / 1.5) by order, their balanced mean is 1
+    secure_first = [False, True, False, True, False]
+    plain = [150.0 if not first else 100.0 for first in secure_first]
+    secure = [100.0 if not first else 150.0 for first in secure_first]
+    split = order_split(plain, secure, secure_first)
+    assert split["plain_first"]["median"] == round(1 / 1.5, 3)
+    assert split["secure_first"]["median"] == 1.5
+    assert abs(split["balanced"] - 1.0) < 1e-3
+    # a real 30 % cost shows through it
+    costly = order_split(plain, [1.3 * s for s in secure], secure_first)
+    assert abs(costly["balanced"] - 1.3) < 1e-2
+    # one side missing: no balanced figure
+    assert order_split([10.0], [12.0], [False])["balanced"] is None
