@@ -6,9 +6,11 @@ its sign-test bound, and the verdict from that bound).
 Per mode and pair: capture -> applied -> tiles back at the agent, p50 / p99 [ms] over the
 agents' registrations, and the slowest agent's registration -> ack round trip p99
 (`ack_rtt_p99_ms`, the part after the agent's own matching). Only the steady state counts:
-registrations captured SETTLE_S after the last agent's first ack (the fleet's start-up, its
-agents starting one after the other, left out in every mode); `p99_first_out_ms` is the
-earlier figure, each agent's first WARMUP_REGISTRATIONS left out. p99 of one run is the
+registrations captured SETTLE_S after the last agent's first ack (the fleet's start-up left
+out in every mode; every agent starts at once here, not the demo's lead first, so that
+window spans nearly the whole run of each); `p99_first_out_ms` is the
+earlier figure, each agent's first WARMUP_REGISTRATIONS left out, and `p99_all_ms` every
+registration of the run (nothing left out), both beside it. p99 of one run is the
 few slowest of some hundred registrations, i.e. the worst scheduler stalls of a loaded
 machine; the pooled p99 (every pair's samples together) is steadier only while the load is,
 so the verdict rests on the per-pair ratios.
@@ -67,13 +69,13 @@ def _agent_samples(out: Path) -> list[float]:
             if capture >= steady_from]
 
 
-def _agent_samples_first_out(out: Path) -> list[float]:
-    """The same latencies with only each agent's first WARMUP_REGISTRATIONS left out (the
-    figure of sessions 8-10, start-up transient included)."""
+def _agent_samples_first_out(out: Path, first: int = WARMUP_REGISTRATIONS) -> list[float]:
+    """The same latencies with only each agent's first `first` left out (WARMUP_REGISTRATIONS:
+    the figure of sessions 8-10, start-up transient included; 0: the whole run)."""
     latency: list[float] = []
     for path in sorted((out / "agents").glob("agent_*.json")):
         summary = json.loads(path.read_text())
-        latency += summary.get("latency_samples_ms", [])[WARMUP_REGISTRATIONS:]
+        latency += summary.get("latency_samples_ms", [])[first:]
     return latency
 
 
@@ -173,9 +175,11 @@ def compare_secure(args) -> int:
             latency = _agent_samples(out)
             samples[mode] += latency
             first_out = _percentiles(_agent_samples_first_out(out))
+            whole = _percentiles(_agent_samples_first_out(out, 0))
             run = {"pair": k, "mode": mode, "place": place, **_percentiles(latency),
                    "p99_first_out_ms": first_out["p99_ms"],
                    "samples_first_out": first_out["samples"],
+                   "p99_all_ms": whole["p99_ms"], "samples_all": whole["samples"],
                    **_agent_figures(out),
                    "registered_total": reports[mode].get("registered_total"),
                    "load_avg_1min": [load_before, load_after]}
@@ -195,7 +199,7 @@ def compare_secure(args) -> int:
               "pooled": pooled, "runs": runs}
     for mode in modes[1:]:
         figures = {}
-        for key in ("p50_ms", "p99_ms", "p99_first_out_ms", "ack_rtt_p99_ms",
+        for key in ("p50_ms", "p99_ms", "p99_first_out_ms", "p99_all_ms", "ack_rtt_p99_ms",
                     "capture_to_put_p99_ms", "agent_work_p99_ms"):
             pooled_key = pooled if key in ("p50_ms", "p99_ms") else None
             figures[key] = ratio_summary(

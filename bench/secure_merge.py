@@ -32,6 +32,7 @@ from bench.secure_pairs import ALPHA, PLAIN, SECURE, TARGET_COST, order_split, r
 # (figure, higher is worse) per benchmark
 FIGURES = {
     "latency": (("p50_ms", True), ("p99_ms", True), ("p99_first_out_ms", True),
+                ("p99_all_ms", True),
                 ("ack_rtt_p99_ms", True),
                 ("capture_to_put_p99_ms", True), ("agent_work_p99_ms", True)),
     "capacity": (("registrations_per_s", False), ("center_cpu_us_per_registration", True),
