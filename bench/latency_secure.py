@@ -56,9 +56,9 @@ SETTLE_S = 1.0  # [s] after the last agent's first ack: its first tiles and rout
 
 def _agent_samples(out: Path) -> list[float]:
     """Capture -> ack latencies [ms] of every agent of a run in steady state: registrations
-    captured SETTLE_S after the last agent's first ack. Why: the agents after the first one
-    start once it is up (deploy/agent_starts.py), so the lead's first seconds share the
-    cores with the others' imports and kernel loads, a transient no two runs place alike."""
+    captured SETTLE_S after the last agent's first ack. Why: a fleet's start (processes
+    loading kernels, sessions opening, the first tiles, the center's loop-closure warm-up)
+    is a transient no two runs place alike, and the target is a running fleet's latency."""
     timelines = [json.loads(p.read_text()).get("registration_timeline", [])
                  for p in sorted((out / "agents").glob("agent_*.json"))]
     timelines = [t for t in timelines if t]
