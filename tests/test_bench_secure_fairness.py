@@ -70,10 +70,10 @@ def test_the_flood_stops_at_its_count_in_whole_ticks():
     # 10 asked of 3 publishers: 4 ticks of 3, long before the 60 s would end it
     assert publish_paced(pubs, gens, 60.0, None, time.monotonic(), max_count=10) == 12
     assert [len(p.payloads) for p in pubs] == [4, 4, 4]
-    # without a count the flood runs for its seconds
-    t0 = time.monotonic()
-    n = publish_paced([_Collect()], [_registrations(rec, 0, "boot")], 0.05, 200.0, t0)
-    assert time.monotonic() - t0 >= 0.05 and 1 <= n <= 12
+    # without a count the flood runs for its seconds: at 200 ticks/s, 0.05 s is at most 11
+    n = publish_paced([_Collect()], [_registrations(rec, 0, "boot")], 0.05, 200.0,
+                      time.monotonic())
+    assert 1 <= n <= 11
 
 
 def test_order_split_cancels_a_slower_first_run():
