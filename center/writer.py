@@ -29,6 +29,7 @@ from .coalesce import TileCoalescer, TileId
 from .intake import QueuedRegistration
 from .ledger import RegistrationLedger
 from .mapfiles import SNAPSHOT_NAME, save_map_files, save_snapshot
+from .rerender_spread import RerenderSpread
 from .shutdown import DRAIN_SHARE
 from .stats import CenterCounters, RateLimitedLog
 from .thread_priority import lower_this_thread
@@ -100,6 +101,8 @@ class MapWriter:
         # center.loop_closure_thread.CenterLoopCloser or None: told of every applied
         # registration; its re-rendered tiles are installed here, between batches
         self.loops = None
+        # a re-render's tiles released to the coalescer a few at a time (center/rerender_spread)
+        self.rerender_spread = RerenderSpread()
         # center.joining.CenterJoining or None: the unknown-start robots' registrations are
         # kept apart (not registered); their placements are installed here, between batches
         self.joining = None
@@ -130,7 +133,8 @@ class MapWriter:
         self._publish_meta()
         self._coalescer.mark(self.store.all_tiles())  # a recovered map is published anew
         while True:
-            wait = self._coalescer.next_due_in(now)
+            wait = _earliest(self._coalescer.next_due_in(now),
+                             self.rerender_spread.next_due_in(now))
             wait = 0.05 if wait is None else min(0.05, wait)
             try:
                 item = self._inbox.get(timeout=wait) if wait > 0 else self._inbox.get_nowait()
@@ -149,11 +153,12 @@ class MapWriter:
                 self._apply(batch)
                 applied = time.time()
             if self.loops is not None and self.loops.install_due(self.store):
-                self._coalescer.mark(self.store.pop_dirty())
+                self.rerender_spread.add(self.store.pop_dirty(), time.monotonic())
             if self.joining is not None and self.joining.service(self.store, self.loops):
                 self._coalescer.mark(self.store.pop_dirty())
             syncing = syncer.submit(self._wal.sync) if syncer and item is not None else None
             now = time.monotonic()
+            self._coalescer.mark(self.rerender_spread.take(now))
             self._publish_tiles(self._coalescer.take_due(now))
             tiles_out = time.time()
             if syncing is not None:
@@ -175,6 +180,7 @@ class MapWriter:
         if self.loops is not None:  # its last optimization's tiles go into the final map
             self.loops.close(self.store, self.shutdown)
             self._coalescer.mark(self.store.pop_dirty())
+        self._coalescer.mark(self.rerender_spread.take_all())
         self._publish_tiles(self._coalescer.take_due(float("inf")))
         self._publish_acks()
         self._publish_stats()
@@ -212,7 +218,9 @@ class MapWriter:
             run = []
             self._refuse(item.registration, *item.refusal)
         self._register_run(run)
-        self._coalescer.mark(self.store.pop_dirty())
+        changed = self.store.pop_dirty()
+        self.rerender_spread.discard(changed)  # they go out now, the re-render in them
+        self._coalescer.mark(changed)
         self._publish_applied([item.registration for item in batch])
 
     def _register_run(self, regs: list[Registration]) -> None:
@@ -335,6 +343,10 @@ class MapWriter:
             self._saver.start()
         else:
             _write_files(*args)
+
+
+def _earliest(a: float | None, b: float | None) -> float | None:
+    return a if b is None else b if a is None else min(a, b)
 
 
 def _interval_s(rate_hz: float) -> float:
