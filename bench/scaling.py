@@ -50,6 +50,7 @@ if not __package__:  # run as `python bench/scaling.py`: `bench` lives in the re
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.background_sampler import BackgroundSampler  # noqa: E402
+from bench.drop_causes import run_drop_causes  # noqa: E402
 
 SCAN_PERIOD_S = 1.0 / 40.0
 MODES = ("distributed", "serial", "independent")
@@ -267,7 +268,19 @@ def run_distributed(n: int, duration_s: float, seed: int,
     lifetime = cpu.percent()
     return counts, {"center_cpu_percent": lifetime.get("center"),
                     "agent_cpu_percent": _mean(c["cpu_percent"] for c in counts.values()),
-                    **machine.figures()}
+                    **machine.figures(), **_map_figures(out),
+                    "drop_causes": run_drop_causes(out), "out_dir": str(out)}
+
+
+def _map_figures(out: Path) -> dict:
+    """The run's map and trajectories against the truth (its report.json), to tell a
+    cheaper run from a worse one."""
+    try:
+        report = json.loads((out / "report.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return {k: round(report[k], 4) for k in ("avg_grid_distance_m", "ate_rmse_m")
+            if isinstance(report.get(k), (int, float))}
 
 
 def run_independent(n: int, duration_s: float, seed: int,
