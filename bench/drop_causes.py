@@ -12,7 +12,10 @@ their installs happen around it). Each drop counts once, in the first of:
 Beside them, the share of the steady part (after START_S) the correction windows cover: drops
 fall there by chance in that proportion, so `correction_enrichment` (their share of the
 steady drops over that coverage) above 1 says they come with the corrections. Bursts:
-quarter-seconds in which BURST_AGENTS or more agents dropped, by the same causes.
+quarter-seconds in which BURST_AGENTS or more agents dropped, by the same causes. And the
+steady drops by the time since the last correction before them (the agent's own, and the
+last fleet correction), in AFTER_BIN_S bins up to AFTER_SPAN_S: a rise in the first bins
+against the flat rest says what follows a correction drops scans, and for how long.
 
     python3 -m bench.drop_causes OUT_DIR [OUT_DIR ...]   # one JSON line per run
 """
@@ -34,6 +37,8 @@ BIN_S = 0.25
 BURST_AGENTS = 4
 FLEET_AGENTS = 3  # a fleet correction: this many agents moved frames within FLEET_SPAN_S
 FLEET_SPAN_S = 0.5
+AFTER_BIN_S = 0.125
+AFTER_SPAN_S = 2.0
 _MOVED = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) .*moved into map frame")
 
 
@@ -92,6 +97,9 @@ def classify(run_start: float, run_end: float, drops: dict[str, list[float]],
         out[name] = {"drops": hits, "coverage": round(coverage, 3),
                      "enrichment": round(hits / n_steady / coverage, 2)
                      if n_steady and coverage > 0 else None}
+    out["after_own_correction"] = _after(drops, lambda a: sorted(corrections.get(a, [])),
+                                         steady0)
+    out["after_fleet_correction"] = _after(drops, lambda a: fleet, steady0)
     bins: dict[int, set[str]] = {}
     for agent, instants in drops.items():
         for t in instants:
@@ -102,6 +110,20 @@ def classify(run_start: float, run_end: float, drops: dict[str, list[float]],
         "fleet_correction": sum(1 for t in bursts
                                 if t >= steady0 and within(t, windows["fleet_correction"]))}
     return out
+
+
+def _after(drops: dict[str, list[float]], marks_of, steady0: float) -> list[int]:
+    """Steady drops per AFTER_BIN_S bin of the time since the last mark before them (marks:
+    sorted instants per agent, marks_of(agent)); drops with none within AFTER_SPAN_S are
+    not counted."""
+    hist = [0] * int(round(AFTER_SPAN_S / AFTER_BIN_S))
+    for agent, instants in drops.items():
+        marks = marks_of(agent)
+        for t in instants:
+            i = bisect.bisect_right(marks, t) - 1
+            if t >= steady0 and i >= 0 and t - marks[i] < AFTER_SPAN_S:
+                hist[int((t - marks[i]) / AFTER_BIN_S)] += 1
+    return hist
 
 
 def _fleet_moments(corrections: dict[str, list[float]]) -> list[float]:

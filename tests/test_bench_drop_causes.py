@@ -36,6 +36,12 @@ def test_drops_at_a_fleet_correction_are_enriched_the_rest_is_not():
     # a, b, c dropped near their own corrections, d near its own at 40 s, not at 20 s
     assert out["own_correction"]["drops"] == 4
     assert out["burst_quarter_seconds"] == {"all": 1, "start": 0, "fleet_correction": 1}
+    # since the fleet correction at 20.0 s: 0.3-0.45 s (bins 2 and 3), 40.1 s and 50 s too far
+    assert out["after_fleet_correction"][:4] == [0, 0, 2, 2]
+    assert sum(out["after_fleet_correction"]) == 4
+    # after their own: a 0.3 s, b 0.25 s, c 0.2 s, d 0.1 s (its drop at 20.45 s precedes any)
+    own = out["after_own_correction"]
+    assert own[:4] == [1, 1, 2, 0] and sum(own) == 4
 
 
 def test_no_drop_near_any_correction_gives_zero_enrichment():
