@@ -7,6 +7,14 @@ is moved into the newest frame by since_start[newest] (+) inverse(since_start[fr
 pose. The corrections are appended to `<out>/corrections.jsonl` (fsynced before the
 correction is sent): a restarted center must read its write-ahead log's poses in the same
 frames as the robots, who keep theirs across its restart.
+
+The loop closer records a correction when it optimizes (`add(..., sent=False)`: registrations
+arriving meanwhile are moved into it at once) but sends it only with the re-render that holds
+its tiles, and a shutdown may skip that re-render (center/shutdown.py) or a kill may come
+first; so the writer marks a correction sent (`mark_sent`, fsynced) just before it publishes
+it, and a restarted center drops every correction recorded but never marked sent (and
+rewrites the file without them): it rebuilds in the frames the robots are in, and its next
+correction of a robot follows the last one that robot was sent.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from pathlib import Path
 from mrmap.protocol import se2
 
 from .errors import CenterError
+from .wal_segments import fsync_path
 
 log = logging.getLogger("mrmap.center")
 
@@ -69,30 +78,41 @@ class FrameBook:
         since = chain[min(int(frame), len(chain) - 1)]
         return se2.compose(se2.inverse(since), tuple(float(v) for v in pose))
 
-    def add(self, robot: str, transform) -> tuple[int, tuple]:
+    def add(self, robot: str, transform, sent: bool = True) -> tuple[int, tuple]:
         """A new correction of a robot (frame G -> G+1): written down (durably, if a path
-        is set) before anyone is told; returns (its generation, since_start)."""
+        is set) before anyone is told; returns (its generation, since_start). sent=False:
+        it goes out later, and counts after a restart only once `mark_sent`."""
         with self._lock:
-            return self._add(robot, tuple(float(v) for v in transform))
+            return self._add(robot, tuple(float(v) for v in transform), sent)
 
-    def _add(self, robot: str, transform: tuple) -> tuple[int, tuple]:
+    def mark_sent(self, robot: str, generation: int) -> None:
+        """The robot's corrections up to `generation` are about to be sent (written down
+        durably first: a restarted center keeps them)."""
+        with self._lock:
+            self._append({"robot": robot, "sent": int(generation)})
+
+    def _add(self, robot: str, transform: tuple, sent: bool) -> tuple[int, tuple]:
         chain = list(self._since.get(robot, [_IDENTITY]))
         since = se2.compose(transform, chain[-1])
         chain.append(since)
         self._since[robot] = chain  # a new list: a reader on another thread sees old or new
         generation = len(chain) - 1
-        if self._path is not None:
-            line = json.dumps({"robot": robot, "generation": generation,
-                               "transform": list(transform), "since_start": list(since)})
-            try:
-                self._path.parent.mkdir(parents=True, exist_ok=True)
-                with open(self._path, "a") as f:
-                    f.write(line + "\n")
-                    f.flush()
-                    os.fsync(f.fileno())
-            except OSError as e:
-                raise CenterError(f"corrections file {self._path}: {e}") from e
+        entry = {"robot": robot, "generation": generation, "transform": list(transform),
+                 "since_start": list(since)}
+        self._append(entry if sent else {**entry, "unsent": True})
         return generation, since
+
+    def _append(self, entry: dict) -> None:
+        if self._path is None:
+            return
+        try:
+            self._path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self._path, "a") as f:
+                f.write(json.dumps(entry) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as e:
+            raise CenterError(f"corrections file {self._path}: {e}") from e
 
     def as_dict(self) -> dict:
         """robot -> since_start of every frame, [[x, y, theta], ...] (frame 0 first)."""
@@ -103,15 +123,56 @@ class FrameBook:
             lines = self._path.read_text().splitlines()
         except OSError as e:
             raise CenterError(f"corrections file {self._path}: {e}") from e
+        waiting: dict[str, list[tuple]] = {}  # per robot: recorded, not yet marked sent
+        kept: list[dict] = []
+        marks = 0
         for k, line in enumerate(lines):
             try:
                 entry = json.loads(line)
-                robot, generation = str(entry["robot"]), int(entry["generation"])
-                since = tuple(float(v) for v in entry["since_start"])
+                robot = str(entry["robot"])
+                if "sent" in entry:
+                    sent, generation, since = int(entry["sent"]), None, None
+                else:
+                    sent = None
+                    generation = int(entry["generation"])
+                    since = tuple(float(v) for v in entry["since_start"])
             except (ValueError, KeyError, TypeError):
                 log.warning("corrections file %s line %d: unreadable, ignored (a torn "
                             "last write)", self._path, k + 1)
                 continue
             chain = self._since.setdefault(robot, [_IDENTITY])
-            if generation == len(chain) and len(since) == 3:
+            wait = waiting.setdefault(robot, [])
+            if sent is not None:  # corrections up to `sent` went out: they count
+                marks += 1
+                while wait and wait[0][0] <= sent:
+                    chain.append(wait[0][1])
+                    kept.append(wait.pop(0)[2])
+                continue
+            if len(since) != 3 or generation != len(chain) + len(wait):
+                continue
+            if entry.get("unsent"):
+                wait.append((generation, since, {key: value for key, value in entry.items()
+                                                 if key != "unsent"}))
+            else:
                 chain.append(since)
+                kept.append(entry)
+        dropped = sum(len(w) for w in waiting.values())
+        if dropped:
+            log.warning("corrections file %s: %d correction(s) recorded but never sent (the "
+                        "center stopped first) dropped", self._path, dropped)
+        if dropped or marks:  # the file as it counts: entries only, none unsent
+            self._rewrite(kept)
+
+    def _rewrite(self, entries: list[dict]) -> None:
+        """The file as the corrections that count, atomically (a new file, then renamed)."""
+        tmp = self._path.with_name(self._path.name + ".tmp")
+        try:
+            with open(tmp, "w") as f:
+                f.write("".join(json.dumps(e) + "\n" for e in entries))
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self._path)
+            fsync_path(self._path.parent)
+        except OSError as e:
+            raise CenterError(f"corrections file {self._path}: {e}") from e
+

@@ -158,6 +158,7 @@ class CenterLoopCloser:
             store.map_version += 1  # a Tile at this version holds the new frame's tiles
             self.install_s += time.perf_counter() - t0
             for c in job.corrections:
+                self.frames.mark_sent(c.robot_id, c.generation)  # a restart keeps it
                 if self._publish is not None:
                     self._publish(c.robot_id, encode(replace(
                         c, map_version=store.map_version, stamp=time.time())))
@@ -319,7 +320,9 @@ class CenterLoopCloser:
                              and abs(t[2]) < CORRECTION_MIN_THETA):
                 continue
             self.closer.corrected(rid, t)
-            generation, since = self.frames.add(rid, t)
+            # sent with the job that re-renders it (a shutdown may skip that: then a
+            # restart drops it, center.corrections)
+            generation, since = self.frames.add(rid, t, sent=False)
             corrections.append(Correction(rid, generation, tuple(t), tuple(since)))
         self._corrections += corrections
         if live:
@@ -363,7 +366,8 @@ class CenterLoopCloser:
     def summary(self) -> dict:
         """Counters for center_stats / report.json."""
         return {**self.closer.counters.as_dict(), "nodes": len(self.closer),
-                "closures": len(self.closer.closures), "rerenders": self.rerenders,
+                "closures": len(self.closer.closures),
+                "closures_by_pair": self.closer.closures_by_pair(), "rerenders": self.rerenders,
                 "tiles_rerendered": self.tiles_rerendered, "rerender_s": self.rerender_s,
                 "install_s": self.install_s, "corrections_sent": self.corrections_sent,
                 "stale_frame": self.stale_frame, "rebuilt": self.rebuilt,

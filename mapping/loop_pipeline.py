@@ -152,5 +152,6 @@ class LoopClosingMapper(SerialMapper):
         return {**self.closer.counters.as_dict(), "nodes": len(self.closer),
                 "rerenders": self.rerenders, "tiles_rerendered": self.tiles_rerendered,
                 "rerender_s": self.rerender_s,
+                "closures_by_pair": self.closer.closures_by_pair(),
                 "config": self.closer.config.as_dict()}
 
