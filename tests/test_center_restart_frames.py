@@ -15,7 +15,6 @@ from loop_world import drifted, loop_path, loop_scans
 
 from mrmap.center.corrections import CORRECTIONS_NAME, FrameBook
 from mrmap.center.loop_closure_thread import CenterLoopCloser
-from mrmap.center.shutdown import ShutdownDeadline
 from mrmap.mapping.config import RegisterConfig
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.loop_closure import LoopClosureConfig
