@@ -66,10 +66,6 @@ class LoopClosureConfig:
     closure_sigma_xy: float = 0.03  # [m]
     closure_sigma_theta: float = 0.01  # [rad]
     closure_kernel: float = 1.0  # Cauchy width [sigmas]
-    # the prior on a known start of a robot other than the graph's first (whose start fixes
-    # the map frame, tightly); 0, 0: as tight as the first's
-    start_sigma_xy: float = 0.0  # [m]
-    start_sigma_theta: float = 0.0  # [rad]
     # accepted closures wait for the graph to be optimized until this many nodes were added
     # after the first of them, or this many closures are waiting (an optimization moves
     # most nodes, so iSAM2 relinearizes most of the graph: batching them keeps it cheap)
@@ -178,10 +174,8 @@ class LoopCloser:
         (node id, the update if the graph was optimized)."""
         c = self.config
         pose = tuple(float(v) for v in pose)
-        first_robot = not self._chains or next(iter(self._chains)) == robot
         chain = self._chains.setdefault(robot, [])
-        i = self.graph.add_node(pose, anchored=anchored_start and not chain,
-                                prior_sigmas=None if first_robot else _start_sigmas(c))
+        i = self.graph.add_node(pose, anchored=anchored_start and not chain)
         path = 0.0
         if chain:
             prev = chain[-1]
@@ -381,13 +375,6 @@ class LoopCloser:
             self._submaps[key] = grid
             self.counters.submap_s += time.perf_counter() - t0
         return grid
-
-
-def _start_sigmas(c: LoopClosureConfig):
-    """The prior's sigmas on a later robot's known start (None: tight, as the first's)."""
-    if c.start_sigma_xy <= 0.0 or c.start_sigma_theta <= 0.0:
-        return None
-    return (c.start_sigma_xy, c.start_sigma_xy, c.start_sigma_theta)
 
 
 def _matched_points(points: np.ndarray, c: LoopClosureConfig) -> np.ndarray:

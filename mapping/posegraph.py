@@ -3,10 +3,8 @@
 Nodes are registered scans (x [m], y [m], theta [rad], map frame). Edges: each robot's
 consecutive registrations (the relative motion its tracker estimated, Gaussian) and loop
 closures (a correlative match, behind a Cauchy kernel so that a wrong closure that slipped
-past the matcher's checks is down-weighted instead of bending the map). The first robot's
-first node is anchored by a tight prior (it fixes the map frame); another robot's known start
-may be given a looser prior (`add_node(prior_sigmas=...)`), so that the closures between the
-robots, not a start measured once, decide where its chain lies. iSAM2 (Kaess et al. 2012) keeps the
+past the matcher's checks is down-weighted instead of bending the map). Each robot's first
+node is anchored by a tight prior at its known start. iSAM2 (Kaess et al. 2012) keeps the
 factorization between updates: adding a chain node is cheap, and an update after a closure
 relinearizes only what the closure moved.
 """
@@ -48,11 +46,9 @@ class PoseGraph:
     def __len__(self) -> int:
         return self._n
 
-    def add_node(self, guess, anchored: bool = False, prior_sigmas=None) -> int:
-        """A new node at the pose guess; anchored: a robot's first node, fixed at guess by a
-        prior of prior_sigmas (x [m], y [m], theta [rad]; None: tight, _ANCHOR_SIGMAS)."""
+    def add_node(self, guess, anchored: bool = False) -> int:
+        """A new node at the pose guess; anchored: a robot's first node (fixed at guess)."""
         x, y, t = _pose_tuple(guess)
-        sigmas = _ANCHOR_SIGMAS if prior_sigmas is None else prior_sigmas
         i = self._n
         if i == len(self._poses):
             self._poses = np.concatenate([self._poses, np.zeros_like(self._poses)])
@@ -60,7 +56,8 @@ class PoseGraph:
         self._n += 1
         self._pending_values.insert(i, gtsam.Pose2(x, y, t))
         if anchored:
-            prior = gtsam.PriorFactorPose2(i, gtsam.Pose2(x, y, t), _noise(sigmas))
+            prior = gtsam.PriorFactorPose2(
+                i, gtsam.Pose2(x, y, t), gtsam.noiseModel.Diagonal.Sigmas(_ANCHOR_SIGMAS))
             self._pending_factors.add(prior)
             self._all_factors.add(prior)
         return i

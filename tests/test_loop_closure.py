@@ -343,6 +343,9 @@ def test_finish_closes_across_robots_what_the_live_search_left(corridor_loop):
     across = [(j, i) for j, i, _r, _s in closer.closures
               if closer.node_robot(j) != closer.node_robot(i)]
     assert closer.counters.final_accepted >= 5 and len(across) >= 5
+    pairs = closer.closures_by_pair()  # the report's count per robot pair
+    assert pairs.get("r0-r1", 0) == len(across)
+    assert sum(pairs.values()) == len(closer.closures)
     assert err_before[-20:].mean() > 0.1  # the drift there is to remove (0.15 m)
     assert err_after[-20:].mean() < 0.03  # (0.005 m; 0.15 m without the final search)
     assert update is not None and "r1" in update.corrections
