@@ -10,6 +10,9 @@ replayed as one robot (`--single-run`, scored on the split run's two sets). A re
 across <= 1.3x within). An across relation joins two times at least a segment apart, so it
 is scored against within relations of the same time gap too: per gap bin the within mean,
 weighted by the across relations' share of the bins both sets fill (`gap_matched_ratio`).
+With a single-robot run, `excess` compares the two relation by relation: how much worse the
+split run is on each set, and what share of the across excess the worst tenth of the across
+relations carries (near 1 or above: a few places, not the whole map).
 The last line is one JSON object; `meets_1_3` says whether the plain ratio is within 1.3.
 """
 
@@ -62,12 +65,33 @@ def by_gap(errors: np.ndarray, gaps: np.ndarray, across: np.ndarray) -> dict:
             "bins": bins}
 
 
-def score_run(run: Path, relations: np.ndarray, starts: np.ndarray) -> dict:
-    from mrmap.deploy.replay import segment_of
+def excess(split_errors: np.ndarray, single_errors: np.ndarray, across: np.ndarray,
+           worst_share: float = 0.1) -> dict:
+    """The split run's error [m] minus the single run's, relation by relation (the same
+    relations, both covered): its mean on each set, and the share of the across excess's sum
+    that the worst `worst_share` of the across relations (by their excess) carry."""
+    d = split_errors - single_errors
+    a = np.sort(d[across])[::-1]
+    k = max(1, int(round(worst_share * a.size)))
+    total = float(a.sum())
+    return {"within_excess_m": float(d[~across].mean()) if (~across).any() else None,
+            "across_excess_m": float(a.mean()) if a.size else None,
+            "worst_share": worst_share,
+            "worst_share_of_across_excess": float(a[:k].sum() / total) if total > 0 else None}
+
+
+def run_errors(run: Path, relations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(translational error [m] per relation, covered mask) of a run's trajectory.tum."""
     from mrmap.protocol.tum import read_tum
 
     stamps, poses = read_tum(run / "trajectory.tum")
-    errors, ok = relation_errors(stamps, poses, relations)
+    return relation_errors(stamps, poses, relations)
+
+
+def score_run(run: Path, relations: np.ndarray, starts: np.ndarray) -> dict:
+    from mrmap.deploy.replay import segment_of
+
+    errors, ok = run_errors(run, relations)
     rel = relations[ok]
     across = segment_of(rel[:, 0], starts) != segment_of(rel[:, 1], starts)
     return by_gap(errors[ok], np.abs(rel[:, 1] - rel[:, 0]), across)
@@ -93,6 +117,13 @@ def main(argv=None) -> int:
     if args.single_run is not None:
         out["single_run"] = str(args.single_run)
         out["single"] = score_run(args.single_run, relations, starts)
+        from mrmap.deploy.replay import segment_of
+
+        (e_split, ok_split), (e_single, ok_single) = (
+            run_errors(args.split_run, relations), run_errors(args.single_run, relations))
+        both = ok_split & ok_single
+        across = segment_of(relations[:, 0], starts) != segment_of(relations[:, 1], starts)
+        out["excess"] = excess(e_split[both], e_single[both], across[both])
     for key in ("split", "single"):
         if key in out:
             r = out[key]
@@ -100,6 +131,12 @@ def main(argv=None) -> int:
                   f"ratio {r['ratio']:.2f}; gap-matched {r['gap_matched_ratio']:.2f} "
                   f"({r['across_in_matched_bins']} of {r['across_n']} across relations "
                   "have within ones of their gap)", file=sys.stderr)
+    if "excess" in out:
+        x = out["excess"]
+        print(f"excess: split - single {x['within_excess_m']:+.4f} m within, "
+              f"{x['across_excess_m']:+.4f} m across; the worst {x['worst_share']:.0%} of the "
+              f"across relations carry {x['worst_share_of_across_excess']:.0%} of it",
+              file=sys.stderr)
     out["meets_1_3"] = bool(out["split"]["ratio"] <= TARGET)
     print(json.dumps(out))
     return 0

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from bench.split_relations import by_gap
+from bench.split_relations import by_gap, excess
 
 
 def test_gap_matching_compares_across_relations_with_within_ones_of_their_gap():
@@ -16,3 +16,19 @@ def test_gap_matching_compares_across_relations_with_within_ones_of_their_gap():
     assert abs(r["gap_matched_ratio"] - 1.1) < 1e-9  # 3.3 against 3 cm at the same gap
     assert r["across_in_matched_bins"] == 5 and r["across_n"] == 10
     assert [b["within_n"] for b in r["bins"]] == [8, 0, 0, 0, 2, 0]
+
+
+def test_the_excess_says_when_a_few_relations_carry_the_across_excess():
+    # 20 across relations: 18 as good as the single run's, 2 worse by 10 cm; within: +1 mm
+    single = np.full(30, 0.02)
+    split = single.copy()
+    split[:10] += 0.001
+    split[10:12] += 0.1
+    across = np.array([False] * 10 + [True] * 20)
+    x = excess(split, single, across)
+    assert abs(x["within_excess_m"] - 0.001) < 1e-12
+    assert abs(x["across_excess_m"] - 0.01) < 1e-12
+    assert abs(x["worst_share_of_across_excess"] - 1.0) < 1e-12  # the worst 2 carry it all
+    spread = single.copy()
+    spread[10:] += 0.01  # the same excess, everywhere
+    assert abs(excess(spread, single, across)["worst_share_of_across_excess"] - 0.1) < 1e-9
