@@ -157,8 +157,12 @@ class CenterLoopCloser:
                                                  self._register))
             store.map_version += 1  # a Tile at this version holds the new frame's tiles
             self.install_s += time.perf_counter() - t0
+            newest: dict[str, int] = {}
             for c in job.corrections:
-                self.frames.mark_sent(c.robot_id, c.generation)  # a restart keeps it
+                newest[c.robot_id] = max(newest.get(c.robot_id, 0), c.generation)
+            for rid, generation in newest.items():  # a restart keeps them (one fsync each)
+                self.frames.mark_sent(rid, generation)
+            for c in job.corrections:
                 if self._publish is not None:
                     self._publish(c.robot_id, encode(replace(
                         c, map_version=store.map_version, stamp=time.time())))
