@@ -157,6 +157,11 @@ class CenterLoopCloser:
                                                  self._register))
             store.map_version += 1  # a Tile at this version holds the new frame's tiles
             self.install_s += time.perf_counter() - t0
+            newest: dict[str, int] = {}
+            for c in job.corrections:
+                newest[c.robot_id] = max(newest.get(c.robot_id, 0), c.generation)
+            for rid, generation in newest.items():  # a restart keeps them (one fsync each)
+                self.frames.mark_sent(rid, generation)
             for c in job.corrections:
                 if self._publish is not None:
                     self._publish(c.robot_id, encode(replace(
@@ -319,7 +324,9 @@ class CenterLoopCloser:
                              and abs(t[2]) < CORRECTION_MIN_THETA):
                 continue
             self.closer.corrected(rid, t)
-            generation, since = self.frames.add(rid, t)
+            # sent with the job that re-renders it (a shutdown may skip that: then a
+            # restart drops it, center.corrections)
+            generation, since = self.frames.add(rid, t, sent=False)
             corrections.append(Correction(rid, generation, tuple(t), tuple(since)))
         self._corrections += corrections
         if live:
@@ -363,7 +370,8 @@ class CenterLoopCloser:
     def summary(self) -> dict:
         """Counters for center_stats / report.json."""
         return {**self.closer.counters.as_dict(), "nodes": len(self.closer),
-                "closures": len(self.closer.closures), "rerenders": self.rerenders,
+                "closures": len(self.closer.closures),
+                "closures_by_pair": self.closer.closures_by_pair(), "rerenders": self.rerenders,
                 "tiles_rerendered": self.tiles_rerendered, "rerender_s": self.rerender_s,
                 "install_s": self.install_s, "corrections_sent": self.corrections_sent,
                 "stale_frame": self.stale_frame, "rebuilt": self.rebuilt,

@@ -199,6 +199,15 @@ class LoopCloser:
             return i, self.optimize()
         return i, None
 
+    def closures_by_pair(self) -> dict[str, int]:
+        """Closures kept in the graph per robot pair ("r0-r1", names sorted; "r0-r0": a
+        robot's own)."""
+        out: dict[str, int] = {}
+        for j, i, _rel, _score in self.closures:
+            key = "-".join(sorted((self._nodes[j].robot, self._nodes[i].robot)))
+            out[key] = out.get(key, 0) + 1
+        return dict(sorted(out.items()))
+
     def corrected(self, robot: str, correction) -> None:
         """The robot's tracker moved into the corrected frame (see GraphUpdate)."""
         self._last_local[robot] = se2.compose(correction, self._last_local[robot])
