@@ -148,6 +148,7 @@ def main(argv=None) -> int:
               for name, f in figures.items() if name != "raw"}
     print(json.dumps({"bench": "tile_bursts", "tiles": args.tiles,
                       "subscribers": args.subscribers, "variants": figures,
+                      "subscriber_pids": [proc.pid for proc in procs],
                       "ratio_to_raw": ratios, "target_ratio": 1.0,
                       "meets": {n: r["p50"] <= 1.0 and r["max"] <= 1.0
                                 for n, r in ratios.items()},

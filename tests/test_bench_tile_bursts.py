@@ -25,6 +25,15 @@ def test_tile_bursts_reports_each_variant_and_leaves_no_process():
         assert fig["bytes_per_tile"] < report["variants"]["raw"]["bytes_per_tile"] \
             or name == "raw"
     assert set(report["meets"]) == set(report["ratio_to_raw"]) == set(report["variants"]) - {"raw"}
-    leftover = subprocess.run(["pgrep", "-f", "bench.tile_bursts --subscriber"],
-                              capture_output=True, text=True)
-    assert leftover.stdout.strip() == ""
+    # only the subscribers this run started (another run of the bench may be up meanwhile)
+    assert len(report["subscriber_pids"]) == 1
+    assert [pid for pid in report["subscriber_pids"] if _is_tile_bursts_subscriber(pid)] == []
+
+
+def _is_tile_bursts_subscriber(pid: int) -> bool:
+    """pid is a running bench.tile_bursts subscriber (a reused pid is some other program)."""
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
+    return b"bench.tile_bursts" in cmdline and b"--subscriber" in cmdline
