@@ -15,7 +15,9 @@ to_agent (put -> the agent loop has the frame), capture_to_put (put -> the regis
 sent: includes matching), ack_rtt (registration sent -> its ack). Reports p50 / p99 per
 fleet, their ratio, the target (p99 <= 25 ms), scans dropped for a newer one (--drop-late,
 default one scan period: an agent behind real time skips to the newest) and the load
-average; one JSON line last.
+average; one JSON line last. The drivers stop together (bench/fleet_stop.py): each publishes
+nothing from one instant on (DRIVER_START_ALLOWANCE_S + --duration after their launch) and
+stays up a second after it, and only registrations captured before it count.
 Measures only.
 """
 
@@ -31,6 +33,7 @@ import numpy as np
 SOURCES = ("ros2", "zenoh")
 STAGES = ("link", "decode", "to_agent")  # the source's stages_ms (robot_agent.stage_times)
 TARGET_P99_MS = 25.0
+DRIVER_START_ALLOWANCE_S = 4.0  # [s] a driver process's start-up (imports, body, session)
 
 
 def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
@@ -38,6 +41,7 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
     """One fleet's run; bridge: the center runs --ros2 (None: for the ROS 2 fleet only)."""
     import zenoh
 
+    from bench.fleet_stop import latencies_before, plan_stop, sensing_windows
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import (
         CENTER_START_TIMEOUT_S,
@@ -84,11 +88,13 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
                 children.start(f"agent_{spec.robot_id}", argv)
             wait_for(lambda: len(watch.alive) >= robots, 120, "the agents", children)
             time.sleep(2.0)  # their subscribers' routes
+            stop_at = plan_stop(out, DRIVER_START_ALLOWANCE_S, duration)
             for spec in specs:
                 children.start(f"driver_{spec.robot_id}", cli_argv(
                     "sim-robot", "--robot", spec.robot_id, "--world", opts.world,
                     "--fleet-size", str(robots), "--seed", str(seed), "--duration",
-                    str(duration), *endpoint, *(["--ros2"] if ros2 else [])))
+                    str(2.0 * (duration + DRIVER_START_ALLOWANCE_S)), "--stop-at",
+                    f"{stop_at:.4f}", *endpoint, *(["--ros2"] if ros2 else [])))
             names = set(children.procs) - {"center"}
             deadline = time.monotonic() + duration + 300.0
             while any(children.procs[n].poll() is None for n in names):
@@ -98,9 +104,9 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
                 time.sleep(0.2)
             stop_center(children)
     summaries = load_agent_summaries(out / "agents", [s.robot_id for s in specs])
-    samples = np.concatenate([np.asarray(s["latency_samples_ms"], dtype=np.float64)
-                              for s in summaries.values()])
+    samples = np.asarray(latencies_before(summaries.values(), stop_at), dtype=np.float64)
     return {"source": source, "center_ros2_bridge": bridge, "samples": int(samples.size),
+            "sensed_s": sensing_windows(summaries.values(), stop_at),
             "p50_ms": float(np.percentile(samples, 50)) if samples.size else None,
             "p99_ms": float(np.percentile(samples, 99)) if samples.size else None,
             "scans": {rid: s["scans"] for rid, s in summaries.items()},

@@ -18,6 +18,11 @@ machine's load average (the machine is shared: the tail counts other processes' 
 the agent's matching, the link in, the center's queue, apply, tiles, WAL sync, acks, the link
 back), p50 / p99 and their mean over the run's slowest 1 %. Prints one JSON line last.
 Measures only; asserts nothing.
+
+Paced runs end together (bench/fleet_stop.py): every agent's sensor stops at one instant,
+START_ALLOWANCE_S + --duration after the launch, every process stays up a second after it,
+and only registrations captured before that instant count; the closing of one agent is not
+in another's figure. `sensed_s` per robot says how long each sensed before the stop.
 """
 
 from __future__ import annotations
@@ -28,6 +33,11 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+
+# the fleet's start-up before its sensors run (warm caches: the center, the agents, their
+# map query, 3-5 s on a loaded 2-core machine); the stop is planned this far past the launch
+# plus --duration, and the agents' own sim duration is set beyond it
+START_ALLOWANCE_S = 5.0
 
 
 def main(argv=None) -> int:
@@ -85,23 +95,32 @@ def main(argv=None) -> int:
 
     if not __package__:  # run as a file: `bench` lives in the repository root
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import numpy as np
+
+    from bench.fleet_stop import latencies_before, plan_stop, sensing_windows
     from bench.latency_stages import joined_stages, stage_summary
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
-    opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
-                       fast=args.fast, out=out, progress=False,
+    stop_at = None if args.fast else plan_stop(out, START_ALLOWANCE_S, args.duration)
+    opts = DemoOptions(robots=args.robots, seed=args.seed, fast=args.fast, out=out,
+                       duration=args.duration if args.fast
+                       else 2.0 * (args.duration + START_ALLOWANCE_S), progress=False,
                        loop_closure=None if args.loop_closure else False)
-    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies)
-    lat = report["latency_ms"]
+    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, agent_extra=() if
+                                  stop_at is None else ("--stop-at", f"{stop_at:.4f}"))
+    summaries = [json.loads(p.read_text()) for p in sorted((out / "agents").glob("agent_*.json"))]
+    lat = np.asarray(latencies_before(summaries, stop_at))
+    lat = {"p50": float(np.percentile(lat, 50)) if lat.size else None,
+           "p99": float(np.percentile(lat, 99)) if lat.size else None, "samples": int(lat.size)}
     center = report.get("center", {})
     ack_rtt = {}
-    for path in sorted((out / "agents").glob("agent_*.json")):
-        summary = json.loads(path.read_text())
+    for summary in summaries:
         rtt = summary.get("ack_rtt_ms", {})
         ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
+                      "sensed_s": sensing_windows(summaries, stop_at),
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
                       "loop_closure": args.loop_closure,
                       "center_p50_ms": center.get("latency_p50_ms"),

@@ -11,6 +11,10 @@ the batch's tiles published, ``sync`` the WAL fsync waited for, ``ack`` the acks
 stages: they overlap queued..ack) the center writer thread's own account of its batch, taken
 -> acked: ``w_cpu`` on a CPU, ``w_runq`` runnable waiting for a core, ``w_blocked`` the rest
 (the GIL held by another thread, the fsync, a put), when the center's kernel kept them.
+A run with a planned stop (bench/fleet_stop.py) counts only what was captured before it.
+Each row's ``where``: ``start`` (its first START_S of the run), ``end`` (its last END_S),
+``save`` (overlapping a periodic map save) or ``mid``; the summary's ``tail_where`` counts
+them among the slowest 1 %.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from pathlib import Path
 
 STAGES = ("match", "link_in", "queued", "apply", "tiles", "sync", "ack", "link_out")
 WRITER_ACCOUNT = ("w_cpu", "w_runq", "w_blocked")  # the writer's taken -> acked, split
+START_S = 1.5  # [s] the fleet's start on an empty map (every tile new)
+END_S = 0.6  # [s] the run's last registrations: where other processes' closing showed
 
 
 def joined_stages(out: Path) -> list[dict]:
@@ -30,6 +36,9 @@ def joined_stages(out: Path) -> list[dict]:
     center_file = out / "center" / "center_stages.json"
     if not center_file.exists():
         return []
+    from bench.fleet_stop import stop_of
+
+    stop_at = stop_of(out)
     center = json.loads(center_file.read_text())
     at_center = {(r[0], r[1]): r for r in center.get("records", [])}
     sched = {(r[0], r[1]): s for r, s in zip(center.get("records", []),
@@ -40,7 +49,7 @@ def joined_stages(out: Path) -> list[dict]:
         rid = summary["robot_id"]
         for seq, capture, put, ack_at in summary.get("registration_timeline", []):
             c = at_center.get((rid, seq))
-            if c is None:
+            if c is None or (stop_at is not None and capture >= stop_at):
                 continue
             _, _, _sent, received, taken, applied, tiles, synced, acked = c
             instants = (capture, put, received, taken, applied, tiles, synced, acked, ack_at)
@@ -59,6 +68,10 @@ def joined_stages(out: Path) -> list[dict]:
         t0 = min(r["capture"] for r in rows)
         for r in rows:
             r["t"] = r.pop("capture") - t0
+        t_last = max(r["t"] for r in rows)
+        for r in rows:
+            r["where"] = "start" if r["t"] < START_S else "end" if r["t"] > t_last - END_S \
+                else "save" if r["in_save"] else "mid"
     return rows
 
 
@@ -82,6 +95,8 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
            # every tile new), 45-190 ms in every run; one per robot in a 20 s run's ~240
            "total_after_first": {"p50": round(_pct(later, 0.5), 2),
                                  "p99": round(_pct(later, 0.99), 2)}}
+    out["tail_where"] = {w: sum(1 for r in tail if r.get("where") == w)
+                         for w in ("start", "mid", "save", "end")}
     saving = [r["total"] for r in rows if r.get("in_save")]
     out["in_save"] = {"n": len(saving), "of_tail": sum(1 for r in tail if r.get("in_save")),
                       "tail_n": len(tail)}
@@ -106,7 +121,8 @@ def main(argv=None) -> int:
               "center/center_stages.json)", file=sys.stderr)
         return 2
     for r in sorted(rows, key=lambda r: -r["total"])[: args.worst]:
-        print(f"{r['robot']} seq {r['seq']:4d} t {r['t']:6.2f} s total {r['total']:6.1f} | "
+        print(f"{r['robot']} seq {r['seq']:4d} t {r['t']:6.2f} s {r['where']:5s} "
+              f"total {r['total']:6.1f} | "
               + " ".join(f"{s} {r[s]:5.1f}" for s in STAGES) + (" SAVE" if r["in_save"] else "")
               + "".join(f" | {s} {r[s]:5.1f}" if s == "w_cpu" else f" {s} {r[s]:5.1f}"
                         for s in WRITER_ACCOUNT if s in r))

@@ -320,7 +320,8 @@ def _make_source(config: AgentConfig) -> Source:
     if config.source is SourceKind.SIM:
         return SimSource(config.world, config.robot_id, config.fleet_size, config.seed,
                          config.duration_s, config.fast, drop_late_s=config.drop_late_s,
-                         fleet_bodies=config.fleet_bodies, start_at=config.start_at)
+                         fleet_bodies=config.fleet_bodies, start_at=config.start_at,
+                         stop_at=config.stop_at)
     if config.source is SourceKind.LOG:
         from mrmap.protocol.rosbag import RobotTopics
 

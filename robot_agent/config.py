@@ -92,6 +92,9 @@ class AgentConfig:
     # run on one clock; scans an agent was not ready for count as dropped/late); None: at
     # the first frame
     start_at: float | None = None
+    # paced sim source: capture nothing from this instant on [s, Unix time] (a fleet's
+    # sources ending together, SimSource); None: when duration_s of sim time is done
+    stop_at: float | None = None
     # zenoh source: finish after this long without a frame, once frames came; 0 = never
     idle_exit_s: float = 0.0
     # durable outbox (robot_agent.outbox_store): its folder; None = <out_dir>/state, or an

@@ -167,14 +167,23 @@ class SimSource:
     Paced (not fast): scan k is captured at start + stamp_k (start: `start_at` [s, Unix
     time] if given, so that every agent of a run senses on one clock, else the first call);
     an agent not ready by start_at has its missed scans dropped (drop_late_s > 0) or late.
-    Frame.captured_at is that capture instant. See SensorTiming for dropped/late."""
+    Frame.captured_at is that capture instant. See SensorTiming for dropped/late.
+
+    stop_at [s, Unix time] (paced only): no scan is captured at or after it, whatever the
+    duration, so every source of a fleet given one stop_at ends at one instant; the source
+    then yields nothing and reports `finished` only SETTLE_AFTER_STOP_S later, so no process
+    of the fleet closes (summary files, sessions) while another's last registrations are in
+    flight."""
+
+    SETTLE_AFTER_STOP_S = 1.0  # [s] far above a registration's round trip (p99 tens of ms)
 
     publishes_truth = True  # the agent publishes this body's true pose
     odometry_survives_restart = False  # a restarted agent's body starts over
 
     def __init__(self, world_name: str, robot_id: str, fleet_size: int, seed: int,
                  duration_s: float, fast: bool, sim_config=None, drop_late_s: float = 0.0,
-                 fleet_bodies: bool = False, start_at: float | None = None):
+                 fleet_bodies: bool = False, start_at: float | None = None,
+                 stop_at: float | None = None):
         from mrmap.sim2d.simulation import Simulation
         from mrmap.sim2d.world import load_world
 
@@ -196,6 +205,7 @@ class SimSource:
         self._duration_s = duration_s
         self._fast = fast
         self._start_at = start_at
+        self._stop_at = None if stop_at is None or fast else float(stop_at)
         self._t0_wall: float | None = None  # monotonic clock of sim time 0
         self._t0_epoch = 0.0  # the same instant on the Unix clock
         self._pending: list = []
@@ -254,9 +264,12 @@ class SimSource:
                     self.finished = True
                     return None
                 self._pending = self._own_frames()
-            f = self._pending.pop(0)
             if self._t0_wall is None:
                 self._start_clock()
+            if self._stop_at is not None and \
+                    self._t0_epoch + float(self._pending[0].stamp) >= self._stop_at:
+                return self._settle(timeout_s)
+            f = self._pending.pop(0)
             if self._fast:
                 self.timing.take(0.0)
                 return self._frame(f, time.time())
@@ -266,6 +279,15 @@ class SimSource:
                 time.sleep(wait)  # pacing the sensor to real time: the body's clock
             if self.timing.take(time.monotonic() - due):
                 return self._frame(f, self._t0_epoch + float(f.stamp))
+
+    def _settle(self, timeout_s: float) -> None:
+        """Past stop_at: wait (at most timeout_s) and finish SETTLE_AFTER_STOP_S after it."""
+        left = self._stop_at + self.SETTLE_AFTER_STOP_S - time.time()
+        if left <= 0:
+            self.finished = True
+        else:
+            time.sleep(min(timeout_s, left))
+        return None
 
     @staticmethod
     def _frame(f, captured_at: float) -> Frame:

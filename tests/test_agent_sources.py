@@ -50,6 +50,26 @@ def test_a_paced_source_started_late_drops_the_scans_it_missed():
     assert s["ready_lag_s"] >= 0.5
 
 
+def test_sources_given_one_stop_capture_nothing_from_it_and_finish_a_settle_later():
+    start_at = time.time() + 0.05
+    stop_at = start_at + 0.3  # before the 1 s of sim time: the stop ends the stream
+    sources = [SimSource("box", "r0", 1, 0, duration_s=1.0, fast=False, start_at=at,
+                         stop_at=stop_at) for at in (start_at, start_at + 0.1)]
+    for source in sources:  # the second started later (and is drained late): the same stop
+        frames = []
+        while not source.finished:
+            f = source.next_frame(0.05)
+            if f is not None:
+                frames.append(f)
+            elif not source.finished:  # past the stop: nothing, until the settle is over
+                assert time.time() >= stop_at - 0.05
+        finished_at = time.time()
+        assert frames and all(f.captured_at < stop_at for f in frames)
+        assert frames[-1].captured_at > stop_at - 2 * PERIOD  # it ran up to the stop
+        assert finished_at >= stop_at + SimSource.SETTLE_AFTER_STOP_S
+        assert source.next_frame(0.05) is None and source.finished
+
+
 def test_a_fast_source_hands_over_every_scan():
     source = SimSource("box", "r0", 1, 0, duration_s=0.5, fast=True, drop_late_s=PERIOD)
     frames = _drain(source)

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mrmap.center.intake import RegistrationIntake
 from mrmap.center.ledger import RegistrationLedger
@@ -126,3 +127,31 @@ def test_latency_stages_joins_agent_and_center_by_seq(tmp_path: Path):
     assert summary["n"] == 2 and summary["total"]["p99"] == 13.0
     assert abs(summary["total_after_first"]["p99"] - 8.0) < 1e-6  # seq 1 alone
     assert summary["link_in"]["tail_mean"] == 3.0  # the tail is seq 0 alone
+
+
+def test_a_planned_stop_counts_only_what_was_captured_before_it(tmp_path: Path):
+    from bench.fleet_stop import STOP_FILE, latencies_before
+    from bench.latency_stages import joined_stages, stage_summary
+
+    (tmp_path / "center").mkdir()
+    (tmp_path / "agents").mkdir()
+    t = 1000.0
+    records, timeline = [], []
+    for seq in range(30):  # one registration every 0.1 s, 10 ms capture -> ack
+        c = t + 0.1 * seq
+        records.append(["r0", seq, c, c + 0.002, c + 0.003, c + 0.004, c + 0.005, c + 0.006,
+                        c + 0.007])
+        timeline.append([seq, c, c + 0.001, c + (0.5 if seq == 29 else 0.01)])
+    (tmp_path / "center" / "center_stages.json").write_text(json.dumps({"records": records}))
+    summary = {"robot_id": "r0", "registration_timeline": timeline}
+    (tmp_path / "agents" / "agent_r0.json").write_text(json.dumps(summary))
+    assert max(latencies_before([summary], None)) == pytest.approx(500.0)  # no stop: all
+    stop_at = t + 2.85  # seq 29 (captured at 2.9 s, acked while the fleet closed) is after it
+    (tmp_path / STOP_FILE).write_text(json.dumps({"stop_at": stop_at}))
+    assert len(latencies_before([summary], stop_at)) == 29
+    assert max(latencies_before([summary], stop_at)) == pytest.approx(10.0)
+    rows = joined_stages(tmp_path)
+    assert [r["seq"] for r in rows] == list(range(29))
+    assert [r["where"] for r in rows[:15]] == ["start"] * 15 and rows[15]["where"] == "mid"
+    assert {r["where"] for r in rows if r["t"] > 2.8 - 0.6} == {"end"}
+    assert set(stage_summary(rows)["tail_where"]) == {"start", "mid", "save", "end"}

@@ -92,6 +92,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-at", type=float, default=None, metavar="UNIX_TIME",
                         help="paced sim source: start sensing at this wall-clock time (every "
                              "agent of a run on one clock); default: when ready")
+    parser.add_argument("--stop-at", type=float, default=None, metavar="UNIX_TIME",
+                        help="paced sim source: capture nothing from this wall-clock time on "
+                             "(every agent of a run ending together), exit 1 s later")
     parser.add_argument("--idle-exit", type=float, default=0.0, metavar="S",
                         help="zenoh source: exit after S seconds without a scan (once scans "
                              "came); default 0 = run until stopped")
@@ -147,7 +150,7 @@ def agent_config(args: argparse.Namespace):
         ros=RosConfig(args.ros_domain, args.ros_namespace, args.scan_topic, args.odom_topic,
                       args.laser_offset),
         out_dir=args.out, max_unacked=args.max_unacked, drop_late_s=args.drop_late,
-        start_at=args.start_at,
+        start_at=args.start_at, stop_at=args.stop_at,
         idle_exit_s=args.idle_exit,
         state_dir=args.state_dir or (args.out / "state" if args.out is not None
                                      else Path.home() / ".mrmap" / "state" / args.robot),

@@ -18,6 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=120.0,
                         help="simulated seconds (0 = until stopped)")
     parser.add_argument("--fast", action="store_true", help="not paced to real time")
+    parser.add_argument("--stop-at", type=float, default=None, metavar="UNIX_TIME",
+                        help="paced: publish nothing from this wall-clock time on (every "
+                             "driver of a run ending together), exit 1 s later")
     parser.add_argument("--ros2", action="store_true",
                         help="publish as a ROS 2 robot over rmw_zenoh instead: LaserScan on "
                              "/<robot>/scan, Odometry on /<robot>/odom (for `mrmap agent "
@@ -28,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_size: int,
-                  seed: int, duration_s: float, fast: bool, stop, ros2_domain: int | None = None
-                  ) -> int:
+                  seed: int, duration_s: float, fast: bool, stop, ros2_domain: int | None = None,
+                  stop_at: float | None = None) -> int:
     """Drive the body and publish odometry, truth, then the scan of every frame;
     returns the number of scans published."""
     import zenoh
@@ -40,7 +43,7 @@ def run_sim_robot(conf_json5: str, robot_id: str, fleet: str, world: str, fleet_
     from mrmap.protocol.session_wait import connect_endpoints, open_waiting
     from mrmap.robot_agent.sources import SimSource, frames_until
 
-    source = SimSource(world, robot_id, fleet_size, seed, duration_s, fast)
+    source = SimSource(world, robot_id, fleet_size, seed, duration_s, fast, stop_at=stop_at)
     if ros2_domain is not None:
         from mrmap.deploy.ros2_talker import run_ros2_driver
 
@@ -78,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         n = run_sim_robot(config_from_args(args), args.robot, args.fleet, args.world,
                           args.fleet_size, args.seed, args.duration, args.fast,
-                          stop_on_signals(), args.ros_domain if args.ros2 else None)
+                          stop_on_signals(), args.ros_domain if args.ros2 else None,
+                          args.stop_at)
     except MrmapError as e:
         print(f"mrmap sim-robot: {e}", file=sys.stderr)
         return 2
