@@ -19,10 +19,12 @@ the agent's matching, the link in, the center's queue, apply, tiles, WAL sync, a
 back), p50 / p99 and their mean over the run's slowest 1 %. Prints one JSON line last.
 Measures only; asserts nothing.
 
-Paced runs end together (bench/fleet_stop.py): every agent's sensor stops at one instant,
-START_ALLOWANCE_S + --duration after the launch, every process stays up a second after it,
-and only registrations captured before that instant count; the closing of one agent is not
-in another's figure. `sensed_s` per robot says how long each sensed before the stop.
+Paced runs sense on one clock and end together (bench/fleet_stop.py): every agent's sensor
+starts at one instant START_ALLOWANCE_S after the launch (numba's caches are made complete
+first, so no compile eats into it) and stops --duration later, every process stays up a
+second after the stop, and only registrations captured before it count: the closing of one
+agent is not in another's figure. Per robot `sensed_s` says how long it sensed and
+`ready_lag_s` how late it was ready for the start (> 0: its first scans were late).
 """
 
 from __future__ import annotations
@@ -34,10 +36,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-# the fleet's start-up before its sensors run (warm caches: the center, the agents, their
-# map query, 3-5 s on a loaded 2-core machine); the stop is planned this far past the launch
-# plus --duration, and the agents' own sim duration is set beyond it
-START_ALLOWANCE_S = 5.0
+# the fleet's start-up before its sensors run, from warm caches: the center, the lead agent,
+# then the others once it is up (deploy/agent_starts.py), each with its map query: 6-12 s
+# at nice 19 on a loaded 2-core machine
+START_ALLOWANCE_S = 10.0
 
 
 def main(argv=None) -> int:
@@ -99,17 +101,23 @@ def main(argv=None) -> int:
 
     from bench.fleet_stop import latencies_before, plan_stop, sensing_windows
     from bench.latency_stages import joined_stages, stage_summary
+    from mrmap.deploy.demo_config import mapping_config
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
+    from mrmap.deploy.kernels import kernels_cached, prepare_kernels
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
-    stop_at = None if args.fast else plan_stop(out, START_ALLOWANCE_S, args.duration)
-    opts = DemoOptions(robots=args.robots, seed=args.seed, fast=args.fast, out=out,
-                       duration=args.duration if args.fast
-                       else 2.0 * (args.duration + START_ALLOWANCE_S), progress=False,
+    opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
+                       fast=args.fast, out=out, progress=False,
                        loop_closure=None if args.loop_closure else False)
-    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, agent_extra=() if
-                                  stop_at is None else ("--stop-at", f"{stop_at:.4f}"))
+    stop_at, extra = None, ()
+    if not args.fast:
+        if not kernels_cached(opts, mapping_config(opts)):
+            prepare_kernels(opts, mapping_config(opts), lambda line: print(line, file=sys.stderr),
+                            args.fleet_bodies)
+        stop_at = plan_stop(out, START_ALLOWANCE_S, args.duration)
+        extra = ("--start-at", f"{stop_at - args.duration:.4f}", "--stop-at", f"{stop_at:.4f}")
+    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, agent_extra=extra)
     summaries = [json.loads(p.read_text()) for p in sorted((out / "agents").glob("agent_*.json"))]
     lat = np.asarray(latencies_before(summaries, stop_at))
     lat = {"p50": float(np.percentile(lat, 50)) if lat.size else None,
@@ -121,6 +129,8 @@ def main(argv=None) -> int:
         ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
                       "sensed_s": sensing_windows(summaries, stop_at),
+                      "ready_lag_s": {s["robot_id"]: s["source"].get("ready_lag_s")
+                                      for s in summaries},
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
                       "loop_closure": args.loop_closure,
                       "center_p50_ms": center.get("latency_p50_ms"),

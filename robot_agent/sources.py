@@ -169,11 +169,11 @@ class SimSource:
     an agent not ready by start_at has its missed scans dropped (drop_late_s > 0) or late.
     Frame.captured_at is that capture instant. See SensorTiming for dropped/late.
 
-    stop_at [s, Unix time] (paced only): no scan is captured at or after it, whatever the
-    duration, so every source of a fleet given one stop_at ends at one instant; the source
-    then yields nothing and reports `finished` only SETTLE_AFTER_STOP_S later, so no process
-    of the fleet closes (summary files, sessions) while another's last registrations are in
-    flight."""
+    stop_at [s, Unix time] (paced only): no scan is captured at or after it, so every source
+    of a fleet given one stop_at ends at one instant; past it (or past its duration, if that
+    came first) the source yields nothing and reports `finished` only SETTLE_AFTER_STOP_S
+    after stop_at, so no process of the fleet closes (summary files, sessions) while
+    another's last registrations are in flight."""
 
     SETTLE_AFTER_STOP_S = 1.0  # [s] far above a registration's round trip (p99 tens of ms)
 
@@ -261,6 +261,8 @@ class SimSource:
         while True:
             while not self._pending:
                 if self._duration_s > 0 and self._sim.time >= self._duration_s:
+                    if self._stop_at is not None:  # done early: it still ends with the fleet
+                        return self._settle(timeout_s)
                     self.finished = True
                     return None
                 self._pending = self._own_frames()

@@ -68,6 +68,18 @@ def test_sources_given_one_stop_capture_nothing_from_it_and_finish_a_settle_late
         assert frames[-1].captured_at > stop_at - 2 * PERIOD  # it ran up to the stop
         assert finished_at >= stop_at + SimSource.SETTLE_AFTER_STOP_S
         assert source.next_frame(0.05) is None and source.finished
+    short = SimSource("box", "r0", 1, 0, duration_s=0.1, fast=False, start_at=start_at,
+                      stop_at=stop_at)  # its duration ends first: it still ends with the fleet
+    frames = _drain_until_finished(short)
+    assert len(frames) == 4 and time.time() >= stop_at + SimSource.SETTLE_AFTER_STOP_S
+
+
+def _drain_until_finished(source):
+    frames = []
+    while not source.finished:
+        if (f := source.next_frame(0.05)) is not None:
+            frames.append(f)
+    return frames
 
 
 def test_a_fast_source_hands_over_every_scan():
