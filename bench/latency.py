@@ -19,12 +19,12 @@ the agent's matching, the link in, the center's queue, apply, tiles, WAL sync, a
 back), p50 / p99 and their mean over the run's slowest 1 %. Prints one JSON line last.
 Measures only; asserts nothing.
 
-Paced runs sense on one clock and end together (bench/fleet_stop.py): every agent's sensor
-starts at one instant START_ALLOWANCE_S after the launch (numba's caches are made complete
-first, so no compile eats into it) and stops --duration later, every process stays up a
-second after the stop, and only registrations captured before it count: the closing of one
-agent is not in another's figure. Per robot `sensed_s` says how long it sensed and
-`ready_lag_s` how late it was ready for the start (> 0: its first scans were late).
+Paced runs end together (bench/fleet_stop.py): each agent's sensor starts when the agent is
+ready, as in a demo, and every one stops at one instant, START_ALLOWANCE_S + --duration
+after the launch (numba's caches are made complete first, so no compile eats into it);
+every process stays up a second after the stop, and only registrations captured before it
+count: the closing of one agent is not in another's figure. Per robot `sensed_s` says how
+long it sensed (at least --duration when the fleet was up within the allowance).
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ import tempfile
 from pathlib import Path
 
 # the fleet's start-up before its sensors run, from warm caches: the center, the lead agent,
-# then the others once it is up (deploy/agent_starts.py), each with its map query: 6-12 s
-# at nice 19 on a loaded 2-core machine
-START_ALLOWANCE_S = 10.0
+# then the others once it is up (deploy/agent_starts.py), each with its map query: 3-12 s
+# on a loaded 2-core machine; a robot ready later senses less than --duration
+START_ALLOWANCE_S = 8.0
 
 
 def main(argv=None) -> int:
@@ -107,16 +107,17 @@ def main(argv=None) -> int:
     from mrmap.deploy.kernels import kernels_cached, prepare_kernels
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
-    opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
-                       fast=args.fast, out=out, progress=False,
-                       loop_closure=None if args.loop_closure else False)
+    # paced: the agents' sim duration reaches past the stop, which ends them
+    opts = DemoOptions(robots=args.robots, seed=args.seed, fast=args.fast, out=out,
+                       duration=args.duration + (0.0 if args.fast else START_ALLOWANCE_S),
+                       progress=False, loop_closure=None if args.loop_closure else False)
     stop_at, extra = None, ()
     if not args.fast:
         if not kernels_cached(opts, mapping_config(opts)):
             prepare_kernels(opts, mapping_config(opts), lambda line: print(line, file=sys.stderr),
                             args.fleet_bodies)
         stop_at = plan_stop(out, START_ALLOWANCE_S, args.duration)
-        extra = ("--start-at", f"{stop_at - args.duration:.4f}", "--stop-at", f"{stop_at:.4f}")
+        extra = ("--stop-at", f"{stop_at:.4f}")
     report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, agent_extra=extra)
     summaries = [json.loads(p.read_text()) for p in sorted((out / "agents").glob("agent_*.json"))]
     lat = np.asarray(latencies_before(summaries, stop_at))
@@ -129,8 +130,6 @@ def main(argv=None) -> int:
         ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
                       "sensed_s": sensing_windows(summaries, stop_at),
-                      "ready_lag_s": {s["robot_id"]: s["source"].get("ready_lag_s")
-                                      for s in summaries},
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
                       "loop_closure": args.loop_closure,
                       "center_p50_ms": center.get("latency_p50_ms"),
