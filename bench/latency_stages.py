@@ -14,7 +14,8 @@ stages: they overlap queued..ack) the center writer thread's own account of its 
 A run with a planned stop (bench/fleet_stop.py) counts only what was captured before it.
 Each row's ``where``: ``start`` (its first START_S of the run), ``end`` (its last END_S),
 ``save`` (overlapping a periodic map save) or ``mid``; the summary's ``tail_where`` counts
-them among the slowest 1 %.
+them among the slowest 1 %, and ``tail_largest`` which stage was the largest in each of
+those (how often e.g. the WAL sync is what made a registration one of the slowest).
 """
 
 from __future__ import annotations
@@ -97,6 +98,8 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
                                  "p99": round(_pct(later, 0.99), 2)}}
     out["tail_where"] = {w: sum(1 for r in tail if r.get("where") == w)
                          for w in ("start", "mid", "save", "end")}
+    largest = [max(STAGES, key=lambda s, r=r: r[s]) for r in tail]  # each tail row's
+    out["tail_largest"] = {s: largest.count(s) for s in STAGES if s in largest}
     saving = [r["total"] for r in rows if r.get("in_save")]
     out["in_save"] = {"n": len(saving), "of_tail": sum(1 for r in tail if r.get("in_save")),
                       "tail_n": len(tail)}
