@@ -33,7 +33,7 @@ import numpy as np
 SOURCES = ("ros2", "zenoh")
 STAGES = ("link", "decode", "to_agent")  # the source's stages_ms (robot_agent.stage_times)
 TARGET_P99_MS = 25.0
-DRIVER_START_ALLOWANCE_S = 4.0  # [s] a driver process's start-up (imports, body, session)
+DRIVER_START_ALLOWANCE_S = 6.0  # [s] a driver process's start-up (imports, body, session: 2-7 s)
 
 
 def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
