@@ -17,7 +17,8 @@ fleet, their ratio, the target (p99 <= 25 ms), scans dropped for a newer one (--
 default one scan period: an agent behind real time skips to the newest) and the load
 average; one JSON line last. The drivers stop together (bench/fleet_stop.py): each publishes
 nothing from one instant on (DRIVER_START_ALLOWANCE_S + --duration after their launch) and
-stays up a second after it, and only registrations captured before it count.
+stays up a second after it, and only registrations captured before it count (`p99_all_ms`:
+every sample, as before the rule).
 Measures only.
 """
 
@@ -105,10 +106,14 @@ def run_source(source: str, robots: int, duration: float, seed: int, out: Path,
             stop_center(children)
     summaries = load_agent_summaries(out / "agents", [s.robot_id for s in specs])
     samples = np.asarray(latencies_before(summaries.values(), stop_at), dtype=np.float64)
+    whole = np.concatenate([np.asarray(s["latency_samples_ms"], dtype=np.float64)
+                            for s in summaries.values()])  # every sample, as before the stop
     return {"source": source, "center_ros2_bridge": bridge, "samples": int(samples.size),
             "sensed_s": sensing_windows(summaries.values(), stop_at),
             "p50_ms": float(np.percentile(samples, 50)) if samples.size else None,
             "p99_ms": float(np.percentile(samples, 99)) if samples.size else None,
+            "p99_all_ms": float(np.percentile(whole, 99)) if whole.size else None,
+            "samples_all": int(whole.size),
             "scans": {rid: s["scans"] for rid, s in summaries.items()},
             "registered": {rid: s["acked"] for rid, s in summaries.items()},
             "stages_ms": stage_table(summaries),

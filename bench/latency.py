@@ -23,8 +23,9 @@ Paced runs end together (bench/fleet_stop.py): each agent's sensor starts when t
 ready, as in a demo, and every one stops at one instant, START_ALLOWANCE_S + --duration
 after the launch (numba's caches are made complete first, so no compile eats into it);
 every process stays up a second after the stop, and only registrations captured before it
-count: the closing of one agent is not in another's figure. Per robot `sensed_s` says how
-long it sensed (at least --duration when the fleet was up within the allowance).
+count: the closing of one agent is not in another's figure (`p50_all_ms` / `p99_all_ms`:
+every sample, as before the rule). Per robot `sensed_s` says how long it sensed (at least
+--duration when the fleet was up within the allowance).
 """
 
 from __future__ import annotations
@@ -128,7 +129,10 @@ def main(argv=None) -> int:
     for summary in summaries:
         rtt = summary.get("ack_rtt_ms", {})
         ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
+    whole = report["latency_ms"]  # every sample, the closing included (the old figure)
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
+                      "p50_all_ms": whole["p50"], "p99_all_ms": whole["p99"],
+                      "samples_all": whole["samples"],
                       "sensed_s": sensing_windows(summaries, stop_at),
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
                       "loop_closure": args.loop_closure,
