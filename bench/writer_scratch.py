@@ -1,13 +1,12 @@
-"""The center's writer path run once on scratch state, before the center says it is up.
+"""A center writer's path run once on scratch state: the "warmed" variant of
+bench.writer_first_batches (not in the center: measured, it does not make a fresh center's
+first batches cheaper; docs/results.md, session 11).
 
-Rule: `warm_writer_path` drives a MapWriter of its own (its own empty TileStore, ledger,
-counters, a link that publishes nothing, a write-ahead log in a temporary folder deleted
-afterwards) through a few batches of stand-in registrations: RegisterScan's batch kernel
-with real tile allocations on every level, the coalescer, each tile's encode, the WAL's
-append, the acks' encode. Nothing of it reaches the center's map, its WAL, its
-ledger or the network. Why: a fresh process pays for each of these paths' first calls
-(first-call dispatch, the codec's and the WAL's first use, the allocator's first pages), and
-without this the fleet's first registrations on an empty map paid for them on the writer.
+`warm_writer_path` drives a MapWriter of its own (its own empty TileStore, ledger, counters,
+a link that publishes nothing, a write-ahead log in a temporary folder deleted afterwards)
+through a few batches of stand-in registrations: RegisterScan's batch kernel with real tile
+allocations on every level, the coalescer, each tile's encode, the WAL's append, the acks'
+encode. Nothing of it reaches a map, a WAL or the network.
 """
 
 from __future__ import annotations
@@ -17,18 +16,17 @@ import tempfile
 import threading
 import time
 
+from mrmap.center.config import CenterConfig
+from mrmap.center.intake import QueuedRegistration
+from mrmap.center.ledger import RegistrationLedger
+from mrmap.center.stage_clock import StageClock
+from mrmap.center.stats import CenterCounters
+from mrmap.center.wal import CenterWal, LastRegistrations
+from mrmap.center.writer import MapWriter, TileCache
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.warm_up import stand_in_scan
 from mrmap.protocol.geometry import TileGeometry
 from mrmap.protocol.messages import Registration
-
-from .config import CenterConfig
-from .intake import QueuedRegistration
-from .ledger import RegistrationLedger
-from .stage_clock import StageClock
-from .stats import CenterCounters
-from .wal import CenterWal, LastRegistrations
-from .writer import MapWriter, TileCache
 
 # stand-in registrations: (x, y) [m] of each, in batches; 10 m apart, so each allocates
 # tiles of its own on every level, as a fleet's first scans on an empty map do
