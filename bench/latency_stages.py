@@ -15,7 +15,9 @@ A run with a planned stop (bench/fleet_stop.py) counts only what was captured be
 Each row's ``where``: ``start`` (its first START_S of the run), ``end`` (its last END_S),
 ``save`` (overlapping a periodic map save) or ``mid``; the summary's ``tail_where`` counts
 them among the slowest 1 %, and ``tail_largest`` which stage was the largest in each of
-those (how often e.g. the WAL sync is what made a registration one of the slowest).
+those (how often e.g. the WAL sync is what made a registration one of the slowest);
+``after_first_end``: the rows captured after the first robot's last registration (sources
+ending apart: another agent was closing meanwhile), how many are in the slowest 1 %.
 """
 
 from __future__ import annotations
@@ -98,6 +100,15 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
                                  "p99": round(_pct(later, 0.99), 2)}}
     out["tail_where"] = {w: sum(1 for r in tail if r.get("where") == w)
                          for w in ("start", "mid", "save", "end")}
+    # captured after some robot's last registration: where, with sources ending apart, an
+    # agent was already closing while this one still ran
+    ends: dict[str, float] = {}
+    for r in rows:
+        ends[r["robot"]] = max(ends.get(r["robot"], r["t"]), r["t"])
+    after = [r for r in rows if r["t"] > min(ends.values())] if "t" in rows[0] else []
+    out["after_first_end"] = {"n": len(after), "of_tail": sum(1 for r in after if r in tail),
+                              "max": round(max((r["total"] for r in after), default=0.0), 2),
+                              "ends_s": sorted(round(v, 2) for v in ends.values())}
     largest = [max(STAGES, key=lambda s, r=r: r[s]) for r in tail]  # each tail row's
     out["tail_largest"] = {s: largest.count(s) for s in STAGES if s in largest}
     saving = [r["total"] for r in rows if r.get("in_save")]

@@ -157,3 +157,4 @@ def test_a_planned_stop_counts_only_what_was_captured_before_it(tmp_path: Path):
     summary = stage_summary(rows)
     assert set(summary["tail_where"]) == {"start", "mid", "save", "end"}
     assert sum(summary["tail_largest"].values()) == sum(summary["tail_where"].values())
+    assert summary["after_first_end"]["n"] == 0  # one robot: nothing after its own end
