@@ -18,6 +18,14 @@ machine's load average (the machine is shared: the tail counts other processes' 
 the agent's matching, the link in, the center's queue, apply, tiles, WAL sync, acks, the link
 back), p50 / p99 and their mean over the run's slowest 1 %. Prints one JSON line last.
 Measures only; asserts nothing.
+
+Paced runs end together (bench/fleet_stop.py): each agent's sensor starts when the agent is
+ready, as in a demo, and every one stops at one instant, START_ALLOWANCE_S + --duration
+after the launch (numba's caches are made complete first, so no compile eats into it);
+every process stays up a second after the stop, and only registrations captured before it
+count: the closing of one agent is not in another's figure (`p50_all_ms` / `p99_all_ms`:
+every sample, as before the rule). Per robot `sensed_s` says how long it sensed (at least
+--duration when the fleet was up within the allowance).
 """
 
 from __future__ import annotations
@@ -28,6 +36,11 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+
+# the fleet's start-up before its sensors run, from warm caches: the center, the lead agent,
+# then the others once it is up (deploy/agent_starts.py), each with its map query: 3-12 s
+# on a loaded 2-core machine; a robot ready later senses less than --duration
+START_ALLOWANCE_S = 8.0
 
 
 def main(argv=None) -> int:
@@ -85,23 +98,42 @@ def main(argv=None) -> int:
 
     if not __package__:  # run as a file: `bench` lives in the repository root
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import numpy as np
+
+    from bench.fleet_stop import latencies_before, plan_stop, sensing_windows
     from bench.latency_stages import joined_stages, stage_summary
+    from mrmap.deploy.demo_config import mapping_config
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
+    from mrmap.deploy.kernels import kernels_cached, prepare_kernels
 
     out = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_"))
-    opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
-                       fast=args.fast, out=out, progress=False,
-                       loop_closure=None if args.loop_closure else False)
-    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies)
-    lat = report["latency_ms"]
+    # paced: the agents' sim duration reaches past the stop, which ends them
+    opts = DemoOptions(robots=args.robots, seed=args.seed, fast=args.fast, out=out,
+                       duration=args.duration + (0.0 if args.fast else START_ALLOWANCE_S),
+                       progress=False, loop_closure=None if args.loop_closure else False)
+    stop_at, extra = None, ()
+    if not args.fast:
+        if not kernels_cached(opts, mapping_config(opts)):
+            prepare_kernels(opts, mapping_config(opts), lambda line: print(line, file=sys.stderr),
+                            args.fleet_bodies)
+        stop_at = plan_stop(out, START_ALLOWANCE_S, args.duration)
+        extra = ("--stop-at", f"{stop_at:.4f}")
+    report = run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, agent_extra=extra)
+    summaries = [json.loads(p.read_text()) for p in sorted((out / "agents").glob("agent_*.json"))]
+    lat = np.asarray(latencies_before(summaries, stop_at))
+    lat = {"p50": float(np.percentile(lat, 50)) if lat.size else None,
+           "p99": float(np.percentile(lat, 99)) if lat.size else None, "samples": int(lat.size)}
     center = report.get("center", {})
     ack_rtt = {}
-    for path in sorted((out / "agents").glob("agent_*.json")):
-        summary = json.loads(path.read_text())
+    for summary in summaries:
         rtt = summary.get("ack_rtt_ms", {})
         ack_rtt[summary["robot_id"]] = {k: round(rtt[k], 2) for k in ("p50", "p99") if k in rtt}
+    whole = report["latency_ms"]  # every sample, the closing included (the old figure)
     print(json.dumps({"p50_ms": lat["p50"], "p99_ms": lat["p99"], "samples": lat["samples"],
+                      "p50_all_ms": whole["p50"], "p99_all_ms": whole["p99"],
+                      "samples_all": whole["samples"],
+                      "sensed_s": sensing_windows(summaries, stop_at),
                       "target_p99_ms": 25.0, "robots": args.robots, "rate_hz": 40,
                       "loop_closure": args.loop_closure,
                       "center_p50_ms": center.get("latency_p50_ms"),
