@@ -31,7 +31,9 @@ with a message naming the field and the problem. The rules:
   tile_size`` when `decode` is given one), finite; level ``0..63``; ``|tx|, |ty| < 2**31``;
 * MapMeta: geometry limits of protocol.geometry.TileGeometry; ``logodds_min < logodds_max``;
 * Correction: generation ``>= 1``; transform and since_start poses;
-* Stats: dicts of at most MAX_STATS_ENTRIES ``str -> int >= 0``.
+* Stats: dicts of at most MAX_STATS_ENTRIES ``str -> int >= 0``;
+* RawFrames: ``stamps``, ``odom`` and ``scans`` lists of one length, 1 to MAX_RAW_FRAMES;
+  each stamp finite, each odom a pose, each scan a Scan as above.
 
 Decoded arrays are read-only views of the received bytes: copy before writing into them.
 """
@@ -55,6 +57,7 @@ from .messages import (
     Odometry,
     PoseScan,
     PoseStamped,
+    RawFrames,
     Registration,
     Scan,
     Stats,
@@ -64,6 +67,7 @@ from .messages import (
 MAX_BEAMS = 16384
 MAX_TILE_SIZE = 1024
 MAX_STATS_ENTRIES = 4096
+MAX_RAW_FRAMES = 256  # frames in one RawFrames (an agent sends 8, 0.2 s of a 40 Hz laser)
 MAX_SEQ = 2**53 - 1
 MAX_TILE_INDEX = 2**31 - 1
 TWO_PI = 2.0 * math.pi
@@ -73,11 +77,12 @@ _FOV_SLACK = 1e-6  # rad, float rounding of n * (2 pi / n)
 KIND_TYPES = {KeyKind.REGISTER: Registration, KeyKind.POSE: PoseStamped, KeyKind.ACK: Ack,
               KeyKind.TRUTH: PoseStamped, KeyKind.RAW_SCAN: Scan, KeyKind.RAW_ODOM: Odometry,
               KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.CENTER_STATS: Stats,
-              KeyKind.SCAN: PoseScan, KeyKind.CORRECTION: Correction}
+              KeyKind.SCAN: PoseScan, KeyKind.CORRECTION: Correction,
+              KeyKind.RAW_FRAMES: RawFrames}
 
 MESSAGE_TYPES = {cls.__name__: cls for cls in (Scan, Odometry, PoseStamped, Registration, Ack,
                                                Tile, MapMeta, Stats, PoseScan,
-                                               Correction)}
+                                               Correction, RawFrames)}
 
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _BOOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -138,6 +143,10 @@ def _fields_out(msg, compress_tiles: bool) -> dict:
     if isinstance(msg, PoseScan):
         return {"robot_id": msg.robot_id, "pose": _pose_out(msg.pose),
                 "scan": _scan_fields(msg.scan)}
+    if isinstance(msg, RawFrames):
+        return {"robot_id": msg.robot_id, "stamps": [float(t) for t in msg.stamps],
+                "odom": [_pose_out(p) for p in msg.odom],
+                "scans": [_scan_fields(s) for s in msg.scans]}
     if isinstance(msg, Ack):
         return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
                 "map_version": int(msg.map_version), "durable": bool(msg.durable)}
@@ -379,6 +388,26 @@ def _pose_scan(d, path: str) -> PoseScan:
                     _scan(_get(d, "scan", path), path + ".scan"))
 
 
+def _raw_frames(d, path: str) -> RawFrames:
+    robot_id = _id(d, "robot_id", path)
+    columns = {}
+    for name in ("stamps", "odom", "scans"):
+        v = _get(d, name, path)
+        if type(v) is not list or not 1 <= len(v) <= MAX_RAW_FRAMES:
+            raise DecodeError(f"{path}.{name}: expected a list of 1..{MAX_RAW_FRAMES} frames")
+        columns[name] = v
+    n = len(columns["stamps"])
+    if len(columns["odom"]) != n or len(columns["scans"]) != n:
+        raise DecodeError(f"{path}: {n} stamps, {len(columns['odom'])} odom and "
+                          f"{len(columns['scans'])} scans: one of each per frame")
+    stamps = tuple(_float({"stamp": t}, "stamp", f"{path}.stamps[{k}]")
+                   for k, t in enumerate(columns["stamps"]))
+    odom = tuple(_pose({"pose": p}, "pose", f"{path}.odom[{k}]")
+                 for k, p in enumerate(columns["odom"]))
+    scans = tuple(_scan(s, f"{path}.scans[{k}]") for k, s in enumerate(columns["scans"]))
+    return RawFrames(robot_id, stamps, odom, scans)
+
+
 def _ack(d, path: str) -> Ack:
     return Ack(_id(d, "robot_id", path), _id(d, "boot_id", path, _BOOT_ID),
                _int(d, "seq", path, 0, MAX_SEQ), _int(d, "map_version", path, 0, MAX_SEQ, 0),
@@ -476,6 +505,8 @@ def _decode_body(body, expected_type, tile_size):
         return _pose_scan(body, name)
     if cls is Correction:
         return _correction(body, name)
+    if cls is RawFrames:
+        return _raw_frames(body, name)
     return _stats(body, name)
 
 

@@ -28,6 +28,7 @@ from .messages import (
     Odometry,
     PoseScan,
     PoseStamped,
+    RawFrames,
     Registration,
     Scan,
     Stats,
@@ -53,6 +54,9 @@ KEY_DOCS = {
                                                "`mrmap sim-robot`)"),
     keys.KeyKind.RAW_ODOM: ("driver -> agent", "the robot's wheel odometry, any rate; each "
                                                "scan takes the odometry at its stamp"),
+    keys.KeyKind.RAW_FRAMES: ("agent -> recorders", "an agent's simulated or logged raw "
+                                                   "scans and odometry, several frames a "
+                                                   "put, sent only while a recorder is up"),
     keys.KeyKind.MAP_META: ("center -> all", "the map's geometry and version"),
     keys.KeyKind.TILE: ("center -> agents", "one changed map tile (and, as a queryable "
                                             "`map/**` reply, every current tile)"),
@@ -89,6 +93,11 @@ FIELD_DOCS = {
     (Odometry, "robot_id"): ("", "the robot"),
     (Odometry, "stamp"): ("s", "time of the pose (same clock as the scans)"),
     (Odometry, "pose"): (_POSE, "integrated wheel odometry in the odometry frame"),
+    (RawFrames, "robot_id"): ("", "the robot"),
+    (RawFrames, "stamps"): ("s", "each frame's sensor time, oldest first"),
+    (RawFrames, "odom"): (_POSE + ", one per frame", "each frame's wheel odometry in the "
+                                                     "odometry frame"),
+    (RawFrames, "scans"): ("Scan maps (no v / t), one per frame", "each frame's scan"),
     (PoseScan, "robot_id"): ("", "the robot"),
     (PoseScan, "pose"): (_POSE, "the optimized pose in the map frame the scan was taken at"),
     (PoseScan, "scan"): ("Scan map", "the scan"),
@@ -146,7 +155,8 @@ FIELD_DOCS = {
 
 _WIRE_TYPES = {"float": "float64", "int": "int", "str": "string", "bool": "bool",
                "Pose2": "[float64 x3]", "np.ndarray": "array map", "Scan": "map",
-               "dict[str, int]": "map str -> int"}
+               "dict[str, int]": "map str -> int", "tuple[float, ...]": "[float64]",
+               "tuple[Pose2, ...]": "[[float64 x3]]", "tuple[Scan, ...]": "[map]"}
 
 _EXAMPLE_KEYS = {
     keys.KeyKind.REGISTER: keys.register_key("default", "r0"),
@@ -156,6 +166,7 @@ _EXAMPLE_KEYS = {
     keys.KeyKind.LAST: keys.last_key("default", "r0"),
     keys.KeyKind.RAW_SCAN: keys.raw_scan_key("default", "r0"),
     keys.KeyKind.RAW_ODOM: keys.raw_odom_key("default", "r0"),
+    keys.KeyKind.RAW_FRAMES: keys.raw_frames_key("default", "r0"),
     keys.KeyKind.MAP_META: keys.map_meta_key("default"),
     keys.KeyKind.TILE: keys.tile_key("default", 0, -3, 12),
     keys.KeyKind.CENTER_STATS: keys.center_stats_key("default"),
@@ -243,7 +254,7 @@ def key_table() -> str:
 def render() -> str:
     """The whole of docs/protocol.md."""
     messages = (Scan, Odometry, PoseStamped, Registration, Ack, Tile, MapMeta, Stats,
-                Correction)
+                Correction, RawFrames)
     parts = [
         "# mrmap wire protocol",
         "",
@@ -334,6 +345,10 @@ def from_reading(cls, fields: dict):
             v = np.array(v["values"], dtype=np.dtype(v["dtype"])).reshape(v["shape"])
         elif f.name == "scan":
             v = from_reading(Scan, v)
+        elif f.name == "scans":
+            v = tuple(from_reading(Scan, s) for s in v)
+        elif f.name == "odom" and v and isinstance(v[0], list):  # RawFrames: one per frame
+            v = tuple(tuple(p) for p in v)
         elif isinstance(v, list):
             v = tuple(v)
         kwargs[f.name] = v
@@ -375,6 +390,10 @@ def example_messages() -> dict[str, tuple[str, object]]:
         "applied_notice": (keys.ack_key("default", "r0"), Ack("r0", "boot-1", 42, 978, False)),
         "tile": (keys.tile_key("default", 0, -3, 12), Tile(0, -3, 12, 7, tile, 977)),
         "map_meta": (keys.map_meta_key("default"), MapMeta(0.05, 3, 64, 977)),
+        "raw_frames": (keys.raw_frames_key("default", "r0"),
+                       RawFrames("r0", (1700000000.5, 1700000000.75),
+                                 ((1.5, -2.25, 0.75), (1.625, -2.25, 0.8125)),
+                                 (scan, dataclasses.replace(scan, stamp=1700000000.75)))),
         "stats": (keys.center_stats_key("default"),
                   Stats(1700000001.0, 2, {"r0": 41, "r1": 7}, {"r1": 1}, 6.5, 15.25)),
     }

@@ -14,6 +14,7 @@ mrmap/<fleet>/robot/<id>/truth             TRUTH
 mrmap/<fleet>/robot/<id>/last              LAST           (queryable: last registered)
 mrmap/<fleet>/robot/<id>/raw/scan          RAW_SCAN
 mrmap/<fleet>/robot/<id>/raw/odom          RAW_ODOM
+mrmap/<fleet>/robot/<id>/raw/frames        RAW_FRAMES     (batched raw, only while a recorder is)
 mrmap/<fleet>/robot/<id>/scan              SCAN           (rate-limited, only while a viewer is)
 mrmap/<fleet>/robot/<id>/correction        CORRECTION     (center -> agent: loop closure)
 mrmap/<fleet>/map/meta                     MAP_META
@@ -51,6 +52,7 @@ class KeyKind(Enum):
     LAST = "last"  # the center's queryable: this robot's last applied Registration
     RAW_SCAN = "raw/scan"
     RAW_ODOM = "raw/odom"
+    RAW_FRAMES = "raw/frames"  # an in-process sensor's raw frames, batched, for recorders
     SCAN = "scan"  # a scan at its optimized pose, for viewers (PoseScan)
     CORRECTION = "correction"  # center -> agent: its map frame moved (Correction)
     MAP_META = "map/meta"
@@ -64,7 +66,8 @@ class KeyKind(Enum):
 
 # kinds of the form robot/<id>/<suffix>
 ROBOT_KINDS = (KeyKind.REGISTER, KeyKind.POSE, KeyKind.ACK, KeyKind.TRUTH, KeyKind.RAW_SCAN,
-               KeyKind.RAW_ODOM, KeyKind.LAST, KeyKind.SCAN, KeyKind.CORRECTION)
+               KeyKind.RAW_ODOM, KeyKind.LAST, KeyKind.SCAN, KeyKind.CORRECTION,
+               KeyKind.RAW_FRAMES)
 _ROBOT_SUFFIX = {k.value: k for k in ROBOT_KINDS}
 
 
@@ -135,6 +138,10 @@ def raw_scan_key(fleet: str, robot_id: str) -> str:
 
 def raw_odom_key(fleet: str, robot_id: str) -> str:
     return robot_key(fleet, robot_id, KeyKind.RAW_ODOM)
+
+
+def raw_frames_key(fleet: str, robot_id: str) -> str:
+    return robot_key(fleet, robot_id, KeyKind.RAW_FRAMES)
 
 
 def scan_key(fleet: str, robot_id: str) -> str:

@@ -18,7 +18,8 @@ SCHEMA_VERSION = 2  # the protocol's version: the newest of MESSAGE_VERSIONS
 # could misread moves that type's number up to the protocol's; the others keep theirs, so
 # older receivers go on reading them. Tile 2: its data lz4-compressed (1: raw float32).
 MESSAGE_VERSIONS = {"Scan": 1, "Odometry": 1, "PoseStamped": 1, "Registration": 1, "Ack": 1,
-                    "Tile": 2, "MapMeta": 1, "Stats": 1, "PoseScan": 1, "Correction": 1}
+                    "Tile": 2, "MapMeta": 1, "Stats": 1, "PoseScan": 1, "Correction": 1,
+                    "RawFrames": 1}
 
 Pose2 = tuple[float, float, float]
 
@@ -69,6 +70,19 @@ class PoseScan:
     robot_id: str
     pose: Pose2
     scan: Scan
+
+
+@dataclass(frozen=True)
+class RawFrames:
+    """Consecutive raw frames of one robot, oldest first (agent -> recorders, on
+    robot/<id>/raw/frames): frame k is the odometry pose odom[k] at stamps[k] and scans[k].
+    An agent whose sensor is simulated or a log sends a recorder its frames in batches: one
+    put per batch instead of a scan put and an odometry put per frame."""
+
+    robot_id: str
+    stamps: tuple[float, ...]
+    odom: tuple[Pose2, ...]
+    scans: tuple[Scan, ...]
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,12 @@ liveliness subscriber (history on) counts the tokens on Zenoh's thread, and `off
 one comparison while none is up. Scans go best effort with congestion drop: a viewer is
 never allowed to slow the robot.
 
-`robot/<id>/raw/scan` + `raw/odom` from an agent whose frames come from an in-process
-simulation or a log (a driver publishes those itself): every frame, only while a
+`robot/<id>/raw/frames` from an agent whose frames come from an in-process simulation or a
+log (a driver publishes `raw/scan` and `raw/odom` itself): every frame, only while a
 recorder's token (`alive/recorder/<id>`) is up, so a recording holds the raw data a later
-`mrmap replay FILE.mcap` re-runs; best effort too.
+`mrmap replay FILE.mcap` re-runs; best effort too, RAW_FRAMES_PER_PUT frames a put (one
+RawFrames message): a put costs the agent ~50 us of CPU and the recorder one sample, and
+a scan put plus an odometry put per frame were 960 puts a second at 12 robots.
 """
 
 from __future__ import annotations
@@ -28,12 +30,15 @@ import zenoh
 
 from mrmap.protocol import keys
 from mrmap.protocol.codec import encode
-from mrmap.protocol.messages import Odometry, PoseScan, Scan
+from mrmap.protocol.messages import PoseScan, RawFrames, Scan
 
 DEFAULT_SCAN_RATE_HZ = 5.0  # a viewer draws the latest scan; more is invisible
 # beams per viewer scan at most (every k-th beam): a viewer draws 360 endpoints, and each
 # beam costs its decode, endpoint and Foxglove LaserScan work (541 beams: every 2nd)
 DEFAULT_SCAN_MAX_BEAMS = 360
+# raw frames per RawFrames put: 0.2 s of a 40 Hz laser (~19 KB of 541-beam scans, inside one
+# Zenoh batch); a recording is written by stamps, so holding them that long is harmless
+RAW_FRAMES_PER_PUT = 8
 
 
 def decimated(scan: Scan, max_beams: int) -> Scan:
@@ -73,27 +78,54 @@ class _Watchers:
 
 
 class RawFrameStream:
-    """Raw scan + odometry of every frame while a recorder is up (sim and log sources)."""
+    """Raw scan + odometry of every frame while a recorder is up (sim and log sources),
+    frames_per_put frames a RawFrames put; frames held when the last recorder leaves are
+    dropped, those held at close are sent."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, robot_id: str):
+    def __init__(self, session: zenoh.Session, fleet: str, robot_id: str,
+                 frames_per_put: int = RAW_FRAMES_PER_PUT):
         self._robot_id = robot_id
+        self._frames_per_put = max(1, frames_per_put)
         self._recorders = _Watchers(session, keys.alive_recorders_wildcard_key(fleet))
-        self._scan = _best_effort(session, keys.raw_scan_key(fleet, robot_id))
-        self._odom = _best_effort(session, keys.raw_odom_key(fleet, robot_id))
-        self.sent = 0
+        self._pub = _best_effort(session, keys.raw_frames_key(fleet, robot_id))
+        self._stamps: list[float] = []
+        self._odom: list = []
+        self._scans: list[Scan] = []
+        self.sent = 0  # frames put
+        self.puts = 0
 
     def offer(self, scan: Scan, stamp: float, odom_pose) -> bool:
+        """Hold this frame for the next put if a recorder is up; returns whether it was
+        taken."""
         if not self._recorders.keys:
+            self._clear()
             return False
-        self._odom.put(encode(Odometry(self._robot_id, stamp, tuple(odom_pose))))
-        self._scan.put(encode(scan))
-        self.sent += 1
+        self._stamps.append(float(stamp))
+        self._odom.append(tuple(odom_pose))
+        self._scans.append(scan)
+        if len(self._stamps) >= self._frames_per_put:
+            self.flush()
         return True
 
+    def flush(self) -> int:
+        """Put the frames held (if any); returns how many."""
+        n = len(self._stamps)
+        if n:
+            self._pub.put(encode(RawFrames(self._robot_id, tuple(self._stamps),
+                                           tuple(self._odom), tuple(self._scans))))
+            self.sent += n
+            self.puts += 1
+            self._clear()
+        return n
+
+    def _clear(self) -> None:
+        self._stamps, self._odom, self._scans = [], [], []
+
     def close(self) -> None:
+        if self._recorders.keys:
+            self.flush()
         self._recorders.close()
-        self._scan.undeclare()
-        self._odom.undeclare()
+        self._pub.undeclare()
 
 
 class ScanStream:

@@ -238,6 +238,49 @@ def test_the_recorder_logs_from_its_own_thread_every_sample_in_order(tmp_path):
 
 
 @pytest.mark.integration  # Zenoh sessions
+def test_batched_raw_frames_are_recorded_frame_by_frame_as_a_drivers_are(tmp_path):
+    import foxglove
+    from mcap.reader import make_reader
+
+    from mrmap.deploy.mcap_replay import read_recording
+    from mrmap.deploy.viewer.raw_record import RawRecorder
+    from mrmap.protocol.messages import RawFrames, Scan
+
+    def scan(stamp: float) -> Scan:
+        return Scan(stamp, -1.0, 0.01, 0.1, 30.0, np.linspace(1.0, 5.0, 201, dtype=np.float32))
+
+    agent, viewer = peer_sessions()
+    path = tmp_path / "run.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context)
+    recorder = RawRecorder(viewer, "default", context, "rec1")
+    try:
+        pub = agent.declare_publisher(keys.raw_frames_key("default", "r0"))
+        time.sleep(0.5)
+        for b in range(5):  # 5 puts of 8 frames
+            stamps = tuple((8 * b + k) * 0.025 for k in range(8))
+            pub.put(encode(RawFrames("r0", stamps, tuple((t, 0.0, 0.0) for t in stamps),
+                                     tuple(scan(t) for t in stamps))))
+        # another robot's batch on r0's key is refused, not recorded as r0's
+        pub.put(encode(RawFrames("r1", (9.0,), ((0.0, 0.0, 0.0),), (scan(9.0),))))
+        assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/scan") == 40
+                     and recorder.skipped == 1)
+        pub.undeclare()
+    finally:
+        recorder.close()
+        writer.close()
+        viewer.close()
+        agent.close()
+    with open(path, "rb") as f:
+        topics = {c.topic for _s, c, _m in make_reader(f).iter_messages()}
+    assert topics == {"/mrmap/robot/r0/raw/scan", "/mrmap/robot/r0/raw/odom"}
+    robot = read_recording(path)["r0"]  # what `mrmap replay FILE.mcap` reads
+    assert robot.odom_stamps == [k * 0.025 for k in range(40)]
+    assert [s.stamp for s in robot.scans] == [k * 0.025 for k in range(40)]
+    assert np.allclose(robot.scans[7].ranges, np.linspace(1.0, 5.0, 201), atol=6e-4)
+
+
+@pytest.mark.integration  # Zenoh sessions
 def test_the_viewer_draws_each_robots_newest_registration_and_asks_agents_for_nothing():
     from mrmap.protocol.messages import Registration, Scan
 

@@ -88,26 +88,37 @@ def test_state_keeps_newest_tiles_and_pushes_only_changes():
 
 
 @pytest.mark.integration  # Zenoh sessions / a process
-def test_raw_frames_go_out_only_while_a_recorder_is_up():
+def test_raw_frames_go_out_only_while_a_recorder_is_up_several_a_put():
+    from mrmap.protocol.codec import decode
+    from mrmap.protocol.messages import RawFrames
+
     agent_side, recorder_side = peer_sessions()
     got: list = []
     try:
-        subs = [recorder_side.declare_subscriber(key, lambda s: got.append(str(s.key_expr)))
-                for key in (keys.raw_scan_key("default", "r0"),
-                            keys.raw_odom_key("default", "r0"))]
-        raw = RawFrameStream(agent_side, "default", "r0")
+        sub = recorder_side.declare_subscriber(keys.raw_frames_key("default", "r0"),
+                                               lambda s: got.append(s.payload.to_bytes()))
+        raw = RawFrameStream(agent_side, "default", "r0", frames_per_put=3)
         time.sleep(0.5)
         assert not raw.offer(_scan(), 1.0, (0.0, 0.0, 0.0))
         token = recorder_side.liveliness().declare_token(
             keys.alive_recorder_key("default", "rec1"))
-        assert until(lambda: raw.offer(_scan(), 1.0, (0.0, 0.0, 0.0)))
-        assert until(lambda: {keys.raw_scan_key("default", "r0"),
-                               keys.raw_odom_key("default", "r0")} <= set(got))
+        assert until(lambda: raw.offer(_scan(), 1.0, (1.0, 0.0, 0.0)))
+        for k in range(2, 6):  # frames 1..5: one put of 3, then 2 held
+            assert raw.offer(_scan(), float(k), (float(k), 0.0, 0.0))
+        assert until(lambda: len(got) == 1) and raw.puts == 1
+        first = decode(got[0], expected_type=RawFrames)
+        assert first.stamps == (1.0, 2.0, 3.0)
+        assert [p[0] for p in first.odom] == [1.0, 2.0, 3.0] and len(first.scans) == 3
+        raw.close()  # the frames held go out at close while a recorder is up
+        assert until(lambda: len(got) == 2)
+        assert decode(got[1], expected_type=RawFrames).stamps == (4.0, 5.0)
+        assert raw.sent == 5
         token.undeclare()
-        assert until(lambda: not raw.offer(_scan(), 2.0, (0.0, 0.0, 0.0)))
-        raw.close()
-        for sub in subs:
-            sub.undeclare()
+        later = RawFrameStream(agent_side, "default", "r0", frames_per_put=3)
+        time.sleep(0.5)
+        assert not later.offer(_scan(), 9.0, (0.0, 0.0, 0.0))  # no recorder: not taken
+        later.close()
+        sub.undeclare()
     finally:
         agent_side.close()
         recorder_side.close()

@@ -11,7 +11,9 @@ callback each took the GIL from the viewer's other threads and held up Zenoh's r
 thread behind it) and the recorder's own thread logs them every RECORD_DRAIN_PERIOD_S; the
 replay orders by the messages' stamps, so the drain's delay is harmless. The
 recorder's liveliness token asks agents with a simulated or logged sensor for their raw
-frames (robot_agent.scan_stream.RawFrameStream; a driver publishes them anyway).
+frames (robot_agent.scan_stream.RawFrameStream; a driver publishes them anyway): those come
+several frames a put on `raw/frames` (RawFrames) and are written frame by frame on the same
+`raw/odom` and `raw/scan` topics as a driver's, so a recording reads the same either way.
 """
 
 from __future__ import annotations
@@ -22,12 +24,14 @@ import foxglove
 import zenoh
 
 from mrmap.protocol import keys
-from mrmap.protocol.codec import KIND_TYPES
+from mrmap.protocol.codec import KIND_TYPES, decode_for_key, encode
+from mrmap.protocol.errors import DecodeError
+from mrmap.protocol.messages import Odometry, RawFrames
 
-from .scan_pack import SCAN_PACK_SCHEMA, pack_scan
+from .scan_pack import SCAN_PACK_SCHEMA, pack_scan, pack_scan_message
 
 RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM,
-                  keys.KeyKind.POSE, keys.KeyKind.TRUTH)
+                  keys.KeyKind.POSE, keys.KeyKind.TRUTH, keys.KeyKind.RAW_FRAMES)
 TOPIC_PREFIX = "/mrmap/"
 # the MCAP metadata record naming how the recorded fleet mapped: {"preset": "simulation" or
 # "real_logs"} and, from `demo` and `replay LOG`, "mapping_config": the resolved
@@ -36,8 +40,10 @@ RECORDING_METADATA_NAME = "mrmap"
 SCHEMA_ENCODING = "mrmap-msgpack"  # protocol.codec's wire form; the schema names the type
 RECORD_DRAIN_PERIOD_S = 0.1
 # per recorded kind: 12 robots at 40 Hz fill it in ~34 s undrained (a full ring drops its
-# oldest: a starved recorder loses samples, it never blocks Zenoh)
+# oldest: a starved recorder loses samples, it never blocks Zenoh); batches of raw frames
+# (RawFrames, ~19 KB) come 5 a second a robot: 12 robots fill theirs in ~34 s too
 RECORD_CHANNEL_SAMPLES = 16384
+RAW_FRAMES_CHANNEL_SAMPLES = 2048
 
 
 def schema_for(kind: keys.KeyKind) -> foxglove.Schema:
@@ -64,8 +70,9 @@ class RawRecorder:
         self.counts: dict[str, int] = {}
         self.skipped = 0  # raw scans that were no valid Scan (not recorded)
         self._subs = [(kind, session.declare_subscriber(
-            keys.robots_wildcard_key(fleet, kind),
-            zenoh.handlers.RingChannel(RECORD_CHANNEL_SAMPLES))) for kind in RECORDED_KINDS]
+            keys.robots_wildcard_key(fleet, kind), zenoh.handlers.RingChannel(
+                RAW_FRAMES_CHANNEL_SAMPLES if kind is keys.KeyKind.RAW_FRAMES
+                else RECORD_CHANNEL_SAMPLES))) for kind in RECORDED_KINDS]
         # declared after the subscribers: the first raw frames find them up
         self._token = session.liveliness().declare_token(
             keys.alive_recorder_key(fleet, recorder_id))
@@ -93,12 +100,36 @@ class RawRecorder:
 
     def _log(self, kind: keys.KeyKind, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
+        key = str(sample.key_expr)
+        if kind is keys.KeyKind.RAW_FRAMES:
+            self._log_frames(key, data)
+            return
         if kind is keys.KeyKind.RAW_SCAN:
             data = pack_scan(data)
             if data is None:
                 self.skipped += 1
                 return
-        topic = topic_of(str(sample.key_expr), self._fleet)
+        self._write(kind, topic_of(key, self._fleet), data)
+
+    def _log_frames(self, key: str, data: bytes) -> None:
+        """A RawFrames batch, frame by frame, on the robot's raw/odom and raw/scan topics
+        (an Odometry's msgpack bytes, a scan's compact form): as a driver's are written."""
+        try:
+            _, frames = decode_for_key(key, data)  # its robot the key's
+        except DecodeError:
+            self.skipped += 1
+            return
+        if not isinstance(frames, RawFrames):
+            self.skipped += 1
+            return
+        base = topic_of(key, self._fleet)[:-len(keys.KeyKind.RAW_FRAMES.value)]
+        for stamp, odom, scan in zip(frames.stamps, frames.odom, frames.scans, strict=True):
+            self._write(keys.KeyKind.RAW_ODOM, base + keys.KeyKind.RAW_ODOM.value,
+                        encode(Odometry(frames.robot_id, stamp, odom)))
+            self._write(keys.KeyKind.RAW_SCAN, base + keys.KeyKind.RAW_SCAN.value,
+                        pack_scan_message(scan))
+
+    def _write(self, kind: keys.KeyKind, topic: str, data: bytes) -> None:
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._channels[topic] = foxglove.Channel(

@@ -48,6 +48,11 @@ def pack_scan(payload: bytes) -> bytes | None:
         scan = decode(payload, expected_type=Scan)
     except DecodeError:
         return None
+    return pack_scan_message(scan)
+
+
+def pack_scan_message(scan: Scan) -> bytes:
+    """A decoded (valid) Scan -> the compact form."""
     step, planes = pack_ranges(scan.ranges)
     return msgpack.packb({"v": 1, "t": SCAN_PACK_TYPE, "stamp": scan.stamp,
                           "angle_min": scan.angle_min, "angle_increment": scan.angle_increment,
