@@ -31,7 +31,8 @@ latency target, and `agent_latency_p99_pairs` decides it over pairs (per-pair ra
 median and its sign-test bound, bench.secure_pairs: run `--pairs 5` or more). `with-normal`
 runs (in `--runs`) put the viewer at `--sched normal`: what SCHED_IDLE changes;
 `with-no-record` runs leave the recording out (the agents then publish no raw frames): the
-viewer's cost apart from the recording's.
+viewer's cost apart from the recording's; `recording_cost`: the `with` runs against the
+`with-no-record` ones (agents' p99, their CPU, the center's, the viewer's).
 Prints each run on stderr and one JSON line last. Measures only.
 """
 
@@ -323,6 +324,17 @@ def noise_ratios(rows: list[dict], key: str) -> list[float]:
             if a and b is not None]
 
 
+def kinds_ratio(runs: dict[str, list[dict]], kind: str, base: str, key: str) -> float | None:
+    """The mean of key over the `kind` runs against its mean over the `base` runs (None
+    when either has no figure): e.g. with against with-no-record, the recording's cost."""
+    def mean(rows):
+        values = [r[key] for r in rows if r.get(key) is not None]
+        return float(np.mean(values)) if values else None
+
+    a, b = mean(runs.get(base, [])), mean(runs.get(kind, []))
+    return round(b / a, 3) if a and b is not None else None
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--robots", type=int, default=3)
@@ -419,6 +431,11 @@ def main(argv=None) -> int:
         "fleet_real_time_without_viewer": all(r["real_time"] for r in runs[WITHOUT]),
         "runs": runs,
     }
+    # the recording's own cost: the runs with it against the viewer's runs without it
+    result["recording_cost"] = {
+        key: kinds_ratio(runs, WITH, WITH_NO_RECORD, key)
+        for key in ("latency_p99_ms", "agent_cpu_percent", "center_cpu_percent",
+                    "viewer_cpu_percent")}
     for kind in (WITH_NORMAL, WITH_NO_RECORD):
         if runs[kind]:
             result[kind.replace("-", "_")] = {

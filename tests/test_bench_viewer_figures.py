@@ -6,7 +6,13 @@ import foxglove
 import numpy as np
 import pytest
 
-from bench.viewer import TileArrivals, _recording, tile_to_page_latency, topic_kind
+from bench.viewer import (
+    TileArrivals,
+    _recording,
+    kinds_ratio,
+    tile_to_page_latency,
+    topic_kind,
+)
 from mrmap.deploy.viewer.raw_record import schema_for
 from mrmap.protocol import keys
 from mrmap.protocol.codec import encode
@@ -117,3 +123,11 @@ def test_bench_viewer_refuses_an_unknown_run_kind_in_one_line(capsys):
     assert main(["--runs", "without,sometimes"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("bench.viewer: --runs")
+
+
+def test_the_recordings_cost_is_the_with_runs_against_the_no_record_runs():
+    runs = {"with": [{"latency_p99_ms": 300.0}, {"latency_p99_ms": 500.0}],
+            "with-no-record": [{"latency_p99_ms": 200.0}], "without": []}
+    assert kinds_ratio(runs, "with", "with-no-record", "latency_p99_ms") == 2.0
+    assert kinds_ratio(runs, "with", "without", "latency_p99_ms") is None
+    assert kinds_ratio(runs, "with", "with-no-record", "viewer_cpu_percent") is None
