@@ -118,7 +118,7 @@ def _phase(session, mode: str, robots: int, seconds: float, first_stamp: float,
            recorder: subprocess.Popen) -> dict:
     """Send every robot's frames for `seconds` at FRAME_HZ; returns the phase's figures."""
     from mrmap.protocol.messages import Scan
-    from mrmap.robot_agent.scan_stream import RawFrameStream
+    from mrmap.robot_agent.scan_stream import RAW_FRAMES_PER_PUT, RawFrameStream
 
     ranges = (2.0 + np.abs(np.sin(np.arange(BEAMS) * 0.05)) * 6.0).astype(np.float32)
     make = {"batched": lambda rid: RawFrameStream(session, FLEET, rid),
@@ -133,8 +133,12 @@ def _phase(session, mode: str, robots: int, seconds: float, first_stamp: float,
     cpu0, rec0, t0 = time.process_time(), _cpu_s(recorder.pid), time.monotonic()
     for k in range(frames):
         stamp = first_stamp + k / FRAME_HZ
-        for s in streams:
+        for j, s in enumerate(streams):
             s.offer(Scan(stamp, -1.57, 0.0058, 0.1, 30.0, ranges), stamp, (k * 0.01, 0.0, 0.0))
+            if k == j % RAW_FRAMES_PER_PUT and mode == "batched":
+                # the robots' batches staggered, as separate agents' are: all of them at
+                # one instant would be one burst into this one process's one link
+                s.flush()
         delay = t0 + (k + 1) / FRAME_HZ - time.monotonic()
         if delay > 0:
             time.sleep(delay)
