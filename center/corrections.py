@@ -85,11 +85,14 @@ class FrameBook:
         with self._lock:
             return self._add(robot, tuple(float(v) for v in transform), sent)
 
-    def mark_sent(self, robot: str, generation: int) -> None:
-        """The robot's corrections up to `generation` are about to be sent (written down
-        durably first: a restarted center keeps them)."""
+    def mark_sent(self, generations: dict[str, int]) -> None:
+        """Each robot's corrections up to its generation are about to be sent (written down
+        durably first: a restarted center keeps them). One line for all of a re-render's
+        robots: the writer thread calls this, and each line costs it an fsync."""
+        if not generations:
+            return
         with self._lock:
-            self._append({"robot": robot, "sent": int(generation)})
+            self._append({"sent": {str(r): int(g) for r, g in sorted(generations.items())}})
 
     def _add(self, robot: str, transform: tuple, sent: bool) -> tuple[int, tuple]:
         chain = list(self._since.get(robot, [_IDENTITY]))
@@ -129,25 +132,27 @@ class FrameBook:
         for k, line in enumerate(lines):
             try:
                 entry = json.loads(line)
-                robot = str(entry["robot"])
-                if "sent" in entry:
-                    sent, generation, since = int(entry["sent"]), None, None
+                if "sent" in entry:  # corrections up to each robot's generation went out
+                    sent = {str(r): int(g) for r, g in dict(entry["sent"]).items()}
                 else:
-                    sent = None
+                    robot = str(entry["robot"])
                     generation = int(entry["generation"])
                     since = tuple(float(v) for v in entry["since_start"])
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError, AttributeError):
                 log.warning("corrections file %s line %d: unreadable, ignored (a torn "
                             "last write)", self._path, k + 1)
                 continue
+            if "sent" in entry:
+                marks += 1
+                for robot, up_to in sent.items():
+                    chain = self._since.setdefault(robot, [_IDENTITY])
+                    wait = waiting.setdefault(robot, [])
+                    while wait and wait[0][0] <= up_to:
+                        chain.append(wait[0][1])
+                        kept.append(wait.pop(0)[2])
+                continue
             chain = self._since.setdefault(robot, [_IDENTITY])
             wait = waiting.setdefault(robot, [])
-            if sent is not None:  # corrections up to `sent` went out: they count
-                marks += 1
-                while wait and wait[0][0] <= sent:
-                    chain.append(wait[0][1])
-                    kept.append(wait.pop(0)[2])
-                continue
             if len(since) != 3 or generation != len(chain) + len(wait):
                 continue
             if entry.get("unsent"):

@@ -160,8 +160,7 @@ class CenterLoopCloser:
             newest: dict[str, int] = {}
             for c in job.corrections:
                 newest[c.robot_id] = max(newest.get(c.robot_id, 0), c.generation)
-            for rid, generation in newest.items():  # a restart keeps them (one fsync each)
-                self.frames.mark_sent(rid, generation)
+            self.frames.mark_sent(newest)  # a restart keeps them (one fsync for all)
             for c in job.corrections:
                 if self._publish is not None:
                     self._publish(c.robot_id, encode(replace(

@@ -118,3 +118,17 @@ def test_a_restart_after_a_skipped_last_rerender_follows_the_frame_the_robot_was
     assert np.hypot(*(newest[:2] - graph[:2])) < 1e-6
     assert abs(se2.wrap_angle(newest[2] - graph[2])) < 1e-6
     assert FrameBook(path).generation("r0") == c.generation  # and it was marked sent
+
+
+def test_one_sent_line_marks_every_robot_of_a_rerender_and_a_restart_counts_only_those(tmp_path):
+    path = tmp_path / CORRECTIONS_NAME
+    book = FrameBook(path)
+    book.add("r0", (0.1, 0.0, 0.0), sent=False)
+    book.add("r1", (0.0, 0.2, 0.0), sent=False)
+    book.mark_sent({"r0": 1, "r1": 1})  # one re-render carried both: one line, one fsync
+    book.add("r0", (0.3, 0.0, 0.0), sent=False)  # recorded, the center stopped first
+    lines = path.read_text().splitlines()
+    assert sum('"sent"' in line for line in lines) == 1
+    restarted = FrameBook(path)
+    assert restarted.generation("r0") == 1 and restarted.generation("r1") == 1
+    assert restarted.since_start("r1") == pytest.approx((0.0, 0.2, 0.0))
