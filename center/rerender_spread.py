@@ -18,7 +18,7 @@ from __future__ import annotations
 
 TileId = tuple[int, int, int]  # (level, tx, ty)
 
-TILES_PER_S = 160.0  # re-rendered tiles released per second (a 36-tile re-render: ~0.2 s)
+TILES_PER_S = 160.0  # re-rendered tiles released per second
 BURST = 8  # released at once when a re-render comes in
 MOST_S = 0.5  # [s] the rate is raised so that every waiting tile is out within this
 

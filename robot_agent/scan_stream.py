@@ -16,8 +16,9 @@ never allowed to slow the robot.
 log (a driver publishes `raw/scan` and `raw/odom` itself): every frame, only while a
 recorder's token (`alive/recorder/<id>`) is up, so a recording holds the raw data a later
 `mrmap replay FILE.mcap` re-runs; best effort too, RAW_FRAMES_PER_PUT frames a put (one
-RawFrames message): a put costs the agent ~50 us of CPU and the recorder one sample, and
-a scan put plus an odometry put per frame were 960 puts a second at 12 robots.
+RawFrames message): each put costs the agent and the recorder a fixed share of CPU, so a
+batch costs them much less than a scan put and an odometry put per frame
+(bench.raw_frames_cost).
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ DEFAULT_SCAN_RATE_HZ = 5.0  # a viewer draws the latest scan; more is invisible
 # beams per viewer scan at most (every k-th beam): a viewer draws 360 endpoints, and each
 # beam costs its decode, endpoint and Foxglove LaserScan work (541 beams: every 2nd)
 DEFAULT_SCAN_MAX_BEAMS = 360
-# raw frames per RawFrames put: 0.2 s of a 40 Hz laser (~19 KB of 541-beam scans, inside one
-# Zenoh batch); a recording is written by stamps, so holding them that long is harmless
+# raw frames per RawFrames put: 0.2 s of a 40 Hz laser, small enough for one Zenoh batch; a
+# recording is written by stamps, so holding them that long is harmless
 RAW_FRAMES_PER_PUT = 8
 
 
