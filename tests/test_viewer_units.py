@@ -115,8 +115,8 @@ def test_raw_frames_go_out_only_while_a_recorder_is_up_several_a_put():
         assert raw.sent == 5
         token.undeclare()
         later = RawFrameStream(agent_side, "default", "r0", frames_per_put=3)
-        time.sleep(0.5)
-        assert not later.offer(_scan(), 9.0, (0.0, 0.0, 0.0))  # no recorder: not taken
+        # no recorder once the token's undeclare has reached this session: not taken
+        assert until(lambda: not later.offer(_scan(), 9.0, (0.0, 0.0, 0.0)))
         later.close()
         sub.undeclare()
     finally:
