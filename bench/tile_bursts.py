@@ -30,6 +30,8 @@ import zlib
 
 import numpy as np
 
+from bench.stdin_children import close_and_wait
+
 FLEET = "bursts"
 VARIANTS = 5  # key spaces (levels) the subscribers subscribe to, one per variant
 
@@ -132,14 +134,7 @@ def main(argv=None) -> int:
                     sizes[name] = size // len(tiles)
                     time.sleep(args.gap)
         finally:
-            for proc in procs:
-                proc.stdin.close()
-            for proc in procs:
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            close_and_wait(procs, 10)
     for name, values in bursts.items():
         figures[name] = {"burst_cpu_ms": values, "p50": float(np.median(values)),
                          "max": max(values), "bytes_per_tile": sizes[name]}

@@ -30,6 +30,8 @@ import threading
 import time
 from pathlib import Path
 
+from bench.stdin_children import close_and_wait
+
 VARIANTS = ("none", "scratch")
 _SUBSCRIBER = """
 import sys, zenoh
@@ -148,14 +150,7 @@ def child(variant: str, subscribers: int) -> dict:
             rounds = [_one_writer(session, f"first{k}", cfg, regs, starts, 0.04)
                       for k in range(2)]
         finally:
-            for proc in procs:
-                proc.stdin.close()
-            for proc in procs:
-                try:
-                    proc.wait(20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            close_and_wait(procs, 20)
     return {"variant": variant, "warm_up_cpu_ms": warm_cpu_ms, "rounds": rounds}
 
 
