@@ -4,7 +4,7 @@ by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms
     python3 -m bench.latency [--duration 30] [--robots 3] [--fast] [--source sim|ros2]
         [--fleets ros2,zenoh]
     python3 -m bench.latency --secure [--pairs 8] [--duration 20] [--modes tcp,secure]
-        [--concurrent] [--lock FILE]                                   # tcp vs --secure
+        [--concurrent [--window 10]] [--slow-mode MODE --slow-ms D] [--lock FILE]  # tcp vs --secure
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
 office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
@@ -81,8 +81,21 @@ def main(argv=None) -> int:
     p.add_argument("--lock", default=None, metavar="FILE",
                    help="with --secure: hold an flock on FILE during each block's runs")
     p.add_argument("--concurrent", action="store_true",
-                   help="with --secure: both modes of a round at the same time")
+                   help="with --secure: both modes of a round at the same time, one stop; "
+                        "the verdict from their common windows (bench/latency_windows.py)")
+    p.add_argument("--window", type=float, default=10.0, metavar="S",
+                   help="with --secure --concurrent: the windows' length [s] (default 10)")
+    p.add_argument("--slow-mode", default=None, metavar="MODE",
+                   help="with --secure: MODE's router behind a delay relay (the check that "
+                        "a cost shows as a miss; bench/delay_relay.py)")
+    p.add_argument("--slow-ms", type=float, default=2.0, metavar="D",
+                   help="with --slow-mode: the delay per link each way [ms] (default 2)")
     args = p.parse_args(argv)
+    if args.secure and args.slow_mode is not None and args.slow_mode not in args.modes.split(","):
+        p.exit(2, f"bench.latency: --slow-mode {args.slow_mode!r}: give one of --modes "
+                  f"({args.modes})\n")
+    if args.secure and args.concurrent and args.window <= 0:
+        p.exit(2, "bench.latency: --window must be > 0 seconds\n")
     if args.secure:
         if not __package__:  # run as a file: `bench` lives in the repository root
             sys.path.insert(0, str(Path(__file__).resolve().parents[1]))

@@ -23,7 +23,15 @@ each block's runs only (a machine shared by several benchmarks measures one at a
 `--concurrent`: each block runs its fleets at the same time (each in a process of its
 own, on its own port) instead of one after the other, so all see the same load from other
 jobs; they then share the cores with each other too, which on a saturated machine dilutes
-the difference (on a machine with room for both they do not compete).
+the difference (on a machine with room for both they do not compete). Every agent of a
+block stops at one planned instant (bench/fleet_stop.py), and the verdict comes from the
+block's common steady state cut into `--window` seconds (bench/latency_windows.py: the
+pooled p99 ratio, a paired bootstrap over the windows): a long block gives thousands of
+samples per mode, e.g. `--concurrent --pairs 2 --duration 240` (~9 minutes).
+
+`--slow-mode MODE --slow-ms D` (the check that a cost shows): MODE's router sits behind
+bench/delay_relay.py, every link into it D ms longer each way (about 4 D per registration).
+Each block's host steal (the hypervisor's share of /proc/stat over the block) is beside it.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ import json
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +48,12 @@ import numpy as np
 if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.latency_windows import (
+    DEFAULT_WINDOW_S,
+    block_windows,
+    per_window_ratios,
+    windowed_ratio,
+)
 from bench.secure_pairs import (
     PLAIN,
     SECURE,
@@ -52,6 +67,26 @@ from bench.secure_routers import VARIANTS, clients_secure, router_argv
 
 WARMUP_REGISTRATIONS = 5  # per agent, left out in both modes (the earlier warm-up)
 SETTLE_S = 1.0  # [s] after the last agent's first ack: its first tiles and routes are in
+# [s] a concurrent block's start-up before the planned stop's duration begins (two fleets
+# starting at once from warm caches: 5-12 s on the loaded 2-core machine); a later start
+# only shortens the windows
+CONCURRENT_START_ALLOWANCE_S = 12.0
+
+
+def host_cpu_jiffies() -> tuple[int, int]:
+    """(steal, total) of /proc/stat's cpu line [jiffies]; (0, 0) where there is none."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return 0, 0
+    return fields[7], sum(fields)
+
+
+def steal_percent(before: tuple[int, int], after: tuple[int, int]) -> float | None:
+    """The hypervisor's share [%] of the host's CPU time between two host_cpu_jiffies()."""
+    total = after[1] - before[1]
+    return round(100.0 * (after[0] - before[0]) / total, 2) if total > 0 else None
 
 
 def _agent_samples(out: Path) -> list[float]:
@@ -87,34 +122,69 @@ def _percentiles(samples: list[float]) -> dict:
             "samples": len(samples)}
 
 
-def run_one(args, mode: str, certs: Path, out: Path) -> dict:
+def delayed_router_argv(mode: str, certs: Path, port: int, work: Path,
+                        delay_ms: float) -> list[str]:
+    """Mode's router on a port of its own behind bench/delay_relay.py on `port`: every link
+    into it delay_ms longer each way (the fleet made slower on purpose)."""
+    from mrmap.deploy.distributed import cli_argv, free_port
+
+    inner = free_port()
+    argv = router_argv(mode, certs, inner, work)
+    if argv is None:  # the two `mrmap router` variants, as deploy/secure_demo.py runs them
+        secure = ("--secure", str(certs)) if clients_secure(mode) else ()
+        argv = cli_argv("router", *secure, "--listen", f"tcp/127.0.0.1:{inner}")
+    relay = Path(__file__).with_name("delay_relay.py")
+    return [sys.executable, str(relay), "--listen-port", str(port), "--to-port", str(inner),
+            "--delay-ms", str(delay_ms), "--", *argv]
+
+
+def run_one(args, mode: str, certs: Path, out: Path, stop_at: float | None = None,
+            slow_ms: float = 0.0) -> dict:
     """One latency demo behind a router of variant `mode` (bench/secure_routers.py: tcp,
-    tcp_acl, tls, secure); its report."""
+    tcp_acl, tls, secure); its report. stop_at [s, Unix time]: every agent's sensor stops
+    then (bench/fleet_stop.py; the agents simulate until past it). slow_ms > 0: the router
+    behind bench/delay_relay.py."""
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
 
     port = free_port()
-    argv = router_argv(mode, certs, port, out / "router")
-    opts = DemoOptions(robots=args.robots, duration=args.duration, seed=args.seed,
+    if slow_ms > 0:
+        argv = delayed_router_argv(mode, certs, port, out / "router", slow_ms)
+    else:
+        argv = router_argv(mode, certs, port, out / "router")
+    duration, extra = args.duration, ()
+    if stop_at is not None:
+        from bench.fleet_stop import STOP_FILE
+
+        out.mkdir(parents=True, exist_ok=True)
+        (out / STOP_FILE).write_text(json.dumps({"stop_at": stop_at}))
+        duration = max(1.0, stop_at - time.time()) + 5.0  # the sim reaches past the stop
+        extra = ("--stop-at", f"{stop_at:.4f}")
+    opts = DemoOptions(robots=args.robots, duration=duration, seed=args.seed,
                        fast=args.fast, out=out, progress=False,
                        secure=certs if clients_secure(mode) else None)
     # every agent at once (not the demo's lead first): one start-up transient at the run's
     # beginning, so the steady state measured spans nearly the whole run of every agent
-    return run_distributed_demo(opts, fleet_bodies=args.fleet_bodies, port=port,
-                                router=True if argv is None else argv, lead_agent_first=False)
+    return run_distributed_demo(opts, agent_extra=extra, fleet_bodies=args.fleet_bodies,
+                                port=port, router=True if argv is None else argv,
+                                lead_agent_first=False)
 
 
-def _run_both_at_once(args, certs: Path, outs: dict[str, Path]) -> dict[str, dict]:
+def _run_both_at_once(args, certs: Path, outs: dict[str, Path],
+                      stop_at: float | None = None) -> dict[str, dict]:
     """Every mode's demo of a block at the same time, each in a child process; reports."""
     import subprocess
 
     procs = {}
     for mode, out in outs.items():
-        argv = [sys.executable, "-m", "bench.latency_secure", "--one", mode, "--certs",
+        argv = [sys.executable, str(Path(__file__).resolve()), "--one", mode, "--certs",
                 str(certs), "--out", str(out), "--duration", str(args.duration),
                 "--robots", str(args.robots), "--seed", str(args.seed)]
         argv += ["--fleet-bodies"] if args.fleet_bodies else []
         argv += ["--fast"] if args.fast else []
+        argv += ["--stop-at", f"{stop_at:.4f}"] if stop_at is not None else []
+        if mode == getattr(args, "slow_mode", None):
+            argv += ["--slow-ms", str(args.slow_ms)]
         out.mkdir(parents=True, exist_ok=True)
         procs[mode] = subprocess.Popen(argv, stdout=(out / "run.json").open("w"),
                                        stderr=(out / "run.log").open("w"))
@@ -160,17 +230,36 @@ def compare_secure(args) -> int:
     root = args.out or Path(tempfile.mkdtemp(prefix="mrmap_latency_secure_"))
     certs = root / "certs"
     create_fleet(certs, [f"r{k}" for k in range(args.robots)])
+    if args.concurrent and not args.fast:
+        _cache_kernels(args, root)  # no child compiles while the others run
+    slow_mode = getattr(args, "slow_mode", None)
+    slow_ms = float(getattr(args, "slow_ms", 0.0) or 0.0)
+    window_s = float(getattr(args, "window", None) or DEFAULT_WINDOW_S)
     runs: list[dict] = []
     samples: dict[str, list[float]] = {mode: [] for mode in modes}
+    windows: list[dict[str, list[float]]] = []
     for k in range(pairs):
         order = round_order(k, modes)
         outs = {mode: root / f"pair{k}_{mode}" for mode in order}
         with measurement_lock(getattr(args, "lock", None)) as load_before:
+            jiffies_before = host_cpu_jiffies()
             if args.concurrent:
-                reports = _run_both_at_once(args, certs, outs)
+                stop_at = None if args.fast else \
+                    time.time() + CONCURRENT_START_ALLOWANCE_S + args.duration
+                reports = _run_both_at_once(args, certs, outs, stop_at)
             else:
-                reports = {mode: run_one(args, mode, certs, out) for mode, out in outs.items()}
+                reports = {mode: run_one(args, mode, certs, out,
+                                         slow_ms=slow_ms if mode == slow_mode else 0.0)
+                           for mode, out in outs.items()}
             load_after = round(os.getloadavg()[0], 2)
+            steal = steal_percent(jiffies_before, host_cpu_jiffies())
+        if args.concurrent and stop_at is not None:
+            block = block_windows(outs, stop_at, window_s, SETTLE_S)
+            windows += block
+            print(json.dumps({"pair": k, "windows": len(block), "steal_percent": steal,
+                              "p99_window_ratios": {
+                                  m: per_window_ratios(block, PLAIN, m) for m in modes[1:]}}),
+                  file=sys.stderr, flush=True)
         for place, (mode, out) in enumerate(outs.items()):
             latency = _agent_samples(out)
             samples[mode] += latency
@@ -182,7 +271,8 @@ def compare_secure(args) -> int:
                    "p99_all_ms": whole["p99_ms"], "samples_all": whole["samples"],
                    **_agent_figures(out),
                    "registered_total": reports[mode].get("registered_total"),
-                   "load_avg_1min": [load_before, load_after]}
+                   "load_avg_1min": [load_before, load_after], "steal_percent": steal,
+                   "slowed_ms": slow_ms if mode == slow_mode else 0.0}
             print(json.dumps(run), file=sys.stderr, flush=True)
             runs.append(run)
 
@@ -210,8 +300,15 @@ def compare_secure(args) -> int:
             result.update(figures)
         else:
             result[mode] = figures
+    if windows:  # concurrent blocks: the windows' pooled percentiles decide
+        result["window_s"] = window_s
+        result["windowed"] = {mode: {f"p{q}": windowed_ratio(windows, PLAIN, mode, q)
+                                     for q in (50, 99)} for mode in modes[1:]}
+    if slow_mode:
+        result["slowed"] = {"mode": slow_mode, "delay_ms_each_way": slow_ms}
     if SECURE in modes:
-        result["within_target"] = result["p99_ms"]["verdict"]
+        result["within_target"] = result["windowed"][SECURE]["p99"]["verdict"] if windows \
+            else result["p99_ms"]["verdict"]
         if len(modes) == 2:  # which mode ran first: pairs alternate
             result["p99_ms"]["by_first"] = order_split(
                 per_pair(PLAIN, "p99_ms"), per_pair(SECURE, "p99_ms"),
@@ -220,6 +317,19 @@ def compare_secure(args) -> int:
     result["out"] = str(root)
     print(json.dumps(result))
     return 0
+
+
+def _cache_kernels(args, root: Path) -> None:
+    """Make numba's cache complete for the fleets' kernels before any block starts."""
+    from mrmap.deploy.demo_config import mapping_config
+    from mrmap.deploy.demo_options import DemoOptions
+    from mrmap.deploy.kernels import kernels_cached, prepare_kernels
+
+    opts = DemoOptions(robots=args.robots, seed=args.seed, out=root / "kernels",
+                       progress=False)
+    if not kernels_cached(opts, mapping_config(opts)):
+        prepare_kernels(opts, mapping_config(opts), lambda line: print(line, file=sys.stderr),
+                        args.fleet_bodies)
 
 
 def main(argv=None) -> int:
@@ -235,8 +345,10 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fleet-bodies", action="store_true")
     p.add_argument("--fast", action="store_true")
+    p.add_argument("--stop-at", type=float, default=None)
+    p.add_argument("--slow-ms", type=float, default=0.0)
     args = p.parse_args(argv)
-    report = run_one(args, args.one, args.certs, args.out)
+    report = run_one(args, args.one, args.certs, args.out, args.stop_at, args.slow_ms)
     print(json.dumps({"registered_total": report.get("registered_total")}))
     return 0
 
