@@ -212,6 +212,16 @@ def _agent_figures(out: Path) -> dict:
     return figures
 
 
+def _stages(out: Path) -> dict:
+    """Per stage of capture -> ack (bench/latency_stages.py) its p50, p99 and mean over the
+    run's slowest 1 % [ms]: where a mode's tail differs."""
+    from bench.latency_stages import STAGES, joined_stages, stage_summary
+
+    summary = stage_summary(joined_stages(out))
+    return {s: [summary[s]["p50"], summary[s]["p99"], summary[s]["tail_mean"]]
+            for s in STAGES if s in summary}
+
+
 def parse_modes(text: str, bench: str = "bench.latency") -> tuple[str, ...]:
     """`--modes tcp,secure` -> the modes, the plain one first (every ratio is against it)."""
     modes = tuple(m.strip() for m in text.split(",") if m.strip())
@@ -272,7 +282,8 @@ def compare_secure(args) -> int:
                    **_agent_figures(out),
                    "registered_total": reports[mode].get("registered_total"),
                    "load_avg_1min": [load_before, load_after], "steal_percent": steal,
-                   "slowed_ms": slow_ms if mode == slow_mode else 0.0}
+                   "slowed_ms": slow_ms if mode == slow_mode else 0.0,
+                   "stages_ms": _stages(out)}
             print(json.dumps(run), file=sys.stderr, flush=True)
             runs.append(run)
 

@@ -1,0 +1,159 @@
+"""bench.latency --secure --concurrent: the common windows of fleets run at once, the paired
+window bootstrap of the pooled p99 ratio and its verdict, and the delay relay that makes one
+side slower on purpose (real TCP on loopback)."""
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # `bench` is in the repo root
+
+from bench.latency_windows import (  # noqa: E402
+    MIN_WINDOWS,
+    block_windows,
+    per_window_ratios,
+    windowed_ratio,
+)
+from mrmap.deploy.distributed import free_port  # noqa: E402
+
+RELAY = Path(__file__).resolve().parents[1] / "bench" / "delay_relay.py"
+
+
+def _agent(folder: Path, robot: str, rows) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"agent_{robot}.json").write_text(json.dumps(
+        {"robot_id": robot, "registration_timeline": rows}))
+
+
+def test_windows_run_from_the_last_first_ack_of_any_fleet_to_the_stop(tmp_path):
+    # fleet a's agent is up at 100 s, fleet b's at 102 s; one stop at 130 s; 10 s windows
+    a = [[k, 100.0 + 0.1 * k, 0.0, 100.0 + 0.1 * k + 0.020] for k in range(300)]
+    b = [[k, 102.0 + 0.1 * k, 0.0, 102.0 + 0.1 * k + 0.030] for k in range(300)]
+    _agent(tmp_path / "a" / "agents", "r0", a)
+    _agent(tmp_path / "b" / "agents", "r0", b)
+    windows = block_windows({"tcp": tmp_path / "a", "secure": tmp_path / "b"}, stop_at=130.0,
+                            window_s=10.0, settle_s=1.0)
+    start = b[0][3] + 1.0  # 103.03 s: two whole windows before 130 s
+    assert len(windows) == 2
+    for k, w in enumerate(windows):
+        lo, hi = start + 10.0 * k, start + 10.0 * (k + 1)
+        assert len(w["tcp"]) == sum(1 for r in a if lo <= r[1] < hi)
+        assert len(w["secure"]) == sum(1 for r in b if lo <= r[1] < hi)
+        assert w["tcp"] == pytest.approx([20.0] * len(w["tcp"]))
+        assert w["secure"] == pytest.approx([30.0] * len(w["secure"]))
+    assert per_window_ratios(windows, "tcp", "secure") == [1.5, 1.5]
+
+
+def test_a_fleet_without_registrations_gives_no_windows(tmp_path):
+    _agent(tmp_path / "a" / "agents", "r0", [[0, 1.0, 1.0, 1.1]])
+    (tmp_path / "b" / "agents").mkdir(parents=True)
+    assert block_windows({"tcp": tmp_path / "a", "secure": tmp_path / "b"}, 100.0, 10.0,
+                         1.0) == []
+
+
+def _fleet_windows(rng, n_windows: int, cost: float) -> list[dict[str, list[float]]]:
+    """Windows of two fleets under one shared load: each window's load scales both alike,
+    stalls (a heavy tail) hit each fleet on its own; `cost` multiplies the second's."""
+    windows = []
+    for _ in range(n_windows):
+        load = rng.lognormal(0.0, 0.4)
+        w = {}
+        for mode, factor in (("tcp", 1.0), ("secure", cost)):
+            base = 20.0 * load * rng.lognormal(0.0, 0.3, 120)
+            stalls = rng.random(120) < 0.02
+            base[stalls] += rng.exponential(60.0 * load, stalls.sum())
+            w[mode] = list(base * factor)
+        windows.append(w)
+    return windows
+
+
+def test_the_verdict_is_met_without_a_cost_and_flips_to_missed_with_one():
+    # the same fleets' windows, the second with and without a 30 % cost
+    same = windowed_ratio(_fleet_windows(np.random.default_rng(0), 50, 1.0), "tcp", "secure",
+                          draws=500)
+    slower = windowed_ratio(_fleet_windows(np.random.default_rng(0), 50, 1.3), "tcp",
+                            "secure", draws=500)
+    assert same["interval"][0] < 1.0 < same["interval"][1]
+    assert same["verdict"] == "met"
+    assert slower["ratio"] > 1.1 and slower["interval"][0] > 1.1
+    assert slower["verdict"] == "missed"
+    assert same["samples"] == {"tcp": 6000, "secure": 6000}
+
+
+def test_too_few_windows_are_undecided_however_large_the_ratio():
+    rng = np.random.default_rng(2)
+    few = windowed_ratio(_fleet_windows(rng, MIN_WINDOWS - 1, 2.0), "tcp", "secure")
+    assert few["ratio"] > 1.5 and few["interval"] is None and few["verdict"] == "undecided"
+    assert windowed_ratio([], "tcp", "secure")["verdict"] == "no data"
+
+
+def test_the_interval_is_the_same_for_the_same_windows():
+    windows = _fleet_windows(np.random.default_rng(3), 20, 1.0)
+    assert windowed_ratio(windows, "tcp", "secure", draws=300) == \
+        windowed_ratio(windows, "tcp", "secure", draws=300)
+
+
+ECHO_SERVER = """
+import socket, sys
+s = socket.socket(); s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+s.bind(("127.0.0.1", int(sys.argv[1]))); s.listen(4)
+while True:
+    c, _ = s.accept()
+    while True:
+        data = c.recv(65536)
+        if not data:
+            break
+        c.sendall(data)
+    c.close()
+"""
+
+
+def _connect(port: int, timeout_s: float = 30.0) -> socket.socket:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return socket.create_connection(("127.0.0.1", port), timeout=10)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
+def test_the_relay_forwards_every_byte_in_order_later_and_ends_with_its_router():
+    listen, inner, delay_ms = free_port(), free_port(), 40.0
+    relay = subprocess.Popen([sys.executable, str(RELAY), "--listen-port", str(listen),
+                              "--to-port", str(inner), "--delay-ms", str(delay_ms), "--",
+                              sys.executable, "-c", ECHO_SERVER, str(inner)])
+    try:
+        with _connect(listen) as conn:
+            payload = bytes(range(256)) * 2000  # 512 kB: many chunks each way
+            t0 = time.monotonic()
+            conn.sendall(payload[:10])
+            first = b""
+            while len(first) < 10:
+                first += conn.recv(10 - len(first))
+            # a lower bound only (the relay holds each chunk delay_ms each way), never flaky
+            assert time.monotonic() - t0 >= 2 * delay_ms / 1e3
+            assert first == payload[:10]
+            conn.sendall(payload[10:])
+            echoed = b""
+            while len(echoed) < len(payload) - 10:
+                chunk = conn.recv(65536)
+                assert chunk, "the relay closed early"
+                echoed += chunk
+            assert first + echoed == payload
+        relay.send_signal(signal.SIGTERM)
+        assert relay.wait(30) == 0
+        with socket.socket() as probe:  # its router is gone with it
+            assert probe.connect_ex(("127.0.0.1", inner)) != 0
+    finally:
+        if relay.poll() is None:
+            relay.kill()
+            relay.wait(10)
