@@ -157,3 +157,17 @@ def test_the_relay_forwards_every_byte_in_order_later_and_ends_with_its_router()
         if relay.poll() is None:
             relay.kill()
             relay.wait(10)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--secure", "--slow-mode", "tls"], "--slow-mode 'tls': give one of --modes"),
+    (["--secure", "--concurrent", "--window", "0"], "--window must be > 0"),
+])
+def test_bad_options_are_one_line_and_exit_2(argv, message, capsys):
+    from bench.latency import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bench.latency: ") and message in err[0]
