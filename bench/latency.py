@@ -54,7 +54,8 @@ def main(argv=None) -> int:
                         "its own body only, as a robot runs only its own sensors")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false",
-                   help="sim: the center without its pose graph (what loop closure costs)")
+                   help="sim and --secure: the center without its pose graph (what loop "
+                        "closure costs)")
     p.add_argument("--source", choices=("sim", "ros2"), default="sim",
                    help="sim: agents simulating their robots (default); ros2: ROS 2 drivers "
                         "on rmw_zenoh against msgpack drivers, side by side "

@@ -162,7 +162,8 @@ def run_one(args, mode: str, certs: Path, out: Path, stop_at: float | None = Non
         extra = ("--stop-at", f"{stop_at:.4f}")
     opts = DemoOptions(robots=args.robots, duration=duration, seed=args.seed,
                        fast=args.fast, out=out, progress=False,
-                       secure=certs if clients_secure(mode) else None)
+                       secure=certs if clients_secure(mode) else None,
+                       loop_closure=None if getattr(args, "loop_closure", True) else False)
     # every agent at once (not the demo's lead first): one start-up transient at the run's
     # beginning, so the steady state measured spans nearly the whole run of every agent
     return run_distributed_demo(opts, agent_extra=extra, fleet_bodies=args.fleet_bodies,
@@ -183,6 +184,7 @@ def _run_both_at_once(args, certs: Path, outs: dict[str, Path],
         argv += ["--fleet-bodies"] if args.fleet_bodies else []
         argv += ["--fast"] if args.fast else []
         argv += ["--stop-at", f"{stop_at:.4f}"] if stop_at is not None else []
+        argv += [] if getattr(args, "loop_closure", True) else ["--no-loop-closure"]
         if mode == getattr(args, "slow_mode", None):
             argv += ["--slow-ms", str(args.slow_ms)]
         out.mkdir(parents=True, exist_ok=True)
@@ -294,6 +296,7 @@ def compare_secure(args) -> int:
     pooled = {mode: _percentiles(samples[mode]) for mode in modes}
     result = {"bench": "latency", "compare": "secure", "modes": list(modes),
               "robots": args.robots, "concurrent": bool(args.concurrent),
+              "loop_closure": getattr(args, "loop_closure", True),
               "duration_s": args.duration, "pairs": pairs, "target_cost": TARGET_COST,
               "steady_after_last_first_ack_s": SETTLE_S,
               "warmup_registrations_left_out_first_out": WARMUP_REGISTRATIONS,
@@ -357,6 +360,7 @@ def main(argv=None) -> int:
     p.add_argument("--fleet-bodies", action="store_true")
     p.add_argument("--fast", action="store_true")
     p.add_argument("--stop-at", type=float, default=None)
+    p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false")
     p.add_argument("--slow-ms", type=float, default=0.0)
     args = p.parse_args(argv)
     report = run_one(args, args.one, args.certs, args.out, args.stop_at, args.slow_ms)
