@@ -84,8 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--concurrent", action="store_true",
                    help="with --secure: both modes of a round at the same time, one stop; "
                         "the verdict from their common windows (bench/latency_windows.py)")
-    p.add_argument("--window", type=float, default=10.0, metavar="S",
-                   help="with --secure --concurrent: the windows' length [s] (default 10)")
+    p.add_argument("--window", type=float, default=5.0, metavar="S",
+                   help="with --secure --concurrent: the windows' length [s] (default 5)")
     p.add_argument("--slow-mode", default=None, metavar="MODE",
                    help="with --secure: MODE's router behind a delay relay (the check that "
                         "a cost shows as a miss; bench/delay_relay.py)")

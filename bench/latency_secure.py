@@ -25,9 +25,10 @@ own, on its own port) instead of one after the other, so all see the same load f
 jobs; they then share the cores with each other too, which on a saturated machine dilutes
 the difference (on a machine with room for both they do not compete). Every agent of a
 block stops at one planned instant (bench/fleet_stop.py), and the verdict comes from the
-block's common steady state cut into `--window` seconds (bench/latency_windows.py: the
-pooled p99 ratio, a paired bootstrap over the windows): a long block gives thousands of
-samples per mode, e.g. `--concurrent --pairs 2 --duration 240` (~9 minutes).
+block's common steady state cut into `--window` seconds, each window a pair
+(bench/latency_windows.py: the median of the windows' p99 ratios with its sign-test bound;
+the pooled p99 ratio with a paired bootstrap over the windows beside): e.g. `--concurrent
+--pairs 2 --duration 240` (~9 minutes) gives ~90 windows of 5 s.
 
 `--slow-mode MODE --slow-ms D` (the check that a cost shows): MODE's router sits behind
 bench/delay_relay.py, every link into it D ms longer each way (about 4 D per registration).
@@ -52,6 +53,7 @@ from bench.latency_windows import (
     DEFAULT_WINDOW_S,
     block_windows,
     per_window_ratios,
+    window_median_ratio,
     windowed_ratio,
 )
 from bench.secure_pairs import (
@@ -314,14 +316,17 @@ def compare_secure(args) -> int:
             result.update(figures)
         else:
             result[mode] = figures
-    if windows:  # concurrent blocks: the windows' pooled percentiles decide
+    if windows:  # concurrent blocks: the median of the windows' ratios decides
         result["window_s"] = window_s
-        result["windowed"] = {mode: {f"p{q}": windowed_ratio(windows, PLAIN, mode, q)
-                                     for q in (50, 99)} for mode in modes[1:]}
+        result["windowed"] = {mode: {f"p{q}": {
+            "median_of_windows": window_median_ratio(windows, PLAIN, mode, q),
+            "pooled": windowed_ratio(windows, PLAIN, mode, q)} for q in (50, 99)}
+            for mode in modes[1:]}
     if slow_mode:
         result["slowed"] = {"mode": slow_mode, "delay_ms_each_way": slow_ms}
     if SECURE in modes:
-        result["within_target"] = result["windowed"][SECURE]["p99"]["verdict"] if windows \
+        result["within_target"] = \
+            result["windowed"][SECURE]["p99"]["median_of_windows"]["verdict"] if windows \
             else result["p99_ms"]["verdict"]
         if len(modes) == 2:  # which mode ran first: pairs alternate
             result["p99_ms"]["by_first"] = order_split(

@@ -1,29 +1,44 @@
 """The p99 ratio of fleets that ran at the same time, cut into common time windows, with a
-bootstrap bound over those windows and the verdict from it (`bench.latency --secure
---concurrent`).
+bound over those windows and the verdict from it (`bench.latency --secure --concurrent`).
 
 The rule: fleets of a block run at once (each its own router, center and agents on its
 own port) and stop at one instant, so a stretch of the host's load falls on all of them.
 Their steady state (from SETTLE_S after the last agent's first ack, of any fleet, to the
 common stop) is cut into windows of `window_s`; window k holds each fleet's registrations
-captured in it. The figure is the p99 of every window's samples pooled, per mode, and the
-ratio mode / tcp; its bound comes from resampling whole windows with replacement, the same
-windows for both modes (a paired cluster bootstrap). Why windows and not samples: a
-scheduler stall delays several registrations in a row, and a loaded minute delays both
-fleets, so samples are neither independent nor independent across modes; whole windows
-keep both dependencies inside the draw. "met" when the upper end of the 90 % interval is
-within the target, "missed" when its lower end is beyond it, "undecided" otherwise.
+captured in it, and is a pair: both modes' p99 of the same seconds.
+
+The verdict's figure (`median_of_windows`): the median over the windows of each window's
+p99 ratio mode / tcp, with the sign test's distribution-free bound (bench/secure_pairs.py,
+as for pairs of runs). Why: the host's load swings the fleets' tails together (their
+window p99s correlate, `window_p99_correlation`), so each window's ratio cancels it, and
+a stall on one fleet only moves that window's ratio, not the median; the sign test
+assumes the windows' ratios independent, which `lag1_autocorrelation` (of their logs)
+checks. Beside it (`pooled`): the p99 of every window's samples pooled, per mode, and
+its ratio with a 90 % interval from resampling whole windows, the same for both modes
+(a paired cluster bootstrap); its tail is the few worst stalls of the run, so its bound is
+wide on a loaded machine. "met" when the bound's upper end is within the target, "missed"
+when its lower end is beyond it, "undecided" otherwise.
+
+    python3 -m bench.latency_windows RUN.json [RUN.json ...] [--window 5]
+
+recomputes both figures from concurrent runs' folders (`out` in each run's JSON line), their
+windows together; prints one JSON line.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-DEFAULT_WINDOW_S = 10.0  # [s]: a periodic map save (every 10 s) falls into each window once
+if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+DEFAULT_WINDOW_S = 5.0  # [s]: ~65 registrations of a 3-robot fleet; its p99, the one or two slowest
 BOOTSTRAP_DRAWS = 2000
 BOOTSTRAP_SEED = 15  # fixed: the same runs give the same interval
 ALPHA = 0.05  # each side: a 90 % interval, as the pairs' sign-test bound
@@ -101,3 +116,80 @@ def per_window_ratios(windows: Sequence[Mapping[str, Sequence[float]]], plain: s
     the ratio moves through the run; the verdict is the pooled one's)."""
     return [round(float(np.percentile(w[mode], q) / np.percentile(w[plain], q)), 3)
             for w in windows if len(w[plain]) and len(w[mode])]
+
+
+def window_median_ratio(windows: Sequence[Mapping[str, Sequence[float]]], plain: str,
+                        mode: str, q: float = 99.0, target: float = 0.10) -> dict:
+    """The median over windows of each window's q-th percentile ratio mode / plain, its
+    sign-test bound (90 %), the verdict against 1 + target, and two checks of the design:
+    the lag-1 autocorrelation of the windows' log ratios (near 0: independent enough for
+    the sign test) and the correlation of the two modes' window percentiles (high: the
+    host's load hit both alike)."""
+    from bench.secure_pairs import median_bounds, verdict
+
+    pairs = [(float(np.percentile(w[plain], q)), float(np.percentile(w[mode], q)))
+             for w in windows if len(w[plain]) and len(w[mode])]
+    out: dict = {"windows": len(pairs), "limit": round(1 + target, 3), "q": q}
+    pairs = [(a, b) for a, b in pairs if a > 0 and b > 0]
+    if not pairs:
+        return {**out, "verdict": "no data"}
+    ratios = [b / a for a, b in pairs]
+    bounds = median_bounds(ratios)
+    out.update({"median": round(float(np.median(ratios)), 3),
+                "bound": None if bounds is None else [round(b, 3) for b in bounds],
+                "confidence": 1 - 2 * ALPHA,
+                "verdict": verdict(ratios, True, target)})
+    if len(pairs) >= 3:
+        logs = np.log(np.asarray(pairs))
+        log_ratio = logs[:, 1] - logs[:, 0]
+        out["lag1_autocorrelation"] = _round_corr(log_ratio[:-1], log_ratio[1:])
+        out["window_p99_correlation"] = _round_corr(logs[:, 0], logs[:, 1])
+    return out
+
+
+def _round_corr(a, b) -> float | None:
+    if np.std(a) == 0 or np.std(b) == 0:
+        return None
+    return round(float(np.corrcoef(a, b)[0, 1]), 3)
+
+
+def run_windows(result: dict, window_s: float, settle_s: float) -> list[dict[str, list[float]]]:
+    """The windows of every block of one `bench.latency --secure --concurrent` result whose
+    folders are still there (each block's stop read from its runs' stop_at.json)."""
+    from bench.fleet_stop import stop_of
+
+    root, modes, windows = Path(result["out"]), result["modes"], []
+    for k in range(result["pairs"]):
+        outs = {m: root / f"pair{k}_{m}" for m in modes}
+        stops = {stop_of(out) for out in outs.values() if out.is_dir()}
+        if len(stops) == 1 and None not in stops and all(o.is_dir() for o in outs.values()):
+            windows += block_windows(outs, stops.pop(), window_s, settle_s)
+    return windows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description="windowed p99 ratios of concurrent latency runs")
+    p.add_argument("runs", nargs="+", type=Path, help="files holding a run's JSON line")
+    p.add_argument("--window", type=float, default=DEFAULT_WINDOW_S, metavar="S")
+    args = p.parse_args(argv)
+    from bench.latency_secure import SETTLE_S
+    from bench.secure_merge import last_json
+
+    try:
+        results = [last_json(path) for path in args.runs]
+        if any(not r.get("concurrent") for r in results):
+            raise ValueError("runs of bench.latency --secure --concurrent only")
+        modes = results[0]["modes"]
+        windows = [w for r in results for w in run_windows(r, args.window, SETTLE_S)]
+    except (OSError, ValueError, KeyError) as e:
+        raise SystemExit(f"bench.latency_windows: {e}") from None
+    print(json.dumps({"runs": len(results), "window_s": args.window, "windows": len(windows),
+                      "windowed": {m: {f"p{q}": {
+                          "median_of_windows": window_median_ratio(windows, modes[0], m, q),
+                          "pooled": windowed_ratio(windows, modes[0], m, q)}
+                          for q in (50, 99)} for m in modes[1:]}}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
