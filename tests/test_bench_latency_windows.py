@@ -19,8 +19,10 @@ from bench.latency_windows import (  # noqa: E402
     MIN_WINDOWS,
     block_windows,
     per_window_ratios,
+    window_median_ratio,
     windowed_ratio,
 )
+from bench.latency_windows import main as windows_main  # noqa: E402
 from mrmap.deploy.distributed import free_port  # noqa: E402
 
 RELAY = Path(__file__).resolve().parents[1] / "bench" / "delay_relay.py"
@@ -85,6 +87,43 @@ def test_the_verdict_is_met_without_a_cost_and_flips_to_missed_with_one():
     assert slower["ratio"] > 1.1 and slower["interval"][0] > 1.1
     assert slower["verdict"] == "missed"
     assert same["samples"] == {"tcp": 6000, "secure": 6000}
+
+
+def test_the_median_of_window_ratios_is_met_without_a_cost_and_missed_with_one():
+    same = window_median_ratio(_fleet_windows(np.random.default_rng(0), 100, 1.0), "tcp",
+                               "secure")
+    slower = window_median_ratio(_fleet_windows(np.random.default_rng(0), 100, 1.3), "tcp",
+                                 "secure")
+    assert same["bound"][0] < 1.0 < same["bound"][1] <= 1.1 and same["verdict"] == "met"
+    assert slower["bound"][0] > 1.1 and slower["verdict"] == "missed"
+    # the shared load shows as correlated window tails; the ratios themselves independent
+    assert same["window_p99_correlation"] > 0.3 and abs(same["lag1_autocorrelation"]) < 0.3
+    few = window_median_ratio(_fleet_windows(np.random.default_rng(0), 4, 2.0), "tcp",
+                              "secure")
+    assert few["bound"] is None and few["verdict"] == "undecided"
+
+
+def test_runs_are_reread_from_their_folders(tmp_path, capsys):
+    # one concurrent block, both fleets up at 100 s, stop at 160 s: 11 windows of 5 s
+    for mode, latency in (("tcp", 0.020), ("secure", 0.050)):
+        out = tmp_path / f"pair0_{mode}"
+        rows = [[k, 100.0 + 0.1 * k, 0.0, 100.0 + 0.1 * k + latency] for k in range(600)]
+        _agent(out / "agents", "r0", rows)
+        (out / "stop_at.json").write_text(json.dumps({"stop_at": 160.0}))
+    run = tmp_path / "run.json"
+    run.write_text("progress\n" + json.dumps({"bench": "latency", "concurrent": True,
+                                              "modes": ["tcp", "secure"], "pairs": 1,
+                                              "out": str(tmp_path)}))
+    assert windows_main([str(run), "--window", "5"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    p99 = result["windowed"]["secure"]["p99"]
+    assert result["windows"] == 11
+    assert p99["median_of_windows"]["median"] == 2.5
+    assert p99["median_of_windows"]["verdict"] == "missed"
+    assert p99["pooled"]["ratio"] == 2.5 and p99["pooled"]["verdict"] == "missed"
+    run.write_text(json.dumps({"bench": "latency", "concurrent": False}))
+    with pytest.raises(SystemExit, match="bench.latency_windows: runs of bench.latency"):
+        windows_main([str(run)])
 
 
 def test_too_few_windows_are_undecided_however_large_the_ratio():
