@@ -28,7 +28,8 @@ block stops at one planned instant (bench/fleet_stop.py), and the verdict comes 
 block's common steady state cut into `--window` seconds, each window a pair
 (bench/latency_windows.py: the median of the windows' p99 ratios with its sign-test bound;
 the pooled p99 ratio with a paired bootstrap over the windows beside): e.g. `--concurrent
---pairs 2 --duration 240` (~9 minutes) gives ~90 windows of 5 s.
+--pairs 2 --duration 240 --no-loop-closure` (~9.5 minutes) gives ~90 windows of 5 s (with
+loop closure, a long run's tail is its re-renders, the same work in both modes).
 
 `--slow-mode MODE --slow-ms D` (the check that a cost shows): MODE's router sits behind
 bench/delay_relay.py, every link into it D ms longer each way (about 4 D per registration).
