@@ -13,7 +13,8 @@ stages: they overlap queued..ack) the center writer thread's own account of its 
 (the GIL held by another thread, the fsync, a put), when the center's kernel kept them.
 A run with a planned stop (bench/fleet_stop.py) counts only what was captured before it.
 Each row's ``where``: ``start`` (its first START_S of the run), ``end`` (its last END_S),
-``save`` (overlapping a periodic map save) or ``mid``; the summary's ``tail_where`` counts
+``install`` (overlapping the writer's install of a loop-closure re-render, INSTALL in the
+list), ``save`` (overlapping a periodic map save) or ``mid``; the summary's ``tail_where`` counts
 them among the slowest 1 %, and ``tail_largest`` which stage was the largest in each of
 those (how often e.g. the WAL sync is what made a registration one of the slowest);
 ``after_first_end``: the rows captured after the first robot's last registration (sources
@@ -65,8 +66,8 @@ def joined_stages(out: Path) -> list[dict]:
                 row["w_blocked"] = 1e3 * (acked - taken) - sum(on_cpu_runq)
             rows.append(row)
     for r in rows:  # overlapped a periodic map save (copy on the writer -> files written)
-        r["in_save"] = any(a <= r["capture"] + r["total"] / 1e3 and r["capture"] <= b
-                           for a, b in center.get("saves", []))
+        r["in_save"] = _overlaps(r, center.get("saves", []))
+        r["in_install"] = _overlaps(r, center.get("installs", []))
     if rows:
         t0 = min(r["capture"] for r in rows)
         for r in rows:
@@ -74,8 +75,14 @@ def joined_stages(out: Path) -> list[dict]:
         t_last = max(r["t"] for r in rows)
         for r in rows:
             r["where"] = "start" if r["t"] < START_S else "end" if r["t"] > t_last - END_S \
-                else "save" if r["in_save"] else "mid"
+                else "install" if r["in_install"] else "save" if r["in_save"] else "mid"
     return rows
+
+
+def _overlaps(row: dict, windows) -> bool:
+    """The registration (capture -> ack) overlaps one of the [start, end] windows [s]."""
+    return any(a <= row["capture"] + row["total"] / 1e3 and row["capture"] <= b
+               for a, b in windows)
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -99,7 +106,7 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
            "total_after_first": {"p50": round(_pct(later, 0.5), 2),
                                  "p99": round(_pct(later, 0.99), 2)}}
     out["tail_where"] = {w: sum(1 for r in tail if r.get("where") == w)
-                         for w in ("start", "mid", "save", "end")}
+                         for w in ("start", "mid", "install", "save", "end")}
     # captured after some robot's last registration: where, with sources ending apart, an
     # agent was already closing while this one still ran
     ends: dict[str, float] = {}
@@ -114,6 +121,9 @@ def stage_summary(rows: list[dict], tail_q: float = 0.99) -> dict:
     saving = [r["total"] for r in rows if r.get("in_save")]
     out["in_save"] = {"n": len(saving), "of_tail": sum(1 for r in tail if r.get("in_save")),
                       "tail_n": len(tail)}
+    out["in_install"] = {"n": sum(1 for r in rows if r.get("in_install")),
+                         "of_tail": sum(1 for r in tail if r.get("in_install")),
+                         "tail_n": len(tail)}
     for s in STAGES + WRITER_ACCOUNT:
         vals = [r[s] for r in rows if s in r]
         if not vals:
@@ -138,6 +148,7 @@ def main(argv=None) -> int:
         print(f"{r['robot']} seq {r['seq']:4d} t {r['t']:6.2f} s {r['where']:5s} "
               f"total {r['total']:6.1f} | "
               + " ".join(f"{s} {r[s]:5.1f}" for s in STAGES) + (" SAVE" if r["in_save"] else "")
+              + (" INSTALL" if r["in_install"] else "")
               + "".join(f" | {s} {r[s]:5.1f}" if s == "w_cpu" else f" {s} {r[s]:5.1f}"
                         for s in WRITER_ACCOUNT if s in r))
     print(json.dumps(stage_summary(rows)))

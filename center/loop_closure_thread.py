@@ -7,9 +7,10 @@ adds it as a node of a `LoopCloser` (mapping.loop_closure: correlative closure s
 gtsam iSAM2) and keeps the scan. After an optimization it renders, off the map, the tiles
 under the scans that moved (mapping.rerender.render_moved, from the kept scans at their
 optimized poses) into a `RenderJob` with the robots' corrections, written to the frames file
-first. The writer installs a job between its batches (`install_due`): registrations it
-applied after the loop thread rendered are re-registered into the job's tiles first (they
-would be erased otherwise), then the tiles replace the map's, and each correction goes out
+first. Registrations the writer applied while the job was rendered are drawn into its
+tiles by the loop thread once it is rendered (`_caught_up`), so the writer, which installs
+a job between its batches (`install_due`), re-registers only the few it applied after that
+(they would be erased otherwise), then the tiles replace the map's, and each correction goes out
 on robot/<id>/correction with the map version that holds the new tiles. RegisterScan stays
 the map's single writer.
 
@@ -78,9 +79,9 @@ SUMMARY_NAME = "loop_closure.json"
 
 @dataclass(frozen=True)
 class RenderJob:
-    """Tiles to install (RenderBatch), the count of offered registrations the loop thread
-    had taken when it rendered them, and the corrections to send once they are in the map
-    (map_version filled in by the writer)."""
+    """Tiles to install (RenderBatch), the count of offered registrations drawn into them
+    (rendered as graph nodes, or caught up after the render), and the corrections to send
+    once they are in the map (map_version filled in by the writer)."""
 
     batch: RenderBatch
     taken: int
@@ -102,8 +103,11 @@ class CenterLoopCloser:
         self._publish = publish_correction
         self._inbox: queue.Queue = queue.Queue()
         self._jobs: queue.Queue = queue.Queue()
-        self._recent: deque = deque()  # writer only: (offer index, registration)
-        self._offered = 0  # writer only
+        # (offer index, registration): the writer appends and prunes, the loop thread reads
+        # what it must catch up with (_caught_up); both under _recent_lock
+        self._recent: deque = deque()
+        self._recent_lock = threading.Lock()
+        self._offered = 0  # writer writes (under _recent_lock)
         self._taken = 0  # loop thread writes, writer reads: offered registrations processed
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -120,6 +124,9 @@ class CenterLoopCloser:
         self.tiles_rerendered = 0
         self.rerender_s = 0.0  # [s] loop thread, rendering
         self.install_s = 0.0  # [s] writer thread, installing
+        self.installs = 0  # jobs installed by the writer
+        self.caught_up = 0  # registrations the loop thread drew into its jobs after a render
+        self.late_on_writer = 0  # registrations the writer drew into jobs at install
         self.corrections_sent = 0
         self.stale_frame = 0  # registrations estimated in an older frame than the newest
         self.rebuilt = 0  # nodes re-added from the write-ahead log at start
@@ -135,11 +142,12 @@ class CenterLoopCloser:
     # -- the writer's side ----------------------------------------------------------------
     def offer(self, reg: Registration) -> None:
         """An applied registration (writer thread; never blocks)."""
-        self._recent.append((self._offered, reg))
-        self._offered += 1
-        taken = self._taken
-        while self._recent and self._recent[0][0] < taken - 1024:
-            self._recent.popleft()
+        with self._recent_lock:
+            self._recent.append((self._offered, reg))
+            self._offered += 1
+            taken = self._taken
+            while self._recent and self._recent[0][0] < taken - 1024:
+                self._recent.popleft()
         self._inbox.put(reg)
 
     def install_due(self, store: TileStore) -> int:
@@ -153,10 +161,12 @@ class CenterLoopCloser:
                 return written
             t0 = time.perf_counter()
             late = [reg for i, reg in self._recent if i >= job.taken]
+            self.late_on_writer += len(late)
             written += install(store, _with_late(store.geometry, job.batch, late,
                                                  self._register))
             store.map_version += 1  # a Tile at this version holds the new frame's tiles
             self.install_s += time.perf_counter() - t0
+            self.installs += 1
             newest: dict[str, int] = {}
             for c in job.corrections:
                 newest[c.robot_id] = max(newest.get(c.robot_id, 0), c.generation)
@@ -363,7 +373,19 @@ class CenterLoopCloser:
         self._render_s_per_node = max(self._render_s_per_node,
                                       (time.perf_counter() - t0) / max(1, n))
         self.tiles_rerendered += len(batch.tiles)
-        self._jobs.put(RenderJob(batch, self._taken, corrections))
+        batch, drawn_upto = self._caught_up(batch)
+        self._jobs.put(RenderJob(batch, drawn_upto, corrections))
+
+    def _caught_up(self, batch: RenderBatch) -> tuple[RenderBatch, int]:
+        """The batch with the registrations the writer applied since this thread took its
+        newest (the render took that long) drawn in, and the offered count it then holds:
+        that RegisterScan work is done here, not on the writer thread at install, where it
+        made the writer's slowest batches at 12 robots (docs/results.md)."""
+        with self._recent_lock:
+            upto = self._offered
+            late = [reg for i, reg in self._recent if i >= self._taken]
+        self.caught_up += len(late)
+        return _with_late(self._geometry, batch, late, self._register), upto
 
     # -- outputs --------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -372,7 +394,9 @@ class CenterLoopCloser:
                 "closures": len(self.closer.closures),
                 "closures_by_pair": self.closer.closures_by_pair(), "rerenders": self.rerenders,
                 "tiles_rerendered": self.tiles_rerendered, "rerender_s": self.rerender_s,
-                "install_s": self.install_s, "corrections_sent": self.corrections_sent,
+                "install_s": self.install_s, "installs": self.installs,
+                "caught_up": self.caught_up, "late_on_writer": self.late_on_writer,
+                "corrections_sent": self.corrections_sent,
                 "stale_frame": self.stale_frame, "rebuilt": self.rebuilt,
                 "final_render": self.final_render,
                 "not_taken": self._offered - self._taken}

@@ -41,6 +41,7 @@ class StageClock:
         self._sched: list[list[float]] = []
         self._sched_at_taken: tuple[int, int] | None = None
         self._saves: list[list[float]] = []  # [started, written] [s, Unix] of periodic saves
+        self._installs: list[list[float]] = []  # [started, done] [s, Unix] of re-render installs
 
     def batch_taken(self) -> float:
         """The writer took a batch: its instant [s, Unix], and its scheduler account now."""
@@ -69,6 +70,12 @@ class StageClock:
             if len(self._saves) < self._max:
                 self._saves.append([started, written])
 
+    def record_install(self, started: float, done: float) -> None:
+        """The writer installed re-rendered tiles (center.loop_closure_thread) [s, Unix]."""
+        with self._lock:
+            if len(self._installs) < self._max:
+                self._installs.append([started, done])
+
     def summary(self) -> dict:
         """{"stages_ms": {stage: {"p50", "p99", "max", "n"}}, "records": [...]} (records'
         instants in Unix seconds, fields named in "fields")."""
@@ -76,6 +83,7 @@ class StageClock:
             records = list(self._records)
             sched = list(self._sched)
             saves = list(self._saves)
+            installs = list(self._installs)
         durations: dict[str, list[float]] = {s: [] for s in STAGES}
         for _rid, _seq, sent, received, taken, applied, tiles, synced, acked in records:
             steps = (received - sent if sent > 0 else None, taken - received,
@@ -90,7 +98,7 @@ class StageClock:
                 # per record: the writer's [on-CPU, run-queue wait] ms of its batch ([]:
                 # not kept by this kernel)
                 "writer_sched_fields": ["on_cpu_ms", "runq_ms"], "writer_sched": sched,
-                "saves": saves}
+                "saves": saves, "installs": installs}
 
 
 def _percentiles_ms(values: list[float]) -> dict:

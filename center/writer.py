@@ -152,8 +152,8 @@ class MapWriter:
                         break
                 self._apply(batch)
                 applied = time.time()
-            if self.loops is not None and self.loops.install_due(self.store):
-                self.rerender_spread.add(self.store.pop_dirty(), time.monotonic())
+            if self.loops is not None:
+                self._install_rerenders()
             if self.joining is not None and self.joining.service(self.store, self.loops):
                 self._coalescer.mark(self.store.pop_dirty())
             syncing = syncer.submit(self._wal.sync) if syncer and item is not None else None
@@ -186,6 +186,15 @@ class MapWriter:
         self._publish_stats()
         self.save()
         self.clean_exit = True
+
+    def _install_rerenders(self) -> None:
+        """The loop closer's rendered jobs into the map; their tiles go out spread
+        (center/rerender_spread); the stage clock keeps the window of each that wrote tiles."""
+        started = time.time()
+        if self.loops.install_due(self.store):
+            self.rerender_spread.add(self.store.pop_dirty(), time.monotonic())
+            if self.stage_clock is not None:
+                self.stage_clock.record_install(started, time.time())
 
     def _drain_spent(self) -> bool:
         """At shutdown: the drain's share of the budget is spent (center/shutdown.py); what

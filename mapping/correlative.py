@@ -158,7 +158,12 @@ def refine_pose(grid: LikelihoodGrid, points: np.ndarray, pose, iterations: int)
 
 # -- kernels -------------------------------------------------------------------------------
 
-@njit(cache=True)
+# nogil: the center's loop-closure thread runs these (submaps, the search) beside its writer
+# thread; holding the GIL they made every writer batch wait out the kernel call
+_KERNEL = dict(cache=True, nogil=True)
+
+
+@njit(**_KERNEL)
 def _splat_likelihood(pts, ox, oy, res, sigma, out):
     """out[r, c] = max over points of exp(-d^2 / (2 sigma^2)), d [m] from the centre of cell
     (c, r) to the point, for the cells within 4 sigma of each point."""
@@ -178,7 +183,7 @@ def _splat_likelihood(pts, ox, oy, res, sigma, out):
                     out[r, c] = v
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _max_pool_step(values, width):
     """out[r, c] = max(values[r..r+width, c..c+width] at the 4 corners (r|r+width, c|c+width)):
     one doubling of the 2^h window to 2^(h+1) (cells past the edge count as 0)."""
@@ -200,7 +205,7 @@ def _max_pool_step(values, width):
     return out
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _rotated_cells(pts, thetas, gx, gy, ox, oy, res):
     """Cell indices [n_theta, n, 2] (col, row) of the endpoints rotated by each theta and
     translated to the guess: a candidate (k, ix, iy) puts point p at cell + (ix, iy)."""
@@ -216,7 +221,7 @@ def _rotated_cells(pts, thetas, gx, gy, ox, oy, res):
     return out
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _bound(level, cells, k, ix, iy, width):
     """Mean of level[cell + (ix, iy)] over the endpoints of rotation k. level's cell holds
     the max over the width x width cells above-right of it; a cell left of (below) the grid
@@ -236,13 +241,13 @@ def _bound(level, cells, k, ix, iy, width):
     return acc / n
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _excluded(k, ix, iy, ek, eix, eiy, ex_steps, ex_cells):
     return (abs(k - ek) <= ex_steps and abs(ix - eix) <= ex_cells
             and abs(iy - eiy) <= ex_cells)
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _branch_and_bound(pyramid, cells, n_xy, depth, min_score, ek, eix, eiy, ex_steps,
                       ex_cells, exclude, stack):
     """Best (score, k, ix, iy) over rotations k and offsets |ix|, |iy| <= n_xy [cells];
@@ -331,7 +336,7 @@ def _branch_and_bound(pyramid, cells, n_xy, depth, min_score, ek, eix, eiy, ex_s
     return best, count
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _bilinear(values, ox, oy, res, wx, wy):
     """(value, d/dx, d/dy) of the grid at world (wx, wy) [m], cell values at cell centres."""
     rows, cols = values.shape
@@ -350,7 +355,7 @@ def _bilinear(values, ox, oy, res, wx, wy):
     return val, du / res, dv / res
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _score_bilinear(values, ox, oy, res, pts, x, y, t):
     c, s = math.cos(t), math.sin(t)
     acc = 0.0
@@ -361,7 +366,7 @@ def _score_bilinear(values, ox, oy, res, pts, x, y, t):
     return acc / max(pts.shape[0], 1)
 
 
-@njit(cache=True)
+@njit(**_KERNEL)
 def _refine(values, ox, oy, res, pts, x, y, t, iterations):
     """Gauss-Newton steps on sum (1 - L)^2 (steps capped at a cell and 0.02 rad)."""
     out = np.array([x, y, t])

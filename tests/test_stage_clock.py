@@ -155,6 +155,6 @@ def test_a_planned_stop_counts_only_what_was_captured_before_it(tmp_path: Path):
     assert [r["where"] for r in rows[:15]] == ["start"] * 15 and rows[15]["where"] == "mid"
     assert {r["where"] for r in rows if r["t"] > 2.8 - 0.6} == {"end"}
     summary = stage_summary(rows)
-    assert set(summary["tail_where"]) == {"start", "mid", "save", "end"}
+    assert set(summary["tail_where"]) == {"start", "mid", "install", "save", "end"}
     assert sum(summary["tail_largest"].values()) == sum(summary["tail_where"].values())
     assert summary["after_first_end"]["n"] == 0  # one robot: nothing after its own end
