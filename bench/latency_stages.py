@@ -151,8 +151,21 @@ def main(argv=None) -> int:
               + (" INSTALL" if r["in_install"] else "")
               + "".join(f" | {s} {r[s]:5.1f}" if s == "w_cpu" else f" {s} {r[s]:5.1f}"
                         for s in WRITER_ACCOUNT if s in r))
-    print(json.dumps(stage_summary(rows)))
+    print(json.dumps({**stage_summary(rows), "installs": install_summary(args.out)}))
     return 0
+
+
+def install_summary(out: Path) -> dict:
+    """The writer's installs of loop-closure re-renders (center/loop_closure.json): how many,
+    their mean writer time [ms], and the late registrations the writer redrew into them
+    (None where the center did not count them: before the loop thread caught jobs up)."""
+    path = out / "center" / "loop_closure.json"
+    if not path.exists():
+        return {}
+    s = json.loads(path.read_text()).get("summary", {})
+    n = s.get("installs", s.get("rerenders", 0))
+    return {"n": n, "writer_ms_mean": round(1e3 * s.get("install_s", 0.0) / max(1, n), 2),
+            "late_on_writer": s.get("late_on_writer"), "caught_up": s.get("caught_up")}
 
 
 if __name__ == "__main__":

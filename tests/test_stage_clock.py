@@ -158,3 +158,15 @@ def test_a_planned_stop_counts_only_what_was_captured_before_it(tmp_path: Path):
     assert set(summary["tail_where"]) == {"start", "mid", "install", "save", "end"}
     assert sum(summary["tail_largest"].values()) == sum(summary["tail_where"].values())
     assert summary["after_first_end"]["n"] == 0  # one robot: nothing after its own end
+
+
+def test_install_summary_reads_the_loop_closers_counts(tmp_path: Path):
+    from bench.latency_stages import install_summary
+
+    assert install_summary(tmp_path) == {}  # no loop closure in the run
+    (tmp_path / "center").mkdir()
+    summary = {"installs": 4, "install_s": 0.05, "late_on_writer": 3, "caught_up": 40,
+               "rerenders": 5}
+    (tmp_path / "center" / "loop_closure.json").write_text(json.dumps({"summary": summary}))
+    assert install_summary(tmp_path) == {"n": 4, "writer_ms_mean": 12.5, "late_on_writer": 3,
+                                         "caught_up": 40}
