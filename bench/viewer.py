@@ -32,7 +32,10 @@ median and its sign-test bound, bench.secure_pairs: run `--pairs 5` or more). `w
 runs (in `--runs`) put the viewer at `--sched normal`: what SCHED_IDLE changes;
 `with-no-record` runs leave the recording out (the agents then publish no raw frames): the
 viewer's cost apart from the recording's; `recording_cost`: the `with` runs against the
-`with-no-record` ones (agents' p99, their CPU, the center's, the viewer's).
+`with-no-record` ones (agents' p99, their CPU, the center's, the viewer's). `with-no-poses`
+and `with-coarse` (no recording either) change one of the viewer's streams: the robots'
+poses from their registrations instead of their pose stream (`mrmap view --poses
+registrations`), and the map at level 1 (`--level 1`; its tile-to-page not measured).
 Prints each run on stderr and one JSON line last. Measures only.
 """
 
@@ -185,7 +188,8 @@ def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
 
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
              viewer_nice: int | None = None, outputs_nice: int | None = None,
-             viewer_sched: str | None = None, recording: bool = True) -> dict:
+             viewer_sched: str | None = None, recording: bool = True,
+             viewer_level: int | None = None, viewer_poses: str | None = None) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -196,7 +200,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
     viewer = ViewRequest(("127.0.0.1", http_port), ("127.0.0.1", fox_port),
                          str(record) if recording else None,
                          preset="simulation", nice=viewer_nice,
-                         outputs_nice=outputs_nice, sched=viewer_sched) \
+                         outputs_nice=outputs_nice, sched=viewer_sched,
+                         level=viewer_level, poses=viewer_poses) \
         if with_viewer else None
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, viewer=viewer)
@@ -233,7 +238,9 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
            "out": str(out)}  # bench.latency_stages OUT: where the agents' latency went
     if with_viewer:
         row["viewer_cpu_percent"] = next((v for k, v in life.items() if " view" in k), None)
-        row["tile_to_page"] = tile_to_page_latency(center_tiles, page_tiles)
+        # the stamper sees level 0: a coarser page is not compared with it
+        row["tile_to_page"] = tile_to_page_latency(center_tiles, page_tiles) \
+            if not viewer_level else {"not_measured": f"level {viewer_level} shown"}
         if recording:
             row.update(_recording(record, robots, duration_s, handled))
     return row
@@ -282,7 +289,13 @@ WITH_NORMAL = "with-normal"  # the viewer at --sched normal: what SCHED_IDLE cha
 # the page and Foxglove only: no recording, so the agents publish no raw frames (a recorder's
 # token asks for them): the viewer's cost apart from the recording's
 WITH_NO_RECORD = "with-no-record"
-RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL, WITH_NO_RECORD)
+# no recording and one of the viewer's streams changed (what each costs the agents): the poses
+# from the registrations (no pose stream asked of the agents); the map at level 1 (a
+# quarter of the tiles, each at the center's coarse rate; its tile -> page is not measured)
+WITH_NO_POSES = "with-no-poses"
+WITH_COARSE = "with-coarse"
+VARIANTS = {WITH_NO_POSES: {"viewer_poses": "registrations"}, WITH_COARSE: {"viewer_level": 1}}
+RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL, WITH_NO_RECORD, WITH_NO_POSES, WITH_COARSE)
 
 
 def run_plan(pairs: int, control: bool, runs: str | None = None) -> list[str]:
@@ -372,7 +385,7 @@ def main(argv=None) -> int:
         with measurement_lock(args.lock):
             row = run_once(args.robots, args.duration, args.seed, kind != WITHOUT,
                            args.viewer_nice, args.viewer_outputs_nice, sched,
-                           recording=kind != WITH_NO_RECORD)
+                           recording=kind in (WITH, WITH_NORMAL), **VARIANTS.get(kind, {}))
         row["kind"] = kind
         rows.append(row)
         print(f"[viewer bench] {kind}: {json.dumps(row)}", file=sys.stderr, flush=True)
@@ -436,14 +449,14 @@ def main(argv=None) -> int:
         key: kinds_ratio(runs, WITH, WITH_NO_RECORD, key)
         for key in ("latency_p99_ms", "agent_cpu_percent", "center_cpu_percent",
                     "viewer_cpu_percent")}
-    for kind in (WITH_NORMAL, WITH_NO_RECORD):
+    for kind in (WITH_NORMAL, WITH_NO_RECORD, WITH_NO_POSES, WITH_COARSE):
         if runs[kind]:
             result[kind.replace("-", "_")] = {
                 "center_cpu_ratio": ratio(kind, "center_cpu_percent"),
                 "agent_latency_p99_ratio": ratio(kind, "latency_p99_ms"),
                 "agent_cpu_ratio": ratio(kind, "agent_cpu_percent"),
-                "tile_to_page_p99_s": max(r["tile_to_page"].get("p99_s", float("inf"))
-                                          for r in runs[kind])}
+                "tile_to_page_p99_s": max((r["tile_to_page"]["p99_s"] for r in runs[kind]
+                                           if "p99_s" in r["tile_to_page"]), default=None)}
     result["meets"] = {
         "center_cpu": result["center_cpu_ratio"] is not None
         and result["center_cpu_ratio"] <= CENTER_CPU_TARGET,

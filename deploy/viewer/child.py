@@ -20,6 +20,8 @@ class ViewRequest:
     outputs_nice: int | None = None  # its --outputs-nice (None: its default)
     sched: str | None = None  # its --sched (None: its default, idle)
     mapping_config: str | None = None  # the run's resolved MappingConfig (JSON), likewise
+    level: int | None = None  # its --level (None: its default, the finest)
+    poses: str | None = None  # its --poses (None: its default)
 
 
 VIEWER_START_TIMEOUT_S = 60.0
@@ -74,6 +76,10 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
         argv += ["--outputs-nice", str(request.outputs_nice)]
     if request.sched is not None:
         argv += ["--sched", request.sched]
+    if request.level is not None:
+        argv += ["--level", str(request.level)]
+    if request.poses is not None:
+        argv += ["--poses", request.poses]
     if request.record:
         argv += ["--record", str(request.record)]
         if request.preset:

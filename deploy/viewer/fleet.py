@@ -48,6 +48,14 @@ SMALL_CHANNEL_SAMPLES = 64  # center stats (2 a second), map meta (rare)
 TOKEN_CHANNEL_SAMPLES = 4096  # liveliness changes, kept in order
 
 
+# where the viewer takes each robot's pose from (`mrmap view --poses`): its pose stream (40 Hz
+# a robot, sent to the viewer only because it subscribes) or its registrations (a few a
+# second, which the center gets anyway and the viewer takes for the scans already)
+POSES_STREAM = "stream"
+POSES_FROM_REGISTRATIONS = "registrations"
+POSE_SOURCES = (POSES_STREAM, POSES_FROM_REGISTRATIONS)
+
+
 def level_tiles_key(fleet: str, level: int) -> str:
     return keys.tile_wildcard_key(fleet, level)
 
@@ -57,7 +65,7 @@ class FleetSubscriptions:
     on_sample(kind, key, payload): optional tap of every sample kept (the recorder)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, state: ViewState,
-                 viewer_id: str | None = None, on_sample=None):
+                 viewer_id: str | None = None, on_sample=None, pose_stream: bool = True):
         self._session = session
         self._fleet = fleet
         self._state = state
@@ -69,9 +77,11 @@ class FleetSubscriptions:
         # key -> (newest sample not decoded yet, when it was taken [s, Unix])
         self._pending: dict[str, tuple[zenoh.Sample, float]] = {}
         self._decoded_at: dict[str, float] = {}  # key -> monotonic [s] of its last decode
+        # pose_stream False: each robot's pose is its latest registration's (no pose
+        # subscriber: the agents then send their poses to no one)
         self._poses = session.declare_subscriber(
             keys.robots_wildcard_key(fleet, keys.KeyKind.POSE),
-            zenoh.handlers.RingChannel(POSE_CHANNEL_SAMPLES))
+            zenoh.handlers.RingChannel(POSE_CHANNEL_SAMPLES)) if pose_stream else None
         self._registrations = session.declare_subscriber(
             keys.robots_wildcard_key(fleet, keys.KeyKind.REGISTER),
             zenoh.handlers.RingChannel(REGISTRATION_CHANNEL_SAMPLES))
@@ -157,6 +167,8 @@ class FleetSubscriptions:
         """Store each robot's newest waiting pose (of at most max_samples taken); returns how
         many were stored. The page and Foxglove show poses at 10 Hz and the trail keeps a
         point per 5 cm, so the 40 Hz in between are dropped undecoded."""
+        if self._poses is None:
+            return 0
         stored = 0
         for sample in _newest_per_key(self._poses, max_samples):
             taken = self._decoded(sample, PoseStamped, keys.KeyKind.POSE)
@@ -173,6 +185,8 @@ class FleetSubscriptions:
         for sample in _newest_per_key(self._registrations, max_samples):
             taken = self._decoded(sample, Registration, keys.KeyKind.REGISTER)
             if taken is not None:
+                if self._poses is None:
+                    self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
                 self._state.put_scan(taken.robot_id, taken.pose, taken.scan)
                 stored += 1
         return stored
@@ -238,7 +252,8 @@ class FleetSubscriptions:
         for sub in self._subs:
             sub.undeclare()
         self._registrations.undeclare()
-        self._poses.undeclare()
+        if self._poses is not None:
+            self._poses.undeclare()
         self._tiles.undeclare()
 
 
