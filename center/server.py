@@ -30,6 +30,7 @@ from .intake import RegistrationIntake
 from .joining import unknown_start_joining
 from .ledger import RegistrationLedger
 from .loop_closure_thread import CorrectionLink, frame_book, start_center_loops
+from .observer_tiles import zenoh_observer_tiles
 from .plausibility import PlausibilityCheck
 from .shutdown import DRAIN_SHARE, ShutdownDeadline
 from .stage_clock import StageClock
@@ -284,6 +285,7 @@ def run_center(conf_json5: str, config: CenterConfig,
                            config.save_period_s, wal=wal, last=last,
                            coarse_tile_max_rate_hz=config.coarse_tile_max_rate_hz)
         writer.stage_clock = StageClock()
+        writer.observer_tiles = zenoh_observer_tiles(session, fleet, cache.get)
         loops = start_center_loops(config, geometry, session, writer, rebuild_from, frames,
                                    joining.rebuild_base() if joining is not None else None)
         if joining is not None:

@@ -110,6 +110,8 @@ class MapWriter:
         self.stage_clock = None
         # center.shutdown.ShutdownDeadline, set at the stop request (None: no deadline)
         self.shutdown = None
+        # center.observer_tiles.ObserverTiles or None: the finest tiles again for viewers
+        self.observer_tiles = None
 
     # -- the thread -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
@@ -159,7 +161,10 @@ class MapWriter:
             syncing = syncer.submit(self._wal.sync) if syncer and item is not None else None
             now = time.monotonic()
             self._coalescer.mark(self.rerender_spread.take(now))
-            self._publish_tiles(self._coalescer.take_due(now))
+            due = self._coalescer.take_due(now)
+            self._publish_tiles(due)
+            if self.observer_tiles is not None:  # the viewers' copies, at their own rate
+                self.observer_tiles.after_agents(due, now)
             tiles_out = time.time()
             if syncing is not None:
                 syncing.result()  # durable before any ack (a WalError is raised here)

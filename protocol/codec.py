@@ -76,7 +76,8 @@ _FOV_SLACK = 1e-6  # rad, float rounding of n * (2 pi / n)
 # the payload type carried on each key kind (liveliness keys carry none)
 KIND_TYPES = {KeyKind.REGISTER: Registration, KeyKind.POSE: PoseStamped, KeyKind.ACK: Ack,
               KeyKind.TRUTH: PoseStamped, KeyKind.RAW_SCAN: Scan, KeyKind.RAW_ODOM: Odometry,
-              KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.CENTER_STATS: Stats,
+              KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.VIEW_TILE: Tile,
+              KeyKind.CENTER_STATS: Stats,
               KeyKind.SCAN: PoseScan, KeyKind.CORRECTION: Correction,
               KeyKind.RAW_FRAMES: RawFrames}
 

@@ -60,6 +60,9 @@ KEY_DOCS = {
     keys.KeyKind.MAP_META: ("center -> all", "the map's geometry and version"),
     keys.KeyKind.TILE: ("center -> agents", "one changed map tile (and, as a queryable "
                                             "`map/**` reply, every current tile)"),
+    keys.KeyKind.VIEW_TILE: ("center -> viewers", "the finest tiles again, each at most 5 "
+                                                  "times a second, sent only while an "
+                                                  "observer subscribes (agents: `map/tile`)"),
     keys.KeyKind.CENTER_STATS: ("center -> all", "queue depth, registered / rejected counts, "
                                                  "latency percentiles"),
     keys.KeyKind.ALIVE_CENTER: ("center", "liveliness token (no payload): the center is up"),
@@ -169,6 +172,7 @@ _EXAMPLE_KEYS = {
     keys.KeyKind.RAW_FRAMES: keys.raw_frames_key("default", "r0"),
     keys.KeyKind.MAP_META: keys.map_meta_key("default"),
     keys.KeyKind.TILE: keys.tile_key("default", 0, -3, 12),
+    keys.KeyKind.VIEW_TILE: keys.view_tile_key("default", 0, -3, 12),
     keys.KeyKind.CENTER_STATS: keys.center_stats_key("default"),
     keys.KeyKind.ALIVE_CENTER: keys.alive_center_key("default"),
     keys.KeyKind.ALIVE_ROBOT: keys.alive_robot_key("default", "r0"),

@@ -32,10 +32,10 @@ def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
     state = ViewState(0)
     fleet = FleetSubscriptions(viewer, "default", state)
     arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
-    counter = viewer.declare_subscriber(keys.tile_key("default", 0, 2, 3),
+    counter = viewer.declare_subscriber(keys.view_tile_key("default", 0, 2, 3),
                                         lambda sample: arrived.append(1))
     try:
-        pub = center.declare_publisher(keys.tile_key("default", 0, 2, 3))
+        pub = center.declare_publisher(keys.view_tile_key("default", 0, 2, 3))
         time.sleep(0.5)
         for version in (1, 2, 3):
             pub.put(_tile(version))
@@ -64,7 +64,7 @@ def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
 def test_only_each_robots_newest_pose_is_decoded():
     agents, viewer = peer_sessions()
     state = ViewState(0)
-    fleet = FleetSubscriptions(viewer, "default", state)
+    fleet = FleetSubscriptions(viewer, "default", state, pose_stream=True)
     arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
     counter = viewer.declare_subscriber(keys.robots_wildcard_key("default", keys.KeyKind.POSE),
                                         lambda sample: arrived.append(1))
@@ -350,3 +350,45 @@ def test_the_outputs_threads_run_niced_and_the_callers_thread_does_not():
         raise ValueError("no")
     with pytest.raises(ValueError):
         on_lowered_thread(3, fails)
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_poses_from_registrations_ask_the_agents_for_no_pose_stream():
+    from mrmap.protocol.messages import Registration, Scan
+
+    agents, viewer = peer_sessions()
+    pose_pub = agents.declare_publisher(keys.pose_key("default", "r0"))
+    reg_pub = agents.declare_publisher(keys.register_key("default", "r0"))
+    state = ViewState(0)
+    streaming = FleetSubscriptions(viewer, "default", ViewState(0), pose_stream=True)
+    try:
+        # a viewer on the pose stream is what the agent's pose publisher matches
+        assert until(lambda: pose_pub.matching_status.matching)
+        streaming.close()
+        assert until(lambda: not pose_pub.matching_status.matching)
+        fleet = FleetSubscriptions(viewer, "default", state)  # the default
+        assert until(lambda: reg_pub.matching_status.matching)
+        time.sleep(0.3)
+        assert not pose_pub.matching_status.matching  # no pose goes anywhere
+        arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+        counter = viewer.declare_subscriber(keys.register_key("default", "r0"),
+                                            lambda sample: arrived.append(1))
+        time.sleep(0.3)
+        scan = Scan(0.0, -1.0, 0.01, 0.1, 30.0, np.full(201, 2.0, np.float32))
+        for k in range(3):
+            reg_pub.put(encode(Registration("r0", "boot1", k + 1, 5.0 + k, (k * 0.5, 1.0, 0.25),
+                                            (0.0, 0.0, 0.0), scan, sent_at=time.time())))
+        assert until(lambda: len(arrived) == 3)
+        time.sleep(0.2)
+        counter.undeclare()
+        assert fleet.drain_scans() == 1  # the newest registration: its scan and its pose
+        assert fleet.drain_poses() == 0
+        robot = {r.robot_id: r for r in state.robots()}["r0"]
+        assert robot.pose == (1.0, 1.0, 0.25) and robot.stamp == 7.0
+        assert robot.scan_pose == (1.0, 1.0, 0.25)
+        fleet.close()
+    finally:
+        pose_pub.undeclare()
+        reg_pub.undeclare()
+        viewer.close()
+        agents.close()

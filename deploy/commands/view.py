@@ -18,7 +18,7 @@ def host_port(text: str) -> tuple[str, int]:
 
 def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     """The viewer's own flags (also on `mrmap demo --view` and `mrmap replay --view`)."""
-    from mrmap.deploy.viewer.fleet import POSE_SOURCES, POSES_STREAM
+    from mrmap.deploy.viewer.fleet import POSE_SOURCES, POSES_FROM_REGISTRATIONS
 
     parser.add_argument("--http", type=host_port, default=("127.0.0.1", 8080),
                         metavar="HOST:PORT",
@@ -30,10 +30,10 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                              "deploy/viewer/foxglove_layout.json)")
     parser.add_argument("--level", type=int, default=0,
                         help="map level shown (0: finest; coarser for large maps)")
-    parser.add_argument("--poses", choices=POSE_SOURCES, default=POSES_STREAM,
-                        help="the robots' poses from their pose stream (default, every "
-                             "frame) or from their registrations (a few a second, nothing "
-                             "more asked of the agents)")
+    parser.add_argument("--poses", choices=POSE_SOURCES, default=POSES_FROM_REGISTRATIONS,
+                        help="the robots' poses from their registrations (default: a few a "
+                             "second, nothing more asked of the agents) or from their pose "
+                             "stream (every frame, 40 Hz a robot sent to the viewer)")
 
 
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,7 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def viewer_config(args: argparse.Namespace):
-    from mrmap.deploy.viewer.fleet import POSES_STREAM
+    from mrmap.deploy.viewer.fleet import POSES_FROM_REGISTRATIONS
     from mrmap.deploy.viewer.idle_policy import NORMAL, idle_policy_wanted
     from mrmap.deploy.viewer.process import ViewerConfig
 
@@ -103,7 +103,7 @@ def viewer_config(args: argparse.Namespace):
                         mapping_config=getattr(args, "mapping_config_json", None),
                         outputs_nice=getattr(args, "outputs_nice", 0),
                         idle_policy=idle_policy_wanted(getattr(args, "sched", NORMAL)),
-                        poses=getattr(args, "poses", POSES_STREAM))
+                        poses=getattr(args, "poses", POSES_FROM_REGISTRATIONS))
 
 
 def run(args: argparse.Namespace) -> int:

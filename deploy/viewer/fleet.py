@@ -1,19 +1,22 @@
 """The viewer's side of the fleet: Zenoh subscriptions feeding a ViewState.
 
-Tiles are taken as an agent takes them: the shown level's tiles wait in a Zenoh ring
-channel (newest samples kept, no Python on Zenoh's threads, never a back-pressure on the
-center, whose tile publishers drop under congestion), drained by `drain_tiles` on the
-viewer's own thread; a tile is decoded at most every TILE_MIN_INTERVAL_S (a newer sample
-waits undecoded meanwhile), so a busy tile costs at most 1 / TILE_MIN_INTERVAL_S decodes a
-second while a quiet one is shown at the next drain. The current map comes from one query
-of the level's tiles, repeated when the center's token comes back. Poses (40 Hz a robot)
-wait in a ring channel too and `drain_poses` decodes only each robot's newest. A robot's
-latest scan is its latest registration's (pose + scan, which every agent sends the center
-anyway): they wait in a ring channel and `drain_scans` decodes each robot's newest, so a
-viewer asks the agents for nothing (it declares no `alive/viewer/<id>` token: the agents'
-optional scan stream, robot_agent.scan_stream.ScanStream, stays off). Stats, the map meta
-and liveliness wait in ring channels as well (`drain_small`): no Python runs on Zenoh's
-threads at all.
+Rule: a viewer makes the fleet send only what its page shows, since every sample sent it
+costs the center's or an agent's Zenoh threads and the viewer's receiving ones CPU the
+agents wait for on a busy machine. So the finest tiles come on the center's observer keys
+(`view/tile`, center.observer_tiles: each tile at most 5 times a second, only while an
+observer subscribes; a coarse level on the agents' `map/tile`, already at most 5 a second),
+and each robot's pose is its latest registration's (`--poses registrations`, the default:
+the agents send every registration to the center anyway; `stream`: its 40 Hz pose stream).
+Every stream waits in a Zenoh ring channel (newest samples kept, no Python on Zenoh's
+threads, never a back-pressure on the center, whose tile publishers drop under congestion),
+drained on the viewer's own thread: `drain_tiles` decodes a tile at most every
+TILE_MIN_INTERVAL_S (a newer sample waits undecoded meanwhile); `drain_poses` and
+`drain_scans` decode only each robot's newest. The current map comes from one query of the
+level's tiles, repeated when the center's token comes back. A robot's latest scan is its
+latest registration's too, so a viewer asks the agents for nothing (it declares no
+`alive/viewer/<id>` token: the agents' optional scan stream, robot_agent.scan_stream.
+ScanStream, stays off). Stats, the map meta and liveliness wait in ring channels as well
+(`drain_small`): no Python runs on Zenoh's threads at all.
 """
 
 from __future__ import annotations
@@ -48,9 +51,9 @@ SMALL_CHANNEL_SAMPLES = 64  # center stats (2 a second), map meta (rare)
 TOKEN_CHANNEL_SAMPLES = 4096  # liveliness changes, kept in order
 
 
-# where the viewer takes each robot's pose from (`mrmap view --poses`): its pose stream (40 Hz
-# a robot, sent to the viewer only because it subscribes) or its registrations (a few a
-# second, which the center gets anyway and the viewer takes for the scans already)
+# where the viewer takes each robot's pose from (`mrmap view --poses`): its registrations (a
+# few a second, which the center gets anyway and the viewer takes for the scans already) or
+# its pose stream (40 Hz a robot, sent to the viewer only because it subscribes)
 POSES_STREAM = "stream"
 POSES_FROM_REGISTRATIONS = "registrations"
 POSE_SOURCES = (POSES_STREAM, POSES_FROM_REGISTRATIONS)
@@ -60,19 +63,27 @@ def level_tiles_key(fleet: str, level: int) -> str:
     return keys.tile_wildcard_key(fleet, level)
 
 
+def streamed_tiles_key(fleet: str, level: int) -> str:
+    """Where the viewer takes the shown level's changes: the finest tiles on the center's
+    observer keys (view/tile: each at most 5 times a second, center.observer_tiles), a
+    coarse level on the agents' keys (map/tile: already at most 5 a second)."""
+    return keys.view_tile_wildcard_key(fleet, 0) if level == 0 \
+        else keys.tile_wildcard_key(fleet, level)
+
+
 class FleetSubscriptions:
     """Declares everything on `session`; `drain_tiles` from one thread; `close` at the end.
     on_sample(kind, key, payload): optional tap of every sample kept (the recorder)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, state: ViewState,
-                 viewer_id: str | None = None, on_sample=None, pose_stream: bool = True):
+                 viewer_id: str | None = None, on_sample=None, pose_stream: bool = False):
         self._session = session
         self._fleet = fleet
         self._state = state
         self._tap = on_sample
         self._requery = threading.Event()
         self.viewer_id = viewer_id or f"v{uuid.uuid4().hex[:12]}"
-        self._tiles = session.declare_subscriber(level_tiles_key(fleet, state.level),
+        self._tiles = session.declare_subscriber(streamed_tiles_key(fleet, state.level),
                                                  zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
         # key -> (newest sample not decoded yet, when it was taken [s, Unix])
         self._pending: dict[str, tuple[zenoh.Sample, float]] = {}

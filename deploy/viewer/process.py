@@ -21,7 +21,7 @@ from pathlib import Path
 
 import zenoh
 
-from .fleet import POSES_STREAM, FleetSubscriptions
+from .fleet import POSES_FROM_REGISTRATIONS, POSES_STREAM, FleetSubscriptions
 from .foxglove_out import FoxgloveOutputs
 from .idle_policy import is_zenoh_runtime_thread, use_idle_policy
 from .raw_record import RawRecorder
@@ -109,7 +109,7 @@ class ViewerConfig:
     # commands' --sched idle (their default); False for a viewer run inside another process
     idle_policy: bool = False
     # fleet.POSE_SOURCES: the robots' poses from their pose stream or their registrations
-    poses: str = "stream"
+    poses: str = POSES_FROM_REGISTRATIONS
 
 
 @dataclass
@@ -129,7 +129,9 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
     page = foxglove = raw = None
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
         fleet = FleetSubscriptions(session, config.fleet, state, config.viewer_id,
-                                   pose_stream=config.poses == POSES_STREAM)
+                                   # a recording takes the pose stream anyway
+                                   pose_stream=config.poses == POSES_STREAM
+                                   or config.record is not None)
         if config.idle_policy:
             # after the session is up, so Zenoh's threads keep the process's niceness;
             # before the page's, Foxglove's and the recorder's threads, which inherit it
