@@ -8,10 +8,10 @@ router sends to it. With ``F = mrmap/<fleet>``:
   ``F/robot/<id>/**``; liveliness token ``F/alive/robot/<id>``; subscribe to ``F/map/**`` and
   its own ``F/robot/<id>/**`` (ack, correction, its driver's raw stream); query ``F/map/**``
   and ``F/robot/<id>/last``; watch ``F/alive/center``. It receives only those.
-* ``center``: put under ``F/map/**``, ``F/robot/*/ack``, ``F/robot/*/correction``,
-  ``F/center/stats``; token ``F/alive/center``; subscribe to ``F/robot/*/register``;
-  answer queries on ``F/map/**``, ``F/robot/*/last`` and ``F/center/stats``; watch
-  ``F/alive/robot/*``.
+* ``center``: put under ``F/map/**``, ``F/view/**``, ``F/robot/*/ack``,
+  ``F/robot/*/correction``, ``F/center/stats``; token ``F/alive/center``; subscribe to
+  ``F/robot/*/register``; answer queries on ``F/map/**``, ``F/robot/*/last`` and
+  ``F/center/stats``; watch ``F/alive/robot/*``.
 * ``viewer``: subscribe, query and watch tokens on ``F/**``; sends nothing.
 * ``<id>-router`` (robot ``<id>``'s host router, linked to the fleet router): robot
   ``<id>``'s rules, as it relays only that robot's agent and driver (its key is on that
@@ -101,7 +101,8 @@ def robot_rules(fleet: str, robot: str) -> list[dict]:
 
 def center_rules(fleet: str) -> list[dict]:
     f = fleet_prefix(fleet)
-    writes = [f"{f}/map/**", f"{f}/robot/*/ack", f"{f}/robot/*/correction",
+    # view/**: the finest tiles again for viewers (center/observer_tiles.py)
+    writes = [f"{f}/map/**", f"{f}/view/**", f"{f}/robot/*/ack", f"{f}/robot/*/correction",
               f"{f}/center/stats"]
     # center/stats: its JSON answer to `z_get` (center/stats_query.py), as in a plain fleet
     answers = [f"{f}/map/**", f"{f}/robot/*/last", f"{f}/center/stats"]

@@ -192,3 +192,20 @@ def test_the_centers_stats_answer_a_viewers_query(router, fleet_dir):
         answers = [r.ok.payload.to_bytes() for r in
                    viewer.get(keys.center_stats_key(F), timeout=5.0) if r.ok is not None]
     assert answers == [b'{"real": 1}']
+
+
+def test_the_centers_observer_tiles_reach_a_viewer_and_a_robot_cannot_forge_them(
+        router, fleet_dir):
+    endpoint, _ = router
+    with client(fleet_dir, "center", endpoint) as center, \
+            client(fleet_dir, "r0", endpoint) as r0, \
+            client(fleet_dir, "viewer", endpoint) as viewer:
+        seen = Inbox()
+        viewer.declare_subscriber(keys.view_tile_wildcard_key(F, 0), seen)
+        time.sleep(SETTLE_S)
+        r0.put(keys.view_tile_key(F, 0, 5, 5), b"forged")
+        center.put(keys.view_tile_key(F, 0, 5, 5), b"real")
+        seen.wait_for(1)
+        time.sleep(0.5)
+        got = seen.wait_for(99, 0.0)
+    assert got == [f"PUT:{keys.view_tile_key(F, 0, 5, 5)}:real"]
