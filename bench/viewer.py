@@ -32,10 +32,11 @@ median and its sign-test bound, bench.secure_pairs: run `--pairs 5` or more). `w
 runs (in `--runs`) put the viewer at `--sched normal`: what SCHED_IDLE changes;
 `with-no-record` runs leave the recording out (the agents then publish no raw frames): the
 viewer's cost apart from the recording's; `recording_cost`: the `with` runs against the
-`with-no-record` ones (agents' p99, their CPU, the center's, the viewer's). `with-no-poses`
-and `with-coarse` (no recording either) change one of the viewer's streams: the robots'
-poses from their registrations instead of their pose stream (`mrmap view --poses
-registrations`), and the map at level 1 (`--level 1`; its tile-to-page not measured).
+`with-no-record` ones (agents' p99, their CPU, the center's, the viewer's).
+`with-pose-stream`, `with-agent-tiles` and `with-coarse` (no recording either) change one of
+the viewer's streams: the robots' poses from their 40 Hz pose streams (`mrmap view --poses
+stream`), the finest tiles on the agents' keys at their rate (`--agents-tiles`), the map at
+level 1 (`--level 1`; its tile-to-page not measured).
 Prints each run on stderr and one JSON line last. Measures only.
 """
 
@@ -189,7 +190,8 @@ def tile_to_page_latency(center: TileArrivals, page: TileArrivals) -> dict:
 def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
              viewer_nice: int | None = None, outputs_nice: int | None = None,
              viewer_sched: str | None = None, recording: bool = True,
-             viewer_level: int | None = None, viewer_poses: str | None = None) -> dict:
+             viewer_level: int | None = None, viewer_poses: str | None = None,
+             viewer_agents_tiles: bool = False) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -201,7 +203,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
                          str(record) if recording else None,
                          preset="simulation", nice=viewer_nice,
                          outputs_nice=outputs_nice, sched=viewer_sched,
-                         level=viewer_level, poses=viewer_poses) \
+                         level=viewer_level, poses=viewer_poses,
+                         agents_tiles=viewer_agents_tiles) \
         if with_viewer else None
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, viewer=viewer)
@@ -289,13 +292,20 @@ WITH_NORMAL = "with-normal"  # the viewer at --sched normal: what SCHED_IDLE cha
 # the page and Foxglove only: no recording, so the agents publish no raw frames (a recorder's
 # token asks for them): the viewer's cost apart from the recording's
 WITH_NO_RECORD = "with-no-record"
-# no recording and one of the viewer's streams changed (what each costs the agents): the poses
-# from the registrations (no pose stream asked of the agents); the map at level 1 (a
-# quarter of the tiles, each at the center's coarse rate; its tile -> page is not measured)
-WITH_NO_POSES = "with-no-poses"
+# no recording and one of the viewer's streams changed (what each costs the agents): its
+# poses from the agents' 40 Hz pose streams (`--poses stream`); the finest tiles on the
+# agents' keys, every version (`--agents-tiles`, as before the center's observer tiles);
+# the map at level 1 (a quarter of the tiles, each at the center's coarse rate; its
+# tile -> page not measured). In commit 9c37699 `with-no-poses` was the viewer with
+# `--poses registrations` (now the default) and every other stream as before.
+WITH_POSE_STREAM = "with-pose-stream"
+WITH_AGENT_TILES = "with-agent-tiles"
 WITH_COARSE = "with-coarse"
-VARIANTS = {WITH_NO_POSES: {"viewer_poses": "registrations"}, WITH_COARSE: {"viewer_level": 1}}
-RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL, WITH_NO_RECORD, WITH_NO_POSES, WITH_COARSE)
+VARIANTS = {WITH_POSE_STREAM: {"viewer_poses": "stream"},
+            WITH_AGENT_TILES: {"viewer_agents_tiles": True},
+            WITH_COARSE: {"viewer_level": 1}}
+RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL, WITH_NO_RECORD, WITH_POSE_STREAM, WITH_AGENT_TILES,
+             WITH_COARSE)
 
 
 def run_plan(pairs: int, control: bool, runs: str | None = None) -> list[str]:
@@ -449,7 +459,7 @@ def main(argv=None) -> int:
         key: kinds_ratio(runs, WITH, WITH_NO_RECORD, key)
         for key in ("latency_p99_ms", "agent_cpu_percent", "center_cpu_percent",
                     "viewer_cpu_percent")}
-    for kind in (WITH_NORMAL, WITH_NO_RECORD, WITH_NO_POSES, WITH_COARSE):
+    for kind in (WITH_NORMAL, WITH_NO_RECORD, *VARIANTS):
         if runs[kind]:
             result[kind.replace("-", "_")] = {
                 "center_cpu_ratio": ratio(kind, "center_cpu_percent"),

@@ -34,6 +34,9 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the robots' poses from their registrations (default: a few a "
                              "second, nothing more asked of the agents) or from their pose "
                              "stream (every frame, 40 Hz a robot sent to the viewer)")
+    # the finest tiles on the agents' keys, every version: what a viewer cost before the
+    # center's observer tiles (bench.viewer's with-agent-tiles runs)
+    parser.add_argument("--agents-tiles", action="store_true", help=argparse.SUPPRESS)
 
 
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
@@ -103,7 +106,8 @@ def viewer_config(args: argparse.Namespace):
                         mapping_config=getattr(args, "mapping_config_json", None),
                         outputs_nice=getattr(args, "outputs_nice", 0),
                         idle_policy=idle_policy_wanted(getattr(args, "sched", NORMAL)),
-                        poses=getattr(args, "poses", POSES_FROM_REGISTRATIONS))
+                        poses=getattr(args, "poses", POSES_FROM_REGISTRATIONS),
+                        agents_tiles=getattr(args, "agents_tiles", False))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -22,6 +22,7 @@ class ViewRequest:
     mapping_config: str | None = None  # the run's resolved MappingConfig (JSON), likewise
     level: int | None = None  # its --level (None: its default, the finest)
     poses: str | None = None  # its --poses (None: its default)
+    agents_tiles: bool = False  # its --agents-tiles (benchmarks)
 
 
 VIEWER_START_TIMEOUT_S = 60.0
@@ -80,6 +81,8 @@ def viewer_argv(port: int, request: ViewRequest) -> list[str]:
         argv += ["--level", str(request.level)]
     if request.poses is not None:
         argv += ["--poses", request.poses]
+    if request.agents_tiles:
+        argv += ["--agents-tiles"]
     if request.record:
         argv += ["--record", str(request.record)]
         if request.preset:

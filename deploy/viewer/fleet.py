@@ -63,11 +63,12 @@ def level_tiles_key(fleet: str, level: int) -> str:
     return keys.tile_wildcard_key(fleet, level)
 
 
-def streamed_tiles_key(fleet: str, level: int) -> str:
+def streamed_tiles_key(fleet: str, level: int, agents_tiles: bool = False) -> str:
     """Where the viewer takes the shown level's changes: the finest tiles on the center's
     observer keys (view/tile: each at most 5 times a second, center.observer_tiles), a
-    coarse level on the agents' keys (map/tile: already at most 5 a second)."""
-    return keys.view_tile_wildcard_key(fleet, 0) if level == 0 \
+    coarse level (or with agents_tiles, any) on the agents' keys (map/tile: every version
+    the agents get; a coarse one at most 5 a second)."""
+    return keys.view_tile_wildcard_key(fleet, 0) if level == 0 and not agents_tiles \
         else keys.tile_wildcard_key(fleet, level)
 
 
@@ -76,14 +77,18 @@ class FleetSubscriptions:
     on_sample(kind, key, payload): optional tap of every sample kept (the recorder)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, state: ViewState,
-                 viewer_id: str | None = None, on_sample=None, pose_stream: bool = False):
+                 viewer_id: str | None = None, on_sample=None, pose_stream: bool = False,
+                 agents_tiles: bool = False):
         self._session = session
         self._fleet = fleet
         self._state = state
         self._tap = on_sample
         self._requery = threading.Event()
         self.viewer_id = viewer_id or f"v{uuid.uuid4().hex[:12]}"
-        self._tiles = session.declare_subscriber(streamed_tiles_key(fleet, state.level),
+        # agents_tiles: the finest tiles at the agents' rate (what a viewer cost before the
+        # observer keys; bench.viewer's with-agent-tiles runs)
+        self._tiles = session.declare_subscriber(streamed_tiles_key(fleet, state.level,
+                                                                    agents_tiles),
                                                  zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
         # key -> (newest sample not decoded yet, when it was taken [s, Unix])
         self._pending: dict[str, tuple[zenoh.Sample, float]] = {}

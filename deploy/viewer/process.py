@@ -110,6 +110,8 @@ class ViewerConfig:
     idle_policy: bool = False
     # fleet.POSE_SOURCES: the robots' poses from their pose stream or their registrations
     poses: str = POSES_FROM_REGISTRATIONS
+    # the finest tiles on the agents' keys, every version (`--agents-tiles`, for benchmarks)
+    agents_tiles: bool = False
 
 
 @dataclass
@@ -131,7 +133,8 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
         fleet = FleetSubscriptions(session, config.fleet, state, config.viewer_id,
                                    # a recording takes the pose stream anyway
                                    pose_stream=config.poses == POSES_STREAM
-                                   or config.record is not None)
+                                   or config.record is not None,
+                                   agents_tiles=config.agents_tiles)
         if config.idle_policy:
             # after the session is up, so Zenoh's threads keep the process's niceness;
             # before the page's, Foxglove's and the recorder's threads, which inherit it
