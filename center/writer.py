@@ -163,8 +163,6 @@ class MapWriter:
             self._coalescer.mark(self.rerender_spread.take(now))
             due = self._coalescer.take_due(now)
             self._publish_tiles(due)
-            if self.observer_tiles is not None:  # the viewers' copies, at their own rate
-                self.observer_tiles.after_agents(due, now)
             tiles_out = time.time()
             if syncing is not None:
                 syncing.result()  # durable before any ack (a WalError is raised here)
@@ -173,6 +171,8 @@ class MapWriter:
             if batch and self.stage_clock is not None:
                 self.stage_clock.record_batch(batch, taken, applied, tiles_out, synced,
                                               time.time())
+            if self.observer_tiles is not None:  # the viewers' copies: never before an ack
+                self.observer_tiles.after_agents(due, now)
             if now >= next_stats:
                 self._publish_stats()
                 self._publish_meta()
