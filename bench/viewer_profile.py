@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     from bench.scaling import warm_kernel_caches
-    from bench.viewer import TileArrivals, _page_tiles
+    from bench.viewer import TileArrivals, _page_tiles, _zenoh_tiles
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, member_conf, run_distributed_demo
     from mrmap.deploy.viewer.process import ViewerConfig, run_viewer
@@ -148,8 +148,11 @@ def main(argv=None) -> int:
         state_box["state"] = run_viewer(member_conf(port), config, stop,
                                         state=state_box["state_live"])
 
-    page = TileArrivals()
+    page, sent = TileArrivals(), TileArrivals()
     threads = [threading.Thread(target=viewer, name="viewer-main"),
+               # every level-0 version the agents' keys carry (what the viewer is spared)
+               threading.Thread(target=_zenoh_tiles, args=(port, sent, page_stop),
+                                name="level0-counter"),
                threading.Thread(target=_page_tiles, args=(http_port, page, page_stop),
                                 name="page-client")]
     for t in threads:
@@ -209,6 +212,7 @@ def main(argv=None) -> int:
                       "tile_samples_in_window": taken1[0] - taken0[0],
                       "tiles_installed_in_window": taken1[1] - taken0[1],
                       "page_tile_frames": sum(len(v) for v in page.by_tile.values()),
+                      "level0_versions_sent": sum(len(v) for v in sent.by_tile.values()),
                       "dropped_per_robot": sum(dropped) / max(1, len(dropped)),
                       "stacks": top}))
     return 0
