@@ -11,7 +11,7 @@ matching status says whether anyone does). Coarse tiles (level >= 1) already go 
 5 times a second: an observer of a coarse level takes `map/tile`.
 
 The payload is the one the agents were sent (the writer's TileCache): no second encode.
-Called from the writer thread only.
+Called from the writer thread only, after a batch's acks: an observer never delays one.
 """
 
 from __future__ import annotations
