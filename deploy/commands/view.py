@@ -18,6 +18,8 @@ def host_port(text: str) -> tuple[str, int]:
 
 def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     """The viewer's own flags (also on `mrmap demo --view` and `mrmap replay --view`)."""
+    from mrmap.deploy.viewer.fleet import POSE_SOURCES, POSES_FROM_REGISTRATIONS
+
     parser.add_argument("--http", type=host_port, default=("127.0.0.1", 8080),
                         metavar="HOST:PORT",
                         help="the built-in page's address (default 127.0.0.1:8080)")
@@ -28,6 +30,13 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
                              "deploy/viewer/foxglove_layout.json)")
     parser.add_argument("--level", type=int, default=0,
                         help="map level shown (0: finest; coarser for large maps)")
+    parser.add_argument("--poses", choices=POSE_SOURCES, default=POSES_FROM_REGISTRATIONS,
+                        help="the robots' poses from their registrations (default: a few a "
+                             "second, nothing more asked of the agents) or from their pose "
+                             "stream (every frame, 40 Hz a robot sent to the viewer)")
+    # the finest tiles on the agents' keys, every version: what a viewer cost before the
+    # center's observer tiles (bench.viewer's with-agent-tiles runs)
+    parser.add_argument("--agents-tiles", action="store_true", help=argparse.SUPPRESS)
 
 
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,6 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def viewer_config(args: argparse.Namespace):
+    from mrmap.deploy.viewer.fleet import POSES_FROM_REGISTRATIONS
     from mrmap.deploy.viewer.idle_policy import NORMAL, idle_policy_wanted
     from mrmap.deploy.viewer.process import ViewerConfig
 
@@ -95,7 +105,9 @@ def viewer_config(args: argparse.Namespace):
                         preset=getattr(args, "preset", None),
                         mapping_config=getattr(args, "mapping_config_json", None),
                         outputs_nice=getattr(args, "outputs_nice", 0),
-                        idle_policy=idle_policy_wanted(getattr(args, "sched", NORMAL)))
+                        idle_policy=idle_policy_wanted(getattr(args, "sched", NORMAL)),
+                        poses=getattr(args, "poses", POSES_FROM_REGISTRATIONS),
+                        agents_tiles=getattr(args, "agents_tiles", False))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,19 +1,22 @@
 """The viewer's side of the fleet: Zenoh subscriptions feeding a ViewState.
 
-Tiles are taken as an agent takes them: the shown level's tiles wait in a Zenoh ring
-channel (newest samples kept, no Python on Zenoh's threads, never a back-pressure on the
-center, whose tile publishers drop under congestion), drained by `drain_tiles` on the
-viewer's own thread; a tile is decoded at most every TILE_MIN_INTERVAL_S (a newer sample
-waits undecoded meanwhile), so a busy tile costs at most 1 / TILE_MIN_INTERVAL_S decodes a
-second while a quiet one is shown at the next drain. The current map comes from one query
-of the level's tiles, repeated when the center's token comes back. Poses (40 Hz a robot)
-wait in a ring channel too and `drain_poses` decodes only each robot's newest. A robot's
-latest scan is its latest registration's (pose + scan, which every agent sends the center
-anyway): they wait in a ring channel and `drain_scans` decodes each robot's newest, so a
-viewer asks the agents for nothing (it declares no `alive/viewer/<id>` token: the agents'
-optional scan stream, robot_agent.scan_stream.ScanStream, stays off). Stats, the map meta
-and liveliness wait in ring channels as well (`drain_small`): no Python runs on Zenoh's
-threads at all.
+Rule: a viewer makes the fleet send only what its page shows, since every sample sent it
+costs the center's or an agent's Zenoh threads and the viewer's receiving ones CPU the
+agents wait for on a busy machine. So the finest tiles come on the center's observer keys
+(`view/tile`, center.observer_tiles: each tile at most 5 times a second, only while an
+observer subscribes; a coarse level on the agents' `map/tile`, already at most 5 a second),
+and each robot's pose is its latest registration's (`--poses registrations`, the default:
+the agents send every registration to the center anyway; `stream`: its 40 Hz pose stream).
+Every stream waits in a Zenoh ring channel (newest samples kept, no Python on Zenoh's
+threads, never a back-pressure on the center, whose tile publishers drop under congestion),
+drained on the viewer's own thread: `drain_tiles` decodes a tile at most every
+TILE_MIN_INTERVAL_S (a newer sample waits undecoded meanwhile); `drain_poses` and
+`drain_scans` decode only each robot's newest. The current map comes from one query of the
+level's tiles, repeated when the center's token comes back. A robot's latest scan is its
+latest registration's too, so a viewer asks the agents for nothing (it declares no
+`alive/viewer/<id>` token: the agents' optional scan stream, robot_agent.scan_stream.
+ScanStream, stays off). Stats, the map meta and liveliness wait in ring channels as well
+(`drain_small`): no Python runs on Zenoh's threads at all.
 """
 
 from __future__ import annotations
@@ -48,8 +51,25 @@ SMALL_CHANNEL_SAMPLES = 64  # center stats (2 a second), map meta (rare)
 TOKEN_CHANNEL_SAMPLES = 4096  # liveliness changes, kept in order
 
 
+# where the viewer takes each robot's pose from (`mrmap view --poses`): its registrations (a
+# few a second, which the center gets anyway and the viewer takes for the scans already) or
+# its pose stream (40 Hz a robot, sent to the viewer only because it subscribes)
+POSES_STREAM = "stream"
+POSES_FROM_REGISTRATIONS = "registrations"
+POSE_SOURCES = (POSES_STREAM, POSES_FROM_REGISTRATIONS)
+
+
 def level_tiles_key(fleet: str, level: int) -> str:
     return keys.tile_wildcard_key(fleet, level)
+
+
+def streamed_tiles_key(fleet: str, level: int, agents_tiles: bool = False) -> str:
+    """Where the viewer takes the shown level's changes: the finest tiles on the center's
+    observer keys (view/tile: each at most 5 times a second, center.observer_tiles), a
+    coarse level (or with agents_tiles, any) on the agents' keys (map/tile: every version
+    the agents get; a coarse one at most 5 a second)."""
+    return keys.view_tile_wildcard_key(fleet, 0) if level == 0 and not agents_tiles \
+        else keys.tile_wildcard_key(fleet, level)
 
 
 class FleetSubscriptions:
@@ -57,21 +77,27 @@ class FleetSubscriptions:
     on_sample(kind, key, payload): optional tap of every sample kept (the recorder)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, state: ViewState,
-                 viewer_id: str | None = None, on_sample=None):
+                 viewer_id: str | None = None, on_sample=None, pose_stream: bool = False,
+                 agents_tiles: bool = False):
         self._session = session
         self._fleet = fleet
         self._state = state
         self._tap = on_sample
         self._requery = threading.Event()
         self.viewer_id = viewer_id or f"v{uuid.uuid4().hex[:12]}"
-        self._tiles = session.declare_subscriber(level_tiles_key(fleet, state.level),
+        # agents_tiles: the finest tiles at the agents' rate (what a viewer cost before the
+        # observer keys; bench.viewer's with-agent-tiles runs)
+        self._tiles = session.declare_subscriber(streamed_tiles_key(fleet, state.level,
+                                                                    agents_tiles),
                                                  zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
         # key -> (newest sample not decoded yet, when it was taken [s, Unix])
         self._pending: dict[str, tuple[zenoh.Sample, float]] = {}
         self._decoded_at: dict[str, float] = {}  # key -> monotonic [s] of its last decode
+        # pose_stream False: each robot's pose is its latest registration's (no pose
+        # subscriber: the agents then send their poses to no one)
         self._poses = session.declare_subscriber(
             keys.robots_wildcard_key(fleet, keys.KeyKind.POSE),
-            zenoh.handlers.RingChannel(POSE_CHANNEL_SAMPLES))
+            zenoh.handlers.RingChannel(POSE_CHANNEL_SAMPLES)) if pose_stream else None
         self._registrations = session.declare_subscriber(
             keys.robots_wildcard_key(fleet, keys.KeyKind.REGISTER),
             zenoh.handlers.RingChannel(REGISTRATION_CHANNEL_SAMPLES))
@@ -157,6 +183,8 @@ class FleetSubscriptions:
         """Store each robot's newest waiting pose (of at most max_samples taken); returns how
         many were stored. The page and Foxglove show poses at 10 Hz and the trail keeps a
         point per 5 cm, so the 40 Hz in between are dropped undecoded."""
+        if self._poses is None:
+            return 0
         stored = 0
         for sample in _newest_per_key(self._poses, max_samples):
             taken = self._decoded(sample, PoseStamped, keys.KeyKind.POSE)
@@ -173,6 +201,8 @@ class FleetSubscriptions:
         for sample in _newest_per_key(self._registrations, max_samples):
             taken = self._decoded(sample, Registration, keys.KeyKind.REGISTER)
             if taken is not None:
+                if self._poses is None:
+                    self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
                 self._state.put_scan(taken.robot_id, taken.pose, taken.scan)
                 stored += 1
         return stored
@@ -238,7 +268,8 @@ class FleetSubscriptions:
         for sub in self._subs:
             sub.undeclare()
         self._registrations.undeclare()
-        self._poses.undeclare()
+        if self._poses is not None:
+            self._poses.undeclare()
         self._tiles.undeclare()
 
 
