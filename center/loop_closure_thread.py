@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mrmap.mapping.chain_information import body_covariance
 from mrmap.mapping.config import RegisterConfig
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig
@@ -288,7 +289,9 @@ class CenterLoopCloser:
             se2.compose(self.rebuild_base.get(rid, (0.0, 0.0, 0.0)),
                         self.frames.to_start(rid, reg.pose, reg.frame))
         scan = within_usable_range(reg.scan, self._usable_range)
-        node, update = self.closer.add_node(rid, pose, scan_endpoints(scan))
+        node, update = self.closer.add_node(rid, pose, scan_endpoints(scan),
+                                            match_cov=body_covariance(reg.pose[2],
+                                                                      reg.match_cov))
         if node >= len(self._boxes):
             self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
             self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])

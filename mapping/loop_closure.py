@@ -24,6 +24,7 @@ import numpy as np
 
 from mrmap.protocol import se2
 
+from .chain_information import ChainInformation, chain_edge_covariance
 from .correlative import build_likelihood_grid, match_correlative
 from .errors import MappingError
 from .posegraph import PoseGraph
@@ -63,6 +64,12 @@ class LoopClosureConfig:
     odometry_sigma_xy_per_m: float = 0.02
     odometry_sigma_theta: float = 0.005  # [rad]
     odometry_sigma_theta_per_rad: float = 0.02
+    # a chain edge's sigmas from both nodes' match covariances (mapping.chain_information):
+    # Hector's sigmas x chain_match_scale, kept between the motion sigmas above and these
+    # caps (0: the motion sigmas alone)
+    chain_match_scale: float = 3.0
+    chain_sigma_cap_xy: float = 0.2  # [m]
+    chain_sigma_cap_theta: float = 0.1  # [rad]
     closure_sigma_xy: float = 0.03  # [m]
     closure_sigma_theta: float = 0.01  # [rad]
     closure_kernel: float = 1.0  # Cauchy width [sigmas]
@@ -152,6 +159,9 @@ class LoopCloser:
         self._nodes: list[_Node] = []
         self._chains: dict[str, list[int]] = {}
         self._last_local: dict[str, tuple] = {}  # newest node's pose in its tracker's frame
+        self._last_cov: dict[str, np.ndarray | None] = {}  # newest node's match, robot frame
+        self._chain_info = ChainInformation(c.chain_match_scale, c.chain_sigma_cap_xy,
+                                            c.chain_sigma_cap_theta)
         self._path_at_closure: dict[str, float] = {}
         self._submaps: dict = {}
         self.closures: list[tuple[int, int, tuple, float]] = []  # (from, to, relative, score)
@@ -167,11 +177,13 @@ class LoopCloser:
     def node_robot(self, i: int) -> str:
         return self._nodes[i].robot
 
-    def add_node(self, robot: str, pose, points: np.ndarray, anchored_start: bool = True
-                 ) -> tuple[int, GraphUpdate | None]:
+    def add_node(self, robot: str, pose, points: np.ndarray, anchored_start: bool = True,
+                 match_cov: np.ndarray | None = None) -> tuple[int, GraphUpdate | None]:
         """A registered scan of a robot at its tracker's pose (x [m], y [m], theta [rad],
-        the current map frame), with its hit endpoints [n, 2] (robot frame [m]). Returns
-        (node id, the update if the graph was optimized)."""
+        the current map frame), with its hit endpoints [n, 2] (robot frame [m]) and its
+        match's covariance in the robot frame (chain_information.body_covariance; None:
+        unknown, the chain edge to it gets the motion sigmas). Returns (node id, the update
+        if the graph was optimized)."""
         c = self.config
         pose = tuple(float(v) for v in pose)
         chain = self._chains.setdefault(robot, [])
@@ -182,15 +194,20 @@ class LoopCloser:
             rel = se2.between(self._last_local[robot], pose)
             dist = math.hypot(rel[0], rel[1])
             path = self._nodes[prev].path + dist
-            self.graph.add_odometry(prev, i, rel, (
-                c.odometry_sigma_xy + c.odometry_sigma_xy_per_m * dist,
-                c.odometry_sigma_xy + c.odometry_sigma_xy_per_m * dist,
-                c.odometry_sigma_theta + c.odometry_sigma_theta_per_rad * abs(rel[2])))
+            sigmas = (c.odometry_sigma_xy + c.odometry_sigma_xy_per_m * dist,
+                      c.odometry_sigma_xy + c.odometry_sigma_xy_per_m * dist,
+                      c.odometry_sigma_theta + c.odometry_sigma_theta_per_rad * abs(rel[2]))
+            cov_prev = self._last_cov.get(robot)
+            covariance = None if cov_prev is None or match_cov is None or \
+                c.chain_match_scale <= 0.0 else chain_edge_covariance(
+                    cov_prev, match_cov, rel, sigmas, self._chain_info)
+            self.graph.add_odometry(prev, i, rel, sigmas, covariance)
         else:
             self._path_at_closure[robot] = 0.0
         chain.append(i)
         self._nodes.append(_Node(robot, len(chain) - 1, path, _matched_points(points, c)))
         self._last_local[robot] = pose
+        self._last_cov[robot] = match_cov
         if len(chain) % c.search_every == 0 and \
                 path - self._path_at_closure.get(robot, 0.0) >= c.search_after:
             self._search(i, pose)

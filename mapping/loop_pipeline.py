@@ -22,6 +22,7 @@ import numpy as np
 from mrmap.protocol import se2
 from mrmap.protocol.messages import Scan
 
+from .chain_information import body_covariance
 from .config import MappingConfig
 from .grid import TileStore
 from .loop_closure import LoopCloser, LoopClosureConfig
@@ -63,7 +64,9 @@ class LoopClosingMapper(SerialMapper):
             scan = within_usable_range(scan, c.sensor.usable_range)
             points = scan_endpoints(scan)
             node, update = self.closer.add_node(
-                robot_id, se2.compose(self._pending[robot_id], step.pose), points)
+                robot_id, se2.compose(self._pending[robot_id], step.pose), points,
+                match_cov=None if step.match is None else
+                body_covariance(step.pose[2], step.match.covariance))
             self._scans.append(scan)
             if node >= len(self._boxes):
                 self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])

@@ -62,10 +62,12 @@ class PoseGraph:
             self._all_factors.add(prior)
         return i
 
-    def add_odometry(self, i: int, j: int, relative, sigmas) -> None:
+    def add_odometry(self, i: int, j: int, relative, sigmas, covariance=None) -> None:
         """Edge i -> j: pose j seen from pose i (x [m], y [m], theta [rad]), Gaussian with
-        sigmas (x [m], y [m], theta [rad])."""
-        self._add(i, j, relative, _noise(sigmas))
+        sigmas (x [m], y [m], theta [rad]), or with the full covariance [3, 3] (gtsam's
+        tangent of the relative pose) when one is given."""
+        self._add(i, j, relative, _noise(sigmas) if covariance is None
+                  else _full_noise(covariance))
 
     def add_closure(self, i: int, j: int, relative, sigmas) -> None:
         """A loop-closure edge i -> j, robust (Cauchy) with sigmas (x [m], y [m], theta
@@ -148,3 +150,12 @@ def _noise(sigmas):
     if s.shape != (3,) or not np.all(s > 0.0):
         raise PoseGraphError(f"pose graph: sigmas {sigmas!r} must be 3 positive numbers")
     return gtsam.noiseModel.Diagonal.Sigmas(s)
+
+
+def _full_noise(covariance):
+    c = np.asarray(covariance, dtype=np.float64)
+    if c.shape != (3, 3) or not np.all(np.isfinite(c)) or not np.allclose(c, c.T) or \
+            np.linalg.eigvalsh(c).min() <= 0.0:
+        raise PoseGraphError(f"pose graph: covariance {covariance!r} must be symmetric "
+                             "positive definite 3x3")
+    return gtsam.noiseModel.Gaussian.Covariance(c)

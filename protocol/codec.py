@@ -30,6 +30,8 @@ with a message naming the field and the problem. The rules:
   bytes), square ``(T, T)`` with ``1 <= T <= MAX_TILE_SIZE`` (and ``T ==
   tile_size`` when `decode` is given one), finite; level ``0..63``; ``|tx|, |ty| < 2**31``;
 * MapMeta: geometry limits of protocol.geometry.TileGeometry; ``logodds_min < logodds_max``;
+* Registration: ``match_cov`` (optional) six finite numbers, its variances ``>= 0``;
+  ``match_score`` (optional) in ``[0, 1]``, or -1 (unknown);
 * Correction: generation ``>= 1``; transform and since_start poses;
 * Stats: dicts of at most MAX_STATS_ENTRIES ``str -> int >= 0``;
 * RawFrames: ``stamps``, ``odom`` and ``scans`` lists of one length, 1 to MAX_RAW_FRAMES;
@@ -134,6 +136,10 @@ def _fields_out(msg, compress_tiles: bool) -> dict:
                   "sent_at": float(msg.sent_at), "floor_seq": int(msg.floor_seq)}
         if msg.frame:  # omitted at its default: the bytes older senders send
             fields["frame"] = int(msg.frame)
+        if msg.match_cov:  # omitted when unknown: the bytes older senders send
+            fields["match_cov"] = [float(v) for v in msg.match_cov]
+        if msg.match_score >= 0.0:
+            fields["match_score"] = float(msg.match_score)
         return fields
     if isinstance(msg, Correction):
         return {"robot_id": msg.robot_id, "generation": int(msg.generation),
@@ -373,7 +379,29 @@ def _registration(d, path: str) -> Registration:
         scan=_scan(_get(d, "scan", path), path + ".scan"),
         sent_at=_float(d, "sent_at", path, 0.0),
         floor_seq=_int(d, "floor_seq", path, 0, MAX_SEQ, 0),
-        frame=_int(d, "frame", path, 0, MAX_SEQ, 0))
+        frame=_int(d, "frame", path, 0, MAX_SEQ, 0),
+        match_cov=_match_cov(d, path), match_score=_match_score(d, path))
+
+
+def _match_cov(d, path: str) -> tuple[float, ...]:
+    """Registration.match_cov: absent (unknown), or 6 finite numbers, variances >= 0."""
+    v = d.get("match_cov", _MISSING)
+    if v is _MISSING:
+        return ()
+    if type(v) is not list or len(v) != 6:
+        raise DecodeError(f"{path}.match_cov: expected 6 numbers (xx, xy, xt, yy, yt, tt)")
+    out = _pose({"c": v[:3]}, "c", path + ".match_cov") + _pose({"c": v[3:]}, "c",
+                                                                 path + ".match_cov")
+    if out[0] < 0.0 or out[3] < 0.0 or out[5] < 0.0:
+        raise DecodeError(f"{path}.match_cov: a variance is negative")
+    return out
+
+
+def _match_score(d, path: str) -> float:
+    v = _float(d, "match_score", path, -1.0)
+    if not (v == -1.0 or 0.0 <= v <= 1.0):
+        raise DecodeError(f"{path}.match_score: {v} not in [0, 1] (or -1: unknown)")
+    return v
 
 
 def _correction(d, path: str) -> Correction:

@@ -116,6 +116,11 @@ FIELD_DOCS = {
                                       "outbox dropped them): skip ahead to it"),
     (Registration, "frame"): ("", "corrections the sender had applied when it estimated "
                                   "pose: the map frame of pose (0: its starting frame)"),
+    (Registration, "match_cov"): ("m^2, m rad, rad^2; map frame", "the match's covariance "
+                                  "(xx, xy, xt, yy, yt, tt; Hector: sigma^2 H^-1); "
+                                  "omitted = unknown; weighs the chain edge"),
+    (Registration, "match_score"): ("0..1", "mean endpoint occupancy of the match; omitted "
+                                    "(-1) = unknown"),
     (Correction, "robot_id"): ("", "the robot"),
     (Correction, "generation"): ("", "1, 2, ... per robot: the frame this correction leads to"),
     (Correction, "transform"): (_POSE, "maps a pose p of frame generation-1 to transform (+) p"),
@@ -383,6 +388,12 @@ def example_messages() -> dict[str, tuple[str, object]]:
                                   Registration("r0", "boot-1", 42, 1700000000.75,
                                                (10.5, 4.5, -3.0), (1.5, -2.25, 0.75), scan,
                                                frame=2)),
+        "registration_with_match": (keys.register_key("default", "r0"),
+                                    Registration("r0", "boot-1", 43, 1700000001.0,
+                                                 (10.5, 4.75, -3.0), (1.5, -2.0, 0.75), scan,
+                                                 match_cov=(1.5e-5, -2.5e-6, 1.0e-6, 9.0e-6,
+                                                            5.0e-7, 1.25e-6),
+                                                 match_score=0.875)),
         "correction": (keys.correction_key("default", "r0"),
                        Correction("r0", 2, (0.25, -0.5, 0.125), (0.5, -0.75, 0.25), 980,
                                   1700000002.5)),

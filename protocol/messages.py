@@ -103,6 +103,12 @@ class Registration:
     # the sender's map frame: how many loop-closure corrections (robot/<id>/correction) it
     # had applied when it estimated pose (0: its starting frame, and every older sender)
     frame: int = 0
+    # the tracker's match quality at pose (Hector: sigma^2 H^-1 of the finest level): the
+    # covariance's upper triangle (xx, xy, x-theta, yy, y-theta, theta-theta) [m^2, m rad,
+    # rad^2] in pose's map frame, () unknown (an older sender, an unmatched scan); the center
+    # weighs the robot's chain edge by it (mapping.chain_information)
+    match_cov: tuple[float, ...] = ()
+    match_score: float = -1.0  # mean endpoint occupancy of the match, 0..1; -1 unknown
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from mrmap.mapping.chain_information import match_quality
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.scan_points import within_usable_range
 from mrmap.mapping.tracking import RobotTracker
@@ -560,7 +561,8 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         if step.register:
             reg = sender.send(config.robot_id, frame.stamp, pose, frame.odom_pose, frame.scan,
                               frame.captured_at,
-                              corrections.frame if corrections is not None else 0)
+                              corrections.frame if corrections is not None else 0,
+                              *match_quality(step.match))
             replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
         publish.to_viewers(frame, pose)
         if config.waits_for_acks:

@@ -146,11 +146,14 @@ class RegistrationSender:
         return len(self.outbox)
 
     def send(self, robot_id: str, stamp: float, pose, odom_pose, scan,
-             captured_at: float, frame: int = 0) -> Registration:
+             captured_at: float, frame: int = 0, match_cov: tuple = (),
+             match_score: float = -1.0) -> Registration:
         """A new registration: into the outbox (and told to the records), then put unless
-        the center is away. frame: the map frame pose is in (Registration.frame)."""
+        the center is away. frame: the map frame pose is in (Registration.frame); match_cov,
+        match_score: the match's quality (Registration's fields of those names)."""
         reg = Registration(robot_id, self._boot_id, self.outbox.next_seq, stamp, pose,
-                           odom_pose, scan, sent_at=captured_at, frame=frame)
+                           odom_pose, scan, sent_at=captured_at, frame=frame,
+                           match_cov=match_cov, match_score=match_score)
         reg = self.outbox.add(reg, time.monotonic()) or reg
         if self._records is not None:
             self._records.record(reg)
