@@ -14,7 +14,10 @@ covariance treats every endpoint's residual as independent and is several times 
 (`scale` multiplies its sigmas), and one bad Hessian must neither pin the chain nor free it:
 each sigma is kept between the edge's motion-only sigmas (the floor: a good match never
 makes the chain stiffer than the motion model) and `cap`, and the correlations at most
-`max_correlation` (positive definite).
+`max_correlation` (positive definite). The loop closer uses it in its final batch
+(LoopClosureConfig.chain_match_live=False): the live graph keeps the motion sigmas, since
+chain edges loosened live made the live trajectories, and the fleet's final one, worse
+(docs/results.md).
 """
 
 from __future__ import annotations

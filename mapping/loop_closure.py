@@ -70,6 +70,9 @@ class LoopClosureConfig:
     chain_match_scale: float = 3.0
     chain_sigma_cap_xy: float = 0.2  # [m]
     chain_sigma_cap_theta: float = 0.1  # [rad]
+    # True: those sigmas in the live graph too; False: in the final batch (finish) alone,
+    # the live graph keeps the motion sigmas
+    chain_match_live: bool = False
     closure_sigma_xy: float = 0.03  # [m]
     closure_sigma_theta: float = 0.01  # [rad]
     closure_kernel: float = 1.0  # Cauchy width [sigmas]
@@ -201,7 +204,10 @@ class LoopCloser:
             covariance = None if cov_prev is None or match_cov is None or \
                 c.chain_match_scale <= 0.0 else chain_edge_covariance(
                     cov_prev, match_cov, rel, sigmas, self._chain_info)
-            self.graph.add_odometry(prev, i, rel, sigmas, covariance)
+            if c.chain_match_live:
+                self.graph.add_odometry(prev, i, rel, sigmas, covariance)
+            else:
+                self.graph.add_odometry(prev, i, rel, sigmas, batch_covariance=covariance)
         else:
             self._path_at_closure[robot] = 0.0
         chain.append(i)

@@ -38,7 +38,9 @@ class PoseGraph:
         self._params = params
         self._pending_factors = gtsam.NonlinearFactorGraph()
         self._pending_values = gtsam.Values()
-        self._all_factors = gtsam.NonlinearFactorGraph()  # every edge and prior, for batch_optimize
+        self._all_factors = gtsam.NonlinearFactorGraph()  # every edge and prior, as iSAM2 has them
+        # ... as batch_optimize solves them (an edge may have a noise of its own there)
+        self._batch_factors = gtsam.NonlinearFactorGraph()
         self._poses = np.zeros((64, 3))  # latest estimates, rows 0..n-1
         self._n = 0
         self.closures = 0
@@ -60,14 +62,18 @@ class PoseGraph:
                 i, gtsam.Pose2(x, y, t), gtsam.noiseModel.Diagonal.Sigmas(_ANCHOR_SIGMAS))
             self._pending_factors.add(prior)
             self._all_factors.add(prior)
+            self._batch_factors.add(prior)
         return i
 
-    def add_odometry(self, i: int, j: int, relative, sigmas, covariance=None) -> None:
+    def add_odometry(self, i: int, j: int, relative, sigmas, covariance=None,
+                     batch_covariance=None) -> None:
         """Edge i -> j: pose j seen from pose i (x [m], y [m], theta [rad]), Gaussian with
         sigmas (x [m], y [m], theta [rad]), or with the full covariance [3, 3] (gtsam's
-        tangent of the relative pose) when one is given."""
+        tangent of the relative pose) when one is given; batch_covariance: the edge's
+        covariance in batch_optimize alone (None: the same as in iSAM2)."""
         self._add(i, j, relative, _noise(sigmas) if covariance is None
-                  else _full_noise(covariance))
+                  else _full_noise(covariance),
+                  None if batch_covariance is None else _full_noise(batch_covariance))
 
     def add_closure(self, i: int, j: int, relative, sigmas) -> None:
         """A loop-closure edge i -> j, robust (Cauchy) with sigmas (x [m], y [m], theta
@@ -112,7 +118,8 @@ class PoseGraph:
             values.insert(i, gtsam.Pose2(x, y, t))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(int(max_iterations))
-        result = gtsam.LevenbergMarquardtOptimizer(self._all_factors, values, params).optimize()
+        result = gtsam.LevenbergMarquardtOptimizer(self._batch_factors, values,
+                                                   params).optimize()
         self._isam = gtsam.ISAM2(self._params)
         self._isam.update(self._all_factors, result)
         est = np.asarray(gtsam.utilities.extractPose2(result), dtype=np.float64).reshape(-1, 3)
@@ -128,7 +135,7 @@ class PoseGraph:
         self._pending_values.update(i, gtsam.Pose2(x, y, t))
         self._poses[i] = (x, y, t)
 
-    def _add(self, i: int, j: int, relative, noise) -> None:
+    def _add(self, i: int, j: int, relative, noise, batch_noise=None) -> None:
         n = self._n
         if not (0 <= i < n and 0 <= j < n) or i == j:
             raise PoseGraphError(f"pose graph: edge {i} -> {j} with {n} nodes")
@@ -136,6 +143,9 @@ class PoseGraph:
         factor = gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(x, y, t), noise)
         self._pending_factors.add(factor)
         self._all_factors.add(factor)
+        self._batch_factors.add(factor if batch_noise is None else
+                                gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(x, y, t),
+                                                         batch_noise))
 
 
 def _pose_tuple(p) -> tuple[float, float, float]:

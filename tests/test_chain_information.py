@@ -160,7 +160,8 @@ def test_a_weak_match_lets_a_closure_move_its_own_edge():
 
 def test_the_center_weighs_a_registration_s_chain_edge_by_its_match(tmp_path):
     """The center's loop closer (its thread's _add, run here): a registration that carries
-    a weak match gets a chain edge with larger sigmas than one with a good match."""
+    a weak match gets a chain edge with larger sigmas than one with a good match, in the
+    final batch; the live graph keeps the motion sigmas."""
     rng = np.random.default_rng(5)
     truth = loop_path()[:4]
     scans = loop_scans(truth, rng)
@@ -175,9 +176,13 @@ def test_the_center_weighs_a_registration_s_chain_edge_by_its_match(tmp_path):
         loops._inbox.get_nowait()
         loops._taken += 1
         loops._add(reg, live=True)
-    graph = loops.closer.graph._all_factors
-    sigmas = [np.sqrt(np.diag(graph.at(k).noiseModel().covariance()))
-              for k in range(graph.size())
-              if isinstance(graph.at(k), gtsam.BetweenFactorPose2)]
-    assert len(sigmas) == 3
-    assert sigmas[2][0] > 3 * sigmas[1][0] and sigmas[2][2] > 3 * sigmas[1][2]
+    def chain_sigmas(graph):
+        return [np.sqrt(np.diag(graph.at(k).noiseModel().covariance()))
+                for k in range(graph.size()) if isinstance(graph.at(k), gtsam.BetweenFactorPose2)]
+
+    final = chain_sigmas(loops.closer.graph._batch_factors)  # the final batch's
+    assert len(final) == 3
+    assert final[2][0] > 3 * final[1][0] and final[2][2] > 3 * final[1][2]
+    # the live graph keeps the motion sigmas (LoopClosureConfig.chain_match_live=False)
+    live = chain_sigmas(loops.closer.graph._all_factors)
+    assert np.allclose(live[2], live[1], rtol=0.5) and live[2][0] < final[2][0] / 3
