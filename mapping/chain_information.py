@@ -33,7 +33,7 @@ class ChainInformation:
     """How a match covariance becomes a chain edge's (see the module docstring).
     scale 0: the motion-only sigmas (no match covariance used)."""
 
-    scale: float = 3.0  # Hector's sigmas x this
+    scale: float = 2.0  # Hector's sigmas x this
     cap_xy: float = 0.2  # [m] largest sigma of the edge's x, y
     cap_theta: float = 0.1  # [rad]
     max_correlation: float = 0.9

@@ -67,7 +67,7 @@ class LoopClosureConfig:
     # a chain edge's sigmas from both nodes' match covariances (mapping.chain_information):
     # Hector's sigmas x chain_match_scale, kept between the motion sigmas above and these
     # caps (0: the motion sigmas alone)
-    chain_match_scale: float = 3.0
+    chain_match_scale: float = 2.0
     chain_sigma_cap_xy: float = 0.2  # [m]
     chain_sigma_cap_theta: float = 0.1  # [rad]
     # True: those sigmas in the live graph too; False: in the final batch (finish) alone,

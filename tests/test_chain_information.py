@@ -130,9 +130,10 @@ def test_one_bad_hessian_neither_pins_nor_frees_the_edge():
 def _chain_with_a_contradicting_closure(weak_at: int | None) -> np.ndarray:
     """A straight chain of 11 nodes 0.5 m apart; a closure says node 10 is 0.1 m to the
     left of where the chain puts it; the match at node weak_at (if any) was weak."""
-    closer = LoopCloser(LoopClosureConfig(search_every=1000, closure_kernel=100.0))
+    closer = LoopCloser(LoopClosureConfig(search_every=1000, closure_kernel=100.0,
+                                          chain_match_scale=3.0))
     good = np.diag([1e-6, 1e-6, 1e-7])  # Hector's ~1 mm: every edge at its motion floor
-    weak = np.diag([4e-4, 4e-4, 1e-6])  # 2 cm x 3: the edge's x, y sigma ~8.5 cm
+    weak = np.diag([1e-3, 1e-3, 1e-6])  # 3 cm: x the scale, its edges' x, y sigma >= 9 cm
     points = np.array([[1.0, 0.0], [0.0, 1.0]])
     anchor = closer.add_node("r0", (0.0, 0.0, 0.0), points, match_cov=good)[0]
     for k in range(1, 11):
@@ -168,7 +169,7 @@ def test_the_center_weighs_a_registration_s_chain_edge_by_its_match(tmp_path):
     loops = CenterLoopCloser(LoopClosureConfig(), RegisterConfig(), TileStore().geometry,
                              math.inf, FrameBook(tmp_path / "corrections.jsonl"),
                              lambda rid, payload: None)
-    good, weak = (1e-6, 0.0, 0.0, 1e-6, 0.0, 1e-7), (4e-4, 0.0, 0.0, 4e-4, 0.0, 1e-4)
+    good, weak = (1e-6, 0.0, 0.0, 1e-6, 0.0, 1e-7), (1e-3, 0.0, 0.0, 1e-3, 0.0, 1e-4)
     for k, (pose, scan) in enumerate(zip(truth, scans, strict=True)):
         reg = Registration("r0", "boot1", k, float(scan.stamp), tuple(pose), tuple(pose),
                            scan, match_cov=weak if k == 3 else good)
