@@ -107,4 +107,7 @@ class SimConfig:
     odometry: OdometryNoiseConfig = field(default_factory=OdometryNoiseConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     follower: FollowerConfig = field(default_factory=FollowerConfig)
-    raycast_cell: float = 0.5  # bucket size of the ray caster's segment grid [m]
+    # bucket size of the ray caster's segment grid [m]: a speed knob only, the casts do not
+    # depend on it (the nearest hit among the segments a ray passes); about a corridor's
+    # width, a beam walks few buckets and a wall sits in few of them (docs/results.md)
+    raycast_cell: float = 1.0

@@ -121,3 +121,21 @@ def test_space_has_the_world_geometry():
     world = load_world("box")
     space = build_space(world)
     assert len(space.shapes) == len(world.solids) + len(world.thin)
+
+
+def test_the_casts_do_not_depend_on_the_bucket_size():
+    """The same ranges bit for bit with any bucket size (SimConfig.raycast_cell may be
+    tuned for speed alone): office_maze from 200 poses along a robot's route, and box."""
+    from mrmap.robot_agent.sources import SimSource
+
+    for world_name, robot in (("office_maze", "r3"), ("box", "r0")):
+        world = load_world(world_name)
+        source = SimSource(world_name, robot, 12 if world_name == "office_maze" else 1, 0,
+                           0.0, True)
+        poses = [source.next_frame().true_pose for _ in range(200)]
+        angles = np.linspace(-2.35, 2.35, 541)
+        grids = [SegmentGrid.build(world.segments, cell) for cell in (0.25, 0.5, 1.0, 2.0)]
+        for pose in poses[::4]:
+            ranges = [cast_rays(g, pose[:2], angles + pose[2], 30.0) for g in grids]
+            for other in ranges[1:]:
+                np.testing.assert_array_equal(other, ranges[0])
