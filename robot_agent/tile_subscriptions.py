@@ -7,8 +7,11 @@ space's own (`map/tile/<level>/<tx>/<ty>`), so Zenoh routes only the tiles a rob
 
 A tile that comes into view missed the samples published while it was out of it: its
 current state is asked for (`get` on its key, answered by the center's map queryable) and
-comes through `on_reply` like the initial query's tiles. Each subscriber's channel keeps its
-newest sample only (the replica installs the newest version of a tile, never an older one).
+comes through `on_reply` like the initial query's tiles: the reply waits in the query's own
+channel until the next drain takes it (`try_recv`). Why not a callback: zenoh-python runs
+a Python callback of a `get` on a thread it starts for that query, and a thread per query
+cost the matching thread more than the query itself (its start waits for the new thread).
+Each subscriber's channel keeps its newest sample only (the replica installs the newest version of a tile, never an older one).
 The replica drains them through `try_recv`, as one channel, each tile at most every
 INSTALL_PERIOD_S, a share of the channels per drain (POLL_ROUNDS).
 
@@ -41,6 +44,7 @@ TileId = tuple[int, int, int]  # (level, tx, ty)
 # and a query
 LINGER_S = 5.0
 PER_TILE_SAMPLES = 1  # a tile's channel: its newest sample only
+QUERY_CHANNEL_SIZE = 2  # a tile query's replies: one from the center (and room for an error)
 # a subscribed tile is taken from its channel at most this often [s] (Zenoh drops the older
 # samples meanwhile, with no Python work): the robot writes its own registrations into its
 # replica at once, so a center tile only brings other robots' scans, and those may come
@@ -49,6 +53,9 @@ PER_TILE_SAMPLES = 1  # a tile's channel: its newest sample only
 # 9.1 -> 8.4 % of a core, the map as good (0.0147 m)
 INSTALL_PERIOD_S = 0.5
 QUERY_TIMEOUT_S = 2.0
+# a query's channel is given up this long [s] after its timeout if no reply came (the center
+# answers a tile's key once; the timeout's own end is Zenoh's)
+QUERY_GIVE_UP_S = QUERY_TIMEOUT_S + 1.0
 # a robot turning into a new hall brought ~20 new tiles into view at once: each one a
 # subscriber and a query (~0.3 ms of the matching thread each, measured quiet), and the same
 # robots dropped a scan at the same instants run after run
@@ -71,7 +78,7 @@ class TileSubscriptions:
                  on_reply: Callable[[str, bytes], None] | None = None,
                  install_period_s: float = INSTALL_PERIOD_S):
         """all_capacity: samples the every-tile channel holds before the oldest go.
-        on_reply(key, payload): a queried tile (a Zenoh thread calls it); settable later,
+        on_reply(key, payload): a queried tile (called from try_recv); settable later,
         before the first `follow` (the replica is built after the map query).
         install_period_s: see INSTALL_PERIOD_S (0: every sample at once)."""
         self._session = session
@@ -92,6 +99,7 @@ class TileSubscriptions:
         self._view: frozenset = frozenset()
         self._center_back = threading.Event()  # set by on_center_token (a Zenoh thread)
         self._ask_again: list[TileId] = []
+        self._queries: list[tuple[object, float]] = []  # (reply channel, give up at [s])
         self.declared = 0
         self.undeclared = 0
         self.queried = 0
@@ -110,6 +118,8 @@ class TileSubscriptions:
         n = len(order)
         if self._left_to_poll is None:  # a new drain: the next share of the channels
             self._round_at = time.monotonic()
+            if self._queries:
+                self._take_replies(self._round_at)
             self._left_to_poll = n if self._install_period_s <= 0 else -(-n // POLL_ROUNDS)
         now, due_at = self._round_at, self._due_at
         while self._left_to_poll > 0 and n:
@@ -206,8 +216,22 @@ class TileSubscriptions:
 
     def _query(self, tile: TileId) -> None:
         self.queried += 1
-        self._session.get(keys.tile_key(self._fleet, *tile), self._reply,
-                          timeout=QUERY_TIMEOUT_S)
+        replies = self._session.get(keys.tile_key(self._fleet, *tile),
+                                    zenoh.handlers.FifoChannel(QUERY_CHANNEL_SIZE),
+                                    timeout=QUERY_TIMEOUT_S)
+        self._queries.append((replies, time.monotonic() + QUERY_GIVE_UP_S))
+
+    def _take_replies(self, now: float) -> None:
+        """Hand each answered query's tile to on_reply; keep the unanswered ones until
+        their give-up time (now [s, monotonic])."""
+        waiting = []
+        for replies, give_up_at in self._queries:
+            reply = replies.try_recv()
+            if reply is not None:
+                self._reply(reply)
+            elif now < give_up_at:
+                waiting.append((replies, give_up_at))
+        self._queries = waiting
 
     def _unsubscribe(self, tile: TileId) -> None:
         sub = self._subs.pop(tile)
@@ -221,7 +245,7 @@ class TileSubscriptions:
         self.undeclared += 1
 
     def _reply(self, reply) -> None:
-        """Zenoh thread: a queried tile into the replica."""
+        """A queried tile into the replica."""
         sample = reply.ok
         if sample is not None and self.on_reply is not None:
             self.on_reply(str(sample.key_expr), sample.payload.to_bytes())

@@ -46,16 +46,18 @@ class _Center:
 
 
 class _Replies(list):
-    """The versions of the queried tiles, as TileSubscriptions' on_reply (a Zenoh thread)
-    hands them over."""
+    """The versions of the queried tiles, as TileSubscriptions' on_reply hands them over
+    (from a drain: `try_recv` takes the answered queries)."""
 
     def __init__(self):
         super().__init__()
         self._lock = threading.Lock()
+        self.threads = set()  # who handed them over
 
     def on_reply(self, key, payload) -> None:
         with self._lock:
             self.append(decode(payload, expected_type=Tile).version)
+            self.threads.add(threading.get_ident())
 
 
 def _until(predicate) -> None:
@@ -103,7 +105,11 @@ def test_subscriptions_follow_the_view_and_ask_for_a_tile_coming_into_it(session
     assert B not in got
 
     subs.follow(frozenset({A, B}), now=t0 + 1.0)  # B comes into view: its state is asked for
-    _until(lambda: replies == [2])
+    threads = threading.active_count()
+    _until(lambda: _drain(subs) is not None and replies == [2])
+    # handed over by the drain, on the caller's thread: no thread started for the query
+    assert replies.threads == {threading.get_ident()}
+    assert threading.active_count() <= threads
     _until(lambda: center.matching(B))
     center.publish(B, 3)
     _until(lambda: _drain(subs).get(B) == 3)
@@ -179,7 +185,7 @@ def test_every_subscribed_tile_is_asked_for_again_when_the_center_comes_back(ses
     assert subs.counts()["queried"] == QUERIES_PER_FOLLOW  # a few per look ...
     subs.follow(view)
     assert subs.counts()["queried"] == len(view)  # ... until every one was asked again
-    _until(lambda: len(replies) == len(view))
+    _until(lambda: _drain(subs) is not None and len(replies) == len(view))
     assert set(replies) == {7}
     token.undeclare()
     watch.undeclare()
