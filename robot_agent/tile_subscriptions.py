@@ -12,8 +12,9 @@ channel until the next drain takes it (`try_recv`). Why not a callback: zenoh-py
 a Python callback of a `get` on a thread it starts for that query, and a thread per query
 cost the matching thread more than the query itself (its start waits for the new thread).
 Each subscriber's channel keeps its newest sample only (the replica installs the newest
-version of a tile, never an older one). The replica drains them through `try_recv`, as one channel, each tile at most every
-INSTALL_PERIOD_S, a share of the channels per drain (POLL_ROUNDS).
+version of a tile, never an older one). The replica drains them through `try_recv`, as
+one channel, each tile at most every INSTALL_PERIOD_S, a share of the channels per drain
+(POLL_ROUNDS).
 
 The every-tile subscription goes at the first look, at once: what its channel holds then is
 kept and served first, and the view's own subscriptions (declared before it goes, on the
