@@ -371,7 +371,7 @@ class MapReplica:
                 "superseded": self.superseded, "deferred": self.deferred,
                 "postponed": self.postponed,
                 "held": self.held, "written_back": self.written_back,
-                "own_kept": len(self._own)}
+                "own_kept": len(self._own), "write_back_tiles_only": self._within_loaded}
 
     @property
     def held(self) -> int:
