@@ -227,7 +227,10 @@ class TileSubscriptions:
         their give-up time (now [s, monotonic])."""
         waiting = []
         for replies, give_up_at in self._queries:
-            reply = replies.try_recv()
+            try:
+                reply = replies.try_recv()
+            except zenoh.ZError:  # empty and closed: the query ended without a reply
+                continue
             if reply is not None:
                 self._reply(reply)
             elif now < give_up_at:

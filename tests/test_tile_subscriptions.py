@@ -261,3 +261,19 @@ def test_the_same_view_again_undeclares_the_lingering_tiles_a_few_per_look(sessi
     subs.follow(frozenset({B}), now=t0 + 1.0 + LINGER_S)
     assert subs.tiles == 1 and subs.counts()["undeclared"] == len(first)
     subs.close()
+
+
+def test_a_query_the_center_does_not_answer_ends_quietly(sessions):
+    """A tile the center does not hold: its query ends without a reply (its channel closes)
+    and the drains go on, the query given up, nothing handed over."""
+    center, session = sessions
+    replies = _Replies()
+    subs = TileSubscriptions(session, FLEET, 64, on_reply=replies.on_reply,
+                             install_period_s=0.0)
+    subs.follow(frozenset({A}))  # the every-tile subscription goes ...
+    _drain(subs)
+    subs.follow(frozenset({A, (0, 5, 5)}))  # ... so (0, 5, 5) is asked for: never held
+    assert subs.counts()["queried"] == 1
+    _until(lambda: _drain(subs) is not None and not subs._queries)
+    assert replies == []
+    subs.close()
