@@ -112,9 +112,8 @@ def warm_loop_closure(config=None) -> None:
 
 def warm_register_within(config: MappingConfig | None = None) -> None:
     """Compile (or load) RegisterScan into given tiles (mapping.register.within), the
-    agents' write-back kernel. Not part of an agent's or a demo's start: an agent only
-    loads it when it is cached (robot_agent.replica) and replays whole scans otherwise; a
-    warm-up of the caches before a fleet (bench.scaling) calls this."""
+    agents' write-back kernel, alone (an agent's warm-up and a demo's kernel preparation
+    reach it through robot_agent.agent._warm_replica's write-back)."""
     from .register.within import register_scan_within
 
     config = config or MappingConfig()

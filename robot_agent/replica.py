@@ -36,13 +36,12 @@ import numpy as np
 
 from mrmap.mapping.errors import MappingError
 from mrmap.mapping.grid import TileStore
-from mrmap.mapping.register import RegisterError, register_scan
+from mrmap.mapping.register import register_scan
 from mrmap.mapping.register.within import register_scan_within
 from mrmap.mapping.scan_points import scan_endpoints
 from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, KeyExprError
 from mrmap.protocol.kernel_cache import njit
-from mrmap.protocol.kernel_probe import NotCached, cache_only
 from mrmap.protocol.keys import KeyKind, parse_key, tile_of
 from mrmap.protocol.messages import Scan, Tile
 from mrmap.protocol.se2 import compose
@@ -82,11 +81,6 @@ WRITE_BACK_MAX = 8
 # start's dropped scans); in steady state an agent installs 1.5-3 tiles per scan
 INSTALLS_PER_SCAN = 8
 _SCRATCH_MAX_TILES = 4096  # the write-back's scratch map is started afresh beyond this
-# the write-back replays into the copied tiles only (mapping.register.within) once that
-# kernel loads from numba's cache; never compiled here (a compile holds the GIL for tens of
-# seconds, mid-run); until then the whole scan is replayed (the same tiles result) and the
-# cache is looked into again this often [s]
-WITHIN_PROBE_PERIOD_S = 10.0
 # tile keys parsed once, then looked up (a key was parsed twice per tile sample: its view
 # check and its decode); started afresh beyond this many keys
 _TILE_KEYS_MAX = 65536
@@ -129,8 +123,6 @@ class MapReplica:
         self._register_params = None
         self._scratch: TileStore | None = None
         self.written_back = 0  # own registrations written back over center tiles (tile x reg)
-        self._within_loaded = False  # register_scan_within's kernel is loaded (see _replay)
-        self._within_probe_at = 0.0  # [s, monotonic] when its cache is looked into next
         self._tile_keys: dict[str, TileId] = {}  # tile key -> (level, tx, ty), see _tile_of
 
     def on_tile_sample(self, key: str, payload: bytes) -> None:
@@ -338,24 +330,10 @@ class MapReplica:
             self._put_local(key, scratch.tile(*key)[0])
 
     def _replay(self, scratch: TileStore, own: _Own, tiles: list) -> None:
-        """Register `own` into the scratch map: into `tiles` (those copied in so far) only,
-        once that kernel is loaded, else the whole scan; `tiles` come out the same."""
-        if self._within_loaded:
-            register_scan_within(scratch, own.pose, own.scan, tiles, self._register_params)
-            return
-        now = time.monotonic()
-        if now >= self._within_probe_at:
-            self._within_probe_at = now + WITHIN_PROBE_PERIOD_S
-            try:
-                with cache_only():
-                    register_scan_within(scratch, own.pose, own.scan, tiles,
-                                         self._register_params)
-                self._within_loaded = True
-                return
-            except RegisterError as e:
-                if not isinstance(e.__cause__, NotCached):
-                    raise
-        register_scan(scratch, own.pose, own.scan, self._register_params)
+        """Register `own` into the scratch map's `tiles` (those copied in so far) only: they
+        come out as after the whole scan's RegisterScan (mapping.register.within), and the
+        whole scan was most of a write-back's cost."""
+        register_scan_within(scratch, own.pose, own.scan, tiles, self._register_params)
 
     def _put_local(self, key: tuple[int, int, int], data, version: int = 0) -> None:
         """Write a tile's data here under a version above both `version` and ours: the
@@ -371,7 +349,7 @@ class MapReplica:
                 "superseded": self.superseded, "deferred": self.deferred,
                 "postponed": self.postponed,
                 "held": self.held, "written_back": self.written_back,
-                "own_kept": len(self._own), "write_back_tiles_only": self._within_loaded}
+                "own_kept": len(self._own)}
 
     @property
     def held(self) -> int:

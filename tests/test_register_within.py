@@ -89,66 +89,32 @@ def test_tiles_window_spans_every_level_and_no_tiles_is_refused():
 
 def test_the_write_back_leaves_the_same_replica_with_the_tiles_only_replay(frames, monkeypatch):
     """Two replicas, the same own registrations and the same older center tiles: one replays
-    into the copied tiles only, the other the whole scans; every tile the same."""
+    into the copied tiles only (as the agent does), the other the whole scans (as before);
+    every tile the same."""
     import mrmap.robot_agent.replica as replica_module
     from mrmap.robot_agent.replica import MapReplica
 
     monkeypatch.setattr(replica_module, "WRITE_BACK_AFTER_S", 0.0)
     params = RegisterConfig()
-    replicas = [MapReplica(TileStore()), MapReplica(TileStore())]
-    replicas[0]._within_loaded = True  # noqa: SLF001 - the two replays side by side
-    replicas[1]._within_probe_at = float("inf")  # noqa: SLF001 - never looked for
-    for seq, f in enumerate(frames[60:68]):
-        for r in replicas:
-            r.register(f.true_pose, f.scan, params, seq=seq)
-    for r in replicas:  # seqs 0-4 applied by map version 95, 5-7 by 100
-        r.on_ack(4, map_version=95)
-        r.on_ack(7, map_version=100)
-    version = 10
-    for key in sorted(replicas[0].store.all_tiles())[::3]:
-        data = np.full((64, 64), -0.5, np.float32)
-        for r in replicas:  # each lacks the robot's last 3 registrations
-            r.on_tile_sample(keys.tile_key("default", *key),
-                             encode(Tile(*key, version, data, map_version=95)))
-        version += 1
-    for r in replicas:
-        r.apply_pending()
-    assert replicas[0].written_back == replicas[1].written_back > 0
-    for key in replicas[1].store.all_tiles():
-        assert np.array_equal(replicas[0].store.tile(*key)[0],
-                              replicas[1].store.tile(*key)[0]), key
 
+    def replica_after_write_back() -> MapReplica:
+        replica = MapReplica(TileStore())
+        for seq, f in enumerate(frames[60:68]):
+            replica.register(f.true_pose, f.scan, params, seq=seq)
+        replica.on_ack(4, map_version=95)  # seqs 0-4 applied by map version 95, 5-7 by 100
+        replica.on_ack(7, map_version=100)
+        for n, key in enumerate(sorted(replica.store.all_tiles())[::3]):
+            data = np.full((64, 64), -0.5, np.float32)  # each lacks the last 3 registrations
+            replica.on_tile_sample(keys.tile_key("default", *key),
+                                   encode(Tile(*key, 10 + n, data, map_version=95)))
+        replica.apply_pending()
+        return replica
 
-def test_a_replica_without_the_kernel_cached_replays_whole_scans_and_looks_again_later(
-        frames, monkeypatch):
-    """The tiles-only kernel not in numba's cache (a refused load, as cache_only raises it):
-    the whole scan is replayed instead, and the cache is not looked into again before
-    WITHIN_PROBE_PERIOD_S; a load that works is kept."""
-    import mrmap.robot_agent.replica as replica_module
-    from mrmap.mapping.register import RegisterError
-    from mrmap.protocol.kernel_probe import NotCached
-    from mrmap.robot_agent.replica import MapReplica, _Own
-
-    calls = {"within": 0, "whole": 0}
-
-    def refused(*_args, **_kwargs):
-        calls["within"] += 1
-        raise RegisterError("register: scan 0 refused", 0) from NotCached("not cached")
-
-    def whole(*_args, **_kwargs):
-        calls["whole"] += 1
-
-    monkeypatch.setattr(replica_module, "register_scan_within", refused)
-    monkeypatch.setattr(replica_module, "register_scan", whole)
-    replica = MapReplica(TileStore())
-    f = frames[10]
-    own = _Own(0, f.true_pose, f.scan, 0.0)
-    replica._replay(TileStore(), own, [(0, 0, 0)])  # noqa: SLF001
-    replica._replay(TileStore(), own, [(0, 0, 0)])  # noqa: SLF001
-    assert calls == {"within": 1, "whole": 2}
+    tiles_only = replica_after_write_back()
     monkeypatch.setattr(replica_module, "register_scan_within",
-                        lambda *a, **k: calls.__setitem__("within", calls["within"] + 1))
-    replica._within_probe_at = 0.0  # noqa: SLF001 - the period is over
-    replica._replay(TileStore(), own, [(0, 0, 0)])  # noqa: SLF001
-    replica._replay(TileStore(), own, [(0, 0, 0)])  # noqa: SLF001
-    assert calls == {"within": 3, "whole": 2}
+                        lambda store, pose, scan, _tiles, p: register_scan(store, pose, scan, p))
+    whole = replica_after_write_back()
+    assert tiles_only.written_back == whole.written_back > 0
+    assert set(whole.store.all_tiles()) <= set(tiles_only.store.all_tiles())
+    for key in whole.store.all_tiles():
+        assert np.array_equal(tiles_only.store.tile(*key)[0], whole.store.tile(*key)[0]), key
