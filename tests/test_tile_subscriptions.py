@@ -46,16 +46,18 @@ class _Center:
 
 
 class _Replies(list):
-    """The versions of the queried tiles, as TileSubscriptions' on_reply (a Zenoh thread)
-    hands them over."""
+    """The versions of the queried tiles, as TileSubscriptions' on_reply hands them over
+    (from a drain: `try_recv` takes the answered queries)."""
 
     def __init__(self):
         super().__init__()
         self._lock = threading.Lock()
+        self.threads = set()  # who handed them over
 
     def on_reply(self, key, payload) -> None:
         with self._lock:
             self.append(decode(payload, expected_type=Tile).version)
+            self.threads.add(threading.get_ident())
 
 
 def _until(predicate) -> None:
@@ -103,7 +105,11 @@ def test_subscriptions_follow_the_view_and_ask_for_a_tile_coming_into_it(session
     assert B not in got
 
     subs.follow(frozenset({A, B}), now=t0 + 1.0)  # B comes into view: its state is asked for
-    _until(lambda: replies == [2])
+    threads = threading.active_count()
+    _until(lambda: _drain(subs) is not None and replies == [2])
+    # handed over by the drain, on the caller's thread: no thread started for the query
+    assert replies.threads == {threading.get_ident()}
+    assert threading.active_count() <= threads
     _until(lambda: center.matching(B))
     center.publish(B, 3)
     _until(lambda: _drain(subs).get(B) == 3)
@@ -179,7 +185,7 @@ def test_every_subscribed_tile_is_asked_for_again_when_the_center_comes_back(ses
     assert subs.counts()["queried"] == QUERIES_PER_FOLLOW  # a few per look ...
     subs.follow(view)
     assert subs.counts()["queried"] == len(view)  # ... until every one was asked again
-    _until(lambda: len(replies) == len(view))
+    _until(lambda: _drain(subs) is not None and len(replies) == len(view))
     assert set(replies) == {7}
     token.undeclare()
     watch.undeclare()
@@ -254,4 +260,20 @@ def test_the_same_view_again_undeclares_the_lingering_tiles_a_few_per_look(sessi
     assert subs.tiles == len(first) + 1 - UNDECLARES_PER_FOLLOW
     subs.follow(frozenset({B}), now=t0 + 1.0 + LINGER_S)
     assert subs.tiles == 1 and subs.counts()["undeclared"] == len(first)
+    subs.close()
+
+
+def test_a_query_the_center_does_not_answer_ends_quietly(sessions):
+    """A tile the center does not hold: its query ends without a reply (its channel closes)
+    and the drains go on, the query given up, nothing handed over."""
+    center, session = sessions
+    replies = _Replies()
+    subs = TileSubscriptions(session, FLEET, 64, on_reply=replies.on_reply,
+                             install_period_s=0.0)
+    subs.follow(frozenset({A}))  # the every-tile subscription goes ...
+    _drain(subs)
+    subs.follow(frozenset({A, (0, 5, 5)}))  # ... so (0, 5, 5) is asked for: never held
+    assert subs.counts()["queried"] == 1
+    _until(lambda: _drain(subs) is not None and not subs._queries)
+    assert replies == []
     subs.close()
