@@ -67,9 +67,7 @@ CPU_SAMPLE_PERIOD_S = 1.0
 
 
 WARM_UP_CODE = """
-from mrmap.mapping.warm_up import warm_register_within
 from mrmap.robot_agent.agent import warm_up
-warm_register_within()  # the agents' write-back kernel: they only load it from the cache
 from mrmap.robot_agent.config import AgentConfig
 from mrmap.robot_agent.sources import SimSource
 source = SimSource("office_maze", "r0", 1, 0, 1.0, True)

@@ -108,16 +108,3 @@ def warm_loop_closure(config=None) -> None:
     for ratio in (0.0, 0.9):
         match_correlative(grid, points, (0.05, -0.05, 0.02), 0.5, 0.1, 0.3, 0.2, 0.1,
                           ambiguity_ratio=ratio)
-
-
-def warm_register_within(config: MappingConfig | None = None) -> None:
-    """Compile (or load) RegisterScan into given tiles (mapping.register.within), the
-    agents' write-back kernel, alone (an agent's warm-up and a demo's kernel preparation
-    reach it through robot_agent.agent._warm_replica's write-back)."""
-    from .register.within import register_scan_within
-
-    config = config or MappingConfig()
-    g = config.grid
-    store = TileStore(TileGeometry(g.resolution, g.levels, g.tile_size))
-    register_scan_within(store, (0.0, 0.0, 0.0), stand_in_scan(), [(0, 0, 0)],
-                         config.register)

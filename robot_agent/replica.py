@@ -37,7 +37,6 @@ import numpy as np
 from mrmap.mapping.errors import MappingError
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import register_scan
-from mrmap.mapping.register.within import register_scan_within
 from mrmap.mapping.scan_points import scan_endpoints
 from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, KeyExprError
@@ -325,15 +324,9 @@ class MapReplica:
                 scratch.put_tile(*key, data, (old[1] + 1) if old is not None else 1)
                 copied.append(key)
                 self.written_back += len(own) - i
-            self._replay(scratch, own[i], copied)
+            register_scan(scratch, own[i].pose, own[i].scan, self._register_params)
         for key in copied:
             self._put_local(key, scratch.tile(*key)[0])
-
-    def _replay(self, scratch: TileStore, own: _Own, tiles: list) -> None:
-        """Register `own` into the scratch map's `tiles` (those copied in so far) only: they
-        come out as after the whole scan's RegisterScan (mapping.register.within), and the
-        whole scan was most of a write-back's cost."""
-        register_scan_within(scratch, own.pose, own.scan, tiles, self._register_params)
 
     def _put_local(self, key: tuple[int, int, int], data, version: int = 0) -> None:
         """Write a tile's data here under a version above both `version` and ours: the
