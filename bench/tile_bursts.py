@@ -27,10 +27,14 @@ import subprocess
 import sys
 import time
 import zlib
+from pathlib import Path
 
 import numpy as np
 
-from bench.stdin_children import close_and_wait
+if not __package__:  # run as a file: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.stdin_children import close_and_wait  # noqa: E402
 
 FLEET = "bursts"
 VARIANTS = 5  # key spaces (levels) the subscribers subscribe to, one per variant

@@ -30,7 +30,10 @@ import threading
 import time
 from pathlib import Path
 
-from bench.stdin_children import close_and_wait
+if not __package__:  # run as a file: `bench` lives in the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.stdin_children import close_and_wait  # noqa: E402
 
 VARIANTS = ("none", "scratch")
 _SUBSCRIBER = """
