@@ -53,6 +53,7 @@ if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repos
 from bench.latency_windows import (
     DEFAULT_WINDOW_S,
     block_windows,
+    joint_verdict,
     per_window_ratios,
     window_median_ratio,
     windowed_ratio,
@@ -317,7 +318,7 @@ def compare_secure(args) -> int:
             result.update(figures)
         else:
             result[mode] = figures
-    if windows:  # concurrent blocks: the median of the windows' ratios decides
+    if windows:  # concurrent blocks: the windows' median and their pooled p99 decide
         result["window_s"] = window_s
         result["windowed"] = {mode: {f"p{q}": {
             "median_of_windows": window_median_ratio(windows, PLAIN, mode, q),
@@ -327,8 +328,8 @@ def compare_secure(args) -> int:
         result["slowed"] = {"mode": slow_mode, "delay_ms_each_way": slow_ms}
     if SECURE in modes:
         result["within_target"] = \
-            result["windowed"][SECURE]["p99"]["median_of_windows"]["verdict"] if windows \
-            else result["p99_ms"]["verdict"]
+            joint_verdict(*(f["verdict"] for f in result["windowed"][SECURE]["p99"].values())) \
+            if windows else result["p99_ms"]["verdict"]
         if len(modes) == 2:  # which mode ran first: pairs alternate
             result["p99_ms"]["by_first"] = order_split(
                 per_pair(PLAIN, "p99_ms"), per_pair(SECURE, "p99_ms"),

@@ -17,7 +17,9 @@ checks. Beside it (`pooled`): the p99 of every window's samples pooled, per mode
 its ratio with a 90 % interval from resampling whole windows, the same for both modes
 (a paired cluster bootstrap); its tail is the few worst stalls of the run, so its bound is
 wide on a loaded machine. "met" when the bound's upper end is within the target, "missed"
-when its lower end is beyond it, "undecided" otherwise.
+when its lower end is beyond it, "undecided" otherwise. The run's verdict (`joint_verdict`)
+asks both: met only when both figures are met, missed when either is missed; so neither a
+typical window nor the run's few worst stalls alone can call a cost met.
 
     python3 -m bench.latency_windows RUN.json [RUN.json ...] [--window 5]
 
@@ -147,6 +149,14 @@ def window_median_ratio(windows: Sequence[Mapping[str, Sequence[float]]], plain:
     return out
 
 
+def joint_verdict(*verdicts: str) -> str:
+    """One verdict from several figures' verdicts: "missed" when any is missed, "met" when
+    all are met, "undecided" otherwise (one undecided figure leaves the run undecided)."""
+    if "missed" in verdicts:
+        return "missed"
+    return "met" if verdicts and all(v == "met" for v in verdicts) else "undecided"
+
+
 def _round_corr(a, b) -> float | None:
     if np.std(a) == 0 or np.std(b) == 0:
         return None
@@ -183,11 +193,13 @@ def main(argv=None) -> int:
         windows = [w for r in results for w in run_windows(r, args.window, SETTLE_S)]
     except (OSError, ValueError, KeyError) as e:
         raise SystemExit(f"bench.latency_windows: {e}") from None
+    windowed = {m: {f"p{q}": {"median_of_windows": window_median_ratio(windows, modes[0], m, q),
+                              "pooled": windowed_ratio(windows, modes[0], m, q)}
+                    for q in (50, 99)} for m in modes[1:]}
     print(json.dumps({"runs": len(results), "window_s": args.window, "windows": len(windows),
-                      "windowed": {m: {f"p{q}": {
-                          "median_of_windows": window_median_ratio(windows, modes[0], m, q),
-                          "pooled": windowed_ratio(windows, modes[0], m, q)}
-                          for q in (50, 99)} for m in modes[1:]}}))
+                      "windowed": windowed,
+                      "p99_verdict": {m: joint_verdict(*(f["verdict"] for f in w["p99"].values()))
+                                      for m, w in windowed.items()}}))
     return 0
 
 

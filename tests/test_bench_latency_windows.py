@@ -210,3 +210,13 @@ def test_bad_options_are_one_line_and_exit_2(argv, message, capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("bench.latency: ") and message in err[0]
+
+
+def test_the_runs_verdict_needs_both_figures():
+    from bench.latency_windows import joint_verdict
+
+    assert joint_verdict("met", "met") == "met"
+    assert joint_verdict("met", "undecided") == "undecided"
+    assert joint_verdict("undecided", "missed") == "missed"
+    assert joint_verdict("met", "missed") == "missed"
+    assert joint_verdict() == "undecided"
