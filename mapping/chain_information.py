@@ -49,6 +49,10 @@ def body_covariance(theta: float, covariance) -> np.ndarray | None:
         c = np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
     if c.shape != (3, 3) or not np.all(np.isfinite(c)) or np.any(np.diag(c) < 0.0):
         return None
+    with np.errstate(all="ignore"):  # a sender's absurd numbers: not a covariance, unknown
+        scale = float(np.max(np.abs(c)))
+        if scale > 0.0 and np.linalg.eigvalsh(c / scale).min() < -1e-9:
+            return None
     co, si = math.cos(theta), math.sin(theta)
     b = np.array([[co, -si, 0.0], [si, co, 0.0], [0.0, 0.0, 1.0]])
     return b.T @ c @ b
@@ -74,15 +78,22 @@ def chain_edge_covariance(body_a: np.ndarray, body_b: np.ndarray, relative, moti
     # rel^-1 = (-R^T p, -t); Ad(T) = [[R(t_T), (y_T, -x_T)], [0, 0, 1]]
     ix, iy = -(co * x + si * y), -(-si * x + co * y)
     ad = np.array([[co, si, iy], [-si, co, -ix], [0.0, 0.0, 1.0]])
-    s = ad @ body_a @ ad.T + body_b
-    s = 0.5 * (s + s.T) * info.scale ** 2
-    sd = np.sqrt(np.maximum(np.diag(s), 1e-30))
-    corr = np.clip(s / np.outer(sd, sd), -info.max_correlation, info.max_correlation)
-    np.fill_diagonal(corr, 1.0)
     floor = np.asarray(motion_sigmas, dtype=np.float64)
     cap = np.maximum(np.array([info.cap_xy, info.cap_xy, info.cap_theta]), floor)
+    with np.errstate(all="ignore"):  # overflow: an edge as loose as the caps allow
+        s = ad @ body_a @ ad.T + body_b
+        s = 0.5 * (s + s.T) * info.scale ** 2
+        if not np.all(np.isfinite(s)):
+            return np.diag(cap ** 2)
+        sd = np.sqrt(np.maximum(np.diag(s), 1e-30))
+        corr = np.clip(s / np.outer(sd, sd), -info.max_correlation, info.max_correlation)
+    np.fill_diagonal(corr, 1.0)
     sd = np.clip(sd, floor, cap)
-    return np.outer(sd, sd) * corr
+    edge = np.outer(sd, sd) * corr
+    # clipped correlations need not form a positive definite matrix: then the sigmas alone
+    if np.linalg.eigvalsh(corr).min() <= 1e-6:
+        return np.diag(sd ** 2)
+    return edge
 
 
 def match_quality(match) -> tuple[tuple[float, ...], float]:

@@ -127,6 +127,25 @@ def test_one_bad_hessian_neither_pins_nor_frees_the_edge():
     assert np.linalg.eigvalsh(freed).min() > 0.0
 
 
+
+@pytest.mark.parametrize("cov6", [
+    (1.0, 1.0, -1.0, 1.0, 1.0, 1.0),  # finite, variances >= 0, not a covariance
+    (1e-5, 9e-6, -9e-6, 1e-5, 9e-6, 1e-5),
+    (1.0, -1e308, 0.0, 1.0, 0.0, 1.0),
+    (1e308,) * 6,
+])
+def test_absurd_match_numbers_never_reach_the_graph_as_a_bad_noise(cov6):
+    """A decodable registration's match_cov that is no covariance, or overflows, is taken
+    as unknown or as the loosest edge, never as a noise gtsam refuses (the loop thread)."""
+    closer = LoopCloser(LoopClosureConfig(search_every=1000))
+    points = np.array([[1.0, 0.0], [0.0, 1.0]])
+    for k in range(3):
+        closer.add_node("r0", (0.5 * k, 0.0, 0.0), points,
+                        match_cov=body_covariance(0.3, cov6))
+    closer.graph.batch_optimize()
+    assert np.all(np.isfinite(closer.graph.poses()[:3]))
+
+
 def _chain_with_a_contradicting_closure(weak_at: int | None) -> np.ndarray:
     """A straight chain of 11 nodes 0.5 m apart; a closure says node 10 is 0.1 m to the
     left of where the chain puts it; the match at node weak_at (if any) was weak."""
