@@ -10,7 +10,7 @@ and each direction is forwarded in order, every chunk D ms after it was read. By
 relayed as they are (TLS passes through: its ends are the client and the router), so every
 link into that router is D ms longer each way, and a registration's capture -> ack crosses
 four of them (agent -> router -> center -> router -> agent): about 4 D more. Ends on SIGTERM
-or SIGINT (and its router with it), or when its router exits. Standard library only.
+or SIGINT (and its router with it), or when its router exits.
 """
 
 from __future__ import annotations
@@ -24,15 +24,10 @@ import subprocess
 import sys
 import time
 
+from mrmap.protocol.parent_death import die_with_parent
+
 ROUTER_START_TIMEOUT_S = 60.0
 CHUNK_BYTES = 65536
-
-
-def _die_with_parent() -> None:  # in the router child before exec: no orphan router
-    with contextlib.suppress(OSError, AttributeError):
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def wait_accepting(port: int, timeout_s: float, router: subprocess.Popen) -> bool:
@@ -113,7 +108,7 @@ def main(argv=None) -> int:
     router_argv = args.router[1:] if args.router[:1] == ["--"] else args.router
     if not router_argv or args.delay_ms < 0:
         p.error("give a delay >= 0 and the router's command line after --")
-    router = subprocess.Popen(router_argv, preexec_fn=_die_with_parent)
+    router = subprocess.Popen(router_argv, preexec_fn=die_with_parent)
     try:
         if not wait_accepting(args.to_port, ROUTER_START_TIMEOUT_S, router):
             print(f"delay_relay: the router did not accept on {args.to_port}", file=sys.stderr)

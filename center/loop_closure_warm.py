@@ -17,12 +17,14 @@ import dataclasses
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 
 from mrmap.mapping.loop_closure import LoopClosureConfig
 from mrmap.mapping.warm_up import warm_loop_closure
 from mrmap.protocol.kernel_probe import NotCached, cache_only
+from mrmap.protocol.parent_death import die_with_parent
 
 log = logging.getLogger("mrmap.center")
 
@@ -93,22 +95,11 @@ def config_from_json(text: str) -> LoopClosureConfig:
     return LoopClosureConfig(**fields)
 
 
-def _die_with_parent() -> None:
-    """Linux: this process is killed when the center that started it ends (a stopped center
-    leaves no compile behind); elsewhere nothing."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL))
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
         config = config_from_json(argv[0])
-        _die_with_parent()
+        die_with_parent(signal.SIGKILL)  # a stopped center leaves no compile behind
         os.nice(CHILD_NICE)
         warm_loop_closure(config)
     except Exception as e:  # noqa: BLE001 - the center compiles them itself after this line

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mrmap.protocol.errors import MrmapError
+from mrmap.protocol.parent_death import die_with_parent
 
 from .demo_options import DemoOptions
 
@@ -63,15 +64,6 @@ def wait_for_port(port: int, timeout_s: float, children: ChildProcesses | None =
     wait_for(accepting, timeout_s, f"a listener on port {port}", children, period_s=0.1)
 
 
-def _die_with_parent() -> None:  # runs in the child before exec
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 class ChildProcesses:
     """The processes this run started: each in its own process group, its output to a log.
     Only these pids are ever signalled, and only while unreaped."""
@@ -85,7 +77,7 @@ class ChildProcesses:
         log = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the proc
         proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True,
-                                preexec_fn=_die_with_parent, env={**os.environ, **(env or {})},
+                                preexec_fn=die_with_parent, env={**os.environ, **(env or {})},
                                 cwd=str(Path(__file__).resolve().parents[1]))
         log.close()
         self.procs[name] = proc
