@@ -172,7 +172,8 @@ def test_an_unknown_start_robot_is_placed_joins_and_survives_a_restart(tmp_path)
     assert math.hypot(d[0], d[1]) < 0.1 and math.degrees(abs(d[2])) < 2.0
     d = se2.between(origin, r1.tracker.correction)  # where its agent went on from
     assert math.hypot(d[0], d[1]) < 0.1 and math.degrees(abs(d[2])) < 2.0
-    assert any(r.frame == 1 for r in r1_sent)  # it went on in the shared frame
+    # it went on in the shared frame: 1, or a closure's frame when one came with the placement
+    assert any(r.frame >= 1 for r in r1_sent)
     # the shared map: r0's scans and all of r1's, each where it truly was
     store = load_snapshot(out / SNAPSHOT_NAME)
     ref = TileStore()

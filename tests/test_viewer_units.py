@@ -114,8 +114,12 @@ def test_raw_frames_go_out_only_while_a_recorder_is_up_several_a_put():
         assert decode(got[1], expected_type=RawFrames).stamps == (4.0, 5.0)
         assert raw.sent == 5
         token.undeclare()
+        # a stream started once the token's undeclare has reached this session finds no
+        # recorder (one started while it travels may see the token in its history reply
+        # after the delete, and take frames for nobody until the next token change)
+        wildcard = keys.alive_recorders_wildcard_key("default")
+        assert until(lambda: not list(agent_side.liveliness().get(wildcard, timeout=1.0)))
         later = RawFrameStream(agent_side, "default", "r0", frames_per_put=3)
-        # no recorder once the token's undeclare has reached this session: not taken
         assert until(lambda: not later.offer(_scan(), 9.0, (0.0, 0.0, 0.0)))
         later.close()
         sub.undeclare()
