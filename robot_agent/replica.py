@@ -37,6 +37,7 @@ import numpy as np
 from mrmap.mapping.errors import MappingError
 from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import register_scan
+from mrmap.mapping.register.reach import TileReach, reached_tiles
 from mrmap.mapping.scan_points import scan_endpoints
 from mrmap.protocol.codec import decode
 from mrmap.protocol.errors import DecodeError, KeyExprError
@@ -94,6 +95,9 @@ class _Own:
     scan: Scan
     at: float  # when it was written here [s, monotonic]
     applied_at: int | None = None  # the center's map version by which it was applied
+    # the tiles (level, tx, ty) it can write (mapping.register.reach), whatever they hold;
+    # None: not known (every tile lacking it gets it replayed)
+    reaches: TileReach | None = None
 
 
 class MapReplica:
@@ -122,6 +126,8 @@ class MapReplica:
         self._register_params = None
         self._scratch: TileStore | None = None
         self.written_back = 0  # own registrations written back over center tiles (tile x reg)
+        # (tile x reg) a tile lacked but was not replayed into: the registration cannot reach it
+        self.write_back_skipped = 0
         self._tile_keys: dict[str, TileId] = {}  # tile key -> (level, tx, ty), see _tile_of
 
     def on_tile_sample(self, key: str, payload: bytes) -> None:
@@ -270,8 +276,13 @@ class MapReplica:
         that do not hold it yet (see the module docstring; None: never)."""
         register_scan(self.store, pose, scan, params)
         if seq is not None:
+            if params is not self._register_params and self._register_params is not None:
+                # the write-back replays with the newest params: reaches under others differ
+                self._own = deque((replace(o, reaches=None) for o in self._own),
+                                  maxlen=OWN_KEPT)
             self._register_params = params
-            self._own.append(_Own(int(seq), tuple(pose), scan, time.monotonic()))
+            self._own.append(_Own(int(seq), tuple(pose), scan, time.monotonic(),
+                                  reaches=reached_tiles(self.store)))
 
     def restart_in_frame(self, transform) -> None:
         """The robot was placed (an unknown start, center/joining.py): what it mapped in its
@@ -286,8 +297,8 @@ class MapReplica:
         self._came_into_view = []
         self._view = None
         self._scratch = None
-        self._own = deque((replace(o, pose=compose(transform, o.pose)) for o in self._own),
-                          maxlen=OWN_KEPT)
+        self._own = deque((replace(o, pose=compose(transform, o.pose), reaches=None)
+                           for o in self._own), maxlen=OWN_KEPT)
 
     def on_ack(self, seq: int, map_version: int) -> None:
         """This boot's registrations up to seq were applied by the center's map version
@@ -302,7 +313,11 @@ class MapReplica:
         """Re-register, into each just-installed tile only, the own registrations that tile
         does not hold. Their seqs and applied_at grow together, so a tile lacks a suffix of
         self._own: the registrations are replayed oldest first into a scratch map, each tile
-        copied in just before the first one it lacks, and the tiles copied back."""
+        copied in just before the first one it lacks that can reach it, and the tiles copied
+        back. A registration that reaches no tile copied in so far is not replayed (it would
+        write none of them), nor is a tile copied that none of those it lacks can reach: it
+        is exactly what the center sent (measured: most lacking tiles are other robots'
+        changes where this robot's newest scans do not reach; docs/results.md)."""
         own = list(self._own)
         applied_at = [o.applied_at if o.applied_at is not None else math.inf for o in own]
         starts: dict[int, list[tuple[int, int, int]]] = {}
@@ -310,21 +325,29 @@ class MapReplica:
         for key, map_version in installed.items():
             i = bisect.bisect_right(applied_at, map_version)  # the first one it lacks
             if i < len(own) and (own[i].at <= young or own[i].seq < EARLY_OWN):
-                starts.setdefault(max(i, len(own) - WRITE_BACK_MAX), []).append(key)
+                lacking = range(max(i, len(own) - WRITE_BACK_MAX), len(own))
+                first = next((j for j in lacking if _reaches(own[j], key)), None)
+                self.write_back_skipped += (first if first is not None else len(own)) \
+                    - lacking.start
+                if first is not None:
+                    starts.setdefault(first, []).append(key)
         if not starts:
             return
         scratch = self._scratch
         if scratch is None or sum(g.n for g in scratch.levels) > _SCRATCH_MAX_TILES:
             scratch = self._scratch = TileStore(self.store.geometry)
-        copied = []
+        copied: list[tuple[int, int, int]] = []
         for i in range(min(starts), len(own)):
             for key in starts.get(i, ()):
                 data, _ = self.store.tile(*key)
                 old = scratch.tile(*key)
                 scratch.put_tile(*key, data, (old[1] + 1) if old is not None else 1)
                 copied.append(key)
-                self.written_back += len(own) - i
-            register_scan(scratch, own[i].pose, own[i].scan, self._register_params)
+            reached = sum(_reaches(own[i], key) for key in copied)
+            self.written_back += reached
+            self.write_back_skipped += len(copied) - reached
+            if reached:
+                register_scan(scratch, own[i].pose, own[i].scan, self._register_params)
         for key in copied:
             self._put_local(key, scratch.tile(*key)[0])
 
@@ -342,6 +365,7 @@ class MapReplica:
                 "superseded": self.superseded, "deferred": self.deferred,
                 "postponed": self.postponed,
                 "held": self.held, "written_back": self.written_back,
+                "write_back_skipped": self.write_back_skipped,
                 "own_kept": len(self._own)}
 
     @property
@@ -354,6 +378,11 @@ class MapReplica:
         whole map" is compared by)."""
         return {"tiles": len(self._center_versions),
                 "version_sum": int(sum(self._center_versions.values()))}
+
+
+def _reaches(own: _Own, tile: tuple[int, int, int]) -> bool:
+    """Whether replaying `own` can write into `tile` (unknown reaches: it can)."""
+    return own.reaches is None or tile in own.reaches
 
 
 def view_tiles(geometry, pose, endpoints: np.ndarray, margin: int) -> frozenset:
