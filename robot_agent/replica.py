@@ -128,6 +128,10 @@ class MapReplica:
         self.written_back = 0  # own registrations written back over center tiles (tile x reg)
         # (tile x reg) a tile lacked but was not replayed into: the registration cannot reach it
         self.write_back_skipped = 0
+        # every applied_at set so far came in order (none below an earlier one): what
+        # _lacks_old's shortcut needs; the highest one set
+        self._applied_in_order = True
+        self._applied_high = 0
         self._tile_keys: dict[str, TileId] = {}  # tile key -> (level, tx, ty), see _tile_of
 
     def on_tile_sample(self, key: str, payload: bytes) -> None:
@@ -308,6 +312,8 @@ class MapReplica:
                 break
             if own.applied_at is None:
                 own.applied_at = int(map_version)
+                self._applied_in_order &= own.applied_at >= self._applied_high
+                self._applied_high = max(self._applied_high, own.applied_at)
 
     def _write_back(self, installed: dict[tuple[int, int, int], int]) -> None:
         """Re-register, into each just-installed tile only, the own registrations that tile
@@ -318,10 +324,12 @@ class MapReplica:
         write none of them), nor is a tile copied that none of those it lacks can reach: it
         is exactly what the center sent (measured: most lacking tiles are other robots'
         changes where this robot's newest scans do not reach; docs/results.md)."""
+        young = time.monotonic() - WRITE_BACK_AFTER_S
+        if not self._lacks_old(installed, young):
+            return
         own = list(self._own)
         applied_at = [o.applied_at if o.applied_at is not None else math.inf for o in own]
         starts: dict[int, list[tuple[int, int, int]]] = {}
-        young = time.monotonic() - WRITE_BACK_AFTER_S
         for key, map_version in installed.items():
             i = bisect.bisect_right(applied_at, map_version)  # the first one it lacks
             if i < len(own) and (own[i].at <= young or own[i].seq < EARLY_OWN):
@@ -350,6 +358,22 @@ class MapReplica:
                 register_scan(scratch, own[i].pose, own[i].scan, self._register_params)
         for key in copied:
             self._put_local(key, scratch.tile(*key)[0])
+
+    def _lacks_old(self, installed: dict[tuple[int, int, int], int], young: float) -> bool:
+        """False only if no installed tile (its map_version) lacks an own registration that
+        _write_back would write back: with applied_at in order, every registration's seq at
+        least EARLY_OWN and their times in order, a tile lacks one written by `young` [s,
+        monotonic] iff its map_version is below the newest such one's applied_at.
+        Why: most batches lack only registrations younger than that, and _write_back built
+        its lists (every own registration's, a search per tile) for each of them."""
+        own = self._own
+        if not own or not self._applied_in_order or own[0].seq < EARLY_OWN:
+            return bool(own)
+        for o in reversed(own):
+            if o.at <= young:
+                bar = math.inf if o.applied_at is None else o.applied_at
+                return any(map_version < bar for map_version in installed.values())
+        return False
 
     def _put_local(self, key: tuple[int, int, int], data, version: int = 0) -> None:
         """Write a tile's data here under a version above both `version` and ours: the

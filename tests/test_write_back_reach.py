@@ -60,12 +60,25 @@ def test_a_registration_writes_only_tiles_in_its_reach_whatever_they_hold():
     assert max(reach_sizes) < len(warm.all_tiles())
 
 
-def _run_replica(monkeypatch, known_reach: bool):
+class _Clock:
+    """time.monotonic for the replica: 0.2 s a registration."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def monotonic(self):
+        return self.now
+
+
+def _run_replica(monkeypatch, known_reach: bool, after_s: float = 0.0, clock=None):
     """Robot r0 registers its scans into its replica (seq per registration, acked with the
     center's map version); the center's map (r1's scans, and r0's up to a point) comes back as
-    tiles sent before the newest r0 registrations were applied."""
-    monkeypatch.setattr(replica_module, "WRITE_BACK_AFTER_S", 0.0)
+    tiles sent before the newest r0 registrations were applied. after_s: WRITE_BACK_AFTER_S;
+    clock: the replica's time (advanced 0.2 s a registration), or the real one."""
+    monkeypatch.setattr(replica_module, "WRITE_BACK_AFTER_S", after_s)
     monkeypatch.setattr(replica_module, "EARLY_OWN", 0)
+    if clock is not None:
+        monkeypatch.setattr(replica_module, "time", clock)
     if not known_reach:  # every registration's reach unknown: each lacking tile gets all
         monkeypatch.setattr(replica_module, "reached_tiles", lambda store: None)
     own = _frames("r0", 2, 8.0)[::8]
@@ -75,6 +88,8 @@ def _run_replica(monkeypatch, known_reach: bool):
     version = 0
     tile_versions: dict = {}
     for k, (mine, theirs) in enumerate(zip(own, others, strict=False)):
+        if clock is not None:
+            clock.now += 0.2
         replica.register(mine.true_pose, mine.scan, PARAMS, seq=k)
         register_scan(center, theirs.true_pose, theirs.scan, PARAMS)
         version += 1
@@ -105,3 +120,46 @@ def test_the_write_back_skips_replays_that_cannot_reach_and_ends_the_same(monkey
     assert a.keys() == b.keys()
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=str(key))
+
+
+def test_the_shortcut_for_batches_lacking_only_young_registrations_decides_as_the_full_pass(
+        monkeypatch):
+    """_lacks_old (no installed tile lacks a registration old enough to write back) returns
+    False only where _write_back's full pass writes nothing back: the same tiles, the same
+    counts, with the shortcut and with the full pass at every batch."""
+    calls = {"false": 0}
+    real = MapReplica._lacks_old
+
+    def counted(self, installed, young):
+        out = real(self, installed, young)
+        calls["false"] += not out
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(MapReplica, "_lacks_old", lambda self, installed, young: True)
+        full = _run_replica(mp, known_reach=True, after_s=0.3, clock=_Clock())
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(MapReplica, "_lacks_old", counted)
+        short = _run_replica(mp, known_reach=True, after_s=0.3, clock=_Clock())
+    assert calls["false"] > 0 and full.written_back > 0  # both ways happened
+    assert (short.written_back, short.write_back_skipped) == \
+        (full.written_back, full.write_back_skipped)
+    a, b = _tiles(full.store), _tiles(short.store)
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=str(key))
+
+
+def test_acks_out_of_order_turn_the_shortcut_off():
+    """An ack naming a lower map version than an earlier one (0: unknown) leaves applied_at
+    out of order: _lacks_old then always takes the full pass."""
+    replica = MapReplica(TileStore())
+    frames = _frames("r0", 1, 1.0)[:3]
+    for k, f in enumerate(frames):
+        replica.register(f.true_pose, f.scan, PARAMS, seq=20 + k)
+    replica.on_ack(20, map_version=10)
+    installed = {(0, 0, 0): 50}  # holds every acked one
+    assert replica._lacks_old(installed, young=1e18)  # seq 22 is not acked: lacked
+    assert not replica._lacks_old(installed, young=replica._own[0].at)  # only seq 20 is old
+    replica.on_ack(21, map_version=0)
+    assert replica._lacks_old(installed, young=replica._own[0].at)  # out of order: full pass
