@@ -370,7 +370,7 @@ def main(argv=None) -> int:
                    help="with --secure: hold an flock on FILE during each pair's runs")
     p.add_argument("--modes", default="tcp,secure",
                    help="with --secure: the router variants of each block, tcp among them "
-                        "(tcp, tcp_acl, tls, secure; bench/secure_routers.py)")
+                        "(tcp, tcp_acl, tls, secure, tcp_twin; bench/secure_routers.py)")
     args = p.parse_args(argv)
     # `timeout` ends a run with SIGTERM: exit through the finally blocks that stop the children
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))

@@ -78,7 +78,7 @@ def main(argv=None) -> int:
                    help="with --secure: pairs (blocks) of runs, alternating (same as --rounds)")
     p.add_argument("--modes", default="tcp,secure",
                    help="with --secure: the router variants of each block, tcp among them "
-                        "(tcp, tcp_acl, tls, secure; bench/secure_routers.py)")
+                        "(tcp, tcp_acl, tls, secure, tcp_twin; bench/secure_routers.py)")
     p.add_argument("--lock", default=None, metavar="FILE",
                    help="with --secure: hold an flock on FILE during each block's runs")
     p.add_argument("--concurrent", action="store_true",

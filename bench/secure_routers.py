@@ -8,7 +8,9 @@ config all that differs):
   interface: the same interceptor and rule tree on every message, without TLS (its cost,
   not its meaning: any client gets the union of the rights);
 * ``tls``: TLS and mutual TLS with the fleet's certificates, no access control;
-* ``secure``: `mrmap router --secure` (TLS, mutual TLS and the generated rules).
+* ``secure``: `mrmap router --secure` (TLS, mutual TLS and the generated rules);
+* ``tcp_twin``: plain tcp again, a second fleet like the baseline (an A/A pair: how far two
+  equal fleets' figures differ in the same run, the resolution of the others' ratios).
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-TCP_ACL, TLS_ONLY = "tcp_acl", "tls"
-VARIANTS = ("tcp", TCP_ACL, TLS_ONLY, "secure")
+TCP_ACL, TLS_ONLY, TCP_TWIN = "tcp_acl", "tls", "tcp_twin"
+VARIANTS = ("tcp", TCP_ACL, TLS_ONLY, "secure", TCP_TWIN)
 TLS_CLIENTS = frozenset({"tls", "secure"})  # the center and agents run with --secure
 LOOPBACK_SUBJECT = "loopback"
 
@@ -46,19 +48,19 @@ def tcp_access_control(certs: Path) -> dict:
 
 def router_argv(variant: str, certs: Path, port: int, work: Path) -> list[str] | None:
     """The router command line of `variant` on 127.0.0.1:port (its config written into
-    `work`), or None for the two `mrmap router` ones (deploy/secure_demo.py starts those)."""
+    `work`), or None for the `mrmap router` ones (deploy/secure_demo.py starts those)."""
     from mrmap.deploy.distributed import cli_argv
     from mrmap.protocol.endpoints import zenoh_config_json
     from mrmap.protocol.tls import secure_config_json
 
     if variant not in VARIANTS:
         raise ValueError(f"router variant {variant!r}: not one of {', '.join(VARIANTS)}")
-    if variant in ("tcp", "secure"):
+    if variant in ("tcp", TCP_TWIN, "secure"):  # tcp_twin: the very command line of tcp
         return None
     conf = zenoh_config_json("router", listen=[f"tcp/127.0.0.1:{port}"])
-    if variant == "tls":
+    if variant == TLS_ONLY:
         conf = secure_config_json(conf, certs, "router", router=True)
-    else:
+    elif variant == TCP_ACL:
         conf_dict = json.loads(conf)
         conf_dict["access_control"] = tcp_access_control(certs)
         conf = json.dumps(conf_dict, indent=2)

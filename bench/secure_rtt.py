@@ -195,7 +195,7 @@ def main(argv=None) -> int:
     p.add_argument("--payload-bytes", type=int, default=PAYLOAD_BYTES,
                    help=f"the registration's size [B] (default {PAYLOAD_BYTES})")
     p.add_argument("--modes", default=f"{PLAIN},{SECURE}",
-                   help="the router variants, tcp among them (tcp, tcp_acl, tls, secure; "
+                   help="the router variants, tcp among them (tcp, tcp_acl, tls, secure, tcp_twin; "
                         "bench/secure_routers.py)")
     p.add_argument("--role", choices=("echo", "ping"), default=None, help=argparse.SUPPRESS)
     p.add_argument("--ports", default=None, help=argparse.SUPPRESS)

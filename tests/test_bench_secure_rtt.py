@@ -46,3 +46,13 @@ def test_bad_options_are_one_line_and_exit_2():
                               capture_output=True, text=True, timeout=120)
         assert done.returncode == 2, (argv, done.stderr)
         assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_the_twin_is_the_baselines_own_router_and_a_mode_of_its_own(tmp_path):
+    from bench.latency_secure import parse_modes
+    from bench.secure_routers import clients_secure, router_argv
+
+    # None: deploy/secure_demo.py starts `mrmap router` as it does for tcp, plain clients
+    assert router_argv("tcp_twin", tmp_path, 7999, tmp_path) is None
+    assert not clients_secure("tcp_twin")
+    assert parse_modes("tcp_twin,tcp") == ("tcp", "tcp_twin")
