@@ -16,6 +16,8 @@ quarter-seconds in which BURST_AGENTS or more agents dropped, by the same causes
 steady drops by the time since the last correction before them (the agent's own, and the
 last fleet correction), in AFTER_BIN_S bins up to AFTER_SPAN_S: a rise in the first bins
 against the flat rest says what follows a correction drops scans, and for how long.
+`joins`: the steady drops joined on the other events of a run (bench.drop_joins: full
+collections, own registrations and acks, the center's installs and saves, the host's steal).
 
     python3 -m bench.drop_causes OUT_DIR [OUT_DIR ...]   # one JSON line per run
 """
@@ -29,6 +31,11 @@ import re
 import sys
 from datetime import datetime
 from pathlib import Path
+
+if not __package__:  # run as `python bench/drop_causes.py`
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.drop_joins import run_drop_joins  # noqa: E402
 
 START_S = 3.0
 BEFORE_S = 0.25
@@ -165,6 +172,8 @@ def run_drop_causes(out_dir: Path) -> dict:
     if not starts:
         return {"error": f"no agent summaries in {out_dir / 'agents'}"}
     out = classify(min(starts), max(ends), drops, corrections)
+    out["joins"] = run_drop_joins(out_dir, drops, min(starts), max(ends),
+                                  min(starts) + START_S)
     out["dropped_total"] = sum(json.loads(p.read_text()).get("dropped", 0)
                                for p in (out_dir / "agents").glob("agent_*.json"))
     return out

@@ -51,6 +51,7 @@ if not __package__:  # run as `python bench/scaling.py`: `bench` lives in the re
 
 from bench.background_sampler import BackgroundSampler  # noqa: E402
 from bench.drop_causes import run_drop_causes  # noqa: E402
+from bench.machine_series import MachineSeries  # noqa: E402
 
 SCAN_PERIOD_S = 1.0 / 40.0
 MODES = ("distributed", "serial", "independent")
@@ -254,8 +255,9 @@ def run_distributed(n: int, duration_s: float, seed: int,
                        loop_closure=loop_closure)
     extra = ("--drop-late", str(SCAN_PERIOD_S))
     starts = lidar_starts(start_at_for(n + 1), n, phase_locked)
-    with ChildCpu() as cpu, MachineTime() as machine:
+    with ChildCpu() as cpu, MachineTime() as machine, MachineSeries() as series:
         run_distributed_demo(opts, agent_extra=extra, fleet_bodies=False, start_at=starts)
+    series.write(out / "machine_series.json")  # the host per 0.25 s, for bench.drop_joins
     counts = {}
     for path in sorted((out / "agents").glob("agent_*.json")):
         s = json.loads(path.read_text())

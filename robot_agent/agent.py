@@ -44,6 +44,7 @@ from .errors import AgentError
 from .registration_sender import AckInbox, RegistrationLink, RegistrationSender, open_outbox
 from .replica import MapReplica
 from .scan_stream import RawFrameStream, ScanStream, ViewerStreams
+from .slow_frames import SlowFrames
 from .source import Source
 from .sources import Frame, SimSource, ZenohRawSource
 from .tile_subscriptions import TileSubscriptions
@@ -75,6 +76,7 @@ class AgentResult:
     replica_at_first_match: dict = field(default_factory=dict)
     replica: dict = field(default_factory=dict)  # MapReplica.counts() at the end
     collector: dict = field(default_factory=dict)  # CollectorPauses.summary()
+    slow_frames: dict = field(default_factory=dict)  # SlowFrames.summary()
     center_tiles_at_start: int = 0  # tiles answered by the initial query
     wall_s: float = 0.0
     sim_s: float = 0.0
@@ -103,6 +105,7 @@ class AgentResult:
                 "registration_timeline": self.timeline,
                 "replica_at_first_match": self.replica_at_first_match,
                 "replica": self.replica, "collector": self.collector,
+                "slow_frames": self.slow_frames,
                 "center_tiles_at_start": self.center_tiles_at_start,
                 "wall_s": self.wall_s, "sim_s": self.sim_s,
                 "stamps": self.stamps, "poses": [list(p) for p in self.poses],
@@ -517,8 +520,10 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
     ready = result.center_tiles_at_start > 0 and unplaced is None
     tracker = None
     first_ack_marked = False
+    clock = SlowFrames()  # the frames longer than a scan period, for the summary
     while not stop.is_set():
         frame = source.next_frame(0.1)
+        clock.start()
         sender.service()
         if frame is None:
             if source.finished:
@@ -531,8 +536,12 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency
         sender.handle_acks()  # the applied notices that came with the tiles go first
-        if unplaced is None or unplaced.installs_tiles():
-            replica.apply_pending(install_budget)
+        clock.mark("acks")
+        written_back, acked = replica.written_back, sender.acked
+        installed = replica.apply_pending(install_budget) \
+            if unplaced is None or unplaced.installs_tiles() else 0
+        clock.mark("installs")
+        corrected = looked = False
         if result.scans == 0:
             result.replica_at_first_match = replica.summary()
         if tracker is None:
@@ -543,16 +552,21 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         ready = ready or sender.acked > 0
         if corrections is not None:  # a loop closure moved the map: into its new frame
             version = replica.newest_map_version
-            if corrections.apply_due(tracker, version if unplaced is None
-                                     else unplaced.due_version(version), result.scans) \
-                    and unplaced is not None:
+            corrected = corrections.apply_due(tracker, version if unplaced is None
+                                              else unplaced.due_version(version),
+                                              result.scans)
+            if corrected and unplaced is not None:
                 unplaced.placed_by(corrections.frame, replica, corrections.since_start,
                                    result.scans)
+        clock.mark("correction")
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
+        clock.mark("match")
         pose = tuple(float(v) for v in step.pose)
         if result.scans % config.tuning.view_every_scans == 1 and \
                 (unplaced is None or unplaced.installs_tiles()):
             replica.look_at(pose, frame.scan)
+            looked = True
+        clock.mark("view")
         result.scans += 1
         if result.scans == 1:
             mark("first_scan")
@@ -564,12 +578,18 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
                               corrections.frame if corrections is not None else 0,
                               *match_quality(step.match))
             replica.register(pose, frame.scan, config.mapping.register, seq=reg.seq)
+        clock.mark("publish_register")
         publish.to_viewers(frame, pose)
         if config.waits_for_acks:
             sender.wait_below(config.max_unacked, stop)
         if sender.acked and not first_ack_marked:  # within a frame (25 ms) of its arrival
             mark("first_ack")
             first_ack_marked = True
+        clock.end(scan=result.scans - 1, installed=installed, corrected=corrected,
+                  looked=looked, registered=bool(step.register), matched=step.match is not None,
+                  written_back=replica.written_back - written_back,
+                  acked=sender.acked - acked)
+    result.slow_frames = clock.summary()
     sender.drain(config.drain_timeout_s, stop)
     if len(sender):
         log.warning("robot %s: %d registrations still unacknowledged at exit",

@@ -1,0 +1,66 @@
+"""The agent loop's slow frames: those whose work took longer than a scan period, each with
+its stages' wall times, the matching thread's CPU over it and what the frame did, so a run's
+dropped scans can be told apart: the frame computed (CPU near its wall time: our work) or it
+waited (for a core, or for the GIL another thread held).
+
+    clock.start(); ...; clock.mark("installs"); ...; clock.end(installs=3, registered=True)
+
+A stage's time runs from the previous mark (or the start) to its mark [ms in the summary].
+"""
+
+from __future__ import annotations
+
+import gc
+import time
+
+SLOW_S = 0.025  # one 40 Hz scan period [s]: a frame longer than this can drop the next scan
+MAX_KEPT = 100  # the first this many slow frames are kept one by one
+
+
+class SlowFrames:
+    def __init__(self, slow_s: float = SLOW_S, max_kept: int = MAX_KEPT):
+        self.slow_s = float(slow_s)
+        self.max_kept = int(max_kept)
+        self.frames = 0
+        self.slow = 0
+        self.kept: list[dict] = []
+        self._t0 = self._c0 = 0.0
+        self._gc0 = 0
+        self._marks: list[tuple[str, float]] = []
+
+    def start(self) -> None:
+        self._marks = []
+        self._gc0 = _collections()
+        self._c0 = time.thread_time()
+        self._t0 = time.perf_counter()
+
+    def mark(self, stage: str) -> None:
+        self._marks.append((stage, time.perf_counter()))
+
+    def end(self, **did) -> None:
+        """The frame is done; did: what it did (counts, flags), kept with a slow one."""
+        now = time.perf_counter()
+        self.frames += 1
+        wall = now - self._t0
+        if wall <= self.slow_s:
+            return
+        self.slow += 1
+        if len(self.kept) >= self.max_kept:
+            return
+        cpu = time.thread_time() - self._c0
+        stages, last = {}, self._t0
+        for name, t in self._marks:
+            stages[name] = round(1e3 * (t - last), 2)
+            last = t
+        self.kept.append({"at_epoch_s": round(time.time() - wall, 3),
+                          "wall_ms": round(1e3 * wall, 2), "cpu_ms": round(1e3 * cpu, 2),
+                          "stages_ms": stages, "collections": _collections() - self._gc0,
+                          **did})
+
+    def summary(self) -> dict:
+        return {"slow_ms": 1e3 * self.slow_s, "frames": self.frames, "slow": self.slow,
+                "kept": self.kept}
+
+
+def _collections() -> int:
+    return sum(g["collections"] for g in gc.get_stats())
