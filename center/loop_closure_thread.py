@@ -20,6 +20,11 @@ re-rendered with the next job, or when the loop thread finds no registration wai
 re-render registers every kept scan near the moved ones: measured on intel, flushing them
 every 20 nodes kept the loop thread minutes behind a fast replay).
 
+The loop thread runs at a higher nice value than the rest of the center and the agents
+(center.thread_priority): its work may come later, theirs is paced (an agent drops a scan it
+comes for more than a scan period late), and it is the fleet's largest CPU user (half a core
+in a 12-robot run), so it takes a core only when they leave one.
+
 Restart: `rebuild` re-adds the write-ahead log's registrations (center.wal keeps its segments
 when loop closure is on), each pose moved into its robot's frame 0 by the frames file (so
 consecutive poses differ by the motion the robot estimated, across corrections too), then
@@ -57,6 +62,7 @@ from mrmap.protocol.tum import write_tum
 from .corrections import CORRECTIONS_NAME, FrameBook
 from .loop_closure_warm import warm_loop_kernels
 from .shutdown import LOOPS_SHARE, LOOPS_TAKE_SHARE, ShutdownDeadline
+from .thread_priority import BACKGROUND_NICE, lower_this_thread
 
 log = logging.getLogger("mrmap.center")
 
@@ -75,6 +81,7 @@ FINISH_MIN_S = 0.2
 # [s] a re-render's cost per node before one was measured (on intel: 0.5 s for 7,000)
 RENDER_S_PER_NODE = 1e-4
 RENDER_DUTY = 2.0
+LOOP_THREAD_NICE = BACKGROUND_NICE  # added to the loop thread's nice value (see above)
 SUMMARY_NAME = "loop_closure.json"
 
 
@@ -131,6 +138,7 @@ class CenterLoopCloser:
         self.corrections_sent = 0
         self.stale_frame = 0  # registrations estimated in an older frame than the newest
         self.rebuilt = 0  # nodes re-added from the write-ahead log at start
+        self.thread_niced = False  # the loop thread's nice value was raised (run)
         # per robot placed by center/joining.py: the frame its chain is rebuilt in (frame 0
         # -> the shared frame; its frame 0 is its own, unrelated to the graph's)
         self.rebuild_base: dict[str, tuple] = {}
@@ -217,6 +225,7 @@ class CenterLoopCloser:
         center's token: a cold start's first registration does not wait for their compile,
         which runs in a child process (center.loop_closure_warm), not on this thread, where
         it held the GIL the writer's acks need."""
+        self.thread_niced = lower_this_thread(LOOP_THREAD_NICE)
         warmed = False
         if rebuild_from:
             warm_loop_kernels(self.closer.config)
@@ -401,6 +410,7 @@ class CenterLoopCloser:
                 "caught_up": self.caught_up, "late_on_writer": self.late_on_writer,
                 "corrections_sent": self.corrections_sent,
                 "stale_frame": self.stale_frame, "rebuilt": self.rebuilt,
+                "thread_niced": self.thread_niced,
                 "final_render": self.final_render,
                 "not_taken": self._offered - self._taken}
 

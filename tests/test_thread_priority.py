@@ -56,3 +56,32 @@ def test_background_save_thread_is_lowered(monkeypatch):
     assert seen["tid"] != caller
     assert seen["nice"] == min(19, before + BACKGROUND_NICE)
     assert _nice(caller) == before
+
+
+def test_the_loop_closure_thread_is_lowered_and_the_writer_is_not():
+    import math
+    import time
+
+    from mrmap.center.corrections import FrameBook
+    from mrmap.center.loop_closure_thread import LOOP_THREAD_NICE, CenterLoopCloser
+    from mrmap.mapping.config import RegisterConfig
+    from mrmap.mapping.grid import TileStore
+    from mrmap.mapping.loop_closure import LoopClosureConfig
+
+    caller = threading.get_native_id()
+    before = _nice(caller)
+    store = TileStore()
+    loops = CenterLoopCloser(LoopClosureConfig(), RegisterConfig(), store.geometry, math.inf,
+                             FrameBook(None))
+    loops.start()
+    try:
+        for _ in range(200):  # the thread lowers itself first thing: 10 s at most
+            if loops.thread_niced:
+                break
+            time.sleep(0.05)
+        assert loops.thread_niced
+        assert _nice(loops._thread.native_id) == min(19, before + LOOP_THREAD_NICE)
+        assert _nice(caller) == before
+    finally:
+        loops.close(store)
+    assert loops.summary()["thread_niced"] is True
