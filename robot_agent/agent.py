@@ -16,7 +16,6 @@ import logging
 import threading
 import time
 import uuid
-import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -514,8 +513,6 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
     """Per frame: acks and resends, tile installs, PositionUpdate + Optimization, publish,
     and a registration when the gate says so; at the end, wait for the last acks."""
     install_budget = None if config.fast else config.tuning.installs_per_scan
-    view_every = config.tuning.view_every_scans
-    phase = view_phase(config.robot_id, view_every)
     usable_range = config.mapping.sensor.usable_range
     warm_on_first_frame = source.warm_up_scan() is None
     sender.resend_due()  # an earlier boot's pending registrations go out first
@@ -565,7 +562,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         clock.mark("match")
         pose = tuple(float(v) for v in step.pose)
-        if (result.scans + phase) % view_every == 1 and \
+        if result.scans % config.tuning.view_every_scans == 1 and \
                 (unplaced is None or unplaced.installs_tiles()):
             replica.look_at(pose, frame.scan)
             looked = True
@@ -597,14 +594,6 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
     if len(sender):
         log.warning("robot %s: %d registrations still unacknowledged at exit",
                     config.robot_id, len(sender))
-
-
-def view_phase(robot_id: str, view_every_scans: int) -> int:
-    """The robot's own offset [scans] of its view updates (every view_every_scans-th scan):
-    a fleet whose sensors start together would otherwise update every agent's view (and
-    declare its tiles' subscriptions) in the same scan period, on a shared machine all at
-    once. A hash of the id: the same robot keeps its phase run to run."""
-    return zlib.crc32(robot_id.encode()) % max(1, int(view_every_scans))
 
 
 def _write_outputs(out_dir: Path, result: AgentResult) -> None:
