@@ -107,9 +107,11 @@ def slow_frame_causes(summaries: list[dict], drops: dict[str, list[float]],
                       steady0: float) -> dict:
     """The steady drops each joined on the agent's slow frame (summary `slow_frames.kept`,
     robot_agent.slow_frames) that ended within SLOW_FRAME_REACH_S before it: how many had
-    one, whether it computed (thread CPU >= COMPUTED_SHARE of its wall time) or waited, its
+    one, whether it computed (thread CPU >= COMPUTED_SHARE of its wall time) or waited (and of
+    those, how many mostly runnable for a core: `runq_ms` that share of the wait), its
     longest stage, and what it did (installs, a correction, a registration, a view)."""
-    out = {"drops": 0, "with_slow_frame": 0, "computed": 0, "waited": 0, "longest_stage": {},
+    out = {"drops": 0, "with_slow_frame": 0, "computed": 0, "waited": 0,
+           "waited_in_run_queue": 0, "longest_stage": {},
            "did": {"installed": 0, "corrected": 0, "registered": 0, "looked": 0,
                    "collected": 0}, "frames": []}
     for s in summaries:
@@ -124,7 +126,12 @@ def slow_frame_causes(summaries: list[dict], drops: dict[str, list[float]],
                 continue
             f = kept[i]
             out["with_slow_frame"] += 1
-            out["computed" if f["cpu_ms"] >= COMPUTED_SHARE * f["wall_ms"] else "waited"] += 1
+            computed = f["cpu_ms"] >= COMPUTED_SHARE * f["wall_ms"]
+            out["computed" if computed else "waited"] += 1
+            runq = f.get("runq_ms")
+            if not computed and runq is not None and \
+                    runq >= COMPUTED_SHARE * (f["wall_ms"] - f["cpu_ms"]):
+                out["waited_in_run_queue"] += 1
             stages = f.get("stages_ms", {})
             if stages:
                 top = max(stages, key=stages.get)

@@ -1,7 +1,8 @@
 """The agent loop's slow frames: those whose work took longer than a scan period, each with
 its stages' wall times, the matching thread's CPU over it and what the frame did, so a run's
-dropped scans can be told apart: the frame computed (CPU near its wall time: our work) or it
-waited (for a core, or for the GIL another thread held).
+dropped scans can be told apart: the frame computed (CPU near its wall time: our work), it
+waited runnable for a core (`runq_ms`, Linux's /proc/thread-self/schedstat: the machine's
+other threads' turns) or neither (blocked: a lock, the GIL another thread held).
 
     clock.start(); ...; clock.mark("installs"); ...; clock.end(installs=3, registered=True)
 
@@ -15,6 +16,7 @@ import time
 
 SLOW_S = 0.025  # one 40 Hz scan period [s]: a frame longer than this can drop the next scan
 MAX_KEPT = 100  # the first this many slow frames are kept one by one
+_SCHEDSTAT = "/proc/thread-self/schedstat"
 
 
 class SlowFrames:
@@ -26,11 +28,13 @@ class SlowFrames:
         self.kept: list[dict] = []
         self._t0 = self._c0 = 0.0
         self._gc0 = 0
+        self._runq0: int | None = None
         self._marks: list[tuple[str, float]] = []
 
     def start(self) -> None:
         self._marks = []
         self._gc0 = _collections()
+        self._runq0 = _runq_ns()
         self._c0 = time.thread_time()
         self._t0 = time.perf_counter()
 
@@ -48,18 +52,31 @@ class SlowFrames:
         if len(self.kept) >= self.max_kept:
             return
         cpu = time.thread_time() - self._c0
+        runq = _runq_ns()
         stages, last = {}, self._t0
         for name, t in self._marks:
             stages[name] = round(1e3 * (t - last), 2)
             last = t
         self.kept.append({"at_epoch_s": round(time.time() - wall, 3),
                           "wall_ms": round(1e3 * wall, 2), "cpu_ms": round(1e3 * cpu, 2),
+                          "runq_ms": None if runq is None or self._runq0 is None
+                          else round((runq - self._runq0) / 1e6, 2),
                           "stages_ms": stages, "collections": _collections() - self._gc0,
                           **did})
 
     def summary(self) -> dict:
         return {"slow_ms": 1e3 * self.slow_s, "frames": self.frames, "slow": self.slow,
                 "kept": self.kept}
+
+
+def _runq_ns() -> int | None:
+    """The calling thread's time waiting runnable in the run queue [ns, since it started];
+    None where the kernel does not keep it."""
+    try:
+        with open(_SCHEDSTAT, "rb") as f:
+            return int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _collections() -> int:

@@ -73,6 +73,7 @@ def test_a_drop_is_joined_on_the_slow_frame_just_before_it():
                "stages_ms": {"installs": 50.0, "match": 10.0}},
               {"at_epoch_s": 20.0, "wall_ms": 40.0, "cpu_ms": 5.0, "installed": 0,
                "corrected": False, "registered": True, "looked": False, "collections": 1,
+               "runq_ms": 30.0,
                "stages_ms": {"installs": 1.0, "match": 39.0}}]
     summaries = [{"robot_id": "a", "slow_frames": {"kept": frames}}, {"robot_id": "b"}]
     # a: one right after each slow frame, one with none before it; b: no slow frames; one
@@ -80,7 +81,7 @@ def test_a_drop_is_joined_on_the_slow_frame_just_before_it():
     drops = {"a": [1.0, 10.07, 20.05, 30.0], "b": [10.07]}
     out = slow_frame_causes(summaries, drops, 3.0)
     assert out["drops"] == 4 and out["with_slow_frame"] == 2
-    assert out["computed"] == 1 and out["waited"] == 1
+    assert out["computed"] == 1 and out["waited"] == 1 and out["waited_in_run_queue"] == 1
     assert out["longest_stage"] == {"installs": 1, "match": 1}
     assert out["did"] == {"installed": 1, "corrected": 1, "registered": 1, "looked": 0,
                           "collected": 1}

@@ -21,6 +21,7 @@ def test_a_frame_over_the_threshold_is_kept_with_its_stages_in_order():
     assert first["scan"] == 0 and first["installed"] == 0 and out["kept"][1]["scan"] == 1
     assert first["wall_ms"] >= first["stages_ms"]["match"] >= 0.0
     assert first["collections"] >= 0 and first["at_epoch_s"] > 0
+    assert first["runq_ms"] is None or first["runq_ms"] >= 0.0
 
 
 def test_frames_within_the_threshold_are_counted_not_kept():
