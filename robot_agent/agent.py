@@ -535,9 +535,9 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         if result.scans == 0 and warm_on_first_frame:
             warm_up(config, frame.scan)
             frame = replace(frame, captured_at=time.time())  # warm-up is not latency
+        written_back, acked = replica.written_back, sender.acked
         sender.handle_acks()  # the applied notices that came with the tiles go first
         clock.mark("acks")
-        written_back, acked = replica.written_back, sender.acked
         installed = replica.apply_pending(install_budget) \
             if unplaced is None or unplaced.installs_tiles() else 0
         clock.mark("installs")
