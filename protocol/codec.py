@@ -35,7 +35,10 @@ with a message naming the field and the problem. The rules:
 * Correction: generation ``>= 1``; transform and since_start poses;
 * Stats: dicts of at most MAX_STATS_ENTRIES ``str -> int >= 0``;
 * RawFrames: ``stamps``, ``odom`` and ``scans`` lists of one length, 1 to MAX_RAW_FRAMES;
-  each stamp finite, each odom a pose, each scan a Scan as above.
+  each stamp finite, each odom a pose, each scan a Scan as above;
+* TileBatch: ``tiles`` a list of 1 to MAX_BATCH_TILES whole Tile messages (each with its
+  own ``v`` and ``t``, a Tile as above), every one of the batch's ``level`` (and of the
+  key's, on view/tiles).
 
 Decoded arrays are read-only views of the received bytes: copy before writing into them.
 """
@@ -64,12 +67,14 @@ from .messages import (
     Scan,
     Stats,
     Tile,
+    TileBatch,
 )
 
 MAX_BEAMS = 16384
 MAX_TILE_SIZE = 1024
 MAX_STATS_ENTRIES = 4096
 MAX_RAW_FRAMES = 256  # frames in one RawFrames (an agent sends 8, 0.2 s of a 40 Hz laser)
+MAX_BATCH_TILES = 16384  # tiles in one TileBatch (12 robots change ~90 a 0.2 s period)
 MAX_SEQ = 2**53 - 1
 MAX_TILE_INDEX = 2**31 - 1
 TWO_PI = 2.0 * math.pi
@@ -78,14 +83,14 @@ _FOV_SLACK = 1e-6  # rad, float rounding of n * (2 pi / n)
 # the payload type carried on each key kind (liveliness keys carry none)
 KIND_TYPES = {KeyKind.REGISTER: Registration, KeyKind.POSE: PoseStamped, KeyKind.ACK: Ack,
               KeyKind.TRUTH: PoseStamped, KeyKind.RAW_SCAN: Scan, KeyKind.RAW_ODOM: Odometry,
-              KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.VIEW_TILE: Tile,
+              KeyKind.MAP_META: MapMeta, KeyKind.TILE: Tile, KeyKind.VIEW_TILES: TileBatch,
               KeyKind.CENTER_STATS: Stats,
               KeyKind.SCAN: PoseScan, KeyKind.CORRECTION: Correction,
               KeyKind.RAW_FRAMES: RawFrames}
 
 MESSAGE_TYPES = {cls.__name__: cls for cls in (Scan, Odometry, PoseStamped, Registration, Ack,
                                                Tile, MapMeta, Stats, PoseScan,
-                                               Correction, RawFrames)}
+                                               Correction, RawFrames, TileBatch)}
 
 _ROBOT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _BOOT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -163,6 +168,10 @@ def _fields_out(msg, compress_tiles: bool) -> dict:
                 "data": (_compressed_array_out if compress_tiles else _array_out)(msg.data,
                                                                                    _F32),
                 "map_version": int(msg.map_version)}
+    if isinstance(msg, TileBatch):
+        return {"level": int(msg.level),
+                "tiles": [{"v": MESSAGE_VERSIONS["Tile"] if compress_tiles else 1, "t": "Tile",
+                           **_fields_out(t, compress_tiles)} for t in msg.tiles]}
     if isinstance(msg, MapMeta):
         return {"resolution": float(msg.resolution), "levels": int(msg.levels),
                 "tile_size": int(msg.tile_size), "map_version": int(msg.map_version),
@@ -217,6 +226,22 @@ def encode_tile(level: int, tx: int, ty: int, version: int, data: np.ndarray,
              "map_version": int(map_version)}, use_bin_type=True)
     except (TypeError, ValueError, OverflowError) as exc:
         raise EncodeError(f"encode Tile: {exc}") from None
+
+
+def encode_tile_batch(level: int, tile_payloads: list[bytes]) -> bytes:
+    """A TileBatch's bytes from its tiles' own (encode_tile's or encode's of each Tile),
+    the same as encode(TileBatch(level, tiles)): msgpack nests a message as its bytes, so
+    the batch is its header and the tiles' bytes joined, no tile encoded again. Why: the
+    center's writer sends observers the bytes the agents got (its TileCache)."""
+    head = msgpack.Packer(use_bin_type=True)
+    try:
+        header = (head.pack_map_header(4) + head.pack("v") + head.pack(MESSAGE_VERSIONS[
+            "TileBatch"]) + head.pack("t") + head.pack("TileBatch") + head.pack("level")
+                  + head.pack(int(level)) + head.pack("tiles")
+                  + head.pack_array_header(len(tile_payloads)))
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise EncodeError(f"encode TileBatch: {exc}") from None
+    return b"".join((header, *tile_payloads))
 
 
 # ---------------------------------------------------------------------------------------
@@ -460,6 +485,26 @@ def _tile(d, path: str, tile_size: int | None) -> Tile:
     return Tile(level, tx, ty, version, data, _int(d, "map_version", path, 0, MAX_SEQ, 0))
 
 
+def _tile_batch(d, path: str, tile_size: int | None) -> TileBatch:
+    level = _int(d, "level", path, 0, 63)
+    v = _get(d, "tiles", path)
+    if type(v) is not list or not 1 <= len(v) <= MAX_BATCH_TILES:
+        raise DecodeError(f"{path}.tiles: expected a list of 1..{MAX_BATCH_TILES} tiles")
+    tiles = []
+    for k, body in enumerate(v):
+        where = f"{path}.tiles[{k}]"
+        if type(body) is not dict or body.get("t") != "Tile":
+            raise DecodeError(f"{where}: expected a Tile message")
+        version = body.get("v")
+        if type(version) is not int or not 1 <= version <= MESSAGE_VERSIONS["Tile"]:
+            raise DecodeError(f"{where}.v: Tile version {shown(version)} not supported")
+        tile = _tile(body, where, tile_size)
+        if tile.level != level:
+            raise DecodeError(f"{where}.level: {tile.level}, the batch's is {level}")
+        tiles.append(tile)
+    return TileBatch(level, tuple(tiles))
+
+
 def _map_meta(d, path: str) -> MapMeta:
     resolution = _float(d, "resolution", path)
     if not 1e-4 <= resolution <= 10.0:
@@ -536,6 +581,8 @@ def _decode_body(body, expected_type, tile_size):
         return _correction(body, name)
     if cls is RawFrames:
         return _raw_frames(body, name)
+    if cls is TileBatch:
+        return _tile_batch(body, name, tile_size)
     return _stats(body, name)
 
 
@@ -543,7 +590,8 @@ def decode(data, expected_type: type | None = None, *, tile_size: int | None = N
     """msgpack bytes -> validated message; raises only DecodeError.
 
     expected_type: a message class the payload must be (e.g. Registration on a register key).
-    tile_size: if given, a Tile's data must be exactly (tile_size, tile_size).
+    tile_size: if given, a Tile's data (each of a TileBatch's) must be exactly
+    (tile_size, tile_size).
     ``data`` may be bytes, bytearray or memoryview (e.g. ``sample.payload.to_bytes()``).
     """
     if type(data) is not bytes:
@@ -565,8 +613,9 @@ def decode(data, expected_type: type | None = None, *, tile_size: int | None = N
 
 def decode_for_key(key: str, data, *, tile_size: int | None = None) -> tuple[ParsedKey, object]:
     """Decode a payload received on ``key``: the key must be an mrmap key, the payload the type
-    that key carries, its robot_id the key's robot (and a Tile's level/tx/ty the key's).
-    Returns (parsed key, message); raises only DecodeError."""
+    that key carries, its robot_id the key's robot (a Tile's level/tx/ty the key's, a
+    TileBatch's level the key's). Returns (parsed key, message); raises only
+    DecodeError."""
     try:
         parsed = parse_key(str(key))
     except KeyExprError as exc:
@@ -584,4 +633,6 @@ def decode_for_key(key: str, data, *, tile_size: int | None = None) -> tuple[Par
                                                              fields["ty"]):
         raise DecodeError(f"Tile: level/tx/ty ({msg.level}, {msg.tx}, {msg.ty}) do not match "
                           f"key {shown(key)}")
+    if expected is TileBatch and msg.level != fields["level"]:
+        raise DecodeError(f"TileBatch: level {msg.level} does not match key {shown(key)}")
     return parsed, msg

@@ -33,6 +33,7 @@ from .messages import (
     Scan,
     Stats,
     Tile,
+    TileBatch,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,9 +61,10 @@ KEY_DOCS = {
     keys.KeyKind.MAP_META: ("center -> all", "the map's geometry and version"),
     keys.KeyKind.TILE: ("center -> agents", "one changed map tile (and, as a queryable "
                                             "`map/**` reply, every current tile)"),
-    keys.KeyKind.VIEW_TILE: ("center -> viewers", "the finest tiles again, each at most 5 "
-                                                  "times a second, sent only while an "
-                                                  "observer subscribes (agents: `map/tile`)"),
+    keys.KeyKind.VIEW_TILES: ("center -> viewers", "the finest tiles again: every tile "
+                                                   "changed in a 0.2 s period, newest "
+                                                   "version, in one put; sent only while an "
+                                                   "observer subscribes (agents: `map/tile`)"),
     keys.KeyKind.CENTER_STATS: ("center -> all", "queue depth, registered / rejected counts, "
                                                  "latency percentiles"),
     keys.KeyKind.ALIVE_CENTER: ("center", "liveliness token (no payload): the center is up"),
@@ -144,6 +146,10 @@ FIELD_DOCS = {
     (Tile, "data"): ("log-odds, float32 array [T, T]", "row = cell y, column = cell x; 0 "
                                                       "unknown, > 0 occupied"),
     (Tile, "map_version"): ("", "registrations applied when the tile was sent (0: unknown)"),
+    (TileBatch, "level"): ("", "the resolution level of every tile in it"),
+    (TileBatch, "tiles"): ("Tile messages (each with its v / t)", "the tiles changed in the "
+                                                                  "period, each once, at its "
+                                                                  "newest version"),
     (MapMeta, "resolution"): ("m", "finest cell side"),
     (MapMeta, "levels"): ("", "resolution levels"),
     (MapMeta, "tile_size"): ("cells", "tile side T at every level"),
@@ -164,7 +170,8 @@ FIELD_DOCS = {
 _WIRE_TYPES = {"float": "float64", "int": "int", "str": "string", "bool": "bool",
                "Pose2": "[float64 x3]", "np.ndarray": "array map", "Scan": "map",
                "dict[str, int]": "map str -> int", "tuple[float, ...]": "[float64]",
-               "tuple[Pose2, ...]": "[[float64 x3]]", "tuple[Scan, ...]": "[map]"}
+               "tuple[Pose2, ...]": "[[float64 x3]]", "tuple[Scan, ...]": "[map]",
+               "tuple[Tile, ...]": "[Tile map]"}
 
 _EXAMPLE_KEYS = {
     keys.KeyKind.REGISTER: keys.register_key("default", "r0"),
@@ -177,7 +184,7 @@ _EXAMPLE_KEYS = {
     keys.KeyKind.RAW_FRAMES: keys.raw_frames_key("default", "r0"),
     keys.KeyKind.MAP_META: keys.map_meta_key("default"),
     keys.KeyKind.TILE: keys.tile_key("default", 0, -3, 12),
-    keys.KeyKind.VIEW_TILE: keys.view_tile_key("default", 0, -3, 12),
+    keys.KeyKind.VIEW_TILES: keys.view_tiles_key("default", 0),
     keys.KeyKind.CENTER_STATS: keys.center_stats_key("default"),
     keys.KeyKind.ALIVE_CENTER: keys.alive_center_key("default"),
     keys.KeyKind.ALIVE_ROBOT: keys.alive_robot_key("default", "r0"),
@@ -262,8 +269,8 @@ def key_table() -> str:
 
 def render() -> str:
     """The whole of docs/protocol.md."""
-    messages = (Scan, Odometry, PoseStamped, Registration, Ack, Tile, MapMeta, Stats,
-                Correction, RawFrames)
+    messages = (Scan, Odometry, PoseStamped, Registration, Ack, Tile, TileBatch, MapMeta,
+                Stats, Correction, RawFrames)
     parts = [
         "# mrmap wire protocol",
         "",
@@ -356,6 +363,8 @@ def from_reading(cls, fields: dict):
             v = from_reading(Scan, v)
         elif f.name == "scans":
             v = tuple(from_reading(Scan, s) for s in v)
+        elif f.name == "tiles":
+            v = tuple(from_reading(Tile, t) for t in v)
         elif f.name == "odom" and v and isinstance(v[0], list):  # RawFrames: one per frame
             v = tuple(tuple(p) for p in v)
         elif isinstance(v, list):
@@ -404,6 +413,9 @@ def example_messages() -> dict[str, tuple[str, object]]:
         "ack": (keys.ack_key("default", "r0"), Ack("r0", "boot-1", 41, 977, True)),
         "applied_notice": (keys.ack_key("default", "r0"), Ack("r0", "boot-1", 42, 978, False)),
         "tile": (keys.tile_key("default", 0, -3, 12), Tile(0, -3, 12, 7, tile, 977)),
+        "tile_batch": (keys.view_tiles_key("default", 0),
+                       TileBatch(0, (Tile(0, -3, 12, 7, tile, 977),
+                                     Tile(0, -2, 12, 3, tile * 2.0, 976)))),
         "map_meta": (keys.map_meta_key("default"), MapMeta(0.05, 3, 64, 977)),
         "raw_frames": (keys.raw_frames_key("default", "r0"),
                        RawFrames("r0", (1700000000.5, 1700000000.75),

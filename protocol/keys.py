@@ -19,7 +19,7 @@ mrmap/<fleet>/robot/<id>/scan              SCAN           (rate-limited, only wh
 mrmap/<fleet>/robot/<id>/correction        CORRECTION     (center -> agent: loop closure)
 mrmap/<fleet>/map/meta                     MAP_META
 mrmap/<fleet>/map/tile/<level>/<tx>/<ty>   TILE
-mrmap/<fleet>/view/tile/<level>/<tx>/<ty>  VIEW_TILE      (the same tiles at an observer's rate)
+mrmap/<fleet>/view/tiles/<level>          VIEW_TILES     (a period's changed tiles, one put)
 mrmap/<fleet>/center/stats                 CENTER_STATS
 mrmap/<fleet>/alive/center                 ALIVE_CENTER   (liveliness token)
 mrmap/<fleet>/alive/robot/<id>             ALIVE_ROBOT    (liveliness token)
@@ -58,7 +58,7 @@ class KeyKind(Enum):
     CORRECTION = "correction"  # center -> agent: its map frame moved (Correction)
     MAP_META = "map/meta"
     TILE = "map/tile"
-    VIEW_TILE = "view/tile"  # center -> observers: finest tiles at a viewer's rate (Tile)
+    VIEW_TILES = "view/tiles"  # center -> observers: a period's changed tiles (TileBatch)
     CENTER_STATS = "center/stats"
     ALIVE_CENTER = "alive/center"
     ALIVE_ROBOT = "alive/robot"
@@ -77,7 +77,7 @@ class ParsedKey(NamedTuple):
     """What `parse_key` returns; unpacks as ``kind, fields``.
 
     fields: always "fleet"; "robot_id" for robot and alive/robot keys; "level", "tx", "ty"
-    (ints) for tiles."""
+    (ints) for tiles; "level" for view/tiles."""
 
     kind: KeyKind
     fields: dict
@@ -174,15 +174,12 @@ def tile_wildcard_key(fleet: str = DEFAULT_FLEET, level: int | None = None) -> s
     return f"{fleet_prefix(fleet)}/map/tile/{level}/*/*"
 
 
-def view_tile_key(fleet: str, level: int, tx: int, ty: int) -> str:
-    """``mrmap/<fleet>/view/tile/<level>/<tx>/<ty>``: a tile for observers (outside
-    ``map/**``, so neither the agents' tile subscriptions nor the map query meet it)."""
-    return tile_key(fleet, level, tx, ty).replace("/map/tile/", "/view/tile/", 1)
-
-
-def view_tile_wildcard_key(fleet: str = DEFAULT_FLEET, level: int = 0) -> str:
-    """Subscribe key for every observer tile of one level."""
-    return tile_wildcard_key(fleet, level).replace("/map/tile/", "/view/tile/", 1)
+def view_tiles_key(fleet: str = DEFAULT_FLEET, level: int = 0) -> str:
+    """``mrmap/<fleet>/view/tiles/<level>``: one level's changed tiles for observers, a
+    batch a period (outside ``map/**``, so neither the agents' tile subscriptions nor the
+    map query meet it)."""
+    _check_int(level, "tile level", 0, MAX_LEVEL)
+    return f"{fleet_prefix(fleet)}/view/tiles/{level}"
 
 
 def map_query_key(fleet: str = DEFAULT_FLEET) -> str:
@@ -269,11 +266,9 @@ def parse_key(key: str) -> ParsedKey:
             fields["tx"] = _parse_int(rest[3], "tile tx", -MAX_TILE_INDEX, MAX_TILE_INDEX, key)
             fields["ty"] = _parse_int(rest[4], "tile ty", -MAX_TILE_INDEX, MAX_TILE_INDEX, key)
             return ParsedKey(KeyKind.TILE, fields)
-    elif head == "view" and len(rest) == 5 and rest[1] == "tile":
+    elif head == "view" and len(rest) == 3 and rest[1] == "tiles":
         fields["level"] = _parse_int(rest[2], "tile level", 0, MAX_LEVEL, key)
-        fields["tx"] = _parse_int(rest[3], "tile tx", -MAX_TILE_INDEX, MAX_TILE_INDEX, key)
-        fields["ty"] = _parse_int(rest[4], "tile ty", -MAX_TILE_INDEX, MAX_TILE_INDEX, key)
-        return ParsedKey(KeyKind.VIEW_TILE, fields)
+        return ParsedKey(KeyKind.VIEW_TILES, fields)
     elif head == "center" and rest[1:] == ["stats"]:
         return ParsedKey(KeyKind.CENTER_STATS, fields)
     elif head == "alive":

@@ -19,7 +19,7 @@ SCHEMA_VERSION = 2  # the protocol's version: the newest of MESSAGE_VERSIONS
 # older receivers go on reading them. Tile 2: its data lz4-compressed (1: raw float32).
 MESSAGE_VERSIONS = {"Scan": 1, "Odometry": 1, "PoseStamped": 1, "Registration": 1, "Ack": 1,
                     "Tile": 2, "MapMeta": 1, "Stats": 1, "PoseScan": 1, "Correction": 1,
-                    "RawFrames": 1}
+                    "RawFrames": 1, "TileBatch": 1}
 
 Pose2 = tuple[float, float, float]
 
@@ -159,6 +159,16 @@ class Tile:
     # the center's map version when the tile was sent: it holds every registration applied
     # before (see Ack.map_version); 0: unknown
     map_version: int = 0
+
+
+@dataclass(frozen=True)
+class TileBatch:
+    """The tiles of one level that changed in one observer period, each at its newest
+    version (center -> observers, on view/tiles/<level>): one put a period instead of one
+    a tile, each tile the Tile the agents were sent."""
+
+    level: int
+    tiles: tuple[Tile, ...]
 
 
 @dataclass(frozen=True)

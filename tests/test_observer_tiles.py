@@ -1,42 +1,49 @@
-"""The center's observer tiles (center/observer_tiles.py): the finest tiles again on
-`view/tile`, each at most every interval, its newest version always sent, nothing while no
-observer subscribes; over real Zenoh sessions, what a viewer's subscription receives."""
+"""The center's observer tiles (center/observer_tiles.py): every finest tile changed in a
+period, at its newest version, in one batch on `view/tiles/0`, nothing while no observer
+subscribes; over real Zenoh sessions, what a viewer's subscription receives."""
 
+import numpy as np
 import pytest
 from zenoh_pair import peer_sessions, until
 
 from mrmap.center.observer_tiles import ObserverTiles, zenoh_observer_tiles
 from mrmap.protocol import keys
+from mrmap.protocol.codec import decode_for_key, encode_tile
+from mrmap.protocol.messages import TileBatch
 
 
 class _Sent:
     def __init__(self):
-        self.puts: list[tuple[tuple[int, int, int], bytes]] = []
+        self.batches: list[list[bytes]] = []
         self.observed = True
         self.payloads: dict[tuple[int, int, int], bytes] = {}
 
     def observer(self, interval_s: float = 0.2) -> ObserverTiles:
-        return ObserverTiles(lambda tile, payload: self.puts.append((tile, payload)),
-                             self.payloads.get, lambda: self.observed, interval_s)
+        return ObserverTiles(self.batches.append, self.payloads.get, lambda: self.observed,
+                             interval_s)
 
 
-def test_each_finest_tile_goes_out_at_most_every_interval_its_newest_last():
+def test_a_periods_changed_finest_tiles_go_out_as_one_batch_at_their_newest():
     sent = _Sent()
     observer = sent.observer(0.2)
-    sent.payloads[(0, 1, 2)] = b"v1"
+    sent.payloads[(0, 1, 2)] = b"a1"
     sent.payloads[(1, 0, 1)] = b"coarse"
+    # a change after a quiet period goes out at once; coarse tiles: the agents' keys do
     assert observer.after_agents([(0, 1, 2), (1, 0, 1)], now=10.0) == 1
-    assert sent.puts == [((0, 1, 2), b"v1")]  # coarse tiles: the agents' keys are enough
-    sent.payloads[(0, 1, 2)] = b"v2"
-    assert observer.after_agents([(0, 1, 2)], now=10.05) == 0  # within its interval: waits
-    sent.payloads[(0, 1, 2)] = b"v3"
+    assert sent.batches == [[b"a1"]]
+    sent.payloads[(0, 1, 2)] = b"a2"
+    sent.payloads[(0, 5, 5)] = b"b1"
+    assert observer.after_agents([(0, 1, 2), (0, 5, 5)], now=10.05) == 0  # within the period
+    sent.payloads[(0, 1, 2)] = b"a3"
     assert observer.after_agents([(0, 1, 2)], now=10.1) == 0
-    assert observer.after_agents([], now=10.2) == 1  # due: the newest version, once
-    assert sent.puts[-1] == ((0, 1, 2), b"v3") and len(sent.puts) == 2
-    assert observer.after_agents([], now=11.0) == 0 and observer.published == 2
+    # due: every tile changed since, once each, at its newest version, in ONE put
+    assert observer.after_agents([], now=10.2) == 2
+    assert sent.batches[-1] == [b"a3", b"b1"] and len(sent.batches) == 2
+    assert observer.after_agents([], now=11.0) == 0  # nothing changed: nothing sent
+    assert observer.published == 3 and observer.batches == 2
 
 
-def test_nothing_is_marked_or_sent_while_no_observer_subscribes():
+def test_nothing_is_kept_or_sent_while_no_observer_subscribes():
     sent = _Sent()
     observer = sent.observer()
     sent.observed = False
@@ -44,29 +51,43 @@ def test_nothing_is_marked_or_sent_while_no_observer_subscribes():
     assert observer.after_agents([(0, 0, 0)], now=1.0) == 0
     sent.observed = True
     assert observer.after_agents([], now=2.0) == 0  # not kept from before: the query has it
-    assert sent.puts == []
+    assert sent.batches == []
+
+
+def test_a_tile_the_agents_were_never_sent_is_left_out():
+    sent = _Sent()
+    observer = sent.observer()
+    sent.payloads[(0, 1, 1)] = b"known"
+    assert observer.after_agents([(0, 1, 1), (0, 9, 9)], now=1.0) == 1
+    assert sent.batches == [[b"known"]]
 
 
 @pytest.mark.integration  # Zenoh sessions
-def test_a_viewer_subscription_gets_the_observer_tiles_and_ends_them():
+def test_a_viewer_subscription_gets_one_batch_of_the_tiles_and_ends_them():
     center, viewer = peer_sessions()
-    payloads = {(0, 3, -4): b"tile-bytes"}
+    data = np.zeros((64, 64), np.float32)
+    payloads = {(0, 3, -4): encode_tile(0, 3, -4, 5, data, 9),
+                (0, 2, 2): encode_tile(0, 2, 2, 1, data + 1.0, 9)}
     observer = zenoh_observer_tiles(center, "default", payloads.get)
     got = []
     try:
         assert not observer.observed()
         assert observer.after_agents([(0, 3, -4)], now=1.0) == 0  # no subscriber yet
-        sub = viewer.declare_subscriber(keys.view_tile_wildcard_key("default", 0),
+        sub = viewer.declare_subscriber(keys.view_tiles_key("default", 0),
                                         lambda s: got.append((str(s.key_expr),
                                                               s.payload.to_bytes())))
         assert until(observer.observed)
-        assert observer.after_agents([(0, 3, -4)], now=2.0) == 1
+        assert observer.after_agents([(0, 3, -4), (0, 2, 2)], now=2.0) == 2
         assert until(lambda: len(got) == 1)
-        assert got == [(keys.view_tile_key("default", 0, 3, -4), b"tile-bytes")]
+        key, payload = got[0]
+        _, batch = decode_for_key(key, payload, tile_size=64)
+        assert isinstance(batch, TileBatch) and key == keys.view_tiles_key("default", 0)
+        assert [(t.tx, t.ty, t.version) for t in batch.tiles] == [(3, -4, 5), (2, 2, 1)]
+        np.testing.assert_array_equal(batch.tiles[1].data, data + 1.0)
         sub.undeclare()
         assert until(lambda: not observer.observed())
         assert observer.after_agents([(0, 3, -4)], now=99.0) == 0
-        assert observer.published == 1
+        assert observer.batches == 1
     finally:
         viewer.close()
         center.close()

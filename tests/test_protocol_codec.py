@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mrmap.protocol import keys
-from mrmap.protocol.codec import MAX_BEAMS, decode, decode_for_key, encode
+from mrmap.protocol.codec import MAX_BEAMS, decode, decode_for_key, encode, encode_tile_batch
 from mrmap.protocol.errors import DecodeError, EncodeError
 from mrmap.protocol.messages import (
     SCHEMA_VERSION,
@@ -24,6 +24,7 @@ from mrmap.protocol.messages import (
     Scan,
     Stats,
     Tile,
+    TileBatch,
 )
 
 # ---------------------------------------------------------------------------------------
@@ -380,3 +381,42 @@ def test_a_correction_names_a_frame_after_the_first_and_rides_its_own_key():
         decode(msgpack.packb(body))
     with pytest.raises(DecodeError, match="does not match"):
         decode_for_key(keys.correction_key("default", "r1"), encode(c))
+
+
+# ---------------------------------------------------------------------------------------
+# TileBatch: a period's observer tiles in one message
+
+
+@settings(max_examples=50, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(tiles(), min_size=1, max_size=6))
+def test_a_tile_batch_joined_from_its_tiles_bytes_is_the_batchs_encoding(drawn):
+    level = drawn[0].level
+    batch = TileBatch(level, tuple(Tile(level, t.tx, t.ty, t.version, t.data, t.map_version)
+                                   for t in drawn))
+    joined = encode_tile_batch(level, [encode(t) for t in batch.tiles])
+    assert joined == encode(batch)
+    back = decode(joined, TileBatch)
+    assert back.level == level and len(back.tiles) == len(batch.tiles)
+    for a, b in zip(batch.tiles, back.tiles, strict=True):
+        assert_same(a, b)
+
+
+def test_a_tile_batch_is_refused_when_a_tile_is_bad_or_of_another_level():
+    good = encode(GOOD_TILE)
+    _, batch = decode_for_key(keys.view_tiles_key("f", 0), encode_tile_batch(0, [good, good]),
+                              tile_size=64)
+    assert [(t.tx, t.ty) for t in batch.tiles] == [(-3, 4), (-3, 4)]
+    with pytest.raises(DecodeError, match="does not match key"):
+        decode_for_key(keys.view_tiles_key("f", 1), encode_tile_batch(0, [good]))
+    with pytest.raises(DecodeError, match=r"tiles\[1\].level"):
+        decode(encode_tile_batch(0, [good, encode(Tile(1, 0, 0, 1, GOOD_TILE.data))]))
+    with pytest.raises(DecodeError, match="tile_size"):
+        decode(encode_tile_batch(0, [good]), tile_size=32)
+    with pytest.raises(DecodeError, match="1..16384 tiles"):
+        decode(encode_tile_batch(0, []))
+    body = msgpack.unpackb(good)
+    body["data"]["data"] = body["data"]["data"][:-3]  # a truncated lz4 block
+    with pytest.raises(DecodeError, match=r"tiles\[0\].data"):
+        decode(encode_tile_batch(0, [msgpack.packb(body, use_bin_type=True)]))
+    with pytest.raises(DecodeError, match="expected a Tile message"):
+        decode(encode_tile_batch(0, [encode(MapMeta(0.05, 3, 64, 1))]))

@@ -201,11 +201,11 @@ def test_the_centers_observer_tiles_reach_a_viewer_and_a_robot_cannot_forge_them
             client(fleet_dir, "r0", endpoint) as r0, \
             client(fleet_dir, "viewer", endpoint) as viewer:
         seen = Inbox()
-        viewer.declare_subscriber(keys.view_tile_wildcard_key(F, 0), seen)
+        viewer.declare_subscriber(keys.view_tiles_key(F, 0), seen)
         time.sleep(SETTLE_S)
-        r0.put(keys.view_tile_key(F, 0, 5, 5), b"forged")
-        center.put(keys.view_tile_key(F, 0, 5, 5), b"real")
+        r0.put(keys.view_tiles_key(F, 0), b"forged")
+        center.put(keys.view_tiles_key(F, 0), b"real")
         seen.wait_for(1)
         time.sleep(0.5)
         got = seen.wait_for(99, 0.0)
-    assert got == [f"PUT:{keys.view_tile_key(F, 0, 5, 5)}:real"]
+    assert got == [f"PUT:{keys.view_tiles_key(F, 0)}:real"]

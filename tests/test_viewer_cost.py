@@ -1,4 +1,5 @@
-"""What keeps the viewer cheap with many robots: a busy tile is decoded at most every
+"""What keeps the viewer cheap with many robots: the finest tiles come in the center's
+batches, each installed at once; a busy tile on the agents' keys is decoded at most every
 TILE_MIN_INTERVAL_S (its newest sample waits, none is lost), only each robot's newest pose
 is decoded per drain, Foxglove trajectories reuse their poses and stay bounded, and the
 viewer process lowers its own priority."""
@@ -18,24 +19,24 @@ from mrmap.deploy.viewer.fleet import TILE_MIN_INTERVAL_S, FleetSubscriptions
 from mrmap.deploy.viewer.foxglove_bridge import TRAJECTORY_MAX_POSES, TrailPoses
 from mrmap.deploy.viewer.state import ViewState
 from mrmap.protocol import keys
-from mrmap.protocol.codec import encode
+from mrmap.protocol.codec import encode, encode_tile_batch
 from mrmap.protocol.messages import PoseStamped, Tile
 
 
-def _tile(version: int) -> bytes:
-    return encode(Tile(0, 2, 3, version, np.full((64, 64), float(version), np.float32)))
+def _tile(version: int, tx: int = 2, level: int = 0) -> bytes:
+    return encode(Tile(level, tx, 3, version, np.full((64, 64), float(version), np.float32)))
 
 
 @pytest.mark.integration  # Zenoh sessions
-def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
+def test_a_busy_tile_on_the_agents_keys_is_decoded_at_most_every_interval_its_newest_kept():
     center, viewer = peer_sessions()
     state = ViewState(0)
-    fleet = FleetSubscriptions(viewer, "default", state)
+    fleet = FleetSubscriptions(viewer, "default", state, agents_tiles=True)
     arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
-    counter = viewer.declare_subscriber(keys.view_tile_key("default", 0, 2, 3),
+    counter = viewer.declare_subscriber(keys.tile_key("default", 0, 2, 3),
                                         lambda sample: arrived.append(1))
     try:
-        pub = center.declare_publisher(keys.view_tile_key("default", 0, 2, 3))
+        pub = center.declare_publisher(keys.tile_key("default", 0, 2, 3))
         time.sleep(0.5)
         for version in (1, 2, 3):
             pub.put(_tile(version))
@@ -52,6 +53,34 @@ def test_a_busy_tile_is_decoded_at_most_every_interval_and_its_newest_is_kept():
         assert fleet.tiles_waiting() == 1 and state.tiles_since(0)[0].version == 3
         assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S) == 1
         assert state.tiles_since(0)[0].version == 5 and fleet.tiles_waiting() == 0
+        pub.undeclare()
+    finally:
+        counter.undeclare()
+        fleet.close()
+        viewer.close()
+        center.close()
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_finest_tiles_come_as_the_centers_batches_each_installed_at_once():
+    center, viewer = peer_sessions()
+    state = ViewState(0)
+    fleet = FleetSubscriptions(viewer, "default", state)
+    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
+    counter = viewer.declare_subscriber(keys.view_tiles_key("default", 0),
+                                        lambda sample: arrived.append(1))
+    try:
+        pub = center.declare_publisher(keys.view_tiles_key("default", 0))
+        time.sleep(0.5)
+        pub.put(encode_tile_batch(0, [_tile(1), _tile(2, tx=4)]))
+        pub.put(encode_tile_batch(0, [_tile(3)]))
+        pub.put(encode_tile_batch(1, [_tile(9, level=1)]))  # another level's: refused
+        assert until(lambda: len(arrived) == 3)
+        time.sleep(0.2)
+        # no decode interval: a batch holds each tile once a period
+        assert fleet.drain_tiles(now=100.0) == 3 and fleet.tiles_waiting() == 0
+        assert {(t.tx, t.version) for t in state.tiles_since(0)} == {(2, 3), (4, 2)}
+        assert state.tile_samples_taken == 3
         pub.undeclare()
     finally:
         counter.undeclare()

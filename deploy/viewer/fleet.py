@@ -2,15 +2,17 @@
 
 Rule: a viewer makes the fleet send only what its page shows, since every sample sent it
 costs the center's or an agent's Zenoh threads and the viewer's receiving ones CPU the
-agents wait for on a busy machine. So the finest tiles come on the center's observer keys
-(`view/tile`, center.observer_tiles: each tile at most 5 times a second, only while an
-observer subscribes; a coarse level on the agents' `map/tile`, already at most 5 a second),
+agents wait for on a busy machine. So the finest tiles come on the center's observer key
+(`view/tiles/0`, center.observer_tiles: one TileBatch a period of every tile changed in it,
+at most 5 a second, only while an observer subscribes; a coarse level on the agents'
+`map/tile`, already at most 5 a second),
 and each robot's pose is its latest registration's (`--poses registrations`, the default:
 the agents send every registration to the center anyway; `stream`: its 40 Hz pose stream).
 Every stream waits in a Zenoh ring channel (newest samples kept, no Python on Zenoh's
 threads, never a back-pressure on the center, whose tile publishers drop under congestion),
-drained on the viewer's own thread: `drain_tiles` decodes a tile at most every
-TILE_MIN_INTERVAL_S (a newer sample waits undecoded meanwhile); `drain_poses` and
+drained on the viewer's own thread: `drain_tiles` installs each batch's tiles, and decodes a
+tile of the agents' keys at most every TILE_MIN_INTERVAL_S (a newer sample waits undecoded
+meanwhile); `drain_poses` and
 `drain_scans` decode only each robot's newest. The current map comes from one query of the
 level's tiles, repeated when the center's token comes back. A robot's latest scan is its
 latest registration's too, so a viewer asks the agents for nothing (it declares no
@@ -31,13 +33,15 @@ import zenoh
 from mrmap.protocol import keys
 from mrmap.protocol.codec import decode, decode_for_key
 from mrmap.protocol.errors import DecodeError, KeyExprError
-from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Stats, Tile
+from mrmap.protocol.messages import MapMeta, PoseStamped, Registration, Stats, Tile, TileBatch
 
 from .state import ViewState
 
 log = logging.getLogger("mrmap.viewer")
 
 TILE_CHANNEL_SAMPLES = 4096  # ~16 KB each: <= 64 MB, drained every DRAIN_PERIOD_S
+# TileBatch samples (5 a second, ~0.3 MB each at 12 robots): 20 s of them undrained
+TILE_BATCH_CHANNEL_SAMPLES = 100
 # a tile is decoded at most this often [s]: the center sends a busy finest tile up to 20
 # times a second, and each decode + occupancy conversion is ~0.1 ms of the viewer's CPU;
 # a busy tile's newest version waits up to this long (was 0.25 s: the tile -> page p99's
@@ -65,31 +69,32 @@ def level_tiles_key(fleet: str, level: int) -> str:
 
 def streamed_tiles_key(fleet: str, level: int, agents_tiles: bool = False) -> str:
     """Where the viewer takes the shown level's changes: the finest tiles on the center's
-    observer keys (view/tile: each at most 5 times a second, center.observer_tiles), a
-    coarse level (or with agents_tiles, any) on the agents' keys (map/tile: every version
-    the agents get; a coarse one at most 5 a second)."""
-    return keys.view_tile_wildcard_key(fleet, 0) if level == 0 and not agents_tiles \
+    observer key (view/tiles/0: a batch of the changed tiles at most 5 times a second,
+    center.observer_tiles), a coarse level (or with agents_tiles, any) on the agents' keys
+    (map/tile: every version the agents get; a coarse one at most 5 a second)."""
+    return keys.view_tiles_key(fleet, 0) if level == 0 and not agents_tiles \
         else keys.tile_wildcard_key(fleet, level)
 
 
 class FleetSubscriptions:
-    """Declares everything on `session`; `drain_tiles` from one thread; `close` at the end.
-    on_sample(kind, key, payload): optional tap of every sample kept (the recorder)."""
+    """Declares everything on `session`; `drain_tiles` from one thread; `close` at the end."""
 
     def __init__(self, session: zenoh.Session, fleet: str, state: ViewState,
-                 viewer_id: str | None = None, on_sample=None, pose_stream: bool = False,
+                 viewer_id: str | None = None, pose_stream: bool = False,
                  agents_tiles: bool = False):
         self._session = session
         self._fleet = fleet
         self._state = state
-        self._tap = on_sample
         self._requery = threading.Event()
         self.viewer_id = viewer_id or f"v{uuid.uuid4().hex[:12]}"
         # agents_tiles: the finest tiles at the agents' rate (what a viewer cost before the
         # observer keys; bench.viewer's with-agent-tiles runs)
-        self._tiles = session.declare_subscriber(streamed_tiles_key(fleet, state.level,
-                                                                    agents_tiles),
-                                                 zenoh.handlers.RingChannel(TILE_CHANNEL_SAMPLES))
+        tiles_key = streamed_tiles_key(fleet, state.level, agents_tiles)
+        # on view/tiles: TileBatch samples, each tile once a period (no decode interval)
+        self._batched = tiles_key == keys.view_tiles_key(fleet, 0)
+        self._tiles = session.declare_subscriber(
+            tiles_key, zenoh.handlers.RingChannel(TILE_BATCH_CHANNEL_SAMPLES if self._batched
+                                                  else TILE_CHANNEL_SAMPLES))
         # key -> (newest sample not decoded yet, when it was taken [s, Unix])
         self._pending: dict[str, tuple[zenoh.Sample, float]] = {}
         self._decoded_at: dict[str, float] = {}  # key -> monotonic [s] of its last decode
@@ -128,25 +133,30 @@ class FleetSubscriptions:
         return n
 
     def drain_tiles(self, max_samples: int = 100_000, now: float | None = None) -> int:
-        """Install the newest waiting sample of each tile whose last decode is at least
-        TILE_MIN_INTERVAL_S old (of at most max_samples taken; now: monotonic [s]); returns
-        how many were installed. A tile's older samples are dropped undecoded and its newest
-        waits for its turn: the center sends a busy tile up to 20 times a second."""
+        """Install the waiting batches' tiles (view/tiles), or on the agents' keys the newest
+        waiting sample of each tile whose last decode is at least TILE_MIN_INTERVAL_S old (of
+        at most max_samples taken; now: monotonic [s]); returns how many were installed. On
+        the agents' keys a tile's older samples are dropped undecoded and its newest waits
+        for its turn: the center sends them a busy tile up to 20 times a second."""
         if self._requery.is_set():
             self._requery.clear()
             self.query_map()
         taken_at = time.time()
+        installed = 0
         for _ in range(max_samples):
             sample = self._tiles.try_recv()
             if sample is None:
                 break
+            key = str(sample.key_expr)
+            if self._batched:  # a period's tiles, each once: all due
+                installed += self._take_batch(key, sample.payload.to_bytes(), taken_at)
+                continue
             # arrival order: the last one wins
-            self._pending[str(sample.key_expr)] = (sample, taken_at)
+            self._pending[key] = (sample, taken_at)
             self._state.tile_samples_taken += 1
         now = time.monotonic() if now is None else now
         due = [key for key in self._pending
                if now - self._decoded_at.get(key, -TILE_MIN_INTERVAL_S) >= TILE_MIN_INTERVAL_S]
-        installed = 0
         for key in due:
             self._decoded_at[key] = now
             sample, taken = self._pending.pop(key)
@@ -165,18 +175,23 @@ class FleetSubscriptions:
             return 0
         if isinstance(msg, MapMeta):
             self._state.set_meta(msg)
-            self._record(keys.KeyKind.MAP_META, key, payload)
             return 0
         if not isinstance(msg, Tile) or msg.level != self._state.level:
             return 0
-        installed = self._state.put_tile(msg.tx, msg.ty, msg.version, msg.data, taken_at)
-        if installed:
-            self._record(keys.KeyKind.TILE, key, payload)
-        return int(installed)
+        return int(self._state.put_tile(msg.tx, msg.ty, msg.version, msg.data, taken_at))
 
-    def _record(self, kind, key: str, payload: bytes) -> None:
-        if self._tap is not None:
-            self._tap(kind, key, payload)
+    def _take_batch(self, key: str, payload: bytes, taken_at: float) -> int:
+        """Install a TileBatch's tiles of the shown level; returns how many were installed."""
+        try:
+            _, batch = decode_for_key(key, payload)
+        except DecodeError as e:
+            log.warning("refused %s: %s", key, e)
+            return 0
+        if not isinstance(batch, TileBatch) or batch.level != self._state.level:
+            return 0
+        self._state.tile_samples_taken += len(batch.tiles)
+        return sum(int(self._state.put_tile(t.tx, t.ty, t.version, t.data, taken_at))
+                   for t in batch.tiles)
 
     # -- poses (the viewer's thread) -------------------------------------------------------
     def drain_poses(self, max_samples: int = 100_000) -> int:
@@ -187,7 +202,7 @@ class FleetSubscriptions:
             return 0
         stored = 0
         for sample in _newest_per_key(self._poses, max_samples):
-            taken = self._decoded(sample, PoseStamped, keys.KeyKind.POSE)
+            taken = self._decoded(sample, PoseStamped)
             if taken is not None:
                 self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
                 stored += 1
@@ -199,7 +214,7 @@ class FleetSubscriptions:
         scan a robot, so the older ones are dropped undecoded."""
         stored = 0
         for sample in _newest_per_key(self._registrations, max_samples):
-            taken = self._decoded(sample, Registration, keys.KeyKind.REGISTER)
+            taken = self._decoded(sample, Registration)
             if taken is not None:
                 if self._poses is None:
                     self._state.put_pose(taken.robot_id, taken.stamp, taken.pose)
@@ -207,9 +222,8 @@ class FleetSubscriptions:
                 stored += 1
         return stored
 
-    def _decoded(self, sample: zenoh.Sample, message_type, kind):
-        """The sample's message if it decodes as message_type for its key (recorded), else
-        None."""
+    def _decoded(self, sample: zenoh.Sample, message_type):
+        """The sample's message if it decodes as message_type for its key, else None."""
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
         try:
             _, msg = decode_for_key(key, payload)
@@ -217,7 +231,6 @@ class FleetSubscriptions:
             return None
         if not isinstance(msg, message_type):
             return None
-        self._record(kind, key, payload)
         return msg
 
     # -- small streams (the viewer's thread) -------------------------------------------------
@@ -246,7 +259,6 @@ class FleetSubscriptions:
         except DecodeError:
             return
         self._state.set_stats(stats)
-        self._record(keys.KeyKind.CENTER_STATS, str(sample.key_expr), payload)
 
     def _on_meta(self, sample: zenoh.Sample) -> None:
         self._take(str(sample.key_expr), sample.payload.to_bytes())
