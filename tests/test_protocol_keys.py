@@ -52,6 +52,11 @@ def test_non_robot_keys_parse():
     assert parse_key("mrmap/f/alive/center") == (KeyKind.ALIVE_CENTER, {"fleet": "f"})
     assert parse_key("mrmap/f/alive/robot/x") == (KeyKind.ALIVE_ROBOT,
                                                    {"fleet": "f", "robot_id": "x"})
+    assert keys.view_tiles_key("f", 0) == "mrmap/f/view/tiles/0"
+    assert parse_key(keys.view_tiles_key("f", 3)) == (KeyKind.VIEW_TILES,
+                                                      {"fleet": "f", "level": 3})
+    # one key a level: not a tile's, not under map/** (neither the agents nor the query)
+    assert keys.tile_of(keys.view_tiles_key("f", 0)) is None
 
 
 BAD_IDS = ["", "a/b", "a*", "**", "a$b", "a?b", "a#b", "a b", "é", "x" * 33, "a.b", None, 3]
@@ -81,6 +86,8 @@ def test_bad_tile_indices_refused(args):
     "mrmap/f/map/tile/0/+1/2", "mrmap/f/map/tile/0/-0/2", "mrmap/f/map/tile/x/1/2",
     "mrmap/f/map/tile/99/1/2", "mrmap/f/map/tile/0/99999999999/2", "mrmap/f/alive/robot/a$",
     "mrmap/f/alive", "mrmap/f/center/stats/x", "mrmap/f/map/**", "", None,
+    "mrmap/f/view/tiles", "mrmap/f/view/tiles/0/1/2", "mrmap/f/view/tiles/64",
+    "mrmap/f/view/tiles/-1",
 ])
 def test_parse_refuses_non_keys(key):
     with pytest.raises(KeyExprError):
