@@ -87,6 +87,23 @@ def test_state_keeps_newest_tiles_and_pushes_only_changes():
     assert third["trail_reset"] and third["trail_new"] == [[0.0, 0.0]]
 
 
+def test_a_trail_is_copied_from_where_its_reader_is_the_dropped_front_counted():
+    from mrmap.deploy.viewer.state import TRAIL_MAX_POINTS
+
+    state = ViewState(0)
+    for k in range(TRAIL_MAX_POINTS + 5):
+        state.put_pose("r0", k * 0.1, (k * TRAIL_MIN_STEP_M * 2, 0.0, 0.0))
+    whole = state.robots()[0]
+    assert whole.trail_dropped == 5 and len(whole.trail) == TRAIL_MAX_POINTS
+    tail = state.robots(trail_from={"r0": TRAIL_MAX_POINTS + 2})[0]
+    assert tail.trail == whole.trail[-3:] and tail.trail_dropped == TRAIL_MAX_POINTS + 2
+    assert state.robots(trail_from={"r0": 3})[0].trail == whole.trail  # behind the front
+    assert state.robots(trail_from={"r0": 10**9})[0].trail == whole.trail  # a new trajectory
+    bare = state.robots(trails=False)[0]
+    assert bare.trail == [] and bare.trail_dropped == TRAIL_MAX_POINTS + 5
+    assert bare.pose == whole.pose
+
+
 @pytest.mark.integration  # Zenoh sessions / a process
 def test_raw_frames_go_out_only_while_a_recorder_is_up_several_a_put():
     from mrmap.protocol.codec import decode

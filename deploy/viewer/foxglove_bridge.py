@@ -226,8 +226,12 @@ class FoxgloveBridge:
     def publish_robots(self, now: float, trajectories: bool = True) -> None:
         """Each robot's transform, trajectory (trajectories, or a new robot) and new scan,
         each made only for a channel that a sink takes (channels are made on a robot's
-        first sight either way, so that a client sees them advertised)."""
-        for r in self._state.robots():
+        first sight either way, so that a client sees them advertised). The trails are
+        copied only when a trajectory is to be made (ViewState.robots)."""
+        new_robot = not set(self._state.robot_ids()) <= self._trajectories.keys()
+        trails = new_robot or (trajectories and any(channel.has_sinks() for channel
+                                                    in self._trajectories.values()))
+        for r in self._state.robots(trails=trails):
             if r.pose is None:
                 continue
             x, y, th = r.pose
@@ -237,7 +241,8 @@ class FoxgloveBridge:
                                             translation=Vector3(x=x, y=y, z=0.0),
                                             rotation=_quaternion(th)))
                 self.published["transform"] += 1
-            if trajectories or r.robot_id not in self._trajectories:  # a new robot at once
+            if trails and (trajectories or r.robot_id not in self._trajectories):
+                # a new robot's at once
                 self._log_trajectory(r.robot_id, r.trail, r.trail_dropped, now)
             scan_channel = self._scan_channel(r.robot_id)
             if (r.scan_raw is not None and self._scan_sent.get(r.robot_id) is not r.scan_raw
@@ -277,7 +282,7 @@ class FoxgloveBridge:
         if not self._stats.has_sinks():
             return
         s = self._state.stats
-        robots = self._state.robots()
+        robots = self._state.robots(trails=False)
         doc = {"stamp": now, "center_alive": self._state.center_alive,
                "robots_alive": sorted(r.robot_id for r in robots if r.alive),
                "tiles": self._state.tile_count()}

@@ -185,12 +185,35 @@ class ViewState:
         with self._lock:
             return [t for t in self._tiles.values() if t.changed > after]
 
-    def robots(self) -> list[RobotView]:
-        """Copies of every robot's view (trail and scan lists copied)."""
+    def robots(self, trail_from: dict[str, int] | None = None,
+               trails: bool = True) -> list[RobotView]:
+        """Copies of every robot's view. Its trail is copied whole, or with trail_from (robot
+        id -> trail points already taken, the dropped ones counted) only the points after
+        those (the copy's trail_dropped is then its first point's number; a trail shorter
+        than that is a new one, copied whole), or with trails False not at all (empty).
+        Why: a trail grows to TRAIL_MAX_POINTS a robot, and a page and Foxglove ask ten
+        times a second (a whole copy of 12 such trails is ~3 ms)."""
         with self._lock:
-            return [RobotView(r.robot_id, r.stamp, r.pose, list(r.trail), r.trail_dropped,
+            return [RobotView(r.robot_id, r.stamp, r.pose, *self._trail_copy(r, trail_from,
+                                                                             trails),
                               r.scan, r.scan_pose, r.scan_raw, r.alive, r.changed)
                     for r in self._robots.values()]
+
+    @staticmethod
+    def _trail_copy(robot: RobotView, trail_from: dict[str, int] | None,
+                    trails: bool) -> tuple[list, int]:
+        """(trail points, the first one's number) for robots(); under the lock."""
+        if not trails:
+            return [], robot.trail_dropped + len(robot.trail)
+        start = robot.trail_dropped if trail_from is None \
+            else trail_from.get(robot.robot_id, 0)
+        if not robot.trail_dropped <= start <= robot.trail_dropped + len(robot.trail):
+            start = robot.trail_dropped  # before the kept points, or a new trajectory: whole
+        return robot.trail[start - robot.trail_dropped:], start
+
+    def robot_ids(self) -> list[str]:
+        with self._lock:
+            return list(self._robots)
 
     def tile_count(self) -> int:
         with self._lock:

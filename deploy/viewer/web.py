@@ -89,7 +89,8 @@ def state_message(state: ViewState, cursor: _PageCursor) -> dict:
     """The JSON push for one page (advances its trail cursor)."""
     g = state.geometry()
     robots = []
-    for r in sorted(state.robots(), key=lambda r: r.robot_id):
+    # only the trail points this page lacks are copied (ViewState.robots)
+    for r in sorted(state.robots(trail_from=cursor.trail_sent), key=lambda r: r.robot_id):
         total = r.trail_dropped + len(r.trail)
         sent = cursor.trail_sent.get(r.robot_id, 0)
         reset = sent > total  # a new trajectory (the robot's stamps started over)
