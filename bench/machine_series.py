@@ -18,7 +18,8 @@ from bench.background_sampler import BackgroundSampler
 PERIOD_S = 0.25
 
 
-def _cpu_times() -> list[int] | None:
+def cpu_times() -> list[int] | None:
+    """The host's cpu line of /proc/stat (jiffies by state); None where there is none."""
     try:
         with open("/proc/stat") as f:
             return [int(v) for v in f.readline().split()[1:]]
@@ -41,9 +42,9 @@ class MachineSeries(BackgroundSampler):
         super().__init__(period_s)
 
     def _run(self, period_s: float) -> None:
-        last = _cpu_times()
+        last = cpu_times()
         while not self._stop.wait(period_s):
-            now = _cpu_times()
+            now = cpu_times()
             if last is not None and now is not None:
                 steal, idle = shares(last, now)
                 self.rows.append([round(time.time(), 3), round(steal, 2), round(idle, 2)])

@@ -51,7 +51,7 @@ if not __package__:  # run as `python bench/scaling.py`: `bench` lives in the re
 
 from bench.background_sampler import BackgroundSampler  # noqa: E402
 from bench.drop_causes import run_drop_causes  # noqa: E402
-from bench.machine_series import MachineSeries  # noqa: E402
+from bench.machine_series import MachineSeries, cpu_times  # noqa: E402
 
 SCAN_PERIOD_S = 1.0 / 40.0
 MODES = ("distributed", "serial", "independent")
@@ -200,12 +200,12 @@ class MachineTime:
     here: a run with 0.1 % stolen dropped 0.9 scans per robot, one with 7.7 % stolen 7.5."""
 
     def __enter__(self) -> MachineTime:
-        self._t0 = _proc_stat()
+        self._t0 = cpu_times()
         self.steal_percent = self.idle_percent = None
         return self
 
     def __exit__(self, *exc) -> None:
-        t0, t1 = self._t0, _proc_stat()
+        t0, t1 = self._t0, cpu_times()
         if t0 is None or t1 is None:
             return
         d = [b - a for a, b in zip(t0, t1, strict=True)]
@@ -217,14 +217,6 @@ class MachineTime:
     def figures(self) -> dict:
         return {"machine_steal_percent": self.steal_percent,
                 "machine_idle_percent": self.idle_percent}
-
-
-def _proc_stat() -> list[int] | None:
-    try:
-        with open("/proc/stat") as f:
-            return [int(v) for v in f.readline().split()[1:]]
-    except (OSError, ValueError):
-        return None
 
 
 def _child_name(argv: list[str]) -> str:
