@@ -590,6 +590,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
                   written_back=replica.written_back - written_back,
                   acked=sender.acked - acked)
     result.slow_frames = clock.summary()
+    clock.close()
     sender.drain(config.drain_timeout_s, stop)
     if len(sender):
         log.warning("robot %s: %d registrations still unacknowledged at exit",

@@ -5,6 +5,11 @@ waited runnable for a core (`runq_ms`, Linux's /proc/thread-self/schedstat: the 
 other threads' turns) or neither (blocked: a lock, the GIL another thread held).
 
     clock.start(); ...; clock.mark("installs"); ...; clock.end(installs=3, registered=True)
+    ...; clock.summary(); clock.close()
+
+Every frame costs a few microseconds: the run-queue counter is read with one pread of a file
+kept open (opening it each frame cost ~20 us, 1.5 % of an agent's frame). start() must be
+called from the thread measured: the file is the calling thread's, opened at the first call.
 
 A stage's time runs from the previous mark (or the start) to its mark [ms in the summary].
 """
@@ -12,6 +17,7 @@ A stage's time runs from the previous mark (or the start) to its mark [ms in the
 from __future__ import annotations
 
 import gc
+import os
 import time
 
 SLOW_S = 0.025  # one 40 Hz scan period [s]: a frame longer than this can drop the next scan
@@ -30,11 +36,19 @@ class SlowFrames:
         self._gc0 = 0
         self._runq0: int | None = None
         self._marks: list[tuple[str, float]] = []
+        self._schedstat: int | None = None  # the measured thread's schedstat, open
+        self._schedstat_tried = False
 
     def start(self) -> None:
+        if not self._schedstat_tried:
+            self._schedstat_tried = True
+            try:
+                self._schedstat = os.open(_SCHEDSTAT, os.O_RDONLY)
+            except OSError:
+                self._schedstat = None
         self._marks = []
         self._gc0 = _collections()
-        self._runq0 = _runq_ns()
+        self._runq0 = _runq_ns(self._schedstat)
         self._c0 = time.thread_time()
         self._t0 = time.perf_counter()
 
@@ -52,7 +66,7 @@ class SlowFrames:
         if len(self.kept) >= self.max_kept:
             return
         cpu = time.thread_time() - self._c0
-        runq = _runq_ns()
+        runq = _runq_ns(self._schedstat)
         stages, last = {}, self._t0
         for name, t in self._marks:
             stages[name] = round(1e3 * (t - last), 2)
@@ -68,13 +82,20 @@ class SlowFrames:
         return {"slow_ms": 1e3 * self.slow_s, "frames": self.frames, "slow": self.slow,
                 "kept": self.kept}
 
+    def close(self) -> None:
+        """Close the schedstat file (the loop is done)."""
+        if self._schedstat is not None:
+            os.close(self._schedstat)
+            self._schedstat = None
 
-def _runq_ns() -> int | None:
-    """The calling thread's time waiting runnable in the run queue [ns, since it started];
-    None where the kernel does not keep it."""
+
+def _runq_ns(fd: int | None) -> int | None:
+    """The measured thread's time waiting runnable in the run queue [ns, since it started],
+    from its open schedstat file; None where the kernel does not keep it."""
+    if fd is None:
+        return None
     try:
-        with open(_SCHEDSTAT, "rb") as f:
-            return int(f.read().split()[1])
+        return int(os.pread(fd, 128, 0).split()[1])
     except (OSError, ValueError, IndexError):
         return None
 

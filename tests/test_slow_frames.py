@@ -30,3 +30,35 @@ def test_frames_within_the_threshold_are_counted_not_kept():
     clock.mark("match")
     clock.end(scan=0)
     assert clock.summary() == {"slow_ms": 3_600_000.0, "frames": 1, "slow": 0, "kept": []}
+
+
+def test_the_run_queue_counter_is_the_measuring_threads_read_from_its_kept_file():
+    import os
+    import threading
+
+    import pytest
+
+    from mrmap.robot_agent.slow_frames import _SCHEDSTAT, _runq_ns
+
+    if not os.path.exists(_SCHEDSTAT):
+        pytest.skip(f"{_SCHEDSTAT} absent: the kernel keeps no run-queue counter")
+    clock = SlowFrames(slow_s=0.0)
+    got: dict = {}
+
+    def other_thread():  # a thread of its own: its counter, not the test thread's
+        clock.start()
+        clock.end(scan=0)
+        with open(_SCHEDSTAT, "rb") as f:
+            got["fresh"] = int(f.read().split()[1])
+        got["kept"] = _runq_ns(clock._schedstat)
+        got["tid"] = threading.get_native_id()
+
+    worker = threading.Thread(target=other_thread)
+    worker.start()
+    worker.join(timeout=10)
+    assert got["tid"] != threading.get_native_id()
+    # the file opened in that thread still reads that thread's counter (it only grows)
+    assert 0 <= got["fresh"] <= got["kept"]
+    assert clock.summary()["kept"][0]["runq_ms"] >= 0.0
+    clock.close()
+    assert clock._schedstat is None and _runq_ns(None) is None
