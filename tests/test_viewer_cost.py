@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -27,15 +28,29 @@ def _tile(version: int, tx: int = 2, level: int = 0) -> bytes:
     return encode(Tile(level, tx, 3, version, np.full((64, 64), float(version), np.float32)))
 
 
-@pytest.mark.integration  # Zenoh sessions
-def test_a_busy_tile_on_the_agents_keys_is_decoded_at_most_every_interval_its_newest_kept():
+@contextmanager
+def _viewer_beside_a_center(counted_key: str, **streams):
+    """(the fleet's session, the viewer's state, its subscriptions (FleetSubscriptions with
+    `streams`), the samples of counted_key that reached the viewer's session: a second
+    subscriber there, so they are in the ring too)."""
     center, viewer = peer_sessions()
     state = ViewState(0)
-    fleet = FleetSubscriptions(viewer, "default", state, agents_tiles=True)
-    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
-    counter = viewer.declare_subscriber(keys.tile_key("default", 0, 2, 3),
-                                        lambda sample: arrived.append(1))
+    fleet = FleetSubscriptions(viewer, "default", state, **streams)
+    arrived: list = []
+    counter = viewer.declare_subscriber(counted_key, lambda sample: arrived.append(1))
     try:
+        yield center, state, fleet, arrived
+    finally:
+        counter.undeclare()
+        fleet.close()
+        viewer.close()
+        center.close()
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_a_busy_tile_on_the_agents_keys_is_decoded_at_most_every_interval_its_newest_kept():
+    with _viewer_beside_a_center(keys.tile_key("default", 0, 2, 3), agents_tiles=True) \
+            as (center, state, fleet, arrived):
         pub = center.declare_publisher(keys.tile_key("default", 0, 2, 3))
         time.sleep(0.5)
         for version in (1, 2, 3):
@@ -54,22 +69,12 @@ def test_a_busy_tile_on_the_agents_keys_is_decoded_at_most_every_interval_its_ne
         assert fleet.drain_tiles(now=100.0 + TILE_MIN_INTERVAL_S) == 1
         assert state.tiles_since(0)[0].version == 5 and fleet.tiles_waiting() == 0
         pub.undeclare()
-    finally:
-        counter.undeclare()
-        fleet.close()
-        viewer.close()
-        center.close()
 
 
 @pytest.mark.integration  # Zenoh sessions
 def test_the_finest_tiles_come_as_the_centers_batches_each_installed_at_once():
-    center, viewer = peer_sessions()
-    state = ViewState(0)
-    fleet = FleetSubscriptions(viewer, "default", state)
-    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
-    counter = viewer.declare_subscriber(keys.view_tiles_key("default", 0),
-                                        lambda sample: arrived.append(1))
-    try:
+    with _viewer_beside_a_center(keys.view_tiles_key("default", 0)) \
+            as (center, state, fleet, arrived):
         pub = center.declare_publisher(keys.view_tiles_key("default", 0))
         time.sleep(0.5)
         pub.put(encode_tile_batch(0, [_tile(1), _tile(2, tx=4)]))
@@ -82,22 +87,12 @@ def test_the_finest_tiles_come_as_the_centers_batches_each_installed_at_once():
         assert {(t.tx, t.version) for t in state.tiles_since(0)} == {(2, 3), (4, 2)}
         assert state.tile_samples_taken == 3
         pub.undeclare()
-    finally:
-        counter.undeclare()
-        fleet.close()
-        viewer.close()
-        center.close()
 
 
 @pytest.mark.integration  # Zenoh sessions
 def test_only_each_robots_newest_pose_is_decoded():
-    agents, viewer = peer_sessions()
-    state = ViewState(0)
-    fleet = FleetSubscriptions(viewer, "default", state, pose_stream=True)
-    arrived = []  # a second subscriber in the viewer's session: samples are in the ring too
-    counter = viewer.declare_subscriber(keys.robots_wildcard_key("default", keys.KeyKind.POSE),
-                                        lambda sample: arrived.append(1))
-    try:
+    with _viewer_beside_a_center(keys.robots_wildcard_key("default", keys.KeyKind.POSE),
+                                 pose_stream=True) as (agents, state, fleet, arrived):
         pubs = {rid: agents.declare_publisher(keys.pose_key("default", rid))
                 for rid in ("r0", "r1")}
         time.sleep(0.5)
@@ -112,11 +107,6 @@ def test_only_each_robots_newest_pose_is_decoded():
         assert fleet.drain_poses() == 0
         for pub in pubs.values():
             pub.undeclare()
-    finally:
-        counter.undeclare()
-        fleet.close()
-        viewer.close()
-        agents.close()
 
 
 def test_trail_poses_are_made_once_follow_the_trail_and_stay_bounded():
