@@ -35,7 +35,7 @@ from pathlib import Path
 if not __package__:  # run as `python bench/drop_causes.py`
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.drop_joins import run_drop_joins  # noqa: E402
+from bench.drop_joins import merged, run_drop_joins  # noqa: E402
 
 START_S = 3.0
 BEFORE_S = 0.25
@@ -75,10 +75,10 @@ def classify(run_start: float, run_end: float, drops: dict[str, list[float]],
     [s, Unix]; the run from run_start to run_end."""
     every = sorted(t for ts in corrections.values() for t in ts)
     fleet = _fleet_moments(corrections)
-    own = {a: _merged([(c - BEFORE_S, c + AFTER_S) for c in ts])
+    own = {a: merged([(c - BEFORE_S, c + AFTER_S) for c in ts])
            for a, ts in corrections.items()}
-    windows = {"own_correction": None, "fleet_correction": _merged(
-        [(c - BEFORE_S, c + AFTER_S) for c in fleet]), "any_correction": _merged(
+    windows = {"own_correction": None, "fleet_correction": merged(
+        [(c - BEFORE_S, c + AFTER_S) for c in fleet]), "any_correction": merged(
         [(c - BEFORE_S, c + AFTER_S) for c in every])}
 
     def within(t: float, spans: list[tuple[float, float]]) -> bool:
@@ -176,16 +176,6 @@ def run_drop_causes(out_dir: Path) -> dict:
                                   min(starts) + START_S)
     out["dropped_total"] = sum(json.loads(p.read_text()).get("dropped", 0)
                                for p in (out_dir / "agents").glob("agent_*.json"))
-    return out
-
-
-def _merged(windows: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    out: list[tuple[float, float]] = []
-    for a, b in sorted(windows):
-        if out and a <= out[-1][1]:
-            out[-1] = (out[-1][0], max(out[-1][1], b))
-        else:
-            out.append((a, b))
     return out
 
 
