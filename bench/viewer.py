@@ -191,7 +191,13 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
              viewer_nice: int | None = None, outputs_nice: int | None = None,
              viewer_sched: str | None = None, recording: bool = True,
              viewer_level: int | None = None, viewer_poses: str | None = None,
-             viewer_agents_tiles: bool = False) -> dict:
+             viewer_agents_tiles: bool = False,
+             stand_in: tuple[str, ...] | None = None) -> dict:
+    """One run; stand_in: bench.viewer_stand_ins arguments (a stand-in process beside the
+    fleet instead of a viewer, started with the run, stopped at its end)."""
+    import resource
+    import subprocess
+
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
     from mrmap.deploy.viewer.child import ViewRequest
@@ -218,6 +224,14 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
         t.start()
     starts = lidar_starts(start_at_for(robots + 2), robots, False)
     load_before = os.getloadavg()[0]
+    stand_in_proc = None
+    if stand_in:
+        argv = [sys.executable, "-m", "bench.viewer_stand_ins", *stand_in]
+        if stand_in[0] == "null-observer":
+            argv += ["--port", str(port)]
+        stand_in_proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         cwd=str(Path(__file__).resolve().parents[1]))
+    own0, wall0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
     try:
         with ChildCpu() as cpu, MachineTime() as machine:
             report = run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S)),
@@ -226,6 +240,8 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
         stop.set()
         for t in threads:
             t.join(30)
+        stand_in_row = _stop_stand_in(stand_in_proc)
+    own1, wall1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
     life = cpu.percent()
     dropped = [r.get("dropped", 0) for r in report["robots"].values()]
     captured = sum(r.get("captured", 0) for r in report["robots"].values())
@@ -238,7 +254,13 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
            "real_time": captured > 0 and sum(dropped) <= REAL_TIME_DROPPED_SHARE * captured,
            "latency_p99_ms": report["latency_ms"]["p99"], **machine.figures(),
            "load_1min_start_end": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+           # this process (the tile stamper; with a viewer the page client too) [% of a core]
+           "bench_cpu_percent": round(100 * (own1.ru_utime + own1.ru_stime - own0.ru_utime
+                                             - own0.ru_stime) / (wall1 - wall0), 2),
+           **slow_frame_figures(out / "agents", starts[0]),
            "out": str(out)}  # bench.latency_stages OUT: where the agents' latency went
+    if stand_in_row is not None:
+        row["stand_in_cpu_percent"] = stand_in_row.get("cpu_percent")
     if with_viewer:
         row["viewer_cpu_percent"] = next((v for k, v in life.items() if " view" in k), None)
         # the stamper sees level 0: a coarser page is not compared with it
@@ -247,6 +269,48 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
         if recording:
             row.update(_recording(record, robots, duration_s, handled))
     return row
+
+
+SLOW_FRAME_BIN_S = 10.0  # the kept slow frames counted per this much of the run
+
+
+def slow_frame_figures(agents_dir: Path, start_s: float) -> dict:
+    """The agents' slow frames (robot_agent.slow_frames, each agent's summary in
+    agents_dir): how many of how many frames, and the kept ones (each agent's first
+    MAX_KEPT) per SLOW_FRAME_BIN_S from the first robot's sensor start (start_s, Unix)
+    with their median wait runnable for a core [ms]: when in the run they fall and why."""
+    slow = frames = 0
+    bins: dict[int, int] = {}
+    runq: list[float] = []
+    for path in sorted(agents_dir.glob("agent_*.json")):
+        try:
+            summary = json.loads(path.read_text()).get("slow_frames") or {}
+        except (OSError, ValueError):
+            continue
+        slow += summary.get("slow", 0)
+        frames += summary.get("frames", 0)
+        for frame in summary.get("kept", ()):
+            k = int((frame["at_epoch_s"] - start_s) // SLOW_FRAME_BIN_S)
+            bins[k] = bins.get(k, 0) + 1
+            if frame.get("runq_ms") is not None:
+                runq.append(frame["runq_ms"])
+    return {"slow_frames": slow, "frames": frames,
+            "slow_frames_kept_by_10s": [bins.get(k, 0) for k in range(max(bins, default=-1) + 1)],
+            "slow_frames_runq_median_ms": round(float(np.median(runq)), 2) if runq else None}
+
+
+def _stop_stand_in(proc) -> dict | None:
+    """Close a stand-in's stdin (it stops), wait for it; its JSON line (None: no stand-in)."""
+    if proc is None:
+        return None
+    try:
+        out, _ = proc.communicate(timeout=30)
+    except Exception:  # noqa: BLE001 - a stuck stand-in is killed, its figure lost
+        proc.kill()
+        proc.wait(10)
+        return {}
+    lines = [ln for ln in out.decode().splitlines() if ln.startswith("{")]
+    return json.loads(lines[-1]) if lines else {}
 
 
 def topic_kind(topic: str) -> str:
@@ -304,8 +368,18 @@ WITH_COARSE = "with-coarse"
 VARIANTS = {WITH_POSE_STREAM: {"viewer_poses": "stream"},
             WITH_AGENT_TILES: {"viewer_agents_tiles": True},
             WITH_COARSE: {"viewer_level": 1}}
+# no viewer, a stand-in beside the fleet instead (bench.viewer_stand_ins): what the fleet
+# does for a viewer with none of the viewer's CPU (a peer declaring the viewer's
+# subscriptions, with-null-recorder also the recorder's and its token, draining nothing), and
+# the viewer's CPU with nothing done for it (a SCHED_IDLE burner of --burner-share of a core)
+WITH_NULL_OBSERVER = "with-null-observer"
+WITH_NULL_RECORDER = "with-null-recorder"
+WITH_BURNER = "with-burner"
+STAND_INS = {WITH_NULL_OBSERVER: ("null-observer",),
+             WITH_NULL_RECORDER: ("null-observer", "--recorder"),
+             WITH_BURNER: ("burner",)}
 RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL, WITH_NO_RECORD, WITH_POSE_STREAM, WITH_AGENT_TILES,
-             WITH_COARSE)
+             WITH_COARSE, *STAND_INS)
 
 
 def run_plan(pairs: int, control: bool, runs: str | None = None) -> list[str]:
@@ -379,6 +453,9 @@ def main(argv=None) -> int:
                         "than its page path (default: its own default)")
     p.add_argument("--viewer-sched", choices=("idle", "normal"), default=None,
                    help="the viewer's --sched in the `with` runs (default: its own, idle)")
+    p.add_argument("--burner-share", type=float, default=0.07, metavar="SHARE",
+                   help="with-burner runs: the burner's share of one core (the viewer's "
+                        "CPU without the recording: ~0.065)")
     args = p.parse_args(argv)
     try:
         plan = run_plan(args.pairs, args.control, args.runs)
@@ -392,10 +469,15 @@ def main(argv=None) -> int:
     rows: list[dict] = []
     for kind in plan:
         sched = "normal" if kind == WITH_NORMAL else args.viewer_sched
+        stand_in = STAND_INS.get(kind)
+        if kind == WITH_BURNER:
+            stand_in = (*stand_in, "--share", str(args.burner_share))
         with measurement_lock(args.lock):
-            row = run_once(args.robots, args.duration, args.seed, kind != WITHOUT,
+            row = run_once(args.robots, args.duration, args.seed,
+                           kind != WITHOUT and kind not in STAND_INS,
                            args.viewer_nice, args.viewer_outputs_nice, sched,
-                           recording=kind in (WITH, WITH_NORMAL), **VARIANTS.get(kind, {}))
+                           recording=kind in (WITH, WITH_NORMAL), stand_in=stand_in,
+                           **VARIANTS.get(kind, {}))
         row["kind"] = kind
         rows.append(row)
         print(f"[viewer bench] {kind}: {json.dumps(row)}", file=sys.stderr, flush=True)
@@ -423,6 +505,7 @@ def main(argv=None) -> int:
         "agent_latency_p99_ratio": ratio(WITH, "latency_p99_ms"),
         "agent_latency_target": LATENCY_TARGET,
         "agent_cpu_ratio": ratio(WITH, "agent_cpu_percent"),
+        "slow_frames_ratio": ratio(WITH, "slow_frames"),
         # two runs without a viewer against each other: a ratio beyond the target here
         # means one pair cannot decide it (the paired verdict below, over --pairs)
         "agent_latency_p99_noise_ratios": latency_noise,
@@ -459,14 +542,16 @@ def main(argv=None) -> int:
         key: kinds_ratio(runs, WITH, WITH_NO_RECORD, key)
         for key in ("latency_p99_ms", "agent_cpu_percent", "center_cpu_percent",
                     "viewer_cpu_percent")}
-    for kind in (WITH_NORMAL, WITH_NO_RECORD, *VARIANTS):
+    for kind in (WITH_NORMAL, WITH_NO_RECORD, *VARIANTS, *STAND_INS):
         if runs[kind]:
             result[kind.replace("-", "_")] = {
                 "center_cpu_ratio": ratio(kind, "center_cpu_percent"),
                 "agent_latency_p99_ratio": ratio(kind, "latency_p99_ms"),
                 "agent_cpu_ratio": ratio(kind, "agent_cpu_percent"),
+                "slow_frames_ratio": ratio(kind, "slow_frames"),
                 "tile_to_page_p99_s": max((r["tile_to_page"]["p99_s"] for r in runs[kind]
-                                           if "p99_s" in r["tile_to_page"]), default=None)}
+                                           if "p99_s" in r.get("tile_to_page", {})),
+                                          default=None)}
     result["meets"] = {
         "center_cpu": result["center_cpu_ratio"] is not None
         and result["center_cpu_ratio"] <= CENTER_CPU_TARGET,
