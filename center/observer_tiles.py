@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from mrmap.protocol import keys
-from mrmap.protocol.codec import encode_tile_batch
+from mrmap.protocol.codec import MAX_BATCH_TILES, encode_tile_batch
 
 from .coalesce import TileId
 
@@ -34,11 +34,16 @@ OBSERVER_TILE_INTERVAL_S = 0.2
 class ObserverTiles:
     """publish(payloads): one observer put of these tiles' bytes (center.server's link);
     payload_of(tile): the bytes last published to the agents (None: none); matching():
-    whether an observer subscribes now."""
+    whether an observer subscribes now. A period's tiles go out in puts of at most
+    max_batch_tiles (a viewer's decoder refuses a TileBatch of more than MAX_BATCH_TILES)."""
 
     def __init__(self, publish: Callable[[list[bytes]], None],
                  payload_of: Callable[[TileId], bytes | None], matching: Callable[[], bool],
-                 interval_s: float = OBSERVER_TILE_INTERVAL_S):
+                 interval_s: float = OBSERVER_TILE_INTERVAL_S,
+                 max_batch_tiles: int = MAX_BATCH_TILES):
+        if not 1 <= max_batch_tiles <= MAX_BATCH_TILES:
+            raise ValueError(f"max_batch_tiles {max_batch_tiles}: expected 1..{MAX_BATCH_TILES}")
+        self._max_batch_tiles = max_batch_tiles
         self._publish = publish
         self._payload_of = payload_of
         self._matching = matching
@@ -57,7 +62,9 @@ class ObserverTiles:
         ones and, once a period has passed since the last batch, put every tile noted since
         in one batch; returns how many tiles were put. Asked after the agents' puts, so that
         an observer whose subscription (and then its map query) came before them gets these
-        versions too. A tile changed after a quiet period goes out at once."""
+        versions too. A tile changed after a quiet period goes out at once; tiles noted
+        within a period wait for the first call after it (the writer calls every loop, at
+        least every 0.05 s, with or without tiles)."""
         if not self._matching():
             self._changed.clear()  # a new observer queries the map: nothing kept for it
             return 0
@@ -70,10 +77,12 @@ class ObserverTiles:
         self._changed.clear()
         if not payloads:
             return 0
-        self._publish(payloads)
+        step = self._max_batch_tiles
+        for k in range(0, len(payloads), step):
+            self._publish(payloads[k:k + step])
+            self.batches += 1
         self._next_batch_at = now + self._interval_s
         self.published += len(payloads)
-        self.batches += 1
         return len(payloads)
 
 

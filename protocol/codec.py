@@ -232,7 +232,11 @@ def encode_tile_batch(level: int, tile_payloads: list[bytes]) -> bytes:
     """A TileBatch's bytes from its tiles' own (encode_tile's or encode's of each Tile),
     the same as encode(TileBatch(level, tiles)): msgpack nests a message as its bytes, so
     the batch is its header and the tiles' bytes joined, no tile encoded again. Why: the
-    center's writer sends observers the bytes the agents got (its TileCache)."""
+    center's writer sends observers the bytes the agents got (its TileCache). Raises
+    EncodeError for no tiles or more than MAX_BATCH_TILES, a batch the decoder refuses."""
+    if not 1 <= len(tile_payloads) <= MAX_BATCH_TILES:
+        raise EncodeError(f"encode TileBatch: {len(tile_payloads)} tiles, expected "
+                          f"1..{MAX_BATCH_TILES}")
     head = msgpack.Packer(use_bin_type=True)
     try:
         header = (head.pack_map_header(4) + head.pack("v") + head.pack(MESSAGE_VERSIONS[

@@ -8,7 +8,7 @@ from zenoh_pair import peer_sessions, until
 
 from mrmap.center.observer_tiles import ObserverTiles, zenoh_observer_tiles
 from mrmap.protocol import keys
-from mrmap.protocol.codec import decode_for_key, encode_tile
+from mrmap.protocol.codec import MAX_BATCH_TILES, decode_for_key, encode_tile, encode_tile_batch
 from mrmap.protocol.messages import TileBatch
 
 
@@ -60,6 +60,23 @@ def test_a_tile_the_agents_were_never_sent_is_left_out():
     sent.payloads[(0, 1, 1)] = b"known"
     assert observer.after_agents([(0, 1, 1), (0, 9, 9)], now=1.0) == 1
     assert sent.batches == [[b"known"]]
+
+
+def test_a_period_of_more_tiles_than_a_batch_holds_goes_out_in_batches_a_viewer_decodes():
+    sent = _Sent()
+    observer = sent.observer()
+    data = np.zeros((64, 64), np.float32)
+    tiles = [(0, k % 200, k // 200) for k in range(MAX_BATCH_TILES + 1)]
+    for _, tx, ty in tiles:
+        sent.payloads[(0, tx, ty)] = encode_tile(0, tx, ty, 1, data, 1)
+    assert observer.after_agents(tiles, now=1.0) == len(tiles)
+    assert [len(b) for b in sent.batches] == [MAX_BATCH_TILES, 1] and observer.batches == 2
+    key = keys.view_tiles_key("default", 0)
+    got = []
+    for payloads in sent.batches:  # what the center's publisher puts (zenoh_observer_tiles)
+        _, batch = decode_for_key(key, encode_tile_batch(0, payloads), tile_size=64)
+        got += [(0, t.tx, t.ty) for t in batch.tiles]
+    assert got == tiles
 
 
 @pytest.mark.integration  # Zenoh sessions

@@ -11,7 +11,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mrmap.protocol import keys
-from mrmap.protocol.codec import MAX_BEAMS, decode, decode_for_key, encode, encode_tile_batch
+from mrmap.protocol.codec import (
+    MAX_BATCH_TILES,
+    MAX_BEAMS,
+    decode,
+    decode_for_key,
+    encode,
+    encode_tile_batch,
+)
 from mrmap.protocol.errors import DecodeError, EncodeError
 from mrmap.protocol.messages import (
     SCHEMA_VERSION,
@@ -401,6 +408,15 @@ def test_a_tile_batch_joined_from_its_tiles_bytes_is_the_batchs_encoding(drawn):
         assert_same(a, b)
 
 
+def test_a_tile_batch_is_encoded_only_within_the_decoders_tile_count():
+    small = encode(Tile(0, 0, 0, 1, np.zeros((64, 64), np.float32)))
+    full = encode_tile_batch(0, [small] * MAX_BATCH_TILES)
+    assert len(decode(full, TileBatch, tile_size=64).tiles) == MAX_BATCH_TILES
+    for count in (0, MAX_BATCH_TILES + 1):  # the decoder would refuse either
+        with pytest.raises(EncodeError, match=f"{count} tiles"):
+            encode_tile_batch(0, [small] * count)
+
+
 def test_a_tile_batch_is_refused_when_a_tile_is_bad_or_of_another_level():
     good = encode(GOOD_TILE)
     _, batch = decode_for_key(keys.view_tiles_key("f", 0), encode_tile_batch(0, [good, good]),
@@ -412,8 +428,8 @@ def test_a_tile_batch_is_refused_when_a_tile_is_bad_or_of_another_level():
         decode(encode_tile_batch(0, [good, encode(Tile(1, 0, 0, 1, GOOD_TILE.data))]))
     with pytest.raises(DecodeError, match="tile_size"):
         decode(encode_tile_batch(0, [good]), tile_size=32)
-    with pytest.raises(DecodeError, match="1..16384 tiles"):
-        decode(encode_tile_batch(0, []))
+    with pytest.raises(DecodeError, match="1..16384 tiles"):  # not made by encode_tile_batch
+        decode(msgpack.packb({"v": 1, "t": "TileBatch", "level": 0, "tiles": []}))
     body = msgpack.unpackb(good)
     body["data"]["data"] = body["data"]["data"][:-3]  # a truncated lz4 block
     with pytest.raises(DecodeError, match=r"tiles\[0\].data"):
