@@ -374,9 +374,11 @@ VARIANTS = {WITH_POSE_STREAM: {"viewer_poses": "stream"},
 # the viewer's CPU with nothing done for it (a SCHED_IDLE burner of --burner-share of a core)
 WITH_NULL_OBSERVER = "with-null-observer"
 WITH_NULL_RECORDER = "with-null-recorder"
+WITH_NULL_RECORDER_IDLE = "with-null-recorder-idle"  # its Zenoh threads under SCHED_IDLE
 WITH_BURNER = "with-burner"
 STAND_INS = {WITH_NULL_OBSERVER: ("null-observer",),
              WITH_NULL_RECORDER: ("null-observer", "--recorder"),
+             WITH_NULL_RECORDER_IDLE: ("null-observer", "--recorder", "--zenoh-idle"),
              WITH_BURNER: ("burner",)}
 RUN_KINDS = (WITHOUT, WITH, WITH_NORMAL, WITH_NO_RECORD, WITH_POSE_STREAM, WITH_AGENT_TILES,
              WITH_COARSE, *STAND_INS)

@@ -6,12 +6,16 @@
   the map meta, the liveliness tokens; with `--recorder` also the pose stream and the
   recorder's token that asks the agents for their raw frames) and draining nothing: the
   fleet does all it does for a viewer, the viewer's Python does nothing (its ring channels
-  keep their newest samples, as the viewer's do).
+  keep their newest samples, as the viewer's do). At the viewer's niceness (`--nice`,
+  deploy.viewer.process.DEFAULT_NICE); with `--zenoh-idle` every thread, Zenoh's too, under
+  SCHED_IDLE (the viewer keeps Zenoh's at the niceness): what the receiving side's CPU
+  costs the agents against what the sending side's does.
 - `burner`: no Zenoh at all, one thread under SCHED_IDLE (as the viewer's Python threads,
   deploy.viewer.idle_policy) spinning `--share` of a core in 10 ms periods: the viewer's CPU
   and nothing the fleet does for it.
 
-    python3 -m bench.viewer_stand_ins null-observer --port P [--recorder]
+    python3 -m bench.viewer_stand_ins null-observer --port P [--recorder] [--nice N]
+                                    [--zenoh-idle]
     python3 -m bench.viewer_stand_ins burner --share 0.07
 
 Each runs until its stdin closes or SIGTERM, then prints one JSON line (its own CPU [% of
@@ -51,14 +55,17 @@ def wait_for_port(port: int, timeout_s: float = PORT_WAIT_S) -> bool:
     return False
 
 
-def null_observer(port: int, recorder: bool, stop: threading.Event) -> None:
+def null_observer(port: int, recorder: bool, stop: threading.Event,
+                  zenoh_idle: bool = False) -> None:
     """Declare the viewer's subscriptions (and with recorder, the recorder's) on a peer
-    session of the fleet at `port`; drain nothing until stop."""
+    session of the fleet at `port`; drain nothing until stop. zenoh_idle: every thread
+    under SCHED_IDLE once the session is open."""
     import zenoh
 
     from mrmap.deploy.distributed import member_conf
     from mrmap.deploy.viewer import fleet as vf
     from mrmap.deploy.viewer import raw_record as rr
+    from mrmap.deploy.viewer.idle_policy import use_idle_policy
     from mrmap.protocol import keys
 
     fleet = "default"
@@ -82,6 +89,8 @@ def null_observer(port: int, recorder: bool, stop: threading.Event) -> None:
                          for kind in rr.RECORDED_KINDS]
             declared.append(session.liveliness().declare_token(
                 keys.alive_recorder_key(fleet, "vnull")))
+        if zenoh_idle:
+            use_idle_policy()  # every thread of the process, Zenoh's included
         stop.wait()
         for d in declared:
             d.undeclare()
@@ -108,6 +117,10 @@ def main(argv=None) -> int:
     p.add_argument("--port", type=int, default=None, help="null-observer: the center's port")
     p.add_argument("--recorder", action="store_true",
                    help="null-observer: also the recorder's subscriptions and token")
+    p.add_argument("--nice", type=int, default=None,
+                   help="null-observer: this much niceness (default: the viewer's)")
+    p.add_argument("--zenoh-idle", action="store_true",
+                   help="null-observer: Zenoh's threads under SCHED_IDLE too")
     p.add_argument("--share", type=float, default=0.07, help="burner: share of one core")
     args = p.parse_args(argv)
     stop = threading.Event()
@@ -118,7 +131,10 @@ def main(argv=None) -> int:
         if args.port is None or not wait_for_port(args.port):
             print(json.dumps({"stand_in": args.kind, "error": "no center"}))
             return 1
-        null_observer(args.port, args.recorder, stop)
+        from mrmap.deploy.viewer.process import DEFAULT_NICE
+
+        os.nice(DEFAULT_NICE if args.nice is None else args.nice)
+        null_observer(args.port, args.recorder, stop, args.zenoh_idle)
     else:
         burner(args.share, stop)
     wall = time.monotonic() - t0
