@@ -1,0 +1,82 @@
+"""bench.viewer's stand-ins do what their runs claim: the null recorder declares the
+recorder's token (what makes the agents send raw frames) and subscribes to the recorder's
+keys so that a publisher's put reaches it, while the burner spins no more than its share;
+and a run's slow frames are counted per 10 s from the agents' summaries."""
+
+import json
+import threading
+import time
+
+import pytest
+import zenoh
+from zenoh_pair import until
+
+from bench.viewer import slow_frame_figures
+from bench.viewer_stand_ins import burner, null_observer
+from mrmap.deploy.distributed import free_port
+from mrmap.protocol import keys
+from mrmap.protocol.endpoints import zenoh_config_json
+
+
+def test_slow_frames_are_counted_per_10_s_of_the_run(tmp_path):
+    start = 1000.0
+    summaries = {"r0": {"frames": 100, "slow": 3, "kept": [
+        {"at_epoch_s": 1001.0, "runq_ms": 20.0}, {"at_epoch_s": 1025.0, "runq_ms": 30.0},
+        {"at_epoch_s": 1026.0, "runq_ms": None}]},
+                 "r1": {"frames": 50, "slow": 7, "kept": [{"at_epoch_s": 1009.9,
+                                                          "runq_ms": 40.0}]}}
+    for rid, s in summaries.items():
+        (tmp_path / f"agent_{rid}.json").write_text(json.dumps({"slow_frames": s}))
+    (tmp_path / "agent_r2.json").write_text("{}")  # an agent of before the slow-frame clock
+    figures = slow_frame_figures(tmp_path, start)
+    assert figures["slow_frames"] == 10 and figures["frames"] == 150
+    assert figures["slow_frames_kept_by_10s"] == [2, 0, 2]
+    assert figures["slow_frames_runq_median_ms"] == 30.0
+
+
+def test_no_summaries_give_no_slow_frames(tmp_path):
+    assert slow_frame_figures(tmp_path, 0.0) == {
+        "slow_frames": 0, "frames": 0, "slow_frames_kept_by_10s": [],
+        "slow_frames_runq_median_ms": None}
+
+
+def test_the_burner_spins_no_more_than_its_share_and_stops():
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: burner(0.2, stop))
+    c0, t0 = time.process_time(), time.monotonic()
+    thread.start()
+    stop.wait(1.0)  # this thread sleeps: the process's CPU meanwhile is the burner's
+    stop.set()
+    thread.join(5)
+    cpu, wall = time.process_time() - c0, time.monotonic() - t0
+    assert not thread.is_alive()
+    # at most its share and one period's overshoot (less when the cores are busy: it runs
+    # under SCHED_IDLE, so no lower bound holds on a loaded machine)
+    assert cpu <= 0.2 * wall + 0.03
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_null_recorder_holds_the_recorders_token_and_takes_its_keys():
+    port = free_port()
+    fleet = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
+    stop = threading.Event()
+    thread = threading.Thread(target=null_observer, args=(port, True, stop))
+    try:
+        tokens = fleet.liveliness().declare_subscriber(
+            keys.alive_recorders_wildcard_key("default"), zenoh.handlers.FifoChannel(16),
+            history=True)
+        pose = fleet.declare_publisher(keys.pose_key("default", "r0"))
+        register = fleet.declare_publisher(keys.register_key("default", "r0"))
+        thread.start()
+        # an agent's raw-frame stream starts on this token; its pose puts find a subscriber
+        assert until(lambda: tokens.try_recv() is not None)
+        assert until(lambda: pose.matching_status.matching)
+        assert until(lambda: register.matching_status.matching)
+        stop.set()
+        thread.join(10)
+        assert not thread.is_alive()
+        assert until(lambda: not pose.matching_status.matching)
+    finally:
+        stop.set()
+        fleet.close()
