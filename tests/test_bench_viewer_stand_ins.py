@@ -80,3 +80,33 @@ def test_the_null_recorder_holds_the_recorders_token_and_takes_its_keys():
     finally:
         stop.set()
         fleet.close()
+
+
+def test_the_recorder_streams_costs_are_each_mode_against_none_in_its_pair():
+    from bench.viewer_recorder_streams import summary
+
+    rows = [{"mode": "none", "cpu_percent": 1.0, "frame_thread_cpu_percent": 0.8},
+            {"mode": "observer", "cpu_percent": 1.25, "frame_thread_cpu_percent": 0.8,
+             "receiver_cpu_percent": 0.3},
+            {"mode": "recorder", "cpu_percent": 2.0, "frame_thread_cpu_percent": 1.0,
+             "receiver_cpu_percent": 1.5},
+            {"mode": "none", "cpu_percent": 2.0, "frame_thread_cpu_percent": 1.5},
+            {"mode": "observer", "cpu_percent": 2.0, "frame_thread_cpu_percent": 1.5,
+             "receiver_cpu_percent": 0.2},
+            {"mode": "recorder", "cpu_percent": 3.5, "frame_thread_cpu_percent": 2.0,
+             "receiver_cpu_percent": 1.0}]
+    by_mode = summary(rows, ["observer", "recorder"])
+    assert by_mode["observer"]["publisher_cost_percent"] == [0.25, 0.0]
+    assert by_mode["recorder"]["publisher_cost_percent"] == [1.0, 1.5]
+    assert by_mode["recorder"]["frame_thread_cost_percent"] == [0.2, 0.5]
+    assert by_mode["recorder"]["receiver_cpu_percent"] == [1.5, 1.0]
+    assert set(summary(rows[:3], ["observer", "observer"])) == {"observer#0", "observer#1"}
+
+
+@pytest.mark.integration  # processes over loopback
+def test_only_a_recorder_makes_the_agent_like_publisher_send_raw_frames():
+    from bench.viewer_recorder_streams import run_once
+
+    none, recorder = run_once("none", 1.0), run_once("recorder", 1.0)
+    assert none["raw_frames_sent"] == 0 and "receiver_cpu_percent" not in none
+    assert recorder["raw_frames_sent"] > 0 and recorder["receiver_cpu_percent"] is not None
