@@ -8,7 +8,8 @@ niceness, draining nothing):
 
 - `none`: no receiver (every put finds no remote subscriber);
 - `observer`: the viewer's subscriptions without a recording (registrations among them);
-- `recorder`: the recorder's as well (the pose, truth and raw-frame keys, and its token).
+- `recorder`: the recorder's as well (the pose, truth and raw-frame keys, and its token);
+- `recorder-frames`: the recorder's without the pose and truth keys (its raw frames alone).
 
 Each process measures its own CPU (every thread: Python and Zenoh's) over the same window;
 the publisher also its frame thread's CPU (the puts' share of an agent's frame). A mode's
@@ -38,7 +39,8 @@ if not __package__:  # run as `python bench/viewer_recorder_streams.py`
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 NONE, OBSERVER, RECORDER = "none", "observer", "recorder"
-MODES = (OBSERVER, RECORDER)
+RECORDER_FRAMES = "recorder-frames"  # the recorder's but the 40 Hz pose and truth keys
+MODES = (OBSERVER, RECORDER, RECORDER_FRAMES)
 FRAME_PERIOD_S = 0.025  # an agent's 40 Hz scans
 REGISTER_EVERY = 10  # ~4 registrations a second a robot, as the 12-robot fleet sends
 START_MARGIN_S = 4.0  # [s] both processes up and matched before the window opens
@@ -112,7 +114,8 @@ def run_once(mode: str, duration_s: float) -> dict:
     receiver = None
     if mode != NONE:
         argv = [sys.executable, "-m", "bench.viewer_stand_ins", "null-observer", "--port",
-                str(port), *(("--recorder",) if mode == RECORDER else ())]
+                str(port), *{RECORDER: ("--recorder",),
+                             RECORDER_FRAMES: ("--recorder", "--no-pose-truth")}.get(mode, ())]
         receiver = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                     cwd=root)
     receiver_cpu = []
@@ -157,7 +160,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--pairs", type=int, default=2)
     p.add_argument("--duration", type=float, default=20.0, help="seconds per run")
-    p.add_argument("--modes", default=",".join(MODES),
+    p.add_argument("--modes", default=f"{OBSERVER},{RECORDER}",
                    help=f"comma list of {', '.join(MODES)} (each pair runs none first)")
     p.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, default=None, help=argparse.SUPPRESS)

@@ -56,10 +56,11 @@ def wait_for_port(port: int, timeout_s: float = PORT_WAIT_S) -> bool:
 
 
 def null_observer(port: int, recorder: bool, stop: threading.Event,
-                  zenoh_idle: bool = False) -> None:
+                  zenoh_idle: bool = False, pose_truth: bool = True) -> None:
     """Declare the viewer's subscriptions (and with recorder, the recorder's) on a peer
     session of the fleet at `port`; drain nothing until stop. zenoh_idle: every thread
-    under SCHED_IDLE once the session is open."""
+    under SCHED_IDLE once the session is open; pose_truth False: the recorder's without
+    the 40 Hz pose and truth keys (what its raw frames and registrations cost alone)."""
     import zenoh
 
     from mrmap.deploy.distributed import member_conf
@@ -86,7 +87,8 @@ def null_observer(port: int, recorder: bool, stop: threading.Event,
                                                     ring(rr.RAW_FRAMES_CHANNEL_SAMPLES
                                                          if kind is keys.KeyKind.RAW_FRAMES
                                                          else rr.RECORD_CHANNEL_SAMPLES))
-                         for kind in rr.RECORDED_KINDS]
+                         for kind in rr.RECORDED_KINDS
+                         if pose_truth or kind not in (keys.KeyKind.POSE, keys.KeyKind.TRUTH)]
             declared.append(session.liveliness().declare_token(
                 keys.alive_recorder_key(fleet, "vnull")))
         if zenoh_idle:
@@ -119,6 +121,8 @@ def main(argv=None) -> int:
                    help="null-observer: also the recorder's subscriptions and token")
     p.add_argument("--nice", type=int, default=None,
                    help="null-observer: this much niceness (default: the viewer's)")
+    p.add_argument("--no-pose-truth", action="store_true",
+                   help="null-observer --recorder: not the pose and truth keys")
     p.add_argument("--zenoh-idle", action="store_true",
                    help="null-observer: Zenoh's threads under SCHED_IDLE too")
     p.add_argument("--share", type=float, default=0.07, help="burner: share of one core")
@@ -134,7 +138,8 @@ def main(argv=None) -> int:
         from mrmap.deploy.viewer.process import DEFAULT_NICE
 
         os.nice(DEFAULT_NICE if args.nice is None else args.nice)
-        null_observer(args.port, args.recorder, stop, args.zenoh_idle)
+        null_observer(args.port, args.recorder, stop, args.zenoh_idle,
+                      not args.no_pose_truth)
     else:
         burner(args.share, stop)
     wall = time.monotonic() - t0
