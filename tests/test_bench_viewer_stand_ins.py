@@ -110,3 +110,22 @@ def test_only_a_recorder_makes_the_agent_like_publisher_send_raw_frames():
     none, recorder = run_once("none", 1.0), run_once("recorder", 1.0)
     assert none["raw_frames_sent"] == 0 and "receiver_cpu_percent" not in none
     assert recorder["raw_frames_sent"] > 0 and recorder["receiver_cpu_percent"] is not None
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_null_recorder_without_pose_and_truth_takes_the_raw_frames_only():
+    port = free_port()
+    fleet = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
+    stop = threading.Event()
+    thread = threading.Thread(target=null_observer, args=(port, True, stop, False, False))
+    try:
+        pose = fleet.declare_publisher(keys.pose_key("default", "r0"))
+        frames = fleet.declare_publisher(keys.raw_frames_key("default", "r0"))
+        thread.start()
+        assert until(lambda: frames.matching_status.matching)
+        assert not pose.matching_status.matching  # declared together: no pose subscriber
+    finally:
+        stop.set()
+        thread.join(10)
+        fleet.close()
