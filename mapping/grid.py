@@ -270,6 +270,28 @@ class TileStore:
         self.map_version += 1
         return True
 
+    def overwrite_tile(self, lv: int, tx: int, ty: int, data: np.ndarray,
+                       version: int) -> int:
+        """Write a tile's data whatever ours holds, under a version above both `version`
+        and ours (a new tile: `version`, at least 0); returns that version. The store's
+        versions only grow, so caches keyed on them see the change. The same as
+        put_tile(..., max(version, ours + 1)) in one slot lookup and one compiled call: a
+        replica overwrites 2-3 center tiles a frame (docs/results.md, session 14)."""
+        grid = self.levels[lv]
+        t = grid.tile_size
+        if data.shape != (t, t):
+            raise MappingError(f"tile ({lv},{tx},{ty}): shape {data.shape} != ({t},{t})")
+        s = grid.slot(tx, ty)
+        ours = int(grid.versions[s]) if s >= 0 else -1
+        version = max(version, ours + 1)
+        if s < 0:
+            s = grid.ensure_one(tx, ty)
+        grid.logodds[s] = data
+        grid.versions[s] = version
+        _refresh_prob(grid.logodds, grid.prob, np.array((s,), dtype=np.int64))
+        self.map_version += 1
+        return version
+
     def all_tiles(self):
         """(level, tx, ty) of every existing tile, sorted."""
         return sorted((lv, tx, ty) for lv, g in enumerate(self.levels) for tx, ty, _ in g.tiles())

@@ -611,6 +611,63 @@ def decode(data, expected_type: type | None = None, *, tile_size: int | None = N
         raise DecodeError(f"message: invalid ({type(exc).__name__}: {shown(str(exc))})") from None
 
 
+_TILE_VERSION = MESSAGE_VERSIONS["Tile"]
+
+
+def decode_tile(data, *, tile_size: int | None = None) -> Tile:
+    """decode(data, Tile, tile_size=tile_size): the same Tile, or the same DecodeError. A
+    Tile as encode_tile writes it (the newest version, lz4 data) is checked here field by
+    field in one pass; anything else (an older version, a missing or wrong field, bad
+    msgpack) goes through `decode`, so every error comes from decode's own rules.
+    Why: an agent decodes 2-3 tiles a frame, and decode's field readers and dispatch were
+    about a third of a tile's decode (docs/results.md, session 14)."""
+    if type(data) is bytes:
+        try:
+            body = msgpack.unpackb(data, raw=False, strict_map_key=True)
+        except Exception:  # msgpack raises many types; decode below names the problem
+            body = None
+        if type(body) is dict:
+            tile = _tile_well_formed(body, tile_size)
+            if tile is not None:
+                return tile
+    return decode(data, Tile, tile_size=tile_size)
+
+
+def _tile_well_formed(body: dict, tile_size: int | None) -> Tile | None:
+    """The Tile of a decoded body if every one of decode's rules for it holds (a Tile of
+    the newest version with lz4 data), else None (decode then says why)."""
+    get = body.get
+    v, level, tx, ty = get("v"), get("level"), get("tx"), get("ty")
+    version, map_version, arr = get("version"), get("map_version", 0), get("data")
+    if not (type(v) is int and v == _TILE_VERSION and get("t") == "Tile"
+            and type(level) is int and 0 <= level <= 63
+            and type(tx) is int and -MAX_TILE_INDEX <= tx <= MAX_TILE_INDEX
+            and type(ty) is int and -MAX_TILE_INDEX <= ty <= MAX_TILE_INDEX
+            and type(version) is int and 0 <= version <= MAX_SEQ
+            and type(map_version) is int and 0 <= map_version <= MAX_SEQ
+            and type(arr) is dict and arr.get("codec") == TILE_CODEC
+            and arr.get("dtype") == _F32.str):
+        return None
+    shape, block = arr.get("shape"), arr.get("data")
+    if not (type(shape) is list and len(shape) == 2 and type(block) is bytes):
+        return None
+    rows, cols = shape
+    if not (type(rows) is int and rows == cols and type(cols) is int
+            and 1 <= rows <= MAX_TILE_SIZE and (tile_size is None or rows == tile_size)):
+        return None
+    size = rows * rows * 4
+    try:
+        raw = lz4.block.decompress(block, uncompressed_size=size)
+    except lz4.block.LZ4BlockError:
+        return None
+    if len(raw) != size:
+        return None
+    tile_data = np.frombuffer(raw, dtype=_F32).reshape(rows, rows)
+    if not np.isfinite(tile_data).all():
+        return None
+    return Tile(level, tx, ty, version, tile_data, map_version)
+
+
 def decode_for_key(key: str, data, *, tile_size: int | None = None) -> tuple[ParsedKey, object]:
     """Decode a payload received on ``key``: the key must be an mrmap key, the payload the type
     that key carries, its robot_id the key's robot (a Tile's level/tx/ty the key's, a

@@ -39,7 +39,7 @@ from mrmap.mapping.grid import TileStore
 from mrmap.mapping.register import register_scan
 from mrmap.mapping.register.reach import TileReach, reached_tiles
 from mrmap.mapping.scan_points import scan_endpoints
-from mrmap.protocol.codec import decode
+from mrmap.protocol.codec import decode_tile
 from mrmap.protocol.errors import DecodeError, KeyExprError
 from mrmap.protocol.kernel_cache import njit
 from mrmap.protocol.keys import KeyKind, parse_key, tile_of
@@ -142,7 +142,7 @@ class MapReplica:
                 if parsed.kind is not KeyKind.TILE:
                     return
                 self._remember(key, parsed.fields)
-            tile = decode(payload, expected_type=Tile)
+            tile = decode_tile(payload)
         except (DecodeError, KeyExprError) as e:
             self.refused += 1
             log.warning("refused tile on %s: %s", key, e)
@@ -378,10 +378,7 @@ class MapReplica:
     def _put_local(self, key: tuple[int, int, int], data, version: int = 0) -> None:
         """Write a tile's data here under a version above both `version` and ours: the
         store's versions only grow, so caches keyed on them see the change."""
-        grid = self.store.levels[key[0]]
-        slot = grid.slot(key[1], key[2])
-        local = int(grid.versions[slot]) if slot >= 0 else -1
-        self.store.put_tile(*key, data, max(version, local + 1))
+        self.store.overwrite_tile(*key, data, version)
 
     def counts(self) -> dict:
         """What came and what was done with it (agent summary)."""
