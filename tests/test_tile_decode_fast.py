@@ -77,6 +77,11 @@ _NAN_TILE = _tile_data(64, 2)
 _NAN_TILE[5, 7] = np.nan
 _INF_TILE = _tile_data(64, 3)
 _INF_TILE[63, 63] = -np.inf
+_INFS_TILE = _tile_data(64, 4)
+_INFS_TILE[0, 0], _INFS_TILE[9, 9] = np.inf, -np.inf
+# finite, its squares' sum overflows: decode_tile hands it to decode, which takes it
+_HUGE_TILE = np.full((64, 64), np.finfo(np.float32).max, np.float32)
+_HUGE_TILE[::2] = -np.finfo(np.float32).max
 _BLOCK = msgpack.unpackb(GOOD)["data"]["data"]
 
 BROKEN = {
@@ -107,21 +112,26 @@ BROKEN = {
                                                                       _BLOCK[:-7]),
     "block garbage": _broken(["data", "data"], b"\xff" * 40),
     "nan": encode_tile(0, 0, 0, 1, _NAN_TILE, 0), "inf": encode_tile(0, 0, 0, 1, _INF_TILE, 0),
+    "+inf and -inf": encode_tile(0, 0, 0, 1, _INFS_TILE, 0),
+    "largest finite (0)": encode_tile(0, 0, 0, 1, _HUGE_TILE, 0),
     "trailing bytes": GOOD + b"\x00", "cut msgpack": GOOD[:100], "empty": b"",
     "not a map": msgpack.packb([1, 2]), "int key": msgpack.packb({1: 2, "t": "Tile"}),
 }
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in dot")
 @pytest.mark.parametrize("name", sorted(BROKEN))
 def test_a_broken_tile_gives_decodes_outcome(name):
     _same_as_decode(BROKEN[name])
     _same_as_decode(BROKEN[name], tile_size=64)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in dot")
 def test_the_broken_table_holds_errors_and_the_defaults_it_should():
     outcomes = {name: _same_as_decode(p)[0] for name, p in BROKEN.items()}
     assert outcomes.pop("map_version missing (0)") == "tile"
     assert outcomes.pop("v 1 with lz4") == "tile"  # decode reads lz4 at any version
+    assert outcomes.pop("largest finite (0)") == "tile"
     assert set(outcomes.values()) == {"error"}, outcomes
     assert _same_as_decode(GOOD)[0] == "tile"
 
@@ -132,6 +142,7 @@ def test_non_bytes_input_goes_through_decode():
     assert _same_as_decode("text")[0] == "error"
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in dot")  # a flipped exponent bit
 @settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, len(GOOD) * 8 - 1), st.integers(0, len(GOOD)))
 def test_a_bit_flipped_or_cut_tile_gives_decodes_outcome(bit, cut):
