@@ -122,27 +122,20 @@ class TileSubscriptions:
             if self._queries:
                 self._take_replies(self._round_at)
             self._left_to_poll = n if self._install_period_s <= 0 else -(-n // POLL_ROUNDS)
-        # the round in locals, written back when a sample is found or the round ends: a
-        # drain looks into 25-60 channels for 2-3 samples, and the attribute traffic of
-        # each look was most of the drain's own CPU (docs/results.md, session 14)
-        now, due_at, subs, period = self._round_at, self._due_at, self._subs, \
-            self._install_period_s
-        left, cursor = self._left_to_poll, self._cursor
-        while left > 0 and n:
-            if cursor >= n:
-                cursor = 0
-            tile = order[cursor]
-            cursor += 1
-            left -= 1
+        now, due_at = self._round_at, self._due_at
+        while self._left_to_poll > 0 and n:
+            if self._cursor >= n:
+                self._cursor = 0
+            tile = order[self._cursor]
+            self._cursor += 1
+            self._left_to_poll -= 1
             if due_at.get(tile, 0.0) > now:
                 continue
-            sample = subs[tile].try_recv()
+            sample = self._subs[tile].try_recv()
             if sample is not None:
-                if period > 0:
-                    due_at[tile] = now + period
-                self._left_to_poll, self._cursor = left, cursor
+                if self._install_period_s > 0:
+                    due_at[tile] = now + self._install_period_s
                 return sample
-        self._cursor = cursor
         self._left_to_poll = None
         return None
 
