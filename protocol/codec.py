@@ -619,8 +619,8 @@ def decode_tile(data, *, tile_size: int | None = None) -> Tile:
     Tile as encode_tile writes it (the newest version, lz4 data) is checked here field by
     field in one pass; anything else (an older version, a missing or wrong field, bad
     msgpack) goes through `decode`, so every error comes from decode's own rules.
-    Why: an agent decodes 2-3 tiles a frame, and decode's field readers and dispatch were
-    about a third of a tile's decode (docs/results.md, session 14)."""
+    Why: an agent decodes 2-3 tiles a frame, and in a fleet each call of a decode pays 3-4x
+    its cost alone: fewer calls, the finite check's above all (docs/results.md, session 14)."""
     if type(data) is bytes:
         try:
             body = msgpack.unpackb(data, raw=False, strict_map_key=True)
