@@ -7,7 +7,12 @@ only once `min_chain_gap` metres of path lie between them) within a radius that 
 the path travelled since that robot's last accepted closure (its drift can only have grown
 that much). The nearest candidate's neighbourhood on its robot's chain is a submap (its kept
 scans' endpoints at their current estimates); the new node's scan is matched against it by
-branch and bound (mapping.correlative) within the same window. A match is a closure when it
+branch and bound (mapping.correlative) within the same window. A submap is kept across
+optimizations while the graph moved its members nearly rigidly: while every one of its
+endpoints, carried with the anchor node's move, stays within `submap_keep` of where a
+rebuild would put it; the search then runs in the submap's frame (the guess moved into it,
+the closure measured from the anchor's pose when it was built), so a kept submap changes a
+closure's measurement by at most `submap_keep` against a rebuilt one. A match is a closure when it
 scores at least `min_score` and the best pose outside its neighbourhood scores less than
 `ambiguity_ratio` times it (a corridor matches all along itself: refused). An accepted
 closure is a robust edge in the graph; the graph is optimized once a batch of them waits (see
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -48,6 +54,10 @@ class LoopClosureConfig:
     window_theta_growth: float = 0.01  # [rad] more per metre travelled
     window_theta_max: float = 0.5  # [rad]
     submap_nodes: int = 20  # chain nodes either side of the candidate in its submap
+    # [m] a submap is rebuilt once one of its endpoints moved this far from its rigidly
+    # carried place (a quarter of a likelihood cell; 0: rebuilt after every optimization)
+    submap_keep: float = 0.0125
+    submaps_kept: int = 64  # submaps cached at most (least recently used dropped first)
     max_points: int = 200  # scan endpoints matched (decimated beyond)
     match_range: float = 15.0  # [m] endpoints farther than this are not matched
     resolution: float = 0.05  # [m] likelihood grid cell
@@ -113,6 +123,8 @@ class ClosureCounters:
     final_searched: int = 0  # of `searched`, in the end-of-run search (finish)
     final_accepted: int = 0  # of `accepted`, the same
     optimizations: int = 0
+    submaps_built: int = 0  # likelihood grids built for candidates
+    submaps_reused: int = 0  # candidates matched against a kept submap moved by the graph
     poses_scored: int = 0  # branch-and-bound bounds and leaves evaluated
     match_s: float = 0.0  # [s] wall time in the correlative matcher
     submap_s: float = 0.0  # [s] building likelihood grids
@@ -140,7 +152,23 @@ class _Node:
     chain_index: int
     path: float  # [m] along its robot's chain from the robot's first node
     points: np.ndarray  # endpoints matched, robot frame [k, 2]
+    reach: float = 0.0  # [m] the farthest of them from the sensor
 
+
+@dataclass(frozen=True)
+class _Submap:
+    """A likelihood grid of chain neighbours, its member node ids [k], their poses when it
+    was built [k, 3] and their endpoints' reach [m] [k]."""
+
+    grid: object
+    members: np.ndarray
+    member_poses: np.ndarray
+    member_reach: np.ndarray
+
+    def built_pose(self, node: int) -> tuple:
+        """A member's pose when the grid was built."""
+        k = int(np.flatnonzero(self.members == node)[0])
+        return tuple(float(v) for v in self.member_poses[k])
 
 
 def submap_depth(c: LoopClosureConfig) -> int:
@@ -166,7 +194,7 @@ class LoopCloser:
         self._chain_info = ChainInformation(c.chain_match_scale, c.chain_sigma_cap_xy,
                                             c.chain_sigma_cap_theta)
         self._path_at_closure: dict[str, float] = {}
-        self._submaps: dict = {}
+        self._submaps: OrderedDict = OrderedDict()  # key -> _Submap, least recent first
         self.closures: list[tuple[int, int, tuple, float]] = []  # (from, to, relative, score)
         self._waiting: list[int] = []  # node ids at which closures wait for the optimizer
 
@@ -211,7 +239,9 @@ class LoopCloser:
         else:
             self._path_at_closure[robot] = 0.0
         chain.append(i)
-        self._nodes.append(_Node(robot, len(chain) - 1, path, _matched_points(points, c)))
+        matched = _matched_points(points, c)
+        reach = float(np.hypot(matched[:, 0], matched[:, 1]).max()) if len(matched) else 0.0
+        self._nodes.append(_Node(robot, len(chain) - 1, path, matched, reach))
         self._last_local[robot] = pose
         self._last_cov[robot] = match_cov
         if len(chain) % c.search_every == 0 and \
@@ -253,7 +283,8 @@ class LoopCloser:
         self.graph.optimize()
         self.counters.optimize_s += time.perf_counter() - t0
         self.counters.optimizations += 1
-        self._submaps.clear()
+        if self.config.submap_keep <= 0.0:
+            self._submaps.clear()
         return self._update_since(old)
 
     def _update_since(self, old: np.ndarray) -> GraphUpdate:
@@ -309,7 +340,8 @@ class LoopCloser:
             self.graph.batch_optimize()
             self.counters.optimize_s += time.perf_counter() - t0
             self.counters.optimizations += 1
-        self._submaps.clear()
+        if self.config.submap_keep <= 0.0:
+            self._submaps.clear()
         return self._update_since(before)
 
     # -- search ---------------------------------------------------------------------------
@@ -332,12 +364,17 @@ class LoopCloser:
         self.counters.searched += 1
         if j is None or (skip_pairs is not None and (j, i) in skip_pairs):
             return None
-        grid = self._submap(j, i)
-        if grid is None:
+        sub = self._submap(j, i)
+        if sub is None:
             return None
         self.counters.candidates += 1
+        anchor_now = tuple(float(v) for v in self.graph.pose(j))
+        anchor_built = sub.built_pose(j)
+        guess = pose
+        if anchor_built != anchor_now:  # a kept submap: search in the frame it was built in
+            guess = se2.compose(anchor_built, se2.between(anchor_now, pose))
         t0 = time.perf_counter()
-        m = match_correlative(grid, node.points, pose, radius, window_theta, c.min_score,
+        m = match_correlative(sub.grid, node.points, guess, radius, window_theta, c.min_score,
                               c.exclude_xy, c.exclude_theta,
                               ambiguity_ratio=c.ambiguity_ratio if c.ambiguity_floor else 0.0)
         self.counters.match_s += time.perf_counter() - t0
@@ -349,7 +386,7 @@ class LoopCloser:
             self.counters.rejected_ambiguous += 1
             return None
         self.counters.accepted += 1
-        self.add_closure(j, i, se2.between(self.graph.pose(j), m.pose), m.score)
+        self.add_closure(j, i, se2.between(anchor_built, m.pose), m.score)
 
     def _nearest_candidate(self, i: int, pose, radius: float, anywhere: bool = False,
                            of_robot: str | None = None) -> int | None:
@@ -369,8 +406,9 @@ class LoopCloser:
                 best, best_d = int(j), float(d[j])
         return best
 
-    def _submap(self, j: int, i: int):
-        """The likelihood grid of j's chain neighbourhood (nodes recent to i excluded)."""
+    def _submap(self, j: int, i: int) -> _Submap | None:
+        """The likelihood grid of j's chain neighbourhood (nodes recent to i excluded): a
+        kept one while its members moved nearly rigidly (_still_rigid), else built now."""
         c = self.config
         anchor = self._nodes[j]
         chain = self._chains[anchor.robot]
@@ -381,23 +419,52 @@ class LoopCloser:
         members = [k for k in chain[lo:hi] if not (
             self._nodes[k].robot == me.robot and abs(me.path - self._nodes[k].path)
             < c.min_chain_gap)]
-        if not members:
+        if j not in members:  # (never: the candidate passed the same test)
             return None
         key = (anchor.robot, centre, members[-1])
-        grid = self._submaps.get(key)
-        if grid is None:
-            poses = self.graph.poses()
-            pts = [se2.transform_points(tuple(poses[k]), self._nodes[k].points)
-                   for k in members if len(self._nodes[k].points)]
-            if not pts:
-                return None
-            t0 = time.perf_counter()
-            margin = 4.0 * c.sigma + c.resolution
-            grid = build_likelihood_grid(np.concatenate(pts), c.resolution, c.sigma, margin,
-                                         submap_depth(c))
-            self._submaps[key] = grid
-            self.counters.submap_s += time.perf_counter() - t0
-        return grid
+        poses = self.graph.poses()
+        sub = self._submaps.get(key)
+        if sub is not None:
+            if _still_rigid(sub, j, poses, c.submap_keep):
+                self._submaps.move_to_end(key)
+                self.counters.submaps_reused += 1
+                return sub
+            del self._submaps[key]
+        pts = [se2.transform_points(tuple(poses[k]), self._nodes[k].points)
+               for k in members if len(self._nodes[k].points)]
+        if not pts:
+            return None
+        t0 = time.perf_counter()
+        margin = 4.0 * c.sigma + c.resolution
+        grid = build_likelihood_grid(np.concatenate(pts), c.resolution, c.sigma, margin,
+                                     submap_depth(c))
+        ids = np.asarray(members, dtype=np.int64)
+        sub = _Submap(grid, ids, poses[ids].copy(),
+                      np.array([self._nodes[k].reach for k in members]))
+        self._submaps[key] = sub
+        while len(self._submaps) > max(1, c.submaps_kept):
+            self._submaps.popitem(last=False)
+        self.counters.submaps_built += 1
+        self.counters.submap_s += time.perf_counter() - t0
+        return sub
+
+
+def _still_rigid(sub: _Submap, anchor: int, poses: np.ndarray, keep: float) -> bool:
+    """Every endpoint of the submap, carried with the anchor node's move since it was
+    built, is within `keep` [m] of where the members' current poses [n, 3] put it. A
+    member's endpoint at range r moves by at most |dxy| + |dtheta| r under a pose change
+    (dxy, dtheta)."""
+    now = poses[sub.members]
+    if not (now - sub.member_poses).any():
+        return True
+    if keep <= 0.0:
+        return False
+    carry = se2.compose(tuple(float(v) for v in poses[anchor]),
+                        se2.inverse(sub.built_pose(anchor)))  # build frame -> now
+    carried = se2.compose(carry, sub.member_poses)
+    d = se2.between(carried, now)
+    shift = np.hypot(d[:, 0], d[:, 1]) + np.abs(d[:, 2]) * sub.member_reach
+    return bool(shift.max() <= keep)
 
 
 def _matched_points(points: np.ndarray, c: LoopClosureConfig) -> np.ndarray:
