@@ -425,9 +425,10 @@ class LoopCloser:
         poses = self.graph.poses()
         sub = self._submaps.get(key)
         if sub is not None:
-            if _still_rigid(sub, j, poses, c.submap_keep):
+            unmoved = not (poses[sub.members] - sub.member_poses).any()
+            if unmoved or _still_rigid(sub, j, poses, c.submap_keep):
                 self._submaps.move_to_end(key)
-                self.counters.submaps_reused += 1
+                self.counters.submaps_reused += 0 if unmoved else 1
                 return sub
             del self._submaps[key]
         pts = [se2.transform_points(tuple(poses[k]), self._nodes[k].points)
