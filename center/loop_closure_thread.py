@@ -7,11 +7,7 @@ adds it as a node of a `LoopCloser` (mapping.loop_closure: correlative closure s
 gtsam iSAM2) and keeps the scan. After an optimization it renders, off the map, the tiles
 under the scans that moved (mapping.rerender.render_moved, from the kept scans at their
 optimized poses) into a `RenderJob` with the robots' corrections, written to the frames file
-first; only once one is due (mapping.rerender_policy, as in the serial run: a robot's
-correction not yet sent beyond a few centimetres, or a count of nodes), since a job redraws
-nearly every kept scan however little moved. Until then each robot's correction waits
-(composed over the optimizations) and its new nodes enter the graph through it.
-Registrations the writer applied while the job was rendered are drawn into its
+first. Registrations the writer applied while the job was rendered are drawn into its
 tiles by the loop thread once it is rendered (`_caught_up`), so the writer, which installs
 a job between its batches (`install_due`), re-registers only the few it applied after that
 (they would be erased otherwise), then the tiles replace the map's, and each correction goes out
@@ -20,9 +16,9 @@ the map's single writer.
 
 A registration estimated in an older frame than the newest (in flight when a correction went
 out) is drawn by the writer where its pose says; its node is put into the newest frame and
-re-rendered with the next job that is due, also when the loop thread finds no registration
-waiting (a re-render registers every kept scan near the moved ones: measured on intel,
-flushing them every 20 nodes kept the loop thread minutes behind a fast replay).
+re-rendered with the next job, or when the loop thread finds no registration waiting (a
+re-render registers every kept scan near the moved ones: measured on intel, flushing them
+every 20 nodes kept the loop thread minutes behind a fast replay).
 
 The loop thread runs at a higher nice value than the rest of the center and the agents
 (center.thread_priority): its work may come later, theirs is paced (an agent drops a scan it
@@ -57,7 +53,6 @@ from mrmap.mapping.grid import TileStore
 from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig
 from mrmap.mapping.register import register_scans
 from mrmap.mapping.rerender import RenderBatch, install, render_moved, scan_box
-from mrmap.mapping.rerender_policy import rerender_due
 from mrmap.mapping.scan_points import scan_endpoints, within_usable_range
 from mrmap.protocol import keys, se2
 from mrmap.protocol.codec import encode
@@ -88,7 +83,6 @@ RENDER_S_PER_NODE = 1e-4
 RENDER_DUTY = 2.0
 LOOP_THREAD_NICE = BACKGROUND_NICE  # added to the loop thread's nice value (see above)
 SUMMARY_NAME = "loop_closure.json"
-_IDENTITY = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -132,13 +126,10 @@ class CenterLoopCloser:
         self._raw: list[tuple] = []  # per node: the pose as registered (its own frame)
         self._meta: list[tuple[str, float, int]] = []  # per node: robot, stamp, frame
         self._misdrawn: list[int] = []
-        # per robot: its newest frame in the frame book -> the graph's (the corrections of
-        # the optimizations since its last job, composed); sent with the job that is due
-        self._pending: dict[str, tuple] = {}
-        self._nodes_at_render = 0  # graph nodes at the last job
-        self.rerenders_deferred = 0  # optimizations after which no job was made
+        self._corrections: list[Correction] = []  # sent with the next job
         self.thread_cpu_live_s = 0.0  # [s] the loop thread's CPU until the end-of-run work
         self.thread_cpu_s = 0.0  # [s] all of it
+        self.scans_drawn = 0  # kept scans registered into re-render jobs
         self._next_render = 0.0  # [s, monotonic] no job before
         self.rerenders = 0
         self.tiles_rerendered = 0
@@ -249,7 +240,7 @@ class CenterLoopCloser:
             except queue.Empty:
                 if stop.is_set():
                     break
-                if self._misdrawn or self._pending:
+                if self._misdrawn or self._corrections:
                     self._render_when_due()
                 continue
             if not warmed:
@@ -318,8 +309,7 @@ class CenterLoopCloser:
         rid = reg.robot_id
         # live, the chain is kept in the robot's newest frame (moved with each correction);
         # rebuilt, in its frame 0, where its first node is anchored
-        pose = se2.compose(self._pending.get(rid, _IDENTITY),
-                           self.frames.to_newest(rid, reg.pose, reg.frame)) if live else \
+        pose = self.frames.to_newest(rid, reg.pose, reg.frame) if live else \
             se2.compose(self.rebuild_base.get(rid, (0.0, 0.0, 0.0)),
                         self.frames.to_start(rid, reg.pose, reg.frame))
         scan = within_usable_range(reg.scan, self._usable_range)
@@ -343,12 +333,12 @@ class CenterLoopCloser:
             self._optimized(update, live=True)
 
     def _optimized(self, update, live: bool, guesses_drawn: bool = False) -> None:
-        """After an optimization: each robot's correction (its newest node's move) composed
-        into its pending one, and a job re-rendering every node drawn too far from its
-        optimized pose once one is due (_render_when_due). guesses_drawn (after a rebuild):
-        a robot's correction is from its newest node's guess (the pose its agent is in) to
-        the optimized pose, not from the last optimization's, and the job is due at once."""
+        """After an optimization: corrections for the robots whose newest node moved, and a
+        job re-rendering every node drawn too far from its optimized pose. guesses_drawn
+        (after a rebuild): a robot's correction is from its newest node's guess (the pose
+        its agent is in) to the optimized pose, not from the last optimization's."""
         poses = self.closer.graph.poses()
+        corrections = []
         for rid, chain in self.closer.chains.items():
             k = chain[-1]
             if guesses_drawn:
@@ -356,50 +346,30 @@ class CenterLoopCloser:
                 t = se2.compose(tuple(poses[k]), se2.inverse(guess))
             else:
                 t = update.corrections.get(rid)
-            if t is None:
+            if t is None or (abs(t[0]) < CORRECTION_MIN_XY and abs(t[1]) < CORRECTION_MIN_XY
+                             and abs(t[2]) < CORRECTION_MIN_THETA):
                 continue
             self.closer.corrected(rid, t)
-            self._pending[rid] = se2.compose(t, self._pending.get(rid, _IDENTITY))
-        if live and not self._render_when_due(due=guesses_drawn):
-            self.rerenders_deferred += 1
-
-    def _render_when_due(self, force: bool = False, due: bool = False) -> bool:
-        """A job for what the graph moved since the last one, with the robots' pending
-        corrections, once one is due (mapping.rerender_policy: a robot's pending correction
-        beyond rerender_correction_xy / _theta, or rerender_every_nodes nodes since the last
-        job; `due`: now), unless the last job was too recent (RENDER_MIN_PERIOD_S,
-        RENDER_DUTY) or the center is shutting down; force: now, whatever they say (the
-        last one). Why: a job redraws nearly every kept scan however few moved, and most
-        optimizations move the robots by a centimetre or two (docs/results.md). Returns
-        whether it rendered."""
-        now = time.monotonic()
-        if not force and (now < self._next_render or self._stop.is_set()):
-            return False
-        if not (force or due or rerender_due(self.closer.config, self._pending,
-                                             len(self.closer) - self._nodes_at_render)):
-            return False
-        t0 = time.perf_counter()
-        self._render(self.closer.graph.poses(), self._take_corrections())
-        self._nodes_at_render = len(self.closer)
-        self._next_render = now + max(RENDER_MIN_PERIOD_S,
-                                      RENDER_DUTY * (time.perf_counter() - t0))
-        return True
-
-    def _take_corrections(self) -> tuple[Correction, ...]:
-        """The pending corrections large enough to send (CORRECTION_MIN_*), each a new frame
-        of its robot in the frame book, sent with the job; a smaller one stays pending (the
-        agent's live pose is within it of the graph's, and every edge is relative)."""
-        out = []
-        for rid, t in list(self._pending.items()):
-            if abs(t[0]) < CORRECTION_MIN_XY and abs(t[1]) < CORRECTION_MIN_XY \
-                    and abs(t[2]) < CORRECTION_MIN_THETA:
-                continue
             # sent with the job that re-renders it (a shutdown may skip that: then a
             # restart drops it, center.corrections)
             generation, since = self.frames.add(rid, t, sent=False)
-            out.append(Correction(rid, generation, tuple(t), tuple(since)))
-            del self._pending[rid]
-        return tuple(out)
+            corrections.append(Correction(rid, generation, tuple(t), tuple(since)))
+        self._corrections += corrections
+        if live:
+            self._render_when_due()
+
+    def _render_when_due(self, force: bool = False) -> None:
+        """A job for what the graph moved since the last one, with the corrections waiting,
+        unless the last job was too recent (RENDER_MIN_PERIOD_S, RENDER_DUTY) or the center
+        is shutting down (then only the last, forced one)."""
+        now = time.monotonic()
+        if not force and (now < self._next_render or self._stop.is_set()):
+            return
+        t0 = time.perf_counter()
+        self._render(self.closer.graph.poses(), tuple(self._corrections))
+        self._corrections.clear()
+        self._next_render = now + max(RENDER_MIN_PERIOD_S,
+                                      RENDER_DUTY * (time.perf_counter() - t0))
 
     def _render(self, poses: np.ndarray, corrections: tuple) -> None:
         n = len(poses)
@@ -420,6 +390,7 @@ class CenterLoopCloser:
         self._render_s_per_node = max(self._render_s_per_node,
                                       (time.perf_counter() - t0) / max(1, n))
         self.tiles_rerendered += len(batch.tiles)
+        self.scans_drawn += len(batch.drawn)
         batch, drawn_upto = self._caught_up(batch)
         self._jobs.put(RenderJob(batch, drawn_upto, corrections))
 
@@ -442,7 +413,7 @@ class CenterLoopCloser:
                 "closures_by_pair": self.closer.closures_by_pair(), "rerenders": self.rerenders,
                 "tiles_rerendered": self.tiles_rerendered, "rerender_s": self.rerender_s,
                 "install_s": self.install_s, "installs": self.installs,
-                "rerenders_deferred": self.rerenders_deferred,
+                "scans_drawn": self.scans_drawn,
                 "thread_cpu_live_s": self.thread_cpu_live_s,
                 "thread_cpu_s": self.thread_cpu_s,
                 "caught_up": self.caught_up, "late_on_writer": self.late_on_writer,

@@ -1,6 +1,5 @@
-"""When a loop closure re-renders (the serial run's, mapping.loop_pipeline, and the
-center's, center.loop_closure_thread): only once a robot's correction not yet applied is
-large, or after a count of nodes.
+"""When the serial loop closure re-renders: only once a robot's correction not yet applied
+is large, or after a count of nodes.
 
 A re-render redraws most of the kept scans however little moved (mapping.rerender), so it
 is the loop closure's largest cost. Between re-renders each robot's tracker stays in the

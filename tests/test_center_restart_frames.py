@@ -85,13 +85,11 @@ def test_a_restart_after_a_skipped_last_rerender_follows_the_frame_the_robot_was
         robot.apply(c)
     assert published, "the loop closed and a correction went out"
     # the shutdown (loop closer stopping): the last batch runs, its correction and the ones
-    # waiting are recorded with the last job, and the writer never installs that job (the
-    # loop thread was still busy when loop closure's share of the shutdown was spent)
+    # waiting are recorded, and the re-render that would send them is skipped (_finish)
     loops._stop.set()
     update = loops.closer.finish()
     loops._optimized(update, live=True)
-    loops._render(loops.closer.graph.poses(), loops._take_corrections())
-    loops._jobs.get_nowait()  # left behind: nothing more sent
+    loops.install_due(TileStore())  # nothing rendered: nothing more sent
     last_sent = published[-1].generation
     assert loops.frames.generation("r0") > last_sent  # recorded, never sent
 
