@@ -57,7 +57,9 @@ class LoopClosureConfig:
     # [m] a submap is rebuilt once one of its endpoints moved this far from its rigidly
     # carried place (a quarter of a likelihood cell; 0: rebuilt after every optimization)
     submap_keep: float = 0.0125
-    submaps_kept: int = 64  # submaps cached at most (least recently used dropped first)
+    # submaps cached at most, least recently used dropped first (a submap's grid and its
+    # pyramid are ~4-6 MB)
+    submaps_kept: int = 16
     max_points: int = 200  # scan endpoints matched (decimated beyond)
     match_range: float = 15.0  # [m] endpoints farther than this are not matched
     resolution: float = 0.05  # [m] likelihood grid cell
