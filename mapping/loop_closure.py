@@ -11,9 +11,9 @@ branch and bound (mapping.correlative) within the same window. A submap is kept 
 optimizations while the graph moved its members nearly rigidly: while every one of its
 endpoints, carried with the anchor node's move, stays within `submap_keep` of where a
 rebuild would put it; the search then runs in the submap's frame (the guess moved into it,
-the closure measured from the anchor's pose when it was built), so a kept submap changes a
-closure's measurement by at most `submap_keep` against a rebuilt one. A match is a closure when it
-scores at least `min_score` and the best pose outside its neighbourhood scores less than
+the closure measured from the anchor's pose when it was built). A kept submap's endpoints
+are within `submap_keep` of a rebuilt one's, so a closure's measurement moves by about that
+(the search's lattice moves with the frame too). A match is a closure when it scores at least `min_score` and the best pose outside its neighbourhood scores less than
 `ambiguity_ratio` times it (a corridor matches all along itself: refused). An accepted
 closure is a robust edge in the graph; the graph is optimized once a batch of them waits (see
 `optimize_every_*`), and what moved is reported.
