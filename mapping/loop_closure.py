@@ -13,7 +13,8 @@ endpoints, carried with the anchor node's move, stays within `submap_keep` of wh
 rebuild would put it; the search then runs in the submap's frame (the guess moved into it,
 the closure measured from the anchor's pose when it was built). A kept submap's endpoints
 are within `submap_keep` of a rebuilt one's, so a closure's measurement moves by about that
-(the search's lattice moves with the frame too). A match is a closure when it scores at least `min_score` and the best pose outside its neighbourhood scores less than
+(the search's lattice moves with the frame too). A match is a closure when it scores at
+least `min_score` and the best pose outside its neighbourhood scores less than
 `ambiguity_ratio` times it (a corridor matches all along itself: refused). An accepted
 closure is a robust edge in the graph; the graph is optimized once a batch of them waits (see
 `optimize_every_*`), and what moved is reported.
