@@ -127,6 +127,9 @@ class CenterLoopCloser:
         self._meta: list[tuple[str, float, int]] = []  # per node: robot, stamp, frame
         self._misdrawn: list[int] = []
         self._corrections: list[Correction] = []  # sent with the next job
+        self.thread_cpu_live_s = 0.0  # [s] the loop thread's CPU until the end-of-run work
+        self.thread_cpu_s = 0.0  # [s] all of it
+        self.scans_drawn = 0  # kept scans registered into re-render jobs
         self._next_render = 0.0  # [s, monotonic] no job before
         self.rerenders = 0
         self.tiles_rerendered = 0
@@ -252,10 +255,12 @@ class CenterLoopCloser:
                 self._add(reg, live=True)
             except Exception:  # noqa: BLE001 - the map server must outlive a loop closer bug
                 log.exception("loop closure: robot %s seq %d", reg.robot_id, reg.seq)
+        self.thread_cpu_live_s = time.thread_time()
         if len(self.closer) and self._abandon:  # given up at shutdown: nothing re-rendered
             self.final_render = "skipped"
         elif len(self.closer):  # the last search and batch, all drawn
             self._finish()
+        self.thread_cpu_s = time.thread_time()
 
     def _finish(self) -> None:
         """The end-of-run search and batch optimization, then the forced re-render, each
@@ -385,6 +390,7 @@ class CenterLoopCloser:
         self._render_s_per_node = max(self._render_s_per_node,
                                       (time.perf_counter() - t0) / max(1, n))
         self.tiles_rerendered += len(batch.tiles)
+        self.scans_drawn += len(batch.drawn)
         batch, drawn_upto = self._caught_up(batch)
         self._jobs.put(RenderJob(batch, drawn_upto, corrections))
 
@@ -407,6 +413,9 @@ class CenterLoopCloser:
                 "closures_by_pair": self.closer.closures_by_pair(), "rerenders": self.rerenders,
                 "tiles_rerendered": self.tiles_rerendered, "rerender_s": self.rerender_s,
                 "install_s": self.install_s, "installs": self.installs,
+                "scans_drawn": self.scans_drawn,
+                "thread_cpu_live_s": self.thread_cpu_live_s,
+                "thread_cpu_s": self.thread_cpu_s,
                 "caught_up": self.caught_up, "late_on_writer": self.late_on_writer,
                 "corrections_sent": self.corrections_sent,
                 "stale_frame": self.stale_frame, "rebuilt": self.rebuilt,
