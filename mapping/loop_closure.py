@@ -56,8 +56,10 @@ class LoopClosureConfig:
     window_theta_max: float = 0.5  # [rad]
     submap_nodes: int = 20  # chain nodes either side of the candidate in its submap
     # [m] a submap is rebuilt once one of its endpoints moved this far from its rigidly
-    # carried place (a quarter of a likelihood cell; 0: rebuilt after every optimization)
-    submap_keep: float = 0.0125
+    # carried place; 0 (the default): rebuilt after every optimization. Off by default: a
+    # kept submap moves a closure's measurement by up to this much, and the closures taken
+    # change with it (decision 0008)
+    submap_keep: float = 0.0
     # submaps cached at most, least recently used dropped first (a submap's grid and its
     # pyramid are ~4-6 MB)
     submaps_kept: int = 16

@@ -58,7 +58,7 @@ def test_kept_submaps_close_the_corridor_loop_as_rebuilt_ones_do():
     # searched more often than the default, so that submaps are asked for again after
     # optimizations moved them
     config = LoopClosureConfig(search_every=2, optimize_every_nodes=6,
-                               optimize_every_closures=2)
+                               optimize_every_closures=2, submap_keep=0.0125)
     kept = _close_loop(config, estimate, scans)
     rebuilt = _close_loop(replace(config, submap_keep=0.0), estimate, scans)
     assert kept.counters.submaps_reused > 0
