@@ -5,6 +5,8 @@ by the center -> its changed tiles and the ack back at that agent, p50 / p99 [ms
         [--fleets ros2,zenoh]
     python3 -m bench.latency --secure [--pairs 8] [--duration 20] [--modes tcp,secure]
         [--concurrent [--window 10]] [--slow-mode MODE --slow-ms D] [--lock FILE]  # tcp vs --secure
+    python3 -m bench.latency --secure --concurrent --phased [--blocks 8] [--duration 20] \
+        [--modes tcp,tcp_twin,secure] [--phase-offset-ms 3]  # blocks of set phase, an A/A beside
 
 Runs the real thing (`mrmap center` + N `mrmap agent` processes over Zenoh on loopback,
 office_maze, scans at 40 Hz paced to real time, each agent simulating its own body). The
@@ -86,6 +88,19 @@ def main(argv=None) -> int:
                         "the verdict from their common windows (bench/latency_windows.py)")
     p.add_argument("--window", type=float, default=5.0, metavar="S",
                    help="with --secure --concurrent: the windows' length [s] (default 5)")
+    p.add_argument("--phased", action="store_true",
+                   help="with --secure --concurrent: many short blocks, the fleets' lidar "
+                        "phase set apart by the block and swapped with the start order, the "
+                        "verdict over blocks beside an A/A pair (bench/latency_phased.py)")
+    p.add_argument("--blocks", type=int, default=8, metavar="N",
+                   help="with --phased: blocks (each tcp and one other mode, in turn; "
+                        "default 8)")
+    p.add_argument("--first-block", type=int, default=0, metavar="K",
+                   help="with --phased: start the plan at block K (a run continued in a "
+                        "further command keeps each mode's phase cycle whole)")
+    p.add_argument("--phase-offset-ms", type=float, default=3.0, metavar="MS",
+                   help="with --phased: the other fleet's lidars this far after (or, every "
+                        "other block of a mode, before) tcp's [ms] (default 3)")
     p.add_argument("--slow-mode", default=None, metavar="MODE",
                    help="with --secure: MODE's router behind a delay relay (the check that "
                         "a cost shows as a miss; bench/delay_relay.py)")
@@ -97,9 +112,19 @@ def main(argv=None) -> int:
                   f"({args.modes})\n")
     if args.secure and args.concurrent and args.window <= 0:
         p.exit(2, "bench.latency: --window must be > 0 seconds\n")
+    if args.phased and (not (args.secure and args.concurrent) or args.fast):
+        p.exit(2, "bench.latency: --phased needs --secure --concurrent, paced (no --fast)\n")
+    if args.phased and (args.blocks < 1 or args.first_block < 0
+                        or not 0 <= args.phase_offset_ms < 25.0):
+        p.exit(2, "bench.latency: --blocks must be >= 1, --first-block >= 0 and "
+                  "--phase-offset-ms within 0-25 (one scan period)\n")
     if args.secure:
         if not __package__:  # run as a file: `bench` lives in the repository root
             sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+        if args.phased:
+            from bench.latency_phased import run_phased
+
+            return run_phased(args)
         from bench.latency_secure import compare_secure
 
         return compare_secure(args)

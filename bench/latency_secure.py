@@ -68,6 +68,7 @@ from bench.secure_pairs import (
     round_order,
 )
 from bench.secure_routers import VARIANTS, clients_secure, router_argv
+from mrmap.sim2d.config import LidarConfig
 
 WARMUP_REGISTRATIONS = 5  # per agent, left out in both modes (the earlier warm-up)
 SETTLE_S = 1.0  # [s] after the last agent's first ack: its first tiles and routes are in
@@ -75,6 +76,7 @@ SETTLE_S = 1.0  # [s] after the last agent's first ack: its first tiles and rout
 # starting at once from warm caches: 5-12 s on the loaded 2-core machine); a later start
 # only shortens the windows
 CONCURRENT_START_ALLOWANCE_S = 12.0
+SCAN_PERIOD_S = 1.0 / LidarConfig().rate_hz  # [s] the agents' simulated lidar
 
 
 def host_cpu_jiffies() -> tuple[int, int]:
@@ -143,11 +145,14 @@ def delayed_router_argv(mode: str, certs: Path, port: int, work: Path,
 
 
 def run_one(args, mode: str, certs: Path, out: Path, stop_at: float | None = None,
-            slow_ms: float = 0.0) -> dict:
+            slow_ms: float = 0.0, start_at: float | None = None) -> dict:
     """One latency demo behind a router of variant `mode` (bench/secure_routers.py: tcp,
     tcp_acl, tls, secure); its report. stop_at [s, Unix time]: every agent's sensor stops
     then (bench/fleet_stop.py; the agents simulate until past it). slow_ms > 0: the router
-    behind bench/delay_relay.py."""
+    behind bench/delay_relay.py. start_at [s, Unix time]: robot 0's first scan instant, the
+    others' k/robots of a scan period later (bench/block_verdict.py fleet_starts: a phased
+    block sets the fleets' phase); None: each agent's sensor starts when it is ready."""
+    from bench.block_verdict import fleet_starts
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import free_port, run_distributed_demo
 
@@ -170,14 +175,16 @@ def run_one(args, mode: str, certs: Path, out: Path, stop_at: float | None = Non
                        loop_closure=None if getattr(args, "loop_closure", True) else False)
     # every agent at once (not the demo's lead first): one start-up transient at the run's
     # beginning, so the steady state measured spans nearly the whole run of every agent
+    starts = None if start_at is None else fleet_starts(start_at, args.robots, SCAN_PERIOD_S)
     return run_distributed_demo(opts, agent_extra=extra, fleet_bodies=args.fleet_bodies,
                                 port=port, router=True if argv is None else argv,
-                                lead_agent_first=False)
+                                lead_agent_first=False, start_at=starts)
 
 
-def _run_both_at_once(args, certs: Path, outs: dict[str, Path],
-                      stop_at: float | None = None) -> dict[str, dict]:
-    """Every mode's demo of a block at the same time, each in a child process; reports."""
+def run_both_at_once(args, certs: Path, outs: dict[str, Path], stop_at: float | None = None,
+                     start_at: dict[str, float] | None = None) -> dict[str, dict]:
+    """Every mode's demo of a block at the same time, each in a child process, started in
+    outs' order; reports. start_at: per mode its fleet's lidar start [s, Unix time]."""
     import subprocess
 
     procs = {}
@@ -189,6 +196,7 @@ def _run_both_at_once(args, certs: Path, outs: dict[str, Path],
         argv += ["--fast"] if args.fast else []
         argv += ["--stop-at", f"{stop_at:.4f}"] if stop_at is not None else []
         argv += [] if getattr(args, "loop_closure", True) else ["--no-loop-closure"]
+        argv += ["--start-at", f"{start_at[mode]:.4f}"] if start_at else []
         if mode == getattr(args, "slow_mode", None):
             argv += ["--slow-ms", str(args.slow_ms)]
         out.mkdir(parents=True, exist_ok=True)
@@ -247,7 +255,7 @@ def compare_secure(args) -> int:
     certs = root / "certs"
     create_fleet(certs, [f"r{k}" for k in range(args.robots)])
     if args.concurrent and not args.fast:
-        _cache_kernels(args, root)  # no child compiles while the others run
+        cache_kernels(args, root)  # no child compiles while the others run
     slow_mode = getattr(args, "slow_mode", None)
     slow_ms = float(getattr(args, "slow_ms", 0.0) or 0.0)
     window_s = float(getattr(args, "window", None) or DEFAULT_WINDOW_S)
@@ -262,7 +270,7 @@ def compare_secure(args) -> int:
             if args.concurrent:
                 stop_at = None if args.fast else \
                     time.time() + CONCURRENT_START_ALLOWANCE_S + args.duration
-                reports = _run_both_at_once(args, certs, outs, stop_at)
+                reports = run_both_at_once(args, certs, outs, stop_at)
             else:
                 reports = {mode: run_one(args, mode, certs, out,
                                          slow_ms=slow_ms if mode == slow_mode else 0.0)
@@ -340,7 +348,7 @@ def compare_secure(args) -> int:
     return 0
 
 
-def _cache_kernels(args, root: Path) -> None:
+def cache_kernels(args, root: Path) -> None:
     """Make numba's cache complete for the fleets' kernels before any block starts."""
     from mrmap.deploy.demo_config import mapping_config
     from mrmap.deploy.demo_options import DemoOptions
@@ -369,8 +377,10 @@ def main(argv=None) -> int:
     p.add_argument("--stop-at", type=float, default=None)
     p.add_argument("--no-loop-closure", dest="loop_closure", action="store_false")
     p.add_argument("--slow-ms", type=float, default=0.0)
+    p.add_argument("--start-at", type=float, default=None)
     args = p.parse_args(argv)
-    report = run_one(args, args.one, args.certs, args.out, args.stop_at, args.slow_ms)
+    report = run_one(args, args.one, args.certs, args.out, args.stop_at, args.slow_ms,
+                     args.start_at)
     print(json.dumps({"registered_total": report.get("registered_total")}))
     return 0
 
