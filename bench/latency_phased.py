@@ -14,12 +14,13 @@ A/B blocks alternating in one run) or give the A/A run's JSON beside the other's
 
     python3 -m bench.latency_phased RUN.json [RUN.json ...]
 
-which pools the blocks of several phased runs (the same --slow-mode only) and prints the
-verdicts again as one JSON line; `--first-block K` continues the plan at block K (a run
-split into several commands keeps every mode's cycle whole). Each block's `ready_lag_max_s`
-is its latest agent's readiness after T (> 0: that agent missed its first scans, which it
-then works off; the phase holds, the capture instants being T's), and the steady state
-starts only once every agent keeps up (steady_from); `steady_s` is its length.
+which pools the blocks of several phased runs (a mode's blocks slowed alike only: a slowed
+run's A/A pair may come from another run) and prints the verdicts again as one JSON line.
+`--first-block K` continues the plan at block K (a run split into several commands keeps
+every mode's cycle whole). Each block's `ready_lag_max_s` is its latest agent's readiness
+after T (> 0: that agent missed its first scans, which it then works off; the phase holds,
+the capture instants being T's), and the steady state starts only once every agent keeps
+up (steady_from); `steady_s` is its length.
 """
 
 from __future__ import annotations
@@ -175,9 +176,11 @@ def main(argv=None) -> int:
         results = [last_json(path) for path in args.runs]
         if any(r.get("design") != "phased" for r in results):
             raise ValueError("runs of bench.latency --secure --concurrent --phased only")
-        if len({json.dumps(r.get("slowed")) for r in results}) > 1:
-            raise ValueError("runs with different --slow-mode / --slow-ms: no common verdict")
         blocks = [b for r in results for b in r["blocks"]]
+        for mode in {b["mode"] for b in blocks}:
+            if len({b.get("slowed_ms", 0.0) for b in blocks if b["mode"] == mode}) > 1:
+                raise ValueError(f"{mode}'s blocks slowed differently (--slow-ms): "
+                                 "no common verdict")
         modes = sorted({m for r in results for m in r["modes"]}, key=lambda m: m != PLAIN)
     except (OSError, ValueError, KeyError) as e:
         raise SystemExit(f"bench.latency_phased: {e}") from None

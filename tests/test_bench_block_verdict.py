@@ -182,14 +182,21 @@ def test_an_aa_run_and_a_secure_run_are_pooled_into_one_verdict(tmp_path, capsys
     assert both["decided"]["secure"]["aa_tight"]
 
 
-def test_runs_slowed_differently_are_refused(tmp_path, capsys):
-    paths = []
-    for k, slowed in enumerate((None, {"mode": "secure", "delay_ms_each_way": 2.0})):
-        paths.append(tmp_path / f"{k}.json")
-        paths[-1].write_text(json.dumps({"design": "phased", "modes": ["tcp", "secure"],
-                                         "blocks": [], "slowed": slowed}))
-    with pytest.raises(SystemExit, match="different --slow-mode"):
-        phased_main([str(p) for p in paths])
+def test_a_modes_blocks_slowed_differently_are_refused_an_aa_beside_a_slowed_run_not(
+        tmp_path, capsys):
+    def run(name, blocks, slowed_ms):
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({"design": "phased", "modes": ["tcp", blocks[0]["mode"]],
+                                    "blocks": [dict(b, slowed_ms=slowed_ms) for b in blocks]}))
+        return str(path)
+
+    plain = run("plain", _blocks("secure", 1.0, 1.0, 0.02, 8, seed=11), 0.0)
+    slowed = run("slowed", _blocks("secure", 1.5, 1.0, 0.02, 8, seed=12), 2.0)
+    aa = run("aa", _blocks("tcp_twin", 1.0, 1.0, 0.02, 8, seed=13), 0.0)
+    with pytest.raises(SystemExit, match="secure's blocks slowed differently"):
+        phased_main([plain, slowed])
+    assert phased_main([aa, slowed]) == 0
+    assert json.loads(capsys.readouterr().out.strip())["within_target"] == "missed"
 
 
 @pytest.mark.parametrize(("argv", "message"), [
