@@ -31,6 +31,9 @@ the pooled p99 ratio with a paired bootstrap over the windows beside): e.g. `--c
 --pairs 2 --duration 240 --no-loop-closure` (~9.5 minutes) gives ~90 windows of 5 s (with
 loop closure, a long run's tail is its re-renders, the same work in both modes).
 
+`--concurrent --phased` (bench/latency_phased.py): many short blocks whose fleets' lidar
+phase the block sets, the verdict over blocks beside an A/A pair.
+
 `--slow-mode MODE --slow-ms D` (the check that a cost shows): MODE's router sits behind
 bench/delay_relay.py, every link into it D ms longer each way (about 4 D per registration).
 Each block's host steal (the hypervisor's share of /proc/stat over the block) is beside it.
