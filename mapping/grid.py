@@ -275,8 +275,8 @@ class TileStore:
         """Write a tile's data whatever ours holds, under a version above both `version`
         and ours (a new tile: `version`, at least 0); returns that version. The store's
         versions only grow, so caches keyed on them see the change. The same as
-        put_tile(..., max(version, ours + 1)) in one slot lookup and one compiled call: a
-        replica overwrites 2-3 center tiles a frame (docs/results.md, session 14)."""
+        put_tile(..., max(version, ours + 1)) in one slot lookup and one compiled call (a
+        replica overwrites center tiles every frame)."""
         grid = self.levels[lv]
         t = grid.tile_size
         if data.shape != (t, t):

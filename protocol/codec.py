@@ -623,8 +623,8 @@ def decode_tile(data, *, tile_size: int | None = None) -> Tile:
     Tile as encode_tile writes it (the newest version, lz4 data) is checked here field by
     field in one pass; anything else (an older version, a missing or wrong field, bad
     msgpack) goes through `decode`, so every error comes from decode's own rules.
-    Why: an agent decodes 2-3 tiles a frame, and in a fleet each call of a decode pays 3-4x
-    its cost alone: fewer calls, the finite check's above all (docs/results.md, session 14)."""
+    Why: an agent decodes tiles every frame, where the number of calls costs more than
+    their work."""
     if type(data) is bytes:
         try:
             body = msgpack.unpackb(data, raw=False, strict_map_key=True)
@@ -669,8 +669,7 @@ def _tile_well_formed(body: dict, tile_size: int | None) -> Tile | None:
     tile_data = np.frombuffer(raw, dtype=_F32).reshape(rows, rows)
     # every value is finite if the sum of their squares is: a NaN or an inf makes it NaN or
     # inf (squares are >= 0, so no inf - inf). A finite sum that overflows (values beyond
-    # 1e19) goes to decode, which takes it. One BLAS call and no temporary: the isfinite
-    # array and its all() were a third of a tile's decode in a fleet (docs/results.md)
+    # 1e19) goes to decode, which takes it. One BLAS call and no temporary array
     flat = tile_data.reshape(-1)
     if not flat.dot(flat) < math.inf:
         return None
