@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from msgpack_patch import patched_bytes
 
 from mrmap.protocol import keys
 from mrmap.protocol.codec import (
@@ -130,15 +131,7 @@ def _body(msg=GOOD):
 
 
 def _patched(path, value, msg=GOOD):
-    body = _body(msg)
-    d = body
-    for k in path[:-1]:
-        d = d[k]
-    if value is KeyError:
-        del d[path[-1]]
-    else:
-        d[path[-1]] = value
-    return msgpack.packb(body, use_bin_type=True)
+    return patched_bytes(encode(msg), path, value)
 
 
 def _ranges(values, dtype="<f4"):

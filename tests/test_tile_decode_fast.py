@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from msgpack_patch import patched_bytes
 
 from mrmap.mapping.grid import TileStore, sigmoid32
 from mrmap.protocol import keys
@@ -62,15 +63,7 @@ GOOD = encode_tile(1, -3, 4, 12, _tile_data(64, 1), 40)
 
 
 def _broken(path, value):
-    body = msgpack.unpackb(GOOD)
-    d = body
-    for k in path[:-1]:
-        d = d[k]
-    if value is KeyError:
-        del d[path[-1]]
-    else:
-        d[path[-1]] = value
-    return msgpack.packb(body, use_bin_type=True)
+    return patched_bytes(GOOD, path, value)
 
 
 _NAN_TILE = _tile_data(64, 2)
