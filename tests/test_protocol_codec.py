@@ -126,10 +126,6 @@ GOOD = Registration("robot_1", "boot-1", 7, 12.5, (1.0, 2.0, 0.3), (1.1, 2.1, 0.
 GOOD_TILE = Tile(0, -3, 4, 2, np.zeros((64, 64), np.float32))
 
 
-def _body(msg=GOOD):
-    return msgpack.unpackb(encode(msg))
-
-
 def _patched(path, value, msg=GOOD):
     return patched_bytes(encode(msg), path, value)
 
