@@ -3,6 +3,7 @@ recorder's token (what makes the agents send raw frames) and subscribes to the r
 keys so that a publisher's put reaches it, while the burner spins no more than its share;
 and a run's slow frames are counted per 10 s from the agents' summaries."""
 
+import contextlib
 import json
 import threading
 import time
@@ -55,14 +56,28 @@ def test_the_burner_spins_no_more_than_its_share_and_stops():
     assert cpu <= 0.2 * wall + 0.03
 
 
-@pytest.mark.integration  # Zenoh sessions
-def test_the_null_recorder_holds_the_recorders_token_and_takes_its_keys():
+@contextlib.contextmanager
+def _fleet_and_null_observer(recorder: bool, *more):
+    """A fleet's peer session, and a null observer thread (not yet started) connected to
+    it: null_observer(port, recorder, stop, *more); stopped, joined and closed on the way
+    out."""
     port = free_port()
     fleet = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
         "peer", listen=[f"tcp/127.0.0.1:{port}"])))
     stop = threading.Event()
-    thread = threading.Thread(target=null_observer, args=(port, True, stop))
+    thread = threading.Thread(target=null_observer, args=(port, recorder, stop, *more))
     try:
+        yield fleet, thread, stop
+    finally:
+        stop.set()
+        if thread.is_alive():
+            thread.join(10)
+        fleet.close()
+
+
+@pytest.mark.integration  # Zenoh sessions
+def test_the_null_recorder_holds_the_recorders_token_and_takes_its_keys():
+    with _fleet_and_null_observer(True) as (fleet, thread, stop):
         tokens = fleet.liveliness().declare_subscriber(
             keys.alive_recorders_wildcard_key("default"), zenoh.handlers.FifoChannel(16),
             history=True)
@@ -77,9 +92,6 @@ def test_the_null_recorder_holds_the_recorders_token_and_takes_its_keys():
         thread.join(10)
         assert not thread.is_alive()
         assert until(lambda: not pose.matching_status.matching)
-    finally:
-        stop.set()
-        fleet.close()
 
 
 def test_the_recorder_streams_costs_are_each_mode_against_none_in_its_pair():
@@ -114,18 +126,9 @@ def test_only_a_recorder_makes_the_agent_like_publisher_send_raw_frames():
 
 @pytest.mark.integration  # Zenoh sessions
 def test_the_null_recorder_without_pose_and_truth_takes_the_raw_frames_only():
-    port = free_port()
-    fleet = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
-        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
-    stop = threading.Event()
-    thread = threading.Thread(target=null_observer, args=(port, True, stop, False, False))
-    try:
+    with _fleet_and_null_observer(True, False, False) as (fleet, thread, _stop):
         pose = fleet.declare_publisher(keys.pose_key("default", "r0"))
         frames = fleet.declare_publisher(keys.raw_frames_key("default", "r0"))
         thread.start()
         assert until(lambda: frames.matching_status.matching)
         assert not pose.matching_status.matching  # declared together: no pose subscriber
-    finally:
-        stop.set()
-        thread.join(10)
-        fleet.close()
