@@ -83,6 +83,9 @@ def _drive(port: int, truth, estimate, scans) -> tuple[CorrectionInbox, list]:
         tracker, sent = _Tracker(), []
         for k, (est, scan) in enumerate(zip(estimate, scans, strict=True)):
             inbox.apply_due(tracker, 1 << 40, k)  # the tiles do not matter here
+            if k == len(scans) - 1:  # the loop thread may lag the acks: the last scan waits
+                _wait(lambda k=k: inbox.apply_due(tracker, 1 << 40, k) or inbox.frame >= 1,
+                      30, "a correction before the last scan")
             pose = se2.compose(tracker.correction, tuple(est))
             reg = Registration("r0", "boot1", k, float(scan.stamp), pose, tuple(est), scan,
                                frame=inbox.frame)
