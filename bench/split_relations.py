@@ -9,7 +9,11 @@ replayed as one robot (`--single-run`, scored on the split run's two sets). A re
 *within* when both its stamps fall in one segment, *across* otherwise (issue 12's target:
 across <= 1.3x within). An across relation joins two times at least a segment apart, so it
 is scored against within relations of the same time gap too: per gap bin the within mean,
-weighted by the across relations' share of the bins both sets fill (`gap_matched_ratio`).
+weighted by the across relations' share of the bins both sets fill (`gap_matched_ratio`);
+`composition_ratio` is the plain ratio the run would score if every across relation were as
+good as the within ones of its gap (a bin without within relations takes the nearest shorter
+bin's within mean): what the two sets' gaps alone make of it, the floor the target is set
+against.
 With a single-robot run, `excess` compares the two relation by relation: how much worse the
 split run is on each set, and what share of the across excess the worst tenth of the across
 relations carries (near 1 or above: a few places, not the whole map).
@@ -41,11 +45,14 @@ def relation_errors(stamps, poses, relations: np.ndarray) -> tuple[np.ndarray, n
 
 
 def by_gap(errors: np.ndarray, gaps: np.ndarray, across: np.ndarray) -> dict:
-    """Within / across mean error [m] and counts per time-gap bin, the plain ratio and the
+    """Within / across mean error [m] and counts per time-gap bin, the plain ratio, the
     gap-matched one (across mean over the bins both sets fill / the within means weighted
-    by the across counts of those bins)."""
+    by the across counts of those bins) and the composition ratio (see the module
+    docstring)."""
     bins = []
     expected = total = n_matched = 0.0
+    as_within = 0.0  # across relations scored at their bin's within mean, summed [m]
+    within_below = None  # the within mean of the longest bin so far that has within ones
     for lo, hi in zip(GAP_BINS_S[:-1], GAP_BINS_S[1:], strict=True):
         inside = (gaps >= lo) & (gaps < hi)
         w, a = inside & ~across, inside & across
@@ -53,6 +60,10 @@ def by_gap(errors: np.ndarray, gaps: np.ndarray, across: np.ndarray) -> dict:
                      "within_n": int(w.sum()), "across_n": int(a.sum()),
                      "within_m": float(errors[w].mean()) if w.any() else None,
                      "across_m": float(errors[a].mean()) if a.any() else None})
+        if w.any():
+            within_below = float(errors[w].mean())
+        if a.any() and within_below is not None:
+            as_within += a.sum() * within_below
         if w.any() and a.any():
             expected += a.sum() * errors[w].mean()
             total += errors[a].sum()
@@ -61,6 +72,8 @@ def by_gap(errors: np.ndarray, gaps: np.ndarray, across: np.ndarray) -> dict:
     across_m = float(errors[across].mean()) if across.any() else float("nan")
     return {"within_m": within, "across_m": across_m, "ratio": across_m / within,
             "gap_matched_ratio": float(total / expected) if expected > 0 else None,
+            "composition_ratio": float(as_within / across.sum() / within)
+            if across.any() and within > 0 else None,
             "across_in_matched_bins": int(n_matched), "across_n": int(across.sum()),
             "bins": bins}
 
@@ -130,7 +143,8 @@ def main(argv=None) -> int:
             print(f"{key:6s}: within {r['within_m']:.4f} m, across {r['across_m']:.4f} m, "
                   f"ratio {r['ratio']:.2f}; gap-matched {r['gap_matched_ratio']:.2f} "
                   f"({r['across_in_matched_bins']} of {r['across_n']} across relations "
-                  "have within ones of their gap)", file=sys.stderr)
+                  f"have within ones of their gap); from the gaps alone "
+                  f"{r['composition_ratio']:.2f}", file=sys.stderr)
     if "excess" in out:
         x = out["excess"]
         print(f"excess: split - single {x['within_excess_m']:+.4f} m within, "

@@ -16,6 +16,18 @@ def test_gap_matching_compares_across_relations_with_within_ones_of_their_gap():
     assert abs(r["gap_matched_ratio"] - 1.1) < 1e-9  # 3.3 against 3 cm at the same gap
     assert r["across_in_matched_bins"] == 5 and r["across_n"] == 10
     assert [b["within_n"] for b in r["bins"]] == [8, 0, 0, 0, 2, 0]
+    # every across relation at the within mean of its gap (2000 s: the 500 s bin's, 3 cm)
+    assert abs(r["composition_ratio"] - 0.03 / 0.014) < 1e-9
+
+
+def test_the_composition_ratio_takes_the_nearest_shorter_bin_with_within_relations():
+    # within: 0.5 s 1 cm, 5 s 2 cm; across: 0.5 s 1 cm (as good), 50 s and 5000 s 5 cm
+    errors = np.array([0.01, 0.01, 0.02, 0.02, 0.01, 0.05, 0.05])
+    gaps = np.array([0.5, 0.5, 5.0, 5.0, 0.5, 50.0, 5000.0])
+    across = np.array([False] * 4 + [True] * 3)
+    r = by_gap(errors, gaps, across)
+    assert abs(r["composition_ratio"] - (0.01 + 0.02 + 0.02) / 3 / 0.015) < 1e-9
+    assert abs(r["gap_matched_ratio"] - 1.0) < 1e-9  # only the 0.5 s bin has both
 
 
 def test_the_excess_says_when_a_few_relations_carry_the_across_excess():
