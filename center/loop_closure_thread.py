@@ -315,7 +315,8 @@ class CenterLoopCloser:
         scan = within_usable_range(reg.scan, self._usable_range)
         node, update = self.closer.add_node(rid, pose, scan_endpoints(scan),
                                             match_cov=body_covariance(reg.pose[2],
-                                                                      reg.match_cov))
+                                                                      reg.match_cov),
+                                            odom=reg.odom)
         if node >= len(self._boxes):
             self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
             self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])

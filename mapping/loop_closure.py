@@ -32,6 +32,14 @@ import numpy as np
 from mrmap.protocol import se2
 
 from .chain_information import ChainInformation, chain_edge_covariance
+from .chain_mixture import (
+    JumpRule,
+    edge_residual,
+    is_candidate,
+    loose_covariance,
+    odometry_disagreement,
+    prefers_loose,
+)
 from .correlative import build_likelihood_grid, match_correlative
 from .errors import MappingError
 from .posegraph import PoseGraph
@@ -91,6 +99,10 @@ class LoopClosureConfig:
     closure_sigma_xy: float = 0.03  # [m]
     closure_sigma_theta: float = 0.01  # [rad]
     closure_kernel: float = 1.0  # Cauchy width [sigmas]
+    # in the final batch (finish) a closure's sigmas x max(1, (1 - score) / (1 -
+    # closure_score_ref)): a match whose endpoints agree less with the submap pins less
+    # (0: the fixed sigmas above; the live graph keeps them either way)
+    closure_score_ref: float = 0.85
     # accepted closures wait for the graph to be optimized until this many nodes were added
     # after the first of them, or this many closures are waiting (an optimization moves
     # most nodes, so iSAM2 relinearizes most of the graph: batching them keeps it cheap)
@@ -113,6 +125,13 @@ class LoopClosureConfig:
     final_window_theta: float = 0.1  # [rad]
     final_each_robot: bool = True  # one search per robot's nearest node (not only the nearest)
     final_batch: bool = True
+    # in the final batch a chain edge whose step disagrees with the robot's odometry by more
+    # than this may be a tracker's jump: a loose component beside its own, chosen at the
+    # estimate (mapping.chain_mixture; jump_rounds 0: none)
+    jump_min_xy: float = 0.1  # [m]
+    jump_min_theta: float = 0.1  # [rad]
+    jump_loose_weight: float = 0.1
+    jump_rounds: int = 3
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -128,6 +147,9 @@ class ClosureCounters:
     final_searched: int = 0  # of `searched`, in the end-of-run search (finish)
     final_accepted: int = 0  # of `accepted`, the same
     optimizations: int = 0
+    jump_candidates: int = 0  # chain edges with the loose component (chain_mixture)
+    jump_loose: int = 0  # of them, loose in the final batch's result
+    jump_rounds: int = 0  # batch solves the final batch took
     submaps_built: int = 0  # likelihood grids built for candidates
     submaps_reused: int = 0  # candidates matched against a kept submap moved by the graph
     poses_scored: int = 0  # branch-and-bound bounds and leaves evaluated
@@ -149,6 +171,19 @@ class GraphUpdate:
     old_poses: np.ndarray
     new_poses: np.ndarray
     corrections: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _JumpEdge:
+    """A chain edge i -> j that may be a tracker's jump: its batch index (PoseGraph's), the
+    step it measured, its own covariance and the loose one [3, 3]."""
+
+    index: int
+    i: int
+    j: int
+    relative: tuple
+    tight: np.ndarray
+    loose: np.ndarray
 
 
 @dataclass
@@ -196,6 +231,10 @@ class LoopCloser:
         self._chains: dict[str, list[int]] = {}
         self._last_local: dict[str, tuple] = {}  # newest node's pose in its tracker's frame
         self._last_cov: dict[str, np.ndarray | None] = {}  # newest node's match, robot frame
+        self._last_odom: dict[str, tuple | None] = {}  # newest node's odometry pose
+        self._jump_rule = JumpRule(c.jump_min_xy, c.jump_min_theta, c.jump_loose_weight,
+                                   c.jump_rounds)
+        self._jumps: list[_JumpEdge] = []
         self._chain_info = ChainInformation(c.chain_match_scale, c.chain_sigma_cap_xy,
                                             c.chain_sigma_cap_theta)
         self._path_at_closure: dict[str, float] = {}
@@ -214,12 +253,15 @@ class LoopCloser:
         return self._nodes[i].robot
 
     def add_node(self, robot: str, pose, points: np.ndarray, anchored_start: bool = True,
-                 match_cov: np.ndarray | None = None) -> tuple[int, GraphUpdate | None]:
+                 match_cov: np.ndarray | None = None, odom=None
+                 ) -> tuple[int, GraphUpdate | None]:
         """A registered scan of a robot at its tracker's pose (x [m], y [m], theta [rad],
-        the current map frame), with its hit endpoints [n, 2] (robot frame [m]) and its
+        the current map frame), with its hit endpoints [n, 2] (robot frame [m]), its
         match's covariance in the robot frame (chain_information.body_covariance; None:
-        unknown, the chain edge to it gets the motion sigmas). Returns (node id, the update
-        if the graph was optimized)."""
+        unknown, the chain edge to it gets the motion sigmas) and the robot's odometry pose
+        there (x [m], y [m], theta [rad], its odometry frame; None: unknown, the chain edge
+        to it is never taken for a jump). Returns (node id, the update if the graph was
+        optimized)."""
         c = self.config
         pose = tuple(float(v) for v in pose)
         chain = self._chains.setdefault(robot, [])
@@ -238,9 +280,12 @@ class LoopCloser:
                 c.chain_match_scale <= 0.0 else chain_edge_covariance(
                     cov_prev, match_cov, rel, sigmas, self._chain_info)
             if c.chain_match_live:
-                self.graph.add_odometry(prev, i, rel, sigmas, covariance)
+                index = self.graph.add_odometry(prev, i, rel, sigmas, covariance)
             else:
-                self.graph.add_odometry(prev, i, rel, sigmas, batch_covariance=covariance)
+                index = self.graph.add_odometry(prev, i, rel, sigmas,
+                                                batch_covariance=covariance)
+            self._note_jump(index, prev, i, rel, sigmas, covariance,
+                            self._last_odom.get(robot), odom)
         else:
             self._path_at_closure[robot] = 0.0
         chain.append(i)
@@ -249,6 +294,7 @@ class LoopCloser:
         self._nodes.append(_Node(robot, len(chain) - 1, path, matched, reach))
         self._last_local[robot] = pose
         self._last_cov[robot] = match_cov
+        self._last_odom[robot] = None if odom is None else tuple(float(v) for v in odom)
         if len(chain) % c.search_every == 0 and \
                 path - self._path_at_closure.get(robot, 0.0) >= c.search_after:
             self._search(i, pose)
@@ -256,6 +302,49 @@ class LoopCloser:
                               or len(self._waiting) >= c.optimize_every_closures):
             return i, self.optimize()
         return i, None
+
+    def _note_jump(self, index: int, prev: int, i: int, rel, sigmas, covariance,
+                   odom_prev, odom) -> None:
+        """Keep the chain edge prev -> i as a possible jump when its step disagrees with the
+        odometry's (chain_mixture)."""
+        if odom_prev is None or odom is None:
+            return
+        d = odometry_disagreement(rel, se2.between(odom_prev, tuple(float(v) for v in odom)))
+        if not np.all(np.isfinite(d)) or not is_candidate(d, self._jump_rule):
+            return
+        tight = np.diag(np.square(sigmas)) if covariance is None else np.asarray(covariance)
+        self._jumps.append(_JumpEdge(index, prev, i, tuple(rel), tight,
+                                     loose_covariance(tight, d)))
+        self.counters.jump_candidates += 1
+
+    def _final_batch(self, deadline: float = math.inf) -> None:
+        """The whole graph in one batch; the possible jumps as a max-mixture (chain_mixture):
+        all loose first, then each edge the component its residual prefers, re-solved until
+        no edge changes, jump_rounds solves, or another solve as long as the last would end
+        past the deadline (time.perf_counter() [s]; the result is the last solve's)."""
+        rule = self._jump_rule
+        if not self._jumps or rule.rounds <= 0:
+            self.graph.batch_optimize()
+            self.counters.jump_rounds += 1
+            return
+        loose = [True] * len(self._jumps)
+        solve_s = 0.0
+        for r in range(rule.rounds):
+            if r > 0 and time.perf_counter() + solve_s > deadline:
+                break
+            t0 = time.perf_counter()
+            solved = loose
+            poses = self.graph.batch_solve(
+                {e.index: e.loose for e, is_loose in zip(self._jumps, solved, strict=True)
+                 if is_loose}, from_incremental=r == 0)
+            solve_s = time.perf_counter() - t0
+            self.counters.jump_rounds += 1
+            loose = [prefers_loose(edge_residual(e.relative, poses[e.i], poses[e.j]),
+                                   e.tight, e.loose, rule.loose_weight) for e in self._jumps]
+            if loose == solved:
+                break
+        self.graph.restart_incremental()
+        self.counters.jump_loose = int(sum(solved))
 
     def closures_by_pair(self) -> dict[str, int]:
         """Closures kept in the graph per robot pair ("r0-r1", names sorted; "r0-r0": a
@@ -274,8 +363,10 @@ class LoopCloser:
         """A closure edge j -> i (pose i seen from pose j), optimized with the next batch:
         what a search accepts, and what tests use to inject wrong closures."""
         c = self.config
-        self.graph.add_closure(j, i, relative, (c.closure_sigma_xy, c.closure_sigma_xy,
-                                                c.closure_sigma_theta))
+        sigmas = (c.closure_sigma_xy, c.closure_sigma_xy, c.closure_sigma_theta)
+        self.graph.add_closure(j, i, relative, sigmas,
+                               batch_sigmas=closure_batch_sigmas(sigmas, score,
+                                                                 c.closure_score_ref))
         self.closures.append((j, i, tuple(float(v) for v in relative), float(score)))
         self._path_at_closure[self._nodes[i].robot] = self._nodes[i].path
         self._waiting.append(i)
@@ -310,7 +401,8 @@ class LoopCloser:
         `final_search_every`-th node against all others (earlier and later, any robot) around
         its optimized pose (the whole run's map is known now, and drift is small after the
         optimization, so a narrow window suffices), and one batch optimization of the whole
-        graph. budget_s: the search stops after this many seconds (a center's shutdown is
+        graph. budget_s: the search stops after this many seconds, and the batch starts no
+        further solve that would end more than that after it began (a center's shutdown is
         bounded). Returns the update (None with nothing to do)."""
         c = self.config
         t_end = math.inf if budget_s is None else time.perf_counter() + budget_s
@@ -342,7 +434,8 @@ class LoopCloser:
             self.optimize()
         if c.final_batch:
             t0 = time.perf_counter()
-            self.graph.batch_optimize()
+            # the mixture's later solves within as much time again as the search had
+            self._final_batch(math.inf if budget_s is None else t0 + budget_s)
             self.counters.optimize_s += time.perf_counter() - t0
             self.counters.optimizations += 1
         if self.config.submap_keep <= 0.0:
@@ -453,6 +546,19 @@ class LoopCloser:
         self.counters.submaps_built += 1
         self.counters.submap_s += time.perf_counter() - t0
         return sub
+
+
+def closure_batch_sigmas(sigmas, score: float, score_ref: float) -> tuple | None:
+    """A closure's sigmas (x [m], y [m], theta [rad]) in the final batch: x max(1, (1 -
+    score) / (1 - score_ref)) for its match's score (mean endpoint likelihood, 0..1), so a
+    closure is never stiffer than the fixed sigmas; None (the fixed ones) when score_ref is
+    0 or the factor is 1."""
+    if score_ref <= 0.0 or score_ref >= 1.0:
+        return None
+    f = (1.0 - float(score)) / (1.0 - score_ref)
+    if not f > 1.0:  # (also a score that is not a number: the fixed sigmas)
+        return None
+    return tuple(float(s) * f for s in sigmas)
 
 
 def _still_rigid(sub: _Submap, anchor: int, poses: np.ndarray, keep: float) -> bool:

@@ -66,7 +66,7 @@ class LoopClosingMapper(SerialMapper):
             node, update = self.closer.add_node(
                 robot_id, se2.compose(self._pending[robot_id], step.pose), points,
                 match_cov=None if step.match is None else
-                body_covariance(step.pose[2], step.match.covariance))
+                body_covariance(step.pose[2], step.match.covariance), odom=odom_pose)
             self._scans.append(scan)
             if node >= len(self._boxes):
                 self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])

@@ -41,6 +41,8 @@ class PoseGraph:
         self._all_factors = gtsam.NonlinearFactorGraph()  # every edge and prior, as iSAM2 has them
         # ... as batch_optimize solves them (an edge may have a noise of its own there)
         self._batch_factors = gtsam.NonlinearFactorGraph()
+        self._odometry_edges: dict[int, tuple] = {}  # batch factor index -> (i, j, relative)
+        self._batch_result = None  # batch_solve's gtsam.Values, until restart_incremental
         self._poses = np.zeros((64, 3))  # latest estimates, rows 0..n-1
         self._n = 0
         self.closures = 0
@@ -66,19 +68,25 @@ class PoseGraph:
         return i
 
     def add_odometry(self, i: int, j: int, relative, sigmas, covariance=None,
-                     batch_covariance=None) -> None:
+                     batch_covariance=None) -> int:
         """Edge i -> j: pose j seen from pose i (x [m], y [m], theta [rad]), Gaussian with
         sigmas (x [m], y [m], theta [rad]), or with the full covariance [3, 3] (gtsam's
         tangent of the relative pose) when one is given; batch_covariance: the edge's
-        covariance in batch_optimize alone (None: the same as in iSAM2)."""
+        covariance in batch_optimize alone (None: the same as in iSAM2). Returns the edge's
+        index among the batch's edges (batch_solve's `covariances`)."""
         self._add(i, j, relative, _noise(sigmas) if covariance is None
                   else _full_noise(covariance),
                   None if batch_covariance is None else _full_noise(batch_covariance))
+        index = self._batch_factors.size() - 1
+        self._odometry_edges[index] = (i, j, _pose_tuple(relative))
+        return index
 
-    def add_closure(self, i: int, j: int, relative, sigmas) -> None:
+    def add_closure(self, i: int, j: int, relative, sigmas, batch_sigmas=None) -> None:
         """A loop-closure edge i -> j, robust (Cauchy) with sigmas (x [m], y [m], theta
-        [rad])."""
-        self._add(i, j, relative, gtsam.noiseModel.Robust.Create(self._kernel, _noise(sigmas)))
+        [rad]); batch_sigmas: the edge's sigmas in batch_optimize alone (None: the same)."""
+        self._add(i, j, relative, gtsam.noiseModel.Robust.Create(self._kernel, _noise(sigmas)),
+                  None if batch_sigmas is None else
+                  gtsam.noiseModel.Robust.Create(self._kernel, _noise(batch_sigmas)))
         self.closures += 1
 
     def pose(self, i: int) -> tuple[float, float, float]:
@@ -109,22 +117,48 @@ class PoseGraph:
         (iSAM2 relinearizes only what moved past its threshold, so its estimate can stop
         short of the optimum); iSAM2 restarts from the result, so the graph stays
         incremental. Returns every node's estimate [n, 3]."""
-        self.optimize(extra_iterations=0)  # pending nodes and edges in first
+        poses = self.batch_solve(max_iterations=max_iterations)
+        self.restart_incremental()
+        return poses
+
+    def batch_solve(self, covariances: dict | None = None, max_iterations: int = 100,
+                    from_incremental: bool = True) -> np.ndarray:
+        """batch_optimize's Levenberg-Marquardt, with the odometry edges at the indices of
+        `covariances` (add_odometry's) Gaussian with the covariance [3, 3] given there
+        instead, and without restarting iSAM2 (restart_incremental does). from_incremental:
+        from iSAM2's estimate with the pending nodes and edges in (False: from the latest
+        estimate as it is, a previous batch_solve's). Returns every node's estimate [n, 3]."""
+        if from_incremental:
+            self.optimize(extra_iterations=0)  # pending nodes and edges in first
         if self._n == 0:
             return self._poses[:0].copy()
+        factors = self._batch_factors
+        if covariances:
+            factors = gtsam.NonlinearFactorGraph(self._batch_factors)
+            for index, covariance in covariances.items():
+                i, j, relative = self._odometry_edges[index]
+                factors.replace(index, gtsam.BetweenFactorPose2(
+                    i, j, gtsam.Pose2(*relative), _full_noise(covariance)))
         values = gtsam.Values()
         for i in range(self._n):
             x, y, t = self._poses[i].tolist()
             values.insert(i, gtsam.Pose2(x, y, t))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(int(max_iterations))
-        result = gtsam.LevenbergMarquardtOptimizer(self._batch_factors, values,
-                                                   params).optimize()
-        self._isam = gtsam.ISAM2(self._params)
-        self._isam.update(self._all_factors, result)
+        result = gtsam.LevenbergMarquardtOptimizer(factors, values, params).optimize()
+        self._batch_result = result
         est = np.asarray(gtsam.utilities.extractPose2(result), dtype=np.float64).reshape(-1, 3)
         self._poses[:len(est)] = est
         return self._poses[:self._n].copy()
+
+    def restart_incremental(self) -> None:
+        """iSAM2 anew over every edge from the last batch_solve's estimate, so the graph
+        stays incremental from there."""
+        if self._batch_result is None:
+            return
+        self._isam = gtsam.ISAM2(self._params)
+        self._isam.update(self._all_factors, self._batch_result)
+        self._batch_result = None
 
     def set_guess(self, i: int, guess) -> None:
         """Replace the guess of a node not yet handed to the solver (after a correction of

@@ -17,7 +17,7 @@ from mrmap.mapping.correlative import (
     match_correlative,
 )
 from mrmap.mapping.grid import TileStore
-from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig
+from mrmap.mapping.loop_closure import LoopCloser, LoopClosureConfig, closure_batch_sigmas
 from mrmap.mapping.posegraph import PoseGraph
 from mrmap.mapping.register import register_scans
 from mrmap.mapping.rerender import install, render_moved, rerender, scan_box
@@ -349,3 +349,41 @@ def test_finish_closes_across_robots_what_the_live_search_left(corridor_loop):
     assert err_before[-20:].mean() > 0.1  # the drift there is to remove (0.15 m)
     assert err_after[-20:].mean() < 0.03  # (0.005 m; 0.15 m without the final search)
     assert update is not None and "r1" in update.corrections
+
+
+def _two_closures_disagreeing(score_ref: float) -> tuple[float, float]:
+    """A free node seen by two robots anchored at the origin: a closure scored 0.95 puts it
+    5 cm to the left of (1, 0), one scored 0.70 5 cm to the right. Returns its y [m] after
+    the live optimization and after the end-of-run batch."""
+    closer = LoopCloser(LoopClosureConfig(search_every=1000, closure_kernel=100.0,
+                                          final_search_every=0, closure_score_ref=score_ref))
+    points = np.array([[1.0, 0.0], [0.0, 1.0]])
+    a = closer.add_node("r0", (0.0, 0.0, 0.0), points)[0]
+    b = closer.add_node("r1", (0.0, 0.0, 0.0), points)[0]
+    free = closer.add_node("r2", (1.0, 0.0, 0.0), points, anchored_start=False)[0]
+    closer.add_closure(a, free, (1.0, 0.05, 0.0), score=0.95)
+    closer.add_closure(b, free, (1.0, -0.05, 0.0), score=0.70)
+    live = closer.optimize()
+    live_y = float(closer.graph.poses()[free, 1])
+    assert live.moved.size == 0
+    closer.finish()
+    return live_y, float(closer.graph.poses()[free, 1])
+
+
+def test_a_weaker_closure_pulls_less_in_the_final_batch_only():
+    """Scores 0.95 and 0.70 against the reference 0.85: the weaker closure's sigmas x 2 in
+    the batch (a quarter of the weight), so the node sits at 0.05 (1 - 1/4) / (1 + 1/4) =
+    3 cm; live, and with the rule off (score_ref 0), both weigh the same: midway."""
+    live_y, batch_y = _two_closures_disagreeing(0.85)
+    assert live_y == pytest.approx(0.0, abs=1e-4)
+    assert batch_y == pytest.approx(0.03, abs=1e-3)
+    assert _two_closures_disagreeing(0.0) == pytest.approx((0.0, 0.0), abs=1e-4)
+
+
+def test_closure_batch_sigmas_only_loosen_below_the_reference_score():
+    sigmas = (0.03, 0.03, 0.01)
+    assert closure_batch_sigmas(sigmas, 0.95, 0.85) is None  # never stiffer than the fixed
+    assert closure_batch_sigmas(sigmas, 0.85, 0.85) is None
+    assert closure_batch_sigmas(sigmas, 0.70, 0.85) == pytest.approx((0.06, 0.06, 0.02))
+    assert closure_batch_sigmas(sigmas, 0.70, 0.0) is None  # the rule off
+    assert closure_batch_sigmas(sigmas, float("nan"), 0.85) is None
