@@ -272,7 +272,9 @@ class CenterLoopCloser:
         render_s = self._render_s_per_node * len(self.closer)
         search_s = min(FINISH_BUDGET_S, (shutdown.left(LOOPS_SHARE) - 2.0 * render_s) / 3.0)
         if search_s >= FINISH_MIN_S:
-            update = self.closer.finish(budget_s=search_s)
+            # the batch's mixture within what the re-render leaves (closer.finish)
+            update = self.closer.finish(budget_s=search_s, batch_deadline=time.perf_counter()
+                                        + shutdown.left(LOOPS_SHARE) - 2.0 * render_s)
             if update is not None:
                 self._optimized(update, live=True)
         else:

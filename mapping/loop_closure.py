@@ -127,7 +127,7 @@ class LoopClosureConfig:
     final_batch: bool = True
     # in the final batch a chain edge whose step disagrees with the robot's odometry by more
     # than this may be a tracker's jump: a loose component beside its own, chosen at the
-    # estimate (mapping.chain_mixture; jump_rounds 0: none)
+    # estimate (mapping.chain_mixture, decision 0009; jump_rounds 0: none)
     jump_min_xy: float = 0.1  # [m]
     jump_min_theta: float = 0.1  # [rad]
     jump_loose_weight: float = 0.1
@@ -149,7 +149,7 @@ class ClosureCounters:
     optimizations: int = 0
     jump_candidates: int = 0  # chain edges with the loose component (chain_mixture)
     jump_loose: int = 0  # of them, loose in the final batch's result
-    jump_rounds: int = 0  # batch solves the final batch took
+    batch_solves: int = 0  # solves the final batch took (its plain one and the mixture's)
     submaps_built: int = 0  # likelihood grids built for candidates
     submaps_reused: int = 0  # candidates matched against a kept submap moved by the graph
     poses_scored: int = 0  # branch-and-bound bounds and leaves evaluated
@@ -318,33 +318,40 @@ class LoopCloser:
         self.counters.jump_candidates += 1
 
     def _final_batch(self, deadline: float = math.inf) -> None:
-        """The whole graph in one batch; the possible jumps as a max-mixture (chain_mixture):
-        all loose first, then each edge the component its residual prefers, re-solved until
-        no edge changes, jump_rounds solves, or another solve as long as the last would end
-        past the deadline (time.perf_counter() [s]; the result is the last solve's)."""
+        """The whole graph in one batch, then the possible jumps as a max-mixture
+        (chain_mixture): all loose, then each edge the component its residual prefers,
+        re-solved until no edge changes or jump_rounds solves. deadline (time.perf_counter()
+        [s]): no solve that the last one's time says would end past it; the mixture only with
+        time for two; cut after its all-loose solve, the plain batch's result stays."""
         rule = self._jump_rule
-        if not self._jumps or rule.rounds <= 0:
-            self.graph.batch_optimize()
-            self.counters.jump_rounds += 1
-            return
-        loose = [True] * len(self._jumps)
-        solve_s = 0.0
-        for r in range(rule.rounds):
-            if r > 0 and time.perf_counter() + solve_s > deadline:
-                break
-            t0 = time.perf_counter()
-            solved = loose
-            poses = self.graph.batch_solve(
-                {e.index: e.loose for e, is_loose in zip(self._jumps, solved, strict=True)
-                 if is_loose}, from_incremental=r == 0)
-            solve_s = time.perf_counter() - t0
-            self.counters.jump_rounds += 1
-            loose = [prefers_loose(edge_residual(e.relative, poses[e.i], poses[e.j]),
-                                   e.tight, e.loose, rule.loose_weight) for e in self._jumps]
-            if loose == solved:
-                break
+        t0 = time.perf_counter()
+        self.graph.batch_solve()
+        solve_s = time.perf_counter() - t0
+        self.counters.batch_solves += 1
+        if self._jumps and rule.rounds > 0 and time.perf_counter() + 2.0 * solve_s <= deadline:
+            plain = self.graph.checkpoint()
+            loose, solved, solves = [True] * len(self._jumps), None, 0
+            for _ in range(rule.rounds):
+                if solves and time.perf_counter() + solve_s > deadline:
+                    break
+                t0 = time.perf_counter()
+                solved = loose
+                poses = self.graph.batch_solve(
+                    {e.index: e.loose for e, is_loose in zip(self._jumps, solved, strict=True)
+                     if is_loose}, from_incremental=False)
+                solve_s = time.perf_counter() - t0
+                solves += 1
+                self.counters.batch_solves += 1
+                loose = [prefers_loose(edge_residual(e.relative, poses[e.i], poses[e.j]),
+                                       e.tight, e.loose, rule.loose_weight)
+                         for e in self._jumps]
+                if loose == solved:
+                    break
+            if solves == 1 and loose != solved:  # cut short after the all-loose solve
+                self.graph.restore(plain)
+            else:
+                self.counters.jump_loose = int(sum(solved))
         self.graph.restart_incremental()
-        self.counters.jump_loose = int(sum(solved))
 
     def closures_by_pair(self) -> dict[str, int]:
         """Closures kept in the graph per robot pair ("r0-r1", names sorted; "r0-r0": a
@@ -396,14 +403,16 @@ class LoopCloser:
             corrections[robot] = se2.compose(tuple(new[k]), se2.inverse(tuple(old[k])))
         return GraphUpdate(moved, old[moved], new[moved], corrections)
 
-    def finish(self, budget_s: float | None = None) -> GraphUpdate | None:
+    def finish(self, budget_s: float | None = None,
+               batch_deadline: float | None = None) -> GraphUpdate | None:
         """The end of a run: the closures still waiting, a last search of every
         `final_search_every`-th node against all others (earlier and later, any robot) around
         its optimized pose (the whole run's map is known now, and drift is small after the
         optimization, so a narrow window suffices), and one batch optimization of the whole
-        graph. budget_s: the search stops after this many seconds, and the batch starts no
-        further solve that would end more than that after it began (a center's shutdown is
-        bounded). Returns the update (None with nothing to do)."""
+        graph. budget_s: the search stops after this many seconds; batch_deadline
+        (time.perf_counter() [s]): the batch's mixture starts no solve that would end past
+        it (a center's shutdown is bounded; None: no limit). Returns the update (None with
+        nothing to do)."""
         c = self.config
         t_end = math.inf if budget_s is None else time.perf_counter() + budget_s
         if not self._nodes:
@@ -434,8 +443,7 @@ class LoopCloser:
             self.optimize()
         if c.final_batch:
             t0 = time.perf_counter()
-            # the mixture's later solves within as much time again as the search had
-            self._final_batch(math.inf if budget_s is None else t0 + budget_s)
+            self._final_batch(math.inf if batch_deadline is None else batch_deadline)
             self.counters.optimize_s += time.perf_counter() - t0
             self.counters.optimizations += 1
         if self.config.submap_keep <= 0.0:

@@ -151,6 +151,15 @@ class PoseGraph:
         self._poses[:len(est)] = est
         return self._poses[:self._n].copy()
 
+    def checkpoint(self) -> tuple:
+        """The latest estimate and the last batch_solve's result, for restore."""
+        return self._poses[:self._n].copy(), self._batch_result
+
+    def restore(self, checkpoint: tuple) -> None:
+        """Back to a checkpoint's estimate (no node added since)."""
+        poses, self._batch_result = checkpoint
+        self._poses[:len(poses)] = poses
+
     def restart_incremental(self) -> None:
         """iSAM2 anew over every edge from the last batch_solve's estimate, so the graph
         stays incremental from there."""

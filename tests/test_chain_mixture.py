@@ -17,11 +17,12 @@ _POINTS = np.array([[1.0, 0.0], [0.0, 1.0]])
 
 
 def _corridor(jump_rounds: int, tracker_jump: float, odometry_jump: float,
-              budget_s: float | None = None):
+              batch_deadline: float | None = None, closures_off: float = 0.0):
     """r0 drives 5 m along x (11 nodes, 0.5 m apart); between nodes 5 and 6 its tracker
     steps `tracker_jump` sideways and its odometry `odometry_jump`. r1, anchored at y = 1,
-    sees nodes 6..10 of r0 at their true place (y = 0) by closures. Returns the closer after
-    its final batch (LoopCloser.finish with budget_s)."""
+    sees nodes 6..10 of r0 at their true place (y = 0; + closures_off) by closures. Returns
+    the closer after
+    its final batch (LoopCloser.finish with batch_deadline)."""
     closer = LoopCloser(LoopClosureConfig(search_every=1000, final_search_every=0,
                                           jump_rounds=jump_rounds))
     for k in range(11):
@@ -30,8 +31,8 @@ def _corridor(jump_rounds: int, tracker_jump: float, odometry_jump: float,
         closer.add_node("r0", (0.5 * k, y, 0.0), _POINTS, odom=odom)
     for k in range(6, 11):
         other = closer.add_node("r1", (0.5 * k, 1.0, 0.0), _POINTS, odom=(0.5 * k, 1.0, 0.0))[0]
-        closer.add_closure(other, k, (0.0, -1.0, 0.0), score=0.95)
-    closer.finish(budget_s=budget_s)
+        closer.add_closure(other, k, (0.0, -1.0 + closures_off, 0.0), score=0.95)
+    closer.finish(batch_deadline=batch_deadline)
     return closer
 
 
@@ -55,13 +56,16 @@ def test_an_odometry_glitch_the_closures_agree_with_changes_nothing():
     np.testing.assert_allclose(mixed.graph.poses(), plain.graph.poses(), atol=1e-6)
 
 
-def test_a_bounded_finish_stops_the_mixture_after_its_first_solve():
-    """No time left after the first solve (budget 0): its result stays, every candidate
-    loose; unbounded, the glitch's edge goes back to its own covariance in a second."""
-    bounded = _corridor(3, 0.0, 0.15, budget_s=0.0).counters
-    assert (bounded.jump_rounds, bounded.jump_loose) == (1, 1)
-    unbounded = _corridor(3, 0.0, 0.15).counters
-    assert unbounded.jump_rounds == 2 and unbounded.jump_loose == 0
+def test_a_finish_out_of_time_keeps_the_plain_batch():
+    """A deadline already past: the plain batch alone (one solve), no edge loose, its result
+    the same as with the mixture off; in time, the jump takes the plain solve, the all-loose
+    one, and stops there (its edge stays loose); the glitch one more, back to tight."""
+    late = _corridor(3, 0.15, 0.0, batch_deadline=0.0)
+    assert (late.counters.batch_solves, late.counters.jump_loose) == (1, 0)
+    np.testing.assert_allclose(late.graph.poses(), _corridor(0, 0.15, 0.0).graph.poses(),
+                               atol=1e-9)
+    assert _corridor(3, 0.15, 0.0).counters.batch_solves == 2
+    assert _corridor(3, 0.0, 0.15).counters.batch_solves == 3
 
 
 def test_the_loose_component_wins_only_for_a_residual_far_beyond_the_edge_sigmas():
@@ -74,3 +78,18 @@ def test_the_loose_component_wins_only_for_a_residual_far_beyond_the_edge_sigmas
     assert is_candidate(odometry_disagreement((0.5, 0.15, 0.0), (0.5, 0.0, 0.0)), rule)
     assert not is_candidate(odometry_disagreement((0.5, 0.05, 0.05), (0.5, 0.0, 0.0)), rule)
     assert not is_candidate(np.array([1.0, 0.0, 1.0]), JumpRule(rounds=0))
+
+
+def test_a_mixture_cut_after_its_all_loose_solve_gives_back_the_plain_batch():
+    """One mixture solve allowed (jump_rounds 1): the glitch's edge would go back to tight
+    (the closures 1 cm off the tracker pull it a little), but there is no solve left for it,
+    so the all-loose result is not kept: the plain batch's is; the jump's edge, loose and
+    staying loose, keeps its solve."""
+    cut = _corridor(1, 0.0, 0.15, closures_off=0.01)
+    assert (cut.counters.batch_solves, cut.counters.jump_loose) == (2, 0)
+    np.testing.assert_allclose(cut.graph.poses(),
+                               _corridor(0, 0.0, 0.15, closures_off=0.01).graph.poses(),
+                               atol=1e-12)
+    kept = _corridor(1, 0.15, 0.0)
+    assert kept.counters.jump_loose == 1
+    assert np.abs(kept.graph.poses()[:11, 1]).max() < 0.015
