@@ -272,7 +272,9 @@ class CenterLoopCloser:
         render_s = self._render_s_per_node * len(self.closer)
         search_s = min(FINISH_BUDGET_S, (shutdown.left(LOOPS_SHARE) - 2.0 * render_s) / 3.0)
         if search_s >= FINISH_MIN_S:
-            update = self.closer.finish(budget_s=search_s)
+            # the batch's mixture within what the re-render leaves (closer.finish)
+            update = self.closer.finish(budget_s=search_s, batch_deadline=time.perf_counter()
+                                        + shutdown.left(LOOPS_SHARE) - 2.0 * render_s)
             if update is not None:
                 self._optimized(update, live=True)
         else:
@@ -315,7 +317,8 @@ class CenterLoopCloser:
         scan = within_usable_range(reg.scan, self._usable_range)
         node, update = self.closer.add_node(rid, pose, scan_endpoints(scan),
                                             match_cov=body_covariance(reg.pose[2],
-                                                                      reg.match_cov))
+                                                                      reg.match_cov),
+                                            odom=reg.odom)
         if node >= len(self._boxes):
             self._boxes = np.concatenate([self._boxes, np.zeros_like(self._boxes)])
             self._rendered = np.concatenate([self._rendered, np.zeros_like(self._rendered)])
