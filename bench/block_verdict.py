@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,6 +38,7 @@ PHASE_CYCLE = ((+1, False), (-1, True), (+1, True), (-1, False))
 MIN_BLOCKS_PER_SIGN = 2  # fewer: no spread to bound within a sign
 BOOTSTRAP_DRAWS = 4000
 BOOTSTRAP_SEED = 15  # fixed: the same blocks give the same interval
+TWIN = "tcp_twin"  # the A/A mode of bench.latency's phased design
 
 
 def block_plan(k: int, others: Sequence[str]) -> dict:
@@ -68,19 +70,33 @@ def block_ratios(plain: Sequence[float], other: Sequence[float]) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class Strata:
+    """How a design's blocks are stratified for the bootstrap: by the block field `field`,
+    its values (in this order) mapped to their labels in the summary's `summary_key`."""
+
+    field: str
+    labels: Mapping
+    summary_key: str
+
+
+PHASE_SIGNS = Strata("offset_sign", {+1: "+", -1: "-"}, "geomean_by_sign")
+
+
 def blocks_summary(blocks: Sequence[Mapping], mode: str, q: int = 99,
                    target: float = TARGET_COST, draws: int = BOOTSTRAP_DRAWS,
-                   seed: int = BOOTSTRAP_SEED) -> dict:
-    """mode's blocks (each {"mode", "offset_sign", "p50"/"p99": {"ratio"}}): every ratio in
-    order, their geometric mean and median, the geometric mean by sign, the stratified
+                   seed: int = BOOTSTRAP_SEED, strata: Strata = PHASE_SIGNS) -> dict:
+    """mode's blocks (each {"mode", strata.field, "p50"/"p99": {"ratio"}}): every ratio in
+    order, their geometric mean and median, the geometric mean by stratum, the stratified
     bootstrap's 90 % interval and the verdict against 1 + target (this mode alone; see
-    decide for the A/A's say)."""
-    rows = [(b["offset_sign"], b[f"p{q}"]["ratio"]) for b in blocks
+    decide for the A/A's say). Fewer than MIN_BLOCKS_PER_SIGN blocks in any stratum: no
+    interval, "undecided"."""
+    rows = [(b[strata.field], b[f"p{q}"]["ratio"]) for b in blocks
             if b["mode"] == mode and b.get(f"p{q}") and b[f"p{q}"].get("ratio")]
     limit = 1 + target
     out: dict = {"mode": mode, "q": q, "blocks": len(rows), "limit": round(limit, 3),
                  "ratios": [r for _s, r in rows]}
-    by_sign = {s: np.log([r for t, r in rows if t == s]) for s in (+1, -1)}
+    by_stratum = {s: np.log([r for t, r in rows if t == s]) for s in strata.labels}
     if not rows:
         return {**out, "verdict": "no data"}
     logs = np.log([r for _s, r in rows])
@@ -89,14 +105,14 @@ def blocks_summary(blocks: Sequence[Mapping], mode: str, q: int = 99,
     sign_bound = median_bounds(out["ratios"])
     out["median_sign_test_bound"] = None if sign_bound is None else \
         [round(v, 4) for v in sign_bound]
-    out["geomean_by_sign"] = {("+" if s > 0 else "-"): round(math.exp(float(v.mean())), 4)
-                              if len(v) else None for s, v in by_sign.items()}
-    if min(len(v) for v in by_sign.values()) < MIN_BLOCKS_PER_SIGN:
+    out[strata.summary_key] = {strata.labels[s]: round(math.exp(float(v.mean())), 4)
+                               if len(v) else None for s, v in by_stratum.items()}
+    if min(len(v) for v in by_stratum.values()) < MIN_BLOCKS_PER_SIGN:
         return {**out, "interval": None, "verdict": "undecided"}
     rng = np.random.default_rng(seed)
-    # each draw: as many blocks of each sign as there were, resampled within the sign
+    # each draw: as many blocks of each stratum as there were, resampled within it
     draws_log = np.zeros(draws)
-    for v in by_sign.values():
+    for v in by_stratum.values():
         draws_log += v[rng.integers(0, len(v), (draws, len(v)))].sum(axis=1)
     means = np.exp(draws_log / len(rows))
     lo, hi = (float(x) for x in np.quantile(means, [ALPHA, 1 - ALPHA]))
@@ -106,11 +122,12 @@ def blocks_summary(blocks: Sequence[Mapping], mode: str, q: int = 99,
     return out
 
 
-def aa_tight(aa: Mapping | None, target: float = TARGET_COST) -> tuple[bool, str]:
-    """Whether the A/A pair's summary (blocks_summary of tcp_twin) resolves the target: its
-    interval contains 1 and lies within [1 - target, 1 + target]; and why not."""
+def aa_tight(aa: Mapping | None, target: float = TARGET_COST, twin: str = TWIN
+             ) -> tuple[bool, str]:
+    """Whether the A/A pair's summary (blocks_summary of the twin mode) resolves the target:
+    its interval contains 1 and lies within [1 - target, 1 + target]; and why not."""
     if aa is None:
-        return False, "no A/A pair (tcp_twin) in the run"
+        return False, f"no A/A pair ({twin}) in the run"
     interval = aa.get("interval")
     if interval is None:
         return False, f"A/A: {aa.get('blocks', 0)} blocks, too few for an interval"
@@ -122,10 +139,23 @@ def aa_tight(aa: Mapping | None, target: float = TARGET_COST) -> tuple[bool, str
     return True, f"A/A interval {lo}-{hi} within 1 -/+ {target}"
 
 
-def decide(summary: Mapping, aa: Mapping | None, target: float = TARGET_COST) -> dict:
+def decide(summary: Mapping, aa: Mapping | None, target: float = TARGET_COST,
+           twin: str = TWIN) -> dict:
     """A mode's verdict with the A/A pair's say: its own verdict when the A/A pair is tight,
     else "undecided" (never met nor missed from a design that cannot resolve the target)."""
-    tight, why = aa_tight(aa, target)
+    tight, why = aa_tight(aa, target, twin)
     verdict = summary["verdict"] if tight else "undecided"
     return {"verdict": verdict, "own_verdict": summary["verdict"], "aa_tight": tight,
             "aa_reason": why}
+
+
+def mode_verdicts(blocks: Sequence[Mapping], modes: Sequence[str], base: str, twin: str,
+                  target: float = TARGET_COST, strata: Strata = PHASE_SIGNS) -> dict:
+    """Per mode beside `base` its blocks' p99 and p50 summaries, and per mode but the twin
+    its verdict, the twin's (A/A) p99 deciding whether any verdict stands."""
+    summaries = {m: {f"p{q}": blocks_summary(blocks, m, q, target, strata=strata)
+                     for q in (99, 50)} for m in modes if m != base}
+    aa = summaries.get(twin, {}).get("p99")
+    return {"summary": summaries,
+            "decided": {m: decide(s["p99"], aa, target, twin) for m, s in summaries.items()
+                        if m != twin}}

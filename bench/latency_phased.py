@@ -39,8 +39,7 @@ if not __package__:  # run as `python bench/NAME.py`: `bench` lives in the repos
 from bench.block_verdict import (
     block_plan,
     block_ratios,
-    blocks_summary,
-    decide,
+    mode_verdicts,
 )
 from bench.latency_windows import timelines
 from bench.secure_pairs import PLAIN, SECURE, TARGET_COST, measurement_lock
@@ -91,12 +90,7 @@ def ready_lag_max(outs: dict[str, Path]) -> float | None:
 def verdicts(blocks: list[dict], modes: list[str], target: float = TARGET_COST) -> dict:
     """Per mode beside tcp its blocks' p99 and p50 summaries and its verdict, the A/A pair's
     p99 deciding whether any verdict stands; `within_target` the secure mode's."""
-    summaries = {m: {f"p{q}": blocks_summary(blocks, m, q, target) for q in (99, 50)}
-                 for m in modes if m != PLAIN}
-    aa = summaries.get(TCP_TWIN, {}).get("p99")
-    out: dict = {"summary": summaries,
-                 "decided": {m: decide(s["p99"], aa, target) for m, s in summaries.items()
-                             if m != TCP_TWIN}}
+    out = mode_verdicts(blocks, modes, PLAIN, TCP_TWIN, target)
     if SECURE in out["decided"]:
         out["within_target"] = out["decided"][SECURE]["verdict"]
     return out
