@@ -73,11 +73,17 @@ def block_ratios(plain: Sequence[float], other: Sequence[float]) -> dict:
 @dataclass(frozen=True)
 class Strata:
     """How a design's blocks are stratified for the bootstrap: by the block field `field`,
-    its values (in this order) mapped to their labels in the summary's `summary_key`."""
+    its values (in this order) mapped to their labels in the summary's `summary_key`; no
+    interval with fewer than min_blocks in a stratum. rescaled: each stratum's draws spread
+    by sqrt(n / (n - 1)) about its mean (the rescaled bootstrap): resampling a stratum's n
+    blocks shrinks their spread by (n - 1) / n, so with 2-4 blocks a stratum the plain
+    interval is too narrow (its coverage on made-up blocks: docs/results.md, session 15)."""
 
     field: str
     labels: Mapping
     summary_key: str
+    min_blocks: int = MIN_BLOCKS_PER_SIGN
+    rescaled: bool = False
 
 
 PHASE_SIGNS = Strata("offset_sign", {+1: "+", -1: "-"}, "geomean_by_sign")
@@ -89,7 +95,7 @@ def blocks_summary(blocks: Sequence[Mapping], mode: str, q: int = 99,
     """mode's blocks (each {"mode", strata.field, "p50"/"p99": {"ratio"}}): every ratio in
     order, their geometric mean and median, the geometric mean by stratum, the stratified
     bootstrap's 90 % interval and the verdict against 1 + target (this mode alone; see
-    decide for the A/A's say). Fewer than MIN_BLOCKS_PER_SIGN blocks in any stratum: no
+    decide for the A/A's say). Fewer than strata.min_blocks blocks in any stratum: no
     interval, "undecided"."""
     rows = [(b[strata.field], b[f"p{q}"]["ratio"]) for b in blocks
             if b["mode"] == mode and b.get(f"p{q}") and b[f"p{q}"].get("ratio")]
@@ -107,13 +113,16 @@ def blocks_summary(blocks: Sequence[Mapping], mode: str, q: int = 99,
         [round(v, 4) for v in sign_bound]
     out[strata.summary_key] = {strata.labels[s]: round(math.exp(float(v.mean())), 4)
                                if len(v) else None for s, v in by_stratum.items()}
-    if min(len(v) for v in by_stratum.values()) < MIN_BLOCKS_PER_SIGN:
+    if min(len(v) for v in by_stratum.values()) < strata.min_blocks:
         return {**out, "interval": None, "verdict": "undecided"}
     rng = np.random.default_rng(seed)
     # each draw: as many blocks of each stratum as there were, resampled within it
     draws_log = np.zeros(draws)
     for v in by_stratum.values():
-        draws_log += v[rng.integers(0, len(v), (draws, len(v)))].sum(axis=1)
+        picked = v[rng.integers(0, len(v), (draws, len(v)))]
+        if strata.rescaled:
+            picked = v.mean() + math.sqrt(len(v) / (len(v) - 1)) * (picked - v.mean())
+        draws_log += picked.sum(axis=1)
     means = np.exp(draws_log / len(rows))
     lo, hi = (float(x) for x in np.quantile(means, [ALPHA, 1 - ALPHA]))
     out["interval"] = [round(lo, 4), round(hi, 4)]

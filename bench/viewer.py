@@ -192,9 +192,11 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
              viewer_sched: str | None = None, recording: bool = True,
              viewer_level: int | None = None, viewer_poses: str | None = None,
              viewer_agents_tiles: bool = False,
-             stand_in: tuple[str, ...] | None = None) -> dict:
+             stand_in: tuple[str, ...] | None = None,
+             start_at: float | None = None) -> dict:
     """One run; stand_in: bench.viewer_stand_ins arguments (a stand-in process beside the
-    fleet instead of a viewer, started with the run, stopped at its end)."""
+    fleet instead of a viewer, started with the run, stopped at its end); start_at: the
+    first robot's first scan [s, Unix time] (None: bench.scaling.start_at_for the fleet)."""
     import resource
     import subprocess
 
@@ -222,7 +224,7 @@ def run_once(robots: int, duration_s: float, seed: int, with_viewer: bool,
         threads.append(threading.Thread(target=_page_tiles, args=(http_port, page_tiles, stop)))
     for t in threads:
         t.start()
-    starts = lidar_starts(start_at_for(robots + 2), robots, False)
+    starts = lidar_starts(start_at or start_at_for(robots + 2), robots, False)
     load_before = os.getloadavg()[0]
     stand_in_proc = None
     if stand_in:
