@@ -35,7 +35,8 @@ with a message naming the field and the problem. The rules:
 * Correction: generation ``>= 1``; transform and since_start poses;
 * Stats: dicts of at most MAX_STATS_ENTRIES ``str -> int >= 0``;
 * RawFrames: ``stamps``, ``odom`` and ``scans`` lists of one length, 1 to MAX_RAW_FRAMES;
-  each stamp finite, each odom a pose, each scan a Scan as above;
+  each stamp finite, each odom a pose, each scan a Scan as above; ``poses`` and ``truth``
+  (optional, default empty) each empty or a pose per frame;
 * TileBatch: ``tiles`` a list of 1 to MAX_BATCH_TILES whole Tile messages (each with its
   own ``v`` and ``t``, a Tile as above), every one of the batch's ``level`` (and of the
   key's, on view/tiles).
@@ -74,6 +75,7 @@ MAX_BEAMS = 16384
 MAX_TILE_SIZE = 1024
 MAX_STATS_ENTRIES = 4096
 MAX_RAW_FRAMES = 256  # frames in one RawFrames (an agent sends 8, 0.2 s of a 40 Hz laser)
+RAW_FRAMES_OPTIONAL_POSES = ("poses", "truth")  # RawFrames' per-frame poses, each optional
 MAX_BATCH_TILES = 16384  # tiles in one TileBatch (12 robots change ~90 a 0.2 s period)
 MAX_SEQ = 2**53 - 1
 MAX_TILE_INDEX = 2**31 - 1
@@ -156,9 +158,13 @@ def _fields_out(msg, compress_tiles: bool) -> dict:
         return {"robot_id": msg.robot_id, "pose": _pose_out(msg.pose),
                 "scan": _scan_fields(msg.scan)}
     if isinstance(msg, RawFrames):
-        return {"robot_id": msg.robot_id, "stamps": [float(t) for t in msg.stamps],
-                "odom": [_pose_out(p) for p in msg.odom],
-                "scans": [_scan_fields(s) for s in msg.scans]}
+        fields = {"robot_id": msg.robot_id, "stamps": [float(t) for t in msg.stamps],
+                  "odom": [_pose_out(p) for p in msg.odom],
+                  "scans": [_scan_fields(s) for s in msg.scans]}
+        for name in RAW_FRAMES_OPTIONAL_POSES:  # omitted when empty: older senders' bytes
+            if getattr(msg, name):
+                fields[name] = [_pose_out(p) for p in getattr(msg, name)]
+        return fields
     if isinstance(msg, Ack):
         return {"robot_id": msg.robot_id, "boot_id": msg.boot_id, "seq": int(msg.seq),
                 "map_version": int(msg.map_version), "durable": bool(msg.durable)}
@@ -463,7 +469,15 @@ def _raw_frames(d, path: str) -> RawFrames:
     odom = tuple(_pose({"pose": p}, "pose", f"{path}.odom[{k}]")
                  for k, p in enumerate(columns["odom"]))
     scans = tuple(_scan(s, f"{path}.scans[{k}]") for k, s in enumerate(columns["scans"]))
-    return RawFrames(robot_id, stamps, odom, scans)
+    optional = {}
+    for name in RAW_FRAMES_OPTIONAL_POSES:
+        v = _get(d, name, path, [])
+        if type(v) is not list or len(v) not in (0, n):
+            raise DecodeError(f"{path}.{name}: expected a list of one pose per frame ({n}) "
+                              "or none")
+        optional[name] = tuple(_pose({"pose": p}, "pose", f"{path}.{name}[{k}]")
+                               for k, p in enumerate(v))
+    return RawFrames(robot_id, stamps, odom, scans, **optional)
 
 
 def _ack(d, path: str) -> Ack:

@@ -103,6 +103,12 @@ FIELD_DOCS = {
     (RawFrames, "odom"): (_POSE + ", one per frame", "each frame's wheel odometry in the "
                                                      "odometry frame"),
     (RawFrames, "scans"): ("Scan maps (no v / t), one per frame", "each frame's scan"),
+    (RawFrames, "poses"): (_POSE + ", one per frame or none", "each frame's optimized pose "
+                                                             "in the map frame (a recorder's "
+                                                             "/pose); omitted = none"),
+    (RawFrames, "truth"): (_POSE + ", one per frame or none", "each frame's true pose in "
+                                                             "simulation (a recorder's "
+                                                             "/truth); omitted = none"),
     (PoseScan, "robot_id"): ("", "the robot"),
     (PoseScan, "pose"): (_POSE, "the optimized pose in the map frame the scan was taken at"),
     (PoseScan, "scan"): ("Scan map", "the scan"),
@@ -365,7 +371,8 @@ def from_reading(cls, fields: dict):
             v = tuple(from_reading(Scan, s) for s in v)
         elif f.name == "tiles":
             v = tuple(from_reading(Tile, t) for t in v)
-        elif f.name == "odom" and v and isinstance(v[0], list):  # RawFrames: one per frame
+        elif f.name in ("odom", "poses", "truth") and v and isinstance(v[0], list):
+            # RawFrames: a pose per frame
             v = tuple(tuple(p) for p in v)
         elif isinstance(v, list):
             v = tuple(v)
@@ -421,6 +428,13 @@ def example_messages() -> dict[str, tuple[str, object]]:
                        RawFrames("r0", (1700000000.5, 1700000000.75),
                                  ((1.5, -2.25, 0.75), (1.625, -2.25, 0.8125)),
                                  (scan, dataclasses.replace(scan, stamp=1700000000.75)))),
+        "raw_frames_with_poses": (keys.raw_frames_key("default", "r0"),
+                                  RawFrames("r0", (1700000000.5, 1700000000.75),
+                                            ((1.5, -2.25, 0.75), (1.625, -2.25, 0.8125)),
+                                            (scan, dataclasses.replace(scan,
+                                                                       stamp=1700000000.75)),
+                                            ((3.0, 4.5, 0.25), (3.125, 4.5, 0.3125)),
+                                            ((3.0625, 4.5, 0.25), (3.1875, 4.5, 0.3125)))),
         "stats": (keys.center_stats_key("default"),
                   Stats(1700000001.0, 2, {"r0": 41, "r1": 7}, {"r1": 1}, 6.5, 15.25)),
     }

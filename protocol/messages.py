@@ -77,12 +77,17 @@ class RawFrames:
     """Consecutive raw frames of one robot, oldest first (agent -> recorders, on
     robot/<id>/raw/frames): frame k is the odometry pose odom[k] at stamps[k] and scans[k].
     An agent whose sensor is simulated or a log sends a recorder its frames in batches: one
-    put per batch instead of a scan put and an odometry put per frame."""
+    put per batch instead of a scan put and an odometry put per frame. poses[k] (the
+    optimized pose in the map frame) and truth[k] (the simulation's true pose) come with
+    frame k, so that a recorder needs no 40 Hz pose and truth puts: each either one per
+    frame or empty (a log has no truth; an older sender sends neither)."""
 
     robot_id: str
     stamps: tuple[float, ...]
     odom: tuple[Pose2, ...]
     scans: tuple[Scan, ...]
+    poses: tuple[Pose2, ...] = ()
+    truth: tuple[Pose2, ...] = ()
 
 
 @dataclass(frozen=True)
