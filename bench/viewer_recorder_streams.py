@@ -1,15 +1,18 @@
 """What a viewer's and a recorder's subscriptions cost an agent's process, apart from the
 fleet's noise: one agent-like publisher process (a 40 Hz frame loop putting what an agent
 puts for viewers: its pose and truth every frame, a reliable registration every
-REGISTER_EVERY frames, and the frame to the agents' own raw-frame stream,
-robot_agent.scan_stream.RawFrameStream, which sends only while a recorder's token is up)
+REGISTER_EVERY frames, and the frame with its pose and truth to the agents' own raw-frame
+stream, robot_agent.scan_stream.RawFrameStream, which sends only while a recorder's token
+is up)
 and, per mode, a stand-in receiver (bench.viewer_stand_ins null-observer at the viewer's
 niceness, draining nothing):
 
 - `none`: no receiver (every put finds no remote subscriber);
 - `observer`: the viewer's subscriptions without a recording (registrations among them);
-- `recorder`: the recorder's as well (the pose, truth and raw-frame keys, and its token);
-- `recorder-frames`: the recorder's without the pose and truth keys (its raw frames alone).
+- `recorder`: the recorder's as well (the raw-frame keys and its token; the pose and truth
+  ride in the raw frames);
+- `recorder-pose-truth`: the recorder's and every robot's pose and truth keys (the recorder
+  before the raw frames carried them; also what a viewer's `--poses stream` asks for).
 
 Each process measures its own CPU (every thread: Python and Zenoh's) over the same window;
 the publisher also its frame thread's CPU (the puts' share of an agent's frame). A mode's
@@ -39,8 +42,8 @@ if not __package__:  # run as `python bench/viewer_recorder_streams.py`
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 NONE, OBSERVER, RECORDER = "none", "observer", "recorder"
-RECORDER_FRAMES = "recorder-frames"  # the recorder's but the 40 Hz pose and truth keys
-MODES = (OBSERVER, RECORDER, RECORDER_FRAMES)
+RECORDER_POSE_TRUTH = "recorder-pose-truth"  # the recorder's and the 40 Hz pose, truth keys
+MODES = (OBSERVER, RECORDER, RECORDER_POSE_TRUTH)
 FRAME_PERIOD_S = 0.025  # an agent's 40 Hz scans
 REGISTER_EVERY = 10  # ~4 registrations a second a robot, as the 12-robot fleet sends
 START_MARGIN_S = 4.0  # [s] both processes up and matched before the window opens
@@ -92,7 +95,7 @@ def _publisher(port: int, start_at: float, duration_s: float) -> dict:
             if frames % REGISTER_EVERY == 0:
                 register.put(encode(Registration(ROBOT_ID, "b0", frames // REGISTER_EVERY + 1,
                                                  stamp, pose, pose, scan, stamp)))
-            raw.offer(scan, stamp, pose)
+            raw.offer(scan, stamp, pose, pose, pose)
             frames += 1
             next_at += FRAME_PERIOD_S
             time.sleep(max(0.0, next_at - time.monotonic()))
@@ -115,7 +118,7 @@ def run_once(mode: str, duration_s: float) -> dict:
     if mode != NONE:
         argv = [sys.executable, "-m", "bench.viewer_stand_ins", "null-observer", "--port",
                 str(port), *{RECORDER: ("--recorder",),
-                             RECORDER_FRAMES: ("--recorder", "--no-pose-truth")}.get(mode, ())]
+                             RECORDER_POSE_TRUTH: ("--recorder", "--pose-truth")}.get(mode, ())]
         receiver = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                     cwd=root)
     receiver_cpu = []

@@ -3,8 +3,10 @@
 
 - `null-observer`: a Zenoh peer of the fleet declaring what `mrmap view` declares
   (deploy.viewer.fleet.FleetSubscriptions: the observer tiles, the registrations, the stats,
-  the map meta, the liveliness tokens; with `--recorder` also the pose stream and the
-  recorder's token that asks the agents for their raw frames) and draining nothing: the
+  the map meta, the liveliness tokens; with `--recorder` also the recorder's raw-frame
+  keys and its token that asks the agents for their raw frames, with `--pose-truth` every
+  robot's pose and truth keys, as the recorder took them before the raw frames carried
+  them, or a viewer's `--poses stream`) and draining nothing: the
   fleet does all it does for a viewer, the viewer's Python does nothing (its ring channels
   keep their newest samples, as the viewer's do). At the viewer's niceness (`--nice`,
   deploy.viewer.process.DEFAULT_NICE); with `--zenoh-idle` every thread, Zenoh's too, under
@@ -14,8 +16,8 @@
   deploy.viewer.idle_policy) spinning `--share` of a core in 10 ms periods: the viewer's CPU
   and nothing the fleet does for it.
 
-    python3 -m bench.viewer_stand_ins null-observer --port P [--recorder] [--nice N]
-                                    [--zenoh-idle]
+    python3 -m bench.viewer_stand_ins null-observer --port P [--recorder] [--pose-truth]
+                                    [--nice N] [--zenoh-idle]
     python3 -m bench.viewer_stand_ins burner --share 0.07
 
 Each runs until its stdin closes or SIGTERM, then prints one JSON line (its own CPU [% of
@@ -56,11 +58,11 @@ def wait_for_port(port: int, timeout_s: float = PORT_WAIT_S) -> bool:
 
 
 def null_observer(port: int, recorder: bool, stop: threading.Event,
-                  zenoh_idle: bool = False, pose_truth: bool = True) -> None:
+                  zenoh_idle: bool = False, pose_truth: bool = False) -> None:
     """Declare the viewer's subscriptions (and with recorder, the recorder's) on a peer
     session of the fleet at `port`; drain nothing until stop. zenoh_idle: every thread
-    under SCHED_IDLE once the session is open; pose_truth False: the recorder's without
-    the 40 Hz pose and truth keys (what its raw frames and registrations cost alone)."""
+    under SCHED_IDLE once the session is open; pose_truth: also every robot's 40 Hz pose
+    and truth keys (the recorder's subscriptions before RawFrames carried them)."""
     import zenoh
 
     from mrmap.deploy.distributed import member_conf
@@ -87,8 +89,8 @@ def null_observer(port: int, recorder: bool, stop: threading.Event,
                                                     ring(rr.RAW_FRAMES_CHANNEL_SAMPLES
                                                          if kind is keys.KeyKind.RAW_FRAMES
                                                          else rr.RECORD_CHANNEL_SAMPLES))
-                         for kind in rr.RECORDED_KINDS
-                         if pose_truth or kind not in (keys.KeyKind.POSE, keys.KeyKind.TRUTH)]
+                         for kind in (*rr.RECORDED_KINDS,
+                                      *(rr.DRIVER_POSE_KINDS if pose_truth else ()))]
             declared.append(session.liveliness().declare_token(
                 keys.alive_recorder_key(fleet, "vnull")))
         if zenoh_idle:
@@ -121,8 +123,8 @@ def main(argv=None) -> int:
                    help="null-observer: also the recorder's subscriptions and token")
     p.add_argument("--nice", type=int, default=None,
                    help="null-observer: this much niceness (default: the viewer's)")
-    p.add_argument("--no-pose-truth", action="store_true",
-                   help="null-observer --recorder: not the pose and truth keys")
+    p.add_argument("--pose-truth", action="store_true",
+                   help="null-observer --recorder: also every robot's pose and truth keys")
     p.add_argument("--zenoh-idle", action="store_true",
                    help="null-observer: Zenoh's threads under SCHED_IDLE too")
     p.add_argument("--share", type=float, default=0.07, help="burner: share of one core")
@@ -139,7 +141,7 @@ def main(argv=None) -> int:
 
         os.nice(DEFAULT_NICE if args.nice is None else args.nice)
         null_observer(args.port, args.recorder, stop, args.zenoh_idle,
-                      not args.no_pose_truth)
+                      args.pose_truth)
     else:
         burner(args.share, stop)
     wall = time.monotonic() - t0

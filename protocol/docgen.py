@@ -56,8 +56,9 @@ KEY_DOCS = {
     keys.KeyKind.RAW_ODOM: ("driver -> agent", "the robot's wheel odometry, any rate; each "
                                                "scan takes the odometry at its stamp"),
     keys.KeyKind.RAW_FRAMES: ("agent -> recorders", "an agent's simulated or logged raw "
-                                                   "scans and odometry, several frames a "
-                                                   "put, sent only while a recorder is up"),
+                                                   "scans and odometry, with each frame's "
+                                                   "pose and truth, several frames a put, "
+                                                   "sent only while a recorder is up"),
     keys.KeyKind.MAP_META: ("center -> all", "the map's geometry and version"),
     keys.KeyKind.TILE: ("center -> agents", "one changed map tile (and, as a queryable "
                                             "`map/**` reply, every current tile)"),

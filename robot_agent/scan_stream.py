@@ -18,7 +18,10 @@ recorder's token (`alive/recorder/<id>`) is up, so a recording holds the raw dat
 `mrmap replay FILE.mcap` re-runs; best effort too, RAW_FRAMES_PER_PUT frames a put (one
 RawFrames message): each put costs the agent and the recorder a fixed share of CPU, so a
 batch costs them much less than a scan put and an odometry put per frame
-(bench.raw_frames_cost).
+(bench.raw_frames_cost). Each frame's optimized pose and true pose ride in the same batch:
+the recorder subscribes to no such robot's 40 Hz pose and truth keys, so the agent's pose
+and truth puts go to whoever else asks for them (a `mrmap view --poses stream`) or nowhere
+(bench.viewer_recorder_streams).
 """
 
 from __future__ import annotations
@@ -79,9 +82,10 @@ class _Watchers:
 
 
 class RawFrameStream:
-    """Raw scan + odometry of every frame while a recorder is up (sim and log sources),
-    frames_per_put frames a RawFrames put; frames held when the last recorder leaves are
-    dropped, those held at close are sent."""
+    """Raw scan + odometry of every frame while a recorder is up (sim and log sources), with
+    its optimized pose and true pose (when every frame of the batch has one), frames_per_put
+    frames a RawFrames put; frames held when the last recorder leaves are dropped, those
+    held at close are sent."""
 
     def __init__(self, session: zenoh.Session, fleet: str, robot_id: str,
                  frames_per_put: int = RAW_FRAMES_PER_PUT):
@@ -92,35 +96,49 @@ class RawFrameStream:
         self._stamps: list[float] = []
         self._odom: list = []
         self._scans: list[Scan] = []
+        self._poses: list = []
+        self._truth: list = []
         self.sent = 0  # frames put
         self.puts = 0
 
-    def offer(self, scan: Scan, stamp: float, odom_pose) -> bool:
-        """Hold this frame for the next put if a recorder is up; returns whether it was
-        taken."""
+    @property
+    def recorded(self) -> bool:
+        """Whether any recorder's token is up."""
+        return bool(self._recorders.keys)
+
+    def offer(self, scan: Scan, stamp: float, odom_pose, pose=None, true_pose=None) -> bool:
+        """Hold this frame (pose: its optimized pose, true_pose: the simulation's; None when
+        there is none) for the next put if a recorder is up; returns whether it was taken."""
         if not self._recorders.keys:
             self._clear()
             return False
         self._stamps.append(float(stamp))
         self._odom.append(tuple(odom_pose))
         self._scans.append(scan)
+        if pose is not None:
+            self._poses.append(tuple(pose))
+        if true_pose is not None:
+            self._truth.append(tuple(true_pose))
         if len(self._stamps) >= self._frames_per_put:
             self.flush()
         return True
 
     def flush(self) -> int:
-        """Put the frames held (if any); returns how many."""
+        """Put the frames held (if any); returns how many. A pose column goes with them
+        only when it has a pose for every frame (RawFrames: one per frame or none)."""
         n = len(self._stamps)
         if n:
-            self._pub.put(encode(RawFrames(self._robot_id, tuple(self._stamps),
-                                           tuple(self._odom), tuple(self._scans))))
+            self._pub.put(encode(RawFrames(
+                self._robot_id, tuple(self._stamps), tuple(self._odom), tuple(self._scans),
+                tuple(self._poses) if len(self._poses) == n else (),
+                tuple(self._truth) if len(self._truth) == n else ())))
             self.sent += n
             self.puts += 1
             self._clear()
         return n
 
     def _clear(self) -> None:
-        self._stamps, self._odom, self._scans = [], [], []
+        self._stamps, self._odom, self._scans, self._poses, self._truth = [], [], [], [], []
 
     def close(self) -> None:
         if self._recorders.keys:
@@ -178,7 +196,7 @@ class ViewerStreams:
         """frame: robot_agent.sources.Frame (stamp, scan, odom_pose)."""
         self._scan_stream.offer(pose, frame.scan)
         if self._raw is not None:
-            self._raw.offer(frame.scan, frame.stamp, frame.odom_pose)
+            self._raw.offer(frame.scan, frame.stamp, frame.odom_pose, pose, frame.true_pose)
 
     def close(self) -> None:
         self._scan_stream.close()

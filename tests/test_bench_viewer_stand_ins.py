@@ -81,17 +81,21 @@ def test_the_null_recorder_holds_the_recorders_token_and_takes_its_keys():
         tokens = fleet.liveliness().declare_subscriber(
             keys.alive_recorders_wildcard_key("default"), zenoh.handlers.FifoChannel(16),
             history=True)
-        pose = fleet.declare_publisher(keys.pose_key("default", "r0"))
+        frames = fleet.declare_publisher(keys.raw_frames_key("default", "r0"))
         register = fleet.declare_publisher(keys.register_key("default", "r0"))
+        pose = fleet.declare_publisher(keys.pose_key("default", "r0"))
+        truth = fleet.declare_publisher(keys.truth_key("default", "r0"))
         thread.start()
-        # an agent's raw-frame stream starts on this token; its pose puts find a subscriber
+        # an agent's raw-frame stream starts on this token; its raw frames find a subscriber
         assert until(lambda: tokens.try_recv() is not None)
-        assert until(lambda: pose.matching_status.matching)
+        assert until(lambda: frames.matching_status.matching)
         assert until(lambda: register.matching_status.matching)
+        # declared together: the recorder takes the poses and truth from the raw frames
+        assert not pose.matching_status.matching and not truth.matching_status.matching
         stop.set()
         thread.join(10)
         assert not thread.is_alive()
-        assert until(lambda: not pose.matching_status.matching)
+        assert until(lambda: not frames.matching_status.matching)
 
 
 def test_the_recorder_streams_costs_are_each_mode_against_none_in_its_pair():
@@ -125,10 +129,9 @@ def test_only_a_recorder_makes_the_agent_like_publisher_send_raw_frames():
 
 
 @pytest.mark.integration  # Zenoh sessions
-def test_the_null_recorder_without_pose_and_truth_takes_the_raw_frames_only():
-    with _fleet_and_null_observer(True, False, False) as (fleet, thread, _stop):
-        pose = fleet.declare_publisher(keys.pose_key("default", "r0"))
-        frames = fleet.declare_publisher(keys.raw_frames_key("default", "r0"))
+def test_the_null_recorder_with_pose_and_truth_takes_every_robots_pose_and_truth_too():
+    with _fleet_and_null_observer(True, False, True) as (fleet, thread, _stop):
+        pose = fleet.declare_publisher(keys.pose_key("default", "r7"))
+        truth = fleet.declare_publisher(keys.truth_key("default", "r7"))
         thread.start()
-        assert until(lambda: frames.matching_status.matching)
-        assert not pose.matching_status.matching  # declared together: no pose subscriber
+        assert until(lambda: pose.matching_status.matching and truth.matching_status.matching)

@@ -42,9 +42,11 @@ def test_a_recorded_demo_reads_back_with_every_schema_and_message(tmp_path):
     for rid, robot in report["robots"].items():
         assert schemas[f"/mrmap/robot/{rid}/register"] == ("mrmap.Registration", "msgpack")
         assert len(regs[rid]) == robot["registered"] > 0
-        # poses go best effort (congestion drop): nearly all reach the recorder
-        assert 0.95 * robot["captured"] <= counts[f"/mrmap/robot/{rid}/pose"] \
-            <= robot["captured"]
+        # poses and truth go best effort (congestion drop): nearly all reach the recorder
+        for kind in ("pose", "truth"):
+            assert 0.95 * robot["captured"] <= counts[f"/mrmap/robot/{rid}/{kind}"] \
+                <= robot["captured"]
+        assert schemas[f"/mrmap/robot/{rid}/truth"] == ("mrmap.PoseStamped", "msgpack")
         assert schemas[f"/robots/{rid}/trajectory"] == ("foxglove.PosesInFrame", "protobuf")
         assert schemas[f"/robots/{rid}/scan"] == ("foxglove.LaserScan", "protobuf")
         assert schemas[f"/mrmap/robot/{rid}/raw/scan"] == ("mrmap.ScanMillimetres", "msgpack")

@@ -14,6 +14,12 @@ recorder's liveliness token asks agents with a simulated or logged sensor for th
 frames (robot_agent.scan_stream.RawFrameStream; a driver publishes them anyway): those come
 several frames a put on `raw/frames` (RawFrames) and are written frame by frame on the same
 `raw/odom` and `raw/scan` topics as a driver's, so a recording reads the same either way.
+Such a batch also carries each frame's pose and truth, written on `/pose` and `/truth` as
+the agent's PoseStamped bytes: the recorder subscribes to no robot's 40 Hz pose and truth
+keys but a driver's robot's (DRIVER_POSE_KINDS, declared by the drain that logs its first
+raw scan or odometry: what that robot posed before, within a drain period, is not
+recorded). A subscription on every robot's pose key made every agent put its poses over a
+link, ~half of what a recorder cost an agent (bench.viewer_recorder_streams).
 """
 
 from __future__ import annotations
@@ -25,13 +31,18 @@ import zenoh
 
 from mrmap.protocol import keys
 from mrmap.protocol.codec import KIND_TYPES, decode_for_key, encode
-from mrmap.protocol.errors import DecodeError
-from mrmap.protocol.messages import Odometry, RawFrames
+from mrmap.protocol.errors import DecodeError, KeyExprError
+from mrmap.protocol.messages import Odometry, PoseStamped, RawFrames
 
 from .scan_pack import SCAN_PACK_SCHEMA, pack_scan, pack_scan_message
 
+# subscribed for every robot; the pose and truth of a robot whose agent batches its frames
+# come inside them (RawFrames.poses, .truth)
 RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM,
-                  keys.KeyKind.POSE, keys.KeyKind.TRUTH, keys.KeyKind.RAW_FRAMES)
+                  keys.KeyKind.RAW_FRAMES)
+# subscribed per robot, for a robot whose raw frames come from a driver (raw/scan, raw/odom)
+DRIVER_KINDS = (keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM)
+DRIVER_POSE_KINDS = (keys.KeyKind.POSE, keys.KeyKind.TRUTH)
 TOPIC_PREFIX = "/mrmap/"
 # the MCAP metadata record naming how the recorded fleet mapped: {"preset": "simulation" or
 # "real_logs"} and, from `demo` and `replay LOG`, "mapping_config": the resolved
@@ -69,10 +80,12 @@ class RawRecorder:
         self._channels: dict[str, foxglove.Channel] = {}
         self.counts: dict[str, int] = {}
         self.skipped = 0  # raw scans that were no valid Scan (not recorded)
+        self._session = session
         self._subs = [(kind, session.declare_subscriber(
             keys.robots_wildcard_key(fleet, kind), zenoh.handlers.RingChannel(
                 RAW_FRAMES_CHANNEL_SAMPLES if kind is keys.KeyKind.RAW_FRAMES
                 else RECORD_CHANNEL_SAMPLES))) for kind in RECORDED_KINDS]
+        self.driver_robots: set[str] = set()  # robots whose pose and truth keys it takes
         # declared after the subscribers: the first raw frames find them up
         self._token = session.liveliness().declare_token(
             keys.alive_recorder_key(fleet, recorder_id))
@@ -89,7 +102,7 @@ class RawRecorder:
         how many were logged."""
         logged = 0
         with self._lock:  # the thread's drain and close's last one
-            for kind, sub in self._subs:
+            for kind, sub in list(self._subs):  # _log may add a driver's robot's
                 for _ in range(max_samples):
                     sample = sub.try_recv()
                     if sample is None:
@@ -104,6 +117,8 @@ class RawRecorder:
         if kind is keys.KeyKind.RAW_FRAMES:
             self._log_frames(key, data)
             return
+        if kind in DRIVER_KINDS:
+            self._take_driver_poses(key)
         if kind is keys.KeyKind.RAW_SCAN:
             data = pack_scan(data)
             if data is None:
@@ -123,11 +138,32 @@ class RawRecorder:
             self.skipped += 1
             return
         base = topic_of(key, self._fleet)[:-len(keys.KeyKind.RAW_FRAMES.value)]
-        for stamp, odom, scan in zip(frames.stamps, frames.odom, frames.scans, strict=True):
+        rid = frames.robot_id
+        for k, (stamp, odom, scan) in enumerate(zip(frames.stamps, frames.odom, frames.scans,
+                                                    strict=True)):
             self._write(keys.KeyKind.RAW_ODOM, base + keys.KeyKind.RAW_ODOM.value,
-                        encode(Odometry(frames.robot_id, stamp, odom)))
+                        encode(Odometry(rid, stamp, odom)))
             self._write(keys.KeyKind.RAW_SCAN, base + keys.KeyKind.RAW_SCAN.value,
                         pack_scan_message(scan))
+            # the agent's own PoseStamped bytes, as its pose and truth puts were
+            for kind, poses in ((keys.KeyKind.POSE, frames.poses),
+                                (keys.KeyKind.TRUTH, frames.truth)):
+                if poses:
+                    self._write(kind, base + kind.value, encode(PoseStamped(rid, stamp,
+                                                                            poses[k])))
+
+    def _take_driver_poses(self, key: str) -> None:
+        """A driver's raw sample on key: subscribe to that robot's pose and truth keys."""
+        try:
+            rid = keys.parse_key(key).fields["robot_id"]
+        except KeyExprError:
+            return
+        if rid in self.driver_robots:
+            return
+        self.driver_robots.add(rid)
+        self._subs += [(kind, self._session.declare_subscriber(
+            keys.robot_key(self._fleet, rid, kind),
+            zenoh.handlers.RingChannel(RECORD_CHANNEL_SAMPLES))) for kind in DRIVER_POSE_KINDS]
 
     def _write(self, kind: keys.KeyKind, topic: str, data: bytes) -> None:
         channel = self._channels.get(topic)

@@ -1,0 +1,122 @@
+"""A recorder takes each robot's pose and truth from its agent's raw-frame batches: with
+only a recorder up, the agent's pose and truth puts find no subscriber (nothing leaves its
+process for them), and the recording still holds every frame's pose and truth as the
+agent's own PoseStamped bytes; a viewer that asks for the pose stream itself still gets it;
+a driver's robot's pose and truth keys are taken as before."""
+
+import time
+
+import numpy as np
+import pytest
+from zenoh_pair import peer_sessions, until
+
+from mrmap.deploy.viewer.fleet import FleetSubscriptions
+from mrmap.deploy.viewer.state import ViewState
+from mrmap.protocol import keys
+from mrmap.protocol.codec import encode
+from mrmap.protocol.messages import Odometry, PoseStamped, Scan
+from mrmap.robot_agent.agent import AgentResult, _Publish
+from mrmap.robot_agent.scan_stream import RawFrameStream, ScanStream, ViewerStreams
+from mrmap.robot_agent.sources import Frame
+
+pytestmark = pytest.mark.integration  # real Zenoh sessions on loopback
+
+FRAMES = 20  # 2.5 batches of RAW_FRAMES_PER_PUT: the last one goes out at close
+
+
+def _scan(stamp: float) -> Scan:
+    return Scan(stamp, -1.0, 0.01, 0.1, 30.0, np.linspace(1.0, 5.0, 201, dtype=np.float32))
+
+
+def _frame(k: int) -> tuple[Frame, tuple]:
+    stamp = 100.0 + 0.025 * k
+    frame = Frame(stamp, _scan(stamp), (0.01 * k, 0.0, 0.0), (0.01 * k + 0.002, 0.5, 0.1),
+                  time.time())
+    return frame, (0.01 * k + 0.001, 0.5, 0.1)
+
+
+def _recording(path) -> dict[str, list[bytes]]:
+    from mcap.reader import make_reader
+
+    by_topic: dict[str, list[bytes]] = {}
+    with open(path, "rb") as f:
+        for _s, channel, message in make_reader(f).iter_messages():
+            by_topic.setdefault(channel.topic, []).append(bytes(message.data))
+    return by_topic
+
+
+def test_with_only_a_recorder_up_the_agent_puts_no_pose_and_the_recording_has_them(tmp_path):
+    import foxglove
+
+    from mrmap.deploy.mcap_replay import read_recording
+    from mrmap.deploy.viewer.raw_record import RawRecorder
+
+    agent, viewer = peer_sessions()
+    path = tmp_path / "run.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context)
+    recorder = RawRecorder(viewer, "default", context, "rec1")
+    # the agent's publishers and streams as robot_agent.agent.run_agent declares them
+    pose_pub = agent.declare_publisher(keys.pose_key("default", "r0"))
+    truth_pub = agent.declare_publisher(keys.truth_key("default", "r0"))
+    raw = RawFrameStream(agent, "default", "r0")
+    streams = ViewerStreams(ScanStream(agent, "default", "r0"), raw)
+    publish = _Publish("r0", pose_pub, truth_pub, None, AgentResult("r0", "b0"), streams)
+    matched_while_recording = []
+    try:
+        assert until(lambda: raw.recorded)  # the recorder's token, declared last, is here
+        for k in range(FRAMES):
+            frame, pose = _frame(k)
+            publish(frame, pose)
+            publish.to_viewers(frame, pose)
+            matched_while_recording.append(pose_pub.matching_status.matching
+                                           or truth_pub.matching_status.matching)
+        streams.close()  # the frames held go out
+        assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/scan") == FRAMES)
+        # a viewer asking for the pose stream itself gets the agent's puts again
+        fleet = FleetSubscriptions(viewer, "default", ViewState(0), pose_stream=True)
+        assert until(lambda: pose_pub.matching_status.matching)
+        fleet.close()
+    finally:
+        recorder.close()
+        writer.close()
+        viewer.close()
+        agent.close()
+    assert not any(matched_while_recording)
+    recorded = _recording(path)
+    frames = [_frame(k) for k in range(FRAMES)]
+    assert recorded["/mrmap/robot/r0/pose"] == [
+        encode(PoseStamped("r0", f.stamp, pose)) for f, pose in frames]
+    assert recorded["/mrmap/robot/r0/truth"] == [
+        encode(PoseStamped("r0", f.stamp, f.true_pose)) for f, _pose in frames]
+    robot = read_recording(path)["r0"]  # what `mrmap replay FILE.mcap` reads
+    assert [t for t, _p in robot.truth] == [f.stamp for f, _pose in frames]
+    assert robot.odom_stamps == [f.stamp for f, _pose in frames]
+
+
+def test_a_drivers_robot_has_its_pose_and_truth_keys_recorded():
+    import foxglove
+
+    from mrmap.deploy.viewer.raw_record import RawRecorder
+
+    driver, viewer = peer_sessions()
+    context = foxglove.Context()
+    recorder = RawRecorder(viewer, "default", context, "rec1")
+    try:
+        odom = driver.declare_publisher(keys.raw_odom_key("default", "r5"))
+        pose = driver.declare_publisher(keys.pose_key("default", "r5"))
+        truth = driver.declare_publisher(keys.truth_key("default", "r5"))
+        other = driver.declare_publisher(keys.pose_key("default", "r0"))  # no driver's robot
+        assert until(lambda: odom.matching_status.matching)
+        assert not pose.matching_status.matching  # no driver's frame yet
+        odom.put(encode(Odometry("r5", 1.0, (0.0, 0.0, 0.0))))
+        assert until(lambda: pose.matching_status.matching and truth.matching_status.matching)
+        pose.put(encode(PoseStamped("r5", 1.0, (1.0, 2.0, 0.0))))
+        truth.put(encode(PoseStamped("r5", 1.0, (1.0, 2.0, 0.0))))
+        assert until(lambda: recorder.counts.get("/mrmap/robot/r5/pose") == 1
+                     and recorder.counts.get("/mrmap/robot/r5/truth") == 1)
+        assert recorder.driver_robots == {"r5"} and not other.matching_status.matching
+    finally:
+        recorder.close()
+        viewer.close()
+        driver.close()
