@@ -90,7 +90,7 @@ def null_observer(port: int, recorder: bool, stop: threading.Event,
                                                          if kind is keys.KeyKind.RAW_FRAMES
                                                          else rr.RECORD_CHANNEL_SAMPLES))
                          for kind in (*rr.RECORDED_KINDS,
-                                      *(rr.DRIVER_POSE_KINDS if pose_truth else ()))]
+                                      *(rr.POSE_KINDS if pose_truth else ()))]
             declared.append(session.liveliness().declare_token(
                 keys.alive_recorder_key(fleet, "vnull")))
         if zenoh_idle:

@@ -2,7 +2,8 @@
 only a recorder up, the agent's pose and truth puts find no subscriber (nothing leaves its
 process for them), and the recording still holds every frame's pose and truth as the
 agent's own PoseStamped bytes; a viewer that asks for the pose stream itself still gets it;
-a driver's robot's pose and truth keys are taken as before."""
+a driver's robot's pose and truth keys, or an older agent's (batches without poses), are
+taken as before."""
 
 import time
 
@@ -115,8 +116,33 @@ def test_a_drivers_robot_has_its_pose_and_truth_keys_recorded():
         truth.put(encode(PoseStamped("r5", 1.0, (1.0, 2.0, 0.0))))
         assert until(lambda: recorder.counts.get("/mrmap/robot/r5/pose") == 1
                      and recorder.counts.get("/mrmap/robot/r5/truth") == 1)
-        assert recorder.driver_robots == {"r5"} and not other.matching_status.matching
+        assert recorder.pose_key_robots == {"r5"} and not other.matching_status.matching
     finally:
         recorder.close()
         viewer.close()
         driver.close()
+
+
+def test_an_older_agents_batches_without_poses_have_its_pose_keys_recorded():
+    import foxglove
+
+    from mrmap.deploy.viewer.raw_record import RawRecorder
+    from mrmap.protocol.messages import RawFrames
+
+    agent, viewer = peer_sessions()
+    recorder = RawRecorder(viewer, "default", foxglove.Context(), "rec1")
+    try:
+        frames = agent.declare_publisher(keys.raw_frames_key("default", "r2"))
+        pose = agent.declare_publisher(keys.pose_key("default", "r2"))
+        assert until(lambda: frames.matching_status.matching)
+        frames.put(encode(RawFrames("r2", (1.0,), ((0.0, 0.0, 0.0),), (_scan(1.0),),
+                                    ((1.0, 0.0, 0.0),))))  # a batch with its poses
+        assert until(lambda: recorder.counts.get("/mrmap/robot/r2/pose") == 1)
+        assert not pose.matching_status.matching
+        frames.put(encode(RawFrames("r2", (2.0,), ((0.0, 0.0, 0.0),), (_scan(2.0),))))
+        assert until(lambda: pose.matching_status.matching)
+        assert recorder.pose_key_robots == {"r2"}
+    finally:
+        recorder.close()
+        viewer.close()
+        agent.close()

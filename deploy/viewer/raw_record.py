@@ -16,9 +16,10 @@ several frames a put on `raw/frames` (RawFrames) and are written frame by frame 
 `raw/odom` and `raw/scan` topics as a driver's, so a recording reads the same either way.
 Such a batch also carries each frame's pose and truth, written on `/pose` and `/truth` as
 the agent's PoseStamped bytes: the recorder subscribes to no robot's 40 Hz pose and truth
-keys but a driver's robot's (DRIVER_POSE_KINDS, declared by the drain that logs its first
-raw scan or odometry: what that robot posed before, within a drain period, is not
-recorded). A subscription on every robot's pose key made every agent put its poses over a
+keys but those of a robot whose poses come no other way (POSE_KINDS, declared by the drain
+that logs a driver's first raw scan or odometry of it, or its first batch without poses,
+an older agent's: what that robot posed before, within a drain period, is not recorded;
+docs/decisions/0009). A subscription on every robot's pose key made every agent put its poses over a
 link, ~half of what a recorder cost an agent (bench.viewer_recorder_streams).
 """
 
@@ -41,8 +42,9 @@ from .scan_pack import SCAN_PACK_SCHEMA, pack_scan, pack_scan_message
 RECORDED_KINDS = (keys.KeyKind.REGISTER, keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM,
                   keys.KeyKind.RAW_FRAMES)
 # subscribed per robot, for a robot whose raw frames come from a driver (raw/scan, raw/odom)
+# or in batches without poses
 DRIVER_KINDS = (keys.KeyKind.RAW_SCAN, keys.KeyKind.RAW_ODOM)
-DRIVER_POSE_KINDS = (keys.KeyKind.POSE, keys.KeyKind.TRUTH)
+POSE_KINDS = (keys.KeyKind.POSE, keys.KeyKind.TRUTH)
 TOPIC_PREFIX = "/mrmap/"
 # the MCAP metadata record naming how the recorded fleet mapped: {"preset": "simulation" or
 # "real_logs"} and, from `demo` and `replay LOG`, "mapping_config": the resolved
@@ -85,7 +87,7 @@ class RawRecorder:
             keys.robots_wildcard_key(fleet, kind), zenoh.handlers.RingChannel(
                 RAW_FRAMES_CHANNEL_SAMPLES if kind is keys.KeyKind.RAW_FRAMES
                 else RECORD_CHANNEL_SAMPLES))) for kind in RECORDED_KINDS]
-        self.driver_robots: set[str] = set()  # robots whose pose and truth keys it takes
+        self.pose_key_robots: set[str] = set()  # robots whose pose and truth keys it takes
         # declared after the subscribers: the first raw frames find them up
         self._token = session.liveliness().declare_token(
             keys.alive_recorder_key(fleet, recorder_id))
@@ -118,7 +120,7 @@ class RawRecorder:
             self._log_frames(key, data)
             return
         if kind in DRIVER_KINDS:
-            self._take_driver_poses(key)
+            self._take_pose_keys(key)
         if kind is keys.KeyKind.RAW_SCAN:
             data = pack_scan(data)
             if data is None:
@@ -139,6 +141,8 @@ class RawRecorder:
             return
         base = topic_of(key, self._fleet)[:-len(keys.KeyKind.RAW_FRAMES.value)]
         rid = frames.robot_id
+        if not frames.poses:  # an older agent's batch: its poses come on its keys
+            self._take_pose_keys(key)
         for k, (stamp, odom, scan) in enumerate(zip(frames.stamps, frames.odom, frames.scans,
                                                     strict=True)):
             self._write(keys.KeyKind.RAW_ODOM, base + keys.KeyKind.RAW_ODOM.value,
@@ -152,18 +156,18 @@ class RawRecorder:
                     self._write(kind, base + kind.value, encode(PoseStamped(rid, stamp,
                                                                             poses[k])))
 
-    def _take_driver_poses(self, key: str) -> None:
-        """A driver's raw sample on key: subscribe to that robot's pose and truth keys."""
+    def _take_pose_keys(self, key: str) -> None:
+        """Subscribe to the pose and truth keys of key's robot (once)."""
         try:
             rid = keys.parse_key(key).fields["robot_id"]
         except KeyExprError:
             return
-        if rid in self.driver_robots:
+        if rid in self.pose_key_robots:
             return
-        self.driver_robots.add(rid)
+        self.pose_key_robots.add(rid)
         self._subs += [(kind, self._session.declare_subscriber(
             keys.robot_key(self._fleet, rid, kind),
-            zenoh.handlers.RingChannel(RECORD_CHANNEL_SAMPLES))) for kind in DRIVER_POSE_KINDS]
+            zenoh.handlers.RingChannel(RECORD_CHANNEL_SAMPLES))) for kind in POSE_KINDS]
 
     def _write(self, kind: keys.KeyKind, topic: str, data: bytes) -> None:
         channel = self._channels.get(topic)
