@@ -561,7 +561,7 @@ def _track_loop(config: AgentConfig, source: Source, make_tracker, replica: MapR
         clock.mark("correction")
         step = tracker.step(replica.store, frame.scan, frame.odom_pose, match=ready)
         clock.mark("match")
-        pose = tuple(float(v) for v in step.pose)
+        pose = (float(step.pose[0]), float(step.pose[1]), float(step.pose[2]))
         if result.scans % config.tuning.view_every_scans == 1 and \
                 (unplaced is None or unplaced.installs_tiles()):
             replica.look_at(pose, frame.scan)

@@ -8,8 +8,10 @@ other threads' turns) or neither (blocked: a lock, the GIL another thread held).
     ...; clock.summary(); clock.close()
 
 Every frame costs a few microseconds: the run-queue counter is read with one pread of a file
-kept open (opening it each frame cost ~20 us, 1.5 % of an agent's frame). start() must be
-called from the thread measured: the file is the calling thread's, opened at the first call.
+kept open (opening it each frame cost ~20 us, 1.5 % of an agent's frame), and the collector's
+runs are counted by a gc callback from the first start() to close() (gc.get_stats() builds a
+dict per generation, at every frame). start() must be called from the thread measured: the
+file is the calling thread's, opened at the first call.
 
 A stage's time runs from the previous mark (or the start) to its mark [ms in the summary].
 """
@@ -38,6 +40,7 @@ class SlowFrames:
         self._marks: list[tuple[str, float]] = []
         self._schedstat: int | None = None  # the measured thread's schedstat, open
         self._schedstat_tried = False
+        self.collections = 0  # the collector's runs since the first start() (any generation)
 
     def start(self) -> None:
         if not self._schedstat_tried:
@@ -46,8 +49,9 @@ class SlowFrames:
                 self._schedstat = os.open(_SCHEDSTAT, os.O_RDONLY)
             except OSError:
                 self._schedstat = None
+            gc.callbacks.append(self._on_collect)
         self._marks = []
-        self._gc0 = _collections()
+        self._gc0 = self.collections
         self._runq0 = _runq_ns(self._schedstat)
         self._c0 = time.thread_time()
         self._t0 = time.perf_counter()
@@ -75,7 +79,7 @@ class SlowFrames:
                           "wall_ms": round(1e3 * wall, 2), "cpu_ms": round(1e3 * cpu, 2),
                           "runq_ms": None if runq is None or self._runq0 is None
                           else round((runq - self._runq0) / 1e6, 2),
-                          "stages_ms": stages, "collections": _collections() - self._gc0,
+                          "stages_ms": stages, "collections": self.collections - self._gc0,
                           **did})
 
     def summary(self) -> dict:
@@ -83,10 +87,17 @@ class SlowFrames:
                 "kept": self.kept}
 
     def close(self) -> None:
-        """Close the schedstat file (the loop is done)."""
+        """Close the schedstat file and stop counting collections (the loop is done)."""
         if self._schedstat is not None:
             os.close(self._schedstat)
             self._schedstat = None
+        if self._on_collect in gc.callbacks:
+            gc.callbacks.remove(self._on_collect)
+
+    def _on_collect(self, phase: str, info: dict) -> None:
+        """gc callback: one more collection (counted at its end, as gc.get_stats() does)."""
+        if phase == "stop":
+            self.collections += 1
 
 
 def _runq_ns(fd: int | None) -> int | None:
@@ -98,7 +109,3 @@ def _runq_ns(fd: int | None) -> int | None:
         return int(os.pread(fd, 128, 0).split()[1])
     except (OSError, ValueError, IndexError):
         return None
-
-
-def _collections() -> int:
-    return sum(g["collections"] for g in gc.get_stats())

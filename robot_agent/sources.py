@@ -293,8 +293,9 @@ class SimSource:
 
     @staticmethod
     def _frame(f, captured_at: float) -> Frame:
-        return Frame(float(f.stamp), f.scan, tuple(float(v) for v in f.odom_pose),
-                     tuple(float(v) for v in f.true_pose), captured_at)
+        odom, true = f.odom_pose, f.true_pose
+        return Frame(float(f.stamp), f.scan, (float(odom[0]), float(odom[1]), float(odom[2])),
+                     (float(true[0]), float(true[1]), float(true[2])), captured_at)
 
     def close(self) -> None:
         pass

@@ -105,7 +105,9 @@ class OdometryNoise:
         rot1 = wrap(heading - pt)
         rot2 = wrap(t - pt - rot1)
         a1, a2, a3, a4 = self._alphas
-        n1, n2, n3 = self._rng.standard_normal(3)
+        # as Python floats: the same IEEE arithmetic as numpy's scalars, without their
+        # per-operation dispatch (and the pose a tuple of floats, as its type says)
+        n1, n2, n3 = self._rng.standard_normal(3).tolist()
         b1 = a1 * abs(rot1) + a2 * trans  # Eq. 12
         b2 = a3 * trans + a4 * abs(rot1 + rot2)
         b3 = a1 * abs(rot2) + a2 * trans

@@ -113,3 +113,37 @@ def test_functional_and_stateful_forms_agree():
     for k in range(1, len(truth)):
         pose = odometry_noise(truth[k - 1], truth[k], pose, ALPHAS, rng)
         np.testing.assert_allclose(odom.update(truth[k]), pose, atol=1e-12)
+
+
+def _update_with_numpy_scalars(odom, true_prev, true_now, rng):
+    """OdometryNoise.update's arithmetic with the noise left as numpy float64 scalars."""
+    from mrmap.protocol.se2 import wrap
+
+    px, py, pt = true_prev
+    x, y, t = true_now
+    trans = math.hypot(x - px, y - py)
+    rot1 = wrap((math.atan2(y - py, x - px) if trans > 1e-9 else pt) - pt)
+    rot2 = wrap(t - pt - rot1)
+    a1, a2, a3, a4 = ALPHAS
+    n1, n2, n3 = rng.standard_normal(3)
+    b1 = math.sqrt(a1 * abs(rot1) + a2 * trans)
+    b2 = math.sqrt(a3 * trans + a4 * abs(rot1 + rot2))
+    b3 = math.sqrt(a1 * abs(rot2) + a2 * trans)
+    trans_hat = trans + n2 * b2
+    h = odom[2] + (rot1 + n1 * b1)
+    return (odom[0] + trans_hat * math.cos(h), odom[1] + trans_hat * math.sin(h),
+            wrap(h + (rot2 + n3 * b3)))
+
+
+def test_stateful_poses_are_python_floats_with_numpy_scalars_bits():
+    # far from the origin, turning through +-pi: the sums round at every step
+    truth = [(12.3 + x, -45.6 + y, wrap_angle(3.0 + t))
+             for x, y, t in _random_walk(np.random.default_rng(8), 300)]
+    odom = OdometryNoise(OdometryNoiseConfig(), np.random.default_rng(9), truth[0])
+    rng = np.random.default_rng(9)
+    reference = truth[0]
+    for k in range(1, len(truth)):
+        got = odom.update(truth[k])
+        reference = _update_with_numpy_scalars(reference, truth[k - 1], truth[k], rng)
+        assert all(type(v) is float for v in got)
+        assert got == reference  # bit for bit

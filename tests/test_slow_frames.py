@@ -62,3 +62,24 @@ def test_the_run_queue_counter_is_the_measuring_threads_read_from_its_kept_file(
     assert clock.summary()["kept"][0]["runq_ms"] >= 0.0
     clock.close()
     assert clock._schedstat is None and _runq_ns(None) is None
+
+
+def test_a_frames_collections_are_the_collector_runs_inside_it_until_closed():
+    import gc
+
+    clock = SlowFrames(slow_s=0.0)
+    clock.start()
+    before = gc.get_stats()
+    gc.collect(0)
+    gc.collect(2)
+    ran = sum(a["collections"] - b["collections"] for a, b in zip(gc.get_stats(), before,
+                                                                   strict=True))
+    clock.end(scan=0)
+    clock.start()
+    clock.end(scan=1)
+    kept = clock.summary()["kept"]
+    assert ran >= 2 and kept[0]["collections"] == ran and kept[1]["collections"] == 0
+    clock.close()
+    counted = clock.collections
+    gc.collect(0)
+    assert clock.collections == counted  # closed: no longer counting
