@@ -8,7 +8,10 @@ from mrmap.protocol.messages import Scan
 
 from .config import LidarConfig
 from .lidar_kernel import noisy_ranges
+from .normal_stream import NormalStream
 from .raycast import SegmentGrid, cast_rays
+
+NOISE_BLOCK_SCANS = 16  # scans whose range noise one numpy call draws (normal_stream)
 
 
 class Lidar:
@@ -17,7 +20,7 @@ class Lidar:
 
     def __init__(self, config: LidarConfig, rng: np.random.Generator):
         self._c = config
-        self._rng = rng
+        self._noise = NormalStream(rng, NOISE_BLOCK_SCANS * config.beams)
         self._beam_angles = config.angle_min + config.angle_increment * np.arange(config.beams)
 
     @property
@@ -33,7 +36,7 @@ class Lidar:
     def scan(self, stamp: float, pose, grid: SegmentGrid, dynamic, dynamic_owner,
              owner: int) -> Scan:
         c = self._c
-        noise = self._rng.standard_normal(self._beam_angles.shape[0])
+        noise = self._noise.array(self._beam_angles.shape[0])
         ranges = noisy_ranges(grid, pose, self._beam_angles, noise, c.noise_sigma,
                               c.range_min, c.range_max, dynamic, dynamic_owner, owner)
         return Scan(stamp=float(stamp), angle_min=c.angle_min, angle_increment=c.angle_increment,

@@ -17,10 +17,12 @@ import numpy as np
 from mrmap.protocol.se2 import wrap, wrap_angle
 
 from .config import NoiseForm, OdometryNoiseConfig
+from .normal_stream import NormalStream
 
 # Below this translation the heading of the motion (atan2 in Eq. 11) is undefined: the
 # increment is a pure rotation and delta_rot1 is taken as 0 (Probabilistic Robotics' rule).
 PURE_ROTATION_TRANS = 1e-9  # [m]
+NOISE_BLOCK_SAMPLES = 256  # odometry samples whose noise one numpy call draws (normal_stream)
 
 
 def odometry_deltas(prev, now) -> np.ndarray:
@@ -84,7 +86,7 @@ class OdometryNoise:
     def __init__(self, config: OdometryNoiseConfig, rng: np.random.Generator, start_pose):
         self._alphas = config.alphas
         self._sqrt = config.form is NoiseForm.VARIANCE
-        self._rng = rng
+        self._noise = NormalStream(rng, 3 * NOISE_BLOCK_SAMPLES)
         self.reset(start_pose)
 
     def reset(self, pose) -> None:
@@ -107,7 +109,7 @@ class OdometryNoise:
         a1, a2, a3, a4 = self._alphas
         # as Python floats: the same IEEE arithmetic as numpy's scalars, without their
         # per-operation dispatch (and the pose a tuple of floats, as its type says)
-        n1, n2, n3 = self._rng.standard_normal(3).tolist()
+        n1, n2, n3 = self._noise.floats(3)
         b1 = a1 * abs(rot1) + a2 * trans  # Eq. 12
         b2 = a3 * trans + a4 * abs(rot1 + rot2)
         b3 = a1 * abs(rot2) + a2 * trans
