@@ -130,9 +130,9 @@ def test_several_runs_blocks_are_pooled_into_one_verdict(tmp_path, capsys):
         pool([first, other])
 
 
-# three real fleets of one robot, one with a viewer: ~1.5 min; 10 s runs, as a loaded host
-# can leave a 4 s run without one on-time ack (so without samples)
-@pytest.mark.integration
+# three real fleets of one robot, one with a viewer: ~1.5 min, so behind `slow`; 10 s runs,
+# as a loaded host can leave a 4 s run without one on-time ack (so without samples)
+@pytest.mark.slow
 def test_one_real_block_runs_its_modes_in_the_rotated_order(capsys):
     assert main(["--robots", "1", "--duration", "10", "--blocks", "1", "--first-block", "1",
                  "--modes", "without,with-no-record,without_twin"]) == 0
