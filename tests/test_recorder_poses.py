@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from zenoh_pair import peer_sessions, until
+from zenoh_pair import recorder_on_peers, until
 
 from mrmap.deploy.viewer.fleet import FleetSubscriptions
 from mrmap.deploy.viewer.state import ViewState
@@ -47,24 +47,17 @@ def _recording(path) -> dict[str, list[bytes]]:
 
 
 def test_with_only_a_recorder_up_the_agent_puts_no_pose_and_the_recording_has_them(tmp_path):
-    import foxglove
-
     from mrmap.deploy.mcap_replay import read_recording
-    from mrmap.deploy.viewer.raw_record import RawRecorder
 
-    agent, viewer = peer_sessions()
     path = tmp_path / "run.mcap"
-    context = foxglove.Context()
-    writer = foxglove.open_mcap(str(path), context=context)
-    recorder = RawRecorder(viewer, "default", context, "rec1")
-    # the agent's publishers and streams as robot_agent.agent.run_agent declares them
-    pose_pub = agent.declare_publisher(keys.pose_key("default", "r0"))
-    truth_pub = agent.declare_publisher(keys.truth_key("default", "r0"))
-    raw = RawFrameStream(agent, "default", "r0")
-    streams = ViewerStreams(ScanStream(agent, "default", "r0"), raw)
-    publish = _Publish("r0", pose_pub, truth_pub, None, AgentResult("r0", "b0"), streams)
     matched_while_recording = []
-    try:
+    with recorder_on_peers(path) as (agent, viewer, recorder):
+        # the agent's publishers and streams as robot_agent.agent.run_agent declares them
+        pose_pub = agent.declare_publisher(keys.pose_key("default", "r0"))
+        truth_pub = agent.declare_publisher(keys.truth_key("default", "r0"))
+        raw = RawFrameStream(agent, "default", "r0")
+        streams = ViewerStreams(ScanStream(agent, "default", "r0"), raw)
+        publish = _Publish("r0", pose_pub, truth_pub, None, AgentResult("r0", "b0"), streams)
         assert until(lambda: raw.recorded)  # the recorder's token, declared last, is here
         for k in range(FRAMES):
             frame, pose = _frame(k)
@@ -78,11 +71,6 @@ def test_with_only_a_recorder_up_the_agent_puts_no_pose_and_the_recording_has_th
         fleet = FleetSubscriptions(viewer, "default", ViewState(0), pose_stream=True)
         assert until(lambda: pose_pub.matching_status.matching)
         fleet.close()
-    finally:
-        recorder.close()
-        writer.close()
-        viewer.close()
-        agent.close()
     assert not any(matched_while_recording)
     recorded = _recording(path)
     frames = [_frame(k) for k in range(FRAMES)]
@@ -96,14 +84,7 @@ def test_with_only_a_recorder_up_the_agent_puts_no_pose_and_the_recording_has_th
 
 
 def test_a_drivers_robot_has_its_pose_and_truth_keys_recorded():
-    import foxglove
-
-    from mrmap.deploy.viewer.raw_record import RawRecorder
-
-    driver, viewer = peer_sessions()
-    context = foxglove.Context()
-    recorder = RawRecorder(viewer, "default", context, "rec1")
-    try:
+    with recorder_on_peers() as (driver, _viewer, recorder):
         odom = driver.declare_publisher(keys.raw_odom_key("default", "r5"))
         pose = driver.declare_publisher(keys.pose_key("default", "r5"))
         truth = driver.declare_publisher(keys.truth_key("default", "r5"))
@@ -117,21 +98,12 @@ def test_a_drivers_robot_has_its_pose_and_truth_keys_recorded():
         assert until(lambda: recorder.counts.get("/mrmap/robot/r5/pose") == 1
                      and recorder.counts.get("/mrmap/robot/r5/truth") == 1)
         assert recorder.pose_key_robots == {"r5"} and not other.matching_status.matching
-    finally:
-        recorder.close()
-        viewer.close()
-        driver.close()
 
 
 def test_an_older_agents_batches_without_poses_have_its_pose_keys_recorded():
-    import foxglove
-
-    from mrmap.deploy.viewer.raw_record import RawRecorder
     from mrmap.protocol.messages import RawFrames
 
-    agent, viewer = peer_sessions()
-    recorder = RawRecorder(viewer, "default", foxglove.Context(), "rec1")
-    try:
+    with recorder_on_peers() as (agent, _viewer, recorder):
         frames = agent.declare_publisher(keys.raw_frames_key("default", "r2"))
         pose = agent.declare_publisher(keys.pose_key("default", "r2"))
         assert until(lambda: frames.matching_status.matching)
@@ -142,7 +114,3 @@ def test_an_older_agents_batches_without_poses_have_its_pose_keys_recorded():
         frames.put(encode(RawFrames("r2", (2.0,), ((0.0, 0.0, 0.0),), (_scan(2.0),))))
         assert until(lambda: pose.matching_status.matching)
         assert recorder.pose_key_robots == {"r2"}
-    finally:
-        recorder.close()
-        viewer.close()
-        agent.close()

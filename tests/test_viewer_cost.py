@@ -13,7 +13,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from zenoh_pair import peer_sessions, until
+from zenoh_pair import peer_sessions, recorder_on_peers, until
 
 from mrmap.deploy.distributed import free_port
 from mrmap.deploy.viewer.fleet import TILE_MIN_INTERVAL_S, FleetSubscriptions
@@ -222,34 +222,23 @@ def test_a_viewer_scan_keeps_every_kth_beam():
 def test_the_recorder_logs_from_its_own_thread_every_sample_in_order(tmp_path):
     import threading
 
-    import foxglove
     from mcap.reader import make_reader
 
-    from mrmap.deploy.viewer.raw_record import RawRecorder
     from mrmap.protocol.codec import decode
     from mrmap.protocol.messages import Odometry
 
-    agent, viewer = peer_sessions()
     path = tmp_path / "run.mcap"
-    context = foxglove.Context()
-    writer = foxglove.open_mcap(str(path), context=context)
-    recorder = RawRecorder(viewer, "default", context, "rec1")
     logging_threads = set()
-    log = recorder._log
-    recorder._log = lambda kind, sample: (logging_threads.add(threading.current_thread().name),
-                                          log(kind, sample))
-    try:
+    with recorder_on_peers(path) as (agent, _viewer, recorder):
+        log = recorder._log
+        recorder._log = lambda kind, sample: (
+            logging_threads.add(threading.current_thread().name), log(kind, sample))
         pub = agent.declare_publisher(keys.raw_odom_key("default", "r0"))
         time.sleep(0.5)
         for k in range(200):  # a burst far above 40 Hz: the ring channel holds it
             pub.put(encode(Odometry("r0", k * 0.025, (k * 0.01, 0.0, 0.0))))
         assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/odom") == 200)
         pub.undeclare()
-    finally:
-        recorder.close()
-        writer.close()
-        viewer.close()
-        agent.close()
     assert logging_threads == {"viewer-record"}  # never Zenoh's receiving thread
     with open(path, "rb") as f:
         stamps = [decode(m.data).stamp for _s, _c, m in make_reader(f).iter_messages()]
@@ -258,22 +247,16 @@ def test_the_recorder_logs_from_its_own_thread_every_sample_in_order(tmp_path):
 
 @pytest.mark.integration  # Zenoh sessions
 def test_batched_raw_frames_are_recorded_frame_by_frame_as_a_drivers_are(tmp_path):
-    import foxglove
     from mcap.reader import make_reader
 
     from mrmap.deploy.mcap_replay import read_recording
-    from mrmap.deploy.viewer.raw_record import RawRecorder
     from mrmap.protocol.messages import RawFrames, Scan
 
     def scan(stamp: float) -> Scan:
         return Scan(stamp, -1.0, 0.01, 0.1, 30.0, np.linspace(1.0, 5.0, 201, dtype=np.float32))
 
-    agent, viewer = peer_sessions()
     path = tmp_path / "run.mcap"
-    context = foxglove.Context()
-    writer = foxglove.open_mcap(str(path), context=context)
-    recorder = RawRecorder(viewer, "default", context, "rec1")
-    try:
+    with recorder_on_peers(path) as (agent, _viewer, recorder):
         pub = agent.declare_publisher(keys.raw_frames_key("default", "r0"))
         time.sleep(0.5)
         for b in range(5):  # 5 puts of 8 frames
@@ -285,11 +268,6 @@ def test_batched_raw_frames_are_recorded_frame_by_frame_as_a_drivers_are(tmp_pat
         assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/scan") == 40
                      and recorder.skipped == 1)
         pub.undeclare()
-    finally:
-        recorder.close()
-        writer.close()
-        viewer.close()
-        agent.close()
     with open(path, "rb") as f:
         topics = {c.topic for _s, c, _m in make_reader(f).iter_messages()}
     assert topics == {"/mrmap/robot/r0/raw/scan", "/mrmap/robot/r0/raw/odom"}

@@ -1,5 +1,6 @@
 """Two real Zenoh peer sessions on loopback, and a bounded wait, for the viewer's tests."""
 
+import contextlib
 import time
 
 import zenoh
@@ -26,3 +27,26 @@ def until(predicate, timeout_s: float = 10.0) -> bool:
             return True
         time.sleep(0.05)
     return False
+
+
+@contextlib.contextmanager
+def recorder_on_peers(path=None):
+    """(agent session, viewer session, recorder): a RawRecorder (fleet "default", id "rec1")
+    on the viewer's session, a peer of the agent's, writing an MCAP at path (None: no file);
+    the recorder, the file and both sessions closed after, in that order."""
+    import foxglove
+
+    from mrmap.deploy.viewer.raw_record import RawRecorder
+
+    agent, viewer = peer_sessions()
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(str(path), context=context) if path is not None else None
+    recorder = RawRecorder(viewer, "default", context, "rec1")
+    try:
+        yield agent, viewer, recorder
+    finally:
+        recorder.close()
+        if writer is not None:
+            writer.close()
+        viewer.close()
+        agent.close()
