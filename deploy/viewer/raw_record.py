@@ -19,8 +19,8 @@ the agent's PoseStamped bytes: the recorder subscribes to no robot's 40 Hz pose 
 keys but those of a robot whose poses come no other way (POSE_KINDS, declared by the drain
 that logs a driver's first raw scan or odometry of it, or its first batch without poses,
 an older agent's: what that robot posed before, within a drain period, is not recorded;
-docs/decisions/0010). A subscription on every robot's pose key made every agent put its poses over a
-link, ~half of what a recorder cost an agent (bench.viewer_recorder_streams).
+docs/decisions/0010): a subscription on every robot's pose key would make every agent put
+its 40 Hz poses over a link for the recorder's sake.
 """
 
 from __future__ import annotations
