@@ -132,6 +132,11 @@ class LoopClosureConfig:
     jump_min_theta: float = 0.1  # [rad]
     jump_loose_weight: float = 0.1
     jump_rounds: int = 3
+    # after the final batch every `final_rematch_every`-th node (0: none) searches once more
+    # within the final window, at the batch's poses, against each other robot's nearest
+    # node (pairs closed before too: their closures were measured against submaps drawn at
+    # the estimates before the batch); what it accepts is added and the batch solved again
+    final_rematch_every: int = 2
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -146,6 +151,9 @@ class ClosureCounters:
     rejected_ambiguous: int = 0
     final_searched: int = 0  # of `searched`, in the end-of-run search (finish)
     final_accepted: int = 0  # of `accepted`, the same
+    rematch_searched: int = 0  # of `searched`, after the final batch (finish)
+    rematch_accepted: int = 0  # of `accepted`, the same
+    rematch_s: float = 0.0  # [s] wall time of those searches
     optimizations: int = 0
     jump_candidates: int = 0  # chain edges with the loose component (chain_mixture)
     jump_loose: int = 0  # of them, loose in the final batch's result
@@ -317,16 +325,19 @@ class LoopCloser:
                                      loose_covariance(tight, d)))
         self.counters.jump_candidates += 1
 
-    def _final_batch(self, deadline: float = math.inf) -> None:
+    def _final_batch(self, deadline: float = math.inf, from_incremental: bool = True) -> float:
         """The whole graph in one batch, then the possible jumps as a max-mixture
         (chain_mixture): all loose, then each edge the component its residual prefers,
         re-solved until no edge changes or jump_rounds solves. deadline (time.perf_counter()
         [s]): no solve that the last one's time says would end past it; the mixture only with
-        time for two; cut after its all-loose solve, the plain batch's result stays."""
+        time for two; cut after its all-loose solve, the plain batch's result stays.
+        from_incremental: from iSAM2's estimate (False: from the latest, a batch's). Returns
+        the plain solve's time [s]."""
         rule = self._jump_rule
         t0 = time.perf_counter()
-        self.graph.batch_solve()
+        self.graph.batch_solve(from_incremental=from_incremental)
         solve_s = time.perf_counter() - t0
+        plain_s = solve_s
         self.counters.batch_solves += 1
         if self._jumps and rule.rounds > 0 and time.perf_counter() + 2.0 * solve_s <= deadline:
             plain = self.graph.checkpoint()
@@ -352,6 +363,36 @@ class LoopCloser:
             else:
                 self.counters.jump_loose = int(sum(solved))
         self.graph.restart_incremental()
+        return plain_s
+
+    def _final_rematch(self, t_end: float) -> int:
+        """After the final batch: every `final_rematch_every`-th node searches again within
+        the final window at the batch's poses, once per other robot (against its nearest
+        node there), a pair closed here not again; no search starts past t_end
+        (time.perf_counter() [s]). Returns the closures accepted."""
+        c = self.config
+        t0 = time.perf_counter()
+        poses = self.graph.poses().copy()
+        closed: set = set()
+        accepted = self.counters.accepted
+        for i in range(c.final_rematch_every // 2, len(self._nodes), c.final_rematch_every):
+            if time.perf_counter() > t_end:
+                break
+            me = self._nodes[i].robot
+            for robot in self._chains:
+                if robot == me:
+                    continue
+                self.counters.rematch_searched += 1
+                closures = len(self.closures)
+                self._search(i, tuple(poses[i]), window=(c.final_radius, c.final_window_theta),
+                             anywhere=True, skip_pairs=closed, of_robot=robot)
+                if len(self.closures) > closures:
+                    j, k = self.closures[-1][:2]
+                    closed |= {(j, k), (k, j)}
+        new = self.counters.accepted - accepted
+        self.counters.rematch_accepted += new
+        self.counters.rematch_s += time.perf_counter() - t0
+        return new
 
     def closures_by_pair(self) -> dict[str, int]:
         """Closures kept in the graph per robot pair ("r0-r1", names sorted; "r0-r0": a
@@ -408,11 +449,13 @@ class LoopCloser:
         """The end of a run: the closures still waiting, a last search of every
         `final_search_every`-th node against all others (earlier and later, any robot) around
         its optimized pose (the whole run's map is known now, and drift is small after the
-        optimization, so a narrow window suffices), and one batch optimization of the whole
-        graph. budget_s: the search stops after this many seconds; batch_deadline
-        (time.perf_counter() [s]): the batch's mixture starts no solve that would end past
-        it (a center's shutdown is bounded; None: no limit). Returns the update (None with
-        nothing to do)."""
+        optimization, so a narrow window suffices), one batch optimization of the whole
+        graph, then the re-match at the batch's poses (`final_rematch_every`) and the batch
+        again with what it closed. budget_s: the search stops after this many seconds;
+        batch_deadline (time.perf_counter() [s]): the batch's mixture starts no solve that
+        would end past it, the re-match stops where the batch again would not fit, and that
+        batch runs only in time (a center's shutdown is bounded; None: no limit). Returns the
+        update (None with nothing to do)."""
         c = self.config
         t_end = math.inf if budget_s is None else time.perf_counter() + budget_s
         if not self._nodes:
@@ -442,10 +485,19 @@ class LoopCloser:
         if self._waiting:
             self.optimize()
         if c.final_batch:
+            deadline = math.inf if batch_deadline is None else batch_deadline
             t0 = time.perf_counter()
-            self._final_batch(math.inf if batch_deadline is None else batch_deadline)
+            solve_s = self._final_batch(deadline)
             self.counters.optimize_s += time.perf_counter() - t0
             self.counters.optimizations += 1
+            # the re-match leaves time for the batch again: its plain solve and the mixture's
+            if c.final_rematch_every > 0 and self._final_rematch(deadline - 3.0 * solve_s) \
+                    and time.perf_counter() + solve_s <= deadline:
+                t0 = time.perf_counter()
+                self._final_batch(deadline, from_incremental=False)
+                self.counters.optimize_s += time.perf_counter() - t0
+                self.counters.optimizations += 1
+            self._waiting.clear()
         if self.config.submap_keep <= 0.0:
             self._submaps.clear()
         return self._update_since(before)

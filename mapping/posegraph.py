@@ -162,11 +162,13 @@ class PoseGraph:
 
     def restart_incremental(self) -> None:
         """iSAM2 anew over every edge from the last batch_solve's estimate, so the graph
-        stays incremental from there."""
+        stays incremental from there (what was pending is in both: handed over with them)."""
         if self._batch_result is None:
             return
         self._isam = gtsam.ISAM2(self._params)
         self._isam.update(self._all_factors, self._batch_result)
+        self._pending_factors = gtsam.NonlinearFactorGraph()
+        self._pending_values = gtsam.Values()
         self._batch_result = None
 
     def set_guess(self, i: int, guess) -> None:

@@ -321,6 +321,24 @@ def test_batch_optimize_reaches_the_optimum_and_the_graph_stays_incremental():
         (0, 0, 0), abs=1e-4)
 
 
+def test_a_batch_from_the_latest_estimate_hands_what_was_pending_to_isam2_once():
+    """A closure added after the last update and solved by a batch from the latest estimate
+    (not from iSAM2's): iSAM2 restarts with it, so the next update adds it no second time
+    and keeps the batch's optimum (a closure weighed twice would pull the chain further)."""
+    graph = PoseGraph(closure_kernel=100.0)  # (all but Gaussian: the weights are the sigmas')
+    graph.add_node((0.0, 0.0, 0.0), anchored=True)
+    for k in range(1, 4):
+        graph.add_node((float(k), 0.0, 0.0))
+        graph.add_odometry(k - 1, k, (1.0, 0.0, 0.0), (0.05, 0.05, 0.01))
+    graph.optimize()
+    graph.add_closure(0, 3, (3.3, 0.0, 0.0), (0.05, 0.05, 0.01))  # 0.3 m against the chain
+    batch = graph.batch_solve(from_incremental=False)
+    graph.restart_incremental()
+    # the chain's variance 3 x 0.05^2 against the closure's 0.05^2: 3/4 of the 0.3 m
+    assert batch[3, 0] == pytest.approx(3.225, abs=0.005)
+    np.testing.assert_allclose(graph.optimize(), batch, atol=1e-6)
+
+
 def test_finish_closes_across_robots_what_the_live_search_left(corridor_loop):
     """Two robots on the corridor loop (r1 starts where r0 stops and drives on over r0's
     start), no live search: the end-of-run search finds the closures between them and the
@@ -349,6 +367,48 @@ def test_finish_closes_across_robots_what_the_live_search_left(corridor_loop):
     assert err_before[-20:].mean() > 0.1  # the drift there is to remove (0.15 m)
     assert err_after[-20:].mean() < 0.03  # (0.005 m; 0.15 m without the final search)
     assert update is not None and "r1" in update.corrections
+
+
+def _far_drifted_pair(corridor_loop, rematch_every: int, batch_deadline: float | None = None):
+    """r0 on the corridor loop at its true poses, r1 from where r0 stops on over r0's start
+    drifting ~1 m by its end, no live search. Returns (closer after finish, r1's error
+    against the truth per node [m])."""
+    truth, _, scans = corridor_loop
+    split = 130
+    r1_truth = truth[split:]
+    r1_est = drifted(r1_truth, 0.005, np.random.default_rng(3))
+    closer = LoopCloser(LoopClosureConfig(search_every=10 ** 9,
+                                          final_rematch_every=rematch_every))
+    for k in range(split):
+        closer.add_node("r0", tuple(truth[k]), scan_endpoints(scans[k]))
+    for k, est in enumerate(r1_est):
+        closer.add_node("r1", tuple(est), scan_endpoints(scans[split + k]))
+    closer.optimize()
+    closer.finish(batch_deadline=batch_deadline)
+    return closer, np.hypot(*(closer.graph.poses()[split:, :2] - r1_truth[:, :2]).T)
+
+
+def test_the_rematch_at_the_batch_poses_closes_what_the_drifted_estimate_missed(
+        corridor_loop):
+    """Within the final window of r1's drifted estimate only its start meets r0's map: the
+    batch over those few closures leaves r1's end centimetres off; searched again at the
+    batch's poses, r1's whole pass closes with r0's and the batch again flattens it."""
+    once, err_once = _far_drifted_pair(corridor_loop, 0)
+    again, err_again = _far_drifted_pair(corridor_loop, 2)
+    assert once.counters.final_accepted == again.counters.final_accepted <= 5
+    assert (once.counters.rematch_searched, once.counters.batch_solves) == (0, 1)
+    assert again.counters.rematch_accepted >= 10 and again.counters.batch_solves == 2
+    assert err_once[-20:].mean() > 0.03
+    assert err_again[-20:].mean() < 0.015 and err_again.max() < 0.03
+
+
+def test_a_finish_out_of_time_does_not_rematch(corridor_loop):
+    """A deadline already past: the batch once, no search after it, the result the same as
+    with the rematch off."""
+    late, err_late = _far_drifted_pair(corridor_loop, 2, batch_deadline=0.0)
+    off, err_off = _far_drifted_pair(corridor_loop, 0, batch_deadline=0.0)
+    assert (late.counters.rematch_searched, late.counters.batch_solves) == (0, 1)
+    np.testing.assert_allclose(err_late, err_off, atol=1e-12)
 
 
 def _two_closures_disagreeing(score_ref: float) -> tuple[float, float]:
