@@ -133,10 +133,12 @@ class LoopClosureConfig:
     jump_loose_weight: float = 0.1
     jump_rounds: int = 3
     # after the final batch every `final_rematch_every`-th node (0: none) searches once more
-    # within the final window, at the batch's poses, against each other robot's nearest
-    # node (pairs closed before too: their closures were measured against submaps drawn at
-    # the estimates before the batch); what it accepts is added and the batch solved again
+    # within this window around the batch's pose, against each other robot's nearest node
+    # (pairs closed before too: their closures were measured against submaps drawn at the
+    # estimates before the batch); what it accepts is added and the batch solved again
     final_rematch_every: int = 2
+    final_rematch_radius: float = 0.25  # [m]
+    final_rematch_window_theta: float = 0.05  # [rad]
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -367,7 +369,7 @@ class LoopCloser:
 
     def _final_rematch(self, t_end: float) -> int:
         """After the final batch: every `final_rematch_every`-th node searches again within
-        the final window at the batch's poses, once per other robot (against its nearest
+        the re-match window around its batch pose, once per other robot (against its nearest
         node there), a pair closed here not again; no search starts past t_end
         (time.perf_counter() [s]). Returns the closures accepted."""
         c = self.config
@@ -384,7 +386,8 @@ class LoopCloser:
                     continue
                 self.counters.rematch_searched += 1
                 closures = len(self.closures)
-                self._search(i, tuple(poses[i]), window=(c.final_radius, c.final_window_theta),
+                self._search(i, tuple(poses[i]),
+                             window=(c.final_rematch_radius, c.final_rematch_window_theta),
                              anywhere=True, skip_pairs=closed, of_robot=robot)
                 if len(self.closures) > closures:
                     j, k = self.closures[-1][:2]
