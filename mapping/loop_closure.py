@@ -454,11 +454,11 @@ class LoopCloser:
         its optimized pose (the whole run's map is known now, and drift is small after the
         optimization, so a narrow window suffices), one batch optimization of the whole
         graph, then the re-match at the batch's poses (`final_rematch_every`) and the batch
-        again with what it closed. budget_s: the search stops after this many seconds;
-        batch_deadline (time.perf_counter() [s]): the batch's mixture starts no solve that
-        would end past it, the re-match stops where the batch again would not fit, and that
-        batch runs only in time (a center's shutdown is bounded; None: no limit). Returns the
-        update (None with nothing to do)."""
+        again with what it closed. budget_s: the search stops after this many seconds, and so
+        does the re-match; batch_deadline (time.perf_counter() [s]): the batch's mixture
+        starts no solve that would end past it, the re-match stops where the batch again would
+        not fit, and that batch runs only in time (a center's shutdown is bounded; None: no
+        limit). Returns the update (None with nothing to do)."""
         c = self.config
         t_end = math.inf if budget_s is None else time.perf_counter() + budget_s
         if not self._nodes:
@@ -493,8 +493,11 @@ class LoopCloser:
             solve_s = self._final_batch(deadline)
             self.counters.optimize_s += time.perf_counter() - t0
             self.counters.optimizations += 1
-            # the re-match leaves time for the batch again: its plain solve and the mixture's
-            if c.final_rematch_every > 0 and self._final_rematch(deadline - 3.0 * solve_s) \
+            # the re-match leaves time for the batch again (its plain solve and the mixture's)
+            # and takes no longer than the search's budget
+            rematch_end = min(deadline - 3.0 * solve_s, math.inf if budget_s is None
+                              else time.perf_counter() + budget_s)
+            if c.final_rematch_every > 0 and self._final_rematch(rematch_end) \
                     and time.perf_counter() + solve_s <= deadline:
                 t0 = time.perf_counter()
                 self._final_batch(deadline, from_incremental=False)

@@ -369,7 +369,8 @@ def test_finish_closes_across_robots_what_the_live_search_left(corridor_loop):
     assert update is not None and "r1" in update.corrections
 
 
-def _far_drifted_pair(corridor_loop, rematch_every: int, batch_deadline: float | None = None):
+def _far_drifted_pair(corridor_loop, rematch_every: int, batch_deadline: float | None = None,
+                      budget_s: float | None = None):
     """r0 on the corridor loop at its true poses, r1 from where r0 stops on over r0's start
     drifting ~1 m by its end, no live search. Returns (closer after finish, r1's error
     against the truth per node [m])."""
@@ -384,7 +385,7 @@ def _far_drifted_pair(corridor_loop, rematch_every: int, batch_deadline: float |
     for k, est in enumerate(r1_est):
         closer.add_node("r1", tuple(est), scan_endpoints(scans[split + k]))
     closer.optimize()
-    closer.finish(batch_deadline=batch_deadline)
+    closer.finish(budget_s=budget_s, batch_deadline=batch_deadline)
     return closer, np.hypot(*(closer.graph.poses()[split:, :2] - r1_truth[:, :2]).T)
 
 
@@ -403,12 +404,16 @@ def test_the_rematch_at_the_batch_poses_closes_what_the_drifted_estimate_missed(
 
 
 def test_a_finish_out_of_time_does_not_rematch(corridor_loop):
-    """A deadline already past: the batch once, no search after it, the result the same as
-    with the rematch off."""
+    """A deadline already past, or no search budget: the batch once, no search after it, the
+    result the same as with the rematch off."""
     late, err_late = _far_drifted_pair(corridor_loop, 2, batch_deadline=0.0)
     off, err_off = _far_drifted_pair(corridor_loop, 0, batch_deadline=0.0)
     assert (late.counters.rematch_searched, late.counters.batch_solves) == (0, 1)
     np.testing.assert_allclose(err_late, err_off, atol=1e-12)
+    spent, err_spent = _far_drifted_pair(corridor_loop, 2, budget_s=0.0)
+    assert (spent.counters.rematch_searched, spent.counters.batch_solves) == (0, 1)
+    np.testing.assert_allclose(err_spent, _far_drifted_pair(corridor_loop, 0, budget_s=0.0)[1],
+                               atol=1e-12)
 
 
 def _two_closures_disagreeing(score_ref: float) -> tuple[float, float]:
