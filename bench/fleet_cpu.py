@@ -10,11 +10,14 @@ With --stages every agent runs through bench.agent_stages: its matching thread's
 frame by stage (the sim body, tile installs, tracking, the view, publishing, ...).
 
 Also per agent: dropped scans, when they fell (seconds into the run, the first 100), the
-agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage collections.
+agent's work per scan (p50 / p99 ms), its hand-over lag and its full garbage collections;
+and the tile traffic: the center's tile puts on the agents' keys per second of sim time
+(finest, coarse) and the tiles an agent installed per second (what it took from its
+channels and queries: every other sample it was sent went unread).
 
     python3 -m bench.fleet_cpu [--robots 12] [--duration 30] [--no-loop-closure]
                                [--agent-args '--usable-range 20'] [--stages]
-                               [--center-save-period S]
+                               [--center-save-period S] [--tile-rates FINEST,COARSE]
 
 Prints a table on stderr and one JSON line last (`meets_target`: no scan dropped, the 12-robot
 target of issues 12, 14 and 19). Measures only; asserts nothing.
@@ -30,7 +33,7 @@ import re
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 if not __package__:  # run as `python bench/fleet_cpu.py`: `bench` lives in the repository root
@@ -206,7 +209,7 @@ def by_role(threads: dict) -> dict:
 
 def agent_figures(agents_dir: Path, duration_s: float) -> dict:
     """Per agent, from its summary: dropped (scaled to 100 s), when the drops fell, work and
-    lag per scan, full collections."""
+    lag per scan, full collections, tiles installed per second."""
     scale = 100.0 / duration_s
     out = {}
     for path in sorted(agents_dir.glob("agent_*.json")):
@@ -221,6 +224,8 @@ def agent_figures(agents_dir: Path, duration_s: float) -> dict:
             "first_work_cpu_ms": src.get("first_work_cpu_ms", [])[:10],
             "work_ms": src.get("work_ms"), "lag_ms": src.get("lag_ms"),
             "ready_lag_s": src.get("ready_lag_s"), "cpu_percent": src.get("cpu_percent"),
+            "tiles_installed_per_s": round(s.get("replica", {}).get("received", 0)
+                                           / duration_s, 1),
             "collector": {k: coll.get(k) for k in ("collections", "total_ms", "max_ms")
                           if k in coll}}
     return out
@@ -269,9 +274,51 @@ def center_save_period(period_s: float | None):
         fleet.write_center_toml = plain
 
 
+@contextlib.contextmanager
+def center_tile_rates(rates: tuple[float, float] | None):
+    """While open, the fleet runner's center TOML limits a finest / coarse tile to these
+    publications a second (0: no limit; None: the runner's own rates)."""
+    from mrmap.deploy import fleet
+
+    plain = fleet.write_center_toml
+    if rates is None:
+        yield
+        return
+
+    def with_rates(*args, **kwargs):
+        path = plain(*args, **kwargs)
+        from mrmap.center.config import load_center_config
+
+        config = replace(load_center_config(path), tile_max_rate_hz=float(rates[0]),
+                         coarse_tile_max_rate_hz=float(rates[1]))
+        path.write_text(config.to_toml())
+        return path
+
+    fleet.write_center_toml = with_rates
+    try:
+        yield
+    finally:
+        fleet.write_center_toml = plain
+
+
+def tile_traffic(out: Path, duration_s: float, agents: dict) -> dict:
+    """The center's tile puts on the agents' keys per second of sim time (finest, coarse;
+    its whole life, start-up and shutdown included) and the mean agent's installs a second."""
+    try:
+        stats = json.loads((out / "center" / "center_stats.json").read_text())
+    except (OSError, ValueError):
+        stats = {}
+    finest, coarse = stats.get("tiles_published", (None, None))
+    installed = [a["tiles_installed_per_s"] for a in agents.values()]
+    return {"center_finest_puts_per_s": None if finest is None else round(finest / duration_s, 1),
+            "center_coarse_puts_per_s": None if coarse is None else round(coarse / duration_s, 1),
+            "agent_tiles_installed_per_s": round(sum(installed) / max(1, len(installed)), 1)}
+
+
 def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
         agent_args: tuple[str, ...] = (), stages: bool = False,
-        save_period_s: float | None = None) -> dict:
+        save_period_s: float | None = None,
+        tile_rates: tuple[float, float] | None = None) -> dict:
     from mrmap.deploy.demo_options import DemoOptions
     from mrmap.deploy.distributed import run_distributed_demo
 
@@ -280,8 +327,8 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, loop_closure=loop_closure)
     starts = lidar_starts(start_at_for(robots + 1), robots, phase_locked=False)
-    with staging, center_save_period(save_period_s), FleetThreads() as threads, \
-            MachineTime() as machine:
+    with staging, center_save_period(save_period_s), center_tile_rates(tile_rates), \
+            FleetThreads() as threads, MachineTime() as machine:
         run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S),
                                                 *agent_args),
                              fleet_bodies=False, start_at=starts)
@@ -295,6 +342,8 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
     return {"robots": robots, "duration_s": duration_s, "loop_closure": loop_closure,
             "meets_target": mean_dropped == 0.0,  # the fleet's target: no scan dropped
             "agent_args": list(agent_args), "center_save_period_s": save_period_s,
+            "tile_rates_hz": None if tile_rates is None else list(tile_rates),
+            **tile_traffic(out, duration_s, agents),
             "dropped_per_robot_per_100s": mean_dropped,
             "dropped_max_robot_per_100s": max(dropped, default=0.0),
             "dropped_at_start_per_robot": round(at_start / max(1, len(agents)), 1),
@@ -313,12 +362,16 @@ def _print_table(result: dict) -> None:
     print(f"{result['robots']} robots, {result['duration_s']:.0f} s, loop closure "
           f"{result['loop_closure']}, agents {' '.join(result['agent_args']) or 'as default'}"
           f", center save period {result['center_save_period_s']}"
+          f", tile rates {result['tile_rates_hz'] or 'as default'}"
           f": dropped per robot per 100 s "
           f"{result['dropped_per_robot_per_100s']} (worst {result['dropped_max_robot_per_100s']})"
           f", of them in the first {START_S:.0f} s {result['dropped_at_start_per_robot']} a robot"
           f"; steal {result['machine_steal_percent']} %, idle {result['machine_idle_percent']} %"
           f"; target (none dropped) {'met' if result['meets_target'] else 'missed'}",
           file=sys.stderr)
+    print(f"  tiles: the center's puts {result['center_finest_puts_per_s']} finest, "
+          f"{result['center_coarse_puts_per_s']} coarse a second; an agent installed "
+          f"{result['agent_tiles_installed_per_s']} a second", file=sys.stderr)
     for role, r in result["roles"].items():
         print(f"  {role:8s} cpu {r['cpu_percent_each']:6.2f} % each ({r['cpu_percent']:6.2f} "
               f"total), waiting for a core {r['wait_percent_each']:6.2f} % each", file=sys.stderr)
@@ -338,6 +391,9 @@ def main(argv=None) -> int:
     p.add_argument("--center-save-period", type=float, default=None, metavar="S",
                    help="the center saves its map every S s (0: only at the end; default: "
                         "the fleet runner's 10 s)")
+    p.add_argument("--tile-rates", default=None, metavar="FINEST,COARSE",
+                   help="the center's tile publication limits [Hz] (0: none; default: the "
+                        "fleet runner's)")
     p.add_argument("--stages", action="store_true",
                    help="agents' matching thread CPU by stage (bench.agent_stages)")
     p.add_argument("--agent-args", default="",
@@ -346,10 +402,21 @@ def main(argv=None) -> int:
     if args.robots < 1 or args.duration <= 0:
         print("bench.fleet_cpu: --robots and --duration must be positive", file=sys.stderr)
         return 2
+    tile_rates = None
+    if args.tile_rates is not None:
+        try:
+            tile_rates = tuple(float(v) for v in args.tile_rates.split(","))
+        except ValueError:
+            tile_rates = ()
+        if len(tile_rates) != 2 or min(tile_rates) < 0:
+            print("bench.fleet_cpu: --tile-rates takes FINEST,COARSE (Hz, >= 0)",
+                  file=sys.stderr)
+            return 2
     if not args.no_warm:
         warm_kernel_caches()
     result = run(args.robots, args.duration, args.seed, not args.no_loop_closure,
-                 tuple(args.agent_args.split()), args.stages, args.center_save_period)
+                 tuple(args.agent_args.split()), args.stages, args.center_save_period,
+                 tile_rates)
     _print_table(result)
     print(json.dumps(result))
     return 0

@@ -56,6 +56,8 @@ class CenterResult:
     latency_p50_ms: float
     latency_p99_ms: float
     tiles: int
+    # tile puts on the agents' keys over the center's life: finest (level 0), coarse
+    tiles_published: tuple[int, int] = (0, 0)
 
 
 class _ZenohLink:
@@ -362,7 +364,8 @@ def run_center(conf_json5: str, config: CenterConfig,
                           f"{shown(str(writer.error))}); the map was not saved at exit")
     registered, rejected, p50, p99 = counters.snapshot()
     log.info("center down: registered %s, rejected %s", registered, rejected)
-    result = CenterResult(registered, rejected, p50, p99, len(store.all_tiles()))
+    result = CenterResult(registered, rejected, p50, p99, len(store.all_tiles()),
+                          tuple(writer.tiles_published))
     if config.out_dir is not None and loops is not None:
         loops.write_outputs(config.out_dir)
     if config.out_dir is not None and joining is not None:

@@ -92,6 +92,7 @@ class MapWriter:
         self._out_dir = out_dir
         self._save_period_s = save_period_s
         self.applied = 0
+        self.tiles_published = [0, 0]  # tile puts to the agents' keys: finest, coarse
         self._refusals = RateLimitedLog()
         self.clean_exit = False  # set when run() returns after its final save
         self.error: BaseException | None = None  # what ended run() otherwise
@@ -310,6 +311,7 @@ class MapWriter:
             payload = encode_tile(lv, tx, ty, version, data, map_version)
             self._cache.put((lv, tx, ty), payload)
             self._link.publish_tile((lv, tx, ty), payload)
+            self.tiles_published[lv >= 1] += 1
 
     def _publish_acks(self) -> None:
         if self._wal is not None:
