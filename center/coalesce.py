@@ -4,10 +4,14 @@ out). The budget is a token bucket per tile (GCRA: one "theoretical arrival time
 on average at most 1/min_interval_s publications a second, with up to `burst` back to back,
 so over any window of T seconds at most burst - 1 + T/min_interval_s.
 
-Why a burst: with 3 robots registering ~12 scans/s into shared tiles, a strict one per 50 ms
-held back ~half of the changes of a tile they all touch (p90 40 ms; simulated, Poisson
-changes); a burst of 3 holds back ~8 % (p90 0), and under sustained load (changes > 20/s) the
-bucket is empty and the limit is the same as before.
+The finest budget is its fastest reader's period (center.config.CenterConfig
+tile_max_rate_hz, 5 a second): an agent takes a tile from its channel at most every 0.5 s and
+an observer gets one batch every 0.2 s, so every sample beyond that cost the center's transmit
+threads and each subscribed agent's receiving one and was dropped unread
+(docs/decisions/0011-tile-rate-for-readers.md).
+
+Why a burst: a tile that changes after a quiet spell goes out at once, up to `burst` times
+back to back; under sustained change the bucket is empty and the limit is the plain rate.
 
 Coarse tiles (level >= 1) have their own, slower budget: each covers 4x / 16x the area of a
 finest one, so nearly every registration of every robot changes it, and every agent

@@ -6,7 +6,7 @@ TOML layout::
     fleet = "default"            # key prefix mrmap/<fleet>/
     out_dir = "center_out"       # map.pgm / map.yaml / map.png and tiles.msgpack go here
     save_period_s = 10.0         # periodic map save; 0 disables (the final save always happens)
-    tile_max_rate_hz = 20.0      # a tile is published at most this often (0: no limit)
+    tile_max_rate_hz = 5.0       # a finest tile is published at most this often (0: no limit)
     coarse_tile_max_rate_hz = 5.0  # the same for a coarse tile (level >= 1)
     stats_period_s = 0.5
     max_registration_bytes = 98304  # optional: a larger payload is refused (0: no limit)
@@ -60,7 +60,11 @@ class CenterConfig:
     fleet: str = "default"
     out_dir: Path | None = None
     save_period_s: float = 10.0
-    tile_max_rate_hz: float = 20.0
+    # a finest tile's publications a second at most: an agent takes a tile from its channel
+    # at most every 0.5 s (robot_agent.tile_subscriptions) and an observer gets one batch
+    # every 0.2 s (center.observer_tiles), so a faster rate only sends samples nobody reads
+    # (docs/decisions/0011-tile-rate-for-readers.md)
+    tile_max_rate_hz: float = 5.0
     # coarse tiles change with nearly every registration; agents install them at 5 Hz
     coarse_tile_max_rate_hz: float = 5.0
     stats_period_s: float = 0.5

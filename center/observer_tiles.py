@@ -2,12 +2,13 @@
 level-0 tile changed in an OBSERVER_TILE_INTERVAL_S period, at its newest version, in ONE
 message (a TileBatch), only while an observer subscribes.
 
-Why: the agents get a busy finest tile up to 20 times a second (their latency), while a
-viewer shows one at most every 0.15 s; on the agents' keys every version also went to each
-viewer, over the center's transmit threads and the viewer's receiving ones, CPU the agents
-wait for on a busy machine. On a key of its own the center sends an observer each changed
-tile's newest version once a period, and nothing at all while no observer subscribes (the
-publisher's matching status says whether anyone does). One put a period, not one a tile:
+Why: on the agents' keys a busy finest tile comes up to 5 times a second (center.coalesce's
+budget, in bursts of 3 after a quiet spell) while a viewer shows one at most every 0.15 s,
+and every version there went to each viewer too, over the center's transmit threads and the
+viewer's receiving ones, CPU the agents wait for on a busy machine. On a key of its own the
+center sends an observer each changed tile's newest version once a period, and nothing at
+all while no observer subscribes (the publisher's matching status says whether anyone
+does). One put a period, not one a tile:
 each put costs the writer ~8 us and wakes the center's transmit and the viewer's receiving
 threads (~430 tile puts a second at 12 robots against ~5 batches). Coarse tiles (level >= 1)
 already go out at most 5 times a second: an observer of a coarse level takes `map/tile`.

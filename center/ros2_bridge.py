@@ -251,7 +251,7 @@ class Ros2Bridge:
                     self._publish_pose(payload)
                 now = time.monotonic()
                 # tiles are decoded only when a map is due: each once however often it
-                # changed in between (the center sends a finest tile up to 20 times a second)
+                # changed in between (the center sends a finest tile up to 5 times a second)
                 if (pending and now - last_map >= MAP_MIN_PERIOD_S) or \
                         now - last_map >= MAP_MAX_PERIOD_S:
                     self._install(list(pending.values()))

@@ -51,20 +51,20 @@ FLEET_SHUTDOWN_BUDGET_S = 45.0
 def write_center_toml(out: Path, initial_poses: dict, mapping_config, *, fast: bool,
                       save_period_s: float, loop_closure: bool = True) -> Path:
     """<out>/center.toml: the roster with the robots' known initial poses, the map's grid
-    and RegisterScan config, and the tile rate limits (none in fast mode: every tile of a
-    registration then precedes its ack, so an agent waiting for acks matches against a map
-    as current as the serial one)."""
+    and RegisterScan config, and the tile rate limits (the center's own in a paced run; none
+    in fast mode: every tile of a registration then precedes its ack, so an agent waiting
+    for acks matches against a map as current as the serial one)."""
     from mrmap.center.config import CenterConfig, RobotEntry
 
+    rates = {"tile_max_rate_hz": FAST_TILE_RATE_HZ,
+             "coarse_tile_max_rate_hz": FAST_TILE_RATE_HZ} if fast else {}
     config = CenterConfig(
         robots=tuple(RobotEntry(rid, None if pose is None else tuple(float(v) for v in pose))
                      for rid, pose in initial_poses.items()),  # None: an unknown start
         out_dir=out / "center", save_period_s=save_period_s,
-        tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 20.0,
-        coarse_tile_max_rate_hz=FAST_TILE_RATE_HZ if fast else 5.0,
         stats_period_s=FLEET_STATS_PERIOD_S, grid=mapping_config.grid,
         register=mapping_config.register,
-        loop_closure=loop_closure, shutdown_budget_s=FLEET_SHUTDOWN_BUDGET_S)
+        loop_closure=loop_closure, shutdown_budget_s=FLEET_SHUTDOWN_BUDGET_S, **rates)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "center.toml"
     path.write_text(config.to_toml())

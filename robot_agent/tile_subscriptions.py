@@ -49,7 +49,8 @@ QUERY_CHANNEL_SIZE = 2  # a tile query's replies: one from the center (and room 
 # a subscribed tile is taken from its channel at most this often [s] (Zenoh drops the older
 # samples meanwhile, with no Python work): the robot writes its own registrations into its
 # replica at once, so a center tile only brings other robots' scans, and those may come
-# half a second late; the center publishes a tile up to 20 times a second. Measured with 12
+# half a second late; the center publishes a finest tile up to 5 times a second (its
+# budget, center.coalesce, set by this period and the observers' batch). Measured with 12
 # robots: 0.25 s -> 0.5 s halved the installs (110-220 -> 60-120 a second per agent), agents
 # 9.1 -> 8.4 % of a core, the map as good (0.0147 m)
 INSTALL_PERIOD_S = 0.5

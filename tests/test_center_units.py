@@ -236,6 +236,10 @@ def test_writer_applies_in_order_acks_publishes_tiles_and_saves_periodically(tmp
     assert [a.seq for a in link.acks] == sorted(a.seq for a in link.acks)  # contiguous acks
     assert writer.applied == 5 and counters.snapshot()[0] == {"r0": 5}
     assert set(link.tiles) == set(store.all_tiles())  # every changed tile went out
+    # its tile puts counted by level (center_stats.json's tiles_published)
+    assert writer.tiles_published == [sum(t[0] == 0 for t in link.tiles),
+                                      sum(t[0] >= 1 for t in link.tiles)]
+    assert min(writer.tiles_published) > 0  # the scans reached every level
     assert {t for t, _ in cache.items()} == set(store.all_tiles())  # and is answerable
     assert load_snapshot(tmp_path / "tiles.msgpack").all_tiles() == store.all_tiles()
     # each tile version is compressed once: the bytes put are the bytes the cache answers with
