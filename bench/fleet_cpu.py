@@ -149,18 +149,24 @@ class FleetThreads(BackgroundSampler):
             self._stop.wait(period_s)
 
     def window(self, t0: float, t1: float) -> dict:
-        """CPU and run-queue wait [% of one core / of wall] of every thread alive at the last
-        snapshot inside [t0, t1] (Unix time), from the first one, summed by (process, kind), and
-        the mean wait per time on a core [ms] (how long a wake-up waited for a core)."""
+        """CPU and run-queue wait [% of one core / of the window's wall] of every thread seen
+        in a snapshot inside [t0, t1] (Unix time), from the first one to the last one it is
+        in, summed by (process, kind), and the mean wait per time on a core [ms] (how long a wake-up waited
+        for a core). Why each thread's last snapshot, not the window's: an agent ends at the
+        end of its sim time, and one whose threads were gone by the last snapshot (or whose
+        /proc files could not be read in it) was left out of the agents' mean."""
         inside = [s for s in self.snapshots if t0 <= s.at <= t1]
         if len(inside) < 2:
             return {"wall_s": 0.0, "threads": {}}
         a, b = inside[0], inside[-1]
         wall = b.at - a.at
+        last: dict[int, ThreadSample] = {}
+        for snap in inside[1:]:
+            last.update(snap.threads)
         rows: dict[tuple[str, str], list[float]] = {}
-        for tid, end in b.threads.items():
+        for tid, end in last.items():
             # a thread started inside the window counts from zero (it ran only in it); one
-            # named "forking" at the start is the same thread; one that ended is not seen
+            # named "forking" at the start is the same thread
             start = a.threads.get(tid, ThreadSample(end.process, end.kind, 0.0, 0.0, 0))
             row = rows.setdefault((end.process, end.kind), [0.0, 0.0, 0, 0])
             row[0] += end.cpu_s - start.cpu_s

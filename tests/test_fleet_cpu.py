@@ -94,3 +94,17 @@ def test_stage_files_sum_per_frame_handed_over(tmp_path):
     assert rows["tracker.step"]["cpu_us_per_frame"] == 200.0
     assert rows["tracker.step"]["max_ms"] == 20.0 and rows["tracker.step"]["slow_calls"] == 2
     assert list(rows) == ["next_frame", "tracker.step"]  # most CPU first
+
+
+def test_a_thread_missing_from_the_last_snapshot_still_counts():
+    from bench.fleet_cpu import Snapshot, ThreadSample
+
+    sampler = FleetThreads(period_s=0.5)  # not entered: its snapshots are set by hand
+    def snap(at, *rows):
+        return Snapshot(at, {tid: ThreadSample(p, k, cpu, 0.0, 1) for tid, p, k, cpu in rows})
+    sampler.snapshots = [snap(0.0, (1, "r0", "rx", 0.0), (2, "r1", "rx", 0.0)),
+                         snap(5.0, (1, "r0", "rx", 0.5), (2, "r1", "rx", 0.5)),
+                         snap(10.0, (1, "r0", "rx", 1.0))]  # r1's /proc unreadable here
+    threads = sampler.window(0.0, 10.0)["threads"]
+    assert threads["r0/rx"]["cpu_percent"] == 10.0
+    assert threads["r1/rx"]["cpu_percent"] == 5.0  # seen up to 5 s: not left out
