@@ -151,10 +151,11 @@ class FleetThreads(BackgroundSampler):
     def window(self, t0: float, t1: float) -> dict:
         """CPU and run-queue wait [% of one core / of the window's wall] of every thread seen
         in a snapshot inside [t0, t1] (Unix time), from the first one to the last one it is
-        in, summed by (process, kind), and the mean wait per time on a core [ms] (how long a wake-up waited
-        for a core). Why each thread's last snapshot, not the window's: an agent ends at the
-        end of its sim time, and one whose threads were gone by the last snapshot (or whose
-        /proc files could not be read in it) was left out of the agents' mean."""
+        in, summed by (process, kind), and the mean wait per time on a core [ms] (how long a
+        wake-up waited for a core). Why each thread's last snapshot, not the window's: an
+        agent ends at the end of its sim time, and one whose threads were gone by the last
+        snapshot (or whose /proc files could not be read in it) was left out of the agents'
+        mean."""
         inside = [s for s in self.snapshots if t0 <= s.at <= t1]
         if len(inside) < 2:
             return {"wall_s": 0.0, "threads": {}}
