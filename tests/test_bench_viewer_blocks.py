@@ -1,6 +1,7 @@
 """bench.viewer_blocks: the verdict over blocks on made-up block figures (met, missed,
-undecided, a loose A/A leaving both viewer modes undecided), the rotation of a block's
-runs, several runs' blocks pooled, and one real block of a one-robot fleet."""
+undecided, a loose A/A leaving both viewer modes undecided), the order of a block's runs
+(every position and every predecessor balanced), several runs' blocks pooled, and one real
+block of a one-robot fleet."""
 
 import json
 import math
@@ -16,39 +17,77 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # `bench` is in th
 from bench.secure_pairs import round_order  # noqa: E402
 from bench.viewer_blocks import (  # noqa: E402
     DEFAULT_MODES,
+    DESIGN,
     MIN_BLOCKS_PER_POSITION,
+    VIEWER_MODES,
+    block_order,
+    design_rows,
     main,
     parse_modes,
     pool,
     verdicts,
+    williams_rows,
 )
 
 MODES = list(DEFAULT_MODES)  # without, with, with-no-record, without_twin
 
 
 def _blocks(costs: dict[str, float], count: int, noise: float, seed: int,
-            position_bias: float = 1.0) -> list[dict]:
-    """count blocks in the rotation's order: each mode's p99 ratio to `without` = its cost x
-    position_bias^(its position - the without run's) x noise, p50 alike."""
+            position_bias: float = 1.0, after_viewer: float = 1.0, order_of=block_order
+            ) -> list[dict]:
+    """count blocks in order_of's order: each mode's p99 ratio to `without` = its cost x
+    position_bias^(its position - the without run's) x after_viewer for a run right after a
+    viewer run (and not for `without` unless it is one too) x noise, p50 alike."""
     rng = np.random.default_rng(seed)
     blocks = []
     for k in range(count):
-        order = round_order(k, MODES)
+        order = order_of(k, MODES)
+        carried = {m: after_viewer if i > 0 and order[i - 1] in VIEWER_MODES else 1.0
+                   for i, m in enumerate(order)}
         ratios = {}
         for mode, cost in costs.items():
             shift = order.index(mode) - order.index("without")
-            ratio = cost * position_bias ** shift * math.exp(rng.normal(0.0, noise))
+            ratio = cost * position_bias ** shift * carried[mode] / carried["without"] \
+                * math.exp(rng.normal(0.0, noise))
             figure = {"plain_ms": 20.0, "other_ms": 20.0 * ratio, "ratio": ratio}
             ratios[mode] = {"p50": figure, "p99": figure}
-        blocks.append({"block": k, "position": k % len(MODES), "order": list(order),
+        blocks.append({"block": k, "position": k % design_rows(MODES), "order": list(order),
                        "ratios": ratios, "all_real_time": True})
     return blocks
 
 
 def test_each_mode_takes_every_position_once_in_as_many_blocks():
-    orders = [round_order(k, MODES) for k in range(len(MODES))]
+    orders = [block_order(k, MODES) for k in range(design_rows(MODES))]
+    assert design_rows(MODES) == len(MODES)
     for mode in MODES:
         assert sorted(o.index(mode) for o in orders) == list(range(len(MODES)))
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6])
+def test_every_mode_follows_every_other_equally_often(n):
+    rows = williams_rows(n)
+    assert len(rows) == (n if n % 2 == 0 else 2 * n)
+    for row in rows:
+        assert sorted(row) == list(range(n))
+    pairs = [(row[i], row[i + 1]) for row in rows for i in range(n - 1)]
+    each = len(pairs) / (n * (n - 1))
+    assert all(pairs.count((a, b)) == each for a in range(n) for b in range(n) if a != b)
+    for t in range(n):
+        assert sorted(row.index(t) for row in rows) == sorted(list(range(n)) * (len(rows) // n))
+
+
+def test_a_run_that_slows_the_next_one_biases_a_rotation_not_this_design():
+    # a viewer run leaves the host so that the next run is 30 % slower: in a rotation
+    # `without_twin` always comes after `with-no-record` (or first) and `without` after the
+    # twin, so the A/A says 1.3^(3/4); in the Williams design both follow a viewer run in
+    # two blocks of four
+    costs = {"with": 1.0, "with-no-record": 1.0, "without_twin": 1.0}
+    rotated = verdicts(_blocks(costs, 16, 0.02, seed=2, after_viewer=1.3,
+                               order_of=round_order), MODES)
+    assert rotated["summary"]["without_twin"]["p99"]["geomean"] == pytest.approx(
+        1.3 ** 0.75, rel=0.03)
+    balanced = verdicts(_blocks(costs, 16, 0.02, seed=2, after_viewer=1.3), MODES)
+    assert balanced["summary"]["without_twin"]["p99"]["geomean"] == pytest.approx(1.0, abs=0.02)
 
 
 def test_met_when_the_viewer_costs_nothing_missed_when_it_costs_a_third():
@@ -82,7 +121,7 @@ def test_a_loose_aa_leaves_met_and_missed_undecided():
 
 def test_a_position_bias_cancels_in_the_stratified_design():
     # the later run of a block 8 % slower a position: a block's ratio says so, the blocks
-    # over the whole rotation do not, and the A/A stays tight
+    # over the whole design do not, and the A/A stays tight
     blocks = _blocks({"with": 1.0, "with-no-record": 1.0, "without_twin": 1.0}, 16, 0.02,
                      seed=2, position_bias=1.08)
     result = verdicts(blocks, MODES)
@@ -107,11 +146,14 @@ def test_modes_need_both_no_viewer_runs_and_a_viewer():
             parse_modes(bad)
 
 
-def _run_file(tmp_path: Path, name: str, blocks: list[dict], robots: int = 12) -> Path:
+def _run_file(tmp_path: Path, name: str, blocks: list[dict], robots: int = 12,
+              design: str | None = DESIGN) -> Path:
     path = tmp_path / f"{name}.json"
-    path.write_text("[view] a log line\n" + json.dumps(
-        {"bench": "viewer_blocks", "modes": MODES, "robots": robots, "duration_s": 20.0,
-         "blocks": blocks, "steal_percent": 0.1}))
+    run = {"bench": "viewer_blocks", "modes": MODES, "robots": robots, "duration_s": 20.0,
+           "blocks": blocks, "steal_percent": 0.1}
+    if design is not None:  # None: a run of session 15's bench, which rotated (no field)
+        run["design"] = design
+    path.write_text("[view] a log line\n" + json.dumps(run))
     return path
 
 
@@ -128,12 +170,15 @@ def test_several_runs_blocks_are_pooled_into_one_verdict(tmp_path, capsys):
     other = _run_file(tmp_path, "c", blocks[:2], robots=6)
     with pytest.raises(ValueError, match="different robots"):
         pool([first, other])
+    rotated = _run_file(tmp_path, "d", blocks[:2], design=None)
+    with pytest.raises(ValueError, match="designs"):
+        pool([first, rotated])
 
 
 # three real fleets of one robot, one with a viewer: ~1.5 min, so behind `slow`; 10 s runs,
 # as a loaded host can leave a 4 s run without one on-time ack (so without samples)
 @pytest.mark.slow
-def test_one_real_block_runs_its_modes_in_the_rotated_order(capsys):
+def test_one_real_block_runs_its_modes_in_the_design_order_each_once_settled(capsys):
     assert main(["--robots", "1", "--duration", "10", "--blocks", "1", "--first-block", "1",
                  "--modes", "without,with-no-record,without_twin"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -142,6 +187,8 @@ def test_one_real_block_runs_its_modes_in_the_rotated_order(capsys):
     assert block["position"] == 1
     for mode, run in block["runs"].items():
         assert run["samples"] > 0 and run["steady_s"] > 0, mode
+        assert run["settle"]["leftover_processes"] == 0, mode  # every child waited for
+        assert run["foreign_cpu_percent"] is not None, mode
     assert block["runs"]["with-no-record"]["viewer_cpu_percent"] > 0
     for mode in ("with-no-record", "without_twin"):
         p99 = block["ratios"][mode]["p99"]
