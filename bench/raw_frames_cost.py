@@ -5,19 +5,24 @@ file, as `mrmap record`), one phase per mode, alternating:
 
 - `per-frame`: a scan put and an odometry put per frame, best effort (the agents' way
   before RawFrames, and a driver's today: `raw/scan` + `raw/odom`);
-- `batched`: robot_agent.scan_stream.RawFrameStream, RAW_FRAMES_PER_PUT frames a
-  RawFrames put on `raw/frames`;
+- `batched`: robot_agent.scan_stream.RawFrameStream at its defaults (as many frames a
+  RawFrames put on `raw/frames` as fit RAW_FRAMES_PUT_BYTES: 22 of these 541-beam scans);
+- `batched-N` (`--frames-per-put N,...`): the same with N frames a put, for a side by
+  side of the batch period;
 - `none`: the same paced loop (the scans made) and nothing sent: the loop's and the
   processes' own CPU, subtracted from the other two.
 
 Per phase: CPU time per frame [us] of this process (its Python and Zenoh's threads: the
-agents' side) and of the recorder process (from /proc), and the frames the recorder wrote
+agents' side) and of the recorder process (from /proc; of it its Zenoh runtime threads',
+which a viewer keeps at normal priority beside its SCHED_IDLE recorder thread: what a
+recording's receiving costs the fleet's cores), and the frames the recorder wrote
 against those sent; each mode's cost is its median less the `none` phases' median. CPU
 time, not wall time: it is what the fleet's cores lose, and it swings less with the
 machine's load than a latency does. `ratios`: batched against per-frame; the target is an
 agent-side ratio <= 0.5 (a figure above it falls short), and every frame recorded.
 
     python3 -m bench.raw_frames_cost [--seconds 8] [--rounds 2] [--robots 12]
+                                     [--frames-per-put 16,32]
 
 Prints each phase on stderr and one JSON line last. Measures only.
 """
@@ -77,6 +82,35 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _zenoh_threads_cpu_s(pid: int) -> float:
+    """The CPU [s] so far of process pid's Zenoh runtime threads (rx-0, net-1, ...)."""
+    from mrmap.deploy.viewer.idle_policy import is_zenoh_runtime_thread, thread_ids
+
+    total = 0.0
+    for tid in thread_ids(pid):
+        if not is_zenoh_runtime_thread(tid, pid):
+            continue
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
+def frames_per_put_of(mode: str) -> int | None:
+    """`batched` -> RAW_FRAMES_PER_PUT (the stream's own byte limit may put fewer),
+    `batched-N` -> N, other modes None."""
+    from mrmap.robot_agent.scan_stream import RAW_FRAMES_PER_PUT
+
+    if mode == "batched":
+        return RAW_FRAMES_PER_PUT
+    if mode.startswith("batched-"):
+        return int(mode.split("-", 1)[1])
+    return None
+
+
 class _Nothing:
     def offer(self, scan, stamp: float, odom_pose) -> bool:
         return False
@@ -118,24 +152,29 @@ def _phase(session, mode: str, robots: int, seconds: float, first_stamp: float,
            recorder: subprocess.Popen) -> dict:
     """Send every robot's frames for `seconds` at FRAME_HZ; returns the phase's figures."""
     from mrmap.protocol.messages import Scan
-    from mrmap.robot_agent.scan_stream import RAW_FRAMES_PER_PUT, RawFrameStream
+    from mrmap.robot_agent.scan_stream import RawFrameStream
 
     ranges = (2.0 + np.abs(np.sin(np.arange(BEAMS) * 0.05)) * 6.0).astype(np.float32)
-    make = {"batched": lambda rid: RawFrameStream(session, FLEET, rid),
-            "per-frame": lambda rid: _PerFrame(session, rid), "none": lambda rid: _Nothing()}
-    streams = [make[mode](f"r{k}") for k in range(robots)]
-    if mode == "batched":  # the recorder's token seen by every stream
-        deadline = time.monotonic() + 10.0
+    per_put = frames_per_put_of(mode)
+    if per_put is not None:
+        streams = [RawFrameStream(session, FLEET, f"r{k}", frames_per_put=per_put)
+                   for k in range(robots)]
+        deadline = time.monotonic() + 10.0  # the recorder's token seen by every stream
         while time.monotonic() < deadline and not all(
                 s._recorders.keys for s in streams):
             time.sleep(0.05)
+    else:
+        make = {"per-frame": lambda rid: _PerFrame(session, rid),
+                "none": lambda rid: _Nothing()}
+        streams = [make[mode](f"r{k}") for k in range(robots)]
     frames = int(seconds * FRAME_HZ)
     cpu0, rec0, t0 = time.process_time(), _cpu_s(recorder.pid), time.monotonic()
+    zenoh0 = _zenoh_threads_cpu_s(recorder.pid)
     for k in range(frames):
         stamp = first_stamp + k / FRAME_HZ
         for j, s in enumerate(streams):
             s.offer(Scan(stamp, -1.57, 0.0058, 0.1, 30.0, ranges), stamp, (k * 0.01, 0.0, 0.0))
-            if k == j % RAW_FRAMES_PER_PUT and mode == "batched":
+            if per_put is not None and k == j % per_put:
                 # the robots' batches staggered, as separate agents' are: all of them at
                 # one instant would be one burst into this one process's one link
                 s.flush()
@@ -149,10 +188,13 @@ def _phase(session, mode: str, robots: int, seconds: float, first_stamp: float,
     recorder.stdin.flush()
     recorded = int(recorder.stdout.readline())
     recorder_cpu = _cpu_s(recorder.pid) - rec0
+    recorder_zenoh_cpu = _zenoh_threads_cpu_s(recorder.pid) - zenoh0
     sent = frames * robots if mode != "none" else 0
     return {"mode": mode, "frames": sent, "loop_frames": frames * robots,
             "agent_us_per_frame": round(agent_cpu / (frames * robots) * 1e6, 2),
             "recorder_us_per_frame": round(recorder_cpu / (frames * robots) * 1e6, 2),
+            "recorder_zenoh_us_per_frame": round(recorder_zenoh_cpu / (frames * robots) * 1e6,
+                                                 2),
             "recorded_total": recorded}
 
 
@@ -161,6 +203,8 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=8.0, help="per phase")
     p.add_argument("--rounds", type=int, default=2, help="phases of each mode, alternating")
     p.add_argument("--robots", type=int, default=12)
+    p.add_argument("--frames-per-put", default="", metavar="N,...",
+                   help="also batched-N phases with these batch sizes")
     p.add_argument("--child-recorder", nargs=2, metavar=("PORT", "FILE"),
                    help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -186,8 +230,10 @@ def main(argv=None) -> int:
         with zenoh.open(zenoh.Config.from_json5(conf)) as session:
             time.sleep(1.0)  # the recorder's subscriptions and token reach this session
             recorded_before, stamp = 0, 0.0
+            modes = MODES + tuple(f"batched-{int(n)}" for n in args.frames_per_put.split(",")
+                                  if n.strip())
             for r in range(args.rounds):
-                for mode in MODES if r % 2 == 0 else MODES[::-1]:  # alternating
+                for mode in modes if r % 2 == 0 else modes[::-1]:  # alternating
                     row = _phase(session, mode, args.robots, args.seconds, stamp, recorder)
                     stamp += args.seconds + 1.0
                     row["recorded"] = row.pop("recorded_total") - recorded_before
@@ -203,20 +249,22 @@ def main(argv=None) -> int:
             recorder.kill()
             recorder.wait(10)
 
-    keys_ = ("agent_us_per_frame", "recorder_us_per_frame")
+    keys_ = ("agent_us_per_frame", "recorder_us_per_frame", "recorder_zenoh_us_per_frame")
 
     def median(mode, key):
         return float(np.median([r[key] for r in rows if r["mode"] == mode]))
 
     # each mode's CPU per frame above the loop's own (the `none` phases)
     cost = {mode: {k: round(median(mode, k) - median("none", k), 2) for k in keys_}
-            for mode in ("per-frame", "batched")}
+            for mode in modes if mode != "none"}
     ratios = {k: round(cost["batched"][k] / cost["per-frame"][k], 3)
               if cost["per-frame"][k] > 0 else None for k in keys_}
     result = {"bench": "raw_frames_cost", "robots": args.robots, "frame_hz": FRAME_HZ,
               "seconds": args.seconds, "rounds": args.rounds,
               "loop_only": {k: median("none", k) for k in keys_},
               "per_frame": cost["per-frame"], "batched": cost["batched"],
+              "batch_sizes": {mode: cost[mode] for mode in modes
+                              if mode.startswith("batched-")},
               "ratios": ratios, "agent_ratio_target": AGENT_RATIO_TARGET,
               "every_frame_recorded": all(r["recorded"] == r["frames"] for r in rows),
               "meets": ratios["agent_us_per_frame"] is not None

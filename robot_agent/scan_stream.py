@@ -15,9 +15,10 @@ never allowed to slow the robot.
 `robot/<id>/raw/frames` from an agent whose frames come from an in-process simulation or a
 log (a driver publishes `raw/scan` and `raw/odom` itself): every frame, only while a
 recorder's token (`alive/recorder/<id>`) is up, so a recording holds the raw data a later
-`mrmap replay FILE.mcap` re-runs; best effort too, RAW_FRAMES_PER_PUT frames a put (one
-RawFrames message): each put costs the agent and the recorder a fixed share of CPU, so a
-batch costs them much less than a scan put and an odometry put per frame
+`mrmap replay FILE.mcap` re-runs; best effort too, as many frames a put (one RawFrames
+message) as fit one Zenoh batch (RAW_FRAMES_PUT_BYTES; at most RAW_FRAMES_PER_PUT): each
+put costs the agent and the recorder's receiving threads a fixed share of CPU, so the
+fewer puts the less either pays, and a message beyond a batch would go in fragments
 (bench.raw_frames_cost). Each frame's optimized pose and true pose ride in the same batch:
 the recorder subscribes to no such robot's 40 Hz pose and truth keys, so the agent's pose
 and truth puts go to whoever else asks for them (a `mrmap view --poses stream`) or nowhere
@@ -40,9 +41,14 @@ DEFAULT_SCAN_RATE_HZ = 5.0  # a viewer draws the latest scan; more is invisible
 # beams per viewer scan at most (every k-th beam): a viewer draws 360 endpoints, and each
 # beam costs its decode, endpoint and Foxglove LaserScan work (541 beams: every 2nd)
 DEFAULT_SCAN_MAX_BEAMS = 360
-# raw frames per RawFrames put: 0.2 s of a 40 Hz laser, small enough for one Zenoh batch; a
-# recording is written by stamps, so holding them that long is harmless
-RAW_FRAMES_PER_PUT = 8
+# a RawFrames put holds at most this many frames, and no more than fit RAW_FRAMES_PUT_BYTES
+# (a 541-beam scan's frame is ~2.4 KB: 23 frames, ~0.6 s of a 40 Hz laser); a recording is
+# written by stamps, so holding them that long is harmless
+RAW_FRAMES_PER_PUT = 32
+# [bytes] a put's scans' ranges plus RAW_FRAME_OVERHEAD_BYTES a frame stay within this: one
+# Zenoh batch (65,535 bytes by default) with room for the key and the headers
+RAW_FRAMES_PUT_BYTES = 56_000
+RAW_FRAME_OVERHEAD_BYTES = 272  # [bytes] a frame's msgpack beside its ranges' (measured ~265)
 
 
 def decimated(scan: Scan, max_beams: int) -> Scan:
@@ -83,14 +89,17 @@ class _Watchers:
 
 class RawFrameStream:
     """Raw scan + odometry of every frame while a recorder is up (sim and log sources), with
-    its optimized pose and true pose (when every frame of the batch has one), frames_per_put
-    frames a RawFrames put; frames held when the last recorder leaves are dropped, those
-    held at close are sent."""
+    its optimized pose and true pose (when every frame of the batch has one), a RawFrames
+    put once frames_per_put frames are held or another would take them past put_bytes;
+    frames held when the last recorder leaves are dropped, those held at close are sent."""
 
     def __init__(self, session: zenoh.Session, fleet: str, robot_id: str,
-                 frames_per_put: int = RAW_FRAMES_PER_PUT):
+                 frames_per_put: int = RAW_FRAMES_PER_PUT,
+                 put_bytes: int = RAW_FRAMES_PUT_BYTES):
         self._robot_id = robot_id
         self._frames_per_put = max(1, frames_per_put)
+        self._put_bytes = put_bytes
+        self._held_bytes = 0
         self._recorders = _Watchers(session, keys.alive_recorders_wildcard_key(fleet))
         self._pub = _best_effort(session, keys.raw_frames_key(fleet, robot_id))
         self._stamps: list[float] = []
@@ -112,6 +121,7 @@ class RawFrameStream:
         if not self._recorders.keys:
             self._clear()
             return False
+        frame_bytes = scan.ranges.nbytes + RAW_FRAME_OVERHEAD_BYTES
         self._stamps.append(float(stamp))
         self._odom.append(tuple(odom_pose))
         self._scans.append(scan)
@@ -119,7 +129,9 @@ class RawFrameStream:
             self._poses.append(tuple(pose))
         if true_pose is not None:
             self._truth.append(tuple(true_pose))
-        if len(self._stamps) >= self._frames_per_put:
+        self._held_bytes += frame_bytes
+        if len(self._stamps) >= self._frames_per_put \
+                or self._held_bytes + frame_bytes > self._put_bytes:
             self.flush()
         return True
 
@@ -139,6 +151,7 @@ class RawFrameStream:
 
     def _clear(self) -> None:
         self._stamps, self._odom, self._scans, self._poses, self._truth = [], [], [], [], []
+        self._held_bytes = 0
 
     def close(self) -> None:
         if self._recorders.keys:

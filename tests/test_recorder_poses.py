@@ -22,7 +22,7 @@ from mrmap.robot_agent.sources import Frame
 
 pytestmark = pytest.mark.integration  # real Zenoh sessions on loopback
 
-FRAMES = 20  # 2.5 batches of RAW_FRAMES_PER_PUT: the last one goes out at close
+FRAMES = 80  # 2.5 puts of RAW_FRAMES_PER_PUT frames (201 beams fit 32 a put): the last at close
 
 
 def _scan(stamp: float) -> Scan:
@@ -65,6 +65,10 @@ def test_with_only_a_recorder_up_the_agent_puts_no_pose_and_the_recording_has_th
             publish.to_viewers(frame, pose)
             matched_while_recording.append(pose_pub.matching_status.matching
                                            or truth_pub.matching_status.matching)
+            # each put recorded before the next frames: an agent's puts come ~0.8 s apart,
+            # back to back they may fill the link's queue, which drops (best effort)
+            assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/scan", 0)
+                         == raw.sent)
         streams.close()  # the frames held go out
         assert until(lambda: recorder.counts.get("/mrmap/robot/r0/raw/scan") == FRAMES)
         # a viewer asking for the pose stream itself gets the agent's puts again

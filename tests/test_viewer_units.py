@@ -146,6 +146,48 @@ def test_raw_frames_go_out_only_while_a_recorder_is_up_several_a_put():
 
 
 @pytest.mark.integration  # Zenoh sessions / a process
+@pytest.mark.parametrize("beams", [541, 1081])
+def test_a_raw_frames_put_holds_as_many_frames_as_fit_one_zenoh_batch(beams):
+    # 541 beams: 22 frames a put (not RAW_FRAMES_PER_PUT, 32); 1081 beams: 12; every put
+    # within RAW_FRAMES_PUT_BYTES, so within one 65,535-byte Zenoh batch with its key
+    from mrmap.protocol.codec import decode
+    from mrmap.protocol.messages import RawFrames
+    from mrmap.robot_agent.scan_stream import RAW_FRAMES_PER_PUT, RAW_FRAMES_PUT_BYTES
+
+    agent_side, recorder_side = peer_sessions()
+    got: list = []
+    try:
+        sub = recorder_side.declare_subscriber(keys.raw_frames_key("default", "r11"),
+                                               lambda s: got.append(s.payload.to_bytes()))
+        token = recorder_side.liveliness().declare_token(
+            keys.alive_recorder_key("default", "rec1"))
+        raw = RawFrameStream(agent_side, "default", "r11")
+        scan = Scan(1.0, -1.5, 3.0 / (beams - 1), 0.1, 30.0,
+                    np.linspace(0.5, 29.0, beams, dtype=np.float32), (0.1, 0.0, 0.0))
+        assert until(lambda: raw.offer(scan, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                       (0.0, 0.0, 0.0)))
+        for k in range(1, 50):
+            assert raw.offer(scan, k * 0.025, (k * 0.01, 0.0, 0.0), (k * 0.01, 0.0, 0.0),
+                             (k * 0.01, 0.0, 0.0))
+            # each put received before the next: an agent's come ~0.5 s apart, and puts
+            # of ~55 KB back to back fill the link's queue, which drops (best effort)
+            assert until(lambda: len(got) == raw.puts)
+        raw.close()
+        assert until(lambda: sum(len(decode(b, expected_type=RawFrames).stamps)
+                                 for b in got) == 50)
+        sizes = [len(decode(b, expected_type=RawFrames).stamps) for b in got]
+        per_put = {541: 22, 1081: 12}[beams]
+        assert sizes[:-1] == [per_put] * (len(sizes) - 1) and sizes[-1] <= per_put
+        assert per_put < RAW_FRAMES_PER_PUT
+        assert max(len(b) for b in got) <= RAW_FRAMES_PUT_BYTES
+        token.undeclare()
+        sub.undeclare()
+    finally:
+        agent_side.close()
+        recorder_side.close()
+
+
+@pytest.mark.integration  # Zenoh sessions / a process
 def test_view_on_a_taken_address_says_so_in_one_line():
     import socket
     import subprocess

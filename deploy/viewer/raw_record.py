@@ -54,7 +54,8 @@ SCHEMA_ENCODING = "mrmap-msgpack"  # protocol.codec's wire form; the schema name
 RECORD_DRAIN_PERIOD_S = 0.1
 # per recorded kind: 12 robots at 40 Hz fill it in ~34 s undrained (a full ring drops its
 # oldest: a starved recorder loses samples, it never blocks Zenoh); batches of raw frames
-# (RawFrames, ~19 KB) come 5 a second a robot: 12 robots fill theirs in ~34 s too
+# (RawFrames, up to ~55 KB: 22 frames of a 541-beam laser) come ~1.8 a second a robot: 12
+# robots fill theirs in ~95 s
 RECORD_CHANNEL_SAMPLES = 16384
 RAW_FRAMES_CHANNEL_SAMPLES = 2048
 
