@@ -140,12 +140,18 @@ def verdicts(blocks: Sequence[Mapping], modes: Sequence[str]) -> dict:
 
 def run_figures(mode: str, row: Mapping, samples: Sequence[float]) -> dict:
     """One run's figures kept in its block: its steady-state samples' count, bench.viewer's
-    whole-run p99 beside, its drops and the CPU of the center, the agents and the viewer."""
+    whole-run p99 beside, its drops and the CPU of the center, the agents and the viewer;
+    a viewer's tile -> page p99, a recording's raw scans against the handled ones."""
     keys = ("latency_p99_ms", "dropped_per_robot", "real_time", "center_cpu_percent",
             "agent_cpu_percent", "slow_frames", "machine_steal_percent", "out")
     figures = {"samples": len(samples), **{k: row.get(k) for k in keys}}
     if mode in VIEWER_MODES:
         figures["viewer_cpu_percent"] = row.get("viewer_cpu_percent")
+        figures["tile_to_page_p99_s"] = (row.get("tile_to_page") or {}).get("p99_s")
+    if mode == WITH:  # the recording kept up: every handled scan in it
+        for k in ("recording_kept_up", "recorded_raw_scans", "handled_scans",
+                  "recording_mb_per_robot_minute"):
+            figures[k] = row.get(k)
     return figures
 
 
