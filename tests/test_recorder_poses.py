@@ -118,3 +118,42 @@ def test_an_older_agents_batches_without_poses_have_its_pose_keys_recorded():
         frames.put(encode(RawFrames("r2", (2.0,), ((0.0, 0.0, 0.0),), (_scan(2.0),))))
         assert until(lambda: pose.matching_status.matching)
         assert recorder.pose_key_robots == {"r2"}
+
+
+@pytest.mark.parametrize("poses", ["registrations", "stream"])
+def test_a_recording_viewer_asks_the_agents_for_no_pose_stream_unless_told(tmp_path, poses):
+    # the whole viewer with a recording (run_viewer, as `mrmap view --record`): at its
+    # default poses (registrations) the agent's pose publisher matches no subscriber once
+    # the recorder's token is up (its subscriptions are declared before it); with
+    # `--poses stream` it does
+    import threading
+
+    import zenoh
+
+    from mrmap.deploy.distributed import free_port, member_conf
+    from mrmap.deploy.viewer.process import ViewerConfig, run_viewer
+    from mrmap.protocol.endpoints import zenoh_config_json
+
+    port = free_port()
+    agent = zenoh.open(zenoh.Config.from_json5(zenoh_config_json(
+        "peer", listen=[f"tcp/127.0.0.1:{port}"])))
+    stop = threading.Event()
+    config = ViewerConfig(http=None, foxglove=None, record=tmp_path / "run.mcap",
+                          poses=poses)
+    viewer = threading.Thread(target=run_viewer, args=(member_conf(port), config, stop),
+                              daemon=True)
+    try:
+        pose_pub = agent.declare_publisher(keys.pose_key("default", "r0"))
+        raw = RawFrameStream(agent, "default", "r0")
+        viewer.start()
+        assert until(lambda: raw.recorded, timeout_s=20.0)
+        if poses == "stream":
+            assert until(lambda: pose_pub.matching_status.matching)
+        else:
+            assert not pose_pub.matching_status.matching
+        raw.close()
+    finally:
+        stop.set()
+        viewer.join(20.0)
+        agent.close()
+    assert not viewer.is_alive()

@@ -130,10 +130,10 @@ def run_viewer(conf_json5: str, config: ViewerConfig, stop: threading.Event,
     state = ViewState(config.level) if state is None else state
     page = foxglove = raw = None
     with zenoh.open(zenoh.Config.from_json5(conf_json5)) as session:
+        # a recording asks for no pose stream: its /pose and /truth come with the raw frames
+        # (raw_record), and its Foxglove topics show the poses the page shows (decision 0011)
         fleet = FleetSubscriptions(session, config.fleet, state, config.viewer_id,
-                                   # a recording takes the pose stream anyway
-                                   pose_stream=config.poses == POSES_STREAM
-                                   or config.record is not None,
+                                   pose_stream=config.poses == POSES_STREAM,
                                    agents_tiles=config.agents_tiles)
         if config.idle_policy:
             # after the session is up, so Zenoh's threads keep the process's niceness;
