@@ -137,7 +137,7 @@ class FleetSubscriptions:
         waiting sample of each tile whose last decode is at least TILE_MIN_INTERVAL_S old (of
         at most max_samples taken; now: monotonic [s]); returns how many were installed. On
         the agents' keys a tile's older samples are dropped undecoded and its newest waits
-        for its turn: the center sends them a busy tile up to 20 times a second."""
+        for its turn: the center sends them a busy tile up to 5 times a second."""
         if self._requery.is_set():
             self._requery.clear()
             self.query_map()
