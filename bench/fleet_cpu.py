@@ -261,47 +261,25 @@ def agents_by_stage(out: Path):
 
 
 @contextlib.contextmanager
-def center_save_period(period_s: float | None):
-    """While open, the fleet runner's center TOML saves the map every period_s [s] (0: only
-    at shutdown; None: the runner's own period)."""
+def center_overrides(**fields):
+    """While open, the fleet runner's center TOML has these CenterConfig fields (e.g.
+    save_period_s, tile_max_rate_hz; a field given as None keeps the runner's own value)."""
     from mrmap.deploy import fleet
 
+    given = {k: v for k, v in fields.items() if v is not None}
     plain = fleet.write_center_toml
-    if period_s is None:
+    if not given:
         yield
         return
 
-    def with_period(*args, **kwargs):
-        return plain(*args, **{**kwargs, "save_period_s": float(period_s)})
-
-    fleet.write_center_toml = with_period
-    try:
-        yield
-    finally:
-        fleet.write_center_toml = plain
-
-
-@contextlib.contextmanager
-def center_tile_rates(rates: tuple[float, float] | None):
-    """While open, the fleet runner's center TOML limits a finest / coarse tile to these
-    publications a second (0: no limit; None: the runner's own rates)."""
-    from mrmap.deploy import fleet
-
-    plain = fleet.write_center_toml
-    if rates is None:
-        yield
-        return
-
-    def with_rates(*args, **kwargs):
+    def overridden(*args, **kwargs):
         path = plain(*args, **kwargs)
         from mrmap.center.config import load_center_config
 
-        config = replace(load_center_config(path), tile_max_rate_hz=float(rates[0]),
-                         coarse_tile_max_rate_hz=float(rates[1]))
-        path.write_text(config.to_toml())
+        path.write_text(replace(load_center_config(path), **given).to_toml())
         return path
 
-    fleet.write_center_toml = with_rates
+    fleet.write_center_toml = overridden
     try:
         yield
     finally:
@@ -334,8 +312,11 @@ def run(robots: int, duration_s: float, seed: int, loop_closure: bool,
     opts = DemoOptions(robots=robots, duration=duration_s, seed=seed, out=out,
                        progress=False, loop_closure=loop_closure)
     starts = lidar_starts(start_at_for(robots + 1), robots, phase_locked=False)
-    with staging, center_save_period(save_period_s), center_tile_rates(tile_rates), \
-            FleetThreads() as threads, MachineTime() as machine:
+    finest, coarse = (None, None) if tile_rates is None else map(float, tile_rates)
+    overrides = center_overrides(
+        save_period_s=None if save_period_s is None else float(save_period_s),
+        tile_max_rate_hz=finest, coarse_tile_max_rate_hz=coarse)
+    with staging, overrides, FleetThreads() as threads, MachineTime() as machine:
         run_distributed_demo(opts, agent_extra=("--drop-late", str(SCAN_PERIOD_S),
                                                 *agent_args),
                              fleet_bodies=False, start_at=starts)

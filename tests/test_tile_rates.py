@@ -35,10 +35,10 @@ def test_a_paced_fleet_keeps_the_centers_rates_and_a_fast_one_has_none(tmp_path)
 
 
 def test_fleet_cpu_overrides_the_rates_only_while_open(tmp_path):
-    from bench.fleet_cpu import center_tile_rates
+    from bench.fleet_cpu import center_overrides
 
     plain = fleet.write_center_toml
-    with center_tile_rates((20.0, 2.5)):
+    with center_overrides(tile_max_rate_hz=20.0, coarse_tile_max_rate_hz=2.5):
         inside = load_center_config(_center_toml(tmp_path / "in", fast=False))
     assert fleet.write_center_toml is plain
     outside = load_center_config(_center_toml(tmp_path / "out", fast=False))
