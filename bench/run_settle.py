@@ -21,6 +21,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.machine_series import cpu_times
+
 PR_SET_CHILD_SUBREAPER = 36  # linux/prctl.h
 QUIET_WINDOW_S = 1.0  # [s] one reading of the host's busy share
 QUIET_MARGIN = 0.10  # the host is back when busy at most this share of it above the start
@@ -74,8 +76,8 @@ def _reap(pids) -> None:
 
 def host_jiffies() -> tuple[int, int]:
     """(all, idle + iowait) jiffies of the host so far, /proc/stat's first line."""
-    values = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
-    return sum(values), values[3] + values[4]  # guest time is in user's already: not summed
+    values = (cpu_times() or [0] * 8)[:8]  # guest time is in user's already: not summed
+    return sum(values), values[3] + values[4]
 
 
 def busy_share(window_s: float = QUIET_WINDOW_S) -> float:
